@@ -88,7 +88,7 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
 
 def fmu_plant(sc: dict, params, x0):
     """The formation's plant as N FMU instances (our quadrotor FMU by default)."""
-    from components.fmu import FMUFleet
+    from components.quadrotor.fmu_fleet import FMUFleet
 
     p = sc["plant"]
     path = p["fmu"]

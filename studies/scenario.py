@@ -201,7 +201,7 @@ def _check(sc: dict) -> None:
                 or not 0.0 <= ft["eta"] <= 1.0:
             raise ParameterError(f"scenario key `fault[{i}]` needs agent in [0, {n - 1}], rotor "
                                  f"in 0..3 and eta in [0, 1]; got {ft!r}.")
-    from components.graph import build_topology
+    from components.formation.graph import build_topology
 
     try:
         topo = build_topology(f["topology"], n, f["leaders"], f["pinning"])

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from automaton.exceptions import ParameterError
-from components.graph import Topology, build_topology
-from components.stability import StabilityResult, analyze, common_lyapunov, sensing_subtopologies
+from components.formation.graph import Topology, build_topology
+from components.formation.stability import StabilityResult, analyze, common_lyapunov, sensing_subtopologies
 
 __all__ = ["register", "write_report", "parse_leaders"]
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from automaton import Diagram, FMUError, ParameterError, SimulationError, simulate
-from components.fmu import FMUBlock
-from components.quadrotor import QuadrotorParams, QuadrotorPlant, mix
+from components.fmi.block import FMUBlock
+from components.quadrotor.plant import QuadrotorParams, QuadrotorPlant, mix
 from fmus.build import build_fmu
 
 P = QuadrotorParams()

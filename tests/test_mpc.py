@@ -9,9 +9,10 @@ import pytest
 import quadprog
 
 from automaton import ParameterError, ShapeError
-from components.mpc import LinearMPC, attitude_error_model
-from components.quadrotor import QuadrotorParams, torque_bounds
-from components.tube import TubeMPC, mrpi_outer
+from components.control.mpc import LinearMPC
+from components.quadrotor.attitude import attitude_error_model
+from components.quadrotor.plant import QuadrotorParams, torque_bounds
+from components.control.tube import TubeMPC, mrpi_outer
 
 P = QuadrotorParams()
 A, B = attitude_error_model(P.inertia, 0.01)
@@ -215,7 +216,7 @@ def test_scenario_errors_name_the_key(tmp_path):
 
 # -- Gauss-Newton NMPC --------------------------------------------------------------------------
 def _gn(inertia, **kw):
-    from components.nmpc import GaussNewtonMPC
+    from components.quadrotor.nmpc import GaussNewtonMPC
     return GaussNewtonMPC(inertia, 0.01, 20, 15, Q, R, -TAU, TAU, -DU, DU, **kw)
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from components.quadrotor import QuadrotorParams, fleet_dynamics
+from components.quadrotor.plant import QuadrotorParams, fleet_dynamics
 from studies.run import simulate_scenario
 from studies.scenario import load_scenario
 

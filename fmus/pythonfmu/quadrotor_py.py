@@ -42,7 +42,7 @@ class QuadrotorPy(Fmi2Slave):
         import numpy as np
 
         from automaton.integrate import rk4
-        from components.quadrotor import QuadrotorParams, fleet_dynamics, mix
+        from components.quadrotor.plant import QuadrotorParams, fleet_dynamics, mix
 
         P = QuadrotorParams(self.m, self.Ixx, self.Iyy, self.Izz, self.l, self.C, self.t_max,
                             self.g)

@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from components.fmu import FMUBlock
-from components.quadrotor import QuadrotorFleet, QuadrotorParams, QuadrotorPlant
+from components.fmi.block import FMUBlock
+from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, QuadrotorPlant
 from fmus.build import build_fmu
 
 P = QuadrotorParams()

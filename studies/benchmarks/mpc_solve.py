@@ -17,8 +17,9 @@ import time
 
 import numpy as np
 
-from components.mpc import QP_BACKENDS, LinearMPC, attitude_error_model
-from components.quadrotor import QuadrotorParams, torque_bounds
+from components.control.mpc import QP_BACKENDS, LinearMPC
+from components.quadrotor.attitude import attitude_error_model
+from components.quadrotor.plant import QuadrotorParams, torque_bounds
 
 P = QuadrotorParams()
 A, B = attitude_error_model(P.inertia, 0.01)

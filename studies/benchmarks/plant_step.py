@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from components.quadrotor import QuadrotorFleet, QuadrotorParams, QuadrotorPlant
+from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, QuadrotorPlant
 
 
 def _time(fn, steps: int, repeats: int = 3) -> float:

@@ -17,17 +17,18 @@ from __future__ import annotations
 import numpy as np
 
 from automaton import Constant, Diagram, Sum
-from components.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
-from components.formation import ConsensusLaw
-from components.graph import build_topology
-from components.hybrid_controller import HybridAttitude, MPCAttitude, TubeAttitude
-from components.mixer import Mixer, RotorFault
-from components.mpc import LinearMPC, attitude_error_model
-from components.pid import AttitudePID, PositionPID
-from components.position import PositionLayer
-from components.quadrotor import QuadrotorFleet, QuadrotorParams, torque_bounds
-from components.reference import CircleReference
-from components.tube import TubeMPC
+from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
+from components.formation.consensus import ConsensusLaw
+from components.formation.graph import build_topology
+from components.quadrotor.attitude import HybridAttitude, MPCAttitude, TubeAttitude
+from components.quadrotor.mixer import Mixer, RotorFault
+from components.control.mpc import LinearMPC
+from components.quadrotor.attitude import attitude_error_model
+from components.quadrotor.pid import AttitudePID, PositionPID
+from components.quadrotor.position import PositionLayer
+from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
+from components.formation.reference import CircleReference
+from components.control.tube import TubeMPC
 
 __all__ = ["build", "controllers"]
 

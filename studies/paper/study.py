@@ -61,8 +61,8 @@ def run_study(out: Path, duration: float | None = None) -> list[dict]:
 def _nmpc_run(sc: dict, steps: int = 150) -> dict:
     """The Gauss-Newton NMPC (gyroscopic terms, Armijo) in closed loop on the nonlinear
     attitude error model from 20 deg errors and a 1 rad/s yaw rate (the paper's Fig. 4)."""
-    from components.nmpc import GaussNewtonMPC
-    from components.quadrotor import QuadrotorParams, torque_bounds
+    from components.quadrotor.nmpc import GaussNewtonMPC
+    from components.quadrotor.plant import QuadrotorParams, torque_bounds
 
     c, dt = sc["controller"], sc["dt"]
     params = QuadrotorParams()

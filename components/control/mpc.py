@@ -26,22 +26,7 @@ import numpy as np
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.validate import as_array, positive_int
 
-__all__ = ["LinearMPC", "SolveStats", "attitude_error_model", "QP_BACKENDS"]
-
-
-def attitude_error_model(inertia, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation of ``e'' = tau / I`` per axis (D3).
-
-    State ``xi = [e_phi, e_theta, e_psi, de_phi, de_theta, de_psi]``, input tau (3).
-    """
-    I = as_array("inertia", inertia, (3,))
-    if np.any(I <= 0):
-        raise ParameterError(f"`inertia` must be positive; got {I.tolist()}.")
-    from automaton.validate import positive_float
-    Ts = positive_float("Ts", Ts)
-    A = np.block([[np.eye(3), Ts * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
-    B = np.vstack([np.diag(0.5 * Ts ** 2 / I), np.diag(Ts / I)])
-    return A, B
+__all__ = ["LinearMPC", "SolveStats", "QP_BACKENDS"]
 
 
 @dataclass

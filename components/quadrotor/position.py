@@ -15,7 +15,7 @@ import numpy as np
 from automaton.block import Block
 from automaton.validate import in_range, positive_float
 
-from .quadrotor import QuadrotorParams, hover_thrust
+from .plant import QuadrotorParams, hover_thrust
 
 __all__ = ["attitude_from_acceleration", "limit_acceleration", "PositionLayer"]
 
@@ -65,7 +65,7 @@ class PositionLayer(Block):
         Tilt limit in radians (Assumption 2: 30 deg).
     thrust_range : (float, float)
         Total thrust range as multiples of hover thrust (keeps rotor margin
-        for the torques; see :func:`components.quadrotor.torque_bounds`).
+        for the torques; see :func:`components.quadrotor.plant.torque_bounds`).
     observer_bandwidth : float, optional
         Bandwidth (rad/s) of the disturbance observer; ``None`` turns it off.
         The observer filters the residual between the measured acceleration

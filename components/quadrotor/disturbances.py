@@ -3,7 +3,7 @@ time, a seed where random, and a :meth:`bound` (per-axis magnitude bound,
 what the tube's disturbance set W is built from).
 
 Rotor faults are efficiency factors of the mixer: see
-:class:`components.mixer.RotorFault`.
+:class:`components.quadrotor.mixer.RotorFault`.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ from automaton.block import Block
 from automaton.exceptions import ParameterError
 from automaton.validate import in_range, nonnegative_float, positive_float
 
-from .quadrotor import QuadrotorParams, _unmix_matrix, mixer_matrix
+from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix
 
 __all__ = ["RotorFault", "Mixer", "efficiency"]
 

@@ -13,12 +13,27 @@ import numpy as np
 
 from automaton.block import Block
 from automaton.hybrid import Edge, HybridAutomaton, Mode
-from automaton.validate import nonnegative_float, positive_float
+from automaton.exceptions import ParameterError
+from automaton.validate import as_array, nonnegative_float, positive_float
 
-from .mpc import LinearMPC
-from .tube import TubeMPC
+from ..control.mpc import LinearMPC
+from ..control.tube import TubeMPC
 
-__all__ = ["ErrorState", "MPCAttitude", "TubeAttitude", "HybridAttitude", "MODE_CODES"]
+__all__ = ["attitude_error_model", "ErrorState", "MPCAttitude", "TubeAttitude", "HybridAttitude", "MODE_CODES"]
+
+def attitude_error_model(inertia, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of ``e'' = tau / I`` per axis (D3).
+
+    State ``xi = [e_phi, e_theta, e_psi, de_phi, de_theta, de_psi]``, input tau (3).
+    """
+    I = as_array("inertia", inertia, (3,))
+    if np.any(I <= 0):
+        raise ParameterError(f"`inertia` must be positive; got {I.tolist()}.")
+    Ts = positive_float("Ts", Ts)
+    A = np.block([[np.eye(3), Ts * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+    B = np.vstack([np.diag(0.5 * Ts ** 2 / I), np.diag(Ts / I)])
+    return A, B
+
 
 MODE_CODES = {"MPC": 0, "TUBE": 1}
 

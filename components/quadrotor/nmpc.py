@@ -3,7 +3,7 @@
 The prediction keeps the gyroscopic terms of (15)-(17):
 ``e''_phi = (tau1 + (Iy - Iz) e'_theta e'_psi) / Ix`` (and cyclically), with the
 rates taken as the error rates (the reference rates are not predicted). One
-RK4 step per sample, input held. The cost of :class:`~components.mpc.LinearMPC`
+RK4 step per sample, input held. The cost of :class:`~components.control.mpc.LinearMPC`
 is written as a sum of squared residuals ``f = ||r(dU)||^2`` (eq. 36) with
 ``r = [sqrt(Q) x_1 .. sqrt(Q) x_Np, sqrt(R) du_0 .. sqrt(R) du_{Nc-1}]``; each
 Gauss-Newton iteration approximates the Hessian by ``2 J'J`` (eq. 42) and
@@ -42,7 +42,7 @@ class GaussNewtonMPC:
     inertia : (3,)
     Ts : float
     Np, Nc, Q, R, u_min, u_max, du_min, du_max :
-        As :class:`~components.mpc.LinearMPC`.
+        As :class:`~components.control.mpc.LinearMPC`.
     alpha : float, optional
         Fixed step length in (0, 1]; ``None`` (default) runs the Armijo line search.
     c1 : float

@@ -97,7 +97,7 @@ class TubeMPC:
     Parameters
     ----------
     A, B, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P :
-        As :class:`~components.mpc.LinearMPC` (the hard bounds on the applied u).
+        As :class:`~components.control.mpc.LinearMPC` (the hard bounds on the applied u).
     w_bar : array (n,)
         Half-widths of the disturbance box W.
     K : array (m, n), optional

@@ -1,0 +1,1 @@
+"""FMI co-simulation FMUs as blocks (generic: nothing quadrotor-specific)."""
