@@ -7,6 +7,7 @@ from .blocks import (Constant, Gain, ODEBlock, Recorder, StateSpace, Step, Sum, 
 from .diagram import Connection, Diagram
 from .exceptions import (AlgebraicLoopError, FMUError, HycosimError, ParameterError, ShapeError,
                          SimulationError, WiringError, ZenoError)
+from .family import HybridFamily
 from .hybrid import Edge, HybridAutomaton, Mode
 from .integrate import rk4, rk4_step
 from .master import Master, simulate
@@ -16,5 +17,5 @@ __all__ = [
     "Block", "Constant", "Gain", "ODEBlock", "Recorder", "StateSpace", "Step", "Sum", "Table",
     "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError", "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",
-    "HybridAutomaton", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump", "Trace",
+    "HybridAutomaton", "HybridFamily", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump", "Trace",
 ]

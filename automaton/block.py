@@ -30,7 +30,14 @@ import numpy as np
 from .exceptions import ParameterError
 from .validate import positive_float
 
-__all__ = ["Block"]
+__all__ = ["Block", "port_shape"]
+
+PortSpec = int | tuple[int, ...]
+
+
+def port_shape(spec: PortSpec) -> tuple[int, ...]:
+    """The array shape of a port declared as ``n`` (a vector) or as a shape tuple."""
+    return (spec,) if isinstance(spec, int) else spec
 
 
 class Block:
@@ -40,8 +47,9 @@ class Block:
     ----------
     name : str
         Unique name of the block inside a diagram (no dots).
-    inputs, outputs : mapping of str to int
-        Port names and their sizes (>= 1).
+    inputs, outputs : mapping of str to int or tuple of int
+        Port names and their sizes (an int n >= 1 for a vector) or shapes (a
+        tuple of ints >= 1, e.g. ``(N, 3)`` for N instances of a 3-vector).
     feedthrough : bool
         Whether the outputs at ``t`` depend on the inputs at ``t``. This
         decides the evaluation order of the diagram and its algebraic loops.
@@ -54,30 +62,36 @@ class Block:
     #: nothing: such a block needs no rollback for the master's event location.
     stateless: bool = False
 
-    def __init__(self, name: str, inputs: Mapping[str, int] | None = None,
-                 outputs: Mapping[str, int] | None = None, *, feedthrough: bool = False,
+    def __init__(self, name: str, inputs: Mapping[str, PortSpec] | None = None,
+                 outputs: Mapping[str, PortSpec] | None = None, *, feedthrough: bool = False,
                  period: float | None = None):
         if not isinstance(name, str) or not name or "." in name:
             raise ParameterError(f"`name` must be a non-empty str without dots; got {name!r}.")
         self.name = name
-        self.inputs: dict[str, int] = self._ports("inputs", inputs or {})
-        self.outputs: dict[str, int] = self._ports("outputs", outputs or {})
+        self.inputs: dict[str, PortSpec] = self._ports("inputs", inputs or {})
+        self.outputs: dict[str, PortSpec] = self._ports("outputs", outputs or {})
         self.feedthrough = bool(feedthrough)
         self.period = None if period is None else positive_float("period", period)
         self.u: dict[str, np.ndarray] = {p: np.zeros(n) for p, n in self.inputs.items()}
         self.y: dict[str, np.ndarray] = {p: np.zeros(n) for p, n in self.outputs.items()}
 
     @staticmethod
-    def _ports(kind: str, ports: Mapping[str, int]) -> dict[str, int]:
-        out = {}
+    def _ports(kind: str, ports: Mapping[str, PortSpec]) -> dict[str, PortSpec]:
+        def dim(d) -> bool:
+            return not isinstance(d, bool) and isinstance(d, (int, np.integer)) and d >= 1
+
+        out: dict[str, PortSpec] = {}
         for p, n in ports.items():
             if not isinstance(p, str) or not p or "." in p:
                 raise ParameterError(f"`{kind}` port names must be non-empty str without dots; "
                                      f"got {p!r}.")
-            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-                raise ParameterError(f"`{kind}` port {p!r} must have a positive int size; "
-                                     f"got {n!r}.")
-            out[p] = int(n)
+            if isinstance(n, tuple) and n and all(dim(d) for d in n):
+                out[p] = tuple(int(d) for d in n)
+            elif dim(n):
+                out[p] = int(n)
+            else:
+                raise ParameterError(f"`{kind}` port {p!r} must have a positive int size or a "
+                                     f"shape tuple of positive ints; got {n!r}.")
         return out
 
     # -- the protocol -----------------------------------------------------------------------

@@ -7,7 +7,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from .block import Block
+from .block import Block, port_shape
 from .exceptions import ParameterError, ShapeError
 from .integrate import rk4
 from .validate import as_array, positive_int
@@ -98,12 +98,13 @@ class Gain(Block):
 
 
 class Sum(Block):
-    """``out = sum_i sign_i * in{i}`` with ``signs`` like ``"+-"``."""
+    """``out = sum_i sign_i * in{i}`` with ``signs`` like ``"+-"``; ``size`` is a
+    vector length or an array shape (e.g. ``(N, 3)``)."""
 
     stateless = True
 
-    def __init__(self, name: str, size: int, signs: str = "++"):
-        n = positive_int("size", size)
+    def __init__(self, name: str, size: int | tuple[int, ...], signs: str = "++"):
+        n = size if isinstance(size, tuple) else positive_int("size", size)
         if not signs or set(signs) - {"+", "-"}:
             raise ParameterError(f"`signs` must be a non-empty string of '+' and '-'; "
                                  f"got {signs!r}.")
@@ -251,4 +252,5 @@ class Recorder(Block):
     @property
     def data(self) -> dict[str, np.ndarray]:
         """Recorded samples per port, shape (K, n)."""
-        return {p: np.array(v).reshape(len(v), self.inputs[p]) for p, v in self._data.items()}
+        return {p: np.array(v).reshape(len(v), *port_shape(self.inputs[p]))
+                for p, v in self._data.items()}

@@ -16,7 +16,7 @@ from typing import Iterable
 import networkx as nx
 import numpy as np
 
-from .block import Block
+from .block import Block, port_shape
 from .exceptions import AlgebraicLoopError, ParameterError, WiringError, did_you_mean
 
 __all__ = ["Diagram", "Connection"]
@@ -49,6 +49,7 @@ class Diagram:
         self.blocks: dict[str, Block] = {}
         self.connections: list[Connection] = []
         self.fixed_inputs: dict[tuple[str, str], np.ndarray] = {}
+        self._wired: dict[tuple[str, str], Connection] = {}  # input -> its wire, O(1) checks
         for b in blocks:
             self.add(b)
 
@@ -82,16 +83,19 @@ class Diagram:
         if dport not in db.inputs:
             raise WiringError(f"`dst`: block {dname!r} has no input port {dport!r}"
                               f"{did_you_mean(dport, db.inputs)}; inputs: {sorted(db.inputs)}.")
-        if sb.outputs[sport] != db.inputs[dport]:
-            raise WiringError(f"size mismatch on {src} -> {dst}: output has size "
-                              f"{sb.outputs[sport]}, input expects {db.inputs[dport]}.")
-        for c in self.connections:
-            if (c.dst, c.dst_port) == (dname, dport):
-                raise WiringError(f"input {dst} is already connected (from {c.src}.{c.src_port}).")
+        if port_shape(sb.outputs[sport]) != port_shape(db.inputs[dport]):
+            o, i = sb.outputs[sport], db.inputs[dport]
+            kind = "size" if isinstance(o, int) and isinstance(i, int) else "shape"
+            raise WiringError(f"size mismatch on {src} -> {dst}: output has {kind} {o}, "
+                              f"input expects {i}.")
+        old = self._wired.get((dname, dport))
+        if old is not None:
+            raise WiringError(f"input {dst} is already connected (from {old.src}.{old.src_port}).")
         if (dname, dport) in self.fixed_inputs:
             raise WiringError(f"input {dst} already has a fixed value; it cannot also be connected.")
         conn = Connection(sname, sport, dname, dport)
         self.connections.append(conn)
+        self._wired[(dname, dport)] = conn
         return conn
 
     def set_input(self, dst: str, value) -> None:
@@ -102,10 +106,11 @@ class Diagram:
             raise WiringError(f"`dst`: block {dname!r} has no input port {dport!r}"
                               f"{did_you_mean(dport, db.inputs)}.")
         arr = np.atleast_1d(np.asarray(value, dtype=float))
-        if arr.shape != (db.inputs[dport],):
+        shape = port_shape(db.inputs[dport])
+        if arr.shape != shape:
             raise WiringError(f"size mismatch for fixed input {dst}: expected shape "
-                              f"({db.inputs[dport]},), got {arr.shape}.")
-        if any((c.dst, c.dst_port) == (dname, dport) for c in self.connections):
+                              f"{shape}, got {arr.shape}.")
+        if (dname, dport) in self._wired:
             raise WiringError(f"input {dst} is connected; it cannot also have a fixed value.")
         self.fixed_inputs[(dname, dport)] = arr
 
@@ -135,10 +140,9 @@ class Diagram:
         AlgebraicLoopError
             For a cycle of feedthrough connections; ``cycle`` names its blocks.
         """
-        wired = {(c.dst, c.dst_port) for c in self.connections} | set(self.fixed_inputs)
         for name, b in self.blocks.items():
             for p in b.inputs:
-                if (name, p) not in wired:
+                if (name, p) not in self._wired and (name, p) not in self.fixed_inputs:
                     raise WiringError(f"input {name}.{p} is not connected; connect it or give "
                                       f"it a value with set_input({name + '.' + p!r}, value).")
         if allow_loops:

@@ -27,7 +27,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from .block import Block
+from .block import Block, port_shape
 from .diagram import Diagram
 from .events import bracket_root
 from .exceptions import ParameterError, SimulationError, WiringError, did_you_mean
@@ -98,7 +98,8 @@ class Master:
             if port not in blocks[name].outputs:
                 raise WiringError(f"`record`: block {name!r} has no output {port!r}"
                                   f"{did_you_mean(port, blocks[name].outputs)}.")
-            self._record.append((alias, blocks[name].y, port, blocks[name].outputs[port]))
+            self._record.append((alias, blocks[name].y, port,
+                                 port_shape(blocks[name].outputs[port])))
         self._automata = [b for b in (blocks[n] for n in self.order) if hasattr(b, "mode_index")]
         self.event_location = bool(event_location)
         self.event_tol = positive_float("event_tol", event_tol)
@@ -157,11 +158,14 @@ class Master:
         gauss_seidel = self.scheme == "gauss-seidel"
 
         times = t0 + h * np.arange(n_steps + 1)
-        trace = Trace(times, {a: np.zeros((n_steps + 1, n)) for a, _, _, n in self._record})
+        trace = Trace(times, {a: np.zeros((n_steps + 1, *shape))
+                              for a, _, _, shape in self._record})
         rec = [(trace.signals[a], y, p) for a, y, p, _ in self._record]
         for a in self._automata:
-            trace.modes[a.name] = np.zeros(n_steps + 1, dtype=int)
-            trace.jump_counts[a.name] = np.zeros(n_steps + 1, dtype=int)
+            # A family of N instances records (K, N) modes and jump counters.
+            trace.modes[a.name] = np.zeros((n_steps + 1, *np.shape(a.mode_index)), dtype=int)
+            trace.jump_counts[a.name] = np.zeros((n_steps + 1, *np.shape(a.mode_index)),
+                                                 dtype=int)
             trace.mode_names[a.name] = list(a.mode_names)
         autos = [(a, trace.modes[a.name], trace.jump_counts[a.name]) for a in self._automata]
         bar = _Progress(n_steps, self.progress)
@@ -304,15 +308,16 @@ class Master:
     def _finish(trace: Trace, autos) -> None:
         for a, _, _ in autos:
             trace.jumps.extend(a.jumps)
-        trace.jumps.sort(key=lambda j: (j.t, j.block, j.j))
+        trace.jumps.sort(key=lambda j: (j.t, j.block, -1 if j.instance is None else j.instance,
+                                        j.j))
 
     @staticmethod
     def _check_outputs(blocks: list[Block]) -> None:
         for b in blocks:
             for p, n in b.outputs.items():
-                if np.shape(b.y[p]) != (n,):
+                if np.shape(b.y[p]) != port_shape(n):
                     raise WiringError(f"block {b.name!r} set output {p!r} with shape "
-                                      f"{np.shape(b.y[p])}; its port declares ({n},).")
+                                      f"{np.shape(b.y[p])}; its port declares {port_shape(n)}.")
 
 
 def simulate(diagram: Diagram, step: float, t_stop: float, **kwargs) -> Trace:

@@ -34,6 +34,7 @@ class Jump:
     source: str     #: mode left
     target: str     #: mode entered
     guard: float    #: guard value at the jump (signed distance past the threshold)
+    instance: int | None = None  #: the instance of a :class:`~automaton.family.HybridFamily`
 
 
 @dataclass
@@ -107,8 +108,14 @@ class Trace:
             cols.append(v2)
             header += [f"{n}[{i}]" for i in range(v2.shape[1])]
         for n in self.modes:
-            cols += [self.modes[n][:, None], self.jump_counts[n][:, None]]
-            header += [f"{n}.mode", f"{n}.j"]
+            m, j = self.modes[n], self.jump_counts[n]
+            if m.ndim == 1:
+                cols += [m[:, None], j[:, None]]
+                header += [f"{n}.mode", f"{n}.j"]
+            else:  # a family: one mode and jump counter column per instance
+                cols += [m, j]
+                header += [f"{n}[{i}].mode" for i in range(m.shape[1])]
+                header += [f"{n}[{i}].j" for i in range(m.shape[1])]
         data = np.hstack(cols) if cols else np.zeros((0, 0))
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
@@ -117,9 +124,10 @@ class Trace:
         jpath = path.with_name(path.stem + ".jumps.csv")
         with open(jpath, "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["block", "t", "j", "edge", "source", "target", "guard"])
+            w.writerow(["block", "t", "j", "edge", "source", "target", "guard", "instance"])
             for j in self.jumps:
-                w.writerow([j.block, repr(j.t), j.j, j.edge, j.source, j.target, repr(j.guard)])
+                w.writerow([j.block, repr(j.t), j.j, j.edge, j.source, j.target, repr(j.guard),
+                            "" if j.instance is None else j.instance])
         return path
 
     @classmethod
@@ -132,20 +140,29 @@ class Trace:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
         signals: dict[str, list[int]] = {}
         modes, jcount = {}, {}
+        fam_modes: dict[str, list[int]] = {}
+        fam_j: dict[str, list[int]] = {}
         for i, col in enumerate(header[1:], start=1):
-            if col.endswith("]") and "[" in col:
+            if col.endswith("].mode") or col.endswith("].j"):
+                base = col[:col.rindex("[")]
+                (fam_modes if col.endswith(".mode") else fam_j).setdefault(base, []).append(i)
+            elif col.endswith("]") and "[" in col:
                 signals.setdefault(col[:col.rindex("[")], []).append(i)
             elif col.endswith(".mode"):
                 modes[col[:-5]] = data[:, i].astype(int)
             elif col.endswith(".j"):
                 jcount[col[:-2]] = data[:, i].astype(int)
+        modes.update({n: data[:, idx].astype(int) for n, idx in fam_modes.items()})
+        jcount.update({n: data[:, idx].astype(int) for n, idx in fam_j.items()})
         jumps = []
         jpath = path.with_name(path.stem + ".jumps.csv")
         if jpath.exists():
             with open(jpath, newline="") as fh:
                 for row in csv.DictReader(fh):
+                    inst = row.get("instance") or None
                     jumps.append(Jump(row["block"], float(row["t"]), int(row["j"]), row["edge"],
-                                      row["source"], row["target"], float(row["guard"])))
+                                      row["source"], row["target"], float(row["guard"]),
+                                      None if inst is None else int(inst)))
         return cls(data[:, 0], {n: data[:, idx] for n, idx in signals.items()}, modes, jcount,
                    {}, jumps, {})
 

@@ -60,33 +60,41 @@ def _cli(args) -> int:
     return 0
 
 
-def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None):
-    """Build and run the formation of ``sc``; returns (trace, summary, info)."""
+def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
+                      layout: str = "fleet"):
+    """Build and run the formation of ``sc``; returns (trace, summary, info).
+
+    The trace holds per-agent signals ``agent{i}.state``, ``.f_t``, ``.torque``,
+    ``.thrusts``, ``.attitude_ref``, ``.torque_cmd`` and ``.mode`` whatever the
+    ``layout`` (the fleet's (K, N, k) recordings are split into agents).
+    """
     from .paper.formation_diagram import build
 
-    diagram, info = build(sc, controller=controller,
+    diagram, info = build(sc, controller=controller, layout=layout,
                           plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)
     n = sc["formation"]["agents"]
-    rec = {"reference": "reference.out"}
-    for i in range(n):
-        rec.update({f"agent{i}.state": f"plant.state{i}", f"agent{i}.f_t": f"mixer{i}.f_t",
-                    f"agent{i}.torque": f"mixer{i}.torque",
-                    f"agent{i}.thrusts": f"mixer{i}.thrusts",
-                    f"agent{i}.attitude_ref": f"layer{i}.attitude_ref",
-                    f"agent{i}.torque_cmd": f"ctrl{i}.torque"})
-    master = Master(diagram, sc["dt"], record=rec, progress=progress)
+    master = Master(diagram, sc["dt"], record=info["record"], progress=progress)
     wall = time.perf_counter()
     trace = master.run(sc["duration"])
     wall = time.perf_counter() - wall
-    for i, c in enumerate(info["controllers"]):
-        mode = trace.modes.get(c.name)
+    if layout == "fleet":
+        for name in [k for k in trace.signals if k != "reference"]:
+            arr = trace.signals.pop(name)
+            for i in range(n):
+                trace.signals[f"agent{i}.{name}"] = arr[:, i]
+    for i in range(n):
+        if layout == "fleet":
+            mode = trace.modes.get("ctrl")
+            mode = None if mode is None else mode[:, i]
+        else:
+            mode = trace.modes.get(f"ctrl{i}")
         trace.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
             np.full(len(trace.t), -1.0)
     summary = summarize(sc, trace, info, wall)
     return trace, summary, info
 
 
-def fmu_plant(sc: dict, params, x0):
+def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
     """The formation's plant as N FMU instances (our quadrotor FMU by default)."""
     from components.quadrotor.fmu_fleet import FMUFleet
 
@@ -103,12 +111,12 @@ def fmu_plant(sc: dict, params, x0):
     return FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
                     thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
                     disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
-                    parameters=own)
+                    parameters=own, array_ports=array_ports)
 
 
 def _tube_report(info) -> dict | None:
-    """The mRPI set and the tightening of agent 0's tube (all agents share the numbers)."""
-    tube = getattr(info["controllers"][0], "tube", None)
+    """The mRPI set and the tightening of the tube (all agents share the design)."""
+    tube = info.get("tube")
     if tube is None:
         return None
     Z = tube.Z
@@ -116,17 +124,6 @@ def _tube_report(info) -> dict | None:
             "input_margin_Nm": np.atleast_1d(tube.kz).tolist(),
             "rate_margin_Nm": np.atleast_1d(tube.kdz).tolist(),
             "w_bar": tube.w_bar.tolist()}
-
-
-def _solve_times(info) -> tuple[list[float], int, int]:
-    """Solve times (us), QP fallbacks, and tube inputs projected onto the bounds."""
-    times, fb, clipped = [], 0, 0
-    for c in info["controllers"]:
-        times += getattr(c, "solve_us", [])
-        fb += getattr(c, "fallbacks", 0)
-        tube = getattr(c, "tube", None)
-        clipped += tube.clipped if tube is not None else 0
-    return times, fb, clipped
 
 
 def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
@@ -161,12 +158,12 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     names = {c.name: i for i, c in enumerate(info["controllers"])}
     for j in trace.jumps:
         if j.block in names:
-            switches.append({"agent": names[j.block], "t": round(j.t, 10), "from": j.source,
+            agent = j.instance if info["layout"] == "fleet" else names[j.block]
+            switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
                              "to": j.target})
     tube_time = [float(np.count_nonzero(trace[f"agent{i}.mode"][:-1] == 1) * dt)
                  for i in range(n)]
-    times, fb, clipped = _solve_times(info)
-    ts = np.array(times) if times else np.zeros(1)
+    from .paper.formation_diagram import solver_counts
     plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
         f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"
     return {"scenario": sc["name"], "controller": info["controller"], "plant": plant,
@@ -181,9 +178,7 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             "switches": switches, "time_in_tube_s": tube_time,
             "topologies": info["law"].log.summary() if info.get("law") is not None else [],
             "tube": _tube_report(info),
-            "solver": {"solves": len(times), "median_us": float(np.median(ts)),
-                       "p90_us": float(np.percentile(ts, 90)), "max_us": float(np.max(ts)),
-                       "fallbacks": fb, "tube_inputs_projected": clipped}}
+            "layout": info["layout"], "solver": solver_counts(info["controllers"])}
 
 
 def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True) -> None:

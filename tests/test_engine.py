@@ -113,9 +113,11 @@ def test_bad_step_and_stop_time():
 
 
 def test_block_port_validation():
-    with pytest.raises(ParameterError, match=r"`inputs` port 'u' must have a positive int size; "
-                                             r"got 0"):
+    with pytest.raises(ParameterError, match=r"`inputs` port 'u' must have a positive int size "
+                                             r"or a shape tuple of positive ints; got 0"):
         Block("b", {"u": 0})
+    with pytest.raises(ParameterError, match=r"`outputs` port 'y' .* got \(4, 0\)"):
+        Block("b", outputs={"y": (4, 0)})
     with pytest.raises(ParameterError, match=r"`name` must be a non-empty str without dots"):
         Block("a.b")
 

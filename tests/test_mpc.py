@@ -64,7 +64,7 @@ def _reference_u(mpc: LinearMPC, x, u_prev):
 @pytest.mark.parametrize("solver", ["daqp", "quadprog"])
 def test_mpc_matches_an_independent_qp_on_random_instances(solver):
     rng = np.random.default_rng(0)
-    mpc = LinearMPC(A, B, 8, 5, Q, R, -TAU, TAU, -DU, DU, solver=solver)
+    mpc = LinearMPC(A, B, Np=8, Nc=5, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU, solver=solver)
     active = 0
     for _ in range(100):
         x = np.concatenate([rng.uniform(-0.4, 0.4, 3), rng.uniform(-2, 2, 3)])
@@ -76,7 +76,7 @@ def test_mpc_matches_an_independent_qp_on_random_instances(solver):
 
 
 def test_closed_loop_from_20_deg_stays_in_bounds_and_converges():
-    mpc = LinearMPC(A, B, 20, 15, Q, R, -TAU, TAU, -DU, DU)
+    mpc = LinearMPC(A, B, Np=20, Nc=15, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU)
     x = np.array([np.radians(20), -np.radians(20), np.radians(20), 0, 0, 0])
     u = np.zeros(3)
     for _ in range(500):
@@ -89,17 +89,17 @@ def test_closed_loop_from_20_deg_stays_in_bounds_and_converges():
 
 def test_mpc_bad_input():
     with pytest.raises(ParameterError, match=r"`Nc` must be <= `Np` = 5; got 6"):
-        LinearMPC(A, B, 5, 6, Q, R, -TAU, TAU, -DU, DU)
+        LinearMPC(A, B, Np=5, Nc=6, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU)
     with pytest.raises(ShapeError, match=r"`Q` must have shape \(6, 6\); got shape \(3, 3\)"):
-        LinearMPC(A, B, 5, 3, np.eye(3), R, -TAU, TAU, -DU, DU)
+        LinearMPC(A, B, Np=5, Nc=3, Q=np.eye(3), R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU)
     with pytest.raises(ParameterError, match=r"`R` must be positive definite"):
-        LinearMPC(A, B, 5, 3, Q, 0 * R, -TAU, TAU, -DU, DU)
+        LinearMPC(A, B, Np=5, Nc=3, Q=Q, R=0 * R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU)
     with pytest.raises(ParameterError, match=r"`u_min` must be <= `u_max`"):
-        LinearMPC(A, B, 5, 3, Q, R, TAU, -TAU, -DU, DU)
+        LinearMPC(A, B, Np=5, Nc=3, Q=Q, R=R, u_min=TAU, u_max=-TAU, du_min=-DU, du_max=DU)
     with pytest.raises(ParameterError, match=r"`du_min` must be <= 0 <= `du_max`"):
-        LinearMPC(A, B, 5, 3, Q, R, -TAU, TAU, DU, DU)
+        LinearMPC(A, B, Np=5, Nc=3, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=DU, du_max=DU)
     with pytest.raises(ParameterError, match=r"the tightened constraints are empty: W"):
-        TubeMPC(A, B, 5, 3, Q, R, -TAU, TAU, -DU, DU, w_bar=np.full(6, 0.5))
+        TubeMPC(A, B, Np=5, Nc=3, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU, w_bar=np.full(6, 0.5))
 
 
 def test_mrpi_of_rakovic_2005_example_is_invariant():
@@ -134,7 +134,7 @@ def test_mrpi_of_rakovic_2005_example_is_invariant():
 def test_tube_closed_loop_never_leaves_the_hard_bounds():
     n_bar = np.array([3.0, 3.0, 0.3])
     w_bar = np.concatenate([0.5e-4 * n_bar, 0.01 * n_bar])
-    tube = TubeMPC(A, B, 20, 15, Q, R, -TAU, TAU, -DU, DU, w_bar=w_bar,
+    tube = TubeMPC(A, B, Np=20, Nc=15, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU, w_bar=w_bar,
                    Qk=np.diag([2000.0] * 3 + [20.0] * 3), Rk=0.05 * np.eye(3))
     rng = np.random.default_rng(2)
     x = np.array([0.05, -0.05, 0.02, 0, 0, 0])
@@ -237,7 +237,7 @@ def test_gauss_newton_equals_the_qp_when_gyroscopic_terms_vanish():
     I = np.full(3, 0.03)
     gn = _gn(I)
     A3, B3 = attitude_error_model(I, 0.01)
-    lin = LinearMPC(A3, B3, 20, 15, Q, R, -TAU, TAU, -DU, DU)
+    lin = LinearMPC(A3, B3, Np=20, Nc=15, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU)
     rng = np.random.default_rng(5)
     for _ in range(10):
         x = np.concatenate([rng.uniform(-0.05, 0.05, 3), rng.uniform(-0.5, 0.5, 3)])
@@ -256,7 +256,7 @@ def test_fixed_paper_step_converges_slower_but_descends():
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-_TUBE = TubeMPC(A, B, 20, 15, Q, R, -TAU, TAU, -DU, DU,
+_TUBE = TubeMPC(A, B, Np=20, Nc=15, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU,
                 w_bar=np.concatenate([0.5e-4 * np.array([3.0, 3.0, 0.3]),
                                       0.01 * np.array([3.0, 3.0, 0.3])]),
                 Qk=np.diag([2000.0] * 3 + [20.0] * 3), Rk=0.05 * np.eye(3))
@@ -277,7 +277,7 @@ def test_disturbances_in_W_keep_the_deviation_in_Z(seq, vertices):
 
 
 def test_infeasible_solve_falls_back_to_the_shifted_plan_and_is_counted():
-    mpc = LinearMPC(A, B, 10, 5, Q, R, -TAU, TAU, -DU, DU)
+    mpc = LinearMPC(A, B, Np=10, Nc=5, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU)
     x = np.array([0.3, -0.2, 0.1, 0, 0, 0])
     u1 = mpc.solve(x, np.zeros(3))
     plan = mpc.plan.copy()

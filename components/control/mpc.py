@@ -1,24 +1,34 @@
 """Linear MPC with hard bounds on the input and its rate (D4; eqs. 34-42).
 
-For ``x+ = A x + B u``, Np >= Nc >= 1, the problem is
+For ``x+ = A x + B u (+ E d)``, Np >= Nc >= 1, the problem is
 
-    min  sum_{i=1..Np} x_{k+i}' Q x_{k+i} (+ x_{k+Np}' P x_{k+Np})
+    min  sum_{i=1..Np} (x_{k+i} - r)' Q (x_{k+i} - r) (+ (x_{k+Np} - r)' P (x_{k+Np} - r))
          + sum_{i=0..Nc-1} du_{k+i}' R du_{k+i}
     s.t. u_min <= u_{k+i} <= u_max,  du_min <= du_{k+i} <= du_max,  i = 0..Nc-1,
 
-with ``du_{k+i} = u_{k+i} - u_{k+i-1}`` and the input held after Nc
+with an optional constant state reference ``r`` and a known (or estimated)
+disturbance ``d`` held over the horizon (an affine term ``c`` is ``E = c``,
+``d = 1``),
+``du_{k+i} = u_{k+i} - u_{k+i-1}`` and the input held after Nc
 (``u_{k+i} = u_{k+Nc-1}`` for i >= Nc; it meets the same bounds because it
 is the last free input). It is condensed once into a dense QP in
-``dU = [du_k .. du_{k+Nc-1}]``: ``min 1/2 dU' H dU + (F_x x + F_u u_prev)' dU``.
+``dU = [du_k .. du_{k+Nc-1}]``: ``min 1/2 dU' H dU + (F z)' dU`` with the
+stacked ``z = [x, u_prev, r, d]`` (r and d only where configured).
 For a linear model with quadratic cost Gauss-Newton is exact in one
 iteration, so this QP *is* the Gauss-Newton step of the paper. The
-unconstrained minimiser is tried first; the QP solver runs only when it
-violates a bound. A failed solve falls back to the shifted previous plan.
+unconstrained minimiser ``dU = K z`` is tried first; the QP solver runs
+only when it violates a bound. A failed solve falls back to the shifted
+previous plan, kept inside the hard bounds.
+
+One design serves many instances: :meth:`LinearMPC.solve_rows` solves k
+problems at once (one matrix product and one box test for all; a QP only for
+the rows that fail it) and keeps no per-instance state, so identical agents
+share one design. :meth:`LinearMPC.solve` is the validated single-problem
+call, which keeps its own plan and statistics.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +36,11 @@ import numpy as np
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.validate import as_array, positive_int
 
-__all__ = ["LinearMPC", "SolveStats", "QP_BACKENDS"]
+__all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "LinearMPC", "SolveStats"]
+
+#: Status codes of :meth:`LinearMPC.solve_rows`, one per row.
+UNCONSTRAINED, OPTIMAL, FALLBACK = 0, 1, 2
+_STATUS = ("unconstrained", "optimal", "fallback")
 
 
 @dataclass
@@ -36,7 +50,6 @@ class SolveStats:
     status: str = "none"       #: 'unconstrained', 'optimal', 'fallback'
     iterations: int = 0        #: QP active-set iterations (0 on the fast path)
     active: int = 0            #: number of bounds active at the solution
-    time_us: float = 0.0       #: wall time of the solve, microseconds
 
 
 class _DAQP:
@@ -49,6 +62,10 @@ class _DAQP:
 
         self.model = daqp.Model()
         self.H, self.A = np.ascontiguousarray(H), np.ascontiguousarray(A_con)
+        self.ready = False
+
+    def reset(self) -> None:
+        """Forget the warm start (a run starts cold, so equal seeds give equal runs)."""
         self.ready = False
 
     def solve(self, f, lo, hi):
@@ -77,6 +94,9 @@ class _QuadProg:
         self.H = H
         self.C = np.vstack([np.eye(n), A_con, -np.eye(n), -A_con]).T.copy()
 
+    def reset(self) -> None:
+        """Nothing to forget: quadprog does not warm-start."""
+
     def solve(self, f, lo, hi):
         b = np.concatenate([lo, -hi])
         try:
@@ -94,20 +114,36 @@ class LinearMPC:
 
     Parameters
     ----------
-    A (n, n), B (n, m) : arrays
+    A : array (n, n)
+    B : array (n, m)
     Np, Nc : int
         Prediction and control horizons, ``Np >= Nc >= 1``.
-    Q (n, n) PSD, R (m, m) PD : arrays
-        Weights on the state and on du.
+    Q : array (n, n), positive semidefinite
+        Weight on the state (its deviation from the reference).
+    R : array (m, m), positive definite
+        Weight on the input increments du.
     u_min, u_max, du_min, du_max : arrays (m,)
-        Bounds; ``du_min <= 0 <= du_max`` so holding the input is allowed.
-    P (n, n) : array, optional
+        Hard bounds; ``du_min <= 0 <= du_max`` so holding the input is allowed.
+    P : array (n, n), optional
         Terminal weight added at x_{k+Np}.
+    E : array (n, nd), optional
+        Disturbance input: ``x+ = A x + B u + E d`` with d held over the
+        horizon (offset-free control passes an estimate; an affine term c is
+        ``E = c[:, None]`` with ``d = [1]``).
+    reference : bool
+        Track a state reference ``r`` (n,) instead of regulating to 0.
     solver : {'daqp', 'quadprog'}
+        The QP solver of the constrained steps.
+
+    Examples
+    --------
+    >>> mpc = LinearMPC(A, B, Np=20, Nc=10, Q=Q, R=R, u_min=-1, u_max=1,
+    ...                 du_min=-0.1, du_max=0.1)                    # doctest: +SKIP
+    >>> u = mpc.solve(x, u_prev)                                    # doctest: +SKIP
     """
 
-    def __init__(self, A, B, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max, P=None, *,
-                 solver: str = "daqp"):
+    def __init__(self, A, B, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max, P=None,
+                 E=None, reference: bool = False, solver: str = "daqp"):
         A = as_array("A", A)
         if A.ndim != 2 or A.shape[0] != A.shape[1]:
             raise ShapeError(f"`A` must be square (n, n); got shape {A.shape}.")
@@ -127,9 +163,16 @@ class LinearMPC:
             raise ParameterError(f"`R` must be positive definite; got eigenvalues "
                                  f"{np.linalg.eigvalsh(0.5 * (R + R.T)).tolist()}.")
         Pt = np.zeros((n, n)) if P is None else as_array("P", P, (n, n))
-        self.u_min, self.u_max = as_array("u_min", u_min, (m,)), as_array("u_max", u_max, (m,))
-        self.du_min, self.du_max = (as_array("du_min", du_min, (m,)),
-                                    as_array("du_max", du_max, (m,)))
+        self.E = None if E is None else as_array("E", E, (n, None))
+        self.nd = 0 if self.E is None else self.E.shape[1]
+        self.reference = bool(reference)
+
+        def bound(name, v):
+            return np.broadcast_to(as_array(name, v), (m,)).copy() if np.ndim(v) == 0 else \
+                as_array(name, v, (m,))
+
+        self.u_min, self.u_max = bound("u_min", u_min), bound("u_max", u_max)
+        self.du_min, self.du_max = bound("du_min", du_min), bound("du_max", du_max)
         if np.any(self.u_min > self.u_max):
             raise ParameterError(f"`u_min` must be <= `u_max`; got {self.u_min.tolist()} and "
                                  f"{self.u_max.tolist()}.")
@@ -143,6 +186,8 @@ class LinearMPC:
                                  f"{did_you_mean(str(solver), QP_BACKENDS)}.")
         self.A, self.B, self.Q, self.R, self.P = A, B, Q, R, Pt
         self.n, self.m = n, m
+        #: width of the stacked exogenous vector z = [x, u_prev, r, d]
+        self.nz = n + m + (n if self.reference else 0) + self.nd
         self._condense()
         self.backend = QP_BACKENDS[solver](self.H, self._Tc)
         self.stats = SolveStats()
@@ -174,42 +219,105 @@ class LinearMPC:
         M = Gam @ T
         self.H = 2.0 * (M.T @ Qb @ M + np.kron(np.eye(Nc), self.R))
         self.H = 0.5 * (self.H + self.H.T)
-        self.Fx = 2.0 * M.T @ Qb @ Phi
-        self.Fu = 2.0 * M.T @ Qb @ Gam @ ones
+        # The linear term f = F z of the stacked z = [x, u_prev, r, d].
+        blocks = [2.0 * M.T @ Qb @ Phi, 2.0 * M.T @ Qb @ Gam @ ones]
+        if self.reference:
+            blocks.append(-2.0 * M.T @ Qb @ np.tile(np.eye(n), (Np, 1)))
+        Gd = None
+        if self.E is not None:  # x_{k+i} gains sum_{j<i} A^j E d
+            Gd = np.zeros((Np * n, self.nd))
+            acc = np.zeros((n, self.nd))
+            for i in range(Np):
+                acc = acc + powers[i] @ self.E
+                Gd[i * n:(i + 1) * n] = acc
+            blocks.append(2.0 * M.T @ Qb @ Gd)
+        self._F = np.hstack(blocks)
+        self.Fx, self.Fu = blocks[0], blocks[1]
         self._Tc = T[:Nc * m].copy()           # u_{k..k+Nc-1} = 1 u_prev + Tc dU
         Hinv = np.linalg.inv(self.H)
-        self.Kx, self.Ku = -Hinv @ self.Fx, -Hinv @ self.Fu
+        self.K = -Hinv @ self._F                #: unconstrained plan dU = K z
+        self.Kx, self.Ku = self.K[:, :n], self.K[:, n:n + m]
         self._du_lo = np.tile(self.du_min, Nc)
         self._du_hi = np.tile(self.du_max, Nc)
         self._u_lo = np.tile(self.u_min, Nc)
         self._u_hi = np.tile(self.u_max, Nc)
-        # Fast-path check: v = W [x; u_prev] = [dU; u_k..u_{k+Nc-1}] of the unconstrained
-        # plan must lie within centre +- half-width (one matvec and one comparison).
-        ones_c = np.tile(np.eye(m), (Nc, 1))
-        self._W = np.vstack([np.hstack([self.Kx, self.Ku]),
-                             np.hstack([self._Tc @ self.Kx, self._Tc @ self.Ku + ones_c])])
+        # Fast-path check: v = W z = [dU; u_k..u_{k+Nc-1}] of the unconstrained plan must
+        # lie within centre +- half-width (one product and one comparison for all rows).
+        ones_c = np.zeros((Nc * m, self.nz))
+        ones_c[:, n:n + m] = np.tile(np.eye(m), (Nc, 1))
+        self._W = np.vstack([self.K, self._Tc @ self.K + ones_c])
+        self._WT = np.ascontiguousarray(self._W.T)
         lo = np.concatenate([self._du_lo, self._u_lo])
         hi = np.concatenate([self._du_hi, self._u_hi])
         self._centre, self._half = 0.5 * (lo + hi), 0.5 * (hi - lo) + 1e-9
-        self._F = np.hstack([self.Fx, self.Fu])  # f = F [x; u_prev]
         self._lo, self._hi = lo.copy(), hi.copy()  # QP bounds, refreshed in place per solve
         self._S = np.vstack([np.eye(Nc * m), self._Tc])
-        self._Phi, self._Gam, self._T, self._Qb, self._ones = Phi, Gam, T, Qb, ones
+        self._Phi, self._Gam, self._T, self._Qb, self._ones, self._Gd = Phi, Gam, T, Qb, ones, Gd
 
     # -- public -------------------------------------------------------------------------------
-    def solve(self, x, u_prev, *, du0_bounds: tuple | None = None) -> np.ndarray:
+    def stack(self, x, u_prev, r=None, d=None) -> np.ndarray:
+        """The exogenous vector(s) ``z = [x, u_prev, r, d]`` of :meth:`solve_rows`,
+        for one problem (1-D arguments) or k problems (2-D, one row each)."""
+        parts = [x, u_prev]
+        if self.reference:
+            parts.append(r)
+        if self.E is not None:
+            parts.append(d)
+        return np.concatenate(parts, axis=-1)
+
+    def solve(self, x, u_prev, *, r=None, d=None, du0_bounds: tuple | None = None) -> np.ndarray:
         """Return u_k (m,) for state ``x`` (n,) and last input ``u_prev`` (m,).
 
-        ``du0_bounds = (lo, hi)`` replaces the bounds on the first increment
-        (the tube MPC tightens them step by step).
+        Parameters
+        ----------
+        x : array (n,)
+        u_prev : array (m,)
+            Must lie inside ``[u_min, u_max]``: from outside, the bounds on u and on du
+            cannot both hold in one step, so this is refused (the controller itself
+            never leaves the bounds).
+        r : array (n,), required when the MPC tracks a reference
+        d : array (nd,), required when the MPC has a disturbance input ``E``
+        du0_bounds : (lo, hi), optional
+            Replace the bounds on the first increment (the tube MPC tightens them
+            step by step); an empty box goes to the fallback.
+
+        Updates :attr:`stats`, :attr:`plan` and :attr:`fallbacks`.
         """
         x = as_array("x", x, (self.n,))
         u_prev = as_array("u_prev", u_prev, (self.m,))
-        return self._solve(x, u_prev, du0_bounds)
+        if np.any(u_prev < self.u_min - 1e-9) or np.any(u_prev > self.u_max + 1e-9):
+            raise ParameterError(f"`u_prev` must lie inside [u_min, u_max] = "
+                                 f"[{self.u_min.tolist()}, {self.u_max.tolist()}]; got "
+                                 f"{u_prev.tolist()}.")
+        if self.reference:
+            r = as_array("r", r, (self.n,))
+        elif r is not None:
+            raise ParameterError("`r` is given but the MPC was built with reference=False.")
+        if self.E is not None:
+            d = as_array("d", d, (self.nd,))
+        elif d is not None:
+            raise ParameterError("`d` is given but the MPC has no disturbance input `E`.")
+        z = self.stack(x, u_prev, r, d)[None]
+        du0 = None if du0_bounds is None else (np.atleast_2d(du0_bounds[0]),
+                                               np.atleast_2d(du0_bounds[1]))
+        plan = self._plan[None].copy()
+        u, status = self.solve_rows(z, plan, du0)
+        self._plan = plan[0]
+        self.stats.status = _STATUS[status[0]]
+        if status[0] == UNCONSTRAINED:
+            self.stats.iterations, self.stats.active = 0, 0
+        else:
+            self.stats.iterations, self.stats.active = self._last_qp
+        self.fallbacks += int(status[0] == FALLBACK)
+        return u[0]
 
-    def cost(self, x, u_prev, dU) -> float:
+    def cost(self, x, u_prev, dU, *, r=None, d=None) -> float:
         """The MPC cost J of the plan ``dU`` (Nc*m,) from ``x`` and ``u_prev``."""
         X = self._Phi @ x + self._Gam @ (self._ones @ u_prev + self._T @ dU)
+        if self._Gd is not None:
+            X = X + self._Gd @ np.asarray(d, dtype=float)
+        if self.reference:
+            X = X - np.tile(np.asarray(r, dtype=float), self.Np)
         return float(X @ self._Qb @ X + dU @ np.kron(np.eye(self.Nc), self.R) @ dU)
 
     def _feasible(self, dU: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float = 1e-7
@@ -219,55 +327,83 @@ class LinearMPC:
 
     @property
     def plan(self) -> np.ndarray:
-        """The last optimal increments dU (Nc*m,)."""
+        """The last optimal increments dU (Nc*m,) of :meth:`solve`."""
         return self._plan
 
+    def reset(self) -> None:
+        """Start cold: no plan, no statistics, no solver warm start."""
+        self._plan = np.zeros(self.Nc * self.m)
+        self.stats, self.fallbacks = SolveStats(), 0
+        self.backend.reset()
+
     # -- the fast path loops call ------------------------------------------------------------
-    def _solve(self, x: np.ndarray, u_prev: np.ndarray, du0_bounds=None) -> np.ndarray:
-        t0 = time.perf_counter()
-        m, Nc = self.m, self.Nc
-        stats = self.stats
-        z = np.concatenate((x, u_prev))
-        v = self._W @ z
-        centre, half = self._centre, self._half
-        if du0_bounds is not None:
-            centre, half = centre.copy(), half.copy()
-            centre[:m] = 0.5 * (du0_bounds[0] + du0_bounds[1])
-            half[:m] = 0.5 * (du0_bounds[1] - du0_bounds[0]) + 1e-9
-        nd = Nc * m
-        dU = v[:nd]
-        if (np.abs(v - centre) <= half).all():
-            stats.status, stats.iterations, stats.active = "unconstrained", 0, 0
+    def solve_rows(self, Z: np.ndarray, plans: np.ndarray, du0=None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Solve k problems at once: no validation (the blocks' hot path).
+
+        Parameters
+        ----------
+        Z : array (k, nz)
+            One stacked ``z = [x, u_prev, r, d]`` per row (see :meth:`stack`).
+        plans : array (k, Nc*m)
+            The rows' previous plans (for the fallback); overwritten with the new ones.
+        du0 : (lo, hi) of arrays (k, m), optional
+            Per-row bounds on the first increment.
+
+        Returns
+        -------
+        U : array (k, m)
+            The inputs u_k.
+        status : array (k,) of int
+            :data:`UNCONSTRAINED`, :data:`OPTIMAL` or :data:`FALLBACK` per row.
+        """
+        m, n, nd = self.m, self.n, self.Nc * self.m
+        V = Z @ self._WT
+        dev = np.abs(V - self._centre)
+        if du0 is None:
+            ok = (dev <= self._half).all(axis=1)
         else:
-            lo, hi = self._lo, self._hi
-            lo[:m] = self.du_min if du0_bounds is None else du0_bounds[0]
-            hi[:m] = self.du_max if du0_bounds is None else du0_bounds[1]
-            np.subtract(self._u_lo.reshape(Nc, m), u_prev, out=lo[nd:].reshape(Nc, m))
-            np.subtract(self._u_hi.reshape(Nc, m), u_prev, out=hi[nd:].reshape(Nc, m))
-            f = self._F @ z
-            if du0_bounds is not None and (lo[:m] > hi[:m]).any():
-                sol, it, lam = None, 0, None  # an empty box is infeasible, whatever a solver says
-            else:
-                sol, it, lam = self.backend.solve(f, lo, hi)
-                if sol is not None and not self._feasible(sol, lo, hi):
-                    sol = None  # a solver answer is checked, never trusted blindly
-            if sol is None or not np.isfinite(sol).all():
-                # Shifted previous plan; its first increment kept inside the hard bounds on u
-                # and du (and inside an override of the first increment if that is not empty).
-                sol = np.concatenate([self._plan[m:], np.zeros(m)])
-                f_lo = np.maximum(self.du_min, self.u_min - u_prev)
-                f_hi = np.minimum(self.du_max, self.u_max - u_prev)
-                if du0_bounds is not None:
-                    o_lo, o_hi = np.maximum(f_lo, du0_bounds[0]), np.minimum(f_hi, du0_bounds[1])
-                    if (o_lo <= o_hi).all():
-                        f_lo, f_hi = o_lo, o_hi
-                sol[:m] = np.minimum(np.maximum(sol[:m], f_lo), f_hi)
-                self.fallbacks += 1
-                stats.status, stats.iterations, stats.active = "fallback", it, 0
-            else:
-                active = 0 if lam is None else int(np.count_nonzero(np.abs(lam) > 1e-9))
-                stats.status, stats.iterations, stats.active = "optimal", it, active
-            dU = sol
-        self._plan = dU
-        stats.time_us = 1e6 * (time.perf_counter() - t0)
-        return u_prev + dU[:m]
+            lo0, hi0 = du0
+            ok = (dev[:, m:] <= self._half[m:]).all(axis=1) & \
+                (np.abs(V[:, :m] - 0.5 * (lo0 + hi0)) <= 0.5 * (hi0 - lo0) + 1e-9).all(axis=1)
+        status = np.zeros(len(Z), dtype=np.int8)
+        dU = V[:, :nd]
+        if not ok.all():
+            for k in np.flatnonzero(~ok).tolist():
+                b0 = None if du0 is None else (du0[0][k], du0[1][k])
+                dU[k], status[k] = self._qp(Z[k], plans[k], b0)
+        plans[:] = dU
+        return Z[:, n:n + m] + dU[:, :m], status
+
+    def _qp(self, z: np.ndarray, plan: np.ndarray, du0) -> tuple[np.ndarray, int]:
+        """One constrained solve; the shifted previous plan when it fails."""
+        m, n, Nc = self.m, self.n, self.Nc
+        nd = Nc * m
+        u_prev = z[n:n + m]
+        lo, hi = self._lo, self._hi
+        lo[:m] = self.du_min if du0 is None else du0[0]
+        hi[:m] = self.du_max if du0 is None else du0[1]
+        np.subtract(self._u_lo.reshape(Nc, m), u_prev, out=lo[nd:].reshape(Nc, m))
+        np.subtract(self._u_hi.reshape(Nc, m), u_prev, out=hi[nd:].reshape(Nc, m))
+        if du0 is not None and (lo[:m] > hi[:m]).any():
+            sol, it, lam = None, 0, None  # an empty box is infeasible, whatever a solver says
+        else:
+            sol, it, lam = self.backend.solve(self._F @ z, lo, hi)
+            if sol is not None and not self._feasible(sol, lo, hi):
+                sol = None  # a solver answer is checked, never trusted blindly
+        if sol is not None and np.isfinite(sol).all():
+            active = 0 if lam is None else int(np.count_nonzero(np.abs(lam) > 1e-9))
+            self._last_qp = (it, active)
+            return sol, OPTIMAL
+        # Shifted previous plan; its first increment kept inside the hard bounds on u and du
+        # (and inside an override of the first increment if that is not empty).
+        sol = np.concatenate([plan[m:], np.zeros(m)])
+        f_lo = np.maximum(self.du_min, self.u_min - u_prev)
+        f_hi = np.minimum(self.du_max, self.u_max - u_prev)
+        if du0 is not None:
+            o_lo, o_hi = np.maximum(f_lo, du0[0]), np.minimum(f_hi, du0[1])
+            if (o_lo <= o_hi).all():
+                f_lo, f_hi = o_lo, o_hi
+        sol[:m] = np.minimum(np.maximum(sol[:m], f_lo), f_hi)
+        self._last_qp = (it, 0)
+        return sol, FALLBACK

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from automaton.exceptions import ParameterError
-from automaton.validate import as_array, positive_float
+from automaton.validate import as_array, positive_float, positive_int
 
 __all__ = ["PID", "step_response_metrics"]
 
@@ -21,7 +21,7 @@ class PID:
     """
 
     def __init__(self, kp, ki, kd, dt: float, *, u_min=None, u_max=None, n_axes: int = 3,
-                 d_filter: float = 0.02):
+                 d_filter: float = 0.02, instances: int | None = None):
         self.kp, self.ki, self.kd = (np.broadcast_to(as_array(n, v), (n_axes,)).copy()
                                      for n, v in (("kp", kp), ("ki", ki), ("kd", kd)))
         self.dt = positive_float("dt", dt)
@@ -33,11 +33,22 @@ class PID:
             raise ParameterError(f"`u_min` must be below `u_max` on every axis; got "
                                  f"{self.u_min.tolist()} and {self.u_max.tolist()}.")
         self.alpha = math.exp(-dt / positive_float("d_filter", d_filter))
+        #: with N instances the signals are (N, n_axes) rows
+        self.instances = None if instances is None else positive_int("instances", instances)
         self.reset()
 
     def reset(self) -> None:
-        n = self.kp.size
-        self.integral, self.dy, self.y_prev = np.zeros(n), np.zeros(n), None
+        shape = (self.kp.size,) if self.instances is None else (self.instances, self.kp.size)
+        self.integral, self.dy, self.y_prev = np.zeros(shape), np.zeros(shape), None
+
+    def get_state(self):
+        return (self.integral.copy(), self.dy.copy(),
+                None if self.y_prev is None else self.y_prev.copy())
+
+    def set_state(self, state) -> None:
+        integral, dy, y_prev = state
+        self.integral, self.dy = integral.copy(), dy.copy()
+        self.y_prev = None if y_prev is None else y_prev.copy()
 
     def __call__(self, r: np.ndarray, y: np.ndarray, dy: np.ndarray | None = None) -> np.ndarray:
         """One update; ``dy`` is the measured rate (else a filtered difference)."""

@@ -25,11 +25,17 @@ __all__ = ["MRPISet", "mrpi_outer", "TubeMPC", "lqr_gain"]
 
 
 def lqr_gain(A, B, Q, R) -> np.ndarray:
-    """K (m, n) for u = K x from python-control's discrete LQR (K = -K_lqr)."""
-    import control
+    """K (m, n) for u = K x minimising sum x'Qx + u'Ru (the discrete LQR, K = -K_lqr).
 
-    K, _, _ = control.dlqr(A, B, Q, R)
-    return -np.asarray(K)
+    From the stabilising solution P of the discrete algebraic Riccati equation
+    (scipy), ``K = -(R + B'PB)^-1 B'PA``: the gain python-control's ``dlqr``
+    returns, without importing python-control on the run path.
+    """
+    from scipy.linalg import solve_discrete_are
+
+    A, B, Q, R = (np.asarray(v, dtype=float) for v in (A, B, Q, R))
+    P = solve_discrete_are(A, B, Q, R)
+    return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
 
 
 class MRPISet:
@@ -94,10 +100,17 @@ def mrpi_outer(AK, w_bar, eps: float = 1e-4, s_max: int = 2000) -> MRPISet:
 class TubeMPC:
     """Nominal MPC on z with tightened bounds plus ``u = v + K (x - z)``.
 
+    The design (K, the set Z, the tightened nominal MPC) is shared; the
+    per-instance state (nominal z, last nominal input v, plan) lives where the
+    instances do: :meth:`solve_rows` takes and updates it for k instances at
+    once, and :meth:`start` / :meth:`solve` keep one instance's state here for
+    a single plant.
+
     Parameters
     ----------
     A, B, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P :
-        As :class:`~components.control.mpc.LinearMPC` (the hard bounds on the applied u).
+        As :class:`~components.control.mpc.LinearMPC` (keyword-only from ``Np``
+        on; the hard bounds are those of the applied u).
     w_bar : array (n,)
         Half-widths of the disturbance box W.
     K : array (m, n), optional
@@ -108,7 +121,7 @@ class TubeMPC:
         Accuracy of the mRPI outer approximation.
     """
 
-    def __init__(self, A, B, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None, *, w_bar,
+    def __init__(self, A, B, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None, w_bar,
                  K=None, Qk=None, Rk=None, eps: float = 1e-4, solver: str = "daqp"):
         A, B = as_array("A", A), as_array("B", B)
         n, m = B.shape
@@ -123,8 +136,7 @@ class TubeMPC:
         u_min, u_max = as_array("u_min", u_min, (m,)), as_array("u_max", u_max, (m,))
         du_min, du_max = as_array("du_min", du_min, (m,)), as_array("du_max", du_max, (m,))
         # U minus K Z: per input j, h_{KZ}(e_j) = h_Z(K' e_j) (Z is symmetric).
-        self.kz = self.Z.support(self.K)
-        self.kz = np.atleast_1d(self.kz)
+        self.kz = np.atleast_1d(self.Z.support(self.K))
         v_min, v_max = u_min + self.kz, u_max - self.kz
         # Later increments: e_{i+1} - e_i in (A_K - I) Z + W.
         d = self.Z.support(self.K @ (self.AK - np.eye(n)))
@@ -138,52 +150,78 @@ class TubeMPC:
                 f"u bounds {u_max.tolist()} and rate margin {d.tolist()} of du bounds "
                 f"{du_max.tolist()}; shrink W or soften K.")
         self.u_min, self.u_max, self.du_min, self.du_max = u_min, u_max, du_min, du_max
-        self.nominal = LinearMPC(A, B, Np, Nc, Q, R, v_min, v_max, dv_min, dv_max, P,
-                                 solver=solver)
+        self.nominal = LinearMPC(A, B, Np=Np, Nc=Nc, Q=Q, R=R, u_min=v_min, u_max=v_max,
+                                 du_min=dv_min, du_max=dv_max, P=P, solver=solver)
         self.A, self.B = A, B
+        self._AT, self._BT, self._KT = A.T.copy(), B.T.copy(), self.K.T.copy()
+        self.n, self.m = n, m
         self.z = np.zeros(n)
         self.v_prev = np.zeros(m)
-        self.clipped = 0  #: steps whose u had to be projected onto the hard bounds
+        self.clipped = 0  #: steps of :meth:`solve` whose u had to be projected onto the bounds
 
     @property
     def tube_size(self) -> np.ndarray:
         """Half-widths of the bounding box of Z per state."""
         return self.Z.box()
 
-    def start(self, x, u_prev) -> None:
-        """Reset the nominal state: ``z := x`` (so x - z = 0 is in Z), ``v := u_prev``."""
-        self.z = np.array(x, dtype=float)
-        self.v_prev = np.clip(np.array(u_prev, dtype=float), self.nominal.u_min,
-                              self.nominal.u_max)
+    def start_rows(self, X: np.ndarray, U_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal state and input of instances entering the tube: ``z := x`` (so
+        ``x - z = 0`` is in Z) and ``v := u_prev`` clipped to the nominal bounds."""
+        return X.copy(), np.clip(U_prev, self.nominal.u_min, self.nominal.u_max)
 
-    def solve(self, x: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
-        """The applied input u_k; advances the nominal state."""
-        e = x - self.z
-        Ke = self.K @ e
+    def start(self, x, u_prev) -> None:
+        """Reset this object's single instance (see :meth:`start_rows`)."""
+        z, v = self.start_rows(np.atleast_2d(np.asarray(x, dtype=float)),
+                               np.atleast_2d(np.asarray(u_prev, dtype=float)))
+        self.z, self.v_prev = z[0], v[0]
+
+    def solve_rows(self, X, U_prev, z, v_prev, plans, d=None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One tube step for k instances (rows); ``z``, ``v_prev`` and ``plans`` are
+        updated in place.
+
+        Returns
+        -------
+        U : array (k, m)
+            The applied inputs.
+        status : array (k,)
+            The nominal MPC's status codes.
+        projected : array (k,) of bool
+            Rows whose u had to be projected onto the hard bounds (only when
+            ``x - z`` has left Z: a disturbance outside W).
+        """
+        Ke = (X - z) @ self._KT
         # The first step is exact against the measured e and u_{k-1}: u_k = v_k + K e_k must
         # meet u_min <= u_k <= u_max and du_min <= u_k - u_{k-1} <= du_max.
-        u_lo = np.maximum(self.u_min, u_prev + self.du_min)
-        u_hi = np.minimum(self.u_max, u_prev + self.du_max)
-        lo = u_lo - Ke - self.v_prev
-        hi = u_hi - Ke - self.v_prev
+        u_lo = np.maximum(self.u_min, U_prev + self.du_min)
+        u_hi = np.minimum(self.u_max, U_prev + self.du_max)
+        lo = u_lo - Ke - v_prev
+        hi = u_hi - Ke - v_prev
         lo = np.minimum(lo, hi)  # an empty box (e far outside Z) goes to the fallback
-        v = self.nominal._solve(self.z, self.v_prev, (lo, hi))
-        u = v + Ke
-        if np.any(u < u_lo - 1e-12) or np.any(u > u_hi + 1e-12):
-            # Only when e has left Z (a disturbance outside W): project onto the hard
-            # bounds, which always intersect because u_{k-1} is inside them; counted.
-            u = np.minimum(np.maximum(u, u_lo), u_hi)
-            self.clipped += 1
-        self.z = self.A @ self.z + self.B @ v
-        self.v_prev = v
-        return u
+        V, status = self.nominal.solve_rows(np.hstack((z, v_prev)), plans, (lo, hi))
+        U = V + Ke
+        out = (U < u_lo - 1e-12).any(axis=1) | (U > u_hi + 1e-12).any(axis=1)
+        if out.any():
+            # Project onto the hard bounds, which always intersect because u_{k-1} is
+            # inside them; counted by the caller.
+            U[out] = np.minimum(np.maximum(U[out], u_lo[out]), u_hi[out])
+        z[:] = z @ self._AT + V @ self._BT
+        v_prev[:] = V
+        return U, status, out
 
-    @property
-    def stats(self):
-        return self.nominal.stats
+    def solve(self, x: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+        """The applied input u_k of this object's single instance; advances z."""
+        z, v = self.z[None].copy(), self.v_prev[None].copy()
+        plans = self.nominal.plan[None].copy()
+        U, status, out = self.solve_rows(np.asarray(x, dtype=float)[None],
+                                         np.asarray(u_prev, dtype=float)[None], z, v, plans)
+        self.z, self.v_prev, self.nominal._plan = z[0], v[0], plans[0]
+        self.nominal.fallbacks += int(status[0] == 2)
+        self.clipped += int(out[0])
+        return U[0]
 
     def get_state(self):
-        """Nominal state, last nominal input and plan (for rollback)."""
+        """Nominal state, last nominal input and plan of the single instance (for rollback)."""
         return self.z.copy(), self.v_prev.copy(), self.nominal.plan.copy()
 
     def set_state(self, state) -> None:

@@ -41,7 +41,9 @@ class ConsensusLaw(Block):
 
     Inputs ``state{i}`` (12) for each agent, ``reference`` (9: r, r', r'').
     Outputs ``accel{i}`` (3, desired acceleration), ``formation_error{i}``
-    (6, eq. 27) and ``accel_estimate{i}`` (3).
+    (6, eq. 27) and ``accel_estimate{i}`` (3). With ``array_ports`` (the
+    fleet diagram) one port holds every agent: ``state`` (N, 12) -> ``accel``
+    (N, 3), ``formation_error`` (N, 6), ``accel_estimate`` (N, 3).
 
     Parameters
     ----------
@@ -55,19 +57,29 @@ class ConsensusLaw(Block):
     sensing_range : float, optional
         When set, the topology at each step keeps only the edges whose agents
         are within range (Definition 1); the set of topologies seen is in
-        :attr:`log`.
+        :attr:`log`. Costs O(N^2) per step (all pair distances).
     period : float, optional
+    array_ports : bool
+    sparse : bool, optional
+        Multiply by G as a sparse matrix (O(edges) per step); default for N > 64
+        without a sensing range.
     """
 
     def __init__(self, name: str, topology: Topology, k1: float, k2: float, offsets=None, *,
                  estimator_gain: float = 20.0, sensing_range: float | None = None,
-                 period: float | None = None):
+                 period: float | None = None, array_ports: bool = False,
+                 sparse: bool | None = None):
         n = topology.n
-        ins = {f"state{i}": 12 for i in range(n)}
-        ins["reference"] = 9
-        outs = {}
-        for i in range(n):
-            outs.update({f"accel{i}": 3, f"formation_error{i}": 6, f"accel_estimate{i}": 3})
+        self.array_ports = bool(array_ports)
+        if self.array_ports:
+            ins: dict = {"state": (n, 12), "reference": 9}
+            outs: dict = {"accel": (n, 3), "formation_error": (n, 6), "accel_estimate": (n, 3)}
+        else:
+            ins = {f"state{i}": 12 for i in range(n)}
+            ins["reference"] = 9
+            outs = {}
+            for i in range(n):
+                outs.update({f"accel{i}": 3, f"formation_error{i}": 6, f"accel_estimate{i}": 3})
         super().__init__(name, ins, outs, feedthrough=True, period=period)
         topology.check()
         self.topology = topology
@@ -77,53 +89,71 @@ class ConsensusLaw(Block):
         self.gamma = nonnegative_float("estimator_gain", estimator_gain)
         self.sensing_range = None if sensing_range is None else \
             positive_float("sensing_range", sensing_range)
+        self.sparse = (n > 64 and self.sensing_range is None) if sparse is None else bool(sparse)
         self.log = TopologyLog()
-        self._G = topology.G
+        self._use(topology)
         self._keys = [(f"state{i}", f"accel{i}", f"formation_error{i}", f"accel_estimate{i}")
                       for i in range(n)]
         self._X = np.zeros((n, 12))
         self.a_hat = np.zeros((n, 3))
         self._ref_acc = np.zeros(3)
 
+    def _use(self, topo: Topology) -> None:
+        """Make ``topo`` the one in force (its G, adjacency, degrees, leaders)."""
+        self._topo = topo
+        A = topo.adjacency
+        if self.sparse:
+            from scipy.sparse import csr_matrix
+            self._G, self._A = csr_matrix(topo.G), csr_matrix(A)
+        else:
+            self._G, self._A = topo.G, A
+        self._deg = A.sum(axis=1)[:, None]
+        self._b = topo.pinning[:, None]
+        self._leaders = topo.pinning > 0
+
     def initialize(self, t0: float) -> None:
         self.a_hat = np.zeros((self.topology.n, 3))
         self.log = TopologyLog()
+        self._use(self.topology)
 
     def output(self, t: float) -> None:
-        u, X = self.u, self._X
-        for i, k in enumerate(self._keys):
-            X[i] = u[k[0]]
+        u = self.u
+        if self.array_ports:
+            X = u["state"]
+        else:
+            X = self._X
+            for i, k in enumerate(self._keys):
+                X[i] = u[k[0]]
         r = u["reference"]
-        topo = self.topology
         if self.sensing_range is not None:
             topo = sensing_topology(self.topology, X[:, :3], self.sensing_range)
             self.log.record(t, topo)
-            self._G = topo.G
+            self._use(topo)
         elif not self.log.sequence:
-            self.log.record(t, topo)
+            self.log.record(t, self.topology)
         G = self._G
         e = X[:, 0:3] - self.offsets - r[0:3]
         de = X[:, 3:6] - r[3:6]
         Ge, Gde = G @ e, G @ de
         ff = self.a_hat.copy()
-        ff[topo.pinning > 0] = r[6:9]
+        ff[self._leaders] = r[6:9]
         acc = -self.k1 * Ge - self.k2 * Gde + ff
         Z = np.hstack((Ge, Gde))
         y = self.y
-        for i, k in enumerate(self._keys):
-            y[k[1]] = acc[i]
-            y[k[2]] = Z[i]
-            y[k[3]] = ff[i]
+        if self.array_ports:
+            y["accel"], y["formation_error"], y["accel_estimate"] = acc, Z, ff
+        else:
+            for i, k in enumerate(self._keys):
+                y[k[1]] = acc[i]
+                y[k[2]] = Z[i]
+                y[k[3]] = ff[i]
         self._ref_acc = r[6:9].copy()
-        self._topo = topo
 
     def do_step(self, t: float, h: float) -> None:
         if self.gamma == 0.0:
             return
-        topo = self._topo
-        A, b = topo.adjacency, topo.pinning
         a = self.a_hat
-        da = A @ a - A.sum(axis=1)[:, None] * a + b[:, None] * (self._ref_acc - a)
+        da = self._A @ a - self._deg * a + self._b * (self._ref_acc - a)
         # Exact enough and stable for gamma * h * lambda_max(G) < 2 (checked by the tests).
         self.a_hat = a + self.gamma * h * da
 

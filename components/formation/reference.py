@@ -7,9 +7,9 @@ import math
 import numpy as np
 
 from automaton.block import Block
-from automaton.validate import nonnegative_float, positive_float
+from automaton.validate import as_array, nonnegative_float, positive_float
 
-__all__ = ["CircleReference"]
+__all__ = ["CircleReference", "FormationSlots"]
 
 
 class CircleReference(Block):
@@ -32,3 +32,18 @@ class CircleReference(Block):
 
     def output(self, t: float) -> None:
         self.y["out"] = self.at(t)
+
+
+class FormationSlots(Block):
+    """Each agent's own reference: ``reference`` (9) -> ``slots`` (N, 9), the
+    reference moved by the agent's offset (position only)."""
+
+    stateless = True
+
+    def __init__(self, name: str, offsets):
+        off = as_array("offsets", offsets, (None, 3))
+        super().__init__(name, {"reference": 9}, {"slots": (off.shape[0], 9)}, feedthrough=True)
+        self._add = np.hstack([off, np.zeros((off.shape[0], 6))])
+
+    def output(self, t: float) -> None:
+        self.y["slots"] = self.u["reference"] + self._add

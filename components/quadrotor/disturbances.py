@@ -1,6 +1,9 @@
 """Disturbance sources (D10): each a block with output ``out`` (3), a start
 time, a seed where random, and a :meth:`bound` (per-axis magnitude bound,
-what the tube's disturbance set W is built from).
+what the tube's disturbance set W is built from). With ``instances = N`` the
+output is ``(N, 3)``, one row per agent (the white noise draws each agent
+from its own seeded stream, the same numbers a single-agent source with that
+seed gives).
 
 Rotor faults are efficiency factors of the mixer: see
 :class:`components.quadrotor.mixer.RotorFault`.
@@ -11,15 +14,18 @@ from __future__ import annotations
 import numpy as np
 
 from automaton.block import Block
-from automaton.validate import as_array, nonnegative_float, positive_float
+from automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
 __all__ = ["WhiteNoise", "ConstantDisturbance", "Sinusoid"]
 
 
 class _Source(Block):
-    def __init__(self, name: str, t_start: float):
-        super().__init__(name, outputs={"out": 3})
+    def __init__(self, name: str, t_start: float, instances: int | None = None):
+        self.N = 1 if instances is None else positive_int("instances", instances)
+        self.batched = instances is not None
+        super().__init__(name, outputs={"out": (self.N, 3) if self.batched else 3})
         self.t_start = nonnegative_float("t_start", t_start)
+        self._zero = np.zeros((self.N, 3) if self.batched else 3)
 
     def _on(self, t: float) -> bool:
         return t >= self.t_start - 1e-12
@@ -33,37 +39,59 @@ class WhiteNoise(_Source):
     (so the noise is bounded, as the tube needs), from ``t_start`` on.
 
     ``sigma`` (3,) in the signal's unit (rad/s^2 on the attitude axes).
+    ``seed`` seeds the stream of one source; ``seeds`` (N,) the streams of a
+    batched one (default ``seed + i``). Samples are drawn in chunks of
+    ``chunk`` steps per stream, which gives the same sequence as one draw per
+    step.
     """
 
     def __init__(self, name: str, sigma, *, t_start: float = 0.0, seed: int = 0,
-                 clip: float = 3.0):
-        super().__init__(name, t_start)
+                 clip: float = 3.0, instances: int | None = None, seeds=None,
+                 chunk: int = 256):
+        super().__init__(name, t_start, instances)
         self.sigma = np.broadcast_to(as_array("sigma", sigma), (3,)).copy()
         if np.any(self.sigma < 0):
             from automaton.exceptions import ParameterError
             raise ParameterError(f"`sigma` must be >= 0 per axis; got {self.sigma.tolist()}.")
         self.clip = positive_float("clip", clip)
         self.seed = int(seed)
-        self._rng = np.random.default_rng(self.seed)
+        self.seeds = [self.seed + i for i in range(self.N)] if seeds is None else \
+            [int(v) for v in seeds]
+        if len(self.seeds) != self.N:
+            from automaton.exceptions import ShapeError
+            raise ShapeError(f"`seeds` must hold {self.N} seeds; got {len(self.seeds)}.")
+        self.chunk = positive_int("chunk", chunk)
+        self.initialize(0.0)
 
     def initialize(self, t0: float) -> None:
-        self._rng = np.random.default_rng(self.seed)
+        self._rngs = [np.random.default_rng(s) for s in self.seeds]
+        self._buf = np.zeros((self.N, self.chunk, 3))
+        self._k = self.chunk  # next unused row of the buffer
 
     def output(self, t: float) -> None:
-        if self._on(t):
-            z = np.clip(self._rng.standard_normal(3), -self.clip, self.clip)
-            self.y["out"] = self.sigma * z
-        else:
-            self.y["out"] = np.zeros(3)
+        if not self._on(t):
+            self.y["out"] = self._zero
+            return
+        if self._k == self.chunk:
+            for i, g in enumerate(self._rngs):
+                self._buf[i] = g.standard_normal((self.chunk, 3))
+            np.clip(self._buf, -self.clip, self.clip, out=self._buf)
+            self._k = 0
+        z = self.sigma * self._buf[:, self._k]
+        self._k += 1
+        self.y["out"] = z if self.batched else z[0]
 
     def bound(self) -> np.ndarray:
         return self.clip * self.sigma
 
     def get_state(self):
-        return self._rng.bit_generator.state
+        return [g.bit_generator.state for g in self._rngs], self._buf.copy(), self._k
 
     def set_state(self, state) -> None:
-        self._rng.bit_generator.state = state
+        rngs, buf, self._k = state
+        for g, st in zip(self._rngs, rngs, strict=True):
+            g.bit_generator.state = st
+        self._buf[:] = buf
 
 
 class ConstantDisturbance(_Source):
@@ -71,12 +99,14 @@ class ConstantDisturbance(_Source):
 
     stateless = True
 
-    def __init__(self, name: str, value, *, t_start: float = 0.0):
-        super().__init__(name, t_start)
+    def __init__(self, name: str, value, *, t_start: float = 0.0,
+                 instances: int | None = None):
+        super().__init__(name, t_start, instances)
         self.value = as_array("value", value, (3,))
+        self._on_value = np.broadcast_to(self.value, self._zero.shape).copy()
 
     def output(self, t: float) -> None:
-        self.y["out"] = self.value if self._on(t) else np.zeros(3)
+        self.y["out"] = self._on_value if self._on(t) else self._zero
 
     def bound(self) -> np.ndarray:
         return np.abs(self.value)
@@ -87,8 +117,9 @@ class Sinusoid(_Source):
 
     stateless = True
 
-    def __init__(self, name: str, amplitude, frequency, *, phase=0.0, t_start: float = 0.0):
-        super().__init__(name, t_start)
+    def __init__(self, name: str, amplitude, frequency, *, phase=0.0, t_start: float = 0.0,
+                 instances: int | None = None):
+        super().__init__(name, t_start, instances)
         self.amplitude = np.broadcast_to(as_array("amplitude", amplitude), (3,)).copy()
         self.frequency = np.broadcast_to(as_array("frequency", frequency), (3,)).copy()
         self.phase = np.broadcast_to(as_array("phase", phase), (3,)).copy()
@@ -96,9 +127,10 @@ class Sinusoid(_Source):
     def output(self, t: float) -> None:
         if self._on(t):
             w = 2 * np.pi * self.frequency * (t - self.t_start) + self.phase
-            self.y["out"] = self.amplitude * np.sin(w)
+            v = self.amplitude * np.sin(w)
+            self.y["out"] = np.broadcast_to(v, self._zero.shape).copy() if self.batched else v
         else:
-            self.y["out"] = np.zeros(3)
+            self.y["out"] = self._zero
 
     def bound(self) -> np.ndarray:
         return np.abs(self.amplitude)

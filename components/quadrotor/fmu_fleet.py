@@ -44,12 +44,19 @@ class FMUFleet(Block):
                  noise=("n1", "n2", "n3"), disturbance=("d1", "d2", "d3"),
                  initial_states=("x0", "y0", "z0", "vx0", "vy0", "vz0", "phi0", "theta0",
                                  "psi0", "dphi0", "dtheta0", "dpsi0"),
-                 parameters: Mapping[str, float] | None = None):
+                 parameters: Mapping[str, float] | None = None, array_ports: bool = False):
         n = positive_int("n_agents", n_agents)
-        ins = {}
-        for i in range(n):
-            ins.update({f"f_t{i}": 1, f"torque{i}": 3, f"noise{i}": 3, f"disturbance{i}": 3})
-        super().__init__(name, ins, {f"state{i}": 12 for i in range(n)})
+        self.array_ports = bool(array_ports)
+        if self.array_ports:
+            ins: dict = {"f_t": (n, 1), "torque": (n, 3), "noise": (n, 3), "disturbance": (n, 3)}
+            outs: dict = {"state": (n, 12)}
+        else:
+            ins = {}
+            for i in range(n):
+                ins.update({f"f_t{i}": 1, f"torque{i}": 3, f"noise{i}": 3,
+                            f"disturbance{i}": 3})
+            outs = {f"state{i}": 12 for i in range(n)}
+        super().__init__(name, ins, outs)
         x0 = as_array("x0", x0, (n, 12))
         if len(thrusts) != 4 or len(states) != 12:
             raise ParameterError(f"`thrusts` needs 4 names and `states` 12; got {len(thrusts)} "
@@ -77,21 +84,28 @@ class FMUFleet(Block):
         for u in self.units:
             u.initialize(t0)
 
+    def _port(self, name: str, i: int) -> np.ndarray:
+        return self.u[name][i] if self.array_ports else self.u[f"{name}{i}"]
+
     def output(self, t: float) -> None:
-        for i, u in enumerate(self.units):
+        for u in self.units:
             u.output(t)
-            self.y[f"state{i}"] = u.y["state"]
+        if self.array_ports:
+            self.y["state"] = np.array([u.y["state"] for u in self.units])
+        else:
+            for i, u in enumerate(self.units):
+                self.y[f"state{i}"] = u.y["state"]
 
     def do_step(self, t: float, h: float) -> None:
         w = np.empty(4)
         for i, unit in enumerate(self.units):
-            w[0] = self.u[f"f_t{i}"][0]
-            w[1:] = self.u[f"torque{i}"]
+            w[0] = self._port("f_t", i)[0]
+            w[1:] = self._port("torque", i)
             unit.u["thrusts"] = self._U @ w
             if self._has_noise:
-                unit.u["noise"] = self.u[f"noise{i}"]
+                unit.u["noise"] = self._port("noise", i)
             if self._has_dist:
-                unit.u["disturbance"] = self.u[f"disturbance{i}"]
+                unit.u["disturbance"] = self._port("disturbance", i)
             unit.do_step(t, h)
 
     @property

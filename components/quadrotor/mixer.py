@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from automaton.block import Block
 from automaton.exceptions import ParameterError
-from automaton.validate import in_range, nonnegative_float, positive_float
+from automaton.validate import in_range, nonnegative_float, positive_float, positive_int
 
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix
 
@@ -48,47 +48,81 @@ class Mixer(Block):
 
     Outputs ``thrusts`` (4, actual), ``f_t`` (1) and ``torque`` (3) re-mixed
     from the actual thrusts, and ``saturated`` (1: how many rotors hit a limit).
+    With ``instances = N`` every port holds N rows ((N, 1), (N, 3), ...) and
+    ``faults`` maps an agent index to its fault schedule.
     """
 
     def __init__(self, name: str, params: QuadrotorParams | None = None,
-                 faults: Sequence[RotorFault] = (), motor_tau: float | None = None):
+                 faults: Sequence[RotorFault] | Mapping[int, Sequence[RotorFault]] = (),
+                 motor_tau: float | None = None, *, instances: int | None = None):
         lag = motor_tau is not None
-        super().__init__(name, {"f_t": 1, "torque": 3},
-                         {"thrusts": 4, "f_t": 1, "torque": 3, "saturated": 1},
-                         feedthrough=not lag)
+        self.batched = instances is not None
+        self.N = N = positive_int("instances", instances) if self.batched else 1
+
+        def port(k):
+            return (N, k) if self.batched else k
+
+        super().__init__(name, {"f_t": port(1), "torque": port(3)},
+                         {"thrusts": port(4), "f_t": port(1), "torque": port(3),
+                          "saturated": port(1)}, feedthrough=not lag)
         self.params = params or QuadrotorParams()
-        self.faults = tuple(faults)
-        for f in self.faults:
-            if not isinstance(f, RotorFault):
-                raise ParameterError(f"`faults` must hold RotorFault; got {type(f).__name__}.")
+        per_agent = dict(faults) if isinstance(faults, Mapping) else {0: faults}
+        for agent, lst in per_agent.items():
+            if not 0 <= agent < N:
+                raise ParameterError(f"`faults`: agent {agent!r} is outside 0..{N - 1}.")
+            for f in lst:
+                if not isinstance(f, RotorFault):
+                    raise ParameterError(f"`faults` must hold RotorFault; got "
+                                         f"{type(f).__name__}.")
+        self.faults = {a: tuple(lst) for a, lst in per_agent.items() if lst}
+        # Efficiencies change only at the fault start times: (time, eta (N, 4)) after each.
+        times = sorted({f.t_start for lst in self.faults.values() for f in lst})
+        self._eta_at = [(tc, self._eta(tc)) for tc in times]
         self.motor_tau = None if not lag else positive_float("motor_tau", motor_tau)
-        self._U = _unmix_matrix(self.params)
-        self._M = mixer_matrix(self.params)
-        self._w = np.zeros(4)
-        self.thrust = np.full(4, self.params.m * self.params.g / 4)  # lag state
+        self._UT = _unmix_matrix(self.params).T.copy()
+        self._MT = mixer_matrix(self.params).T.copy()
+        self._w = np.zeros((N, 4))
+        self.thrust = np.full((N, 4), self.params.m * self.params.g / 4)  # lag state
+
+    def _eta(self, t: float) -> np.ndarray:
+        eta = np.ones((self.N, 4))
+        for a, lst in self.faults.items():
+            eta[a] = efficiency(lst, t)
+        return eta
+
+    def efficiency(self, t: float) -> np.ndarray | None:
+        """eta_i(t) (N, 4), or None while every rotor is healthy."""
+        eta = None
+        for tc, e in self._eta_at:
+            if t >= tc - 1e-12:
+                eta = e
+        return eta
 
     def initialize(self, t0: float) -> None:
-        self.thrust = np.full(4, self.params.m * self.params.g / 4)
+        self.thrust = np.full((self.N, 4), self.params.m * self.params.g / 4)
 
-    def _commanded(self) -> tuple[np.ndarray, int]:
+    def _commanded(self) -> tuple[np.ndarray, np.ndarray]:
         w = self._w
-        w[0] = self.u["f_t"][0]
-        w[1:] = self.u["torque"]
-        T = self._U @ w
+        w[:, 0] = self.u["f_t"].reshape(self.N)
+        w[:, 1:] = self.u["torque"].reshape(self.N, 3)
+        T = w @ self._UT
         Ts = np.minimum(np.maximum(T, 0.0), self.params.t_max)
-        return Ts, int((Ts != T).sum())
+        return Ts, (Ts != T).sum(axis=1)
 
     def output(self, t: float) -> None:
         if self.motor_tau is None:
             T, nsat = self._commanded()
         else:
-            T, nsat = self.thrust, 0
-        if self.faults:
-            T = T * efficiency(self.faults, t)
-        w = self._M @ T
-        y = self.y
-        y["thrusts"], y["f_t"], y["torque"] = T, w[:1], w[1:]
-        y["saturated"] = np.array([float(nsat)])
+            T, nsat = self.thrust, np.zeros(self.N, dtype=int)
+        eta = self.efficiency(t)
+        if eta is not None:
+            T = T * eta
+        w = T @ self._MT
+        sat = nsat[:, None].astype(float)
+        if self.batched:
+            self.y.update(thrusts=T, f_t=w[:, :1], torque=w[:, 1:], saturated=sat)
+        else:
+            self.y.update(thrusts=T[0], f_t=w[0, :1], torque=w[0, 1:], saturated=sat[0])
 
     def do_step(self, t: float, h: float) -> None:
         if self.motor_tau is not None:
@@ -99,4 +133,4 @@ class Mixer(Block):
         return self.thrust.copy()
 
     def set_state(self, state) -> None:
-        self.thrust = np.array(state, dtype=float)
+        self.thrust = np.array(state, dtype=float).reshape(self.N, 4)

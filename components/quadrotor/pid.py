@@ -12,33 +12,50 @@ from ..control.pid import PID
 __all__ = ["AttitudePID", "PositionPID"]
 
 
-class AttitudePID(Block):
-    """Inner loop: ``attitude_ref`` (3), ``state`` (12) -> ``torque`` (3),
-    rates taken from the state. Default gains place the attitude poles of
-    ``I e'' = tau`` at about 15 rad/s, damping 0.8."""
+class _PIDBlock(Block):
+    """Ports of one agent (vectors) or of N agents ((N, k) rows); PID state rollback."""
 
-    def __init__(self, name: str, inertia, dt: float, *, omega: float = 15.0, zeta: float = 0.8,
-                 ki_ratio: float = 0.5, torque_max=None):
-        super().__init__(name, {"attitude_ref": 3, "state": 12}, {"torque": 3}, feedthrough=True,
-                         period=dt)
-        I = as_array("inertia", inertia, (3,))
-        kp, kd = I * omega ** 2, 2.0 * zeta * omega * I
-        tmax = None if torque_max is None else as_array("torque_max", torque_max, (3,))
-        self.pid = PID(kp, kp * ki_ratio, kd, dt, u_min=None if tmax is None else -tmax,
-                       u_max=tmax)
+    pid: PID
 
     def initialize(self, t0: float) -> None:
         self.pid.reset()
 
+    def get_state(self):
+        return self.pid.get_state()
+
+    def set_state(self, state) -> None:
+        self.pid.set_state(state)
+
+
+class AttitudePID(_PIDBlock):
+    """Inner loop: ``attitude_ref`` (3), ``state`` (12) -> ``torque`` (3),
+    rates taken from the state. Default gains place the attitude poles of
+    ``I e'' = tau`` at about 15 rad/s, damping 0.8. ``instances = N`` serves
+    N agents ((N, k) ports)."""
+
+    def __init__(self, name: str, inertia, dt: float, *, omega: float = 15.0, zeta: float = 0.8,
+                 ki_ratio: float = 0.5, torque_max=None, instances: int | None = None):
+        ins = {"attitude_ref": 3, "state": 12}
+        outs = {"torque": 3}
+        if instances is not None:
+            ins, outs = ({p: (instances, k) for p, k in d.items()} for d in (ins, outs))
+        super().__init__(name, ins, outs, feedthrough=True, period=dt)
+        I = as_array("inertia", inertia, (3,))
+        kp, kd = I * omega ** 2, 2.0 * zeta * omega * I
+        tmax = None if torque_max is None else as_array("torque_max", torque_max, (3,))
+        self.pid = PID(kp, kp * ki_ratio, kd, dt, u_min=None if tmax is None else -tmax,
+                       u_max=tmax, instances=instances)
+
     def output(self, t: float) -> None:
         x = self.u["state"]
         err = self.u["attitude_ref"]
+        ang = x[..., 6:9]
         # Wrap the yaw error so a reference near +-pi does not command a full turn.
-        ref = x[6:9] + np.angle(np.exp(1j * (err - x[6:9])))
-        self.y["torque"] = self.pid(ref, x[6:9], x[9:12])
+        ref = ang + np.angle(np.exp(1j * (err - ang)))
+        self.y["torque"] = self.pid(ref, ang, x[..., 9:12])
 
 
-class PositionPID(Block):
+class PositionPID(_PIDBlock):
     """Outer loop: ``reference`` (9: position, velocity, acceleration) and
     ``state`` (12) -> desired ``accel`` (3) for the position layer; PID on the
     position error plus the reference's acceleration as feed-forward.
@@ -46,20 +63,21 @@ class PositionPID(Block):
     Default gains put the three poles of the double integrator with PID,
     ``s^3 + kd s^2 + kp s + ki``, at ``-1.2`` (x, y) and ``-2`` (z): a fast
     integral (constant disturbances are rejected within seconds) at the price
-    of some overshoot from the controller's zeros."""
+    of some overshoot from the controller's zeros. ``instances = N`` serves N
+    agents ((N, k) ports, each its own reference)."""
 
     def __init__(self, name: str, dt: float, *, kp=(4.32, 4.32, 12.0), ki=(1.728, 1.728, 8.0),
-                 kd=(3.6, 3.6, 6.0), accel_max=(5.0, 5.0, 5.0)):
-        super().__init__(name, {"reference": 9, "state": 12}, {"accel": 3}, feedthrough=True,
-                         period=dt)
+                 kd=(3.6, 3.6, 6.0), accel_max=(5.0, 5.0, 5.0), instances: int | None = None):
+        ins = {"reference": 9, "state": 12}
+        outs = {"accel": 3}
+        if instances is not None:
+            ins, outs = ({p: (instances, k) for p, k in d.items()} for d in (ins, outs))
+        super().__init__(name, ins, outs, feedthrough=True, period=dt)
         amax = as_array("accel_max", accel_max, (3,))
-        self.pid = PID(kp, ki, kd, dt, u_min=-amax, u_max=amax)
-
-    def initialize(self, t0: float) -> None:
-        self.pid.reset()
+        self.pid = PID(kp, ki, kd, dt, u_min=-amax, u_max=amax, instances=instances)
 
     def output(self, t: float) -> None:
         r, x = self.u["reference"], self.u["state"]
         # Derivative term on the velocity error: -kd (v - v_ref).
-        a = self.pid(r[0:3], x[0:3], x[3:6] - r[3:6])
-        self.y["accel"] = a + r[6:9]
+        a = self.pid(r[..., 0:3], x[..., 0:3], x[..., 3:6] - r[..., 3:6])
+        self.y["accel"] = a + r[..., 6:9]

@@ -220,18 +220,28 @@ class QuadrotorPlant(Block):
 class QuadrotorFleet(Block):
     """N quadrotors integrated in one vectorised RK4 call.
 
-    Ports per agent ``i``: inputs ``f_t{i}`` (1), ``torque{i}`` (3),
-    ``noise{i}`` (3), ``disturbance{i}`` (3); output ``state{i}`` (12).
-    Agrees with N :class:`QuadrotorPlant` to round-off.
+    With ``array_ports`` (the fleet diagram) the ports hold every agent:
+    inputs ``f_t`` (N, 1), ``torque``, ``noise``, ``disturbance`` (N, 3),
+    output ``state`` (N, 12). Otherwise ports per agent ``i``: inputs
+    ``f_t{i}`` (1), ``torque{i}`` (3), ``noise{i}`` (3), ``disturbance{i}``
+    (3); output ``state{i}`` (12). Agrees with N :class:`QuadrotorPlant` to
+    round-off.
     """
 
     def __init__(self, name: str, n_agents: int, params: QuadrotorParams | None = None,
-                 x0=None, *, substeps: int = 1):
+                 x0=None, *, substeps: int = 1, array_ports: bool = False):
         n = positive_int("n_agents", n_agents)
-        ins = {}
-        for i in range(n):
-            ins.update({f"f_t{i}": 1, f"torque{i}": 3, f"noise{i}": 3, f"disturbance{i}": 3})
-        super().__init__(name, ins, {f"state{i}": 12 for i in range(n)})
+        self.array_ports = bool(array_ports)
+        if self.array_ports:
+            ins = {"f_t": (n, 1), "torque": (n, 3), "noise": (n, 3), "disturbance": (n, 3)}
+            outs = {"state": (n, 12)}
+        else:
+            ins = {}
+            for i in range(n):
+                ins.update({f"f_t{i}": 1, f"torque{i}": 3, f"noise{i}": 3,
+                            f"disturbance{i}": 3})
+            outs = {f"state{i}": 12 for i in range(n)}
+        super().__init__(name, ins, outs)
         self.n = n
         self.params = params or QuadrotorParams()
         self.x0 = np.zeros((n, 12)) if x0 is None else as_array("x0", x0, (n, 12))
@@ -247,6 +257,9 @@ class QuadrotorFleet(Block):
 
     def output(self, t: float) -> None:
         y, x = self.y, self.x
+        if self.array_ports:
+            y["state"] = x
+            return
         for i, k in enumerate(self._keys):
             y[k[4]] = x[i]
 
@@ -255,13 +268,16 @@ class QuadrotorFleet(Block):
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u
-        for i, (kf, kt, kn, kd, _) in enumerate(self._keys):
-            self._f_t[i] = u[kf][0]
-            self._tau[i] = u[kt]
-            self._noise[i] = u[kn]
-            self._dist[i] = u[kd]
-        x = rk4(self._f, t, self.x, h, self.substeps, self._f_t, self._tau, self._noise,
-                self._dist)
+        if self.array_ports:
+            f_t, tau, noise, dist = u["f_t"][:, 0], u["torque"], u["noise"], u["disturbance"]
+        else:
+            for i, (kf, kt, kn, kd, _) in enumerate(self._keys):
+                self._f_t[i] = u[kf][0]
+                self._tau[i] = u[kt]
+                self._noise[i] = u[kn]
+                self._dist[i] = u[kd]
+            f_t, tau, noise, dist = self._f_t, self._tau, self._noise, self._dist
+        x = rk4(self._f, t, self.x, h, self.substeps, f_t, tau, noise, dist)
         if not np.isfinite(x).all():
             agents = np.flatnonzero(~np.isfinite(x).all(axis=1)).tolist()
             raise SimulationError(f"fleet {self.name!r}: the state of agent(s) {agents} became "

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from automaton.block import Block
-from automaton.validate import in_range, positive_float
+from automaton.validate import in_range, positive_float, positive_int
 
 from .plant import QuadrotorParams, hover_thrust
 
@@ -57,7 +57,8 @@ class PositionLayer(Block):
 
     Inputs ``accel`` (3, desired), ``state`` (12), ``psi_ref`` (1). Outputs
     ``f_t`` (1), ``attitude_ref`` (3), ``accel_cmd`` (3, after limits and
-    disturbance compensation), ``disturbance_estimate`` (3).
+    disturbance compensation), ``disturbance_estimate`` (3). With
+    ``instances = N`` every port but ``psi_ref`` (shared) holds N rows.
 
     Parameters
     ----------
@@ -71,14 +72,21 @@ class PositionLayer(Block):
         The observer filters the residual between the measured acceleration
         (velocity difference) and the one the last thrust and attitude should
         have produced, and the layer subtracts the estimate.
+    instances : int, optional
     """
 
     def __init__(self, name: str, params: QuadrotorParams | None = None, *,
                  max_tilt: float = math.radians(30.0), thrust_range=(0.5, 1.2),
-                 observer_bandwidth: float | None = None):
-        super().__init__(name, {"accel": 3, "state": 12, "psi_ref": 1},
-                         {"f_t": 1, "attitude_ref": 3, "accel_cmd": 3,
-                          "disturbance_estimate": 3}, feedthrough=True)
+                 observer_bandwidth: float | None = None, instances: int | None = None):
+        self.batched = instances is not None
+        self.N = N = positive_int("instances", instances) if self.batched else 1
+
+        def port(k):
+            return (N, k) if self.batched else k
+
+        super().__init__(name, {"accel": port(3), "state": port(12), "psi_ref": 1},
+                         {"f_t": port(1), "attitude_ref": port(3), "accel_cmd": port(3),
+                          "disturbance_estimate": port(3)}, feedthrough=True)
         self.params = params or QuadrotorParams()
         self.max_tilt = in_range("max_tilt", max_tilt, 0.0, math.radians(60.0))
         lo, hi = (float(v) for v in thrust_range)
@@ -89,52 +97,66 @@ class PositionLayer(Block):
         self.f_range = (lo * hover_thrust(self.params), hi * hover_thrust(self.params))
         self.bandwidth = None if observer_bandwidth is None else \
             positive_float("observer_bandwidth", observer_bandwidth)
-        self.d_hat = np.zeros(3)
+        self.d_hat = np.zeros((N, 3))
+        self._f_t = np.zeros(N)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # (velocity, predicted accel)
 
     def initialize(self, t0: float) -> None:
-        self.d_hat = np.zeros(3)
+        self.d_hat = np.zeros((self.N, 3))
         self._prev = None
 
-    def _model_accel(self, x: np.ndarray, f_t: float) -> np.ndarray:
-        phi, th, psi = x[6], x[7], x[8]
-        cph, sph, cth, sth, cps, sps = (math.cos(phi), math.sin(phi), math.cos(th),
-                                        math.sin(th), math.cos(psi), math.sin(psi))
+    def _model_accel(self, x: np.ndarray, f_t: np.ndarray) -> np.ndarray:
+        c, s = np.cos(x[:, 6:9]), np.sin(x[:, 6:9])
+        cph, cth, cps = c[:, 0], c[:, 1], c[:, 2]
+        sph, sth, sps = s[:, 0], s[:, 1], s[:, 2]
         a = f_t / self.params.m
-        return np.array([(cps * sth * cph + sps * sph) * a, (sps * sth * cph - cps * sph) * a,
-                         cth * cph * a - self.params.g])
+        return np.stack([(cps * sth * cph + sps * sph) * a, (sps * sth * cph - cps * sph) * a,
+                         cth * cph * a - self.params.g], axis=1)
 
     def output(self, t: float) -> None:
-        x = self.u["state"]
-        g = self.params.g
-        a = self.u["accel"] - self.d_hat
-        a = limit_acceleration(a, g, self.max_tilt, self.f_range[0] / self.params.m)
-        psi_d = float(self.u["psi_ref"][0])
-        f_t, phi_d, theta_d = attitude_from_acceleration(a, float(x[8]), self.params)
-        f_t = min(max(f_t, self.f_range[0]), self.f_range[1])
+        N, P = self.N, self.params
+        x = self.u["state"].reshape(N, 12)
+        g = P.g
+        # limit_acceleration and attitude_from_acceleration, for all agents at once
+        a = self.u["accel"].reshape(N, 3) - self.d_hat
+        a3 = np.maximum(a[:, 2] + g, self.f_range[0] / P.m)
+        horiz = np.hypot(a[:, 0], a[:, 1])
+        hmax = a3 * math.tan(self.max_tilt)
+        scale = np.where(horiz > hmax, hmax / np.where(horiz > 0, horiz, 1.0), 1.0)
+        ax, ay, az = a[:, 0] * scale, a[:, 1] * scale, a3 - g
+        a3 = az + g  # as the inversion sees the limited acceleration
+        psi = x[:, 8]
+        c, s = np.cos(psi), np.sin(psi)
+        a1, a2 = ax * c + ay * s, ax * s - ay * c
+        theta = np.arctan2(a1, a3)
+        phi = np.arctan2(a2, np.hypot(a1, a3))
+        f_t = P.m * a3 / (np.cos(phi) * np.cos(theta))
+        f_t = np.minimum(np.maximum(f_t, self.f_range[0]), self.f_range[1])
         self._f_t = f_t
-        y = self.y
-        y["f_t"] = np.array([f_t])
-        y["attitude_ref"] = np.array([phi_d, theta_d, psi_d])
-        y["accel_cmd"] = a
-        y["disturbance_estimate"] = self.d_hat.copy()
+        att = np.empty((N, 3))
+        att[:, 0], att[:, 1], att[:, 2] = phi, theta, self.u["psi_ref"][0]
+        cmd = np.stack([ax, ay, az], axis=1)
+        out = {"f_t": f_t[:, None], "attitude_ref": att, "accel_cmd": cmd,
+               "disturbance_estimate": self.d_hat.copy()}
+        self.y.update(out if self.batched else {k: v[0] for k, v in out.items()})
 
     def get_state(self):
         prev = None if self._prev is None else (self._prev[0].copy(), self._prev[1].copy())
-        return self.d_hat.copy(), prev, getattr(self, "_f_t", None)
+        return self.d_hat.copy(), prev, self._f_t.copy()
 
     def set_state(self, state) -> None:
-        d_hat, prev, self._f_t = state
-        self.d_hat = d_hat.copy()
+        d_hat, prev, f_t = state
+        self.d_hat, self._f_t = d_hat.copy(), f_t.copy()
         self._prev = None if prev is None else (prev[0].copy(), prev[1].copy())
 
     def do_step(self, t: float, h: float) -> None:
         if self.bandwidth is None:
             return
-        x = self.u["state"]
-        v = x[3:6].copy()
+        x = self.u["state"].reshape(self.N, 12)
+        v = x[:, 3:6].copy()
         if self._prev is not None:
             v_prev, a_pred = self._prev
             residual = (v - v_prev) / h - a_pred
-            self.d_hat += (1.0 - math.exp(-self.bandwidth * h)) * (residual - self.d_hat)
+            self.d_hat = self.d_hat + (1.0 - math.exp(-self.bandwidth * h)) * \
+                (residual - self.d_hat)
         self._prev = (v, self._model_accel(x, self._f_t))

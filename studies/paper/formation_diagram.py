@@ -1,15 +1,25 @@
 """The paper's formation as a block diagram, built block by block.
 
-reference -> consensus law (neighbours through the graph) -> per agent:
-position layer (thrust, desired attitude) -> attitude controller (hybrid
-MPC/tube-MPC, MPC, tube or PID) -> mixer (rotor limits, faults) -> plant
-(one vectorised fleet of N quadrotors) -> back to the law and controllers.
-Disturbances enter the plant: white noise on the attitude accelerations and
-a constant translational acceleration.
+reference -> consensus law (neighbours through the graph) -> position layer
+(thrust, desired attitude) -> attitude error -> attitude controller (hybrid
+MPC/tube-MPC, MPC, tube or PID) -> mixer (rotor limits, faults) -> plant ->
+back to the law and the controllers. Disturbances enter the plant: white
+noise on the attitude accelerations (plus an optional sinusoid) and a
+constant translational acceleration.
 
-This is how a user writes their own study: each block is created and wired
-explicitly. ``python studies/paper/formation_diagram.py`` builds the default
-scenario, runs 5 s and prints the wiring and the final positions.
+Two layouts of the same blocks:
+
+``layout="fleet"`` (the default of ``hycosim run`` and the study)
+    one block per stage, each serving all N agents through (N, k) ports: the
+    controller is one switching controller family with a mode per agent.
+``layout="agents"`` (the readable reference)
+    one block per stage and agent (``layer0``, ``ctrl0``, ``mixer0``...), each
+    with vector ports; the consensus law and the plant serve all agents.
+
+Both give the same trace (a test checks it to 1e-9). This is how a user
+writes their own study: each block is created and wired explicitly.
+``python studies/paper/formation_diagram.py`` builds the default scenario in
+both layouts, runs 5 s and prints the wiring and the final positions.
 """
 
 from __future__ import annotations
@@ -17,40 +27,72 @@ from __future__ import annotations
 import numpy as np
 
 from automaton import Constant, Diagram, Sum
-from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
+from components.control.blocks import MPCController, SwitchingController, TubeController
+from components.control.mpc import LinearMPC
+from components.control.tube import TubeMPC
 from components.formation.consensus import ConsensusLaw
 from components.formation.graph import build_topology
-from components.quadrotor.attitude import HybridAttitude, MPCAttitude, TubeAttitude
+from components.formation.reference import CircleReference, FormationSlots
+from components.quadrotor.attitude import AttitudeError, attitude_error_model, attitude_switch
+from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
 from components.quadrotor.mixer import Mixer, RotorFault
-from components.control.mpc import LinearMPC
-from components.quadrotor.attitude import attitude_error_model
 from components.quadrotor.pid import AttitudePID, PositionPID
-from components.quadrotor.position import PositionLayer
 from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
-from components.formation.reference import CircleReference
-from components.control.tube import TubeMPC
+from components.quadrotor.position import PositionLayer
 
-__all__ = ["build", "controllers"]
+__all__ = ["build", "controllers", "LAYOUTS", "solver_counts"]
+
+LAYOUTS = ("fleet", "agents")
+_DESIGNS: dict[tuple, tuple] = {}
 
 
 def controllers(sc: dict, params: QuadrotorParams):
-    """The attitude MPC and tube-MPC of one agent from the scenario's numbers."""
+    """The attitude MPC and tube-MPC designs from the scenario's numbers, and the
+    torque and torque-rate bounds: ``(mpc, tube, tau, du)``.
+
+    Identical agents share one design; it is cached by the numbers it depends
+    on, so a sweep worker designs once for all its runs (the blocks keep the
+    per-agent state and start every run cold).
+    """
     c, dist, dt = sc["controller"], sc["disturbance"], sc["dt"]
-    A, B = attitude_error_model(params.inertia, dt)
-    Q = np.diag([c["q_angle"]] * 3 + [c["q_rate"]] * 3)
-    R = c["r_rate"] * np.eye(3)
-    tau = torque_bounds(params)
-    du = np.array(c["du_max"], dtype=float)
-    mpc = LinearMPC(A, B, c["Np"], c["Nc"], Q, R, -tau, tau, -du, du, solver=c["solver"])
-    n_bar = np.array(dist["tube_noise_bound"], dtype=float)
-    w_bar = np.concatenate([0.5 * dt ** 2 * n_bar, dt * n_bar])
-    Qk = np.diag([c["lqr_q_angle"]] * 3 + [c["lqr_q_rate"]] * 3)
-    tube = TubeMPC(A, B, c["Np"], c["Nc"], Q, R, -tau, tau, -du, du, w_bar=w_bar, Qk=Qk,
-                   Rk=c["lqr_r"] * np.eye(3), solver=c["solver"])
-    return mpc, tube, tau, du
+    keys = ("Np", "Nc", "q_angle", "q_rate", "r_rate", "lqr_q_angle", "lqr_q_rate", "lqr_r",
+            "solver")
+    key = (params, dt, tuple(c[k] for k in keys), tuple(c["du_max"]),
+           tuple(dist["tube_noise_bound"]))
+    if key not in _DESIGNS:
+        A, B = attitude_error_model(params.inertia, dt)
+        Q = np.diag([c["q_angle"]] * 3 + [c["q_rate"]] * 3)
+        R = c["r_rate"] * np.eye(3)
+        tau = torque_bounds(params)
+        du = np.array(c["du_max"], dtype=float)
+        bounds = dict(Np=c["Np"], Nc=c["Nc"], Q=Q, R=R, u_min=-tau, u_max=tau, du_min=-du,
+                      du_max=du, solver=c["solver"])
+        mpc = LinearMPC(A, B, **bounds)
+        n_bar = np.array(dist["tube_noise_bound"], dtype=float)
+        w_bar = np.concatenate([0.5 * dt ** 2 * n_bar, dt * n_bar])
+        Qk = np.diag([c["lqr_q_angle"]] * 3 + [c["lqr_q_rate"]] * 3)
+        tube = TubeMPC(A, B, **bounds, w_bar=w_bar, Qk=Qk, Rk=c["lqr_r"] * np.eye(3))
+        _DESIGNS[key] = (mpc, tube, tau, du)
+    return _DESIGNS[key]
 
 
-def build(sc: dict, *, controller: str | None = None, plant_blocks=None) -> tuple[Diagram, dict]:
+def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams,
+                         instances: int | None):
+    dt, c = sc["dt"], sc["controller"]
+    if kind in ("pid", "pid-attitude"):
+        return AttitudePID(name, params.inertia, dt, torque_max=torque_bounds(params),
+                           instances=instances)
+    mpc, tube, _, _ = controllers(sc, params)
+    if kind == "hybrid":
+        return attitude_switch(name, mpc, tube, dt, eps=c["eps"], hysteresis=c["hysteresis"],
+                               dwell=c["dwell"], instances=instances)
+    if kind == "mpc":
+        return MPCController(name, mpc, instances=instances, period=dt)
+    return TubeController(name, tube, instances=instances, period=dt)
+
+
+def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
+          layout: str = "fleet") -> tuple[Diagram, dict]:
     """Assemble the formation diagram of scenario ``sc``.
 
     Parameters
@@ -59,18 +101,27 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None) -> tupl
         Overrides ``sc['controller']['kind']``. 'pid' is the cascaded PID
         baseline (position PID per slot and attitude PID); 'pid-attitude' keeps
         the consensus law and replaces only the attitude controller by the PID.
-    plant_blocks : callable ``(sc, params, x0) -> Block``, optional
-        Makes the plant (a block with ports ``f_t{i}``, ``torque{i}``,
-        ``noise{i}``, ``disturbance{i}`` and ``state{i}``); default the
-        vectorised Python fleet. The FMU plant plugs in here.
+    plant_blocks : callable ``(sc, params, x0, array_ports) -> Block``, optional
+        Makes the plant: with ``array_ports`` a block with inputs ``f_t`` (N, 1),
+        ``torque``, ``noise``, ``disturbance`` (N, 3) and output ``state`` (N, 12),
+        else ports ``f_t{i}``, ``torque{i}``, ``noise{i}``, ``disturbance{i}`` and
+        ``state{i}`` per agent; default the vectorised Python fleet. The FMU
+        plant plugs in here.
+    layout : {'fleet', 'agents'}
 
     Returns
     -------
     diagram, info
-        ``info`` holds the topology, bounds, offsets and controller blocks.
+        ``info`` holds the topology, bounds, offsets, the attitude controller
+        blocks, the consensus law, the layout and ``record``: alias -> 'block.port'
+        of the signals a run records (per agent, or for the fleet as (N, k)).
     """
+    if layout not in LAYOUTS:
+        from automaton.exceptions import ParameterError, did_you_mean
+        raise ParameterError(f"`layout` must be one of {LAYOUTS}; got {layout!r}"
+                             f"{did_you_mean(str(layout), LAYOUTS)}.")
     kind = controller or sc["controller"]["kind"]
-    outer_pid, inner_pid = kind == "pid", kind in ("pid", "pid-attitude")
+    outer_pid = kind == "pid"
     f, ref, dist, dt = sc["formation"], sc["reference"], sc["disturbance"], sc["dt"]
     n = f["agents"]
     p = sc["plant"]
@@ -84,23 +135,103 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None) -> tupl
     x0 = np.zeros((n, 12))
     x0[:, :3] = r0[:3] + offsets  # every agent starts in its slot, moving with the reference
     x0[:, 3:6] = r0[3:6]
+    fleet = layout == "fleet"
     d = Diagram()
     d.add(refblk)
     d.add(Constant("psi_ref", [0.0]))
-    plant = plant_blocks(sc, params, x0) if plant_blocks else \
-        QuadrotorFleet("plant", n, params, x0, substeps=p["substeps"])
+    plant = plant_blocks(sc, params, x0, fleet) if plant_blocks else \
+        QuadrotorFleet("plant", n, params, x0, substeps=p["substeps"], array_ports=fleet)
     d.add(plant)
-    sr = f["sensing_range"] or None
     if not outer_pid:
         d.add(ConsensusLaw("law", topo, f["k1"], f["k2"], offsets,
-                                 estimator_gain=f["estimator_gain"], sensing_range=sr))
+                           estimator_gain=f["estimator_gain"],
+                           sensing_range=f["sensing_range"] or None, array_ports=fleet))
         d.connect("reference.out", "law.reference")
+    faults = {}
+    for ft in sc["fault"]:
+        faults.setdefault(ft["agent"], []).append(RotorFault(ft["rotor"], ft["eta"],
+                                                             ft["t_start"]))
+    sine = any(dist["sine_amplitude"])
+    seeds = [sc["seed"] * 1000 + i for i in range(n)]
+    bw = f["observer_bandwidth"] or None
+    if fleet:
+        _wire_fleet(d, sc, params, kind, n, offsets, faults, sine, seeds, bw)
+        ctrl_blocks = [d.blocks["ctrl"]]
+        record = {"reference": "reference.out", "state": "plant.state", "f_t": "mixer.f_t",
+                  "torque": "mixer.torque", "thrusts": "mixer.thrusts",
+                  "attitude_ref": "layer.attitude_ref", "torque_cmd": f"ctrl.{_cmd(kind)}"}
+    else:
+        ctrl_blocks = _wire_agents(d, sc, params, kind, n, offsets, faults, sine, seeds, bw)
+        record = {"reference": "reference.out"}
+        for i in range(n):
+            record.update({f"agent{i}.state": f"plant.state{i}", f"agent{i}.f_t": f"mixer{i}.f_t",
+                           f"agent{i}.torque": f"mixer{i}.torque",
+                           f"agent{i}.thrusts": f"mixer{i}.thrusts",
+                           f"agent{i}.attitude_ref": f"layer{i}.attitude_ref",
+                           f"agent{i}.torque_cmd": f"ctrl{i}.{_cmd(kind)}"})
+    _, tube, tau, du = controllers(sc, params)
+    info = {"topology": topo, "params": params, "law": d.blocks.get("law"), "offsets": offsets,
+            "controller": kind, "torque_bounds": tau, "dtorque_bounds": du,
+            "controllers": ctrl_blocks, "reference": refblk, "layout": layout,
+            "record": record, "tube": None if kind.startswith("pid") else tube}
+    return d, info
+
+
+def _cmd(kind: str) -> str:
+    return "torque" if kind in ("pid", "pid-attitude") else "u"
+
+
+def _wire_fleet(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, bw) -> None:
+    dist, dt = sc["disturbance"], sc["dt"]
+    if kind == "pid":
+        d.add(FormationSlots("slots", offsets))
+        d.connect("reference.out", "slots.reference")
+        d.add(PositionPID("pos", dt, instances=n))
+        d.connect("slots.slots", "pos.reference")
+        d.connect("plant.state", "pos.state")
+    else:
+        d.connect("plant.state", "law.state")
+    d.add(PositionLayer("layer", params, observer_bandwidth=bw, instances=n))
+    d.connect("pos.accel" if kind == "pid" else "law.accel", "layer.accel")
+    d.connect("plant.state", "layer.state")
+    d.connect("psi_ref.out", "layer.psi_ref")
+    d.add(_attitude_controller(kind, "ctrl", sc, params, n))
+    if kind in ("pid", "pid-attitude"):
+        d.connect("layer.attitude_ref", "ctrl.attitude_ref")
+        d.connect("plant.state", "ctrl.state")
+    else:
+        d.add(AttitudeError("err", dt, instances=n))
+        d.connect("layer.attitude_ref", "err.attitude_ref")
+        d.connect("plant.state", "err.state")
+        d.connect("err.xi", "ctrl.x")
+    d.add(Mixer("mixer", params, faults, instances=n))
+    d.connect("layer.f_t", "mixer.f_t")
+    d.connect(f"ctrl.{_cmd(kind)}", "mixer.torque")
+    d.connect("mixer.f_t", "plant.f_t")
+    d.connect("mixer.torque", "plant.torque")
+    d.add(WhiteNoise("noise", dist["noise_sigma"], t_start=dist["noise_start"], seeds=seeds,
+                     instances=n))
+    if sine:  # noise + a high-frequency sinusoid on the attitude accelerations
+        d.add(Sinusoid("sine", dist["sine_amplitude"], dist["sine_frequency"],
+                       t_start=dist["sine_start"], instances=n))
+        d.add(Sum("attitude_dist", (n, 3), "++"))
+        d.connect("noise.out", "attitude_dist.in0")
+        d.connect("sine.out", "attitude_dist.in1")
+        d.connect("attitude_dist.out", "plant.noise")
+    else:
+        d.connect("noise.out", "plant.noise")
+    d.add(ConstantDisturbance("push", dist["constant"], t_start=dist["constant_start"],
+                              instances=n))
+    d.connect("push.out", "plant.disturbance")
+
+
+def _wire_agents(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, bw) -> list:
+    dist, dt = sc["disturbance"], sc["dt"]
     d.add(ConstantDisturbance("push", dist["constant"], t_start=dist["constant_start"]))
     ctrl_blocks = []
     for i in range(n):
-        if outer_pid:
-            slot = Constant(f"slot{i}", np.concatenate([offsets[i], np.zeros(6)]))
-            d.add(slot)
+        if kind == "pid":
+            d.add(Constant(f"slot{i}", np.concatenate([offsets[i], np.zeros(6)])))
             d.add(Sum(f"ref{i}", 9, "++"))
             d.connect("reference.out", f"ref{i}.in0")
             d.connect(f"slot{i}.out", f"ref{i}.in1")
@@ -109,36 +240,28 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None) -> tupl
             d.connect(f"plant.state{i}", f"pos{i}.state")
         else:
             d.connect(f"plant.state{i}", f"law.state{i}")
-        d.add(PositionLayer(f"layer{i}", params,
-                            observer_bandwidth=f["observer_bandwidth"] or None))
-        d.connect(f"pos{i}.accel" if outer_pid else f"law.accel{i}", f"layer{i}.accel")
+        d.add(PositionLayer(f"layer{i}", params, observer_bandwidth=bw))
+        d.connect(f"pos{i}.accel" if kind == "pid" else f"law.accel{i}", f"layer{i}.accel")
         d.connect(f"plant.state{i}", f"layer{i}.state")
         d.connect("psi_ref.out", f"layer{i}.psi_ref")
-        if inner_pid:
-            ctrl = AttitudePID(f"ctrl{i}", params.inertia, dt, torque_max=torque_bounds(params))
-        else:
-            mpc, tube, _, _ = controllers(sc, params)
-            ctrl = {"hybrid": lambda: HybridAttitude(f"ctrl{i}", mpc, tube, dt,
-                                                      eps=sc["controller"]["eps"],
-                                                      hysteresis=sc["controller"]["hysteresis"],
-                                                      dwell=sc["controller"]["dwell"]),
-                    "mpc": lambda: MPCAttitude(f"ctrl{i}", mpc, dt),
-                    "tube": lambda: TubeAttitude(f"ctrl{i}", tube, dt)}[kind]()
-        d.add(ctrl)
+        ctrl = d.add(_attitude_controller(kind, f"ctrl{i}", sc, params, None))
         ctrl_blocks.append(ctrl)
-        d.connect(f"layer{i}.attitude_ref", f"ctrl{i}.attitude_ref")
-        d.connect(f"plant.state{i}", f"ctrl{i}.state")
-        faults = [RotorFault(ft["rotor"], ft["eta"], ft["t_start"]) for ft in sc["fault"]
-                  if ft["agent"] == i]
-        d.add(Mixer(f"mixer{i}", params, faults))
+        if kind in ("pid", "pid-attitude"):
+            d.connect(f"layer{i}.attitude_ref", f"ctrl{i}.attitude_ref")
+            d.connect(f"plant.state{i}", f"ctrl{i}.state")
+        else:
+            d.add(AttitudeError(f"err{i}", dt))
+            d.connect(f"layer{i}.attitude_ref", f"err{i}.attitude_ref")
+            d.connect(f"plant.state{i}", f"err{i}.state")
+            d.connect(f"err{i}.xi", f"ctrl{i}.x")
+        d.add(Mixer(f"mixer{i}", params, faults.get(i, ())))
         d.connect(f"layer{i}.f_t", f"mixer{i}.f_t")
-        d.connect(f"ctrl{i}.torque", f"mixer{i}.torque")
+        d.connect(f"ctrl{i}.{_cmd(kind)}", f"mixer{i}.torque")
         d.connect(f"mixer{i}.f_t", f"plant.f_t{i}")
         d.connect(f"mixer{i}.torque", f"plant.torque{i}")
         d.add(WhiteNoise(f"noise{i}", dist["noise_sigma"], t_start=dist["noise_start"],
-                         seed=sc["seed"] * 1000 + i))
-        if any(dist["sine_amplitude"]):
-            # noise + a high-frequency sinusoid on the attitude accelerations
+                         seed=seeds[i]))
+        if sine:
             d.add(Sinusoid(f"sine{i}", dist["sine_amplitude"], dist["sine_frequency"],
                            t_start=dist["sine_start"]))
             d.add(Sum(f"attitude_dist{i}", 3, "++"))
@@ -148,11 +271,28 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None) -> tupl
         else:
             d.connect(f"noise{i}.out", f"plant.noise{i}")
         d.connect("push.out", f"plant.disturbance{i}")
-    _, _, tau, du = controllers(sc, params)
-    info = {"topology": topo, "params": params, "law": d.blocks.get("law"), "offsets": offsets, "controller": kind,
-            "torque_bounds": tau, "dtorque_bounds": du, "controllers": ctrl_blocks,
-            "reference": refblk}
-    return d, info
+    return ctrl_blocks
+
+
+def solver_counts(blocks) -> dict:
+    """Solves of the attitude controllers by outcome, summed over agents: on the
+    unconstrained path, QPs solved, fallbacks, and tube inputs projected onto the
+    hard bounds (0 for the PID)."""
+    from components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
+
+    out = {"unconstrained": 0, "qp": 0, "fallbacks": 0, "tube_inputs_projected": 0}
+    for b in blocks:
+        inner = b.controllers.values() if isinstance(b, SwitchingController) else [b]
+        for c in inner:
+            counts = getattr(c, "counts", None)
+            if counts is None:
+                continue
+            out["unconstrained"] += int(counts[:, UNCONSTRAINED].sum())
+            out["qp"] += int(counts[:, OPTIMAL].sum() + counts[:, FALLBACK].sum())
+            out["fallbacks"] += int(counts[:, FALLBACK].sum())
+            out["tube_inputs_projected"] += int(getattr(c, "projected", np.zeros(1)).sum())
+    out["solves"] = out["unconstrained"] + out["qp"]
+    return out
 
 
 if __name__ == "__main__":  # pragma: no cover - a demonstration
@@ -160,10 +300,12 @@ if __name__ == "__main__":  # pragma: no cover - a demonstration
     from studies.scenario import load_scenario
 
     sc = load_scenario("paper-nominal")
-    diagram, info = build(sc)
-    print(f"{len(diagram.blocks)} blocks, {len(diagram.connections)} connections")
-    for c in diagram.connections[:12]:
-        print("  ", c)
-    tr = Master(diagram, sc["dt"], record=[f"plant.state{i}" for i in range(4)]).run(5.0)
-    for i in range(4):
-        print(f"agent {i} at t = 5 s:", np.round(tr[f"plant.state{i}"][-1, :3], 3))
+    for lay in LAYOUTS:
+        diagram, info = build(sc, layout=lay)
+        print(f"{lay}: {len(diagram.blocks)} blocks, {len(diagram.connections)} connections")
+        for c in diagram.connections[:8]:
+            print("  ", c)
+        tr = Master(diagram, sc["dt"], record=info["record"]).run(5.0)
+        pos = tr["state"][-1, :, :3] if lay == "fleet" else \
+            np.array([tr[f"agent{i}.state"][-1, :3] for i in range(4)])
+        print("  positions at t = 5 s:", np.round(pos, 3).tolist())

@@ -236,8 +236,9 @@ def _claims(runs: dict, figs: dict) -> list[dict]:
         claim("C4", "the optimiser converges at every step: no QP fallback in the closed "
               "loops; the Gauss-Newton NMPC descends with the Armijo condition met at every "
               "iteration", [figs["fig4"]],
-              f"{fb} fallbacks in {sn['solver']['solves'] + sh['solver']['solves'] + sm['solver']['solves']} "
-              f"QP solves (median {sh['solver']['median_us']:.1f} us); NMPC: Armijo met in "
+              f"{fb} fallbacks in {sum(s['solver']['solves'] for s in (sn, sh, sm))} solves, "
+              f"of which {sum(s['solver']['qp'] for s in (sn, sh, sm))} constrained QPs; NMPC: "
+              f"Armijo met in "
               f"{sum(nm['armijo'])}/{len(nm['armijo'])} steps, "
               f"{np.mean(nm['iterations']):.2f} iterations per step on average (max "
               f"{max(nm['iterations'])}), median {np.median(nm['time_us']) / 1e3:.1f} ms per solve",

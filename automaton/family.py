@@ -1,0 +1,237 @@
+"""A family of N instances of one hybrid automaton, stepped as one block.
+
+Where a diagram holds many identical agents, one block with ``(N, k)`` ports
+replaces N blocks with ``(k,)`` ports, and the automaton that switches each
+agent's controller becomes a *family*: one discrete mode per instance, guards
+evaluated for all instances in one call, resets, arming and dwell timers per
+instance, every jump recorded with its instance index
+(:attr:`automaton.trace.Jump.instance`). A family of one instance is the
+readable single-plant case of the same code.
+
+Semantics
+---------
+The sampled semantics of :class:`~automaton.hybrid.HybridAutomaton`, per
+instance: at each communication point ``t``, in ``output(t)`` and before the
+outputs are computed, every edge whose source is an instance's mode is
+checked. An edge with direction ``d`` and hysteresis ``b`` is enabled for
+instance ``i`` when ``phi_i = d*g_i - b > 0``; it fires when enabled, armed
+and the instance has stayed ``dwell`` seconds in its mode. The edge just
+taken is disarmed for that instance until its guard is seen not enabled.
+Among the edges that can fire for one instance the highest ``priority``
+wins, then the one declared first. After a round of jumps the new modes'
+edges are checked again at the same instant (cascades); more than
+``max_jumps`` rounds at one instant raise :class:`ZenoError` naming the
+instances. A guard value that is NaN is an error, not a crossing.
+
+Guards are vectorised: ``guard(t, x, u) -> (N,)`` with ``x`` the family's
+continuous state ``(N, n)`` (may have n = 0) and ``u`` its input dict. A
+reset is ``reset(t, x, u, idx) -> (len(idx), n)`` (or ``None`` to keep ``x``)
+for the instances ``idx`` that take the edge. Continuous flows and located
+events are :class:`~automaton.hybrid.HybridAutomaton`'s; a family is for
+discrete (sampled) controllers and supervisors.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .block import Block, PortSpec
+from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
+from .hybrid import Edge
+from .trace import Jump
+from .validate import nonnegative_float, positive_int
+
+__all__ = ["HybridFamily"]
+
+
+class HybridFamily(Block):
+    """N instances of a sampled hybrid automaton with per-instance modes.
+
+    Parameters
+    ----------
+    name : str
+    instances : int
+        N, the number of instances.
+    modes : sequence of str
+        The mode names Q (shared by all instances).
+    edges : sequence of Edge
+        Transitions with vectorised guards ``(t, x, u) -> (N,)`` and resets
+        ``(t, x, u, idx) -> rows``; ``None`` guard makes a timed edge.
+    init_mode : str or sequence of str
+        The initial mode of every instance, or one per instance.
+    x0 : array_like, shape (N, n), optional
+        Initial continuous state (default none, n = 0).
+    inputs, outputs : mapping of str to int or shape
+    feedthrough : bool
+        Whether outputs (and hence guards, evaluated in ``output``) read the
+        inputs at ``t``.
+    period : float, optional
+    max_jumps : int
+        Cap on cascaded jump rounds at one instant.
+    """
+
+    def __init__(self, name: str, instances: int, modes: Sequence[str], edges: Sequence[Edge],
+                 init_mode: str | Sequence[str], x0=None, *,
+                 inputs: Mapping[str, PortSpec] | None = None,
+                 outputs: Mapping[str, PortSpec] | None = None, feedthrough: bool = False,
+                 period: float | None = None, max_jumps: int = 50):
+        super().__init__(name, inputs, outputs, feedthrough=feedthrough, period=period)
+        self.n_instances = N = positive_int("instances", instances)
+        self.max_jumps = positive_int("max_jumps", max_jumps)
+        self.mode_names = [str(m) for m in modes]
+        if not self.mode_names:
+            raise ParameterError("`modes` must name at least one mode; got none.")
+        if len(set(self.mode_names)) != len(self.mode_names):
+            raise ParameterError(f"`modes` must be distinct; got {self.mode_names}.")
+        self._mode_ix = {m: i for i, m in enumerate(self.mode_names)}
+        self._edges = list(edges)
+        unguarded: dict[str, str] = {}
+        for e in self._edges:
+            if not isinstance(e, Edge):
+                raise ParameterError(f"`edges` must hold Edge objects; got {type(e).__name__}.")
+            for end in ("source", "target"):
+                q = getattr(e, end)
+                if q not in self._mode_ix:
+                    raise ParameterError(f"edge {e.label!r}: unknown {end} mode {q!r}"
+                                         f"{did_you_mean(q, self.mode_names)}; modes: "
+                                         f"{self.mode_names}.")
+            if e.direction not in (1, -1):
+                raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
+                                     f"got {e.direction!r}.")
+            nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
+            nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
+            if e.guard is None:
+                if e.source in unguarded:
+                    raise ParameterError(f"mode {e.source!r} has two unguarded edges "
+                                         f"({unguarded[e.source]!r} and {e.label!r}); the "
+                                         f"automaton would be non-deterministic.")
+                unguarded[e.source] = e.label
+        # Firing preference: priority desc, then declaration order.
+        self._order = sorted(range(len(self._edges)), key=lambda i: (-self._edges[i].priority, i))
+        self._src = np.array([self._mode_ix[e.source] for e in self._edges], dtype=int)
+        self._dst = np.array([self._mode_ix[e.target] for e in self._edges], dtype=int)
+        names = [init_mode] * N if isinstance(init_mode, str) else list(init_mode)
+        if len(names) != N:
+            raise ShapeError(f"`init_mode` must be one mode or {N} modes; got {len(names)}.")
+        for m in names:
+            if m not in self._mode_ix:
+                raise ParameterError(f"`init_mode`: unknown mode {m!r}"
+                                     f"{did_you_mean(m, self.mode_names)}; modes: "
+                                     f"{self.mode_names}.")
+        self._init = np.array([self._mode_ix[m] for m in names], dtype=int)
+        self.x0 = np.zeros((N, 0)) if x0 is None else np.array(x0, dtype=float)
+        if self.x0.ndim != 2 or self.x0.shape[0] != N:
+            raise ShapeError(f"`x0` must have shape ({N}, n); got {self.x0.shape}.")
+        self._all = np.arange(N)
+        self.reset_state()
+
+    # -- state --------------------------------------------------------------------------------
+    def reset_state(self) -> None:
+        """Return every instance to Init: initial mode and state, no jumps."""
+        N = self.n_instances
+        self.x = self.x0.copy()
+        self.mode_index = self._init.copy()
+        self.t_entry = np.full(N, -np.inf)
+        self.jump_count = np.zeros(N, dtype=int)
+        self.jumps: list[Jump] = []
+        self._armed = np.ones((N, len(self._edges)), dtype=bool)
+
+    def initialize(self, t0: float) -> None:
+        # Guards are first evaluated in output(t0), when the inputs of t0 are wired.
+        self.reset_state()
+        self.t_entry[:] = t0
+
+    def get_state(self):
+        return (self.x.copy(), self.mode_index.copy(), self.t_entry.copy(),
+                self.jump_count.copy(), len(self.jumps), self._armed.copy())
+
+    def set_state(self, state) -> None:
+        x, mode, t_entry, jc, nj, armed = state
+        self.x, self.mode_index, self.t_entry = x.copy(), mode.copy(), t_entry.copy()
+        self.jump_count, self._armed = jc.copy(), armed.copy()
+        del self.jumps[nj:]
+
+    def members(self, mode: str) -> np.ndarray:
+        """Indices of the instances now in ``mode``."""
+        return np.flatnonzero(self.mode_index == self._mode_ix[mode])
+
+    # -- guards and jumps ---------------------------------------------------------------------
+    def _guard_values(self, e: Edge, t: float, cache: dict) -> np.ndarray:
+        g = cache.get(id(e.guard))
+        if g is None:
+            g = np.asarray(e.guard(t, self.x, self._guard_inputs()), dtype=float).reshape(-1)
+            if g.shape != (self.n_instances,):
+                raise ShapeError(f"family {self.name!r}: guard of edge {e.label!r} returned "
+                                 f"shape {g.shape}; expected ({self.n_instances},).")
+            cache[id(e.guard)] = g
+        return g
+
+    def _guard_inputs(self):
+        """What the guards get as ``u`` (the input dict; subclasses may reshape it)."""
+        return self.u
+
+    def settle(self, t: float) -> None:
+        """Take every edge that can fire at ``t``, for all instances (cascades capped)."""
+        for _ in range(self.max_jumps + 1):
+            cache: dict[int, np.ndarray] = {}
+            jumped = np.zeros(self.n_instances, dtype=bool)
+            for i in self._order:
+                e = self._edges[i]
+                here = (self.mode_index == self._src[i]) & ~jumped
+                if not here.any():
+                    continue
+                if e.guard is None:
+                    fire = here & self._armed[:, i]
+                else:
+                    g = self._guard_values(e, t, cache)
+                    phi = e.direction * g - e.hysteresis
+                    bad = here & np.isnan(phi)
+                    if bad.any():
+                        raise SimulationError(
+                            f"family {self.name!r}: the guard of edge {e.label!r} is NaN at "
+                            f"t = {t:.9g} s for instance(s) {np.flatnonzero(bad).tolist()}.",
+                            t=t, block=self.name)
+                    self._armed[here & (phi <= 0.0), i] = True
+                    fire = here & (phi > 0.0) & self._armed[:, i]
+                if e.dwell > 0.0:
+                    fire &= t - self.t_entry >= e.dwell - 1e-12
+                if fire.any():
+                    self._jump(i, t, np.flatnonzero(fire),
+                               None if e.guard is None else cache[id(e.guard)])
+                    jumped |= fire
+            if not jumped.any():
+                return
+        many = np.flatnonzero(jumped).tolist()
+        raise ZenoError(f"family {self.name!r}: instance(s) {many} jumped more than "
+                        f"{self.max_jumps} times at t = {t:.9g} s (Zeno); add a hysteresis "
+                        f"band or a dwell time.", t=t, block=self.name)
+
+    def _jump(self, i: int, t: float, idx: np.ndarray, g: np.ndarray | None) -> None:
+        e = self._edges[i]
+        if e.reset is not None:
+            rows = e.reset(t, self.x, self.u, idx)
+            if rows is not None:
+                self.x[idx] = rows
+        self.mode_index[idx] = self._dst[i]
+        self.t_entry[idx] = t
+        self.jump_count[idx] += 1
+        self._armed[idx] = True
+        self._armed[idx, i] = False
+        for k in idx.tolist():
+            self.jumps.append(Jump(self.name, float(t), int(self.jump_count[k]), e.label,
+                                   e.source, e.target, 0.0 if g is None else float(g[k]),
+                                   instance=k))
+        self._entered(idx, e.target, t)
+
+    def _entered(self, idx: np.ndarray, mode: str, t: float) -> None:
+        """Hook: instances ``idx`` have just entered ``mode`` (after the reset)."""
+
+    # -- block protocol -----------------------------------------------------------------------
+    def output(self, t: float) -> None:
+        self.settle(t)
+        self._output(t)
+
+    def _output(self, t: float) -> None:
+        """Compute ``self.y`` from the modes now in force (subclasses implement it)."""

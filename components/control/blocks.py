@@ -1,0 +1,314 @@
+"""Generic controller blocks for any plant (n states, m inputs), one or many.
+
+Each block reads ``x`` (the state, or the error the controller regulates)
+and, where configured, ``r`` (a state reference) and ``d`` (a disturbance
+estimate), and writes the input ``u``. Built with ``instances=None`` the
+ports are vectors, ``x`` (n,) and ``u`` (m,), for a single plant; built with
+``instances=N`` they are ``(N, n)`` and ``(N, m)`` and one call serves N
+identical plants (a fleet): one design, per-instance state.
+
+* :class:`MPCController` - the linear MPC with hard bounds on u and du
+  (:class:`~components.control.mpc.LinearMPC`).
+* :class:`TubeController` - the tube-MPC: nominal MPC plus ancillary
+  feedback (:class:`~components.control.tube.TubeMPC`).
+* :class:`SwitchingController` - a :class:`~automaton.family.HybridFamily`
+  whose modes are controller blocks: per instance the active block's input
+  is applied. Transfer is bumpless: after every sample each controller's
+  ``u_prev`` is set to the applied input, so the rate bound of the next
+  active controller is measured from what the plant really got.
+
+The blocks are discrete (``period``) and have direct feedthrough (u at t_k
+depends on x at t_k). Each keeps per-instance counts of its solves by
+status (``counts[:, s]`` for :data:`~components.control.mpc.UNCONSTRAINED`,
+``OPTIMAL``, ``FALLBACK``).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from automaton.block import Block
+from automaton.exceptions import ParameterError, ShapeError
+from automaton.family import HybridFamily
+from automaton.hybrid import Edge
+from automaton.validate import as_array, positive_int
+
+from .mpc import LinearMPC
+from .tube import TubeMPC
+
+__all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingController"]
+
+Index = slice | np.ndarray
+_ALL = slice(None)
+
+
+class ControllerBlock(Block):
+    """Base class: ports, per-instance ``u_prev``, the control call.
+
+    Subclasses implement :meth:`_control` for a set of instances; the block
+    protocol and the switching controller call it.
+
+    Parameters
+    ----------
+    name : str
+    n, m : int
+        State and input sizes.
+    instances : int, optional
+        ``None`` for one plant (vector ports) or N for a fleet ((N, k) ports).
+    period : float, optional
+        Sample period (the block is discrete).
+    extra : mapping of str to int
+        Further inputs (e.g. ``{"r": n}``), per instance.
+    u0 : array (m,), optional
+        The input applied before the first sample (``u_prev`` at t0), default 0.
+    """
+
+    def __init__(self, name: str, n: int, m: int, *, instances: int | None = None,
+                 period: float | None = None, extra: Mapping[str, int] | None = None, u0=None):
+        self.batched = instances is not None
+        self.N = positive_int("instances", instances) if self.batched else 1
+        self.n, self.m = n, m
+        ins = {"x": n, **(extra or {})}
+        super().__init__(name, {p: self._port(k) for p, k in ins.items()}, {"u": self._port(m)},
+                         feedthrough=True, period=period)
+        self.u0 = np.zeros(m) if u0 is None else as_array("u0", u0, (m,))
+        self.u_prev = np.tile(self.u0, (self.N, 1))
+        self.counts = np.zeros((self.N, 3), dtype=int)
+
+    def _port(self, k: int):
+        return (self.N, k) if self.batched else k
+
+    def rows(self, port: str) -> np.ndarray:
+        """Input ``port`` as an (N, k) view, batched or not."""
+        return self.u[port].reshape(self.N, -1)
+
+    def initialize(self, t0: float) -> None:
+        self.u_prev[:] = self.u0
+        self.counts[:] = 0
+
+    def output(self, t: float) -> None:
+        U = self._control(t, _ALL)
+        self.u_prev[:] = U
+        self.y["u"] = U if self.batched else U[0]
+
+    def _control(self, t: float, idx: Index) -> np.ndarray:
+        """The inputs (k, m) of instances ``idx`` (a slice or index array) at ``t``;
+        advances their controller state."""
+        raise NotImplementedError
+
+    def enter(self, idx: Index, t: float) -> None:
+        """Instances ``idx`` become active (in a switching controller)."""
+
+    def track(self, U: np.ndarray) -> None:
+        """The input (N, m) really applied: the next rate bound is measured from it."""
+        self.u_prev[:] = U
+
+    def _count(self, idx: Index, status: np.ndarray) -> None:
+        rows = np.arange(self.N)[idx]
+        np.add.at(self.counts, (rows, status), 1)
+
+    def get_state(self):
+        return self.u_prev.copy(), self.counts.copy(), self._solver_state()
+
+    def set_state(self, state) -> None:
+        u_prev, counts, solver = state
+        self.u_prev[:], self.counts[:] = u_prev, counts
+        self._set_solver_state(solver)
+
+    def _solver_state(self):
+        return None
+
+    def _set_solver_state(self, state) -> None:
+        pass
+
+
+class MPCController(ControllerBlock):
+    """The linear MPC as a block: ``u = MPC(x, u_prev[, r, d])``.
+
+    Parameters
+    ----------
+    name : str
+    mpc : LinearMPC
+        The design (shared between instances and blocks). With
+        ``mpc.reference`` the block has an input ``r`` (n); with a disturbance
+        input ``mpc.E`` an input ``d`` (nd).
+    instances, period, u0 :
+        As :class:`ControllerBlock`; ``u0`` must lie inside the input bounds.
+    """
+
+    def __init__(self, name: str, mpc: LinearMPC, *, instances: int | None = None,
+                 period: float | None = None, u0=None):
+        if not isinstance(mpc, LinearMPC):
+            raise ParameterError(f"`mpc` must be a LinearMPC; got {type(mpc).__name__}.")
+        extra = {"r": mpc.n} if mpc.reference else {}
+        if mpc.E is not None:
+            extra["d"] = mpc.nd
+        super().__init__(name, mpc.n, mpc.m, instances=instances, period=period, extra=extra,
+                         u0=u0)
+        if np.any(self.u0 < mpc.u_min) or np.any(self.u0 > mpc.u_max):
+            raise ParameterError(f"`u0` must lie inside [u_min, u_max] = [{mpc.u_min.tolist()}, "
+                                 f"{mpc.u_max.tolist()}]; got {self.u0.tolist()}.")
+        self.mpc = mpc
+        self._extra = list(extra)
+        self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
+
+    def initialize(self, t0: float) -> None:
+        super().initialize(t0)
+        self.plans[:] = 0.0
+        self.mpc.backend.reset()
+
+    def _control(self, t: float, idx: Index) -> np.ndarray:
+        parts = [self.rows("x")[idx], self.u_prev[idx]] + [self.rows(p)[idx]
+                                                            for p in self._extra]
+        plans = self.plans[idx]
+        U, status = self.mpc.solve_rows(np.hstack(parts), plans)
+        self.plans[idx] = plans
+        self._count(idx, status)
+        return U
+
+    def _solver_state(self):
+        return self.plans.copy()
+
+    def _set_solver_state(self, plans) -> None:
+        self.plans[:] = plans
+
+
+class TubeController(ControllerBlock):
+    """The tube-MPC as a block: ``u = v + K (x - z)``, nominal ``z+ = A z + B v``.
+
+    Each instance starts its nominal system (``z := x``, ``v := u_prev``) at
+    its first sample and whenever it becomes active in a switching controller.
+    ``projected`` counts, per instance, the samples whose u had to be
+    projected onto the hard bounds (a disturbance outside W).
+    """
+
+    def __init__(self, name: str, tube: TubeMPC, *, instances: int | None = None,
+                 period: float | None = None, u0=None):
+        if not isinstance(tube, TubeMPC):
+            raise ParameterError(f"`tube` must be a TubeMPC; got {type(tube).__name__}.")
+        super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0)
+        self.tube = tube
+        N, nom = self.N, tube.nominal
+        self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
+        self.plans = np.zeros((N, nom.Nc * nom.m))
+        self.started = np.zeros(N, dtype=bool)
+        self.projected = np.zeros(N, dtype=int)
+
+    def initialize(self, t0: float) -> None:
+        super().initialize(t0)
+        self.z[:], self.v[:], self.plans[:] = 0.0, 0.0, 0.0
+        self.started[:] = False
+        self.projected[:] = 0
+        self.tube.nominal.backend.reset()
+
+    def enter(self, idx: Index, t: float) -> None:
+        self.z[idx], self.v[idx] = self.tube.start_rows(self.rows("x")[idx], self.u_prev[idx])
+        self.started[idx] = True
+
+    def _control(self, t: float, idx: Index) -> np.ndarray:
+        fresh = ~self.started[idx]
+        if fresh.any():
+            self.enter(np.arange(self.N)[idx][fresh], t)
+        z, v, plans = self.z[idx], self.v[idx], self.plans[idx]
+        U, status, out = self.tube.solve_rows(self.rows("x")[idx], self.u_prev[idx], z, v,
+                                              plans)
+        self.z[idx], self.v[idx], self.plans[idx] = z, v, plans
+        self._count(idx, status)
+        if out.any():
+            self.projected[np.arange(self.N)[idx][out]] += 1
+        return U
+
+    def _solver_state(self):
+        return (self.z.copy(), self.v.copy(), self.plans.copy(), self.started.copy(),
+                self.projected.copy())
+
+    def _set_solver_state(self, state) -> None:
+        z, v, plans, started, projected = state
+        self.z[:], self.v[:], self.plans[:] = z, v, plans
+        self.started[:], self.projected[:] = started, projected
+
+
+class SwitchingController(HybridFamily):
+    """Per instance, one of several controller blocks drives the plant.
+
+    The modes are the controllers' names; an edge's guard reads the inputs
+    as ``(N, k)`` rows (``u["x"]`` is the state of every instance) and returns
+    one value per instance. When an instance enters a mode, that controller's
+    :meth:`~ControllerBlock.enter` runs (the tube restarts its nominal system
+    there). The applied input goes back to every controller (bumpless
+    transfer), so the hard bound on du holds across a switch.
+
+    Parameters
+    ----------
+    name : str
+    controllers : mapping of str to ControllerBlock
+        The modes; all with the same ports, instances and period.
+    edges : sequence of Edge
+        Guards ``(t, x, u) -> (N,)``, with the hysteresis and dwell of
+        :class:`~automaton.hybrid.Edge`.
+    init_mode : str or sequence of str
+    max_jumps : int
+    """
+
+    def __init__(self, name: str, controllers: Mapping[str, ControllerBlock],
+                 edges: Sequence[Edge], init_mode: str | Sequence[str], *, max_jumps: int = 50):
+        ctrls = dict(controllers)
+        if not ctrls or not all(isinstance(c, ControllerBlock) for c in ctrls.values()):
+            raise ParameterError("`controllers` must map mode names to ControllerBlock objects; "
+                                 f"got {controllers!r}.")
+        first = next(iter(ctrls.values()))
+        for q, c in ctrls.items():
+            if (c.inputs, c.outputs, c.period) != (first.inputs, first.outputs, first.period):
+                raise ShapeError(f"controller {q!r} has ports {c.inputs} -> {c.outputs} and "
+                                 f"period {c.period}; every controller of a switch needs "
+                                 f"{first.inputs} -> {first.outputs} and period {first.period}.")
+        super().__init__(name, first.N, list(ctrls), edges, init_mode, inputs=first.inputs,
+                         outputs=first.outputs, feedthrough=True, period=first.period,
+                         max_jumps=max_jumps)
+        self.controllers = ctrls
+        self._ctrl_list = list(ctrls.values())
+        self.batched, self.N = first.batched, first.N
+        for c in self._ctrl_list:
+            c.u = self.u  # the controllers read the switch's inputs, wired by the master
+        self._U = np.zeros((self.N, first.m))
+        self._rows_view: dict[str, np.ndarray] = {}
+
+    def initialize(self, t0: float) -> None:
+        super().initialize(t0)
+        for c in self._ctrl_list:
+            c.initialize(t0)  # each starts its instances at their first sample
+
+    def settle(self, t: float) -> None:
+        # Guards see every input as (N, k) rows, batched or not.
+        self._rows_view = {p: v.reshape(self.N, -1) for p, v in self.u.items()}
+        super().settle(t)
+
+    def _guard_inputs(self):
+        return self._rows_view
+
+    def _entered(self, idx: np.ndarray, mode: str, t: float) -> None:
+        self.controllers[mode].enter(idx, t)
+
+    def _output(self, t: float) -> None:
+        U = self._U
+        for i, c in enumerate(self._ctrl_list):
+            members = self.mode_index == i
+            if members.all():
+                U[:] = c._control(t, _ALL)
+            elif members.any():
+                idx = np.flatnonzero(members)
+                U[idx] = c._control(t, idx)
+        for c in self._ctrl_list:
+            c.track(U)
+        self.y["u"] = U.copy() if self.batched else U[0].copy()
+
+    def get_state(self):
+        return super().get_state(), [c.get_state() for c in self._ctrl_list]
+
+    def set_state(self, state) -> None:
+        base, inner = state
+        super().set_state(base)
+        for c, s in zip(self._ctrl_list, inner):
+            c.set_state(s)
