@@ -86,8 +86,9 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
         if layout == "fleet":
             mode = trace.modes.get("ctrl")
             mode = None if mode is None else mode[:, i]
-        else:
+        else:  # a switch for one agent is a family of one: (K, 1)
             mode = trace.modes.get(f"ctrl{i}")
+            mode = None if mode is None else mode.reshape(len(trace.t), -1)[:, 0]
         trace.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
             np.full(len(trace.t), -1.0)
     summary = summarize(sc, trace, info, wall)

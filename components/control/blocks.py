@@ -11,6 +11,9 @@ identical plants (a fleet): one design, per-instance state.
   (:class:`~components.control.mpc.LinearMPC`).
 * :class:`TubeController` - the tube-MPC: nominal MPC plus ancillary
   feedback (:class:`~components.control.tube.TubeMPC`).
+* :class:`DisturbanceEstimator` - the estimate of a constant input
+  disturbance that makes the MPC and the tube offset-free (their designs
+  with ``E = B`` read it on their input ``d``).
 * :class:`SwitchingController` - a :class:`~automaton.family.HybridFamily`
   whose modes are controller blocks: per instance the active block's input
   is applied. Transfer is bumpless: after every sample each controller's
@@ -38,7 +41,8 @@ from automaton.validate import as_array, positive_int
 from .mpc import LinearMPC
 from .tube import TubeMPC
 
-__all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingController"]
+__all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingController",
+           "DisturbanceEstimator"]
 
 Index = slice | np.ndarray
 _ALL = slice(None)
@@ -188,7 +192,9 @@ class TubeController(ControllerBlock):
                  period: float | None = None, u0=None):
         if not isinstance(tube, TubeMPC):
             raise ParameterError(f"`tube` must be a TubeMPC; got {type(tube).__name__}.")
-        super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0)
+        extra = {} if tube.E is None else {"d": tube.nominal.nd}
+        super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,
+                         extra=extra)
         self.tube = tube
         N, nom = self.N, tube.nominal
         self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
@@ -212,8 +218,9 @@ class TubeController(ControllerBlock):
         if fresh.any():
             self.enter(np.arange(self.N)[idx][fresh], t)
         z, v, plans = self.z[idx], self.v[idx], self.plans[idx]
+        d = None if self.tube.E is None else self.rows("d")[idx]
         U, status, out = self.tube.solve_rows(self.rows("x")[idx], self.u_prev[idx], z, v,
-                                              plans)
+                                              plans, d)
         self.z[idx], self.v[idx], self.plans[idx] = z, v, plans
         self._count(idx, status)
         if out.any():
@@ -312,3 +319,66 @@ class SwitchingController(HybridFamily):
         super().set_state(base)
         for c, s in zip(self._ctrl_list, inner):
             c.set_state(s)
+
+
+class DisturbanceEstimator(Block):
+    """Estimate of a constant input disturbance d in ``x+ = A x + B (u + d)``.
+
+    With the full state measured, the augmented observer of offset-free MPC
+    (state and disturbance, Pannocchia & Rawlings 2003) reduces to filtering
+    the one-step prediction residual: ``d_raw = B^+ (x_k - A x_{k-1} - B
+    u_{k-1})`` (least squares, exact when the disturbance enters through B)
+    and ``d_k = d_{k-1} + gain (d_raw - d_{k-1})``, a first-order filter whose
+    pole ``1 - gain`` trades noise rejection for speed. The estimate is
+    updated in ``do_step`` from the samples up to ``t_k`` and read from
+    ``t_{k+1}`` on, so the block has no direct feedthrough (no algebraic loop
+    through the controller it feeds).
+
+    Inputs ``x`` (n) and ``u`` (m, the applied input), output ``d`` (m); with
+    ``instances = N`` (N, n), (N, m) -> (N, m).
+    """
+
+    def __init__(self, name: str, A, B, *, gain: float = 0.2, period: float | None = None,
+                 instances: int | None = None):
+        A = as_array("A", A)
+        B = as_array("B", B, (A.shape[0], None))
+        from automaton.validate import in_range
+
+        self.gain = in_range("gain", gain, 1e-12, 1.0)
+        self.batched = instances is not None
+        self.N = positive_int("instances", instances) if self.batched else 1
+        n, m = B.shape
+
+        def port(k):
+            return (self.N, k) if self.batched else k
+
+        super().__init__(name, {"x": port(n), "u": port(m)}, {"d": port(m)}, period=period)
+        self._AT, self._BT = A.T.copy(), B.T.copy()
+        self._Bpinv_T = np.linalg.pinv(B).T.copy()
+        self.d = np.zeros((self.N, m))
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+
+    def initialize(self, t0: float) -> None:
+        self.d[:] = 0.0
+        self._prev = None
+
+    def output(self, t: float) -> None:
+        self.y["d"] = self.d.copy() if self.batched else self.d[0].copy()
+
+    def do_step(self, t: float, h: float) -> None:
+        X = self.u["x"].reshape(self.N, -1)
+        U = self.u["u"].reshape(self.N, -1)
+        if self._prev is not None:
+            xp, up = self._prev
+            raw = (X - xp @ self._AT - up @ self._BT) @ self._Bpinv_T
+            self.d += self.gain * (raw - self.d)
+        self._prev = (X.copy(), U.copy())
+
+    def get_state(self):
+        return self.d.copy(), None if self._prev is None else (self._prev[0].copy(),
+                                                                 self._prev[1].copy())
+
+    def set_state(self, state) -> None:
+        d, prev = state
+        self.d[:] = d
+        self._prev = None if prev is None else (prev[0].copy(), prev[1].copy())

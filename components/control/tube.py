@@ -119,10 +119,14 @@ class TubeMPC:
         LQR weights (default the MPC's Q and R).
     eps : float
         Accuracy of the mRPI outer approximation.
+    E : array (n, nd), optional
+        Disturbance input of the nominal model, ``z+ = A z + B v + E d`` with
+        the estimate d (offset-free control); W then only has to cover the
+        estimation error and the noise, not the whole disturbance.
     """
 
     def __init__(self, A, B, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None, w_bar,
-                 K=None, Qk=None, Rk=None, eps: float = 1e-4, solver: str = "daqp"):
+                 K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None, solver: str = "daqp"):
         A, B = as_array("A", A), as_array("B", B)
         n, m = B.shape
         if K is None:
@@ -151,8 +155,9 @@ class TubeMPC:
                 f"{du_max.tolist()}; shrink W or soften K.")
         self.u_min, self.u_max, self.du_min, self.du_max = u_min, u_max, du_min, du_max
         self.nominal = LinearMPC(A, B, Np=Np, Nc=Nc, Q=Q, R=R, u_min=v_min, u_max=v_max,
-                                 du_min=dv_min, du_max=dv_max, P=P, solver=solver)
-        self.A, self.B = A, B
+                                 du_min=dv_min, du_max=dv_max, P=P, E=E, solver=solver)
+        self.A, self.B, self.E = A, B, self.nominal.E
+        self._ET = None if self.E is None else self.E.T.copy()
         self._AT, self._BT, self._KT = A.T.copy(), B.T.copy(), self.K.T.copy()
         self.n, self.m = n, m
         self.z = np.zeros(n)
@@ -178,7 +183,8 @@ class TubeMPC:
     def solve_rows(self, X, U_prev, z, v_prev, plans, d=None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One tube step for k instances (rows); ``z``, ``v_prev`` and ``plans`` are
-        updated in place.
+        updated in place; ``d`` (k, nd) is the disturbance estimate when the
+        design has an ``E``.
 
         Returns
         -------
@@ -198,14 +204,16 @@ class TubeMPC:
         lo = u_lo - Ke - v_prev
         hi = u_hi - Ke - v_prev
         lo = np.minimum(lo, hi)  # an empty box (e far outside Z) goes to the fallback
-        V, status = self.nominal.solve_rows(np.hstack((z, v_prev)), plans, (lo, hi))
+        Zn = np.hstack((z, v_prev)) if d is None else np.hstack((z, v_prev, d))
+        V, status = self.nominal.solve_rows(Zn, plans, (lo, hi))
         U = V + Ke
         out = (U < u_lo - 1e-12).any(axis=1) | (U > u_hi + 1e-12).any(axis=1)
         if out.any():
             # Project onto the hard bounds, which always intersect because u_{k-1} is
             # inside them; counted by the caller.
             U[out] = np.minimum(np.maximum(U[out], u_lo[out]), u_hi[out])
-        z[:] = z @ self._AT + V @ self._BT
+        z[:] = z @ self._AT + V @ self._BT if d is None else \
+            z @ self._AT + V @ self._BT + d @ self._ET
         v_prev[:] = V
         return U, status, out
 
