@@ -174,36 +174,48 @@ class HybridFamily(Block):
 
     def settle(self, t: float) -> None:
         """Take every edge that can fire at ``t``, for all instances (cascades capped)."""
+        edges, armed = self._edges, self._armed
+        jumped = None
         for _ in range(self.max_jumps + 1):
             cache: dict[int, np.ndarray] = {}
-            jumped = np.zeros(self.n_instances, dtype=bool)
+            mode = self.mode_index
+            fired = False
             for i in self._order:
-                e = self._edges[i]
-                here = (self.mode_index == self._src[i]) & ~jumped
+                e = edges[i]
+                here = mode == self._src[i]
+                if jumped is not None:
+                    here &= ~jumped
                 if not here.any():
                     continue
                 if e.guard is None:
-                    fire = here & self._armed[:, i]
+                    fire = here & armed[:, i]
                 else:
-                    g = self._guard_values(e, t, cache)
-                    phi = e.direction * g - e.hysteresis
-                    bad = here & np.isnan(phi)
-                    if bad.any():
-                        raise SimulationError(
-                            f"family {self.name!r}: the guard of edge {e.label!r} is NaN at "
-                            f"t = {t:.9g} s for instance(s) {np.flatnonzero(bad).tolist()}.",
-                            t=t, block=self.name)
-                    self._armed[here & (phi <= 0.0), i] = True
-                    fire = here & (phi > 0.0) & self._armed[:, i]
+                    phi = e.direction * self._guard_values(e, t, cache) - e.hysteresis
+                    off = phi <= 0.0
+                    armed[:, i] |= here & off  # seen not enabled: armed again
+                    fire = here & ~off & armed[:, i]
+                    if np.isnan(phi).any():
+                        bad = np.flatnonzero(here & np.isnan(phi))
+                        if bad.size:
+                            raise SimulationError(
+                                f"family {self.name!r}: the guard of edge {e.label!r} is NaN "
+                                f"at t = {t:.9g} s for instance(s) {bad.tolist()}.", t=t,
+                                block=self.name)
+                        fire &= ~np.isnan(phi)  # NaN where the edge does not apply
                 if e.dwell > 0.0:
                     fire &= t - self.t_entry >= e.dwell - 1e-12
                 if fire.any():
+                    if jumped is None:
+                        jumped = np.zeros(self.n_instances, dtype=bool)
                     self._jump(i, t, np.flatnonzero(fire),
                                None if e.guard is None else cache[id(e.guard)])
                     jumped |= fire
-            if not jumped.any():
+                    fired = True
+            if not fired:
                 return
-        many = np.flatnonzero(jumped).tolist()
+            last = jumped.copy()
+            jumped[:] = False
+        many = np.flatnonzero(last).tolist()
         raise ZenoError(f"family {self.name!r}: instance(s) {many} jumped more than "
                         f"{self.max_jumps} times at t = {t:.9g} s (Zeno); add a hysteresis "
                         f"band or a dwell time.", t=t, block=self.name)

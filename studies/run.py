@@ -26,6 +26,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--out", default="runs/latest")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--layout", choices=("fleet", "agents"), default="fleet",
+                   help="fleet: one block per stage for all agents (default); agents: one "
+                        "block per stage and agent, the readable reference")
     p.set_defaults(func=_cli)
 
 
@@ -50,7 +53,7 @@ def _cli(args) -> int:
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
     sc = load_scenario(args.scenario, over)
     trace, summary, info = simulate_scenario(sc, args.controller,
-                                             progress=sys.stderr.isatty())
+                                             progress=sys.stderr.isatty(), layout=args.layout)
     save_run(Path(args.out), trace, summary, info, figures=not args.no_figures)
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "

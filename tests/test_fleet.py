@@ -28,3 +28,35 @@ def test_fleet_equals_agents(scenario, controller, duration):
     assert sf["solver"] == sa["solver"]
     if scenario == "paper-noise" and controller == "hybrid":
         assert len(sf["switches"]) > 20  # the switching instants are really compared
+
+
+def test_compiled_plant_kernel_agrees_with_numpy():
+    """The fleet plant's C kernel (the FMU's model) against the numpy RK4, 1e-12."""
+    from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams
+
+    fast = QuadrotorFleet("p", 8, QuadrotorParams(), np.zeros((8, 12)), substeps=3,
+                          array_ports=True, kernel="auto")
+    if fast.kernel != "c":
+        pytest.skip("no C compiler: the numpy path is the only one")
+    ref = QuadrotorFleet("p", 8, QuadrotorParams(), np.zeros((8, 12)), substeps=3,
+                         array_ports=True, kernel="numpy")
+    rng = np.random.default_rng(4)
+    for b in (fast, ref):
+        b.initialize(0.0)
+    for k in range(400):
+        u = {"f_t": 19.62 + rng.normal(size=(8, 1)), "torque": rng.normal(scale=0.02, size=(8, 3)),
+             "noise": rng.normal(size=(8, 3)), "disturbance": rng.normal(scale=0.1, size=(8, 3))}
+        for b in (fast, ref):
+            b.u.update(u)
+            b.do_step(0.01 * k, 0.01)
+    assert np.abs(fast.x - ref.x).max() <= 1e-12 * max(1.0, np.abs(ref.x).max())
+    assert np.abs(ref.x[:, 6:9]).max() > 0.1  # the attitudes really moved
+
+
+def test_kernel_choice_is_checked():
+    from automaton import ParameterError
+    from components.quadrotor.plant import QuadrotorFleet
+
+    with pytest.raises(ParameterError, match=r"`kernel` must be 'auto', 'c' or 'numpy'; "
+                                             r"got 'fortran'"):
+        QuadrotorFleet("p", 2, kernel="fortran")

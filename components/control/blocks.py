@@ -79,7 +79,9 @@ class ControllerBlock(Block):
                          feedthrough=True, period=period)
         self.u0 = np.zeros(m) if u0 is None else as_array("u0", u0, (m,))
         self.u_prev = np.tile(self.u0, (self.N, 1))
-        self.counts = np.zeros((self.N, 3), dtype=int)
+        self._counts = np.zeros((self.N, 3), dtype=int)
+        self._n_fast = np.zeros(self.N, dtype=int)
+        self._rows = np.arange(self.N)
 
     def _port(self, k: int):
         return (self.N, k) if self.batched else k
@@ -90,7 +92,8 @@ class ControllerBlock(Block):
 
     def initialize(self, t0: float) -> None:
         self.u_prev[:] = self.u0
-        self.counts[:] = 0
+        self._counts[:] = 0
+        self._n_fast[:] = 0
 
     def output(self, t: float) -> None:
         U = self._control(t, _ALL)
@@ -110,15 +113,25 @@ class ControllerBlock(Block):
         self.u_prev[:] = U
 
     def _count(self, idx: Index, status: np.ndarray) -> None:
-        rows = np.arange(self.N)[idx]
-        np.add.at(self.counts, (rows, status), 1)
+        if not status.any():  # the common case: every row took the unconstrained path
+            self._n_fast[idx] += 1
+        else:  # every instance appears once in idx, so a fancy-indexed += counts correctly
+            self._counts[self._rows[idx], status] += 1
+
+    @property
+    def counts(self) -> np.ndarray:
+        """Solves per instance (N, 3) by status (unconstrained, optimal, fallback)."""
+        c = self._counts.copy()
+        c[:, 0] += self._n_fast
+        return c
 
     def get_state(self):
-        return self.u_prev.copy(), self.counts.copy(), self._solver_state()
+        return (self.u_prev.copy(), self._counts.copy(), self._n_fast.copy(),
+                self._solver_state())
 
     def set_state(self, state) -> None:
-        u_prev, counts, solver = state
-        self.u_prev[:], self.counts[:] = u_prev, counts
+        u_prev, counts, fast, solver = state
+        self.u_prev[:], self._counts[:], self._n_fast[:] = u_prev, counts, fast
         self._set_solver_state(solver)
 
     def _solver_state(self):
@@ -164,10 +177,13 @@ class MPCController(ControllerBlock):
         self.mpc.backend.reset()
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
-        parts = [self.rows("x")[idx], self.u_prev[idx]] + [self.rows(p)[idx]
-                                                            for p in self._extra]
+        if self._extra:
+            Z = np.hstack([self.rows("x")[idx], self.u_prev[idx]] +
+                          [self.rows(p)[idx] for p in self._extra])
+        else:
+            Z = np.concatenate((self.rows("x")[idx], self.u_prev[idx]), axis=1)
         plans = self.plans[idx]
-        U, status = self.mpc.solve_rows(np.hstack(parts), plans)
+        U, status = self.mpc.solve_rows(Z, plans)
         self.plans[idx] = plans
         self._count(idx, status)
         return U
@@ -216,7 +232,7 @@ class TubeController(ControllerBlock):
     def _control(self, t: float, idx: Index) -> np.ndarray:
         fresh = ~self.started[idx]
         if fresh.any():
-            self.enter(np.arange(self.N)[idx][fresh], t)
+            self.enter(self._rows[idx][fresh], t)
         z, v, plans = self.z[idx], self.v[idx], self.plans[idx]
         d = None if self.tube.E is None else self.rows("d")[idx]
         U, status, out = self.tube.solve_rows(self.rows("x")[idx], self.u_prev[idx], z, v,
@@ -224,7 +240,7 @@ class TubeController(ControllerBlock):
         self.z[idx], self.v[idx], self.plans[idx] = z, v, plans
         self._count(idx, status)
         if out.any():
-            self.projected[np.arange(self.N)[idx][out]] += 1
+            self.projected[self._rows[idx][out]] += 1
         return U
 
     def _solver_state(self):

@@ -61,8 +61,8 @@ class ConsensusLaw(Block):
     period : float, optional
     array_ports : bool
     sparse : bool, optional
-        Multiply by G as a sparse matrix (O(edges) per step); default for N > 64
-        without a sensing range.
+        Multiply by G through padded neighbour lists (O(edges) per step instead of
+        O(N^2)); default when the largest degree is below N / 8.
     """
 
     def __init__(self, name: str, topology: Topology, k1: float, k2: float, offsets=None, *,
@@ -89,7 +89,7 @@ class ConsensusLaw(Block):
         self.gamma = nonnegative_float("estimator_gain", estimator_gain)
         self.sensing_range = None if sensing_range is None else \
             positive_float("sensing_range", sensing_range)
-        self.sparse = (n > 64 and self.sensing_range is None) if sparse is None else bool(sparse)
+        self._sparse_opt = sparse
         self.log = TopologyLog()
         self._use(topology)
         self._keys = [(f"state{i}", f"accel{i}", f"formation_error{i}", f"accel_estimate{i}")
@@ -102,14 +102,31 @@ class ConsensusLaw(Block):
         """Make ``topo`` the one in force (its G, adjacency, degrees, leaders)."""
         self._topo = topo
         A = topo.adjacency
+        n = topo.n
+        nz = A != 0
+        deg = nz.sum(axis=1)
+        dmax = int(deg.max()) if n else 0
+        self.sparse = dmax < n / 8 if self._sparse_opt is None else bool(self._sparse_opt)
         if self.sparse:
-            from scipy.sparse import csr_matrix
-            self._G, self._A = csr_matrix(topo.G), csr_matrix(A)
-        else:
-            self._G, self._A = topo.G, A
+            # Row i's neighbours and weights, padded with (i, 0): A @ v = sum_k W[i,k] v[nbr[i,k]]
+            rows, cols = np.nonzero(nz)
+            pos = np.arange(rows.size) - (np.cumsum(deg) - deg)[rows]
+            self._nbr = np.tile(np.arange(n)[:, None], (1, max(dmax, 1)))
+            w = np.zeros((n, max(dmax, 1)))
+            self._nbr[rows, pos], w[rows, pos] = cols, A[rows, cols]
+            self._w3 = w[:, :, None]
+        self._G, self._A = topo.G, A
         self._deg = A.sum(axis=1)[:, None]
+        self._gdiag = self._deg + topo.pinning[:, None]
         self._b = topo.pinning[:, None]
         self._leaders = topo.pinning > 0
+
+    def _Amul(self, v: np.ndarray) -> np.ndarray:
+        return (self._w3 * v[self._nbr]).sum(axis=1) if self.sparse else self._A @ v
+
+    def _Gmul(self, v: np.ndarray) -> np.ndarray:
+        """G v with G = G^D - G^A + G^L (eq. 21)."""
+        return self._gdiag * v - self._Amul(v) if self.sparse else self._G @ v
 
     def initialize(self, t0: float) -> None:
         self.a_hat = np.zeros((self.topology.n, 3))
@@ -131,10 +148,9 @@ class ConsensusLaw(Block):
             self._use(topo)
         elif not self.log.sequence:
             self.log.record(t, self.topology)
-        G = self._G
         e = X[:, 0:3] - self.offsets - r[0:3]
         de = X[:, 3:6] - r[3:6]
-        Ge, Gde = G @ e, G @ de
+        Ge, Gde = self._Gmul(e), self._Gmul(de)
         ff = self.a_hat.copy()
         ff[self._leaders] = r[6:9]
         acc = -self.k1 * Ge - self.k2 * Gde + ff
@@ -153,7 +169,7 @@ class ConsensusLaw(Block):
         if self.gamma == 0.0:
             return
         a = self.a_hat
-        da = self._A @ a - self._deg * a + self._b * (self._ref_acc - a)
+        da = self._Amul(a) - self._deg * a + self._b * (self._ref_acc - a)
         # Exact enough and stable for gamma * h * lambda_max(G) < 2 (checked by the tests).
         self.a_hat = a + self.gamma * h * da
 

@@ -226,10 +226,15 @@ class QuadrotorFleet(Block):
     ``f_t{i}`` (1), ``torque{i}`` (3), ``noise{i}`` (3), ``disturbance{i}``
     (3); output ``state{i}`` (12). Agrees with N :class:`QuadrotorPlant` to
     round-off.
+
+    ``kernel='auto'`` steps the fleet with the compiled C model of
+    :mod:`components.quadrotor.kernel` when a C compiler is there, else with
+    numpy (``'numpy'`` forces that; ``'c'`` requires the compiled one).
     """
 
     def __init__(self, name: str, n_agents: int, params: QuadrotorParams | None = None,
-                 x0=None, *, substeps: int = 1, array_ports: bool = False):
+                 x0=None, *, substeps: int = 1, array_ports: bool = False,
+                 kernel: str = "auto"):
         n = positive_int("n_agents", n_agents)
         self.array_ports = bool(array_ports)
         if self.array_ports:
@@ -251,6 +256,16 @@ class QuadrotorFleet(Block):
                       for i in range(n)]
         self._f_t = np.zeros(n)
         self._tau, self._noise, self._dist = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+        if kernel not in ("auto", "c", "numpy"):
+            raise ParameterError(f"`kernel` must be 'auto', 'c' or 'numpy'; got {kernel!r}.")
+        from .kernel import load
+        self._kernel = None if kernel == "numpy" else load()
+        if kernel == "c" and self._kernel is None:
+            raise ParameterError("`kernel` = 'c' needs a C compiler (set CC or install gcc) to "
+                                 "build the fleet kernel; use kernel='auto' or 'numpy'.")
+        self.kernel = "numpy" if self._kernel is None else "c"
+        p = self.params
+        self._p = np.array([p.m, p.Ixx, p.Iyy, p.Izz, p.l, p.C, p.t_max, p.g])
 
     def initialize(self, t0: float) -> None:
         self.x = self.x0.copy()
@@ -270,6 +285,11 @@ class QuadrotorFleet(Block):
         u = self.u
         if self.array_ports:
             f_t, tau, noise, dist = u["f_t"][:, 0], u["torque"], u["noise"], u["disturbance"]
+            if self._kernel is not None:  # contiguous float64 copies for the C call
+                np.copyto(self._f_t, f_t)
+                np.copyto(self._tau, tau)
+                np.copyto(self._noise, noise)
+                np.copyto(self._dist, dist)
         else:
             for i, (kf, kt, kn, kd, _) in enumerate(self._keys):
                 self._f_t[i] = u[kf][0]
@@ -277,7 +297,12 @@ class QuadrotorFleet(Block):
                 self._noise[i] = u[kn]
                 self._dist[i] = u[kd]
             f_t, tau, noise, dist = self._f_t, self._tau, self._noise, self._dist
-        x = rk4(self._f, t, self.x, h, self.substeps, f_t, tau, noise, dist)
+        if self._kernel is not None:
+            x = np.empty_like(self.x)  # a new array: blocks downstream still read x_k
+            self._kernel.step(self.n, self.substeps, h, self._p, self.x, x, self._f_t,
+                              self._tau, self._noise, self._dist)
+        else:
+            x = rk4(self._f, t, self.x, h, self.substeps, f_t, tau, noise, dist)
         if not np.isfinite(x).all():
             agents = np.flatnonzero(~np.isfinite(x).all(axis=1)).tolist()
             raise SimulationError(f"fleet {self.name!r}: the state of agent(s) {agents} became "

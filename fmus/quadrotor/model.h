@@ -48,6 +48,13 @@ size_t state_size(void);
 int state_serialize(const void *saved, unsigned char *bytes, size_t size);
 void *state_deserialize(const unsigned char *bytes, size_t size);
 
+/* N agents (row-major x (N, 12), f_t (N), tau, noise, dist (N, 3)) advanced by `steps`
+ * RK4 sub-steps over h from x_in into x_out, the Python fleet's kernel; params are
+ * m Ixx Iyy Izz l C t_max g. Returns how many state entries are not finite. */
+int fleet_step(int n, int steps, double h, const double *params, const double *x_in,
+               double *x_out, const double *f_t, const double *tau, const double *noise,
+               const double *dist);
+
 /* Returns 0 when vr is known. */
 int model_get(const ModelState *s, unsigned int vr, double *value);
 int model_set(ModelState *s, unsigned int vr, double value, int initializing);

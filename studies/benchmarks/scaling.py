@@ -1,0 +1,109 @@
+"""Scaling of the closed loop with the number of agents.
+
+For each N: the paper-noise closed loop with the hybrid controller on a ring
+topology (leader 0), noise and the constant push on from t = 0, 2 s
+simulated, every signal of ``hycosim run`` recorded. Reported per N: the
+fleet diagram's build time, its cost per agent-step, the per-agent diagram's
+cost in the same process where it is affordable (N <= ``--agents-max``) with
+the ratio of the two, and the peak memory of the process after the fleet run.
+Each N runs in a fresh process so its peak memory is its own. The first line
+is the paper's 4-agent paper-noise run over 30 s (the real-time factor).
+
+    python studies/benchmarks/scaling.py [--sizes 4,16,64,256,1024,4096]
+        [--duration 2] [--agents-max 64]
+
+Aims: 5 us per agent-step or less for every N >= 256, and the largest cost
+over N >= 64 at most 1.5 times the smallest (flat).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def scenario(n: int, duration: float) -> dict:
+    from studies.scenario import load_scenario
+
+    side = int(n ** 0.5 + 0.999)
+    offsets = [[-1.5 * (i // side), 1.5 * (i % side), 0.0] for i in range(n)]
+    over = {"duration": duration, "formation.agents": n, "formation.offsets": offsets,
+            "disturbance.noise_start": 0.0, "disturbance.constant_start": 0.0}
+    if n != 4:
+        over["formation.topology"] = "ring"
+    return load_scenario("paper-noise", over)
+
+
+def measure(sc: dict, layout: str) -> dict:
+    """Build and run ``sc`` in ``layout``: build seconds, run seconds, us per agent-step."""
+    from automaton import Master
+    from studies.paper.formation_diagram import build
+
+    t0 = time.perf_counter()
+    d, info = build(sc, controller="hybrid", layout=layout)
+    master = Master(d, sc["dt"], record=info["record"], progress=False)
+    t1 = time.perf_counter()
+    master.run(sc["duration"])
+    t2 = time.perf_counter()
+    n, k = sc["formation"]["agents"], int(round(sc["duration"] / sc["dt"]))
+    return {"build_s": round(t1 - t0, 4), "run_s": round(t2 - t1, 4),
+            "us_per_agent_step": round(1e6 * (t2 - t1) / (n * k), 3)}
+
+
+def child(n: int, duration: float, agents_max: int) -> dict:
+    sc = scenario(n, duration)
+    measure(scenario(n, 0.05), "fleet")  # warm-up: imports, design cache
+    row = {"agents": n, "fleet": measure(sc, "fleet"),
+           "peak_rss_MB": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+    if n <= agents_max:
+        row["agents_layout"] = measure(sc, "agents")
+        row["fleet_speedup"] = round(row["agents_layout"]["run_s"] / row["fleet"]["run_s"], 2)
+    return row
+
+
+def paper_noise() -> dict:
+    from studies.scenario import load_scenario
+
+    sc = load_scenario("paper-noise")
+    measure(load_scenario("paper-noise", {"duration": 0.05}), "fleet")
+    m = measure(sc, "fleet")
+    m["real_time_factor"] = round(sc["duration"] / m["run_s"], 1)
+    return m
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="4,16,64,256,1024,4096")
+    ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--agents-max", type=int, default=64)
+    ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        print(json.dumps(child(args.child, args.duration, args.agents_max)))
+        return {}
+    rows = []
+    for n in (int(v) for v in args.sizes.split(",")):
+        out = subprocess.run([sys.executable, __file__, "--child", str(n), "--duration",
+                              str(args.duration), "--agents-max", str(args.agents_max)],
+                             capture_output=True, text=True, cwd=ROOT, check=True)
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    costs = {r["agents"]: r["fleet"]["us_per_agent_step"] for r in rows}
+    big = [c for n, c in costs.items() if n >= 64]
+    res = {"paper_noise_4_agents_30_s": paper_noise(), "sizes": rows,
+           "flatness_over_N_ge_64": round(max(big) / min(big), 3) if big else None,
+           "max_us_per_agent_step_N_ge_256": max((c for n, c in costs.items() if n >= 256),
+                                                 default=None)}
+    print(json.dumps(res, indent=1))
+    return res
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))
+    main()
