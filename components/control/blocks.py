@@ -110,7 +110,7 @@ class ControllerBlock(Block):
 
     def track(self, U: np.ndarray) -> None:
         """The input (N, m) really applied: the next rate bound is measured from it."""
-        self.u_prev[:] = U
+        np.copyto(self.u_prev, U)
 
     def _count(self, idx: Index, status: np.ndarray) -> None:
         if not status.any():  # the common case: every row took the unconstrained path
@@ -305,7 +305,8 @@ class SwitchingController(HybridFamily):
 
     def settle(self, t: float) -> None:
         # Guards see every input as (N, k) rows, batched or not.
-        self._rows_view = {p: v.reshape(self.N, -1) for p, v in self.u.items()}
+        self._rows_view = self.u if self.batched else \
+            {p: v.reshape(self.N, -1) for p, v in self.u.items()}
         super().settle(t)
 
     def _guard_inputs(self):
@@ -315,17 +316,20 @@ class SwitchingController(HybridFamily):
         self.controllers[mode].enter(idx, t)
 
     def _output(self, t: float) -> None:
-        U = self._U
-        for i, c in enumerate(self._ctrl_list):
-            members = self.mode_index == i
-            if members.all():
-                U[:] = c._control(t, _ALL)
-            elif members.any():
-                idx = np.flatnonzero(members)
-                U[idx] = c._control(t, idx)
+        mode = self.mode_index
+        first = int(mode[0])
+        if (mode == first).all():  # the common case: every instance in one mode
+            U = self._ctrl_list[first]._control(t, _ALL)
+        else:
+            U = self._U
+            for i, c in enumerate(self._ctrl_list):
+                idx = np.flatnonzero(mode == i)
+                if idx.size:
+                    U[idx] = c._control(t, idx)
+            U = U.copy()
         for c in self._ctrl_list:
             c.track(U)
-        self.y["u"] = U.copy() if self.batched else U[0].copy()
+        self.y["u"] = U if self.batched else U[0]
 
     def get_state(self):
         return super().get_state(), [c.get_state() for c in self._ctrl_list]

@@ -62,7 +62,12 @@ def load() -> "FleetKernel | None":
 
 
 class FleetKernel:
-    """``fleet_step`` of the C model: N agents, one RK4 step with sub-steps."""
+    """``fleet_step`` of the C model: N agents, one RK4 step with sub-steps.
+
+    :meth:`bind` fixes the parameter and input buffers (their addresses are
+    taken once, so a step costs one foreign call); :meth:`step` then advances
+    a state buffer into another, given by address.
+    """
 
     def __init__(self, lib: ctypes.CDLL):
         f = lib.fleet_step
@@ -70,12 +75,21 @@ class FleetKernel:
         f.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, p, p, p, p, p, p, p]
         f.restype = ctypes.c_int
         self._f = f
+        self._bound: tuple = ()
+        self._keep: tuple = ()
 
-    def step(self, n: int, substeps: int, h: float, params: np.ndarray, x_in: np.ndarray,
-             x_out: np.ndarray, f_t: np.ndarray, tau: np.ndarray, noise: np.ndarray,
-             dist: np.ndarray) -> int:
-        """Advance ``x_in`` (N, 12) into ``x_out``; all arrays C-contiguous float64.
+    def bind(self, params: np.ndarray, f_t: np.ndarray, tau: np.ndarray, noise: np.ndarray,
+             dist: np.ndarray) -> "FleetKernel":
+        """Use these C-contiguous float64 buffers (filled in place by the caller)."""
+        for a in (params, f_t, tau, noise, dist):
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError("the kernel's buffers must be C-contiguous float64 arrays")
+        self._keep = (params, f_t, tau, noise, dist)  # the addresses stay valid
+        self._bound = (params.ctypes.data,)
+        self._inputs = tuple(a.ctypes.data for a in (f_t, tau, noise, dist))
+        return self
+
+    def step(self, n: int, substeps: int, h: float, x_in: int, x_out: int) -> int:
+        """Advance the state at address ``x_in`` ((N, 12) float64) into ``x_out``.
         Returns the number of non-finite state entries."""
-        return self._f(n, substeps, h, params.ctypes.data, x_in.ctypes.data,
-                       x_out.ctypes.data, f_t.ctypes.data, tau.ctypes.data, noise.ctypes.data,
-                       dist.ctypes.data)
+        return self._f(n, substeps, h, self._bound[0], x_in, x_out, *self._inputs)

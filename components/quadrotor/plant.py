@@ -264,11 +264,18 @@ class QuadrotorFleet(Block):
             raise ParameterError("`kernel` = 'c' needs a C compiler (set CC or install gcc) to "
                                  "build the fleet kernel; use kernel='auto' or 'numpy'.")
         self.kernel = "numpy" if self._kernel is None else "c"
-        p = self.params
-        self._p = np.array([p.m, p.Ixx, p.Iyy, p.Izz, p.l, p.C, p.t_max, p.g])
+        if self._kernel is not None:
+            p = self.params
+            self._kernel.bind(np.array([p.m, p.Ixx, p.Iyy, p.Izz, p.l, p.C, p.t_max, p.g]),
+                              self._f_t, self._tau, self._noise, self._dist)
+            self._buf = (np.zeros((n, 12)), np.zeros((n, 12)))
+            self._ptr = {id(b): b.ctypes.data for b in self._buf}
 
     def initialize(self, t0: float) -> None:
         self.x = self.x0.copy()
+        if self._kernel is not None:
+            self.x = self._buf[0]
+            self.x[:] = self.x0
 
     def output(self, t: float) -> None:
         y, x = self.y, self.x
@@ -298,9 +305,9 @@ class QuadrotorFleet(Block):
                 self._dist[i] = u[kd]
             f_t, tau, noise, dist = self._f_t, self._tau, self._noise, self._dist
         if self._kernel is not None:
-            x = np.empty_like(self.x)  # a new array: blocks downstream still read x_k
-            self._kernel.step(self.n, self.substeps, h, self._p, self.x, x, self._f_t,
-                              self._tau, self._noise, self._dist)
+            # Into the other of two buffers: blocks stepping after the plant still read x_k.
+            x = self._buf[1] if self.x is self._buf[0] else self._buf[0]
+            self._kernel.step(self.n, self.substeps, h, self._ptr[id(self.x)], self._ptr[id(x)])
         else:
             x = rk4(self._f, t, self.x, h, self.substeps, f_t, tau, noise, dist)
         if not np.isfinite(x).all():
@@ -314,4 +321,8 @@ class QuadrotorFleet(Block):
         return self.x.copy()
 
     def set_state(self, state) -> None:
-        self.x = np.array(state, dtype=float)
+        if self._kernel is not None:
+            self.x = self._buf[0]
+            self.x[:] = state
+        else:
+            self.x = np.array(state, dtype=float)
