@@ -86,16 +86,21 @@ class Topology:
 
     def isolated(self) -> list[int]:
         """Agents with no neighbour (Definition 4)."""
-        A = self.adjacency
-        return [i for i in range(self.n) if not A[i].any() and not A[:, i].any()]
+        nz = self.adjacency != 0
+        return np.flatnonzero(~nz.any(axis=1) & ~nz.any(axis=0)).tolist()
 
     def unreached(self) -> list[int]:
         """Agents to which no information path leads from any leader."""
-        g = self.information_graph()
-        reached: set[int] = set()
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import breadth_first_order
+
+        info = csr_matrix((self.adjacency != 0).T)  # j -> i when i takes from j
+        reached = np.zeros(self.n, dtype=bool)
         for ld in self.leaders:
-            reached |= {ld} | nx.descendants(g, ld)
-        return [i for i in range(self.n) if i not in reached]
+            if not reached[ld]:
+                reached[breadth_first_order(info, ld, directed=True,
+                                            return_predecessors=False)] = True
+        return np.flatnonzero(~reached).tolist()
 
     def information_graph(self) -> nx.DiGraph:
         """DiGraph with an edge ``j -> i`` for each ``a_ij != 0`` (weight a_ij)."""
@@ -135,7 +140,16 @@ class Topology:
                                  f"(eigenvalues {np.round(np.linalg.eigvals(self.G), 6)}).")
 
     def condition_holds(self, tol: float = 1e-10) -> bool:
-        """True when Assumption 4 holds."""
+        """True when Assumption 4 holds.
+
+        Up to 500 agents by the eigenvalues of G (smallest above ``tol``). Beyond,
+        by the equivalent graph condition, O(N + edges): with non-negative weights
+        G = L + diag(b) is positive definite (undirected) or has its spectrum in the
+        open right half-plane (directed, a non-singular M-matrix) exactly when some
+        leader reaches every agent.
+        """
+        if self.n > 500:
+            return bool(self.leaders) and not self.unreached()
         if self.directed:
             return bool(np.min(np.linalg.eigvals(self.G).real) > tol)
         return bool(np.min(np.linalg.eigvalsh(self.G)) > tol)
@@ -296,9 +310,11 @@ class TopologyLog:
         key = topo.edge_set()
         if not self.sequence or self.sequence[-1][1] != key:
             self.sequence.append((t, key))
-        e = self.entries.setdefault(key, {"first_t": t, "topology": topo,
-                                          "isolated": topo.isolated(),
-                                          "condition_holds": topo.condition_holds()})
+        e = self.entries.get(key)
+        if e is None:  # analysed once per distinct topology, not at every step
+            e = self.entries[key] = {"first_t": t, "topology": topo,
+                                     "isolated": topo.isolated(),
+                                     "condition_holds": topo.condition_holds()}
         e["last_t"] = t
 
     @property
