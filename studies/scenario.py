@@ -18,7 +18,9 @@ default. Top level: ``name``, ``duration`` (s, > 0), ``dt`` (s, > 0),
                  or [])
 ``[controller]`` kind ("hybrid", "mpc", "tube", "pid", "pid-attitude"), Np, Nc, q_angle, q_rate,
                  r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
-                 lqr_q_angle, lqr_q_rate, lqr_r, solver
+                 lqr_q_angle, lqr_q_rate, lqr_r, solver, offset_free (estimate a
+                 constant torque disturbance and let the MPC and the tube compensate it),
+                 estimator_gain (0-1, the estimate's filter gain per sample)
 ``[disturbance]`` noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
                  constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz)
                  of a high-frequency attitude disturbance from sine_start,
@@ -61,7 +63,8 @@ DEFAULTS: dict[str, Any] = {
     "controller": {"kind": "hybrid", "Np": 20, "Nc": 15, "q_angle": 1000.0, "q_rate": 10.0,
                    "r_rate": 1.0, "du_max": [0.3, 0.3, 0.03], "eps": 0.0007,
                    "hysteresis": 0.0001, "dwell": 0.5, "lqr_q_angle": 2000.0,
-                   "lqr_q_rate": 20.0, "lqr_r": 0.05, "solver": "daqp"},
+                   "lqr_q_rate": 20.0, "lqr_r": 0.05, "solver": "daqp",
+                   "offset_free": False, "estimator_gain": 0.2},
     "disturbance": {"noise_sigma": [0.0, 0.0, 0.0], "noise_start": 0.0,
                     "constant": [0.0, 0.0, 0.0], "constant_start": 0.0,
                     "sine_amplitude": [0.0, 0.0, 0.0], "sine_frequency": [0.0, 0.0, 0.0],
@@ -193,6 +196,9 @@ def _check(sc: dict) -> None:
         if len(v) != 3:
             raise ParameterError(f"scenario key `disturbance.{key}` must have 3 numbers; got "
                                  f"{v!r}.")
+    if not 0.0 < c["estimator_gain"] <= 1.0:
+        raise ParameterError(f"scenario key `controller.estimator_gain` must be in (0, 1]; got "
+                             f"{c['estimator_gain']!r}.")
     if len(c["du_max"]) != 3 or min(c["du_max"]) <= 0:
         raise ParameterError(f"scenario key `controller.du_max` must be 3 numbers > 0; got "
                              f"{c['du_max']!r}.")

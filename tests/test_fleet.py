@@ -60,3 +60,27 @@ def test_kernel_choice_is_checked():
     with pytest.raises(ParameterError, match=r"`kernel` must be 'auto', 'c' or 'numpy'; "
                                              r"got 'fortran'"):
         QuadrotorFleet("p", 2, kernel="fortran")
+
+
+def test_offset_free_attitude_control_removes_the_fault_offset():
+    """A rotor at 85 % (inside the trim limit of 71 %) is a constant torque disturbance:
+    without the estimate the MPC/tube leave a steady attitude offset, with it none."""
+    late = {}
+    for offset_free in (False, True):
+        sc = load_scenario("paper-fault", {"duration": 20.0,
+                                           "controller.offset_free": offset_free})
+        sc["fault"][0]["eta"] = 0.85
+        tr, s, _ = simulate_scenario(sc, "hybrid")
+        e = tr["agent1.state"][:, 6:9] - tr["agent1.attitude_ref"]
+        late[offset_free] = float(np.abs(e[tr.t > 17.0]).max())
+        assert s["metrics"]["constraint_violations"] == 0
+    assert late[True] < 1e-5 and late[False] > 5e-3
+
+
+def test_offset_free_fleet_equals_agents():
+    sc = load_scenario("paper-fault", {"duration": 12.0, "controller.offset_free": True})
+    fl, sf, _ = simulate_scenario(sc, "hybrid", layout="fleet")
+    ag, sa, _ = simulate_scenario(sc, "hybrid", layout="agents")
+    for i in range(4):
+        assert np.abs(fl[f"agent{i}.state"] - ag[f"agent{i}.state"]).max() < 1e-9
+    assert sf["switches"] == sa["switches"]

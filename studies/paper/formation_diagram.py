@@ -27,7 +27,8 @@ from __future__ import annotations
 import numpy as np
 
 from automaton import Constant, Diagram, Sum
-from components.control.blocks import MPCController, SwitchingController, TubeController
+from components.control.blocks import (DisturbanceEstimator, MPCController,
+                                       SwitchingController, TubeController)
 from components.control.mpc import LinearMPC
 from components.control.tube import TubeMPC
 from components.formation.consensus import ConsensusLaw
@@ -56,7 +57,7 @@ def controllers(sc: dict, params: QuadrotorParams):
     """
     c, dist, dt = sc["controller"], sc["disturbance"], sc["dt"]
     keys = ("Np", "Nc", "q_angle", "q_rate", "r_rate", "lqr_q_angle", "lqr_q_rate", "lqr_r",
-            "solver")
+            "solver", "offset_free")
     key = (params, dt, tuple(c[k] for k in keys), tuple(c["du_max"]),
            tuple(dist["tube_noise_bound"]))
     if key not in _DESIGNS:
@@ -65,8 +66,9 @@ def controllers(sc: dict, params: QuadrotorParams):
         R = c["r_rate"] * np.eye(3)
         tau = torque_bounds(params)
         du = np.array(c["du_max"], dtype=float)
+        # Offset-free: the designs predict with the estimated torque disturbance (E = B).
         bounds = dict(Np=c["Np"], Nc=c["Nc"], Q=Q, R=R, u_min=-tau, u_max=tau, du_min=-du,
-                      du_max=du, solver=c["solver"])
+                      du_max=du, solver=c["solver"], E=B if c["offset_free"] else None)
         mpc = LinearMPC(A, B, **bounds)
         n_bar = np.array(dist["tube_noise_bound"], dtype=float)
         w_bar = np.concatenate([0.5 * dt ** 2 * n_bar, dt * n_bar])
@@ -204,6 +206,7 @@ def _wire_fleet(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, b
         d.connect("layer.attitude_ref", "err.attitude_ref")
         d.connect("plant.state", "err.state")
         d.connect("err.xi", "ctrl.x")
+        _estimator(d, sc, params, "", n)
     d.add(Mixer("mixer", params, faults, instances=n))
     d.connect("layer.f_t", "mixer.f_t")
     d.connect(f"ctrl.{_cmd(kind)}", "mixer.torque")
@@ -223,6 +226,19 @@ def _wire_fleet(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, b
     d.add(ConstantDisturbance("push", dist["constant"], t_start=dist["constant_start"],
                               instances=n))
     d.connect("push.out", "plant.disturbance")
+
+
+def _estimator(d: Diagram, sc, params, i: str, instances: int | None) -> None:
+    """With ``controller.offset_free``: the torque disturbance estimate fed to ``ctrl{i}.d``."""
+    c = sc["controller"]
+    if not c["offset_free"]:
+        return
+    A, B = attitude_error_model(params.inertia, sc["dt"])
+    d.add(DisturbanceEstimator(f"dist{i}", A, B, gain=c["estimator_gain"], period=sc["dt"],
+                               instances=instances))
+    d.connect(f"err{i}.xi", f"dist{i}.x")
+    d.connect(f"ctrl{i}.u", f"dist{i}.u")
+    d.connect(f"dist{i}.d", f"ctrl{i}.d")
 
 
 def _wire_agents(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, bw) -> list:
@@ -254,6 +270,7 @@ def _wire_agents(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, 
             d.connect(f"layer{i}.attitude_ref", f"err{i}.attitude_ref")
             d.connect(f"plant.state{i}", f"err{i}.state")
             d.connect(f"err{i}.xi", f"ctrl{i}.x")
+            _estimator(d, sc, params, str(i), None)
         d.add(Mixer(f"mixer{i}", params, faults.get(i, ())))
         d.connect(f"layer{i}.f_t", f"mixer{i}.f_t")
         d.connect(f"ctrl{i}.{_cmd(kind)}", f"mixer{i}.torque")
