@@ -2,8 +2,8 @@
 automata and traces. It knows nothing about quadrotors."""
 
 from .block import Block
-from .blocks import (Constant, Gain, ODEBlock, Recorder, StateSpace, Step, Sum, Table,
-                     ZeroOrderHold)
+from .blocks import (Constant, Gain, NonlinearIOBlock, ODEBlock, Recorder, StateSpace, Step,
+                     Sum, Table, UnitDelay, ZeroOrderHold)
 from .diagram import Connection, Diagram
 from .exceptions import (AlgebraicLoopError, FMUError, HycosimError, ParameterError, ShapeError,
                          SimulationError, WiringError, ZenoError)
@@ -13,8 +13,8 @@ from .master import Master, simulate
 from .trace import Jump, Trace
 
 __all__ = [
-    "Block", "Constant", "Gain", "ODEBlock", "Recorder", "StateSpace", "Step", "Sum", "Table",
-    "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError", "FMUError", "HycosimError",
+    "Block", "Constant", "Gain", "NonlinearIOBlock", "ODEBlock", "Recorder", "StateSpace", "Step", "Sum", "Table",
+    "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError", "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",
     "HybridAutomaton", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump", "Trace",
 ]

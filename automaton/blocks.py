@@ -1,5 +1,6 @@
-"""Generic blocks: sources, gain, sum, zero-order hold, LTI state space, an
-ODE block with RK4 sub-steps, and a recorder."""
+"""Generic blocks: sources, gain, sum, zero-order hold, unit delay, LTI state
+space, python-control nonlinear systems, an ODE block with RK4 sub-steps, and
+a recorder."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ from .exceptions import ParameterError, ShapeError
 from .integrate import rk4
 from .validate import as_array, positive_int
 
-__all__ = ["Constant", "Step", "Table", "Gain", "Sum", "ZeroOrderHold", "StateSpace",
-           "ODEBlock", "Recorder"]
+__all__ = ["Constant", "Step", "Table", "Gain", "Sum", "ZeroOrderHold", "UnitDelay",
+           "StateSpace", "NonlinearIOBlock", "ODEBlock", "Recorder"]
 
 
 class Constant(Block):
@@ -132,14 +133,58 @@ class ZeroOrderHold(Block):
         self.y["out"] = self.u["in"].copy()
 
 
+class UnitDelay(Block):
+    """A one-sample memory: ``out(t_k) = in(t_{k-1})`` and ``out(t_0) = x0``.
+
+    It has no direct feedthrough, so placed on a feedback path it breaks an
+    algebraic loop (Simulink's *Unit Delay* / *Memory*). With a ``period`` it
+    delays by one period instead of one macro step.
+
+    Parameters
+    ----------
+    name : str
+    size : int
+        Width of ``in`` and ``out``.
+    x0 : float or array_like (size,)
+        Output before the first sample has been taken.
+    period : float, optional
+        Sample period (see :class:`~automaton.block.Block`).
+    """
+
+    def __init__(self, name: str, size: int, x0=0.0, period: float | None = None):
+        n = positive_int("size", size)
+        x = np.atleast_1d(as_array("x0", x0))
+        if x.shape not in ((1,), (n,)):
+            raise ShapeError(f"`x0` must be a scalar or have shape ({n},); got shape {x.shape}.")
+        super().__init__(name, {"in": n}, {"out": n}, period=period)
+        self.x0 = np.broadcast_to(x, (n,)).copy()
+        self.x = self.x0.copy()
+
+    def initialize(self, t0: float) -> None:
+        self.x = self.x0.copy()
+
+    def output(self, t: float) -> None:
+        self.y["out"] = self.x.copy()
+
+    def do_step(self, t: float, h: float) -> None:
+        self.x = np.array(self.u["in"], dtype=float)
+
+    def get_state(self):
+        return self.x.copy()
+
+    def set_state(self, state) -> None:
+        self.x = np.array(state, dtype=float)
+
+
 class StateSpace(Block):
     """An LTI system ``x' = Ax + Bu`` (or ``x+ = Ax + Bu``), ``y = Cx + Du``.
 
-    Built from a python-control ``StateSpace`` (or ``A, B, C, D``). A
-    continuous system is advanced by its exact zero-order-hold discretisation
-    over the block's step (the input is held over a co-simulation step, so
-    this is exact); a discrete one steps once per period, which must equal its
-    ``dt``.
+    Built from any python-control LTI system (a ``TransferFunction`` is
+    converted with ``control.ss``, so its state is that realisation's) or from
+    ``A, B, C, D``. A continuous system is advanced by its exact
+    zero-order-hold discretisation over the block's step (the input is held
+    over a co-simulation step, so this is exact); a discrete one steps once
+    per period, which must equal its ``dt``.
     """
 
     def __init__(self, name: str, sys=None, *, A=None, B=None, C=None, D=None, x0=None):
@@ -147,8 +192,16 @@ class StateSpace(Block):
 
         if sys is None:
             sys = control.ss(A, B, C, D)
+        if isinstance(sys, control.LTI) and not isinstance(sys, control.StateSpace):
+            try:
+                sys = control.ss(sys)
+            except Exception as exc:  # noqa: BLE001 - e.g. an FRD has no realisation
+                raise ParameterError(f"`sys`: the {type(sys).__name__} cannot be converted to "
+                                     f"a state space with control.ss: {exc}") from None
         if not isinstance(sys, control.StateSpace):
-            raise ParameterError(f"`sys` must be a control.StateSpace; got {type(sys).__name__}.")
+            raise ParameterError(f"`sys` must be a python-control LTI system (StateSpace or "
+                                 f"TransferFunction); got {type(sys).__name__}. For a "
+                                 f"NonlinearIOSystem use NonlinearIOBlock.")
         self.sys = sys
         self.A, self.B = np.asarray(sys.A, float), np.asarray(sys.B, float)
         self.C, self.D = np.asarray(sys.C, float), np.asarray(sys.D, float)
@@ -181,6 +234,76 @@ class StateSpace(Block):
     def do_step(self, t: float, h: float) -> None:
         Ad, Bd = (self.A, self.B) if self.discrete else self._discretised(h)
         self.x = Ad @ self.x + Bd @ self.u["in"]
+
+    def get_state(self):
+        return self.x.copy()
+
+    def set_state(self, state) -> None:
+        self.x = np.array(state, dtype=float)
+
+
+class NonlinearIOBlock(Block):
+    """A python-control ``NonlinearIOSystem`` as a block.
+
+    A continuous system is integrated by ``substeps`` RK4 sub-steps per step
+    (:func:`automaton.integrate.rk4`, the integrator of every continuous
+    block) with the input held; a discrete one (``dt > 0``) applies its update
+    once per period ``dt``. Ports ``in`` (``sys.ninputs``) and ``out``
+    (``sys.noutputs``).
+
+    Parameters
+    ----------
+    name : str
+    sys : control.NonlinearIOSystem
+    x0 : array_like (sys.nstates,), optional
+        Initial state (default zeros).
+    params : mapping, optional
+        Passed to the system's update and output functions (default
+        ``sys.params``).
+    substeps : int
+        RK4 sub-steps per step (continuous systems).
+    feedthrough : bool, optional
+        Whether the output function reads ``u``. Default: True when the
+        system has an output function, False when its output is its state.
+    """
+
+    def __init__(self, name: str, sys, x0=None, *, params: Mapping | None = None,
+                 substeps: int = 1, feedthrough: bool | None = None):
+        import control
+
+        if not isinstance(sys, control.NonlinearIOSystem):
+            raise ParameterError(f"`sys` must be a control.NonlinearIOSystem; got "
+                                 f"{type(sys).__name__}.")
+        n = sys.nstates
+        if feedthrough is None:
+            feedthrough = sys.outfcn is not None
+        discrete = sys.isdtime(strict=True)
+        if discrete and sys.dt is True:
+            raise ParameterError("`sys` is discrete with an unspecified sample time (dt=True); "
+                                 "give it a numeric dt.")
+        super().__init__(name, {"in": sys.ninputs}, {"out": sys.noutputs},
+                         feedthrough=feedthrough, period=float(sys.dt) if discrete else None)
+        self.sys, self.discrete = sys, discrete
+        self.params = dict(sys.params if params is None else params)
+        self.substeps = positive_int("substeps", substeps)
+        self.x0 = np.zeros(n) if x0 is None else as_array("x0", x0, (n,))
+        self.x = self.x0.copy()
+
+    def _f(self, t, x, u):
+        return np.asarray(self.sys.dynamics(t, x, u, self.params), dtype=float).reshape(x.shape)
+
+    def initialize(self, t0: float) -> None:
+        self.x = self.x0.copy()
+
+    def output(self, t: float) -> None:
+        self.y["out"] = np.asarray(self.sys.output(t, self.x, self.u["in"], self.params),
+                                   dtype=float).reshape(self.outputs["out"])
+
+    def do_step(self, t: float, h: float) -> None:
+        if self.discrete:
+            self.x = self._f(t, self.x, self.u["in"])
+        else:
+            self.x = rk4(self._f, t, self.x, h, self.substeps, self.u["in"])
 
     def get_state(self):
         return self.x.copy()

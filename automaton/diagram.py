@@ -152,5 +152,6 @@ class Diagram:
         names = [u for u, _ in cycle]
         raise AlgebraicLoopError("algebraic loop through the feedthrough blocks "
                                  + " -> ".join(names + [names[0]])
-                                 + "; break it with a block without feedthrough (e.g. a delay) "
-                                   "or use scheme='jacobi'.", names)
+                                 + "; break it with a block without feedthrough (e.g. "
+                                   "automaton.UnitDelay on the feedback path) or use "
+                                   "scheme='jacobi'.", names)

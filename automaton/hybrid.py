@@ -36,9 +36,14 @@ so a timed edge fires at its exact time.
 
 Guards on inputs. An automaton whose guards read its inputs has direct
 feedthrough (its output at ``t`` depends, through the mode, on ``u(t)``):
-declare ``feedthrough=True``. A located automaton whose guards read signals of
-other blocks (e.g. a plant FMU) sees them held over its step; it settles at the
-communication points, and a :class:`~automaton.master.Master` with
+declare ``feedthrough=True``. Without it the automaton would run before its
+sources in the evaluation order and see their previous outputs, so the result
+would change silently: construction is an error instead (a
+:class:`ParameterError` naming the edge and the ports), found by evaluating
+every guard once at ``x0`` on a dict that records which inputs are read (a
+guard that reads an input only in some branch may escape this check). A
+located automaton whose guards read signals of other blocks (e.g. a plant
+FMU) sees them held over its step; it settles at the communication points, and a :class:`~automaton.master.Master` with
 ``event_location=True`` locates those crossings inside the macro step by
 rolling back every block and redoing the step to the event (see there).
 
@@ -138,6 +143,22 @@ class Edge:
         return self.name or f"{self.source}->{self.target}"
 
 
+class _ReadRecorder(dict):
+    """A copy of an input dict that records which ports are read."""
+
+    def __init__(self, u: Mapping[str, np.ndarray]):
+        super().__init__({p: v.copy() for p, v in u.items()})
+        self.read: set[str] = set()
+
+    def __getitem__(self, port):
+        self.read.add(port)
+        return super().__getitem__(port)
+
+    def get(self, port, default=None):
+        self.read.add(port)
+        return super().get(port, default)
+
+
 class HybridAutomaton(Block):
     """A hybrid I/O automaton that sits in a :class:`~automaton.diagram.Diagram`.
 
@@ -201,6 +222,8 @@ class HybridAutomaton(Block):
         self.init_mode, self.x0 = init_mode, x0
         self.master_locates = False  #: set by a Master with event_location=True
         self.reset_state()
+        if not self.feedthrough and self.inputs:
+            self._check_guard_inputs()
 
     # -- validation ---------------------------------------------------------------------------
     def _validate(self, init_mode: str, x0: np.ndarray) -> None:
@@ -250,6 +273,23 @@ class HybridAutomaton(Block):
         if "x" in self.outputs and self.outputs["x"] != x0.size:
             raise ShapeError(f"output port 'x' has size {self.outputs['x']} but `x0` has shape "
                              f"{x0.shape}.")
+
+    def _check_guard_inputs(self) -> None:
+        """Raise when a guard reads an input of an automaton without feedthrough (once, at
+        construction, so the hot path pays nothing)."""
+        for e in self._edges:
+            if e.guard is None:
+                continue
+            view = _ReadRecorder(self.u)
+            try:
+                e.guard(0.0, self.x0.copy(), view)
+            except Exception:  # noqa: BLE001, S110 - a probe at x0; real evaluations raise
+                pass
+            if view.read:
+                raise ParameterError(
+                    f"automaton {self.name!r}: the guard of edge {e.label!r} reads the input(s) "
+                    f"{sorted(view.read)}, so the output depends on u(t); pass "
+                    f"feedthrough=True to HybridAutomaton.")
 
     # -- state --------------------------------------------------------------------------------
     def reset_state(self) -> None:
