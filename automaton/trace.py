@@ -3,24 +3,47 @@
 A :class:`Trace` holds the communication times ``t`` (K,), every recorded
 signal (K, n), for each hybrid automaton its mode index and jump counter ``j``
 at each time (so a sample is a point ``(t, j, mode)`` of the hybrid time
-domain), and the list of jumps with the edge taken and the guard value.
-It saves to and loads from ``.npz`` and ``.csv`` (the jumps of a CSV trace go
-to a sibling ``<stem>.jumps.csv``).
+domain), and the list of jumps with the edge taken and the guard value. Each
+signal may carry names and units for its components (:meth:`Trace.set_labels`).
+
+Formats
+-------
+``.npz``
+    Everything, exactly (:meth:`Trace.save_npz`, :meth:`Trace.load_npz`).
+``.csv``
+    A ``time`` column, then one column per component, headed by its name and
+    unit (``agent0.phi [rad]``), then ``<automaton>.mode`` and
+    ``<automaton>.j``; the jumps go to ``<stem>.jumps.csv`` and the grouping of
+    columns into signals to ``<stem>.signals.json``, so
+    :meth:`Trace.load_csv` rebuilds the trace (it also reads the older format
+    whose first column is ``t``).
+``.mat``
+    :meth:`Trace.save_mat`, MATLAB names by :func:`matlab_name`.
+``pandas`` / ``xarray`` / ``.parquet``
+    :meth:`Trace.to_pandas` (and back, :meth:`Trace.from_pandas`),
+    :meth:`Trace.to_xarray`, :meth:`Trace.save_parquet`; these need the
+    optional extras ``hycosim[pandas]``, ``hycosim[xarray]``,
+    ``hycosim[parquet]``.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .exceptions import ParameterError
+from .exceptions import HycosimError, ParameterError
 
-__all__ = ["Jump", "Trace"]
+__all__ = ["FORMATS", "Jump", "Trace", "matlab_name"]
+
+#: The file formats of :meth:`Trace.save`.
+FORMATS = ("npz", "csv", "mat", "parquet")
+_CSV_FORMAT = "hycosim-csv-2"
 
 
 @dataclass(frozen=True)
@@ -38,7 +61,26 @@ class Jump:
 
 @dataclass
 class Trace:
-    """Recorded signals of one run on the hybrid time domain."""
+    """Recorded signals of one run on the hybrid time domain.
+
+    Attributes
+    ----------
+    t : ndarray (K,)
+        Communication times, s.
+    signals : dict of str to ndarray (K, n)
+        The recorded signals.
+    modes, jump_counts : dict of str to ndarray (K,)
+        Mode index and jump counter of each hybrid automaton.
+    mode_names : dict of str to list of str
+    jumps : list of Jump
+    meta : dict
+        Step, scheme, wall time and what else the writer adds.
+    labels : dict of str to list of str
+        Per signal, the name of each component as it appears in CSV, pandas,
+        xarray and MATLAB files (default ``name[i]``); see :meth:`set_labels`.
+    units : dict of str to list of str
+        Per signal, the unit of each component (``""``: none given).
+    """
 
     t: np.ndarray
     signals: dict[str, np.ndarray] = field(default_factory=dict)
@@ -47,6 +89,8 @@ class Trace:
     mode_names: dict[str, list[str]] = field(default_factory=dict)
     jumps: list[Jump] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
+    labels: dict[str, list[str]] = field(default_factory=dict)
+    units: dict[str, list[str]] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -64,7 +108,67 @@ class Trace:
         return Trace(self.t[:k].copy(), {n: v[:k].copy() for n, v in self.signals.items()},
                      {n: v[:k].copy() for n, v in self.modes.items()},
                      {n: v[:k].copy() for n, v in self.jump_counts.items()},
-                     dict(self.mode_names), list(self.jumps), dict(self.meta))
+                     dict(self.mode_names), list(self.jumps), dict(self.meta),
+                     dict(self.labels), dict(self.units))
+
+    # -- names and units ----------------------------------------------------------------------
+    def width(self, name: str) -> int:
+        """Number of components of signal ``name``."""
+        v = self[name]
+        return 1 if v.ndim == 1 else int(np.prod(v.shape[1:]))
+
+    def set_labels(self, name: str, labels=None, units=None) -> None:
+        """Name the components of signal ``name`` and give their units.
+
+        Parameters
+        ----------
+        name : str
+            A recorded signal.
+        labels : sequence of str, optional
+            One column name per component (e.g. ``agent0.phi``), unique in the
+            trace, without ``[`` or ``]``.
+        units : str or sequence of str, optional
+            One unit per component, or one for all (``"rad"``).
+        """
+        n = self.width(name)
+        if labels is not None:
+            labels = [str(x) for x in labels]
+            if len(labels) != n or len(set(labels)) != n:
+                raise ParameterError(f"`labels` for signal {name!r} must be {n} distinct names; "
+                                     f"got {labels!r}.")
+            bad = [x for x in labels if not x or any(c in x for c in "[],\n")]
+            if bad:
+                raise ParameterError(f"`labels` for signal {name!r} must be non-empty and free "
+                                     f"of '[', ']' and ','; got {bad!r}.")
+            taken = {c for s in self.signals if s != name for c in self.columns(s)}
+            clash = sorted(taken.intersection(labels))
+            if clash:
+                raise ParameterError(f"`labels` for signal {name!r}: {clash} already name "
+                                     f"components of other signals.")
+            self.labels[name] = labels
+        if units is not None:
+            units = [units] * n if isinstance(units, str) else [str(x) for x in units]
+            if len(units) != n or any(c in x for x in units for c in "[],\n"):
+                raise ParameterError(f"`units` for signal {name!r} must be one str or {n} of "
+                                     f"them, free of '[', ']' and ','; got {units!r}.")
+            self.units[name] = units
+
+    def columns(self, name: str) -> list[str]:
+        """Column names of the components of signal ``name``."""
+        lab = self.labels.get(name)
+        return list(lab) if lab is not None else [f"{name}[{i}]" for i in range(self.width(name))]
+
+    def unit_list(self, name: str) -> list[str]:
+        """Units of the components of signal ``name`` (``""`` when none is given)."""
+        return list(self.units.get(name) or [""] * self.width(name))
+
+    def _flat(self, name: str) -> np.ndarray:
+        return self.signals[name].reshape(len(self.t), -1)
+
+    def _header(self) -> dict:
+        return {"signals": list(self.signals), "modes": list(self.modes),
+                "mode_names": self.mode_names, "jumps": [asdict(j) for j in self.jumps],
+                "meta": self.meta, "labels": self.labels, "units": self.units}
 
     # -- npz ----------------------------------------------------------------------------------
     def save_npz(self, path: str | Path) -> Path:
@@ -76,10 +180,7 @@ class Trace:
             arrays[f"{n}.mode"] = v
         for n, v in self.jump_counts.items():
             arrays[f"{n}.j"] = v
-        header = {"signals": list(self.signals), "modes": list(self.modes),
-                  "mode_names": self.mode_names, "jumps": [asdict(j) for j in self.jumps],
-                  "meta": self.meta}
-        arrays["__trace__"] = np.array(json.dumps(header, default=_jsonable))
+        arrays["__trace__"] = np.array(json.dumps(self._header(), default=_jsonable))
         np.savez_compressed(path, **arrays)
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
@@ -93,23 +194,24 @@ class Trace:
             return cls(z["t"], {n: z[n] for n in h["signals"]},
                        {n: z[f"{n}.mode"] for n in h["modes"]},
                        {n: z[f"{n}.j"] for n in h["modes"]},
-                       h["mode_names"], [Jump(**j) for j in h["jumps"]], h["meta"])
+                       h["mode_names"], [Jump(**j) for j in h["jumps"]], h["meta"],
+                       h.get("labels", {}), h.get("units", {}))
 
     # -- csv ----------------------------------------------------------------------------------
     def save_csv(self, path: str | Path) -> Path:
-        """Save as CSV: a column ``t``, one column per signal component
-        (``name[i]``), ``name.mode`` and ``name.j`` per automaton; jumps go to
-        ``<stem>.jumps.csv``."""
+        """Save as CSV (see the module docstring): columns ``time``, one per signal
+        component headed ``name [unit]``, ``name.mode`` and ``name.j`` per
+        automaton; the jumps go to ``<stem>.jumps.csv`` and the signal layout to
+        ``<stem>.signals.json``."""
         path = Path(path)
-        cols, header = [self.t[:, None]], ["t"]
-        for n, v in self.signals.items():
-            v2 = v.reshape(len(self.t), -1)
-            cols.append(v2)
-            header += [f"{n}[{i}]" for i in range(v2.shape[1])]
+        cols, header = [self.t[:, None]], ["time"]
+        for n in self.signals:
+            cols.append(self._flat(n))
+            header += [f"{c} [{u}]" if u else c for c, u in zip(self.columns(n), self.unit_list(n))]
         for n in self.modes:
             cols += [self.modes[n][:, None], self.jump_counts[n][:, None]]
             header += [f"{n}.mode", f"{n}.j"]
-        data = np.hstack(cols) if cols else np.zeros((0, 0))
+        data = np.hstack(cols)
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(header)
@@ -120,16 +222,57 @@ class Trace:
             w.writerow(["block", "t", "j", "edge", "source", "target", "guard"])
             for j in self.jumps:
                 w.writerow([j.block, repr(j.t), j.j, j.edge, j.source, j.target, repr(j.guard)])
+        layout = {"format": _CSV_FORMAT, "columns": header,
+                  "signals": {n: self.width(n) for n in self.signals},
+                  **{k: v for k, v in self._header().items() if k not in ("signals", "jumps")}}
+        path.with_name(path.stem + ".signals.json").write_text(
+            json.dumps(layout, indent=1, default=_jsonable))
         return path
 
     @classmethod
     def load_csv(cls, path: str | Path) -> "Trace":
-        """Load a trace saved by :meth:`save_csv` (signals as (K, n) arrays;
-        mode names are not stored in CSV)."""
+        """Load a trace saved by :meth:`save_csv`.
+
+        Reads the layout from ``<stem>.signals.json``; a CSV of the older
+        format (first column ``t``, components ``name[i]``, no mode names)
+        loads without it.
+        """
         path = Path(path)
         with open(path, newline="") as fh:
             header = next(csv.reader(fh))
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        jumps = []
+        jpath = path.with_name(path.stem + ".jumps.csv")
+        if jpath.exists():
+            with open(jpath, newline="") as fh:
+                for row in csv.DictReader(fh):
+                    jumps.append(Jump(row["block"], float(row["t"]), int(row["j"]), row["edge"],
+                                      row["source"], row["target"], float(row["guard"])))
+        if header[0] == "t":
+            return cls._load_csv_v1(header, data, jumps)
+        lpath = path.with_name(path.stem + ".signals.json")
+        if not lpath.is_file():
+            raise ParameterError(f"`path` {str(path)!r}: its layout file {lpath.name!r} is "
+                                 f"missing; without it the columns cannot be grouped into "
+                                 f"signals (read the CSV with pandas.read_csv instead).")
+        lay = json.loads(lpath.read_text())
+        if lay.get("format") != _CSV_FORMAT or lay.get("columns") != header:
+            raise ParameterError(f"`path` {str(path)!r}: the header does not match "
+                                 f"{lpath.name!r} (the CSV was edited or the files are from "
+                                 f"different runs).")
+        signals, k = {}, 1
+        for n, w in lay["signals"].items():
+            signals[n] = data[:, k:k + w]
+            k += w
+        modes, jcount = {}, {}
+        for n in lay["modes"]:
+            modes[n], jcount[n] = data[:, k].astype(int), data[:, k + 1].astype(int)
+            k += 2
+        return cls(data[:, 0], signals, modes, jcount, lay["mode_names"], jumps, lay["meta"],
+                   lay["labels"], lay["units"])
+
+    @classmethod
+    def _load_csv_v1(cls, header: list[str], data: np.ndarray, jumps: list[Jump]) -> "Trace":
         signals: dict[str, list[int]] = {}
         modes, jcount = {}, {}
         for i, col in enumerate(header[1:], start=1):
@@ -139,15 +282,150 @@ class Trace:
                 modes[col[:-5]] = data[:, i].astype(int)
             elif col.endswith(".j"):
                 jcount[col[:-2]] = data[:, i].astype(int)
-        jumps = []
-        jpath = path.with_name(path.stem + ".jumps.csv")
-        if jpath.exists():
-            with open(jpath, newline="") as fh:
-                for row in csv.DictReader(fh):
-                    jumps.append(Jump(row["block"], float(row["t"]), int(row["j"]), row["edge"],
-                                      row["source"], row["target"], float(row["guard"])))
         return cls(data[:, 0], {n: data[:, idx] for n, idx in signals.items()}, modes, jcount,
                    {}, jumps, {})
+
+    # -- MATLAB -------------------------------------------------------------------------------
+    def save_mat(self, path: str | Path) -> Path:
+        """Save as a MATLAB ``.mat`` file (v5, :func:`scipy.io.savemat`).
+
+        Variables: ``time`` (K x 1), one K x n matrix per signal and
+        ``<automaton>_mode`` / ``<automaton>_j`` per automaton, each named by
+        :func:`matlab_name` (``agent0.state`` becomes ``agent0_state``); and a
+        struct ``hycosim_info`` whose fields, one per variable, hold the original
+        name, the component labels and the units (cell arrays of char).
+        """
+        from scipy.io import savemat
+
+        path = Path(path)
+        out: dict[str, Any] = {"time": self.t[:, None]}
+        info: dict[str, Any] = {}
+        origin: dict[str, str] = {}
+
+        def put(name: str, value: np.ndarray, labels: list[str], units: list[str]) -> None:
+            var = matlab_name(name)
+            if var in out or var == "hycosim_info":
+                raise ParameterError(f"`save_mat`: {name!r} and {origin.get(var, var)!r} both "
+                                     f"map to the MATLAB name {var!r}; rename one signal.")
+            origin[var] = name
+            out[var] = value
+            info[var] = {"name": name, "labels": _cellstr(labels), "units": _cellstr(units)}
+
+        for n in self.signals:
+            put(n, self._flat(n), self.columns(n), self.unit_list(n))
+        for n in self.modes:
+            put(f"{n}.mode", self.modes[n][:, None].astype(float), self.mode_names.get(n, []),
+                [""])
+            put(f"{n}.j", self.jump_counts[n][:, None].astype(float), [f"{n}.j"], [""])
+        out["hycosim_info"] = info
+        savemat(path, out, long_field_names=True, do_compression=True)
+        return path
+
+    # -- pandas, xarray, parquet --------------------------------------------------------------
+    def to_pandas(self):
+        """A ``pandas.DataFrame`` indexed by ``time``, one column per component
+        (named by :meth:`columns`), then ``<automaton>.mode`` and
+        ``<automaton>.j``; ``df.attrs["hycosim"]`` keeps the layout so
+        :meth:`from_pandas` rebuilds the trace (jumps included). Needs pandas."""
+        pd = _optional("pandas", "pandas")
+        data: dict[str, np.ndarray] = {}
+        for n in self.signals:
+            flat = self._flat(n)
+            for i, c in enumerate(self.columns(n)):
+                data[c] = flat[:, i]
+        for n in self.modes:
+            data[f"{n}.mode"], data[f"{n}.j"] = self.modes[n], self.jump_counts[n]
+        df = pd.DataFrame(data, index=pd.Index(self.t, name="time"))
+        h = self._header()
+        h["signals"] = {n: self.columns(n) for n in self.signals}
+        df.attrs["hycosim"] = json.loads(json.dumps(h, default=_jsonable))
+        return df
+
+    @classmethod
+    def from_pandas(cls, df) -> "Trace":
+        """Rebuild a trace from :meth:`to_pandas` output (``df.attrs["hycosim"]``)."""
+        h = getattr(df, "attrs", {}).get("hycosim")
+        if h is None:
+            raise ParameterError("`df` has no attrs['hycosim'] layout; only a DataFrame made by "
+                                 "Trace.to_pandas() (or read back with its attrs) can be turned "
+                                 "into a Trace.")
+        signals = {n: df[cols].to_numpy(dtype=float) for n, cols in h["signals"].items()}
+        modes = {n: df[f"{n}.mode"].to_numpy(dtype=int) for n in h["modes"]}
+        jc = {n: df[f"{n}.j"].to_numpy(dtype=int) for n in h["modes"]}
+        return cls(df.index.to_numpy(dtype=float), signals, modes, jc, h["mode_names"],
+                   [Jump(**j) for j in h["jumps"]], h["meta"], h["labels"], h["units"])
+
+    def to_xarray(self):
+        """An ``xarray.Dataset`` on the coordinate ``time``: one variable per
+        signal with dims ``("time", "<name>.component")`` whose coordinate holds
+        the component names, ``attrs["units"]`` their units; one integer variable
+        ``<automaton>.mode`` per automaton (``attrs["mode_names"]``). Needs xarray."""
+        xr = _optional("xarray", "xarray")
+        vars_: dict[str, Any] = {}
+        for n in self.signals:
+            dim = f"{n}.component"
+            vars_[n] = xr.DataArray(self._flat(n), dims=("time", dim),
+                                    coords={dim: self.columns(n)},
+                                    attrs={"units": self.unit_list(n)})
+        for n in self.modes:
+            vars_[f"{n}.mode"] = xr.DataArray(self.modes[n], dims=("time",),
+                                              attrs={"mode_names": self.mode_names.get(n, [])})
+            vars_[f"{n}.j"] = xr.DataArray(self.jump_counts[n], dims=("time",))
+        return xr.Dataset(vars_, coords={"time": ("time", self.t, {"units": "s"})},
+                          attrs={"meta": json.dumps(self.meta, default=_jsonable)})
+
+    def save_parquet(self, path: str | Path) -> Path:
+        """Save :meth:`to_pandas` as Parquet (needs pandas and pyarrow)."""
+        _optional("pyarrow", "parquet")
+        path = Path(path)
+        self.to_pandas().to_parquet(path)
+        return path
+
+    def save(self, stem: str | Path, fmt: str) -> Path:
+        """Save as ``<stem>.<fmt>`` with ``fmt`` one of :data:`FORMATS`."""
+        if fmt not in FORMATS:
+            raise ParameterError(f"`fmt` must be one of {', '.join(FORMATS)}; got {fmt!r}.")
+        path = Path(stem).with_suffix(f".{fmt}")
+        return getattr(self, f"save_{fmt}")(path)
+
+
+def matlab_name(name: str) -> str:
+    """A valid MATLAB variable name for a signal name.
+
+    Every character outside ``[A-Za-z0-9_]`` becomes ``_`` (so ``.`` and the
+    brackets of ``x[3]`` do: ``agent0.state`` -> ``agent0_state``, ``x[3]`` ->
+    ``x_3_``), a name that does not start with a letter gets the prefix ``x``,
+    and the result is cut to MATLAB's 63 characters.
+
+    Examples
+    --------
+    >>> matlab_name("agent0.state")
+    'agent0_state'
+    >>> matlab_name("3d.pos[0]")
+    'x3d_pos_0_'
+    """
+    out = re.sub(r"[^A-Za-z0-9_]", "_", name)
+    if not out or not out[0].isalpha():
+        out = "x" + out
+    return out[:63]
+
+
+def _cellstr(items: list[str]) -> np.ndarray:
+    arr = np.empty((len(items), 1), dtype=object)
+    for i, s in enumerate(items):
+        arr[i, 0] = s
+    return arr
+
+
+def _optional(module: str, extra: str):
+    """Import an optional dependency or say how to install it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise HycosimError(f"this needs {module}, an optional dependency: "
+                           f"pip install 'hycosim[{extra}]'") from None
 
 
 def _jsonable(x: Any) -> Any:

@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from automaton import Master, Trace
+from components.quadrotor.plant import STATE_NAMES
 
-__all__ = ["register", "simulate_scenario", "summarize", "save_run"]
+__all__ = ["register", "simulate_scenario", "summarize", "save_run", "parse_formats",
+           "label_signals"]
 
 
 def register(sub) -> None:
@@ -26,6 +28,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--out", default="runs/latest")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--format", default="npz,csv",
+                   help="comma-separated trace formats: npz, csv, mat, parquet "
+                        "(default npz,csv; parquet needs hycosim[parquet])")
     p.set_defaults(func=_cli)
 
 
@@ -48,16 +53,58 @@ def _cli(args) -> int:
             raise ParameterError(f"`--plant` must be python, fmu or a path ending in .fmu; "
                                  f"got {args.plant!r}.")
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
+    formats = parse_formats(args.format)
     sc = load_scenario(args.scenario, over)
     trace, summary, info = simulate_scenario(sc, args.controller,
                                              progress=sys.stderr.isatty())
-    save_run(Path(args.out), trace, summary, info, figures=not args.no_figures)
+    save_run(Path(args.out), trace, summary, info, figures=not args.no_figures, formats=formats)
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "
           f"{summary['wall_time_s']:.2f} s; RMS position error {np.round(m['rms_position_error_m'], 3)} m; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
     return 0
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``"npz,csv"`` -> ``("npz", "csv")``, each checked against :data:`automaton.trace.FORMATS`."""
+    from automaton.exceptions import ParameterError
+    from automaton.trace import FORMATS
+
+    fmts = tuple(dict.fromkeys(f.strip().lower() for f in text.split(",") if f.strip()))
+    bad = [f for f in fmts if f not in FORMATS]
+    if not fmts or bad:
+        raise ParameterError(f"`--format` must be a comma-separated list of {', '.join(FORMATS)}; "
+                             f"got {text!r}.")
+    if "parquet" in fmts:  # fail before the run, not after it
+        from automaton.trace import _optional
+
+        _optional("pandas", "parquet")
+        _optional("pyarrow", "parquet")
+    return fmts
+
+
+#: Component names and units of the signals ``simulate_scenario`` records per agent
+#: (``{i}`` is the agent), as (names, units).
+AGENT_SIGNALS = {
+    "state": (STATE_NAMES, ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("rad/s",) * 3),
+    "f_t": (("f_t",), ("N",)),
+    "torque": (("tau1", "tau2", "tau3"), ("N m",) * 3),
+    "torque_cmd": (("tau1_cmd", "tau2_cmd", "tau3_cmd"), ("N m",) * 3),
+    "thrusts": (("T1", "T2", "T3", "T4"), ("N",) * 4),
+    "attitude_ref": (("phi_ref", "theta_ref", "psi_ref"), ("rad",) * 3),
+    "mode": (("mode",), ("",)),
+}
+REFERENCE_SIGNAL = (("ref.x", "ref.y", "ref.z", "ref.vx", "ref.vy", "ref.vz", "ref.ax", "ref.ay",
+                     "ref.az"), ("m",) * 3 + ("m/s",) * 3 + ("m/s^2",) * 3)
+
+
+def label_signals(trace: Trace, n_agents: int) -> None:
+    """Give the formation's signals component names (``agent0.phi``) and units."""
+    trace.set_labels("reference", *REFERENCE_SIGNAL)
+    for i in range(n_agents):
+        for sig, (names, units) in AGENT_SIGNALS.items():
+            trace.set_labels(f"agent{i}.{sig}", [f"agent{i}.{s}" for s in names], units)
 
 
 def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None):
@@ -82,6 +129,7 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
         mode = trace.modes.get(c.name)
         trace.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
             np.full(len(trace.t), -1.0)
+    label_signals(trace, n)
     summary = summarize(sc, trace, info, wall)
     return trace, summary, info
 
@@ -186,10 +234,11 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
                        "fallbacks": fb, "tube_inputs_projected": clipped}}
 
 
-def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True) -> None:
+def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True,
+             formats: tuple[str, ...] = ("npz", "csv")) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    trace.save_npz(out / "trace.npz")
-    trace.save_csv(out / "trace.csv")
+    for fmt in formats:
+        trace.save(out / "trace", fmt)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     if figures:
         from .figures import run_figures

@@ -1,0 +1,173 @@
+"""Traces in the users' formats: named, unit-labelled CSV, MATLAB, pandas,
+xarray, Parquet, and ``hycosim run --format``."""
+
+from __future__ import annotations
+
+import re
+import sys
+
+import numpy as np
+import pytest
+
+from automaton import Diagram, HycosimError, ParameterError, Trace, simulate
+from automaton.trace import matlab_name
+
+MATLAB_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
+
+
+def _ball_trace():
+    from studies.examples.bouncing_ball import build
+
+    tr = simulate(Diagram([build("located")]), 0.01, 1.5)
+    tr.set_labels("ball.x", ["h", "v"], ["m", "m/s"])
+    return tr
+
+
+def _same(a: Trace, b: Trace) -> None:
+    assert np.array_equal(a.t, b.t)
+    assert a.signals.keys() == b.signals.keys()
+    for n in a.signals:
+        assert np.array_equal(a[n].reshape(len(a), -1), b[n].reshape(len(b), -1)), n
+    for n in a.modes:
+        assert np.array_equal(a.modes[n], b.modes[n])
+        assert np.array_equal(a.jump_counts[n], b.jump_counts[n])
+    assert a.jumps == b.jumps
+    assert a.labels == b.labels and a.units == b.units and a.mode_names == b.mode_names
+
+
+def test_hycosim_run_writes_mat_and_csv_that_matlab_and_pandas_read(tmp_path, capsys):
+    pd = pytest.importorskip("pandas")
+    from scipy.io import loadmat
+
+    from studies.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "paper-noise", "--duration", "1", "--format", "mat,csv",
+                 "--out", str(out), "--no-figures"]) == 0
+    assert not (out / "trace.npz").exists()
+    m = loadmat(out / "trace.mat")
+    names = [k for k in m if not k.startswith("__")]
+    assert all(MATLAB_NAME.match(k) for k in names), names
+    assert {"time", "agent0_state", "agent3_torque_cmd", "ctrl0_mode", "hycosim_info"} <= set(names)
+    info = m["hycosim_info"]["agent0_state"][0, 0]
+    assert info["name"][0, 0][0] == "agent0.state"
+    assert [c[0] for c in info["labels"][0, 0].ravel()][6] == "agent0.phi"
+    assert [c[0] for c in info["units"][0, 0].ravel()][6] == "rad"
+
+    df = pd.read_csv(out / "trace.csv")
+    assert df.columns[0] == "time"
+    assert {"agent0.phi [rad]", "agent2.dpsi [rad/s]", "agent1.T3 [N]", "ref.x [m]",
+            "agent0.tau1_cmd [N m]", "ctrl0.mode"} <= set(df.columns)
+    assert np.array_equal(df["time"].to_numpy(), m["time"][:, 0])
+    assert np.array_equal(df["agent0.phi [rad]"].to_numpy(), m["agent0_state"][:, 6])
+    back = Trace.load_csv(out / "trace.csv")
+    assert np.array_equal(back["agent0.state"], m["agent0_state"])
+    assert back.labels["agent0.state"][6] == "agent0.phi"
+    assert back.mode_names["ctrl0"] == ["MPC", "TUBE"]
+
+
+def test_csv_round_trips_and_the_old_format_still_loads(tmp_path):
+    tr = _ball_trace()
+    tr.save_csv(tmp_path / "b.csv")
+    _same(tr, Trace.load_csv(tmp_path / "b.csv"))
+    header = (tmp_path / "b.csv").read_text().splitlines()[0]
+    assert header == "time,h [m],v [m/s],ball.mode,ball.j"
+    old = tmp_path / "old.csv"
+    old.write_text("t,ball.x[0],ball.x[1],ball.mode,ball.j\n0.0,1.0,0.0,0,0\n0.1,0.95,-1.0,0,1\n")
+    o = Trace.load_csv(old)
+    assert np.array_equal(o["ball.x"], [[1.0, 0.0], [0.95, -1.0]])
+    assert np.array_equal(o.jump_counts["ball"], [0, 1])
+
+
+def test_csv_without_or_with_a_mismatched_layout_is_refused(tmp_path):
+    tr = _ball_trace()
+    tr.save_csv(tmp_path / "b.csv")
+    lay = tmp_path / "b.signals.json"
+    text = lay.read_text()
+    lay.write_text(text.replace('"h [m]"', '"height [m]"'))
+    with pytest.raises(ParameterError, match=r"the header does not match 'b.signals.json'"):
+        Trace.load_csv(tmp_path / "b.csv")
+    lay.unlink()
+    with pytest.raises(ParameterError, match=r"its layout file 'b.signals.json' is missing"):
+        Trace.load_csv(tmp_path / "b.csv")
+
+
+def test_npz_keeps_labels_and_units(tmp_path):
+    tr = _ball_trace()
+    _same(tr, Trace.load_npz(tr.save_npz(tmp_path / "b.npz")))
+
+
+def test_to_pandas_round_trips_and_survives_parquet(tmp_path):
+    pytest.importorskip("pandas")
+    tr = _ball_trace()
+    df = tr.to_pandas()
+    assert df.index.name == "time" and list(df.columns) == ["h", "v", "ball.mode", "ball.j"]
+    assert np.array_equal(df["v"].to_numpy(), tr["ball.x"][:, 1])
+    _same(tr, Trace.from_pandas(df))
+    pytest.importorskip("pyarrow")
+    import pandas as pd
+
+    p = tr.save(tmp_path / "b", "parquet")
+    assert p.name == "b.parquet"
+    _same(tr, Trace.from_pandas(pd.read_parquet(p)))
+    with pytest.raises(ParameterError, match=r"`df` has no attrs\['hycosim'\] layout"):
+        Trace.from_pandas(pd.DataFrame({"a": [1.0]}))
+
+
+def test_to_xarray_has_time_named_components_and_units():
+    pytest.importorskip("xarray")
+    tr = _ball_trace()
+    ds = tr.to_xarray()
+    da = ds["ball.x"]
+    assert da.dims == ("time", "ball.x.component")
+    assert list(da["ball.x.component"].values) == ["h", "v"]
+    assert da.attrs["units"] == ["m", "m/s"] and ds["time"].attrs["units"] == "s"
+    assert np.array_equal(da.sel({"ball.x.component": "v"}).values, tr["ball.x"][:, 1])
+    assert np.array_equal(ds["ball.j"].values, tr.jump_counts["ball"])
+
+
+def test_missing_optional_dependency_says_how_to_install(monkeypatch):
+    tr = _ball_trace()
+    monkeypatch.setitem(sys.modules, "xarray", None)
+    monkeypatch.setitem(sys.modules, "pandas", None)
+    with pytest.raises(HycosimError, match=r"needs xarray.*pip install 'hycosim\[xarray\]'"):
+        tr.to_xarray()
+    with pytest.raises(HycosimError, match=r"needs pandas.*pip install 'hycosim\[pandas\]'"):
+        tr.to_pandas()
+
+
+def test_matlab_names_and_collisions(tmp_path):
+    assert matlab_name("agent0.state") == "agent0_state"
+    assert matlab_name("3d.pos[0]") == "x3d_pos_0_"
+    assert len(matlab_name("a" * 80)) == 63
+    tr = Trace(np.arange(3.0), {"a.b": np.zeros((3, 1)), "a_b": np.ones((3, 1))})
+    with pytest.raises(ParameterError, match=r"'a_b' and 'a.b' both map to the MATLAB name 'a_b'"):
+        tr.save_mat(tmp_path / "x.mat")
+
+
+def test_labels_and_units_are_checked():
+    tr = _ball_trace()
+    tr.signals["other"] = np.zeros((len(tr), 2))
+    with pytest.raises(ParameterError, match=r"`labels` for signal 'other' must be 2 distinct"):
+        tr.set_labels("other", ["a"])
+    with pytest.raises(ParameterError, match=r"\['h'\] already name components of other"):
+        tr.set_labels("other", ["h", "w"])
+    with pytest.raises(ParameterError, match=r"free of '\[', '\]' and ','; got \['a\[0\]'\]"):
+        tr.set_labels("other", ["a[0]", "b"])
+    with pytest.raises(ParameterError, match=r"`units` for signal 'other' must be one str or 2"):
+        tr.set_labels("other", units=["m", "m", "m"])
+    tr.set_labels("other", units="kg")
+    assert tr.unit_list("other") == ["kg", "kg"] and tr.columns("other") == ["other[0]",
+                                                                            "other[1]"]
+    with pytest.raises(ParameterError, match=r"`fmt` must be one of npz, csv, mat, parquet; "
+                                             r"got 'hdf5'"):
+        tr.save("x", "hdf5")
+
+
+def test_run_rejects_an_unknown_format(capsys):
+    from studies.cli import main
+
+    assert main(["run", "paper-noise", "--format", "csv,xlsx"]) == 2
+    assert capsys.readouterr().err.splitlines()[0] == (
+        "hycosim run: error: `--format` must be a comma-separated list of npz, csv, mat, "
+        "parquet; got 'csv,xlsx'.")
