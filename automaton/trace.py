@@ -103,7 +103,7 @@ class Trace:
     def __len__(self) -> int:
         return len(self.t)
 
-    def truncated(self, k: int) -> "Trace":
+    def truncated(self, k: int) -> Trace:
         """The first ``k`` samples (used for the partial trace of a failed run)."""
         return Trace(self.t[:k].copy(), {n: v[:k].copy() for n, v in self.signals.items()},
                      {n: v[:k].copy() for n, v in self.modes.items()},
@@ -185,7 +185,7 @@ class Trace:
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "Trace":
+    def load_npz(cls, path: str | Path) -> Trace:
         """Load a trace saved by :meth:`save_npz`."""
         with np.load(path, allow_pickle=False) as z:
             if "__trace__" not in z:
@@ -230,7 +230,7 @@ class Trace:
         return path
 
     @classmethod
-    def load_csv(cls, path: str | Path) -> "Trace":
+    def load_csv(cls, path: str | Path) -> Trace:
         """Load a trace saved by :meth:`save_csv`.
 
         Reads the layout from ``<stem>.signals.json``; a CSV of the older
@@ -272,7 +272,7 @@ class Trace:
                    lay["labels"], lay["units"])
 
     @classmethod
-    def _load_csv_v1(cls, header: list[str], data: np.ndarray, jumps: list[Jump]) -> "Trace":
+    def _load_csv_v1(cls, header: list[str], data: np.ndarray, jumps: list[Jump]) -> Trace:
         signals: dict[str, list[int]] = {}
         modes, jcount = {}, {}
         for i, col in enumerate(header[1:], start=1):
@@ -342,7 +342,7 @@ class Trace:
         return df
 
     @classmethod
-    def from_pandas(cls, df) -> "Trace":
+    def from_pandas(cls, df) -> Trace:
         """Rebuild a trace from :meth:`to_pandas` output (``df.attrs["hycosim"]``)."""
         h = getattr(df, "attrs", {}).get("hycosim")
         if h is None:
