@@ -13,8 +13,9 @@ from .master import Master, simulate
 from .trace import Jump, Trace
 
 __all__ = [
-    "Block", "Constant", "Gain", "NonlinearIOBlock", "ODEBlock", "Recorder", "StateSpace", "Step", "Sum", "Table",
-    "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError", "FMUError", "HycosimError",
+    "Block", "Constant", "Gain", "NonlinearIOBlock", "ODEBlock", "Recorder", "StateSpace", "Step",
+    "Sum", "Table", "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError",
+    "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",
     "HybridAutomaton", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump", "Trace",
 ]

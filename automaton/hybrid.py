@@ -43,9 +43,10 @@ would change silently: construction is an error instead (a
 every guard once at ``x0`` on a dict that records which inputs are read (a
 guard that reads an input only in some branch may escape this check). A
 located automaton whose guards read signals of other blocks (e.g. a plant
-FMU) sees them held over its step; it settles at the communication points, and a :class:`~automaton.master.Master` with
-``event_location=True`` locates those crossings inside the macro step by
-rolling back every block and redoing the step to the event (see there).
+FMU) sees them held over its step; it settles at the communication points, and
+a :class:`~automaton.master.Master` with ``event_location=True`` locates those
+crossings inside the macro step by rolling back every block and redoing the
+step to the event (see there).
 
 Cascades. After every jump the new mode's edges are checked at the same
 instant (a jump may enable another). More than ``max_jumps`` jumps within

@@ -207,7 +207,8 @@ class Trace:
         cols, header = [self.t[:, None]], ["time"]
         for n in self.signals:
             cols.append(self._flat(n))
-            header += [f"{c} [{u}]" if u else c for c, u in zip(self.columns(n), self.unit_list(n))]
+            header += [f"{c} [{u}]" if u else c
+                       for c, u in zip(self.columns(n), self.unit_list(n), strict=True)]
         for n in self.modes:
             cols += [self.modes[n][:, None], self.jump_counts[n][:, None]]
             header += [f"{n}.mode", f"{n}.j"]

@@ -135,8 +135,16 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
 
 
 def fmu_plant(sc: dict, params, x0):
-    """The formation's plant as N FMU instances (our quadrotor FMU by default)."""
-    from components.quadrotor.fmu_fleet import FMUFleet
+    """The formation's plant as N FMU instances (our quadrotor FMU by default).
+
+    Before the run the mapping is checked (missing variables, declared units)
+    and, unless ``plant.fmu_check`` is false, the hover-trim check of
+    :func:`components.quadrotor.fmu_fleet.check_hover_trim` runs on one
+    instance; each names the scenario key to fix.
+    """
+    from components.fmi.block import read_description
+    from components.quadrotor.fmu_fleet import (FMUFleet, check_fmu_units, check_fmu_variables,
+                                                check_hover_trim)
 
     p = sc["plant"]
     path = p["fmu"]
@@ -148,10 +156,33 @@ def fmu_plant(sc: dict, params, x0):
             path = build_fmu(p["fmu_version"])
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
         if not p["fmu"] else {}
-    return FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
-                    thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
-                    disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
-                    parameters=own)
+    start = {**own, **p["fmu_parameters"]}
+    key = {k: f"scenario key `plant.{k}`" for k in ("fmu_thrusts", "fmu_states", "fmu_noise",
+                                                     "fmu_disturbance", "fmu_initial_states",
+                                                     "fmu_parameters")}
+    md, name = read_description(path), f"the FMU {Path(path).name!r}"
+    ins, pars = ("input",), ("parameter", "input")
+    check_fmu_variables(md, {key["fmu_thrusts"]: (p["fmu_thrusts"], ins),
+                             key["fmu_states"]: (p["fmu_states"], ("output",)),
+                             key["fmu_noise"]: (p["fmu_noise"], ins),
+                             key["fmu_disturbance"]: (p["fmu_disturbance"], ins),
+                             key["fmu_initial_states"]: (p["fmu_initial_states"], pars),
+                             key["fmu_parameters"]: (list(start), pars)}, name)
+    check_fmu_units(md, {key["fmu_thrusts"]: ("thrusts", p["fmu_thrusts"]),
+                         key["fmu_states"]: ("states", p["fmu_states"]),
+                         key["fmu_noise"]: ("noise", p["fmu_noise"]),
+                         key["fmu_disturbance"]: ("disturbance", p["fmu_disturbance"]),
+                         key["fmu_initial_states"]: ("initial_states", p["fmu_initial_states"]),
+                         key["fmu_parameters"]: ("parameters", list(start))}, name)
+    fleet = FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
+                     thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
+                     disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
+                     parameters=start)
+    if p["fmu_check"]:
+        check_hover_trim(fleet.units[0], params, thrusts=key["fmu_thrusts"],
+                         states=key["fmu_states"], initial_states="`plant.fmu_initial_states`",
+                         mass="scenario key `plant.m`", dt=sc["dt"])
+    return fleet
 
 
 def _tube_report(info) -> dict | None:

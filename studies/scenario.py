@@ -15,7 +15,11 @@ default. Top level: ``name``, ``duration`` (s, > 0), ``dt`` (s, > 0),
                  for our own), and the variable mapping fmu_thrusts (4 inputs),
                  fmu_states (12 outputs), fmu_noise (3 inputs or []),
                  fmu_disturbance (3 inputs or []), fmu_initial_states (12 parameters
-                 or [])
+                 or []), fmu_parameters (a table name = number of start values
+                 passed to the FMU, e.g. its mass), fmu_check (true: run the
+                 hover-trim check of ``components.quadrotor.fmu_fleet`` first).
+                 Noise or sine disturbance with an empty fmu_noise, or a constant
+                 disturbance with an empty fmu_disturbance, is an error
 ``[controller]`` kind ("hybrid", "mpc", "tube", "pid", "pid-attitude"), Np, Nc, q_angle, q_rate,
                  r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
                  lqr_q_angle, lqr_q_rate, lqr_r, solver
@@ -56,7 +60,8 @@ DEFAULTS: dict[str, Any] = {
                              "dtheta", "dpsi"],
               "fmu_noise": ["n1", "n2", "n3"], "fmu_disturbance": ["d1", "d2", "d3"],
               "fmu_initial_states": ["x0", "y0", "z0", "vx0", "vy0", "vz0", "phi0", "theta0",
-                                     "psi0", "dphi0", "dtheta0", "dpsi0"], "m": 2.0, "Ixx": 0.021667,
+                                     "psi0", "dphi0", "dtheta0", "dpsi0"],
+              "fmu_parameters": {}, "fmu_check": True, "m": 2.0, "Ixx": 0.021667,
               "Iyy": 0.021667, "Izz": 0.040, "l": 0.246, "C": 0.016, "t_max": 8.55, "g": 9.81},
     "controller": {"kind": "hybrid", "Np": 20, "Nc": 15, "q_angle": 1000.0, "q_rate": 10.0,
                    "r_rate": 1.0, "du_max": [0.3, 0.3, 0.03], "eps": 0.0007,
@@ -121,6 +126,8 @@ def _merge(dst: dict, src: dict, where: str) -> None:
                                  f"allowed here: {', '.join(sorted(dst))}.")
         if key == "fault":
             dst[key] = [_fault(f, i) for i, f in enumerate(value)]
+        elif key == "fmu_parameters":
+            dst[key] = _fmu_parameters(value, full)
         elif isinstance(dst[key], dict):
             if not isinstance(value, dict):
                 raise ParameterError(f"scenario key `{full}` must be a table; got {value!r}.")
@@ -137,6 +144,39 @@ def _fault(f: dict, i: int) -> dict:
                                  f"{did_you_mean(k, out)}; allowed: {', '.join(out)}.")
         out[k] = _typed(f"fault[{i}].{k}", out[k], v)
     return out
+
+
+def _fmu_parameters(value, full: str) -> dict[str, float]:
+    if not isinstance(value, dict):
+        raise ParameterError(f"scenario key `{full}` must be a table of FMU variable = number; "
+                             f"got {value!r}.")
+    out = {}
+    for k, v in value.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ParameterError(f"scenario key `{full}.{k}` must be a number; got {v!r}.")
+        out[k] = float(v)
+    return out
+
+
+def _check_fmu_mapping(sc: dict) -> None:
+    """An FMU plant: the mapped lists have the right lengths, and every configured
+    disturbance has an FMU input to go to (else it would be dropped silently)."""
+    p, d = sc["plant"], sc["disturbance"]
+    for key, n, optional in (("fmu_thrusts", 4, False), ("fmu_states", 12, False),
+                             ("fmu_noise", 3, True), ("fmu_disturbance", 3, True),
+                             ("fmu_initial_states", 12, True)):
+        if len(p[key]) != n and not (optional and not p[key]):
+            raise ParameterError(f"scenario key `plant.{key}` must list {n} FMU variable names"
+                                 f"{' (or none)' if optional else ''}; got {p[key]!r}.")
+    for key, what, used in (("fmu_noise", "attitude noise", ("noise_sigma", "sine_amplitude")),
+                            ("fmu_disturbance", "translational disturbance", ("constant",))):
+        on = [k for k in used if any(d[k])]
+        if on and not p[key]:
+            raise ParameterError(
+                f"scenario key `plant.{key}` is empty, so the FMU would get no {what}, but "
+                f"{' and '.join(f'`disturbance.{k}` = {d[k]}' for k in on)} configure(s) it; "
+                f"map the FMU's 3 {what} inputs in `plant.{key}` or set "
+                f"{' and '.join(f'`disturbance.{k}`' for k in on)} to zeros.")
 
 
 def _typed(full: str, default, value):
@@ -196,6 +236,8 @@ def _check(sc: dict) -> None:
     if len(c["du_max"]) != 3 or min(c["du_max"]) <= 0:
         raise ParameterError(f"scenario key `controller.du_max` must be 3 numbers > 0; got "
                              f"{c['du_max']!r}.")
+    if sc["plant"]["kind"] == "fmu":
+        _check_fmu_mapping(sc)
     for i, ft in enumerate(sc["fault"]):
         if not 0 <= ft["agent"] < n or ft["rotor"] not in (0, 1, 2, 3) \
                 or not 0.0 <= ft["eta"] <= 1.0:

@@ -98,7 +98,9 @@ def test_nonlinear_io_system_runs_with_rk4_substeps():
 
 
 def test_nonlinear_io_system_matches_an_ode_block_and_steps_discretely():
-    f = lambda t, x, u, p: np.array([x[1], -p["k"] * np.sin(x[0]) + u[0]])
+    def f(t, x, u, p):
+        return np.array([x[1], -p["k"] * np.sin(x[0]) + u[0]])
+
     sys = control.nlsys(f, None, states=2, inputs=1, params={"k": 9.81})
     nl = NonlinearIOBlock("n", sys, x0=[1.0, 0.0], substeps=3)
     assert not nl.feedthrough  # no output function: the output is the state

@@ -1,19 +1,259 @@
-"""The formation's plant as N quadrotor FMUs behind the fleet's ports."""
+"""The formation's plant as N quadrotor FMUs behind the fleet's ports, and the
+checks that keep a foreign FMU from swapping in silently wrong.
+
+Conventions an FMU must follow (the same as :mod:`components.quadrotor.plant`):
+the 12 states are ``x, y, z, vx, vy, vz, phi, theta, psi, dphi, dtheta, dpsi``
+(m, m/s, rad, rad/s; z up, Z-Y-X Euler angles); the 4 thrust inputs are in N in
+the rotor order of eqs. (6)-(9): ``tau1 = l (T4 - T2)``, ``tau2 = l (T1 - T3)``,
+``tau3 = C (T2 + T4 - T1 - T3)`` (in a right-handed body frame with z up:
+rotor 1 on -x, 2 on -y, 3 on +x, 4 on +y; rotors 2 and 4 turn so that their
+drag yaws positive); noise inputs are
+attitude accelerations in rad/s^2 and disturbance inputs translational
+accelerations in m/s^2.
+
+The checks are separate functions, independent of the fleet's port handling:
+:func:`check_fmu_variables` (every mapped variable exists with the right
+causality), :func:`check_fmu_units` (declared units; warns) and
+:func:`check_hover_trim` (the FMU reproduces the initial state, stays put at
+hover thrust, and turns about the right axes).
+"""
 
 from __future__ import annotations
 
-from typing import Mapping
+import warnings
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from automaton.block import Block
-from automaton.exceptions import ParameterError
+from automaton.exceptions import ParameterError, did_you_mean
 from automaton.validate import as_array, positive_int
 
 from ..fmi.block import FMUBlock
-from .plant import STATE_NAMES, _unmix_matrix
+from .plant import STATE_NAMES, QuadrotorParams, _unmix_matrix
 
-__all__ = ["FMUFleet"]
+__all__ = ["FMUFleet", "FMUUnitWarning", "check_fmu_variables", "check_fmu_units",
+           "check_hover_trim", "EXPECTED_UNITS", "HOVER_TOLERANCE"]
+
+_STATE_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("rad/s",) * 3
+
+#: Units hycosim feeds or expects per mapping (one per variable, or one for all).
+EXPECTED_UNITS: dict[str, tuple[str, ...]] = {
+    "thrusts": ("N",), "states": _STATE_UNITS, "initial_states": _STATE_UNITS,
+    "noise": ("rad/s2",), "disturbance": ("m/s2",)}
+_PARAM_UNITS = {"m": "kg", "Ixx": "kg.m2", "Iyy": "kg.m2", "Izz": "kg.m2", "l": "m", "C": "m",
+                "t_max": "N", "g": "m/s2"}
+
+#: Hover-trim check: horizon (s), and how far positions (m) and angles (rad) may move.
+HOVER_TOLERANCE = {"horizon": 0.5, "position": 1e-3, "angle": 1e-3}
+
+
+class FMUUnitWarning(UserWarning):
+    """A mapped FMU variable declares a unit other than the one hycosim uses."""
+
+
+def _causality_word(causalities: Sequence[str]) -> str:
+    return "/".join(causalities)
+
+
+def check_fmu_variables(md, mapping: Mapping[str, tuple[Sequence[str], Sequence[str]]],
+                        fmu_name: str = "the FMU") -> None:
+    """Check that every mapped variable exists with an allowed causality.
+
+    Parameters
+    ----------
+    md : fmpy ModelDescription
+    mapping : mapping of label -> (variable names, allowed causalities)
+        The label names the setting in the error (e.g. ``"scenario key
+        `plant.fmu_thrusts`"``).
+    fmu_name : str
+        How the FMU is named in the error.
+
+    Raises
+    ------
+    ParameterError
+        Naming the label, the variable, and the FMU's variables of that causality.
+    """
+    variables = {v.name: v for v in md.modelVariables}
+    for label, (names, causalities) in mapping.items():
+        avail = [v.name for v in md.modelVariables if v.causality in causalities]
+        for n in names:
+            v = variables.get(n)
+            if v is not None and v.causality in causalities:
+                continue
+            what = f"is a {v.causality}, not an" if v is not None else "has no"
+            raise ParameterError(
+                f"{label}: {fmu_name} {what} {_causality_word(causalities)} {n!r}"
+                f"{did_you_mean(n, avail) if v is None else ''}; its "
+                f"{_causality_word(causalities)}s: {', '.join(avail) or 'none'}.")
+
+
+def _unit_key(u: str) -> str:
+    # FMI unit names are free text: compare spellings of the same unit ("m/s^2", "m/s2",
+    # "m.s-2", "kg*m^2", "N.m").
+    u = u.replace(" ", "").replace("^", "").replace("*", ".").replace("·", ".")
+    return {"m.s-2": "m/s2", "m.s-1": "m/s", "rad.s-1": "rad/s", "rad.s-2": "rad/s2",
+            "1/s": "rad/s", "kgm2": "kg.m2", "m2.kg": "kg.m2", "Nm": "N.m", "m.N": "N.m"}.get(u, u)
+
+
+def check_fmu_units(md, mapping: Mapping[str, tuple[str, Sequence[str]]],
+                    fmu_name: str = "the FMU") -> list[str]:
+    """Warn (:class:`FMUUnitWarning`) for each mapped variable whose declared unit differs.
+
+    Parameters
+    ----------
+    md : fmpy ModelDescription
+    mapping : mapping of label -> (kind, variable names)
+        ``kind`` is a key of :data:`EXPECTED_UNITS` or ``"parameters"`` (then
+        the hycosim parameter names of :class:`QuadrotorParams` are checked
+        where the FMU variable is named like them).
+    fmu_name : str
+
+    Returns
+    -------
+    list of str
+        The warning messages (variables that declare no unit are not checked).
+    """
+    variables = {v.name: v for v in md.modelVariables}
+    out = []
+    for label, (kind, names) in mapping.items():
+        if kind == "parameters":
+            want = [_PARAM_UNITS.get(n) for n in names]
+        else:
+            exp = EXPECTED_UNITS[kind]
+            want = list(exp) if len(exp) == len(names) else [exp[0]] * len(names)
+        for n, w in zip(names, want, strict=True):
+            v = variables.get(n)
+            unit = None if v is None else (v.unit or getattr(v.declaredType, "unit", None))
+            if w is None or not unit or _unit_key(unit) == _unit_key(w):
+                continue
+            msg = (f"{label}: {fmu_name} declares unit {unit!r} for {n!r}; hycosim uses {w!r} "
+                   f"there, so values are exchanged as if in {w!r}.")
+            warnings.warn(msg, FMUUnitWarning, stacklevel=2)
+            out.append(msg)
+    return out
+
+
+def _hover_state() -> np.ndarray:
+    # Distinct non-zero position and yaw: hovering at any yaw is an equilibrium, and a value
+    # read back under the wrong name shows.
+    x = np.zeros(12)
+    x[[0, 1, 2, 8]] = [0.7, -0.4, 1.3, 0.3]
+    return x
+
+
+def check_hover_trim(block: FMUBlock, params: QuadrotorParams, *, thrusts: str = "`thrusts`",
+                     states: str = "`states`", initial_states: str | None = "`initial_states`",
+                     mass: str = "`params.m`", dt: float = 0.01) -> None:
+    """Check an FMU against hycosim's state order, rotor layout and mass.
+
+    ``block`` maps the ports ``thrusts`` (4) and ``state`` (12) (and, when
+    present, ``noise`` and ``disturbance``, fed zeros); its ``parameters`` may
+    set the 12 initial states through ``block.initial_state_refs`` (value
+    references in state order; empty: the FMU starts where it starts). Three
+    probes, each from a fresh initialisation:
+
+    1. read-back: with initial states mapped, the outputs at t = 0 must equal a
+       state with 12 distinct values set through them (catches a mis-ordered
+       ``states`` or ``initial_states`` list);
+    2. hover: at a hover state (position (0.7, -0.4, 1.3) m, yaw 0.3 rad), fed
+       ``m g / 4`` per rotor with ``params``, positions must stay within
+       ``HOVER_TOLERANCE["position"]`` and angles within ``["angle"]`` over
+       ``["horizon"]`` s (catches a wrong mass or gravity, and angles mixed up);
+    3. axes: a small roll, pitch and yaw torque through the inverse mixer must
+       turn the FMU about that axis, with that sign (catches a thrust order
+       that is not the rotor layout, and swapped angle pairs).
+
+    The other arguments name the settings in the messages.
+
+    Raises
+    ------
+    ParameterError
+        One line saying what looks wrong and which setting to fix.
+    """
+    refs = list(getattr(block, "initial_state_refs", []))
+    base = dict(block.parameters)
+
+    def run(x0, T, n_steps):
+        block.parameters = {**base, **dict(zip(refs, x0, strict=False))}
+        block.initialize(0.0)
+        for port in ("noise", "disturbance"):
+            if port in block.u:
+                block.u[port] = np.zeros(block.inputs[port])
+        block.u["thrusts"] = T
+        ys = []
+        try:
+            for k in range(n_steps + 1):
+                block.output(k * dt)
+                ys.append(block.y["state"].copy())
+                if k < n_steps:
+                    block.do_step(k * dt, dt)
+        finally:
+            block.close()
+            block.parameters = base
+        return np.array(ys)
+
+    hover_T = np.full(4, params.m * params.g / 4.0)
+    names = STATE_NAMES
+    if refs:
+        sig = np.array([0.11, -0.12, 0.13, 0.014, -0.015, 0.016, 0.017, -0.018, 0.019, 0.021,
+                        -0.022, 0.023])
+        y0 = run(sig, hover_T, 0)[0]
+        bad = [i for i in range(12) if not np.isclose(y0[i], sig[i], rtol=0, atol=1e-12)]
+        if bad:
+            pairs = []
+            for i in bad[:3]:
+                j = int(np.argmin(np.abs(sig - y0[i])))
+                src = f"the value set for {names[j]!r}" if np.isclose(sig[j], y0[i], atol=1e-12) \
+                    else f"{y0[i]:.4g} (set: {sig[i]:.4g})"
+                pairs.append(f"{names[i]!r} reads {src}")
+            raise ParameterError(
+                f"{states} and {initial_states}: the FMU does not return the initial state it was "
+                f"given ({'; '.join(pairs)}); list its variables in hycosim's state order "
+                f"{', '.join(names)} in both keys.")
+    x_h = _hover_state() if refs else np.zeros(12)
+    n_h = int(round(HOVER_TOLERANCE["horizon"] / dt))
+    ys = run(x_h, hover_T, n_h)
+    dev = ys - x_h
+    pos_tol, ang_tol = HOVER_TOLERANCE["position"], HOVER_TOLERANCE["angle"]
+    moved = [i for i in range(12) if np.max(np.abs(dev[:, i])) > (pos_tol if i < 3 else ang_tol)
+             and i not in (3, 4, 5, 9, 10, 11)]
+    if moved:
+        worst = max(moved, key=lambda i: np.max(np.abs(dev[:, i])))
+        T_h = n_h * dt
+        if moved == [2]:
+            az = 2.0 * dev[-1, 2] / T_h ** 2
+            m_fmu = params.m * params.g / (params.g + az) if params.g + az > 0 else float("inf")
+            raise ParameterError(
+                f"{mass}: fed the hover thrust m g / 4 = {hover_T[0]:.4g} N per rotor for "
+                f"m = {params.m:g} kg, the FMU accelerates vertically at {az:+.3g} m/s^2 (z moves "
+                f"{dev[-1, 2]:+.3g} m in {T_h:g} s), as a mass of about {m_fmu:.3g} kg would; set "
+                f"the [plant] parameters to the FMU's, or pass them to it with "
+                f"`plant.fmu_parameters`.")
+        raise ParameterError(
+            f"{states} and {initial_states}: at hover thrust from a hover state the FMU's "
+            f"{', '.join(repr(names[i]) for i in moved)} move (by up to "
+            f"{np.max(np.abs(dev[:, worst])):.3g} in {T_h:g} s) although hovering at any yaw "
+            f"is an equilibrium; the state lists are probably not in hycosim's order "
+            f"{', '.join(names)}.")
+    # Axis probe: a torque of 5 % of the hover-thrust lever per axis for 0.1 s.
+    U = _unmix_matrix(params)
+    n_a = max(1, int(round(0.1 / dt)))
+    for axis in range(3):
+        w = np.zeros(4)
+        w[0] = params.m * params.g
+        w[1 + axis] = 0.05 * hover_T[0] * (params.l if axis < 2 else 4 * params.C)
+        rates = run(x_h, U @ w, n_a)[-1, 9:12] - x_h[9:12]
+        big = int(np.argmax(np.abs(rates)))
+        if big != axis or rates[axis] <= 0:
+            how = f"the wrong way about {names[9 + big]!r}" if big == axis else \
+                f"mostly about {names[9 + big]!r}, not {names[9 + axis]!r}"
+            raise ParameterError(
+                f"{thrusts}: a positive {('roll', 'pitch', 'yaw')[axis]} torque (through the "
+                f"inverse mixer) turned the FMU {how} ({rates[big]:+.3g} rad/s); list the "
+                f"thrust inputs in hycosim's rotor order (tau1 = l (T4 - T2), tau2 = "
+                f"l (T1 - T3), tau3 = C (T2 + T4 - T1 - T3)) and the angles as "
+                f"{', '.join(names[6:9])}.")
 
 
 class FMUFleet(Block):
@@ -69,6 +309,8 @@ class FMUFleet(Block):
                                      "the origin; map the FMU's initial-state parameters.")
             self.units.append(FMUBlock(f"{name}_{i}", path, inputs=mapping,
                                        outputs={"state": list(states)}, parameters=start))
+            self.units[-1].initial_state_refs = [
+                self.units[-1]._vars[v].valueReference for v in initial_states or ()]
         self._U = _unmix_matrix(params)
         self._has_noise, self._has_dist = bool(noise), bool(disturbance)
         self.n = n
