@@ -4,31 +4,36 @@ A scenario file sets any of the keys below; every key not set takes its
 default. Top level: ``name``, ``duration`` (s, > 0), ``dt`` (s, > 0),
 ``seed`` (int). Sections:
 
-``[formation]``  agents, topology (name or file), leaders (0-based), pinning,
-                 k1, k2, offsets (agents x 3, m), estimator_gain, sensing_range
-                 (m, 0 = unlimited), observer_bandwidth (rad/s, 0 = no disturbance
-                 observer; Assumption 5)
-``[reference]``  kind ("circle" or "hover"), radius (m), period (s), altitude (m)
-``[plant]``      kind ("python" or "fmu"), substeps, the QuadrotorParams fields m,
-                 Ixx, Iyy, Izz, l, C, t_max, g; for an FMU plant: fmu (path; empty =
-                 hycosim's own quadrotor FMU, built on demand), fmu_version (2 or 3,
-                 for our own), and the variable mapping fmu_thrusts (4 inputs),
-                 fmu_states (12 outputs), fmu_noise (3 inputs or []),
-                 fmu_disturbance (3 inputs or []), fmu_initial_states (12 parameters
-                 or []), fmu_parameters (a table name = number of start values
-                 passed to the FMU, e.g. its mass), fmu_check (true: run the
-                 hover-trim check of ``components.quadrotor.fmu_fleet`` first).
-                 Noise or sine disturbance with an empty fmu_noise, or a constant
-                 disturbance with an empty fmu_disturbance, is an error
-``[controller]`` kind ("hybrid", "mpc", "tube", "pid", "pid-attitude"), Np, Nc, q_angle, q_rate,
-                 r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
-                 lqr_q_angle, lqr_q_rate, lqr_r, solver
-``[disturbance]`` noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
-                 constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz)
-                 of a high-frequency attitude disturbance from sine_start,
-                 tube_noise_bound (3, rad/s^2: the W of the tube; it must cover the
-                 noise clip 3 sigma plus the sine amplitude for the tube's guarantee)
-``[[fault]]``    agent, rotor (0-3), eta (0-1), t_start
+``[formation]``
+    agents, topology (name or file), leaders (0-based), pinning, k1, k2,
+    offsets (agents x 3, m), estimator_gain, sensing_range (m, 0 =
+    unlimited), observer_bandwidth (rad/s, 0 = no disturbance observer;
+    Assumption 5)
+``[reference]``
+    kind ("circle" or "hover"), radius (m), period (s), altitude (m)
+``[plant]``
+    kind ("python" or "fmu"), substeps, the QuadrotorParams fields m, Ixx,
+    Iyy, Izz, l, C, t_max, g; for an FMU plant: fmu (path; empty = hycosim's
+    own quadrotor FMU, built on demand), fmu_version (2 or 3, for our own),
+    and the variable mapping fmu_thrusts (4 inputs), fmu_states (12 outputs),
+    fmu_noise (3 inputs or []), fmu_disturbance (3 inputs or []),
+    fmu_initial_states (12 parameters or []), fmu_parameters (a table
+    name = number of start values passed to the FMU, e.g. its mass), fmu_check
+    (true: run the hover-trim check of ``components.quadrotor.fmu_fleet``
+    first). Noise or a sine disturbance with an empty fmu_noise, or a constant
+    disturbance with an empty fmu_disturbance, is an error.
+``[controller]``
+    kind ("hybrid", "mpc", "tube", "pid", "pid-attitude"), Np, Nc, q_angle,
+    q_rate, r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
+    lqr_q_angle, lqr_q_rate, lqr_r, solver
+``[disturbance]``
+    noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
+    constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz) of
+    a high-frequency attitude disturbance from sine_start, tube_noise_bound
+    (3, rad/s^2: the W of the tube; it must cover the noise clip 3 sigma plus
+    the sine amplitude for the tube's guarantee)
+``[[fault]]``
+    agent, rotor (0-3), eta (0-1), t_start
 
 Built-in scenarios live next to this module in ``scenarios/``.
 """

@@ -1,6 +1,6 @@
 """Linear MPC with hard bounds on the input and its rate (D4; eqs. 34-42).
 
-For ``x+ = A x + B u``, Np >= Nc >= 1, the problem is
+For ``x+ = A x + B u``, Np >= Nc >= 1, the problem is::
 
     min  sum_{i=1..Np} x_{k+i}' Q x_{k+i} (+ x_{k+Np}' P x_{k+Np})
          + sum_{i=0..Nc-1} du_{k+i}' R du_{k+i}
