@@ -179,9 +179,12 @@ def fmu_plant(sc: dict, params, x0):
                      disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
                      parameters=start)
     if p["fmu_check"]:
-        check_hover_trim(fleet.units[0], params, thrusts=key["fmu_thrusts"],
-                         states=key["fmu_states"], initial_states="`plant.fmu_initial_states`",
-                         mass="scenario key `plant.m`", dt=sc["dt"])
+        check_hover_trim(path, params, thrusts=p["fmu_thrusts"], states=p["fmu_states"],
+                         initial_states=p["fmu_initial_states"], noise=p["fmu_noise"],
+                         disturbance=p["fmu_disturbance"], parameters=start, dt=sc["dt"],
+                         where={"thrusts": key["fmu_thrusts"], "states": key["fmu_states"],
+                                "initial_states": "`plant.fmu_initial_states`",
+                                "mass": "scenario key `plant.m`"})
     return fleet
 
 

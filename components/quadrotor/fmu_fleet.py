@@ -142,21 +142,23 @@ def _hover_state() -> np.ndarray:
     return x
 
 
-def check_hover_trim(block: FMUBlock, params: QuadrotorParams, *, thrusts: str = "`thrusts`",
-                     states: str = "`states`", initial_states: str | None = "`initial_states`",
-                     mass: str = "`params.m`", dt: float = 0.01) -> None:
+def check_hover_trim(path, params: QuadrotorParams, *,
+                     thrusts: Sequence[str] = ("T1", "T2", "T3", "T4"),
+                     states: Sequence[str] = STATE_NAMES, initial_states: Sequence[str] = (),
+                     noise: Sequence[str] = (), disturbance: Sequence[str] = (),
+                     parameters: Mapping[str, float] | None = None,
+                     where: Mapping[str, str] | None = None, dt: float = 0.01) -> None:
     """Check an FMU against hycosim's state order, rotor layout and mass.
 
-    ``block`` maps the ports ``thrusts`` (4) and ``state`` (12) (and, when
-    present, ``noise`` and ``disturbance``, fed zeros); its ``parameters`` may
-    set the 12 initial states through ``block.initial_state_refs`` (value
-    references in state order; empty: the FMU starts where it starts). Three
-    probes, each from a fresh initialisation:
+    Three probes, each on a fresh instance of the FMU at ``path`` with the
+    variable mapping of :class:`FMUFleet` (``noise`` and ``disturbance`` inputs,
+    when mapped, are fed zeros):
 
-    1. read-back: with initial states mapped, the outputs at t = 0 must equal a
-       state with 12 distinct values set through them (catches a mis-ordered
-       ``states`` or ``initial_states`` list);
-    2. hover: at a hover state (position (0.7, -0.4, 1.3) m, yaw 0.3 rad), fed
+    1. read-back: with ``initial_states`` mapped, the outputs at t = 0 must
+       equal a state with 12 distinct values set through them (catches a
+       mis-ordered ``states`` or ``initial_states`` list);
+    2. hover: at a hover state (position (0.7, -0.4, 1.3) m, yaw 0.3 rad; the
+       FMU's own initial state when ``initial_states`` is empty), fed
        ``m g / 4`` per rotor with ``params``, positions must stay within
        ``HOVER_TOLERANCE["position"]`` and angles within ``["angle"]`` over
        ``["horizon"]`` s (catches a wrong mass or gravity, and angles mixed up);
@@ -164,22 +166,41 @@ def check_hover_trim(block: FMUBlock, params: QuadrotorParams, *, thrusts: str =
        turn the FMU about that axis, with that sign (catches a thrust order
        that is not the rotor layout, and swapped angle pairs).
 
-    The other arguments name the settings in the messages.
+    Parameters
+    ----------
+    path : str or Path
+        The FMU.
+    params : QuadrotorParams
+        What the controllers assume (mass, gravity, arm, yaw coefficient).
+    thrusts, states, initial_states, noise, disturbance : sequence of str
+        The FMU's variable names, as for :class:`FMUFleet`.
+    parameters : mapping of str to float, optional
+        Start values passed to the FMU.
+    where : mapping of str to str, optional
+        How the messages name the settings ``"thrusts"``, ``"states"``,
+        ``"initial_states"`` and ``"mass"`` (e.g. as scenario keys).
+    dt : float
+        Step of the probes, s.
 
     Raises
     ------
     ParameterError
         One line saying what looks wrong and which setting to fix.
     """
-    refs = list(getattr(block, "initial_state_refs", []))
-    base = dict(block.parameters)
+    label = {"thrusts": "`thrusts`", "states": "`states`", "initial_states": "`initial_states`",
+             "mass": "`params.m`", **(where or {})}
+    ins = {"thrusts": list(thrusts)}
+    for port, names_ in (("noise", noise), ("disturbance", disturbance)):
+        if names_:
+            ins[port] = list(names_)
 
     def run(x0, T, n_steps):
-        block.parameters = {**base, **dict(zip(refs, x0, strict=False))}
+        start = {**(parameters or {}), **dict(zip(initial_states, x0, strict=False))}
+        block = FMUBlock("hover_check", path, inputs=ins, outputs={"state": list(states)},
+                         parameters=start)
         block.initialize(0.0)
-        for port in ("noise", "disturbance"):
-            if port in block.u:
-                block.u[port] = np.zeros(block.inputs[port])
+        for port, n in block.inputs.items():
+            block.u[port] = np.zeros(n)
         block.u["thrusts"] = T
         ys = []
         try:
@@ -190,12 +211,12 @@ def check_hover_trim(block: FMUBlock, params: QuadrotorParams, *, thrusts: str =
                     block.do_step(k * dt, dt)
         finally:
             block.close()
-            block.parameters = base
         return np.array(ys)
 
+    lists = f"{label['states']} and {label['initial_states']}"
     hover_T = np.full(4, params.m * params.g / 4.0)
     names = STATE_NAMES
-    if refs:
+    if initial_states:
         sig = np.array([0.11, -0.12, 0.13, 0.014, -0.015, 0.016, 0.017, -0.018, 0.019, 0.021,
                         -0.022, 0.023])
         y0 = run(sig, hover_T, 0)[0]
@@ -208,10 +229,10 @@ def check_hover_trim(block: FMUBlock, params: QuadrotorParams, *, thrusts: str =
                     else f"{y0[i]:.4g} (set: {sig[i]:.4g})"
                 pairs.append(f"{names[i]!r} reads {src}")
             raise ParameterError(
-                f"{states} and {initial_states}: the FMU does not return the initial state it was "
-                f"given ({'; '.join(pairs)}); list its variables in hycosim's state order "
+                f"{lists}: the FMU does not return the initial state it was given ("
+                f"{'; '.join(pairs)}); list its variables in hycosim's state order "
                 f"{', '.join(names)} in both keys.")
-    x_h = _hover_state() if refs else np.zeros(12)
+    x_h = _hover_state() if initial_states else run(np.zeros(12), hover_T, 0)[0]
     n_h = int(round(HOVER_TOLERANCE["horizon"] / dt))
     ys = run(x_h, hover_T, n_h)
     dev = ys - x_h
@@ -225,13 +246,14 @@ def check_hover_trim(block: FMUBlock, params: QuadrotorParams, *, thrusts: str =
             az = 2.0 * dev[-1, 2] / T_h ** 2
             m_fmu = params.m * params.g / (params.g + az) if params.g + az > 0 else float("inf")
             raise ParameterError(
-                f"{mass}: fed the hover thrust m g / 4 = {hover_T[0]:.4g} N per rotor for "
+                f"{label['mass']}: fed the hover thrust m g / 4 = {hover_T[0]:.4g} N per rotor "
+                f"for "
                 f"m = {params.m:g} kg, the FMU accelerates vertically at {az:+.3g} m/s^2 (z moves "
                 f"{dev[-1, 2]:+.3g} m in {T_h:g} s), as a mass of about {m_fmu:.3g} kg would; set "
                 f"the [plant] parameters to the FMU's, or pass them to it with "
                 f"`plant.fmu_parameters`.")
         raise ParameterError(
-            f"{states} and {initial_states}: at hover thrust from a hover state the FMU's "
+            f"{lists}: at hover thrust from a hover state the FMU's "
             f"{', '.join(repr(names[i]) for i in moved)} move (by up to "
             f"{np.max(np.abs(dev[:, worst])):.3g} in {T_h:g} s) although hovering at any yaw "
             f"is an equilibrium; the state lists are probably not in hycosim's order "
@@ -249,10 +271,11 @@ def check_hover_trim(block: FMUBlock, params: QuadrotorParams, *, thrusts: str =
             how = f"the wrong way about {names[9 + big]!r}" if big == axis else \
                 f"mostly about {names[9 + big]!r}, not {names[9 + axis]!r}"
             raise ParameterError(
-                f"{thrusts}: a positive {('roll', 'pitch', 'yaw')[axis]} torque (through the "
-                f"inverse mixer) turned the FMU {how} ({rates[big]:+.3g} rad/s); list the "
-                f"thrust inputs in hycosim's rotor order (tau1 = l (T4 - T2), tau2 = "
-                f"l (T1 - T3), tau3 = C (T2 + T4 - T1 - T3)) and the angles as "
+                f"{label['thrusts']}: a positive {('roll', 'pitch', 'yaw')[axis]} torque "
+                f"(through the inverse mixer) turned the FMU {how} ({rates[big]:+.3g} "
+                f"rad/s); list the thrust inputs in hycosim's rotor order (tau1 = "
+                f"l (T4 - T2), tau2 = l (T1 - T3), tau3 = C (T2 + T4 - T1 - T3)) and the "
+                f"angles as "
                 f"{', '.join(names[6:9])}.")
 
 
@@ -309,8 +332,6 @@ class FMUFleet(Block):
                                      "the origin; map the FMU's initial-state parameters.")
             self.units.append(FMUBlock(f"{name}_{i}", path, inputs=mapping,
                                        outputs={"state": list(states)}, parameters=start))
-            self.units[-1].initial_state_refs = [
-                self.units[-1]._vars[v].valueReference for v in initial_states or ()]
         self._U = _unmix_matrix(params)
         self._has_noise, self._has_dist = bool(noise), bool(disturbance)
         self.n = n
