@@ -386,7 +386,7 @@ class Trace:
         """Save as ``<stem>.<fmt>`` with ``fmt`` one of :data:`FORMATS`."""
         if fmt not in FORMATS:
             raise ParameterError(f"`fmt` must be one of {', '.join(FORMATS)}; got {fmt!r}.")
-        path = Path(stem).with_suffix(f".{fmt}")
+        path = Path(f"{stem}.{fmt}")
         return getattr(self, f"save_{fmt}")(path)
 
 

@@ -134,6 +134,13 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
     return trace, summary, info
 
 
+#: The [plant] keys that name FMU variables: (kind for the unit check, allowed causalities).
+_FMU_KEYS = {"fmu_thrusts": ("thrusts", ("input",)), "fmu_states": ("states", ("output",)),
+             "fmu_noise": ("noise", ("input",)), "fmu_disturbance": ("disturbance", ("input",)),
+             "fmu_initial_states": ("initial_states", ("parameter", "input")),
+             "fmu_parameters": ("parameters", ("parameter", "input"))}
+
+
 def fmu_plant(sc: dict, params, x0):
     """The formation's plant as N FMU instances (our quadrotor FMU by default).
 
@@ -157,23 +164,11 @@ def fmu_plant(sc: dict, params, x0):
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
         if not p["fmu"] else {}
     start = {**own, **p["fmu_parameters"]}
-    key = {k: f"scenario key `plant.{k}`" for k in ("fmu_thrusts", "fmu_states", "fmu_noise",
-                                                     "fmu_disturbance", "fmu_initial_states",
-                                                     "fmu_parameters")}
+    mapped = {k: list(start) if k == "fmu_parameters" else p[k] for k in _FMU_KEYS}
+    key = {k: f"scenario key `plant.{k}`" for k in _FMU_KEYS}
     md, name = read_description(path), f"the FMU {Path(path).name!r}"
-    ins, pars = ("input",), ("parameter", "input")
-    check_fmu_variables(md, {key["fmu_thrusts"]: (p["fmu_thrusts"], ins),
-                             key["fmu_states"]: (p["fmu_states"], ("output",)),
-                             key["fmu_noise"]: (p["fmu_noise"], ins),
-                             key["fmu_disturbance"]: (p["fmu_disturbance"], ins),
-                             key["fmu_initial_states"]: (p["fmu_initial_states"], pars),
-                             key["fmu_parameters"]: (list(start), pars)}, name)
-    check_fmu_units(md, {key["fmu_thrusts"]: ("thrusts", p["fmu_thrusts"]),
-                         key["fmu_states"]: ("states", p["fmu_states"]),
-                         key["fmu_noise"]: ("noise", p["fmu_noise"]),
-                         key["fmu_disturbance"]: ("disturbance", p["fmu_disturbance"]),
-                         key["fmu_initial_states"]: ("initial_states", p["fmu_initial_states"]),
-                         key["fmu_parameters"]: ("parameters", list(start))}, name)
+    check_fmu_variables(md, {key[k]: (mapped[k], c) for k, (_, c) in _FMU_KEYS.items()}, name)
+    check_fmu_units(md, {key[k]: (kind, mapped[k]) for k, (kind, _) in _FMU_KEYS.items()}, name)
     fleet = FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
                      thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
                      disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
