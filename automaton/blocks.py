@@ -17,6 +17,23 @@ __all__ = ["Constant", "Step", "Table", "Gain", "Sum", "ZeroOrderHold", "UnitDel
            "StateSpace", "NonlinearIOBlock", "ODEBlock", "Recorder"]
 
 
+class _VectorState:
+    """Mixin for blocks whose whole state is the vector ``x`` (reset to ``x0``):
+    initialisation and rollback."""
+
+    x: np.ndarray
+    x0: np.ndarray
+
+    def initialize(self, t0: float) -> None:
+        self.x = self.x0.copy()
+
+    def get_state(self):
+        return self.x.copy()
+
+    def set_state(self, state) -> None:
+        self.x = np.array(state, dtype=float)
+
+
 class Constant(Block):
     """Output ``out`` = a constant vector."""
 
@@ -133,7 +150,7 @@ class ZeroOrderHold(Block):
         self.y["out"] = self.u["in"].copy()
 
 
-class UnitDelay(Block):
+class UnitDelay(_VectorState, Block):
     """A one-sample memory: ``out(t_k) = in(t_{k-1})`` and ``out(t_0) = x0``.
 
     It has no direct feedthrough, so placed on a feedback path it breaks an
@@ -160,23 +177,14 @@ class UnitDelay(Block):
         self.x0 = np.broadcast_to(x, (n,)).copy()
         self.x = self.x0.copy()
 
-    def initialize(self, t0: float) -> None:
-        self.x = self.x0.copy()
-
     def output(self, t: float) -> None:
         self.y["out"] = self.x.copy()
 
     def do_step(self, t: float, h: float) -> None:
         self.x = np.array(self.u["in"], dtype=float)
 
-    def get_state(self):
-        return self.x.copy()
 
-    def set_state(self, state) -> None:
-        self.x = np.array(state, dtype=float)
-
-
-class StateSpace(Block):
+class StateSpace(_VectorState, Block):
     """An LTI system ``x' = Ax + Bu`` (or ``x+ = Ax + Bu``), ``y = Cx + Du``.
 
     Built from any python-control LTI system (a ``TransferFunction`` is
@@ -214,9 +222,6 @@ class StateSpace(Block):
         self.x = self.x0.copy()
         self._zoh: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
-    def initialize(self, t0: float) -> None:
-        self.x = self.x0.copy()
-
     def output(self, t: float) -> None:
         self.y["out"] = self.C @ self.x + self.D @ self.u["in"]
 
@@ -235,14 +240,8 @@ class StateSpace(Block):
         Ad, Bd = (self.A, self.B) if self.discrete else self._discretised(h)
         self.x = Ad @ self.x + Bd @ self.u["in"]
 
-    def get_state(self):
-        return self.x.copy()
 
-    def set_state(self, state) -> None:
-        self.x = np.array(state, dtype=float)
-
-
-class NonlinearIOBlock(Block):
+class NonlinearIOBlock(_VectorState, Block):
     """A python-control ``NonlinearIOSystem`` as a block.
 
     A continuous system is integrated by ``substeps`` RK4 sub-steps per step
@@ -292,9 +291,6 @@ class NonlinearIOBlock(Block):
     def _f(self, t, x, u):
         return np.asarray(self.sys.dynamics(t, x, u, self.params), dtype=float).reshape(x.shape)
 
-    def initialize(self, t0: float) -> None:
-        self.x = self.x0.copy()
-
     def output(self, t: float) -> None:
         self.y["out"] = np.asarray(self.sys.output(t, self.x, self.u["in"], self.params),
                                    dtype=float).reshape(self.outputs["out"])
@@ -305,14 +301,8 @@ class NonlinearIOBlock(Block):
         else:
             self.x = rk4(self._f, t, self.x, h, self.substeps, self.u["in"])
 
-    def get_state(self):
-        return self.x.copy()
 
-    def set_state(self, state) -> None:
-        self.x = np.array(state, dtype=float)
-
-
-class ODEBlock(Block):
+class ODEBlock(_VectorState, Block):
     """``x' = f(t, x, u)`` integrated by ``substeps`` RK4 sub-steps per step.
 
     Parameters
@@ -337,20 +327,11 @@ class ODEBlock(Block):
         self.x0 = x0
         self.x = x0.copy()
 
-    def initialize(self, t0: float) -> None:
-        self.x = self.x0.copy()
-
     def output(self, t: float) -> None:
         self.y["y"] = self.x.copy() if self.g is None else np.asarray(self.g(t, self.x, self.u))
 
     def do_step(self, t: float, h: float) -> None:
         self.x = rk4(self.f, t, self.x, h, self.substeps, self.u)
-
-    def get_state(self):
-        return self.x.copy()
-
-    def set_state(self, state) -> None:
-        self.x = np.array(state, dtype=float)
 
 
 class Recorder(Block):
