@@ -42,6 +42,7 @@ def _run(tmp_path, capsys, fmu, plant_keys="", extra="", duration=0.2):
     rc = main(["run", str(sc), "--plant", str(fmu), "--out", str(tmp_path / "out"),
                "--no-figures"])
     err = capsys.readouterr().err.splitlines()
+    assert rc == 0 or len(err) == 1, err  # a failure says what to fix in one line
     return rc, err[0] if err else ""
 
 
