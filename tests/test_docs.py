@@ -4,6 +4,7 @@ the repository (nothing points outside it)."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -50,38 +51,49 @@ def test_every_module_is_in_the_api_reference():
             assert mod in listed or mod in skip, f"{mod} is not in docs/api.md"
 
 
-def test_the_swap_fmu_tutorial_runs(tmp_path):
-    pytest.importorskip("pythonfmu")
-    r = _run(DOCS / "tutorials" / "swap_fmu.py", "--out", tmp_path)
-    assert r.returncode == 0, r.stderr
-    lines = r.stdout.splitlines()
+def _check_swap_fmu(out: Path, stdout: str) -> None:
+    lines = stdout.splitlines()
     assert lines[0].startswith("caught: scenario key `plant.m`: fed the hover thrust")
     diff = float(re.search(r"largest state difference to the Python plant (\S+)",
-                           r.stdout).group(1))
+                           stdout).group(1))
     assert diff < 1e-12  # the exported plant is our model: same numbers
-    assert (tmp_path / "swap-trace.mat").is_file() and (tmp_path / "swap-trace.csv").is_file()
+    assert len(list(out.rglob("swap-trace.mat"))) == 1
+    assert len(list(out.rglob("swap-trace.csv"))) == 1
 
 
-def test_the_stability_tutorial_runs_and_its_numbers_check(tmp_path):
-    pytest.importorskip("cvxpy")
-    r = _run(DOCS / "tutorials" / "stability_report.py", "--out", tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert "STABLE" in r.stdout and "a common quadratic Lyapunov function exists" in r.stdout
+def _check_stability_report(out: Path, stdout: str) -> None:
+    assert "STABLE" in stdout and "a common quadratic Lyapunov function exists" in stdout
     # Independent check: the eigenvalues of A_HS solve lambda^2 + k2 g lambda + k1 g = 0 for
     # each eigenvalue g of G = D - A + L (eq. 57), here k1 = 1, k2 = 2 and L = e0 e0'.
-    A = np.loadtxt(tmp_path / "arrow.csv", delimiter=",")
+    (csv,) = out.rglob("arrow.csv")
+    A = np.loadtxt(csv, delimiter=",")
     G = np.diag(A.sum(axis=1)) - A
     G[0, 0] += 1.0
     lam = [np.roots([1.0, 2.0 * g, g]) for g in np.linalg.eigvalsh(G)]
     expect = max(float(np.max(v.real)) for v in lam)
-    got = float(re.search(r"max Re eig\(A_HS\) = (\S+)", r.stdout).group(1))
+    got = float(re.search(r"max Re eig\(A_HS\) = (\S+)", stdout).group(1))
     assert abs(got - expect) < 1e-4
-    assert (tmp_path / "report" / "report.md").is_file()
+    assert len(list(out.rglob("report.md"))) == 1
 
 
-def test_every_tutorial_has_a_test():
-    here = Path(__file__).read_text()
-    assert TUTORIALS and all(f'"{p.name}"' in here for p in TUTORIALS)
+#: What each tutorial must print or write, beyond running without error.
+_TUTORIAL_CHECKS = {"swap_fmu.py": (_check_swap_fmu, "pythonfmu"),
+                    "stability_report.py": (_check_stability_report, "cvxpy")}
+
+
+@pytest.mark.parametrize("script", TUTORIALS, ids=lambda p: p.name)
+def test_every_tutorial_script_runs(script, tmp_path):
+    """Run as a user would, from the root with no arguments; temporary output goes under
+    ``tmp_path`` (TMPDIR)."""
+    check, needs = _TUTORIAL_CHECKS.get(script.name, (None, None))
+    if needs:
+        pytest.importorskip(needs)
+    env = {**os.environ, "TMPDIR": str(tmp_path), "MPLBACKEND": "Agg"}
+    r = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300, env=env)
+    assert r.returncode == 0, r.stderr
+    if check is not None:
+        check(tmp_path, r.stdout)
 
 
 _LINK = re.compile(r"\]\(([^)\s]+)\)")
