@@ -107,7 +107,7 @@ def test_a_missing_variable_names_the_key_and_lists_the_fmus_variables(tmp_path,
         "no parameter/input 'mass'; its parameter/inputs: T1, T2, T3, T4, m, Ixx,")
     rc, line = _run(tmp_path, capsys, foreign, 'fmu_states = ["T1"' + ', "x"' * 11 + "]")
     assert (rc, line) == (2, "hycosim run: error: scenario key `plant.fmu_states`: the FMU "
-                             "'QuadrotorPy.fmu' is a input, not an output 'T1'; its outputs: "
+                             "'QuadrotorPy.fmu' declares 'T1' as input, not as output; its outputs: "
                              + ", ".join(STATES) + ".")
 
 

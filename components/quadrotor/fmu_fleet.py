@@ -81,11 +81,11 @@ def check_fmu_variables(md, mapping: Mapping[str, tuple[Sequence[str], Sequence[
             v = variables.get(n)
             if v is not None and v.causality in causalities:
                 continue
-            what = f"is a {v.causality}, not an" if v is not None else "has no"
-            raise ParameterError(
-                f"{label}: {fmu_name} {what} {_causality_word(causalities)} {n!r}"
-                f"{did_you_mean(n, avail) if v is None else ''}; its "
-                f"{_causality_word(causalities)}s: {', '.join(avail) or 'none'}.")
+            want = _causality_word(causalities)
+            what = f"has no {want} {n!r}{did_you_mean(n, avail)}" if v is None else \
+                f"declares {n!r} as {v.causality}, not as {want}"
+            raise ParameterError(f"{label}: {fmu_name} {what}; its {want}s: "
+                                 f"{', '.join(avail) or 'none'}.")
 
 
 def _unit_key(u: str) -> str:
