@@ -107,8 +107,8 @@ def test_a_missing_variable_names_the_key_and_lists_the_fmus_variables(tmp_path,
         "no parameter/input 'mass'; its parameter/inputs: T1, T2, T3, T4, m, Ixx,")
     rc, line = _run(tmp_path, capsys, foreign, 'fmu_states = ["T1"' + ', "x"' * 11 + "]")
     assert (rc, line) == (2, "hycosim run: error: scenario key `plant.fmu_states`: the FMU "
-                             "'QuadrotorPy.fmu' declares 'T1' as input, not as output; its outputs: "
-                             + ", ".join(STATES) + ".")
+                             "'QuadrotorPy.fmu' declares 'T1' as input, not as output; its "
+                             "outputs: " + ", ".join(STATES) + ".")
 
 
 def test_configured_noise_or_disturbance_without_an_fmu_input_fails():
