@@ -140,7 +140,9 @@ class Trace:
             if bad:
                 raise ParameterError(f"`labels` for signal {name!r} must be non-empty and free "
                                      f"of '[', ']' and ','; got {bad!r}.")
-            taken = {c for s in self.signals if s != name for c in self.columns(s)}
+            # Default names ``name[i]`` hold brackets, which labels cannot: only other labels
+            # can clash.
+            taken = {c for s, lab in self.labels.items() if s != name for c in lab}
             clash = sorted(taken.intersection(labels))
             if clash:
                 raise ParameterError(f"`labels` for signal {name!r}: {clash} already name "
