@@ -149,3 +149,31 @@ def test_every_code_name_a_page_mentions_exists(page):
         except (ImportError, AttributeError):
             missing.append(n)
     assert not missing, f"{page.name} mentions names the code does not have: {missing}"
+
+
+def _code_text() -> str:
+    return "\n".join(p.read_text() for pkg in ("automaton", "components", "studies", "fmus")
+                     for p in sorted((ROOT / pkg).rglob("*")) if p.suffix in (".py", ".c", ".h"))
+
+
+def test_every_decision_the_code_cites_is_defined():
+    cited = {int(n) for n in re.findall(r"\bD(\d{1,2})\b", _code_text())}
+    text = (DOCS / "decisions.md").read_text()
+    defined = {int(n) for n in re.findall(r"^\*\*D(\d+) ", text, flags=re.M)}
+    assert cited and cited <= defined, sorted(cited - defined)
+    assert defined == set(range(1, 20))
+
+
+def test_every_equation_the_code_cites_is_in_the_model():
+    code = _code_text()
+    cited = set()
+    for m in re.finditer(r"\beqs?\.\s*\(?(\d+)\)?(?:\s*-\s*\(?(\d+)\)?)?", code):
+        lo = int(m.group(1))
+        hi = int(m.group(2)) if m.group(2) else lo
+        cited.update(range(lo, hi + 1))
+    model = (DOCS / "model.md").read_text()
+    present = {int(n) for n in re.findall(r"\((\d+)\)", model)} | \
+        {int(n) for n in re.findall(r"\\tag\{(\d+)\}", model)} | \
+        {n for a, b in re.findall(r"\((\d+)\)-\((\d+)\)", model)
+         for n in range(int(a), int(b) + 1)}
+    assert cited and cited <= present, sorted(cited - present)
