@@ -71,6 +71,12 @@ def test_transfer_function_runs_as_a_state_space_block():
     d.connect("u.out", "g.in")
     tr = simulate(d, 0.1, 2.0)
     assert np.allclose(tr["g.out"][:, 0], 2.0 * (1.0 - np.exp(-tr.t)), rtol=0, atol=1e-12)
+    # A discrete one, 1/(z - 0.5) at dt = 0.1: y_k = 2 (1 - 0.5^k) under a unit step.
+    d = Diagram([Constant("u", [1.0]), StateSpace("g", control.tf([1.0], [1.0, -0.5], dt=0.1))])
+    d.connect("u.out", "g.in")
+    tr = simulate(d, 0.1, 1.0)
+    assert np.allclose(tr["g.out"][:, 0], 2.0 * (1.0 - 0.5 ** np.arange(11)), rtol=0,
+                       atol=1e-14)
 
 
 def test_state_space_refuses_what_it_cannot_realise():
