@@ -52,10 +52,6 @@ class FMUUnitWarning(UserWarning):
     """A mapped FMU variable declares a unit other than the one hycosim uses."""
 
 
-def _causality_word(causalities: Sequence[str]) -> str:
-    return "/".join(causalities)
-
-
 def check_fmu_variables(md, mapping: Mapping[str, tuple[Sequence[str], Sequence[str]]],
                         fmu_name: str = "the FMU") -> None:
     """Check that every mapped variable exists with an allowed causality.
@@ -81,7 +77,7 @@ def check_fmu_variables(md, mapping: Mapping[str, tuple[Sequence[str], Sequence[
             v = variables.get(n)
             if v is not None and v.causality in causalities:
                 continue
-            want = _causality_word(causalities)
+            want = "/".join(causalities)
             what = f"has no {want} {n!r}{did_you_mean(n, avail)}" if v is None else \
                 f"declares {n!r} as {v.causality}, not as {want}"
             raise ParameterError(f"{label}: {fmu_name} {what}; its {want}s: "
@@ -275,8 +271,7 @@ def check_hover_trim(path, params: QuadrotorParams, *,
                 f"(through the inverse mixer) turned the FMU {how} ({rates[big]:+.3g} "
                 f"rad/s); list the thrust inputs in hycosim's rotor order (tau1 = "
                 f"l (T4 - T2), tau2 = l (T1 - T3), tau3 = C (T2 + T4 - T1 - T3)) and the "
-                f"angles as "
-                f"{', '.join(names[6:9])}.")
+                f"angles as {', '.join(names[6:9])}.")
 
 
 class FMUFleet(Block):
