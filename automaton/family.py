@@ -8,8 +8,8 @@ instance, every jump recorded with its instance index
 (:attr:`automaton.trace.Jump.instance`). A family of one instance is the
 readable single-plant case of the same code.
 
-Semantics
----------
+Semantics of a family
+---------------------
 The sampled semantics of :class:`~automaton.hybrid.HybridAutomaton`, per
 instance: at each communication point ``t``, in ``output(t)`` and before the
 outputs are computed, every edge whose source is an instance's mode is

@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from automaton import Master, Trace
+from components.quadrotor.plant import STATE_NAMES
 
-__all__ = ["register", "simulate_scenario", "summarize", "save_run"]
+__all__ = ["register", "simulate_scenario", "summarize", "save_run", "parse_formats",
+           "label_signals"]
 
 
 def register(sub) -> None:
@@ -29,6 +31,9 @@ def register(sub) -> None:
     p.add_argument("--layout", choices=("fleet", "agents"), default="fleet",
                    help="fleet: one block per stage for all agents (default); agents: one "
                         "block per stage and agent, the readable reference")
+    p.add_argument("--format", default="npz,csv",
+                   help="comma-separated trace formats: npz, csv, mat, parquet "
+                        "(default npz,csv; parquet needs hycosim[parquet])")
     p.set_defaults(func=_cli)
 
 
@@ -51,16 +56,58 @@ def _cli(args) -> int:
             raise ParameterError(f"`--plant` must be python, fmu or a path ending in .fmu; "
                                  f"got {args.plant!r}.")
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
+    formats = parse_formats(args.format)
     sc = load_scenario(args.scenario, over)
     trace, summary, info = simulate_scenario(sc, args.controller,
                                              progress=sys.stderr.isatty(), layout=args.layout)
-    save_run(Path(args.out), trace, summary, info, figures=not args.no_figures)
+    save_run(Path(args.out), trace, summary, info, figures=not args.no_figures, formats=formats)
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "
           f"{summary['wall_time_s']:.2f} s; RMS position error {np.round(m['rms_position_error_m'], 3)} m; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
     return 0
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``"npz,csv"`` -> ``("npz", "csv")``, each checked against :data:`automaton.trace.FORMATS`."""
+    from automaton.exceptions import ParameterError
+    from automaton.trace import FORMATS
+
+    fmts = tuple(dict.fromkeys(f.strip().lower() for f in text.split(",") if f.strip()))
+    bad = [f for f in fmts if f not in FORMATS]
+    if not fmts or bad:
+        raise ParameterError(f"`--format` must be a comma-separated list of {', '.join(FORMATS)}; "
+                             f"got {text!r}.")
+    if "parquet" in fmts:  # fail before the run, not after it
+        from automaton.trace import _optional
+
+        _optional("pandas", "parquet")
+        _optional("pyarrow", "parquet")
+    return fmts
+
+
+#: Component names and units of the signals ``simulate_scenario`` records per agent
+#: (``{i}`` is the agent), as (names, units).
+AGENT_SIGNALS = {
+    "state": (STATE_NAMES, ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("rad/s",) * 3),
+    "f_t": (("f_t",), ("N",)),
+    "torque": (("tau1", "tau2", "tau3"), ("N m",) * 3),
+    "torque_cmd": (("tau1_cmd", "tau2_cmd", "tau3_cmd"), ("N m",) * 3),
+    "thrusts": (("T1", "T2", "T3", "T4"), ("N",) * 4),
+    "attitude_ref": (("phi_ref", "theta_ref", "psi_ref"), ("rad",) * 3),
+    "mode": (("mode",), ("",)),
+}
+REFERENCE_SIGNAL = (("ref.x", "ref.y", "ref.z", "ref.vx", "ref.vy", "ref.vz", "ref.ax", "ref.ay",
+                     "ref.az"), ("m",) * 3 + ("m/s",) * 3 + ("m/s^2",) * 3)
+
+
+def label_signals(trace: Trace, n_agents: int) -> None:
+    """Give the formation's signals component names (``agent0.phi``) and units."""
+    trace.set_labels("reference", *REFERENCE_SIGNAL)
+    for i in range(n_agents):
+        for sig, (names, units) in AGENT_SIGNALS.items():
+            trace.set_labels(f"agent{i}.{sig}", [f"agent{i}.{s}" for s in names], units)
 
 
 def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
@@ -94,13 +141,29 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
             mode = None if mode is None else mode.reshape(len(trace.t), -1)[:, 0]
         trace.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
             np.full(len(trace.t), -1.0)
+    label_signals(trace, n)
     summary = summarize(sc, trace, info, wall)
     return trace, summary, info
 
 
+#: The [plant] keys that name FMU variables: (kind for the unit check, allowed causalities).
+_FMU_KEYS = {"fmu_thrusts": ("thrusts", ("input",)), "fmu_states": ("states", ("output",)),
+             "fmu_noise": ("noise", ("input",)), "fmu_disturbance": ("disturbance", ("input",)),
+             "fmu_initial_states": ("initial_states", ("parameter", "input")),
+             "fmu_parameters": ("parameters", ("parameter", "input"))}
+
+
 def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
-    """The formation's plant as N FMU instances (our quadrotor FMU by default)."""
-    from components.quadrotor.fmu_fleet import FMUFleet
+    """The formation's plant as N FMU instances (our quadrotor FMU by default).
+
+    Before the run the mapping is checked (missing variables, declared units)
+    and, unless ``plant.fmu_check`` is false, the hover-trim check of
+    :func:`components.quadrotor.fmu_fleet.check_hover_trim` runs on one
+    instance; each names the scenario key to fix.
+    """
+    from components.fmi.block import read_description
+    from components.quadrotor.fmu_fleet import (FMUFleet, check_fmu_units, check_fmu_variables,
+                                                check_hover_trim)
 
     p = sc["plant"]
     path = p["fmu"]
@@ -112,10 +175,24 @@ def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
             path = build_fmu(p["fmu_version"])
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
         if not p["fmu"] else {}
-    return FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
-                    thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
-                    disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
-                    parameters=own, array_ports=array_ports)
+    start = {**own, **p["fmu_parameters"]}
+    mapped = {k: list(start) if k == "fmu_parameters" else p[k] for k in _FMU_KEYS}
+    key = {k: f"scenario key `plant.{k}`" for k in _FMU_KEYS}
+    md, name = read_description(path), f"the FMU {Path(path).name!r}"
+    check_fmu_variables(md, {key[k]: (mapped[k], c) for k, (_, c) in _FMU_KEYS.items()}, name)
+    check_fmu_units(md, {key[k]: (kind, mapped[k]) for k, (kind, _) in _FMU_KEYS.items()}, name)
+    fleet = FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
+                     thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
+                     disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
+                     parameters=start, array_ports=array_ports)
+    if p["fmu_check"]:
+        check_hover_trim(path, params, thrusts=p["fmu_thrusts"], states=p["fmu_states"],
+                         initial_states=p["fmu_initial_states"], noise=p["fmu_noise"],
+                         disturbance=p["fmu_disturbance"], parameters=start, dt=sc["dt"],
+                         where={"thrusts": key["fmu_thrusts"], "states": key["fmu_states"],
+                                "initial_states": "`plant.fmu_initial_states`",
+                                "mass": "scenario key `plant.m`"})
+    return fleet
 
 
 def _tube_report(info) -> dict | None:
@@ -185,10 +262,11 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             "layout": info["layout"], "solver": solver_counts(info["controllers"])}
 
 
-def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True) -> None:
+def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True,
+             formats: tuple[str, ...] = ("npz", "csv")) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    trace.save_npz(out / "trace.npz")
-    trace.save_csv(out / "trace.csv")
+    for fmt in formats:
+        trace.save(out / "trace", fmt)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     if figures:
         from .figures import run_figures

@@ -92,7 +92,9 @@ def main(argv: list[str] | None = None) -> dict:
     for n in (int(v) for v in args.sizes.split(",")):
         out = subprocess.run([sys.executable, __file__, "--child", str(n), "--duration",
                               str(args.duration), "--agents-max", str(args.agents_max)],
-                             capture_output=True, text=True, cwd=ROOT, check=True)
+                             capture_output=True, text=True, cwd=ROOT)
+        if out.returncode:
+            sys.exit(f"N = {n} failed:\n{out.stderr}")
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     costs = {r["agents"]: r["fleet"]["us_per_agent_step"] for r in rows}
     big = [c for n, c in costs.items() if n >= 64]
