@@ -63,15 +63,18 @@ class SimulationError(HycosimError, RuntimeError):
         Simulation time of the failing step.
     block : str or None
         Name of the block that failed.
+    port : str or None
+        The output port at fault, when the failure is tied to one.
     trace : automaton.trace.Trace or None
         The trace recorded up to (not including) the failing step.
     """
 
     def __init__(self, message: str, *, t: float | None = None, block: str | None = None,
-                 trace: Any = None):
+                 trace: Any = None, port: str | None = None):
         super().__init__(message)
         self.t = t
         self.block = block
+        self.port = port
         self.trace = trace
 
 

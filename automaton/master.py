@@ -17,6 +17,19 @@ called (FMU instances are freed); ``initialize()`` starts a block afresh.
 
 After the last step the output pass runs once more, so a trace of
 ``K`` steps holds ``K + 1`` samples, ``t_0 .. t_K``.
+
+Checks that stay on: after each block's output pass, every output must have
+its declared shape and be finite; otherwise the run fails with a
+:class:`SimulationError` naming the block, the port and the time (the cost is
+measured by ``studies/benchmarks/output_check.py``). ``t_stop`` must lie on
+the step grid (a shorter last step would break every discrete block designed
+for ``h``), and a trace that would not fit in :data:`MAX_TRACE_BYTES` is
+refused before anything is allocated.
+
+Stopping early: :meth:`Master.request_stop` (safe to call from a signal
+handler or another thread) makes the run end at the next step boundary; the
+trace then ends at the last completed step and ``trace.meta["stopped"]`` is
+True.
 """
 
 from __future__ import annotations
@@ -34,9 +47,13 @@ from .exceptions import ParameterError, SimulationError, WiringError, did_you_me
 from .trace import Trace
 from .validate import positive_float
 
-__all__ = ["Master", "simulate"]
+__all__ = ["MAX_TRACE_BYTES", "Master", "simulate"]
 
 _SCHEMES = ("gauss-seidel", "jacobi")
+
+#: The largest trace (recorded samples x 8 bytes) a run may allocate: 2 GiB, so a typo in
+#: ``t_stop`` or the step fails at once with the estimate instead of exhausting memory.
+MAX_TRACE_BYTES = 2 * 2**30
 
 
 class Master:
@@ -68,13 +85,16 @@ class Master:
         blocks without a period are advanced.
     event_tol : float
         Width of the located event's bracket, seconds.
+    check_outputs : bool
+        Check the shape and finiteness of every output after each output pass
+        (default; switch off only to measure what the check costs).
     """
 
     def __init__(self, diagram: Diagram, step: float, *, t0: float = 0.0,
                  scheme: str = "gauss-seidel",
                  record: Iterable[str] | Mapping[str, str] | None = None,
                  progress: bool | None = None, event_location: bool = False,
-                 event_tol: float = 1e-12):
+                 event_tol: float = 1e-12, check_outputs: bool = True):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
         self.diagram = diagram
@@ -86,6 +106,8 @@ class Master:
         self.scheme = scheme
         self.order = diagram.build(allow_loops=(scheme == "jacobi"))
         self.progress = progress
+        self.check_outputs = bool(check_outputs)
+        self._stop_requested = False
         blocks = diagram.blocks
         self._ratio = {n: self._period_ratio(b) for n, b in blocks.items()}
         if record is None:
@@ -126,25 +148,27 @@ class Master:
                                  f"master step {self.step!r}; got {b.period!r}.")
         return n
 
+    def request_stop(self) -> None:
+        """Make the current (or next) :meth:`run` end at the next step boundary.
+
+        Only sets a flag, so it is safe in a signal handler; the run returns
+        the trace up to the last completed step with ``meta["stopped"] = True``.
+        """
+        self._stop_requested = True
+
     def run(self, t_stop: float) -> Trace:
         """Simulate from ``t0`` to ``t_stop`` and return the trace.
 
         Raises
         ------
+        ParameterError
+            If ``t_stop`` is not on the step grid ``t0 + k*step`` (k >= 1), or the
+            trace would exceed :data:`MAX_TRACE_BYTES`.
         SimulationError
-            When a block fails; it carries ``t``, ``block`` and the partial ``trace``.
+            When a block fails or sets an output of the wrong shape or a
+            non-finite value; it carries ``t``, ``block`` and the partial ``trace``.
         """
-        t_stop = float(t_stop)
-        if not np.isfinite(t_stop) or t_stop <= self.t0:
-            raise ParameterError(f"`t_stop` must be a finite time after t0 = {self.t0!r}; "
-                                 f"got {t_stop!r}.")
-        span = (t_stop - self.t0) / self.step
-        n_steps = int(round(span))
-        if abs(span - n_steps) > 1e-9 * max(1.0, span):
-            n_steps = int(np.floor(span))  # t_stop is not on the grid: stop at the last point
-        if n_steps < 1:
-            raise ParameterError(f"`t_stop` - t0 must cover at least one step of {self.step!r}; "
-                                 f"got {t_stop - self.t0!r}.")
+        n_steps = self._steps_to(t_stop)
         d, h, t0 = self.diagram, self.step, self.t0
         blocks = [d.blocks[n] for n in self.order]
         for (bn, port), val in d.fixed_inputs.items():
@@ -155,6 +179,8 @@ class Master:
             wires[c.dst].append((d.blocks[c.dst].u, c.dst_port, d.blocks[c.src].y, c.src_port))
         plan = [(b, self._ratio[b.name], tuple(wires[b.name]), b.feedthrough) for b in blocks]
         gauss_seidel = self.scheme == "gauss-seidel"
+        checks = {b.name: tuple((p, (n,), np.zeros(n)) for p, n in b.outputs.items())
+                  for b in blocks} if self.check_outputs else None
 
         times = t0 + h * np.arange(n_steps + 1)
         trace = Trace(times, {a: np.zeros((n_steps + 1, n)) for a, _, _, n in self._record})
@@ -182,16 +208,16 @@ class Master:
                         for u, ip, y, op in ws:
                             u[ip] = y[op]
                     current.output(t)
+                    if checks:
+                        _check_outputs(current, checks[current.name], t, k)
                 current = None
-                if k == 0:
-                    self._check_outputs(blocks)
                 # 2. record
                 for arr, y, p in rec:
                     arr[k] = y[p]
                 for a, marr, jarr in autos:
                     marr[k] = a.mode_index
                     jarr[k] = a.jump_count
-                if k == n_steps:
+                if k == n_steps or self._stop_requested:
                     break
                 # 3. step pass
                 if self._located:
@@ -230,9 +256,36 @@ class Master:
         bar.close()
         self._finish(trace, autos)
         self._close(blocks)
-        trace.meta.update(step=h, t0=t0, t_stop=float(times[-1]), scheme=self.scheme,
-                          wall_time_s=time.perf_counter() - wall)
+        stopped, self._stop_requested = k < n_steps, False
+        if stopped:
+            trace = trace.truncated(k + 1)
+        trace.meta.update(step=h, t0=t0, t_stop=float(times[k]), scheme=self.scheme,
+                          wall_time_s=time.perf_counter() - wall, stopped=stopped)
         return trace
+
+    def _steps_to(self, t_stop: float) -> int:
+        """The number of steps to ``t_stop``, which must be on the grid and fit in memory."""
+        t_stop = float(t_stop)
+        if not np.isfinite(t_stop) or t_stop <= self.t0:
+            raise ParameterError(f"`t_stop` must be a finite time after t0 = {self.t0!r}; "
+                                 f"got {t_stop!r}.")
+        span = (t_stop - self.t0) / self.step
+        n_steps = round(span)
+        if n_steps < 1:
+            raise ParameterError(f"`t_stop` - t0 must cover at least one step of {self.step!r}; "
+                                 f"got {t_stop - self.t0!r}.")
+        if abs(span - n_steps) > 1e-9 * max(1.0, span):
+            lo, hi = (self.t0 + k * self.step for k in (int(np.floor(span)), int(np.ceil(span))))
+            raise ParameterError(f"`t_stop` must be on the step grid t0 + k*{self.step!r}; got "
+                                 f"{t_stop!r} (the nearest grid times are {lo:.12g} and "
+                                 f"{hi:.12g}).")
+        width = sum(n for *_, n in self._record) + 2 * len(self._automata)
+        need = 8 * (n_steps + 1) * width
+        if need > MAX_TRACE_BYTES:
+            raise ParameterError(f"`t_stop` = {t_stop!r} means {n_steps + 1} samples of {width} "
+                                 f"recorded values, a trace of {need / 2**30:.3g} GiB; the limit "
+                                 f"is {MAX_TRACE_BYTES / 2**30:.3g} GiB (MAX_TRACE_BYTES).")
+        return n_steps
 
     # -- event location across blocks -------------------------------------------------------
     def _advance(self, plan, k: int, t: float, dt: float, first: bool) -> None:
@@ -306,13 +359,24 @@ class Master:
             trace.jumps.extend(a.jumps)
         trace.jumps.sort(key=lambda j: (j.t, j.block, j.j))
 
-    @staticmethod
-    def _check_outputs(blocks: list[Block]) -> None:
-        for b in blocks:
-            for p, n in b.outputs.items():
-                if np.shape(b.y[p]) != (n,):
-                    raise WiringError(f"block {b.name!r} set output {p!r} with shape "
-                                      f"{np.shape(b.y[p])}; its port declares ({n},).")
+
+def _check_outputs(b: Block, checks: tuple, t: float, k: int) -> None:
+    """Raise a SimulationError naming block, port and time if an output of ``b`` has lost its
+    declared shape or holds NaN or inf. ``vdot(y, zeros) == 0`` is the finiteness test (0*inf
+    and 0*nan are nan, 0*finite is 0); it costs half of ``np.isfinite(y).all()``."""
+    y = b.y
+    for port, shape, zero in checks:
+        v = y[port]
+        if not isinstance(v, np.ndarray):
+            v = np.asarray(v, dtype=float)
+        if v.shape != shape:
+            raise SimulationError(f"block {b.name!r} set output {port!r} with shape {v.shape}; "
+                                  f"its port declares {shape} (t = {t:.6g} s, step {k}).",
+                                  t=t, block=b.name, port=port)
+        if np.vdot(v, zero) != 0.0:
+            raise SimulationError(f"block {b.name!r} set output {port!r} to a non-finite value "
+                                  f"at t = {t:.6g} s (step {k}): {v!r}.", t=t, block=b.name,
+                                  port=port)
 
 
 def simulate(diagram: Diagram, step: float, t_stop: float, **kwargs) -> Trace:

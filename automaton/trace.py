@@ -11,7 +11,10 @@ to a sibling ``<stem>.jumps.csv``).
 from __future__ import annotations
 
 import csv
+import functools
 import json
+import zipfile
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +24,24 @@ import numpy as np
 from .exceptions import ParameterError
 
 __all__ = ["Jump", "Trace"]
+
+
+def _load_errors(kind: str):
+    """Turn any failure to read a trace file (missing, truncated, another format) into one
+    ParameterError that names the path."""
+    def wrap(load):
+        @functools.wraps(load)
+        def checked(cls, path):
+            try:
+                return load(cls, path)
+            except ParameterError:
+                raise
+            except (OSError, ValueError, KeyError, IndexError, EOFError, StopIteration,
+                    zipfile.BadZipFile, zlib.error) as exc:
+                raise ParameterError(f"`path` {str(path)!r} is not a readable hycosim {kind} "
+                                     f"trace: {type(exc).__name__}: {exc}") from None
+        return checked
+    return wrap
 
 
 @dataclass(frozen=True)
@@ -84,6 +105,7 @@ class Trace:
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
     @classmethod
+    @_load_errors(".npz")
     def load_npz(cls, path: str | Path) -> "Trace":
         """Load a trace saved by :meth:`save_npz`."""
         with np.load(path, allow_pickle=False) as z:
@@ -123,6 +145,7 @@ class Trace:
         return path
 
     @classmethod
+    @_load_errors("CSV")
     def load_csv(cls, path: str | Path) -> "Trace":
         """Load a trace saved by :meth:`save_csv` (signals as (K, n) arrays;
         mode names are not stored in CSV)."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -139,20 +140,34 @@ def _headers() -> Path:
 
 
 def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None) -> Path:
-    """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path."""
+    """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path.
+
+    The compiler is ``cc``, else ``$CC``, else ``cc`` or ``gcc`` on the PATH; the
+    ``.fmu`` is written under a temporary name and renamed into place, so a
+    concurrent or interrupted build never leaves a truncated FMU.
+    """
     if fmi not in (2, 3):
         raise ParameterError(f"`fmi` must be 2 or 3; got {fmi!r}.")
     out = Path(out) if out is not None else BUILD_DIR
-    out.mkdir(parents=True, exist_ok=True)
-    cc = cc or os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if not cc:
-        raise HycosimError("no C compiler found (set CC or install gcc).")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"`out` {str(out)!r} cannot be created: "
+                             f"{exc.strerror or exc}.") from None
+    given = cc or os.environ.get("CC")
+    words = shlex.split(given) if given else []
+    exe = shutil.which(words[0]) if words else shutil.which("cc") or shutil.which("gcc")
+    if exe is None:
+        what = f"{words[0]!r} (from {'`cc`' if cc else '$CC'})" if words else "cc or gcc"
+        raise HycosimError(f"no C compiler: {what} is not on the PATH; install gcc or set CC "
+                           f"to a C compiler.")
+    cc_cmd = [exe, *words[1:]]
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         bindir = root / "binaries" / _platform_dir(fmi)
         bindir.mkdir(parents=True)
         lib = bindir / f"{MODEL_IDENTIFIER}.so"
-        cmd = [cc, "-O2", "-shared", "-fPIC", "-Wall", f"-I{_headers()}", f"-I{SOURCE_DIR}",
+        cmd = [*cc_cmd, "-O2", "-shared", "-fPIC", "-Wall", f"-I{_headers()}", f"-I{SOURCE_DIR}",
                str(SOURCE_DIR / "model.c"), str(SOURCE_DIR / f"fmi{fmi}.c"), "-o", str(lib),
                "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True)
@@ -165,8 +180,13 @@ def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None
         for f in ("model.h", "model.c", f"fmi{fmi}.c"):
             shutil.copy(SOURCE_DIR / f, src / f)
         target = out / f"quadrotor-fmi{fmi}.fmu"
-        with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as z:
-            for p in sorted(root.rglob("*")):
-                if p.is_file():
-                    z.write(p, p.relative_to(root).as_posix())
+        tmp = out / f".{target.name}.tmp-{os.getpid()}"
+        try:
+            with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+                for p in sorted(root.rglob("*")):
+                    if p.is_file():
+                        z.write(p, p.relative_to(root).as_posix())
+            os.replace(tmp, target)
+        finally:
+            tmp.unlink(missing_ok=True)
     return target

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 __all__ = ["main"]
@@ -22,16 +23,44 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that output folders are left as they were."""
+
+
+def _terminate(signum, frame):
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``hycosim`` console script."""
+    """Entry point of the ``hycosim`` console script.
+
+    Exit status: 0 success, 1 a run failed or the system refused a file
+    operation, 2 bad input, 3 (``run``) an agent lost control, 130 / 143
+    interrupted by SIGINT / SIGTERM. Errors are one line on stderr.
+    """
     from automaton.exceptions import HycosimError
 
     args = _parser().parse_args(argv)
+    try:
+        old = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread
+        old = None
     try:
         return int(args.func(args) or 0)
     except HycosimError as exc:
         print(f"hycosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"hycosim {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt as exc:
+        term = isinstance(exc, _Terminated)
+        print(f"hycosim {args.command}: interrupted by {'SIGTERM' if term else 'SIGINT'}; "
+              f"nothing written", file=sys.stderr)
+        return 143 if term else 130
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":

@@ -1,32 +1,117 @@
-"""``hycosim run``: one scenario, one controller; trace, summary and figures."""
+"""``hycosim run``: one scenario, one controller; trace, summary and figures.
+
+Every run ends with ``summary.json`` in ``--out``, whose ``status`` says how:
+
+- ``ok`` - the run reached its duration and every agent kept control (exit 0);
+- ``lost-control`` - it reached its duration but an agent lost control (exit 3;
+  ``control`` says which agent, when and why: see :func:`control_report`);
+- ``failed`` - a block failed part-way; ``error`` names the block, the agent,
+  the time and the message, and the trace up to the last completed step is
+  kept (exit 1);
+- ``interrupted`` - SIGINT or SIGTERM stopped the run at a step boundary;
+  ``trace.npz`` ends at ``t_reached`` (exit 130 / 143). To exit promptly it
+  skips the figures and ``trace.csv`` (``Trace.load_npz(p).save_csv(q)``
+  makes it); a signal while the diagram is built ends the command at once,
+  with only ``summary.json`` (``t_reached`` null).
+
+Bad input (nothing run, nothing written) exits 2. The folder is written
+through :class:`studies.output.OutputDir`: locked, never mixed with an
+earlier run (``--force`` replaces one), every file renamed into place.
+"""
 
 from __future__ import annotations
 
-import json
+import re
+import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from automaton import Master, Trace
+from automaton.exceptions import SimulationError
 
-__all__ = ["register", "simulate_scenario", "summarize", "save_run"]
+from .output import OutputDir, write_json
+
+__all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "RUN_FILES",
+           "control_report", "register", "save_run", "simulate_scenario", "summarize",
+           "yaw_rate_limit"]
+
+#: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
+#: 20 deg. Every controlled built-in run stays below 0.016 rad (~1 deg), so this is 20 times
+#: the worst seen, and the attitude controllers' linear hover model (Assumption 1) still
+#: holds to 2 % there (sin x / x at 20 deg); beyond it the design assumptions are gone.
+ATTITUDE_ERROR_LIMIT_RAD = float(np.radians(20.0))
+
+#: Distance (m) of an agent from its slot (reference + offset) beyond which it is out of
+#: the formation: 5 m, ten times the largest slot error of the built-in runs (0.52 m, the
+#: healthy agents of paper-fault) and more than the formation's spacing (1.4-2 m).
+POSITION_ERROR_LIMIT_M = 5.0
+
+#: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
+RUN_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv", "figures")
+
+#: Exit code of ``hycosim run`` per status (bad input exits 2; SIGTERM 143).
+EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "interrupted": 130}
 
 
 def register(sub) -> None:
     from .scenario import builtin_scenarios
 
-    p = sub.add_parser("run", help="run a scenario", description=__doc__.splitlines()[0].replace("``", ""))
+    p = sub.add_parser("run", help="run a scenario",
+                       description=__doc__.splitlines()[0].replace("``", ""),
+                       epilog="exit status: 0 ok, 1 the run failed (partial trace kept), 2 bad "
+                              "input, 3 an agent lost control, 130/143 interrupted by "
+                              "SIGINT/SIGTERM (partial trace kept); summary.json says which.")
     p.add_argument("scenario", nargs="?", default="paper-noise",
                    help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file")
     p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"))
     p.add_argument("--plant", default=None, help="python (default) | fmu | PATH.fmu")
     p.add_argument("--duration", type=float)
     p.add_argument("--seed", type=int)
-    p.add_argument("--out", default="runs/latest")
+    p.add_argument("--out", default="runs/latest",
+                   help="output folder (locked while the run writes it)")
+    p.add_argument("--force", action="store_true",
+                   help="replace the results of an earlier run in --out")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--progress", action="store_true",
+                   help="draw the progress bar on stderr also when it is not a terminal")
     p.set_defaults(func=_cli)
+
+
+class _StopOnSignals:
+    """While active, SIGINT and SIGTERM ask the attached master to stop at the next step
+    boundary (the run then saves what it has) instead of killing the process; before a
+    master is attached (the diagram is being built) they abort with KeyboardInterrupt."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.master: Master | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> _StopOnSignals:  # noqa: PYI034
+        try:
+            self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT,
+                                                                     signal.SIGTERM)}
+        except ValueError:  # not the main thread: signals stay as they are
+            self._old = {}
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        first, self.signum = self.signum is None, signum
+        if self.master is not None:
+            self.master.request_stop()
+        elif first:
+            raise KeyboardInterrupt
+
+    def attach(self, master: Master) -> None:
+        self.master = master
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
 
 
 def _cli(args) -> int:
@@ -49,19 +134,67 @@ def _cli(args) -> int:
                                  f"got {args.plant!r}.")
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
     sc = load_scenario(args.scenario, over)
-    trace, summary, info = simulate_scenario(sc, args.controller,
-                                             progress=sys.stderr.isatty())
-    save_run(Path(args.out), trace, summary, info, figures=not args.no_figures)
+    with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
+                                             last="summary.json") as out:
+        try:
+            trace, summary, info = simulate_scenario(sc, args.controller,
+                                                     progress=args.progress or sys.stderr.isatty(),
+                                                     on_master=stop.attach)
+        except KeyboardInterrupt:  # while the diagram was being built: nothing ran
+            trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
+                                    "t_reached": None, "error": None, "control": [],
+                                    "warnings": []}
+        if summary["status"] == "interrupted":
+            summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
+        if trace is None:
+            write_json(out.staging / "summary.json", summary)
+        else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
+            done = summary["status"] in ("ok", "lost-control")
+            save_run(out.staging, trace, summary, info,
+                     figures=done and not args.no_figures,
+                     csv=summary["status"] != "interrupted")
+    return _report(args, summary, stop.signum)
+
+
+def _report(args, summary: dict, signum: int | None) -> int:
+    """Print the outcome (a result line on stdout, any problem as one line on stderr)."""
+    status, err = summary["status"], sys.stderr
+    for w in summary["warnings"]:
+        print(f"hycosim run: warning: {w}", file=err)
+    if status == "failed":
+        first = summary["error"]["message"].splitlines()[0]
+        kept = "no sample" if summary["t_reached"] is None else \
+            f"partial trace to t = {summary['t_reached']:.6g} s"
+        print(f"hycosim run: failed: {first} ({kept} in {args.out})", file=err)
+        return EXIT_CODES["failed"]
+    if status == "interrupted":
+        name = summary["signal"]
+        where = "before the first step; nothing ran" if summary["t_reached"] is None else \
+            f"at t = {summary['t_reached']:.6g} s (partial trace in {args.out})"
+        print(f"hycosim run: interrupted by {name} {where}", file=err)
+        return 128 + (signum or signal.SIGINT)
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "
           f"{summary['wall_time_s']:.2f} s; RMS position error {np.round(m['rms_position_error_m'], 3)} m; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
-    return 0
+    if status == "lost-control":
+        lost = [c for c in summary["control"] if not c["kept"]]
+        print("hycosim run: lost control: " + "; ".join(
+            f"agent {c['agent']} at t = {c['lost_at_s']:.6g} s ({c['reason']})" for c in lost),
+            file=err)
+    return EXIT_CODES[status]
 
 
-def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None):
-    """Build and run the formation of ``sc``; returns (trace, summary, info)."""
+def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
+                      *, on_master: Callable[[Master], None] | None = None):
+    """Build and run the formation of ``sc``; returns (trace, summary, info).
+
+    A run that fails part-way does not raise: it returns its partial trace and a
+    summary with ``status = "failed"`` and the ``error``; ``on_master`` is called
+    with the :class:`Master` before it runs (to keep a handle for ``request_stop``).
+    Bad input (the diagram cannot be built) raises.
+    """
     from .paper.formation_diagram import build
 
     diagram, info = build(sc, controller=controller,
@@ -75,15 +208,34 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
                     f"agent{i}.attitude_ref": f"layer{i}.attitude_ref",
                     f"agent{i}.torque_cmd": f"ctrl{i}.torque"})
     master = Master(diagram, sc["dt"], record=rec, progress=progress)
+    if on_master is not None:
+        on_master(master)
     wall = time.perf_counter()
-    trace = master.run(sc["duration"])
+    error = None
+    try:
+        trace = master.run(sc["duration"])
+    except SimulationError as exc:
+        trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
     for i, c in enumerate(info["controllers"]):
         mode = trace.modes.get(c.name)
         trace.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
             np.full(len(trace.t), -1.0)
     summary = summarize(sc, trace, info, wall)
+    if error is not None:
+        summary["status"], summary["error"] = "failed", _error_report(error)
+    elif trace.meta.get("stopped"):
+        summary["status"] = "interrupted"
     return trace, summary, info
+
+
+def _error_report(exc: SimulationError) -> dict:
+    """The error of a failed run: message, time, block, port, and the agent when the block
+    (``ctrl2``, ``mixer2``...) or the port (``plant.state2``) carries an agent index."""
+    block, port = exc.block, exc.port
+    m = re.search(r"(\d+)$", block or "") or re.search(r"(\d+)$", port or "")
+    return {"message": str(exc), "type": type(exc).__name__, "t": exc.t, "block": block,
+            "port": port, "agent": int(m.group(1)) if m else None}
 
 
 def fmu_plant(sc: dict, params, x0):
@@ -130,7 +282,45 @@ def _solve_times(info) -> tuple[list[float], int, int]:
 
 
 def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
+    """The run summary: status, control per agent, warnings, metrics, switches, solver.
+
+    ``status`` is ``"ok"`` or ``"lost-control"`` here (:func:`simulate_scenario` sets
+    ``"failed"`` and ``"interrupted"``); ``metrics`` is None for a trace of fewer than
+    two samples.
+    """
     n, dt = sc["formation"]["agents"], sc["dt"]
+    control = control_report(trace, info)
+    switches = []
+    names = {c.name: i for i, c in enumerate(info["controllers"])}
+    for j in trace.jumps:
+        if j.block in names:
+            switches.append({"agent": names[j.block], "t": round(j.t, 10), "from": j.source,
+                             "to": j.target})
+    tube_time = [float(np.count_nonzero(trace[f"agent{i}.mode"][:-1] == 1) * dt)
+                 for i in range(n)]
+    times, fb, clipped = _solve_times(info)
+    ts = np.array(times) if times else np.zeros(1)
+    tb, db = info["torque_bounds"], info["dtorque_bounds"]
+    plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
+        f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"
+    return {"scenario": sc["name"], "controller": info["controller"], "plant": plant,
+            "status": "ok" if all(c["kept"] for c in control) else "lost-control",
+            "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
+            "control": control, "warnings": _warnings(sc, trace, info),
+            "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": sc["duration"],
+            "steps": max(len(trace.t) - 1, 0), "wall_time_s": wall,
+            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
+            "metrics": _metrics(sc, trace, info) if len(trace.t) >= 2 else None,
+            "switches": switches, "time_in_tube_s": tube_time,
+            "topologies": info["law"].log.summary() if info.get("law") is not None else [],
+            "tube": _tube_report(info),
+            "solver": {"solves": len(times), "median_us": float(np.median(ts)),
+                       "p90_us": float(np.percentile(ts, 90)), "max_us": float(np.max(ts)),
+                       "fallbacks": fb, "tube_inputs_projected": clipped}}
+
+
+def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
+    n = sc["formation"]["agents"]
     off, topo = info["offsets"], info["topology"]
     r = trace["reference"]
     P = np.array([trace[f"agent{i}.state"][:, :3] for i in range(n)])
@@ -157,40 +347,86 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     ferr = np.array([np.linalg.norm(slot[i] - slot[j], axis=1) for i, j in pairs])
     dist = np.array([np.linalg.norm(P[i] - P[j], axis=1) for i, j in pairs])
     cv = float(np.max(np.std(dist, axis=1) / np.mean(dist, axis=1)))
-    switches = []
-    names = {c.name: i for i, c in enumerate(info["controllers"])}
-    for j in trace.jumps:
-        if j.block in names:
-            switches.append({"agent": names[j.block], "t": round(j.t, 10), "from": j.source,
-                             "to": j.target})
-    tube_time = [float(np.count_nonzero(trace[f"agent{i}.mode"][:-1] == 1) * dt)
-                 for i in range(n)]
-    times, fb, clipped = _solve_times(info)
-    ts = np.array(times) if times else np.zeros(1)
-    plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
-        f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"
-    return {"scenario": sc["name"], "controller": info["controller"], "plant": plant,
-            "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": float(trace.t[-1]),
-            "steps": len(trace.t) - 1, "wall_time_s": wall,
-            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
-            "metrics": {"rms_position_error_m": rms_pos, "rms_attitude_error_rad": rms_att,
-                        "max_abs_torque_Nm": max_tau, "max_abs_dtorque_Nm": max_dtau,
-                        "constraint_violations": viol,
-                        "formation_rms_error_m": float(np.sqrt(np.mean(ferr ** 2))),
-                        "inter_agent_distance_cv": cv},
-            "switches": switches, "time_in_tube_s": tube_time,
-            "topologies": info["law"].log.summary() if info.get("law") is not None else [],
-            "tube": _tube_report(info),
-            "solver": {"solves": len(times), "median_us": float(np.median(ts)),
-                       "p90_us": float(np.percentile(ts, 90)), "max_us": float(np.max(ts)),
-                       "fallbacks": fb, "tube_inputs_projected": clipped}}
+    return {"rms_position_error_m": rms_pos, "rms_attitude_error_rad": rms_att,
+            "max_abs_torque_Nm": max_tau, "max_abs_dtorque_Nm": max_dtau,
+            "constraint_violations": viol,
+            "formation_rms_error_m": float(np.sqrt(np.mean(ferr ** 2))),
+            "inter_agent_distance_cv": cv}
 
 
-def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True) -> None:
+def yaw_rate_limit(info: dict) -> float:
+    """The yaw rate (rad/s) from which even the full yaw torque bound cannot stop the yaw
+    within :data:`ATTITUDE_ERROR_LIMIT_RAD`: sqrt(2 (tau_z,max / Izz) limit); above it the
+    yaw has run away. 0.74 rad/s for the x500 (healthy built-in runs stay below 0.01)."""
+    return float(np.sqrt(2.0 * info["torque_bounds"][2] / info["params"].Izz
+                         * ATTITUDE_ERROR_LIMIT_RAD))
+
+
+def control_report(trace: Trace, info: dict) -> list[dict]:
+    """Per agent: whether control was kept (DESIGN D16) and, if not, when and why.
+
+    Control is lost at the first sample where the state is non-finite, the
+    attitude error exceeds :data:`ATTITUDE_ERROR_LIMIT_RAD`, the yaw rate exceeds
+    :func:`yaw_rate_limit`, or the distance from the slot exceeds
+    :data:`POSITION_ERROR_LIMIT_M`.
+    """
+    out = []
+    r = trace["reference"][:, :3]
+    yaw_max = yaw_rate_limit(info)
+    for i, off in enumerate(info["offsets"]):
+        x = trace[f"agent{i}.state"]
+        e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
+        tests = (("non-finite state", ~np.isfinite(x).all(axis=1), None, None),
+                 ("attitude error", e.max(axis=1) > ATTITUDE_ERROR_LIMIT_RAD, e.max(axis=1),
+                  f"{ATTITUDE_ERROR_LIMIT_RAD:.3g} rad"),
+                 ("yaw rate", np.abs(x[:, 11]) > yaw_max, np.abs(x[:, 11]),
+                  f"{yaw_max:.3g} rad/s"),
+                 ("distance from slot", np.linalg.norm(x[:, :3] - r - off, axis=1)
+                  > POSITION_ERROR_LIMIT_M, np.linalg.norm(x[:, :3] - r - off, axis=1),
+                  f"{POSITION_ERROR_LIMIT_M:g} m"))
+        first = [(int(np.argmax(bad)), name, val, lim) for name, bad, val, lim in tests
+                 if bad.any()]
+        if not first:
+            out.append({"agent": i, "kept": True, "lost_at_s": None, "reason": None})
+            continue
+        k = min(f[0] for f in first)
+        why = [name if val is None else f"{name} {val[k]:.3g} > {lim}"
+               for kk, name, val, lim in first if kk == k]
+        out.append({"agent": i, "kept": False, "lost_at_s": float(trace.t[k]),
+                    "reason": ", ".join(why)})
+    return out
+
+
+def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
+    """Physically meaningless configurations the run went through."""
+    law, out = info.get("law"), []
+    if law is None or not law.log.sequence or len(trace.t) == 0:
+        return out
+    # time spent in a topology without a single edge: nobody sees anybody
+    seq = law.log.sequence
+    ends = [t for t, _ in seq[1:]] + [float(trace.t[-1])]
+    alone = [(t0, t1) for (t0, key), t1 in zip(seq, ends) if not key]
+    if alone:
+        total = sum(t1 - t0 for t0, t1 in alone)
+        out.append(f"`formation.sensing_range` = {sc['formation']['sensing_range']!r} m "
+                   f"isolates every agent for {total:.6g} s of the run (first from t = "
+                   f"{alone[0][0]:.6g} s): no agent sees a neighbour, so the followers fly "
+                   f"without the formation law's coupling.")
+    return out
+
+
+def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True,
+             csv: bool = True) -> None:
+    """Write ``trace.npz``, ``trace.csv`` (+ ``trace.jumps.csv``), the figures and, last,
+    ``summary.json`` (strict JSON) into the folder ``out``. For a folder that is locked,
+    never mixed and filled atomically, write into :class:`studies.output.OutputDir`'s
+    ``staging`` (as ``hycosim run`` does)."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     trace.save_npz(out / "trace.npz")
-    trace.save_csv(out / "trace.csv")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if csv:
+        trace.save_csv(out / "trace.csv")
     if figures:
         from .figures import run_figures
         run_figures(out / "figures", trace, summary, info)
+    write_json(out / "summary.json", summary)

@@ -27,18 +27,28 @@ default. Top level: ``name``, ``duration`` (s, > 0), ``dt`` (s, > 0),
 ``[[fault]]``    agent, rotor (0-3), eta (0-1), t_start
 
 Built-in scenarios live next to this module in ``scenarios/``.
+
+Every problem is a :class:`ParameterError` naming the scenario key: wrong
+types (also inside arrays), NaN or inf in any number, values out of range,
+``duration`` off the ``dt`` grid, and sizes whose estimated cost is
+unreasonable (refused before anything is allocated, the estimate in the
+message): the recorded trace (``duration / dt`` x the recorded values, limit
+:data:`automaton.master.MAX_TRACE_BYTES`), the MPC's condensed matrices
+(``controller.Np``, :data:`MAX_MPC_BYTES`) and the plant's RK4 sub-steps
+(``plant.substeps``, :data:`MAX_RK4_STEPS`).
 """
 
 from __future__ import annotations
 
 import copy
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from automaton.exceptions import ParameterError, did_you_mean
 
-__all__ = ["load_scenario", "builtin_scenarios", "DEFAULTS"]
+__all__ = ["DEFAULTS", "MAX_MPC_BYTES", "MAX_RK4_STEPS", "builtin_scenarios", "load_scenario"]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -80,6 +90,27 @@ _POSITIVE = {("", "duration"), ("", "dt"), ("formation", "k1"), ("formation", "p
              ("plant", "g")}
 _INTS = {("", "seed"), ("formation", "agents"), ("plant", "substeps"), ("controller", "Np"),
          ("controller", "Nc")}
+_NONNEGATIVE = {("formation", "k2"), ("formation", "estimator_gain"),
+                ("formation", "sensing_range"), ("formation", "observer_bandwidth"),
+                ("reference", "radius"), ("controller", "q_angle"), ("controller", "q_rate"),
+                ("controller", "hysteresis"), ("controller", "dwell"),
+                ("controller", "lqr_q_angle"), ("controller", "lqr_q_rate"),
+                ("disturbance", "noise_sigma"), ("disturbance", "noise_start"),
+                ("disturbance", "constant_start"), ("disturbance", "sine_frequency"),
+                ("disturbance", "sine_start"), ("disturbance", "tube_noise_bound")}
+
+#: Values ``hycosim run`` records per agent and step (state 12, f_t 1, torque 3, thrusts 4,
+#: attitude_ref 3, torque_cmd 3, mode 1, the automaton's mode and jump counter 2), and for
+#: the reference (9): the basis of the trace-size estimate.
+_RECORDED_PER_AGENT, _RECORDED_SHARED = 29, 9
+
+#: The largest condensed MPC (about 8 (Np n)(Np n + 2 Np m) bytes for the attitude model,
+#: n = 6, m = 3): 256 MiB. The paper's Np = 20 needs 0.1 MiB; Np = 600 builds in ~15 s.
+MAX_MPC_BYTES = 256 * 2**20
+
+#: The most RK4 sub-steps per agent a run may take (``duration / dt * substeps``): 1e7,
+#: minutes of integration alone; beyond it a run would look hung.
+MAX_RK4_STEPS = 10**7
 
 
 def builtin_scenarios() -> list[str]:
@@ -96,7 +127,14 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> dict:
                              f"({', '.join(names)}) nor an existing file"
                              f"{did_you_mean(ref, names)}.")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise ParameterError(f"`scenario` file {str(path)!r} cannot be read: "
+                             f"{exc.strerror or exc}.") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"`scenario` file {str(path)!r} is not UTF-8 text (TOML must be): "
+                             f"byte {exc.start} is {exc.object[exc.start:exc.start + 1]!r}."
+                             ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"`scenario` file {str(path)!r} is not valid TOML: {exc}") from None
     sc = copy.deepcopy(DEFAULTS)
@@ -120,6 +158,9 @@ def _merge(dst: dict, src: dict, where: str) -> None:
             raise ParameterError(f"unknown scenario key `{full}`{did_you_mean(key, dst)}; "
                                  f"allowed here: {', '.join(sorted(dst))}.")
         if key == "fault":
+            if not isinstance(value, list) or not all(isinstance(f, dict) for f in value):
+                raise ParameterError(f"scenario key `fault` must be an array of tables "
+                                     f"([[fault]] sections); got {value!r}.")
             dst[key] = [_fault(f, i) for i, f in enumerate(value)]
         elif isinstance(dst[key], dict):
             if not isinstance(value, dict):
@@ -140,19 +181,23 @@ def _fault(f: dict, i: int) -> dict:
 
 
 def _typed(full: str, default, value):
+    """``value`` checked against the type of ``default`` (arrays element by element, like
+    their first default element); numbers must be finite."""
     if isinstance(default, bool):
         ok = isinstance(value, bool)
-    elif isinstance(default, int) and full.split(".")[-1] in ("seed", "agents", "substeps", "Np",
-                                                                "Nc", "agent", "rotor",
-                                                                "fmu_version"):
+    elif isinstance(default, int):
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif isinstance(default, float):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if ok and not math.isfinite(value):
+            raise ParameterError(f"scenario key `{full}` must be a finite number; got {value!r}.")
         value = float(value) if ok else value
     elif isinstance(default, str):
         ok = isinstance(value, str)
     elif isinstance(default, list):
         ok = isinstance(value, list)
+        if ok and default:
+            value = [_typed(f"{full}[{i}]", default[0], v) for i, v in enumerate(value)]
     else:  # pragma: no cover
         ok = True
     if not ok:
@@ -173,6 +218,13 @@ def _check(sc: dict) -> None:
         if get(section, key) < 1:
             raise ParameterError(f"scenario key `{section}.{key}` must be >= 1; got "
                                  f"{get(section, key)!r}.")
+    if sc["seed"] < 0:
+        raise ParameterError(f"scenario key `seed` must be >= 0; got {sc['seed']!r}.")
+    for section, key in _NONNEGATIVE:
+        v = get(section, key)
+        if min(v if isinstance(v, list) else [v], default=0.0) < 0:
+            raise ParameterError(f"scenario key `{section}.{key}` must be >= 0; got {v!r}.")
+    _check_sizes(sc)
     for (section, key), allowed in _CHOICES.items():
         v = get(section, key)
         if v not in allowed:
@@ -208,3 +260,33 @@ def _check(sc: dict) -> None:
         topo.check()
     except ParameterError as exc:
         raise ParameterError(f"scenario key `formation.topology`: {exc}") from None
+
+
+def _check_sizes(sc: dict) -> None:
+    """Refuse, before anything is allocated, a run whose estimated cost is unreasonable."""
+    from automaton.master import MAX_TRACE_BYTES
+
+    span = sc["duration"] / sc["dt"]
+    steps = round(span)
+    if abs(span - steps) > 1e-9 * max(1.0, span):
+        raise ParameterError(f"scenario key `duration` must be a whole number of steps "
+                             f"`dt` = {sc['dt']!r} s; got {sc['duration']!r} ({span:.6g} steps).")
+    n = sc["formation"]["agents"]
+    need = 8.0 * (steps + 1) * (_RECORDED_SHARED + _RECORDED_PER_AGENT * n)
+    if need > MAX_TRACE_BYTES:
+        raise ParameterError(f"scenario keys `duration` / `dt` = {sc['duration']!r} / "
+                             f"{sc['dt']!r} s mean {steps:.3g} steps: a trace of about "
+                             f"{need / 2**30:.3g} GiB for {n} agents; the limit is "
+                             f"{MAX_TRACE_BYTES / 2**30:.3g} GiB.")
+    c = sc["controller"]
+    nx, nu = 6, 3
+    need = 8.0 * (c["Np"] * nx) * (c["Np"] * nx + 2 * c["Np"] * nu) + 8.0 * (c["Nc"] * nu) ** 2
+    if need > MAX_MPC_BYTES:
+        raise ParameterError(f"scenario key `controller.Np` = {c['Np']} means condensed MPC "
+                             f"matrices of about {need / 2**20:.3g} MiB; the limit is "
+                             f"{MAX_MPC_BYTES / 2**20:.3g} MiB.")
+    work = steps * sc["plant"]["substeps"]
+    if work > MAX_RK4_STEPS:
+        raise ParameterError(f"scenario key `plant.substeps` = {sc['plant']['substeps']} means "
+                             f"{work:.3g} RK4 sub-steps per agent over {steps} steps; the limit "
+                             f"is {MAX_RK4_STEPS:.3g}.")

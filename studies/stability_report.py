@@ -35,6 +35,8 @@ def register(sub) -> None:
                    help="also search a common Lyapunov function over every topology a "
                         "sensing range can make of this one (LMI)")
     p.add_argument("--out", default="stability-report", help="output folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier report in --out")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
     p.set_defaults(func=run)
 
@@ -57,7 +59,11 @@ def run(args: argparse.Namespace) -> int:
         lmi = common_lyapunov([analyze(t, args.k1, args.k2).A for t in subs])
         extra = {"topologies": len(subs), "found": lmi["found"], "max_eig": lmi["max_eig"],
                  "status": lmi["status"], "statement": lmi["statement"]}
-    data = write_report(res, Path(args.out), common=extra)
+    from .output import OutputDir
+
+    with OutputDir(args.out, ("report.json", "report.md", "poles.png", "topology.png"),
+                   force=args.force, last="report.md") as out:
+        data = write_report(res, out.staging, common=extra)
     if args.json:
         print(json.dumps(data, indent=2))
     else:

@@ -266,7 +266,7 @@ class QuadrotorFleet(Block):
             agents = np.flatnonzero(~np.isfinite(x).all(axis=1)).tolist()
             raise SimulationError(f"fleet {self.name!r}: the state of agent(s) {agents} became "
                                   f"non-finite in the step from t = {t:.6g} s.", t=t,
-                                  block=self.name)
+                                  block=self.name, port=f"state{agents[0]}")
         self.x = x
 
     def get_state(self):

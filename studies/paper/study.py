@@ -8,7 +8,6 @@ for each claim the figure, the number and whether it holds, as it comes out.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -24,19 +23,35 @@ def register(sub) -> None:
                        description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("name", choices=("paper",), help="the study to run")
     p.add_argument("--out", default="runs/paper-study", help="output folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace the results of an earlier study in --out")
     p.add_argument("--duration", type=float, default=None, help="override the duration (s)")
     p.set_defaults(func=_cli)
 
 
 def _cli(args) -> int:
-    claims = run_study(Path(args.out), duration=args.duration)
+    claims = run_study(Path(args.out), duration=args.duration, force=args.force)
     for c in claims:
         print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {c['measured']}")
     print(f"report: {Path(args.out) / 'REPORT.md'}")
     return 0
 
 
-def run_study(out: Path, duration: float | None = None) -> list[dict]:
+#: What the study writes at the top of its folder (a rerun with force replaces all of them).
+STUDY_FILES = ("runs", "figures", "claims.json", "REPORT.md")
+
+
+def run_study(out: Path, duration: float | None = None, force: bool = False) -> list[dict]:
+    """Run the study into ``out`` (locked, committed atomically; see studies.output)."""
+    from studies.output import OutputDir
+
+    with OutputDir(out, STUDY_FILES, force=force, last="REPORT.md") as od:
+        return _run_study(od.staging, duration)
+
+
+def _run_study(out: Path, duration: float | None) -> list[dict]:
+    from automaton.exceptions import SimulationError
+    from studies.output import write_json
     from studies.run import save_run, simulate_scenario
     from studies.scenario import load_scenario
 
@@ -48,12 +63,14 @@ def run_study(out: Path, duration: float | None = None) -> list[dict]:
                            ("noise_pid_att", "paper-noise", "pid-attitude")):
         sc = load_scenario(scen, over)
         tr, summ, info = simulate_scenario(sc, ctl, progress=False)
+        if summ["status"] == "failed":
+            raise SimulationError(f"the study's {key} run failed: {summ['error']['message']}")
         save_run(out / "runs" / key, tr, summ, info, figures=False)
         runs[key] = (sc, tr, summ, info)
     runs["nmpc"] = _nmpc_run(runs["nominal"][0])
     figs = _figures(out / "figures", runs)
     claims = _claims(runs, figs)
-    (out / "claims.json").write_text(json.dumps(claims, indent=2))
+    write_json(out / "claims.json", claims)
     (out / "REPORT.md").write_text(_report(runs, claims))
     return claims
 

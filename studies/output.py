@@ -1,0 +1,193 @@
+"""Output folders a command owns: one writer, no mixing of two runs, atomic files.
+
+``hycosim run``, ``hycosim study`` and ``hycosim stability`` write their ``--out``
+through :class:`OutputDir`:
+
+- **One writer.** The command holds an exclusive ``fcntl.flock`` on
+  ``<out>/.hycosim.lock`` for as long as it runs; a second command on the same
+  folder fails at once. The lock dies with its process, so a killed run leaves
+  no stale lock.
+- **No mixing.** A folder holding an earlier run's results (its
+  ``.hycosim-files`` manifest, or any name the command writes) is refused
+  unless ``force``; with ``force`` every file of the earlier run is deleted when
+  the new results are committed, so the folder never holds parts of two runs.
+- **Atomic files.** Everything is written into a staging folder inside
+  ``<out>`` (same file system) and moved into place with ``os.replace`` by
+  :meth:`OutputDir.commit`, the ``last`` name (``summary.json``) after all the
+  others: no reader ever sees a truncated file under its final name, and an
+  interrupted write leaves only the staging folder, which the next writer
+  removes.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import math
+import os
+import shutil
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from automaton.exceptions import HycosimError, ParameterError
+
+__all__ = ["OutputDir", "strict_json", "write_json"]
+
+LOCK_NAME = ".hycosim.lock"
+MANIFEST_NAME = ".hycosim-files"
+_STAGING_PREFIX = ".staging-"
+
+
+def _finite(x: Any) -> Any:
+    """``x`` with numpy values made plain and every non-finite number replaced by None."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _finite(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def strict_json(data: Any) -> str:
+    """Strict JSON text of ``data``: NaN and inf become ``null`` (never ``Infinity``)."""
+    return json.dumps(_finite(data), indent=2, allow_nan=False)
+
+
+def write_json(path: Path, data: Any) -> Path:
+    """Write ``strict_json(data)`` to ``path`` atomically (temporary name, then rename)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(strict_json(data))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+class OutputDir:
+    """Own the output folder ``path`` of one command (see the module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        The folder (created if missing).
+    owned : iterable of str
+        The names the command writes at the top of the folder; any of them
+        present marks the folder as used.
+    force : bool
+        Replace an earlier run's results instead of refusing.
+    option : str
+        How the folder was given (for messages), e.g. ``"--out"``.
+    last : str, optional
+        The name moved into place after all others (the run's status file).
+
+    Use as a context manager: the lock is taken on entry; on a normal exit the
+    staged files are committed, on an exception they are discarded and an
+    earlier run's results stay as they were.
+    """
+
+    def __init__(self, path: str | Path, owned: Iterable[str], *, force: bool = False,
+                 option: str = "--out", last: str | None = None):
+        if not str(path).strip():
+            raise ParameterError(f"`{option}` must name a folder; got {str(path)!r}.")
+        self.path, self.owned, self.force = Path(path), set(owned), bool(force)
+        self.option, self.last = option, last
+        self._fd: int | None = None
+        self.staging: Path = self.path / f"{_STAGING_PREFIX}{os.getpid()}"
+        self.committed = False
+
+    def _where(self) -> str:
+        return f"`{self.option}` {str(self.path)!r}"
+
+    def open(self) -> OutputDir:
+        """Create the folder, take the lock, refuse a used folder, prepare the staging folder."""
+        if self.path.exists() and not self.path.is_dir():
+            raise ParameterError(f"{self._where()} exists and is not a folder.")
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise ParameterError(f"{self._where()} cannot be written: "
+                                 f"{exc.strerror or exc}.") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise HycosimError(f"{self._where()} is being written by another hycosim command "
+                               f"(pid {holder}); wait for it or choose another folder.") from None
+        self._fd = fd
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        try:
+            used = sorted(self._previous())
+            if used and not self.force:
+                raise ParameterError(f"{self._where()} holds the results of an earlier run "
+                                     f"({', '.join(used[:4])}{', ...' if len(used) > 4 else ''});"
+                                     f" pass --force to replace them, or choose another folder.")
+            for stale in self.path.glob(f"{_STAGING_PREFIX}*"):  # from writers that died
+                shutil.rmtree(stale, ignore_errors=True)
+            self.staging.mkdir()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _previous(self) -> set[str]:
+        """Names of the earlier run present in the folder: its manifest and the owned names."""
+        names = set(self.owned)
+        manifest = self.path / MANIFEST_NAME
+        if manifest.is_file():
+            try:
+                names |= set(json.loads(manifest.read_text()))
+            except (ValueError, OSError):
+                pass
+            names.add(MANIFEST_NAME)
+        return {n for n in names if "/" not in n and n not in ("", ".", "..")
+                and (self.path / n).exists()}
+
+    def commit(self) -> None:
+        """Delete the earlier run's files and move the staged ones into place."""
+        new = sorted(p.name for p in self.staging.iterdir())
+        old = self._previous()
+        if self.last in old:  # the status file goes first, so no old status outlives the rest
+            (self.path / self.last).unlink()
+        for name in old - {MANIFEST_NAME}:
+            _remove(self.path / name)
+        write_json(self.path / MANIFEST_NAME, new)
+        for name in sorted(new, key=lambda n: n == self.last):
+            os.replace(self.staging / name, self.path / name)
+        self.committed = True
+
+    def close(self) -> None:
+        """Remove what is left of the staging folder and release the lock."""
+        shutil.rmtree(self.staging, ignore_errors=True)
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> OutputDir:  # noqa: PYI034
+        return self.open()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if exc_type is None and not self.committed:
+                self.commit()
+        finally:
+            self.close()
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
