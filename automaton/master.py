@@ -282,9 +282,10 @@ class Master:
         width = sum(n for *_, n in self._record) + 2 * len(self._automata)
         need = 8 * (n_steps + 1) * width
         if need > MAX_TRACE_BYTES:
-            raise ParameterError(f"`t_stop` = {t_stop!r} means {n_steps + 1} samples of {width} "
-                                 f"recorded values, a trace of {need / 2**30:.3g} GiB; the limit "
-                                 f"is {MAX_TRACE_BYTES / 2**30:.3g} GiB (MAX_TRACE_BYTES).")
+            raise ParameterError(f"`t_stop` = {t_stop:g} means {n_steps + 1:.3g} samples of "
+                                 f"{width} recorded values, a trace of {need / 2**30:.3g} GiB; "
+                                 f"the limit is {MAX_TRACE_BYTES / 2**30:.3g} GiB "
+                                 f"(MAX_TRACE_BYTES).")
         return n_steps
 
     # -- event location across blocks -------------------------------------------------------

@@ -129,7 +129,7 @@ class OutputDir:
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode(), 0)
         try:
-            used = sorted(self._previous())
+            used = sorted(self._previous() - {MANIFEST_NAME})
             if used and not self.force:
                 raise ParameterError(f"{self._where()} holds the results of an earlier run "
                                      f"({', '.join(used[:4])}{', ...' if len(used) > 4 else ''});"

@@ -137,9 +137,12 @@ def _cli(args) -> int:
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
         try:
-            trace, summary, info = simulate_scenario(sc, args.controller,
-                                                     progress=args.progress or sys.stderr.isatty(),
-                                                     on_master=stop.attach)
+            # a state that overflows is reported by the plant or the master's output check
+            # (one line, with block and time); numpy's warnings about it would come first
+            with np.errstate(over="ignore", invalid="ignore"):
+                trace, summary, info = simulate_scenario(
+                    sc, args.controller, progress=args.progress or sys.stderr.isatty(),
+                    on_master=stop.attach)
         except KeyboardInterrupt:  # while the diagram was being built: nothing ran
             trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
                                     "t_reached": None, "error": None, "control": [],
@@ -289,7 +292,9 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     two samples.
     """
     n, dt = sc["formation"]["agents"], sc["dt"]
-    control = control_report(trace, info)
+    with np.errstate(all="ignore"):  # a diverged run has inf metrics: they become null
+        control = control_report(trace, info)
+        metrics = _metrics(sc, trace, info) if len(trace.t) >= 2 else None
     switches = []
     names = {c.name: i for i, c in enumerate(info["controllers"])}
     for j in trace.jumps:
@@ -310,7 +315,7 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": sc["duration"],
             "steps": max(len(trace.t) - 1, 0), "wall_time_s": wall,
             "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
-            "metrics": _metrics(sc, trace, info) if len(trace.t) >= 2 else None,
+            "metrics": metrics,
             "switches": switches, "time_in_tube_s": tube_time,
             "topologies": info["law"].log.summary() if info.get("law") is not None else [],
             "tube": _tube_report(info),
@@ -378,9 +383,9 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
         e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
         tests = (("non-finite state", ~np.isfinite(x).all(axis=1), None, None),
                  ("attitude error", e.max(axis=1) > ATTITUDE_ERROR_LIMIT_RAD, e.max(axis=1),
-                  f"{ATTITUDE_ERROR_LIMIT_RAD:.3g} rad"),
+                  f"{ATTITUDE_ERROR_LIMIT_RAD:.5g} rad"),
                  ("yaw rate", np.abs(x[:, 11]) > yaw_max, np.abs(x[:, 11]),
-                  f"{yaw_max:.3g} rad/s"),
+                  f"{yaw_max:.5g} rad/s"),
                  ("distance from slot", np.linalg.norm(x[:, :3] - r - off, axis=1)
                   > POSITION_ERROR_LIMIT_M, np.linalg.norm(x[:, :3] - r - off, axis=1),
                   f"{POSITION_ERROR_LIMIT_M:g} m"))
@@ -390,7 +395,7 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
             out.append({"agent": i, "kept": True, "lost_at_s": None, "reason": None})
             continue
         k = min(f[0] for f in first)
-        why = [name if val is None else f"{name} {val[k]:.3g} > {lim}"
+        why = [name if val is None else f"{name} {val[k]:.5g} > {lim}"
                for kk, name, val, lim in first if kk == k]
         out.append({"agent": i, "kept": False, "lost_at_s": float(trace.t[k]),
                     "reason": ", ".join(why)})

@@ -229,7 +229,7 @@ def _check(sc: dict) -> None:
         v = get(section, key)
         if v not in allowed:
             raise ParameterError(f"scenario key `{section}.{key}` must be one of {allowed}; "
-                                 f"got {v!r}{did_you_mean(str(v), allowed)}.")
+                                 f"got {v!r}{did_you_mean(str(v), [str(a) for a in allowed])}.")
     c = sc["controller"]
     if c["Nc"] > c["Np"]:
         raise ParameterError(f"scenario key `controller.Nc` must be <= `controller.Np` = "
@@ -274,8 +274,8 @@ def _check_sizes(sc: dict) -> None:
     n = sc["formation"]["agents"]
     need = 8.0 * (steps + 1) * (_RECORDED_SHARED + _RECORDED_PER_AGENT * n)
     if need > MAX_TRACE_BYTES:
-        raise ParameterError(f"scenario keys `duration` / `dt` = {sc['duration']!r} / "
-                             f"{sc['dt']!r} s mean {steps:.3g} steps: a trace of about "
+        raise ParameterError(f"scenario keys `duration` / `dt` = {sc['duration']:g} / "
+                             f"{sc['dt']:g} s mean {steps:.3g} steps: a trace of about "
                              f"{need / 2**30:.3g} GiB for {n} agents; the limit is "
                              f"{MAX_TRACE_BYTES / 2**30:.3g} GiB.")
     c = sc["controller"]

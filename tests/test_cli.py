@@ -1,0 +1,242 @@
+"""The ``hycosim`` command line on bad input, failing, diverging, interrupted and concurrent
+runs: exit codes, the first line of stderr, and what is left in ``--out``."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from automaton import Trace
+from studies.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(capsys, *argv) -> tuple[int, list[str]]:
+    rc = main([str(a) for a in argv])
+    err = capsys.readouterr().err.splitlines()
+    assert not any("Traceback" in line for line in err)
+    return rc, err
+
+
+def _strict(path: Path) -> dict:
+    def refuse(name):
+        raise ValueError(f"non-strict JSON constant {name}")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def _toml(tmp_path: Path, text: str | bytes, name: str = "s.toml") -> Path:
+    p = tmp_path / name
+    p.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return p
+
+
+# -- bad input: one line naming the key or argument, exit 2, nothing run ---------------------
+BAD_RUNS = [
+    (["--seed", "-5"], "scenario key `seed` must be >= 0; got -5."),
+    (["--duration", "nan"], "scenario key `duration` must be a finite number; got nan."),
+    (["--duration", "0.555"], "scenario key `duration` must be a whole number of steps"),
+    (["--duration", "1e12"], ("scenario keys `duration` / `dt` = 1e+12 / 0.01 s mean 1e+14 "
+                             "steps")),
+    (["--plant", "plant.txt"], "`--plant` must be python, fmu or a path ending in .fmu"),
+    (["--out", ""], "`--out` must name a folder; got ''."),
+    (["--out", "/proc/hycosim-x"], "`--out` '/proc/hycosim-x' cannot be written"),
+]
+
+
+@pytest.mark.parametrize("args,first", BAD_RUNS, ids=[" ".join(a) for a, _ in BAD_RUNS])
+def test_bad_arguments_are_one_line(tmp_path, capsys, args, first):
+    base = ["run", "paper-noise", "--no-figures"] + ([] if "--out" in args else
+                                                     ["--out", tmp_path / "out"])
+    rc, err = _cli(capsys, *base, *args)
+    assert rc == 2 and len(err) == 1 and err[0].startswith("hycosim run: error: " + first)
+
+
+BAD_FILES = [
+    (b'name = "caf\xe9"\n', "is not UTF-8 text (TOML must be): byte 11 is b'\\xe9'."),
+    ("[fault]\nagent = 1\n", "scenario key `fault` must be an array of tables"),
+    ("[disturbance]\nnoise_sigma = [1.0, \"a\", 0.0]\n",
+     "scenario key `disturbance.noise_sigma[1]` must be of type float; got 'a'."),
+    ("[plant]\nfmu_version = 4\n", "scenario key `plant.fmu_version` must be one of (2, 3)"),
+    ("[controller]\nNp = 100000\n", "scenario key `controller.Np` = 100000 means condensed"),
+    ("[plant]\nsubsteps = 1000000\n", "scenario key `plant.substeps` = 1000000 means 3e+09"),
+    ("dt = nan\n", "scenario key `dt` must be a finite number; got nan."),
+    ("[formation]\nsensing_range = inf\n", ("scenario key `formation.sensing_range` must be a "
+                                          "finite number; got inf.")),
+]
+
+
+@pytest.mark.parametrize("text,first", BAD_FILES, ids=[f[:30] for _, f in BAD_FILES])
+def test_bad_scenario_files_are_one_line(tmp_path, capsys, text, first):
+    rc, err = _cli(capsys, "run", _toml(tmp_path, text), "--out", tmp_path / "out")
+    assert rc == 2 and len(err) == 1 and err[0].startswith("hycosim run: error: ")
+    assert first in err[0]
+    assert not (tmp_path / "out").exists()  # refused before the output folder was touched
+
+
+def test_out_that_is_a_file_or_a_read_only_folder_is_refused_before_running(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    rc, err = _cli(capsys, "run", "paper-noise", "--out", tmp_path / "file")
+    assert rc == 2 and err == [(f"hycosim run: error: `--out` '{tmp_path / 'file'}' exists and "
+                               f"is not a folder.")]
+    if os.geteuid() == 0:
+        pytest.skip("root may write into a read-only folder")
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o555)
+    rc, err = _cli(capsys, "run", "paper-noise", "--out", ro / "out")
+    assert rc == 2 and err[0].endswith("cannot be written: Permission denied.")
+
+
+def test_missing_c_compiler_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("CC", "/no/such/cc")
+    rc, err = _cli(capsys, "fmu", "build", "--out", tmp_path)
+    assert rc == 2 and err == [("hycosim fmu: error: no C compiler: '/no/such/cc' (from $CC) "
+                               "is not on the PATH; install gcc or set CC to a C compiler.")]
+
+
+# -- used output folders --------------------------------------------------------------------
+def test_a_rerun_refuses_without_force_and_replaces_everything_with_it(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _cli(capsys, "run", "paper-noise", "--duration", "0.5", "--out", out)[0] == 0
+    assert (out / "figures").is_dir() and (out / "trace.csv").is_file()
+    rc, err = _cli(capsys, "run", "paper-noise", "--duration", "0.3", "--out", out)
+    assert rc == 2 and len(err) == 1 and "holds the results of an earlier run" in err[0] \
+        and "pass --force to replace them" in err[0]
+    assert _strict(out / "summary.json")["t_reached"] == 0.5  # untouched
+    rc, _ = _cli(capsys, "run", "paper-noise", "--duration", "0.3", "--out", out, "--force",
+                 "--no-figures")
+    assert rc == 0 and not (out / "figures").exists()  # no old figures beside the new trace
+    assert _strict(out / "summary.json")["t_reached"] == 0.3
+    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(0.3)
+    assert Trace.load_csv(out / "trace.csv").t[-1] == pytest.approx(0.3)
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == \
+        ["summary.json", "trace.csv", "trace.jumps.csv", "trace.npz"]
+
+
+def test_stability_and_study_refuse_a_used_out_too(tmp_path, capsys):
+    out = tmp_path / "st"
+    assert _cli(capsys, "stability", "--out", out)[0] == 0
+    rc, err = _cli(capsys, "stability", "--out", out, "--k1", "2")
+    assert rc == 2 and "hycosim stability: error: `--out`" in err[0] and "--force" in err[0]
+    assert _cli(capsys, "stability", "--out", out, "--k1", "2", "--force")[0] == 0
+    assert json.loads((out / "report.json").read_text())["k1"] == 2.0
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "claims.json").write_text("[]")
+    rc, err = _cli(capsys, "study", "paper", "--out", study)
+    assert rc == 2 and err[0].startswith("hycosim study: error: `--out`") and \
+        "(claims.json)" in err[0]
+
+
+# -- runs that end badly keep what they have and say how they ended -------------------------
+def test_paper_fault_loses_yaw_control_of_agent_1_and_exits_3(tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, err = _cli(capsys, "run", "paper-fault", "--duration", "15", "--out", out,
+                   "--no-figures")
+    assert rc == 3
+    assert err == [("hycosim run: lost control: agent 1 at t = 13.57 s (attitude error 0.34912 > "
+                   "0.34907 rad)")]
+    s = _strict(out / "summary.json")
+    assert s["status"] == "lost-control" and s["t_reached"] == 15.0
+    assert [c["kept"] for c in s["control"]] == [True, False, True, True]
+
+
+def test_a_run_whose_state_goes_non_finite_keeps_its_partial_trace(tmp_path, capsys):
+    sc = _toml(tmp_path, "duration = 1.0\n[disturbance]\nconstant = [0.0, 1e308, 0.0]\n"
+                         "constant_start = 0.5\n")
+    out = tmp_path / "out"
+    rc, err = _cli(capsys, "run", sc, "--out", out)
+    assert rc == 1 and err == [
+        ("hycosim run: failed: fleet 'plant': the state of agent(s) [0, 1, 2, 3] became "
+        f"non-finite in the step from t = 0.5 s. (partial trace to t = 0.49 s in {out})")]
+    s = _strict(out / "summary.json")
+    assert s["status"] == "failed" and s["t_reached"] == pytest.approx(0.49)
+    assert {k: s["error"][k] for k in ("block", "agent", "t")} == {"block": "plant", "agent": 0,
+                                                                    "t": 0.5}
+    for tr in (Trace.load_npz(out / "trace.npz"), Trace.load_csv(out / "trace.csv")):
+        assert len(tr) == 50 and tr.t[-1] == pytest.approx(0.49)
+
+
+def test_a_diverging_run_is_lost_control_with_strict_json(tmp_path, capsys):
+    sc = _toml(tmp_path, "duration = 0.5\n[disturbance]\nnoise_sigma = [1e200, 0.0, 0.0]\n")
+    rc, err = _cli(capsys, "run", sc, "--out", tmp_path / "out", "--no-figures")
+    assert rc == 3 and len(err) == 1 and err[0].startswith("hycosim run: lost control: agent 0 "
+                                                           "at t = 0.01 s (attitude error")
+    s = _strict(tmp_path / "out" / "summary.json")  # would raise on Infinity or NaN
+    assert s["status"] == "lost-control" and s["metrics"]["rms_attitude_error_rad"][0] is None
+
+
+def test_sensing_range_isolating_everyone_warns_on_stderr(tmp_path, capsys):
+    sc = _toml(tmp_path, "duration = 0.3\n[formation]\nsensing_range = 1e-9\n")
+    rc, err = _cli(capsys, "run", sc, "--out", tmp_path / "out", "--no-figures")
+    assert rc == 0 and err == [("hycosim run: warning: `formation.sensing_range` = 1e-09 m "
+                               "isolates every agent for 0.3 s of the run (first from t = 0 s): "
+                               "no agent sees a neighbour, so the followers fly without the "
+                               "formation law's coupling.")]
+    assert _strict(tmp_path / "out" / "summary.json")["warnings"] == [err[0][22:]]
+
+
+# -- signals and concurrent writers (real processes) ----------------------------------------
+def _start(out: Path, duration: float) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "studies.cli", "run", "paper-noise",
+                             "--duration", str(duration), "--out", str(out), "--no-figures",
+                             "--progress"], cwd=ROOT, stderr=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL)
+
+
+def _wait_for_progress(p: subprocess.Popen, seconds: float) -> None:
+    """Read the progress bar ('[###   ]  12.0%    2.1 s') until it shows ``seconds`` of
+    stepping, so the run is surely past building its diagram."""
+    buf = b""
+    while True:
+        c = p.stderr.read(1)
+        assert c, f"the run ended before stepping {seconds} s: {buf.decode()!r}"
+        buf += c
+        m = re.search(rb"%\s+([0-9.]+) s$", buf) if c == b"s" else None
+        if m and float(m.group(1)) >= seconds:
+            return
+
+
+def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trace(tmp_path):
+    runs = {signal.SIGINT: _start(tmp_path / "int", 120), signal.SIGTERM:
+            _start(tmp_path / "term", 120)}
+    for sig, p in runs.items():  # SIGINT two seconds into the run (SIGTERM soon after)
+        _wait_for_progress(p, 2.0 if sig == signal.SIGINT else 0.5)
+        p.send_signal(sig)
+    for sig, p in runs.items():
+        rest = p.communicate(timeout=60)[1].decode().split("\r")[-1].splitlines()
+        out = tmp_path / ("int" if sig == signal.SIGINT else "term")
+        assert p.returncode == 128 + sig
+        s = _strict(out / "summary.json")
+        assert s["status"] == "interrupted" and s["signal"] == sig.name
+        assert 0 < s["t_reached"] < 120
+        first = next(line for line in rest if line.startswith("hycosim"))
+        assert first == (f"hycosim run: interrupted by {sig.name} at t = {s['t_reached']:.6g} s "
+                         f"(partial trace in {out})")
+        tr = Trace.load_npz(out / "trace.npz")
+        assert tr.t[-1] == pytest.approx(s["t_reached"]) and tr.meta["stopped"]
+        assert len(tr) == round(s["t_reached"] / 0.01) + 1
+
+
+def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
+    out = tmp_path / "out"
+    first = _start(out, 10)
+    _wait_for_progress(first, 0.2)
+    rc, err = _cli(capsys, "run", "paper-noise", "--duration", "0.5", "--out", out, "--force")
+    assert rc == 2 and err == [(f"hycosim run: error: `--out` '{out}' is being written by another "
+                               f"hycosim command (pid {first.pid}); wait for it or choose "
+                               f"another folder.")]
+    first.communicate(timeout=120)
+    assert first.returncode == 0
+    assert _strict(out / "summary.json")["status"] == "ok"
+    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(10.0)
+    assert Trace.load_csv(out / "trace.csv").t[-1] == pytest.approx(10.0)
+    assert not list(out.glob(".staging-*"))

@@ -1,0 +1,348 @@
+"""Bad input and failing runs through the Python API: the master's output check and stop
+request, scenario validation, trace loading, output folders, loss-of-control detection."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from automaton import Block, Diagram, Master, Trace, simulate
+from automaton.exceptions import HycosimError, ParameterError, SimulationError
+from automaton.master import MAX_TRACE_BYTES
+from studies.output import OutputDir, strict_json
+from studies.run import (
+    ATTITUDE_ERROR_LIMIT_RAD,
+    POSITION_ERROR_LIMIT_M,
+    control_report,
+    simulate_scenario,
+    yaw_rate_limit,
+)
+from studies.scenario import load_scenario
+
+
+class _Emit(Block):
+    """Outputs ``values(t)`` on a port declared with ``n`` entries."""
+
+    def __init__(self, values, n: int = 2, name: str = "src"):
+        super().__init__(name, outputs={"out": n})
+        self.values = values
+
+    def output(self, t: float) -> None:
+        self.y["out"] = self.values(t)
+
+
+class _StopAt(Block):
+    """Asks its master to stop when its output is computed at ``t_stop``."""
+
+    def __init__(self, t_stop: float):
+        super().__init__("stopper", outputs={"out": 1})
+        self.t_stop, self.master = t_stop, None
+
+    def output(self, t: float) -> None:
+        self.y["out"] = np.array([t])
+        if t >= self.t_stop - 1e-12:
+            self.master.request_stop()
+
+
+# -- the master checks what it moves ---------------------------------------------------------
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_output_names_block_port_and_time(bad):
+    d = Diagram([_Emit(lambda t: np.array([1.0, bad if t > 0.25 else 0.0]))])
+    with pytest.raises(SimulationError, match=r"block 'src' set output 'out' to a non-finite "
+                                              r"value at t = 0.3 s \(step 3\)") as err:
+        simulate(d, 0.1, 1.0)
+    e = err.value
+    assert (e.block, e.port, e.t) == ("src", "out", pytest.approx(0.3))
+    assert np.allclose(e.trace.t, [0.0, 0.1, 0.2])  # the partial trace, up to the failure
+
+
+def test_output_whose_shape_changes_after_t0_is_an_error():
+    d = Diagram([_Emit(lambda t: np.zeros(2 if t < 0.15 else 3))])
+    with pytest.raises(SimulationError, match=r"block 'src' set output 'out' with shape \(3,\); "
+                                              r"its port declares \(2,\) \(t = 0.2 s, step 2\)"):
+        simulate(d, 0.1, 1.0)
+
+
+def test_huge_finite_values_pass_the_check():
+    """0 * 1e308 is 0: the check must not mistake a large finite value for an overflow."""
+    tr = simulate(Diagram([_Emit(lambda t: np.array([1e308, -1e308]))]), 0.1, 0.3)
+    assert np.all(tr["src.out"] == [1e308, -1e308])
+
+
+def test_output_check_can_be_switched_off_for_the_benchmark_baseline():
+    d = Diagram([_Emit(lambda t: np.array([np.nan, 0.0]))])
+    tr = Master(d, 0.1, check_outputs=False).run(0.2)
+    assert np.isnan(tr["src.out"][:, 0]).all()
+
+
+def test_t_stop_off_the_step_grid_is_an_error():
+    d = Diagram([_Emit(lambda t: np.zeros(2))])
+    with pytest.raises(ParameterError, match=r"`t_stop` must be on the step grid t0 \+ k\*0.1; "
+                                             r"got 1.05 \(the nearest grid times are 1 and 1.1\)"):
+        Master(d, 0.1).run(1.05)
+    assert Master(d, 0.1).run(1.1).t[-1] == pytest.approx(1.1)  # on the grid up to round-off
+
+
+def test_a_trace_too_large_is_refused_before_allocating():
+    d = Diagram([_Emit(lambda t: np.zeros(2))])
+    with pytest.raises(ParameterError, match=r"`t_stop` = 1e\+12 means 1e\+13 samples of 2 "
+                                             r"recorded values, a trace of .* GiB; the limit"):
+        Master(d, 0.1).run(1e12)
+    assert MAX_TRACE_BYTES == 2 * 2**30
+
+
+def test_request_stop_ends_the_run_at_a_step_boundary():
+    blk = _StopAt(0.5)
+    m = Master(Diagram([blk]), 0.1)
+    blk.master = m
+    tr = m.run(10.0)
+    assert np.allclose(tr.t, np.arange(6) * 0.1) and tr.meta["stopped"]
+    assert tr.meta["t_stop"] == pytest.approx(0.5)
+    assert np.allclose(tr["stopper.out"][:, 0], tr.t)
+    blk.t_stop = np.inf  # the flag was cleared: the next run goes to the end
+    tr = m.run(1.0)
+    assert len(tr) == 11 and not tr.meta["stopped"]
+
+
+def test_request_stop_before_run_keeps_only_t0():
+    m = Master(Diagram([_Emit(lambda t: np.zeros(2))]), 0.1)
+    m.request_stop()
+    tr = m.run(5.0)
+    assert len(tr) == 1 and tr.meta["stopped"] and tr.t[0] == 0.0
+
+
+# -- traces that cannot be read ------------------------------------------------------------
+def _small_trace() -> Trace:
+    return simulate(Diagram([_Emit(lambda t: np.array([t, 2 * t]))]), 0.1, 0.5)
+
+
+def test_loading_a_trace_of_the_wrong_format_is_one_error(tmp_path):
+    tr = _small_trace()
+    npz, csv = tr.save_npz(tmp_path / "t.npz"), tr.save_csv(tmp_path / "t.csv")
+    with pytest.raises(ParameterError, match=r"`path` .*t.csv' is not a readable hycosim .npz "
+                                             r"trace: ValueError"):
+        Trace.load_npz(csv)
+    with pytest.raises(ParameterError, match=r"is not a readable hycosim CSV trace"):
+        Trace.load_csv(npz)
+    (tmp_path / "empty.csv").write_text("")
+    with pytest.raises(ParameterError, match=r"empty.csv' is not a readable hycosim CSV trace: "
+                                             r"StopIteration"):
+        Trace.load_csv(tmp_path / "empty.csv")
+    with pytest.raises(ParameterError, match=r"FileNotFoundError"):
+        Trace.load_npz(tmp_path / "missing.npz")
+
+
+def test_a_truncated_npz_is_an_error_not_a_shorter_trace(tmp_path):
+    path = _small_trace().save_npz(tmp_path / "t.npz")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ParameterError, match=r"is not a readable hycosim .npz trace: BadZipFile"):
+        Trace.load_npz(path)
+
+
+# -- scenario values -------------------------------------------------------------------------
+BAD_SCENARIOS = [
+    ("dt = nan", r"`dt` must be a finite number; got nan"),
+    ("duration = inf", r"`duration` must be a finite number; got inf"),
+    ("[formation]\nk1 = -inf", r"`formation.k1` must be a finite number; got -inf"),
+    ("[disturbance]\nnoise_sigma = [0.1, nan, 0.0]",
+     r"`disturbance.noise_sigma\[1\]` must be a finite number"),
+    (("[formation]\noffsets = [[0.0, 0.0, inf], [-1.0, 1.0, 0.0], [-2.0, 0.0, 0.0], "
+     "[-1.0, -1.0, 0.0]]"), r"`formation.offsets\[0\]\[2\]` must be a finite number"),
+    ("[[fault]]\nagent = 1\neta = nan", r"`fault\[0\].eta` must be a finite number"),
+    ("[disturbance]\nnoise_sigma = [1.0, \"a\", 0.0]",
+     r"`disturbance.noise_sigma\[1\]` must be of type float; got 'a'"),
+    ("[controller]\ndu_max = [0.3, \"x\", 0.1]", r"`controller.du_max\[1\]` must be of type float"),
+    ("[formation]\nleaders = [0.5]", r"`formation.leaders\[0\]` must be of type int; got 0.5"),
+    ("[plant]\nfmu_states = [1, 2]", r"`plant.fmu_states\[0\]` must be of type str; got 1"),
+    ("[formation]\noffsets = [1.0, 2.0]", r"`formation.offsets\[0\]` must be of type list"),
+    ("[fault]\nagent = 1", r"`fault` must be an array of tables \(\[\[fault\]\] sections\)"),
+    ("fault = [1, 2]", r"`fault` must be an array of tables"),
+    ("reference = 3", r"scenario key `reference` must be a table; got 3"),
+    ("[plant]\nfmu_version = 4", r"`plant.fmu_version` must be one of \(2, 3\); got 4"),
+    ("seed = -5", r"`seed` must be >= 0; got -5"),
+    ("[disturbance]\nnoise_sigma = [-1.0, 0.0, 0.0]", r"`disturbance.noise_sigma` must be >= 0"),
+    ("[formation]\nsensing_range = -1.0", r"`formation.sensing_range` must be >= 0"),
+    ("duration = 0.555", r"`duration` must be a whole number of steps `dt` = 0.01 s; got 0.555"),
+    ("duration = 1e12", (r"`duration` / `dt` = 1e\+12 / 0.01 s mean 1e\+14 steps: a trace of "
+                        r"about .* GiB for 4 agents; the limit is 2 GiB")),
+    ("[controller]\nNp = 100000", (r"`controller.Np` = 100000 means condensed MPC matrices of "
+                                  r"about .* MiB; the limit is 256 MiB")),
+    ("[plant]\nsubsteps = 1000000", r"`plant.substeps` = 1000000 means 3e\+09 RK4 sub-steps"),
+]
+
+
+@pytest.mark.parametrize("text,match", BAD_SCENARIOS, ids=[m[:40] for _, m in BAD_SCENARIOS])
+def test_bad_scenario_values_name_the_key(tmp_path, text, match):
+    path = tmp_path / "bad.toml"
+    path.write_text(text + "\n")
+    with pytest.raises(ParameterError, match=match):
+        load_scenario(path)
+
+
+def test_overrides_are_checked_like_the_file():
+    with pytest.raises(ParameterError, match=r"`duration` must be a finite number; got nan"):
+        load_scenario("paper-noise", {"duration": float("nan")})
+    with pytest.raises(ParameterError, match=r"`seed` must be >= 0; got -5"):
+        load_scenario("paper-noise", {"seed": -5})
+
+
+def test_unreadable_scenario_files_are_one_error(tmp_path, monkeypatch):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(b'name = "caf\xe9"\n')
+    with pytest.raises(ParameterError, match=r"latin1.toml' is not UTF-8 text \(TOML must be\): "
+                                             r"byte 11 is b'\\xe9'"):
+        load_scenario(path)
+    path.write_text('name = "x"\n')
+
+    def refuse(self):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(type(path), "read_bytes", refuse)
+    with pytest.raises(ParameterError, match=r"latin1.toml' cannot be read: Permission denied"):
+        load_scenario(path)
+
+
+# -- output folders --------------------------------------------------------------------------
+def test_a_second_writer_fails_at_once(tmp_path):
+    busy = (r"`--out` '.*out' is being written by another hycosim command "
+            rf"\(pid {os.getpid()}\)")
+    with OutputDir(tmp_path / "out", ["a.txt"]), pytest.raises(HycosimError, match=busy):
+        OutputDir(tmp_path / "out", ["a.txt"]).open()
+    with OutputDir(tmp_path / "out", ["a.txt"], force=True):  # released: the next one may
+        pass
+
+
+def test_files_appear_only_at_commit_and_a_rerun_never_mixes(tmp_path):
+    out = tmp_path / "out"
+    with OutputDir(out, ["summary.json", "figures", "trace.csv"], last="summary.json") as od:
+        (od.staging / "trace.csv").write_text("old")
+        (od.staging / "figures").mkdir()
+        (od.staging / "figures" / "f.png").write_text("old")
+        (od.staging / "summary.json").write_text("{}")
+        assert not (out / "trace.csv").exists()  # nothing under a final name before commit
+    (out / "notes.txt").write_text("the user's")
+    with pytest.raises(ParameterError, match=r"holds the results of an earlier run \(figures, "
+                                             r"summary.json, trace.csv\); pass --force"):
+        OutputDir(out, ["summary.json", "figures", "trace.csv"]).open()
+    with OutputDir(out, ["summary.json", "figures", "trace.csv"], force=True,
+                   last="summary.json") as od:
+        (od.staging / "summary.json").write_text('{"new": 1}')
+        assert (out / "figures").exists()  # the old results stay until the commit
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [".hycosim-files", ".hycosim.lock", "notes.txt", "summary.json"]
+    assert json.loads((out / ".hycosim-files").read_text()) == ["summary.json"]
+
+
+def test_a_failing_writer_leaves_the_earlier_results_as_they_were(tmp_path):
+    out = tmp_path / "out"
+    with OutputDir(out, ["r.txt"]) as od:
+        (od.staging / "r.txt").write_text("first")
+    with pytest.raises(RuntimeError, match="boom"), OutputDir(out, ["r.txt"], force=True) as od:
+        (od.staging / "r.txt").write_text("half")
+        raise RuntimeError("boom")
+    assert (out / "r.txt").read_text() == "first"
+    assert not list(out.glob(".staging-*"))
+
+
+def test_bad_output_folders_are_one_error(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ParameterError, match=r"`--out` must name a folder; got ''"):
+        OutputDir("", [])
+    with pytest.raises(ParameterError, match=r"`--out` '.*file' exists and is not a folder"):
+        OutputDir(tmp_path / "file", []).open()
+    with pytest.raises(ParameterError, match=r"`--out` '.*file/sub' cannot be written: "
+                                             r"Not a directory"):
+        OutputDir(tmp_path / "file" / "sub", []).open()
+
+
+def test_strict_json_turns_non_finite_numbers_into_null():
+    text = strict_json({"a": np.float64(np.inf), "b": [1.0, np.nan], "c": np.arange(2)})
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": [0, 1]}
+
+
+# -- loss of control (DESIGN D16) ------------------------------------------------------------
+class _Params:
+    Izz = 0.04
+
+
+def _agent_trace(n: int = 101) -> tuple[Trace, dict]:
+    """One agent hovering in its slot at the origin, yaw torque bound of the x500."""
+    tr = Trace(np.arange(n) * 0.01, {"reference": np.zeros((n, 9)),
+                                     "agent0.state": np.zeros((n, 12)),
+                   "agent0.attitude_ref": np.zeros((n, 3))})
+    info = {"offsets": np.zeros((1, 3)), "torque_bounds": np.array([0.1, 0.1, 0.031392]),
+            "params": _Params()}
+    return tr, info
+
+
+def test_control_is_kept_in_a_quiet_trace():
+    tr, info = _agent_trace()
+    assert control_report(tr, info) == [{"agent": 0, "kept": True, "lost_at_s": None,
+                                         "reason": None}]
+
+
+@pytest.mark.parametrize("col,inside,value,reason", [
+    (8, ATTITUDE_ERROR_LIMIT_RAD * 0.9999, ATTITUDE_ERROR_LIMIT_RAD * 1.01,
+     "attitude error 0.35256 > 0.34907 rad"),
+    (11, 0.74, 0.75, "yaw rate 0.75 > 0.7402 rad/s"),
+    (0, POSITION_ERROR_LIMIT_M, POSITION_ERROR_LIMIT_M + 0.5, "distance from slot 5.5 > 5 m"),
+    (3, 1e300, np.nan, "non-finite state"),
+])
+def test_control_is_lost_at_the_first_sample_past_a_bound(col, inside, value, reason):
+    tr, info = _agent_trace()
+    tr["agent0.state"][39, col] = inside  # just inside: still in control
+    tr["agent0.state"][40:, col] = value
+    assert control_report(tr, info) == [{"agent": 0, "kept": False,
+                                         "lost_at_s": pytest.approx(0.40), "reason": reason}]
+
+
+def test_the_yaw_rate_limit_is_the_rate_the_torque_bound_can_still_stop():
+    """From psi_dot = w, full torque tau/Izz stops the yaw after w^2 / (2 tau / Izz) rad."""
+    w = yaw_rate_limit({"torque_bounds": np.array([0, 0, 0.031392]), "params": _Params()})
+    assert w ** 2 / (2 * 0.031392 / 0.04) == pytest.approx(ATTITUDE_ERROR_LIMIT_RAD, rel=1e-12)
+    assert w == pytest.approx(0.7402, abs=1e-4)
+
+
+def test_attitude_error_wraps_so_a_full_turn_is_not_an_error():
+    tr, info = _agent_trace()
+    tr["agent0.state"][:, 8] = 2 * np.pi
+    assert control_report(tr, info)[0]["kept"]
+
+
+def test_sensing_range_that_isolates_everyone_is_a_warning():
+    sc = load_scenario("paper-noise", {"duration": 0.5, "formation.sensing_range": 1e-9})
+    s = simulate_scenario(sc, "mpc")[1]
+    assert s["status"] == "ok" and len(s["warnings"]) == 1
+    assert s["warnings"][0].startswith("`formation.sensing_range` = 1e-09 m isolates every "
+                                       "agent for 0.5 s of the run (first from t = 0 s)")
+    calm = simulate_scenario(load_scenario("paper-noise", {"duration": 0.5}), "mpc")[1]
+    assert calm["warnings"] == []
+
+
+def test_a_failing_run_returns_its_partial_trace_and_a_failed_summary():
+    sc = load_scenario("paper-noise", {"duration": 1.0, "disturbance.constant": [0, 1e308, 0],
+                                       "disturbance.constant_start": 0.5})
+    with np.errstate(over="ignore", invalid="ignore"):
+        tr, s, _ = simulate_scenario(sc, "mpc")
+    assert s["status"] == "failed" and s["t_reached"] == pytest.approx(0.49)
+    assert tr.t[-1] == pytest.approx(0.49) and np.isfinite(tr["agent0.state"]).all()
+    e = s["error"]
+    assert (e["block"], e["port"], e["agent"], e["t"]) == ("plant", "state0", 0,
+                                                           pytest.approx(0.5))
+    assert "became non-finite in the step from t = 0.5 s" in e["message"]
+
+
+def test_missing_c_compiler_is_one_error(monkeypatch, tmp_path):
+    from fmus import build
+
+    with pytest.raises(HycosimError, match=r"no C compiler: '/no/such/cc' \(from `cc`\) is not "
+                                           r"on the PATH; install gcc or set CC"):
+        build.build_fmu(2, tmp_path, cc="/no/such/cc")
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setattr(build.shutil, "which", lambda name: None)
+    with pytest.raises(HycosimError, match=r"no C compiler: cc or gcc is not on the PATH"):
+        build.build_fmu(3, tmp_path)
