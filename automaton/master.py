@@ -40,7 +40,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from .block import Block
+from .block import Block, port_shape
 from .diagram import Diagram
 from .events import bracket_root
 from .exceptions import ParameterError, SimulationError, WiringError, did_you_mean
@@ -120,7 +120,8 @@ class Master:
             if port not in blocks[name].outputs:
                 raise WiringError(f"`record`: block {name!r} has no output {port!r}"
                                   f"{did_you_mean(port, blocks[name].outputs)}.")
-            self._record.append((alias, blocks[name].y, port, blocks[name].outputs[port]))
+            self._record.append((alias, blocks[name].y, port,
+                                 port_shape(blocks[name].outputs[port])))
         self._automata = [b for b in (blocks[n] for n in self.order) if hasattr(b, "mode_index")]
         self.event_location = bool(event_location)
         self.event_tol = positive_float("event_tol", event_tol)
@@ -179,15 +180,19 @@ class Master:
             wires[c.dst].append((d.blocks[c.dst].u, c.dst_port, d.blocks[c.src].y, c.src_port))
         plan = [(b, self._ratio[b.name], tuple(wires[b.name]), b.feedthrough) for b in blocks]
         gauss_seidel = self.scheme == "gauss-seidel"
-        checks = {b.name: tuple((p, (n,), np.zeros(n)) for p, n in b.outputs.items())
+        checks = {b.name: tuple((p, port_shape(n), np.zeros(int(np.prod(port_shape(n)))))
+                                for p, n in b.outputs.items())
                   for b in blocks} if self.check_outputs else None
 
         times = t0 + h * np.arange(n_steps + 1)
-        trace = Trace(times, {a: np.zeros((n_steps + 1, n)) for a, _, _, n in self._record})
+        trace = Trace(times, {a: np.zeros((n_steps + 1, *shape))
+                              for a, _, _, shape in self._record})
         rec = [(trace.signals[a], y, p) for a, y, p, _ in self._record]
         for a in self._automata:
-            trace.modes[a.name] = np.zeros(n_steps + 1, dtype=int)
-            trace.jump_counts[a.name] = np.zeros(n_steps + 1, dtype=int)
+            # A family of N instances records (K, N) modes and jump counters.
+            trace.modes[a.name] = np.zeros((n_steps + 1, *np.shape(a.mode_index)), dtype=int)
+            trace.jump_counts[a.name] = np.zeros((n_steps + 1, *np.shape(a.mode_index)),
+                                                 dtype=int)
             trace.mode_names[a.name] = list(a.mode_names)
         autos = [(a, trace.modes[a.name], trace.jump_counts[a.name]) for a in self._automata]
         bar = _Progress(n_steps, self.progress)
@@ -279,7 +284,8 @@ class Master:
             raise ParameterError(f"`t_stop` must be on the step grid t0 + k*{self.step!r}; got "
                                  f"{t_stop!r} (the nearest grid times are {lo:.12g} and "
                                  f"{hi:.12g}).")
-        width = sum(n for *_, n in self._record) + 2 * len(self._automata)
+        width = sum(int(np.prod(shape)) for *_, shape in self._record) + \
+            2 * sum(int(np.prod(np.shape(a.mode_index))) for a in self._automata)
         need = 8 * (n_steps + 1) * width
         if need > MAX_TRACE_BYTES:
             raise ParameterError(f"`t_stop` = {t_stop:g} means {n_steps + 1:.3g} samples of "
@@ -358,7 +364,8 @@ class Master:
     def _finish(trace: Trace, autos) -> None:
         for a, _, _ in autos:
             trace.jumps.extend(a.jumps)
-        trace.jumps.sort(key=lambda j: (j.t, j.block, j.j))
+        trace.jumps.sort(key=lambda j: (j.t, j.block, -1 if j.instance is None else j.instance,
+                                        j.j))
 
 
 def _check_outputs(b: Block, checks: tuple, t: float, k: int) -> None:
@@ -375,9 +382,11 @@ def _check_outputs(b: Block, checks: tuple, t: float, k: int) -> None:
                                   f"its port declares {shape} (t = {t:.6g} s, step {k}).",
                                   t=t, block=b.name, port=port)
         if np.vdot(v, zero) != 0.0:
-            raise SimulationError(f"block {b.name!r} set output {port!r} to a non-finite value "
-                                  f"at t = {t:.6g} s (step {k}): {v!r}.", t=t, block=b.name,
-                                  port=port)
+            index = tuple(int(i) for i in np.argwhere(~np.isfinite(v))[0])
+            at = f" at index {index}" if v.ndim > 1 else ""
+            raise SimulationError(f"block {b.name!r} set output {port!r} to a non-finite value"
+                                  f"{at} at t = {t:.6g} s (step {k}): {v!r}.", t=t, block=b.name,
+                                  port=port, index=index)
 
 
 def simulate(diagram: Diagram, step: float, t_stop: float, **kwargs) -> Trace:

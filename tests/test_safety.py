@@ -59,6 +59,23 @@ def test_non_finite_output_names_block_port_and_time(bad):
     assert np.allclose(e.trace.t, [0.0, 0.1, 0.2])  # the partial trace, up to the failure
 
 
+def test_non_finite_entry_of_an_array_port_is_located():
+    """A fleet port (N, k): the error says which row (instance) and column."""
+    class Fleet(Block):
+        def __init__(self):
+            super().__init__("fleet", outputs={"x": (3, 2)})
+
+        def output(self, t):
+            x = np.zeros((3, 2))
+            x[2, 1] = np.nan if t > 0.15 else 0.0
+            self.y["x"] = x
+
+    with pytest.raises(SimulationError, match=r"block 'fleet' set output 'x' to a non-finite "
+                                              r"value at index \(2, 1\) at t = 0.2 s") as err:
+        simulate(Diagram([Fleet()]), 0.1, 1.0)
+    assert err.value.index == (2, 1) and err.value.port == "x"
+
+
 def test_output_whose_shape_changes_after_t0_is_an_error():
     d = Diagram([_Emit(lambda t: np.zeros(2 if t < 0.15 else 3))])
     with pytest.raises(SimulationError, match=r"block 'src' set output 'out' with shape \(3,\); "
@@ -323,15 +340,16 @@ def test_sensing_range_that_isolates_everyone_is_a_warning():
     assert calm["warnings"] == []
 
 
-def test_a_failing_run_returns_its_partial_trace_and_a_failed_summary():
+@pytest.mark.parametrize("layout,port", [("fleet", "state"), ("agents", "state0")])
+def test_a_failing_run_returns_its_partial_trace_and_a_failed_summary(layout, port):
     sc = load_scenario("paper-noise", {"duration": 1.0, "disturbance.constant": [0, 1e308, 0],
                                        "disturbance.constant_start": 0.5})
     with np.errstate(over="ignore", invalid="ignore"):
-        tr, s, _ = simulate_scenario(sc, "mpc")
+        tr, s, _ = simulate_scenario(sc, "mpc", layout=layout)
     assert s["status"] == "failed" and s["t_reached"] == pytest.approx(0.49)
     assert tr.t[-1] == pytest.approx(0.49) and np.isfinite(tr["agent0.state"]).all()
     e = s["error"]
-    assert (e["block"], e["port"], e["agent"], e["t"]) == ("plant", "state0", 0,
+    assert (e["block"], e["port"], e["agent"], e["t"]) == ("plant", port, 0,
                                                            pytest.approx(0.5))
     assert "became non-finite in the step from t = 0.5 s" in e["message"]
 
