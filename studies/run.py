@@ -380,22 +380,23 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
     for i, off in enumerate(info["offsets"]):
         x = trace[f"agent{i}.state"]
         e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
-        tests = (("non-finite state", ~np.isfinite(x).all(axis=1), None, None),
-                 ("attitude error", e.max(axis=1) > ATTITUDE_ERROR_LIMIT_RAD, e.max(axis=1),
-                  f"{ATTITUDE_ERROR_LIMIT_RAD:.5g} rad"),
-                 ("yaw rate", np.abs(x[:, 11]) > yaw_max, np.abs(x[:, 11]),
-                  f"{yaw_max:.5g} rad/s"),
-                 ("distance from slot", np.linalg.norm(x[:, :3] - r - off, axis=1)
-                  > POSITION_ERROR_LIMIT_M, np.linalg.norm(x[:, :3] - r - off, axis=1),
-                  f"{POSITION_ERROR_LIMIT_M:g} m"))
-        first = [(int(np.argmax(bad)), name, val, lim) for name, bad, val, lim in tests
-                 if bad.any()]
+        # (criterion, value per sample or None, bound, unit)
+        tests = (("non-finite state", ~np.isfinite(x).all(axis=1), None, ""),
+                 ("attitude error", e.max(axis=1), ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+                 ("yaw rate", np.abs(x[:, 11]), yaw_max, "rad/s"),
+                 ("distance from slot", np.linalg.norm(x[:, :3] - r - off, axis=1),
+                  POSITION_ERROR_LIMIT_M, "m"))
+        first = []
+        for name, val, bound, unit in tests:
+            bad = val if bound is None else val > bound
+            if bad.any():
+                first.append((int(np.argmax(bad)), name if bound is None else
+                              f"{name} {{:.5g}} > {bound:.5g} {unit}", val))
         if not first:
             out.append({"agent": i, "kept": True, "lost_at_s": None, "reason": None})
             continue
         k = min(f[0] for f in first)
-        why = [name if val is None else f"{name} {val[k]:.5g} > {lim}"
-               for kk, name, val, lim in first if kk == k]
+        why = [text.format(val[k]) for kk, text, val in first if kk == k]
         out.append({"agent": i, "kept": False, "lost_at_s": float(trace.t[k]),
                     "reason": ", ".join(why)})
     return out

@@ -2,8 +2,8 @@
 every output pass) costs.
 
 Two diagrams, each run with ``check_outputs=True`` (the default) and with
-``check_outputs=False`` (the baseline) in the same process, best of
-``--repeat``: the engine chain of ``engine_overhead.py`` (10 trivial blocks:
+``check_outputs=False`` (the baseline) in the same process, alternating, best
+of ``--repeat``: the engine chain of ``engine_overhead.py`` (10 trivial blocks:
 the worst case, nothing but overhead) and the paper's 4-agent formation
 (``paper-noise``, hybrid controller: what a study pays). The report gives the
 wall times and their ratio.
@@ -21,18 +21,18 @@ from automaton import Master
 
 
 def _best(make, t_stop: float, repeat: int) -> dict:
-    out = {}
-    for check in (False, True):
-        best = float("inf")
-        for _ in range(repeat):
+    """Best wall time with and without the check; the two alternate, so a change in the
+    machine's load hits both alike."""
+    best = {False: float("inf"), True: float("inf")}
+    for _ in range(repeat):
+        for check in (False, True):
             diagram, step, record = make()
             m = Master(diagram, step, record=record, progress=False, check_outputs=check)
             t0 = time.perf_counter()
             m.run(t_stop)
-            best = min(best, time.perf_counter() - t0)
-        out["checked_s" if check else "unchecked_s"] = round(best, 4)
-    out["ratio"] = round(out["checked_s"] / out["unchecked_s"], 4)
-    return out
+            best[check] = min(best[check], time.perf_counter() - t0)
+    return {"unchecked_s": round(best[False], 4), "checked_s": round(best[True], 4),
+            "ratio": round(best[True] / best[False], 4)}
 
 
 def main(argv: list[str] | None = None) -> dict:
