@@ -241,6 +241,7 @@ class Master:
                 current = None
                 bar.update(k + 1)
         except SimulationError as exc:
+            self._stop_requested = False
             bar.close()
             self._finish(trace, autos)
             self._close(blocks)
@@ -250,6 +251,7 @@ class Master:
                 exc.block = current.name
             raise
         except Exception as exc:
+            self._stop_requested = False
             bar.close()
             self._finish(trace, autos)
             self._close(blocks)

@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     operation, 2 bad input, 3 (``run``) an agent lost control, 130 / 143
     interrupted by SIGINT / SIGTERM. Errors are one line on stderr.
     """
-    from automaton.exceptions import HycosimError
+    from automaton.exceptions import HycosimError, SimulationError
 
     args = _parser().parse_args(argv)
     try:
@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
         old = None
     try:
         return int(args.func(args) or 0)
+    except SimulationError as exc:  # a run failed part-way (hycosim run reports its own)
+        print(f"hycosim {args.command}: failed: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 1
     except HycosimError as exc:
         print(f"hycosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
