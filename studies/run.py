@@ -78,6 +78,9 @@ def register(sub) -> None:
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--progress", action="store_true",
                    help="draw the progress bar on stderr also when it is not a terminal")
+    p.add_argument("--layout", choices=("fleet", "agents"), default="fleet",
+                   help="fleet: one block per stage for all agents (default); agents: one "
+                        "block per stage and agent, the readable reference")
     p.set_defaults(func=_cli)
 
 
@@ -142,7 +145,7 @@ def _cli(args) -> int:
             with np.errstate(over="ignore", invalid="ignore"):
                 trace, summary, info = simulate_scenario(
                     sc, args.controller, progress=args.progress or sys.stderr.isatty(),
-                    on_master=stop.attach)
+                    layout=args.layout, on_master=stop.attach)
         except KeyboardInterrupt:  # while the diagram was being built: nothing ran
             trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
                                     "t_reached": None, "error": None, "control": [],

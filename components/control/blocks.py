@@ -79,7 +79,9 @@ class ControllerBlock(Block):
                          feedthrough=True, period=period)
         self.u0 = np.zeros(m) if u0 is None else as_array("u0", u0, (m,))
         self.u_prev = np.tile(self.u0, (self.N, 1))
-        self.counts = np.zeros((self.N, 3), dtype=int)
+        self._counts = np.zeros((self.N, 3), dtype=int)
+        self._n_fast = np.zeros(self.N, dtype=int)
+        self._rows = np.arange(self.N)
 
     def _port(self, k: int):
         return (self.N, k) if self.batched else k
@@ -90,7 +92,8 @@ class ControllerBlock(Block):
 
     def initialize(self, t0: float) -> None:
         self.u_prev[:] = self.u0
-        self.counts[:] = 0
+        self._counts[:] = 0
+        self._n_fast[:] = 0
 
     def output(self, t: float) -> None:
         U = self._control(t, _ALL)
@@ -107,18 +110,28 @@ class ControllerBlock(Block):
 
     def track(self, U: np.ndarray) -> None:
         """The input (N, m) really applied: the next rate bound is measured from it."""
-        self.u_prev[:] = U
+        np.copyto(self.u_prev, U)
 
     def _count(self, idx: Index, status: np.ndarray) -> None:
-        rows = np.arange(self.N)[idx]
-        np.add.at(self.counts, (rows, status), 1)
+        if not status.any():  # the common case: every row took the unconstrained path
+            self._n_fast[idx] += 1
+        else:  # every instance appears once in idx, so a fancy-indexed += counts correctly
+            self._counts[self._rows[idx], status] += 1
+
+    @property
+    def counts(self) -> np.ndarray:
+        """Solves per instance (N, 3) by status (unconstrained, optimal, fallback)."""
+        c = self._counts.copy()
+        c[:, 0] += self._n_fast
+        return c
 
     def get_state(self):
-        return self.u_prev.copy(), self.counts.copy(), self._solver_state()
+        return (self.u_prev.copy(), self._counts.copy(), self._n_fast.copy(),
+                self._solver_state())
 
     def set_state(self, state) -> None:
-        u_prev, counts, solver = state
-        self.u_prev[:], self.counts[:] = u_prev, counts
+        u_prev, counts, fast, solver = state
+        self.u_prev[:], self._counts[:], self._n_fast[:] = u_prev, counts, fast
         self._set_solver_state(solver)
 
     def _solver_state(self):
@@ -164,10 +177,13 @@ class MPCController(ControllerBlock):
         self.mpc.backend.reset()
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
-        parts = [self.rows("x")[idx], self.u_prev[idx]] + [self.rows(p)[idx]
-                                                            for p in self._extra]
+        if self._extra:
+            Z = np.hstack([self.rows("x")[idx], self.u_prev[idx]] +
+                          [self.rows(p)[idx] for p in self._extra])
+        else:
+            Z = np.concatenate((self.rows("x")[idx], self.u_prev[idx]), axis=1)
         plans = self.plans[idx]
-        U, status = self.mpc.solve_rows(np.hstack(parts), plans)
+        U, status = self.mpc.solve_rows(Z, plans)
         self.plans[idx] = plans
         self._count(idx, status)
         return U
@@ -216,7 +232,7 @@ class TubeController(ControllerBlock):
     def _control(self, t: float, idx: Index) -> np.ndarray:
         fresh = ~self.started[idx]
         if fresh.any():
-            self.enter(np.arange(self.N)[idx][fresh], t)
+            self.enter(self._rows[idx][fresh], t)
         z, v, plans = self.z[idx], self.v[idx], self.plans[idx]
         d = None if self.tube.E is None else self.rows("d")[idx]
         U, status, out = self.tube.solve_rows(self.rows("x")[idx], self.u_prev[idx], z, v,
@@ -224,7 +240,7 @@ class TubeController(ControllerBlock):
         self.z[idx], self.v[idx], self.plans[idx] = z, v, plans
         self._count(idx, status)
         if out.any():
-            self.projected[np.arange(self.N)[idx][out]] += 1
+            self.projected[self._rows[idx][out]] += 1
         return U
 
     def _solver_state(self):
@@ -289,7 +305,8 @@ class SwitchingController(HybridFamily):
 
     def settle(self, t: float) -> None:
         # Guards see every input as (N, k) rows, batched or not.
-        self._rows_view = {p: v.reshape(self.N, -1) for p, v in self.u.items()}
+        self._rows_view = self.u if self.batched else \
+            {p: v.reshape(self.N, -1) for p, v in self.u.items()}
         super().settle(t)
 
     def _guard_inputs(self):
@@ -299,17 +316,20 @@ class SwitchingController(HybridFamily):
         self.controllers[mode].enter(idx, t)
 
     def _output(self, t: float) -> None:
-        U = self._U
-        for i, c in enumerate(self._ctrl_list):
-            members = self.mode_index == i
-            if members.all():
-                U[:] = c._control(t, _ALL)
-            elif members.any():
-                idx = np.flatnonzero(members)
-                U[idx] = c._control(t, idx)
+        mode = self.mode_index
+        first = int(mode[0])
+        if (mode == first).all():  # the common case: every instance in one mode
+            U = self._ctrl_list[first]._control(t, _ALL)
+        else:
+            U = self._U
+            for i, c in enumerate(self._ctrl_list):
+                idx = np.flatnonzero(mode == i)
+                if idx.size:
+                    U[idx] = c._control(t, idx)
+            U = U.copy()
         for c in self._ctrl_list:
             c.track(U)
-        self.y["u"] = U.copy() if self.batched else U[0].copy()
+        self.y["u"] = U if self.batched else U[0]
 
     def get_state(self):
         return super().get_state(), [c.get_state() for c in self._ctrl_list]
