@@ -240,3 +240,44 @@ def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
     assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(10.0)
     assert Trace.load_csv(out / "trace.csv").t[-1] == pytest.approx(10.0)
     assert not list(out.glob(".staging-*"))
+
+
+def test_a_signal_while_the_diagram_is_built_ends_at_once_with_a_summary(tmp_path, capsys,
+                                                                          monkeypatch):
+    import studies.run as run
+
+    def build_then_signal(*args, **kwargs):  # the signal arrives before a master exists
+        os.kill(os.getpid(), signal.SIGINT)
+        raise AssertionError("the handler should have aborted the build")
+
+    monkeypatch.setattr(run, "simulate_scenario", build_then_signal)
+    out = tmp_path / "out"
+    rc, err = _cli(capsys, "run", "paper-noise", "--out", out)
+    assert rc == 130 and err == ["hycosim run: interrupted by SIGINT before the first step; "
+                                 "nothing ran"]
+    assert _strict(out / "summary.json")["t_reached"] is None
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+@pytest.mark.parametrize("exc,rc,line", [
+    (KeyboardInterrupt(), 130, "hycosim study: interrupted by SIGINT; nothing written"),
+    (OSError(28, "No space left on device"), 1,
+     "hycosim study: error: [Errno 28] No space left on device"),
+])
+def test_other_commands_end_in_one_line_too(tmp_path, capsys, monkeypatch, exc, rc, line):
+    import studies.paper.study as study
+
+    def fail(*args, **kwargs):
+        raise exc
+
+    monkeypatch.setattr(study, "run_study", fail)
+    assert _cli(capsys, "study", "paper", "--out", tmp_path) == (rc, [line])
+
+
+def test_sigterm_outside_a_run_raises_like_ctrl_c_and_exits_143(tmp_path, capsys, monkeypatch):
+    import studies.paper.study as study
+
+    monkeypatch.setattr(study, "run_study", lambda *a, **k: os.kill(os.getpid(), signal.SIGTERM))
+    assert _cli(capsys, "study", "paper", "--out", tmp_path) == (
+        143, ["hycosim study: interrupted by SIGTERM; nothing written"])
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
