@@ -1,8 +1,8 @@
 """Scenarios: TOML files with a checked schema.
 
 A scenario file sets any of the keys below; every key not set takes its
-default. Top level: ``name``, ``duration`` (s, > 0), ``dt`` (s, > 0),
-``seed`` (int). Sections:
+default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
+``dt`` (s, > 0), ``seed`` (int >= 0). Sections:
 
 ``[formation]``  agents, topology (name or file), leaders (0-based), pinning,
                  k1, k2, offsets (agents x 3, m), estimator_gain, sensing_range
