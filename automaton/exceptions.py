@@ -63,15 +63,22 @@ class SimulationError(HycosimError, RuntimeError):
         Simulation time of the failing step.
     block : str or None
         Name of the block that failed.
+    port : str or None
+        The output port at fault, when the failure is tied to one.
+    index : tuple of int or None
+        Where in that port's array the fault is (e.g. the instance row of a fleet).
     trace : automaton.trace.Trace or None
         The trace recorded up to (not including) the failing step.
     """
 
     def __init__(self, message: str, *, t: float | None = None, block: str | None = None,
-                 trace: Any = None):
+                 trace: Any = None, port: str | None = None,
+                 index: tuple[int, ...] | None = None):
         super().__init__(message)
         self.t = t
         self.block = block
+        self.port = port
+        self.index = index
         self.trace = trace
 
 

@@ -314,7 +314,10 @@ class QuadrotorFleet(Block):
             agents = np.flatnonzero(~np.isfinite(x).all(axis=1)).tolist()
             raise SimulationError(f"fleet {self.name!r}: the state of agent(s) {agents} became "
                                   f"non-finite in the step from t = {t:.6g} s.", t=t,
-                                  block=self.name)
+                                  block=self.name,
+                                  port="state" if self.array_ports else f"state{agents[0]}",
+                                  index=tuple(int(i) for i in np.argwhere(~np.isfinite(x))[0])
+                                  if self.array_ports else None)
         self.x = x
 
     def get_state(self):
