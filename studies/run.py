@@ -29,6 +29,8 @@ def register(sub) -> None:
     p.add_argument("--layout", choices=("fleet", "agents"), default="fleet",
                    help="fleet: one block per stage for all agents (default); agents: one "
                         "block per stage and agent, the readable reference")
+    p.add_argument("--animate", action="store_true",
+                   help="also write OUT/animation.gif (see hycosim animate)")
     p.set_defaults(func=_cli)
 
 
@@ -60,6 +62,10 @@ def _cli(args) -> int:
           f"{summary['wall_time_s']:.2f} s; RMS position error {np.round(m['rms_position_error_m'], 3)} m; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
+    if args.animate:
+        from .animate import animate_run
+
+        print(f"animation: {animate_run(args.out, scenario=sc).path}")
     return 0
 
 
