@@ -8,6 +8,7 @@ for each claim the figure, the number and whether it holds, as it comes out.
 
 from __future__ import annotations
 
+import html
 import json
 from pathlib import Path
 
@@ -37,11 +38,15 @@ def _cli(args) -> int:
 
 
 def run_study(out: Path, duration: float | None = None) -> list[dict]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     from studies.run import save_run, simulate_scenario
     from studies.scenario import load_scenario
 
     over = {} if duration is None else {"duration": duration}
     runs = {}
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
     for key, scen, ctl in (("nominal", "paper-nominal", "hybrid"),
                            ("noise", "paper-noise", "hybrid"), ("noise_mpc", "paper-noise", "mpc"),
                            ("noise_pid", "paper-noise", "pid"),
@@ -50,11 +55,15 @@ def run_study(out: Path, duration: float | None = None) -> list[dict]:
         tr, summ, info = simulate_scenario(sc, ctl, progress=False)
         save_run(out / "runs" / key, tr, summ, info, figures=False)
         runs[key] = (sc, tr, summ, info)
+        if key == "noise":
+            anim = pool.submit(_animate, out / "runs" / key, out / "animation.gif", sc)
     runs["nmpc"] = _nmpc_run(runs["nominal"][0])
     figs = _figures(out / "figures", runs)
     claims = _claims(runs, figs)
     (out / "claims.json").write_text(json.dumps(claims, indent=2))
     (out / "REPORT.md").write_text(_report(runs, claims))
+    _html_report(out, runs, claims, anim.result())
+    pool.shutdown()
     return claims
 
 
@@ -269,37 +278,89 @@ def _claims(runs: dict, figs: dict) -> list[dict]:
     ]
 
 
+_NOTES = [
+    ("The outer loop of the MPC, tube and hybrid runs is the consensus law with k1 = 1, k2 = 2 "
+     "(the gains of the stability check); the PID baseline tracks each slot with its own "
+     "position PID (triple pole at -1.2 rad/s), which is a stiffer outer loop. C7 therefore "
+     "compares whole cascades, not only attitude loops; the run `noise_pid_att` keeps the "
+     "consensus law and swaps only the attitude controller for the PID, which separates the "
+     "two effects."),
+    ("The guard threshold eps is set at the scale of the attitude error the primary MPC leaves "
+     "under this noise; see the scenario files in `studies/scenarios/`.")]
+
+
+def _intro(sc: dict) -> str:
+    return ("Runs: `paper-nominal` (hybrid) and `paper-noise` with the hybrid controller, the "
+            "primary MPC alone, the PID baseline and the consensus law with an attitude PID, "
+            f"same seed ({sc['seed']}), {sc['duration']:g} s at dt = {sc['dt']} s, 4 agents on "
+            "the paper's graph. Each claim below is a number measured from those runs and "
+            "whether it holds, as it came out.")
+
+
+def _results(runs: dict) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the runs' results table."""
+    rows = []
+    for key, (_, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
+        m = s["metrics"]
+        rows.append([f"{key} ({s['controller']})", f"{np.round(m['rms_position_error_m'], 4).tolist()}",
+                     f"{np.round(m['rms_attitude_error_rad'], 5).tolist()}", f"{len(s['switches'])}",
+                     f"{np.round(s['time_in_tube_s'], 2).tolist()}", f"{m['constraint_violations']}",
+                     f"{s['wall_time_s']:.2f}"])
+    return ["run", "RMS position error [m]", "RMS attitude error [rad]", "switches",
+            "time in TUBE [s]", "violations", "wall [s]"], rows
+
+
 def _report(runs: dict, claims: list[dict]) -> str:
-    sc = runs["noise"][0]
-    lines = ["# The paper study, reproduced and measured", "",
-             "Runs: `paper-nominal` (hybrid) and `paper-noise` with the hybrid controller, the "
-             "primary MPC alone, the PID baseline and the consensus law with an attitude PID, "
-             "same seed "
-             f"({sc['seed']}), {sc['duration']:g} s at dt = {sc['dt']} s, 4 agents on the paper's "
-             "graph. Each claim below is a number measured from those runs and whether it "
-             "holds, as it came out.", "",
+    lines = ["# The paper study, reproduced and measured", "", _intro(runs["noise"][0]), "",
              "| claim | holds | measured | figures |", "|---|---|---|---|"]
     for c in claims:
         figs = ", ".join(f"[{Path(p).name}]({p})" for p in c["figures"])
         cells = [f"**{c['id']}** {c['claim']}", "yes" if c["holds"] else "**no**",
                  c["measured"], figs]
         lines.append("| " + " | ".join(x.replace("|", "/") for x in cells) + " |")
-    lines += ["", "## Runs", "", "| run | RMS position error [m] | RMS attitude error [rad] | "
-              "switches | time in TUBE [s] | violations | wall [s] |", "|---|---|---|---|---|---|---|"]
-    for key, (_, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
-        m = s["metrics"]
-        lines.append(f"| {key} ({s['controller']}) | {np.round(m['rms_position_error_m'], 4).tolist()} "
-                     f"| {np.round(m['rms_attitude_error_rad'], 5).tolist()} | {len(s['switches'])} "
-                     f"| {np.round(s['time_in_tube_s'], 2).tolist()} | {m['constraint_violations']} "
-                     f"| {s['wall_time_s']:.2f} |")
-    lines += ["", "## Notes", "",
-              "- The outer loop of the MPC, tube and hybrid runs is the consensus law with "
-              "k1 = 1, k2 = 2 (the gains of the stability check); the PID baseline tracks each "
-              "slot with its own position PID (triple pole at -1.2 rad/s), which is a stiffer "
-              "outer loop. C7 therefore compares whole cascades, not only attitude loops; the "
-              "run `noise_pid_att` keeps the consensus law and swaps only the attitude "
-              "controller for the PID, which separates the two effects.",
-              "- The guard threshold eps is set at the scale of the attitude error the primary "
-              "MPC leaves under this noise; see the scenario files in `studies/scenarios/`.", ""]
+    header, rows = _results(runs)
+    lines += ["", "## Runs", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    lines += ["", "## Notes", "", *(f"- {n}" for n in _NOTES), ""]
     lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"][:1]]
     return "\n".join(lines) + "\n"
+
+
+def _animate(run_dir: Path, path: Path, sc: dict) -> Path:
+    """The noisy run's animation at a modest size and frame rate (it renders in a second
+    process while the other runs simulate)."""
+    from studies.animate import animate_run
+
+    return animate_run(run_dir, path, fps=6, speed=2.0, dpi=70, scenario=sc).path
+
+
+def _html_report(out: Path, runs: dict, claims: list[dict], animation: Path) -> Path:
+    """``report.html``: the claims beside their figures, the noisy run's animation and
+    the runs' parameters and results, on one self-contained page."""
+    from studies.paper.html_report import table, write_page
+
+    params = []
+    for key, (sc, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
+        c, d, f = sc["controller"], sc["disturbance"], sc["formation"]
+        params.append([key, sc["name"], s["controller"], sc["seed"], f"{sc['duration']:g}",
+                       sc["dt"], f"{f['agents']} ({f['topology']})", f"{f['k1']:g}, {f['k2']:g}",
+                       f"{d['noise_sigma']} from {d['noise_start']:g} s",
+                       f"{d['constant']} from {d['constant_start']:g} s",
+                       f"{c['Np']} / {c['Nc']}",
+                       f"{c['eps']:g}, {c['hysteresis']:g}, {c['dwell']:g} s", len(sc["fault"])])
+    nm = runs["nmpc"]
+    params.append(["nmpc (Fig. 4)", "paper-nominal", "Gauss-Newton NMPC", "-",
+                   f"{(len(nm['states']) - 1) * nm['dt']:g}", nm["dt"],
+                   "1 (attitude error model)", "-", "-", "-", "-", "-", 0])
+    header = ["run", "scenario", "controller", "seed", "duration [s]", "dt [s]", "agents",
+              "k1, k2", "noise sigma [rad/s^2]", "disturbance [m/s^2]", "Np / Nc",
+              "eps [rad], hysteresis [rad], dwell", "faults"]
+    notes = "".join(f"<li>{html.escape(n.replace('`', ''))}</li>" for n in _NOTES)
+    caption = ("paper-noise, hybrid controller: each quadrotor drawn with its attitude and "
+               "coloured by its mode (MPC / TUBE), its trail, its slot (hollow circle), the "
+               "graph edges and the leader's reference; switches listed as they happen.")
+    return write_page(out / "report.html", "The paper study, reproduced and measured",
+                      _intro(runs["noise"][0]).replace("`", ""), claims, out,
+                      [("Runs: parameters", table(header, params)),
+                       ("Runs: results", table(*_results(runs))),
+                       ("Notes", f"<ul>{notes}</ul>")], (animation, caption))
