@@ -264,6 +264,7 @@ class _Scene:
         ax.set_axis_off()
         ax.patch.set_visible(False)
         self.fig.figimage(bg, zorder=-1)
+        self.background = bg
         self.rgb = {m: np.array(to_rgb(c)) for m, c in MODE_COLOURS.items()}
         dt = float(np.median(np.diff(v.t))) if len(v.t) > 1 else 1.0
         self.trail_n = max(2, round(trail_s / dt))  # samples
@@ -322,6 +323,38 @@ class _Scene:
         return np.column_stack([d[:, 0], h - d[:, 1]])
 
 
+def _palette(background: np.ndarray):
+    """One GIF palette for every frame: the static background's colours (median cut to
+    200) and each drawn colour blended with white at 8 levels (trails fade), so that an
+    agent keeps its exact mode colour through quantisation."""
+    from matplotlib.colors import to_rgb
+    from PIL import Image
+
+    pal = Image.fromarray(background[..., :3]).quantize(200).getpalette()[:600]
+    for c in [*MODE_COLOURS.values(), "k", "0.45", "0.35"]:
+        for a in np.linspace(0.125, 1.0, 8):
+            pal += [round(255 * (1 - a + a * x)) for x in to_rgb(c)]
+    img = Image.new("P", (1, 1))
+    img.putpalette(pal[:768] + [255] * (768 - len(pal[:768])))
+    return img
+
+
+def _gif_writer(fps: int, palette):
+    """matplotlib's Pillow writer, each frame mapped onto ``palette`` as it is grabbed:
+    Pillow's GIF encoder would otherwise run a median cut per frame, a third of the
+    render time."""
+    from matplotlib import animation
+    from PIL import Image
+
+    class Writer(animation.PillowWriter):
+        def grab_frame(self, **savefig_kwargs):
+            super().grab_frame(**savefig_kwargs)
+            self._frames[-1] = self._frames[-1].convert("RGB").quantize(
+                palette=palette, dither=Image.Dither.NONE)
+
+    return Writer(fps=fps)
+
+
 def frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
     """Flight times shown by the frames: every ``speed / fps`` seconds from ``t0``."""
     return t0 + np.arange(int(np.floor((t1 - t0) * fps / speed + 1e-9)) + 1) * speed / fps
@@ -359,6 +392,7 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise ParameterError(f"`out` must end in .gif or .mp4; got {str(out)!r}.")
+    import matplotlib
     from matplotlib import animation
 
     if suffix == ".mp4" and not animation.writers.is_available("ffmpeg"):
@@ -368,13 +402,17 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
     wall = time.perf_counter()
     times = frame_times(float(v.t[0]), float(v.t[-1]), fps, speed)
     ks = np.clip(np.searchsorted(v.t, times + 1e-9, side="right") - 1, 0, len(v.t) - 1)
-    scene = _Scene(v, size, dpi, trail_s)
-    writer = animation.PillowWriter(fps=fps) if suffix == ".gif" else \
+    # Unhinted glyphs: the text drawn every frame costs a third as much, and looks the same
+    # at this size.
+    with matplotlib.rc_context({"text.hinting": "no_hinting"}):
+        scene = _Scene(v, size, dpi, trail_s)
+    writer = _gif_writer(fps, _palette(scene.background)) if suffix == ".gif" else \
         animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
     out.parent.mkdir(parents=True, exist_ok=True)
     pixels = np.empty((len(ks), v.n, 2))
     try:
-        with writer.saving(scene.fig, str(out), dpi):
+        with writer.saving(scene.fig, str(out), dpi), \
+                matplotlib.rc_context({"text.hinting": "no_hinting"}):
             for f, k in enumerate(ks):
                 scene.draw(int(k))
                 writer.grab_frame()
