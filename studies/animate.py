@@ -11,10 +11,11 @@ disappear); the leader's reference path and current point; the time stamp, the
 number of agents per mode, and the switch events as they happen.
 
 Lost control is read from ``summary.json`` when it has the key ``control``: a
-list with one entry per agent, each a dict whose ``lost_t`` is the time (s) at
-which that agent lost control, or null when it never did (a bare number or null
-per agent is accepted too). From ``lost_t`` on the agent is drawn in the lost
-colour whatever its mode. Without the key no agent is drawn as lost.
+list with one dict per agent whose ``lost_at_s`` is the time (s) at which that
+agent lost control, or null when it kept control. From ``lost_at_s`` on the
+agent is drawn in the lost colour whatever its mode. Without the key (or with an
+empty list, as a run interrupted before it started writes) no agent is drawn as
+lost.
 
 GIF goes through matplotlib's Pillow writer (no dependency beyond matplotlib);
 MP4 needs ffmpeg on the PATH.
@@ -110,17 +111,17 @@ class Rendered:
 
 def _lost_times(summary: dict, n: int) -> np.ndarray:
     """Per agent the time control was lost (inf when it never was); see the module doc."""
-    ctl = summary.get("control")
+    ctl = summary.get("control") or []
     out = np.full(n, np.inf)
-    if ctl is None:
+    if not ctl:
         return out
-    if not isinstance(ctl, list) or len(ctl) != n:
-        raise ParameterError(f"summary.json key `control` must be a list of {n} per-agent "
-                             f"entries; got {ctl!r}.")
+    if not isinstance(ctl, list) or len(ctl) != n or not all(
+            isinstance(e, dict) and "lost_at_s" in e for e in ctl):
+        raise ParameterError(f"summary.json key `control` must be a list of {n} dicts with "
+                             f"`lost_at_s`; got {ctl!r}.")
     for i, e in enumerate(ctl):
-        v = e.get("lost_t") if isinstance(e, dict) else e
-        if v is not None:
-            out[i] = float(v)
+        if e["lost_at_s"] is not None:
+            out[i] = float(e["lost_at_s"])
     return out
 
 
@@ -150,16 +151,19 @@ def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None) -> 
         scenario = summary["scenario"]
     sc = scenario if isinstance(scenario, dict) else load_scenario(scenario)
     f = sc["formation"]
-    n = int(summary["agents"])
+    n = int(summary.get("agents", f["agents"]))
     if f["agents"] != n:
         raise ParameterError(f"`scenario` has {f['agents']} agents but the run has {n}.")
     x = np.array([tr[f"agent{i}.state"] for i in range(n)])
     mode = np.array([tr[f"agent{i}.mode"] for i in range(n)]).astype(int)
     lost = _lost_times(summary, n)
     status = np.where(tr.t[None, :] >= lost[:, None], LOST, mode)
-    return RunView(f"{summary['scenario']} / {summary['controller']}", tr.t,
+    title = f"{summary['scenario']} / {summary.get('controller', sc['controller']['kind'])}"
+    if summary.get("status", "ok") != "ok":  # a partial or lost run says so on every frame
+        title += f" ({summary['status']})"
+    return RunView(title, tr.t,
                    tr["reference"][:, :3], x[:, :, :3], x[:, :, 6:9], status,
-                   summary["switches"], np.array(f["offsets"], dtype=float),
+                   summary.get("switches", []), np.array(f["offsets"], dtype=float),
                    build_topology(f["topology"], n, f["leaders"], f["pinning"]),
                    float(f["sensing_range"]), float(sc["plant"]["l"]))
 
@@ -207,7 +211,7 @@ class _Scene:
         ax = self.ax = self.fig.add_axes((0.0, -0.03, 1.0, 0.96), projection="3d")
         slots_all = v.reference[None] + v.offsets[:, None]
         pts = np.concatenate([v.pos.reshape(-1, 3), slots_all.reshape(-1, 3)])
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)  # a failed run ends in NaN
         span = hi - lo
         # Bodies (two arms and half an arm of thrust axis, in body coordinates) enlarged to
         # 4 % of the scene where that stays within a third of the closest slot spacing: a

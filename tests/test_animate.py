@@ -68,7 +68,9 @@ def test_lost_control_is_drawn_in_its_own_colour(noise_run, tmp_path):
     d, _ = noise_run
     shutil.copy(d / "trace.npz", tmp_path)
     summary = json.loads((d / "summary.json").read_text())
-    summary["control"] = [{"lost_t": None}, {"lost_t": 6.0}, None, None]
+    # The per-agent control report of summary.json (status lost-control).
+    summary["control"] = [{"agent": i, "kept": i != 1, "lost_at_s": 6.0 if i == 1 else None,
+                           "reason": "attitude error" if i == 1 else None} for i in range(4)]
     (tmp_path / "summary.json").write_text(json.dumps(summary))
     v = load_run(tmp_path)
     assert np.all(v.status[1, v.t >= 6.0] == LOST) and not np.any(v.status[1, v.t < 6.0] == LOST)
@@ -155,8 +157,9 @@ def test_bad_run_directories_raise(noise_run, tmp_path):
         load_run(_copy_run(d, tmp_path / "a", scenario="mine"))
     (tmp_path / "b").mkdir()
     with pytest.raises(ParameterError, match=r"summary.json key `control` must be a list of 4 "
-                                             r"per-agent entries; got 'yes'"):
+                                             r"dicts with `lost_at_s`; got 'yes'"):
         load_run(_copy_run(d, tmp_path / "b", control="yes"))
+    assert not np.any(load_run(_copy_run(d, tmp_path / "b", control=[])).status == LOST)
 
 
 def test_cli_error_is_one_line(tmp_path, capsys):

@@ -1,7 +1,8 @@
 """Animation cost: ``hycosim animate`` with its defaults (15 frames/s, speed 1, GIF) on
 ``paper-noise`` with the hybrid controller (4 agents, 30 s) and on the 64-agent grid of
 ``formation64.toml`` (4 s). Each render is reported in seconds and per frame, and as a
-ratio against simulating the same run in the same process. The aim for the 4-agent,
+ratio against simulating the same run in the same process; the CPU time of the
+render is given too, as the wall time depends on the machine's load (also reported). The aim for the 4-agent,
 30 s run is under 60 s on 2 cores.
 
     python studies/benchmarks/animate.py [--duration 30] [--out DIR]
@@ -13,6 +14,7 @@ import argparse
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 
 from studies.animate import animate_run
@@ -26,10 +28,12 @@ def case(sc: dict, out: Path) -> dict:
     """Simulate ``sc`` into ``out``, render its animation; the timings."""
     tr, summary, info = simulate_scenario(sc, progress=False)
     save_run(out, tr, summary, info, figures=False)
+    cpu = time.process_time()
     r = animate_run(out, out / "animation.gif", scenario=sc)
+    cpu = time.process_time() - cpu
     return {"agents": summary["agents"], "flight_s": summary["duration_s"],
             "switches": len(summary["switches"]), "frames": r.frames,
-            "render_s": round(r.seconds, 2), "ms_per_frame": round(1e3 * r.seconds / r.frames, 1),
+            "render_s": round(r.seconds, 2), "render_cpu_s": round(cpu, 2), "ms_per_frame": round(1e3 * r.seconds / r.frames, 1),
             "simulate_s": round(summary["wall_time_s"], 2),
             "render_over_simulate": round(r.seconds / summary["wall_time_s"], 2),
             "gif_MiB": round((out / "animation.gif").stat().st_size / 2**20, 2),
