@@ -38,15 +38,11 @@ def _cli(args) -> int:
 
 
 def run_study(out: Path, duration: float | None = None) -> list[dict]:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
     from studies.run import save_run, simulate_scenario
     from studies.scenario import load_scenario
 
     over = {} if duration is None else {"duration": duration}
     runs = {}
-    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
     for key, scen, ctl in (("nominal", "paper-nominal", "hybrid"),
                            ("noise", "paper-noise", "hybrid"), ("noise_mpc", "paper-noise", "mpc"),
                            ("noise_pid", "paper-noise", "pid"),
@@ -55,15 +51,12 @@ def run_study(out: Path, duration: float | None = None) -> list[dict]:
         tr, summ, info = simulate_scenario(sc, ctl, progress=False)
         save_run(out / "runs" / key, tr, summ, info, figures=False)
         runs[key] = (sc, tr, summ, info)
-        if key == "noise":
-            anim = pool.submit(_animate, out / "runs" / key, out / "animation.gif", sc)
     runs["nmpc"] = _nmpc_run(runs["nominal"][0])
     figs = _figures(out / "figures", runs)
     claims = _claims(runs, figs)
     (out / "claims.json").write_text(json.dumps(claims, indent=2))
     (out / "REPORT.md").write_text(_report(runs, claims))
-    _html_report(out, runs, claims, anim.result())
-    pool.shutdown()
+    _html_report(out, runs, claims)
     return claims
 
 
@@ -326,19 +319,15 @@ def _report(runs: dict, claims: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _animate(run_dir: Path, path: Path, sc: dict) -> Path:
-    """The noisy run's animation at a modest size and frame rate (it renders in a second
-    process while the other runs simulate)."""
+def _html_report(out: Path, runs: dict, claims: list[dict]) -> Path:
+    """``report.html``: the claims beside their figures, the noisy run's animation
+    (``animation.gif``, small and at 6 frames/s so that it costs about 2 s) and the runs'
+    parameters and results, on one self-contained page."""
     from studies.animate import animate_run
-
-    return animate_run(run_dir, path, fps=6, speed=2.0, dpi=70, scenario=sc).path
-
-
-def _html_report(out: Path, runs: dict, claims: list[dict], animation: Path) -> Path:
-    """``report.html``: the claims beside their figures, the noisy run's animation and
-    the runs' parameters and results, on one self-contained page."""
     from studies.paper.html_report import table, write_page
 
+    animation = animate_run(out / "runs" / "noise", out / "animation.gif", fps=6, speed=2.0,
+                            dpi=70, scenario=runs["noise"][0]).path
     params = []
     for key, (sc, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
         c, d, f = sc["controller"], sc["disturbance"], sc["formation"]
