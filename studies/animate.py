@@ -246,7 +246,7 @@ class _Scene:
         self.stamp = self.fig.text(0.02, 0.955, "", fontsize=10, family="monospace",
                                    va="center")
         scale = f"; bodies drawn {a / v.arm:.1f}x" if a > v.arm * 1.05 else ""
-        title = self.fig.text(0.02, 0.985, f"{v.title}{scale}", fontsize=9, va="center",
+        title = self.fig.text(0.02, 0.978, f"{v.title}{scale}", fontsize=9, va="center",
                               color="0.3")
         self.events = self.fig.text(0.02, 0.93, "", fontsize=7, family="monospace",
                                     va="top")
