@@ -39,7 +39,6 @@ __all__ = [
     "animate_run",
     "edges_at",
     "load_run",
-    "mode_colour_names",
     "register",
 ]
 
@@ -47,11 +46,6 @@ __all__ = [
 LOST = 2
 MODE_COLOURS = {-1: "#7f7f7f", 0: "#1f77b4", 1: "#d62728", LOST: "#9467bd"}
 _LABELS = {-1: "no modes", 0: "MPC", 1: "TUBE", LOST: "lost control"}
-
-
-def mode_colour_names() -> dict[str, str]:
-    """Status label -> hex colour, as the legend shows them."""
-    return {_LABELS[k]: c for k, c in MODE_COLOURS.items()}
 
 
 def register(sub) -> None:
@@ -99,8 +93,9 @@ class RunView:
 
 @dataclass
 class Rendered:
-    """A written animation: where, how many frames, at which flight times, how long it
-    took, and where each agent's centre lands in each frame (pixels, origin top-left)."""
+    """A written animation: where, how many frames, at which flight times, how long the
+    rendering took (s), and where each agent's centre lands in each frame (pixels, origin
+    top-left)."""
 
     path: Path
     frames: int
@@ -301,15 +296,15 @@ class _Scene:
         else:
             self.trails.set_segments([])
         # Switch events: a ring round the agents that switched in the last 0.4 s, and the
-        # latest events as text.
-        recent = [sw for sw in v.switches if t - 0.4 < sw["t"] <= t]
-        ring = sorted({sw["agent"] for sw in recent})
+        # latest events as text (summary.json lists the switches in time order).
+        done = int(np.searchsorted(self.sw_t, t, side="right"))
+        ring = sorted({sw["agent"] for sw in
+                       v.switches[int(np.searchsorted(self.sw_t, t - 0.4, side="right")):done]})
         self.flash.set_data_3d(p[ring, 0], p[ring, 1], p[ring, 2])
         counts = "  ".join(f"{_LABELS[m]} {int(np.sum(st == m))}"
                            for m in sorted(set(st.tolist())))
         self.stamp.set_text(f"t = {t:6.2f} s   {counts}")
-        done = int(np.searchsorted(self.sw_t, t, side="right"))
-        last = [sw for sw in v.switches[:done] if t - 1.5 < sw["t"]]
+        last = v.switches[int(np.searchsorted(self.sw_t, t - 1.5, side="right")):done]
         lines = [f"{sw['t']:6.2f} s  agent {sw['agent']:>2}  {sw['from']} -> {sw['to']}"
                  for sw in last[-4:]]
         if len(last) > 4:
@@ -351,6 +346,8 @@ def _gif_writer(fps: int, palette):
     from PIL import Image
 
     class Writer(animation.PillowWriter):
+        # PillowWriter keeps its frames in ``_frames`` (matplotlib >= 3.1); the tests read
+        # the GIF back, so a change there fails them rather than the picture.
         def grab_frame(self, **savefig_kwargs):
             super().grab_frame(**savefig_kwargs)
             self._frames[-1] = self._frames[-1].convert("RGB").quantize(
@@ -359,7 +356,7 @@ def _gif_writer(fps: int, palette):
     return Writer(fps=fps)
 
 
-def frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
+def _frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
     """Flight times shown by the frames: every ``speed / fps`` seconds from ``t0``."""
     return t0 + np.arange(int(np.floor((t1 - t0) * fps / speed + 1e-9)) + 1) * speed / fps
 
@@ -404,23 +401,22 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
                            "(e.g. apt-get install ffmpeg) or write a .gif.")
     v = load_run(run_dir, scenario)
     wall = time.perf_counter()
-    times = frame_times(float(v.t[0]), float(v.t[-1]), fps, speed)
+    times = _frame_times(float(v.t[0]), float(v.t[-1]), fps, speed)
     ks = np.clip(np.searchsorted(v.t, times + 1e-9, side="right") - 1, 0, len(v.t) - 1)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pixels = np.empty((len(ks), v.n, 2))
     # Unhinted glyphs: the text drawn every frame costs a third as much, and looks the same
     # at this size.
     with matplotlib.rc_context({"text.hinting": "no_hinting"}):
         scene = _Scene(v, size, dpi, trail_s)
-    writer = _gif_writer(fps, _palette(scene.background)) if suffix == ".gif" else \
-        animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    pixels = np.empty((len(ks), v.n, 2))
-    try:
-        with writer.saving(scene.fig, str(out), dpi), \
-                matplotlib.rc_context({"text.hinting": "no_hinting"}):
-            for f, k in enumerate(ks):
-                scene.draw(int(k))
-                writer.grab_frame()
-                pixels[f] = scene.agent_pixels(int(k))
-    finally:
-        plt().close(scene.fig)
+        writer = _gif_writer(fps, _palette(scene.background)) if suffix == ".gif" else \
+            animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
+        try:
+            with writer.saving(scene.fig, str(out), dpi):
+                for f, k in enumerate(ks):
+                    scene.draw(int(k))
+                    writer.grab_frame()
+                    pixels[f] = scene.agent_pixels(int(k))
+        finally:
+            plt().close(scene.fig)
     return Rendered(out, len(ks), v.t[ks], time.perf_counter() - wall, pixels)
