@@ -26,10 +26,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from automaton.exceptions import ParameterError
+
+if TYPE_CHECKING:
+    from components.formation.graph import Topology
 
 __all__ = [
     "LOST",
@@ -82,7 +86,7 @@ class RunView:
     status: np.ndarray       #: (N, K) mode index, -1 without modes, LOST after control is lost
     switches: list[dict]     #: summary.json's switch events (agent, t, from, to)
     offsets: np.ndarray      #: (N, 3) formation offsets
-    topology: object         #: the scenario's Topology
+    topology: Topology       #: the scenario's graph
     sensing_range: float     #: m, 0 = unlimited
     arm: float               #: arm length, m
 
@@ -329,7 +333,7 @@ def _palette(background: np.ndarray):
     from matplotlib.colors import to_rgb
     from PIL import Image
 
-    pal = Image.fromarray(background[..., :3]).quantize(200).getpalette()[:600]
+    pal = (Image.fromarray(background[..., :3]).quantize(200).getpalette() or [])[:600]
     for c in [*MODE_COLOURS.values(), "k", "0.45", "0.35"]:
         for a in np.linspace(0.125, 1.0, 8):
             pal += [round(255 * (1 - a + a * x)) for x in to_rgb(c)]

@@ -1,9 +1,9 @@
 """Animation cost: ``hycosim animate`` with its defaults (15 frames/s, speed 1, GIF) on
 ``paper-noise`` with the hybrid controller (4 agents, 30 s) and on the 64-agent grid of
 ``formation64.toml`` (4 s). Each render is reported in seconds and per frame, and as a
-ratio against simulating the same run in the same process; the CPU time of the
-render is given too, as the wall time depends on the machine's load (also reported). The aim for the 4-agent,
-30 s run is under 60 s on 2 cores.
+ratio against simulating the same run in the same process; its CPU time is given too,
+as the wall time depends on the machine's load (also reported). The aim for the
+4-agent, 30 s run is under 60 s on 2 cores.
 
     python studies/benchmarks/animate.py [--duration 30] [--out DIR]
 """
@@ -33,7 +33,8 @@ def case(sc: dict, out: Path) -> dict:
     cpu = time.process_time() - cpu
     return {"agents": summary["agents"], "flight_s": summary["duration_s"],
             "switches": len(summary["switches"]), "frames": r.frames,
-            "render_s": round(r.seconds, 2), "render_cpu_s": round(cpu, 2), "ms_per_frame": round(1e3 * r.seconds / r.frames, 1),
+            "render_s": round(r.seconds, 2), "render_cpu_s": round(cpu, 2),
+            "ms_per_frame": round(1e3 * r.seconds / r.frames, 1),
             "simulate_s": round(summary["wall_time_s"], 2),
             "render_over_simulate": round(r.seconds / summary["wall_time_s"], 2),
             "gif_MiB": round((out / "animation.gif").stat().st_size / 2**20, 2),
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=None, help="keep the runs and GIFs here")
     args = ap.parse_args(argv)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="hycosim-anim-"))
-    res = {"paper_noise": case(load_scenario("paper-noise", {"duration": args.duration}),
+    res: dict = {"paper_noise": case(load_scenario("paper-noise", {"duration": args.duration}),
                                out / "paper-noise"),
            "formation64": case(load_scenario(FORMATION64), out / "formation64"),
            "aim_render_s_4_agents_30_s": 60.0,

@@ -295,10 +295,11 @@ def _results(runs: dict) -> tuple[list[str], list[list[str]]]:
     rows = []
     for key, (_, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
         m = s["metrics"]
-        rows.append([f"{key} ({s['controller']})", f"{np.round(m['rms_position_error_m'], 4).tolist()}",
-                     f"{np.round(m['rms_attitude_error_rad'], 5).tolist()}", f"{len(s['switches'])}",
-                     f"{np.round(s['time_in_tube_s'], 2).tolist()}", f"{m['constraint_violations']}",
-                     f"{s['wall_time_s']:.2f}"])
+        rows.append([f"{key} ({s['controller']})",
+                     str(np.round(m["rms_position_error_m"], 4).tolist()),
+                     str(np.round(m["rms_attitude_error_rad"], 5).tolist()),
+                     str(len(s["switches"])), str(np.round(s["time_in_tube_s"], 2).tolist()),
+                     str(m["constraint_violations"]), f"{s['wall_time_s']:.2f}"])
     return ["run", "RMS position error [m]", "RMS attitude error [rad]", "switches",
             "time in TUBE [s]", "violations", "wall [s]"], rows
 
