@@ -3,7 +3,9 @@
 Runs ``paper-nominal`` with the hybrid controller, and ``paper-noise`` with
 the hybrid controller, the primary MPC alone and the PID baseline (same
 seed), then writes one PNG per figure, ``claims.json`` and ``REPORT.md``:
-for each claim the figure, the number and whether it holds, as it comes out.
+for each claim the figure, the number and whether it holds, as it comes out;
+and ``report.html``, the same on one self-contained page with the noisy run's
+animation (``animation.gif``).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ def _cli(args) -> int:
     claims = run_study(Path(args.out), duration=args.duration)
     for c in claims:
         print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {c['measured']}")
-    print(f"report: {Path(args.out) / 'REPORT.md'}")
+    print(f"report: {Path(args.out) / 'REPORT.md'} (one page: {Path(args.out) / 'report.html'})")
     return 0
 
 
