@@ -53,7 +53,7 @@ POSITION_ERROR_LIMIT_M = 5.0
 
 #: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
 RUN_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv", "trace.signals.json",
-             "trace.mat", "trace.parquet", "figures")
+             "trace.mat", "trace.parquet", "figures", "animation.gif")
 
 #: Exit code of ``hycosim run`` per status (bad input exits 2; SIGTERM 143).
 EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "interrupted": 130}
@@ -86,6 +86,8 @@ def register(sub) -> None:
     p.add_argument("--format", default="npz,csv",
                    help="comma-separated trace formats: npz, csv, mat, parquet "
                         "(default npz,csv; parquet needs hycosim[parquet])")
+    p.add_argument("--animate", action="store_true",
+                   help="also write OUT/animation.gif (see hycosim animate)")
     p.set_defaults(func=_cli)
 
 
@@ -165,7 +167,12 @@ def _cli(args) -> int:
             save_run(out.staging, trace, summary, info,
                      figures=done and not args.no_figures,
                      formats=formats if summary["status"] != "interrupted" else ("npz",))
-    return _report(args, summary, stop.signum)
+    rc = _report(args, summary, stop.signum)
+    if args.animate and trace is not None and summary["status"] in ("ok", "lost-control"):
+        from .animate import animate_run
+
+        print(f"animation: {animate_run(args.out, scenario=sc).path}")
+    return rc
 
 
 def _report(args, summary: dict, signum: int | None) -> int:
