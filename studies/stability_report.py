@@ -1,163 +1,655 @@
-"""``hycosim stability``: a Lyapunov stability report for a topology and gains.
+"""``hycosim stability``: a stability report for a formation topology and gains,
+and (``--attitude SCENARIO``) for the scenario's switched MPC / tube-MPC attitude loop.
 
-Writes ``report.md``, ``report.json``, ``poles.png`` and ``topology.png``
-into ``--out``; ``--json`` prints the JSON to stdout as well.
+Writes ``report.md``, a self-contained ``report.html`` (figures embedded),
+``report.json`` (P, eigenvalues, gain map, switched-loop result and the inputs)
+and the figures as PNG into ``--out``. ``--check`` exits 1 when anything is not
+stable; errors exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import base64
+import html
 import json
+import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from automaton.exceptions import ParameterError
 from components.formation.graph import Topology, build_topology
-from components.formation.stability import StabilityResult, analyze, common_lyapunov, sensing_subtopologies
+from components.formation.stability import (
+    DENSE_LIMIT,
+    SENSING_MAX_EDGES,
+    StabilityResult,
+    analyze,
+    common_lyapunov,
+    describe_mode,
+    gain_map,
+    root_locus,
+    sensing_subtopologies,
+)
 
-__all__ = ["register", "write_report", "parse_leaders"]
+__all__ = ["PLOT_LIMIT", "attitude_analysis", "parse_leaders", "register", "write_report"]
+
+#: Largest graph whose nodes and edges are drawn (beyond it the drawing is unreadable).
+PLOT_LIMIT = 60
+
+A_HS_DEFINITION = (
+    "A_HS is the closed-loop matrix of the formation errors of ONE translational axis: "
+    "d/dt [e; e'] = A_HS [e; e'] with A_HS = [[0, I_N], [-k1 G, -k2 G]] (eq. 55), where e "
+    "stacks the N agents' position errors on that axis and G = G^D - G^A + G^L (eq. 21). "
+    "The x, y and z axes are decoupled and identical (the 3-D system is A_HS kron I3), so "
+    "one verdict holds for all three.")
 
 
 def register(sub) -> None:
-    p = sub.add_parser("stability", help="Lyapunov stability report of A_HS for a topology",
+    p = sub.add_parser("stability", help="stability report of A_HS for a topology, and of a "
+                                         "scenario's switched attitude loop",
                        description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("--topology", default="paper",
+    p.add_argument("--topology", default=None,
                    help="paper (default), ring, line, star, complete, grid, random, or a "
                         ".csv/.json/.graphml file")
-    p.add_argument("--agents", type=int, default=4, help="agents of a built-in topology")
-    p.add_argument("--leaders", default="0", help="0-based leader indices, e.g. 0,2")
-    p.add_argument("--pinning", type=float, default=1.0, help="leader pinning gain b_i")
-    p.add_argument("--k1", type=float, default=1.0, help="position gain (default 1)")
-    p.add_argument("--k2", type=float, default=2.0, help="velocity gain (default 2)")
-    p.add_argument("--directed", action="store_true", help="treat the graph as directed")
+    p.add_argument("--agents", type=int, default=None, help="agents of a built-in topology "
+                                                            "(default 4)")
+    p.add_argument("--leaders", default=None,
+                   help="leaders by node id or 0-based index, e.g. uav1,uav4 or 0,2 "
+                        "(default: the file's leaders, else 0)")
+    p.add_argument("--pinning", type=float, default=None, help="leader pinning gain b_i "
+                                                               "(default 1)")
+    p.add_argument("--k1", type=float, default=None, help="position gain (default 1)")
+    p.add_argument("--k2", type=float, default=None, help="velocity gain (default 2)")
+    p.add_argument("--directed", action="store_true",
+                   help="treat the graph as directed (a ring: each agent hears only its "
+                        "predecessor)")
     p.add_argument("--sensing", action="store_true",
                    help="also search a common Lyapunov function over every topology a "
-                        "sensing range can make of this one (LMI)")
+                        f"sensing range can make of this one (LMI; at most "
+                        f"{SENSING_MAX_EDGES} edges)")
+    p.add_argument("--attitude", metavar="SCENARIO", default=None,
+                   help="also analyse the scenario's switched MPC / tube-MPC attitude loop; "
+                        "the formation (topology, leaders, pinning, k1, k2) defaults to the "
+                        "scenario's")
     p.add_argument("--out", default="stability-report", help="output folder")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 when anything analysed is not stable (for CI gates)")
     p.set_defaults(func=run)
 
 
-def parse_leaders(text: str) -> list[int]:
-    try:
-        return [int(v) for v in str(text).split(",") if v.strip()]
-    except ValueError:
-        raise ParameterError(f"`--leaders` must be comma-separated 0-based indices; "
-                             f"got {text!r}.") from None
+def parse_leaders(text: str | None) -> list[str] | None:
+    """``"uav1, uav4"`` -> ``["uav1", "uav4"]``: ids or indices, resolved by the topology."""
+    if text is None:
+        return None
+    out = [v.strip() for v in str(text).split(",") if v.strip()]
+    if not out:
+        raise ParameterError(f"`--leaders` must be comma-separated node ids or 0-based "
+                             f"indices; got {text!r}.")
+    return out
+
+
+def _inputs(args: argparse.Namespace) -> dict:
+    """The formation inputs: command line first, then the scenario's, then the defaults."""
+    f = {}
+    if args.attitude:
+        from studies.scenario import load_scenario
+
+        sc = load_scenario(args.attitude)
+        fs = sc["formation"]
+        f = {"topology": fs["topology"], "agents": fs["agents"], "leaders": fs["leaders"],
+             "pinning": fs["pinning"], "k1": fs["k1"], "k2": fs["k2"]}
+    given = {"topology": args.topology, "agents": args.agents,
+             "leaders": parse_leaders(args.leaders), "pinning": args.pinning, "k1": args.k1,
+             "k2": args.k2}
+    out = {"topology": "paper", "agents": 4, "leaders": None, "pinning": 1.0, "k1": 1.0,
+           "k2": 2.0}
+    out.update(f)
+    out.update({k: v for k, v in given.items() if v is not None})
+    out["directed"] = bool(args.directed)
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
-    topo = build_topology(args.topology, args.agents, parse_leaders(args.leaders), args.pinning,
-                          args.directed)
-    res = analyze(topo, args.k1, args.k2)
-    extra = None
-    if args.sensing:
-        subs = sensing_subtopologies(topo)
-        lmi = common_lyapunov([analyze(t, args.k1, args.k2).A for t in subs])
-        extra = {"topologies": len(subs), "found": lmi["found"], "max_eig": lmi["max_eig"],
-                 "status": lmi["status"], "statement": lmi["statement"]}
-    data = write_report(res, Path(args.out), common=extra)
+    inp = _inputs(args)
+    topo = build_topology(inp["topology"], inp["agents"], inp["leaders"], inp["pinning"],
+                          inp["directed"])
+    res = analyze(topo, inp["k1"], inp["k2"])
+    sensing = _sensing(topo, res) if args.sensing else None
+    attitude = attitude_analysis(args.attitude) if args.attitude else None
+    data = write_report(res, Path(args.out), common=sensing, attitude=attitude, inputs=inp)
     if args.json:
         print(json.dumps(data, indent=2))
     else:
-        print(f"{res.verdict}\nreport: {Path(args.out) / 'report.md'}")
+        print("\n".join(_headline(res, sensing, attitude)))
+        print(f"report: {Path(args.out) / 'report.md'} (also report.html, report.json)")
+    if args.check and not data["all_stable"]:
+        print(f"hycosim stability: check failed: {'; '.join(data['not_stable'])}",
+              file=sys.stderr)
+        return 1
     return 0
 
 
-def write_report(res: StabilityResult, out: Path, common: dict | None = None) -> dict:
-    """Write report.md, report.json, poles.png, topology.png; return the JSON dict."""
+def _sensing(topo: Topology, res: StabilityResult) -> dict:
+    pairs = len({(min(i, j), max(i, j)) for i, j in topo.edge_set()})
+    subs = sensing_subtopologies(topo)
+    lmi = common_lyapunov([analyze(t, res.k1, res.k2).A for t in subs])
+    return {"subsets_checked": 2 ** pairs - 1, "topologies": len(subs), "found": lmi["found"],
+            "max_eig": lmi["max_eig"], "status": lmi["status"], "statement": lmi["statement"],
+            "limit_edges": SENSING_MAX_EDGES}
+
+
+# -- the switched attitude loop ----------------------------------------------------------------
+def attitude_analysis(scenario: str | dict) -> dict:
+    """The switched MPC / tube-MPC attitude loop of a scenario (see
+    :mod:`components.control.switching_stability`): both closed-loop matrices, the common
+    quadratic Lyapunov function or the minimum dwell, and which of the scenario's
+    hysteresis / dwell settings is covered."""
+    from components.control.switching_stability import (
+        analyze_switching,
+        switched_mpc_tube,
+    )
+    from components.quadrotor.plant import QuadrotorParams
+    from studies.paper.formation_diagram import controllers
+    from studies.scenario import load_scenario
+
+    sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    p, c, dt = sc["plant"], sc["controller"], sc["dt"]
+    params = QuadrotorParams(**{k: p[k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max",
+                                                  "g")})
+    mpc, tube, _, _ = controllers(sc, params)
+    modes = switched_mpc_tube(mpc, tube)
+    dwell_steps = math.floor(c["dwell"] / dt + 1e-9)
+    res = analyze_switching(modes.M, dwell_steps=dwell_steps)
+    need = res["min_dwell_steps"]
+    settings = []
+    for label, hyst, dwell in (("scenario", c["hysteresis"], c["dwell"]),
+                               ("paper's exact switching", 0.0, 0.0)):
+        steps = math.floor(dwell / dt + 1e-9)
+        ok = need is not None and steps >= need
+        settings.append({"setting": label, "hysteresis_rad": hyst, "dwell_s": dwell,
+                         "dwell_steps": steps, "covered": bool(ok)})
+    common = res["common"] or {}
+    same = bool(np.allclose(mpc.Kx, tube.nominal.Kx) and np.allclose(mpc.Ku, tube.nominal.Ku))
+    rho = {k: float(v) for k, v in res["spectral_radius"].items()}
+    return {"scenario": sc.get("name", str(scenario)), "source": sc.get("source"),
+            "dt": dt, "controller_kind": c["kind"], "eps": c["eps"],
+            "Np": mpc.Np, "Nc": mpc.Nc, "state": modes.description,
+            "spectral_radius": rho,
+            "time_constant_s": {k: (-dt / math.log(v) if 0 < v < 1 else None)
+                                for k, v in rho.items()},
+            "common_lyapunov_found": bool(common.get("found")),
+            "certificate": common.get("check"),
+            "P": None if common.get("P") is None else np.asarray(common["P"]).tolist(),
+            "min_dwell_steps": need,
+            "min_dwell_s": None if need is None else need * dt,
+            "dwell_lmi_steps": (res["dwell_lmi"] or {}).get("steps"),
+            "dwell_lyapunov": {k: v for k, v in (res["dwell_lyapunov"] or {}).items()},
+            "settings": settings, "stable": bool(res["covered"]),
+            "statement": res["statement"],
+            "same_nominal_law": same,
+            "structure": ("The tube's nominal MPC has the primary MPC's weights and horizons, "
+                          "so without a bound active the two modes differ only in the "
+                          "ancillary feedback on the deviation e = x - z (e+ = (A + B K) e)."
+                          if same else "The tube's nominal MPC differs from the primary."),
+            "hysteresis_note": "A hysteresis band stops chattering but bounds no time between "
+                               "switches (the error can cross the band in one step), so only "
+                               "the dwell enters the guarantee.",
+            "variants": "No offset-free or disturbance-estimate variant of the attitude "
+                        "controllers exists in this version, so none is analysed.",
+            "scope": "The unconstrained region of both QPs (no bound active), disturbance-free "
+                     "model; active bounds and the additive disturbance (the tube's invariant "
+                     "set) are outside this statement.",
+            "matrices": {k: v.tolist() for k, v in modes.M.items()},
+            "_modes": modes}
+
+
+# -- the report --------------------------------------------------------------------------------
+def _write(path: Path, data: str | bytes) -> None:
+    """Write one output file (one place to make writes atomic)."""
+    if isinstance(data, str):
+        path.write_text(data)
+    else:
+        path.write_bytes(data)
+
+
+def _headline(res: StabilityResult, sensing: dict | None, attitude: dict | None) -> list[str]:
+    t = res.topology
+    lines = [A_HS_DEFINITION,
+             (f"Verdict for topology '{t.name}' ({t.n} agents, leaders {t.leader_ids}, "
+             f"k1 = {res.k1:g}, k2 = {res.k2:g}): {res.verdict}"),
+             f"Slowest mode: {describe_mode(res.slowest)}"
+             + (f"; it lives mostly on agents {res.slowest_agents}." if res.slowest_agents
+                else ".")]
+    if sensing:
+        lines.append(f"Sensing range: {sensing['statement']}")
+    if attitude:
+        lines.append(f"Switched attitude loop ({attitude['scenario']}): {attitude['statement']}")
+    return lines
+
+
+def _not_stable(res: StabilityResult, sensing, attitude) -> list[str]:
+    bad = []
+    if not res.hurwitz:
+        bad.append(f"A_HS is not Hurwitz (max Re {res.max_real_part:.4g})")
+    if res.gain_condition_holds is False:
+        bad.append(f"directed gain condition k2^2/k1 = {res.k2 ** 2 / res.k1:.4g} > "
+                   f"{res.gain_bound:.4g} violated")
+    if sensing and not sensing["found"]:
+        bad.append("no common Lyapunov function over the sensing-range topologies")
+    if attitude and not attitude["stable"]:
+        bad.append("switched attitude loop not covered")
+    return bad
+
+
+def write_report(res: StabilityResult, out: Path, common: dict | None = None,
+                 attitude: dict | None = None, inputs: dict | None = None) -> dict:
+    """Write report.md, report.html, report.json and the figures; return the JSON dict."""
     out.mkdir(parents=True, exist_ok=True)
+    t = res.topology
     data = res.to_json()
+    gm = _gain_map(res)
+    data["definition"] = A_HS_DEFINITION
+    data["gain_map"] = {"condition": "k2^2 / k1 > bound (k1, k2 > 0)",
+                        "bound": _finite(gm["bound"]),
+                        "region": _region_text(res, gm["bound"]),
+                        "k1": gm["k1"].tolist(), "k2": gm["k2"].tolist(),
+                        "boundary_k2": [_finite(v) for v in gm["boundary_k2"]],
+                        "max_real": gm["max_real"].tolist()}
     if common is not None:
         data["common_lyapunov"] = common
-    (out / "report.json").write_text(json.dumps(data, indent=2))
-    _poles_png(res, out / "poles.png")
-    _topology_png(res.topology, out / "topology.png")
-    (out / "report.md").write_text(_markdown(res, data))
+    if attitude is not None:
+        data["attitude"] = {k: v for k, v in attitude.items() if not k.startswith("_")}
+    data["inputs"] = inputs or {}
+    bad = _not_stable(res, common, attitude)
+    data["all_stable"], data["not_stable"] = not bad, bad
+    figs = {"poles.png": _poles_png(res), "gain_map.png": _gain_map_png(res, gm),
+            "root_locus.png": _root_locus_png(res, gm)}
+    if t.n <= PLOT_LIMIT:
+        figs["topology.png"] = _topology_png(t)
+    if attitude is not None:
+        figs["attitude_switching.png"] = _attitude_png(attitude)
+    for name, png in figs.items():
+        _write(out / name, png)
+    data["figures"] = list(figs)
+    blocks = _blocks(res, data, common, attitude)
+    _write(out / "report.json", json.dumps(data, indent=1))
+    _write(out / "report.md", _markdown(blocks))
+    _write(out / "report.html", _html(blocks, figs, f"Stability report: {t.name}"))
     return data
 
 
-def _markdown(res: StabilityResult, data: dict) -> str:
+def _finite(v):
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+def _region_text(res: StabilityResult, bound: float) -> str:
     t = res.topology
-    lines = [f"# Stability report: topology `{t.name}`", "",
-             f"**Verdict.** {res.verdict}", "",
-             "| quantity | value |", "|---|---|",
-             f"| agents | {t.n} |", f"| leaders (0-based) | {t.leaders} |",
-             f"| pinning gains | {np.round(t.pinning, 4).tolist()} |",
-             f"| directed | {t.directed} |", f"| k1, k2 | {res.k1:g}, {res.k2:g} |",
-             f"| isolated agents | {t.isolated() or 'none'} |",
-             f"| agents no leader reaches | {t.unreached() or 'none'} |",
-             f"| Assumption 4 holds | {res.G_condition_holds} |",
-             f"| A_HS Hurwitz | {res.hurwitz} |",
-             f"| max Re eig(A_HS) | {res.max_real_part:.6g} |"]
-    if data["lyapunov"]:
-        ly = data["lyapunov"]
-        lines += [f"| eig(P) range | {ly['P_min_eig']:.6g} .. {ly['P_max_eig']:.6g} |",
-                  f"| residual of A'P + PA + I | {ly['residual']:.3g} |",
-                  f"| decay-rate bound 1/(2 max eig P) | {ly['decay_rate_bound']:.4g} /s |"]
+    if not res.G_condition_holds:
+        return "empty: G violates Assumption 4, so no gains make A_HS Hurwitz."
+    if bound == 0.0:
+        return ("every k1 > 0, k2 > 0 (the spectrum of G is real and positive: "
+                + ("an undirected connected pinned graph)." if not t.directed
+                   else "a directed graph without complex eigenvalues)."))
+    return (f"k2 > sqrt({bound:.4g} k1), i.e. k2^2 / k1 > {bound:.4g} "
+            f"(max over mu of Im(mu)^2 / (Re(mu) |mu|^2)).")
+
+
+def _gain_map(res: StabilityResult) -> dict:
+    from components.formation.stability import gain_bound
+
+    b = gain_bound(res.eig_G)
+    k1max = 3.0 * res.k1
+    k2max = max(3.0 * res.k2, 1.5 * math.sqrt(b * k1max) if math.isfinite(b) else 0.0, 1.0)
+    return gain_map(res.eig_G, np.linspace(k1max / 60, k1max, 60),
+                    np.linspace(0.0, k2max, 61))
+
+
+# -- text: blocks rendered as markdown and as HTML ---------------------------------------------
+def _fmt(z: complex) -> str:
+    return f"{z.real:.4f}" if abs(z.imag) < 5e-5 else f"{z.real:.4f}{z.imag:+.4f}j"
+
+
+def _blocks(res: StabilityResult, data: dict, common, attitude) -> list[tuple]:
+    t = res.topology
+    B: list[tuple] = [("h1", f"Stability report: topology `{t.name}`"),
+                      ("p", f"**What A_HS is.** {A_HS_DEFINITION}"),
+                      ("p", f"**Verdict.** {res.verdict}"),
+                      ("p", f"**Slowest mode.** {describe_mode(res.slowest)}"
+                            + (f"; it lives mostly on agents {', '.join(res.slowest_agents)}."
+                               if res.slowest_agents else "."))]
+    if attitude:
+        B.append(("p", (f"**Switched attitude loop ({attitude['scenario']}).** "
+                       f"{attitude['statement']}")))
+    if data["not_stable"]:
+        B.append(("p", f"**Not stable:** {'; '.join(data['not_stable'])}."))
+    rows = [("agents", t.n), ("ids", ", ".join(t.ids[:20]) + (" ..." if t.n > 20 else "")),
+            ("leaders (ids)", ", ".join(t.leader_ids)),
+            ("pinning gains of the leaders", ", ".join(f"{t.pinning[i]:g}" for i in t.leaders)),
+            ("directed", t.directed), ("edges", t.n_edges()),
+            ("k1, k2", f"{res.k1:g}, {res.k2:g}"),
+            ("isolated agents", ", ".join(t.ids[i] for i in t.isolated()) or "none"),
+            ("agents no leader reaches", ", ".join(t.ids[i] for i in t.unreached()) or "none"),
+            ("Assumption 4 holds", res.G_condition_holds), ("A_HS Hurwitz", res.hurwitz),
+            ("max Re eig(A_HS) (slowest decay)", f"{res.max_real_part:.6g} /s")]
+    ly = data["lyapunov"]
+    if ly:
+        rows += [("eig(P) range", f"{ly['P_min_eig']:.6g} .. {ly['P_max_eig']:.6g}"),
+                 ("residual of A'P + PA + I", f"{ly['residual']:.3g}"),
+                 ("decay-rate bound 1/(2 max eig P)", f"{ly['decay_rate_bound']:.4g} /s")]
+    elif not res.dense:
+        rows.append(("Lyapunov matrix P", (f"not computed: {t.n} agents > {DENSE_LIMIT} (a dense "
+                                          f"{2 * t.n} x {2 * t.n} Lyapunov solve); the poles "
+                                          f"come from the spectrum of G")))
     if data["gain_condition"]:
         g = data["gain_condition"]
-        lines.append(f"| k2^2/k1 vs bound | {g['k2_sq_over_k1']:.4g} vs {g['bound']:.4g} "
-                     f"({'holds' if g['holds'] else 'fails'}) |")
-    lines += ["", "## G = G^D - G^A + G^L", "", "```"]
-    lines += ["  ".join(f"{v:7.3f}" for v in row) for row in t.G]
-    lines += ["```", "", "## Eigenvalues", "", "| eig(G) | eig(A_HS) |", "|---|---|"]
-    ea = [f"{z.real:.4f}{z.imag:+.4f}j" for z in res.eig_A]
-    eg = [f"{z.real:.4f}{z.imag:+.4f}j" for z in res.eig_G]
-    for i in range(len(ea)):
-        lines.append(f"| {eg[i] if i < len(eg) else ''} | {ea[i]} |")
-    if "common_lyapunov" in data:
-        c = data["common_lyapunov"]
-        lines += ["", "## Switching topologies (sensing range)", "",
-                  f"Over the {c['topologies']} topologies a sensing range can make of this "
-                  f"graph that keep Assumption 4: {c['statement']}"]
-    lines += ["", "![poles](poles.png)", "", "![topology](topology.png)", ""]
-    return "\n".join(lines)
+        rows.append(("k2^2/k1 vs bound", (f"{g['k2_sq_over_k1']:.4g} vs {res.gain_bound:.4g} "
+                                         f"({'holds' if g['holds'] else 'VIOLATED'})")))
+    B.append(("table", ["quantity", "value"], rows))
+    B += [("h2", "Gain map"), ("p", (f"Stable region in the (k1, k2) plane: "
+                                    f"{data['gain_map']['region']} The chosen gains are marked; "
+                                    f"the shading is the Hurwitz test of A_HS on a grid.")),
+          ("fig", "gain_map.png", "stable region of (k1, k2)"),
+          ("fig", "root_locus.png", "root locus of A_HS over k2")]
+    modes = res.modes[:20]
+    B += [("h2", ("Modes (one per distinct eigenvalue mu of G; each pole pair solves "
+                 "s^2 + k2 mu s + k1 mu = 0)")),
+          ("table", ["mu", "mult.", "poles", "decay rate [1/s]", "time const. [s]",
+                     "omega_n [rad/s]", "zeta"],
+           [(_fmt(complex(*m["mu"])), m["multiplicity"],
+             ", ".join(_fmt(complex(*p)) for p in m["poles"]), f"{m['decay_rate']:.4g}",
+             f"{m['time_constant']:.4g}", f"{m['natural_frequency']:.4g}",
+             f"{m['damping_ratio']:.4g}") for m in modes])]
+    if len(res.modes) > 20:
+        B.append(("p", (f"(the 20 slowest of {len(res.modes)} distinct modes; all are in "
+                       f"report.json)")))
+    B.append(("fig", "poles.png", "poles of A_HS"))
+    if t.n <= PLOT_LIMIT:
+        B.append(("fig", "topology.png", "the topology"))
+    else:
+        B.append(("p", f"(the graph is not drawn above {PLOT_LIMIT} agents)"))
+    if res.dense and t.n <= 12:
+        B += [("h2", "G = G^D - G^A + G^L"),
+              ("code", "\n".join("  ".join(f"{v:7.3f}" for v in row) for row in t.G))]
+    if common is not None:
+        B += [("h2", "Switching topologies (sensing range)"),
+              ("p", (f"{common['subsets_checked']} edge subsets checked, {common['topologies']} "
+                    f"keep Assumption 4; over those: {common['statement']}"))]
+    if attitude:
+        B += _attitude_blocks(attitude)
+    inputs = ", ".join(f"{k} = {v}" for k, v in data["inputs"].items())
+    B += [("h2", "Inputs"), ("p", inputs or "(from the API)")]
+    return B
 
 
-def _poles_png(res: StabilityResult, path: Path) -> None:
+def _attitude_blocks(a: dict) -> list[tuple]:
+    rho = a["spectral_radius"]
+    rows = [(k, f"{v:.6f}", f"{a['time_constant_s'][k]:.4g}" if a["time_constant_s"][k]
+             else "-") for k, v in rho.items()]
+    B = [("h2", f"Switched attitude loop: scenario `{a['scenario']}`"),
+         ("p", (f"Closed-loop matrices of both modes on the common state {a['state']} "
+               f"Ts = {a['dt']} s, Np = {a['Np']}, Nc = {a['Nc']}, guard threshold eps = "
+               f"{a['eps']} rad.")),
+         ("table", ["mode", "spectral radius", "time constant -Ts/ln(rho) [s]"], rows),
+         ("p", a["statement"]), ("p", a["structure"])]
+    if a["certificate"]:
+        c = a["certificate"]
+        B.append(("p", (f"Certificate, checked by numpy eigenvalues independently of the "
+                       f"solver: eig(P) in [{c['P_min_eig']:.4g}, {c['P_max_eig']:.4g}]; max "
+                       f"eig(M_q' P M_q - P) / max eig(P) = "
+                       f"{', '.join(f'{v:.3g}' for v in c['max_eig_difference_rel'])}.")))
+    dl = a["dwell_lyapunov"]
+    if dl.get("steps") is not None:
+        B.append(("p", (f"For reference, the mode-Lyapunov dwell bound (Liberzon 2003, "
+                       f"mu lambda^D < 1): D >= {dl['steps']} steps ({dl['reason']}); the "
+                       f"Geromel-Colaneri (2006) LMI bound is used when no common function "
+                       f"exists.")))
+    B.append(("table", ["setting", "hysteresis [rad]", "dwell [s]", "dwell [steps]",
+                        "covered"],
+              [(s["setting"], s["hysteresis_rad"], s["dwell_s"], s["dwell_steps"],
+                "yes" if s["covered"] else "NO") for s in a["settings"]]))
+    B += [("p", a["hysteresis_note"]), ("p", a["scope"]), ("p", a["variants"]),
+          ("fig", "attitude_switching.png", "V along switching sequences")]
+    return B
+
+
+def _markdown(blocks: list[tuple]) -> str:
+    out = []
+    for b in blocks:
+        kind = b[0]
+        if kind == "h1":
+            out += [f"# {b[1]}", ""]
+        elif kind == "h2":
+            out += [f"## {b[1]}", ""]
+        elif kind == "p":
+            out += [b[1], ""]
+        elif kind == "code":
+            out += ["```", b[1], "```", ""]
+        elif kind == "table":
+            out.append("| " + " | ".join(b[1]) + " |")
+            out.append("|" + "---|" * len(b[1]))
+            out += ["| " + " | ".join(str(c).replace("|", "/") for c in r) + " |" for r in b[2]]
+            out.append("")
+        elif kind == "fig":
+            out += [f"![{b[2]}]({b[1]})", ""]
+    return "\n".join(out)
+
+
+def _inline(text: str) -> str:
+    """**bold** and `code` of the markdown text, escaped for HTML."""
+    import re
+
+    s = html.escape(str(text))
+    s = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", s)
+    return re.sub(r"`(.+?)`", r"<code>\1</code>", s)
+
+
+def _html(blocks: list[tuple], figs: dict[str, bytes], title: str) -> str:
+    body = []
+    for b in blocks:
+        kind = b[0]
+        if kind in ("h1", "h2"):
+            body.append(f"<{kind}>{_inline(b[1])}</{kind}>")
+        elif kind == "p":
+            body.append(f"<p>{_inline(b[1])}</p>")
+        elif kind == "code":
+            body.append(f"<pre>{html.escape(b[1])}</pre>")
+        elif kind == "table":
+            head = "".join(f"<th>{_inline(h)}</th>" for h in b[1])
+            rows = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>"
+                           for r in b[2])
+            body.append(f"<table><tr>{head}</tr>{rows}</table>")
+        elif kind == "fig":
+            src = base64.b64encode(figs[b[1]]).decode("ascii")
+            body.append(f'<figure><img alt="{html.escape(b[2])}" src="data:image/png;base64,'
+                        f'{src}"><figcaption>{html.escape(b[2])}</figcaption></figure>')
+    css = ("body{font-family:sans-serif;max-width:60em;margin:2em auto;line-height:1.4}"
+           "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 6px}"
+           "img{max-width:100%}pre{background:#f4f4f4;padding:6px}")
+    return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}"
+            f"</title><style>{css}</style></head><body>\n" + "\n".join(body)
+            + "\n</body></html>\n")
+
+
+# -- figures -----------------------------------------------------------------------------------
+def _plt():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    return plt
 
+
+def _png(fig) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    _plt().close(fig)
+    return buf.getvalue()
+
+
+def _poles_png(res: StabilityResult) -> bytes:
+    """All poles, and a zoom on the slowest ones near the imaginary axis; a pole of
+    multiplicity k is labelled x k (per axis)."""
+    from matplotlib.ticker import MaxNLocator
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.3))
+    pts: dict[tuple, int] = {}
+    for m in res.modes:
+        for p in m["poles"]:
+            key = (round(p[0], 6), round(p[1], 6))
+            pts[key] = pts.get(key, 0) + m["multiplicity"]
+    z = np.array([complex(*k) for k in pts])
+    mult = np.array(list(pts.values()))
+    slow = res.max_real_part
+    for ax, zoom in zip(axes, (False, True)):
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.axhline(0.0, color="k", lw=0.5)
+        sel = np.ones(z.size, bool)
+        if zoom:
+            width = max(4.0 * abs(slow), 1e-3)
+            sel = z.real >= slow - width
+            ax.set_xlim(slow - width, max(0.25 * width, slow + 0.25 * width))
+            ims = np.abs(z[sel].imag)
+            ax.set_ylim(-1.2 * max(ims.max(), 0.1), 1.2 * max(ims.max(), 0.1))
+        ax.scatter(z[sel].real, z[sel].imag, marker="x", s=50, color="C3",
+                   label="poles of A_HS")
+        for zz, k in zip(z[sel], mult[sel]):
+            if k > 1 and (zoom or sel.sum() <= 40):
+                ax.annotate(f"x{k}", (zz.real, zz.imag), textcoords="offset points",
+                            xytext=(4, 4), fontsize=7)
+        ax.xaxis.set_major_locator(MaxNLocator(5))
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+        ax.axvline(slow, color="C0", ls="--", lw=1,
+                   label=f"slowest decay: max Re = {slow:.4g} /s")
+        ax.set_xlabel("Re(s) [1/s]")
+        ax.set_ylabel("Im(s) [rad/s]")
+        ax.grid(alpha=0.3)
+        ax.set_title("zoom on the slowest poles" if zoom else "all poles (per axis)",
+                     fontsize=10)
+    axes[0].legend(loc="best", fontsize=8)
+    fig.suptitle(f"A_HS poles, topology '{res.topology.name}', k1={res.k1:g}, k2={res.k2:g}",
+                 fontsize=11)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _gain_map_png(res: StabilityResult, gm: dict) -> bytes:
+    plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    z = res.eig_A
+    K1, K2 = np.meshgrid(gm["k1"], gm["k2"])
+    stable = gm["max_real"] < -1e-9
+    ax.contourf(K1, K2, stable.astype(float), levels=[-0.5, 0.5, 1.5],
+                colors=["#f4c7c3", "#cfe8cf"])
+    ax.plot([], [], "s", color="#cfe8cf", label="Hurwitz on the grid (stable)")
+    ax.plot([], [], "s", color="#f4c7c3", label="not Hurwitz")
+    if math.isfinite(gm["bound"]) and gm["bound"] > 0:
+        ax.plot(gm["k1"], gm["boundary_k2"], "k-", lw=1.5,
+                label=f"boundary k2 = sqrt({gm['bound']:.3g} k1)")
+    ax.plot([res.k1], [res.k2], "o", ms=9, mfc="C3" if not res.hurwitz else "C0", mec="k",
+            label=f"chosen k1={res.k1:g}, k2={res.k2:g}")
+    ax.set_xlabel("k1 (position gain)")
+    ax.set_ylabel("k2 (velocity gain)")
+    ax.set_xlim(0, gm["k1"][-1])
+    ax.set_ylim(0, gm["k2"][-1])
+    ax.set_title(f"Stable gains, topology '{res.topology.name}'", fontsize=10)
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _root_locus_png(res: StabilityResult, gm: dict) -> bytes:
+    plt = _plt()
+    k2s = np.linspace(0.0, gm["k2"][-1], 200)
+    rl = root_locus(res.eig_G, res.k1, k2s)  # (k2, mu, 2)
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
     ax.axvline(0.0, color="k", lw=0.8)
     ax.axhline(0.0, color="k", lw=0.5)
-    ax.scatter(z.real, z.imag, marker="x", s=60, color="C3", label="eig(A_HS)")
-    if res.hurwitz:
-        ax.axvline(res.max_real_part, color="C0", ls="--",
-                   label=f"stability margin: max Re = {res.max_real_part:.4g}")
-        ax.axvspan(res.max_real_part, 0.0, color="C0", alpha=0.08)
+    cval = np.repeat(k2s, rl.shape[1] * 2)
+    sc = ax.scatter(rl.real.ravel(), rl.imag.ravel(), c=cval, s=3, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="k2")
+    now = np.array([complex(*p) for m in res.modes for p in m["poles"]])
+    ax.scatter(now.real, now.imag, marker="x", s=60, color="C3",
+               label=f"chosen k2 = {res.k2:g}", zorder=3)
     ax.set_xlabel("Re(s) [1/s]")
     ax.set_ylabel("Im(s) [rad/s]")
-    ax.set_title(f"A_HS poles, topology '{res.topology.name}', k1={res.k1:g}, k2={res.k2:g}")
+    ax.set_title(f"Root locus of A_HS over k2 (k1 = {res.k1:g}), topology "
+                 f"'{res.topology.name}'", fontsize=10)
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return _png(fig)
 
 
-def _topology_png(t: Topology, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def _topology_png(t: Topology) -> bytes:
     import networkx as nx
-
-    g = t.to_networkx()
-    fig, ax = plt.subplots(figsize=(5, 4.5))
-    pos = nx.spring_layout(g, seed=1) if t.n > 3 else nx.circular_layout(g)
-    colors = ["C3" if t.pinning[i] > 0 else "C0" for i in range(t.n)]
-    nx.draw_networkx(g, pos, ax=ax, node_color=colors, font_color="white", arrows=t.directed,
-                     labels={i: str(i) for i in range(t.n)})
-    ax.set_title(f"topology '{t.name}': leaders (red) {t.leaders}")
     from matplotlib.lines import Line2D
+
+    plt = _plt()
+    g = t.to_networkx()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    pos = nx.circular_layout(g) if t.n <= 12 or t.name == "ring" else nx.spring_layout(g, seed=1)
+    colors = ["C3" if t.pinning[i] > 0 else "C0" for i in range(t.n)]
+    nx.draw_networkx_nodes(g, pos, ax=ax, node_color=colors, node_size=500)
+    nx.draw_networkx_labels(g, pos, {i: t.ids[i] for i in range(t.n)}, ax=ax,
+                            font_color="white", font_size=8)
+    nx.draw_networkx_edges(g, pos, ax=ax, arrows=True, arrowsize=14 if t.directed else 1,
+                           arrowstyle="-|>" if t.directed else "-", node_size=500,
+                           connectionstyle="arc3,rad=0.08" if t.directed else "arc3")
+    if t.n_edges() <= 80:
+        w = {(u, v): f"{d['weight']:g}" for u, v, d in g.edges(data=True)}
+        nx.draw_networkx_edge_labels(g, pos, w, ax=ax, font_size=7)
+    arrow = ", arrows: information flow" if t.directed else ""
+    ax.set_title(f"topology '{t.name}': leaders {', '.join(t.leader_ids)}; edge labels: "
+                 f"weights a_ij{arrow}", fontsize=9)
     ax.legend(handles=[Line2D([], [], marker="o", ls="", color="C3", label="leader"),
                        Line2D([], [], marker="o", ls="", color="C0", label="follower")],
               loc="best", fontsize=8)
     ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return _png(fig)
+
+
+def _attitude_png(a: dict) -> bytes:
+    """V(s) = s' P s along each mode alone, switching every step and at random, from one
+    random initial state off the reset manifold (z != x: a deviation as a disturbance
+    leaves it); P is the common function (with its guaranteed decrease), else mode 1's own."""
+    from scipy.linalg import solve_discrete_lyapunov
+
+    plt = _plt()
+    modes = a["_modes"]
+    Ms = list(modes.M.values())
+    names = modes.names
+    common = a["P"] is not None
+    P = np.asarray(a["P"]) if common else \
+        solve_discrete_lyapunov(Ms[0].T, np.eye(Ms[0].shape[0]))
+    rng = np.random.default_rng(0)
+    s0 = rng.normal(size=Ms[0].shape[0])
+    K = int(round(1.5 / a["dt"]))
+    seqs = {f"{names[0]} only": [0] * K, f"{names[1]} only": [1] * K,
+            "switch every step": [k % 2 for k in range(K)],
+            "random switching": list(rng.integers(0, 2, K))}
+    fig, ax = plt.subplots(figsize=(6.5, 4.3))
+    t = np.arange(K + 1) * a["dt"]
+    for (label, seq), ls in zip(seqs.items(), ("-", "--", "-.", ":")):
+        s, V = s0.copy(), [s0 @ P @ s0]
+        for q in seq:
+            s = Ms[q] @ s
+            V.append(s @ P @ s)
+        ax.semilogy(t, np.maximum(V, 1e-300), ls, lw=1.6, label=label)
+    if common:
+        c = max(a["certificate"]["contraction_per_step"])
+        ax.semilogy(t, (s0 @ P @ s0) * c ** np.arange(K + 1), "k:", lw=1,
+                    label=f"guaranteed: V0 x {c:.5f}^k")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("V = s' P s")
+    which = "common P" if common else f"P of {names[0]} alone"
+    ax.set_title(f"Switched attitude loop '{a['scenario']}': V along switching sequences "
+                 f"({which})", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return _png(fig)

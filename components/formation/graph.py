@@ -1,19 +1,22 @@
-"""Formation topologies (D7): networkx graphs, the matrices of eq. (21),
-Assumption 4, sensing range (Definition 1) and isolated agents (Definition 4).
+"""Formation topologies (D7): the matrices of eq. (21), Assumption 4, sensing
+range (Definition 1), isolated agents (Definition 4), and topology files.
 
 Convention: ``adjacency[i, j] = a_ij != 0`` when agent *i* takes information
 from agent *j* (information flows along the networkx edge ``j -> i`` of a
 directed graph); ``pinning[i] = b_i > 0`` marks a leader (Definition 2), which
-sees the reference. Agents are 0-based.
+sees the reference. Agents are indexed 0..N-1 in the order of the file (or of
+the ids' natural order, see :func:`load_topology`); each also has an ``id``
+(the file's node name, default its index) and a ``label``.
 """
 
 from __future__ import annotations
 
-import csv
 import json
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any
 
 import networkx as nx
 import numpy as np
@@ -21,37 +24,99 @@ import numpy as np
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.validate import positive_float, positive_int
 
-__all__ = ["Topology", "paper_topology", "ring", "line", "star", "complete", "grid",
-           "random_geometric", "build_topology", "load_topology", "sensing_topology",
-           "TopologyLog", "BUILTIN"]
+__all__ = [
+    "BUILTIN",
+    "MAX_WEIGHT",
+    "Topology",
+    "TopologyLog",
+    "build_topology",
+    "complete",
+    "grid",
+    "line",
+    "load_topology",
+    "natural_key",
+    "paper_topology",
+    "random_geometric",
+    "ring",
+    "sensing_topology",
+    "star",
+]
+
+#: Largest accepted edge weight or pinning gain: above it the row sums of G lose every
+#: digit of the smaller weights in double precision (and 1e308 overflows to inf).
+MAX_WEIGHT = 1e12
+
+
+def natural_key(text: str) -> list:
+    """Sort key that orders ``n2`` before ``n10`` (digit runs compare as numbers)."""
+    return [(0, int(p), "") if p.isdigit() else (1, 0, p) for p in re.split(r"(\d+)", str(text))
+            if p]
 
 
 @dataclass(frozen=True)
 class Topology:
-    """A weighted interaction graph with leaders (pinning gains)."""
+    """A weighted interaction graph with leaders (pinning gains).
+
+    Parameters
+    ----------
+    adjacency : array (N, N)
+        ``a_ij >= 0``, zero diagonal; symmetric unless ``directed``.
+    pinning : array (N,) or float
+        ``b_i >= 0``; ``b_i > 0`` marks a leader.
+    directed : bool
+    name : str
+    ids, labels : sequence of str, optional
+        Node ids (as written in a file; default ``"0".."N-1"``) and display labels
+        (default the ids). Every plot and report shows the ids.
+    """
 
     adjacency: np.ndarray
     pinning: np.ndarray
     directed: bool = False
     name: str = "custom"
+    ids: tuple[str, ...] | None = None
+    labels: tuple[str, ...] | None = None
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         A = np.array(self.adjacency, dtype=float)
         n = A.shape[0] if A.ndim == 2 else 0
         if A.ndim != 2 or A.shape != (n, n) or n < 1:
             raise ShapeError(f"`adjacency` must be a square (N, N) matrix; got shape {A.shape}.")
-        b = np.broadcast_to(np.array(self.pinning, dtype=float), (n,)).copy()
-        if np.any(A < 0) or np.any(b < 0) or not np.all(np.isfinite(A)):
-            raise ParameterError("`adjacency` weights and `pinning` gains must be finite and "
-                                 ">= 0.")
+        p = np.array(self.pinning, dtype=float)
+        if p.ndim > 1 or (p.ndim == 1 and p.shape != (n,)):
+            raise ShapeError(f"`pinning` must be a number or {n} numbers (one per agent); got "
+                             f"shape {p.shape}.")
+        b = np.broadcast_to(p, (n,)).copy()
+        for what, v in (("`adjacency` weights", A), ("`pinning` gains", b)):
+            bad = ~np.isfinite(v) | (v < 0) | (v > MAX_WEIGHT)
+            if bad.any():
+                where = tuple(int(k) for k in np.argwhere(bad)[0])
+                raise ParameterError(f"{what} must be finite numbers in [0, {MAX_WEIGHT:g}]; got "
+                                     f"{v[where]!r} at index {list(where)}.")
         if np.any(np.diag(A) != 0):
+            i = int(np.flatnonzero(np.diag(A))[0])
             raise ParameterError(f"`adjacency` must have a zero diagonal (no self-loops); got "
-                                 f"diagonal {np.diag(A).tolist()}.")
-        if not self.directed and not np.allclose(A, A.T):
-            raise ParameterError("`adjacency` must be symmetric for an undirected topology "
-                                 "(Assumption 3); pass directed=True for a directed one.")
+                                 f"a_{i}{i} = {A[i, i]:g}.")
+        if not self.directed and not np.array_equal(A, A.T):
+            asym = np.abs(A - A.T) > 1e-12 * max(1.0, float(np.abs(A).max()))
+            if asym.any():
+                i, j = (int(k) for k in np.argwhere(asym)[0])
+                raise ParameterError(
+                    f"`adjacency` must be symmetric for an undirected topology (Assumption 3); "
+                    f"got a[{i}, {j}] = {A[i, j]:g} but a[{j}, {i}] = {A[j, i]:g}. For a directed "
+                    f"graph pass --directed (directed=True).")
+            A = 0.5 * (A + A.T)
+        ids = tuple(str(i) for i in range(n)) if self.ids is None else tuple(map(str, self.ids))
+        labels = ids if self.labels is None else tuple(map(str, self.labels))
+        if len(ids) != n or len(set(ids)) != n:
+            raise ParameterError(f"`ids` must be {n} distinct names; got {list(ids)[:10]}.")
+        if len(labels) != n:
+            raise ParameterError(f"`labels` must be {n} names; got {len(labels)}.")
         object.__setattr__(self, "adjacency", A)
         object.__setattr__(self, "pinning", b)
+        object.__setattr__(self, "ids", ids)
+        object.__setattr__(self, "labels", labels)
 
     # -- the matrices of eq. (21) -------------------------------------------------------------
     @property
@@ -72,30 +137,77 @@ class Topology:
 
     @property
     def G(self) -> np.ndarray:
-        """G = G^D - G^A + G^L (eq. 21)."""
-        return self.GD - self.GA + self.GL
+        """G = G^D - G^A + G^L (eq. 21), dense (N, N)."""
+        if "G" not in self._cache:
+            G = -self.adjacency.copy()
+            G[np.diag_indices(self.n)] += self.adjacency.sum(axis=1) + self.pinning
+            G.setflags(write=False)
+            self._cache["G"] = G
+        return self._cache["G"]
+
+    def G_sparse(self):
+        """G as a ``scipy.sparse.csr_matrix`` (for large sparse graphs)."""
+        import scipy.sparse as sp
+
+        A = sp.csr_matrix(self.adjacency)
+        return (sp.diags(np.asarray(A.sum(axis=1)).ravel() + self.pinning) - A).tocsr()
+
+    def spectrum(self) -> np.ndarray:
+        """Eigenvalues of G sorted by real then imaginary part (cached). Undirected G
+        is symmetric, so its spectrum is real (``eigvalsh``)."""
+        if "eig" not in self._cache:
+            if self.directed and not np.array_equal(self.adjacency, self.adjacency.T):
+                mu = np.linalg.eigvals(self.G)
+                mu = mu[np.lexsort((mu.imag, mu.real))]
+            else:
+                mu = np.linalg.eigvalsh(self.G).astype(complex)
+            self._cache["eig"] = mu
+        return self._cache["eig"]
 
     @property
     def leaders(self) -> list[int]:
         return np.flatnonzero(self.pinning > 0).tolist()
+
+    @property
+    def leader_ids(self) -> list[str]:
+        return [self.ids[i] for i in self.leaders]
 
     def edge_set(self) -> frozenset[tuple[int, int]]:
         """Pairs ``(i, j)`` with ``a_ij != 0`` (i takes information from j)."""
         i, j = np.nonzero(self.adjacency)
         return frozenset(zip(i.tolist(), j.tolist()))
 
+    def n_edges(self) -> int:
+        """Edges of the graph (an undirected edge counts once)."""
+        nz = int(np.count_nonzero(self.adjacency))
+        return nz if self.directed else nz // 2
+
     def isolated(self) -> list[int]:
         """Agents with no neighbour (Definition 4)."""
         A = self.adjacency
-        return [i for i in range(self.n) if not A[i].any() and not A[:, i].any()]
+        return np.flatnonzero(~A.any(axis=1) & ~A.any(axis=0)).tolist()
 
     def unreached(self) -> list[int]:
         """Agents to which no information path leads from any leader."""
-        g = self.information_graph()
-        reached: set[int] = set()
-        for ld in self.leaders:
-            reached |= {ld} | nx.descendants(g, ld)
-        return [i for i in range(self.n) if i not in reached]
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import breadth_first_order
+
+        if "unreached" in self._cache:
+            return list(self._cache["unreached"])
+        leaders = self.leaders
+        if not leaders:
+            return list(range(self.n))
+        # csgraph follows row -> column; information flows j -> i for a_ij != 0.
+        # A virtual source node N feeds every leader.
+        n = self.n
+        M = np.zeros((n + 1, n + 1), dtype=bool)
+        M[:n, :n] = self.adjacency.T != 0
+        M[n, leaders] = True
+        order = breadth_first_order(csr_matrix(M), n, directed=True, return_predecessors=False)
+        reached = np.zeros(n + 1, bool)
+        reached[order] = True
+        self._cache["unreached"] = np.flatnonzero(~reached[:n]).tolist()
+        return list(self._cache["unreached"])
 
     def information_graph(self) -> nx.DiGraph:
         """DiGraph with an edge ``j -> i`` for each ``a_ij != 0`` (weight a_ij)."""
@@ -106,12 +218,12 @@ class Topology:
         return g
 
     def to_networkx(self) -> nx.Graph:
-        """Undirected: nx.Graph; directed: the information DiGraph. Nodes carry
-        ``pinning`` and ``leader`` attributes."""
+        """Undirected: nx.Graph; directed: the information DiGraph. Nodes (0..N-1)
+        carry ``id``, ``label``, ``pinning`` and ``leader`` attributes."""
         g = self.information_graph() if self.directed else nx.Graph(self.information_graph())
         for i in range(self.n):
-            g.nodes[i]["pinning"] = float(self.pinning[i])
-            g.nodes[i]["leader"] = bool(self.pinning[i] > 0)
+            g.nodes[i].update(id=self.ids[i], label=self.labels[i],
+                              pinning=float(self.pinning[i]), leader=bool(self.pinning[i] > 0))
         return g
 
     def check(self) -> None:
@@ -129,43 +241,84 @@ class Topology:
         missing = self.unreached()
         if missing:
             raise ParameterError(f"topology {self.name!r}: no leader reaches agent(s) {missing} "
-                                 f"(0-based); G is singular and Assumption 4 fails.")
+                                 f"(0-based; ids {[self.ids[i] for i in missing]}); G is "
+                                 f"singular and Assumption 4 fails.")
         if not self.condition_holds():
             raise ParameterError(f"topology {self.name!r}: G does not satisfy Assumption 4 "
-                                 f"(eigenvalues {np.round(np.linalg.eigvals(self.G), 6)}).")
+                                 f"(smallest real part of eig(G) "
+                                 f"{float(self.spectrum().real.min()):.6g}).")
 
     def condition_holds(self, tol: float = 1e-10) -> bool:
         """True when Assumption 4 holds."""
-        if self.directed:
-            return bool(np.min(np.linalg.eigvals(self.G).real) > tol)
-        return bool(np.min(np.linalg.eigvalsh(self.G)) > tol)
+        return bool(np.min(self.spectrum().real) > tol)
 
-    def with_adjacency(self, adjacency: np.ndarray, name: str | None = None) -> "Topology":
-        return Topology(adjacency, self.pinning, self.directed, name or self.name)
+    def with_adjacency(self, adjacency: np.ndarray, name: str | None = None) -> Topology:
+        return Topology(adjacency, self.pinning, self.directed, name or self.name, self.ids,
+                        self.labels)
+
+    def index_of(self, token: Any) -> int:
+        """The index of a node given by id (a string of :attr:`ids`, which wins) or by
+        0-based index."""
+        s = str(token).strip()
+        if s in self.ids:
+            return self.ids.index(s)
+        if isinstance(token, (int, np.integer)) and not isinstance(token, bool) or \
+                re.fullmatch(r"\d+", s):
+            k = int(s)
+            if 0 <= k < self.n:
+                return k
+        shown = ", ".join(self.ids[:12]) + (", ..." if self.n > 12 else "")
+        raise ParameterError(f"`leaders`: {token!r} is neither a node id of topology "
+                             f"{self.name!r} (ids: {shown}) nor a 0-based index in "
+                             f"[0, {self.n - 1}].")
+
+    def with_leaders(self, leaders: Sequence[Any], pinning: float = 1.0) -> Topology:
+        """The same graph with ``leaders`` (ids or indices) pinned with gain ``pinning``."""
+        b = np.zeros(self.n)
+        for ld in leaders:
+            b[self.index_of(ld)] = positive_float("pinning", pinning)
+        return Topology(self.adjacency, b, self.directed, self.name, self.ids, self.labels)
 
     # -- constructors -------------------------------------------------------------------------
     @classmethod
-    def from_networkx(cls, graph: nx.Graph, leaders: Sequence[int] = (0,), pinning: float = 1.0,
-                      weight: str = "weight", name: str = "custom") -> "Topology":
-        """From a networkx graph (nodes relabelled 0..N-1 in sorted order). A
-        DiGraph edge ``j -> i`` means i takes information from j."""
-        nodes = sorted(graph.nodes)
-        A = nx.to_numpy_array(graph, nodelist=nodes, weight=weight).T if graph.is_directed() \
-            else nx.to_numpy_array(graph, nodelist=nodes, weight=weight)
-        return cls.from_adjacency(A, leaders, pinning, directed=graph.is_directed(), name=name)
+    def from_networkx(cls, graph: nx.Graph, leaders: Sequence[Any] | None = (0,),
+                      pinning: float = 1.0, weight: str = "weight", name: str = "custom",
+                      directed: bool | None = None) -> Topology:
+        """From a networkx graph, nodes in the graph's own order (their names become
+        the ids; a ``label`` node attribute the labels). A DiGraph edge ``j -> i``
+        means i takes information from j. ``leaders=None`` takes the nodes whose
+        ``leader`` attribute is true (with their ``pinning`` attribute, if any)."""
+        nodes = list(graph.nodes)
+        A = nx.to_numpy_array(graph, nodelist=nodes, weight=weight, nonedge=0.0)
+        if graph.is_directed():
+            A = A.T
+        ids = [str(v) for v in nodes]
+        labels = [str(graph.nodes[v].get("label", ids[k])) for k, v in enumerate(nodes)]
+        directed = graph.is_directed() if directed is None else directed
+        if leaders is None:
+            b = np.array([float(graph.nodes[v].get("pinning", pinning))
+                          if _truthy(graph.nodes[v].get("leader", False)) else 0.0
+                          for v in nodes])
+            return cls(A, b, directed, name, ids, labels)
+        return cls(A, 0.0, directed, name, ids, labels).with_leaders(leaders, pinning)
 
     @classmethod
-    def from_adjacency(cls, adjacency, leaders: Sequence[int] = (0,), pinning: float = 1.0,
-                       directed: bool = False, name: str = "custom") -> "Topology":
+    def from_adjacency(cls, adjacency, leaders: Sequence[Any] = (0,), pinning: float = 1.0,
+                       directed: bool = False, name: str = "custom", ids=None,
+                       labels=None) -> Topology:
         A = np.array(adjacency, dtype=float)
         n = A.shape[0] if A.ndim == 2 else 0
-        b = np.zeros(n)
         for ld in leaders:
-            if not (isinstance(ld, (int, np.integer)) and 0 <= ld < n):
+            if ids is None and not (isinstance(ld, (int, np.integer)) and 0 <= ld < n):
                 raise ParameterError(f"`leaders` must be 0-based agent indices in [0, {n - 1}]; "
                                      f"got {ld!r}.")
-            b[ld] = positive_float("pinning", pinning)
-        return cls(A, b, directed, name)
+        return cls(A, 0.0, directed, name, ids, labels).with_leaders(leaders, pinning)
+
+
+def _truthy(v: Any) -> bool:
+    if isinstance(v, str):
+        return v.strip().lower() in ("true", "1", "yes")
+    return bool(v)
 
 
 def paper_topology(pinning: float = 1.0) -> Topology:
@@ -174,43 +327,60 @@ def paper_topology(pinning: float = 1.0) -> Topology:
     return Topology.from_adjacency(A, (0,), pinning, name="paper")
 
 
-def ring(n: int, leaders=(0,), pinning=1.0) -> Topology:
-    return Topology.from_networkx(nx.cycle_graph(positive_int("agents", n)), leaders, pinning,
-                                  name="ring")
+def _chain(n: int, closed: bool, directed: bool) -> np.ndarray:
+    A = np.zeros((n, n))
+    i = np.arange(1, n)
+    A[i, i - 1] = 1.0  # agent i hears its predecessor i-1
+    if closed and n > 2:
+        A[0, n - 1] = 1.0
+    return A if directed else np.maximum(A, A.T)
 
 
-def line(n: int, leaders=(0,), pinning=1.0) -> Topology:
-    return Topology.from_networkx(nx.path_graph(positive_int("agents", n)), leaders, pinning,
-                                  name="line")
+def ring(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
+    """A cycle; ``directed``: each agent hears only its predecessor (agent 0 hears N-1)."""
+    n = positive_int("agents", n)
+    return Topology.from_adjacency(_chain(n, True, directed), leaders, pinning, directed, "ring")
 
 
-def star(n: int, leaders=(0,), pinning=1.0) -> Topology:
-    return Topology.from_networkx(nx.star_graph(positive_int("agents", n) - 1), leaders, pinning,
-                                  name="star")
+def line(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
+    """A path; ``directed``: each agent hears only its predecessor."""
+    n = positive_int("agents", n)
+    return Topology.from_adjacency(_chain(n, False, directed), leaders, pinning, directed, "line")
 
 
-def complete(n: int, leaders=(0,), pinning=1.0) -> Topology:
-    return Topology.from_networkx(nx.complete_graph(positive_int("agents", n)), leaders, pinning,
-                                  name="complete")
+def star(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
+    """Agent 0 at the centre (both directions of every edge)."""
+    A = np.zeros((positive_int("agents", n), n))
+    A[0, 1:] = A[1:, 0] = 1.0
+    return Topology.from_adjacency(A, leaders, pinning, directed, "star")
 
 
-def grid(n: int, leaders=(0,), pinning=1.0) -> Topology:
-    """The most nearly square grid with ``n`` nodes (rows x cols = n)."""
+def complete(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
+    """Every agent hears every other."""
+    n = positive_int("agents", n)
+    return Topology.from_adjacency(np.ones((n, n)) - np.eye(n), leaders, pinning, directed,
+                                   "complete")
+
+
+def grid(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
+    """The most nearly square grid with ``n`` nodes (rows x cols = n), row-major."""
     n = positive_int("agents", n)
     rows = max(r for r in range(1, int(np.sqrt(n)) + 1) if n % r == 0)
     g = nx.convert_node_labels_to_integers(nx.grid_2d_graph(rows, n // rows), ordering="sorted")
-    return Topology.from_networkx(g, leaders, pinning, name="grid")
+    A = nx.to_numpy_array(g, nodelist=range(n))
+    return Topology.from_adjacency(A, leaders, pinning, directed, "grid")
 
 
-def random_geometric(n: int, leaders=(0,), pinning=1.0, radius: float = 0.5,
-                     seed: int = 0) -> Topology:
+def random_geometric(n: int, leaders=(0,), pinning=1.0, directed: bool = False,
+                     radius: float = 0.5, seed: int = 0) -> Topology:
     """A connected random geometric graph in the unit square (re-drawn with
     seed+1, seed+2, ... until connected, at most 100 draws)."""
     n = positive_int("agents", n)
     for k in range(100):
         g = nx.random_geometric_graph(n, radius, seed=seed + k)
         if nx.is_connected(g):
-            return Topology.from_networkx(g, leaders, pinning, name="random")
+            A = nx.to_numpy_array(g, nodelist=range(n))
+            return Topology.from_adjacency(A, leaders, pinning, directed, "random")
     raise ParameterError(f"`radius` {radius} gives no connected random geometric graph of {n} "
                          f"agents in 100 draws; use a larger radius.")
 
@@ -219,19 +389,24 @@ BUILTIN = {"ring": ring, "line": line, "star": star, "complete": complete, "grid
            "random": random_geometric}
 
 
-def build_topology(name: str, agents: int = 4, leaders: Sequence[int] = (0,),
+def build_topology(name: str, agents: int = 4, leaders: Sequence[Any] | None = (0,),
                    pinning: float = 1.0, directed: bool = False) -> Topology:
-    """A built-in topology by name (``paper`` or one of :data:`BUILTIN`), or a file."""
+    """A built-in topology by name (``paper`` or one of :data:`BUILTIN`), or a file.
+
+    ``leaders`` are node ids or 0-based indices; ``None`` means the file's leaders
+    (agent 0 for a built-in graph or a file that marks none).
+    """
     from automaton.exceptions import did_you_mean
 
     if name == "paper":
         if agents != 4:
             raise ParameterError(f"`agents` must be 4 for the paper topology; got {agents}.")
         t = paper_topology(pinning)
-        return Topology.from_adjacency(t.adjacency, leaders, pinning, directed, "paper")
+        return Topology(t.adjacency, 0.0, directed, "paper").with_leaders(
+            (0,) if leaders is None else leaders, pinning)
     if name in BUILTIN:
-        t = BUILTIN[name](agents, leaders, pinning)
-        return Topology(t.adjacency, t.pinning, directed, name) if directed else t
+        return BUILTIN[name](agents, (0,) if leaders is None else leaders, pinning,
+                             directed=directed)
     if Path(name).suffix.lower() in (".csv", ".json", ".graphml"):
         return load_topology(name, leaders, pinning, directed)
     choices = ["paper", *BUILTIN]
@@ -239,41 +414,296 @@ def build_topology(name: str, agents: int = 4, leaders: Sequence[int] = (0,),
                          f"got {name!r}{did_you_mean(name, choices)}.")
 
 
-def load_topology(path: str | Path, leaders: Sequence[int] = (0,), pinning: float = 1.0,
+# -- files -------------------------------------------------------------------------------------
+def load_topology(path: str | Path, leaders: Sequence[Any] | None = None, pinning: float = 1.0,
                   directed: bool = False) -> Topology:
-    """Read a topology file.
+    """Read a topology file; nodes keep the file's order.
 
-    ``.csv``: the N x N adjacency (``a_ij != 0`` when i takes information from
-    j), no header. ``.json``: ``{"adjacency": [[...]], "leaders": [...],
-    "pinning": [...], "directed": bool}`` (only ``adjacency`` required; the
-    file's leaders and pinning win over the arguments). ``.graphml``: read by
-    networkx (a directed GraphML file makes a directed topology).
+    ``.csv``
+        The N x N adjacency (``a_ij != 0`` when i takes information from j),
+        separated by ``,``, ``;`` or whitespace; an optional header row of node ids
+        (and then optionally the same id first on every row); ``#`` starts a comment.
+    ``.json``
+        Either ``{"adjacency": [[...]], "ids": [...], "labels": [...], "leaders":
+        [...], "pinning": [...] or b, "directed": bool}`` (only ``adjacency``
+        required), or ``{"nodes": [...], "edges": [...], "directed": bool}`` with
+        nodes ``"id"`` or ``{"id", "label", "leader", "pinning"}`` and edges
+        ``[source, target(, weight)]`` or ``{"source", "target", "weight"}``
+        (``links`` is accepted for ``edges``, as networkx's node-link format writes
+        it). Without a node list the nodes are the edges' ids in natural order
+        (``n2`` before ``n10``). In a directed graph information flows from source to
+        target.
+    ``.graphml``
+        Read by networkx: node ids, a ``label``, a ``leader`` (bool) and a ``pinning``
+        node attribute, a ``weight`` edge attribute; a directed file makes a
+        directed topology.
+
+    Explicit ``leaders`` (ids or indices) replace the file's leaders, all pinned with
+    ``pinning``; without them the file's leaders are used, else agent 0.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the file, the row or key, and what was expected.
     """
     path = Path(path)
     if not path.is_file():
         raise ParameterError(f"`topology` file {str(path)!r} does not exist.")
     suffix = path.suffix.lower()
-    name = path.stem
-    if suffix == ".csv":
-        with open(path, newline="") as fh:
-            rows = [[float(v) for v in row] for row in csv.reader(fh) if row]
-        return Topology.from_adjacency(rows, leaders, pinning, directed, name)
-    if suffix == ".json":
+    readers = {".csv": _read_csv, ".json": _read_json, ".graphml": _read_graphml}
+    if suffix not in readers:
+        raise ParameterError(f"`topology` file must be .csv, .json or .graphml; got "
+                             f"{str(path)!r}.")
+    try:
+        topo = readers[suffix](path, pinning, directed)
+        if leaders is not None:
+            topo = topo.with_leaders(leaders, pinning)
+        elif not topo.leaders:
+            topo = topo.with_leaders([0], pinning)
+    except ParameterError as exc:
+        msg = str(exc)
+        raise ParameterError(msg if msg.startswith("topology file") else
+                             f"topology file {str(path)!r}: {msg}") from None
+    return topo
+
+
+def _fail(path: Path, where: str, what: str) -> ParameterError:
+    return ParameterError(f"topology file {str(path)!r}, {where}: {what}")
+
+
+def _number(path: Path, where: str, v: Any) -> float:
+    try:
+        x = float("nan" if isinstance(v, bool) else v)
+    except (TypeError, ValueError):
+        x = None
+    if x is None or isinstance(v, bool):
+        raise _fail(path, where, f"expected a number; got {v!r}.")
+    if not np.isfinite(x) or x < 0 or x > MAX_WEIGHT:
+        raise _fail(path, where, f"expected a finite number in [0, {MAX_WEIGHT:g}]; got {v!r}.")
+    return x
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def _read_csv(path: Path, pinning: float, directed: bool) -> Topology:
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise _fail(path, "line 1", "expected UTF-8 text (a CSV adjacency matrix).") from None
+    lines = [(k + 1, ln.split("#", 1)[0].strip()) for k, ln in enumerate(text.splitlines())]
+    lines = [(k, ln) for k, ln in lines if ln]
+    if not lines:
+        raise _fail(path, "line 1", "expected an N x N adjacency matrix; the file is empty.")
+    sep = ";" if ";" in text else "," if "," in text else None
+    rows = [(k, [c.strip() for c in (ln.split(sep) if sep else ln.split())]) for k, ln in lines]
+    ids = None
+    k0, first = rows[0]
+    if not all(_is_number(c) for c in first if c):
+        ids = [c for c in first if c] if first and first[0] else [c for c in first[1:]]
+        rows = rows[1:]
+    n = len(ids) if ids is not None else len(rows[0][1]) if rows else 0
+    A = np.zeros((n, n))
+    if len(rows) != n:
+        per = ", one per id of the header" if ids else ""
+        raise _fail(path, f"line {rows[-1][0] if rows else k0}",
+                    f"expected {n} rows of weights (a square N x N adjacency{per}); got "
+                    f"{len(rows)}.")
+    for r, (k, cells) in enumerate(rows):
+        if len(cells) == n + 1 and not _is_number(cells[0]):
+            if ids is not None and cells[0] != ids[r]:
+                raise _fail(path, f"line {k}", f"expected row label {ids[r]!r} (the header's "
+                                               f"order); got {cells[0]!r}.")
+            cells = cells[1:]
+        if len(cells) != n:
+            raise _fail(path, f"line {k}", f"expected {n} values (a square N x N adjacency); "
+                                           f"got {len(cells)}.")
+        for c, v in enumerate(cells):
+            A[r, c] = _number(path, f"line {k}, column {c + 1}", v)
+    return Topology(A, 0.0, directed, path.stem, ids)
+
+
+def _keys(path: Path, where: str, d: Any, allowed: set[str], required: set[str]) -> dict:
+    if not isinstance(d, dict):
+        raise _fail(path, where, f"expected an object with keys {sorted(allowed)}; got "
+                                 f"{type(d).__name__}.")
+    from automaton.exceptions import did_you_mean
+
+    for k in d:
+        if k not in allowed:
+            raise _fail(path, f"{where} key {k!r}", f"unknown key{did_you_mean(k, allowed)}; "
+                                                     f"allowed: {', '.join(sorted(allowed))}.")
+    for k in required - set(d):
+        raise _fail(path, where, f"expected key {k!r}.")
+    return d
+
+
+def _read_json(path: Path, pinning: float, directed: bool) -> Topology:
+    try:
         data = json.loads(path.read_text())
-        if "adjacency" not in data:
-            raise ParameterError(f"`topology` file {str(path)!r} has no 'adjacency' key.")
-        directed = bool(data.get("directed", directed))
-        if "pinning" in data:
-            return Topology(data["adjacency"], data["pinning"], directed, name)
-        return Topology.from_adjacency(data["adjacency"], data.get("leaders", leaders), pinning,
-                                       directed, name)
-    if suffix == ".graphml":
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise _fail(path, f"line {getattr(exc, 'lineno', 1)}",
+                    f"expected JSON; {getattr(exc, 'msg', exc)}.") from None
+    top = {"adjacency", "ids", "labels", "leaders", "pinning", "directed", "name", "nodes",
+           "edges", "links"}
+    data = _keys(path, "top level", data, top, set())
+    if "directed" in data:
+        if not isinstance(data["directed"], bool):
+            raise _fail(path, "key 'directed'", f"expected true or false; got "
+                                                f"{data['directed']!r}.")
+        directed = directed or data["directed"]
+    name = str(data.get("name", path.stem))
+    if "adjacency" in data:
+        return _json_matrix(path, data, pinning, directed, name)
+    if "edges" in data or "links" in data:
+        return _json_edges(path, data, pinning, directed, name)
+    raise _fail(path, "top level", "expected key 'adjacency' (an N x N matrix) or 'edges' (a "
+                                   "list of [source, target, weight]).")
+
+
+def _str_list(path: Path, key: str, v: Any, n: int) -> list[str]:
+    if not isinstance(v, list) or len(v) != n or not all(isinstance(s, (str, int)) for s in v):
+        raise _fail(path, f"key {key!r}", f"expected a list of {n} names; got {v!r:.80}.")
+    return [str(s) for s in v]
+
+
+def _json_matrix(path: Path, data: dict, pinning: float, directed: bool, name: str) -> Topology:
+    rows = data["adjacency"]
+    if not isinstance(rows, list) or not rows:
+        raise _fail(path, "key 'adjacency'", "expected a non-empty list of rows.")
+    n = len(rows)
+    A = np.zeros((n, n))
+    for r, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != n:
+            got = f"{len(row)} values" if isinstance(row, list) else repr(row)
+            raise _fail(path, f"key 'adjacency' row {r}", f"expected {n} numbers (a square "
+                                                          f"N x N matrix); got {got}.")
+        for c, v in enumerate(row):
+            A[r, c] = _number(path, f"key 'adjacency' row {r}, column {c}", v)
+    ids = _str_list(path, "ids", data["ids"], n) if "ids" in data else None
+    labels = _str_list(path, "labels", data["labels"], n) if "labels" in data else None
+    topo = Topology(A, 0.0, directed, name, ids, labels)
+    return _json_leaders(path, data, topo, pinning)
+
+
+def _json_leaders(path: Path, data: dict, topo: Topology, pinning: float) -> Topology:
+    n = topo.n
+    if "pinning" in data:
+        p = data["pinning"]
+        if isinstance(p, list):
+            if len(p) != n:
+                raise _fail(path, "key 'pinning'", f"expected {n} gains (one per node); got "
+                                                   f"{len(p)}.")
+            b = np.array([_number(path, f"key 'pinning' item {k}", v) for k, v in enumerate(p)])
+            if "leaders" not in data:
+                return Topology(topo.adjacency, b, topo.directed, topo.name, topo.ids,
+                                topo.labels)
+        else:
+            pinning = _number(path, "key 'pinning'", p)
+    if "leaders" in data:
+        ld = data["leaders"]
+        if not isinstance(ld, list):
+            raise _fail(path, "key 'leaders'", f"expected a list of node ids or indices; got "
+                                               f"{ld!r}.")
+        try:
+            return topo.with_leaders(ld, pinning)
+        except ParameterError as exc:
+            raise _fail(path, "key 'leaders'", str(exc).removeprefix("`leaders`: ")) from None
+    return topo
+
+
+def _json_edges(path: Path, data: dict, pinning: float, directed: bool, name: str) -> Topology:
+    edges = data.get("edges", data.get("links"))
+    ekey = "edges" if "edges" in data else "links"
+    if not isinstance(edges, list):
+        raise _fail(path, f"key {ekey!r}", "expected a list of edges.")
+    parsed = []
+    for k, e in enumerate(edges):
+        where = f"key {ekey!r} item {k}"
+        if isinstance(e, dict):
+            e = _keys(path, where, e, {"source", "target", "weight"}, {"source", "target"})
+            s, t, w = e["source"], e["target"], e.get("weight", 1.0)
+        elif isinstance(e, list) and len(e) in (2, 3):
+            s, t, w = e[0], e[1], (e[2] if len(e) == 3 else 1.0)
+        else:
+            raise _fail(path, where, f"expected [source, target] or [source, target, weight] "
+                                     f"or an object; got {e!r}.")
+        parsed.append((str(s), str(t), _number(path, f"{where} weight", w)))
+    nodes, labels, flags = [], [], []
+    if "nodes" in data:
+        if not isinstance(data["nodes"], list):
+            raise _fail(path, "key 'nodes'", "expected a list of node ids or objects.")
+        for k, v in enumerate(data["nodes"]):
+            if isinstance(v, dict):
+                v = _keys(path, f"key 'nodes' item {k}", v, {"id", "label", "leader", "pinning"},
+                          {"id"})
+                nodes.append(str(v["id"]))
+                labels.append(str(v.get("label", v["id"])))
+                b = _number(path, f"key 'nodes' item {k} pinning", v.get("pinning", pinning))
+                flags.append(b if _truthy(v.get("leader", False)) else 0.0)
+            elif isinstance(v, (str, int)) and not isinstance(v, bool):
+                nodes.append(str(v))
+                labels.append(str(v))
+                flags.append(0.0)
+            else:
+                raise _fail(path, f"key 'nodes' item {k}", f"expected a node id or an object "
+                                                           f"with 'id'; got {v!r}.")
+        if len(set(nodes)) != len(nodes):
+            raise _fail(path, "key 'nodes'", "expected distinct node ids.")
+    else:
+        nodes = sorted({x for s, t, _ in parsed for x in (s, t)}, key=natural_key)
+        labels, flags = list(nodes), [0.0] * len(nodes)
+    index = {v: k for k, v in enumerate(nodes)}
+    n = len(nodes)
+    if n == 0:
+        raise _fail(path, f"key {ekey!r}", "expected at least one node.")
+    A = np.zeros((n, n))
+    for k, (s, t, w) in enumerate(parsed):
+        for v in (s, t):
+            if v not in index:
+                raise _fail(path, f"key {ekey!r} item {k}", f"node {v!r} is not in 'nodes'.")
+        if s == t:
+            raise _fail(path, f"key {ekey!r} item {k}", f"expected two different nodes; got a "
+                                                       f"self-loop on {s!r}.")
+        A[index[t], index[s]] = w  # information flows source -> target: target hears source
+        if not directed:
+            A[index[s], index[t]] = w
+    topo = Topology(A, np.array(flags), directed, name, nodes, labels)
+    return _json_leaders(path, data, topo, pinning)
+
+
+def _read_graphml(path: Path, pinning: float, directed: bool) -> Topology:
+    import xml.etree.ElementTree as ET
+
+    try:
         g = nx.read_graphml(path)
-        g = nx.convert_node_labels_to_integers(g, ordering="sorted")
-        return Topology.from_networkx(g, leaders, pinning, name=name)
-    raise ParameterError(f"`topology` file must be .csv, .json or .graphml; got {str(path)!r}.")
+    except (ET.ParseError, nx.NetworkXError, KeyError, ValueError, TypeError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise _fail(path, "GraphML", f"expected a GraphML document; {first}.") from None
+    if g.number_of_nodes() == 0:
+        raise _fail(path, "GraphML", "expected at least one <node>.")
+    for s, t, d in g.edges(data=True):
+        if s == t:
+            raise _fail(path, f"edge {s!r} -> {t!r}", "expected two different nodes; got a "
+                                                      "self-loop.")
+        _number(path, f"edge {s!r} -> {t!r} attribute 'weight'", d.get("weight", 1.0))
+    for v, d in g.nodes(data=True):
+        if "pinning" in d:
+            _number(path, f"node {v!r} attribute 'pinning'", d["pinning"])
+    if g.is_multigraph():
+        g = nx.DiGraph(g) if g.is_directed() else nx.Graph(g)
+    if directed and not g.is_directed():
+        g = g.to_directed()
+    return Topology.from_networkx(g, None, pinning, name=path.stem,
+                                  directed=directed or g.is_directed())
 
 
+# -- sensing range and the log of a run ------------------------------------------------------
 def sensing_topology(base: Topology, positions: np.ndarray, sensing_range: float) -> Topology:
     """The topology at one instant (Definition 1): the edges of ``base`` whose
     two agents are within ``sensing_range`` of each other."""
@@ -296,10 +726,10 @@ class TopologyLog:
         key = topo.edge_set()
         if not self.sequence or self.sequence[-1][1] != key:
             self.sequence.append((t, key))
-        e = self.entries.setdefault(key, {"first_t": t, "topology": topo,
-                                          "isolated": topo.isolated(),
-                                          "condition_holds": topo.condition_holds()})
-        e["last_t"] = t
+        if key not in self.entries:
+            self.entries[key] = {"first_t": t, "topology": topo, "isolated": topo.isolated(),
+                                 "condition_holds": topo.condition_holds()}
+        self.entries[key]["last_t"] = t
 
     @property
     def topologies(self) -> list[Topology]:
@@ -309,4 +739,3 @@ class TopologyLog:
         return [{"edges": sorted([list(p) for p in k]), "first_t": e["first_t"],
                  "last_t": e["last_t"], "isolated": e["isolated"],
                  "condition_holds": e["condition_holds"]} for k, e in self.entries.items()]
-

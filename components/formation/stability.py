@@ -1,19 +1,25 @@
 """Stability of the formation error dynamics (D9; eqs. 48-57).
 
-With e the stacked formation errors and G the matrix of eq. (21), the
-closed-loop error obeys ``d/dt [e; e'] = A_HS [e; e']`` with
-``A_HS = [[0, I], [-k1 G, -k2 G]]`` (eq. 55; Kronecker with I3 in 3-D).
+With e the stacked formation errors of one translational axis and G the
+matrix of eq. (21), the closed loop obeys ``d/dt [e; e'] = A_HS [e; e']`` with
+``A_HS = [[0, I], [-k1 G, -k2 G]]`` (eq. 55). The three axes are decoupled and
+identical (the 3-D matrix is ``A_HS kron I3``), so everything here is per axis.
+
 Each eigenvalue ``s`` of A_HS solves ``s^2 + k2 mu s + k1 mu = 0`` for an
-eigenvalue ``mu`` of G. P comes from python-control: ``control.lyap(A, Q)``
-solves ``A X + X A' + Q = 0``, so we pass ``A_HS'`` to get
+eigenvalue ``mu`` of G (block-triangularise A_HS with the Schur vectors of G),
+so the spectrum of G is enough for the poles, the gain map and the modes; only
+the Lyapunov matrix P needs A_HS itself. P comes from python-control:
+``control.lyap(A, Q)`` solves ``A X + X A' + Q = 0``, so we pass ``A_HS'`` to get
 ``A_HS' P + P A_HS = -Q``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from itertools import combinations
-from typing import Sequence
 
 import numpy as np
 
@@ -22,8 +28,29 @@ from automaton.validate import nonnegative_float, positive_float
 
 from .graph import Topology
 
-__all__ = ["a_hs", "gain_condition", "StabilityResult", "analyze", "common_lyapunov",
-           "sensing_subtopologies"]
+__all__ = [
+    "DENSE_LIMIT",
+    "SENSING_MAX_EDGES",
+    "StabilityResult",
+    "a_hs",
+    "analyze",
+    "common_lyapunov",
+    "describe_mode",
+    "gain_bound",
+    "gain_condition",
+    "gain_map",
+    "mode_table",
+    "poles",
+    "root_locus",
+    "sensing_subtopologies",
+]
+
+#: Above this many agents the report has no dense A_HS, no Lyapunov matrix P and no
+#: printed G: a 2N x 2N Lyapunov solve is O(N^3) in time and O(N^2) in memory. The
+#: poles, modes and gain map (from the spectrum of G) are always there.
+DENSE_LIMIT = 200
+#: The sensing-range LMI enumerates every subset of the graph's edges: 2^10 - 1 = 1023 at most.
+SENSING_MAX_EDGES = 10
 
 
 def a_hs(G: np.ndarray, k1: float, k2: float, dim: int = 1) -> np.ndarray:
@@ -34,21 +61,127 @@ def a_hs(G: np.ndarray, k1: float, k2: float, dim: int = 1) -> np.ndarray:
     return np.kron(A, np.eye(dim)) if dim > 1 else A
 
 
+def poles(mu: np.ndarray, k1: float, k2: float) -> np.ndarray:
+    """The two roots of ``s^2 + k2 mu s + k1 mu = 0`` per eigenvalue ``mu`` of G,
+    shape (len(mu), 2), the slower root (larger real part) first. Computed
+    without cancellation (the larger root from the formula, the other by Vieta)."""
+    mu = np.asarray(mu, dtype=complex)
+    b, c = k2 * mu, k1 * mu
+    sq = np.sqrt(b * b - 4.0 * c)
+    sq = np.where((np.conj(b) * sq).real >= 0, sq, -sq)
+    q = -0.5 * (b + sq)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        other = np.where(q != 0, c / np.where(q != 0, q, 1.0), 0.0)
+    s = np.stack([q, other], axis=1)
+    swap = s[:, 1].real > s[:, 0].real
+    s[swap] = s[swap][:, ::-1]
+    return s
+
+
+def gain_bound(mu: np.ndarray) -> float:
+    """``max_mu Im(mu)^2 / (Re(mu) |mu|^2)``: A_HS is Hurwitz iff ``k2^2 / k1`` exceeds
+    it (for k1 > 0, k2 > 0 and every Re(mu) > 0); 0 for a real spectrum, inf when some
+    Re(mu) <= 0 (no gains work)."""
+    mu = np.asarray(mu, dtype=complex)
+    if np.any(mu.real <= 0):
+        return math.inf
+    return float(np.max(mu.imag ** 2 / (mu.real * np.abs(mu) ** 2)))
+
+
 def gain_condition(G: np.ndarray, k1: float, k2: float) -> tuple[bool, float]:
     """For G with eigenvalues mu in the open right half-plane, A_HS is Hurwitz
-    iff ``k2^2 / k1 > max_mu Im(mu)^2 / (Re(mu) |mu|^2)`` (the roots of
-    ``s^2 + k2 mu s + k1 mu``; for real mu the bound is 0). Returns
-    ``(holds, bound)``."""
-    mu = np.linalg.eigvals(np.asarray(G, dtype=float))
-    if np.any(mu.real <= 0):
-        return False, np.inf
-    bound = float(np.max(mu.imag ** 2 / (mu.real * np.abs(mu) ** 2)))
-    return bool(k1 > 0 and k2 ** 2 / k1 > bound), bound
+    iff ``k2^2 / k1 > max_mu Im(mu)^2 / (Re(mu) |mu|^2)`` (Routh-Hurwitz for the
+    complex quadratic ``s^2 + k2 mu s + k1 mu``; for real mu the bound is 0).
+    Returns ``(holds, bound)``."""
+    bound = gain_bound(np.linalg.eigvals(np.asarray(G, dtype=float)))
+    return bool(k1 > 0 and k2 > 0 and k2 ** 2 / k1 > bound), bound
+
+
+def gain_map(mu: np.ndarray, k1_values: np.ndarray, k2_values: np.ndarray) -> dict:
+    """The stable region in the (k1, k2) plane.
+
+    Returns ``bound`` (see :func:`gain_bound`), the analytic boundary
+    ``k2 = sqrt(bound k1)`` over ``k1_values`` and, for the grid
+    ``k1_values x k2_values``, the largest real part of the A_HS poles
+    (``max_real[i, j]`` at ``k2_values[i], k1_values[j]``), which the boundary must
+    separate into negative (stable) and non-negative.
+    """
+    mu = np.asarray(mu, dtype=complex)
+    k1v, k2v = np.asarray(k1_values, float), np.asarray(k2_values, float)
+    b = gain_bound(mu)
+    uniq = _distinct(mu)[0]
+    worst = np.empty((k2v.size, k1v.size))
+    for j, k1 in enumerate(k1v):
+        for i, k2 in enumerate(k2v):
+            worst[i, j] = poles(uniq, k1, k2)[:, 0].real.max()
+    boundary = np.sqrt(b * k1v) if math.isfinite(b) else np.full(k1v.size, np.inf)
+    return {"bound": b, "k1": k1v, "k2": k2v, "boundary_k2": boundary, "max_real": worst}
+
+
+def root_locus(mu: np.ndarray, k1: float, k2_values: np.ndarray) -> np.ndarray:
+    """The A_HS poles for each ``k2`` of ``k2_values``: shape (len(k2_values), distinct mu, 2)."""
+    uniq = _distinct(np.asarray(mu, complex))[0]
+    return np.array([poles(uniq, k1, k2) for k2 in np.asarray(k2_values, float)])
+
+
+def _distinct(mu: np.ndarray, rtol: float = 1e-8) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct eigenvalues (within ``rtol`` of the spectral radius) and multiplicities."""
+    scale = max(1.0, float(np.abs(mu).max())) * rtol
+    key = np.round(mu.real / scale) + 1j * np.round(mu.imag / scale)
+    _, first, counts = np.unique(key, return_index=True, return_counts=True)
+    order = np.lexsort((mu[first].imag, mu[first].real))
+    return mu[first][order], counts[order]
+
+
+def mode_table(mu: np.ndarray, k1: float, k2: float) -> list[dict]:
+    """Per distinct eigenvalue mu of G: its multiplicity, the two A_HS poles, the
+    decay rate ``sigma = -max Re(s)``, time constant ``1/sigma``, 2 % settling time
+    ``4/sigma``, natural frequency and damping ratio. For real mu these are the
+    second-order ``omega_n = sqrt(k1 mu)``, ``zeta = k2 sqrt(mu / k1) / 2``; for complex
+    mu those of the slower pole (``omega_n = |s|``, ``zeta = -Re(s) / |s|``).
+    Sorted slowest first."""
+    uniq, mult = _distinct(np.asarray(mu, complex))
+    rows = []
+    for m_, k in zip(uniq, mult):
+        s = poles([m_], k1, k2)[0]
+        real = abs(m_.imag) <= 1e-12 * max(1.0, abs(m_))
+        if real:
+            wn = math.sqrt(k1 * m_.real) if m_.real > 0 else 0.0
+            zeta = 0.5 * k2 * math.sqrt(m_.real / k1) if m_.real > 0 else 0.0
+        else:
+            wn = float(abs(s[0]))
+            zeta = float(-s[0].real / wn) if wn > 0 else 0.0
+        sigma = float(-s[0].real)
+        rows.append({"mu": [float(m_.real), float(m_.imag)], "multiplicity": int(k),
+                     "poles": [[float(z.real), float(z.imag)] for z in s],
+                     "decay_rate": sigma,
+                     "time_constant": 1.0 / sigma if sigma > 0 else math.inf,
+                     "settling_time_2pct": 4.0 / sigma if sigma > 0 else math.inf,
+                     "natural_frequency": wn, "damping_ratio": zeta,
+                     "second_order": bool(real)})
+    rows.sort(key=lambda r: r["decay_rate"])
+    return rows
+
+
+def _spectrum(topology: Topology) -> np.ndarray:
+    """eig(G); exact (the diagonal of G) for a directed acyclic information graph, whose
+    G is triangular in a topological order: ``eigvals`` would scatter a defective
+    eigenvalue over a circle of radius ~ eps^(1/k)."""
+    A = topology.adjacency
+    if topology.directed and not np.any((A != 0) & (A.T != 0)):
+        import networkx as nx
+        import scipy.sparse as sp
+
+        g = nx.from_scipy_sparse_array(sp.csr_matrix(A.T), create_using=nx.DiGraph)
+        if nx.is_directed_acyclic_graph(g):
+            d = np.sort(np.diag(topology.G))
+            return d.astype(complex)
+    return topology.spectrum()
 
 
 @dataclass
 class StabilityResult:
-    """Everything the stability report says, as numbers."""
+    """Everything the stability report says, as numbers (per translational axis)."""
 
     topology: Topology
     k1: float
@@ -56,7 +189,7 @@ class StabilityResult:
     dim: int
     eig_G: np.ndarray
     G_condition_holds: bool
-    A: np.ndarray
+    A: np.ndarray | None
     eig_A: np.ndarray
     hurwitz: bool
     max_real_part: float
@@ -66,53 +199,75 @@ class StabilityResult:
     gain_bound: float | None
     gain_condition_holds: bool | None
     verdict: str
+    modes: list[dict] = field(default_factory=list)
+    dense: bool = True
+    slowest_agents: list[str] | None = None
+
+    @property
+    def slowest(self) -> dict:
+        return self.modes[0]
 
     def to_json(self) -> dict:
         t = self.topology
-        pair = lambda z: [[float(v.real), float(v.imag)] for v in z]  # noqa: E731
+        pair = lambda z: [[float(v.real), float(v.imag)] for v in z]
         lyap = None
         if self.P is not None:
             ev = np.linalg.eigvalsh(self.P)
             lyap = {"P_min_eig": float(ev[0]), "P_max_eig": float(ev[-1]),
                     "residual": self.residual, "decay_rate_bound": self.decay_rate_bound,
-                    "Q": "identity"}
-        return {"topology": t.name, "agents": t.n, "leaders": t.leaders,
-                "pinning": t.pinning.tolist(), "directed": t.directed, "k1": self.k1,
-                "k2": self.k2, "dim": self.dim, "G": t.G.tolist(), "eig_G": pair(self.eig_G),
+                    "Q": "identity", "P": self.P.tolist()}
+        return {"topology": t.name, "agents": t.n, "ids": list(t.ids), "labels": list(t.labels),
+                "leaders": t.leaders, "leader_ids": t.leader_ids,
+                "pinning": t.pinning.tolist(), "directed": t.directed, "edges": t.n_edges(),
+                "k1": self.k1, "k2": self.k2, "dim": self.dim, "per_axis": True,
+                "G": t.G.tolist() if self.dense else None, "eig_G": pair(self.eig_G),
                 "G_condition_holds": self.G_condition_holds, "isolated": t.isolated(),
                 "unreached": t.unreached(), "eig_A_HS": pair(self.eig_A),
                 "hurwitz": self.hurwitz, "max_real_part": self.max_real_part,
                 "gain_condition": None if self.gain_bound is None else
-                {"k2_sq_over_k1": self.k2 ** 2 / self.k1 if self.k1 else None,
-                 "bound": self.gain_bound, "holds": self.gain_condition_holds},
+                {"k2_sq_over_k1": self.k2 ** 2 / self.k1, "bound": _num(self.gain_bound),
+                 "holds": self.gain_condition_holds},
+                "modes": [{k: _num(v) for k, v in m.items()} for m in self.modes],
+                "slowest_mode": {k: _num(v) for k, v in self.slowest.items()},
+                "slowest_agents": self.slowest_agents,
+                "dense": self.dense, "dense_limit": DENSE_LIMIT,
                 "lyapunov": lyap, "verdict": self.verdict}
 
 
-def analyze(topology: Topology, k1: float, k2: float, *, dim: int = 1,
-            tol: float = 1e-9) -> StabilityResult:
-    """Hurwitz test of A_HS, Lyapunov P with its residual, and a verdict.
+def _num(v):
+    """JSON has no inf: write it as the string 'inf'."""
+    return "inf" if isinstance(v, float) and math.isinf(v) else v
 
-    ``Q = I``. ``residual`` is ``||A' P + P A + Q||_F / ||Q||_F``;
-    ``decay_rate_bound = lambda_min(Q) / (2 lambda_max(P))`` bounds the decay
-    rate of ``||e||`` from below (V' <= -(lambda_min Q / lambda_max P) V).
+
+def analyze(topology: Topology, k1: float, k2: float, *, dim: int = 1, tol: float = 1e-9,
+            dense_limit: int = DENSE_LIMIT) -> StabilityResult:
+    """Hurwitz test of A_HS, its modes, Lyapunov P with its residual, and a verdict.
+
+    The poles come from the spectrum of G (:func:`poles`), for any N. Up to
+    ``dense_limit`` agents A_HS is also formed, ``Q = I``, P solved, and
+    ``residual = ||A' P + P A + Q||_F / ||Q||_F``; ``decay_rate_bound =
+    lambda_min(Q) / (2 lambda_max(P))`` bounds the decay rate of ``||e||`` from below
+    (V' <= -(lambda_min Q / lambda_max P) V).
     """
-    import control
-
     k1 = positive_float("k1", k1)
     k2 = nonnegative_float("k2", k2)
     if dim not in (1, 3):
         raise ParameterError(f"`dim` must be 1 (per axis) or 3; got {dim!r}.")
-    G = topology.G
-    eig_G = np.linalg.eigvals(G)
-    eig_G = eig_G[np.lexsort((eig_G.imag, eig_G.real))]
-    cond = topology.condition_holds()
-    A = a_hs(G, k1, k2, dim)
-    eig_A = np.linalg.eigvals(A)
+    n = topology.n
+    dense = n <= dense_limit
+    eig_G = _spectrum(topology)
+    cond = bool(eig_G.real.min() > 1e-10)
+    s = poles(eig_G, k1, k2)
+    eig_A = np.repeat(s.ravel(), dim)
     eig_A = eig_A[np.lexsort((eig_A.imag, eig_A.real))]
     max_re = float(np.max(eig_A.real))
     hurwitz = max_re < -tol
+    modes = mode_table(eig_G, k1, k2)
+    A = a_hs(topology.G, k1, k2, dim) if dense else None
     P = residual = decay = None
-    if hurwitz:
+    if hurwitz and dense:
+        import control
+
         Q = np.eye(A.shape[0])
         P = np.asarray(control.lyap(A.T, Q))
         P = 0.5 * (P + P.T)
@@ -120,19 +275,41 @@ def analyze(topology: Topology, k1: float, k2: float, *, dim: int = 1,
         decay = float(1.0 / (2.0 * np.max(np.linalg.eigvalsh(P))))
     gb = gh = None
     if topology.directed:
-        gh, gb = gain_condition(G, k1, k2)
-    verdict = _verdict(topology, k1, k2, cond, hurwitz, max_re, P, eig_A, gh, gb, tol)
+        gb = gain_bound(eig_G)
+        gh = bool(k2 > 0 and k2 ** 2 / k1 > gb)
+    where = _slowest_agents(topology, modes[0]["mu"]) if dense and cond else None
+    verdict = _verdict(topology, k1, k2, cond, hurwitz, max_re, P, eig_A, gh, gb, tol, modes[0])
     return StabilityResult(topology, k1, k2, dim, eig_G, cond, A, eig_A, hurwitz, max_re, P,
-                           residual, decay, gb, gh, verdict)
+                           residual, decay, gb, gh, verdict, modes, dense, where)
 
 
-def _verdict(t: Topology, k1, k2, cond, hurwitz, max_re, P, eig_A, gh, gb, tol) -> str:
+def _slowest_agents(t: Topology, mu: list[float], top: int = 3) -> list[str]:
+    """The ids of the agents on which the eigenvector of the slowest mu is largest."""
+    w, V = np.linalg.eig(t.G)
+    k = int(np.argmin(np.abs(w - complex(*mu))))
+    v = np.abs(V[:, k])
+    return [t.ids[i] for i in np.argsort(-v, kind="stable")[:min(top, t.n)]]
+
+
+def describe_mode(m: dict) -> str:
+    """One line on a mode of :func:`mode_table`."""
+    mu = complex(*m["mu"])
+    mu_s = f"{mu.real:.4g}" if m["second_order"] else f"{mu.real:.4g}{mu.imag:+.4g}j"
+    mult = f" (multiplicity {m['multiplicity']})" if m["multiplicity"] > 1 else ""
+    return (f"mu = {mu_s}{mult}: decay rate {m['decay_rate']:.4g} /s (time constant "
+            f"{m['time_constant']:.4g} s, 2 % settling {m['settling_time_2pct']:.4g} s), "
+            f"natural frequency {m['natural_frequency']:.4g} rad/s, damping ratio "
+            f"{m['damping_ratio']:.4g}")
+
+
+def _verdict(t: Topology, k1, k2, cond, hurwitz, max_re, P, eig_A, gh, gb, tol, slow) -> str:
     parts = []
     if not t.leaders:
         parts.append("The graph has no leader, so G is singular (Assumption 4 fails).")
     elif t.unreached():
-        parts.append(f"No leader reaches agent(s) {t.unreached()}, so G is singular "
-                     f"(Assumption 4 fails).")
+        parts.append(f"No leader reaches agent(s) {t.unreached()} (ids "
+                     f"{[t.ids[i] for i in t.unreached()]}), so G is singular (Assumption 4 "
+                     f"fails).")
     elif cond:
         kind = "has its spectrum in the open right half-plane" if t.directed else \
             "is positive definite"
@@ -140,35 +317,49 @@ def _verdict(t: Topology, k1, k2, cond, hurwitz, max_re, P, eig_A, gh, gb, tol) 
     else:
         parts.append("G does not satisfy Assumption 4.")
     if hurwitz:
-        ev = np.linalg.eigvalsh(P)
-        parts.append(f"A_HS is Hurwitz: the slowest error mode decays as exp({max_re:.4g} t). "
-                     f"The Lyapunov matrix P (A_HS' P + P A_HS = -I) is positive definite "
-                     f"(eigenvalues {ev[0]:.4g} to {ev[-1]:.4g}), so V = e' P e is a quadratic "
-                     f"Lyapunov function for this topology and gains: STABLE.")
+        parts.append(f"A_HS is Hurwitz: the slowest error mode decays as exp({max_re:.4g} t).")
+        if P is not None:
+            ev = np.linalg.eigvalsh(P)
+            parts.append(f"The Lyapunov matrix P (A_HS' P + P A_HS = -I) is positive definite "
+                         f"(eigenvalues {ev[0]:.4g} to {ev[-1]:.4g}), so V = e' P e is a "
+                         f"quadratic Lyapunov function for this topology and gains.")
+        parts.append("STABLE.")
     else:
-        on_axis = np.sum(np.abs(eig_A.real) <= tol)
+        on_axis = int(np.sum(np.abs(eig_A.real) <= tol))
         if on_axis and max_re <= tol:
             parts.append(f"A_HS is NOT Hurwitz: {on_axis} eigenvalue(s) lie on the imaginary "
                          f"axis (max real part {max_re:.3g}); the errors do not decay "
                          f"(k2 = {k2:g} gives no damping when it is 0): NOT asymptotically "
                          f"stable.")
         else:
-            parts.append(f"A_HS is NOT Hurwitz: max real part {max_re:.4g} > 0: UNSTABLE.")
+            parts.append(f"A_HS is NOT Hurwitz: max real part {max_re:.4g} >= 0: UNSTABLE.")
     if gb is not None:
         rel = ">" if gh else "<="
-        parts.append(f"Directed gain condition: k2^2/k1 = {k2 ** 2 / k1:.4g} {rel} "
-                     f"{gb:.4g} = max Im(mu)^2/(Re(mu)|mu|^2).")
+        need = f"; it needs k2 > {math.sqrt(gb * k1):.4g} at k1 = {k1:g}" if not gh and \
+            math.isfinite(gb) else ""
+        parts.append(f"Directed gain condition k2^2/k1 > max Im(mu)^2/(Re(mu)|mu|^2): "
+                     f"{k2 ** 2 / k1:.4g} {rel} {gb:.4g} "
+                     f"({'holds' if gh else 'VIOLATED'}){need}.")
     return " ".join(parts)
 
 
-def sensing_subtopologies(base: Topology, max_edges: int = 14) -> list[Topology]:
+def sensing_subtopologies(base: Topology, max_edges: int = SENSING_MAX_EDGES) -> list[Topology]:
     """Every topology a sensing range can make of ``base``: each subset of its
-    (undirected) edges for which Assumption 4 still holds."""
+    agent pairs (a pair's edges drop together, distance being symmetric) for which
+    Assumption 4 still holds.
+
+    Raises
+    ------
+    ParameterError
+        When ``base`` has more than ``max_edges`` pairs (2^pairs - 1 subsets).
+    """
     A = base.adjacency
     pairs = sorted({(min(i, j), max(i, j)) for i, j in base.edge_set()})
     if len(pairs) > max_edges:
-        raise ParameterError(f"`base` has {len(pairs)} edges; enumerating 2^{len(pairs)} "
-                             f"subsets exceeds max_edges = {max_edges}.")
+        raise ParameterError(f"the sensing-range LMI enumerates every subset of the edges: "
+                             f"topology {base.name!r} has {len(pairs)} agent pairs "
+                             f"(2^{len(pairs)} - 1 = {2 ** len(pairs) - 1} subsets), beyond the "
+                             f"limit of {max_edges} pairs ({2 ** max_edges - 1} subsets).")
     out = []
     for r in range(len(pairs), 0, -1):
         for keep in combinations(pairs, r):
@@ -186,7 +377,8 @@ def common_lyapunov(As: Sequence[np.ndarray], *, margin: float = 1e-6) -> dict:
     ``A_i' P + P A_i <= -margin I`` for all i (an SDP; needs cvxpy).
 
     Returns a dict with ``found``, ``P`` (or None), ``max_eig`` (the largest
-    eigenvalue of any ``A_i' P + P A_i``), ``status`` and a ``statement``.
+    eigenvalue of any ``A_i' P + P A_i``, computed by numpy independently of the
+    solver), ``status`` and a ``statement``.
     """
     try:
         import cvxpy as cp
@@ -200,14 +392,12 @@ def common_lyapunov(As: Sequence[np.ndarray], *, margin: float = 1e-6) -> dict:
         M = A.T @ P + P @ A
         cons.append(0.5 * (M + M.T) << t * np.eye(n))
     prob = cp.Problem(cp.Minimize(t), cons + [cp.trace(P) <= 1e4 * n])
-    import warnings
-
     with warnings.catch_warnings():
         # "inaccurate" solutions are checked below by eigenvalues, independently of the solver.
         warnings.simplefilter("ignore", UserWarning)
         try:
             prob.solve(solver=cp.CLARABEL)
-        except Exception:  # pragma: no cover - solver availability
+        except cp.error.SolverError:  # pragma: no cover - solver availability
             prob.solve()
     status = prob.status
     if P.value is None:
