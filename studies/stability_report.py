@@ -33,7 +33,8 @@ from components.formation.stability import (
     sensing_subtopologies,
 )
 
-__all__ = ["PLOT_LIMIT", "attitude_analysis", "parse_leaders", "register", "write_report"]
+__all__ = ["PLOT_LIMIT", "attitude_analysis", "parse_leaders", "register", "topology_figure",
+           "write_report"]
 
 #: Largest graph whose nodes and edges are drawn (beyond it the drawing is unreadable).
 PLOT_LIMIT = 60
@@ -199,9 +200,10 @@ def attitude_analysis(scenario: str | dict) -> dict:
                                "the dwell enters the guarantee.",
             "variants": "No offset-free or disturbance-estimate variant of the attitude "
                         "controllers exists in this version, so none is analysed.",
-            "scope": "The unconstrained region of both QPs (no bound active), disturbance-free "
-                     "model; active bounds and the additive disturbance (the tube's invariant "
-                     "set) are outside this statement.",
+            "scope": "Scope: the statement holds where no bound of either QP is active (both "
+                     "laws are then linear) for the disturbance-free model; steps with an "
+                     "active bound (a piecewise-affine law) and the additive disturbance (the "
+                     "tube's invariant set) are outside it.",
             "matrices": {k: v.tolist() for k, v in modes.M.items()},
             "_modes": modes}
 
@@ -309,7 +311,8 @@ def _gain_map(res: StabilityResult) -> dict:
 
 # -- text: blocks rendered as markdown and as HTML ---------------------------------------------
 def _fmt(z: complex) -> str:
-    return f"{z.real:.4f}" if abs(z.imag) < 5e-5 else f"{z.real:.4f}{z.imag:+.4f}j"
+    real = abs(z.imag) < 5e-9 * max(1.0, abs(z))
+    return f"{z.real:.4g}" if real else f"{z.real:.4g}{z.imag:+.4g}j"
 
 
 def _blocks(res: StabilityResult, data: dict, common, attitude) -> list[tuple]:
@@ -372,7 +375,7 @@ def _blocks(res: StabilityResult, data: dict, common, attitude) -> list[tuple]:
         B.append(("p", f"(the graph is not drawn above {PLOT_LIMIT} agents)"))
     if res.dense and t.n <= 12:
         B += [("h2", "G = G^D - G^A + G^L"),
-              ("code", "\n".join("  ".join(f"{v:7.3f}" for v in row) for row in t.G))]
+              ("code", "\n".join("  ".join(f"{v + 0.0:7.3f}" for v in row) for row in t.G))]
     if common is not None:
         B += [("h2", "Switching topologies (sensing range)"),
               ("p", (f"{common['subsets_checked']} edge subsets checked, {common['topologies']} "
@@ -402,8 +405,9 @@ def _attitude_blocks(a: dict) -> list[tuple]:
                        f"{', '.join(f'{v:.3g}' for v in c['max_eig_difference_rel'])}.")))
     dl = a["dwell_lyapunov"]
     if dl.get("steps") is not None:
-        B.append(("p", (f"For reference, the mode-Lyapunov dwell bound (Liberzon 2003, "
-                       f"mu lambda^D < 1): D >= {dl['steps']} steps ({dl['reason']}); the "
+        B.append(("p", (f"For reference, the closed-form (more conservative) mode-Lyapunov "
+                        f"dwell bound (Liberzon 2003, mu lambda^D < 1): D >= {dl['steps']} "
+                        f"steps ({dl['reason']}); the "
                        f"Geromel-Colaneri (2006) LMI bound is used when no common function "
                        f"exists.")))
     B.append(("table", ["setting", "hysteresis [rad]", "dwell [s]", "dwell [steps]",
@@ -524,7 +528,8 @@ def _poles_png(res: StabilityResult) -> bytes:
         ax.xaxis.set_major_locator(MaxNLocator(5))
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
         ax.axvline(slow, color="C0", ls="--", lw=1,
-                   label=f"slowest decay: max Re = {slow:.4g} /s")
+                   label=f"max Re = {slow:.4g} /s "
+                         f"({'slowest decay' if slow < 0 else 'NOT decaying'})")
         ax.set_xlabel("Re(s) [1/s]")
         ax.set_ylabel("Im(s) [rad/s]")
         ax.grid(alpha=0.3)
@@ -585,6 +590,11 @@ def _root_locus_png(res: StabilityResult, gm: dict) -> bytes:
 
 
 def _topology_png(t: Topology) -> bytes:
+    return _png(topology_figure(t))
+
+
+def topology_figure(t: Topology):
+    """The graph with the file's node ids, leaders in red and edge weights (a Figure)."""
     import networkx as nx
     from matplotlib.lines import Line2D
 
@@ -593,11 +603,12 @@ def _topology_png(t: Topology) -> bytes:
     fig, ax = plt.subplots(figsize=(6, 5))
     pos = nx.circular_layout(g) if t.n <= 12 or t.name == "ring" else nx.spring_layout(g, seed=1)
     colors = ["C3" if t.pinning[i] > 0 else "C0" for i in range(t.n)]
-    nx.draw_networkx_nodes(g, pos, ax=ax, node_color=colors, node_size=500)
+    size = 250 + 90 * max(len(v) for v in t.ids)  # room for the longest id
+    nx.draw_networkx_nodes(g, pos, ax=ax, node_color=colors, node_size=size)
     nx.draw_networkx_labels(g, pos, {i: t.ids[i] for i in range(t.n)}, ax=ax,
                             font_color="white", font_size=8)
     nx.draw_networkx_edges(g, pos, ax=ax, arrows=True, arrowsize=14 if t.directed else 1,
-                           arrowstyle="-|>" if t.directed else "-", node_size=500,
+                           arrowstyle="-|>" if t.directed else "-", node_size=size,
                            connectionstyle="arc3,rad=0.08" if t.directed else "arc3")
     if t.n_edges() <= 80:
         w = {(u, v): f"{d['weight']:g}" for u, v, d in g.edges(data=True)}
@@ -610,7 +621,7 @@ def _topology_png(t: Topology) -> bytes:
               loc="best", fontsize=8)
     ax.axis("off")
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
 def _attitude_png(a: dict) -> bytes:
@@ -628,7 +639,7 @@ def _attitude_png(a: dict) -> bytes:
         solve_discrete_lyapunov(Ms[0].T, np.eye(Ms[0].shape[0]))
     rng = np.random.default_rng(0)
     s0 = rng.normal(size=Ms[0].shape[0])
-    K = int(round(1.5 / a["dt"]))
+    K = round(1.5 / a["dt"])
     seqs = {f"{names[0]} only": [0] * K, f"{names[1]} only": [1] * K,
             "switch every step": [k % 2 for k in range(K)],
             "random switching": list(rng.integers(0, 2, K))}

@@ -296,10 +296,12 @@ def describe_mode(m: dict) -> str:
     mu = complex(*m["mu"])
     mu_s = f"{mu.real:.4g}" if m["second_order"] else f"{mu.real:.4g}{mu.imag:+.4g}j"
     mult = f" (multiplicity {m['multiplicity']})" if m["multiplicity"] > 1 else ""
-    return (f"mu = {mu_s}{mult}: decay rate {m['decay_rate']:.4g} /s (time constant "
-            f"{m['time_constant']:.4g} s, 2 % settling {m['settling_time_2pct']:.4g} s), "
-            f"natural frequency {m['natural_frequency']:.4g} rad/s, damping ratio "
-            f"{m['damping_ratio']:.4g}")
+    rate = (f"decay rate {m['decay_rate']:.4g} /s (time constant {m['time_constant']:.4g} s, "
+            f"2 % settling {m['settling_time_2pct']:.4g} s)" if m["decay_rate"] > 0 else
+            f"GROWTH rate {-m['decay_rate']:.4g} /s (unstable)" if m["decay_rate"] < 0 else
+            "no decay (on the imaginary axis)")
+    return (f"mu = {mu_s}{mult}: {rate}, natural frequency {m['natural_frequency']:.4g} rad/s, "
+            f"damping ratio {m['damping_ratio']:.4g}")
 
 
 def _verdict(t: Topology, k1, k2, cond, hurwitz, max_re, P, eig_A, gh, gb, tol, slow) -> str:

@@ -268,6 +268,18 @@ def _claims(runs: dict, figs: dict) -> list[dict]:
     ]
 
 
+def _switched_loop_note() -> str:
+    """One line on the stability of the MPC <-> tube switching (`hycosim stability --attitude`)."""
+    from automaton.exceptions import ParameterError
+    from studies.stability_report import attitude_analysis
+
+    cmd = "`hycosim stability --attitude paper-noise`"
+    try:
+        return f"- Switched attitude loop ({cmd}): {attitude_analysis('paper-noise')['statement']}"
+    except ParameterError as exc:  # cvxpy (the `lmi` extra) missing
+        return f"- Switched attitude loop: run {cmd} for its stability ({exc})."
+
+
 def _report(runs: dict, claims: list[dict]) -> str:
     sc = runs["noise"][0]
     lines = ["# The paper study, reproduced and measured", "",
@@ -299,6 +311,7 @@ def _report(runs: dict, claims: list[dict]) -> str:
               "run `noise_pid_att` keeps the consensus law and swaps only the attitude "
               "controller for the PID, which separates the two effects.",
               "- The guard threshold eps is set at the scale of the attitude error the primary "
-              "MPC leaves under this noise; see the scenario files in `studies/scenarios/`.", ""]
+              "MPC leaves under this noise; see the scenario files in `studies/scenarios/`.",
+              _switched_loop_note(), ""]
     lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"][:1]]
     return "\n".join(lines) + "\n"

@@ -1,0 +1,396 @@
+"""`hycosim stability` as a user meets it: topologies read as written, the
+directed gain condition and --check, the gain map against the Hurwitz test,
+the switched MPC / tube attitude loop, large graphs and malformed files."""
+
+from __future__ import annotations
+
+import json
+
+import networkx as nx
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from automaton import ParameterError
+from components.control.switching_stability import (
+    analyze_switching,
+    certificate_check,
+    dwell_time_lmi,
+    dwell_time_lyapunov,
+    switched_mpc_tube,
+)
+from components.formation.graph import Topology, build_topology, load_topology, ring
+from components.formation.stability import (
+    DENSE_LIMIT,
+    a_hs,
+    analyze,
+    gain_map,
+    mode_table,
+    poles,
+    sensing_subtopologies,
+)
+from studies.cli import main as cli
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    yield
+    import matplotlib.pyplot as plt
+    plt.close("all")
+
+
+def _err_line(capsys) -> list[str]:
+    return [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+
+
+# -- topologies as written -----------------------------------------------------------------
+def _uav_graphml(path):
+    """Five agents with string ids in a non-alphabetical order, leader flag on uav10,
+    one edge of weight 2.5."""
+    g = nx.Graph()
+    for v in ("uav3", "uav1", "uav10", "uav2", "uav4"):
+        g.add_node(v, leader=(v == "uav10"), label=v.upper())
+    g.add_edge("uav3", "uav1", weight=1.0)
+    g.add_edge("uav1", "uav10", weight=2.5)
+    g.add_edge("uav10", "uav2", weight=1.0)
+    g.add_edge("uav2", "uav4", weight=1.0)
+    g.add_edge("uav4", "uav3", weight=1.0)
+    nx.write_graphml(g, path)
+
+
+def test_graphml_ids_leaders_weights_follow_the_file(tmp_path, capsys):
+    f = tmp_path / "uavs.graphml"
+    _uav_graphml(f)
+    t = load_topology(f)
+    assert t.ids == ("uav3", "uav1", "uav10", "uav2", "uav4")  # the file's order
+    assert t.leader_ids == ["uav10"] and t.leaders == [2]
+    assert t.adjacency[1, 2] == t.adjacency[2, 1] == 2.5 and t.labels[0] == "UAV3"
+    out = tmp_path / "r"
+    assert cli(["stability", "--topology", str(f), "--out", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["leader_ids"] == ["uav10"] and data["ids"] == list(t.ids)
+    assert "leaders (ids) | uav10 |" in (out / "report.md").read_text()
+    # --leaders by id (and by index) replaces the file's leader.
+    assert cli(["stability", "--topology", str(f), "--leaders", "uav1,uav4", "--out",
+                str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["leader_ids"] == ["uav1", "uav4"]
+    assert build_topology(str(f), leaders=["0"]).leader_ids == ["uav3"]
+    # The drawing shows the ids and the edge weights, not indices.
+    from studies.stability_report import topology_figure
+
+    texts = {x.get_text() for x in topology_figure(t).axes[0].texts}
+    assert set(t.ids) <= texts and "2.5" in texts and "0" not in texts
+
+
+def test_ring_of_twelve_keeps_file_order_and_leader_by_id(tmp_path):
+    g = nx.cycle_graph([f"n{i}" for i in range(12)])
+    nx.write_graphml(g, tmp_path / "ring12.graphml")
+    t = build_topology(str(tmp_path / "ring12.graphml"), leaders=["10"])
+    assert t.leader_ids == ["n10"]  # index 10 is n10 (the file's order, not n8 alphabetically)
+    assert build_topology(str(tmp_path / "ring12.graphml"), leaders=["n2"]).leaders == [2]
+    with pytest.raises(ParameterError, match=r"'uav9' is neither a node id of topology "
+                                             r"'ring12' \(ids: n0, n1"):
+        t.with_leaders(["uav9"])
+
+
+def test_json_edge_list_in_natural_order_and_matrix_form(tmp_path):
+    edges = {"edges": [["n10", "n2", 2.0], {"source": "n2", "target": "n1"}],
+             "leaders": ["n1"]}
+    (tmp_path / "e.json").write_text(json.dumps(edges))
+    t = load_topology(tmp_path / "e.json")
+    assert t.ids == ("n1", "n2", "n10") and t.leader_ids == ["n1"]
+    assert t.adjacency[1, 2] == 2.0 and t.adjacency[0, 1] == 1.0
+    nodes = {"nodes": [{"id": "b", "leader": True, "pinning": 3.0}, "a"],
+             "edges": [["a", "b"]], "directed": True}
+    (tmp_path / "d.json").write_text(json.dumps(nodes))
+    t = load_topology(tmp_path / "d.json")
+    # Directed: information flows source -> target, so b hears a (a_ba = 1).
+    assert t.ids == ("b", "a") and t.directed and t.adjacency[0, 1] == 1.0
+    assert t.adjacency[1, 0] == 0.0 and t.pinning.tolist() == [3.0, 0.0]
+
+
+@pytest.mark.parametrize("text", [
+    "a,b,c\n0,1,1\n1,0,1\n1,1,0\n",           # header row
+    "0;1;1\n1;0;1\n1;1;0\n",                  # semicolons
+    "0 1 1\n1 0 1\n1 1 0\n",                  # whitespace
+    ",a,b,c\na,0,1,1\nb,1,0,1\nc,1,1,0\n",    # header and row labels
+    "# a comment\n0, 1, 1\n\n1, 0, 1\n1, 1, 0\n"])
+def test_csv_variants_read_the_same_matrix(tmp_path, text):
+    (tmp_path / "t.csv").write_text(text)
+    t = load_topology(tmp_path / "t.csv")
+    assert np.array_equal(t.adjacency, np.ones((3, 3)) - np.eye(3))
+    assert t.ids == (("a", "b", "c") if "a" in text and "comment" not in text else
+                     ("0", "1", "2"))
+
+
+# -- the directed ring and --check -------------------------------------------------------------
+def _directed_ring_csv(path, n=12):
+    A = np.zeros((n, n))
+    for i in range(n):
+        A[i, (i - 1) % n] = 1.0  # agent i hears only its predecessor
+    np.savetxt(path, A, delimiter=",", fmt="%g")
+    return A
+
+
+def test_directed_ring_check_exit_codes_and_bound(tmp_path, capsys):
+    f = tmp_path / "ring.csv"
+    A = _directed_ring_csv(f)
+    args = ["stability", "--topology", str(f), "--directed", "--k1", "1", "--out",
+            str(tmp_path / "r")]
+    assert cli(args + ["--k2", "1", "--check"]) == 1
+    cap = capsys.readouterr()
+    assert "directed gain condition k2^2/k1 = 1 > 4.481 violated" in cap.err
+    assert "VIOLATED" in cap.out and "needs k2 > 2.117" in cap.out
+    data = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert data["gain_condition"]["bound"] == pytest.approx(4.4807, abs=1e-3)
+    assert data["all_stable"] is False
+    assert cli(args + ["--k2", "3", "--check"]) == 0
+    # Without --check an unstable verdict is a report, not a failure.
+    assert cli(args + ["--k2", "1"]) == 0
+    # The built-in directed ring is that ring (the undirected one has bound 0).
+    t = build_topology("ring", 12, [0], directed=True)
+    assert np.array_equal(t.adjacency, A) and t.directed
+    res = analyze(t, 1.0, 1.0)
+    assert res.gain_bound == pytest.approx(4.4807, abs=1e-3) and not res.hurwitz
+    assert analyze(build_topology("ring", 12, [0]), 1.0, 1.0).hurwitz
+
+
+def test_undirected_hint_names_the_flag(tmp_path, capsys):
+    _directed_ring_csv(tmp_path / "ring.csv")
+    assert cli(["stability", "--topology", str(tmp_path / "ring.csv"), "--out",
+                str(tmp_path / "r")]) == 2
+    err = _err_line(capsys)
+    assert len(err) == 1 and "--directed" in err[0] and "ring.csv" in err[0]
+
+
+# -- gain map, poles and modes ---------------------------------------------------------------
+@settings(max_examples=25, deadline=None)
+@given(st.integers(3, 7), st.integers(0, 10_000))
+def test_gain_map_boundary_agrees_with_hurwitz_test_on_a_grid(n, seed):
+    rng = np.random.default_rng(seed)
+    A = (rng.random((n, n)) < 0.4) * rng.uniform(0.2, 2.0, (n, n))
+    np.fill_diagonal(A, 0.0)
+    A[np.arange(1, n), np.arange(n - 1)] = 1.0  # a chain from the leader reaches everyone
+    A[0, n - 1] = rng.uniform(0.5, 2.0)           # and a cycle back, so mu can be complex
+    t = Topology.from_adjacency(A, [0], directed=True)
+    k1 = np.linspace(0.2, 3.0, 8)
+    k2 = np.linspace(0.05, 4.0, 9)
+    gm = gain_map(t.spectrum(), k1, k2)
+    b = gm["bound"]
+    for j, a in enumerate(k1):
+        for i, c in enumerate(k2):
+            if abs(c ** 2 / a - b) < 1e-3 * max(1.0, b):
+                continue  # on the boundary itself the poles sit on the axis
+            dense = np.max(np.linalg.eigvals(a_hs(t.G, a, c)).real) < -1e-9
+            assert (c ** 2 / a > b) == dense == (gm["max_real"][i, j] < -1e-9)
+
+
+def test_poles_modes_and_a_large_complete_graph_above_the_dense_limit(tmp_path, capsys):
+    t = build_topology("paper")
+    res = analyze(t, 1.0, 2.0)
+    assert np.allclose(res.eig_G.real, [0.1864, 2.4707, 4.0000, 4.3429], atol=5e-5)
+    assert res.max_real_part == pytest.approx(-0.1864, abs=5e-5)
+    dense = np.linalg.eigvals(res.A)
+    assert np.allclose(np.sort_complex(dense), np.sort_complex(res.eig_A), atol=1e-9)
+    slow = res.slowest
+    # mu = 0.1864: omega_n = sqrt(k1 mu), zeta = k2 sqrt(mu/k1) / 2, pole pair -zeta wn +- ...
+    mu = slow["mu"][0]
+    assert slow["natural_frequency"] == pytest.approx(np.sqrt(mu))
+    assert slow["damping_ratio"] == pytest.approx(np.sqrt(mu))
+    s = complex(*slow["poles"][0])
+    assert abs(s) == pytest.approx(slow["natural_frequency"]) and -s.real == \
+        pytest.approx(slow["decay_rate"])
+    # Large: only the spectrum, no dense P; multiplicities counted.
+    n = DENSE_LIMIT + 50
+    big = analyze(build_topology("complete", n, [0]), 1.0, 2.0)
+    assert big.P is None and big.A is None and big.hurwitz
+    assert sum(m["multiplicity"] for m in big.modes) == n
+    roots = poles(big.eig_G, 1.0, 2.0).ravel()
+    assert np.all(np.abs(roots ** 2 + 2 * np.repeat(big.eig_G, 2) * roots
+                         + np.repeat(big.eig_G, 2)) < 1e-8 * np.maximum(1, np.abs(roots) ** 2))
+    assert cli(["stability", "--topology", "complete", "--agents", str(n), "--out",
+                str(tmp_path), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["lyapunov"] is None and data["G"] is None and data["dense"] is False
+    md = (tmp_path / "report.md").read_text()
+    assert f"not computed: {n} agents > {DENSE_LIMIT}" in md
+    assert not (tmp_path / "topology.png").exists()
+
+
+def test_mode_table_multiplicity_and_overdamped():
+    rows = mode_table(np.array([1.0, 1.0, 4.0]), 1.0, 3.0)
+    # Overdamped, so the larger mu is the slower mode: mu = 4 gives s^2 + 12 s + 4,
+    # slow pole -(12 - sqrt 128)/2 = -0.343; mu = 1 gives s^2 + 3 s + 1, -(3 - sqrt 5)/2.
+    assert [r["mu"][0] for r in rows] == [4.0, 1.0]
+    assert [r["multiplicity"] for r in rows] == [1, 2]
+    assert rows[0]["decay_rate"] == pytest.approx((12 - np.sqrt(128)) / 2)
+    assert rows[1]["decay_rate"] == pytest.approx((3 - np.sqrt(5)) / 2)
+    assert rows[1]["damping_ratio"] == pytest.approx(1.5)  # k2 sqrt(mu/k1) / 2
+    assert rows[0]["damping_ratio"] == pytest.approx(3.0)
+
+
+def test_report_files_first_lines_and_html(tmp_path):
+    assert cli(["stability", "--out", str(tmp_path)]) == 0
+    md = (tmp_path / "report.md").read_text().splitlines()
+    assert md[0].startswith("# Stability report")
+    assert "per translational axis" in md[2] or "ONE translational axis" in md[2]
+    assert md[4].startswith("**Verdict.**") and "STABLE" in md[4]
+    assert md[6].startswith("**Slowest mode.**") and "damping ratio 0.4317" in md[6]
+    html = (tmp_path / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 4 and "src=\"poles.png\"" not in html
+    data = json.loads((tmp_path / "report.json").read_text())
+    P = np.array(data["lyapunov"]["P"])
+    A = a_hs(np.array(data["G"]), 1.0, 2.0)
+    assert np.allclose(A.T @ P + P @ A, -np.eye(8), atol=1e-9)
+    assert data["inputs"]["topology"] == "paper" and data["gain_map"]["bound"] == 0.0
+
+
+# -- the switched attitude loop --------------------------------------------------------------
+@pytest.fixture(scope="module")
+def paper_noise():
+    from studies.stability_report import attitude_analysis
+
+    return attitude_analysis("paper-noise")
+
+
+def test_switched_matrices_are_the_controllers_laws():
+    """One step of each mode from an unconstrained state equals the real controllers."""
+    from components.quadrotor.plant import QuadrotorParams
+    from studies.paper.formation_diagram import controllers
+    from studies.scenario import load_scenario
+
+    sc = load_scenario("paper-noise")
+    p = sc["plant"]
+    params = QuadrotorParams(**{k: p[k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
+                                                  "t_max", "g")})
+    mpc, tube, _, _ = controllers(sc, params)
+    modes = switched_mpc_tube(mpc, tube)
+    b = modes.blocks
+    rng = np.random.default_rng(3)
+    x, u_prev = 1e-5 * rng.normal(size=6), 1e-5 * rng.normal(size=3)
+    s = np.zeros(18)
+    s[b["x"]], s[b["u_prev"]], s[b["z"]], s[b["v_prev"]] = x, u_prev, x, u_prev
+    u = mpc.solve(x, u_prev)
+    assert mpc.stats.status == "unconstrained"
+    s1 = modes.M["MPC"] @ s
+    assert np.allclose(s1[b["u_prev"]], u, atol=1e-14)
+    assert np.allclose(s1[b["x"]], mpc.A @ x + mpc.B @ u, atol=1e-14)
+    # Tube after its reset (z := x, v := u_prev), then with a deviation e = x - z.
+    tube.start(x, u_prev)
+    z, v = tube.z.copy(), tube.v_prev.copy()
+    x2 = x + 1e-6 * rng.normal(size=6)
+    u2 = tube.solve(x2, u_prev)
+    s[b["x"]], s[b["z"]], s[b["v_prev"]] = x2, z, v
+    s2 = modes.M["TUBE"] @ s
+    assert np.allclose(s2[b["u_prev"]], u2, atol=1e-14)
+    assert np.allclose(s2[b["z"]], tube.z, atol=1e-14)
+    assert np.allclose(s2[b["v_prev"]], tube.v_prev, atol=1e-14)
+
+
+def test_attitude_common_lyapunov_certificate_checks_independently(paper_noise, tmp_path,
+                                                                   capsys):
+    a = paper_noise
+    assert a["common_lyapunov_found"] is True and a["min_dwell_steps"] == 0
+    P = np.array(a["P"])
+    assert np.linalg.eigvalsh(P)[0] > 0
+    for M in a["matrices"].values():
+        M = np.array(M)
+        D = M.T @ P @ M - P
+        assert np.linalg.eigvalsh(0.5 * (D + D.T))[-1] < 0  # V decreases in every mode
+    assert all(s["covered"] for s in a["settings"])
+    assert cli(["stability", "--attitude", "paper-noise", "--out", str(tmp_path),
+                "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "A common quadratic Lyapunov function V = s' P s exists for MPC and TUBE" in out
+    data = json.loads((tmp_path / "report.json").read_text())
+    assert data["attitude"]["P"] == a["P"] and data["inputs"]["k2"] == 2.0
+    assert "## Switched attitude loop: scenario `paper-noise`" in \
+        (tmp_path / "report.md").read_text()
+
+
+def test_dwell_time_where_no_common_function_exists():
+    # Both Schur (eigenvalues 0.5), but A2 A1 has spectral radius > 1: no common function.
+    A1 = np.array([[0.5, 2.0], [0.0, 0.5]])
+    A2 = A1.T.copy()
+    assert max(abs(np.linalg.eigvals(A2 @ A1))) > 1
+    res = analyze_switching({"a": A1, "b": A2}, dwell_steps=10)
+    assert res["common"]["found"] is False and res["covered"]
+    D = res["dwell_lmi"]["steps"]
+    # Independent checks: periodic switching with dwell D is stable, with D - 1 it is not
+    # (so the Geromel-Colaneri bound is tight here), and the LMI certificate holds.
+    rho = lambda d: max(abs(np.linalg.eigvals(np.linalg.matrix_power(A2, d)
+                                              @ np.linalg.matrix_power(A1, d))))
+    assert rho(D) < 1 < rho(D - 1)
+    P1, P2 = res["dwell_lmi"]["P"]
+    for Ai, Pi, Pj in ((A1, P1, P2), (A2, P2, P1)):
+        AD = np.linalg.matrix_power(Ai, D)
+        assert np.linalg.eigvalsh(Ai.T @ Pi @ Ai - Pi)[-1] < 0
+        assert np.linalg.eigvalsh(AD.T @ Pj @ AD - Pi)[-1] < 0
+    lyap = dwell_time_lyapunov([A1, A2])
+    assert lyap["steps"] >= D and rho(lyap["steps"]) < 1
+    assert lyap["mu"] * lyap["lambda"] ** lyap["steps"] < 1
+    assert "NOT covered" in analyze_switching({"a": A1, "b": A2}, dwell_steps=D - 1)[
+        "statement"]
+    assert dwell_time_lmi([A1, A2], max_steps=2)["steps"] is None
+    unstable = analyze_switching({"a": 1.1 * np.eye(2), "b": A1})
+    assert unstable["covered"] is False and "not Schur stable" in unstable["statement"]
+    with pytest.raises(np.linalg.LinAlgError):
+        certificate_check([A1], -np.eye(2))
+
+
+# -- sensing range and malformed input ---------------------------------------------------------
+def test_sensing_lmi_counts_and_refuses_large_graphs(tmp_path, capsys):
+    assert cli(["stability", "--sensing", "--out", str(tmp_path), "--json"]) == 0
+    c = json.loads(capsys.readouterr().out)["common_lyapunov"]
+    assert c["subsets_checked"] == 31 and c["topologies"] == 14 and c["found"]
+    with pytest.raises(ParameterError, match=r"topology 'ring' has 12 agent pairs "
+                                             r"\(2\^12 - 1 = 4095 subsets\), beyond the limit "
+                                             r"of 10 pairs"):
+        sensing_subtopologies(ring(12))
+
+
+MALFORMED = {
+    "bad.csv": ("0,1\n1,a\n", r"/bad.csv', line 2, column 2: expected a number; got 'a'"),
+    "ragged.csv": ("0,1,1\n1,0\n1,1,0\n", r"/ragged.csv', line 2: expected 3 values"),
+    "short.csv": ("0,1,1\n1,0,1\n", r"/short.csv', line 2: expected 3 rows"),
+    "huge.csv": ("0,1e308\n1e308,0\n", (r"/huge.csv', line 1, column 2: expected a finite "
+                                       r"number in \[0, 1e\+12\]; got '1e308'")),
+    "neg.csv": ("0,-1\n-1,0\n", r"/neg.csv', line 1, column 2: expected a finite number"),
+    "label.csv": (",a,b\na,0,1\nc,1,0\n", r"/label.csv', line 3: expected row label 'b'"),
+    "garbage.graphml": ("<graphml><node id=", (r"/garbage.graphml', GraphML: expected a "
+                                              r"GraphML document")),
+    "weight.graphml": (('<?xml version="1.0"?><graphml xmlns="http://graphml.graphdrawing.org/'
+                       'xmlns"><key id="w" for="edge" attr.name="weight" attr.type="string"/>'
+                       '<graph edgedefault="undirected"><node id="a"/><node id="b"/>'
+                       '<edge source="a" target="b"><data key="w">heavy</data></edge>'
+                       '</graph></graphml>'),
+                       (r"/weight.graphml', edge 'a' -> 'b' attribute 'weight': expected a "
+                       r"number; got 'heavy'")),
+    "ragged.json": ('{"adjacency": [[0, 1], [1]]}', (r"/ragged.json', key 'adjacency' row 1: "
+                                                    r"expected 2 numbers")),
+    "pin.json": ('{"adjacency": [[0, 1], [1, 0]], "pinning": [1]}',
+                 r"/pin.json', key 'pinning': expected 2 gains"),
+    "syntax.json": ('{"adjacency": [[0, 1], [1, 0]', r"/syntax.json', line 1: expected JSON"),
+    "key.json": ('{"adjacency": [[0, 1], [1, 0]], "leader": [0]}',
+                 r"/key.json', top level key 'leader': unknown key \(did you mean 'leaders'\?\)"),
+    "lead.json": ('{"adjacency": [[0, 1], [1, 0]], "leaders": ["x"]}',
+                  r"/lead.json', key 'leaders': 'x' is neither a node id"),
+    "edge.json": ('{"nodes": ["a", "b"], "edges": [["a", "c"]]}',
+                  r"/edge.json', key 'edges' item 0: node 'c' is not in 'nodes'"),
+    "inf.json": ('{"adjacency": [[0, 1e400], [1, 0]]}', (r"/inf.json', key 'adjacency' row 0, "
+                                                        r"column 1: expected a finite number")),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MALFORMED))
+def test_malformed_files_are_one_clear_line_exit_2(tmp_path, capsys, name):
+    text, pattern = MALFORMED[name]
+    (tmp_path / name).write_text(text)
+    with pytest.raises(ParameterError, match=pattern):
+        load_topology(tmp_path / name)
+    assert cli(["stability", "--topology", str(tmp_path / name), "--out",
+                str(tmp_path / "r")]) == 2
+    err = _err_line(capsys)
+    assert len(err) == 1 and err[0].startswith("hycosim stability: error: topology file")
+    assert name in err[0]
