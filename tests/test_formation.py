@@ -93,7 +93,7 @@ def test_isolated_agents_and_validation():
     with pytest.raises(ParameterError, match=r"must be symmetric for an undirected topology"):
         Topology.from_adjacency([[0, 1], [0, 0]], [0])
     with pytest.raises(ParameterError, match=r"`leaders` must be 0-based agent indices in "
-                                             r"\[0, 1\]; got 5"):
+                                             r"\[0, 1\] or node ids; got 5"):
         Topology.from_adjacency([[0, 1], [1, 0]], [5])
     with pytest.raises(ParameterError, match=r"`topology` must be one of .*did you mean 'ring'"):
         build_topology("rnig")

@@ -394,3 +394,15 @@ def test_malformed_files_are_one_clear_line_exit_2(tmp_path, capsys, name):
     err = _err_line(capsys)
     assert len(err) == 1 and err[0].startswith("hycosim stability: error: topology file")
     assert name in err[0]
+
+
+def test_leaders_by_index_on_builtins_and_sparse_G(tmp_path, capsys):
+    assert cli(["stability", "--topology", "ring", "--agents", "6", "--leaders", "0,3",
+                "--out", str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["leaders"] == [0, 3]
+    assert cli(["stability", "--topology", "ring", "--agents", "6", "--leaders", "0,x",
+                "--out", str(tmp_path)]) == 2
+    err = _err_line(capsys)
+    assert len(err) == 1 and "'x' is neither a node id of topology 'ring'" in err[0]
+    t = build_topology("grid", 12, [0, 5], pinning=2.0)
+    assert np.array_equal(t.G_sparse().toarray(), t.G) and t.G_sparse().nnz == 12 + 2 * 17

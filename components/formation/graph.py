@@ -309,9 +309,9 @@ class Topology:
         A = np.array(adjacency, dtype=float)
         n = A.shape[0] if A.ndim == 2 else 0
         for ld in leaders:
-            if ids is None and not (isinstance(ld, (int, np.integer)) and 0 <= ld < n):
-                raise ParameterError(f"`leaders` must be 0-based agent indices in [0, {n - 1}]; "
-                                     f"got {ld!r}.")
+            if isinstance(ld, (int, np.integer)) and not 0 <= ld < n:
+                raise ParameterError(f"`leaders` must be 0-based agent indices in [0, {n - 1}] "
+                                     f"or node ids; got {ld!r}.")
         return cls(A, 0.0, directed, name, ids, labels).with_leaders(leaders, pinning)
 
 
