@@ -237,8 +237,8 @@ def _not_stable(res: StabilityResult, sensing, attitude) -> list[str]:
     if not res.hurwitz:
         bad.append(f"A_HS is not Hurwitz (max Re {res.max_real_part:.4g})")
     if res.gain_condition_holds is False:
-        bad.append(f"directed gain condition k2^2/k1 = {res.k2 ** 2 / res.k1:.4g} > "
-                   f"{res.gain_bound:.4g} violated")
+        bad.append(f"directed gain condition k2^2/k1 > {res.gain_bound:.4g} violated "
+                   f"(k2^2/k1 = {res.k2 ** 2 / res.k1:.4g})")
     if sensing and not sensing["found"]:
         bad.append("no common Lyapunov function over the sensing-range topologies")
     if attitude and not attitude["stable"]:

@@ -140,8 +140,9 @@ def test_directed_ring_check_exit_codes_and_bound(tmp_path, capsys):
             str(tmp_path / "r")]
     assert cli(args + ["--k2", "1", "--check"]) == 1
     cap = capsys.readouterr()
-    assert "directed gain condition k2^2/k1 = 1 > 4.481 violated" in cap.err
+    assert "directed gain condition k2^2/k1 > 4.481 violated (k2^2/k1 = 1)" in cap.err
     assert "VIOLATED" in cap.out and "needs k2 > 2.117" in cap.out
+    assert "GROWTH rate 0.2655 /s (unstable)" in cap.out  # the slowest mode, named
     data = json.loads((tmp_path / "r" / "report.json").read_text())
     assert data["gain_condition"]["bound"] == pytest.approx(4.4807, abs=1e-3)
     assert data["all_stable"] is False
@@ -335,8 +336,11 @@ def test_dwell_time_where_no_common_function_exists():
     assert dwell_time_lmi([A1, A2], max_steps=2)["steps"] is None
     unstable = analyze_switching({"a": 1.1 * np.eye(2), "b": A1})
     assert unstable["covered"] is False and "not Schur stable" in unstable["statement"]
-    with pytest.raises(np.linalg.LinAlgError):
-        certificate_check([A1], -np.eye(2))
+    assert certificate_check([A1], -np.eye(2))["valid"] is False  # P not positive definite
+    # V = s's is no certificate for A1 (||A1|| > 1) but is one for 0.5 I.
+    assert certificate_check([A1], np.eye(2))["valid"] is False
+    assert certificate_check([0.5 * np.eye(2)], np.eye(2))["contraction_per_step"] == \
+        pytest.approx([0.25])
 
 
 # -- sensing range and malformed input ---------------------------------------------------------

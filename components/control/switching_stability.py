@@ -165,6 +165,9 @@ def certificate_check(Ms: Sequence[np.ndarray], P: np.ndarray) -> dict:
     contraction ``rho^2 = max eig(P^-1 M' P M)`` of V per step."""
     P = 0.5 * (P + P.T)
     ev = np.linalg.eigvalsh(P)
+    if ev[0] <= 0:
+        return {"P_min_eig": float(ev[0]), "P_max_eig": float(ev[-1]),
+                "max_eig_difference_rel": None, "contraction_per_step": None, "valid": False}
     L = np.linalg.cholesky(P)
     Li = np.linalg.inv(L)
     diff, rho2 = [], []

@@ -4,7 +4,7 @@ dense baseline in the same process (eig of the 2N x 2N A_HS and its Lyapunov
 solve, what the report did before) at the sizes where that baseline is affordable.
 The aim is N = 3000 in under 30 s.
 
-    python studies/benchmarks/stability_scale.py [--sizes 500,1000,3000] [--baseline 500]
+    python -m studies.benchmarks.stability_scale [--sizes 500,1000,3000] [--baseline 500]
 """
 
 from __future__ import annotations
