@@ -108,6 +108,8 @@ def test_json_edge_list_in_natural_order_and_matrix_form(tmp_path):
     # Directed: information flows source -> target, so b hears a (a_ba = 1).
     assert t.ids == ("b", "a") and t.directed and t.adjacency[0, 1] == 1.0
     assert t.adjacency[1, 0] == 0.0 and t.pinning.tolist() == [3.0, 0.0]
+    (tmp_path / "m.json").write_text("[[0, 1], [1, 0]]")  # a bare matrix
+    assert load_topology(tmp_path / "m.json").leaders == [0]
 
 
 @pytest.mark.parametrize("text", [

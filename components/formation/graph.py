@@ -424,7 +424,7 @@ def load_topology(path: str | Path, leaders: Sequence[Any] | None = None, pinnin
         separated by ``,``, ``;`` or whitespace; an optional header row of node ids
         (and then optionally the same id first on every row); ``#`` starts a comment.
     ``.json``
-        Either ``{"adjacency": [[...]], "ids": [...], "labels": [...], "leaders":
+        A bare N x N list, or ``{"adjacency": [[...]], "ids": [...], "labels": [...], "leaders":
         [...], "pinning": [...] or b, "directed": bool}`` (only ``adjacency``
         required), or ``{"nodes": [...], "edges": [...], "directed": bool}`` with
         nodes ``"id"`` or ``{"id", "label", "leader", "pinning"}`` and edges
@@ -549,6 +549,8 @@ def _read_json(path: Path, pinning: float, directed: bool) -> Topology:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise _fail(path, f"line {getattr(exc, 'lineno', 1)}",
                     f"expected JSON; {getattr(exc, 'msg', exc)}.") from None
+    if isinstance(data, list):  # a bare N x N matrix
+        data = {"adjacency": data}
     top = {"adjacency", "ids", "labels", "leaders", "pinning", "directed", "name", "nodes",
            "edges", "links"}
     data = _keys(path, "top level", data, top, set())
