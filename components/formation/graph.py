@@ -189,24 +189,23 @@ class Topology:
 
     def unreached(self) -> list[int]:
         """Agents to which no information path leads from any leader."""
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import breadth_first_order
-
         if "unreached" in self._cache:
             return list(self._cache["unreached"])
         leaders = self.leaders
         if not leaders:
             return list(range(self.n))
-        # csgraph follows row -> column; information flows j -> i for a_ij != 0.
-        # A virtual source node N feeds every leader.
-        n = self.n
-        M = np.zeros((n + 1, n + 1), dtype=bool)
-        M[:n, :n] = self.adjacency.T != 0
-        M[n, leaders] = True
-        order = breadth_first_order(csr_matrix(M), n, directed=True, return_predecessors=False)
-        reached = np.zeros(n + 1, bool)
-        reached[order] = True
-        self._cache["unreached"] = np.flatnonzero(~reached[:n]).tolist()
+        # Breadth-first from the leaders; information flows j -> i for a_ij != 0, so the
+        # agents a frontier F reaches are the rows i with a nonzero in the columns F.
+        # Each agent enters one frontier: O(N^2) in all on the dense matrix.
+        nz = self.adjacency != 0
+        reached = np.zeros(self.n, bool)
+        reached[leaders] = True
+        frontier = np.asarray(leaders)
+        while frontier.size:
+            new = nz[:, frontier].any(axis=1) & ~reached
+            reached |= new
+            frontier = np.flatnonzero(new)
+        self._cache["unreached"] = np.flatnonzero(~reached).tolist()
         return list(self._cache["unreached"])
 
     def information_graph(self) -> nx.DiGraph:
