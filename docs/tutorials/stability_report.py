@@ -27,9 +27,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from a clone
 
 from components.formation.graph import build_topology  # noqa: E402
-from components.formation.stability import (analyze, common_lyapunov,  # noqa: E402
-                                            sensing_subtopologies)
-from studies.stability_report import write_report  # noqa: E402
+from components.formation.stability import analyze  # noqa: E402
+from studies.stability_report import sensing_analysis, write_report  # noqa: E402
 
 
 def main(out: Path) -> dict:
@@ -53,14 +52,12 @@ def main(out: Path) -> dict:
 
     # 3. With a sensing range, edges drop out as agents move apart: is there one
     #    Lyapunov function for every topology that can arise? (an LMI, needs cvxpy)
-    subs = sensing_subtopologies(topo)
-    lmi = common_lyapunov([analyze(t, 1.0, 2.0).A for t in subs])
-    print(f"{len(subs)} sensing topologies; common Lyapunov function: {lmi['statement']}")
+    common = sensing_analysis(topo, res)
+    print(f"{common['topologies']} sensing topologies; common Lyapunov function: "
+          f"{common['statement']}")
 
-    # 4. The report a colleague can read: report.md, report.json, poles.png, topology.png.
-    data = write_report(res, out / "report", common={
-        "topologies": len(subs), "found": lmi["found"], "max_eig": lmi["max_eig"],
-        "status": lmi["status"], "statement": lmi["statement"]})
+    # 4. The report a colleague can read: report.md, report.html, report.json and figures.
+    data = write_report(res, out / "report", common=common)
     print(f"report: {out / 'report' / 'report.md'}")
     return data
 

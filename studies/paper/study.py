@@ -323,6 +323,18 @@ def _results(runs: dict) -> tuple[list[str], list[list[str]]]:
             "time in TUBE [s]", "violations", "wall [s]"], rows
 
 
+def _switched_loop_note() -> str:
+    """One line on the stability of the MPC <-> tube switching (`hycosim stability --attitude`)."""
+    from automaton.exceptions import ParameterError
+    from studies.stability_report import attitude_analysis
+
+    cmd = "`hycosim stability --attitude paper-noise`"
+    try:
+        return f"- Switched attitude loop ({cmd}): {attitude_analysis('paper-noise')['statement']}"
+    except ParameterError as exc:  # cvxpy (the `lmi` extra) missing
+        return f"- Switched attitude loop: run {cmd} for its stability ({exc})."
+
+
 def _report(runs: dict, claims: list[dict]) -> str:
     lines = ["# The paper study, reproduced and measured", "", _intro(runs["noise"][0]), "",
              "| claim | holds | measured | figures |", "|---|---|---|---|"]
@@ -334,7 +346,7 @@ def _report(runs: dict, claims: list[dict]) -> str:
     header, rows = _results(runs)
     lines += ["", "## Runs", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
-    lines += ["", "## Notes", "", *(f"- {n}" for n in _NOTES), ""]
+    lines += ["", "## Notes", "", *(f"- {n}" for n in _NOTES), _switched_loop_note(), ""]
     lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"][:1]]
     return "\n".join(lines) + "\n"
 
