@@ -36,7 +36,7 @@ from automaton.exceptions import SimulationError
 
 from .output import OutputDir, write_json
 
-__all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "RUN_FILES",
+__all__ = ["simulate_seeds", "ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "RUN_FILES",
            "control_report", "label_signals", "parse_formats", "register", "save_run",
            "simulate_scenario", "summarize", "yaw_rate_limit"]
 
@@ -259,11 +259,32 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
     with the :class:`Master` before it runs (to keep a handle for ``request_stop``).
     Bad input (the diagram cannot be built) raises.
     """
+    runs, info = _simulate(sc, controller, progress, layout, on_master, None)
+    trace, summary = runs[0]
+    return trace, summary, info
+
+
+def simulate_seeds(sc: dict, seeds, controller: str | None = None,
+                   progress: bool | None = None, *,
+                   on_master: Callable[[Master], None] | None = None):
+    """Run the formation of ``sc`` for every seed of ``seeds`` at once, as one fleet
+    of independent copies (Monte Carlo in one run; see ``build(seeds=...)``).
+
+    Returns a list of ``(trace, summary)``, one per seed, each as
+    :func:`simulate_scenario` would give for ``sc`` with that seed (a test checks
+    1e-9), and the info of the batch. ``wall_time_s`` of each summary is the
+    batch's wall time over the number of seeds. A failure anywhere fails the batch:
+    every summary is ``failed`` with the error (its ``agent`` names the copy's agent).
+    """
+    runs, info = _simulate(sc, controller, progress, "fleet", on_master, list(seeds))
+    return runs, info
+
+
+def _simulate(sc, controller, progress, layout, on_master, seeds):
     from .paper.formation_diagram import build
 
-    diagram, info = build(sc, controller=controller, layout=layout,
+    diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)
-    n = sc["formation"]["agents"]
     master = Master(diagram, sc["dt"], record=info["record"], progress=progress)
     if on_master is not None:
         on_master(master)
@@ -274,36 +295,79 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
     except SimulationError as exc:
         trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
+    topo, offsets, n = info["base"]
+    seeds = info["seeds"]
+    out = []
+    for r, seed in enumerate(seeds):
+        rows = slice(r * n, (r + 1) * n)
+        tr = _agent_trace(trace, layout, n, rows, len(seeds) > 1)
+        label_signals(tr, n)
+        sc_r = sc if len(seeds) == 1 else {**sc, "seed": seed}
+        info_r = info if len(seeds) == 1 else {**info, "topology": topo, "offsets": offsets,
+                                               "rows": rows,
+                                               "law": info["law"] and _static_log(topo, trace)}
+        summary = summarize(sc_r, tr, info_r, wall / len(seeds))
+        if error is not None:
+            summary["status"], summary["error"] = "failed", _error_report(error, layout, n)
+        elif trace.meta.get("stopped"):
+            summary["status"] = "interrupted"
+        out.append((tr, summary))
+    return out, info
+
+
+def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> Trace:
+    """The per-agent trace of agents ``rows`` of a run (a copy of a batch, or the run)."""
+    tr = trace if not copy else Trace(trace.t, {"reference": trace.signals["reference"]},
+                                      meta=dict(trace.meta))
     if layout == "fleet":
-        for name in [k for k in trace.signals if k != "reference"]:
-            arr = trace.signals.pop(name)
+        fleet = {k: v for k, v in trace.signals.items() if k != "reference"
+                 and not k.startswith("agent")}
+        for name in fleet:
+            arr = trace.signals[name] if copy else trace.signals.pop(name)
             for i in range(n):
-                trace.signals[f"agent{i}.{name}"] = arr[:, i]
+                tr.signals[f"agent{i}.{name}"] = arr[:, rows.start + i]
+        mode = trace.modes.get("ctrl")
+        if copy and mode is not None:
+            tr.modes["ctrl"] = mode[:, rows]
+            tr.jump_counts["ctrl"] = trace.jump_counts["ctrl"][:, rows]
+            tr.mode_names["ctrl"] = trace.mode_names["ctrl"]
+            tr.jumps = [type(j)(j.block, j.t, j.j, j.edge, j.source, j.target, j.guard,
+                                j.instance - rows.start) for j in trace.jumps
+                        if j.instance is not None and rows.start <= j.instance < rows.stop]
     for i in range(n):
         if layout == "fleet":
             mode = trace.modes.get("ctrl")
-            mode = None if mode is None else mode[:, i]
+            mode = None if mode is None else mode[:, rows.start + i]
         else:  # a switch for one agent is a family of one: (K, 1)
             mode = trace.modes.get(f"ctrl{i}")
             mode = None if mode is None else mode.reshape(len(trace.t), -1)[:, 0]
-        trace.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
+        tr.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
             np.full(len(trace.t), -1.0)
-    label_signals(trace, n)
-    summary = summarize(sc, trace, info, wall)
-    if error is not None:
-        summary["status"], summary["error"] = "failed", _error_report(error, layout)
-    elif trace.meta.get("stopped"):
-        summary["status"] = "interrupted"
-    return trace, summary, info
+    return tr
 
 
-def _error_report(exc: SimulationError, layout: str) -> dict:
+def _static_log(topo, trace: Trace):
+    """A stand-in for the consensus law of one copy: the fixed topology, logged at t0."""
+    from types import SimpleNamespace
+
+    from components.formation.graph import TopologyLog
+
+    log = TopologyLog()
+    if len(trace.t):
+        log.record(float(trace.t[0]), topo)
+        log.record(float(trace.t[-1]), topo)
+    return SimpleNamespace(log=log)
+
+
+def _error_report(exc: SimulationError, layout: str, n: int | None = None) -> dict:
     """The error of a failed run: message, time, block, port, and the agent: the row of the
     fault's index in a fleet's (N, k) port, or the number the per-agent layout puts at the
     end of block (``ctrl2``) or port (``plant.state2``) names."""
     block, port = exc.block, exc.port
     if layout == "fleet":
         agent = exc.index[0] if exc.index is not None and len(exc.index) == 2 else None
+        if agent is not None and n:  # the agent within its copy of a batch
+            agent = agent % n
     else:
         m = re.search(r"(\d+)$", block or "") or re.search(r"(\d+)$", port or "")
         agent = int(m.group(1)) if m else None
@@ -407,7 +471,8 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             "switches": switches, "time_in_tube_s": tube_time,
             "topologies": info["law"].log.summary() if info.get("law") is not None else [],
             "tube": _tube_report(info),
-            "layout": info["layout"], "solver": solver_counts(info["controllers"])}
+            "layout": info["layout"],
+            "solver": solver_counts(info["controllers"], info.get("rows", slice(None)))}
 
 
 def _metrics(sc: dict, trace: Trace, info: dict) -> dict:

@@ -84,3 +84,40 @@ def test_offset_free_fleet_equals_agents():
     for i in range(4):
         assert np.abs(fl[f"agent{i}.state"] - ag[f"agent{i}.state"]).max() < 1e-9
     assert sf["switches"] == sa["switches"]
+
+
+@pytest.mark.parametrize("scenario, controller", [("paper-noise", "hybrid"),
+                                                  ("paper-fault", "hybrid"),
+                                                  ("paper-noise", "pid")])
+def test_seeds_in_one_fleet_equal_separate_runs(scenario, controller):
+    """Monte Carlo as one fleet of independent copies gives each seed's own run."""
+    from studies.run import simulate_seeds
+
+    sc = load_scenario(scenario, {"duration": 12.0})
+    seeds = [3, 1, 7]
+    runs, info = simulate_seeds(sc, seeds, controller)
+    assert info["topology"].n == 12
+    for seed, (tr, s) in zip(seeds, runs, strict=True):
+        one, s1, _ = simulate_scenario(load_scenario(scenario, {"duration": 12.0,
+                                                                "seed": seed}), controller)
+        for i in range(4):
+            for sig in SIGNALS:
+                a, b = tr[f"agent{i}.{sig}"], one[f"agent{i}.{sig}"]
+                assert np.abs(a - b).max() <= 1e-9 * max(1.0, float(np.abs(b).max())), (seed, sig)
+        assert s["seed"] == seed and s["switches"] == s1["switches"]
+        assert s["solver"] == s1["solver"] and s["control"] == s1["control"]
+        for k, v in s1["metrics"].items():
+            assert np.allclose(s["metrics"][k], v, rtol=1e-9, atol=1e-12), k
+        assert [t["edges"] for t in s["topologies"]] == [t["edges"] for t in s1["topologies"]]
+    if controller == "hybrid" and scenario == "paper-noise":
+        assert len({len(s["switches"]) for _, s in runs}) > 1  # the seeds really differ
+
+
+def test_seeds_need_the_fleet_and_no_sensing_range():
+    from automaton import ParameterError
+    from studies.run import simulate_seeds
+
+    sc = load_scenario("paper-noise", {"duration": 1.0, "formation.sensing_range": 5.0})
+    with pytest.raises(ParameterError, match=r"`seeds` \(replicas in one fleet\) needs "
+                                             r"layout='fleet' and no `formation.sensing_range`"):
+        simulate_seeds(sc, [1, 2])

@@ -94,7 +94,7 @@ def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams
 
 
 def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
-          layout: str = "fleet") -> tuple[Diagram, dict]:
+          layout: str = "fleet", seeds=None) -> tuple[Diagram, dict]:
     """Assemble the formation diagram of scenario ``sc``.
 
     Parameters
@@ -110,6 +110,11 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
         ``state{i}`` per agent; default the vectorised Python fleet. The FMU
         plant plugs in here.
     layout : {'fleet', 'agents'}
+    seeds : sequence of int, optional
+        Replicas: one fleet of ``R = len(seeds)`` independent copies of the
+        formation (a block-diagonal graph, each copy's noise from its own seed,
+        faults in every copy), for Monte Carlo in one run. Needs the fleet layout
+        and no sensing range (copies would see each other).
 
     Returns
     -------
@@ -131,6 +136,21 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
                                                   "g")})
     topo = build_topology(f["topology"], n, f["leaders"], f["pinning"])
     offsets = np.array(f["offsets"], dtype=float)
+    base = (topo, offsets, n)
+    seeds = [sc["seed"]] if seeds is None else [int(v) for v in seeds]
+    if len(seeds) > 1 or seeds != [sc["seed"]]:
+        from automaton.exceptions import ParameterError
+        if layout != "fleet" or f["sensing_range"]:
+            raise ParameterError("`seeds` (replicas in one fleet) needs layout='fleet' and no "
+                                 f"`formation.sensing_range`; got layout={layout!r}, "
+                                 f"sensing_range={f['sensing_range']!r}.")
+    R = len(seeds)
+    if R > 1:  # R independent copies: block-diagonal graph, tiled slots
+        from components.formation.graph import Topology
+        topo = Topology(np.kron(np.eye(R), topo.adjacency), np.tile(topo.pinning, R),
+                        topo.directed, f"{topo.name} x{R}")
+        offsets = np.tile(offsets, (R, 1))
+        n = n * R
     refblk = CircleReference("reference", ref["radius"] if ref["kind"] == "circle" else 0.0,
                              ref["period"], ref["altitude"])
     r0 = refblk.at(0.0)
@@ -150,20 +170,23 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
                            sensing_range=f["sensing_range"] or None, array_ports=fleet))
         d.connect("reference.out", "law.reference")
     faults = {}
-    for ft in sc["fault"]:
-        faults.setdefault(ft["agent"], []).append(RotorFault(ft["rotor"], ft["eta"],
-                                                             ft["t_start"]))
+    n0 = base[2]
+    for r in range(R):
+        for ft in sc["fault"]:
+            faults.setdefault(r * n0 + ft["agent"], []).append(
+                RotorFault(ft["rotor"], ft["eta"], ft["t_start"]))
     sine = any(dist["sine_amplitude"])
-    seeds = [sc["seed"] * 1000 + i for i in range(n)]
+    noise_seeds = [s * 1000 + i for s in seeds for i in range(n0)]
     bw = f["observer_bandwidth"] or None
     if fleet:
-        _wire_fleet(d, sc, params, kind, n, offsets, faults, sine, seeds, bw)
+        _wire_fleet(d, sc, params, kind, n, offsets, faults, sine, noise_seeds, bw)
         ctrl_blocks = [d.blocks["ctrl"]]
         record = {"reference": "reference.out", "state": "plant.state", "f_t": "mixer.f_t",
                   "torque": "mixer.torque", "thrusts": "mixer.thrusts",
                   "attitude_ref": "layer.attitude_ref", "torque_cmd": f"ctrl.{_cmd(kind)}"}
     else:
-        ctrl_blocks = _wire_agents(d, sc, params, kind, n, offsets, faults, sine, seeds, bw)
+        ctrl_blocks = _wire_agents(d, sc, params, kind, n, offsets, faults, sine, noise_seeds,
+                                   bw)
         record = {"reference": "reference.out"}
         for i in range(n):
             record.update({f"agent{i}.state": f"plant.state{i}", f"agent{i}.f_t": f"mixer{i}.f_t",
@@ -175,7 +198,8 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
     info = {"topology": topo, "params": params, "law": d.blocks.get("law"), "offsets": offsets,
             "controller": kind, "torque_bounds": tau, "dtorque_bounds": du,
             "controllers": ctrl_blocks, "reference": refblk, "layout": layout,
-            "record": record, "tube": None if kind.startswith("pid") else tube}
+            "record": record, "tube": None if kind.startswith("pid") else tube,
+            "seeds": seeds, "base": base}
     return d, info
 
 
@@ -291,10 +315,10 @@ def _wire_agents(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, 
     return ctrl_blocks
 
 
-def solver_counts(blocks) -> dict:
-    """Solves of the attitude controllers by outcome, summed over agents: on the
-    unconstrained path, QPs solved, fallbacks, and tube inputs projected onto the
-    hard bounds (0 for the PID)."""
+def solver_counts(blocks, rows=slice(None)) -> dict:
+    """Solves of the attitude controllers by outcome, summed over agents (the fleet's
+    instances ``rows``): on the unconstrained path, QPs solved, fallbacks, and tube
+    inputs projected onto the hard bounds (0 for the PID)."""
     from components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
 
     out = {"unconstrained": 0, "qp": 0, "fallbacks": 0, "tube_inputs_projected": 0}
@@ -304,10 +328,12 @@ def solver_counts(blocks) -> dict:
             counts = getattr(c, "counts", None)
             if counts is None:
                 continue
+            counts = counts[rows]
             out["unconstrained"] += int(counts[:, UNCONSTRAINED].sum())
             out["qp"] += int(counts[:, OPTIMAL].sum() + counts[:, FALLBACK].sum())
             out["fallbacks"] += int(counts[:, FALLBACK].sum())
-            out["tube_inputs_projected"] += int(getattr(c, "projected", np.zeros(1)).sum())
+            out["tube_inputs_projected"] += int(getattr(c, "projected",
+                                                        np.zeros(len(c.counts)))[rows].sum())
     out["solves"] = out["unconstrained"] + out["qp"]
     return out
 
