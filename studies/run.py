@@ -36,9 +36,9 @@ from automaton.exceptions import SimulationError
 
 from .output import OutputDir, write_json
 
-__all__ = ["simulate_seeds", "ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "RUN_FILES",
+__all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "RUN_FILES",
            "control_report", "label_signals", "parse_formats", "register", "save_run",
-           "simulate_scenario", "summarize", "yaw_rate_limit"]
+           "simulate_scenario", "simulate_seeds", "summarize", "yaw_rate_limit"]
 
 #: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
 #: 20 deg. Every controlled built-in run stays below 0.016 rad (~1 deg), so this is 20 times
@@ -194,7 +194,8 @@ def _report(args, summary: dict, signum: int | None) -> int:
         return 128 + (signum or signal.SIGINT)
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "
-          f"{summary['wall_time_s']:.2f} s; RMS position error {np.round(m['rms_position_error_m'], 3)} m; "
+          f"{summary['wall_time_s']:.2f} s; RMS position error "
+          f"{np.round(m['rms_position_error_m'], 3)} m; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
     if status == "lost-control":

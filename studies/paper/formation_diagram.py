@@ -129,7 +129,7 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
                              f"{did_you_mean(str(layout), LAYOUTS)}.")
     kind = controller or sc["controller"]["kind"]
     outer_pid = kind == "pid"
-    f, ref, dist, dt = sc["formation"], sc["reference"], sc["disturbance"], sc["dt"]
+    f, ref, dist = sc["formation"], sc["reference"], sc["disturbance"]
     n = f["agents"]
     p = sc["plant"]
     params = QuadrotorParams(**{k: p[k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max",
