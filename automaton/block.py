@@ -78,7 +78,7 @@ class Block:
     @staticmethod
     def _ports(kind: str, ports: Mapping[str, PortSpec]) -> dict[str, PortSpec]:
         def dim(d) -> bool:
-            return not isinstance(d, bool) and isinstance(d, (int, np.integer)) and d >= 1
+            return not isinstance(d, bool) and isinstance(d, (int, np.integer)) and bool(d >= 1)
 
         out: dict[str, PortSpec] = {}
         for p, n in ports.items():
@@ -87,7 +87,7 @@ class Block:
                                      f"got {p!r}.")
             if isinstance(n, tuple) and n and all(dim(d) for d in n):
                 out[p] = tuple(int(d) for d in n)
-            elif dim(n):
+            elif not isinstance(n, tuple) and dim(n):
                 out[p] = int(n)
             else:
                 raise ParameterError(f"`{kind}` port {p!r} must have a positive int size or a "

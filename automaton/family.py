@@ -33,7 +33,7 @@ discrete (sampled) controllers and supervisors.
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence, cast
 
 import numpy as np
 
@@ -161,7 +161,8 @@ class HybridFamily(Block):
     def _guard_values(self, e: Edge, t: float, cache: dict) -> np.ndarray:
         g = cache.get(id(e.guard))
         if g is None:
-            g = np.asarray(e.guard(t, self.x, self._guard_inputs()), dtype=float).reshape(-1)
+            guard = cast(Callable, e.guard)  # settle() asks only for guarded edges
+            g = np.asarray(guard(t, self.x, self._guard_inputs()), dtype=float).reshape(-1)
             if g.shape != (self.n_instances,):
                 raise ShapeError(f"family {self.name!r}: guard of edge {e.label!r} returned "
                                  f"shape {g.shape}; expected ({self.n_instances},).")
@@ -175,7 +176,7 @@ class HybridFamily(Block):
     def settle(self, t: float) -> None:
         """Take every edge that can fire at ``t``, for all instances (cascades capped)."""
         edges, armed = self._edges, self._armed
-        jumped = None
+        jumped: np.ndarray | None = None
         for _ in range(self.max_jumps + 1):
             cache: dict[int, np.ndarray] = {}
             mode = self.mode_index
@@ -211,7 +212,7 @@ class HybridFamily(Block):
                                None if e.guard is None else cache[id(e.guard)])
                     jumped |= fire
                     fired = True
-            if not fired:
+            if not fired or jumped is None:
                 return
             last = jumped.copy()
             jumped[:] = False
@@ -225,7 +226,7 @@ class HybridFamily(Block):
         if e.reset is not None:
             rows = e.reset(t, self.x, self.u, idx)
             if rows is not None:
-                self.x[idx] = rows
+                self.x[idx] = np.asarray(rows, dtype=float)
         self.mode_index[idx] = self._dst[i]
         self.t_entry[idx] = t
         self.jump_count[idx] += 1

@@ -217,7 +217,7 @@ class Trace:
         for n, v in self.jump_counts.items():
             arrays[f"{n}.j"] = v
         arrays["__trace__"] = np.array(json.dumps(self._header(), default=_jsonable))
-        np.savez_compressed(path, **arrays)
+        np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
     @classmethod
@@ -259,9 +259,9 @@ class Trace:
         with open(jpath, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["block", "t", "j", "edge", "source", "target", "guard", "instance"])
-            for j in self.jumps:
-                w.writerow([j.block, repr(j.t), j.j, j.edge, j.source, j.target, repr(j.guard),
-                            "" if j.instance is None else j.instance])
+            for jp in self.jumps:
+                w.writerow([jp.block, repr(jp.t), jp.j, jp.edge, jp.source, jp.target,
+                            repr(jp.guard), "" if jp.instance is None else jp.instance])
         layout = {"format": _CSV_FORMAT, "columns": header,
                   "signals": {n: self.width(n) for n in self.signals},
                   **{k: v for k, v in self._header().items() if k not in ("signals", "jumps")}}
