@@ -77,7 +77,12 @@ def _check_stability_report(out: Path, stdout: str) -> None:
 
 
 #: What each tutorial must print or write, beyond running without error.
+def _check_mpc_switch(tmp, out):
+    assert "max |du| = 0.800 N" in out and "x(10 s) = 0.0000 m" in out, out
+
+
 _TUTORIAL_CHECKS = {"swap_fmu.py": (_check_swap_fmu, "pythonfmu"),
+                    "mpc_switch.py": (_check_mpc_switch, None),
                     "stability_report.py": (_check_stability_report, "cvxpy")}
 
 
