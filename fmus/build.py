@@ -1,8 +1,11 @@
-"""Build the quadrotor FMUs (FMI 2.0 and 3.0 co-simulation) from ``fmus/quadrotor``.
+"""Build our FMUs (FMI 2.0 and 3.0) from C: the quadrotor plant (``fmus/quadrotor``,
+co-simulation) and the small test models of :mod:`fmus.models` (``build_model``).
 
-One table of variables below generates both ``modelDescription.xml`` files;
-the C sources are compiled with the machine's C compiler against the FMI
-headers that fmpy ships (no download) and zipped into ``fmus/build/``.
+For each model one table of variables generates both ``modelDescription.xml``
+files (and, for the test models, the C variable table read by the generic
+wrappers in ``fmus/common``); the C sources are compiled with the machine's C
+compiler against the FMI headers that fmpy ships (no download) and zipped into
+``fmus/build/`` (or the folder given).
 """
 
 from __future__ import annotations
@@ -16,9 +19,16 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import escape
 
-from automaton.exceptions import HycosimError, ParameterError
+from automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
-__all__ = ["build_fmu", "VARIABLES", "SOURCE_DIR", "BUILD_DIR", "MODEL_IDENTIFIER"]
+__all__ = [
+    "BUILD_DIR",
+    "MODEL_IDENTIFIER",
+    "SOURCE_DIR",
+    "VARIABLES",
+    "build_fmu",
+    "build_model",
+]
 
 SOURCE_DIR = Path(__file__).parent / "quadrotor"
 BUILD_DIR = Path(__file__).parent / "build"
@@ -138,35 +148,81 @@ def _headers() -> Path:
     return inc
 
 
-def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None) -> Path:
-    """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path."""
-    if fmi not in (2, 3):
-        raise ParameterError(f"`fmi` must be 2 or 3; got {fmi!r}.")
-    out = Path(out) if out is not None else BUILD_DIR
-    out.mkdir(parents=True, exist_ok=True)
+def _compiler(cc: str | None) -> str:
     cc = cc or os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not cc:
         raise HycosimError("no C compiler found (set CC or install gcc).")
+    return cc
+
+
+def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: list[Path],
+             md: str, cc: str | None, extra: dict[str, str] | None = None) -> Path:
+    """Compile ``sources`` into ``binaries/<platform>/<ident>.so``, add the
+    modelDescription and the sources, zip into ``target``."""
+    cc = _compiler(cc)
+    target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        bindir = root / "binaries" / _platform_dir(fmi)
-        bindir.mkdir(parents=True)
-        lib = bindir / f"{MODEL_IDENTIFIER}.so"
-        cmd = [cc, "-O2", "-shared", "-fPIC", "-Wall", f"-I{_headers()}", f"-I{SOURCE_DIR}",
-               str(SOURCE_DIR / "model.c"), str(SOURCE_DIR / f"fmi{fmi}.c"), "-o", str(lib),
-               "-lm"]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            raise HycosimError(f"compiling the FMI {fmi} FMU failed:\n{' '.join(cmd)}\n"
-                               f"{res.stderr}")
-        (root / "modelDescription.xml").write_text(_md2() if fmi == 2 else _md3())
         src = root / "sources"
         src.mkdir()
-        for f in ("model.h", "model.c", f"fmi{fmi}.c"):
-            shutil.copy(SOURCE_DIR / f, src / f)
-        target = out / f"quadrotor-fmi{fmi}.fmu"
+        for name, text in (extra or {}).items():
+            (src / name).write_text(text)
+        bindir = root / "binaries" / _platform_dir(fmi)
+        bindir.mkdir(parents=True)
+        lib = bindir / f"{ident}.so"
+        cmd = [cc, "-O2", "-shared", "-fPIC", "-Wall", f"-I{_headers()}", f"-I{src}"]
+        cmd += [f"-I{d}" for d in includes] + [str(p) for p in sources]
+        cmd += [str(src / n) for n in (extra or {}) if n.endswith(".c")]
+        cmd += ["-o", str(lib), "-lm"]
+        res = subprocess.run(cmd, check=False, capture_output=True, text=True)
+        if res.returncode != 0:
+            raise HycosimError(f"compiling the FMI {fmi} FMU {ident!r} failed:\n"
+                               f"{' '.join(cmd)}\n{res.stderr}")
+        (root / "modelDescription.xml").write_text(md)
+        for p in sources:
+            shutil.copy(p, src / p.name)
+        for d in includes:
+            for h in d.glob("*.h"):
+                shutil.copy(h, src / h.name)
         with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as z:
             for p in sorted(root.rglob("*")):
                 if p.is_file():
                     z.write(p, p.relative_to(root).as_posix())
     return target
+
+
+def _check_fmi(fmi) -> int:
+    if fmi not in (2, 3):
+        raise ParameterError(f"`fmi` must be 2 or 3; got {fmi!r}.")
+    return fmi
+
+
+def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None) -> Path:
+    """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path."""
+    _check_fmi(fmi)
+    out = Path(out) if out is not None else BUILD_DIR
+    return _package(out / f"quadrotor-fmi{fmi}.fmu", fmi, MODEL_IDENTIFIER,
+                    [SOURCE_DIR / "model.c", SOURCE_DIR / f"fmi{fmi}.c"], [SOURCE_DIR],
+                    _md2() if fmi == 2 else _md3(), cc)
+
+
+def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
+                cc: str | None = None) -> Path:
+    """Compile and zip the test model ``name`` of :data:`fmus.models.MODELS` for FMI
+    ``fmi``; return the path of ``<name>-fmi<fmi>.fmu`` in ``out`` (default ``fmus/build``)."""
+    from . import testgen
+    from .models import MODELS
+
+    if name not in MODELS:
+        raise ParameterError(f"`name`: unknown test model {name!r}"
+                             f"{did_you_mean(name, MODELS)}; models: {sorted(MODELS)}.")
+    _check_fmi(fmi)
+    spec = MODELS[name]
+    out = Path(out) if out is not None else BUILD_DIR
+    here = Path(__file__).parent
+    common = here / "common"
+    h, c = testgen.c_tables(spec)
+    return _package(out / f"{name}-fmi{fmi}.fmu", fmi, name,
+                    [common / "store.c", common / f"fmi{fmi}.c", here / "models" / name /
+                     "model.c"], [common], testgen.md2(spec) if fmi == 2 else testgen.md3(spec),
+                    cc, {"vars.h": h, "vars.c": c})

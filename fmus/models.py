@@ -1,0 +1,153 @@
+"""Our small test FMUs: one table per model generates both modelDescriptions
+(FMI 2.0 and 3.0) and the C variable table ``vars.h`` / ``vars.c`` that the
+generic wrappers in ``fmus/common`` read, so the model's C file
+(``fmus/models/<name>/model.c``) holds only its equations.
+
+========  ==========================================================  ==========
+model     what it exercises                                           interfaces
+========  ==========================================================  ==========
+types     every variable type as input, output (echo, feedthrough)    CS
+          and tunable parameter; FMI 3 arrays, one sized by a
+          structural parameter ``n``
+stopper   ``x`` = time; asks to terminate at ``stop_time``, returns   CS
+          an error status at ``fail_time``
+ball      bouncing ball with a state event (h = 0)                    ME, CS
+vdp       Van der Pol oscillator                                      ME, CS
+========  ==========================================================  ==========
+
+The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
+of ``h_fixed`` (a communication step shorter than that leaves the state as it
+is), the behaviour of many exporting tools.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["FMI2_TYPES", "FMI3_TYPES", "MODELS", "ModelSpec", "Var"]
+
+#: Every FMI 3 variable type that can carry a value (clocks excluded).
+FMI3_TYPES = ["Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
+              "Int64", "UInt64", "Boolean", "String", "Binary", "Enumeration"]
+#: The FMI 2 types, named as their FMI 3 counterparts (Real = Float64, Integer = Int32).
+FMI2_TYPES = ["Float64", "Int32", "Boolean", "String", "Enumeration"]
+
+#: Items of the enumeration type ``Level`` (name, value).
+LEVEL_ITEMS = [("low", -1), ("mid", 0), ("high", 5)]
+
+
+@dataclass(frozen=True)
+class Var:
+    """One variable: FMI 3 type name, causality, variability, start (a value or a
+    list for arrays), dimensions (ints or names of structural parameters),
+    ``copy_of`` (an output that echoes this variable), ``derivative`` (the state
+    it is the derivative of)."""
+
+    name: str
+    vr: int
+    type: str
+    causality: str
+    variability: str = "continuous"
+    start: object = None
+    dims: tuple = ()
+    copy_of: str | None = None
+    derivative: str | None = None
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    name: str
+    description: str
+    variables: list[Var]
+    states: list[str] = field(default_factory=list)
+    event_indicators: list[str] = field(default_factory=list)
+    me: bool = False
+    cs: bool = True
+
+    @property
+    def token(self) -> str:
+        return "{hycosim-test-" + self.name + "-1}"
+
+
+def _kind_default(t: str):
+    return {"Boolean": False, "String": "", "Binary": b"\x00", "Float32": 0.0,
+            "Float64": 0.0, "Enumeration": 0}.get(t, 0)
+
+
+_PARAM_START = {"Float32": 0.25, "Float64": 1.5, "Int8": -7, "UInt8": 7, "Int16": -300,
+                "UInt16": 300, "Int32": -70000, "UInt32": 70000, "Int64": -(2 ** 40),
+                "UInt64": 2 ** 40, "Boolean": True, "String": "start", "Binary": b"\xca\xfe",
+                "Enumeration": 5}
+
+
+def _types() -> ModelSpec:
+    vs = []
+    for k, t in enumerate(FMI3_TYPES):
+        base = 10 * (k + 1)
+        disc = "continuous" if t in ("Float32", "Float64") else "discrete"
+        vs += [Var(f"u_{t}", base + 1, t, "input", disc, _kind_default(t),
+                   description=f"{t} input"),
+               Var(f"y_{t}", base + 2, t, "output", disc, copy_of=f"u_{t}",
+                   description=f"{t} output = u_{t}"),
+               Var(f"p_{t}", base + 3, t, "parameter", "tunable", _PARAM_START[t],
+                   description=f"tunable {t} parameter"),
+               Var(f"q_{t}", base + 4, t, "output", disc, copy_of=f"p_{t}",
+                   description=f"{t} output = p_{t}")]
+    vs += [Var("n", 200, "UInt64", "structuralParameter", "fixed", 3,
+               description="size of ua and ya"),
+           Var("ua", 201, "Float64", "input", "continuous", [0.0, 0.0, 0.0], dims=("n",),
+               description="array input of size n"),
+           Var("ya", 202, "Float64", "output", "continuous", dims=("n",), copy_of="ua",
+               description="ya = ua"),
+           Var("pa", 203, "Float64", "parameter", "fixed", [1.5, -2.5], dims=(2,),
+               description="array parameter"),
+           Var("qa", 204, "Float64", "output", "continuous", dims=(2,), copy_of="pa",
+               description="qa = pa"),
+           Var("ia", 205, "Int32", "input", "discrete", [0, 0], dims=(2,),
+               description="integer array input"),
+           Var("ja", 206, "Int32", "output", "discrete", dims=(2,), copy_of="ia",
+               description="ja = ia")]
+    return ModelSpec("types", "every variable type as input, output and parameter", vs)
+
+
+def _stopper() -> ModelSpec:
+    return ModelSpec("stopper", "a clock that asks to stop or fails on purpose", [
+        Var("x", 1, "Float64", "output", description="time"),
+        Var("steps", 2, "Int32", "output", "discrete", description="number of doSteps"),
+        Var("stop_time", 3, "Float64", "parameter", "fixed", -1.0,
+            description="the FMU asks to terminate here (< 0: never)"),
+        Var("fail_time", 4, "Float64", "parameter", "fixed", -1.0,
+            description="doStep returns an error status past this time (< 0: never)")])
+
+
+def _ball() -> ModelSpec:
+    return ModelSpec("ball", "bouncing ball with a state event", [
+        Var("h", 1, "Float64", "output", "continuous", 1.0, description="height (m)"),
+        Var("der_h", 2, "Float64", "local", derivative="h"),
+        Var("v", 3, "Float64", "output", "continuous", 0.0, description="velocity (m/s)"),
+        Var("der_v", 4, "Float64", "local", derivative="v"),
+        Var("g", 5, "Float64", "parameter", "fixed", 9.81, description="gravity (m/s2)"),
+        Var("e", 6, "Float64", "parameter", "tunable", 0.7, description="restitution"),
+        Var("v_min", 7, "Float64", "parameter", "fixed", 0.1,
+            description="the ball rests below this bounce speed (m/s)"),
+        Var("h_fixed", 8, "Float64", "parameter", "fixed", 1e-3,
+            description="Euler step of the co-simulation (s)"),
+        Var("bounces", 9, "Int32", "output", "discrete", description="number of impacts"),
+        Var("resting", 10, "Boolean", "local", "discrete", False)],
+        states=["h", "v"], event_indicators=["h"], me=True)
+
+
+def _vdp() -> ModelSpec:
+    return ModelSpec("vdp", "Van der Pol oscillator", [
+        Var("x0", 1, "Float64", "output", "continuous", 2.0),
+        Var("der_x0", 2, "Float64", "local", derivative="x0"),
+        Var("x1", 3, "Float64", "output", "continuous", 0.0),
+        Var("der_x1", 4, "Float64", "local", derivative="x1"),
+        Var("mu", 5, "Float64", "parameter", "fixed", 1.0),
+        Var("h_fixed", 6, "Float64", "parameter", "fixed", 1e-3,
+            description="Euler step of the co-simulation (s)")],
+        states=["x0", "x1"], me=True)
+
+
+MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp())}
