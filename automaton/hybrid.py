@@ -30,8 +30,15 @@ computed, so the output at ``t`` already belongs to the new mode. The flow
 integrated by RK4 sub-steps; when an armed edge's ``phi`` goes from <= 0 to > 0
 over a sub-step, the crossing is located by root finding on ``tau -> phi(RK4
 step of size tau)``, the step is redone from the sub-step start to the event
-(the state put on the side where ``phi <= 0``), the reset applied, and the
-rest of the step integrated in the new mode. Dwell expiries split sub-steps
+(the state put on its right side, the end of the final bracket where
+``phi > 0``, so the guard taken holds and the reverse one does not), the reset
+applied, and the rest of the step integrated in the new mode. A NaN guard value
+is a :class:`SimulationError` naming automaton, edge and time.
+
+First evaluation. The guards are first evaluated with the inputs of ``t0``:
+in ``output(t0)`` for a feedthrough automaton, else at the start of the first
+step (so the output at ``t0`` of an automaton without feedthrough belongs to
+the initial mode). Dwell expiries split sub-steps
 so a timed edge fires at its exact time.
 
 Guards on inputs. An automaton whose guards read its inputs has direct
@@ -261,6 +268,7 @@ class HybridAutomaton(Block):
         self.jumps: list[Jump] = []
         self._armed = [True] * len(self._edges)
         self._cluster_t, self._cluster_n, self._cluster_edges = -np.inf, 0, []
+        self._unsettled = False
 
     @property
     def mode(self) -> str:
@@ -272,7 +280,10 @@ class HybridAutomaton(Block):
         self.t_entry = t0
         for b in self.blocks.values():
             b.initialize(t0)
-        self._settle(t0)
+        # The guards are first evaluated once the inputs of t0 are set: in output(t0) for
+        # a feedthrough automaton (the master sets its inputs first), else at the start
+        # of the first step (inputs are wired before do_step); here they are not set yet.
+        self._unsettled = True
 
     def get_state(self):
         inner = {n: b.get_state() for n, b in self.blocks.items() if b.supports_rollback}
@@ -289,7 +300,12 @@ class HybridAutomaton(Block):
 
     # -- guards and jumps ---------------------------------------------------------------------
     def _phi(self, e: Edge, t: float, x: np.ndarray) -> float:
-        return e.direction * float(e.guard(t, x, self.u)) - e.hysteresis
+        g = float(e.guard(t, x, self.u))
+        if np.isnan(g):  # NaN: neither side of the threshold, so neither a crossing nor a rest
+            raise SimulationError(f"automaton {self.name!r}: the guard of edge {e.label!r} is "
+                                  f"NaN at t = {t:.9g} s in mode {self.mode!r}; a guard must "
+                                  f"be a number (check its inputs).", t=t, block=self.name)
+        return e.direction * g - e.hysteresis
 
     def _can_fire(self, i: int, t: float) -> bool:
         return self._armed[i] and t - self.t_entry >= self._edges[i].dwell - 1e-12
@@ -348,7 +364,11 @@ class HybridAutomaton(Block):
 
     # -- block protocol -----------------------------------------------------------------------
     def output(self, t: float) -> None:
-        if not self.master_locates:
+        if self._unsettled:
+            if self.feedthrough:
+                self._unsettled = False
+                self._settle(t)
+        elif not self.master_locates:
             # Sampled automata jump here; located ones also settle here so guards on inputs
             # are seen at least at communication points (the master's event location, when
             # on, locates them inside the step instead).
@@ -371,6 +391,9 @@ class HybridAutomaton(Block):
             self.y[port] = out
 
     def do_step(self, t: float, h: float) -> None:
+        if self._unsettled:
+            self._unsettled = False
+            self._settle(t)
         mode = self._modes[self.mode_index]
         for bn in mode.active:
             self.blocks[bn].do_step(t, h)
@@ -421,7 +444,7 @@ class HybridAutomaton(Block):
                 continue
             tau, _, i = best
             te = tc + tau
-            self.x = rk4_step(mode.flow, tc, self.x, tau, self.u) if tau > 0.0 else self.x
+            self.x = rk4_step(mode.flow, tc, self.x, tau, self.u)
             e = self._edges[i]
             self._jump(i, te, e.direction * float(e.guard(te, self.x, self.u)))
             self._settle(te)
@@ -429,11 +452,14 @@ class HybridAutomaton(Block):
 
     def _locate(self, flow: Fn, e: Edge, t0: float, x0: np.ndarray, a: float, b: float,
                 fa: float, fb: float) -> float:
-        """The near end (``phi <= 0``) of the located crossing of ``phi(RK4 step of tau)``."""
+        """The far end (``phi > 0``) of the located crossing of ``phi(RK4 step of tau)``.
+
+        The edge is taken on the event's right side, where its guard holds: a reset
+        that keeps the state there cannot leave it inside the reverse edge's guard."""
         u = self.u
-        lo, _ = bracket_root(lambda c: self._phi(e, t0 + c, rk4_step(flow, t0, x0, c, u)),
+        _, hi = bracket_root(lambda c: self._phi(e, t0 + c, rk4_step(flow, t0, x0, c, u)),
                              a, b, fa, fb, self.locate_tol * max(1.0, abs(t0)))
-        return lo
+        return hi
 
     # -- hooks for the master's event location (guards on other blocks' signals) -------------
     def armed_phis(self, t: float) -> list[tuple[int, float]]:

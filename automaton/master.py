@@ -30,7 +30,8 @@ import numpy as np
 from .block import Block
 from .diagram import Diagram
 from .events import bracket_root
-from .exceptions import ParameterError, SimulationError, WiringError, did_you_mean
+from .exceptions import (ParameterError, SimulationError, SimulationTerminated, WiringError,
+                         did_you_mean)
 from .trace import Trace
 from .validate import positive_float
 
@@ -61,7 +62,8 @@ class Master:
         step, also for guards on signals of other blocks: after each step the
         guards are evaluated on fresh outputs; on a crossing every block is
         rolled back, the step is redone to the event (root found by Illinois on
-        the step length), the edge is taken, and the rest of the step is
+        the step length; the edge is taken on the bracket's right side, where the
+        guard holds), and the rest of the step is
         integrated from the event. Needs Gauss-Seidel and every block either
         ``stateless`` or rollback-capable. Discrete blocks (with a period) make
         their update once, at the start of the macro step; between events only
@@ -129,6 +131,13 @@ class Master:
     def run(self, t_stop: float) -> Trace:
         """Simulate from ``t0`` to ``t_stop`` and return the trace.
 
+        A block may end the run early by raising
+        :class:`~automaton.exceptions.SimulationTerminated` (an FMU that asks to
+        stop): the trace returned then ends at the last communication point
+        before that time, and ``trace.meta["end"]`` holds ``reason``, ``t``,
+        ``block`` and ``message`` (``{"reason": "completed", "t": t_stop}`` for a
+        run that reached ``t_stop``).
+
         Raises
         ------
         SimulationError
@@ -165,7 +174,7 @@ class Master:
             trace.mode_names[a.name] = list(a.mode_names)
         autos = [(a, trace.modes[a.name], trace.jump_counts[a.name]) for a in self._automata]
         bar = _Progress(n_steps, self.progress)
-        current, k, t = None, 0, t0
+        current, k, t, n_rec = None, 0, t0, 0
         wall = time.perf_counter()
         try:
             for b in blocks:
@@ -191,6 +200,7 @@ class Master:
                 for a, marr, jarr in autos:
                     marr[k] = a.mode_index
                     jarr[k] = a.jump_count
+                n_rec = k + 1
                 if k == n_steps:
                     break
                 # 3. step pass
@@ -209,6 +219,18 @@ class Master:
                         current.do_step(t, n * h)
                 current = None
                 bar.update(k + 1)
+        except SimulationTerminated as stop:
+            # A block asked to end the run (e.g. an FMU's terminateSimulation): a clean
+            # end, with the samples recorded so far and the reason in the end status.
+            bar.close()
+            self._finish(trace, autos)
+            self._close(blocks)
+            trace = trace.truncated(n_rec)
+            trace.meta.update(step=h, t0=t0, t_stop=float(trace.t[-1]) if n_rec else t0,
+                              scheme=self.scheme, wall_time_s=time.perf_counter() - wall,
+                              end={"reason": stop.reason, "t": float(stop.t),
+                                   "block": stop.block, "message": str(stop)})
+            return trace
         except SimulationError as exc:
             bar.close()
             self._finish(trace, autos)
@@ -231,7 +253,8 @@ class Master:
         self._finish(trace, autos)
         self._close(blocks)
         trace.meta.update(step=h, t0=t0, t_stop=float(times[-1]), scheme=self.scheme,
-                          wall_time_s=time.perf_counter() - wall)
+                          wall_time_s=time.perf_counter() - wall,
+                          end={"reason": "completed", "t": float(times[-1])})
         return trace
 
     # -- event location across blocks -------------------------------------------------------
@@ -282,9 +305,12 @@ class Master:
 
             g_end = max(a.phi(i, t_end) for a, i, _ in cands)
             g_0 = max(p0 for *_, p0 in cands)
-            tau, _ = bracket_root(g, 0.0, t_end - tc, g_0, g_end,
+            _, tau = bracket_root(g, 0.0, t_end - tc, g_0, g_end,
                                   self.event_tol * max(1.0, abs(t_end)))
-            g(tau)  # the state just before the event
+            # The event's right side (the guard holds there): a block that advances in
+            # whole internal steps jumps across the threshold, and firing on the left
+            # side would leave the state inside the reverse guard (Zeno).
+            g(tau)
             te = tc + tau
             a, i, _ = max(cands, key=lambda c: c[0].phi(c[1], te))
             a.fire(i, te)
