@@ -20,6 +20,7 @@ __all__ = [
     "SimulationError",
     "ZenoError",
     "FMUError",
+    "SimulationTerminated",
     "did_you_mean",
 ]
 
@@ -103,6 +104,27 @@ class FMUError(HycosimError, RuntimeError):
         if self.log:
             text += "\nFMU log:\n  " + "\n  ".join(self.log[-20:])
         super().__init__(text)
+
+
+class SimulationTerminated(HycosimError):
+    """A block asks to end the run (e.g. an FMU requested termination): not a
+    failure. The master stops at the last communication point before ``t``,
+    keeps the trace and writes ``trace.meta["end"]``.
+
+    Attributes
+    ----------
+    t : float
+        The time at which the block stopped.
+    block : str
+        The block that asked.
+    reason : str
+    """
+
+    def __init__(self, message: str, *, t: float, block: str, reason: str):
+        super().__init__(message)
+        self.t = t
+        self.block = block
+        self.reason = reason
 
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:

@@ -73,7 +73,6 @@ def test_rollback_redoes_a_step_with_the_same_numbers(fmus, version):
     b.do_step(0.1, 0.01)
     b.output(0.11)
     assert np.array_equal(first, b.y["state"])
-    b.free_state(snap)
     b.close()
 
 
@@ -128,7 +127,8 @@ def test_model_exchange_only_and_wrong_version(tmp_path):
   </ModelVariables>
   <ModelStructure><Outputs><Unknown index="1"/></Outputs></ModelStructure>
 </fmiModelDescription>""")
-    with pytest.raises(FMUError, match=r"is a model-exchange-only FMU"):
+    with pytest.raises(FMUError, match=r"does not provide co-simulation; it provides model "
+                                       r"exchange \(use FMUModelExchangeBlock\)"):
         FMUBlock("q", me)
     v1 = _fmu_with(tmp_path, "v1.fmu", """<?xml version="1.0"?>
 <fmiModelDescription fmiVersion="1.0" modelName="m" modelIdentifier="m" guid="{x}"
@@ -144,7 +144,8 @@ def test_mapped_variable_the_fmu_lacks(fmus):
         FMUBlock("q", fmus[2], inputs={"thrusts": ["T1", "T2", "T3", "T5"]})
     with pytest.raises(ParameterError, match=r"has no variable 'thetta'.*did you mean 'theta'"):
         FMUBlock("q", fmus[2], outputs={"state": ["thetta"]})
-    with pytest.raises(ParameterError, match=r"'x' is a output of the FMU, not an input"):
+    with pytest.raises(ParameterError, match=r"'x' is an output \(continuous\) of the FMU, "
+                                             r"not an input or a tunable parameter"):
         FMUBlock("q", fmus[2], inputs={"u": ["x"]})
     with pytest.raises(ParameterError, match=r"has no variable 'tmax'.*did you mean 't_max'"):
         FMUBlock("q", fmus[3], parameters={"tmax": 9.0})
