@@ -217,10 +217,14 @@ class _FMUBase(Block):
         return out
 
     def _feedthrough(self, ins, outs) -> bool:
-        """True when a mapped output depends on a mapped input (ModelStructure)."""
+        """True when a mapped output depends on a mapped input (ModelStructure), or
+        when a tunable parameter is mapped as an input (dependencies never list
+        parameters, yet an output may change with one)."""
         in_vars = {e.var.name for es in ins.values() for e in es}
         if not in_vars:
             return False
+        if any(self._vars[n].causality == "parameter" for n in in_vars):
+            return True
         out_vars = {e.var.name for es in outs.values() for e in es}
         for u in self.md.outputs:
             if u.variable.name not in out_vars:
@@ -685,8 +689,8 @@ def _check_input(block: str, port: str, x, checks, ppos) -> None:
     if bad.any():
         j = int(np.nonzero(bad)[0][0])
         allowed = dict(enums).get(j)
-        raise ParameterError(f"FMU block {block!r}: input port {port!r} element "
-                             f"{int(np.arange(len(x))[j] if isinstance(ppos, slice) else ppos[j])}"
-                             f" goes to {names[j]} and got {x[j]!r}; expected "
+        at = ppos.start + j if isinstance(ppos, slice) else int(ppos[j])
+        raise ParameterError(f"FMU block {block!r}: input port {port!r} element {at} goes "
+                             f"to {names[j]} and got {x[j].item()!r}; expected "
                              + (f"one of {sorted(allowed)}" if allowed is not None else desc[j])
                              + ".")

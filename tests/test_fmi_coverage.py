@@ -1,0 +1,265 @@
+"""FMI coverage with our own test FMUs (fmus/models.py, built from C for FMI 2.0
+and 3.0): every variable type as input, output and parameter, arrays and
+structural parameters, feedthrough and algebraic loops, termination, error
+status and per-instance logs, misuse after close or error, rollback memory,
+model exchange with state events, and event location on FMU outputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from automaton import (AlgebraicLoopError, Diagram, FMUError, Master, ParameterError,
+                       SimulationError, simulate)
+from automaton.blocks import Table
+from automaton.hybrid import Edge, HybridAutomaton, Mode
+from components.fmi.block import FMUBlock
+from components.fmi.me import FMUModelExchangeBlock
+from fmus.build import build_model
+from fmus.models import FMI2_TYPES, FMI3_TYPES
+
+
+@pytest.fixture(scope="session")
+def fmu(tmp_path_factory):
+    out = tmp_path_factory.mktemp("test_fmus")
+    built = {}
+
+    def get(model: str, fmi: int):
+        if (model, fmi) not in built:
+            built[model, fmi] = build_model(model, fmi, out)
+        return built[model, fmi]
+    return get
+
+
+# Extreme values of each type: both ends of the integer ranges, values that need every bit.
+EXTREMES = {
+    "Float64": [np.pi, -1e300, 5e-324], "Float32": [float(np.float32(np.pi)), float(np.float32(-3.4e38))],
+    "Int8": [-128, 127], "UInt8": [0, 255], "Int16": [-32768, 32767], "UInt16": [0, 65535],
+    "Int32": [-2 ** 31, 2 ** 31 - 1], "UInt32": [0, 2 ** 32 - 1],
+    "Int64": [-2 ** 63, 2 ** 63 - 1], "UInt64": [0, 2 ** 64 - 1], "Boolean": [1, 0],
+    "Enumeration": [-1, 5], "String": ["héllo ✓", ""], "Binary": [b"\x00\xffab", b""],
+}
+MATRIX = [(2, t) for t in FMI2_TYPES] + [(3, t) for t in FMI3_TYPES]
+_DTYPE = {"Int64": np.int64, "UInt64": np.uint64}
+
+
+@pytest.mark.parametrize("fmi,typ", MATRIX)
+def test_every_type_round_trips_as_input_output_and_parameter(fmu, fmi, typ):
+    path = fmu("types", fmi)
+    for val in EXTREMES[typ]:
+        b = FMUBlock("t", path, parameters={f"p_{typ}": val})
+        b.initialize(0.0)
+        if typ in ("String", "Binary"):
+            # not signals: set and read as values; as a parameter through `parameters`
+            assert f"u_{typ}" not in b.inputs and f"u_{typ}" in b.non_signals
+            b.set_value(f"u_{typ}", val)
+            assert b.get_value(f"y_{typ}") == val
+            assert b.get_value(f"q_{typ}") == val
+            b.do_step(0.0, 0.1)
+            assert b.get_value(f"y_{typ}") == val
+        else:
+            assert b.feedthrough
+            for p in b.inputs:
+                b.u[p] = np.zeros(b.inputs[p], dtype=_DTYPE.get(p[2:], float))
+            b.u[f"u_{typ}"] = np.array([val], dtype=_DTYPE.get(typ, float))
+            b.output(0.0)
+            y, q = b.y[f"y_{typ}"], b.y[f"q_{typ}"]
+            assert y.dtype == _DTYPE.get(typ, float)
+            assert int(y[0]) == val if typ in _DTYPE else y[0] == val
+            assert int(q[0]) == val if typ in _DTYPE else q[0] == val
+            b.do_step(0.0, 0.1)
+            b.output(0.1)
+            assert b.y[f"y_{typ}"][0] == y[0]
+        # tunable: changed during the run
+        b.set_value(f"p_{typ}", EXTREMES[typ][0])
+        if typ in ("String", "Binary"):
+            assert b.get_value(f"q_{typ}") == EXTREMES[typ][0]
+        else:
+            b.output(0.1)
+            assert b.y[f"q_{typ}"][0] == np.array(EXTREMES[typ][0], dtype=_DTYPE.get(typ, float))
+        b.close()
+
+
+def test_tunable_parameter_from_an_input_port_follows_a_schedule(fmu):
+    for fmi in (2, 3):
+        b = FMUBlock("t", fmu("types", fmi), inputs={"p": "p_Float64"},
+                     outputs={"q": "q_Float64"})
+        d = Diagram([Table("sched", [0.0, 0.3], [[1.0], [4.0]], kind="zoh"), b])
+        d.connect("sched.out", "t.p")
+        tr = simulate(d, 0.1, 0.6)
+        assert tr["t.q"][:, 0].tolist() == [1.0, 1.0, 1.0, 4.0, 4.0, 4.0, 4.0]
+
+
+def test_arrays_structural_parameter_and_element_names(fmu):
+    path = fmu("types", 3)
+    b = FMUBlock("a", path, parameters={"n": 5, "pa": [7.0, -8.0]},
+                 inputs={"ua": "ua", "second": "ia[2]"}, outputs={"ya": "ya", "qa": "qa",
+                                                              "j": ["ja[2]", "ja[1]"]})
+    assert b.inputs == {"ua": 5, "second": 1} and b.outputs == {"ya": 5, "qa": 2, "j": 2}
+    b.initialize(0.0)
+    b.u["ua"] = np.arange(5.0) + 0.5
+    b.u["second"] = np.array([-9.0])
+    b.output(0.0)
+    assert b.y["ya"].tolist() == [0.5, 1.5, 2.5, 3.5, 4.5]
+    assert b.y["qa"].tolist() == [7.0, -8.0]
+    assert b.y["j"].tolist() == [-9.0, 0.0]  # ja[1] keeps the start value of ia[1]
+    b.close()
+    default = FMUBlock("a", path)
+    assert default.inputs["ua"] == 3 and default.outputs["ya"] == 3  # n's start value
+    with pytest.raises(ParameterError, match=r"element 'ua\[4\]' is out of range; 'ua' has 3 "
+                                             r"element\(s\), addressed ua\[1\] .. ua\[3\]"):
+        FMUBlock("a", path, inputs={"x": "ua[4]"})
+    with pytest.raises(ParameterError, match=r"'pa' is a Float64 variable of 2 element\(s\); "
+                                             r"got 3 value\(s\)"):
+        FMUBlock("a", path, parameters={"pa": [1.0, 2.0, 3.0]})
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_type_errors_are_caught_when_the_block_is_built(fmu, fmi):
+    path = fmu("types", fmi)
+    i32, f64 = ("an Integer", "a Real") if fmi == 2 else ("an Int32", "a Float64")
+    cases = [("p_Int32", 1.5, rf"'p_Int32' is {i32} variable; got 1.5, expected integers in "
+                              r"\[-2147483648, 2147483647\]"),
+             ("p_Int32", 2 ** 31, r"got 2147483648, expected integers"),
+             ("p_Boolean", "yes", r"'p_Boolean' is a Boolean variable; got 'yes' \(str\), "
+                                  r"expected 0/1 or a bool"),
+             ("p_Float64", "1.0", rf"'p_Float64' is {f64} variable; got '1.0' \(str\), "
+                                  r"expected real numbers"),
+             ("p_Float64", True, r"got the bool True"),
+             ("p_String", 3, r"'p_String' is a String variable; got 3 \(int\), expected a str"),
+             ("p_Enumeration", 4, r"got 4, expected one of the item values \[-1, 0, 5\] "
+                                  r"\(low, mid, high\)"),
+             ("y_Float64", 1.0, r"'y_Float64' is an output of the FMU without an exact start "
+                                r"value")]
+    if fmi == 3:
+        cases += [("p_UInt8", -1, r"'p_UInt8' is an UInt8 variable; got -1, expected integers "
+                                  r"in \[0, 255\]"),
+                  ("p_Binary", "ab", r"expected bytes")]
+    for name, value, msg in cases:
+        with pytest.raises(ParameterError, match=r"`parameters`: .*" + msg):
+            FMUBlock("t", path, parameters={name: value})
+    b = FMUBlock("t", path, parameters={"p_Enumeration": "high"})  # an item name
+    assert b.parameters["p_Enumeration"] == [5]
+    with pytest.raises(ParameterError, match=r"'u_String' is a String variable; String "
+                                             r"variables are not signals"):
+        FMUBlock("t", path, inputs={"s": "u_String"})
+    # an input value the type cannot hold is an error naming port, variable and type
+    b = FMUBlock("t", path, inputs={"i": "u_Int32", "e": "u_Enumeration"})
+    b.initialize(0.0)
+    b.u["i"], b.u["e"] = np.array([0.5]), np.array([5.0])
+    with pytest.raises(ParameterError, match=r"input port 'i' element 0 goes to u_Int32 "
+                                             r"\((Int32|Integer)\) and got 0.5; expected "
+                                             r"integers"):
+        b.do_step(0.0, 0.1)
+    b.u["i"], b.u["e"] = np.array([1.0]), np.array([4.0])
+    with pytest.raises(ParameterError, match=r"goes to u_Enumeration \(Enumeration\) and got "
+                                             r"4.0; expected one of \[-1, 0, 5\]"):
+        b.do_step(0.0, 0.1)
+    with pytest.raises(ParameterError, match=r"'y_Float64' is a continuous output; only inputs "
+                                             r"and tunable parameters"):
+        b.set_value("y_Float64", 1.0)
+    b.close()
+
+
+# -- feedthrough --------------------------------------------------------------------------------
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_feedthrough_output_at_tk_reflects_the_input_at_tk_and_loops_are_reported(fmu, fmi):
+    path = fmu("types", fmi)
+    b = FMUBlock("echo", path, inputs={"u": "u_Float64"}, outputs={"y": "y_Float64"})
+    assert b.feedthrough
+    d = Diagram([b, Table("ramp", [0.0, 1.0], [[0.0], [1.0]])])
+    d.connect("ramp.out", "echo.u")
+    tr = simulate(d, 0.1, 1.0)
+    assert np.array_equal(tr["echo.y"], tr["ramp.out"])  # same t_k, no one-step delay
+    # an output that depends on no input: no feedthrough
+    assert not FMUBlock("p", path, inputs={"u": "u_Float64"}, outputs={"q": "q_Float64"}).feedthrough
+    a = FMUBlock("a", path, inputs={"u": "u_Float64"}, outputs={"y": "y_Float64"})
+    c = FMUBlock("c", path, inputs={"u": "u_Float64"}, outputs={"y": "y_Float64"})
+    loop = Diagram([a, c])
+    loop.connect("a.y", "c.u")
+    loop.connect("c.y", "a.u")
+    with pytest.raises(AlgebraicLoopError, match=r"algebraic loop through the feedthrough "
+                                                 r"blocks (a -> c -> a|c -> a -> c)") as err:
+        Master(loop, 0.1)
+    assert sorted(err.value.cycle) == ["a", "c"]
+
+
+# -- termination and errors ---------------------------------------------------------------------
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_an_fmu_that_asks_to_stop_ends_the_run_at_its_time_with_the_trace_kept(fmu, fmi):
+    b = FMUBlock("clock", fmu("stopper", fmi), parameters={"stop_time": 0.45})
+    tr = simulate(Diagram([b]), 0.1, 2.0)
+    end = tr.meta["end"]
+    assert end["t"] == 0.45 and end["block"] == "clock"
+    assert "asked to terminate at t = 0.45 s" in end["message"]
+    assert "stop_time 0.45 reached" in end["reason"]
+    assert np.allclose(tr.t, [0.0, 0.1, 0.2, 0.3, 0.4]) and tr["clock.x"][:, 0].tolist() == \
+        tr.t.tolist()
+    assert tr.meta["t_stop"] == 0.4
+    with pytest.raises(FMUError, match=r"is terminated at t = 0.45 s \(the FMU asked to stop\)"):
+        b.output(0.5)
+    full = simulate(Diagram([FMUBlock("clock", fmu("stopper", fmi))]), 0.1, 0.5)
+    assert full.meta["end"] == {"reason": "completed", "t": 0.5}
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_error_status_carries_the_log_of_its_own_instance(fmu, fmi):
+    """Two instances of one FMU: the failing one (registered first) gets the message."""
+    path = fmu("stopper", fmi)
+    bad = FMUBlock("bad", path, parameters={"fail_time": 0.25})
+    good = FMUBlock("good", path)
+    with pytest.raises(SimulationError, match=r"failed in block 'bad'") as err:
+        simulate(Diagram([bad, good]), 0.1, 1.0)
+    cause = err.value.__cause__
+    assert isinstance(cause, FMUError) and cause.status == "Error"
+    assert cause.function == f"fmi{fmi}DoStep"
+    assert any("deliberate error at t = 0.25" in m for m in cause.log)
+    assert bad.log == cause.log and good.log == []
+    assert len(err.value.trace) == 2  # up to, not including, the failing step at t = 0.2
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_calls_after_close_error_or_before_init_raise_a_clear_error(fmu, fmi):
+    b = FMUBlock("c", fmu("stopper", fmi), parameters={"fail_time": 0.05})
+    calls = [lambda: b.output(0.0), lambda: b.do_step(0.0, 0.1), lambda: b.get_state(),
+             lambda: b.set_state(b"x"), lambda: b.get_value("x"),
+             lambda: b.set_value("fail_time", 1.0)]
+    for call in calls:
+        with pytest.raises(FMUError, match=r"FMU block 'c' \(stopper-fmi\d.fmu\) is not "
+                                           r"initialised; call initialize\(\)"):
+            call()
+    b.initialize(0.0)
+    snap = b.get_state()
+    with pytest.raises(FMUError, match=r"fmi\dDoStep returned Error"):
+        b.do_step(0.0, 0.1)
+    for call in calls:
+        with pytest.raises(FMUError, match=r"is unusable after an earlier error "
+                                           rf"\(fmi{fmi}DoStep returned Error\)"):
+            call()
+    b.initialize(0.0)  # a new instance works again; the old snapshot is refused cleanly
+    b.do_step(0.0, 0.01)
+    with pytest.raises(FMUError, match=r"set_state needs a state from get_state\(\); got str"):
+        b.set_state("nonsense")
+    b.set_state(snap)
+    b.close()
+    b.close()  # twice is harmless
+    for call in calls:
+        with pytest.raises(FMUError, match=r"is closed; call initialize\(\)"):
+            call()
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_rollback_is_bit_identical_and_snapshots_hold_no_fmu_memory(fmu, fmi):
+    b = FMUBlock("v", fmu("vdp", fmi))
+    b.initialize(0.0)
+    b.do_step(0.0, 0.5)
+    snap = b.get_state()
+    assert isinstance(snap, bytes)  # serialised: the FMU's copy is already freed
+    b.do_step(0.5, 0.5)
+    b.output(1.0)
+    first = dict(b.y)
+    b.set_state(snap)
+    b.do_step(0.5, 0.5)
+    b.output(1.0)
+    assert all(np.array_equal(first[p], b.y[p]) for p in first)
+    b.close()
