@@ -263,3 +263,94 @@ def test_rollback_is_bit_identical_and_snapshots_hold_no_fmu_memory(fmu, fmi):
     b.output(1.0)
     assert all(np.array_equal(first[p], b.y[p]) for p in first)
     b.close()
+
+
+# -- model exchange -----------------------------------------------------------------------------
+def _impacts(n: int, h0=1.0, g=9.81, e=0.7) -> np.ndarray:
+    t = [np.sqrt(2 * h0 / g)]
+    v = g * t[0]
+    for _ in range(n - 1):
+        v *= e
+        t.append(t[-1] + 2 * v / g)
+    return np.array(t)
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_me_bouncing_ball_impacts_match_the_analytic_times(fmu, fmi):
+    b = FMUModelExchangeBlock("ball", fmu("ball", fmi), rtol=1e-10)
+    tr = simulate(Diagram([b]), 0.01, 2.6)
+    exact = _impacts(11)  # the 11th impact leaves less than v_min = 0.1 m/s: the ball rests
+    assert len(b.event_times) == 11 and tr["ball.bounces"][-1, 0] == 11
+    # CVODE's root finding plus the state error at rtol = 1e-10: 4e-11 s at the first
+    # impact, accumulating to 7e-9 s over eleven
+    assert np.max(np.abs(np.array(b.event_times) - exact)) < 1e-8
+    assert abs(b.event_times[0] - exact[0]) < 1e-10
+    assert tr["ball.h"].min() > -1e-9
+    # fixed-step Euler: events at the end of the sub-step that crosses; first order
+    errs = []
+    for hs in (1e-3, 1e-4):
+        e = FMUModelExchangeBlock("ball", fmu("ball", fmi), solver="euler", fixed_step=hs)
+        simulate(Diagram([e]), 0.01, 0.5)
+        errs.append(abs(e.event_times[0] - exact[0]))
+    assert errs[0] < 2e-3 and 5 < errs[0] / errs[1] < 20
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_me_van_der_pol_matches_an_independent_solver_and_rolls_back(fmu, fmi):
+    from scipy.integrate import solve_ivp
+
+    b = FMUModelExchangeBlock("vdp", fmu("vdp", fmi), parameters={"mu": 1.5}, rtol=1e-10)
+    tr = simulate(Diagram([b]), 0.05, 5.0)
+    ref = solve_ivp(lambda t, x: [x[1], 1.5 * (1 - x[0] ** 2) * x[1] - x[0]], (0, 5),
+                    [2.0, 0.0], t_eval=tr.t, rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(tr["vdp.x0"][:, 0] - ref.y[0])) < 1e-7
+    b.initialize(0.0)
+    b.do_step(0.0, 1.0)
+    snap = b.get_state()
+    b.do_step(1.0, 0.5)
+    b.output(1.5)
+    first = b.y["x0"].copy()
+    b.set_state(snap)
+    b.do_step(1.0, 0.5)
+    b.output(1.5)
+    assert np.array_equal(first, b.y["x0"])
+    b.close()
+    with pytest.raises(FMUError, match=r"does not provide model exchange; it provides "
+                                       r"co-simulation \(use FMUBlock\)"):
+        FMUModelExchangeBlock("t", fmu("types", fmi))
+    with pytest.raises(ParameterError, match=r"`solver` must be one of \('cvode', 'euler'\)"):
+        FMUModelExchangeBlock("vdp", fmu("vdp", fmi), solver="rk45")
+
+
+# -- event location on FMU outputs --------------------------------------------------------------
+def _watcher(level: float, band: float) -> HybridAutomaton:
+    """Starts ABOVE ``level`` (both test signals do)."""
+    g = lambda t, x, u: u["s"][0] - level  # noqa: E731
+    return HybridAutomaton("watch", [Mode("BELOW"), Mode("ABOVE")],
+                           [Edge("BELOW", "ABOVE", g, +1, hysteresis=band, name="up"),
+                            Edge("ABOVE", "BELOW", g, -1, hysteresis=band, name="down")],
+                           "ABOVE", semantics="located",
+                           inputs={"s": 1}, feedthrough=True)
+
+
+@pytest.mark.parametrize("model,signal,level,t_stop", [("ball", "h", 0.2, 2.5),
+                                                       ("vdp", "x0", 0.0, 10.0)])
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_event_location_on_a_whole_step_fmu_output_has_no_zeno(fmu, fmi, model, signal, level,
+                                                               t_stop):
+    """The FMUs advance in whole Euler steps of 1 ms: a guard on their output jumps across
+    the threshold. Located with a band of 1e-6, every crossing is found once, at the
+    internal step where the FMU's value crosses."""
+    path = fmu(model, fmi)
+    d = Diagram([FMUBlock("p", path, outputs={"s": signal}), _watcher(level, 1e-6)])
+    d.connect("p.s", "watch.s")
+    tr = Master(d, 0.01, event_location=True).run(t_stop)
+    # reference: the same FMU sampled at its own internal steps
+    ref = simulate(Diagram([FMUBlock("p", path, outputs={"s": signal})]), 1e-3, t_stop)
+    s = ref["p.s"][:, 0] - level
+    k = np.nonzero(np.sign(s[1:]) != np.sign(s[:-1]))[0] + 1
+    times = np.array([j.t for j in tr.jumps])
+    assert len(times) == len(k) >= 3
+    assert np.max(np.abs(times - ref.t[k])) < 1e-3 + 1e-9
+    assert [j.edge for j in tr.jumps[:2]] in (["up", "down"], ["down", "up"])
+    assert all(j.guard > 0 for j in tr.jumps)  # taken on the event's right side

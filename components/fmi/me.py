@@ -17,7 +17,8 @@ At every event the FMU goes to event mode, its discrete states are iterated to
 a fixed point, and the integrator restarts. An FMU that asks to terminate
 ends the run at its time (:class:`~automaton.exceptions.SimulationTerminated`).
 Rollback: the FMU state is serialised (see :class:`FMUBlock`) together with the
-event-time bookkeeping, and the integrator restarts from the restored state.
+event-time bookkeeping; the integrator restarts both when a state is taken and
+when it is restored, so a redone step repeats the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -206,7 +207,12 @@ class FMUModelExchangeBlock(_FMUBase):
 
     # -- rollback -----------------------------------------------------------------------------
     def get_state(self):
-        return (self._fmu_state(), self._t, self._next_event, len(self.event_times))
+        state = (self._fmu_state(), self._t, self._next_event, len(self.event_times))
+        if self._cvode is not None:
+            # Restart the integrator here too, so the run after a snapshot and the one
+            # after restoring it start from the same solver history: bit-identical.
+            self._cvode.reset(self._t)
+        return state
 
     def set_state(self, state) -> None:
         fmu_state, t, next_event, n_events = state
