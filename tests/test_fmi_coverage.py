@@ -354,3 +354,26 @@ def test_event_location_on_a_whole_step_fmu_output_has_no_zeno(fmu, fmi, model, 
     assert np.max(np.abs(times - ref.t[k])) < 1e-3 + 1e-9
     assert [j.edge for j in tr.jumps[:2]] in (["up", "down"], ["down", "up"])
     assert all(j.guard > 0 for j in tr.jumps)  # taken on the event's right side
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/statm"), reason="Linux RSS")
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_event_location_with_an_fmu_keeps_memory_flat(fmu, fmi):
+    """Every macro step snapshots the FMU. Unfreed FMU states grew ~290 B per step; the
+    bound checked here, 1 MiB over 20 000 steps (50 B per step), catches that five times
+    over; studies/benchmarks/fmu_rollback.py measures the 300 000-step growth."""
+    def rss() -> int:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * 4096
+
+    def run(t_stop):
+        d = Diagram([FMUBlock("p", fmu("vdp", fmi), outputs={"s": "x0"}),
+                     _watcher(-5.0, 1e-6)])  # never crossed: pure snapshot traffic
+        d.connect("p.s", "watch.s")
+        return Master(d, 1e-3, event_location=True).run(t_stop)
+
+    run(2.0)  # warm-up: allocator and caches settle
+    before = rss()
+    tr = run(20.0)
+    assert len(tr) == 20_001 and tr.jumps == []
+    assert rss() - before < 2 ** 20

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from fmpy.fmi1 import FMICallException
 
 from automaton.block import Block
 from automaton.exceptions import (
@@ -283,8 +284,6 @@ class _FMUBase(Block):
         return fmu
 
     def _call(self, function: str, fn, *args, **kwargs):
-        from fmpy.fmi1 import FMICallException
-
         try:
             return fn(*args, **kwargs)
         except FMICallException as exc:
@@ -480,14 +479,16 @@ class _FMUBase(Block):
                                       f"state (canGetAndSetFMUstate is false).")
         self._live()
         get, _, free, ser, _ = self._state_fns()
-        st = self._call("getFMUState", get)
         if not self.can_serialize:
-            return _StateHandle(self, st)
-        try:
-            return self._call("serializeFMUState", ser, st)
-        finally:
-            if self._fmu is not None:
-                self._call("freeFMUState", free, st)
+            return _StateHandle(self, self._call("getFMUState", get))
+
+        def snapshot():
+            st = get()
+            try:
+                return ser(st)
+            finally:
+                free(st)
+        return self._call("getFMUState/serializeFMUState", snapshot)
 
     def _restore_fmu_state(self, state) -> None:
         self._live()
@@ -501,12 +502,14 @@ class _FMUBase(Block):
         if not isinstance(state, bytes):
             raise FMUError(f"FMU block {self.name!r}: set_state needs a state from "
                            f"get_state(); got {type(state).__name__}.")
-        st = self._call("deserializeFMUState", deser, state)
-        try:
-            self._call("setFMUState", setst, st)
-        finally:
-            if self._fmu is not None:
-                self._call("freeFMUState", free, st)
+
+        def restore():
+            st = deser(state)
+            try:
+                setst(st)
+            finally:
+                free(st)
+        self._call("deserializeFMUState/setFMUState", restore)
 
     def _terminated(self, t_end: float) -> None:
         """The FMU asked to stop at ``t_end``: free it and tell the master."""
@@ -602,7 +605,6 @@ class FMUBlock(_FMUBase):
         fmu = self._live()
         self._push_inputs()
         if self.fmi == 2:
-            from fmpy.fmi1 import FMICallException
             from fmpy.fmi2 import fmi2Discard, fmi2LastSuccessfulTime, fmi2Terminated
 
             try:
