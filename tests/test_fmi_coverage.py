@@ -377,3 +377,39 @@ def test_event_location_with_an_fmu_keeps_memory_flat(fmu, fmi):
     tr = run(20.0)
     assert len(tr) == 20_001 and tr.jumps == []
     assert rss() - before < 2 ** 20
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_master_locates_a_guard_on_a_model_exchange_fmu_output(fmu, fmi):
+    """The ME ball under the master's event location: the watcher's switches on h = 0.2
+    (falling, then rising after the first bounce) match the analytic times; with the
+    integrator restarted at every snapshot the error is CVODE's at rtol = 1e-10."""
+    ball = FMUModelExchangeBlock("p", fmu("ball", fmi), outputs={"s": "h"}, rtol=1e-10)
+    d = Diagram([ball, _watcher(0.2, 1e-6)])
+    d.connect("p.s", "watch.s")
+    tr = Master(d, 0.01, event_location=True, event_tol=1e-12).run(0.8)
+    t1, b = _impacts(1)[0], 1e-6  # the edges fire at h = 0.2 -/+ the band
+    v = 0.7 * 9.81 * t1  # rising after the bounce: h = v t - g t^2 / 2
+    exact = [np.sqrt(2 * (0.8 + b) / 9.81),
+             t1 + (v - np.sqrt(v ** 2 - 2 * 9.81 * (0.2 + b))) / 9.81]
+    assert [j.edge for j in tr.jumps] == ["down", "up"]
+    assert np.max(np.abs(np.array([j.t for j in tr.jumps]) - exact)) < 1e-8
+
+
+def test_an_fmu_without_the_needed_interface_is_named_for_what_it_provides(tmp_path):
+    import zipfile
+
+    p = tmp_path / "se.fmu"
+    with zipfile.ZipFile(p, "w") as z:
+        z.writestr("modelDescription.xml", """<?xml version="1.0"?>
+<fmiModelDescription fmiVersion="3.0" modelName="m" instantiationToken="{x}">
+  <ScheduledExecution modelIdentifier="m"/>
+  <ModelVariables><Float64 name="x" valueReference="1" causality="output"/></ModelVariables>
+  <ModelStructure><Output valueReference="1"/></ModelStructure>
+</fmiModelDescription>""")
+    with pytest.raises(FMUError, match=r"does not provide co-simulation; it provides scheduled "
+                                       r"execution\.$"):
+        FMUBlock("s", p)
+    with pytest.raises(FMUError, match=r"does not provide model exchange; it provides "
+                                       r"scheduled execution\.$"):
+        FMUModelExchangeBlock("s", p)
