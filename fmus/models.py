@@ -13,6 +13,7 @@ stopper   ``x`` = time; asks to terminate at ``stop_time``, returns   CS
           an error status at ``fail_time``
 ball      bouncing ball with a state event (h = 0)                    ME, CS
 vdp       Van der Pol oscillator                                      ME, CS
+timer     sawtooth reset by time events; terminates at ``stop_time``   ME
 ========  ==========================================================  ==========
 
 The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
@@ -150,4 +151,17 @@ def _vdp() -> ModelSpec:
         states=["x0", "x1"], me=True)
 
 
-MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp())}
+def _timer() -> ModelSpec:
+    return ModelSpec("timer", "a sawtooth reset by time events", [
+        Var("x", 1, "Float64", "output", "continuous", 0.0, description="time since the tick"),
+        Var("der_x", 2, "Float64", "local", derivative="x"),
+        Var("period", 3, "Float64", "parameter", "fixed", 0.3, description="tick period (s)"),
+        Var("ticks", 4, "Int32", "output", "discrete", description="number of ticks"),
+        Var("stop_time", 5, "Float64", "parameter", "fixed", -1.0,
+            description="a time event asks to terminate here (< 0: never)"),
+        Var("next_tick", 6, "Float64", "local", "discrete", 0.0)],
+        states=["x"], me=True, cs=False)
+
+
+MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
+                                                    _timer())}

@@ -413,3 +413,19 @@ def test_an_fmu_without_the_needed_interface_is_named_for_what_it_provides(tmp_p
     with pytest.raises(FMUError, match=r"does not provide model exchange; it provides "
                                        r"scheduled execution\.$"):
         FMUModelExchangeBlock("s", p)
+
+
+@pytest.mark.parametrize("solver", ["cvode", "euler"])
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_me_time_events_and_termination(fmu, fmi, solver):
+    """x' = 1 reset to 0 by a time event every 0.3 s; a time event at 1.0 s asks to stop.
+    The step is split at each event time, so x is exact at every communication point."""
+    b = FMUModelExchangeBlock("saw", fmu("timer", fmi), parameters={"stop_time": 1.0},
+                              solver=solver, fixed_step=0.01)
+    tr = simulate(Diagram([b]), 0.05, 2.0)
+    assert tr.meta["end"]["t"] == pytest.approx(1.0, abs=1e-12)
+    assert "stop_time 1 reached" in tr.meta["end"]["reason"]
+    assert tr.t[-1] == pytest.approx(0.95)
+    assert np.allclose(b.event_times, [0.3, 0.6, 0.9, 1.0], rtol=0, atol=1e-12)
+    assert np.allclose(tr["saw.x"][:, 0], tr.t - 0.3 * np.floor(tr.t / 0.3 + 1e-9), atol=1e-9)
+    assert tr["saw.ticks"][:, 0].tolist() == np.floor(tr.t / 0.3 + 1e-9).tolist()

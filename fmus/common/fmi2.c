@@ -235,12 +235,16 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
     INST("fmi2NewDiscreteStates");
     model_event(&i->s);
     model_calc(&i->s);
+    if (i->s.terminate)
+        logmsg(i, fmi2Warning, "fmi2NewDiscreteStates: the model terminates at t = %g: %s",
+               i->s.t, i->s.msg);
     info->newDiscreteStatesNeeded = fmi2False;
     info->terminateSimulation = i->s.terminate ? fmi2True : fmi2False;
     info->nominalsOfContinuousStatesChanged = fmi2False;
     info->valuesOfContinuousStatesChanged = fmi2True;
-    info->nextEventTimeDefined = fmi2False;
-    info->nextEventTime = 0.0;
+    double tn = model_next_time(&i->s);
+    info->nextEventTimeDefined = tn >= 0 ? fmi2True : fmi2False;
+    info->nextEventTime = tn >= 0 ? tn : 0.0;
     return fmi2OK;
 }
 

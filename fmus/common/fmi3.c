@@ -409,10 +409,15 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance c, fmi3Boolean *need, fmi3Boole
     INST("fmi3UpdateDiscreteStates");
     model_event(&i->s);
     model_calc(&i->s);
-    *need = *nom = *next = fmi3False;
+    if (i->s.terminate)
+        logmsg(i, fmi3Warning, "fmi3UpdateDiscreteStates: the model terminates at t = %g: %s",
+               i->s.t, i->s.msg);
+    double tn = model_next_time(&i->s);
+    *need = *nom = fmi3False;
     *val = fmi3True;
     *term = i->s.terminate ? fmi3True : fmi3False;
-    *t = 0.0;
+    *next = tn >= 0 ? fmi3True : fmi3False;
+    *t = tn >= 0 ? tn : 0.0;
     return fmi3OK;
 }
 

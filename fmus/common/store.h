@@ -67,6 +67,8 @@ void model_calc(Store *s);
 void model_z(Store *s, double *z);
 void model_event(Store *s);
 int model_step(Store *s, double h);
+/* The next time event (model exchange), or a negative value for none. */
+double model_next_time(const Store *s);
 
 /* Co-simulation of a model with continuous states: forward Euler in whole
  * fixed steps of hfix (like many exporting tools), events checked after each. */

@@ -10,6 +10,7 @@ void model_calc(Store *s) {
 
 void model_z(Store *s, double *z) { z[0] = s->b[B_resting] ? 1.0 : s->r[R_h]; }
 
+double model_next_time(const Store *s) { (void)s; return -1.0; }
 void model_event(Store *s) {
     if (s->r[R_h] <= 0.0 && s->r[R_v] < 0.0) {
         s->r[R_h] = 0.0;

@@ -6,6 +6,7 @@
 
 void model_calc(Store *s) { store_echo(s); }
 void model_z(Store *s, double *z) { (void)s; (void)z; }
+double model_next_time(const Store *s) { (void)s; return -1.0; }
 void model_event(Store *s) { (void)s; }
 int model_step(Store *s, double h) {
     s->t += h;

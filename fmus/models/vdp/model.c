@@ -8,5 +8,6 @@ void model_calc(Store *s) {
     s->r[R_der_x1] = s->r[R_mu] * (1.0 - x0 * x0) * x1 - x0;
 }
 void model_z(Store *s, double *z) { (void)s; (void)z; }
+double model_next_time(const Store *s) { (void)s; return -1.0; }
 void model_event(Store *s) { (void)s; }
 int model_step(Store *s, double h) { return cs_euler(s, h, s->r[R_h_fixed]); }
