@@ -9,8 +9,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from automaton import (AlgebraicLoopError, Diagram, FMUError, Master, ParameterError,
-                       SimulationError, simulate)
+from automaton import (
+    AlgebraicLoopError,
+    Diagram,
+    FMUError,
+    Master,
+    ParameterError,
+    SimulationError,
+    simulate,
+)
 from automaton.blocks import Table
 from automaton.hybrid import Edge, HybridAutomaton, Mode
 from components.fmi.block import FMUBlock
@@ -33,7 +40,8 @@ def fmu(tmp_path_factory):
 
 # Extreme values of each type: both ends of the integer ranges, values that need every bit.
 EXTREMES = {
-    "Float64": [np.pi, -1e300, 5e-324], "Float32": [float(np.float32(np.pi)), float(np.float32(-3.4e38))],
+    "Float64": [np.pi, -1e300, 5e-324],
+    "Float32": [float(np.float32(np.pi)), float(np.float32(-3.4e38))],
     "Int8": [-128, 127], "UInt8": [0, 255], "Int16": [-32768, 32767], "UInt16": [0, 65535],
     "Int32": [-2 ** 31, 2 ** 31 - 1], "UInt32": [0, 2 ** 32 - 1],
     "Int64": [-2 ** 63, 2 ** 63 - 1], "UInt64": [0, 2 ** 64 - 1], "Boolean": [1, 0],
@@ -118,22 +126,22 @@ def test_arrays_structural_parameter_and_element_names(fmu):
 def test_type_errors_are_caught_when_the_block_is_built(fmu, fmi):
     path = fmu("types", fmi)
     i32, f64 = ("an Integer", "a Real") if fmi == 2 else ("an Int32", "a Float64")
-    cases = [("p_Int32", 1.5, rf"'p_Int32' is {i32} variable; got 1.5, expected integers in "
-                              r"\[-2147483648, 2147483647\]"),
+    cases = [("p_Int32", 1.5, (rf"'p_Int32' is {i32} variable; got 1.5, expected integers in "
+                              r"\[-2147483648, 2147483647\]")),
              ("p_Int32", 2 ** 31, r"got 2147483648, expected integers"),
-             ("p_Boolean", "yes", r"'p_Boolean' is a Boolean variable; got 'yes' \(str\), "
-                                  r"expected 0/1 or a bool"),
-             ("p_Float64", "1.0", rf"'p_Float64' is {f64} variable; got '1.0' \(str\), "
-                                  r"expected real numbers"),
+             ("p_Boolean", "yes", (r"'p_Boolean' is a Boolean variable; got 'yes' \(str\), "
+                                  r"expected 0/1 or a bool")),
+             ("p_Float64", "1.0", (rf"'p_Float64' is {f64} variable; got '1.0' \(str\), "
+                                  r"expected real numbers")),
              ("p_Float64", True, r"got the bool True"),
              ("p_String", 3, r"'p_String' is a String variable; got 3 \(int\), expected a str"),
-             ("p_Enumeration", 4, r"got 4, expected one of the item values \[-1, 0, 5\] "
-                                  r"\(low, mid, high\)"),
-             ("y_Float64", 1.0, r"'y_Float64' is an output of the FMU without an exact start "
-                                r"value")]
+             ("p_Enumeration", 4, (r"got 4, expected one of the item values \[-1, 0, 5\] "
+                                  r"\(low, mid, high\)")),
+             ("y_Float64", 1.0, (r"'y_Float64' is an output of the FMU without an exact start "
+                                r"value"))]
     if fmi == 3:
-        cases += [("p_UInt8", -1, r"'p_UInt8' is an UInt8 variable; got -1, expected integers "
-                                  r"in \[0, 255\]"),
+        cases += [("p_UInt8", -1, (r"'p_UInt8' is an UInt8 variable; got -1, expected integers "
+                                  r"in \[0, 255\]")),
                   ("p_Binary", "ab", r"expected bytes")]
     for name, value, msg in cases:
         with pytest.raises(ParameterError, match=r"`parameters`: .*" + msg):
@@ -172,7 +180,8 @@ def test_feedthrough_output_at_tk_reflects_the_input_at_tk_and_loops_are_reporte
     tr = simulate(d, 0.1, 1.0)
     assert np.array_equal(tr["echo.y"], tr["ramp.out"])  # same t_k, no one-step delay
     # an output that depends on no input: no feedthrough
-    assert not FMUBlock("p", path, inputs={"u": "u_Float64"}, outputs={"q": "q_Float64"}).feedthrough
+    p = FMUBlock("p", path, inputs={"u": "u_Float64"}, outputs={"q": "q_Float64"})
+    assert not p.feedthrough
     a = FMUBlock("a", path, inputs={"u": "u_Float64"}, outputs={"y": "y_Float64"})
     c = FMUBlock("c", path, inputs={"u": "u_Float64"}, outputs={"y": "y_Float64"})
     loop = Diagram([a, c])

@@ -173,7 +173,7 @@ class _FMUBase(Block):
         var = self._var("parameters", name)
         if var.causality not in ("parameter", "structuralParameter", "input") and \
                 getattr(var, "initial", None) != "exact":
-            raise ParameterError(f"`parameters`: {name!r} is a{'n' if var.causality == 'output' else ''} "
+            raise ParameterError(f"`parameters`: {name!r} is {_a(var.causality)} "
                                  f"{var.causality} of the FMU without an exact start value; "
                                  f"only parameters, inputs and variables with initial='exact' "
                                  f"can be set.")
@@ -190,7 +190,7 @@ class _FMUBase(Block):
             param == "inputs" and var.causality == "parameter" and var.variability == "tunable")
         if not ok:
             extra = " or a tunable parameter" if param == "inputs" else ""
-            raise ParameterError(f"`{param}`: {base!r} is a{'n' if var.causality[0] in 'aeiou' else ''} "
+            raise ParameterError(f"`{param}`: {base!r} is {_a(var.causality)} "
                                  f"{var.causality} ({var.variability}) of the FMU, not an "
                                  f"{causalities[0]}{extra}.")
         if not NUMERIC(var):
@@ -639,6 +639,10 @@ class FMUBlock(_FMUBase):
 
     def set_state(self, state) -> None:
         self._restore_fmu_state(state)
+
+
+def _a(word: str) -> str:
+    return "an" if word[:1].lower() in "aeiou" else "a"
 
 
 def _reraise(exc):
