@@ -288,10 +288,11 @@ class HybridAutomaton(Block):
     def get_state(self):
         inner = {n: b.get_state() for n, b in self.blocks.items() if b.supports_rollback}
         return (self.x.copy(), self.mode_index, self.t_entry, self.jump_count, len(self.jumps),
-                list(self._armed), inner)
+                list(self._armed), inner, self._unsettled)
 
     def set_state(self, state) -> None:
-        x, self.mode_index, self.t_entry, self.jump_count, nj, armed, inner = state
+        x, self.mode_index, self.t_entry, self.jump_count, nj, armed, inner, self._unsettled = \
+            state
         self.x = x.copy()
         del self.jumps[nj:]
         self._armed = list(armed)

@@ -53,3 +53,20 @@ def test_a_nan_guard_is_an_error_naming_automaton_edge_and_time():
     with pytest.raises(SimulationError, match=r"automaton 'w': the guard of edge 'HIGH->LOW' "
                                               r"is NaN at t = 0.3 s in mode 'HIGH'"):
         simulate(Diagram([h]), 0.1, 1.0)
+
+
+def test_a_first_settle_inside_the_first_step_survives_the_masters_rollback():
+    """``a`` (no feedthrough) settles at the start of its first step and jumps at t0; the
+    crossing of ``b`` in that step makes the master roll both back and redo the step: the
+    pending first settle is part of the state, so ``a`` jumps again in the redo."""
+    a = HybridAutomaton("a", [Mode("HIGH"), Mode("LOW")],
+                        [Edge("HIGH", "LOW", lambda t, x, u: 1.0, name="fall")], "HIGH",
+                        semantics="located")
+    b = HybridAutomaton("b", [Mode("LOW"), Mode("HIGH")],
+                        [Edge("LOW", "HIGH", lambda t, x, u: u["u"][0] - 1.0, name="rise")],
+                        "LOW", inputs={"u": 1}, semantics="located", feedthrough=True)
+    d = Diagram([Table("ramp", [0.0, 2.0], [[0.5], [2.5]]), a, b])
+    d.connect("ramp.out", "b.u")
+    tr = Master(d, 1.0, event_location=True).run(2.0)
+    assert [(j.block, j.edge, round(j.t, 9)) for j in tr.jumps] == [("a", "fall", 0.0),
+                                                                   ("b", "rise", 0.5)]

@@ -51,7 +51,7 @@ from automaton.exceptions import (
     did_you_mean,
 )
 
-from .variables import NUMERIC, Element, Group, convert_value, enum_values, type_info
+from .variables import is_signal, Element, Group, convert_value, enum_values, type_info
 
 __all__ = ["FMUBlock", "read_description"]
 
@@ -122,7 +122,6 @@ class _FMUBase(Block):
         self.md = md
         self.fmi = 3 if md.fmiVersion == "3.0" else 2
         self._vars = {v.name: v for v in md.modelVariables}
-        self._values: dict[str, Any] = {}
         self.parameters: dict[str, Any] = {}
         for k in sorted(parameters or {}, key=lambda n: self._var("parameters", n).causality
                         != "structuralParameter"):
@@ -137,7 +136,7 @@ class _FMUBase(Block):
         for port, dtype, _ in self._out_plan:
             self.y[port] = np.zeros(self.outputs[port], dtype=dtype)
         self.non_signals = sorted(v.name for v in md.modelVariables
-                                  if not NUMERIC(v) and v.causality in ("input", "output"))
+                                  if not is_signal(v) and v.causality in ("input", "output"))
         self.logging = logging
         self.log: list[str] = []
         self._fmu = None
@@ -193,7 +192,7 @@ class _FMUBase(Block):
             raise ParameterError(f"`{param}`: {base!r} is {_a(var.causality)} "
                                  f"{var.causality} ({var.variability}) of the FMU, not an "
                                  f"{causalities[0]}{extra}.")
-        if not NUMERIC(var):
+        if not is_signal(var):
             raise ParameterError(f"`{param}`: {base!r} is a {var.type} variable; {var.type} "
                                  f"variables are not signals: use set_value()/get_value() "
                                  f"or `parameters`.")
@@ -208,7 +207,7 @@ class _FMUBase(Block):
     def _map_ports(self, param, mapping, causalities) -> dict[str, list[Element]]:
         if mapping is None:
             return {v.name: self._elements(param, v.name, causalities)
-                    for v in self._vars.values() if v.causality in causalities and NUMERIC(v)}
+                    for v in self._vars.values() if v.causality in causalities and is_signal(v)}
         out = {}
         for port, names in mapping.items():
             names = [names] if isinstance(names, str) else list(names)

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from automaton.exceptions import FMUError
+from automaton.exceptions import FMUError, ParameterError
 from automaton.validate import positive_float
 
 from .block import _FMUBase
@@ -75,7 +75,6 @@ class FMUModelExchangeBlock(_FMUBase):
                  solver: str = "cvode", rtol: float = 1e-8, max_step: float | None = None,
                  fixed_step: float = 1e-3):
         if solver not in _SOLVERS:
-            from automaton.exceptions import ParameterError
             raise ParameterError(f"`solver` must be one of {_SOLVERS}; got {solver!r}.")
         super().__init__(name, path, inputs=inputs, outputs=outputs, parameters=parameters,
                          logging=logging)
@@ -142,7 +141,7 @@ class FMUModelExchangeBlock(_FMUBase):
     # -- block protocol -----------------------------------------------------------------------
     def output(self, t: float) -> None:
         fmu = self._live()
-        self._call("setTime", fmu.setTime, t if abs(t - self._t) > 0 else self._t)
+        self._call("setTime", fmu.setTime, t)
         if self.feedthrough:
             self._push_inputs()
         self._pull_outputs()

@@ -29,7 +29,8 @@ import numpy as np
 
 from automaton.exceptions import ParameterError
 
-__all__ = ["NUMERIC", "Element", "Group", "TypeInfo", "convert_value", "type_info"]
+__all__ = ["Element", "Group", "TypeInfo", "convert_value", "enum_values", "is_signal",
+           "type_info"]
 
 _INT_BITS = {"Int8": (True, 8), "UInt8": (False, 8), "Int16": (True, 16), "UInt16": (False, 16),
              "Int32": (True, 32), "UInt32": (False, 32), "Int64": (True, 64),
@@ -89,7 +90,7 @@ def type_info(type_name: str, fmi: int) -> TypeInfo:
     return TypeInfo(type_name, fn, _CTYPE[(signed, bits)], lo, hi, True)
 
 
-def NUMERIC(var) -> bool:
+def is_signal(var) -> bool:
     """Whether ``var`` can be a signal (every type but String, Binary and Clock)."""
     return var.type not in ("String", "Binary", "Clock")
 
