@@ -248,11 +248,15 @@ class _FMUBase(Block):
         for g in groups.values():
             if is_input:  # unmapped array elements keep their start values
                 for v in g.vars:
-                    if v.start is not None:
+                    n = self.size_of(v)
+                    if v.name in self.parameters:
+                        vals = self.parameters[v.name]
+                    elif v.start is not None:
                         vals = [_parse(v.type, s) for s in str(v.start).split()]
-                        n = self.size_of(v)
                         vals = (vals * n)[:n] if len(vals) < n else vals[:n]
-                        g.np[g.offset[v.name]:g.offset[v.name] + n] = vals
+                    else:
+                        continue
+                    g.np[g.offset[v.name]:g.offset[v.name] + n] = vals
         plan = []
         for port, es in ports.items():
             types = {e.var.type for e in es}

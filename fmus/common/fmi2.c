@@ -173,10 +173,9 @@ SETTER(String, fmi2String, T_STRING,
 /* FMU state: a heap copy of the store. */
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
     INST("fmi2GetFMUstate");
-    Store *s = *state ? (Store *)*state : (Store *)malloc(sizeof(Store));
-    if (!s) return fmi2Error;
-    *s = i->s;
-    *state = s;
+    void *copy = store_save(&i->s, *state);
+    if (!copy) return fail(i, "fmi2GetFMUstate", "out of memory");
+    *state = copy;
     return fmi2OK;
 }
 
@@ -208,12 +207,9 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte b
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
                                    fmi2FMUstate *state) {
-    if (size != sizeof(Store))
-        return fail((Inst *)c, "fmi2DeSerializeFMUstate", "the bytes are not a state of this model");
-    Store *s = *state ? (Store *)*state : (Store *)malloc(sizeof(Store));
-    if (!s) return fmi2Error;
-    memcpy(s, bytes, size);
-    *state = s;
+    void *copy = store_from_bytes(bytes, size, *state);
+    if (!copy) return fail((Inst *)c, "fmi2DeSerializeFMUstate", "the bytes are not a state of this model");
+    *state = copy;
     return fmi2OK;
 }
 
@@ -269,31 +265,21 @@ fmi2Status fmi2SetTime(fmi2Component c, fmi2Real t) {
     return fmi2OK;
 }
 
-#if N_X > 0
-extern const int X_IX[N_X], DX_IX[N_X];
-#else
-static const int X_IX[1] = {0}, DX_IX[1] = {0};
-#endif
-
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n) {
     INST("fmi2SetContinuousStates");
-    if (n != N_X) return fail(i, "fmi2SetContinuousStates", "wrong number of states");
-    for (size_t k = 0; k < n; k++) i->s.r[X_IX[k]] = x[k];
+    if (store_set_x(&i->s, x, n)) return fail(i, "fmi2SetContinuousStates", "wrong number of states");
     return fmi2OK;
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t n) {
     INST("fmi2GetContinuousStates");
-    if (n != N_X) return fail(i, "fmi2GetContinuousStates", "wrong number of states");
-    for (size_t k = 0; k < n; k++) x[k] = i->s.r[X_IX[k]];
+    if (store_get_x(&i->s, x, n)) return fail(i, "fmi2GetContinuousStates", "wrong number of states");
     return fmi2OK;
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t n) {
     INST("fmi2GetDerivatives");
-    if (n != N_X) return fail(i, "fmi2GetDerivatives", "wrong number of states");
-    model_calc(&i->s);
-    for (size_t k = 0; k < n; k++) dx[k] = i->s.r[DX_IX[k]];
+    if (store_get_dx(&i->s, dx, n)) return fail(i, "fmi2GetDerivatives", "wrong number of states");
     return fmi2OK;
 }
 

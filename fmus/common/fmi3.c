@@ -293,10 +293,9 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance c, fmi3ValueReference dep, s
 /* FMU state: a heap copy of the store. */
 fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *state) {
     INST("fmi3GetFMUState");
-    Store *s = *state ? (Store *)*state : (Store *)malloc(sizeof(Store));
-    if (!s) return fmi3Error;
-    *s = i->s;
-    *state = s;
+    void *copy = store_save(&i->s, *state);
+    if (!copy) return fail(i, "fmi3GetFMUState", "out of memory");
+    *state = copy;
     return fmi3OK;
 }
 fmi3Status fmi3SetFMUState(fmi3Instance c, fmi3FMUState state) {
@@ -323,12 +322,9 @@ fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState state, fmi3Byte by
 }
 fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte bytes[], size_t size,
                                    fmi3FMUState *state) {
-    if (size != sizeof(Store))
-        return fail((Inst *)c, "fmi3DeserializeFMUState", "the bytes are not a state of this model");
-    Store *s = *state ? (Store *)*state : (Store *)malloc(sizeof(Store));
-    if (!s) return fmi3Error;
-    memcpy(s, bytes, size);
-    *state = s;
+    void *copy = store_from_bytes(bytes, size, *state);
+    if (!copy) return fail((Inst *)c, "fmi3DeserializeFMUState", "the bytes are not a state of this model");
+    *state = copy;
     return fmi3OK;
 }
 
@@ -440,23 +436,14 @@ fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 t) {
     return fmi3OK;
 }
 
-#if N_X > 0
-extern const int X_IX[N_X], DX_IX[N_X];
-#else
-static const int X_IX[1] = {0}, DX_IX[1] = {0};
-#endif
-
 fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 x[], size_t n) {
     INST("fmi3SetContinuousStates");
-    if (n != N_X) return fail(i, "fmi3SetContinuousStates", "wrong number of states");
-    for (size_t k = 0; k < n; k++) i->s.r[X_IX[k]] = x[k];
+    if (store_set_x(&i->s, x, n)) return fail(i, "fmi3SetContinuousStates", "wrong number of states");
     return fmi3OK;
 }
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance c, fmi3Float64 d[], size_t n) {
     INST("fmi3GetContinuousStateDerivatives");
-    if (n != N_X) return fail(i, "fmi3GetContinuousStateDerivatives", "wrong number of states");
-    model_calc(&i->s);
-    for (size_t k = 0; k < n; k++) d[k] = i->s.r[DX_IX[k]];
+    if (store_get_dx(&i->s, d, n)) return fail(i, "fmi3GetContinuousStateDerivatives", "wrong number of states");
     return fmi3OK;
 }
 fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 e[], size_t n) {
@@ -467,8 +454,7 @@ fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 e[], size_t n) {
 }
 fmi3Status fmi3GetContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n) {
     INST("fmi3GetContinuousStates");
-    if (n != N_X) return fail(i, "fmi3GetContinuousStates", "wrong number of states");
-    for (size_t k = 0; k < n; k++) x[k] = i->s.r[X_IX[k]];
+    if (store_get_x(&i->s, x, n)) return fail(i, "fmi3GetContinuousStates", "wrong number of states");
     return fmi3OK;
 }
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n) {

@@ -1,5 +1,6 @@
 /* Generic parts of the store (see store.h). */
 #include <math.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "store.h"
@@ -55,8 +56,45 @@ void store_echo(Store *s) {
     }
 }
 
+void *store_save(const Store *s, void *reuse) {
+    Store *copy = reuse ? (Store *)reuse : (Store *)malloc(sizeof(Store));
+    if (copy) *copy = *s;
+    return copy;
+}
+
+void *store_from_bytes(const void *bytes, size_t size, void *reuse) {
+    if (size != sizeof(Store)) return NULL;
+    Store *copy = reuse ? (Store *)reuse : (Store *)malloc(sizeof(Store));
+    if (copy) memcpy(copy, bytes, size);
+    return copy;
+}
+
 #if N_X > 0
 extern const int X_IX[N_X], DX_IX[N_X];
+#else
+static const int X_IX[1] = {0}, DX_IX[1] = {0};
+#endif
+
+int store_get_x(const Store *s, double *x, size_t n) {
+    if (n != N_X) return 1;
+    for (size_t k = 0; k < n; k++) x[k] = s->r[X_IX[k]];
+    return 0;
+}
+
+int store_set_x(Store *s, const double *x, size_t n) {
+    if (n != N_X) return 1;
+    for (size_t k = 0; k < n; k++) s->r[X_IX[k]] = x[k];
+    return 0;
+}
+
+int store_get_dx(Store *s, double *dx, size_t n) {
+    if (n != N_X) return 1;
+    model_calc(s);
+    for (size_t k = 0; k < n; k++) dx[k] = s->r[DX_IX[k]];
+    return 0;
+}
+
+#if N_X > 0
 
 int cs_euler(Store *s, double h, double hfix) {
     /* Whole fixed steps only: the FMU's time moves in multiples of hfix (up to a

@@ -70,6 +70,17 @@ int model_step(Store *s, double h);
 /* The next time event (model exchange), or a negative value for none. */
 double model_next_time(const Store *s);
 
+/* FMU states (rollback): a heap copy of the store; `reuse` is a previous copy or
+ * NULL. store_from_bytes returns NULL when the bytes are not a state of this
+ * model. */
+void *store_save(const Store *s, void *reuse);
+void *store_from_bytes(const void *bytes, size_t size, void *reuse);
+
+/* Continuous states and derivatives of model exchange; 1 when n != N_X. */
+int store_get_x(const Store *s, double *x, size_t n);
+int store_set_x(Store *s, const double *x, size_t n);
+int store_get_dx(Store *s, double *dx, size_t n);
+
 /* Co-simulation of a model with continuous states: forward Euler in whole
  * fixed steps of hfix (like many exporting tools), events checked after each. */
 int cs_euler(Store *s, double h, double hfix);
