@@ -67,9 +67,9 @@ def c_tables(spec: ModelSpec) -> tuple[str, str]:
         if v.start is None:
             continue
         if v.type == "String":
-            defaults.append(f'    snprintf(s->s[{ix}], STR_MAX, "%s", {_cstr(v.start)});')
+            defaults.append(f'    snprintf(s->s[{ix}], STR_MAX, "%s", {_cstr(str(v.start))});')
         elif v.type == "Binary":
-            b = bytes(v.start)
+            b = bytes(v.start)  # type: ignore[call-overload]
             lit = "".join(f"\\x{c:02x}" for c in b)
             defaults.append(f'    memcpy(s->bin[{ix}], "{lit}", {len(b)}); '
                             f's->binlen[{ix}] = {len(b)};')
@@ -229,7 +229,7 @@ def md3(spec: ModelSpec) -> str:
     byname = {v.name: v for v in vs}
     for v in vs:
         if v.causality == "output":
-            src = byname.get(v.copy_of)
+            src = byname.get(v.copy_of or "")
             dep = str(src.vr) if src is not None and src.causality == "input" else ""
             out.append(f'    <Output valueReference="{v.vr}" dependencies="{dep}"/>')
     for v in vs:

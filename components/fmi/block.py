@@ -123,9 +123,11 @@ class _FMUBase(Block):
         self.fmi = 3 if md.fmiVersion == "3.0" else 2
         self._vars = {v.name: v for v in md.modelVariables}
         self.parameters: dict[str, Any] = {}
-        for k in sorted(parameters or {}, key=lambda n: self._var("parameters", n).causality
+        given = dict(parameters or {})
+        # structural parameters first: array sizes depend on them
+        for k in sorted(given, key=lambda n: self._var("parameters", n).causality
                         != "structuralParameter"):
-            self._set_start(k, parameters[k])
+            self._set_start(k, given[k])
         ins = self._map_ports("inputs", inputs, ("input",))
         outs = self._map_ports("outputs", outputs, ("output",))
         ft = self._feedthrough(ins, outs)
@@ -696,10 +698,11 @@ def _check_input(block: str, port: str, x, checks, ppos) -> None:
     for j, allowed in enums:
         bad[j] |= (not bad[j]) and int(x[j]) not in allowed
     if bad.any():
-        j = int(np.nonzero(bad)[0][0])
-        allowed = dict(enums).get(j)
-        at = ppos.start + j if isinstance(ppos, slice) else int(ppos[j])
+        first = int(np.nonzero(bad)[0][0])
+        allowed = dict(enums).get(first)
+        at = ppos.start + first if isinstance(ppos, slice) else int(ppos[first])
         raise ParameterError(f"FMU block {block!r}: input port {port!r} element {at} goes "
-                             f"to {names[j]} and got {x[j].item()!r}; expected "
-                             + (f"one of {sorted(allowed)}" if allowed is not None else desc[j])
+                             f"to {names[first]} and got {x[first].item()!r}; expected "
+                             + (f"one of {sorted(allowed)}" if allowed is not None
+                                else desc[first])
                              + ".")

@@ -84,7 +84,7 @@ class FMUModelExchangeBlock(_FMUBase):
         self.fixed_step = positive_float("fixed_step", fixed_step)
         self.nx = int(self.md.numberOfContinuousStates)
         self.nz = int(self.md.numberOfEventIndicators)
-        self._cvode = None
+        self._cvode: Any = None  # fmpy.sundials.CVodeSolver while running with CVODE
         self.event_times: list[float] = []  #: times of the state and time events handled
 
     # -- lifecycle ----------------------------------------------------------------------------
@@ -219,7 +219,7 @@ class FMUModelExchangeBlock(_FMUBase):
         self._t, self._next_event = t, next_event
         del self.event_times[n_events:]
         if self._cvode is not None:
-            self._call("setTime", self._fmu.setTime, t)
+            self._call("setTime", self._live().setTime, t)
             self._cvode.reset(t)
 
     def close(self) -> None:

@@ -129,7 +129,7 @@ def convert_value(param: str, var, fmi: int, value, size: int):
     if len(vals) != size:
         raise ParameterError(where + f"variable of {size} element(s); got {len(vals)} "
                              f"value(s): {value!r}.")
-    out = []
+    out: list[int | float] = []
     for x in vals:
         if isinstance(x, str) and x in names:
             x = names[x]
