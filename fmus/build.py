@@ -1,10 +1,11 @@
-"""Build our FMUs (FMI 2.0 and 3.0) from C: the quadrotor plant (``fmus/quadrotor``,
-co-simulation) and the small test models of :mod:`fmus.models` (``build_model``).
+"""Build our FMUs (FMI 2.0 and 3.0) from C: the quadrotor plant (``build_fmu``; its
+equations in ``fmus/quadrotor``, its variables in :data:`VARIABLES`) and every model
+of :mod:`fmus.models` (``build_model``).
 
 For each model one table of variables generates both ``modelDescription.xml``
-files (and, for the test models, the C variable table read by the generic
-wrappers in ``fmus/common``); the C sources are compiled with the machine's C
-compiler against the FMI headers that fmpy ships (no download) and zipped into
+files and the C variable table read by the generic wrappers in ``fmus/common``
+(:mod:`fmus.generate`); the C sources are compiled with the machine's C compiler
+against the FMI headers that fmpy ships (no download) and zipped into
 ``fmus/build/`` (or the folder given).
 """
 
@@ -17,7 +18,6 @@ import subprocess
 import tempfile
 import zipfile
 from pathlib import Path
-from xml.sax.saxutils import escape
 
 from automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
@@ -62,70 +62,6 @@ VARIABLES: list[tuple] = (
     + [(f"{n}0", 214 + i, "parameter", "fixed", 0.0, u, f"initial {n}")
        for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
 )
-
-
-def _md2() -> str:
-    out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           '<fmiModelDescription fmiVersion="2.0" modelName="quadrotor" '
-           f'guid="{TOKEN}" description="hycosim D1 quadrotor plant, RK4 inside doStep" '
-           'generationTool="hycosim" variableNamingConvention="flat" numberOfEventIndicators="0">',
-           f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" '
-           'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" '
-           'canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true"/>',
-           "  <DefaultExperiment startTime=\"0\" stopTime=\"10\" stepSize=\"0.01\"/>",
-           "  <ModelVariables>"]
-    outputs = []
-    for k, (name, vr, caus, var, start, unit, desc) in enumerate(VARIABLES, start=1):
-        attrs = f'name="{name}" valueReference="{vr}" causality="{caus}" variability="{var}"'
-        if caus == "parameter":
-            attrs += ' initial="exact"'
-        real = f'<Real unit="{escape(unit)}"' + ("" if start is None else f' start="{start!r}"') + "/>"
-        out.append(f'    <ScalarVariable {attrs} description="{escape(desc)}">{real}'
-                   "</ScalarVariable>")
-        if caus == "output":
-            outputs.append(k)
-    out.append("  </ModelVariables>")
-    out.append("  <ModelStructure>")
-    out.append("    <Outputs>")
-    out += [f'      <Unknown index="{k}" dependencies=""/>' for k in outputs]
-    out += ["    </Outputs>", "    <InitialUnknowns>"]
-    out += [f'      <Unknown index="{k}"/>' for k in outputs]
-    out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
-    units = sorted({v[5] for v in VARIABLES})
-    defs = ["  <UnitDefinitions>"] + [f'    <Unit name="{escape(u)}"/>' for u in units] + \
-        ["  </UnitDefinitions>"]
-    i = out.index("  <DefaultExperiment startTime=\"0\" stopTime=\"10\" stepSize=\"0.01\"/>")
-    return "\n".join(out[:i] + defs + out[i:])
-
-
-def _md3() -> str:
-    out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           '<fmiModelDescription fmiVersion="3.0" modelName="quadrotor" '
-           f'instantiationToken="{TOKEN}" description="hycosim D1 quadrotor plant, RK4 inside '
-           'doStep" generationTool="hycosim" variableNamingConvention="flat">',
-           f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" '
-           'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUState="true" '
-           'canSerializeFMUState="true" providesIntermediateUpdate="false" '
-           'hasEventMode="false"/>']
-    units = sorted({v[5] for v in VARIABLES})
-    out += ["  <UnitDefinitions>"] + [f'    <Unit name="{escape(u)}"/>' for u in units] + \
-        ["  </UnitDefinitions>"]
-    out += ['  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.01"/>',
-            "  <ModelVariables>"]
-    for name, vr, caus, var, start, unit, desc in VARIABLES:
-        attrs = f'name="{name}" valueReference="{vr}" causality="{caus}" variability="{var}"'
-        if caus == "parameter":
-            attrs += ' initial="exact"'
-        if start is not None:
-            attrs += f' start="{start!r}"'
-        out.append(f'    <Float64 {attrs} unit="{escape(unit)}" description="{escape(desc)}"/>')
-    out += ["  </ModelVariables>", "  <ModelStructure>"]
-    out += [f'    <Output valueReference="{v[1]}" dependencies=""/>' for v in VARIABLES
-            if v[2] == "output"]
-    out += [f'    <InitialUnknown valueReference="{v[1]}"/>' for v in VARIABLES
-            if v[2] == "output"]
-    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
-    return "\n".join(out)
 
 
 def _platform_dir(fmi: int) -> str:
@@ -199,18 +135,14 @@ def _check_fmi(fmi) -> int:
 
 def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None) -> Path:
     """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path."""
-    _check_fmi(fmi)
-    out = Path(out) if out is not None else BUILD_DIR
-    return _package(out / f"quadrotor-fmi{fmi}.fmu", fmi, MODEL_IDENTIFIER,
-                    [SOURCE_DIR / "model.c", SOURCE_DIR / f"fmi{fmi}.c"], [SOURCE_DIR],
-                    _md2() if fmi == 2 else _md3(), cc)
+    return build_model("quadrotor", fmi, out, cc)
 
 
 def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
                 cc: str | None = None) -> Path:
-    """Compile and zip the test model ``name`` of :data:`fmus.models.MODELS` for FMI
-    ``fmi``; return the path of ``<name>-fmi<fmi>.fmu`` in ``out`` (default ``fmus/build``)."""
-    from . import testgen
+    """Compile and zip the model ``name`` of :data:`fmus.models.MODELS` for FMI ``fmi``;
+    return the path of ``<name>-fmi<fmi>.fmu`` in ``out`` (default ``fmus/build``)."""
+    from . import generate
     from .models import MODELS
 
     if name not in MODELS:
@@ -221,8 +153,10 @@ def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
     out = Path(out) if out is not None else BUILD_DIR
     here = Path(__file__).parent
     common = here / "common"
-    h, c = testgen.c_tables(spec)
-    return _package(out / f"{name}-fmi{fmi}.fmu", fmi, name,
-                    [common / "store.c", common / f"fmi{fmi}.c", here / "models" / name /
-                     "model.c"], [common], testgen.md2(spec) if fmi == 2 else testgen.md3(spec),
-                    cc, {"vars.h": h, "vars.c": c})
+    h, c = generate.c_tables(spec)
+    dirs = [here / d for d in spec.c_dirs]
+    sources = [common / "store.c", common / f"fmi{fmi}.c", here / "models" / name / "model.c"]
+    sources += [p for d in dirs for p in sorted(d.glob("*.c"))]
+    return _package(out / f"{name}-fmi{fmi}.fmu", fmi, name, sources, [common, *dirs],
+                    generate.md2(spec) if fmi == 2 else generate.md3(spec), cc,
+                    {"vars.h": h, "vars.c": c})

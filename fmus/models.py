@@ -14,6 +14,7 @@ stopper   ``x`` = time; asks to terminate at ``stop_time``, returns   CS
 ball      bouncing ball with a state event (h = 0)                    ME, CS
 vdp       Van der Pol oscillator                                      ME, CS
 timer     sawtooth reset by time events; terminates at ``stop_time``   ME
+quadrotor the D1 quadrotor plant of the study (``fmus/quadrotor``)      CS
 ========  ==========================================================  ==========
 
 The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
@@ -54,6 +55,7 @@ class Var:
     copy_of: str | None = None
     derivative: str | None = None
     description: str = ""
+    unit: str | None = None
 
 
 @dataclass(frozen=True)
@@ -65,10 +67,14 @@ class ModelSpec:
     event_indicators: list[str] = field(default_factory=list)
     me: bool = False
     cs: bool = True
+    time_vr: int = 0            #: value reference of the independent variable
+    instantiation_token: str = ""
+    #: more C sources (folders relative to fmus/, each compiled and on the include path)
+    c_dirs: tuple[str, ...] = ()
 
     @property
     def token(self) -> str:
-        return "{hycosim-test-" + self.name + "-1}"
+        return self.instantiation_token or "{hycosim-test-" + self.name + "-1}"
 
 
 def _kind_default(t: str):
@@ -163,5 +169,14 @@ def _timer() -> ModelSpec:
         states=["x"], me=True, cs=False)
 
 
+def _quadrotor() -> ModelSpec:
+    from .build import TOKEN, VARIABLES
+
+    vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u)
+          for n, vr, c, v, s, u, d in VARIABLES if c != "independent"]
+    return ModelSpec("quadrotor", "hycosim D1 quadrotor plant, RK4 inside doStep", vs,
+                     time_vr=999, instantiation_token=TOKEN, c_dirs=("quadrotor",))
+
+
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
-                                                    _timer())}
+                                                    _timer(), _quadrotor())}
