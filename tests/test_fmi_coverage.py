@@ -257,23 +257,6 @@ def test_calls_after_close_error_or_before_init_raise_a_clear_error(fmu, fmi):
             call()
 
 
-@pytest.mark.parametrize("fmi", [2, 3])
-def test_rollback_is_bit_identical_and_snapshots_hold_no_fmu_memory(fmu, fmi):
-    b = FMUBlock("v", fmu("vdp", fmi))
-    b.initialize(0.0)
-    b.do_step(0.0, 0.5)
-    snap = b.get_state()
-    assert isinstance(snap, bytes)  # serialised: the FMU's copy is already freed
-    b.do_step(0.5, 0.5)
-    b.output(1.0)
-    first = dict(b.y)
-    b.set_state(snap)
-    b.do_step(0.5, 0.5)
-    b.output(1.0)
-    assert all(np.array_equal(first[p], b.y[p]) for p in first)
-    b.close()
-
-
 # -- model exchange -----------------------------------------------------------------------------
 def _impacts(n: int, h0=1.0, g=9.81, e=0.7) -> np.ndarray:
     t = [np.sqrt(2 * h0 / g)]

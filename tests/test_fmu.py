@@ -66,6 +66,7 @@ def test_rollback_redoes_a_step_with_the_same_numbers(fmus, version):
     for k in range(10):
         b.do_step(k * 0.01, 0.01)
     snap = b.get_state()
+    assert isinstance(snap, bytes)  # serialised: the FMU's own copy is freed at once
     b.do_step(0.1, 0.01)
     b.output(0.11)
     first = b.y["state"].copy()
