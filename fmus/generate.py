@@ -62,8 +62,8 @@ def c_tables(spec: ModelSpec) -> tuple[str, str]:
         size_from = -1
         if v.dims and not isinstance(v.dims[0], int):
             size_from = where[v.dims[0]][1]
-        rows.append(f'    {{{v.vr}u, {_ctype(v.type)}, {ix}, {_size(v, spec)}, {size_from}, '
-                    f'{_settable(v)}, "{v.name}"}},')
+        rows.append(f'    {{{v.vr}u, {_vr2(v)}u, {_ctype(v.type)}, {ix}, {_size(v, spec)}, '
+                    f'{size_from}, {_settable(v)}, "{v.name}"}},')
         if v.start is None:
             continue
         if v.type == "String":
@@ -99,6 +99,10 @@ def c_tables(spec: ModelSpec) -> tuple[str, str]:
     c += ["void store_defaults(Store *s) {", "    memset(s, 0, sizeof(*s));"] + defaults
     c += ["}", ""]
     return "\n".join(h), "\n".join(c)
+
+def _vr2(v: Var) -> int:
+    return v.vr if v.vr2 is None else v.vr2
+
 
 def _cstr(x: str) -> str:
     return '"' + x.replace("\\", "\\\\").replace('"', '\\"') + '"'
@@ -157,7 +161,7 @@ def md2(spec: ModelSpec) -> str:
              'causality="independent" variability="continuous"><Real unit="s"/>'
              '</ScalarVariable>')]
     for v in vs:
-        attrs = (f'name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '
+        attrs = (f'name="{v.name}" valueReference="{_vr2(v)}" causality="{v.causality}" '
                  f'variability="{v.variability}"{_initial(v)}')
         if v.description:
             attrs += f" description={quoteattr(v.description)}"

@@ -56,6 +56,7 @@ class Var:
     derivative: str | None = None
     description: str = ""
     unit: str | None = None
+    vr2: int | None = None  #: FMI 2 value reference when it differs (unique per type only)
 
 
 @dataclass(frozen=True)
@@ -89,18 +90,23 @@ _PARAM_START = {"Float32": 0.25, "Float64": 1.5, "Int8": -7, "UInt8": 7, "Int16"
 
 
 def _types() -> ModelSpec:
+    """In FMI 2 the Integer, Boolean and String variables reuse the value references
+    of the Real ones (unique per type only), so a lookup by number alone would mix
+    them up."""
     vs = []
+    real = 10 * (FMI3_TYPES.index("Float64") + 1)
     for k, t in enumerate(FMI3_TYPES):
         base = 10 * (k + 1)
+        b2 = real if t in ("Int32", "Boolean", "String") else base
         disc = "continuous" if t in ("Float32", "Float64") else "discrete"
         vs += [Var(f"u_{t}", base + 1, t, "input", disc, _kind_default(t),
-                   description=f"{t} input"),
+                   description=f"{t} input", vr2=b2 + 1),
                Var(f"y_{t}", base + 2, t, "output", disc, copy_of=f"u_{t}",
-                   description=f"{t} output = u_{t}"),
+                   description=f"{t} output = u_{t}", vr2=b2 + 2),
                Var(f"p_{t}", base + 3, t, "parameter", "tunable", _PARAM_START[t],
-                   description=f"tunable {t} parameter"),
+                   description=f"tunable {t} parameter", vr2=b2 + 3),
                Var(f"q_{t}", base + 4, t, "output", disc, copy_of=f"p_{t}",
-                   description=f"{t} output = p_{t}")]
+                   description=f"{t} output = p_{t}", vr2=b2 + 4)]
     vs += [Var("n", 200, "UInt64", "structuralParameter", "fixed", 3,
                description="size of ua and ya"),
            Var("ua", 201, "Float64", "input", "continuous", [0.0, 0.0, 0.0], dims=("n",),

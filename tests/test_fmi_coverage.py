@@ -88,6 +88,20 @@ def test_every_type_round_trips_as_input_output_and_parameter(fmu, fmi, typ):
         b.close()
 
 
+def test_fmi2_value_references_shared_across_types_reach_their_own_variables(fmu):
+    """In the FMI 2 types FMU, p_Float64, p_Int32, p_Boolean and p_String all have value
+    reference 23: each is set and read through its own type's function."""
+    b = FMUBlock("t", fmu("types", 2), parameters={"p_Float64": 2.5, "p_Int32": -7,
+                                                  "p_Boolean": True, "p_String": "s"})
+    assert {b._vars[f"p_{t}"].valueReference for t in ("Float64", "Int32", "Boolean",
+                                                      "String")} == {23}
+    b.initialize(0.0)
+    b.output(0.0)
+    assert (b.y["q_Float64"][0], b.y["q_Int32"][0], b.y["q_Boolean"][0]) == (2.5, -7.0, 1.0)
+    assert b.get_value("q_String") == "s" and b.get_value("p_Int32") == [-7]
+    b.close()
+
+
 def test_tunable_parameter_from_an_input_port_follows_a_schedule(fmu):
     for fmi in (2, 3):
         b = FMUBlock("t", fmu("types", fmi), inputs={"p": "p_Float64"},

@@ -121,13 +121,13 @@ static int type_ok(const VarInfo *v, int base) {
     return v->type == base;
 }
 
+extern const VarInfo VARS[];
+
 static const VarInfo *lookup(Inst *i, const char *fn, fmi2ValueReference vr, int base) {
-    const VarInfo *v = find_var(vr);
-    if (!v || !type_ok(v, base)) {
-        fail(i, fn, "unknown value reference for this type");
-        return NULL;
-    }
-    return v;
+    for (int k = 0; k < N_VARS; k++)
+        if (VARS[k].vr2 == vr && type_ok(&VARS[k], base)) return &VARS[k];
+    fail(i, fn, "unknown value reference for this type");
+    return NULL;
 }
 
 #define GETTER(NAME, CT, BASE, EXPR)                                                     \

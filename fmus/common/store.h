@@ -23,7 +23,8 @@ enum { SET_INIT = 1, SET_RUN = 2, SET_CONFIG = 4 };
 enum { M_INSTANTIATED, M_INIT, M_STEP, M_EVENT, M_CONT, M_CONFIG, M_TERMINATED, M_ERROR };
 
 typedef struct {
-    unsigned int vr;
+    unsigned int vr;   /* FMI 3: unique */
+    unsigned int vr2;  /* FMI 2: unique per base type only (Real, Integer, Boolean, String) */
     int type;
     int index;     /* first element in the store array of its kind */
     int size;      /* number of elements reserved (the largest array size) */
