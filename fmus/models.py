@@ -12,7 +12,7 @@ types     every variable type as input, output (echo, feedthrough)    CS
 stopper   ``x`` = time; asks to terminate at ``stop_time``, returns   CS
           an error status at ``fail_time``
 ball      bouncing ball with a state event (h = 0)                    ME, CS
-vdp       Van der Pol oscillator                                      ME, CS
+vdp       Van der Pol oscillator with a forcing input ``f``           ME, CS
 timer     sawtooth reset by time events; terminates at ``stop_time``   ME
 quadrotor the D1 quadrotor plant of the study (``fmus/quadrotor``)      CS
 ========  ==========================================================  ==========
@@ -158,6 +158,7 @@ def _vdp() -> ModelSpec:
         Var("x1", 3, "Float64", "output", "continuous", 0.0),
         Var("der_x1", 4, "Float64", "local", derivative="x1"),
         Var("mu", 5, "Float64", "parameter", "fixed", 1.0),
+        Var("f", 7, "Float64", "input", "continuous", 0.0, description="forcing on x1'"),
         Var("h_fixed", 6, "Float64", "parameter", "fixed", 1e-3,
             description="Euler step of the co-simulation (s)")],
         states=["x0", "x1"], me=True)

@@ -306,11 +306,18 @@ def test_me_van_der_pol_matches_an_independent_solver_and_rolls_back(fmu, fmi):
     from scipy.integrate import solve_ivp
 
     b = FMUModelExchangeBlock("vdp", fmu("vdp", fmi), parameters={"mu": 1.5}, rtol=1e-10)
-    tr = simulate(Diagram([b]), 0.05, 5.0)
-    ref = solve_ivp(lambda t, x: [x[1], 1.5 * (1 - x[0] ** 2) * x[1] - x[0]], (0, 5),
-                    [2.0, 0.0], t_eval=tr.t, rtol=1e-12, atol=1e-12)
-    assert np.max(np.abs(tr["vdp.x0"][:, 0] - ref.y[0])) < 1e-7
+    assert not b.feedthrough  # the outputs are states
+    d = Diagram([b, Table("force", [0.0, 2.5], [[0.0], [1.0]], kind="zoh")])
+    d.connect("force.out", "vdp.f")  # a step in the held input at t = 2.5
+    tr = simulate(d, 0.05, 5.0)
+
+    def rhs(t, x):
+        return [x[1], 1.5 * (1 - x[0] ** 2) * x[1] - x[0] + (t >= 2.5)]
+    ref = solve_ivp(rhs, (0, 5), [2.0, 0.0], t_eval=tr.t, rtol=1e-12, atol=1e-12,
+                    max_step=1e-3)
+    assert np.max(np.abs(tr["vdp.x0"][:, 0] - ref.y[0])) < 1e-6
     b.initialize(0.0)
+    b.u["f"] = np.array([0.5])
     b.do_step(0.0, 1.0)
     snap = b.get_state()
     b.do_step(1.0, 0.5)
@@ -348,11 +355,12 @@ def test_event_location_on_a_whole_step_fmu_output_has_no_zeno(fmu, fmi, model, 
     the threshold. Located with a band of 1e-6, every crossing is found once, at the
     internal step where the FMU's value crosses."""
     path = fmu(model, fmi)
-    d = Diagram([FMUBlock("p", path, outputs={"s": signal}), _watcher(level, 1e-6)])
+    d = Diagram([FMUBlock("p", path, inputs={}, outputs={"s": signal}), _watcher(level, 1e-6)])
     d.connect("p.s", "watch.s")
     tr = Master(d, 0.01, event_location=True).run(t_stop)
     # reference: the same FMU sampled at its own internal steps
-    ref = simulate(Diagram([FMUBlock("p", path, outputs={"s": signal})]), 1e-3, t_stop)
+    ref = simulate(Diagram([FMUBlock("p", path, inputs={}, outputs={"s": signal})]), 1e-3,
+                   t_stop)
     s = ref["p.s"][:, 0] - level
     k = np.nonzero(np.sign(s[1:]) != np.sign(s[:-1]))[0] + 1
     times = np.array([j.t for j in tr.jumps])
@@ -373,7 +381,7 @@ def test_event_location_with_an_fmu_keeps_memory_flat(fmu, fmi):
             return int(fh.read().split()[1]) * 4096
 
     def run(t_stop):
-        d = Diagram([FMUBlock("p", fmu("vdp", fmi), outputs={"s": "x0"}),
+        d = Diagram([FMUBlock("p", fmu("vdp", fmi), inputs={}, outputs={"s": "x0"}),
                      _watcher(-5.0, 1e-6)])  # never crossed: pure snapshot traffic
         d.connect("p.s", "watch.s")
         return Master(d, 1e-3, event_location=True).run(t_stop)
