@@ -156,6 +156,9 @@ class FMUModelExchangeBlock(_FMUBase):
         t_end = t + h
         tol = 1e-12 * max(1.0, abs(t_end))
         while self._t < t_end - tol:
+            if self._next_event <= self._t + tol:  # due now (e.g. right after a restore)
+                self._event(self._t)
+                continue
             t_next = min(t_end, self._next_event)
             time_event = self._next_event <= t_end + tol and t_next == self._next_event
             if self.solver == "cvode":
