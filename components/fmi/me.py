@@ -158,6 +158,12 @@ class FMUModelExchangeBlock(_FMUBase):
         while self._t < t_end - tol:
             if self._next_event <= self._t + tol:  # due now (e.g. right after a restore)
                 self._event(self._t)
+                if self._next_event <= self._t + tol:
+                    self._fail("nextEventTime not after the event")
+                    raise FMUError(f"FMU block {self.name!r} ({self.path.name}): after the "
+                                   f"time event at t = {self._t:.9g} s the FMU's next event "
+                                   f"time is {self._next_event:.9g} s, not later.",
+                                   log=self.log)
                 continue
             t_next = min(t_end, self._next_event)
             time_event = self._next_event <= t_end + tol and t_next == self._next_event
