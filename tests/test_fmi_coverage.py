@@ -443,3 +443,12 @@ def test_me_time_events_and_termination(fmu, fmi, solver):
     assert np.allclose(b.event_times, [0.3, 0.6, 0.9, 1.0], rtol=0, atol=1e-12)
     assert np.allclose(tr["saw.x"][:, 0], tr.t - 0.3 * np.floor(tr.t / 0.3 + 1e-9), atol=1e-9)
     assert tr["saw.ticks"][:, 0].tolist() == np.floor(tr.t / 0.3 + 1e-9).tolist()
+
+
+def test_me_an_fmu_whose_next_event_does_not_advance_is_an_error(fmu):
+    b = FMUModelExchangeBlock("saw", fmu("timer", 3), parameters={"period": 0.0})
+    with pytest.raises(SimulationError, match=r"after the time event at t = 0 s the FMU's "
+                                              r"next event time is 0 s, not later"):
+        simulate(Diagram([b]), 0.1, 1.0)
+    with pytest.raises(FMUError, match=r"is unusable after an earlier error"):
+        b.output(0.0)
