@@ -452,3 +452,31 @@ def test_me_an_fmu_whose_next_event_does_not_advance_is_an_error(fmu):
         simulate(Diagram([b]), 0.1, 1.0)
     with pytest.raises(FMUError, match=r"is unusable after an earlier error"):
         b.output(0.0)
+
+
+def test_an_fmu_that_cannot_serialise_rolls_back_through_handles_freed_with_them(fmu):
+    import gc
+
+    b = FMUBlock("v", fmu("vdp", 2), inputs={})
+    b.can_serialize = False  # as if canSerializeFMUstate were false
+    b.initialize(0.0)
+    snap = b.get_state()
+    b.do_step(0.0, 0.5)
+    b.output(0.5)
+    first = b.y["x0"].copy()
+    b.set_state(snap)
+    b.do_step(0.0, 0.5)
+    b.output(0.5)
+    assert np.array_equal(first, b.y["x0"])
+    other = FMUBlock("w", fmu("vdp", 2), inputs={})
+    other.can_serialize = False
+    other.initialize(0.0)
+    with pytest.raises(FMUError, match=r"block 'w': the state was taken from another instance"):
+        other.set_state(snap)
+    b.initialize(0.0)  # a new instance: the old handle is refused, and freeing it is a no-op
+    with pytest.raises(FMUError, match=r"block 'v': the state was taken from another instance"):
+        b.set_state(snap)
+    del snap
+    gc.collect()
+    b.close()
+    other.close()
