@@ -10,7 +10,7 @@ types     every variable type as input, output (echo, feedthrough)    CS
           and tunable parameter; FMI 3 arrays, one sized by a
           structural parameter ``n``
 stopper   ``x`` = time; asks to terminate at ``stop_time``, returns   CS
-          an error status at ``fail_time``
+          an error status at ``fail_time``, Discard at ``discard_time``
 ball      bouncing ball with a state event (h = 0)                    ME, CS
 vdp       Van der Pol oscillator with a forcing input ``f``           ME, CS
 timer     sawtooth reset by time events; terminates at ``stop_time``   ME
@@ -131,7 +131,9 @@ def _stopper() -> ModelSpec:
         Var("stop_time", 3, "Float64", "parameter", "fixed", -1.0,
             description="the FMU asks to terminate here (< 0: never)"),
         Var("fail_time", 4, "Float64", "parameter", "fixed", -1.0,
-            description="doStep returns an error status past this time (< 0: never)")])
+            description="doStep returns an error status past this time (< 0: never)"),
+        Var("discard_time", 5, "Float64", "parameter", "fixed", -1.0,
+            description="doStep returns Discard past this time, without asking to stop")])
 
 
 def _ball() -> ModelSpec:

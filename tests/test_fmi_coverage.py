@@ -480,3 +480,15 @@ def test_an_fmu_that_cannot_serialise_rolls_back_through_handles_freed_with_them
     gc.collect()
     b.close()
     other.close()
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_a_discarded_step_without_termination_is_an_error_with_the_log(fmu, fmi):
+    b = FMUBlock("d", fmu("stopper", fmi), parameters={"discard_time": 0.25})
+    with pytest.raises(SimulationError, match=r"failed in block 'd'") as err:
+        simulate(Diagram([b]), 0.1, 1.0)
+    cause = err.value.__cause__
+    assert isinstance(cause, FMUError) and cause.status == "Discard"
+    assert any("step past discard_time 0.25 refused" in m for m in cause.log)
+    if fmi == 2:
+        assert "was discarded and the FMU did not ask to terminate" in str(cause)

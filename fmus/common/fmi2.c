@@ -322,6 +322,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
                i->s.msg);
         return fmi2Discard;
     }
+    if (rc == 3) {
+        logmsg(i, fmi2Discard, "fmi2DoStep: %s", i->s.msg);
+        return fmi2Discard;
+    }
     if (rc) return fail(i, "fmi2DoStep", i->s.msg);
     return fmi2OK;
 }

@@ -493,6 +493,10 @@ fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean 
         *terminate = fmi3True;
         return fmi3OK;
     }
+    if (rc == 3) {
+        logmsg(i, fmi3Discard, "fmi3DoStep: %s", i->s.msg);
+        return fmi3Discard;
+    }
     if (rc) return fail(i, "fmi3DoStep", i->s.msg);
     return fmi3OK;
 }

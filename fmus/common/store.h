@@ -62,8 +62,10 @@ void store_echo(Store *s);
 
 /* The model: computes the outputs and derivatives (model_calc), the event
  * indicators (model_z), handles an event (model_event: the state is at the
- * event), and for co-simulation advances by h (model_step: 0 OK, 1 the model
- * asks to terminate at s->t, 2 error with s->msg). */
+ * event; it sets s->terminate to ask to stop), gives its next time event
+ * (model_next_time, negative for none), and for co-simulation advances by h
+ * (model_step: 0 OK, 1 the model asks to terminate at s->t, 2 error with
+ * s->msg, 3 the step is discarded, s->msg says why). */
 void model_calc(Store *s);
 void model_z(Store *s, double *z);
 void model_event(Store *s);

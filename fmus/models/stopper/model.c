@@ -1,7 +1,8 @@
 /* A clock that asks to stop: x = time, steps counts the doSteps. At stop_time
  * (>= 0) the step ends early and the FMU asks the master to terminate (FMI 2:
  * fmi2Discard with fmi2Terminated true; FMI 3: terminateSimulation); at
- * fail_time (>= 0) doStep returns an error status. */
+ * fail_time (>= 0) doStep returns an error status, at discard_time (>= 0)
+ * Discard without asking to stop. */
 #include <stdio.h>
 
 #include "store.h"
@@ -13,6 +14,11 @@ void model_event(Store *s) { (void)s; }
 
 int model_step(Store *s, double h) {
     double t_end = s->t + h, stop = s->r[R_stop_time], fail = s->r[R_fail_time];
+    double discard = s->r[R_discard_time];
+    if (discard >= 0 && t_end > discard + 1e-12) {
+        snprintf(s->msg, sizeof(s->msg), "step past discard_time %g refused", discard);
+        return 3;
+    }
     if (fail >= 0 && t_end > fail + 1e-12) {
         snprintf(s->msg, sizeof(s->msg), "deliberate error at t = %g (fail_time)", fail);
         return 2;
