@@ -13,8 +13,8 @@ def bracket_root(f: Callable[[float], float], a: float, b: float, fa: float, fb:
     """Shrink ``[a, b]`` with ``f(a) <= 0 < f(b)`` below width ``tol`` (Illinois regula
     falsi, bisection after 60 iterations); returns the final ``(a, b)``.
 
-    The near end ``a`` is where the event has not happened yet (``f <= 0``), so a state
-    put there and then reset cannot re-trigger the same crossing.
+    The far end ``b`` is the event's right side (``f > 0``): the callers take the edge
+    there, so its guard holds and the reverse edge's guard does not.
     """
     side = 0
     for it in range(max_iter):

@@ -32,14 +32,14 @@ over a sub-step, the crossing is located by root finding on ``tau -> phi(RK4
 step of size tau)``, the step is redone from the sub-step start to the event
 (the state put on its right side, the end of the final bracket where
 ``phi > 0``, so the guard taken holds and the reverse one does not), the reset
-applied, and the rest of the step integrated in the new mode. A NaN guard value
-is a :class:`SimulationError` naming automaton, edge and time.
+applied, and the rest of the step integrated in the new mode. Dwell expiries
+split sub-steps so a timed edge fires at its exact time. A NaN guard value is a
+:class:`SimulationError` naming automaton, edge and time.
 
 First evaluation. The guards are first evaluated with the inputs of ``t0``:
 in ``output(t0)`` for a feedthrough automaton, else at the start of the first
 step (so the output at ``t0`` of an automaton without feedthrough belongs to
-the initial mode). Dwell expiries split sub-steps
-so a timed edge fires at its exact time.
+the initial mode).
 
 Guards on inputs. An automaton whose guards read its inputs has direct
 feedthrough (its output at ``t`` depends, through the mode, on ``u(t)``):
