@@ -2,19 +2,21 @@
 automata and traces. It knows nothing about quadrotors."""
 
 from .block import Block
-from .blocks import (Constant, Gain, ODEBlock, Recorder, StateSpace, Step, Sum, Table,
-                     ZeroOrderHold)
+from .blocks import (Constant, Gain, NonlinearIOBlock, ODEBlock, Recorder, StateSpace, Step,
+                     Sum, Table, UnitDelay, ZeroOrderHold)
 from .diagram import Connection, Diagram
 from .exceptions import (AlgebraicLoopError, FMUError, HycosimError, ParameterError, ShapeError,
                          SimulationError, WiringError, ZenoError)
+from .family import HybridFamily
 from .hybrid import Edge, HybridAutomaton, Mode
 from .integrate import rk4, rk4_step
 from .master import Master, simulate
 from .trace import Jump, Trace
 
 __all__ = [
-    "Block", "Constant", "Gain", "ODEBlock", "Recorder", "StateSpace", "Step", "Sum", "Table",
-    "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError", "FMUError", "HycosimError",
+    "Block", "Constant", "Gain", "NonlinearIOBlock", "ODEBlock", "Recorder", "StateSpace", "Step",
+    "Sum", "Table", "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError",
+    "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",
-    "HybridAutomaton", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump", "Trace",
+    "HybridAutomaton", "HybridFamily", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump", "Trace",
 ]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -84,19 +85,32 @@ def _headers() -> Path:
     return inc
 
 
-def _compiler(cc: str | None) -> str:
-    cc = cc or os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if not cc:
-        raise HycosimError("no C compiler found (set CC or install gcc).")
-    return cc
+def _compiler(cc: str | None) -> list[str]:
+    """The compiler command: ``cc``, else ``$CC`` (either may carry arguments), else
+    ``cc`` or ``gcc`` on the PATH."""
+    given = cc or os.environ.get("CC")
+    words = shlex.split(given) if given else []
+    exe = shutil.which(words[0]) if words else shutil.which("cc") or shutil.which("gcc")
+    if exe is None:
+        what = f"{words[0]!r} (from {'`cc`' if cc else '$CC'})" if words else "cc or gcc"
+        raise HycosimError(f"no C compiler: {what} is not on the PATH; install gcc or set CC "
+                           f"to a C compiler.")
+    return [exe, *words[1:]]
 
 
 def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: list[Path],
              md: str, cc: str | None, extra: dict[str, str] | None = None) -> Path:
     """Compile ``sources`` into ``binaries/<platform>/<ident>.so``, add the
-    modelDescription and the sources, zip into ``target``."""
-    cc = _compiler(cc)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    modelDescription and the sources, zip into ``target``. The ``.fmu`` is written
+    under a temporary name and renamed into place, so a concurrent or interrupted
+    build never leaves a truncated FMU."""
+    out = target.parent
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"`out` {str(out)!r} cannot be created: "
+                             f"{exc.strerror or exc}.") from None
+    cc_cmd = _compiler(cc)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         src = root / "sources"
@@ -106,7 +120,7 @@ def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: 
         bindir = root / "binaries" / _platform_dir(fmi)
         bindir.mkdir(parents=True)
         lib = bindir / f"{ident}.so"
-        cmd = [cc, "-O2", "-shared", "-fPIC", "-Wall", f"-I{_headers()}", f"-I{src}"]
+        cmd = [*cc_cmd, "-O2", "-shared", "-fPIC", "-Wall", f"-I{_headers()}", f"-I{src}"]
         cmd += [f"-I{d}" for d in includes] + [str(p) for p in sources]
         cmd += [str(src / n) for n in (extra or {}) if n.endswith(".c")]
         cmd += ["-o", str(lib), "-lm"]
@@ -120,10 +134,15 @@ def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: 
         for d in includes:
             for h in d.glob("*.h"):
                 shutil.copy(h, src / h.name)
-        with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as z:
-            for p in sorted(root.rglob("*")):
-                if p.is_file():
-                    z.write(p, p.relative_to(root).as_posix())
+        part = out / f".{target.name}.tmp-{os.getpid()}"
+        try:
+            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+                for p in sorted(root.rglob("*")):
+                    if p.is_file():
+                        z.write(p, p.relative_to(root).as_posix())
+            os.replace(part, target)
+        finally:
+            part.unlink(missing_ok=True)
     return target
 
 
@@ -134,7 +153,11 @@ def _check_fmi(fmi) -> int:
 
 
 def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None) -> Path:
-    """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path."""
+    """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path.
+
+    The compiler is ``cc``, else ``$CC``, else ``cc`` or ``gcc`` on the PATH; the
+    ``.fmu`` is written under a temporary name and renamed into place.
+    """
     return build_model("quadrotor", fmi, out, cc)
 
 

@@ -1,21 +1,22 @@
-"""Our small test FMUs: one table per model generates both modelDescriptions
+"""Our FMUs' variable tables: one per model generates both modelDescriptions
 (FMI 2.0 and 3.0) and the C variable table ``vars.h`` / ``vars.c`` that the
 generic wrappers in ``fmus/common`` read, so the model's C file
 (``fmus/models/<name>/model.c``) holds only its equations.
 
-========  ==========================================================  ==========
-model     what it exercises                                           interfaces
-========  ==========================================================  ==========
-types     every variable type as input, output (echo, feedthrough)    CS
-          and tunable parameter; FMI 3 arrays, one sized by a
-          structural parameter ``n``
-stopper   ``x`` = time; asks to terminate at ``stop_time``, returns   CS
-          an error status at ``fail_time``, Discard at ``discard_time``
-ball      bouncing ball with a state event (h = 0)                    ME, CS
-vdp       Van der Pol oscillator with a forcing input ``f``           ME, CS
-timer     sawtooth reset by time events; terminates at ``stop_time``   ME
-quadrotor the D1 quadrotor plant of the study (``fmus/quadrotor``)      CS
-========  ==========================================================  ==========
+``types`` (CS)
+    every variable type as input, output (echo, feedthrough) and tunable
+    parameter; FMI 3 arrays, one sized by a structural parameter ``n``
+``stopper`` (CS)
+    ``x`` = time; asks to terminate at ``stop_time``, returns an error status
+    at ``fail_time``, Discard at ``discard_time``
+``ball`` (ME, CS)
+    bouncing ball with a state event (h = 0)
+``vdp`` (ME, CS)
+    Van der Pol oscillator with a forcing input ``f``
+``timer`` (ME)
+    sawtooth reset by time events; terminates at ``stop_time``
+``quadrotor`` (CS)
+    the D1 quadrotor plant of the study (equations in ``fmus/quadrotor``)
 
 The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
 of ``h_fixed`` (a communication step shorter than that leaves the state as it

@@ -1,32 +1,127 @@
-"""``hycosim run``: one scenario, one controller; trace, summary and figures."""
+"""``hycosim run``: one scenario, one controller; trace, summary and figures.
+
+Every run ends with ``summary.json`` in ``--out``, whose ``status`` says how:
+
+- ``ok`` - the run reached its duration and every agent kept control (exit 0);
+- ``lost-control`` - it reached its duration but an agent lost control (exit 3;
+  ``control`` says which agent, when and why: see :func:`control_report`);
+- ``failed`` - a block failed part-way; ``error`` names the block, the agent,
+  the time and the message, and the trace up to the last completed step is
+  kept (exit 1);
+- ``interrupted`` - SIGINT or SIGTERM stopped the run at a step boundary;
+  ``trace.npz`` ends at ``t_reached`` (exit 130 / 143). To exit promptly it
+  skips the figures and ``trace.csv`` (``Trace.load_npz(p).save_csv(q)``
+  makes it); a signal while the diagram is built ends the command at once,
+  with only ``summary.json`` (``t_reached`` null).
+
+Bad input (nothing run, nothing written) exits 2. The folder is written
+through :class:`studies.output.OutputDir`: locked, never mixed with an
+earlier run (``--force`` replaces one), every file renamed into place.
+"""
 
 from __future__ import annotations
 
-import json
+import re
+import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from automaton import Master, Trace
+from components.quadrotor.plant import STATE_NAMES
+from automaton.exceptions import SimulationError
 
-__all__ = ["register", "simulate_scenario", "summarize", "save_run"]
+from .output import OutputDir, write_json
+
+__all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "RUN_FILES",
+           "control_report", "label_signals", "parse_formats", "register", "save_run",
+           "simulate_scenario", "summarize", "yaw_rate_limit"]
+
+#: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
+#: 20 deg. Every controlled built-in run stays below 0.016 rad (~1 deg), so this is 20 times
+#: the worst seen, and the attitude controllers' linear hover model (Assumption 1) still
+#: holds to 2 % there (sin x / x at 20 deg); beyond it the design assumptions are gone.
+ATTITUDE_ERROR_LIMIT_RAD = float(np.radians(20.0))
+
+#: Distance (m) of an agent from its slot (reference + offset) beyond which it is out of
+#: the formation: 5 m, ten times the largest slot error of the built-in runs (0.52 m, the
+#: healthy agents of paper-fault) and more than the formation's spacing (1.4-2 m).
+POSITION_ERROR_LIMIT_M = 5.0
+
+#: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
+RUN_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv", "trace.signals.json",
+             "trace.mat", "trace.parquet", "figures", "animation.gif")
+
+#: Exit code of ``hycosim run`` per status (bad input exits 2; SIGTERM 143).
+EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "interrupted": 130}
 
 
 def register(sub) -> None:
     from .scenario import builtin_scenarios
 
-    p = sub.add_parser("run", help="run a scenario", description=__doc__.splitlines()[0].replace("``", ""))
+    p = sub.add_parser("run", help="run a scenario",
+                       description=__doc__.splitlines()[0].replace("``", ""),
+                       epilog="exit status: 0 ok, 1 the run failed (partial trace kept), 2 bad "
+                              "input, 3 an agent lost control, 130/143 interrupted by "
+                              "SIGINT/SIGTERM (partial trace kept); summary.json says which.")
     p.add_argument("scenario", nargs="?", default="paper-noise",
                    help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file")
     p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"))
     p.add_argument("--plant", default=None, help="python (default) | fmu | PATH.fmu")
     p.add_argument("--duration", type=float)
     p.add_argument("--seed", type=int)
-    p.add_argument("--out", default="runs/latest")
+    p.add_argument("--out", default="runs/latest",
+                   help="output folder (locked while the run writes it)")
+    p.add_argument("--force", action="store_true",
+                   help="replace the results of an earlier run in --out")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--progress", action="store_true",
+                   help="draw the progress bar on stderr also when it is not a terminal")
+    p.add_argument("--layout", choices=("fleet", "agents"), default="fleet",
+                   help="fleet: one block per stage for all agents (default); agents: one "
+                        "block per stage and agent, the readable reference")
+    p.add_argument("--format", default="npz,csv",
+                   help="comma-separated trace formats: npz, csv, mat, parquet "
+                        "(default npz,csv; parquet needs hycosim[parquet])")
+    p.add_argument("--animate", action="store_true",
+                   help="also write OUT/animation.gif (see hycosim animate)")
     p.set_defaults(func=_cli)
+
+
+class _StopOnSignals:
+    """While active, SIGINT and SIGTERM ask the attached master to stop at the next step
+    boundary (the run then saves what it has) instead of killing the process; before a
+    master is attached (the diagram is being built) they abort with KeyboardInterrupt."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.master: Master | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> _StopOnSignals:  # noqa: PYI034
+        try:
+            self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT,
+                                                                     signal.SIGTERM)}
+        except ValueError:  # not the main thread: signals stay as they are
+            self._old = {}
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        first, self.signum = self.signum is None, signum
+        if self.master is not None:
+            self.master.request_stop()
+        elif first:
+            raise KeyboardInterrupt
+
+    def attach(self, master: Master) -> None:
+        self.master = master
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
 
 
 def _cli(args) -> int:
@@ -48,47 +143,192 @@ def _cli(args) -> int:
             raise ParameterError(f"`--plant` must be python, fmu or a path ending in .fmu; "
                                  f"got {args.plant!r}.")
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
+    formats = parse_formats(args.format)
     sc = load_scenario(args.scenario, over)
-    trace, summary, info = simulate_scenario(sc, args.controller,
-                                             progress=sys.stderr.isatty())
-    save_run(Path(args.out), trace, summary, info, figures=not args.no_figures)
+    with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
+                                             last="summary.json") as out:
+        try:
+            # a state that overflows is reported by the plant or the master's output check
+            # (one line, with block and time); numpy's warnings about it would come first
+            with np.errstate(over="ignore", invalid="ignore"):
+                trace, summary, info = simulate_scenario(
+                    sc, args.controller, progress=args.progress or sys.stderr.isatty(),
+                    layout=args.layout, on_master=stop.attach)
+        except KeyboardInterrupt:  # while the diagram was being built: nothing ran
+            trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
+                                    "t_reached": None, "error": None, "control": [],
+                                    "warnings": []}
+        if summary["status"] == "interrupted":
+            summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
+        if trace is None:
+            write_json(out.staging / "summary.json", summary)
+        else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
+            done = summary["status"] in ("ok", "lost-control")
+            save_run(out.staging, trace, summary, info,
+                     figures=done and not args.no_figures,
+                     formats=formats if summary["status"] != "interrupted" else ("npz",))
+    rc = _report(args, summary, stop.signum)
+    if args.animate and trace is not None and summary["status"] in ("ok", "lost-control"):
+        from .animate import animate_run
+
+        print(f"animation: {animate_run(args.out, scenario=sc).path}")
+    return rc
+
+
+def _report(args, summary: dict, signum: int | None) -> int:
+    """Print the outcome (a result line on stdout, any problem as one line on stderr)."""
+    status, err = summary["status"], sys.stderr
+    for w in summary["warnings"]:
+        print(f"hycosim run: warning: {w}", file=err)
+    if status == "failed":
+        first = summary["error"]["message"].splitlines()[0]
+        kept = "no sample" if summary["t_reached"] is None else \
+            f"partial trace to t = {summary['t_reached']:.6g} s"
+        print(f"hycosim run: failed: {first} ({kept} in {args.out})", file=err)
+        return EXIT_CODES["failed"]
+    if status == "interrupted":
+        name = summary["signal"]
+        where = "before the first step; nothing ran" if summary["t_reached"] is None else \
+            f"at t = {summary['t_reached']:.6g} s (partial trace in {args.out})"
+        print(f"hycosim run: interrupted by {name} {where}", file=err)
+        return 128 + (signum or signal.SIGINT)
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "
           f"{summary['wall_time_s']:.2f} s; RMS position error {np.round(m['rms_position_error_m'], 3)} m; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
-    return 0
+    if status == "lost-control":
+        lost = [c for c in summary["control"] if not c["kept"]]
+        print("hycosim run: lost control: " + "; ".join(
+            f"agent {c['agent']} at t = {c['lost_at_s']:.6g} s ({c['reason']})" for c in lost),
+            file=err)
+    return EXIT_CODES[status]
 
 
-def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None):
-    """Build and run the formation of ``sc``; returns (trace, summary, info)."""
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``"npz,csv"`` -> ``("npz", "csv")``, each checked against :data:`automaton.trace.FORMATS`."""
+    from automaton.exceptions import ParameterError
+    from automaton.trace import FORMATS
+
+    fmts = tuple(dict.fromkeys(f.strip().lower() for f in text.split(",") if f.strip()))
+    bad = [f for f in fmts if f not in FORMATS]
+    if not fmts or bad:
+        raise ParameterError(f"`--format` must be a comma-separated list of {', '.join(FORMATS)}; "
+                             f"got {text!r}.")
+    if "parquet" in fmts:  # fail before the run, not after it
+        from automaton.trace import _optional
+
+        _optional("pandas", "parquet")
+        _optional("pyarrow", "parquet")
+    return fmts
+
+
+#: Component names and units of the signals ``simulate_scenario`` records per agent
+#: (``{i}`` is the agent), as (names, units).
+AGENT_SIGNALS = {
+    "state": (STATE_NAMES, ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("rad/s",) * 3),
+    "f_t": (("f_t",), ("N",)),
+    "torque": (("tau1", "tau2", "tau3"), ("N m",) * 3),
+    "torque_cmd": (("tau1_cmd", "tau2_cmd", "tau3_cmd"), ("N m",) * 3),
+    "thrusts": (("T1", "T2", "T3", "T4"), ("N",) * 4),
+    "attitude_ref": (("phi_ref", "theta_ref", "psi_ref"), ("rad",) * 3),
+    "mode": (("mode",), ("",)),
+}
+REFERENCE_SIGNAL = (("ref.x", "ref.y", "ref.z", "ref.vx", "ref.vy", "ref.vz", "ref.ax", "ref.ay",
+                     "ref.az"), ("m",) * 3 + ("m/s",) * 3 + ("m/s^2",) * 3)
+
+
+def label_signals(trace: Trace, n_agents: int) -> None:
+    """Give the formation's signals component names (``agent0.phi``) and units."""
+    trace.set_labels("reference", *REFERENCE_SIGNAL)
+    for i in range(n_agents):
+        for sig, (names, units) in AGENT_SIGNALS.items():
+            trace.set_labels(f"agent{i}.{sig}", [f"agent{i}.{s}" for s in names], units)
+
+
+def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
+                      layout: str = "fleet", *,
+                      on_master: Callable[[Master], None] | None = None):
+    """Build and run the formation of ``sc``; returns (trace, summary, info).
+
+    The trace holds per-agent signals ``agent{i}.state``, ``.f_t``, ``.torque``,
+    ``.thrusts``, ``.attitude_ref``, ``.torque_cmd`` and ``.mode`` whatever the
+    ``layout`` (the fleet's (K, N, k) recordings are split into agents).
+    A run that fails part-way does not raise: it returns its partial trace and a
+    summary with ``status = "failed"`` and the ``error``; ``on_master`` is called
+    with the :class:`Master` before it runs (to keep a handle for ``request_stop``).
+    Bad input (the diagram cannot be built) raises.
+    """
     from .paper.formation_diagram import build
 
-    diagram, info = build(sc, controller=controller,
+    diagram, info = build(sc, controller=controller, layout=layout,
                           plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)
     n = sc["formation"]["agents"]
-    rec = {"reference": "reference.out"}
-    for i in range(n):
-        rec.update({f"agent{i}.state": f"plant.state{i}", f"agent{i}.f_t": f"mixer{i}.f_t",
-                    f"agent{i}.torque": f"mixer{i}.torque",
-                    f"agent{i}.thrusts": f"mixer{i}.thrusts",
-                    f"agent{i}.attitude_ref": f"layer{i}.attitude_ref",
-                    f"agent{i}.torque_cmd": f"ctrl{i}.torque"})
-    master = Master(diagram, sc["dt"], record=rec, progress=progress)
+    master = Master(diagram, sc["dt"], record=info["record"], progress=progress)
+    if on_master is not None:
+        on_master(master)
     wall = time.perf_counter()
-    trace = master.run(sc["duration"])
+    error = None
+    try:
+        trace = master.run(sc["duration"])
+    except SimulationError as exc:
+        trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
-    for i, c in enumerate(info["controllers"]):
-        mode = trace.modes.get(c.name)
+    if layout == "fleet":
+        for name in [k for k in trace.signals if k != "reference"]:
+            arr = trace.signals.pop(name)
+            for i in range(n):
+                trace.signals[f"agent{i}.{name}"] = arr[:, i]
+    for i in range(n):
+        if layout == "fleet":
+            mode = trace.modes.get("ctrl")
+            mode = None if mode is None else mode[:, i]
+        else:  # a switch for one agent is a family of one: (K, 1)
+            mode = trace.modes.get(f"ctrl{i}")
+            mode = None if mode is None else mode.reshape(len(trace.t), -1)[:, 0]
         trace.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
             np.full(len(trace.t), -1.0)
+    label_signals(trace, n)
     summary = summarize(sc, trace, info, wall)
+    if error is not None:
+        summary["status"], summary["error"] = "failed", _error_report(error, layout)
+    elif trace.meta.get("stopped"):
+        summary["status"] = "interrupted"
     return trace, summary, info
 
 
-def fmu_plant(sc: dict, params, x0):
-    """The formation's plant as N FMU instances (our quadrotor FMU by default)."""
-    from components.quadrotor.fmu_fleet import FMUFleet
+def _error_report(exc: SimulationError, layout: str) -> dict:
+    """The error of a failed run: message, time, block, port, and the agent: the row of the
+    fault's index in a fleet's (N, k) port, or the number the per-agent layout puts at the
+    end of block (``ctrl2``) or port (``plant.state2``) names."""
+    block, port = exc.block, exc.port
+    if layout == "fleet":
+        agent = exc.index[0] if exc.index is not None and len(exc.index) == 2 else None
+    else:
+        m = re.search(r"(\d+)$", block or "") or re.search(r"(\d+)$", port or "")
+        agent = int(m.group(1)) if m else None
+    return {"message": str(exc), "type": type(exc).__name__, "t": exc.t, "block": block,
+            "port": port, "agent": agent}
+
+
+#: The [plant] keys that name FMU variables: (kind for the unit check, allowed causalities).
+_FMU_KEYS = {"fmu_thrusts": ("thrusts", ("input",)), "fmu_states": ("states", ("output",)),
+             "fmu_noise": ("noise", ("input",)), "fmu_disturbance": ("disturbance", ("input",)),
+             "fmu_initial_states": ("initial_states", ("parameter", "input")),
+             "fmu_parameters": ("parameters", ("parameter", "input"))}
+
+
+def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
+    """The formation's plant as N FMU instances (our quadrotor FMU by default).
+
+    Before the run the mapping is checked (missing variables, declared units)
+    and, unless ``plant.fmu_check`` is false, the hover-trim check of
+    :func:`components.quadrotor.fmu_fleet.check_hover_trim` runs on one
+    instance; each names the scenario key to fix.
+    """
+    from components.fmi.block import read_description
+    from components.quadrotor.fmu_fleet import (FMUFleet, check_fmu_units, check_fmu_variables,
+                                                check_hover_trim)
 
     p = sc["plant"]
     path = p["fmu"]
@@ -100,15 +340,29 @@ def fmu_plant(sc: dict, params, x0):
             path = build_fmu(p["fmu_version"])
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
         if not p["fmu"] else {}
-    return FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
-                    thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
-                    disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
-                    parameters=own)
+    start = {**own, **p["fmu_parameters"]}
+    mapped = {k: list(start) if k == "fmu_parameters" else p[k] for k in _FMU_KEYS}
+    key = {k: f"scenario key `plant.{k}`" for k in _FMU_KEYS}
+    md, name = read_description(path), f"the FMU {Path(path).name!r}"
+    check_fmu_variables(md, {key[k]: (mapped[k], c) for k, (_, c) in _FMU_KEYS.items()}, name)
+    check_fmu_units(md, {key[k]: (kind, mapped[k]) for k, (kind, _) in _FMU_KEYS.items()}, name)
+    fleet = FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
+                     thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
+                     disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
+                     parameters=start, array_ports=array_ports)
+    if p["fmu_check"]:
+        check_hover_trim(path, params, thrusts=p["fmu_thrusts"], states=p["fmu_states"],
+                         initial_states=p["fmu_initial_states"], noise=p["fmu_noise"],
+                         disturbance=p["fmu_disturbance"], parameters=start, dt=sc["dt"],
+                         where={"thrusts": key["fmu_thrusts"], "states": key["fmu_states"],
+                                "initial_states": "`plant.fmu_initial_states`",
+                                "mass": "scenario key `plant.m`"})
+    return fleet
 
 
 def _tube_report(info) -> dict | None:
-    """The mRPI set and the tightening of agent 0's tube (all agents share the numbers)."""
-    tube = getattr(info["controllers"][0], "tube", None)
+    """The mRPI set and the tightening of the tube (all agents share the design)."""
+    tube = info.get("tube")
     if tube is None:
         return None
     Z = tube.Z
@@ -118,19 +372,46 @@ def _tube_report(info) -> dict | None:
             "w_bar": tube.w_bar.tolist()}
 
 
-def _solve_times(info) -> tuple[list[float], int, int]:
-    """Solve times (us), QP fallbacks, and tube inputs projected onto the bounds."""
-    times, fb, clipped = [], 0, 0
-    for c in info["controllers"]:
-        times += getattr(c, "solve_us", [])
-        fb += getattr(c, "fallbacks", 0)
-        tube = getattr(c, "tube", None)
-        clipped += tube.clipped if tube is not None else 0
-    return times, fb, clipped
-
-
 def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
+    """The run summary: status, control per agent, warnings, metrics, switches, solver.
+
+    ``status`` is ``"ok"`` or ``"lost-control"`` here (:func:`simulate_scenario` sets
+    ``"failed"`` and ``"interrupted"``); ``metrics`` is None for a trace of fewer than
+    two samples.
+    """
     n, dt = sc["formation"]["agents"], sc["dt"]
+    with np.errstate(all="ignore"):  # a diverged run has inf metrics: they become null
+        control = control_report(trace, info)
+        metrics = _metrics(sc, trace, info) if len(trace.t) >= 2 else None
+    switches = []
+    names = {c.name: i for i, c in enumerate(info["controllers"])}
+    for j in trace.jumps:
+        if j.block in names:
+            agent = j.instance if info["layout"] == "fleet" else names[j.block]
+            switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
+                             "to": j.target})
+    tube_time = [float(np.count_nonzero(trace[f"agent{i}.mode"][:-1] == 1) * dt)
+                 for i in range(n)]
+    from .paper.formation_diagram import solver_counts
+    tb, db = info["torque_bounds"], info["dtorque_bounds"]
+    plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
+        f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"
+    return {"scenario": sc["name"], "controller": info["controller"], "plant": plant,
+            "status": "ok" if all(c["kept"] for c in control) else "lost-control",
+            "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
+            "control": control, "warnings": _warnings(sc, trace, info),
+            "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": sc["duration"],
+            "steps": max(len(trace.t) - 1, 0), "wall_time_s": wall,
+            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
+            "metrics": metrics,
+            "switches": switches, "time_in_tube_s": tube_time,
+            "topologies": info["law"].log.summary() if info.get("law") is not None else [],
+            "tube": _tube_report(info),
+            "layout": info["layout"], "solver": solver_counts(info["controllers"])}
+
+
+def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
+    n = sc["formation"]["agents"]
     off, topo = info["offsets"], info["topology"]
     r = trace["reference"]
     P = np.array([trace[f"agent{i}.state"][:, :3] for i in range(n)])
@@ -157,40 +438,87 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     ferr = np.array([np.linalg.norm(slot[i] - slot[j], axis=1) for i, j in pairs])
     dist = np.array([np.linalg.norm(P[i] - P[j], axis=1) for i, j in pairs])
     cv = float(np.max(np.std(dist, axis=1) / np.mean(dist, axis=1)))
-    switches = []
-    names = {c.name: i for i, c in enumerate(info["controllers"])}
-    for j in trace.jumps:
-        if j.block in names:
-            switches.append({"agent": names[j.block], "t": round(j.t, 10), "from": j.source,
-                             "to": j.target})
-    tube_time = [float(np.count_nonzero(trace[f"agent{i}.mode"][:-1] == 1) * dt)
-                 for i in range(n)]
-    times, fb, clipped = _solve_times(info)
-    ts = np.array(times) if times else np.zeros(1)
-    plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
-        f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"
-    return {"scenario": sc["name"], "controller": info["controller"], "plant": plant,
-            "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": float(trace.t[-1]),
-            "steps": len(trace.t) - 1, "wall_time_s": wall,
-            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
-            "metrics": {"rms_position_error_m": rms_pos, "rms_attitude_error_rad": rms_att,
-                        "max_abs_torque_Nm": max_tau, "max_abs_dtorque_Nm": max_dtau,
-                        "constraint_violations": viol,
-                        "formation_rms_error_m": float(np.sqrt(np.mean(ferr ** 2))),
-                        "inter_agent_distance_cv": cv},
-            "switches": switches, "time_in_tube_s": tube_time,
-            "topologies": info["law"].log.summary() if info.get("law") is not None else [],
-            "tube": _tube_report(info),
-            "solver": {"solves": len(times), "median_us": float(np.median(ts)),
-                       "p90_us": float(np.percentile(ts, 90)), "max_us": float(np.max(ts)),
-                       "fallbacks": fb, "tube_inputs_projected": clipped}}
+    return {"rms_position_error_m": rms_pos, "rms_attitude_error_rad": rms_att,
+            "max_abs_torque_Nm": max_tau, "max_abs_dtorque_Nm": max_dtau,
+            "constraint_violations": viol,
+            "formation_rms_error_m": float(np.sqrt(np.mean(ferr ** 2))),
+            "inter_agent_distance_cv": cv}
 
 
-def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True) -> None:
+def yaw_rate_limit(info: dict) -> float:
+    """The yaw rate (rad/s) from which even the full yaw torque bound cannot stop the yaw
+    within :data:`ATTITUDE_ERROR_LIMIT_RAD`: sqrt(2 (tau_z,max / Izz) limit); above it the
+    yaw has run away. 0.74 rad/s for the x500 (healthy built-in runs stay below 0.01)."""
+    return float(np.sqrt(2.0 * info["torque_bounds"][2] / info["params"].Izz
+                         * ATTITUDE_ERROR_LIMIT_RAD))
+
+
+def control_report(trace: Trace, info: dict) -> list[dict]:
+    """Per agent: whether control was kept (DESIGN D16) and, if not, when and why.
+
+    Control is lost at the first sample where the state is non-finite, the
+    attitude error exceeds :data:`ATTITUDE_ERROR_LIMIT_RAD`, the yaw rate exceeds
+    :func:`yaw_rate_limit`, or the distance from the slot exceeds
+    :data:`POSITION_ERROR_LIMIT_M`.
+    """
+    out = []
+    r = trace["reference"][:, :3]
+    yaw_max = yaw_rate_limit(info)
+    for i, off in enumerate(info["offsets"]):
+        x = trace[f"agent{i}.state"]
+        e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
+        # (criterion, value per sample or None, bound, unit)
+        tests = (("non-finite state", ~np.isfinite(x).all(axis=1), None, ""),
+                 ("attitude error", e.max(axis=1), ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+                 ("yaw rate", np.abs(x[:, 11]), yaw_max, "rad/s"),
+                 ("distance from slot", np.linalg.norm(x[:, :3] - r - off, axis=1),
+                  POSITION_ERROR_LIMIT_M, "m"))
+        first = []
+        for name, val, bound, unit in tests:
+            bad = val if bound is None else val > bound
+            if bad.any():
+                first.append((int(np.argmax(bad)), name if bound is None else
+                              f"{name} {{:.5g}} > {bound:.5g} {unit}", val))
+        if not first:
+            out.append({"agent": i, "kept": True, "lost_at_s": None, "reason": None})
+            continue
+        k = min(f[0] for f in first)
+        why = [text.format(val[k]) for kk, text, val in first if kk == k]
+        out.append({"agent": i, "kept": False, "lost_at_s": float(trace.t[k]),
+                    "reason": ", ".join(why)})
+    return out
+
+
+def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
+    """Physically meaningless configurations the run went through."""
+    law, out = info.get("law"), []
+    if law is None or not law.log.sequence or len(trace.t) == 0:
+        return out
+    # time spent in a topology without a single edge: nobody sees anybody
+    seq = law.log.sequence
+    ends = [t for t, _ in seq[1:]] + [float(trace.t[-1])]
+    alone = [(t0, t1) for (t0, key), t1 in zip(seq, ends) if not key]
+    if alone:
+        total = sum(t1 - t0 for t0, t1 in alone)
+        out.append(f"`formation.sensing_range` = {sc['formation']['sensing_range']!r} m "
+                   f"isolates every agent for {total:.6g} s of the run (first from t = "
+                   f"{alone[0][0]:.6g} s): no agent sees a neighbour, so the followers fly "
+                   f"without the formation law's coupling.")
+    return out
+
+
+def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True,
+             formats: tuple[str, ...] = ("npz", "csv")) -> None:
+    """Write the trace in ``formats`` (``trace.npz``, ``trace.csv`` with its
+    ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the
+    figures and, last, ``summary.json`` (strict JSON) into the folder ``out``. For a
+    folder that is locked, never mixed and filled atomically, write into
+    :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does)."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    trace.save_npz(out / "trace.npz")
-    trace.save_csv(out / "trace.csv")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    for fmt in formats:
+        trace.save(out / "trace", fmt)
     if figures:
         from .figures import run_figures
         run_figures(out / "figures", trace, summary, info)
+    write_json(out / "summary.json", summary)

@@ -1,44 +1,65 @@
 """Scenarios: TOML files with a checked schema.
 
 A scenario file sets any of the keys below; every key not set takes its
-default. Top level: ``name``, ``duration`` (s, > 0), ``dt`` (s, > 0),
-``seed`` (int). Sections:
+default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
+``dt`` (s, > 0), ``seed`` (int >= 0). Sections:
 
-``[formation]``  agents, topology (name or file), leaders (0-based), pinning,
-                 k1, k2, offsets (agents x 3, m), estimator_gain, sensing_range
-                 (m, 0 = unlimited), observer_bandwidth (rad/s, 0 = no disturbance
-                 observer; Assumption 5)
-``[reference]``  kind ("circle" or "hover"), radius (m), period (s), altitude (m)
-``[plant]``      kind ("python" or "fmu"), substeps, the QuadrotorParams fields m,
-                 Ixx, Iyy, Izz, l, C, t_max, g; for an FMU plant: fmu (path; empty =
-                 hycosim's own quadrotor FMU, built on demand), fmu_version (2 or 3,
-                 for our own), and the variable mapping fmu_thrusts (4 inputs),
-                 fmu_states (12 outputs), fmu_noise (3 inputs or []),
-                 fmu_disturbance (3 inputs or []), fmu_initial_states (12 parameters
-                 or [])
-``[controller]`` kind ("hybrid", "mpc", "tube", "pid", "pid-attitude"), Np, Nc, q_angle, q_rate,
-                 r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
-                 lqr_q_angle, lqr_q_rate, lqr_r, solver
-``[disturbance]`` noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
-                 constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz)
-                 of a high-frequency attitude disturbance from sine_start,
-                 tube_noise_bound (3, rad/s^2: the W of the tube; it must cover the
-                 noise clip 3 sigma plus the sine amplitude for the tube's guarantee)
-``[[fault]]``    agent, rotor (0-3), eta (0-1), t_start
+``[formation]``
+    agents, topology (name or file), leaders (0-based), pinning, k1, k2,
+    offsets (agents x 3, m), estimator_gain, sensing_range (m, 0 =
+    unlimited), observer_bandwidth (rad/s, 0 = no disturbance observer;
+    Assumption 5)
+``[reference]``
+    kind ("circle" or "hover"), radius (m), period (s), altitude (m)
+``[plant]``
+    kind ("python" or "fmu"), substeps, the QuadrotorParams fields m, Ixx,
+    Iyy, Izz, l, C, t_max, g; for an FMU plant: fmu (path; empty = hycosim's
+    own quadrotor FMU, built on demand), fmu_version (2 or 3, for our own),
+    and the variable mapping fmu_thrusts (4 inputs), fmu_states (12 outputs),
+    fmu_noise (3 inputs or []), fmu_disturbance (3 inputs or []),
+    fmu_initial_states (12 parameters or []), fmu_parameters (a table
+    name = number of start values passed to the FMU, e.g. its mass), fmu_check
+    (true: run the hover-trim check of ``components.quadrotor.fmu_fleet``
+    first). Noise or a sine disturbance with an empty fmu_noise, or a constant
+    disturbance with an empty fmu_disturbance, is an error.
+``[controller]``
+    kind ("hybrid", "mpc", "tube", "pid", "pid-attitude"), Np, Nc, q_angle,
+    q_rate, r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
+    lqr_q_angle, lqr_q_rate, lqr_r, solver, offset_free (estimate a constant
+    torque disturbance and let the MPC and the tube compensate it),
+    estimator_gain (in (0, 1], the estimate's filter gain per sample)
+``[disturbance]``
+    noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
+    constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz) of
+    a high-frequency attitude disturbance from sine_start, tube_noise_bound
+    (3, rad/s^2: the W of the tube; it must cover the noise clip 3 sigma plus
+    the sine amplitude for the tube's guarantee)
+``[[fault]]``
+    agent, rotor (0-3), eta (0-1), t_start
 
 Built-in scenarios live next to this module in ``scenarios/``.
+
+Every problem is a :class:`ParameterError` naming the scenario key: wrong
+types (also inside arrays), NaN or inf in any number, values out of range,
+``duration`` off the ``dt`` grid, and sizes whose estimated cost is
+unreasonable (refused before anything is allocated, the estimate in the
+message): the recorded trace (``duration / dt`` x the recorded values, limit
+:data:`automaton.master.MAX_TRACE_BYTES`), the MPC's condensed matrices
+(``controller.Np``, :data:`MAX_MPC_BYTES`) and the plant's RK4 sub-steps
+(``plant.substeps``, :data:`MAX_RK4_STEPS`).
 """
 
 from __future__ import annotations
 
 import copy
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from automaton.exceptions import ParameterError, did_you_mean
 
-__all__ = ["load_scenario", "builtin_scenarios", "DEFAULTS"]
+__all__ = ["DEFAULTS", "MAX_MPC_BYTES", "MAX_RK4_STEPS", "builtin_scenarios", "load_scenario"]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -56,12 +77,14 @@ DEFAULTS: dict[str, Any] = {
                              "dtheta", "dpsi"],
               "fmu_noise": ["n1", "n2", "n3"], "fmu_disturbance": ["d1", "d2", "d3"],
               "fmu_initial_states": ["x0", "y0", "z0", "vx0", "vy0", "vz0", "phi0", "theta0",
-                                     "psi0", "dphi0", "dtheta0", "dpsi0"], "m": 2.0, "Ixx": 0.021667,
+                                     "psi0", "dphi0", "dtheta0", "dpsi0"],
+              "fmu_parameters": {}, "fmu_check": True, "m": 2.0, "Ixx": 0.021667,
               "Iyy": 0.021667, "Izz": 0.040, "l": 0.246, "C": 0.016, "t_max": 8.55, "g": 9.81},
     "controller": {"kind": "hybrid", "Np": 20, "Nc": 15, "q_angle": 1000.0, "q_rate": 10.0,
                    "r_rate": 1.0, "du_max": [0.3, 0.3, 0.03], "eps": 0.0007,
                    "hysteresis": 0.0001, "dwell": 0.5, "lqr_q_angle": 2000.0,
-                   "lqr_q_rate": 20.0, "lqr_r": 0.05, "solver": "daqp"},
+                   "lqr_q_rate": 20.0, "lqr_r": 0.05, "solver": "daqp",
+                   "offset_free": False, "estimator_gain": 0.2},
     "disturbance": {"noise_sigma": [0.0, 0.0, 0.0], "noise_start": 0.0,
                     "constant": [0.0, 0.0, 0.0], "constant_start": 0.0,
                     "sine_amplitude": [0.0, 0.0, 0.0], "sine_frequency": [0.0, 0.0, 0.0],
@@ -80,6 +103,27 @@ _POSITIVE = {("", "duration"), ("", "dt"), ("formation", "k1"), ("formation", "p
              ("plant", "g")}
 _INTS = {("", "seed"), ("formation", "agents"), ("plant", "substeps"), ("controller", "Np"),
          ("controller", "Nc")}
+_NONNEGATIVE = {("formation", "k2"), ("formation", "estimator_gain"),
+                ("formation", "sensing_range"), ("formation", "observer_bandwidth"),
+                ("reference", "radius"), ("controller", "q_angle"), ("controller", "q_rate"),
+                ("controller", "hysteresis"), ("controller", "dwell"),
+                ("controller", "lqr_q_angle"), ("controller", "lqr_q_rate"),
+                ("disturbance", "noise_sigma"), ("disturbance", "noise_start"),
+                ("disturbance", "constant_start"), ("disturbance", "sine_frequency"),
+                ("disturbance", "sine_start"), ("disturbance", "tube_noise_bound")}
+
+#: Values ``hycosim run`` records per agent and step (state 12, f_t 1, torque 3, thrusts 4,
+#: attitude_ref 3, torque_cmd 3, mode 1, the automaton's mode and jump counter 2), and for
+#: the reference (9): the basis of the trace-size estimate.
+_RECORDED_PER_AGENT, _RECORDED_SHARED = 29, 9
+
+#: The largest condensed MPC (about 8 (Np n)(Np n + 2 Np m) bytes for the attitude model,
+#: n = 6, m = 3): 256 MiB. The paper's Np = 20 needs 0.1 MiB; Np = 600 builds in ~15 s.
+MAX_MPC_BYTES = 256 * 2**20
+
+#: The most RK4 sub-steps per agent a run may take (``duration / dt * substeps``): 1e7,
+#: minutes of integration alone; beyond it a run would look hung.
+MAX_RK4_STEPS = 10**7
 
 
 def builtin_scenarios() -> list[str]:
@@ -96,7 +140,14 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> dict:
                              f"({', '.join(names)}) nor an existing file"
                              f"{did_you_mean(ref, names)}.")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise ParameterError(f"`scenario` file {str(path)!r} cannot be read: "
+                             f"{exc.strerror or exc}.") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"`scenario` file {str(path)!r} is not UTF-8 text (TOML must be): "
+                             f"byte {exc.start} is {exc.object[exc.start:exc.start + 1]!r}."
+                             ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"`scenario` file {str(path)!r} is not valid TOML: {exc}") from None
     sc = copy.deepcopy(DEFAULTS)
@@ -120,7 +171,12 @@ def _merge(dst: dict, src: dict, where: str) -> None:
             raise ParameterError(f"unknown scenario key `{full}`{did_you_mean(key, dst)}; "
                                  f"allowed here: {', '.join(sorted(dst))}.")
         if key == "fault":
+            if not isinstance(value, list) or not all(isinstance(f, dict) for f in value):
+                raise ParameterError(f"scenario key `fault` must be an array of tables "
+                                     f"([[fault]] sections); got {value!r}.")
             dst[key] = [_fault(f, i) for i, f in enumerate(value)]
+        elif key == "fmu_parameters":
+            dst[key] = _fmu_parameters(value, full)
         elif isinstance(dst[key], dict):
             if not isinstance(value, dict):
                 raise ParameterError(f"scenario key `{full}` must be a table; got {value!r}.")
@@ -139,20 +195,57 @@ def _fault(f: dict, i: int) -> dict:
     return out
 
 
+def _fmu_parameters(value, full: str) -> dict[str, float]:
+    if not isinstance(value, dict):
+        raise ParameterError(f"scenario key `{full}` must be a table of FMU variable = number; "
+                             f"got {value!r}.")
+    out = {}
+    for k, v in value.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ParameterError(f"scenario key `{full}.{k}` must be a number; got {v!r}.")
+        out[k] = float(v)
+    return out
+
+
+def _check_fmu_mapping(sc: dict) -> None:
+    """An FMU plant: the mapped lists have the right lengths, and every configured
+    disturbance has an FMU input to go to (else it would be dropped silently)."""
+    p, d = sc["plant"], sc["disturbance"]
+    for key, n, optional in (("fmu_thrusts", 4, False), ("fmu_states", 12, False),
+                             ("fmu_noise", 3, True), ("fmu_disturbance", 3, True),
+                             ("fmu_initial_states", 12, True)):
+        if len(p[key]) != n and not (optional and not p[key]):
+            raise ParameterError(f"scenario key `plant.{key}` must list {n} FMU variable names"
+                                 f"{' (or none)' if optional else ''}; got {p[key]!r}.")
+    for key, what, used in (("fmu_noise", "attitude noise", ("noise_sigma", "sine_amplitude")),
+                            ("fmu_disturbance", "translational disturbance", ("constant",))):
+        on = [k for k in used if any(d[k])]
+        if on and not p[key]:
+            raise ParameterError(
+                f"scenario key `plant.{key}` is empty, so the FMU would get no {what}, but "
+                f"{' and '.join(f'`disturbance.{k}` = {d[k]}' for k in on)} configure(s) it; "
+                f"map the FMU's 3 {what} inputs in `plant.{key}` or set "
+                f"{' and '.join(f'`disturbance.{k}`' for k in on)} to zeros.")
+
+
 def _typed(full: str, default, value):
+    """``value`` checked against the type of ``default`` (arrays element by element, like
+    their first default element); numbers must be finite."""
     if isinstance(default, bool):
         ok = isinstance(value, bool)
-    elif isinstance(default, int) and full.split(".")[-1] in ("seed", "agents", "substeps", "Np",
-                                                                "Nc", "agent", "rotor",
-                                                                "fmu_version"):
+    elif isinstance(default, int):
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif isinstance(default, float):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if ok and not math.isfinite(value):
+            raise ParameterError(f"scenario key `{full}` must be a finite number; got {value!r}.")
         value = float(value) if ok else value
     elif isinstance(default, str):
         ok = isinstance(value, str)
     elif isinstance(default, list):
         ok = isinstance(value, list)
+        if ok and default:
+            value = [_typed(f"{full}[{i}]", default[0], v) for i, v in enumerate(value)]
     else:  # pragma: no cover
         ok = True
     if not ok:
@@ -173,11 +266,18 @@ def _check(sc: dict) -> None:
         if get(section, key) < 1:
             raise ParameterError(f"scenario key `{section}.{key}` must be >= 1; got "
                                  f"{get(section, key)!r}.")
+    if sc["seed"] < 0:
+        raise ParameterError(f"scenario key `seed` must be >= 0; got {sc['seed']!r}.")
+    for section, key in _NONNEGATIVE:
+        v = get(section, key)
+        if min(v if isinstance(v, list) else [v], default=0.0) < 0:
+            raise ParameterError(f"scenario key `{section}.{key}` must be >= 0; got {v!r}.")
+    _check_sizes(sc)
     for (section, key), allowed in _CHOICES.items():
         v = get(section, key)
         if v not in allowed:
             raise ParameterError(f"scenario key `{section}.{key}` must be one of {allowed}; "
-                                 f"got {v!r}{did_you_mean(str(v), allowed)}.")
+                                 f"got {v!r}{did_you_mean(str(v), [str(a) for a in allowed])}.")
     c = sc["controller"]
     if c["Nc"] > c["Np"]:
         raise ParameterError(f"scenario key `controller.Nc` must be <= `controller.Np` = "
@@ -193,9 +293,14 @@ def _check(sc: dict) -> None:
         if len(v) != 3:
             raise ParameterError(f"scenario key `disturbance.{key}` must have 3 numbers; got "
                                  f"{v!r}.")
+    if not 0.0 < c["estimator_gain"] <= 1.0:
+        raise ParameterError(f"scenario key `controller.estimator_gain` must be in (0, 1]; got "
+                             f"{c['estimator_gain']!r}.")
     if len(c["du_max"]) != 3 or min(c["du_max"]) <= 0:
         raise ParameterError(f"scenario key `controller.du_max` must be 3 numbers > 0; got "
                              f"{c['du_max']!r}.")
+    if sc["plant"]["kind"] == "fmu":
+        _check_fmu_mapping(sc)
     for i, ft in enumerate(sc["fault"]):
         if not 0 <= ft["agent"] < n or ft["rotor"] not in (0, 1, 2, 3) \
                 or not 0.0 <= ft["eta"] <= 1.0:
@@ -208,3 +313,33 @@ def _check(sc: dict) -> None:
         topo.check()
     except ParameterError as exc:
         raise ParameterError(f"scenario key `formation.topology`: {exc}") from None
+
+
+def _check_sizes(sc: dict) -> None:
+    """Refuse, before anything is allocated, a run whose estimated cost is unreasonable."""
+    from automaton.master import MAX_TRACE_BYTES
+
+    span = sc["duration"] / sc["dt"]
+    steps = round(span)
+    if abs(span - steps) > 1e-9 * max(1.0, span):
+        raise ParameterError(f"scenario key `duration` must be a whole number of steps "
+                             f"`dt` = {sc['dt']!r} s; got {sc['duration']!r} ({span:.6g} steps).")
+    n = sc["formation"]["agents"]
+    need = 8.0 * (steps + 1) * (_RECORDED_SHARED + _RECORDED_PER_AGENT * n)
+    if need > MAX_TRACE_BYTES:
+        raise ParameterError(f"scenario keys `duration` / `dt` = {sc['duration']:g} / "
+                             f"{sc['dt']:g} s mean {steps:.3g} steps: a trace of about "
+                             f"{need / 2**30:.3g} GiB for {n} agents; the limit is "
+                             f"{MAX_TRACE_BYTES / 2**30:.3g} GiB.")
+    c = sc["controller"]
+    nx, nu = 6, 3
+    need = 8.0 * (c["Np"] * nx) * (c["Np"] * nx + 2 * c["Np"] * nu) + 8.0 * (c["Nc"] * nu) ** 2
+    if need > MAX_MPC_BYTES:
+        raise ParameterError(f"scenario key `controller.Np` = {c['Np']} means condensed MPC "
+                             f"matrices of about {need / 2**20:.3g} MiB; the limit is "
+                             f"{MAX_MPC_BYTES / 2**20:.3g} MiB.")
+    work = steps * sc["plant"]["substeps"]
+    if work > MAX_RK4_STEPS:
+        raise ParameterError(f"scenario key `plant.substeps` = {sc['plant']['substeps']} means "
+                             f"{work:.3g} RK4 sub-steps per agent over {steps} steps; the limit "
+                             f"is {MAX_RK4_STEPS:.3g}.")

@@ -19,7 +19,7 @@ def _low_watcher(**kw) -> HybridAutomaton:
 
 
 @pytest.mark.parametrize("kw,locate", [({"feedthrough": True, "semantics": "located"}, True),
-                                       ({"feedthrough": True}, False), ({}, False)])
+                                       ({"feedthrough": True}, False)])
 def test_guards_are_first_evaluated_with_the_inputs_of_t0(kw, locate):
     """The input is 2 - t: the guard holds from t = 1 on. Evaluated before the inputs are
     set (u = 0), the watcher used to jump at t = 0 and miss the real crossing."""
@@ -29,10 +29,8 @@ def test_guards_are_first_evaluated_with_the_inputs_of_t0(kw, locate):
     assert len(tr.jumps) == 1 and tr.modes["w"][0] == 0
     if locate:
         assert abs(tr.jumps[0].t - 1.0) < 1e-9
-    elif kw:
-        assert tr.jumps[0].t == pytest.approx(1.1)  # first sample with u < 1
     else:
-        assert 1.0 < tr.jumps[0].t <= 1.2 + 1e-12  # no feedthrough: seen one step later
+        assert tr.jumps[0].t == pytest.approx(1.1)  # first sample with u < 1
 
 
 def test_a_located_edge_is_taken_on_the_right_side_so_the_reverse_guard_does_not_fire():

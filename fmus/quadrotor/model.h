@@ -20,10 +20,6 @@
 #define NX 12
 #define NU 10
 #define NP 27
-#define VR_X 0
-#define VR_U 100
-#define VR_P 200
-#define VR_TIME 999
 
 enum { P_M, P_IXX, P_IYY, P_IZZ, P_L, P_C, P_TMAX, P_G, P_ETA1, P_ETA2, P_ETA3, P_ETA4,
        P_H, P_FAIL, P_X0 };
@@ -40,4 +36,11 @@ void model_start(ModelState *s);
 /* Returns 0 on success; otherwise writes why into msg and returns 1 (a
  * deliberate failure at fail_time, for testing masters) or 2 (non-finite state). */
 int model_do_step(ModelState *s, double h, char *msg, size_t n);
+/* N agents (row-major x (N, 12), f_t (N), tau, noise, dist (N, 3)) advanced by `steps`
+ * RK4 sub-steps over h from x_in into x_out, the Python fleet's kernel; params are
+ * m Ixx Iyy Izz l C t_max g. Returns how many state entries are not finite. */
+int fleet_step(int n, int steps, double h, const double *params, const double *x_in,
+               double *x_out, const double *f_t, const double *tau, const double *noise,
+               const double *dist);
+
 #endif

@@ -3,12 +3,14 @@
 Runs ``paper-nominal`` with the hybrid controller, and ``paper-noise`` with
 the hybrid controller, the primary MPC alone and the PID baseline (same
 seed), then writes one PNG per figure, ``claims.json`` and ``REPORT.md``:
-for each claim the figure, the number and whether it holds, as it comes out.
+for each claim the figure, the number and whether it holds, as it comes out;
+and ``report.html``, the same on one self-contained page with the noisy run's
+animation (``animation.gif``).
 """
 
 from __future__ import annotations
 
-import json
+import html
 from pathlib import Path
 
 import numpy as np
@@ -24,19 +26,35 @@ def register(sub) -> None:
                        description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("name", choices=("paper",), help="the study to run")
     p.add_argument("--out", default="runs/paper-study", help="output folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace the results of an earlier study in --out")
     p.add_argument("--duration", type=float, default=None, help="override the duration (s)")
     p.set_defaults(func=_cli)
 
 
 def _cli(args) -> int:
-    claims = run_study(Path(args.out), duration=args.duration)
+    claims = run_study(Path(args.out), duration=args.duration, force=args.force)
     for c in claims:
         print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {c['measured']}")
-    print(f"report: {Path(args.out) / 'REPORT.md'}")
+    print(f"report: {Path(args.out) / 'REPORT.md'} (one page: {Path(args.out) / 'report.html'})")
     return 0
 
 
-def run_study(out: Path, duration: float | None = None) -> list[dict]:
+#: What the study writes at the top of its folder (a rerun with force replaces all of them).
+STUDY_FILES = ("runs", "figures", "claims.json", "REPORT.md")
+
+
+def run_study(out: Path, duration: float | None = None, force: bool = False) -> list[dict]:
+    """Run the study into ``out`` (locked, committed atomically; see studies.output)."""
+    from studies.output import OutputDir
+
+    with OutputDir(out, STUDY_FILES, force=force, last="REPORT.md") as od:
+        return _run_study(od.staging, duration)
+
+
+def _run_study(out: Path, duration: float | None) -> list[dict]:
+    from automaton.exceptions import SimulationError
+    from studies.output import write_json
     from studies.run import save_run, simulate_scenario
     from studies.scenario import load_scenario
 
@@ -48,13 +66,16 @@ def run_study(out: Path, duration: float | None = None) -> list[dict]:
                            ("noise_pid_att", "paper-noise", "pid-attitude")):
         sc = load_scenario(scen, over)
         tr, summ, info = simulate_scenario(sc, ctl, progress=False)
+        if summ["status"] == "failed":
+            raise SimulationError(f"the study's {key} run failed: {summ['error']['message']}")
         save_run(out / "runs" / key, tr, summ, info, figures=False)
         runs[key] = (sc, tr, summ, info)
     runs["nmpc"] = _nmpc_run(runs["nominal"][0])
     figs = _figures(out / "figures", runs)
     claims = _claims(runs, figs)
-    (out / "claims.json").write_text(json.dumps(claims, indent=2))
+    write_json(out / "claims.json", claims)
     (out / "REPORT.md").write_text(_report(runs, claims))
+    _html_report(out, runs, claims)
     return claims
 
 
@@ -236,8 +257,9 @@ def _claims(runs: dict, figs: dict) -> list[dict]:
         claim("C4", "the optimiser converges at every step: no QP fallback in the closed "
               "loops; the Gauss-Newton NMPC descends with the Armijo condition met at every "
               "iteration", [figs["fig4"]],
-              f"{fb} fallbacks in {sn['solver']['solves'] + sh['solver']['solves'] + sm['solver']['solves']} "
-              f"QP solves (median {sh['solver']['median_us']:.1f} us); NMPC: Armijo met in "
+              f"{fb} fallbacks in {sum(s['solver']['solves'] for s in (sn, sh, sm))} solves, "
+              f"of which {sum(s['solver']['qp'] for s in (sn, sh, sm))} constrained QPs; NMPC: "
+              f"Armijo met in "
               f"{sum(nm['armijo'])}/{len(nm['armijo'])} steps, "
               f"{np.mean(nm['iterations']):.2f} iterations per step on average (max "
               f"{max(nm['iterations'])}), median {np.median(nm['time_us']) / 1e3:.1f} ms per solve",
@@ -268,37 +290,86 @@ def _claims(runs: dict, figs: dict) -> list[dict]:
     ]
 
 
+_NOTES = [
+    ("The outer loop of the MPC, tube and hybrid runs is the consensus law with k1 = 1, k2 = 2 "
+     "(the gains of the stability check); the PID baseline tracks each slot with its own "
+     "position PID (triple pole at -1.2 rad/s), which is a stiffer outer loop. C7 therefore "
+     "compares whole cascades, not only attitude loops; the run `noise_pid_att` keeps the "
+     "consensus law and swaps only the attitude controller for the PID, which separates the "
+     "two effects."),
+    ("The guard threshold eps is set at the scale of the attitude error the primary MPC leaves "
+     "under this noise; see the scenario files in `studies/scenarios/`.")]
+
+
+def _intro(sc: dict) -> str:
+    return ("Runs: `paper-nominal` (hybrid) and `paper-noise` with the hybrid controller, the "
+            "primary MPC alone, the PID baseline and the consensus law with an attitude PID, "
+            f"same seed ({sc['seed']}), {sc['duration']:g} s at dt = {sc['dt']} s, 4 agents on "
+            "the paper's graph. Each claim below is a number measured from those runs and "
+            "whether it holds, as it came out.")
+
+
+def _results(runs: dict) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the runs' results table."""
+    rows = []
+    for key, (_, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
+        m = s["metrics"]
+        rows.append([f"{key} ({s['controller']})",
+                     str(np.round(m["rms_position_error_m"], 4).tolist()),
+                     str(np.round(m["rms_attitude_error_rad"], 5).tolist()),
+                     str(len(s["switches"])), str(np.round(s["time_in_tube_s"], 2).tolist()),
+                     str(m["constraint_violations"]), f"{s['wall_time_s']:.2f}"])
+    return ["run", "RMS position error [m]", "RMS attitude error [rad]", "switches",
+            "time in TUBE [s]", "violations", "wall [s]"], rows
+
+
 def _report(runs: dict, claims: list[dict]) -> str:
-    sc = runs["noise"][0]
-    lines = ["# The paper study, reproduced and measured", "",
-             "Runs: `paper-nominal` (hybrid) and `paper-noise` with the hybrid controller, the "
-             "primary MPC alone, the PID baseline and the consensus law with an attitude PID, "
-             "same seed "
-             f"({sc['seed']}), {sc['duration']:g} s at dt = {sc['dt']} s, 4 agents on the paper's "
-             "graph. Each claim below is a number measured from those runs and whether it "
-             "holds, as it came out.", "",
+    lines = ["# The paper study, reproduced and measured", "", _intro(runs["noise"][0]), "",
              "| claim | holds | measured | figures |", "|---|---|---|---|"]
     for c in claims:
         figs = ", ".join(f"[{Path(p).name}]({p})" for p in c["figures"])
         cells = [f"**{c['id']}** {c['claim']}", "yes" if c["holds"] else "**no**",
                  c["measured"], figs]
         lines.append("| " + " | ".join(x.replace("|", "/") for x in cells) + " |")
-    lines += ["", "## Runs", "", "| run | RMS position error [m] | RMS attitude error [rad] | "
-              "switches | time in TUBE [s] | violations | wall [s] |", "|---|---|---|---|---|---|---|"]
-    for key, (_, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
-        m = s["metrics"]
-        lines.append(f"| {key} ({s['controller']}) | {np.round(m['rms_position_error_m'], 4).tolist()} "
-                     f"| {np.round(m['rms_attitude_error_rad'], 5).tolist()} | {len(s['switches'])} "
-                     f"| {np.round(s['time_in_tube_s'], 2).tolist()} | {m['constraint_violations']} "
-                     f"| {s['wall_time_s']:.2f} |")
-    lines += ["", "## Notes", "",
-              "- The outer loop of the MPC, tube and hybrid runs is the consensus law with "
-              "k1 = 1, k2 = 2 (the gains of the stability check); the PID baseline tracks each "
-              "slot with its own position PID (triple pole at -1.2 rad/s), which is a stiffer "
-              "outer loop. C7 therefore compares whole cascades, not only attitude loops; the "
-              "run `noise_pid_att` keeps the consensus law and swaps only the attitude "
-              "controller for the PID, which separates the two effects.",
-              "- The guard threshold eps is set at the scale of the attitude error the primary "
-              "MPC leaves under this noise; see the scenario files in `studies/scenarios/`.", ""]
+    header, rows = _results(runs)
+    lines += ["", "## Runs", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    lines += ["", "## Notes", "", *(f"- {n}" for n in _NOTES), ""]
     lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"][:1]]
     return "\n".join(lines) + "\n"
+
+
+def _html_report(out: Path, runs: dict, claims: list[dict]) -> Path:
+    """``report.html``: the claims beside their figures, the noisy run's animation
+    (``animation.gif``, small and at 6 frames/s so that it costs about 2 s) and the runs'
+    parameters and results, on one self-contained page."""
+    from studies.animate import animate_run
+    from studies.paper.html_report import table, write_page
+
+    animation = animate_run(out / "runs" / "noise", out / "animation.gif", fps=6, speed=2.0,
+                            dpi=70, scenario=runs["noise"][0]).path
+    params = []
+    for key, (sc, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
+        c, d, f = sc["controller"], sc["disturbance"], sc["formation"]
+        params.append([key, sc["name"], s["controller"], sc["seed"], f"{sc['duration']:g}",
+                       sc["dt"], f"{f['agents']} ({f['topology']})", f"{f['k1']:g}, {f['k2']:g}",
+                       f"{d['noise_sigma']} from {d['noise_start']:g} s",
+                       f"{d['constant']} from {d['constant_start']:g} s",
+                       f"{c['Np']} / {c['Nc']}",
+                       f"{c['eps']:g}, {c['hysteresis']:g}, {c['dwell']:g} s", len(sc["fault"])])
+    nm = runs["nmpc"]
+    params.append(["nmpc (Fig. 4)", "paper-nominal", "Gauss-Newton NMPC", "-",
+                   f"{(len(nm['states']) - 1) * nm['dt']:g}", nm["dt"],
+                   "1 (attitude error model)", "-", "-", "-", "-", "-", 0])
+    header = ["run", "scenario", "controller", "seed", "duration [s]", "dt [s]", "agents",
+              "k1, k2", "noise sigma [rad/s^2]", "disturbance [m/s^2]", "Np / Nc",
+              "eps [rad], hysteresis [rad], dwell", "faults"]
+    notes = "".join(f"<li>{html.escape(n.replace('`', ''))}</li>" for n in _NOTES)
+    caption = ("paper-noise, hybrid controller: each quadrotor drawn with its attitude and "
+               "coloured by its mode (MPC / TUBE), its trail, its slot (hollow circle), the "
+               "graph edges and the leader's reference; switches listed as they happen.")
+    return write_page(out / "report.html", "The paper study, reproduced and measured",
+                      _intro(runs["noise"][0]).replace("`", ""), claims, out,
+                      [("Runs: parameters", table(header, params)),
+                       ("Runs: results", table(*_results(runs))),
+                       ("Notes", f"<ul>{notes}</ul>")], (animation, caption))
