@@ -386,7 +386,7 @@ def test_event_location_with_an_fmu_keeps_memory_flat(fmu, fmi):
         d.connect("p.s", "watch.s")
         return Master(d, 1e-3, event_location=True).run(t_stop)
 
-    run(2.0)  # warm-up: allocator and caches settle
+    run(20.0)  # the same run first: the allocator reaches its working size (trace included)
     before = rss()
     tr = run(20.0)
     assert len(tr) == 20_001 and tr.jumps == []

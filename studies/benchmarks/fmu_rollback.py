@@ -2,7 +2,8 @@
 quadrotor FMU hovering with a located watcher on its height (so every macro
 step snapshots the FMU), for FMI 2.0 and 3.0.
 
-Reports the resident-memory growth over the run (after a warm-up run) and the
+Reports the resident-memory growth over a run (the second of two identical
+runs, so the allocator's working size is not counted as growth) and the
 cost of one snapshot: FMUBlock's serialised state (get + serialise + free, and
 deserialise + set + free on restore) as a ratio to the FMU's raw get/set of an
 in-memory state, measured in the same process.
@@ -73,7 +74,9 @@ def main(argv: list[str] | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for v in (2, 3):
             path = build_fmu(v, tmp)
-            Master(_diagram(path), 0.01, event_location=True).run(20.0)  # warm-up
+            # The same run twice: the first brings the allocator to its working size (the
+            # trace's arrays included); a leak per step shows as growth in the second.
+            Master(_diagram(path), 0.01, event_location=True).run(args.steps * 0.01)
             before = _rss_mib()
             t0 = time.perf_counter()
             Master(_diagram(path), 0.01, event_location=True).run(args.steps * 0.01)
