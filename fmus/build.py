@@ -1,8 +1,12 @@
-"""Build the quadrotor FMUs (FMI 2.0 and 3.0 co-simulation) from ``fmus/quadrotor``.
+"""Build our FMUs (FMI 2.0 and 3.0) from C: the quadrotor plant (``build_fmu``; its
+equations in ``fmus/quadrotor``, its variables in :data:`VARIABLES`) and every model
+of :mod:`fmus.models` (``build_model``).
 
-One table of variables below generates both ``modelDescription.xml`` files;
-the C sources are compiled with the machine's C compiler against the FMI
-headers that fmpy ships (no download) and zipped into ``fmus/build/``.
+For each model one table of variables generates both ``modelDescription.xml``
+files and the C variable table read by the generic wrappers in ``fmus/common``
+(:mod:`fmus.generate`); the C sources are compiled with the machine's C compiler
+against the FMI headers that fmpy ships (no download) and zipped into
+``fmus/build/`` (or the folder given).
 """
 
 from __future__ import annotations
@@ -15,11 +19,17 @@ import subprocess
 import tempfile
 import zipfile
 from pathlib import Path
-from xml.sax.saxutils import escape
 
-from automaton.exceptions import HycosimError, ParameterError
+from automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
-__all__ = ["build_fmu", "VARIABLES", "SOURCE_DIR", "BUILD_DIR", "MODEL_IDENTIFIER"]
+__all__ = [
+    "BUILD_DIR",
+    "MODEL_IDENTIFIER",
+    "SOURCE_DIR",
+    "VARIABLES",
+    "build_fmu",
+    "build_model",
+]
 
 SOURCE_DIR = Path(__file__).parent / "quadrotor"
 BUILD_DIR = Path(__file__).parent / "build"
@@ -55,70 +65,6 @@ VARIABLES: list[tuple] = (
 )
 
 
-def _md2() -> str:
-    out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           '<fmiModelDescription fmiVersion="2.0" modelName="quadrotor" '
-           f'guid="{TOKEN}" description="hycosim D1 quadrotor plant, RK4 inside doStep" '
-           'generationTool="hycosim" variableNamingConvention="flat" numberOfEventIndicators="0">',
-           f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" '
-           'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" '
-           'canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true"/>',
-           "  <DefaultExperiment startTime=\"0\" stopTime=\"10\" stepSize=\"0.01\"/>",
-           "  <ModelVariables>"]
-    outputs = []
-    for k, (name, vr, caus, var, start, unit, desc) in enumerate(VARIABLES, start=1):
-        attrs = f'name="{name}" valueReference="{vr}" causality="{caus}" variability="{var}"'
-        if caus == "parameter":
-            attrs += ' initial="exact"'
-        real = f'<Real unit="{escape(unit)}"' + ("" if start is None else f' start="{start!r}"') + "/>"
-        out.append(f'    <ScalarVariable {attrs} description="{escape(desc)}">{real}'
-                   "</ScalarVariable>")
-        if caus == "output":
-            outputs.append(k)
-    out.append("  </ModelVariables>")
-    out.append("  <ModelStructure>")
-    out.append("    <Outputs>")
-    out += [f'      <Unknown index="{k}" dependencies=""/>' for k in outputs]
-    out += ["    </Outputs>", "    <InitialUnknowns>"]
-    out += [f'      <Unknown index="{k}"/>' for k in outputs]
-    out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
-    units = sorted({v[5] for v in VARIABLES})
-    defs = ["  <UnitDefinitions>"] + [f'    <Unit name="{escape(u)}"/>' for u in units] + \
-        ["  </UnitDefinitions>"]
-    i = out.index("  <DefaultExperiment startTime=\"0\" stopTime=\"10\" stepSize=\"0.01\"/>")
-    return "\n".join(out[:i] + defs + out[i:])
-
-
-def _md3() -> str:
-    out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           '<fmiModelDescription fmiVersion="3.0" modelName="quadrotor" '
-           f'instantiationToken="{TOKEN}" description="hycosim D1 quadrotor plant, RK4 inside '
-           'doStep" generationTool="hycosim" variableNamingConvention="flat">',
-           f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" '
-           'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUState="true" '
-           'canSerializeFMUState="true" providesIntermediateUpdate="false" '
-           'hasEventMode="false"/>']
-    units = sorted({v[5] for v in VARIABLES})
-    out += ["  <UnitDefinitions>"] + [f'    <Unit name="{escape(u)}"/>' for u in units] + \
-        ["  </UnitDefinitions>"]
-    out += ['  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.01"/>',
-            "  <ModelVariables>"]
-    for name, vr, caus, var, start, unit, desc in VARIABLES:
-        attrs = f'name="{name}" valueReference="{vr}" causality="{caus}" variability="{var}"'
-        if caus == "parameter":
-            attrs += ' initial="exact"'
-        if start is not None:
-            attrs += f' start="{start!r}"'
-        out.append(f'    <Float64 {attrs} unit="{escape(unit)}" description="{escape(desc)}"/>')
-    out += ["  </ModelVariables>", "  <ModelStructure>"]
-    out += [f'    <Output valueReference="{v[1]}" dependencies=""/>' for v in VARIABLES
-            if v[2] == "output"]
-    out += [f'    <InitialUnknown valueReference="{v[1]}"/>' for v in VARIABLES
-            if v[2] == "output"]
-    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
-    return "\n".join(out)
-
-
 def _platform_dir(fmi: int) -> str:
     machine = platform.machine().lower()
     system = platform.system()
@@ -139,21 +85,9 @@ def _headers() -> Path:
     return inc
 
 
-def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None) -> Path:
-    """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path.
-
-    The compiler is ``cc``, else ``$CC``, else ``cc`` or ``gcc`` on the PATH; the
-    ``.fmu`` is written under a temporary name and renamed into place, so a
-    concurrent or interrupted build never leaves a truncated FMU.
-    """
-    if fmi not in (2, 3):
-        raise ParameterError(f"`fmi` must be 2 or 3; got {fmi!r}.")
-    out = Path(out) if out is not None else BUILD_DIR
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ParameterError(f"`out` {str(out)!r} cannot be created: "
-                             f"{exc.strerror or exc}.") from None
+def _compiler(cc: str | None) -> list[str]:
+    """The compiler command: ``cc``, else ``$CC`` (either may carry arguments), else
+    ``cc`` or ``gcc`` on the PATH."""
     given = cc or os.environ.get("CC")
     words = shlex.split(given) if given else []
     exe = shutil.which(words[0]) if words else shutil.which("cc") or shutil.which("gcc")
@@ -161,32 +95,91 @@ def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None
         what = f"{words[0]!r} (from {'`cc`' if cc else '$CC'})" if words else "cc or gcc"
         raise HycosimError(f"no C compiler: {what} is not on the PATH; install gcc or set CC "
                            f"to a C compiler.")
-    cc_cmd = [exe, *words[1:]]
+    return [exe, *words[1:]]
+
+
+def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: list[Path],
+             md: str, cc: str | None, extra: dict[str, str] | None = None) -> Path:
+    """Compile ``sources`` into ``binaries/<platform>/<ident>.so``, add the
+    modelDescription and the sources, zip into ``target``. The ``.fmu`` is written
+    under a temporary name and renamed into place, so a concurrent or interrupted
+    build never leaves a truncated FMU."""
+    out = target.parent
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"`out` {str(out)!r} cannot be created: "
+                             f"{exc.strerror or exc}.") from None
+    cc_cmd = _compiler(cc)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        bindir = root / "binaries" / _platform_dir(fmi)
-        bindir.mkdir(parents=True)
-        lib = bindir / f"{MODEL_IDENTIFIER}.so"
-        cmd = [*cc_cmd, "-O2", "-shared", "-fPIC", "-Wall", f"-I{_headers()}", f"-I{SOURCE_DIR}",
-               str(SOURCE_DIR / "model.c"), str(SOURCE_DIR / f"fmi{fmi}.c"), "-o", str(lib),
-               "-lm"]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            raise HycosimError(f"compiling the FMI {fmi} FMU failed:\n{' '.join(cmd)}\n"
-                               f"{res.stderr}")
-        (root / "modelDescription.xml").write_text(_md2() if fmi == 2 else _md3())
         src = root / "sources"
         src.mkdir()
-        for f in ("model.h", "model.c", f"fmi{fmi}.c"):
-            shutil.copy(SOURCE_DIR / f, src / f)
-        target = out / f"quadrotor-fmi{fmi}.fmu"
-        tmp = out / f".{target.name}.tmp-{os.getpid()}"
+        for name, text in (extra or {}).items():
+            (src / name).write_text(text)
+        bindir = root / "binaries" / _platform_dir(fmi)
+        bindir.mkdir(parents=True)
+        lib = bindir / f"{ident}.so"
+        cmd = [*cc_cmd, "-O2", "-shared", "-fPIC", "-Wall", f"-I{_headers()}", f"-I{src}"]
+        cmd += [f"-I{d}" for d in includes] + [str(p) for p in sources]
+        cmd += [str(src / n) for n in (extra or {}) if n.endswith(".c")]
+        cmd += ["-o", str(lib), "-lm"]
+        res = subprocess.run(cmd, check=False, capture_output=True, text=True)
+        if res.returncode != 0:
+            raise HycosimError(f"compiling the FMI {fmi} FMU {ident!r} failed:\n"
+                               f"{' '.join(cmd)}\n{res.stderr}")
+        (root / "modelDescription.xml").write_text(md)
+        for p in sources:
+            shutil.copy(p, src / p.name)
+        for d in includes:
+            for h in d.glob("*.h"):
+                shutil.copy(h, src / h.name)
+        part = out / f".{target.name}.tmp-{os.getpid()}"
         try:
-            with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
                 for p in sorted(root.rglob("*")):
                     if p.is_file():
                         z.write(p, p.relative_to(root).as_posix())
-            os.replace(tmp, target)
+            os.replace(part, target)
         finally:
-            tmp.unlink(missing_ok=True)
+            part.unlink(missing_ok=True)
     return target
+
+
+def _check_fmi(fmi) -> int:
+    if fmi not in (2, 3):
+        raise ParameterError(f"`fmi` must be 2 or 3; got {fmi!r}.")
+    return fmi
+
+
+def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None) -> Path:
+    """Compile and zip the quadrotor FMU for FMI ``fmi`` (2 or 3); return its path.
+
+    The compiler is ``cc``, else ``$CC``, else ``cc`` or ``gcc`` on the PATH; the
+    ``.fmu`` is written under a temporary name and renamed into place.
+    """
+    return build_model("quadrotor", fmi, out, cc)
+
+
+def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
+                cc: str | None = None) -> Path:
+    """Compile and zip the model ``name`` of :data:`fmus.models.MODELS` for FMI ``fmi``;
+    return the path of ``<name>-fmi<fmi>.fmu`` in ``out`` (default ``fmus/build``)."""
+    from . import generate
+    from .models import MODELS
+
+    if name not in MODELS:
+        raise ParameterError(f"`name`: unknown test model {name!r}"
+                             f"{did_you_mean(name, MODELS)}; models: {sorted(MODELS)}.")
+    _check_fmi(fmi)
+    spec = MODELS[name]
+    out = Path(out) if out is not None else BUILD_DIR
+    here = Path(__file__).parent
+    common = here / "common"
+    h, c = generate.c_tables(spec)
+    dirs = [here / d for d in spec.c_dirs]
+    sources = [common / "store.c", common / f"fmi{fmi}.c", here / "models" / name / "model.c"]
+    sources += [p for d in dirs for p in sorted(d.glob("*.c"))]
+    return _package(out / f"{name}-fmi{fmi}.fmu", fmi, name, sources, [common, *dirs],
+                    generate.md2(spec) if fmi == 2 else generate.md3(spec), cc,
+                    {"vars.h": h, "vars.c": c})

@@ -11,6 +11,11 @@ is the paper's 4-agent paper-noise run over 30 s (the real-time factor).
 
     python studies/benchmarks/scaling.py [--sizes 4,16,64,256,1024,4096]
         [--duration 2] [--agents-max 64]
+    python studies/benchmarks/scaling.py --cli 1024 [--cli-duration 30]
+
+``--cli N`` instead writes the N-agent scenario to a TOML file and times
+``hycosim run FILE --format npz --no-figures`` end to end in a child process,
+with its peak memory.
 
 Aims: 5 us per agent-step or less for every N >= 256, and the largest cost
 over N >= 64 at most 1.5 times the smallest (flat).
@@ -68,6 +73,36 @@ def child(n: int, duration: float, agents_max: int) -> dict:
     return row
 
 
+def cli_run(n: int, duration: float) -> dict:
+    """``hycosim run`` of the N-agent ring scenario: wall time and peak memory."""
+    import tempfile
+
+    sc = scenario(n, duration)
+    f = sc["formation"]
+    toml = (f'name = "ring{n}"\nduration = {duration}\n[formation]\nagents = {n}\n'
+            f'topology = "ring"\noffsets = {f["offsets"]}\n[disturbance]\n'
+            f'noise_sigma = {sc["disturbance"]["noise_sigma"]}\n')
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"ring{n}.toml"
+        path.write_text(toml)
+        code = ("import resource, sys, time; from studies.cli import main; t = time.perf_counter();"
+                f" rc = main(['run', {str(path)!r}, '--format', 'npz', '--no-figures', '--out',"
+                f" {str(Path(tmp) / 'out')!r}]); print('RESULT', rc, time.perf_counter() - t,"
+                " resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)")
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             cwd=ROOT)
+        wall = time.perf_counter() - t0
+        line = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT")]
+        if not line:
+            sys.exit(f"hycosim run failed:\n{out.stderr}")
+        _, rc, inner, rss = line[0].split()
+        size = (Path(tmp) / "out" / "trace.npz").stat().st_size / 2 ** 20
+    return {"agents": n, "flight_s": duration, "exit_code": int(rc),
+            "wall_s_process": round(wall, 2), "wall_s_command": round(float(inner), 2),
+            "peak_rss_MB": round(float(rss), 1), "trace_npz_MB": round(size, 1)}
+
+
 def paper_noise() -> dict:
     from studies.scenario import load_scenario
 
@@ -84,7 +119,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--agents-max", type=int, default=64)
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--cli", type=int, help="time `hycosim run` of an N-agent scenario")
+    ap.add_argument("--cli-duration", type=float, default=30.0)
     args = ap.parse_args(argv)
+    if args.cli:
+        res = cli_run(args.cli, args.cli_duration)
+        print(json.dumps(res, indent=1))
+        return res
     if args.child:
         print(json.dumps(child(args.child, args.duration, args.agents_max)))
         return {}
