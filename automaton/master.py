@@ -400,8 +400,10 @@ class Master:
 
 def _check_outputs(b: Block, checks: tuple, t: float, k: int) -> None:
     """Raise a SimulationError naming block, port and time if an output of ``b`` has lost its
-    declared shape or holds NaN or inf. ``vdot(y, zeros) == 0`` is the finiteness test (0*inf
-    and 0*nan are nan, 0*finite is 0); it costs half of ``np.isfinite(y).all()``."""
+    declared shape or holds NaN or inf. For small outputs ``vdot(y, zeros) == 0`` is the
+    finiteness test (0*inf and 0*nan are nan, 0*finite is 0; half the cost of
+    ``np.isfinite(y).all()``); large ones use the latter, which stays off BLAS (a threaded
+    dot product stalls on a busy machine)."""
     y = b.y
     for port, shape, zero in checks:
         v = y[port]
@@ -411,7 +413,7 @@ def _check_outputs(b: Block, checks: tuple, t: float, k: int) -> None:
             raise SimulationError(f"block {b.name!r} set output {port!r} with shape {v.shape}; "
                                   f"its port declares {shape} (t = {t:.6g} s, step {k}).",
                                   t=t, block=b.name, port=port)
-        if np.vdot(v, zero) != 0.0:
+        if (np.vdot(v, zero) != 0.0) if v.size <= 4096 else not np.isfinite(v).all():
             index = tuple(int(i) for i in np.argwhere(~np.isfinite(v))[0])
             at = f" at index {index}" if v.ndim > 1 else ""
             raise SimulationError(f"block {b.name!r} set output {port!r} to a non-finite value"

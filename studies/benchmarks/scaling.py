@@ -1,7 +1,8 @@
 """Scaling of the closed loop with the number of agents.
 
 For each N: the paper-noise closed loop with the hybrid controller on a ring
-topology (leader 0), noise and the constant push on from t = 0, 2 s
+topology (a leader every 16 agents, so the far side of a long ring does not drift
+out of its slot), noise and the constant push on from t = 0, 2 s
 simulated, every signal of ``hycosim run`` recorded. Reported per N: the
 fleet diagram's build time, its cost per agent-step, the per-agent diagram's
 cost in the same process where it is affordable (N <= ``--agents-max``) with
@@ -43,6 +44,7 @@ def scenario(n: int, duration: float) -> dict:
             "disturbance.noise_start": 0.0, "disturbance.constant_start": 0.0}
     if n != 4:
         over["formation.topology"] = "ring"
+        over["formation.leaders"] = list(range(0, n, 16))
     return load_scenario("paper-noise", over)
 
 
@@ -80,8 +82,8 @@ def cli_run(n: int, duration: float) -> dict:
     sc = scenario(n, duration)
     f = sc["formation"]
     toml = (f'name = "ring{n}"\nduration = {duration}\n[formation]\nagents = {n}\n'
-            f'topology = "ring"\noffsets = {f["offsets"]}\n[disturbance]\n'
-            f'noise_sigma = {sc["disturbance"]["noise_sigma"]}\n')
+            f'topology = "ring"\nleaders = {f["leaders"]}\noffsets = {f["offsets"]}\n'
+            f'[disturbance]\nnoise_sigma = {sc["disturbance"]["noise_sigma"]}\n')
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"ring{n}.toml"
         path.write_text(toml)
