@@ -18,5 +18,6 @@ __all__ = [
     "Sum", "Table", "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError",
     "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",
-    "HybridAutomaton", "HybridFamily", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump", "Trace",
+    "HybridAutomaton", "HybridFamily", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump",
+    "Trace",
 ]

@@ -14,8 +14,8 @@ it through two calls per communication point ``t_k``:
 Blocks must not modify the arrays in ``self.u`` (they belong to the upstream
 block). Outputs are set in ``output()`` only, never in ``do_step()`` (so every
 block that steps at ``t_k`` sees its inputs at ``t_k``); a block may assign new
-arrays to ``self.y[...]`` or write into them in place. ``get_state()``/``set_state()`` are optional; a block that
-implements them can be rolled back (``supports_rollback``).
+arrays to ``self.y[...]`` or write into them in place. ``get_state()``/``set_state()``
+are optional; a block that implements them can be rolled back (``supports_rollback``).
 
 A block with a ``period`` is sampled: the master calls it only at
 ``t0 + k*period`` and ``h`` is then its period; its outputs hold in between.

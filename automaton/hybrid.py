@@ -68,7 +68,7 @@ automaton rests in it; a violation with no edge to take is a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence, cast
 
 import numpy as np
 
@@ -81,7 +81,7 @@ from .validate import as_array, nonnegative_float, positive_int
 
 __all__ = ["Mode", "Edge", "HybridAutomaton"]
 
-Fn = Callable[..., object]
+Fn = Callable[..., Any]
 
 
 @dataclass(frozen=True)
@@ -308,7 +308,8 @@ class HybridAutomaton(Block):
         self.jump_count = 0
         self.jumps: list[Jump] = []
         self._armed = [True] * len(self._edges)
-        self._cluster_t, self._cluster_n, self._cluster_edges = -np.inf, 0, []
+        self._cluster_t, self._cluster_n = -np.inf, 0
+        self._cluster_edges: list[str] = []
         self._unsettled = False
 
     @property
@@ -342,7 +343,7 @@ class HybridAutomaton(Block):
 
     # -- guards and jumps ---------------------------------------------------------------------
     def _phi(self, e: Edge, t: float, x: np.ndarray) -> float:
-        g = float(e.guard(t, x, self.u))
+        g = float(cast(Fn, e.guard)(t, x, self.u))
         if np.isnan(g):  # NaN: neither side of the threshold, so neither a crossing nor a rest
             raise SimulationError(f"automaton {self.name!r}: the guard of edge {e.label!r} is "
                                   f"NaN at t = {t:.9g} s in mode {self.mode!r}; a guard must "
@@ -447,7 +448,7 @@ class HybridAutomaton(Block):
             else:
                 hs = h / self.substeps
                 for i in range(self.substeps):
-                    self.x = rk4_step(mode.flow, t + i * hs, self.x, hs, self.u)
+                    self.x = rk4_step(cast(Fn, mode.flow), t + i * hs, self.x, hs, self.u)
 
     def _flow_located(self, t: float, h: float) -> None:
         t_end = t + h
@@ -463,7 +464,7 @@ class HybridAutomaton(Block):
                 te = self.t_entry + self._edges[i].dwell
                 if tc < te < t_next and self._armed[i]:
                     t_next = te
-            x_new = rk4_step(mode.flow, tc, self.x, t_next - tc, self.u)
+            x_new = rk4_step(cast(Fn, mode.flow), tc, self.x, t_next - tc, self.u)
             best = None  # (tau, rank, edge index) of the earliest crossing
             for rank, i in enumerate(out):
                 e = self._edges[i]
@@ -475,7 +476,7 @@ class HybridAutomaton(Block):
                 p1 = self._phi(e, t_next, x_new)
                 if p1 <= 0.0:
                     continue
-                tau = self._locate(mode.flow, e, tc, self.x, 0.0, t_next - tc, p0, p1)
+                tau = self._locate(cast(Fn, mode.flow), e, tc, self.x, 0.0, t_next - tc, p0, p1)
                 if best is None or (tau, rank) < best[:2]:
                     best = (tau, rank, i)
             if best is None:
@@ -486,9 +487,9 @@ class HybridAutomaton(Block):
                 continue
             tau, _, i = best
             te = tc + tau
-            self.x = rk4_step(mode.flow, tc, self.x, tau, self.u)
+            self.x = rk4_step(cast(Fn, mode.flow), tc, self.x, tau, self.u)
             e = self._edges[i]
-            self._jump(i, te, e.direction * float(e.guard(te, self.x, self.u)))
+            self._jump(i, te, e.direction * float(cast(Fn, e.guard)(te, self.x, self.u)))
             self._settle(te)
             tc = te
 
@@ -516,5 +517,5 @@ class HybridAutomaton(Block):
     def fire(self, i: int, t: float) -> None:
         """Take edge ``i`` at ``t`` (located by the master), then settle cascades."""
         e = self._edges[i]
-        self._jump(i, t, e.direction * float(e.guard(t, self.x, self.u)))
+        self._jump(i, t, e.direction * float(cast(Fn, e.guard)(t, self.x, self.u)))
         self._settle(t)

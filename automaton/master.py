@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -116,7 +116,7 @@ class Master:
             record = {f"{n}.{p}": f"{n}.{p}" for n in self.order for p in blocks[n].outputs}
         elif not isinstance(record, Mapping):
             record = {r: r for r in record}
-        self._record: list[tuple[str, dict, str, int]] = []
+        self._record: list[tuple[str, dict, str, tuple[int, ...]]] = []
         for alias, ref in record.items():
             name, port = diagram._split(ref, "record")
             if port not in blocks[name].outputs:
@@ -124,10 +124,12 @@ class Master:
                                   f"{did_you_mean(port, blocks[name].outputs)}.")
             self._record.append((alias, blocks[name].y, port,
                                  port_shape(blocks[name].outputs[port])))
-        self._automata = [b for b in (blocks[n] for n in self.order) if hasattr(b, "mode_index")]
+        # hybrid automata and families (duck-typed: they record a mode per sample)
+        self._automata: list[Any] = [b for b in (blocks[n] for n in self.order)
+                                     if hasattr(b, "mode_index")]
         self.event_location = bool(event_location)
         self.event_tol = positive_float("event_tol", event_tol)
-        self._located = []
+        self._located: list[Any] = []
         if self.event_location:
             if scheme != "gauss-seidel":
                 raise ParameterError("`event_location` needs scheme='gauss-seidel'.")

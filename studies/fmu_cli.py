@@ -6,7 +6,8 @@ __all__ = ["register"]
 
 
 def register(sub) -> None:
-    p = sub.add_parser("fmu", help="FMU tools", description=__doc__.splitlines()[0].replace("``", ""))
+    p = sub.add_parser("fmu", help="FMU tools",
+                       description=__doc__.splitlines()[0].replace("``", ""))
     fsub = p.add_subparsers(dest="fmu_command", required=True, metavar="ACTION")
     b = fsub.add_parser("build", help="build the quadrotor FMU (FMI 2.0 and/or 3.0 co-simulation)")
     b.add_argument("--fmi", choices=("2", "3"), help="only this FMI version (default both)")

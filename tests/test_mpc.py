@@ -64,7 +64,8 @@ def _reference_u(mpc: LinearMPC, x, u_prev):
 @pytest.mark.parametrize("solver", ["daqp", "quadprog"])
 def test_mpc_matches_an_independent_qp_on_random_instances(solver):
     rng = np.random.default_rng(0)
-    mpc = LinearMPC(A, B, Np=8, Nc=5, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU, solver=solver)
+    mpc = LinearMPC(A, B, Np=8, Nc=5, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU,
+                    solver=solver)
     active = 0
     for _ in range(100):
         x = np.concatenate([rng.uniform(-0.4, 0.4, 3), rng.uniform(-2, 2, 3)])
@@ -99,7 +100,8 @@ def test_mpc_bad_input():
     with pytest.raises(ParameterError, match=r"`du_min` must be <= 0 <= `du_max`"):
         LinearMPC(A, B, Np=5, Nc=3, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=DU, du_max=DU)
     with pytest.raises(ParameterError, match=r"the tightened constraints are empty: W"):
-        TubeMPC(A, B, Np=5, Nc=3, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU, w_bar=np.full(6, 0.5))
+        TubeMPC(A, B, Np=5, Nc=3, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU,
+                w_bar=np.full(6, 0.5))
 
 
 def test_mrpi_of_rakovic_2005_example_is_invariant():
@@ -134,7 +136,8 @@ def test_mrpi_of_rakovic_2005_example_is_invariant():
 def test_tube_closed_loop_never_leaves_the_hard_bounds():
     n_bar = np.array([3.0, 3.0, 0.3])
     w_bar = np.concatenate([0.5e-4 * n_bar, 0.01 * n_bar])
-    tube = TubeMPC(A, B, Np=20, Nc=15, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU, w_bar=w_bar,
+    tube = TubeMPC(A, B, Np=20, Nc=15, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU,
+                   w_bar=w_bar,
                    Qk=np.diag([2000.0] * 3 + [20.0] * 3), Rk=0.05 * np.eye(3))
     rng = np.random.default_rng(2)
     x = np.array([0.05, -0.05, 0.02, 0, 0, 0])

@@ -38,7 +38,8 @@ def _states(active: bool, k: int, seed: int = 0) -> np.ndarray:
 def time_ours(solver: str, active: bool, k: int, Nc: int = 15) -> tuple[dict, LinearMPC]:
     """Closed loops of 50 steps from random starts (as the controller runs: warm
     starts apply); 'active' starts far enough that bounds bind in most solves."""
-    mpc = LinearMPC(A, B, Np=20, Nc=Nc, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU, solver=solver)
+    mpc = LinearMPC(A, B, Np=20, Nc=Nc, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU,
+                    du_max=DU, solver=solver)
     us, n_qp = [], 0
     starts = _states(active, max(1, k // 50))
     for x0 in starts:
