@@ -4,8 +4,11 @@
 input is connected exactly once or given an explicit value, and computes the
 evaluation order from a networkx DiGraph of the direct-feedthrough edges (an
 edge ``A -> B`` exists when an output of A feeds an input of B and B has
-direct feedthrough). A cycle in that graph is an algebraic loop: an error that
-names the blocks on it.
+direct feedthrough), in declaration order where the edges leave a choice. A
+cycle in that graph is an algebraic loop: an error that names the blocks on it.
+The order is computed without networkx (whose import would dominate a short
+run's start-up); :meth:`Diagram.feedthrough_graph` gives the same graph as a
+networkx DiGraph.
 """
 
 from __future__ import annotations
@@ -13,11 +16,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable
 
-import networkx as nx
+import heapq
+from typing import TYPE_CHECKING
 import numpy as np
 
 from .block import Block, port_shape
 from .exceptions import AlgebraicLoopError, ParameterError, WiringError, did_you_mean
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 __all__ = ["Diagram", "Connection"]
 
@@ -117,13 +124,20 @@ class Diagram:
 
     # -- analysis -----------------------------------------------------------------------------
     def feedthrough_graph(self) -> nx.DiGraph:
-        """The DiGraph whose edges are the connections into feedthrough blocks."""
+        """The networkx DiGraph whose edges are the connections into feedthrough blocks."""
+        import networkx as nx
+
         g = nx.DiGraph()
         g.add_nodes_from(self.blocks)
-        for c in self.connections:
-            if self.blocks[c.dst].feedthrough:
-                g.add_edge(c.src, c.dst)
+        g.add_edges_from((a, b) for a, bs in self._feedthrough_edges().items() for b in bs)
         return g
+
+    def _feedthrough_edges(self) -> dict[str, list[str]]:
+        succ: dict[str, list[str]] = {n: [] for n in self.blocks}
+        for c in self.connections:
+            if self.blocks[c.dst].feedthrough and c.dst not in succ[c.src]:
+                succ[c.src].append(c.dst)
+        return succ
 
     def build(self, *, allow_loops: bool = False) -> list[str]:
         """Validate the wiring and return the evaluation order (block names).
@@ -148,15 +162,54 @@ class Diagram:
                                       f"it a value with set_input({name + '.' + p!r}, value).")
         if allow_loops:
             return list(self.blocks)
-        g = self.feedthrough_graph()
-        try:
-            cycle = nx.find_cycle(g)
-        except nx.NetworkXNoCycle:
-            index = {n: i for i, n in enumerate(self.blocks)}
-            return list(nx.lexicographical_topological_sort(g, key=index.__getitem__))
-        names = [u for u, _ in cycle]
+        succ = self._feedthrough_edges()
+        index = {n: i for i, n in enumerate(self.blocks)}
+        indeg = dict.fromkeys(self.blocks, 0)
+        for bs in succ.values():
+            for b in bs:
+                indeg[b] += 1
+        # Kahn's algorithm, the earliest declared ready block first
+        ready = [(index[n], n) for n, d in indeg.items() if d == 0]
+        heapq.heapify(ready)
+        order = []
+        while ready:
+            _, n = heapq.heappop(ready)
+            order.append(n)
+            for b in succ[n]:
+                indeg[b] -= 1
+                if indeg[b] == 0:
+                    heapq.heappush(ready, (index[b], b))
+        if len(order) == len(self.blocks):
+            return order
+        names = _cycle(succ, [n for n in self.blocks if indeg[n] > 0])
         raise AlgebraicLoopError("algebraic loop through the feedthrough blocks "
                                  + " -> ".join(names + [names[0]])
                                  + "; break it with a block without feedthrough (e.g. "
                                    "automaton.UnitDelay on the feedback path) or use "
                                    "scheme='jacobi'.", names)
+
+
+def _cycle(succ: dict[str, list[str]], nodes: list[str]) -> list[str]:
+    """A cycle among ``nodes``, the blocks Kahn's algorithm could not order.
+
+    Each of them has a predecessor among them (one outside would have been
+    ordered), so walking back along predecessors must come round to a block
+    already seen; the blocks from there on, reversed, are a cycle in wiring order.
+    """
+    inside = set(nodes)
+    pred: dict[str, list[str]] = {n: [] for n in nodes}
+    for a, bs in succ.items():
+        if a in inside:
+            for b in bs:
+                if b in inside:
+                    pred[b].append(a)
+    walk: list[str] = []
+    seen: dict[str, int] = {}
+    n = nodes[0]
+    while n not in seen:
+        seen[n] = len(walk)
+        walk.append(n)
+        n = pred[n][0]
+    cyc = walk[seen[n]:][::-1]
+    k = min(range(len(cyc)), key=lambda i: nodes.index(cyc[i]))  # start at the first declared
+    return cyc[k:] + cyc[:k]

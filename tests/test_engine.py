@@ -258,3 +258,35 @@ def test_hybrid_trace_time_domain_is_monotone():
     counted = np.searchsorted(jt, tr.t, side="right")
     assert np.array_equal(counted, tr.jump_counts["ball"])
     assert math.isclose(jt[0], math.sqrt(2 / 9.81), abs_tol=1e-9)
+
+
+def test_order_and_cycles_agree_with_networkx():
+    """The evaluation order is networkx's lexicographic topological sort (declaration
+    order breaking ties), and a reported loop is a real cycle of feedthrough wires."""
+    import networkx as nx
+
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        n = int(rng.integers(2, 12))
+        d = Diagram([Sum(f"b{i}", 1, "+" * n) for i in range(n)])
+        used = set()
+        for _ in range(int(rng.integers(1, 3 * n))):
+            i, j = (int(v) for v in rng.integers(0, n, 2))
+            port = int(rng.integers(0, n))
+            if (j, port) in used or (trial % 2 == 0 and i >= j):  # even trials: acyclic
+                continue
+            used.add((j, port))
+            d.connect(f"b{i}.out", f"b{j}.in{port}")
+        for j in range(n):
+            for port in range(n):
+                if (j, port) not in used:
+                    d.set_input(f"b{j}.in{port}", [0.0])
+        g = d.feedthrough_graph()
+        try:
+            order = d.build()
+        except AlgebraicLoopError as exc:
+            cyc = exc.cycle
+            assert all(g.has_edge(a, b) for a, b in zip(cyc, cyc[1:] + cyc[:1]))
+            continue
+        index = {name: k for k, name in enumerate(d.blocks)}
+        assert order == list(nx.lexicographical_topological_sort(g, key=index.__getitem__))

@@ -16,13 +16,15 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
 
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.validate import positive_float, positive_int
+
+if TYPE_CHECKING:  # networkx is imported where a function needs it (start-up time)
+    import networkx as nx
 
 __all__ = [
     "BUILTIN",
@@ -205,6 +207,8 @@ class Topology:
 
     def information_graph(self) -> nx.DiGraph:
         """DiGraph with an edge ``j -> i`` for each ``a_ij != 0`` (weight a_ij)."""
+        import networkx as nx
+
         g = nx.DiGraph()
         g.add_nodes_from(range(self.n))
         for i, j in self.edge_set():
@@ -214,6 +218,8 @@ class Topology:
     def to_networkx(self) -> nx.Graph:
         """Undirected: nx.Graph; directed: the information DiGraph. Nodes (0..N-1)
         carry ``id``, ``label``, ``pinning`` and ``leader`` attributes."""
+        import networkx as nx
+
         g = self.information_graph() if self.directed else nx.Graph(self.information_graph())
         for i in range(self.n):
             g.nodes[i].update(id=self.ids[i], label=self.labels[i],
@@ -291,6 +297,8 @@ class Topology:
         the ids; a ``label`` node attribute the labels). A DiGraph edge ``j -> i``
         means i takes information from j. ``leaders=None`` takes the nodes whose
         ``leader`` attribute is true (with their ``pinning`` attribute, if any)."""
+        import networkx as nx
+
         nodes = list(graph.nodes)
         A = nx.to_numpy_array(graph, nodelist=nodes, weight=weight, nonedge=0.0)
         if graph.is_directed():
@@ -367,6 +375,8 @@ def complete(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topol
 
 def grid(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
     """The most nearly square grid with ``n`` nodes (rows x cols = n), row-major."""
+    import networkx as nx
+
     n = positive_int("agents", n)
     rows = max(r for r in range(1, int(np.sqrt(n)) + 1) if n % r == 0)
     g = nx.convert_node_labels_to_integers(nx.grid_2d_graph(rows, n // rows), ordering="sorted")
@@ -378,6 +388,8 @@ def random_geometric(n: int, leaders=(0,), pinning=1.0, directed: bool = False,
                      radius: float = 0.5, seed: int = 0) -> Topology:
     """A connected random geometric graph in the unit square (re-drawn with
     seed+1, seed+2, ... until connected, at most 100 draws)."""
+    import networkx as nx
+
     n = positive_int("agents", n)
     for k in range(100):
         g = nx.random_geometric_graph(n, radius, seed=seed + k)
@@ -683,6 +695,8 @@ def _json_edges(path: Path, data: dict, pinning: float, directed: bool, name: st
 
 
 def _read_graphml(path: Path, pinning: float, directed: bool) -> Topology:
+    import networkx as nx
+
     import xml.etree.ElementTree as ET
 
     try:
