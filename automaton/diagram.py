@@ -165,20 +165,20 @@ class Diagram:
         succ = self._feedthrough_edges()
         index = {n: i for i, n in enumerate(self.blocks)}
         indeg = dict.fromkeys(self.blocks, 0)
-        for bs in succ.values():
-            for b in bs:
-                indeg[b] += 1
+        for dsts in succ.values():
+            for dst in dsts:
+                indeg[dst] += 1
         # Kahn's algorithm, the earliest declared ready block first
         ready = [(index[n], n) for n, d in indeg.items() if d == 0]
         heapq.heapify(ready)
-        order = []
+        order: list[str] = []
         while ready:
             _, n = heapq.heappop(ready)
             order.append(n)
-            for b in succ[n]:
-                indeg[b] -= 1
-                if indeg[b] == 0:
-                    heapq.heappush(ready, (index[b], b))
+            for dst in succ[n]:
+                indeg[dst] -= 1
+                if indeg[dst] == 0:
+                    heapq.heappush(ready, (index[dst], dst))
         if len(order) == len(self.blocks):
             return order
         names = _cycle(succ, [n for n in self.blocks if indeg[n] > 0])
