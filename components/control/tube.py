@@ -27,15 +27,34 @@ __all__ = ["MRPISet", "mrpi_outer", "TubeMPC", "lqr_gain"]
 def lqr_gain(A, B, Q, R) -> np.ndarray:
     """K (m, n) for u = K x minimising sum x'Qx + u'Ru (the discrete LQR, K = -K_lqr).
 
-    From the stabilising solution P of the discrete algebraic Riccati equation
-    (scipy), ``K = -(R + B'PB)^-1 B'PA``: the gain python-control's ``dlqr``
-    returns, without importing python-control on the run path.
+    ``K = -(R + B'PB)^-1 B'PA`` with P the stabilising solution of the discrete
+    algebraic Riccati equation, found by the structure-preserving doubling
+    algorithm (Chu, Fan, Lin & Wang 2004, "Structure-preserving algorithms for
+    periodic discrete-time algebraic Riccati equations", Int. J. Control 77(8)):
+    ``A_{k+1} = A_k W A_k``, ``G_{k+1} = G_k + A_k W G_k A_k'``, ``H_{k+1} = H_k +
+    A_k' H_k W A_k`` with ``W = (I + G_k H_k)^-1``, from ``A, B R^-1 B', Q``;
+    ``H_k`` converges quadratically to P. Pure numpy: the gain python-control's
+    ``dlqr`` gives (a test checks 1e-10) without importing scipy.linalg or
+    python-control on the run path.
     """
-    from scipy.linalg import solve_discrete_are
-
-    A, B, Q, R = (np.asarray(v, dtype=float) for v in (A, B, Q, R))
-    P = solve_discrete_are(A, B, Q, R)
-    return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    A, B, Q, R = (np.atleast_2d(np.asarray(v, dtype=float)) for v in (A, B, Q, R))
+    n = A.shape[0]
+    Ak, G, H = A.copy(), B @ np.linalg.solve(R, B.T), Q.copy()
+    eye = np.eye(n)
+    for _ in range(100):
+        W = np.linalg.inv(eye + G @ H)
+        AW = Ak @ W
+        H_next = H + Ak.T @ H @ W @ Ak
+        G = G + AW @ G @ Ak.T
+        Ak = AW @ Ak
+        done = np.max(np.abs(H_next - H)) <= 1e-14 * max(1.0, np.max(np.abs(H_next)))
+        H = 0.5 * (H_next + H_next.T)
+        if done:
+            break
+    else:
+        raise ParameterError("the discrete Riccati equation of the LQR did not converge: "
+                             "(A, B) must be stabilisable and (A, Q) detectable.")
+    return -np.linalg.solve(R + B.T @ H @ B, B.T @ H @ A)
 
 
 class MRPISet:

@@ -190,18 +190,22 @@ class Topology:
         return np.flatnonzero(~nz.any(axis=1) & ~nz.any(axis=0)).tolist()
 
     def unreached(self) -> list[int]:
-        """Agents to which no information path leads from any leader (breadth-first
-        search from the leaders, O(N + edges))."""
-        if "unreached" not in self._cache:
-            from scipy.sparse import csr_matrix
-            from scipy.sparse.csgraph import breadth_first_order
+        """Agents to which no information path leads from any leader.
 
-            info = csr_matrix((self.adjacency != 0).T)  # j -> i when i takes from j
-            reached = np.zeros(self.n, dtype=bool)
-            for ld in self.leaders:
-                if not reached[ld]:
-                    reached[breadth_first_order(info, ld, directed=True,
-                                                return_predecessors=False)] = True
+        Breadth-first from the leaders: information flows j -> i for a_ij != 0,
+        so a frontier F reaches the rows with a nonzero in the columns F; each
+        agent enters one frontier, O(N^2) in all on the dense matrix (no
+        scipy.sparse import, which alone would cost a short run half a second).
+        """
+        if "unreached" not in self._cache:
+            nz = self.adjacency != 0
+            reached = np.zeros(self.n, bool)
+            frontier = np.asarray(self.leaders, dtype=int)
+            reached[frontier] = True
+            while frontier.size:
+                new = nz[:, frontier].any(axis=1) & ~reached
+                reached |= new
+                frontier = np.flatnonzero(new)
             self._cache["unreached"] = np.flatnonzero(~reached).tolist()
         return list(self._cache["unreached"])
 
