@@ -56,7 +56,7 @@ RUN_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv", "trace
              "trace.mat", "trace.parquet", "figures", "animation.gif")
 
 #: Exit code of ``hycosim run`` per status (bad input exits 2; SIGTERM 143).
-EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "interrupted": 130}
+EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "terminated": 4, "interrupted": 130}
 
 
 def register(sub) -> None:
@@ -163,12 +163,13 @@ def _cli(args) -> int:
         if trace is None:
             write_json(out.staging / "summary.json", summary)
         else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
-            done = summary["status"] in ("ok", "lost-control")
+            done = summary["status"] in ("ok", "lost-control", "terminated")
             save_run(out.staging, trace, summary, info,
                      figures=done and not args.no_figures,
                      formats=formats if summary["status"] != "interrupted" else ("npz",))
     rc = _report(args, summary, stop.signum)
-    if args.animate and trace is not None and summary["status"] in ("ok", "lost-control"):
+    if args.animate and trace is not None and \
+            summary["status"] in ("ok", "lost-control", "terminated"):
         from .animate import animate_run
 
         print(f"animation: {animate_run(args.out, scenario=sc).path}")
@@ -198,6 +199,11 @@ def _report(args, summary: dict, signum: int | None) -> int:
           f"{np.round(m['rms_position_error_m'], 3)} m; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
+    if status == "terminated":
+        end = summary["end"]
+        print(f"hycosim run: terminated at t = {end['t']:.6g} s by block {end.get('block')!r}: "
+              f"{end['reason']}" + (f" ({end['message']})" if end.get("message") else ""),
+              file=err)
     if status == "lost-control":
         lost = [c for c in summary["control"] if not c["kept"]]
         print("hycosim run: lost control: " + "; ".join(
@@ -308,10 +314,13 @@ def _simulate(sc, controller, progress, layout, on_master, seeds):
                                                "rows": rows,
                                                "law": info["law"] and _static_log(topo, trace)}
         summary = summarize(sc_r, tr, info_r, wall / len(seeds))
+        summary["end"] = trace.meta.get("end")
         if error is not None:
             summary["status"], summary["error"] = "failed", _error_report(error, layout, n)
         elif trace.meta.get("stopped"):
             summary["status"] = "interrupted"
+        elif summary["end"] and summary["end"]["reason"] not in ("completed", "stop requested"):
+            summary["status"] = "terminated"  # a block (an FMU) asked to end the run early
         out.append((tr, summary))
     return out, info
 

@@ -281,3 +281,30 @@ def test_sigterm_outside_a_run_raises_like_ctrl_c_and_exits_143(tmp_path, capsys
     assert _cli(capsys, "study", "paper", "--out", tmp_path) == (
         143, ["hycosim study: interrupted by SIGTERM; nothing written"])
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_a_block_that_asks_to_terminate_ends_the_run_with_status_and_exit_4(tmp_path,
+                                                                            monkeypatch, capsys):
+    """An FMU plant asking to stop (here the plant, made to raise what FMUBlock raises):
+    exit 4, one stderr line with time and block, the trace kept up to that time."""
+    from automaton.exceptions import SimulationTerminated
+    from components.quadrotor.plant import QuadrotorFleet
+
+    step = QuadrotorFleet.do_step
+
+    def stopping(self, t, h):
+        if t >= 0.3 - 1e-9:
+            raise SimulationTerminated("the FMU asked to stop", t=t + h, block=self.name,
+                                       reason="fuel empty")
+        step(self, t, h)
+
+    monkeypatch.setattr(QuadrotorFleet, "do_step", stopping)
+    out = tmp_path / "run"
+    rc = main(["run", "paper-noise", "--duration", "1", "--out", str(out), "--no-figures"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 4
+    assert err[-1].startswith("hycosim run: terminated at t = 0.31 s by block 'plant': "
+                              "fuel empty")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "terminated" and s["end"]["reason"] == "fuel empty"
+    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(0.3)
