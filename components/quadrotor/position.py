@@ -110,8 +110,12 @@ class PositionLayer(Block):
         cph, cth, cps = c[:, 0], c[:, 1], c[:, 2]
         sph, sth, sps = s[:, 0], s[:, 1], s[:, 2]
         a = f_t / self.params.m
-        return np.stack([(cps * sth * cph + sps * sph) * a, (sps * sth * cph - cps * sph) * a,
-                         cth * cph * a - self.params.g], axis=1)
+        out = np.empty((len(x), 3))
+        sth_cph = sth * cph
+        out[:, 0] = (cps * sth_cph + sps * sph) * a
+        out[:, 1] = (sps * sth_cph - cps * sph) * a
+        out[:, 2] = cth * cph * a - self.params.g
+        return out
 
     def output(self, t: float) -> None:
         N, P = self.N, self.params
@@ -135,7 +139,8 @@ class PositionLayer(Block):
         self._f_t = f_t
         att = np.empty((N, 3))
         att[:, 0], att[:, 1], att[:, 2] = phi, theta, self.u["psi_ref"][0]
-        cmd = np.stack([ax, ay, az], axis=1)
+        cmd = np.empty((N, 3))
+        cmd[:, 0], cmd[:, 1], cmd[:, 2] = ax, ay, az
         out = {"f_t": f_t[:, None], "attitude_ref": att, "accel_cmd": cmd,
                "disturbance_estimate": self.d_hat.copy()}
         self.y.update(out if self.batched else {k: v[0] for k, v in out.items()})
