@@ -10,7 +10,8 @@ import sys
 
 __all__ = ["main"]
 
-_COMMANDS = ["studies.run", "studies.paper.study", "studies.stability_report", "studies.fmu_cli"]
+_COMMANDS = ["studies.run", "studies.sweep", "studies.paper.study", "studies.stability_report",
+             "studies.fmu_cli"]
 
 
 def _parser() -> argparse.ArgumentParser:
