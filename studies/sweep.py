@@ -221,9 +221,15 @@ def _overrides(base_faults: list[dict], assignment: dict) -> dict:
     return over
 
 
-def _key(base: str, over: dict, seed: int) -> str:
-    text = json.dumps({"base": base, "overrides": over, "seed": seed}, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+def _identity(sc: dict) -> str:
+    """A loaded scenario as text, without what does not change a run (name, file, seed)."""
+    return json.dumps({k: v for k, v in sc.items() if k not in ("name", "source", "seed")},
+                      sort_keys=True)
+
+
+def _key(identity: str, seed: int) -> str:
+    """A run's key: the same physical run has the same key however the spec spells it."""
+    return hashlib.sha256(f"{identity}\nseed={seed}".encode()).hexdigest()[:16]
 
 
 def expand(spec: dict) -> tuple[list[dict], list[dict]]:
@@ -238,8 +244,9 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
     cases : list of dict
         ``index``, ``values`` (the varied keys and their values), ``label``.
     tasks : list of dict
-        ``key``, ``case``, ``seed``, ``base``, ``overrides`` (for ``load_scenario``),
-        ``values``; in case order, then seed order.
+        ``key`` (a hash of the loaded scenario and the seed), ``case``, ``seed``,
+        ``base``, ``overrides`` (for ``load_scenario``), ``values``; in case order,
+        then seed order.
     """
     from .scenario import load_scenario
 
@@ -253,11 +260,10 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
             assignment = {**spec["set"], **values}
             try:
                 over = _overrides(base_sc["fault"], assignment)
-                load_scenario(spec["base"], over)
+                ident = _identity(load_scenario(spec["base"], over))
             except ParameterError as exc:
                 label = ", ".join(f"{k}={v!r}" for k, v in values.items()) or "the base case"
                 raise ParameterError(f"case {len(cases)} ({label}): {exc}") from None
-            ident = json.dumps(over, sort_keys=True)
             if ident in seen:
                 raise ParameterError(f"case {len(cases)} repeats case {seen[ident]}: "
                                      f"{values!r}.")
@@ -265,7 +271,7 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
             cases.append({"index": len(cases), "values": values, "label": _label(values)})
             for seed in seeds:
                 o = {**over, "seed": seed}
-                tasks.append({"key": _key(spec["base"], o, seed), "case": len(cases) - 1,
+                tasks.append({"key": _key(ident, seed), "case": len(cases) - 1,
                               "seed": seed, "base": spec["base"], "overrides": o,
                               "values": values})
     return cases, tasks
@@ -614,6 +620,10 @@ def _figure_metrics(metrics: list[str], qty: dict[str, list[str]]) -> list[str]:
             if m in qty or f"max({m})" in qty]
 
 
+def _title(q: str) -> str:
+    return f"{q[4:-1]} (worst agent)" if q.startswith("max(") else q
+
+
 def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict],
                   metrics: list[str], varied: list[str]) -> list[Path]:
     """Distributions per case and each metric against each swept parameter."""
@@ -644,7 +654,7 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
             ax.hist(data[0], bins=min(40, max(5, len(data[0]) // 10)), color="tab:blue",
                     alpha=0.8)
             ax.set_ylabel("runs")
-            ax.set_xlabel(q)
+            ax.set_xlabel(_title(q))
         else:
             keep = [i for i, d in enumerate(data) if d]
             ax.boxplot([data[i] for i in keep], showmeans=True)
@@ -652,8 +662,7 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
                           [cases[i]["label"].replace(", ", "\n") for i in keep],
                           rotation=45 if wide else 0, ha="right" if wide else "center",
                           fontsize=7)
-            ax.set_ylabel(q)
-        ax.set_title(q, fontsize=9)
+        ax.set_title(_title(q), fontsize=9)
         ax.grid(alpha=0.3)
     for ax in axes.flat[len(shown):]:
         ax.axis("off")
@@ -696,8 +705,7 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
             if not numeric:
                 ax.set_xticks(range(len(levels)), [_fmt(json.loads(v)) for v in levels])
             ax.set_xlabel(p)
-            ax.set_ylabel(q)
-            ax.set_title(q, fontsize=9)
+            ax.set_title(_title(q), fontsize=9)
             ax.grid(alpha=0.3)
             if len(groups) > 1 and ax is axes.flat[0]:
                 ax.legend(fontsize=7)
@@ -832,11 +840,12 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
     keep_traces : bool
         Save each run's ``trace.npz`` and ``summary.json`` in ``out/traces/KEY/``.
     progress : bool, optional
-        Report progress on stderr (default: a bar when stderr is a terminal, else
-        one line per run; ``False`` for silence).
+        Report progress on stderr: a bar with ETA when stderr is a terminal, else
+        one line per finished run; ``False`` for silence.
     executor : callable, optional
-        ``executor(tasks) -> context manager yielding rows``; replaces the pool
-        (used by the tests to stop a sweep at a chosen row).
+        ``executor(tasks)`` returning a context manager that yields the rows of
+        :func:`run_task` as runs finish; replaces the pool (e.g. an in-process
+        ``map`` for debugging).
 
     Returns
     -------
@@ -870,8 +879,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
             make = executor or (lambda ts: local_pool(ts, n))
         _atomic(out / "spec.json", lambda p: p.write_text(json.dumps(spec, indent=2)))
         bar = None if progress is False else _Progress(
-            len(tasks), len(tasks) - len(todo), len(todo), sys.stderr,
-            sys.stderr.isatty() if progress is None else progress and sys.stderr.isatty())
+            len(tasks), len(tasks) - len(todo), len(todo), sys.stderr, sys.stderr.isatty())
         if todo:
             try:
                 with make(todo) as rows:

@@ -74,6 +74,8 @@ def _serial(tasks):
     ('base = "paper-noise"\nmetrics = "rms"\n', r"`metrics` must be a non-empty list"),
     ('base = "paper-noise"\n[vary]\n"controller.kind" = ["hybrid", "hybrid"]\n',
      r"case 1 repeats case 0"),
+    ('base = "paper-noise"\ncases = [{}, { "controller.eps" = 0.0007 }]\n',
+     r"case 1 repeats case 0: \{'controller.eps': 0.0007\}"),
 ])
 def test_spec_errors_name_the_key(tmp_path, text, match):
     with pytest.raises(ParameterError, match=match):
@@ -93,7 +95,10 @@ def test_expand_grid_faults_and_keys(tmp_path):
     t = tasks[0]
     assert t["overrides"]["fault"] == [{"agent": 1, "rotor": 0, "eta": 0.7, "t_start": 10.0}]
     assert t["values"] == {"controller.kind": "hybrid", "fault.eta": 0.7, "formation.k2": 2.0}
-    # The key depends on the run only: the same spec expands to the same keys.
+    # The key depends on the run only: the same spec expands to the same keys, and
+    # fault[0].eta names the same runs as fault.eta when there is one fault.
+    assert [x["key"] for x in sweep.expand(spec)[1]] == [x["key"] for x in tasks]
+    spec["grid"] = {"fault[0].eta": [0.7, 0.9], "formation.k2": [2.0, 3.0, 4.0]}
     assert [x["key"] for x in sweep.expand(spec)[1]] == [x["key"] for x in tasks]
     # fault[0].eta sets one fault; with two faults, fault.eta sets both.
     two = tmp_path / "two.toml"
