@@ -331,16 +331,19 @@ def run_task(task: dict) -> dict:
 
     row: dict[str, Any] = {"key": task["key"], "case": task["case"], "seed": task["seed"]}
     row.update(task["values"])
-    wall = time.perf_counter()
+    wall, cpu = time.perf_counter(), time.process_time()
+
+    def times():
+        # CPU time is what a run costs even on a machine shared with other work.
+        return {"wall_time_s": time.perf_counter() - wall, "cpu_time_s": time.process_time() - cpu}
+
     try:
         sc = load_scenario(task["base"], task["overrides"])
         trace, summary, _ = simulate_scenario(sc, controller=None)
     except Exception as exc:  # noqa: BLE001 - a sweep records every failure and goes on
-        row.update(status="failed", error=f"{type(exc).__name__}: {exc}",
-                   wall_time_s=time.perf_counter() - wall)
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}", **times())
         return row
-    row.update(status=summary.get("status", "ok"), error=summary.get("error", ""),
-               wall_time_s=time.perf_counter() - wall)
+    row.update(status=summary.get("status", "ok"), error=summary.get("error", ""), **times())
     row.update(flatten_summary(summary))
     if task.get("keep_traces"):
         d = Path(task["keep_traces"]) / task["key"]
@@ -486,7 +489,7 @@ class RowStore:
 
 
 def _columns(rows: list[dict], varied: list[str]) -> list[str]:
-    first = ["case", "seed", "status", *varied, "wall_time_s"]
+    first = ["case", "seed", "status", *varied, "wall_time_s", "cpu_time_s"]
     rest = []
     for r in rows:
         for k in r:
@@ -620,6 +623,16 @@ def _figure_metrics(metrics: list[str], qty: dict[str, list[str]]) -> list[str]:
             if m in qty or f"max({m})" in qty]
 
 
+def _log_if_wide(ax, values: list[float]) -> bool:
+    """A log axis when positive values span more than two decades (a lost run among
+    good ones would otherwise flatten them)."""
+    v = [x for x in values if math.isfinite(x)]
+    if v and min(v) > 0 and max(v) / min(v) > 100:
+        ax.set_yscale("log")
+        return True
+    return False
+
+
 def _title(q: str) -> str:
     return f"{q[4:-1]} (worst agent)" if q.startswith("max(") else q
 
@@ -641,7 +654,8 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
     files = []
     ncol = min(3, len(shown))
     nrow = math.ceil(len(shown) / ncol)
-    wide = len(cases) > 4
+    # rotate the case labels when they would not fit side by side
+    wide = len(cases) * max(len(x) for c in cases for x in c["label"].split(", ")) > 60
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol + (1.5 if wide else 0),
                                                   3.4 * nrow + (1.0 if wide else 0)),
                              squeeze=False)
@@ -658,6 +672,7 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
         else:
             keep = [i for i, d in enumerate(data) if d]
             ax.boxplot([data[i] for i in keep], showmeans=True)
+            _log_if_wide(ax, [v for d in data for v in d])
             ax.set_xticks(range(1, len(keep) + 1),
                           [cases[i]["label"].replace(", ", "\n") for i in keep],
                           rotation=45 if wide else 0, ha="right" if wide else "center",
@@ -682,6 +697,8 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
         others = [k for k in varied if k != p]
         fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.4 * nrow), squeeze=False)
         for ax, q in zip(axes.flat, shown):
+            means = [a["metrics"][q]["mean"] for a in agg if a["metrics"][q].get("n")]
+            log = _log_if_wide(ax, means)
             groups: dict[str, list[dict]] = {}
             for a in agg:
                 g = ", ".join(f"{k.split('.')[-1]}={_fmt(a['values'].get(k))}" for k in others)
@@ -699,11 +716,18 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
                 lo = np.array([s["ci95"][0] for s in st])
                 hi = np.array([s["ci95"][1] for s in st])
                 c = f"C{gi}"
-                ax.plot(x[order], mean, "o-", color=c, label=g or "mean", lw=1.2, ms=4)
-                ok = np.isfinite(lo) & np.isfinite(hi)
-                ax.fill_between(x[order][ok], lo[ok], hi[ok], color=c, alpha=0.2, lw=0)
+                ok = np.isfinite(lo) & np.isfinite(hi) & ((lo > 0) | (not log))
+                if numeric:
+                    ax.plot(x[order], mean, "o-", color=c, label=g or "mean", lw=1.2, ms=4)
+                    ax.fill_between(x[order][ok], lo[ok], hi[ok], color=c, alpha=0.2, lw=0)
+                else:  # categories: no line between them, the groups side by side
+                    xg = x[order] + 0.08 * (gi - (len(groups) - 1) / 2)
+                    err = np.where(ok, [mean - lo, hi - mean], 0.0)
+                    ax.errorbar(xg, mean, yerr=err, fmt="o", color=c, label=g or "mean",
+                                ms=4, capsize=3)
             if not numeric:
                 ax.set_xticks(range(len(levels)), [_fmt(json.loads(v)) for v in levels])
+                ax.set_xlim(-0.5, len(levels) - 0.5)
             ax.set_xlabel(p)
             ax.set_title(_title(q), fontsize=9)
             ax.grid(alpha=0.3)
@@ -711,7 +735,8 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
                 ax.legend(fontsize=7)
         for ax in axes.flat[len(shown):]:
             ax.axis("off")
-        fig.suptitle(f"Metrics against {p}: mean and 95 % confidence band over seeds",
+        fig.suptitle(f"Metrics against {p}: mean and 95 % confidence "
+                     f"{'band' if numeric else 'interval'} over seeds",
                      fontsize=10)
         fig.tight_layout()
         files.append(out / f"vs_{re.sub(r'[^A-Za-z0-9_.-]+', '_', p)}.png")
@@ -737,7 +762,8 @@ def write_report(out: Path, spec: dict, result: SweepResult, figures: list[Path]
     state = "complete" if result.complete else "INCOMPLETE: run it again with --resume"
     head = (f"Base scenario `{spec['base']}`; {len(result.cases)} case(s), {result.total} runs; "
             f"{result.done} finished ({state}); executor {result.executor}; wall time of this "
-            f"invocation {result.wall_time_s:.1f} s.")
+            f"invocation {result.wall_time_s:.1f} s; CPU time of the finished runs "
+            f"{result.cpu_time_s:.1f} s ({result.cpu_time_s / max(result.done, 1):.2f} s a run).")
     lines = [f"# Sweep `{spec['name']}`", "", head, ""]
     if spec["set"]:
         lines += ["Fixed for every run: " + ", ".join(f"`{k}` = {v!r}"
@@ -782,6 +808,11 @@ class SweepResult:
         self.cases, self.rows, self.aggregates = cases, rows, aggregates
         self.total, self.done, self.wall_time_s = total, done, wall_time_s
         self.executor, self.interrupted = executor, interrupted
+
+    @property
+    def cpu_time_s(self) -> float:
+        """CPU seconds of the finished runs: their cost, however busy the machine was."""
+        return float(sum(r.get("cpu_time_s") or 0.0 for r in self.rows))
 
     @property
     def complete(self) -> bool:
@@ -906,6 +937,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         doc = {"name": spec["name"], "base": spec["base"], "spec": spec, "runs": len(tasks),
                "finished": len(rows), "complete": result.complete, "interrupted": interrupted,
                "executor": label, "wall_time_s": wall,
+               "cpu_time_s": result.cpu_time_s,
                "status": {s: sum(r["status"] == s for r in rows) for s in STATUSES},
                "cases": result.aggregates}
         _atomic(out / "sweep.json", lambda p: p.write_text(json.dumps(doc, indent=2)))
@@ -945,7 +977,8 @@ def _cli(args) -> int:
     viol = sum(a["constraint_violations"] for a in res.aggregates)
     print(f"{spec['name']}: {res.done}/{res.total} runs ({st['ok']} ok, {st['lost-control']} "
           f"lost control, {st['failed']} failed), {viol} constraint violations, "
-          f"{res.wall_time_s:.1f} s on {res.executor}\nwritten to {out}")
+          f"{res.wall_time_s:.1f} s on {res.executor} (CPU time of the runs "
+          f"{res.cpu_time_s:.1f} s)\nwritten to {out}")
     if res.interrupted:
         print(f"interrupted: {res.total - res.done} runs left; run it again with --resume",
               file=sys.stderr)

@@ -181,7 +181,7 @@ def _rows_without_time(out: Path) -> list[dict]:
     with open(out / "runs.csv") as fh:
         rows = list(csv.DictReader(fh))
     for r in rows:
-        r.pop("wall_time_s")
+        r.pop("wall_time_s"), r.pop("cpu_time_s")
     return rows
 
 
@@ -204,8 +204,8 @@ def test_local_pool_and_dask_local_give_identical_rows(tmp_path):
     assert t[0]["controller.eps"] == 0.0005 and t[0]["controller.kind"] == "hybrid"
     assert [r["key"] for r in t] == [r["key"] for r in ra]
     assert t[3]["formation_rms_error_m"] == float(ra[3]["formation_rms_error_m"])
-    assert list(t[0])[:6] == ["case", "seed", "status", "controller.eps", "controller.kind",
-                              "wall_time_s"]
+    assert list(t[0])[:7] == ["case", "seed", "status", "controller.eps", "controller.kind",
+                              "wall_time_s", "cpu_time_s"]
     # aggregates and figures
     doc = json.loads((tmp_path / "local" / "sweep.json").read_text())
     assert doc["complete"] and len(doc["cases"]) == 4
