@@ -415,6 +415,16 @@ def dask_pool(tasks: list[dict], address: str, workers: int) -> Iterator[Iterato
         except (OSError, TimeoutError) as exc:
             raise ParameterError(f"`--dask` could not connect to the scheduler at "
                                  f"{address!r}: {exc}") from None
+    # A lambda travels by value, so the probe reaches workers that lack hycosim.
+    probe = client.run(lambda: __import__("importlib.util").util.find_spec("studies.sweep")
+                       is not None)
+    missing = [w for w, ok in probe.items() if not ok]
+    if missing:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+        raise ParameterError(f"`--dask` {address!r}: workers {', '.join(missing)} cannot "
+                             f"import studies.sweep; install hycosim (this version) on them.")
     futures = client.map(run_task, tasks, pure=False)
     index = {f.key: t for f, t in zip(futures, tasks)}
 
