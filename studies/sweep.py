@@ -405,43 +405,42 @@ def dask_pool(tasks: list[dict], address: str, workers: int) -> Iterator[Iterato
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise ParameterError(f"`--dask` needs dask.distributed: {_HINT}") from None
-    cluster = None
-    with _single_threaded_blas():
-        if address == "local":
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
-        try:
-            client = Client(cluster if cluster is not None else address, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise ParameterError(f"`--dask` could not connect to the scheduler at "
-                                 f"{address!r}: {exc}") from None
-    # A lambda travels by value, so the probe reaches workers that lack hycosim.
-    probe = client.run(lambda: __import__("importlib.util").util.find_spec("studies.sweep")
-                       is not None)
-    missing = [w for w, ok in probe.items() if not ok]
-    if missing:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-        raise ParameterError(f"`--dask` {address!r}: workers {', '.join(missing)} cannot "
-                             f"import studies.sweep; install hycosim (this version) on them.")
-    futures = client.map(run_task, tasks, pure=False)
-    index = {f.key: t for f, t in zip(futures, tasks)}
-
-    def rows():
-        for fut in as_completed(futures):
-            try:
-                yield fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker fails its run only
-                t = index[fut.key]
-                yield {"key": t["key"], "case": t["case"], "seed": t["seed"], **t["values"],
-                       "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
-
+    cluster = client = None
     try:
+        with _single_threaded_blas():
+            if address == "local":
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+            try:
+                client = Client(cluster if cluster is not None else address, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise ParameterError(f"`--dask` could not connect to the scheduler at "
+                                     f"{address!r}: {exc}") from None
+        # A lambda travels by value, so the probe reaches workers that lack hycosim.
+        probe = client.run(lambda: __import__("importlib.util").util.find_spec("studies.sweep")
+                           is not None)
+        missing = [w for w, ok in probe.items() if not ok]
+        if missing:
+            raise ParameterError(f"`--dask` {address!r}: workers {', '.join(missing)} cannot "
+                                 f"import studies.sweep; install hycosim (this version) on "
+                                 f"them.")
+        futures = client.map(run_task, tasks, pure=False)
+        index = {f.key: t for f, t in zip(futures, tasks)}
+
+        def rows():
+            for fut in as_completed(futures):
+                try:
+                    yield fut.result()
+                except Exception as exc:  # noqa: BLE001 - a lost worker fails its run only
+                    t = index[fut.key]
+                    yield {"key": t["key"], "case": t["case"], "seed": t["seed"],
+                           **t["values"], "status": "failed",
+                           "error": f"{type(exc).__name__}: {exc}"}
+
         yield rows()
     finally:
-        client.cancel(futures)
-        client.close()
+        if client is not None:
+            client.close()  # releases (and so cancels) the runs not yet finished
         if cluster is not None:
             cluster.close()
 
@@ -655,6 +654,7 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.ticker import MaxNLocator
 
     out.mkdir(parents=True, exist_ok=True)
     qty = metric_columns(rows, metrics)
@@ -675,8 +675,13 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
                  and (v := _value(r, qty[q])) is not None and math.isfinite(v)]
                 for c in cases]
         if len(cases) == 1:
-            ax.hist(data[0], bins=min(40, max(5, len(data[0]) // 10)), color="tab:blue",
-                    alpha=0.8)
+            d = np.asarray(data[0], float)
+            bins: Any = min(40, max(5, d.size // 10))
+            if d.size and np.all(d == np.round(d)) and np.ptp(d) < 80:  # counts: one bar each
+                bins = np.arange(d.min() - 0.5, d.max() + 1.5)
+            ax.hist(d, bins=bins, color="tab:blue", alpha=0.8)
+            ax.xaxis.set_major_locator(MaxNLocator(5, integer=not isinstance(bins, int)))
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
             ax.set_ylabel("runs")
             ax.set_xlabel(_title(q))
         else:
