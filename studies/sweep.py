@@ -646,117 +646,130 @@ def _title(q: str) -> str:
     return f"{q[4:-1]} (worst agent)" if q.startswith("max(") else q
 
 
+def _panels(plt, n: int, extra=(0.0, 0.0)):
+    ncol = min(3, n)
+    nrow = math.ceil(n / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol + extra[0], 3.4 * nrow + extra[1]),
+                             squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    return fig, axes.flat[:n]
+
+
+def _save(plt, fig, title: str, path: Path) -> Path:
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _distribution_panel(ax, q: str, cases: list[dict], data: list[list[float]], wide: bool):
+    """A histogram for one case, else a box per case."""
+    import numpy as np
+    from matplotlib.ticker import MaxNLocator
+
+    if len(cases) == 1:
+        d = np.asarray(data[0], float)
+        bins: Any = min(40, max(5, d.size // 10))
+        if d.size and np.all(d == np.round(d)) and np.ptp(d) < 80:  # counts: one bar each
+            bins = np.arange(d.min() - 0.5, d.max() + 1.5)
+        ax.hist(d, bins=bins, color="tab:blue", alpha=0.8)
+        ax.xaxis.set_major_locator(MaxNLocator(5, integer=not isinstance(bins, int)))
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+        ax.set_ylabel("runs")
+        ax.set_xlabel(_title(q))
+    else:
+        keep = [i for i, d in enumerate(data) if d]
+        ax.boxplot([data[i] for i in keep], showmeans=True)
+        _log_if_wide(ax, [v for d in data for v in d])
+        ax.set_xticks(range(1, len(keep) + 1),
+                      [cases[i]["label"].replace(", ", "\n") for i in keep],
+                      rotation=45 if wide else 0, ha="right" if wide else "center", fontsize=7)
+    ax.set_title(_title(q), fontsize=9)
+    ax.grid(alpha=0.3)
+
+
+def _against_panel(ax, q: str, p: str, agg: list[dict], varied: list[str], levels: list[str],
+                   numeric: bool, legend: bool) -> None:
+    """Mean of ``q`` against parameter ``p``, one series per value of the other keys."""
+    import numpy as np
+
+    log = _log_if_wide(ax, [a["metrics"][q]["mean"] for a in agg if a["metrics"][q].get("n")])
+    groups: dict[str, list[dict]] = {}
+    for a in agg:
+        g = ", ".join(f"{k.split('.')[-1]}={_fmt(a['values'].get(k))}" for k in varied if k != p)
+        groups.setdefault(g, []).append(a)
+    for gi, (g, members) in enumerate(groups.items()):
+        members = [m for m in members if m["metrics"][q].get("n")]
+        if not members:
+            continue
+        xs = [m["values"][p] for m in members]
+        x = np.array(xs, float) if numeric else \
+            np.array([levels.index(json.dumps(v)) for v in xs], float)
+        order = np.argsort(x)
+        st = [members[i]["metrics"][q] for i in order]
+        mean = np.array([s["mean"] for s in st])
+        lo = np.array([s["ci95"][0] for s in st])
+        hi = np.array([s["ci95"][1] for s in st])
+        ok = np.isfinite(lo) & np.isfinite(hi) & ((lo > 0) | (not log))
+        c = f"C{gi}"
+        if numeric:
+            ax.plot(x[order], mean, "o-", color=c, label=g or "mean", lw=1.2, ms=4)
+            ax.fill_between(x[order][ok], lo[ok], hi[ok], color=c, alpha=0.2, lw=0)
+        else:  # categories: no line between them, the groups side by side
+            xg = x[order] + 0.08 * (gi - (len(groups) - 1) / 2)
+            err = np.where(ok, [mean - lo, hi - mean], 0.0)
+            ax.errorbar(xg, mean, yerr=err, fmt="o", color=c, label=g or "mean", ms=4,
+                        capsize=3)
+    if not numeric:
+        ax.set_xticks(range(len(levels)), [_fmt(json.loads(v)) for v in levels])
+        ax.set_xlim(-0.5, len(levels) - 0.5)
+    ax.set_xlabel(p)
+    ax.set_title(_title(q), fontsize=9)
+    ax.grid(alpha=0.3)
+    if legend and len(groups) > 1:
+        ax.legend(fontsize=7)
+
+
 def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict],
                   metrics: list[str], varied: list[str]) -> list[Path]:
-    """Distributions per case and each metric against each swept parameter."""
+    """``distributions.png`` (per case) and ``vs_KEY.png`` (each metric against each
+    swept key, mean and 95 % confidence band); returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
-    from matplotlib.ticker import MaxNLocator
 
-    out.mkdir(parents=True, exist_ok=True)
     qty = metric_columns(rows, metrics)
     shown = _figure_metrics(metrics, qty)
     if not shown or not rows:
         return []
-    files = []
-    ncol = min(3, len(shown))
-    nrow = math.ceil(len(shown) / ncol)
+    out.mkdir(parents=True, exist_ok=True)
     # rotate the case labels when they would not fit side by side
     wide = len(cases) * max(len(x) for c in cases for x in c["label"].split(", ")) > 60
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol + (1.5 if wide else 0),
-                                                  3.4 * nrow + (1.0 if wide else 0)),
-                             squeeze=False)
-    for ax, q in zip(axes.flat, shown):
+    fig, axes = _panels(plt, len(shown), (1.5, 1.0) if wide else (0.0, 0.0))
+    for ax, q in zip(axes, shown):
         data = [[v for r in rows if r["case"] == c["index"]
                  and r["status"] in ("ok", "lost-control")
                  and (v := _value(r, qty[q])) is not None and math.isfinite(v)]
                 for c in cases]
-        if len(cases) == 1:
-            d = np.asarray(data[0], float)
-            bins: Any = min(40, max(5, d.size // 10))
-            if d.size and np.all(d == np.round(d)) and np.ptp(d) < 80:  # counts: one bar each
-                bins = np.arange(d.min() - 0.5, d.max() + 1.5)
-            ax.hist(d, bins=bins, color="tab:blue", alpha=0.8)
-            ax.xaxis.set_major_locator(MaxNLocator(5, integer=not isinstance(bins, int)))
-            ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
-            ax.set_ylabel("runs")
-            ax.set_xlabel(_title(q))
-        else:
-            keep = [i for i, d in enumerate(data) if d]
-            ax.boxplot([data[i] for i in keep], showmeans=True)
-            _log_if_wide(ax, [v for d in data for v in d])
-            ax.set_xticks(range(1, len(keep) + 1),
-                          [cases[i]["label"].replace(", ", "\n") for i in keep],
-                          rotation=45 if wide else 0, ha="right" if wide else "center",
-                          fontsize=7)
-        ax.set_title(_title(q), fontsize=9)
-        ax.grid(alpha=0.3)
-    for ax in axes.flat[len(shown):]:
-        ax.axis("off")
+        _distribution_panel(ax, q, cases, data, wide)
     n = sum(a["runs"] for a in agg)
-    fig.suptitle(f"Distributions per case ({n} runs; box: quartiles, triangle: mean)"
-                 if len(cases) > 1 else f"Distributions over {n} runs", fontsize=10)
-    fig.tight_layout()
-    files.append(out / "distributions.png")
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
-
+    files = [_save(plt, fig, f"Distributions per case ({n} runs; box: quartiles, triangle: "
+                   f"mean)" if len(cases) > 1 else f"Distributions over {n} runs",
+                   out / "distributions.png")]
     for p in varied:
         levels = list(dict.fromkeys(json.dumps(c["values"].get(p)) for c in cases))
         if len(levels) < 2:
             continue
         numeric = all(isinstance(json.loads(v), (int, float)) for v in levels)
-        others = [k for k in varied if k != p]
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.4 * nrow), squeeze=False)
-        for ax, q in zip(axes.flat, shown):
-            means = [a["metrics"][q]["mean"] for a in agg if a["metrics"][q].get("n")]
-            log = _log_if_wide(ax, means)
-            groups: dict[str, list[dict]] = {}
-            for a in agg:
-                g = ", ".join(f"{k.split('.')[-1]}={_fmt(a['values'].get(k))}" for k in others)
-                groups.setdefault(g, []).append(a)
-            for gi, (g, members) in enumerate(groups.items()):
-                members = [m for m in members if m["metrics"][q].get("n")]
-                if not members:
-                    continue
-                xs = [m["values"][p] for m in members]
-                x = np.array(xs, float) if numeric else \
-                    np.array([levels.index(json.dumps(v)) for v in xs], float)
-                order = np.argsort(x)
-                st = [members[i]["metrics"][q] for i in order]
-                mean = np.array([s["mean"] for s in st])
-                lo = np.array([s["ci95"][0] for s in st])
-                hi = np.array([s["ci95"][1] for s in st])
-                c = f"C{gi}"
-                ok = np.isfinite(lo) & np.isfinite(hi) & ((lo > 0) | (not log))
-                if numeric:
-                    ax.plot(x[order], mean, "o-", color=c, label=g or "mean", lw=1.2, ms=4)
-                    ax.fill_between(x[order][ok], lo[ok], hi[ok], color=c, alpha=0.2, lw=0)
-                else:  # categories: no line between them, the groups side by side
-                    xg = x[order] + 0.08 * (gi - (len(groups) - 1) / 2)
-                    err = np.where(ok, [mean - lo, hi - mean], 0.0)
-                    ax.errorbar(xg, mean, yerr=err, fmt="o", color=c, label=g or "mean",
-                                ms=4, capsize=3)
-            if not numeric:
-                ax.set_xticks(range(len(levels)), [_fmt(json.loads(v)) for v in levels])
-                ax.set_xlim(-0.5, len(levels) - 0.5)
-            ax.set_xlabel(p)
-            ax.set_title(_title(q), fontsize=9)
-            ax.grid(alpha=0.3)
-            if len(groups) > 1 and ax is axes.flat[0]:
-                ax.legend(fontsize=7)
-        for ax in axes.flat[len(shown):]:
-            ax.axis("off")
-        fig.suptitle(f"Metrics against {p}: mean and 95 % confidence "
-                     f"{'band' if numeric else 'interval'} over seeds",
-                     fontsize=10)
-        fig.tight_layout()
-        files.append(out / f"vs_{re.sub(r'[^A-Za-z0-9_.-]+', '_', p)}.png")
-        fig.savefig(files[-1], dpi=110)
-        plt.close(fig)
+        fig, axes = _panels(plt, len(shown))
+        for i, (ax, q) in enumerate(zip(axes, shown)):
+            _against_panel(ax, q, p, agg, varied, levels, numeric, legend=i == 0)
+        files.append(_save(plt, fig, f"Metrics against {p}: mean and 95 % confidence "
+                           f"{'band' if numeric else 'interval'} over seeds",
+                           out / f"vs_{re.sub(r'[^A-Za-z0-9_.-]+', '_', p)}.png"))
     return files
 
 
