@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import math
 import os
@@ -266,10 +267,16 @@ def test_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
     text = ('base = "paper-noise"\nseeds = [1]\n[set]\nduration = 0.1\n'
             '"plant.fmu" = "/nonexistent/quad.fmu"\n[vary]\n"plant.kind" = ["fmu", "python"]\n')
     res = sweep.run_sweep(_spec(tmp_path, text), tmp_path / "o", executor=_serial,
-                          progress=False)
+                          progress=False, keep_traces=True)
     bad, good = res.rows
     assert bad["status"] == "failed" and "/nonexistent/quad.fmu" in bad["error"]
     assert good["status"] == "ok" and good["constraint_violations"] == 0
+    # --keep-traces: the finished run's trace and summary, none for the failed one
+    kept = sorted(p.name for p in (tmp_path / "o" / "traces").iterdir())
+    assert kept == [good["key"]]
+    summary = json.loads((tmp_path / "o" / "traces" / good["key"] / "summary.json").read_text())
+    assert sweep.flatten_summary(summary)["formation_rms_error_m"] == \
+        good["formation_rms_error_m"]
     doc = json.loads((tmp_path / "o" / "sweep.json").read_text())
     assert doc["status"] == {"ok": 1, "lost-control": 0, "failed": 1, "interrupted": 0}
     assert "/nonexistent/quad.fmu" in (tmp_path / "o" / "REPORT.md").read_text()
@@ -291,3 +298,34 @@ def test_cli_errors(tmp_path, capsys):
         "file" in capsys.readouterr().err
     assert main(["sweep", "monte-carl"]) == 2
     assert "did you mean 'monte-carlo'" in capsys.readouterr().err
+
+
+def test_an_interrupted_run_stops_the_sweep_and_is_not_stored(tmp_path):
+    spec = _spec(tmp_path, 'base = "paper-noise"\nseeds = [1, 2, 3]\n[set]\nduration = 0.1\n')
+
+    def stops_at_second(tasks):
+        first = sweep.run_task(tasks[0])
+        return contextlib.nullcontext(iter([first, {**first, "key": tasks[1]["key"],
+                                                    "status": "interrupted"}]))
+
+    res = sweep.run_sweep(spec, tmp_path / "o", executor=stops_at_second, progress=False)
+    assert res.interrupted and (res.done, res.total) == (1, 3)
+    assert len((tmp_path / "o" / "runs.jsonl").read_text().splitlines()) == 1
+    res = sweep.run_sweep(spec, tmp_path / "o", executor=_serial, resume=True,
+                          progress=False)
+    assert res.complete and [r["seed"] for r in res.rows] == [1, 2, 3]
+
+
+def test_progress_bar_on_a_terminal():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    out = Tty()
+    bar = sweep._Progress(total=10, done=4, todo=6, stream=out, tty=True)
+    for _ in range(6):
+        bar.update({"case": 0, "seed": 1, "status": "ok", "wall_time_s": 0.1})
+    text = out.getvalue()
+    assert text.count("\r") == 6 and text.endswith("\n")
+    assert "[" + "#" * 30 + "] 10/10" in text and "ETA 0:00:00" in text
+    assert "5/10" in text and "4/10" not in text  # counts on from the resumed runs
