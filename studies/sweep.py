@@ -29,8 +29,9 @@ run: case, seed, status, the varied keys, wall time, every scalar metric of
 ``summary.json`` with per-agent lists flattened as ``name[i]``), ``sweep.json``
 and ``REPORT.md`` (per case mean, 95 % t confidence interval, min/max, counts
 of violations and losses of control) and ``figures/``. Each run is keyed by a
-hash of its scenario overrides and seed; ``--resume`` skips the runs already
-stored, so an interrupted sweep finishes with every run exactly once.
+hash of its loaded scenario and seed; ``--resume`` skips the runs already
+stored, so an interrupted sweep finishes with every run exactly once. The
+specs in ``studies/sweeps/`` run by name (``hycosim sweep eps``).
 """
 
 from __future__ import annotations
@@ -815,10 +816,13 @@ def write_report(out: Path, spec: dict, result: SweepResult, figures: list[Path]
                          f"{_num(s['mean'])} [{_num(s['ci95'][0])}, {_num(s['ci95'][1])}] "
                          f"({_num(s['min'])} - {_num(s['max'])})")
         lines.append(f"| {a['case']}: {a['label']} | " + " | ".join(cells) + " |")
+    missing = [m for m in spec["metrics"] if m not in qty and f"max({m})" not in qty]
+    if missing and result.rows:
+        lines += ["", f"Metrics in the spec that no run reported: {', '.join(missing)}."]
     errors = [(a["label"], e) for a in agg for e in a["errors"]]
     if errors:
-        lines += ["", "Errors of failed runs (first of each case):", ""]
-        lines += [f"- {lbl}: `{e}`" for lbl, e in errors]
+        lines += ["", "Errors of failed runs (up to 5 distinct ones per case):", ""]
+        lines += [f"- {lbl}: `{' '.join(e.split())}`" for lbl, e in errors]
     if figures:
         lines += ["", "## Figures", ""] + [f"![{f.stem}](figures/{f.name})" for f in figures]
     lines += ["", _TABLES_NOTE, ""]

@@ -264,8 +264,9 @@ def test_interrupt_then_resume_runs_everything_exactly_once(tmp_path):
 
 
 def test_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
-    text = ('base = "paper-noise"\nseeds = [1]\n[set]\nduration = 0.1\n'
-            '"plant.fmu" = "/nonexistent/quad.fmu"\n[vary]\n"plant.kind" = ["fmu", "python"]\n')
+    text = ('base = "paper-noise"\nseeds = [1]\nmetrics = ["switches", "formation_rms_eror_m"]\n'
+            '[set]\nduration = 0.1\n"plant.fmu" = "/nonexistent/quad.fmu"\n'
+            '[vary]\n"plant.kind" = ["fmu", "python"]\n')
     res = sweep.run_sweep(_spec(tmp_path, text), tmp_path / "o", executor=_serial,
                           progress=False, keep_traces=True)
     bad, good = res.rows
@@ -279,7 +280,9 @@ def test_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
         good["formation_rms_error_m"]
     doc = json.loads((tmp_path / "o" / "sweep.json").read_text())
     assert doc["status"] == {"ok": 1, "lost-control": 0, "failed": 1, "interrupted": 0}
-    assert "/nonexistent/quad.fmu" in (tmp_path / "o" / "REPORT.md").read_text()
+    report = (tmp_path / "o" / "REPORT.md").read_text()
+    assert "/nonexistent/quad.fmu" in report
+    assert "Metrics in the spec that no run reported: formation_rms_eror_m." in report
 
 
 def test_cli_errors(tmp_path, capsys):
