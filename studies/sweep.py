@@ -676,8 +676,13 @@ def _distribution_panel(ax, q: str, cases: list[dict], data: list[list[float]], 
         if d.size and np.all(d == np.round(d)) and np.ptp(d) < 80:  # counts: one bar each
             bins = np.arange(d.min() - 0.5, d.max() + 1.5)
         ax.hist(d, bins=bins, color="tab:blue", alpha=0.8)
-        ax.xaxis.set_major_locator(MaxNLocator(5, integer=not isinstance(bins, int)))
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+        if isinstance(bins, int):
+            ax.xaxis.set_major_locator(MaxNLocator(5))
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+        elif np.ptp(d) <= 10:
+            ax.set_xticks(np.arange(d.min(), d.max() + 1))
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(6, integer=True))
         ax.set_ylabel("runs")
         ax.set_xlabel(_title(q))
     else:
