@@ -11,8 +11,8 @@ import sys
 
 __all__ = ["main"]
 
-_COMMANDS = ["studies.run", "studies.paper.study", "studies.stability_report", "studies.fmu_cli",
-             "studies.animate"]
+_COMMANDS = ["studies.run", "studies.sweep", "studies.paper.study", "studies.stability_report",
+             "studies.fmu_cli", "studies.animate"]
 
 
 def _parser() -> argparse.ArgumentParser:
