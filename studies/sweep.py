@@ -344,14 +344,58 @@ def run_task(task: dict) -> dict:
     except Exception as exc:  # noqa: BLE001 - a sweep records every failure and goes on
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}", **times())
         return row
-    row.update(status=summary.get("status", "ok"), error=summary.get("error", ""), **times())
+    row.update(times())
+    return _finish_row(row, task, trace, summary)
+
+
+def _finish_row(row: dict, task: dict, trace, summary: dict) -> dict:
+    row.update(status=summary.get("status", "ok"), error=summary.get("error", ""))
     row.update(flatten_summary(summary))
     if task.get("keep_traces"):
         d = Path(task["keep_traces"]) / task["key"]
         d.mkdir(parents=True, exist_ok=True)
         trace.save_npz(d / "trace.npz")
-        (d / "summary.json").write_text(json.dumps(summary, indent=2))
+        (d / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return row
+
+
+def run_batch(batch: list[dict]) -> list[dict]:
+    """Run tasks of one case that differ only in their seed, as one fleet of independent
+    copies (:func:`studies.run.simulate_seeds`, each copy equal to its own run to 1e-9);
+    one row per task, ``wall_time_s`` and ``cpu_time_s`` the batch's shares. A batch of
+    one, or one whose fleet run fails or cannot be built, runs its tasks one by one
+    (so a failure is the failing seed's alone)."""
+    if len(batch) == 1:
+        return [run_task(batch[0])]
+    from .run import simulate_seeds
+    from .scenario import load_scenario
+
+    wall, cpu = time.perf_counter(), time.process_time()
+    try:
+        sc = load_scenario(batch[0]["base"], batch[0]["overrides"])
+        runs, _ = simulate_seeds(sc, [t["seed"] for t in batch])
+    except Exception:  # noqa: BLE001 - e.g. a sensing range: the runs go one by one
+        return [run_task(t) for t in batch]
+    if any(s.get("status") == "failed" for _, s in runs):
+        return [run_task(t) for t in batch]
+    share = {"wall_time_s": (time.perf_counter() - wall) / len(batch),
+             "cpu_time_s": (time.process_time() - cpu) / len(batch)}
+    rows = []
+    for t, (trace, summary) in zip(batch, runs, strict=True):
+        row = {"key": t["key"], "case": t["case"], "seed": t["seed"], **t["values"], **share}
+        rows.append(_finish_row(row, t, trace, summary))
+    return rows
+
+
+def batches(tasks: list[dict], size: int) -> list[list[dict]]:
+    """Tasks grouped by case into batches of up to ``size`` seeds (1: no batching)."""
+    out: list[list[dict]] = []
+    for t in tasks:
+        if out and len(out[-1]) < size and out[-1][0]["case"] == t["case"]:
+            out[-1].append(t)
+        else:
+            out.append([t])
+    return out
 
 
 # ---------------------------------------------------------------------------- executors
@@ -382,22 +426,24 @@ def _single_threaded_blas():
 
 
 @contextlib.contextmanager
-def local_pool(tasks: list[dict], workers: int) -> Iterator[Iterator[dict]]:
-    """Rows of ``tasks`` as they finish, from a pool of long-lived worker processes."""
+def local_pool(tasks: list[list[dict]], workers: int) -> Iterator[Iterator[list[dict]]]:
+    """Rows of each batch of ``tasks`` as it finishes, from a pool of long-lived worker
+    processes."""
     import multiprocessing as mp
 
     with _single_threaded_blas():
         pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
     try:
-        yield pool.imap_unordered(run_task, tasks, chunksize=1)
+        yield pool.imap_unordered(run_batch, tasks, chunksize=1)
     finally:
         pool.terminate()
         pool.join()
 
 
 @contextlib.contextmanager
-def dask_pool(tasks: list[dict], address: str, workers: int) -> Iterator[Iterator[dict]]:
-    """Rows of ``tasks`` as they finish, from a Dask distributed cluster.
+def dask_pool(tasks: list[list[dict]], address: str, workers: int
+              ) -> Iterator[Iterator[list[dict]]]:
+    """Rows of each batch of ``tasks`` as it finishes, from a Dask distributed cluster.
 
     ``address`` is a scheduler address or ``"local"`` for a ``LocalCluster`` of
     ``workers`` single-threaded processes (no dashboard).
@@ -425,18 +471,17 @@ def dask_pool(tasks: list[dict], address: str, workers: int) -> Iterator[Iterato
             raise ParameterError(f"`--dask` {address!r}: workers {', '.join(missing)} cannot "
                                  f"import studies.sweep; install hycosim (this version) on "
                                  f"them.")
-        futures = client.map(run_task, tasks, pure=False)
-        index = {f.key: t for f, t in zip(futures, tasks)}
+        futures = client.map(run_batch, tasks, pure=False)
+        index = {f.key: b for f, b in zip(futures, tasks)}
 
         def rows():
             for fut in as_completed(futures):
                 try:
                     yield fut.result()
-                except Exception as exc:  # noqa: BLE001 - a lost worker fails its run only
-                    t = index[fut.key]
-                    yield {"key": t["key"], "case": t["case"], "seed": t["seed"],
-                           **t["values"], "status": "failed",
-                           "error": f"{type(exc).__name__}: {exc}"}
+                except Exception as exc:  # noqa: BLE001 - a lost worker fails its runs only
+                    yield [{"key": t["key"], "case": t["case"], "seed": t["seed"],
+                            **t["values"], "status": "failed",
+                            "error": f"{type(exc).__name__}: {exc}"} for t in index[fut.key]]
 
         yield rows()
     finally:
@@ -890,7 +935,7 @@ def _hms(s: float) -> str:
 def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None = None,
               dask: str | None = None, resume: bool = False, keep_traces: bool = False,
               figures: bool = True, progress: bool | None = None,
-              executor: Callable | None = None) -> SweepResult:
+              executor: Callable | None = None, batch: int = 1) -> SweepResult:
     """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
 
     Parameters
@@ -911,9 +956,12 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         Report progress on stderr: a bar with ETA when stderr is a terminal, else
         one line per finished run; ``False`` for silence.
     executor : callable, optional
-        ``executor(tasks)`` returning a context manager that yields the rows of
-        :func:`run_task` as runs finish; replaces the pool (e.g. an in-process
-        ``map`` for debugging).
+        ``executor(batches)`` returning a context manager that yields, as they
+        finish, the row lists of :func:`run_batch` for the batches of
+        :func:`batches`; replaces the pool (e.g. an in-process ``map`` for debugging).
+    batch : int
+        Seeds of one case run together as one fleet of independent copies (see
+        :func:`run_batch`); 1 runs every seed on its own.
 
     Returns
     -------
@@ -950,8 +998,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
             len(tasks), len(tasks) - len(todo), len(todo), sys.stderr, sys.stderr.isatty())
         if todo:
             try:
-                with make(todo) as rows:
-                    for row in rows:
+                with make(batches(todo, batch)) as results:
+                    for row in (r for rows in results for r in rows):
                         if row.get("status") == "interrupted":
                             raise KeyboardInterrupt
                         store.append(row)
@@ -999,6 +1047,9 @@ def register(sub) -> None:
     p.add_argument("--resume", action="store_true", help="skip the runs already in --out")
     p.add_argument("--keep-traces", action="store_true", help="save every run's trace.npz "
                    "and summary.json under --out/traces/")
+    p.add_argument("--batch", type=int, default=1, metavar="N",
+                   help="run up to N seeds of a case at once, as one fleet of independent "
+                        "copies (each equal to its own run; default 1)")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=_cli)
 
@@ -1006,10 +1057,13 @@ def register(sub) -> None:
 def _cli(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise ParameterError(f"`--workers` must be an int >= 1; got {args.workers}.")
+    if args.batch < 1:
+        raise ParameterError(f"`--batch` must be an int >= 1; got {args.batch}.")
     spec = load_spec(args.spec)
     out = Path(args.out or Path("sweeps") / spec["name"])
     res = run_sweep(args.spec, out, workers=args.workers, dask=args.dask, resume=args.resume,
-                    keep_traces=args.keep_traces, figures=not args.no_figures)
+                    keep_traces=args.keep_traces, figures=not args.no_figures,
+                    batch=args.batch)
     st = {s: sum(r["status"] == s for r in res.rows) for s in STATUSES}
     viol = sum(a["constraint_violations"] for a in res.aggregates)
     print(f"{spec['name']}: {res.done}/{res.total} runs ({st['ok']} ok, {st['lost-control']} "

@@ -43,9 +43,9 @@ def _spec(tmp_path: Path, text: str, name: str = "spec.toml") -> Path:
     return p
 
 
-def _serial(tasks):
+def _serial(batches):
     """An in-process executor: the same rows as a pool, without process start-up."""
-    return contextlib.nullcontext(map(sweep.run_task, tasks))
+    return contextlib.nullcontext(map(sweep.run_batch, batches))
 
 
 # ---------------------------------------------------------------------------- the spec
@@ -306,10 +306,10 @@ def test_cli_errors(tmp_path, capsys):
 def test_an_interrupted_run_stops_the_sweep_and_is_not_stored(tmp_path):
     spec = _spec(tmp_path, 'base = "paper-noise"\nseeds = [1, 2, 3]\n[set]\nduration = 0.1\n')
 
-    def stops_at_second(tasks):
-        first = sweep.run_task(tasks[0])
-        return contextlib.nullcontext(iter([first, {**first, "key": tasks[1]["key"],
-                                                    "status": "interrupted"}]))
+    def stops_at_second(batches):
+        first = sweep.run_task(batches[0][0])
+        return contextlib.nullcontext(iter([[first], [{**first, "key": batches[1][0]["key"],
+                                                       "status": "interrupted"}]]))
 
     res = sweep.run_sweep(spec, tmp_path / "o", executor=stops_at_second, progress=False)
     assert res.interrupted and (res.done, res.total) == (1, 3)
@@ -332,3 +332,21 @@ def test_progress_bar_on_a_terminal():
     assert text.count("\r") == 6 and text.endswith("\n")
     assert "[" + "#" * 30 + "] 10/10" in text and "ETA 0:00:00" in text
     assert "5/10" in text and "4/10" not in text  # counts on from the resumed runs
+
+
+def test_batched_seeds_give_the_rows_of_separate_runs(tmp_path):
+    """--batch runs a case's seeds as one fleet of independent copies: the same rows."""
+    text = ('base = "paper-noise"\nseeds = [1, 2, 3, 4]\n[set]\nduration = 6.0\n'
+            '[vary]\n"controller.eps" = [0.0005, 0.001]\n')
+    one = sweep.run_sweep(_spec(tmp_path, text), tmp_path / "a", executor=_serial,
+                          progress=False, figures=False)
+    many = sweep.run_sweep(_spec(tmp_path, text), tmp_path / "b", executor=_serial,
+                           progress=False, figures=False, batch=3)
+    key = (lambda r: r["key"])
+    for a, b in zip(sorted(one.rows, key=key), sorted(many.rows, key=key), strict=True):
+        assert a["key"] == b["key"] and a["status"] == b["status"] == "ok"
+        for k, v in a.items():
+            if isinstance(v, float) and not k.endswith("time_s"):
+                assert b[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+    assert sweep.batches([{"case": c} for c in (0, 0, 0, 0, 1, 1)], 3) == \
+        [[{"case": 0}] * 3, [{"case": 0}], [{"case": 1}] * 2]
