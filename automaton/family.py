@@ -39,9 +39,9 @@ import numpy as np
 
 from .block import Block, PortSpec
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
-from .hybrid import Edge
+from .hybrid import Edge, check_edges
 from .trace import Jump
-from .validate import nonnegative_float, positive_int
+from .validate import positive_int
 
 __all__ = ["HybridFamily"]
 
@@ -87,27 +87,7 @@ class HybridFamily(Block):
             raise ParameterError(f"`modes` must be distinct; got {self.mode_names}.")
         self._mode_ix = {m: i for i, m in enumerate(self.mode_names)}
         self._edges = list(edges)
-        unguarded: dict[str, str] = {}
-        for e in self._edges:
-            if not isinstance(e, Edge):
-                raise ParameterError(f"`edges` must hold Edge objects; got {type(e).__name__}.")
-            for end in ("source", "target"):
-                q = getattr(e, end)
-                if q not in self._mode_ix:
-                    raise ParameterError(f"edge {e.label!r}: unknown {end} mode {q!r}"
-                                         f"{did_you_mean(q, self.mode_names)}; modes: "
-                                         f"{self.mode_names}.")
-            if e.direction not in (1, -1):
-                raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
-                                     f"got {e.direction!r}.")
-            nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
-            nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
-            if e.guard is None:
-                if e.source in unguarded:
-                    raise ParameterError(f"mode {e.source!r} has two unguarded edges "
-                                         f"({unguarded[e.source]!r} and {e.label!r}); the "
-                                         f"automaton would be non-deterministic.")
-                unguarded[e.source] = e.label
+        check_edges(self._edges, self.mode_names)
         # Firing preference: priority desc, then declaration order.
         self._order = sorted(range(len(self._edges)), key=lambda i: (-self._edges[i].priority, i))
         self._src = np.array([self._mode_ix[e.source] for e in self._edges], dtype=int)

@@ -167,6 +167,32 @@ class _ReadRecorder(dict):
         return super().get(port, default)
 
 
+def check_edges(edges: Sequence[Edge], names: Sequence[str]) -> None:
+    """Raise a ParameterError for an edge with an unknown mode, a direction other than
+    +1 or -1, a negative hysteresis or dwell, or a second unguarded edge out of a mode
+    (shared by :class:`HybridAutomaton` and :class:`~automaton.family.HybridFamily`)."""
+    unguarded: dict[str, str] = {}
+    for e in edges:
+        if not isinstance(e, Edge):
+            raise ParameterError(f"`edges` must hold Edge objects; got {type(e).__name__}.")
+        for end in ("source", "target"):
+            q = getattr(e, end)
+            if q not in names:
+                raise ParameterError(f"edge {e.label!r}: unknown {end} mode {q!r}"
+                                     f"{did_you_mean(q, names)}; modes: {list(names)}.")
+        if e.direction not in (1, -1):
+            raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
+                                 f"got {e.direction!r}.")
+        nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
+        nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
+        if e.guard is None:
+            if e.source in unguarded:
+                raise ParameterError(f"mode {e.source!r} has two unguarded edges "
+                                     f"({unguarded[e.source]!r} and {e.label!r}); the "
+                                     f"automaton would be non-deterministic.")
+            unguarded[e.source] = e.label
+
+
 class HybridAutomaton(Block):
     """A hybrid I/O automaton that sits in a :class:`~automaton.diagram.Diagram`.
 
@@ -258,26 +284,7 @@ class HybridAutomaton(Block):
         if init_mode not in names:
             raise ParameterError(f"`init_mode`: unknown mode {init_mode!r}"
                                  f"{did_you_mean(init_mode, names)}; modes: {names}.")
-        unguarded: dict[str, str] = {}
-        for e in self._edges:
-            if not isinstance(e, Edge):
-                raise ParameterError(f"`edges` must hold Edge objects; got {type(e).__name__}.")
-            for end in ("source", "target"):
-                q = getattr(e, end)
-                if q not in names:
-                    raise ParameterError(f"edge {e.label!r}: unknown {end} mode {q!r}"
-                                         f"{did_you_mean(q, names)}; modes: {names}.")
-            if e.direction not in (1, -1):
-                raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
-                                     f"got {e.direction!r}.")
-            nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
-            nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
-            if e.guard is None:
-                if e.source in unguarded:
-                    raise ParameterError(f"mode {e.source!r} has two unguarded edges "
-                                         f"({unguarded[e.source]!r} and {e.label!r}); the "
-                                         f"automaton would be non-deterministic.")
-                unguarded[e.source] = e.label
+        check_edges(self._edges, names)
         if "x" in self.outputs and self.outputs["x"] != x0.size:
             raise ShapeError(f"output port 'x' has size {self.outputs['x']} but `x0` has shape "
                              f"{x0.shape}.")

@@ -30,7 +30,7 @@ from automaton.exceptions import ParameterError, did_you_mean
 from automaton.validate import as_array, positive_int
 
 from ..fmi.block import FMUBlock
-from .plant import STATE_NAMES, QuadrotorParams, _unmix_matrix
+from .plant import STATE_NAMES, QuadrotorParams, _unmix_matrix, fleet_ports
 
 __all__ = ["FMUFleet", "FMUUnitWarning", "check_fmu_variables", "check_fmu_units",
            "check_hover_trim", "EXPECTED_UNITS", "HOVER_TOLERANCE"]
@@ -305,16 +305,7 @@ class FMUFleet(Block):
                  parameters: Mapping[str, float] | None = None, array_ports: bool = False):
         n = positive_int("n_agents", n_agents)
         self.array_ports = bool(array_ports)
-        if self.array_ports:
-            ins: dict = {"f_t": (n, 1), "torque": (n, 3), "noise": (n, 3), "disturbance": (n, 3)}
-            outs: dict = {"state": (n, 12)}
-        else:
-            ins = {}
-            for i in range(n):
-                ins.update({f"f_t{i}": 1, f"torque{i}": 3, f"noise{i}": 3,
-                            f"disturbance{i}": 3})
-            outs = {f"state{i}": 12 for i in range(n)}
-        super().__init__(name, ins, outs)
+        super().__init__(name, *fleet_ports(n, self.array_ports))
         x0 = as_array("x0", x0, (n, 12))
         if len(thrusts) != 4 or len(states) != 12:
             raise ParameterError(f"`thrusts` needs 4 names and `states` 12; got {len(thrusts)} "

@@ -217,6 +217,17 @@ class QuadrotorPlant(Block):
         self.x = np.array(state, dtype=float)
 
 
+def fleet_ports(n: int, array_ports: bool) -> tuple[dict, dict]:
+    """Inputs and outputs of a plant of N agents: (N, k) arrays, or ports per agent."""
+    if array_ports:
+        return ({"f_t": (n, 1), "torque": (n, 3), "noise": (n, 3), "disturbance": (n, 3)},
+                {"state": (n, 12)})
+    ins: dict = {}
+    for i in range(n):
+        ins.update({f"f_t{i}": 1, f"torque{i}": 3, f"noise{i}": 3, f"disturbance{i}": 3})
+    return ins, {f"state{i}": 12 for i in range(n)}
+
+
 class QuadrotorFleet(Block):
     """N quadrotors integrated in one vectorised RK4 call.
 
@@ -237,16 +248,7 @@ class QuadrotorFleet(Block):
                  kernel: str = "auto"):
         n = positive_int("n_agents", n_agents)
         self.array_ports = bool(array_ports)
-        if self.array_ports:
-            ins = {"f_t": (n, 1), "torque": (n, 3), "noise": (n, 3), "disturbance": (n, 3)}
-            outs = {"state": (n, 12)}
-        else:
-            ins = {}
-            for i in range(n):
-                ins.update({f"f_t{i}": 1, f"torque{i}": 3, f"noise{i}": 3,
-                            f"disturbance{i}": 3})
-            outs = {f"state{i}": 12 for i in range(n)}
-        super().__init__(name, ins, outs)
+        super().__init__(name, *fleet_ports(n, self.array_ports))
         self.n = n
         self.params = params or QuadrotorParams()
         self.x0 = np.zeros((n, 12)) if x0 is None else as_array("x0", x0, (n, 12))
