@@ -2,7 +2,7 @@
 automata and traces. It knows nothing about quadrotors."""
 
 from .block import Block
-from .blocks import (Constant, Gain, NonlinearIOBlock, ODEBlock, Recorder, StateSpace, Step,
+from .blocks import (Affine, Constant, Gain, NonlinearIOBlock, ODEBlock, Recorder, StateSpace, Step,
                      Sum, Table, UnitDelay, ZeroOrderHold)
 from .diagram import Connection, Diagram
 from .exceptions import (AlgebraicLoopError, FMUError, HycosimError, ParameterError, ShapeError,
@@ -14,7 +14,8 @@ from .master import Master, simulate
 from .trace import Jump, Trace
 
 __all__ = [
-    "Block", "Constant", "Gain", "NonlinearIOBlock", "ODEBlock", "Recorder", "StateSpace", "Step",
+    "Affine", "Block", "Constant", "Gain", "NonlinearIOBlock", "ODEBlock", "Recorder",
+    "StateSpace", "Step",
     "Sum", "Table", "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError",
     "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",

@@ -13,7 +13,7 @@ from .exceptions import ParameterError, ShapeError
 from .integrate import rk4
 from .validate import as_array, positive_int
 
-__all__ = ["Constant", "Step", "Table", "Gain", "Sum", "ZeroOrderHold", "UnitDelay",
+__all__ = ["Constant", "Step", "Table", "Gain", "Affine", "Sum", "ZeroOrderHold", "UnitDelay",
            "StateSpace", "NonlinearIOBlock", "ODEBlock", "Recorder"]
 
 
@@ -113,6 +113,27 @@ class Gain(Block):
 
     def output(self, t: float) -> None:
         self.y["out"] = self.K * self.u["in"] if self.K.ndim == 0 else self.K @ self.u["in"]
+
+
+class Affine(Block):
+    """``out = factor * in + offset`` elementwise (``factor`` and ``offset`` scalars or
+    vectors of ``size``): a linear transformation or unit conversion on a wire."""
+
+    stateless = True
+
+    def __init__(self, name: str, factor=1.0, offset=0.0, size: int = 1):
+        n = positive_int("size", size)
+        self.factor = np.broadcast_to(np.atleast_1d(as_array("factor", factor)), (n,)).copy() \
+            if np.size(factor) in (1, n) else None
+        self.offset = np.broadcast_to(np.atleast_1d(as_array("offset", offset)), (n,)).copy() \
+            if np.size(offset) in (1, n) else None
+        if self.factor is None or self.offset is None:
+            raise ShapeError(f"`factor` and `offset` must be scalars or of size {n}; got "
+                             f"sizes {np.size(factor)} and {np.size(offset)}.")
+        super().__init__(name, {"in": n}, {"out": n}, feedthrough=True)
+
+    def output(self, t: float) -> None:
+        self.y["out"] = self.factor * self.u["in"] + self.offset
 
 
 class Sum(Block):

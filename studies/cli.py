@@ -12,7 +12,7 @@ import sys
 __all__ = ["main"]
 
 _COMMANDS = ["studies.run", "studies.paper.study", "studies.stability_report", "studies.fmu_cli",
-             "studies.animate"]
+             "studies.animate", "studies.ssp_cli"]
 
 
 def _parser() -> argparse.ArgumentParser:

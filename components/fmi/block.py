@@ -133,6 +133,10 @@ class _FMUBase(Block):
         ft = self._feedthrough(ins, outs)
         super().__init__(name, {p: len(es) for p, es in ins.items()},
                          {p: len(es) for p, es in outs.items()}, feedthrough=ft)
+        #: port -> the FMU variables (``u[k]`` for an array element) it maps, per direction
+        self.port_variables: dict[str, dict[str, list[str]]] = {
+            d: {p: [e.var.name if e.size == 1 else f"{e.var.name}[{e.k + 1}]" for e in es]
+                for p, es in m.items()} for d, m in (("inputs", ins), ("outputs", outs))}
         self._in_groups, self._in_plan = self._plan(ins, is_input=True)
         self._out_groups, self._out_plan = self._plan(outs, is_input=False)
         for port, dtype, _ in self._out_plan:

@@ -1,0 +1,252 @@
+"""SSP import and export (components.fmi.ssp, Diagram.from_ssp / to_ssp, hycosim run-ssp).
+
+The systems are two instances of our Van der Pol FMU (fmus/models/vdp, FMI 2.0,
+forcing input ``f``): A drives B through a wire with a linear transformation or
+a unit conversion, B's ``mu`` comes from an ``.ssv`` parameter set.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from automaton import Affine, Diagram, Master, ParameterError
+from components.fmi.block import FMUBlock
+from fmus.build import build_model
+from studies.cli import main
+
+SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+
+
+@pytest.fixture(scope="module")
+def vdp(tmp_path_factory):
+    return build_model("vdp", 2, tmp_path_factory.mktemp("ssp_fmus"))
+
+
+def _ssd(body: str, *, units: str = "", experiment: str =
+         '<ssd:DefaultExperiment startTime="0" stopTime="2"/>') -> str:
+    return (f'<?xml version="1.0" encoding="UTF-8"?>\n'
+            f'<ssd:SystemStructureDescription xmlns:ssd="{SSD}" xmlns:ssc="{SSC}" '
+            f'xmlns:ssv="{SSV}" version="1.0" name="two">{body}{units}{experiment}'
+            f'</ssd:SystemStructureDescription>')
+
+
+def _component(name: str, connectors: str, bindings: str = "") -> str:
+    return (f'<ssd:Component name="{name}" type="application/x-fmu-sharedlibrary" '
+            f'source="resources/vdp.fmu"><ssd:Connectors>{connectors}</ssd:Connectors>'
+            f'{bindings}</ssd:Component>')
+
+
+A_CONNECTORS = ('<ssd:Connector name="x0" kind="output"><ssc:Real unit="{ua}"/></ssd:Connector>'
+                '<ssd:Connector name="x1" kind="output"/>')
+B_CONNECTORS = ('<ssd:Connector name="f" kind="input"><ssc:Real unit="{ub}"/></ssd:Connector>'
+                '<ssd:Connector name="x0" kind="output"/><ssd:Connector name="x1" kind="output"/>')
+B_BINDING = ('<ssd:ParameterBindings><ssd:ParameterBinding source="resources/b.ssv"/>'
+             '</ssd:ParameterBindings>')
+TRANSFORM = '<ssc:LinearTransformation factor="0.5" offset="0.25"/>'
+PARAMS = (f'<?xml version="1.0"?><ssv:ParameterSet xmlns:ssv="{SSV}" version="1.0" name="b">'
+          f'<ssv:Parameters><ssv:Parameter name="mu"><ssv:Real value="2.5"/></ssv:Parameter>'
+          f'<ssv:Parameter name="x00"><ssv:Real value="0.5"/></ssv:Parameter>'
+          f'</ssv:Parameters></ssv:ParameterSet>')
+
+
+def _system(connection_body: str = TRANSFORM, ua: str = "m", ub: str = "m",
+            extra_elements: str = "", units: str = "", params: str = PARAMS,
+            conn_attrs: str = "", experiment=None) -> tuple[str, str]:
+    # x00 is not a variable of vdp: PARAMS without it is the valid set
+    body = (f'<ssd:System name="two"><ssd:Elements>'
+            f'{_component("A", A_CONNECTORS.format(ua=ua))}'
+            f'{_component("B", B_CONNECTORS.format(ub=ub), B_BINDING)}{extra_elements}'
+            f'</ssd:Elements><ssd:Connections>'
+            f'<ssd:Connection startElement="A" startConnector="x0" endElement="B" '
+            f'endConnector="f"{conn_attrs}>{connection_body}</ssd:Connection>'
+            f'</ssd:Connections></ssd:System>')
+    kw = {} if experiment is None else {"experiment": experiment}
+    return _ssd(body, units=units, **kw), params
+
+
+VALID_PARAMS = PARAMS.replace('<ssv:Parameter name="x00"><ssv:Real value="0.5"/>'
+                              '</ssv:Parameter>', "")
+
+
+def _write_ssp(path: Path, vdp: Path, ssd: str, ssv: str = VALID_PARAMS) -> Path:
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        z.write(vdp, "resources/vdp.fmu")
+        z.writestr("resources/b.ssv", ssv)
+    return path
+
+
+def _by_hand(vdp: Path) -> Diagram:
+    d = Diagram()
+    d.add(FMUBlock("A", vdp, inputs={}, outputs={"x0": "x0", "x1": "x1"}))
+    d.add(FMUBlock("B", vdp, inputs={"f": "f"}, outputs={"x0": "x0", "x1": "x1"},
+                   parameters={"mu": 2.5}))
+    d.add(Affine("gain", 0.5, 0.25))
+    d.connect("A.x0", "gain.in")
+    d.connect("gain.out", "B.f")
+    return d
+
+
+def _run(d: Diagram, stop: float = 2.0, h: float = 0.01):
+    return Master(d, h, record={"a": "A.x0", "b0": "B.x0", "b1": "B.x1"}).run(stop)
+
+
+def test_ssp_with_linear_transformation_and_ssv_equals_the_diagram_by_hand(vdp, tmp_path):
+    d = Diagram.from_ssp(_write_ssp(tmp_path / "two.ssp", vdp, _system()[0]))
+    assert sorted(d.blocks) == ["A", "A:x0->B:f", "B"]
+    assert d.blocks["B"].parameters == {"mu": [2.5]}
+    assert d.default_experiment == (0.0, 2.0)
+    got, want = _run(d), _run(_by_hand(vdp))
+    for k in ("a", "b0", "b1"):
+        np.testing.assert_allclose(got[k], want[k], rtol=0, atol=1e-12)
+    # the test can fail: without the transformation and the parameter B moves otherwise
+    plain = Diagram([FMUBlock("A", vdp, inputs={}), FMUBlock("B", vdp)])
+    plain.connect("A.x0", "B.f")
+    assert np.max(np.abs(_run(plain)["b0"] - want["b0"])) > 1e-2
+
+
+def test_ssd_file_with_unit_conversion(vdp, tmp_path):
+    units = ('<ssd:Units><ssc:Unit name="km"><ssc:BaseUnit m="1" factor="1000"/></ssc:Unit>'
+             '<ssc:Unit name="m"><ssc:BaseUnit m="1"/></ssc:Unit></ssd:Units>')
+    (tmp_path / "resources").mkdir()
+    shutil.copy(vdp, tmp_path / "resources" / "vdp.fmu")
+    (tmp_path / "resources" / "b.ssv").write_text(VALID_PARAMS)
+    ssd = tmp_path / "two.ssd"
+    ssd.write_text(_system("", ua="km", ub="m", units=units)[0])
+    d = Diagram.from_ssp(ssd)
+    g = d.blocks["A:x0->B:f"]
+    assert (g.factor[0], g.offset[0]) == (1000.0, 0.0)
+    # suppressed: a plain wire
+    ssd.write_text(_system("", ua="km", ub="m", units=units,
+                           conn_attrs=' suppressUnitConversion="true"')[0])
+    assert sorted(Diagram.from_ssp(ssd).blocks) == ["A", "B"]
+
+
+BAD = [
+    (dict(extra_elements='<ssd:System name="inner"/>'), "ssd:System name='inner'.*nested"),
+    (dict(extra_elements='<ssd:SignalDictionaryReference name="s"/>'), "signal dictionaries"),
+    (dict(extra_elements='<ssd:Component name="C" type="application/x-ssp-package" '
+                         'source="resources/vdp.fmu"/>'), "Component name='C'.*only FMU"),
+    (dict(extra_elements='<ssd:Component name="C" source="resources/none.fmu"/>'),
+     "none.fmu' is not in the SSP"),
+    (dict(extra_elements='<ssd:Component name="C" source="/abs/c.fmu"/>'), "relative"),
+    (dict(extra_elements='<ssd:Component name="C" source="resources/vdp.fmu" '
+                         'implementation="ModelExchange"/>'), "only co-simulation"),
+    (dict(connection_body='<ssc:BooleanMappingTransformation/>'), "mapping transformations"),
+    (dict(connection_body='<ssc:LinearTransformation factor="two"/>'),
+     "LinearTransformation.*factor='two' is not a number"),
+    (dict(ua="km", ub="m", connection_body=""), "unit 'km' is not defined"),
+    (dict(ua="s", ub="m", connection_body="", units=(
+        '<ssd:Units><ssc:Unit name="s"><ssc:BaseUnit s="1"/></ssc:Unit>'
+        '<ssc:Unit name="m"><ssc:BaseUnit m="1"/></ssc:Unit></ssd:Units>')),
+     "different dimensions"),
+    (dict(params=PARAMS), "Component name='B'.*no variable 'x00'"),
+    (dict(params=VALID_PARAMS.replace('value="2.5"', 'value="fast"')),
+     "ssv:Real.*'fast' is not a number"),
+    (dict(params=VALID_PARAMS.replace("ssv:Real", "ssv:Binary")), "ssv:Binary.*not supported"),
+    (dict(params="<oops"), "b.ssv' is not well-formed XML"),
+    (dict(experiment='<ssd:DefaultExperiment startTime="1" stopTime="0"/>'),
+     "DefaultExperiment.*stopTime must be after"),
+]
+
+
+@pytest.mark.parametrize("kw, match", BAD)
+def test_every_unsupported_or_malformed_element_is_one_clear_error(vdp, tmp_path, kw, match):
+    params = kw.pop("params", VALID_PARAMS)
+    ssd, _ = _system(**kw)
+    with pytest.raises(ParameterError, match=match):
+        Diagram.from_ssp(_write_ssp(tmp_path / "bad.ssp", vdp, ssd, params))
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda s: s.replace('startElement="A" ', ""), "system's own connectors"),
+    (lambda s: s.replace('endConnector="f"', 'endConnector="mu2"'), "no variable 'mu2'"),
+    (lambda s: s.replace('endElement="B"', 'endElement="Z"'), "endElement 'Z' is not a comp"),
+    (lambda s: s.replace('endConnector="f"', 'endConnector="x1"'),
+     "endConnector 'x1' is 'output', not an input"),
+    (lambda s: s.replace('name="B"', 'name="A"'), "already in the system"),
+    (lambda s: s.replace("</ssd:System>", "</ssd:Sys>"), "not well-formed XML"),
+    (lambda s: s.replace(' source="resources/vdp.fmu"', "", 1), "'source' is missing"),
+])
+def test_malformed_descriptions(vdp, tmp_path, edit, match):
+    with pytest.raises(ParameterError, match=match):
+        Diagram.from_ssp(_write_ssp(tmp_path / "bad.ssp", vdp, edit(_system()[0])))
+
+
+def test_bad_paths(vdp, tmp_path):
+    with pytest.raises(ParameterError, match="does not exist"):
+        Diagram.from_ssp(tmp_path / "none.ssp")
+    (tmp_path / "x.txt").write_text("x")
+    with pytest.raises(ParameterError, match=r"must be an \.ssp archive or an \.ssd"):
+        Diagram.from_ssp(tmp_path / "x.txt")
+    (tmp_path / "x.ssp").write_text("x")
+    with pytest.raises(ParameterError, match="not a zip"):
+        Diagram.from_ssp(tmp_path / "x.ssp")
+    with zipfile.ZipFile(tmp_path / "e.ssp", "w") as z:
+        z.writestr("other.ssd", "")
+    with pytest.raises(ParameterError, match="no SystemStructure.ssd"):
+        Diagram.from_ssp(tmp_path / "e.ssp")
+
+
+def test_export_then_import_gives_the_same_diagram(vdp, tmp_path):
+    d = Diagram()
+    d.add(FMUBlock("A", vdp, inputs={}, parameters={"mu": 0.75, "h_fixed": 5e-4}))
+    d.add(FMUBlock("B", vdp, parameters={"mu": 1.0 / 3.0}))
+    d.add(FMUBlock("C", vdp, outputs={"x1": "x1"}))
+    d.connect("A.x0", "B.f")
+    d.set_input("C.f", [0.125])
+    d.default_experiment = (0.0, 1.5)
+    back = Diagram.from_ssp(d.to_ssp(tmp_path / "out" / "sys.ssp"))
+
+    def shape(dg: Diagram):
+        return ({n: (type(b).__name__, Path(b.path).read_bytes(), b.port_variables,
+                     b.parameters) for n, b in dg.blocks.items()},
+                dg.connections, {k: v.tolist() for k, v in dg.fixed_inputs.items()},
+                dg.default_experiment)
+
+    assert shape(back) == shape(d)
+    np.testing.assert_array_equal(Master(back, 0.01).run(0.5)["B.x0"],
+                                  Master(d, 0.01).run(0.5)["B.x0"])
+
+
+def test_export_refuses_what_ssp_cannot_hold(vdp, tmp_path):
+    d = Diagram([FMUBlock("A", vdp, inputs={}, outputs={"both": ["x0", "x1"]})])
+    with pytest.raises(ParameterError, match=r"output port 'both' of block 'A' maps \['x0', "):
+        d.to_ssp(tmp_path / "a.ssp")
+    d = Diagram([FMUBlock("A", vdp, inputs={}), Affine("g", 2.0)])
+    with pytest.raises(ParameterError, match="block 'g' is a Affine; only FMU blocks"):
+        d.to_ssp(tmp_path / "a.ssp")
+    with pytest.raises(ParameterError, match=r"must end in \.ssp"):
+        d.to_ssp(tmp_path / "a.zip")
+
+
+def test_cli_run_ssp(vdp, tmp_path):
+    ssp = _write_ssp(tmp_path / "two.ssp", vdp, _system()[0])
+    assert main(["run-ssp", str(ssp), "--step", "0.01", "--out", str(tmp_path / "o")]) == 0
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["t_reached"] == pytest.approx(2.0) and summary["stop"] == 2.0
+    trace = np.load(tmp_path / "o" / "trace.npz")
+    want = _run(_by_hand(vdp))
+    np.testing.assert_allclose(trace["B.x0"], want["b0"], rtol=0, atol=1e-12)
+    assert main(["run-ssp", str(ssp), "--step", "0.01", "--stop", "0.5", "--out",
+                 str(tmp_path / "o"), "--force"]) == 0
+    assert json.loads((tmp_path / "o" / "summary.json").read_text())["stop"] == 0.5
+
+
+def test_cli_run_ssp_errors(vdp, tmp_path, capsys):
+    ssp = _write_ssp(tmp_path / "two.ssp", vdp, _system()[0])
+    assert main(["run-ssp", str(tmp_path / "none.ssp"), "--step", "0.01"]) == 2
+    assert capsys.readouterr().err.splitlines()[0].startswith("hycosim run-ssp: error: `path`")
+    nostop = _write_ssp(tmp_path / "n.ssp", vdp, _system(experiment="")[0])
+    assert main(["run-ssp", str(nostop), "--step", "0.01", "--out", str(tmp_path / "o")]) == 2
+    assert "--stop" in capsys.readouterr().err.splitlines()[0]
+    assert main(["run-ssp", str(ssp), "--step", "0", "--out", str(tmp_path / "o")]) == 2
+    assert "`--step` must be" in capsys.readouterr().err.splitlines()[0]
