@@ -41,7 +41,8 @@ def test_sphinx_builds_the_docs_with_warnings_as_errors(tmp_path):
 def test_every_module_is_in_the_api_reference():
     api = (DOCS / "api.md").read_text()
     listed = set(re.findall(r"\.\. automodule:: (\S+)", api))
-    skip = {"fmus.pythonfmu.quadrotor_py"}  # imports pythonfmu, which the docs do not need
+    # these import pythonfmu, which the docs do not need
+    skip = {"fmus.pythonfmu.quadrotor_py", "fmus.pythonfmu.attitude_controller"}
     for pkg in ("automaton", "components", "studies", "fmus"):
         for p in (ROOT / pkg).rglob("*.py"):
             rel = p.relative_to(ROOT).with_suffix("")

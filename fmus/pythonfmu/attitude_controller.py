@@ -1,0 +1,88 @@
+"""A hycosim attitude controller (hybrid switch, MPC or tube-MPC of a scenario) as an
+FMI 2.0 co-simulation FMU, exported with pythonfmu by ``hycosim fmu
+export-controller`` (:mod:`studies.controller_fmu`).
+
+Inputs: the plant's 12 states (``x`` .. ``dpsi``), the attitude reference
+(``phi_ref``, ``theta_ref``, ``psi_ref``, rad) and the total thrust ``f_t`` (N,
+start: hover). Outputs: the rotor thrusts ``T1`` .. ``T4`` (N, saturated to
+[0, t_max]), the commanded torque ``tau1`` .. ``tau3`` (N m) and ``mode`` (0 MPC,
+1 TUBE). The outputs depend directly on the inputs: they are computed when read,
+from the inputs set at the current communication point, exactly as hycosim's
+master evaluates the Python blocks; the controller samples at the scenario's
+``dt`` and holds its output in between.
+
+The design (the scenario's numbers) is the ``CONFIG`` literal the exporter writes
+into its copy of this module. The FMU runs hycosim's Python code, so the Python
+that loads it must have hycosim installed.
+"""
+
+from xml.etree.ElementTree import SubElement
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+
+CONFIG = None  # the exporter replaces this line by the scenario's design
+
+STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi")
+REFS = ("phi_ref", "theta_ref", "psi_ref")
+
+
+class HycosimAttitude(Fmi2Slave):
+    author = "hycosim"
+    description = "hycosim attitude controller (MPC / tube-MPC / hybrid switch)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        if CONFIG is None:
+            raise RuntimeError("build this FMU with `hycosim fmu export-controller`")
+        self._config = CONFIG
+        p = CONFIG["plant"]
+        self._in = {n: 0.0 for n in STATES + REFS}
+        self._in["f_t"] = float(p["m"]) * float(p["g"])
+        for n in STATES + REFS + ("f_t",):
+            self.register_variable(Real(n, causality=Fmi2Causality.input, start=self._in[n],
+                                        getter=lambda n=n: self._in[n],
+                                        setter=lambda v, n=n: self._set(n, v)))
+        self._out = {f"T{i}": 0.0 for i in range(1, 5)}
+        self._out.update({f"tau{i}": 0.0 for i in range(1, 4)})
+        for n in self._out:
+            self.register_variable(Real(n, causality=Fmi2Causality.output,
+                                        getter=lambda n=n: self._read(n)))
+        self.register_variable(Integer("mode", causality=Fmi2Causality.output,
+                                       variability=Fmi2Variability.discrete,
+                                       getter=lambda: self._read("mode")))
+        self._loop = None
+        self._t = 0.0
+
+    def to_xml(self, model_options=dict()):  # noqa: B006 (pythonfmu's signature)
+        # pythonfmu lists the outputs but not the initial unknowns FMI 2.0 requires of
+        # outputs computed at initialisation: every output, depending on every input
+        root = super().to_xml(model_options)
+        structure = root.find("ModelStructure")
+        initial = SubElement(structure, "InitialUnknowns")
+        for i, v in enumerate(self.vars.values()):
+            if v.causality == Fmi2Causality.output:
+                SubElement(initial, "Unknown", attrib=dict(index=str(i + 1)))
+        return root
+
+    def _set(self, name, value):
+        self._in[name] = float(value)
+        if self._loop is not None:
+            self._loop.dirty = True
+
+    def _read(self, name):
+        if self._loop is None:
+            return 0 if name == "mode" else self._out.get(name, 0.0)
+        return self._loop.read(self._t, self._in)[name]
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._t = float(start_time)
+
+    def exit_initialization_mode(self):
+        from studies.controller_fmu import AttitudeLoop
+
+        self._loop = AttitudeLoop(self._config, self._t)
+
+    def do_step(self, current_time, step_size):
+        self._loop.step(float(current_time), float(step_size), self._in)
+        self._t = float(current_time) + float(step_size)
+        return True
