@@ -19,6 +19,7 @@ must be importable there. Building needs ``pip install 'hycosim[pythonfmu]'``.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -179,19 +180,16 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
     text = SCRIPT.read_text()
     if _MARK not in text:
         raise HycosimError(f"{SCRIPT} lost its CONFIG line; cannot embed the design.")
+    # pythonfmu imports the FMU's module by its file name into the loading process: a name
+    # of its own per design, so two exported controllers can run side by side
+    digest = hashlib.sha256(repr(config).encode()).hexdigest()[:12]
     with tempfile.TemporaryDirectory(prefix="hycosim-ctrl-") as tmp:
-        script = Path(tmp) / SCRIPT.name
+        script = Path(tmp) / f"hycosim_attitude_{digest}.py"
         script.write_text(text.replace(_MARK, f"CONFIG = {config!r}"))
-        part = Path(tmp) / "HycosimAttitude.fmu"
-        FmuBuilder.build_FMU(script, dest=part)
-        os.replace(part, target) if part.stat().st_dev == out.stat().st_dev else \
-            _copy_into(part, target)
+        part = out / f".{target.stem}.part.fmu"  # same folder: an atomic rename
+        try:
+            FmuBuilder.build_FMU(script, dest=part)
+            os.replace(part, target)
+        finally:
+            part.unlink(missing_ok=True)
     return target
-
-
-def _copy_into(src: Path, target: Path) -> None:
-    import shutil
-
-    tmp = target.with_name(target.name + ".part")
-    shutil.copyfile(src, tmp)
-    os.replace(tmp, target)

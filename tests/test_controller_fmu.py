@@ -10,11 +10,14 @@ import pytest
 
 from automaton import Constant, Diagram, Master, ParameterError
 from components.fmi.block import FMUBlock
-from components.quadrotor.attitude import AttitudeError, attitude_switch
+from components.control.blocks import DisturbanceEstimator, MPCController, TubeController
+from components.quadrotor.attitude import (MODE_CODES, AttitudeError, attitude_error_model,
+                                           attitude_switch)
 from components.quadrotor.mixer import Mixer
 from components.quadrotor.plant import QuadrotorParams
 from fmus.build import build_fmu
 from studies.cli import main
+from studies.controller_fmu import AttitudeLoop, controller_config
 from studies.paper.formation_diagram import controllers
 from studies.run import ATTITUDE_ERROR_LIMIT_RAD
 from studies.scenario import load_scenario
@@ -27,24 +30,44 @@ DURATION = 3.0  # s: MPC, the switch to TUBE after the 0.5 s dwell, and back
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ctrl_fmus")
-    assert main(["fmu", "export-controller", "paper-nominal", "--out", str(out)]) == 0
-    return build_fmu(2, out), out / "hycosim_attitude_paper-nominal_hybrid.fmu"
+def out(tmp_path_factory):
+    return tmp_path_factory.mktemp("ctrl_fmus")
 
 
-def _python_loop(plant_fmu) -> Master:
-    sc = load_scenario("paper-nominal")
-    P, c, dt = QuadrotorParams(), sc["controller"], sc["dt"]
+@pytest.fixture(scope="module")
+def plant_fmu(out):
+    return build_fmu(2, out)
+
+
+@pytest.fixture(scope="module", params=["hybrid", "mpc", "tube"])
+def ctrl_fmu(out, request):
+    mode = request.param
+    assert main(["fmu", "export-controller", "paper-nominal", "--mode", mode,
+                 "--out", str(out)]) == 0
+    return mode, out / f"hycosim_attitude_paper-nominal_{mode}.fmu"
+
+
+def _controller(mode: str, sc: dict, P: QuadrotorParams):
+    c, dt = sc["controller"], sc["dt"]
     mpc, tube, _, _ = controllers(sc, P)
+    if mode == "mpc":
+        return MPCController("ctrl", mpc, period=dt)
+    if mode == "tube":
+        return TubeController("ctrl", tube, period=dt)
+    return attitude_switch("ctrl", mpc, tube, dt, eps=c["eps"], hysteresis=c["hysteresis"],
+                           dwell=c["dwell"])
+
+
+def _python_loop(plant_fmu, mode: str) -> Master:
+    sc = load_scenario("paper-nominal")
+    P, dt = QuadrotorParams(), sc["dt"]
     d = Diagram()
     d.add(FMUBlock("plant", plant_fmu, inputs={"thrusts": ["T1", "T2", "T3", "T4"]},
                    outputs={"state": list(STATES)}, parameters=TILT))
     d.add(Constant("ref", np.zeros(3)))
     d.add(Constant("f_t", [P.m * P.g]))
     d.add(AttitudeError("err", dt))
-    d.add(attitude_switch("ctrl", mpc, tube, dt, eps=c["eps"], hysteresis=c["hysteresis"],
-                          dwell=c["dwell"]))
+    d.add(_controller(mode, sc, P))
     d.add(Mixer("mixer", P))
     for src, dst in (("plant.state", "err.state"), ("ref.out", "err.attitude_ref"),
                      ("err.xi", "ctrl.x"), ("f_t.out", "mixer.f_t"), ("ctrl.u", "mixer.torque"),
@@ -53,15 +76,16 @@ def _python_loop(plant_fmu) -> Master:
     return Master(d, dt)
 
 
-def test_exported_controller_passes_fmpy_validate(fmus):
+def test_exported_controller_passes_fmpy_validate(ctrl_fmu):
     from fmpy.validation import validate_fmu
 
-    assert validate_fmu(str(fmus[1])) == []
-    assert FMUBlock("c", fmus[1]).feedthrough  # outputs from this sample's inputs
+    assert validate_fmu(str(ctrl_fmu[1])) == []
+    assert FMUBlock("c", ctrl_fmu[1]).feedthrough  # outputs from this sample's inputs
 
 
-def test_round_trip_two_fmus_in_an_ssp_match_the_python_attitude_loop(fmus, tmp_path):
-    plant_fmu, ctrl_fmu = fmus
+def test_round_trip_two_fmus_in_an_ssp_match_the_python_attitude_loop(plant_fmu, ctrl_fmu,
+                                                                      tmp_path):
+    mode, ctrl_fmu = ctrl_fmu
     d = Diagram()
     d.add(FMUBlock("plant", plant_fmu, inputs={f"T{i}": f"T{i}" for i in range(1, 5)},
                    parameters=TILT))
@@ -73,20 +97,78 @@ def test_round_trip_two_fmus_in_an_ssp_match_the_python_attitude_loop(fmus, tmp_
     system = Diagram.from_ssp(d.to_ssp(tmp_path / "loop.ssp"))
     assert sorted(system.blocks) == ["ctrl", "plant"]  # both FMUs, no Python block
     got = Master(system, 0.01).run(DURATION)
-    want = _python_loop(plant_fmu).run(DURATION)
+    want = _python_loop(plant_fmu, mode).run(DURATION)
     X = np.column_stack([got[f"plant.{s}"][:, 0] for s in STATES])
     np.testing.assert_allclose(X, want["plant.state"], rtol=0, atol=1e-6)
-    np.testing.assert_array_equal(got["ctrl.mode"].ravel(), want.modes["ctrl"].ravel())
-    assert 0 < want.modes["ctrl"].sum() < len(want.t)  # both modes were used
+    U = np.column_stack([got[f"ctrl.tau{i}"][:, 0] for i in (1, 2, 3)])
+    np.testing.assert_allclose(U, want["ctrl.u"], rtol=0, atol=1e-6)
+    if mode == "hybrid":
+        np.testing.assert_array_equal(got["ctrl.mode"].ravel(), want.modes["ctrl"].ravel())
+        assert 0 < want.modes["ctrl"].sum() < len(want.t)  # both modes were used
+    else:
+        assert set(got["ctrl.mode"].ravel()) == {MODE_CODES[mode.upper()]}
     att = np.abs(X[:, 6:9])
     assert att.max() < ATTITUDE_ERROR_LIMIT_RAD and att[-1].max() < 1e-6
+
+
+def _inputs(state) -> dict:
+    P = QuadrotorParams()
+    return {**dict(zip(STATES, map(float, state))), "phi_ref": 0.0, "theta_ref": 0.0,
+            "psi_ref": 0.0, "f_t": P.m * P.g}
+
+
+def test_new_inputs_at_the_same_time_replace_the_sample(plant_fmu):
+    """An importer may set the inputs twice at one time (iteration): the second set
+    must give what a fresh loop gives for it, not advance the controller twice (the
+    first read moved u_prev, which bounds the next torque's rate)."""
+    config = controller_config(load_scenario("paper-nominal"), "hybrid")
+    a, b = AttitudeLoop(config), AttitudeLoop(config)
+    s1, s2 = np.zeros(12), np.zeros(12)
+    s1[6], s2[6] = 0.02, -0.01
+    a.read(0.0, _inputs(s1))
+
+    def close(u, v):  # the QP solver's warm start is not rolled back: a few ulps
+        return all(abs(u[k] - v[k]) < 1e-12 for k in u)
+
+    assert close(a.read(0.0, _inputs(s2)), b.read(0.0, _inputs(s2)))
+    a.step(0.0, 0.01, _inputs(s2))
+    b.step(0.0, 0.01, _inputs(s2))
+    assert close(a.read(0.01, _inputs(s1)), b.read(0.01, _inputs(s1)))
+
+
+def test_offset_free_design_matches_the_python_blocks():
+    """With controller.offset_free the loop holds the disturbance estimator too."""
+    sc = load_scenario("paper-nominal", {"controller.offset_free": True,
+                                         "controller.kind": "mpc"})
+    P, dt = QuadrotorParams(), sc["dt"]
+    loop = AttitudeLoop(controller_config(sc, "mpc"))
+    assert loop.est is not None
+    mpc, _, _, _ = controllers(sc, P)
+    A, B = attitude_error_model(P.inertia, dt)
+    ctrl, est = MPCController("c", mpc, period=dt), DisturbanceEstimator(
+        "e", A, B, gain=sc["controller"]["estimator_gain"], period=dt)
+    for blk in (ctrl, est):
+        blk.initialize(0.0)
+    rng = np.random.default_rng(3)
+    for k in range(20):
+        state = np.zeros(12)
+        state[6:9], state[9:] = rng.normal(0, 0.02, 3), rng.normal(0, 0.05, 3)
+        got = loop.read(k * dt, _inputs(state))
+        est.u["x"] = ctrl.u["x"] = state[[6, 7, 8, 9, 10, 11]]
+        est.output(k * dt)
+        ctrl.u["d"] = est.y["d"]
+        ctrl.output(k * dt)
+        np.testing.assert_allclose([got[f"tau{i}"] for i in (1, 2, 3)], ctrl.y["u"],
+                                   rtol=0, atol=1e-12)
+        loop.step(k * dt, dt, _inputs(state))
+        est.u["u"] = ctrl.y["u"]
+        for blk in (est, ctrl):
+            blk.do_step(k * dt, dt)
 
 
 def test_export_controller_errors(tmp_path, capsys):
     assert main(["fmu", "export-controller", "no-such-scenario", "--out", str(tmp_path)]) == 2
     assert capsys.readouterr().err.splitlines()[0].startswith(
         "hycosim fmu: error: `scenario` 'no-such-scenario' is neither")
-    from studies.controller_fmu import controller_config
-
     with pytest.raises(ParameterError, match="`mode` must be one of"):
         controller_config(load_scenario("paper-nominal"), "pid")
