@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from automaton import Affine, Diagram, Master, ParameterError
+from automaton import Affine, Diagram, Master, ParameterError, ShapeError
 from components.fmi.block import FMUBlock
 from fmus.build import build_model
 from studies.cli import main
@@ -179,6 +179,34 @@ def test_every_unsupported_or_malformed_element_is_one_clear_error(vdp, tmp_path
 def test_malformed_descriptions(vdp, tmp_path, edit, match):
     with pytest.raises(ParameterError, match=match):
         Diagram.from_ssp(_write_ssp(tmp_path / "bad.ssp", vdp, edit(_system()[0])))
+
+
+def test_component_without_output_connectors_gets_every_output(vdp, tmp_path):
+    ssd = _system()[0].replace('<ssd:Connector name="x0" kind="output"><ssc:Real unit="m"/>'
+                               '</ssd:Connector><ssd:Connector name="x1" kind="output"/>', "", 1)
+    d = Diagram.from_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
+    assert d.blocks["A"].port_variables["outputs"] == {"x0": ["x0"], "x1": ["x1"]}
+
+
+def test_connectors_that_would_share_a_port_name(vdp, tmp_path):
+    ssd = _system()[0].replace('<ssd:Connector name="x1" kind="output"/>',
+                               '<ssd:Connector name="x_1" kind="output"/>'
+                               '<ssd:Connector name="x.1" kind="output"/>', 1)
+    with pytest.raises(ParameterError, match=r"Component name='A'.*'x_1' and 'x\.1' would "
+                                             r"both be the port 'x_1'"):
+        Diagram.from_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
+
+
+def test_affine_block():
+    a = Affine("a", [2.0, -1.0], 0.5, size=2)
+    a.u["in"] = np.array([1.0, 3.0])
+    a.output(0.0)
+    np.testing.assert_array_equal(a.y["out"], [2.5, -2.5])
+    with pytest.raises(ShapeError, match="`factor` and `offset` must be scalars or of size 2; "
+                                         "got sizes 3 and 1"):
+        Affine("a", [1.0, 2.0, 3.0], size=2)
+    with pytest.raises(ParameterError, match="`size` must be"):
+        Affine("a", 1.0, size=0)
 
 
 def test_bad_paths(vdp, tmp_path):

@@ -65,7 +65,8 @@ from automaton.blocks import Affine
 from automaton.diagram import Diagram
 from automaton.exceptions import HycosimError, ParameterError
 
-from .block import FMUBlock
+from .block import FMUBlock, read_description
+from .variables import is_signal
 
 __all__ = ["NS", "read_ssp", "write_ssp"]
 
@@ -136,6 +137,16 @@ def _parse(path: Path, what: str) -> ET.Element:
 
 def _port(connector: str) -> str:
     return connector.replace(".", "_")
+
+
+def _ports(c: _Component, connectors) -> dict[str, str]:
+    """Port name -> connector; two connectors that would share a port name are an error."""
+    out: dict[str, str] = {}
+    for k in connectors:
+        if out.setdefault(_port(k), k) != k:
+            raise _bad(c.el, f"the connectors {out[_port(k)]!r} and {k!r} would both be the "
+                             f"port {_port(k)!r} (port names have no dots).")
+    return out
 
 
 @dataclass
@@ -408,13 +419,18 @@ def _diagram(top: ET.Element, root: Path) -> Diagram:
         connected = {y for _, _, _, b, y, _ in wires if b == c.name}
         fixed = {k: v for k, v in c.values.items()
                  if c.connectors.get(k, ("",))[0] == "input" and k not in connected}
-        ins = {_port(k): k for k in [*connected, *sorted(fixed)]}
         outs = [k for k, (kind, _) in c.connectors.items() if kind == "output"]
-        outs += [x for _, a, x, _, _, _ in wires if a == c.name and x not in outs]
         params = {k: v for k, v in c.values.items() if k not in fixed}
         try:
-            block = FMUBlock(c.name, c.source, inputs=ins,
-                             outputs={_port(k): k for k in outs} if outs else None,
+            if not outs:  # none declared: every output of the FMU
+                outs = [v.name for v in read_description(c.source).modelVariables
+                        if v.causality == "output" and is_signal(v)]
+        except HycosimError as exc:
+            raise _bad(c.el, str(exc)) from None
+        outs += [x for _, a, x, _, _, _ in wires if a == c.name and x not in outs]
+        ins, out_ports = _ports(c, [*connected, *sorted(fixed)]), _ports(c, outs)
+        try:
+            block = FMUBlock(c.name, c.source, inputs=ins, outputs=out_ports,
                              parameters=params)
         except HycosimError as exc:
             raise _bad(c.el, str(exc)) from None
