@@ -2,8 +2,8 @@
 automata and traces. It knows nothing about quadrotors."""
 
 from .block import Block
-from .blocks import (Affine, Constant, Gain, NonlinearIOBlock, ODEBlock, Recorder, StateSpace, Step,
-                     Sum, Table, UnitDelay, ZeroOrderHold)
+from .blocks import (Affine, Constant, Gain, NonlinearIOBlock, ODEBlock, Recorder, StateSpace,
+                     Step, Sum, Table, UnitDelay, ZeroOrderHold)
 from .diagram import Connection, Diagram
 from .exceptions import (AlgebraicLoopError, FMUError, HycosimError, ParameterError, ShapeError,
                          SimulationError, WiringError, ZenoError)
@@ -19,5 +19,6 @@ __all__ = [
     "Sum", "Table", "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError",
     "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",
-    "HybridAutomaton", "HybridFamily", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump", "Trace",
+    "HybridAutomaton", "HybridFamily", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump",
+    "Trace",
 ]

@@ -123,13 +123,12 @@ class Affine(Block):
 
     def __init__(self, name: str, factor=1.0, offset=0.0, size: int = 1):
         n = positive_int("size", size)
-        self.factor = np.broadcast_to(np.atleast_1d(as_array("factor", factor)), (n,)).copy() \
-            if np.size(factor) in (1, n) else None
-        self.offset = np.broadcast_to(np.atleast_1d(as_array("offset", offset)), (n,)).copy() \
-            if np.size(offset) in (1, n) else None
-        if self.factor is None or self.offset is None:
+        f = np.atleast_1d(as_array("factor", factor)).ravel()
+        o = np.atleast_1d(as_array("offset", offset)).ravel()
+        if f.size not in (1, n) or o.size not in (1, n):
             raise ShapeError(f"`factor` and `offset` must be scalars or of size {n}; got "
-                             f"sizes {np.size(factor)} and {np.size(offset)}.")
+                             f"sizes {f.size} and {o.size}.")
+        self.factor, self.offset = np.broadcast_to(f, (n,)).copy(), np.broadcast_to(o, (n,)).copy()
         super().__init__(name, {"in": n}, {"out": n}, feedthrough=True)
 
     def output(self, t: float) -> None:

@@ -209,6 +209,18 @@ def test_affine_block():
         Affine("a", 1.0, size=0)
 
 
+def test_the_engine_imports_no_component():
+    """Diagram.from_ssp / to_ssp import components.fmi.ssp only when called."""
+    import subprocess
+    import sys
+
+    code = ("import sys, automaton; bad = [m for m in sys.modules if m.startswith('components')]"
+            "; print(bad); sys.exit(1 if bad else 0)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert run.returncode == 0, run.stdout
+
+
 def test_bad_paths(vdp, tmp_path):
     with pytest.raises(ParameterError, match="does not exist"):
         Diagram.from_ssp(tmp_path / "none.ssp")
