@@ -416,7 +416,7 @@ def _diagram(top: ET.Element, root: Path) -> Diagram:
         wires.append((el, a, x, b, y, _conversion(el, comps[a], x, comps[b], y, units)))
     d = Diagram()
     for c in comps.values():
-        connected = {y for _, _, _, b, y, _ in wires if b == c.name}
+        connected = list(dict.fromkeys(y for _, _, _, b, y, _ in wires if b == c.name))
         fixed = {k: v for k, v in c.values.items()
                  if c.connectors.get(k, ("",))[0] == "input" and k not in connected}
         outs = [k for k, (kind, _) in c.connectors.items() if kind == "output"]
