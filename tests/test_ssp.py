@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from automaton import Affine, Diagram, Master, ParameterError, ShapeError
+from automaton import Affine, Constant, Diagram, Master, ParameterError, ShapeError
 from components.fmi.block import FMUBlock
 from fmus.build import build_model
 from studies.cli import main
@@ -257,12 +257,28 @@ def test_export_then_import_gives_the_same_diagram(vdp, tmp_path):
                                   Master(d, 0.01).run(0.5)["B.x0"])
 
 
+def test_an_imported_system_exports_and_imports_again(vdp, tmp_path):
+    first = Diagram.from_ssp(_write_ssp(tmp_path / "two.ssp", vdp, _system()[0]))
+    again = Diagram.from_ssp(first.to_ssp(tmp_path / "again.ssp"))
+    g1, g2 = first.blocks["A:x0->B:f"], again.blocks["A:x0->B:f"]
+    assert (g1.factor, g1.offset) == (g2.factor, g2.offset) == ([0.5], [0.25])
+    assert again.connections == first.connections
+    assert again.blocks["B"].parameters == first.blocks["B"].parameters
+    np.testing.assert_array_equal(_run(again)["b0"], _run(first)["b0"])
+
+
 def test_export_refuses_what_ssp_cannot_hold(vdp, tmp_path):
     d = Diagram([FMUBlock("A", vdp, inputs={}, outputs={"both": ["x0", "x1"]})])
     with pytest.raises(ParameterError, match=r"output port 'both' of block 'A' maps \['x0', "):
         d.to_ssp(tmp_path / "a.ssp")
-    d = Diagram([FMUBlock("A", vdp, inputs={}), Affine("g", 2.0)])
-    with pytest.raises(ParameterError, match="block 'g' is a Affine; only FMU blocks"):
+    d = Diagram([FMUBlock("A", vdp, inputs={}), FMUBlock("B", vdp), Affine("g", 2.0)])
+    d.connect("g.out", "B.f")
+    d.set_input("g.in", [1.0])
+    with pytest.raises(ParameterError, match="Affine block 'g' must be of size 1 and fed by an "
+                                             "FMU block"):
+        d.to_ssp(tmp_path / "a.ssp")
+    d = Diagram([FMUBlock("A", vdp, inputs={}), Constant("c", 1.0)])
+    with pytest.raises(ParameterError, match="block 'c' is a Constant; only FMU blocks"):
         d.to_ssp(tmp_path / "a.ssp")
     with pytest.raises(ParameterError, match=r"must end in \.ssp"):
         d.to_ssp(tmp_path / "a.zip")

@@ -39,8 +39,10 @@ malformed input (XML that does not parse, missing attributes, numbers that are
 not numbers, unknown components or connectors, undefined units).
 
 Export (:func:`write_ssp`, also :meth:`automaton.Diagram.to_ssp`) writes a
-diagram made only of FMU blocks whose ports each map one scalar variable named
-as the port (the default ports of an FMI 2 FMU): the FMUs as
+diagram made of FMU blocks whose ports each map one scalar variable named as the
+port (the default ports of an FMI 2 FMU), and of size-1 Affine blocks on wires
+between them (written as linear transformations; an imported diagram exports
+again): the FMUs as
 ``resources/<block>.fmu``, one connector per port and parameter, one
 ``resources/<block>.ssv`` per block with parameters (fixed inputs included),
 so that :func:`read_ssp` gives the same blocks, connections, parameters and
@@ -497,9 +499,11 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
     if path.suffix.lower() != ".ssp":
         raise ParameterError(f"`path` must end in .ssp; got {str(path)!r}.")
     for name, b in diagram.blocks.items():
-        if not isinstance(b, FMUBlock):
+        if not isinstance(b, (FMUBlock, Affine)):
             raise ParameterError(f"`diagram`: block {name!r} is a {type(b).__name__}; only "
-                                 f"FMU blocks can be written as SSP components.")
+                                 f"FMU blocks (and Affine blocks on wires between them) can be "
+                                 f"written to SSP.")
+    wiring = _ssp_wires(diagram)
     for pre, uri in NS.items():
         ET.register_namespace(pre, uri)
     top = ET.Element(_q("ssd:SystemStructureDescription"), {"version": "1.0",
@@ -508,6 +512,8 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
     elements = ET.SubElement(system, _q("ssd:Elements"))
     files: dict[str, bytes | Path] = {}
     for name, b in diagram.blocks.items():
+        if isinstance(b, Affine):
+            continue
         comp = ET.SubElement(elements, _q("ssd:Component"),
                              {"name": name, "type": _FMU_TYPE,
                               "source": f"resources/{name}.fmu"})
@@ -529,10 +535,13 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
             ET.SubElement(holder, _q("ssd:ParameterBinding"),
                           {"source": f"resources/{name}.ssv"})
     wires = ET.SubElement(system, _q("ssd:Connections"))
-    for c in diagram.connections:
-        ET.SubElement(wires, _q("ssd:Connection"),
-                      {"startElement": c.src, "startConnector": c.src_port,
-                       "endElement": c.dst, "endConnector": c.dst_port})
+    for src, sp, dst, dp, conv in wiring:
+        el = ET.SubElement(wires, _q("ssd:Connection"),
+                           {"startElement": src, "startConnector": sp,
+                            "endElement": dst, "endConnector": dp})
+        if conv is not None:
+            ET.SubElement(el, _q("ssc:LinearTransformation"),
+                          {"factor": repr(conv[0]), "offset": repr(conv[1])})
     exp = default_experiment if default_experiment is not None else diagram.default_experiment
     if exp is not None:
         attrs = {"startTime": repr(float(exp[0]))}
@@ -550,6 +559,28 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
                 z.writestr(arc, data)
     shutil.move(part, path)
     return path
+
+
+def _ssp_wires(diagram: Diagram) -> list[tuple]:
+    """``(src, port, dst, port, (factor, offset) or None)`` between FMU blocks: a wire
+    through an Affine block of size 1 (fed by an FMU block, feeding FMU blocks) is one
+    connection with a linear transformation per FMU input it feeds."""
+    blocks, out = diagram.blocks, []
+    feeds = {c.dst: c for c in diagram.connections if isinstance(blocks[c.dst], Affine)}
+    for c in diagram.connections:
+        if isinstance(blocks[c.dst], Affine):
+            continue
+        if not isinstance(blocks[c.src], Affine):
+            out.append((c.src, c.src_port, c.dst, c.dst_port, None))
+            continue
+        g = blocks[c.src]
+        up = feeds.get(c.src)
+        if g.inputs["in"] != 1 or up is None or isinstance(blocks[up.src], Affine):
+            raise ParameterError(f"`diagram`: Affine block {g.name!r} must be of size 1 and "
+                                 f"fed by an FMU block to be an SSP linear transformation.")
+        out.append((up.src, up.src_port, c.dst, c.dst_port,
+                    (float(g.factor[0]), float(g.offset[0]))))
+    return out
 
 
 def _scalar_port(b: FMUBlock, kind: str, port: str):
