@@ -76,6 +76,7 @@ class AttitudeLoop:
         params = QuadrotorParams(**config["plant"])
         dt, c, mode = config["dt"], config["controller"], config["mode"]
         mpc, tube, _, _ = controllers(config, params)
+        self.ctrl: Any  # the switch, or one controller
         if mode == "hybrid":
             self.ctrl = attitude_switch("ctrl", mpc, tube, dt, eps=c["eps"],
                                         hysteresis=c["hysteresis"], dwell=c["dwell"])
@@ -169,7 +170,7 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
     config = controller_config(sc, mode)
     AttitudeLoop(config)  # a design that fails, fails here rather than inside the FMU
     try:
-        from pythonfmu.builder import FmuBuilder
+        from pythonfmu.builder import FmuBuilder  # type: ignore[import-untyped]
     except ImportError:
         raise HycosimError("exporting a controller needs pythonfmu: "
                            "pip install 'hycosim[pythonfmu]'") from None

@@ -200,7 +200,11 @@ def _value(p: ET.Element) -> Any:
     kind = _tag(v).partition(":")[2]
     if kind in _REALS:
         return _num(v, "value")
-    raw = _attr(v, "value") if kind != "String" else v.attrib.get("value")
+    if kind == "String":  # an empty string is a value
+        if "value" not in v.attrib:
+            raise _bad(v, "the attribute 'value' is missing.")
+        return v.attrib["value"]
+    raw = _attr(v, "value")
     if kind in _INTS:
         try:
             return int(raw)
@@ -210,9 +214,7 @@ def _value(p: ET.Element) -> Any:
         if raw not in ("true", "false", "1", "0"):
             raise _bad(v, f"value={raw!r} is not a boolean (true, false).")
         return raw in ("true", "1")
-    if kind in ("String", "Enumeration"):
-        if raw is None:
-            raise _bad(v, "the attribute 'value' is missing.")
+    if kind == "Enumeration":
         return raw
     raise _bad(v, f"ssv:{kind} parameter values are not supported.")
 
@@ -295,7 +297,8 @@ def _component(el: ET.Element, root: Path) -> _Component:
     return comp
 
 
-def _conversion(el, src: _Component, sc: str, dst: _Component, dc: str, units) -> tuple:
+def _conversion(el, src: _Component, sc: str, dst: _Component, dc: str,
+                units) -> tuple[float, float] | None:
     """``(factor, offset)`` of the connection, or None for a plain wire."""
     for k in el:
         t = _tag(k)
@@ -512,7 +515,7 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
     elements = ET.SubElement(system, _q("ssd:Elements"))
     files: dict[str, bytes | Path] = {}
     for name, b in diagram.blocks.items():
-        if isinstance(b, Affine):
+        if not isinstance(b, FMUBlock):  # an Affine: a transformation on a connection
             continue
         comp = ET.SubElement(elements, _q("ssd:Component"),
                              {"name": name, "type": _FMU_TYPE,
@@ -565,15 +568,16 @@ def _ssp_wires(diagram: Diagram) -> list[tuple]:
     """``(src, port, dst, port, (factor, offset) or None)`` between FMU blocks: a wire
     through an Affine block of size 1 (fed by an FMU block, feeding FMU blocks) is one
     connection with a linear transformation per FMU input it feeds."""
-    blocks, out = diagram.blocks, []
+    blocks = diagram.blocks
+    out: list[tuple[str, str, str, str, tuple[float, float] | None]] = []
     feeds = {c.dst: c for c in diagram.connections if isinstance(blocks[c.dst], Affine)}
     for c in diagram.connections:
+        g = blocks[c.src]
         if isinstance(blocks[c.dst], Affine):
             continue
-        if not isinstance(blocks[c.src], Affine):
+        if not isinstance(g, Affine):
             out.append((c.src, c.src_port, c.dst, c.dst_port, None))
             continue
-        g = blocks[c.src]
         up = feeds.get(c.src)
         if g.inputs["in"] != 1 or up is None or isinstance(blocks[up.src], Affine):
             raise ParameterError(f"`diagram`: Affine block {g.name!r} must be of size 1 and "
