@@ -113,6 +113,38 @@ def test_ssp_with_linear_transformation_and_ssv_equals_the_diagram_by_hand(vdp, 
     assert np.max(np.abs(_run(plain)["b0"] - want["b0"])) > 1e-2
 
 
+def test_system_level_inline_and_prefixed_bindings(vdp, tmp_path):
+    """A system binding names 'Component.variable'; a component's own binding wins; an
+    inline set with a prefix; a bound input connector that is not connected is a fixed
+    input."""
+    inline = ('<ssd:ParameterBindings><ssd:ParameterBinding prefix="h_"><ssd:ParameterValues>'
+              '<ssv:ParameterSet version="1.0" name="i"><ssv:Parameters>'
+              '<ssv:Parameter name="fixed"><ssv:Real value="0.002"/></ssv:Parameter>'
+              '</ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues>'
+              '</ssd:ParameterBinding></ssd:ParameterBindings>')
+    system_set = ('<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+                  '<ssv:ParameterSet version="1.0" name="s"><ssv:Parameters>'
+                  '<ssv:Parameter name="B.mu"><ssv:Real value="9.0"/></ssv:Parameter>'
+                  '<ssv:Parameter name="A.mu"><ssv:Real value="0.5"/></ssv:Parameter>'
+                  '<ssv:Parameter name="A.f"><ssv:Real value="0.125"/></ssv:Parameter>'
+                  '</ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues>'
+                  '</ssd:ParameterBinding></ssd:ParameterBindings>')
+    ssd = _system()[0]
+    ssd = ssd.replace('<ssd:Connector name="x1" kind="output"/>',
+                      '<ssd:Connector name="x1" kind="output"/>'
+                      '<ssd:Connector name="f" kind="input"/>', 1)
+    ssd = ssd.replace("</ssd:Connectors></ssd:Component>", "</ssd:Connectors>" + inline
+                      + "</ssd:Component>", 1)
+    ssd = ssd.replace("</ssd:Connections>", "</ssd:Connections>" + system_set)
+    d = Diagram.from_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
+    assert d.blocks["A"].parameters == {"h_fixed": [0.002], "mu": [0.5]}
+    assert d.blocks["B"].parameters == {"mu": [2.5]}  # its own .ssv wins over the system's
+    assert d.fixed_inputs[("A", "f")].tolist() == [0.125]
+    bad = ssd.replace('name="B.mu"', 'name="mu"')
+    with pytest.raises(ParameterError, match="the parameter 'mu' names no component"):
+        Diagram.from_ssp(_write_ssp(tmp_path / "b.ssp", vdp, bad))
+
+
 def test_ssd_file_with_unit_conversion(vdp, tmp_path):
     units = ('<ssd:Units><ssc:Unit name="km"><ssc:BaseUnit m="1" factor="1000"/></ssc:Unit>'
              '<ssc:Unit name="m"><ssc:BaseUnit m="1"/></ssc:Unit></ssd:Units>')
@@ -234,6 +266,12 @@ def test_bad_paths(vdp, tmp_path):
         z.writestr("other.ssd", "")
     with pytest.raises(ParameterError, match="no SystemStructure.ssd"):
         Diagram.from_ssp(tmp_path / "e.ssp")
+    with zipfile.ZipFile(tmp_path / "t.ssp", "w") as z:
+        z.writestr("SystemStructure.ssd", _system()[0])
+        z.writestr("../escape.fmu", "x")
+    with pytest.raises(ParameterError, match="holds a file outside its root: '../escape.fmu'"):
+        Diagram.from_ssp(tmp_path / "t.ssp")
+    assert not (tmp_path.parent / "escape.fmu").exists()
 
 
 def test_export_then_import_gives_the_same_diagram(vdp, tmp_path):
