@@ -122,7 +122,8 @@ class Diagram:
         if old is not None:
             raise WiringError(f"input {dst} is already connected (from {old.src}.{old.src_port}).")
         if (dname, dport) in self.fixed_inputs:
-            raise WiringError(f"input {dst} already has a fixed value; it cannot also be connected.")
+            raise WiringError(f"input {dst} already has a fixed value; it cannot also be "
+                              f"connected.")
         conn = Connection(sname, sport, dname, dport)
         self.connections.append(conn)
         self._wired[(dname, dport)] = conn
