@@ -13,7 +13,7 @@ from .exceptions import ParameterError, ShapeError
 from .integrate import rk4
 from .validate import as_array, positive_int
 
-__all__ = ["Constant", "Step", "Table", "Gain", "Sum", "ZeroOrderHold", "UnitDelay",
+__all__ = ["Constant", "Step", "Table", "Gain", "Affine", "Sum", "ZeroOrderHold", "UnitDelay",
            "StateSpace", "NonlinearIOBlock", "ODEBlock", "Recorder"]
 
 
@@ -113,6 +113,26 @@ class Gain(Block):
 
     def output(self, t: float) -> None:
         self.y["out"] = self.K * self.u["in"] if self.K.ndim == 0 else self.K @ self.u["in"]
+
+
+class Affine(Block):
+    """``out = factor * in + offset`` elementwise (``factor`` and ``offset`` scalars or
+    vectors of ``size``): a linear transformation or unit conversion on a wire."""
+
+    stateless = True
+
+    def __init__(self, name: str, factor=1.0, offset=0.0, size: int = 1):
+        n = positive_int("size", size)
+        f = np.atleast_1d(as_array("factor", factor)).ravel()
+        o = np.atleast_1d(as_array("offset", offset)).ravel()
+        if f.size not in (1, n) or o.size not in (1, n):
+            raise ShapeError(f"`factor` and `offset` must be scalars or of size {n}; got "
+                             f"sizes {f.size} and {o.size}.")
+        self.factor, self.offset = np.broadcast_to(f, (n,)).copy(), np.broadcast_to(o, (n,)).copy()
+        super().__init__(name, {"in": n}, {"out": n}, feedthrough=True)
+
+    def output(self, t: float) -> None:
+        self.y["out"] = self.factor * self.u["in"] + self.offset
 
 
 class Sum(Block):

@@ -12,7 +12,7 @@ import sys
 __all__ = ["main"]
 
 _COMMANDS = ["studies.run", "studies.sweep", "studies.paper.study", "studies.stability_report",
-             "studies.fmu_cli", "studies.animate"]
+             "studies.fmu_cli", "studies.animate", "studies.ssp_cli"]
 
 
 def _parser() -> argparse.ArgumentParser:
