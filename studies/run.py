@@ -37,8 +37,8 @@ from automaton.exceptions import SimulationError
 from .output import OutputDir, write_json
 
 __all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "RUN_FILES",
-           "control_report", "label_signals", "parse_formats", "register", "save_run",
-           "simulate_scenario", "simulate_seeds", "summarize", "yaw_rate_limit"]
+           "control_report", "disturbance_onset", "label_signals", "parse_formats", "register",
+           "save_run", "simulate_scenario", "simulate_seeds", "summarize", "yaw_rate_limit"]
 
 #: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
 #: 20 deg. Every controlled built-in run stays below 0.016 rad (~1 deg), so this is 20 times
@@ -483,22 +483,35 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     P = np.array([trace[f"agent{i}.state"][:, :3] for i in range(n)])
     rms_pos = [float(np.sqrt(np.mean(np.sum((P[i] - r[:, :3] - off[i]) ** 2, axis=1))))
                for i in range(n)]
-    rms_att, max_tau, max_dtau = [], [], []
-    viol = 0
+    onset = disturbance_onset(sc)
+    late = trace.t >= onset - 1e-9
+    rms_pos_late = [float(np.sqrt(np.mean(np.sum((P[i] - r[:, :3] - off[i])[late] ** 2,
+                                                 axis=1)))) for i in range(n)]
+    rms_att, rms_att_late, max_tau, max_dtau, rms_tau, rms_dtau = [], [], [], [], [], []
+    viol = active = 0
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
+    rate_bound = not info["controller"].startswith("pid")  # the PID has no rate bound
     for i in range(n):
         x = trace[f"agent{i}.state"]
-        e = x[:, 6:9] - trace[f"agent{i}.attitude_ref"]
-        rms_att.append(float(np.sqrt(np.mean(np.sum(e ** 2, axis=1)))))
+        e2 = np.sum((x[:, 6:9] - trace[f"agent{i}.attitude_ref"]) ** 2, axis=1)
+        rms_att.append(float(np.sqrt(np.mean(e2))))
+        rms_att_late.append(float(np.sqrt(np.mean(e2[late]))))
         # The hard bounds constrain the controller's input (the commanded torque); with a
         # rotor fault the applied torque (agent{i}.torque) differs from it on purpose.
         tau = trace[f"agent{i}.torque_cmd"]
         dtau = np.diff(tau, axis=0)
         max_tau.append(np.max(np.abs(tau), axis=0).tolist())
         max_dtau.append(np.max(np.abs(dtau), axis=0).tolist())
+        # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
+        rms_tau.append(float(np.sqrt(np.mean(np.sum(tau ** 2, axis=1)))))
+        rms_dtau.append(float(np.sqrt(np.mean(np.sum((dtau / sc["dt"]) ** 2, axis=1)))))
         viol += int(np.count_nonzero(np.any(np.abs(tau) > tb + 1e-9, axis=1)))
-        if not info["controller"].startswith("pid"):  # the PID has no rate bound
+        # a bound is active where the command sits on it (to 1e-6 of the bound)
+        on = np.any(np.abs(tau[1:]) >= tb * (1 - 1e-6), axis=1)
+        if rate_bound:
             viol += int(np.count_nonzero(np.any(np.abs(dtau) > db + 1e-9, axis=1)))
+            on |= np.any(np.abs(dtau) >= db * (1 - 1e-6), axis=1)
+        active += int(np.count_nonzero(on))
     pairs = sorted({(min(i, j), max(i, j)) for i, j in topo.edge_set()})
     slot = P - off[:, None, :]
     ferr = np.array([np.linalg.norm(slot[i] - slot[j], axis=1) for i, j in pairs])
@@ -506,9 +519,21 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     cv = float(np.max(np.std(dist, axis=1) / np.mean(dist, axis=1)))
     return {"rms_position_error_m": rms_pos, "rms_attitude_error_rad": rms_att,
             "max_abs_torque_Nm": max_tau, "max_abs_dtorque_Nm": max_dtau,
-            "constraint_violations": viol,
+            "constraint_violations": viol, "active_bound_steps": active,
+            "rms_torque_Nm": rms_tau, "rms_torque_rate_Nm_per_s": rms_dtau,
+            "disturbance_onset_s": onset, "rms_position_error_after_onset_m": rms_pos_late,
+            "rms_attitude_error_after_onset_rad": rms_att_late,
             "formation_rms_error_m": float(np.sqrt(np.mean(ferr ** 2))),
             "inter_agent_distance_cv": cv}
+
+
+def disturbance_onset(sc: dict) -> float:
+    """When the first disturbance or fault of ``sc`` starts (s); 0 without any."""
+    d = sc["disturbance"]
+    starts = [d[f"{k}_start"] for k, v in (("noise", d["noise_sigma"]), ("constant", d["constant"]),
+                                          ("sine", d["sine_amplitude"])) if any(v)]
+    starts += [f["t_start"] for f in sc["fault"] if f["eta"] < 1.0]
+    return float(min(starts, default=0.0))
 
 
 def yaw_rate_limit(info: dict) -> float:
