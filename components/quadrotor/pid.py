@@ -30,10 +30,11 @@ class _PIDBlock(Block):
 class AttitudePID(_PIDBlock):
     """Inner loop: ``attitude_ref`` (3), ``state`` (12) -> ``torque`` (3),
     rates taken from the state. Default gains place the attitude poles of
-    ``I e'' = tau`` at about 15 rad/s, damping 0.8. ``instances = N`` serves
-    N agents ((N, k) ports)."""
+    ``I e'' = tau`` at about 15 rad/s, damping 0.8 (``omega`` and ``zeta`` may
+    also be given per axis, as 3 numbers). ``instances = N`` serves N agents
+    ((N, k) ports)."""
 
-    def __init__(self, name: str, inertia, dt: float, *, omega: float = 15.0, zeta: float = 0.8,
+    def __init__(self, name: str, inertia, dt: float, *, omega=15.0, zeta=0.8,
                  ki_ratio: float = 0.5, torque_max=None, instances: int | None = None):
         ins = {"attitude_ref": 3, "state": 12}
         outs = {"torque": 3}

@@ -41,7 +41,7 @@ from components.quadrotor.pid import AttitudePID, PositionPID
 from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
 from components.quadrotor.position import PositionLayer
 
-__all__ = ["build", "controllers", "LAYOUTS", "solver_counts"]
+__all__ = ["build", "controllers", "LAYOUTS", "matched_pid", "solver_counts"]
 
 LAYOUTS = ("fleet", "agents")
 _DESIGNS: dict[tuple, tuple] = {}
@@ -78,13 +78,28 @@ def controllers(sc: dict, params: QuadrotorParams):
     return _DESIGNS[key]
 
 
+def matched_pid(K, inertia) -> tuple[np.ndarray, np.ndarray]:
+    """The attitude PID's ``(omega, zeta)`` per axis whose proportional and derivative
+    gains equal the tube's ancillary feedback ``u = K x`` (K is 3 x 6, x = [angles,
+    rates]): kp = -K[a, a] = I omega^2 and kd = -K[a, 3 + a] = 2 zeta omega I, so the
+    PID closes the same PD loop around the same double integrator I e'' = tau and has
+    the same closed-loop bandwidth (its integral adds a slow pole and a zero).
+    """
+    I = np.asarray(inertia, dtype=float)
+    kp, kd = -np.diag(K[:, :3]), -np.diag(K[:, 3:])
+    omega = np.sqrt(kp / I)
+    return omega, kd / (2.0 * omega * I)
+
+
 def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams,
                          instances: int | None):
     dt, c = sc["dt"], sc["controller"]
-    if kind in ("pid", "pid-attitude"):
-        return AttitudePID(name, params.inertia, dt, torque_max=torque_bounds(params),
-                           instances=instances)
     mpc, tube, _, _ = controllers(sc, params)
+    if kind in ("pid", "pid-attitude"):
+        gains = {} if c["pid_tuning"] == "default" else \
+            dict(zip(("omega", "zeta"), matched_pid(tube.K, params.inertia)))
+        return AttitudePID(name, params.inertia, dt, torque_max=torque_bounds(params),
+                           instances=instances, **gains)
     if kind == "hybrid":
         return attitude_switch(name, mpc, tube, dt, eps=c["eps"], hysteresis=c["hysteresis"],
                                dwell=c["dwell"], instances=instances)
