@@ -60,7 +60,7 @@ def write_page(path: str | Path, title: str, intro: str, claims: list[dict], roo
     ----------
     path : the ``.html`` file to write
     title, intro : heading and first paragraph (plain text)
-    claims : dicts with ``id``, ``claim``, ``measured``, ``holds`` and ``figures``
+    claims : dicts with ``id``, ``statement``, ``measured``, ``holds`` and ``figures``
         (paths relative to ``root``); each claim is shown beside its figures
     root : folder the figure paths are relative to
     sections : (heading, HTML body) pairs after the claims, e.g. from :func:`table`
@@ -77,7 +77,7 @@ def write_page(path: str | Path, title: str, intro: str, claims: list[dict], roo
             "<span class='fails'>does not hold</span>"
         figs = "".join(_figure(root / p, f"{c['id']}: {Path(p).name}") for p in c["figures"])
         parts.append(f"<div class='claim' id='{html.escape(c['id'])}'><div>"
-                     f"<b>{html.escape(c['id'])}</b> {html.escape(c['claim'])}<p>{verdict}</p>"
+                     f"<b>{html.escape(c['id'])}</b> {html.escape(c['statement'])}<p>{verdict}</p>"
                      f"<p class='measured'>{html.escape(c['measured'])}</p></div>"
                      f"<div>{figs}</div></div>")
     for heading, body in sections:

@@ -1,11 +1,15 @@
-"""``hycosim study paper``: the paper's Figs. 1-11 and claims C1-C8, measured.
+"""``hycosim study paper``: the paper's figures and claims C1-C8, measured over seeds.
 
-Runs ``paper-nominal`` with the hybrid controller, and ``paper-noise`` with
-the hybrid controller, the primary MPC alone and the PID baseline (same
-seed), then writes one PNG per figure, ``claims.json`` and ``REPORT.md``:
-for each claim the figure, the number and whether it holds, as it comes out;
-and ``report.html``, the same on one self-contained page with the noisy run's
-animation (``animation.gif``).
+Runs ``paper-nominal``, ``paper-noise`` (the hybrid controller, the primary
+MPC alone, tube-MPC alone, the paper's exact switching, the consensus law with
+an attitude PID of the tube's gains, the PID cascade), ``paper-maneuver``
+(where the torque bounds bind) and ``paper-fault``, each over :data:`SEEDS` as
+one fleet of independent copies; an eps sweep of the hybrid and the fault
+envelope against the analytic trim limit. Writes one PNG per figure,
+``claims.json`` (per claim: statement, verdict, measured mean, 95 % CI,
+n_seeds, scenarios, threshold and its reason), ``eps_sweep.json``,
+``fault_envelope.json``, ``REPORT.md`` and ``report.html``, the same on one
+self-contained page with the noisy run's animation (``animation.gif``).
 """
 
 from __future__ import annotations
@@ -15,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from studies.figures import (_save, attitude_error_plot, mark_switches, plt, torque_plot,
-                             xy_plot)
+from studies.figures import _save, attitude_error_plot, plt, torque_plot, xy_plot
 
-__all__ = ["register", "run_study"]
+__all__ = ["ENVELOPE", "EPS_SWEEP", "FAULT_ETAS", "RUNS", "SEEDS", "fault_envelope", "register",
+           "run_study"]
 
 
 def register(sub) -> None:
@@ -41,7 +45,8 @@ def _cli(args) -> int:
 
 
 #: What the study writes at the top of its folder (a rerun with force replaces all of them).
-STUDY_FILES = ("runs", "figures", "claims.json", "REPORT.md")
+STUDY_FILES = ("runs", "figures", "claims.json", "eps_sweep.json", "fault_envelope.json",
+               "REPORT.md")
 
 
 def run_study(out: Path, duration: float | None = None, force: bool = False) -> list[dict]:
@@ -52,31 +57,158 @@ def run_study(out: Path, duration: float | None = None, force: bool = False) -> 
         return _run_study(od.staging, duration)
 
 
+#: Seeds of every multi-seed measurement (each claim is measured over all of them).
+SEEDS = tuple(range(1, 21))
+
+#: The study's runs: (key, scenario, controller, scenario overrides, label). Every run is
+#: ``len(SEEDS)`` seeds as one fleet (``studies.run.simulate_seeds``); seed 1 is saved.
+RUNS = (
+    ("nominal", "paper-nominal", "hybrid", {}, "hybrid"),
+    ("noise", "paper-noise", "hybrid", {}, "hybrid"),
+    ("noise_mpc", "paper-noise", "mpc", {}, "MPC only"),
+    ("noise_tube", "paper-noise", "tube", {}, "tube-MPC only"),
+    ("noise_exact", "paper-noise", "hybrid", {"controller.hysteresis": 0.0,
+                                              "controller.dwell": 0.0},
+     "hybrid, exact switching (no hysteresis, no dwell)"),
+    ("noise_pid_att", "paper-noise", "pid-attitude", {"controller.pid_tuning": "tube"},
+     "consensus law + attitude PID (tube-matched gains)"),
+    ("noise_pid", "paper-noise", "pid", {}, "PID cascade (position + attitude PID)"),
+    ("maneuver", "paper-maneuver", "hybrid", {}, "hybrid"),
+    ("maneuver_mpc", "paper-maneuver", "mpc", {}, "MPC only"),
+    ("maneuver_tube", "paper-maneuver", "tube", {}, "tube-MPC only"),
+    ("fault", "paper-fault", "hybrid", {}, "hybrid"),
+)
+
+#: The eps values of the sweep (the hybrid on paper-noise; 7e-4, the scenario's, is the
+#: ``noise`` run).
+EPS_SWEEP = (3e-4, 5e-4, 7e-4, 1e-3, 1.5e-3, 2e-3, 3e-3)
+
+#: Rotor-0 efficiencies of the fault envelope (agent 1, from t = 10 s), from mild to past
+#: the analytic trim limit (1/1.4 = 0.714 for the x500); each controller's sweep stops at
+#: its first loss of control.
+FAULT_ETAS = (0.9, 0.8, 0.75, 0.73, 0.72, 0.71, 0.70, 0.65)
+
+#: The controllers of the fault envelope: (controller, overrides, label).
+ENVELOPE = (("hybrid", {}, "hybrid"), ("mpc", {}, "MPC"), ("tube", {}, "tube-MPC"),
+            ("pid-attitude", {"controller.pid_tuning": "tube"}, "attitude PID (matched)"))
+
+
 def _run_study(out: Path, duration: float | None) -> list[dict]:
-    from automaton.exceptions import SimulationError
     from studies.output import write_json
-    from studies.run import save_run, simulate_scenario
     from studies.scenario import load_scenario
 
     over = {} if duration is None else {"duration": duration}
     runs = {}
-    for key, scen, ctl in (("nominal", "paper-nominal", "hybrid"),
-                           ("noise", "paper-noise", "hybrid"), ("noise_mpc", "paper-noise", "mpc"),
-                           ("noise_pid", "paper-noise", "pid"),
-                           ("noise_pid_att", "paper-noise", "pid-attitude")):
-        sc = load_scenario(scen, over)
-        tr, summ, info = simulate_scenario(sc, ctl, progress=False)
-        if summ["status"] == "failed":
-            raise SimulationError(f"the study's {key} run failed: {summ['error']['message']}")
-        save_run(out / "runs" / key, tr, summ, info, figures=False)
-        runs[key] = (sc, tr, summ, info)
-    runs["nmpc"] = _nmpc_run(runs["nominal"][0])
-    figs = _figures(out / "figures", runs)
-    claims = _claims(runs, figs)
+    for key, scen, ctl, extra, label in RUNS:
+        runs[key] = _batch(load_scenario(scen, {**over, **extra}), ctl, key, out)
+        runs[key]["label"] = label
+    runs["nmpc"] = _nmpc_run(runs["nominal"]["sc"])
+    sweep = {eps: runs["noise"]["seeds"] if eps == runs["noise"]["sc"]["controller"]["eps"]
+             else _batch(load_scenario("paper-noise", {**over, "controller.eps": eps}),
+                         "hybrid", f"eps {eps:g}")["seeds"] for eps in EPS_SWEEP}
+    envelope = fault_envelope(FAULT_ETAS, duration=duration)
+    figs = _figures(out / "figures", runs, sweep, envelope)
+    claims = _claims(runs, figs, sweep, envelope)
     write_json(out / "claims.json", claims)
-    (out / "REPORT.md").write_text(_report(runs, claims))
-    _html_report(out, runs, claims)
+    write_json(out / "fault_envelope.json", envelope)
+    write_json(out / "eps_sweep.json", [{"eps": e, **{k: _ci(v[k]) for k in
+                                                      ("att", "dtau", "tau", "switches")}}
+                                        for e, v in sweep.items()])
+    (out / "REPORT.md").write_text(_report(runs, claims, sweep, envelope))
+    _html_report(out, runs, claims, sweep, envelope)
     return claims
+
+
+def _batch(sc: dict, controller: str, key: str, out: Path | None = None) -> dict:
+    """``sc`` over :data:`SEEDS` as one fleet: the per-seed numbers of :func:`_scalars`,
+    seed 1's trace and summary (saved under ``out/runs/key``) and the info."""
+    from automaton.exceptions import SimulationError
+    from studies.run import save_run, simulate_seeds
+
+    batch, info = simulate_seeds(sc, SEEDS, controller)
+    if batch[0][1]["status"] == "failed":
+        raise SimulationError(f"the study's {key} run failed: {batch[0][1]['error']['message']}")
+    tr, summ = batch[0]
+    if out is not None:
+        save_run(out / "runs" / key, tr, summ, info, figures=False)
+    per = [_scalars(sc, t, s) for t, s in batch]
+    seeds = {k: np.array([p[k] for p in per], dtype=float) for k in per[0]}
+    return {"sc": sc, "trace": tr, "summary": summ, "info": info, "seeds": seeds,
+            "summaries": [s for _, s in batch]}
+
+
+def _scalars(sc: dict, tr, s: dict) -> dict:
+    """One seed's numbers: means over agents of the summary's metrics (errors after the
+    disturbance onset), switching, solver shares and the nominal convergence."""
+    m, sv, n = s["metrics"], s["solver"], s["agents"]
+    late = tr.t >= tr.t[-1] - 10.0
+    to_tube = [x["t"] for x in s["switches"] if x["to"] == "TUBE"]
+    steps = max(s["steps"], 1) * n
+    return {"att": np.mean(m["rms_attitude_error_after_onset_rad"]),
+            "att_all": np.mean(m["rms_attitude_error_rad"]),
+            "pos": np.mean(m["rms_position_error_after_onset_m"]),
+            "pos_all": np.mean(m["rms_position_error_m"]),
+            "tau": np.mean(m["rms_torque_Nm"]), "dtau": np.mean(m["rms_torque_rate_Nm_per_s"]),
+            "switches": len(s["switches"]), "tube_s": np.mean(s["time_in_tube_s"]),
+            "first_tube": min(to_tube) if to_tube else np.nan,
+            "qp_share": sv["qp"] / sv["solves"] if sv["solves"] else 0.0,
+            "active_share": m["active_bound_steps"] / steps, "qp": sv["qp"],
+            "solves": sv["solves"], "fallbacks": sv["fallbacks"],
+            "projected": sv["tube_inputs_projected"],
+            "violations": m["constraint_violations"],
+            "lost": sum(not c["kept"] for c in s["control"]),
+            "formation": m["formation_rms_error_m"], "cv": m["inter_agent_distance_cv"],
+            "late_att_max": max(float(np.max(np.abs(_att_err(tr, i)[late]))) for i in range(n))}
+
+
+def _ci(x) -> dict:
+    """Mean and the 95 % confidence interval of the mean (Student t, n - 1 dof)."""
+    from scipy.stats import t
+
+    x = np.asarray(x, dtype=float)
+    mean = float(np.mean(x))
+    half = float(t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x))) \
+        if len(x) > 1 else float("nan")
+    return {"mean": mean, "low": mean - half, "high": mean + half, "n": int(len(x))}
+
+
+def fault_envelope(etas=FAULT_ETAS, controllers=ENVELOPE, duration: float | None = None,
+                   scenario: str = "paper-fault") -> dict:
+    """Sweep the efficiency of ``scenario``'s faulty rotor down ``etas`` per controller:
+    the smallest eta each survives without loss of control (each sweep stops at the
+    first loss), beside the analytic trim limit of :func:`fault_trim_limit`.
+
+    The fault scenario has no noise, so one seed is the whole story here.
+    """
+    from components.quadrotor.plant import QuadrotorParams, torque_bounds
+    from components.quadrotor.trim import fault_trim_limit
+    from studies.run import simulate_scenario
+    from studies.scenario import load_scenario
+
+    base = load_scenario(scenario, {} if duration is None else {"duration": duration})
+    ft = base["fault"][0]
+    params = QuadrotorParams(**{k: base["plant"][k] for k in ("m", "Ixx", "Iyy", "Izz", "l",
+                                                               "C", "t_max", "g")})
+    limit = fault_trim_limit(params, torque_bounds(params))[ft["rotor"]]
+    out = {"scenario": scenario, "agent": ft["agent"], "rotor": ft["rotor"],
+           "t_start": ft["t_start"], "duration_s": base["duration"],
+           "eta_limit": limit["eta_min"], "binding": limit["binding"], "controllers": []}
+    for ctl, extra, label in controllers:
+        tried, survived = [], None
+        for eta in etas:
+            sc = load_scenario(scenario, {**({} if duration is None else {"duration": duration}),
+                                          **extra, "fault": [{**ft, "eta": eta}]})
+            s = simulate_scenario(sc, ctl)[1]
+            lost = [c for c in s["control"] if not c["kept"]]
+            tried.append({"eta": eta, "status": s["status"],
+                          "lost_at_s": lost[0]["lost_at_s"] if lost else None,
+                          "reason": lost[0]["reason"] if lost else None})
+            if lost:
+                break
+            survived = eta
+        out["controllers"].append({"controller": ctl, "label": label, "eta_survived": survived,
+                                   "runs": tried})
+    return out
 
 
 def _nmpc_run(sc: dict, steps: int = 150) -> dict:
@@ -115,10 +247,30 @@ def _att_err(tr, i):
     return tr[f"agent{i}.state"][:, 6:9] - tr[f"agent{i}.attitude_ref"]
 
 
-def _figures(folder: Path, runs: dict) -> dict:
+def _mode_strip(ax, tr, agents, t0=None) -> None:
+    """MPC/TUBE per agent over time as a strip (TUBE filled)."""
+    for k, i in enumerate(agents):
+        mode = tr[f"agent{i}.mode"]
+        ax.fill_between(tr.t, k, k + 0.8 * (mode == 1), step="post", color="C3", lw=0)
+    ax.set_yticks([k + 0.4 for k in range(len(agents))], [f"agent {i}" for i in agents],
+                  fontsize=7)
+    ax.set_ylim(0, len(agents)), ax.set_xlabel("t [s]")
+    ax.set_title("mode strip: red = TUBE, blank = MPC", fontsize=8)
+    if t0 is not None:
+        ax.axvline(t0, color="r", lw=1)
+
+
+def _errorbars(ax, xs, stats, **kw):
+    m = np.array([s["mean"] for s in stats])
+    err = np.array([[s["mean"] - s["low"] for s in stats], [s["high"] - s["mean"] for s in stats]])
+    return ax.errorbar(xs, m, yerr=err, capsize=3, **kw)
+
+
+def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
     P = plt()
     f = {}
-    sc, tr, s, _ = runs["nominal"]
+    nom = runs["nominal"]
+    tr, s = nom["trace"], nom["summary"]
     n = s["agents"]
     fig, axs = P.subplots(1, 2, figsize=(11, 4.5))
     r = tr["reference"]
@@ -133,11 +285,15 @@ def _figures(folder: Path, runs: dict) -> dict:
     axs[1].legend(fontsize=8), axs[1].set_title("leader position error")
     f["fig1"] = _save(fig, folder / "fig01_nominal_tracking.png")
     fig, ax = P.subplots(figsize=(8, 3.5))
-    attitude_error_plot(ax, tr, 0, s)
-    ax.legend(fontsize=8), ax.set_title("Fig. 2: attitude error, agent 0, nominal")
+    e = np.abs(_att_err(tr, 0))
+    for k, name in enumerate(("phi", "theta", "psi")):
+        ax.semilogy(tr.t, np.maximum(e[:, k], 1e-12), lw=0.8, label=f"|e_{name}|")
+    ax.axhline(1e-3, color="k", ls="--", lw=0.8, label="C2 threshold 1e-3 rad")
+    ax.set_xlabel("t [s]"), ax.set_ylabel("|attitude error| [rad]"), ax.grid(alpha=0.3)
+    ax.legend(fontsize=8), ax.set_title("Fig. 2: attitude error, agent 0, nominal (log scale)")
     f["fig2"] = _save(fig, folder / "fig02_attitude_error.png")
     fig, axs = P.subplots(3, 1, figsize=(8, 6), sharex=True)
-    torque_plot(axs, runs["noise"][1], 0, runs["noise"][2], label="noise / hybrid")
+    torque_plot(axs, runs["noise"]["trace"], 0, runs["noise"]["summary"], label="noise / hybrid")
     torque_plot(axs, tr, 0, s, label="nominal", bounds=False)
     axs[0].set_title("Fig. 3: applied torques of agent 0 and the hard bounds")
     f["fig3"] = _save(fig, folder / "fig03_control_bounds.png")
@@ -165,162 +321,381 @@ def _figures(folder: Path, runs: dict) -> dict:
     fig, ax = P.subplots(figsize=(6, 5))
     xy_plot(ax, tr, n, "Fig. 5: formation, nominal")
     f["fig5"] = _save(fig, folder / "fig05_formation_nominal.png")
-    sc2, tr2, s2, _ = runs["noise"]
-    fig, ax = P.subplots(figsize=(8, 3.5))
-    attitude_error_plot(ax, tr2, 0, s2)
-    mark_switches(ax, s2, 0)
-    ax.axvline(sc2["disturbance"]["noise_start"], color="r", lw=1, label="noise starts")
-    ax.legend(fontsize=7, ncol=3), ax.set_title("Fig. 6: attitude error under noise, agent 0, "
-                                                "hybrid (switches dotted)")
+    no = runs["noise"]
+    sc2, tr2, s2 = no["sc"], no["trace"], no["summary"]
+    t_noise = sc2["disturbance"]["noise_start"]
+    fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 1.3))
+    attitude_error_plot(axs[0], tr2, 0, s2)
+    axs[0].axvline(t_noise, color="r", lw=1, label="noise starts")
+    axs[0].legend(fontsize=7, ncol=4)
+    axs[0].set_title("Fig. 6: attitude error under noise, agent 0, hybrid (seed 1)")
+    _mode_strip(axs[1], tr2, range(n), t_noise)
     f["fig6"] = _save(fig, folder / "fig06_noise_attitude_error.png")
     fig, ax = P.subplots(figsize=(6, 5))
     xy_plot(ax, tr2, n, "Fig. 7: formation under noise and disturbance (hybrid)")
     f["fig7"] = _save(fig, folder / "fig07_formation_noise.png")
     fig, ax = P.subplots(figsize=(6, 5))
     e = _att_err(tr2, 0)
-    de = np.gradient(e[:, 0], tr2.t)
+    rate = tr2["agent0.state"][:, 9]  # the measured roll rate
     mode = tr2["agent0.mode"]
     for m, lab, col in ((0, "MPC", "C0"), (1, "TUBE", "C3")):
         k = mode == m
-        ax.plot(np.degrees(e[k, 0]), np.degrees(de[k]), ".", ms=1.5, color=col, label=lab)
-    ax.set_xlabel("e_phi [deg]"), ax.set_ylabel("de_phi/dt [deg/s]"), ax.grid(alpha=0.3)
+        ax.plot(np.degrees(e[k, 0]), np.degrees(rate[k]), ".", ms=1.5, color=col, label=lab)
+    ax.set_xlabel("e_phi [deg]"), ax.set_ylabel("measured roll rate [deg/s]"), ax.grid(alpha=0.3)
     ax.legend(markerscale=6, fontsize=8)
     ax.set_title("Fig. 8: phase portrait, agent 0 roll, under noise")
     f["fig8"] = _save(fig, folder / "fig08_phase_portrait.png")
-    _, tr3, s3, _ = runs["noise_mpc"]
-    fig, ax = P.subplots(figsize=(8, 3.5))
-    ax.plot(tr3.t, np.degrees(np.abs(_att_err(tr3, 1)).max(axis=1)), lw=0.7, label="MPC only")
-    ax.plot(tr2.t, np.degrees(np.abs(_att_err(tr2, 1)).max(axis=1)), lw=0.7, label="hybrid")
-    ax.axhline(np.degrees(sc2["controller"]["eps"]), color="k", ls="--", lw=0.8,
-               label="guard threshold eps")
-    mark_switches(ax, s2, 1)
-    ax.set_xlabel("t [s]"), ax.set_ylabel("||e_Theta||_inf [deg]"), ax.grid(alpha=0.3)
-    ax.legend(fontsize=7), ax.set_title("Fig. 9: MPC against hybrid under noise, agent 1")
+    tr3 = runs["noise_mpc"]["trace"]
+    c = sc2["controller"]
+    fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 0.8))
+    ax = axs[0]
+    ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6, label="MPC only")
+    ax.semilogy(tr2.t, np.abs(_att_err(tr2, 1)).max(axis=1), lw=0.6, label="hybrid")
+    ax.axhspan(c["eps"] - c["hysteresis"], c["eps"] + c["hysteresis"], color="k", alpha=0.15,
+               label="eps +- hysteresis (MPC->TUBE above, TUBE->MPC below)")
+    ax.axhline(c["eps"], color="k", ls="--", lw=0.8, label="eps")
+    for x_ in s2["switches"]:
+        if x_["agent"] == 1:
+            ax.plot(x_["t"], c["eps"] + (c["hysteresis"] if x_["to"] == "TUBE" else
+                                         -c["hysteresis"]),
+                    "^" if x_["to"] == "TUBE" else "v", ms=4,
+                    color="C3" if x_["to"] == "TUBE" else "C0")
+    ax.set_ylim(1e-5, None), ax.set_ylabel("||e_Theta||_inf [rad] (guard input)")
+    ax.grid(alpha=0.3), ax.legend(fontsize=7, loc="lower right")
+    ax.set_title("Fig. 9: the guard's input, MPC against hybrid under noise, agent 1 "
+                 "(triangles: switches to TUBE ^ / MPC v)", fontsize=9)
+    _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
-    fig, ax = P.subplots(figsize=(7, 3.5))
-    w = 0.38
-    idx = np.arange(n)
-    ax.bar(idx - w / 2, np.degrees(s3["metrics"]["rms_attitude_error_rad"]), w, label="MPC only")
-    ax.bar(idx + w / 2, np.degrees(s2["metrics"]["rms_attitude_error_rad"]), w, label="hybrid")
-    ax.set_xticks(idx, [f"agent {i}" for i in idx]), ax.set_ylabel("RMS attitude error [deg]")
-    ax.legend(fontsize=8), ax.set_title("Fig. 10: error reduction under noise (same seed)")
+    keys = ("noise_mpc", "noise", "noise_exact", "noise_tube", "noise_pid_att")
+    labels = ("MPC only", "hybrid", "hybrid exact\nswitching", "tube only", "attitude PID\n"
+              "(matched)")
+    fig, axs = P.subplots(1, 3, figsize=(12, 3.8))
+    for ax, q, ylab in zip(axs, ("att", "tau", "dtau"),
+                           ("RMS attitude error after onset [rad]", "RMS torque [N m]",
+                            "RMS torque rate [N m/s]")):
+        st = [_ci(runs[k]["seeds"][q]) for k in keys]
+        ax.bar(range(len(keys)), [x_["mean"] for x_ in st], color=[f"C{i}" for i in range(5)])
+        _errorbars(ax, range(len(keys)), st, fmt="none", ecolor="k")
+        ax.set_xticks(range(len(keys)), labels, fontsize=7), ax.set_ylabel(ylab, fontsize=8)
+        ax.grid(alpha=0.3, axis="y")
+    axs[1].set_title(f"Fig. 10: error and effort under noise, mean and 95 % CI over "
+                     f"{len(SEEDS)} seeds", fontsize=9)
     f["fig10"] = _save(fig, folder / "fig10_error_reduction.png")
-    _, tr4, s4, _ = runs["noise_pid"]
     fig, ax = P.subplots(figsize=(8, 3.5))
-    tr5 = runs["noise_pid_att"][1]
-    for trx, lab in ((tr2, "hybrid (consensus law + hybrid attitude)"),
-                     (tr4, "PID cascade (position + attitude PID)"),
-                     (tr5, "consensus law + attitude PID")):
+    for k in ("noise", "noise_pid_att", "noise_pid"):
+        trx = runs[k]["trace"]
         err = np.linalg.norm(trx["agent0.state"][:, :3] - trx["reference"][:, :3], axis=1)
-        ax.plot(trx.t, err, lw=0.8, label=lab)
+        ax.plot(trx.t, err, lw=0.8, label=runs[k]["label"])
     ax.axvline(sc2["disturbance"]["constant_start"], color="r", lw=1, label="disturbance starts")
     ax.set_xlabel("t [s]"), ax.set_ylabel("leader position error [m]"), ax.grid(alpha=0.3)
-    ax.legend(fontsize=8), ax.set_title("Fig. 11: hybrid against PID under disturbance")
+    ax.legend(fontsize=8), ax.set_title("Fig. 11: hybrid against PID under disturbance (seed 1)")
     f["fig11"] = _save(fig, folder / "fig11_hybrid_vs_pid.png")
+    f["fig12"] = _tradeoff_figure(P, folder, runs, sweep)
+    f["fig13"] = _envelope_figure(P, folder, envelope)
+    f["fig14"] = _maneuver_figure(P, folder, runs["maneuver"])
     return {k: str(v.relative_to(folder.parent)) for k, v in f.items()}
 
 
-def _claims(runs: dict, figs: dict) -> list[dict]:
-    sn, sh, sm, sp = (runs[k][2] for k in ("nominal", "noise", "noise_mpc", "noise_pid"))
-    sc = runs["noise"][0]
-    trn = runs["nominal"][1]
-    late = trn.t >= trn.t[-1] - 10.0
-    max_late = max(float(np.max(np.abs(_att_err(trn, i)[late]))) for i in range(sn["agents"]))
-    first_tube = [s["t"] for s in sh["switches"] if s["to"] == "TUBE"]
-    rms_h = float(np.mean(sh["metrics"]["rms_attitude_error_rad"]))
-    rms_m = float(np.mean(sm["metrics"]["rms_attitude_error_rad"]))
-    pos_h = float(np.mean(sh["metrics"]["rms_position_error_m"]))
-    pos_p = float(np.mean(sp["metrics"]["rms_position_error_m"]))
-    sa = runs["noise_pid_att"][2]
-    pos_a = float(np.mean(sa["metrics"]["rms_position_error_m"]))
-    att_a = float(np.mean(sa["metrics"]["rms_attitude_error_rad"]))
-    viol = {k: runs[k][2]["metrics"]["constraint_violations"] for k in ("nominal", "noise",
-                                                                           "noise_mpc")}
-    fb = sum(runs[k][2]["solver"]["fallbacks"] for k in ("nominal", "noise", "noise_mpc"))
+def _tradeoff_figure(P, folder: Path, runs: dict, sweep: dict) -> Path:
+    eps = np.array(list(sweep))
+    fig, axs = P.subplots(1, 3, figsize=(13, 4))
+    for ax, q, ylab in ((axs[0], "att", "RMS attitude error after onset [rad]"),
+                        (axs[1], "dtau", "RMS torque rate [N m/s]")):
+        _errorbars(ax, eps, [_ci(v[q]) for v in sweep.values()], fmt="o-", color="C1",
+                   label="hybrid")
+        for k, col in (("noise_mpc", "C0"), ("noise_tube", "C3")):
+            st = _ci(runs[k]["seeds"][q])
+            ax.axhline(st["mean"], color=col, lw=1, label=runs[k]["label"])
+            ax.axhspan(st["low"], st["high"], color=col, alpha=0.2)
+        ax.set_xscale("log"), ax.minorticks_off()
+        ax.set_xticks(eps, [f"{e:g}" for e in eps], rotation=45, fontsize=7)
+        ax.set_xlabel("eps [rad]"), ax.set_ylabel(ylab, fontsize=8)
+        ax.grid(alpha=0.3), ax.legend(fontsize=7)
+    ax = axs[2]
+    pts = [(_ci(v["dtau"])["mean"], _ci(v["att"])["mean"]) for v in sweep.values()]
+    ax.plot(*zip(*pts), "o-", color="C1", label="hybrid, eps swept")
+    for (xv, yv), e in zip(pts, eps):
+        ax.annotate(f"{e:g}", (xv, yv), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    for k, col, mk in (("noise_mpc", "C0", "s"), ("noise_tube", "C3", "D"),
+                       ("noise_exact", "C2", "^")):
+        ax.plot(_ci(runs[k]["seeds"]["dtau"])["mean"], _ci(runs[k]["seeds"]["att"])["mean"], mk,
+                color=col, ms=8, label=runs[k]["label"])
+    ax.set_xlabel("RMS torque rate [N m/s] (effort)"), ax.set_ylabel("RMS attitude error [rad]")
+    ax.grid(alpha=0.3), ax.legend(fontsize=7)
+    axs[1].set_title(f"Fig. 12: the eps sweep, paper-noise, mean and 95 % CI over {len(SEEDS)} "
+                     "seeds", fontsize=9)
+    axs[2].set_title("trade-off: error against effort", fontsize=9)
+    return _save(fig, folder / "fig12_eps_tradeoff.png")
+
+
+def _envelope_figure(P, folder: Path, env: dict) -> Path:
+    fig, ax = P.subplots(figsize=(8, 4))
+    seen = set()
+    for k, c in enumerate(env["controllers"]):
+        for r in c["runs"]:
+            ok = r["status"] != "lost-control"
+            lab = "survives" if ok else "loses control"
+            ax.plot(k, r["eta"], "o" if ok else "x", color="C2" if ok else "C3", ms=7,
+                    label=None if lab in seen else lab)
+            seen.add(lab)
+        if c["eta_survived"] is not None:
+            ax.annotate(f"{c['eta_survived']:g}", (k, c["eta_survived"]), xytext=(8, -3),
+                        textcoords="offset points", fontsize=8)
+    ax.axhline(env["eta_limit"], color="k", ls="--",
+               label=f"analytic trim limit eta = {env['eta_limit']:.3f} ({env['binding']} bound)")
+    ax.set_xticks(range(len(env["controllers"])), [c["label"] for c in env["controllers"]])
+    ax.set_ylabel(f"efficiency eta of rotor {env['rotor']}"), ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(f"Fig. 13: fault envelope ({env['scenario']}, agent {env['agent']}, from "
+                 f"t = {env['t_start']:g} s): each controller's sweep down to its first loss of "
+                 "control", fontsize=9)
+    return _save(fig, folder / "fig13_fault_envelope.png")
+
+
+def _maneuver_figure(P, folder: Path, run: dict) -> Path:
+    tr, s, sc = run["trace"], run["summary"], run["sc"]
+    tb, db = np.array(s["bounds"]["torque_Nm"]), np.array(s["bounds"]["dtorque_Nm"])
+    agent = 1
+    cmd, app = tr[f"agent{agent}.torque_cmd"], tr[f"agent{agent}.torque"]
+    fig, axs = P.subplots(5, 1, figsize=(9, 9), sharex=True, height_ratios=(2, 2, 2, 2, 0.7))
+    for ax, k in ((axs[0], 0), (axs[1], 2)):
+        ax.plot(tr.t, cmd[:, k], lw=0.7, label=f"tau{k + 1} commanded")
+        ax.plot(tr.t, app[:, k], lw=0.7, ls=":", label=f"tau{k + 1} applied")
+        ax.axhline(tb[k], color="r", ls="--", lw=1, label="hard bound")
+        ax.axhline(-tb[k], color="r", ls="--", lw=1)
+        ax.set_ylabel(f"tau{k + 1} [N m]"), ax.grid(alpha=0.3), ax.legend(fontsize=7, ncol=3)
+    for ax, k in ((axs[2], 0), (axs[3], 2)):
+        ax.plot(tr.t[1:], np.diff(cmd[:, k]), lw=0.7, label=f"d tau{k + 1} per step")
+        ax.axhline(db[k], color="r", ls="--", lw=1, label="rate bound")
+        ax.axhline(-db[k], color="r", ls="--", lw=1)
+        ax.set_ylabel(f"d tau{k + 1} [N m]"), ax.grid(alpha=0.3), ax.legend(fontsize=7)
+    _mode_strip(axs[4], tr, [agent], sc["disturbance"]["sine_start"])
+    axs[0].set_title(f"Fig. 14: paper-maneuver, hybrid, agent {agent}: commanded torque and "
+                     f"its rate against the bounds (seed 1)", fontsize=9)
+    return _save(fig, folder / "fig14_maneuver_bounds.png")
+
+
+def _fmt(st: dict, digits: str = ".3g") -> str:
+    return (f"{st['mean']:{digits}} (95 % CI {st['low']:{digits}} .. {st['high']:{digits}}, "
+            f"n = {st['n']})")
+
+
+def _claim(cid, statement, figs, measured, holds, st, quantity, scenarios, threshold, reason):
+    return {"id": cid, "statement": statement, "holds": bool(holds), "measured": measured,
+            "quantity": quantity, "mean": st["mean"], "ci95": [st["low"], st["high"]],
+            "n_seeds": st["n"], "scenarios": scenarios,
+            "threshold": {"value": threshold, "reason": reason}, "figures": figs}
+
+
+def _tradeoff(runs: dict, sweep: dict) -> str:
+    """Where the hybrid's (effort, error) points lie against the straight line between
+    MPC only and tube only (a mix of the two ends would lie on it)."""
+    (e0, a0), (e1, a1) = ((_ci(runs[k]["seeds"]["dtau"])["mean"],
+                           _ci(runs[k]["seeds"]["att"])["mean"]) for k in ("noise_mpc",
+                                                                           "noise_tube"))
+    below = []
+    for eps, v in sweep.items():
+        e, a = _ci(v["dtau"])["mean"], _ci(v["att"])["mean"]
+        chord = a0 + (a1 - a0) * (e - e0) / (e1 - e0) if e1 != e0 else a0
+        below.append((eps, a < chord, 100 * (1 - a / chord)))
+    better = [f"{eps:g}" for eps, b, _ in below if b]
+    return ("against the MPC-tube chord at equal effort the hybrid is "
+            + ", ".join(f"{d:+.1f} % (eps {eps:g})" for eps, _, d in below)
+            + (f": below the chord (a better trade-off than mixing the ends) for eps in "
+               f"{{{', '.join(better)}}}" if better else ": never below the chord"))
+
+
+def _claims(runs: dict, figs: dict, sweep: dict, envelope: dict) -> list[dict]:
+    S = {k: v["seeds"] for k, v in runs.items() if k != "nmpc"}
+    sc = runs["noise"]["sc"]
     nm = runs["nmpc"]
-
-    def claim(cid, text, fig, measured, holds):
-        return {"id": cid, "claim": text, "figures": fig, "measured": measured,
-                "holds": bool(holds)}
-
-    nom_rms = float(np.mean(sn["metrics"]["rms_position_error_m"]))
-    return [
-        claim("C1", "nominal tracking: each agent tracks its slot on the circle (RMS < 0.1 m)",
-              [figs["fig1"], figs["fig5"]], f"mean RMS position error {nom_rms:.4f} m",
-              nom_rms < 0.1),
-        claim("C2", "the attitude error converges (nominal; max abs(e_Theta) over the last 10 s "
-              "< 1e-3 rad)", [figs["fig2"]],
-              f"max abs(e_Theta) over the last 10 s {max_late:.2e} rad",
-              max_late < 1e-3),
-        claim("C3", "inputs never leave the hard bounds on tau and d tau", [figs["fig3"]],
-              f"constraint violations {viol}", all(v == 0 for v in viol.values())),
-        claim("C4", "the optimiser converges at every step: no QP fallback in the closed "
-              "loops; the Gauss-Newton NMPC descends with the Armijo condition met at every "
-              "iteration", [figs["fig4"]],
-              f"{fb} fallbacks in {sum(s['solver']['solves'] for s in (sn, sh, sm))} solves, "
-              f"of which {sum(s['solver']['qp'] for s in (sn, sh, sm))} constrained QPs; NMPC: "
-              f"Armijo met in "
-              f"{sum(nm['armijo'])}/{len(nm['armijo'])} steps, "
-              f"{np.mean(nm['iterations']):.2f} iterations per step on average (max "
-              f"{max(nm['iterations'])}), median {np.median(nm['time_us']) / 1e3:.1f} ms per solve",
-              fb == 0 and all(nm["armijo"])),
-        claim("C5", "under noise the guard switches to TUBE after the noise starts and the "
-              "attitude error falls below the MPC-only run's", [figs["fig6"], figs["fig9"],
-                                                                 figs["fig10"]],
-              f"first switch to TUBE at t = {min(first_tube) if first_tube else None} s "
-              f"(noise from {sc['disturbance']['noise_start']} s); mean RMS attitude error "
-              f"hybrid {rms_h:.3e} rad vs MPC {rms_m:.3e} rad ({100 * (1 - rms_h / rms_m):.1f} "
-              f"% lower)", bool(first_tube) and min(first_tube) >= sc["disturbance"][
-                  "noise_start"] and rms_h < rms_m),
-        claim("C6", "formation tracking under noise holds (formation RMS error < 0.2 m)",
-              [figs["fig7"], figs["fig8"]],
-              f"formation RMS error {sh['metrics']['formation_rms_error_m']:.4f} m",
-              sh["metrics"]["formation_rms_error_m"] < 0.2),
-        claim("C7", "the hybrid controller tracks better than PID under disturbance",
-              [figs["fig11"]], f"mean RMS position error hybrid {pos_h:.4f} m vs PID cascade "
-              f"{pos_p:.4f} m; with the same consensus outer loop and only the attitude loop "
-              f"a PID: {pos_a:.4f} m (RMS attitude error hybrid {rms_h:.2e} vs attitude PID "
-              f"{att_a:.2e} rad)", pos_h < pos_p),
-        claim("C8", "inter-agent distances stay nearly uniform (max coefficient of variation "
-              "over neighbour pairs < 0.05)", [figs["fig7"]],
-              f"CV nominal {sn['metrics']['inter_agent_distance_cv']:.4f}, noise "
-              f"{sh['metrics']['inter_agent_distance_cv']:.4f}",
-              max(sn["metrics"]["inter_agent_distance_cv"],
-                  sh["metrics"]["inter_agent_distance_cv"]) < 0.05),
-    ]
+    t_noise = sc["disturbance"]["noise_start"]
+    out = []
+    st = _ci(S["nominal"]["pos_all"])
+    out.append(_claim(
+        "C1", "nominal tracking: each agent tracks its slot on the circle",
+        [figs["fig1"], figs["fig5"]], f"mean RMS slot error {_fmt(st)} m "
+        "(paper-nominal has no noise: its seeds are identical runs)", st["high"] < 0.1, st,
+        "RMS slot error, mean over agents [m]", ["paper-nominal"], 0.1,
+        "the paper shows the slots tracked without visible error at the 1.4-2 m spacing; "
+        "0.1 m is 5-7 % of it"))
+    st = _ci(S["nominal"]["late_att_max"])
+    out.append(_claim(
+        "C2", "the attitude error converges (nominal)", [figs["fig2"]],
+        f"max abs(e_Theta) over the last 10 s {_fmt(st)} rad", st["high"] < 1e-3, st,
+        "max abs(e_Theta) over the last 10 s [rad]", ["paper-nominal"], 1e-3,
+        "the paper: the attitude error converges to zero (Fig. 2); 1e-3 rad (0.06 deg) is "
+        "below what its figure resolves"))
+    bound_runs = ("maneuver", "maneuver_mpc", "maneuver_tube", "fault", "noise", "noise_mpc")
+    viol = sum(S[k]["violations"] for k in bound_runs)
+    st = _ci(viol)
+    share = {k: f"{_ci(S[k]['qp_share'])['mean']:.1%} QP / {_ci(S[k]['active_share'])['mean']:.1%}"
+                f" on a bound" for k in ("maneuver", "maneuver_mpc", "maneuver_tube", "fault")}
+    out.append(_claim(
+        "C3", "inputs never leave the hard bounds on tau and d tau, also where the bounds "
+        "bind", [figs["fig3"], figs["fig14"], figs["fig13"]],
+        f"commanded-torque and rate violations per seed over {len(bound_runs)} runs "
+        f"{_fmt(st)}; where the bounds bind (share of agent-steps solving a constrained QP / "
+        f"with a command on a bound): {share}", st["high"] == 0 and st["low"] == 0, st,
+        "bound violations per seed, summed over the runs", ["paper-maneuver", "paper-fault",
+                                                            "paper-noise"], 0,
+        "the paper: the hard bounds hold at every step (what the MPC's constraints "
+        "guarantee); tested where they are active (paper-maneuver, paper-fault)"))
+    fb_runs = ("maneuver", "maneuver_mpc", "maneuver_tube", "fault", "noise", "noise_mpc",
+               "noise_tube")
+    fb = sum(S[k]["fallbacks"] for k in fb_runs)
+    st = _ci(fb)
+    per = ", ".join(f"{k} {int(S[k]['fallbacks'].sum())} of {int(S[k]['qp'].sum())} QPs"
+                    for k in fb_runs)
+    out.append(_claim(
+        "C4", "the optimiser converges at every step: no QP fallback in the closed loops; the "
+        "Gauss-Newton NMPC descends with the Armijo condition met at every iteration",
+        [figs["fig4"], figs["fig14"]],
+        f"fallbacks per seed {_fmt(st)} (all seeds: {per}); NMPC: Armijo met in "
+        f"{sum(nm['armijo'])}/{len(nm['armijo'])} steps, {np.mean(nm['iterations']):.2f} "
+        f"iterations per step (max {max(nm['iterations'])})",
+        st["high"] == 0 and all(nm["armijo"]), st, "QP fallbacks per seed, summed over the runs",
+        ["paper-maneuver", "paper-fault", "paper-noise"], 0,
+        "the paper: the optimiser converges at every step; a fallback is a step where it "
+        "did not"))
+    red = 1 - S["noise"]["att"] / S["noise_mpc"]["att"]
+    st = _ci(red)
+    first = S["noise"]["first_tube"]
+    switched = ~np.isnan(first)
+    after = bool(switched.any()) and bool(np.all(first[switched] >= t_noise))
+    tube_red = _ci(1 - S["noise_tube"]["att"] / S["noise_mpc"]["att"])
+    exact = _ci(1 - S["noise_exact"]["att"] / S["noise_mpc"]["att"])
+    eff = {k: _ci(S[k]["dtau"])["mean"] / _ci(S["noise_mpc"]["dtau"])["mean"] - 1
+           for k in ("noise", "noise_tube", "noise_exact")}
+    out.append(_claim(
+        "C5", "under noise the guard switches to TUBE after the noise starts and the attitude "
+        "error falls below the MPC-only run's", [figs["fig6"], figs["fig9"], figs["fig10"],
+                                                 figs["fig12"]],
+        f"RMS attitude error after the onset, hybrid vs MPC only: {100 * st['mean']:.1f} % "
+        f"lower (95 % CI {100 * st['low']:.1f} .. {100 * st['high']:.1f} %, n = {st['n']}); "
+        f"first switch to TUBE in {int(switched.sum())}/{len(first)} seeds, all at or after "
+        f"the noise onset ({t_noise:g} s): {after}; tube only {100 * tube_red['mean']:.1f} % "
+        f"lower, exact switching {100 * exact['mean']:.1f} % lower ("
+        f"{_ci(S['noise_exact']['switches'])['mean']:.0f} switches vs "
+        f"{_ci(S['noise']['switches'])['mean']:.0f}); RMS torque rate vs MPC only: hybrid "
+        f"{100 * eff['noise']:+.0f} %, tube {100 * eff['noise_tube']:+.0f} %, exact "
+        f"{100 * eff['noise_exact']:+.0f} %; {_tradeoff(runs, sweep)}",
+        after and st["low"] > 0, st, "relative reduction of the RMS attitude error after the "
+        "onset, 1 - hybrid / MPC only (paired by seed)", ["paper-noise"], 0,
+        "the paper claims a lower attitude error with the hybrid than with the MPC alone and "
+        "gives no size: the reduction must be > 0 with its 95 % CI above 0"))
+    st = _ci(S["noise"]["formation"])
+    out.append(_claim(
+        "C6", "formation tracking under noise holds", [figs["fig7"], figs["fig8"]],
+        f"formation RMS error {_fmt(st)} m", st["high"] < 0.2, st,
+        "formation RMS error over neighbour pairs [m]", ["paper-noise"], 0.2,
+        "the paper: the formation is kept under noise and disturbance (Fig. 7); 0.2 m is "
+        "10-14 % of the 1.4-2 m spacing"))
+    diff = S["noise_pid_att"]["pos"] - S["noise"]["pos"]
+    st = _ci(diff)
+    casc = _ci(S["noise_pid"]["pos"] - S["noise"]["pos"])
+    out.append(_claim(
+        "C7", "the hybrid controller tracks better than PID under disturbance",
+        [figs["fig11"]],
+        f"like for like (same consensus law and graph, attitude PID with the tube's P and D "
+        f"gains): RMS position error after the onset PID - hybrid {_fmt(st)} m (hybrid "
+        f"{_ci(S['noise']['pos'])['mean']:.4f} m, PID {_ci(S['noise_pid_att']['pos'])['mean']:.4f}"
+        f" m); second comparison, whole PID cascade (own position PID with integral, no "
+        f"graph): PID - hybrid {_fmt(casc)} m", st["low"] > 0, st,
+        "RMS position error after the onset, PID minus hybrid (paired by seed) [m]",
+        ["paper-noise"], 0, "the paper: the hybrid tracks better than PID under disturbance "
+        "(Fig. 11); measured with the same outer loop, information structure and attitude "
+        "bandwidth, the difference must be > 0 with its CI above 0"))
+    cv = np.maximum(S["nominal"]["cv"], S["noise"]["cv"])
+    st = _ci(cv)
+    out.append(_claim(
+        "C8", "inter-agent distances stay nearly uniform", [figs["fig7"]],
+        f"max coefficient of variation over neighbour pairs (worse of nominal and noise) "
+        f"{_fmt(st, '.4f')}", st["high"] < 0.05, st,
+        "max CV of the neighbour distances, worse of paper-nominal and paper-noise",
+        ["paper-nominal", "paper-noise"], 0.05,
+        "the paper: the distances between agents stay nearly uniform; 5 % of the spacing"))
+    return out
 
 
 _NOTES = [
-    ("The outer loop of the MPC, tube and hybrid runs is the consensus law with k1 = 1, k2 = 2 "
-     "(the gains of the stability check); the PID baseline tracks each slot with its own "
-     "position PID (triple pole at -1.2 rad/s), which is a stiffer outer loop. C7 therefore "
-     "compares whole cascades, not only attitude loops; the run `noise_pid_att` keeps the "
-     "consensus law and swaps only the attitude controller for the PID, which separates the "
-     "two effects."),
+    (f"Every number is a mean over {len(SEEDS)} seeds (1-{SEEDS[-1]}) with its 95 % confidence "
+     "interval of the mean (Student t), each seed one independent copy of the formation in "
+     "one fleet run. RMS errors are taken after the disturbance onset (whole-run values in "
+     "the runs table)."),
+    ("Baselines: tube-MPC alone; the paper's exact switching (no hysteresis, no dwell); the "
+     "fair PID: the same consensus outer loop and leader-follower graph with an attitude PID "
+     "whose P and D gains per axis equal the tube's ancillary LQR feedback K (kp = -K_angle = "
+     "I omega^2, kd = -K_rate = 2 zeta omega I: omega = 30.7 rad/s, zeta = 1.69 on roll and "
+     "pitch), so its dominant closed-loop pole is the tube's (-10.0 rad/s; the discrete "
+     "A + B K has -10.01 rad/s); the whole PID cascade (own position PID with integral, "
+     "each follower fed its slot directly) is kept as a second, labelled comparison."),
+    ("The dwell acts on both edges (MPC -> TUBE and TUBE -> MPC), as in the scenarios; a "
+     "dwell on TUBE -> MPC only is not built."),
+    ("Offset-free attitude control (`controller.offset_free`) is off in every study run. "
+     "In paper-fault it does not move the limit (yaw needs more torque than the bound), "
+     "and with it on the tube and the hybrid lose control already at eta = 0.8."),
     ("The guard threshold eps is set at the scale of the attitude error the primary MPC leaves "
-     "under this noise; see the scenario files in `studies/scenarios/`.")]
+     "under this noise; the eps sweep (Fig. 12, eps_sweep.json) shows error and effort "
+     "against it."),
+    ("paper-fault keeps its honest outcome: from t = 10 s rotor 0 of agent 1 gives 70 % of "
+     "its thrust, below the trim limit (Fig. 13), so holding roll, pitch and yaw needs more "
+     "yaw torque than the bound and agent 1 loses yaw control: the study's fault run is "
+     "`lost-control`."),
+]
 
 
-def _intro(sc: dict) -> str:
-    return ("Runs: `paper-nominal` (hybrid) and `paper-noise` with the hybrid controller, the "
-            "primary MPC alone, the PID baseline and the consensus law with an attitude PID, "
-            f"same seed ({sc['seed']}), {sc['duration']:g} s at dt = {sc['dt']} s, 4 agents on "
-            "the paper's graph. Each claim below is a number measured from those runs and "
-            "whether it holds, as it came out.")
+def _intro(runs: dict) -> str:
+    sc = runs["noise"]["sc"]
+    return ("Runs: paper-nominal, paper-noise (hybrid, MPC only, tube only, exact switching, "
+            "attitude PID with matched gains, PID cascade), paper-maneuver (bounds active: "
+            "hybrid, MPC, tube) and paper-fault, each over "
+            f"{len(SEEDS)} seeds, {sc['duration']:g} s at dt = {sc['dt']} s, 4 agents on the "
+            "paper's graph; an eps sweep and a fault envelope. Each claim is a measured number "
+            "with its 95 % confidence interval and whether it holds, as it came out.")
 
 
 def _results(runs: dict) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the runs' results table."""
+    """Header and rows of the runs' results table (means over the seeds)."""
     rows = []
-    for key, (_, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
-        m = s["metrics"]
-        rows.append([f"{key} ({s['controller']})",
-                     str(np.round(m["rms_position_error_m"], 4).tolist()),
-                     str(np.round(m["rms_attitude_error_rad"], 5).tolist()),
-                     str(len(s["switches"])), str(np.round(s["time_in_tube_s"], 2).tolist()),
-                     str(m["constraint_violations"]), f"{s['wall_time_s']:.2f}"])
-    return ["run", "RMS position error [m]", "RMS attitude error [rad]", "switches",
-            "time in TUBE [s]", "violations", "wall [s]"], rows
+    for key, r in ((k, v) for k, v in runs.items() if k != "nmpc"):
+        S = r["seeds"]
+
+        def m(q, d=".3g"):
+            return f"{_ci(S[q])['mean']:{d}}"
+
+        lost = int(np.count_nonzero(S["lost"]))
+        rows.append([key, r["sc"]["name"], r["label"], m("pos", ".4f"), m("pos_all", ".4f"),
+                     m("att"), m("att_all"), m("tau"), m("dtau"), m("switches", ".1f"),
+                     m("tube_s", ".2f"), f"{_ci(S['qp_share'])['mean']:.1%}",
+                     f"{_ci(S['active_share'])['mean']:.1%}", str(int(S["fallbacks"].sum())),
+                     str(int(S["violations"].sum())), f"{lost}/{len(S['lost'])}"])
+    return ["run", "scenario", "controller", "RMS pos. after onset [m]", "RMS pos. whole [m]",
+            "RMS att. after onset [rad]", "RMS att. whole [rad]", "RMS torque [N m]",
+            "RMS torque rate [N m/s]", "switches", "time in TUBE [s]", "QP share",
+            "on a bound", "fallbacks (all seeds)", "violations (all seeds)",
+            "seeds losing control"], rows
+
+
+def _envelope_rows(env: dict) -> tuple[list[str], list[list[str]]]:
+    rows = [[c["label"], "-" if c["eta_survived"] is None else f"{c['eta_survived']:g}",
+             ", ".join(f"{r['eta']:g}: " + ("ok" if r["status"] != "lost-control" else
+                                            f"lost at {r['lost_at_s']:.4g} s ({r['reason']})")
+                       for r in c["runs"])] for c in env["controllers"]]
+    return ["controller", "smallest eta survived", "runs"], rows
+
+
+def _sweep_rows(sweep: dict) -> tuple[list[str], list[list[str]]]:
+    rows = [[f"{e:g}", _fmt(_ci(v["att"])), _fmt(_ci(v["dtau"])),
+             f"{_ci(v['switches'])['mean']:.1f}", f"{_ci(v['tube_s'])['mean']:.2f}"]
+            for e, v in sweep.items()]
+    return ["eps [rad]", "RMS att. after onset [rad]", "RMS torque rate [N m/s]",
+            "switches", "time in TUBE per agent [s]"], rows
+
+
+def _md_table(header, rows) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|---" * len(header) + "|",
+            *("| " + " | ".join(str(c).replace("|", "/") for c in r) + " |" for r in rows)]
 
 
 def _switched_loop_note() -> str:
@@ -335,53 +710,64 @@ def _switched_loop_note() -> str:
         return f"- Switched attitude loop: run {cmd} for its stability ({exc})."
 
 
-def _report(runs: dict, claims: list[dict]) -> str:
-    lines = ["# The paper study, reproduced and measured", "", _intro(runs["noise"][0]), "",
-             "| claim | holds | measured | figures |", "|---|---|---|---|"]
+def _report(runs: dict, claims: list[dict], sweep: dict, env: dict) -> str:
+    lines = ["# The paper study, reproduced and measured", "", _intro(runs), "",
+             "| claim | holds | measured | threshold | figures |", "|---|---|---|---|---|"]
     for c in claims:
         figs = ", ".join(f"[{Path(p).name}]({p})" for p in c["figures"])
-        cells = [f"**{c['id']}** {c['claim']}", "yes" if c["holds"] else "**no**",
-                 c["measured"], figs]
+        cells = [f"**{c['id']}** {c['statement']}", "yes" if c["holds"] else "**no**",
+                 c["measured"], f"{c['threshold']['value']:g}: {c['threshold']['reason']}",
+                 figs]
         lines.append("| " + " | ".join(x.replace("|", "/") for x in cells) + " |")
-    header, rows = _results(runs)
-    lines += ["", "## Runs", "", "| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    lines += ["", "## Notes", "", *(f"- {n}" for n in _NOTES), _switched_loop_note(), ""]
+    lines += ["", "## C5 beside its trade-off: the eps sweep (hybrid, paper-noise)", "",
+              *_md_table(*_sweep_rows(sweep)), "",
+              "## Fault envelope (paper-fault, agent "
+              f"{env['agent']} rotor {env['rotor']}, analytic trim limit eta = "
+              f"{env['eta_limit']:.4f}, set by the {env['binding']} bound)", "",
+              *_md_table(*_envelope_rows(env)), "", "## Runs (means over the seeds)", "",
+              *_md_table(*_results(runs)), "", "## Notes", "",
+              *(f"- {n}" for n in _NOTES), _switched_loop_note(), ""]
     lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"][:1]]
     return "\n".join(lines) + "\n"
 
 
-def _html_report(out: Path, runs: dict, claims: list[dict]) -> Path:
+def _html_report(out: Path, runs: dict, claims: list[dict], sweep: dict, env: dict) -> Path:
     """``report.html``: the claims beside their figures, the noisy run's animation
-    (``animation.gif``, small and at 6 frames/s so that it costs about 2 s) and the runs'
-    parameters and results, on one self-contained page."""
+    (``animation.gif``, small and at 6 frames/s so that it costs about 2 s), the eps sweep,
+    the fault envelope and the runs' parameters and results, on one self-contained page."""
     from studies.animate import animate_run
     from studies.paper.html_report import table, write_page
 
     animation = animate_run(out / "runs" / "noise", out / "animation.gif", fps=6, speed=2.0,
-                            dpi=70, scenario=runs["noise"][0]).path
+                            dpi=70, scenario=runs["noise"]["sc"]).path
     params = []
-    for key, (sc, _, s, _) in ((k, v) for k, v in runs.items() if k != "nmpc"):
+    for key, r in ((k, v) for k, v in runs.items() if k != "nmpc"):
+        sc, s = r["sc"], r["summary"]
         c, d, f = sc["controller"], sc["disturbance"], sc["formation"]
-        params.append([key, sc["name"], s["controller"], sc["seed"], f"{sc['duration']:g}",
-                       sc["dt"], f"{f['agents']} ({f['topology']})", f"{f['k1']:g}, {f['k2']:g}",
+        params.append([key, sc["name"], s["controller"], f"{SEEDS[0]}-{SEEDS[-1]}",
+                       f"{sc['duration']:g}", sc["dt"], f"{f['agents']} ({f['topology']})",
+                       f"{f['k1']:g}, {f['k2']:g}",
                        f"{d['noise_sigma']} from {d['noise_start']:g} s",
+                       f"{d['sine_amplitude']} at {d['sine_frequency']} Hz",
                        f"{d['constant']} from {d['constant_start']:g} s",
                        f"{c['Np']} / {c['Nc']}",
                        f"{c['eps']:g}, {c['hysteresis']:g}, {c['dwell']:g} s", len(sc["fault"])])
     nm = runs["nmpc"]
     params.append(["nmpc (Fig. 4)", "paper-nominal", "Gauss-Newton NMPC", "-",
                    f"{(len(nm['states']) - 1) * nm['dt']:g}", nm["dt"],
-                   "1 (attitude error model)", "-", "-", "-", "-", "-", 0])
-    header = ["run", "scenario", "controller", "seed", "duration [s]", "dt [s]", "agents",
-              "k1, k2", "noise sigma [rad/s^2]", "disturbance [m/s^2]", "Np / Nc",
-              "eps [rad], hysteresis [rad], dwell", "faults"]
+                   "1 (attitude error model)", "-", "-", "-", "-", "-", "-", 0])
+    header = ["run", "scenario", "controller", "seeds", "duration [s]", "dt [s]", "agents",
+              "k1, k2", "noise sigma [rad/s^2]", "gust [rad/s^2]", "disturbance [m/s^2]",
+              "Np / Nc", "eps [rad], hysteresis [rad], dwell", "faults"]
     notes = "".join(f"<li>{html.escape(n.replace('`', ''))}</li>" for n in _NOTES)
     caption = ("paper-noise, hybrid controller: each quadrotor drawn with its attitude and "
                "coloured by its mode (MPC / TUBE), its trail, its slot (hollow circle), the "
                "graph edges and the leader's reference; switches listed as they happen.")
     return write_page(out / "report.html", "The paper study, reproduced and measured",
-                      _intro(runs["noise"][0]).replace("`", ""), claims, out,
-                      [("Runs: parameters", table(header, params)),
-                       ("Runs: results", table(*_results(runs))),
+                      _intro(runs), claims, out,
+                      [("The eps sweep (hybrid, paper-noise)", table(*_sweep_rows(sweep))),
+                       (f"Fault envelope (analytic trim limit eta = {env['eta_limit']:.4f})",
+                        table(*_envelope_rows(env))),
+                       ("Runs: parameters", table(header, params)),
+                       ("Runs: results (means over the seeds)", table(*_results(runs))),
                        ("Notes", f"<ul>{notes}</ul>")], (animation, caption))
