@@ -485,8 +485,11 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
                for i in range(n)]
     onset = disturbance_onset(sc)
     late = trace.t >= onset - 1e-9
-    rms_pos_late = [float(np.sqrt(np.mean(np.sum((P[i] - r[:, :3] - off[i])[late] ** 2,
-                                                 axis=1)))) for i in range(n)]
+    if not late.any():  # the run ends before the disturbance: nothing after the onset
+        late = None
+    rms_pos_late = None if late is None else [
+        float(np.sqrt(np.mean(np.sum((P[i] - r[:, :3] - off[i])[late] ** 2, axis=1))))
+        for i in range(n)]
     rms_att, rms_att_late, max_tau, max_dtau, rms_tau, rms_dtau = [], [], [], [], [], []
     viol = active = 0
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
@@ -495,7 +498,8 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
         x = trace[f"agent{i}.state"]
         e2 = np.sum((x[:, 6:9] - trace[f"agent{i}.attitude_ref"]) ** 2, axis=1)
         rms_att.append(float(np.sqrt(np.mean(e2))))
-        rms_att_late.append(float(np.sqrt(np.mean(e2[late]))))
+        if late is not None:
+            rms_att_late.append(float(np.sqrt(np.mean(e2[late]))))
         # The hard bounds constrain the controller's input (the commanded torque); with a
         # rotor fault the applied torque (agent{i}.torque) differs from it on purpose.
         tau = trace[f"agent{i}.torque_cmd"]
@@ -522,7 +526,7 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
             "constraint_violations": viol, "active_bound_steps": active,
             "rms_torque_Nm": rms_tau, "rms_torque_rate_Nm_per_s": rms_dtau,
             "disturbance_onset_s": onset, "rms_position_error_after_onset_m": rms_pos_late,
-            "rms_attitude_error_after_onset_rad": rms_att_late,
+            "rms_attitude_error_after_onset_rad": rms_att_late if late is not None else None,
             "formation_rms_error_m": float(np.sqrt(np.mean(ferr ** 2))),
             "inter_agent_distance_cv": cv}
 

@@ -73,7 +73,8 @@ def test_report_is_self_contained_with_each_claim_beside_its_figures(study):
         for p in c["figures"]:
             assert html.escape(f"{c['id']}: {p.split('/')[-1]}") in block.group(1)
     assert len(srcs) == 1 + sum(len(c["figures"]) for c in claims)
-    for key in ("nominal", "noise", "noise_mpc", "noise_pid", "noise_pid_att", "nmpc (Fig. 4)"):
+    for key in ("nominal", "noise", "noise_mpc", "noise_tube", "noise_exact", "noise_pid",
+                "noise_pid_att", "maneuver", "fault", "nmpc (Fig. 4)"):
         assert f"<td>{key}</td>" in page
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from automaton.exceptions import ParameterError
 from components.quadrotor.plant import QuadrotorParams, fleet_dynamics
 from studies.run import simulate_scenario
 from studies.scenario import load_scenario
@@ -30,14 +31,16 @@ def test_noise_switches_to_tube_after_the_noise_and_lowers_the_error(noise_runs)
         np.mean(mpc["metrics"]["rms_attitude_error_rad"])
 
 
-@pytest.mark.parametrize("scenario", ["paper-nominal", "paper-noise", "paper-fault"])
+@pytest.mark.parametrize("scenario", ["paper-nominal", "paper-noise", "paper-fault",
+                                      "paper-maneuver"])
 @pytest.mark.parametrize("controller", ["hybrid", "mpc", "tube"])
 def test_hard_bounds_hold_in_every_builtin_scenario(scenario, controller):
     s = simulate_scenario(load_scenario(scenario, {"duration": 12.0}), controller)[1]
     assert s["metrics"]["constraint_violations"] == 0
-    if scenario != "paper-fault":
-        # The rotor fault is a disturbance far outside the tube's W: the deviation leaves Z,
-        # the tightened first step can be empty and the fallback (counted) takes over.
+    if scenario not in ("paper-fault", "paper-maneuver"):
+        # The rotor fault and the maneuver's gust are disturbances outside the tube's W: the
+        # deviation can leave Z, the tightened first step can be empty and the fallback
+        # (counted) takes over.
         assert s["solver"]["fallbacks"] == 0
     tb = np.array(s["bounds"]["torque_Nm"])
     assert np.all(np.array(s["metrics"]["max_abs_torque_Nm"]) <= tb + 1e-9)
@@ -115,3 +118,78 @@ def test_attitude_controllers_and_agent_blocks_roll_back_bit_identically(control
     for b, s in snap:
         b.set_state(s)
     assert np.array_equal(advance(), first)
+
+
+def test_the_maneuver_scenario_exercises_the_qp_within_the_bounds():
+    """paper-maneuver (built in) is where the bounds bind: >= 10 % of the hybrid's
+    agent-steps solve a constrained QP, a real share of the commands sit on a bound, the
+    commanded torque and its rate never leave the bounds, and the fallbacks are counted."""
+    s = simulate_scenario(load_scenario("paper-maneuver"), "hybrid")[1]
+    sv, m = s["solver"], s["metrics"]
+    assert sv["qp"] / sv["solves"] >= 0.10, sv
+    assert m["active_bound_steps"] >= 0.05 * s["steps"] * s["agents"]
+    assert m["constraint_violations"] == 0 and isinstance(sv["fallbacks"], int)
+    assert s["status"] == "ok"
+
+
+def test_effort_and_after_onset_metrics():
+    """RMS torque and torque rate recomputed from the trace by hand; the after-onset
+    errors use the samples from the first disturbance on (5 s in paper-noise; a run
+    without disturbance has its onset at 0, so both RMS agree)."""
+    from studies.run import disturbance_onset
+
+    sc = load_scenario("paper-noise", {"duration": 7.0})
+    tr, s, _ = simulate_scenario(sc, "hybrid")
+    m = s["metrics"]
+    tau = tr["agent2.torque_cmd"]
+    assert np.isclose(m["rms_torque_Nm"][2], np.sqrt(np.mean(np.sum(tau ** 2, axis=1))))
+    rate = np.diff(tau, axis=0) / sc["dt"]
+    assert np.isclose(m["rms_torque_rate_Nm_per_s"][2], np.sqrt(np.mean(np.sum(rate ** 2, 1))))
+    k = tr.t >= 5.0 - 1e-9
+    e = tr["agent2.state"][k, 6:9] - tr["agent2.attitude_ref"][k]
+    assert m["disturbance_onset_s"] == 5.0
+    assert np.isclose(m["rms_attitude_error_after_onset_rad"][2],
+                      np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+    assert disturbance_onset(load_scenario("paper-fault")) == 10.0
+    nom = simulate_scenario(load_scenario("paper-nominal", {"duration": 1.0}), "mpc")[1]
+    assert nom["metrics"]["disturbance_onset_s"] == 0.0
+    assert nom["metrics"]["rms_position_error_after_onset_m"] == \
+        nom["metrics"]["rms_position_error_m"]
+
+
+def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
+    """pid_tuning = 'tube': the PID's kp and kd per axis are the tube's -K diagonal, and
+    the dominant pole of I s^2 + kd s + kp (continuous) is the dominant eigenvalue of the
+    discrete A + B K taken to continuous time, ln(z) / dt, to 2 %."""
+    from components.quadrotor.attitude import attitude_error_model
+    from studies.paper.formation_diagram import build, controllers
+
+    sc = load_scenario("paper-noise", {"controller.pid_tuning": "tube"})
+    P = QuadrotorParams()
+    K = controllers(sc, P)[1].K
+    d, _ = build(sc, controller="pid-attitude")
+    pid = d.blocks["ctrl"].pid
+    assert np.allclose(pid.kp, -np.diag(K[:, :3])) and np.allclose(pid.kd, -np.diag(K[:, 3:]))
+    A, B = attitude_error_model(P.inertia, sc["dt"])
+    z = np.linalg.eigvals(A + B @ K)
+    slow_discrete = np.max(np.log(np.abs(z)) / sc["dt"])
+    I = np.array(P.inertia)
+    slow_pid = max(np.max(np.roots([I[a], pid.kd[a], pid.kp[a]]).real) for a in range(3))
+    assert abs(slow_pid / slow_discrete - 1) < 0.02, (slow_pid, slow_discrete)
+    default = build(load_scenario("paper-noise"), controller="pid-attitude")[0]
+    assert np.allclose(default.blocks["ctrl"].pid.kp, I * 15.0 ** 2)
+    with pytest.raises(ParameterError, match=r"`controller.pid_tuning` must be one of"):
+        load_scenario("paper-noise", {"controller.pid_tuning": "fast"})
+
+
+def test_fault_envelope_brackets_the_analytic_trim_limit():
+    """The MPC survives a rotor at 75 % and loses control at 70 %: the analytic limit
+    1/1.4 = 0.714 (tests/test_trim.py) lies between, and the loss comes after the fault."""
+    from studies.paper.study import fault_envelope
+
+    env = fault_envelope((0.75, 0.70), (("mpc", {}, "MPC"),), duration=16.0)
+    (c,) = env["controllers"]
+    assert c["eta_survived"] == 0.75 < env["eta_limit"] + 0.05
+    assert [r["status"] for r in c["runs"]] == ["ok", "lost-control"]
+    assert 0.70 < env["eta_limit"] < 0.75
+    assert c["runs"][1]["lost_at_s"] > env["t_start"]

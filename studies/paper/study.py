@@ -144,9 +144,12 @@ def _scalars(sc: dict, tr, s: dict) -> dict:
     late = tr.t >= tr.t[-1] - 10.0
     to_tube = [x["t"] for x in s["switches"] if x["to"] == "TUBE"]
     steps = max(s["steps"], 1) * n
-    return {"att": np.mean(m["rms_attitude_error_after_onset_rad"]),
+    def mean(v):  # null: the run ended before the disturbance's onset
+        return np.nan if v is None else np.mean(v)
+
+    return {"att": mean(m["rms_attitude_error_after_onset_rad"]),
             "att_all": np.mean(m["rms_attitude_error_rad"]),
-            "pos": np.mean(m["rms_position_error_after_onset_m"]),
+            "pos": mean(m["rms_position_error_after_onset_m"]),
             "pos_all": np.mean(m["rms_position_error_m"]),
             "tau": np.mean(m["rms_torque_Nm"]), "dtau": np.mean(m["rms_torque_rate_Nm_per_s"]),
             "switches": len(s["switches"]), "tube_s": np.mean(s["time_in_tube_s"]),
@@ -195,7 +198,8 @@ def fault_envelope(etas=FAULT_ETAS, controllers=ENVELOPE, duration: float | None
            "eta_limit": limit["eta_min"], "binding": limit["binding"], "controllers": []}
     for ctl, extra, label in controllers:
         tried, survived = [], None
-        for eta in etas:
+        # a run that ends before the fault starts tests nothing: no runs
+        for eta in etas if base["duration"] > ft["t_start"] else ():
             sc = load_scenario(scenario, {**({} if duration is None else {"duration": duration}),
                                           **extra, "fault": [{**ft, "eta": eta}]})
             s = simulate_scenario(sc, ctl)[1]
