@@ -25,6 +25,8 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
 ``[controller]``
     kind ("hybrid", "mpc", "tube", "pid", "pid-attitude"), Np, Nc, q_angle,
     q_rate, r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
+    dwell_edges ("both": the dwell holds on MPC -> TUBE and TUBE -> MPC;
+    "to-mpc": on TUBE -> MPC only),
     lqr_q_angle, lqr_q_rate, lqr_r, solver, offset_free (estimate a constant
     torque disturbance and let the MPC and the tube compensate it),
     estimator_gain (in (0, 1], the estimate's filter gain per sample),
@@ -88,7 +90,8 @@ DEFAULTS: dict[str, Any] = {
                    "r_rate": 1.0, "du_max": [0.3, 0.3, 0.03], "eps": 0.0007,
                    "hysteresis": 0.0001, "dwell": 0.5, "lqr_q_angle": 2000.0,
                    "lqr_q_rate": 20.0, "lqr_r": 0.05, "solver": "daqp",
-                   "offset_free": False, "estimator_gain": 0.2, "pid_tuning": "default"},
+                   "offset_free": False, "estimator_gain": 0.2, "pid_tuning": "default",
+                   "dwell_edges": "both"},
     "disturbance": {"noise_sigma": [0.0, 0.0, 0.0], "noise_start": 0.0,
                     "constant": [0.0, 0.0, 0.0], "constant_start": 0.0,
                     "sine_amplitude": [0.0, 0.0, 0.0], "sine_frequency": [0.0, 0.0, 0.0],
@@ -100,7 +103,8 @@ _FAULT_KEYS = {"agent": 0, "rotor": 0, "eta": 1.0, "t_start": 0.0}
 _CHOICES = {("reference", "kind"): ("circle", "hover"), ("plant", "kind"): ("python", "fmu"),
             ("controller", "kind"): ("hybrid", "mpc", "tube", "pid", "pid-attitude"),
             ("controller", "solver"): ("daqp", "quadprog"),
-            ("controller", "pid_tuning"): ("default", "tube"), ("plant", "fmu_version"): (2, 3)}
+            ("controller", "pid_tuning"): ("default", "tube"),
+            ("controller", "dwell_edges"): ("both", "to-mpc"), ("plant", "fmu_version"): (2, 3)}
 _POSITIVE = {("", "duration"), ("", "dt"), ("formation", "k1"), ("formation", "pinning"),
              ("reference", "period"), ("controller", "eps"), ("controller", "r_rate"),
              ("controller", "lqr_r"), ("plant", "m"), ("plant", "Ixx"), ("plant", "Iyy"),

@@ -193,3 +193,21 @@ def test_fault_envelope_brackets_the_analytic_trim_limit():
     assert [r["status"] for r in c["runs"]] == ["ok", "lost-control"]
     assert 0.70 < env["eta_limit"] < 0.75
     assert c["runs"][1]["lost_at_s"] > env["t_start"]
+
+
+def test_dwell_on_the_tube_to_mpc_edge_only():
+    """controller.dwell_edges = 'to-mpc': the MPC -> TUBE edge has no dwell, TUBE -> MPC
+    keeps it, and in closed loop every TUBE episode lasts at least the dwell."""
+    from studies.paper.formation_diagram import build
+
+    sc = load_scenario("paper-noise", {"duration": 12.0, "controller.dwell_edges": "to-mpc"})
+    dwell = sc["controller"]["dwell"]
+    edges = {(e.source, e.target): e.dwell for e in build(sc)[0].blocks["ctrl"]._edges}
+    assert edges == {("MPC", "TUBE"): 0.0, ("TUBE", "MPC"): dwell}
+    both = build(load_scenario("paper-noise"))[0].blocks["ctrl"]._edges
+    assert [e.dwell for e in both] == [dwell, dwell]
+    sw = [x for x in simulate_scenario(sc, "hybrid")[1]["switches"] if x["agent"] == 0]
+    tube = [b["t"] - a["t"] for a, b in zip(sw, sw[1:]) if a["to"] == "TUBE"]
+    assert tube and min(tube) >= dwell - 1e-9
+    with pytest.raises(ParameterError, match=r"`controller.dwell_edges` must be one of"):
+        load_scenario("paper-noise", {"controller.dwell_edges": "exit"})

@@ -92,27 +92,33 @@ class AttitudeError(Block):
 
 
 def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps: float,
-                    hysteresis: float = 0.0, dwell: float = 0.0,
+                    hysteresis: float = 0.0, dwell: float = 0.0, dwell_edges: str = "both",
                     instances: int | None = None) -> SwitchingController:
     """The hybrid attitude controller H = (Q, X, U, Y, Init) of eqs. (46)-(47).
 
     Q = {MPC, TUBE}; the guard is S = ||e_Theta||_inf - eps on the input
     ``x`` = xi; MPC -> TUBE when S > hysteresis, TUBE -> MPC when S <
     -hysteresis, each after ``dwell`` seconds in the mode (``hysteresis =
-    dwell = 0`` is the paper's exact switching). MPC: u = v (the primary
+    dwell = 0`` is the paper's exact switching); ``dwell_edges = "to-mpc"``
+    keeps the dwell on TUBE -> MPC only (MPC -> TUBE as soon as the guard
+    fires). MPC: u = v (the primary
     MPC). TUBE: u = v + K (xi - z), K = -[Kp Kd] (Table 1, eq. 45). Entering
     TUBE sets z := xi and the nominal input to the last applied one; the
     rate bound holds across switches (bumpless transfer).
     """
     eps = positive_float("eps", eps)
     hysteresis = nonnegative_float("hysteresis", hysteresis)
+    if dwell_edges not in ("both", "to-mpc"):
+        from automaton.exceptions import ParameterError
+        raise ParameterError(f"`dwell_edges` must be 'both' or 'to-mpc'; got {dwell_edges!r}.")
 
     def guard(t, x, u):
         return np.abs(u["x"][:, :3]).max(axis=1) - eps
 
     ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt),
              "TUBE": TubeController(f"{name}_tube", tube, instances=instances, period=dt)}
-    edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=hysteresis, dwell=dwell,
+    edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=hysteresis,
+                  dwell=dwell if dwell_edges == "both" else 0.0,
                   name="mpc_to_tube"),
              Edge("TUBE", "MPC", guard, -1, hysteresis=hysteresis, dwell=dwell,
                   name="tube_to_mpc")]

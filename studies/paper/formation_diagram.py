@@ -102,7 +102,8 @@ def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams
                            instances=instances, **gains)
     if kind == "hybrid":
         return attitude_switch(name, mpc, tube, dt, eps=c["eps"], hysteresis=c["hysteresis"],
-                               dwell=c["dwell"], instances=instances)
+                               dwell=c["dwell"], dwell_edges=c["dwell_edges"],
+                               instances=instances)
     if kind == "mpc":
         return MPCController(name, mpc, instances=instances, period=dt)
     return TubeController(name, tube, instances=instances, period=dt)

@@ -70,6 +70,8 @@ RUNS = (
     ("noise_exact", "paper-noise", "hybrid", {"controller.hysteresis": 0.0,
                                               "controller.dwell": 0.0},
      "hybrid, exact switching (no hysteresis, no dwell)"),
+    ("noise_dwell_exit", "paper-noise", "hybrid", {"controller.dwell_edges": "to-mpc"},
+     "hybrid, dwell on TUBE -> MPC only"),
     ("noise_pid_att", "paper-noise", "pid-attitude", {"controller.pid_tuning": "tube"},
      "consensus law + attitude PID (tube-matched gains)"),
     ("noise_pid", "paper-noise", "pid", {}, "PID cascade (position + attitude PID)"),
@@ -370,15 +372,17 @@ def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
                  "(triangles: switches to TUBE ^ / MPC v)", fontsize=9)
     _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
-    keys = ("noise_mpc", "noise", "noise_exact", "noise_tube", "noise_pid_att")
-    labels = ("MPC only", "hybrid", "hybrid exact\nswitching", "tube only", "attitude PID\n"
-              "(matched)")
+    keys = ("noise_mpc", "noise", "noise_exact", "noise_dwell_exit", "noise_tube",
+            "noise_pid_att")
+    labels = ("MPC only", "hybrid", "exact\nswitching", "dwell on\nTUBE->MPC", "tube only",
+              "attitude PID\n(matched)")
     fig, axs = P.subplots(1, 3, figsize=(12, 3.8))
     for ax, q, ylab in zip(axs, ("att", "tau", "dtau"),
                            ("RMS attitude error after onset [rad]", "RMS torque [N m]",
                             "RMS torque rate [N m/s]")):
         st = [_ci(runs[k]["seeds"][q]) for k in keys]
-        ax.bar(range(len(keys)), [x_["mean"] for x_ in st], color=[f"C{i}" for i in range(5)])
+        ax.bar(range(len(keys)), [x_["mean"] for x_ in st],
+               color=[f"C{i}" for i in range(len(keys))])
         _errorbars(ax, range(len(keys)), st, fmt="none", ecolor="k")
         ax.set_xticks(range(len(keys)), labels, fontsize=7), ax.set_ylabel(ylab, fontsize=8)
         ax.grid(alpha=0.3, axis="y")
@@ -421,7 +425,7 @@ def _tradeoff_figure(P, folder: Path, runs: dict, sweep: dict) -> Path:
     for (xv, yv), e in zip(pts, eps):
         ax.annotate(f"{e:g}", (xv, yv), fontsize=6, xytext=(3, 3), textcoords="offset points")
     for k, col, mk in (("noise_mpc", "C0", "s"), ("noise_tube", "C3", "D"),
-                       ("noise_exact", "C2", "^")):
+                       ("noise_exact", "C2", "^"), ("noise_dwell_exit", "C4", "v")):
         ax.plot(_ci(runs[k]["seeds"]["dtau"])["mean"], _ci(runs[k]["seeds"]["att"])["mean"], mk,
                 color=col, ms=8, label=runs[k]["label"])
     ax.set_xlabel("RMS torque rate [N m/s] (effort)"), ax.set_ylabel("RMS attitude error [rad]")
@@ -533,8 +537,9 @@ def _claims(runs: dict, figs: dict, sweep: dict, envelope: dict) -> list[dict]:
     bound_runs = ("maneuver", "maneuver_mpc", "maneuver_tube", "fault", "noise", "noise_mpc")
     viol = sum(S[k]["violations"] for k in bound_runs)
     st = _ci(viol)
-    share = {k: f"{_ci(S[k]['qp_share'])['mean']:.1%} QP / {_ci(S[k]['active_share'])['mean']:.1%}"
-                f" on a bound" for k in ("maneuver", "maneuver_mpc", "maneuver_tube", "fault")}
+    share = "; ".join(f"{k} {_ci(S[k]['qp_share'])['mean']:.1%} / "
+                      f"{_ci(S[k]['active_share'])['mean']:.1%}"
+                      for k in ("maneuver", "maneuver_mpc", "maneuver_tube", "fault"))
     out.append(_claim(
         "C3", "inputs never leave the hard bounds on tau and d tau, also where the bounds "
         "bind", [figs["fig3"], figs["fig14"], figs["fig13"]],
@@ -569,8 +574,9 @@ def _claims(runs: dict, figs: dict, sweep: dict, envelope: dict) -> list[dict]:
     after = bool(switched.any()) and bool(np.all(first[switched] >= t_noise))
     tube_red = _ci(1 - S["noise_tube"]["att"] / S["noise_mpc"]["att"])
     exact = _ci(1 - S["noise_exact"]["att"] / S["noise_mpc"]["att"])
+    exit_ = _ci(1 - S["noise_dwell_exit"]["att"] / S["noise_mpc"]["att"])
     eff = {k: _ci(S[k]["dtau"])["mean"] / _ci(S["noise_mpc"]["dtau"])["mean"] - 1
-           for k in ("noise", "noise_tube", "noise_exact")}
+           for k in ("noise", "noise_tube", "noise_exact", "noise_dwell_exit")}
     out.append(_claim(
         "C5", "under noise the guard switches to TUBE after the noise starts and the attitude "
         "error falls below the MPC-only run's", [figs["fig6"], figs["fig9"], figs["fig10"],
@@ -581,9 +587,11 @@ def _claims(runs: dict, figs: dict, sweep: dict, envelope: dict) -> list[dict]:
         f"the noise onset ({t_noise:g} s): {after}; tube only {100 * tube_red['mean']:.1f} % "
         f"lower, exact switching {100 * exact['mean']:.1f} % lower ("
         f"{_ci(S['noise_exact']['switches'])['mean']:.0f} switches vs "
-        f"{_ci(S['noise']['switches'])['mean']:.0f}); RMS torque rate vs MPC only: hybrid "
+        f"{_ci(S['noise']['switches'])['mean']:.0f}), dwell on TUBE -> MPC only "
+        f"{100 * exit_['mean']:.1f} % lower; RMS torque rate vs MPC only: hybrid "
         f"{100 * eff['noise']:+.0f} %, tube {100 * eff['noise_tube']:+.0f} %, exact "
-        f"{100 * eff['noise_exact']:+.0f} %; {_tradeoff(runs, sweep)}",
+        f"{100 * eff['noise_exact']:+.0f} %, dwell on TUBE -> MPC only "
+        f"{100 * eff['noise_dwell_exit']:+.0f} %; {_tradeoff(runs, sweep)}",
         after and st["low"] > 0, st, "relative reduction of the RMS attitude error after the "
         "onset, 1 - hybrid / MPC only (paired by seed)", ["paper-noise"], 0,
         "the paper claims a lower attitude error with the hybrid than with the MPC alone and "
@@ -634,25 +642,38 @@ _NOTES = [
      "pitch), so its dominant closed-loop pole is the tube's (-10.0 rad/s; the discrete "
      "A + B K has -10.01 rad/s); the whole PID cascade (own position PID with integral, "
      "each follower fed its slot directly) is kept as a second, labelled comparison."),
-    ("The dwell acts on both edges (MPC -> TUBE and TUBE -> MPC), as in the scenarios; a "
-     "dwell on TUBE -> MPC only is not built."),
-    ("Offset-free attitude control (`controller.offset_free`) is off in every study run. "
-     "In paper-fault it does not move the limit (yaw needs more torque than the bound), "
-     "and with it on the tube and the hybrid lose control already at eta = 0.8."),
+    ("The dwell acts on both edges (MPC -> TUBE and TUBE -> MPC), as in the scenarios; "
+     "the run noise_dwell_exit keeps it on TUBE -> MPC only (`controller.dwell_edges = "
+     "\"to-mpc\"`: the tube engages as soon as the guard fires), for comparison."),
+    ("Offset-free attitude control (`controller.offset_free`) is off in every study run: "
+     "the paper's MPC and tube have no disturbance estimate."),
+    ("paper-maneuver's gust lies outside the tube's W (`disturbance.tube_noise_bound`, "
+     "whose yaw part cannot grow without emptying the tightened bounds), so the tube's "
+     "invariance is not guaranteed there: its fallbacks count against C4."),
     ("The guard threshold eps is set at the scale of the attitude error the primary MPC leaves "
      "under this noise; the eps sweep (Fig. 12, eps_sweep.json) shows error and effort "
      "against it."),
-    ("paper-fault keeps its honest outcome: from t = 10 s rotor 0 of agent 1 gives 70 % of "
-     "its thrust, below the trim limit (Fig. 13), so holding roll, pitch and yaw needs more "
-     "yaw torque than the bound and agent 1 loses yaw control: the study's fault run is "
-     "`lost-control`."),
 ]
+
+
+def _fault_note(runs: dict, env: dict) -> str:
+    """What paper-fault's hybrid run did, and why (from the run and the trim limit)."""
+    sc, s = runs["fault"]["sc"], runs["fault"]["summary"]
+    ft = sc["fault"][0]
+    lost = "; ".join(f"agent {c['agent']} lost control at t = {c['lost_at_s']:.4g} s "
+                     f"({c['reason']})" for c in s["control"] if not c["kept"])
+    return (f"paper-fault keeps its honest outcome ({s['status']}): from t = "
+            f"{ft['t_start']:g} s rotor {ft['rotor']} of agent {ft['agent']} gives "
+            f"{ft['eta']:.0%} of its thrust, below the analytic trim limit eta = "
+            f"{env['eta_limit']:.3f} (set by the {env['binding']} bound, Fig. 13): holding "
+            f"roll, pitch and yaw needs more yaw torque than the bound, so no controller "
+            f"within the bounds can; {lost or 'no agent lost control'}.")
 
 
 def _intro(runs: dict) -> str:
     sc = runs["noise"]["sc"]
     return ("Runs: paper-nominal, paper-noise (hybrid, MPC only, tube only, exact switching, "
-            "attitude PID with matched gains, PID cascade), paper-maneuver (bounds active: "
+            "dwell on TUBE -> MPC only, attitude PID with matched gains, PID cascade), paper-maneuver (bounds active: "
             "hybrid, MPC, tube) and paper-fault, each over "
             f"{len(SEEDS)} seeds, {sc['duration']:g} s at dt = {sc['dt']} s, 4 agents on the "
             "paper's graph; an eps sweep and a fault envelope. Each claim is a measured number "
@@ -730,7 +751,8 @@ def _report(runs: dict, claims: list[dict], sweep: dict, env: dict) -> str:
               f"{env['eta_limit']:.4f}, set by the {env['binding']} bound)", "",
               *_md_table(*_envelope_rows(env)), "", "## Runs (means over the seeds)", "",
               *_md_table(*_results(runs)), "", "## Notes", "",
-              *(f"- {n}" for n in _NOTES), _switched_loop_note(), ""]
+              *(f"- {n}" for n in _NOTES), f"- {_fault_note(runs, env)}",
+              _switched_loop_note(), ""]
     lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"][:1]]
     return "\n".join(lines) + "\n"
 
@@ -763,7 +785,8 @@ def _html_report(out: Path, runs: dict, claims: list[dict], sweep: dict, env: di
     header = ["run", "scenario", "controller", "seeds", "duration [s]", "dt [s]", "agents",
               "k1, k2", "noise sigma [rad/s^2]", "gust [rad/s^2]", "disturbance [m/s^2]",
               "Np / Nc", "eps [rad], hysteresis [rad], dwell", "faults"]
-    notes = "".join(f"<li>{html.escape(n.replace('`', ''))}</li>" for n in _NOTES)
+    notes = "".join(f"<li>{html.escape(n.replace('`', ''))}</li>"
+                    for n in (*_NOTES, _fault_note(runs, env)))
     caption = ("paper-noise, hybrid controller: each quadrotor drawn with its attitude and "
                "coloured by its mode (MPC / TUBE), its trail, its slot (hollow circle), the "
                "graph edges and the leader's reference; switches listed as they happen.")
