@@ -673,8 +673,8 @@ def _fault_note(runs: dict, env: dict) -> str:
 def _intro(runs: dict) -> str:
     sc = runs["noise"]["sc"]
     return ("Runs: paper-nominal, paper-noise (hybrid, MPC only, tube only, exact switching, "
-            "dwell on TUBE -> MPC only, attitude PID with matched gains, PID cascade), paper-maneuver (bounds active: "
-            "hybrid, MPC, tube) and paper-fault, each over "
+            "dwell on TUBE -> MPC only, attitude PID with matched gains, PID cascade), "
+            "paper-maneuver (bounds active: hybrid, MPC, tube) and paper-fault, each over "
             f"{len(SEEDS)} seeds, {sc['duration']:g} s at dt = {sc['dt']} s, 4 agents on the "
             "paper's graph; an eps sweep and a fault envelope. Each claim is a measured number "
             "with its 95 % confidence interval and whether it holds, as it came out.")
