@@ -293,7 +293,8 @@ def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
     fig, ax = P.subplots(figsize=(8, 3.5))
     e = np.abs(_att_err(tr, 0))
     for k, name in enumerate(("phi", "theta", "psi")):
-        ax.semilogy(tr.t, np.maximum(e[:, k], 1e-12), lw=0.8, label=f"|e_{name}|")
+        zero = " (exactly 0; drawn at 1e-12)" if not e[:, k].any() else ""
+        ax.semilogy(tr.t, np.maximum(e[:, k], 1e-12), lw=0.8, label=f"|e_{name}|{zero}")
     ax.axhline(1e-3, color="k", ls="--", lw=0.8, label="C2 threshold 1e-3 rad")
     ax.set_xlabel("t [s]"), ax.set_ylabel("|attitude error| [rad]"), ax.grid(alpha=0.3)
     ax.legend(fontsize=8), ax.set_title("Fig. 2: attitude error, agent 0, nominal (log scale)")
@@ -437,7 +438,7 @@ def _tradeoff_figure(P, folder: Path, runs: dict, sweep: dict) -> Path:
 
 
 def _envelope_figure(P, folder: Path, env: dict) -> Path:
-    fig, ax = P.subplots(figsize=(8, 4))
+    fig, ax = P.subplots(figsize=(8, 4.5))
     seen = set()
     for k, c in enumerate(env["controllers"]):
         for r in c["runs"]:
@@ -453,7 +454,7 @@ def _envelope_figure(P, folder: Path, env: dict) -> Path:
                label=f"analytic trim limit eta = {env['eta_limit']:.3f} ({env['binding']} bound)")
     ax.set_xticks(range(len(env["controllers"])), [c["label"] for c in env["controllers"]])
     ax.set_ylabel(f"efficiency eta of rotor {env['rotor']}"), ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3)
     ax.set_title(f"Fig. 13: fault envelope ({env['scenario']}, agent {env['agent']}, from "
                  f"t = {env['t_start']:g} s): each controller's sweep down to its first loss of "
                  "control", fontsize=9)
