@@ -34,7 +34,8 @@ class AttitudePID(_PIDBlock):
     also be given per axis, as 3 numbers). ``instances = N`` serves N agents
     ((N, k) ports)."""
 
-    def __init__(self, name: str, inertia, dt: float, *, omega=15.0, zeta=0.8,
+    def __init__(self, name: str, inertia, dt: float, *, omega: float | np.ndarray = 15.0,
+                 zeta: float | np.ndarray = 0.8,
                  ki_ratio: float = 0.5, torque_max=None, instances: int | None = None):
         ins = {"attitude_ref": 3, "state": 12}
         outs = {"torque": 3}
