@@ -163,7 +163,7 @@ def test_paper_study_writes_claims_report_and_figures(tmp_path):
     # the seeds differ where there is noise: the CI of C6 (paper-noise) has a width
     c6 = claims[5]
     assert c6["ci95"][1] > c6["ci95"][0]
-    assert len(list((tmp_path / "figures").glob("fig*.png"))) == 14
+    assert len(list((tmp_path / "figures").glob("fig*.png"))) == 15
     assert (tmp_path / "runs" / "noise_pid_att" / "summary.json").is_file()
     env = json.loads((tmp_path / "fault_envelope.json").read_text())
     assert abs(env["eta_limit"] - 1 / 1.4) < 1e-9

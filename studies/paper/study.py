@@ -340,6 +340,7 @@ def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
     f["fig6"] = _save(fig, folder / "fig06_noise_attitude_error.png")
     fig, ax = P.subplots(figsize=(6, 5))
     xy_plot(ax, tr2, n, "Fig. 7: formation under noise and disturbance (hybrid)")
+    _snapshots(ax, tr2, no["info"], n)
     f["fig7"] = _save(fig, folder / "fig07_formation_noise.png")
     fig, ax = P.subplots(figsize=(6, 5))
     e = _att_err(tr2, 0)
@@ -402,7 +403,52 @@ def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
     f["fig12"] = _tradeoff_figure(P, folder, runs, sweep)
     f["fig13"] = _envelope_figure(P, folder, envelope)
     f["fig14"] = _maneuver_figure(P, folder, runs["maneuver"])
+    f["fig15"] = _distance_figure(P, folder, runs)
     return {k: str(v.relative_to(folder.parent)) for k, v in f.items()}
+
+
+def _pairs(info) -> list[tuple[int, int]]:
+    """The neighbour pairs of one copy of the formation (``info`` of a batch)."""
+    return sorted({(min(i, j), max(i, j)) for i, j in info["base"][0].edge_set()})
+
+
+def _snapshots(ax, tr, info, n: int, count: int = 4) -> None:
+    """Formation snapshots: agents (filled), their slots (reference + offset, hollow) and
+    the graph edges between neighbours, at ``count`` instants."""
+    off = info["base"][1]
+    for k in np.linspace(0, len(tr.t) - 1, count).astype(int):
+        pos = np.array([tr[f"agent{i}.state"][k, :2] for i in range(n)])
+        for i, j in _pairs(info):
+            ax.plot(*pos[[i, j]].T, color="0.4", lw=0.7)
+        ax.plot(*(tr["reference"][k, :2] + off[:, :2]).T, "o", mfc="none", mec="k", ms=7)
+        ax.scatter(*pos.T, c=[f"C{i}" for i in range(n)], s=14, zorder=3)
+        ax.annotate(f"t = {tr.t[k]:.0f} s", pos[0], fontsize=7, xytext=(4, 4),
+                    textcoords="offset points")
+
+
+def _distance_figure(P, folder: Path, runs: dict) -> Path:
+    """C8: each neighbour pair's distance over time (noise, seed 1) relative to its mean,
+    and the per-seed max CV against the 5 % threshold."""
+    no = runs["noise"]
+    tr = no["trace"]
+    fig, axs = P.subplots(1, 2, figsize=(12, 4), width_ratios=(2.2, 1))
+    for i, j in _pairs(no["info"]):
+        d = np.linalg.norm(tr[f"agent{i}.state"][:, :3] - tr[f"agent{j}.state"][:, :3], axis=1)
+        axs[0].plot(tr.t, d / d.mean() - 1, lw=0.7, label=f"{i}-{j}")
+    axs[0].axhspan(-0.05, 0.05, color="g", alpha=0.1, label="+-5 %")
+    axs[0].set_xlabel("t [s]"), axs[0].set_ylabel("distance / its mean - 1")
+    axs[0].grid(alpha=0.3), axs[0].legend(fontsize=7, ncol=3)
+    axs[0].set_title("Fig. 15: neighbour distances under noise (hybrid, seed 1)", fontsize=9)
+    for k, key in enumerate(("nominal", "noise")):
+        cv = runs[key]["seeds"]["cv"]
+        axs[1].plot(np.full(len(cv), k) + np.linspace(-0.1, 0.1, len(cv)), cv, "o", ms=3)
+        _errorbars(axs[1], [k + 0.25], [_ci(cv)], fmt="s", color="k")
+    axs[1].axhline(0.05, color="r", ls="--", label="C8 threshold 0.05")
+    axs[1].set_xticks([0, 1], ["paper-nominal", "paper-noise"]), axs[1].set_ylim(0, 0.06)
+    axs[1].set_ylabel("max CV over neighbour pairs"), axs[1].grid(alpha=0.3)
+    axs[1].legend(fontsize=7), axs[1].set_title(f"per seed ({len(SEEDS)}), mean and 95 % CI",
+                                                fontsize=9)
+    return _save(fig, folder / "fig15_distances.png")
 
 
 def _tradeoff_figure(P, folder: Path, runs: dict, sweep: dict) -> Path:
@@ -622,7 +668,7 @@ def _claims(runs: dict, figs: dict, sweep: dict, envelope: dict) -> list[dict]:
     cv = np.maximum(S["nominal"]["cv"], S["noise"]["cv"])
     st = _ci(cv)
     out.append(_claim(
-        "C8", "inter-agent distances stay nearly uniform", [figs["fig7"]],
+        "C8", "inter-agent distances stay nearly uniform", [figs["fig15"], figs["fig7"]],
         f"max coefficient of variation over neighbour pairs (worse of nominal and noise) "
         f"{_fmt(st, '.4f')}", st["high"] < 0.05, st,
         "max CV of the neighbour distances, worse of paper-nominal and paper-noise",
