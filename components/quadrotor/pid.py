@@ -17,6 +17,13 @@ class _PIDBlock(Block):
 
     pid: PID
 
+    def __init__(self, name: str, inputs: dict, outputs: dict, dt: float,
+                 instances: int | None):
+        if instances is not None:
+            inputs, outputs = ({p: (instances, k) for p, k in d.items()}
+                               for d in (inputs, outputs))
+        super().__init__(name, inputs, outputs, feedthrough=True, period=dt)
+
     def initialize(self, t0: float) -> None:
         self.pid.reset()
 
@@ -37,11 +44,7 @@ class AttitudePID(_PIDBlock):
     def __init__(self, name: str, inertia, dt: float, *, omega: float | np.ndarray = 15.0,
                  zeta: float | np.ndarray = 0.8,
                  ki_ratio: float = 0.5, torque_max=None, instances: int | None = None):
-        ins = {"attitude_ref": 3, "state": 12}
-        outs = {"torque": 3}
-        if instances is not None:
-            ins, outs = ({p: (instances, k) for p, k in d.items()} for d in (ins, outs))
-        super().__init__(name, ins, outs, feedthrough=True, period=dt)
+        super().__init__(name, {"attitude_ref": 3, "state": 12}, {"torque": 3}, dt, instances)
         I = as_array("inertia", inertia, (3,))
         kp, kd = I * omega ** 2, 2.0 * zeta * omega * I
         tmax = None if torque_max is None else as_array("torque_max", torque_max, (3,))
@@ -70,11 +73,7 @@ class PositionPID(_PIDBlock):
 
     def __init__(self, name: str, dt: float, *, kp=(4.32, 4.32, 12.0), ki=(1.728, 1.728, 8.0),
                  kd=(3.6, 3.6, 6.0), accel_max=(5.0, 5.0, 5.0), instances: int | None = None):
-        ins = {"reference": 9, "state": 12}
-        outs = {"accel": 3}
-        if instances is not None:
-            ins, outs = ({p: (instances, k) for p, k in d.items()} for d in (ins, outs))
-        super().__init__(name, ins, outs, feedthrough=True, period=dt)
+        super().__init__(name, {"reference": 9, "state": 12}, {"accel": 3}, dt, instances)
         amax = as_array("accel_max", accel_max, (3,))
         self.pid = PID(kp, ki, kd, dt, u_min=-amax, u_max=amax, instances=instances)
 
