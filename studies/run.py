@@ -572,8 +572,11 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
         x = trace[f"agent{i}.state"]
         e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
         # (criterion, value per sample or None, bound, unit)
+        # the attitude error per axis, so the reason names the axis that was lost
         tests = (("non-finite state", ~np.isfinite(x).all(axis=1), None, ""),
-                 ("attitude error", e.max(axis=1), ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+                 ("attitude error (roll)", e[:, 0], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+                 ("attitude error (pitch)", e[:, 1], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+                 ("attitude error (yaw)", e[:, 2], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
                  ("yaw rate", np.abs(x[:, 11]), yaw_max, "rad/s"),
                  ("distance from slot", np.linalg.norm(x[:, :3] - r - off, axis=1),
                   POSITION_ERROR_LIMIT_M, "m"))

@@ -142,8 +142,8 @@ def test_paper_fault_loses_yaw_control_of_agent_1_and_exits_3(tmp_path, capsys):
     rc, err = _cli(capsys, "run", "paper-fault", "--duration", "15", "--out", out,
                    "--no-figures")
     assert rc == 3
-    assert err == [("hycosim run: lost control: agent 1 at t = 13.57 s (attitude error 0.34912 > "
-                   "0.34907 rad)")]
+    assert err == [("hycosim run: lost control: agent 1 at t = 13.57 s (attitude error (yaw) "
+                   "0.34912 > 0.34907 rad)")]
     s = _strict(out / "summary.json")
     assert s["status"] == "lost-control" and s["t_reached"] == 15.0
     assert [c["kept"] for c in s["control"]] == [True, False, True, True]
@@ -169,7 +169,7 @@ def test_a_diverging_run_is_lost_control_with_strict_json(tmp_path, capsys):
     sc = _toml(tmp_path, "duration = 0.5\n[disturbance]\nnoise_sigma = [1e200, 0.0, 0.0]\n")
     rc, err = _cli(capsys, "run", sc, "--out", tmp_path / "out", "--no-figures")
     assert rc == 3 and len(err) == 1 and err[0].startswith("hycosim run: lost control: agent 0 "
-                                                           "at t = 0.01 s (attitude error")
+                                                           "at t = 0.01 s (attitude error (")
     s = _strict(tmp_path / "out" / "summary.json")  # would raise on Infinity or NaN
     assert s["status"] == "lost-control" and s["metrics"]["rms_attitude_error_rad"][0] is None
 

@@ -304,7 +304,7 @@ def test_control_is_kept_in_a_quiet_trace():
 
 @pytest.mark.parametrize("col,inside,value,reason", [
     (8, ATTITUDE_ERROR_LIMIT_RAD * 0.9999, ATTITUDE_ERROR_LIMIT_RAD * 1.01,
-     "attitude error 0.35256 > 0.34907 rad"),
+     "attitude error (yaw) 0.35256 > 0.34907 rad"),
     (11, 0.74, 0.75, "yaw rate 0.75 > 0.7402 rad/s"),
     (0, POSITION_ERROR_LIMIT_M, POSITION_ERROR_LIMIT_M + 0.5, "distance from slot 5.5 > 5 m"),
     (3, 1e300, np.nan, "non-finite state"),
