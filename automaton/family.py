@@ -33,6 +33,7 @@ discrete (sampled) controllers and supervisors.
 
 from __future__ import annotations
 
+import ctypes
 from typing import Callable, Mapping, Sequence, cast
 
 import numpy as np
@@ -40,6 +41,7 @@ import numpy as np
 from .block import Block, PortSpec
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .hybrid import Edge, check_edges
+from .native import Buffers, choose, family_kernel
 from .trace import Jump
 from .validate import positive_int
 
@@ -70,13 +72,16 @@ class HybridFamily(Block):
     period : float, optional
     max_jumps : int
         Cap on cascaded jump rounds at one instant.
+    kernel : {'auto', 'c', 'numpy'}
+        Each round's arithmetic (arming, firing, dwell) compiled
+        (:mod:`automaton.native`) or in numpy; the guards are Python either way.
     """
 
     def __init__(self, name: str, instances: int, modes: Sequence[str], edges: Sequence[Edge],
                  init_mode: str | Sequence[str], x0=None, *,
                  inputs: Mapping[str, PortSpec] | None = None,
                  outputs: Mapping[str, PortSpec] | None = None, feedthrough: bool = False,
-                 period: float | None = None, max_jumps: int = 50):
+                 period: float | None = None, max_jumps: int = 50, kernel: str = "auto"):
         super().__init__(name, inputs, outputs, feedthrough=feedthrough, period=period)
         self.n_instances = N = positive_int("instances", instances)
         self.max_jumps = positive_int("max_jumps", max_jumps)
@@ -105,18 +110,39 @@ class HybridFamily(Block):
         if self.x0.ndim != 2 or self.x0.shape[0] != N:
             raise ShapeError(f"`x0` must have shape ({N}, n); got {self.x0.shape}.")
         self._all = np.arange(N)
+        # Per-instance state lives in arrays that are updated in place, never replaced:
+        # the compiled round reads them by address.
+        self.mode_index = self._init.copy()
+        self.t_entry = np.full(N, -np.inf)
+        self.jump_count = np.zeros(N, dtype=int)
+        self._armed = np.ones((len(self._edges), N), dtype=bool)  # (E, N): rows contiguous
+        self._lib = choose(kernel, family_kernel)
+        if self._lib is not None:
+            # One row of guard values per distinct guard (edges may share one).
+            self._guard_edges = list({id(e.guard): e for e in self._edges
+                                      if e.guard is not None}.values())
+            guards = [e.guard for e in self._guard_edges]
+            gidx = [next((r for r, g in enumerate(guards) if e.guard is g), -1)
+                    for e in self._edges]
+            self._cb = Buffers(
+                order=np.array(self._order, dtype=np.int64), src=self._src.astype(np.int64),
+                dir=np.array([float(e.direction) for e in self._edges]),
+                hyst=np.array([float(e.hysteresis) for e in self._edges]),
+                dwell=np.array([float(e.dwell) for e in self._edges]),
+                gidx=np.array(gidx, dtype=np.int64), G=(max(len(guards), 1), N),
+                mode=self.mode_index, armed=self._armed.view(np.uint8),
+                t_entry=self.t_entry, fired=np.zeros(N, dtype=np.int64))
         self.reset_state()
 
     # -- state --------------------------------------------------------------------------------
     def reset_state(self) -> None:
         """Return every instance to Init: initial mode and state, no jumps."""
-        N = self.n_instances
         self.x = self.x0.copy()
-        self.mode_index = self._init.copy()
-        self.t_entry = np.full(N, -np.inf)
-        self.jump_count = np.zeros(N, dtype=int)
+        self.mode_index[:] = self._init
+        self.t_entry[:] = -np.inf
+        self.jump_count[:] = 0
         self.jumps: list[Jump] = []
-        self._armed = np.ones((N, len(self._edges)), dtype=bool)
+        self._armed[:] = True
 
     def initialize(self, t0: float) -> None:
         # Guards are first evaluated in output(t0), when the inputs of t0 are wired.
@@ -129,8 +155,9 @@ class HybridFamily(Block):
 
     def set_state(self, state) -> None:
         x, mode, t_entry, jc, nj, armed = state
-        self.x, self.mode_index, self.t_entry = x.copy(), mode.copy(), t_entry.copy()
-        self.jump_count, self._armed = jc.copy(), armed.copy()
+        self.x = x.copy()
+        self.mode_index[:], self.t_entry[:], self.jump_count[:], self._armed[:] = \
+            mode, t_entry, jc, armed
         del self.jumps[nj:]
 
     def members(self, mode: str) -> np.ndarray:
@@ -138,16 +165,17 @@ class HybridFamily(Block):
         return np.flatnonzero(self.mode_index == self._mode_ix[mode])
 
     # -- guards and jumps ---------------------------------------------------------------------
-    def _guard_values(self, e: Edge, t: float, cache: dict) -> np.ndarray:
-        g = cache.get(id(e.guard))
-        if g is None:
+    def _guard_values(self, e: Edge, t: float, cache: dict) -> tuple[np.ndarray, bool]:
+        """The guard's values (N,) at ``t`` and whether any is NaN, once per guard."""
+        hit = cache.get(id(e.guard))
+        if hit is None:
             guard = cast(Callable, e.guard)  # settle() asks only for guarded edges
             g = np.asarray(guard(t, self.x, self._guard_inputs()), dtype=float).reshape(-1)
             if g.shape != (self.n_instances,):
                 raise ShapeError(f"family {self.name!r}: guard of edge {e.label!r} returned "
                                  f"shape {g.shape}; expected ({self.n_instances},).")
-            cache[id(e.guard)] = g
-        return g
+            hit = cache[id(e.guard)] = (g, bool(np.isnan(g).any()))
+        return hit
 
     def _guard_inputs(self):
         """What the guards get as ``u`` (the input dict; subclasses may reshape it)."""
@@ -155,10 +183,12 @@ class HybridFamily(Block):
 
     def settle(self, t: float) -> None:
         """Take every edge that can fire at ``t``, for all instances (cascades capped)."""
+        if self._lib is not None:
+            return self._settle_c(t)
         edges, armed = self._edges, self._armed
         jumped: np.ndarray | None = None
         for _ in range(self.max_jumps + 1):
-            cache: dict[int, np.ndarray] = {}
+            cache: dict[int, tuple[np.ndarray, bool]] = {}
             mode = self.mode_index
             fired = False
             for i in self._order:
@@ -169,33 +199,66 @@ class HybridFamily(Block):
                 if not here.any():
                     continue
                 if e.guard is None:
-                    fire = here & armed[:, i]
+                    fire = here & armed[i]
                 else:
-                    phi = e.direction * self._guard_values(e, t, cache) - e.hysteresis
-                    off = phi <= 0.0
-                    armed[:, i] |= here & off  # seen not enabled: armed again
-                    fire = here & ~off & armed[:, i]
-                    if np.isnan(phi).any():
+                    g, nan = self._guard_values(e, t, cache)
+                    phi = g if e.direction == 1 and e.hysteresis == 0.0 else \
+                        e.direction * g - e.hysteresis
+                    on = phi > 0.0  # False where NaN
+                    if nan:
                         bad = np.flatnonzero(here & np.isnan(phi))
                         if bad.size:
                             raise SimulationError(
                                 f"family {self.name!r}: the guard of edge {e.label!r} is NaN "
                                 f"at t = {t:.9g} s for instance(s) {bad.tolist()}.", t=t,
                                 block=self.name)
-                        fire &= ~np.isnan(phi)  # NaN where the edge does not apply
+                    armed[i] |= here > on  # here and seen not enabled: armed again
+                    fire = here & on
+                    fire &= armed[i]
                 if e.dwell > 0.0:
                     fire &= t - self.t_entry >= e.dwell - 1e-12
                 if fire.any():
                     if jumped is None:
                         jumped = np.zeros(self.n_instances, dtype=bool)
                     self._jump(i, t, np.flatnonzero(fire),
-                               None if e.guard is None else cache[id(e.guard)])
+                               None if e.guard is None else cache[id(e.guard)][0])
                     jumped |= fire
                     fired = True
             if not fired or jumped is None:
                 return
             last = jumped.copy()
             jumped[:] = False
+        many = np.flatnonzero(last).tolist()
+        raise ZenoError(f"family {self.name!r}: instance(s) {many} jumped more than "
+                        f"{self.max_jumps} times at t = {t:.9g} s (Zeno); add a hysteresis "
+                        f"band or a dwell time.", t=t, block=self.name)
+
+    def _settle_c(self, t: float) -> None:
+        """:meth:`settle` with each round's arithmetic in one compiled call; the guards
+        are evaluated here, once per round, and the jumps taken here."""
+        b, N, lib = self._cb, self.n_instances, cast(ctypes.CDLL, self._lib)
+        for _ in range(self.max_jumps + 1):
+            cache: dict[int, tuple[np.ndarray, bool]] = {}
+            for r, e in enumerate(self._guard_edges):
+                b.G[r] = self._guard_values(e, t, cache)[0]
+            n = lib.family_round(N, len(self._edges), b.p["order"], b.p["src"], b.p["dir"],
+                                 b.p["hyst"], b.p["dwell"], b.p["gidx"], b.p["G"], b.p["mode"],
+                                 b.p["armed"], b.p["t_entry"], b.p["fired"], t)
+            if n < 0:  # a NaN guard where its edge applies: the numpy round names it
+                self._lib = None
+                try:
+                    return self.settle(t)
+                finally:
+                    self._lib = lib
+            if n == 0:
+                return
+            fired = b.fired.copy()
+            for i in self._order:
+                idx = np.flatnonzero(fired == i)
+                if idx.size:
+                    e = self._edges[i]
+                    self._jump(i, t, idx, None if e.guard is None else cache[id(e.guard)][0])
+            last = fired >= 0
         many = np.flatnonzero(last).tolist()
         raise ZenoError(f"family {self.name!r}: instance(s) {many} jumped more than "
                         f"{self.max_jumps} times at t = {t:.9g} s (Zeno); add a hysteresis "
@@ -210,8 +273,8 @@ class HybridFamily(Block):
         self.mode_index[idx] = self._dst[i]
         self.t_entry[idx] = t
         self.jump_count[idx] += 1
-        self._armed[idx] = True
-        self._armed[idx, i] = False
+        self._armed[:, idx] = True
+        self._armed[i, idx] = False
         for k in idx.tolist():
             self.jumps.append(Jump(self.name, float(t), int(self.jump_count[k]), e.label,
                                    e.source, e.target, 0.0 if g is None else float(g[k]),

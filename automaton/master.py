@@ -191,9 +191,11 @@ class Master:
             wires[c.dst].append((d.blocks[c.dst].u, c.dst_port, d.blocks[c.src].y, c.src_port))
         plan = [(b, self._ratio[b.name], tuple(wires[b.name]), b.feedthrough) for b in blocks]
         gauss_seidel = self.scheme == "gauss-seidel"
-        checks = {b.name: tuple((p, port_shape(n), np.zeros(int(np.prod(port_shape(n)))))
-                                for p, n in b.outputs.items())
-                  for b in blocks} if self.check_outputs else None
+        # Gauss-Seidel wires a feedthrough block's inputs before its output, so the step
+        # pass can skip those whose do_step is Block's no-op (gains, sums).
+        stepped = [p for p in plan if not (gauss_seidel and p[3] and
+                                           type(p[0]).do_step is Block.do_step)]
+        check = _OutputCheck(blocks) if self.check_outputs else None
 
         times = t0 + h * np.arange(n_steps + 1)
         trace = Trace(times, {a: np.zeros((n_steps + 1, *shape))
@@ -224,9 +226,9 @@ class Master:
                         for u, ip, y, op in ws:
                             u[ip] = y[op]
                     current.output(t)
-                    if checks:
-                        _check_outputs(current, checks[current.name], t, k)
                 current = None
+                if check is not None:
+                    check(t, k)
                 # 2. record
                 for arr, y, p in rec:
                     arr[k] = y[p]
@@ -240,7 +242,7 @@ class Master:
                 if self._located:
                     self._step_with_events(plan, k, t, h)
                 else:
-                    for current, n, ws, ft in plan:
+                    for current, n, ws, ft in stepped:
                         if n != 1 and k % n:
                             continue
                         if gauss_seidel:
@@ -280,6 +282,14 @@ class Master:
             bar.close()
             self._finish(trace, autos)
             self._close(blocks)
+            if check is not None and current is not None:
+                # A non-finite output earlier in this pass is the cause, not the block
+                # that then failed on it.
+                try:
+                    check.precise(t, k, upto=current)
+                except SimulationError as nan:
+                    nan.trace = trace.truncated(k)
+                    raise nan from exc
             where = f"block {current.name!r}" if current is not None else "the master"
             raise SimulationError(f"step {k} (t = {t:.6g} s) failed in {where}: "
                                   f"{type(exc).__name__}: {exc}",
@@ -400,27 +410,61 @@ class Master:
                                         j.j))
 
 
-def _check_outputs(b: Block, checks: tuple, t: float, k: int) -> None:
-    """Raise a SimulationError naming block, port and time if an output of ``b`` has lost its
-    declared shape or holds NaN or inf. For small outputs ``vdot(y, zeros) == 0`` is the
-    finiteness test (0*inf and 0*nan are nan, 0*finite is 0; half the cost of
-    ``np.isfinite(y).all()``); large ones use the latter, which stays off BLAS (a threaded
-    dot product stalls on a busy machine)."""
-    y = b.y
-    for port, shape, zero in checks:
-        v = y[port]
-        if not isinstance(v, np.ndarray):
-            v = np.asarray(v, dtype=float)
-        if v.shape != shape:
-            raise SimulationError(f"block {b.name!r} set output {port!r} with shape {v.shape}; "
-                                  f"its port declares {shape} (t = {t:.6g} s, step {k}).",
-                                  t=t, block=b.name, port=port)
-        if (np.vdot(v, zero) != 0.0) if v.size <= 4096 else not np.isfinite(v).all():
-            index = tuple(int(i) for i in np.argwhere(~np.isfinite(v))[0])
-            at = f" at index {index}" if v.ndim > 1 else ""
-            raise SimulationError(f"block {b.name!r} set output {port!r} to a non-finite value"
-                                  f"{at} at t = {t:.6g} s (step {k}): {v!r}.", t=t, block=b.name,
-                                  port=port, index=index)
+class _OutputCheck:
+    """The master's check of every output after each output pass: the declared shape
+    and finite values.
+
+    Small outputs are tested together: their values are gathered into one vector
+    and ``vdot(v, zeros) == 0`` is the finiteness test (0*inf and 0*nan are nan,
+    0*finite is 0), one call per step instead of one per port. Large ones use
+    ``np.isfinite(y).all()``, which stays off BLAS (a threaded dot product stalls
+    on a busy machine). Only when a test fails does :meth:`precise` walk the
+    blocks in order to name the first block, port and index.
+    """
+
+    SMALL = 4096
+
+    def __init__(self, blocks: list[Block]):
+        self.blocks = blocks
+        self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()]
+        small = [(b.y, p, s) for b, p, s in self.ports if int(np.prod(s)) <= self.SMALL]
+        self.small = [(y, p) for y, p, _ in small]
+        self.shapes = [s for *_, s in small]
+        self.large = [(b.y, p) for b, p, s in self.ports if int(np.prod(s)) > self.SMALL]
+        self.zero = np.zeros(sum(int(np.prod(s)) for s in self.shapes))
+
+    def __call__(self, t: float, k: int) -> None:
+        vals = [y[p] for y, p in self.small]
+        try:
+            ok = [v.shape for v in vals] == self.shapes
+        except AttributeError:  # not an array: the precise check converts it
+            ok = False
+        if ok and vals:
+            ok = np.vdot(np.concatenate(vals, axis=None), self.zero) == 0.0
+        if ok:
+            ok = all(np.isfinite(y[p]).all() for y, p in self.large)
+        if not ok:
+            self.precise(t, k)
+
+    def precise(self, t: float, k: int, upto: Block | None = None) -> None:
+        """Raise for the first bad output in evaluation order (up to block ``upto``,
+        excluded: the outputs of this pass so far)."""
+        for b, port, shape in self.ports:
+            if b is upto:
+                return
+            v = b.y[port]
+            if not isinstance(v, np.ndarray):
+                v = np.asarray(v, dtype=float)
+            if v.shape != shape:
+                raise SimulationError(f"block {b.name!r} set output {port!r} with shape "
+                                      f"{v.shape}; its port declares {shape} (t = {t:.6g} s, "
+                                      f"step {k}).", t=t, block=b.name, port=port)
+            if not np.isfinite(v).all():
+                index = tuple(int(i) for i in np.argwhere(~np.isfinite(v))[0])
+                at = f" at index {index}" if v.ndim > 1 else ""
+                raise SimulationError(f"block {b.name!r} set output {port!r} to a non-finite "
+                                      f"value{at} at t = {t:.6g} s (step {k}): {v!r}.", t=t,
+                                      block=b.name, port=port, index=index)
 
 
 def simulate(diagram: Diagram, step: float, t_stop: float, **kwargs) -> Trace:

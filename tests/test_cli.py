@@ -206,8 +206,9 @@ def _wait_for_progress(p: subprocess.Popen, seconds: float) -> None:
 
 
 def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trace(tmp_path):
-    runs = {signal.SIGINT: _start(tmp_path / "int", 120), signal.SIGTERM:
-            _start(tmp_path / "term", 120)}
+    # 600 s of flight: several seconds of stepping at 100x real time.
+    runs = {signal.SIGINT: _start(tmp_path / "int", 600), signal.SIGTERM:
+            _start(tmp_path / "term", 600)}
     for sig, p in runs.items():  # SIGINT two seconds into the run (SIGTERM soon after)
         _wait_for_progress(p, 2.0 if sig == signal.SIGINT else 0.5)
         p.send_signal(sig)
@@ -217,7 +218,7 @@ def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trac
         assert p.returncode == 128 + sig
         s = _strict(out / "summary.json")
         assert s["status"] == "interrupted" and s["signal"] == sig.name
-        assert 0 < s["t_reached"] < 120
+        assert 0 < s["t_reached"] < 600
         first = next(line for line in rest if line.startswith("hycosim"))
         assert first == (f"hycosim run: interrupted by {sig.name} at t = {s['t_reached']:.6g} s "
                          f"(partial trace in {out})")
@@ -228,7 +229,7 @@ def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trac
 
 def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
     out = tmp_path / "out"
-    first = _start(out, 10)
+    first = _start(out, 120)  # about a second of stepping left when the second one starts
     _wait_for_progress(first, 0.2)
     rc, err = _cli(capsys, "run", "paper-noise", "--duration", "0.5", "--out", out, "--force")
     assert rc == 2 and err == [(f"hycosim run: error: `--out` '{out}' is being written by another "
@@ -237,8 +238,8 @@ def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
     first.communicate(timeout=120)
     assert first.returncode == 0
     assert _strict(out / "summary.json")["status"] == "ok"
-    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(10.0)
-    assert Trace.load_csv(out / "trace.csv").t[-1] == pytest.approx(10.0)
+    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(120.0)
+    assert Trace.load_csv(out / "trace.csv").t[-1] == pytest.approx(120.0)
     assert not list(out.glob(".staging-*"))
 
 

@@ -38,6 +38,7 @@ from automaton.family import HybridFamily
 from automaton.hybrid import Edge
 from automaton.validate import as_array, positive_int
 
+from ..native import Buffers, choose
 from .mpc import LinearMPC
 from .tube import TubeMPC
 
@@ -70,7 +71,9 @@ class ControllerBlock(Block):
     """
 
     def __init__(self, name: str, n: int, m: int, *, instances: int | None = None,
-                 period: float | None = None, extra: Mapping[str, int] | None = None, u0=None):
+                 period: float | None = None, extra: Mapping[str, int] | None = None, u0=None,
+                 kernel: str = "auto"):
+        self._lib = choose(kernel)
         self.batched = instances is not None
         self.N = positive_int("instances", instances) if self.batched else 1
         self.n, self.m = n, m
@@ -85,6 +88,20 @@ class ControllerBlock(Block):
 
     def _port(self, k: int):
         return (self.N, k) if self.batched else k
+
+    def _buffers(self, **specs) -> Buffers:
+        """The kernel's buffers: ``specs`` and the index buffers ``all`` and ``sub``."""
+        N = self.N
+        return Buffers(**specs, U_prev=self.u_prev, U=(N, self.m),
+                       status=np.zeros(N, np.int8), all=np.arange(N, dtype=np.int64),
+                       sub=np.zeros(N, np.int64))
+
+    def _index(self, idx: Index) -> tuple[str, int]:
+        """The kernel's index buffer for ``idx`` and its length."""
+        if isinstance(idx, slice):
+            return "all", self.N
+        self._cb.sub[:len(idx)] = idx
+        return "sub", len(idx)
 
     def rows(self, port: str) -> np.ndarray:
         """Input ``port`` as an (N, k) view, batched or not."""
@@ -153,23 +170,29 @@ class MPCController(ControllerBlock):
         input ``mpc.E`` an input ``d`` (nd).
     instances, period, u0 :
         As :class:`ControllerBlock`; ``u0`` must lie inside the input bounds.
+    kernel : {'auto', 'c', 'numpy'}
+        The fast path: compiled (:mod:`components.native`) or numpy.
     """
 
     def __init__(self, name: str, mpc: LinearMPC, *, instances: int | None = None,
-                 period: float | None = None, u0=None):
+                 period: float | None = None, u0=None, kernel: str = "auto"):
         if not isinstance(mpc, LinearMPC):
             raise ParameterError(f"`mpc` must be a LinearMPC; got {type(mpc).__name__}.")
         extra = {"r": mpc.n} if mpc.reference else {}
         if mpc.E is not None:
             extra["d"] = mpc.nd
         super().__init__(name, mpc.n, mpc.m, instances=instances, period=period, extra=extra,
-                         u0=u0)
+                         u0=u0, kernel=kernel)
         if np.any(self.u0 < mpc.u_min) or np.any(self.u0 > mpc.u_max):
             raise ParameterError(f"`u0` must lie inside [u_min, u_max] = [{mpc.u_min.tolist()}, "
                                  f"{mpc.u_max.tolist()}]; got {self.u0.tolist()}.")
         self.mpc = mpc
         self._extra = list(extra)
         self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
+        if self._lib is not None:
+            ne = mpc.nz - mpc.n - mpc.m
+            self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
+                                     **({"extra": (self.N, ne)} if ne else {}))
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
@@ -177,6 +200,15 @@ class MPCController(ControllerBlock):
         self.mpc.backend.reset()
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
+        if self._lib is not None:
+            b = self._cb
+            np.copyto(b.X, self.rows("x"))
+            if self._extra:
+                np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
+            ix, k = self._index(idx)
+            self.mpc.solve_instances(self._lib, k, ix, b)
+            self._count(idx, b.status[:k])
+            return b.U[:k].copy()
         if self._extra:
             Z = np.hstack([self.rows("x")[idx], self.u_prev[idx]] +
                           [self.rows(p)[idx] for p in self._extra])
@@ -205,18 +237,22 @@ class TubeController(ControllerBlock):
     """
 
     def __init__(self, name: str, tube: TubeMPC, *, instances: int | None = None,
-                 period: float | None = None, u0=None):
+                 period: float | None = None, u0=None, kernel: str = "auto"):
         if not isinstance(tube, TubeMPC):
             raise ParameterError(f"`tube` must be a TubeMPC; got {type(tube).__name__}.")
         extra = {} if tube.E is None else {"d": tube.nominal.nd}
         super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,
-                         extra=extra)
+                         extra=extra, kernel=kernel)
         self.tube = tube
         N, nom = self.N, tube.nominal
         self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
         self.plans = np.zeros((N, nom.Nc * nom.m))
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=int)
+        if self._lib is not None:
+            self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
+                                     out=np.zeros(N, np.int8),
+                                     **({} if tube.E is None else {"D": (N, nom.nd)}))
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
@@ -233,15 +269,32 @@ class TubeController(ControllerBlock):
         fresh = ~self.started[idx]
         if fresh.any():
             self.enter(self._rows[idx][fresh], t)
+        if self._lib is None:
+            U, status, out = self._solve(idx)
+        else:
+            b = self._cb
+            np.copyto(b.X, self.rows("x"))
+            if self.tube.E is not None:
+                np.copyto(b.D, self.rows("d"))
+            ix, k = self._index(idx)
+            refused = self.tube.solve_instances(self._lib, k, ix, b)
+            U, status, out = b.U[:k].copy(), b.status[:k], b.out[:k].view(bool)
+            if refused:  # their nominal move needs the QP: the numpy path with it
+                rows = np.flatnonzero(status < 0)
+                U[rows], status[rows], out[rows] = self._solve(getattr(b, ix)[rows])
+        self._count(idx, status)
+        if out.any():
+            self.projected[self._rows[idx][out]] += 1
+        return U
+
+    def _solve(self, idx: Index) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The numpy tube step of instances ``idx`` (the reference of the kernel)."""
         z, v, plans = self.z[idx], self.v[idx], self.plans[idx]
         d = None if self.tube.E is None else self.rows("d")[idx]
         U, status, out = self.tube.solve_rows(self.rows("x")[idx], self.u_prev[idx], z, v,
                                               plans, d)
         self.z[idx], self.v[idx], self.plans[idx] = z, v, plans
-        self._count(idx, status)
-        if out.any():
-            self.projected[self._rows[idx][out]] += 1
-        return U
+        return U, status, out
 
     def _solver_state(self):
         return (self.z.copy(), self.v.copy(), self.plans.copy(), self.started.copy(),

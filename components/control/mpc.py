@@ -375,6 +375,33 @@ class LinearMPC:
         plans[:] = dU
         return Z[:, n:n + m] + dU[:, :m], status
 
+    def solve_instances(self, lib, k: int, ix: str, b) -> None:
+        """:meth:`solve_rows` for the instances ``b.<ix>[:k]`` through the compiled
+        kernel ``lib`` (:mod:`components.native`), on a block's
+        :class:`~components.native.Buffers` ``b``: ``X`` (N, n), ``U_prev`` (N, m),
+        ``extra`` (N, nz - n - m: the stacked r and d, or absent) and ``plans``
+        (N, Nc*m) are read per instance; ``U[:k]`` and ``status[:k]`` are written and
+        ``plans`` advanced. Rows that fail the box test go to the QP here, as in
+        :meth:`solve_rows`.
+        """
+        n, m, nd = self.n, self.m, self.Nc * self.m
+        p, (wt, centre, half) = b.p, self._cdata()
+        refused = lib.mpc_rows(k, p[ix], n, m, self.nz - n - m, nd, p["X"], p["U_prev"],
+                               p.get("extra"), wt, centre, half, None, None, p["plans"],
+                               p["U"], p["Z"], p["status"])
+        if refused:
+            ixs, plans = getattr(b, ix), b.plans
+            for r in np.flatnonzero(b.status[:k] < 0).tolist():
+                i = int(ixs[r])
+                plans[i], b.status[r] = self._qp(b.Z[r], plans[i], None)
+                b.U[r] = b.U_prev[i] + plans[i, :m]
+
+    def _cdata(self) -> tuple[int, int, int]:
+        """Addresses of the fast-path data (W', centre, half-width) for the kernels."""
+        if not hasattr(self, "_cptr"):
+            self._cptr = tuple(a.ctypes.data for a in (self._WT, self._centre, self._half))
+        return self._cptr
+
     def _qp(self, z: np.ndarray, plan: np.ndarray, du0) -> tuple[np.ndarray, int]:
         """One constrained solve; the shifted previous plan when it fails."""
         m, n, Nc = self.m, self.n, self.Nc

@@ -20,6 +20,7 @@ import numpy as np
 from automaton.block import Block
 from automaton.validate import as_array, nonnegative_float, positive_float
 
+from ..native import Buffers, choose
 from .graph import Topology, TopologyLog, sensing_topology
 
 __all__ = ["formation_error", "ConsensusLaw"]
@@ -63,12 +64,16 @@ class ConsensusLaw(Block):
     sparse : bool, optional
         Multiply by G through padded neighbour lists (O(edges) per step instead of
         O(N^2)); default when the largest degree is below N / 8.
+    kernel : {'auto', 'c', 'numpy'}
+        The compiled law (:mod:`components.native`, always through neighbour
+        lists) or numpy.
     """
 
     def __init__(self, name: str, topology: Topology, k1: float, k2: float, offsets=None, *,
                  estimator_gain: float = 20.0, sensing_range: float | None = None,
                  period: float | None = None, array_ports: bool = False,
-                 sparse: bool | None = None):
+                 sparse: bool | None = None, kernel: str = "auto"):
+        self._lib = choose(kernel)
         n = topology.n
         self.array_ports = bool(array_ports)
         if self.array_ports:
@@ -91,6 +96,12 @@ class ConsensusLaw(Block):
             positive_float("sensing_range", sensing_range)
         self._sparse_opt = sparse
         self.log = TopologyLog()
+        if self._lib is not None:
+            self._in = Buffers(state=(n, 12), ref=(9,), offsets=np.array(self.offsets),
+                               gains=np.array([self.k1, self.k2]), gh=(1,))
+            self._out = tuple(Buffers(acc=(n, 3), Z=(n, 6), ff=(n, 3)) for _ in range(2))
+            self._ah = Buffers(a=(n, 3), b=(n, 3))
+            self._flip = 0
         self._use(topology)
         self._keys = [(f"state{i}", f"accel{i}", f"formation_error{i}", f"accel_estimate{i}")
                       for i in range(n)]
@@ -107,7 +118,7 @@ class ConsensusLaw(Block):
         deg = nz.sum(axis=1)
         dmax = int(deg.max()) if n else 0
         self.sparse = dmax < n / 8 if self._sparse_opt is None else bool(self._sparse_opt)
-        if self.sparse:
+        if self.sparse or self._lib is not None:
             # Row i's neighbours and weights, padded with (i, 0): A @ v = sum_k W[i,k] v[nbr[i,k]]
             rows, cols = np.nonzero(nz)
             pos = np.arange(rows.size) - (np.cumsum(deg) - deg)[rows]
@@ -120,6 +131,14 @@ class ConsensusLaw(Block):
         self._gdiag = self._deg + topo.pinning[:, None]
         self._b = topo.pinning[:, None]
         self._leaders = topo.pinning > 0
+        if self._lib is not None:
+            self._lists = Buffers(nbr=np.ascontiguousarray(self._nbr, dtype=np.int64),
+                                  w=np.ascontiguousarray(self._w3[:, :, 0]),
+                                  gdiag=np.ascontiguousarray(self._gdiag[:, 0]),
+                                  leader=self._leaders.astype(np.int8),
+                                  deg=np.ascontiguousarray(self._deg[:, 0]),
+                                  b=np.ascontiguousarray(self._b[:, 0], dtype=float))
+            self._dmax = self._nbr.shape[1]
 
     def _Amul(self, v: np.ndarray) -> np.ndarray:
         return (self._w3 * v[self._nbr]).sum(axis=1) if self.sparse else self._A @ v
@@ -148,6 +167,8 @@ class ConsensusLaw(Block):
             self._use(topo)
         elif not self.log.sequence:
             self.log.record(t, self.topology)
+        if self._lib is not None:
+            return self._output_c(X, r)
         e = X[:, 0:3] - self.offsets - r[0:3]
         de = X[:, 3:6] - r[3:6]
         Ge, Gde = self._Gmul(e), self._Gmul(de)
@@ -165,8 +186,44 @@ class ConsensusLaw(Block):
                 y[k[3]] = ff[i]
         self._ref_acc = r[6:9].copy()
 
+    def _a_hat_ptr(self) -> int:
+        """The address of a_hat, moved into one of the kernel's two buffers if needed."""
+        ah = self._ah
+        if self.a_hat is not ah.a and self.a_hat is not ah.b:  # after initialize/set_state
+            np.copyto(ah.a, self.a_hat)
+            self.a_hat = ah.a
+        return ah.p["a"] if self.a_hat is ah.a else ah.p["b"]
+
+    def _output_c(self, X: np.ndarray, r: np.ndarray) -> None:
+        b, lst = self._in, self._lists
+        self._flip ^= 1
+        o = self._out[self._flip]
+        np.copyto(b.state, X)
+        np.copyto(b.ref, r)
+        self._lib.consensus_output(self.topology.n, self._dmax, b.p["state"], b.p["ref"],
+                                   b.p["offsets"], lst.p["nbr"], lst.p["w"], lst.p["gdiag"],
+                                   lst.p["leader"], self._a_hat_ptr(), b.p["gains"], o.p["acc"],
+                                   o.p["Z"], o.p["ff"])
+        y = self.y
+        if self.array_ports:
+            y["accel"], y["formation_error"], y["accel_estimate"] = o.acc, o.Z, o.ff
+        else:
+            for i, k in enumerate(self._keys):
+                y[k[1]], y[k[2]], y[k[3]] = o.acc[i], o.Z[i], o.ff[i]
+
     def do_step(self, t: float, h: float) -> None:
         if self.gamma == 0.0:
+            return
+        if self._lib is not None:
+            src = self._a_hat_ptr()
+            ah, lst, b = self._ah, self._lists, self._in
+            dst = "b" if self.a_hat is ah.a else "a"
+            b.gh[0] = self.gamma * h
+            # r'' of the last output is b.ref[6:9], as _ref_acc is on the numpy path.
+            self._lib.consensus_estimator(self.topology.n, self._dmax, lst.p["nbr"],
+                                          lst.p["w"], lst.p["deg"], lst.p["b"],
+                                          b.p["ref"] + 6 * 8, src, b.p["gh"], ah.p[dst])
+            self.a_hat = getattr(ah, dst)
             return
         a = self.a_hat
         da = self._Amul(a) - self._deg * a + self._b * (self._ref_acc - a)

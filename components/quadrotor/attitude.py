@@ -19,6 +19,7 @@ from automaton.exceptions import ParameterError
 from automaton.hybrid import Edge
 from automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
+from ..native import Buffers, choose
 from ..control.blocks import MPCController, SwitchingController, TubeController
 from ..control.mpc import LinearMPC
 from ..control.tube import TubeMPC
@@ -52,7 +53,9 @@ class AttitudeError(Block):
     reference over ``dt`` (0 at the first sample).
     """
 
-    def __init__(self, name: str, dt: float, *, instances: int | None = None):
+    def __init__(self, name: str, dt: float, *, instances: int | None = None,
+                 kernel: str = "auto"):
+        self._lib = choose(kernel)
         self.N = 1 if instances is None else positive_int("instances", instances)
 
         def port(k):
@@ -64,6 +67,10 @@ class AttitudeError(Block):
         self.batched = instances is not None
         self.prev_ref = np.zeros((self.N, 3))
         self.started = False
+        if self._lib is not None:
+            self._in = Buffers(state=(self.N, 12), ref=(self.N, 3), prev_ref=self.prev_ref)
+            self._out = (Buffers(xi=(self.N, 6)), Buffers(xi=(self.N, 6)))
+            self._flip = 0
 
     def initialize(self, t0: float) -> None:
         self.started = False
@@ -71,6 +78,18 @@ class AttitudeError(Block):
     def output(self, t: float) -> None:
         X = self.u["state"].reshape(self.N, 12)
         ref = self.u["attitude_ref"].reshape(self.N, 3)
+        if self._lib is not None:
+            b = self._in
+            self._flip ^= 1
+            o = self._out[self._flip]
+            np.copyto(b.state, X)
+            np.copyto(b.ref, ref)
+            self._lib.attitude_error(self.N, self.started, self.dt, b.p["state"], b.p["ref"],
+                                     b.p["prev_ref"], o.p["xi"])
+            self.prev_ref[:] = ref
+            self.started = True
+            self.y["xi"] = o.xi if self.batched else o.xi[0]
+            return
         xi = np.empty((self.N, 6))
         e = xi[:, :3]
         np.subtract(X[:, 6:9], ref, out=e)

@@ -14,51 +14,21 @@ and the plant keeps its numpy path, which gives the same numbers to round-off
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from automaton.native import compile_library
+
 __all__ = ["load", "FleetKernel"]
 
 _SOURCE = Path(__file__).resolve().parents[2] / "fmus" / "quadrotor"
-_LOADED: dict[str, object] = {}
-
-
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "hycosim"
 
 
 def load() -> "FleetKernel | None":
     """The compiled kernel, building it if needed; ``None`` without a C compiler."""
-    if "lib" in _LOADED:
-        return _LOADED["lib"]  # type: ignore[return-value]
-    kernel = None
-    src = _SOURCE / "model.c"
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if src.is_file() and cc:
-        digest = hashlib.sha256(src.read_bytes() + (_SOURCE / "model.h").read_bytes())
-        lib = _cache_dir() / f"quadfleet-{digest.hexdigest()[:16]}.so"
-        try:
-            if not lib.is_file():
-                lib.parent.mkdir(parents=True, exist_ok=True)
-                # Build beside the target and rename: concurrent first uses never see
-                # a half-written library.
-                fd, tmp = tempfile.mkstemp(suffix=".so", dir=lib.parent)
-                os.close(fd)
-                subprocess.run([cc, "-O2", "-shared", "-fPIC", f"-I{_SOURCE}", str(src), "-o",
-                                tmp, "-lm"], check=True, capture_output=True, timeout=120)
-                os.replace(tmp, lib)
-            kernel = FleetKernel(ctypes.CDLL(str(lib)))
-        except (OSError, subprocess.SubprocessError):
-            kernel = None  # no usable compiler or cache: the numpy path serves
-    _LOADED["lib"] = kernel
-    return kernel
+    lib = compile_library("quadfleet", [_SOURCE / "model.c"], [_SOURCE / "model.h"])
+    return None if lib is None else FleetKernel(lib)
 
 
 class FleetKernel:

@@ -11,6 +11,7 @@ from automaton.block import Block
 from automaton.exceptions import ParameterError
 from automaton.validate import in_range, nonnegative_float, positive_float, positive_int
 
+from ..native import Buffers, choose
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix
 
 __all__ = ["RotorFault", "Mixer", "efficiency"]
@@ -54,7 +55,9 @@ class Mixer(Block):
 
     def __init__(self, name: str, params: QuadrotorParams | None = None,
                  faults: Sequence[RotorFault] | Mapping[int, Sequence[RotorFault]] = (),
-                 motor_tau: float | None = None, *, instances: int | None = None):
+                 motor_tau: float | None = None, *, instances: int | None = None,
+                 kernel: str = "auto"):
+        self._lib = choose(kernel)
         lag = motor_tau is not None
         self.batched = instances is not None
         self.N = N = positive_int("instances", instances) if self.batched else 1
@@ -83,6 +86,11 @@ class Mixer(Block):
         self._MT = mixer_matrix(self.params).T.copy()
         self._w = np.zeros((N, 4))
         self.thrust = np.full((N, 4), self.params.m * self.params.g / 4)  # lag state
+        if self._lib is not None:
+            self._in = Buffers(f_t=(N,), tau=(N, 3), UT=self._UT, MT=self._MT)
+            self._out = tuple(Buffers(T=(N, 4), w=(N, 4), sat=(N, 1)) for _ in range(2))
+            self._eta_ptr = {id(e): e.ctypes.data for _, e in self._eta_at}
+            self._flip = 0
 
     def _eta(self, t: float) -> np.ndarray:
         eta = np.ones((self.N, 4))
@@ -110,6 +118,8 @@ class Mixer(Block):
         return Ts, (Ts != T).sum(axis=1)
 
     def output(self, t: float) -> None:
+        if self._lib is not None:
+            return self._output_c(t)
         if self.motor_tau is None:
             T, nsat = self._commanded()
         else:
@@ -119,6 +129,24 @@ class Mixer(Block):
             T = T * eta
         w = T @ self._MT
         sat = nsat[:, None].astype(float)
+        if self.batched:
+            self.y.update(thrusts=T, f_t=w[:, :1], torque=w[:, 1:], saturated=sat)
+        else:
+            self.y.update(thrusts=T[0], f_t=w[0, :1], torque=w[0, 1:], saturated=sat[0])
+
+    def _output_c(self, t: float) -> None:
+        b, N = self._in, self.N
+        self._flip ^= 1
+        o = self._out[self._flip]
+        np.copyto(b.f_t, self.u["f_t"].reshape(N))
+        np.copyto(b.tau, self.u["torque"].reshape(N, 3))
+        eta = self.efficiency(t)
+        lag = None if self.motor_tau is None else np.ascontiguousarray(self.thrust)
+        self._lib.mixer_output(N, b.p["f_t"], b.p["tau"], b.p["UT"], b.p["MT"],
+                               self.params.t_max, None if eta is None else self._eta_ptr[id(eta)],
+                               None if lag is None else lag.ctypes.data, o.p["T"], o.p["w"],
+                               o.p["sat"])
+        T, w, sat = o.T, o.w, o.sat
         if self.batched:
             self.y.update(thrusts=T, f_t=w[:, :1], torque=w[:, 1:], saturated=sat)
         else:

@@ -258,13 +258,10 @@ class QuadrotorFleet(Block):
                       for i in range(n)]
         self._f_t = np.zeros(n)
         self._tau, self._noise, self._dist = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-        if kernel not in ("auto", "c", "numpy"):
-            raise ParameterError(f"`kernel` must be 'auto', 'c' or 'numpy'; got {kernel!r}.")
+        from automaton.native import choose
+
         from .kernel import load
-        self._kernel = None if kernel == "numpy" else load()
-        if kernel == "c" and self._kernel is None:
-            raise ParameterError("`kernel` = 'c' needs a C compiler (set CC or install gcc) to "
-                                 "build the fleet kernel; use kernel='auto' or 'numpy'.")
+        self._kernel = choose(kernel, load)
         self.kernel = "numpy" if self._kernel is None else "c"
         if self._kernel is not None:
             p = self.params

@@ -15,6 +15,7 @@ import numpy as np
 from automaton.block import Block
 from automaton.validate import in_range, positive_float, positive_int
 
+from ..native import Buffers, choose
 from .plant import QuadrotorParams, hover_thrust
 
 __all__ = ["attitude_from_acceleration", "limit_acceleration", "PositionLayer"]
@@ -77,7 +78,9 @@ class PositionLayer(Block):
 
     def __init__(self, name: str, params: QuadrotorParams | None = None, *,
                  max_tilt: float = math.radians(30.0), thrust_range=(0.5, 1.2),
-                 observer_bandwidth: float | None = None, instances: int | None = None):
+                 observer_bandwidth: float | None = None, instances: int | None = None,
+                 kernel: str = "auto"):
+        self._lib = choose(kernel)
         self.batched = instances is not None
         self.N = N = positive_int("instances", instances) if self.batched else 1
 
@@ -100,6 +103,13 @@ class PositionLayer(Block):
         self.d_hat = np.zeros((N, 3))
         self._f_t = np.zeros(N)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # (velocity, predicted accel)
+        if self._lib is not None:
+            self._in = Buffers(accel=(N, 3), state=(N, 12), d_hat=(N, 3), f_t=(N,),
+                               v_prev=(N, 3), a_pred=(N, 3),
+                               par=np.array([self.params.m, self.params.g, *self.f_range,
+                                           math.tan(self.max_tilt), 0.0]), obs=(4,))
+            self._out = tuple(Buffers(f_t=(N, 1), att=(N, 3), cmd=(N, 3)) for _ in range(2))
+            self._flip = 0
 
     def initialize(self, t0: float) -> None:
         self.d_hat = np.zeros((self.N, 3))
@@ -118,6 +128,8 @@ class PositionLayer(Block):
         return out
 
     def output(self, t: float) -> None:
+        if self._lib is not None:
+            return self._output_c()
         N, P = self.N, self.params
         x = self.u["state"].reshape(N, 12)
         g = P.g
@@ -145,6 +157,21 @@ class PositionLayer(Block):
                "disturbance_estimate": self.d_hat.copy()}
         self.y.update(out if self.batched else {k: v[0] for k, v in out.items()})
 
+    def _output_c(self) -> None:
+        b, u = self._in, self.u
+        self._flip ^= 1
+        o = self._out[self._flip]
+        np.copyto(b.accel, u["accel"].reshape(self.N, 3))
+        np.copyto(b.state, u["state"].reshape(self.N, 12))
+        np.copyto(b.d_hat, self.d_hat)
+        b.par[5] = u["psi_ref"][0]
+        self._lib.position_output(self.N, b.p["accel"], b.p["state"], b.p["d_hat"], b.p["par"],
+                                  o.p["f_t"], o.p["att"], o.p["cmd"])
+        self._f_t = o.f_t[:, 0]
+        out = {"f_t": o.f_t, "attitude_ref": o.att, "accel_cmd": o.cmd,
+               "disturbance_estimate": self.d_hat.copy()}
+        self.y.update(out if self.batched else {k: v[0] for k, v in out.items()})
+
     def get_state(self):
         prev = None if self._prev is None else (self._prev[0].copy(), self._prev[1].copy())
         return self.d_hat.copy(), prev, self._f_t.copy()
@@ -156,6 +183,23 @@ class PositionLayer(Block):
 
     def do_step(self, t: float, h: float) -> None:
         if self.bandwidth is None:
+            return
+        if self._lib is not None:
+            b, N = self._in, self.N
+            np.copyto(b.state, self.u["state"].reshape(N, 12))
+            np.copyto(b.f_t, self._f_t)
+            np.copyto(b.d_hat, self.d_hat)
+            if self._prev is not None and self._prev[0] is not b.v_prev:  # after set_state
+                np.copyto(b.v_prev, self._prev[0])
+                np.copyto(b.a_pred, self._prev[1])
+            if b.obs[3] != h:
+                b.obs[:] = (self.params.m, self.params.g, 1.0 - math.exp(-self.bandwidth * h), h)
+            # In place: the kernel reads each entry of v_prev, a_pred, d_hat before it
+            # overwrites it.
+            self._lib.position_observer(N, self._prev is not None, b.p["state"], b.p["f_t"],
+                                        b.p["v_prev"], b.p["a_pred"], b.p["d_hat"], b.p["obs"],
+                                        b.p["v_prev"], b.p["a_pred"], b.p["d_hat"])
+            self._prev, self.d_hat = (b.v_prev, b.a_pred), b.d_hat
             return
         x = self.u["state"].reshape(self.N, 12)
         v = x[:, 3:6].copy()

@@ -1,0 +1,302 @@
+/* Per-step arithmetic of the fleet blocks, for all instances in one call.
+ *
+ * Each function is the compiled twin of a numpy path in the block that calls it
+ * (named above each function); the numpy path stays the reference and the
+ * fallback, and a test checks that both agree to 1e-12. Arrays are C-contiguous
+ * float64, row i holding instance i. No function allocates or keeps state: the
+ * blocks own every buffer.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+/* numpy's float remainder (the sign of the divisor, Python semantics). */
+static double py_mod(double a, double b) {
+    double r = fmod(a, b);
+    if (r != 0.0) {
+        if ((b < 0.0) != (r < 0.0)) r += b;
+    } else {
+        r = copysign(0.0, b);
+    }
+    return r;
+}
+
+/* components.control.mpc.LinearMPC.solve_rows, the unconstrained path.
+ *
+ * Row r serves instance i = idx[r]: z = [X[i] (n), Up[i] (m), Ex[i] (ne)],
+ * v = W z (nv = 2 nd), accepted when |v_j - centre_j| <= half_j for all j; with
+ * per-row first-increment bounds (lo0, hi0: k x m) the first m entries are tested
+ * against those instead. An accepted row writes plans[i] = v[:nd] and
+ * U[r] = Up[i] + v[:m] and status[r] = 0; a refused one leaves both untouched,
+ * writes its z to Zout[r] and status[r] = -1 (the caller solves the QP).
+ * Returns the number of refused rows. */
+int mpc_rows(int k, const int64_t *idx, int n, int m, int ne, int nd,
+             const double *X, const double *Up, const double *Ex, const double *WT,
+             const double *centre, const double *half, const double *lo0, const double *hi0,
+             double *plans, double *U, double *Zout, int8_t *status) {
+    const int nz = n + m + ne, nv = 2 * nd;
+    int refused = 0;
+    double z[256], v[512];
+    if (nz > 256 || nv > 512) return -1;
+    for (int r = 0; r < k; r++) {
+        const int64_t i = idx[r];
+        memcpy(z, X + i * n, n * sizeof(double));
+        memcpy(z + n, Up + i * m, m * sizeof(double));
+        if (ne) memcpy(z + n + m, Ex + i * ne, ne * sizeof(double));
+        for (int j = 0; j < nv; j++) v[j] = 0.0;
+        for (int q = 0; q < nz; q++) {
+            const double zq = z[q];
+            const double *w = WT + q * nv;
+            for (int j = 0; j < nv; j++) v[j] += zq * w[j];
+        }
+        int ok = 1;
+        for (int j = lo0 ? m : 0; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
+        if (lo0) {
+            for (int j = 0; j < m && ok; j++) {
+                const double a = lo0[r * m + j], b = hi0[r * m + j];
+                ok = fabs(v[j] - 0.5 * (a + b)) <= 0.5 * (b - a) + 1e-9;
+            }
+        }
+        if (!ok) {
+            memcpy(Zout + r * nz, z, nz * sizeof(double));
+            status[r] = -1;
+            refused++;
+            continue;
+        }
+        memcpy(plans + i * nd, v, nd * sizeof(double));
+        for (int j = 0; j < m; j++) U[r * m + j] = z[n + j] + v[j];
+        status[r] = 0;
+    }
+    return refused;
+}
+
+/* components.control.tube.TubeMPC.solve_rows where the nominal MPC takes its
+ * unconstrained path. Row r serves instance i = idx[r]; Zs (N x n), Vs (N x m),
+ * plans (N x nd) are the per-instance nominal state, input and plan, D (N x nd_dist)
+ * the disturbance estimate or NULL. KT (n x m), AT (n x n), BT (m x n), ET (ndist x n)
+ * are the transposed gain and model matrices; WT/centre/half the nominal MPC's
+ * fast-path data (nz = n + m + ndist). A row whose nominal move fails the box
+ * test gets status -1 and nothing of it is written (the caller redoes it with
+ * the QP). Otherwise U[r], out[r] (1 when u was projected onto the hard bounds),
+ * status[r] = 0, and the instance's Zs, Vs, plans are advanced. Returns the
+ * number of refused rows. */
+int tube_rows(int k, const int64_t *idx, int n, int m, int ndist, int nd,
+              const double *X, const double *Up, const double *D, double *Zs, double *Vs,
+              double *plans, const double *KT, const double *AT, const double *BT,
+              const double *ET, const double *u_min, const double *u_max,
+              const double *du_min, const double *du_max, const double *WT,
+              const double *centre, const double *half, double *U, int8_t *out,
+              int8_t *status) {
+    const int nz = n + m + ndist, nv = 2 * nd;
+    int refused = 0;
+    double z[256], v[512], ke[64], ulo[64], uhi[64], zn[64];
+    if (nz > 256 || nv > 512 || m > 64 || n > 64) return -1;
+    for (int r = 0; r < k; r++) {
+        const int64_t i = idx[r];
+        const double *x = X + i * n, *up = Up + i * m;
+        double *zi = Zs + i * n, *vi = Vs + i * m;
+        for (int j = 0; j < m; j++) ke[j] = 0.0;
+        for (int q = 0; q < n; q++) {
+            const double e = x[q] - zi[q];
+            for (int j = 0; j < m; j++) ke[j] += e * KT[q * m + j];
+        }
+        memcpy(z, zi, n * sizeof(double));
+        memcpy(z + n, vi, m * sizeof(double));
+        if (ndist) memcpy(z + n + m, D + i * ndist, ndist * sizeof(double));
+        for (int j = 0; j < nv; j++) v[j] = 0.0;
+        for (int q = 0; q < nz; q++) {
+            const double zq = z[q];
+            const double *w = WT + q * nv;
+            for (int j = 0; j < nv; j++) v[j] += zq * w[j];
+        }
+        int ok = 1;
+        for (int j = m; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
+        for (int j = 0; j < m; j++) {
+            ulo[j] = fmax(u_min[j], up[j] + du_min[j]);
+            uhi[j] = fmin(u_max[j], up[j] + du_max[j]);
+            const double hi = uhi[j] - ke[j] - vi[j];
+            const double lo = fmin(ulo[j] - ke[j] - vi[j], hi);
+            if (ok) ok = fabs(v[j] - 0.5 * (lo + hi)) <= 0.5 * (hi - lo) + 1e-9;
+        }
+        if (!ok) {
+            status[r] = -1;
+            refused++;
+            continue;
+        }
+        memcpy(plans + i * nd, v, nd * sizeof(double));
+        int o = 0;
+        for (int j = 0; j < m; j++) {
+            vi[j] = z[n + j] + v[j];  /* the nominal input V */
+            const double u = vi[j] + ke[j];
+            o |= (u < ulo[j] - 1e-12) || (u > uhi[j] + 1e-12);
+            U[r * m + j] = u;
+        }
+        if (o)
+            for (int j = 0; j < m; j++) U[r * m + j] = fmin(fmax(U[r * m + j], ulo[j]), uhi[j]);
+        out[r] = (int8_t)o;
+        /* z+ = A z + B V (+ E d) */
+        for (int c = 0; c < n; c++) zn[c] = 0.0;
+        for (int q = 0; q < n; q++)
+            for (int c = 0; c < n; c++) zn[c] += z[q] * AT[q * n + c];
+        for (int q = 0; q < m; q++)
+            for (int c = 0; c < n; c++) zn[c] += vi[q] * BT[q * n + c];
+        for (int q = 0; q < ndist; q++)
+            for (int c = 0; c < n; c++) zn[c] += z[n + m + q] * ET[q * n + c];
+        memcpy(zi, zn, n * sizeof(double));
+        status[r] = 0;
+    }
+    return refused;
+}
+
+/* components.quadrotor.position.PositionLayer.output: desired acceleration ->
+ * thrust and desired attitude (limits, then the exact inversion).
+ * p = [m, g, f_lo, f_hi, tan(max_tilt), psi_ref]. */
+void position_output(int N, const double *accel, const double *state, const double *d_hat,
+                     const double *p, double *f_t, double *att, double *cmd) {
+    const double mass = p[0], g = p[1], f_lo = p[2], f_hi = p[3], tan_tilt = p[4];
+    for (int i = 0; i < N; i++) {
+        const double a0 = accel[3 * i] - d_hat[3 * i], a1i = accel[3 * i + 1] - d_hat[3 * i + 1];
+        const double a2i = accel[3 * i + 2] - d_hat[3 * i + 2];
+        double a3 = fmax(a2i + g, f_lo / mass);
+        const double horiz = hypot(a0, a1i), hmax = a3 * tan_tilt;
+        const double scale = horiz > hmax ? hmax / (horiz > 0 ? horiz : 1.0) : 1.0;
+        const double ax = a0 * scale, ay = a1i * scale, az = a3 - g;
+        a3 = az + g;
+        const double psi = state[12 * i + 8], c = cos(psi), s = sin(psi);
+        const double b1 = ax * c + ay * s, b2 = ax * s - ay * c;
+        const double theta = atan2(b1, a3), phi = atan2(b2, hypot(b1, a3));
+        const double f = mass * a3 / (cos(phi) * cos(theta));
+        f_t[i] = fmin(fmax(f, f_lo), f_hi);
+        att[3 * i] = phi;
+        att[3 * i + 1] = theta;
+        att[3 * i + 2] = p[5];
+        cmd[3 * i] = ax;
+        cmd[3 * i + 1] = ay;
+        cmd[3 * i + 2] = az;
+    }
+}
+
+/* components.quadrotor.position.PositionLayer.do_step: the disturbance observer.
+ * With has_prev, d_out = d_hat + alpha ((v - v_prev)/h - a_pred - d_hat), else
+ * d_out = d_hat; always v_out = v and a_out = the acceleration the thrust f_t and
+ * the attitude of ``state`` give. p = [m, g, alpha, h]. */
+void position_observer(int N, int has_prev, const double *state, const double *f_t,
+                       const double *v_prev, const double *a_pred, const double *d_hat,
+                       const double *p, double *v_out, double *a_out, double *d_out) {
+    const double mass = p[0], g = p[1], alpha = p[2], h = p[3];
+    for (int i = 0; i < N; i++) {
+        const double *x = state + 12 * i;
+        for (int j = 0; j < 3; j++) {
+            const double v = x[3 + j];
+            d_out[3 * i + j] = has_prev ? d_hat[3 * i + j] +
+                alpha * ((v - v_prev[3 * i + j]) / h - a_pred[3 * i + j] - d_hat[3 * i + j])
+                : d_hat[3 * i + j];
+            v_out[3 * i + j] = v;
+        }
+        const double cph = cos(x[6]), cth = cos(x[7]), cps = cos(x[8]);
+        const double sph = sin(x[6]), sth = sin(x[7]), sps = sin(x[8]);
+        const double a = f_t[i] / mass, sth_cph = sth * cph;
+        a_out[3 * i] = (cps * sth_cph + sps * sph) * a;
+        a_out[3 * i + 1] = (sps * sth_cph - cps * sph) * a;
+        a_out[3 * i + 2] = cth * cph * a - g;
+    }
+}
+
+/* components.quadrotor.attitude.AttitudeError.output: xi = [e, e'], the yaw error
+ * wrapped to [-pi, pi), e' by a backward difference of the reference. */
+void attitude_error(int N, int started, double dt, const double *state, const double *ref,
+                    const double *prev_ref, double *xi) {
+    for (int i = 0; i < N; i++) {
+        const double *x = state + 12 * i, *r = ref + 3 * i, *pr = prev_ref + 3 * i;
+        double *o = xi + 6 * i;
+        for (int j = 0; j < 3; j++) o[j] = x[6 + j] - r[j];
+        o[2] = py_mod(o[2] + M_PI, 2 * M_PI) - M_PI;
+        for (int j = 0; j < 3; j++) o[3 + j] = started ? x[9 + j] - (r[j] - pr[j]) / dt : x[9 + j];
+    }
+}
+
+/* components.formation.consensus.ConsensusLaw.output: the formation law through
+ * padded neighbour lists (row i: neighbours nbr[i, :dmax], weights w, padding
+ * with weight 0). With e = p - offset - r_p and de = v - r_v:
+ * Ge = gdiag e - A e, Gde likewise; acc = -k1 Ge - k2 Gde + ff, ff = a_hat for
+ * followers and the reference acceleration for leaders.
+ * p = [k1, k2]; out: acc (N x 3), Z = [Ge, Gde] (N x 6), ff (N x 3). */
+void consensus_output(int N, int dmax, const double *state, const double *ref,
+                      const double *offsets, const int64_t *nbr, const double *w,
+                      const double *gdiag, const int8_t *leader, const double *a_hat,
+                      const double *p, double *acc, double *Z, double *ff) {
+    const double k1 = p[0], k2 = p[1];
+    for (int i = 0; i < N; i++) {
+        double ae[3] = {0, 0, 0}, ade[3] = {0, 0, 0};
+        for (int q = 0; q < dmax; q++) {
+            const int64_t j = nbr[i * dmax + q];
+            const double wq = w[i * dmax + q];
+            const double *xj = state + 12 * j;
+            for (int c = 0; c < 3; c++) {
+                ae[c] += wq * (xj[c] - offsets[3 * j + c] - ref[c]);
+                ade[c] += wq * (xj[3 + c] - ref[3 + c]);
+            }
+        }
+        const double *xi = state + 12 * i;
+        for (int c = 0; c < 3; c++) {
+            const double e = xi[c] - offsets[3 * i + c] - ref[c], de = xi[3 + c] - ref[3 + c];
+            const double ge = gdiag[i] * e - ae[c], gde = gdiag[i] * de - ade[c];
+            const double f = leader[i] ? ref[6 + c] : a_hat[3 * i + c];
+            Z[6 * i + c] = ge;
+            Z[6 * i + 3 + c] = gde;
+            ff[3 * i + c] = f;
+            acc[3 * i + c] = -k1 * ge - k2 * gde + f;
+        }
+    }
+}
+
+/* components.formation.consensus.ConsensusLaw.do_step: the distributed estimate
+ * of the leader's acceleration, a_hat += gamma h (A a_hat - deg a_hat + b (r_a - a_hat)).
+ * p = [gamma * h]; ref_acc (3,); deg and b (N,). Writes a_out. */
+void consensus_estimator(int N, int dmax, const int64_t *nbr, const double *w,
+                         const double *deg, const double *b, const double *ref_acc,
+                         const double *a_hat, const double *p, double *a_out) {
+    for (int i = 0; i < N; i++) {
+        double s[3] = {0, 0, 0};
+        for (int q = 0; q < dmax; q++) {
+            const int64_t j = nbr[i * dmax + q];
+            for (int c = 0; c < 3; c++) s[c] += w[i * dmax + q] * a_hat[3 * j + c];
+        }
+        for (int c = 0; c < 3; c++) {
+            const double a = a_hat[3 * i + c];
+            a_out[3 * i + c] = a + p[0] * (s[c] - deg[i] * a + b[i] * (ref_acc[c] - a));
+        }
+    }
+}
+
+/* components.quadrotor.mixer.Mixer.output: commanded [f_t, tau] -> rotor thrusts
+ * (unmixed by UT, 4 x 4 row-major, saturated to [0, t_max]; or the lagged thrusts
+ * ``lag`` when not NULL), times the efficiencies ``eta`` (N x 4, or NULL), re-mixed
+ * by MT into w = [f_t, tau]. sat[i] counts the rotors that hit a limit. */
+void mixer_output(int N, const double *f_t, const double *tau, const double *UT,
+                  const double *MT, double t_max, const double *eta, const double *lag,
+                  double *T, double *w, double *sat) {
+    for (int i = 0; i < N; i++) {
+        const double c[4] = {f_t[i], tau[3 * i], tau[3 * i + 1], tau[3 * i + 2]};
+        double *Ti = T + 4 * i;
+        int n = 0;
+        for (int j = 0; j < 4; j++) {
+            double v;
+            if (lag) {
+                v = lag[4 * i + j];
+            } else {
+                double raw = 0.0;
+                for (int q = 0; q < 4; q++) raw += c[q] * UT[4 * q + j];
+                v = fmin(fmax(raw, 0.0), t_max);
+                n += v != raw;
+            }
+            Ti[j] = eta ? v * eta[4 * i + j] : v;
+        }
+        for (int j = 0; j < 4; j++) {
+            double s = 0.0;
+            for (int q = 0; q < 4; q++) s += Ti[q] * MT[4 * q + j];
+            w[4 * i + j] = s;
+        }
+        sat[i] = (double)n;
+    }
+}

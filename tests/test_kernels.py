@@ -1,0 +1,293 @@
+"""The compiled block kernels against their numpy paths (the reference), 1e-12.
+
+Each block is built twice, ``kernel='c'`` and ``kernel='numpy'``, fed the same
+random inputs for many steps (inputs that make the paths branch: saturation,
+tilt limits, bounds that bind, switches, faults), and every output and state
+compared. The closed loop is checked on paper-noise and paper-fault.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from automaton import Block, Diagram, Master
+from automaton.exceptions import ParameterError, ZenoError
+from automaton.hybrid import Edge
+from automaton.native import Buffers, choose, family_kernel
+from automaton.family import HybridFamily
+from components.control.blocks import MPCController, TubeController
+from components.control.mpc import LinearMPC
+from components.control.tube import TubeMPC
+from components.formation.consensus import ConsensusLaw
+from components.formation.graph import build_topology
+from components.native import kernels
+from components.quadrotor.attitude import AttitudeError, attitude_error_model, attitude_switch
+from components.quadrotor.mixer import Mixer, RotorFault
+from components.quadrotor.position import PositionLayer
+
+TOL = 1e-12
+
+pytestmark = pytest.mark.skipif(kernels() is None or family_kernel() is None,
+                                reason="no C compiler for the kernels")
+
+
+def _twins(make):
+    c, n = make("c"), make("numpy")
+    assert c._lib is not None and n._lib is None
+    return c, n
+
+
+def _drive(blocks, inputs, steps: int, h: float = 0.01, after=None):
+    """Feed both blocks the inputs ``inputs(k)`` for ``steps`` steps; compare every
+    output (and ``after(block)`` if given) at each step."""
+    for b in blocks:
+        b.initialize(0.0)
+    for k in range(steps):
+        t = k * h
+        u = inputs(k)
+        for b in blocks:
+            for p, v in u.items():
+                b.u[p] = v.copy()
+            b.output(t)
+        c, n = blocks
+        for p in n.y:
+            np.testing.assert_allclose(c.y[p], n.y[p], rtol=0, atol=TOL, err_msg=f"{p} @ {k}")
+        if after is not None:
+            np.testing.assert_allclose(after(c), after(n), rtol=0, atol=TOL)
+        for b in blocks:
+            b.do_step(t, h)
+
+
+def test_position_layer_with_limits_and_observer():
+    rng = np.random.default_rng(1)
+    N = 7
+    c, n = _twins(lambda k: PositionLayer("l", instances=N, observer_bandwidth=5.0, kernel=k))
+
+    def inputs(k):
+        X = rng.normal(0, 0.3, (N, 12))
+        X[:, 8] = rng.uniform(-np.pi, np.pi, N)
+        # large horizontal demands hit the tilt limit, low vertical ones the thrust floor
+        return {"accel": rng.normal(0, 6.0, (N, 3)), "state": X,
+                "psi_ref": np.array([rng.uniform(-1, 1)])}
+
+    _drive((c, n), inputs, 60, after=lambda b: b.d_hat)
+    assert np.abs(n.d_hat).max() > 0.1  # the observer did move
+
+
+def test_attitude_error_wraps_yaw_and_differences_the_reference():
+    rng = np.random.default_rng(2)
+    c, n = _twins(lambda k: AttitudeError("e", 0.01, instances=5, kernel=k))
+
+    def inputs(k):
+        X = rng.normal(0, 1.0, (5, 12))
+        X[:, 8] = rng.uniform(-3 * np.pi, 3 * np.pi, 5)  # wraps on both sides
+        return {"state": X, "attitude_ref": rng.normal(0, 1.0, (5, 3))}
+
+    _drive((c, n), inputs, 30)
+
+
+@pytest.mark.parametrize("topology,N,sparse", [("ring", 6, None), ("complete", 5, None),
+                                               ("random", 40, True)])
+def test_consensus_law_and_estimator(topology, N, sparse):
+    rng = np.random.default_rng(3)
+    topo = build_topology(topology, N, [0], 1.0)
+    offs = rng.normal(0, 1, (N, 3))
+    c, n = _twins(lambda k: ConsensusLaw("law", topo, 1.5, 2.5, offs, estimator_gain=20.0,
+                                         array_ports=True, sparse=sparse, kernel=k))
+
+    def inputs(k):
+        return {"state": rng.normal(0, 1, (N, 12)), "reference": rng.normal(0, 1, 9)}
+
+    _drive((c, n), inputs, 40, after=lambda b: b.a_hat)
+    assert np.abs(n.a_hat).max() > 0.01
+
+
+def test_consensus_law_with_a_sensing_range_follows_the_topology_in_force():
+    rng = np.random.default_rng(4)
+    topo = build_topology("complete", 6, [0], 1.0)
+    c, n = _twins(lambda k: ConsensusLaw("law", topo, 1.0, 2.0, sensing_range=1.5,
+                                         array_ports=True, kernel=k))
+
+    def inputs(k):
+        X = rng.normal(0, 1.0, (6, 12))
+        return {"state": X, "reference": rng.normal(0, 1, 9)}
+
+    _drive((c, n), inputs, 20, after=lambda b: b.a_hat)
+    assert len(n.log.sequence) > 1
+
+
+@pytest.mark.parametrize("lag", [None, 0.02])
+def test_mixer_with_saturation_faults_and_lag(lag):
+    rng = np.random.default_rng(5)
+    faults = {0: [RotorFault(1, 0.6, 0.05)], 2: [RotorFault(3, 0.0, 0.1)]}
+    c, n = _twins(lambda k: Mixer("mix", faults=faults, motor_tau=lag, instances=4, kernel=k))
+
+    def inputs(k):
+        return {"f_t": rng.uniform(0, 40, (4, 1)), "torque": rng.normal(0, 0.5, (4, 3))}
+
+    _drive((c, n), inputs, 30)
+
+
+def _designs(E=False, reference=False):
+    A, B = attitude_error_model([0.0075, 0.0075, 0.013], 0.01)
+    kw = dict(Np=10, Nc=4, Q=np.diag([100.0] * 3 + [1.0] * 3), R=0.1 * np.eye(3),
+              u_min=np.full(3, -0.08), u_max=np.full(3, 0.08), du_min=np.full(3, -0.01),
+              du_max=np.full(3, 0.01), E=B if E else None)
+    mpc = LinearMPC(A, B, **kw, reference=reference)
+    tube = TubeMPC(A, B, **kw, w_bar=np.full(6, 1e-5))
+    return mpc, tube
+
+
+@pytest.mark.parametrize("E,reference", [(False, False), (True, True)])
+def test_mpc_controller_fast_path_and_qp_rows(E, reference):
+    rng = np.random.default_rng(6)
+    mpc, _ = _designs(E, reference)
+    N = 6
+    c, n = _twins(lambda k: MPCController("m", mpc, instances=N, period=0.01, kernel=k))
+
+    def inputs(k):
+        # mostly small errors (unconstrained), some large (the QP, bounds active)
+        X = rng.normal(0, 2e-4, (N, 6)) * np.where(rng.random((N, 1)) < 0.3, 100.0, 1.0)
+        u = {"x": X}
+        if reference:
+            u["r"] = rng.normal(0, 1e-4, (N, 6))
+        if E:
+            u["d"] = rng.normal(0, 1e-4, (N, 3))
+        return u
+
+    _drive((c, n), inputs, 40, after=lambda b: b.plans)
+    counts = n.counts
+    assert counts[:, 0].sum() > 0 and counts[:, 1].sum() > 0  # both paths were taken
+    np.testing.assert_array_equal(c.counts, counts)
+
+
+def test_tube_controller_fast_path_qp_and_projection():
+    rng = np.random.default_rng(7)
+    _, tube = _designs()
+    N = 6
+    c, n = _twins(lambda k: TubeController("t", tube, instances=N, period=0.01, kernel=k))
+
+    def inputs(k):
+        X = rng.normal(0, 0.02, (N, 6)) * np.where(rng.random((N, 1)) < 0.3, 30.0, 1.0)
+        return {"x": X}
+
+    _drive((c, n), inputs, 40, after=lambda b: np.hstack([b.z, b.v, b.plans]))
+    np.testing.assert_array_equal(c.counts, n.counts)
+    np.testing.assert_array_equal(c.projected, n.projected)
+    assert n.counts[:, 1].sum() > 0 and n.projected.sum() > 0
+
+
+@pytest.mark.parametrize("hysteresis,dwell", [(0.0, 0.0), (0.004, 0.03)])
+def test_switching_controller_modes_jumps_and_inputs(hysteresis, dwell):
+    rng = np.random.default_rng(8)
+    mpc, tube = _designs()
+    N = 8
+
+    def make(k):
+        sw = attitude_switch("ctrl", mpc, tube, 0.01, eps=0.02, hysteresis=hysteresis,
+                             dwell=dwell, instances=N)
+        if k == "numpy":  # the family's round and both controllers in numpy
+            sw._lib = None
+            for q in sw._ctrl_list:
+                q._lib = None
+        return sw
+
+    c, n = make("c"), make("numpy")
+
+    def inputs(k):
+        return {"x": rng.normal(0, 0.02, (N, 6))}
+
+    _drive((c, n), inputs, 80, after=lambda b: b.mode_index.astype(float))
+    assert len(n.jumps) > 10
+    assert [(j.t, j.instance, j.edge, j.guard) for j in c.jumps] == \
+        [(j.t, j.instance, j.edge, j.guard) for j in n.jumps]
+
+
+class _Src(Block):
+    """Family inputs: a guard signal per instance that crosses zero often."""
+
+    def __init__(self, N):
+        super().__init__("src", outputs={"g": (N, 1)})
+        self.N = N
+
+    def output(self, t):
+        # fast and slow crossings: some instances stay long enough in B for B->C
+        self.y["g"] = np.sin(np.geomspace(40.0, 2.0, self.N) * t + np.arange(self.N))[:, None]
+
+
+def _family(kernel, N=5):
+    def g(t, x, u):
+        return u["g"][:, 0]
+
+    edges = [Edge("A", "B", g, +1, hysteresis=0.1), Edge("B", "A", g, -1, dwell=0.05),
+             Edge("B", "C", None, dwell=0.2, priority=1), Edge("C", "A", g, +1)]
+    return HybridFamily("fam", N, ["A", "B", "C"], edges, "A", inputs={"g": (N, 1)},
+                        feedthrough=True, kernel=kernel)
+
+
+def test_family_round_with_timed_edges_priority_and_dwell_equals_numpy():
+    traces = []
+    for kernel in ("c", "numpy"):
+        d = Diagram([_Src(5), _family(kernel)])
+        d.connect("src.g", "fam.g")
+        traces.append(Master(d, 0.01).run(3.0))
+    c, n = traces
+    np.testing.assert_array_equal(c.modes["fam"], n.modes["fam"])
+    assert [(j.t, j.instance, j.edge) for j in c.jumps] == \
+        [(j.t, j.instance, j.edge) for j in n.jumps]
+    assert {j.edge for j in n.jumps} == {"A->B", "B->A", "B->C", "C->A"}
+
+
+def test_family_kernel_reports_a_nan_guard_and_zeno_like_numpy():
+    for kernel in ("c", "numpy"):
+        fam = _family(kernel, 3)
+        fam.initialize(0.0)
+        fam.u["g"] = np.array([[0.0], [np.nan], [0.0]])
+        with pytest.raises(Exception, match=r"guard of edge 'A->B' is NaN at t = 0 s for "
+                                            r"instance\(s\) \[1\]"):
+            fam.settle(0.0)
+
+    def always(t, x, u):
+        return np.ones(2)
+
+    for kernel in ("c", "numpy"):
+        fam = HybridFamily("z", 2, ["A", "B"], [Edge("A", "B", always), Edge("B", "A", always)],
+                           "A", kernel=kernel, max_jumps=5)
+        fam.initialize(0.0)
+        with pytest.raises(ZenoError, match=r"instance\(s\) \[0, 1\] jumped more than 5 times"):
+            fam.settle(0.0)
+
+
+def test_closed_loop_paper_runs_agree_with_numpy(monkeypatch):
+    from studies.run import simulate_scenario
+    from studies.scenario import load_scenario
+
+    for name, duration in (("paper-noise", 6.0), ("paper-fault", 14.0)):
+        sc = load_scenario(name, {"duration": duration})
+        runs = []
+        for env in ("numpy", "auto"):
+            monkeypatch.setenv("HYCOSIM_KERNEL", env)
+            runs.append(simulate_scenario(sc, "hybrid")[:2])
+        (a, sa), (b, sb) = runs
+        assert sa["status"] == sb["status"]
+        for k in a.signals:
+            np.testing.assert_allclose(b.signals[k], a.signals[k], rtol=0, atol=1e-9)
+        assert [(j.t, j.instance) for j in a.jumps] == [(j.t, j.instance) for j in b.jumps]
+        assert len(a.jumps) > 0
+
+
+def test_kernel_choice_and_buffers_are_checked(monkeypatch):
+    with pytest.raises(ParameterError, match=r"`kernel` must be 'auto', 'c' or 'numpy'; "
+                                             r"got 'fortran'"):
+        PositionLayer("l", instances=2, kernel="fortran")
+    with pytest.raises(ParameterError, match=r"`kernel` = 'c' needs a C compiler"):
+        choose("c", lambda: None)
+    assert choose("auto", lambda: None) is None
+    monkeypatch.setenv("HYCOSIM_KERNEL", "numpy")
+    assert PositionLayer("l", instances=2)._lib is None
+    assert PositionLayer("l", instances=2, kernel="c")._lib is not None
+    with pytest.raises(ValueError, match=r"`p` is the address table"):
+        Buffers(p=(3,))
+    with pytest.raises(ValueError, match=r"buffer 'x' must be C-contiguous"):
+        Buffers(x=np.zeros((4, 4))[:, 1])
