@@ -184,16 +184,10 @@ def test_switching_controller_modes_jumps_and_inputs(hysteresis, dwell):
     mpc, tube = _designs()
     N = 8
 
-    def make(k):
-        sw = attitude_switch("ctrl", mpc, tube, 0.01, eps=0.02, hysteresis=hysteresis,
-                             dwell=dwell, instances=N)
-        if k == "numpy":  # the family's round and both controllers in numpy
-            sw._lib = None
-            for q in sw._ctrl_list:
-                q._lib = None
-        return sw
-
-    c, n = make("c"), make("numpy")
+    c, n = _twins(lambda k: attitude_switch("ctrl", mpc, tube, 0.01, eps=0.02,
+                                            hysteresis=hysteresis, dwell=dwell, instances=N,
+                                            kernel=k))
+    assert c._compiled and not n._compiled
 
     def inputs(k):
         return {"x": rng.normal(0, 0.02, (N, 6))}

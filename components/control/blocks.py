@@ -46,6 +46,7 @@ __all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingContr
            "DisturbanceEstimator"]
 
 Index = slice | np.ndarray
+Selection = tuple[np.ndarray, int] | None  # (int64 modes, their address), or all
 _ALL = slice(None)
 
 
@@ -82,7 +83,8 @@ class ControllerBlock(Block):
                          feedthrough=True, period=period)
         self.u0 = np.zeros(m) if u0 is None else as_array("u0", u0, (m,))
         self.u_prev = np.tile(self.u0, (self.N, 1))
-        self._counts = np.zeros((self.N, 3), dtype=int)
+        self._counts = np.zeros((self.N, 3), dtype=np.int64)
+        self._flip = 0
         self._n_fast = np.zeros(self.N, dtype=int)
         self._rows = np.arange(self.N)
 
@@ -90,18 +92,11 @@ class ControllerBlock(Block):
         return (self.N, k) if self.batched else k
 
     def _buffers(self, **specs) -> Buffers:
-        """The kernel's buffers: ``specs`` and the index buffers ``all`` and ``sub``."""
+        """The kernel's buffers: ``specs``, ``U_prev``, the counts, the refused list and
+        the output pair ``U0``/``U1`` of a lone block."""
         N = self.N
-        return Buffers(**specs, U_prev=self.u_prev, U=(N, self.m),
-                       status=np.zeros(N, np.int8), all=np.arange(N, dtype=np.int64),
-                       sub=np.zeros(N, np.int64))
-
-    def _index(self, idx: Index) -> tuple[str, int]:
-        """The kernel's index buffer for ``idx`` and its length."""
-        if isinstance(idx, slice):
-            return "all", self.N
-        self._cb.sub[:len(idx)] = idx
-        return "sub", len(idx)
+        return Buffers(**specs, U_prev=self.u_prev, counts=self._counts,
+                       rej=np.zeros(N, np.int64), U0=(N, self.m), U1=(N, self.m))
 
     def rows(self, port: str) -> np.ndarray:
         """Input ``port`` as an (N, k) view, batched or not."""
@@ -113,9 +108,22 @@ class ControllerBlock(Block):
         self._n_fast[:] = 0
 
     def output(self, t: float) -> None:
-        U = self._control(t, _ALL)
+        if self._lib is not None:
+            self._flip ^= 1
+            name = "U1" if self._flip else "U0"
+            U = getattr(self._cb, name)
+            self._control_into(t, None, 0, U, self._cb.p[name])
+        else:
+            U = self._control(t, _ALL)
         self.u_prev[:] = U
         self.y["u"] = U if self.batched else U[0]
+
+    def _control_into(self, t: float, sel: Selection, code: int, U: np.ndarray,
+                      U_ptr: int) -> None:
+        """The compiled path: the inputs of the instances served (those whose mode is
+        ``code`` in ``sel = (modes, address)``, an int64 array; all for ``None``) into
+        their rows of ``U`` (N, m, at address ``U_ptr``); advances their state."""
+        raise NotImplementedError
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
         """The inputs (k, m) of instances ``idx`` (a slice or index array) at ``t``;
@@ -199,16 +207,14 @@ class MPCController(ControllerBlock):
         self.plans[:] = 0.0
         self.mpc.backend.reset()
 
+    def _control_into(self, t, sel, code, U, U_ptr) -> None:
+        b = self._cb
+        np.copyto(b.X, self.rows("x"))
+        if self._extra:
+            np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
+        self.mpc.solve_instances(self._lib, None if sel is None else sel[1], code, b, U, U_ptr)
+
     def _control(self, t: float, idx: Index) -> np.ndarray:
-        if self._lib is not None:
-            b = self._cb
-            np.copyto(b.X, self.rows("x"))
-            if self._extra:
-                np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
-            ix, k = self._index(idx)
-            self.mpc.solve_instances(self._lib, k, ix, b)
-            self._count(idx, b.status[:k])
-            return b.U[:k].copy()
         if self._extra:
             Z = np.hstack([self.rows("x")[idx], self.u_prev[idx]] +
                           [self.rows(p)[idx] for p in self._extra])
@@ -248,10 +254,11 @@ class TubeController(ControllerBlock):
         self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
         self.plans = np.zeros((N, nom.Nc * nom.m))
         self.started = np.zeros(N, dtype=bool)
-        self.projected = np.zeros(N, dtype=int)
+        self.projected = np.zeros(N, dtype=np.int64)
+        self._all_started = False
         if self._lib is not None:
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
-                                     out=np.zeros(N, np.int8),
+                                     projected=self.projected,
                                      **({} if tube.E is None else {"D": (N, nom.nd)}))
 
     def initialize(self, t0: float) -> None:
@@ -259,6 +266,7 @@ class TubeController(ControllerBlock):
         self.z[:], self.v[:], self.plans[:] = 0.0, 0.0, 0.0
         self.started[:] = False
         self.projected[:] = 0
+        self._all_started = False
         self.tube.nominal.backend.reset()
 
     def enter(self, idx: Index, t: float) -> None:
@@ -269,23 +277,31 @@ class TubeController(ControllerBlock):
         fresh = ~self.started[idx]
         if fresh.any():
             self.enter(self._rows[idx][fresh], t)
-        if self._lib is None:
-            U, status, out = self._solve(idx)
-        else:
-            b = self._cb
-            np.copyto(b.X, self.rows("x"))
-            if self.tube.E is not None:
-                np.copyto(b.D, self.rows("d"))
-            ix, k = self._index(idx)
-            refused = self.tube.solve_instances(self._lib, k, ix, b)
-            U, status, out = b.U[:k].copy(), b.status[:k], b.out[:k].view(bool)
-            if refused:  # their nominal move needs the QP: the numpy path with it
-                rows = np.flatnonzero(status < 0)
-                U[rows], status[rows], out[rows] = self._solve(getattr(b, ix)[rows])
+        U, status, out = self._solve(idx)
         self._count(idx, status)
         if out.any():
             self.projected[self._rows[idx][out]] += 1
         return U
+
+    def _control_into(self, t, sel, code, U, U_ptr) -> None:
+        if not self._all_started:  # instances starting in this mode (not by a switch)
+            served = np.ones(self.N, dtype=bool) if sel is None else sel[0] == code
+            fresh = served & ~self.started
+            if fresh.any():
+                self.enter(np.flatnonzero(fresh), t)
+            self._all_started = bool(self.started.all())
+        b = self._cb
+        np.copyto(b.X, self.rows("x"))
+        if self.tube.E is not None:
+            np.copyto(b.D, self.rows("d"))
+        refused = self.tube.solve_instances(self._lib, None if sel is None else sel[1], code, b,
+                                            U_ptr)
+        if refused:  # their nominal move needs the QP: the numpy path, which has it
+            idx = b.rej[:refused].copy()
+            U[idx], status, out = self._solve(idx)
+            self._counts[idx, status] += 1
+            self.projected[idx[out]] += 1
+
 
     def _solve(self, idx: Index) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The numpy tube step of instances ``idx`` (the reference of the kernel)."""
@@ -304,6 +320,7 @@ class TubeController(ControllerBlock):
         z, v, plans, started, projected = state
         self.z[:], self.v[:], self.plans[:] = z, v, plans
         self.started[:], self.projected[:] = started, projected
+        self._all_started = bool(self.started.all())
 
 
 class SwitchingController(HybridFamily):
@@ -326,10 +343,14 @@ class SwitchingController(HybridFamily):
         :class:`~automaton.hybrid.Edge`.
     init_mode : str or sequence of str
     max_jumps : int
+    kernel : {'auto', 'c', 'numpy'}
+        The family's round (see :class:`~automaton.family.HybridFamily`); the
+        controllers' own choice decides their path.
     """
 
     def __init__(self, name: str, controllers: Mapping[str, ControllerBlock],
-                 edges: Sequence[Edge], init_mode: str | Sequence[str], *, max_jumps: int = 50):
+                 edges: Sequence[Edge], init_mode: str | Sequence[str], *, max_jumps: int = 50,
+                 kernel: str = "auto"):
         ctrls = dict(controllers)
         if not ctrls or not all(isinstance(c, ControllerBlock) for c in ctrls.values()):
             raise ParameterError("`controllers` must map mode names to ControllerBlock objects; "
@@ -342,7 +363,7 @@ class SwitchingController(HybridFamily):
                                  f"{first.inputs} -> {first.outputs} and period {first.period}.")
         super().__init__(name, first.N, list(ctrls), edges, init_mode, inputs=first.inputs,
                          outputs=first.outputs, feedthrough=True, period=first.period,
-                         max_jumps=max_jumps)
+                         max_jumps=max_jumps, kernel=kernel)
         self.controllers = ctrls
         self._ctrl_list = list(ctrls.values())
         self.batched, self.N = first.batched, first.N
@@ -350,6 +371,12 @@ class SwitchingController(HybridFamily):
             c.u = self.u  # the controllers read the switch's inputs, wired by the master
         self._U = np.zeros((self.N, first.m))
         self._rows_view: dict[str, np.ndarray] = {}
+        # Compiled controllers write their instances' rows of one output (two used in turn).
+        self._compiled = all(c._lib is not None for c in self._ctrl_list)
+        if self._compiled:
+            self._out = Buffers(U0=(self.N, first.m), U1=(self.N, first.m))
+            self._sel = (self.mode_index, self.mode_index.ctypes.data)
+            self._flip = 0
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
@@ -369,6 +396,16 @@ class SwitchingController(HybridFamily):
         self.controllers[mode].enter(idx, t)
 
     def _output(self, t: float) -> None:
+        if self._compiled:
+            self._flip ^= 1
+            name = "U1" if self._flip else "U0"
+            U = getattr(self._out, name)
+            for code, c in enumerate(self._ctrl_list):
+                c._control_into(t, self._sel, code, U, self._out.p[name])
+            for c in self._ctrl_list:
+                c.track(U)
+            self.y["u"] = U if self.batched else U[0]
+            return
         mode = self.mode_index
         first = int(mode[0])
         if (mode == first).all():  # the common case: every instance in one mode

@@ -375,26 +375,26 @@ class LinearMPC:
         plans[:] = dU
         return Z[:, n:n + m] + dU[:, :m], status
 
-    def solve_instances(self, lib, k: int, ix: str, b) -> None:
-        """:meth:`solve_rows` for the instances ``b.<ix>[:k]`` through the compiled
-        kernel ``lib`` (:mod:`components.native`), on a block's
-        :class:`~components.native.Buffers` ``b``: ``X`` (N, n), ``U_prev`` (N, m),
+    def solve_instances(self, lib, mode: int | None, code: int, b, U: np.ndarray,
+                        U_ptr: int) -> None:
+        """:meth:`solve_rows` through the compiled kernel ``lib``
+        (:mod:`components.native`) for the instances whose entry of the int64 mode
+        array at address ``mode`` is ``code`` (all for ``None``), on a block's
+        :class:`~automaton.native.Buffers` ``b``: ``X`` (N, n), ``U_prev`` (N, m),
         ``extra`` (N, nz - n - m: the stacked r and d, or absent) and ``plans``
-        (N, Nc*m) are read per instance; ``U[:k]`` and ``status[:k]`` are written and
-        ``plans`` advanced. Rows that fail the box test go to the QP here, as in
-        :meth:`solve_rows`.
+        (N, Nc*m) are read per instance, ``plans`` and ``counts`` (N, 3) advanced, and
+        the inputs written to their rows of ``U`` (at address ``U_ptr``). Instances
+        that fail the box test go to the QP here, as in :meth:`solve_rows`.
         """
         n, m, nd = self.n, self.m, self.Nc * self.m
         p, (wt, centre, half) = b.p, self._cdata()
-        refused = lib.mpc_rows(k, p[ix], n, m, self.nz - n - m, nd, p["X"], p["U_prev"],
-                               p.get("extra"), wt, centre, half, None, None, p["plans"],
-                               p["U"], p["Z"], p["status"])
-        if refused:
-            ixs, plans = getattr(b, ix), b.plans
-            for r in np.flatnonzero(b.status[:k] < 0).tolist():
-                i = int(ixs[r])
-                plans[i], b.status[r] = self._qp(b.Z[r], plans[i], None)
-                b.U[r] = b.U_prev[i] + plans[i, :m]
+        refused = lib.mpc_select(len(U), mode, code, n, m, self.nz - n - m, nd, p["X"],
+                                 p["U_prev"], p.get("extra"), wt, centre, half, p["plans"],
+                                 U_ptr, p["Z"], p["counts"], p["rej"])
+        for i in b.rej[:refused].tolist():
+            b.plans[i], status = self._qp(b.Z[i], b.plans[i], None)
+            U[i] = b.U_prev[i] + b.plans[i, :m]
+            b.counts[i, status] += 1
 
     def _cdata(self) -> tuple[int, int, int]:
         """Addresses of the fast-path data (W', centre, half-width) for the kernels."""

@@ -236,14 +236,15 @@ class TubeMPC:
         v_prev[:] = V
         return U, status, out
 
-    def solve_instances(self, lib, k: int, ix: str, b) -> int:
-        """:meth:`solve_rows` for the instances ``b.<ix>[:k]`` through the compiled
-        kernel ``lib``, on a block's :class:`~components.native.Buffers` ``b``
-        (``X``, ``U_prev``, ``D`` when the design has an ``E``, and the nominal
-        ``Zs``, ``Vs``, ``plans`` per instance, advanced in place). Writes ``U``,
-        ``out`` and ``status`` for rows 0..k-1. A row whose nominal move needs the
-        QP is left untouched with status -1 (the caller redoes it with
-        :meth:`solve_rows`); returns how many.
+    def solve_instances(self, lib, mode: int | None, code: int, b, U_ptr: int) -> int:
+        """:meth:`solve_rows` through the compiled kernel ``lib`` for the instances
+        whose entry of the int64 mode array at address ``mode`` is ``code`` (all for
+        ``None``), on a block's :class:`~automaton.native.Buffers` ``b`` (``X``,
+        ``U_prev``, ``D`` when the design has an ``E``, the nominal ``Zs``, ``Vs``,
+        ``plans``, and ``counts``, ``projected``, advanced in place); the inputs go to
+        their rows of the (N, m) array at ``U_ptr``. An instance whose nominal move
+        needs the QP is left untouched and listed in ``b.rej`` (the caller redoes it
+        with :meth:`solve_rows`); returns how many.
         """
         if not hasattr(self, "_cptr"):  # the design's arrays are C-contiguous and never replaced
             mats = [self._KT, self._AT, self._BT, self._ET, self.u_min, self.u_max,
@@ -251,9 +252,9 @@ class TubeMPC:
             self._cptr = tuple(None if a is None else a.ctypes.data for a in mats) + \
                 self.nominal._cdata()
         nom, p = self.nominal, b.p
-        return lib.tube_rows(k, p[ix], self.n, self.m, nom.nd, nom.Nc * nom.m, p["X"],
-                             p["U_prev"], p.get("D"), p["Zs"], p["Vs"], p["plans"], *self._cptr,
-                             p["U"], p["out"], p["status"])
+        return lib.tube_select(len(b.X), mode, code, self.n, self.m, nom.nd, nom.Nc * nom.m,
+                               p["X"], p["U_prev"], p.get("D"), p["Zs"], p["Vs"], p["plans"],
+                               *self._cptr, U_ptr, p["projected"], p["counts"], p["rej"])
 
     def solve(self, x: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
         """The applied input u_k of this object's single instance; advances z."""

@@ -16,10 +16,10 @@ from automaton.native import choose as _choose
 
 __all__ = ["Buffers", "choose", "kernels"]
 
-_P, _I, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+_P, _I, _L, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_int64, ctypes.c_double
 _SIGNATURES = {
-    "mpc_rows": (_I, [_I, _P, _I, _I, _I, _I] + [_P] * 12),
-    "tube_rows": (_I, [_I, _P, _I, _I, _I, _I] + [_P] * 20),
+    "mpc_select": (_I, [_I, _P, _L, _I, _I, _I, _I] + [_P] * 11),
+    "tube_select": (_I, [_I, _P, _L, _I, _I, _I, _I] + [_P] * 21),
     "position_output": (None, [_I] + [_P] * 7),
     "position_observer": (None, [_I, _I] + [_P] * 9),
     "attitude_error": (None, [_I, _I, _D] + [_P] * 4),

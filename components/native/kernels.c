@@ -21,78 +21,78 @@ static double py_mod(double a, double b) {
     return r;
 }
 
-/* components.control.mpc.LinearMPC.solve_rows, the unconstrained path.
- *
- * Row r serves instance i = idx[r]: z = [X[i] (n), Up[i] (m), Ex[i] (ne)],
- * v = W z (nv = 2 nd), accepted when |v_j - centre_j| <= half_j for all j; with
- * per-row first-increment bounds (lo0, hi0: k x m) the first m entries are tested
- * against those instead. An accepted row writes plans[i] = v[:nd] and
- * U[r] = Up[i] + v[:m] and status[r] = 0; a refused one leaves both untouched,
- * writes its z to Zout[r] and status[r] = -1 (the caller solves the QP).
- * Returns the number of refused rows. */
-int mpc_rows(int k, const int64_t *idx, int n, int m, int ne, int nd,
-             const double *X, const double *Up, const double *Ex, const double *WT,
-             const double *centre, const double *half, const double *lo0, const double *hi0,
-             double *plans, double *U, double *Zout, int8_t *status) {
+/* The instances a controller serves this step: those with mode[i] == code, or all
+ * when mode is NULL (a switching controller passes its modes, a lone block NULL). */
+#define SERVES(i) (!mode || mode[i] == code)
+
+/* z @ WT: v (nv) from z (nz), WT row-major nz x nv. */
+static void affine(int nz, int nv, const double *z, const double *WT, double *v) {
+    for (int j = 0; j < nv; j++) v[j] = 0.0;
+    for (int q = 0; q < nz; q++) {
+        const double zq = z[q];
+        const double *w = WT + q * nv;
+        for (int j = 0; j < nv; j++) v[j] += zq * w[j];
+    }
+}
+
+/* components.control.mpc.LinearMPC.solve_rows, the unconstrained path, for the
+ * instances served (SERVES). For instance i: z = [X[i] (n), Up[i] (m), Ex[i] (ne)],
+ * v = W z (nv = 2 nd), accepted when |v_j - centre_j| <= half_j for all j. An
+ * accepted instance gets plans[i] = v[:nd], U[i] = Up[i] + v[:m] and one more
+ * unconstrained solve in counts[i, 0]; a refused one is left untouched, its z goes
+ * to Zout[i] and its index to rej (the caller solves the QP). Returns how many
+ * were refused (-1 if the sizes exceed the stack buffers). */
+int mpc_select(int N, const int64_t *mode, int64_t code, int n, int m, int ne, int nd,
+               const double *X, const double *Up, const double *Ex, const double *WT,
+               const double *centre, const double *half, double *plans, double *U,
+               double *Zout, int64_t *counts, int64_t *rej) {
     const int nz = n + m + ne, nv = 2 * nd;
     int refused = 0;
     double z[256], v[512];
     if (nz > 256 || nv > 512) return -1;
-    for (int r = 0; r < k; r++) {
-        const int64_t i = idx[r];
+    for (int i = 0; i < N; i++) {
+        if (!SERVES(i)) continue;
         memcpy(z, X + i * n, n * sizeof(double));
         memcpy(z + n, Up + i * m, m * sizeof(double));
         if (ne) memcpy(z + n + m, Ex + i * ne, ne * sizeof(double));
-        for (int j = 0; j < nv; j++) v[j] = 0.0;
-        for (int q = 0; q < nz; q++) {
-            const double zq = z[q];
-            const double *w = WT + q * nv;
-            for (int j = 0; j < nv; j++) v[j] += zq * w[j];
-        }
+        affine(nz, nv, z, WT, v);
         int ok = 1;
-        for (int j = lo0 ? m : 0; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
-        if (lo0) {
-            for (int j = 0; j < m && ok; j++) {
-                const double a = lo0[r * m + j], b = hi0[r * m + j];
-                ok = fabs(v[j] - 0.5 * (a + b)) <= 0.5 * (b - a) + 1e-9;
-            }
-        }
+        for (int j = 0; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
         if (!ok) {
-            memcpy(Zout + r * nz, z, nz * sizeof(double));
-            status[r] = -1;
-            refused++;
+            memcpy(Zout + i * nz, z, nz * sizeof(double));
+            rej[refused++] = i;
             continue;
         }
         memcpy(plans + i * nd, v, nd * sizeof(double));
-        for (int j = 0; j < m; j++) U[r * m + j] = z[n + j] + v[j];
-        status[r] = 0;
+        for (int j = 0; j < m; j++) U[i * m + j] = z[n + j] + v[j];
+        counts[3 * i]++;
     }
     return refused;
 }
 
 /* components.control.tube.TubeMPC.solve_rows where the nominal MPC takes its
- * unconstrained path. Row r serves instance i = idx[r]; Zs (N x n), Vs (N x m),
- * plans (N x nd) are the per-instance nominal state, input and plan, D (N x nd_dist)
- * the disturbance estimate or NULL. KT (n x m), AT (n x n), BT (m x n), ET (ndist x n)
- * are the transposed gain and model matrices; WT/centre/half the nominal MPC's
- * fast-path data (nz = n + m + ndist). A row whose nominal move fails the box
- * test gets status -1 and nothing of it is written (the caller redoes it with
- * the QP). Otherwise U[r], out[r] (1 when u was projected onto the hard bounds),
- * status[r] = 0, and the instance's Zs, Vs, plans are advanced. Returns the
- * number of refused rows. */
-int tube_rows(int k, const int64_t *idx, int n, int m, int ndist, int nd,
-              const double *X, const double *Up, const double *D, double *Zs, double *Vs,
-              double *plans, const double *KT, const double *AT, const double *BT,
-              const double *ET, const double *u_min, const double *u_max,
-              const double *du_min, const double *du_max, const double *WT,
-              const double *centre, const double *half, double *U, int8_t *out,
-              int8_t *status) {
+ * unconstrained path, for the instances served. Zs (N x n), Vs (N x m) and plans
+ * (N x nd) are the per-instance nominal state, input and plan, D (N x ndist) the
+ * disturbance estimate or NULL. KT (n x m), AT (n x n), BT (m x n), ET (ndist x n)
+ * are the transposed gain and model matrices; WT, centre, half the nominal MPC's
+ * fast-path data (nz = n + m + ndist). An instance whose nominal move fails the box
+ * test is left untouched and listed in rej (the caller redoes it with the QP).
+ * Otherwise U[i] is written, its Zs, Vs, plans advanced, counts[i, 0] and, when u
+ * had to be projected onto the hard bounds, projected[i] incremented. Returns how
+ * many were refused (-1 if the sizes exceed the stack buffers). */
+int tube_select(int N, const int64_t *mode, int64_t code, int n, int m, int ndist, int nd,
+                const double *X, const double *Up, const double *D, double *Zs, double *Vs,
+                double *plans, const double *KT, const double *AT, const double *BT,
+                const double *ET, const double *u_min, const double *u_max,
+                const double *du_min, const double *du_max, const double *WT,
+                const double *centre, const double *half, double *U, int64_t *projected,
+                int64_t *counts, int64_t *rej) {
     const int nz = n + m + ndist, nv = 2 * nd;
     int refused = 0;
     double z[256], v[512], ke[64], ulo[64], uhi[64], zn[64];
     if (nz > 256 || nv > 512 || m > 64 || n > 64) return -1;
-    for (int r = 0; r < k; r++) {
-        const int64_t i = idx[r];
+    for (int i = 0; i < N; i++) {
+        if (!SERVES(i)) continue;
         const double *x = X + i * n, *up = Up + i * m;
         double *zi = Zs + i * n, *vi = Vs + i * m;
         for (int j = 0; j < m; j++) ke[j] = 0.0;
@@ -103,14 +103,10 @@ int tube_rows(int k, const int64_t *idx, int n, int m, int ndist, int nd,
         memcpy(z, zi, n * sizeof(double));
         memcpy(z + n, vi, m * sizeof(double));
         if (ndist) memcpy(z + n + m, D + i * ndist, ndist * sizeof(double));
-        for (int j = 0; j < nv; j++) v[j] = 0.0;
-        for (int q = 0; q < nz; q++) {
-            const double zq = z[q];
-            const double *w = WT + q * nv;
-            for (int j = 0; j < nv; j++) v[j] += zq * w[j];
-        }
+        affine(nz, nv, z, WT, v);
         int ok = 1;
         for (int j = m; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
+        /* the first increment against the exact bounds of u_k = v_k + K e_k */
         for (int j = 0; j < m; j++) {
             ulo[j] = fmax(u_min[j], up[j] + du_min[j]);
             uhi[j] = fmin(u_max[j], up[j] + du_max[j]);
@@ -119,8 +115,7 @@ int tube_rows(int k, const int64_t *idx, int n, int m, int ndist, int nd,
             if (ok) ok = fabs(v[j] - 0.5 * (lo + hi)) <= 0.5 * (hi - lo) + 1e-9;
         }
         if (!ok) {
-            status[r] = -1;
-            refused++;
+            rej[refused++] = i;
             continue;
         }
         memcpy(plans + i * nd, v, nd * sizeof(double));
@@ -129,11 +124,12 @@ int tube_rows(int k, const int64_t *idx, int n, int m, int ndist, int nd,
             vi[j] = z[n + j] + v[j];  /* the nominal input V */
             const double u = vi[j] + ke[j];
             o |= (u < ulo[j] - 1e-12) || (u > uhi[j] + 1e-12);
-            U[r * m + j] = u;
+            U[i * m + j] = u;
         }
         if (o)
-            for (int j = 0; j < m; j++) U[r * m + j] = fmin(fmax(U[r * m + j], ulo[j]), uhi[j]);
-        out[r] = (int8_t)o;
+            for (int j = 0; j < m; j++) U[i * m + j] = fmin(fmax(U[i * m + j], ulo[j]), uhi[j]);
+        projected[i] += o;
+        counts[3 * i]++;
         /* z+ = A z + B V (+ E d) */
         for (int c = 0; c < n; c++) zn[c] = 0.0;
         for (int q = 0; q < n; q++)
@@ -143,7 +139,6 @@ int tube_rows(int k, const int64_t *idx, int n, int m, int ndist, int nd,
         for (int q = 0; q < ndist; q++)
             for (int c = 0; c < n; c++) zn[c] += z[n + m + q] * ET[q * n + c];
         memcpy(zi, zn, n * sizeof(double));
-        status[r] = 0;
     }
     return refused;
 }

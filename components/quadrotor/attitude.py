@@ -112,7 +112,7 @@ class AttitudeError(Block):
 
 def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps: float,
                     hysteresis: float = 0.0, dwell: float = 0.0, dwell_edges: str = "both",
-                    instances: int | None = None) -> SwitchingController:
+                    instances: int | None = None, kernel: str = "auto") -> SwitchingController:
     """The hybrid attitude controller H = (Q, X, U, Y, Init) of eqs. (46)-(47).
 
     Q = {MPC, TUBE}; the guard is S = ||e_Theta||_inf - eps on the input
@@ -123,7 +123,8 @@ def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps:
     fires). MPC: u = v (the primary
     MPC). TUBE: u = v + K (xi - z), K = -[Kp Kd] (Table 1, eq. 45). Entering
     TUBE sets z := xi and the nominal input to the last applied one; the
-    rate bound holds across switches (bumpless transfer).
+    rate bound holds across switches (bumpless transfer). ``kernel`` chooses the
+    compiled or numpy path of the switch and both controllers.
     """
     eps = positive_float("eps", eps)
     hysteresis = nonnegative_float("hysteresis", hysteresis)
@@ -134,13 +135,15 @@ def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps:
     def guard(t, x, u):
         return np.abs(u["x"][:, :3]).max(axis=1) - eps
 
-    ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt),
-             "TUBE": TubeController(f"{name}_tube", tube, instances=instances, period=dt)}
+    ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt,
+                                  kernel=kernel),
+             "TUBE": TubeController(f"{name}_tube", tube, instances=instances, period=dt,
+                                    kernel=kernel)}
     edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=hysteresis,
                   dwell=dwell if dwell_edges == "both" else 0.0,
                   name="mpc_to_tube"),
              Edge("TUBE", "MPC", guard, -1, hysteresis=hysteresis, dwell=dwell,
                   name="tube_to_mpc")]
-    sw = SwitchingController(name, ctrls, edges, "MPC")
+    sw = SwitchingController(name, ctrls, edges, "MPC", kernel=kernel)
     sw.eps = eps
     return sw
