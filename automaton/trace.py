@@ -9,7 +9,8 @@ signal may carry names and units for its components (:meth:`Trace.set_labels`).
 Formats
 -------
 ``.npz``
-    Everything, exactly (:meth:`Trace.save_npz`, :meth:`Trace.load_npz`).
+    Everything, exactly (:meth:`Trace.save_npz`, uncompressed unless asked;
+    :meth:`Trace.load_npz` reads either).
 ``.csv``
     A ``time`` column, then one column per component, headed by its name and
     unit (``agent0.phi [rad]``), then ``<automaton>.mode`` and
@@ -207,8 +208,18 @@ class Trace:
                 "meta": self.meta, "labels": self.labels, "units": self.units}
 
     # -- npz ----------------------------------------------------------------------------------
-    def save_npz(self, path: str | Path) -> Path:
-        """Save as ``.npz``; returns the path written."""
+    def save_npz(self, path: str | Path, compress: bool = False) -> Path:
+        """Save as ``.npz``; returns the path written.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file (``.npz`` is appended if missing).
+        compress : bool
+            Deflate the arrays (``np.savez_compressed``). Off by default: noisy
+            float signals shrink by about a quarter only, for some twenty times
+            the write time. :meth:`load_npz` reads both.
+        """
         path = Path(path)
         arrays: dict[str, np.ndarray] = {"t": self.t}
         arrays.update(self.signals)
@@ -217,7 +228,7 @@ class Trace:
         for n, v in self.jump_counts.items():
             arrays[f"{n}.j"] = v
         arrays["__trace__"] = np.array(json.dumps(self._header(), default=_jsonable))
-        np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
+        (np.savez_compressed if compress else np.savez)(path, **arrays)  # type: ignore[arg-type]
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
     @classmethod

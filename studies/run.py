@@ -10,9 +10,13 @@ Every run ends with ``summary.json`` in ``--out``, whose ``status`` says how:
   kept (exit 1);
 - ``interrupted`` - SIGINT or SIGTERM stopped the run at a step boundary;
   ``trace.npz`` ends at ``t_reached`` (exit 130 / 143). To exit promptly it
-  skips the figures and ``trace.csv`` (``Trace.load_npz(p).save_csv(q)``
-  makes it); a signal while the diagram is built ends the command at once,
+  skips the figures and every other ``--format`` (``Trace.load_npz(p).save_csv(q)``
+  makes a CSV); a signal while the diagram is built ends the command at once,
   with only ``summary.json`` (``t_reached`` null).
+
+The trace is written as ``trace.npz`` unless ``--format`` asks for more
+(``--format npz,csv`` adds ``trace.csv`` with its ``.jumps.csv`` and
+``.signals.json``; ``mat`` and ``parquet`` are the others).
 
 Bad input (nothing run, nothing written) exits 2. The folder is written
 through :class:`studies.output.OutputDir`: locked, never mixed with an
@@ -83,9 +87,9 @@ def register(sub) -> None:
     p.add_argument("--layout", choices=("fleet", "agents"), default="fleet",
                    help="fleet: one block per stage for all agents (default); agents: one "
                         "block per stage and agent, the readable reference")
-    p.add_argument("--format", default="npz,csv",
-                   help="comma-separated trace formats: npz, csv, mat, parquet "
-                        "(default npz,csv; parquet needs hycosim[parquet])")
+    p.add_argument("--format", default="npz",
+                   help="comma-separated trace formats: npz, csv, mat, parquet (default "
+                        "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
     p.set_defaults(func=_cli)
@@ -615,7 +619,7 @@ def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
 
 
 def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True,
-             formats: tuple[str, ...] = ("npz", "csv")) -> None:
+             formats: tuple[str, ...] = ("npz",)) -> None:
     """Write the trace in ``formats`` (``trace.npz``, ``trace.csv`` with its
     ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the
     figures and, last, ``summary.json`` (strict JSON) into the folder ``out``. For a

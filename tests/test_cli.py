@@ -105,7 +105,8 @@ def test_missing_c_compiler_is_one_line(tmp_path, capsys, monkeypatch):
 # -- used output folders --------------------------------------------------------------------
 def test_a_rerun_refuses_without_force_and_replaces_everything_with_it(tmp_path, capsys):
     out = tmp_path / "out"
-    assert _cli(capsys, "run", "paper-noise", "--duration", "0.5", "--out", out)[0] == 0
+    assert _cli(capsys, "run", "paper-noise", "--duration", "0.5", "--out", out,
+                "--format", "npz,csv")[0] == 0
     assert (out / "figures").is_dir() and (out / "trace.csv").is_file()
     rc, err = _cli(capsys, "run", "paper-noise", "--duration", "0.3", "--out", out)
     assert rc == 2 and len(err) == 1 and "holds the results of an earlier run" in err[0] \
@@ -116,9 +117,9 @@ def test_a_rerun_refuses_without_force_and_replaces_everything_with_it(tmp_path,
     assert rc == 0 and not (out / "figures").exists()  # no old figures beside the new trace
     assert _strict(out / "summary.json")["t_reached"] == 0.3
     assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(0.3)
-    assert Trace.load_csv(out / "trace.csv").t[-1] == pytest.approx(0.3)
+    # the default format is npz alone: the earlier run's CSV files are gone with it
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == \
-        ["summary.json", "trace.csv", "trace.jumps.csv", "trace.npz", "trace.signals.json"]
+        ["summary.json", "trace.npz"]
 
 
 def test_stability_and_study_refuse_a_used_out_too(tmp_path, capsys):
@@ -153,7 +154,7 @@ def test_a_run_whose_state_goes_non_finite_keeps_its_partial_trace(tmp_path, cap
     sc = _toml(tmp_path, "duration = 1.0\n[disturbance]\nconstant = [0.0, 1e308, 0.0]\n"
                          "constant_start = 0.5\n")
     out = tmp_path / "out"
-    rc, err = _cli(capsys, "run", sc, "--out", out)
+    rc, err = _cli(capsys, "run", sc, "--out", out, "--format", "npz,csv")
     assert rc == 1 and err == [
         ("hycosim run: failed: fleet 'plant': the state of agent(s) [0, 1, 2, 3] became "
         f"non-finite in the step from t = 0.5 s. (partial trace to t = 0.49 s in {out})")]
@@ -238,7 +239,6 @@ def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
     assert first.returncode == 0
     assert _strict(out / "summary.json")["status"] == "ok"
     assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(10.0)
-    assert Trace.load_csv(out / "trace.csv").t[-1] == pytest.approx(10.0)
     assert not list(out.glob(".staging-*"))
 
 

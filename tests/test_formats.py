@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 import sys
+import zipfile
 
 import numpy as np
 import pytest
@@ -97,6 +98,17 @@ def test_csv_without_or_with_a_mismatched_layout_is_refused(tmp_path):
 def test_npz_keeps_labels_and_units(tmp_path):
     tr = _ball_trace()
     _same(tr, Trace.load_npz(tr.save_npz(tmp_path / "b.npz")))
+
+
+def test_npz_is_written_uncompressed_and_compressed_files_still_load(tmp_path):
+    tr = _ball_trace()
+    plain = tr.save_npz(tmp_path / "b.npz")
+    old = tr.save_npz(tmp_path / "old.npz", compress=True)  # as traces were written before
+    for path, kind in ((plain, zipfile.ZIP_STORED), (old, zipfile.ZIP_DEFLATED)):
+        with zipfile.ZipFile(path) as z:
+            assert {i.compress_type for i in z.infolist()} == {kind}, path.name
+        _same(tr, Trace.load_npz(path))
+    assert old.stat().st_size < plain.stat().st_size
 
 
 def test_to_pandas_round_trips_and_survives_parquet(tmp_path):
