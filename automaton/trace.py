@@ -35,7 +35,7 @@ import json
 import re
 import zipfile
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -204,7 +204,7 @@ class Trace:
         return {"signals": list(self.signals), "modes": list(self.modes),
                 "mode_widths": {n: 0 if v.ndim == 1 else v.shape[1]
                                 for n, v in self.modes.items()},
-                "mode_names": self.mode_names, "jumps": [asdict(j) for j in self.jumps],
+                "mode_names": self.mode_names, "jumps": [_jump_dict(j) for j in self.jumps],
                 "meta": self.meta, "labels": self.labels, "units": self.units}
 
     # -- npz ----------------------------------------------------------------------------------
@@ -458,6 +458,15 @@ class Trace:
             raise ParameterError(f"`fmt` must be one of {', '.join(FORMATS)}; got {fmt!r}.")
         path = Path(f"{stem}.{fmt}")
         return getattr(self, f"save_{fmt}")(path)
+
+
+def _jump_dict(jump: Jump) -> dict[str, Any]:
+    """``dataclasses.asdict(jump)`` without its deep copies (every field is a scalar): a
+    trace's header is written with one per jump."""
+    return {f: getattr(jump, f) for f in _JUMP_FIELDS}
+
+
+_JUMP_FIELDS = tuple(f.name for f in fields(Jump))
 
 
 def matlab_name(name: str) -> str:

@@ -1,6 +1,8 @@
 """The ``hycosim`` command line: one sub-command per module in ``_COMMANDS``,
-each with a ``register(subparsers)`` that sets ``func``; heavy imports happen
-inside the commands, so ``hycosim --help`` stays fast."""
+each with a ``register(subparsers)`` that sets ``func``. Only the module of the
+command given is imported (``hycosim run`` never loads the sweep, the study or
+their dependencies); ``hycosim --help``, no command or an unknown one registers
+them all, so the help lists every command and an error names the choices."""
 
 from __future__ import annotations
 
@@ -11,16 +13,20 @@ import sys
 
 __all__ = ["main"]
 
-_COMMANDS = ["studies.run", "studies.sweep", "studies.paper.study", "studies.stability_report",
-             "studies.fmu_cli", "studies.animate", "studies.ssp_cli"]
+#: Sub-command -> the module whose ``register`` adds it (in the order of ``--help``).
+_COMMANDS = {"run": "studies.run", "sweep": "studies.sweep", "study": "studies.paper.study",
+             "stability": "studies.stability_report", "fmu": "studies.fmu_cli",
+             "animate": "studies.animate", "run-ssp": "studies.ssp_cli"}
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser for ``argv``: with the module of its command alone if ``argv`` starts
+    with one (the top level has no option but ``-h``), else with every command."""
     ap = argparse.ArgumentParser(prog="hycosim", description="Hybrid-automaton and FMI "
                                  "co-simulation control studies.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in _COMMANDS:
-        importlib.import_module(name).register(sub)
+    for name in argv[:1] if argv[:1] and argv[0] in _COMMANDS else _COMMANDS:
+        importlib.import_module(_COMMANDS[name]).register(sub)
     return ap
 
 
@@ -41,7 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     """
     from automaton.exceptions import HycosimError, SimulationError
 
-    args = _parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = _parser(argv).parse_args(argv)
     try:
         old = signal.signal(signal.SIGTERM, _terminate)
     except ValueError:  # not the main thread

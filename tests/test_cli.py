@@ -39,6 +39,43 @@ def _toml(tmp_path: Path, text: str | bytes, name: str = "s.toml") -> Path:
     return p
 
 
+# -- start-up: a command imports its own module and what it needs, nothing else -------------
+def test_help_lists_every_command_and_a_command_registers_its_module_alone(capsys):
+    from studies.cli import _COMMANDS, _parser
+
+    def commands(argv):
+        (sub,) = [a for a in _parser(argv)._actions if a.dest == "command"]
+        return list(sub.choices)
+
+    assert commands([]) == commands(["--help"]) == commands(["rn"]) == list(_COMMANDS)
+    for name in _COMMANDS:  # the table names the command its module registers
+        assert commands([name, "--help"]) == [name]
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert exc.value.code == 0 and all(f"\n    {name}" in out for name in _COMMANDS)
+    with pytest.raises(SystemExit) as exc:
+        main(["rn"])
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert exc.value.code == 2 and err.startswith("hycosim: error: argument COMMAND: invalid "
+                                                  "choice: 'rn' (choose from 'run', 'sweep'")
+
+
+def test_hycosim_run_without_figures_imports_no_plotting_graph_or_other_command(tmp_path):
+    code = ("import sys; from studies.cli import main; "
+            f"rc = main(['run', 'paper-noise', '--duration', '0.1', '--no-figures', '--out', "
+            f"{str(tmp_path / 'out')!r}]); print('\\nexit', rc, *sorted(sys.modules))")
+    line = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, check=True).stdout.splitlines()[-1].split()
+    assert line[:2] == ["exit", "0"]
+    loaded = set(line[2:]) | {m.split(".")[0] for m in line[2:]}
+    unneeded = {"matplotlib", "scipy", "networkx", "control", "pandas", "fmpy", "cvxpy",
+                "studies.sweep", "studies.paper.study", "studies.stability_report",
+                "studies.animate", "studies.fmu_cli", "studies.ssp_cli", "studies.figures"}
+    assert loaded & unneeded == set()
+    assert {"numpy", "daqp", "studies.run", "studies.paper.formation_diagram"} <= loaded
+
+
 # -- bad input: one line naming the key or argument, exit 2, nothing run ---------------------
 BAD_RUNS = [
     (["--seed", "-5"], "scenario key `seed` must be >= 0; got -5."),
