@@ -152,31 +152,52 @@ class Trace:
             trace, without ``[`` or ``]``.
         units : str or sequence of str, optional
             One unit per component, or one for all (``"rad"``).
+
+        Nothing changes if a check fails. To label many signals, use
+        :meth:`set_labels_many`: each call here checks against every label in the trace.
         """
-        n = self.width(name)
-        if labels is not None:
-            labels = [str(x) for x in labels]
-            if len(labels) != n or len(set(labels)) != n:
-                raise ParameterError(f"`labels` for signal {name!r} must be {n} distinct names; "
-                                     f"got {labels!r}.")
-            bad = [x for x in labels if not x or any(c in x for c in "[],\n")]
-            if bad:
-                raise ParameterError(f"`labels` for signal {name!r} must be non-empty and free "
-                                     f"of '[', ']' and ','; got {bad!r}.")
-            # Default names ``name[i]`` hold brackets, which labels cannot: only other labels
-            # can clash.
-            taken = {c for s, lab in self.labels.items() if s != name for c in lab}
-            clash = sorted(taken.intersection(labels))
-            if clash:
-                raise ParameterError(f"`labels` for signal {name!r}: {clash} already name "
-                                     f"components of other signals.")
-            self.labels[name] = labels
-        if units is not None:
-            units = [units] * n if isinstance(units, str) else [str(x) for x in units]
-            if len(units) != n or any(c in x for x in units for c in "[],\n"):
-                raise ParameterError(f"`units` for signal {name!r} must be one str or {n} of "
-                                     f"them, free of '[', ']' and ','; got {units!r}.")
-            self.units[name] = units
+        self.set_labels_many({name: (labels, units)})
+
+    def set_labels_many(self, spec: dict[str, tuple[Any, Any]]) -> None:
+        """:meth:`set_labels` for many signals, ``spec`` mapping each to ``(labels, units)``.
+
+        The same as calling :meth:`set_labels` for each in turn, except that it
+        costs O(labels in the trace) in all rather than per signal (labelling
+        1024 agents' signals one by one took 6 s), and that if any check fails
+        nothing changes.
+        """
+        owner = {c: s for s, lab in self.labels.items() for c in lab}
+        new_labels: dict[str, list[str]] = {}
+        new_units: dict[str, list[str]] = {}
+        for name, (labels, units) in spec.items():
+            n = self.width(name)
+            if labels is not None:
+                labels = [str(x) for x in labels]
+                if len(labels) != n or len(set(labels)) != n:
+                    raise ParameterError(f"`labels` for signal {name!r} must be {n} distinct "
+                                         f"names; got {labels!r}.")
+                bad = [x for x in labels if not x or any(c in x for c in "[],\n")]
+                if bad:
+                    raise ParameterError(f"`labels` for signal {name!r} must be non-empty and "
+                                         f"free of '[', ']' and ','; got {bad!r}.")
+                # Default names ``name[i]`` hold brackets, which labels cannot: only other
+                # labels can clash.
+                clash = sorted({c for c in labels if owner.get(c, name) != name})
+                if clash:
+                    raise ParameterError(f"`labels` for signal {name!r}: {clash} already name "
+                                         f"components of other signals.")
+                for c in self.labels.get(name, ()):
+                    del owner[c]
+                owner.update(dict.fromkeys(labels, name))
+                new_labels[name] = labels
+            if units is not None:
+                units = [units] * n if isinstance(units, str) else [str(x) for x in units]
+                if len(units) != n or any(c in x for x in units for c in "[],\n"):
+                    raise ParameterError(f"`units` for signal {name!r} must be one str or {n} "
+                                         f"of them, free of '[', ']' and ','; got {units!r}.")
+                new_units[name] = units
+        self.labels.update(new_labels)
+        self.units.update(new_units)
 
     def columns(self, name: str) -> list[str]:
         """Column names of the components of signal ``name``."""

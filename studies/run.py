@@ -251,10 +251,11 @@ REFERENCE_SIGNAL = (("ref.x", "ref.y", "ref.z", "ref.vx", "ref.vy", "ref.vz", "r
 
 def label_signals(trace: Trace, n_agents: int) -> None:
     """Give the formation's signals component names (``agent0.phi``) and units."""
-    trace.set_labels("reference", *REFERENCE_SIGNAL)
+    spec = {"reference": REFERENCE_SIGNAL}
     for i in range(n_agents):
         for sig, (names, units) in AGENT_SIGNALS.items():
-            trace.set_labels(f"agent{i}.{sig}", [f"agent{i}.{s}" for s in names], units)
+            spec[f"agent{i}.{sig}"] = ([f"agent{i}.{s}" for s in names], units)
+    trace.set_labels_many(spec)
 
 
 def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,

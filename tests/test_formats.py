@@ -178,6 +178,31 @@ def test_labels_and_units_are_checked():
         tr.save("x", "hdf5")
 
 
+def test_many_signals_labelled_at_once_as_one_by_one_and_nothing_changes_on_an_error():
+    def trace():
+        sig = {f"s{i}": np.zeros((3, 2)) for i in range(4)}
+        return Trace(np.arange(3.0), sig, labels={"s3": ["a", "b"]})
+
+    # s0 takes s3's old names after s3 gave them up; s1 renames itself: order matters
+    spec = {"s3": (["c", "d"], "m"), "s0": (["a", "b"], None), "s1": (None, ["s", "kg"]),
+            "s2": (["e", "f"], ["m", "m/s"])}
+    one, many = trace(), trace()
+    for name, (labels, units) in spec.items():
+        one.set_labels(name, labels, units)
+    many.set_labels_many(spec)
+    assert many.labels == one.labels == {"s3": ["c", "d"], "s0": ["a", "b"], "s2": ["e", "f"]}
+    assert many.units == one.units
+    for bad, match in (({"s0": (["x", "y"], None), "s1": (["y", "z"], None)},
+                        r"`labels` for signal 's1': \['y'\] already name components"),
+                       ({"s0": (["a", "b"], None)}, r"\['a', 'b'\] already name components"),
+                       ({"s0": (["x", "y"], "m"), "s1": (None, ["m"])},
+                        r"`units` for signal 's1' must be one str or 2")):
+        tr = trace()
+        with pytest.raises(ParameterError, match=match):
+            tr.set_labels_many(bad)
+        assert tr.labels == {"s3": ["a", "b"]} and tr.units == {}  # the first entry undone
+
+
 def test_run_rejects_an_unknown_format(capsys):
     from studies.cli import main
 
