@@ -8,7 +8,6 @@ working for code that does not know hycosim.
 
 from __future__ import annotations
 
-import difflib
 from typing import Any, Iterable
 
 __all__ = [
@@ -136,5 +135,7 @@ class SimulationTerminated(HycosimError):
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
     """Return ``" (did you mean 'x'?)"`` for the closest choice, or ``""``."""
+    import difflib  # only on the error path: not loaded by every run
+
     close = difflib.get_close_matches(name, list(choices), n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""

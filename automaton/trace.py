@@ -29,7 +29,6 @@ Formats
 
 from __future__ import annotations
 
-import csv
 import functools
 import json
 import re
@@ -272,6 +271,8 @@ class Trace:
         component headed ``name [unit]``, ``name.mode`` and ``name.j`` per
         automaton; the jumps go to ``<stem>.jumps.csv`` and the signal layout to
         ``<stem>.signals.json``."""
+        import csv  # here, not at the top: a run that writes no CSV never loads it
+
         path = Path(path)
         cols, header = [self.t[:, None]], ["time"]
         for n in self.signals:
@@ -310,6 +311,8 @@ class Trace:
         format (first column ``t``, components ``name[i]``, no mode names)
         loads without it.
         """
+        import csv
+
         path = Path(path)
         with open(path, newline="") as fh:
             header = next(csv.reader(fh))
