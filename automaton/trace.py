@@ -160,10 +160,10 @@ class Trace:
     def set_labels_many(self, spec: dict[str, tuple[Any, Any]]) -> None:
         """:meth:`set_labels` for many signals, ``spec`` mapping each to ``(labels, units)``.
 
-        The same as calling :meth:`set_labels` for each in turn, except that it
-        costs O(labels in the trace) in all rather than per signal (labelling
-        1024 agents' signals one by one took 6 s), and that if any check fails
-        nothing changes.
+        The same as calling :meth:`set_labels` for each in turn, except that
+        nothing changes if any check fails, and that the labels already in the
+        trace are gathered once rather than per signal (the 7 signals of each of
+        1024 agents: 0.07 s, against 6 s one by one).
         """
         owner = {c: s for s, lab in self.labels.items() for c in lab}
         new_labels: dict[str, list[str]] = {}
@@ -484,13 +484,13 @@ class Trace:
         return getattr(self, f"save_{fmt}")(path)
 
 
+_JUMP_FIELDS = tuple(f.name for f in fields(Jump))
+
+
 def _jump_dict(jump: Jump) -> dict[str, Any]:
     """``dataclasses.asdict(jump)`` without its deep copies (every field is a scalar): a
     trace's header is written with one per jump."""
     return {f: getattr(jump, f) for f in _JUMP_FIELDS}
-
-
-_JUMP_FIELDS = tuple(f.name for f in fields(Jump))
 
 
 def matlab_name(name: str) -> str:

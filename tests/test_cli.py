@@ -70,8 +70,7 @@ def test_hycosim_run_without_figures_imports_no_plotting_graph_or_other_command(
     assert line[:2] == ["exit", "0"]
     loaded = set(line[2:]) | {m.split(".")[0] for m in line[2:]}
     unneeded = {"matplotlib", "scipy", "networkx", "control", "pandas", "fmpy", "cvxpy", "csv",
-                "difflib",
-                "studies.sweep", "studies.paper.study", "studies.stability_report",
+                "difflib", "studies.sweep", "studies.paper.study", "studies.stability_report",
                 "studies.animate", "studies.fmu_cli", "studies.ssp_cli", "studies.figures"}
     assert loaded & unneeded == set()
     assert {"numpy", "daqp", "studies.run", "studies.paper.formation_diagram"} <= loaded

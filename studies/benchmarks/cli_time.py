@@ -11,8 +11,11 @@ bytecode mode:
 - ``stepping_s``: median of the run's own ``summary.json`` ``wall_time_s``
   (the master's stepping only), and ``rest_s``, the median of the difference
   (everything but the stepping);
-- the floors, timed the same way in the same process: ``python -c pass``
-  (``python_s``) and ``python -c "import numpy"`` (``numpy_s``);
+- the floors, timed the same way in the same process, each run interleaved
+  with the command's: ``python -c pass`` (``python_s``) and
+  ``python -c "import numpy"`` (``numpy_s``), and the ratios
+  ``command_over_numpy`` and ``rest_over_numpy`` (1.0 would be a command that
+  costs no more than importing numpy);
 - ``real_time_factor``: simulated seconds over the median ``stepping_s``.
 
 Bytecode modes (``--modes``):
@@ -90,17 +93,20 @@ def measure(mode: str, args: list[str], repeats: int) -> dict:
         out = tmp / "out"
         if mode == "warm":
             _timed(cmd + ["--out", str(out)], cwd, env)
-        walls, steps = [], []
-        for _ in range(repeats):
+        walls, steps, floor_py, floor_np = [], [], [], []
+        for _ in range(repeats):  # interleaved, so a change of load touches all alike
             walls.append(_timed(cmd + ["--out", str(out)], cwd, env))
             summary = json.loads((out / "summary.json").read_text())
             steps.append(summary["wall_time_s"])
-        floor_py = [_timed(py + ["-c", "pass"], cwd, env) for _ in range(repeats)]
-        floor_np = [_timed(py + ["-c", "import numpy"], cwd, env) for _ in range(repeats)]
+            floor_py.append(_timed(py + ["-c", "pass"], cwd, env))
+            floor_np.append(_timed(py + ["-c", "import numpy"], cwd, env))
     med = statistics.median
-    return {"command_s": round(med(walls), 3), "stepping_s": round(med(steps), 3),
-            "rest_s": round(med(w - s for w, s in zip(walls, steps)), 3),
-            "python_s": round(med(floor_py), 3), "numpy_s": round(med(floor_np), 3),
+    command, numpy = med(walls), med(floor_np)
+    rest = med(w - s for w, s in zip(walls, steps))
+    return {"command_s": round(command, 3), "stepping_s": round(med(steps), 3),
+            "rest_s": round(rest, 3), "python_s": round(med(floor_py), 3),
+            "numpy_s": round(numpy, 3), "command_over_numpy": round(command / numpy, 2),
+            "rest_over_numpy": round(rest / numpy, 2),
             "real_time_factor": round(summary["duration_s"] / med(steps), 1),
             "command_runs_s": [round(w, 3) for w in walls]}
 
