@@ -8,6 +8,9 @@ compared. The closed loop is checked on paper-noise and paper-fault.
 
 from __future__ import annotations
 
+import os
+import shutil
+
 import numpy as np
 import pytest
 
@@ -28,8 +31,12 @@ from components.quadrotor.position import PositionLayer
 
 TOL = 1e-12
 
-pytestmark = pytest.mark.skipif(kernels() is None or family_kernel() is None,
-                                reason="no C compiler for the kernels")
+_CC = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+pytestmark = pytest.mark.skipif(_CC is None, reason="no C compiler for the kernels")
+
+
+def test_the_kernels_build_where_there_is_a_compiler():
+    assert kernels() is not None and family_kernel() is not None
 
 
 def _twins(make):

@@ -26,9 +26,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 from typing import Callable, Mapping, Sequence, TypeVar
 
@@ -57,6 +54,10 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
     if key in _LOADED:
         return _LOADED[key]
     lib = None
+    import shutil
+    import subprocess
+    import tempfile
+
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     files = [*sources, *headers]
     if cc and all(f.is_file() for f in files):
