@@ -165,8 +165,10 @@ class HybridFamily(Block):
         return np.flatnonzero(self.mode_index == self._mode_ix[mode])
 
     # -- guards and jumps ---------------------------------------------------------------------
-    def _guard_values(self, e: Edge, t: float, cache: dict) -> tuple[np.ndarray, bool]:
-        """The guard's values (N,) at ``t`` and whether any is NaN, once per guard."""
+    def _guard_values(self, e: Edge, t: float, cache: dict, nan: bool = True
+                      ) -> tuple[np.ndarray, bool]:
+        """The guard's values (N,) at ``t`` and (with ``nan``) whether any is NaN, once
+        per guard (the compiled round finds NaN itself)."""
         hit = cache.get(id(e.guard))
         if hit is None:
             guard = cast(Callable, e.guard)  # settle() asks only for guarded edges
@@ -174,7 +176,7 @@ class HybridFamily(Block):
             if g.shape != (self.n_instances,):
                 raise ShapeError(f"family {self.name!r}: guard of edge {e.label!r} returned "
                                  f"shape {g.shape}; expected ({self.n_instances},).")
-            hit = cache[id(e.guard)] = (g, bool(np.isnan(g).any()))
+            hit = cache[id(e.guard)] = (g, nan and bool(np.isnan(g).any()))
         return hit
 
     def _guard_inputs(self):
@@ -240,7 +242,7 @@ class HybridFamily(Block):
         for _ in range(self.max_jumps + 1):
             cache: dict[int, tuple[np.ndarray, bool]] = {}
             for r, e in enumerate(self._guard_edges):
-                b.G[r] = self._guard_values(e, t, cache)[0]
+                b.G[r] = self._guard_values(e, t, cache, nan=False)[0]
             n = lib.family_round(N, len(self._edges), b.p["order"], b.p["src"], b.p["dir"],
                                  b.p["hyst"], b.p["dwell"], b.p["gidx"], b.p["G"], b.p["mode"],
                                  b.p["armed"], b.p["t_entry"], b.p["fired"], t)

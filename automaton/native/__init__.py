@@ -61,7 +61,10 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     files = [*sources, *headers]
     if cc and all(f.is_file() for f in files):
-        digest = hashlib.sha256(b"".join(f.read_bytes() for f in files)).hexdigest()[:16]
+        # -O3 vectorises the small dense loops; no -ffast-math, so IEEE arithmetic as numpy's.
+        flags = ["-O3", "-shared", "-fPIC"]
+        digest = hashlib.sha256(" ".join(flags).encode() +
+                                b"".join(f.read_bytes() for f in files)).hexdigest()[:16]
         target = _cache_dir() / f"{stem}-{digest}.so"
         try:
             if not target.is_file():
@@ -71,8 +74,8 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
                 fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
                 os.close(fd)
                 includes = sorted({f"-I{h.parent}" for h in headers})
-                subprocess.run([cc, "-O2", "-shared", "-fPIC", *includes, *map(str, sources),
-                                "-o", tmp, "-lm"], check=True, capture_output=True, timeout=120)
+                subprocess.run([cc, *flags, *includes, *map(str, sources), "-o", tmp, "-lm"],
+                               check=True, capture_output=True, timeout=120)
                 os.replace(tmp, target)
             lib = ctypes.CDLL(str(target))
         except (OSError, subprocess.SubprocessError):

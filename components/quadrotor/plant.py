@@ -306,10 +306,12 @@ class QuadrotorFleet(Block):
         if self._kernel is not None:
             # Into the other of two buffers: blocks stepping after the plant still read x_k.
             x = self._buf[1] if self.x is self._buf[0] else self._buf[0]
-            self._kernel.step(self.n, self.substeps, h, self._ptr[id(self.x)], self._ptr[id(x)])
+            bad = self._kernel.step(self.n, self.substeps, h, self._ptr[id(self.x)],
+                                    self._ptr[id(x)])
         else:
             x = rk4(self._f, t, self.x, h, self.substeps, f_t, tau, noise, dist)
-        if not np.isfinite(x).all():
+            bad = not np.isfinite(x).all()
+        if bad:
             agents = np.flatnonzero(~np.isfinite(x).all(axis=1)).tolist()
             raise SimulationError(f"fleet {self.name!r}: the state of agent(s) {agents} became "
                                   f"non-finite in the step from t = {t:.6g} s.", t=t,
