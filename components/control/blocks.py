@@ -69,6 +69,8 @@ class ControllerBlock(Block):
         Further inputs (e.g. ``{"r": n}``), per instance.
     u0 : array (m,), optional
         The input applied before the first sample (``u_prev`` at t0), default 0.
+    kernel : {'auto', 'c', 'numpy'}
+        The compiled fast path (:mod:`components.native`) or numpy.
     """
 
     def __init__(self, name: str, n: int, m: int, *, instances: int | None = None,
@@ -239,7 +241,8 @@ class TubeController(ControllerBlock):
     Each instance starts its nominal system (``z := x``, ``v := u_prev``) at
     its first sample and whenever it becomes active in a switching controller.
     ``projected`` counts, per instance, the samples whose u had to be
-    projected onto the hard bounds (a disturbance outside W).
+    projected onto the hard bounds (a disturbance outside W). ``kernel`` as
+    :class:`MPCController`.
     """
 
     def __init__(self, name: str, tube: TubeMPC, *, instances: int | None = None,

@@ -50,7 +50,8 @@ class AttitudeError(Block):
     Inputs ``state`` (12) and ``attitude_ref`` (3), output ``xi`` (6); with
     ``instances = N`` the ports are (N, 12), (N, 3) and (N, 6). The yaw error
     is wrapped to [-pi, pi); ``Theta_d'`` is the backward difference of the
-    reference over ``dt`` (0 at the first sample).
+    reference over ``dt`` (0 at the first sample). ``kernel`` ('auto', 'c',
+    'numpy') chooses the compiled output (:mod:`components.native`) or numpy.
     """
 
     def __init__(self, name: str, dt: float, *, instances: int | None = None,

@@ -50,7 +50,8 @@ class Mixer(Block):
     Outputs ``thrusts`` (4, actual), ``f_t`` (1) and ``torque`` (3) re-mixed
     from the actual thrusts, and ``saturated`` (1: how many rotors hit a limit).
     With ``instances = N`` every port holds N rows ((N, 1), (N, 3), ...) and
-    ``faults`` maps an agent index to its fault schedule.
+    ``faults`` maps an agent index to its fault schedule. ``kernel`` ('auto', 'c',
+    'numpy') chooses the compiled output (:mod:`components.native`) or numpy.
     """
 
     def __init__(self, name: str, params: QuadrotorParams | None = None,

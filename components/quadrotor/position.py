@@ -74,6 +74,8 @@ class PositionLayer(Block):
         (velocity difference) and the one the last thrust and attitude should
         have produced, and the layer subtracts the estimate.
     instances : int, optional
+    kernel : {'auto', 'c', 'numpy'}
+        The compiled step (:mod:`components.native`) or the numpy one.
     """
 
     def __init__(self, name: str, params: QuadrotorParams | None = None, *,
