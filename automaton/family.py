@@ -33,7 +33,6 @@ discrete (sampled) controllers and supervisors.
 
 from __future__ import annotations
 
-import ctypes
 from typing import Callable, Mapping, Sequence, cast
 
 import numpy as np
@@ -41,7 +40,7 @@ import numpy as np
 from .block import Block, PortSpec
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .hybrid import Edge, check_edges
-from .native import Buffers, choose, family_kernel
+from .native import Buffers, Call, choose, family_kernel
 from .trace import Jump
 from .validate import positive_int
 
@@ -124,14 +123,15 @@ class HybridFamily(Block):
             guards = [e.guard for e in self._guard_edges]
             gidx = [next((r for r, g in enumerate(guards) if e.guard is g), -1)
                     for e in self._edges]
-            self._cb = Buffers(
-                order=np.array(self._order, dtype=np.int64), src=self._src.astype(np.int64),
-                dir=np.array([float(e.direction) for e in self._edges]),
-                hyst=np.array([float(e.hysteresis) for e in self._edges]),
-                dwell=np.array([float(e.dwell) for e in self._edges]),
-                gidx=np.array(gidx, dtype=np.int64), G=(max(len(guards), 1), N),
-                mode=self.mode_index, armed=self._armed.view(np.uint8),
-                t_entry=self.t_entry, fired=np.zeros(N, dtype=np.int64))
+            self._cb = b = Buffers(G=(max(len(guards), 1), N), fired=np.zeros(N, np.int64),
+                                   t=(1,))
+            self._round = Call(
+                self._lib.k_family_round, N, len(self._edges),
+                np.array(self._order, dtype=np.int64), self._src.astype(np.int64),
+                np.array([float(e.direction) for e in self._edges]),
+                np.array([float(e.hysteresis) for e in self._edges]),
+                np.array([float(e.dwell) for e in self._edges]), np.array(gidx, dtype=np.int64),
+                b.G, self.mode_index, self._armed.view(np.uint8), self.t_entry, b.fired, b.t)
         self.reset_state()
 
     # -- state --------------------------------------------------------------------------------
@@ -238,14 +238,13 @@ class HybridFamily(Block):
     def _settle_c(self, t: float) -> None:
         """:meth:`settle` with each round's arithmetic in one compiled call; the guards
         are evaluated here, once per round, and the jumps taken here."""
-        b, N, lib = self._cb, self.n_instances, cast(ctypes.CDLL, self._lib)
+        b, lib = self._cb, self._lib
+        b.t[0] = t
         for _ in range(self.max_jumps + 1):
             cache: dict[int, tuple[np.ndarray, bool]] = {}
             for r, e in enumerate(self._guard_edges):
                 b.G[r] = self._guard_values(e, t, cache, nan=False)[0]
-            n = lib.family_round(N, len(self._edges), b.p["order"], b.p["src"], b.p["dir"],
-                                 b.p["hyst"], b.p["dwell"], b.p["gidx"], b.p["G"], b.p["mode"],
-                                 b.p["armed"], b.p["t_entry"], b.p["fired"], t)
+            n = self._round()
             if n < 0:  # a NaN guard where its edge applies: the numpy round names it
                 self._lib = None
                 try:

@@ -17,7 +17,7 @@ import pytest
 from automaton import Block, Diagram, Master
 from automaton.exceptions import ParameterError, ZenoError
 from automaton.hybrid import Edge
-from automaton.native import Buffers, choose, family_kernel
+from automaton.native import Buffers, Call, choose, family_kernel
 from automaton.family import HybridFamily
 from components.control.blocks import MPCController, TubeController
 from components.control.mpc import LinearMPC
@@ -288,7 +288,10 @@ def test_kernel_choice_and_buffers_are_checked(monkeypatch):
     monkeypatch.setenv("HYCOSIM_KERNEL", "numpy")
     assert PositionLayer("l", instances=2)._lib is None
     assert PositionLayer("l", instances=2, kernel="c")._lib is not None
-    with pytest.raises(ValueError, match=r"`p` is the address table"):
-        Buffers(p=(3,))
     with pytest.raises(ValueError, match=r"buffer 'x' must be C-contiguous"):
         Buffers(x=np.zeros((4, 4))[:, 1])
+    with pytest.raises(ValueError, match=r"argument 2 of the kernel call must be a "
+                                         r"C-contiguous array; got strides \(32,\)"):
+        Call(len, 4, np.zeros(3), np.zeros((4, 4))[:, 1])
+    call = Call(lambda p: 7, 4, None, True)  # words: ints as they are, None as 0
+    assert call() == 7 and call.a.tolist() == [4, 0, 1]

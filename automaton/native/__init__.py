@@ -15,10 +15,12 @@ returns ``None`` and blocks keep numpy. Blocks take ``kernel = 'auto'`` (C
 when it builds), ``'c'`` (required) or ``'numpy'`` (:func:`choose`);
 ``HYCOSIM_KERNEL=numpy`` in the environment makes ``'auto'`` mean numpy.
 
-Calls go through ctypes with buffer addresses taken once (taking an address
-costs about as much as the call): a block copies its inputs into
-:class:`Buffers` it owns and writes its outputs into two sets used in turn,
-so a value a consumer read at one step stays valid through the next.
+Calls go through ctypes with one argument, a table of the buffer addresses
+packed once (:class:`Call`; taking an address costs about as much as a call,
+and a call with eighteen arguments three times one with one): a block copies
+its inputs into :class:`Buffers` it owns and writes its outputs into two sets
+used in turn, so a value a consumer read at one step stays valid through the
+next.
 """
 
 from __future__ import annotations
@@ -27,13 +29,13 @@ import ctypes
 import hashlib
 import os
 from pathlib import Path
-from typing import Callable, Mapping, Sequence, TypeVar
+from typing import Callable, Sequence, TypeVar
 
 import numpy as np
 
 from automaton.exceptions import ParameterError
 
-__all__ = ["compile_library", "typed", "choose", "family_kernel", "Buffers", "KERNELS"]
+__all__ = ["compile_library", "typed", "choose", "family_kernel", "Buffers", "Call", "KERNELS"]
 
 KERNELS = ("auto", "c", "numpy")
 K = TypeVar("K")
@@ -84,12 +86,37 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
     return lib
 
 
-def typed(lib: ctypes.CDLL, signatures: Mapping[str, tuple]) -> ctypes.CDLL:
-    """Give the functions of ``lib`` their ``(restype, argtypes)``; returns ``lib``."""
-    for name, (res, args) in signatures.items():
+def typed(lib: ctypes.CDLL, names: Sequence[str]) -> ctypes.CDLL:
+    """Declare the table entry points ``names`` of ``lib``: ``int name(const int64_t *)``
+    (see :class:`Call`); returns ``lib``."""
+    for name in names:
         f = getattr(lib, name)
-        f.restype, f.argtypes = res, args
+        f.restype, f.argtypes = ctypes.c_int, [ctypes.c_void_p]
     return lib
+
+
+class Call:
+    """One kernel call with its argument table packed once.
+
+    ``Call(lib.k_name, N, X, out, None)``: each argument becomes an int64 word, an
+    int (or bool) as it is, an array by its address (the array is kept alive here;
+    it must be C-contiguous, and a double scalar is passed as a 1-element array),
+    ``None`` as 0. ``call()`` runs the kernel and returns its int; a word that
+    changes between steps is set in ``call.a``.
+    """
+
+    def __init__(self, fn: Callable[[int], int], *args: int | bool | np.ndarray | None):
+        self.keep = [x for x in args if isinstance(x, np.ndarray)]
+        for k, x in enumerate(args):
+            if isinstance(x, np.ndarray) and not x.flags.c_contiguous:
+                raise ValueError(f"argument {k} of the kernel call must be a C-contiguous "
+                                 f"array; got strides {x.strides} for shape {x.shape}")
+        self.a = np.array([x.ctypes.data if isinstance(x, np.ndarray) else int(x or 0)
+                           for x in args], dtype=np.int64)
+        self._fn, self._p = fn, self.a.ctypes.data
+
+    def __call__(self) -> int:
+        return self._fn(self._p)
 
 
 def choose(kernel: str, loader: Callable[[], K | None]) -> K | None:
@@ -106,34 +133,30 @@ def choose(kernel: str, loader: Callable[[], K | None]) -> K | None:
     return lib
 
 
-_P, _I, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-
-
 def family_kernel() -> ctypes.CDLL | None:
     """The compiled round of :class:`automaton.family.HybridFamily` (``family.c``)."""
     lib = compile_library("family", [_HERE / "family.c"])
-    return lib and typed(lib, {"family_round": (_I, [_I, _I] + [_P] * 11 + [_D])})
+    return lib and typed(lib, ["k_family_round"])
 
 
 class Buffers:
-    """Named C-contiguous buffers with their addresses taken once.
+    """Named C-contiguous buffers a block owns for its kernel calls.
 
     ``Buffers(X=(N, 3), plans=block.plans, status=np.zeros(N, np.int8))``: a
     shape makes a float64 buffer of zeros, an array is used as it is (it must be
-    C-contiguous and is never replaced by its owner). ``buf.X`` is the array,
-    ``buf.p["X"]`` its address.
+    C-contiguous and is never replaced by its owner, only written in place),
+    ``None`` stands for an absent optional buffer.
     """
 
-    def __init__(self, **specs: tuple | np.ndarray) -> None:
-        self.p: dict[str, int] = {}
-        if "p" in specs:
-            raise ValueError("`p` is the address table; name the buffer otherwise")
+    def __init__(self, **specs: tuple | np.ndarray | None) -> None:
         for name, spec in specs.items():
+            if spec is None:  # an optional buffer the kernel is given as NULL
+                setattr(self, name, None)
+                continue
             a = spec if isinstance(spec, np.ndarray) else np.zeros(spec)
             if not a.flags.c_contiguous:
                 raise ValueError(f"buffer {name!r} must be C-contiguous")
             setattr(self, name, a)
-            self.p[name] = a.ctypes.data
 
     def __getattr__(self, name: str) -> np.ndarray:  # the buffers, for type checkers
         raise AttributeError(f"no buffer {name!r}")

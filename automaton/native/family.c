@@ -14,7 +14,7 @@
 #include <math.h>
 #include <stdint.h>
 
-int family_round(int N, int E, const int64_t *order, const int64_t *src, const double *dir,
+static int family_round(int N, int E, const int64_t *order, const int64_t *src, const double *dir,
                  const double *hyst, const double *dwell, const int64_t *gidx, const double *G,
                  const int64_t *mode, uint8_t *armed, const double *t_entry, int64_t *fired,
                  double t) {
@@ -44,4 +44,15 @@ int family_round(int N, int E, const int64_t *order, const int64_t *src, const d
         }
     }
     return count;
+}
+
+/* The entry point: the parameters above in order as int64 words (t by its address). */
+int k_family_round(const int64_t *a) {
+    return family_round((int)a[0], (int)a[1], (const int64_t *)(intptr_t)a[2],
+                        (const int64_t *)(intptr_t)a[3], (const double *)(intptr_t)a[4],
+                        (const double *)(intptr_t)a[5], (const double *)(intptr_t)a[6],
+                        (const int64_t *)(intptr_t)a[7], (const double *)(intptr_t)a[8],
+                        (const int64_t *)(intptr_t)a[9], (uint8_t *)(intptr_t)a[10],
+                        (const double *)(intptr_t)a[11], (int64_t *)(intptr_t)a[12],
+                        *(const double *)(intptr_t)a[13]);
 }

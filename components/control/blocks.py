@@ -38,7 +38,7 @@ from automaton.family import HybridFamily
 from automaton.hybrid import Edge
 from automaton.validate import as_array, positive_int
 
-from ..native import Buffers, choose
+from ..native import Buffers, Call, choose
 from .mpc import LinearMPC
 from .tube import TubeMPC
 
@@ -46,7 +46,6 @@ __all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingContr
            "DisturbanceEstimator"]
 
 Index = slice | np.ndarray
-Selection = tuple[np.ndarray, int] | None  # (int64 modes, their address), or all
 _ALL = slice(None)
 
 
@@ -100,6 +99,18 @@ class ControllerBlock(Block):
         return Buffers(**specs, U_prev=self.u_prev, counts=self._counts,
                        rej=np.zeros(N, np.int64), U0=(N, self.m), U1=(N, self.m))
 
+    def _calls(self, modes: np.ndarray | None, code: int, outs) -> list[Call]:
+        """The kernel calls that serve the instances whose entry of ``modes`` (int64)
+        is ``code`` (all for ``None``), one per output array of ``outs``; each carries
+        its ``out``, ``modes`` and ``code``."""
+        calls = [self._call(modes, code, U) for U in outs]
+        for c, U in zip(calls, outs):
+            c.out, c.modes, c.code = U, modes, code
+        return calls
+
+    def _call(self, modes: np.ndarray | None, code: int, U: np.ndarray) -> Call:
+        raise NotImplementedError
+
     def rows(self, port: str) -> np.ndarray:
         """Input ``port`` as an (N, k) view, batched or not."""
         return self.u[port].reshape(self.N, -1)
@@ -111,20 +122,19 @@ class ControllerBlock(Block):
 
     def output(self, t: float) -> None:
         if self._lib is not None:
+            if not hasattr(self, "_lone"):
+                self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
             self._flip ^= 1
-            name = "U1" if self._flip else "U0"
-            U = getattr(self._cb, name)
-            self._control_into(t, None, 0, U, self._cb.p[name])
+            U = self._lone[self._flip].out
+            self._control_into(t, self._lone[self._flip], U)
         else:
             U = self._control(t, _ALL)
         self.u_prev[:] = U
         self.y["u"] = U if self.batched else U[0]
 
-    def _control_into(self, t: float, sel: Selection, code: int, U: np.ndarray,
-                      U_ptr: int) -> None:
-        """The compiled path: the inputs of the instances served (those whose mode is
-        ``code`` in ``sel = (modes, address)``, an int64 array; all for ``None``) into
-        their rows of ``U`` (N, m, at address ``U_ptr``); advances their state."""
+    def _control_into(self, t: float, call: Call, U: np.ndarray) -> None:
+        """The compiled path: ``call`` (from :meth:`_calls`) writes the inputs of the
+        instances it serves into their rows of ``U`` (N, m); advances their state."""
         raise NotImplementedError
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
@@ -202,19 +212,22 @@ class MPCController(ControllerBlock):
         if self._lib is not None:
             ne = mpc.nz - mpc.n - mpc.m
             self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
-                                     **({"extra": (self.N, ne)} if ne else {}))
+                                     extra=(self.N, ne) if ne else None)
+
+    def _call(self, modes, code, U):
+        return self.mpc.kernel_call(self._lib, self._cb, modes, code, U)
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
         self.plans[:] = 0.0
         self.mpc.backend.reset()
 
-    def _control_into(self, t, sel, code, U, U_ptr) -> None:
+    def _control_into(self, t, call, U) -> None:
         b = self._cb
         np.copyto(b.X, self.rows("x"))
         if self._extra:
             np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
-        self.mpc.solve_instances(self._lib, None if sel is None else sel[1], code, b, U, U_ptr)
+        self.mpc.solve_instances(call, b, U)
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
         if self._extra:
@@ -262,7 +275,10 @@ class TubeController(ControllerBlock):
         if self._lib is not None:
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
                                      projected=self.projected,
-                                     **({} if tube.E is None else {"D": (N, nom.nd)}))
+                                     D=None if tube.E is None else (N, nom.nd))
+
+    def _call(self, modes, code, U):
+        return self.tube.kernel_call(self._lib, self._cb, modes, code, U)
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
@@ -286,9 +302,10 @@ class TubeController(ControllerBlock):
             self.projected[self._rows[idx][out]] += 1
         return U
 
-    def _control_into(self, t, sel, code, U, U_ptr) -> None:
+    def _control_into(self, t, call, U) -> None:
         if not self._all_started:  # instances starting in this mode (not by a switch)
-            served = np.ones(self.N, dtype=bool) if sel is None else sel[0] == code
+            served = np.ones(self.N, dtype=bool) if call.modes is None else \
+                call.modes == call.code
             fresh = served & ~self.started
             if fresh.any():
                 self.enter(np.flatnonzero(fresh), t)
@@ -297,8 +314,7 @@ class TubeController(ControllerBlock):
         np.copyto(b.X, self.rows("x"))
         if self.tube.E is not None:
             np.copyto(b.D, self.rows("d"))
-        refused = self.tube.solve_instances(self._lib, None if sel is None else sel[1], code, b,
-                                            U_ptr)
+        refused = call()
         if refused:  # their nominal move needs the QP: the numpy path, which has it
             idx = b.rej[:refused].copy()
             U[idx], status, out = self._solve(idx)
@@ -377,8 +393,9 @@ class SwitchingController(HybridFamily):
         # Compiled controllers write their instances' rows of one output (two used in turn).
         self._compiled = all(c._lib is not None for c in self._ctrl_list)
         if self._compiled:
-            self._out = Buffers(U0=(self.N, first.m), U1=(self.N, first.m))
-            self._sel = (self.mode_index, self.mode_index.ctypes.data)
+            outs = (np.zeros((self.N, first.m)), np.zeros((self.N, first.m)))
+            self._switched = [c._calls(self.mode_index, code, outs)
+                              for code, c in enumerate(self._ctrl_list)]
             self._flip = 0
 
     def initialize(self, t0: float) -> None:
@@ -401,10 +418,9 @@ class SwitchingController(HybridFamily):
     def _output(self, t: float) -> None:
         if self._compiled:
             self._flip ^= 1
-            name = "U1" if self._flip else "U0"
-            U = getattr(self._out, name)
-            for code, c in enumerate(self._ctrl_list):
-                c._control_into(t, self._sel, code, U, self._out.p[name])
+            U = self._switched[0][self._flip].out
+            for c, calls in zip(self._ctrl_list, self._switched):
+                c._control_into(t, calls[self._flip], U)
             for c in self._ctrl_list:
                 c.track(U)
             self.y["u"] = U if self.batched else U[0]

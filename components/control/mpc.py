@@ -375,32 +375,30 @@ class LinearMPC:
         plans[:] = dU
         return Z[:, n:n + m] + dU[:, :m], status
 
-    def solve_instances(self, lib, mode: int | None, code: int, b, U: np.ndarray,
-                        U_ptr: int) -> None:
-        """:meth:`solve_rows` through the compiled kernel ``lib``
-        (:mod:`components.native`) for the instances whose entry of the int64 mode
-        array at address ``mode`` is ``code`` (all for ``None``), on a block's
-        :class:`~automaton.native.Buffers` ``b``: ``X`` (N, n), ``U_prev`` (N, m),
-        ``extra`` (N, nz - n - m: the stacked r and d, or absent) and ``plans``
-        (N, Nc*m) are read per instance, ``plans`` and ``counts`` (N, 3) advanced, and
-        the inputs written to their rows of ``U`` (at address ``U_ptr``). Instances
-        that fail the box test go to the QP here, as in :meth:`solve_rows`.
+    def kernel_call(self, lib, b, modes: np.ndarray | None, code: int, U: np.ndarray):
+        """The compiled :meth:`solve_rows` (``k_mpc_select`` of ``lib``,
+        :mod:`components.native`) for the instances whose entry of ``modes`` is
+        ``code`` (all for ``None``), on a block's :class:`~automaton.native.Buffers`
+        ``b``: ``X`` (N, n), ``U_prev`` (N, m), ``extra`` (N, nz - n - m: the stacked r
+        and d, or None) and ``plans`` (N, Nc*m) read per instance, ``plans`` and
+        ``counts`` (N, 3) advanced, the inputs written to their rows of ``U``; the
+        refused instances listed in ``b.rej`` with their z in ``b.Z``. Run it with
+        :meth:`solve_instances`.
         """
-        n, m, nd = self.n, self.m, self.Nc * self.m
-        p, (wt, centre, half) = b.p, self._cdata()
-        refused = lib.mpc_select(len(U), mode, code, n, m, self.nz - n - m, nd, p["X"],
-                                 p["U_prev"], p.get("extra"), wt, centre, half, p["plans"],
-                                 U_ptr, p["Z"], p["counts"], p["rej"])
-        for i in b.rej[:refused].tolist():
-            b.plans[i], status = self._qp(b.Z[i], b.plans[i], None)
-            U[i] = b.U_prev[i] + b.plans[i, :m]
-            b.counts[i, status] += 1
+        from automaton.native import Call
 
-    def _cdata(self) -> tuple[int, int, int]:
-        """Addresses of the fast-path data (W', centre, half-width) for the kernels."""
-        if not hasattr(self, "_cptr"):
-            self._cptr = tuple(a.ctypes.data for a in (self._WT, self._centre, self._half))
-        return self._cptr
+        n, m = self.n, self.m
+        return Call(lib.k_mpc_select, len(U), modes, code, n, m, self.nz - n - m,
+                    self.Nc * m, b.X, b.U_prev, b.extra, self._WT, self._centre, self._half,
+                    b.plans, U, b.Z, b.counts, b.rej)
+
+    def solve_instances(self, call, b, U: np.ndarray) -> None:
+        """Run a :meth:`kernel_call`; the instances that fail the box test go to the QP
+        here, as in :meth:`solve_rows`."""
+        for i in b.rej[:call()].tolist():
+            b.plans[i], status = self._qp(b.Z[i], b.plans[i], None)
+            U[i] = b.U_prev[i] + b.plans[i, :self.m]
+            b.counts[i, status] += 1
 
     def _qp(self, z: np.ndarray, plan: np.ndarray, du0) -> tuple[np.ndarray, int]:
         """One constrained solve; the shifted previous plan when it fails."""

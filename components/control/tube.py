@@ -236,25 +236,24 @@ class TubeMPC:
         v_prev[:] = V
         return U, status, out
 
-    def solve_instances(self, lib, mode: int | None, code: int, b, U_ptr: int) -> int:
-        """:meth:`solve_rows` through the compiled kernel ``lib`` for the instances
-        whose entry of the int64 mode array at address ``mode`` is ``code`` (all for
-        ``None``), on a block's :class:`~automaton.native.Buffers` ``b`` (``X``,
-        ``U_prev``, ``D`` when the design has an ``E``, the nominal ``Zs``, ``Vs``,
-        ``plans``, and ``counts``, ``projected``, advanced in place); the inputs go to
-        their rows of the (N, m) array at ``U_ptr``. An instance whose nominal move
-        needs the QP is left untouched and listed in ``b.rej`` (the caller redoes it
-        with :meth:`solve_rows`); returns how many.
+    def kernel_call(self, lib, b, modes: np.ndarray | None, code: int, U: np.ndarray):
+        """The compiled :meth:`solve_rows` (``k_tube_select`` of ``lib``) for the
+        instances whose entry of ``modes`` is ``code`` (all for ``None``), on a block's
+        :class:`~automaton.native.Buffers` ``b`` (``X``, ``U_prev``, ``D`` when the
+        design has an ``E`` else None, the nominal ``Zs``, ``Vs``, ``plans``, and
+        ``counts``, ``projected``, advanced in place); the inputs go to their rows of
+        ``U``. Calling it returns how many instances need the QP for their nominal
+        move: those are left untouched and listed in ``b.rej`` (the caller redoes them
+        with :meth:`solve_rows`).
         """
-        if not hasattr(self, "_cptr"):  # the design's arrays are C-contiguous and never replaced
-            mats = [self._KT, self._AT, self._BT, self._ET, self.u_min, self.u_max,
-                    self.du_min, self.du_max]
-            self._cptr = tuple(None if a is None else a.ctypes.data for a in mats) + \
-                self.nominal._cdata()
-        nom, p = self.nominal, b.p
-        return lib.tube_select(len(b.X), mode, code, self.n, self.m, nom.nd, nom.Nc * nom.m,
-                               p["X"], p["U_prev"], p.get("D"), p["Zs"], p["Vs"], p["plans"],
-                               *self._cptr, U_ptr, p["projected"], p["counts"], p["rej"])
+        from automaton.native import Call
+
+        nom = self.nominal
+        return Call(lib.k_tube_select, len(U), modes, code, self.n, self.m, nom.nd,
+                    nom.Nc * nom.m, b.X, b.U_prev, b.D, b.Zs, b.Vs, b.plans, self._KT,
+                    self._AT, self._BT, self._ET, self.u_min, self.u_max, self.du_min,
+                    self.du_max, nom._WT, nom._centre, nom._half, U, b.projected, b.counts,
+                    b.rej)
 
     def solve(self, x: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
         """The applied input u_k of this object's single instance; advances z."""

@@ -20,7 +20,7 @@ import numpy as np
 from automaton.block import Block
 from automaton.validate import as_array, nonnegative_float, positive_float
 
-from ..native import Buffers, choose
+from ..native import Buffers, Call, choose
 from .graph import Topology, TopologyLog, sensing_topology
 
 __all__ = ["formation_error", "ConsensusLaw"]
@@ -100,7 +100,7 @@ class ConsensusLaw(Block):
             self._in = Buffers(state=(n, 12), ref=(9,), offsets=np.array(self.offsets),
                                gains=np.array([self.k1, self.k2]), gh=(1,))
             self._out = tuple(Buffers(acc=(n, 3), Z=(n, 6), ff=(n, 3)) for _ in range(2))
-            self._ah = Buffers(a=(n, 3), b=(n, 3))
+            self._ah = (np.zeros((n, 3)), np.zeros((n, 3)))  # a_hat: two buffers in turn
             self._flip = 0
         self._use(topology)
         self._keys = [(f"state{i}", f"accel{i}", f"formation_error{i}", f"accel_estimate{i}")
@@ -132,13 +132,21 @@ class ConsensusLaw(Block):
         self._b = topo.pinning[:, None]
         self._leaders = topo.pinning > 0
         if self._lib is not None:
-            self._lists = Buffers(nbr=np.ascontiguousarray(self._nbr, dtype=np.int64),
-                                  w=np.ascontiguousarray(self._w3[:, :, 0]),
-                                  gdiag=np.ascontiguousarray(self._gdiag[:, 0]),
-                                  leader=self._leaders.astype(np.int8),
-                                  deg=np.ascontiguousarray(self._deg[:, 0]),
-                                  b=np.ascontiguousarray(self._b[:, 0], dtype=float))
-            self._dmax = self._nbr.shape[1]
+            nbr = np.ascontiguousarray(self._nbr, dtype=np.int64)
+            w = np.ascontiguousarray(self._w3[:, :, 0])
+            lead = self._leaders.astype(np.int8)
+            gdiag = np.ascontiguousarray(self._gdiag[:, 0])
+            deg = np.ascontiguousarray(self._deg[:, 0])
+            pin = np.ascontiguousarray(self._b[:, 0], dtype=float)
+            b, lib, dmax = self._in, self._lib, nbr.shape[1]
+            # [flip][slot of a_hat]; the estimator from slot s into the other one, with
+            # r'' of the last output (b.ref[6:9]) as _ref_acc is on the numpy path.
+            self._calls = [[Call(lib.k_consensus_output, n, dmax, b.state, b.ref, b.offsets, nbr,
+                                 w, gdiag, lead, a, b.gains, o.acc, o.Z, o.ff) for a in self._ah]
+                           for o in self._out]
+            self._estimate = [Call(lib.k_consensus_estimator, n, dmax, nbr, w, deg, pin,
+                                   b.ref[6:], self._ah[s], b.gh, self._ah[1 - s])
+                              for s in (0, 1)]
 
     def _Amul(self, v: np.ndarray) -> np.ndarray:
         return (self._w3 * v[self._nbr]).sum(axis=1) if self.sparse else self._A @ v
@@ -186,24 +194,21 @@ class ConsensusLaw(Block):
                 y[k[3]] = ff[i]
         self._ref_acc = r[6:9].copy()
 
-    def _a_hat_ptr(self) -> int:
-        """The address of a_hat, moved into one of the kernel's two buffers if needed."""
+    def _slot(self) -> int:
+        """Which of the kernel's two buffers holds a_hat (moved into one if needed)."""
         ah = self._ah
-        if self.a_hat is not ah.a and self.a_hat is not ah.b:  # after initialize/set_state
-            np.copyto(ah.a, self.a_hat)
-            self.a_hat = ah.a
-        return ah.p["a"] if self.a_hat is ah.a else ah.p["b"]
+        if self.a_hat is not ah[0] and self.a_hat is not ah[1]:  # after initialize/set_state
+            np.copyto(ah[0], self.a_hat)
+            self.a_hat = ah[0]
+        return 0 if self.a_hat is ah[0] else 1
 
     def _output_c(self, X: np.ndarray, r: np.ndarray) -> None:
-        b, lst = self._in, self._lists
+        b = self._in
         self._flip ^= 1
         o = self._out[self._flip]
         np.copyto(b.state, X)
         np.copyto(b.ref, r)
-        self._lib.consensus_output(self.topology.n, self._dmax, b.p["state"], b.p["ref"],
-                                   b.p["offsets"], lst.p["nbr"], lst.p["w"], lst.p["gdiag"],
-                                   lst.p["leader"], self._a_hat_ptr(), b.p["gains"], o.p["acc"],
-                                   o.p["Z"], o.p["ff"])
+        self._calls[self._flip][self._slot()]()
         y = self.y
         if self.array_ports:
             y["accel"], y["formation_error"], y["accel_estimate"] = o.acc, o.Z, o.ff
@@ -215,15 +220,10 @@ class ConsensusLaw(Block):
         if self.gamma == 0.0:
             return
         if self._lib is not None:
-            src = self._a_hat_ptr()
-            ah, lst, b = self._ah, self._lists, self._in
-            dst = "b" if self.a_hat is ah.a else "a"
-            b.gh[0] = self.gamma * h
-            # r'' of the last output is b.ref[6:9], as _ref_acc is on the numpy path.
-            self._lib.consensus_estimator(self.topology.n, self._dmax, lst.p["nbr"],
-                                          lst.p["w"], lst.p["deg"], lst.p["b"],
-                                          b.p["ref"] + 6 * 8, src, b.p["gh"], ah.p[dst])
-            self.a_hat = getattr(ah, dst)
+            s = self._slot()
+            self._in.gh[0] = self.gamma * h
+            self._estimate[s]()
+            self.a_hat = self._ah[1 - s]
             return
         a = self.a_hat
         da = self._Amul(a) - self._deg * a + self._b * (self._ref_acc - a)

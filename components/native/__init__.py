@@ -3,7 +3,8 @@
 The position layer, attitude error, consensus law, mixer and the MPC and
 tube-MPC fast paths each carry their per-step arithmetic twice: in numpy (the
 reference) and in C, one call per step for all instances. The build, the
-``kernel`` choice and the buffers are :mod:`automaton.native`'s.
+``kernel`` choice, the argument tables and the buffers are
+:mod:`automaton.native`'s.
 """
 
 from __future__ import annotations
@@ -11,28 +12,19 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 
-from automaton.native import Buffers, compile_library, typed
+from automaton.native import Buffers, Call, compile_library, typed
 from automaton.native import choose as _choose
 
-__all__ = ["Buffers", "choose", "kernels"]
+__all__ = ["Buffers", "Call", "choose", "kernels"]
 
-_P, _I, _L, _D = ctypes.c_void_p, ctypes.c_int, ctypes.c_int64, ctypes.c_double
-_SIGNATURES = {
-    "mpc_select": (_I, [_I, _P, _L, _I, _I, _I, _I] + [_P] * 11),
-    "tube_select": (_I, [_I, _P, _L, _I, _I, _I, _I] + [_P] * 21),
-    "position_output": (None, [_I] + [_P] * 7),
-    "position_observer": (None, [_I, _I] + [_P] * 9),
-    "attitude_error": (None, [_I, _I, _D] + [_P] * 4),
-    "consensus_output": (None, [_I, _I] + [_P] * 12),
-    "consensus_estimator": (None, [_I, _I] + [_P] * 8),
-    "mixer_output": (None, [_I] + [_P] * 4 + [_D] + [_P] * 5),
-}
+_ENTRIES = ["k_mpc_select", "k_tube_select", "k_position_output", "k_position_observer",
+            "k_attitude_error", "k_consensus_output", "k_consensus_estimator", "k_mixer_output"]
 
 
 def kernels() -> ctypes.CDLL | None:
-    """The block kernels with their signatures, or ``None`` without a C compiler."""
+    """The block kernels' entry points, or ``None`` without a C compiler."""
     lib = compile_library("kernels", [Path(__file__).resolve().parent / "kernels.c"])
-    return lib and typed(lib, _SIGNATURES)
+    return lib and typed(lib, _ENTRIES)
 
 
 def choose(kernel: str) -> ctypes.CDLL | None:

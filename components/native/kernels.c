@@ -42,7 +42,7 @@ static void affine(int nz, int nv, const double *z, const double *WT, double *v)
  * unconstrained solve in counts[i, 0]; a refused one is left untouched, its z goes
  * to Zout[i] and its index to rej (the caller solves the QP). Returns how many
  * were refused (-1 if the sizes exceed the stack buffers). */
-int mpc_select(int N, const int64_t *mode, int64_t code, int n, int m, int ne, int nd,
+static int mpc_select(int N, const int64_t *mode, int64_t code, int n, int m, int ne, int nd,
                const double *X, const double *Up, const double *Ex, const double *WT,
                const double *centre, const double *half, double *plans, double *U,
                double *Zout, int64_t *counts, int64_t *rej) {
@@ -80,7 +80,7 @@ int mpc_select(int N, const int64_t *mode, int64_t code, int n, int m, int ne, i
  * Otherwise U[i] is written, its Zs, Vs, plans advanced, counts[i, 0] and, when u
  * had to be projected onto the hard bounds, projected[i] incremented. Returns how
  * many were refused (-1 if the sizes exceed the stack buffers). */
-int tube_select(int N, const int64_t *mode, int64_t code, int n, int m, int ndist, int nd,
+static int tube_select(int N, const int64_t *mode, int64_t code, int n, int m, int ndist, int nd,
                 const double *X, const double *Up, const double *D, double *Zs, double *Vs,
                 double *plans, const double *KT, const double *AT, const double *BT,
                 const double *ET, const double *u_min, const double *u_max,
@@ -146,7 +146,7 @@ int tube_select(int N, const int64_t *mode, int64_t code, int n, int m, int ndis
 /* components.quadrotor.position.PositionLayer.output: desired acceleration ->
  * thrust and desired attitude (limits, then the exact inversion).
  * p = [m, g, f_lo, f_hi, tan(max_tilt), psi_ref]. */
-void position_output(int N, const double *accel, const double *state, const double *d_hat,
+static void position_output(int N, const double *accel, const double *state, const double *d_hat,
                      const double *p, double *f_t, double *att, double *cmd) {
     const double mass = p[0], g = p[1], f_lo = p[2], f_hi = p[3], tan_tilt = p[4];
     for (int i = 0; i < N; i++) {
@@ -175,7 +175,7 @@ void position_output(int N, const double *accel, const double *state, const doub
  * With has_prev, d_out = d_hat + alpha ((v - v_prev)/h - a_pred - d_hat), else
  * d_out = d_hat; always v_out = v and a_out = the acceleration the thrust f_t and
  * the attitude of ``state`` give. p = [m, g, alpha, h]. */
-void position_observer(int N, int has_prev, const double *state, const double *f_t,
+static void position_observer(int N, int has_prev, const double *state, const double *f_t,
                        const double *v_prev, const double *a_pred, const double *d_hat,
                        const double *p, double *v_out, double *a_out, double *d_out) {
     const double mass = p[0], g = p[1], alpha = p[2], h = p[3];
@@ -199,7 +199,7 @@ void position_observer(int N, int has_prev, const double *state, const double *f
 
 /* components.quadrotor.attitude.AttitudeError.output: xi = [e, e'], the yaw error
  * wrapped to [-pi, pi), e' by a backward difference of the reference. */
-void attitude_error(int N, int started, double dt, const double *state, const double *ref,
+static void attitude_error(int N, int started, double dt, const double *state, const double *ref,
                     const double *prev_ref, double *xi) {
     for (int i = 0; i < N; i++) {
         const double *x = state + 12 * i, *r = ref + 3 * i, *pr = prev_ref + 3 * i;
@@ -216,7 +216,7 @@ void attitude_error(int N, int started, double dt, const double *state, const do
  * Ge = gdiag e - A e, Gde likewise; acc = -k1 Ge - k2 Gde + ff, ff = a_hat for
  * followers and the reference acceleration for leaders.
  * p = [k1, k2]; out: acc (N x 3), Z = [Ge, Gde] (N x 6), ff (N x 3). */
-void consensus_output(int N, int dmax, const double *state, const double *ref,
+static void consensus_output(int N, int dmax, const double *state, const double *ref,
                       const double *offsets, const int64_t *nbr, const double *w,
                       const double *gdiag, const int8_t *leader, const double *a_hat,
                       const double *p, double *acc, double *Z, double *ff) {
@@ -248,7 +248,7 @@ void consensus_output(int N, int dmax, const double *state, const double *ref,
 /* components.formation.consensus.ConsensusLaw.do_step: the distributed estimate
  * of the leader's acceleration, a_hat += gamma h (A a_hat - deg a_hat + b (r_a - a_hat)).
  * p = [gamma * h]; ref_acc (3,); deg and b (N,). Writes a_out. */
-void consensus_estimator(int N, int dmax, const int64_t *nbr, const double *w,
+static void consensus_estimator(int N, int dmax, const int64_t *nbr, const double *w,
                          const double *deg, const double *b, const double *ref_acc,
                          const double *a_hat, const double *p, double *a_out) {
     for (int i = 0; i < N; i++) {
@@ -268,7 +268,7 @@ void consensus_estimator(int N, int dmax, const int64_t *nbr, const double *w,
  * (unmixed by UT, 4 x 4 row-major, saturated to [0, t_max]; or the lagged thrusts
  * ``lag`` when not NULL), times the efficiencies ``eta`` (N x 4, or NULL), re-mixed
  * by MT into w = [f_t, tau]. sat[i] counts the rotors that hit a limit. */
-void mixer_output(int N, const double *f_t, const double *tau, const double *UT,
+static void mixer_output(int N, const double *f_t, const double *tau, const double *UT,
                   const double *MT, double t_max, const double *eta, const double *lag,
                   double *T, double *w, double *sat) {
     for (int i = 0; i < N; i++) {
@@ -294,4 +294,54 @@ void mixer_output(int N, const double *f_t, const double *tau, const double *UT,
         }
         sat[i] = (double)n;
     }
+}
+
+/* The entry points the blocks call: one argument, a table of int64 words holding the
+ * parameters above in order (ints, addresses of arrays, addresses of double scalars),
+ * which a block builds once; a foreign call with one argument costs a third of one
+ * with eighteen. */
+#define I(k) ((int)a[k])
+#define A(k) ((void *)(intptr_t)a[k])
+#define D(k) (*(const double *)(intptr_t)a[k])
+
+int k_mpc_select(const int64_t *a) {
+    return mpc_select(I(0), A(1), a[2], I(3), I(4), I(5), I(6), A(7), A(8), A(9), A(10), A(11),
+                      A(12), A(13), A(14), A(15), A(16), A(17));
+}
+
+int k_tube_select(const int64_t *a) {
+    return tube_select(I(0), A(1), a[2], I(3), I(4), I(5), I(6), A(7), A(8), A(9), A(10), A(11),
+                       A(12), A(13), A(14), A(15), A(16), A(17), A(18), A(19), A(20), A(21),
+                       A(22), A(23), A(24), A(25), A(26), A(27));
+}
+
+int k_position_output(const int64_t *a) {
+    position_output(I(0), A(1), A(2), A(3), A(4), A(5), A(6), A(7));
+    return 0;
+}
+
+int k_position_observer(const int64_t *a) {
+    position_observer(I(0), I(1), A(2), A(3), A(4), A(5), A(6), A(7), A(8), A(9), A(10));
+    return 0;
+}
+
+int k_attitude_error(const int64_t *a) {
+    attitude_error(I(0), I(1), D(2), A(3), A(4), A(5), A(6));
+    return 0;
+}
+
+int k_consensus_output(const int64_t *a) {
+    consensus_output(I(0), I(1), A(2), A(3), A(4), A(5), A(6), A(7), A(8), A(9), A(10), A(11),
+                     A(12), A(13));
+    return 0;
+}
+
+int k_consensus_estimator(const int64_t *a) {
+    consensus_estimator(I(0), I(1), A(2), A(3), A(4), A(5), A(6), A(7), A(8), A(9));
+    return 0;
+}
+
+int k_mixer_output(const int64_t *a) {
+    mixer_output(I(0), A(1), A(2), A(3), A(4), D(5), A(6), A(7), A(8), A(9), A(10));
+    return 0;
 }

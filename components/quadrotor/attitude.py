@@ -19,7 +19,7 @@ from automaton.exceptions import ParameterError
 from automaton.hybrid import Edge
 from automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
-from ..native import Buffers, choose
+from ..native import Buffers, Call, choose
 from ..control.blocks import MPCController, SwitchingController, TubeController
 from ..control.mpc import LinearMPC
 from ..control.tube import TubeMPC
@@ -69,8 +69,10 @@ class AttitudeError(Block):
         self.prev_ref = np.zeros((self.N, 3))
         self.started = False
         if self._lib is not None:
-            self._in = Buffers(state=(self.N, 12), ref=(self.N, 3), prev_ref=self.prev_ref)
-            self._out = (Buffers(xi=(self.N, 6)), Buffers(xi=(self.N, 6)))
+            b = self._in = Buffers(state=(self.N, 12), ref=(self.N, 3), dt=np.array([self.dt]))
+            self._out = (np.zeros((self.N, 6)), np.zeros((self.N, 6)))
+            self._calls = [Call(self._lib.k_attitude_error, self.N, 0, b.dt, b.state, b.ref,
+                                self.prev_ref, xi) for xi in self._out]
             self._flip = 0
 
     def initialize(self, t0: float) -> None:
@@ -82,14 +84,15 @@ class AttitudeError(Block):
         if self._lib is not None:
             b = self._in
             self._flip ^= 1
-            o = self._out[self._flip]
+            call = self._calls[self._flip]
             np.copyto(b.state, X)
             np.copyto(b.ref, ref)
-            self._lib.attitude_error(self.N, self.started, self.dt, b.p["state"], b.p["ref"],
-                                     b.p["prev_ref"], o.p["xi"])
+            call.a[1] = self.started
+            call()
             self.prev_ref[:] = ref
             self.started = True
-            self.y["xi"] = o.xi if self.batched else o.xi[0]
+            xi = self._out[self._flip]
+            self.y["xi"] = xi if self.batched else xi[0]
             return
         xi = np.empty((self.N, 6))
         e = xi[:, :3]

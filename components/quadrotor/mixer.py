@@ -11,7 +11,7 @@ from automaton.block import Block
 from automaton.exceptions import ParameterError
 from automaton.validate import in_range, nonnegative_float, positive_float, positive_int
 
-from ..native import Buffers, choose
+from ..native import Buffers, Call, choose
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix
 
 __all__ = ["RotorFault", "Mixer", "efficiency"]
@@ -88,8 +88,11 @@ class Mixer(Block):
         self._w = np.zeros((N, 4))
         self.thrust = np.full((N, 4), self.params.m * self.params.g / 4)  # lag state
         if self._lib is not None:
-            self._in = Buffers(f_t=(N,), tau=(N, 3), UT=self._UT, MT=self._MT)
+            b = self._in = Buffers(f_t=(N,), tau=(N, 3), t_max=np.array([self.params.t_max]))
             self._out = tuple(Buffers(T=(N, 4), w=(N, 4), sat=(N, 1)) for _ in range(2))
+            self._calls = [Call(self._lib.k_mixer_output, N, b.f_t, b.tau, self._UT, self._MT,
+                                b.t_max, None, None, o.T, o.w, o.sat) for o in self._out]
+            # the efficiency tables by identity (they are kept in _eta_at) -> address
             self._eta_ptr = {id(e): e.ctypes.data for _, e in self._eta_at}
             self._flip = 0
 
@@ -142,11 +145,12 @@ class Mixer(Block):
         np.copyto(b.f_t, self.u["f_t"].reshape(N))
         np.copyto(b.tau, self.u["torque"].reshape(N, 3))
         eta = self.efficiency(t)
-        lag = None if self.motor_tau is None else np.ascontiguousarray(self.thrust)
-        self._lib.mixer_output(N, b.p["f_t"], b.p["tau"], b.p["UT"], b.p["MT"],
-                               self.params.t_max, None if eta is None else self._eta_ptr[id(eta)],
-                               None if lag is None else lag.ctypes.data, o.p["T"], o.p["w"],
-                               o.p["sat"])
+        call = self._calls[self._flip]
+        call.a[6] = 0 if eta is None else self._eta_ptr[id(eta)]
+        if self.motor_tau is not None:  # the lag state is a new array each step
+            lag = np.ascontiguousarray(self.thrust)  # alive until the call returns
+            call.a[7] = lag.ctypes.data
+        call()
         T, w, sat = o.T, o.w, o.sat
         if self.batched:
             self.y.update(thrusts=T, f_t=w[:, :1], torque=w[:, 1:], saturated=sat)

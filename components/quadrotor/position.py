@@ -15,7 +15,7 @@ import numpy as np
 from automaton.block import Block
 from automaton.validate import in_range, positive_float, positive_int
 
-from ..native import Buffers, choose
+from ..native import Buffers, Call, choose
 from .plant import QuadrotorParams, hover_thrust
 
 __all__ = ["attitude_from_acceleration", "limit_acceleration", "PositionLayer"]
@@ -110,7 +110,15 @@ class PositionLayer(Block):
                                v_prev=(N, 3), a_pred=(N, 3),
                                par=np.array([self.params.m, self.params.g, *self.f_range,
                                            math.tan(self.max_tilt), 0.0]), obs=(4,))
+            b = self._in
             self._out = tuple(Buffers(f_t=(N, 1), att=(N, 3), cmd=(N, 3)) for _ in range(2))
+            self._calls = [Call(self._lib.k_position_output, N, b.accel, b.state, b.d_hat,
+                                b.par, o.f_t, o.att, o.cmd) for o in self._out]
+            # In place: the kernel reads each entry of v_prev, a_pred, d_hat before it
+            # overwrites it.
+            self._observe = Call(self._lib.k_position_observer, N, 0, b.state, b.f_t,
+                                 b.v_prev, b.a_pred, b.d_hat, b.obs, b.v_prev, b.a_pred,
+                                 b.d_hat)
             self._flip = 0
 
     def initialize(self, t0: float) -> None:
@@ -167,8 +175,7 @@ class PositionLayer(Block):
         np.copyto(b.state, u["state"].reshape(self.N, 12))
         np.copyto(b.d_hat, self.d_hat)
         b.par[5] = u["psi_ref"][0]
-        self._lib.position_output(self.N, b.p["accel"], b.p["state"], b.p["d_hat"], b.p["par"],
-                                  o.p["f_t"], o.p["att"], o.p["cmd"])
+        self._calls[self._flip]()
         self._f_t = o.f_t[:, 0]
         out = {"f_t": o.f_t, "attitude_ref": o.att, "accel_cmd": o.cmd,
                "disturbance_estimate": self.d_hat.copy()}
@@ -196,11 +203,8 @@ class PositionLayer(Block):
                 np.copyto(b.a_pred, self._prev[1])
             if b.obs[3] != h:
                 b.obs[:] = (self.params.m, self.params.g, 1.0 - math.exp(-self.bandwidth * h), h)
-            # In place: the kernel reads each entry of v_prev, a_pred, d_hat before it
-            # overwrites it.
-            self._lib.position_observer(N, self._prev is not None, b.p["state"], b.p["f_t"],
-                                        b.p["v_prev"], b.p["a_pred"], b.p["d_hat"], b.p["obs"],
-                                        b.p["v_prev"], b.p["a_pred"], b.p["d_hat"])
+            self._observe.a[1] = self._prev is not None
+            self._observe()
             self._prev, self.d_hat = (b.v_prev, b.a_pred), b.d_hat
             return
         x = self.u["state"].reshape(self.N, 12)
