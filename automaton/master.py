@@ -45,6 +45,7 @@ from .diagram import Diagram
 from .events import bracket_root
 from .exceptions import (ParameterError, SimulationError, SimulationTerminated, WiringError,
                          did_you_mean)
+from .native import check_kernel, choose
 from .trace import Trace
 from .validate import positive_float
 
@@ -414,19 +415,26 @@ class _OutputCheck:
     """The master's check of every output after each output pass: the declared shape
     and finite values.
 
-    Small outputs are tested together: their values are gathered into one vector
-    and ``vdot(v, zeros) == 0`` is the finiteness test (0*inf and 0*nan are nan,
-    0*finite is 0), one call per step instead of one per port. Large ones use
-    ``np.isfinite(y).all()``, which stays off BLAS (a threaded dot product stalls
-    on a busy machine). Only when a test fails does :meth:`precise` walk the
-    blocks in order to name the first block, port and index.
+    One call per step: the compiled check (:func:`automaton.native.check_kernel`)
+    reads every port's buffer, any strides; without it, the small outputs are
+    gathered into one vector whose ``vdot`` with zeros is the finiteness test (0*inf
+    and 0*nan are nan, 0*finite is 0) and the large ones use ``np.isfinite``, which
+    stays off BLAS (a threaded dot product stalls on a busy machine). Only when a test
+    fails does :meth:`precise` walk the blocks in order to name the first block, port
+    and index (or accept a value that is not an array of doubles but converts to one).
     """
 
     SMALL = 4096
 
-    def __init__(self, blocks: list[Block]):
+    def __init__(self, blocks: list[Block], kernel: str = "auto"):
         self.blocks = blocks
         self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()]
+        self._lib = choose(kernel, check_kernel)
+        if self._lib is not None:
+            self._pairs = [(b.y, p) for b, p, _ in self.ports]
+            self._dims = np.array([w for *_, s in self.ports for w in (len(s), *s)],
+                                  dtype=np.int64)
+            self._fn, self._dptr = self._lib.check_outputs, self._dims.ctypes.data
         small = [(b.y, p, s) for b, p, s in self.ports if int(np.prod(s)) <= self.SMALL]
         self.small = [(y, p) for y, p, _ in small]
         self.shapes = [s for *_, s in small]
@@ -434,6 +442,10 @@ class _OutputCheck:
         self.zero = np.zeros(sum(int(np.prod(s)) for s in self.shapes))
 
     def __call__(self, t: float, k: int) -> None:
+        if self._lib is not None:
+            if self._fn(self._pairs, self._dptr) >= 0:
+                self.precise(t, k)
+            return
         vals = [y[p] for y, p in self.small]
         try:
             ok = [v.shape for v in vals] == self.shapes

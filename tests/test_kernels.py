@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from automaton import Block, Diagram, Master
-from automaton.exceptions import ParameterError, ZenoError
+from automaton.exceptions import ParameterError, SimulationError, ZenoError
 from automaton.hybrid import Edge
 from automaton.native import Buffers, Call, choose, family_kernel
 from automaton.family import HybridFamily
@@ -295,3 +295,35 @@ def test_kernel_choice_and_buffers_are_checked(monkeypatch):
         Call(len, 4, np.zeros(3), np.zeros((4, 4))[:, 1])
     call = Call(lambda p: 7, 4, None, True)  # words: ints as they are, None as 0
     assert call() == 7 and call.a.tolist() == [4, 0, 1]
+
+
+class _Out(Block):
+    """A block whose output ``y`` is whatever the test sets."""
+
+    def __init__(self, shape):
+        super().__init__("b", outputs={"y": shape})
+
+
+@pytest.mark.parametrize("value,error", [
+    (np.ones((3, 2)), None),
+    (np.ones((6, 6))[::2, ::3], None),                     # strided view, finite
+    ([[1.0, 2.0]] * 3, None),                             # a list converts: accepted
+    (np.ones((3, 2), dtype=int), None),                   # ints are finite
+    (np.array([[1.0, 2.0], [np.nan, 0.0], [0.0, 0.0]]), r"to a non-finite value at index \(1, 0\)"),
+    (np.full((6, 4), np.inf)[::2, ::2], r"to a non-finite value at index \(0, 0\)"),
+    (np.ones((2, 3)), r"with shape \(2, 3\); its port declares \(3, 2\)"),
+    (np.ones(6), r"with shape \(6,\); its port declares \(3, 2\)"),
+])
+def test_output_check_compiled_and_numpy_agree(value, error):
+    from automaton.master import _OutputCheck
+
+    for kernel in ("c", "numpy"):
+        b = _Out((3, 2))
+        check = _OutputCheck([b], kernel)
+        assert (check._lib is not None) == (kernel == "c")
+        b.y["y"] = value
+        if error is None:
+            check(0.5, 3)
+        else:
+            with pytest.raises(SimulationError, match=r"block 'b' set output 'y' " + error):
+                check(0.5, 3)

@@ -35,7 +35,8 @@ import numpy as np
 
 from automaton.exceptions import ParameterError
 
-__all__ = ["compile_library", "typed", "choose", "family_kernel", "Buffers", "Call", "KERNELS"]
+__all__ = ["compile_library", "typed", "choose", "check_kernel", "family_kernel", "Buffers", "Call",
+           "KERNELS"]
 
 KERNELS = ("auto", "c", "numpy")
 K = TypeVar("K")
@@ -48,10 +49,12 @@ def _cache_dir() -> Path:
     return Path(base) / "hycosim"
 
 
-def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] = (),
-                    ) -> ctypes.CDLL | None:
-    """Build (once, cached by a hash of the files) and load a shared library from C
-    ``sources``; ``None`` without a usable C compiler or cache folder."""
+def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] = (), *,
+                    python: bool = False) -> ctypes.CDLL | None:
+    """Build (once, cached by a hash of the files and flags) and load a shared library
+    from C ``sources``; ``None`` without a usable C compiler or cache folder. With
+    ``python`` the sources use the Python C API: they are built against this
+    interpreter's headers and loaded with :class:`ctypes.PyDLL` (calls keep the GIL)."""
     key = f"{stem}:{','.join(map(str, sources))}"
     if key in _LOADED:
         return _LOADED[key]
@@ -65,6 +68,12 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
     if cc and all(f.is_file() for f in files):
         # -O3 vectorises the small dense loops; no -ffast-math, so IEEE arithmetic as numpy's.
         flags = ["-O3", "-shared", "-fPIC"]
+        if python:
+            import sys
+            import sysconfig
+
+            # the interpreter is part of the key: another Python gets its own build
+            flags += [f"-I{sysconfig.get_paths()['include']}", f"-DHYCOSIM_PY={sys.hexversion}"]
         digest = hashlib.sha256(" ".join(flags).encode() +
                                 b"".join(f.read_bytes() for f in files)).hexdigest()[:16]
         target = _cache_dir() / f"{stem}-{digest}.so"
@@ -79,7 +88,7 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
                 subprocess.run([cc, *flags, *includes, *map(str, sources), "-o", tmp, "-lm"],
                                check=True, capture_output=True, timeout=120)
                 os.replace(tmp, target)
-            lib = ctypes.CDLL(str(target))
+            lib = (ctypes.PyDLL if python else ctypes.CDLL)(str(target))
         except (OSError, subprocess.SubprocessError):
             lib = None  # no usable compiler or cache: the numpy paths serve
     _LOADED[key] = lib
@@ -130,6 +139,15 @@ def choose(kernel: str, loader: Callable[[], K | None]) -> K | None:
     if kernel == "c" and lib is None:
         raise ParameterError("`kernel` = 'c' needs a C compiler (set CC or install gcc) to "
                              "build the compiled kernels; use kernel='auto' or 'numpy'.")
+    return lib
+
+
+def check_kernel() -> ctypes.CDLL | None:
+    """The compiled output check of :class:`automaton.master.Master` (``check.c``)."""
+    lib = compile_library("check", [_HERE / "check.c"], python=True)
+    if lib is not None:
+        f = lib.check_outputs
+        f.restype, f.argtypes = ctypes.c_ssize_t, [ctypes.py_object, ctypes.c_void_p]
     return lib
 
 
