@@ -172,7 +172,9 @@ class HybridFamily(Block):
         hit = cache.get(id(e.guard))
         if hit is None:
             guard = cast(Callable, e.guard)  # settle() asks only for guarded edges
-            g = np.asarray(guard(t, self.x, self._guard_inputs()), dtype=float).reshape(-1)
+            g = guard(t, self.x, self._guard_inputs())
+            if g.__class__ is not np.ndarray or g.dtype != np.float64 or g.ndim != 1:
+                g = np.asarray(g, dtype=float).reshape(-1)
             if g.shape != (self.n_instances,):
                 raise ShapeError(f"family {self.name!r}: guard of edge {e.label!r} returned "
                                  f"shape {g.shape}; expected ({self.n_instances},).")

@@ -254,7 +254,8 @@ class Master:
                                 u[ip] = y[op].copy()
                         current.do_step(t, n * h)
                 current = None
-                bar.update(k + 1)
+                if bar.enabled:
+                    bar.update(k + 1)
         except SimulationTerminated as stop:
             # A block asked to end the run (e.g. an FMU's terminateSimulation): a clean
             # end, with the samples recorded so far and the reason in the end status.

@@ -224,7 +224,7 @@ class MPCController(ControllerBlock):
 
     def _control_into(self, t, call, U) -> None:
         b = self._cb
-        np.copyto(b.X, self.rows("x"))
+        np.copyto(b.X, self.u["x"])  # (N, n), or (n,) broadcast into N = 1
         if self._extra:
             np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
         self.mpc.solve_instances(call, b, U)
@@ -311,9 +311,9 @@ class TubeController(ControllerBlock):
                 self.enter(np.flatnonzero(fresh), t)
             self._all_started = bool(self.started.all())
         b = self._cb
-        np.copyto(b.X, self.rows("x"))
+        np.copyto(b.X, self.u["x"])  # (N, n), or (n,) broadcast into N = 1
         if self.tube.E is not None:
-            np.copyto(b.D, self.rows("d"))
+            np.copyto(b.D, self.u["d"])
         refused = call()
         if refused:  # their nominal move needs the QP: the numpy path, which has it
             idx = b.rej[:refused].copy()

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from automaton.native import compile_library
+from automaton.native import Call, compile_library, typed
 
 __all__ = ["load", "FleetKernel"]
 
@@ -34,32 +34,30 @@ def load() -> "FleetKernel | None":
 class FleetKernel:
     """``fleet_step`` of the C model: N agents, one RK4 step with sub-steps.
 
-    :meth:`bind` fixes the parameter and input buffers (their addresses are
-    taken once, so a step costs one foreign call); :meth:`step` then advances
-    a state buffer into another, given by address.
+    :meth:`bind` fixes the parameter, input and the two state buffers (their
+    addresses packed once into the calls' argument tables); :meth:`step` then
+    advances one state buffer into the other in one foreign call.
     """
 
     def __init__(self, lib: ctypes.CDLL):
-        f = lib.fleet_step
-        p = ctypes.c_void_p
-        f.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, p, p, p, p, p, p, p]
-        f.restype = ctypes.c_int
-        self._f = f
-        self._bound: tuple = ()
-        self._keep: tuple = ()
+        self._fn = typed(lib, ["k_fleet_step"]).k_fleet_step
+        self._calls: list[Call] = []
 
-    def bind(self, params: np.ndarray, f_t: np.ndarray, tau: np.ndarray, noise: np.ndarray,
-             dist: np.ndarray) -> "FleetKernel":
-        """Use these C-contiguous float64 buffers (filled in place by the caller)."""
-        for a in (params, f_t, tau, noise, dist):
+    def bind(self, n: int, substeps: int, params: np.ndarray, f_t: np.ndarray,
+             tau: np.ndarray, noise: np.ndarray, dist: np.ndarray,
+             states: tuple[np.ndarray, np.ndarray]) -> "FleetKernel":
+        """Use these C-contiguous float64 buffers (filled in place by the caller);
+        ``states`` are the two (N, 12) state buffers used in turn."""
+        for a in (params, f_t, tau, noise, dist, *states):
             if a.dtype != np.float64 or not a.flags.c_contiguous:
                 raise ValueError("the kernel's buffers must be C-contiguous float64 arrays")
-        self._keep = (params, f_t, tau, noise, dist)  # the addresses stay valid
-        self._bound = (params.ctypes.data,)
-        self._inputs = tuple(a.ctypes.data for a in (f_t, tau, noise, dist))
+        self._h = np.zeros(1)
+        self._calls = [Call(self._fn, n, substeps, self._h, params, states[s], states[1 - s],
+                            f_t, tau, noise, dist) for s in (0, 1)]
         return self
 
-    def step(self, n: int, substeps: int, h: float, x_in: int, x_out: int) -> int:
-        """Advance the state at address ``x_in`` ((N, 12) float64) into ``x_out``.
+    def step(self, source: int, h: float) -> int:
+        """Advance state buffer ``source`` (0 or 1) by ``h`` into the other one.
         Returns the number of non-finite state entries."""
-        return self._f(n, substeps, h, self._bound[0], x_in, x_out, *self._inputs)
+        self._h[0] = h
+        return self._calls[source]()

@@ -265,10 +265,10 @@ class QuadrotorFleet(Block):
         self.kernel = "numpy" if self._kernel is None else "c"
         if self._kernel is not None:
             p = self.params
-            self._kernel.bind(np.array([p.m, p.Ixx, p.Iyy, p.Izz, p.l, p.C, p.t_max, p.g]),
-                              self._f_t, self._tau, self._noise, self._dist)
             self._buf = (np.zeros((n, 12)), np.zeros((n, 12)))
-            self._ptr = {id(b): b.ctypes.data for b in self._buf}
+            self._kernel.bind(n, self.substeps,
+                              np.array([p.m, p.Ixx, p.Iyy, p.Izz, p.l, p.C, p.t_max, p.g]),
+                              self._f_t, self._tau, self._noise, self._dist, self._buf)
 
     def initialize(self, t0: float) -> None:
         self.x = self.x0.copy()
@@ -305,9 +305,9 @@ class QuadrotorFleet(Block):
             f_t, tau, noise, dist = self._f_t, self._tau, self._noise, self._dist
         if self._kernel is not None:
             # Into the other of two buffers: blocks stepping after the plant still read x_k.
-            x = self._buf[1] if self.x is self._buf[0] else self._buf[0]
-            bad = self._kernel.step(self.n, self.substeps, h, self._ptr[id(self.x)],
-                                    self._ptr[id(x)])
+            src = 0 if self.x is self._buf[0] else 1
+            bad = self._kernel.step(src, h)
+            x = self._buf[1 - src]
         else:
             x = rk4(self._f, t, self.x, h, self.substeps, f_t, tau, noise, dist)
             bad = not np.isfinite(x).all()

@@ -16,6 +16,7 @@
 #define HYCOSIM_QUADROTOR_MODEL_H
 
 #include <stddef.h>
+#include <stdint.h>
 
 #define NX 12
 #define NU 10
@@ -42,5 +43,7 @@ int model_do_step(ModelState *s, double h, char *msg, size_t n);
 int fleet_step(int n, int steps, double h, const double *params, const double *x_in,
                double *x_out, const double *f_t, const double *tau, const double *noise,
                const double *dist);
+/* fleet_step taking its parameters as a table of int64 words (h by address). */
+int k_fleet_step(const int64_t *a);
 
 #endif

@@ -7,11 +7,13 @@ simulated, every signal of ``hycosim run`` recorded. Reported per N: the
 fleet diagram's build time, its cost per agent-step, the per-agent diagram's
 cost in the same process where it is affordable (N <= ``--agents-max``) with
 the ratio of the two, and the peak memory of the process after the fleet run.
+The fleet is run ``--repeat`` times per N and the median run reported (the
+load average at the start and end is printed with it).
 Each N runs in a fresh process so its peak memory is its own. The first line
 is the paper's 4-agent paper-noise run over 30 s (the real-time factor).
 
     python studies/benchmarks/scaling.py [--sizes 4,16,64,256,1024,4096]
-        [--duration 2] [--agents-max 64]
+        [--duration 2] [--agents-max 64] [--repeat 3]
     python studies/benchmarks/scaling.py --cli 1024 [--cli-duration 30]
 
 ``--cli N`` instead writes the N-agent scenario to a TOML file and times
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -64,10 +67,17 @@ def measure(sc: dict, layout: str) -> dict:
             "us_per_agent_step": round(1e6 * (t2 - t1) / (n * k), 3)}
 
 
-def child(n: int, duration: float, agents_max: int) -> dict:
+def median_of(repeat: int, sc: dict, layout: str) -> dict:
+    """:func:`measure` ``repeat`` times; the run with the median stepping time (this
+    shared machine's speed varies from run to run), with every run's seconds."""
+    runs = sorted((measure(sc, layout) for _ in range(repeat)), key=lambda m: m["run_s"])
+    return {**runs[len(runs) // 2], "run_s_all": [m["run_s"] for m in runs]}
+
+
+def child(n: int, duration: float, agents_max: int, repeat: int) -> dict:
     sc = scenario(n, duration)
     measure(scenario(n, 0.05), "fleet")  # warm-up: imports, design cache
-    row = {"agents": n, "fleet": measure(sc, "fleet"),
+    row = {"agents": n, "fleet": median_of(repeat, sc, "fleet"),
            "peak_rss_MB": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
     if n <= agents_max:
         row["agents_layout"] = measure(sc, "agents")
@@ -105,12 +115,12 @@ def cli_run(n: int, duration: float) -> dict:
             "peak_rss_MB": round(float(rss), 1), "trace_npz_MB": round(size, 1)}
 
 
-def paper_noise() -> dict:
+def paper_noise(repeat: int) -> dict:
     from studies.scenario import load_scenario
 
     sc = load_scenario("paper-noise")
     measure(load_scenario("paper-noise", {"duration": 0.05}), "fleet")
-    m = measure(sc, "fleet")
+    m = median_of(repeat, sc, "fleet")
     m["real_time_factor"] = round(sc["duration"] / m["run_s"], 1)
     return m
 
@@ -120,6 +130,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--sizes", default="4,16,64,256,1024,4096")
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--agents-max", type=int, default=64)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="fleet runs per N; the median is reported")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--cli", type=int, help="time `hycosim run` of an N-agent scenario")
     ap.add_argument("--cli-duration", type=float, default=30.0)
@@ -129,22 +141,24 @@ def main(argv: list[str] | None = None) -> dict:
         print(json.dumps(res, indent=1))
         return res
     if args.child:
-        print(json.dumps(child(args.child, args.duration, args.agents_max)))
+        print(json.dumps(child(args.child, args.duration, args.agents_max, args.repeat)))
         return {}
-    rows = []
+    rows, load = [], os.getloadavg()[0]
     for n in (int(v) for v in args.sizes.split(",")):
         out = subprocess.run([sys.executable, __file__, "--child", str(n), "--duration",
-                              str(args.duration), "--agents-max", str(args.agents_max)],
+                              str(args.duration), "--agents-max", str(args.agents_max),
+                              "--repeat", str(args.repeat)],
                              capture_output=True, text=True, cwd=ROOT)
         if out.returncode:
             sys.exit(f"N = {n} failed:\n{out.stderr}")
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     costs = {r["agents"]: r["fleet"]["us_per_agent_step"] for r in rows}
     big = [c for n, c in costs.items() if n >= 64]
-    res = {"paper_noise_4_agents_30_s": paper_noise(), "sizes": rows,
+    res = {"paper_noise_4_agents_30_s": paper_noise(args.repeat), "sizes": rows,
            "flatness_over_N_ge_64": round(max(big) / min(big), 3) if big else None,
            "max_us_per_agent_step_N_ge_256": max((c for n, c in costs.items() if n >= 256),
-                                                 default=None)}
+                                                 default=None),
+           "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
     print(json.dumps(res, indent=1))
     return res
 
