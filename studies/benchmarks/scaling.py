@@ -7,13 +7,15 @@ simulated, every signal of ``hycosim run`` recorded. Reported per N: the
 fleet diagram's build time, its cost per agent-step, the per-agent diagram's
 cost in the same process where it is affordable (N <= ``--agents-max``) with
 the ratio of the two, and the peak memory of the process after the fleet run.
-The fleet is run ``--repeat`` times per N and the median run reported (the
-load average at the start and end is printed with it).
+The fleet runs ``--repeat`` times in each process and the median run is kept;
+``--rounds`` processes per N, interleaved over the sizes so that a slow spell
+of this shared machine hits every N alike, give the reported median (each
+round's cost is listed beside it, and the load average at the start and end).
 Each N runs in a fresh process so its peak memory is its own. The first line
 is the paper's 4-agent paper-noise run over 30 s (the real-time factor).
 
     python studies/benchmarks/scaling.py [--sizes 4,16,64,256,1024,4096]
-        [--duration 2] [--agents-max 64] [--repeat 3]
+        [--duration 2] [--agents-max 64] [--repeat 3] [--rounds 3]
     python studies/benchmarks/scaling.py --cli 1024 [--cli-duration 30]
 
 ``--cli N`` instead writes the N-agent scenario to a TOML file and times
@@ -131,7 +133,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--agents-max", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3,
-                    help="fleet runs per N; the median is reported")
+                    help="fleet runs per N in one process; the median is kept")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="processes per N, interleaved over the sizes; the median is reported")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--cli", type=int, help="time `hycosim run` of an N-agent scenario")
     ap.add_argument("--cli-duration", type=float, default=30.0)
@@ -143,15 +147,28 @@ def main(argv: list[str] | None = None) -> dict:
     if args.child:
         print(json.dumps(child(args.child, args.duration, args.agents_max, args.repeat)))
         return {}
-    rows, load = [], os.getloadavg()[0]
-    for n in (int(v) for v in args.sizes.split(",")):
-        out = subprocess.run([sys.executable, __file__, "--child", str(n), "--duration",
-                              str(args.duration), "--agents-max", str(args.agents_max),
-                              "--repeat", str(args.repeat)],
-                             capture_output=True, text=True, cwd=ROOT)
-        if out.returncode:
-            sys.exit(f"N = {n} failed:\n{out.stderr}")
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    load, sizes = os.getloadavg()[0], [int(v) for v in args.sizes.split(",")]
+    runs: dict[int, list[dict]] = {n: [] for n in sizes}
+    for r in range(args.rounds):  # rounds interleave the sizes: a slow spell hits them all
+        for n in sizes:
+            out = subprocess.run([sys.executable, __file__, "--child", str(n), "--duration",
+                                  str(args.duration), "--repeat", str(args.repeat),
+                                  "--agents-max", str(args.agents_max if r == 0 else 0)],
+                                 capture_output=True, text=True, cwd=ROOT)
+            if out.returncode:
+                sys.exit(f"N = {n} failed:\n{out.stderr}")
+            runs[n].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    rows = []
+    for n in sizes:
+        first, by_cost = runs[n][0], sorted(runs[n], key=lambda x: x["fleet"]["run_s"])
+        row = {**first, "fleet": {**by_cost[len(by_cost) // 2]["fleet"],
+                                  "us_per_agent_step_all": [x["fleet"]["us_per_agent_step"]
+                                                            for x in runs[n]]},
+               "peak_rss_MB": max(x["peak_rss_MB"] for x in runs[n])}
+        if "fleet_speedup" in row:  # against the median fleet run
+            row["fleet_speedup"] = round(row["agents_layout"]["run_s"] / row["fleet"]["run_s"],
+                                         2)
+        rows.append(row)
     costs = {r["agents"]: r["fleet"]["us_per_agent_step"] for r in rows}
     big = [c for n, c in costs.items() if n >= 64]
     res = {"paper_noise_4_agents_30_s": paper_noise(args.repeat), "sizes": rows,
