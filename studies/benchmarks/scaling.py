@@ -4,9 +4,11 @@ For each N: the paper-noise closed loop with the hybrid controller on a ring
 topology (a leader every 16 agents, so the far side of a long ring does not drift
 out of its slot), noise and the constant push on from t = 0, 2 s
 simulated, every signal of ``hycosim run`` recorded. Reported per N: the
-fleet diagram's build time, its cost per agent-step, the per-agent diagram's
-cost in the same process where it is affordable (N <= ``--agents-max``) with
-the ratio of the two, and the peak memory of the process after the fleet run.
+fleet diagram's build time, its cost per agent-step, the same fleet with its
+blocks' numpy paths instead of the compiled kernels (``kernel_speedup``), the
+per-agent diagram's cost where it is affordable (N <= ``--agents-max``) with
+the ratio of the two (``fleet_speedup``), each baseline in the same process as
+the fleet it is compared with, and the peak memory of the process.
 The fleet runs ``--repeat`` times in each process and the median run is kept;
 ``--rounds`` processes per N, interleaved over the sizes so that a slow spell
 of this shared machine hits every N alike, give the reported median (each
@@ -53,13 +55,16 @@ def scenario(n: int, duration: float) -> dict:
     return load_scenario("paper-noise", over)
 
 
-def measure(sc: dict, layout: str) -> dict:
-    """Build and run ``sc`` in ``layout``: build seconds, run seconds, us per agent-step."""
+def measure(sc: dict, layout: str, kernel: str = "auto") -> dict:
+    """Build and run ``sc`` in ``layout`` with the blocks' ``kernel`` ('auto': compiled;
+    'numpy'): build seconds, run seconds, us per agent-step."""
     from automaton import Master
     from studies.paper.formation_diagram import build
 
+    os.environ["HYCOSIM_KERNEL"] = kernel  # read when the blocks are built
     t0 = time.perf_counter()
     d, info = build(sc, controller="hybrid", layout=layout)
+    del os.environ["HYCOSIM_KERNEL"]
     master = Master(d, sc["dt"], record=info["record"], progress=False)
     t1 = time.perf_counter()
     master.run(sc["duration"])
@@ -81,6 +86,9 @@ def child(n: int, duration: float, agents_max: int, repeat: int) -> dict:
     measure(scenario(n, 0.05), "fleet")  # warm-up: imports, design cache
     row = {"agents": n, "fleet": median_of(repeat, sc, "fleet"),
            "peak_rss_MB": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+    if agents_max:  # the first round: the baselines, in this process
+        row["fleet_numpy"] = measure(sc, "fleet", "numpy")
+        row["kernel_speedup"] = round(row["fleet_numpy"]["run_s"] / row["fleet"]["run_s"], 2)
     if n <= agents_max:
         row["agents_layout"] = measure(sc, "agents")
         row["fleet_speedup"] = round(row["agents_layout"]["run_s"] / row["fleet"]["run_s"], 2)
@@ -165,9 +173,9 @@ def main(argv: list[str] | None = None) -> dict:
                                   "us_per_agent_step_all": [x["fleet"]["us_per_agent_step"]
                                                             for x in runs[n]]},
                "peak_rss_MB": max(x["peak_rss_MB"] for x in runs[n])}
-        if "fleet_speedup" in row:  # against the median fleet run
-            row["fleet_speedup"] = round(row["agents_layout"]["run_s"] / row["fleet"]["run_s"],
-                                         2)
+        for key, base in (("fleet_speedup", "agents_layout"), ("kernel_speedup", "fleet_numpy")):
+            if key in row:  # against the median fleet run
+                row[key] = round(row[base]["run_s"] / row["fleet"]["run_s"], 2)
         rows.append(row)
     costs = {r["agents"]: r["fleet"]["us_per_agent_step"] for r in rows}
     big = [c for n, c in costs.items() if n >= 64]
