@@ -4,6 +4,7 @@ the repository (nothing points outside it)."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -82,8 +83,17 @@ def _check_mpc_switch(tmp, out):
     assert "max |du| = 0.800 N" in out and "x(10 s) = 0.0000 m" in out, out
 
 
+def _check_fast_block(out: Path, stdout: str) -> None:
+    res = json.loads(stdout)
+    # The same operations in the same order: C and numpy agree exactly, and the
+    # filters settle on the clipped input.
+    assert res["max_abs_difference_c_vs_numpy"] == 0.0
+    assert res["settled_error"] < 1e-12
+
+
 _TUTORIAL_CHECKS = {"swap_fmu.py": (_check_swap_fmu, "pythonfmu"),
                     "mpc_switch.py": (_check_mpc_switch, None),
+                    "fast_block.py": (_check_fast_block, None),
                     "stability_report.py": (_check_stability_report, "cvxpy")}
 
 
