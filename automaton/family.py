@@ -24,7 +24,10 @@ edges are checked again at the same instant (cascades); more than
 instances. A guard value that is NaN is an error, not a crossing.
 
 Guards are vectorised: ``guard(t, x, u) -> (N,)`` with ``x`` the family's
-continuous state ``(N, n)`` (may have n = 0) and ``u`` its input dict. A
+continuous state ``(N, n)`` (may have n = 0) and ``u`` its input dict. In
+each round every guard of an edge leaving an occupied mode is evaluated once,
+at the start of the round: the jumps of one round are simultaneous (their
+resets do not change what the other edges of the round see). A
 reset is ``reset(t, x, u, idx) -> (len(idx), n)`` (or ``None`` to keep ``x``)
 for the instances ``idx`` that take the edge. Continuous flows and located
 events are :class:`~automaton.hybrid.HybridAutomaton`'s; a family is for
@@ -94,8 +97,9 @@ class HybridFamily(Block):
         check_edges(self._edges, self.mode_names)
         # Firing preference: priority desc, then declaration order.
         self._order = sorted(range(len(self._edges)), key=lambda i: (-self._edges[i].priority, i))
-        self._src = np.array([self._mode_ix[e.source] for e in self._edges], dtype=int)
-        self._dst = np.array([self._mode_ix[e.target] for e in self._edges], dtype=int)
+        # int64 throughout: the compiled round reads these arrays as int64_t
+        self._src = np.array([self._mode_ix[e.source] for e in self._edges], dtype=np.int64)
+        self._dst = np.array([self._mode_ix[e.target] for e in self._edges], dtype=np.int64)
         names = [init_mode] * N if isinstance(init_mode, str) else list(init_mode)
         if len(names) != N:
             raise ShapeError(f"`init_mode` must be one mode or {N} modes; got {len(names)}.")
@@ -104,7 +108,7 @@ class HybridFamily(Block):
                 raise ParameterError(f"`init_mode`: unknown mode {m!r}"
                                      f"{did_you_mean(m, self.mode_names)}; modes: "
                                      f"{self.mode_names}.")
-        self._init = np.array([self._mode_ix[m] for m in names], dtype=int)
+        self._init = np.array([self._mode_ix[m] for m in names], dtype=np.int64)
         self.x0 = np.zeros((N, 0)) if x0 is None else np.array(x0, dtype=float)
         if self.x0.ndim != 2 or self.x0.shape[0] != N:
             raise ShapeError(f"`x0` must have shape ({N}, n); got {self.x0.shape}.")
@@ -113,7 +117,7 @@ class HybridFamily(Block):
         # the compiled round reads them by address.
         self.mode_index = self._init.copy()
         self.t_entry = np.full(N, -np.inf)
-        self.jump_count = np.zeros(N, dtype=int)
+        self.jump_count = np.zeros(N, dtype=np.int64)
         self._armed = np.ones((len(self._edges), N), dtype=bool)  # (E, N): rows contiguous
         self._lib = choose(kernel, family_kernel)
         if self._lib is not None:
@@ -185,6 +189,17 @@ class HybridFamily(Block):
         """What the guards get as ``u`` (the input dict; subclasses may reshape it)."""
         return self.u
 
+    def _round_guards(self, t: float, nan: bool = True) -> dict[int, tuple[np.ndarray, bool]]:
+        """The guards of a round, evaluated once each at its start (before its jumps and
+        resets, so edges see one state whatever their order) and only those of edges
+        whose source mode has an instance."""
+        occupied = np.bincount(self.mode_index, minlength=len(self.mode_names)) > 0
+        cache: dict[int, tuple[np.ndarray, bool]] = {}
+        for e, src in zip(self._edges, self._src.tolist()):
+            if e.guard is not None and occupied[src]:
+                self._guard_values(e, t, cache, nan)
+        return cache
+
     def settle(self, t: float) -> None:
         """Take every edge that can fire at ``t``, for all instances (cascades capped)."""
         if self._lib is not None:
@@ -192,7 +207,7 @@ class HybridFamily(Block):
         edges, armed = self._edges, self._armed
         jumped: np.ndarray | None = None
         for _ in range(self.max_jumps + 1):
-            cache: dict[int, tuple[np.ndarray, bool]] = {}
+            cache = self._round_guards(t)
             mode = self.mode_index
             fired = False
             for i in self._order:
@@ -243,9 +258,11 @@ class HybridFamily(Block):
         b, lib = self._cb, self._lib
         b.t[0] = t
         for _ in range(self.max_jumps + 1):
-            cache: dict[int, tuple[np.ndarray, bool]] = {}
+            cache = self._round_guards(t, nan=False)
             for r, e in enumerate(self._guard_edges):
-                b.G[r] = self._guard_values(e, t, cache, nan=False)[0]
+                hit = cache.get(id(e.guard))
+                if hit is not None:  # else no instance is in a mode this guard leaves
+                    b.G[r] = hit[0]
             n = self._round()
             if n < 0:  # a NaN guard where its edge applies: the numpy round names it
                 self._lib = None

@@ -220,13 +220,18 @@ class Master:
             for k in range(n_steps + 1):
                 t = t0 + k * h
                 # 1. output pass
-                for current, n, ws, ft in plan:
-                    if n != 1 and k % n:
-                        continue
-                    if ft and gauss_seidel:
-                        for u, ip, y, op in ws:
-                            u[ip] = y[op]
-                    current.output(t)
+                try:
+                    for current, n, ws, ft in plan:
+                        if n != 1 and k % n:
+                            continue
+                        if ft and gauss_seidel:
+                            for u, ip, y, op in ws:
+                                u[ip] = y[op]
+                        current.output(t)
+                except BaseException as exc:
+                    if check is not None:
+                        check.blame(t, k, current, exc)
+                    raise
                 current = None
                 if check is not None:
                     check(t, k)
@@ -284,14 +289,6 @@ class Master:
             bar.close()
             self._finish(trace, autos)
             self._close(blocks)
-            if check is not None and current is not None:
-                # A non-finite output earlier in this pass is the cause, not the block
-                # that then failed on it.
-                try:
-                    check.precise(t, k, upto=current)
-                except SimulationError as nan:
-                    nan.trace = trace.truncated(k)
-                    raise nan from exc
             where = f"block {current.name!r}" if current is not None else "the master"
             raise SimulationError(f"step {k} (t = {t:.6g} s) failed in {where}: "
                                   f"{type(exc).__name__}: {exc}",
@@ -458,6 +455,14 @@ class _OutputCheck:
             ok = all(np.isfinite(y[p]).all() for y, p in self.large)
         if not ok:
             self.precise(t, k)
+
+    def blame(self, t: float, k: int, failed: Block | None, exc: BaseException) -> None:
+        """A block failed in the output pass (raised, or asked to stop): if an output
+        computed before it in this pass is bad, that is the cause; raise its error."""
+        try:
+            self.precise(t, k, upto=failed)
+        except SimulationError as bad:
+            raise bad from exc
 
     def precise(self, t: float, k: int, upto: Block | None = None) -> None:
         """Raise for the first bad output in evaluation order (up to block ``upto``,

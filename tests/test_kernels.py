@@ -19,7 +19,7 @@ from automaton.exceptions import ParameterError, SimulationError, ZenoError
 from automaton.hybrid import Edge
 from automaton.native import Buffers, Call, choose, family_kernel
 from automaton.family import HybridFamily
-from components.control.blocks import MPCController, TubeController
+from components.control.blocks import ControllerBlock, MPCController, TubeController
 from components.control.mpc import LinearMPC
 from components.control.tube import TubeMPC
 from components.formation.consensus import ConsensusLaw
@@ -282,7 +282,8 @@ def test_kernel_choice_and_buffers_are_checked(monkeypatch):
     with pytest.raises(ParameterError, match=r"`kernel` must be 'auto', 'c' or 'numpy'; "
                                              r"got 'fortran'"):
         PositionLayer("l", instances=2, kernel="fortran")
-    with pytest.raises(ParameterError, match=r"`kernel` = 'c' needs a C compiler"):
+    with pytest.raises(ParameterError, match=r"`kernel` = 'c' needs the compiled kernels, which "
+                                             r"could not be built here"):
         choose("c", lambda: None)
     assert choose("auto", lambda: None) is None
     monkeypatch.setenv("HYCOSIM_KERNEL", "numpy")
@@ -327,3 +328,146 @@ def test_output_check_compiled_and_numpy_agree(value, error):
         else:
             with pytest.raises(SimulationError, match=r"block 'b' set output 'y' " + error):
                 check(0.5, 3)
+
+
+def test_a_design_too_big_for_the_kernels_keeps_numpy():
+    from components.native import fits
+
+    A, B = np.array([[1.0, 0.01], [0.0, 1.0]]), np.array([[0.0], [0.01]])
+    big = LinearMPC(A, B, Np=300, Nc=300, Q=np.eye(2), R=np.eye(1), u_min=-1.0, u_max=1.0,
+                    du_min=-0.1, du_max=0.1)  # v has 2 Nc m = 600 > 512 entries
+    assert not fits(big) and fits(_designs()[0])
+    assert MPCController("m", big, instances=3, kernel="c")._lib is None
+    assert not fits(_designs()[1].nominal, 65, 3)
+
+
+def test_nan_inputs_stay_nan_as_in_numpy():
+    """C's fmin/fmax would drop a NaN; the kernels keep numpy's propagation."""
+    for make, inputs in [
+        (lambda k: Mixer("mix", instances=2, kernel=k),
+         {"f_t": np.array([[np.nan], [20.0]]), "torque": np.zeros((2, 3))}),
+        (lambda k: PositionLayer("l", instances=2, kernel=k),
+         {"accel": np.array([[np.nan, 0.0, 0.0], [0.0, 0.0, 0.0]]), "state": np.zeros((2, 12)),
+          "psi_ref": np.zeros(1)})]:
+        c, n = _twins(make)
+        for b in (c, n):
+            b.initialize(0.0)
+            b.u.update({p: v.copy() for p, v in inputs.items()})
+            b.output(0.0)
+        for p in n.y:
+            np.testing.assert_array_equal(c.y[p], n.y[p])
+        assert np.isnan(n.y["f_t"][0, 0])
+
+
+class _Bang(ControllerBlock):  # a user's controller: it implements _control only
+    def _control(self, t, idx):
+        return -np.sign(self.rows("x")[idx][:, :3])
+
+
+def test_a_controller_subclass_with_its_own_control_runs_under_auto():
+    blk = _Bang("bang", 6, 3, instances=4, period=0.01)
+    assert blk._lib is None and MPCController._compiles() and not _Bang._compiles()
+    blk.initialize(0.0)
+    blk.u["x"] = np.ones((4, 6))
+    blk.output(0.0)
+    np.testing.assert_array_equal(blk.y["u"], -np.ones((4, 3)))
+
+
+def test_guards_of_a_round_see_its_start_and_skip_empty_modes():
+    """Both paths: the guards of a round are evaluated at its start, so an edge's reset
+    does not change what a later edge of the same round sees; no guard of an edge
+    leaving an empty mode is called."""
+    calls = []
+
+    def g1(t, x, u):
+        return x[:, 0] - 0.5
+
+    def g2(t, x, u):  # every instance reads instance 0's state
+        return np.full(len(x), x[0, 0] - 0.5)
+
+    def zero(t, x, u, idx):
+        return np.zeros((len(idx), 1))
+
+    def g_from_c(t, x, u):
+        calls.append(t)
+        return np.ones(len(x))
+
+    for kernel in ("c", "numpy"):
+        calls.clear()
+        fam = HybridFamily("f", 2, ["A", "B", "C"],
+                           [Edge("A", "B", g1, reset=zero), Edge("A", "C", g2),
+                            Edge("C", "A", g_from_c, priority=-1)], "A",
+                           x0=[[1.0], [0.0]], kernel=kernel)
+        fam.initialize(0.0)
+        fam.settle(0.0)
+        # instance 0 takes A->B (its reset zeroes x0); instance 1 still sees x0 = 1 in
+        # that round and takes A->C; the next round C->A fires for it, and then A->C
+        # is off (x0 = 0) and A->B too (x1 = 0)
+        assert [fam.mode_names[i] for i in fam.mode_index] == ["B", "A"], kernel
+        assert [(j.instance, j.edge) for j in fam.jumps] == [(0, "A->B"), (1, "A->C"),
+                                                            (1, "C->A")]
+        assert len(calls) == 1  # C was empty in round 1: its guard only ran in round 2
+
+
+class _NaNSource(Block):
+    def __init__(self):
+        super().__init__("src", outputs={"g": (3, 1)})
+
+    def output(self, t):
+        self.y["g"] = np.array([[1.0], [np.nan if t > 0.02 else 1.0], [1.0]])
+
+
+def test_a_nan_is_blamed_on_the_block_that_made_it_not_on_its_consumer():
+    def g(t, x, u):
+        return u["g"][:, 0]
+
+    for kernel in ("c", "numpy"):
+        fam = HybridFamily("fam", 3, ["A", "B"], [Edge("A", "B", g)], "A",
+                           inputs={"g": (3, 1)}, feedthrough=True, kernel=kernel)
+        d = Diagram([_NaNSource(), fam])
+        d.connect("src.g", "fam.g")
+        with pytest.raises(SimulationError, match=r"block 'src' set output 'g' to a non-finite "
+                                                  r"value at index \(1, 0\) at t = 0.03 s") as e:
+            Master(d, 0.01).run(0.1)
+        assert e.value.block == "src" and len(e.value.trace) == 3
+
+
+def test_rollback_on_the_compiled_blocks_equals_numpy():
+    """get_state / set_state (event location's rollback) on the compiled paths."""
+    rng = np.random.default_rng(9)
+    mpc, tube = _designs()
+    topo = build_topology("ring", 5, [0], 1.0)
+    makers = [lambda k: PositionLayer("l", instances=5, observer_bandwidth=5.0, kernel=k),
+              lambda k: ConsensusLaw("law", topo, 1.0, 2.0, array_ports=True, kernel=k),
+              lambda k: attitude_switch("s", mpc, tube, 0.01, eps=0.02, instances=5,
+                                        kernel=k)]
+    feeds = [lambda: {"accel": rng.normal(0, 3, (5, 3)), "state": rng.normal(0, .3, (5, 12)),
+                      "psi_ref": rng.normal(0, 1, 1)},
+             lambda: {"state": rng.normal(0, 1, (5, 12)), "reference": rng.normal(0, 1, 9)},
+             lambda: {"x": rng.normal(0, 0.02, (5, 6))}]
+    for make, feed in zip(makers, feeds):
+        c, n = _twins(make)
+        inputs = [feed() for _ in range(12)]
+        outs = []
+        for b in (c, n):
+            b.initialize(0.0)
+            for k, u in enumerate(inputs[:6]):
+                b.u.update({p: v.copy() for p, v in u.items()})
+                b.output(k * 0.01)
+                b.do_step(k * 0.01, 0.01)
+            snap = b.get_state()
+            for k, u in enumerate(inputs[6:]):  # advance, roll back, advance again
+                b.u.update({p: v.copy() for p, v in u.items()})
+                b.output((6 + k) * 0.01)
+                b.do_step((6 + k) * 0.01, 0.01)
+            b.set_state(snap)
+            seen = []
+            for k, u in enumerate(inputs[6:]):
+                b.u.update({p: v.copy() for p, v in u.items()})
+                b.output((6 + k) * 0.01)
+                seen.append({p: np.array(v, dtype=float) for p, v in b.y.items()})
+                b.do_step((6 + k) * 0.01, 0.01)
+            outs.append(seen)
+        for a, b in zip(*outs):
+            for p in a:
+                np.testing.assert_allclose(a[p], b[p], rtol=0, atol=TOL)

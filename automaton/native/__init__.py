@@ -20,7 +20,8 @@ packed once (:class:`Call`; taking an address costs about as much as a call,
 and a call with eighteen arguments three times one with one): a block copies
 its inputs into :class:`Buffers` it owns and writes its outputs into two sets
 used in turn, so a value a consumer read at one step stays valid through the
-next.
+next. A block packs its parameters when it is built: changing one of its
+attributes afterwards reaches the numpy path only (build a new block instead).
 """
 
 from __future__ import annotations
@@ -66,8 +67,9 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     files = [*sources, *headers]
     if cc and all(f.is_file() for f in files):
-        # -O3 vectorises the small dense loops; no -ffast-math, so IEEE arithmetic as numpy's.
-        flags = ["-O3", "-shared", "-fPIC"]
+        # -O3 vectorises the small dense loops; no -ffast-math and no fused multiply-adds,
+        # so each operation rounds as numpy's does.
+        flags = ["-O3", "-ffp-contract=off", "-shared", "-fPIC"]
         if python:
             import sys
             import sysconfig
@@ -85,9 +87,13 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
                 fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
                 os.close(fd)
                 includes = sorted({f"-I{h.parent}" for h in headers})
-                subprocess.run([cc, *flags, *includes, *map(str, sources), "-o", tmp, "-lm"],
-                               check=True, capture_output=True, timeout=120)
-                os.replace(tmp, target)
+                try:
+                    subprocess.run([cc, *flags, *includes, *map(str, sources), "-o", tmp,
+                                    "-lm"], check=True, capture_output=True, timeout=120)
+                    os.replace(tmp, target)
+                finally:
+                    if os.path.exists(tmp):  # a failed build leaves nothing behind
+                        os.unlink(tmp)
             lib = (ctypes.PyDLL if python else ctypes.CDLL)(str(target))
         except (OSError, subprocess.SubprocessError):
             lib = None  # no usable compiler or cache: the numpy paths serve
@@ -137,8 +143,9 @@ def choose(kernel: str, loader: Callable[[], K | None]) -> K | None:
         return None
     lib = loader()
     if kernel == "c" and lib is None:
-        raise ParameterError("`kernel` = 'c' needs a C compiler (set CC or install gcc) to "
-                             "build the compiled kernels; use kernel='auto' or 'numpy'.")
+        raise ParameterError("`kernel` = 'c' needs the compiled kernels, which could not be "
+                             "built here (no C compiler found: set CC or install gcc; or the "
+                             "build failed); use kernel='auto' or 'numpy'.")
     return lib
 
 

@@ -38,7 +38,7 @@ from automaton.family import HybridFamily
 from automaton.hybrid import Edge
 from automaton.validate import as_array, positive_int
 
-from ..native import Buffers, Call, choose
+from ..native import Buffers, Call, checked, choose, fits
 from .mpc import LinearMPC
 from .tube import TubeMPC
 
@@ -75,7 +75,7 @@ class ControllerBlock(Block):
     def __init__(self, name: str, n: int, m: int, *, instances: int | None = None,
                  period: float | None = None, extra: Mapping[str, int] | None = None, u0=None,
                  kernel: str = "auto"):
-        self._lib = choose(kernel)
+        self._lib = choose(kernel) if self._compiles() else None
         self.batched = instances is not None
         self.N = positive_int("instances", instances) if self.batched else 1
         self.n, self.m = n, m
@@ -98,6 +98,14 @@ class ControllerBlock(Block):
         N = self.N
         return Buffers(**specs, U_prev=self.u_prev, counts=self._counts,
                        rej=np.zeros(N, np.int64), U0=(N, self.m), U1=(N, self.m))
+
+    @classmethod
+    def _compiles(cls) -> bool:
+        """Whether the class's compiled path is its own: the class that defines the
+        ``_control`` in force also defines ``_call`` and ``_control_into`` (a subclass
+        that overrides ``_control`` alone runs its own numpy code)."""
+        owner = next(c for c in cls.__mro__ if "_control" in c.__dict__)
+        return "_call" in owner.__dict__ and "_control_into" in owner.__dict__
 
     def _calls(self, modes: np.ndarray | None, code: int, outs) -> list[Call]:
         """The kernel calls that serve the instances whose entry of ``modes`` (int64)
@@ -209,6 +217,8 @@ class MPCController(ControllerBlock):
         self.mpc = mpc
         self._extra = list(extra)
         self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
+        if not fits(mpc):
+            self._lib = None
         if self._lib is not None:
             ne = mpc.nz - mpc.n - mpc.m
             self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
@@ -272,6 +282,8 @@ class TubeController(ControllerBlock):
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._all_started = False
+        if not fits(nom, tube.n, tube.m):
+            self._lib = None
         if self._lib is not None:
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
                                      projected=self.projected,
@@ -314,7 +326,7 @@ class TubeController(ControllerBlock):
         np.copyto(b.X, self.u["x"])  # (N, n), or (n,) broadcast into N = 1
         if self.tube.E is not None:
             np.copyto(b.D, self.u["d"])
-        refused = call()
+        refused = checked(call())
         if refused:  # their nominal move needs the QP: the numpy path, which has it
             idx = b.rej[:refused].copy()
             U[idx], status, out = self._solve(idx)

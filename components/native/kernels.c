@@ -10,6 +10,13 @@
 #include <stdint.h>
 #include <string.h>
 
+#define PI 3.141592653589793238462643383279502884
+
+/* numpy's maximum and minimum: a NaN in either argument gives NaN (C's fmax/fmin
+ * would drop it and turn a NaN input into a finite output). */
+static double nmax(double a, double b) { return (a != a || a > b) ? a : b; }
+static double nmin(double a, double b) { return (a != a || a < b) ? a : b; }
+
 /* numpy's float remainder (the sign of the divisor, Python semantics). */
 static double py_mod(double a, double b) {
     double r = fmod(a, b);
@@ -108,10 +115,10 @@ static int tube_select(int N, const int64_t *mode, int64_t code, int n, int m, i
         for (int j = m; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
         /* the first increment against the exact bounds of u_k = v_k + K e_k */
         for (int j = 0; j < m; j++) {
-            ulo[j] = fmax(u_min[j], up[j] + du_min[j]);
-            uhi[j] = fmin(u_max[j], up[j] + du_max[j]);
+            ulo[j] = nmax(u_min[j], up[j] + du_min[j]);
+            uhi[j] = nmin(u_max[j], up[j] + du_max[j]);
             const double hi = uhi[j] - ke[j] - vi[j];
-            const double lo = fmin(ulo[j] - ke[j] - vi[j], hi);
+            const double lo = nmin(ulo[j] - ke[j] - vi[j], hi);
             if (ok) ok = fabs(v[j] - 0.5 * (lo + hi)) <= 0.5 * (hi - lo) + 1e-9;
         }
         if (!ok) {
@@ -127,7 +134,7 @@ static int tube_select(int N, const int64_t *mode, int64_t code, int n, int m, i
             U[i * m + j] = u;
         }
         if (o)
-            for (int j = 0; j < m; j++) U[i * m + j] = fmin(fmax(U[i * m + j], ulo[j]), uhi[j]);
+            for (int j = 0; j < m; j++) U[i * m + j] = nmin(nmax(U[i * m + j], ulo[j]), uhi[j]);
         projected[i] += o;
         counts[3 * i]++;
         /* z+ = A z + B V (+ E d) */
@@ -152,7 +159,7 @@ static void position_output(int N, const double *accel, const double *state, con
     for (int i = 0; i < N; i++) {
         const double a0 = accel[3 * i] - d_hat[3 * i], a1i = accel[3 * i + 1] - d_hat[3 * i + 1];
         const double a2i = accel[3 * i + 2] - d_hat[3 * i + 2];
-        double a3 = fmax(a2i + g, f_lo / mass);
+        double a3 = nmax(a2i + g, f_lo / mass);
         const double horiz = hypot(a0, a1i), hmax = a3 * tan_tilt;
         const double scale = horiz > hmax ? hmax / (horiz > 0 ? horiz : 1.0) : 1.0;
         const double ax = a0 * scale, ay = a1i * scale, az = a3 - g;
@@ -161,7 +168,7 @@ static void position_output(int N, const double *accel, const double *state, con
         const double b1 = ax * c + ay * s, b2 = ax * s - ay * c;
         const double theta = atan2(b1, a3), phi = atan2(b2, hypot(b1, a3));
         const double f = mass * a3 / (cos(phi) * cos(theta));
-        f_t[i] = fmin(fmax(f, f_lo), f_hi);
+        f_t[i] = nmin(nmax(f, f_lo), f_hi);
         att[3 * i] = phi;
         att[3 * i + 1] = theta;
         att[3 * i + 2] = p[5];
@@ -205,7 +212,7 @@ static void attitude_error(int N, int started, double dt, const double *state, c
         const double *x = state + 12 * i, *r = ref + 3 * i, *pr = prev_ref + 3 * i;
         double *o = xi + 6 * i;
         for (int j = 0; j < 3; j++) o[j] = x[6 + j] - r[j];
-        o[2] = py_mod(o[2] + M_PI, 2 * M_PI) - M_PI;
+        o[2] = py_mod(o[2] + PI, 2 * PI) - PI;
         for (int j = 0; j < 3; j++) o[3 + j] = started ? x[9 + j] - (r[j] - pr[j]) / dt : x[9 + j];
     }
 }
@@ -282,7 +289,7 @@ static void mixer_output(int N, const double *f_t, const double *tau, const doub
             } else {
                 double raw = 0.0;
                 for (int q = 0; q < 4; q++) raw += c[q] * UT[4 * q + j];
-                v = fmin(fmax(raw, 0.0), t_max);
+                v = nmin(nmax(raw, 0.0), t_max);
                 n += v != raw;
             }
             Ti[j] = eta ? v * eta[4 * i + j] : v;
