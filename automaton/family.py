@@ -119,11 +119,15 @@ class HybridFamily(Block):
         self.t_entry = np.full(N, -np.inf)
         self.jump_count = np.zeros(N, dtype=np.int64)
         self._armed = np.ones((len(self._edges), N), dtype=bool)  # (E, N): rows contiguous
+        # One row of guard values per distinct guard (edges may share one), and whether
+        # every guard has an edge out of every mode (then each round evaluates them all).
+        self._guard_edges = list({id(e.guard): e for e in self._edges
+                                  if e.guard is not None}.values())
+        self._every_mode_guarded = all(
+            {e.source for e in self._edges if e.guard is g.guard} == set(self.mode_names)
+            for g in self._guard_edges)
         self._lib = choose(kernel, family_kernel)
         if self._lib is not None:
-            # One row of guard values per distinct guard (edges may share one).
-            self._guard_edges = list({id(e.guard): e for e in self._edges
-                                      if e.guard is not None}.values())
             guards = [e.guard for e in self._guard_edges]
             gidx = [next((r for r, g in enumerate(guards) if e.guard is g), -1)
                     for e in self._edges]
@@ -193,8 +197,12 @@ class HybridFamily(Block):
         """The guards of a round, evaluated once each at its start (before its jumps and
         resets, so edges see one state whatever their order) and only those of edges
         whose source mode has an instance."""
-        occupied = np.bincount(self.mode_index, minlength=len(self.mode_names)) > 0
         cache: dict[int, tuple[np.ndarray, bool]] = {}
+        if self._every_mode_guarded:  # each guard leaves every mode: no occupancy to test
+            for e in self._guard_edges:
+                self._guard_values(e, t, cache, nan)
+            return cache
+        occupied = np.bincount(self.mode_index, minlength=len(self.mode_names)) > 0
         for e, src in zip(self._edges, self._src.tolist()):
             if e.guard is not None and occupied[src]:
                 self._guard_values(e, t, cache, nan)

@@ -281,7 +281,7 @@ class TubeController(ControllerBlock):
         self.plans = np.zeros((N, nom.Nc * nom.m))
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
-        self._all_started = False
+        self._first_call = True
         if not fits(nom, tube.n, tube.m):
             self._lib = None
         if self._lib is not None:
@@ -297,7 +297,7 @@ class TubeController(ControllerBlock):
         self.z[:], self.v[:], self.plans[:] = 0.0, 0.0, 0.0
         self.started[:] = False
         self.projected[:] = 0
-        self._all_started = False
+        self._first_call = True
         self.tube.nominal.backend.reset()
 
     def enter(self, idx: Index, t: float) -> None:
@@ -315,13 +315,14 @@ class TubeController(ControllerBlock):
         return U
 
     def _control_into(self, t, call, U) -> None:
-        if not self._all_started:  # instances starting in this mode (not by a switch)
+        if self._first_call:
+            # Instances that start in this mode (a switch starts the others as they enter).
             served = np.ones(self.N, dtype=bool) if call.modes is None else \
                 call.modes == call.code
             fresh = served & ~self.started
             if fresh.any():
                 self.enter(np.flatnonzero(fresh), t)
-            self._all_started = bool(self.started.all())
+            self._first_call = False
         b = self._cb
         np.copyto(b.X, self.u["x"])  # (N, n), or (n,) broadcast into N = 1
         if self.tube.E is not None:
@@ -351,7 +352,7 @@ class TubeController(ControllerBlock):
         z, v, plans, started, projected = state
         self.z[:], self.v[:], self.plans[:] = z, v, plans
         self.started[:], self.projected[:] = started, projected
-        self._all_started = bool(self.started.all())
+        self._first_call = True
 
 
 class SwitchingController(HybridFamily):

@@ -36,6 +36,8 @@ import numpy as np
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.validate import as_array, positive_int
 
+from ..native import checked
+
 __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "LinearMPC", "SolveStats"]
 
 #: Status codes of :meth:`LinearMPC.solve_rows`, one per row.
@@ -395,8 +397,6 @@ class LinearMPC:
     def solve_instances(self, call, b, U: np.ndarray) -> None:
         """Run a :meth:`kernel_call`; the instances that fail the box test go to the QP
         here, as in :meth:`solve_rows`."""
-        from ..native import checked
-
         for i in b.rej[:checked(call())].tolist():
             b.plans[i], status = self._qp(b.Z[i], b.plans[i], None)
             U[i] = b.U_prev[i] + b.plans[i, :self.m]
