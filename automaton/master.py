@@ -192,10 +192,11 @@ class Master:
             wires[c.dst].append((d.blocks[c.dst].u, c.dst_port, d.blocks[c.src].y, c.src_port))
         plan = [(b, self._ratio[b.name], tuple(wires[b.name]), b.feedthrough) for b in blocks]
         gauss_seidel = self.scheme == "gauss-seidel"
-        # Gauss-Seidel wires a feedthrough block's inputs before its output, so the step
-        # pass can skip those whose do_step is Block's no-op (gains, sums).
-        stepped = [p for p in plan if not (gauss_seidel and p[3] and
-                                           type(p[0]).do_step is Block.do_step)]
+        # Gauss-Seidel wires a feedthrough block's inputs before its output, with values
+        # final for t_k: its step needs no second wiring, and a block whose do_step is
+        # Block's no-op (gains, sums) no step call at all.
+        stepped = [(b, n, () if gauss_seidel and ft else ws, ft) for b, n, ws, ft in plan
+                   if not (gauss_seidel and ft and type(b).do_step is Block.do_step)]
         check = _OutputCheck(blocks) if self.check_outputs else None
 
         times = t0 + h * np.arange(n_steps + 1)
