@@ -471,3 +471,21 @@ def test_rollback_on_the_compiled_blocks_equals_numpy():
         for a, b in zip(*outs):
             for p in a:
                 np.testing.assert_allclose(a[p], b[p], rtol=0, atol=TOL)
+
+
+def test_the_tube_nominal_state_is_flushed_to_zero_before_subnormals():
+    """The nominal system converges geometrically to 0; both paths flush it below TINY,
+    so a long stay in the tube never computes on subnormal numbers (~100x slower)."""
+    from components.control.tube import TINY
+
+    _, tube = _designs()
+    c, n = _twins(lambda k: TubeController("t", tube, instances=2, period=0.01, kernel=k))
+    for b in (c, n):
+        b.initialize(0.0)
+        for k in range(6000):  # it shrinks about 1e-16 times in 500 steps
+            b.u["x"] = np.full((2, 6), 1e-3) if k == 0 else np.zeros((2, 6))
+            b.output(k * 0.01)
+        tiny = np.abs(np.hstack([b.z, b.v]))
+        assert not ((tiny > 0) & (tiny < TINY)).any()
+        assert (b.z == 0).all() and (b.v == 0).all()
+    np.testing.assert_array_equal(c.y["u"], n.y["u"])

@@ -24,6 +24,10 @@ from .mpc import LinearMPC
 __all__ = ["MRPISet", "mrpi_outer", "TubeMPC", "lqr_gain"]
 
 
+#: Nominal states and inputs below this magnitude are flushed to 0 (see solve_rows).
+TINY = 1e-150
+
+
 def lqr_gain(A, B, Q, R) -> np.ndarray:
     """K (m, n) for u = K x minimising sum x'Qx + u'Ru (the discrete LQR, K = -K_lqr).
 
@@ -234,6 +238,12 @@ class TubeMPC:
         z[:] = z @ self._AT + V @ self._BT if d is None else \
             z @ self._AT + V @ self._BT + d @ self._ET
         v_prev[:] = V
+        # The nominal system converges geometrically to 0: below TINY, meaningless for any
+        # physical state, it is flushed to 0 before it reaches the subnormal numbers,
+        # whose arithmetic is about 100 times slower on common CPUs (the kernel does
+        # the same).
+        z[np.abs(z) < TINY] = 0.0
+        v_prev[np.abs(v_prev) < TINY] = 0.0
         return U, status, out
 
     def kernel_call(self, lib, b, modes: np.ndarray | None, code: int, U: np.ndarray):

@@ -11,6 +11,7 @@
 #include <string.h>
 
 #define PI 3.141592653589793238462643383279502884
+#define TINY 1e-150 /* components.control.tube.TINY */
 
 /* numpy's maximum and minimum: a NaN in either argument gives NaN (C's fmax/fmin
  * would drop it and turn a NaN input into a finite output). */
@@ -145,7 +146,10 @@ static int tube_select(int N, const int64_t *mode, int64_t code, int n, int m, i
             for (int c = 0; c < n; c++) zn[c] += vi[q] * BT[q * n + c];
         for (int q = 0; q < ndist; q++)
             for (int c = 0; c < n; c++) zn[c] += z[n + m + q] * ET[q * n + c];
-        memcpy(zi, zn, n * sizeof(double));
+        /* flushed to 0 below TINY, as components.control.tube does (subnormals are slow) */
+        for (int c = 0; c < n; c++) zi[c] = fabs(zn[c]) < TINY ? 0.0 : zn[c];
+        for (int j = 0; j < m; j++)
+            if (fabs(vi[j]) < TINY) vi[j] = 0.0;
     }
     return refused;
 }
