@@ -135,7 +135,7 @@ class HybridFamily(Block):
                                    t=(1,))
             self._round = Call(
                 self._lib.k_family_round, N, len(self._edges),
-                np.array(self._order, dtype=np.int64), self._src.astype(np.int64),
+                np.array(self._order, dtype=np.int64), self._src,
                 np.array([float(e.direction) for e in self._edges]),
                 np.array([float(e.hysteresis) for e in self._edges]),
                 np.array([float(e.dwell) for e in self._edges]), np.array(gidx, dtype=np.int64),
@@ -255,10 +255,7 @@ class HybridFamily(Block):
                 return
             last = jumped.copy()
             jumped[:] = False
-        many = np.flatnonzero(last).tolist()
-        raise ZenoError(f"family {self.name!r}: instance(s) {many} jumped more than "
-                        f"{self.max_jumps} times at t = {t:.9g} s (Zeno); add a hysteresis "
-                        f"band or a dwell time.", t=t, block=self.name)
+        raise self._zeno(t, last)
 
     def _settle_c(self, t: float) -> None:
         """:meth:`settle` with each round's arithmetic in one compiled call; the guards
@@ -287,10 +284,13 @@ class HybridFamily(Block):
                     e = self._edges[i]
                     self._jump(i, t, idx, None if e.guard is None else cache[id(e.guard)][0])
             last = fired >= 0
+        raise self._zeno(t, last)
+
+    def _zeno(self, t: float, last: np.ndarray) -> ZenoError:
         many = np.flatnonzero(last).tolist()
-        raise ZenoError(f"family {self.name!r}: instance(s) {many} jumped more than "
-                        f"{self.max_jumps} times at t = {t:.9g} s (Zeno); add a hysteresis "
-                        f"band or a dwell time.", t=t, block=self.name)
+        return ZenoError(f"family {self.name!r}: instance(s) {many} jumped more than "
+                         f"{self.max_jumps} times at t = {t:.9g} s (Zeno); add a hysteresis "
+                         f"band or a dwell time.", t=t, block=self.name)
 
     def _jump(self, i: int, t: float, idx: np.ndarray, g: np.ndarray | None) -> None:
         e = self._edges[i]

@@ -94,7 +94,7 @@ class ControllerBlock(Block):
 
     def _buffers(self, **specs) -> Buffers:
         """The kernel's buffers: ``specs``, ``U_prev``, the counts, the refused list and
-        the output pair ``U0``/``U1`` of a lone block."""
+        the output pair ``U0``/``U1`` of a lone block (its calls are ``self._lone``)."""
         N = self.N
         return Buffers(**specs, U_prev=self.u_prev, counts=self._counts,
                        rej=np.zeros(N, np.int64), U0=(N, self.m), U1=(N, self.m))
@@ -130,8 +130,6 @@ class ControllerBlock(Block):
 
     def output(self, t: float) -> None:
         if self._lib is not None:
-            if not hasattr(self, "_lone"):
-                self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
             self._flip ^= 1
             U = self._lone[self._flip].out
             self._control_into(t, self._lone[self._flip], U)
@@ -223,6 +221,7 @@ class MPCController(ControllerBlock):
             ne = mpc.nz - mpc.n - mpc.m
             self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
                                      extra=(self.N, ne) if ne else None)
+            self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
         return self.mpc.kernel_call(self._lib, self._cb, modes, code, U)
@@ -288,6 +287,7 @@ class TubeController(ControllerBlock):
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
                                      projected=self.projected,
                                      D=None if tube.E is None else (N, nom.nd))
+            self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
         return self.tube.kernel_call(self._lib, self._cb, modes, code, U)
@@ -333,7 +333,6 @@ class TubeController(ControllerBlock):
             U[idx], status, out = self._solve(idx)
             self._counts[idx, status] += 1
             self.projected[idx[out]] += 1
-
 
     def _solve(self, idx: Index) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The numpy tube step of instances ``idx`` (the reference of the kernel)."""
