@@ -31,8 +31,9 @@ from components.quadrotor.position import PositionLayer
 
 TOL = 1e-12
 
-_CC = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-pytestmark = pytest.mark.skipif(_CC is None, reason="no C compiler for the kernels")
+_CC = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")  # as the build
+pytestmark = pytest.mark.skipif(_CC is None or shutil.which(_CC) is None,
+                                reason="no C compiler for the kernels")
 
 
 def test_the_kernels_build_where_there_is_a_compiler():
