@@ -7,7 +7,7 @@ from .blocks import (Affine, Constant, Gain, NonlinearIOBlock, ODEBlock, Recorde
 from .diagram import Connection, Diagram
 from .exceptions import (AlgebraicLoopError, FMUError, HycosimError, ParameterError, ShapeError,
                          SimulationError, WiringError, ZenoError)
-from .family import HybridFamily
+from .family import HybridFamily, InfNormGuard
 from .hybrid import Edge, HybridAutomaton, Mode
 from .integrate import rk4, rk4_step
 from .master import Master, simulate
@@ -19,6 +19,7 @@ __all__ = [
     "Sum", "Table", "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError",
     "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",
-    "HybridAutomaton", "HybridFamily", "Mode", "rk4", "rk4_step", "Master", "simulate", "Jump",
+    "HybridAutomaton", "HybridFamily", "InfNormGuard", "Mode", "rk4", "rk4_step", "Master",
+    "simulate", "Jump",
     "Trace",
 ]

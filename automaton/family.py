@@ -27,7 +27,9 @@ Guards are vectorised: ``guard(t, x, u) -> (N,)`` with ``x`` the family's
 continuous state ``(N, n)`` (may have n = 0) and ``u`` its input dict. In
 each round every guard of an edge leaving an occupied mode is evaluated once,
 at the start of the round: the jumps of one round are simultaneous (their
-resets do not change what the other edges of the round see). A
+resets do not change what the other edges of the round see). A guard of the
+form ``max_j |u[port][:, j]| - offset`` is best given as an
+:class:`InfNormGuard`, which the compiled round evaluates itself. A
 reset is ``reset(t, x, u, idx) -> (len(idx), n)`` (or ``None`` to keep ``x``)
 for the instances ``idx`` that take the edge. Continuous flows and located
 events are :class:`~automaton.hybrid.HybridAutomaton`'s; a family is for
@@ -40,14 +42,33 @@ from typing import Callable, Mapping, Sequence, cast
 
 import numpy as np
 
-from .block import Block, PortSpec
+from .block import Block, PortSpec, port_shape
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .hybrid import Edge, check_edges
 from .native import Buffers, Call, choose, family_kernel
 from .trace import Jump
 from .validate import positive_int
 
-__all__ = ["HybridFamily"]
+__all__ = ["HybridFamily", "InfNormGuard"]
+
+
+class InfNormGuard:
+    """The guard ``g_i = max_{lo <= j < hi} |u[port][i, j]| - offset``: an infinity norm
+    over columns ``lo..hi-1`` of an input, less a threshold (the form of the paper's
+    S = ||e_Theta||_inf - eps). A family's compiled round evaluates it itself; called,
+    ``guard(t, x, u)`` is the numpy reference.
+    """
+
+    def __init__(self, port: str, columns: tuple[int, int], offset: float):
+        lo, hi = (int(c) for c in columns)
+        if not 0 <= lo < hi:
+            raise ParameterError(f"`columns` must be (lo, hi) with 0 <= lo < hi; got "
+                                 f"{columns!r}.")
+        self.port, self.lo, self.hi = str(port), lo, hi
+        self.offset = float(offset)
+
+    def __call__(self, t: float, x: np.ndarray, u: Mapping[str, np.ndarray]) -> np.ndarray:
+        return np.abs(u[self.port][:, self.lo:self.hi]).max(axis=1) - self.offset
 
 
 class HybridFamily(Block):
@@ -75,8 +96,9 @@ class HybridFamily(Block):
     max_jumps : int
         Cap on cascaded jump rounds at one instant.
     kernel : {'auto', 'c', 'numpy'}
-        Each round's arithmetic (arming, firing, dwell) compiled
-        (:mod:`automaton.native`) or in numpy; the guards are Python either way.
+        Each round's arithmetic (arming, firing, dwell, the jumps' bookkeeping and
+        :class:`InfNormGuard` values) compiled (:mod:`automaton.native`) or in numpy;
+        other guards, resets and records are Python either way.
     """
 
     def __init__(self, name: str, instances: int, modes: Sequence[str], edges: Sequence[Edge],
@@ -132,14 +154,29 @@ class HybridFamily(Block):
             gidx = [next((r for r, g in enumerate(guards) if e.guard is g), -1)
                     for e in self._edges]
             self._cb = b = Buffers(G=(max(len(guards), 1), N), fired=np.zeros(N, np.int64),
-                                   t=(1,))
+                                   nfire=np.zeros(len(self._edges), np.int64), t=(1,))
+            # Rows of G the kernel computes itself from a copy of the input it reads.
+            norms = [(r, g) for r, g in enumerate(guards) if isinstance(g, InfNormGuard)
+                     and g.port in self.inputs
+                     and g.hi <= port_shape(self.inputs[g.port])[-1]]
+            self._norm_ids = {id(g) for _, g in norms}
+            self._norm_in = {g.port: np.zeros((N, port_shape(self.inputs[g.port])[-1]))
+                             for _, g in norms}
+            self._norm_rows = [(r, self._guard_edges[r]) for r, _ in norms]
+            spec = [np.array(v, dtype=np.int64) for v in
+                    ([r for r, _ in norms], [self._norm_in[g.port].ctypes.data for _, g in norms],
+                     [self._norm_in[g.port].shape[1] for _, g in norms],
+                     [g.lo for _, g in norms], [g.hi for _, g in norms])]
             self._round = Call(
                 self._lib.k_family_round, N, len(self._edges),
-                np.array(self._order, dtype=np.int64), self._src,
+                np.array(self._order, dtype=np.int64), self._src, self._dst,
                 np.array([float(e.direction) for e in self._edges]),
                 np.array([float(e.hysteresis) for e in self._edges]),
                 np.array([float(e.dwell) for e in self._edges]), np.array(gidx, dtype=np.int64),
-                b.G, self.mode_index, self._armed.view(np.uint8), self.t_entry, b.fired, b.t)
+                b.G, self.mode_index, self._armed.view(np.uint8), self.t_entry,
+                self.jump_count, b.fired, b.nfire, b.t, len(norms), *spec,
+                np.array([g.offset for _, g in norms]))
+            self._round.keep += list(self._norm_in.values())
         self.reset_state()
 
     # -- state --------------------------------------------------------------------------------
@@ -193,18 +230,20 @@ class HybridFamily(Block):
         """What the guards get as ``u`` (the input dict; subclasses may reshape it)."""
         return self.u
 
-    def _round_guards(self, t: float, nan: bool = True) -> dict[int, tuple[np.ndarray, bool]]:
+    def _round_guards(self, t: float, nan: bool = True, skip: frozenset | set = frozenset()
+                      ) -> dict[int, tuple[np.ndarray, bool]]:
         """The guards of a round, evaluated once each at its start (before its jumps and
         resets, so edges see one state whatever their order) and only those of edges
-        whose source mode has an instance."""
+        whose source mode has an instance; the guards in ``skip`` (by id) are not."""
         cache: dict[int, tuple[np.ndarray, bool]] = {}
         if self._every_mode_guarded:  # each guard leaves every mode: no occupancy to test
             for e in self._guard_edges:
-                self._guard_values(e, t, cache, nan)
+                if id(e.guard) not in skip:
+                    self._guard_values(e, t, cache, nan)
             return cache
         occupied = np.bincount(self.mode_index, minlength=len(self.mode_names)) > 0
         for e, src in zip(self._edges, self._src.tolist()):
-            if e.guard is not None and occupied[src]:
+            if e.guard is not None and occupied[src] and id(e.guard) not in skip:
                 self._guard_values(e, t, cache, nan)
         return cache
 
@@ -263,12 +302,18 @@ class HybridFamily(Block):
         b, lib = self._cb, self._lib
         b.t[0] = t
         for _ in range(self.max_jumps + 1):
-            cache = self._round_guards(t, nan=False)
+            cache = self._round_guards(t, nan=False, skip=self._norm_ids)
             for r, e in enumerate(self._guard_edges):
                 hit = cache.get(id(e.guard))
                 if hit is not None:  # else no instance is in a mode this guard leaves
                     b.G[r] = hit[0]
+            if self._norm_in:
+                inputs = self._guard_inputs()
+                for port, buf in self._norm_in.items():
+                    np.copyto(buf, inputs[port])
             n = self._round()
+            for r, e in self._norm_rows:  # the kernel's guard values, for the jump records
+                cache[id(e.guard)] = (b.G[r], False)
             if n < 0:  # a NaN guard where its edge applies: the numpy round names it
                 self._lib = None
                 try:
@@ -278,11 +323,11 @@ class HybridFamily(Block):
             if n == 0:
                 return
             fired = b.fired.copy()
-            for i in self._order:
-                idx = np.flatnonzero(fired == i)
-                if idx.size:
+            for i in self._order:  # the kernel took the jumps: resets, records, hooks here
+                if b.nfire[i]:
                     e = self._edges[i]
-                    self._jump(i, t, idx, None if e.guard is None else cache[id(e.guard)][0])
+                    self._taken(i, t, np.flatnonzero(fired == i),
+                                None if e.guard is None else cache[id(e.guard)][0])
             last = fired >= 0
         raise self._zeno(t, last)
 
@@ -293,16 +338,21 @@ class HybridFamily(Block):
                          f"band or a dwell time.", t=t, block=self.name)
 
     def _jump(self, i: int, t: float, idx: np.ndarray, g: np.ndarray | None) -> None:
-        e = self._edges[i]
-        if e.reset is not None:
-            rows = e.reset(t, self.x, self.u, idx)
-            if rows is not None:
-                self.x[idx] = np.asarray(rows, dtype=float)
         self.mode_index[idx] = self._dst[i]
         self.t_entry[idx] = t
         self.jump_count[idx] += 1
         self._armed[:, idx] = True
         self._armed[i, idx] = False
+        self._taken(i, t, idx, g)
+
+    def _taken(self, i: int, t: float, idx: np.ndarray, g: np.ndarray | None) -> None:
+        """Instances ``idx`` have taken edge ``i`` (modes, entry times, counters and
+        arming updated): apply its reset, record the jumps, run the entry hook."""
+        e = self._edges[i]
+        if e.reset is not None:
+            rows = e.reset(t, self.x, self.u, idx)
+            if rows is not None:
+                self.x[idx] = np.asarray(rows, dtype=float)
         for k in idx.tolist():
             self.jumps.append(Jump(self.name, float(t), int(self.jump_count[k]), e.label,
                                    e.source, e.target, 0.0 if g is None else float(g[k]),

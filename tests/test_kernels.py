@@ -490,3 +490,35 @@ def test_the_tube_nominal_state_is_flushed_to_zero_before_subnormals():
         assert not ((tiny > 0) & (tiny < TINY)).any()
         assert (b.z == 0).all() and (b.v == 0).all()
     np.testing.assert_array_equal(c.y["u"], n.y["u"])
+
+
+def test_inf_norm_guard_in_the_compiled_round_equals_its_numpy_call():
+    """The round computes InfNormGuard rows itself; values, jumps (with the guard values
+    recorded) and the NaN error match the numpy round, and bad columns are refused."""
+    from automaton.family import InfNormGuard
+
+    rng = np.random.default_rng(11)
+    g = InfNormGuard("x", (1, 4), 0.5)
+    X = rng.normal(0, 0.5, (6, 5))
+    np.testing.assert_array_equal(g(0.0, None, {"x": X}), np.abs(X[:, 1:4]).max(axis=1) - 0.5)
+    fams = [HybridFamily("f", 6, ["A", "B"], [Edge("A", "B", g, hysteresis=0.05),
+                                               Edge("B", "A", g, -1, dwell=0.02)], "A",
+                         inputs={"x": (6, 5)}, feedthrough=True, kernel=k) for k in ("c", "numpy")]
+    assert fams[0]._norm_ids == {id(g)}
+    for f in fams:
+        f.initialize(0.0)
+    for k in range(60):
+        X = rng.normal(0, 0.5, (6, 5))
+        for f in fams:
+            f.u["x"] = X.copy()
+            f.settle(k * 0.01)
+        np.testing.assert_array_equal(fams[0].mode_index, fams[1].mode_index)
+    c, n = ([(j.t, j.instance, j.edge, j.j, j.guard) for j in f.jumps] for f in fams)
+    assert c == n and len(n) > 20
+    for f in fams:
+        f.u["x"] = np.where(np.arange(5) == 2, np.nan, 0.0) * np.ones((6, 1))
+        with pytest.raises(SimulationError, match=r"the guard of edge '(A->B|B->A)' is NaN"):
+            f.settle(1.0)
+    with pytest.raises(ParameterError, match=r"`columns` must be \(lo, hi\) with 0 <= lo < hi; "
+                                             r"got \(3, 3\)"):
+        InfNormGuard("x", (3, 3), 0.1)

@@ -9,15 +9,39 @@
  * instance has been dwell[e] in its mode. A timed edge (gidx[e] < 0) fires when
  * armed (and the dwell holds). The first edge that fires is the instance's jump
  * this round: fired[i] = e, else -1; later edges are not visited for it.
- * Returns the number of instances that fire, or -1 if a guard is NaN where its
- * edge applies (the caller reports it). */
+ * When no guard is NaN the jumps are then taken (HybridFamily._jump's bookkeeping):
+ * mode[i] = dst[e], t_entry[i] = t, jump_count[i] += 1, every edge armed again for i
+ * but e, and nfire[e] counts the instances that took e. Returns the number of
+ * instances that fire, or -1 (nothing taken) if a guard is NaN where its edge
+ * applies (the caller reports it). */
 #include <math.h>
 #include <stdint.h>
 
-static int family_round(int N, int E, const int64_t *order, const int64_t *src, const double *dir,
-                 const double *hyst, const double *dwell, const int64_t *gidx, const double *G,
-                 const int64_t *mode, uint8_t *armed, const double *t_entry, int64_t *fired,
-                 double t) {
+/* Guard rows the round computes itself (automaton.family.InfNormGuard): for r < NR,
+ * G[row[r], i] = max over columns lo[r] <= j < hi[r] of |X_r[i, j]| - offset[r], with X_r
+ * the (N x k[r]) array at address buf[r]. A NaN entry gives NaN. */
+static void norm_rows(int N, int NR, const int64_t *row, const int64_t *buf, const int64_t *k,
+                      const int64_t *lo, const int64_t *hi, const double *offset, double *G) {
+    for (int r = 0; r < NR; r++) {
+        const double *X = (const double *)(intptr_t)buf[r];
+        double *g = G + row[r] * N;
+        for (int i = 0; i < N; i++) {
+            const double *x = X + i * k[r];
+            double m = -INFINITY;
+            for (int64_t j = lo[r]; j < hi[r]; j++) {
+                const double v = fabs(x[j]);
+                m = (v != v || v > m) ? v : m;  /* numpy's max: NaN wins */
+            }
+            g[i] = m - offset[r];
+        }
+    }
+}
+
+static int family_round(int N, int E, const int64_t *order, const int64_t *src,
+                        const int64_t *dst, const double *dir, const double *hyst,
+                        const double *dwell, const int64_t *gidx, const double *G,
+                        int64_t *mode, uint8_t *armed, double *t_entry, int64_t *jump_count,
+                        int64_t *fired, int64_t *nfire, double t) {
     int count = 0;
     for (int i = 0; i < N; i++) {
         fired[i] = -1;
@@ -43,16 +67,24 @@ static int family_round(int N, int E, const int64_t *order, const int64_t *src, 
             }
         }
     }
+    for (int e = 0; e < E; e++) nfire[e] = 0;
+    for (int i = 0; count && i < N; i++) {
+        const int64_t e = fired[i];
+        if (e < 0) continue;
+        mode[i] = dst[e];
+        t_entry[i] = t;
+        jump_count[i]++;
+        for (int q = 0; q < E; q++) armed[q * N + i] = q != e;
+        nfire[e]++;
+    }
     return count;
 }
 
-/* The entry point: the parameters above in order as int64 words (t by its address). */
+/* The entry point: the parameters above in order as int64 words (t by its address),
+ * then NR and the norm_rows arrays; those rows of G are computed first. */
+#define W(k) ((void *)(intptr_t)a[k])
 int k_family_round(const int64_t *a) {
-    return family_round((int)a[0], (int)a[1], (const int64_t *)(intptr_t)a[2],
-                        (const int64_t *)(intptr_t)a[3], (const double *)(intptr_t)a[4],
-                        (const double *)(intptr_t)a[5], (const double *)(intptr_t)a[6],
-                        (const int64_t *)(intptr_t)a[7], (const double *)(intptr_t)a[8],
-                        (const int64_t *)(intptr_t)a[9], (uint8_t *)(intptr_t)a[10],
-                        (const double *)(intptr_t)a[11], (int64_t *)(intptr_t)a[12],
-                        *(const double *)(intptr_t)a[13]);
+    norm_rows((int)a[0], (int)a[17], W(18), W(19), W(20), W(21), W(22), W(23), W(9));
+    return family_round((int)a[0], (int)a[1], W(2), W(3), W(4), W(5), W(6), W(7), W(8), W(9),
+                        W(10), W(11), W(12), W(13), W(14), W(15), *(const double *)W(16));
 }

@@ -301,7 +301,9 @@ class TubeController(ControllerBlock):
         self.tube.nominal.backend.reset()
 
     def enter(self, idx: Index, t: float) -> None:
-        self.z[idx], self.v[idx] = self.tube.start_rows(self.rows("x")[idx], self.u_prev[idx])
+        nom = self.tube.nominal  # start_rows, without its copies (a switch enters often)
+        self.z[idx] = self.rows("x")[idx]
+        self.v[idx] = np.minimum(np.maximum(self.u_prev[idx], nom.u_min), nom.u_max)
         self.started[idx] = True
 
     def _control(self, t: float, idx: Index) -> np.ndarray:

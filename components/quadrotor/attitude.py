@@ -16,6 +16,7 @@ import numpy as np
 
 from automaton.block import Block
 from automaton.exceptions import ParameterError
+from automaton.family import InfNormGuard
 from automaton.hybrid import Edge
 from automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
@@ -136,8 +137,7 @@ def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps:
         from automaton.exceptions import ParameterError
         raise ParameterError(f"`dwell_edges` must be 'both' or 'to-mpc'; got {dwell_edges!r}.")
 
-    def guard(t, x, u):
-        return np.abs(u["x"][:, :3]).max(axis=1) - eps
+    guard = InfNormGuard("x", (0, 3), eps)  # S = ||e_Theta||_inf - eps, per agent
 
     ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt,
                                   kernel=kernel),
