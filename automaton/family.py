@@ -301,17 +301,21 @@ class HybridFamily(Block):
         are evaluated here, once per round, and the jumps taken here."""
         b, lib = self._cb, self._lib
         b.t[0] = t
+        py_guards = len(self._norm_ids) < len(self._guard_edges)
         for _ in range(self.max_jumps + 1):
-            cache = self._round_guards(t, nan=False, skip=self._norm_ids)
-            for r, e in enumerate(self._guard_edges):
-                hit = cache.get(id(e.guard))
-                if hit is not None:  # else no instance is in a mode this guard leaves
-                    b.G[r] = hit[0]
+            cache = self._round_guards(t, nan=False, skip=self._norm_ids) if py_guards else {}
+            if py_guards:
+                for r, e in enumerate(self._guard_edges):
+                    hit = cache.get(id(e.guard))
+                    if hit is not None:  # else no instance is in a mode this guard leaves
+                        b.G[r] = hit[0]
             if self._norm_in:
                 inputs = self._guard_inputs()
                 for port, buf in self._norm_in.items():
                     np.copyto(buf, inputs[port])
             n = self._round()
+            if n == 0:
+                return
             for r, e in self._norm_rows:  # the kernel's guard values, for the jump records
                 cache[id(e.guard)] = (b.G[r], False)
             if n < 0:  # a NaN guard where its edge applies: the numpy round names it
@@ -320,8 +324,6 @@ class HybridFamily(Block):
                     return self.settle(t)
                 finally:
                     self._lib = lib
-            if n == 0:
-                return
             fired = b.fired.copy()
             for i in self._order:  # the kernel took the jumps: resets, records, hooks here
                 if b.nfire[i]:

@@ -209,15 +209,19 @@ static void position_observer(int N, int has_prev, const double *state, const do
 }
 
 /* components.quadrotor.attitude.AttitudeError.output: xi = [e, e'], the yaw error
- * wrapped to [-pi, pi), e' by a backward difference of the reference. */
+ * wrapped to [-pi, pi), e' by a backward difference of the reference; prev_ref then
+ * holds this reference. */
 static void attitude_error(int N, int started, double dt, const double *state, const double *ref,
-                    const double *prev_ref, double *xi) {
+                           double *prev_ref, double *xi) {
     for (int i = 0; i < N; i++) {
-        const double *x = state + 12 * i, *r = ref + 3 * i, *pr = prev_ref + 3 * i;
-        double *o = xi + 6 * i;
+        const double *x = state + 12 * i, *r = ref + 3 * i;
+        double *pr = prev_ref + 3 * i, *o = xi + 6 * i;
         for (int j = 0; j < 3; j++) o[j] = x[6 + j] - r[j];
         o[2] = py_mod(o[2] + PI, 2 * PI) - PI;
-        for (int j = 0; j < 3; j++) o[3 + j] = started ? x[9 + j] - (r[j] - pr[j]) / dt : x[9 + j];
+        for (int j = 0; j < 3; j++) {
+            o[3 + j] = started ? x[9 + j] - (r[j] - pr[j]) / dt : x[9 + j];
+            pr[j] = r[j];  /* the reference of this sample, for the next difference */
+        }
     }
 }
 

@@ -72,7 +72,7 @@ class AttitudeError(Block):
         if self._lib is not None:
             b = self._in = Buffers(state=(self.N, 12), ref=(self.N, 3), dt=np.array([self.dt]))
             self._out = (np.zeros((self.N, 6)), np.zeros((self.N, 6)))
-            self._calls = [Call(self._lib.k_attitude_error, self.N, 0, b.dt, b.state, b.ref,
+            self._calls = [Call(self._lib.k_attitude_error, self.N, 1, b.dt, b.state, b.ref,
                                 self.prev_ref, xi) for xi in self._out]
             self._flip = 0
 
@@ -88,9 +88,12 @@ class AttitudeError(Block):
             call = self._calls[self._flip]
             np.copyto(b.state, X)
             np.copyto(b.ref, ref)
-            call.a[1] = self.started
-            call()
-            self.prev_ref[:] = ref
+            if self.started:
+                call()  # also stores ref into prev_ref
+            else:  # no backward difference at the first sample
+                call.a[1] = 0
+                call()
+                call.a[1] = 1
             self.started = True
             xi = self._out[self._flip]
             self.y["xi"] = xi if self.batched else xi[0]

@@ -94,6 +94,9 @@ class Mixer(Block):
                                 b.t_max, None, None, o.T, o.w, o.sat) for o in self._out]
             # the efficiency tables by identity (they are kept in _eta_at) -> address
             self._eta_ptr = {id(e): e.ctypes.data for _, e in self._eta_at}
+            # the outputs of each buffer set: thrusts, f_t, torque, saturated
+            self._views = [(o.T, o.w[:, :1], o.w[:, 1:], o.sat) if self.batched else
+                           (o.T[0], o.w[0, :1], o.w[0, 1:], o.sat[0]) for o in self._out]
             self._flip = 0
 
     def _eta(self, t: float) -> np.ndarray:
@@ -141,21 +144,18 @@ class Mixer(Block):
     def _output_c(self, t: float) -> None:
         b, N = self._in, self.N
         self._flip ^= 1
-        o = self._out[self._flip]
         np.copyto(b.f_t, self.u["f_t"].reshape(N))
-        np.copyto(b.tau, self.u["torque"].reshape(N, 3))
-        eta = self.efficiency(t)
+        np.copyto(b.tau, self.u["torque"])  # (N, 3), or (3,) broadcast into N = 1
         call = self._calls[self._flip]
-        call.a[6] = 0 if eta is None else self._eta_ptr[id(eta)]
+        if self._eta_at:
+            eta = self.efficiency(t)
+            call.a[6] = 0 if eta is None else self._eta_ptr[id(eta)]
         if self.motor_tau is not None:  # the lag state is a new array each step
             lag = np.ascontiguousarray(self.thrust)  # alive until the call returns
             call.a[7] = lag.ctypes.data
         call()
-        T, w, sat = o.T, o.w, o.sat
-        if self.batched:
-            self.y.update(thrusts=T, f_t=w[:, :1], torque=w[:, 1:], saturated=sat)
-        else:
-            self.y.update(thrusts=T[0], f_t=w[0, :1], torque=w[0, 1:], saturated=sat[0])
+        y = self.y
+        y["thrusts"], y["f_t"], y["torque"], y["saturated"] = self._views[self._flip]
 
     def do_step(self, t: float, h: float) -> None:
         if self.motor_tau is not None:

@@ -171,15 +171,20 @@ class PositionLayer(Block):
         b, u = self._in, self.u
         self._flip ^= 1
         o = self._out[self._flip]
-        np.copyto(b.accel, u["accel"].reshape(self.N, 3))
-        np.copyto(b.state, u["state"].reshape(self.N, 12))
-        np.copyto(b.d_hat, self.d_hat)
+        np.copyto(b.accel, u["accel"])  # (N, 3), or (3,) broadcast into N = 1
+        np.copyto(b.state, u["state"])
+        if self.d_hat is not b.d_hat:  # else the observer's buffer already
+            np.copyto(b.d_hat, self.d_hat)
         b.par[5] = u["psi_ref"][0]
         self._calls[self._flip]()
         self._f_t = o.f_t[:, 0]
-        out = {"f_t": o.f_t, "attitude_ref": o.att, "accel_cmd": o.cmd,
-               "disturbance_estimate": self.d_hat.copy()}
-        self.y.update(out if self.batched else {k: v[0] for k, v in out.items()})
+        y, d_hat = self.y, self.d_hat.copy()
+        if self.batched:
+            y["f_t"], y["attitude_ref"], y["accel_cmd"], y["disturbance_estimate"] = \
+                o.f_t, o.att, o.cmd, d_hat
+        else:
+            y["f_t"], y["attitude_ref"], y["accel_cmd"], y["disturbance_estimate"] = \
+                o.f_t[0], o.att[0], o.cmd[0], d_hat[0]
 
     def get_state(self):
         prev = None if self._prev is None else (self._prev[0].copy(), self._prev[1].copy())
@@ -194,10 +199,11 @@ class PositionLayer(Block):
         if self.bandwidth is None:
             return
         if self._lib is not None:
-            b, N = self._in, self.N
-            np.copyto(b.state, self.u["state"].reshape(N, 12))
+            b = self._in
+            np.copyto(b.state, self.u["state"])
             np.copyto(b.f_t, self._f_t)
-            np.copyto(b.d_hat, self.d_hat)
+            if self.d_hat is not b.d_hat:
+                np.copyto(b.d_hat, self.d_hat)
             if self._prev is not None and self._prev[0] is not b.v_prev:  # after set_state
                 np.copyto(b.v_prev, self._prev[0])
                 np.copyto(b.a_pred, self._prev[1])
