@@ -194,9 +194,10 @@ class Master:
         gauss_seidel = self.scheme == "gauss-seidel"
         # Gauss-Seidel wires a feedthrough block's inputs before its output, with values
         # final for t_k: its step needs no second wiring, and a block whose do_step is
-        # Block's no-op (gains, sums) no step call at all.
+        # Block's no-op (gains, sums) no step call at all; nor does such a block with no
+        # inputs (sources), in either scheme.
         stepped = [(b, n, () if gauss_seidel and ft else ws, ft) for b, n, ws, ft in plan
-                   if not (gauss_seidel and ft and type(b).do_step is Block.do_step)]
+                   if not (type(b).do_step is Block.do_step and (not ws or gauss_seidel and ft))]
         check = _OutputCheck(blocks) if self.check_outputs else None
 
         times = t0 + h * np.arange(n_steps + 1)
