@@ -312,7 +312,7 @@ class HybridFamily(Block):
             if self._norm_in:
                 inputs = self._guard_inputs()
                 for port, buf in self._norm_in.items():
-                    np.copyto(buf, inputs[port])
+                    buf[...] = inputs[port]
             n = self._round()
             if n == 0:
                 return

@@ -153,7 +153,7 @@ class ControllerBlock(Block):
 
     def track(self, U: np.ndarray) -> None:
         """The input (N, m) really applied: the next rate bound is measured from it."""
-        np.copyto(self.u_prev, U)
+        self.u_prev[...] = U
 
     def _count(self, idx: Index, status: np.ndarray) -> None:
         if not status.any():  # the common case: every row took the unconstrained path
@@ -233,7 +233,7 @@ class MPCController(ControllerBlock):
 
     def _control_into(self, t, call, U) -> None:
         b = self._cb
-        np.copyto(b.X, self.u["x"])  # (N, n), or (n,) broadcast into N = 1
+        b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if self._extra:
             np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
         self.mpc.solve_instances(call, b, U)
@@ -326,9 +326,9 @@ class TubeController(ControllerBlock):
                 self.enter(np.flatnonzero(fresh), t)
             self._first_call = False
         b = self._cb
-        np.copyto(b.X, self.u["x"])  # (N, n), or (n,) broadcast into N = 1
+        b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if self.tube.E is not None:
-            np.copyto(b.D, self.u["d"])
+            b.D[...] = self.u["d"]
         refused = checked(call())
         if refused:  # their nominal move needs the QP: the numpy path, which has it
             idx = b.rej[:refused].copy()

@@ -198,7 +198,7 @@ class ConsensusLaw(Block):
         """Which of the kernel's two buffers holds a_hat (moved into one if needed)."""
         ah = self._ah
         if self.a_hat is not ah[0] and self.a_hat is not ah[1]:  # after initialize/set_state
-            np.copyto(ah[0], self.a_hat)
+            ah[0][...] = self.a_hat
             self.a_hat = ah[0]
         return 0 if self.a_hat is ah[0] else 1
 
@@ -206,8 +206,8 @@ class ConsensusLaw(Block):
         b = self._in
         self._flip ^= 1
         o = self._out[self._flip]
-        np.copyto(b.state, X)
-        np.copyto(b.ref, r)
+        b.state[...] = X
+        b.ref[...] = r
         self._calls[self._flip][self._slot()]()
         y = self.y
         if self.array_ports:

@@ -86,8 +86,8 @@ class AttitudeError(Block):
             b = self._in
             self._flip ^= 1
             call = self._calls[self._flip]
-            np.copyto(b.state, X)
-            np.copyto(b.ref, ref)
+            b.state[...] = X
+            b.ref[...] = ref
             if self.started:
                 call()  # also stores ref into prev_ref
             else:  # no backward difference at the first sample

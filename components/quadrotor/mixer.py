@@ -144,8 +144,8 @@ class Mixer(Block):
     def _output_c(self, t: float) -> None:
         b, N = self._in, self.N
         self._flip ^= 1
-        np.copyto(b.f_t, self.u["f_t"].reshape(N))
-        np.copyto(b.tau, self.u["torque"])  # (N, 3), or (3,) broadcast into N = 1
+        b.f_t[...] = self.u["f_t"].reshape(N)
+        b.tau[...] = self.u["torque"]  # (N, 3), or (3,) broadcast into N = 1
         call = self._calls[self._flip]
         if self._eta_at:
             eta = self.efficiency(t)

@@ -292,10 +292,10 @@ class QuadrotorFleet(Block):
         if self.array_ports:
             f_t, tau, noise, dist = u["f_t"][:, 0], u["torque"], u["noise"], u["disturbance"]
             if self._kernel is not None:  # contiguous float64 copies for the C call
-                np.copyto(self._f_t, f_t)
-                np.copyto(self._tau, tau)
-                np.copyto(self._noise, noise)
-                np.copyto(self._dist, dist)
+                self._f_t[...] = f_t
+                self._tau[...] = tau
+                self._noise[...] = noise
+                self._dist[...] = dist
         else:
             for i, (kf, kt, kn, kd, _) in enumerate(self._keys):
                 self._f_t[i] = u[kf][0]

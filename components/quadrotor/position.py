@@ -171,10 +171,10 @@ class PositionLayer(Block):
         b, u = self._in, self.u
         self._flip ^= 1
         o = self._out[self._flip]
-        np.copyto(b.accel, u["accel"])  # (N, 3), or (3,) broadcast into N = 1
-        np.copyto(b.state, u["state"])
+        b.accel[...] = u["accel"]  # (N, 3), or (3,) broadcast into N = 1
+        b.state[...] = u["state"]
         if self.d_hat is not b.d_hat:  # else the observer's buffer already
-            np.copyto(b.d_hat, self.d_hat)
+            b.d_hat[...] = self.d_hat
         b.par[5] = u["psi_ref"][0]
         self._calls[self._flip]()
         self._f_t = o.f_t[:, 0]
@@ -200,13 +200,13 @@ class PositionLayer(Block):
             return
         if self._lib is not None:
             b = self._in
-            np.copyto(b.state, self.u["state"])
-            np.copyto(b.f_t, self._f_t)
+            b.state[...] = self.u["state"]
+            b.f_t[...] = self._f_t
             if self.d_hat is not b.d_hat:
-                np.copyto(b.d_hat, self.d_hat)
+                b.d_hat[...] = self.d_hat
             if self._prev is not None and self._prev[0] is not b.v_prev:  # after set_state
-                np.copyto(b.v_prev, self._prev[0])
-                np.copyto(b.a_pred, self._prev[1])
+                b.v_prev[...] = self._prev[0]
+                b.a_pred[...] = self._prev[1]
             if b.obs[3] != h:
                 b.obs[:] = (self.params.m, self.params.g, 1.0 - math.exp(-self.bandwidth * h), h)
             self._observe.a[1] = self._prev is not None
