@@ -230,25 +230,27 @@ def _start(out: Path, duration: float) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL)
 
 
-def _wait_for_progress(p: subprocess.Popen, seconds: float) -> None:
-    """Read the progress bar ('[###   ]  12.0%    2.1 s') until it shows ``seconds`` of
-    stepping, so the run is surely past building its diagram."""
+def _wait_for_progress(p: subprocess.Popen, percent: float) -> None:
+    """Read the progress bar ('[###   ]  12.0%    2.1 s') until it shows ``percent`` of
+    the steps done, so the run is surely past building its diagram and still stepping
+    (a share of the run, not seconds: the stepping speed differs between machines)."""
     buf = b""
     while True:
         c = p.stderr.read(1)
-        assert c, f"the run ended before stepping {seconds} s: {buf.decode()!r}"
+        assert c, f"the run ended before {percent} % of its steps: {buf.decode()[-200:]!r}"
         buf += c
-        m = re.search(rb"%\s+([0-9.]+) s$", buf) if c == b"s" else None
-        if m and float(m.group(1)) >= seconds:
+        m = re.search(rb"([0-9.]+)%\s+[0-9.]+ s$", buf) if c == b"s" else None
+        if m and float(m.group(1)) >= percent:
             return
 
 
 def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trace(tmp_path):
-    # 600 s of flight: several seconds of stepping at 100x real time.
-    runs = {signal.SIGINT: _start(tmp_path / "int", 600), signal.SIGTERM:
-            _start(tmp_path / "term", 600)}
-    for sig, p in runs.items():  # SIGINT two seconds into the run (SIGTERM soon after)
-        _wait_for_progress(p, 2.0 if sig == signal.SIGINT else 0.5)
+    # 1200 s of flight (seconds of stepping even at 300x real time), signalled at 10 %
+    # (SIGINT) and 3 % (SIGTERM) of its steps.
+    runs = {signal.SIGINT: _start(tmp_path / "int", 1200), signal.SIGTERM:
+            _start(tmp_path / "term", 1200)}
+    for sig, p in runs.items():
+        _wait_for_progress(p, 10.0 if sig == signal.SIGINT else 3.0)
         p.send_signal(sig)
     for sig, p in runs.items():
         rest = p.communicate(timeout=60)[1].decode().split("\r")[-1].splitlines()
@@ -256,7 +258,7 @@ def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trac
         assert p.returncode == 128 + sig
         s = _strict(out / "summary.json")
         assert s["status"] == "interrupted" and s["signal"] == sig.name
-        assert 0 < s["t_reached"] < 600
+        assert 0 < s["t_reached"] < 1200
         first = next(line for line in rest if line.startswith("hycosim"))
         assert first == (f"hycosim run: interrupted by {sig.name} at t = {s['t_reached']:.6g} s "
                          f"(partial trace in {out})")
@@ -267,8 +269,8 @@ def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trac
 
 def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
     out = tmp_path / "out"
-    first = _start(out, 120)  # about a second of stepping left when the second one starts
-    _wait_for_progress(first, 0.2)
+    first = _start(out, 600)  # most of its stepping left when the second one starts
+    _wait_for_progress(first, 2.0)
     rc, err = _cli(capsys, "run", "paper-noise", "--duration", "0.5", "--out", out, "--force")
     assert rc == 2 and err == [(f"hycosim run: error: `--out` '{out}' is being written by another "
                                f"hycosim command (pid {first.pid}); wait for it or choose "
@@ -276,7 +278,7 @@ def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
     first.communicate(timeout=120)
     assert first.returncode == 0
     assert _strict(out / "summary.json")["status"] == "ok"
-    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(120.0)
+    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(600.0)
     assert not list(out.glob(".staging-*"))
 
 
