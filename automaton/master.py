@@ -435,6 +435,7 @@ class _OutputCheck:
             self._dims = np.array([w for *_, s in self.ports for w in (len(s), *s)],
                                   dtype=np.int64)
             self._fn, self._dptr = self._lib.check_outputs, self._dims.ctypes.data
+            return
         small = [(b.y, p, s) for b, p, s in self.ports if int(np.prod(s)) <= self.SMALL]
         self.small = [(y, p) for y, p, _ in small]
         self.shapes = [s for *_, s in small]

@@ -397,7 +397,8 @@ class LinearMPC:
     def solve_instances(self, call, b, U: np.ndarray) -> None:
         """Run a :meth:`kernel_call`; the instances that fail the box test go to the QP
         here, as in :meth:`solve_rows`."""
-        for i in b.rej[:checked(call())].tolist():
+        refused = checked(call())
+        for i in b.rej[:refused].tolist() if refused else ():
             b.plans[i], status = self._qp(b.Z[i], b.plans[i], None)
             U[i] = b.U_prev[i] + b.plans[i, :self.m]
             b.counts[i, status] += 1

@@ -447,19 +447,20 @@ class _FMUBase(Block):
                 g.np[gpos] = x
         for g in self._in_groups:
             if g.n:
-                fn = f"fmi{self.fmi}Set{g.info.fn}"
-                args = (fmu.component, g.vr, len(g.vars), g.buf) + ((g.n,) if self.fmi == 3
-                                                                    else ())
-                self._call(fn, getattr(fmu, fn), *args)
+                self._group_call(fmu, "Set", g)
+
+    def _group_call(self, fmu, verb: str, g) -> None:
+        """``fmi{2,3}{Get,Set}<Type>`` of one variable group (FMI 3 also passes the
+        number of values, arrays included)."""
+        fn = f"fmi{self.fmi}{verb}{g.info.fn}"
+        args = (fmu.component, g.vr, len(g.vars), g.buf) + ((g.n,) if self.fmi == 3 else ())
+        self._call(fn, getattr(fmu, fn), *args)
 
     def _pull_outputs(self) -> None:
         fmu = self._live()
         for g in self._out_groups:
             if g.n:
-                fn = f"fmi{self.fmi}Get{g.info.fn}"
-                args = (fmu.component, g.vr, len(g.vars), g.buf) + ((g.n,) if self.fmi == 3
-                                                                    else ())
-                self._call(fn, getattr(fmu, fn), *args)
+                self._group_call(fmu, "Get", g)
         y = self.y
         for port, dtype, segs in self._out_plan:
             out = np.empty(self.outputs[port], dtype=dtype)
