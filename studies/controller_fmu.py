@@ -5,7 +5,7 @@ The FMU (``fmus/pythonfmu/attitude_controller.py``) holds the blocks of the Pyth
 attitude loop of one agent, :class:`AttitudeLoop`: :class:`AttitudeError` (xi from
 the 12-state and the attitude reference), the controller of ``--mode`` (the hybrid
 switch of :func:`attitude_switch`, :class:`MPCController` or
-:class:`TubeController`, designed by :func:`studies.paper.formation_diagram.controllers`
+:class:`TubeController`, designed by :func:`studies.builder.controllers`
 from the scenario; with ``controller.offset_free`` also the
 :class:`DisturbanceEstimator`) and the :class:`Mixer` that turns the total thrust
 and the torque into rotor thrusts. It steps them in the order and at the times
@@ -71,7 +71,7 @@ class AttitudeLoop:
                                                    attitude_error_model, attitude_switch)
         from components.quadrotor.mixer import Mixer
         from components.quadrotor.plant import QuadrotorParams
-        from studies.paper.formation_diagram import controllers
+        from studies.builder import controllers
 
         params = QuadrotorParams(**config["plant"])
         dt, c, mode = config["dt"], config["controller"], config["mode"]

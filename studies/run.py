@@ -293,7 +293,7 @@ def simulate_seeds(sc: dict, seeds, controller: str | None = None,
 
 
 def _simulate(sc, controller, progress, layout, on_master, seeds):
-    from .paper.formation_diagram import build
+    from .builder import build
 
     diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)
@@ -471,7 +471,7 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
                              "to": j.target})
     tube_time = [float(np.count_nonzero(trace[f"agent{i}.mode"][:-1] == 1) * dt)
                  for i in range(n)]
-    from .paper.formation_diagram import solver_counts
+    from .builder import solver_counts
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
     plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
         f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"

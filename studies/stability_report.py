@@ -160,7 +160,7 @@ def attitude_analysis(scenario: str | dict) -> dict:
         switched_mpc_tube,
     )
     from components.quadrotor.plant import QuadrotorParams
-    from studies.paper.formation_diagram import controllers
+    from studies.builder import controllers
     from studies.scenario import load_scenario
 
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario

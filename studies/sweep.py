@@ -406,7 +406,7 @@ def _worker_init() -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from . import run  # noqa: F401
-    from .paper import formation_diagram  # noqa: F401 - the heavy imports, once per worker
+    from . import builder  # noqa: F401 - the heavy imports, once per worker
 
 
 @contextlib.contextmanager

@@ -73,7 +73,7 @@ def test_hycosim_run_without_figures_imports_no_plotting_graph_or_other_command(
                 "difflib", "studies.sweep", "studies.paper.study", "studies.stability_report",
                 "studies.animate", "studies.fmu_cli", "studies.ssp_cli", "studies.figures"}
     assert loaded & unneeded == set()
-    assert {"numpy", "daqp", "studies.run", "studies.paper.formation_diagram"} <= loaded
+    assert {"numpy", "daqp", "studies.run", "studies.builder"} <= loaded
 
 
 # -- bad input: one line naming the key or argument, exit 2, nothing run ---------------------

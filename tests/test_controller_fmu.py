@@ -18,7 +18,7 @@ from components.quadrotor.plant import QuadrotorParams
 from fmus.build import build_fmu
 from studies.cli import main
 from studies.controller_fmu import AttitudeLoop, controller_config
-from studies.paper.formation_diagram import controllers
+from studies.builder import controllers
 from studies.run import ATTITUDE_ERROR_LIMIT_RAD
 from studies.scenario import load_scenario
 

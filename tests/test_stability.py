@@ -260,7 +260,7 @@ def paper_noise():
 def test_switched_matrices_are_the_controllers_laws():
     """One step of each mode from an unconstrained state equals the real controllers."""
     from components.quadrotor.plant import QuadrotorParams
-    from studies.paper.formation_diagram import controllers
+    from studies.builder import controllers
     from studies.scenario import load_scenario
 
     sc = load_scenario("paper-noise")

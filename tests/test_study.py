@@ -87,7 +87,7 @@ def test_sensing_range_and_sinusoid_from_the_scenario(tmp_path):
 def test_attitude_controllers_and_agent_blocks_roll_back_bit_identically(controller):
     """Save every block of the formation mid-run, run on, restore, run again: same numbers."""
     from automaton import Master
-    from studies.paper.formation_diagram import build
+    from studies.builder import build
 
     sc = load_scenario("paper-noise", {"duration": 7.0})
     d, _ = build(sc, controller=controller)
@@ -162,7 +162,7 @@ def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
     the dominant pole of I s^2 + kd s + kp (continuous) is the dominant eigenvalue of the
     discrete A + B K taken to continuous time, ln(z) / dt, to 2 %."""
     from components.quadrotor.attitude import attitude_error_model
-    from studies.paper.formation_diagram import build, controllers
+    from studies.builder import build, controllers
 
     sc = load_scenario("paper-noise", {"controller.pid_tuning": "tube"})
     P = QuadrotorParams()
@@ -198,7 +198,7 @@ def test_fault_envelope_brackets_the_analytic_trim_limit():
 def test_dwell_on_the_tube_to_mpc_edge_only():
     """controller.dwell_edges = 'to-mpc': the MPC -> TUBE edge has no dwell, TUBE -> MPC
     keeps it, and in closed loop every TUBE episode lasts at least the dwell."""
-    from studies.paper.formation_diagram import build
+    from studies.builder import build
 
     sc = load_scenario("paper-noise", {"duration": 12.0, "controller.dwell_edges": "to-mpc"})
     dwell = sc["controller"]["dwell"]

@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
 
     from studies.benchmarks.engine_overhead import build as chain
-    from studies.paper.formation_diagram import build as formation
+    from studies.builder import build as formation
     from studies.scenario import load_scenario
 
     sc = load_scenario("paper-noise", {"duration": args.duration})

@@ -59,7 +59,7 @@ def measure(sc: dict, layout: str, kernel: str = "auto") -> dict:
     """Build and run ``sc`` in ``layout`` with the blocks' ``kernel`` ('auto': compiled;
     'numpy'): build seconds, run seconds, us per agent-step."""
     from automaton import Master
-    from studies.paper.formation_diagram import build
+    from studies.builder import build
 
     os.environ["HYCOSIM_KERNEL"] = kernel  # read when the blocks are built
     t0 = time.perf_counter()

@@ -18,7 +18,7 @@ Two layouts of the same blocks:
 
 Both give the same trace (a test checks it to 1e-9). This is how a user
 writes their own study: each block is created and wired explicitly.
-``python studies/paper/formation_diagram.py`` builds the default scenario in
+``python studies/builder.py`` builds the default scenario in
 both layouts, runs 5 s and prints the wiring and the final positions.
 """
 
