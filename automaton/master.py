@@ -46,6 +46,7 @@ from .events import bracket_root
 from .exceptions import (ParameterError, SimulationError, SimulationTerminated, WiringError,
                          did_you_mean)
 from .native import check_kernel, choose
+from .progress import Progress
 from .trace import Trace
 from .validate import positive_float
 
@@ -211,7 +212,7 @@ class Master:
                                                  dtype=int)
             trace.mode_names[a.name] = list(a.mode_names)
         autos = [(a, trace.modes[a.name], trace.jump_counts[a.name]) for a in self._automata]
-        bar = _Progress(n_steps, self.progress)
+        bar = _bar(n_steps, self.progress)
         current, k, t, n_rec = None, 0, t0, 0
         wall = time.perf_counter()
         try:
@@ -262,7 +263,7 @@ class Master:
                         current.do_step(t, n * h)
                 current = None
                 if bar.enabled:
-                    bar.update(k + 1)
+                    bar.update(1)
         except SimulationTerminated as stop:
             # A block asked to end the run (e.g. an FMU's terminateSimulation): a clean
             # end, with the samples recorded so far and the reason in the end status.
@@ -493,25 +494,8 @@ def simulate(diagram: Diagram, step: float, t_stop: float, **kwargs) -> Trace:
     return Master(diagram, step, **kwargs).run(t_stop)
 
 
-class _Progress:
-    """A one-line progress bar on stderr, drawn only on a terminal."""
-
-    def __init__(self, total: int, enabled: bool | None):
-        if enabled is None:
-            enabled = total >= 10_000 and sys.stderr.isatty()
-        self.enabled, self.total = enabled, total
-        self.every = max(1, total // 100)
-        self.start = time.perf_counter()
-
-    def update(self, k: int) -> None:
-        if self.enabled and k % self.every == 0:
-            frac = k / self.total
-            bar = "#" * int(30 * frac)
-            el = time.perf_counter() - self.start
-            sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {el:6.1f} s")
-            sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
-            self.enabled = False
+def _bar(total: int, enabled: bool | None) -> Progress:
+    """The run's progress: by default only on a terminal and for 10 000 steps or more."""
+    if enabled is None:
+        enabled = total >= 10_000 and sys.stderr.isatty()
+    return Progress(total, "simulate", "step", enabled=enabled, interval=1.0)

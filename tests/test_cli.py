@@ -231,16 +231,16 @@ def _start(out: Path, duration: float) -> subprocess.Popen:
 
 
 def _wait_for_progress(p: subprocess.Popen, percent: float) -> None:
-    """Read the progress bar ('[###   ]  12.0%    2.1 s') until it shows ``percent`` of
-    the steps done, so the run is surely past building its diagram and still stepping
-    (a share of the run, not seconds: the stepping speed differs between machines)."""
+    """Read the progress lines ('simulate: 3000/120000 steps, ...') until they show
+    ``percent`` of the steps done, so the run is surely past building its diagram and still
+    stepping (a share of the run, not seconds: the stepping speed differs between machines)."""
     buf = b""
     while True:
-        c = p.stderr.read(1)
-        assert c, f"the run ended before {percent} % of its steps: {buf.decode()[-200:]!r}"
-        buf += c
-        m = re.search(rb"([0-9.]+)%\s+[0-9.]+ s$", buf) if c == b"s" else None
-        if m and float(m.group(1)) >= percent:
+        line = p.stderr.readline()
+        assert line, f"the run ended before {percent} % of its steps: {buf.decode()[-200:]!r}"
+        buf += line
+        m = re.search(rb"simulate: (\d+)/(\d+) steps", line)
+        if m and 100 * int(m.group(1)) / int(m.group(2)) >= percent:
             return
 
 
