@@ -1,0 +1,55 @@
+"""``hycosim sweep``: the sub-command's options and what it prints."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from automaton.exceptions import ParameterError
+
+from .execute import run_sweep
+from .spec import STATUSES, builtin_sweeps, load_spec
+
+
+def register(sub) -> None:
+    doc = sys.modules[__package__].__doc__ or ""
+    p = sub.add_parser("sweep", help="run a sweep or Monte Carlo of a scenario",
+                       description=doc.splitlines()[0].replace("``", ""))
+    p.add_argument("spec", help=f"built-in sweep ({', '.join(builtin_sweeps())}) or a spec "
+                   f"file (.toml): base, seeds, [set], [vary], cases, metrics")
+    p.add_argument("--out", help="output directory (default: sweeps/SPEC-NAME)")
+    p.add_argument("--workers", type=int, help="worker processes (default: CPU count; "
+                   "with --dask local: 2)")
+    p.add_argument("--dask", metavar="ADDRESS|local", help="run on a Dask scheduler at "
+                   "ADDRESS, or on a LocalCluster started here ('local')")
+    p.add_argument("--resume", action="store_true", help="skip the runs already in --out")
+    p.add_argument("--keep-traces", action="store_true", help="save every run's trace.npz "
+                   "and summary.json under --out/traces/")
+    p.add_argument("--batch", type=int, default=1, metavar="N",
+                   help="run up to N seeds of a case at once, as one fleet of independent "
+                        "copies (each equal to its own run; default 1)")
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args) -> int:
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"`--workers` must be an int >= 1; got {args.workers}.")
+    if args.batch < 1:
+        raise ParameterError(f"`--batch` must be an int >= 1; got {args.batch}.")
+    spec = load_spec(args.spec)
+    out = Path(args.out or Path("sweeps") / spec["name"])
+    res = run_sweep(args.spec, out, workers=args.workers, dask=args.dask, resume=args.resume,
+                    keep_traces=args.keep_traces, figures=not args.no_figures,
+                    batch=args.batch)
+    st = {s: sum(r["status"] == s for r in res.rows) for s in STATUSES}
+    viol = sum(a["constraint_violations"] for a in res.aggregates)
+    print(f"{spec['name']}: {res.done}/{res.total} runs ({st['ok']} ok, {st['lost-control']} "
+          f"lost control, {st['failed']} failed), {viol} constraint violations, "
+          f"{res.wall_time_s:.1f} s on {res.executor} (CPU time of the runs "
+          f"{res.cpu_time_s:.1f} s)\nwritten to {out}")
+    if res.interrupted:
+        print(f"interrupted: {res.total - res.done} runs left; run it again with --resume",
+              file=sys.stderr)
+        return 130
+    return 0

@@ -1,0 +1,374 @@
+"""Running a sweep: one run or one batch of seeds, the worker pools (local, Dask) and
+:func:`run_sweep`, which drives them and writes the outputs."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from automaton.exceptions import ParameterError
+
+from .report import aggregate, sweep_figures, write_report
+from .spec import _HINT, STATUSES, expand, load_spec
+from .store import RowStore, _atomic, write_tables
+
+
+def flatten_summary(summary: dict) -> dict:
+    """The scalar columns of a run's ``summary.json``.
+
+    Every metric of ``summary['metrics']`` (per-agent lists as ``name[i]``, nested
+    lists as ``name[i][j]``), ``switches`` (their count), ``time_in_tube_s[i]``, and
+    the solver's fallback and projection counts. Timing other than the run's wall
+    time is left out, so two runs of one case and seed give identical rows.
+    """
+    out: dict[str, Any] = {}
+
+    def put(name, v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                put(f"{name}.{k}", x)
+        elif isinstance(v, (list, tuple)):
+            for i, x in enumerate(v):
+                put(f"{name}[{i}]", x)
+        elif isinstance(v, (bool, int, float)) or v is None:
+            out[name] = v
+
+    for k, v in summary.get("metrics", {}).items():
+        put(k, v)
+    out["switches"] = len(summary.get("switches", []))
+    put("time_in_tube_s", summary.get("time_in_tube_s", []))
+    solver = summary.get("solver") or {}
+    for k in ("fallbacks", "tube_inputs_projected"):
+        if k in solver:
+            out[f"solver.{k}"] = solver[k]
+    return out
+
+
+def run_task(task: dict) -> dict:
+    """Run one task of :func:`expand` and return its result row; never raises.
+
+    A run that raises gives a row with status ``failed`` and the error's text; a
+    ``keep_traces`` directory in the task gets the run's ``trace.npz`` and
+    ``summary.json`` under the run's key.
+    """
+    from ..run import simulate_scenario
+    from ..scenario import load_scenario
+
+    row: dict[str, Any] = {"key": task["key"], "case": task["case"], "seed": task["seed"]}
+    row.update(task["values"])
+    wall, cpu = time.perf_counter(), time.process_time()
+
+    def times():
+        # CPU time is what a run costs even on a machine shared with other work.
+        return {"wall_time_s": time.perf_counter() - wall, "cpu_time_s": time.process_time() - cpu}
+
+    try:
+        sc = load_scenario(task["base"], task["overrides"])
+        trace, summary, _ = simulate_scenario(sc, controller=None)
+    except Exception as exc:  # noqa: BLE001 - a sweep records every failure and goes on
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}", **times())
+        return row
+    row.update(times())
+    return _finish_row(row, task, trace, summary)
+
+
+def _finish_row(row: dict, task: dict, trace, summary: dict) -> dict:
+    row.update(status=summary.get("status", "ok"), error=summary.get("error", ""))
+    row.update(flatten_summary(summary))
+    if task.get("keep_traces"):
+        d = Path(task["keep_traces"]) / task["key"]
+        d.mkdir(parents=True, exist_ok=True)
+        trace.save_npz(d / "trace.npz")
+        (d / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    return row
+
+
+def run_batch(batch: list[dict]) -> list[dict]:
+    """Run tasks of one case that differ only in their seed, as one fleet of independent
+    copies (:func:`studies.run.simulate_seeds`, each copy equal to its own run to 1e-9);
+    one row per task, ``wall_time_s`` and ``cpu_time_s`` the batch's shares. A batch of
+    one, or one whose fleet run fails or cannot be built, runs its tasks one by one
+    (so a failure is the failing seed's alone)."""
+    if len(batch) == 1:
+        return [run_task(batch[0])]
+    from ..run import simulate_seeds
+    from ..scenario import load_scenario
+
+    wall, cpu = time.perf_counter(), time.process_time()
+    try:
+        sc = load_scenario(batch[0]["base"], batch[0]["overrides"])
+        runs, _ = simulate_seeds(sc, [t["seed"] for t in batch])
+    except Exception:  # noqa: BLE001 - e.g. a sensing range: the runs go one by one
+        return [run_task(t) for t in batch]
+    if any(s.get("status") == "failed" for _, s in runs):
+        return [run_task(t) for t in batch]
+    share = {"wall_time_s": (time.perf_counter() - wall) / len(batch),
+             "cpu_time_s": (time.process_time() - cpu) / len(batch)}
+    rows = []
+    for t, (trace, summary) in zip(batch, runs, strict=True):
+        row = {"key": t["key"], "case": t["case"], "seed": t["seed"], **t["values"], **share}
+        rows.append(_finish_row(row, t, trace, summary))
+    return rows
+
+
+def batches(tasks: list[dict], size: int) -> list[list[dict]]:
+    """Tasks grouped by case into batches of up to ``size`` seeds (1: no batching)."""
+    out: list[list[dict]] = []
+    for t in tasks:
+        if out and len(out[-1]) < size and out[-1][0]["case"] == t["case"]:
+            out[-1].append(t)
+        else:
+            out.append([t])
+    return out
+
+
+# ---------------------------------------------------------------------------- executors
+
+def _worker_init() -> None:
+    """Pool worker: ignore Ctrl-C (the parent stops the pool) and import once."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from .. import run  # noqa: F401
+    from .. import builder  # noqa: F401 - the heavy imports, once per worker
+
+
+@contextlib.contextmanager
+def _single_threaded_blas():
+    """Each worker is one process per core: keep BLAS from starting threads of its own."""
+    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    old = {k: os.environ.get(k) for k in names}
+    os.environ.update({k: "1" for k in names})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextlib.contextmanager
+def local_pool(tasks: list[list[dict]], workers: int) -> Iterator[Iterator[list[dict]]]:
+    """Rows of each batch of ``tasks`` as it finishes, from a pool of long-lived worker
+    processes."""
+    import multiprocessing as mp
+
+    with _single_threaded_blas():
+        pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
+    try:
+        yield pool.imap_unordered(run_batch, tasks, chunksize=1)
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+@contextlib.contextmanager
+def dask_pool(tasks: list[list[dict]], address: str, workers: int
+              ) -> Iterator[Iterator[list[dict]]]:
+    """Rows of each batch of ``tasks`` as it finishes, from a Dask distributed cluster.
+
+    ``address`` is a scheduler address or ``"local"`` for a ``LocalCluster`` of
+    ``workers`` single-threaded processes (no dashboard).
+    """
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise ParameterError(f"`--dask` needs dask.distributed: {_HINT}") from None
+    cluster = client = None
+    try:
+        with _single_threaded_blas():
+            if address == "local":
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+            try:
+                client = Client(cluster if cluster is not None else address, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise ParameterError(f"`--dask` could not connect to the scheduler at "
+                                     f"{address!r}: {exc}") from None
+        # A lambda travels by value, so the probe reaches workers that lack hycosim.
+        probe = client.run(lambda: __import__("importlib.util").util.find_spec("studies.sweep")
+                           is not None)
+        missing = [w for w, ok in probe.items() if not ok]
+        if missing:
+            raise ParameterError(f"`--dask` {address!r}: workers {', '.join(missing)} cannot "
+                                 f"import studies.sweep; install hycosim (this version) on "
+                                 f"them.")
+        futures = client.map(run_batch, tasks, pure=False)
+        index = {f.key: b for f, b in zip(futures, tasks)}
+
+        def rows():
+            for fut in as_completed(futures):
+                try:
+                    yield fut.result()
+                except Exception as exc:  # noqa: BLE001 - a lost worker fails its runs only
+                    yield [{"key": t["key"], "case": t["case"], "seed": t["seed"],
+                            **t["values"], "status": "failed",
+                            "error": f"{type(exc).__name__}: {exc}"} for t in index[fut.key]]
+
+        yield rows()
+    finally:
+        if client is not None:
+            client.close()  # releases (and so cancels) the runs not yet finished
+        if cluster is not None:
+            cluster.close()
+
+
+class SweepResult:
+    """What :func:`run_sweep` did: rows (current tasks only, in case and seed order),
+    aggregates, counts and the wall time of this invocation."""
+
+    def __init__(self, cases, rows, aggregates, total, done, wall_time_s, executor,
+                 interrupted):
+        self.cases, self.rows, self.aggregates = cases, rows, aggregates
+        self.total, self.done, self.wall_time_s = total, done, wall_time_s
+        self.executor, self.interrupted = executor, interrupted
+
+    @property
+    def cpu_time_s(self) -> float:
+        """CPU seconds of the finished runs: their cost, however busy the machine was."""
+        return float(sum(r.get("cpu_time_s") or 0.0 for r in self.rows))
+
+    @property
+    def complete(self) -> bool:
+        return self.done == self.total
+
+
+class _Progress:
+    """A bar with ETA on a terminal; otherwise one line per finished run."""
+
+    def __init__(self, total: int, done: int, todo: int, stream, tty: bool):
+        self.total, self.done, self.todo, self.stream, self.tty = total, done, todo, stream, tty
+        self.new, self.t0 = 0, time.perf_counter()
+
+    def update(self, row: dict) -> None:
+        self.done += 1
+        self.new += 1
+        el = time.perf_counter() - self.t0
+        eta = el / self.new * (self.todo - self.new)
+        if self.tty:
+            w = 30
+            k = int(w * self.done / self.total)
+            self.stream.write(f"\r[{'#' * k}{'.' * (w - k)}] {self.done}/{self.total} "
+                              f"elapsed {_hms(el)} ETA {_hms(eta)} ")
+            if self.new == self.todo:
+                self.stream.write("\n")
+        else:
+            self.stream.write(f"[{self.done}/{self.total}] case {row['case']} seed "
+                              f"{row['seed']}: {row['status']} in "
+                              f"{row.get('wall_time_s', float('nan')):.2f} s; ETA {_hms(eta)}\n")
+        self.stream.flush()
+
+
+def _hms(s: float) -> str:
+    s = round(s)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None = None,
+              dask: str | None = None, resume: bool = False, keep_traces: bool = False,
+              figures: bool = True, progress: bool | None = None,
+              executor: Callable | None = None, batch: int = 1) -> SweepResult:
+    """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
+
+    Parameters
+    ----------
+    spec : path or dict
+        The sweep spec (see the module docstring).
+    out : path
+        Output directory; it must not already hold runs unless ``resume``.
+    workers : int, optional
+        Worker processes (default: the machine's CPU count; for ``dask="local"``, 2).
+    dask : str, optional
+        A Dask scheduler address, or ``"local"`` for a ``LocalCluster``.
+    resume : bool
+        Skip the runs already in ``out`` (by key), run the rest.
+    keep_traces : bool
+        Save each run's ``trace.npz`` and ``summary.json`` in ``out/traces/KEY/``.
+    progress : bool, optional
+        Report progress on stderr: a bar with ETA when stderr is a terminal, else
+        one line per finished run; ``False`` for silence.
+    executor : callable, optional
+        ``executor(batches)`` returning a context manager that yields, as they
+        finish, the row lists of :func:`run_batch` for the batches of
+        :func:`batches`; replaces the pool (e.g. an in-process ``map`` for debugging).
+    batch : int
+        Seeds of one case run together as one fleet of independent copies (see
+        :func:`run_batch`); 1 runs every seed on its own.
+
+    Returns
+    -------
+    SweepResult
+        ``interrupted`` is True when Ctrl-C stopped it; the finished rows are kept.
+    """
+    spec = load_spec(spec)
+    cases, tasks = expand(spec)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = RowStore(out)
+    t0 = time.perf_counter()
+    interrupted = False
+    try:
+        if store.rows and not resume:
+            raise ParameterError(f"`--out` {str(out)!r} already holds {len(store.rows)} runs "
+                                 f"of a sweep; pass --resume to finish it or choose another "
+                                 f"--out.")
+        finished = {r["key"] for r in store.rows if r.get("status") != "interrupted"}
+        todo = [t for t in tasks if t["key"] not in finished]
+        if keep_traces:
+            for t in todo:
+                t["keep_traces"] = str(out / "traces")
+        if dask:
+            n = workers or 2
+            label = f"dask LocalCluster, {n} workers" if dask == "local" else f"dask {dask}"
+            make = executor or (lambda ts: dask_pool(ts, dask, n))
+        else:
+            n = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+            label = f"local pool, {n} workers"
+            make = executor or (lambda ts: local_pool(ts, n))
+        _atomic(out / "spec.json", lambda p: p.write_text(json.dumps(spec, indent=2)))
+        bar = None if progress is False else _Progress(
+            len(tasks), len(tasks) - len(todo), len(todo), sys.stderr, sys.stderr.isatty())
+        if todo:
+            try:
+                with make(batches(todo, batch)) as results:
+                    for row in (r for rows in results for r in rows):
+                        if row.get("status") == "interrupted":
+                            raise KeyboardInterrupt
+                        store.append(row)
+                        if bar:
+                            bar.update(row)
+            except KeyboardInterrupt:
+                interrupted = True
+                if bar and bar.tty:
+                    sys.stderr.write("\n")
+        wall = time.perf_counter() - t0
+        # The tables come from the file, so they hold exactly the rows the store holds.
+        latest = {r["key"]: r for r in store.read()[0] if r.get("status") != "interrupted"}
+        rows = [latest[t["key"]] for t in tasks if t["key"] in latest]
+        result = SweepResult(cases, rows, aggregate(cases, rows, spec["metrics"]), len(tasks),
+                             len(rows), wall, label, interrupted)
+        varied = list(dict.fromkeys(k for c in cases for k in c["values"]))
+        write_tables(out, rows, varied)
+        figs = sweep_figures(out / "figures", cases, rows, result.aggregates, spec["metrics"],
+                             varied) if figures and rows else []
+        doc = {"name": spec["name"], "base": spec["base"], "spec": spec, "runs": len(tasks),
+               "finished": len(rows), "complete": result.complete, "interrupted": interrupted,
+               "executor": label, "wall_time_s": wall,
+               "cpu_time_s": result.cpu_time_s,
+               "status": {s: sum(r["status"] == s for r in rows) for s in STATUSES},
+               "cases": result.aggregates}
+        _atomic(out / "sweep.json", lambda p: p.write_text(json.dumps(doc, indent=2)))
+        write_report(out, spec, result, figs)
+    finally:
+        store.close()
+    return result
+
+

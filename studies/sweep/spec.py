@@ -1,0 +1,235 @@
+"""Sweep specs: reading and checking a spec, and expanding it into cases and runs."""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from automaton.exceptions import ParameterError, did_you_mean
+
+_SPEC_KEYS = ("name", "base", "seeds", "set", "vary", "cases", "metrics")
+DEFAULT_METRICS = ("formation_rms_error_m", "rms_position_error_m", "rms_attitude_error_rad",
+                   "inter_agent_distance_cv", "constraint_violations", "switches")
+_FAULT_KEY = re.compile(r"^fault(?:\[(\d+)\])?\.(\w+)$")
+#: Statuses of a run (D17); an interrupted run is not a finished run.
+STATUSES = ("ok", "lost-control", "failed", "interrupted")
+_HINT = "pip install 'hycosim[sweep]'"
+
+
+
+SWEEP_DIR = Path(__file__).parent.parent / "sweeps"
+
+
+def builtin_sweeps() -> list[str]:
+    """The sweep specs shipped in ``studies/sweeps/`` (``hycosim sweep NAME``)."""
+    return sorted(p.stem for p in SWEEP_DIR.glob("*.toml"))
+
+
+def _flat(table: dict, prefix: str = "") -> dict:
+    """TOML's bare dotted keys nest (``controller.eps = 1`` is a table); flatten them back."""
+    out = {}
+    for k, v in table.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out.update(_flat(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def _seeds(value) -> list[int]:
+    if isinstance(value, list):
+        seeds = value
+    elif isinstance(value, dict):
+        extra = set(value) - {"start", "stop", "step"}
+        if extra or "start" not in value or "stop" not in value:
+            raise ParameterError(f"spec key `seeds` must be a list of ints or a table "
+                                 f"{{start, stop[, step]}}; got {value!r}.")
+        step = value.get("step", 1)
+        if not all(isinstance(value[k], int) and not isinstance(value[k], bool)
+                   for k in value) or step < 1:
+            raise ParameterError(f"spec key `seeds` needs int start and stop and a step >= 1; "
+                                 f"got {value!r}.")
+        seeds = list(range(value["start"], value["stop"] + 1, step))
+    else:
+        raise ParameterError(f"spec key `seeds` must be a list of ints or a table "
+                             f"{{start, stop[, step]}}; got {value!r}.")
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise ParameterError(f"spec key `seeds` must hold at least one int; got {value!r}.")
+    if len(set(seeds)) != len(seeds):
+        raise ParameterError(f"spec key `seeds` must not repeat a seed; got {value!r}.")
+    return seeds
+
+
+def load_spec(spec: str | Path | dict) -> dict:
+    """Read and check a sweep spec (a TOML file or an already parsed dict).
+
+    Returns
+    -------
+    dict
+        ``name``, ``base`` (resolved: a built-in name or a path), ``seeds`` (list),
+        ``set`` (dict), ``grid`` (dict key -> list), ``cases`` (list of dicts) and
+        ``metrics`` (list). The scenario keys are not checked here: :func:`expand`
+        loads every case against the scenario schema.
+    """
+    from ..scenario import builtin_scenarios
+
+    where = Path(".")
+    if isinstance(spec, dict):
+        data, name = dict(spec), "sweep"
+    else:
+        path = Path(spec)
+        if not path.is_file() and str(spec) in builtin_sweeps():
+            path = SWEEP_DIR / f"{spec}.toml"
+        if not path.is_file():
+            raise ParameterError(f"`spec` must be a built-in sweep ({', '.join(builtin_sweeps())})"
+                                 f" or an existing TOML file; got {str(spec)!r}"
+                                 f"{did_you_mean(str(spec), builtin_sweeps())}.")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ParameterError(f"`spec` file {str(path)!r} is not valid TOML: {exc}") from None
+        where, name = path.parent, path.stem
+    for k in data:
+        if k not in _SPEC_KEYS:
+            raise ParameterError(f"unknown spec key `{k}`{did_you_mean(k, _SPEC_KEYS)}; "
+                                 f"allowed: {', '.join(_SPEC_KEYS)}.")
+    base = data.get("base")
+    if not isinstance(base, str) or not base:
+        raise ParameterError(f"spec key `base` must name a built-in scenario "
+                             f"({', '.join(builtin_scenarios())}) or a scenario file; got "
+                             f"{base!r}.")
+    if base not in builtin_scenarios() and not Path(base).is_absolute() \
+            and (where / base).is_file():
+        base = str(where / base)  # a scenario file next to the spec
+    for k in ("set", "vary"):
+        if not isinstance(data.get(k, {}), dict):
+            raise ParameterError(f"spec key `{k}` must be a table; got {data[k]!r}.")
+    grid = _flat(data.get("vary", {}))
+    for k, v in grid.items():
+        if not isinstance(v, list) or not v:
+            raise ParameterError(f"spec key `vary.{k}` must be a non-empty list of values; "
+                                 f"got {v!r}.")
+    cases = data.get("cases", [{}])
+    if not isinstance(cases, list) or not cases or not all(isinstance(c, dict) for c in cases):
+        raise ParameterError(f"spec key `cases` must be a non-empty array of tables; got "
+                             f"{cases!r}.")
+    cases = [_flat(c) for c in cases]
+    fixed = _flat(data.get("set", {}))
+    for k in [*fixed, *grid, *itertools.chain.from_iterable(cases)]:
+        if k == "seed":
+            raise ParameterError("scenario key `seed` is set by the spec key `seeds`, not by "
+                                 "`set`, `vary` or `cases`.")
+    metrics = data.get("metrics", list(DEFAULT_METRICS))
+    if not isinstance(metrics, list) or not metrics \
+            or not all(isinstance(m, str) for m in metrics):
+        raise ParameterError(f"spec key `metrics` must be a non-empty list of metric names; "
+                             f"got {metrics!r}.")
+    name = data.get("name", name)
+    if not isinstance(name, str):
+        raise ParameterError(f"spec key `name` must be a string; got {name!r}.")
+    seeds = _seeds(data["seeds"]) if "seeds" in data else None
+    return {"name": name, "base": base, "seeds": seeds, "set": fixed, "grid": grid,
+            "cases": cases, "metrics": metrics}
+
+
+def _overrides(base_faults: list[dict], assignment: dict) -> dict:
+    """Scenario overrides of ``load_scenario`` from sweep keys (``fault.eta`` -> ``fault``)."""
+    over: dict[str, Any] = {}
+    faults = None
+    for key, value in assignment.items():
+        m = _FAULT_KEY.match(key)
+        if key == "fault":
+            faults = [dict(f) for f in value] if isinstance(value, list) else value
+        elif m:
+            faults = faults if faults is not None else [dict(f) for f in base_faults]
+            if not isinstance(faults, list) or not faults:
+                raise ParameterError(f"sweep key `{key}` needs a fault to set, but the base "
+                                     f"scenario has no [[fault]] table.")
+            if m.group(1) is None:
+                targets = faults
+            else:
+                i = int(m.group(1))
+                if i >= len(faults):
+                    raise ParameterError(f"sweep key `{key}`: fault index must be in "
+                                         f"[0, {len(faults) - 1}]; got {i}.")
+                targets = [faults[i]]
+            for f in targets:
+                f[m.group(2)] = value
+        else:
+            over[key] = value
+    if faults is not None:
+        over["fault"] = faults
+    return over
+
+
+def _identity(sc: dict) -> str:
+    """A loaded scenario as text, without what does not change a run (name, file, seed)."""
+    return json.dumps({k: v for k, v in sc.items() if k not in ("name", "source", "seed")},
+                      sort_keys=True)
+
+
+def _key(identity: str, seed: int) -> str:
+    """A run's key: the same physical run has the same key however the spec spells it."""
+    return hashlib.sha256(f"{identity}\nseed={seed}".encode()).hexdigest()[:16]
+
+
+def expand(spec: dict) -> tuple[list[dict], list[dict]]:
+    """The cases and the tasks (one per run) of a spec from :func:`load_spec`.
+
+    Every case is loaded with :func:`studies.scenario.load_scenario`, so a key the
+    scenario schema does not know, or a value it refuses, raises
+    :class:`ParameterError` naming it before any run starts.
+
+    Returns
+    -------
+    cases : list of dict
+        ``index``, ``values`` (the varied keys and their values), ``label``.
+    tasks : list of dict
+        ``key`` (a hash of the loaded scenario and the seed), ``case``, ``seed``,
+        ``base``, ``overrides`` (for ``load_scenario``), ``values``; in case order,
+        then seed order.
+    """
+    from ..scenario import load_scenario
+
+    base_sc = load_scenario(spec["base"])
+    seeds = spec["seeds"] or [base_sc["seed"]]
+    names = list(spec["grid"])
+    cases, tasks, seen = [], [], {}
+    for explicit in spec["cases"]:
+        for point in itertools.product(*spec["grid"].values()):
+            values = {**explicit, **dict(zip(names, point))}
+            assignment = {**spec["set"], **values}
+            try:
+                over = _overrides(base_sc["fault"], assignment)
+                ident = _identity(load_scenario(spec["base"], over))
+            except ParameterError as exc:
+                label = ", ".join(f"{k}={v!r}" for k, v in values.items()) or "the base case"
+                raise ParameterError(f"case {len(cases)} ({label}): {exc}") from None
+            if ident in seen:
+                raise ParameterError(f"case {len(cases)} repeats case {seen[ident]}: "
+                                     f"{values!r}.")
+            seen[ident] = len(cases)
+            cases.append({"index": len(cases), "values": values, "label": _label(values)})
+            for seed in seeds:
+                o = {**over, "seed": seed}
+                tasks.append({"key": _key(ident, seed), "case": len(cases) - 1,
+                              "seed": seed, "base": spec["base"], "overrides": o,
+                              "values": values})
+    return cases, tasks
+
+
+def _label(values: dict) -> str:
+    return ", ".join(f"{k.split('.')[-1] if '[' not in k else k}={_fmt(v)}"
+                     for k, v in values.items()) or "base"
+
+
+def _fmt(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
