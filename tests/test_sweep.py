@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import io
 import json
 import math
 import os
@@ -319,19 +318,14 @@ def test_an_interrupted_run_stops_the_sweep_and_is_not_stored(tmp_path):
     assert res.complete and [r["seed"] for r in res.rows] == [1, 2, 3]
 
 
-def test_progress_bar_on_a_terminal():
-    class Tty(io.StringIO):
-        def isatty(self):
-            return True
-
-    out = Tty()
-    bar = sweep._Progress(total=10, done=4, todo=6, stream=out, tty=True)
-    for _ in range(6):
-        bar.update({"case": 0, "seed": 1, "status": "ok", "wall_time_s": 0.1})
-    text = out.getvalue()
-    assert text.count("\r") == 6 and text.endswith("\n")
-    assert "[" + "#" * 30 + "] 10/10" in text and "ETA 0:00:00" in text
-    assert "5/10" in text and "4/10" not in text  # counts on from the resumed runs
+def test_progress_lines_count_on_from_the_resumed_runs(tmp_path, capsys):
+    """The sweep reports through automaton.progress: in a log, a last line with the count."""
+    spec = _spec(tmp_path, 'base = "paper-noise"\nseeds = [1, 2, 3]\n[set]\nduration = 0.1\n')
+    sweep.run_sweep(spec, tmp_path / "o", executor=lambda b: _serial(b[:1]), figures=False)
+    assert capsys.readouterr().err.splitlines()[-1].startswith("sweep spec: 1/3 runs")
+    sweep.run_sweep(spec, tmp_path / "o", executor=_serial, resume=True, figures=False)
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert last.startswith("sweep spec: 3/3 runs") and "case 0 seed 3: ok" in last
 
 
 def test_batched_seeds_give_the_rows_of_separate_runs(tmp_path):

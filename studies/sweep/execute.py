@@ -6,13 +6,13 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from automaton.exceptions import ParameterError
+from automaton.progress import Progress
 
 from .report import aggregate, sweep_figures, write_report
 from .spec import _HINT, STATUSES, expand, load_spec
@@ -241,37 +241,6 @@ class SweepResult:
         return self.done == self.total
 
 
-class _Progress:
-    """A bar with ETA on a terminal; otherwise one line per finished run."""
-
-    def __init__(self, total: int, done: int, todo: int, stream, tty: bool):
-        self.total, self.done, self.todo, self.stream, self.tty = total, done, todo, stream, tty
-        self.new, self.t0 = 0, time.perf_counter()
-
-    def update(self, row: dict) -> None:
-        self.done += 1
-        self.new += 1
-        el = time.perf_counter() - self.t0
-        eta = el / self.new * (self.todo - self.new)
-        if self.tty:
-            w = 30
-            k = int(w * self.done / self.total)
-            self.stream.write(f"\r[{'#' * k}{'.' * (w - k)}] {self.done}/{self.total} "
-                              f"elapsed {_hms(el)} ETA {_hms(eta)} ")
-            if self.new == self.todo:
-                self.stream.write("\n")
-        else:
-            self.stream.write(f"[{self.done}/{self.total}] case {row['case']} seed "
-                              f"{row['seed']}: {row['status']} in "
-                              f"{row.get('wall_time_s', float('nan')):.2f} s; ETA {_hms(eta)}\n")
-        self.stream.flush()
-
-
-def _hms(s: float) -> str:
-    s = round(s)
-    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
-
-
 def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None = None,
               dask: str | None = None, resume: bool = False, keep_traces: bool = False,
               figures: bool = True, progress: bool | None = None,
@@ -293,8 +262,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
     keep_traces : bool
         Save each run's ``trace.npz`` and ``summary.json`` in ``out/traces/KEY/``.
     progress : bool, optional
-        Report progress on stderr: a bar with ETA when stderr is a terminal, else
-        one line per finished run; ``False`` for silence.
+        Report progress on stderr (:mod:`automaton.progress`: a bar with ETA on a
+        terminal, else a plain line every few seconds); ``False`` for silence.
     executor : callable, optional
         ``executor(batches)`` returning a context manager that yields, as they
         finish, the row lists of :func:`run_batch` for the batches of
@@ -334,8 +303,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
             label = f"local pool, {n} workers"
             make = executor or (lambda ts: local_pool(ts, n))
         _atomic(out / "spec.json", lambda p: p.write_text(json.dumps(spec, indent=2)))
-        bar = None if progress is False else _Progress(
-            len(tasks), len(tasks) - len(todo), len(todo), sys.stderr, sys.stderr.isatty())
+        bar = Progress(len(tasks), f"sweep {spec['name']}", "run", enabled=progress is not False,
+                       done=len(tasks) - len(todo))
         if todo:
             try:
                 with make(batches(todo, batch)) as results:
@@ -343,12 +312,12 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                         if row.get("status") == "interrupted":
                             raise KeyboardInterrupt
                         store.append(row)
-                        if bar:
-                            bar.update(row)
+                        bar.update(1, note=f"case {row['case']} seed {row['seed']}: "
+                                           f"{row['status']}")
             except KeyboardInterrupt:
                 interrupted = True
-                if bar and bar.tty:
-                    sys.stderr.write("\n")
+            finally:
+                bar.close()
         wall = time.perf_counter() - t0
         # The tables come from the file, so they hold exactly the rows the store holds.
         latest = {r["key"]: r for r in store.read()[0] if r.get("status") != "interrupted"}
