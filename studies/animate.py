@@ -386,6 +386,7 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
     -------
     Rendered
     """
+    from automaton.atomic import atomic_path
     from automaton.exceptions import HycosimError
     from automaton.validate import positive_float, positive_int
 
@@ -415,8 +416,10 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
         scene = _Scene(v, size, dpi, trail_s)
         writer = _gif_writer(fps, _palette(scene.background)) if suffix == ".gif" else \
             animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
+        # A temporary name, renamed when the last frame is in: an interrupted render
+        # leaves the previous file as it was.
         try:
-            with writer.saving(scene.fig, str(out), dpi):
+            with atomic_path(out) as tmp, writer.saving(scene.fig, str(tmp), dpi):
                 for f, k in enumerate(ks):
                     scene.draw(int(k))
                     writer.grab_frame()

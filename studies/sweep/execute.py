@@ -11,12 +11,13 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from automaton.atomic import write_text
 from automaton.exceptions import ParameterError
 from automaton.progress import Progress
 
 from .report import aggregate, sweep_figures, write_report
 from .spec import _HINT, STATUSES, expand, load_spec
-from .store import RowStore, _atomic, write_tables
+from .store import RowStore, write_tables
 
 
 def flatten_summary(summary: dict) -> dict:
@@ -302,7 +303,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
             n = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
             label = f"local pool, {n} workers"
             make = executor or (lambda ts: local_pool(ts, n))
-        _atomic(out / "spec.json", lambda p: p.write_text(json.dumps(spec, indent=2)))
+        write_text(out / "spec.json", json.dumps(spec, indent=2))
         bar = Progress(len(tasks), f"sweep {spec['name']}", "run", enabled=progress is not False,
                        done=len(tasks) - len(todo))
         if todo:
@@ -334,7 +335,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                "cpu_time_s": result.cpu_time_s,
                "status": {s: sum(r["status"] == s for r in rows) for s in STATUSES},
                "cases": result.aggregates}
-        _atomic(out / "sweep.json", lambda p: p.write_text(json.dumps(doc, indent=2)))
+        write_text(out / "sweep.json", json.dumps(doc, indent=2))
         write_report(out, spec, result, figs)
     finally:
         store.close()

@@ -9,8 +9,9 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from automaton.atomic import write_text
+
 from .spec import STATUSES, _fmt
-from .store import _atomic
 
 if TYPE_CHECKING:
     from .execute import SweepResult
@@ -295,6 +296,6 @@ def write_report(out: Path, spec: dict, result: SweepResult, figures: list[Path]
     if figures:
         lines += ["", "## Figures", ""] + [f"![{f.stem}](figures/{f.name})" for f in figures]
     lines += ["", _TABLES_NOTE, ""]
-    _atomic(out / "REPORT.md", lambda p: p.write_text("\n".join(lines)))
+    write_text(out / "REPORT.md", "\n".join(lines))
 
 

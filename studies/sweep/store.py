@@ -5,9 +5,9 @@ from __future__ import annotations
 import csv
 import json
 import os
-from collections.abc import Callable
 from pathlib import Path
 
+from automaton.atomic import atomic_path
 from automaton.exceptions import ParameterError
 
 
@@ -76,24 +76,15 @@ def _cell(v):
     return json.dumps(v) if isinstance(v, (list, dict)) else v
 
 
-def _atomic(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def write_tables(out: Path, rows: list[dict], varied: list[str]) -> list[Path]:
     """``runs.csv`` and, with pyarrow, ``runs.parquet``, each replaced atomically."""
     cols = _columns(rows, varied)
     table = [{c: _cell(r.get(c)) for c in cols} for r in rows]
 
-    def write_csv(p):
-        with open(p, "w", newline="") as fh:
-            w = csv.DictWriter(fh, cols)
-            w.writeheader()
-            w.writerows(table)
-
-    _atomic(out / "runs.csv", write_csv)
+    with atomic_path(out / "runs.csv") as p, open(p, "w", newline="") as fh:
+        w = csv.DictWriter(fh, cols)
+        w.writeheader()
+        w.writerows(table)
     written = [out / "runs.csv"]
     try:
         import pyarrow as pa
@@ -109,7 +100,8 @@ def write_tables(out: Path, rows: list[dict], varied: list[str]) -> list[Path]:
         elif len(kinds) > 1:
             vals = [None if v is None else str(v) for v in vals]
         arrays[c] = pa.array(vals)
-    _atomic(out / "runs.parquet", lambda p: pq.write_table(pa.table(arrays), p))
+    with atomic_path(out / "runs.parquet") as p:
+        pq.write_table(pa.table(arrays), p)
     return [*written, out / "runs.parquet"]
 
 
