@@ -17,6 +17,10 @@ generic wrappers in ``fmus/common`` read, so the model's C file
     sawtooth reset by time events; terminates at ``stop_time``
 ``quadrotor`` (CS)
     the D1 quadrotor plant of the study (equations in ``fmus/quadrotor``)
+``crasher`` (CS)
+    the quadrotor that, past ``crash_time``, kills its process as ``crash_mode``
+    says (segfault, abort, hang, ``exit(3)``, SIGKILL, stack overflow): for the
+    tests of worker supervision and isolation
 
 The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
 of ``h_fixed`` (a communication step shorter than that leaves the state as it
@@ -188,5 +192,16 @@ def _quadrotor() -> ModelSpec:
                      time_vr=999, instantiation_token=TOKEN, c_dirs=("quadrotor",))
 
 
+def _crasher() -> ModelSpec:
+    q = _quadrotor()
+    return ModelSpec("crasher", "the quadrotor plant, crashing on purpose past crash_time", [
+        *q.variables,
+        Var("crash_time", 300, "Float64", "parameter", "fixed", -1.0,
+            description="the first doStep past this time crashes (< 0: never)"),
+        Var("crash_mode", 301, "Float64", "parameter", "fixed", 1.0,
+            description="1 segfault, 2 abort, 3 hang, 4 exit(3), 5 SIGKILL, 6 stack overflow")],
+        time_vr=999, instantiation_token="{hycosim-crasher-1}", c_dirs=("quadrotor",))
+
+
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
-                                                    _timer(), _quadrotor())}
+                                                    _timer(), _quadrotor(), _crasher())}

@@ -11,6 +11,8 @@ import os
 import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +42,18 @@ def _spec(tmp_path: Path, text: str, name: str = "spec.toml") -> Path:
     p = tmp_path / name
     p.write_text(text)
     return p
+
+
+def wait_until(condition, timeout_s: float, what: str = "the condition") -> None:
+    """Wait for ``condition()`` to hold, checking every 20 ms; fail after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"{what} did not hold within {timeout_s} s"
+        threading.Event().wait(0.02)
+
+
+def _lines(path: Path) -> int:
+    return path.read_bytes().count(b"\n") if path.is_file() else 0
 
 
 def _serial(batches):
@@ -138,17 +152,21 @@ def test_flatten_summary_columns():
         "time_in_tube_s[0]": 0.5, "time_in_tube_s[1]": 0.0, "solver.fallbacks": 2}
 
 
+def _row(key: str, **kw) -> dict:
+    return {"key": key, "case": 0, "seed": 1, "status": "ok", **kw}
+
+
 def test_row_store_drops_a_torn_line_and_locks(tmp_path):
     store = sweep.RowStore(tmp_path)
-    store.append({"key": "a", "x": 1})
+    store.append(_row("a", x=1))
     with pytest.raises(ParameterError, match="is in use by another sweep"):
         sweep.RowStore(tmp_path)
     store.close()
     with open(tmp_path / "runs.jsonl", "ab") as fh:
         fh.write(b'{"key": "b", "x"')  # a writer killed mid-line
     store = sweep.RowStore(tmp_path)
-    assert store.rows == [{"key": "a", "x": 1}]
-    store.append({"key": "c", "x": 3})
+    assert store.rows == [_row("a", x=1)]
+    store.append(_row("c", x=3))
     store.close()
     lines = (tmp_path / "runs.jsonl").read_text().splitlines()
     assert [json.loads(x)["key"] for x in lines] == ["a", "c"]
@@ -228,15 +246,11 @@ def test_interrupt_then_resume_runs_everything_exactly_once(tmp_path):
                              "--out", str(out), "--workers", "2", "--no-figures"],
                             cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
-    seen = 0
-    for line in proc.stderr:  # one line per finished run (stderr is not a terminal)
-        seen += line.startswith("[")
-        if seen == 3:
-            os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
-            break
-    rest = proc.stderr.read()
-    assert proc.wait() == 130, rest
-    assert "interrupted:" in rest and "--resume" in rest
+    wait_until(lambda: _lines(out / "runs.jsonl") >= 3 or proc.poll() is not None, 120)
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
+    rest = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, rest
+    assert "interrupted by SIGINT:" in rest and "--resume" in rest
     stored = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
     assert 3 <= len(stored) < 20
     with open(out / "runs.csv") as fh:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -25,23 +26,45 @@ def register(sub) -> None:
     p.add_argument("--resume", action="store_true", help="skip the runs already in --out")
     p.add_argument("--keep-traces", action="store_true", help="save every run's trace.npz "
                    "and summary.json under --out/traces/")
-    p.add_argument("--batch", type=int, default=1, metavar="N",
+    p.add_argument("--batch", type=_batch, default="auto", metavar="N|auto",
                    help="run up to N seeds of a case at once, as one fleet of independent "
-                        "copies (each equal to its own run; default 1)")
+                        "copies (each equal to its own run to 1e-9); default auto: about "
+                        "four batches per worker, at most 50 seeds")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="wall-clock limit of one run: past it the run fails and its worker "
+                        "is killed (default: the spec's `timeout`, else none)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="with --resume: run again the runs stored as failed")
+    p.add_argument("--force", action="store_true",
+                   help="replace the results in --out (a run's, a study's or a sweep's)")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=_cli)
+
+
+def _batch(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1 or 'auto'; got {text!r}")
+    return n
 
 
 def _cli(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise ParameterError(f"`--workers` must be an int >= 1; got {args.workers}.")
-    if args.batch < 1:
-        raise ParameterError(f"`--batch` must be an int >= 1; got {args.batch}.")
     spec = load_spec(args.spec)
     out = Path(args.out or Path("sweeps") / spec["name"])
+    if args.dask and (args.timeout or spec["timeout"]):
+        print("hycosim sweep: warning: the per-run time limit is enforced by the local pool "
+              "only; under --dask set the workers' own limits.", file=sys.stderr)
     res = run_sweep(args.spec, out, workers=args.workers, dask=args.dask, resume=args.resume,
                     keep_traces=args.keep_traces, figures=not args.no_figures,
-                    batch=args.batch)
+                    batch=args.batch, timeout=args.timeout, retry_failed=args.retry_failed,
+                    force=args.force)
     st = {s: sum(r["status"] == s for r in res.rows) for s in STATUSES}
     viol = sum(a["constraint_violations"] for a in res.aggregates)
     print(f"{spec['name']}: {res.done}/{res.total} runs ({st['ok']} ok, {st['lost-control']} "
@@ -49,7 +72,13 @@ def _cli(args) -> int:
           f"{res.wall_time_s:.1f} s on {res.executor} (CPU time of the runs "
           f"{res.cpu_time_s:.1f} s)\nwritten to {out}")
     if res.interrupted:
-        print(f"interrupted: {res.total - res.done} runs left; run it again with --resume",
-              file=sys.stderr)
-        return 130
+        print(f"hycosim sweep: interrupted by {res.signal}: {res.total - res.done} runs left; "
+              f"run it again with --resume", file=sys.stderr)
+        return 143 if res.signal == "SIGTERM" else 130
+    if st["failed"]:
+        first = next(r for r in res.rows if r["status"] == "failed")
+        print(f"hycosim sweep: {st['failed']} of {res.total} runs failed (first: case "
+              f"{first['case']} seed {first['seed']}: {first.get('error') or '?'}); "
+              f"--resume --retry-failed runs them again", file=sys.stderr)
+        return 1
     return 0

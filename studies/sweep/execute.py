@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
+import signal
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -17,6 +19,7 @@ from automaton.progress import Progress
 
 from .report import aggregate, sweep_figures, write_report
 from .spec import _HINT, STATUSES, expand, load_spec
+from .pool import local_pool
 from .store import RowStore, write_tables
 
 
@@ -157,21 +160,6 @@ def _single_threaded_blas():
 
 
 @contextlib.contextmanager
-def local_pool(tasks: list[list[dict]], workers: int) -> Iterator[Iterator[list[dict]]]:
-    """Rows of each batch of ``tasks`` as it finishes, from a pool of long-lived worker
-    processes."""
-    import multiprocessing as mp
-
-    with _single_threaded_blas():
-        pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
-    try:
-        yield pool.imap_unordered(run_batch, tasks, chunksize=1)
-    finally:
-        pool.terminate()
-        pool.join()
-
-
-@contextlib.contextmanager
 def dask_pool(tasks: list[list[dict]], address: str, workers: int
               ) -> Iterator[Iterator[list[dict]]]:
     """Rows of each batch of ``tasks`` as it finishes, from a Dask distributed cluster.
@@ -227,10 +215,10 @@ class SweepResult:
     aggregates, counts and the wall time of this invocation."""
 
     def __init__(self, cases, rows, aggregates, total, done, wall_time_s, executor,
-                 interrupted):
+                 interrupted, signal=None):
         self.cases, self.rows, self.aggregates = cases, rows, aggregates
         self.total, self.done, self.wall_time_s = total, done, wall_time_s
-        self.executor, self.interrupted = executor, interrupted
+        self.executor, self.interrupted, self.signal = executor, interrupted, signal
 
     @property
     def cpu_time_s(self) -> float:
@@ -242,10 +230,47 @@ class SweepResult:
         return self.done == self.total
 
 
+#: The files a sweep writes at the end of each invocation, through the output folder's
+#: staging (``runs.jsonl``, ``spec.json`` and ``traces/`` are written in place as it goes).
+SWEEP_FILES = ("runs.csv", "runs.parquet", "sweep.json", "REPORT.md", "figures")
+_IN_PLACE = ("runs.jsonl", "spec.json", "traces")
+#: Batches per worker that ``batch="auto"`` aims at (small enough to keep the load even),
+#: and the largest batch it makes.
+_AUTO_BATCHES_PER_WORKER, _AUTO_BATCH_MAX = 4, 50
+
+
+def auto_batch(todo: int, workers: int) -> int:
+    """The batch size of ``batch="auto"``: about four batches per worker, at most 50 seeds."""
+    return max(1, min(_AUTO_BATCH_MAX, math.ceil(todo / (_AUTO_BATCHES_PER_WORKER * workers))))
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM while the runs go: stops the sweep as Ctrl-C does."""
+
+
+@contextlib.contextmanager
+def _sigterm_stops():
+    """SIGTERM raises :class:`_Terminated` in the block (main thread only; else as it was)."""
+    def stop(signum, frame):
+        raise _Terminated
+
+    try:
+        old = signal.signal(signal.SIGTERM, stop)
+    except ValueError:  # not the main thread: signals are not ours to handle
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None = None,
               dask: str | None = None, resume: bool = False, keep_traces: bool = False,
               figures: bool = True, progress: bool | None = None,
-              executor: Callable | None = None, batch: int = 1) -> SweepResult:
+              executor: Callable | None = None, batch: int | str = 1,
+              timeout: float | None = None, retry_failed: bool = False,
+              force: bool = False) -> SweepResult:
     """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
 
     Parameters
@@ -253,7 +278,11 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
     spec : path or dict
         The sweep spec (see the module docstring).
     out : path
-        Output directory; it must not already hold runs unless ``resume``.
+        Output directory, written by the rules of :class:`studies.output.OutputDir`:
+        locked while the sweep runs; a folder holding other results (a run's, a
+        study's) is refused unless ``force``, and so is one holding runs of a sweep
+        unless ``resume`` (finish it) or ``force`` (start it anew; with ``force``
+        only the files hycosim wrote there are replaced).
     workers : int, optional
         Worker processes (default: the machine's CPU count; for ``dask="local"``, 2).
     dask : str, optional
@@ -269,29 +298,59 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         ``executor(batches)`` returning a context manager that yields, as they
         finish, the row lists of :func:`run_batch` for the batches of
         :func:`batches`; replaces the pool (e.g. an in-process ``map`` for debugging).
-    batch : int
+    batch : int or "auto"
         Seeds of one case run together as one fleet of independent copies (see
-        :func:`run_batch`); 1 runs every seed on its own.
+        :func:`run_batch`); 1 runs every seed on its own, ``"auto"`` about four
+        batches per worker (:func:`auto_batch`).
+    timeout : float, optional
+        Wall-clock limit of one run, s (default: the spec's ``timeout``, else none).
+        A run past it fails and its worker is killed (local pool only).
+    retry_failed : bool
+        With ``resume``: run again the runs stored as failed.
+    force : bool
+        Replace the results in ``out`` (see ``out``).
 
     Returns
     -------
     SweepResult
-        ``interrupted`` is True when Ctrl-C stopped it; the finished rows are kept.
+        ``interrupted`` is True when Ctrl-C or SIGTERM stopped it (``signal`` says
+        which); the finished rows are kept.
     """
+    from ..output import OutputDir, _remove
+
+    if retry_failed and not resume:
+        raise ParameterError("`--retry-failed` reruns the failed runs of a sweep in --out; it "
+                             "needs --resume.")
+    if timeout is not None and not 0 < timeout < float("inf"):
+        raise ParameterError(f"`timeout` (s of wall-clock time a run may take) must be a "
+                             f"number > 0; got {timeout!r}.")
+    if batch != "auto" and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
+        raise ParameterError(f"`batch` must be an int >= 1 or 'auto'; got {batch!r}.")
     spec = load_spec(spec)
+    limit = timeout if timeout is not None else spec["timeout"]
     cases, tasks = expand(spec)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    store = RowStore(out)
+    # A folder with a sweep's row store is this command's own: --resume finishes it.
+    ours = any((out / n).exists() for n in ("runs.jsonl", "spec.json"))
+    folder = OutputDir(out, SWEEP_FILES, force=force or ours, last="sweep.json").open()
     t0 = time.perf_counter()
-    interrupted = False
+    stop: BaseException | None = None
+    try:
+        if ours and force and not resume:
+            for name in _IN_PLACE:
+                _remove(out / name)
+        store = RowStore(out)
+    except BaseException:
+        folder.close()
+        raise
     try:
         if store.rows and not resume:
             raise ParameterError(f"`--out` {str(out)!r} already holds {len(store.rows)} runs "
-                                 f"of a sweep; pass --resume to finish it or choose another "
-                                 f"--out.")
-        finished = {r["key"] for r in store.rows if r.get("status") != "interrupted"}
-        todo = [t for t in tasks if t["key"] not in finished]
+                                 f"of a sweep; pass --resume to finish it, --force to start "
+                                 f"it anew, or choose another --out.")
+        again = ("interrupted", "failed") if retry_failed else ("interrupted",)
+        finished = {r["key"]: r["status"] for r in store.rows}
+        todo = [t for t in tasks if finished.get(t["key"], "interrupted") in again]
         if keep_traces:
             for t in todo:
                 t["keep_traces"] = str(out / "traces")
@@ -302,21 +361,25 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         else:
             n = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
             label = f"local pool, {n} workers"
-            make = executor or (lambda ts: local_pool(ts, n))
+            make = executor or (lambda ts: local_pool(ts, n, limit_s=limit))
+        size = auto_batch(len(todo), n) if batch == "auto" else batch
         write_text(out / "spec.json", json.dumps(spec, indent=2))
         bar = Progress(len(tasks), f"sweep {spec['name']}", "run", enabled=progress is not False,
                        done=len(tasks) - len(todo))
         if todo:
             try:
-                with make(batches(todo, batch)) as results:
+                with _sigterm_stops(), make(batches(todo, size)) as results:
                     for row in (r for rows in results for r in rows):
                         if row.get("status") == "interrupted":
                             raise KeyboardInterrupt
                         store.append(row)
                         bar.update(1, note=f"case {row['case']} seed {row['seed']}: "
                                            f"{row['status']}")
-            except KeyboardInterrupt:
-                interrupted = True
+                        if row["status"] == "failed":
+                            bar.write(f"case {row['case']} seed {row['seed']} failed: "
+                                      f"{row.get('error') or '?'}")
+            except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (studies.cli raises it)
+                stop = exc
             finally:
                 bar.close()
         wall = time.perf_counter() - t0
@@ -324,21 +387,26 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         latest = {r["key"]: r for r in store.read()[0] if r.get("status") != "interrupted"}
         rows = [latest[t["key"]] for t in tasks if t["key"] in latest]
         result = SweepResult(cases, rows, aggregate(cases, rows, spec["metrics"]), len(tasks),
-                             len(rows), wall, label, interrupted)
+                             len(rows), wall, label, stop is not None,
+                             None if stop is None else
+                             "SIGTERM" if isinstance(stop, _Terminated) else "SIGINT")
         varied = list(dict.fromkeys(k for c in cases for k in c["values"]))
-        write_tables(out, rows, varied)
-        figs = sweep_figures(out / "figures", cases, rows, result.aggregates, spec["metrics"],
-                             varied) if figures and rows else []
+        staging = folder.staging
+        write_tables(staging, rows, varied)
+        # an interrupted sweep skips the figures, to end promptly
+        figs = sweep_figures(staging / "figures", cases, rows, result.aggregates,
+                             spec["metrics"], varied) if figures and rows and not stop else []
         doc = {"name": spec["name"], "base": spec["base"], "spec": spec, "runs": len(tasks),
-               "finished": len(rows), "complete": result.complete, "interrupted": interrupted,
-               "executor": label, "wall_time_s": wall,
+               "finished": len(rows), "complete": result.complete,
+               "interrupted": result.interrupted, "executor": label, "wall_time_s": wall,
                "cpu_time_s": result.cpu_time_s,
                "status": {s: sum(r["status"] == s for r in rows) for s in STATUSES},
                "cases": result.aggregates}
-        write_text(out / "sweep.json", json.dumps(doc, indent=2))
-        write_report(out, spec, result, figs)
+        write_text(staging / "sweep.json", json.dumps(doc, indent=2))
+        write_report(staging, spec, result, figs)
+        folder.commit()
     finally:
         store.close()
+        folder.close()
     return result
-
 

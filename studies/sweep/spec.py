@@ -12,14 +12,15 @@ from typing import Any
 
 from automaton.exceptions import ParameterError, did_you_mean
 
-_SPEC_KEYS = ("name", "base", "seeds", "set", "vary", "cases", "metrics")
+_SPEC_KEYS = ("name", "base", "seeds", "set", "vary", "cases", "metrics", "timeout")
+#: The largest seed: a seed is an int64 column of the Parquet table.
+MAX_SEED = 2**63 - 1
 DEFAULT_METRICS = ("formation_rms_error_m", "rms_position_error_m", "rms_attitude_error_rad",
                    "inter_agent_distance_cv", "constraint_violations", "switches")
 _FAULT_KEY = re.compile(r"^fault(?:\[(\d+)\])?\.(\w+)$")
 #: Statuses of a run (D17); an interrupted run is not a finished run.
 STATUSES = ("ok", "lost-control", "failed", "interrupted")
 _HINT = "pip install 'hycosim[sweep]'"
-
 
 
 SWEEP_DIR = Path(__file__).parent.parent / "sweeps"
@@ -30,12 +31,16 @@ def builtin_sweeps() -> list[str]:
     return sorted(p.stem for p in SWEEP_DIR.glob("*.toml"))
 
 
+#: Scenario keys whose value is a table (kept whole, not flattened into keys).
+_TABLE_KEYS = ("plant.fmu_parameters",)
+
+
 def _flat(table: dict, prefix: str = "") -> dict:
     """TOML's bare dotted keys nest (``controller.eps = 1`` is a table); flatten them back."""
     out = {}
     for k, v in table.items():
         key = f"{prefix}.{k}" if prefix else k
-        if isinstance(v, dict):
+        if isinstance(v, dict) and key not in _TABLE_KEYS:
             out.update(_flat(v, key))
         else:
             out[key] = v
@@ -61,6 +66,9 @@ def _seeds(value) -> list[int]:
                              f"{{start, stop[, step]}}; got {value!r}.")
     if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
         raise ParameterError(f"spec key `seeds` must hold at least one int; got {value!r}.")
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad:
+        raise ParameterError(f"spec key `seeds` must be ints in [0, 2**63 - 1]; got {bad[0]}.")
     if len(set(seeds)) != len(seeds):
         raise ParameterError(f"spec key `seeds` must not repeat a seed; got {value!r}.")
     return seeds
@@ -91,7 +99,13 @@ def load_spec(spec: str | Path | dict) -> dict:
                                  f" or an existing TOML file; got {str(spec)!r}"
                                  f"{did_you_mean(str(spec), builtin_sweeps())}.")
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_bytes().decode("utf-8"))
+        except OSError as exc:
+            raise ParameterError(f"`spec` file {str(path)!r} cannot be read: "
+                                 f"{exc.strerror or exc}.") from None
+        except UnicodeDecodeError as exc:
+            raise ParameterError(f"`spec` file {str(path)!r} is not UTF-8 text (TOML must be): "
+                                 f"byte {exc.start} is {exc.object[exc.start]:#04x}.") from None
         except tomllib.TOMLDecodeError as exc:
             raise ParameterError(f"`spec` file {str(path)!r} is not valid TOML: {exc}") from None
         where, name = path.parent, path.stem
@@ -131,11 +145,20 @@ def load_spec(spec: str | Path | dict) -> dict:
         raise ParameterError(f"spec key `metrics` must be a non-empty list of metric names; "
                              f"got {metrics!r}.")
     name = data.get("name", name)
-    if not isinstance(name, str):
-        raise ParameterError(f"spec key `name` must be a string; got {name!r}.")
+    # the default output folder is sweeps/NAME: a name must not lead out of it
+    if not isinstance(name, str) or not name.strip() or name in (".", "..") \
+            or any(c in name for c in "/\\\0:") or name.startswith("."):
+        raise ParameterError(f"spec key `name` must be a plain folder name (no '/', '\\', ':' "
+                             f"or leading '.'); got {name!r}.")
+    timeout = data.get("timeout")
+    if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
+                                or not 0 < timeout < float("inf")):
+        raise ParameterError(f"spec key `timeout` (s of wall-clock time a run may take) must be "
+                             f"a number > 0; got {timeout!r}.")
     seeds = _seeds(data["seeds"]) if "seeds" in data else None
     return {"name": name, "base": base, "seeds": seeds, "set": fixed, "grid": grid,
-            "cases": cases, "metrics": metrics}
+            "cases": cases, "metrics": metrics,
+            "timeout": None if timeout is None else float(timeout)}
 
 
 def _overrides(base_faults: list[dict], assignment: dict) -> dict:
@@ -145,7 +168,10 @@ def _overrides(base_faults: list[dict], assignment: dict) -> dict:
     for key, value in assignment.items():
         m = _FAULT_KEY.match(key)
         if key == "fault":
-            faults = [dict(f) for f in value] if isinstance(value, list) else value
+            if not isinstance(value, list) or not all(isinstance(f, dict) for f in value):
+                raise ParameterError(f"sweep key `fault` must be a list of fault tables "
+                                     f"({{agent, rotor, eta, ...}}); got {value!r}.")
+            faults = [dict(f) for f in value]
         elif m:
             faults = faults if faults is not None else [dict(f) for f in base_faults]
             if not isinstance(faults, list) or not faults:
@@ -174,9 +200,31 @@ def _identity(sc: dict) -> str:
                       sort_keys=True)
 
 
-def _key(identity: str, seed: int) -> str:
-    """A run's key: the same physical run has the same key however the spec spells it."""
-    return hashlib.sha256(f"{identity}\nseed={seed}".encode()).hexdigest()[:16]
+def _files(sc: dict, memo: dict[str, str]) -> dict[str, str]:
+    """The files a run of ``sc`` reads (an FMU plant, a topology file) -> their SHA-256."""
+    paths = []
+    if sc["plant"]["kind"] == "fmu" and sc["plant"]["fmu"]:
+        paths.append(sc["plant"]["fmu"])
+    if Path(sc["formation"]["topology"]).suffix.lower() in (".csv", ".json", ".graphml"):
+        paths.append(sc["formation"]["topology"])
+    out = {}
+    for p in paths:
+        if p not in memo:
+            try:
+                memo[p] = hashlib.sha256(Path(p).read_bytes()).hexdigest()
+            except OSError:
+                memo[p] = "unreadable"  # the run fails and says why; its key stays apart
+        out[p] = memo[p]
+    return out
+
+
+def _key(identity: str, seed: int, files: dict[str, str] | None = None) -> str:
+    """A run's key: the same physical run has the same key however the spec spells it,
+    and another key when a file it reads has other contents."""
+    text = f"{identity}\nseed={seed}"
+    if files:  # (keys of runs that read no file are as they were before files counted)
+        text += "\nfiles=" + json.dumps(files, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def expand(spec: dict) -> tuple[list[dict], list[dict]]:
@@ -191,9 +239,10 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
     cases : list of dict
         ``index``, ``values`` (the varied keys and their values), ``label``.
     tasks : list of dict
-        ``key`` (a hash of the loaded scenario and the seed), ``case``, ``seed``,
-        ``base``, ``overrides`` (for ``load_scenario``), ``values``; in case order,
-        then seed order.
+        ``key`` (a hash of the loaded scenario, the contents of the files it reads
+        and the seed), ``case``, ``seed``, ``base``, ``overrides`` (for
+        ``load_scenario``), ``values``, ``files`` (path -> SHA-256 of each file a
+        run reads); in case order, then seed order.
     """
     from ..scenario import load_scenario
 
@@ -201,13 +250,15 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
     seeds = spec["seeds"] or [base_sc["seed"]]
     names = list(spec["grid"])
     cases, tasks, seen = [], [], {}
+    memo: dict[str, str] = {}
     for explicit in spec["cases"]:
         for point in itertools.product(*spec["grid"].values()):
             values = {**explicit, **dict(zip(names, point))}
             assignment = {**spec["set"], **values}
             try:
                 over = _overrides(base_sc["fault"], assignment)
-                ident = _identity(load_scenario(spec["base"], over))
+                sc = load_scenario(spec["base"], over)
+                ident, files = _identity(sc), _files(sc, memo)
             except ParameterError as exc:
                 label = ", ".join(f"{k}={v!r}" for k, v in values.items()) or "the base case"
                 raise ParameterError(f"case {len(cases)} ({label}): {exc}") from None
@@ -218,9 +269,9 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
             cases.append({"index": len(cases), "values": values, "label": _label(values)})
             for seed in seeds:
                 o = {**over, "seed": seed}
-                tasks.append({"key": _key(ident, seed), "case": len(cases) - 1,
+                tasks.append({"key": _key(ident, seed, files), "case": len(cases) - 1,
                               "seed": seed, "base": spec["base"], "overrides": o,
-                              "values": values})
+                              "values": values, "files": files})
     return cases, tasks
 
 

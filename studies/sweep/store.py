@@ -2,21 +2,47 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
 import json
 import os
+import signal
 from pathlib import Path
 
 from automaton.atomic import atomic_path
 from automaton.exceptions import ParameterError
 
 
+#: The keys every stored row has.
+ROW_KEYS = ("key", "case", "seed", "status")
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT and SIGTERM wait until the block ends (a row is written whole or not at all)."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    if not hasattr(signal, "pthread_sigmask"):  # Windows: no signal masks
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class RowStore:
     """``runs.jsonl``: one JSON line appended (and fsynced) per finished run.
 
     A torn last line (a writer killed mid-write) is dropped when the store is
-    opened, so every row read back is whole. One writer per directory: the
-    store holds an exclusive lock on ``.lock`` while open.
+    opened, so every row read back is whole. A damaged line before the last (not
+    JSON, or a row without ``key``, ``case``, ``seed`` or ``status``, as a bad
+    byte or a hand edit leaves it) raises :class:`ParameterError` naming its line:
+    no row after it is dropped. Every append is checked: a short write is
+    completed, a failing one (a full disk) cuts the file back to its last whole
+    row and raises ``OSError`` saying how many rows are stored. One writer per
+    directory: the store holds an exclusive lock on ``.lock`` while open.
     """
 
     def __init__(self, out: Path):
@@ -29,35 +55,73 @@ class RowStore:
         except OSError:
             self._lock.close()
             raise ParameterError(f"`--out` {str(out)!r} is in use by another sweep.") from None
-        rows, good = self.read()
-        if self.path.is_file() and good != self.path.stat().st_size:
-            with open(self.path, "r+b") as fh:
-                fh.truncate(good)
-        self.rows = rows
-        self._fh = open(self.path, "ab", buffering=0)  # noqa: SIM115 - appended to per run
+        try:
+            rows, good = self.read()
+            if self.path.is_file() and good != self.path.stat().st_size:
+                with open(self.path, "r+b") as fh:
+                    fh.truncate(good)
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        except BaseException:
+            self._lock.close()
+            raise
+        self.rows, self._size = rows, good
 
     def read(self) -> tuple[list[dict], int]:
-        """The whole rows in the file and the byte length they take."""
+        """The whole rows in the file and the byte length they take (a torn last line
+        left out); blank lines are skipped."""
         rows: list[dict] = []
         good = 0
-        if self.path.is_file():
-            for line in self.path.read_bytes().splitlines(keepends=True):
-                try:
-                    if not line.endswith(b"\n"):
-                        raise ValueError("torn line")
-                    rows.append(json.loads(line))
-                except ValueError:
-                    break
-                good += len(line)
+        if not self.path.is_file():
+            return rows, good
+        lines = self.path.read_bytes().splitlines(keepends=True)
+        for n, line in enumerate(lines, 1):
+            if not line.endswith(b"\n"):
+                break  # torn: the last line, cut by a writer that was killed
+            good += len(line)
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except ValueError as exc:
+                why = f"not JSON: {exc}"
+            else:
+                missing = [f"`{k}`" for k in ROW_KEYS if k not in row] \
+                    if isinstance(row, dict) else []
+                why = "not a JSON object" if not isinstance(row, dict) else \
+                    f"no {', '.join(missing)}" if missing else ""
+            if why:
+                raise ParameterError(
+                    f"`--out` {str(self.path.parent)!r}: {self.path.name} line {n} of "
+                    f"{len(lines)} is not a whole row ({why}); nothing was dropped: mend or "
+                    f"delete that line (the run of a deleted row is run again by --resume).")
+            rows.append(row)
         return rows, good
 
     def append(self, row: dict) -> None:
-        # One unbuffered write of the whole line: a Ctrl-C lands before or after it.
-        self._fh.write((json.dumps(row) + "\n").encode())
-        os.fsync(self._fh.fileno())
+        """Append ``row`` as one line and fsync it; see the class docstring for failures."""
+        data = (json.dumps(row) + "\n").encode()
+        with _signals_held():
+            done = stalls = 0
+            try:
+                while done < len(data):
+                    n = os.write(self._fd, data[done:])  # a short write: write the rest
+                    done += n
+                    stalls = 0 if n else stalls + 1
+                    if stalls > 3:
+                        raise OSError(errno.ENOSPC, "no byte written after 4 tries")
+                os.fsync(self._fd)
+            except OSError as exc:
+                with contextlib.suppress(OSError):  # leave no torn line behind
+                    os.ftruncate(self._fd, self._size)
+                raise OSError(f"writing a row to {str(self.path)!r} failed "
+                              f"({exc.strerror or exc}); the sweep stopped with "
+                              f"{len(self.rows)} rows stored, each whole: free space and run it "
+                              f"again with --resume.") from None
+        self._size += len(data)
+        self.rows.append(row)
 
     def close(self) -> None:
-        self._fh.close()
+        os.close(self._fd)
         self._lock.close()
 
 

@@ -1,0 +1,213 @@
+"""The local worker pool of a sweep: worker processes whose death or hang fails their runs only.
+
+``multiprocessing.Pool`` waits forever for the result of a worker that died (a
+segfault in an FMU, the OOM killer, ``kill -9``), and its ``terminate`` can
+hang behind it. Here the parent gives each worker one batch at a time over a
+pipe and waits on the pipes and the processes' sentinels together, so it sees
+at once a worker that died; it also kills a worker whose batch outlives the
+per-run wall-clock limit. Either way the batch's runs become ``failed`` rows
+that name the signal (or exit code) and the FMUs the runs read, a fresh
+worker takes the next batch, and the sweep goes on. On any exit (Ctrl-C and
+SIGTERM included) the workers are terminated, then killed if they do not go
+within a second: no worker outlives the sweep, whatever it is doing.
+
+On Linux a worker also asks the kernel to kill it when the parent dies
+(``PR_SET_PDEATHSIG``), so a ``kill -9`` of the sweep leaves no orphan still
+running its batch. The pool uses the ``spawn`` start method on every system.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import multiprocessing as mp
+import os
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from multiprocessing.connection import wait
+from typing import Any
+
+__all__ = ["describe_exit", "failed_rows", "local_pool"]
+
+#: Seconds a worker has to go after SIGTERM before it is killed.
+_GRACE_S = 1.0
+
+
+def describe_exit(exitcode: int | None) -> str:
+    """A worker's end in words: ``"died of SIGSEGV (Segmentation fault)"``,
+    ``"exited with code 3"``."""
+    if exitcode is None:
+        return "died"
+    if exitcode < 0:
+        try:
+            sig = signal.Signals(-exitcode)
+        except ValueError:
+            return f"died of signal {-exitcode}"
+        return f"died of {sig.name} ({signal.strsignal(sig) or sig.name})"
+    return f"exited with code {exitcode}"
+
+
+def failed_rows(batch: list[dict], error: str, **extra: Any) -> list[dict]:
+    """The rows of a batch whose runs did not return: status ``failed`` and ``error``."""
+    return [{"key": t["key"], "case": t["case"], "seed": t["seed"], **t["values"],
+             "status": "failed", "error": error, **extra} for t in batch]
+
+
+def _files(batch: list[dict]) -> str:
+    files = sorted({f for t in batch for f in t.get("files", {})})
+    return f" (files read: {', '.join(files)})" if files else ""
+
+
+def _die_with_parent(parent: int) -> None:
+    """Linux: the kernel kills this process when its parent dies."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before the request took hold
+        os._exit(1)
+
+
+def _worker_main(conn, parent: int) -> None:
+    """A worker: run each batch received, send its rows back; end when the pipe closes."""
+    _die_with_parent(parent)
+    from .execute import _worker_init, run_batch
+
+    _worker_init()
+    try:
+        conn.send(None)  # ready: the imports are done, the clock of a batch may start
+    except (BrokenPipeError, OSError):
+        return
+    while True:
+        try:
+            batch = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            conn.send(run_batch(batch))
+        except (BrokenPipeError, OSError):
+            return
+
+
+class _Worker:
+    def __init__(self, ctx):
+        from .execute import _single_threaded_blas
+
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True)
+        with _single_threaded_blas():
+            self.proc.start()
+        child.close()
+        self.ready = False
+        self.batch: list[dict] | None = None
+        self.deadline = math.inf
+
+    def give(self, batch: list[dict], limit_s: float | None) -> None:
+        self.batch = batch
+        self.deadline = time.monotonic() + limit_s * len(batch) if limit_s else math.inf
+        self.conn.send(batch)
+
+    def stop(self) -> None:
+        self.conn.close()
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join(_GRACE_S)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(_GRACE_S)
+
+
+def _supervise(batches: list[list[dict]], limit_s: float | None,
+               pool: list[_Worker], ctx) -> Iterator[list[dict]]:
+    from automaton.exceptions import HycosimError
+
+    pending = list(reversed(batches))
+    dead_at_start = 0
+    while pending or any(w.batch is not None for w in pool):
+        for w in pool:
+            if w.ready and w.batch is None and pending:
+                try:
+                    w.give(pending[-1], limit_s)
+                except OSError:  # the worker died idle: the batch goes to its successor
+                    w.batch = None
+                    pool[pool.index(w)] = _replace(w, ctx)
+                    continue
+                pending.pop()
+        # the busy workers, and those still starting while batches wait
+        watched = [w for w in pool if w.batch is not None or (pending and not w.ready)]
+        soonest = min((w.deadline for w in watched if w.batch is not None), default=math.inf)
+        timeout = None if soonest == math.inf else max(0.0, soonest - time.monotonic())
+        ready = set(wait([x for w in watched for x in (w.conn, w.proc.sentinel)], timeout))
+        for w in watched:
+            rows, error = None, None
+            if w.conn in ready:
+                try:
+                    rows = w.conn.recv()
+                except (EOFError, OSError):  # the worker died: its pipe closed
+                    w.proc.join(_GRACE_S)
+                    error = f"the worker process {describe_exit(w.proc.exitcode)}"
+                else:
+                    if not w.ready:  # its first message: ready for a batch
+                        w.ready, dead_at_start = True, 0
+                        continue
+            elif w.proc.sentinel in ready:
+                w.proc.join(_GRACE_S)
+                error = f"the worker process {describe_exit(w.proc.exitcode)}"
+            elif time.monotonic() >= w.deadline:
+                error = (f"TimeoutError: the run exceeded the wall-clock limit of {limit_s:g} s "
+                         f"a run; its worker was killed")
+                w.proc.kill()
+            else:
+                continue
+            batch, w.batch = w.batch, None
+            if error is not None:
+                pool[pool.index(w)] = _replace(w, ctx)
+                if batch is None:  # died while starting: its successor takes the next batch
+                    dead_at_start += 1
+                    if dead_at_start > 2 * len(pool):
+                        raise HycosimError(f"the sweep's worker processes die as they start "
+                                           f"(the last one {describe_exit(w.proc.exitcode)}); "
+                                           f"try `hycosim run` on the base scenario.")
+                    continue
+                if not error.startswith("TimeoutError"):
+                    error = f"WorkerDied: {error} while running it{_files(batch)}"
+                rows = failed_rows(batch, error)
+            yield rows
+
+
+def _replace(w: _Worker, ctx) -> _Worker:
+    w.stop()
+    return _Worker(ctx)
+
+
+@contextlib.contextmanager
+def local_pool(tasks: list[list[dict]], workers: int, *, limit_s: float | None = None
+               ) -> Iterator[Iterator[list[dict]]]:
+    """Rows of each batch of ``tasks`` as it finishes, from ``workers`` supervised processes.
+
+    Parameters
+    ----------
+    tasks : list of batches
+        Each a list of tasks of :func:`studies.sweep.spec.expand` (see
+        :func:`studies.sweep.execute.batches`).
+    workers : int
+        Worker processes.
+    limit_s : float, optional
+        Wall-clock limit of one run, s; a batch of k runs gets k times as much.
+    """
+    ctx = mp.get_context("spawn")
+    pool: list[_Worker] = []
+    try:
+        pool.extend(_Worker(ctx) for _ in range(max(1, min(workers, len(tasks) or 1))))
+        yield _supervise(tasks, limit_s, pool, ctx)
+    finally:
+        for w in pool:  # SIGTERM to all first, so their grace periods overlap
+            with contextlib.suppress(OSError):
+                w.conn.close()
+            if w.proc.is_alive():
+                w.proc.terminate()
+        for w in pool:
+            w.stop()

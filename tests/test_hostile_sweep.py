@@ -1,0 +1,271 @@
+"""Sweeps under hostile faults, with real processes: a case whose FMU segfaults, aborts,
+exits or kills its worker, a run that hangs, SIGTERM / SIGINT whatever the workers do,
+a full disk, a damaged row store, output folders of other commands, changed files."""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from automaton.exceptions import ParameterError
+from studies import sweep
+from studies.cli import main
+from tests.test_sweep import _lines, _serial, wait_until
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="the crashing test FMU is built on Linux only")
+
+
+@pytest.fixture(scope="module")
+def crasher(tmp_path_factory) -> Path:
+    """The quadrotor FMU that crashes past ``crash_time`` as ``crash_mode`` says."""
+    from fmus.build import build_model
+
+    return build_model("crasher", 2, tmp_path_factory.mktemp("fmu"))
+
+
+def _fmu_case(fmu: Path, mode: int) -> str:
+    return (f'[[cases]]\n"plant.kind" = "fmu"\n"plant.fmu" = "{fmu}"\n"plant.fmu_check" = false\n'
+            f'"plant.fmu_parameters" = {{ crash_time = 0.05, crash_mode = {mode} }}\n')
+
+
+def _spec(tmp_path: Path, body: str, seeds: str = "[1]") -> Path:
+    p = tmp_path / "spec.toml"
+    p.write_text(f'base = "paper-noise"\nseeds = {seeds}\n[set]\nduration = 0.2\n{body}')
+    return p
+
+
+def _sweep(*args, **popen) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "studies.cli", "sweep", *map(str, args)],
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, **popen)
+
+
+def _rows(out: Path) -> dict[tuple[int, int], dict]:
+    rows = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
+    return {(r["case"], r["seed"]): r for r in rows}
+
+
+def _workers(pid: int) -> set[int]:
+    """The worker processes of the sweep ``pid`` (its spawned children, from Linux /proc)."""
+    kids = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        with open(task / "children") as fh:
+            kids |= {int(x) for x in fh.read().split()}
+    return {k for k in kids if b"spawn_main" in _cmdline(k)}
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+# ---------------------------------------------------------------------------- dying workers
+
+def test_dying_and_hanging_workers_fail_their_case_only(crasher, tmp_path):
+    """Cases: python; FMU segfault; FMU SIGKILLs its worker; FMU exit(3); FMU hangs."""
+    body = ('[[cases]]\n"plant.kind" = "python"\n' + _fmu_case(crasher, 1) +
+            _fmu_case(crasher, 5) + _fmu_case(crasher, 4) + _fmu_case(crasher, 3))
+    spec, out = _spec(tmp_path, body), tmp_path / "o"
+    t0 = time.monotonic()
+    p = _sweep(spec, "--out", out, "--workers", "2", "--timeout", "3", "--no-figures")
+    _, err = p.communicate(timeout=180)
+    wall = time.monotonic() - t0
+    assert p.returncode == 1, err
+    rows = _rows(out)
+    assert len(rows) == 5 and rows[0, 1]["status"] == "ok"
+    for case, what in ((1, "died of SIGSEGV"), (2, "died of SIGKILL"),
+                       (3, "exited with code 3")):
+        r = rows[case, 1]
+        assert r["status"] == "failed" and r["error"].startswith(
+            f"WorkerDied: the worker process {what}"), r["error"]
+        assert str(crasher) in r["error"]  # the FMU is named
+    assert rows[4, 1]["error"] == ("TimeoutError: the run exceeded the wall-clock limit of "
+                                   "3 s a run; its worker was killed")
+    assert wall < 120  # the hang cost its limit, not forever
+    assert err.strip().splitlines()[-1].startswith(
+        "hycosim sweep: 4 of 5 runs failed (first: case 1 seed 1: WorkerDied: the worker "
+        "process died of SIGSEGV")
+    assert "| 1: kind=fmu, fmu=" in (out / "REPORT.md").read_text()
+
+
+def test_retry_failed_with_resume_runs_the_failed_runs_again(tmp_path):
+    from studies.sweep.pool import failed_rows
+
+    spec, out = _spec(tmp_path, "", "[1, 2]"), tmp_path / "o"
+
+    def fails(batches):
+        return contextlib.nullcontext(failed_rows(b, "WorkerDied: by hand") for b in batches)
+
+    assert sweep.run_sweep(spec, out, executor=fails, progress=False).done == 2
+    with pytest.raises(ParameterError, match=r"`--retry-failed` .* needs --resume"):
+        sweep.run_sweep(spec, out, retry_failed=True, executor=_serial, progress=False)
+    res = sweep.run_sweep(spec, out, resume=True, executor=_serial, progress=False)
+    assert [r["status"] for r in res.rows] == ["failed", "failed"]  # kept without the option
+    res = sweep.run_sweep(spec, out, resume=True, retry_failed=True, executor=_serial,
+                          figures=False, progress=False)
+    assert [r["status"] for r in res.rows] == ["ok", "ok"] and _lines(out / "runs.jsonl") == 4
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_ends_the_sweep_within_5_s_whatever_the_workers_do(crasher, tmp_path, sig):
+    """One worker died (segfault) and its successor waits, the other hangs in doStep:
+    SIGTERM to the sweep alone, or SIGINT to its process group, ends it within 5 s."""
+    spec, out = _spec(tmp_path, _fmu_case(crasher, 1) + _fmu_case(crasher, 3)), tmp_path / "o"
+    p = _sweep(spec, "--out", out, "--workers", "2", "--no-figures")
+    wait_until(lambda: _lines(out / "runs.jsonl") >= 1 or p.poll() is not None, 120,
+               "the row of the segfaulting case")
+    assert p.poll() is None
+    workers = _workers(p.pid)
+    t0 = time.monotonic()
+    if sig == signal.SIGTERM:
+        p.send_signal(sig)
+    else:
+        os.killpg(p.pid, sig)
+    _, err = p.communicate(timeout=30)
+    assert time.monotonic() - t0 < 5.0
+    assert p.returncode == 128 + sig, err
+    assert err.strip().splitlines()[-1] == (f"hycosim sweep: interrupted by {sig.name}: 1 runs "
+                                            f"left; run it again with --resume")
+    assert len(workers) == 2 and not [w for w in workers if b"spawn_main" in _cmdline(w)]
+    assert json.loads((out / "sweep.json").read_text())["interrupted"]
+
+
+# ---------------------------------------------------------------------------- the row store
+
+def test_a_short_write_is_completed_and_a_full_disk_stops_the_sweep(tmp_path, monkeypatch,
+                                                                    capsys):
+    from studies.sweep import execute, store
+
+    spec = _spec(tmp_path, "", "[1, 2, 3, 4]")
+    real, calls = os.write, []
+
+    def disk(fd, data):
+        calls.append(len(data))
+        if len(calls) == 1:
+            return real(fd, data[:7])  # a short write: the rest must follow
+        if len(calls) >= 4:  # the third row: the disk is full
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(fd, data)
+
+    monkeypatch.setattr(store.os, "write", disk)
+    monkeypatch.setattr(execute, "local_pool", lambda tasks, n, limit_s=None: _serial(tasks))
+    out = tmp_path / "o"
+    assert main(["sweep", str(spec), "--out", str(out), "--batch", "1", "--no-figures"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (  # after the progress line, one line
+        f"hycosim sweep: error: writing a row to '{out / 'runs.jsonl'}' failed (No space left "
+        f"on device); the sweep stopped with 2 rows stored, each whole: free space and run it "
+        f"again with --resume.")
+    rows = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [1, 2]  # whole rows, the first one written in two
+    monkeypatch.setattr(store.os, "write", real)
+    assert main(["sweep", str(spec), "--out", str(out), "--resume", "--no-figures"]) == 0
+    assert [json.loads(x)["seed"] for x in (out / "runs.jsonl").read_text().splitlines()] \
+        == [1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("bad, why", [
+    (b'{"key": "x", "case": 0, "seed": 2, "st\xffatus": "ok"}\n', "not JSON"),
+    (b'{"case": 0, "seed": 2, "status": "ok"}\n', "no `key`"),
+    (b'[1, 2]\n', "not a JSON object"),
+])
+def test_a_damaged_middle_line_is_one_error_and_loses_no_row(tmp_path, capsys, bad, why):
+    spec, out = _spec(tmp_path, "", "[1, 2, 3]"), tmp_path / "o"
+    sweep.run_sweep(spec, out, executor=_serial, figures=False, progress=False)
+    lines = (out / "runs.jsonl").read_bytes().splitlines(keepends=True)
+    # seed 2's row damaged, a blank line before it (a blank line is no row, and no error)
+    (out / "runs.jsonl").write_bytes(lines[0] + b"\n" + bad + lines[2])
+    before = (out / "runs.jsonl").read_bytes()
+    assert main(["sweep", str(spec), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        f"hycosim sweep: error: `--out` '{out}': runs.jsonl line 3 of 4 is not a whole row "
+        f"({why}")
+    assert (out / "runs.jsonl").read_bytes() == before  # nothing dropped, nothing re-run
+    # the line deleted by hand: its run alone is run again, the row after it is kept
+    (out / "runs.jsonl").write_bytes(before.replace(bad, b""))
+    res = sweep.run_sweep(spec, out, resume=True, executor=_serial, figures=False,
+                          progress=False)
+    stored = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines() if x]
+    assert res.complete and [r["seed"] for r in stored] == [1, 3, 2]
+    assert stored[1] == json.loads(lines[2])
+
+
+def test_hand_edited_row_store_line_without_its_key_is_one_line(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "runs.jsonl").write_text('{"case": 0, "seed": 1, "status": "ok"}\n')
+    spec = _spec(tmp_path, "")
+    assert main(["sweep", str(spec), "--out", str(out), "--resume"]) == 2
+    assert capsys.readouterr().err.splitlines()[0] == (
+        f"hycosim sweep: error: `--out` '{out}': runs.jsonl line 1 of 1 is not a whole row "
+        f"(no `key`); nothing was dropped: mend or delete that line (the run of a deleted row "
+        f"is run again by --resume).")
+
+
+# ---------------------------------------------------------------------------- output folders
+
+def test_sweep_out_follows_the_output_folder_rules(tmp_path, capsys):
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "REPORT.md").write_text("the study's report")
+    (study / "notes.txt").write_text("mine")
+    spec = _spec(tmp_path, "")
+    assert main(["sweep", str(spec), "--out", str(study), "--no-figures"]) == 2
+    assert capsys.readouterr().err.splitlines()[0] == (
+        f"hycosim sweep: error: `--out` '{study}' holds the results of an earlier run "
+        f"(REPORT.md); pass --force to replace them, or choose another folder.")
+    assert (study / "REPORT.md").read_text() == "the study's report"
+    assert not (study / "runs.jsonl").exists()
+    assert main(["sweep", str(spec), "--out", str(study), "--no-figures", "--force"]) == 0
+    assert (study / "REPORT.md").read_text().startswith("# Sweep `spec`")
+    assert (study / "notes.txt").read_text() == "mine"  # not hycosim's: left alone
+    # a sweep's own folder: --resume finishes it, --force starts it anew
+    assert main(["sweep", str(spec), "--out", str(study), "--no-figures"]) == 2
+    assert "--resume to finish it, --force to start it anew" in capsys.readouterr().err
+    assert main(["sweep", str(spec), "--out", str(study), "--no-figures", "--force"]) == 0
+    assert _lines(study / "runs.jsonl") == 1
+    # a run's folder (its manifest) is refused as well
+    run = tmp_path / "run"
+    assert main(["run", "paper-nominal", "--duration", "0.1", "--no-figures", "--out",
+                 str(run)]) == 0
+    assert main(["sweep", str(spec), "--out", str(run)]) == 2
+    assert "holds the results of an earlier run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["../..", "/tmp/x", "a/b", "..", ".hidden", "c:x", ""])
+def test_a_spec_name_cannot_lead_out_of_the_sweeps_folder(tmp_path, name):
+    with pytest.raises(ParameterError, match=r"spec key `name` must be a plain folder name"):
+        sweep.load_spec({"base": "paper-noise", "name": name})
+
+
+# ---------------------------------------------------------------------------- changed files
+
+def test_resume_reruns_the_runs_whose_fmu_changed(crasher, tmp_path):
+    fmu = tmp_path / "plant.fmu"
+    fmu.write_bytes(crasher.read_bytes())
+    body = (f'[[cases]]\n"plant.kind" = "python"\n[[cases]]\n"plant.kind" = "fmu"\n'
+            f'"plant.fmu" = "{fmu}"\n"plant.fmu_check" = false\n')
+    spec, out = _spec(tmp_path, body, "[1, 2]"), tmp_path / "o"
+    first = sweep.run_sweep(spec, out, executor=_serial, figures=False, progress=False)
+    assert first.complete and all(r["status"] == "ok" for r in first.rows)
+    fmu.write_bytes(crasher.read_bytes() + b"\0")  # another file at the same path
+    again = sweep.run_sweep(spec, out, resume=True, executor=_serial, figures=False,
+                            progress=False)
+    stored = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
+    assert [(r["case"], r["seed"]) for r in stored[4:]] == [(1, 1), (1, 2)]  # the FMU's only
+    assert {r["key"] for r in again.rows} == {r["key"] for r in stored[:2] + stored[4:]}
