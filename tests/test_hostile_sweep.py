@@ -269,3 +269,35 @@ def test_resume_reruns_the_runs_whose_fmu_changed(crasher, tmp_path):
     stored = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
     assert [(r["case"], r["seed"]) for r in stored[4:]] == [(1, 1), (1, 2)]  # the FMU's only
     assert {r["key"] for r in again.rows} == {r["key"] for r in stored[:2] + stored[4:]}
+
+
+# ---------------------------------------------------------------------------- bad specs
+
+@pytest.mark.parametrize("data, first", [
+    ('name = "caf\xe9"\nbase = "paper-noise"\n'.encode("latin-1"),
+     "is not UTF-8 text (TOML must be): byte 11 is 0xe9."),
+    (bytes(range(256)), "is not UTF-8 text (TOML must be): byte 128 is 0x80."),
+    (b'base = "paper-noise"\n\x00\x01\x02', "is not valid TOML: "),
+    (b'base = "paper-noise"\n[set]\nfault = [1, 2]\n',
+     "case 0 (the base case): sweep key `fault` must be a list of fault tables ({agent, rotor, "
+     "eta, ...}); got [1, 2]."),
+    (b'base = "paper-noise"\nseeds = [18446744073709551616]\n',
+     "spec key `seeds` must be ints in [0, 2**63 - 1]; got 18446744073709551616."),
+    (b'base = "paper-noise"\nseeds = [-1]\n', "spec key `seeds` must be ints in [0, 2**63"),
+    (b'base = "paper-noise"\ntimeout = 0\n', "spec key `timeout` (s of wall-clock time a run "
+     "may take) must be a number > 0; got 0."),
+    (b'base = "paper-noise"\nname = "../.."\n', "spec key `name` must be a plain folder name"),
+])
+def test_bad_specs_are_one_line_and_exit_2(tmp_path, capsys, data, first):
+    spec = tmp_path / "bad.toml"
+    spec.write_bytes(data)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("hycosim sweep: error: ") and first in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_auto_batches_are_about_four_per_worker():
+    from studies.sweep.execute import auto_batch
+
+    assert [auto_batch(n, 2) for n in (1, 8, 9, 20, 1000, 10**6)] == [1, 1, 2, 3, 50, 50]
