@@ -23,7 +23,10 @@ _ENTRIES = ["k_mpc_select", "k_tube_select", "k_position_output", "k_position_ob
 
 def kernels() -> ctypes.CDLL | None:
     """The block kernels' entry points, or ``None`` without a C compiler."""
-    lib = compile_library("kernels", [Path(__file__).resolve().parent / "kernels.c"])
+    from .selftest import kernels_selftest
+
+    lib = compile_library("kernels", [Path(__file__).resolve().parent / "kernels.c"],
+                          selftest=kernels_selftest)
     return lib and typed(lib, _ENTRIES)
 
 

@@ -27,7 +27,10 @@ _SOURCE = Path(__file__).resolve().parents[2] / "fmus" / "quadrotor"
 
 def load() -> "FleetKernel | None":
     """The compiled kernel, building it if needed; ``None`` without a C compiler."""
-    lib = compile_library("quadfleet", [_SOURCE / "model.c"], [_SOURCE / "model.h"])
+    from components.native.selftest import fleet_selftest
+
+    lib = compile_library("quadfleet", [_SOURCE / "model.c"], [_SOURCE / "model.h"],
+                          selftest=fleet_selftest)
     return None if lib is None else FleetKernel(lib)
 
 
