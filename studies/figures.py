@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["run_figures", "plt"]
+__all__ = ["MAX_AGENT_PANELS", "run_figures", "plt"]
 
 
 def plt():
@@ -73,9 +73,25 @@ def torque_plot(axs, trace, agent: int, summary: dict, label: str = "applied",
     axs[0].legend(fontsize=7, loc="upper right")
 
 
+#: Above this many agents the per-agent figures become summary figures (the worst agent
+#: and the spread over agents): one panel per agent would grow without bound (300 agents:
+#: a figure 660 inches tall) and a legend entry per agent hides the data.
+MAX_AGENT_PANELS = 8
+
+
 def run_figures(folder: Path, trace, summary: dict, info: dict) -> list[Path]:
+    """The figures of a run: positions, attitude errors, agent 0's torques, modes.
+
+    Up to :data:`MAX_AGENT_PANELS` agents each has its own panel and legend entry;
+    a larger fleet gets summary figures of a fixed size (every trajectory drawn thin,
+    no legend per agent; the worst agent's and the median attitude error; the number
+    of agents in each mode), so the cost and the size of the figures do not grow
+    with the fleet beyond drawing its lines.
+    """
     P = plt()
     n = summary["agents"]
+    if n > MAX_AGENT_PANELS:
+        return _fleet_figures(P, folder, trace, summary, n)
     out = []
     fig, ax = P.subplots(figsize=(6, 5))
     xy_plot(ax, trace, n, f"{summary['scenario']} / {summary['controller']}: positions")
@@ -87,10 +103,7 @@ def run_figures(folder: Path, trace, summary: dict, info: dict) -> list[Path]:
         ax.set_title(f"agent {i}", fontsize=9)
     np.atleast_1d(axs)[0].legend(fontsize=7, loc="upper right", ncol=4)
     out.append(_save(fig, folder / "attitude_error.png"))
-    fig, axs = P.subplots(3, 1, figsize=(8, 6), sharex=True)
-    torque_plot(axs, trace, 0, summary)
-    axs[0].set_title("agent 0: applied torques and hard bounds")
-    out.append(_save(fig, folder / "torque_agent0.png"))
+    out.append(_torque_figure(P, folder, trace, summary))
     fig, ax = P.subplots(figsize=(8, 2.5))
     for i in range(n):
         ax.step(trace.t, trace[f"agent{i}.mode"] + 0.04 * i, where="post", label=f"agent {i}")
@@ -98,5 +111,58 @@ def run_figures(folder: Path, trace, summary: dict, info: dict) -> list[Path]:
     ax.set_xlabel("t [s]")
     ax.set_title("controller mode")
     ax.legend(fontsize=7, ncol=4)
+    out.append(_save(fig, folder / "modes.png"))
+    return out
+
+
+def _torque_figure(P, folder: Path, trace, summary: dict) -> Path:
+    fig, axs = P.subplots(3, 1, figsize=(8, 6), sharex=True)
+    torque_plot(axs, trace, 0, summary)
+    axs[0].set_title("agent 0: applied torques and hard bounds")
+    return _save(fig, folder / "torque_agent0.png")
+
+
+def _fleet_figures(P, folder: Path, trace, summary: dict, n: int) -> list[Path]:
+    """The summary figures of a fleet of more than :data:`MAX_AGENT_PANELS` agents."""
+    out = []
+    fig, ax = P.subplots(figsize=(6, 5))
+    r = trace["reference"]
+    colours = P.get_cmap("viridis")(np.linspace(0, 1, n))
+    start = np.array([trace[f"agent{i}.state"][0, :2] for i in range(n)])
+    for i in range(n):
+        x = trace[f"agent{i}.state"]
+        ax.plot(x[:, 0], x[:, 1], lw=0.5, color=colours[i], alpha=0.6)
+    ax.scatter(start[:, 0], start[:, 1], s=3, c=colours, label="start")
+    ax.plot(r[:, 0], r[:, 1], "k--", lw=1, label="reference (leader)")
+    ax.plot([], [], color=colours[n // 2], lw=0.8, label=f"{n} agents (colour: index)")
+    ax.set(xlabel="x [m]", ylabel="y [m]",
+           title=f"{summary['scenario']} / {summary['controller']}: positions")
+    ax.set_aspect("equal", "datalim")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
+    out.append(_save(fig, folder / "positions.png"))
+    err = np.stack([np.abs(np.degrees(trace[f"agent{i}.state"][:, 6:9]
+                                      - trace[f"agent{i}.attitude_ref"])) for i in range(n)])
+    fig, axs = P.subplots(3, 1, figsize=(8, 6), sharex=True)
+    for k, (ax, name) in enumerate(zip(axs, ("phi", "theta", "psi"))):
+        ax.plot(trace.t, err[:, :, k].max(axis=0), lw=0.8, color="C3", label="worst agent")
+        ax.plot(trace.t, np.median(err[:, :, k], axis=0), lw=0.8, color="C0",
+                label="median agent")
+        ax.set_ylabel(f"|e_{name}| [deg]")
+        ax.grid(alpha=0.3)
+    axs[0].set_title(f"attitude error over {n} agents")
+    axs[0].legend(fontsize=7, loc="upper right")
+    axs[-1].set_xlabel("t [s]")
+    out.append(_save(fig, folder / "attitude_error.png"))
+    out.append(_torque_figure(P, folder, trace, summary))
+    modes = np.stack([trace[f"agent{i}.mode"] for i in range(n)])
+    fig, ax = P.subplots(figsize=(8, 2.5))
+    for value, label in ((0, "MPC"), (1, "TUBE"), (-1, "none")):
+        count = (modes == value).sum(axis=0)
+        if count.any():
+            ax.step(trace.t, count, where="post", label=label)
+    ax.set(xlabel="t [s]", ylabel="agents", title=f"controller mode ({n} agents)")
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
     out.append(_save(fig, folder / "modes.png"))
     return out

@@ -26,6 +26,7 @@ earlier run (``--force`` replaces one), every file renamed into place.
 from __future__ import annotations
 
 import re
+import shutil
 import signal
 import sys
 import time
@@ -120,7 +121,9 @@ class _StopOnSignals:
         elif first:
             raise KeyboardInterrupt
 
-    def attach(self, master: Master) -> None:
+    def attach(self, master: Master | None) -> None:
+        """Signals stop ``master`` at a step boundary; with None (after the run) they raise
+        KeyboardInterrupt, once."""
         self.master = master
 
     def __exit__(self, *exc) -> None:
@@ -168,10 +171,20 @@ def _cli(args) -> int:
             write_json(out.staging / "summary.json", summary)
         else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
             done = summary["status"] in ("ok", "lost-control", "terminated")
-            save_run(out.staging, trace, summary, info,
-                     figures=done and not args.no_figures,
-                     formats=formats if summary["status"] != "interrupted" else ("npz",))
+            stop.attach(None)  # from here a signal interrupts (the figures, say)
+            try:
+                save_run(out.staging, trace, summary, info,
+                         figures=done and not args.no_figures,
+                         formats=formats if summary["status"] != "interrupted" else ("npz",))
+            except KeyboardInterrupt:
+                if summary.get("figures") != "interrupted":
+                    raise  # before the trace was whole: nothing is kept
     rc = _report(args, summary, stop.signum)
+    if summary.get("figures") == "interrupted":
+        name = signal.Signals(stop.signum or signal.SIGINT).name
+        print(f"hycosim run: interrupted by {name} while drawing the figures; the trace and "
+              f"summary are saved in {args.out}, without figures", file=sys.stderr)
+        return 128 + (stop.signum or signal.SIGINT)
     if args.animate and trace is not None and \
             summary["status"] in ("ok", "lost-control", "terminated"):
         from .animate import animate_run
@@ -625,12 +638,24 @@ def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool =
     ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the
     figures and, last, ``summary.json`` (strict JSON) into the folder ``out``. For a
     folder that is locked, never mixed and filled atomically, write into
-    :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does)."""
+    :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does).
+
+    The trace is written before the figures, so a ``KeyboardInterrupt`` while they
+    are drawn (``hycosim run`` raises it for SIGINT and SIGTERM) leaves the trace and
+    ``summary.json`` (with ``"figures": "interrupted"``, no figures) and propagates."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for fmt in formats:
         trace.save(out / "trace", fmt)
     if figures:
-        from .figures import run_figures
-        run_figures(out / "figures", trace, summary, info)
+        from .figures import plt, run_figures
+
+        try:
+            run_figures(out / "figures", trace, summary, info)
+        except KeyboardInterrupt:  # a signal while drawing: the run is kept, the figures not
+            plt().close("all")
+            shutil.rmtree(out / "figures", ignore_errors=True)
+            summary["figures"] = "interrupted"
+            write_json(out / "summary.json", summary)
+            raise
     write_json(out / "summary.json", summary)

@@ -1,13 +1,18 @@
-"""Hostile inputs and faults: interrupted writes leave the old file, and the outputs of
-``animate`` survive a Ctrl-C."""
+"""Hostile inputs and faults: interrupted writes leave the old file, the outputs of
+``animate`` survive a Ctrl-C, a signal while a run draws its figures keeps the run, and
+large fleets get figures of a fixed size."""
 
 from __future__ import annotations
 
+import json
 import os
+import signal
+import time
 
+import numpy as np
 import pytest
 
-from automaton import atomic
+from automaton import Trace, atomic
 from studies.cli import main
 
 
@@ -46,3 +51,56 @@ def test_ctrl_c_during_animate_leaves_the_old_gif(tmp_path, monkeypatch, capsys)
     assert capsys.readouterr().err.startswith("hycosim animate: interrupted by SIGINT")
     assert gif.read_bytes() == old  # 16 frames at 15/s, not the 4 drawn at 30/s
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".animation")]
+
+
+# ---------------------------------------------------------------------------- run figures
+
+def _fleet(tmp_path, n: int, duration: float = 0.2):
+    side = int(np.ceil(np.sqrt(n)))
+    offs = [[-1.5 * (i // side), 1.5 * (i % side), 0.0] for i in range(n)]
+    p = tmp_path / f"f{n}.toml"
+    p.write_text(f'name = "f{n}"\nduration = {duration}\n[formation]\nagents = {n}\n'
+                 f'topology = "ring"\nleaders = [0]\noffsets = {offs!r}\n')
+    return p
+
+
+def test_sigint_during_the_figures_of_300_agents_keeps_the_trace(tmp_path, monkeypatch,
+                                                                 capsys):
+    """The signal arrives as the first figure is saved; the run ends within 5 s with the
+    trace and summary saved and no figures."""
+    from studies import figures
+
+    save, sent = figures._save, []
+
+    def save_then_signal(fig, path):
+        out = save(fig, path)
+        if not sent:
+            sent.append(time.monotonic())
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    monkeypatch.setattr(figures, "_save", save_then_signal)
+    out = tmp_path / "o"
+    rc = main(["run", str(_fleet(tmp_path, 300)), "--out", str(out)])
+    assert rc == 130 and time.monotonic() - sent[0] < 5.0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (f"hycosim run: interrupted by SIGINT while drawing the figures; the "
+                       f"trace and summary are saved in {out}, without figures")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["figures"] == "interrupted"
+    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(0.2)
+    assert not (out / "figures").exists() and not list(out.glob(".staging-*"))
+
+
+def test_large_fleets_get_summary_figures_of_a_fixed_size(tmp_path):
+    from PIL import Image
+
+    from studies.figures import MAX_AGENT_PANELS
+
+    out = tmp_path / "o"
+    assert main(["run", str(_fleet(tmp_path, MAX_AGENT_PANELS + 1)), "--out", str(out)]) == 0
+    names = sorted(p.name for p in (out / "figures").iterdir())
+    assert names == ["attitude_error.png", "modes.png", "positions.png", "torque_agent0.png"]
+    for name in names:
+        with Image.open(out / "figures" / name) as im:
+            assert im.size[0] * im.size[1] <= 900 * 700, (name, im.size)
