@@ -93,6 +93,11 @@ def register(sub) -> None:
                         "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
+    p.add_argument("--isolate", action="store_true",
+                   help="simulate in a child process: an FMU that crashes, exits or hangs "
+                        "fails the run with one line instead of taking hycosim with it")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="with --isolate: wall-clock limit of the simulation (then killed)")
     p.set_defaults(func=_cli)
 
 
@@ -151,20 +156,22 @@ def _cli(args) -> int:
                                  f"got {args.plant!r}.")
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
     formats = parse_formats(args.format)
+    if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
+        raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
+                             f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     sc = load_scenario(args.scenario, over)
+    if sc["plant"]["kind"] == "fmu" and sc["plant"]["fmu"]:
+        from .isolate import check_fmu
+
+        check_fmu(sc["plant"]["fmu"])  # a truncated binary: one line here, not a SIGBUS
+    progress = args.progress or sys.stderr.isatty()
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
-        try:
-            # a state that overflows is reported by the plant or the master's output check
-            # (one line, with block and time); numpy's warnings about it would come first
-            with np.errstate(over="ignore", invalid="ignore"):
-                trace, summary, info = simulate_scenario(
-                    sc, args.controller, progress=args.progress or sys.stderr.isatty(),
-                    layout=args.layout, on_master=stop.attach)
-        except KeyboardInterrupt:  # while the diagram was being built: nothing ran
-            trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
-                                    "t_reached": None, "error": None, "control": [],
-                                    "warnings": []}
+        if args.isolate:
+            trace, summary, info = _simulate_isolated(sc, args, progress, stop)
+        else:
+            trace, summary, info = _simulate_here(sc, args.controller, progress, args.layout,
+                                                  stop)
         if summary["status"] == "interrupted":
             summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
         if trace is None:
@@ -193,6 +200,52 @@ def _cli(args) -> int:
     return rc
 
 
+def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _StopOnSignals):
+    """simulate_scenario with the signals stopping the master; a signal while the diagram
+    is built gives no trace and an ``interrupted`` summary."""
+    try:
+        # a state that overflows is reported by the plant or the master's output check
+        # (one line, with block and time); numpy's warnings about it would come first
+        with np.errstate(over="ignore", invalid="ignore"):
+            return simulate_scenario(sc, controller, progress=progress, layout=layout,
+                                     on_master=stop.attach)
+    except KeyboardInterrupt:  # while the diagram was being built: nothing ran
+        return None, _no_trace(sc, "interrupted"), {}
+
+
+def _no_trace(sc: dict, status: str, message: str | None = None) -> dict:
+    return {"scenario": sc["name"], "status": status, "t_reached": None,
+            "error": None if message is None else {"message": message}, "control": [],
+            "warnings": []}
+
+
+def _isolated_child(sc: dict, controller, progress: bool, layout: str):
+    """The child of ``hycosim run --isolate``: the run, its summary and the signal that
+    stopped it (the info holds compiled kernels, which stay here)."""
+    with _StopOnSignals() as stop:
+        trace, summary, _ = _simulate_here(sc, controller, progress, layout, stop)
+    return trace, summary, stop.signum
+
+
+def _simulate_isolated(sc: dict, args, progress: bool, stop: _StopOnSignals):
+    from .isolate import IsolatedRunDied, run_isolated
+
+    fmu = f" (FMU {sc['plant']['fmu'] or 'hycosim quadrotor'})" \
+        if sc["plant"]["kind"] == "fmu" else ""
+    try:
+        trace, summary, signum = run_isolated(_isolated_child, sc, args.controller, progress,
+                                              args.layout, timeout=args.timeout,
+                                              what=f"scenario {sc['name']!r}")
+    except IsolatedRunDied as exc:
+        return None, _no_trace(sc, "failed", f"{exc}{fmu}"), {}
+    except KeyboardInterrupt:
+        stop.signum = stop.signum or signal.SIGINT
+        return None, _no_trace(sc, "interrupted", f"the isolated run did not stop within "
+                                                  f"a few seconds{fmu} and was killed"), {}
+    stop.signum = stop.signum or signum
+    return trace, summary, {}
+
+
 def _report(args, summary: dict, signum: int | None) -> int:
     """Print the outcome (a result line on stdout, any problem as one line on stderr)."""
     status, err = summary["status"], sys.stderr
@@ -208,6 +261,8 @@ def _report(args, summary: dict, signum: int | None) -> int:
         name = summary["signal"]
         where = "before the first step; nothing ran" if summary["t_reached"] is None else \
             f"at t = {summary['t_reached']:.6g} s (partial trace in {args.out})"
+        if summary["t_reached"] is None and summary.get("error"):  # an isolated run killed
+            where = f"; {summary['error']['message']}; nothing saved but summary.json"
         print(f"hycosim run: interrupted by {name} {where}", file=err)
         return 128 + (signum or signal.SIGINT)
     m = summary["metrics"]

@@ -29,24 +29,12 @@ from collections.abc import Iterator
 from multiprocessing.connection import wait
 from typing import Any
 
-__all__ = ["describe_exit", "failed_rows", "local_pool"]
+from ..isolate import describe_exit
+
+__all__ = ["failed_rows", "local_pool"]
 
 #: Seconds a worker has to go after SIGTERM before it is killed.
 _GRACE_S = 1.0
-
-
-def describe_exit(exitcode: int | None) -> str:
-    """A worker's end in words: ``"died of SIGSEGV (Segmentation fault)"``,
-    ``"exited with code 3"``."""
-    if exitcode is None:
-        return "died"
-    if exitcode < 0:
-        try:
-            sig = signal.Signals(-exitcode)
-        except ValueError:
-            return f"died of signal {-exitcode}"
-        return f"died of {sig.name} ({signal.strsignal(sig) or sig.name})"
-    return f"exited with code {exitcode}"
 
 
 def failed_rows(batch: list[dict], error: str, **extra: Any) -> list[dict]:

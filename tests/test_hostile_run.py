@@ -1,0 +1,108 @@
+"""``hycosim run --isolate`` with an FMU that segfaults, aborts, exits or hangs in doStep:
+one line and a failed summary, never hycosim's own death or exit code; a truncated FMU
+binary is one line and exit 2 before anything loads it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from studies.cli import main
+from studies.isolate import GRACE_S
+from tests.test_sweep import wait_until
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="the crashing test FMU is built on Linux only")
+
+
+@pytest.fixture(scope="module")
+def crasher(tmp_path_factory) -> Path:
+    from fmus.build import build_model
+
+    return build_model("crasher", 2, tmp_path_factory.mktemp("fmu"))
+
+
+def _scenario(tmp_path: Path, fmu: Path, mode: int, at: float = 0.05) -> Path:
+    p = tmp_path / f"crash{mode}.toml"
+    p.write_text(f'duration = 0.3\n[plant]\nkind = "fmu"\nfmu = "{fmu}"\nfmu_check = false\n'
+                 f'fmu_parameters = {{ crash_time = {at}, crash_mode = {mode} }}\n')
+    return p
+
+
+@pytest.mark.parametrize("mode, what", [(1, "died of SIGSEGV (Segmentation fault)"),
+                                        (2, "died of SIGABRT (Aborted)"),
+                                        (4, "exited with code 3")])
+def test_an_isolated_fmu_crash_is_one_line_and_a_failed_summary(crasher, tmp_path, capfd,
+                                                                mode, what):
+    out = tmp_path / "o"
+    assert main(["run", str(_scenario(tmp_path, crasher, mode)), "--isolate", "--no-figures",
+                 "--out", str(out)]) == 1  # exit(3) is not read as "lost control"
+    err = [x for x in capfd.readouterr().err.splitlines() if x.startswith("hycosim")]
+    assert err == [f"hycosim run: failed: the process of scenario 'custom' {what} (FMU "
+                   f"{crasher}) (no sample in {out})"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and what in s["error"]["message"]
+
+
+def test_an_isolated_hanging_do_step_ends_at_its_time_limit(crasher, tmp_path, capsys):
+    out = tmp_path / "o"
+    t0 = time.monotonic()
+    assert main(["run", str(_scenario(tmp_path, crasher, 3)), "--isolate", "--timeout", "3",
+                 "--no-figures", "--out", str(out)]) == 1
+    assert time.monotonic() - t0 < 3 + 20  # the limit, plus the child's start
+    assert capsys.readouterr().err.splitlines() == [
+        f"hycosim run: failed: scenario 'custom' exceeded its wall-clock limit of 3 s and was "
+        f"killed (FMU {crasher}) (no sample in {out})"]
+
+
+def test_sigint_ends_an_isolated_run_hung_in_do_step(crasher, tmp_path):
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "studies.cli", "run",
+                          str(_scenario(tmp_path, crasher, 3, at=0.0)), "--isolate",
+                          "--no-figures", "--out", str(out)], cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, stderr=subprocess.PIPE,
+                         text=True)
+
+    def fmu_loaded():  # the child has mapped the FMU's library: its first doStep hangs
+        for kid in Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split():
+            try:
+                if "crasher" in Path(f"/proc/{kid}/maps").read_text():
+                    return True
+            except OSError:
+                pass
+        return p.poll() is not None
+
+    wait_until(fmu_loaded, 120, "the FMU loaded in the child")
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    err = p.communicate(timeout=60)[1]
+    assert time.monotonic() - t0 < GRACE_S + 2.0
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1].startswith("hycosim run: interrupted by SIGINT")
+    assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+
+
+def test_a_truncated_fmu_binary_is_one_line_and_exit_2(crasher, tmp_path, capsys):
+    bad = tmp_path / "truncated.fmu"
+    with zipfile.ZipFile(crasher) as src, zipfile.ZipFile(bad, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename.endswith(".so"):
+                so, data = info.filename, data[: len(data) // 3]
+            dst.writestr(info, data)
+    out = tmp_path / "o"
+    assert main(["run", str(_scenario(tmp_path, bad, 0)), "--no-figures", "--out",
+                 str(out)]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"hycosim run: error: `plant.fmu` '{bad}': its binary '{so}' is "
+                           f"truncated: ") and line.endswith("rebuild or copy it again.")
+    assert not out.exists()  # refused before anything ran or was written
