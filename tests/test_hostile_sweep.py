@@ -301,3 +301,67 @@ def test_auto_batches_are_about_four_per_worker():
     from studies.sweep.execute import auto_batch
 
     assert [auto_batch(n, 2) for n in (1, 8, 9, 20, 1000, 10**6)] == [1, 1, 2, 3, 50, 50]
+
+
+# ---------------------------------------------------------------------------- dask
+
+@pytest.mark.parametrize("address, first", [
+    ("not a url", "`--dask` must be 'local' or a scheduler address tcp://HOST:PORT"),
+    ("http://127.0.0.1:8786", "`--dask` scheme must be tcp:// or tls://"),
+    ("ucx://127.0.0.1:8786", "`--dask` scheme must be tcp:// or tls://"),
+    ("tls://127.0.0.1:8786", "a tls:// scheduler needs Dask's TLS settings"),
+    ("tcp://127.0.0.1:99999", "`--dask` port must be in [1, 65535]; got 99999"),
+    ("tcp://:8786", "`--dask` must be 'local' or a scheduler address"),
+])
+def test_bad_dask_addresses_are_one_line(tmp_path, capsys, address, first):
+    pytest.importorskip("dask.distributed")
+    assert main(["sweep", str(_spec(tmp_path, "")), "--dask", address,
+                 "--out", str(tmp_path / "o")]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("hycosim sweep: error: ") and first in line
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("reply", [b"HTTP/1.1 400 Bad Request\r\n\r\n", None])
+def test_a_port_that_is_not_a_dask_scheduler_is_one_line(tmp_path, capsys, monkeypatch,
+                                                         reply):
+    """A TCP server on the loopback that answers like a web server, or not at all."""
+    import socket
+    import threading
+
+    pytest.importorskip("dask.distributed")
+    from studies.sweep import execute
+
+    monkeypatch.setattr(execute, "DASK_CONNECT_TIMEOUT_S", 2.0)
+    server = socket.create_server(("127.0.0.1", 0))
+    held, done = [], threading.Event()
+
+    def serve():
+        server.settimeout(0.2)
+        while not done.is_set():
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                continue
+            held.append(conn)
+            if reply is not None:
+                conn.sendall(reply)
+                conn.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    t0 = time.monotonic()
+    try:
+        rc = main(["sweep", str(_spec(tmp_path, "")), "--dask", address, "--out",
+                   str(tmp_path / "o")])
+    finally:
+        done.set()
+        server.close()
+        for c in held:
+            c.close()
+    assert rc == 2 and time.monotonic() - t0 < 30
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith(f"hycosim sweep: error: `--dask` {address!r}") or \
+        line.startswith(f"hycosim sweep: error: `--dask` could not connect to the scheduler "
+                        f"at {address!r}")
+    assert ("no Dask scheduler answered within 2 s" in line) == (reply is None)

@@ -7,6 +7,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import signal
 import time
 from collections.abc import Callable, Iterator
@@ -159,6 +160,70 @@ def _single_threaded_blas():
                 os.environ[k] = v
 
 
+#: Seconds to reach a Dask scheduler and hear its handshake before giving up.
+DASK_CONNECT_TIMEOUT_S = 10.0
+_DASK_ADDRESS = re.compile(r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?"
+                           r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d+)/?$")
+
+
+def check_dask_address(address: str) -> str:
+    """``address`` as ``tcp://HOST:PORT`` or ``tls://HOST:PORT`` (a bare ``HOST:PORT`` is
+    TCP); ``ParameterError`` naming what is wrong otherwise."""
+    m = _DASK_ADDRESS.match(address.strip())
+    if not m:
+        raise ParameterError(f"`--dask` must be 'local' or a scheduler address "
+                             f"tcp://HOST:PORT (or tls://HOST:PORT); got {address!r}.")
+    scheme = (m["scheme"] or "tcp").lower()
+    if scheme not in ("tcp", "tls"):
+        raise ParameterError(f"`--dask` scheme must be tcp:// or tls:// (a Dask scheduler's "
+                             f"own, not {scheme}://); got {address!r}.")
+    port = int(m["port"])
+    if not 0 < port < 65536:
+        raise ParameterError(f"`--dask` port must be in [1, 65535]; got {port} in {address!r}.")
+    if scheme == "tls":
+        import dask
+
+        if not dask.config.get("distributed.comm.tls.ca-file", None):
+            raise ParameterError(f"`--dask` {address!r}: a tls:// scheduler needs Dask's TLS "
+                                 f"settings (distributed.comm.tls.ca-file and the client's "
+                                 f"certificate in the Dask configuration).")
+    return f"{scheme}://{m['host']}:{port}"
+
+
+def _probe_scheduler(address: str) -> None:
+    """Ask ``address`` who it is, within :data:`DASK_CONNECT_TIMEOUT_S`; ParameterError
+    unless a Dask scheduler answers."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    limit = DASK_CONNECT_TIMEOUT_S
+
+    async def identity():
+        comm = await connect(address, timeout=limit)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            await comm.close()
+
+    try:
+        who = asyncio.run(asyncio.wait_for(identity(), limit))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise ParameterError(f"`--dask` {address!r}: no Dask scheduler answered within "
+                             f"{limit:g} s (is that port a Dask scheduler's?).") from None
+    except OSError as exc:
+        raise ParameterError(f"`--dask` could not connect to the scheduler at {address!r}: "
+                             f"{' '.join(str(exc).split()) or type(exc).__name__}.") from None
+    except Exception as exc:  # noqa: BLE001 - whatever a stranger sends back
+        raise ParameterError(f"`--dask` {address!r} does not speak Dask's protocol "
+                             f"({type(exc).__name__}): not a Dask scheduler.") from None
+    kind = who.get("type") if isinstance(who, dict) else None
+    if kind != "Scheduler":
+        raise ParameterError(f"`--dask` {address!r} is not a Dask scheduler (it says it is "
+                             f"{kind or 'nothing Dask knows'}).")
+
+
 @contextlib.contextmanager
 def dask_pool(tasks: list[list[dict]], address: str, workers: int
               ) -> Iterator[Iterator[list[dict]]]:
@@ -177,8 +242,12 @@ def dask_pool(tasks: list[list[dict]], address: str, workers: int
             if address == "local":
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                        processes=True, dashboard_address=None)
+            else:
+                address = check_dask_address(address)
+                _probe_scheduler(address)
             try:
-                client = Client(cluster if cluster is not None else address, timeout="20s")
+                client = Client(cluster if cluster is not None else address,
+                                timeout=f"{DASK_CONNECT_TIMEOUT_S:g}s")
             except (OSError, TimeoutError) as exc:
                 raise ParameterError(f"`--dask` could not connect to the scheduler at "
                                      f"{address!r}: {exc}") from None
@@ -318,6 +387,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
     """
     from ..output import OutputDir, _remove
 
+    if dask and dask != "local":
+        dask = check_dask_address(dask)  # before anything runs or is written
     if retry_failed and not resume:
         raise ParameterError("`--retry-failed` reruns the failed runs of a sweep in --out; it "
                              "needs --resume.")
