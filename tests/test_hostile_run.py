@@ -20,8 +20,8 @@ from studies.isolate import GRACE_S
 from tests.test_sweep import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
-                                reason="the crashing test FMU is built on Linux only")
+linux = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                           reason="the crashing test FMU is built on Linux only")
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +38,7 @@ def _scenario(tmp_path: Path, fmu: Path, mode: int, at: float = 0.05) -> Path:
     return p
 
 
+@linux
 @pytest.mark.parametrize("mode, what", [(1, "died of SIGSEGV (Segmentation fault)"),
                                         (2, "died of SIGABRT (Aborted)"),
                                         (4, "exited with code 3")])
@@ -53,6 +54,7 @@ def test_an_isolated_fmu_crash_is_one_line_and_a_failed_summary(crasher, tmp_pat
     assert s["status"] == "failed" and what in s["error"]["message"]
 
 
+@linux
 def test_an_isolated_hanging_do_step_ends_at_its_time_limit(crasher, tmp_path, capsys):
     out = tmp_path / "o"
     t0 = time.monotonic()
@@ -64,6 +66,7 @@ def test_an_isolated_hanging_do_step_ends_at_its_time_limit(crasher, tmp_path, c
         f"killed (FMU {crasher}) (no sample in {out})"]
 
 
+@linux
 def test_sigint_ends_an_isolated_run_hung_in_do_step(crasher, tmp_path):
     out = tmp_path / "o"
     p = subprocess.Popen([sys.executable, "-m", "studies.cli", "run",
@@ -91,6 +94,7 @@ def test_sigint_ends_an_isolated_run_hung_in_do_step(crasher, tmp_path):
     assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
 
 
+@linux
 def test_a_truncated_fmu_binary_is_one_line_and_exit_2(crasher, tmp_path, capsys):
     bad = tmp_path / "truncated.fmu"
     with zipfile.ZipFile(crasher) as src, zipfile.ZipFile(bad, "w") as dst:
@@ -106,3 +110,17 @@ def test_a_truncated_fmu_binary_is_one_line_and_exit_2(crasher, tmp_path, capsys
     assert line.startswith(f"hycosim run: error: `plant.fmu` '{bad}': its binary '{so}' is "
                            f"truncated: ") and line.endswith("rebuild or copy it again.")
     assert not out.exists()  # refused before anything ran or was written
+
+
+@pytest.mark.parametrize("text", ["[1, 2, 3, 4]", "[[0, 1], [1, 2], [2, 3], [3, 0]]",
+                                  '[{"source": 0, "target": 1}]', "[]", '"ring"'])
+def test_a_json_topology_of_the_wrong_shape_is_one_line_and_exit_2(tmp_path, capsys, text):
+    topo = tmp_path / "t.json"
+    topo.write_text(text)
+    sc = tmp_path / "s.toml"
+    sc.write_text(f'duration = 0.1\n[formation]\ntopology = "{topo}"\n')
+    assert main(["run", str(sc), "--no-figures", "--out", str(tmp_path / "o")]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"hycosim run: error: scenario key `formation.topology`: topology "
+                           f"file '{topo}', ")
+    assert not (tmp_path / "o").exists()
