@@ -76,9 +76,10 @@ def _cmdline(pid: int) -> bytes:
 # ---------------------------------------------------------------------------- dying workers
 
 def test_dying_and_hanging_workers_fail_their_case_only(crasher, tmp_path):
-    """Cases: python; FMU segfault; FMU SIGKILLs its worker; FMU exit(3); FMU hangs."""
+    """Cases: python; FMU segfault; FMU exit(3); FMU hangs (a worker killed from outside
+    is the next test's)."""
     body = ('[[cases]]\n"plant.kind" = "python"\n' + _fmu_case(crasher, 1) +
-            _fmu_case(crasher, 5) + _fmu_case(crasher, 4) + _fmu_case(crasher, 3))
+            _fmu_case(crasher, 4) + _fmu_case(crasher, 3))
     spec, out = _spec(tmp_path, body), tmp_path / "o"
     t0 = time.monotonic()
     p = _sweep(spec, "--out", out, "--workers", "2", "--timeout", "3", "--no-figures")
@@ -86,20 +87,46 @@ def test_dying_and_hanging_workers_fail_their_case_only(crasher, tmp_path):
     wall = time.monotonic() - t0
     assert p.returncode == 1, err
     rows = _rows(out)
-    assert len(rows) == 5 and rows[0, 1]["status"] == "ok"
-    for case, what in ((1, "died of SIGSEGV"), (2, "died of SIGKILL"),
-                       (3, "exited with code 3")):
+    assert len(rows) == 4 and rows[0, 1]["status"] == "ok"
+    for case, what in ((1, "died of SIGSEGV"), (2, "exited with code 3")):
         r = rows[case, 1]
         assert r["status"] == "failed" and r["error"].startswith(
             f"WorkerDied: the worker process {what}"), r["error"]
         assert str(crasher) in r["error"]  # the FMU is named
-    assert rows[4, 1]["error"] == ("TimeoutError: the run exceeded the wall-clock limit of "
+    assert rows[3, 1]["error"] == ("TimeoutError: the run exceeded the wall-clock limit of "
                                    "3 s a run; its worker was killed")
     assert wall < 120  # the hang cost its limit, not forever
     assert err.strip().splitlines()[-1].startswith(
-        "hycosim sweep: 4 of 5 runs failed (first: case 1 seed 1: WorkerDied: the worker "
+        "hycosim sweep: 3 of 4 runs failed (first: case 1 seed 1: WorkerDied: the worker "
         "process died of SIGSEGV")
     assert "| 1: kind=fmu, fmu=" in (out / "REPORT.md").read_text()
+
+
+def test_a_worker_killed_by_hand_fails_its_case_and_the_sweep_goes_on(crasher, tmp_path):
+    """SIGKILL from outside (as the OOM killer or ``kill -9`` does) to the one worker, hung
+    in a case's FMU; the next case runs on a fresh worker."""
+    body = _fmu_case(crasher, 3) + '[[cases]]\n"plant.kind" = "python"\n'
+    spec, out = _spec(tmp_path, body), tmp_path / "o"
+    p = _sweep(spec, "--out", out, "--workers", "1", "--no-figures")
+
+    def hung() -> list[int]:  # the worker that mapped the FMU: in (or about to be in) doStep
+        return [w for w in _workers(p.pid) if b"crasher" in _maps(w)]
+
+    wait_until(lambda: hung() or p.poll() is not None, 120, "a worker with the FMU loaded")
+    (worker,) = hung()
+    os.kill(worker, signal.SIGKILL)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 1, err
+    rows = _rows(out)
+    assert rows[0, 1]["error"].startswith("WorkerDied: the worker process died of SIGKILL")
+    assert rows[1, 1]["status"] == "ok"
+
+
+def _maps(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/maps").read_bytes()
+    except OSError:
+        return b""
 
 
 def test_retry_failed_with_resume_runs_the_failed_runs_again(tmp_path):
