@@ -17,18 +17,13 @@ import pytest
 
 from studies.cli import main
 from studies.isolate import GRACE_S
+from tests import test_hostile_sweep
 from tests.test_sweep import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
+crasher = test_hostile_sweep.crasher  # the test FMU (a module fixture)
 linux = pytest.mark.skipif(not sys.platform.startswith("linux"),
                            reason="the crashing test FMU is built on Linux only")
-
-
-@pytest.fixture(scope="module")
-def crasher(tmp_path_factory) -> Path:
-    from fmus.build import build_model
-
-    return build_model("crasher", 2, tmp_path_factory.mktemp("fmu"))
 
 
 def _scenario(tmp_path: Path, fmu: Path, mode: int, at: float = 0.05) -> Path:
