@@ -20,7 +20,7 @@ from automaton.progress import Progress
 
 from .report import aggregate, sweep_figures, write_report
 from .spec import _HINT, STATUSES, expand, load_spec
-from .pool import local_pool
+from .pool import failed_rows, local_pool
 from .store import RowStore, write_tables
 
 
@@ -267,9 +267,7 @@ def dask_pool(tasks: list[list[dict]], address: str, workers: int
                 try:
                     yield fut.result()
                 except Exception as exc:  # noqa: BLE001 - a lost worker fails its runs only
-                    yield [{"key": t["key"], "case": t["case"], "seed": t["seed"],
-                            **t["values"], "status": "failed",
-                            "error": f"{type(exc).__name__}: {exc}"} for t in index[fut.key]]
+                    yield failed_rows(index[fut.key], f"{type(exc).__name__}: {exc}")
 
         yield rows()
     finally:

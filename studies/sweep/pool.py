@@ -27,7 +27,6 @@ import sys
 import time
 from collections.abc import Iterator
 from multiprocessing.connection import wait
-from typing import Any
 
 from ..isolate import describe_exit
 
@@ -37,10 +36,10 @@ __all__ = ["failed_rows", "local_pool"]
 _GRACE_S = 1.0
 
 
-def failed_rows(batch: list[dict], error: str, **extra: Any) -> list[dict]:
+def failed_rows(batch: list[dict], error: str) -> list[dict]:
     """The rows of a batch whose runs did not return: status ``failed`` and ``error``."""
     return [{"key": t["key"], "case": t["case"], "seed": t["seed"], **t["values"],
-             "status": "failed", "error": error, **extra} for t in batch]
+             "status": "failed", "error": error} for t in batch]
 
 
 def _files(batch: list[dict]) -> str:
