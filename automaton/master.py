@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any, Iterable, Mapping
+from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -47,6 +47,7 @@ from .exceptions import (ParameterError, SimulationError, SimulationTerminated, 
                          did_you_mean)
 from .native import check_kernel, choose
 from .progress import Progress
+from .protocols import Located, Modal
 from .trace import Trace
 from .validate import positive_float
 
@@ -126,12 +127,12 @@ class Master:
                                   f"{did_you_mean(port, blocks[name].outputs)}.")
             self._record.append((alias, blocks[name].y, port,
                                  port_shape(blocks[name].outputs[port])))
-        # hybrid automata and families (duck-typed: they record a mode per sample)
-        self._automata: list[Any] = [b for b in (blocks[n] for n in self.order)
-                                     if hasattr(b, "mode_index")]
+        # hybrid automata and families: they record a mode per sample
+        self._automata: list[Modal] = [b for b in (blocks[n] for n in self.order)
+                                       if isinstance(b, Modal)]
         self.event_location = bool(event_location)
         self.event_tol = positive_float("event_tol", event_tol)
-        self._located: list[Any] = []
+        self._located: list[Located] = []
         if self.event_location:
             if scheme != "gauss-seidel":
                 raise ParameterError("`event_location` needs scheme='gauss-seidel'.")
@@ -141,9 +142,8 @@ class Master:
                 raise ParameterError(f"`event_location` rolls every block back, but "
                                      f"{', '.join(map(repr, bad))} can neither roll back "
                                      f"(get_state/set_state) nor is stateless.")
-            self._located = [a for a in self._automata if a.semantics == "located"]
-            for a in self._located:
-                a.master_locates = True
+            self._located = [a for a in self._automata
+                             if isinstance(a, Located) and a.semantics == "located"]
 
     def _period_ratio(self, b: Block) -> int:
         if b.period is None:
@@ -183,131 +183,36 @@ class Master:
             non-finite value; it carries ``t``, ``block`` and the partial ``trace``.
         """
         n_steps = self._steps_to(t_stop)
-        d, h, t0 = self.diagram, self.step, self.t0
-        blocks = [d.blocks[n] for n in self.order]
-        for (bn, port), val in d.fixed_inputs.items():
-            d.blocks[bn].u[port] = val
-        # Pre-resolved wires: (input dict, input name, source output dict, source port).
-        wires: dict[str, list[tuple]] = {n: [] for n in self.order}
-        for c in d.connections:
-            wires[c.dst].append((d.blocks[c.dst].u, c.dst_port, d.blocks[c.src].y, c.src_port))
-        plan = [(b, self._ratio[b.name], tuple(wires[b.name]), b.feedthrough) for b in blocks]
-        gauss_seidel = self.scheme == "gauss-seidel"
-        # Gauss-Seidel wires a feedthrough block's inputs before its output, with values
-        # final for t_k: its step needs no second wiring, and a block whose do_step is
-        # Block's no-op (gains, sums) no step call at all; nor does such a block with no
-        # inputs (sources), in either scheme.
-        stepped = [(b, n, () if gauss_seidel and ft else ws, ft) for b, n, ws, ft in plan
-                   if not (type(b).do_step is Block.do_step and (not ws or gauss_seidel and ft))]
-        check = _OutputCheck(blocks) if self.check_outputs else None
-
-        times = t0 + h * np.arange(n_steps + 1)
-        trace = Trace(times, {a: np.zeros((n_steps + 1, *shape))
-                              for a, _, _, shape in self._record})
-        rec = [(trace.signals[a], y, p) for a, y, p, _ in self._record]
-        for a in self._automata:
-            # A family of N instances records (K, N) modes and jump counters.
-            trace.modes[a.name] = np.zeros((n_steps + 1, *np.shape(a.mode_index)), dtype=int)
-            trace.jump_counts[a.name] = np.zeros((n_steps + 1, *np.shape(a.mode_index)),
-                                                 dtype=int)
-            trace.mode_names[a.name] = list(a.mode_names)
-        autos = [(a, trace.modes[a.name], trace.jump_counts[a.name]) for a in self._automata]
-        bar = _bar(n_steps, self.progress)
-        current, k, t, n_rec = None, 0, t0, 0
-        wall = time.perf_counter()
+        run = _Run(self, n_steps)
+        # The master's marks on the blocks live for this run only: a Master built and never
+        # run, or one that ran before, leaves the blocks as it found them.
+        for a in self._located:
+            a.master_locates = True
         try:
-            for b in blocks:
-                current = b
-                b.initialize(t0)
-            current = None
-            for k in range(n_steps + 1):
-                t = t0 + k * h
-                # 1. output pass
-                try:
-                    for current, n, ws, ft in plan:
-                        if n != 1 and k % n:
-                            continue
-                        if ft and gauss_seidel:
-                            for u, ip, y, op in ws:
-                                u[ip] = y[op]
-                        current.output(t)
-                except BaseException as exc:
-                    if check is not None:
-                        check.blame(t, k, current, exc)
-                    raise
-                current = None
-                if check is not None:
-                    check(t, k)
-                # 2. record
-                for arr, y, p in rec:
-                    arr[k] = y[p]
-                for a, marr, jarr in autos:
-                    marr[k] = a.mode_index
-                    jarr[k] = a.jump_count
-                n_rec = k + 1
-                if k == n_steps or self._stop_requested:
-                    break
-                # 3. step pass
-                if self._located:
-                    self._step_with_events(plan, k, t, h)
-                else:
-                    for current, n, ws, ft in stepped:
-                        if n != 1 and k % n:
-                            continue
-                        if gauss_seidel:
-                            for u, ip, y, op in ws:
-                                u[ip] = y[op]
-                        else:
-                            for u, ip, y, op in ws:
-                                u[ip] = y[op].copy()
-                        current.do_step(t, n * h)
-                current = None
-                if bar.enabled:
-                    bar.update(1)
+            run.initialize()
+            run.steps()
         except SimulationTerminated as stop:
             # A block asked to end the run (e.g. an FMU's terminateSimulation): a clean
             # end, with the samples recorded so far and the reason in the end status.
-            self._stop_requested = False
-            bar.close()
-            self._finish(trace, autos)
-            self._close(blocks)
-            trace = trace.truncated(n_rec)
-            trace.meta.update(step=h, t0=t0, t_stop=float(trace.t[-1]) if n_rec else t0,
-                              scheme=self.scheme, wall_time_s=time.perf_counter() - wall,
-                              stopped=False, end={"reason": stop.reason, "t": float(stop.t),
-                                   "block": stop.block, "message": str(stop)})
-            return trace
+            return run.ended(stop)
         except SimulationError as exc:
-            self._stop_requested = False
-            bar.close()
-            self._finish(trace, autos)
-            self._close(blocks)
-            exc.trace = trace.truncated(k)
-            exc.t = t if exc.t is None else exc.t
-            if exc.block is None and current is not None:
-                exc.block = current.name
+            exc.trace = run.partial()
+            exc.t = run.t if exc.t is None else exc.t
+            if exc.block is None and run.current is not None:
+                exc.block = run.current.name
             raise
         except Exception as exc:
-            self._stop_requested = False
-            bar.close()
-            self._finish(trace, autos)
-            self._close(blocks)
-            where = f"block {current.name!r}" if current is not None else "the master"
-            raise SimulationError(f"step {k} (t = {t:.6g} s) failed in {where}: "
-                                  f"{type(exc).__name__}: {exc}",
-                                  t=t, block=None if current is None else current.name,
-                                  trace=trace.truncated(k)) from exc
-        bar.close()
-        self._finish(trace, autos)
-        self._close(blocks)
-        stopped, self._stop_requested = k < n_steps, False
-        if stopped:
-            trace = trace.truncated(k + 1)
-        trace.meta.update(step=h, t0=t0, t_stop=float(times[k]), scheme=self.scheme,
-                          wall_time_s=time.perf_counter() - wall, stopped=stopped,
-                          end={"reason": "stop requested" if stopped else "completed",
-                               "t": float(times[k])})
-        return trace
+            where = f"block {run.current.name!r}" if run.current is not None else "the master"
+            raise SimulationError(f"step {run.k} (t = {run.t:.6g} s) failed in {where}: "
+                                  f"{type(exc).__name__}: {exc}", t=run.t,
+                                  block=None if run.current is None else run.current.name,
+                                  trace=run.partial()) from exc
+        else:
+            return run.completed()
+        finally:
+            for a in self._located:
+                a.master_locates = False
+            run.close()
 
     def _steps_to(self, t_stop: float) -> int:
         """The number of steps to ``t_stop``, which must be on the grid and fit in memory."""
@@ -410,6 +315,152 @@ class Master:
             trace.jumps.extend(a.jumps)
         trace.jumps.sort(key=lambda j: (j.t, j.block, -1 if j.instance is None else j.instance,
                                         j.j))
+
+
+class _Run:
+    """One run of a :class:`Master`: its plan, trace and position, and the three passes of a
+    macro step (output, record, step). :meth:`Master.run` owns the status around it."""
+
+    def __init__(self, master: Master, n_steps: int):
+        self.master, self.n_steps = master, n_steps
+        d, h, t0 = master.diagram, master.step, master.t0
+        self.blocks = blocks = [d.blocks[n] for n in master.order]
+        for (bn, port), val in d.fixed_inputs.items():
+            d.blocks[bn].u[port] = val
+        # Pre-resolved wires: (input dict, input name, source output dict, source port).
+        wires: dict[str, list[tuple]] = {n: [] for n in master.order}
+        for c in d.connections:
+            wires[c.dst].append((d.blocks[c.dst].u, c.dst_port, d.blocks[c.src].y, c.src_port))
+        ratio = master._ratio
+        self.plan = plan = [(b, ratio[b.name], tuple(wires[b.name]), b.feedthrough)
+                            for b in blocks]
+        self.gauss_seidel = gs = master.scheme == "gauss-seidel"
+        # Gauss-Seidel wires a feedthrough block's inputs before its output, with values
+        # final for t_k: its step needs no second wiring, and a block whose do_step is
+        # Block's no-op (gains, sums) no step call at all; nor does such a block with no
+        # inputs (sources), in either scheme.
+        self.stepped = [(b, n, () if gs and ft else ws, ft) for b, n, ws, ft in plan
+                        if not (type(b).do_step is Block.do_step and (not ws or gs and ft))]
+        self.check = _OutputCheck(blocks) if master.check_outputs else None
+        self.times = t0 + h * np.arange(n_steps + 1)
+        self.trace = trace = Trace(self.times, {a: np.zeros((n_steps + 1, *shape))
+                                                for a, _, _, shape in master._record})
+        self.rec = [(trace.signals[a], y, p) for a, y, p, _ in master._record]
+        for a in master._automata:
+            # A family of N instances records (K, N) modes and jump counters.
+            shape = (n_steps + 1, *np.shape(a.mode_index))
+            trace.modes[a.name] = np.zeros(shape, dtype=int)
+            trace.jump_counts[a.name] = np.zeros(shape, dtype=int)
+            trace.mode_names[a.name] = list(a.mode_names)
+        self.autos = [(a, trace.modes[a.name], trace.jump_counts[a.name])
+                      for a in master._automata]
+        self.bar = _bar(n_steps, master.progress)
+        # Where the run is: the block being called, the step and its time, the samples kept.
+        self.current: Block | None = None
+        self.k, self.t, self.n_rec = 0, t0, 0
+        self.wall = time.perf_counter()
+        self.closed = False
+
+    def initialize(self) -> None:
+        for b in self.blocks:
+            self.current = b
+            b.initialize(self.master.t0)
+        self.current = None
+
+    def steps(self) -> None:
+        """The macro steps: output pass, record, step pass. The loop keeps its state in
+        locals (the hot path) and leaves it on ``self`` only when it stops."""
+        master, plan, stepped, check = self.master, self.plan, self.stepped, self.check
+        rec, autos, bar, n_steps = self.rec, self.autos, self.bar, self.n_steps
+        gauss_seidel, located = self.gauss_seidel, bool(master._located)
+        t0, h = master.t0, master.step
+        current, k, t = None, 0, t0
+        try:
+            for k in range(n_steps + 1):
+                t = t0 + k * h
+                # 1. output pass
+                try:
+                    for current, n, ws, ft in plan:
+                        if n != 1 and k % n:
+                            continue
+                        if ft and gauss_seidel:
+                            for u, ip, y, op in ws:
+                                u[ip] = y[op]
+                        current.output(t)
+                except BaseException as exc:
+                    if check is not None:
+                        check.blame(t, k, current, exc)
+                    raise
+                current = None
+                if check is not None:
+                    check(t, k)
+                # 2. record
+                for arr, y, p in rec:
+                    arr[k] = y[p]
+                for a, marr, jarr in autos:
+                    marr[k] = a.mode_index
+                    jarr[k] = a.jump_count
+                self.n_rec = k + 1
+                if k == n_steps or master._stop_requested:
+                    break
+                # 3. step pass
+                if located:
+                    master._step_with_events(plan, k, t, h)
+                else:
+                    for current, n, ws, ft in stepped:
+                        if n != 1 and k % n:
+                            continue
+                        if gauss_seidel:
+                            for u, ip, y, op in ws:
+                                u[ip] = y[op]
+                        else:
+                            for u, ip, y, op in ws:
+                                u[ip] = y[op].copy()
+                        current.do_step(t, n * h)
+                current = None
+                if bar.enabled:
+                    bar.update(1)
+        finally:
+            self.current, self.k, self.t = current, k, t
+
+    def partial(self) -> Trace:
+        """The trace of a failed run, up to the failing step."""
+        self.close()
+        return self.trace.truncated(self.k)
+
+    def _meta(self, trace: Trace, t_stop: float, stopped: bool, end: dict) -> Trace:
+        m = self.master
+        trace.meta.update(step=m.step, t0=m.t0, t_stop=t_stop, scheme=m.scheme,
+                          wall_time_s=time.perf_counter() - self.wall, stopped=stopped, end=end)
+        return trace
+
+    def completed(self) -> Trace:
+        """The trace of a run that reached ``t_stop`` or was asked to stop."""
+        self.close()
+        k = self.k
+        stopped = k < self.n_steps
+        trace = self.trace.truncated(k + 1) if stopped else self.trace
+        t = float(self.times[k])
+        return self._meta(trace, t, stopped,
+                          {"reason": "stop requested" if stopped else "completed", "t": t})
+
+    def ended(self, stop: SimulationTerminated) -> Trace:
+        """The trace of a run a block ended early, up to its last recorded sample."""
+        self.close()
+        trace = self.trace.truncated(self.n_rec)
+        t_stop = float(trace.t[-1]) if self.n_rec else self.master.t0
+        return self._meta(trace, t_stop, False, {"reason": stop.reason, "t": float(stop.t),
+                                                  "block": stop.block, "message": str(stop)})
+
+    def close(self) -> None:
+        """After any end (once): the bar closed, the jumps collected, the blocks released."""
+        if self.closed:
+            return
+        self.closed = True
+        self.master._stop_requested = False
+        self.bar.close()
+        Master._finish(self.trace, self.autos)
+        Master._close(self.blocks)
 
 
 class _OutputCheck:
