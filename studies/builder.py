@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from automaton import Constant, Diagram, Sum
+from automaton import Block, Constant, Diagram, Sum
 from components.control.blocks import (DisturbanceEstimator, MPCController,
                                        SwitchingController, TubeController)
 from components.control.mpc import LinearMPC
@@ -193,16 +193,19 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
                 RotorFault(ft["rotor"], ft["eta"], ft["t_start"]))
     sine = any(dist["sine_amplitude"])
     noise_seeds = [s * 1000 + i for s in seeds for i in range(n0)]
-    bw = f["observer_bandwidth"] or None
+    push = dict(t_start=dist["constant_start"], instances=n if fleet else None)
+    d.add(ConstantDisturbance("push", dist["constant"], **push))
     if fleet:
-        _wire_fleet(d, sc, params, kind, n, offsets, faults, sine, noise_seeds, bw)
-        ctrl_blocks = [d.blocks["ctrl"]]
+        ctrl_blocks = [_wire(d, sc, params, kind, "", n, offsets, faults, sine, noise_seeds)]
+        d.connect("push.out", "plant.disturbance")
         record = {"reference": "reference.out", "state": "plant.state", "f_t": "mixer.f_t",
                   "torque": "mixer.torque", "thrusts": "mixer.thrusts",
                   "attitude_ref": "layer.attitude_ref", "torque_cmd": f"ctrl.{_cmd(kind)}"}
     else:
-        ctrl_blocks = _wire_agents(d, sc, params, kind, n, offsets, faults, sine, noise_seeds,
-                                   bw)
+        ctrl_blocks = [_wire(d, sc, params, kind, str(i), None, offsets, faults.get(i, ()),
+                             sine, noise_seeds[i:i + 1]) for i in range(n)]
+        for i in range(n):
+            d.connect("push.out", f"plant.disturbance{i}")
         record = {"reference": "reference.out"}
         for i in range(n):
             record.update({f"agent{i}.state": f"plant.state{i}", f"agent{i}.f_t": f"mixer{i}.f_t",
@@ -223,49 +226,67 @@ def _cmd(kind: str) -> str:
     return "torque" if kind in ("pid", "pid-attitude") else "u"
 
 
-def _wire_fleet(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, bw) -> None:
-    dist, dt = sc["disturbance"], sc["dt"]
+def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets, faults,
+          sine, seeds) -> Block:
+    """Wire one group of agents and return its attitude controller: the whole fleet
+    (``ix = ""``, ``instances = N``: blocks ``layer``, ``ctrl``... with (N, k) ports, the
+    plant's and the law's ports ``state``, ``accel``...) or agent ``i`` (``ix = "i"``,
+    ``instances = None``: blocks ``layer{i}``... with vector ports, the plant's and law's
+    per-agent ports ``state{i}``, ``accel{i}``...). One wiring serves both layouts: a block's
+    name and a per-agent port of the plant or the law are the base name plus ``ix``."""
+    dist, dt, bw = sc["disturbance"], sc["dt"], sc["formation"]["observer_bandwidth"] or None
+    state = f"plant.state{ix}"
     if kind == "pid":
-        d.add(FormationSlots("slots", offsets))
-        d.connect("reference.out", "slots.reference")
-        d.add(PositionPID("pos", dt, instances=n))
-        d.connect("slots.slots", "pos.reference")
-        d.connect("plant.state", "pos.state")
+        if instances is None:  # the agent's slot: the reference moved by its offset
+            d.add(Constant(f"slot{ix}", np.concatenate([offsets[int(ix)], np.zeros(6)])))
+            d.add(Sum(f"ref{ix}", 9, "++"))
+            d.connect("reference.out", f"ref{ix}.in0")
+            d.connect(f"slot{ix}.out", f"ref{ix}.in1")
+            slots = f"ref{ix}.out"
+        else:
+            d.add(FormationSlots("slots", offsets))
+            d.connect("reference.out", "slots.reference")
+            slots = "slots.slots"
+        d.add(PositionPID(f"pos{ix}", dt, instances=instances))
+        d.connect(slots, f"pos{ix}.reference")
+        d.connect(state, f"pos{ix}.state")
+        accel = f"pos{ix}.accel"
     else:
-        d.connect("plant.state", "law.state")
-    d.add(PositionLayer("layer", params, observer_bandwidth=bw, instances=n))
-    d.connect("pos.accel" if kind == "pid" else "law.accel", "layer.accel")
-    d.connect("plant.state", "layer.state")
-    d.connect("psi_ref.out", "layer.psi_ref")
-    d.add(_attitude_controller(kind, "ctrl", sc, params, n))
+        d.connect(state, f"law.state{ix}")
+        accel = f"law.accel{ix}"
+    d.add(PositionLayer(f"layer{ix}", params, observer_bandwidth=bw, instances=instances))
+    d.connect(accel, f"layer{ix}.accel")
+    d.connect(state, f"layer{ix}.state")
+    d.connect("psi_ref.out", f"layer{ix}.psi_ref")
+    ctrl = d.add(_attitude_controller(kind, f"ctrl{ix}", sc, params, instances))
     if kind in ("pid", "pid-attitude"):
-        d.connect("layer.attitude_ref", "ctrl.attitude_ref")
-        d.connect("plant.state", "ctrl.state")
+        d.connect(f"layer{ix}.attitude_ref", f"ctrl{ix}.attitude_ref")
+        d.connect(state, f"ctrl{ix}.state")
     else:
-        d.add(AttitudeError("err", dt, instances=n))
-        d.connect("layer.attitude_ref", "err.attitude_ref")
-        d.connect("plant.state", "err.state")
-        d.connect("err.xi", "ctrl.x")
-        _estimator(d, sc, params, "", n)
-    d.add(Mixer("mixer", params, faults, instances=n))
-    d.connect("layer.f_t", "mixer.f_t")
-    d.connect(f"ctrl.{_cmd(kind)}", "mixer.torque")
-    d.connect("mixer.f_t", "plant.f_t")
-    d.connect("mixer.torque", "plant.torque")
-    d.add(WhiteNoise("noise", dist["noise_sigma"], t_start=dist["noise_start"], seeds=seeds,
-                     instances=n))
+        d.add(AttitudeError(f"err{ix}", dt, instances=instances))
+        d.connect(f"layer{ix}.attitude_ref", f"err{ix}.attitude_ref")
+        d.connect(state, f"err{ix}.state")
+        d.connect(f"err{ix}.xi", f"ctrl{ix}.x")
+        _estimator(d, sc, params, ix, instances)
+    d.add(Mixer(f"mixer{ix}", params, faults, instances=instances))
+    d.connect(f"layer{ix}.f_t", f"mixer{ix}.f_t")
+    d.connect(f"ctrl{ix}.{_cmd(kind)}", f"mixer{ix}.torque")
+    d.connect(f"mixer{ix}.f_t", f"plant.f_t{ix}")
+    d.connect(f"mixer{ix}.torque", f"plant.torque{ix}")
+    noise_seeds = {"seed": seeds[0]} if instances is None else {"seeds": seeds}
+    d.add(WhiteNoise(f"noise{ix}", dist["noise_sigma"], t_start=dist["noise_start"],
+                     instances=instances, **noise_seeds))
+    noise = f"noise{ix}.out"
     if sine:  # noise + a high-frequency sinusoid on the attitude accelerations
-        d.add(Sinusoid("sine", dist["sine_amplitude"], dist["sine_frequency"],
-                       t_start=dist["sine_start"], instances=n))
-        d.add(Sum("attitude_dist", (n, 3), "++"))
-        d.connect("noise.out", "attitude_dist.in0")
-        d.connect("sine.out", "attitude_dist.in1")
-        d.connect("attitude_dist.out", "plant.noise")
-    else:
-        d.connect("noise.out", "plant.noise")
-    d.add(ConstantDisturbance("push", dist["constant"], t_start=dist["constant_start"],
-                              instances=n))
-    d.connect("push.out", "plant.disturbance")
+        shape = 3 if instances is None else (instances, 3)
+        d.add(Sinusoid(f"sine{ix}", dist["sine_amplitude"], dist["sine_frequency"],
+                       t_start=dist["sine_start"], instances=instances))
+        d.add(Sum(f"attitude_dist{ix}", shape, "++"))
+        d.connect(noise, f"attitude_dist{ix}.in0")
+        d.connect(f"sine{ix}.out", f"attitude_dist{ix}.in1")
+        noise = f"attitude_dist{ix}.out"
+    d.connect(noise, f"plant.noise{ix}")
+    return ctrl
 
 
 def _estimator(d: Diagram, sc, params, i: str, instances: int | None) -> None:
@@ -279,56 +300,6 @@ def _estimator(d: Diagram, sc, params, i: str, instances: int | None) -> None:
     d.connect(f"err{i}.xi", f"dist{i}.x")
     d.connect(f"ctrl{i}.u", f"dist{i}.u")
     d.connect(f"dist{i}.d", f"ctrl{i}.d")
-
-
-def _wire_agents(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, bw) -> list:
-    dist, dt = sc["disturbance"], sc["dt"]
-    d.add(ConstantDisturbance("push", dist["constant"], t_start=dist["constant_start"]))
-    ctrl_blocks = []
-    for i in range(n):
-        if kind == "pid":
-            d.add(Constant(f"slot{i}", np.concatenate([offsets[i], np.zeros(6)])))
-            d.add(Sum(f"ref{i}", 9, "++"))
-            d.connect("reference.out", f"ref{i}.in0")
-            d.connect(f"slot{i}.out", f"ref{i}.in1")
-            d.add(PositionPID(f"pos{i}", dt))
-            d.connect(f"ref{i}.out", f"pos{i}.reference")
-            d.connect(f"plant.state{i}", f"pos{i}.state")
-        else:
-            d.connect(f"plant.state{i}", f"law.state{i}")
-        d.add(PositionLayer(f"layer{i}", params, observer_bandwidth=bw))
-        d.connect(f"pos{i}.accel" if kind == "pid" else f"law.accel{i}", f"layer{i}.accel")
-        d.connect(f"plant.state{i}", f"layer{i}.state")
-        d.connect("psi_ref.out", f"layer{i}.psi_ref")
-        ctrl = d.add(_attitude_controller(kind, f"ctrl{i}", sc, params, None))
-        ctrl_blocks.append(ctrl)
-        if kind in ("pid", "pid-attitude"):
-            d.connect(f"layer{i}.attitude_ref", f"ctrl{i}.attitude_ref")
-            d.connect(f"plant.state{i}", f"ctrl{i}.state")
-        else:
-            d.add(AttitudeError(f"err{i}", dt))
-            d.connect(f"layer{i}.attitude_ref", f"err{i}.attitude_ref")
-            d.connect(f"plant.state{i}", f"err{i}.state")
-            d.connect(f"err{i}.xi", f"ctrl{i}.x")
-            _estimator(d, sc, params, str(i), None)
-        d.add(Mixer(f"mixer{i}", params, faults.get(i, ())))
-        d.connect(f"layer{i}.f_t", f"mixer{i}.f_t")
-        d.connect(f"ctrl{i}.{_cmd(kind)}", f"mixer{i}.torque")
-        d.connect(f"mixer{i}.f_t", f"plant.f_t{i}")
-        d.connect(f"mixer{i}.torque", f"plant.torque{i}")
-        d.add(WhiteNoise(f"noise{i}", dist["noise_sigma"], t_start=dist["noise_start"],
-                         seed=seeds[i]))
-        if sine:
-            d.add(Sinusoid(f"sine{i}", dist["sine_amplitude"], dist["sine_frequency"],
-                           t_start=dist["sine_start"]))
-            d.add(Sum(f"attitude_dist{i}", 3, "++"))
-            d.connect(f"noise{i}.out", f"attitude_dist{i}.in0")
-            d.connect(f"sine{i}.out", f"attitude_dist{i}.in1")
-            d.connect(f"attitude_dist{i}.out", f"plant.noise{i}")
-        else:
-            d.connect(f"noise{i}.out", f"plant.noise{i}")
-        d.connect("push.out", f"plant.disturbance{i}")
-    return ctrl_blocks
 
 
 def solver_counts(blocks, rows=slice(None)) -> dict:
