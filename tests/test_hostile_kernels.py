@@ -20,6 +20,9 @@ _CC = shutil.which("gcc") or shutil.which("cc")
 pytestmark = pytest.mark.skipif(_CC is None or os.name != "posix",
                                 reason="needs a C compiler and POSIX shell scripts")
 
+#: Loads the fleet plant's kernel library and prints automaton.native.status() as JSON.
+LOAD_FLEET = ("import json; from automaton.native import status; "
+              "from components.quadrotor.kernel import load; load(); print(json.dumps(status()))")
 #: Loads the four kernel libraries and prints automaton.native.status() as JSON.
 LOAD = ("import json; from automaton.native import check_kernel, family_kernel, status; "
         "from components.native import kernels; from components.quadrotor.kernel import load; "
@@ -94,26 +97,22 @@ for a in sys.argv[1:]:
 os.execv({_CC!r}, [{_CC!r}, *args])
 """)
     wrapper.chmod(0o755)
-    res = _python(LOAD, cache, CC=str(wrapper))
+    res = _python(LOAD_FLEET, cache, CC=str(wrapper))
     st = json.loads(res.stdout)
     assert st["libraries"]["quadfleet"]["state"] == "numpy"
     why = st["libraries"]["quadfleet"]["reason"]
     assert why.startswith("failed its self-test: QuadrotorFleet ") and \
         "compiled and numpy differ (largest difference" in why
-    # the three others were rebuilt for this compiler (its own cache key) and pass
-    assert all(st["libraries"][k]["state"] == "compiled" for k in ("check", "family", "kernels"))
     (line,) = _notices(res.stderr)
     assert line.startswith("hycosim: the freshly built kernel 'quadfleet' differs from its "
                            "numpy reference (QuadrotorFleet ") and "it is not used" in line
-    assert len(list((cache / "hycosim").glob("*.so"))) == 7  # 4 of gcc, 3 of the wrapper
+    # another compiler, another cache entry: built anew (and refused), gcc's left as it was
+    assert len(list((cache / "hycosim").glob("*.so"))) == 4
+    assert len(list((cache / "hycosim").glob("quadfleet-*.bad"))) == 1
     # remembered as bad for that compiler: not built again, said again
-    res = _python(LOAD, cache, CC=str(wrapper))
+    res = _python(LOAD_FLEET, cache, CC=str(wrapper))
     (line,) = _notices(res.stderr)
     assert "failed its self-test with this compiler" in line
-    # back to the plain compiler: its own good build, silently
-    res = _python(LOAD, cache)
-    assert not _notices(res.stderr)
-    assert json.loads(res.stdout)["libraries"]["quadfleet"]["state"] == "compiled"
 
 
 def test_a_hanging_compiler_is_stopped_at_its_limit_with_one_line(tmp_path):

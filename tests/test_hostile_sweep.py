@@ -76,10 +76,10 @@ def _cmdline(pid: int) -> bytes:
 # ---------------------------------------------------------------------------- dying workers
 
 def test_dying_and_hanging_workers_fail_their_case_only(crasher, tmp_path):
-    """Cases: python; FMU segfault; FMU exit(3); FMU hangs (a worker killed from outside
-    is the next test's)."""
+    """Cases: python; FMU segfault; FMU hangs (a worker killed from outside is the next
+    test's; an FMU's exit(3) is test_hostile_run's)."""
     body = ('[[cases]]\n"plant.kind" = "python"\n' + _fmu_case(crasher, 1) +
-            _fmu_case(crasher, 4) + _fmu_case(crasher, 3))
+            _fmu_case(crasher, 3))
     spec, out = _spec(tmp_path, body), tmp_path / "o"
     t0 = time.monotonic()
     p = _sweep(spec, "--out", out, "--workers", "2", "--timeout", "3", "--no-figures")
@@ -87,17 +87,17 @@ def test_dying_and_hanging_workers_fail_their_case_only(crasher, tmp_path):
     wall = time.monotonic() - t0
     assert p.returncode == 1, err
     rows = _rows(out)
-    assert len(rows) == 4 and rows[0, 1]["status"] == "ok"
-    for case, what in ((1, "died of SIGSEGV"), (2, "exited with code 3")):
-        r = rows[case, 1]
-        assert r["status"] == "failed" and r["error"].startswith(
-            f"WorkerDied: the worker process {what}"), r["error"]
-        assert str(crasher) in r["error"]  # the FMU is named
-    assert rows[3, 1]["error"] == ("TimeoutError: the run exceeded the wall-clock limit of "
+    assert len(rows) == 3 and rows[0, 1]["status"] == "ok"
+    r = rows[1, 1]
+    assert r["status"] == "failed" and r["error"].startswith(
+        "WorkerDied: the worker process died of SIGSEGV (Segmentation fault) while running "
+        "it (files read: "), r["error"]
+    assert str(crasher) in r["error"]  # the FMU is named
+    assert rows[2, 1]["error"] == ("TimeoutError: the run exceeded the wall-clock limit of "
                                    "3 s a run; its worker was killed")
     assert wall < 120  # the hang cost its limit, not forever
     assert err.strip().splitlines()[-1].startswith(
-        "hycosim sweep: 3 of 4 runs failed (first: case 1 seed 1: WorkerDied: the worker "
+        "hycosim sweep: 2 of 3 runs failed (first: case 1 seed 1: WorkerDied: the worker "
         "process died of SIGSEGV")
     assert "| 1: kind=fmu, fmu=" in (out / "REPORT.md").read_text()
 
@@ -137,38 +137,44 @@ def test_retry_failed_with_resume_runs_the_failed_runs_again(tmp_path):
     def fails(batches):
         return contextlib.nullcontext(failed_rows(b, "WorkerDied: by hand") for b in batches)
 
-    assert sweep.run_sweep(spec, out, executor=fails, progress=False).done == 2
+    assert sweep.run_sweep(spec, out, executor=fails, figures=False, progress=False).done == 2
     with pytest.raises(ParameterError, match=r"`--retry-failed` .* needs --resume"):
         sweep.run_sweep(spec, out, retry_failed=True, executor=_serial, progress=False)
-    res = sweep.run_sweep(spec, out, resume=True, executor=_serial, progress=False)
+    res = sweep.run_sweep(spec, out, resume=True, executor=_serial, figures=False,
+                          progress=False)
     assert [r["status"] for r in res.rows] == ["failed", "failed"]  # kept without the option
     res = sweep.run_sweep(spec, out, resume=True, retry_failed=True, executor=_serial,
                           figures=False, progress=False)
     assert [r["status"] for r in res.rows] == ["ok", "ok"] and _lines(out / "runs.jsonl") == 4
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_a_signal_ends_the_sweep_within_5_s_whatever_the_workers_do(crasher, tmp_path, sig):
-    """One worker died (segfault) and its successor waits, the other hangs in doStep:
-    SIGTERM to the sweep alone, or SIGINT to its process group, ends it within 5 s."""
-    spec, out = _spec(tmp_path, _fmu_case(crasher, 1) + _fmu_case(crasher, 3)), tmp_path / "o"
-    p = _sweep(spec, "--out", out, "--workers", "2", "--no-figures")
-    wait_until(lambda: _lines(out / "runs.jsonl") >= 1 or p.poll() is not None, 120,
-               "the row of the segfaulting case")
-    assert p.poll() is None
-    workers = _workers(p.pid)
-    t0 = time.monotonic()
-    if sig == signal.SIGTERM:
-        p.send_signal(sig)
-    else:
-        os.killpg(p.pid, sig)
-    _, err = p.communicate(timeout=30)
-    assert time.monotonic() - t0 < 5.0
-    assert p.returncode == 128 + sig, err
-    assert err.strip().splitlines()[-1] == (f"hycosim sweep: interrupted by {sig.name}: 1 runs "
-                                            f"left; run it again with --resume")
-    assert len(workers) == 2 and not [w for w in workers if b"spawn_main" in _cmdline(w)]
-    assert json.loads((out / "sweep.json").read_text())["interrupted"]
+def test_sigterm_or_sigint_ends_a_sweep_within_5_s_whatever_the_workers_do(crasher, tmp_path):
+    """Two sweeps at once, each with a worker dead (segfault; its successor waits) and one
+    hung in doStep: SIGTERM to the one alone, SIGINT to the other's process group."""
+    runs = {}
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        d = tmp_path / sig.name
+        d.mkdir()
+        spec = _spec(d, _fmu_case(crasher, 1) + _fmu_case(crasher, 3))
+        runs[sig] = (d / "o", _sweep(spec, "--out", d / "o", "--workers", "2", "--no-figures"))
+    for sig, (out, p) in runs.items():
+        wait_until(lambda: _lines(out / "runs.jsonl") >= 1 or p.poll() is not None, 120,
+                   "the row of the segfaulting case")
+    for sig, (out, p) in runs.items():
+        assert p.poll() is None
+        workers = _workers(p.pid)
+        t0 = time.monotonic()
+        if sig == signal.SIGTERM:
+            p.send_signal(sig)
+        else:
+            os.killpg(p.pid, sig)
+        _, err = p.communicate(timeout=30)
+        assert time.monotonic() - t0 < 5.0
+        assert p.returncode == 128 + sig, err
+        assert err.strip().splitlines()[-1] == (f"hycosim sweep: interrupted by {sig.name}: 1 "
+                                                f"runs left; run it again with --resume")
+        assert len(workers) == 2 and not [w for w in workers if b"spawn_main" in _cmdline(w)]
+        assert json.loads((out / "sweep.json").read_text())["interrupted"]
 
 
 # ---------------------------------------------------------------------------- the row store
