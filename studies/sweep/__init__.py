@@ -10,11 +10,12 @@ A sweep spec is a TOML file::
     "controller.eps" = [0.0005, 0.0007, 0.001]
     "controller.kind" = ["hybrid", "mpc"]
 
-Optional top-level keys: ``name`` (default: the spec file's stem), ``cases``
-(an array of tables, each a case of scenario keys; with ``[vary]`` too, every
-case runs on every grid point) and ``metrics`` (the metric names to aggregate
-and draw; a per-agent metric stands for its columns ``name[i]`` and their
-worst agent ``max(name)``).
+Optional top-level keys: ``name`` (default: the spec file's stem; a plain
+folder name, as the default output is ``sweeps/NAME``), ``cases`` (an array of
+tables, each a case of scenario keys; with ``[vary]`` too, every case runs on
+every grid point), ``metrics`` (the metric names to aggregate and draw; a
+per-agent metric stands for its columns ``name[i]`` and their worst agent
+``max(name)``) and ``timeout`` (the wall-clock limit of one run, s).
 
 Keys are the dotted scenario keys of ``hycosim run``'s scenario files
 (``controller.eps``, ``formation.k2``, ``disturbance.noise_sigma``...).
@@ -29,9 +30,18 @@ run: case, seed, status, the varied keys, wall time, every scalar metric of
 ``summary.json`` with per-agent lists flattened as ``name[i]``), ``sweep.json``
 and ``REPORT.md`` (per case mean, 95 % t confidence interval, min/max, counts
 of violations and losses of control) and ``figures/``. Each run is keyed by a
-hash of its loaded scenario and seed; ``--resume`` skips the runs already
-stored, so an interrupted sweep finishes with every run exactly once. The
-specs in ``studies/sweeps/`` run by name (``hycosim sweep eps``).
+hash of its loaded scenario, the contents of the files it reads and its seed;
+``--resume`` skips the runs already stored, so an interrupted sweep finishes
+with every run exactly once. Runs go to a supervised local pool
+(:mod:`studies.sweep.pool`: a worker's death or a run past its limit fails
+those runs only) or to Dask. The specs in ``studies/sweeps/`` run by name
+(``hycosim sweep eps``).
+
+Modules: :mod:`~studies.sweep.spec` (reading and expanding a spec),
+:mod:`~studies.sweep.execute` (runs, batches, the Dask pool, :func:`run_sweep`),
+:mod:`~studies.sweep.pool` (the local pool), :mod:`~studies.sweep.store` (the row
+store and tables), :mod:`~studies.sweep.report` (aggregates, figures, report),
+:mod:`~studies.sweep.cli` (the command).
 """
 
 from __future__ import annotations
