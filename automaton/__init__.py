@@ -11,11 +11,12 @@ from .family import HybridFamily, InfNormGuard
 from .hybrid import Edge, HybridAutomaton, Mode
 from .integrate import rk4, rk4_step
 from .master import Master, simulate
+from .subsystem import Subsystem
 from .trace import Jump, Trace
 
 __all__ = [
     "Affine", "Block", "Constant", "Gain", "NonlinearIOBlock", "ODEBlock", "Recorder",
-    "StateSpace", "Step",
+    "StateSpace", "Step", "Subsystem",
     "Sum", "Table", "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError",
     "FMUError", "HycosimError",
     "ParameterError", "ShapeError", "SimulationError", "WiringError", "ZenoError", "Edge",

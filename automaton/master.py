@@ -317,13 +317,17 @@ class Master:
                                         j.j))
 
 
-class _Run:
-    """One run of a :class:`Master`: its plan, trace and position, and the three passes of a
-    macro step (output, record, step). :meth:`Master.run` owns the status around it."""
+class _Passes:
+    """A diagram's macro step as two passes, its plan resolved once: :meth:`output` (every
+    block due at step ``k`` computes its outputs at ``t``, then the output check) and
+    :meth:`step` (every block due advances by its period). :class:`_Run` calls them for a
+    :class:`Master`, :class:`~automaton.subsystem.Subsystem` for its inner diagram.
 
-    def __init__(self, master: Master, n_steps: int):
-        self.master, self.n_steps = master, n_steps
-        d, h, t0 = master.diagram, master.step, master.t0
+    On an exception, :attr:`current` names the block that was being called.
+    """
+
+    def __init__(self, master: Master):
+        d = master.diagram
         self.blocks = blocks = [d.blocks[n] for n in master.order]
         for (bn, port), val in d.fixed_inputs.items():
             d.blocks[bn].u[port] = val
@@ -342,6 +346,56 @@ class _Run:
         self.stepped = [(b, n, () if gs and ft else ws, ft) for b, n, ws, ft in plan
                         if not (type(b).do_step is Block.do_step and (not ws or gs and ft))]
         self.check = _OutputCheck(blocks) if master.check_outputs else None
+        self.current: Block | None = None
+
+    def output(self, k: int, t: float) -> None:
+        """The output pass of step ``k`` at ``t``, and the output check."""
+        gauss_seidel, check, current = self.gauss_seidel, self.check, None
+        try:
+            for current, n, ws, ft in self.plan:
+                if n != 1 and k % n:
+                    continue
+                if ft and gauss_seidel:
+                    for u, ip, y, op in ws:
+                        u[ip] = y[op]
+                current.output(t)
+        except BaseException as exc:
+            self.current = current
+            if check is not None:
+                check.blame(t, k, current, exc)
+            raise
+        if check is not None:
+            check(t, k)
+
+    def step(self, k: int, t: float, h: float) -> None:
+        """The step pass of step ``k`` from ``t`` (``h``: the base step)."""
+        gauss_seidel, current = self.gauss_seidel, None
+        try:
+            for current, n, ws, _ in self.stepped:
+                if n != 1 and k % n:
+                    continue
+                if gauss_seidel:
+                    for u, ip, y, op in ws:
+                        u[ip] = y[op]
+                else:
+                    for u, ip, y, op in ws:
+                        u[ip] = y[op].copy()
+                current.do_step(t, n * h)
+        except BaseException:
+            self.current = current
+            raise
+
+
+class _Run:
+    """One run of a :class:`Master`: its passes, trace and position, and the three steps of
+    a macro step (output pass, record, step pass). :meth:`Master.run` owns the status
+    around it."""
+
+    def __init__(self, master: Master, n_steps: int):
+        self.master, self.n_steps = master, n_steps
+        h, t0 = master.step, master.t0
+        self.passes = _Passes(master)
+        self.blocks, self.plan = self.passes.blocks, self.passes.plan
         self.times = t0 + h * np.arange(n_steps + 1)
         self.trace = trace = Trace(self.times, {a: np.zeros((n_steps + 1, *shape))
                                                 for a, _, _, shape in master._record})
@@ -355,46 +409,35 @@ class _Run:
         self.autos = [(a, trace.modes[a.name], trace.jump_counts[a.name])
                       for a in master._automata]
         self.bar = _bar(n_steps, master.progress)
-        # Where the run is: the block being called, the step and its time, the samples kept.
-        self.current: Block | None = None
+        # Where the run is: the step and its time, the samples kept (the block being
+        # called: :attr:`current`).
         self.k, self.t, self.n_rec = 0, t0, 0
         self.wall = time.perf_counter()
         self.closed = False
 
+    @property
+    def current(self) -> Block | None:
+        """The block being called when the run stopped (None between calls)."""
+        return self.passes.current
+
     def initialize(self) -> None:
         for b in self.blocks:
-            self.current = b
+            self.passes.current = b
             b.initialize(self.master.t0)
-        self.current = None
+        self.passes.current = None
 
     def steps(self) -> None:
         """The macro steps: output pass, record, step pass. The loop keeps its state in
         locals (the hot path) and leaves it on ``self`` only when it stops."""
-        master, plan, stepped, check = self.master, self.plan, self.stepped, self.check
-        rec, autos, bar, n_steps = self.rec, self.autos, self.bar, self.n_steps
-        gauss_seidel, located = self.gauss_seidel, bool(master._located)
+        master, passes, rec, autos, bar = self.master, self.passes, self.rec, self.autos, self.bar
+        n_steps, located, plan = self.n_steps, bool(master._located), self.plan
+        output, step = passes.output, passes.step
         t0, h = master.t0, master.step
-        current, k, t = None, 0, t0
+        k, t = 0, t0
         try:
             for k in range(n_steps + 1):
                 t = t0 + k * h
-                # 1. output pass
-                try:
-                    for current, n, ws, ft in plan:
-                        if n != 1 and k % n:
-                            continue
-                        if ft and gauss_seidel:
-                            for u, ip, y, op in ws:
-                                u[ip] = y[op]
-                        current.output(t)
-                except BaseException as exc:
-                    if check is not None:
-                        check.blame(t, k, current, exc)
-                    raise
-                current = None
-                if check is not None:
-                    check(t, k)
-                # 2. record
+                output(k, t)
                 for arr, y, p in rec:
                     arr[k] = y[p]
                 for a, marr, jarr in autos:
@@ -403,25 +446,14 @@ class _Run:
                 self.n_rec = k + 1
                 if k == n_steps or master._stop_requested:
                     break
-                # 3. step pass
                 if located:
                     master._step_with_events(plan, k, t, h)
                 else:
-                    for current, n, ws, ft in stepped:
-                        if n != 1 and k % n:
-                            continue
-                        if gauss_seidel:
-                            for u, ip, y, op in ws:
-                                u[ip] = y[op]
-                        else:
-                            for u, ip, y, op in ws:
-                                u[ip] = y[op].copy()
-                        current.do_step(t, n * h)
-                current = None
+                    step(k, t, h)
                 if bar.enabled:
                     bar.update(1)
         finally:
-            self.current, self.k, self.t = current, k, t
+            self.k, self.t = k, t
 
     def partial(self) -> Trace:
         """The trace of a failed run, up to the failing step."""

@@ -1,0 +1,308 @@
+"""A diagram stepped as one block: :class:`Subsystem`.
+
+The inner diagram runs on its own grid ``t0 + k*step`` (times computed, never
+accumulated) with the master's own passes (:class:`automaton.master._Passes`,
+Gauss-Seidel): ``output(t)`` is the inner output pass at ``t``, ``do_step(t, h)``
+the inner macro steps from ``t`` to ``t + h``. This is how a diagram of blocks
+becomes one co-simulation unit, e.g. an exported FMU whose importer sets inputs and
+reads outputs several times per communication point.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .block import Block, port_shape
+from .diagram import Diagram
+from .exceptions import ParameterError, SimulationError, SimulationTerminated, WiringError
+from .master import Master, _Passes
+from .validate import positive_float
+
+__all__ = ["Subsystem"]
+
+
+class Subsystem(Block):
+    """A :class:`Diagram` as a block: its unconnected inputs and chosen outputs become
+    the block's ports, and the inner diagram is stepped by the master's passes.
+
+    ``output(t)`` runs the inner output pass at ``t`` (which must be the time the inner
+    state is at) from the current inputs. Called again at the same ``t``, it returns at
+    once if the inputs are unchanged; with new inputs it first rolls the inner blocks
+    back to where they were before the first output pass at ``t`` (an output pass may
+    change state: a hybrid automaton jumps there), so the result equals one output pass
+    with the final inputs (an importer's fixed-point iteration). ``do_step(t, h)`` runs
+    ``h / step`` inner macro steps with the inputs held; if the inputs changed since
+    the last output pass at ``t`` (or there was none), that pass is redone first.
+
+    Parameters
+    ----------
+    name : str
+        The block's name.
+    diagram : Diagram
+        The inner diagram. It is not modified: the Subsystem wires a copy of it (the
+        blocks themselves are shared, so a block belongs to one Subsystem or diagram).
+    inputs : mapping of str to 'block.port' or a sequence of them
+        Each input of the Subsystem and the unconnected inner input(s) it drives; every
+        inner input a name lists must have the same shape.
+    outputs : mapping of str to 'block.port'
+        Each output of the Subsystem and the inner output it shows.
+    step : float
+        The inner macro step > 0; every inner block's period must be an integer
+        multiple of it, and every ``h`` the Subsystem is stepped by too.
+    period : float, optional
+        The Subsystem's own sample period in an outer diagram (None: every outer step).
+
+    Notes
+    -----
+    The block is feedthrough when an output depends on an input in the same pass (a
+    chain of feedthrough inner blocks from an exposed input to an exposed output);
+    :attr:`supports_rollback` when every inner block is stateless or can roll back, and
+    then :meth:`get_state` holds the inner states before the output pass at the current
+    time, so that after :meth:`set_state` the next ``output`` or ``do_step`` recomputes
+    it. Without rollback, new inputs at a time whose output pass has run raise
+    :class:`SimulationError`.
+
+    Examples
+    --------
+    >>> from automaton import Diagram, Gain, UnitDelay
+    >>> d = Diagram([Gain("k", 2.0), UnitDelay("z", 1, period=0.1)])
+    >>> _ = d.connect("k.out", "z.in")
+    >>> sub = Subsystem("s", d, inputs={"u": "k.in"}, outputs={"y": "z.out"}, step=0.1)
+    >>> sub.feedthrough
+    False
+    """
+
+    def __init__(self, name: str, diagram: Diagram, *, inputs: Mapping[str, str | Sequence[str]],
+                 outputs: Mapping[str, str], step: float, period: float | None = None):
+        if not isinstance(diagram, Diagram):
+            raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
+        self.step = positive_float("step", step)
+        inner = Diagram(diagram.blocks.values())
+        for c in diagram.connections:
+            inner.connect(f"{c.src}.{c.src_port}", f"{c.dst}.{c.dst_port}")
+        for (bn, p), v in diagram.fixed_inputs.items():
+            inner.set_input(f"{bn}.{p}", v)
+        blocks = inner.blocks
+        in_specs: dict[str, Any] = {}
+        # (outer input name, inner block's input dict, inner port), in declaration order
+        self._feeds: list[tuple[str, dict, str]] = []
+        exposed: set[tuple[str, str]] = set()
+        for key, refs in _mapping("inputs", inputs).items():
+            for ref in [refs] if isinstance(refs, str) else list(refs):
+                bn, p = inner._split(ref, f"inputs[{key!r}]")
+                if p not in blocks[bn].inputs:
+                    raise WiringError(f"`inputs[{key!r}]`: block {bn!r} has no input {p!r}; "
+                                      f"inputs: {sorted(blocks[bn].inputs)}.")
+                if (bn, p) in exposed:
+                    raise WiringError(f"`inputs[{key!r}]`: {ref} is already exposed.")
+                if (bn, p) in inner._wired or (bn, p) in inner.fixed_inputs:
+                    raise WiringError(f"`inputs[{key!r}]`: {ref} is connected or has a fixed "
+                                      f"value inside the diagram; only a free input can be "
+                                      f"exposed.")
+                exposed.add((bn, p))
+                spec = blocks[bn].inputs[p]
+                if key in in_specs and port_shape(in_specs[key]) != port_shape(spec):
+                    raise WiringError(f"`inputs[{key!r}]`: {ref} has shape {port_shape(spec)}; "
+                                      f"the other inputs of {key!r} have "
+                                      f"{port_shape(in_specs[key])}.")
+                in_specs[key] = spec
+                inner.set_input(ref, np.zeros(port_shape(spec)))
+                self._feeds.append((key, blocks[bn].u, p))
+        out_specs: dict[str, Any] = {}
+        self._shows: list[tuple[str, dict, str]] = []
+        for key, ref in _mapping("outputs", outputs).items():
+            bn, p = inner._split(ref, f"outputs[{key!r}]")
+            if p not in blocks[bn].outputs:
+                raise WiringError(f"`outputs[{key!r}]`: block {bn!r} has no output {p!r}; "
+                                  f"outputs: {sorted(blocks[bn].outputs)}.")
+            out_specs[key] = blocks[bn].outputs[p]
+            self._shows.append((key, blocks[bn].y, p))
+        # The inner master validates the step, the periods and the wiring (no algebraic
+        # loop); its passes are the ones every Master run uses.
+        self._master = Master(inner, self.step, record={}, progress=False)
+        super().__init__(name, in_specs, out_specs, feedthrough=_feedthrough(inner, inputs,
+                                                                             outputs),
+                         period=period)
+        self.diagram = inner
+        self._passes: _Passes | None = None
+        self._stateful = [blocks[n] for n in self._master.order if not blocks[n].stateless]
+        # A sampled block holds its outputs between its samples: they are part of the
+        # state a rollback restores, even for a stateless block (a zero-order hold).
+        self._held = [blocks[n] for n in self._master.order if blocks[n].period is not None]
+        self.stateless = not (self._stateful or self._held)
+        self._rollback = all(b.supports_rollback for b in self._stateful)
+        self._t0 = 0.0
+        self._k = 0                                # the inner step the state is at
+        self._seen: list[np.ndarray] | None = None  # inputs of the output pass at _k, if run
+        self._snap: tuple | None = None             # inner states before that pass
+
+    @property
+    def supports_rollback(self) -> bool:  # type: ignore[override]
+        """True when every inner block is stateless or can roll back."""
+        return self._rollback
+
+    # -- the block protocol -------------------------------------------------------------------
+    def initialize(self, t0: float) -> None:
+        self._passes = passes = _Passes(self._master)
+        self._t0, self._k, self._seen, self._snap = float(t0), 0, None, None
+        for b in passes.blocks:
+            passes.current = b
+            b.initialize(self._t0)
+        passes.current = None
+
+    def output(self, t: float) -> None:
+        k = self._at(t, "output")
+        if self._seen is not None:
+            if self._same_inputs():
+                return
+            self._restore("output")
+        else:
+            self._snap = self._take()
+        self._output_pass(k)
+
+    def do_step(self, t: float, h: float) -> None:
+        k = self._at(t, "do_step")
+        r = float(h) / self.step
+        n = int(round(r))
+        if n < 1 or abs(r - n) > 1e-9 * max(1.0, r):
+            raise ParameterError(f"subsystem {self.name!r}: `h` must be a whole multiple of its "
+                                 f"step {self.step!r}; got {h!r}.")
+        if self._seen is None or not self._same_inputs():
+            if self._seen is not None:
+                self._restore("do_step")
+            self._output_pass(k)
+        passes = self._ready()
+        try:
+            for j in range(n):
+                if j:
+                    passes.output(k + j, self._time(k + j))
+                passes.step(k + j, self._time(k + j), self.step)
+        except (SimulationError, SimulationTerminated):
+            raise
+        except Exception as exc:
+            raise self._failed(k + j, exc) from exc
+        self._k, self._seen, self._snap = k + n, None, None
+
+    def get_state(self) -> Any:
+        """The inner step index and the inner states before the output pass at it."""
+        self._ready()
+        snap = self._snap if self._seen is not None else self._take()
+        if snap is None:
+            raise SimulationError(f"subsystem {self.name!r} cannot roll back: "
+                                  f"{self._unrollable()} cannot (get_state/set_state).",
+                                  block=self.name)
+        return self._k, snap
+
+    def set_state(self, state: Any) -> None:
+        """Restore a state from :meth:`get_state`; the next pass recomputes the outputs."""
+        self._ready()
+        if not (isinstance(state, tuple) and len(state) == 2):
+            raise ParameterError(f"subsystem {self.name!r}: `state` must be what get_state() "
+                                 f"returned; got {type(state).__name__}.")
+        k, snap = state
+        self._put(snap)
+        self._k, self._seen, self._snap = int(k), None, None
+
+    def close(self) -> None:
+        if self._passes is not None:
+            Master._close(self._passes.blocks)
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _ready(self) -> _Passes:
+        if self._passes is None:
+            raise SimulationError(f"subsystem {self.name!r} is not initialized; call "
+                                  f"initialize(t0) first.", block=self.name)
+        return self._passes
+
+    def _time(self, k: int) -> float:
+        return self._t0 + k * self.step
+
+    def _at(self, t: float, call: str) -> int:
+        """The inner step of ``t``, which must be on the grid and where the state is (an
+        importer's time may be a sum of steps, ulps away from ``t0 + k*step``)."""
+        self._ready()
+        r = (float(t) - self._t0) / self.step
+        k = int(round(r))
+        if abs(r - k) > 1e-9 * max(1.0, abs(r)) or k != self._k:
+            raise SimulationError(f"subsystem {self.name!r}: {call} at t = {t!r}, but its state "
+                                  f"is at t = {self._time(self._k)!r} (grid t0 + k*{self.step!r}"
+                                  f", t0 = {self._t0!r}).", t=float(t), block=self.name)
+        return k
+
+    def _same_inputs(self) -> bool:
+        seen, u = self._seen, self.u
+        return seen is not None and all(np.array_equal(s, u[key])
+                                        for s, (key, _, _) in zip(seen, self._feeds))
+
+    def _take(self) -> tuple | None:
+        if not self._rollback:
+            return None
+        return ([b.get_state() for b in self._stateful],
+                [{p: np.array(v, copy=True) for p, v in b.y.items()} for b in self._held])
+
+    def _put(self, snap: tuple) -> None:
+        states, held = snap
+        for b, s in zip(self._stateful, states):
+            b.set_state(s)
+        for b, y in zip(self._held, held):
+            b.y.update({p: v.copy() for p, v in y.items()})
+
+    def _unrollable(self) -> str:
+        return ", ".join(repr(b.name) for b in self._stateful if not b.supports_rollback)
+
+    def _restore(self, call: str) -> None:
+        if self._snap is None:
+            raise SimulationError(f"subsystem {self.name!r}: {call} with new inputs at "
+                                  f"t = {self._time(self._k)!r} needs the inner blocks rolled "
+                                  f"back to before that time's output pass, but "
+                                  f"{self._unrollable()} cannot (get_state/set_state).",
+                                  t=self._time(self._k), block=self.name)
+        self._put(self._snap)
+
+    def _output_pass(self, k: int) -> None:
+        passes, u = self._ready(), self.u
+        for key, bu, p in self._feeds:
+            bu[p] = u[key]
+        self._seen = None  # until the pass completes
+        try:
+            passes.output(k, self._time(k))
+        except (SimulationError, SimulationTerminated):
+            raise
+        except Exception as exc:
+            raise self._failed(k, exc) from exc
+        self._seen = [np.array(u[key], dtype=float) for key, _, _ in self._feeds]
+        for key, by, p in self._shows:
+            self.y[key] = by[p]
+
+    def _failed(self, k: int, exc: Exception) -> SimulationError:
+        passes = self._ready()
+        inner, passes.current = passes.current, None
+        where = "" if inner is None else f", block {inner.name!r}"
+        t = self._time(k)
+        return SimulationError(f"subsystem {self.name!r}{where} failed at t = {t:.6g} s: "
+                               f"{type(exc).__name__}: {exc}", t=t, block=self.name)
+
+
+def _mapping(param: str, value: Any) -> Mapping:
+    if not isinstance(value, Mapping):
+        raise ParameterError(f"`{param}` must be a mapping of port names to 'block.port'; "
+                             f"got {type(value).__name__}.")
+    return value
+
+
+def _feedthrough(d: Diagram, inputs: Mapping, outputs: Mapping) -> bool:
+    """Whether an exposed output depends on an exposed input within one output pass: a
+    path of connections into feedthrough blocks from a block fed by an input."""
+    fed = {ref.split(".")[0] for refs in inputs.values()
+           for ref in ([refs] if isinstance(refs, str) else refs)}
+    reached = {n for n in fed if d.blocks[n].feedthrough}
+    succ = d._feedthrough_edges()
+    todo = list(reached)
+    while todo:
+        for m in succ[todo.pop()]:
+            if m not in reached:
+                reached.add(m)
+                todo.append(m)
+    return any(ref.split(".")[0] in reached for ref in outputs.values())
