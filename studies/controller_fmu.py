@@ -1,7 +1,7 @@
 """``hycosim fmu export-controller``: a scenario's attitude controller as an FMI 2.0
 co-simulation FMU (pythonfmu), so that another tool can run it against its own plant.
 
-The FMU (``fmus/pythonfmu/attitude_controller.py``) holds the blocks of the Python
+The FMU (``studies/fmu_templates/attitude_controller.py``) holds the blocks of the Python
 attitude loop of one agent, :class:`AttitudeLoop`: :class:`AttitudeError` (xi from
 the 12-state and the attitude reference), the controller of ``--mode`` (the hybrid
 switch of :func:`attitude_switch`, :class:`MPCController` or
@@ -33,7 +33,7 @@ __all__ = ["MODES", "SCRIPT", "AttitudeLoop", "controller_config", "export_contr
 
 #: The controllers ``--mode`` can export.
 MODES = ("hybrid", "mpc", "tube")
-SCRIPT = Path(__file__).resolve().parent.parent / "fmus" / "pythonfmu" / "attitude_controller.py"
+SCRIPT = Path(__file__).resolve().parent / "fmu_templates" / "attitude_controller.py"
 _MARK = "CONFIG = None  # the exporter replaces this line by the scenario's design"
 _PLANT = ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")
 _STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi")
@@ -164,6 +164,7 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
     HycosimError
         When pythonfmu is not installed.
     """
+    from fmus.build import BUILD_DIR
     from studies.scenario import load_scenario
 
     sc = load_scenario(scenario)
@@ -174,7 +175,7 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
     except ImportError:
         raise HycosimError("exporting a controller needs pythonfmu: "
                            "pip install 'hycosim[pythonfmu]'") from None
-    out = Path(out) if out is not None else SCRIPT.parent.parent / "build"
+    out = Path(out) if out is not None else BUILD_DIR
     out.mkdir(parents=True, exist_ok=True)
     safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in sc["name"])
     target = out / f"hycosim_attitude_{safe}_{mode}.fmu"

@@ -43,7 +43,7 @@ def test_every_module_is_in_the_api_reference():
     api = (DOCS / "api.md").read_text()
     listed = set(re.findall(r"\.\. automodule:: (\S+)", api))
     # these import pythonfmu, which the docs do not need
-    skip = {"fmus.pythonfmu.quadrotor_py", "fmus.pythonfmu.attitude_controller"}
+    skip = {"fmus.pythonfmu.quadrotor_py", "studies.fmu_templates.attitude_controller"}
     for pkg in ("automaton", "components", "studies", "fmus"):
         for p in (ROOT / pkg).rglob("*.py"):
             rel = p.relative_to(ROOT).with_suffix("")
