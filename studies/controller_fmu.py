@@ -1,16 +1,22 @@
 """``hycosim fmu export-controller``: a scenario's attitude controller as an FMI 2.0
 co-simulation FMU (pythonfmu), so that another tool can run it against its own plant.
 
-The FMU (``studies/fmu_templates/attitude_controller.py``) holds the blocks of the Python
-attitude loop of one agent, :class:`AttitudeLoop`: :class:`AttitudeError` (xi from
-the 12-state and the attitude reference), the controller of ``--mode`` (the hybrid
-switch of :func:`attitude_switch`, :class:`MPCController` or
-:class:`TubeController`, designed by :func:`studies.builder.controllers`
-from the scenario; with ``controller.offset_free`` also the
-:class:`DisturbanceEstimator`) and the :class:`Mixer` that turns the total thrust
-and the torque into rotor thrusts. It steps them in the order and at the times
-hycosim's master does, so the FMU in closed loop with the quadrotor FMU gives the
-trajectory of the Python loop.
+The FMU (``studies/fmu_templates/attitude_controller.py``) runs the attitude loop of
+one agent, :func:`attitude_loop`: a :class:`~automaton.Diagram` of
+:class:`AttitudeError` (xi from the 12-state and the attitude reference), the
+controller of ``--mode`` (the hybrid switch of :func:`attitude_switch`,
+:class:`MPCController` or :class:`TubeController`, designed by
+:func:`studies.builder.controllers` from the scenario; with
+``controller.offset_free`` also the :class:`DisturbanceEstimator`) and the
+:class:`Mixer` that turns the total thrust and the torque into rotor thrusts, stepped
+as one block by :class:`automaton.Subsystem` with hycosim's own master passes. So the
+FMU in closed loop with the quadrotor FMU gives the trajectory of the Python loop, and
+an importer that sets the inputs and reads the outputs several times at one
+communication point gets what one output pass with its last inputs gives.
+
+The communication points must lie on the controller's grid ``t0 + k dt`` (the FMU's
+default experiment declares ``dt`` as its step); a step of several ``dt`` runs that many
+controller samples with the inputs held.
 
 The FMU runs hycosim's Python code with the Python interpreter of the process
 that loads it (pythonfmu): hycosim (and pythonfmu's runtime, embedded in the FMU)
@@ -23,13 +29,15 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
+from automaton import Diagram, Subsystem
 from automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
-__all__ = ["MODES", "SCRIPT", "AttitudeLoop", "controller_config", "export_controller_fmu"]
+__all__ = ["INPUTS", "MODES", "OUTPUTS", "SCRIPT", "attitude_loop", "controller_config",
+           "export_controller_fmu", "loop_outputs", "set_loop_inputs"]
 
 #: The controllers ``--mode`` can export.
 MODES = ("hybrid", "mpc", "tube")
@@ -38,6 +46,10 @@ _MARK = "CONFIG = None  # the exporter replaces this line by the scenario's desi
 _PLANT = ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")
 _STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi")
 _REFS = ("phi_ref", "theta_ref", "psi_ref")
+#: The FMU's real inputs: the plant's 12 states, the attitude reference, the total thrust.
+INPUTS = (*_STATES, *_REFS, "f_t")
+#: The FMU's outputs: rotor thrusts, commanded torque, and the (integer) mode.
+OUTPUTS = ("T1", "T2", "T3", "T4", "tau1", "tau2", "tau3", "mode")
 
 
 def controller_config(sc: dict, mode: str) -> dict[str, Any]:
@@ -51,104 +63,53 @@ def controller_config(sc: dict, mode: str) -> dict[str, Any]:
             "plant": {k: float(sc["plant"][k]) for k in _PLANT}}
 
 
-class AttitudeLoop:
-    """The Python blocks of one agent's attitude loop, driven like hycosim's master
-    drives them: :meth:`read` is the output pass at ``t`` (from the inputs set
-    then), :meth:`step` the step pass.
+def attitude_loop(config: dict) -> Subsystem:
+    """The attitude loop of one agent as a :class:`~automaton.Subsystem` stepped at the
+    scenario's ``dt``: inputs ``state`` (12), ``attitude_ref`` (3) and ``f_t`` (1);
+    outputs ``thrusts`` (4) and ``torque`` (3); the controller is its block ``ctrl``.
 
     Parameters
     ----------
     config : dict
         From :func:`controller_config`.
-    t0 : float
-        Start time; the controller samples at ``t0 + k dt``.
     """
+    from components.quadrotor.attitude import AttitudeError
+    from components.quadrotor.mixer import Mixer
+    from components.quadrotor.plant import QuadrotorParams
+    from studies.builder import _attitude_controller, _estimator
 
-    def __init__(self, config: dict, t0: float = 0.0):
-        from components.control.blocks import (DisturbanceEstimator, MPCController,
-                                               TubeController)
-        from components.quadrotor.attitude import (MODE_CODES, AttitudeError,
-                                                   attitude_error_model, attitude_switch)
-        from components.quadrotor.mixer import Mixer
-        from components.quadrotor.plant import QuadrotorParams
-        from studies.builder import controllers
+    params, dt = QuadrotorParams(**config["plant"]), config["dt"]
+    d = Diagram([AttitudeError("err", dt),
+                 _attitude_controller(config["mode"], "ctrl", config, params, None),
+                 Mixer("mixer", params)])
+    d.connect("err.xi", "ctrl.x")
+    d.connect("ctrl.u", "mixer.torque")
+    _estimator(d, config, params, "", None)  # with controller.offset_free
+    return Subsystem("attitude", d, inputs={"state": "err.state",
+                                            "attitude_ref": "err.attitude_ref",
+                                            "f_t": "mixer.f_t"},
+                     outputs={"thrusts": "mixer.thrusts", "torque": "ctrl.u"}, step=dt)
 
-        params = QuadrotorParams(**config["plant"])
-        dt, c, mode = config["dt"], config["controller"], config["mode"]
-        mpc, tube, _, _ = controllers(config, params)
-        self.ctrl: Any  # the switch, or one controller
-        if mode == "hybrid":
-            self.ctrl = attitude_switch("ctrl", mpc, tube, dt, eps=c["eps"],
-                                        hysteresis=c["hysteresis"], dwell=c["dwell"])
-        elif mode == "mpc":
-            self.ctrl = MPCController("ctrl", mpc, period=dt)
-        else:
-            self.ctrl = TubeController("ctrl", tube, period=dt)
-        self._mode = None if mode == "hybrid" else MODE_CODES["MPC" if mode == "mpc" else "TUBE"]
-        self.err = AttitudeError("err", dt)
-        self.est = None
-        if c["offset_free"]:
-            A, B = attitude_error_model(params.inertia, dt)
-            self.est = DisturbanceEstimator("dist", A, B, gain=c["estimator_gain"], period=dt)
-        self.mixer = Mixer("mixer", params)
-        self.sampled = [b for b in (self.err, self.est, self.ctrl) if b is not None]
-        self.t0, self.dt = float(t0), float(dt)
-        for b in (*self.sampled, self.mixer):
-            b.initialize(self.t0)
-        self._key: tuple | None = None
-        self._snap: list | None = None
-        self.values: dict[str, float] = {}
 
-    def _grid(self, t: float) -> tuple[float, bool]:
-        """``t`` snapped to the sample grid when it is on it (an importer's time may
-        be a sum of steps, an ulp away from ``t0 + k dt``), and whether it is."""
-        k = (t - self.t0) / self.dt
-        if abs(k - round(k)) <= 1e-9 * max(1.0, abs(k)):
-            return self.t0 + round(k) * self.dt, True
-        return t, False
+def set_loop_inputs(loop: Subsystem, values: Mapping[str, float]) -> None:
+    """Set ``loop``'s inputs from the FMU's scalar inputs :data:`INPUTS`."""
+    loop.u["state"] = np.array([values[n] for n in _STATES], dtype=float)
+    loop.u["attitude_ref"] = np.array([values[n] for n in _REFS], dtype=float)
+    loop.u["f_t"] = np.array([values["f_t"]], dtype=float)
 
-    def read(self, t: float, inputs: dict[str, float]) -> dict[str, float]:
-        """The outputs at ``t`` for ``inputs`` (computed once per time and inputs)."""
-        t, grid = self._grid(t)
-        key = (t, tuple(inputs.values()))
-        if key == self._key:
-            return self.values
-        if grid:
-            if self._key is not None and self._key[0] == t:  # new inputs at the same time
-                for b, s in zip(self.sampled, self._snap or []):
-                    b.set_state(s)
-            else:
-                self._snap = [b.get_state() for b in self.sampled]
-            self.err.u["state"] = np.array([inputs[n] for n in _STATES])
-            self.err.u["attitude_ref"] = np.array([inputs[n] for n in _REFS])
-            self.err.output(t)
-            self.ctrl.u["x"] = self.err.y["xi"]
-            if self.est is not None:
-                self.est.u["x"] = self.err.y["xi"]
-                self.est.output(t)
-                self.ctrl.u["d"] = self.est.y["d"]
-            self.ctrl.output(t)
-        self.mixer.u["f_t"] = np.array([inputs["f_t"]])
-        self.mixer.u["torque"] = self.ctrl.y["u"]
-        self.mixer.output(t)
-        T, tau = self.mixer.y["thrusts"], self.ctrl.y["u"]
-        mode = self._mode if self._mode is not None else int(np.ravel(self.ctrl.mode_index)[0])
-        self.values = {**{f"T{i + 1}": float(T[i]) for i in range(4)},
-                       **{f"tau{i + 1}": float(tau[i]) for i in range(3)}, "mode": mode}
-        self._key = key
-        return self.values
 
-    def step(self, t: float, h: float, inputs: dict[str, float]) -> None:
-        """The step pass from ``t`` by ``h``; the sampled blocks step on their grid."""
-        self.read(t, inputs)
-        t, grid = self._grid(t)
-        if grid:
-            if self.est is not None:
-                self.est.u["u"] = self.ctrl.y["u"]
-            for b in self.sampled:
-                b.do_step(t, self.dt)
-        self.mixer.do_step(t, h)
-        self._key = None  # the next read is a new output pass
+def loop_outputs(loop: Subsystem, mode: str) -> dict[str, float]:
+    """The FMU's outputs :data:`OUTPUTS` from ``loop``'s last output pass; ``mode`` (the
+    exported one, see :data:`MODES`) is the switch's mode for 'hybrid' (0 MPC, 1 TUBE),
+    else that controller's code."""
+    from components.quadrotor.attitude import MODE_CODES
+
+    T, tau = loop.y["thrusts"], loop.y["torque"]
+    code = loop.diagram.blocks["ctrl"].mode_index if mode == "hybrid" else \
+        MODE_CODES[mode.upper()]
+    return {**{f"T{i + 1}": float(T[i]) for i in range(4)},
+            **{f"tau{i + 1}": float(tau[i]) for i in range(3)},
+            "mode": int(np.ravel(code)[0])}
 
 
 def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
@@ -169,7 +130,7 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
 
     sc = load_scenario(scenario)
     config = controller_config(sc, mode)
-    AttitudeLoop(config)  # a design that fails, fails here rather than inside the FMU
+    attitude_loop(config)  # a design that fails, fails here rather than inside the FMU
     try:
         from pythonfmu.builder import FmuBuilder  # type: ignore[import-untyped]
     except ImportError:

@@ -17,7 +17,8 @@ from components.quadrotor.mixer import Mixer
 from components.quadrotor.plant import QuadrotorParams
 from fmus.build import build_fmu
 from studies.cli import main
-from studies.controller_fmu import AttitudeLoop, controller_config
+from studies.controller_fmu import (attitude_loop, controller_config, loop_outputs,
+                                    set_loop_inputs)
 from studies.builder import controllers
 from studies.run import ATTITUDE_ERROR_LIMIT_RAD
 from studies.scenario import load_scenario
@@ -117,23 +118,44 @@ def _inputs(state) -> dict:
             "psi_ref": 0.0, "f_t": P.m * P.g}
 
 
-def test_new_inputs_at_the_same_time_replace_the_sample(plant_fmu):
+def _loop(config: dict):
+    loop = attitude_loop(config)
+    loop.initialize(0.0)
+    return loop
+
+
+def _read(loop, t: float, inputs: dict, mode: str = "hybrid") -> dict:
+    """What the FMU's getters return at ``t`` for ``inputs`` (its _read)."""
+    set_loop_inputs(loop, inputs)
+    loop.output(t)
+    return loop_outputs(loop, mode)
+
+
+def _step(loop, t: float, h: float, inputs: dict) -> None:
+    set_loop_inputs(loop, inputs)
+    loop.do_step(t, h)
+
+
+def test_new_inputs_at_the_same_time_replace_the_sample():
     """An importer may set the inputs twice at one time (iteration): the second set
     must give what a fresh loop gives for it, not advance the controller twice (the
     first read moved u_prev, which bounds the next torque's rate)."""
     config = controller_config(load_scenario("paper-nominal"), "hybrid")
-    a, b = AttitudeLoop(config), AttitudeLoop(config)
+    a, b = _loop(config), _loop(config)
     s1, s2 = np.zeros(12), np.zeros(12)
     s1[6], s2[6] = 0.02, -0.01
-    a.read(0.0, _inputs(s1))
+    first = dict(_read(a, 0.0, _inputs(s1)))
 
     def close(u, v):  # the QP solver's warm start is not rolled back: a few ulps
         return all(abs(u[k] - v[k]) < 1e-12 for k in u)
 
-    assert close(a.read(0.0, _inputs(s2)), b.read(0.0, _inputs(s2)))
-    a.step(0.0, 0.01, _inputs(s2))
-    b.step(0.0, 0.01, _inputs(s2))
-    assert close(a.read(0.01, _inputs(s1)), b.read(0.01, _inputs(s1)))
+    assert not close(first, _read(b, 0.0, _inputs(s2)))  # the inputs matter
+    assert close(_read(a, 0.0, _inputs(s2)), _read(b, 0.0, _inputs(s2)))
+    _step(a, 0.0, 0.01, _inputs(s2))
+    _step(b, 0.0, 0.01, _inputs(s2))
+    assert close(_read(a, 0.01, _inputs(s1)), _read(b, 0.01, _inputs(s1)))
+    with pytest.raises(ParameterError, match=r"`h` must be a whole multiple of its step 0.01"):
+        _step(a, 0.01, 0.005, _inputs(s1))
 
 
 def test_offset_free_design_matches_the_python_blocks():
@@ -141,8 +163,8 @@ def test_offset_free_design_matches_the_python_blocks():
     sc = load_scenario("paper-nominal", {"controller.offset_free": True,
                                          "controller.kind": "mpc"})
     P, dt = QuadrotorParams(), sc["dt"]
-    loop = AttitudeLoop(controller_config(sc, "mpc"))
-    assert loop.est is not None
+    loop = _loop(controller_config(sc, "mpc"))
+    assert "dist" in loop.diagram.blocks
     mpc, _, _, _ = controllers(sc, P)
     A, B = attitude_error_model(P.inertia, dt)
     ctrl, est = MPCController("c", mpc, period=dt), DisturbanceEstimator(
@@ -153,14 +175,15 @@ def test_offset_free_design_matches_the_python_blocks():
     for k in range(20):
         state = np.zeros(12)
         state[6:9], state[9:] = rng.normal(0, 0.02, 3), rng.normal(0, 0.05, 3)
-        got = loop.read(k * dt, _inputs(state))
+        got = _read(loop, k * dt, _inputs(state), "mpc")
+        assert got["mode"] == MODE_CODES["MPC"]
         est.u["x"] = ctrl.u["x"] = state[[6, 7, 8, 9, 10, 11]]
         est.output(k * dt)
         ctrl.u["d"] = est.y["d"]
         ctrl.output(k * dt)
         np.testing.assert_allclose([got[f"tau{i}"] for i in (1, 2, 3)], ctrl.y["u"],
                                    rtol=0, atol=1e-12)
-        loop.step(k * dt, dt, _inputs(state))
+        _step(loop, k * dt, dt, _inputs(state))
         est.u["u"] = ctrl.y["u"]
         for blk in (est, ctrl):
             blk.do_step(k * dt, dt)
@@ -172,3 +195,44 @@ def test_export_controller_errors(tmp_path, capsys):
         "hycosim fmu: error: `scenario` 'no-such-scenario' is neither")
     with pytest.raises(ParameterError, match="`mode` must be one of"):
         controller_config(load_scenario("paper-nominal"), "pid")
+
+
+def test_the_fmu_recomputes_when_an_importer_sets_new_inputs_at_one_time(ctrl_fmu, tmp_path):
+    """Through fmpy, as an iterating importer does it: set, get, set other inputs, get;
+    the outputs equal a second instance's that only saw the last inputs."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    mode, path = ctrl_fmu
+    md = read_model_description(str(path))
+    assert md.defaultExperiment.stepSize == "0.01"
+    refs = {v.name: v.valueReference for v in md.modelVariables}
+    names = [f"T{i}" for i in range(1, 5)] + ["tau1", "tau2", "tau3"]
+    unzipped = extract(str(path), unzipdir=tmp_path / "x")
+    fmus = [FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=f"c{i}")
+            for i in range(2)]
+    for f in fmus:
+        f.instantiate()
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode()
+        f.exitInitializationMode()
+    tilted, level = np.zeros(12), np.zeros(12)
+    tilted[6], level[7] = 0.2, -0.01
+    try:
+        for k in range(3):
+            a, b = fmus
+            a.setReal([refs[s] for s in STATES], list(tilted))
+            wrong = a.getReal([refs[n] for n in names])
+            a.setReal([refs[s] for s in STATES], list(level))
+            b.setReal([refs[s] for s in STATES], list(level))
+            got, want = a.getReal([refs[n] for n in names]), b.getReal([refs[n] for n in names])
+            assert not np.allclose(wrong, want)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+            assert a.getInteger([refs["mode"]]) == b.getInteger([refs["mode"]])
+            for f in fmus:
+                f.doStep(currentCommunicationPoint=k * 0.01, communicationStepSize=0.01)
+    finally:
+        for f in fmus:
+            f.terminate()
+            f.freeInstance()

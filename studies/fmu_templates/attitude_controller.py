@@ -7,9 +7,10 @@ Inputs: the plant's 12 states (``x`` .. ``dpsi``), the attitude reference
 start: hover). Outputs: the rotor thrusts ``T1`` .. ``T4`` (N, saturated to
 [0, t_max]), the commanded torque ``tau1`` .. ``tau3`` (N m) and ``mode`` (0 MPC,
 1 TUBE). The outputs depend directly on the inputs: they are computed when read,
-from the inputs set at the current communication point, exactly as hycosim's
-master evaluates the Python blocks; the controller samples at the scenario's
-``dt`` and holds its output in between.
+from the inputs set at the current communication point, by hycosim's engine
+(:func:`studies.controller_fmu.attitude_loop`, an :class:`automaton.Subsystem`).
+Communication points lie on the scenario's ``dt`` grid (the default experiment's
+step); the controller samples there.
 
 The design (the scenario's numbers) is the ``CONFIG`` literal the exporter writes
 into its copy of this module. The FMU runs hycosim's Python code, so the Python
@@ -18,12 +19,13 @@ that loads it must have hycosim installed.
 
 from xml.etree.ElementTree import SubElement
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
 CONFIG = None  # the exporter replaces this line by the scenario's design
 
 STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi")
 REFS = ("phi_ref", "theta_ref", "psi_ref")
+OUTPUTS = ("T1", "T2", "T3", "T4", "tau1", "tau2", "tau3")
 
 
 class HycosimAttitude(Fmi2Slave):
@@ -36,21 +38,21 @@ class HycosimAttitude(Fmi2Slave):
             raise RuntimeError("build this FMU with `hycosim fmu export-controller`")
         self._config = CONFIG
         p = CONFIG["plant"]
+        self.default_experiment = DefaultExperiment(start_time=0.0, step_size=CONFIG["dt"])
         self._in = {n: 0.0 for n in STATES + REFS}
         self._in["f_t"] = float(p["m"]) * float(p["g"])
         for n in STATES + REFS + ("f_t",):
             self.register_variable(Real(n, causality=Fmi2Causality.input, start=self._in[n],
                                         getter=lambda n=n: self._in[n],
                                         setter=lambda v, n=n: self._set(n, v)))
-        self._out = {f"T{i}": 0.0 for i in range(1, 5)}
-        self._out.update({f"tau{i}": 0.0 for i in range(1, 4)})
-        for n in self._out:
+        for n in OUTPUTS:
             self.register_variable(Real(n, causality=Fmi2Causality.output,
                                         getter=lambda n=n: self._read(n)))
         self.register_variable(Integer("mode", causality=Fmi2Causality.output,
                                        variability=Fmi2Variability.discrete,
                                        getter=lambda: self._read("mode")))
         self._loop = None
+        self._values = None  # the outputs of the current inputs, once computed
         self._t = 0.0
 
     def to_xml(self, model_options=dict()):  # noqa: B006 (pythonfmu's signature)
@@ -66,23 +68,38 @@ class HycosimAttitude(Fmi2Slave):
 
     def _set(self, name, value):
         self._in[name] = float(value)
-        if self._loop is not None:
-            self._loop.dirty = True
+        self._values = None
 
     def _read(self, name):
         if self._loop is None:
-            return 0 if name == "mode" else self._out.get(name, 0.0)
-        return self._loop.read(self._t, self._in)[name]
+            return 0 if name == "mode" else 0.0
+        if self._values is None:
+            from studies.controller_fmu import loop_outputs, set_loop_inputs
+
+            # the Subsystem rolls back and recomputes when the inputs at this time changed
+            set_loop_inputs(self._loop, self._in)
+            self._loop.output(self._t)
+            self._values = loop_outputs(self._loop, self._config["mode"])
+        return self._values[name]
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._t = float(start_time)
 
     def exit_initialization_mode(self):
-        from studies.controller_fmu import AttitudeLoop
+        from studies.controller_fmu import attitude_loop
 
-        self._loop = AttitudeLoop(self._config, self._t)
+        self._loop = attitude_loop(self._config)
+        self._loop.initialize(self._t)
 
     def do_step(self, current_time, step_size):
-        self._loop.step(float(current_time), float(step_size), self._in)
+        from studies.controller_fmu import set_loop_inputs
+
+        set_loop_inputs(self._loop, self._in)
+        self._loop.do_step(float(current_time), float(step_size))
         self._t = float(current_time) + float(step_size)
+        self._values = None
         return True
+
+    def terminate(self):
+        if self._loop is not None:
+            self._loop.close()
