@@ -21,6 +21,7 @@ import zipfile
 from pathlib import Path
 
 from automaton.exceptions import HycosimError, ParameterError, did_you_mean
+from components.quadrotor.native import SOURCE_DIR
 
 __all__ = [
     "BUILD_DIR",
@@ -31,7 +32,6 @@ __all__ = [
     "build_model",
 ]
 
-SOURCE_DIR = Path(__file__).parent / "quadrotor"
 BUILD_DIR = Path(__file__).parent / "build"
 MODEL_IDENTIFIER = "quadrotor"
 TOKEN = "{hycosim-quadrotor-1}"

@@ -71,7 +71,8 @@ class ModelSpec:
     cs: bool = True
     time_vr: int = 0            #: value reference of the independent variable
     instantiation_token: str = ""
-    #: more C sources (folders relative to fmus/, each compiled and on the include path)
+    #: more C sources (folders relative to fmus/ or absolute, each compiled and on the
+    #: include path)
     c_dirs: tuple[str, ...] = ()
 
     @property
@@ -180,12 +181,14 @@ def _timer() -> ModelSpec:
 
 
 def _quadrotor() -> ModelSpec:
+    from components.quadrotor.native import SOURCE_DIR
+
     from .build import TOKEN, VARIABLES
 
     vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u)
           for n, vr, c, v, s, u, d in VARIABLES if c != "independent"]
     return ModelSpec("quadrotor", "hycosim D1 quadrotor plant, RK4 inside doStep", vs,
-                     time_vr=999, instantiation_token=TOKEN, c_dirs=("quadrotor",))
+                     time_vr=999, instantiation_token=TOKEN, c_dirs=(str(SOURCE_DIR),))
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),

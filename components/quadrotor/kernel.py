@@ -1,6 +1,6 @@
-"""The fleet plant's compiled kernel: the quadrotor FMU's own C model
-(``fmus/quadrotor/model.c``, eqs. (12)-(17) and the RK4 sub-steps) built as a
-shared library and called through ctypes for all agents at once.
+"""The fleet plant's compiled kernel: the quadrotor's C model, which the quadrotor FMU
+is built from too (``components/quadrotor/native/model.c``, eqs. (12)-(17) and the
+RK4 sub-steps), built as a shared library and called through ctypes for all agents at once.
 
 At a few agents numpy's per-call cost dominates the plant's step (about 30
 array operations per right-hand side, four per RK4 step); one C call does the
@@ -14,15 +14,14 @@ and the plant keeps its numpy path, which gives the same numbers to round-off
 from __future__ import annotations
 
 import ctypes
-from pathlib import Path
 
 import numpy as np
 
 from automaton.native import Call, compile_library, typed
 
-__all__ = ["load", "FleetKernel"]
+from .native import SOURCE_DIR as _SOURCE
 
-_SOURCE = Path(__file__).resolve().parents[2] / "fmus" / "quadrotor"
+__all__ = ["load", "FleetKernel"]
 
 
 def load() -> "FleetKernel | None":

@@ -1,4 +1,4 @@
-/* The quadrotor plant (fmus/quadrotor/model.c) on the generic wrappers: the
+/* The quadrotor plant (components/quadrotor/native/model.c) on the generic wrappers: the
  * store holds the state, inputs and parameters in ModelState's order, so a
  * step copies them into a ModelState and back. */
 #include <string.h>
