@@ -345,19 +345,20 @@ class _Passes:
         # inputs (sources), in either scheme.
         self.stepped = [(b, n, () if gs and ft else ws, ft) for b, n, ws, ft in plan
                         if not (type(b).do_step is Block.do_step and (not ws or gs and ft))]
+        # The output pass's wires: a feedthrough block's, in Gauss-Seidel only.
+        self.outputs = [(b, n, ws if gs and ft else ()) for b, n, ws, ft in plan]
         self.check = _OutputCheck(blocks) if master.check_outputs else None
         self.current: Block | None = None
 
     def output(self, k: int, t: float) -> None:
         """The output pass of step ``k`` at ``t``, and the output check."""
-        gauss_seidel, check, current = self.gauss_seidel, self.check, None
+        check, current = self.check, None
         try:
-            for current, n, ws, ft in self.plan:
+            for current, n, ws in self.outputs:
                 if n != 1 and k % n:
                     continue
-                if ft and gauss_seidel:
-                    for u, ip, y, op in ws:
-                        u[ip] = y[op]
+                for u, ip, y, op in ws:
+                    u[ip] = y[op]
                 current.output(t)
         except BaseException as exc:
             self.current = current
