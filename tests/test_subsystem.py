@@ -261,3 +261,45 @@ def test_errors():
                                               r"t = 0.02 s: KeyError") as err:
         Master(d, DT).run(0.05)
     assert err.value.block == "outer"
+
+
+def _accumulator(d: Diagram) -> Diagram:
+    """z(k+1) = z(k) + 3 x(k), sampled at 2 DT: a step taken twice would add twice."""
+    for b in (Gain("g", 3.0), Sum("sum", 1), UnitDelay("z", 1, period=2 * DT)):
+        d.add(b)
+    d.connect("g.out", "sum.in0")
+    d.connect("z.out", "sum.in1")
+    d.connect("sum.out", "z.in")
+    return d
+
+
+def test_the_masters_event_location_rolls_a_subsystem_back():
+    """A located automaton whose guard reads a clock block (so the master locates its
+    crossings, every 0.055 s, off the 0.01 s grid, rolling every block back and redoing
+    the step, the Subsystem through get_state/set_state) feeds an accumulator: it must
+    equal the same blocks in the flat diagram."""
+    def blocks() -> list[Block]:
+        clock = ODEBlock("clock", lambda t, x, u: np.ones(1), [0.0])
+        saw = HybridAutomaton("saw", [Mode("A")],
+                              [Edge("A", "A", lambda t, x, u: u["c"][0] - x[0] - 0.055,
+                                    reset=lambda t, x, u: u["c"].copy())], "A", [0.0],
+                              inputs={"c": 1}, semantics="located", feedthrough=True)
+        return [clock, saw]
+
+    flat = _accumulator(Diagram(blocks()))
+    flat.connect("clock.y", "saw.c")
+    flat.connect("saw.x", "g.in")
+    sub = Subsystem("acc", _accumulator(Diagram()), inputs={"u": "g.in"},
+                    outputs={"z": "z.out"}, step=DT, period=2 * DT)
+    outer = Diagram([*blocks(), sub])
+    outer.connect("clock.y", "saw.c")
+    outer.connect("saw.x", "acc.u")
+    want = Master(flat, DT, event_location=True, record={"z": "z.out"}).run(N * DT)
+    rolled = []
+    set_state = sub.set_state
+    sub.set_state = lambda s: (rolled.append(s[0]), set_state(s))  # type: ignore[method-assign]
+    got = Master(outer, DT, event_location=True, record={"z": "acc.z"}).run(N * DT)
+    assert len(want.jumps) == len(got.jumps) >= 20
+    assert len(set(rolled)) >= 5  # rolled back at several steps
+    np.testing.assert_array_equal(got["z"], want["z"])
+    assert np.ptp(got["z"]) > 1.0
