@@ -61,8 +61,11 @@ class Subsystem(Block):
     :attr:`supports_rollback` when every inner block is stateless or can roll back, and
     then :meth:`get_state` holds the inner states before the output pass at the current
     time, so that after :meth:`set_state` the next ``output`` or ``do_step`` recomputes
-    it. Without rollback, new inputs at a time whose output pass has run raise
-    :class:`SimulationError`.
+    it. The first output pass at each time copies the inner states first (the price of
+    answering repeated calls). Without rollback, new inputs at a time whose output pass
+    has run raise :class:`SimulationError`; note that a Gauss-Seidel master sets the
+    inputs of a block without feedthrough after its output, so such a Subsystem needs
+    rollback-capable inner blocks there.
 
     Examples
     --------
@@ -234,7 +237,7 @@ class Subsystem(Block):
     def _same_inputs(self) -> bool:
         seen, u = self._seen, self.u
         return seen is not None and all(np.array_equal(s, u[key])
-                                        for s, (key, _, _) in zip(seen, self._feeds))
+                                        for s, key in zip(seen, self.inputs))
 
     def _take(self) -> tuple | None:
         if not self._rollback:
@@ -272,7 +275,7 @@ class Subsystem(Block):
             raise
         except Exception as exc:
             raise self._failed(k, exc) from exc
-        self._seen = [np.array(u[key], dtype=float) for key, _, _ in self._feeds]
+        self._seen = [np.array(u[key], dtype=float) for key in self.inputs]
         for key, by, p in self._shows:
             self.y[key] = by[p]
 
