@@ -15,7 +15,6 @@ from components.quadrotor.attitude import (MODE_CODES, AttitudeError, attitude_e
                                            attitude_switch)
 from components.quadrotor.mixer import Mixer
 from components.quadrotor.plant import QuadrotorParams
-from fmus.build import build_fmu
 from studies.cli import main
 from studies.controller_fmu import (attitude_loop, controller_config, loop_outputs,
                                     set_loop_inputs)
@@ -36,8 +35,8 @@ def out(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def plant_fmu(out):
-    return build_fmu(2, out)
+def plant_fmu(quadrotor_fmus):
+    return quadrotor_fmus[2]
 
 
 @pytest.fixture(scope="module", params=["hybrid", "mpc", "tube"])
