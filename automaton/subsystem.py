@@ -138,7 +138,7 @@ class Subsystem(Block):
         self._rollback = all(b.supports_rollback for b in self._stateful)
         self._t0 = 0.0
         self._k = 0                                # the inner step the state is at
-        self._seen: list[np.ndarray] | None = None  # inputs of the output pass at _k, if run
+        self._seen: list[bytes] | None = None  # inputs of the output pass at _k, if run
         self._snap: tuple | None = None             # inner states before that pass
 
     @property
@@ -235,8 +235,9 @@ class Subsystem(Block):
         return k
 
     def _same_inputs(self) -> bool:
+        # bytes: a cheap exact test for small inputs (np.array_equal costs microseconds)
         seen, u = self._seen, self.u
-        return seen is not None and all(np.array_equal(s, u[key])
+        return seen is not None and all(s == np.asarray(u[key], dtype=float).tobytes()
                                         for s, key in zip(seen, self.inputs))
 
     def _take(self) -> tuple | None:
@@ -275,7 +276,7 @@ class Subsystem(Block):
             raise
         except Exception as exc:
             raise self._failed(k, exc) from exc
-        self._seen = [np.array(u[key], dtype=float) for key in self.inputs]
+        self._seen = [np.asarray(u[key], dtype=float).tobytes() for key in self.inputs]
         for key, by, p in self._shows:
             self.y[key] = by[p]
 
