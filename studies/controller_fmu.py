@@ -48,7 +48,7 @@ _STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dthe
 _REFS = ("phi_ref", "theta_ref", "psi_ref")
 #: The FMU's real inputs: the plant's 12 states, the attitude reference, the total thrust.
 INPUTS = (*_STATES, *_REFS, "f_t")
-#: The FMU's outputs: rotor thrusts, commanded torque, and the (integer) mode.
+#: The FMU's outputs: rotor thrusts, commanded torque (real) and the integer mode, last.
 OUTPUTS = ("T1", "T2", "T3", "T4", "tau1", "tau2", "tau3", "mode")
 
 

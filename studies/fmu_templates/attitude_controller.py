@@ -21,11 +21,10 @@ from xml.etree.ElementTree import SubElement
 
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
-CONFIG = None  # the exporter replaces this line by the scenario's design
+from studies.controller_fmu import (INPUTS, OUTPUTS, attitude_loop, loop_outputs,
+                                    set_loop_inputs)
 
-STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi")
-REFS = ("phi_ref", "theta_ref", "psi_ref")
-OUTPUTS = ("T1", "T2", "T3", "T4", "tau1", "tau2", "tau3")
+CONFIG = None  # the exporter replaces this line by the scenario's design
 
 
 class HycosimAttitude(Fmi2Slave):
@@ -39,13 +38,13 @@ class HycosimAttitude(Fmi2Slave):
         self._config = CONFIG
         p = CONFIG["plant"]
         self.default_experiment = DefaultExperiment(start_time=0.0, step_size=CONFIG["dt"])
-        self._in = {n: 0.0 for n in STATES + REFS}
+        self._in = dict.fromkeys(INPUTS, 0.0)
         self._in["f_t"] = float(p["m"]) * float(p["g"])
-        for n in STATES + REFS + ("f_t",):
+        for n in INPUTS:
             self.register_variable(Real(n, causality=Fmi2Causality.input, start=self._in[n],
                                         getter=lambda n=n: self._in[n],
                                         setter=lambda v, n=n: self._set(n, v)))
-        for n in OUTPUTS:
+        for n in OUTPUTS[:-1]:
             self.register_variable(Real(n, causality=Fmi2Causality.output,
                                         getter=lambda n=n: self._read(n)))
         self.register_variable(Integer("mode", causality=Fmi2Causality.output,
@@ -74,8 +73,6 @@ class HycosimAttitude(Fmi2Slave):
         if self._loop is None:
             return 0 if name == "mode" else 0.0
         if self._values is None:
-            from studies.controller_fmu import loop_outputs, set_loop_inputs
-
             # the Subsystem rolls back and recomputes when the inputs at this time changed
             set_loop_inputs(self._loop, self._in)
             self._loop.output(self._t)
@@ -86,14 +83,10 @@ class HycosimAttitude(Fmi2Slave):
         self._t = float(start_time)
 
     def exit_initialization_mode(self):
-        from studies.controller_fmu import attitude_loop
-
         self._loop = attitude_loop(self._config)
         self._loop.initialize(self._t)
 
     def do_step(self, current_time, step_size):
-        from studies.controller_fmu import set_loop_inputs
-
         set_loop_inputs(self._loop, self._in)
         self._loop.do_step(float(current_time), float(step_size))
         self._t = float(current_time) + float(step_size)
