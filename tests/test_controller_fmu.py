@@ -98,10 +98,12 @@ def test_round_trip_two_fmus_in_an_ssp_match_the_python_attitude_loop(plant_fmu,
     assert sorted(system.blocks) == ["ctrl", "plant"]  # both FMUs, no Python block
     got = Master(system, 0.01).run(DURATION)
     want = _python_loop(plant_fmu, mode).run(DURATION)
+    # the FMU steps the same blocks with the master's own passes: equal here (0.0); the
+    # bound leaves room for a BLAS that rounds differently across calls
     X = np.column_stack([got[f"plant.{s}"][:, 0] for s in STATES])
-    np.testing.assert_allclose(X, want["plant.state"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(X, want["plant.state"], rtol=0, atol=1e-12)
     U = np.column_stack([got[f"ctrl.tau{i}"][:, 0] for i in (1, 2, 3)])
-    np.testing.assert_allclose(U, want["ctrl.u"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(U, want["ctrl.u"], rtol=0, atol=1e-12)
     if mode == "hybrid":
         np.testing.assert_array_equal(got["ctrl.mode"].ravel(), want.modes["ctrl"].ravel())
         assert 0 < want.modes["ctrl"].sum() < len(want.t)  # both modes were used
