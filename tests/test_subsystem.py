@@ -33,19 +33,18 @@ def _switch() -> HybridAutomaton:
 def _blocks() -> Diagram:
     """The inner diagram, with its free inputs g.in and ode.in: a gain, an ODE (every
     step), a hold at 3 DT, the switch at 2 DT, a sum and a delay at 2 DT."""
-    d = Diagram([Gain("g", 2.0), ODEBlock("ode", lambda t, x, u: -x + u["in"], [0.5],
-                                           {"in": 1}),
-                 ZeroOrderHold("hold", 1, 3 * DT), _switch(), Sum("sum", 1), UnitDelay("z", 1,
-                                                                                    period=2 * DT)])
+    ode = ODEBlock("ode", lambda t, x, u: -x + u["in"], [0.5], {"in": 1})
+    d = Diagram([Gain("g", 2.0), ode, ZeroOrderHold("hold", 1, 3 * DT), _switch(),
+                 Sum("sum", 1), UnitDelay("z", 1, period=2 * DT)])
     for src, dst in (("g.out", "hold.in"), ("hold.out", "sw.v"), ("ode.y", "sum.in0"),
                      ("sw.y", "sum.in1"), ("sum.out", "z.in")):
         d.connect(src, dst)
     return d
 
 
-def _sub(**kw) -> Subsystem:
+def _sub() -> Subsystem:
     return Subsystem("sub", _blocks(), inputs={"u": ["g.in", "ode.in"]},
-                     outputs={"s": "sum.out", "z": "z.out"}, step=DT, **kw)
+                     outputs={"s": "sum.out", "z": "z.out"}, step=DT)
 
 
 def _flat(hold: float | None = None) -> Master:
