@@ -75,7 +75,8 @@ class ModelSpec:
     cs: bool = True
     time_vr: int = 0            #: value reference of the independent variable
     instantiation_token: str = ""
-    #: more C sources (folders relative to fmus/, each compiled and on the include path)
+    #: more C sources (folders relative to fmus/ or absolute, each compiled and on the
+    #: include path)
     c_dirs: tuple[str, ...] = ()
 
     @property
@@ -184,12 +185,14 @@ def _timer() -> ModelSpec:
 
 
 def _quadrotor() -> ModelSpec:
+    from components.quadrotor.native import SOURCE_DIR
+
     from .build import TOKEN, VARIABLES
 
     vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u)
           for n, vr, c, v, s, u, d in VARIABLES if c != "independent"]
     return ModelSpec("quadrotor", "hycosim D1 quadrotor plant, RK4 inside doStep", vs,
-                     time_vr=999, instantiation_token=TOKEN, c_dirs=("quadrotor",))
+                     time_vr=999, instantiation_token=TOKEN, c_dirs=(str(SOURCE_DIR),))
 
 
 def _crasher() -> ModelSpec:
@@ -200,7 +203,7 @@ def _crasher() -> ModelSpec:
             description="the first doStep past this time crashes (< 0: never)"),
         Var("crash_mode", 301, "Float64", "parameter", "fixed", 1.0,
             description="1 segfault, 2 abort, 3 hang, 4 exit(3), 5 SIGKILL, 6 stack overflow")],
-        time_vr=999, instantiation_token="{hycosim-crasher-1}", c_dirs=("quadrotor",))
+        time_vr=999, instantiation_token="{hycosim-crasher-1}", c_dirs=q.c_dirs)
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
