@@ -26,6 +26,7 @@ earlier run (``--force`` replaces one), every file renamed into place.
 from __future__ import annotations
 
 import re
+import shutil
 import signal
 import sys
 import time
@@ -92,6 +93,11 @@ def register(sub) -> None:
                         "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
+    p.add_argument("--isolate", action="store_true",
+                   help="simulate in a child process: an FMU that crashes, exits or hangs "
+                        "fails the run with one line instead of taking hycosim with it")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="with --isolate: wall-clock limit of the simulation (then killed)")
     p.set_defaults(func=_cli)
 
 
@@ -120,7 +126,9 @@ class _StopOnSignals:
         elif first:
             raise KeyboardInterrupt
 
-    def attach(self, master: Master) -> None:
+    def attach(self, master: Master | None) -> None:
+        """Signals stop ``master`` at a step boundary; with None (after the run) they raise
+        KeyboardInterrupt, once."""
         self.master = master
 
     def __exit__(self, *exc) -> None:
@@ -148,36 +156,94 @@ def _cli(args) -> int:
                                  f"got {args.plant!r}.")
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
     formats = parse_formats(args.format)
+    if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
+        raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
+                             f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     sc = load_scenario(args.scenario, over)
+    if sc["plant"]["kind"] == "fmu" and sc["plant"]["fmu"]:
+        from .isolate import check_fmu
+
+        check_fmu(sc["plant"]["fmu"])  # a truncated binary: one line here, not a SIGBUS
+    progress = args.progress or sys.stderr.isatty()
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
-        try:
-            # a state that overflows is reported by the plant or the master's output check
-            # (one line, with block and time); numpy's warnings about it would come first
-            with np.errstate(over="ignore", invalid="ignore"):
-                trace, summary, info = simulate_scenario(
-                    sc, args.controller, progress=args.progress or sys.stderr.isatty(),
-                    layout=args.layout, on_master=stop.attach)
-        except KeyboardInterrupt:  # while the diagram was being built: nothing ran
-            trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
-                                    "t_reached": None, "error": None, "control": [],
-                                    "warnings": []}
+        if args.isolate:
+            trace, summary, info = _simulate_isolated(sc, args, progress, stop)
+        else:
+            trace, summary, info = _simulate_here(sc, args.controller, progress, args.layout,
+                                                  stop)
         if summary["status"] == "interrupted":
             summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
         if trace is None:
             write_json(out.staging / "summary.json", summary)
         else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
             done = summary["status"] in ("ok", "lost-control", "terminated")
-            save_run(out.staging, trace, summary, info,
-                     figures=done and not args.no_figures,
-                     formats=formats if summary["status"] != "interrupted" else ("npz",))
+            stop.attach(None)  # from here a signal interrupts (the figures, say)
+            try:
+                save_run(out.staging, trace, summary, info,
+                         figures=done and not args.no_figures,
+                         formats=formats if summary["status"] != "interrupted" else ("npz",))
+            except KeyboardInterrupt:
+                if summary.get("figures") != "interrupted":
+                    raise  # before the trace was whole: nothing is kept
     rc = _report(args, summary, stop.signum)
+    if summary.get("figures") == "interrupted":
+        name = signal.Signals(stop.signum or signal.SIGINT).name
+        print(f"hycosim run: interrupted by {name} while drawing the figures; the trace and "
+              f"summary are saved in {args.out}, without figures", file=sys.stderr)
+        return 128 + (stop.signum or signal.SIGINT)
     if args.animate and trace is not None and \
             summary["status"] in ("ok", "lost-control", "terminated"):
         from .animate import animate_run
 
         print(f"animation: {animate_run(args.out, scenario=sc).path}")
     return rc
+
+
+def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _StopOnSignals):
+    """simulate_scenario with the signals stopping the master; a signal while the diagram
+    is built gives no trace and an ``interrupted`` summary."""
+    try:
+        # a state that overflows is reported by the plant or the master's output check
+        # (one line, with block and time); numpy's warnings about it would come first
+        with np.errstate(over="ignore", invalid="ignore"):
+            return simulate_scenario(sc, controller, progress=progress, layout=layout,
+                                     on_master=stop.attach)
+    except KeyboardInterrupt:  # while the diagram was being built: nothing ran
+        return None, _no_trace(sc, "interrupted"), {}
+
+
+def _no_trace(sc: dict, status: str, message: str | None = None) -> dict:
+    return {"scenario": sc["name"], "status": status, "t_reached": None,
+            "error": None if message is None else {"message": message}, "control": [],
+            "warnings": []}
+
+
+def _isolated_child(sc: dict, controller, progress: bool, layout: str):
+    """The child of ``hycosim run --isolate``: the run, its summary and the signal that
+    stopped it (the info holds compiled kernels, which stay here)."""
+    with _StopOnSignals() as stop:
+        trace, summary, _ = _simulate_here(sc, controller, progress, layout, stop)
+    return trace, summary, stop.signum
+
+
+def _simulate_isolated(sc: dict, args, progress: bool, stop: _StopOnSignals):
+    from .isolate import IsolatedRunDied, run_isolated
+
+    fmu = f" (FMU {sc['plant']['fmu'] or 'hycosim quadrotor'})" \
+        if sc["plant"]["kind"] == "fmu" else ""
+    try:
+        trace, summary, signum = run_isolated(_isolated_child, sc, args.controller, progress,
+                                              args.layout, timeout=args.timeout,
+                                              what=f"scenario {sc['name']!r}")
+    except IsolatedRunDied as exc:
+        return None, _no_trace(sc, "failed", f"{exc}{fmu}"), {}
+    except KeyboardInterrupt:
+        stop.signum = stop.signum or signal.SIGINT
+        return None, _no_trace(sc, "interrupted", f"the isolated run did not stop within "
+                                                  f"a few seconds{fmu} and was killed"), {}
+    stop.signum = stop.signum or signum
+    return trace, summary, {}
 
 
 def _report(args, summary: dict, signum: int | None) -> int:
@@ -195,6 +261,8 @@ def _report(args, summary: dict, signum: int | None) -> int:
         name = summary["signal"]
         where = "before the first step; nothing ran" if summary["t_reached"] is None else \
             f"at t = {summary['t_reached']:.6g} s (partial trace in {args.out})"
+        if summary["t_reached"] is None and summary.get("error"):  # an isolated run killed
+            where = f"; {summary['error']['message']}; nothing saved but summary.json"
         print(f"hycosim run: interrupted by {name} {where}", file=err)
         return 128 + (signum or signal.SIGINT)
     m = summary["metrics"]
@@ -625,12 +693,24 @@ def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool =
     ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the
     figures and, last, ``summary.json`` (strict JSON) into the folder ``out``. For a
     folder that is locked, never mixed and filled atomically, write into
-    :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does)."""
+    :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does).
+
+    The trace is written before the figures, so a ``KeyboardInterrupt`` while they
+    are drawn (``hycosim run`` raises it for SIGINT and SIGTERM) leaves the trace and
+    ``summary.json`` (with ``"figures": "interrupted"``, no figures) and propagates."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for fmt in formats:
         trace.save(out / "trace", fmt)
     if figures:
-        from .figures import run_figures
-        run_figures(out / "figures", trace, summary, info)
+        from .figures import plt, run_figures
+
+        try:
+            run_figures(out / "figures", trace, summary, info)
+        except KeyboardInterrupt:  # a signal while drawing: the run is kept, the figures not
+            plt().close("all")
+            shutil.rmtree(out / "figures", ignore_errors=True)
+            summary["figures"] = "interrupted"
+            write_json(out / "summary.json", summary)
+            raise
     write_json(out / "summary.json", summary)
