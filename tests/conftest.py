@@ -20,9 +20,12 @@ import pytest
 
 SLOW = {"test_animate", "test_cli", "test_controller_fmu", "test_docs", "test_fmi_coverage",
         "test_fmu", "test_fmu_swap", "test_kernels", "test_report_html", "test_safety",
-        "test_ssp", "test_study", "test_sweep", "test_fleet", "test_stability"}
+        "test_ssp", "test_study", "test_sweep", "test_fleet", "test_stability",
+        "test_hostile", "test_hostile_sweep", "test_hostile_run", "test_hostile_kernels",
+        "test_subsystem"}
 NEEDS_CC = {"test_controller_fmu", "test_fmi_coverage", "test_fmu", "test_fmu_swap",
-            "test_kernels", "test_ssp", "test_interop"}
+            "test_kernels", "test_ssp", "test_interop", "test_hostile_sweep", "test_hostile_run",
+            "test_hostile_kernels"}
 #: Single tests in otherwise fast files that take seconds each.
 SLOW_TESTS = {"test_paper_study_writes_claims_report_and_figures",
               "test_mpc_matches_an_independent_qp_on_random_instances",
