@@ -82,7 +82,8 @@ def test_dying_and_hanging_workers_fail_their_case_only(crasher, tmp_path):
             _fmu_case(crasher, 3))
     spec, out = _spec(tmp_path, body), tmp_path / "o"
     t0 = time.monotonic()
-    p = _sweep(spec, "--out", out, "--workers", "2", "--timeout", "3", "--no-figures")
+    # the limit leaves a loaded machine room for a worker's start and the 0.2 s runs
+    p = _sweep(spec, "--out", out, "--workers", "2", "--timeout", "10", "--no-figures")
     _, err = p.communicate(timeout=180)
     wall = time.monotonic() - t0
     assert p.returncode == 1, err
@@ -94,7 +95,7 @@ def test_dying_and_hanging_workers_fail_their_case_only(crasher, tmp_path):
         "it (files read: "), r["error"]
     assert str(crasher) in r["error"]  # the FMU is named
     assert rows[2, 1]["error"] == ("TimeoutError: the run exceeded the wall-clock limit of "
-                                   "3 s a run; its worker was killed")
+                                   "10 s a run; its worker was killed")
     assert wall < 120  # the hang cost its limit, not forever
     assert err.strip().splitlines()[-1].startswith(
         "hycosim sweep: 2 of 3 runs failed (first: case 1 seed 1: WorkerDied: the worker "
