@@ -1,0 +1,358 @@
+"""The FMU instance behind an FMU block: reading and checking the modelDescription,
+loading and instantiating through fmpy, the one chokepoint every FMI call goes
+through, logging, start values, rollback and freeing.
+
+Every call into the FMU goes through one chokepoint that turns a bad status
+into an :class:`~automaton.exceptions.FMUError` carrying the FMI function, its
+status and the messages *this* instance logged (each instance has its own
+logger); the instance is freed on close and on error, and any later call
+raises a clear FMUError instead of touching freed memory.
+
+Termination: an FMU that asks to stop (FMI 2 ``fmi2Discard`` with
+``fmi2Terminated``; FMI 3 ``terminateSimulation``) raises
+:class:`~automaton.exceptions.SimulationTerminated` with the FMU's time and
+reason; the master ends the run there and keeps the trace.
+
+Rollback: ``get_state`` serialises the FMU state to bytes and frees the FMU's
+copy at once, so a discarded snapshot holds no FMU memory; ``set_state``
+deserialises it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import itertools
+import shutil
+import weakref
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from fmpy.fmi1 import FMICallException
+
+from automaton.exceptions import FMUError, ParameterError, SimulationTerminated
+
+from .variables import convert_value, type_info
+
+__all__ = ["FMUInstance", "read_description"]
+
+_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
+
+def read_description(path: str | Path, interface: str = "cs"):
+    """Check that ``path`` is an FMI 2.0/3.0 FMU with the ``interface`` ('cs' for
+    co-simulation, 'me' for model exchange); return fmpy's ModelDescription."""
+    from fmpy import read_model_description
+
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError(f"`path`: the FMU {str(path)!r} does not exist.")
+    if not zipfile.is_zipfile(path):
+        raise FMUError(f"{str(path)!r} is not an FMU: it is not a zip archive.")
+    with zipfile.ZipFile(path) as z:
+        if "modelDescription.xml" not in z.namelist():
+            raise FMUError(f"{str(path)!r} is not an FMU: it has no modelDescription.xml.")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:
+        raise FMUError(f"{str(path)!r}: the modelDescription cannot be read: {exc}") from None
+    if md.fmiVersion not in ("2.0", "3.0"):
+        raise FMUError(f"{str(path)!r} is an FMI {md.fmiVersion} FMU; FMI 2.0 and 3.0 are "
+                       f"supported.")
+    have = [k for k, a in (("co-simulation", md.coSimulation), ("model exchange",
+                                                                md.modelExchange),
+                           ("scheduled execution", getattr(md, "scheduledExecution", None)))
+            if a is not None]
+    want = md.coSimulation if interface == "cs" else md.modelExchange
+    if want is None:
+        what = "co-simulation" if interface == "cs" else "model exchange"
+        use = {"cs": " (use FMUModelExchangeBlock)" if md.modelExchange is not None else "",
+               "me": " (use FMUBlock)" if md.coSimulation is not None else ""}[interface]
+        raise FMUError(f"{str(path)!r} does not provide {what}; it provides "
+                       f"{' and '.join(have) or 'no interface'}{use}.")
+    return md
+
+
+# FMI 2 loggers: fmpy's native proxy formats the variadic message and calls one
+# Python function for every instance, so the instance is found by the
+
+# componentEnvironment pointer each block registers here.
+_FMI2_LOGS: weakref.WeakValueDictionary[int, FMUInstance] = weakref.WeakValueDictionary()
+_KEYS = itertools.count(1)
+_FMI2_LOGGER = None
+
+
+def _fmi2_logger(env, instance, status, category, message):
+    block = _FMI2_LOGS.get(env or 0)
+    if block is not None:
+        block._log(status, message)
+
+
+class FMUInstance:
+    """Mixin of the FMU blocks: the fmpy instance's lifecycle. Expects ``path``,
+    ``md``, ``fmi``, ``_vars``, ``parameters``, ``name`` and ``_interface`` (set
+    by the block) and ``_var``/``size_of`` (:class:`~components.fmi.ports.FMUPorts`)."""
+
+    # -- the chokepoint -----------------------------------------------------------------------
+    def _live(self):
+        """The instance, or a clear FMUError when it is closed, failed or not started."""
+        fmu = self._fmu
+        if fmu is None:
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name}) is {self._condition}; "
+                           f"call initialize() to start a new instance.", log=self.log)
+        return fmu
+
+    def _call(self, function: str, fn, *args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except FMICallException as exc:
+            status = _STATUS[exc.status] if 0 <= exc.status < len(_STATUS) else str(exc.status)
+            self._fail(f"{exc.function} returned {status}")
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name})", function=exc.function,
+                           status=status, log=self.log) from None
+        except FMUError:
+            raise
+        except Exception as exc:
+            self._fail(f"{function} failed")
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name}): {function} failed: "
+                           f"{exc}", function=function, status="Error", log=self.log) from None
+
+    def _fail(self, why: str) -> None:
+        self._release()
+        self._condition = f"unusable after an earlier error ({why})"
+
+    def _log(self, status: int, message) -> None:
+        text = message.decode(errors="replace") if isinstance(message, bytes) else str(message
+                                                                                       or "")
+        self.log.append(f"[{_STATUS[status] if 0 <= status < 6 else status}] {text}")
+
+    def _logger3(self, env, status, category, message):
+        self._log(status, message)
+
+    # -- instance lifecycle -------------------------------------------------------------------
+    def _instantiate(self, t0: float):
+        """Load, instantiate, configure (FMI 3 structural parameters), enter
+        initialisation and set the start values; returns the fmpy FMU."""
+        from fmpy import extract
+
+        global _FMI2_LOGGER
+        self._release()
+        self.log = []
+        self._condition = "being initialised"
+        self._unzipped = extract(str(self.path))
+        caps = self.md.coSimulation if self._interface == "cs" else self.md.modelExchange
+        kw = dict(guid=self.md.guid, unzipDirectory=self._unzipped,
+                  modelIdentifier=caps.modelIdentifier, instanceName=self.name)
+        if self.fmi == 2:
+            from fmpy import fmi2
+
+            cls = fmi2.FMU2Slave if self._interface == "cs" else fmi2.FMU2Model
+            self._fmu = fmu = self._call("load", cls, **kw)
+            if _FMI2_LOGGER is None:
+                _FMI2_LOGGER = fmi2.fmi2CallbackLoggerTYPE(_fmi2_logger)
+            cb = fmi2.fmi2CallbackFunctions()
+            cb.logger = _FMI2_LOGGER
+            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
+            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
+            cb.componentEnvironment = ctypes.c_void_p(self._key)
+            _FMI2_LOGS[self._key] = self
+            try:
+                from fmpy.logging import addLoggerProxy
+                addLoggerProxy(ctypes.byref(cb))
+            except Exception:  # noqa: BLE001 - without the proxy we still get the raw format
+                pass
+            self._callbacks = cb
+            self._call("fmi2Instantiate", fmu.instantiate, False, cb, self.logging)
+            self._call("fmi2SetupExperiment", fmu.setupExperiment, None, t0)
+            self._call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
+            self._set_values(self.parameters)
+        else:
+            from fmpy import fmi3
+
+            if self._interface == "cs":
+                self._fmu = fmu = self._call("load", fmi3.FMU3Slave, **kw)
+                self._call("fmi3InstantiateCoSimulation", fmu.instantiate, False, self.logging,
+                           False, False, self._logger3)
+            else:
+                self._fmu = fmu = self._call("load", fmi3.FMU3Model, **kw)
+                self._call("fmi3InstantiateModelExchange", fmu.instantiate, False,
+                           self.logging, self._logger3)
+            structural = {k: v for k, v in self.parameters.items()
+                          if self._vars[k].causality == "structuralParameter"}
+            if structural:
+                self._call("fmi3EnterConfigurationMode", fmu.enterConfigurationMode)
+                self._set_values(structural)
+                self._call("fmi3ExitConfigurationMode", fmu.exitConfigurationMode)
+            self._call("fmi3EnterInitializationMode", fmu.enterInitializationMode, None, t0)
+            self._set_values({k: v for k, v in self.parameters.items() if k not in structural})
+        self._condition = "initialising"
+        return fmu
+
+    def _set_values(self, values: Mapping[str, Any]) -> None:
+        """Set converted values (see convert_value) grouped by Set function."""
+        fmu = self._live()
+        by_fn: dict[str, list] = {}
+        for name, val in values.items():
+            by_fn.setdefault(type_info(self._vars[name].type, self.fmi).fn, []).append(
+                (self._vars[name], val))
+        for fn, items in by_fn.items():
+            vrs = [v.valueReference for v, _ in items]
+            if fn == "String":
+                self._call(f"fmi{self.fmi}SetString", fmu.setString, vrs,
+                           [x for _, x in items])
+            elif fn == "Binary":
+                self._call("fmi3SetBinary", fmu.setBinary, vrs, [x for _, x in items])
+            else:
+                flat = [x for _, xs in items for x in xs]
+                info = type_info(items[0][0].type, self.fmi)
+                vr = (ctypes.c_uint32 * len(vrs))(*vrs)
+                buf = (info.ctype * len(flat))(*flat)
+                setter = getattr(fmu, f"fmi{self.fmi}Set{fn}")
+                args = (fmu.component, vr, len(vrs), buf) + ((len(flat),) if self.fmi == 3
+                                                            else ())
+                self._call(f"fmi{self.fmi}Set{fn}", setter, *args)
+
+    def set_value(self, name: str, value) -> None:
+        """Set a variable now (a tunable parameter or input between steps, any
+        type including String and Binary), converted and checked by its type."""
+        self._live()
+        var = self._var("name", name)
+        if not (var.causality == "input" or (var.causality == "parameter"
+                                             and var.variability == "tunable")):
+            raise ParameterError(f"`name`: {name!r} is a {var.variability} {var.causality}; "
+                                 f"only inputs and tunable parameters can be set during a run.")
+        self._set_values({name: convert_value("value", var, self.fmi, value,
+                                              self.size_of(var))})
+
+    def get_value(self, name: str):
+        """The current value of a variable: a float/int/bool list for numeric
+        types (one element per array element), a str or bytes."""
+        fmu = self._live()
+        var = self._var("name", name)
+        vr = [var.valueReference]
+        if var.type == "String":
+            text = self._call(f"fmi{self.fmi}GetString", fmu.getString, vr)[0]
+            return text.decode() if isinstance(text, bytes) else text
+        if var.type == "Binary":
+            return bytes(self._call("fmi3GetBinary", fmu.getBinary, vr)[0])
+        info = type_info(var.type, self.fmi)
+        n = self.size_of(var)
+        buf = (info.ctype * n)()
+        getter = getattr(fmu, f"fmi{self.fmi}Get{info.fn}")
+        args = (fmu.component, (ctypes.c_uint32 * 1)(*vr), 1, buf) + ((n,) if self.fmi == 3
+                                                                     else ())
+        self._call(f"fmi{self.fmi}Get{info.fn}", getter, *args)
+        return [bool(x) for x in buf] if var.type == "Boolean" else list(buf)
+
+    # -- rollback -----------------------------------------------------------------------------
+    @property
+    def supports_rollback(self) -> bool:
+        return self.can_rollback
+
+    def _state_fns(self):
+        f = self._fmu
+        if self.fmi == 2:
+            return (f.getFMUstate, f.setFMUstate, f.freeFMUstate, f.serializeFMUstate,
+                    f.deSerializeFMUstate)
+        return (f.getFMUState, f.setFMUState, f.freeFMUState, f.serializeFMUState,
+                f.deserializeFMUState)
+
+    def _fmu_state(self):
+        """The FMU state as bytes (serialised; the FMU's own copy freed at once) or,
+        for an FMU that cannot serialise, a handle that frees it when discarded."""
+        if not self.can_rollback:
+            raise NotImplementedError(f"the FMU {self.path.name!r} cannot get and set its "
+                                      f"state (canGetAndSetFMUstate is false).")
+        self._live()
+        get, _, free, ser, _ = self._state_fns()
+        if not self.can_serialize:
+            return _StateHandle(self, self._call("getFMUState", get))
+
+        def snapshot():
+            st = get()
+            try:
+                return ser(st)
+            finally:
+                free(st)
+        return self._call("getFMUState/serializeFMUState", snapshot)
+
+    def _restore_fmu_state(self, state) -> None:
+        self._live()
+        _, setst, free, _, deser = self._state_fns()
+        if isinstance(state, _StateHandle):
+            if state.owner() is not self or state.generation != self._key:
+                raise FMUError(f"FMU block {self.name!r}: the state was taken from another "
+                               f"instance.")
+            self._call("setFMUState", setst, state.state)
+            return
+        if not isinstance(state, bytes):
+            raise FMUError(f"FMU block {self.name!r}: set_state needs a state from "
+                           f"get_state(); got {type(state).__name__}.")
+
+        def restore():
+            st = deser(state)
+            try:
+                setst(st)
+            finally:
+                free(st)
+        self._call("deserializeFMUState/setFMUState", restore)
+
+    def _terminated(self, t_end: float) -> None:
+        """The FMU asked to stop at ``t_end``: free it and tell the master."""
+        reason = next((m for m in reversed(self.log) if "terminat" in m.lower()), "")
+        self.close()
+        self._condition = f"terminated at t = {t_end:.9g} s (the FMU asked to stop)"
+        raise SimulationTerminated(f"the FMU {self.path.name!r} of block {self.name!r} asked "
+                                   f"to terminate at t = {t_end:.9g} s"
+                                   + (f": {reason}" if reason else ""), t=t_end,
+                                   block=self.name, reason=reason or "the FMU asked to stop")
+
+    # -- closing ------------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            except Exception:  # noqa: BLE001 - closing after an error must still free
+                pass
+            self._release()
+            self._condition = "closed"
+
+    def _release(self) -> None:
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            self._key = next(_KEYS)  # states taken from the old instance become invalid
+            try:
+                fmu.freeInstance()
+            except Exception:  # noqa: BLE001 - already broken; freeing is best effort
+                pass
+        if self._unzipped:
+            shutil.rmtree(self._unzipped, ignore_errors=True)
+            self._unzipped = None
+
+    def __del__(self):
+        try:
+            self._release()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+class _StateHandle:
+    """An FMU state of an FMU that cannot serialise; freed when garbage collected,
+    unless its instance is gone (the instance frees its states with itself)."""
+
+    def __init__(self, block: FMUInstance, state):
+        self.owner = weakref.ref(block)
+        self.generation = block._key
+        self.state = state
+
+    def __del__(self):
+        b = self.owner()
+        if b is not None and b._fmu is not None and b._key == self.generation:
+            try:
+                b._state_fns()[2](self.state)
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def _reraise(exc):
+    raise exc

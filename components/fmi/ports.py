@@ -1,0 +1,244 @@
+"""The ports of an FMU block: which FMU variables (or array elements) each port
+maps, the block's direct feedthrough from the modelDescription, and the transfer
+plan that moves the ports to and from the FMU in one Get/Set call per type.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import numpy as np
+
+from automaton.exceptions import ParameterError, did_you_mean
+
+from .variables import Element, Group, convert_value, enum_values, is_signal, type_info
+
+__all__ = ["FMUPorts"]
+
+_ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+class FMUPorts:
+    """Mixin of the FMU blocks: variables, ports and their transfer. Expects
+    ``path``, ``md``, ``fmi``, ``_vars``, ``parameters`` (set by the block) and
+    ``_live``/``_call`` (:class:`~components.fmi.instance.FMUInstance`)."""
+
+    # -- variables and ports ------------------------------------------------------------------
+    def _var(self, param: str, name: str):
+        if name not in self._vars:
+            raise ParameterError(f"`{param}`: the FMU {self.path.name!r} has no variable "
+                                 f"{name!r}{did_you_mean(name, self._vars)}.")
+        return self._vars[name]
+
+    def size_of(self, var) -> int:
+        """Number of elements of ``var`` (structural parameters resolved)."""
+        n = 1
+        for d in getattr(var, "dimensions", None) or ():
+            if d.start is not None:
+                n *= int(d.start)
+            else:
+                dv = d.variable
+                n *= int(self.parameters[dv.name][0]) if dv.name in self.parameters \
+                    else int(dv.start)
+        return n
+
+    def _set_start(self, name: str, value) -> None:
+        var = self._var("parameters", name)
+        if var.causality not in ("parameter", "structuralParameter", "input") and \
+                getattr(var, "initial", None) != "exact":
+            raise ParameterError(f"`parameters`: {name!r} is {_a(var.causality)} "
+                                 f"{var.causality} of the FMU without an exact start value; "
+                                 f"only parameters, inputs and variables with initial='exact' "
+                                 f"can be set.")
+        if var.variability == "constant":
+            raise ParameterError(f"`parameters`: {name!r} is a constant of the FMU.")
+        self.parameters[name] = convert_value("parameters", var, self.fmi, value,
+                                              self.size_of(var))
+
+    def _elements(self, param: str, name: str, causalities) -> list[Element]:
+        m = _ELEMENT.match(name)
+        base, k = (m.group(1), int(m.group(2))) if m and m.group(1) in self._vars else (name, 0)
+        var = self._var(param, base)
+        ok = var.causality in causalities or (
+            param == "inputs" and var.causality == "parameter" and var.variability == "tunable")
+        if not ok:
+            extra = " or a tunable parameter" if param == "inputs" else ""
+            raise ParameterError(f"`{param}`: {base!r} is {_a(var.causality)} "
+                                 f"{var.causality} ({var.variability}) of the FMU, not an "
+                                 f"{causalities[0]}{extra}.")
+        if not is_signal(var):
+            raise ParameterError(f"`{param}`: {base!r} is a {var.type} variable; {var.type} "
+                                 f"variables are not signals: use set_value()/get_value() "
+                                 f"or `parameters`.")
+        n = self.size_of(var)
+        if not k:
+            return [Element(var, i, n) for i in range(n)]
+        if not 1 <= k <= n:
+            raise ParameterError(f"`{param}`: element {name!r} is out of range; {base!r} has "
+                                 f"{n} element(s), addressed {base}[1] .. {base}[{n}].")
+        return [Element(var, k - 1, n)]
+
+    def _map_ports(self, param, mapping, causalities) -> dict[str, list[Element]]:
+        if mapping is None:
+            return {v.name: self._elements(param, v.name, causalities)
+                    for v in self._vars.values() if v.causality in causalities and is_signal(v)}
+        out = {}
+        for port, names in mapping.items():
+            names = [names] if isinstance(names, str) else list(names)
+            out[port] = [e for n in names for e in self._elements(param, n, causalities)]
+            if not out[port]:
+                raise ParameterError(f"`{param}`: port {port!r} maps no variable.")
+        return out
+
+    def _feedthrough(self, ins, outs) -> bool:
+        """True when a mapped output depends on a mapped input (ModelStructure), or
+        when a tunable parameter is mapped as an input (dependencies never list
+        parameters, yet an output may change with one)."""
+        in_vars = {e.var.name for es in ins.values() for e in es}
+        if not in_vars:
+            return False
+        if any(self._vars[n].causality == "parameter" for n in in_vars):
+            return True
+        out_vars = {e.var.name for es in outs.values() for e in es}
+        for u in self.md.outputs:
+            if u.variable.name not in out_vars:
+                continue
+            if u.dependencies is None:  # no dependency list: depends on everything
+                return True
+            if in_vars & {d.name for d in u.dependencies}:
+                return True
+        return False
+
+    def _plan(self, ports: dict[str, list[Element]], is_input: bool):
+        """Transfer groups (one per Get/Set function) and, per port, its dtype and
+        ``(group, positions in the group buffer, positions in the port)`` segments."""
+        by_fn: dict[str, dict[str, tuple[Any, int]]] = {}
+        for es in ports.values():
+            for e in es:
+                by_fn.setdefault(type_info(e.var.type, self.fmi).fn, {})[e.var.name] = (e.var,
+                                                                                        e.size)
+        groups = {fn: Group(type_info(next(iter(vs.values()))[0].type, self.fmi),
+                            list(vs.values())) for fn, vs in by_fn.items()}
+        for g in groups.values():
+            if is_input:  # unmapped array elements keep their start values
+                for v in g.vars:
+                    n = self.size_of(v)
+                    if v.name in self.parameters:
+                        vals = self.parameters[v.name]
+                    elif v.start is not None:
+                        vals = [_parse(v.type, s) for s in str(v.start).split()]
+                        vals = (vals * n)[:n] if len(vals) < n else vals[:n]
+                    else:
+                        continue
+                    g.np[g.offset[v.name]:g.offset[v.name] + n] = vals
+        plan = []
+        for port, es in ports.items():
+            types = {e.var.type for e in es}
+            dtype = {"Int64": np.int64, "UInt64": np.uint64}.get(types.pop(), float) \
+                if len(types) == 1 else float
+            segs = []
+            for fn, g in groups.items():
+                ix = [(g.offset[e.var.name] + e.k, j) for j, e in enumerate(es)
+                      if type_info(e.var.type, self.fmi).fn == fn]
+                if not ix:
+                    continue
+                gpos = np.array([a for a, _ in ix])
+                ppos = np.array([b for _, b in ix])
+                checks = None
+                if is_input:
+                    checks = _checks([es[j] for j in ppos], self.fmi)
+                segs.append((g, _as_slice(gpos), _as_slice(ppos), checks))
+            plan.append((port, dtype, segs))
+        return list(groups.values()), plan
+
+    # -- port transfer ------------------------------------------------------------------------
+    def _push_inputs(self) -> None:
+        fmu = self._live()
+        u = self.u
+        for port, _, segs in self._in_plan:
+            val = u[port]
+            for g, gpos, ppos, checks in segs:
+                x = val[ppos]
+                if checks is not None:
+                    _check_input(self.name, port, x, checks, ppos)
+                g.np[gpos] = x
+        for g in self._in_groups:
+            if g.n:
+                self._group_call(fmu, "Set", g)
+
+    def _group_call(self, fmu, verb: str, g) -> None:
+        """``fmi{2,3}{Get,Set}<Type>`` of one variable group (FMI 3 also passes the
+        number of values, arrays included)."""
+        fn = f"fmi{self.fmi}{verb}{g.info.fn}"
+        args = (fmu.component, g.vr, len(g.vars), g.buf) + ((g.n,) if self.fmi == 3 else ())
+        self._call(fn, getattr(fmu, fn), *args)
+
+    def _pull_outputs(self) -> None:
+        fmu = self._live()
+        for g in self._out_groups:
+            if g.n:
+                self._group_call(fmu, "Get", g)
+        y = self.y
+        for port, dtype, segs in self._out_plan:
+            out = np.empty(self.outputs[port], dtype=dtype)
+            for g, gpos, ppos, _ in segs:
+                out[ppos] = g.np[gpos]
+            y[port] = out
+
+
+def _a(word: str) -> str:
+    return "an" if word[:1].lower() in "aeiou" else "a"
+
+def _parse(type_name: str, s: str):
+    if type_name == "Boolean":
+        return s.lower() in ("true", "1")
+    if type_name in ("Real", "Float64", "Float32"):
+        return float(s)
+    return int(s)
+
+
+def _as_slice(ix: np.ndarray):
+    """A slice when the positions are contiguous (fast path), else the index array."""
+    if len(ix) and np.array_equal(ix, np.arange(ix[0], ix[0] + len(ix))):
+        return slice(int(ix[0]), int(ix[0]) + len(ix))
+    return ix
+
+
+def _checks(elements: list[Element], fmi: int):
+    """Vectorised input checks of one segment, or None for real-valued elements."""
+    infos = [type_info(e.var.type, fmi) for e in elements]
+    if not any(i.integral for i in infos):
+        return None
+    lo = np.array([i.lo for i in infos])
+    hi = np.array([i.hi_excl for i in infos])
+    enums = [(j, enum_values(e.var)) for j, e in enumerate(elements) if e.var.type ==
+             "Enumeration"]
+    names = [f"{e.var.name}" + (f"[{e.k + 1}]" if e.size > 1 else "") + f" ({e.var.type})"
+             for e in elements]
+    return lo, hi, enums, names, [i.describe() for i in infos]
+
+
+def _check_input(block: str, port: str, x, checks, ppos) -> None:
+    lo, hi, enums, names, desc = checks
+    if x.dtype.kind in "iu":
+        bad = np.zeros(len(x), dtype=bool)
+        # Integer inputs are exact; compare as Python ints only when near the 64-bit ends.
+        xf = x.astype(float)
+        near = np.abs(xf) >= 2.0 ** 52
+        bad |= ~near & ((xf < lo) | (xf >= hi))
+        for j in np.nonzero(near)[0]:
+            bad[j] = not (int(lo[j]) <= int(x[j]) < int(hi[j]))
+    else:
+        bad = ~np.isfinite(x) | (x != np.floor(x)) | (x < lo) | (x >= hi)
+    for j, allowed in enums:
+        bad[j] |= (not bad[j]) and int(x[j]) not in allowed
+    if bad.any():
+        first = int(np.nonzero(bad)[0][0])
+        allowed = dict(enums).get(first)
+        at = ppos.start + first if isinstance(ppos, slice) else int(ppos[first])
+        raise ParameterError(f"FMU block {block!r}: input port {port!r} element {at} goes "
+                             f"to {names[first]} and got {x[first].item()!r}; expected "
+                             + (f"one of {sorted(allowed)}" if allowed is not None
+                                else desc[first])
+                             + ".")
