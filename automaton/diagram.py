@@ -14,7 +14,6 @@ networkx DiGraph.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterable
 
 import heapq
@@ -58,37 +57,11 @@ class Diagram:
         self.connections: list[Connection] = []
         self.fixed_inputs: dict[tuple[str, str], np.ndarray] = {}
         self._wired: dict[tuple[str, str], Connection] = {}  # input -> its wire, O(1) checks
-        #: ``(start, stop)`` of the default experiment a system description gave, or None
+        #: ``(start, stop)`` of the default experiment a system description gave (set by
+        #: the SSP reader of the FMU components), or None
         self.default_experiment: tuple[float, float | None] | None = None
         for b in blocks:
             self.add(b)
-
-    @classmethod
-    def from_ssp(cls, path) -> Diagram:
-        """Build a diagram from an SSP system: an ``.ssp`` archive or an ``.ssd`` file.
-
-        One FMU block per component, the connections (with their linear
-        transformations and unit conversions as :class:`~automaton.blocks.Affine`
-        blocks), the ``.ssv`` parameter bindings and the default experiment
-        (:attr:`default_experiment`). See :mod:`components.fmi.ssp`.
-
-        Raises
-        ------
-        ParameterError
-            For a missing file or an unsupported or malformed SSP element (named).
-        """
-        # imported here: the engine does not depend on components at import time
-        from components.fmi.ssp import read_ssp
-
-        return read_ssp(path)
-
-    def to_ssp(self, path) -> Path:
-        """Write this diagram, made only of FMU blocks, as an ``.ssp`` archive that
-        :meth:`from_ssp` imports back to the same diagram; return its path. See
-        :mod:`components.fmi.ssp`."""
-        from components.fmi.ssp import write_ssp
-
-        return write_ssp(self, path)
 
     # -- construction -------------------------------------------------------------------------
     def add(self, block: Block) -> Block:

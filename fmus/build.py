@@ -4,7 +4,8 @@ of :mod:`fmus.models` (``build_model``).
 
 For each model one table of variables generates both ``modelDescription.xml``
 files and the C variable table read by the generic wrappers in ``fmus/common``
-(:mod:`fmus.generate`); the C sources are compiled with the machine's C compiler
+(:mod:`fmus.generate`; the quadrotor's table is :data:`fmus.models.QUADROTOR_VARIABLES`,
+re-exported here as ``VARIABLES``); the C sources are compiled with the machine's C compiler
 against the FMI headers that fmpy ships (no download) and zipped into
 ``fmus/build/`` (or the folder given).
 """
@@ -22,10 +23,16 @@ from pathlib import Path
 
 from automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
+from . import generate
+from .models import MODELS
+from .models import QUADROTOR_TOKEN as TOKEN
+from .models import QUADROTOR_VARIABLES as VARIABLES
+
 __all__ = [
     "BUILD_DIR",
     "MODEL_IDENTIFIER",
     "SOURCE_DIR",
+    "TOKEN",
     "VARIABLES",
     "build_fmu",
     "build_model",
@@ -34,36 +41,6 @@ __all__ = [
 SOURCE_DIR = Path(__file__).parent / "quadrotor"
 BUILD_DIR = Path(__file__).parent / "build"
 MODEL_IDENTIFIER = "quadrotor"
-TOKEN = "{hycosim-quadrotor-1}"
-
-_STATES = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi"]
-_UNITS = ["m"] * 3 + ["m/s"] * 3 + ["rad"] * 3 + ["rad/s"] * 3
-_PARAMS = [("m", 2.0, "kg", "mass"), ("Ixx", 0.021667, "kg.m2", "roll inertia"),
-           ("Iyy", 0.021667, "kg.m2", "pitch inertia"), ("Izz", 0.040, "kg.m2", "yaw inertia"),
-           ("l", 0.246, "m", "arm length"), ("C", 0.016, "m", "yaw moment per unit thrust"),
-           ("t_max", 8.55, "N", "maximum thrust per rotor"), ("g", 9.81, "m/s2", "gravity"),
-           ("eta1", 1.0, "1", "efficiency of rotor 1"), ("eta2", 1.0, "1", "efficiency of rotor 2"),
-           ("eta3", 1.0, "1", "efficiency of rotor 3"), ("eta4", 1.0, "1", "efficiency of rotor 4"),
-           ("h_internal", 0.01, "s", "largest RK4 sub-step inside doStep"),
-           ("fail_time", -1.0, "s", "fault injection for testing masters: doStep fails once "
-                                    "the step passes this time (< 0: never)")]
-
-#: (name, value reference, causality, variability, start, unit, description)
-VARIABLES: list[tuple] = (
-    [("time", 999, "independent", "continuous", None, "s", "simulation time")]
-    + [(n, i, "output", "continuous", None, u, f"state {n}")
-     for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
-    + [(f"T{i + 1}", 100 + i, "input", "continuous", 0.0, "N", f"commanded thrust of rotor {i + 1}")
-       for i in range(4)]
-    + [(f"n{i + 1}", 104 + i, "input", "continuous", 0.0, "rad/s2",
-        f"additive attitude acceleration noise n{i + 1} (eqs. 15-17)") for i in range(3)]
-    + [(f"d{i + 1}", 107 + i, "input", "continuous", 0.0, "m/s2",
-        f"translational disturbance acceleration along axis {i + 1}") for i in range(3)]
-    + [(n, 200 + i, "parameter", "fixed", v, u, d) for i, (n, v, u, d) in enumerate(_PARAMS)]
-    + [(f"{n}0", 214 + i, "parameter", "fixed", 0.0, u, f"initial {n}")
-       for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
-)
-
 
 def _platform_dir(fmi: int) -> str:
     machine = platform.machine().lower()
@@ -165,9 +142,6 @@ def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
                 cc: str | None = None) -> Path:
     """Compile and zip the model ``name`` of :data:`fmus.models.MODELS` for FMI ``fmi``;
     return the path of ``<name>-fmi<fmi>.fmu`` in ``out`` (default ``fmus/build``)."""
-    from . import generate
-    from .models import MODELS
-
     if name not in MODELS:
         raise ParameterError(f"`name`: unknown test model {name!r}"
                              f"{did_you_mean(name, MODELS)}; models: {sorted(MODELS)}.")

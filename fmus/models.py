@@ -27,7 +27,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["FMI2_TYPES", "FMI3_TYPES", "MODELS", "ModelSpec", "Var"]
+__all__ = ["FMI2_TYPES", "FMI3_TYPES", "MODELS", "QUADROTOR_TOKEN", "QUADROTOR_VARIABLES",
+           "ModelSpec", "Var"]
 
 #: Every FMI 3 variable type that can carry a value (clocks excluded).
 FMI3_TYPES = ["Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
@@ -37,6 +38,38 @@ FMI2_TYPES = ["Float64", "Int32", "Boolean", "String", "Enumeration"]
 
 #: Items of the enumeration type ``Level`` (name, value).
 LEVEL_ITEMS = [("low", -1), ("mid", 0), ("high", 5)]
+
+QUADROTOR_TOKEN = "{hycosim-quadrotor-1}"
+
+_STATES = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi"]
+_UNITS = ["m"] * 3 + ["m/s"] * 3 + ["rad"] * 3 + ["rad/s"] * 3
+_PARAMS = [("m", 2.0, "kg", "mass"), ("Ixx", 0.021667, "kg.m2", "roll inertia"),
+           ("Iyy", 0.021667, "kg.m2", "pitch inertia"), ("Izz", 0.040, "kg.m2", "yaw inertia"),
+           ("l", 0.246, "m", "arm length"), ("C", 0.016, "m", "yaw moment per unit thrust"),
+           ("t_max", 8.55, "N", "maximum thrust per rotor"), ("g", 9.81, "m/s2", "gravity"),
+           ("eta1", 1.0, "1", "efficiency of rotor 1"), ("eta2", 1.0, "1", "efficiency of rotor 2"),
+           ("eta3", 1.0, "1", "efficiency of rotor 3"), ("eta4", 1.0, "1", "efficiency of rotor 4"),
+           ("h_internal", 0.01, "s", "largest RK4 sub-step inside doStep"),
+           ("fail_time", -1.0, "s", "fault injection for testing masters: doStep fails once "
+                                    "the step passes this time (< 0: never)")]
+
+#: The quadrotor plant's variables: (name, value reference, causality, variability, start,
+#: unit, description)
+QUADROTOR_VARIABLES: list[tuple] = (
+    [("time", 999, "independent", "continuous", None, "s", "simulation time")]
+    + [(n, i, "output", "continuous", None, u, f"state {n}")
+     for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
+    + [(f"T{i + 1}", 100 + i, "input", "continuous", 0.0, "N", f"commanded thrust of rotor {i + 1}")
+       for i in range(4)]
+    + [(f"n{i + 1}", 104 + i, "input", "continuous", 0.0, "rad/s2",
+        f"additive attitude acceleration noise n{i + 1} (eqs. 15-17)") for i in range(3)]
+    + [(f"d{i + 1}", 107 + i, "input", "continuous", 0.0, "m/s2",
+        f"translational disturbance acceleration along axis {i + 1}") for i in range(3)]
+    + [(n, 200 + i, "parameter", "fixed", v, u, d) for i, (n, v, u, d) in enumerate(_PARAMS)]
+    + [(f"{n}0", 214 + i, "parameter", "fixed", 0.0, u, f"initial {n}")
+       for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
+)
+
 
 
 @dataclass(frozen=True)
@@ -180,12 +213,10 @@ def _timer() -> ModelSpec:
 
 
 def _quadrotor() -> ModelSpec:
-    from .build import TOKEN, VARIABLES
-
     vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u)
-          for n, vr, c, v, s, u, d in VARIABLES if c != "independent"]
+          for n, vr, c, v, s, u, d in QUADROTOR_VARIABLES if c != "independent"]
     return ModelSpec("quadrotor", "hycosim D1 quadrotor plant, RK4 inside doStep", vs,
-                     time_vr=999, instantiation_token=TOKEN, c_dirs=("quadrotor",))
+                     time_vr=999, instantiation_token=QUADROTOR_TOKEN, c_dirs=("quadrotor",))
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),

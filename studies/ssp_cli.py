@@ -41,7 +41,8 @@ def _default_step(diagram) -> float | None:
 
 
 def _run(args) -> int:
-    from automaton import Diagram, Master
+    from automaton import Master
+    from components.fmi.ssp import read_ssp
     from automaton.exceptions import ParameterError
     from automaton.validate import positive_float
 
@@ -49,7 +50,7 @@ def _run(args) -> int:
 
     if args.step is not None:
         positive_float("--step", args.step)
-    d = Diagram.from_ssp(args.path)
+    d = read_ssp(args.path)
     start, stop = d.default_experiment or (0.0, None)
     stop = args.stop if args.stop is not None else stop
     if stop is None:

@@ -1,6 +1,6 @@
 """The attitude controller of a scenario exported as an FMU (studies.controller_fmu,
 hycosim fmu export-controller): fmpy validate, and the round trip: our quadrotor FMU
-and the controller FMU wired in an .ssp, run through Diagram.from_ssp, against the
+and the controller FMU wired in an .ssp, run through read_ssp, against the
 Python attitude loop of one agent on the same plant FMU."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from automaton import Constant, Diagram, Master, ParameterError
-from components.fmi.block import FMUBlock
+from components.fmi import FMUBlock, read_ssp, write_ssp
 from components.control.blocks import DisturbanceEstimator, MPCController, TubeController
 from components.quadrotor.attitude import (MODE_CODES, AttitudeError, attitude_error_model,
                                            attitude_switch)
@@ -94,7 +94,7 @@ def test_round_trip_two_fmus_in_an_ssp_match_the_python_attitude_loop(plant_fmu,
         d.connect(f"plant.{s}", f"ctrl.{s}")
     for i in range(1, 5):
         d.connect(f"ctrl.T{i}", f"plant.T{i}")
-    system = Diagram.from_ssp(d.to_ssp(tmp_path / "loop.ssp"))
+    system = read_ssp(write_ssp(d, tmp_path / "loop.ssp"))
     assert sorted(system.blocks) == ["ctrl", "plant"]  # both FMUs, no Python block
     got = Master(system, 0.01).run(DURATION)
     want = _python_loop(plant_fmu, mode).run(DURATION)

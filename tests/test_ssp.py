@@ -1,4 +1,4 @@
-"""SSP import and export (components.fmi.ssp, Diagram.from_ssp / to_ssp, hycosim run-ssp).
+"""SSP import and export (components.fmi.ssp, read_ssp / write_ssp, hycosim run-ssp).
 
 The systems are two instances of our Van der Pol FMU (fmus/models/vdp, FMI 2.0,
 forcing input ``f``): A drives B through a wire with a linear transformation or
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from automaton import Affine, Constant, Diagram, Master, ParameterError, ShapeError
-from components.fmi.block import FMUBlock
+from components.fmi import FMUBlock, read_ssp, write_ssp
 from fmus.build import build_model
 from studies.cli import main
 
@@ -100,7 +100,7 @@ def _run(d: Diagram, stop: float = 2.0, h: float = 0.01):
 
 
 def test_ssp_with_linear_transformation_and_ssv_equals_the_diagram_by_hand(vdp, tmp_path):
-    d = Diagram.from_ssp(_write_ssp(tmp_path / "two.ssp", vdp, _system()[0]))
+    d = read_ssp(_write_ssp(tmp_path / "two.ssp", vdp, _system()[0]))
     assert sorted(d.blocks) == ["A", "A:x0->B:f", "B"]
     assert d.blocks["B"].parameters == {"mu": [2.5]}
     assert d.default_experiment == (0.0, 2.0)
@@ -136,13 +136,13 @@ def test_system_level_inline_and_prefixed_bindings(vdp, tmp_path):
     ssd = ssd.replace("</ssd:Connectors></ssd:Component>", "</ssd:Connectors>" + inline
                       + "</ssd:Component>", 1)
     ssd = ssd.replace("</ssd:Connections>", "</ssd:Connections>" + system_set)
-    d = Diagram.from_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
+    d = read_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
     assert d.blocks["A"].parameters == {"h_fixed": [0.002], "mu": [0.5]}
     assert d.blocks["B"].parameters == {"mu": [2.5]}  # its own .ssv wins over the system's
     assert d.fixed_inputs[("A", "f")].tolist() == [0.125]
     bad = ssd.replace('name="B.mu"', 'name="mu"')
     with pytest.raises(ParameterError, match="the parameter 'mu' names no component"):
-        Diagram.from_ssp(_write_ssp(tmp_path / "b.ssp", vdp, bad))
+        read_ssp(_write_ssp(tmp_path / "b.ssp", vdp, bad))
 
 
 def test_ssd_file_with_unit_conversion(vdp, tmp_path):
@@ -153,13 +153,13 @@ def test_ssd_file_with_unit_conversion(vdp, tmp_path):
     (tmp_path / "resources" / "b.ssv").write_text(VALID_PARAMS)
     ssd = tmp_path / "two.ssd"
     ssd.write_text(_system("", ua="km", ub="m", units=units)[0])
-    d = Diagram.from_ssp(ssd)
+    d = read_ssp(ssd)
     g = d.blocks["A:x0->B:f"]
     assert (g.factor[0], g.offset[0]) == (1000.0, 0.0)
     # suppressed: a plain wire
     ssd.write_text(_system("", ua="km", ub="m", units=units,
                            conn_attrs=' suppressUnitConversion="true"')[0])
-    assert sorted(Diagram.from_ssp(ssd).blocks) == ["A", "B"]
+    assert sorted(read_ssp(ssd).blocks) == ["A", "B"]
 
 
 BAD = [
@@ -195,7 +195,7 @@ def test_every_unsupported_or_malformed_element_is_one_clear_error(vdp, tmp_path
     params = kw.pop("params", VALID_PARAMS)
     ssd, _ = _system(**kw)
     with pytest.raises(ParameterError, match=match):
-        Diagram.from_ssp(_write_ssp(tmp_path / "bad.ssp", vdp, ssd, params))
+        read_ssp(_write_ssp(tmp_path / "bad.ssp", vdp, ssd, params))
 
 
 @pytest.mark.parametrize("edit, match", [
@@ -210,13 +210,13 @@ def test_every_unsupported_or_malformed_element_is_one_clear_error(vdp, tmp_path
 ])
 def test_malformed_descriptions(vdp, tmp_path, edit, match):
     with pytest.raises(ParameterError, match=match):
-        Diagram.from_ssp(_write_ssp(tmp_path / "bad.ssp", vdp, edit(_system()[0])))
+        read_ssp(_write_ssp(tmp_path / "bad.ssp", vdp, edit(_system()[0])))
 
 
 def test_component_without_output_connectors_gets_every_output(vdp, tmp_path):
     ssd = _system()[0].replace('<ssd:Connector name="x0" kind="output"><ssc:Real unit="m"/>'
                                '</ssd:Connector><ssd:Connector name="x1" kind="output"/>', "", 1)
-    d = Diagram.from_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
+    d = read_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
     assert d.blocks["A"].port_variables["outputs"] == {"x0": ["x0"], "x1": ["x1"]}
 
 
@@ -226,7 +226,7 @@ def test_connectors_that_would_share_a_port_name(vdp, tmp_path):
                                '<ssd:Connector name="x.1" kind="output"/>', 1)
     with pytest.raises(ParameterError, match=r"Component name='A'.*'x_1' and 'x\.1' would "
                                              r"both be the port 'x_1'"):
-        Diagram.from_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
+        read_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
 
 
 def test_affine_block():
@@ -242,7 +242,8 @@ def test_affine_block():
 
 
 def test_the_engine_imports_no_component():
-    """Diagram.from_ssp / to_ssp import components.fmi.ssp only when called."""
+    """The engine imports no component (layers: automaton <- components): the SSP reader and
+    writer live in components.fmi.ssp."""
     import subprocess
     import sys
 
@@ -255,22 +256,22 @@ def test_the_engine_imports_no_component():
 
 def test_bad_paths(vdp, tmp_path):
     with pytest.raises(ParameterError, match="does not exist"):
-        Diagram.from_ssp(tmp_path / "none.ssp")
+        read_ssp(tmp_path / "none.ssp")
     (tmp_path / "x.txt").write_text("x")
     with pytest.raises(ParameterError, match=r"must be an \.ssp archive or an \.ssd"):
-        Diagram.from_ssp(tmp_path / "x.txt")
+        read_ssp(tmp_path / "x.txt")
     (tmp_path / "x.ssp").write_text("x")
     with pytest.raises(ParameterError, match="not a zip"):
-        Diagram.from_ssp(tmp_path / "x.ssp")
+        read_ssp(tmp_path / "x.ssp")
     with zipfile.ZipFile(tmp_path / "e.ssp", "w") as z:
         z.writestr("other.ssd", "")
     with pytest.raises(ParameterError, match="no SystemStructure.ssd"):
-        Diagram.from_ssp(tmp_path / "e.ssp")
+        read_ssp(tmp_path / "e.ssp")
     with zipfile.ZipFile(tmp_path / "t.ssp", "w") as z:
         z.writestr("SystemStructure.ssd", _system()[0])
         z.writestr("../escape.fmu", "x")
     with pytest.raises(ParameterError, match="holds a file outside its root: '../escape.fmu'"):
-        Diagram.from_ssp(tmp_path / "t.ssp")
+        read_ssp(tmp_path / "t.ssp")
     assert not (tmp_path.parent / "escape.fmu").exists()
 
 
@@ -282,7 +283,7 @@ def test_export_then_import_gives_the_same_diagram(vdp, tmp_path):
     d.connect("A.x0", "B.f")
     d.set_input("C.f", [0.125])
     d.default_experiment = (0.0, 1.5)
-    back = Diagram.from_ssp(d.to_ssp(tmp_path / "out" / "sys.ssp"))
+    back = read_ssp(write_ssp(d, tmp_path / "out" / "sys.ssp"))
 
     def shape(dg: Diagram):
         return ({n: (type(b).__name__, Path(b.path).read_bytes(), b.port_variables,
@@ -296,8 +297,8 @@ def test_export_then_import_gives_the_same_diagram(vdp, tmp_path):
 
 
 def test_an_imported_system_exports_and_imports_again(vdp, tmp_path):
-    first = Diagram.from_ssp(_write_ssp(tmp_path / "two.ssp", vdp, _system()[0]))
-    again = Diagram.from_ssp(first.to_ssp(tmp_path / "again.ssp"))
+    first = read_ssp(_write_ssp(tmp_path / "two.ssp", vdp, _system()[0]))
+    again = read_ssp(write_ssp(first, tmp_path / "again.ssp"))
     g1, g2 = first.blocks["A:x0->B:f"], again.blocks["A:x0->B:f"]
     assert (g1.factor, g1.offset) == (g2.factor, g2.offset) == ([0.5], [0.25])
     assert again.connections == first.connections
@@ -308,18 +309,18 @@ def test_an_imported_system_exports_and_imports_again(vdp, tmp_path):
 def test_export_refuses_what_ssp_cannot_hold(vdp, tmp_path):
     d = Diagram([FMUBlock("A", vdp, inputs={}, outputs={"both": ["x0", "x1"]})])
     with pytest.raises(ParameterError, match=r"output port 'both' of block 'A' maps \['x0', "):
-        d.to_ssp(tmp_path / "a.ssp")
+        write_ssp(d, tmp_path / "a.ssp")
     d = Diagram([FMUBlock("A", vdp, inputs={}), FMUBlock("B", vdp), Affine("g", 2.0)])
     d.connect("g.out", "B.f")
     d.set_input("g.in", [1.0])
     with pytest.raises(ParameterError, match="Affine block 'g' must be of size 1 and fed by an "
                                              "FMU block"):
-        d.to_ssp(tmp_path / "a.ssp")
+        write_ssp(d, tmp_path / "a.ssp")
     d = Diagram([FMUBlock("A", vdp, inputs={}), Constant("c", 1.0)])
     with pytest.raises(ParameterError, match="block 'c' is a Constant; only FMU blocks"):
-        d.to_ssp(tmp_path / "a.ssp")
+        write_ssp(d, tmp_path / "a.ssp")
     with pytest.raises(ParameterError, match=r"must end in \.ssp"):
-        d.to_ssp(tmp_path / "a.zip")
+        write_ssp(d, tmp_path / "a.zip")
 
 
 def test_cli_run_ssp(vdp, tmp_path):

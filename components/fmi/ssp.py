@@ -1,6 +1,6 @@
 """SSP (System Structure and Parameterization 1.0) import and export of systems of FMUs.
 
-Import (:func:`read_ssp`, also :meth:`automaton.Diagram.from_ssp`) reads an
+Import (:func:`read_ssp`) reads an
 ``.ssp`` archive (``SystemStructure.ssd`` at its root, the FMUs and ``.ssv``
 files inside) or a bare ``.ssd`` file (sources relative to its folder) with the
 standard library's XML parser and builds a :class:`~automaton.Diagram`:
@@ -38,7 +38,7 @@ transformations, parameter mappings, non-local sources, ``Binary`` values; and
 malformed input (XML that does not parse, missing attributes, numbers that are
 not numbers, unknown components or connectors, undefined units).
 
-Export (:func:`write_ssp`, also :meth:`automaton.Diagram.to_ssp`) writes a
+Export (:func:`write_ssp`) writes a
 diagram made of FMU blocks whose ports each map one scalar variable named as the
 port (the default ports of an FMI 2 FMU), and of size-1 Affine blocks on wires
 between them (written as linear transformations; an imported diagram exports
