@@ -51,8 +51,10 @@ class Block:
     name : str
         Unique name of the block inside a diagram (no dots).
     inputs, outputs : mapping of str to int or tuple of int
-        Port names and their sizes (an int n >= 1 for a vector) or shapes (a
-        tuple of ints >= 1, e.g. ``(N, 3)`` for N instances of a 3-vector).
+        Port names (any non-empty str, dots included: a diagram reads
+        ``"block.port"`` up to the first dot as the block) and their sizes (an
+        int n >= 1 for a vector) or shapes (a tuple of ints >= 1, e.g. ``(N, 3)``
+        for N instances of a 3-vector).
     feedthrough : bool
         Whether the outputs at ``t`` depend on the inputs at ``t``. This
         decides the evaluation order of the diagram and its algebraic loops.
@@ -64,6 +66,9 @@ class Block:
     #: True when ``output`` is a pure function of ``t`` and the inputs and ``do_step`` does
     #: nothing: such a block needs no rollback for the master's event location.
     stateless: bool = False
+    #: Input ports that may stay unconnected: they keep the value the block put in
+    #: ``self.u`` (e.g. an FMU input's start value).
+    optional_inputs: frozenset[str] = frozenset()
 
     def __init__(self, name: str, inputs: Mapping[str, PortSpec] | None = None,
                  outputs: Mapping[str, PortSpec] | None = None, *, feedthrough: bool = False,
@@ -85,9 +90,8 @@ class Block:
 
         out: dict[str, PortSpec] = {}
         for p, n in ports.items():
-            if not isinstance(p, str) or not p or "." in p:
-                raise ParameterError(f"`{kind}` port names must be non-empty str without dots; "
-                                     f"got {p!r}.")
+            if not isinstance(p, str) or not p:
+                raise ParameterError(f"`{kind}` port names must be non-empty str; got {p!r}.")
             if isinstance(n, tuple) and n and all(dim(d) for d in n):
                 out[p] = tuple(int(d) for d in n)
             elif not isinstance(n, tuple) and dim(n):

@@ -1,5 +1,10 @@
 """Diagrams: blocks plus explicit connections ``source.port -> target.port``.
 
+A reference ``"block.port"`` is read up to its first dot as the block (block names
+have no dots) and after it as the port, so a port may carry any name, dots
+included: ``"crane.sensor.y[1]"`` is port ``sensor.y[1]`` of block ``crane`` (the
+FMI names of an FMU's variables are its ports' names).
+
 :meth:`Diagram.build` checks every connection for names and sizes, that each
 input is connected exactly once or given an explicit value, and computes the
 evaluation order from a networkx DiGraph of the direct-feedthrough edges (an
@@ -14,7 +19,7 @@ networkx DiGraph.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Callable, Iterable
 
 import heapq
 from typing import TYPE_CHECKING
@@ -31,15 +36,18 @@ __all__ = ["Diagram", "Connection"]
 
 @dataclass(frozen=True)
 class Connection:
-    """One wire from ``src.src_port`` to ``dst.dst_port``."""
+    """One wire from ``src.src_port`` to ``dst.dst_port``; ``transform``, when given,
+    maps the source's value to the target's on the wire itself (no block, no delay)."""
 
     src: str
     src_port: str
     dst: str
     dst_port: str
+    transform: Callable[[np.ndarray], np.ndarray] | None = None
 
     def __str__(self) -> str:
-        return f"{self.src}.{self.src_port} -> {self.dst}.{self.dst_port}"
+        via = "" if self.transform is None else f" via {self.transform!r}"
+        return f"{self.src}.{self.src_port} -> {self.dst}.{self.dst_port}{via}"
 
 
 class Diagram:
@@ -74,16 +82,27 @@ class Diagram:
         return block
 
     def _split(self, ref: str, param: str) -> tuple[str, str]:
-        if not isinstance(ref, str) or ref.count(".") != 1:
-            raise WiringError(f"`{param}` must be 'block.port'; got {ref!r}.")
-        name, port = ref.split(".")
+        name, dot, port = ref.partition(".") if isinstance(ref, str) else ("", "", "")
+        if not (name and dot and port):
+            raise WiringError(f"`{param}` must be 'block.port'; got {ref!r} (the block is the "
+                              f"part before the first dot, the port the rest).")
         if name not in self.blocks:
             raise WiringError(f"`{param}`: unknown block {name!r} in {ref!r}"
                               f"{did_you_mean(name, self.blocks)}.")
         return name, port
 
-    def connect(self, src: str, dst: str) -> Connection:
-        """Connect output ``src`` ('block.port') to input ``dst`` ('block.port')."""
+    def connect(self, src: str, dst: str, *,
+                transform: Callable[[np.ndarray], np.ndarray] | None = None) -> Connection:
+        """Connect output ``src`` ('block.port') to input ``dst`` ('block.port').
+
+        ``transform``, a function of the source's array returning the target's (of the
+        same shape, e.g. a unit conversion ``lambda v: 1e-3 * v``), is applied on the
+        wire each time the master passes the value: the connection stays one wire,
+        with no block and no delay under either scheme.
+        """
+        if transform is not None and not callable(transform):
+            raise ParameterError(f"`transform` must be a callable or None; got "
+                                 f"{type(transform).__name__}.")
         sname, sport = self._split(src, "src")
         dname, dport = self._split(dst, "dst")
         sb, db = self.blocks[sname], self.blocks[dname]
@@ -104,7 +123,7 @@ class Diagram:
         if (dname, dport) in self.fixed_inputs:
             raise WiringError(f"input {dst} already has a fixed value; it cannot also be "
                               f"connected.")
-        conn = Connection(sname, sport, dname, dport)
+        conn = Connection(sname, sport, dname, dport, transform)
         self.connections.append(conn)
         self._wired[(dname, dport)] = conn
         return conn
@@ -160,7 +179,8 @@ class Diagram:
         """
         for name, b in self.blocks.items():
             for p in b.inputs:
-                if (name, p) not in self._wired and (name, p) not in self.fixed_inputs:
+                if (name, p) not in self._wired and (name, p) not in self.fixed_inputs \
+                        and p not in b.optional_inputs:
                     raise WiringError(f"input {name}.{p} is not connected; connect it or give "
                                       f"it a value with set_input({name + '.' + p!r}, value).")
         if allow_loops:

@@ -137,5 +137,11 @@ def did_you_mean(name: str, choices: Iterable[str]) -> str:
     """Return ``" (did you mean 'x'?)"`` for the closest choice, or ``""``."""
     import difflib  # only on the error path: not loaded by every run
 
-    close = difflib.get_close_matches(name, list(choices), n=1)
+    choices = list(choices)
+    close = difflib.get_close_matches(name, choices, n=1)
+    if not close:  # names that differ only in punctuation: "f_u_1" for "f.u[1]"
+        def bare(s: str) -> str:
+            return "".join(c for c in s.lower() if c.isalnum())
+
+        close = [c for c in choices if bare(c) == bare(name)][:1]
     return f" (did you mean {close[0]!r}?)" if close else ""

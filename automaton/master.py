@@ -189,7 +189,10 @@ class Master:
         # Pre-resolved wires: (input dict, input name, source output dict, source port).
         wires: dict[str, list[tuple]] = {n: [] for n in self.order}
         for c in d.connections:
-            wires[c.dst].append((d.blocks[c.dst].u, c.dst_port, d.blocks[c.src].y, c.src_port))
+            y = d.blocks[c.src].y
+            wires[c.dst].append((d.blocks[c.dst].u, c.dst_port,
+                                 y if c.transform is None else _Transformed(y, c.transform),
+                                 c.src_port))
         plan = [(b, self._ratio[b.name], tuple(wires[b.name]), b.feedthrough) for b in blocks]
         gauss_seidel = self.scheme == "gauss-seidel"
         # Gauss-Seidel wires a feedthrough block's inputs before its output, with values
@@ -409,6 +412,20 @@ class Master:
             trace.jumps.extend(a.jumps)
         trace.jumps.sort(key=lambda j: (j.t, j.block, -1 if j.instance is None else j.instance,
                                         j.j))
+
+
+class _Transformed:
+    """A source's outputs as a transformed wire reads them: ``w[port]`` is
+    ``transform(y[port])``, so every wiring statement (``u[ip] = y[op]``) applies a
+    connection's transform with no other code on the plain wires' path."""
+
+    __slots__ = ("y", "fn")
+
+    def __init__(self, y: dict, fn):
+        self.y, self.fn = y, fn
+
+    def __getitem__(self, port: str) -> np.ndarray:
+        return np.asarray(self.fn(self.y[port]), dtype=float)
 
 
 class _OutputCheck:

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 from xml.sax.saxutils import quoteattr
 
 from .models import FMI2_TYPES, LEVEL_ITEMS, ModelSpec, Var
@@ -18,6 +19,10 @@ def _kind(t: str) -> tuple[str, str]:
     if t.startswith("Float"):
         return "r", "R"
     return _KIND.get(t, ("i", "I"))
+
+def _cname(name: str) -> str:
+    """A C identifier for an FMI name (``body.f[1]`` -> ``body_f_1_``)."""
+    return re.sub(r"\W", "_", name)
 
 def _ctype(t: str) -> str:
     return "T_ENUM" if t == "Enumeration" else "T_" + t.upper()
@@ -54,8 +59,10 @@ def c_tables(spec: ModelSpec) -> tuple[str, str]:
     for v in spec.variables:
         arr, pre = _kind(v.type)
         where[v.name] = (arr, counts[arr])
-        macros.append(f"#define {pre}_{v.name} {counts[arr]}")
+        macros.append(f"#define {pre}_{_cname(v.name)} {counts[arr]}")
         counts[arr] += _size(v, spec)
+    if len({_cname(v.name) for v in spec.variables}) != len(spec.variables):
+        raise ValueError(f"model {spec.name!r}: two variables share a C name")
     pos = {v.name: k for k, v in enumerate(spec.variables)}
     for v in spec.variables:
         arr, ix = where[v.name]
@@ -63,7 +70,7 @@ def c_tables(spec: ModelSpec) -> tuple[str, str]:
         if v.dims and not isinstance(v.dims[0], int):
             size_from = where[v.dims[0]][1]
         rows.append(f'    {{{v.vr}u, {_vr2(v)}u, {_ctype(v.type)}, {ix}, {_size(v, spec)}, '
-                    f'{size_from}, {_settable(v)}, "{v.name}"}},')
+                    f'{size_from}, {_settable(v)}, {_cstr(v.name)}}},')
         if v.start is None:
             continue
         if v.type == "String":
@@ -118,6 +125,11 @@ def _xml_start(t: str, x) -> str:
         return repr(float(x))
     return str(x)
 
+def _depends(v: Var, spec: ModelSpec) -> list[str]:
+    """The inputs an output depends on directly: the one it echoes, and ``depends``."""
+    inputs = {w.name for w in spec.variables if w.causality == "input"}
+    return [n for n in ([v.copy_of] if v.copy_of else []) + list(v.depends) if n in inputs]
+
 def _fmi2_vars(spec: ModelSpec) -> list[Var]:
     return [v for v in spec.variables if v.type in FMI2_TYPES and not v.dims]
 
@@ -161,7 +173,7 @@ def md2(spec: ModelSpec) -> str:
              'causality="independent" variability="continuous"><Real unit="s"/>'
              '</ScalarVariable>')]
     for v in vs:
-        attrs = (f'name="{v.name}" valueReference="{_vr2(v)}" causality="{v.causality}" '
+        attrs = (f'name={quoteattr(v.name)} valueReference="{_vr2(v)}" causality="{v.causality}" '
                  f'variability="{v.variability}"{_initial(v)}')
         if v.description:
             attrs += f" description={quoteattr(v.description)}"
@@ -180,8 +192,7 @@ def md2(spec: ModelSpec) -> str:
     ders = [v for v in vs if v.derivative]
     out.append("    <Outputs>")
     for v in outs:
-        src = next((w for w in vs if w.name == v.copy_of), None)
-        dep = str(index[src.name]) if src is not None and src.causality == "input" else ""
+        dep = " ".join(str(index[n]) for n in _depends(v, spec))
         out.append(f'      <Unknown index="{index[v.name]}" dependencies="{dep}"/>')
     out.append("    </Outputs>")
     if ders:
@@ -219,7 +230,7 @@ def md3(spec: ModelSpec) -> str:
             (f'    <Float64 name="time" valueReference="{spec.time_vr}" '
              'causality="independent" variability="continuous" unit="s"/>')]
     for v in vs:
-        attrs = (f'name="{v.name}" valueReference="{v.vr}" causality="{v.causality}" '
+        attrs = (f'name={quoteattr(v.name)} valueReference="{v.vr}" causality="{v.causality}" '
                  f'variability="{v.variability}"{_initial(v)}')
         if v.description:
             attrs += f" description={quoteattr(v.description)}"
@@ -246,8 +257,7 @@ def md3(spec: ModelSpec) -> str:
     byname = {v.name: v for v in vs}
     for v in vs:
         if v.causality == "output":
-            src = byname.get(v.copy_of or "")
-            dep = str(src.vr) if src is not None and src.causality == "input" else ""
+            dep = " ".join(str(byname[n].vr) for n in _depends(v, spec))
             out.append(f'    <Output valueReference="{v.vr}" dependencies="{dep}"/>')
     for v in vs:
         if v.derivative:

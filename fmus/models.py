@@ -15,6 +15,13 @@ generic wrappers in ``fmus/common`` read, so the model's C file
     Van der Pol oscillator with a forcing input ``f``
 ``timer`` (ME)
     sawtooth reset by time events; terminates at ``stop_time``
+``crane`` (CS)
+    a mass on a spring with Modelica-style names (``body.x``, ``der(body.v)``,
+    ``f.u[1]``, ``sensor.y[1]``, ``'h fixed'``); ``sensor.y[1]`` depends directly
+    on ``f.u[1]``
+``ctrl`` (CS)
+    a PD law ``act.f = gain.k[1] ('ref.value' - meas.y[1]) - gain.k[2] meas.y[2]``
+    with direct feedthrough: with ``crane`` an algebraic loop
 ``quadrotor`` (CS)
     the D1 quadrotor plant of the study (equations in ``fmus/quadrotor``)
 
@@ -91,6 +98,7 @@ class Var:
     description: str = ""
     unit: str | None = None
     vr2: int | None = None  #: FMI 2 value reference when it differs (unique per type only)
+    depends: tuple[str, ...] = ()  #: inputs this output depends on directly (besides copy_of)
 
 
 @dataclass(frozen=True)
@@ -212,6 +220,42 @@ def _timer() -> ModelSpec:
         states=["x"], me=True, cs=False)
 
 
+def _crane() -> ModelSpec:
+    return ModelSpec("crane", "a mass on a spring, named as Modelica tools name variables", [
+        Var("body.x", 1, "Float64", "output", "continuous", 0.5, unit="m",
+            description="position"),
+        Var("der(body.x)", 2, "Float64", "local", derivative="body.x"),
+        Var("body.v", 3, "Float64", "output", "continuous", 0.0, unit="m/s",
+            description="velocity"),
+        Var("der(body.v)", 4, "Float64", "local", derivative="body.v"),
+        Var("f.u[1]", 5, "Float64", "input", "continuous", 0.0, unit="N",
+            description="actuator force"),
+        Var("f.u[2]", 6, "Float64", "input", "continuous", 0.25, unit="N",
+            description="disturbance force (start 0.25 N)"),
+        Var("sensor.y[1]", 7, "Float64", "output", unit="m", depends=("f.u[1]",),
+            description="body.x + feedthrough.D * f.u[1]"),
+        Var("sensor.y[2]", 8, "Float64", "output", unit="m/s", description="body.v"),
+        Var("spring.k", 9, "Float64", "parameter", "fixed", 4.0, description="N/m"),
+        Var("damper.d", 10, "Float64", "parameter", "fixed", 0.5, description="N s/m"),
+        Var("body.m", 11, "Float64", "parameter", "fixed", 1.0, unit="kg"),
+        Var("feedthrough.D", 12, "Float64", "parameter", "fixed", 0.1,
+            description="direct feedthrough of the force into sensor.y[1] (m/N)"),
+        Var("'h fixed'", 13, "Float64", "parameter", "fixed", 1e-3,
+            description="Euler step of the co-simulation (s)")],
+        states=["body.x", "body.v"])
+
+
+def _ctrl() -> ModelSpec:
+    return ModelSpec("ctrl", "a PD law with direct feedthrough", [
+        Var("meas.y[1]", 1, "Float64", "input", "continuous", 0.0),
+        Var("meas.y[2]", 2, "Float64", "input", "continuous", 0.0),
+        Var("'ref.value'", 3, "Float64", "parameter", "tunable", 1.0),
+        Var("gain.k[1]", 4, "Float64", "parameter", "fixed", 2.0),
+        Var("gain.k[2]", 5, "Float64", "parameter", "fixed", 1.0),
+        Var("act.f", 6, "Float64", "output", depends=("meas.y[1]", "meas.y[2]"),
+            description="gain.k[1] ('ref.value' - meas.y[1]) - gain.k[2] meas.y[2]")])
+
+
 def _quadrotor() -> ModelSpec:
     vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u)
           for n, vr, c, v, s, u, d in QUADROTOR_VARIABLES if c != "independent"]
@@ -220,4 +264,5 @@ def _quadrotor() -> ModelSpec:
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
-                                                    _timer(), _quadrotor())}
+                                                    _timer(), _crane(), _ctrl(),
+                                                    _quadrotor())}

@@ -17,6 +17,7 @@ import pytest
 
 from automaton import Affine, Constant, Diagram, Master, ParameterError, ShapeError
 from components.fmi import FMUBlock, read_ssp, write_ssp
+from components.fmi.ssp import LinearTransform
 from fmus.build import build_model
 from studies.cli import main
 
@@ -101,7 +102,9 @@ def _run(d: Diagram, stop: float = 2.0, h: float = 0.01):
 
 def test_ssp_with_linear_transformation_and_ssv_equals_the_diagram_by_hand(vdp, tmp_path):
     d = read_ssp(_write_ssp(tmp_path / "two.ssp", vdp, _system()[0]))
-    assert sorted(d.blocks) == ["A", "A:x0->B:f", "B"]
+    assert sorted(d.blocks) == ["A", "B"]  # the transformation is on the wire itself
+    fn = d.connections[0].transform
+    assert (fn.factor, fn.offset) == (0.5, 0.25)
     assert d.blocks["B"].parameters == {"mu": [2.5]}
     assert d.default_experiment == (0.0, 2.0)
     got, want = _run(d), _run(_by_hand(vdp))
@@ -114,8 +117,8 @@ def test_ssp_with_linear_transformation_and_ssv_equals_the_diagram_by_hand(vdp, 
 
 
 def test_system_level_inline_and_prefixed_bindings(vdp, tmp_path):
-    """A system binding names 'Component.variable'; a component's own binding wins; an
-    inline set with a prefix; a bound input connector that is not connected is a fixed
+    """A system binding names 'Component.variable' and wins over the component's own (SSP
+    1.0: the enclosing system's binding takes precedence); an inline set with a prefix; a bound input connector that is not connected is a fixed
     input."""
     inline = ('<ssd:ParameterBindings><ssd:ParameterBinding prefix="h_"><ssd:ParameterValues>'
               '<ssv:ParameterSet version="1.0" name="i"><ssv:Parameters>'
@@ -138,7 +141,7 @@ def test_system_level_inline_and_prefixed_bindings(vdp, tmp_path):
     ssd = ssd.replace("</ssd:Connections>", "</ssd:Connections>" + system_set)
     d = read_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
     assert d.blocks["A"].parameters == {"h_fixed": [0.002], "mu": [0.5]}
-    assert d.blocks["B"].parameters == {"mu": [2.5]}  # its own .ssv wins over the system's
+    assert d.blocks["B"].parameters == {"mu": [9.0]}  # the system's wins over its own .ssv
     assert d.fixed_inputs[("A", "f")].tolist() == [0.125]
     bad = ssd.replace('name="B.mu"', 'name="mu"')
     with pytest.raises(ParameterError, match="the parameter 'mu' names no component"):
@@ -154,16 +157,15 @@ def test_ssd_file_with_unit_conversion(vdp, tmp_path):
     ssd = tmp_path / "two.ssd"
     ssd.write_text(_system("", ua="km", ub="m", units=units)[0])
     d = read_ssp(ssd)
-    g = d.blocks["A:x0->B:f"]
-    assert (g.factor[0], g.offset[0]) == (1000.0, 0.0)
+    g = d.connections[0].transform
+    assert (g.factor, g.offset) == (1000.0, 0.0)
     # suppressed: a plain wire
     ssd.write_text(_system("", ua="km", ub="m", units=units,
                            conn_attrs=' suppressUnitConversion="true"')[0])
-    assert sorted(read_ssp(ssd).blocks) == ["A", "B"]
+    assert read_ssp(ssd).connections[0].transform is None
 
 
 BAD = [
-    (dict(extra_elements='<ssd:System name="inner"/>'), "ssd:System name='inner'.*nested"),
     (dict(extra_elements='<ssd:SignalDictionaryReference name="s"/>'), "signal dictionaries"),
     (dict(extra_elements='<ssd:Component name="C" type="application/x-ssp-package" '
                          'source="resources/vdp.fmu"/>'), "Component name='C'.*only FMU"),
@@ -171,8 +173,14 @@ BAD = [
      "none.fmu' is not in the SSP"),
     (dict(extra_elements='<ssd:Component name="C" source="/abs/c.fmu"/>'), "relative"),
     (dict(extra_elements='<ssd:Component name="C" source="resources/vdp.fmu" '
-                         'implementation="ModelExchange"/>'), "only co-simulation"),
-    (dict(connection_body='<ssc:BooleanMappingTransformation/>'), "mapping transformations"),
+                         'implementation="ScheduledExecution"/>'), "implementation='Sched"),
+    (dict(extra_elements='<ssd:Component name="C" source="../vdp.fmu"/>'),
+     "'../vdp.fmu' points outside the SSP archive 'bad.ssp'"),
+    (dict(connection_body='<ssc:EnumerationMappingTransformation/>'),
+     "enumeration mapping transformations are not supported"),
+    (dict(connection_body='<ssc:BooleanMappingTransformation><ssc:MapEntry source="yes" '
+                          'target="true"/></ssc:BooleanMappingTransformation>'),
+     "source='yes' is not a boolean"),
     (dict(connection_body='<ssc:LinearTransformation factor="two"/>'),
      "LinearTransformation.*factor='two' is not a number"),
     (dict(ua="km", ub="m", connection_body=""), "unit 'km' is not defined"),
@@ -199,9 +207,10 @@ def test_every_unsupported_or_malformed_element_is_one_clear_error(vdp, tmp_path
 
 
 @pytest.mark.parametrize("edit, match", [
-    (lambda s: s.replace('startElement="A" ', ""), "system's own connectors"),
+    (lambda s: s.replace('startElement="A" ', ""),
+     "startConnector 'x0' is not a connector of the system '\\(top\\)'"),
     (lambda s: s.replace('endConnector="f"', 'endConnector="mu2"'), "no variable 'mu2'"),
-    (lambda s: s.replace('endElement="B"', 'endElement="Z"'), "endElement 'Z' is not a comp"),
+    (lambda s: s.replace('endElement="B"', 'endElement="Z"'), "endElement 'Z' is not an element"),
     (lambda s: s.replace('endConnector="f"', 'endConnector="x1"'),
      "endConnector 'x1' is 'output', not an input"),
     (lambda s: s.replace('name="B"', 'name="A"'), "already in the system"),
@@ -220,12 +229,12 @@ def test_component_without_output_connectors_gets_every_output(vdp, tmp_path):
     assert d.blocks["A"].port_variables["outputs"] == {"x0": ["x0"], "x1": ["x1"]}
 
 
-def test_connectors_that_would_share_a_port_name(vdp, tmp_path):
+def test_ports_are_named_as_their_connectors(vdp, tmp_path):
+    """A connector's FMI name is its port's name, dots included (no renaming)."""
     ssd = _system()[0].replace('<ssd:Connector name="x1" kind="output"/>',
-                               '<ssd:Connector name="x_1" kind="output"/>'
                                '<ssd:Connector name="x.1" kind="output"/>', 1)
-    with pytest.raises(ParameterError, match=r"Component name='A'.*'x_1' and 'x\.1' would "
-                                             r"both be the port 'x_1'"):
+    with pytest.raises(ParameterError, match=r"Component name='A'.*no variable 'x\.1' "
+                                             r"\(did you mean 'x1'\?\)"):
         read_ssp(_write_ssp(tmp_path / "s.ssp", vdp, ssd))
 
 
@@ -299,9 +308,8 @@ def test_export_then_import_gives_the_same_diagram(vdp, tmp_path):
 def test_an_imported_system_exports_and_imports_again(vdp, tmp_path):
     first = read_ssp(_write_ssp(tmp_path / "two.ssp", vdp, _system()[0]))
     again = read_ssp(write_ssp(first, tmp_path / "again.ssp"))
-    g1, g2 = first.blocks["A:x0->B:f"], again.blocks["A:x0->B:f"]
-    assert (g1.factor, g1.offset) == (g2.factor, g2.offset) == ([0.5], [0.25])
     assert again.connections == first.connections
+    assert first.connections[0].transform == LinearTransform(0.5, 0.25)
     assert again.blocks["B"].parameters == first.blocks["B"].parameters
     np.testing.assert_array_equal(_run(again)["b0"], _run(first)["b0"])
 

@@ -45,7 +45,8 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
     def __init__(self, name: str, path: str | Path, *,
                  inputs: Mapping[str, str | Sequence[str]] | None = None,
                  outputs: Mapping[str, str | Sequence[str]] | None = None,
-                 parameters: Mapping[str, Any] | None = None, logging: bool = False):
+                 parameters: Mapping[str, Any] | None = None, logging: bool = False,
+                 group_arrays: bool = False):
         self.path = Path(path)
         md = read_description(self.path, self._interface)
         self.md = md
@@ -57,8 +58,8 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
         for k in sorted(given, key=lambda n: self._var("parameters", n).causality
                         != "structuralParameter"):
             self._set_start(k, given[k])
-        ins = self._map_ports("inputs", inputs, ("input",))
-        outs = self._map_ports("outputs", outputs, ("output",))
+        ins = self._map_ports("inputs", inputs, ("input",), group_arrays)
+        outs = self._map_ports("outputs", outputs, ("output",), group_arrays)
         ft = self._feedthrough(ins, outs)
         super().__init__(name, {p: len(es) for p, es in ins.items()},
                          {p: len(es) for p, es in outs.items()}, feedthrough=ft)
@@ -70,6 +71,14 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
         self._out_groups, self._out_plan = self._plan(outs, is_input=False)
         for port, dtype, _ in self._out_plan:
             self.y[port] = np.zeros(self.outputs[port], dtype=dtype)
+        # inputs start at their start values (or the given ones) and may stay unconnected
+        for port, dtype, segs in self._in_plan:
+            self.u[port] = u = np.zeros(self.inputs[port], dtype=dtype)
+            for g, gpos, ppos, _ in segs:
+                u[ppos] = g.np[gpos]
+        self.optional_inputs = frozenset(
+            p for p, es in ins.items()
+            if all(e.var.start is not None or e.var.name in self.parameters for e in es))
         self.non_signals = sorted(v.name for v in md.modelVariables
                                   if not is_signal(v) and v.causality in ("input", "output"))
         self.logging = logging
@@ -94,16 +103,23 @@ class FMUBlock(_FMUBase):
     path : str or Path
         The ``.fmu`` file.
     inputs, outputs : mapping of port -> variable name or list of names, optional
-        Default: one port per numeric input / output variable, named as it (an
-        FMI 3 array: one port of its size). ``"u[k]"`` maps element k (1-based)
-        of an array. ``inputs`` may also map tunable parameters, which are then
-        set before every step.
+        Default: one port per numeric input / output variable, named as it,
+        whatever the name (``"sensor.y[1]"``, ``"der(body.x)"``, ``"'a b'"``;
+        connect it as ``"block.sensor.y[1]"``: the block is the part before the
+        first dot); an FMI 3 array is one port of its size. ``"u[k]"`` maps
+        element k (1-based) of an array. ``inputs`` may also map tunable
+        parameters, which are then set before every step. An input port whose
+        variables have start values starts at them (or at the ``parameters``
+        given) and may stay unconnected.
     parameters : mapping of variable name -> value, optional
         Start values (parameters, structural parameters, inputs, variables with
         an exact start), checked against the variable's type when the block is
         built; structural parameters of FMI 3 are set in configuration mode.
     logging : bool
         Ask the FMU for debug logging (errors are always captured).
+    group_arrays : bool
+        With the default ports: scalar variables named ``a[1]`` .. ``a[n]``
+        (Modelica's array elements) become one port ``a`` of size n.
     """
 
     def initialize(self, t0: float) -> None:

@@ -41,7 +41,8 @@ _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
 def read_description(path: str | Path, interface: str = "cs"):
     """Check that ``path`` is an FMI 2.0/3.0 FMU with the ``interface`` ('cs' for
-    co-simulation, 'me' for model exchange); return fmpy's ModelDescription."""
+    co-simulation, 'me' for model exchange, 'any' for either); return fmpy's
+    ModelDescription."""
     from fmpy import read_model_description
 
     path = Path(path)
@@ -63,11 +64,14 @@ def read_description(path: str | Path, interface: str = "cs"):
                                                                 md.modelExchange),
                            ("scheduled execution", getattr(md, "scheduledExecution", None)))
             if a is not None]
-    want = md.coSimulation if interface == "cs" else md.modelExchange
+    want = {"cs": md.coSimulation, "me": md.modelExchange,
+            "any": md.coSimulation or md.modelExchange}[interface]
     if want is None:
-        what = "co-simulation" if interface == "cs" else "model exchange"
+        what = {"cs": "co-simulation", "me": "model exchange",
+                "any": "co-simulation or model exchange"}[interface]
         use = {"cs": " (use FMUModelExchangeBlock)" if md.modelExchange is not None else "",
-               "me": " (use FMUBlock)" if md.coSimulation is not None else ""}[interface]
+               "me": " (use FMUBlock)" if md.coSimulation is not None else "",
+               "any": ""}[interface]
         raise FMUError(f"{str(path)!r} does not provide {what}; it provides "
                        f"{' and '.join(have) or 'no interface'}{use}.")
     return md
@@ -131,8 +135,8 @@ class FMUInstance:
 
     # -- instance lifecycle -------------------------------------------------------------------
     def _instantiate(self, t0: float):
-        """Load, instantiate, configure (FMI 3 structural parameters), enter
-        initialisation and set the start values; returns the fmpy FMU."""
+        """Load, instantiate, configure (FMI 3 structural parameters), set the start
+        values and enter initialisation; returns the fmpy FMU."""
         from fmpy import extract
 
         global _FMI2_LOGGER
@@ -164,8 +168,9 @@ class FMUInstance:
             self._callbacks = cb
             self._call("fmi2Instantiate", fmu.instantiate, False, cb, self.logging)
             self._call("fmi2SetupExperiment", fmu.setupExperiment, None, t0)
-            self._call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
+            # start values before initialisation, as FMI and SSP define them
             self._set_values(self.parameters)
+            self._call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
         else:
             from fmpy import fmi3
 
@@ -183,8 +188,8 @@ class FMUInstance:
                 self._call("fmi3EnterConfigurationMode", fmu.enterConfigurationMode)
                 self._set_values(structural)
                 self._call("fmi3ExitConfigurationMode", fmu.exitConfigurationMode)
-            self._call("fmi3EnterInitializationMode", fmu.enterInitializationMode, None, t0)
             self._set_values({k: v for k, v in self.parameters.items() if k not in structural})
+            self._call("fmi3EnterInitializationMode", fmu.enterInitializationMode, None, t0)
         self._condition = "initialising"
         return fmu
 

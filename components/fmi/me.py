@@ -54,7 +54,7 @@ class FMUModelExchangeBlock(_FMUBase):
 
     Parameters
     ----------
-    name, path, inputs, outputs, parameters, logging
+    name, path, inputs, outputs, parameters, logging, group_arrays
         As for :class:`~components.fmi.block.FMUBlock`.
     solver : {'cvode', 'euler'}
     rtol : float
@@ -72,12 +72,12 @@ class FMUModelExchangeBlock(_FMUBase):
                  inputs: Mapping[str, str | Sequence[str]] | None = None,
                  outputs: Mapping[str, str | Sequence[str]] | None = None,
                  parameters: Mapping[str, Any] | None = None, logging: bool = False,
-                 solver: str = "cvode", rtol: float = 1e-8, max_step: float | None = None,
-                 fixed_step: float = 1e-3):
+                 group_arrays: bool = False, solver: str = "cvode", rtol: float = 1e-8,
+                 max_step: float | None = None, fixed_step: float = 1e-3):
         if solver not in _SOLVERS:
             raise ParameterError(f"`solver` must be one of {_SOLVERS}; got {solver!r}.")
         super().__init__(name, path, inputs=inputs, outputs=outputs, parameters=parameters,
-                         logging=logging)
+                         logging=logging, group_arrays=group_arrays)
         self.solver = solver
         self.rtol = positive_float("rtol", rtol)
         self.max_step = np.inf if max_step is None else positive_float("max_step", max_step)

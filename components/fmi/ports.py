@@ -79,10 +79,12 @@ class FMUPorts:
                                  f"{n} element(s), addressed {base}[1] .. {base}[{n}].")
         return [Element(var, k - 1, n)]
 
-    def _map_ports(self, param, mapping, causalities) -> dict[str, list[Element]]:
+    def _map_ports(self, param, mapping, causalities,
+                   group: bool = False) -> dict[str, list[Element]]:
         if mapping is None:
-            return {v.name: self._elements(param, v.name, causalities)
-                    for v in self._vars.values() if v.causality in causalities and is_signal(v)}
+            out = {v.name: self._elements(param, v.name, causalities)
+                   for v in self._vars.values() if v.causality in causalities and is_signal(v)}
+            return _grouped(out) if group else out
         out = {}
         for port, names in mapping.items():
             names = [names] if isinstance(names, str) else list(names)
@@ -185,6 +187,28 @@ class FMUPorts:
             for g, gpos, ppos, _ in segs:
                 out[ppos] = g.np[gpos]
             y[port] = out
+
+
+def _grouped(ports: dict[str, list[Element]]) -> dict[str, list[Element]]:
+    """Scalar ports named ``a[1]`` .. ``a[n]`` (Modelica's flattened array elements,
+    each index once from 1 to n) as one port ``a`` of size n, in index order;
+    other ports as they are. The vector port takes the first element's place."""
+    runs: dict[str, dict[int, str]] = {}
+    for name in ports:
+        m = _ELEMENT.match(name)
+        if m and m.group(1) not in ports:
+            runs.setdefault(m.group(1), {})[int(m.group(2))] = name
+    whole = {base: [ix[k] for k in sorted(ix)] for base, ix in runs.items()
+             if sorted(ix) == list(range(1, len(ix) + 1))}
+    first = {names[0]: base for base, names in whole.items()}
+    members = {n for names in whole.values() for n in names}
+    out: dict[str, list[Element]] = {}
+    for name, es in ports.items():
+        if name in first:
+            out[first[name]] = [e for n in whole[first[name]] for e in ports[n]]
+        elif name not in members:
+            out[name] = es
+    return out
 
 
 def _a(word: str) -> str:

@@ -65,12 +65,14 @@ import numpy as np
 
 from automaton.blocks import Affine
 from automaton.diagram import Diagram
-from automaton.exceptions import HycosimError, ParameterError
+from automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
 from .block import FMUBlock, read_description
+from .me import FMUModelExchangeBlock
 from .variables import is_signal
 
-__all__ = ["NS", "read_ssp", "write_ssp"]
+__all__ = ["NS", "STEP_NAMES", "LinearTransform", "SSPInfo", "ValueMapping", "read_ssp",
+           "write_ssp"]
 
 #: The SSP 1.0 namespaces.
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -137,42 +139,6 @@ def _parse(path: Path, what: str) -> ET.Element:
                              f"{exc.strerror or exc}.") from None
 
 
-def _port(connector: str) -> str:
-    return connector.replace(".", "_")
-
-
-def _ports(c: _Component, connectors) -> dict[str, str]:
-    """Port name -> connector; two connectors that would share a port name are an error."""
-    out: dict[str, str] = {}
-    for k in connectors:
-        if out.setdefault(_port(k), k) != k:
-            raise _bad(c.el, f"the connectors {out[_port(k)]!r} and {k!r} would both be the "
-                             f"port {_port(k)!r} (port names have no dots).")
-    return out
-
-
-@dataclass
-class _Component:
-    el: ET.Element
-    name: str
-    source: Path
-    connectors: dict[str, tuple[str, str | None]] = field(default_factory=dict)  # kind, unit
-    values: dict[str, Any] = field(default_factory=dict)
-
-
-def _source(el: ET.Element, root: Path, key: str = "source") -> Path:
-    src = _attr(el, key)
-    if "://" in src or src.startswith(("/", "file:")):
-        raise _bad(el, f"only sources relative to the system description are supported; "
-                       f"got {key}={src!r}.")
-    p = (root / src).resolve()
-    if root.resolve() not in p.parents:
-        raise _bad(el, f"the source {src!r} points outside the system description's folder.")
-    if not p.is_file():
-        raise _bad(el, f"the source {src!r} is not in the SSP.")
-    return p
-
-
 def _units(root: ET.Element) -> dict[str, tuple[tuple[float, ...], float, float]]:
     out = {}
     units = root.find(_q("ssd:Units"))
@@ -219,19 +185,160 @@ def _value(p: ET.Element) -> Any:
     raise _bad(v, f"ssv:{kind} parameter values are not supported.")
 
 
-def _parameter_set(binding: ET.Element, root: Path) -> dict[str, Any]:
-    """Names and values of one ``ssd:ParameterBinding`` (its prefix applied)."""
+@dataclass(frozen=True)
+class LinearTransform:
+    """``factor * v + offset`` on a connection: an SSP linear transformation or a
+    unit conversion (see :meth:`automaton.Diagram.connect`, ``transform``)."""
+
+    factor: float
+    offset: float = 0.0
+
+    def __call__(self, v):
+        return self.factor * v + self.offset
+
+
+class ValueMapping:
+    """An SSP integer, boolean or enumeration mapping on a connection: each source
+    value of ``table`` becomes its target value; other values pass unchanged (as
+    the standard says)."""
+
+    def __init__(self, table: Mapping[float, float]):
+        self.table = {float(k): float(v) for k, v in table.items()}
+        self._src = np.array(list(self.table), dtype=float)
+        self._dst = np.array(list(self.table.values()), dtype=float)
+
+    def __call__(self, v):
+        v = np.asarray(v, dtype=float)
+        hit = v[..., None] == self._src
+        return np.where(hit.any(axis=-1), (hit * self._dst).sum(axis=-1), v)
+
+    def __repr__(self) -> str:
+        return f"ValueMapping({self.table!r})"
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, ValueMapping) and other.table == self.table
+
+    def __hash__(self) -> int:
+        return hash(tuple(self.table.items()))
+
+
+class _Chain:
+    """Transforms applied in turn (a path through nested systems' connectors)."""
+
+    def __init__(self, fns):
+        self.fns = list(fns)
+
+    def __call__(self, v):
+        for f in self.fns:
+            v = f(v)
+        return v
+
+    def __repr__(self) -> str:
+        return " then ".join(map(repr, self.fns))
+
+
+def _compose(fns):
+    """One transform for ``fns`` applied in turn (None for none); linear ones merge."""
+    out: list = []
+    for f in fns:
+        if f is None:
+            continue
+        if out and isinstance(out[-1], LinearTransform) and isinstance(f, LinearTransform):
+            g = out.pop()
+            f = LinearTransform(f.factor * g.factor, f.factor * g.offset + f.offset)
+        out.append(f)
+    return None if not out else out[0] if len(out) == 1 else _Chain(out)
+
+
+@dataclass
+class _Component:
+    el: ET.Element
+    name: str        #: the block's name: the path through nested systems joined by '/'
+    source: Path
+    implementation: str
+    connectors: dict[str, tuple[str, str | None]] = field(default_factory=dict)  # kind, unit
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class _Wire:
+    el: ET.Element
+    start: tuple[str, str]   #: (owner, connector): a component's name or a system's path
+    end: tuple[str, str]
+    transform: Any
+
+
+@dataclass
+class _Reader:
+    """One SSD being read: where relative sources resolve, and whether they must
+    stay inside an archive."""
+
+    base: Path
+    archive: Path | None
+    units: dict = field(default_factory=dict)
+    comps: dict[str, _Component] = field(default_factory=dict)
+    systems: dict[str, dict[str, tuple[str, str | None]]] = field(default_factory=dict)
+    wires: list[_Wire] = field(default_factory=list)
+
+    def source(self, el: ET.Element, key: str = "source") -> Path:
+        src = _attr(el, key)
+        if "://" in src or src.startswith(("/", "file:", "\\")) or Path(src).is_absolute():
+            raise _bad(el, f"only sources relative to the system description are supported; "
+                           f"got {key}={src!r}.")
+        p = (self.base / src).resolve()
+        if self.archive is not None and self.base.resolve() not in p.parents:
+            raise _bad(el, f"the source {src!r} points outside the SSP archive "
+                           f"{self.archive.name!r}; the sources of an archive must be inside "
+                           f"it (an .ssd file on disk may use '../').")
+        if not p.is_file():
+            where = f"the SSP {self.archive.name!r}" if self.archive is not None else \
+                f"{str(self.base)!r}"
+            raise _bad(el, f"the source {src!r} is not in {where}.")
+        return p
+
+
+def _join(path: str, name: str) -> str:
+    return f"{path}/{name}" if path else name
+
+
+def _mapping(m: ET.Element, reader: _Reader) -> dict[str, tuple[str, Any]]:
+    """An ``ssm:ParameterMapping`` (inline or by ``source``): source name ->
+    (target name, transform or None)."""
+    if "source" in m.attrib:
+        root = _parse(reader.source(m), "parameter mapping")
+    else:
+        found = m.find(_q("ssm:ParameterMapping"))
+        if found is None:
+            raise _bad(m, "it has neither a source nor an inline ssm:ParameterMapping.")
+        root = found
+    if _tag(root) != "ssm:ParameterMapping":
+        raise _bad(root, "the mapping source is not an ssm:ParameterMapping.")
+    out: dict[str, tuple[str, Any]] = {}
+    for e in root:
+        if _tag(e) == "ssc:Annotations":
+            continue
+        if _tag(e) != "ssm:MappingEntry":
+            raise _bad(e, "unexpected element in ssm:ParameterMapping.")
+        out[_attr(e, "source")] = (_attr(e, "target"), _transformation(e))
+    return out
+
+
+def _parameter_set(binding: ET.Element, reader: _Reader) -> dict[str, Any]:
+    """Names and values of one ``ssd:ParameterBinding``: its parameter mapping
+    applied (mapped names renamed and transformed, others applied by name), then
+    its prefix."""
     if binding.attrib.get("type", _SSV_TYPE) != _SSV_TYPE:
         raise _bad(binding, f"only {_SSV_TYPE} parameter sources are supported; got "
                             f"type={binding.attrib['type']!r}.")
+    mapping: dict[str, tuple[str, Any]] = {}
     for k in binding:
         if _tag(k) == "ssd:ParameterMapping":
-            raise _bad(k, "parameter mappings are not supported.")
+            mapping.update(_mapping(k, reader))
     inline = binding.find(_q("ssd:ParameterValues"))
     if "source" in binding.attrib:
         if inline is not None:
             raise _bad(binding, "a binding has either a source or inline ParameterValues.")
-        pset = _parse(_source(binding, root), "parameter set")
+        pset = _parse(reader.source(binding), "parameter set")
     elif inline is not None:
         found = inline.find(_q("ssv:ParameterSet"))
         if found is None:
@@ -247,38 +354,30 @@ def _parameter_set(binding: ET.Element, root: Path) -> dict[str, Any]:
     for p in ([] if params is None else list(params)):
         if _tag(p) != "ssv:Parameter":
             raise _bad(p, "unexpected element in ssv:Parameters.")
-        out[prefix + _attr(p, "name")] = _value(p)
+        name, value = _attr(p, "name"), _value(p)
+        if name in mapping:
+            name, fn = mapping[name]
+            if fn is not None:
+                if isinstance(value, (str, bytes)):
+                    raise _bad(p, f"a transformation cannot map the {type(value).__name__} "
+                                  f"value {value!r}.")
+                value = fn(np.array([float(value)]))[0].item()
+        out[prefix + name] = value
     return out
 
 
-def _bindings(el: ET.Element, root: Path) -> dict[str, Any]:
+def _bindings(el: ET.Element, reader: _Reader) -> dict[str, Any]:
     out: dict[str, Any] = {}
     holder = el.find(_q("ssd:ParameterBindings"))
     for b in ([] if holder is None else list(holder)):
         if _tag(b) != "ssd:ParameterBinding":
             raise _bad(b, "unexpected element in ssd:ParameterBindings.")
-        out.update(_parameter_set(b, root))  # later bindings override earlier ones
+        out.update(_parameter_set(b, reader))  # later bindings override earlier ones
     return out
 
 
-def _component(el: ET.Element, root: Path) -> _Component:
-    tag = _tag(el)
-    if tag == "ssd:System":
-        raise _bad(el, "nested systems are not supported; flatten the system.")
-    if tag == "ssd:SignalDictionaryReference":
-        raise _bad(el, "signal dictionaries are not supported.")
-    if tag != "ssd:Component":
-        raise _bad(el, "unexpected element in ssd:Elements.")
-    if el.attrib.get("type", _FMU_TYPE) != _FMU_TYPE:
-        raise _bad(el, f"only FMU components ({_FMU_TYPE}) are supported; got "
-                       f"type={el.attrib['type']!r}.")
-    if el.attrib.get("implementation", "any") not in ("any", "CoSimulation"):
-        raise _bad(el, f"only co-simulation is supported; got "
-                       f"implementation={el.attrib['implementation']!r}.")
-    name = _attr(el, "name")
-    if "." in name:
-        raise _bad(el, "component names with '.' are not supported (block names have no dots).")
-    comp = _Component(el, name, _source(el, root))
+def _connectors(el: ET.Element) -> dict[str, tuple[str, str | None]]:
+    out: dict[str, tuple[str, str | None]] = {}
     conns = el.find(_q("ssd:Connectors"))
     for c in ([] if conns is None else list(conns)):
         if _tag(c) != "ssd:Connector":
@@ -290,51 +389,255 @@ def _component(el: ET.Element, root: Path) -> _Component:
             raise _bad(c, "inout connectors are not supported.")
         unit = None
         for t in c:
-            if _tag(t) == "ssc:Real":
+            if _tag(t) in ("ssc:Real", "ssc:Float64", "ssc:Float32"):
                 unit = t.attrib.get("unit")
-        comp.connectors[_attr(c, "name")] = (kind, unit)
-    comp.values = _bindings(el, root)
+        out[_attr(c, "name")] = (kind, unit)
+    return out
+
+
+def _component(el: ET.Element, reader: _Reader, path: str) -> _Component:
+    if el.attrib.get("type", _FMU_TYPE) != _FMU_TYPE:
+        raise _bad(el, f"only FMU components ({_FMU_TYPE}) are supported; got "
+                       f"type={el.attrib['type']!r}.")
+    impl = el.attrib.get("implementation", "any")
+    if impl not in ("any", "CoSimulation", "ModelExchange"):
+        raise _bad(el, f"implementation={impl!r} is not supported (any, CoSimulation, "
+                       f"ModelExchange).")
+    name = _attr(el, "name")
+    if "." in name or "/" in name:
+        raise _bad(el, "component names with '.' or '/' are not supported (a block's name "
+                       "ends at the first dot; '/' joins nested systems).")
+    comp = _Component(el, _join(path, name), reader.source(el), impl, _connectors(el))
+    comp.values = _bindings(el, reader)
     return comp
 
 
-def _conversion(el, src: _Component, sc: str, dst: _Component, dc: str,
-                units) -> tuple[float, float] | None:
-    """``(factor, offset)`` of the connection, or None for a plain wire."""
+def _system(system: ET.Element, reader: _Reader, path: str) -> None:
+    """Read one ``ssd:System`` (nested ones recursively) into ``reader``: components
+    named by their path, the wires between connectors of components and systems, and
+    the bindings, the enclosing system's over the inner ones (SSP 1.0)."""
+    reader.systems[path] = _connectors(system)
+    local: dict[str, str] = {}  # element name -> component name or system path
+    elements = system.find(_q("ssd:Elements"))
+    for el in ([] if elements is None else list(elements)):
+        tag = _tag(el)
+        if tag == "ssd:System":
+            sub = _join(path, _attr(el, "name"))
+            if "." in _attr(el, "name") or "/" in _attr(el, "name"):
+                raise _bad(el, "system names with '.' or '/' are not supported.")
+            _system(el, reader, sub)
+            key = sub
+        elif tag == "ssd:Component":
+            c = _component(el, reader, path)
+            key = c.name
+            reader.comps[key] = c
+        elif tag == "ssd:SignalDictionaryReference":
+            raise _bad(el, "signal dictionaries are not supported.")
+        else:
+            raise _bad(el, "unexpected element in ssd:Elements.")
+        if _attr(el, "name") in local:
+            raise _bad(el, "an element of this name is already in the system.")
+        local[_attr(el, "name")] = key
+    for name, value in _bindings(system, reader).items():  # 'Element.variable', nested too
+        target = _bound(name, path, reader)
+        if target is None:
+            raise _bad(system, f"the parameter {name!r} names no component (expected "
+                               f"'Component.variable'; components: "
+                               f"{sorted(n for n in local)}).")
+        comp, var = target
+        comp.values[var] = value  # the enclosing system's binding wins
+    connections = system.find(_q("ssd:Connections"))
+    for el in ([] if connections is None else list(connections)):
+        if _tag(el) != "ssd:Connection":
+            raise _bad(el, "unexpected element in ssd:Connections.")
+        ends = []
+        for side in ("start", "end"):
+            conn = _attr(el, f"{side}Connector")
+            if f"{side}Element" in el.attrib:
+                ename = _attr(el, f"{side}Element")
+                if ename not in local:
+                    raise _bad(el, f"{side}Element {ename!r} is not an element of the system"
+                                   f"{did_you_mean(ename, local)}.")
+                ends.append((local[ename], conn))
+            else:  # the system's own connector
+                if conn not in reader.systems[path]:
+                    raise _bad(el, f"{side}Connector {conn!r} is not a connector of the "
+                                   f"system {path or '(top)'!r}.")
+                ends.append((path, conn))
+        reader.wires.append(_Wire(el, ends[0], ends[1], None))
+
+
+def _bound(name: str, path: str, reader: _Reader):
+    """``(component, variable)`` that a system-level parameter ``name`` of the system
+    at ``path`` binds: the longest element path that prefixes it ('Sub.A.x' is
+    variable 'x' of component 'A' of the subsystem 'Sub')."""
+    best = None
+    for cname, c in reader.comps.items():
+        if path and not cname.startswith(path + "/"):
+            continue
+        rel = cname[len(path) + 1:] if path else cname
+        dotted = rel.replace("/", ".") + "."
+        if name.startswith(dotted) and len(name) > len(dotted) and \
+                (best is None or len(dotted) > best[0]):
+            best = (len(dotted), c, name[len(dotted):])
+    return None if best is None else best[1:]
+
+
+def _kind_unit(node: tuple[str, str], reader: _Reader) -> tuple[str | None, str | None]:
+    owner, conn = node
+    table = reader.comps[owner].connectors if owner in reader.comps else \
+        reader.systems.get(owner, {})
+    return table.get(conn, (None, None))
+
+
+def _transformation(el: ET.Element):
+    """The transformation inside a connection or mapping entry, or None."""
     for k in el:
         t = _tag(k)
         if t == "ssc:LinearTransformation":
-            return _num(k, "factor", 1.0), _num(k, "offset", 0.0)
-        if t.endswith("MappingTransformation"):
-            raise _bad(k, "mapping transformations are not supported.")
+            return LinearTransform(_num(k, "factor", 1.0), _num(k, "offset", 0.0))
+        if t in ("ssc:IntegerMappingTransformation", "ssc:BooleanMappingTransformation"):
+            table = {}
+            for e in k:
+                if _tag(e) != "ssc:MapEntry":
+                    continue
+                vals = []
+                for key in ("source", "target"):
+                    raw = _attr(e, key)
+                    if t.startswith("ssc:Boolean"):
+                        if raw not in ("true", "false", "1", "0"):
+                            raise _bad(e, f"{key}={raw!r} is not a boolean.")
+                        vals.append(1.0 if raw in ("true", "1") else 0.0)
+                    else:
+                        vals.append(_num(e, key))
+                table[vals[0]] = vals[1]
+            return ValueMapping(table)
+        if t == "ssc:EnumerationMappingTransformation":
+            raise _bad(k, "enumeration mapping transformations are not supported (map the "
+                          "item values with an ssc:IntegerMappingTransformation).")
         if t not in ("ssc:Annotations", "ssd:ConnectionGeometry"):
             raise _bad(k, "unexpected element in a connection.")
-    if el.attrib.get("suppressUnitConversion", "false") in ("true", "1"):
+    return None
+
+
+def _conversion(w: _Wire, reader: _Reader):
+    """The transform of one wire: its transformation, else the unit conversion
+    between its two connectors' units (None for a plain wire)."""
+    given = _transformation(w.el)
+    if given is not None:
+        return given
+    if w.el.attrib.get("suppressUnitConversion", "false") in ("true", "1"):
         return None
-    u1, u2 = src.connectors.get(sc, ("", None))[1], dst.connectors.get(dc, ("", None))[1]
+    u1, u2 = _kind_unit(w.start, reader)[1], _kind_unit(w.end, reader)[1]
     if u1 is None or u2 is None or u1 == u2:
         return None
     for u in (u1, u2):
-        if u not in units:
-            raise _bad(el, f"the unit {u!r} is not defined in ssd:Units.")
-    (e1, f1, o1), (e2, f2, o2) = units[u1], units[u2]
+        if u not in reader.units:
+            raise _bad(w.el, f"the unit {u!r} is not defined in ssd:Units.")
+    (e1, f1, o1), (e2, f2, o2) = reader.units[u1], reader.units[u2]
     if e1 != e2:
-        raise _bad(el, f"the units {u1!r} and {u2!r} have different dimensions.")
+        raise _bad(w.el, f"the units {u1!r} and {u2!r} have different dimensions.")
     # SI = f1 * v + o1 = f2 * w + o2
-    return f1 / f2, (o1 - o2) / f2
+    return LinearTransform(f1 / f2, (o1 - o2) / f2)
 
 
-def read_ssp(path: str | Path) -> Diagram:
+def _routes(reader: _Reader) -> list[tuple[ET.Element, str, str, str, str, Any]]:
+    """Every wire into a component's input, followed back through the connectors of
+    (nested) systems to a component's output: ``(el, src, port, dst, port, transform)``
+    with the transforms along the path composed."""
+    into: dict[tuple[str, str], _Wire] = {}
+    for w in reader.wires:
+        w.transform = _conversion(w, reader)
+        if w.end in into:
+            raise _bad(w.el, f"the connector {w.end[1]!r} of {w.end[0] or '(top)'!r} is "
+                             f"already connected.")
+        into[w.end] = w
+    out = []
+    for end, w in into.items():
+        if end[0] not in reader.comps:
+            continue
+        kind = _kind_unit(end, reader)[0]
+        if kind not in (None, "input", "parameter"):
+            raise _bad(w.el, f"endConnector {end[1]!r} is {kind!r}, not an input.")
+        path = [w]
+        while path[-1].start[0] not in reader.comps:
+            up = into.get(path[-1].start)
+            if up is None:
+                owner, conn = path[-1].start
+                raise _bad(path[-1].el, f"the connector {conn!r} of the system "
+                                        f"{owner or '(top)'!r} is fed by nothing; "
+                                        f"the top system's own inputs are not supported.")
+            if len(path) > len(reader.wires):
+                raise _bad(w.el, "the connection goes round in a loop of system connectors.")
+            path.append(up)
+        src = path[-1].start
+        kind = _kind_unit(src, reader)[0]
+        if kind not in (None, "output", "parameter", "calculatedParameter"):
+            raise _bad(path[-1].el, f"startConnector {src[1]!r} is {kind!r}, not an output.")
+        out.append((w.el, src[0], src[1], end[0], end[1],
+                    _compose([p.transform for p in reversed(path)])))
+    return out
+
+
+def _step_annotation(top: ET.Element) -> tuple[float, str] | None:
+    """A fixed macro step given by a tool annotation: an attribute (or element) named
+    one of :data:`STEP_NAMES` inside an ``ssc:Annotation`` of the default experiment,
+    else of the system description or its system (e.g. OMSimulator's
+    ``oms:FixedStepMaster stepSize``); ``(step, where)``."""
+    places = [top.find(_q("ssd:DefaultExperiment")), top, top.find(_q("ssd:System"))]
+    for place in places:
+        holder = None if place is None else place.find(_q("ssd:Annotations"))
+        for ann in ([] if holder is None else holder.findall(_q("ssc:Annotation"))):
+            for e in ann.iter():
+                local = e.tag.rpartition("}")[2]
+                found = [(k, v) for k, v in e.attrib.items() if k in STEP_NAMES]
+                if local in STEP_NAMES and (e.text or "").strip():
+                    found.append((local, e.text.strip()))  # type: ignore[union-attr]
+                for key, raw in found:
+                    try:
+                        h = float(raw)
+                    except ValueError:
+                        raise _bad(e, f"{key}={raw!r} is not a number.") from None
+                    if not (math.isfinite(h) and h > 0):
+                        raise _bad(e, f"{key}={raw!r} is not a positive step.")
+                    return h, f"{key} in the annotation {ann.attrib.get('type', '?')!r}"
+    return None
+
+
+#: Names a tool annotation gives a fixed macro step under (see :func:`read_ssp`).
+STEP_NAMES = ("stepSize", "fixedStepSize", "baseStepSize", "macroStepSize",
+              "communicationStepSize", "communicationStepSize")
+
+
+@dataclass
+class SSPInfo:
+    """What :func:`read_ssp` read besides the diagram (``diagram.ssp``)."""
+
+    ssd: str                         #: the system description's file name
+    step: float | None = None        #: the fixed macro step a tool annotation gave
+    step_source: str | None = None   #: where it was given
+
+
+def read_ssp(path: str | Path, *, ssd: str | None = None,
+             start_values: Mapping[str, Any] | None = None) -> Diagram:
     """Build a :class:`~automaton.Diagram` from an ``.ssp`` archive or an ``.ssd`` file.
 
     Parameters
     ----------
     path : str or Path
+    ssd : str, optional
+        For an archive: the system description to read (``"Variant.ssd"`` or
+        ``"Variant"``); default ``SystemStructure.ssd``.
+    start_values : mapping of 'Component.variable' -> value, optional
+        Start values over every binding (``"A.body.m": 2.0``; a nested component
+        is ``"Sub/A.x"``).
 
     Returns
     -------
     Diagram
         Its FMU blocks keep the archive's files in a temporary folder that lives
-        as long as the diagram.
+        as long as the diagram; ``diagram.ssp`` is an :class:`SSPInfo` and
+        ``diagram.default_experiment`` the system's start and stop time.
 
     Raises
     ------
@@ -349,12 +652,17 @@ def read_ssp(path: str | Path) -> Diagram:
     if path.suffix.lower() == ".ssp":
         if not zipfile.is_zipfile(path):
             raise ParameterError(f"`path`: {str(path)!r} is not an SSP archive (not a zip).")
+        name = "SystemStructure.ssd" if ssd is None else \
+            ssd if ssd.lower().endswith(".ssd") else ssd + ".ssd"
         tmp = tempfile.TemporaryDirectory(prefix="hycosim-ssp-")
         with zipfile.ZipFile(path) as z:
-            if "SystemStructure.ssd" not in z.namelist():
+            names = z.namelist()
+            if name not in names:
                 tmp.cleanup()
-                raise ParameterError(f"`path`: the SSP {str(path)!r} has no "
-                                     f"SystemStructure.ssd at its root.")
+                have = sorted(n for n in names if n.lower().endswith(".ssd") and "/" not in n)
+                raise ParameterError(f"`ssd`: the SSP {str(path)!r} has no {name} at its root"
+                                     f"{did_you_mean(name, have)}; it holds "
+                                     f"{', '.join(have) or 'no .ssd'}.")
             for info in z.infolist():  # refuse names that would leave the folder
                 target = (Path(tmp.name) / info.filename).resolve()
                 if Path(tmp.name).resolve() not in target.parents:
@@ -362,63 +670,45 @@ def read_ssp(path: str | Path) -> Diagram:
                     raise ParameterError(f"`path`: the SSP {str(path)!r} holds a file outside "
                                          f"its root: {info.filename!r}.")
             z.extractall(tmp.name)
-        root, ssd = Path(tmp.name), Path(tmp.name) / "SystemStructure.ssd"
+        reader = _Reader(Path(tmp.name), path)
+        file = Path(tmp.name) / name
     elif path.suffix.lower() == ".ssd":
-        root, ssd = path.parent, path
+        if ssd is not None:
+            raise ParameterError(f"`ssd` chooses a system description inside an .ssp "
+                                 f"archive; {str(path)!r} is one already.")
+        reader, file = _Reader(path.parent, None), path
     else:
         raise ParameterError(f"`path` must be an .ssp archive or an .ssd file; got "
                              f"{str(path)!r}.")
     try:
-        d = _diagram(_parse(ssd, "system structure description"), root)
+        d = _diagram(_parse(file, "system structure description"), reader,
+                     dict(start_values or {}))
     except BaseException:
         if tmp is not None:
             tmp.cleanup()
         raise
+    d.ssp.ssd = file.name  # type: ignore[attr-defined]
     d._ssp_files = tmp  # type: ignore[attr-defined]  # removed with the diagram
     return d
 
 
-def _diagram(top: ET.Element, root: Path) -> Diagram:
+def _diagram(top: ET.Element, reader: _Reader, start_values: dict[str, Any]) -> Diagram:
     if _tag(top) != "ssd:SystemStructureDescription":
         raise _bad(top, "the root element must be ssd:SystemStructureDescription.")
     systems = top.findall(_q("ssd:System"))
     if len(systems) != 1:
         raise _bad(top, f"it must hold exactly one ssd:System; got {len(systems)}.")
-    system = systems[0]
-    units = _units(top)
-    comps: dict[str, _Component] = {}
-    elements = system.find(_q("ssd:Elements"))
-    for el in ([] if elements is None else list(elements)):
-        c = _component(el, root)
-        if c.name in comps:
-            raise _bad(el, "a component of this name is already in the system.")
-        comps[c.name] = c
-    for name, value in _bindings(system, root).items():  # system level: Component.variable
-        cname, dot, var = name.partition(".")
-        if not dot or cname not in comps:
-            raise _bad(system, f"the parameter {name!r} names no component "
-                               f"(expected 'Component.variable'; components: {sorted(comps)}).")
-        comps[cname].values.setdefault(var, value)  # the component's own binding wins
-    wires = []
-    connections = system.find(_q("ssd:Connections"))
-    for el in ([] if connections is None else list(connections)):
-        if _tag(el) != "ssd:Connection":
-            raise _bad(el, "unexpected element in ssd:Connections.")
-        if "startElement" not in el.attrib or "endElement" not in el.attrib:
-            raise _bad(el, "connections to the system's own connectors are not supported.")
-        ends = []
-        for side in ("start", "end"):
-            cname, conn = _attr(el, f"{side}Element"), _attr(el, f"{side}Connector")
-            if cname not in comps:
-                raise _bad(el, f"{side}Element {cname!r} is not a component of the system.")
-            kind = comps[cname].connectors.get(conn, (None,))[0]
-            want = "output" if side == "start" else "input"
-            if kind not in (None, want) and not (side == "start" and kind in (
-                    "parameter", "calculatedParameter")):
-                raise _bad(el, f"{side}Connector {conn!r} is {kind!r}, not an {want}.")
-            ends.append((cname, conn))
-        (a, x), (b, y) = ends
-        wires.append((el, a, x, b, y, _conversion(el, comps[a], x, comps[b], y, units)))
+    reader.units = _units(top)
+    _system(systems[0], reader, "")
+    comps = reader.comps
+    for key, value in start_values.items():
+        cname, dot, var = key.partition(".")
+        if not dot or not var or cname not in comps:
+            raise ParameterError(f"`start_values`: {key!r} names no component variable "
+                                 f"(expected 'Component.variable'"
+                                 f"{did_you_mean(cname, comps)}; components: {sorted(comps)}).")
+        comps[cname].values[var] = value
+    wires = _routes(reader)
     d = Diagram()
     for c in comps.values():
         connected = list(dict.fromkeys(y for _, _, _, b, y, _ in wires if b == c.name))
@@ -427,34 +717,31 @@ def _diagram(top: ET.Element, root: Path) -> Diagram:
         outs = [k for k, (kind, _) in c.connectors.items() if kind == "output"]
         params = {k: v for k, v in c.values.items() if k not in fixed}
         try:
+            md = read_description(c.source, "any")
+            me = c.implementation == "ModelExchange" or (
+                c.implementation == "any" and md.coSimulation is None)
             if not outs:  # none declared: every output of the FMU
-                outs = [v.name for v in read_description(c.source).modelVariables
+                outs = [v.name for v in md.modelVariables
                         if v.causality == "output" and is_signal(v)]
-        except HycosimError as exc:
-            raise _bad(c.el, str(exc)) from None
-        outs += [x for _, a, x, _, _, _ in wires if a == c.name and x not in outs]
-        ins, out_ports = _ports(c, [*connected, *sorted(fixed)]), _ports(c, outs)
-        try:
-            block = FMUBlock(c.name, c.source, inputs=ins, outputs=out_ports,
-                             parameters=params)
+            outs += [x for _, a, x, _, _, _ in wires if a == c.name and x not in outs]
+            ins = {k: k for k in [*connected, *sorted(fixed)]}
+            cls = FMUModelExchangeBlock if me else FMUBlock
+            block = cls(c.name, c.source, inputs=ins, outputs={k: k for k in outs},
+                        parameters=params)
         except HycosimError as exc:
             raise _bad(c.el, str(exc)) from None
         d.add(block)
         for k, v in fixed.items():
             try:
-                d.set_input(f"{c.name}.{_port(k)}", v)
+                d.set_input(f"{c.name}.{k}", v)
             except HycosimError as exc:
                 raise _bad(c.el, f"the bound input {k!r}: {exc}") from None
-    for el, a, x, b, y, conv in wires:
+    for el, a, x, b, y, fn in wires:
         try:
-            if conv is None:
-                d.connect(f"{a}.{_port(x)}", f"{b}.{_port(y)}")
-            else:
-                g = d.add(Affine(f"{a}:{_port(x)}->{b}:{_port(y)}", *conv))
-                d.connect(f"{a}.{_port(x)}", f"{g.name}.in")
-                d.connect(f"{g.name}.out", f"{b}.{_port(y)}")
+            d.connect(f"{a}.{x}", f"{b}.{y}", transform=fn)
         except HycosimError as exc:
             raise _bad(el, str(exc)) from None
+    d.ssp = SSPInfo("", *(_step_annotation(top) or (None, None)))  # type: ignore[attr-defined]
     exp = top.find(_q("ssd:DefaultExperiment"))
     if exp is not None:
         start = _num(exp, "startTime", 0.0)
@@ -542,9 +829,14 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
         el = ET.SubElement(wires, _q("ssd:Connection"),
                            {"startElement": src, "startConnector": sp,
                             "endElement": dst, "endConnector": dp})
-        if conv is not None:
+        if isinstance(conv, LinearTransform):
             ET.SubElement(el, _q("ssc:LinearTransformation"),
-                          {"factor": repr(conv[0]), "offset": repr(conv[1])})
+                          {"factor": repr(conv.factor), "offset": repr(conv.offset)})
+        elif isinstance(conv, ValueMapping):
+            m = ET.SubElement(el, _q("ssc:IntegerMappingTransformation"))
+            for s, t in conv.table.items():
+                ET.SubElement(m, _q("ssc:MapEntry"), {"source": str(int(s)),
+                                                      "target": str(int(t))})
     exp = default_experiment if default_experiment is not None else diagram.default_experiment
     if exp is not None:
         attrs = {"startTime": repr(float(exp[0]))}
@@ -565,25 +857,29 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
 
 
 def _ssp_wires(diagram: Diagram) -> list[tuple]:
-    """``(src, port, dst, port, (factor, offset) or None)`` between FMU blocks: a wire
+    """``(src, port, dst, port, transform or None)`` between FMU blocks: a wire
     through an Affine block of size 1 (fed by an FMU block, feeding FMU blocks) is one
     connection with a linear transformation per FMU input it feeds."""
     blocks = diagram.blocks
-    out: list[tuple[str, str, str, str, tuple[float, float] | None]] = []
+    out: list[tuple[str, str, str, str, Any]] = []
     feeds = {c.dst: c for c in diagram.connections if isinstance(blocks[c.dst], Affine)}
     for c in diagram.connections:
         g = blocks[c.src]
         if isinstance(blocks[c.dst], Affine):
             continue
         if not isinstance(g, Affine):
-            out.append((c.src, c.src_port, c.dst, c.dst_port, None))
+            if c.transform is not None and not isinstance(c.transform, (LinearTransform,
+                                                                        ValueMapping)):
+                raise ParameterError(f"`diagram`: the connection {c} has a transform SSP 1.0 "
+                                     f"cannot carry (a LinearTransform or ValueMapping can).")
+            out.append((c.src, c.src_port, c.dst, c.dst_port, c.transform))
             continue
         up = feeds.get(c.src)
         if g.inputs["in"] != 1 or up is None or isinstance(blocks[up.src], Affine):
             raise ParameterError(f"`diagram`: Affine block {g.name!r} must be of size 1 and "
                                  f"fed by an FMU block to be an SSP linear transformation.")
         out.append((up.src, up.src_port, c.dst, c.dst_port,
-                    (float(g.factor[0]), float(g.offset[0]))))
+                    LinearTransform(float(g.factor[0]), float(g.offset[0]))))
     return out
 
 
