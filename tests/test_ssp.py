@@ -118,8 +118,8 @@ def test_ssp_with_linear_transformation_and_ssv_equals_the_diagram_by_hand(vdp, 
 
 def test_system_level_inline_and_prefixed_bindings(vdp, tmp_path):
     """A system binding names 'Component.variable' and wins over the component's own (SSP
-    1.0: the enclosing system's binding takes precedence); an inline set with a prefix; a bound input connector that is not connected is a fixed
-    input."""
+    1.0: the enclosing system's binding takes precedence); an inline set with a prefix;
+    a bound input connector that is not connected is a fixed input."""
     inline = ('<ssd:ParameterBindings><ssd:ParameterBinding prefix="h_"><ssd:ParameterValues>'
               '<ssv:ParameterSet version="1.0" name="i"><ssv:Parameters>'
               '<ssv:Parameter name="fixed"><ssv:Real value="0.002"/></ssv:Parameter>'
