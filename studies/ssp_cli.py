@@ -1,73 +1,171 @@
 """``hycosim run-ssp PATH``: import an SSP system (``.ssp`` or ``.ssd``) and run it.
 
-The stop time is ``--stop``, else the system's default experiment; the macro
-step is ``--step``, else the smallest default step size of its FMUs. Writes
-``summary.json`` (system, start, stop, step, blocks, ``t_reached``) and
-``trace.npz`` / ``trace.csv`` (every output of every block) into ``--out``
-through :class:`studies.output.OutputDir` (locked, never mixed with an earlier
-run; ``--force`` replaces one). A run that fails writes nothing (exit 1); bad
-input exits 2.
+The system is read by :func:`components.fmi.read_ssp` (``--ssd NAME`` chooses a
+system description inside an archive that holds several; ``--set
+COMPONENT.VAR=VALUE`` gives start values over every binding, repeatable).
+
+Time: the stop time is ``--stop``, else the system's default experiment. The
+macro step is ``--step``; else the fixed step a tool annotation of the SSD gives
+(:data:`components.fmi.ssp.STEP_NAMES`, e.g. OMSimulator's ``FixedStepMaster
+stepSize``); else the smallest default step of its FMUs. A step that is not
+given by ``--step`` is never longer than the run and is shortened, if needed, so
+that the stop time lies on its grid.
+
+Scheme: ``--scheme auto`` (default) runs Gauss-Seidel unless the system has an
+algebraic loop (a cycle of direct-feedthrough connections), which Gauss-Seidel
+cannot order; then it runs Jacobi, which breaks every loop by exchanging the
+values of the previous communication point, and says so on stderr.
+``--scheme gauss-seidel`` refuses a loop; ``--scheme jacobi`` always exchanges in
+parallel.
+
+Writes ``summary.json`` (system, ssd, start, stop, step and where it came from,
+scheme and why, blocks, ``t_reached``, the end status) and the trace (every
+output of every block) in ``--format`` (``npz`` by default; ``csv``, ``mat``,
+``parquet`` as for ``hycosim run``) into ``--out`` through
+:class:`studies.output.OutputDir` (locked, never mixed with an earlier run;
+``--force`` replaces one). A run that fails writes nothing (exit 1); bad input
+exits 2.
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
-__all__ = ["RUN_SSP_FILES", "register"]
+__all__ = ["RUN_SSP_FILES", "choose_scheme", "choose_step", "parse_set", "register"]
 
 #: What ``hycosim run-ssp`` writes at the top of ``--out``.
 RUN_SSP_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv",
-                 "trace.signals.json")
+                 "trace.signals.json", "trace.mat", "trace.parquet")
+
+_SCHEMES = ("auto", "gauss-seidel", "jacobi")
 
 
 def register(sub) -> None:
     p = sub.add_parser("run-ssp", help="import an SSP system of FMUs and run it",
                        description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("path", metavar="PATH", help="an .ssp archive or an .ssd file")
+    p.add_argument("--ssd", default=None, metavar="NAME",
+                   help="the system description inside the archive (default "
+                        "SystemStructure.ssd)")
     p.add_argument("--stop", type=float, default=None,
                    help="stop time, s (default: the system's default experiment)")
     p.add_argument("--step", type=float, default=None,
-                   help="macro step, s (default: the smallest default step of its FMUs)")
+                   help="macro step, s (default: the SSD's fixed-step annotation, else the "
+                        "smallest default step of its FMUs; never longer than the run)")
+    p.add_argument("--scheme", default="auto", choices=_SCHEMES,
+                   help="auto (default): Gauss-Seidel, or Jacobi when the system has an "
+                        "algebraic loop")
+    p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
+                   help="a start value over the bindings (repeatable)")
+    p.add_argument("--format", default="npz",
+                   help="comma-separated trace formats: npz, csv, mat, parquet (default npz)")
     p.add_argument("--out", default="runs/ssp", help="output folder (default runs/ssp)")
     p.add_argument("--force", action="store_true", help="replace an earlier run's results")
     p.set_defaults(func=_run)
 
 
-def _default_step(diagram) -> float | None:
-    steps = [float(b.md.defaultExperiment.stepSize) for b in diagram.blocks.values()
-             if getattr(getattr(b, "md", None), "defaultExperiment", None) is not None
-             and b.md.defaultExperiment.stepSize]
-    return min(steps) if steps else None
+def parse_set(items: list[str]) -> dict[str, object]:
+    """``["A.k=2", "B.name=x"]`` -> ``{"A.k": 2, "B.name": "x"}``: an int, a float,
+    ``true``/``false``, else the text."""
+    from automaton.exceptions import ParameterError
+
+    out: dict[str, object] = {}
+    for item in items:
+        key, eq, raw = item.partition("=")
+        if not eq or "." not in key.strip(".") or key.startswith("."):
+            raise ParameterError(f"`--set` must be COMPONENT.VARIABLE=VALUE; got {item!r}.")
+        value: object = raw
+        for conv in (int, float):
+            try:
+                value = conv(raw)
+                break
+            except ValueError:
+                pass
+        if raw.lower() in ("true", "false"):
+            value = raw.lower() == "true"
+        out[key] = value
+    return out
+
+
+def choose_scheme(diagram, scheme: str) -> tuple[str, str]:
+    """``(scheme, why)`` for ``--scheme`` (see the module's text)."""
+    from automaton.exceptions import AlgebraicLoopError
+
+    if scheme == "jacobi":
+        return scheme, "--scheme jacobi"
+    try:
+        diagram.build()
+    except AlgebraicLoopError as exc:
+        if scheme == "gauss-seidel":
+            raise AlgebraicLoopError(str(exc).replace("scheme='jacobi'", "--scheme jacobi"),
+                                     exc.cycle) from None
+        loop = " -> ".join([*exc.cycle, exc.cycle[0]])
+        return "jacobi", (f"algebraic loop {loop}: Gauss-Seidel cannot order it, so Jacobi "
+                          f"breaks it with the previous communication point's values "
+                          f"(--scheme gauss-seidel refuses it)")
+    return "gauss-seidel", ("--scheme gauss-seidel" if scheme == "gauss-seidel"
+                            else "no algebraic loop")
+
+
+def choose_step(diagram, start: float, stop: float, given: float | None) -> tuple[float, str]:
+    """``(step, where it came from)`` (see the module's text)."""
+    import math
+
+    if given is not None:
+        return given, "--step"
+    info = getattr(diagram, "ssp", None)
+    if info is not None and info.step is not None:
+        step, where = info.step, f"the SSD ({info.step_source})"
+    else:
+        steps = [float(b.md.defaultExperiment.stepSize) for b in diagram.blocks.values()
+                 if getattr(getattr(b, "md", None), "defaultExperiment", None) is not None
+                 and b.md.defaultExperiment.stepSize]
+        if not steps:
+            from automaton.exceptions import ParameterError
+
+            raise ParameterError("neither the SSD nor any FMU of the system gives a step "
+                                 "size; give --step.")
+        step, where = min(steps), "the smallest default step of the FMUs"
+    span = stop - start
+    n = max(1, math.ceil(span / step * (1 - 1e-12)))
+    if abs(span / n - step) > 1e-12 * step:
+        where += f", shortened from {step:g} s to put the stop time on its grid"
+    return span / n, where
 
 
 def _run(args) -> int:
     from automaton import Master
-    from components.fmi.ssp import read_ssp
     from automaton.exceptions import ParameterError
     from automaton.validate import positive_float
+    from components.fmi import read_ssp
 
     from .output import OutputDir, write_json
+    from .run import parse_formats
 
     if args.step is not None:
         positive_float("--step", args.step)
-    d = read_ssp(args.path)
+    formats = parse_formats(args.format)
+    d = read_ssp(args.path, ssd=args.ssd, start_values=parse_set(args.set))
     start, stop = d.default_experiment or (0.0, None)
     stop = args.stop if args.stop is not None else stop
     if stop is None:
         raise ParameterError("the system has no default stop time; give --stop.")
     if stop <= start:
         raise ParameterError(f"`--stop` must be after the start time {start}; got {stop}.")
-    step = args.step if args.step is not None else _default_step(d)
-    if step is None:
-        raise ParameterError("no FMU of the system gives a default step size; give --step.")
+    step, step_source = choose_step(d, start, stop, args.step)
+    scheme, why = choose_scheme(d, args.scheme)
+    if args.scheme == "auto" and scheme == "jacobi":
+        print(f"hycosim run-ssp: {why}.", file=sys.stderr)
     with OutputDir(args.out, RUN_SSP_FILES, force=args.force, last="summary.json") as out:
-        trace = Master(d, step, t0=start).run(stop)
-        trace.save_npz(out.staging / "trace.npz")
-        trace.save_csv(out.staging / "trace.csv")
+        trace = Master(d, step, t0=start, scheme=scheme).run(stop)
+        for fmt in formats:
+            trace.save(out.staging / "trace", fmt)
         write_json(out.staging / "summary.json", {
-            "system": str(Path(args.path)), "start": start, "stop": stop, "step": step,
+            "system": str(Path(args.path)), "ssd": d.ssp.ssd, "start": start, "stop": stop,
+            "step": step, "step_source": step_source, "scheme": scheme, "scheme_reason": why,
             "blocks": sorted(d.blocks), "t_reached": float(trace.t[-1]),
-            "signals": sorted(trace.signals)})
+            "end": trace.meta.get("end"), "signals": sorted(trace.signals)})
     print(f"hycosim run-ssp: {Path(args.path).name}: t = {start:g} .. {stop:g} s, step "
-          f"{step:g} s -> {args.out}")
+          f"{step:g} s ({step_source}), {scheme} -> {args.out}")
     return 0

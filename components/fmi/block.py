@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Discard, fmi2LastSuccessfulTime, fmi2Terminated
 
 from automaton.block import Block
 from automaton.exceptions import FMUError
@@ -67,12 +68,11 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
         self.port_variables: dict[str, dict[str, list[str]]] = {
             d: {p: [e.var.name if e.size == 1 else f"{e.var.name}[{e.k + 1}]" for e in es]
                 for p, es in m.items()} for d, m in (("inputs", ins), ("outputs", outs))}
-        self._in_groups, self._in_plan = self._plan(ins, is_input=True)
-        self._out_groups, self._out_plan = self._plan(outs, is_input=False)
+        self._split_plans(ins, outs)
         for port, dtype, _ in self._out_plan:
             self.y[port] = np.zeros(self.outputs[port], dtype=dtype)
         # inputs start at their start values (or the given ones) and may stay unconnected
-        for port, dtype, segs in self._in_plan:
+        for port, dtype, segs in self._plan(ins, is_input=True)[1]:
             self.u[port] = u = np.zeros(self.inputs[port], dtype=dtype)
             for g, gpos, ppos, _ in segs:
                 u[ppos] = g.np[gpos]
@@ -124,24 +124,26 @@ class FMUBlock(_FMUBase):
 
     def initialize(self, t0: float) -> None:
         fmu = self._instantiate(t0)
+        # fmi2DoStep without fmpy's checking wrapper (the status is checked in do_step)
+        self._do_step_raw = getattr(fmu, "_functions", {}).get("fmi2DoStep") or \
+            fmu.fmi2DoStep if self.fmi == 2 else None
         self._call(f"fmi{self.fmi}ExitInitializationMode", fmu.exitInitializationMode)
         self._condition = "running"
         self._t0 = t0
 
     def output(self, t: float) -> None:
-        self._live()
         if self.feedthrough:
             self._push_inputs()
         self._pull_outputs()
 
     def do_step(self, t: float, h: float) -> None:
-        fmu = self._live()
         self._push_inputs()
+        fmu = self._fmu
         if self.fmi == 2:
-            from fmpy.fmi2 import fmi2Discard, fmi2LastSuccessfulTime, fmi2Terminated
-
             try:
-                fmu.fmi2DoStep(fmu.component, t, h, 1)
+                status = self._do_step_raw(fmu.component, t, h, 1)
+                if status > 1:
+                    raise FMICallException("fmi2DoStep", status)
             except FMICallException as exc:
                 if exc.status != fmi2Discard:
                     self._call("fmi2DoStep", _reraise, exc)

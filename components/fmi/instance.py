@@ -190,6 +190,7 @@ class FMUInstance:
                 self._call("fmi3ExitConfigurationMode", fmu.exitConfigurationMode)
             self._set_values({k: v for k, v in self.parameters.items() if k not in structural})
             self._call("fmi3EnterInitializationMode", fmu.enterInitializationMode, None, t0)
+        self._bind_transfer(fmu)
         self._condition = "initialising"
         return fmu
 
@@ -226,6 +227,7 @@ class FMUInstance:
                                              and var.variability == "tunable")):
             raise ParameterError(f"`name`: {name!r} is a {var.variability} {var.causality}; "
                                  f"only inputs and tunable parameters can be set during a run.")
+        self._sent = False  # a port that maps it sets it again at the next transfer
         self._set_values({name: convert_value("value", var, self.fmi, value,
                                               self.size_of(var))})
 
@@ -283,6 +285,7 @@ class FMUInstance:
 
     def _restore_fmu_state(self, state) -> None:
         self._live()
+        self._sent = False  # the restored FMU holds the snapshot's inputs: send them again
         _, setst, free, _, deser = self._state_fns()
         if isinstance(state, _StateHandle):
             if state.owner() is not self or state.generation != self._key:

@@ -5,10 +5,13 @@ plan that moves the ports to and from the FMU in one Get/Set call per type.
 
 from __future__ import annotations
 
+import ctypes
 import re
 from typing import Any
 
 import numpy as np
+
+from fmpy.fmi1 import FMICallException
 
 from automaton.exceptions import ParameterError, did_you_mean
 
@@ -155,38 +158,138 @@ class FMUPorts:
         return list(groups.values()), plan
 
     # -- port transfer ------------------------------------------------------------------------
+    def _bind_transfer(self, fmu) -> None:
+        """Prepare the per-step transfer for the instance ``fmu``: one call of the FMU's
+        own ``fmi{2,3}{Get,Set}<Type>`` per type group with its arguments built once
+        (fmpy's checking wrappers are skipped: the status is checked here), and the
+        output ports as views into two buffers filled in turn, so a port's array stays
+        valid until the block's next output but one (the Block protocol) and no array
+        is allocated per step."""
+        self._set_calls = self._calls(fmu, "Set", self._in_groups)
+        self._get_calls = [self._calls(fmu, "Get", gs) for gs in self._out_sets]
+        self._flip = 0
+        self._sent = False  # the group buffers hold what the FMU has: nothing yet
+
+    def _calls(self, fmu, verb: str, groups) -> tuple:
+        out = []
+        for g in groups:
+            if g.n:
+                name = f"fmi{self.fmi}{verb}{g.info.fn}"
+                size = ctypes.c_size_t
+                args = (ctypes.c_void_p(fmu.component), g.vr, size(len(g.vars)), g.buf) + \
+                    ((size(g.n),) if self.fmi == 3 else ())
+                out.append((_unchecked(fmu, name), args, name))
+        return tuple(out)
+
+    def _bad_status(self, function: str, status: int) -> None:
+        """An FMI call of the transfer returned Discard, Error or Fatal: raise as the
+        chokepoint does (the instance freed, the FMU's log in the error)."""
+        self._call(function, _raise, FMICallException(function, status))
+
     def _push_inputs(self) -> None:
-        fmu = self._live()
+        if self._fmu is None:
+            self._live()
         u = self.u
-        for port, _, segs in self._in_plan:
+        # The group buffers hold the values the FMU was last given: inputs that have not
+        # changed since (an output pass after the step pass that set them, or a step after
+        # the output pass) are not sent again, so each input crosses once per step.
+        same = self._sent
+        for port, buf, i in self._in_scalars:
+            x = u[port][0]
+            if x != buf[i]:
+                buf[i] = x
+                same = False
+        if self._in_slow:
+            same = False
+        for port, _, segs in self._in_slow:
             val = u[port]
             for g, gpos, ppos, checks in segs:
                 x = val[ppos]
                 if checks is not None:
                     _check_input(self.name, port, x, checks, ppos)
                 g.np[gpos] = x
-        for g in self._in_groups:
-            if g.n:
-                self._group_call(fmu, "Set", g)
-
-    def _group_call(self, fmu, verb: str, g) -> None:
-        """``fmi{2,3}{Get,Set}<Type>`` of one variable group (FMI 3 also passes the
-        number of values, arrays included)."""
-        fn = f"fmi{self.fmi}{verb}{g.info.fn}"
-        args = (fmu.component, g.vr, len(g.vars), g.buf) + ((g.n,) if self.fmi == 3 else ())
-        self._call(fn, getattr(fmu, fn), *args)
+        if not same:
+            for fn, args, name in self._set_calls:
+                status = fn(*args)
+                if status > 1:  # fmiOK and fmiWarning pass
+                    self._bad_status(name, status)
+            self._sent = True
 
     def _pull_outputs(self) -> None:
-        fmu = self._live()
-        for g in self._out_groups:
-            if g.n:
-                self._group_call(fmu, "Get", g)
+        if self._fmu is None:
+            self._live()
+        self._flip = k = 1 - self._flip
+        for fn, args, name in self._get_calls[k]:
+            status = fn(*args)
+            if status > 1:
+                self._bad_status(name, status)
         y = self.y
-        for port, dtype, segs in self._out_plan:
+        for port, view in self._out_views[k]:
+            y[port] = view
+        for port, dtype, segs in self._out_slow[k]:  # gathered: ports of several types
             out = np.empty(self.outputs[port], dtype=dtype)
             for g, gpos, ppos, _ in segs:
                 out[ppos] = g.np[gpos]
             y[port] = out
+
+    def _split_plans(self, ins, outs) -> None:
+        """The transfer plans (see :meth:`_plan`) split into fast and general parts:
+        real-valued scalar inputs are set element by element into the group buffer;
+        an output port that is one contiguous run of one group buffer of its own dtype
+        is a view of it; every other port is gathered or scattered by its segments."""
+        self._in_groups, plan = self._plan(ins, is_input=True)
+        self._in_scalars, self._in_slow = [], []
+        for port, dtype, segs in plan:
+            if len(segs) == 1 and segs[0][3] is None and self.inputs[port] == 1 and \
+                    isinstance(segs[0][1], slice) and segs[0][0].buf._type_ is ctypes.c_double:
+                self._in_scalars.append((port, segs[0][0].buf, segs[0][1].start))
+            else:
+                self._in_slow.append((port, dtype, segs))
+        self._out_sets, self._out_views, self._out_slow = [], [], []
+        for _ in range(2):
+            groups, plan = self._plan(outs, is_input=False)
+            views, slow = [], []
+            for port, dtype, segs in plan:
+                g, gpos, ppos, _ = segs[0] if len(segs) == 1 else (None, None, None, None)
+                whole = isinstance(ppos, slice) and ppos == slice(0, self.outputs[port])
+                if g is not None and isinstance(gpos, slice) and whole and \
+                        g.np.dtype == np.dtype(dtype):
+                    views.append((port, g.np[gpos]))
+                else:
+                    slow.append((port, dtype, segs))
+            self._out_sets.append(groups)
+            self._out_views.append(views)
+            self._out_slow.append(slow)
+        self._out_plan = plan
+
+
+def _raise(exc):
+    raise exc
+
+
+def _unchecked(fmu, name: str):
+    """The FMU's own ``name`` returning its status, called with ctypes arguments of
+    the exact C types (built once in :meth:`FMUPorts._calls`): a function pointer of
+    the library fmpy loaded without ctypes' per-call argument conversion (half the
+    cost of a call); fmpy's wrapper, reporting the status, if that is not available."""
+    try:
+        fn = fmu.dll._FuncPtr((name, fmu.dll))
+    except (AttributeError, TypeError):
+        return _status_of(getattr(fmu, name))
+    fn.restype = ctypes.c_int
+    return fn
+
+
+def _status_of(wrapper):
+    """fmpy's checking wrapper of an FMI function as a function returning the status
+    (for an fmpy without the raw functions)."""
+    def call(*args):
+        try:
+            wrapper(*args)
+        except FMICallException as exc:
+            return exc.status
+        return 0
+    return call
 
 
 def _grouped(ports: dict[str, list[Element]]) -> dict[str, list[Element]]:

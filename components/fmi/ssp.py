@@ -194,7 +194,11 @@ class LinearTransform:
     offset: float = 0.0
 
     def __call__(self, v):
-        return self.factor * v + self.offset
+        if v.shape == (1,):  # a scalar connector (every SSP 1.0 one): no numpy arithmetic
+            out = np.empty(1)
+            out[0] = v.item() * self.factor + self.offset
+            return out
+        return v * self.factor + self.offset
 
 
 class ValueMapping:
