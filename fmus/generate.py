@@ -168,6 +168,8 @@ def md2(spec: ModelSpec) -> str:
         out += ['  <TypeDefinitions>', '    <SimpleType name="Level">', '      <Enumeration>']
         out += [f'        <Item name="{n}" value="{x}"/>' for n, x in LEVEL_ITEMS]
         out += ['      </Enumeration>', '    </SimpleType>', '  </TypeDefinitions>']
+    if spec.default_step is not None:
+        out.append(f'  <DefaultExperiment stepSize="{spec.default_step!r}"/>')
     out += ["  <ModelVariables>",
             (f'    <ScalarVariable name="time" valueReference="{spec.time_vr}" '
              'causality="independent" variability="continuous"><Real unit="s"/>'
@@ -226,6 +228,8 @@ def md3(spec: ModelSpec) -> str:
         out += ['  <TypeDefinitions>', '    <EnumerationType name="Level">']
         out += [f'      <Item name="{n}" value="{x}"/>' for n, x in LEVEL_ITEMS]
         out += ['    </EnumerationType>', '  </TypeDefinitions>']
+    if spec.default_step is not None:
+        out.append(f'  <DefaultExperiment stepSize="{spec.default_step!r}"/>')
     out += ["  <ModelVariables>",
             (f'    <Float64 name="time" valueReference="{spec.time_vr}" '
              'causality="independent" variability="continuous" unit="s"/>')]

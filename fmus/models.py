@@ -114,6 +114,8 @@ class ModelSpec:
     instantiation_token: str = ""
     #: more C sources (folders relative to fmus/, each compiled and on the include path)
     c_dirs: tuple[str, ...] = ()
+    #: the modelDescription's DefaultExperiment stepSize (None: no DefaultExperiment)
+    default_step: float | None = None
 
     @property
     def token(self) -> str:
@@ -242,7 +244,7 @@ def _crane() -> ModelSpec:
             description="direct feedthrough of the force into sensor.y[1] (m/N)"),
         Var("'h fixed'", 13, "Float64", "parameter", "fixed", 1e-3,
             description="Euler step of the co-simulation (s)")],
-        states=["body.x", "body.v"])
+        states=["body.x", "body.v"], default_step=1e-3)
 
 
 def _ctrl() -> ModelSpec:

@@ -610,7 +610,7 @@ def _step_annotation(top: ET.Element) -> tuple[float, str] | None:
 
 #: Names a tool annotation gives a fixed macro step under (see :func:`read_ssp`).
 STEP_NAMES = ("stepSize", "fixedStepSize", "baseStepSize", "macroStepSize",
-              "communicationStepSize", "communicationStepSize")
+              "communicationStepSize")
 
 
 @dataclass
