@@ -167,8 +167,9 @@ class Master:
 
         A block may end the run early by raising
         :class:`~automaton.exceptions.SimulationTerminated` (an FMU that asks to
-        stop): the trace returned then ends at the last communication point
-        before that time, and ``trace.meta["end"]`` holds ``reason``, ``t``,
+        stop): when it does so while stepping, the trace returned ends with a
+        sample at that time (the stopping block's outputs there, the others' held
+        from the last communication point); ``trace.meta["end"]`` holds ``reason``, ``t``,
         ``block`` and ``message`` (``{"reason": "completed", "t": t_stop}`` for a
         run that reached ``t_stop``, ``"stop requested"`` after :meth:`request_stop`).
 
@@ -270,6 +271,18 @@ class Master:
             # A block asked to end the run (e.g. an FMU's terminateSimulation): a clean
             # end, with the samples recorded so far and the reason in the end status.
             self._stop_requested = False
+            if current is not None and 0 < n_rec <= n_steps and \
+                    times[n_rec - 1] < stop.t <= times[n_rec - 1] + h * (1 + 1e-9):
+                # It stopped while stepping from the last sample: the trace ends with a
+                # sample at its termination time, holding its outputs there (set as it
+                # stopped) and the other blocks' outputs of the last communication point.
+                times[n_rec] = stop.t
+                for arr, y, p in rec:
+                    arr[n_rec] = y[p]
+                for a, marr, jarr in autos:
+                    marr[n_rec] = a.mode_index
+                    jarr[n_rec] = a.jump_count
+                n_rec += 1
             bar.close()
             self._finish(trace, autos)
             self._close(blocks)

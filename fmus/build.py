@@ -47,7 +47,7 @@ def _platform_dir(fmi: int) -> str:
     system = platform.system()
     if system != "Linux":
         raise HycosimError(f"building FMUs is supported on Linux only here; got {system}.")
-    if fmi == 2:
+    if fmi <= 2:
         return "linux64" if machine in ("x86_64", "amd64", "aarch64", "arm64") else "linux32"
     arch = {"amd64": "x86_64", "arm64": "aarch64"}.get(machine, machine)
     return f"{arch}-linux"
@@ -123,9 +123,9 @@ def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: 
     return target
 
 
-def _check_fmi(fmi) -> int:
-    if fmi not in (2, 3):
-        raise ParameterError(f"`fmi` must be 2 or 3; got {fmi!r}.")
+def _check_fmi(fmi, allowed=(2, 3)) -> int:
+    if fmi not in allowed:
+        raise ParameterError(f"`fmi` must be {' or '.join(map(str, allowed))}; got {fmi!r}.")
     return fmi
 
 
@@ -140,13 +140,17 @@ def build_fmu(fmi: int = 2, out: str | Path | None = None, cc: str | None = None
 
 def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
                 cc: str | None = None) -> Path:
-    """Compile and zip the model ``name`` of :data:`fmus.models.MODELS` for FMI ``fmi``;
-    return the path of ``<name>-fmi<fmi>.fmu`` in ``out`` (default ``fmus/build``)."""
+    """Compile and zip the model ``name`` of :data:`fmus.models.MODELS` for FMI ``fmi``
+    (1: FMI 1.0 co-simulation, 2, 3); return the path of ``<name>-fmi<fmi>.fmu`` in
+    ``out`` (default ``fmus/build``)."""
     if name not in MODELS:
         raise ParameterError(f"`name`: unknown test model {name!r}"
                              f"{did_you_mean(name, MODELS)}; models: {sorted(MODELS)}.")
-    _check_fmi(fmi)
+    _check_fmi(fmi, (1, 2, 3))
     spec = MODELS[name]
+    if fmi == 1 and not spec.cs:
+        raise ParameterError(f"`fmi` = 1 builds co-simulation FMUs; the model {name!r} is "
+                             f"model exchange only.")
     out = Path(out) if out is not None else BUILD_DIR
     here = Path(__file__).parent
     common = here / "common"
@@ -155,5 +159,5 @@ def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
     sources = [common / "store.c", common / f"fmi{fmi}.c", here / "models" / name / "model.c"]
     sources += [p for d in dirs for p in sorted(d.glob("*.c"))]
     return _package(out / f"{name}-fmi{fmi}.fmu", fmi, name, sources, [common, *dirs],
-                    generate.md2(spec) if fmi == 2 else generate.md3(spec), cc,
+                    {1: generate.md1, 2: generate.md2, 3: generate.md3}[fmi](spec), cc,
                     {"vars.h": h, "vars.c": c})

@@ -216,9 +216,10 @@ def test_an_fmu_that_asks_to_stop_ends_the_run_at_its_time_with_the_trace_kept(f
     assert end["t"] == 0.45 and end["block"] == "clock"
     assert "asked to terminate at t = 0.45 s" in end["message"]
     assert "stop_time 0.45 reached" in end["reason"]
-    assert np.allclose(tr.t, [0.0, 0.1, 0.2, 0.3, 0.4]) and tr["clock.x"][:, 0].tolist() == \
-        tr.t.tolist()
-    assert tr.meta["t_stop"] == 0.4
+    # the trace ends at the termination time, with the FMU's outputs there
+    assert np.allclose(tr.t, [0.0, 0.1, 0.2, 0.3, 0.4, 0.45]) and \
+        tr["clock.x"][:, 0].tolist() == tr.t.tolist()
+    assert tr.meta["t_stop"] == 0.45
     with pytest.raises(FMUError, match=r"is terminated at t = 0.45 s \(the FMU asked to stop\)"):
         b.output(0.5)
     full = simulate(Diagram([FMUBlock("clock", fmu("stopper", fmi))]), 0.1, 0.5)
@@ -439,7 +440,7 @@ def test_me_time_events_and_termination(fmu, fmi, solver):
     tr = simulate(Diagram([b]), 0.05, 2.0)
     assert tr.meta["end"]["t"] == pytest.approx(1.0, abs=1e-12)
     assert "stop_time 1 reached" in tr.meta["end"]["reason"]
-    assert tr.t[-1] == pytest.approx(0.95)
+    assert tr.t[-1] == pytest.approx(1.0)  # the termination time is the last sample
     assert np.allclose(b.event_times, [0.3, 0.6, 0.9, 1.0], rtol=0, atol=1e-12)
     assert np.allclose(tr["saw.x"][:, 0], tr.t - 0.3 * np.floor(tr.t / 0.3 + 1e-9), atol=1e-9)
     assert tr["saw.ticks"][:, 0].tolist() == np.floor(tr.t / 0.3 + 1e-9).tolist()

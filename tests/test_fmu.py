@@ -136,7 +136,8 @@ def test_model_exchange_only_and_wrong_version(tmp_path):
   numberOfContinuousStates="0" numberOfEventIndicators="0">
   <ModelVariables/>
 </fmiModelDescription>""")
-    with pytest.raises(FMUError, match=r"is an FMI 1.0 FMU; FMI 2.0 and 3.0 are supported"):
+    with pytest.raises(FMUError, match=r"is an FMI 1.0 model-exchange FMU; FMI 1.0 is "
+                                       r"supported for co-simulation only"):
         FMUBlock("q", v1)
 
 

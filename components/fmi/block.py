@@ -51,7 +51,7 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
         self.path = Path(path)
         md = read_description(self.path, self._interface)
         self.md = md
-        self.fmi = 3 if md.fmiVersion == "3.0" else 2
+        self.fmi = {"1.0": 1, "2.0": 2}.get(md.fmiVersion, 3)
         self._vars = {v.name: v for v in md.modelVariables}
         self.parameters: dict[str, Any] = {}
         given = dict(parameters or {})
@@ -127,7 +127,10 @@ class FMUBlock(_FMUBase):
         # fmi2DoStep without fmpy's checking wrapper (the status is checked in do_step)
         self._do_step_raw = getattr(fmu, "_functions", {}).get("fmi2DoStep") or \
             fmu.fmi2DoStep if self.fmi == 2 else None
-        self._call(f"fmi{self.fmi}ExitInitializationMode", fmu.exitInitializationMode)
+        if self.fmi == 1:
+            self._call("fmiInitializeSlave", fmu.initialize, t0)
+        else:
+            self._call(f"fmi{self.fmi}ExitInitializationMode", fmu.exitInitializationMode)
         self._condition = "running"
         self._t0 = t0
 
@@ -139,7 +142,19 @@ class FMUBlock(_FMUBase):
     def do_step(self, t: float, h: float) -> None:
         self._push_inputs()
         fmu = self._fmu
-        if self.fmi == 2:
+        if self.fmi == 1:
+            from fmpy.fmi1 import fmi1Discard, fmi1LastSuccessfulTime
+
+            try:
+                fmu.fmi1DoStep(fmu.component, t, h, 1)
+            except FMICallException as exc:
+                if exc.status != fmi1Discard:
+                    self._call("fmiDoStep", _reraise, exc)
+                # FMI 1.0 has no terminate flag: a Discard is the slave stopping early
+                t_end = self._call("fmiGetRealStatus", fmu.getRealStatus,
+                                   fmi1LastSuccessfulTime).value
+                self._terminated(t_end)
+        elif self.fmi == 2:
             try:
                 status = self._do_step_raw(fmu.component, t, h, 1)
                 if status > 1:

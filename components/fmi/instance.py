@@ -33,6 +33,7 @@ from fmpy.fmi1 import FMICallException
 
 from automaton.exceptions import FMUError, ParameterError, SimulationTerminated
 
+from .ports import _unchecked
 from .variables import convert_value, type_info
 
 __all__ = ["FMUInstance", "read_description"]
@@ -57,9 +58,12 @@ def read_description(path: str | Path, interface: str = "cs"):
         md = read_model_description(str(path), validate=False)
     except Exception as exc:
         raise FMUError(f"{str(path)!r}: the modelDescription cannot be read: {exc}") from None
-    if md.fmiVersion not in ("2.0", "3.0"):
-        raise FMUError(f"{str(path)!r} is an FMI {md.fmiVersion} FMU; FMI 2.0 and 3.0 are "
-                       f"supported.")
+    if md.fmiVersion not in ("1.0", "2.0", "3.0"):
+        raise FMUError(f"{str(path)!r} is an FMI {md.fmiVersion} FMU; FMI 1.0, 2.0 and 3.0 "
+                       f"are supported.")
+    if md.fmiVersion == "1.0" and (interface == "me" or md.coSimulation is None):
+        raise FMUError(f"{str(path)!r} is an FMI 1.0 model-exchange FMU; FMI 1.0 is supported "
+                       f"for co-simulation only (FMUBlock).")
     have = [k for k, a in (("co-simulation", md.coSimulation), ("model exchange",
                                                                 md.modelExchange),
                            ("scheduled execution", getattr(md, "scheduledExecution", None)))
@@ -147,7 +151,35 @@ class FMUInstance:
         caps = self.md.coSimulation if self._interface == "cs" else self.md.modelExchange
         kw = dict(guid=self.md.guid, unzipDirectory=self._unzipped,
                   modelIdentifier=caps.modelIdentifier, instanceName=self.name)
-        if self.fmi == 2:
+        if self.fmi == 1:
+            from fmpy import fmi1
+
+            self._fmu = fmu = self._call("load", fmi1.FMU1Slave, **kw)
+            # fmpy 0.3 declares the fmiStatus of several FMI 1.0 co-simulation functions
+            # (fmiDoStep, fmiInitializeSlave, fmiGet*Status, ...) as a char*: a status
+            # other than OK would be read as a string pointer (a crash) and never checked
+            for name, f in getattr(fmu, "_functions", {}).items():
+                if f.restype is ctypes.c_char_p and name not in ("fmi1GetTypesPlatform",
+                                                                 "fmi1GetVersion"):
+                    f.restype = ctypes.c_int
+            cb = fmi1.fmi1CallbackFunctions()
+            # FMI 1.0 passes the callbacks by value and names no environment: one logger
+            # per instance (a closure kept alive with the block)
+            cb.logger = fmi1.fmi1CallbackLoggerTYPE(
+                lambda comp, name, status, category, message: self._log(status, message))
+            cb.allocateMemory = fmi1.fmi1CallbackAllocateMemoryTYPE(fmi1.calloc)
+            cb.freeMemory = fmi1.fmi1CallbackFreeMemoryTYPE(fmi1.free)
+            self._callbacks = cb
+            self._call("fmiInstantiateSlave", fmu.instantiate, functions=cb,
+                       loggingOn=self.logging)
+            if not fmu.component:
+                self._fail("fmiInstantiateSlave returned NULL")
+                raise FMUError(f"FMU block {self.name!r} ({self.path.name}): "
+                               f"fmiInstantiateSlave failed", function="fmiInstantiateSlave",
+                               status="Error", log=self.log)
+            # start values before fmiInitializeSlave (FMUBlock.initialize calls it)
+            self._set_values(self.parameters)
+        elif self.fmi == 2:
             from fmpy import fmi2
 
             cls = fmi2.FMU2Slave if self._interface == "cs" else fmi2.FMU2Model
@@ -203,7 +235,11 @@ class FMUInstance:
                 (self._vars[name], val))
         for fn, items in by_fn.items():
             vrs = [v.valueReference for v, _ in items]
-            if fn == "String":
+            if fn == "String" and self.fmi == 1:
+                texts = (ctypes.c_char_p * len(vrs))(*[x.encode() for _, x in items])
+                self._status_call(fmu, "fmi1SetString", (ctypes.c_uint32 * len(vrs))(*vrs),
+                                  len(vrs), texts)
+            elif fn == "String":
                 self._call(f"fmi{self.fmi}SetString", fmu.setString, vrs,
                            [x for _, x in items])
             elif fn == "Binary":
@@ -213,10 +249,17 @@ class FMUInstance:
                 info = type_info(items[0][0].type, self.fmi)
                 vr = (ctypes.c_uint32 * len(vrs))(*vrs)
                 buf = (info.ctype * len(flat))(*flat)
-                setter = getattr(fmu, f"fmi{self.fmi}Set{fn}")
-                args = (fmu.component, vr, len(vrs), buf) + ((len(flat),) if self.fmi == 3
-                                                            else ())
-                self._call(f"fmi{self.fmi}Set{fn}", setter, *args)
+                self._status_call(fmu, f"fmi{self.fmi}Set{fn}", vr, len(vrs), buf,
+                                  *((len(flat),) if self.fmi == 3 else ()))
+
+    def _status_call(self, fmu, name: str, *args) -> None:
+        """``name(component, *args)`` through the FMU's own function (sizes as size_t),
+        its status checked as the chokepoint does."""
+        fn = _unchecked(fmu, name)
+        status = fn(ctypes.c_void_p(fmu.component),
+                    *[ctypes.c_size_t(a) if isinstance(a, int) else a for a in args])
+        if status > 1:
+            self._call(name, _reraise, FMICallException(name, status))
 
     def set_value(self, name: str, value) -> None:
         """Set a variable now (a tunable parameter or input between steps, any
@@ -245,10 +288,8 @@ class FMUInstance:
         info = type_info(var.type, self.fmi)
         n = self.size_of(var)
         buf = (info.ctype * n)()
-        getter = getattr(fmu, f"fmi{self.fmi}Get{info.fn}")
-        args = (fmu.component, (ctypes.c_uint32 * 1)(*vr), 1, buf) + ((n,) if self.fmi == 3
-                                                                     else ())
-        self._call(f"fmi{self.fmi}Get{info.fn}", getter, *args)
+        self._status_call(fmu, f"fmi{self.fmi}Get{info.fn}", (ctypes.c_uint32 * 1)(*vr), 1,
+                          buf, *((n,) if self.fmi == 3 else ()))
         return [bool(x) for x in buf] if var.type == "Boolean" else list(buf)
 
     # -- rollback -----------------------------------------------------------------------------
@@ -267,6 +308,10 @@ class FMUInstance:
     def _fmu_state(self):
         """The FMU state as bytes (serialised; the FMU's own copy freed at once) or,
         for an FMU that cannot serialise, a handle that frees it when discarded."""
+        if self.fmi == 1:
+            raise NotImplementedError(f"the FMU {self.path.name!r} is an FMI 1.0 FMU: FMI 1.0 "
+                                      f"has no FMU state to get and set (no rollback, so no "
+                                      f"event location across it).")
         if not self.can_rollback:
             raise NotImplementedError(f"the FMU {self.path.name!r} cannot get and set its "
                                       f"state (canGetAndSetFMUstate is false).")
@@ -308,6 +353,10 @@ class FMUInstance:
     def _terminated(self, t_end: float) -> None:
         """The FMU asked to stop at ``t_end``: free it and tell the master."""
         reason = next((m for m in reversed(self.log) if "terminat" in m.lower()), "")
+        try:  # the outputs at the termination time: the trace's last sample
+            self._pull_outputs()
+        except Exception:  # noqa: BLE001 - an FMU that refuses keeps its last outputs
+            pass
         self.close()
         self._condition = f"terminated at t = {t_end:.9g} s (the FMU asked to stop)"
         raise SimulationTerminated(f"the FMU {self.path.name!r} of block {self.name!r} asked "

@@ -105,6 +105,8 @@ class FMUPorts:
             return False
         if any(self._vars[n].causality == "parameter" for n in in_vars):
             return True
+        if self.fmi == 1:  # FMI 1.0 co-simulation declares no output dependencies
+            return True
         out_vars = {e.var.name for es in outs.values() for e in es}
         for u in self.md.outputs:
             if u.variable.name not in out_vars:
@@ -272,8 +274,10 @@ def _unchecked(fmu, name: str):
     the exact C types (built once in :meth:`FMUPorts._calls`): a function pointer of
     the library fmpy loaded without ctypes' per-call argument conversion (half the
     cost of a call); fmpy's wrapper, reporting the status, if that is not available."""
+    # fmpy's function for ``name`` knows its C symbol (FMI 1.0: "<model>_fmiGetReal")
+    symbol = getattr(getattr(fmu, "_functions", {}).get(name), "__name__", name)
     try:
-        fn = fmu.dll._FuncPtr((name, fmu.dll))
+        fn = fmu.dll._FuncPtr((symbol, fmu.dll))
     except (AttributeError, TypeError):
         return _status_of(getattr(fmu, name))
     fn.restype = ctypes.c_int

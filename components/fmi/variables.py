@@ -1,4 +1,4 @@
-"""FMI variables as typed values: the type table of FMI 2.0 and 3.0, array sizes,
+"""FMI variables as typed values: the type table of FMI 1.0, 2.0 and 3.0, array sizes,
 element names (``u[2]``), conversion and checking of values by the variable's
 type, and the transfer buffers that move a block's ports to and from the FMU.
 
@@ -68,20 +68,22 @@ class TypeInfo:
 def type_info(type_name: str, fmi: int) -> TypeInfo:
     """The :class:`TypeInfo` of an fmpy variable type under FMI ``fmi``."""
     if type_name in ("Real", "Float64"):
-        return TypeInfo(type_name, "Real" if fmi == 2 else "Float64", ctypes.c_double)
+        return TypeInfo(type_name, "Real" if fmi <= 2 else "Float64", ctypes.c_double)
     if type_name == "Float32":
         return TypeInfo(type_name, "Float32", ctypes.c_float)
     if type_name == "Boolean":
-        return TypeInfo(type_name, "Boolean", ctypes.c_int32 if fmi == 2 else ctypes.c_bool,
+        # fmi1Boolean is a char, fmi2Boolean an int, fmi3Boolean a bool
+        ctype = {1: ctypes.c_int8, 2: ctypes.c_int32}.get(fmi, ctypes.c_bool)
+        return TypeInfo(type_name, "Boolean", ctype,
                         0.0, 2.0, True)
     if type_name in ("String", "Binary"):
         return TypeInfo(type_name, type_name, None)
     if type_name == "Enumeration":
-        signed, bits = (True, 32) if fmi == 2 else (True, 64)
-        fn = "Integer" if fmi == 2 else "Int64"
+        signed, bits = (True, 32) if fmi <= 2 else (True, 64)
+        fn = "Integer" if fmi <= 2 else "Int64"
     elif type_name in _INT_BITS:
         signed, bits = _INT_BITS[type_name]
-        fn = "Integer" if fmi == 2 else type_name
+        fn = "Integer" if fmi <= 2 else type_name
     else:
         raise ParameterError(f"the FMI type {type_name!r} is not supported (clocks are not "
                              f"signals).")
