@@ -135,7 +135,9 @@ class Diagram:
         if dport not in db.inputs:
             raise WiringError(f"`dst`: block {dname!r} has no input port {dport!r}"
                               f"{did_you_mean(dport, db.inputs)}.")
-        arr = np.atleast_1d(np.asarray(value, dtype=float))
+        # a port of objects (an FMU's String/Binary) keeps them; others are floats
+        kind = object if getattr(db.u.get(dport), "dtype", None) == np.dtype(object) else float
+        arr = np.atleast_1d(np.asarray(value, dtype=kind))
         shape = port_shape(db.inputs[dport])
         if arr.shape != shape:
             raise WiringError(f"size mismatch for fixed input {dst}: expected shape "

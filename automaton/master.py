@@ -205,8 +205,10 @@ class Master:
         check = _OutputCheck(blocks) if self.check_outputs else None
 
         times = t0 + h * np.arange(n_steps + 1)
-        trace = Trace(times, {a: np.zeros((n_steps + 1, *shape))
-                              for a, _, _, shape in self._record})
+        # a port whose array holds objects (an FMU's String/Binary) records objects
+        trace = Trace(times, {a: np.zeros((n_steps + 1, *shape)) if _numeric(y[p]) else
+                              np.empty((n_steps + 1, *shape), dtype=object)
+                              for a, y, p, shape in self._record})
         rec = [(trace.signals[a], y, p) for a, y, p, _ in self._record]
         for a in self._automata:
             # A family of N instances records (K, N) modes and jump counters.
@@ -427,6 +429,11 @@ class Master:
                                         j.j))
 
 
+def _numeric(v) -> bool:
+    """False for a port's array of Python objects (str, bytes), True otherwise."""
+    return getattr(v, "dtype", None) != np.dtype(object)
+
+
 class _Transformed:
     """A source's outputs as a transformed wire reads them: ``w[port]`` is
     ``transform(y[port])``, so every wiring statement (``u[ip] = y[op]``) applies a
@@ -458,7 +465,9 @@ class _OutputCheck:
 
     def __init__(self, blocks: list[Block], kernel: str = "auto"):
         self.blocks = blocks
-        self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()]
+        # ports of objects (an FMU's strings) cannot be non-finite: not checked
+        self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()
+                      if _numeric(b.y.get(p))]
         self._lib = choose(kernel, check_kernel)
         if self._lib is not None:
             self._pairs = [(b.y, p) for b, p, _ in self.ports]

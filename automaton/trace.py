@@ -243,6 +243,11 @@ class Trace:
         path = Path(path)
         arrays: dict[str, np.ndarray] = {"t": self.t}
         arrays.update(self.signals)
+        for n, v in self.signals.items():
+            if v.dtype == object:  # String/Binary ports: numpy text, which loads unpickled
+                # (bytes as numpy bytes_, which drop trailing NUL bytes)
+                arrays[n] = np.array(v.tolist(), dtype=bytes if v.size and
+                                     isinstance(v.flat[0], bytes) else str)
         for n, v in self.modes.items():
             arrays[f"{n}.mode"] = v
         for n, v in self.jump_counts.items():

@@ -48,12 +48,16 @@ def test_fmi1_termination_ends_the_trace_at_its_time(fmi1):
 def test_fmi1_types_strings_and_what_fmi1_cannot_do(fmi1):
     b = FMUBlock("t", fmi1["types"], parameters={"p_String": "set before init",
                                                  "p_Boolean": False})
-    assert set(b.inputs) == {"u_Float64", "u_Int32", "u_Boolean"}
+    assert set(b.inputs) == {"u_Float64", "u_Int32", "u_Boolean", "u_String"}
     d = Diagram([b])
     d.set_input("t.u_Int32", [-7])
     d.set_input("t.u_Boolean", [1])
+    d.set_input("t.u_String", ["a string port"])
     tr = Master(d, 0.1).run(0.2)
     assert tr["t.y_Int32"][:, 0].tolist() == [-7.0] * 3
+    assert tr["t.y_String"].dtype == object
+    assert tr["t.y_String"][:, 0].tolist() == ["a string port"] * 3
+    assert tr["t.q_String"][:, 0].tolist() == ["set before init"] * 3
     assert tr["t.y_Boolean"][:, 0].tolist() == [1.0] * 3 and tr["t.q_Boolean"][0, 0] == 0.0
     b.initialize(0.0)
     assert b.get_value("q_String") == "set before init"

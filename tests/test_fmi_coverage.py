@@ -58,17 +58,24 @@ def test_every_type_round_trips_as_input_output_and_parameter(fmu, fmi, typ):
         b = FMUBlock("t", path, parameters={f"p_{typ}": val})
         b.initialize(0.0)
         if typ in ("String", "Binary"):
-            # not signals: set and read as values; as a parameter through `parameters`
-            assert f"u_{typ}" not in b.inputs and f"u_{typ}" in b.non_signals
+            # ports of one str / bytes (object arrays), values, and parameters
+            assert b.inputs[f"u_{typ}"] == 1 and f"u_{typ}" not in b.non_signals
             b.set_value(f"u_{typ}", val)
             assert b.get_value(f"y_{typ}") == val
             assert b.get_value(f"q_{typ}") == val
+            b.u[f"u_{typ}"] = np.array([val], dtype=object)  # the port sends it each step
             b.do_step(0.0, 0.1)
             assert b.get_value(f"y_{typ}") == val
+            b.u[f"u_{typ}"] = np.array([val[::-1]], dtype=object)
+            b.output(0.1)
+            y = b.y[f"y_{typ}"]
+            assert y.dtype == object and y.tolist() == [val[::-1]]
+            assert b.y[f"q_{typ}"].tolist() == [val]
         else:
             assert b.feedthrough
             for p in b.inputs:
-                b.u[p] = np.zeros(b.inputs[p], dtype=_DTYPE.get(p[2:], float))
+                if p[2:] not in ("String", "Binary"):  # these keep their start values
+                    b.u[p] = np.zeros(b.inputs[p], dtype=_DTYPE.get(p[2:], float))
             b.u[f"u_{typ}"] = np.array([val], dtype=_DTYPE.get(typ, float))
             b.output(0.0)
             y, q = b.y[f"y_{typ}"], b.y[f"q_{typ}"]
@@ -162,9 +169,9 @@ def test_type_errors_are_caught_when_the_block_is_built(fmu, fmi):
             FMUBlock("t", path, parameters={name: value})
     b = FMUBlock("t", path, parameters={"p_Enumeration": "high"})  # an item name
     assert b.parameters["p_Enumeration"] == [5]
-    with pytest.raises(ParameterError, match=r"'u_String' is a String variable; String "
-                                             r"variables are not signals"):
-        FMUBlock("t", path, inputs={"s": "u_String"})
+    with pytest.raises(ParameterError, match=r"port 's' mixes String/Binary variables with "
+                                             r"others; a String or Binary port maps one"):
+        FMUBlock("t", path, inputs={"s": ["u_String", "u_Float64"]})
     # an input value the type cannot hold is an error naming port, variable and type
     b = FMUBlock("t", path, inputs={"i": "u_Int32", "e": "u_Enumeration"})
     b.initialize(0.0)

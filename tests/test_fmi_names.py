@@ -19,7 +19,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from automaton import Affine, AlgebraicLoopError, Diagram, Master, ParameterError, WiringError
+from automaton import (Affine, AlgebraicLoopError, Diagram, Master, ParameterError,
+                       SimulationError, WiringError)
 from components.fmi import FMUBlock, read_ssp
 from components.fmi.ssp import LinearTransform, ValueMapping
 from fmus.build import build_model
@@ -348,3 +349,32 @@ def test_value_mapping():
     m = ValueMapping({1: 10, 2: 20})
     assert m(np.array([0.0, 1.0, 2.0])).tolist() == [0.0, 10.0, 20.0]
     assert m == ValueMapping({1.0: 10.0, 2.0: 20.0}) and "ValueMapping" in repr(m)
+
+
+def test_string_and_binary_ports_appear_in_the_trace(tmp_path):
+    """FMI 3 String and Binary variables are ports of one str / bytes: wired from one
+    FMU to another, recorded as object arrays, saved to .npz (numpy text) and CSV."""
+    from automaton.trace import Trace
+
+    path = build_model("types", 3, tmp_path)
+    a, b = FMUBlock("a", path), FMUBlock("b", path)
+    assert a.inputs["u_String"] == 1 and a.u["u_Binary"].tolist() == [b"\x00"]
+    d = Diagram([a, b])
+    d.set_input("a.u_String", ["from a"])
+    d.set_input("a.u_Binary", [b"\xca\x00\xfe"])
+    d.connect("a.y_String", "b.u_String")
+    d.connect("a.y_Binary", "b.u_Binary")
+    tr = Master(d, 0.1, record=["b.y_String", "b.y_Binary", "a.q_String", "a.y_Float64"]
+                ).run(0.2)
+    assert tr["b.y_String"].dtype == object and tr["b.y_String"][:, 0].tolist() == ["from a"] * 3
+    assert tr["b.y_Binary"][:, 0].tolist() == [b"\xca\x00\xfe"] * 3
+    assert tr["a.q_String"][:, 0].tolist() == ["start"] * 3
+    back = Trace.load_npz(tr.save_npz(tmp_path / "t.npz"))
+    assert back["b.y_String"][:, 0].tolist() == ["from a"] * 3
+    assert back["b.y_Binary"][:, 0].tolist() == [b"\xca\x00\xfe"] * 3
+    assert "from a" in tr.save_csv(tmp_path / "t.csv").read_text()
+    with pytest.raises(SimulationError, match=r"block 'c'.*'u_String' is a String variable; "
+                                              r"got np\.float64\(3\.0\)"):
+        d2 = Diagram([FMUBlock("c", path)])
+        d2.blocks["c"].u["u_String"] = np.array([3.0])
+        Master(d2, 0.1).run(0.1)

@@ -71,16 +71,28 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
         self._split_plans(ins, outs)
         for port, dtype, _ in self._out_plan:
             self.y[port] = np.zeros(self.outputs[port], dtype=dtype)
+        for port, var in self._text_out:
+            self.y[port] = np.array(["" if var.type == "String" else b""], dtype=object)
+        for port, var in self._text_in:
+            start = self.parameters.get(var.name, var.start)
+            if var.type == "Binary" and isinstance(start, str):
+                start = bytes.fromhex(start)
+            self.u[port] = np.array([start if start is not None else
+                                     "" if var.type == "String" else b""], dtype=object)
         # inputs start at their start values (or the given ones) and may stay unconnected
-        for port, dtype, segs in self._plan(ins, is_input=True)[1]:
+        for port, dtype, segs in self._plan({p: es for p, es in ins.items()
+                                             if p not in dict(self._text_in)},
+                                            is_input=True)[1]:
             self.u[port] = u = np.zeros(self.inputs[port], dtype=dtype)
             for g, gpos, ppos, _ in segs:
                 u[ppos] = g.np[gpos]
         self.optional_inputs = frozenset(
             p for p, es in ins.items()
             if all(e.var.start is not None or e.var.name in self.parameters for e in es))
+        #: inputs and outputs that are not ports (clocks, String/Binary arrays)
         self.non_signals = sorted(v.name for v in md.modelVariables
-                                  if not is_signal(v) and v.causality in ("input", "output"))
+                                  if v.causality in ("input", "output") and not is_signal(v)
+                                  and v.name not in ins and v.name not in outs)
         self.logging = logging
         self.log: list[str] = []
         self._fmu = None

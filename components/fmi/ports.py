@@ -15,7 +15,8 @@ from fmpy.fmi1 import FMICallException
 
 from automaton.exceptions import ParameterError, did_you_mean
 
-from .variables import Element, Group, convert_value, enum_values, is_signal, type_info
+from .variables import (Element, Group, convert_value, enum_values, is_signal, is_text,
+                        type_info)
 
 __all__ = ["FMUPorts"]
 
@@ -70,11 +71,12 @@ class FMUPorts:
             raise ParameterError(f"`{param}`: {base!r} is {_a(var.causality)} "
                                  f"{var.causality} ({var.variability}) of the FMU, not an "
                                  f"{causalities[0]}{extra}.")
-        if not is_signal(var):
-            raise ParameterError(f"`{param}`: {base!r} is a {var.type} variable; {var.type} "
-                                 f"variables are not signals: use set_value()/get_value() "
-                                 f"or `parameters`.")
         n = self.size_of(var)
+        if not (is_signal(var) or is_text(var) and n == 1):
+            what = "variables are not signals" if not is_text(var) else \
+                "arrays are not ports (scalar ones are)"
+            raise ParameterError(f"`{param}`: {base!r} is a {var.type} variable; {var.type} "
+                                 f"{what}: use set_value()/get_value() or `parameters`.")
         if not k:
             return [Element(var, i, n) for i in range(n)]
         if not 1 <= k <= n:
@@ -86,7 +88,8 @@ class FMUPorts:
                    group: bool = False) -> dict[str, list[Element]]:
         if mapping is None:
             out = {v.name: self._elements(param, v.name, causalities)
-                   for v in self._vars.values() if v.causality in causalities and is_signal(v)}
+                   for v in self._vars.values() if v.causality in causalities and
+                   (is_signal(v) or is_text(v) and self.size_of(v) == 1)}
             return _grouped(out) if group else out
         out = {}
         for port, names in mapping.items():
@@ -171,6 +174,7 @@ class FMUPorts:
         self._get_calls = [self._calls(fmu, "Get", gs) for gs in self._out_sets]
         self._flip = 0
         self._sent = False  # the group buffers hold what the FMU has: nothing yet
+        self._text_sent: dict[str, Any] = {}
 
     def _calls(self, fmu, verb: str, groups) -> tuple:
         out = []
@@ -196,6 +200,14 @@ class FMUPorts:
         # changed since (an output pass after the step pass that set them, or a step after
         # the output pass) are not sent again, so each input crosses once per step.
         same = self._sent
+        if self._text_in:
+            if not same:
+                self._text_sent.clear()
+            for port, var in self._text_in:
+                x = u[port][0]
+                if self._text_sent.get(port, self) != x:
+                    self._set_values({var.name: convert_value(port, var, self.fmi, x, 1)})
+                    self._text_sent[port] = x
         for port, buf, i in self._in_scalars:
             x = u[port][0]
             if x != buf[i]:
@@ -228,6 +240,10 @@ class FMUPorts:
         y = self.y
         for port, view in self._out_views[k]:
             y[port] = view
+        for port, var in self._text_out:  # a fresh object array: str and bytes are immutable
+            out = np.empty(1, dtype=object)
+            out[0] = self.get_value(var.name)
+            y[port] = out
         for port, dtype, segs in self._out_slow[k]:  # gathered: ports of several types
             out = np.empty(self.outputs[port], dtype=dtype)
             for g, gpos, ppos, _ in segs:
@@ -239,6 +255,16 @@ class FMUPorts:
         real-valued scalar inputs are set element by element into the group buffer;
         an output port that is one contiguous run of one group buffer of its own dtype
         is a view of it; every other port is gathered or scattered by its segments."""
+        self._text_in, self._text_out = [
+            [(p, es[0].var) for p, es in ports.items() if is_text(es[0].var)]
+            for ports in (ins, outs)]
+        for kind, ports in (("inputs", ins), ("outputs", outs)):
+            for p, es in ports.items():
+                if len({is_text(e.var) for e in es}) > 1 or is_text(es[0].var) and len(es) > 1:
+                    raise ParameterError(f"`{kind}`: port {p!r} mixes String/Binary variables "
+                                         f"with others; a String or Binary port maps one.")
+        ins = {p: es for p, es in ins.items() if not is_text(es[0].var)}
+        outs = {p: es for p, es in outs.items() if not is_text(es[0].var)}
         self._in_groups, plan = self._plan(ins, is_input=True)
         self._in_scalars, self._in_slow = [], []
         for port, dtype, segs in plan:

@@ -13,9 +13,10 @@ elements are all Int64 (or all UInt64) carries an int64 (uint64) array, so
 64-bit values pass exactly; other ports carry float arrays. Values sent to the
 FMU are converted by the variable's type: Float32 rounds; integer kinds,
 Boolean and Enumeration must be exact members of the type (an error otherwise).
-String and Binary variables are not signals: they are parameters (``str`` /
-``bytes``) and are read and written with ``FMUBlock.get_value`` /
-``set_value``.
+String and Binary variables are ports too (scalar ones): their arrays are numpy
+object arrays of one ``str`` / ``bytes`` (recorded as such in the trace), set and
+read through the FMU's String/Binary functions; they can also be parameters and
+are read and written with ``FMUBlock.get_value`` / ``set_value``.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 
 from automaton.exceptions import ParameterError
 
-__all__ = ["Element", "Group", "TypeInfo", "convert_value", "enum_values", "is_signal",
+__all__ = ["Element", "Group", "TypeInfo", "convert_value", "enum_values", "is_signal", "is_text",
            "type_info"]
 
 _INT_BITS = {"Int8": (True, 8), "UInt8": (False, 8), "Int16": (True, 16), "UInt16": (False, 16),
@@ -93,8 +94,13 @@ def type_info(type_name: str, fmi: int) -> TypeInfo:
 
 
 def is_signal(var) -> bool:
-    """Whether ``var`` can be a signal (every type but String, Binary and Clock)."""
+    """Whether ``var`` can be a numeric signal (every type but String, Binary and Clock)."""
     return var.type not in ("String", "Binary", "Clock")
+
+
+def is_text(var) -> bool:
+    """Whether ``var`` is a String or Binary variable (a port of ``str`` / ``bytes``)."""
+    return var.type in ("String", "Binary")
 
 
 def enum_values(var) -> set[int] | None:
