@@ -347,4 +347,5 @@ def test_a_block_that_asks_to_terminate_ends_the_run_with_status_and_exit_4(tmp_
                               "fuel empty")
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "terminated" and s["end"]["reason"] == "fuel empty"
-    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(0.3)
+    # the last sample is at the termination time (issue 23), the others' outputs held
+    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(0.31)
