@@ -227,6 +227,8 @@ def md2(spec: ModelSpec) -> str:
             inner += f' derivative="{index[v.derivative]}"'
         if v.unit:
             inner += f" unit={quoteattr(v.unit)}"
+        if v.min is not None:
+            inner += f' min="{v.min!r}"'
         out.append(f"    <ScalarVariable {attrs}><{_FMI2_NAME[v.type]}{inner}/></ScalarVariable>")
     out += ["  </ModelVariables>", "  <ModelStructure>"]
     outs = [v for v in vs if v.causality == "output"]
@@ -283,6 +285,8 @@ def md3(spec: ModelSpec) -> str:
             attrs += f' derivative="{vr[v.derivative]}"'
         if v.unit:
             attrs += f" unit={quoteattr(v.unit)}"
+        if v.min is not None:
+            attrs += f' min="{v.min!r}"'
         children = []
         if v.start is not None:
             if v.type in ("String", "Binary"):

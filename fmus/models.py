@@ -99,6 +99,7 @@ class Var:
     unit: str | None = None
     vr2: int | None = None  #: FMI 2 value reference when it differs (unique per type only)
     depends: tuple[str, ...] = ()  #: inputs this output depends on directly (besides copy_of)
+    min: float | None = None  #: the declared minimum (a Float64 attribute)
 
 
 @dataclass(frozen=True)
@@ -259,7 +260,8 @@ def _ctrl() -> ModelSpec:
 
 
 def _quadrotor() -> ModelSpec:
-    vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u)
+    vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u,
+              min=1e-9 if n == "h_internal" else None)  # a zero sub-step never ends
           for n, vr, c, v, s, u, d in QUADROTOR_VARIABLES if c != "independent"]
     return ModelSpec("quadrotor", "hycosim D1 quadrotor plant, RK4 inside doStep", vs,
                      time_vr=999, instantiation_token=QUADROTOR_TOKEN, c_dirs=("quadrotor",))

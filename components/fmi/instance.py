@@ -36,14 +36,61 @@ from automaton.exceptions import FMUError, ParameterError, SimulationTerminated
 from .ports import _unchecked
 from .variables import convert_value, type_info
 
-__all__ = ["FMUInstance", "read_description"]
+__all__ = ["MAX_COMPRESSION_RATIO", "MAX_MODEL_DESCRIPTION_BYTES", "MAX_UNPACKED_BYTES",
+           "FMUInstance", "check_archive", "read_description"]
 
 _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
+#: Limits an FMU archive must keep before anything is extracted or parsed: the total
+#: unpacked size, the compression ratio of any entry larger than 1 MiB (a zip bomb
+#: unpacks a thousand times or more), and the modelDescription's size.
+MAX_UNPACKED_BYTES = 2 * 2**30
+MAX_COMPRESSION_RATIO = 200.0
+MAX_MODEL_DESCRIPTION_BYTES = 32 * 2**20
+
+
+def check_archive(path: str | Path) -> None:
+    """Refuse an FMU archive before extraction: an entry whose path is absolute, holds
+    a backslash, a drive or ``..``; more than :data:`MAX_UNPACKED_BYTES` unpacked; an
+    entry that unpacks more than :data:`MAX_COMPRESSION_RATIO` times its packed size;
+    a modelDescription.xml above :data:`MAX_MODEL_DESCRIPTION_BYTES` or missing. Each
+    is one :class:`~automaton.exceptions.FMUError` naming the FMU and the entry."""
+    path = Path(path)
+    where = f"the FMU {str(path)!r}"
+    try:
+        with zipfile.ZipFile(path) as z:
+            infos = z.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise FMUError(f"{where} is not a readable zip archive: {exc}") from None
+    total = 0
+    for info in infos:
+        name = info.filename
+        parts = name.split("/")
+        if name.startswith("/") or "\\" in name or ".." in parts or \
+                (len(name) > 1 and name[1] == ":"):
+            raise FMUError(f"{where}: the entry {name!r} is not a relative path inside the "
+                           f"archive (absolute, a drive, a backslash or '..').")
+        total += info.file_size
+        if info.file_size > 2**20 and \
+                info.file_size > MAX_COMPRESSION_RATIO * max(info.compress_size, 1):
+            raise FMUError(f"{where}: the entry {name!r} unpacks {info.file_size} bytes from "
+                           f"{info.compress_size} (more than {MAX_COMPRESSION_RATIO:g} times: "
+                           f"a zip bomb?); refused before extraction.")
+        if name == "modelDescription.xml" and info.file_size > MAX_MODEL_DESCRIPTION_BYTES:
+            raise FMUError(f"{where}: the entry 'modelDescription.xml' has {info.file_size} "
+                           f"bytes, more than MAX_MODEL_DESCRIPTION_BYTES = "
+                           f"{MAX_MODEL_DESCRIPTION_BYTES}; refused before parsing.")
+    if total > MAX_UNPACKED_BYTES:
+        raise FMUError(f"{where} unpacks {total} bytes, more than MAX_UNPACKED_BYTES = "
+                       f"{MAX_UNPACKED_BYTES}; refused before extraction.")
+    if "modelDescription.xml" not in {i.filename for i in infos}:
+        raise FMUError(f"{str(path)!r} is not an FMU: it has no modelDescription.xml.")
+
 def read_description(path: str | Path, interface: str = "cs"):
-    """Check that ``path`` is an FMI 2.0/3.0 FMU with the ``interface`` ('cs' for
+    """Check that ``path`` is an FMI 1.0/2.0/3.0 FMU with the ``interface`` ('cs' for
     co-simulation, 'me' for model exchange, 'any' for either); return fmpy's
-    ModelDescription."""
+    ModelDescription. The archive is checked (:func:`check_archive`) before its
+    modelDescription is read."""
     from fmpy import read_model_description
 
     path = Path(path)
@@ -51,9 +98,7 @@ def read_description(path: str | Path, interface: str = "cs"):
         raise ParameterError(f"`path`: the FMU {str(path)!r} does not exist.")
     if not zipfile.is_zipfile(path):
         raise FMUError(f"{str(path)!r} is not an FMU: it is not a zip archive.")
-    with zipfile.ZipFile(path) as z:
-        if "modelDescription.xml" not in z.namelist():
-            raise FMUError(f"{str(path)!r} is not an FMU: it has no modelDescription.xml.")
+    check_archive(path)
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:
@@ -147,7 +192,13 @@ class FMUInstance:
         self._release()
         self.log = []
         self._condition = "being initialised"
-        self._unzipped = extract(str(self.path))
+        check_archive(self.path)  # the file may have changed since the block was built
+        try:
+            self._unzipped = extract(str(self.path))
+        except Exception as exc:  # fmpy's own refusals, in our error type
+            self._condition = "not initialised (extraction failed)"
+            raise FMUError(f"FMU block {self.name!r}: the FMU {str(self.path)!r} cannot be "
+                           f"extracted: {exc}", function="extract", status="Error") from None
         caps = self.md.coSimulation if self._interface == "cs" else self.md.modelExchange
         kw = dict(guid=self.md.guid, unzipDirectory=self._unzipped,
                   modelIdentifier=caps.modelIdentifier, instanceName=self.name)

@@ -160,7 +160,24 @@ def convert_value(param: str, var, fmi: int, value, size: int):
             out.append(xi)
         else:
             out.append(float(x))
+    _within_declared(where, var, out)
     return out
+
+
+def _within_declared(where: str, var, values) -> None:
+    """The ``min`` / ``max`` the modelDescription declares for ``var``, if any."""
+    for bound, bad in (("min", lambda x, b: x < b), ("max", lambda x, b: x > b)):
+        raw = getattr(var, bound, None)
+        if raw is None or var.type == "Enumeration":
+            continue
+        try:
+            b = float(raw)
+        except ValueError:
+            continue
+        for x in values:
+            if bad(x, b):
+                raise ParameterError(where + f"variable declared with {bound}={raw}; got "
+                                     f"{x!r}.")
 
 
 @dataclass
