@@ -33,7 +33,7 @@ from fmpy.fmi1 import FMICallException
 
 from automaton.exceptions import FMUError, ParameterError, SimulationTerminated
 
-from .ports import _unchecked
+from .ports import _reraise, _unchecked
 from .variables import convert_value, type_info
 
 __all__ = ["MAX_COMPRESSION_RATIO", "MAX_MODEL_DESCRIPTION_BYTES", "MAX_UNPACKED_BYTES",
@@ -461,6 +461,3 @@ class _StateHandle:
             except Exception:  # noqa: BLE001
                 pass
 
-
-def _reraise(exc):
-    raise exc

@@ -165,7 +165,7 @@ class FMUPorts:
     # -- port transfer ------------------------------------------------------------------------
     def _bind_transfer(self, fmu) -> None:
         """Prepare the per-step transfer for the instance ``fmu``: one call of the FMU's
-        own ``fmi{2,3}{Get,Set}<Type>`` per type group with its arguments built once
+        own ``fmi{1,2,3}{Get,Set}<Type>`` per type group with its arguments built once
         (fmpy's checking wrappers are skipped: the status is checked here), and the
         output ports as views into two buffers filled in turn, so a port's array stays
         valid until the block's next output but one (the Block protocol) and no array
@@ -190,7 +190,7 @@ class FMUPorts:
     def _bad_status(self, function: str, status: int) -> None:
         """An FMI call of the transfer returned Discard, Error or Fatal: raise as the
         chokepoint does (the instance freed, the FMU's log in the error)."""
-        self._call(function, _raise, FMICallException(function, status))
+        self._call(function, _reraise, FMICallException(function, status))
 
     def _push_inputs(self) -> None:
         if self._fmu is None:
@@ -291,7 +291,9 @@ class FMUPorts:
         self._out_plan = plan
 
 
-def _raise(exc):
+def _reraise(exc):
+    """Raise ``exc`` inside the chokepoint (``self._call(name, _reraise, exc)``), which
+    turns it into an FMUError with the FMU's log."""
     raise exc
 
 

@@ -113,18 +113,10 @@ fmi1Status F(fmiResetSlave)(fmi1Component c) {
     return fmi1OK;
 }
 
-static int type_ok(const VarInfo *v, int base) {
-    if (base == T_INT32) return v->type == T_INT32 || v->type == T_ENUM;
-    return v->type == base;
-}
-
-extern const VarInfo VARS[];
-
 static const VarInfo *lookup(Inst *i, const char *fn, fmi1ValueReference vr, int base) {
-    for (int k = 0; k < N_VARS; k++)
-        if (VARS[k].vr2 == vr && type_ok(&VARS[k], base)) return &VARS[k];
-    fail(i, fn, "unknown value reference for this type");
-    return NULL;
+    const VarInfo *v = find_var_of_type(vr, base);
+    if (!v) fail(i, fn, "unknown value reference for this type");
+    return v;
 }
 
 #define GETTER(NAME, CT, BASE, EXPR)                                                     \

@@ -116,18 +116,10 @@ fmi2Status fmi2Reset(fmi2Component c) {
 }
 
 /* Get/set of one FMI 2 base type; Integer covers Enumeration. */
-static int type_ok(const VarInfo *v, int base) {
-    if (base == T_INT32) return v->type == T_INT32 || v->type == T_ENUM;
-    return v->type == base;
-}
-
-extern const VarInfo VARS[];
-
 static const VarInfo *lookup(Inst *i, const char *fn, fmi2ValueReference vr, int base) {
-    for (int k = 0; k < N_VARS; k++)
-        if (VARS[k].vr2 == vr && type_ok(&VARS[k], base)) return &VARS[k];
-    fail(i, fn, "unknown value reference for this type");
-    return NULL;
+    const VarInfo *v = find_var_of_type(vr, base);
+    if (!v) fail(i, fn, "unknown value reference for this type");
+    return v;
 }
 
 #define GETTER(NAME, CT, BASE, EXPR)                                                     \

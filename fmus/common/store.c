@@ -24,6 +24,15 @@ const VarInfo *find_var(unsigned int vr) {
     return NULL;
 }
 
+const VarInfo *find_var_of_type(unsigned int vr2, int base) {
+    for (int k = 0; k < N_VARS; k++) {
+        int t = VARS[k].type;
+        if (VARS[k].vr2 == vr2 && (t == base || (base == T_INT32 && t == T_ENUM)))
+            return &VARS[k];
+    }
+    return NULL;
+}
+
 int var_size(const Store *s, const VarInfo *v) {
     if (v->size_from < 0) return v->size;
     long long n = s->i[v->size_from];

@@ -53,6 +53,9 @@ typedef struct {
 
 int kind_of(int type);
 const VarInfo *find_var(unsigned int vr);
+/* FMI 1.0 and 2.0: value references are unique per base type only (Integer covers
+ * Enumeration). */
+const VarInfo *find_var_of_type(unsigned int vr2, int base);
 int var_size(const Store *s, const VarInfo *v);
 void store_defaults(Store *s);
 /* 1 when v may be set in the instance's current mode. */
