@@ -1,5 +1,5 @@
 """Build our FMUs (FMI 2.0 and 3.0) from C: the quadrotor plant (``build_fmu``; its
-equations in ``fmus/quadrotor``, its variables in :data:`VARIABLES`) and every model
+equations in ``components/quadrotor/native``, its variables in :data:`VARIABLES`) and every model
 of :mod:`fmus.models` (``build_model``).
 
 For each model one table of variables generates both ``modelDescription.xml``
@@ -22,6 +22,7 @@ import zipfile
 from pathlib import Path
 
 from automaton.exceptions import HycosimError, ParameterError, did_you_mean
+from components.quadrotor.native import SOURCE_DIR
 
 from . import generate
 from .models import MODELS
@@ -38,9 +39,9 @@ __all__ = [
     "build_model",
 ]
 
-SOURCE_DIR = Path(__file__).parent / "quadrotor"
 BUILD_DIR = Path(__file__).parent / "build"
 MODEL_IDENTIFIER = "quadrotor"
+
 
 def _platform_dir(fmi: int) -> str:
     machine = platform.machine().lower()

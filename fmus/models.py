@@ -113,7 +113,8 @@ class ModelSpec:
     cs: bool = True
     time_vr: int = 0            #: value reference of the independent variable
     instantiation_token: str = ""
-    #: more C sources (folders relative to fmus/, each compiled and on the include path)
+    #: more C sources (folders relative to fmus/ or absolute, each compiled and on the
+    #: include path)
     c_dirs: tuple[str, ...] = ()
     #: the modelDescription's DefaultExperiment stepSize (None: no DefaultExperiment)
     default_step: float | None = None
@@ -260,11 +261,14 @@ def _ctrl() -> ModelSpec:
 
 
 def _quadrotor() -> ModelSpec:
+    from components.quadrotor.native import SOURCE_DIR
+
     vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u,
               min=1e-9 if n == "h_internal" else None)  # a zero sub-step never ends
           for n, vr, c, v, s, u, d in QUADROTOR_VARIABLES if c != "independent"]
     return ModelSpec("quadrotor", "hycosim D1 quadrotor plant, RK4 inside doStep", vs,
-                     time_vr=999, instantiation_token=QUADROTOR_TOKEN, c_dirs=("quadrotor",))
+                     time_vr=999, instantiation_token=QUADROTOR_TOKEN,
+                     c_dirs=(str(SOURCE_DIR),))
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
