@@ -84,7 +84,8 @@ class Subsystem(Block):
         self.step = positive_float("step", step)
         inner = Diagram(diagram.blocks.values())
         for c in diagram.connections:
-            inner.connect(f"{c.src}.{c.src_port}", f"{c.dst}.{c.dst_port}")
+            inner.connect(f"{c.src}.{c.src_port}", f"{c.dst}.{c.dst_port}",
+                          transform=c.transform)
         for (bn, p), v in diagram.fixed_inputs.items():
             inner.set_input(f"{bn}.{p}", v)
         blocks = inner.blocks
