@@ -1,5 +1,10 @@
 """Diagrams: blocks plus explicit connections ``source.port -> target.port``.
 
+A reference ``"block.port"`` is read up to its first dot as the block (block names
+have no dots) and after it as the port, so a port may carry any name, dots
+included: ``"crane.sensor.y[1]"`` is port ``sensor.y[1]`` of block ``crane`` (the
+FMI names of an FMU's variables are its ports' names).
+
 :meth:`Diagram.build` checks every connection for names and sizes, that each
 input is connected exactly once or given an explicit value, and computes the
 evaluation order from a networkx DiGraph of the direct-feedthrough edges (an
@@ -14,8 +19,7 @@ networkx DiGraph.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import heapq
 from typing import TYPE_CHECKING
@@ -32,15 +36,18 @@ __all__ = ["Diagram", "Connection"]
 
 @dataclass(frozen=True)
 class Connection:
-    """One wire from ``src.src_port`` to ``dst.dst_port``."""
+    """One wire from ``src.src_port`` to ``dst.dst_port``; ``transform``, when given,
+    maps the source's value to the target's on the wire itself (no block, no delay)."""
 
     src: str
     src_port: str
     dst: str
     dst_port: str
+    transform: Callable[[np.ndarray], np.ndarray] | None = None
 
     def __str__(self) -> str:
-        return f"{self.src}.{self.src_port} -> {self.dst}.{self.dst_port}"
+        via = "" if self.transform is None else f" via {self.transform!r}"
+        return f"{self.src}.{self.src_port} -> {self.dst}.{self.dst_port}{via}"
 
 
 class Diagram:
@@ -58,37 +65,11 @@ class Diagram:
         self.connections: list[Connection] = []
         self.fixed_inputs: dict[tuple[str, str], np.ndarray] = {}
         self._wired: dict[tuple[str, str], Connection] = {}  # input -> its wire, O(1) checks
-        #: ``(start, stop)`` of the default experiment a system description gave, or None
+        #: ``(start, stop)`` of the default experiment a system description gave (set by
+        #: the SSP reader of the FMU components), or None
         self.default_experiment: tuple[float, float | None] | None = None
         for b in blocks:
             self.add(b)
-
-    @classmethod
-    def from_ssp(cls, path) -> Diagram:
-        """Build a diagram from an SSP system: an ``.ssp`` archive or an ``.ssd`` file.
-
-        One FMU block per component, the connections (with their linear
-        transformations and unit conversions as :class:`~automaton.blocks.Affine`
-        blocks), the ``.ssv`` parameter bindings and the default experiment
-        (:attr:`default_experiment`). See :mod:`components.fmi.ssp`.
-
-        Raises
-        ------
-        ParameterError
-            For a missing file or an unsupported or malformed SSP element (named).
-        """
-        # imported here: the engine does not depend on components at import time
-        from components.fmi.ssp import read_ssp
-
-        return read_ssp(path)
-
-    def to_ssp(self, path) -> Path:
-        """Write this diagram, made only of FMU blocks, as an ``.ssp`` archive that
-        :meth:`from_ssp` imports back to the same diagram; return its path. See
-        :mod:`components.fmi.ssp`."""
-        from components.fmi.ssp import write_ssp
-
-        return write_ssp(self, path)
 
     # -- construction -------------------------------------------------------------------------
     def add(self, block: Block) -> Block:
@@ -101,16 +82,27 @@ class Diagram:
         return block
 
     def _split(self, ref: str, param: str) -> tuple[str, str]:
-        if not isinstance(ref, str) or ref.count(".") != 1:
-            raise WiringError(f"`{param}` must be 'block.port'; got {ref!r}.")
-        name, port = ref.split(".")
+        name, dot, port = ref.partition(".") if isinstance(ref, str) else ("", "", "")
+        if not (name and dot and port):
+            raise WiringError(f"`{param}` must be 'block.port'; got {ref!r} (the block is the "
+                              f"part before the first dot, the port the rest).")
         if name not in self.blocks:
             raise WiringError(f"`{param}`: unknown block {name!r} in {ref!r}"
                               f"{did_you_mean(name, self.blocks)}.")
         return name, port
 
-    def connect(self, src: str, dst: str) -> Connection:
-        """Connect output ``src`` ('block.port') to input ``dst`` ('block.port')."""
+    def connect(self, src: str, dst: str, *,
+                transform: Callable[[np.ndarray], np.ndarray] | None = None) -> Connection:
+        """Connect output ``src`` ('block.port') to input ``dst`` ('block.port').
+
+        ``transform``, a function of the source's array returning the target's (of the
+        same shape, e.g. a unit conversion ``lambda v: 1e-3 * v``), is applied on the
+        wire each time the master passes the value: the connection stays one wire,
+        with no block and no delay under either scheme.
+        """
+        if transform is not None and not callable(transform):
+            raise ParameterError(f"`transform` must be a callable or None; got "
+                                 f"{type(transform).__name__}.")
         sname, sport = self._split(src, "src")
         dname, dport = self._split(dst, "dst")
         sb, db = self.blocks[sname], self.blocks[dname]
@@ -131,7 +123,7 @@ class Diagram:
         if (dname, dport) in self.fixed_inputs:
             raise WiringError(f"input {dst} already has a fixed value; it cannot also be "
                               f"connected.")
-        conn = Connection(sname, sport, dname, dport)
+        conn = Connection(sname, sport, dname, dport, transform)
         self.connections.append(conn)
         self._wired[(dname, dport)] = conn
         return conn
@@ -143,7 +135,9 @@ class Diagram:
         if dport not in db.inputs:
             raise WiringError(f"`dst`: block {dname!r} has no input port {dport!r}"
                               f"{did_you_mean(dport, db.inputs)}.")
-        arr = np.atleast_1d(np.asarray(value, dtype=float))
+        # a port of objects (an FMU's String/Binary) keeps them; others are floats
+        kind = object if getattr(db.u.get(dport), "dtype", None) == np.dtype(object) else float
+        arr = np.atleast_1d(np.asarray(value, dtype=kind))
         shape = port_shape(db.inputs[dport])
         if arr.shape != shape:
             raise WiringError(f"size mismatch for fixed input {dst}: expected shape "
@@ -187,7 +181,8 @@ class Diagram:
         """
         for name, b in self.blocks.items():
             for p in b.inputs:
-                if (name, p) not in self._wired and (name, p) not in self.fixed_inputs:
+                if (name, p) not in self._wired and (name, p) not in self.fixed_inputs \
+                        and p not in b.optional_inputs:
                     raise WiringError(f"input {name}.{p} is not connected; connect it or give "
                                       f"it a value with set_input({name + '.' + p!r}, value).")
         if allow_loops:

@@ -168,8 +168,9 @@ class Master:
 
         A block may end the run early by raising
         :class:`~automaton.exceptions.SimulationTerminated` (an FMU that asks to
-        stop): the trace returned then ends at the last communication point
-        before that time, and ``trace.meta["end"]`` holds ``reason``, ``t``,
+        stop): the trace returned then ends with a sample at that time (the
+        stopping block's outputs there, the others' held from the last
+        communication point), and ``trace.meta["end"]`` holds ``reason``, ``t``,
         ``block`` and ``message`` (``{"reason": "completed", "t": t_stop}`` for a
         run that reached ``t_stop``, ``"stop requested"`` after :meth:`request_stop`).
 
@@ -334,7 +335,10 @@ class _Passes:
         # Pre-resolved wires: (input dict, input name, source output dict, source port).
         wires: dict[str, list[tuple]] = {n: [] for n in master.order}
         for c in d.connections:
-            wires[c.dst].append((d.blocks[c.dst].u, c.dst_port, d.blocks[c.src].y, c.src_port))
+            y = d.blocks[c.src].y
+            wires[c.dst].append((d.blocks[c.dst].u, c.dst_port,
+                                 y if c.transform is None else _Transformed(y, c.transform),
+                                 c.src_port))
         ratio = master._ratio
         self.plan = plan = [(b, ratio[b.name], tuple(wires[b.name]), b.feedthrough)
                             for b in blocks]
@@ -398,8 +402,10 @@ class _Run:
         self.passes = _Passes(master)
         self.blocks, self.plan = self.passes.blocks, self.passes.plan
         self.times = t0 + h * np.arange(n_steps + 1)
-        self.trace = trace = Trace(self.times, {a: np.zeros((n_steps + 1, *shape))
-                                                for a, _, _, shape in master._record})
+        # a port whose array holds objects (an FMU's String/Binary) records objects
+        self.trace = trace = Trace(self.times, {
+            a: np.zeros((n_steps + 1, *shape)) if _numeric(y[p]) else
+            np.empty((n_steps + 1, *shape), dtype=object) for a, y, p, shape in master._record})
         self.rec = [(trace.signals[a], y, p) for a, y, p, _ in master._record]
         for a in master._automata:
             # A family of N instances records (K, N) modes and jump counters.
@@ -478,7 +484,20 @@ class _Run:
                           {"reason": "stop requested" if stopped else "completed", "t": t})
 
     def ended(self, stop: SimulationTerminated) -> Trace:
-        """The trace of a run a block ended early, up to its last recorded sample."""
+        """The trace of a run a block ended early, up to its last recorded sample and,
+        when the block stopped after it, a sample at its termination time: the stopping
+        block's outputs there (set as it stopped), the others' held from the last
+        communication point (no other communication point lies between)."""
+        n, times, h = self.n_rec, self.times, self.master.step
+        if self.current is not None and 0 < n <= self.n_steps and \
+                times[n - 1] < stop.t <= times[n - 1] + h * (1 + 1e-9):
+            times[n] = stop.t
+            for arr, y, p in self.rec:
+                arr[n] = y[p]
+            for a, marr, jarr in self.autos:
+                marr[n] = a.mode_index
+                jarr[n] = a.jump_count
+            self.n_rec = n + 1
         self.close()
         trace = self.trace.truncated(self.n_rec)
         t_stop = float(trace.t[-1]) if self.n_rec else self.master.t0
@@ -494,6 +513,25 @@ class _Run:
         self.bar.close()
         Master._finish(self.trace, self.autos)
         Master._close(self.blocks)
+
+
+def _numeric(v) -> bool:
+    """False for a port's array of Python objects (str, bytes), True otherwise."""
+    return getattr(v, "dtype", None) != np.dtype(object)
+
+
+class _Transformed:
+    """A source's outputs as a transformed wire reads them: ``w[port]`` is
+    ``transform(y[port])``, so every wiring statement (``u[ip] = y[op]``) applies a
+    connection's transform with no other code on the plain wires' path."""
+
+    __slots__ = ("y", "fn")
+
+    def __init__(self, y: dict, fn):
+        self.y, self.fn = y, fn
+
+    def __getitem__(self, port: str) -> np.ndarray:
+        return np.asarray(self.fn(self.y[port]), dtype=float)
 
 
 class _OutputCheck:
@@ -513,7 +551,9 @@ class _OutputCheck:
 
     def __init__(self, blocks: list[Block], kernel: str = "auto"):
         self.blocks = blocks
-        self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()]
+        # ports of objects (an FMU's strings) cannot be non-finite: not checked
+        self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()
+                      if _numeric(b.y.get(p))]
         self._lib = choose(kernel, check_kernel)
         if self._lib is not None:
             self._pairs = [(b.y, p) for b, p, _ in self.ports]

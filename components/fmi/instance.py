@@ -1,0 +1,463 @@
+"""The FMU instance behind an FMU block: reading and checking the modelDescription,
+loading and instantiating through fmpy, the one chokepoint every FMI call goes
+through, logging, start values, rollback and freeing.
+
+Every call into the FMU goes through one chokepoint that turns a bad status
+into an :class:`~automaton.exceptions.FMUError` carrying the FMI function, its
+status and the messages *this* instance logged (each instance has its own
+logger); the instance is freed on close and on error, and any later call
+raises a clear FMUError instead of touching freed memory.
+
+Termination: an FMU that asks to stop (FMI 2 ``fmi2Discard`` with
+``fmi2Terminated``; FMI 3 ``terminateSimulation``) raises
+:class:`~automaton.exceptions.SimulationTerminated` with the FMU's time and
+reason; the master ends the run there and keeps the trace.
+
+Rollback: ``get_state`` serialises the FMU state to bytes and frees the FMU's
+copy at once, so a discarded snapshot holds no FMU memory; ``set_state``
+deserialises it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import itertools
+import shutil
+import weakref
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from fmpy.fmi1 import FMICallException
+
+from automaton.exceptions import FMUError, ParameterError, SimulationTerminated
+
+from .ports import _reraise, _unchecked
+from .variables import convert_value, type_info
+
+__all__ = ["MAX_COMPRESSION_RATIO", "MAX_MODEL_DESCRIPTION_BYTES", "MAX_UNPACKED_BYTES",
+           "FMUInstance", "check_archive", "read_description"]
+
+_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
+
+#: Limits an FMU archive must keep before anything is extracted or parsed: the total
+#: unpacked size, the compression ratio of any entry larger than 1 MiB (a zip bomb
+#: unpacks a thousand times or more), and the modelDescription's size.
+MAX_UNPACKED_BYTES = 2 * 2**30
+MAX_COMPRESSION_RATIO = 200.0
+MAX_MODEL_DESCRIPTION_BYTES = 32 * 2**20
+
+
+def check_archive(path: str | Path) -> None:
+    """Refuse an FMU archive before extraction: an entry whose path is absolute, holds
+    a backslash, a drive or ``..``; more than :data:`MAX_UNPACKED_BYTES` unpacked; an
+    entry that unpacks more than :data:`MAX_COMPRESSION_RATIO` times its packed size;
+    a modelDescription.xml above :data:`MAX_MODEL_DESCRIPTION_BYTES` or missing. Each
+    is one :class:`~automaton.exceptions.FMUError` naming the FMU and the entry."""
+    path = Path(path)
+    where = f"the FMU {str(path)!r}"
+    try:
+        with zipfile.ZipFile(path) as z:
+            infos = z.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise FMUError(f"{where} is not a readable zip archive: {exc}") from None
+    total = 0
+    for info in infos:
+        name = info.filename
+        parts = name.split("/")
+        if name.startswith("/") or "\\" in name or ".." in parts or \
+                (len(name) > 1 and name[1] == ":"):
+            raise FMUError(f"{where}: the entry {name!r} is not a relative path inside the "
+                           f"archive (absolute, a drive, a backslash or '..').")
+        total += info.file_size
+        if info.file_size > 2**20 and \
+                info.file_size > MAX_COMPRESSION_RATIO * max(info.compress_size, 1):
+            raise FMUError(f"{where}: the entry {name!r} unpacks {info.file_size} bytes from "
+                           f"{info.compress_size} (more than {MAX_COMPRESSION_RATIO:g} times: "
+                           f"a zip bomb?); refused before extraction.")
+        if name == "modelDescription.xml" and info.file_size > MAX_MODEL_DESCRIPTION_BYTES:
+            raise FMUError(f"{where}: the entry 'modelDescription.xml' has {info.file_size} "
+                           f"bytes, more than MAX_MODEL_DESCRIPTION_BYTES = "
+                           f"{MAX_MODEL_DESCRIPTION_BYTES}; refused before parsing.")
+    if total > MAX_UNPACKED_BYTES:
+        raise FMUError(f"{where} unpacks {total} bytes, more than MAX_UNPACKED_BYTES = "
+                       f"{MAX_UNPACKED_BYTES}; refused before extraction.")
+    if "modelDescription.xml" not in {i.filename for i in infos}:
+        raise FMUError(f"{str(path)!r} is not an FMU: it has no modelDescription.xml.")
+
+def read_description(path: str | Path, interface: str = "cs"):
+    """Check that ``path`` is an FMI 1.0/2.0/3.0 FMU with the ``interface`` ('cs' for
+    co-simulation, 'me' for model exchange, 'any' for either); return fmpy's
+    ModelDescription. The archive is checked (:func:`check_archive`) before its
+    modelDescription is read."""
+    from fmpy import read_model_description
+
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError(f"`path`: the FMU {str(path)!r} does not exist.")
+    if not zipfile.is_zipfile(path):
+        raise FMUError(f"{str(path)!r} is not an FMU: it is not a zip archive.")
+    check_archive(path)
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:
+        raise FMUError(f"{str(path)!r}: the modelDescription cannot be read: {exc}") from None
+    if md.fmiVersion not in ("1.0", "2.0", "3.0"):
+        raise FMUError(f"{str(path)!r} is an FMI {md.fmiVersion} FMU; FMI 1.0, 2.0 and 3.0 "
+                       f"are supported.")
+    if md.fmiVersion == "1.0" and (interface == "me" or md.coSimulation is None):
+        raise FMUError(f"{str(path)!r} is an FMI 1.0 model-exchange FMU; FMI 1.0 is supported "
+                       f"for co-simulation only (FMUBlock).")
+    have = [k for k, a in (("co-simulation", md.coSimulation), ("model exchange",
+                                                                md.modelExchange),
+                           ("scheduled execution", getattr(md, "scheduledExecution", None)))
+            if a is not None]
+    want = {"cs": md.coSimulation, "me": md.modelExchange,
+            "any": md.coSimulation or md.modelExchange}[interface]
+    if want is None:
+        what = {"cs": "co-simulation", "me": "model exchange",
+                "any": "co-simulation or model exchange"}[interface]
+        use = {"cs": " (use FMUModelExchangeBlock)" if md.modelExchange is not None else "",
+               "me": " (use FMUBlock)" if md.coSimulation is not None else "",
+               "any": ""}[interface]
+        raise FMUError(f"{str(path)!r} does not provide {what}; it provides "
+                       f"{' and '.join(have) or 'no interface'}{use}.")
+    return md
+
+
+# FMI 2 loggers: fmpy's native proxy formats the variadic message and calls one
+# Python function for every instance, so the instance is found by the
+
+# componentEnvironment pointer each block registers here.
+_FMI2_LOGS: weakref.WeakValueDictionary[int, FMUInstance] = weakref.WeakValueDictionary()
+_KEYS = itertools.count(1)
+_FMI2_LOGGER = None
+
+
+def _fmi2_logger(env, instance, status, category, message):
+    block = _FMI2_LOGS.get(env or 0)
+    if block is not None:
+        block._log(status, message)
+
+
+class FMUInstance:
+    """Mixin of the FMU blocks: the fmpy instance's lifecycle. Expects ``path``,
+    ``md``, ``fmi``, ``_vars``, ``parameters``, ``name`` and ``_interface`` (set
+    by the block) and ``_var``/``size_of`` (:class:`~components.fmi.ports.FMUPorts`)."""
+
+    # -- the chokepoint -----------------------------------------------------------------------
+    def _live(self):
+        """The instance, or a clear FMUError when it is closed, failed or not started."""
+        fmu = self._fmu
+        if fmu is None:
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name}) is {self._condition}; "
+                           f"call initialize() to start a new instance.", log=self.log)
+        return fmu
+
+    def _call(self, function: str, fn, *args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except FMICallException as exc:
+            status = _STATUS[exc.status] if 0 <= exc.status < len(_STATUS) else str(exc.status)
+            self._fail(f"{exc.function} returned {status}")
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name})", function=exc.function,
+                           status=status, log=self.log) from None
+        except FMUError:
+            raise
+        except Exception as exc:
+            self._fail(f"{function} failed")
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name}): {function} failed: "
+                           f"{exc}", function=function, status="Error", log=self.log) from None
+
+    def _fail(self, why: str) -> None:
+        self._release()
+        self._condition = f"unusable after an earlier error ({why})"
+
+    def _log(self, status: int, message) -> None:
+        text = message.decode(errors="replace") if isinstance(message, bytes) else str(message
+                                                                                       or "")
+        self.log.append(f"[{_STATUS[status] if 0 <= status < 6 else status}] {text}")
+
+    def _logger3(self, env, status, category, message):
+        self._log(status, message)
+
+    # -- instance lifecycle -------------------------------------------------------------------
+    def _instantiate(self, t0: float):
+        """Load, instantiate, configure (FMI 3 structural parameters), set the start
+        values and enter initialisation; returns the fmpy FMU."""
+        from fmpy import extract
+
+        global _FMI2_LOGGER
+        self._release()
+        self.log = []
+        self._condition = "being initialised"
+        check_archive(self.path)  # the file may have changed since the block was built
+        try:
+            self._unzipped = extract(str(self.path))
+        except Exception as exc:  # fmpy's own refusals, in our error type
+            self._condition = "not initialised (extraction failed)"
+            raise FMUError(f"FMU block {self.name!r}: the FMU {str(self.path)!r} cannot be "
+                           f"extracted: {exc}", function="extract", status="Error") from None
+        caps = self.md.coSimulation if self._interface == "cs" else self.md.modelExchange
+        kw = dict(guid=self.md.guid, unzipDirectory=self._unzipped,
+                  modelIdentifier=caps.modelIdentifier, instanceName=self.name)
+        if self.fmi == 1:
+            from fmpy import fmi1
+
+            self._fmu = fmu = self._call("load", fmi1.FMU1Slave, **kw)
+            # fmpy 0.3 declares the fmiStatus of several FMI 1.0 co-simulation functions
+            # (fmiDoStep, fmiInitializeSlave, fmiGet*Status, ...) as a char*: a status
+            # other than OK would be read as a string pointer (a crash) and never checked
+            for name, f in getattr(fmu, "_functions", {}).items():
+                if f.restype is ctypes.c_char_p and name not in ("fmi1GetTypesPlatform",
+                                                                 "fmi1GetVersion"):
+                    f.restype = ctypes.c_int
+            cb = fmi1.fmi1CallbackFunctions()
+            # FMI 1.0 passes the callbacks by value and names no environment: one logger
+            # per instance (a closure kept alive with the block)
+            cb.logger = fmi1.fmi1CallbackLoggerTYPE(
+                lambda comp, name, status, category, message: self._log(status, message))
+            cb.allocateMemory = fmi1.fmi1CallbackAllocateMemoryTYPE(fmi1.calloc)
+            cb.freeMemory = fmi1.fmi1CallbackFreeMemoryTYPE(fmi1.free)
+            self._callbacks = cb
+            self._call("fmiInstantiateSlave", fmu.instantiate, functions=cb,
+                       loggingOn=self.logging)
+            if not fmu.component:
+                self._fail("fmiInstantiateSlave returned NULL")
+                raise FMUError(f"FMU block {self.name!r} ({self.path.name}): "
+                               f"fmiInstantiateSlave failed", function="fmiInstantiateSlave",
+                               status="Error", log=self.log)
+            # start values before fmiInitializeSlave (FMUBlock.initialize calls it)
+            self._set_values(self.parameters)
+        elif self.fmi == 2:
+            from fmpy import fmi2
+
+            cls = fmi2.FMU2Slave if self._interface == "cs" else fmi2.FMU2Model
+            self._fmu = fmu = self._call("load", cls, **kw)
+            if _FMI2_LOGGER is None:
+                _FMI2_LOGGER = fmi2.fmi2CallbackLoggerTYPE(_fmi2_logger)
+            cb = fmi2.fmi2CallbackFunctions()
+            cb.logger = _FMI2_LOGGER
+            cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
+            cb.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
+            cb.componentEnvironment = ctypes.c_void_p(self._key)
+            _FMI2_LOGS[self._key] = self
+            try:
+                from fmpy.logging import addLoggerProxy
+                addLoggerProxy(ctypes.byref(cb))
+            except Exception:  # noqa: BLE001 - without the proxy we still get the raw format
+                pass
+            self._callbacks = cb
+            self._call("fmi2Instantiate", fmu.instantiate, False, cb, self.logging)
+            self._call("fmi2SetupExperiment", fmu.setupExperiment, None, t0)
+            # start values before initialisation, as FMI and SSP define them
+            self._set_values(self.parameters)
+            self._call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
+        else:
+            from fmpy import fmi3
+
+            if self._interface == "cs":
+                self._fmu = fmu = self._call("load", fmi3.FMU3Slave, **kw)
+                self._call("fmi3InstantiateCoSimulation", fmu.instantiate, False, self.logging,
+                           False, False, self._logger3)
+            else:
+                self._fmu = fmu = self._call("load", fmi3.FMU3Model, **kw)
+                self._call("fmi3InstantiateModelExchange", fmu.instantiate, False,
+                           self.logging, self._logger3)
+            structural = {k: v for k, v in self.parameters.items()
+                          if self._vars[k].causality == "structuralParameter"}
+            if structural:
+                self._call("fmi3EnterConfigurationMode", fmu.enterConfigurationMode)
+                self._set_values(structural)
+                self._call("fmi3ExitConfigurationMode", fmu.exitConfigurationMode)
+            self._set_values({k: v for k, v in self.parameters.items() if k not in structural})
+            self._call("fmi3EnterInitializationMode", fmu.enterInitializationMode, None, t0)
+        self._bind_transfer(fmu)
+        self._condition = "initialising"
+        return fmu
+
+    def _set_values(self, values: Mapping[str, Any]) -> None:
+        """Set converted values (see convert_value) grouped by Set function."""
+        fmu = self._live()
+        by_fn: dict[str, list] = {}
+        for name, val in values.items():
+            by_fn.setdefault(type_info(self._vars[name].type, self.fmi).fn, []).append(
+                (self._vars[name], val))
+        for fn, items in by_fn.items():
+            vrs = [v.valueReference for v, _ in items]
+            if fn == "String" and self.fmi == 1:
+                texts = (ctypes.c_char_p * len(vrs))(*[x.encode() for _, x in items])
+                self._status_call(fmu, "fmi1SetString", (ctypes.c_uint32 * len(vrs))(*vrs),
+                                  len(vrs), texts)
+            elif fn == "String":
+                self._call(f"fmi{self.fmi}SetString", fmu.setString, vrs,
+                           [x for _, x in items])
+            elif fn == "Binary":
+                self._call("fmi3SetBinary", fmu.setBinary, vrs, [x for _, x in items])
+            else:
+                flat = [x for _, xs in items for x in xs]
+                info = type_info(items[0][0].type, self.fmi)
+                vr = (ctypes.c_uint32 * len(vrs))(*vrs)
+                buf = (info.ctype * len(flat))(*flat)
+                self._status_call(fmu, f"fmi{self.fmi}Set{fn}", vr, len(vrs), buf,
+                                  *((len(flat),) if self.fmi == 3 else ()))
+
+    def _status_call(self, fmu, name: str, *args) -> None:
+        """``name(component, *args)`` through the FMU's own function (sizes as size_t),
+        its status checked as the chokepoint does."""
+        fn = _unchecked(fmu, name)
+        status = fn(ctypes.c_void_p(fmu.component),
+                    *[ctypes.c_size_t(a) if isinstance(a, int) else a for a in args])
+        if status > 1:
+            self._call(name, _reraise, FMICallException(name, status))
+
+    def set_value(self, name: str, value) -> None:
+        """Set a variable now (a tunable parameter or input between steps, any
+        type including String and Binary), converted and checked by its type."""
+        self._live()
+        var = self._var("name", name)
+        if not (var.causality == "input" or (var.causality == "parameter"
+                                             and var.variability == "tunable")):
+            raise ParameterError(f"`name`: {name!r} is a {var.variability} {var.causality}; "
+                                 f"only inputs and tunable parameters can be set during a run.")
+        self._sent = False  # a port that maps it sets it again at the next transfer
+        self._set_values({name: convert_value("value", var, self.fmi, value,
+                                              self.size_of(var))})
+
+    def get_value(self, name: str):
+        """The current value of a variable: a float/int/bool list for numeric
+        types (one element per array element), a str or bytes."""
+        fmu = self._live()
+        var = self._var("name", name)
+        vr = [var.valueReference]
+        if var.type == "String":
+            text = self._call(f"fmi{self.fmi}GetString", fmu.getString, vr)[0]
+            return text.decode() if isinstance(text, bytes) else text
+        if var.type == "Binary":
+            return bytes(self._call("fmi3GetBinary", fmu.getBinary, vr)[0])
+        info = type_info(var.type, self.fmi)
+        n = self.size_of(var)
+        buf = (info.ctype * n)()
+        self._status_call(fmu, f"fmi{self.fmi}Get{info.fn}", (ctypes.c_uint32 * 1)(*vr), 1,
+                          buf, *((n,) if self.fmi == 3 else ()))
+        return [bool(x) for x in buf] if var.type == "Boolean" else list(buf)
+
+    # -- rollback -----------------------------------------------------------------------------
+    @property
+    def supports_rollback(self) -> bool:
+        return self.can_rollback
+
+    def _state_fns(self):
+        f = self._fmu
+        if self.fmi == 2:
+            return (f.getFMUstate, f.setFMUstate, f.freeFMUstate, f.serializeFMUstate,
+                    f.deSerializeFMUstate)
+        return (f.getFMUState, f.setFMUState, f.freeFMUState, f.serializeFMUState,
+                f.deserializeFMUState)
+
+    def _fmu_state(self):
+        """The FMU state as bytes (serialised; the FMU's own copy freed at once) or,
+        for an FMU that cannot serialise, a handle that frees it when discarded."""
+        if self.fmi == 1:
+            raise NotImplementedError(f"the FMU {self.path.name!r} is an FMI 1.0 FMU: FMI 1.0 "
+                                      f"has no FMU state to get and set (no rollback, so no "
+                                      f"event location across it).")
+        if not self.can_rollback:
+            raise NotImplementedError(f"the FMU {self.path.name!r} cannot get and set its "
+                                      f"state (canGetAndSetFMUstate is false).")
+        self._live()
+        get, _, free, ser, _ = self._state_fns()
+        if not self.can_serialize:
+            return _StateHandle(self, self._call("getFMUState", get))
+
+        def snapshot():
+            st = get()
+            try:
+                return ser(st)
+            finally:
+                free(st)
+        return self._call("getFMUState/serializeFMUState", snapshot)
+
+    def _restore_fmu_state(self, state) -> None:
+        self._live()
+        self._sent = False  # the restored FMU holds the snapshot's inputs: send them again
+        _, setst, free, _, deser = self._state_fns()
+        if isinstance(state, _StateHandle):
+            if state.owner() is not self or state.generation != self._key:
+                raise FMUError(f"FMU block {self.name!r}: the state was taken from another "
+                               f"instance.")
+            self._call("setFMUState", setst, state.state)
+            return
+        if not isinstance(state, bytes):
+            raise FMUError(f"FMU block {self.name!r}: set_state needs a state from "
+                           f"get_state(); got {type(state).__name__}.")
+
+        def restore():
+            st = deser(state)
+            try:
+                setst(st)
+            finally:
+                free(st)
+        self._call("deserializeFMUState/setFMUState", restore)
+
+    def _terminated(self, t_end: float) -> None:
+        """The FMU asked to stop at ``t_end``: free it and tell the master."""
+        reason = next((m for m in reversed(self.log) if "terminat" in m.lower()), "")
+        try:  # the outputs at the termination time: the trace's last sample
+            self._pull_outputs()
+        except Exception:  # noqa: BLE001 - an FMU that refuses keeps its last outputs
+            pass
+        self.close()
+        self._condition = f"terminated at t = {t_end:.9g} s (the FMU asked to stop)"
+        raise SimulationTerminated(f"the FMU {self.path.name!r} of block {self.name!r} asked "
+                                   f"to terminate at t = {t_end:.9g} s"
+                                   + (f": {reason}" if reason else ""), t=t_end,
+                                   block=self.name, reason=reason or "the FMU asked to stop")
+
+    # -- closing ------------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            except Exception:  # noqa: BLE001 - closing after an error must still free
+                pass
+            self._release()
+            self._condition = "closed"
+
+    def _release(self) -> None:
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            self._key = next(_KEYS)  # states taken from the old instance become invalid
+            try:
+                fmu.freeInstance()
+            except Exception:  # noqa: BLE001 - already broken; freeing is best effort
+                pass
+        if self._unzipped:
+            shutil.rmtree(self._unzipped, ignore_errors=True)
+            self._unzipped = None
+
+    def __del__(self):
+        try:
+            self._release()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+class _StateHandle:
+    """An FMU state of an FMU that cannot serialise; freed when garbage collected,
+    unless its instance is gone (the instance frees its states with itself)."""
+
+    def __init__(self, block: FMUInstance, state):
+        self.owner = weakref.ref(block)
+        self.generation = block._key
+        self.state = state
+
+    def __del__(self):
+        b = self.owner()
+        if b is not None and b._fmu is not None and b._key == self.generation:
+            try:
+                b._state_fns()[2](self.state)
+            except Exception:  # noqa: BLE001
+                pass
+
