@@ -38,6 +38,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from components.quadrotor.constants import PARAMETERS, STATE_NAMES, STATE_UNITS
+
 __all__ = ["FMI2_TYPES", "FMI3_TYPES", "MODELS", "QUADROTOR_TOKEN", "QUADROTOR_VARIABLES",
            "ModelSpec", "Var"]
 
@@ -52,12 +54,8 @@ LEVEL_ITEMS = [("low", -1), ("mid", 0), ("high", 5)]
 
 QUADROTOR_TOKEN = "{hycosim-quadrotor-1}"
 
-_STATES = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi"]
-_UNITS = ["m"] * 3 + ["m/s"] * 3 + ["rad"] * 3 + ["rad/s"] * 3
-_PARAMS = [("m", 2.0, "kg", "mass"), ("Ixx", 0.021667, "kg.m2", "roll inertia"),
-           ("Iyy", 0.021667, "kg.m2", "pitch inertia"), ("Izz", 0.040, "kg.m2", "yaw inertia"),
-           ("l", 0.246, "m", "arm length"), ("C", 0.016, "m", "yaw moment per unit thrust"),
-           ("t_max", 8.55, "N", "maximum thrust per rotor"), ("g", 9.81, "m/s2", "gravity"),
+_STATES, _UNITS = STATE_NAMES, STATE_UNITS
+_PARAMS = [*PARAMETERS,
            ("eta1", 1.0, "1", "efficiency of rotor 1"), ("eta2", 1.0, "1", "efficiency of rotor 2"),
            ("eta3", 1.0, "1", "efficiency of rotor 3"), ("eta4", 1.0, "1", "efficiency of rotor 4"),
            ("h_internal", 0.01, "s", "largest RK4 sub-step inside doStep"),

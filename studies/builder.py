@@ -35,6 +35,7 @@ from components.formation.consensus import ConsensusLaw
 from components.formation.graph import build_topology
 from components.formation.reference import CircleReference, FormationSlots
 from components.quadrotor.attitude import AttitudeError, attitude_error_model, attitude_switch
+from components.quadrotor.constants import DEFAULTS as QUADROTOR
 from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
 from components.quadrotor.mixer import Mixer, RotorFault
 from components.quadrotor.pid import AttitudePID, PositionPID
@@ -148,8 +149,7 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
     f, ref, dist = sc["formation"], sc["reference"], sc["disturbance"]
     n = f["agents"]
     p = sc["plant"]
-    params = QuadrotorParams(**{k: p[k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max",
-                                                  "g")})
+    params = QuadrotorParams(**{k: p[k] for k in QUADROTOR})
     topo = build_topology(f["topology"], n, f["leaders"], f["pinning"])
     offsets = np.array(f["offsets"], dtype=float)
     base = (topo, offsets, n)

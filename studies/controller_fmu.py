@@ -35,6 +35,7 @@ import numpy as np
 
 from automaton import Diagram, Subsystem
 from automaton.exceptions import HycosimError, ParameterError, did_you_mean
+from components.quadrotor.constants import DEFAULTS, STATE_NAMES
 
 __all__ = ["INPUTS", "MODES", "OUTPUTS", "SCRIPT", "attitude_loop", "controller_config",
            "export_controller_fmu", "loop_outputs", "set_loop_inputs"]
@@ -43,11 +44,9 @@ __all__ = ["INPUTS", "MODES", "OUTPUTS", "SCRIPT", "attitude_loop", "controller_
 MODES = ("hybrid", "mpc", "tube")
 SCRIPT = Path(__file__).resolve().parent / "fmu_templates" / "attitude_controller.py"
 _MARK = "CONFIG = None  # the exporter replaces this line by the scenario's design"
-_PLANT = ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")
-_STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi")
 _REFS = ("phi_ref", "theta_ref", "psi_ref")
 #: The FMU's real inputs: the plant's 12 states, the attitude reference, the total thrust.
-INPUTS = (*_STATES, *_REFS, "f_t")
+INPUTS = (*STATE_NAMES, *_REFS, "f_t")
 #: The FMU's outputs: rotor thrusts, commanded torque (real) and the integer mode, last.
 OUTPUTS = ("T1", "T2", "T3", "T4", "tau1", "tau2", "tau3", "mode")
 
@@ -60,7 +59,7 @@ def controller_config(sc: dict, mode: str) -> dict[str, Any]:
     return {"scenario": sc["name"], "mode": mode, "dt": float(sc["dt"]),
             "controller": dict(sc["controller"]),
             "disturbance": {"tube_noise_bound": list(sc["disturbance"]["tube_noise_bound"])},
-            "plant": {k: float(sc["plant"][k]) for k in _PLANT}}
+            "plant": {k: float(sc["plant"][k]) for k in DEFAULTS}}
 
 
 def attitude_loop(config: dict) -> Subsystem:
@@ -93,7 +92,7 @@ def attitude_loop(config: dict) -> Subsystem:
 
 def set_loop_inputs(loop: Subsystem, values: Mapping[str, float]) -> None:
     """Set ``loop``'s inputs from the FMU's scalar inputs :data:`INPUTS`."""
-    loop.u["state"] = np.array([values[n] for n in _STATES], dtype=float)
+    loop.u["state"] = np.array([values[n] for n in STATE_NAMES], dtype=float)
     loop.u["attitude_ref"] = np.array([values[n] for n in _REFS], dtype=float)
     loop.u["f_t"] = np.array([values["f_t"]], dtype=float)
 

@@ -64,6 +64,8 @@ from pathlib import Path
 from typing import Any
 
 from automaton.exceptions import ParameterError, did_you_mean
+from components.quadrotor.constants import DEFAULTS as QUADROTOR
+from components.quadrotor.constants import STATE_NAMES
 
 __all__ = ["DEFAULTS", "MAX_MPC_BYTES", "MAX_RK4_STEPS", "builtin_scenarios", "load_scenario"]
 
@@ -79,13 +81,10 @@ DEFAULTS: dict[str, Any] = {
     "reference": {"kind": "circle", "radius": 3.0, "period": 30.0, "altitude": 2.0},
     "plant": {"kind": "python", "substeps": 1, "fmu": "", "fmu_version": 2,
               "fmu_thrusts": ["T1", "T2", "T3", "T4"],
-              "fmu_states": ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi",
-                             "dtheta", "dpsi"],
+              "fmu_states": list(STATE_NAMES),
               "fmu_noise": ["n1", "n2", "n3"], "fmu_disturbance": ["d1", "d2", "d3"],
-              "fmu_initial_states": ["x0", "y0", "z0", "vx0", "vy0", "vz0", "phi0", "theta0",
-                                     "psi0", "dphi0", "dtheta0", "dpsi0"],
-              "fmu_parameters": {}, "fmu_check": True, "m": 2.0, "Ixx": 0.021667,
-              "Iyy": 0.021667, "Izz": 0.040, "l": 0.246, "C": 0.016, "t_max": 8.55, "g": 9.81},
+              "fmu_initial_states": [f"{n}0" for n in STATE_NAMES],
+              "fmu_parameters": {}, "fmu_check": True, **QUADROTOR},
     "controller": {"kind": "hybrid", "Np": 20, "Nc": 15, "q_angle": 1000.0, "q_rate": 10.0,
                    "r_rate": 1.0, "du_max": [0.3, 0.3, 0.03], "eps": 0.0007,
                    "hysteresis": 0.0001, "dwell": 0.5, "lqr_q_angle": 2000.0,

@@ -17,23 +17,21 @@ from automaton.exceptions import ParameterError, SimulationError
 from automaton.integrate import rk4
 from automaton.validate import as_array, positive_int
 
-__all__ = ["QuadrotorParams", "dynamics", "fleet_dynamics", "mix", "unmix", "mixer_matrix",
-           "torque_bounds", "QuadrotorPlant", "QuadrotorFleet", "hover_thrust"]
+from .constants import DEFAULTS, STATE_NAMES
 
-STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi")
+__all__ = ["STATE_NAMES", "QuadrotorParams", "dynamics", "fleet_dynamics", "mix", "unmix",
+           "mixer_matrix", "torque_bounds", "QuadrotorPlant", "QuadrotorFleet", "hover_thrust"]
+
 
 
 @dataclass(frozen=True)
 class QuadrotorParams:
     """Physical parameters of one quadrotor.
 
-    Defaults: the PX4 x500 Gazebo model (PX4-Autopilot
-    ``Tools/simulation/gz/models``): ``x500_base/model.sdf`` gives the mass
-    2.0 kg (also the paper's mass) and the inertia 0.021667 / 0.021667 /
-    0.040 kg m^2; ``x500/model.sdf`` gives the rotors at (+-0.174, +-0.174) m,
-    so an arm of 0.246 m, ``momentConstant`` 0.016 m (our ``C``), and
-    ``motorConstant`` 8.54858e-6 N s^2 with ``maxRotVelocity`` 1000 rad/s,
-    so 8.55 N per rotor.
+    Defaults: the PX4 x500 Gazebo model, written (with their provenance) in
+    :data:`components.quadrotor.constants.PARAMETERS`: m = 2.0 kg (also the
+    paper's mass), inertia 0.021667 / 0.021667 / 0.040 kg m^2, arm 0.246 m,
+    C = 0.016 m, 8.55 N per rotor.
 
     Parameters
     ----------
@@ -45,14 +43,14 @@ class QuadrotorParams:
     g : float       gravity, m/s^2
     """
 
-    m: float = 2.0
-    Ixx: float = 0.021667
-    Iyy: float = 0.021667
-    Izz: float = 0.040
-    l: float = 0.246
-    C: float = 0.016
-    t_max: float = 8.55
-    g: float = 9.81
+    m: float = DEFAULTS["m"]
+    Ixx: float = DEFAULTS["Ixx"]
+    Iyy: float = DEFAULTS["Iyy"]
+    Izz: float = DEFAULTS["Izz"]
+    l: float = DEFAULTS["l"]
+    C: float = DEFAULTS["C"]
+    t_max: float = DEFAULTS["t_max"]
+    g: float = DEFAULTS["g"]
 
     def __post_init__(self):
         for f in fields(self):

@@ -9,7 +9,7 @@ so the Python environment that loads it must have hycosim installed.
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
-STATES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi")
+from components.quadrotor.constants import DEFAULTS, STATE_NAMES as STATES
 
 
 class QuadrotorPy(Fmi2Slave):
@@ -24,9 +24,8 @@ class QuadrotorPy(Fmi2Slave):
         for i in range(1, 5):
             setattr(self, f"T{i}", 0.0)
             self.register_variable(Real(f"T{i}", causality=Fmi2Causality.input))
-        self.m, self.Ixx, self.Iyy, self.Izz = 2.0, 0.021667, 0.021667, 0.040
-        self.l, self.C, self.t_max, self.g = 0.246, 0.016, 8.55, 9.81
-        for name in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g"):
+        for name, value in DEFAULTS.items():
+            setattr(self, name, value)
             self.register_variable(Real(name, causality=Fmi2Causality.parameter,
                                         variability=Fmi2Variability.fixed))
         for name in STATES:  # initial state, named differently from our C FMU on purpose
