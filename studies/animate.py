@@ -62,13 +62,25 @@ def register(sub) -> None:
     p.add_argument("--speed", type=float, default=1.0,
                    help="simulated seconds per second of animation (default 1)")
     p.add_argument("--scenario", default=None,
-                   help="the run's scenario file, when it is not a built-in one")
+                   help="the run's scenario, for a run folder without scenario.toml (older "
+                        "versions); a run folder's own scenario.toml is used otherwise, and "
+                        "a --scenario that differs from it is refused")
+    p.add_argument("--scenario-override", action="store_true",
+                   help="draw with --scenario even where it differs from the run's own "
+                        "scenario.toml (with a warning)")
     p.set_defaults(func=_cli)
 
 
 def _cli(args) -> int:
-    r = animate_run(args.run_dir, args.out, fps=args.fps, speed=args.speed,
-                    scenario=args.scenario)
+    import sys
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        r = animate_run(args.run_dir, args.out, fps=args.fps, speed=args.speed,
+                        scenario=args.scenario, scenario_override=args.scenario_override)
+    for w in caught:
+        print(f"hycosim animate: warning: {w.message}", file=sys.stderr)
     print(f"{r.frames} frames ({r.frame_times[-1]:.2f} s of flight) in {r.seconds:.1f} s; "
           f"written to {r.path}")
     return 0
@@ -124,10 +136,20 @@ def _lost_times(summary: dict, n: int) -> np.ndarray:
     return out
 
 
-def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None) -> RunView:
+def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None, *,
+             scenario_override: bool = False) -> RunView:
     """Read ``trace.npz`` and ``summary.json`` of ``run_dir``, and the scenario (offsets,
-    topology, sensing range): ``scenario`` if given (a name, file or loaded dict), else
-    the built-in scenario the summary names."""
+    topology, sensing range): the run folder's own ``scenario.toml``; without one (a
+    folder of an older version) ``scenario`` if given (a name, file or loaded dict), else
+    the built-in scenario the summary names.
+
+    Raises
+    ------
+    ParameterError
+        A ``scenario`` that differs from the folder's ``scenario.toml`` (it would draw
+        slots and edges that are not the run's), unless ``scenario_override``, which
+        draws with ``scenario`` and warns (:class:`UserWarning`).
+    """
     import json
 
     from automaton import Trace
@@ -143,6 +165,27 @@ def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None) -> 
                              f"run`; missing {', '.join(missing)}.")
     tr = Trace.load_npz(files[0])
     summary = json.loads(files[1].read_text())
+    own = run_dir / "scenario.toml"
+    if own.is_file():
+        sc_run = load_scenario(own)
+        if scenario is None:
+            scenario = sc_run
+        else:
+            sc_arg = scenario if isinstance(scenario, dict) else load_scenario(scenario)
+            diff = _differences(sc_run, sc_arg)
+            if diff and not scenario_override:
+                raise ParameterError(
+                    f"`scenario` {_name(scenario)} differs from the run's own {str(own)!r} in "
+                    f"{', '.join(diff[:5])}{', ...' if len(diff) > 5 else ''}; drop "
+                    f"--scenario (the run folder has its scenario), or add "
+                    f"--scenario-override to draw with it anyway.")
+            if diff:
+                import warnings
+
+                warnings.warn(f"drawing with `scenario` {_name(scenario)}, which differs from "
+                              f"the run's own scenario.toml in {', '.join(diff[:5])}",
+                              UserWarning, stacklevel=2)
+            scenario = sc_arg
     if scenario is None:
         if summary["scenario"] not in builtin_scenarios():
             raise ParameterError(f"the run's scenario {summary['scenario']!r} is not a built-in "
@@ -165,6 +208,26 @@ def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None) -> 
                    summary.get("switches", []), np.array(f["offsets"], dtype=float),
                    build_topology(f["topology"], n, f["leaders"], f["pinning"]),
                    float(f["sensing_range"]), float(sc["plant"]["l"]))
+
+
+def _name(scenario) -> str:
+    return repr(scenario.get("source", scenario.get("name"))) if isinstance(scenario, dict) \
+        else repr(str(scenario))
+
+
+def _differences(a: dict, b: dict, where: str = "") -> list[str]:
+    """The scenario keys (dotted) whose values differ between ``a`` and ``b``."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if k in ("source", "name") and not where:
+            continue
+        full = f"{where}.{k}" if where else k
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _differences(va, vb, full)
+        elif va != vb:
+            out.append(f"`{full}`")
+    return out
 
 
 def edges_at(v: RunView, positions: np.ndarray) -> list[tuple[int, int]]:
@@ -367,6 +430,7 @@ def _frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
 
 def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int = 15,
                 speed: float = 1.0, scenario: str | Path | dict | None = None,
+                scenario_override: bool = False,
                 size: tuple[float, float] = (7.0, 5.6), dpi: int = 80,
                 trail_s: float = 3.0) -> Rendered:
     """Render the run in ``run_dir`` to ``out`` (.gif, or .mp4 with ffmpeg).
@@ -377,8 +441,8 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
     out : output file; default ``run_dir / "animation.gif"``
     fps : frames per second of the animation
     speed : simulated seconds per second of animation
-    scenario : the run's scenario (name, file or loaded dict) when it is not the
-        built-in one ``summary.json`` names
+    scenario, scenario_override : the run's scenario (name, file or loaded dict) for a
+        folder without ``scenario.toml``; see :func:`load_run`
     size, dpi : figure size (inches) and resolution
     trail_s : length of the trails, s of flight
 
@@ -403,7 +467,7 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
     if suffix == ".mp4" and not animation.writers.is_available("ffmpeg"):
         raise HycosimError("writing .mp4 needs ffmpeg, which is not on the PATH; install it "
                            "(e.g. apt-get install ffmpeg) or write a .gif.")
-    v = load_run(run_dir, scenario)
+    v = load_run(run_dir, scenario, scenario_override=scenario_override)
     wall = time.perf_counter()
     times = _frame_times(float(v.t[0]), float(v.t[-1]), fps, speed)
     ks = np.clip(np.searchsorted(v.t, times + 1e-9, side="right") - 1, 0, len(v.t) - 1)

@@ -21,9 +21,14 @@ _COMMANDS = {"run": "studies.run", "sweep": "studies.sweep", "study": "studies.p
 
 def _parser(argv: list[str]) -> argparse.ArgumentParser:
     """The parser for ``argv``: with the module of its command alone if ``argv`` starts
-    with one (the top level has no option but ``-h``), else with every command."""
+    with one (the top level has no option but ``-h`` and ``--version``), else with every
+    command."""
+    from studies import version
+
     ap = argparse.ArgumentParser(prog="hycosim", description="Hybrid-automaton and FMI "
-                                 "co-simulation control studies.")
+                                 "co-simulation control studies.",
+                                 epilog="`hycosim COMMAND --help` describes a command.")
+    ap.add_argument("--version", action="version", version=f"hycosim {version()}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in argv[:1] if argv[:1] and argv[0] in _COMMANDS else _COMMANDS:
         importlib.import_module(_COMMANDS[name]).register(sub)
@@ -48,7 +53,13 @@ def main(argv: list[str] | None = None) -> int:
     from automaton.exceptions import HycosimError, SimulationError
 
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--version"]:  # without importing every command
+        from studies import version
+
+        print(f"hycosim {version()}")
+        return 0
     args = _parser(argv).parse_args(argv)
+    args.argv = argv  # recorded in what the command writes (studies.output.provenance)
     try:
         old = signal.signal(signal.SIGTERM, _terminate)
     except ValueError:  # not the main thread

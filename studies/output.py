@@ -3,10 +3,10 @@
 ``hycosim run``, ``hycosim study`` and ``hycosim stability`` write their ``--out``
 through :class:`OutputDir`:
 
-- **One writer.** The command holds an exclusive ``fcntl.flock`` on
-  ``<out>/.hycosim.lock`` for as long as it runs; a second command on the same
-  folder fails at once. The lock dies with its process, so a killed run leaves
-  no stale lock.
+- **One writer.** The command holds an exclusive lock on ``<out>/.hycosim.lock``
+  (:mod:`filelock`: ``flock`` on Linux and macOS, ``msvcrt.locking`` on Windows)
+  for as long as it runs; a second command on the same folder fails at once.
+  The lock dies with its process, so a killed run leaves no stale lock.
 - **No mixing.** A folder holding an earlier run's results (its
   ``.hycosim-files`` manifest, or any name the command writes) is refused
   unless ``force``; with ``force`` every file of the earlier run is deleted when
@@ -21,20 +21,22 @@ through :class:`OutputDir`:
 
 from __future__ import annotations
 
-import fcntl
 import json
 import math
 import os
+import re
 import shutil
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from filelock import FileLock, Timeout
 
 from automaton.exceptions import HycosimError, ParameterError
 
-__all__ = ["OutputDir", "strict_json", "write_json"]
+__all__ = ["OutputDir", "link_latest", "new_run_folder", "provenance", "strict_json", "write_json"]
 
 LOCK_NAME = ".hycosim.lock"
 MANIFEST_NAME = ".hycosim-files"
@@ -101,7 +103,7 @@ class OutputDir:
             raise ParameterError(f"`{option}` must name a folder; got {str(path)!r}.")
         self.path, self.owned, self.force = Path(path), set(owned), bool(force)
         self.option, self.last = option, last
-        self._fd: int | None = None
+        self._lock: FileLock | None = None
         self.staging: Path = self.path / f"{_STAGING_PREFIX}{os.getpid()}"
         self.committed = False
 
@@ -112,23 +114,21 @@ class OutputDir:
         """Create the folder, take the lock, refuse a used folder, prepare the staging folder."""
         if self.path.exists() and not self.path.is_dir():
             raise ParameterError(f"{self._where()} exists and is not a folder.")
+        lock_path = self.path / LOCK_NAME
+        lock = FileLock(lock_path, timeout=0)
         try:
             self.path.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.path / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+            lock.acquire()
+        except Timeout:
+            raise HycosimError(f"{self._where()} is being written by another hycosim command "
+                               f"(pid {_holder(lock_path)}); wait for it or choose another "
+                               f"folder.") from None
         except OSError as exc:
             raise ParameterError(f"{self._where()} cannot be written: "
                                  f"{exc.strerror or exc}.") from None
+        self._lock = lock
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
-            os.close(fd)
-            raise HycosimError(f"{self._where()} is being written by another hycosim command "
-                               f"(pid {holder}); wait for it or choose another folder.") from None
-        self._fd = fd
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
-        try:
+            _write_holder(lock_path)
             used = sorted(self._previous() - {MANIFEST_NAME})
             if used and not self.force:
                 raise ParameterError(f"{self._where()} holds the results of an earlier run "
@@ -171,9 +171,9 @@ class OutputDir:
     def close(self) -> None:
         """Remove what is left of the staging folder and release the lock."""
         shutil.rmtree(self.staging, ignore_errors=True)
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def __enter__(self) -> OutputDir:  # noqa: PYI034
         return self.open()
@@ -184,6 +184,76 @@ class OutputDir:
                 self.commit()
         finally:
             self.close()
+
+
+def new_run_folder(name: str, root: str | Path = "runs") -> Path:
+    """Create and return a new folder ``root/<name>-<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``...
+    when that second already has one): where a command writes without ``--out``."""
+    root = Path(root)
+    stem = f"{re.sub(r'[^A-Za-z0-9._-]+', '_', name).strip('.') or 'run'}-" \
+           f"{time.strftime('%Y%m%d-%H%M%S')}"
+    k = 1
+    while True:
+        path = root / (stem if k == 1 else f"{stem}-{k}")
+        try:
+            path.mkdir(parents=True)
+            return path
+        except FileExistsError:
+            k += 1
+
+
+def link_latest(path: Path, name: str = "latest") -> Path | None:
+    """Point ``<parent of path>/<name>`` at ``path`` (a relative symbolic link, replaced
+    atomically); None where that cannot be: Windows without the symlink privilege, or a
+    real folder of that name (an earlier version's ``runs/latest``), which is left alone."""
+    path = Path(path)
+    link, tmp = path.parent / name, path.parent / f".{name}-{os.getpid()}"
+    if link.exists() and not link.is_symlink():
+        return None
+    try:
+        tmp.unlink(missing_ok=True)
+        os.symlink(path.name, tmp, target_is_directory=True)
+        os.replace(tmp, link)
+    except OSError:
+        if tmp.is_symlink():
+            tmp.unlink()
+        return None
+    return link
+
+
+def provenance(argv: list[str] | None) -> dict:
+    """What a run folder records about how it was made: hycosim's version, the command
+    line (``argv`` after ``hycosim``; None when not called from the command line), the
+    date (UTC), Python and the platform."""
+    import platform
+    import shlex
+    from datetime import datetime, timezone
+
+    from studies import version
+
+    return {"hycosim": version(),
+            "command": None if argv is None else shlex.join(["hycosim", *argv]),
+            "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "python": platform.python_version(), "platform": platform.platform()}
+
+
+def _write_holder(lock_path: Path) -> None:
+    """Write our pid into the lock file, for the message of a writer that finds it locked.
+    Windows locks the file's first byte against everyone, so there the pid stays unknown."""
+    try:
+        with open(lock_path, "r+b") as fh:
+            fh.truncate(0)
+            fh.write(str(os.getpid()).encode())
+    except OSError:
+        pass
+
+
+def _holder(lock_path: Path) -> str:
+    """The pid the holder of ``lock_path`` wrote, or ``?``."""
+    try:
+        return lock_path.read_bytes()[:32].decode(errors="replace").strip() or "?"
+    except OSError:
+        return "?"
 
 
 def _remove(path: Path) -> None:

@@ -14,6 +14,15 @@ Every run ends with ``summary.json`` in ``--out``, whose ``status`` says how:
   makes a CSV); a signal while the diagram is built ends the command at once,
   with only ``summary.json`` (``t_reached`` null).
 
+The run folder also keeps what ran: ``scenario.toml``, the scenario as loaded
+(defaults filled in, overrides applied, paths absolute), so that
+``hycosim run FOLDER/scenario.toml`` runs it again bit for bit, and in
+``summary.json`` the key ``provenance`` (hycosim's version, the command line,
+the date, Python and the platform) and ``kernels`` (``"c"`` when the compiled
+kernels ran, ``"numpy"`` when they could not be built, with a one-line notice).
+Without ``--out`` each run gets a new folder ``runs/<scenario>-<date>-<time>``
+(printed), and ``runs/latest`` points at it where the OS allows symbolic links.
+
 The trace is written as ``trace.npz`` unless ``--format`` asks for more
 (``--format npz,csv`` adds ``trace.csv`` with its ``.jumps.csv`` and
 ``.signals.json``; ``mat`` and ``parquet`` are the others).
@@ -56,7 +65,7 @@ ATTITUDE_ERROR_LIMIT_RAD = float(np.radians(20.0))
 POSITION_ERROR_LIMIT_M = 5.0
 
 #: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
-RUN_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv", "trace.signals.json",
+RUN_FILES = ("summary.json", "scenario.toml", "trace.npz", "trace.csv", "trace.jumps.csv", "trace.signals.json",
              "trace.mat", "trace.parquet", "figures", "animation.gif")
 
 #: Exit code of ``hycosim run`` per status (bad input exits 2; SIGTERM 143).
@@ -64,7 +73,7 @@ EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "terminated": 4, "interru
 
 
 def register(sub) -> None:
-    from .scenario import builtin_scenarios
+    from .scenario import add_set_option, builtin_scenarios
 
     p = sub.add_parser("run", help="run a scenario",
                        description=__doc__.splitlines()[0].replace("``", ""),
@@ -72,16 +81,23 @@ def register(sub) -> None:
                               "input, 3 an agent lost control, 130/143 interrupted by "
                               "SIGINT/SIGTERM (partial trace kept); summary.json says which.")
     p.add_argument("scenario", nargs="?", default="paper-noise",
-                   help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file")
-    p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"))
-    p.add_argument("--plant", default=None, help="python (default) | fmu | PATH.fmu")
-    p.add_argument("--duration", type=float)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--out", default="runs/latest",
-                   help="output folder (locked while the run writes it)")
+                   help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file, e.g. "
+                        f"the scenario.toml of an earlier run folder (default paper-noise)")
+    p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"),
+                   help="the attitude controller (default: the scenario's controller.kind)")
+    p.add_argument("--plant", default=None,
+                   help="python (the default), fmu (hycosim's own quadrotor FMU, built on "
+                        "demand) or PATH.fmu (your co-simulation FMU; see the README)")
+    p.add_argument("--duration", type=float, help="seconds of flight (default: the scenario's)")
+    p.add_argument("--seed", type=int, help="the noise seed (default: the scenario's)")
+    add_set_option(p)
+    p.add_argument("--out", default=None,
+                   help="output folder (default: a new folder runs/<scenario>-<date>-<time>, "
+                        "with runs/latest pointing at it); locked while the run writes it, "
+                        "and refused if it holds an earlier run, unless --force")
     p.add_argument("--force", action="store_true",
                    help="replace the results of an earlier run in --out")
-    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--no-figures", action="store_true", help="write no figures/ (faster)")
     p.add_argument("--progress", action="store_true",
                    help="draw the progress bar on stderr also when it is not a terminal")
     p.add_argument("--layout", choices=("fleet", "agents"), default="fleet",
@@ -131,9 +147,12 @@ class _StopOnSignals:
 def _cli(args) -> int:
     from automaton.exceptions import ParameterError
 
-    from .scenario import load_scenario
+    from .output import link_latest, new_run_folder, provenance
+    from .scenario import dump_scenario, load_scenario, parse_set
 
-    over = {}
+    over = parse_set(args.set)
+    if args.controller is not None:
+        over["controller.kind"] = args.controller
     if args.duration is not None:
         over["duration"] = args.duration
     if args.seed is not None:
@@ -149,14 +168,17 @@ def _cli(args) -> int:
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
     formats = parse_formats(args.format)
     sc = load_scenario(args.scenario, over)
+    fresh = args.out is None
+    args.out = str(new_run_folder(sc["name"]) if fresh else args.out)
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
+        (out.staging / "scenario.toml").write_text(dump_scenario(sc), encoding="utf-8")
         try:
             # a state that overflows is reported by the plant or the master's output check
             # (one line, with block and time); numpy's warnings about it would come first
             with np.errstate(over="ignore", invalid="ignore"):
                 trace, summary, info = simulate_scenario(
-                    sc, args.controller, progress=args.progress or sys.stderr.isatty(),
+                    sc, None, progress=args.progress or sys.stderr.isatty(),
                     layout=args.layout, on_master=stop.attach)
         except KeyboardInterrupt:  # while the diagram was being built: nothing ran
             trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
@@ -164,6 +186,8 @@ def _cli(args) -> int:
                                     "warnings": []}
         if summary["status"] == "interrupted":
             summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
+        summary["provenance"] = provenance(getattr(args, "argv", None))
+        summary["kernels"], kernels_why = _kernels()
         if trace is None:
             write_json(out.staging / "summary.json", summary)
         else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
@@ -171,6 +195,11 @@ def _cli(args) -> int:
             save_run(out.staging, trace, summary, info,
                      figures=done and not args.no_figures,
                      formats=formats if summary["status"] != "interrupted" else ("npz",))
+    if fresh:
+        link_latest(Path(args.out))
+    if kernels_why:
+        print(f"hycosim run: notice: the compiled kernels were not used ({kernels_why}); "
+              f"the numpy paths ran, several times slower.", file=sys.stderr)
     rc = _report(args, summary, stop.signum)
     if args.animate and trace is not None and \
             summary["status"] in ("ok", "lost-control", "terminated"):
@@ -178,6 +207,14 @@ def _cli(args) -> int:
 
         print(f"animation: {animate_run(args.out, scenario=sc).path}")
     return rc
+
+
+def _kernels() -> tuple[str | None, str]:
+    """Whether the run's blocks ran compiled kernels, and why not when they could not."""
+    from automaton.native import kernel_status
+
+    kind, why = kernel_status()
+    return kind, "" if kind != "numpy" or why.startswith("HYCOSIM_KERNEL") else why
 
 
 def _report(args, summary: dict, signum: int | None) -> int:

@@ -45,6 +45,19 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
 
 Built-in scenarios live next to this module in ``scenarios/``.
 
+Relative paths in a scenario file (``plant.fmu``, a ``formation.topology``
+file) are relative to the scenario file, so a scenario runs the same from any
+working folder; paths given as overrides (``--set``, ``--plant``) are relative
+to the working folder. The loaded scenario holds them made absolute. A
+topology file fixes ``formation.agents`` (its number of nodes); setting both to
+different numbers is an error.
+
+Overrides (:func:`load_scenario`'s ``overrides``, ``--set KEY=VALUE`` on the
+command line, :func:`parse_set`) use dotted keys (``controller.eps``,
+``formation.k2``); a fault's key is ``fault.eta`` (every ``[[fault]]`` of the
+scenario) or ``fault[0].eta`` (one of them), and ``fault`` alone replaces the
+list, as in a sweep spec.
+
 Every problem is a :class:`ParameterError` naming the scenario key: wrong
 types (also inside arrays), NaN or inf in any number, values out of range,
 ``duration`` off the ``dt`` grid, and sizes whose estimated cost is
@@ -59,13 +72,16 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from automaton.exceptions import ParameterError, did_you_mean
 
-__all__ = ["DEFAULTS", "MAX_MPC_BYTES", "MAX_RK4_STEPS", "builtin_scenarios", "load_scenario"]
+__all__ = ["DEFAULTS", "MAX_MPC_BYTES", "MAX_RK4_STEPS", "add_set_option", "builtin_scenarios",
+           "dump_scenario", "load_scenario", "parse_set"]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -161,9 +177,15 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> dict:
         raise ParameterError(f"`scenario` file {str(path)!r} is not valid TOML: {exc}") from None
     sc = copy.deepcopy(DEFAULTS)
     _merge(sc, data, "")
-    for key, value in (overrides or {}).items():
+    _resolve_paths(sc, path.parent)  # the file's own paths: relative to the file
+    given = {f"{sec}.{k}" if isinstance(v, dict) else sec
+             for sec, v in data.items() for k in (v if isinstance(v, dict) else [sec])}
+    for key, value in _fault_keys(sc["fault"], dict(overrides or {})).items():
         section, _, name = key.rpartition(".")
         _merge(sc, _nest(section, name, value), "")
+        given.add(key)
+    _resolve_paths(sc, Path.cwd())  # the overrides' paths: relative to the working folder
+    _agents_from_topology(sc, given)
     _check(sc)
     sc["source"] = str(path)
     return sc
@@ -171,6 +193,112 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> dict:
 
 def _nest(section: str, name: str, value) -> dict:
     return {name: value} if not section else {section: {name: value}}
+
+
+#: The topology files ``formation.topology`` may name (else it is a built-in graph's name).
+TOPOLOGY_SUFFIXES = (".csv", ".json", ".graphml")
+
+
+def _resolve_paths(sc: dict, base: Path) -> None:
+    """Make the scenario's relative file paths absolute against ``base``."""
+    p, f = sc["plant"], sc["formation"]
+    if p["fmu"] and not Path(p["fmu"]).is_absolute():
+        p["fmu"] = os.path.abspath(base / p["fmu"])
+    if Path(f["topology"]).suffix.lower() in TOPOLOGY_SUFFIXES \
+            and not Path(f["topology"]).is_absolute():
+        f["topology"] = os.path.abspath(base / f["topology"])
+
+
+def _agents_from_topology(sc: dict, given: set[str]) -> None:
+    """A topology file fixes ``formation.agents``; both set and different is an error."""
+    f = sc["formation"]
+    if Path(f["topology"]).suffix.lower() not in TOPOLOGY_SUFFIXES:
+        return
+    from components.formation.graph import load_topology
+
+    try:
+        n = load_topology(f["topology"]).n
+    except ParameterError as exc:
+        raise ParameterError(f"scenario key `formation.topology`: {exc}") from None
+    if "formation.agents" in given and f["agents"] != n:
+        raise ParameterError(f"scenario key `formation.agents` = {f['agents']} disagrees with "
+                             f"the topology file {f['topology']!r}, which has {n} nodes; drop "
+                             f"`formation.agents` (the file fixes it) or make it {n}.")
+    f["agents"] = n
+
+
+_FAULT_KEY = re.compile(r"^fault(?:\[(\d+)\])?\.(\w+)$")
+
+
+def _fault_keys(base: list[dict], overrides: dict) -> dict:
+    """``overrides`` with every ``fault.KEY`` / ``fault[i].KEY`` folded into one ``fault``
+    list: the scenario's faults ``base`` (or the overrides' ``fault``) with those keys set."""
+    out, faults = {}, None
+    for key, value in overrides.items():
+        m = _FAULT_KEY.match(key)
+        if m is None:
+            out[key] = value
+            continue
+        if faults is None:
+            src = overrides.get("fault", base)
+            faults = [dict(ft) for ft in src] if isinstance(src, list) else []
+        if not faults:
+            raise ParameterError(f"scenario key `{key}` needs a fault to set, but the scenario "
+                                 f"has no [[fault]] table.")
+        i = m.group(1)
+        if i is not None and int(i) >= len(faults):
+            raise ParameterError(f"scenario key `{key}`: the fault index must be in "
+                                 f"[0, {len(faults) - 1}]; got {i}.")
+        for ft in faults if i is None else [faults[int(i)]]:
+            ft[m.group(2)] = value
+    if faults is not None:
+        out["fault"] = faults
+    return out
+
+
+def parse_set(items: list[str] | None, option: str = "--set") -> dict[str, Any]:
+    """``KEY=VALUE`` strings (``--set`` on the command line) as scenario overrides.
+
+    ``VALUE`` is read as a TOML value (``0.001``, ``true``, ``[1, 2, 3]``, ``"text"``);
+    what is not TOML is taken as a string, so ``formation.topology=my.csv`` needs no
+    quotes. A key given twice keeps its last value.
+
+    Raises
+    ------
+    ParameterError
+        An item without ``=`` or with an empty key.
+    """
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ParameterError(f"`{option}` must be KEY=VALUE (e.g. controller.eps=0.001); "
+                                 f"got {item!r}.")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        out[key] = value
+    return out
+
+
+def add_set_option(parser) -> None:
+    """Add ``--set KEY=VALUE`` (repeatable) to an argparse ``parser``; read the values with
+    :func:`parse_set`."""
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="set a scenario key, repeatable: dotted keys as in a sweep spec "
+                             "(controller.eps=0.001, formation.k2=3, fault[0].eta=0.8, "
+                             "disturbance.noise_sigma=[1,1,0.1]); VALUE is a TOML value, "
+                             "else a string; options such as --duration take precedence")
+
+
+def dump_scenario(sc: dict) -> str:
+    """A loaded scenario as TOML text that :func:`load_scenario` reads back to the same
+    scenario (paths are absolute in a loaded scenario, so it loads from anywhere)."""
+    import tomli_w
+
+    return tomli_w.dumps({k: v for k, v in sc.items() if k != "source"})
 
 
 def _merge(dst: dict, src: dict, where: str) -> None:
@@ -294,8 +422,10 @@ def _check(sc: dict) -> None:
     f = sc["formation"]
     n = f["agents"]
     if len(f["offsets"]) != n or any(len(o) != 3 for o in f["offsets"]):
-        raise ParameterError(f"scenario key `formation.offsets` must be {n} rows of 3 numbers; "
-                             f"got {f['offsets']!r}.")
+        why = f" (one per node of the topology file {f['topology']!r})" \
+            if Path(f["topology"]).suffix.lower() in TOPOLOGY_SUFFIXES else ""
+        raise ParameterError(f"scenario key `formation.offsets` must be {n} rows of 3 numbers"
+                             f"{why}; got {f['offsets']!r}.")
     for key in ("noise_sigma", "constant", "tube_noise_bound", "sine_amplitude",
                 "sine_frequency"):
         v = sc["disturbance"][key]

@@ -502,14 +502,13 @@ class RowStore:
     """
 
     def __init__(self, out: Path):
-        import fcntl
+        from filelock import FileLock, Timeout  # flock or msvcrt: any OS
 
         self.path = out / "runs.jsonl"
-        self._lock = open(out / ".lock", "w")  # noqa: SIM115 - held while the store is open
+        self._lock = FileLock(out / ".lock", timeout=0)  # held while the store is open
         try:
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            self._lock.close()
+            self._lock.acquire()
+        except Timeout:
             raise ParameterError(f"`--out` {str(out)!r} is in use by another sweep.") from None
         rows, good = self.read()
         if self.path.is_file() and good != self.path.stat().st_size:
@@ -540,7 +539,7 @@ class RowStore:
 
     def close(self) -> None:
         self._fh.close()
-        self._lock.close()
+        self._lock.release()
 
 
 def _columns(rows: list[dict], varied: list[str]) -> list[str]:

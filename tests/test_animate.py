@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from contextlib import nullcontext
 
 import numpy as np
 import pytest
@@ -88,8 +89,13 @@ def test_edges_follow_the_sensing_range_frame_by_frame(noise_run):
     """With a sensing range at the slot spacing (1.414 m) the noisy run's edges come and
     go; each frame's edges are the topology's pairs within range, computed here directly."""
     d, _ = noise_run
-    sc = load_scenario("paper-noise", {"formation.sensing_range": 1.414})
-    v = load_run(d, sc)
+    sc = load_scenario("paper-noise", {"formation.sensing_range": 1.414, "duration": 7.0})
+    with pytest.raises(ParameterError, match=r"differs from the run's own .*scenario.toml' in "
+                                             r"`formation.sensing_range`; drop --scenario"):
+        load_run(d, sc)
+    with pytest.warns(UserWarning, match="which differs from the run's own scenario.toml in "
+                                         "`formation.sensing_range`"):
+        v = load_run(d, sc, scenario_override=True)
     base = {(0, 1), (0, 3), (1, 2), (1, 3), (2, 3)}  # the paper's graph, eq. (22)
     counts = set()
     for k in range(0, len(v.t), 7):
@@ -139,10 +145,14 @@ def _copy_run(src, dst, **changes):
     ({"fps": 0}, r"`fps` must be a positive int; got 0"),
     ({"speed": -1.0}, r"`speed` must be a positive number; got -1.0"),
     ({"scenario": "studies/benchmarks/formation64.toml"},
+     r"`scenario` 'studies/benchmarks/formation64.toml' differs from the run's own "
+     r"'.*scenario.toml' in `disturbance.constant_start`, .*, \.\.\.; drop --scenario"),
+    ({"scenario": "studies/benchmarks/formation64.toml", "scenario_override": True},
      r"`scenario` has 64 agents but the run has 4"),
 ])
 def test_bad_arguments_raise(noise_run, kwargs, match):
-    with pytest.raises(ParameterError, match=match):
+    with pytest.raises(ParameterError, match=match), \
+            pytest.warns(UserWarning) if kwargs.get("scenario_override") else nullcontext():
         animate_run(noise_run[0], **kwargs)
 
 

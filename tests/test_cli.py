@@ -156,7 +156,7 @@ def test_a_rerun_refuses_without_force_and_replaces_everything_with_it(tmp_path,
     assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(0.3)
     # the default format is npz alone: the earlier run's CSV files are gone with it
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == \
-        ["summary.json", "trace.npz"]
+        ["scenario.toml", "summary.json", "trace.npz"]
 
 
 def test_stability_and_study_refuse_a_used_out_too(tmp_path, capsys):

@@ -37,7 +37,7 @@ import numpy as np
 from automaton.exceptions import ParameterError
 
 __all__ = ["compile_library", "typed", "choose", "check_kernel", "family_kernel", "Buffers", "Call",
-           "KERNELS"]
+           "KERNELS", "kernel_status"]
 
 KERNELS = ("auto", "c", "numpy")
 K = TypeVar("K")
@@ -185,3 +185,17 @@ class Buffers:
 
     def __getattr__(self, name: str) -> np.ndarray:  # the buffers, for type checkers
         raise AttributeError(f"no buffer {name!r}")
+
+
+def kernel_status() -> tuple[str | None, str]:
+    """Whether this process's blocks ran compiled kernels: ``("c", "")``, ``("numpy",
+    why)`` or ``(None, "")`` when no block asked for one. Read it after a run (it looks at
+    the libraries loaded so far; it builds nothing)."""
+    if os.environ.get("HYCOSIM_KERNEL") == "numpy":
+        return "numpy", "HYCOSIM_KERNEL=numpy"
+    if not _LOADED:
+        return None, ""
+    if any(lib is not None for lib in _LOADED.values()):
+        return "c", ""
+    return "numpy", ("no working C compiler (set CC, or install gcc or clang; on Windows "
+                     "MinGW-w64 or clang)")
