@@ -178,12 +178,13 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> dict:
     sc = copy.deepcopy(DEFAULTS)
     _merge(sc, data, "")
     _resolve_paths(sc, path.parent)  # the file's own paths: relative to the file
-    given = {f"{sec}.{k}" if isinstance(v, dict) else sec
+    # where each key was set: 1 the file, 2 an override (a later level wins)
+    given = {f"{sec}.{k}" if isinstance(v, dict) else sec: 1
              for sec, v in data.items() for k in (v if isinstance(v, dict) else [sec])}
     for key, value in _fault_keys(sc["fault"], dict(overrides or {})).items():
         section, _, name = key.rpartition(".")
         _merge(sc, _nest(section, name, value), "")
-        given.add(key)
+        given[key] = 2
     _resolve_paths(sc, Path.cwd())  # the overrides' paths: relative to the working folder
     _agents_from_topology(sc, given)
     _check(sc)
@@ -209,8 +210,10 @@ def _resolve_paths(sc: dict, base: Path) -> None:
         f["topology"] = os.path.abspath(base / f["topology"])
 
 
-def _agents_from_topology(sc: dict, given: set[str]) -> None:
-    """A topology file fixes ``formation.agents``; both set and different is an error."""
+def _agents_from_topology(sc: dict, given: dict[str, int]) -> None:
+    """A topology file fixes ``formation.agents``: an ``agents`` set with the topology or
+    after it (an override) must agree with it; one set before it (in the file, when an
+    override names the topology) gives way."""
     f = sc["formation"]
     if Path(f["topology"]).suffix.lower() not in TOPOLOGY_SUFFIXES:
         return
@@ -220,7 +223,8 @@ def _agents_from_topology(sc: dict, given: set[str]) -> None:
         n = load_topology(f["topology"]).n
     except ParameterError as exc:
         raise ParameterError(f"scenario key `formation.topology`: {exc}") from None
-    if "formation.agents" in given and f["agents"] != n:
+    if given.get("formation.agents", 0) >= given.get("formation.topology", 0) \
+            and f["agents"] != n:
         raise ParameterError(f"scenario key `formation.agents` = {f['agents']} disagrees with "
                              f"the topology file {f['topology']!r}, which has {n} nodes; drop "
                              f"`formation.agents` (the file fixes it) or make it {n}.")
