@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import signal
 import sys
 
@@ -31,8 +32,21 @@ def _parser(argv: list[str]) -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"hycosim {version()}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in argv[:1] if argv[:1] and argv[0] in _COMMANDS else _COMMANDS:
-        importlib.import_module(_COMMANDS[name]).register(sub)
+        module = importlib.import_module(_COMMANDS[name])
+        module.register(sub)
+        # the description is the module docstring's whole first paragraph (its first line
+        # alone stops mid-sentence where the paragraph wraps)
+        for parser in {id(p): p for p in sub.choices.values()}.values():
+            if parser.description and parser.description.startswith(
+                    _plain(module.__doc__.splitlines()[0])):
+                parser.description = _plain(module.__doc__.split("\n\n")[0])
     return ap
+
+
+def _plain(text: str) -> str:
+    """reStructuredText of a docstring as plain text on one line."""
+    text = re.sub(r":\w+:`~?([^`]+)`", r"\1", text).replace("``", "")
+    return " ".join(text.split())
 
 
 class _Terminated(KeyboardInterrupt):

@@ -65,7 +65,8 @@ ATTITUDE_ERROR_LIMIT_RAD = float(np.radians(20.0))
 POSITION_ERROR_LIMIT_M = 5.0
 
 #: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
-RUN_FILES = ("summary.json", "scenario.toml", "trace.npz", "trace.csv", "trace.jumps.csv", "trace.signals.json",
+RUN_FILES = ("summary.json", "scenario.toml", "trace.npz", "trace.csv", "trace.jumps.csv",
+             "trace.signals.json",
              "trace.mat", "trace.parquet", "figures", "animation.gif")
 
 #: Exit code of ``hycosim run`` per status (bad input exits 2; SIGTERM 143).
@@ -97,6 +98,9 @@ def register(sub) -> None:
                         "and refused if it holds an earlier run, unless --force")
     p.add_argument("--force", action="store_true",
                    help="replace the results of an earlier run in --out")
+    p.add_argument("--figures", choices=("overview", "all"), default="overview",
+                   help="overview: one page, figures/overview.png (default); all: also the "
+                        "positions, per-axis attitude errors, agent 0's torques and the modes")
     p.add_argument("--no-figures", action="store_true", help="write no figures/ (faster)")
     p.add_argument("--progress", action="store_true",
                    help="draw the progress bar on stderr also when it is not a terminal")
@@ -193,7 +197,7 @@ def _cli(args) -> int:
         else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
             done = summary["status"] in ("ok", "lost-control", "terminated")
             save_run(out.staging, trace, summary, info,
-                     figures=done and not args.no_figures,
+                     figures=done and not args.no_figures and args.figures,
                      formats=formats if summary["status"] != "interrupted" else ("npz",))
     if fresh:
         link_latest(Path(args.out))
@@ -656,11 +660,13 @@ def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
     return out
 
 
-def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True,
-             formats: tuple[str, ...] = ("npz",)) -> None:
+def save_run(out: Path, trace: Trace, summary: dict, info: dict,
+             figures: bool | str = "overview", formats: tuple[str, ...] = ("npz",)) -> None:
     """Write the trace in ``formats`` (``trace.npz``, ``trace.csv`` with its
     ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the
-    figures and, last, ``summary.json`` (strict JSON) into the folder ``out``. For a
+    figures (``"overview"``, ``"all"`` or False: see :func:`studies.figures.run_figures`;
+    True means the overview) and, last, ``summary.json`` (strict JSON) into the folder
+    ``out``. For a
     folder that is locked, never mixed and filled atomically, write into
     :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does)."""
     out = Path(out)
@@ -669,5 +675,6 @@ def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool =
         trace.save(out / "trace", fmt)
     if figures:
         from .figures import run_figures
-        run_figures(out / "figures", trace, summary, info)
+        run_figures(out / "figures", trace, summary, info,
+                    "overview" if figures is True else figures)
     write_json(out / "summary.json", summary)

@@ -74,6 +74,9 @@ def register(sub) -> None:
                    help="also analyse the scenario's switched MPC / tube-MPC attitude loop; "
                         "the formation (topology, leaders, pinning, k1, k2) defaults to the "
                         "scenario's")
+    from studies.scenario import add_set_option
+
+    add_set_option(p)
     p.add_argument("--out", default="stability-report", help="output folder")
     p.add_argument("--force", action="store_true",
                    help="replace an earlier report in --out")
@@ -96,14 +99,23 @@ def parse_leaders(text: str | None) -> list[str] | None:
 
 def _inputs(args: argparse.Namespace) -> dict:
     """The formation inputs: command line first, then the scenario's, then the defaults."""
-    f = {}
-    if args.attitude:
-        from studies.scenario import load_scenario
+    from studies.scenario import load_scenario, parse_set
 
-        sc = load_scenario(args.attitude)
+    f = {}
+    sets = parse_set(getattr(args, "set", None))
+    if args.attitude:
+        sc = load_scenario(args.attitude, sets)
         fs = sc["formation"]
         f = {"topology": fs["topology"], "agents": fs["agents"], "leaders": fs["leaders"],
              "pinning": fs["pinning"], "k1": fs["k1"], "k2": fs["k2"]}
+    else:  # no scenario: --set names the formation keys this report reads
+        keys = ("topology", "agents", "leaders", "pinning", "k1", "k2")
+        for key, value in sets.items():
+            if key.removeprefix("formation.") not in keys or not key.startswith("formation."):
+                raise ParameterError(f"`--set` {key!r}: without --attitude only "
+                                     f"{', '.join('formation.' + k for k in keys)} apply; "
+                                     f"got {key}={value!r}.")
+            f[key.removeprefix("formation.")] = value
     given = {"topology": args.topology, "agents": args.agents,
              "leaders": parse_leaders(args.leaders), "pinning": args.pinning, "k1": args.k1,
              "k2": args.k2}

@@ -348,3 +348,38 @@ def test_a_block_that_asks_to_terminate_ends_the_run_with_status_and_exit_4(tmp_
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "terminated" and s["end"]["reason"] == "fuel empty"
     assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(0.3)
+
+
+def test_default_figures_are_one_overview_and_all_adds_the_detailed_ones(tmp_path):
+    base = ["run", "paper-noise", "--duration", "1"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    assert sorted(p.name for p in (tmp_path / "a" / "figures").iterdir()) == ["overview.png"]
+    assert main([*base, "--figures", "all", "--out", str(tmp_path / "b")]) == 0
+    assert sorted(p.name for p in (tmp_path / "b" / "figures").iterdir()) == \
+        ["attitude_error.png", "modes.png", "overview.png", "positions.png", "torque_agent0.png"]
+    import matplotlib.pyplot as plt
+
+    assert plt.get_fignums() == []  # no pyplot figure left open
+
+
+def test_set_reaches_the_stability_report_and_names_what_does_not_apply(tmp_path, capsys):
+    assert main(["stability", "--topology", "ring", "--agents", "5", "--set", "formation.k2=3",
+                 "--out", str(tmp_path / "s")]) == 0
+    assert json.loads((tmp_path / "s" / "report.json").read_text())["k2"] == 3.0
+    capsys.readouterr()
+    assert main(["stability", "--set", "controller.eps=1", "--out", str(tmp_path / "t")]) == 2
+    assert capsys.readouterr().err.startswith(
+        "hycosim stability: error: `--set` 'controller.eps': without --attitude only "
+        "formation.topology, ")
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "study", "stability", "fmu", "animate",
+                                     "run-ssp"])
+def test_every_help_text_ends_its_sentences(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    description = text.split("\n\n")[1]
+    assert description.startswith(f"hycosim {command}") and description.rstrip()[-1] in ".)", \
+        description

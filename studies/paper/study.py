@@ -33,11 +33,17 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true",
                    help="replace the results of an earlier study in --out")
     p.add_argument("--duration", type=float, default=None, help="override the duration (s)")
+    from studies.scenario import add_set_option
+
+    add_set_option(p)
     p.set_defaults(func=_cli)
 
 
 def _cli(args) -> int:
-    claims = run_study(Path(args.out), duration=args.duration, force=args.force)
+    from studies.scenario import parse_set
+
+    claims = run_study(Path(args.out), duration=args.duration, force=args.force,
+                       overrides=parse_set(args.set))
     for c in claims:
         print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {c['measured']}")
     print(f"report: {Path(args.out) / 'REPORT.md'} (one page: {Path(args.out) / 'report.html'})")
@@ -49,12 +55,15 @@ STUDY_FILES = ("runs", "figures", "claims.json", "eps_sweep.json", "fault_envelo
                "REPORT.md")
 
 
-def run_study(out: Path, duration: float | None = None, force: bool = False) -> list[dict]:
-    """Run the study into ``out`` (locked, committed atomically; see studies.output)."""
+def run_study(out: Path, duration: float | None = None, force: bool = False,
+              overrides: dict | None = None) -> list[dict]:
+    """Run the study into ``out`` (locked, committed atomically; see studies.output);
+    ``overrides`` (scenario keys, as ``--set``) apply to every run of the study but the
+    fault envelope (which sets its own faults and controllers)."""
     from studies.output import OutputDir
 
     with OutputDir(out, STUDY_FILES, force=force, last="REPORT.md") as od:
-        return _run_study(od.staging, duration)
+        return _run_study(od.staging, duration, overrides or {})
 
 
 #: Seeds of every multi-seed measurement (each claim is measured over all of them).
@@ -95,11 +104,11 @@ ENVELOPE = (("hybrid", {}, "hybrid"), ("mpc", {}, "MPC"), ("tube", {}, "tube-MPC
             ("pid-attitude", {"controller.pid_tuning": "tube"}, "attitude PID (matched)"))
 
 
-def _run_study(out: Path, duration: float | None) -> list[dict]:
+def _run_study(out: Path, duration: float | None, overrides: dict) -> list[dict]:
     from studies.output import write_json
     from studies.scenario import load_scenario
 
-    over = {} if duration is None else {"duration": duration}
+    over = {**overrides, **({} if duration is None else {"duration": duration})}
     runs = {}
     for key, scen, ctl, extra, label in RUNS:
         runs[key] = _batch(load_scenario(scen, {**over, **extra}), ctl, key, out)
