@@ -430,7 +430,7 @@ def _frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
 
 def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int = 15,
                 speed: float = 1.0, scenario: str | Path | dict | None = None,
-                scenario_override: bool = False,
+                scenario_override: bool = False, show_progress: bool = True,
                 size: tuple[float, float] = (7.0, 5.6), dpi: int = 80,
                 trail_s: float = 3.0) -> Rendered:
     """Render the run in ``run_dir`` to ``out`` (.gif, or .mp4 with ffmpeg).
@@ -445,12 +445,15 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
         folder without ``scenario.toml``; see :func:`load_run`
     size, dpi : figure size (inches) and resolution
     trail_s : length of the trails, s of flight
+    show_progress : a progress bar on stderr (:mod:`automaton.progress`: a bar on a
+        terminal, a line every 10 s and at the end elsewhere)
 
     Returns
     -------
     Rendered
     """
     from automaton.exceptions import HycosimError
+    from automaton.progress import progress
     from automaton.validate import positive_float, positive_int
 
     from .figures import plt
@@ -480,11 +483,13 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
         writer = _gif_writer(fps, _palette(scene.background)) if suffix == ".gif" else \
             animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
         try:
-            with writer.saving(scene.fig, str(out), dpi):
+            with writer.saving(scene.fig, str(out), dpi), \
+                    progress(len(ks), "animate", "frame", enabled=show_progress) as bar:
                 for f, k in enumerate(ks):
                     scene.draw(int(k))
                     writer.grab_frame()
                     pixels[f] = scene.agent_pixels(int(k))
+                    bar.update()
         finally:
             plt().close(scene.fig)
     return Rendered(out, len(ks), v.t[ks], time.perf_counter() - wall, pixels)

@@ -23,6 +23,7 @@ from automaton.exceptions import ParameterError
 from components.formation.graph import Topology, build_topology
 from components.formation.stability import (
     DENSE_LIMIT,
+    EXPM_LIMIT,
     SENSING_MAX_EDGES,
     StabilityResult,
     analyze,
@@ -33,8 +34,8 @@ from components.formation.stability import (
     sensing_subtopologies,
 )
 
-__all__ = ["PLOT_LIMIT", "attitude_analysis", "parse_leaders", "register", "topology_figure",
-           "write_report"]
+__all__ = ["PLOT_LIMIT", "analysed_inputs", "attitude_analysis", "parse_leaders", "register",
+           "settling_text", "topology_figure", "write_report"]
 
 #: Largest graph whose nodes and edges are drawn (beyond it the drawing is unreadable).
 PLOT_LIMIT = 60
@@ -128,16 +129,31 @@ def _inputs(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from automaton.progress import progress
+
+    from .output import OutputDir, provenance
+    from .scenario import load_scenario, parse_set
+
     inp = _inputs(args)
     topo = build_topology(inp["topology"], inp["agents"], inp["leaders"], inp["pinning"],
                           inp["directed"])
-    res = analyze(topo, inp["k1"], inp["k2"])
-    sensing = sensing_analysis(topo, res) if args.sensing else None
-    attitude = attitude_analysis(args.attitude) if args.attitude else None
-    from .output import OutputDir
-
-    with OutputDir(args.out, REPORT_FILES, force=args.force, last="report.md") as out:
-        data = write_report(res, out.staging, common=sensing, attitude=attitude, inputs=inp)
+    steps = 2 + bool(args.sensing) + bool(args.attitude)
+    with progress(steps, "stability", "step", enabled=not args.json) as bar:
+        res = analyze(topo, inp["k1"], inp["k2"])
+        bar.update(note="A_HS analysed")
+        sensing = None
+        if args.sensing:
+            sensing = sensing_analysis(topo, res)
+            bar.update(note="sensing-range LMI")
+        attitude = None
+        if args.attitude:
+            attitude = attitude_analysis(load_scenario(args.attitude,
+                                                       parse_set(getattr(args, "set", None))))
+            bar.update(note="switched attitude loop")
+        with OutputDir(args.out, REPORT_FILES, force=args.force, last="report.md") as out:
+            data = write_report(res, out.staging, common=sensing, attitude=attitude,
+                                inputs=inp, provenance=provenance(getattr(args, "argv", None)))
+        bar.update(note="report written")
     if args.json:
         print(json.dumps(data, indent=2))
     else:
@@ -242,6 +258,26 @@ def _write(path: Path, data: str | bytes) -> None:
         path.write_bytes(data)
 
 
+def settling_text(res: StabilityResult) -> str | None:
+    """One sentence on the 2 % settling of A_HS (see
+    :func:`components.formation.stability.settling_time`), or None when not computed."""
+    st = res.settling
+    if st is None:
+        return None
+    est = f"the slowest eigenvalue alone gives ln(50)/sigma = {st['eigen_estimate_s']:.4g} s"
+    if st["time_s"] is None:
+        return (f"2 % settling within {st['bound_s']:.4g} s (an upper bound, from the Lyapunov "
+                f"matrix: ||e^(A_HS t)|| <= sqrt(cond P) exp(-t / (2 lambda_max P)), which "
+                f"accounts for non-normality; above {EXPM_LIMIT} agents the matrix exponential "
+                f"is not evaluated); {est}.")
+    longer = st["time_s"] > 1.1 * st["eigen_estimate_s"]
+    return (f"2 % settling {st['time_s']:.4g} s: from then on ||e^(A_HS t)||_2, the largest "
+            f"error over all unit initial errors, stays <= 0.02 (matrix exponential; peak "
+            f"gain {st['peak_gain']:.4g} at t = {st['peak_t_s']:.3g} s); {est}"
+            + (", which non-normality (transients passed along the graph) makes too short."
+               if longer else "."))
+
+
 def _headline(res: StabilityResult, sensing: dict | None, attitude: dict | None) -> list[str]:
     t = res.topology
     lines = [A_HS_DEFINITION,
@@ -250,6 +286,8 @@ def _headline(res: StabilityResult, sensing: dict | None, attitude: dict | None)
              f"Slowest mode: {describe_mode(res.slowest)}"
              + (f"; it lives mostly on agents {res.slowest_agents}." if res.slowest_agents
                 else ".")]
+    if settling_text(res):
+        lines.append(f"Settling: {settling_text(res)}")
     if sensing:
         lines.append(f"Sensing range: {sensing['statement']}")
     if attitude:
@@ -271,12 +309,32 @@ def _not_stable(res: StabilityResult, sensing, attitude) -> list[str]:
     return bad
 
 
+def analysed_inputs(res: StabilityResult, given: dict | None = None) -> dict:
+    """What the report analysed (the topology as built, not as asked for): the topology's
+    name, agents, leader ids, their pinning gains, directed, k1 and k2."""
+    t = res.topology
+    name = (given or {}).get("topology", t.name)
+    return {"topology": name, "agents": t.n, "leaders": t.leader_ids,
+            "pinning": [float(t.pinning[i]) for i in t.leaders], "directed": t.directed,
+            "k1": res.k1, "k2": res.k2}
+
+
 def write_report(res: StabilityResult, out: Path, common: dict | None = None,
-                 attitude: dict | None = None, inputs: dict | None = None) -> dict:
-    """Write report.md, report.html, report.json and the figures; return the JSON dict."""
+                 attitude: dict | None = None, inputs: dict | None = None,
+                 provenance: dict | None = None) -> dict:
+    """Write report.md, report.html, report.json and the figures; return the JSON dict.
+
+    ``inputs`` are what was asked for (``report.json`` key ``requested``); the report's
+    ``inputs`` are what was analysed (:func:`analysed_inputs`). ``provenance`` (version,
+    date, command: :func:`studies.output.provenance`) defaults to a call from Python.
+    """
+    from .output import provenance as made
+
     out.mkdir(parents=True, exist_ok=True)
     t = res.topology
     data = res.to_json()
+    data["provenance"] = provenance or made(None)
+    data["settling_statement"] = settling_text(res)
     gm = _gain_map(res)
     data["definition"] = A_HS_DEFINITION
     data["gain_map"] = {"condition": "k2^2 / k1 > bound (k1, k2 > 0)",
@@ -289,7 +347,8 @@ def write_report(res: StabilityResult, out: Path, common: dict | None = None,
         data["common_lyapunov"] = common
     if attitude is not None:
         data["attitude"] = {k: v for k, v in attitude.items() if not k.startswith("_")}
-    data["inputs"] = inputs or {}
+    data["inputs"] = analysed_inputs(res, inputs)
+    data["requested"] = inputs or {}
     bad = _not_stable(res, common, attitude)
     data["all_stable"], data["not_stable"] = not bad, bad
     figs = {"poles.png": _poles_png(res), "gain_map.png": _gain_map_png(res, gm),
@@ -348,6 +407,8 @@ def _blocks(res: StabilityResult, data: dict, common, attitude) -> list[tuple]:
                       ("p", f"**Slowest mode.** {describe_mode(res.slowest)}"
                             + (f"; it lives mostly on agents {', '.join(res.slowest_agents)}."
                                if res.slowest_agents else "."))]
+    if data.get("settling_statement"):
+        B.append(("p", f"**Settling.** {data['settling_statement']}"))
     if attitude:
         B.append(("p", (f"**Switched attitude loop ({attitude['scenario']}).** "
                        f"{attitude['statement']}")))
@@ -408,7 +469,15 @@ def _blocks(res: StabilityResult, data: dict, common, attitude) -> list[tuple]:
     if attitude:
         B += _attitude_blocks(attitude)
     inputs = ", ".join(f"{k} = {v}" for k, v in data["inputs"].items())
-    B += [("h2", "Inputs"), ("p", inputs or "(from the API)")]
+    prov = data["provenance"]
+    B += [("h2", "Inputs"), ("p", f"Analysed: {inputs}."),
+          ("p", (f"Edges: a_ij > 0 when agent i takes information from agent j; in a directed "
+                 f"file an edge source -> target means the target hears the source.")),
+          ("h2", "Made by"),
+          ("p", (f"hycosim {prov['hycosim']}, {prov['date']}, Python {prov['python']} on "
+                 f"{prov['platform']}. "
+                 + (f"Reproduce with `{prov['command']}`." if prov["command"] else
+                    "Made from Python (no command line).")))]
     return B
 
 

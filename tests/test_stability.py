@@ -412,3 +412,80 @@ def test_leaders_by_index_on_builtins_and_sparse_G(tmp_path, capsys):
     assert len(err) == 1 and "'x' is neither a node id of topology 'ring'" in err[0]
     t = build_topology("grid", 12, [0, 5], pinning=2.0)
     assert np.array_equal(t.G_sparse().toarray(), t.G) and t.G_sparse().nnz == 12 + 2 * 17
+
+
+# -- settling from the matrix exponential (non-normal A_HS) -----------------------------------
+def _chain(tmp_path):
+    """A -> B -> C -> D, leader A: G is a Jordan block, A_HS has an 8-fold eigenvalue -1."""
+    p = tmp_path / "chain.json"
+    p.write_text(json.dumps({"nodes": [{"id": "A", "leader": True}, "B", "C", "D"],
+                             "edges": [["A", "B"], ["B", "C"], ["C", "D"]], "directed": True}))
+    return p
+
+
+def _fine_grid_settling(A, dt=1e-3, t_end=12.0):
+    """The last sample of a fine grid where ||e^(A t)||_2 > 0.02 (an independent march)."""
+    import scipy.linalg as sl
+
+    E = sl.expm(A * dt)
+    M = np.empty((int(round(t_end / dt)) + 1, *A.shape))
+    M[0] = np.eye(A.shape[0])
+    for k in range(1, len(M)):
+        M[k] = M[k - 1] @ E
+    above = np.nonzero(np.linalg.norm(M, 2, axis=(1, 2)) > 0.02)[0]
+    assert above[-1] < len(M) - 1  # the grid reaches past the crossing
+    return above[-1] * dt
+
+
+def test_the_directed_chain_settles_as_the_matrix_exponential_says(tmp_path):
+    from components.formation.graph import load_topology
+    from components.formation.stability import a_hs
+
+    topo = load_topology(_chain(tmp_path))
+    assert topo.leader_ids == ["A"] and topo.directed
+    res = analyze(topo, 1.0, 2.0)
+    fine = _fine_grid_settling(a_hs(topo.G, 1.0, 2.0))
+    st = res.settling
+    assert st["method"] == "matrix exponential"
+    assert fine <= st["time_s"] <= fine + 1e-3  # within one sample of the fine grid
+    assert st["time_s"] == pytest.approx(10.37, abs=0.01)  # not the 4 s of 4 / sigma
+    assert st["eigen_estimate_s"] == pytest.approx(np.log(50.0))
+    assert st["peak_gain"] > 1.0 and st["time_s"] <= st["bound_s"]  # the Lyapunov bound holds
+
+
+def test_an_undirected_graph_settles_close_to_its_eigenvalue_estimate():
+    from components.formation.stability import a_hs
+
+    res = analyze(build_topology("paper"), 1.0, 2.0)
+    fine = _fine_grid_settling(a_hs(res.topology.G, 1.0, 2.0), dt=4e-3, t_end=60.0)
+    assert fine <= res.settling["time_s"] <= fine + 4e-3
+
+
+def test_the_settling_bound_above_the_expm_limit_is_a_bound():
+    from components.formation.stability import EXPM_LIMIT, settling_time
+
+    res = analyze(build_topology("line", EXPM_LIMIT + 1), 1.0, 2.0)
+    st = res.settling
+    assert st["method"] == "Lyapunov bound" and st["time_s"] is None
+    exact = settling_time(res.A, res.P)
+    assert exact["time_s"] <= st["bound_s"]
+
+
+def test_the_report_of_the_chain_shows_what_was_analysed_and_how_to_redo_it(tmp_path, capsys):
+    chain = _chain(tmp_path)
+    argv = ["stability", "--topology", str(chain), "--out", str(tmp_path / "r")]
+    assert cli(argv) == 0
+    md = (tmp_path / "r" / "report.md").read_text()
+    data = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert data["inputs"] == {"topology": str(chain), "agents": 4, "leaders": ["A"],
+                              "pinning": [1.0], "directed": True, "k1": 1.0, "k2": 2.0}
+    assert data["requested"]["leaders"] is None  # what was asked: the file's leaders
+    assert f"Analysed: topology = {chain}, agents = 4, leaders = ['A'], pinning = [1.0], " \
+           f"directed = True, k1 = 1.0, k2 = 2.0." in md
+    assert "**Settling.** 2 % settling 10.37 s" in md
+    assert "which non-normality (transients passed along the graph) makes too short" in md
+    prov = data["provenance"]
+    assert prov["command"] == "hycosim " + " ".join(argv) and prov["hycosim"]
+    assert f"Reproduce with `{prov['command']}`." in md and prov["date"] in md
+    rates = [m["decay_rate"] for m in data["modes"]]
+    assert rates == sorted(rates)

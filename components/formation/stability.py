@@ -11,6 +11,16 @@ so the spectrum of G is enough for the poles, the gain map and the modes; only
 the Lyapunov matrix P needs A_HS itself. P comes from python-control:
 ``control.lyap(A, Q)`` solves ``A X + X A' + Q = 0``, so we pass ``A_HS'`` to get
 ``A_HS' P + P A_HS = -Q``.
+
+Settling is not an eigenvalue property when A_HS is non-normal: a directed chain
+(a platoon) makes G, and so A_HS, defective, and transients grow through the
+chain before they decay, so ``4 / sigma`` understates the settling time (2.5
+times for a 4-chain). :func:`settling_time` therefore reads it off the matrix
+exponential: the time after which ``||e^(A_HS t)||_2``, the largest error at t
+over all unit initial errors, stays at or below 2 %. Up to :data:`EXPM_LIMIT`
+agents it is computed on a fine grid and refined by bisection; above, the
+Lyapunov bound ``||e^(A t)|| <= sqrt(cond P) exp(-t / (2 lambda_max P))`` gives an
+upper bound (stated as such).
 """
 
 from __future__ import annotations
@@ -30,6 +40,7 @@ from .graph import Topology
 
 __all__ = [
     "DENSE_LIMIT",
+    "EXPM_LIMIT",
     "SENSING_MAX_EDGES",
     "StabilityResult",
     "a_hs",
@@ -43,12 +54,17 @@ __all__ = [
     "poles",
     "root_locus",
     "sensing_subtopologies",
+    "settling_time",
 ]
 
 #: Above this many agents the report has no dense A_HS, no Lyapunov matrix P and no
 #: printed G: a 2N x 2N Lyapunov solve is O(N^3) in time and O(N^2) in memory. The
 #: poles, modes and gain map (from the spectrum of G) are always there.
 DENSE_LIMIT = 200
+#: Up to this many agents the settling time comes from the matrix exponential on a grid
+#: (a 2N x 2N product per grid point, well under a second); above it, from the Lyapunov
+#: bound.
+EXPM_LIMIT = 30
 #: The sensing-range LMI enumerates every subset of the graph's edges: 2^10 - 1 = 1023 at most.
 SENSING_MAX_EDGES = 10
 
@@ -135,8 +151,10 @@ def _distinct(mu: np.ndarray, rtol: float = 1e-8) -> tuple[np.ndarray, np.ndarra
 
 def mode_table(mu: np.ndarray, k1: float, k2: float) -> list[dict]:
     """Per distinct eigenvalue mu of G: its multiplicity, the two A_HS poles, the
-    decay rate ``sigma = -max Re(s)``, time constant ``1/sigma``, 2 % settling time
-    ``4/sigma``, natural frequency and damping ratio. For real mu these are the
+    decay rate ``sigma = -max Re(s)``, time constant ``1/sigma``, ``4/sigma`` (the
+    mode's own 2 % settling estimate, ``settling_time_2pct``; the settling of the whole
+    A_HS, which non-normality lengthens, is :func:`settling_time`'s), natural frequency
+    and damping ratio. For real mu these are the
     second-order ``omega_n = sqrt(k1 mu)``, ``zeta = k2 sqrt(mu / k1) / 2``; for complex
     mu those of the slower pole (``omega_n = |s|``, ``zeta = -Re(s) / |s|``).
     Sorted slowest first."""
@@ -159,8 +177,88 @@ def mode_table(mu: np.ndarray, k1: float, k2: float) -> list[dict]:
                      "settling_time_2pct": 4.0 / sigma if sigma > 0 else math.inf,
                      "natural_frequency": wn, "damping_ratio": zeta,
                      "second_order": bool(real)})
-    rows.sort(key=lambda r: r["decay_rate"])
+    rows.sort(key=lambda r: (r["decay_rate"], r["mu"][0], r["mu"][1]))  # slowest first
     return rows
+
+
+def settling_time(A: np.ndarray, P: np.ndarray | None = None, fraction: float = 0.02, *,
+                  exact: bool = True, sigma: float | None = None,
+                  max_steps: int = 4000) -> dict:
+    """When ``||e^(A t)||_2`` falls to ``fraction`` for good, for a Hurwitz ``A``.
+
+    Parameters
+    ----------
+    A : (n, n) array
+        A Hurwitz matrix (A_HS).
+    P : (n, n) array, optional
+        The solution of ``A' P + P A = -I``: its bound ``sqrt(cond P) exp(-t / (2
+        lambda_max P))`` on the norm fixes the horizon beyond which the norm cannot
+        come back above ``fraction``.
+    fraction : float
+        0.02 for the 2 % settling time.
+    exact : bool
+        False: only the Lyapunov bound (needs ``P``), for large ``A``.
+    sigma : float, optional
+        The decay rate ``-max Re eig(A)`` when known exactly (``eigvals`` scatters a
+        defective eigenvalue over a circle of radius ~ eps^(1/k)).
+
+    Returns
+    -------
+    dict
+        ``time_s`` (the last crossing of ``fraction`` on a grid of step
+        ``min(1/sigma, pi/omega)/64``, refined by bisection to 1e-9 relative; None
+        when not ``exact``), ``bound_s`` (from the Lyapunov bound, None without
+        ``P``), ``eigen_estimate_s`` (``ln(1/fraction)/sigma``, what the slowest
+        eigenvalue alone says), ``peak_gain`` and ``peak_t_s`` (the largest norm and
+        when), ``method``.
+    """
+    import scipy.linalg as sl
+
+    A = np.asarray(A, dtype=float)
+    ev = np.linalg.eigvals(A)
+    sigma = float(-ev.real.max()) if sigma is None else float(sigma)
+    if sigma <= 0:
+        raise ParameterError(f"`A` must be Hurwitz for a settling time; got max Re "
+                             f"{-sigma:.4g}.")
+    out = {"fraction": fraction, "eigen_estimate_s": math.log(1 / fraction) / sigma,
+           "bound_s": None, "time_s": None, "peak_gain": None, "peak_t_s": None,
+           "method": "Lyapunov bound"}
+    horizon = 60.0 / sigma
+    if P is not None:
+        lam = np.linalg.eigvalsh(P)
+        out["bound_s"] = float(max(0.0, 2 * lam[-1] * math.log(math.sqrt(lam[-1] / lam[0])
+                                                                / fraction)))
+        horizon = out["bound_s"]
+    if not exact:
+        return out
+    omega = float(np.abs(ev.imag).max())
+    h = min(1.0 / sigma, math.pi / omega if omega > 0 else math.inf) / 64.0
+    steps = max(1, min(max_steps, math.ceil(horizon / h)))
+    h = max(h, horizon / steps)
+    E, M = sl.expm(A * h), np.eye(A.shape[0])
+    powers = np.empty((steps + 1, *A.shape))
+    for k in range(steps + 1):
+        powers[k] = M
+        M = M @ E
+    # The Frobenius norm bounds the 2-norm from above and is cheap: the last 2-norm
+    # crossing lies at or before the last Frobenius one; walk back from there.
+    frob = np.sqrt(np.einsum("kij,kij->k", powers, powers))
+    k = int(np.nonzero(frob > fraction)[0][-1]) if np.any(frob > fraction) else -1
+    while k >= 0 and np.linalg.norm(powers[k], 2) <= fraction:
+        k -= 1
+    norms = np.linalg.norm(powers[:: max(1, steps // 400)], 2, axis=(1, 2))
+    if k < 0:
+        t = 0.0
+    else:  # the crossing lies in (k h, (k + 1) h]: bisect on the exact exponential
+        lo, hi = k * h, (k + 1) * h
+        while hi - lo > 1e-9 * max(hi, 1e-12):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if np.linalg.norm(sl.expm(A * mid), 2) > fraction else (lo, mid)
+        t = hi
+    j = int(np.argmax(norms))  # on every (steps // 400)-th sample: the peak to a few %
+    out.update(time_s=float(t), peak_gain=float(norms[j]),
+               peak_t_s=float(j * max(1, steps // 400) * h), method="matrix exponential")
+    return out
 
 
 def _spectrum(topology: Topology) -> np.ndarray:
@@ -202,6 +300,7 @@ class StabilityResult:
     modes: list[dict] = field(default_factory=list)
     dense: bool = True
     slowest_agents: list[str] | None = None
+    settling: dict | None = None  #: :func:`settling_time` of A_HS (None unless Hurwitz, dense)
 
     @property
     def slowest(self) -> dict:
@@ -231,7 +330,7 @@ class StabilityResult:
                 "slowest_mode": {k: _num(v) for k, v in self.slowest.items()},
                 "slowest_agents": self.slowest_agents,
                 "dense": self.dense, "dense_limit": DENSE_LIMIT,
-                "lyapunov": lyap, "verdict": self.verdict}
+                "lyapunov": lyap, "settling": self.settling, "verdict": self.verdict}
 
 
 def _num(v):
@@ -264,7 +363,7 @@ def analyze(topology: Topology, k1: float, k2: float, *, dim: int = 1, tol: floa
     hurwitz = max_re < -tol
     modes = mode_table(eig_G, k1, k2)
     A = a_hs(topology.G, k1, k2, dim) if dense else None
-    P = residual = decay = None
+    P = residual = decay = settling = None
     if hurwitz and dense:
         import control
 
@@ -273,6 +372,10 @@ def analyze(topology: Topology, k1: float, k2: float, *, dim: int = 1, tol: floa
         P = 0.5 * (P + P.T)
         residual = float(np.linalg.norm(A.T @ P + P @ A + Q) / np.linalg.norm(Q))
         decay = float(1.0 / (2.0 * np.max(np.linalg.eigvalsh(P))))
+        # the norm of e^((A kron I3) t) is that of e^(A t): one axis is enough
+        settling = settling_time(A if dim == 1 else a_hs(topology.G, k1, k2),
+                                 P if dim == 1 else None, exact=n <= EXPM_LIMIT or dim != 1,
+                                 sigma=-max_re)
     gb = gh = None
     if topology.directed:
         gb = gain_bound(eig_G)
@@ -280,7 +383,7 @@ def analyze(topology: Topology, k1: float, k2: float, *, dim: int = 1, tol: floa
     where = _slowest_agents(topology, modes[0]["mu"]) if dense and cond else None
     verdict = _verdict(topology, k1, k2, cond, hurwitz, max_re, P, eig_A, gh, gb, tol, modes[0])
     return StabilityResult(topology, k1, k2, dim, eig_G, cond, A, eig_A, hurwitz, max_re, P,
-                           residual, decay, gb, gh, verdict, modes, dense, where)
+                           residual, decay, gb, gh, verdict, modes, dense, where, settling)
 
 
 def _slowest_agents(t: Topology, mu: list[float], top: int = 3) -> list[str]:
@@ -297,7 +400,7 @@ def describe_mode(m: dict) -> str:
     mu_s = f"{mu.real:.4g}" if m["second_order"] else f"{mu.real:.4g}{mu.imag:+.4g}j"
     mult = f" (multiplicity {m['multiplicity']})" if m["multiplicity"] > 1 else ""
     rate = (f"decay rate {m['decay_rate']:.4g} /s (time constant {m['time_constant']:.4g} s, "
-            f"2 % settling {m['settling_time_2pct']:.4g} s)" if m["decay_rate"] > 0 else
+            f"4/sigma {m['settling_time_2pct']:.4g} s)" if m["decay_rate"] > 0 else
             f"GROWTH rate {-m['decay_rate']:.4g} /s (unstable)" if m["decay_rate"] < 0 else
             "no decay (on the imaginary axis)")
     return (f"mu = {mu_s}{mult}: {rate}, natural frequency {m['natural_frequency']:.4g} rad/s, "
