@@ -471,8 +471,8 @@ def _blocks(res: StabilityResult, data: dict, common, attitude) -> list[tuple]:
     inputs = ", ".join(f"{k} = {v}" for k, v in data["inputs"].items())
     prov = data["provenance"]
     B += [("h2", "Inputs"), ("p", f"Analysed: {inputs}."),
-          ("p", (f"Edges: a_ij > 0 when agent i takes information from agent j; in a directed "
-                 f"file an edge source -> target means the target hears the source.")),
+          ("p", ("Edges: a_ij > 0 when agent i takes information from agent j; in a directed "
+                 "file an edge source -> target means the target hears the source.")),
           ("h2", "Made by"),
           ("p", (f"hycosim {prov['hycosim']}, {prov['date']}, Python {prov['python']} on "
                  f"{prov['platform']}. "

@@ -439,17 +439,23 @@ def load_topology(path: str | Path, leaders: Sequence[Any] | None = None, pinnin
     """Read a topology file; nodes keep the file's order.
 
     ``.csv``
-        The N x N adjacency (``a_ij != 0`` when i takes information from j),
-        separated by ``,``, ``;`` or whitespace; an optional header row of node ids
-        (and then optionally the same id first on every row); ``#`` starts a comment.
+        Read with the csv module: UTF-8 with or without a byte-order mark, any line
+        ending, quoted cells, the separator sniffed (``,``, ``;``, tab, else spaces),
+        ``#`` starts a comment. Either the N x N adjacency (``a_ij != 0`` when i takes
+        information from j) with an optional header row of node ids (and then
+        optionally the same id first on every row), or an edge list: a header
+        ``source,target[,weight]`` (or ``from,to``) and one edge per row, nodes in the
+        order they first appear; information flows from source to target (the target
+        hears the source), and without ``directed`` both ways.
     ``.json``
         A bare N x N list, or ``{"adjacency": [[...]], "ids": [...], "labels": [...], "leaders":
         [...], "pinning": [...] or b, "directed": bool}`` (only ``adjacency``
         required), or ``{"nodes": [...], "edges": [...], "directed": bool}`` with
         nodes ``"id"`` or ``{"id", "label", "leader", "pinning"}`` and edges
         ``[source, target(, weight)]`` or ``{"source", "target", "weight"}``
-        (``links`` is accepted for ``edges``, as networkx's node-link format writes
-        it). Without a node list the nodes are the edges' ids in natural order
+        (``links`` is accepted for ``edges``); networkx's node-link format
+        (``nx.node_link_data``: node objects with ``id``, link objects) is read by
+        networkx itself. Without a node list the nodes are the edges' ids in natural order
         (``n2`` before ``n10``). In a directed graph information flows from source to
         target.
     ``.graphml``
@@ -510,19 +516,42 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def _read_csv(path: Path, pinning: float, directed: bool) -> Topology:
+#: Header cells that mark an edge-list CSV (lower case): source, target and weight columns.
+_EDGE_HEADERS = {("source", "target"), ("from", "to"), ("src", "dst")}
+
+
+def _csv_rows(path: Path) -> list[tuple[int, list[str]]]:
+    """The file's non-empty rows as (line number, cells): UTF-8 with or without a BOM,
+    any line ending, ``#`` comments, quotes; the separator sniffed among ``,``, ``;``
+    and tab, else runs of spaces."""
+    import csv
+
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8-sig")  # a spreadsheet's BOM goes
     except UnicodeDecodeError:
-        raise _fail(path, "line 1", "expected UTF-8 text (a CSV adjacency matrix).") from None
+        raise _fail(path, "line 1", "expected UTF-8 text (a CSV adjacency matrix or edge "
+                                    "list).") from None
     lines = [(k + 1, ln.split("#", 1)[0].strip()) for k, ln in enumerate(text.splitlines())]
     lines = [(k, ln) for k, ln in lines if ln]
     if not lines:
-        raise _fail(path, "line 1", "expected an N x N adjacency matrix; the file is empty.")
-    sep = ";" if ";" in text else "," if "," in text else None
-    rows = [(k, [c.strip() for c in (ln.split(sep) if sep else ln.split())]) for k, ln in lines]
-    ids = None
+        raise _fail(path, "line 1", "expected an N x N adjacency matrix or an edge list; the "
+                                    "file is empty.")
+    sample = "\n".join(ln for _, ln in lines[:50])
+    try:
+        sep = csv.Sniffer().sniff(sample, delimiters=",;\t").delimiter
+    except csv.Error:  # one column, or only spaces between the values
+        sep = next((c for c in ";,\t" if c in sample), " ")
+    reader = csv.reader([ln if sep != " " else " ".join(ln.split()) for _, ln in lines],
+                        delimiter=sep, skipinitialspace=True)
+    return [(k, [c.strip() for c in cells]) for (k, _), cells in zip(lines, reader)]
+
+
+def _read_csv(path: Path, pinning: float, directed: bool) -> Topology:
+    rows = _csv_rows(path)
     k0, first = rows[0]
+    if tuple(c.lower() for c in first[:2]) in _EDGE_HEADERS:
+        return _csv_edges(path, rows, pinning, directed)
+    ids = None
     if not all(_is_number(c) for c in first if c):
         ids = [c for c in first if c] if first and first[0] else [c for c in first[1:]]
         rows = rows[1:]
@@ -530,9 +559,11 @@ def _read_csv(path: Path, pinning: float, directed: bool) -> Topology:
     A = np.zeros((n, n))
     if len(rows) != n:
         per = ", one per id of the header" if ids else ""
+        hint = " (for an edge list, start the file with the header row source,target" \
+            "[,weight])" if n in (2, 3) else ""
         raise _fail(path, f"line {rows[-1][0] if rows else k0}",
                     f"expected {n} rows of weights (a square N x N adjacency{per}); got "
-                    f"{len(rows)}.")
+                    f"{len(rows)}{hint}.")
     for r, (k, cells) in enumerate(rows):
         if len(cells) == n + 1 and not _is_number(cells[0]):
             if ids is not None and cells[0] != ids[r]:
@@ -543,8 +574,44 @@ def _read_csv(path: Path, pinning: float, directed: bool) -> Topology:
             raise _fail(path, f"line {k}", f"expected {n} values (a square N x N adjacency); "
                                            f"got {len(cells)}.")
         for c, v in enumerate(cells):
+            if n in (2, 3) and not _is_number(v):  # most likely an edge list without header
+                raise _fail(path, f"line {k}, column {c + 1}",
+                            f"expected a number; got {v!r} (for an edge list, start the file "
+                            f"with the header row source,target[,weight]).")
             A[r, c] = _number(path, f"line {k}, column {c + 1}", v)
     return Topology(A, 0.0, directed, path.stem, ids)
+
+
+def _csv_edges(path: Path, rows: list, pinning: float, directed: bool) -> Topology:
+    """An edge list: a header ``source,target[,weight]`` (or from,to), one edge per row;
+    the nodes in the order they first appear. Information flows source -> target (the
+    target hears the source); without ``directed`` every edge also runs back."""
+    header = [c.lower() for c in rows[0][1]]
+    if len(header) > 3 or (len(header) == 3 and header[2] != "weight"):
+        raise _fail(path, f"line {rows[0][0]}", f"expected the edge-list header source,target"
+                                                f"[,weight]; got {','.join(rows[0][1])!r}.")
+    index: dict[str, int] = {}
+    edges = []
+    for k, cells in rows[1:]:
+        if len(cells) not in (2, len(header)) or not cells[0] or not cells[1]:
+            raise _fail(path, f"line {k}", f"expected {','.join(header)} (an edge); got "
+                                           f"{','.join(cells)!r}.")
+        s, t = cells[0], cells[1]
+        if s == t:
+            raise _fail(path, f"line {k}", f"expected two different nodes; got a self-loop on "
+                                           f"{s!r}.")
+        w = _number(path, f"line {k}, column 3", cells[2]) if len(cells) == 3 else 1.0
+        for v in (s, t):
+            index.setdefault(v, len(index))
+        edges.append((index[s], index[t], w))
+    if not edges:
+        raise _fail(path, f"line {rows[0][0]}", "expected at least one edge below the header.")
+    A = np.zeros((len(index), len(index)))
+    for s, t, w in edges:
+        A[t, s] = w  # the target takes information from the source
+        if not directed:
+            A[s, t] = w
+    return Topology(A, 0.0, directed, path.stem, list(index))
 
 
 def _keys(path: Path, where: str, d: Any, allowed: set[str], required: set[str]) -> dict:
@@ -570,6 +637,11 @@ def _read_json(path: Path, pinning: float, directed: bool) -> Topology:
                     f"expected JSON; {getattr(exc, 'msg', exc)}.") from None
     if isinstance(data, list):  # a bare N x N matrix
         data = {"adjacency": data}
+    if isinstance(data, dict) and isinstance(data.get("links"), list) \
+            and isinstance(data.get("nodes"), list) \
+            and all(isinstance(v, dict) and "id" in v for v in data["nodes"]) \
+            and all(isinstance(e, dict) for e in data["links"]):
+        return _node_link(path, data, pinning, directed)
     top = {"adjacency", "ids", "labels", "leaders", "pinning", "directed", "name", "nodes",
            "edges", "links"}
     data = _keys(path, "top level", data, top, set())
@@ -585,6 +657,33 @@ def _read_json(path: Path, pinning: float, directed: bool) -> Topology:
         return _json_edges(path, data, pinning, directed, name)
     raise _fail(path, "top level", "expected key 'adjacency' (an N x N matrix) or 'edges' (a "
                                    "list of [source, target, weight]).")
+
+
+def _node_link(path: Path, data: dict, pinning: float, directed: bool) -> Topology:
+    """networkx's node-link JSON (``nx.node_link_data``: ``nodes``, ``links``, ``directed``,
+    ``multigraph``, ``graph``), read by networkx; a link source -> target means the target
+    hears the source; ``leader``/``pinning``/``label`` node attributes as in GraphML."""
+    import networkx as nx
+
+    try:
+        # both spellings of the links' key: networkx < 3.4 reads "links", later "edges"
+        g = nx.node_link_graph({**data, "edges": data["links"]})
+    except (KeyError, TypeError, ValueError, nx.NetworkXError) as exc:
+        raise _fail(path, "node-link", f"expected networkx node-link data; {exc!r:.120}.") \
+            from None
+    for s, t, d in g.edges(data=True):
+        if s == t:
+            raise _fail(path, f"link {s!r} -> {t!r}", "expected two different nodes; got a "
+                                                      "self-loop.")
+        _number(path, f"link {s!r} -> {t!r} weight", d.get("weight", 1.0))
+    if g.is_multigraph():
+        g = nx.DiGraph(g) if g.is_directed() else nx.Graph(g)
+    if directed and not g.is_directed():
+        g = g.to_directed()
+    name = str(data.get("graph", {}).get("name") or path.stem) \
+        if isinstance(data.get("graph"), dict) else path.stem
+    return Topology.from_networkx(g, None, pinning, name=name,
+                                  directed=directed or g.is_directed())
 
 
 def _str_list(path: Path, key: str, v: Any, n: int) -> list[str]:
