@@ -2,8 +2,9 @@
 automata and traces. It knows nothing about quadrotors."""
 
 from .block import Block
-from .blocks import (Affine, Constant, Gain, NonlinearIOBlock, ODEBlock, Recorder, StateSpace,
-                     Step, Sum, Table, UnitDelay, ZeroOrderHold)
+from .blocks import (Affine, BandLimitedWhiteNoise, Constant, Demux, Gain, Mux, NonlinearIOBlock,
+                     ODEBlock, RateTransition, Recorder, Saturation, Selector, StateSpace, Step,
+                     Sum, Table, UnitDelay, ZeroOrderHold)
 from .diagram import Connection, Diagram
 from .exceptions import (AlgebraicLoopError, FMUError, HycosimError, ParameterError, ShapeError,
                          SimulationError, WiringError, ZenoError)
@@ -15,7 +16,8 @@ from .subsystem import Subsystem
 from .trace import Jump, Trace
 
 __all__ = [
-    "Affine", "Block", "Constant", "Gain", "NonlinearIOBlock", "ODEBlock", "Recorder",
+    "Affine", "BandLimitedWhiteNoise", "Block", "Constant", "Demux", "Gain", "Mux",
+    "NonlinearIOBlock", "ODEBlock", "RateTransition", "Recorder", "Saturation", "Selector",
     "StateSpace", "Step", "Subsystem",
     "Sum", "Table", "UnitDelay", "ZeroOrderHold", "Connection", "Diagram", "AlgebraicLoopError",
     "FMUError", "HycosimError",

@@ -1,20 +1,42 @@
 """Generic blocks: sources, gain, sum, zero-order hold, unit delay, LTI state
-space, python-control nonlinear systems, an ODE block with RK4 sub-steps, and
-a recorder."""
+space, python-control nonlinear systems, an ODE block with RK4 sub-steps, a
+recorder, and the signal-routing and conditioning blocks a Simulink user
+expects: Mux, Demux, Selector, Saturation, RateTransition and band-limited
+white noise.
+
+A block may name the components of its ports in ``port_labels`` (port -> one
+name per component); the master records them as the trace's labels
+(``block.name`` instead of ``block.port[i]``). :class:`StateSpace` and
+:class:`NonlinearIOBlock` take them from a python-control system's signal names."""
 
 from __future__ import annotations
 
-from typing import Callable, Mapping
+import re
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from .block import Block, port_shape
 from .exceptions import ParameterError, ShapeError
 from .integrate import rk4
-from .validate import as_array, positive_int
+from .validate import as_array, positive_float, positive_int
 
 __all__ = ["Constant", "Step", "Table", "Gain", "Affine", "Sum", "ZeroOrderHold", "UnitDelay",
-           "StateSpace", "NonlinearIOBlock", "ODEBlock", "Recorder"]
+           "StateSpace", "NonlinearIOBlock", "ODEBlock", "Recorder", "Mux", "Demux", "Selector",
+           "Saturation", "RateTransition", "BandLimitedWhiteNoise"]
+
+_DEFAULT_SIGNAL = re.compile(r"^[uyx]\[\d+\]$")
+
+
+def _signal_labels(sys) -> dict[str, list[str]]:
+    """A python-control system's input and output names as port labels (none for the
+    default ``u[i]`` / ``y[i]`` names, which say no more than ``in[i]`` / ``out[i]``)."""
+    out = {}
+    for port, names in (("in", list(getattr(sys, "input_labels", []))),
+                        ("out", list(getattr(sys, "output_labels", [])))):
+        if names and not all(_DEFAULT_SIGNAL.match(str(n)) for n in names):
+            out[port] = [str(n) for n in names]
+    return out
 
 
 class _VectorState:
@@ -242,6 +264,7 @@ class StateSpace(_VectorState, Block):
         self.x0 = np.zeros(n) if x0 is None else as_array("x0", x0, (n,))
         self.x = self.x0.copy()
         self._zoh: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self.port_labels = _signal_labels(sys)
 
     def output(self, t: float) -> None:
         self.y["out"] = self.C @ self.x + self.D @ self.u["in"]
@@ -308,6 +331,7 @@ class NonlinearIOBlock(_VectorState, Block):
         self.substeps = positive_int("substeps", substeps)
         self.x0 = np.zeros(n) if x0 is None else as_array("x0", x0, (n,))
         self.x = self.x0.copy()
+        self.port_labels = _signal_labels(sys)
 
     def _f(self, t, x, u):
         return np.asarray(self.sys.dynamics(t, x, u, self.params), dtype=float).reshape(x.shape)
@@ -378,3 +402,152 @@ class Recorder(Block):
         """Recorded samples per port, shape (K, n)."""
         return {p: np.array(v).reshape(len(v), *port_shape(self.inputs[p]))
                 for p, v in self._data.items()}
+
+
+def _sizes(sizes: Sequence[int]) -> list[int]:
+    if isinstance(sizes, (int, np.integer)) or not len(sizes):
+        raise ParameterError(f"`sizes` must be a non-empty list of port widths; got {sizes!r}.")
+    return [positive_int(f"sizes[{i}]", n) for i, n in enumerate(sizes)]
+
+
+class Mux(Block):
+    """``out = [in0, in1, ...]``: vectors of ``sizes`` stacked into one."""
+
+    stateless = True
+
+    def __init__(self, name: str, sizes: Sequence[int]):
+        sizes = _sizes(sizes)
+        super().__init__(name, {f"in{i}": n for i, n in enumerate(sizes)},
+                         {"out": sum(sizes)}, feedthrough=True)
+        self._in = [f"in{i}" for i in range(len(sizes))]
+
+    def output(self, t: float) -> None:
+        self.y["out"] = np.concatenate([np.atleast_1d(self.u[p]) for p in self._in])
+
+
+class Demux(Block):
+    """``in`` split into ``out0``, ``out1``, ... of ``sizes`` (in order)."""
+
+    stateless = True
+
+    def __init__(self, name: str, sizes: Sequence[int]):
+        sizes = _sizes(sizes)
+        super().__init__(name, {"in": sum(sizes)},
+                         {f"out{i}": n for i, n in enumerate(sizes)}, feedthrough=True)
+        ends = np.cumsum(sizes)
+        self._cuts = [(f"out{i}", int(e - n), int(e)) for i, (n, e) in enumerate(zip(sizes, ends))]
+
+    def output(self, t: float) -> None:
+        u = self.u["in"]
+        for p, a, b in self._cuts:
+            self.y[p] = u[a:b].copy()
+
+
+class Selector(Block):
+    """``out = in[indices]``: components picked (and repeated or reordered) by 0-based
+    index from an ``in`` of ``size``."""
+
+    stateless = True
+
+    def __init__(self, name: str, size: int, indices: Sequence[int]):
+        n = positive_int("size", size)
+        idx = np.asarray(indices)
+        if idx.ndim != 1 or idx.size == 0 or not np.issubdtype(idx.dtype, np.integer) \
+                or idx.min() < 0 or idx.max() >= n:
+            raise ParameterError(f"`indices` must be a non-empty list of ints in [0, {n - 1}]; "
+                                 f"got {indices!r}.")
+        super().__init__(name, {"in": n}, {"out": idx.size}, feedthrough=True)
+        self.indices = idx.astype(int)
+
+    def output(self, t: float) -> None:
+        self.y["out"] = self.u["in"][self.indices]
+
+
+class Saturation(Block):
+    """``out = clip(in, lower, upper)`` elementwise (bounds scalars or of ``size``;
+    ``-inf`` / ``inf`` for a one-sided limit)."""
+
+    stateless = True
+
+    def __init__(self, name: str, size: int, lower=-np.inf, upper=np.inf):
+        n = positive_int("size", size)
+        lo = np.broadcast_to(np.atleast_1d(np.asarray(lower, float)), (n,)).copy() \
+            if np.size(lower) in (1, n) else None
+        hi = np.broadcast_to(np.atleast_1d(np.asarray(upper, float)), (n,)).copy() \
+            if np.size(upper) in (1, n) else None
+        if lo is None or hi is None:
+            raise ShapeError(f"`lower` and `upper` must be scalars or of size {n}; got sizes "
+                             f"{np.size(lower)} and {np.size(upper)}.")
+        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+            raise ParameterError(f"`lower` must be <= `upper` (no NaN); got {lower!r} and "
+                                 f"{upper!r}.")
+        super().__init__(name, {"in": n}, {"out": n}, feedthrough=True)
+        self.lower, self.upper = lo, hi
+
+    def output(self, t: float) -> None:
+        self.y["out"] = np.clip(self.u["in"], self.lower, self.upper)
+
+
+class RateTransition(ZeroOrderHold):
+    """Move a signal between rates: ``in`` sampled every ``period`` and held on ``out``.
+
+    From a fast block to a slow one (``period`` the slow rate) it samples; from a slow
+    one to a fast one it holds the last sample. It is :class:`ZeroOrderHold` under the
+    name Simulink users look for; the master's fixed sample times ``t0 + k h`` make
+    the transfer deterministic without an extra delay.
+    """
+
+
+class BandLimitedWhiteNoise(Block):
+    """Band-limited white noise: a new Gaussian sample every ``period``, held in between.
+
+    Like Simulink's *Band-Limited White Noise*, ``power`` is the height of the
+    two-sided power spectral density of the white noise being approximated (units^2
+    per Hz), so each sample has variance ``power / period``: the held samples then
+    carry the same low-frequency power whatever the sample time (the PSD of the held
+    sequence at f << 1/period is ``power``). ``seed`` makes the sequence repeatable;
+    the generator's state is part of the block's state (rollback replays the same
+    samples).
+
+    Parameters
+    ----------
+    name : str
+    size : int
+        Independent channels.
+    power : float or array_like (size,)
+        Noise power (PSD height), >= 0.
+    period : float
+        Sample time (s); about a tenth of the smallest time constant it excites.
+    seed : int, optional
+        Seed of the generator (``numpy.random.default_rng``).
+    """
+
+    def __init__(self, name: str, size: int, power=1.0, period: float = 0.1,
+                 seed: int | None = None):
+        n = positive_int("size", size)
+        pw = np.atleast_1d(np.asarray(power, float))
+        if pw.size not in (1, n) or np.any(~np.isfinite(pw)) or np.any(pw < 0):
+            raise ParameterError(f"`power` must be a number >= 0 or {n} of them; got "
+                                 f"{power!r}.")
+        super().__init__(name, outputs={"out": n}, period=positive_float("period", period))
+        self.scale = np.sqrt(np.broadcast_to(pw, (n,)) / self.period)
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)
+        self.x = np.zeros(n)
+
+    def initialize(self, t0: float) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self.x = self.scale * self._rng.standard_normal(self.x.size)
+
+    def output(self, t: float) -> None:
+        self.y["out"] = self.x.copy()
+
+    def do_step(self, t: float, h: float) -> None:
+        self.x = self.scale * self._rng.standard_normal(self.x.size)
+
+    def get_state(self):
+        return self.x.copy(), self._rng.bit_generator.state
+
+    def set_state(self, state) -> None:
+        self.x = np.array(state[0], dtype=float)
+        self._rng.bit_generator.state = state[1]

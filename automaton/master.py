@@ -127,6 +127,11 @@ class Master:
                                   f"{did_you_mean(port, blocks[name].outputs)}.")
             self._record.append((alias, blocks[name].y, port,
                                  port_shape(blocks[name].outputs[port])))
+        # components a block names (``port_labels``) become the trace's labels
+        self._labels = {alias: [f"{n}.{c}" for c in labels] for alias, ref in record.items()
+                        for n, port in [diagram._split(ref, "record")]
+                        if (labels := getattr(blocks[n], "port_labels", {}).get(port))
+                        and len(labels) == int(np.prod(port_shape(blocks[n].outputs[port])))}
         # hybrid automata and families: they record a mode per sample
         self._automata: list[Modal] = [b for b in (blocks[n] for n in self.order)
                                        if isinstance(b, Modal)]
@@ -401,6 +406,7 @@ class _Run:
         self.trace = trace = Trace(self.times, {a: np.zeros((n_steps + 1, *shape))
                                                 for a, _, _, shape in master._record})
         self.rec = [(trace.signals[a], y, p) for a, y, p, _ in master._record]
+        trace.labels.update(master._labels)
         for a in master._automata:
             # A family of N instances records (K, N) modes and jump counters.
             shape = (n_steps + 1, *np.shape(a.mode_index))
