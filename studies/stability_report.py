@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import html
 import json
 import math
@@ -134,11 +135,17 @@ def run(args: argparse.Namespace) -> int:
     from .output import OutputDir, provenance
     from .scenario import load_scenario, parse_set
 
+    from automaton.validate import nonnegative_float, positive_float
+
     inp = _inputs(args)
     topo = build_topology(inp["topology"], inp["agents"], inp["leaders"], inp["pinning"],
                           inp["directed"])
+    positive_float("k1", inp["k1"]), nonnegative_float("k2", inp["k2"])  # before the folder
     steps = 2 + bool(args.sensing) + bool(args.attitude)
-    with progress(steps, "stability", "step", enabled=not args.json) as bar:
+    # the folder first: a used --out is refused before minutes of analysis
+    with OutputDir(args.out, REPORT_FILES, force=args.force, last="report.md") as out, \
+            progress(steps, "stability", "step", enabled=not args.json) as bar, \
+            _silent_on_error(bar):
         res = analyze(topo, inp["k1"], inp["k2"])
         bar.update(note="A_HS analysed")
         sensing = None
@@ -150,9 +157,8 @@ def run(args: argparse.Namespace) -> int:
             attitude = attitude_analysis(load_scenario(args.attitude,
                                                        parse_set(getattr(args, "set", None))))
             bar.update(note="switched attitude loop")
-        with OutputDir(args.out, REPORT_FILES, force=args.force, last="report.md") as out:
-            data = write_report(res, out.staging, common=sensing, attitude=attitude,
-                                inputs=inp, provenance=provenance(getattr(args, "argv", None)))
+        data = write_report(res, out.staging, common=sensing, attitude=attitude,
+                            inputs=inp, provenance=provenance(getattr(args, "argv", None)))
         bar.update(note="report written")
     if args.json:
         print(json.dumps(data, indent=2))
@@ -164,6 +170,16 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+@contextlib.contextmanager
+def _silent_on_error(bar):
+    """No progress line after an error: bad input stays one line on stderr."""
+    try:
+        yield
+    except BaseException:
+        bar.enabled = False
+        raise
 
 
 def sensing_analysis(topo: Topology, res: StabilityResult) -> dict:
