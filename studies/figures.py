@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FIGURE_SETS", "overview_figure", "run_figures", "plt"]
+__all__ = ["FIGURE_SETS", "MAX_AGENT_PANELS", "overview_figure", "run_figures", "plt"]
 
 #: What ``hycosim run --figures`` may draw: the one overview (default) or every figure.
 FIGURE_SETS = ("overview", "all")
@@ -83,6 +83,101 @@ def torque_plot(axs, trace, agent: int, summary: dict, label: str = "applied",
     axs[0].legend(fontsize=7, loc="upper right")
 
 
+#: Above this many agents the per-agent figures become summary figures (the worst agent
+#: and the spread over agents): one panel per agent would grow without bound (300 agents:
+#: a figure 660 inches tall) and a legend entry per agent hides the data.
+MAX_AGENT_PANELS = 8
+
+
+def _detailed_figures(folder: Path, trace, summary: dict) -> list[Path]:
+    """The detailed figures of a run: positions, attitude errors, agent 0's torques, modes.
+
+    Up to :data:`MAX_AGENT_PANELS` agents each has its own panel and legend entry;
+    a larger fleet gets summary figures of a fixed size (every trajectory drawn thin,
+    no legend per agent; the worst agent's and the median attitude error; the number
+    of agents in each mode), so the cost and the size of the figures do not grow
+    with the fleet beyond drawing its lines.
+    """
+    P = plt()
+    n = summary["agents"]
+    if n > MAX_AGENT_PANELS:
+        return _fleet_figures(P, folder, trace, summary, n)
+    out = []
+    fig, ax = P.subplots(figsize=(6, 5))
+    xy_plot(ax, trace, n, f"{summary['scenario']} / {summary['controller']}: positions")
+    out.append(_save(fig, folder / "positions.png"))
+    fig, axs = P.subplots(n, 1, figsize=(8, 2.2 * n), sharex=True)
+    for i, ax in enumerate(np.atleast_1d(axs)):
+        attitude_error_plot(ax, trace, i, summary)
+        mark_switches(ax, summary, i)
+        ax.set_title(f"agent {i}", fontsize=9)
+    np.atleast_1d(axs)[0].legend(fontsize=7, loc="upper right", ncol=4)
+    out.append(_save(fig, folder / "attitude_error.png"))
+    out.append(_torque_figure(P, folder, trace, summary))
+    fig, ax = P.subplots(figsize=(8, 2.5))
+    for i in range(n):
+        ax.step(trace.t, trace[f"agent{i}.mode"] + 0.04 * i, where="post", label=f"agent {i}")
+    ax.set_yticks([-1, 0, 1], ["none", "MPC", "TUBE"])
+    ax.set_xlabel("t [s]")
+    ax.set_title("controller mode")
+    ax.legend(fontsize=7, ncol=4)
+    out.append(_save(fig, folder / "modes.png"))
+    return out
+
+
+def _torque_figure(P, folder: Path, trace, summary: dict) -> Path:
+    fig, axs = P.subplots(3, 1, figsize=(8, 6), sharex=True)
+    torque_plot(axs, trace, 0, summary)
+    axs[0].set_title("agent 0: applied torques and hard bounds")
+    return _save(fig, folder / "torque_agent0.png")
+
+
+def _fleet_figures(P, folder: Path, trace, summary: dict, n: int) -> list[Path]:
+    """The summary figures of a fleet of more than :data:`MAX_AGENT_PANELS` agents."""
+    out = []
+    fig, ax = P.subplots(figsize=(6, 5))
+    r = trace["reference"]
+    colours = P.get_cmap("viridis")(np.linspace(0, 1, n))
+    start = np.array([trace[f"agent{i}.state"][0, :2] for i in range(n)])
+    for i in range(n):
+        x = trace[f"agent{i}.state"]
+        ax.plot(x[:, 0], x[:, 1], lw=0.5, color=colours[i], alpha=0.6)
+    ax.scatter(start[:, 0], start[:, 1], s=3, c=colours, label="start")
+    ax.plot(r[:, 0], r[:, 1], "k--", lw=1, label="reference (leader)")
+    ax.plot([], [], color=colours[n // 2], lw=0.8, label=f"{n} agents (colour: index)")
+    ax.set(xlabel="x [m]", ylabel="y [m]",
+           title=f"{summary['scenario']} / {summary['controller']}: positions")
+    ax.set_aspect("equal", "datalim")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
+    out.append(_save(fig, folder / "positions.png"))
+    err = np.stack([np.abs(np.degrees(trace[f"agent{i}.state"][:, 6:9]
+                                      - trace[f"agent{i}.attitude_ref"])) for i in range(n)])
+    fig, axs = P.subplots(3, 1, figsize=(8, 6), sharex=True)
+    for k, (ax, name) in enumerate(zip(axs, ("phi", "theta", "psi"))):
+        ax.plot(trace.t, err[:, :, k].max(axis=0), lw=0.8, color="C3", label="worst agent")
+        ax.plot(trace.t, np.median(err[:, :, k], axis=0), lw=0.8, color="C0",
+                label="median agent")
+        ax.set_ylabel(f"|e_{name}| [deg]")
+        ax.grid(alpha=0.3)
+    axs[0].set_title(f"attitude error over {n} agents")
+    axs[0].legend(fontsize=7, loc="upper right")
+    axs[-1].set_xlabel("t [s]")
+    out.append(_save(fig, folder / "attitude_error.png"))
+    out.append(_torque_figure(P, folder, trace, summary))
+    modes = np.stack([trace[f"agent{i}.mode"] for i in range(n)])
+    fig, ax = P.subplots(figsize=(8, 2.5))
+    for value, label in ((0, "MPC"), (1, "TUBE"), (-1, "none")):
+        count = (modes == value).sum(axis=0)
+        if count.any():
+            ax.step(trace.t, count, where="post", label=label)
+    ax.set(xlabel="t [s]", ylabel="agents", title=f"controller mode ({n} agents)")
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    out.append(_save(fig, folder / "modes.png"))
+    return out
+
+
 def _figure(figsize: tuple[float, float]):
     """A figure on the Agg canvas, without pyplot (nothing to close: it is garbage)."""
     from matplotlib.figure import Figure
@@ -108,11 +203,13 @@ def overview_figure(path: Path, trace, summary: dict) -> Path:
                           bottom=0.1, top=0.9, wspace=0.22, hspace=0.12)
     xy_plot(fig.add_subplot(gs[:, 0]), trace, n, "positions")
     ax = fig.add_subplot(gs[0, 1])
-    for i in range(n):
-        e = trace[f"agent{i}.state"][:, 6:9] - trace[f"agent{i}.attitude_ref"]
-        # log scale: the start-up transient and the noise floor both readable
-        ax.semilogy(trace.t, np.maximum(np.degrees(np.max(np.abs(e), axis=1)), 1e-6), lw=0.8,
-                    label=f"agent {i}")
+    err = np.stack([np.degrees(np.max(np.abs(trace[f"agent{i}.state"][:, 6:9]
+                                             - trace[f"agent{i}.attitude_ref"]), axis=1))
+                    for i in range(n)])
+    lines = [(err[i], f"agent {i}") for i in range(n)] if n <= MAX_AGENT_PANELS else \
+        [(err.max(axis=0), "worst agent"), (np.median(err, axis=0), "median agent")]
+    for e, label in lines:  # log scale: the start-up transient and the noise floor
+        ax.semilogy(trace.t, np.maximum(e, 1e-6), lw=0.8, label=label)
     ax.set_ylim(bottom=max(1e-4, ax.get_ylim()[0]))
     # plain tick labels (0.01): the default 10^-2 goes through mathtext, which costs more
     # than the rest of the panel
@@ -125,8 +222,10 @@ def overview_figure(path: Path, trace, summary: dict) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper right", ncol=min(n, 6))
     mx = fig.add_subplot(gs[1, 1], sharex=ax)  # the switches are the mode's steps
-    for i in range(n):
+    for i in range(min(n, MAX_AGENT_PANELS)):
         mx.step(trace.t, trace[f"agent{i}.mode"] + 0.04 * i, where="post", lw=0.9)
+    if n > MAX_AGENT_PANELS:
+        mx.set_title(f"agents 0-{MAX_AGENT_PANELS - 1} of {n}", fontsize=8)
     moded = all(np.all(trace[f"agent{i}.mode"] >= 0) for i in range(n))
     mx.set_yticks([0, 1] if moded else [-1, 0, 1], ["MPC", "TUBE"] if moded else
                   ["none", "MPC", "TUBE"])
@@ -151,31 +250,4 @@ def run_figures(folder: Path, trace, summary: dict, info: dict,
     out = [overview_figure(folder / "overview.png", trace, summary)]
     if which == "overview":
         return out
-    n = summary["agents"]
-    fig = _figure((6, 5))
-    xy_plot(fig.add_subplot(), trace, n, f"{summary['scenario']} / {summary['controller']}: "
-                                         f"positions")
-    out.append(_write(fig, folder / "positions.png", tight=True))
-    fig = _figure((8, 2.2 * n))
-    axs = np.atleast_1d(fig.subplots(n, 1, sharex=True))
-    for i, ax in enumerate(axs):
-        attitude_error_plot(ax, trace, i, summary)
-        mark_switches(ax, summary, i)
-        ax.set_title(f"agent {i}", fontsize=9)
-    axs[0].legend(fontsize=7, loc="upper right", ncol=4)
-    out.append(_write(fig, folder / "attitude_error.png", tight=True))
-    fig = _figure((8, 6))
-    axs = fig.subplots(3, 1, sharex=True)
-    torque_plot(axs, trace, 0, summary)
-    axs[0].set_title("agent 0: applied torques and hard bounds")
-    out.append(_write(fig, folder / "torque_agent0.png", tight=True))
-    fig = _figure((8, 2.5))
-    ax = fig.add_subplot()
-    for i in range(n):
-        ax.step(trace.t, trace[f"agent{i}.mode"] + 0.04 * i, where="post", label=f"agent {i}")
-    ax.set_yticks([-1, 0, 1], ["none", "MPC", "TUBE"])
-    ax.set_xlabel("t [s]")
-    ax.set_title("controller mode")
-    ax.legend(fontsize=7, ncol=4)
-    out.append(_write(fig, folder / "modes.png", tight=True))
-    return out
+    return out + _detailed_figures(folder, trace, summary)

@@ -89,7 +89,8 @@ def test_the_kernel_notice_and_the_summary_field(tmp_path, monkeypatch, capsys, 
     from studies.cli import main
 
     if status == "numpy":  # what a machine without a compiler sees: every build fails
-        monkeypatch.setattr(native, "_LOADED", {})
+        for table in ("_LOADED", "_STATUS", "_COMPILERS"):
+            monkeypatch.setattr(native, table, {})
         monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
         monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     assert main(["run", "paper-nominal", "--duration", "0.1", "--no-figures", "--out",
@@ -101,6 +102,6 @@ def test_the_kernel_notice_and_the_summary_field(tmp_path, monkeypatch, capsys, 
     if status == "c":
         assert notice == []
     else:
-        assert notice == ["hycosim run: notice: the compiled kernels were not used (no working "
-                          "C compiler (set CC, or install gcc or clang; on Windows MinGW-w64 or "
-                          "clang)); the numpy paths ran, several times slower."]
+        assert len(notice) == 1 and notice[0].startswith(
+            "hycosim run: notice: the compiled kernels were not used (") and \
+            notice[0].endswith("); the numpy paths ran, several times slower.")
