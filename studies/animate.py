@@ -488,11 +488,15 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
         try:
             with atomic_path(out) as tmp, writer.saving(scene.fig, str(tmp), dpi), \
                     progress(len(ks), "animate", "frame", enabled=show_progress) as bar:
-                for f, k in enumerate(ks):
-                    scene.draw(int(k))
-                    writer.grab_frame()
-                    pixels[f] = scene.agent_pixels(int(k))
-                    bar.update()
+                try:
+                    for f, k in enumerate(ks):
+                        scene.draw(int(k))
+                        writer.grab_frame()
+                        pixels[f] = scene.agent_pixels(int(k))
+                        bar.update()
+                except BaseException:
+                    bar.enabled = False  # interrupted or failed: the error's line alone
+                    raise
         finally:
             plt().close(scene.fig)
     return Rendered(out, len(ks), v.t[ks], time.perf_counter() - wall, pixels)

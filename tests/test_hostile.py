@@ -70,16 +70,16 @@ def test_sigint_during_the_figures_of_300_agents_keeps_the_trace(tmp_path, monke
     trace and summary saved and no figures."""
     from studies import figures
 
-    save, sent = figures._save, []
+    save, sent = figures._write, []  # the default overview's writer
 
-    def save_then_signal(fig, path):
-        out = save(fig, path)
+    def save_then_signal(fig, path, tight=False):
+        out = save(fig, path, tight)
         if not sent:
             sent.append(time.monotonic())
             os.kill(os.getpid(), signal.SIGINT)
         return out
 
-    monkeypatch.setattr(figures, "_save", save_then_signal)
+    monkeypatch.setattr(figures, "_write", save_then_signal)
     out = tmp_path / "o"
     rc = main(["run", str(_fleet(tmp_path, 300)), "--out", str(out)])
     assert rc == 130 and time.monotonic() - sent[0] < 5.0
