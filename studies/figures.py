@@ -1,4 +1,10 @@
-"""Figures of a run and of the paper study. Every figure is saved and closed."""
+"""Figures of a run and of the paper study. Every figure is saved and closed.
+
+``hycosim run`` draws one overview by default (:func:`run_figures`): a
+:class:`matplotlib.figure.Figure` on the Agg canvas, without pyplot (whose import
+alone costs about as much as the drawing) and without ``tight_layout`` (a second
+draw pass: the layout is fixed instead). ``--figures all`` adds the detailed ones.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["MAX_AGENT_PANELS", "run_figures", "plt"]
+__all__ = ["FIGURE_SETS", "MAX_AGENT_PANELS", "overview_figure", "run_figures", "plt"]
+
+#: What ``hycosim run --figures`` may draw: the one overview (default) or every figure.
+FIGURE_SETS = ("overview", "all")
+_DPI = 100
 
 
 def plt():
@@ -79,8 +89,8 @@ def torque_plot(axs, trace, agent: int, summary: dict, label: str = "applied",
 MAX_AGENT_PANELS = 8
 
 
-def run_figures(folder: Path, trace, summary: dict, info: dict) -> list[Path]:
-    """The figures of a run: positions, attitude errors, agent 0's torques, modes.
+def _detailed_figures(folder: Path, trace, summary: dict) -> list[Path]:
+    """The detailed figures of a run: positions, attitude errors, agent 0's torques, modes.
 
     Up to :data:`MAX_AGENT_PANELS` agents each has its own panel and legend entry;
     a larger fleet gets summary figures of a fixed size (every trajectory drawn thin,
@@ -166,3 +176,78 @@ def _fleet_figures(P, folder: Path, trace, summary: dict, n: int) -> list[Path]:
     ax.grid(alpha=0.3)
     out.append(_save(fig, folder / "modes.png"))
     return out
+
+
+def _figure(figsize: tuple[float, float]):
+    """A figure on the Agg canvas, without pyplot (nothing to close: it is garbage)."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, dpi=_DPI)
+
+
+def _write(fig, path: Path, tight: bool = False) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if tight:
+        fig.tight_layout()
+    # zlib level 1: a third of the encoding time of the default 6, files ~30 % larger
+    fig.savefig(path, dpi=_DPI, pil_kwargs={"compress_level": 1})
+    return path
+
+
+def overview_figure(path: Path, trace, summary: dict) -> Path:
+    """One page of a run: the positions in the plane, each agent's largest attitude
+    error (any axis, deg) with its switches, and the controller mode of each agent."""
+    n = summary["agents"]
+    fig = _figure((10.0, 5.0))
+    gs = fig.add_gridspec(2, 2, width_ratios=(1.0, 1.35), left=0.07, right=0.985,
+                          bottom=0.1, top=0.9, wspace=0.22, hspace=0.12)
+    xy_plot(fig.add_subplot(gs[:, 0]), trace, n, "positions")
+    ax = fig.add_subplot(gs[0, 1])
+    err = np.stack([np.degrees(np.max(np.abs(trace[f"agent{i}.state"][:, 6:9]
+                                             - trace[f"agent{i}.attitude_ref"]), axis=1))
+                    for i in range(n)])
+    lines = [(err[i], f"agent {i}") for i in range(n)] if n <= MAX_AGENT_PANELS else \
+        [(err.max(axis=0), "worst agent"), (np.median(err, axis=0), "median agent")]
+    for e, label in lines:  # log scale: the start-up transient and the noise floor
+        ax.semilogy(trace.t, np.maximum(e, 1e-6), lw=0.8, label=label)
+    ax.set_ylim(bottom=max(1e-4, ax.get_ylim()[0]))
+    # plain tick labels (0.01): the default 10^-2 goes through mathtext, which costs more
+    # than the rest of the panel
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    ax.set_ylabel("max |attitude error| [deg]")
+    ax.tick_params(labelbottom=False)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right", ncol=min(n, 6))
+    mx = fig.add_subplot(gs[1, 1], sharex=ax)  # the switches are the mode's steps
+    for i in range(min(n, MAX_AGENT_PANELS)):
+        mx.step(trace.t, trace[f"agent{i}.mode"] + 0.04 * i, where="post", lw=0.9)
+    if n > MAX_AGENT_PANELS:
+        mx.set_title(f"agents 0-{MAX_AGENT_PANELS - 1} of {n}", fontsize=8)
+    moded = all(np.all(trace[f"agent{i}.mode"] >= 0) for i in range(n))
+    mx.set_yticks([0, 1] if moded else [-1, 0, 1], ["MPC", "TUBE"] if moded else
+                  ["none", "MPC", "TUBE"])
+    mx.set_ylim(-0.3 if moded else -1.3, 1.5)
+    mx.set_xlabel("t [s]")
+    mx.set_ylabel("mode")
+    mx.grid(alpha=0.3)
+    fig.suptitle(f"{summary['scenario']} / {summary['controller']}: {summary['status']}, "
+                 f"{len(summary['switches'])} switches", fontsize=11)
+    return _write(fig, path)
+
+
+def run_figures(folder: Path, trace, summary: dict, info: dict,
+                which: str = "overview") -> list[Path]:
+    """The figures of a run in ``folder``: ``overview.png`` (:func:`overview_figure`);
+    with ``which = "all"`` also ``positions.png``, ``attitude_error.png`` (per agent and
+    axis), ``torque_agent0.png`` (with the hard bounds) and ``modes.png``."""
+    if which not in FIGURE_SETS:
+        from automaton.exceptions import ParameterError
+
+        raise ParameterError(f"`figures` must be one of {FIGURE_SETS}; got {which!r}.")
+    out = [overview_figure(folder / "overview.png", trace, summary)]
+    if which == "overview":
+        return out
+    return out + _detailed_figures(folder, trace, summary)

@@ -14,6 +14,15 @@ Every run ends with ``summary.json`` in ``--out``, whose ``status`` says how:
   makes a CSV); a signal while the diagram is built ends the command at once,
   with only ``summary.json`` (``t_reached`` null).
 
+The run folder also keeps what ran: ``scenario.toml``, the scenario as loaded
+(defaults filled in, overrides applied, paths absolute), so that
+``hycosim run FOLDER/scenario.toml`` runs it again bit for bit, and in
+``summary.json`` the key ``provenance`` (hycosim's version, the command line,
+the date, Python and the platform) and ``kernels`` (``"c"`` when the compiled
+kernels ran, ``"numpy"`` when they could not be built, with a one-line notice).
+Without ``--out`` each run gets a new folder ``runs/<scenario>-<date>-<time>``
+(printed), and ``runs/latest`` points at it where the OS allows symbolic links.
+
 The trace is written as ``trace.npz`` unless ``--format`` asks for more
 (``--format npz,csv`` adds ``trace.csv`` with its ``.jumps.csv`` and
 ``.signals.json``; ``mat`` and ``parquet`` are the others).
@@ -57,7 +66,8 @@ ATTITUDE_ERROR_LIMIT_RAD = float(np.radians(20.0))
 POSITION_ERROR_LIMIT_M = 5.0
 
 #: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
-RUN_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv", "trace.signals.json",
+RUN_FILES = ("summary.json", "scenario.toml", "trace.npz", "trace.csv", "trace.jumps.csv",
+             "trace.signals.json",
              "trace.mat", "trace.parquet", "figures", "animation.gif")
 
 #: Exit code of ``hycosim run`` per status (bad input exits 2; SIGTERM 143).
@@ -65,7 +75,7 @@ EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "terminated": 4, "interru
 
 
 def register(sub) -> None:
-    from .scenario import builtin_scenarios
+    from .scenario import add_set_option, builtin_scenarios
 
     p = sub.add_parser("run", help="run a scenario",
                        description=__doc__.splitlines()[0].replace("``", ""),
@@ -73,16 +83,26 @@ def register(sub) -> None:
                               "input, 3 an agent lost control, 130/143 interrupted by "
                               "SIGINT/SIGTERM (partial trace kept); summary.json says which.")
     p.add_argument("scenario", nargs="?", default="paper-noise",
-                   help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file")
-    p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"))
-    p.add_argument("--plant", default=None, help="python (default) | fmu | PATH.fmu")
-    p.add_argument("--duration", type=float)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--out", default="runs/latest",
-                   help="output folder (locked while the run writes it)")
+                   help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file, e.g. "
+                        f"the scenario.toml of an earlier run folder (default paper-noise)")
+    p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"),
+                   help="the attitude controller (default: the scenario's controller.kind)")
+    p.add_argument("--plant", default=None,
+                   help="python (the default), fmu (hycosim's own quadrotor FMU, built on "
+                        "demand) or PATH.fmu (your co-simulation FMU; see the README)")
+    p.add_argument("--duration", type=float, help="seconds of flight (default: the scenario's)")
+    p.add_argument("--seed", type=int, help="the noise seed (default: the scenario's)")
+    add_set_option(p)
+    p.add_argument("--out", default=None,
+                   help="output folder (default: a new folder runs/<scenario>-<date>-<time>, "
+                        "with runs/latest pointing at it); locked while the run writes it, "
+                        "and refused if it holds an earlier run, unless --force")
     p.add_argument("--force", action="store_true",
                    help="replace the results of an earlier run in --out")
-    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--figures", choices=("overview", "all"), default="overview",
+                   help="overview: one page, figures/overview.png (default); all: also the "
+                        "positions, per-axis attitude errors, agent 0's torques and the modes")
+    p.add_argument("--no-figures", action="store_true", help="write no figures/ (faster)")
     p.add_argument("--progress", action="store_true",
                    help="draw the progress bar on stderr also when it is not a terminal")
     p.add_argument("--layout", choices=("fleet", "agents"), default="fleet",
@@ -139,9 +159,12 @@ class _StopOnSignals:
 def _cli(args) -> int:
     from automaton.exceptions import ParameterError
 
-    from .scenario import load_scenario
+    from .output import link_latest, new_run_folder, provenance
+    from .scenario import dump_scenario, load_scenario, parse_set
 
-    over = {}
+    over = parse_set(args.set)
+    if args.controller is not None:
+        over["controller.kind"] = args.controller
     if args.duration is not None:
         over["duration"] = args.duration
     if args.seed is not None:
@@ -160,6 +183,8 @@ def _cli(args) -> int:
         raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
                              f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     sc = load_scenario(args.scenario, over)
+    fresh = args.out is None
+    args.out = str(new_run_folder(sc["name"]) if fresh else args.out)
     if sc["plant"]["kind"] == "fmu" and sc["plant"]["fmu"]:
         from .isolate import check_fmu
 
@@ -167,6 +192,7 @@ def _cli(args) -> int:
     progress = args.progress or sys.stderr.isatty()
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
+        (out.staging / "scenario.toml").write_text(dump_scenario(sc), encoding="utf-8")
         if args.isolate:
             trace, summary, info = _simulate_isolated(sc, args, progress, stop)
         else:
@@ -174,6 +200,8 @@ def _cli(args) -> int:
                                                   stop)
         if summary["status"] == "interrupted":
             summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
+        summary["provenance"] = provenance(getattr(args, "argv", None))
+        summary["kernels"], kernels_why = _kernels()
         if trace is None:
             write_json(out.staging / "summary.json", summary)
         else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
@@ -181,11 +209,16 @@ def _cli(args) -> int:
             stop.attach(None)  # from here a signal interrupts (the figures, say)
             try:
                 save_run(out.staging, trace, summary, info,
-                         figures=done and not args.no_figures,
+                         figures=done and not args.no_figures and args.figures,
                          formats=formats if summary["status"] != "interrupted" else ("npz",))
             except KeyboardInterrupt:
                 if summary.get("figures") != "interrupted":
                     raise  # before the trace was whole: nothing is kept
+    if fresh:
+        link_latest(Path(args.out))
+    if kernels_why:
+        print(f"hycosim run: notice: the compiled kernels were not used ({kernels_why}); "
+              f"the numpy paths ran, several times slower.", file=sys.stderr)
     rc = _report(args, summary, stop.signum)
     if summary.get("figures") == "interrupted":
         name = signal.Signals(stop.signum or signal.SIGINT).name
@@ -198,6 +231,23 @@ def _cli(args) -> int:
 
         print(f"animation: {animate_run(args.out, scenario=sc).path}")
     return rc
+
+
+def _kernels() -> tuple[str | None, str]:
+    """Whether the run's blocks ran compiled kernels (``"c"``, ``"numpy"``, None when none
+    asked for one), and why not when they could not be built (empty when
+    ``HYCOSIM_KERNEL=numpy`` asked for numpy)."""
+    from automaton.native import status
+
+    st = status()
+    if st["in_use"]:
+        return "c", ""
+    if st["disabled"]:
+        return "numpy", ""
+    if not st["libraries"]:
+        return None, ""
+    reasons = sorted({v["reason"] for v in st["libraries"].values() if v["reason"]})
+    return "numpy", "; ".join(reasons) or "no working C compiler"
 
 
 def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _StopOnSignals):
@@ -687,11 +737,13 @@ def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
     return out
 
 
-def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool = True,
-             formats: tuple[str, ...] = ("npz",)) -> None:
+def save_run(out: Path, trace: Trace, summary: dict, info: dict,
+             figures: bool | str = "overview", formats: tuple[str, ...] = ("npz",)) -> None:
     """Write the trace in ``formats`` (``trace.npz``, ``trace.csv`` with its
     ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the
-    figures and, last, ``summary.json`` (strict JSON) into the folder ``out``. For a
+    figures (``"overview"``, ``"all"`` or False: see :func:`studies.figures.run_figures`;
+    True means the overview) and, last, ``summary.json`` (strict JSON) into the folder
+    ``out``. For a
     folder that is locked, never mixed and filled atomically, write into
     :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does).
 
@@ -706,7 +758,8 @@ def save_run(out: Path, trace: Trace, summary: dict, info: dict, figures: bool =
         from .figures import plt, run_figures
 
         try:
-            run_figures(out / "figures", trace, summary, info)
+            run_figures(out / "figures", trace, summary, info,
+                        "overview" if figures is True else figures)
         except KeyboardInterrupt:  # a signal while drawing: the run is kept, the figures not
             plt().close("all")
             shutil.rmtree(out / "figures", ignore_errors=True)

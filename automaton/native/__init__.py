@@ -441,3 +441,4 @@ class Buffers:
 
     def __getattr__(self, name: str) -> np.ndarray:  # the buffers, for type checkers
         raise AttributeError(f"no buffer {name!r}")
+

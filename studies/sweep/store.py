@@ -46,14 +46,13 @@ class RowStore:
     """
 
     def __init__(self, out: Path):
-        import fcntl
+        from filelock import FileLock, Timeout  # flock or msvcrt: any OS
 
         self.path = out / "runs.jsonl"
-        self._lock = open(out / ".lock", "w")  # noqa: SIM115 - held while the store is open
+        self._lock = FileLock(out / ".lock", timeout=0)  # held while the store is open
         try:
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            self._lock.close()
+            self._lock.acquire()
+        except Timeout:
             raise ParameterError(f"`--out` {str(out)!r} is in use by another sweep.") from None
         try:
             rows, good = self.read()
@@ -62,7 +61,7 @@ class RowStore:
                     fh.truncate(good)
             self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         except BaseException:
-            self._lock.close()
+            self._lock.release()
             raise
         self.rows, self._size = rows, good
 
@@ -122,7 +121,7 @@ class RowStore:
 
     def close(self) -> None:
         os.close(self._fd)
-        self._lock.close()
+        self._lock.release()
 
 
 def _columns(rows: list[dict], varied: list[str]) -> list[str]:
