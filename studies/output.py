@@ -56,9 +56,30 @@ def _finite(x: Any) -> Any:
     return x
 
 
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
 def strict_json(data: Any) -> str:
-    """Strict JSON text of ``data``: NaN and inf become ``null`` (never ``Infinity``)."""
-    return json.dumps(_finite(data), indent=2, allow_nan=False)
+    """Strict JSON text of ``data``: NaN and inf become ``null`` (never ``Infinity``).
+
+    Indented two spaces; a large document (a summary of thousands of agents) is
+    indented at its top level only, each value on one line: that text comes from
+    json's C encoder, without a Python step per number.
+    """
+    try:  # the common case, every number finite: json's C encoder checks it
+        compact = json.dumps(data, allow_nan=False, default=_plain)
+    except ValueError:
+        data = _finite(data)
+        compact = json.dumps(data, allow_nan=False)
+    if len(compact) < 200_000 or not isinstance(data, dict):
+        return json.dumps(json.loads(compact), indent=2)
+    return "{\n" + ",\n".join(f"  {json.dumps(k)}: {json.dumps(v, default=_plain)}"
+                              for k, v in data.items()) + "\n}"
 
 
 def write_json(path: Path, data: Any) -> Path:

@@ -36,7 +36,7 @@ import numpy as np
 
 from automaton import Master, Trace
 from components.quadrotor.plant import STATE_NAMES
-from automaton.exceptions import SimulationError
+from automaton.exceptions import ShapeError, SimulationError
 
 from .output import OutputDir, write_json
 
@@ -250,12 +250,15 @@ REFERENCE_SIGNAL = (("ref.x", "ref.y", "ref.z", "ref.vx", "ref.vy", "ref.vz", "r
 
 
 def label_signals(trace: Trace, n_agents: int) -> None:
-    """Give the formation's signals component names (``agent0.phi``) and units."""
-    spec = {"reference": REFERENCE_SIGNAL}
-    for i in range(n_agents):
-        for sig, (names, units) in AGENT_SIGNALS.items():
-            spec[f"agent{i}.{sig}"] = ([f"agent{i}.{s}" for s in names], units)
-    trace.set_labels_many(spec)
+    """Make the formation's per-agent signals fleets of ``n_agents`` named ``agent{i}``
+    (``trace["agent0.state"]``) and give their components names (column
+    ``agent0.phi``) and units: one list per signal, not per agent."""
+    trace.set_labels("reference", *REFERENCE_SIGNAL)
+    for sig, (names, units) in AGENT_SIGNALS.items():
+        if trace.signals[sig].shape[1] != n_agents:
+            raise ShapeError(f"`n_agents` must be the agents of signal {sig!r}, "
+                             f"{trace.signals[sig].shape[1]}; got {n_agents}.")
+        trace.set_fleet(sig, "agent{i}", names, units)
 
 
 def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
@@ -263,9 +266,10 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
                       on_master: Callable[[Master], None] | None = None):
     """Build and run the formation of ``sc``; returns (trace, summary, info).
 
-    The trace holds per-agent signals ``agent{i}.state``, ``.f_t``, ``.torque``,
-    ``.thrusts``, ``.attitude_ref``, ``.torque_cmd`` and ``.mode`` whatever the
-    ``layout`` (the fleet's (K, N, k) recordings are split into agents).
+    The trace holds the fleet signals ``state``, ``f_t``, ``torque``, ``thrusts``,
+    ``attitude_ref``, ``torque_cmd`` (K, N, k) and ``mode`` (K, N), whatever the
+    ``layout``, with views per agent: ``trace["agent3.state"]`` (see
+    :meth:`automaton.trace.Trace.set_fleet`).
     A run that fails part-way does not raise: it returns its partial trace and a
     summary with ``status = "failed"`` and the ``error``; ``on_master`` is called
     with the :class:`Master` before it runs (to keep a handle for ``request_stop``).
@@ -331,16 +335,17 @@ def _simulate(sc, controller, progress, layout, on_master, seeds):
 
 
 def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> Trace:
-    """The per-agent trace of agents ``rows`` of a run (a copy of a batch, or the run)."""
+    """The fleet trace of agents ``rows`` of a run (a copy of a batch, or the run): the
+    signals of :data:`AGENT_SIGNALS` as (K, n, k) arrays, ``mode`` (K, n) the switch's mode
+    (-1 without one). The per-agent layout's recordings are stacked into the same arrays."""
     tr = trace if not copy else Trace(trace.t, {"reference": trace.signals["reference"]},
                                       meta=dict(trace.meta))
+    K = len(trace.t)
     if layout == "fleet":
-        fleet = {k: v for k, v in trace.signals.items() if k != "reference"
-                 and not k.startswith("agent")}
-        for name in fleet:
-            arr = trace.signals[name] if copy else trace.signals.pop(name)
-            for i in range(n):
-                tr.signals[f"agent{i}.{name}"] = arr[:, rows.start + i]
+        for name in AGENT_SIGNALS:
+            if name != "mode":
+                tr.signals[name] = trace.signals[name][:, rows] if copy else \
+                    trace.signals[name]
         mode = trace.modes.get("ctrl")
         if copy and mode is not None:
             tr.modes["ctrl"] = mode[:, rows]
@@ -349,15 +354,17 @@ def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> 
             tr.jumps = [type(j)(j.block, j.t, j.j, j.edge, j.source, j.target, j.guard,
                                 j.instance - rows.start) for j in trace.jumps
                         if j.instance is not None and rows.start <= j.instance < rows.stop]
-    for i in range(n):
-        if layout == "fleet":
-            mode = trace.modes.get("ctrl")
-            mode = None if mode is None else mode[:, rows.start + i]
-        else:  # a switch for one agent is a family of one: (K, 1)
-            mode = trace.modes.get(f"ctrl{i}")
-            mode = None if mode is None else mode.reshape(len(trace.t), -1)[:, 0]
-        tr.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
-            np.full(len(trace.t), -1.0)
+        mode = None if mode is None else mode[:, rows]
+    else:
+        for name in AGENT_SIGNALS:
+            if name != "mode":
+                tr.signals[name] = np.stack([trace.signals.pop(f"agent{i}.{name}")
+                                             for i in range(n)], axis=1)
+        # a switch for one agent is a family of one: (K, 1)
+        modes = [trace.modes.get(f"ctrl{i}") for i in range(n)]
+        mode = None if modes[0] is None else \
+            np.stack([m.reshape(K, -1)[:, 0] for m in modes], axis=1)
+    tr.signals["mode"] = mode.astype(float) if mode is not None else np.full((K, n), -1.0)
     return tr
 
 
@@ -469,8 +476,7 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             agent = j.instance if info["layout"] == "fleet" else names[j.block]
             switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
                              "to": j.target})
-    tube_time = [float(np.count_nonzero(trace[f"agent{i}.mode"][:-1] == 1) * dt)
-                 for i in range(n)]
+    tube_time = _floats(np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
     from .builder import solver_counts
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
     plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
@@ -490,58 +496,77 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             "solver": solver_counts(info["controllers"], info.get("rows", slice(None)))}
 
 
+def _floats(a) -> list:
+    """``a.tolist()`` with every non-finite number None (strict JSON), in one pass."""
+    a = np.asarray(a, dtype=float)
+    bad = ~np.isfinite(a)
+    if not bad.any():
+        return a.tolist()
+    o = a.astype(object)
+    o[bad] = None
+    return o.tolist()
+
+
+def _sumsq(v: np.ndarray) -> np.ndarray:
+    """Sum of squares over the last (short) axis: einsum, as numpy's reductions over an
+    axis of 3 cost some ten times more."""
+    return np.einsum("...c,...c->...", v, v)
+
+
+def _any_last(mask: np.ndarray) -> np.ndarray:
+    """``mask.any(axis=-1)`` for a short last axis, as element-wise ors."""
+    out = mask[..., 0].copy()
+    for c in range(1, mask.shape[-1]):
+        out |= mask[..., c]
+    return out
+
+
 def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
-    n = sc["formation"]["agents"]
+    """The run's metrics, over the (K, N, k) fleet signals at once."""
     off, topo = info["offsets"], info["topology"]
     r = trace["reference"]
-    P = np.array([trace[f"agent{i}.state"][:, :3] for i in range(n)])
-    rms_pos = [float(np.sqrt(np.mean(np.sum((P[i] - r[:, :3] - off[i]) ** 2, axis=1))))
-               for i in range(n)]
+    X = trace["state"]
+    P = np.ascontiguousarray(X[:, :, :3])  # (K, N, 3); gathers below run on it
+    e2 = _sumsq(P - r[:, None, :3] - off)  # (K, N)
     onset = disturbance_onset(sc)
     late = trace.t >= onset - 1e-9
     if not late.any():  # the run ends before the disturbance: nothing after the onset
         late = None
-    rms_pos_late = None if late is None else [
-        float(np.sqrt(np.mean(np.sum((P[i] - r[:, :3] - off[i])[late] ** 2, axis=1))))
-        for i in range(n)]
-    rms_att, rms_att_late, max_tau, max_dtau, rms_tau, rms_dtau = [], [], [], [], [], []
-    viol = active = 0
+    a2 = _sumsq(X[:, :, 6:9] - trace["attitude_ref"])
+    # The hard bounds constrain the controller's input (the commanded torque); with a
+    # rotor fault the applied torque (torque) differs from it on purpose.
+    tau = trace["torque_cmd"]
+    dtau = np.diff(tau, axis=0)
+    atau, adtau = np.abs(tau), np.abs(dtau)
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
     rate_bound = not info["controller"].startswith("pid")  # the PID has no rate bound
-    for i in range(n):
-        x = trace[f"agent{i}.state"]
-        e2 = np.sum((x[:, 6:9] - trace[f"agent{i}.attitude_ref"]) ** 2, axis=1)
-        rms_att.append(float(np.sqrt(np.mean(e2))))
-        if late is not None:
-            rms_att_late.append(float(np.sqrt(np.mean(e2[late]))))
-        # The hard bounds constrain the controller's input (the commanded torque); with a
-        # rotor fault the applied torque (agent{i}.torque) differs from it on purpose.
-        tau = trace[f"agent{i}.torque_cmd"]
-        dtau = np.diff(tau, axis=0)
-        max_tau.append(np.max(np.abs(tau), axis=0).tolist())
-        max_dtau.append(np.max(np.abs(dtau), axis=0).tolist())
-        # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
-        rms_tau.append(float(np.sqrt(np.mean(np.sum(tau ** 2, axis=1)))))
-        rms_dtau.append(float(np.sqrt(np.mean(np.sum((dtau / sc["dt"]) ** 2, axis=1)))))
-        viol += int(np.count_nonzero(np.any(np.abs(tau) > tb + 1e-9, axis=1)))
-        # a bound is active where the command sits on it (to 1e-6 of the bound)
-        on = np.any(np.abs(tau[1:]) >= tb * (1 - 1e-6), axis=1)
-        if rate_bound:
-            viol += int(np.count_nonzero(np.any(np.abs(dtau) > db + 1e-9, axis=1)))
-            on |= np.any(np.abs(dtau) >= db * (1 - 1e-6), axis=1)
-        active += int(np.count_nonzero(on))
-    pairs = sorted({(min(i, j), max(i, j)) for i, j in topo.edge_set()})
-    slot = P - off[:, None, :]
-    ferr = np.array([np.linalg.norm(slot[i] - slot[j], axis=1) for i, j in pairs])
-    dist = np.array([np.linalg.norm(P[i] - P[j], axis=1) for i, j in pairs])
-    cv = float(np.max(np.std(dist, axis=1) / np.mean(dist, axis=1)))
-    return {"rms_position_error_m": rms_pos, "rms_attitude_error_rad": rms_att,
-            "max_abs_torque_Nm": max_tau, "max_abs_dtorque_Nm": max_dtau,
-            "constraint_violations": viol, "active_bound_steps": active,
-            "rms_torque_Nm": rms_tau, "rms_torque_rate_Nm_per_s": rms_dtau,
-            "disturbance_onset_s": onset, "rms_position_error_after_onset_m": rms_pos_late,
-            "rms_attitude_error_after_onset_rad": rms_att_late if late is not None else None,
-            "formation_rms_error_m": float(np.sqrt(np.mean(ferr ** 2))),
+    viol = int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
+    # a bound is active where the command sits on it (to 1e-6 of the bound)
+    on = _any_last(atau[1:] >= tb * (1 - 1e-6))
+    if rate_bound:
+        viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
+        on |= _any_last(adtau >= db * (1 - 1e-6))
+    I, J = topo.edge_pairs()
+    PI, PJ = np.take(P, I, axis=1), np.take(P, J, axis=1)
+    dI, dJ = off[I], off[J]
+    ferr2 = _sumsq((PI - dI) - (PJ - dJ))  # (K, pairs): the slots' errors
+    dist = np.sqrt(_sumsq(PI - PJ))
+    cv = float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0)))
+    return {"rms_position_error_m": _floats(np.sqrt(np.mean(e2, axis=0))),
+            "rms_attitude_error_rad": _floats(np.sqrt(np.mean(a2, axis=0))),
+            "max_abs_torque_Nm": _floats(np.max(atau, axis=0)),
+            "max_abs_dtorque_Nm": _floats(np.max(adtau, axis=0)),
+            "constraint_violations": viol, "active_bound_steps": int(np.count_nonzero(on)),
+            # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
+            "rms_torque_Nm": _floats(np.sqrt(np.mean(_sumsq(tau), axis=0))),
+            "rms_torque_rate_Nm_per_s": _floats(np.sqrt(np.mean(_sumsq(dtau / sc["dt"]),
+                                                                axis=0))),
+            "disturbance_onset_s": onset,
+            "rms_position_error_after_onset_m": None if late is None else
+            _floats(np.sqrt(np.mean(e2[late], axis=0))),
+            "rms_attitude_error_after_onset_rad": None if late is None else
+            _floats(np.sqrt(np.mean(a2[late], axis=0))),
+            "formation_rms_error_m": float(np.sqrt(np.mean(ferr2))),
             "inter_agent_distance_cv": cv}
 
 

@@ -49,21 +49,29 @@ def test_hycosim_run_writes_mat_and_csv_that_matlab_and_pandas_read(tmp_path, ca
     m = loadmat(out / "trace.mat")
     names = [k for k in m if not k.startswith("__")]
     assert all(MATLAB_NAME.match(k) for k in names), names
-    assert {"time", "agent0_state", "agent3_torque_cmd", "ctrl_mode", "hycosim_info"} <= set(names)
-    info = m["hycosim_info"]["agent0_state"][0, 0]
-    assert info["name"][0, 0][0] == "agent0.state"
-    assert [c[0] for c in info["labels"][0, 0].ravel()][6] == "agent0.phi"
+    # a fleet signal is one K x N x k array; the agents' names are labels, not variables
+    assert {"time", "state", "torque_cmd", "reference", "ctrl_mode", "hycosim_info"} \
+        <= set(names)
+    assert not any(k.startswith("agent") for k in names)
+    assert m["state"].shape == (101, 4, 12)
+    info = m["hycosim_info"]["state"][0, 0]
+    assert info["name"][0, 0][0] == "state"
+    assert [c[0] for c in info["labels"][0, 0].ravel()][6] == "phi"
     assert [c[0] for c in info["units"][0, 0].ravel()][6] == "rad"
+    assert [c[0] for c in info["instances"][0, 0].ravel()] == [f"agent{i}" for i in range(4)]
 
     df = pd.read_csv(out / "trace.csv")
     assert df.columns[0] == "time"
     assert {"agent0.phi [rad]", "agent2.dpsi [rad/s]", "agent1.T3 [N]", "ref.x [m]",
             "agent0.tau1_cmd [N m]", "ctrl.mode[0]", "ctrl.mode[3]"} <= set(df.columns)
+    # the CSV keeps one column per agent and component, agent by agent
+    cols = [c for c in df.columns if c.startswith("agent") and c.endswith("[m]")]
+    assert cols[:4] == ["agent0.x [m]", "agent0.y [m]", "agent0.z [m]", "agent1.x [m]"]
     assert np.array_equal(df["time"].to_numpy(), m["time"][:, 0])
-    assert np.array_equal(df["agent0.phi [rad]"].to_numpy(), m["agent0_state"][:, 6])
+    assert np.array_equal(df["agent2.phi [rad]"].to_numpy(), m["state"][:, 2, 6])
     back = Trace.load_csv(out / "trace.csv")
-    assert np.array_equal(back["agent0.state"], m["agent0_state"])
-    assert back.labels["agent0.state"][6] == "agent0.phi"
+    assert np.array_equal(back["agent0.state"], m["state"][:, 0])
+    assert back.columns("state")[6] == "agent0.phi"
     assert back.mode_names["ctrl"] == ["MPC", "TUBE"]
     assert back.modes["ctrl"].shape == (101, 4)  # the fleet's switch: a mode per agent
     assert m["ctrl_mode"].shape == (101, 4)

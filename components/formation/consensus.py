@@ -112,22 +112,22 @@ class ConsensusLaw(Block):
     def _use(self, topo: Topology) -> None:
         """Make ``topo`` the one in force (its G, adjacency, degrees, leaders)."""
         self._topo = topo
-        A = topo.adjacency
         n = topo.n
-        nz = A != 0
-        deg = nz.sum(axis=1)
+        ptr, cols, weights = topo.csr()  # sparse: no N x N matrix unless the dense path runs
+        deg = np.diff(ptr)
         dmax = int(deg.max()) if n else 0
         self.sparse = dmax < n / 8 if self._sparse_opt is None else bool(self._sparse_opt)
         if self.sparse or self._lib is not None:
             # Row i's neighbours and weights, padded with (i, 0): A @ v = sum_k W[i,k] v[nbr[i,k]]
-            rows, cols = np.nonzero(nz)
-            pos = np.arange(rows.size) - (np.cumsum(deg) - deg)[rows]
+            rows = np.repeat(np.arange(n), deg)
+            pos = np.arange(rows.size) - ptr[rows]
             self._nbr = np.tile(np.arange(n)[:, None], (1, max(dmax, 1)))
             w = np.zeros((n, max(dmax, 1)))
-            self._nbr[rows, pos], w[rows, pos] = cols, A[rows, cols]
+            self._nbr[rows, pos], w[rows, pos] = cols, weights
             self._w3 = w[:, :, None]
-        self._G, self._A = topo.G, A
-        self._deg = A.sum(axis=1)[:, None]
+        self._G, self._A = (None, None) if self.sparse else (topo.G, topo.adjacency)
+        self._deg = topo.adjacency.sum(axis=1)[:, None] if not self.sparse else \
+            topo.degree()[:, None]
         self._gdiag = self._deg + topo.pinning[:, None]
         self._b = topo.pinning[:, None]
         self._leaders = topo.pinning > 0

@@ -55,13 +55,17 @@ def natural_key(text: str) -> list:
             if p]
 
 
-@dataclass(frozen=True)
 class Topology:
     """A weighted interaction graph with leaders (pinning gains).
 
+    The graph is kept sparse (its edges, row by row): the checks, the reachability of
+    every agent from a leader and Assumption 4 by the graph condition cost O(N + E),
+    so a ring of 16 384 agents needs neither an N x N matrix nor its time. The dense
+    matrices (:attr:`adjacency`, :attr:`G`) are built when asked for, and cached.
+
     Parameters
     ----------
-    adjacency : array (N, N)
+    adjacency : array (N, N) or scipy.sparse matrix
         ``a_ij >= 0``, zero diagonal; symmetric unless ``directed``.
     pinning : array (N,) or float
         ``b_i >= 0``; ``b_i > 0`` marks a leader.
@@ -72,58 +76,144 @@ class Topology:
         (default the ids). Every plot and report shows the ids.
     """
 
-    adjacency: np.ndarray
-    pinning: np.ndarray
-    directed: bool = False
-    name: str = "custom"
-    ids: tuple[str, ...] | None = None
-    labels: tuple[str, ...] | None = None
-    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    def __init__(self, adjacency, pinning, directed: bool = False, name: str = "custom",
+                 ids=None, labels=None):
+        dense = None
+        if hasattr(adjacency, "tocoo"):  # scipy.sparse, without importing it here
+            coo = adjacency.tocoo()
+            shape = tuple(coo.shape)
+            n = shape[0]
+            rows, cols, w = (np.asarray(coo.row, np.int64), np.asarray(coo.col, np.int64),
+                             np.asarray(coo.data, dtype=float))
+        else:
+            dense = np.array(adjacency, dtype=float)
+            shape = dense.shape
+            n = shape[0] if dense.ndim == 2 else 0
+            if dense.ndim == 2 and shape == (n, n):
+                rows, cols = np.nonzero(dense)
+                w = dense[rows, cols]
+        if len(shape) != 2 or shape != (n, n) or n < 1:
+            raise ShapeError(f"`adjacency` must be a square (N, N) matrix; got shape {shape}.")
+        self._setup(n, rows, cols, w, pinning, directed, name, ids, labels, dense)
 
-    def __post_init__(self):
-        A = np.array(self.adjacency, dtype=float)
-        n = A.shape[0] if A.ndim == 2 else 0
-        if A.ndim != 2 or A.shape != (n, n) or n < 1:
-            raise ShapeError(f"`adjacency` must be a square (N, N) matrix; got shape {A.shape}.")
-        p = np.array(self.pinning, dtype=float)
+    @classmethod
+    def from_edges(cls, n: int, rows, cols, weights=1.0, pinning=0.0, directed: bool = False,
+                   name: str = "custom", ids=None, labels=None) -> Topology:
+        """From the entries ``a[rows[k], cols[k]] = weights[k]`` of an N x N adjacency
+        (repeated entries add up), in O(N + E): no N x N matrix is made."""
+        n = positive_int("n", n)
+        rows = np.asarray(rows, dtype=np.int64).ravel()
+        cols = np.asarray(cols, dtype=np.int64).ravel()
+        w = np.broadcast_to(np.asarray(weights, dtype=float), rows.shape).copy() \
+            if np.ndim(weights) == 0 else np.asarray(weights, dtype=float).ravel()
+        if not rows.shape == cols.shape == w.shape:
+            raise ShapeError(f"`rows`, `cols` and `weights` must have one length; got "
+                             f"{rows.size}, {cols.size} and {w.size}.")
+        bad = (rows < 0) | (rows >= n) | (cols < 0) | (cols >= n)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise ParameterError(f"edge indices must lie in [0, {n - 1}]; got ({int(rows[k])}, "
+                                 f"{int(cols[k])}).")
+        topo = cls.__new__(cls)
+        topo._setup(n, rows, cols, w, pinning, directed, name, ids, labels, None)
+        return topo
+
+    def _setup(self, n, rows, cols, w, pinning, directed, name, ids, labels, dense) -> None:
+        """Check and store the entries (rows, cols, w) of the adjacency: O(E log E)."""
+        p = np.array(pinning, dtype=float)
         if p.ndim > 1 or (p.ndim == 1 and p.shape != (n,)):
             raise ShapeError(f"`pinning` must be a number or {n} numbers (one per agent); got "
                              f"shape {p.shape}.")
         b = np.broadcast_to(p, (n,)).copy()
-        for what, v in (("`adjacency` weights", A), ("`pinning` gains", b)):
+        rows, cols, w = _canonical(n, rows, cols, w)
+        for what, v, where in (("`adjacency` weights", w, lambda k: [int(rows[k]), int(cols[k])]),
+                               ("`pinning` gains", b, lambda k: [int(k)])):
             bad = ~np.isfinite(v) | (v < 0) | (v > MAX_WEIGHT)
             if bad.any():
-                where = tuple(int(k) for k in np.argwhere(bad)[0])
+                k = int(np.argmax(bad))
                 raise ParameterError(f"{what} must be finite numbers in [0, {MAX_WEIGHT:g}]; got "
-                                     f"{v[where]!r} at index {list(where)}.")
-        if np.any(np.diag(A) != 0):
-            i = int(np.flatnonzero(np.diag(A))[0])
+                                     f"{v[k]!r} at index {where(k)}.")
+        loop = rows == cols
+        if loop.any():
+            k = int(np.argmax(loop))
+            i = int(rows[k])
             raise ParameterError(f"`adjacency` must have a zero diagonal (no self-loops); got "
-                                 f"a_{i}{i} = {A[i, i]:g}.")
-        if not self.directed and not np.array_equal(A, A.T):
-            asym = np.abs(A - A.T) > 1e-12 * max(1.0, float(np.abs(A).max()))
-            if asym.any():
-                i, j = (int(k) for k in np.argwhere(asym)[0])
-                raise ParameterError(
-                    f"`adjacency` must be symmetric for an undirected topology (Assumption 3); "
-                    f"got a[{i}, {j}] = {A[i, j]:g} but a[{j}, {i}] = {A[j, i]:g}. For a directed "
-                    f"graph pass --directed (directed=True).")
-            A = 0.5 * (A + A.T)
-        ids = tuple(str(i) for i in range(n)) if self.ids is None else tuple(map(str, self.ids))
-        labels = ids if self.labels is None else tuple(map(str, self.labels))
+                                 f"a_{i}{i} = {w[k]:g}.")
+        if not directed:
+            # a - a' over the union of both patterns, row-major: the first asymmetric entry
+            r2, c2, diff = _canonical(n, np.concatenate([rows, cols]),
+                                      np.concatenate([cols, rows]), np.concatenate([w, -w]),
+                                      keep_zeros=True)
+            if diff.any():
+                tol = 1e-12 * max(1.0, float(np.abs(w).max(initial=0.0)))
+                asym = np.abs(diff) > tol
+                if asym.any():
+                    k = int(np.argmax(asym))
+                    i, j = int(r2[k]), int(c2[k])
+                    key = rows * n + cols
+                    aij, aji = _entry(key, w, i * n + j), _entry(key, w, j * n + i)
+                    raise ParameterError(
+                        f"`adjacency` must be symmetric for an undirected topology (Assumption "
+                        f"3); got a[{i}, {j}] = {aij:g} but a[{j}, {i}] = {aji:g}. For a directed "
+                        f"graph pass --directed (directed=True).")
+                rows, cols, w = _canonical(n, np.concatenate([rows, cols]),
+                                           np.concatenate([cols, rows]), 0.5 * np.concatenate([w, w]))
+                dense = None
+        ids = tuple(str(i) for i in range(n)) if ids is None else tuple(map(str, ids))
+        labels = ids if labels is None else tuple(map(str, labels))
         if len(ids) != n or len(set(ids)) != n:
             raise ParameterError(f"`ids` must be {n} distinct names; got {list(ids)[:10]}.")
         if len(labels) != n:
             raise ParameterError(f"`labels` must be {n} names; got {len(labels)}.")
-        object.__setattr__(self, "adjacency", A)
-        object.__setattr__(self, "pinning", b)
-        object.__setattr__(self, "ids", ids)
-        object.__setattr__(self, "labels", labels)
+        for a in (b, rows, cols, w):
+            a.setflags(write=False)
+        self.pinning, self.directed, self.name = b, bool(directed), str(name)
+        self.ids, self.labels = ids, labels
+        self._n, self._rows, self._cols, self._w = n, rows, cols, w
+        self._cache: dict = {}
+        if dense is not None:
+            dense.setflags(write=False)
+            self._cache["A"] = dense
+
+    def _replace(self, pinning=None, name=None) -> Topology:
+        """The same (already checked) graph with other pinning gains or name."""
+        t = Topology.__new__(Topology)
+        b = self.pinning if pinning is None else pinning
+        t.pinning, t.directed, t.name = b, self.directed, self.name if name is None else name
+        t.ids, t.labels = self.ids, self.labels
+        t._n, t._rows, t._cols, t._w = self._n, self._rows, self._cols, self._w
+        t._cache = {k: self._cache[k] for k in ("A", "T", "id_index") if k in self._cache}
+        return t
+
+    def __repr__(self) -> str:
+        return (f"Topology(name={self.name!r}, agents={self.n}, edges={self.n_edges()}, "
+                f"directed={self.directed}, leaders={len(self.leaders)})")
 
     # -- the matrices of eq. (21) -------------------------------------------------------------
     @property
     def n(self) -> int:
-        return self.adjacency.shape[0]
+        return self._n
+
+    @property
+    def adjacency(self) -> np.ndarray:
+        """The dense adjacency (N, N), read-only (built on first use: N^2 memory)."""
+        if "A" not in self._cache:
+            A = np.zeros((self.n, self.n))
+            A[self._rows, self._cols] = self._w
+            A.setflags(write=False)
+            self._cache["A"] = A
+        return self._cache["A"]
+
+    def csr(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The adjacency row by row: ``(indptr, indices, weights)``; row i's nonzeros
+        ``a_ij`` are ``weights[indptr[i]:indptr[i+1]]`` at ``j = indices[...]``."""
+        ptr = np.zeros(self.n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(self._rows, minlength=self.n), out=ptr[1:])
+        return ptr, self._cols, self._w
+
+    def degree(self) -> np.ndarray:
+        """The weighted in-degree ``sum_j a_ij`` of every agent (the diagonal of G^D)."""
+        return np.bincount(self._rows, weights=self._w, minlength=self.n)
 
     @property
     def GA(self) -> np.ndarray:
@@ -131,7 +221,7 @@ class Topology:
 
     @property
     def GD(self) -> np.ndarray:
-        return np.diag(self.adjacency.sum(axis=1))
+        return np.diag(self.degree())
 
     @property
     def GL(self) -> np.ndarray:
@@ -141,8 +231,8 @@ class Topology:
     def G(self) -> np.ndarray:
         """G = G^D - G^A + G^L (eq. 21), dense (N, N)."""
         if "G" not in self._cache:
-            G = -self.adjacency.copy()
-            G[np.diag_indices(self.n)] += self.adjacency.sum(axis=1) + self.pinning
+            G = -self.adjacency
+            G[np.diag_indices(self.n)] += self.degree() + self.pinning
             G.setflags(write=False)
             self._cache["G"] = G
         return self._cache["G"]
@@ -151,20 +241,34 @@ class Topology:
         """G as a ``scipy.sparse.csr_matrix`` (for large sparse graphs)."""
         import scipy.sparse as sp
 
-        A = sp.csr_matrix(self.adjacency)
-        return (sp.diags(np.asarray(A.sum(axis=1)).ravel() + self.pinning) - A).tocsr()
+        A = sp.csr_matrix((self._w, (self._rows, self._cols)), shape=(self.n, self.n))
+        return (sp.diags(self.degree() + self.pinning) - A).tocsr()
 
     def spectrum(self) -> np.ndarray:
         """Eigenvalues of G sorted by real then imaginary part (cached). Undirected G
         is symmetric, so its spectrum is real (``eigvalsh``)."""
         if "eig" not in self._cache:
-            if self.directed and not np.array_equal(self.adjacency, self.adjacency.T):
+            if self.directed and not self._symmetric():
                 mu = np.linalg.eigvals(self.G)
                 mu = mu[np.lexsort((mu.imag, mu.real))]
             else:
                 mu = np.linalg.eigvalsh(self.G).astype(complex)
             self._cache["eig"] = mu
         return self._cache["eig"]
+
+    def _symmetric(self) -> bool:
+        if not self.directed:
+            return True
+        r, c, w = self._transposed()
+        return bool(np.array_equal(r, self._rows) and np.array_equal(c, self._cols)
+                    and np.array_equal(w, self._w))
+
+    def _transposed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The entries of the transpose, row-major (cached)."""
+        if "T" not in self._cache:
+            order = np.lexsort((self._rows, self._cols))
+            self._cache["T"] = (self._cols[order], self._rows[order], self._w[order])
+        return self._cache["T"]
 
     @property
     def leaders(self) -> list[int]:
@@ -176,36 +280,50 @@ class Topology:
 
     def edge_set(self) -> frozenset[tuple[int, int]]:
         """Pairs ``(i, j)`` with ``a_ij != 0`` (i takes information from j)."""
-        i, j = np.nonzero(self.adjacency)
-        return frozenset(zip(i.tolist(), j.tolist()))
+        return frozenset(zip(self._rows.tolist(), self._cols.tolist()))
+
+    def edge_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The agent pairs ``i < j`` joined by an edge in either direction, sorted, as
+        two index arrays."""
+        lo, hi = np.minimum(self._rows, self._cols), np.maximum(self._rows, self._cols)
+        key = np.unique(lo * self.n + hi)
+        return key // self.n, key % self.n
 
     def n_edges(self) -> int:
         """Edges of the graph (an undirected edge counts once)."""
-        nz = int(np.count_nonzero(self.adjacency))
+        nz = int(self._w.size)
         return nz if self.directed else nz // 2
 
     def isolated(self) -> list[int]:
         """Agents with no neighbour (Definition 4)."""
-        nz = self.adjacency != 0
-        return np.flatnonzero(~nz.any(axis=1) & ~nz.any(axis=0)).tolist()
+        touched = np.zeros(self.n, bool)
+        touched[self._rows] = touched[self._cols] = True
+        return np.flatnonzero(~touched).tolist()
 
     def unreached(self) -> list[int]:
         """Agents to which no information path leads from any leader.
 
-        Breadth-first from the leaders: information flows j -> i for a_ij != 0,
-        so a frontier F reaches the rows with a nonzero in the columns F; each
-        agent enters one frontier, O(N^2) in all on the dense matrix (no
-        scipy.sparse import, which alone would cost a short run half a second).
+        Breadth-first from the leaders on the sparse graph: information flows
+        j -> i for a_ij != 0, so a frontier F reaches the rows of the nonzeros in
+        the columns F; each edge is looked at once, O(N + E) in all.
         """
         if "unreached" not in self._cache:
-            nz = self.adjacency != 0
+            tr, tc, _ = self._transposed()  # row j of the transpose: the i with a_ij != 0
+            ptr = np.zeros(self.n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(tr, minlength=self.n), out=ptr[1:])
             reached = np.zeros(self.n, bool)
-            frontier = np.asarray(self.leaders, dtype=int)
+            frontier = np.asarray(self.leaders, dtype=np.int64)
             reached[frontier] = True
             while frontier.size:
-                new = nz[:, frontier].any(axis=1) & ~reached
-                reached |= new
-                frontier = np.flatnonzero(new)
+                lo, cnt = ptr[frontier], ptr[frontier + 1] - ptr[frontier]
+                total = int(cnt.sum())
+                if not total:
+                    break
+                at = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt) + np.arange(total)
+                nxt = tc[at]
+                nxt = np.unique(nxt[~reached[nxt]])
+                reached[nxt] = True
+                frontier = nxt
             self._cache["unreached"] = np.flatnonzero(~reached).tolist()
         return list(self._cache["unreached"])
 
@@ -215,8 +333,8 @@ class Topology:
 
         g = nx.DiGraph()
         g.add_nodes_from(range(self.n))
-        for i, j in self.edge_set():
-            g.add_edge(j, i, weight=float(self.adjacency[i, j]))
+        g.add_weighted_edges_from(zip(self._cols.tolist(), self._rows.tolist(),
+                                      self._w.tolist()))
         return g
 
     def to_networkx(self) -> nx.Graph:
@@ -269,12 +387,23 @@ class Topology:
         return Topology(adjacency, self.pinning, self.directed, name or self.name, self.ids,
                         self.labels)
 
+    def _subgraph(self, keep: np.ndarray) -> Topology:
+        """The subgraph of the entries ``keep`` (a bool mask over the entries, row-major),
+        unchecked (a subset of checked entries): the caller keeps an undirected graph
+        symmetric, as a distance test does."""
+        t = self._replace()
+        t._cache = {k: self._cache[k] for k in ("id_index",) if k in self._cache}
+        t._rows, t._cols, t._w = self._rows[keep], self._cols[keep], self._w[keep]
+        return t
+
     def index_of(self, token: Any) -> int:
         """The index of a node given by id (a string of :attr:`ids`, which wins) or by
         0-based index."""
         s = str(token).strip()
-        if s in self.ids:
-            return self.ids.index(s)
+        if "id_index" not in self._cache:  # one dict, not a scan of the ids per leader
+            self._cache["id_index"] = {v: k for k, v in enumerate(self.ids)}
+        if s in self._cache["id_index"]:
+            return self._cache["id_index"][s]
         if isinstance(token, (int, np.integer)) and not isinstance(token, bool) or \
                 re.fullmatch(r"\d+", s):
             k = int(s)
@@ -288,9 +417,11 @@ class Topology:
     def with_leaders(self, leaders: Sequence[Any], pinning: float = 1.0) -> Topology:
         """The same graph with ``leaders`` (ids or indices) pinned with gain ``pinning``."""
         b = np.zeros(self.n)
+        gain = positive_float("pinning", pinning)
         for ld in leaders:
-            b[self.index_of(ld)] = positive_float("pinning", pinning)
-        return Topology(self.adjacency, b, self.directed, self.name, self.ids, self.labels)
+            b[self.index_of(ld)] = gain
+        b.setflags(write=False)
+        return self._replace(pinning=b)
 
     # -- constructors -------------------------------------------------------------------------
     @classmethod
@@ -321,13 +452,35 @@ class Topology:
     def from_adjacency(cls, adjacency, leaders: Sequence[Any] = (0,), pinning: float = 1.0,
                        directed: bool = False, name: str = "custom", ids=None,
                        labels=None) -> Topology:
-        A = np.array(adjacency, dtype=float)
+        A = adjacency if hasattr(adjacency, "tocoo") else np.array(adjacency, dtype=float)
         n = A.shape[0] if A.ndim == 2 else 0
         for ld in leaders:
             if isinstance(ld, (int, np.integer)) and not 0 <= ld < n:
                 raise ParameterError(f"`leaders` must be 0-based agent indices in [0, {n - 1}] "
                                      f"or node ids; got {ld!r}.")
         return cls(A, 0.0, directed, name, ids, labels).with_leaders(leaders, pinning)
+
+
+def _canonical(n: int, rows, cols, w, keep_zeros: bool = False):
+    """Entries sorted row-major, repeated ones added up, zeros dropped (unless asked)."""
+    key = np.asarray(rows, dtype=np.int64) * n + np.asarray(cols, dtype=np.int64)
+    order = np.argsort(key, kind="stable")
+    key, w = key[order], np.asarray(w, dtype=float)[order]
+    if key.size:
+        first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        if first.size != key.size:
+            w = np.add.reduceat(w, first)
+            key = key[first]
+    if not keep_zeros:
+        nz = w != 0
+        key, w = key[nz], w[nz]
+    return key // n, key % n, w
+
+
+def _entry(key: np.ndarray, w: np.ndarray, k: int) -> float:
+    """The weight at the row-major key ``k`` of sorted ``key`` (0 when absent)."""
+    q = int(np.searchsorted(key, k))
+    return float(w[q]) if q < key.size and key[q] == k else 0.0
 
 
 def _truthy(v: Any) -> bool:
@@ -342,25 +495,31 @@ def paper_topology(pinning: float = 1.0) -> Topology:
     return Topology.from_adjacency(A, (0,), pinning, name="paper")
 
 
-def _chain(n: int, closed: bool, directed: bool) -> np.ndarray:
-    A = np.zeros((n, n))
+def _chain(n: int, closed: bool, directed: bool, name: str, leaders, pinning) -> Topology:
+    """A path or cycle from its 2N entries, O(N): agent i hears its predecessor i-1 (and,
+    undirected, its successor)."""
     i = np.arange(1, n)
-    A[i, i - 1] = 1.0  # agent i hears its predecessor i-1
+    rows, cols = i, i - 1
     if closed and n > 2:
-        A[0, n - 1] = 1.0
-    return A if directed else np.maximum(A, A.T)
+        rows, cols = np.r_[rows, 0], np.r_[cols, n - 1]
+    if not directed:
+        rows, cols = np.r_[rows, cols], np.r_[cols, rows]
+    for ld in leaders:
+        if isinstance(ld, (int, np.integer)) and not 0 <= ld < n:
+            raise ParameterError(f"`leaders` must be 0-based agent indices in [0, {n - 1}] "
+                                 f"or node ids; got {ld!r}.")
+    return Topology.from_edges(n, rows, cols, 1.0, 0.0, directed, name).with_leaders(
+        leaders, pinning)
 
 
 def ring(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
     """A cycle; ``directed``: each agent hears only its predecessor (agent 0 hears N-1)."""
-    n = positive_int("agents", n)
-    return Topology.from_adjacency(_chain(n, True, directed), leaders, pinning, directed, "ring")
+    return _chain(positive_int("agents", n), True, directed, "ring", leaders, pinning)
 
 
 def line(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
     """A path; ``directed``: each agent hears only its predecessor."""
-    n = positive_int("agents", n)
-    return Topology.from_adjacency(_chain(n, False, directed), leaders, pinning, directed, "line")
+    return _chain(positive_int("agents", n), False, directed, "line", leaders, pinning)
 
 
 def star(n: int, leaders=(0,), pinning=1.0, directed: bool = False) -> Topology:
@@ -408,6 +567,9 @@ BUILTIN = {"ring": ring, "line": line, "star": star, "complete": complete, "grid
            "random": random_geometric}
 
 
+_BUILT: dict[tuple, Topology] = {}
+
+
 def build_topology(name: str, agents: int = 4, leaders: Sequence[Any] | None = (0,),
                    pinning: float = 1.0, directed: bool = False) -> Topology:
     """A built-in topology by name (``paper`` or one of :data:`BUILTIN`), or a file.
@@ -424,8 +586,16 @@ def build_topology(name: str, agents: int = 4, leaders: Sequence[Any] | None = (
         return Topology(t.adjacency, 0.0, directed, "paper").with_leaders(
             (0,) if leaders is None else leaders, pinning)
     if name in BUILTIN:
-        return BUILTIN[name](agents, (0,) if leaders is None else leaders, pinning,
-                             directed=directed)
+        # The scenario check and the diagram build ask for the same graph: one object
+        # (topologies are read-only), the last few kept.
+        key = (name, agents, tuple(map(str, (0,) if leaders is None else leaders)),
+               float(pinning), bool(directed))
+        if key not in _BUILT:
+            if len(_BUILT) >= 4:
+                _BUILT.pop(next(iter(_BUILT)))
+            _BUILT[key] = BUILTIN[name](agents, (0,) if leaders is None else leaders,
+                                        pinning, directed=directed)
+        return _BUILT[key]
     if Path(name).suffix.lower() in (".csv", ".json", ".graphml"):
         return load_topology(name, leaders, pinning, directed)
     choices = ["paper", *BUILTIN]
@@ -733,8 +903,9 @@ def sensing_topology(base: Topology, positions: np.ndarray, sensing_range: float
     pos = np.asarray(positions, dtype=float)
     if pos.shape != (base.n, 3):
         raise ShapeError(f"`positions` must have shape ({base.n}, 3); got {pos.shape}.")
-    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-    return base.with_adjacency(np.where(d <= sensing_range, base.adjacency, 0.0))
+    # only the base graph's edges can be in range: O(E), not the N x N distances
+    d = np.linalg.norm(pos[base._rows] - pos[base._cols], axis=-1)
+    return base._subgraph(d <= sensing_range)
 
 
 @dataclass
