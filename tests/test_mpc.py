@@ -9,7 +9,7 @@ import pytest
 import quadprog
 
 from automaton import ParameterError, ShapeError
-from components.control.mpc import LinearMPC
+from components.control.mpc import FALLBACK, LinearMPC
 from components.quadrotor.attitude import attitude_error_model
 from components.quadrotor.plant import QuadrotorParams, torque_bounds
 from components.control.tube import TubeMPC, mrpi_outer
@@ -293,14 +293,22 @@ def test_disturbances_in_W_keep_the_deviation_in_Z(seq, vertices):
         assert np.all(_DIRS @ e <= _HZ + 1e-12)
 
 
-def test_infeasible_solve_falls_back_to_the_shifted_plan_and_is_counted():
+def test_infeasible_rows_fall_back_to_the_shifted_plan_and_an_empty_box_is_refused():
     mpc = LinearMPC(A, B, Np=10, Nc=5, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU, du_max=DU)
     x = np.array([0.3, -0.2, 0.1, 0, 0, 0])
     u1 = mpc.solve(x, np.zeros(3))
     plan = mpc.plan.copy()
-    # An empty box for the first increment (lo > hi) makes the QP infeasible.
-    u2 = mpc.solve(A @ x + B @ u1, u1, du0_bounds=(np.full(3, 0.1), np.full(3, -0.1)))
-    assert mpc.stats.status == "fallback" and mpc.fallbacks == 1
+    # The public call refuses an empty box for the first increment (lo > hi) ...
+    with pytest.raises(ParameterError, match=r"`du0_bounds` must be a box lo <= hi; got lo = "
+                                             r"\[0.1, 0.1, 0.1\] and hi = \[-0.1, -0.1, -0.1\]"):
+        mpc.solve(A @ x + B @ u1, u1, du0_bounds=(np.full(3, 0.1), np.full(3, -0.1)))
+    # ... which the tube's rows can meet (e far outside Z): the QP is infeasible, the row
+    # falls back to the shifted plan, counted as such.
+    plans = plan[None].copy()
+    U, status = mpc.solve_rows(mpc.stack(A @ x + B @ u1, u1)[None], plans,
+                               (np.full((1, 3), 0.1), np.full((1, 3), -0.1)))
+    assert status.tolist() == [FALLBACK]
+    u2 = U[0]
     # The empty override cannot be met; the hard bounds on u and du still are.
     lo, hi = np.maximum(-DU, -TAU - u1), np.minimum(DU, TAU - u1)
     assert np.allclose(u2, u1 + np.clip(plan[3:6], lo, hi))

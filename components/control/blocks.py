@@ -215,12 +215,13 @@ class MPCController(ControllerBlock):
         self.mpc = mpc
         self._extra = list(extra)
         self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
+        self.active = np.zeros((self.N, 2 * mpc.Nc * mpc.m), dtype=np.int8)  # QP warm starts
         if not fits(mpc):
             self._lib = None
         if self._lib is not None:
             ne = mpc.nz - mpc.n - mpc.m
             self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
-                                     extra=(self.N, ne) if ne else None)
+                                     extra=(self.N, ne) if ne else None, act=self.active)
             self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
@@ -229,6 +230,7 @@ class MPCController(ControllerBlock):
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
         self.plans[:] = 0.0
+        self.active[:] = 0
         self.mpc.backend.reset()
 
     def _control_into(self, t, call, U) -> None:
@@ -236,7 +238,7 @@ class MPCController(ControllerBlock):
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if self._extra:
             np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
-        self.mpc.solve_instances(call, b, U)
+        self.mpc.solve_instances(call, b, U, self._lib)
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
         if self._extra:
@@ -244,17 +246,17 @@ class MPCController(ControllerBlock):
                           [self.rows(p)[idx] for p in self._extra])
         else:
             Z = np.concatenate((self.rows("x")[idx], self.u_prev[idx]), axis=1)
-        plans = self.plans[idx]
-        U, status = self.mpc.solve_rows(Z, plans)
-        self.plans[idx] = plans
+        plans, active = self.plans[idx], self.active[idx]
+        U, status = self.mpc.solve_rows(Z, plans, active=active)
+        self.plans[idx], self.active[idx] = plans, active
         self._count(idx, status)
         return U
 
     def _solver_state(self):
-        return self.plans.copy()
+        return self.plans.copy(), self.active.copy()
 
-    def _set_solver_state(self, plans) -> None:
-        self.plans[:] = plans
+    def _set_solver_state(self, state) -> None:
+        self.plans[:], self.active[:] = state
 
 
 class TubeController(ControllerBlock):
@@ -278,6 +280,7 @@ class TubeController(ControllerBlock):
         N, nom = self.N, tube.nominal
         self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
         self.plans = np.zeros((N, nom.Nc * nom.m))
+        self.active = np.zeros((N, 2 * nom.Nc * nom.m), dtype=np.int8)  # QP warm starts
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True
@@ -295,6 +298,7 @@ class TubeController(ControllerBlock):
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
         self.z[:], self.v[:], self.plans[:] = 0.0, 0.0, 0.0
+        self.active[:] = 0
         self.started[:] = False
         self.projected[:] = 0
         self._first_call = True
@@ -337,20 +341,22 @@ class TubeController(ControllerBlock):
             self.projected[idx[out]] += 1
 
     def _solve(self, idx: Index) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The numpy tube step of instances ``idx`` (the reference of the kernel)."""
-        z, v, plans = self.z[idx], self.v[idx], self.plans[idx]
+        """The numpy tube step of instances ``idx`` (the reference of the kernel; its
+        QP rows in one compiled call when the block has the kernels)."""
+        z, v, plans, active = self.z[idx], self.v[idx], self.plans[idx], self.active[idx]
         d = None if self.tube.E is None else self.rows("d")[idx]
         U, status, out = self.tube.solve_rows(self.rows("x")[idx], self.u_prev[idx], z, v,
-                                              plans, d)
-        self.z[idx], self.v[idx], self.plans[idx] = z, v, plans
+                                              plans, d, active=active, lib=self._lib)
+        self.z[idx], self.v[idx], self.plans[idx], self.active[idx] = z, v, plans, active
         return U, status, out
 
     def _solver_state(self):
         return (self.z.copy(), self.v.copy(), self.plans.copy(), self.started.copy(),
-                self.projected.copy())
+                self.projected.copy(), self.active.copy())
 
     def _set_solver_state(self, state) -> None:
-        z, v, plans, started, projected = state
+        z, v, plans, started, projected, active = state
+        self.active[:] = active
         self.z[:], self.v[:], self.plans[:] = z, v, plans
         self.started[:], self.projected[:] = started, projected
         self._first_call = True

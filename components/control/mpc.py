@@ -16,9 +16,13 @@ is the last free input). It is condensed once into a dense QP in
 stacked ``z = [x, u_prev, r, d]`` (r and d only where configured).
 For a linear model with quadratic cost Gauss-Newton is exact in one
 iteration, so this QP *is* the Gauss-Newton step of the paper. The
-unconstrained minimiser ``dU = K z`` is tried first; the QP solver runs
-only when it violates a bound. A failed solve falls back to the shifted
-previous plan, kept inside the hard bounds.
+unconstrained minimiser ``dU = K z`` is tried first; the QP runs only when it
+violates a bound. The rows that need the QP are solved together by a
+primal-dual active set on the bounds (:meth:`LinearMPC._active_set`; in C for
+all rows in one call when the kernels are built), warm-started from each
+instance's last active set; a row it cannot settle goes to the QP solver
+(DAQP by default), and a failed solve falls back to the shifted previous plan,
+kept inside the hard bounds.
 
 One design serves many instances: :meth:`LinearMPC.solve_rows` solves k
 problems at once (one matrix product and one box test for all; a QP only for
@@ -29,12 +33,13 @@ call, which keeps its own plan and statistics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from automaton.exceptions import ParameterError, ShapeError
-from automaton.validate import as_array, positive_int
+from automaton.validate import as_array, positive_float, positive_int
 
 from ..native import checked
 
@@ -43,6 +48,10 @@ __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "LinearMPC", "
 #: Status codes of :meth:`LinearMPC.solve_rows`, one per row.
 UNCONSTRAINED, OPTIMAL, FALLBACK = 0, 1, 2
 _STATUS = ("unconstrained", "optimal", "fallback")
+
+#: The most bounds the batched active set holds at once (``QP_MAXA`` in kernels.c); a
+#: row that needs more goes to the QP solver.
+QP_MAX_ACTIVE = 64
 
 
 @dataclass
@@ -135,7 +144,12 @@ class LinearMPC:
     reference : bool
         Track a state reference ``r`` (n,) instead of regulating to 0.
     solver : {'daqp', 'quadprog'}
-        The QP solver of the constrained steps.
+        The QP solver of the constrained steps the batched active set does not
+        settle.
+    dt : float, optional
+        The sample time (s) ``A`` and ``B`` were discretised for; a controller
+        block of this design refuses another period (:class:`~automaton.master.Master`
+        checks it against the block's period).
 
     Examples
     --------
@@ -145,8 +159,9 @@ class LinearMPC:
     """
 
     def __init__(self, A, B, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max, P=None,
-                 E=None, reference: bool = False, solver: str = "daqp"):
+                 E=None, reference: bool = False, solver: str = "daqp", dt: float | None = None):
         A = as_array("A", A)
+        self.dt = None if dt is None else positive_float("dt", dt)
         if A.ndim != 2 or A.shape[0] != A.shape[1]:
             raise ShapeError(f"`A` must be square (n, n); got shape {A.shape}.")
         n = A.shape[0]
@@ -195,6 +210,16 @@ class LinearMPC:
         self.stats = SolveStats()
         self.fallbacks = 0
         self._plan = np.zeros(self.Nc * m)
+        self._act = np.zeros((1, 2 * self.Nc * m), dtype=np.int8)  # solve's warm start
+        # solve's fast path: the inputs of one checked shape go straight to W z, and one box
+        # test covers the plan and u_prev in [u_min, u_max] (anything else: the checked path)
+        nv = 2 * self.Nc * m
+        sel = np.zeros((m, self.nz))
+        sel[:, n:n + m] = np.eye(m)
+        self._W1 = np.ascontiguousarray(np.vstack([self._W, sel]))
+        self._c1 = np.concatenate([self._centre, 0.5 * (self.u_min + self.u_max)])
+        self._h1 = np.concatenate([self._half, 0.5 * (self.u_max - self.u_min) + 1e-9])
+        self._nv = nv
 
     def _condense(self) -> None:
         n, m, Np, Nc = self.n, self.m, self.Np, self.Nc
@@ -254,6 +279,15 @@ class LinearMPC:
         self._centre, self._half = 0.5 * (lo + hi), 0.5 * (hi - lo) + 1e-9
         self._lo, self._hi = lo.copy(), hi.copy()  # QP bounds, refreshed in place per solve
         self._S = np.vstack([np.eye(Nc * m), self._Tc])
+        # The batched active set works on v = W z - M_:A lam with M = S H^-1 S' (v[:nd] is
+        # dU); the first increment is bounded twice (du_0 and u_0 = u_prev + du_0), and
+        # those twin bounds never sit in one active set (they would make it singular).
+        M = self._S @ Hinv @ self._S.T
+        self._M = np.ascontiguousarray(0.5 * (M + M.T))
+        self._twin = np.full(2 * Nc * m, -1, dtype=np.int64)
+        self._twin[:m], self._twin[Nc * m:Nc * m + m] = Nc * m + np.arange(m), np.arange(m)
+        self._vlo, self._vhi = lo.copy(), hi.copy()
+        self._maxit = 3 * Nc * m + 10
         self._Phi, self._Gam, self._T, self._Qb, self._ones, self._Gd = Phi, Gam, T, Qb, ones, Gd
 
     # -- public -------------------------------------------------------------------------------
@@ -281,10 +315,32 @@ class LinearMPC:
         d : array (nd,), required when the MPC has a disturbance input ``E``
         du0_bounds : (lo, hi), optional
             Replace the bounds on the first increment (the tube MPC tightens them
-            step by step); an empty box goes to the fallback.
+            step by step); each (m,), with ``lo <= hi``.
 
-        Updates :attr:`stats`, :attr:`plan` and :attr:`fallbacks`.
+        Updates :attr:`stats`, :attr:`plan` and :attr:`fallbacks`. Float arrays of
+        the right shapes whose unconstrained plan meets every bound take a fast path
+        (a product and one box test: about four 6 x 6 ``np.dot`` calls); everything
+        else is checked in full first.
         """
+        if du0_bounds is None and type(x) is np.ndarray and type(u_prev) is np.ndarray \
+                and x.shape == (self.n,) and u_prev.shape == (self.m,) \
+                and x.dtype == np.float64 and u_prev.dtype == np.float64 \
+                and (r is None) is not self.reference and (d is None) is (self.E is None) \
+                and (r is None or type(r) is np.ndarray and r.shape == (self.n,)
+                     and r.dtype == np.float64) \
+                and (d is None or type(d) is np.ndarray and d.shape == (self.nd,)
+                     and d.dtype == np.float64):
+            z = np.concatenate((x, u_prev)) if r is None and d is None else \
+                self.stack(x, u_prev, r, d)
+            v = self._W1 @ z
+            if (np.abs(v - self._c1) <= self._h1).all():  # NaN fails too: the checked path
+                self._plan = v[:self._nv // 2]
+                st = self.stats
+                st.status, st.iterations, st.active = "unconstrained", 0, 0
+                return u_prev + v[:self.m]
+        return self._solve_checked(x, u_prev, r, d, du0_bounds)
+
+    def _solve_checked(self, x, u_prev, r, d, du0_bounds) -> np.ndarray:
         x = as_array("x", x, (self.n,))
         u_prev = as_array("u_prev", u_prev, (self.m,))
         if np.any(u_prev < self.u_min - 1e-9) or np.any(u_prev > self.u_max + 1e-9):
@@ -299,11 +355,17 @@ class LinearMPC:
             d = as_array("d", d, (self.nd,))
         elif d is not None:
             raise ParameterError("`d` is given but the MPC has no disturbance input `E`.")
+        du0 = None
+        if du0_bounds is not None:
+            lo0 = np.broadcast_to(as_array("du0_bounds[0]", du0_bounds[0]), (self.m,))
+            hi0 = np.broadcast_to(as_array("du0_bounds[1]", du0_bounds[1]), (self.m,))
+            if np.any(lo0 > hi0):
+                raise ParameterError(f"`du0_bounds` must be a box lo <= hi; got lo = "
+                                     f"{lo0.tolist()} and hi = {hi0.tolist()}.")
+            du0 = (lo0[None].copy(), hi0[None].copy())
         z = self.stack(x, u_prev, r, d)[None]
-        du0 = None if du0_bounds is None else (np.atleast_2d(du0_bounds[0]),
-                                               np.atleast_2d(du0_bounds[1]))
         plan = self._plan[None].copy()
-        u, status = self.solve_rows(z, plan, du0)
+        u, status = self.solve_rows(z, plan, du0, active=self._act)
         self._plan = plan[0]
         self.stats.status = _STATUS[status[0]]
         if status[0] == UNCONSTRAINED:
@@ -335,12 +397,13 @@ class LinearMPC:
     def reset(self) -> None:
         """Start cold: no plan, no statistics, no solver warm start."""
         self._plan = np.zeros(self.Nc * self.m)
+        self._act[:] = 0
         self.stats, self.fallbacks = SolveStats(), 0
         self.backend.reset()
 
     # -- the fast path loops call ------------------------------------------------------------
-    def solve_rows(self, Z: np.ndarray, plans: np.ndarray, du0=None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+    def solve_rows(self, Z: np.ndarray, plans: np.ndarray, du0=None, *,
+                   active: np.ndarray | None = None, lib=None) -> tuple[np.ndarray, np.ndarray]:
         """Solve k problems at once: no validation (the blocks' hot path).
 
         Parameters
@@ -351,6 +414,12 @@ class LinearMPC:
             The rows' previous plans (for the fallback); overwritten with the new ones.
         du0 : (lo, hi) of arrays (k, m), optional
             Per-row bounds on the first increment.
+        active : array (k, 2 Nc m) of int8, optional
+            Per-row warm starts of the active set (+1 upper, -1 lower bound active),
+            updated in place; without it every QP starts cold.
+        lib : the compiled kernels (:func:`components.native.kernels`), optional
+            Solve the QP rows in C, in one call; ``None``: :meth:`_active_set`
+            row by row (the reference).
 
         Returns
         -------
@@ -371,9 +440,16 @@ class LinearMPC:
         status = np.zeros(len(Z), dtype=np.int8)
         dU = V[:, :nd]
         if not ok.all():
-            for k in np.flatnonzero(~ok).tolist():
-                b0 = None if du0 is None else (du0[0][k], du0[1][k])
-                dU[k], status[k] = self._qp(Z[k], plans[k], b0)
+            bad = np.flatnonzero(~ok)
+            sub = np.ascontiguousarray(Z[bad])
+            sol = plans[bad]  # the previous plans: the fallback's start
+            act = None if active is None else np.ascontiguousarray(active[bad])
+            b0 = None if du0 is None else (np.ascontiguousarray(du0[0][bad]),
+                                           np.ascontiguousarray(du0[1][bad]))
+            status[bad] = self._qp_rows(sub, sol, b0, np.arange(len(bad)), act, lib)
+            dU[bad] = sol
+            if active is not None:
+                active[bad] = act
         plans[:] = dU
         return Z[:, n:n + m] + dU[:, :m], status
 
@@ -394,14 +470,112 @@ class LinearMPC:
                     self.Nc * m, b.X, b.U_prev, b.extra, self._WT, self._centre, self._half,
                     b.plans, U, b.Z, b.counts, b.rej)
 
-    def solve_instances(self, call, b, U: np.ndarray) -> None:
+    def solve_instances(self, call, b, U: np.ndarray, lib=None) -> None:
         """Run a :meth:`kernel_call`; the instances that fail the box test go to the QP
-        here, as in :meth:`solve_rows`."""
+        here, all in one call of ``lib`` (with their warm starts ``b.act`` when the
+        buffers hold them), as in :meth:`solve_rows`."""
         refused = checked(call())
-        for i in b.rej[:refused].tolist() if refused else ():
-            b.plans[i], status = self._qp(b.Z[i], b.plans[i], None)
-            U[i] = b.U_prev[i] + b.plans[i, :self.m]
-            b.counts[i, status] += 1
+        if refused:
+            idx = b.rej[:refused]
+            status = self._qp_rows(b.Z, b.plans, None, idx, getattr(b, "act", None), lib)
+            U[idx] = b.U_prev[idx] + b.plans[idx, :self.m]
+            b.counts[idx, status] += 1
+
+    def _qp_rows(self, Z: np.ndarray, plans: np.ndarray, du0, rows: np.ndarray,
+                 active: np.ndarray | None, lib) -> np.ndarray:
+        """The QPs of rows ``rows`` of ``Z``: their plans written to ``plans``, ``active``
+        (the warm starts, or None) updated; returns their status codes. The batched
+        active set (in C with ``lib``, else :meth:`_active_set`) first; a row it does
+        not settle goes to :meth:`_qp` (the QP solver, then the fallback)."""
+        k, m = len(rows), self.m
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        st = np.full(len(Z), FALLBACK, dtype=np.int8)
+        info = np.zeros((len(Z), 2), dtype=np.int64)
+        if lib is not None:
+            from automaton.native import Call
+
+            lo0, hi0 = (None, None) if du0 is None else du0
+            checked(Call(lib.k_mpc_qp, k, rows, self.nz, self._nv, self._nv // 2, m, Z,
+                         self._WT, self._M, self._vlo, self._vhi, lo0, hi0, self._twin, active,
+                         plans, st, info, self._maxit)())
+        else:
+            for i in rows.tolist():
+                b0 = None if du0 is None else (du0[0][i], du0[1][i])
+                res = self._active_set(Z[i], b0, None if active is None else active[i])
+                if res is not None:
+                    plans[i], info[i] = res
+                    st[i] = OPTIMAL
+        for i in rows[st[rows] != OPTIMAL].tolist():
+            b0 = None if du0 is None else (du0[0][i], du0[1][i])
+            plans[i], st[i] = self._qp(Z[i], plans[i], b0)
+            info[i] = self._last_qp
+        if k:
+            self._last_qp = tuple(int(v) for v in info[rows[-1]])
+        return st[rows]
+
+    def _active_set(self, z: np.ndarray, du0, act: np.ndarray | None):
+        """One QP by the primal-dual active set on the bounds of v (``mpc_qp`` in
+        kernels.c is its compiled twin, step for step): with the active bounds A at
+        their values, the multipliers solve ``M_AA lam = v0_A - b_A`` and
+        ``v = v0 - M_:A lam`` (``M = S H^-1 S'``, ``v[:nd] = dU``); a multiplier of the
+        wrong sign frees its bound (the worst first), else the most violated bound
+        (beyond 1e-9) joins A, until none is. Returns ``(dU, (iterations, active))``
+        with ``act`` (+1 / -1 / 0 per bound, the warm start) updated, or None when it
+        does not settle (an empty box, NaN, a singular or too large active set, or
+        ``3 Nc m + 10`` iterations)."""
+        M, nv = self._M, self._nv
+        # Every sum in the order of the C loops (so both paths agree to rounding): v0 = W z
+        # term by term, the Cholesky solve on Python floats, v = v0 - M_:A lam term by term.
+        v0 = np.zeros(nv)
+        for q in range(self.nz):
+            v0 += z[q] * self._WT[q]
+        lo, hi = self._vlo.copy(), self._vhi.copy()
+        if du0 is not None:
+            lo[:self.m], hi[:self.m] = du0
+        if not (lo[:self.m] <= hi[:self.m]).all() or np.isnan(v0).any():
+            return None
+        W = [] if act is None else np.flatnonzero(act).tolist()[:QP_MAX_ACTIVE]
+        sg = [] if act is None else [int(act[j]) for j in W]
+        lam = np.zeros(0)
+        for it in range(self._maxit):
+            v = v0.copy()
+            if W:
+                G = M[np.ix_(W, W)].tolist()
+                rhs = [float(v0[j]) - float(hi[j] if g > 0 else lo[j]) for j, g in zip(W, sg)]
+                lam = _chol_solve(G, rhs)
+                if lam is None:
+                    return None
+                e = [-g * x for g, x in zip(sg, lam)]
+                worst = int(np.argmax(e))
+                if e[worst] > 1e-12:  # a multiplier of the wrong sign: free that bound
+                    del W[worst], sg[worst]
+                    continue
+                for j, x in zip(W, lam):
+                    v -= M[:, j] * x
+            over, under = v - hi, lo - v
+            over[W] = under[W] = -np.inf
+            j_hi, j_lo = int(np.argmax(over)), int(np.argmax(under))
+            # the first most violated bound, the upper one first (as the C loop scans)
+            if over[j_hi] >= under[j_lo] and (over[j_hi] > under[j_lo] or j_hi <= j_lo):
+                add, asg, worst_v = j_hi, 1, over[j_hi]
+            else:
+                add, asg, worst_v = j_lo, -1, under[j_lo]
+            if not worst_v > 1e-9:
+                if act is not None:
+                    act[:] = 0
+                    act[W] = sg
+                return v[:nv // 2], (it + 1, len(W))
+            t = int(self._twin[add])
+            if t >= 0 and t in W:  # the same quantity bounded twice: keep the tighter
+                p = W.index(t)
+                if sg[p] != asg:
+                    return None
+                del W[p], sg[p]
+            if len(W) == QP_MAX_ACTIVE:
+                return None
+            W.append(add)
+            sg.append(asg)
+        return None
 
     def _qp(self, z: np.ndarray, plan: np.ndarray, du0) -> tuple[np.ndarray, int]:
         """One constrained solve; the shifted previous plan when it fails."""
@@ -435,3 +609,35 @@ class LinearMPC:
         sol[:m] = np.minimum(np.maximum(sol[:m], f_lo), f_hi)
         self._last_qp = (it, 0)
         return sol, FALLBACK
+
+
+def _chol_solve(G: list, b: list) -> list | None:
+    """Solve ``G x = b`` for a small symmetric positive definite ``G`` (lists of floats)
+    by Cholesky, operation for operation as ``chol_solve`` in kernels.c; None when a
+    pivot falls below 1e-13 of the largest diagonal entry."""
+    a = len(b)
+    dmax = max(G[p][p] for p in range(a))
+    L = [[0.0] * a for _ in range(a)]
+    for p in range(a):
+        for q in range(p + 1):
+            s = G[p][q]
+            for r in range(q):
+                s -= L[p][r] * L[q][r]
+            if p == q:
+                if not s > 1e-13 * dmax:
+                    return None
+                L[p][p] = math.sqrt(s)
+            else:
+                L[p][q] = s / L[q][q]
+    x = [0.0] * a
+    for p in range(a):
+        s = b[p]
+        for r in range(p):
+            s -= L[p][r] * x[r]
+        x[p] = s / L[p][p]
+    for p in range(a - 1, -1, -1):
+        s = x[p]
+        for r in range(p + 1, a):
+            s -= L[r][p] * x[r]
+        x[p] = s / L[p][p]
+    return x

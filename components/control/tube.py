@@ -203,11 +203,12 @@ class TubeMPC:
                                np.atleast_2d(np.asarray(u_prev, dtype=float)))
         self.z, self.v_prev = z[0], v[0]
 
-    def solve_rows(self, X, U_prev, z, v_prev, plans, d=None
+    def solve_rows(self, X, U_prev, z, v_prev, plans, d=None, *, active=None, lib=None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One tube step for k instances (rows); ``z``, ``v_prev`` and ``plans`` are
         updated in place; ``d`` (k, nd) is the disturbance estimate when the
-        design has an ``E``.
+        design has an ``E``; ``active`` and ``lib`` as
+        :meth:`LinearMPC.solve_rows <components.control.mpc.LinearMPC.solve_rows>`.
 
         Returns
         -------
@@ -228,7 +229,7 @@ class TubeMPC:
         hi = u_hi - Ke - v_prev
         lo = np.minimum(lo, hi)  # an empty box (e far outside Z) goes to the fallback
         Zn = np.hstack((z, v_prev)) if d is None else np.hstack((z, v_prev, d))
-        V, status = self.nominal.solve_rows(Zn, plans, (lo, hi))
+        V, status = self.nominal.solve_rows(Zn, plans, (lo, hi), active=active, lib=lib)
         U = V + Ke
         out = (U < u_lo - 1e-12).any(axis=1) | (U > u_hi + 1e-12).any(axis=1)
         if out.any():

@@ -17,7 +17,7 @@ from automaton.native import choose as _choose
 
 __all__ = ["Buffers", "Call", "LIMITS", "checked", "choose", "fits", "kernels"]
 
-_ENTRIES = ["k_mpc_select", "k_tube_select", "k_position_output", "k_position_observer",
+_ENTRIES = ["k_mpc_select", "k_mpc_qp", "k_tube_select", "k_position_output", "k_position_observer",
             "k_attitude_error", "k_consensus_output", "k_consensus_estimator", "k_mixer_output"]
 
 

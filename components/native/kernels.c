@@ -78,6 +78,141 @@ static int mpc_select(int N, const int64_t *mode, int64_t code, int n, int m, in
     return refused;
 }
 
+#define QP_MAXA 64 /* components.control.mpc.QP_MAX_ACTIVE */
+
+/* Solve G x = b for a symmetric positive definite a x a G (its lower triangle, row-major,
+ * overwritten by the Cholesky factor). Returns 0 when G is not numerically positive
+ * definite (a pivot below 1e-13 of the largest diagonal entry). */
+static int chol_solve(int a, double *G, const double *b, double *x) {
+    double dmax = 0.0;
+    for (int p = 0; p < a; p++) dmax = nmax(dmax, G[p * a + p]);
+    for (int p = 0; p < a; p++) {
+        for (int q = 0; q <= p; q++) {
+            double s = G[p * a + q];
+            for (int r = 0; r < q; r++) s -= G[p * a + r] * G[q * a + r];
+            if (p == q) {
+                if (!(s > 1e-13 * dmax)) return 0;
+                G[p * a + p] = sqrt(s);
+            } else {
+                G[p * a + q] = s / G[q * a + q];
+            }
+        }
+    }
+    for (int p = 0; p < a; p++) {
+        double s = b[p];
+        for (int r = 0; r < p; r++) s -= G[p * a + r] * x[r];
+        x[p] = s / G[p * a + p];
+    }
+    for (int p = a - 1; p >= 0; p--) {
+        double s = x[p];
+        for (int r = p + 1; r < a; r++) s -= G[r * a + p] * x[r];
+        x[p] = s / G[p * a + p];
+    }
+    return 1;
+}
+
+/* components.control.mpc.LinearMPC._active_set for the rows listed in rows[0..k): the
+ * condensed QP min 1/2 dU'H dU + (F z)'dU s.t. lo <= v <= hi on v = W z - M_:A lam
+ * (M = S H^-1 S', v[:nd] = dU), by a primal-dual active set: solve for the multipliers
+ * of the active set A, drop the one of the wrong sign that is worst, else add the most
+ * violated bound (1e-9), until none is. Row i: z = Z[i], bounds lo/hi with the first m
+ * replaced by lo0[i]/hi0[i] when given, the warm start act[i] (+1 upper, -1 lower, 0
+ * free; updated) when given; twin[j] is the other bound on the same quantity (the first
+ * increment's du and u bounds) or -1. On success plans[i] = dU, status[i] = 1 and
+ * info[i] = (iterations, active bounds); otherwise status[i] = 2 and nothing else is
+ * written (the caller solves that row another way). Returns the number of failures. */
+static int mpc_qp(int k, const int64_t *rows, int nz, int nv, int nd, int m, const double *Z,
+                  const double *WT, const double *M, const double *lo, const double *hi,
+                  const double *lo0, const double *hi0, const int64_t *twin, int8_t *act,
+                  double *plans, int8_t *status, int64_t *info, int maxit) {
+    double v0[512], v[512], bl[512], bh[512], lam[QP_MAXA], rhs[QP_MAXA];
+    double G[QP_MAXA * QP_MAXA];
+    int W[QP_MAXA], sg[QP_MAXA];
+    int failed = 0;
+    if (nz > 256 || nv > 512) return -1;
+    for (int r = 0; r < k; r++) {
+        const int64_t i = rows[r];
+        affine(nz, nv, Z + i * nz, WT, v0);
+        memcpy(bl, lo, nv * sizeof(double));
+        memcpy(bh, hi, nv * sizeof(double));
+        int ok = 1, done = 0, a = 0, it = 0;
+        if (lo0)
+            for (int c = 0; c < m; c++) {
+                bl[c] = lo0[i * m + c];
+                bh[c] = hi0[i * m + c];
+            }
+        for (int c = 0; c < m; c++) if (!(bl[c] <= bh[c])) ok = 0;  /* empty (or NaN) */
+        for (int j = 0; j < nv; j++) if (v0[j] != v0[j]) ok = 0;
+        if (act)
+            for (int j = 0; j < nv && a < QP_MAXA; j++)
+                if (act[i * nv + j]) {
+                    W[a] = j;
+                    sg[a++] = act[i * nv + j];
+                }
+        for (; ok && it < maxit; it++) {
+            if (a) {
+                for (int p = 0; p < a; p++) {
+                    for (int q = 0; q <= p; q++) G[p * a + q] = M[W[p] * nv + W[q]];
+                    rhs[p] = v0[W[p]] - (sg[p] > 0 ? bh[W[p]] : bl[W[p]]);
+                }
+                if (!chol_solve(a, G, rhs, lam)) { ok = 0; break; }
+                int worst = -1;
+                double wv = 1e-12;
+                for (int p = 0; p < a; p++) {
+                    const double e = -sg[p] * lam[p];
+                    if (e > wv) { wv = e; worst = p; }
+                }
+                if (worst >= 0) {  /* a multiplier of the wrong sign: free that bound */
+                    for (int p = worst; p < a - 1; p++) { W[p] = W[p + 1]; sg[p] = sg[p + 1]; }
+                    a--;
+                    continue;
+                }
+            }
+            for (int j = 0; j < nv; j++) {
+                double s = v0[j];
+                for (int p = 0; p < a; p++) s -= M[j * nv + W[p]] * lam[p];
+                v[j] = s;
+            }
+            int add = -1, asg = 0;
+            double worst = 1e-9;
+            for (int j = 0; j < nv; j++) {
+                int in = 0;
+                for (int p = 0; p < a && !in; p++) in = W[p] == j;
+                if (in) continue;
+                if (v[j] - bh[j] > worst) { worst = v[j] - bh[j]; add = j; asg = 1; }
+                if (bl[j] - v[j] > worst) { worst = bl[j] - v[j]; add = j; asg = -1; }
+            }
+            if (add < 0) { done = 1; break; }
+            if (twin[add] >= 0) {  /* the same quantity bounded twice: keep the tighter */
+                int pt = -1;
+                for (int p = 0; p < a; p++) if (W[p] == twin[add]) pt = p;
+                if (pt >= 0) {
+                    if (sg[pt] != asg) { ok = 0; break; }
+                    for (int p = pt; p < a - 1; p++) { W[p] = W[p + 1]; sg[p] = sg[p + 1]; }
+                    a--;
+                }
+            }
+            if (a == QP_MAXA) { ok = 0; break; }
+            W[a] = add;
+            sg[a++] = asg;
+        }
+        if (ok && done) {
+            memcpy(plans + i * nd, v, nd * sizeof(double));
+            status[i] = 1;
+            info[2 * i] = it + 1;
+            info[2 * i + 1] = a;
+            if (act) {
+                memset(act + i * nv, 0, nv);
+                for (int p = 0; p < a; p++) act[i * nv + W[p]] = (int8_t)sg[p];
+            }
+        } else {
+            status[i] = 2;
+            failed++;
+        }
+    }
+    return failed;
+}
+
 /* components.control.tube.TubeMPC.solve_rows where the nominal MPC takes its
  * unconstrained path, for the instances served. Zs (N x n), Vs (N x m) and plans
  * (N x nd) are the per-instance nominal state, input and plan, D (N x ndist) the
@@ -322,6 +457,11 @@ static void mixer_output(int N, const double *f_t, const double *tau, const doub
 int k_mpc_select(const int64_t *a) {
     return mpc_select(I(0), A(1), a[2], I(3), I(4), I(5), I(6), A(7), A(8), A(9), A(10), A(11),
                       A(12), A(13), A(14), A(15), A(16), A(17));
+}
+
+int k_mpc_qp(const int64_t *a) {
+    return mpc_qp(I(0), A(1), I(2), I(3), I(4), I(5), A(6), A(7), A(8), A(9), A(10), A(11),
+                  A(12), A(13), A(14), A(15), A(16), A(17), I(18));
 }
 
 int k_tube_select(const int64_t *a) {
