@@ -47,7 +47,7 @@ from .exceptions import (ParameterError, SimulationError, SimulationTerminated, 
                          did_you_mean)
 from .native import check_kernel, choose
 from .trace import Trace
-from .validate import positive_float
+from .validate import positive_float, positive_int
 
 __all__ = ["MAX_TRACE_BYTES", "Master", "simulate"]
 
@@ -75,6 +75,11 @@ class Master:
     progress : bool, optional
         Show a progress bar on stderr; default: when stderr is a terminal and
         the run has 10 000 steps or more.
+    record_every : int
+        Record every ``record_every``-th step (and the last): a trace that long
+        runs can afford (its times are ``trace.t``; ``trace.meta`` says so).
+    record_dtype : {'float64', 'float32'}
+        The recorded signals' type: float32 halves the trace (modes stay ints).
     event_location : bool
         Locate the guard crossings of located hybrid automata inside the macro
         step, also for guards on signals of other blocks: after each step the
@@ -97,7 +102,8 @@ class Master:
                  scheme: str = "gauss-seidel",
                  record: Iterable[str] | Mapping[str, str] | None = None,
                  progress: bool | None = None, event_location: bool = False,
-                 event_tol: float = 1e-12, check_outputs: bool = True):
+                 event_tol: float = 1e-12, check_outputs: bool = True, record_every: int = 1,
+                 record_dtype: str = "float64"):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
         self.diagram = diagram
@@ -110,6 +116,11 @@ class Master:
         self.order = diagram.build(allow_loops=(scheme == "jacobi"))
         self.progress = progress
         self.check_outputs = bool(check_outputs)
+        self.record_every = positive_int("record_every", record_every)
+        if record_dtype not in ("float64", "float32"):
+            raise ParameterError(f"`record_dtype` must be 'float64' or 'float32'; got "
+                                 f"{record_dtype!r}.")
+        self.record_dtype = record_dtype
         self._stop_requested = False
         blocks = diagram.blocks
         self._ratio = {n: self._period_ratio(b) for n, b in blocks.items()}
@@ -145,6 +156,15 @@ class Master:
                 a.master_locates = True
 
     def _period_ratio(self, b: Block) -> int:
+        # A block made for one sample time (a discrete controller design, duck-typed by its
+        # ``design_period``) is refused at any other: it would act at the wrong instants.
+        design = getattr(b, "design_period", None)
+        if design is not None:
+            every = self.step if b.period is None else b.period
+            if abs(every - design) > 1e-9 * design:
+                raise ParameterError(f"block {b.name!r} would run every {every!r} s, but its "
+                                     f"design was made for the sample time dt = {design!r} s; "
+                                     f"give it period={design!r} or design it for {every!r} s.")
         if b.period is None:
             return 1
         r = b.period / self.step
@@ -201,18 +221,21 @@ class Master:
         check = _OutputCheck(blocks) if self.check_outputs else None
 
         times = t0 + h * np.arange(n_steps + 1)
-        trace = Trace(times, {a: np.zeros((n_steps + 1, *shape))
-                              for a, _, _, shape in self._record})
+        every = self.record_every
+        steps = self._recorded_steps(n_steps)
+        trace = Trace(times[steps], {a: np.zeros((len(steps), *shape), dtype=self.record_dtype)
+                                     for a, _, _, shape in self._record})
         rec = [(trace.signals[a], y, p) for a, y, p, _ in self._record]
         for a in self._automata:
             # A family of N instances records (K, N) modes and jump counters.
-            trace.modes[a.name] = np.zeros((n_steps + 1, *np.shape(a.mode_index)), dtype=int)
-            trace.jump_counts[a.name] = np.zeros((n_steps + 1, *np.shape(a.mode_index)),
+            trace.modes[a.name] = np.zeros((len(steps), *np.shape(a.mode_index)), dtype=int)
+            trace.jump_counts[a.name] = np.zeros((len(steps), *np.shape(a.mode_index)),
                                                  dtype=int)
             trace.mode_names[a.name] = list(a.mode_names)
         autos = [(a, trace.modes[a.name], trace.jump_counts[a.name]) for a in self._automata]
         bar = _Progress(n_steps, self.progress)
         current, k, t, n_rec = None, 0, t0, 0
+        before = 0  # samples recorded before step k (a failed step's partial trace)
         wall = time.perf_counter()
         try:
             for b in blocks:
@@ -221,6 +244,7 @@ class Master:
             current = None
             for k in range(n_steps + 1):
                 t = t0 + k * h
+                before = n_rec
                 # 1. output pass
                 try:
                     for current, n, ws, ft in plan:
@@ -237,13 +261,14 @@ class Master:
                 current = None
                 if check is not None:
                     check(t, k)
-                # 2. record
-                for arr, y, p in rec:
-                    arr[k] = y[p]
-                for a, marr, jarr in autos:
-                    marr[k] = a.mode_index
-                    jarr[k] = a.jump_count
-                n_rec = k + 1
+                # 2. record (every ``record_every`` steps and the last)
+                if every == 1 or k % every == 0 or k == n_steps:
+                    for arr, y, p in rec:
+                        arr[n_rec] = y[p]
+                    for a, marr, jarr in autos:
+                        marr[n_rec] = a.mode_index
+                        jarr[n_rec] = a.jump_count
+                    n_rec += 1
                 if k == n_steps or self._stop_requested:
                     break
                 # 3. step pass
@@ -281,7 +306,7 @@ class Master:
             bar.close()
             self._finish(trace, autos)
             self._close(blocks)
-            exc.trace = trace.truncated(k)
+            exc.trace = trace.truncated(before)
             exc.t = t if exc.t is None else exc.t
             if exc.block is None and current is not None:
                 exc.block = current.name
@@ -295,18 +320,25 @@ class Master:
             raise SimulationError(f"step {k} (t = {t:.6g} s) failed in {where}: "
                                   f"{type(exc).__name__}: {exc}",
                                   t=t, block=None if current is None else current.name,
-                                  trace=trace.truncated(k)) from exc
+                                  trace=trace.truncated(before)) from exc
         bar.close()
         self._finish(trace, autos)
         self._close(blocks)
         stopped, self._stop_requested = k < n_steps, False
         if stopped:
-            trace = trace.truncated(k + 1)
+            trace = trace.truncated(n_rec)
+        if every != 1 or self.record_dtype != "float64":
+            trace.meta.update(record_every=every, record_dtype=self.record_dtype)
         trace.meta.update(step=h, t0=t0, t_stop=float(times[k]), scheme=self.scheme,
                           wall_time_s=time.perf_counter() - wall, stopped=stopped,
                           end={"reason": "stop requested" if stopped else "completed",
                                "t": float(times[k])})
         return trace
+
+    def _recorded_steps(self, n_steps: int) -> np.ndarray:
+        """The steps whose samples are recorded: every ``record_every``-th and the last."""
+        steps = np.arange(0, n_steps + 1, self.record_every)
+        return steps if steps[-1] == n_steps else np.append(steps, n_steps)
 
     def _steps_to(self, t_stop: float) -> int:
         """The number of steps to ``t_stop``, which must be on the grid and fit in memory."""
@@ -326,9 +358,10 @@ class Master:
                                  f"{hi:.12g}).")
         width = sum(int(np.prod(shape)) for *_, shape in self._record) + \
             2 * sum(int(np.prod(np.shape(a.mode_index))) for a in self._automata)
-        need = 8 * (n_steps + 1) * width
+        samples = len(self._recorded_steps(n_steps))
+        need = np.dtype(self.record_dtype).itemsize * samples * width
         if need > MAX_TRACE_BYTES:
-            raise ParameterError(f"`t_stop` = {t_stop:g} means {n_steps + 1:.3g} samples of "
+            raise ParameterError(f"`t_stop` = {t_stop:g} means {samples:.3g} samples of "
                                  f"{width} recorded values, a trace of {need / 2**30:.3g} GiB; "
                                  f"the limit is {MAX_TRACE_BYTES / 2**30:.3g} GiB "
                                  f"(MAX_TRACE_BYTES).")

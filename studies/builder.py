@@ -68,7 +68,7 @@ def controllers(sc: dict, params: QuadrotorParams):
         du = np.array(c["du_max"], dtype=float)
         # Offset-free: the designs predict with the estimated torque disturbance (E = B).
         bounds = dict(Np=c["Np"], Nc=c["Nc"], Q=Q, R=R, u_min=-tau, u_max=tau, du_min=-du,
-                      du_max=du, solver=c["solver"], E=B if c["offset_free"] else None)
+                      du_max=du, solver=c["solver"], E=B if c["offset_free"] else None, dt=dt)
         mpc = LinearMPC(A, B, **bounds)
         n_bar = np.array(dist["tube_noise_bound"], dtype=float)
         w_bar = np.concatenate([0.5 * dt ** 2 * n_bar, dt * n_bar])

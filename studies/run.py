@@ -90,9 +90,26 @@ def register(sub) -> None:
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default "
                         "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
+    p.add_argument("--record-every", type=_positive_int, default=1, metavar="K",
+                   help="record every K-th step (and the last): a smaller trace for very "
+                        "large runs; the rate metrics then need every step and are null")
+    p.add_argument("--float32", action="store_true",
+                   help="record the signals as float32 (half the trace's memory and file)")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
     p.set_defaults(func=_cli)
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive int; got {text!r}")
+    return v
 
 
 class _StopOnSignals:
@@ -157,7 +174,9 @@ def _cli(args) -> int:
             with np.errstate(over="ignore", invalid="ignore"):
                 trace, summary, info = simulate_scenario(
                     sc, args.controller, progress=args.progress or sys.stderr.isatty(),
-                    layout=args.layout, on_master=stop.attach)
+                    layout=args.layout, on_master=stop.attach,
+                    record_every=args.record_every,
+                    record_dtype="float32" if args.float32 else "float64")
         except KeyboardInterrupt:  # while the diagram was being built: nothing ran
             trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
                                     "t_reached": None, "error": None, "control": [],
@@ -263,7 +282,8 @@ def label_signals(trace: Trace, n_agents: int) -> None:
 
 def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
                       layout: str = "fleet", *,
-                      on_master: Callable[[Master], None] | None = None):
+                      on_master: Callable[[Master], None] | None = None,
+                      record_every: int = 1, record_dtype: str = "float64"):
     """Build and run the formation of ``sc``; returns (trace, summary, info).
 
     The trace holds the fleet signals ``state``, ``f_t``, ``torque``, ``thrusts``,
@@ -272,10 +292,13 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
     :meth:`automaton.trace.Trace.set_fleet`).
     A run that fails part-way does not raise: it returns its partial trace and a
     summary with ``status = "failed"`` and the ``error``; ``on_master`` is called
-    with the :class:`Master` before it runs (to keep a handle for ``request_stop``).
+    with the :class:`Master` before it runs (to keep a handle for ``request_stop``);
+    ``record_every`` and ``record_dtype`` thin and narrow the trace of a very large run
+    (:class:`~automaton.master.Master`; the summary's ``recording`` says so).
     Bad input (the diagram cannot be built) raises.
     """
-    runs, info = _simulate(sc, controller, progress, layout, on_master, None)
+    runs, info = _simulate(sc, controller, progress, layout, on_master, None, record_every,
+                           record_dtype)
     trace, summary = runs[0]
     return trace, summary, info
 
@@ -296,12 +319,14 @@ def simulate_seeds(sc: dict, seeds, controller: str | None = None,
     return runs, info
 
 
-def _simulate(sc, controller, progress, layout, on_master, seeds):
+def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=1,
+              record_dtype="float64"):
     from .builder import build
 
     diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)
-    master = Master(diagram, sc["dt"], record=info["record"], progress=progress)
+    master = Master(diagram, sc["dt"], record=info["record"], progress=progress,
+                    record_every=record_every, record_dtype=record_dtype)
     if on_master is not None:
         on_master(master)
     wall = time.perf_counter()
@@ -476,7 +501,10 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             agent = j.instance if info["layout"] == "fleet" else names[j.block]
             switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
                              "to": j.target})
-    tube_time = _floats(np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
+    every = int(trace.meta.get("record_every", 1))
+    # each sample but the last stands for the `every` steps up to the next one
+    tube_time = _floats(np.sum((trace["mode"][:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
+                        if every > 1 else np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
     from .builder import solver_counts
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
     plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
@@ -486,13 +514,16 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
             "control": control, "warnings": _warnings(sc, trace, info),
             "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": sc["duration"],
-            "steps": max(len(trace.t) - 1, 0), "wall_time_s": wall,
+            "steps": int(round((trace.t[-1] - trace.t[0]) / dt)) if len(trace.t) else 0,
+            "wall_time_s": wall,
             "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
             "metrics": metrics,
             "switches": switches, "time_in_tube_s": tube_time,
             "topologies": info["law"].log.summary() if info.get("law") is not None else [],
             "tube": _tube_report(info),
             "layout": info["layout"],
+            "recording": {"every": every, "dtype": trace.meta.get("record_dtype", "float64"),
+                          "samples": len(trace.t)},
             "solver": solver_counts(info["controllers"], info.get("rows", slice(None)))}
 
 
@@ -540,10 +571,12 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     atau, adtau = np.abs(tau), np.abs(dtau)
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
     rate_bound = not info["controller"].startswith("pid")  # the PID has no rate bound
+    # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
+    rates = int(trace.meta.get("record_every", 1)) == 1
     viol = int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
     # a bound is active where the command sits on it (to 1e-6 of the bound)
     on = _any_last(atau[1:] >= tb * (1 - 1e-6))
-    if rate_bound:
+    if rate_bound and rates:
         viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
         on |= _any_last(adtau >= db * (1 - 1e-6))
     I, J = topo.edge_pairs()
@@ -555,12 +588,12 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     return {"rms_position_error_m": _floats(np.sqrt(np.mean(e2, axis=0))),
             "rms_attitude_error_rad": _floats(np.sqrt(np.mean(a2, axis=0))),
             "max_abs_torque_Nm": _floats(np.max(atau, axis=0)),
-            "max_abs_dtorque_Nm": _floats(np.max(adtau, axis=0)),
+            "max_abs_dtorque_Nm": _floats(np.max(adtau, axis=0)) if rates else None,
             "constraint_violations": viol, "active_bound_steps": int(np.count_nonzero(on)),
             # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
             "rms_torque_Nm": _floats(np.sqrt(np.mean(_sumsq(tau), axis=0))),
             "rms_torque_rate_Nm_per_s": _floats(np.sqrt(np.mean(_sumsq(dtau / sc["dt"]),
-                                                                axis=0))),
+                                                                axis=0))) if rates else None,
             "disturbance_onset_s": onset,
             "rms_position_error_after_onset_m": None if late is None else
             _floats(np.sqrt(np.mean(e2[late], axis=0))),

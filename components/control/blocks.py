@@ -92,6 +92,20 @@ class ControllerBlock(Block):
     def _port(self, k: int):
         return (self.N, k) if self.batched else k
 
+    @property
+    def design_period(self) -> float | None:
+        """The sample time the design was made for (its ``dt``), or None; the
+        :class:`~automaton.master.Master` refuses to run the block at another one."""
+        return None
+
+    def _check_period(self) -> None:
+        dt = self.design_period
+        if dt is not None and self.period is not None and \
+                abs(self.period - dt) > 1e-9 * dt:
+            raise ParameterError(f"`period` of block {self.name!r} must be the sample time "
+                                 f"its design was made for, dt = {dt!r} s; got {self.period!r} "
+                                 f"s (design the controller for that period instead).")
+
     def _buffers(self, **specs) -> Buffers:
         """The kernel's buffers: ``specs``, ``U_prev``, the counts, the refused list and
         the output pair ``U0``/``U1`` of a lone block (its calls are ``self._lone``)."""
@@ -213,6 +227,7 @@ class MPCController(ControllerBlock):
             raise ParameterError(f"`u0` must lie inside [u_min, u_max] = [{mpc.u_min.tolist()}, "
                                  f"{mpc.u_max.tolist()}]; got {self.u0.tolist()}.")
         self.mpc = mpc
+        self._check_period()
         self._extra = list(extra)
         self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
         self.active = np.zeros((self.N, 2 * mpc.Nc * mpc.m), dtype=np.int8)  # QP warm starts
@@ -226,6 +241,10 @@ class MPCController(ControllerBlock):
 
     def _call(self, modes, code, U):
         return self.mpc.kernel_call(self._lib, self._cb, modes, code, U)
+
+    @property
+    def design_period(self) -> float | None:
+        return self.mpc.dt
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
@@ -277,6 +296,7 @@ class TubeController(ControllerBlock):
         super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,
                          extra=extra, kernel=kernel)
         self.tube = tube
+        self._check_period()
         N, nom = self.N, tube.nominal
         self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
         self.plans = np.zeros((N, nom.Nc * nom.m))
@@ -294,6 +314,10 @@ class TubeController(ControllerBlock):
 
     def _call(self, modes, code, U):
         return self.tube.kernel_call(self._lib, self._cb, modes, code, U)
+
+    @property
+    def design_period(self) -> float | None:
+        return self.tube.dt
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
@@ -405,6 +429,12 @@ class SwitchingController(HybridFamily):
                          max_jumps=max_jumps, kernel=kernel)
         self.controllers = ctrls
         self._ctrl_list = list(ctrls.values())
+        dts = {c.design_period for c in self._ctrl_list} - {None}
+        if len(dts) > 1:
+            raise ParameterError(f"every controller of a switch needs one design sample time; "
+                                 f"got dt = {sorted(dts)} s.")
+        #: the controllers' design sample time (see ControllerBlock.design_period)
+        self.design_period = dts.pop() if dts else None
         self.batched, self.N = first.batched, first.N
         for c in self._ctrl_list:
             c.u = self.u  # the controllers read the switch's inputs, wired by the master

@@ -41,7 +41,7 @@ import numpy as np
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.validate import as_array, positive_float, positive_int
 
-from ..native import checked
+from ..native import Buffers, Call, checked, choose, fits
 
 __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "LinearMPC", "SolveStats"]
 
@@ -220,6 +220,7 @@ class LinearMPC:
         self._c1 = np.concatenate([self._centre, 0.5 * (self.u_min + self.u_max)])
         self._h1 = np.concatenate([self._half, 0.5 * (self.u_max - self.u_min) + 1e-9])
         self._nv = nv
+        self._one: tuple | None = None  # solve's compiled fast path, made on first use
 
     def _condense(self) -> None:
         n, m, Np, Nc = self.n, self.m, self.Np, self.Nc
@@ -330,15 +331,45 @@ class LinearMPC:
                      and r.dtype == np.float64) \
                 and (d is None or type(d) is np.ndarray and d.shape == (self.nd,)
                      and d.dtype == np.float64):
-            z = np.concatenate((x, u_prev)) if r is None and d is None else \
-                self.stack(x, u_prev, r, d)
-            v = self._W1 @ z
-            if (np.abs(v - self._c1) <= self._h1).all():  # NaN fails too: the checked path
-                self._plan = v[:self._nv // 2]
-                st = self.stats
-                st.status, st.iterations, st.active = "unconstrained", 0, 0
-                return u_prev + v[:self.m]
+            one = self._one if self._one is not None else self._lone()
+            if one:  # the compiled box test of the plan and of u_prev, N = 1
+                b, call = one
+                b.X[0], b.U_prev[0] = x, u_prev
+                if b.extra is not None:
+                    b.extra[0] = r if d is None else d if r is None else np.concatenate((r, d))
+                if not call():
+                    self._plan = b.plans[0].copy()
+                    st = self.stats
+                    st.status, st.iterations, st.active = "unconstrained", 0, 0
+                    return b.U[0].copy()
+            else:
+                z = np.concatenate((x, u_prev)) if r is None and d is None else \
+                    self.stack(x, u_prev, r, d)
+                v = self._W1 @ z
+                if (np.abs(v - self._c1) <= self._h1).all():  # NaN fails: the checked path
+                    self._plan = v[:self._nv // 2]
+                    st = self.stats
+                    st.status, st.iterations, st.active = "unconstrained", 0, 0
+                    return u_prev + v[:self.m]
         return self._solve_checked(x, u_prev, r, d, du0_bounds)
+
+    def _lone(self) -> tuple | bool:
+        """The compiled single-call fast path (buffers and call), or False without the
+        kernels (or with ``HYCOSIM_KERNEL=numpy``)."""
+        lib = choose("auto") if fits(self) and self._nv + self.m <= 512 else None
+        if lib is None:
+            self._one = False
+            return False
+        n, m, ne = self.n, self.m, self.nz - self.n - self.m
+        b = Buffers(X=(1, n), U_prev=(1, m), extra=(1, ne) if ne else None,
+                    plans=(1, self._nv // 2), U=(1, m), Z=(1, self.nz),
+                    counts=np.zeros((1, 3), np.int64), rej=np.zeros(1, np.int64),
+                    WT1=np.ascontiguousarray(self._W1.T), c1=self._c1, h1=self._h1)
+        call = Call(lib.k_mpc_select, 1, None, 0, n, m, ne, self._nv // 2, b.X, b.U_prev,
+                    b.extra, b.WT1, b.c1, b.h1, b.plans, b.U, b.Z, b.counts, b.rej,
+                    self._nv + m)
+        self._one = (b, call)
+        return self._one
 
     def _solve_checked(self, x, u_prev, r, d, du0_bounds) -> np.ndarray:
         x = as_array("x", x, (self.n,))
@@ -468,7 +499,7 @@ class LinearMPC:
         n, m = self.n, self.m
         return Call(lib.k_mpc_select, len(U), modes, code, n, m, self.nz - n - m,
                     self.Nc * m, b.X, b.U_prev, b.extra, self._WT, self._centre, self._half,
-                    b.plans, U, b.Z, b.counts, b.rej)
+                    b.plans, U, b.Z, b.counts, b.rej, 2 * self.Nc * m)
 
     def solve_instances(self, call, b, U: np.ndarray, lib=None) -> None:
         """Run a :meth:`kernel_call`; the instances that fail the box test go to the QP

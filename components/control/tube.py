@@ -146,10 +146,14 @@ class TubeMPC:
         Disturbance input of the nominal model, ``z+ = A z + B v + E d`` with
         the estimate d (offset-free control); W then only has to cover the
         estimation error and the noise, not the whole disturbance.
+    solver, dt :
+        As :class:`~components.control.mpc.LinearMPC`: the QP solver and the
+        sample time of the design (a controller block refuses another period).
     """
 
     def __init__(self, A, B, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None, w_bar,
-                 K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None, solver: str = "daqp"):
+                 K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None, solver: str = "daqp",
+                 dt: float | None = None):
         A, B = as_array("A", A), as_array("B", B)
         n, m = B.shape
         if K is None:
@@ -157,6 +161,8 @@ class TubeMPC:
             Rk = np.asarray(R) if Rk is None else Rk
             K = lqr_gain(A, B, Qk, Rk)
         self.K = as_array("K", K, (m, n))
+        #: the sample time (s) of the design, or None (see LinearMPC's ``dt``)
+        self.dt = None if dt is None else positive_float("dt", dt)
         self.AK = A + B @ self.K
         self.w_bar = as_array("w_bar", w_bar, (n,))
         self.Z = mrpi_outer(self.AK, self.w_bar, eps)
@@ -178,7 +184,7 @@ class TubeMPC:
                 f"{du_max.tolist()}; shrink W or soften K.")
         self.u_min, self.u_max, self.du_min, self.du_max = u_min, u_max, du_min, du_max
         self.nominal = LinearMPC(A, B, Np=Np, Nc=Nc, Q=Q, R=R, u_min=v_min, u_max=v_max,
-                                 du_min=dv_min, du_max=dv_max, P=P, E=E, solver=solver)
+                                 du_min=dv_min, du_max=dv_max, P=P, E=E, solver=solver, dt=dt)
         self.A, self.B, self.E = A, B, self.nominal.E
         self._ET = None if self.E is None else self.E.T.copy()
         self._AT, self._BT, self._KT = A.T.copy(), B.T.copy(), self.K.T.copy()

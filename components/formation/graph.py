@@ -157,7 +157,8 @@ class Topology:
                         f"3); got a[{i}, {j}] = {aij:g} but a[{j}, {i}] = {aji:g}. For a directed "
                         f"graph pass --directed (directed=True).")
                 rows, cols, w = _canonical(n, np.concatenate([rows, cols]),
-                                           np.concatenate([cols, rows]), 0.5 * np.concatenate([w, w]))
+                                           np.concatenate([cols, rows]),
+                                           0.5 * np.concatenate([w, w]))
                 dense = None
         ids = tuple(str(i) for i in range(n)) if ids is None else tuple(map(str, ids))
         labels = ids if labels is None else tuple(map(str, labels))

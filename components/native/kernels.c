@@ -45,7 +45,8 @@ static void affine(int nz, int nv, const double *z, const double *WT, double *v)
 
 /* components.control.mpc.LinearMPC.solve_rows, the unconstrained path, for the
  * instances served (SERVES). For instance i: z = [X[i] (n), Up[i] (m), Ex[i] (ne)],
- * v = W z (nv = 2 nd), accepted when |v_j - centre_j| <= half_j for all j. An
+ * v = W z (nv rows: 2 nd, and more for LinearMPC.solve, whose extra rows test u_prev),
+ * accepted when |v_j - centre_j| <= half_j for all j. An
  * accepted instance gets plans[i] = v[:nd], U[i] = Up[i] + v[:m] and one more
  * unconstrained solve in counts[i, 0]; a refused one is left untouched, its z goes
  * to Zout[i] and its index to rej (the caller solves the QP). Returns how many
@@ -53,8 +54,8 @@ static void affine(int nz, int nv, const double *z, const double *WT, double *v)
 static int mpc_select(int N, const int64_t *mode, int64_t code, int n, int m, int ne, int nd,
                const double *X, const double *Up, const double *Ex, const double *WT,
                const double *centre, const double *half, double *plans, double *U,
-               double *Zout, int64_t *counts, int64_t *rej) {
-    const int nz = n + m + ne, nv = 2 * nd;
+               double *Zout, int64_t *counts, int64_t *rej, int nv) {
+    const int nz = n + m + ne;
     int refused = 0;
     double z[256], v[512];
     if (nz > 256 || nv > 512) return -1;
@@ -456,7 +457,7 @@ static void mixer_output(int N, const double *f_t, const double *tau, const doub
 
 int k_mpc_select(const int64_t *a) {
     return mpc_select(I(0), A(1), a[2], I(3), I(4), I(5), I(6), A(7), A(8), A(9), A(10), A(11),
-                      A(12), A(13), A(14), A(15), A(16), A(17));
+                      A(12), A(13), A(14), A(15), A(16), A(17), I(18));
 }
 
 int k_mpc_qp(const int64_t *a) {

@@ -4,7 +4,9 @@ each QP backend, with bounds inactive (small errors: the unconstrained fast
 path) and active (large errors), and the same problem (with Nc = Np, which
 python-control needs) solved by python-control's ``create_mpc_iosystem``, as
 a ratio measured in the same process. Also checks that both give the same
-input.
+input. And the public single call against a 6 x 6 ``np.dot`` in the same
+process (``solve_over_dot``: medians of interleaved rounds of 20 000 calls
+each, an unconstrained solve; aim at most 5).
 
     python studies/benchmarks/mpc_solve.py [--solves 2000] [--control-solves 5]
 """
@@ -46,7 +48,7 @@ def time_ours(solver: str, active: bool, k: int, Nc: int = 15) -> tuple[dict, Li
         x, u = x0.copy(), np.zeros(3)
         for _ in range(50):
             t0 = time.perf_counter()
-            u = mpc._solve(x, u)
+            u = mpc.solve(x, u)
             us.append(1e6 * (time.perf_counter() - t0))
             n_qp += mpc.stats.status == "optimal"
             x = A @ x + B @ u
@@ -83,12 +85,44 @@ def time_python_control(k: int) -> tuple[float, list[tuple[np.ndarray, np.ndarra
     return float(np.median(times)), pairs
 
 
+def solve_over_dot(rounds: int = 7, calls: int = 20000) -> dict:
+    """Unconstrained ``LinearMPC.solve`` on the paper's attitude design against a 6 x 6
+    ``np.dot``, interleaved rounds in this process: median microseconds and their ratio."""
+    mpc = LinearMPC(A, B, Np=20, Nc=15, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU,
+                    du_max=DU, dt=0.01)
+    x, u = _states(False, 1)[0], np.zeros(3)
+    M1, M2 = np.random.default_rng(0).random((2, 6, 6))
+
+    def per_call(f) -> float:
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            f()
+        return 1e6 * (time.perf_counter() - t0) / calls
+
+    mpc.solve(x, u)
+    assert mpc.stats.status == "unconstrained"
+    s, d = [], []
+    for _ in range(rounds):
+        s.append(per_call(lambda: mpc.solve(x, u)))
+        d.append(per_call(lambda: np.dot(M1, M2)))
+    ratios = [a / b for a, b in zip(s, d)]
+    return {"solve_us": round(float(np.median(s)), 3), "dot6x6_us": round(float(np.median(d)), 3),
+            "ratio_median": round(float(np.median(ratios)), 2),
+            "ratio_all": [round(r, 2) for r in ratios], "aim": 5.0}
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description="MPC solve cost")
     ap.add_argument("--solves", type=int, default=2000)
     ap.add_argument("--control-solves", type=int, default=5)
+    ap.add_argument("--single-only", action="store_true",
+                    help="only the single-call solve against np.dot")
     args = ap.parse_args(argv)
-    res: dict = {"problem": "6 states, 3 inputs, Ts = 0.01 s, Np = 20, Nc = 15"}
+    res: dict = {"problem": "6 states, 3 inputs, Ts = 0.01 s, Np = 20, Nc = 15",
+                 "solve_over_dot": solve_over_dot()}
+    if args.single_only:
+        print(json.dumps(res, indent=1))
+        return res
     for solver in QP_BACKENDS:
         for active in (False, True):
             res[f"{solver}_{'active' if active else 'inactive'}"] = time_ours(
