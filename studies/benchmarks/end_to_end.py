@@ -1,0 +1,168 @@
+"""Large fleets end to end: the whole ``hycosim run`` against its stepping, and the
+cost of the constrained (QP) agent-steps.
+
+``--cli`` (default): for each N, the ring scenario of ``scaling.py`` (paper-noise's
+controller, noise and the constant push from t = 0, a leader every 16 agents)
+written to a TOML file and run as ``hycosim run FILE --no-figures`` in a child
+process under ``/usr/bin/time -v`` (where there is one): the command's wall time
+inside ``main`` (after the imports) and the process's, the stepping time the
+summary reports (``wall_time_s``, the master's loop), their ratio, and the peak
+resident memory. Rounds interleave the sizes, so a slow spell of this shared
+machine hits every N alike; the medians are reported, with every round's ratio.
+
+``--qp N``: in ONE process, N agents on the ring flying paper-maneuver's circle
+(its controller, observer, estimator gain and disturbance, from t = 0: some
+14 % of the agent-steps on the QP path) against the same fleet hovering with paper-noise's
+disturbance (about 0.3 %), interleaved rounds: the cost per agent-step of each,
+their ratio and the QP share.
+
+    python studies/benchmarks/end_to_end.py [--sizes 4,64,1024,4096,16384]
+        [--duration 2] [--rounds 3] [--extra-args "--record-every 10"]
+    python studies/benchmarks/end_to_end.py --qp 1024 [--duration 2] [--rounds 3]
+
+Aims (issue 27): the whole command at most 2x its stepping at 4096 agents; 16384
+agents for 2 s under 60 s and 4 GB; with 14 % of the agent-steps on the QP path,
+at most 1.5x the unconstrained cost per agent-step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def ring_toml(n: int, duration: float, maneuver: bool = False) -> str:
+    """The N-agent ring scenario as TOML (slots on a square grid 1.5 m apart)."""
+    side = int(n ** 0.5 + 0.999)
+    offsets = [[-1.5 * (i // side), 1.5 * (i % side), 0.0] for i in range(n)]
+    leaders = list(range(0, n, 16)) if n > 4 else [0]
+    base = "paper-maneuver" if maneuver else "paper-noise"
+    text = (f'name = "ring{n}{"-maneuver" if maneuver else ""}"\nduration = {duration}\n'
+            f'[formation]\nagents = {n}\ntopology = "ring"\nleaders = {leaders}\n'
+            f'offsets = {offsets}\n')
+    if maneuver:  # paper-maneuver's circle, estimator, observer and disturbance, from t = 0
+        text += ('estimator_gain = 20.0\nobserver_bandwidth = 2.0\n[reference]\n'
+                 'kind = "circle"\nradius = 3.0\nperiod = 10.0\naltitude = 2.0\n'
+                 '[disturbance]\nnoise_sigma = [1.0, 1.0, 0.1]\nnoise_start = 0.0\n'
+                 'constant = [0.3, -0.2, 0.0]\nconstant_start = 0.0\n'
+                 'sine_amplitude = [5.0, 5.0, 0.75]\nsine_frequency = [1.0, 0.8, 0.5]\n'
+                 'sine_start = 0.0\ntube_noise_bound = [3.0, 3.0, 0.3]\n')
+    else:  # paper-noise's disturbance from t = 0
+        text += ('[disturbance]\nnoise_sigma = [1.0, 1.0, 0.1]\nnoise_start = 0.0\n'
+                 'constant = [0.3, -0.2, 0.0]\nconstant_start = 0.0\n')
+    return f"# written by studies/benchmarks/end_to_end.py (base: {base})\n" + text
+
+
+def cli_once(n: int, duration: float, tmp: Path, extra: list[str]) -> dict:
+    path = tmp / f"ring{n}.toml"
+    if not path.exists():
+        path.write_text(ring_toml(n, duration))
+    out = tmp / f"out{n}"
+    code = ("import json, sys, time; t = time.perf_counter(); from studies.cli import main; "
+            "t1 = time.perf_counter(); "
+            f"rc = main(['run', {str(path)!r}, '--no-figures', '--force', '--out', "
+            f"{str(out)!r}, *{extra!r}]); t2 = time.perf_counter(); "
+            f"s = json.load(open({str(out / 'summary.json')!r})); "
+            "print('RESULT', json.dumps({'rc': rc, 'imports_s': t1 - t, 'command_s': t2 - t1, "
+            "'stepping_s': s['wall_time_s'], 'steps': s['steps'], 'solver': s['solver']}))")
+    timer = shutil.which("time") and Path("/usr/bin/time").is_file()
+    cmd = (["/usr/bin/time", "-v"] if timer else []) + [sys.executable, "-c", code]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+    wall = time.perf_counter() - t0
+    line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT")]
+    if not line:
+        sys.exit(f"N = {n} failed:\n{res.stderr[-3000:]}")
+    r = json.loads(line[0][7:])
+    rss = [ln for ln in res.stderr.splitlines() if "Maximum resident set size" in ln]
+    r.update(agents=n, process_s=round(wall, 3),
+             peak_rss_MB=round(int(rss[0].split()[-1]) / 1024, 1) if rss else None,
+             trace_npz_MB=round((out / "trace.npz").stat().st_size / 2 ** 20, 1),
+             ratio_command_to_stepping=round(r["command_s"] / r["stepping_s"], 3),
+             ratio_process_to_stepping=round(wall / r["stepping_s"], 3),
+             us_per_agent_step=round(1e6 * r["stepping_s"] / (n * r["steps"]), 3))
+    return r
+
+
+def cli(sizes: list[int], duration: float, rounds: int, extra: list[str]) -> dict:
+    runs: dict[int, list[dict]] = {n: [] for n in sizes}
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(rounds):  # interleaved: a slow spell hits every size alike
+            for n in sizes:
+                runs[n].append(cli_once(n, duration, Path(tmp), extra))
+    rows = []
+    for n, rs in runs.items():
+        med = sorted(rs, key=lambda r: r["ratio_command_to_stepping"])[len(rs) // 2]
+        rows.append({**med, "ratio_command_to_stepping_all":
+                     [r["ratio_command_to_stepping"] for r in rs],
+                     "peak_rss_MB": max(r["peak_rss_MB"] or 0 for r in rs)})
+    return {"flight_s": duration, "extra_args": extra, "sizes": rows,
+            "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
+
+
+def qp_share(n: int, duration: float, rounds: int) -> dict:
+    """Cost per agent-step with paper-maneuver's share of QP steps against a nearly
+    unconstrained fleet, both in this process."""
+    from automaton import Master
+    from studies.builder import build, solver_counts
+    from studies.scenario import load_scenario
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scs = {}
+        for kind in ("maneuver", "unconstrained"):
+            p = Path(tmp) / f"{kind}.toml"
+            p.write_text(ring_toml(n, duration, maneuver=kind == "maneuver"))
+            scs[kind] = load_scenario(str(p))
+    out: dict = {k: {"us_per_agent_step_all": []} for k in scs}
+    for _ in range(rounds):
+        for kind, sc in scs.items():
+            d, info = build(sc, layout="fleet")
+            m = Master(d, sc["dt"], record=info["record"], progress=False)
+            t0 = time.perf_counter()
+            m.run(sc["duration"])
+            run = time.perf_counter() - t0
+            steps = int(round(sc["duration"] / sc["dt"]))
+            c = solver_counts(info["controllers"])
+            out[kind]["us_per_agent_step_all"].append(round(1e6 * run / (n * steps), 3))
+            out[kind]["qp_share"] = round(c["qp"] / c["solves"], 4)
+            out[kind]["fallbacks"] = c["fallbacks"]
+    ratios = [a / b for a, b in zip(out["maneuver"]["us_per_agent_step_all"],
+                                    out["unconstrained"]["us_per_agent_step_all"])]
+    for v in out.values():
+        v["us_per_agent_step"] = sorted(v["us_per_agent_step_all"])[rounds // 2]
+    return {"agents": n, "flight_s": duration, **out,
+            "ratio_maneuver_to_unconstrained": round(sorted(ratios)[rounds // 2], 3),
+            "ratio_all": [round(r, 3) for r in ratios], "aim": 1.5}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="4,64,1024,4096,16384")
+    ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--extra-args", default="", help="more `hycosim run` options")
+    ap.add_argument("--qp", type=int, help="the QP-share measurement at N agents")
+    args = ap.parse_args(argv)
+    if args.qp:
+        res = qp_share(args.qp, args.duration, args.rounds)
+    else:
+        res = cli([int(v) for v in args.sizes.split(",")], args.duration, args.rounds,
+                  args.extra_args.split())
+    print(json.dumps(res, indent=1))
+    return res
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))
+    main()
