@@ -281,12 +281,10 @@ class LinearMPC:
         self._lo, self._hi = lo.copy(), hi.copy()  # QP bounds, refreshed in place per solve
         self._S = np.vstack([np.eye(Nc * m), self._Tc])
         # The batched active set works on v = W z - M_:A lam with M = S H^-1 S' (v[:nd] is
-        # dU); the first increment is bounded twice (du_0 and u_0 = u_prev + du_0), and
-        # those twin bounds never sit in one active set (they would make it singular).
+        # dU); the first increment is bounded twice (du_0 and u_0 = u_prev + du_0), which
+        # the dual steps handle (a dependent bound only ever replaces its twin).
         M = self._S @ Hinv @ self._S.T
         self._M = np.ascontiguousarray(0.5 * (M + M.T))
-        self._twin = np.full(2 * Nc * m, -1, dtype=np.int64)
-        self._twin[:m], self._twin[Nc * m:Nc * m + m] = Nc * m + np.arange(m), np.arange(m)
         self._vlo, self._vhi = lo.copy(), hi.copy()
         self._maxit = 3 * Nc * m + 10
         self._Phi, self._Gam, self._T, self._Qb, self._ones, self._Gd = Phi, Gam, T, Qb, ones, Gd
@@ -527,8 +525,8 @@ class LinearMPC:
 
             lo0, hi0 = (None, None) if du0 is None else du0
             checked(Call(lib.k_mpc_qp, k, rows, self.nz, self._nv, self._nv // 2, m, Z,
-                         self._WT, self._M, self._vlo, self._vhi, lo0, hi0, self._twin, active,
-                         plans, st, info, self._maxit)())
+                         self._WT, self._M, self._vlo, self._vhi, lo0, hi0, active, plans, st,
+                         info, self._maxit)())
         else:
             for i in rows.tolist():
                 b0 = None if du0 is None else (du0[0][i], du0[1][i])
@@ -545,18 +543,21 @@ class LinearMPC:
         return st[rows]
 
     def _active_set(self, z: np.ndarray, du0, act: np.ndarray | None):
-        """One QP by the primal-dual active set on the bounds of v (``mpc_qp`` in
-        kernels.c is its compiled twin, step for step): with the active bounds A at
-        their values, the multipliers solve ``M_AA lam = v0_A - b_A`` and
-        ``v = v0 - M_:A lam`` (``M = S H^-1 S'``, ``v[:nd] = dU``); a multiplier of the
-        wrong sign frees its bound (the worst first), else the most violated bound
-        (beyond 1e-9) joins A, until none is. Returns ``(dU, (iterations, active))``
-        with ``act`` (+1 / -1 / 0 per bound, the warm start) updated, or None when it
-        does not settle (an empty box, NaN, a singular or too large active set, or
-        ``3 Nc m + 10`` iterations)."""
+        """One QP by Goldfarb and Idnani's dual active set on the bounds of v
+        (``mpc_qp`` in kernels.c is its compiled twin, operation for operation).
+
+        With the active bounds A at their values, ``v = v0 - M_:A lam`` (``v0 = W z``,
+        ``M = S H^-1 S'``, ``v[:nd] = dU``). From a dual feasible start (the warm set
+        ``act`` when its multipliers have the right signs, else none) the most
+        violated bound (beyond 1e-9) is added: its multiplier rises until the bound
+        holds, and an active bound whose multiplier reaches 0 on the way is dropped.
+        Returns ``(dU, (iterations, active))`` with ``act`` (+1 / -1 / 0 per bound)
+        updated, or None when it does not settle (an empty box, NaN, infeasible, more
+        than :data:`QP_MAX_ACTIVE` active bounds or ``3 Nc m + 10`` steps).
+        """
         M, nv = self._M, self._nv
         # Every sum in the order of the C loops (so both paths agree to rounding): v0 = W z
-        # term by term, the Cholesky solve on Python floats, v = v0 - M_:A lam term by term.
+        # term by term, the small solves on Python floats, the nv-vectors term by term.
         v0 = np.zeros(nv)
         for q in range(self.nz):
             v0 += z[q] * self._WT[q]
@@ -565,48 +566,104 @@ class LinearMPC:
             lo[:self.m], hi[:self.m] = du0
         if not (lo[:self.m] <= hi[:self.m]).all() or np.isnan(v0).any():
             return None
+
+        def bound(j: int, g: int) -> float:
+            return float(hi[j] if g > 0 else lo[j])
+
+        def multipliers(W: list, sg: list, L: list) -> list:
+            return _chol_bwd(L, _chol_fwd(L, [float(v0[j]) - bound(j, g)
+                                              for j, g in zip(W, sg)]))
+
         W = [] if act is None else np.flatnonzero(act).tolist()[:QP_MAX_ACTIVE]
         sg = [] if act is None else [int(act[j]) for j in W]
-        lam = np.zeros(0)
-        for it in range(self._maxit):
-            v = v0.copy()
-            if W:
-                G = M[np.ix_(W, W)].tolist()
-                rhs = [float(v0[j]) - float(hi[j] if g > 0 else lo[j]) for j, g in zip(W, sg)]
-                lam = _chol_solve(G, rhs)
-                if lam is None:
-                    return None
-                e = [-g * x for g, x in zip(sg, lam)]
-                worst = int(np.argmax(e))
-                if e[worst] > 1e-12:  # a multiplier of the wrong sign: free that bound
-                    del W[worst], sg[worst]
-                    continue
-                for j, x in zip(W, lam):
-                    v -= M[:, j] * x
+        lam: list = []
+        L: list = []
+        if W:  # the warm start, if dual feasible
+            L = _chol_factor(M, W)
+            got = None if L is None else multipliers(W, sg, L)
+            if got is None or any(g * x < 0.0 for g, x in zip(sg, got)):
+                W, sg, L = [], [], []
+            else:
+                lam = got
+        v = v0.copy()
+        for j, x in zip(W, lam):
+            v -= M[:, j] * x
+        it = 0
+        while it < self._maxit:
             over, under = v - hi, lo - v
             over[W] = under[W] = -np.inf
             j_hi, j_lo = int(np.argmax(over)), int(np.argmax(under))
             # the first most violated bound, the upper one first (as the C loop scans)
             if over[j_hi] >= under[j_lo] and (over[j_hi] > under[j_lo] or j_hi <= j_lo):
-                add, asg, worst_v = j_hi, 1, over[j_hi]
+                add, asg, worst = j_hi, 1, over[j_hi]
             else:
-                add, asg, worst_v = j_lo, -1, under[j_lo]
-            if not worst_v > 1e-9:
-                if act is not None:
-                    act[:] = 0
-                    act[W] = sg
-                return v[:nv // 2], (it + 1, len(W))
-            t = int(self._twin[add])
-            if t >= 0 and t in W:  # the same quantity bounded twice: keep the tighter
-                p = W.index(t)
-                if sg[p] != asg:
+                add, asg, worst = j_lo, -1, under[j_lo]
+            if not worst > 1e-9:
+                break
+            mu = 0.0
+            while True:  # raise the new multiplier, dropping bounds whose multiplier hits 0
+                it += 1
+                # l = L^-1 M[W, add], r = -asg M[W, W]^-1 M[W, add], schur the pivot
+                r: list = []
+                lw: list = []
+                schur = float(M[add, add])
+                if W:
+                    lw = _chol_fwd(L, [float(M[j, add]) for j in W])
+                    r = [-asg * x for x in _chol_bwd(L, lw)]
+                    for x in lw:
+                        schur -= x * x
+                viol = asg * (float(v[add]) - bound(add, asg))
+                full = schur > 1e-12 * float(M[add, add])
+                t_full = viol / schur if full else 0.0
+                drop, t_part = -1, 0.0
+                for p, (g, x) in enumerate(zip(sg, r)):
+                    dmu = g * x
+                    if dmu < 0.0:
+                        tp = (g * lam[p]) / -dmu
+                        if drop < 0 or tp < t_part:
+                            drop, t_part = p, tp
+                if not full and drop < 0:
+                    return None  # infeasible
+                partial = drop >= 0 and (not full or t_part < t_full)
+                t = t_part if partial else t_full
+                dv = M[:, add] * asg
+                for j, x in zip(W, r):
+                    dv += M[:, j] * x
+                v -= dv * t
+                lam = [x + y * t for x, y in zip(lam, r)]
+                mu += t
+                if not partial:  # the bound joins: one more row of L
+                    if len(W) == QP_MAX_ACTIVE:
+                        return None
+                    L.append(lw + [math.sqrt(schur)])
+                    W.append(add)
+                    sg.append(asg)
+                    lam.append(asg * mu)
+                    break
+                del W[drop], sg[drop], lam[drop]
+                if W:
+                    L = _chol_factor(M, W)
+                    if L is None:
+                        return None
+                if it >= self._maxit:
                     return None
-                del W[p], sg[p]
-            if len(W) == QP_MAX_ACTIVE:
+        else:
+            return None
+        # the multipliers and v afresh from the final active set
+        if W:
+            L = _chol_factor(M, W)
+            if L is None:
                 return None
-            W.append(add)
-            sg.append(asg)
-        return None
+            lam = multipliers(W, sg, L)
+        v = v0.copy()
+        for j, x in zip(W, lam):
+            v -= M[:, j] * x
+        if (v - hi > 1e-7).any() or (lo - v > 1e-7).any():
+            return None
+        if act is not None:
+            act[:] = 0
+            act[W] = sg
+        return v[:nv // 2], (it, len(W))
 
     def _qp(self, z: np.ndarray, plan: np.ndarray, du0) -> tuple[np.ndarray, int]:
         """One constrained solve; the shifted previous plan when it fails."""
@@ -642,13 +699,16 @@ class LinearMPC:
         return sol, FALLBACK
 
 
-def _chol_solve(G: list, b: list) -> list | None:
-    """Solve ``G x = b`` for a small symmetric positive definite ``G`` (lists of floats)
-    by Cholesky, operation for operation as ``chol_solve`` in kernels.c; None when a
-    pivot falls below 1e-13 of the largest diagonal entry."""
-    a = len(b)
-    dmax = max(G[p][p] for p in range(a))
-    L = [[0.0] * a for _ in range(a)]
+def _chol_factor(M: np.ndarray, W: list) -> list | None:
+    """The Cholesky factor (rows of Python floats) of ``M[W, W]``, operation for operation
+    as ``chol_factor`` in kernels.c; None when a pivot falls below 1e-13 of the largest
+    diagonal entry."""
+    G = M[np.ix_(W, W)].tolist()
+    a = len(W)
+    dmax = 0.0
+    for p in range(a):
+        dmax = max(dmax, G[p][p])
+    L = [[0.0] * (p + 1) for p in range(a)]
     for p in range(a):
         for q in range(p + 1):
             s = G[p][q]
@@ -660,15 +720,26 @@ def _chol_solve(G: list, b: list) -> list | None:
                 L[p][p] = math.sqrt(s)
             else:
                 L[p][q] = s / L[q][q]
-    x = [0.0] * a
-    for p in range(a):
-        s = b[p]
+    return L
+
+
+def _chol_fwd(L: list, b: list) -> list:
+    """``L^-1 b`` (as ``chol_fwd``)."""
+    y = list(b)
+    for p in range(len(y)):
+        s = y[p]
         for r in range(p):
-            s -= L[p][r] * x[r]
-        x[p] = s / L[p][p]
-    for p in range(a - 1, -1, -1):
-        s = x[p]
-        for r in range(p + 1, a):
+            s -= L[p][r] * y[r]
+        y[p] = s / L[p][p]
+    return y
+
+
+def _chol_bwd(L: list, y: list) -> list:
+    """``L^-T y`` (as ``chol_bwd``)."""
+    x = list(y)
+    for p in range(len(x) - 1, -1, -1):
+        s = y[p]
+        for r in range(p + 1, len(x)):
             s -= L[r][p] * x[r]
         x[p] = s / L[p][p]
     return x

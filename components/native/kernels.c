@@ -81,58 +81,77 @@ static int mpc_select(int N, const int64_t *mode, int64_t code, int n, int m, in
 
 #define QP_MAXA 64 /* components.control.mpc.QP_MAX_ACTIVE */
 
-/* Solve G x = b for a symmetric positive definite a x a G (its lower triangle, row-major,
- * overwritten by the Cholesky factor). Returns 0 when G is not numerically positive
- * definite (a pivot below 1e-13 of the largest diagonal entry). */
-static int chol_solve(int a, double *G, const double *b, double *x) {
+#define QL(p, q) L[(p) * QP_MAXA + (q)]
+
+/* The Cholesky factor L (row stride QP_MAXA) of M[W, W] (M is nv x nv). Returns 0 when
+ * it is not numerically positive definite (a pivot below 1e-13 of the largest diagonal
+ * entry). */
+static int chol_factor(int a, const int *W, int nv, const double *M, double *L) {
     double dmax = 0.0;
-    for (int p = 0; p < a; p++) dmax = nmax(dmax, G[p * a + p]);
+    for (int p = 0; p < a; p++) dmax = nmax(dmax, M[W[p] * nv + W[p]]);
     for (int p = 0; p < a; p++) {
         for (int q = 0; q <= p; q++) {
-            double s = G[p * a + q];
-            for (int r = 0; r < q; r++) s -= G[p * a + r] * G[q * a + r];
+            double s = M[W[p] * nv + W[q]];
+            for (int r = 0; r < q; r++) s -= QL(p, r) * QL(q, r);
             if (p == q) {
                 if (!(s > 1e-13 * dmax)) return 0;
-                G[p * a + p] = sqrt(s);
+                QL(p, p) = sqrt(s);
             } else {
-                G[p * a + q] = s / G[q * a + q];
+                QL(p, q) = s / QL(q, q);
             }
         }
-    }
-    for (int p = 0; p < a; p++) {
-        double s = b[p];
-        for (int r = 0; r < p; r++) s -= G[p * a + r] * x[r];
-        x[p] = s / G[p * a + p];
-    }
-    for (int p = a - 1; p >= 0; p--) {
-        double s = x[p];
-        for (int r = p + 1; r < a; r++) s -= G[r * a + p] * x[r];
-        x[p] = s / G[p * a + p];
     }
     return 1;
 }
 
+/* y = L^-1 b and x = L^-T y. */
+static void chol_fwd(int a, const double *L, const double *b, double *y) {
+    for (int p = 0; p < a; p++) {
+        double s = b[p];
+        for (int r = 0; r < p; r++) s -= QL(p, r) * y[r];
+        y[p] = s / QL(p, p);
+    }
+}
+
+static void chol_bwd(int a, const double *L, const double *y, double *x) {
+    for (int p = a - 1; p >= 0; p--) {
+        double s = y[p];
+        for (int r = p + 1; r < a; r++) s -= QL(r, p) * x[r];
+        x[p] = s / QL(p, p);
+    }
+}
+
+/* lam = M[W, W]^-1 (v0[W] - b[W]) with the factor L: the multipliers of the set W. */
+static void multipliers(int a, const int *W, const int *sg, const double *L, const double *v0,
+                        const double *bl, const double *bh, double *y, double *lam) {
+    for (int p = 0; p < a; p++) y[p] = v0[W[p]] - (sg[p] > 0 ? bh[W[p]] : bl[W[p]]);
+    chol_fwd(a, L, y, y);
+    chol_bwd(a, L, y, lam);
+}
+
 /* components.control.mpc.LinearMPC._active_set for the rows listed in rows[0..k): the
  * condensed QP min 1/2 dU'H dU + (F z)'dU s.t. lo <= v <= hi on v = W z - M_:A lam
- * (M = S H^-1 S', v[:nd] = dU), by a primal-dual active set: solve for the multipliers
- * of the active set A, drop the one of the wrong sign that is worst, else add the most
- * violated bound (1e-9), until none is. Row i: z = Z[i], bounds lo/hi with the first m
- * replaced by lo0[i]/hi0[i] when given, the warm start act[i] (+1 upper, -1 lower, 0
- * free; updated) when given; twin[j] is the other bound on the same quantity (the first
- * increment's du and u bounds) or -1. On success plans[i] = dU, status[i] = 1 and
- * info[i] = (iterations, active bounds); otherwise status[i] = 2 and nothing else is
- * written (the caller solves that row another way). Returns the number of failures. */
+ * (M = S H^-1 S', v[:nd] = dU), by Goldfarb and Idnani's dual active set: from a dual
+ * feasible start (the warm set act[i] when its multipliers have the right signs, else
+ * none), add the most violated bound (beyond 1e-9), stepping its multiplier up and
+ * dropping an active bound whose multiplier reaches 0 on the way, until none is
+ * violated. Row i: z = Z[i], bounds lo/hi with the first m replaced by lo0[i]/hi0[i]
+ * when given; act[i] (+1 upper, -1 lower, 0 free) updated when given. On success
+ * plans[i] = dU, status[i] = 1 and info[i] = (iterations, active bounds); otherwise
+ * (an empty box, NaN, infeasible, too many steps) status[i] = 2 and nothing else is
+ * written: the caller solves that row another way. Returns the number of failures. */
 static int mpc_qp(int k, const int64_t *rows, int nz, int nv, int nd, int m, const double *Z,
                   const double *WT, const double *M, const double *lo, const double *hi,
-                  const double *lo0, const double *hi0, const int64_t *twin, int8_t *act,
-                  double *plans, int8_t *status, int64_t *info, int maxit) {
-    double v0[512], v[512], bl[512], bh[512], lam[QP_MAXA], rhs[QP_MAXA];
-    double G[QP_MAXA * QP_MAXA];
+                  const double *lo0, const double *hi0, int8_t *act, double *plans,
+                  int8_t *status, int64_t *info, int maxit) {
+    double v0[512], v[512], dv[512], bl[512], bh[512], lam[QP_MAXA], r[QP_MAXA];
+    double y[QP_MAXA], l[QP_MAXA], L[QP_MAXA * QP_MAXA];
     int W[QP_MAXA], sg[QP_MAXA];
+    int8_t in[512];
     int failed = 0;
-    if (nz > 256 || nv > 512) return -1;
-    for (int r = 0; r < k; r++) {
-        const int64_t i = rows[r];
+    if (nz > 256 || nv > 512 || nv < 0) return -1;
+    for (int row = 0; row < k; row++) {
+        const int64_t i = rows[row];
         affine(nz, nv, Z + i * nz, WT, v0);
         memcpy(bl, lo, nv * sizeof(double));
         memcpy(bh, hi, nv * sizeof(double));
@@ -144,63 +163,104 @@ static int mpc_qp(int k, const int64_t *rows, int nz, int nv, int nd, int m, con
             }
         for (int c = 0; c < m; c++) if (!(bl[c] <= bh[c])) ok = 0;  /* empty (or NaN) */
         for (int j = 0; j < nv; j++) if (v0[j] != v0[j]) ok = 0;
-        if (act)
+        if (ok && act) {  /* the warm start, if dual feasible */
             for (int j = 0; j < nv && a < QP_MAXA; j++)
-                if (act[i * nv + j]) {
-                    W[a] = j;
-                    sg[a++] = act[i * nv + j];
-                }
-        for (; ok && it < maxit; it++) {
-            if (a) {
-                for (int p = 0; p < a; p++) {
-                    for (int q = 0; q <= p; q++) G[p * a + q] = M[W[p] * nv + W[q]];
-                    rhs[p] = v0[W[p]] - (sg[p] > 0 ? bh[W[p]] : bl[W[p]]);
-                }
-                if (!chol_solve(a, G, rhs, lam)) { ok = 0; break; }
-                int worst = -1;
-                double wv = 1e-12;
-                for (int p = 0; p < a; p++) {
-                    const double e = -sg[p] * lam[p];
-                    if (e > wv) { wv = e; worst = p; }
-                }
-                if (worst >= 0) {  /* a multiplier of the wrong sign: free that bound */
-                    for (int p = worst; p < a - 1; p++) { W[p] = W[p + 1]; sg[p] = sg[p + 1]; }
-                    a--;
-                    continue;
-                }
+                if (act[i * nv + j]) { W[a] = j; sg[a++] = act[i * nv + j]; }
+            if (a && chol_factor(a, W, nv, M, L)) {
+                multipliers(a, W, sg, L, v0, bl, bh, y, lam);
+                for (int p = 0; p < a; p++) if (sg[p] * lam[p] < 0.0) a = 0;
+            } else {
+                a = 0;
             }
-            for (int j = 0; j < nv; j++) {
-                double s = v0[j];
-                for (int p = 0; p < a; p++) s -= M[j * nv + W[p]] * lam[p];
-                v[j] = s;
-            }
+        }
+        memset(in, 0, (size_t)nv);
+        for (int p = 0; p < a; p++) in[W[p]] = 1;
+        for (int j = 0; j < nv; j++) {
+            double s = v0[j];
+            for (int p = 0; p < a; p++) s -= M[j * nv + W[p]] * lam[p];
+            v[j] = s;
+        }
+        while (ok && it < maxit) {
             int add = -1, asg = 0;
             double worst = 1e-9;
             for (int j = 0; j < nv; j++) {
-                int in = 0;
-                for (int p = 0; p < a && !in; p++) in = W[p] == j;
-                if (in) continue;
+                if (in[j]) continue;
                 if (v[j] - bh[j] > worst) { worst = v[j] - bh[j]; add = j; asg = 1; }
                 if (bl[j] - v[j] > worst) { worst = bl[j] - v[j]; add = j; asg = -1; }
             }
             if (add < 0) { done = 1; break; }
-            if (twin[add] >= 0) {  /* the same quantity bounded twice: keep the tighter */
-                int pt = -1;
-                for (int p = 0; p < a; p++) if (W[p] == twin[add]) pt = p;
-                if (pt >= 0) {
-                    if (sg[pt] != asg) { ok = 0; break; }
-                    for (int p = pt; p < a - 1; p++) { W[p] = W[p + 1]; sg[p] = sg[p + 1]; }
-                    a--;
+            double mu = 0.0;
+            for (;;) {  /* raise the new multiplier, dropping bounds whose multiplier hits 0 */
+                it++;
+                /* l = L^-1 M[W, add], r = -asg M[W, W]^-1 M[W, add], schur the pivot */
+                double schur = M[add * nv + add];
+                if (a) {
+                    for (int p = 0; p < a; p++) y[p] = M[W[p] * nv + add];
+                    chol_fwd(a, L, y, l);
+                    chol_bwd(a, L, l, r);
+                    for (int p = 0; p < a; p++) r[p] = -asg * r[p];
+                    for (int p = 0; p < a; p++) schur -= l[p] * l[p];
                 }
+                const double viol = asg * (v[add] - (asg > 0 ? bh[add] : bl[add]));
+                const int full = schur > 1e-12 * M[add * nv + add];
+                const double t_full = full ? viol / schur : 0.0;
+                int drop = -1;
+                double t_part = 0.0;
+                for (int p = 0; p < a; p++) {
+                    const double dmu = sg[p] * r[p];
+                    if (dmu < 0.0) {
+                        const double tp = (sg[p] * lam[p]) / -dmu;
+                        if (drop < 0 || tp < t_part) { t_part = tp; drop = p; }
+                    }
+                }
+                if (!full && drop < 0) { ok = 0; break; }  /* infeasible */
+                const int partial = drop >= 0 && (!full || t_part < t_full);
+                const double t = partial ? t_part : t_full;
+                for (int j = 0; j < nv; j++) {
+                    double s = M[j * nv + add] * asg;
+                    for (int p = 0; p < a; p++) s += M[j * nv + W[p]] * r[p];
+                    dv[j] = s;
+                }
+                for (int j = 0; j < nv; j++) v[j] -= dv[j] * t;
+                for (int p = 0; p < a; p++) lam[p] += r[p] * t;
+                mu += t;
+                if (!partial) {  /* the bound joins: one more row of L */
+                    if (a == QP_MAXA) { ok = 0; break; }
+                    for (int p = 0; p < a; p++) QL(a, p) = l[p];
+                    QL(a, a) = sqrt(schur);
+                    W[a] = add;
+                    sg[a] = asg;
+                    in[add] = 1;
+                    lam[a++] = asg * mu;
+                    break;
+                }
+                in[W[drop]] = 0;
+                for (int p = drop; p < a - 1; p++) {
+                    W[p] = W[p + 1];
+                    sg[p] = sg[p + 1];
+                    lam[p] = lam[p + 1];
+                }
+                a--;
+                if (a && !chol_factor(a, W, nv, M, L)) { ok = 0; break; }
+                if (it >= maxit) { ok = 0; break; }
             }
-            if (a == QP_MAXA) { ok = 0; break; }
-            W[a] = add;
-            sg[a++] = asg;
+        }
+        if (ok && done) {  /* the multipliers and v afresh from the final active set */
+            if (a) {
+                if (chol_factor(a, W, nv, M, L)) multipliers(a, W, sg, L, v0, bl, bh, y, lam);
+                else ok = 0;
+            }
+            for (int j = 0; ok && j < nv; j++) {
+                double s = v0[j];
+                for (int p = 0; p < a; p++) s -= M[j * nv + W[p]] * lam[p];
+                v[j] = s;
+                if (v[j] - bh[j] > 1e-7 || bl[j] - v[j] > 1e-7) ok = 0;
+            }
         }
         if (ok && done) {
             memcpy(plans + i * nd, v, nd * sizeof(double));
             status[i] = 1;
-            info[2 * i] = it + 1;
+            info[2 * i] = it;
             info[2 * i + 1] = a;
             if (act) {
                 memset(act + i * nv, 0, nv);
@@ -462,7 +522,7 @@ int k_mpc_select(const int64_t *a) {
 
 int k_mpc_qp(const int64_t *a) {
     return mpc_qp(I(0), A(1), I(2), I(3), I(4), I(5), A(6), A(7), A(8), A(9), A(10), A(11),
-                  A(12), A(13), A(14), A(15), A(16), A(17), I(18));
+                  A(12), A(13), A(14), A(15), A(16), I(17));
 }
 
 int k_tube_select(const int64_t *a) {
