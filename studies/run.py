@@ -553,53 +553,71 @@ def _any_last(mask: np.ndarray) -> np.ndarray:
 
 
 def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
-    """The run's metrics, over the (K, N, k) fleet signals at once."""
+    """The run's metrics, over the (K, N, k) fleet signals, a block of agents (and of
+    agent pairs) at a time: vectorised, with temporaries of a block's size, not the
+    trace's."""
     off, topo = info["offsets"], info["topology"]
     r = trace["reference"]
-    X = trace["state"]
-    P = np.ascontiguousarray(X[:, :, :3])  # (K, N, 3); gathers below run on it
-    e2 = _sumsq(P - r[:, None, :3] - off)  # (K, N)
+    X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
+    K, n = X.shape[:2]
     onset = disturbance_onset(sc)
     late = trace.t >= onset - 1e-9
     if not late.any():  # the run ends before the disturbance: nothing after the onset
         late = None
-    a2 = _sumsq(X[:, :, 6:9] - trace["attitude_ref"])
-    # The hard bounds constrain the controller's input (the commanded torque); with a
-    # rotor fault the applied torque (torque) differs from it on purpose.
-    tau = trace["torque_cmd"]
-    dtau = np.diff(tau, axis=0)
-    atau, adtau = np.abs(tau), np.abs(dtau)
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
     rate_bound = not info["controller"].startswith("pid")  # the PID has no rate bound
     # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
     rates = int(trace.meta.get("record_every", 1)) == 1
-    viol = int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
-    # a bound is active where the command sits on it (to 1e-6 of the bound)
-    on = _any_last(atau[1:] >= tb * (1 - 1e-6))
-    if rate_bound and rates:
-        viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
-        on |= _any_last(adtau >= db * (1 - 1e-6))
+    out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
+    max_tau, max_dtau = np.empty((n, 3)), np.empty((n, 3))
+    viol = active = 0
+    step = max(1, 2 ** 22 // max(1, K * 3))  # agents per block: some 32 MB per temporary
+    for a in range(0, n, step):
+        b = slice(a, min(n, a + step))
+        e2 = _sumsq(X[:, b, :3] - r[:, None, :3] - off[b])  # (K, block)
+        a2 = _sumsq(X[:, b, 6:9] - A[:, b])
+        out["pos"][b], out["att"][b] = np.sqrt(e2.mean(axis=0)), np.sqrt(a2.mean(axis=0))
+        if late is not None:
+            out["pos_late"][b] = np.sqrt(e2[late].mean(axis=0))
+            out["att_late"][b] = np.sqrt(a2[late].mean(axis=0))
+        # The hard bounds constrain the controller's input (the commanded torque); with a
+        # rotor fault the applied torque (torque) differs from it on purpose.
+        tau = tau_all[:, b]
+        dtau = np.diff(tau, axis=0)
+        atau, adtau = np.abs(tau), np.abs(dtau)
+        max_tau[b], max_dtau[b] = atau.max(axis=0), adtau.max(axis=0)
+        # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
+        out["tau"][b] = np.sqrt(_sumsq(tau).mean(axis=0))
+        out["dtau"][b] = np.sqrt(_sumsq(dtau / sc["dt"]).mean(axis=0))
+        viol += int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
+        # a bound is active where the command sits on it (to 1e-6 of the bound)
+        on = _any_last(atau[1:] >= tb * (1 - 1e-6))
+        if rate_bound and rates:
+            viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
+            on |= _any_last(adtau >= db * (1 - 1e-6))
+        active += int(np.count_nonzero(on))
     I, J = topo.edge_pairs()
-    PI, PJ = np.take(P, I, axis=1), np.take(P, J, axis=1)
-    dI, dJ = off[I], off[J]
-    ferr2 = _sumsq((PI - dI) - (PJ - dJ))  # (K, pairs): the slots' errors
-    dist = np.sqrt(_sumsq(PI - PJ))
-    cv = float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0)))
-    return {"rms_position_error_m": _floats(np.sqrt(np.mean(e2, axis=0))),
-            "rms_attitude_error_rad": _floats(np.sqrt(np.mean(a2, axis=0))),
-            "max_abs_torque_Nm": _floats(np.max(atau, axis=0)),
-            "max_abs_dtorque_Nm": _floats(np.max(adtau, axis=0)) if rates else None,
-            "constraint_violations": viol, "active_bound_steps": int(np.count_nonzero(on)),
-            # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
-            "rms_torque_Nm": _floats(np.sqrt(np.mean(_sumsq(tau), axis=0))),
-            "rms_torque_rate_Nm_per_s": _floats(np.sqrt(np.mean(_sumsq(dtau / sc["dt"]),
-                                                                axis=0))) if rates else None,
+    ferr2 = 0.0
+    cv = -np.inf
+    for a in range(0, max(len(I), 1), step):
+        i, j = I[a:a + step], J[a:a + step]
+        PI, PJ = X[:, i, :3], X[:, j, :3]
+        ferr2 += float(np.sum(_sumsq((PI - off[i]) - (PJ - off[j]))))  # the slots' errors
+        dist = np.sqrt(_sumsq(PI - PJ))
+        cv = max(cv, float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0))))
+    return {"rms_position_error_m": _floats(out["pos"]),
+            "rms_attitude_error_rad": _floats(out["att"]),
+            "max_abs_torque_Nm": _floats(max_tau),
+            "max_abs_dtorque_Nm": _floats(max_dtau) if rates else None,
+            "constraint_violations": viol, "active_bound_steps": active,
+            "rms_torque_Nm": _floats(out["tau"]),
+            "rms_torque_rate_Nm_per_s": _floats(out["dtau"]) if rates else None,
             "disturbance_onset_s": onset,
             "rms_position_error_after_onset_m": None if late is None else
-            _floats(np.sqrt(np.mean(e2[late], axis=0))),
+            _floats(out["pos_late"]),
             "rms_attitude_error_after_onset_rad": None if late is None else
-            _floats(np.sqrt(np.mean(a2[late], axis=0))),
-            "formation_rms_error_m": float(np.sqrt(np.mean(ferr2))),
+            _floats(out["att_late"]),
+            "formation_rms_error_m": float(np.sqrt(ferr2 / (K * len(I)))),
             "inter_agent_distance_cv": cv}
 
 
