@@ -257,7 +257,8 @@ class Master:
                                  f"{hi:.12g}).")
         width = sum(int(np.prod(shape)) for *_, shape in self._record) + \
             2 * sum(int(np.prod(np.shape(a.mode_index))) for a in self._automata)
-        samples = len(self._recorded_steps(n_steps))
+        every = self.record_every  # the samples kept, counted without allocating them
+        samples = n_steps // every + 1 + (1 if n_steps % every else 0)
         need = np.dtype(self.record_dtype).itemsize * samples * width
         if need > MAX_TRACE_BYTES:
             raise ParameterError(f"`t_stop` = {t_stop:g} means {samples:.3g} samples of "
