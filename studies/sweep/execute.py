@@ -1,0 +1,481 @@
+"""Running a sweep: one run or one batch of seeds, the worker pools (local, Dask) and
+:func:`run_sweep`, which drives them and writes the outputs."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import re
+import signal
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from automaton.atomic import write_text
+from automaton.exceptions import ParameterError
+from automaton.progress import Progress
+
+from .report import aggregate, sweep_figures, write_report
+from .spec import _HINT, STATUSES, expand, load_spec
+from .pool import failed_rows, local_pool
+from .store import RowStore, write_tables
+
+
+def flatten_summary(summary: dict) -> dict:
+    """The scalar columns of a run's ``summary.json``.
+
+    Every metric of ``summary['metrics']`` (per-agent lists as ``name[i]``, nested
+    lists as ``name[i][j]``), ``switches`` (their count), ``time_in_tube_s[i]``, and
+    the solver's fallback and projection counts. Timing other than the run's wall
+    time is left out, so two runs of one case and seed give identical rows.
+    """
+    out: dict[str, Any] = {}
+
+    def put(name, v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                put(f"{name}.{k}", x)
+        elif isinstance(v, (list, tuple)):
+            for i, x in enumerate(v):
+                put(f"{name}[{i}]", x)
+        elif isinstance(v, (bool, int, float)) or v is None:
+            out[name] = v
+
+    for k, v in summary.get("metrics", {}).items():
+        put(k, v)
+    out["switches"] = len(summary.get("switches", []))
+    put("time_in_tube_s", summary.get("time_in_tube_s", []))
+    solver = summary.get("solver") or {}
+    for k in ("fallbacks", "tube_inputs_projected"):
+        if k in solver:
+            out[f"solver.{k}"] = solver[k]
+    return out
+
+
+def run_task(task: dict) -> dict:
+    """Run one task of :func:`expand` and return its result row; never raises.
+
+    A run that raises gives a row with status ``failed`` and the error's text; a
+    ``keep_traces`` directory in the task gets the run's ``trace.npz`` and
+    ``summary.json`` under the run's key.
+    """
+    from ..run import simulate_scenario
+    from ..scenario import load_scenario
+
+    row: dict[str, Any] = {"key": task["key"], "case": task["case"], "seed": task["seed"]}
+    row.update(task["values"])
+    wall, cpu = time.perf_counter(), time.process_time()
+
+    def times():
+        # CPU time is what a run costs even on a machine shared with other work.
+        return {"wall_time_s": time.perf_counter() - wall, "cpu_time_s": time.process_time() - cpu}
+
+    try:
+        sc = load_scenario(task["base"], task["overrides"])
+        trace, summary, _ = simulate_scenario(sc, controller=None)
+    except Exception as exc:  # noqa: BLE001 - a sweep records every failure and goes on
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}", **times())
+        return row
+    row.update(times())
+    return _finish_row(row, task, trace, summary)
+
+
+def _finish_row(row: dict, task: dict, trace, summary: dict) -> dict:
+    row.update(status=summary.get("status", "ok"), error=summary.get("error", ""))
+    row.update(flatten_summary(summary))
+    if task.get("keep_traces"):
+        d = Path(task["keep_traces"]) / task["key"]
+        d.mkdir(parents=True, exist_ok=True)
+        trace.save_npz(d / "trace.npz")
+        (d / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    return row
+
+
+def run_batch(batch: list[dict]) -> list[dict]:
+    """Run tasks of one case that differ only in their seed, as one fleet of independent
+    copies (:func:`studies.run.simulate_seeds`, each copy equal to its own run to 1e-9);
+    one row per task, ``wall_time_s`` and ``cpu_time_s`` the batch's shares. A batch of
+    one, or one whose fleet run fails or cannot be built, runs its tasks one by one
+    (so a failure is the failing seed's alone)."""
+    if len(batch) == 1:
+        return [run_task(batch[0])]
+    from ..run import simulate_seeds
+    from ..scenario import load_scenario
+
+    wall, cpu = time.perf_counter(), time.process_time()
+    try:
+        sc = load_scenario(batch[0]["base"], batch[0]["overrides"])
+        runs, _ = simulate_seeds(sc, [t["seed"] for t in batch])
+    except Exception:  # noqa: BLE001 - e.g. a sensing range: the runs go one by one
+        return [run_task(t) for t in batch]
+    if any(s.get("status") == "failed" for _, s in runs):
+        return [run_task(t) for t in batch]
+    share = {"wall_time_s": (time.perf_counter() - wall) / len(batch),
+             "cpu_time_s": (time.process_time() - cpu) / len(batch)}
+    rows = []
+    for t, (trace, summary) in zip(batch, runs, strict=True):
+        row = {"key": t["key"], "case": t["case"], "seed": t["seed"], **t["values"], **share}
+        rows.append(_finish_row(row, t, trace, summary))
+    return rows
+
+
+def batches(tasks: list[dict], size: int) -> list[list[dict]]:
+    """Tasks grouped by case into batches of up to ``size`` seeds (1: no batching)."""
+    out: list[list[dict]] = []
+    for t in tasks:
+        if out and len(out[-1]) < size and out[-1][0]["case"] == t["case"]:
+            out[-1].append(t)
+        else:
+            out.append([t])
+    return out
+
+
+# ---------------------------------------------------------------------------- executors
+
+def _worker_init() -> None:
+    """Pool worker: ignore Ctrl-C (the parent stops the pool) and import once."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from .. import run  # noqa: F401
+    from .. import builder  # noqa: F401 - the heavy imports, once per worker
+
+
+@contextlib.contextmanager
+def _single_threaded_blas():
+    """Each worker is one process per core: keep BLAS from starting threads of its own."""
+    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    old = {k: os.environ.get(k) for k in names}
+    os.environ.update({k: "1" for k in names})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+#: Seconds to reach a Dask scheduler and hear its handshake before giving up.
+DASK_CONNECT_TIMEOUT_S = 10.0
+_DASK_ADDRESS = re.compile(r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?"
+                           r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d+)/?$")
+
+
+def check_dask_address(address: str) -> str:
+    """``address`` as ``tcp://HOST:PORT`` or ``tls://HOST:PORT`` (a bare ``HOST:PORT`` is
+    TCP); ``ParameterError`` naming what is wrong otherwise."""
+    m = _DASK_ADDRESS.match(address.strip())
+    if not m:
+        raise ParameterError(f"`--dask` must be 'local' or a scheduler address "
+                             f"tcp://HOST:PORT (or tls://HOST:PORT); got {address!r}.")
+    scheme = (m["scheme"] or "tcp").lower()
+    if scheme not in ("tcp", "tls"):
+        raise ParameterError(f"`--dask` scheme must be tcp:// or tls:// (a Dask scheduler's "
+                             f"own, not {scheme}://); got {address!r}.")
+    port = int(m["port"])
+    if not 0 < port < 65536:
+        raise ParameterError(f"`--dask` port must be in [1, 65535]; got {port} in {address!r}.")
+    if scheme == "tls":
+        import dask
+
+        if not dask.config.get("distributed.comm.tls.ca-file", None):
+            raise ParameterError(f"`--dask` {address!r}: a tls:// scheduler needs Dask's TLS "
+                                 f"settings (distributed.comm.tls.ca-file and the client's "
+                                 f"certificate in the Dask configuration).")
+    return f"{scheme}://{m['host']}:{port}"
+
+
+def _probe_scheduler(address: str) -> None:
+    """Ask ``address`` who it is, within :data:`DASK_CONNECT_TIMEOUT_S`; ParameterError
+    unless a Dask scheduler answers."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    limit = DASK_CONNECT_TIMEOUT_S
+
+    async def identity():
+        comm = await connect(address, timeout=limit)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            await comm.close()
+
+    try:
+        who = asyncio.run(asyncio.wait_for(identity(), limit))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise ParameterError(f"`--dask` {address!r}: no Dask scheduler answered within "
+                             f"{limit:g} s (is that port a Dask scheduler's?).") from None
+    except OSError as exc:
+        raise ParameterError(f"`--dask` could not connect to the scheduler at {address!r}: "
+                             f"{' '.join(str(exc).split()) or type(exc).__name__}.") from None
+    except Exception as exc:  # noqa: BLE001 - whatever a stranger sends back
+        raise ParameterError(f"`--dask` {address!r} does not speak Dask's protocol "
+                             f"({type(exc).__name__}): not a Dask scheduler.") from None
+    kind = who.get("type") if isinstance(who, dict) else None
+    if kind != "Scheduler":
+        raise ParameterError(f"`--dask` {address!r} is not a Dask scheduler (it says it is "
+                             f"{kind or 'nothing Dask knows'}).")
+
+
+@contextlib.contextmanager
+def dask_pool(tasks: list[list[dict]], address: str, workers: int
+              ) -> Iterator[Iterator[list[dict]]]:
+    """Rows of each batch of ``tasks`` as it finishes, from a Dask distributed cluster.
+
+    ``address`` is a scheduler address or ``"local"`` for a ``LocalCluster`` of
+    ``workers`` single-threaded processes (no dashboard).
+    """
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise ParameterError(f"`--dask` needs dask.distributed: {_HINT}") from None
+    cluster = client = None
+    try:
+        with _single_threaded_blas():
+            if address == "local":
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+            else:
+                address = check_dask_address(address)
+                _probe_scheduler(address)
+            try:
+                client = Client(cluster if cluster is not None else address,
+                                timeout=f"{DASK_CONNECT_TIMEOUT_S:g}s")
+            except (OSError, TimeoutError) as exc:
+                raise ParameterError(f"`--dask` could not connect to the scheduler at "
+                                     f"{address!r}: {exc}") from None
+        # A lambda travels by value, so the probe reaches workers that lack hycosim.
+        probe = client.run(lambda: __import__("importlib.util").util.find_spec("studies.sweep")
+                           is not None)
+        missing = [w for w, ok in probe.items() if not ok]
+        if missing:
+            raise ParameterError(f"`--dask` {address!r}: workers {', '.join(missing)} cannot "
+                                 f"import studies.sweep; install hycosim (this version) on "
+                                 f"them.")
+        futures = client.map(run_batch, tasks, pure=False)
+        index = {f.key: b for f, b in zip(futures, tasks)}
+
+        def rows():
+            for fut in as_completed(futures):
+                try:
+                    yield fut.result()
+                except Exception as exc:  # noqa: BLE001 - a lost worker fails its runs only
+                    yield failed_rows(index[fut.key], f"{type(exc).__name__}: {exc}")
+
+        yield rows()
+    finally:
+        if client is not None:
+            client.close()  # releases (and so cancels) the runs not yet finished
+        if cluster is not None:
+            cluster.close()
+
+
+class SweepResult:
+    """What :func:`run_sweep` did: rows (current tasks only, in case and seed order),
+    aggregates, counts and the wall time of this invocation."""
+
+    def __init__(self, cases, rows, aggregates, total, done, wall_time_s, executor,
+                 interrupted, signal=None):
+        self.cases, self.rows, self.aggregates = cases, rows, aggregates
+        self.total, self.done, self.wall_time_s = total, done, wall_time_s
+        self.executor, self.interrupted, self.signal = executor, interrupted, signal
+
+    @property
+    def cpu_time_s(self) -> float:
+        """CPU seconds of the finished runs: their cost, however busy the machine was."""
+        return float(sum(r.get("cpu_time_s") or 0.0 for r in self.rows))
+
+    @property
+    def complete(self) -> bool:
+        return self.done == self.total
+
+
+#: The files a sweep writes at the end of each invocation, through the output folder's
+#: staging (``runs.jsonl``, ``spec.json`` and ``traces/`` are written in place as it goes).
+SWEEP_FILES = ("runs.csv", "runs.parquet", "sweep.json", "REPORT.md", "figures")
+_IN_PLACE = ("runs.jsonl", "spec.json", "traces")
+#: Batches per worker that ``batch="auto"`` aims at (small enough to keep the load even),
+#: and the largest batch it makes.
+_AUTO_BATCHES_PER_WORKER, _AUTO_BATCH_MAX = 4, 50
+
+
+def auto_batch(todo: int, workers: int) -> int:
+    """The batch size of ``batch="auto"``: about four batches per worker, at most 50 seeds."""
+    return max(1, min(_AUTO_BATCH_MAX, math.ceil(todo / (_AUTO_BATCHES_PER_WORKER * workers))))
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM while the runs go: stops the sweep as Ctrl-C does."""
+
+
+@contextlib.contextmanager
+def _sigterm_stops():
+    """SIGTERM raises :class:`_Terminated` in the block (main thread only; else as it was)."""
+    def stop(signum, frame):
+        raise _Terminated
+
+    try:
+        old = signal.signal(signal.SIGTERM, stop)
+    except ValueError:  # not the main thread: signals are not ours to handle
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None = None,
+              dask: str | None = None, resume: bool = False, keep_traces: bool = False,
+              figures: bool = True, progress: bool | None = None,
+              executor: Callable | None = None, batch: int | str = 1,
+              timeout: float | None = None, retry_failed: bool = False,
+              force: bool = False) -> SweepResult:
+    """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
+
+    Parameters
+    ----------
+    spec : path or dict
+        The sweep spec (see the module docstring).
+    out : path
+        Output directory, written by the rules of :class:`studies.output.OutputDir`:
+        locked while the sweep runs; a folder holding other results (a run's, a
+        study's) is refused unless ``force``, and so is one holding runs of a sweep
+        unless ``resume`` (finish it) or ``force`` (start it anew; with ``force``
+        only the files hycosim wrote there are replaced).
+    workers : int, optional
+        Worker processes (default: the machine's CPU count; for ``dask="local"``, 2).
+    dask : str, optional
+        A Dask scheduler address, or ``"local"`` for a ``LocalCluster``.
+    resume : bool
+        Skip the runs already in ``out`` (by key), run the rest.
+    keep_traces : bool
+        Save each run's ``trace.npz`` and ``summary.json`` in ``out/traces/KEY/``.
+    progress : bool, optional
+        Report progress on stderr (:mod:`automaton.progress`: a bar with ETA on a
+        terminal, else a plain line every few seconds); ``False`` for silence.
+    executor : callable, optional
+        ``executor(batches)`` returning a context manager that yields, as they
+        finish, the row lists of :func:`run_batch` for the batches of
+        :func:`batches`; replaces the pool (e.g. an in-process ``map`` for debugging).
+    batch : int or "auto"
+        Seeds of one case run together as one fleet of independent copies (see
+        :func:`run_batch`); 1 runs every seed on its own, ``"auto"`` about four
+        batches per worker (:func:`auto_batch`).
+    timeout : float, optional
+        Wall-clock limit of one run, s (default: the spec's ``timeout``, else none).
+        A run past it fails and its worker is killed (local pool only).
+    retry_failed : bool
+        With ``resume``: run again the runs stored as failed.
+    force : bool
+        Replace the results in ``out`` (see ``out``).
+
+    Returns
+    -------
+    SweepResult
+        ``interrupted`` is True when Ctrl-C or SIGTERM stopped it (``signal`` says
+        which); the finished rows are kept.
+    """
+    from ..output import OutputDir, _remove
+
+    if dask and dask != "local":
+        dask = check_dask_address(dask)  # before anything runs or is written
+    if retry_failed and not resume:
+        raise ParameterError("`--retry-failed` reruns the failed runs of a sweep in --out; it "
+                             "needs --resume.")
+    if timeout is not None and not 0 < timeout < float("inf"):
+        raise ParameterError(f"`timeout` (s of wall-clock time a run may take) must be a "
+                             f"number > 0; got {timeout!r}.")
+    if batch != "auto" and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
+        raise ParameterError(f"`batch` must be an int >= 1 or 'auto'; got {batch!r}.")
+    spec = load_spec(spec)
+    limit = timeout if timeout is not None else spec["timeout"]
+    cases, tasks = expand(spec)
+    out = Path(out)
+    # A folder with a sweep's row store is this command's own: --resume finishes it.
+    ours = any((out / n).exists() for n in ("runs.jsonl", "spec.json"))
+    folder = OutputDir(out, SWEEP_FILES, force=force or ours, last="sweep.json").open()
+    t0 = time.perf_counter()
+    stop: BaseException | None = None
+    try:
+        if ours and force and not resume:
+            for name in _IN_PLACE:
+                _remove(out / name)
+        store = RowStore(out)
+    except BaseException:
+        folder.close()
+        raise
+    try:
+        if store.rows and not resume:
+            raise ParameterError(f"`--out` {str(out)!r} already holds {len(store.rows)} runs "
+                                 f"of a sweep; pass --resume to finish it, --force to start "
+                                 f"it anew, or choose another --out.")
+        again = ("interrupted", "failed") if retry_failed else ("interrupted",)
+        finished = {r["key"]: r["status"] for r in store.rows}
+        todo = [t for t in tasks if finished.get(t["key"], "interrupted") in again]
+        if keep_traces:
+            for t in todo:
+                t["keep_traces"] = str(out / "traces")
+        if dask:
+            n = workers or 2
+            label = f"dask LocalCluster, {n} workers" if dask == "local" else f"dask {dask}"
+            make = executor or (lambda ts: dask_pool(ts, dask, n))
+        else:
+            n = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+            label = f"local pool, {n} workers"
+            make = executor or (lambda ts: local_pool(ts, n, limit_s=limit))
+        size = auto_batch(len(todo), n) if batch == "auto" else batch
+        write_text(out / "spec.json", json.dumps(spec, indent=2))
+        bar = Progress(len(tasks), f"sweep {spec['name']}", "run", enabled=progress is not False,
+                       done=len(tasks) - len(todo))
+        if todo:
+            try:
+                with _sigterm_stops(), make(batches(todo, size)) as results:
+                    for row in (r for rows in results for r in rows):
+                        if row.get("status") == "interrupted":
+                            raise KeyboardInterrupt
+                        store.append(row)
+                        bar.update(1, note=f"case {row['case']} seed {row['seed']}: "
+                                           f"{row['status']}")
+                        if row["status"] == "failed":
+                            bar.write(f"case {row['case']} seed {row['seed']} failed: "
+                                      f"{row.get('error') or '?'}")
+            except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (studies.cli raises it)
+                stop = exc
+            finally:
+                bar.close()
+        wall = time.perf_counter() - t0
+        # The tables come from the file, so they hold exactly the rows the store holds.
+        latest = {r["key"]: r for r in store.read()[0] if r.get("status") != "interrupted"}
+        rows = [latest[t["key"]] for t in tasks if t["key"] in latest]
+        result = SweepResult(cases, rows, aggregate(cases, rows, spec["metrics"]), len(tasks),
+                             len(rows), wall, label, stop is not None,
+                             None if stop is None else
+                             "SIGTERM" if isinstance(stop, _Terminated) else "SIGINT")
+        varied = list(dict.fromkeys(k for c in cases for k in c["values"]))
+        staging = folder.staging
+        write_tables(staging, rows, varied)
+        # an interrupted sweep skips the figures, to end promptly
+        figs = sweep_figures(staging / "figures", cases, rows, result.aggregates,
+                             spec["metrics"], varied) if figures and rows and not stop else []
+        doc = {"name": spec["name"], "base": spec["base"], "spec": spec, "runs": len(tasks),
+               "finished": len(rows), "complete": result.complete,
+               "interrupted": result.interrupted, "executor": label, "wall_time_s": wall,
+               "cpu_time_s": result.cpu_time_s,
+               "status": {s: sum(r["status"] == s for r in rows) for s in STATUSES},
+               "cases": result.aggregates}
+        write_text(staging / "sweep.json", json.dumps(doc, indent=2))
+        write_report(staging, spec, result, figs)
+        folder.commit()
+    finally:
+        store.close()
+        folder.close()
+    return result
+
