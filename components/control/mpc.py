@@ -641,10 +641,9 @@ class LinearMPC:
                     lam.append(asg * mu)
                     break
                 del W[drop], sg[drop], lam[drop]
-                if W:
-                    L = _chol_factor(M, W)
-                    if L is None:
-                        return None
+                L = _chol_factor(M, W) if W else []
+                if L is None:
+                    return None
                 if it >= self._maxit:
                     return None
         else:
