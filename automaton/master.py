@@ -49,7 +49,7 @@ from .native import check_kernel, choose
 from .progress import Progress
 from .protocols import Located, Modal
 from .trace import Trace
-from .validate import positive_float
+from .validate import positive_float, positive_int
 
 __all__ = ["MAX_TRACE_BYTES", "Master", "simulate"]
 
@@ -77,6 +77,11 @@ class Master:
     progress : bool, optional
         Show a progress bar on stderr; default: when stderr is a terminal and
         the run has 10 000 steps or more.
+    record_every : int
+        Record every ``record_every``-th step (and the last): a trace that long
+        runs can afford (its times are ``trace.t``; ``trace.meta`` says so).
+    record_dtype : {'float64', 'float32'}
+        The recorded signals' type: float32 halves the trace (modes stay ints).
     event_location : bool
         Locate the guard crossings of located hybrid automata inside the macro
         step, also for guards on signals of other blocks: after each step the
@@ -99,7 +104,8 @@ class Master:
                  scheme: str = "gauss-seidel",
                  record: Iterable[str] | Mapping[str, str] | None = None,
                  progress: bool | None = None, event_location: bool = False,
-                 event_tol: float = 1e-12, check_outputs: bool = True):
+                 event_tol: float = 1e-12, check_outputs: bool = True, record_every: int = 1,
+                 record_dtype: str = "float64"):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
         self.diagram = diagram
@@ -112,6 +118,11 @@ class Master:
         self.order = diagram.build(allow_loops=(scheme == "jacobi"))
         self.progress = progress
         self.check_outputs = bool(check_outputs)
+        self.record_every = positive_int("record_every", record_every)
+        if record_dtype not in ("float64", "float32"):
+            raise ParameterError(f"`record_dtype` must be 'float64' or 'float32'; got "
+                                 f"{record_dtype!r}.")
+        self.record_dtype = record_dtype
         self._stop_requested = False
         blocks = diagram.blocks
         self._ratio = {n: self._period_ratio(b) for n, b in blocks.items()}
@@ -151,6 +162,15 @@ class Master:
                              if isinstance(a, Located) and a.semantics == "located"]
 
     def _period_ratio(self, b: Block) -> int:
+        # A block made for one sample time (a discrete controller design, duck-typed by its
+        # ``design_period``) is refused at any other: it would act at the wrong instants.
+        design = getattr(b, "design_period", None)
+        if design is not None:
+            every = self.step if b.period is None else b.period
+            if abs(every - design) > 1e-9 * design:
+                raise ParameterError(f"block {b.name!r} would run every {every!r} s, but its "
+                                     f"design was made for the sample time dt = {design!r} s; "
+                                     f"give it period={design!r} or design it for {every!r} s.")
         if b.period is None:
             return 1
         r = b.period / self.step
@@ -220,6 +240,11 @@ class Master:
                 a.master_locates = False
             run.close()
 
+    def _recorded_steps(self, n_steps: int) -> np.ndarray:
+        """The steps whose samples are recorded: every ``record_every``-th and the last."""
+        steps = np.arange(0, n_steps + 1, self.record_every)
+        return steps if steps[-1] == n_steps else np.append(steps, n_steps)
+
     def _steps_to(self, t_stop: float) -> int:
         """The number of steps to ``t_stop``, which must be on the grid and fit in memory."""
         t_stop = float(t_stop)
@@ -238,9 +263,11 @@ class Master:
                                  f"{hi:.12g}).")
         width = sum(int(np.prod(shape)) for *_, shape in self._record) + \
             2 * sum(int(np.prod(np.shape(a.mode_index))) for a in self._automata)
-        need = 8 * (n_steps + 1) * width
+        every = self.record_every  # the samples kept, counted without allocating them
+        samples = n_steps // every + 1 + (1 if n_steps % every else 0)
+        need = np.dtype(self.record_dtype).itemsize * samples * width
         if need > MAX_TRACE_BYTES:
-            raise ParameterError(f"`t_stop` = {t_stop:g} means {n_steps + 1:.3g} samples of "
+            raise ParameterError(f"`t_stop` = {t_stop:g} means {samples:.3g} samples of "
                                  f"{width} recorded values, a trace of {need / 2**30:.3g} GiB; "
                                  f"the limit is {MAX_TRACE_BYTES / 2**30:.3g} GiB "
                                  f"(MAX_TRACE_BYTES).")
@@ -407,15 +434,16 @@ class _Run:
         self.passes = _Passes(master)
         self.blocks, self.plan = self.passes.blocks, self.passes.plan
         self.times = t0 + h * np.arange(n_steps + 1)
+        kept = master._recorded_steps(n_steps)  # every record_every-th step and the last
         # a port whose array holds objects (an FMU's String/Binary) records objects
-        self.trace = trace = Trace(self.times, {
-            a: np.zeros((n_steps + 1, *shape)) if _numeric(y[p]) else
-            np.empty((n_steps + 1, *shape), dtype=object) for a, y, p, shape in master._record})
+        self.trace = trace = Trace(self.times[kept], {
+            a: np.zeros((len(kept), *shape), dtype=master.record_dtype) if _numeric(y[p]) else
+            np.empty((len(kept), *shape), dtype=object) for a, y, p, shape in master._record})
         self.rec = [(trace.signals[a], y, p) for a, y, p, _ in master._record]
         trace.labels.update(master._labels)
         for a in master._automata:
             # A family of N instances records (K, N) modes and jump counters.
-            shape = (n_steps + 1, *np.shape(a.mode_index))
+            shape = (len(kept), *np.shape(a.mode_index))
             trace.modes[a.name] = np.zeros(shape, dtype=int)
             trace.jump_counts[a.name] = np.zeros(shape, dtype=int)
             trace.mode_names[a.name] = list(a.mode_names)
@@ -425,6 +453,7 @@ class _Run:
         # Where the run is: the step and its time, the samples kept (the block being
         # called: :attr:`current`).
         self.k, self.t, self.n_rec = 0, t0, 0
+        self.before = 0  # the samples kept before step k (a failed step's partial trace)
         self.wall = time.perf_counter()
         self.closed = False
 
@@ -445,18 +474,21 @@ class _Run:
         master, passes, rec, autos, bar = self.master, self.passes, self.rec, self.autos, self.bar
         n_steps, located, plan = self.n_steps, bool(master._located), self.plan
         output, step = passes.output, passes.step
-        t0, h = master.t0, master.step
-        k, t = 0, t0
+        t0, h, every = master.t0, master.step, master.record_every
+        k, t, n_rec, before = 0, t0, 0, 0
         try:
             for k in range(n_steps + 1):
                 t = t0 + k * h
+                before = n_rec
                 output(k, t)
-                for arr, y, p in rec:
-                    arr[k] = y[p]
-                for a, marr, jarr in autos:
-                    marr[k] = a.mode_index
-                    jarr[k] = a.jump_count
-                self.n_rec = k + 1
+                if every == 1 or k % every == 0 or k == n_steps:
+                    for arr, y, p in rec:
+                        arr[n_rec] = y[p]
+                    for a, marr, jarr in autos:
+                        marr[n_rec] = a.mode_index
+                        jarr[n_rec] = a.jump_count
+                    n_rec += 1
+                    self.n_rec = n_rec
                 if k == n_steps or master._stop_requested:
                     break
                 if located:
@@ -466,15 +498,17 @@ class _Run:
                 if bar.enabled:
                     bar.update(1)
         finally:
-            self.k, self.t = k, t
+            self.k, self.t, self.before = k, t, before
 
     def partial(self) -> Trace:
         """The trace of a failed run, up to the failing step."""
         self.close()
-        return self.trace.truncated(self.k)
+        return self.trace.truncated(self.before)
 
     def _meta(self, trace: Trace, t_stop: float, stopped: bool, end: dict) -> Trace:
         m = self.master
+        if m.record_every != 1 or m.record_dtype != "float64":
+            trace.meta.update(record_every=m.record_every, record_dtype=m.record_dtype)
         trace.meta.update(step=m.step, t0=m.t0, t_stop=t_stop, scheme=m.scheme,
                           wall_time_s=time.perf_counter() - self.wall, stopped=stopped, end=end)
         return trace
@@ -484,7 +518,7 @@ class _Run:
         self.close()
         k = self.k
         stopped = k < self.n_steps
-        trace = self.trace.truncated(k + 1) if stopped else self.trace
+        trace = self.trace.truncated(self.n_rec) if stopped else self.trace
         t = float(self.times[k])
         return self._meta(trace, t, stopped,
                           {"reason": "stop requested" if stopped else "completed", "t": t})

@@ -46,7 +46,7 @@ import numpy as np
 
 from automaton import Master, Trace
 from components.quadrotor.plant import STATE_NAMES
-from automaton.exceptions import SimulationError
+from automaton.exceptions import ShapeError, SimulationError
 
 from .output import OutputDir, write_json
 
@@ -111,6 +111,11 @@ def register(sub) -> None:
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default "
                         "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
+    p.add_argument("--record-every", type=_positive_int, default=1, metavar="K",
+                   help="record every K-th step (and the last): a smaller trace for very "
+                        "large runs; the rate metrics then need every step and are null")
+    p.add_argument("--float32", action="store_true",
+                   help="record the signals as float32 (half the trace's memory and file)")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
     p.add_argument("--isolate", action="store_true",
@@ -119,6 +124,18 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=float, metavar="SECONDS",
                    help="with --isolate: wall-clock limit of the simulation (then killed)")
     p.set_defaults(func=_cli)
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive int; got {text!r}")
+    return v
 
 
 class _StopOnSignals:
@@ -193,11 +210,13 @@ def _cli(args) -> int:
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
         (out.staging / "scenario.toml").write_text(dump_scenario(sc), encoding="utf-8")
+        rec = {"record_every": args.record_every,
+               "record_dtype": "float32" if args.float32 else "float64"}
         if args.isolate:
-            trace, summary, info = _simulate_isolated(sc, args, progress, stop)
+            trace, summary, info = _simulate_isolated(sc, args, progress, stop, rec)
         else:
             trace, summary, info = _simulate_here(sc, args.controller, progress, args.layout,
-                                                  stop)
+                                                  stop, rec)
         if summary["status"] == "interrupted":
             summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
         summary["provenance"] = provenance(getattr(args, "argv", None))
@@ -250,15 +269,17 @@ def _kernels() -> tuple[str | None, str]:
     return "numpy", "; ".join(reasons) or "no working C compiler"
 
 
-def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _StopOnSignals):
+def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _StopOnSignals,
+                   rec: dict | None = None):
     """simulate_scenario with the signals stopping the master; a signal while the diagram
-    is built gives no trace and an ``interrupted`` summary."""
+    is built gives no trace and an ``interrupted`` summary. ``rec``: the recording
+    options (``record_every``, ``record_dtype``)."""
     try:
         # a state that overflows is reported by the plant or the master's output check
         # (one line, with block and time); numpy's warnings about it would come first
         with np.errstate(over="ignore", invalid="ignore"):
             return simulate_scenario(sc, controller, progress=progress, layout=layout,
-                                     on_master=stop.attach)
+                                     on_master=stop.attach, **(rec or {}))
     except KeyboardInterrupt:  # while the diagram was being built: nothing ran
         return None, _no_trace(sc, "interrupted"), {}
 
@@ -269,22 +290,23 @@ def _no_trace(sc: dict, status: str, message: str | None = None) -> dict:
             "warnings": []}
 
 
-def _isolated_child(sc: dict, controller, progress: bool, layout: str):
+def _isolated_child(sc: dict, controller, progress: bool, layout: str, rec: dict | None = None):
     """The child of ``hycosim run --isolate``: the run, its summary and the signal that
     stopped it (the info holds compiled kernels, which stay here)."""
     with _StopOnSignals() as stop:
-        trace, summary, _ = _simulate_here(sc, controller, progress, layout, stop)
+        trace, summary, _ = _simulate_here(sc, controller, progress, layout, stop, rec)
     return trace, summary, stop.signum
 
 
-def _simulate_isolated(sc: dict, args, progress: bool, stop: _StopOnSignals):
+def _simulate_isolated(sc: dict, args, progress: bool, stop: _StopOnSignals,
+                       rec: dict | None = None):
     from .isolate import IsolatedRunDied, run_isolated
 
     fmu = f" (FMU {sc['plant']['fmu'] or 'hycosim quadrotor'})" \
         if sc["plant"]["kind"] == "fmu" else ""
     try:
         trace, summary, signum = run_isolated(_isolated_child, sc, args.controller, progress,
-                                              args.layout, timeout=args.timeout,
+                                              args.layout, rec, timeout=args.timeout,
                                               what=f"scenario {sc['name']!r}")
     except IsolatedRunDied as exc:
         return None, _no_trace(sc, "failed", f"{exc}{fmu}"), {}
@@ -368,28 +390,36 @@ REFERENCE_SIGNAL = (("ref.x", "ref.y", "ref.z", "ref.vx", "ref.vy", "ref.vz", "r
 
 
 def label_signals(trace: Trace, n_agents: int) -> None:
-    """Give the formation's signals component names (``agent0.phi``) and units."""
-    spec = {"reference": REFERENCE_SIGNAL}
-    for i in range(n_agents):
-        for sig, (names, units) in AGENT_SIGNALS.items():
-            spec[f"agent{i}.{sig}"] = ([f"agent{i}.{s}" for s in names], units)
-    trace.set_labels_many(spec)
+    """Make the formation's per-agent signals fleets of ``n_agents`` named ``agent{i}``
+    (``trace["agent0.state"]``) and give their components names (column
+    ``agent0.phi``) and units: one list per signal, not per agent."""
+    trace.set_labels("reference", *REFERENCE_SIGNAL)
+    for sig, (names, units) in AGENT_SIGNALS.items():
+        if trace.signals[sig].shape[1] != n_agents:
+            raise ShapeError(f"`n_agents` must be the agents of signal {sig!r}, "
+                             f"{trace.signals[sig].shape[1]}; got {n_agents}.")
+        trace.set_fleet(sig, "agent{i}", names, units)
 
 
 def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
                       layout: str = "fleet", *,
-                      on_master: Callable[[Master], None] | None = None):
+                      on_master: Callable[[Master], None] | None = None,
+                      record_every: int = 1, record_dtype: str = "float64"):
     """Build and run the formation of ``sc``; returns (trace, summary, info).
 
-    The trace holds per-agent signals ``agent{i}.state``, ``.f_t``, ``.torque``,
-    ``.thrusts``, ``.attitude_ref``, ``.torque_cmd`` and ``.mode`` whatever the
-    ``layout`` (the fleet's (K, N, k) recordings are split into agents).
+    The trace holds the fleet signals ``state``, ``f_t``, ``torque``, ``thrusts``,
+    ``attitude_ref``, ``torque_cmd`` (K, N, k) and ``mode`` (K, N), whatever the
+    ``layout``, with views per agent: ``trace["agent3.state"]`` (see
+    :meth:`automaton.trace.Trace.set_fleet`).
     A run that fails part-way does not raise: it returns its partial trace and a
     summary with ``status = "failed"`` and the ``error``; ``on_master`` is called
-    with the :class:`Master` before it runs (to keep a handle for ``request_stop``).
+    with the :class:`Master` before it runs (to keep a handle for ``request_stop``);
+    ``record_every`` and ``record_dtype`` thin and narrow the trace of a very large run
+    (:class:`~automaton.master.Master`; the summary's ``recording`` says so).
     Bad input (the diagram cannot be built) raises.
     """
-    runs, info = _simulate(sc, controller, progress, layout, on_master, None)
+    runs, info = _simulate(sc, controller, progress, layout, on_master, None, record_every,
+                           record_dtype)
     trace, summary = runs[0]
     return trace, summary, info
 
@@ -410,12 +440,14 @@ def simulate_seeds(sc: dict, seeds, controller: str | None = None,
     return runs, info
 
 
-def _simulate(sc, controller, progress, layout, on_master, seeds):
+def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=1,
+              record_dtype="float64"):
     from .builder import build
 
     diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)
-    master = Master(diagram, sc["dt"], record=info["record"], progress=progress)
+    master = Master(diagram, sc["dt"], record=info["record"], progress=progress,
+                    record_every=record_every, record_dtype=record_dtype)
     if on_master is not None:
         on_master(master)
     wall = time.perf_counter()
@@ -449,16 +481,17 @@ def _simulate(sc, controller, progress, layout, on_master, seeds):
 
 
 def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> Trace:
-    """The per-agent trace of agents ``rows`` of a run (a copy of a batch, or the run)."""
+    """The fleet trace of agents ``rows`` of a run (a copy of a batch, or the run): the
+    signals of :data:`AGENT_SIGNALS` as (K, n, k) arrays, ``mode`` (K, n) the switch's mode
+    (-1 without one). The per-agent layout's recordings are stacked into the same arrays."""
     tr = trace if not copy else Trace(trace.t, {"reference": trace.signals["reference"]},
                                       meta=dict(trace.meta))
+    K = len(trace.t)
     if layout == "fleet":
-        fleet = {k: v for k, v in trace.signals.items() if k != "reference"
-                 and not k.startswith("agent")}
-        for name in fleet:
-            arr = trace.signals[name] if copy else trace.signals.pop(name)
-            for i in range(n):
-                tr.signals[f"agent{i}.{name}"] = arr[:, rows.start + i]
+        for name in AGENT_SIGNALS:
+            if name != "mode":
+                tr.signals[name] = trace.signals[name][:, rows] if copy else \
+                    trace.signals[name]
         mode = trace.modes.get("ctrl")
         if copy and mode is not None:
             tr.modes["ctrl"] = mode[:, rows]
@@ -467,15 +500,17 @@ def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> 
             tr.jumps = [type(j)(j.block, j.t, j.j, j.edge, j.source, j.target, j.guard,
                                 j.instance - rows.start) for j in trace.jumps
                         if j.instance is not None and rows.start <= j.instance < rows.stop]
-    for i in range(n):
-        if layout == "fleet":
-            mode = trace.modes.get("ctrl")
-            mode = None if mode is None else mode[:, rows.start + i]
-        else:  # a switch for one agent is a family of one: (K, 1)
-            mode = trace.modes.get(f"ctrl{i}")
-            mode = None if mode is None else mode.reshape(len(trace.t), -1)[:, 0]
-        tr.signals[f"agent{i}.mode"] = mode.astype(float) if mode is not None else \
-            np.full(len(trace.t), -1.0)
+        mode = None if mode is None else mode[:, rows]
+    else:
+        for name in AGENT_SIGNALS:
+            if name != "mode":
+                tr.signals[name] = np.stack([trace.signals.pop(f"agent{i}.{name}")
+                                             for i in range(n)], axis=1)
+        # a switch for one agent is a family of one: (K, 1)
+        modes = [trace.modes.get(f"ctrl{i}") for i in range(n)]
+        mode = None if modes[0] is None else \
+            np.stack([m.reshape(K, -1)[:, 0] for m in modes], axis=1)
+    tr.signals["mode"] = mode.astype(float) if mode is not None else np.full((K, n), -1.0)
     return tr
 
 
@@ -587,8 +622,10 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             agent = j.instance if info["layout"] == "fleet" else names[j.block]
             switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
                              "to": j.target})
-    tube_time = [float(np.count_nonzero(trace[f"agent{i}.mode"][:-1] == 1) * dt)
-                 for i in range(n)]
+    every = int(trace.meta.get("record_every", 1))
+    # each sample but the last stands for the `every` steps up to the next one
+    tube_time = _floats(np.sum((trace["mode"][:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
+                        if every > 1 else np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
     from .builder import solver_counts
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
     plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
@@ -598,68 +635,110 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
             "control": control, "warnings": _warnings(sc, trace, info),
             "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": sc["duration"],
-            "steps": max(len(trace.t) - 1, 0), "wall_time_s": wall,
+            "steps": int(round((trace.t[-1] - trace.t[0]) / dt)) if len(trace.t) else 0,
+            "wall_time_s": wall,
             "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
             "metrics": metrics,
             "switches": switches, "time_in_tube_s": tube_time,
             "topologies": info["law"].log.summary() if info.get("law") is not None else [],
             "tube": _tube_report(info),
             "layout": info["layout"],
+            "recording": {"every": every, "dtype": trace.meta.get("record_dtype", "float64"),
+                          "samples": len(trace.t)},
             "solver": solver_counts(info["controllers"], info.get("rows", slice(None)))}
 
 
+def _floats(a) -> list:
+    """``a.tolist()`` with every non-finite number None (strict JSON), in one pass."""
+    a = np.asarray(a, dtype=float)
+    bad = ~np.isfinite(a)
+    if not bad.any():
+        return a.tolist()
+    o = a.astype(object)
+    o[bad] = None
+    return o.tolist()
+
+
+def _sumsq(v: np.ndarray) -> np.ndarray:
+    """Sum of squares over the last (short) axis: einsum, as numpy's reductions over an
+    axis of 3 cost some ten times more."""
+    return np.einsum("...c,...c->...", v, v)
+
+
+def _any_last(mask: np.ndarray) -> np.ndarray:
+    """``mask.any(axis=-1)`` for a short last axis, as element-wise ors."""
+    out = mask[..., 0].copy()
+    for c in range(1, mask.shape[-1]):
+        out |= mask[..., c]
+    return out
+
+
 def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
-    n = sc["formation"]["agents"]
+    """The run's metrics, over the (K, N, k) fleet signals, a block of agents (and of
+    agent pairs) at a time: vectorised, with temporaries of a block's size, not the
+    trace's."""
     off, topo = info["offsets"], info["topology"]
     r = trace["reference"]
-    P = np.array([trace[f"agent{i}.state"][:, :3] for i in range(n)])
-    rms_pos = [float(np.sqrt(np.mean(np.sum((P[i] - r[:, :3] - off[i]) ** 2, axis=1))))
-               for i in range(n)]
+    X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
+    K, n = X.shape[:2]
     onset = disturbance_onset(sc)
     late = trace.t >= onset - 1e-9
     if not late.any():  # the run ends before the disturbance: nothing after the onset
         late = None
-    rms_pos_late = None if late is None else [
-        float(np.sqrt(np.mean(np.sum((P[i] - r[:, :3] - off[i])[late] ** 2, axis=1))))
-        for i in range(n)]
-    rms_att, rms_att_late, max_tau, max_dtau, rms_tau, rms_dtau = [], [], [], [], [], []
-    viol = active = 0
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
     rate_bound = not info["controller"].startswith("pid")  # the PID has no rate bound
-    for i in range(n):
-        x = trace[f"agent{i}.state"]
-        e2 = np.sum((x[:, 6:9] - trace[f"agent{i}.attitude_ref"]) ** 2, axis=1)
-        rms_att.append(float(np.sqrt(np.mean(e2))))
+    # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
+    rates = int(trace.meta.get("record_every", 1)) == 1
+    out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
+    max_tau, max_dtau = np.empty((n, 3)), np.empty((n, 3))
+    viol = active = 0
+    step = max(1, 2 ** 22 // max(1, K * 3))  # agents per block: some 32 MB per temporary
+    for a in range(0, n, step):
+        b = slice(a, min(n, a + step))
+        e2 = _sumsq(X[:, b, :3] - r[:, None, :3] - off[b])  # (K, block)
+        a2 = _sumsq(X[:, b, 6:9] - A[:, b])
+        out["pos"][b], out["att"][b] = np.sqrt(e2.mean(axis=0)), np.sqrt(a2.mean(axis=0))
         if late is not None:
-            rms_att_late.append(float(np.sqrt(np.mean(e2[late]))))
+            out["pos_late"][b] = np.sqrt(e2[late].mean(axis=0))
+            out["att_late"][b] = np.sqrt(a2[late].mean(axis=0))
         # The hard bounds constrain the controller's input (the commanded torque); with a
-        # rotor fault the applied torque (agent{i}.torque) differs from it on purpose.
-        tau = trace[f"agent{i}.torque_cmd"]
+        # rotor fault the applied torque (torque) differs from it on purpose.
+        tau = tau_all[:, b]
         dtau = np.diff(tau, axis=0)
-        max_tau.append(np.max(np.abs(tau), axis=0).tolist())
-        max_dtau.append(np.max(np.abs(dtau), axis=0).tolist())
+        atau, adtau = np.abs(tau), np.abs(dtau)
+        max_tau[b], max_dtau[b] = atau.max(axis=0), adtau.max(axis=0)
         # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
-        rms_tau.append(float(np.sqrt(np.mean(np.sum(tau ** 2, axis=1)))))
-        rms_dtau.append(float(np.sqrt(np.mean(np.sum((dtau / sc["dt"]) ** 2, axis=1)))))
-        viol += int(np.count_nonzero(np.any(np.abs(tau) > tb + 1e-9, axis=1)))
+        out["tau"][b] = np.sqrt(_sumsq(tau).mean(axis=0))
+        out["dtau"][b] = np.sqrt(_sumsq(dtau / sc["dt"]).mean(axis=0))
+        viol += int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
         # a bound is active where the command sits on it (to 1e-6 of the bound)
-        on = np.any(np.abs(tau[1:]) >= tb * (1 - 1e-6), axis=1)
-        if rate_bound:
-            viol += int(np.count_nonzero(np.any(np.abs(dtau) > db + 1e-9, axis=1)))
-            on |= np.any(np.abs(dtau) >= db * (1 - 1e-6), axis=1)
+        on = _any_last(atau[1:] >= tb * (1 - 1e-6))
+        if rate_bound and rates:
+            viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
+            on |= _any_last(adtau >= db * (1 - 1e-6))
         active += int(np.count_nonzero(on))
-    pairs = sorted({(min(i, j), max(i, j)) for i, j in topo.edge_set()})
-    slot = P - off[:, None, :]
-    ferr = np.array([np.linalg.norm(slot[i] - slot[j], axis=1) for i, j in pairs])
-    dist = np.array([np.linalg.norm(P[i] - P[j], axis=1) for i, j in pairs])
-    cv = float(np.max(np.std(dist, axis=1) / np.mean(dist, axis=1)))
-    return {"rms_position_error_m": rms_pos, "rms_attitude_error_rad": rms_att,
-            "max_abs_torque_Nm": max_tau, "max_abs_dtorque_Nm": max_dtau,
+    I, J = topo.edge_pairs()
+    ferr2 = 0.0
+    cv = -np.inf
+    for a in range(0, max(len(I), 1), step):
+        i, j = I[a:a + step], J[a:a + step]
+        PI, PJ = X[:, i, :3], X[:, j, :3]
+        ferr2 += float(np.sum(_sumsq((PI - off[i]) - (PJ - off[j]))))  # the slots' errors
+        dist = np.sqrt(_sumsq(PI - PJ))
+        cv = max(cv, float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0))))
+    return {"rms_position_error_m": _floats(out["pos"]),
+            "rms_attitude_error_rad": _floats(out["att"]),
+            "max_abs_torque_Nm": _floats(max_tau),
+            "max_abs_dtorque_Nm": _floats(max_dtau) if rates else None,
             "constraint_violations": viol, "active_bound_steps": active,
-            "rms_torque_Nm": rms_tau, "rms_torque_rate_Nm_per_s": rms_dtau,
-            "disturbance_onset_s": onset, "rms_position_error_after_onset_m": rms_pos_late,
-            "rms_attitude_error_after_onset_rad": rms_att_late if late is not None else None,
-            "formation_rms_error_m": float(np.sqrt(np.mean(ferr ** 2))),
+            "rms_torque_Nm": _floats(out["tau"]),
+            "rms_torque_rate_Nm_per_s": _floats(out["dtau"]) if rates else None,
+            "disturbance_onset_s": onset,
+            "rms_position_error_after_onset_m": None if late is None else
+            _floats(out["pos_late"]),
+            "rms_attitude_error_after_onset_rad": None if late is None else
+            _floats(out["att_late"]),
+            "formation_rms_error_m": float(np.sqrt(ferr2 / (K * len(I)))),
             "inter_agent_distance_cv": cv}
 
 
