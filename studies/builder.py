@@ -27,8 +27,10 @@ from __future__ import annotations
 import numpy as np
 
 from automaton import Constant, Diagram, Sum
+from automaton.hybrid import Edge
 from components.control.blocks import (DisturbanceEstimator, MPCController,
                                        SwitchingController, TubeController)
+from components.control.feedback import SaturatedFeedback
 from components.control.mpc import LinearMPC
 from components.control.tube import TubeMPC
 from components.formation.consensus import ConsensusLaw
@@ -92,14 +94,23 @@ def matched_pid(K, inertia) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams,
-                         instances: int | None):
+                         instances: int | None, seeds=()):
     dt, c = sc["dt"], sc["controller"]
-    mpc, tube, _, _ = controllers(sc, params)
+    mpc, tube, tau, du = controllers(sc, params)
     if kind in ("pid", "pid-attitude"):
         gains = {} if c["pid_tuning"] == "default" else \
             dict(zip(("omega", "zeta"), matched_pid(tube.K, params.inertia)))
+        if c["pid_omega"]:
+            gains = {"omega": c["pid_omega"]}
         return AttitudePID(name, params.inertia, dt, torque_max=torque_bounds(params),
                            instances=instances, **gains)
+    if kind in ("lqr", "pd"):  # saturated linear feedback on xi, clipped onto both bounds
+        I = params.inertia
+        K = tube.K if kind == "lqr" else -np.hstack(
+            [np.diag(I * c["pd_omega"] ** 2), np.diag(2.0 * c["pd_zeta"] * c["pd_omega"] * I)])
+        return SaturatedFeedback(name, K, -tau, tau, -du, du, instances=instances, period=dt)
+    if kind == "hybrid" and c["switching"] != "error":
+        return _switching_law(name, sc, mpc, tube, instances, seeds)
     if kind == "hybrid":
         return attitude_switch(name, mpc, tube, dt, eps=c["eps"], hysteresis=c["hysteresis"],
                                dwell=c["dwell"], dwell_edges=c["dwell_edges"],
@@ -109,13 +120,55 @@ def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams
     return TubeController(name, tube, instances=instances, period=dt)
 
 
+def _switching_law(name: str, sc: dict, mpc, tube, instances, seeds) -> SwitchingController:
+    """The hybrid MPC/TUBE with one of the alternative laws of ``controller.switching``
+    (:mod:`components.control.switching_laws`) in place of the paper's error guard."""
+    from components.control.switching_laws import (ConstraintActivityGuard, DisturbanceGuard,
+                                                   RandomShareGuard)
+
+    c, dt = sc["controller"], sc["dt"]
+    ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt),
+             "TUBE": TubeController(f"{name}_tube", tube, instances=instances, period=dt)}
+    level, law = c["switch_level"], c["switching"]
+    if law == "random":  # each agent's schedule from its noise seed: paired across controllers
+        guard = RandomShareGuard(level, c["switch_period"], [s + 7 for s in seeds],
+                                 sc["duration"])
+        band, dwell = 0.0, 0.0
+    else:
+        guard = ConstraintActivityGuard(mpc, ctrls["MPC"], level) if law == "constraint" else \
+            DisturbanceGuard(mpc.A, mpc.B, tube.w_bar, ctrls["MPC"], level, dt)
+        band, dwell = 0.1 * level, c["dwell"]
+    edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=band, dwell=dwell, name="mpc_to_tube"),
+             Edge("TUBE", "MPC", guard, -1, hysteresis=band, dwell=dwell, name="tube_to_mpc")]
+    return SwitchingController(name, ctrls, edges, "MPC")
+
+
+class _BurstNoise(WhiteNoise):
+    """White noise on only during the first ``on`` s of every ``period`` s after its
+    start (``disturbance.burst_period`` / ``burst_on``): bursts separated by calm."""
+
+    def __init__(self, *args, period: float, on: float, **kw):
+        super().__init__(*args, **kw)
+        self.period, self.on = period, on
+
+    def _on(self, t: float) -> bool:
+        return super()._on(t) and (t - self.t_start + 1e-12) % self.period < self.on
+
+
+def _noise(name: str, dist: dict, **kw) -> WhiteNoise:
+    if dist["burst_period"]:
+        return _BurstNoise(name, dist["noise_sigma"], t_start=dist["noise_start"],
+                           period=dist["burst_period"], on=dist["burst_on"], **kw)
+    return WhiteNoise(name, dist["noise_sigma"], t_start=dist["noise_start"], **kw)
+
+
 def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
           layout: str = "fleet", seeds=None) -> tuple[Diagram, dict]:
     """Assemble the formation diagram of scenario ``sc``.
 
     Parameters
     ----------
-    controller : {'hybrid', 'mpc', 'tube', 'pid', 'pid-attitude'}, optional
+    controller : {'hybrid', 'mpc', 'tube', 'pid', 'pid-attitude', 'lqr', 'pd'}, optional
         Overrides ``sc['controller']['kind']``. 'pid' is the cascaded PID
         baseline (position PID per slot and attitude PID); 'pid-attitude' keeps
         the consensus law and replaces only the attitude controller by the PID.
@@ -214,7 +267,7 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
     info = {"topology": topo, "params": params, "law": d.blocks.get("law"), "offsets": offsets,
             "controller": kind, "torque_bounds": tau, "dtorque_bounds": du,
             "controllers": ctrl_blocks, "reference": refblk, "layout": layout,
-            "record": record, "tube": None if kind.startswith("pid") else tube,
+            "record": record, "tube": tube if kind in ("hybrid", "tube") else None,
             "seeds": seeds, "base": base}
     return d, info
 
@@ -237,7 +290,7 @@ def _wire_fleet(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, b
     d.connect("pos.accel" if kind == "pid" else "law.accel", "layer.accel")
     d.connect("plant.state", "layer.state")
     d.connect("psi_ref.out", "layer.psi_ref")
-    d.add(_attitude_controller(kind, "ctrl", sc, params, n))
+    d.add(_attitude_controller(kind, "ctrl", sc, params, n, seeds))
     if kind in ("pid", "pid-attitude"):
         d.connect("layer.attitude_ref", "ctrl.attitude_ref")
         d.connect("plant.state", "ctrl.state")
@@ -252,8 +305,7 @@ def _wire_fleet(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, b
     d.connect(f"ctrl.{_cmd(kind)}", "mixer.torque")
     d.connect("mixer.f_t", "plant.f_t")
     d.connect("mixer.torque", "plant.torque")
-    d.add(WhiteNoise("noise", dist["noise_sigma"], t_start=dist["noise_start"], seeds=seeds,
-                     instances=n))
+    d.add(_noise("noise", dist, seeds=seeds, instances=n))
     if sine:  # noise + a high-frequency sinusoid on the attitude accelerations
         d.add(Sinusoid("sine", dist["sine_amplitude"], dist["sine_frequency"],
                        t_start=dist["sine_start"], instances=n))
@@ -300,7 +352,7 @@ def _wire_agents(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, 
         d.connect(f"pos{i}.accel" if kind == "pid" else f"law.accel{i}", f"layer{i}.accel")
         d.connect(f"plant.state{i}", f"layer{i}.state")
         d.connect("psi_ref.out", f"layer{i}.psi_ref")
-        ctrl = d.add(_attitude_controller(kind, f"ctrl{i}", sc, params, None))
+        ctrl = d.add(_attitude_controller(kind, f"ctrl{i}", sc, params, None, seeds[i:i + 1]))
         ctrl_blocks.append(ctrl)
         if kind in ("pid", "pid-attitude"):
             d.connect(f"layer{i}.attitude_ref", f"ctrl{i}.attitude_ref")
@@ -316,8 +368,7 @@ def _wire_agents(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, 
         d.connect(f"ctrl{i}.{_cmd(kind)}", f"mixer{i}.torque")
         d.connect(f"mixer{i}.f_t", f"plant.f_t{i}")
         d.connect(f"mixer{i}.torque", f"plant.torque{i}")
-        d.add(WhiteNoise(f"noise{i}", dist["noise_sigma"], t_start=dist["noise_start"],
-                         seed=seeds[i]))
+        d.add(_noise(f"noise{i}", dist, seed=seeds[i]))
         if sine:
             d.add(Sinusoid(f"sine{i}", dist["sine_amplitude"], dist["sine_frequency"],
                            t_start=dist["sine_start"]))

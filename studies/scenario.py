@@ -23,7 +23,10 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
     first). Noise or a sine disturbance with an empty fmu_noise, or a constant
     disturbance with an empty fmu_disturbance, is an error.
 ``[controller]``
-    kind ("hybrid", "mpc", "tube", "pid", "pid-attitude"), Np, Nc, q_angle,
+    kind ("hybrid", "mpc", "tube", "pid", "pid-attitude", "lqr": the tube's LQR gain
+    clipped onto the torque and rate bounds, "pd": a PD on the attitude error xi with
+    gains I pd_omega^2 and 2 pd_zeta pd_omega I, clipped onto the torque bounds), Np, Nc,
+    q_angle,
     q_rate, r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
     dwell_edges ("both": the dwell holds on MPC -> TUBE and TUBE -> MPC;
     "to-mpc": on TUBE -> MPC only),
@@ -33,13 +36,24 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
     pid_tuning (the attitude PID's gains: "default", poles at about 15 rad/s
     with damping 0.8; or "tube", the proportional and derivative gains of the
     tube's ancillary LQR feedback per axis, hence the same closed-loop
-    bandwidth)
+    bandwidth), pid_omega (rad/s, > 0: the attitude PID's natural frequency, damping
+    0.8, overriding pid_tuning; 0: by pid_tuning), pd_omega, pd_zeta (the "pd"
+    controller), switching (the hybrid's switching law: "error", the paper's guard
+    ||e_Theta||_inf - eps with hysteresis and dwell; "constraint", the primary MPC's
+    unconstrained plan using more than switch_level of a bound; "disturbance", the
+    one-step model residual, filtered over 0.2 s and scaled by the tube's W, above
+    switch_level; "random", TUBE in a seeded random share switch_level of slots of
+    switch_period s, the time-sharing null), switch_level (> 0), switch_period (s,
+    > 0); the "constraint" and "disturbance" laws use a hysteresis band of 10 % of
+    switch_level and the dwell, "random" neither
 ``[disturbance]``
     noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
     constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz) of
     a high-frequency attitude disturbance from sine_start, tube_noise_bound
     (3, rad/s^2: the W of the tube; it must cover the noise clip 3 sigma plus
-    the sine amplitude for the tube's guarantee)
+    the sine amplitude for the tube's guarantee), burst_period and burst_on (s: with
+    burst_period > 0 the noise is on only during the first burst_on seconds of every
+    burst_period after noise_start, calm in between; 0 = continuous)
 ``[[fault]]``
     agent, rotor (0-3), eta (0-1), t_start
 
@@ -91,23 +105,30 @@ DEFAULTS: dict[str, Any] = {
                    "hysteresis": 0.0001, "dwell": 0.5, "lqr_q_angle": 2000.0,
                    "lqr_q_rate": 20.0, "lqr_r": 0.05, "solver": "daqp",
                    "offset_free": False, "estimator_gain": 0.2, "pid_tuning": "default",
-                   "dwell_edges": "both"},
+                   "dwell_edges": "both", "pid_omega": 0.0, "pd_omega": 30.0,
+                   "pd_zeta": 1.0, "switching": "error", "switch_level": 0.5,
+                   "switch_period": 0.5},
     "disturbance": {"noise_sigma": [0.0, 0.0, 0.0], "noise_start": 0.0,
                     "constant": [0.0, 0.0, 0.0], "constant_start": 0.0,
                     "sine_amplitude": [0.0, 0.0, 0.0], "sine_frequency": [0.0, 0.0, 0.0],
                     "sine_start": 0.0,
-                    "tube_noise_bound": [3.0, 3.0, 0.3]},
+                    "tube_noise_bound": [3.0, 3.0, 0.3], "burst_period": 0.0,
+                    "burst_on": 0.0},
     "fault": [],
 }
 _FAULT_KEYS = {"agent": 0, "rotor": 0, "eta": 1.0, "t_start": 0.0}
 _CHOICES = {("reference", "kind"): ("circle", "hover"), ("plant", "kind"): ("python", "fmu"),
-            ("controller", "kind"): ("hybrid", "mpc", "tube", "pid", "pid-attitude"),
+            ("controller", "kind"): ("hybrid", "mpc", "tube", "pid", "pid-attitude", "lqr",
+                                     "pd"),
+            ("controller", "switching"): ("error", "constraint", "disturbance", "random"),
             ("controller", "solver"): ("daqp", "quadprog"),
             ("controller", "pid_tuning"): ("default", "tube"),
             ("controller", "dwell_edges"): ("both", "to-mpc"), ("plant", "fmu_version"): (2, 3)}
 _POSITIVE = {("", "duration"), ("", "dt"), ("formation", "k1"), ("formation", "pinning"),
              ("reference", "period"), ("controller", "eps"), ("controller", "r_rate"),
-             ("controller", "lqr_r"), ("plant", "m"), ("plant", "Ixx"), ("plant", "Iyy"),
+             ("controller", "lqr_r"), ("controller", "pd_omega"), ("controller", "pd_zeta"),
+             ("controller", "switch_level"), ("controller", "switch_period"), ("plant", "m"),
+             ("plant", "Ixx"), ("plant", "Iyy"),
              ("plant", "Izz"), ("plant", "l"), ("plant", "C"), ("plant", "t_max"),
              ("plant", "g")}
 _INTS = {("", "seed"), ("formation", "agents"), ("plant", "substeps"), ("controller", "Np"),
@@ -117,6 +138,8 @@ _NONNEGATIVE = {("formation", "k2"), ("formation", "estimator_gain"),
                 ("reference", "radius"), ("controller", "q_angle"), ("controller", "q_rate"),
                 ("controller", "hysteresis"), ("controller", "dwell"),
                 ("controller", "lqr_q_angle"), ("controller", "lqr_q_rate"),
+                ("controller", "pid_omega"), ("disturbance", "burst_period"),
+                ("disturbance", "burst_on"),
                 ("disturbance", "noise_sigma"), ("disturbance", "noise_start"),
                 ("disturbance", "constant_start"), ("disturbance", "sine_frequency"),
                 ("disturbance", "sine_start"), ("disturbance", "tube_noise_bound")}
@@ -308,6 +331,14 @@ def _check(sc: dict) -> None:
     if len(c["du_max"]) != 3 or min(c["du_max"]) <= 0:
         raise ParameterError(f"scenario key `controller.du_max` must be 3 numbers > 0; got "
                              f"{c['du_max']!r}.")
+    if c["switching"] == "random" and c["switch_level"] > 1.0:
+        raise ParameterError(f"scenario key `controller.switch_level` is the tube's time share "
+                             f"with switching = 'random' and must be in (0, 1]; got "
+                             f"{c['switch_level']!r}.")
+    dist = sc["disturbance"]
+    if dist["burst_period"] and not 0.0 < dist["burst_on"] <= dist["burst_period"]:
+        raise ParameterError(f"scenario key `disturbance.burst_on` must be in (0, burst_period = "
+                             f"{dist['burst_period']!r}]; got {dist['burst_on']!r}.")
     if sc["plant"]["kind"] == "fmu":
         _check_fmu_mapping(sc)
     for i, ft in enumerate(sc["fault"]):

@@ -39,7 +39,7 @@ from automaton.hybrid import Edge
 from automaton.validate import as_array, positive_int
 
 from ..native import Buffers, Call, checked, choose, fits
-from .mpc import LinearMPC
+from .mpc import FALLBACK, LinearMPC
 from .tube import TubeMPC
 
 __all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingController",
@@ -88,6 +88,12 @@ class ControllerBlock(Block):
         self._flip = 0
         self._n_fast = np.zeros(self.N, dtype=int)
         self._rows = np.arange(self.N)
+        #: ``(t, instance, cause)`` of every fallback, projection or clip, in order (causes:
+        #: "solver failure", "infeasible tightened problem", "projection", "clip").
+        self.events: list[tuple[float, int, str]] = []
+
+    def _log(self, t: float, rows, cause: str) -> None:
+        self.events.extend((float(t), int(i), cause) for i in np.atleast_1d(rows))
 
     def _port(self, k: int):
         return (self.N, k) if self.batched else k
@@ -127,6 +133,7 @@ class ControllerBlock(Block):
         self.u_prev[:] = self.u0
         self._counts[:] = 0
         self._n_fast[:] = 0
+        self.events.clear()
 
     def output(self, t: float) -> None:
         if self._lib is not None:
@@ -236,7 +243,11 @@ class MPCController(ControllerBlock):
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if self._extra:
             np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
+        fb = self._counts[:, FALLBACK].copy()
         self.mpc.solve_instances(call, b, U)
+        new = np.flatnonzero(self._counts[:, FALLBACK] != fb)
+        if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
+            self._log(t, new, "solver failure")
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
         if self._extra:
@@ -248,6 +259,8 @@ class MPCController(ControllerBlock):
         U, status = self.mpc.solve_rows(Z, plans)
         self.plans[idx] = plans
         self._count(idx, status)
+        if status.any() and (status == FALLBACK).any():
+            self._log(t, self._rows[idx][status == FALLBACK], "solver failure")
         return U
 
     def _solver_state(self):
@@ -310,10 +323,11 @@ class TubeController(ControllerBlock):
         fresh = ~self.started[idx]
         if fresh.any():
             self.enter(self._rows[idx][fresh], t)
-        U, status, out = self._solve(idx)
+        U, status, out = self._solve(idx, t)
         self._count(idx, status)
         if out.any():
             self.projected[self._rows[idx][out]] += 1
+            self._log(t, self._rows[idx][out], "projection")
         return U
 
     def _control_into(self, t, call, U) -> None:
@@ -329,21 +343,46 @@ class TubeController(ControllerBlock):
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if self.tube.E is not None:
             b.D[...] = self.u["d"]
+        before = self.projected.copy()
         refused = checked(call())
         if refused:  # their nominal move needs the QP: the numpy path, which has it
             idx = b.rej[:refused].copy()
-            U[idx], status, out = self._solve(idx)
+            U[idx], status, out = self._solve(idx, t)
             self._counts[idx, status] += 1
             self.projected[idx[out]] += 1
+        new = np.flatnonzero(self.projected != before)
+        if new.size:
+            self._log(t, new, "projection")
 
-    def _solve(self, idx: Index) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The numpy tube step of instances ``idx`` (the reference of the kernel)."""
+    def _solve(self, idx: Index, t: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The numpy tube step of instances ``idx`` (the reference of the kernel); its
+        fallbacks are logged with their cause."""
         z, v, plans = self.z[idx], self.v[idx], self.plans[idx]
+        X, U_prev = self.rows("x")[idx], self.u_prev[idx]
+        z0, v0 = z.copy(), v.copy()
         d = None if self.tube.E is None else self.rows("d")[idx]
-        U, status, out = self.tube.solve_rows(self.rows("x")[idx], self.u_prev[idx], z, v,
-                                              plans, d)
+        U, status, out = self.tube.solve_rows(X, U_prev, z, v, plans, d)
         self.z[idx], self.v[idx], self.plans[idx] = z, v, plans
+        fb = status == FALLBACK
+        if fb.any():
+            empty = self._tightened_empty(X[fb], U_prev[fb], z0[fb], v0[fb])
+            rows = self._rows[idx][fb]
+            self._log(t, rows[empty], "infeasible tightened problem")
+            self._log(t, rows[~empty], "solver failure")
         return U, status, out
+
+    def _tightened_empty(self, X, U_prev, z, v) -> np.ndarray:
+        """Rows whose tightened nominal problem has no solution: the first nominal move
+        must put u = v + K (x - z) inside the hard bounds and v inside the tightened
+        ones; later moves can always hold, so the problem is feasible iff that box is
+        not empty."""
+        tb, nom = self.tube, self.tube.nominal
+        Ke = (X - z) @ tb.K.T
+        lo = np.maximum.reduce([np.maximum(tb.u_min, U_prev + tb.du_min) - Ke - v,
+                                np.broadcast_to(nom.du_min, v.shape), nom.u_min - v])
+        hi = np.minimum.reduce([np.minimum(tb.u_max, U_prev + tb.du_max) - Ke - v,
+                                np.broadcast_to(nom.du_max, v.shape), nom.u_max - v])
+        return (lo > hi + 1e-12).any(axis=1)
 
     def _solver_state(self):
         return (self.z.copy(), self.v.copy(), self.plans.copy(), self.started.copy(),
