@@ -36,7 +36,7 @@ def _errorbars(ax, xs, stats, **kw):
     return ax.errorbar(xs, m, yerr=err, capsize=3, **kw)
 
 
-def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
+def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     P = plt()
     f = {}
     nom = runs["nominal"]
@@ -71,8 +71,12 @@ def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
     nm = runs["nmpc"]
     fig, axs = P.subplots(1, 2, figsize=(11, 4))
     f_star = min(min(nm["histories"][0]), min(nm["fixed_step_history"]))
+    from .runs import convergence_factor
+
     for h, lab in ((nm["histories"][0], "Armijo line search (c1 = 1e-4)"),
-                   (nm["fixed_step_history"], "fixed step alpha = 0.2 (paper)")):
+                   (nm["fixed_step_history"], "fixed step alpha = 0.2 (paper): measured "
+                    f"factor {convergence_factor(nm['fixed_step_history']):.3f} per iteration "
+                    "(linear)")):
         h = np.array(h)
         axs[0].semilogy(np.arange(len(h)), h - f_star + 1e-6, "o-", ms=3, label=lab)
     axs[0].set_xlabel("Gauss-Newton iteration"), axs[0].set_ylabel("f - f* (+1e-6)")
@@ -108,14 +112,19 @@ def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
     f["fig7"] = _save(fig, folder / "fig07_formation_noise.png")
     fig, ax = P.subplots(figsize=(6, 5))
     e = _att_err(tr2, 0)
-    rate = tr2["agent0.state"][:, 9]  # the measured roll rate
+    # the error's rate from the measured roll rate less the reference's (backward difference)
+    ref = tr2["agent0.attitude_ref"][:, 0]
+    de = tr2["agent0.state"][:, 9] - np.concatenate([[0.0], np.diff(ref) / sc2["dt"]])
     mode = tr2["agent0.mode"]
+    late = tr2.t >= t_noise
     for m, lab, col in ((0, "MPC", "C0"), (1, "TUBE", "C3")):
-        k = mode == m
-        ax.plot(np.degrees(e[k, 0]), np.degrees(rate[k]), ".", ms=1.5, color=col, label=lab)
-    ax.set_xlabel("e_phi [deg]"), ax.set_ylabel("measured roll rate [deg/s]"), ax.grid(alpha=0.3)
-    ax.legend(markerscale=6, fontsize=8)
-    ax.set_title("Fig. 8: phase portrait, agent 0 roll, under noise")
+        k = (mode == m) & late
+        ax.plot(np.degrees(e[k, 0]), np.degrees(de[k]), ".", ms=1.5, color=col, label=lab)
+    ax.set_xlabel("e_phi [deg]")
+    ax.set_ylabel("de_phi/dt = measured roll rate - reference rate [deg/s]", fontsize=8)
+    ax.grid(alpha=0.3), ax.legend(markerscale=6, fontsize=8)
+    ax.set_title(f"Fig. 8: phase portrait, agent 0 roll, hybrid, after t = {t_noise:g} s",
+                 fontsize=9)
     f["fig8"] = _save(fig, folder / "fig08_phase_portrait.png")
     tr3 = runs["noise_mpc"]["trace"]
     c = sc2["controller"]
@@ -138,23 +147,6 @@ def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
                  "(triangles: switches to TUBE ^ / MPC v)", fontsize=9)
     _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
-    keys = ("noise_mpc", "noise", "noise_exact", "noise_dwell_exit", "noise_tube",
-            "noise_pid_att")
-    labels = ("MPC only", "hybrid", "exact\nswitching", "dwell on\nTUBE->MPC", "tube only",
-              "attitude PID\n(matched)")
-    fig, axs = P.subplots(1, 3, figsize=(12, 3.8))
-    for ax, q, ylab in zip(axs, ("att", "tau", "dtau"),
-                           ("RMS attitude error after onset [rad]", "RMS torque [N m]",
-                            "RMS torque rate [N m/s]")):
-        st = [_ci(runs[k]["seeds"][q]) for k in keys]
-        ax.bar(range(len(keys)), [x_["mean"] for x_ in st],
-               color=[f"C{i}" for i in range(len(keys))])
-        _errorbars(ax, range(len(keys)), st, fmt="none", ecolor="k")
-        ax.set_xticks(range(len(keys)), labels, fontsize=7), ax.set_ylabel(ylab, fontsize=8)
-        ax.grid(alpha=0.3, axis="y")
-    axs[1].set_title(f"Fig. 10: error and effort under noise, mean and 95 % CI over "
-                     f"{len(SEEDS)} seeds", fontsize=9)
-    f["fig10"] = _save(fig, folder / "fig10_error_reduction.png")
     fig, ax = P.subplots(figsize=(8, 3.5))
     for k in ("noise", "noise_pid_att", "noise_pid"):
         trx = runs[k]["trace"]
@@ -164,7 +156,6 @@ def _figures(folder: Path, runs: dict, sweep: dict, envelope: dict) -> dict:
     ax.set_xlabel("t [s]"), ax.set_ylabel("leader position error [m]"), ax.grid(alpha=0.3)
     ax.legend(fontsize=8), ax.set_title("Fig. 11: hybrid against PID under disturbance (seed 1)")
     f["fig11"] = _save(fig, folder / "fig11_hybrid_vs_pid.png")
-    f["fig12"] = _tradeoff_figure(P, folder, runs, sweep)
     f["fig13"] = _envelope_figure(P, folder, envelope)
     f["fig14"] = _maneuver_figure(P, folder, runs["maneuver"])
     f["fig15"] = _distance_figure(P, folder, runs)
@@ -215,38 +206,6 @@ def _distance_figure(P, folder: Path, runs: dict) -> Path:
     return _save(fig, folder / "fig15_distances.png")
 
 
-def _tradeoff_figure(P, folder: Path, runs: dict, sweep: dict) -> Path:
-    eps = np.array(list(sweep))
-    fig, axs = P.subplots(1, 3, figsize=(13, 4))
-    for ax, q, ylab in ((axs[0], "att", "RMS attitude error after onset [rad]"),
-                        (axs[1], "dtau", "RMS torque rate [N m/s]")):
-        _errorbars(ax, eps, [_ci(v[q]) for v in sweep.values()], fmt="o-", color="C1",
-                   label="hybrid")
-        for k, col in (("noise_mpc", "C0"), ("noise_tube", "C3")):
-            st = _ci(runs[k]["seeds"][q])
-            ax.axhline(st["mean"], color=col, lw=1, label=runs[k]["label"])
-            ax.axhspan(st["low"], st["high"], color=col, alpha=0.2)
-        ax.set_xscale("log"), ax.minorticks_off()
-        ax.set_xticks(eps, [f"{e:g}" for e in eps], rotation=45, fontsize=7)
-        ax.set_xlabel("eps [rad]"), ax.set_ylabel(ylab, fontsize=8)
-        ax.grid(alpha=0.3), ax.legend(fontsize=7)
-    ax = axs[2]
-    pts = [(_ci(v["dtau"])["mean"], _ci(v["att"])["mean"]) for v in sweep.values()]
-    ax.plot(*zip(*pts), "o-", color="C1", label="hybrid, eps swept")
-    for (xv, yv), e in zip(pts, eps):
-        ax.annotate(f"{e:g}", (xv, yv), fontsize=6, xytext=(3, 3), textcoords="offset points")
-    for k, col, mk in (("noise_mpc", "C0", "s"), ("noise_tube", "C3", "D"),
-                       ("noise_exact", "C2", "^"), ("noise_dwell_exit", "C4", "v")):
-        ax.plot(_ci(runs[k]["seeds"]["dtau"])["mean"], _ci(runs[k]["seeds"]["att"])["mean"], mk,
-                color=col, ms=8, label=runs[k]["label"])
-    ax.set_xlabel("RMS torque rate [N m/s] (effort)"), ax.set_ylabel("RMS attitude error [rad]")
-    ax.grid(alpha=0.3), ax.legend(fontsize=7)
-    axs[1].set_title(f"Fig. 12: the eps sweep, paper-noise, mean and 95 % CI over {len(SEEDS)} "
-                     "seeds", fontsize=9)
-    axs[2].set_title("trade-off: error against effort", fontsize=9)
-    return _save(fig, folder / "fig12_eps_tradeoff.png")
-
-
 def _envelope_figure(P, folder: Path, env: dict) -> Path:
     fig, ax = P.subplots(figsize=(8, 4.5))
     seen = set()
@@ -292,3 +251,86 @@ def _maneuver_figure(P, folder: Path, run: dict) -> Path:
     axs[0].set_title(f"Fig. 14: paper-maneuver, hybrid, agent {agent}: commanded torque and "
                      f"its rate against the bounds (seed 1)", fontsize=9)
     return _save(fig, folder / "fig14_maneuver_bounds.png")
+
+
+#: Colour and marker per architecture on the frontier figures.
+STYLE = {"mpc": ("C0", "s"), "tube": ("C3", "D"), "hybrid": ("C1", "o"), "pd": ("C2", "^"),
+         "pid_att": ("C4", "v"), "pid": ("C5", "P"), "lqr": ("C7", "X"),
+         "sw_constraint": ("C8", "<"), "sw_disturbance": ("C9", ">"), "sw_random": ("k", "*")}
+
+
+def _draw_front(ax, pts, key, label, bold=False) -> None:
+    """All tunings of an architecture (markers) and its frontier (line) with the 95 %
+    band of the error along it."""
+    from .frontier import pareto
+
+    if not pts:
+        return
+    col, mk = STYLE[key]
+    ax.plot([p["x"] for p in pts], [p["y"] for p in pts], mk, color=col, ms=4, alpha=0.45,
+            mec="none")
+    fr = pareto(pts)
+    xs = [p["x"] for p in fr]
+    ax.plot(xs, [p["y"] for p in fr], "-", marker=mk, color=col, lw=2.2 if bold else 1.2,
+            ms=5, label=label)
+    lo = [p["y_ci"][0] if np.isfinite(p["y_ci"][0]) else p["y"] for p in fr]
+    hi = [p["y_ci"][1] if np.isfinite(p["y_ci"][1]) else p["y"] for p in fr]
+    if len(fr) > 1:
+        ax.fill_between(xs, lo, hi, color=col, alpha=0.18, lw=0)
+    else:
+        ax.errorbar(xs, [fr[0]["y"]], yerr=[[fr[0]["y"] - lo[0]], [hi[0] - fr[0]["y"]]],
+                    color=col, capsize=2, lw=1)
+
+
+def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
+    """One regime's frontiers: attitude error against RMS torque rate and against RMS
+    torque, position error against torque rate, every fixed architecture and the hybrid
+    with their bands; and the switching laws against the best fixed controller's
+    frontier, the random time share and the time-sharing curve of MPC and tube."""
+    from . import plan
+    from .frontier import pareto, points, time_share
+
+    scen, title = plan.REGIMES[regime]
+    fig, axs = P.subplots(2, 2, figsize=(13, 10))
+    panels = ((axs[0, 0], "dtau", "att", "RMS torque rate [N m/s]",
+               "RMS attitude error after onset [rad]"),
+              (axs[0, 1], "tau", "att", "RMS torque [N m]", "RMS attitude error after onset [rad]"),
+              (axs[1, 0], "dtau", "pos", "RMS torque rate [N m/s]",
+               "RMS position error after onset [m]"))
+    for ax, x, y, xl, yl in panels:
+        for k in [*plan.FIXED, "hybrid"]:
+            _draw_front(ax, points(rows, scen, k, x, y), k, plan.arch(k).label, k == "hybrid")
+        if (x, y) == ("dtau", "att"):  # the retuned MPCs, named
+            for p in points(rows, scen, "mpc", x, y):
+                ax.annotate(p["tuning"].split(",")[0].replace("q_angle=", "q "), (p["x"], p["y"]),
+                            fontsize=6, xytext=(3, -9), textcoords="offset points", color="C0")
+        ax.set_xscale("log"), ax.set_yscale("log")
+        ax.set_xlabel(xl), ax.set_ylabel(yl), ax.grid(alpha=0.3, which="both")
+    axs[0, 0].legend(fontsize=7, loc="upper right")
+    ax = axs[1, 1]
+    fixed = pareto([p for k in plan.FIXED for p in points(rows, scen, k)])
+    ax.plot([p["x"] for p in fixed], [p["y"] for p in fixed], "-", color="0.2", lw=2.5,
+            alpha=0.5, label="best fixed controller (all fixed tunings)")
+    for k in ("hybrid", "sw_constraint", "sw_disturbance", "sw_random"):
+        _draw_front(ax, points(rows, scen, k), k, plan.arch(k).label, k == "hybrid")
+    ends = [[p for p in points(rows, scen, k) if p["tuning"] == t]
+            for k, t in (("mpc", "q_angle=1000, q_rate=10"), ("tube", "lqr_q_angle=2000"))]
+    if all(ends):
+        a, b = ends[0][0], ends[1][0]
+        c = time_share((a["x"], a["y"]), (b["x"], b["y"]), np.linspace(0, 1, 41))
+        ax.plot(c[:, 0], c[:, 1], "--", color="C6", lw=1.3,
+                label="time sharing MPC / tube (scenario tunings)")
+        ax.plot([a["x"], b["x"]], [a["y"], b["y"]], ":", color="C6", lw=1,
+                label="straight chord (not a mixture)")
+    null = [r for r in rows if r["run"] == f"null_{regime}"]
+    if null:
+        ax.plot(np.mean([r["dtau"] for r in null]), np.mean([r["att"] for r in null]), "*",
+                color="r", ms=12, label=f"random at the hybrid's share ({null[0]['tuning']})")
+    ax.set_xscale("log"), ax.set_yscale("log"), ax.grid(alpha=0.3, which="both")
+    ax.set_xlabel("RMS torque rate [N m/s]"), ax.set_ylabel("RMS attitude error after onset [rad]")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title("switching laws against the best fixed controller", fontsize=9)
+    n = max((p["n"] for p in fixed), default=0)
+    fig.suptitle(f"Frontiers {title}: mean over {n} paired seeds, band = 95 % CI of the error",
+                 fontsize=10)
+    return _save(fig, folder / f"frontier_{regime}.png")

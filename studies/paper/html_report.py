@@ -7,7 +7,7 @@ import base64
 import html
 from pathlib import Path
 
-__all__ = ["data_uri", "table", "write_page"]
+__all__ = ["data_uri", "figure", "table", "write_page"]
 
 _MIME = {".png": "image/png", ".gif": "image/gif", ".jpg": "image/jpeg", ".svg": "image/svg+xml"}
 
@@ -46,14 +46,16 @@ def table(header: list[str], rows: list[list]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def _figure(path: Path, caption: str) -> str:
+def figure(path: Path, caption: str) -> str:
+    """An embedded image with its caption."""
     alt = html.escape(caption)
     return (f'<figure><img src="{data_uri(path)}" alt="{alt}"><figcaption>{alt}</figcaption>'
             f"</figure>")
 
 
 def write_page(path: str | Path, title: str, intro: str, claims: list[dict], root: Path,
-               sections: list[tuple[str, str]], animation: tuple[Path, str] | None = None) -> Path:
+               sections: list[tuple[str, str]], animation: tuple[Path, str] | None = None,
+               lead: list[tuple[str, str]] = ()) -> Path:
     """Write the page.
 
     Parameters
@@ -65,17 +67,20 @@ def write_page(path: str | Path, title: str, intro: str, claims: list[dict], roo
     root : folder the figure paths are relative to
     sections : (heading, HTML body) pairs after the claims, e.g. from :func:`table`
     animation : (image file, caption) shown after the introduction
+    lead : (heading, HTML body) pairs before the claims (the results they derive from)
     """
     head = (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
             f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>")
     parts = [head, f"<h1>{html.escape(title)}</h1><p>{html.escape(intro)}</p>"]
     if animation is not None:
-        parts.append(f"<div class='anim'>{_figure(*animation)}</div>")
+        parts.append(f"<div class='anim'>{figure(*animation)}</div>")
+    for heading, body in lead:
+        parts.append(f"<h2>{html.escape(heading)}</h2>{body}")
     parts.append("<h2>Claims</h2>")
     for c in claims:
         verdict = "<span class='holds'>holds</span>" if c["holds"] else \
             "<span class='fails'>does not hold</span>"
-        figs = "".join(_figure(root / p, f"{c['id']}: {Path(p).name}") for p in c["figures"])
+        figs = "".join(figure(root / p, f"{c['id']}: {Path(p).name}") for p in c["figures"])
         parts.append(f"<div class='claim' id='{html.escape(c['id'])}'><div>"
                      f"<b>{html.escape(c['id'])}</b> {html.escape(c['statement'])}<p>{verdict}</p>"
                      f"<p class='measured'>{html.escape(c['measured'])}</p></div>"

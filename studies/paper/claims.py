@@ -1,0 +1,284 @@
+"""The paper's claims C1-C8 as a data table, evaluated from the per-run table alone.
+
+:data:`CLAIMS` holds per claim its statement, what is measured, the threshold and its
+reason, the scope and the figures; :func:`evaluate` turns the rows of ``runs.csv``
+(or ``runs.parquet``) into ``claims.json``'s entries, and :func:`frontier_tables` and
+:func:`switching_table` give the dominance verdicts and the switching-law table the
+verdicts of C5 and C7 follow from. Nothing here runs a simulation or draws a figure.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import plan
+from .frontier import beats_envelope, dominance, paired, pareto, points, verdict
+from .stats import _ci
+
+__all__ = ["CLAIMS", "evaluate", "frontier_tables", "switching_table"]
+
+
+def _sel(rows, **match) -> list[dict]:
+    return [r for r in rows if all(r[k] == v for k, v in match.items())]
+
+
+def _stat(values) -> dict:
+    """Mean and 95 % CI; one value (a deterministic run) has no interval (NaN)."""
+    v = [float(x) for x in values]
+    if not v:
+        return {"mean": math.nan, "low": math.nan, "high": math.nan, "n": 0}
+    return _ci(v)
+
+
+def _fmt(st: dict, d: str = ".3g") -> str:
+    if st["n"] <= 1 or not math.isfinite(st["low"]):
+        return f"{st['mean']:{d}} (n = {st['n']}, deterministic: no interval)"
+    return f"{st['mean']:{d}} (95 % CI {st['low']:{d}} .. {st['high']:{d}}, n = {st['n']})"
+
+
+def _front(rows, scenario, arch, x="dtau", y="att"):
+    return pareto(points(rows, scenario, arch, x, y))
+
+
+# ------------------------------------------------------------------------ the claims
+
+def _c1(rows):
+    st = _stat(r["pos_all"] for r in _sel(rows, run="nominal"))
+    return st, st["mean"] < 0.1, f"mean RMS slot error {_fmt(st, '.4f')} m"
+
+
+def _c2(rows):
+    st = _stat(r["late_att_max"] for r in _sel(rows, run="nominal"))
+    return st, st["mean"] < 1e-3, f"max abs(e_Theta) over the last 10 s {_fmt(st)} rad"
+
+
+_C3_RUNS = ("bounds", "bounds_tube", "maneuver", "maneuver_tube", "noise", "noise_tube",
+            "fault")
+
+
+def _c3(rows):
+    det = [r for r in rows if r["run"] in _C3_RUNS + ("bounds_mpc", "maneuver_mpc",
+                                                       "noise_mpc")]
+    viol = int(sum(r["violations"] for r in det))
+    by_run = {}
+    for r in det:
+        by_run.setdefault(r["run"], []).append(r)
+    per_seed = {}
+    for r in (r for r in det if r["run"] in _C3_RUNS):
+        per_seed[r["seed"]] = per_seed.get(r["seed"], 0) + r["projections_inside_w"]
+    st = _stat(per_seed.values())
+    parts = [f"{k}: {int(sum(x['projected'] for x in v))} projections "
+             f"({int(sum(x['projections_inside_w'] for x in v))} with the realised w inside W"
+             f" over the second before; w outside W in "
+             f"{100 * np.nanmean([x['w_outside_share'] for x in v]):.1f} % of agent-steps), "
+             f"{int(sum(x['fallbacks'] for x in v))} fallbacks (each clips its shifted plan), "
+             f"QP share {100 * np.mean([x['qp_share'] for x in v]):.1f} %, command on a bound in "
+             f"{100 * np.mean([x['active_share'] for x in v]):.2f} % of agent-steps"
+             for k, v in by_run.items()]
+    text = (f"applied (post-clip) bound violations: {viol} in all runs (every controller "
+            f"clips or projects before the plant, so this cannot fail); the test that can "
+            f"fail is the tube's guarantee: projections with the disturbance inside W per "
+            f"seed {_fmt(st)}. Pre-clip activity per run, summed over seeds: "
+            + "; ".join(parts))
+    return st, viol == 0 and st["mean"] == 0, text
+
+
+def _c4(rows):
+    det = [r for r in rows if r["source"] == "detail" and r["arch"] != "nmpc"
+           and not math.isnan(r["fb_solver"])]
+    solver = [r for r in det if r["fb_solver"] > 0]
+    per_seed: dict[int, float] = {}
+    for r in det:
+        per_seed[r["seed"]] = per_seed.get(r["seed"], 0) + r["fb_solver"]
+    st = _stat(per_seed.values())
+    causes = []
+    by_run: dict[str, list] = {}
+    for r in det:
+        by_run.setdefault(r["run"], []).append(r)
+    for k, v in by_run.items():
+        n = [int(sum(x[c] for x in v)) for c in ("fb_solver", "fb_infeasible", "fb_after_loss")]
+        if sum(n):
+            t0 = np.nanmin([x["first_fallback_t"] for x in v])
+            t1 = np.nanmax([x["last_fallback_t"] for x in v])
+            lost = np.nanmin([x["lost_at"] for x in v]) if any(
+                math.isfinite(x["lost_at"]) for x in v) else math.nan
+            causes.append(f"{k} ({v[0]['n_seeds']} seed{'s' if len(v) > 1 else ''}): "
+                          f"{n[0]} solver failures, {n[1]} infeasible tightened problems, "
+                          f"{n[2]} after loss of control, at t = {t0:.4g}..{t1:.4g} s"
+                          + (f" (control lost at {lost:.4g} s)" if math.isfinite(lost) else ""))
+    fixed = _sel(rows, run="nmpc", tuning="alpha=0.2 (paper)")
+    arm = _sel(rows, run="nmpc", tuning="Armijo line search")
+    factor = fixed[0]["conv_factor"] if fixed else math.nan
+    ok_arm = bool(arm) and arm[0]["armijo_share"] == 1.0
+    text = (f"solver failures on a feasible problem per seed {_fmt(st)} "
+            f"({len(solver)} runs with any); by cause: "
+            + ("; ".join(causes) or "no fallback in any detail run")
+            + f". Fig. 4: the paper's fixed step alpha = 0.2 converges linearly, measured "
+              f"factor {factor:.3f} per iteration (cost decrease ratio; quadratic would drive "
+              f"it to 0), not quadratically as the paper says; the Armijo search meets its "
+              f"condition in {100 * arm[0]['armijo_share']:.0f} % of the closed-loop steps "
+              f"with {arm[0]['iterations']:.2f} iterations per step" if arm else "")
+    return st, st["mean"] == 0 and ok_arm and factor < 0.1, text
+
+
+def _c5(rows):
+    out, holds_a, first = [], False, None
+    for reg, (scen, _) in plan.REGIMES.items():
+        v = verdict("the hybrid", _front(rows, scen, "hybrid"), "MPC", _front(rows, scen, "mpc"))
+        worst = max(v["a_over_b"]["compared"], key=lambda c: c["diff"]["mean"], default=None)
+        if reg == "a":
+            holds_a = v["a_over_b"]["dominates"]
+            first = worst["diff"] if worst else _stat([])
+        extra = (f"; least favourable compared MPC point {worst['b']}: hybrid {worst['a']} - "
+                 f"MPC = {_fmt(worst['diff'], '.3g')} rad" if worst else "")
+        out.append(f"({reg}) {scen}: {v['text']}{extra}")
+    text = ("frontiers of RMS attitude error after the onset against RMS torque rate, over "
+            "each architecture's tunings, paired seeds: " + "; ".join(out))
+    return first, holds_a, text
+
+
+def _c6(rows):
+    st = _stat(r["formation"] for r in _sel(rows, run="noise"))
+    return st, st["high"] < 0.2 if st["n"] > 1 else st["mean"] < 0.2, \
+        f"formation RMS error {_fmt(st)} m (hybrid, paper-noise)"
+
+
+def _c7(rows):
+    scen = plan.REGIMES["a"][0]
+    hyb = _front(rows, scen, "hybrid", y="pos")
+    parts, ok = [], True
+    for k in ("pd", "pid_att", "pid"):
+        v = verdict("the hybrid", hyb, plan.arch(k).label, _front(rows, scen, k, y="pos"),
+                    y="pos")
+        ok &= v["a_over_b"]["dominates"]
+        parts.append(v["text"])
+    a = _sel(rows, run="noise")
+    b = _sel(rows, run="noise_pid_att")
+    d = paired({"by_seed": {r["seed"]: r for r in b}}, {"by_seed": {r["seed"]: r for r in a}},
+               "pos")
+    text = ("position-error frontiers (RMS after the onset against RMS torque rate, "
+            "paper-noise, paired seeds): " + "; ".join(parts)
+            + f". At the scenario's tunings, attitude PID (tube-matched, rate D) - hybrid = "
+              f"{_fmt(d, '.4f')} m")
+    return d, ok, text
+
+
+def _c8(rows):
+    cv = [r["cv"] for r in _sel(rows, run="noise")] + [r["cv"] for r in
+                                                        _sel(rows, run="nominal")]
+    st = _stat(cv)
+    return st, max(cv, default=math.inf) < 0.05, \
+        f"max coefficient of variation of the neighbour distances {_fmt(st, '.4f')} " \
+        f"(largest {max(cv, default=math.nan):.4f})"
+
+
+#: The claims: id, statement, evaluator, quantity, scope, threshold and its reason, figures.
+CLAIMS = (
+    ("C1", "nominal tracking: each agent tracks its slot on the circle", _c1,
+     "RMS slot error, mean over agents [m]", "paper-nominal (no noise: one run, n = 1)", 0.1,
+     "the paper shows the slots tracked without visible error at the 1.4-2 m spacing; 0.1 m "
+     "is 5-7 % of it", ("fig01_nominal_tracking.png", "fig05_formation_nominal.png")),
+    ("C2", "the attitude error converges (nominal)", _c2,
+     "max abs(e_Theta) over the last 10 s [rad]", "paper-nominal (n = 1)", 1e-3,
+     "the paper: the attitude error converges to zero (Fig. 2); 1e-3 rad is below what its "
+     "figure resolves", ("fig02_attitude_error.png",)),
+    ("C3", "inputs never leave the hard bounds on tau and d tau, also where the bounds bind",
+     _c3, "tube projections with the realised disturbance inside W, per seed",
+     "paper-bounds, paper-maneuver, paper-noise (hybrid, MPC, tube), paper-fault; "
+     "scenario tunings", 0,
+     "the MPC's constraints and the tube's invariance guarantee the bounds; applied "
+     "violations cannot occur (every controller clips), so the test is the guarantee: a "
+     "projection while w stayed inside W is its failure",
+     ("fig03_control_bounds.png", "fig14_maneuver_bounds.png")),
+    ("C4", "the optimiser converges at every step, quadratically (Gauss-Newton, the paper)",
+     _c4, "QP solver failures on feasible problems per seed, before any loss of control",
+     "the detail runs (scenario tunings); Fig. 4 on the attitude error model (n = 1)", 0,
+     "a fallback on a feasible problem is the optimiser's failure; an infeasible tightened "
+     "problem is the tube's design limit and a fallback after loss of control is no test; "
+     "'quadratic' needs a convergence factor near 0 (< 0.1)", ("fig04_optimiser.png",)),
+    ("C5", "under noise the hybrid lowers the attitude error below the primary MPC's", _c5,
+     "paired difference hybrid - MPC of the RMS attitude error at the compared MPC frontier "
+     "point least favourable to the hybrid (paper-noise) [rad]",
+     "regimes (a) paper-noise (the verdict), (b) paper-bounds, (c) paper-bursts; every tuning "
+     "of each grid", 0,
+     "'A is better than B' means A's frontier dominates B's over the common effort range, "
+     "paired-seed 95 % intervals below 0",
+     ("frontier_a.png", "frontier_b.png", "frontier_c.png", "fig06_noise_attitude_error.png",
+      "fig09_mpc_vs_hybrid.png")),
+    ("C6", "formation tracking under noise holds", _c6, "formation RMS error [m]",
+     "paper-noise, hybrid at the scenario's tuning", 0.2,
+     "the paper keeps the formation under noise (Fig. 7); 0.2 m is 10-14 % of the spacing",
+     ("fig07_formation_noise.png", "fig08_phase_portrait.png")),
+    ("C7", "the hybrid controller tracks better than PID under disturbance", _c7,
+     "paired difference attitude PID (tube-matched) - hybrid of the RMS position error at the "
+     "scenario tunings [m]", "paper-noise; the PD on the error, the attitude PID and the PID "
+     "cascade, every tuning of their grids", 0,
+     "better = the hybrid's position-error frontier dominates each PID family's over the "
+     "common effort range, paired seeds", ("frontier_a.png", "fig11_hybrid_vs_pid.png")),
+    ("C8", "inter-agent distances stay nearly uniform", _c8,
+     "max CV of the neighbour distances", "paper-nominal (n = 1) and paper-noise (n seeds)",
+     0.05, "the paper: the distances stay nearly uniform; 5 % of the spacing",
+     ("fig15_distances.png",)),
+)
+
+
+def evaluate(rows: list[dict]) -> list[dict]:
+    """``claims.json``'s entries from the per-run table's rows alone."""
+    out = []
+    for cid, statement, fn, quantity, scope, thr, reason, figs in CLAIMS:
+        st, holds, measured = fn(rows)
+        out.append({"id": cid, "statement": statement, "holds": bool(holds),
+                    "measured": measured, "quantity": quantity, "mean": _num(st["mean"]),
+                    "ci95": [_num(st["low"]), _num(st["high"])], "n_seeds": int(st["n"]),
+                    "scope": scope, "threshold": {"value": thr, "reason": reason},
+                    "figures": [f"figures/{f}" for f in figs]})
+    return out
+
+
+def _num(v) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+# ------------------------------------------------------------------- the result tables
+
+def frontier_tables(rows: list[dict]) -> dict:
+    """Per regime: every fixed architecture's and the hybrid's frontier (attitude error
+    against RMS torque rate) and the verdict of the hybrid against each architecture."""
+    out = {}
+    for reg, (scen, _) in plan.REGIMES.items():
+        fronts = {a.key: _front(rows, scen, a.key) for a in plan.ARCHS}
+        pairs = [verdict("the hybrid", fronts["hybrid"], plan.arch(k).label, fronts[k])
+                 for k in plan.FIXED]
+        out[reg] = {"scenario": scen, "fronts": fronts, "verdicts": pairs}
+    return out
+
+
+def switching_table(rows: list[dict]) -> list[dict]:
+    """Per regime and switching law: does its frontier beat the best fixed controller's
+    anywhere (a point better than every fixed tuning of no more effort, paired), and does
+    it dominate the random time share (the null)?"""
+    out = []
+    for reg, (scen, _) in plan.REGIMES.items():
+        fixed = pareto([p for k in plan.FIXED for p in points(rows, scen, k)])
+        null = _front(rows, scen, "sw_random")
+        for k in ("hybrid", "sw_constraint", "sw_disturbance", "sw_random"):
+            front = _front(rows, scen, k)
+            beat = beats_envelope(front, fixed)
+            vs_null = dominance(null, front) if k != "sw_random" else None
+            out.append({"regime": reg, "scenario": scen, "law": plan.arch(k).label,
+                        "points": len(front), "beats_fixed": beat,
+                        "null_dominates": None if vs_null is None else vs_null["dominates"],
+                        "dominates_null": None if k == "sw_random" else
+                        dominance(front, null)["dominates"]})
+        null_at = _sel(rows, run=f"null_{reg}")
+        if null_at:
+            hyb = [r for r in rows if r["scenario"] == scen and r["arch"] == "hybrid"
+                   and r["tuning"] == "eps=0.0007"]
+            a = {"by_seed": {r["seed"]: r for r in hyb}}
+            b = {"by_seed": {r["seed"]: r for r in null_at}}
+            out.append({"regime": reg, "scenario": scen, "law": "hybrid vs random at its share",
+                        "share": null_at[0]["tuning"], "att": paired(a, b, "att"),
+                        "dtau": paired(a, b, "dtau")})
+    return out

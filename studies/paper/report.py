@@ -1,0 +1,163 @@
+"""The study's report: ``REPORT.md`` and ``report.html``, led by the frontier figures,
+the dominance verdicts and the switching-law table; then each claim's verdict derived
+from them; then the fallback log, the fault envelope and the runs. Rendering only: every
+number comes from the per-run table (through :mod:`studies.paper.claims`) or the
+fault envelope."""
+
+from __future__ import annotations
+
+import html
+import math
+from pathlib import Path
+
+from . import plan
+from .html_report import figure, table, write_page
+
+__all__ = ["dominance_rows", "switching_rows", "write_reports"]
+
+
+def _d(st: dict, scale: float = 1.0, digits: str = ".3g") -> str:
+    if not st or st.get("n", 0) == 0 or not math.isfinite(st["mean"]):
+        return "-"
+    if st["n"] == 1 or not math.isfinite(st["low"]):
+        return f"{scale * st['mean']:{digits}} (n = 1)"
+    return (f"{scale * st['mean']:{digits}} [{scale * st['low']:{digits}}, "
+            f"{scale * st['high']:{digits}}]")
+
+
+def dominance_rows(tables: dict) -> tuple[list[str], list[list[str]]]:
+    """One row per regime and pair: the verdict, the common effort range and the paired
+    differences (hybrid - other at the compared points, 95 % CI)."""
+    rows = []
+    for reg, t in tables.items():
+        for v in t["verdicts"]:
+            rng = v["a_over_b"]["range"]
+            comp = "; ".join(f"{c['b']}: {c['a']} {_d(c['diff'], 1e3)}"
+                             for c in v["a_over_b"]["compared"]) or "-"
+            back = "; ".join(f"{c['b']}: {c['a']} {_d(c['diff'], 1e3)}"
+                             for c in v["b_over_a"]["compared"]) or "-"
+            rows.append([reg, v["b"], v["text"],
+                         "-" if rng is None else f"{rng[0]:.3g} .. {rng[1]:.3g}", comp, back])
+    return (["regime", "against", "verdict (frontiers, attitude error vs RMS torque rate)",
+             "common effort range [N m/s]",
+             "hybrid point of no more effort vs each of its frontier points: hybrid - other "
+             "[mrad], 95 % CI", "its points vs the hybrid's: other - hybrid [mrad]"], rows)
+
+
+def switching_rows(table_: list[dict]) -> tuple[list[str], list[list[str]]]:
+    rows = []
+    for s in table_:
+        if "share" in s:
+            rows.append([s["regime"], s["law"], s["share"], "-", "-",
+                         f"att {_d(s['att'], 1e3)} mrad, torque rate {_d(s['dtau'])} N m/s"])
+            continue
+        beat = "; ".join(f"{b['tuning']} beats {b['rival']} by {_d(b['diff'], -1e3)} mrad"
+                         for b in s["beats_fixed"])
+        rows.append([s["regime"], s["law"], str(s["points"]),
+                     f"yes: {beat}" if beat else "no",
+                     "-" if s["dominates_null"] is None else
+                     ("dominates the null" if s["dominates_null"] else
+                      "the null dominates it" if s["null_dominates"] else "neither dominates"),
+                     "-"])
+    return (["regime", "switching law", "frontier points / share", "beats the best fixed "
+             "controller (a point better than every fixed tuning of no more effort, paired)",
+             "against the random time share (the null), frontiers", "paired difference "
+             "hybrid - random at the hybrid's share"], rows)
+
+
+def _events_rows(events: list[dict]) -> tuple[list[str], list[list[str]]]:
+    groups: dict[tuple, list] = {}
+    for e in events:
+        if e["cause"] != "clip":
+            groups.setdefault((e["run"], e["cause"]), []).append(e)
+    rows = [[run, cause, str(len(v)), str(len({e["seed"] for e in v})),
+             f"{min(e['t'] for e in v):.4g} .. {max(e['t'] for e in v):.4g}",
+             ", ".join(sorted({str(e["agent"]) for e in v})),
+             ", ".join(sorted({e["block"] for e in v}))]
+            for (run, cause), v in sorted(groups.items())]
+    return ["run", "cause", "events", "seeds", "t [s]", "agents", "block"], rows
+
+
+def _envelope_rows(env: dict) -> tuple[list[str], list[list[str]]]:
+    rows = [[c["label"], "-" if c["eta_survived"] is None else f"{c['eta_survived']:g}",
+             ", ".join(f"{r['eta']:g}: " + ("ok" if r["status"] != "lost-control" else
+                                            f"lost at {r['lost_at_s']:.4g} s ({r['reason']})")
+                       for r in c["runs"])] for c in env["controllers"]]
+    return ["controller", "smallest eta survived", "runs"], rows
+
+
+def _md_table(header, rows) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|---" * len(header) + "|",
+            *("| " + " | ".join(str(c).replace("|", "/") for c in r) + " |" for r in rows)]
+
+
+_METHOD = [
+    "'A is better than B' means: A's frontier (tracking error against effort over A's "
+    "tuning knobs) dominates B's over the effort range where both exist - every B frontier "
+    "point there has an A tuning of no more mean effort with a lower error, the paired-seed "
+    "95 % interval of the difference below 0. Seeds are paired: seed s gives agent i the "
+    "noise stream 1000 s + i whatever the controller.",
+    "Each architecture is swept over its tuning knobs on the grids of studies/paper/plan.py "
+    "(their reasons are written there); the scenario's own tuning is one point of each grid.",
+    "Deterministic runs (paper-nominal, paper-fault) are run once and reported as n = 1 "
+    "without an interval.",
+    "runs.csv / runs.parquet hold one row per run (scenario, controller, tuning, seed, every "
+    "metric); claims.json recomputes from them alone (tests/test_study_claims.py checks it). "
+    "events.csv lists every fallback, projection and clip of the detail runs with time, "
+    "agent, block and cause.",
+    "The Gauss-Newton NMPC is measured on the single-agent attitude error model only (Fig. 4,"
+    " n = 1, deterministic): its Python solve costs milliseconds per agent-step, so it is "
+    "not on the formation frontiers (0 seeds there).",
+    "Regime (b): inside W a disturbance needs at most the tube's input margin, and the "
+    "margin is below the bound, so the hard bounds themselves bind only in transients; "
+    "what binds is the tube's tightened set. W covers the exogenous noise and gust, not the "
+    "reference's acceleration nor the gyroscopic terms, which the realised w (from the "
+    "trace) also contains: its share outside W is reported per run in C3.",
+]
+
+
+def _intro(seeds: int, quick: bool) -> str:
+    q = " (--quick: fewer seeds and grid points)" if quick else ""
+    return (f"Frontiers of every architecture over its tuning grid in three regimes, "
+            f"{seeds} paired seeds per tuning{q}, each seed one independent copy of the "
+            f"paper's 4-agent formation; the claims "
+            f"C1-C8 derived from them and from the detail runs, as they came out.")
+
+
+def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[dict],
+                  events: list[dict], env: dict, fault_note: str, seeds: int, quick: bool,
+                  animation: tuple[Path, str] | None) -> None:
+    """``REPORT.md`` and ``report.html`` into ``out``."""
+    dom, sw = dominance_rows(tables), switching_rows(switching)
+    ev, en = _events_rows(events), _envelope_rows(env)
+    lines = ["# The paper study: frontiers, switching laws, claims", "", _intro(seeds, quick),
+             "", "## Frontiers", ""]
+    lines += [f"![{plan.REGIMES[r][1]}](figures/frontier_{r}.png)" for r in tables]
+    lines += ["", "## Dominance verdicts (the hybrid against every fixed architecture)", "",
+              *_md_table(*dom), "", "## Switching laws", "", *_md_table(*sw), "",
+              "## Claims", "", "| claim | holds | measured | scope | figures |",
+              "|---|---|---|---|---|"]
+    for c in claims:
+        figs = ", ".join(f"[{Path(p).name}]({p})" for p in c["figures"])
+        cells = [f"**{c['id']}** {c['statement']}", "yes" if c["holds"] else "**no**",
+                 c["measured"], c["scope"], figs]
+        lines.append("| " + " | ".join(x.replace("|", "/") for x in cells) + " |")
+    lines += ["", "## Fallbacks, projections by cause (detail runs)", "", *_md_table(*ev), "",
+              f"## Fault envelope (analytic trim limit eta = {env['eta_limit']:.4f}, "
+              f"{env['binding']} bound)", "", *_md_table(*en), "", "## Method", "",
+              *(f"- {m}" for m in _METHOD), f"- {fault_note}", ""]
+    lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"]
+              if not Path(p).name.startswith("frontier")]
+    (out / "REPORT.md").write_text("\n".join(lines) + "\n")
+    lead = [("Frontiers", "".join(figure(out / "figures" / f"frontier_{r}.png",
+                                         f"frontiers {plan.REGIMES[r][1]}") for r in tables)),
+            ("Dominance verdicts (the hybrid against every fixed architecture)", table(*dom)),
+            ("Switching laws", table(*sw))]
+    notes = "".join(f"<li>{html.escape(n)}</li>" for n in (*_METHOD, fault_note))
+    write_page(out / "report.html", "The paper study: frontiers, switching laws, claims",
+               _intro(seeds, quick),
+               [{**c, "figures": [p for p in c["figures"]
+                                  if not Path(p).name.startswith("frontier")]} for c in claims],
+               out, [("Fallbacks, projections by cause (detail runs)", table(*ev)),
+                     (f"Fault envelope (analytic trim limit eta = {env['eta_limit']:.4f})",
+                      table(*en)), ("Method", f"<ul>{notes}</ul>")], animation, lead)

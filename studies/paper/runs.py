@@ -1,0 +1,345 @@
+"""Running the study: the detail runs in this process (traces, event logs), the frontier
+grids of every regime on the sweep machinery (local pool or Dask, seeds batched as one
+fleet), the NMPC of Fig. 4; and the per-run table, one row per run (scenario,
+controller, tuning, seed, every metric), written as CSV and Parquet.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import plan
+
+__all__ = ["COLUMNS", "read_table", "run_all", "write_table"]
+
+#: The per-run table's columns: identity first, then the metrics (NaN where a run kind
+#: does not measure one; the detail runs measure all).
+COLUMNS = (
+    "run", "regime", "scenario", "arch", "controller", "tuning", "overrides", "seed", "n_seeds",
+    "deterministic", "source", "status", "att", "att_all", "pos", "pos_all", "tau", "dtau",
+    "tube_share", "switches", "qp_share", "active_share", "violations", "fallbacks",
+    "projected", "clips", "fb_solver", "fb_infeasible", "fb_after_loss", "first_fallback_t",
+    "last_fallback_t", "projections_inside_w", "w_outside_share", "lost", "lost_at",
+    "formation", "cv", "late_att_max", "conv_factor", "iterations", "armijo_share",
+)
+
+
+def _deterministic(sc: dict) -> bool:
+    """No random input: every seed gives the same run (reported once, n = 1)."""
+    return not any(sc["disturbance"]["noise_sigma"])
+
+
+def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict) -> dict:
+    """A table row from a run's flattened summary (:func:`studies.sweep.flatten_summary`,
+    plus its ``status``)."""
+    n, dur = sc["formation"]["agents"], sc["duration"]
+
+    def mean(name):
+        vals = [flat.get(f"{name}[{i}]") for i in range(n)]
+        return math.nan if any(v is None for v in vals) else float(np.mean(vals))
+
+    steps = max(round(dur / sc["dt"]), 1) * n
+    return {"run": key, "regime": regime, "scenario": sc["name"], "arch": arch.key,
+            "controller": arch.label, "tuning": plan.tuning_label(overrides),
+            "overrides": json.dumps(overrides, sort_keys=True), "seed": seed,
+            "n_seeds": n_seeds, "deterministic": _deterministic(sc), "source": source,
+            "status": flat.get("status", "ok"),
+            "att": mean("rms_attitude_error_after_onset_rad"),
+            "att_all": mean("rms_attitude_error_rad"),
+            "pos": mean("rms_position_error_after_onset_m"),
+            "pos_all": mean("rms_position_error_m"),
+            "tau": mean("rms_torque_Nm"), "dtau": mean("rms_torque_rate_Nm_per_s"),
+            "tube_share": mean("time_in_tube_s") / dur, "switches": flat.get("switches", 0) / n,
+            "active_share": flat.get("active_bound_steps", math.nan) / steps,
+            "violations": flat.get("constraint_violations", math.nan),
+            "fallbacks": flat.get("solver.fallbacks", 0),
+            "projected": flat.get("solver.tube_inputs_projected", 0),
+            "lost": flat.get("status") == "lost-control",
+            "formation": flat.get("formation_rms_error_m", math.nan),
+            "cv": flat.get("inter_agent_distance_cv", math.nan)}
+
+
+def _events(info, n0: int) -> list[tuple[int, float, int, str, str]]:
+    """``(copy, t, agent, block, cause)`` of every logged fallback, projection and clip
+    of a batch (a rolled-back step logs once)."""
+    from components.control.blocks import SwitchingController
+
+    seen = set()
+    for b in info["controllers"]:
+        for c in (b.controllers.values() if isinstance(b, SwitchingController) else [b]):
+            for t, i, cause in getattr(c, "events", ()):
+                seen.add((i // n0, t, i % n0, c.name, cause))
+    return sorted(seen, key=lambda e: (e[0], e[1], e[2]))
+
+
+def _w_outside(sc: dict, tr, n: int) -> tuple[float, np.ndarray]:
+    """The realised disturbance of the attitude error model, ``w_k = xi_{k+1} - A xi_k -
+    B u_k`` from the trace: the share of agent-steps after the onset where it leaves the
+    tube's W (any component beyond its half-width, 1e-9 slack), and per agent and step
+    whether it did."""
+    from components.quadrotor.attitude import attitude_error_model
+    from components.quadrotor.plant import QuadrotorParams
+    from studies.run import disturbance_onset
+
+    p = sc["plant"]
+    params = QuadrotorParams(**{k: p[k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max",
+                                                  "g")})
+    dt = sc["dt"]
+    A, B = attitude_error_model(params.inertia, dt)
+    nb = np.array(sc["disturbance"]["tube_noise_bound"], dtype=float)
+    w_bar = np.concatenate([0.5 * dt ** 2 * nb, dt * nb])
+    late = tr.t[:-1] >= disturbance_onset(sc) - 1e-9
+    out = []
+    for i in range(n):
+        x, ref = tr[f"agent{i}.state"], tr[f"agent{i}.attitude_ref"]
+        e = x[:, 6:9] - ref
+        e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        de = x[:, 9:12].copy()
+        de[1:] -= np.diff(ref, axis=0) / dt
+        xi = np.hstack([e, de])
+        w = xi[1:] - xi[:-1] @ A.T - tr[f"agent{i}.torque_cmd"][:-1] @ B.T
+        out.append((np.abs(w) > w_bar * (1 + 1e-9) + 1e-15).any(axis=1))
+    bad = np.array(out)
+    share = float(bad[:, late].mean()) if late.any() else math.nan
+    return share, bad
+
+
+def _late_att_max(tr, n: int) -> float:
+    late = tr.t >= tr.t[-1] - 10.0
+    return max(float(np.max(np.abs(tr[f"agent{i}.state"][late, 6:9]
+                                   - tr[f"agent{i}.attitude_ref"][late]))) for i in range(n))
+
+
+def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration, out: Path):
+    """One detail run over its seeds (one seed where nothing is random): rows, events,
+    seed 1's trace, summary and info (saved under ``out/runs/key``)."""
+    from automaton.exceptions import SimulationError
+    from studies.run import save_run, simulate_seeds
+    from studies.scenario import load_scenario
+    from studies.sweep import flatten_summary
+
+    a = plan.arch(arch_key)
+    sc = load_scenario(scen, {**({} if duration is None else {"duration": duration}),
+                              **overrides})
+    seeds = [seeds[0]] if _deterministic(sc) else list(seeds)
+    batch, info = simulate_seeds(sc, seeds, a.kind)
+    if batch[0][1]["status"] == "failed":
+        raise SimulationError(f"the study's {key} run failed: {batch[0][1]['error']['message']}")
+    n0 = sc["formation"]["agents"]
+    events = _events(info, n0)
+    regime = next((r for r, (s, _) in plan.REGIMES.items() if s == scen), "")
+    lost = [lost_of(s) for _, s in batch]
+    # a fallback after the agent lost control says nothing about the optimiser
+    events = [(c, t, i, blk, "after loss of control" if cause in _FALLBACKS and i in lost[c]
+               and t > lost[c][i] else cause) for c, t, i, blk, cause in events]
+    win = round(1.0 / sc["dt"])
+    rows = []
+    for r, ((tr, s), seed) in enumerate(zip(batch, seeds)):
+        flat = {**flatten_summary(s), "status": s["status"]}
+        row = _row(key, regime, {**sc, "seed": seed}, a, overrides, seed, len(seeds),
+                   "detail", flat)
+        mine = [e for e in events if e[0] == r]
+        fb = [e for e in mine if e[4] in (*_FALLBACKS, "after loss of control")]
+        share, bad = _w_outside(sc, tr, n0)
+        # a projection with the realised w inside W over the preceding second: the tube's
+        # guarantee failed (x - z had no disturbance outside W to leave Z by)
+        k = [round(e[1] / sc["dt"]) for e in mine]
+        inside = sum(e[4] == "projection" and not bad[e[2], max(0, j - win):j].any()
+                     for e, j in zip(mine, k))
+        sv = s["solver"]
+        row.update(
+            qp_share=sv["qp"] / sv["solves"] if sv["solves"] else 0.0,
+            clips=sum(e[4] == "clip" for e in mine),
+            fb_solver=sum(e[4] == "solver failure" for e in mine),
+            fb_infeasible=sum(e[4] == "infeasible tightened problem" for e in mine),
+            fb_after_loss=sum(e[4] == "after loss of control" for e in mine),
+            first_fallback_t=min((e[1] for e in fb), default=math.nan),
+            last_fallback_t=max((e[1] for e in fb), default=math.nan),
+            projections_inside_w=inside, w_outside_share=share,
+            lost_at=min(lost[r].values(), default=math.nan), late_att_max=_late_att_max(tr, n0))
+        rows.append(row)
+    tr, s = batch[0]
+    save_run(out / "runs" / key, tr, s, info, figures=False)
+    ev = [{"run": key, "scenario": sc["name"], "seed": seeds[c], "t": t, "agent": i,
+           "block": blk, "cause": cause} for c, t, i, blk, cause in events]
+    per_seed = {k: np.array([row[k] for row in rows], dtype=float)
+                for k in ("att", "pos", "pos_all", "att_all", "dtau", "tau", "cv", "formation",
+                          "switches", "tube_share", "late_att_max")}
+    return rows, ev, {"sc": sc, "trace": tr, "summary": s, "info": info, "label": a.label,
+                      "seeds": per_seed}
+
+
+_FALLBACKS = ("solver failure", "infeasible tightened problem")
+
+
+def lost_of(summary: dict) -> dict:
+    """agent -> time control was lost, for the agents that lost it."""
+    return {c["agent"]: c["lost_at_s"] for c in summary["control"] if not c["kept"]}
+
+
+def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, duration,
+                  out: Path, workers, dask) -> list[dict]:
+    """The frontier points of one regime on the sweep machinery: one case per tuning,
+    its seeds as one fleet."""
+    from studies.scenario import load_scenario
+    from studies.sweep import run_sweep
+
+    scen = plan.REGIMES[regime][0]
+    spec = {"name": f"frontier-{regime}", "base": scen, "seeds": list(seeds),
+            "set": {} if duration is None else {"duration": duration},
+            "cases": [{"controller.kind": a.kind, **o} for a, o in cases],
+            "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
+    res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
+                    progress=False, batch=len(seeds))
+    rows = []
+    for r in res.rows:
+        a, o = cases[r["case"]]
+        sc = load_scenario(scen, {**spec["set"], **o, "seed": r["seed"]})
+        rows.append(_row(f"{regime}:{a.key}:{r['case']}", regime, sc, a, o, r["seed"],
+                         len(seeds), "sweep", r))
+    return rows
+
+
+def _nmpc_rows(nm: dict) -> list[dict]:
+    """Fig. 4 as rows: the paper's fixed step and the Armijo search, each deterministic
+    (n = 1): the measured convergence factor, iterations and Armijo share."""
+    out = []
+    for tuning, hist, iters, armijo in (
+            ("alpha=0.2 (paper)", nm["fixed_step_history"], len(nm["fixed_step_history"]) - 1,
+             math.nan),
+            ("Armijo line search", nm["histories"][0], float(np.mean(nm["iterations"])),
+             float(np.mean(nm["armijo"])))):
+        out.append({"run": "nmpc", "regime": "", "scenario": "attitude error model",
+                    "arch": "nmpc", "controller": "Gauss-Newton NMPC", "tuning": tuning,
+                    "overrides": "{}", "seed": 0, "n_seeds": 1, "deterministic": True,
+                    "source": "detail", "status": "ok", "conv_factor": convergence_factor(hist),
+                    "iterations": iters, "armijo_share": armijo})
+    return out
+
+
+def convergence_factor(history) -> float:
+    """The measured linear convergence factor of a cost sequence: the geometric mean of
+    the ratios of successive decreases ``(f_{k+1} - f_{k+2}) / (f_k - f_{k+1})`` while a
+    decrease is above 1e-12 of the first (0 for convergence in one step; a quadratic rate
+    drives the ratios to 0, a linear one holds them at its factor)."""
+    f = np.asarray(history, dtype=float)
+    d = -np.diff(f)
+    keep = d > 1e-12 * max(abs(d[0]) if len(d) else 0.0, 1e-300)
+    d = d[: np.argmin(keep) if not keep.all() else len(d)]
+    if len(d) < 2:
+        return 0.0
+    return float(np.exp(np.mean(np.log(d[1:] / d[:-1]))))
+
+
+def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict]]]:
+    """Per regime, the frontier points the sweeps run: the grid less the points a detail
+    run already measures."""
+    done = {(scen, a, plan.tuning_label(o)) for _, scen, a, o in plan.DETAIL}
+    return {reg: [(a, o) for a, _, o in plan.grid(quick)
+                  if (scen, a.key, plan.tuning_label(o)) not in done]
+            for reg, (scen, _) in plan.REGIMES.items()}
+
+
+def planned_runs(quick: bool, duration: float | None = None) -> int:
+    """How many runs (seeds) :func:`run_all` makes: the progress bar's total."""
+    from studies.scenario import load_scenario
+
+    n = len(plan.QUICK_SEEDS if quick else plan.SEEDS)
+    over = {} if duration is None else {"duration": duration}
+    det = sum(1 if _deterministic(load_scenario(scen, over)) else n
+              for _, scen, _, _ in plan.DETAIL)
+    return det + n * (sum(map(len, _sweep_cases(quick).values())) + len(plan.REGIMES))
+
+
+def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | None,
+            dask: str | None, bar) -> tuple[list[dict], list[dict], dict]:
+    """Every run of the study: (table rows, event rows, detail runs by key).
+
+    The frontier sweeps run on the sweep machinery's pool while this process runs the
+    detail runs (a thread waits on the pool), so both cores stay busy.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    seeds = plan.QUICK_SEEDS if quick else plan.SEEDS
+    cases = _sweep_cases(quick)
+
+    def sweeps():
+        got = []
+        for regime, cs in cases.items():
+            got += _sweep_regime(regime, cs, seeds, duration, out, workers, dask)
+            bar.update(len(cs) * len(seeds), note=f"frontiers of regime {regime}")
+        return got
+
+    rows, events, details = [], [], {}
+    with ThreadPoolExecutor(1) as pool:
+        swept = pool.submit(sweeps)
+        for key, scen, a, over in plan.DETAIL:
+            r, ev, d = _detail(key, scen, a, over, seeds, duration, out)
+            rows += r
+            events += ev
+            details[key] = d
+            bar.update(len(r), note=key)
+        rows += swept.result()
+    for regime, (scen, _) in plan.REGIMES.items():
+        # the null at the hybrid's own measured tube share (scenario tuning)
+        hyb = [r["tube_share"] for r in rows if r["scenario"] == scen and r["arch"] == "hybrid"
+               and r["tuning"] == "eps=0.0007"]
+        share = min(max(round(float(np.mean(hyb)), 3), 0.001), 1.0)
+        r, ev, _ = _detail(f"null_{regime}", scen, "sw_random",
+                           {"controller.switching": "random", "controller.switch_level": share},
+                           seeds, duration, out)
+        rows += r
+        events += ev
+        bar.update(len(r), note=f"random time share at the hybrid's share, regime {regime}")
+    return rows, events, details
+
+
+def write_table(out: Path, rows: list[dict], name: str = "runs") -> list[Path]:
+    """``name.csv`` (always) and ``name.parquet`` (with pyarrow) of ``rows``."""
+    cols = list(COLUMNS) if name == "runs" else list(dict.fromkeys(k for r in rows for k in r))
+    paths = [out / f"{name}.csv"]
+    with open(paths[0], "w", newline="") as f:
+        w = csv.DictWriter(f, cols, restval="")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else v)
+                        for k, v in r.items()})
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:  # the `parquet` extra: CSV alone then
+        return paths
+    table = pa.Table.from_pylist([{k: r.get(k, None if k not in _FLOATS else math.nan)
+                                   for k in cols} for r in rows])
+    pq.write_table(table, out / f"{name}.parquet")
+    return [*paths, out / f"{name}.parquet"]
+
+
+_TEXT = ("run", "regime", "scenario", "arch", "controller", "tuning", "overrides", "source",
+         "status")
+_BOOL = ("deterministic", "lost")
+_FLOATS = tuple(c for c in COLUMNS if c not in _TEXT + _BOOL + ("seed", "n_seeds"))
+
+
+def read_table(path: Path) -> list[dict]:
+    """The per-run table back from its CSV (types restored; empty = NaN)."""
+    out = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            row: dict = {}
+            for k, v in r.items():
+                if k in _TEXT:
+                    row[k] = v
+                elif k in _BOOL:
+                    row[k] = v == "True"
+                elif k in ("seed", "n_seeds"):
+                    row[k] = int(v)
+                else:
+                    row[k] = float(v) if v != "" else math.nan
+            out.append(row)
+    return out
