@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
@@ -150,35 +149,6 @@ def test_tube_closed_loop_never_leaves_the_hard_bounds():
         w = w_bar * (rng.integers(0, 2, 6) * 2 - 1) if k % 2 else rng.uniform(-w_bar, w_bar)
         x = A @ x + B @ u + w
         assert tube.Z.contains(x - tube.z)
-
-
-def test_paper_study_writes_claims_report_and_figures(tmp_path):
-    from studies.cli import main
-
-    assert main(["study", "paper", "--out", str(tmp_path), "--duration", "8"]) == 0
-    claims = json.loads((tmp_path / "claims.json").read_text())
-    assert [c["id"] for c in claims] == [f"C{i}" for i in range(1, 9)]
-    for c in claims:  # the schema of issue 14
-        assert isinstance(c["holds"], bool) and c["measured"] and c["statement"], c["id"]
-        assert c["n_seeds"] >= 20 and c["scenarios"] and c["threshold"]["reason"], c["id"]
-        lo, hi = c["ci95"]
-        assert lo <= c["mean"] <= hi, c["id"]
-    # the seeds differ where there is noise: the CI of C6 (paper-noise) has a width
-    c6 = claims[5]
-    assert c6["ci95"][1] > c6["ci95"][0]
-    assert len(list((tmp_path / "figures").glob("fig*.png"))) == 15
-    assert (tmp_path / "runs" / "noise_pid_att" / "summary.json").is_file()
-    env = json.loads((tmp_path / "fault_envelope.json").read_text())
-    assert abs(env["eta_limit"] - 1 / 1.4) < 1e-9
-    assert {c["controller"] for c in env["controllers"]} == {"hybrid", "mpc", "tube",
-                                                               "pid-attitude"}
-    sweep = json.loads((tmp_path / "eps_sweep.json").read_text())
-    assert [r["eps"] for r in sweep] == sorted(r["eps"] for r in sweep) and len(sweep) >= 5
-    report = (tmp_path / "REPORT.md").read_text()
-    assert "| claim | holds | measured | threshold | figures |" in report
-    assert "## C5 beside its trade-off: the eps sweep" in report and "Fault envelope" in report
-    import matplotlib.pyplot as plt
-    assert plt.get_fignums() == []
 
 
 def test_run_is_deterministic_and_seeded(tmp_path):

@@ -13,7 +13,7 @@ import subprocess
 
 import pytest
 
-from studies.paper.study import run_study
+from tests.test_study_claims import quick_study
 
 _PROBE = """<script>window.addEventListener('load', () => {
   const imgs = [...document.images];
@@ -54,8 +54,12 @@ def browser_check(page, tmp_path) -> tuple[dict, list[str]]:
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study")
-    return out, run_study(out, duration=2.0)
+    return quick_study(str(tmp_path_factory.getbasetemp()))
+
+
+def _claim_figures(c):
+    """A claim's figures shown beside it (the frontiers lead the page instead)."""
+    return [p for p in c["figures"] if not p.split("/")[-1].startswith("frontier")]
 
 
 def test_report_is_self_contained_with_each_claim_beside_its_figures(study):
@@ -69,20 +73,24 @@ def test_report_is_self_contained_with_each_claim_beside_its_figures(study):
     for c in claims:
         block = re.search(rf"<div class='claim' id='{c['id']}'>(.*?)</div></div>", page, re.DOTALL)
         assert block, c["id"]
-        assert block.group(1).count("<img ") == len(c["figures"])
-        for p in c["figures"]:
+        assert block.group(1).count("<img ") == len(_claim_figures(c))
+        for p in _claim_figures(c):
             assert html.escape(f"{c['id']}: {p.split('/')[-1]}") in block.group(1)
-    assert len(srcs) == 1 + sum(len(c["figures"]) for c in claims)
-    for key in ("nominal", "noise", "noise_mpc", "noise_tube", "noise_exact", "noise_pid",
-                "noise_pid_att", "maneuver", "fault", "nmpc (Fig. 4)"):
-        assert f"<td>{key}</td>" in page
+    frontiers = [s for s in srcs if s.startswith("data:image/png")][:3]
+    assert len(srcs) == 1 + 3 + sum(len(_claim_figures(c)) for c in claims)
+    # the page leads with the frontier figures and the switching-law table
+    assert page.index(frontiers[0]) < page.index("<h2>Switching laws</h2>") < \
+        page.index("<h2>Claims</h2>")
+    # the fallback log by cause: the tube enters paper-maneuver's gust with an infeasible
+    # tightened problem in its first steps
+    assert "<td>maneuver_tube</td><td>infeasible tightened problem</td>" in page
 
 
 def test_report_opens_in_headless_chromium_with_every_image_decoded(study, tmp_path):
     out, claims = study
     probe, console = browser_check(out / "report.html", tmp_path)
     assert console == []
-    assert probe == {"n": 1 + sum(len(c["figures"]) for c in claims), "bad": []}
+    assert probe == {"n": 1 + 3 + sum(len(_claim_figures(c)) for c in claims), "bad": []}
 
 
 def test_the_browser_check_catches_a_broken_image_and_a_script_error(tmp_path):

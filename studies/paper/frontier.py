@@ -6,8 +6,9 @@ Everything here works on the per-run table's rows (dicts) alone:
   and effort over its seeds with 95 % confidence intervals, and the per-seed values.
 * :func:`pareto` - the tunings no other tuning beats in both error and effort (means).
 * :func:`dominance` - whether A's frontier dominates B's over the effort range where
-  both exist: every B frontier point there has an A point of no more mean effort whose
-  error is lower, the paired-seed 95 % interval of the difference below 0.
+  both exist: every B frontier point whose effort A can match has an A point of no more
+  mean effort whose error is lower, the paired-seed 95 % interval of the difference
+  below 0.
 * :func:`time_share` - the (effort, error) curve of running controller a for a share s
   of the time and b for the rest, in RMS coordinates: sqrt((1 - s) a^2 + s b^2) per
   axis. It bends above the straight chord, so "below the chord" is no test of synergy.
@@ -74,28 +75,20 @@ def _better(a: dict, b: dict, y: str) -> tuple[bool, dict]:
 def dominance(front_a: list[dict], front_b: list[dict], y: str = "att") -> dict:
     """Does frontier A dominate frontier B over the effort range where both exist?
 
-    Each B point inside the common range ``[max(min x), min(max x)]`` is compared with
-    the A points of no more mean effort; it is dominated when the best of them (lowest
-    mean error) is lower with its paired interval below 0. A dominates B when every B
-    point there is dominated.
+    Every B point whose effort A can match or undercut (``x_b >= min x_A``) is compared
+    with the A points of no more mean effort; it is dominated when the best of them
+    (lowest mean error) is lower with its paired interval below 0. A dominates B when
+    every compared B point is dominated (and there is one).
 
     Returns
     -------
     dict
-        ``range`` (the common effort range or None), ``compared`` (per B point: its
+        ``range`` (the compared effort range, or None), ``compared`` (per B point: its
         tuning, effort, the A tuning it met and the paired difference A - B), and
         ``dominates`` (bool).
     """
-    if not front_a or not front_b:
-        return {"range": None, "compared": [], "dominates": False}
-    lo = max(front_a[0]["x"], front_b[0]["x"])
-    hi = min(front_a[-1]["x"], front_b[-1]["x"])
-    if lo > hi:
-        return {"range": None, "compared": [], "dominates": False}
     compared = []
     for b in front_b:
-        if not lo - 1e-12 <= b["x"] <= hi + 1e-12:
-            continue
         cands = [a for a in front_a if a["x"] <= b["x"] + 1e-12]
         if not cands:
             continue
@@ -103,7 +96,8 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att") -> dict:
         ok, d = _better(a, b, y)
         compared.append({"b": b["tuning"], "b_x": b["x"], "a": a["tuning"], "a_x": a["x"],
                          "diff": d, "dominated": ok})
-    return {"range": (lo, hi), "compared": compared,
+    rng = (compared[0]["b_x"], compared[-1]["b_x"]) if compared else None
+    return {"range": rng, "compared": compared,
             "dominates": bool(compared) and all(c["dominated"] for c in compared)}
 
 
@@ -111,7 +105,7 @@ def verdict(name_a: str, front_a: list[dict], name_b: str, front_b: list[dict],
             y: str = "att") -> dict:
     """The pair's verdict in words, from :func:`dominance` both ways."""
     ab, ba = dominance(front_a, front_b, y), dominance(front_b, front_a, y)
-    if ab["range"] is None:
+    if ab["range"] is None and ba["range"] is None:
         text = "no common effort range"
     elif ab["dominates"] and not ba["dominates"]:
         text = f"{name_a} dominates {name_b}"

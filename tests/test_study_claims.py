@@ -1,0 +1,197 @@
+"""The study's frontier statistics and claims: unit tests on synthetic runs, and the study
+itself (--quick, short) whose every claim recomputes from its per-run table alone."""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studies.paper import plan
+from studies.paper.claims import _c5, evaluate, switching_table
+from studies.paper.frontier import beats_envelope, dominance, pareto, points, time_share, verdict
+from studies.paper.runs import convergence_factor, read_table
+
+
+def _rows(scenario, arch, tuning, x, y, seeds=(1, 2, 3, 4), noise=0.01, **extra):
+    """Synthetic runs of one tuning: effort x, error y, with a per-seed factor shared by
+    every controller of that seed (paired noise)."""
+    out = []
+    for s in seeds:
+        f = 1.0 + noise * (s - 2.5)
+        out.append({"run": "", "regime": "a", "scenario": scenario, "arch": arch,
+                    "tuning": tuning, "seed": s, "status": "ok", "dtau": x * f, "tau": x,
+                    "att": y * f, "pos": y, **extra})
+    return out
+
+
+def test_pareto_keeps_the_points_nothing_beats_in_both_coordinates():
+    rows = (_rows("s", "a", "1", 1.0, 3.0) + _rows("s", "a", "2", 2.0, 1.0)
+            + _rows("s", "a", "3", 3.0, 2.0) + _rows("s", "a", "4", 0.5, 5.0))
+    front = pareto(points(rows, "s", "a"))
+    assert [p["tuning"] for p in front] == ["4", "1", "2"]  # "3" costs more and is worse
+    p = points(rows, "s", "a")[0]
+    assert p["n"] == 4 and p["y_ci"][0] < p["y"] < p["y_ci"][1]
+
+
+def test_dominance_over_the_common_effort_range_with_paired_intervals():
+    a = pareto(points(_rows("s", "A", "a1", 1.0, 1.0) + _rows("s", "A", "a2", 2.0, 0.5),
+                      "s", "A"))
+    b_rows = _rows("s", "B", "b1", 1.5, 1.2) + _rows("s", "B", "b2", 3.0, 0.8)
+    b = pareto(points(b_rows, "s", "B"))
+    d = dominance(a, b)
+    assert d["range"] == pytest.approx((1.5, 3.0)) and d["dominates"]
+    assert [(c["b"], c["a"]) for c in d["compared"]] == [("b1", "a1"), ("b2", "a2")]
+    c = d["compared"][0]
+    assert c["a"] == "a1" and c["diff"]["mean"] == pytest.approx(-0.2) and c["diff"]["high"] < 0
+    assert verdict("A", a, "B", b)["text"] == "A dominates B"
+    # a retuned B point below A's frontier at no more effort: no longer dominated
+    b2 = pareto(points(b_rows + _rows("s", "B", "b3", 1.8, 0.4), "s", "B"))
+    assert not dominance(a, b2)["dominates"]
+    assert verdict("A", a, "B", b2)["text"] == "B dominates A"
+    # within the noise (unpaired noise: the seeds disagree in sign) nobody dominates
+    noisy = [{**r, "att": r["att"] * (1 + 0.5 * (-1) ** r["seed"])}
+             for r in _rows("s", "C", "c1", 1.5, 1.0)]
+    assert not dominance(a, pareto(points(noisy, "s", "C")))["dominates"]
+    assert dominance(a, [])["range"] is None
+    # B below A's cheapest point is not compared: A cannot spend that little
+    assert dominance(a, pareto(points(_rows("s", "D", "d", 0.5, 0.1), "s", "D")))["range"] \
+        is None
+
+
+def test_a_switched_point_beats_the_fixed_envelope_only_against_all_cheaper_points():
+    fixed = pareto(points(_rows("s", "F", "f1", 1.0, 2.0) + _rows("s", "F", "f2", 3.0, 1.0),
+                          "s", "F"))
+    good = pareto(points(_rows("s", "S", "s1", 2.0, 1.5), "s", "S"))
+    bad = pareto(points(_rows("s", "S", "s2", 3.5, 1.2), "s", "S"))
+    low = pareto(points(_rows("s", "S", "s3", 0.5, 9.0), "s", "S"))
+    assert [b["tuning"] for b in beats_envelope(good, fixed)] == ["s1"]
+    assert beats_envelope(bad, fixed) == [] and beats_envelope(low, fixed) == []
+
+
+def test_time_sharing_curve_bends_above_the_chord_in_rms_coordinates():
+    a, b = (1.0, 4.0), (3.0, 1.0)
+    c = time_share(a, b, np.linspace(0, 1, 11))
+    assert c[0] == pytest.approx(a) and c[-1] == pytest.approx(b)
+    assert c[5] == pytest.approx([math.sqrt(5.0), math.sqrt(8.5)])
+    # on the chord at the curve's effort the error is lower: the curve lies above it
+    x = c[1:-1, 0]
+    chord = a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0])
+    assert np.all(c[1:-1, 1] > chord)
+
+
+def test_convergence_factor_of_linear_and_quadratic_sequences():
+    assert convergence_factor(10.0 * 0.78 ** np.arange(30) + 5.0) == pytest.approx(0.78)
+    e = [0.5]
+    for _ in range(5):
+        e.append(e[-1] ** 2)
+    assert convergence_factor(np.array(e) + 1.0) < 0.1
+    assert convergence_factor([3.0, 1.0, 1.0, 1.0]) == 0.0  # one step, then nothing
+
+
+def _regime_rows(hybrid_y, mpc_extra=()):
+    scen = plan.REGIMES["a"][0]
+    rows = (_rows(scen, "hybrid", "eps=0.0007", 2.2, hybrid_y)
+            + _rows(scen, "mpc", "q_angle=1000", 2.3, 5e-4))
+    for tuning, x, y in mpc_extra:
+        rows += _rows(scen, "mpc", tuning, x, y)
+    return rows
+
+
+def test_c5_follows_the_frontiers_whichever_way_they_come_out():
+    # the hybrid beats the one MPC tuning at no more effort: it dominates
+    _, holds, text = _c5(_regime_rows(4e-4))
+    assert holds and "(a) paper-noise: the hybrid dominates MPC" in text
+    # a retuned MPC (q_angle 2000: less error at less effort) dominates the hybrid
+    _, holds, text = _c5(_regime_rows(4e-4, [("q_angle=2000", 2.1, 3.6e-4)]))
+    assert not holds and "(a) paper-noise: MPC dominates the hybrid" in text
+
+
+def test_switching_table_has_the_random_null_per_regime():
+    scen = plan.REGIMES["a"][0]
+    rows = (_regime_rows(4e-4) + _rows(scen, "sw_random", "switch_level=0.5", 2.1, 4.5e-4)
+            + _rows(scen, "tube", "lqr_q_angle=2000", 4.0, 3e-4))
+    tab = [t for t in switching_table(rows) if t["regime"] == "a"]
+    laws = [t["law"] for t in tab]
+    assert laws == ["hybrid (error guard)", "switch on constraint activity",
+                    "switch on the disturbance estimate", "random time share (null)"]
+    hyb = tab[0]  # (2.2, 4e-4) against the null's (2.1, 4.5e-4): they cross
+    assert hyb["dominates_null"] is False and hyb["null_dominates"] is False
+    assert hyb["points"] == 1 and tab[3]["dominates_null"] is None
+
+
+# ------------------------------------------------------------------------ the study
+
+
+@functools.lru_cache(maxsize=1)
+def quick_study(root: str):
+    """The study with --quick over 8 s (3 s of noise), run once per test session."""
+    from studies.paper.study import run_study
+
+    out = Path(root) / "quick-study"
+    return out, run_study(out, duration=8.0, quick=True)
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    return quick_study(str(tmp_path_factory.getbasetemp()))
+
+
+def test_every_claim_recomputes_from_the_per_run_table_alone(study):
+    out, claims = study
+    on_disk = json.loads((out / "claims.json").read_text())
+    assert on_disk == json.loads(json.dumps(claims))
+    rows = read_table(out / "runs.csv")
+    assert json.loads(json.dumps(evaluate(rows))) == on_disk
+    assert [c["id"] for c in on_disk] == [f"C{i}" for i in range(1, 9)]
+    pq = pytest.importorskip("pyarrow.parquet")
+    table = pq.read_table(out / "runs.parquet")
+    assert table.num_rows == len(rows)
+    assert json.loads(json.dumps(evaluate(table.to_pylist()))) == on_disk
+
+
+def test_table_holds_one_row_per_run_with_paired_seeds_and_retuned_mpcs(study):
+    out, _ = study
+    rows = read_table(out / "runs.csv")
+    keys = [(r["scenario"], r["arch"], r["tuning"], r["seed"], r["run"]) for r in rows]
+    assert len(keys) == len(set(keys))
+    nominal = [r for r in rows if r["run"] == "nominal"]
+    assert len(nominal) == 1 and nominal[0]["n_seeds"] == 1 and nominal[0]["deterministic"]
+    noise = {r["tuning"] for r in rows if r["scenario"] == "paper-noise" and r["arch"] == "mpc"}
+    assert {"q_angle=2000, q_rate=20", "q_angle=8000, q_rate=80"} <= noise
+    for reg, (scen, _) in plan.REGIMES.items():
+        assert (out / "figures" / f"frontier_{reg}.png").is_file()
+        archs = {r["arch"] for r in rows if r["scenario"] == scen}
+        assert {a.key for a in plan.ARCHS} <= archs, reg
+        seeds = {r["seed"] for r in rows if r["scenario"] == scen}
+        assert seeds == set(plan.QUICK_SEEDS)
+
+
+def test_the_verdicts_say_what_the_frontiers_show(study):
+    out, claims = study
+    rows = read_table(out / "runs.csv")
+    c = {x["id"]: x for x in claims}
+    scen = plan.REGIMES["a"][0]
+    hyb = pareto(points(rows, scen, "hybrid"))
+    mpc = pareto(points(rows, scen, "mpc"))
+    if dominance(mpc, hyb)["dominates"]:  # no verdict may then say the hybrid beats MPC
+        assert not c["C5"]["holds"] and "the hybrid dominates MPC" not in c["C5"]["measured"]
+    assert c["C5"]["holds"] == dominance(hyb, mpc)["dominates"]
+    assert "factor" in c["C4"]["measured"] and "quadratic" in c["C4"]["measured"]
+    assert "projections" in c["C3"]["measured"] and "pre-clip" in c["C3"]["measured"].lower()
+    sw = json.loads((out / "switching.json").read_text())
+    for reg in plan.REGIMES:
+        laws = [s["law"] for s in sw if s["regime"] == reg]
+        assert "random time share (null)" in laws and "hybrid vs random at its share" in laws
+    report = (out / "REPORT.md").read_text()
+    assert report.index("## Frontiers") < report.index("## Switching laws") \
+        < report.index("## Claims")
+    assert len(list((out / "figures").glob("*.png"))) == 16
+    events = (out / "events.csv").read_text().splitlines()
+    assert events[0] == "run,scenario,seed,t,agent,block,cause"
+    import matplotlib.pyplot as plt
+    assert plt.get_fignums() == []
