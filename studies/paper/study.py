@@ -15,6 +15,7 @@ animation). ``--quick``: fewer seeds and grid points, the same figures.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -84,23 +85,28 @@ def _run_study(out: Path, duration, quick: bool, workers, dask) -> list[dict]:
     from studies.output import write_json
 
     from .claims import evaluate, frontier_tables, switching_table
-    from .figures import _figures, frontier_figure, plt
+    from .figures import _figures
     from .report import write_reports
     from .runs import _nmpc_rows, planned_runs, run_all, write_table
 
     seeds = plan.QUICK_SEEDS if quick else plan.SEEDS
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     # the runs, and three steps: the fault envelope, the NMPC, the figures and report
-    with progress(planned_runs(quick, duration) + 3, "study paper", "run") as bar:
+    with progress(planned_runs(quick, duration) + 3, "study paper", "run") as bar, \
+            _side_process() as side:
         bar.write(f"study paper: {len(plan.grid(quick))} tunings x {len(plan.REGIMES)} regimes "
                   f"x {len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
+        # independent of every other run: the fault envelope and the NMPC of Fig. 4 in a
+        # process of their own, beside the sweeps' pool and the detail runs here
+        envelope = side.submit(fault_envelope, FAULT_ETAS_QUICK if quick else FAULT_ETAS,
+                               duration=duration)
+        nmpc = side.submit(_nmpc_run, _nominal(duration))
         rows, events, details = run_all(out, quick=quick, duration=duration, workers=workers,
                                         dask=dask, bar=bar)
-        # the fault section: one call, kept as it was (the envelope of studies.paper.study)
-        envelope = fault_envelope(FAULT_ETAS_QUICK if quick else FAULT_ETAS,
-                                  duration=duration)
+        anim = side.submit(_animation, out, details["noise"]["sc"])
+        envelope = envelope.result()
         bar.update(1, note="fault envelope")
-        details["nmpc"] = _nmpc_run(details["nominal"]["sc"])
+        details["nmpc"] = nmpc.result()
         rows += _nmpc_rows(details["nmpc"])
         bar.update(1, note="NMPC (Fig. 4)")
         write_table(out, rows)
@@ -109,26 +115,63 @@ def _run_study(out: Path, duration, quick: bool, workers, dask) -> list[dict]:
         tables = frontier_tables(rows)
         switching = switching_table(rows)
         (out / "figures").mkdir(exist_ok=True)
+        fronts = [side.submit(_frontier_figure, out / "figures", rows, r) for r in plan.REGIMES]
         _figures(out / "figures", details, envelope)
-        P = plt()
-        for r in plan.REGIMES:
-            frontier_figure(P, out / "figures", rows, r)
+        for f in fronts:
+            f.result()
         write_json(out / "claims.json", claims)
         write_json(out / "frontiers.json", _jsonable(tables))
         write_json(out / "switching.json", _jsonable(switching))
         write_json(out / "fault_envelope.json", envelope)
-        from studies.animate import animate_run
-
-        anim = animate_run(out / "runs" / "noise", out / "animation.gif", fps=6, speed=2.0,
-                           dpi=70, scenario=details["noise"]["sc"]).path
         write_reports(out, claims, tables, switching, events, envelope,
                       _fault_note(details, envelope), len(seeds), quick,
-                      (anim, "paper-noise, hybrid controller: each quadrotor drawn with its "
-                       "attitude and coloured by its mode (MPC / TUBE), its trail, its slot, "
-                       "the graph edges and the leader's reference."))
+                      (anim.result(), "paper-noise, hybrid controller: each quadrotor drawn "
+                       "with its attitude and coloured by its mode (MPC / TUBE), its trail, "
+                       "its slot, the graph edges and the leader's reference."))
         bar.update(1, note="figures and report")
-        bar.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s")
+    sys.stderr.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s "
+                     f"({_cpu(cpu0)})\n")
     return claims
+
+
+def _side_process():
+    """One spawned worker process for the jobs that need nothing else of the study."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
+
+
+def _frontier_figure(folder: Path, rows: list[dict], regime: str) -> Path:
+    from .figures import frontier_figure, plt
+
+    return frontier_figure(plt(), folder, rows, regime)
+
+
+def _nominal(duration: float | None) -> dict:
+    from studies.scenario import load_scenario
+
+    return load_scenario("paper-nominal", {} if duration is None else {"duration": duration})
+
+
+def _animation(out: Path, sc: dict) -> Path:
+    """The noisy run's animation (small and at 6 frames/s, so that it costs seconds)."""
+    from studies.animate import animate_run
+
+    return animate_run(out / "runs" / "noise", out / "animation.gif", fps=6, speed=2.0, dpi=70,
+                       scenario=sc).path
+
+
+def _cpu(cpu0: float) -> str:
+    """CPU seconds of this process and of its finished children (the pools): what the
+    study costs however busy the machine is."""
+    own = time.process_time() - cpu0
+    try:
+        import resource
+    except ImportError:  # Windows: this process only
+        return f"{own:.0f} s CPU here"
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return f"{own:.0f} s CPU here, {ru.ru_utime + ru.ru_stime:.0f} s in worker processes"
 
 
 def _jsonable(obj):
