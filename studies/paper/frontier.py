@@ -130,7 +130,7 @@ def beats_envelope(front: list[dict], fixed: list[dict], y: str = "att") -> list
             best = min(rivals, key=lambda f: f["y"])
             out.append({"tuning": p["tuning"], "x": p["x"], "y": p["y"],
                         "rival": best["arch"] + ": " + best["tuning"],
-                        "diff": paired(p, best, y)})
+                        "diff": paired(best, p, y)})  # rival - switched, > 0: better
     return out
 
 

@@ -41,7 +41,8 @@ REGIMES = {
     "a": ("paper-noise", "(a) paper-noise: the paper's noise, no bound active"),
     "b": ("paper-bounds", "(b) paper-bounds: bounds as tight as the tube allows, "
                           "disturbance inside W"),
-    "c": ("paper-bursts", "(c) paper-bursts: noise bursts (1 s in 5 s, 3x sigma) and calm"),
+    "c": ("paper-bursts", "(c) paper-bursts: noise bursts (1 s in 5 s, 3x sigma on roll, "
+                          "pitch) and calm"),
 }
 
 

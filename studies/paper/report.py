@@ -51,7 +51,7 @@ def switching_rows(table_: list[dict]) -> tuple[list[str], list[list[str]]]:
             rows.append([s["regime"], s["law"], s["share"], "-", "-",
                          f"att {_d(s['att'], 1e3)} mrad, torque rate {_d(s['dtau'])} N m/s"])
             continue
-        beat = "; ".join(f"{b['tuning']} beats {b['rival']} by {_d(b['diff'], -1e3)} mrad"
+        beat = "; ".join(f"{b['tuning']} beats {b['rival']} by {_d(b['diff'], 1e3)} mrad"
                          for b in s["beats_fixed"])
         rows.append([s["regime"], s["law"], str(s["points"]),
                      f"yes: {beat}" if beat else "no",
