@@ -32,6 +32,11 @@ def _stat(values) -> dict:
     return _ci(v)
 
 
+def _nanmean(v) -> float:
+    v = [x for x in v if math.isfinite(x)]
+    return float(np.mean(v)) if v else math.nan
+
+
 def _fmt(st: dict, d: str = ".3g") -> str:
     if st["n"] <= 1 or not math.isfinite(st["low"]):
         return f"{st['mean']:{d}} (n = {st['n']}, deterministic: no interval)"
@@ -72,7 +77,7 @@ def _c3(rows):
     parts = [f"{k}: {int(sum(x['projected'] for x in v))} projections "
              f"({int(sum(x['projections_inside_w'] for x in v))} with the realised w inside W"
              f" over the second before; w outside W in "
-             f"{100 * np.nanmean([x['w_outside_share'] for x in v]):.1f} % of agent-steps), "
+             f"{100 * _nanmean([x['w_outside_share'] for x in v]):.1f} % of agent-steps), "
              f"{int(sum(x['fallbacks'] for x in v))} fallbacks (each clips its shifted plan), "
              f"QP share {100 * np.mean([x['qp_share'] for x in v]):.1f} %, command on a bound in "
              f"{100 * np.mean([x['active_share'] for x in v]):.2f} % of agent-steps"
