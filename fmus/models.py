@@ -17,6 +17,10 @@ generic wrappers in ``fmus/common`` read, so the model's C file
     sawtooth reset by time events; terminates at ``stop_time``
 ``quadrotor`` (CS)
     the D1 quadrotor plant of the study (equations in ``fmus/quadrotor``)
+``crasher`` (CS)
+    the quadrotor that, past ``crash_time``, kills its process as ``crash_mode``
+    says (segfault, abort, hang, ``exit(3)``, SIGKILL, stack overflow): for the
+    tests of worker supervision and isolation
 
 The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
 of ``h_fixed`` (a communication step shorter than that leaves the state as it
@@ -71,7 +75,8 @@ class ModelSpec:
     cs: bool = True
     time_vr: int = 0            #: value reference of the independent variable
     instantiation_token: str = ""
-    #: more C sources (folders relative to fmus/, each compiled and on the include path)
+    #: more C sources (folders relative to fmus/ or absolute, each compiled and on the
+    #: include path)
     c_dirs: tuple[str, ...] = ()
 
     @property
@@ -180,13 +185,26 @@ def _timer() -> ModelSpec:
 
 
 def _quadrotor() -> ModelSpec:
+    from components.quadrotor.native import SOURCE_DIR
+
     from .build import TOKEN, VARIABLES
 
     vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u)
           for n, vr, c, v, s, u, d in VARIABLES if c != "independent"]
     return ModelSpec("quadrotor", "hycosim D1 quadrotor plant, RK4 inside doStep", vs,
-                     time_vr=999, instantiation_token=TOKEN, c_dirs=("quadrotor",))
+                     time_vr=999, instantiation_token=TOKEN, c_dirs=(str(SOURCE_DIR),))
+
+
+def _crasher() -> ModelSpec:
+    q = _quadrotor()
+    return ModelSpec("crasher", "the quadrotor plant, crashing on purpose past crash_time", [
+        *q.variables,
+        Var("crash_time", 300, "Float64", "parameter", "fixed", -1.0,
+            description="the first doStep past this time crashes (< 0: never)"),
+        Var("crash_mode", 301, "Float64", "parameter", "fixed", 1.0,
+            description="1 segfault, 2 abort, 3 hang, 4 exit(3), 5 SIGKILL, 6 stack overflow")],
+        time_vr=999, instantiation_token="{hycosim-crasher-1}", c_dirs=q.c_dirs)
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
-                                                    _timer(), _quadrotor())}
+                                                    _timer(), _quadrotor(), _crasher())}
