@@ -54,6 +54,7 @@ def _cli(args) -> int:
 
 #: What the study writes at the top of its folder (a rerun with force replaces all of them).
 STUDY_FILES = ("runs", "sweeps", "figures", "runs.csv", "runs.parquet", "events.csv",
+               "events.parquet",
                "claims.json", "frontiers.json", "switching.json", "fault_envelope.json",
                "animation.gif", "report.html", "REPORT.md")
 
