@@ -303,7 +303,8 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
         if (x, y) == ("dtau", "att"):  # the retuned MPCs, named
             for p in points(rows, scen, "mpc", x, y):
                 ax.annotate(p["tuning"].split(",")[0].replace("q_angle=", "q "), (p["x"], p["y"]),
-                            fontsize=6, xytext=(3, -9), textcoords="offset points", color="C0")
+                            fontsize=6, xytext=(-4, -9), textcoords="offset points", color="C0",
+                            ha="right")
         ax.set_xscale("log"), ax.set_yscale("log")
         ax.set_xlabel(xl), ax.set_ylabel(yl), ax.grid(alpha=0.3, which="both")
     axs[0, 0].legend(fontsize=7, loc="upper right")
