@@ -528,9 +528,10 @@ class _Run:
         when the block stopped after it, a sample at its termination time: the stopping
         block's outputs there (set as it stopped), the others' held from the last
         communication point (no other communication point lies between)."""
-        n, times, h = self.n_rec, self.times, self.master.step
-        if self.current is not None and 0 < n <= self.n_steps and \
-                times[n - 1] < stop.t <= times[n - 1] + h * (1 + 1e-9):
+        # the stop came in the step from t (self.t): the sample goes in the next slot
+        n, times, h = self.n_rec, self.trace.t, self.master.step
+        if self.current is not None and 0 < n < len(times) and \
+                self.t < stop.t <= self.t + h * (1 + 1e-9):
             times[n] = stop.t
             for arr, y, p in self.rec:
                 arr[n] = y[p]
