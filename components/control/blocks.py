@@ -263,7 +263,10 @@ class TubeController(ControllerBlock):
     Each instance starts its nominal system (``z := x``, ``v := u_prev``) at
     its first sample and whenever it becomes active in a switching controller.
     ``projected`` counts, per instance, the samples whose u had to be
-    projected onto the hard bounds (a disturbance outside W). ``kernel`` as
+    projected onto the hard bounds (a disturbance outside W). With
+    ``tube.reference`` the block has an input ``r`` (n), with ``tube.E`` an
+    input ``d`` (nd); such a design acts around its steady-state target and
+    takes the numpy path (the compiled kernel has no target). ``kernel`` as
     :class:`MPCController`.
     """
 
@@ -271,7 +274,9 @@ class TubeController(ControllerBlock):
                  period: float | None = None, u0=None, kernel: str = "auto"):
         if not isinstance(tube, TubeMPC):
             raise ParameterError(f"`tube` must be a TubeMPC; got {type(tube).__name__}.")
-        extra = {} if tube.E is None else {"d": tube.nominal.nd}
+        extra = {"r": tube.n} if tube.reference else {}
+        if tube.E is not None:
+            extra["d"] = tube.nd
         super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,
                          extra=extra, kernel=kernel)
         self.tube = tube
@@ -281,12 +286,11 @@ class TubeController(ControllerBlock):
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True
-        if not fits(nom, tube.n, tube.m):
+        if tube.targets or not fits(nom, tube.n, tube.m):
             self._lib = None
         if self._lib is not None:
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
-                                     projected=self.projected,
-                                     D=None if tube.E is None else (N, nom.nd))
+                                     projected=self.projected)
             self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
@@ -301,10 +305,21 @@ class TubeController(ControllerBlock):
         self.tube.nominal.backend.reset()
 
     def enter(self, idx: Index, t: float) -> None:
-        nom = self.tube.nominal  # start_rows, without its copies (a switch enters often)
-        self.z[idx] = self.rows("x")[idx]
-        self.v[idx] = np.minimum(np.maximum(self.u_prev[idx], nom.u_min), nom.u_max)
+        tube = self.tube
+        if tube.targets:
+            self.z[idx], self.v[idx] = tube.start_rows(self.rows("x")[idx], self.u_prev[idx],
+                                                       *self._target_inputs(idx))
+        else:  # start_rows, without its copies (a switch enters often)
+            nom = tube.nominal
+            self.z[idx] = self.rows("x")[idx]
+            self.v[idx] = np.minimum(np.maximum(self.u_prev[idx], nom.u_min), nom.u_max)
         self.started[idx] = True
+
+    def _target_inputs(self, idx: Index) -> tuple:
+        """The estimate ``d`` and reference ``r`` rows of instances ``idx`` (None where
+        the design has none)."""
+        return (None if self.tube.E is None else self.rows("d")[idx],
+                self.rows("r")[idx] if self.tube.reference else None)
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
         fresh = ~self.started[idx]
@@ -327,8 +342,6 @@ class TubeController(ControllerBlock):
             self._first_call = False
         b = self._cb
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
-        if self.tube.E is not None:
-            b.D[...] = self.u["d"]
         refused = checked(call())
         if refused:  # their nominal move needs the QP: the numpy path, which has it
             idx = b.rej[:refused].copy()
@@ -339,9 +352,8 @@ class TubeController(ControllerBlock):
     def _solve(self, idx: Index) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The numpy tube step of instances ``idx`` (the reference of the kernel)."""
         z, v, plans = self.z[idx], self.v[idx], self.plans[idx]
-        d = None if self.tube.E is None else self.rows("d")[idx]
         U, status, out = self.tube.solve_rows(self.rows("x")[idx], self.u_prev[idx], z, v,
-                                              plans, d)
+                                              plans, *self._target_inputs(idx))
         self.z[idx], self.v[idx], self.plans[idx] = z, v, plans
         return U, status, out
 

@@ -10,6 +10,19 @@ epsilon-outer approximation of Rakovic, Kerrigan, Kouramas and Mayne (2005,
 IEEE TAC 50(3)): with ``s`` and ``alpha`` such that ``A_K^s W ⊆ alpha W``,
 ``Z = (1 - alpha)^-1 (W ⊕ A_K W ⊕ ... ⊕ A_K^{s-1} W)``. Everything is
 computed with support functions, so no polytope library is needed.
+
+Offset-free and reference tracking (DESIGN D22): with a disturbance input
+``E`` (the estimate ``d`` of a constant disturbance, ``x+ = A x + B u + E d``)
+or a state reference ``r``, the tube acts around the steady-state target
+``x_s = r``, ``u_s``: the input with ``(A - I) x_s + B u_s + E d = 0`` in the
+least-squares sense, ``u_s = -B^+ (E d + (A - I) r)``, projected onto the FULL
+input box U (exact for a B whose columns are orthogonal, as the attitude
+model's are). The nominal system is the deviation from the target,
+``dz+ = A dz + B v``, regulated to 0 with the tightened bounds U - K Z; the
+applied input is ``u = u_s + v + K (x - x_s - dz)``. The first move is exact
+against the measured state and the last applied input, so the applied u
+meets the hard bounds whenever the nominal problem is feasible, also when the
+target uses the margin K Z (see docs/decisions.md, "Offset-free tube").
 """
 
 from __future__ import annotations
@@ -143,13 +156,18 @@ class TubeMPC:
     eps : float
         Accuracy of the mRPI outer approximation.
     E : array (n, nd), optional
-        Disturbance input of the nominal model, ``z+ = A z + B v + E d`` with
-        the estimate d (offset-free control); W then only has to cover the
-        estimation error and the noise, not the whole disturbance.
+        Input of a constant disturbance whose estimate d the block reads
+        (offset-free control): it enters through the steady-state target, not the
+        nominal model, so W only has to cover the estimation error and the noise,
+        not the whole disturbance.
+    reference : bool
+        Track a state reference ``r`` (n,) (the target's state) instead of
+        regulating to 0, as :class:`~components.control.mpc.LinearMPC` does.
     """
 
     def __init__(self, A, B, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None, w_bar,
-                 K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None, solver: str = "daqp"):
+                 K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None, reference: bool = False,
+                 solver: str = "daqp"):
         A, B = as_array("A", A), as_array("B", B)
         n, m = B.shape
         if K is None:
@@ -178,9 +196,15 @@ class TubeMPC:
                 f"{du_max.tolist()}; shrink W or soften K.")
         self.u_min, self.u_max, self.du_min, self.du_max = u_min, u_max, du_min, du_max
         self.nominal = LinearMPC(A, B, Np=Np, Nc=Nc, Q=Q, R=R, u_min=v_min, u_max=v_max,
-                                 du_min=dv_min, du_max=dv_max, P=P, E=E, solver=solver)
-        self.A, self.B, self.E = A, B, self.nominal.E
-        self._ET = None if self.E is None else self.E.T.copy()
+                                 du_min=dv_min, du_max=dv_max, P=P, solver=solver)
+        self.A, self.B = A, B
+        self.E = None if E is None else as_array("E", E, (n, None))
+        self.nd = 0 if self.E is None else self.E.shape[1]
+        self.reference = bool(reference)
+        # The target's input u_s = -B^+ (E d + (A - I) r), as row maps d -> u_s, r -> u_s.
+        Bp = np.linalg.pinv(B)
+        self._SdT = None if self.E is None else -(Bp @ self.E).T.copy()
+        self._SrT = -(Bp @ (A - np.eye(n))).T.copy() if self.reference else None
         self._AT, self._BT, self._KT = A.T.copy(), B.T.copy(), self.K.T.copy()
         self.n, self.m = n, m
         self.z = np.zeros(n)
@@ -192,22 +216,45 @@ class TubeMPC:
         """Half-widths of the bounding box of Z per state."""
         return self.Z.box()
 
-    def start_rows(self, X: np.ndarray, U_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nominal state and input of instances entering the tube: ``z := x`` (so
-        ``x - z = 0`` is in Z) and ``v := u_prev`` clipped to the nominal bounds."""
-        return X.copy(), np.clip(U_prev, self.nominal.u_min, self.nominal.u_max)
+    @property
+    def targets(self) -> bool:
+        """Whether the tube acts around a steady-state target (an ``E`` or a reference)."""
+        return self._SdT is not None or self._SrT is not None
 
-    def start(self, x, u_prev) -> None:
+    def target_rows(self, d=None, r=None) -> np.ndarray | None:
+        """The target inputs u_s (k, m) for estimates ``d`` (k, nd) and references
+        ``r`` (k, n), inside the full input box; None without a target."""
+        if not self.targets:
+            return None
+        us = 0.0
+        if self._SdT is not None:
+            us = us + d @ self._SdT
+        if self._SrT is not None:
+            us = us + r @ self._SrT
+        return np.minimum(np.maximum(us, self.u_min), self.u_max)
+
+    def start_rows(self, X: np.ndarray, U_prev: np.ndarray, d=None, r=None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal state and input of instances entering the tube: ``z := x - x_s``
+        (so the deviation ``x - x_s - z = 0`` is in Z) and ``v := u_prev - u_s``
+        clipped to the nominal bounds (``x_s = 0``, ``u_s = 0`` without a target)."""
+        us = self.target_rows(d, r)
+        z = X - r if r is not None and self._SrT is not None else X.copy()
+        v = U_prev if us is None else U_prev - us
+        return z, np.clip(v, self.nominal.u_min, self.nominal.u_max)
+
+    def start(self, x, u_prev, *, d=None, r=None) -> None:
         """Reset this object's single instance (see :meth:`start_rows`)."""
-        z, v = self.start_rows(np.atleast_2d(np.asarray(x, dtype=float)),
-                               np.atleast_2d(np.asarray(u_prev, dtype=float)))
+        z, v = self.start_rows(*(None if a is None else np.atleast_2d(np.asarray(a, dtype=float))
+                                 for a in (x, u_prev, d, r)))
         self.z, self.v_prev = z[0], v[0]
 
-    def solve_rows(self, X, U_prev, z, v_prev, plans, d=None
+    def solve_rows(self, X, U_prev, z, v_prev, plans, d=None, r=None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One tube step for k instances (rows); ``z``, ``v_prev`` and ``plans`` are
-        updated in place; ``d`` (k, nd) is the disturbance estimate when the
-        design has an ``E``.
+        updated in place (with a target they are the deviation from it); ``d``
+        (k, nd) is the disturbance estimate when the design has an ``E``, ``r``
+        (k, n) the reference when it tracks one.
 
         Returns
         -------
@@ -219,7 +266,10 @@ class TubeMPC:
             Rows whose u had to be projected onto the hard bounds (only when
             ``x - z`` has left Z: a disturbance outside W).
         """
-        Ke = (X - z) @ self._KT
+        us = self.target_rows(d, r)
+        Ke = ((X if self._SrT is None else X - r) - z) @ self._KT
+        if us is not None:
+            Ke += us  # the feedback acts around the target: u = u_s + v + K e
         # The first step is exact against the measured e and u_{k-1}: u_k = v_k + K e_k must
         # meet u_min <= u_k <= u_max and du_min <= u_k - u_{k-1} <= du_max.
         u_lo = np.maximum(self.u_min, U_prev + self.du_min)
@@ -227,16 +277,14 @@ class TubeMPC:
         lo = u_lo - Ke - v_prev
         hi = u_hi - Ke - v_prev
         lo = np.minimum(lo, hi)  # an empty box (e far outside Z) goes to the fallback
-        Zn = np.hstack((z, v_prev)) if d is None else np.hstack((z, v_prev, d))
-        V, status = self.nominal.solve_rows(Zn, plans, (lo, hi))
+        V, status = self.nominal.solve_rows(np.hstack((z, v_prev)), plans, (lo, hi))
         U = V + Ke
         out = (U < u_lo - 1e-12).any(axis=1) | (U > u_hi + 1e-12).any(axis=1)
         if out.any():
             # Project onto the hard bounds, which always intersect because u_{k-1} is
             # inside them; counted by the caller.
             U[out] = np.minimum(np.maximum(U[out], u_lo[out]), u_hi[out])
-        z[:] = z @ self._AT + V @ self._BT if d is None else \
-            z @ self._AT + V @ self._BT + d @ self._ET
+        z[:] = z @ self._AT + V @ self._BT
         v_prev[:] = V
         # The nominal system converges geometrically to 0: below TINY, meaningless for any
         # physical state, it is flushed to 0 before it reaches the subnormal numbers,
@@ -252,7 +300,8 @@ class TubeMPC:
         :class:`~automaton.native.Buffers` ``b`` (``X``, ``U_prev``, ``D`` when the
         design has an ``E`` else None, the nominal ``Zs``, ``Vs``, ``plans``, and
         ``counts``, ``projected``, advanced in place); the inputs go to their rows of
-        ``U``. Calling it returns how many instances need the QP for their nominal
+        ``U``. Only for a design without a target (:attr:`targets`): the kernel has no
+        target, so those designs take the numpy path. Calling it returns how many instances need the QP for their nominal
         move: those are left untouched and listed in ``b.rej`` (the caller redoes them
         with :meth:`solve_rows`).
         """
@@ -260,17 +309,24 @@ class TubeMPC:
 
         nom = self.nominal
         return Call(lib.k_tube_select, len(U), modes, code, self.n, self.m, nom.nd,
-                    nom.Nc * nom.m, b.X, b.U_prev, b.D, b.Zs, b.Vs, b.plans, self._KT,
-                    self._AT, self._BT, self._ET, self.u_min, self.u_max, self.du_min,
+                    nom.Nc * nom.m, b.X, b.U_prev, None, b.Zs, b.Vs, b.plans, self._KT,
+                    self._AT, self._BT, None, self.u_min, self.u_max, self.du_min,
                     self.du_max, nom._WT, nom._centre, nom._half, U, b.projected, b.counts,
                     b.rej)
 
-    def solve(self, x: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
-        """The applied input u_k of this object's single instance; advances z."""
+    def solve(self, x: np.ndarray, u_prev: np.ndarray, *, d=None, r=None) -> np.ndarray:
+        """The applied input u_k of this object's single instance; advances z (``d`` and
+        ``r`` as in :meth:`solve_rows`, for one instance)."""
+        if (d is None) != (self._SdT is None) or (r is None) != (self._SrT is None):
+            raise ParameterError(f"`d` is {'required' if self.E is not None else 'not used'} "
+                                 f"and `r` {'required' if self.reference else 'not used'} by "
+                                 f"this tube; got d={d!r}, r={r!r}.")
         z, v = self.z[None].copy(), self.v_prev[None].copy()
         plans = self.nominal.plan[None].copy()
+        row = [None if a is None else np.asarray(a, dtype=float)[None] for a in (d, r)]
         U, status, out = self.solve_rows(np.asarray(x, dtype=float)[None],
-                                         np.asarray(u_prev, dtype=float)[None], z, v, plans)
+                                         np.asarray(u_prev, dtype=float)[None], z, v, plans,
+                                         *row)
         self.z, self.v_prev, self.nominal._plan = z[0], v[0], plans[0]
         self.nominal.fallbacks += int(status[0] == 2)
         self.clipped += int(out[0])
