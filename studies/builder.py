@@ -215,7 +215,7 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
             "controller": kind, "torque_bounds": tau, "dtorque_bounds": du,
             "controllers": ctrl_blocks, "reference": refblk, "layout": layout,
             "record": record, "tube": None if kind.startswith("pid") else tube,
-            "seeds": seeds, "base": base}
+            "seeds": seeds, "base": base, "slot_error_limit": f["slot_error_limit"]}
     return d, info
 
 

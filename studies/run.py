@@ -3,8 +3,13 @@
 Every run ends with ``summary.json`` in ``--out``, whose ``status`` says how:
 
 - ``ok`` - the run reached its duration and every agent kept control (exit 0);
-- ``lost-control`` - it reached its duration but an agent lost control (exit 3;
-  ``control`` says which agent, when and why: see :func:`control_report`);
+- ``lost-control`` - it reached its duration but a vehicle lost control (exit 3):
+  an attitude error, a yaw-rate runaway or a non-finite state; ``control`` says
+  which agent, when and why and ``loss.vehicle`` lists them with their bounds (see
+  :func:`control_report`);
+- ``lost-formation`` - every vehicle kept control but an agent left its slot
+  (distance beyond ``formation.slot_error_limit``; exit 5): a slow but stable
+  formation, listed in ``loss.formation``;
 - ``failed`` - a block failed part-way; ``error`` names the block, the agent,
   the time and the message, and the trace up to the last completed step is
   kept (exit 1);
@@ -40,8 +45,9 @@ from automaton.exceptions import SimulationError
 
 from .output import OutputDir, write_json
 
-__all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "RUN_FILES",
-           "control_report", "disturbance_onset", "label_signals", "parse_formats", "register",
+__all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "LOSS_KINDS", "POSITION_ERROR_LIMIT_M",
+           "RUN_FILES", "control_report", "disturbance_onset", "label_signals", "loss_summary",
+           "parse_formats", "register", "run_status",
            "save_run", "simulate_scenario", "simulate_seeds", "summarize", "yaw_rate_limit"]
 
 #: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
@@ -51,16 +57,23 @@ __all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "POSITION_ERROR_LIMIT_M", "
 ATTITUDE_ERROR_LIMIT_RAD = float(np.radians(20.0))
 
 #: Distance (m) of an agent from its slot (reference + offset) beyond which it is out of
-#: the formation: 5 m, ten times the largest slot error of the built-in runs (0.52 m, the
-#: healthy agents of paper-fault) and more than the formation's spacing (1.4-2 m).
+#: the formation, the default of the scenario key ``formation.slot_error_limit``: 5 m, ten
+#: times the largest slot error of the built-in runs (0.52 m, the healthy agents of
+#: paper-fault) and more than the formation's spacing (1.4-2 m). A formation loss, not a
+#: vehicle loss: the vehicle may fly well.
 POSITION_ERROR_LIMIT_M = 5.0
+
+#: The kinds of loss and the criteria of each (see :func:`control_report`).
+LOSS_KINDS = {"vehicle": ("non-finite state", "attitude error", "yaw rate"),
+              "formation": ("distance from slot",)}
 
 #: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
 RUN_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv", "trace.signals.json",
              "trace.mat", "trace.parquet", "figures", "animation.gif")
 
 #: Exit code of ``hycosim run`` per status (bad input exits 2; SIGTERM 143).
-EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "terminated": 4, "interrupted": 130}
+EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "terminated": 4, "lost-formation": 5,
+              "interrupted": 130}
 
 
 def register(sub) -> None:
@@ -69,7 +82,9 @@ def register(sub) -> None:
     p = sub.add_parser("run", help="run a scenario",
                        description=__doc__.splitlines()[0].replace("``", ""),
                        epilog="exit status: 0 ok, 1 the run failed (partial trace kept), 2 bad "
-                              "input, 3 an agent lost control, 130/143 interrupted by "
+                              "input, 3 a vehicle lost control (attitude, yaw rate, non-finite "
+                              "state), 4 a block ended the run, 5 an agent left its slot while "
+                              "every vehicle kept control, 130/143 interrupted by "
                               "SIGINT/SIGTERM (partial trace kept); summary.json says which.")
     p.add_argument("scenario", nargs="?", default="paper-noise",
                    help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file")
@@ -161,19 +176,20 @@ def _cli(args) -> int:
         except KeyboardInterrupt:  # while the diagram was being built: nothing ran
             trace, summary = None, {"scenario": sc["name"], "status": "interrupted",
                                     "t_reached": None, "error": None, "control": [],
+                                    "loss": {"vehicle": [], "formation": []},
                                     "warnings": []}
         if summary["status"] == "interrupted":
             summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
         if trace is None:
             write_json(out.staging / "summary.json", summary)
         else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
-            done = summary["status"] in ("ok", "lost-control", "terminated")
+            done = summary["status"] in ("ok", "lost-control", "lost-formation", "terminated")
             save_run(out.staging, trace, summary, info,
                      figures=done and not args.no_figures,
                      formats=formats if summary["status"] != "interrupted" else ("npz",))
     rc = _report(args, summary, stop.signum)
     if args.animate and trace is not None and \
-            summary["status"] in ("ok", "lost-control", "terminated"):
+            summary["status"] in ("ok", "lost-control", "lost-formation", "terminated"):
         from .animate import animate_run
 
         print(f"animation: {animate_run(args.out, scenario=sc).path}")
@@ -208,11 +224,14 @@ def _report(args, summary: dict, signum: int | None) -> int:
         print(f"hycosim run: terminated at t = {end['t']:.6g} s by block {end.get('block')!r}: "
               f"{end['reason']}" + (f" ({end['message']})" if end.get("message") else ""),
               file=err)
-    if status == "lost-control":
-        lost = [c for c in summary["control"] if not c["kept"]]
-        print("hycosim run: lost control: " + "; ".join(
-            f"agent {c['agent']} at t = {c['lost_at_s']:.6g} s ({c['reason']})" for c in lost),
-            file=err)
+    for kind, what in (("vehicle", "lost control"), ("formation", "left the formation")):
+        lost = sorted(summary["loss"][kind], key=lambda c: c["t"])
+        if lost:  # the first few by time; summary.json's `loss` lists every one
+            more = f"; and {len(lost) - 5} more (summary.json: loss.{kind})" \
+                if len(lost) > 5 else ""
+            print(f"hycosim run: {what}: " + "; ".join(
+                f"agent {c['agent']} at t = {c['t']:.6g} s ({c['reason']})" for c in lost[:5])
+                + more, file=err)
     return EXIT_CODES[status]
 
 
@@ -454,13 +473,14 @@ def _tube_report(info) -> dict | None:
 def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     """The run summary: status, control per agent, warnings, metrics, switches, solver.
 
-    ``status`` is ``"ok"`` or ``"lost-control"`` here (:func:`simulate_scenario` sets
+    ``status`` is ``"ok"``, ``"lost-control"`` or ``"lost-formation"`` here (:func:`simulate_scenario` sets
     ``"failed"`` and ``"interrupted"``); ``metrics`` is None for a trace of fewer than
     two samples.
     """
     n, dt = sc["formation"]["agents"], sc["dt"]
     with np.errstate(all="ignore"):  # a diverged run has inf metrics: they become null
         control = control_report(trace, info)
+        loss = loss_summary(control)
         metrics = _metrics(sc, trace, info) if len(trace.t) >= 2 else None
     switches = []
     names = {c.name: i for i, c in enumerate(info["controllers"])}
@@ -476,7 +496,7 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
         f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"
     return {"scenario": sc["name"], "controller": info["controller"], "plant": plant,
-            "status": "ok" if all(c["kept"] for c in control) else "lost-control",
+            "status": run_status(loss), "loss": loss,
             "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
             "control": control, "warnings": _warnings(sc, trace, info),
             "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": sc["duration"],
@@ -565,40 +585,75 @@ def yaw_rate_limit(info: dict) -> float:
 def control_report(trace: Trace, info: dict) -> list[dict]:
     """Per agent: whether control was kept (DESIGN D16) and, if not, when and why.
 
-    Control is lost at the first sample where the state is non-finite, the
-    attitude error exceeds :data:`ATTITUDE_ERROR_LIMIT_RAD`, the yaw rate exceeds
-    :func:`yaw_rate_limit`, or the distance from the slot exceeds
-    :data:`POSITION_ERROR_LIMIT_M`.
+    Two kinds of loss, each at its first sample past its bound: ``vehicle`` - the
+    state is non-finite, the attitude error exceeds :data:`ATTITUDE_ERROR_LIMIT_RAD`
+    or the yaw rate exceeds :func:`yaw_rate_limit`; ``formation`` - the distance from
+    the slot exceeds ``info["slot_error_limit"]`` (the scenario key
+    ``formation.slot_error_limit``, default :data:`POSITION_ERROR_LIMIT_M`).
+
+    Returns
+    -------
+    list of dict, one per agent
+        ``agent``; ``kept`` (neither kind of loss), ``lost_at_s`` and ``reason`` (the
+        first loss of either kind); ``vehicle`` and ``formation``: None while kept,
+        else ``{"t", "reason", "threshold", "unit"}`` of that kind's first loss.
     """
     out = []
     r = trace["reference"][:, :3]
     yaw_max = yaw_rate_limit(info)
+    slot_max = float(info.get("slot_error_limit", POSITION_ERROR_LIMIT_M))
     for i, off in enumerate(info["offsets"]):
         x = trace[f"agent{i}.state"]
         e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
-        # (criterion, value per sample or None, bound, unit)
+        # (kind, criterion, value per sample or None, bound, unit)
         # the attitude error per axis, so the reason names the axis that was lost
-        tests = (("non-finite state", ~np.isfinite(x).all(axis=1), None, ""),
-                 ("attitude error (roll)", e[:, 0], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
-                 ("attitude error (pitch)", e[:, 1], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
-                 ("attitude error (yaw)", e[:, 2], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
-                 ("yaw rate", np.abs(x[:, 11]), yaw_max, "rad/s"),
-                 ("distance from slot", np.linalg.norm(x[:, :3] - r - off, axis=1),
-                  POSITION_ERROR_LIMIT_M, "m"))
-        first = []
-        for name, val, bound, unit in tests:
+        tests = (("vehicle", "non-finite state", ~np.isfinite(x).all(axis=1), None, ""),
+                 ("vehicle", "attitude error (roll)", e[:, 0], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+                 ("vehicle", "attitude error (pitch)", e[:, 1], ATTITUDE_ERROR_LIMIT_RAD,
+                  "rad"),
+                 ("vehicle", "attitude error (yaw)", e[:, 2], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+                 ("vehicle", "yaw rate", np.abs(x[:, 11]), yaw_max, "rad/s"),
+                 ("formation", "distance from slot",
+                  np.linalg.norm(x[:, :3] - r - off, axis=1), slot_max, "m"))
+        first: dict[str, list] = {"vehicle": [], "formation": []}
+        for kind, name, val, bound, unit in tests:
             bad = val if bound is None else val > bound
             if bad.any():
-                first.append((int(np.argmax(bad)), name if bound is None else
-                              f"{name} {{:.5g}} > {bound:.5g} {unit}", val))
-        if not first:
-            out.append({"agent": i, "kept": True, "lost_at_s": None, "reason": None})
-            continue
-        k = min(f[0] for f in first)
-        why = [text.format(val[k]) for kk, text, val in first if kk == k]
-        out.append({"agent": i, "kept": False, "lost_at_s": float(trace.t[k]),
-                    "reason": ", ".join(why)})
+                k = int(np.argmax(bad))
+                text = name if bound is None else f"{name} {val[k]:.5g} > {bound:.5g} {unit}"
+                first[kind].append((k, text, bound, unit))
+        rec: dict = {"agent": i, "kept": True, "lost_at_s": None, "reason": None}
+        events = []
+        for kind, hits in first.items():
+            if not hits:
+                rec[kind] = None
+                continue
+            k = min(h[0] for h in hits)
+            why = ", ".join(h[1] for h in hits if h[0] == k)
+            bound, unit = next((h[2], h[3]) for h in hits if h[0] == k)
+            rec[kind] = {"t": float(trace.t[k]), "reason": why, "threshold": bound,
+                         "unit": unit}
+            events.append((k, why))
+        if events:
+            k = min(ev[0] for ev in events)
+            rec.update(kept=False, lost_at_s=float(trace.t[k]),
+                       reason=", ".join(w for kk, w in events if kk == k))
+        out.append(rec)
     return out
+
+
+def loss_summary(control: list[dict]) -> dict:
+    """The losses of :func:`control_report` by kind: ``{"vehicle": [...], "formation":
+    [...]}``, each entry ``{"agent", "t", "reason", "threshold", "unit"}``."""
+    return {kind: [{"agent": c["agent"], **c[kind]} for c in control if c.get(kind)]
+            for kind in LOSS_KINDS}
+
+
+def run_status(loss: dict) -> str:
+    """``lost-control`` if a vehicle lost control, else ``lost-formation`` if an agent
+    left its slot, else ``ok``."""
+    return "lost-control" if loss["vehicle"] else "lost-formation" if loss["formation"] \
+        else "ok"
 
 
 def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:

@@ -8,7 +8,9 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
     agents, topology (name or file), leaders (0-based), pinning, k1, k2,
     offsets (agents x 3, m), estimator_gain, sensing_range (m, 0 =
     unlimited), observer_bandwidth (rad/s, 0 = no disturbance observer;
-    Assumption 5)
+    Assumption 5), slot_error_limit (m, > 0: an agent farther than this from
+    its slot is a formation loss, exit 5; default 5 m, raise it for a large
+    formation that converges slowly)
 ``[reference]``
     kind ("circle" or "hover"), radius (m), period (s), altitude (m)
 ``[plant]``
@@ -75,7 +77,7 @@ DEFAULTS: dict[str, Any] = {
                   "k2": 2.0, "offsets": [[0.0, 0.0, 0.0], [-1.0, 1.0, 0.0], [-2.0, 0.0, 0.0],
                                          [-1.0, -1.0, 0.0]],
                   "estimator_gain": 20.0, "sensing_range": 0.0,
-                  "observer_bandwidth": 0.0},
+                  "observer_bandwidth": 0.0, "slot_error_limit": 5.0},
     "reference": {"kind": "circle", "radius": 3.0, "period": 30.0, "altitude": 2.0},
     "plant": {"kind": "python", "substeps": 1, "fmu": "", "fmu_version": 2,
               "fmu_thrusts": ["T1", "T2", "T3", "T4"],
@@ -106,6 +108,7 @@ _CHOICES = {("reference", "kind"): ("circle", "hover"), ("plant", "kind"): ("pyt
             ("controller", "pid_tuning"): ("default", "tube"),
             ("controller", "dwell_edges"): ("both", "to-mpc"), ("plant", "fmu_version"): (2, 3)}
 _POSITIVE = {("", "duration"), ("", "dt"), ("formation", "k1"), ("formation", "pinning"),
+             ("formation", "slot_error_limit"),
              ("reference", "period"), ("controller", "eps"), ("controller", "r_rate"),
              ("controller", "lqr_r"), ("plant", "m"), ("plant", "Ixx"), ("plant", "Iyy"),
              ("plant", "Izz"), ("plant", "l"), ("plant", "C"), ("plant", "t_max"),

@@ -299,22 +299,28 @@ def _agent_trace(n: int = 101) -> tuple[Trace, dict]:
 def test_control_is_kept_in_a_quiet_trace():
     tr, info = _agent_trace()
     assert control_report(tr, info) == [{"agent": 0, "kept": True, "lost_at_s": None,
-                                         "reason": None}]
+                                         "reason": None, "vehicle": None, "formation": None}]
 
 
-@pytest.mark.parametrize("col,inside,value,reason", [
+@pytest.mark.parametrize("col,inside,value,reason,kind,bound", [
     (8, ATTITUDE_ERROR_LIMIT_RAD * 0.9999, ATTITUDE_ERROR_LIMIT_RAD * 1.01,
-     "attitude error (yaw) 0.35256 > 0.34907 rad"),
-    (11, 0.74, 0.75, "yaw rate 0.75 > 0.7402 rad/s"),
-    (0, POSITION_ERROR_LIMIT_M, POSITION_ERROR_LIMIT_M + 0.5, "distance from slot 5.5 > 5 m"),
-    (3, 1e300, np.nan, "non-finite state"),
+     "attitude error (yaw) 0.35256 > 0.34907 rad", "vehicle", ATTITUDE_ERROR_LIMIT_RAD),
+    (11, 0.74, 0.75, "yaw rate 0.75 > 0.7402 rad/s", "vehicle", pytest.approx(0.7402, abs=1e-4)),
+    (0, POSITION_ERROR_LIMIT_M, POSITION_ERROR_LIMIT_M + 0.5, "distance from slot 5.5 > 5 m",
+     "formation", POSITION_ERROR_LIMIT_M),
+    (3, 1e300, np.nan, "non-finite state", "vehicle", None),
 ])
-def test_control_is_lost_at_the_first_sample_past_a_bound(col, inside, value, reason):
+def test_control_is_lost_at_the_first_sample_past_a_bound(col, inside, value, reason, kind,
+                                                          bound):
     tr, info = _agent_trace()
     tr["agent0.state"][39, col] = inside  # just inside: still in control
     tr["agent0.state"][40:, col] = value
-    assert control_report(tr, info) == [{"agent": 0, "kept": False,
-                                         "lost_at_s": pytest.approx(0.40), "reason": reason}]
+    rep = control_report(tr, info)[0]
+    assert {k: rep[k] for k in ("agent", "kept", "lost_at_s", "reason")} == {
+        "agent": 0, "kept": False, "lost_at_s": pytest.approx(0.40), "reason": reason}
+    other = "formation" if kind == "vehicle" else "vehicle"
+    assert rep[other] is None and rep[kind]["reason"] == reason
+    assert rep[kind]["t"] == pytest.approx(0.40) and rep[kind]["threshold"] == bound
 
 
 def test_the_yaw_rate_limit_is_the_rate_the_torque_bound_can_still_stop():
