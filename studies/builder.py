@@ -34,6 +34,7 @@ from components.control.tube import TubeMPC
 from components.formation.consensus import ConsensusLaw
 from components.formation.graph import build_topology
 from components.formation.reference import CircleReference, FormationSlots
+from components.quadrotor.allocation import ControlAllocator, RotorEfficiencyEstimator
 from components.quadrotor.attitude import AttitudeError, attitude_error_model, attitude_switch
 from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
 from components.quadrotor.mixer import Mixer, RotorFault
@@ -200,7 +201,14 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
         record = {"reference": "reference.out", "state": "plant.state", "f_t": "mixer.f_t",
                   "torque": "mixer.torque", "thrusts": "mixer.thrusts",
                   "attitude_ref": "layer.attitude_ref", "torque_cmd": f"ctrl.{_cmd(kind)}"}
+        if "feta" in d.blocks:
+            record["eta_hat"] = "feta.eta"
     else:
+        if sc["controller"]["allocation"] != "none":
+            from automaton.exceptions import ParameterError
+            raise ParameterError(f"`controller.allocation` = "
+                                 f"{sc['controller']['allocation']!r} needs layout='fleet'; "
+                                 f"got layout={layout!r}.")
         ctrl_blocks = _wire_agents(d, sc, params, kind, n, offsets, faults, sine, noise_seeds,
                                    bw)
         record = {"reference": "reference.out"}
@@ -248,8 +256,7 @@ def _wire_fleet(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, b
         d.connect("err.xi", "ctrl.x")
         _estimator(d, sc, params, "", n)
     d.add(Mixer("mixer", params, faults, instances=n))
-    d.connect("layer.f_t", "mixer.f_t")
-    d.connect(f"ctrl.{_cmd(kind)}", "mixer.torque")
+    _allocation(d, sc, params, kind, n, faults)
     d.connect("mixer.f_t", "plant.f_t")
     d.connect("mixer.torque", "plant.torque")
     d.add(WhiteNoise("noise", dist["noise_sigma"], t_start=dist["noise_start"], seeds=seeds,
@@ -266,6 +273,37 @@ def _wire_fleet(d: Diagram, sc, params, kind, n, offsets, faults, sine, seeds, b
     d.add(ConstantDisturbance("push", dist["constant"], t_start=dist["constant_start"],
                               instances=n))
     d.connect("push.out", "plant.disturbance")
+
+
+def _allocation(d: Diagram, sc, params, kind, n, faults) -> None:
+    """The wrench to the mixer: directly, or through the fault-aware allocator with the
+    known efficiencies or with those estimated from a torque-disturbance estimate."""
+    how, dt = sc["controller"]["allocation"], sc["dt"]
+    cmd = f"ctrl.{_cmd(kind)}"
+    if how == "none":
+        d.connect("layer.f_t", "mixer.f_t")
+        d.connect(cmd, "mixer.torque")
+        return
+    d.add(ControlAllocator("alloc", params, faults if how == "known" else None, instances=n))
+    d.connect("layer.f_t", "alloc.f_t")
+    d.connect(cmd, "alloc.torque")
+    d.connect("alloc.f_t", "mixer.f_t")
+    d.connect("alloc.torque", "mixer.torque")
+    if how == "estimated":
+        if "err" not in d.blocks:  # the PID has no error block: one for the estimator
+            d.add(AttitudeError("err", dt, instances=n))
+            d.connect("layer.attitude_ref", "err.attitude_ref")
+            d.connect("plant.state", "err.state")
+        A, B = attitude_error_model(params.inertia, dt)
+        d.add(DisturbanceEstimator("fdist", A, B, gain=sc["controller"]["estimator_gain"],
+                                   period=dt, instances=n))
+        d.connect("err.xi", "fdist.x")
+        d.connect(cmd, "fdist.u")
+        d.add(RotorEfficiencyEstimator("feta", params, period=dt, instances=n))
+        d.connect("fdist.d", "feta.d")
+        d.connect("alloc.f_t", "feta.f_t")
+        d.connect("alloc.torque", "feta.torque")
+        d.connect("feta.eta", "alloc.eta")
 
 
 def _estimator(d: Diagram, sc, params, i: str, instances: int | None) -> None:

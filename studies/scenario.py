@@ -35,7 +35,11 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
     pid_tuning (the attitude PID's gains: "default", poles at about 15 rad/s
     with damping 0.8; or "tube", the proportional and derivative gains of the
     tube's ancillary LQR feedback per axis, hence the same closed-loop
-    bandwidth)
+    bandwidth), allocation (the rotor commands: "none", the plain mixer;
+    "known", fault-aware allocation with the fault schedule's efficiencies;
+    "estimated", fault-aware allocation with efficiencies estimated from a
+    torque-disturbance estimate, see ``components.quadrotor.allocation``;
+    the fleet layout only)
 ``[disturbance]``
     noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
     constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz) of
@@ -93,7 +97,7 @@ DEFAULTS: dict[str, Any] = {
                    "hysteresis": 0.0001, "dwell": 0.5, "lqr_q_angle": 2000.0,
                    "lqr_q_rate": 20.0, "lqr_r": 0.05, "solver": "daqp",
                    "offset_free": False, "estimator_gain": 0.2, "pid_tuning": "default",
-                   "dwell_edges": "both"},
+                   "dwell_edges": "both", "allocation": "none"},
     "disturbance": {"noise_sigma": [0.0, 0.0, 0.0], "noise_start": 0.0,
                     "constant": [0.0, 0.0, 0.0], "constant_start": 0.0,
                     "sine_amplitude": [0.0, 0.0, 0.0], "sine_frequency": [0.0, 0.0, 0.0],
@@ -106,7 +110,8 @@ _CHOICES = {("reference", "kind"): ("circle", "hover"), ("plant", "kind"): ("pyt
             ("controller", "kind"): ("hybrid", "mpc", "tube", "pid", "pid-attitude"),
             ("controller", "solver"): ("daqp", "quadprog"),
             ("controller", "pid_tuning"): ("default", "tube"),
-            ("controller", "dwell_edges"): ("both", "to-mpc"), ("plant", "fmu_version"): (2, 3)}
+            ("controller", "dwell_edges"): ("both", "to-mpc"), ("plant", "fmu_version"): (2, 3),
+            ("controller", "allocation"): ("none", "known", "estimated")}
 _POSITIVE = {("", "duration"), ("", "dt"), ("formation", "k1"), ("formation", "pinning"),
              ("formation", "slot_error_limit"),
              ("reference", "period"), ("controller", "eps"), ("controller", "r_rate"),
