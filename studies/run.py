@@ -473,9 +473,9 @@ def _tube_report(info) -> dict | None:
 def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     """The run summary: status, control per agent, warnings, metrics, switches, solver.
 
-    ``status`` is ``"ok"``, ``"lost-control"`` or ``"lost-formation"`` here (:func:`simulate_scenario` sets
-    ``"failed"`` and ``"interrupted"``); ``metrics`` is None for a trace of fewer than
-    two samples.
+    ``status`` is ``"ok"``, ``"lost-control"`` or ``"lost-formation"`` here
+    (:func:`simulate_scenario` sets ``"failed"`` and ``"interrupted"``); ``metrics`` is
+    None for a trace of fewer than two samples.
     """
     n, dt = sc["formation"]["agents"], sc["dt"]
     with np.errstate(all="ignore"):  # a diverged run has inf metrics: they become null

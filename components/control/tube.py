@@ -301,9 +301,9 @@ class TubeMPC:
         design has an ``E`` else None, the nominal ``Zs``, ``Vs``, ``plans``, and
         ``counts``, ``projected``, advanced in place); the inputs go to their rows of
         ``U``. Only for a design without a target (:attr:`targets`): the kernel has no
-        target, so those designs take the numpy path. Calling it returns how many instances need the QP for their nominal
-        move: those are left untouched and listed in ``b.rej`` (the caller redoes them
-        with :meth:`solve_rows`).
+        target, so those designs take the numpy path. Calling it returns how many
+        instances need the QP for their nominal move: those are left untouched and
+        listed in ``b.rej`` (the caller redoes them with :meth:`solve_rows`).
         """
         from automaton.native import Call
 
