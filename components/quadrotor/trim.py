@@ -21,7 +21,7 @@ from automaton.validate import as_array
 
 from .plant import QuadrotorParams, hover_thrust, mixer_matrix
 
-__all__ = ["fault_trim_limit", "trim_commands"]
+__all__ = ["fault_limits", "fault_trim_limit", "trim_commands"]
 
 
 def trim_commands(params: QuadrotorParams, rotor: int, eta: float) -> tuple[float, np.ndarray,
@@ -78,3 +78,33 @@ def fault_trim_limit(params: QuadrotorParams, torque_bounds, thrust_range=(0.5, 
         out.append({"rotor": k, "eta_min": float(limits[binding]), "binding": binding,
                     "limits": {n: float(v) for n, v in limits.items()}})
     return out
+
+
+def fault_limits(params: QuadrotorParams, torque_bounds, tube_margin=None,
+                 thrust_range=(0.5, 1.2)) -> list[dict]:
+    """The three efficiency limits per rotor (DESIGN D22): below each, no hover trim
+    exists within the corresponding constraint set.
+
+    ``physical``
+        The rotors' own limits with a fault-aware allocation: the delivered thrusts
+        of hover are unique (``m g / 4`` each), so the faulty rotor must be commanded
+        ``m g / (4 eta) <= t_max``: ``eta >= m g / (4 t_max)``.
+    ``box``
+        The controllers' torque box ``torque_bounds`` (D16) with the plain mixer, which
+        leaves the fault to the controller: :func:`fault_trim_limit`.
+    ``tightened``
+        The tube's nominal bounds ``torque_bounds - tube_margin`` (U minus K Z) with the
+        plain mixer: the trim of the old offset-free tube, whose nominal input had to
+        cancel the fault inside them (None without ``tube_margin``).
+
+    Returns
+    -------
+    list of dict, one per rotor: ``rotor``, ``physical``, ``box``, ``tightened``.
+    """
+    box = fault_trim_limit(params, torque_bounds, thrust_range)
+    tight = None if tube_margin is None else fault_trim_limit(
+        params, np.asarray(torque_bounds, dtype=float) - as_array("tube_margin", tube_margin,
+                                                                  (3,)), thrust_range)
+    phys = hover_thrust(params) / (4.0 * params.t_max)
+    return [{"rotor": k, "physical": float(phys), "box": box[k]["eta_min"],
+             "tightened": None if tight is None else tight[k]["eta_min"]} for k in range(4)]
