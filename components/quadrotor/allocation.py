@@ -124,12 +124,14 @@ class ControlAllocator(Block):
         self._MT = mixer_matrix(self.params).T.copy()
 
     def _eta(self, t: float) -> np.ndarray:
+        # below 0.05 a rotor is treated as 0.05: one that delivers nothing has no inverse
+        # (and the plus layout cannot hover on three rotors anyway)
         if not self.known:
             return np.clip(self.u["eta"].reshape(self.N, 4), 0.05, 1.0)
         eta = np.ones((self.N, 4))
         for a, lst in self.faults.items():
             eta[a] = efficiency(lst, t)
-        return eta
+        return np.maximum(eta, 0.05)
 
     def output(self, t: float) -> None:
         w = np.empty((self.N, 4))

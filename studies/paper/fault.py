@@ -22,7 +22,6 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
 
 __all__ = ["CONFIGS", "fault_experiment", "fault_scenario", "plot_fault_envelope",
            "smallest_surviving_eta", "survival"]
