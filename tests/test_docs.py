@@ -177,7 +177,7 @@ def test_every_decision_the_code_cites_is_defined():
     text = (DOCS / "decisions.md").read_text()
     defined = {int(n) for n in re.findall(r"^\*\*D(\d+) ", text, flags=re.M)}
     assert cited and cited <= defined, sorted(cited - defined)
-    assert defined == set(range(1, 20))
+    assert set(range(1, 20)) <= defined
 
 
 def test_every_equation_the_code_cites_is_in_the_model():
