@@ -162,3 +162,31 @@ def test_the_estimated_efficiency_converges_and_lets_the_hybrid_fly_at_0_6():
     assert 0.0 < settled < 3.0
     np.testing.assert_array_equal(eta[:, 1:], 1.0)  # the healthy rotors are left alone
     np.testing.assert_array_equal(tr["agent0.eta_hat"], 1.0)  # and the healthy agents
+
+
+def test_the_tube_block_with_a_reference_and_an_estimate_equals_the_single_design():
+    """TubeController(instances=3) with inputs r and d (numpy path: the kernel has no target)
+    gives, row by row, what TubeMPC.solve gives for each instance alone."""
+    from components.control.blocks import TubeController
+
+    A, B = attitude_error_model(P.inertia, 0.01)
+    _, _, tube = _tube(E=B, reference=True)
+    blk = TubeController("t", tube, instances=3, period=0.01)
+    assert blk._lib is None and set(blk.inputs) == {"x", "r", "d"}
+    rng = np.random.default_rng(3)
+    R, D = rng.normal(0, 0.01, (3, 6)), rng.normal(0, 0.005, (3, 3))
+    X, U = rng.normal(0, 0.01, (3, 6)), np.zeros((3, 3))
+    singles = [_tube(E=B, reference=True)[2] for _ in range(3)]
+    for s, x, u, r, d in zip(singles, X, U, R, D):
+        s.start(x, u, d=d, r=r)
+    blk.initialize(0.0)
+    Xs = X.copy()
+    for _ in range(50):
+        blk.u.update(x=Xs, r=R, d=D)
+        blk.output(0.0)
+        Ub = blk.y["u"].copy()
+        for i, s in enumerate(singles):
+            np.testing.assert_allclose(Ub[i], s.solve(Xs[i], U[i], d=D[i], r=R[i]),
+                                       atol=1e-12)
+        U = Ub
+        Xs = Xs @ A.T + (U + D) @ B.T
