@@ -39,7 +39,7 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
     "known", fault-aware allocation with the fault schedule's efficiencies;
     "estimated", fault-aware allocation with efficiencies estimated from a
     torque-disturbance estimate, see ``components.quadrotor.allocation``;
-    the fleet layout only)
+    both layouts)
 ``[disturbance]``
     noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
     constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz) of

@@ -14,7 +14,7 @@ from components.quadrotor.attitude import attitude_error_model
 from components.quadrotor.mixer import RotorFault
 from components.quadrotor.plant import QuadrotorParams, mixer_matrix, torque_bounds
 from components.quadrotor.trim import fault_limits
-from studies.builder import build, controllers
+from studies.builder import controllers
 from studies.paper.fault import fault_scenario, survival
 from studies.run import simulate_scenario
 from studies.scenario import load_scenario
@@ -83,10 +83,6 @@ def test_allocation_is_exact_inside_the_rotor_limits_and_gives_up_yaw_first():
 def test_the_allocator_checks_its_faults():
     with pytest.raises(ParameterError, match="`faults` must map agents 0..1"):
         ControlAllocator("a", P, {5: [RotorFault(0, 0.5)]}, instances=2)
-    sc = load_scenario("paper-fault", {"controller.allocation": "known"})
-    with pytest.raises(ParameterError, match="`controller.allocation` = 'known' needs "
-                                             "layout='fleet'"):
-        build(sc, layout="agents")
     with pytest.raises(ParameterError, match="allocation"):
         load_scenario("paper-fault", {"controller.allocation": "maybe"})
 
@@ -190,3 +186,18 @@ def test_the_tube_block_with_a_reference_and_an_estimate_equals_the_single_desig
                                        atol=1e-12)
         U = Ub
         Xs = Xs @ A.T + (U + D) @ B.T
+
+
+@pytest.mark.parametrize("allocation", ["known", "estimated"])
+def test_allocation_fleet_equals_agents(allocation):
+    """One wiring for both layouts: the allocator and the estimator per agent give the
+    fleet's trace (to 1e-9), also for the estimate."""
+    sc = load_scenario("paper-fault", {"duration": 11.0, "controller.allocation": allocation})
+    sc["fault"] = [{**sc["fault"][0], "eta": 0.6}]
+    fl, _, _ = simulate_scenario(sc, "mpc", layout="fleet")
+    ag, _, _ = simulate_scenario(sc, "mpc", layout="agents")
+    for i in range(4):
+        for sig in ("state", "thrusts") + (("eta_hat",) if allocation == "estimated" else ()):
+            assert np.abs(fl[f"agent{i}.{sig}"] - ag[f"agent{i}.{sig}"]).max() < 1e-9
+    if allocation == "estimated":  # detected within the second after the fault
+        assert fl["agent1.eta_hat"][-1, 0] < 0.7
