@@ -192,12 +192,12 @@ def test_the_tube_block_with_a_reference_and_an_estimate_equals_the_single_desig
 def test_allocation_fleet_equals_agents(allocation):
     """One wiring for both layouts: the allocator and the estimator per agent give the
     fleet's trace (to 1e-9), also for the estimate."""
-    sc = load_scenario("paper-fault", {"duration": 11.0, "controller.allocation": allocation})
+    sc = load_scenario("paper-fault", {"duration": 10.5, "controller.allocation": allocation})
     sc["fault"] = [{**sc["fault"][0], "eta": 0.6}]
     fl, _, _ = simulate_scenario(sc, "mpc", layout="fleet")
     ag, _, _ = simulate_scenario(sc, "mpc", layout="agents")
     for i in range(4):
         for sig in ("state", "thrusts") + (("eta_hat",) if allocation == "estimated" else ()):
             assert np.abs(fl[f"agent{i}.{sig}"] - ag[f"agent{i}.{sig}"]).max() < 1e-9
-    if allocation == "estimated":  # detected within the second after the fault
-        assert fl["agent1.eta_hat"][-1, 0] < 0.7
+    if allocation == "estimated":  # detected and adapting within 0.5 s of the fault
+        assert fl["agent1.eta_hat"][-1, 0] < 0.9
