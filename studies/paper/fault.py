@@ -144,11 +144,12 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
             res["envelopes"].append({"label": label, "controller": ctrl, "overrides": over,
                                      "rotor": rotor, **env,
                                      "wall_time_s": time.perf_counter() - t1})
-    res["wall_time_s"] = time.perf_counter() - t0
+            res["wall_time_s"] = time.perf_counter() - t0
+            if out is not None:  # after every envelope: a long run shows its progress
+                Path(out).mkdir(parents=True, exist_ok=True)
+                write_json(Path(out) / "fault_envelope_noise.json", res)
     if out is not None:
         out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        write_json(out / "fault_envelope_noise.json", res)
         res["figure"] = str(plot_fault_envelope(res, out / "fig_fault_envelope_noise.png"))
     return res
 
