@@ -15,8 +15,19 @@ generic wrappers in ``fmus/common`` read, so the model's C file
     Van der Pol oscillator with a forcing input ``f``
 ``timer`` (ME)
     sawtooth reset by time events; terminates at ``stop_time``
+``crane`` (CS)
+    a mass on a spring with Modelica-style names (``body.x``, ``der(body.v)``,
+    ``f.u[1]``, ``sensor.y[1]``, ``'h fixed'``); ``sensor.y[1]`` depends directly
+    on ``f.u[1]``
+``ctrl`` (CS)
+    a PD law ``act.f = gain.k[1] ('ref.value' - meas.y[1]) - gain.k[2] meas.y[2]``
+    with direct feedthrough: with ``crane`` an algebraic loop
 ``quadrotor`` (CS)
-    the D1 quadrotor plant of the study (equations in ``fmus/quadrotor``)
+    the D1 quadrotor plant of the study (equations in ``components/quadrotor/native``)
+``crasher`` (CS)
+    the quadrotor that, past ``crash_time``, kills its process as ``crash_mode``
+    says (segfault, abort, hang, ``exit(3)``, SIGKILL, stack overflow): for the
+    tests of worker supervision and isolation
 
 The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
 of ``h_fixed`` (a communication step shorter than that leaves the state as it
@@ -27,7 +38,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["FMI2_TYPES", "FMI3_TYPES", "MODELS", "ModelSpec", "Var"]
+from components.quadrotor.constants import PARAMETERS, STATE_NAMES, STATE_UNITS
+
+__all__ = ["FMI2_TYPES", "FMI3_TYPES", "MODELS", "QUADROTOR_TOKEN", "QUADROTOR_VARIABLES",
+           "ModelSpec", "Var"]
 
 #: Every FMI 3 variable type that can carry a value (clocks excluded).
 FMI3_TYPES = ["Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
@@ -37,6 +51,34 @@ FMI2_TYPES = ["Float64", "Int32", "Boolean", "String", "Enumeration"]
 
 #: Items of the enumeration type ``Level`` (name, value).
 LEVEL_ITEMS = [("low", -1), ("mid", 0), ("high", 5)]
+
+QUADROTOR_TOKEN = "{hycosim-quadrotor-1}"
+
+_STATES, _UNITS = STATE_NAMES, STATE_UNITS
+_PARAMS = [*PARAMETERS,
+           ("eta1", 1.0, "1", "efficiency of rotor 1"), ("eta2", 1.0, "1", "efficiency of rotor 2"),
+           ("eta3", 1.0, "1", "efficiency of rotor 3"), ("eta4", 1.0, "1", "efficiency of rotor 4"),
+           ("h_internal", 0.01, "s", "largest RK4 sub-step inside doStep"),
+           ("fail_time", -1.0, "s", "fault injection for testing masters: doStep fails once "
+                                    "the step passes this time (< 0: never)")]
+
+#: The quadrotor plant's variables: (name, value reference, causality, variability, start,
+#: unit, description)
+QUADROTOR_VARIABLES: list[tuple] = (
+    [("time", 999, "independent", "continuous", None, "s", "simulation time")]
+    + [(n, i, "output", "continuous", None, u, f"state {n}")
+     for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
+    + [(f"T{i + 1}", 100 + i, "input", "continuous", 0.0, "N", f"commanded thrust of rotor {i + 1}")
+       for i in range(4)]
+    + [(f"n{i + 1}", 104 + i, "input", "continuous", 0.0, "rad/s2",
+        f"additive attitude acceleration noise n{i + 1} (eqs. 15-17)") for i in range(3)]
+    + [(f"d{i + 1}", 107 + i, "input", "continuous", 0.0, "m/s2",
+        f"translational disturbance acceleration along axis {i + 1}") for i in range(3)]
+    + [(n, 200 + i, "parameter", "fixed", v, u, d) for i, (n, v, u, d) in enumerate(_PARAMS)]
+    + [(f"{n}0", 214 + i, "parameter", "fixed", 0.0, u, f"initial {n}")
+       for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
+)
+
 
 
 @dataclass(frozen=True)
@@ -58,6 +100,8 @@ class Var:
     description: str = ""
     unit: str | None = None
     vr2: int | None = None  #: FMI 2 value reference when it differs (unique per type only)
+    depends: tuple[str, ...] = ()  #: inputs this output depends on directly (besides copy_of)
+    min: float | None = None  #: the declared minimum (a Float64 attribute)
 
 
 @dataclass(frozen=True)
@@ -71,8 +115,11 @@ class ModelSpec:
     cs: bool = True
     time_vr: int = 0            #: value reference of the independent variable
     instantiation_token: str = ""
-    #: more C sources (folders relative to fmus/, each compiled and on the include path)
+    #: more C sources (folders relative to fmus/ or absolute, each compiled and on the
+    #: include path)
     c_dirs: tuple[str, ...] = ()
+    #: the modelDescription's DefaultExperiment stepSize (None: no DefaultExperiment)
+    default_step: float | None = None
 
     @property
     def token(self) -> str:
@@ -179,14 +226,64 @@ def _timer() -> ModelSpec:
         states=["x"], me=True, cs=False)
 
 
-def _quadrotor() -> ModelSpec:
-    from .build import TOKEN, VARIABLES
+def _crane() -> ModelSpec:
+    return ModelSpec("crane", "a mass on a spring, named as Modelica tools name variables", [
+        Var("body.x", 1, "Float64", "output", "continuous", 0.5, unit="m",
+            description="position"),
+        Var("der(body.x)", 2, "Float64", "local", derivative="body.x"),
+        Var("body.v", 3, "Float64", "output", "continuous", 0.0, unit="m/s",
+            description="velocity"),
+        Var("der(body.v)", 4, "Float64", "local", derivative="body.v"),
+        Var("f.u[1]", 5, "Float64", "input", "continuous", 0.0, unit="N",
+            description="actuator force"),
+        Var("f.u[2]", 6, "Float64", "input", "continuous", 0.25, unit="N",
+            description="disturbance force (start 0.25 N)"),
+        Var("sensor.y[1]", 7, "Float64", "output", unit="m", depends=("f.u[1]",),
+            description="body.x + feedthrough.D * f.u[1]"),
+        Var("sensor.y[2]", 8, "Float64", "output", unit="m/s", description="body.v"),
+        Var("spring.k", 9, "Float64", "parameter", "fixed", 4.0, description="N/m"),
+        Var("damper.d", 10, "Float64", "parameter", "fixed", 0.5, description="N s/m"),
+        Var("body.m", 11, "Float64", "parameter", "fixed", 1.0, unit="kg"),
+        Var("feedthrough.D", 12, "Float64", "parameter", "fixed", 0.1,
+            description="direct feedthrough of the force into sensor.y[1] (m/N)"),
+        Var("'h fixed'", 13, "Float64", "parameter", "fixed", 1e-3,
+            description="Euler step of the co-simulation (s)")],
+        states=["body.x", "body.v"], default_step=1e-3)
 
-    vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u)
-          for n, vr, c, v, s, u, d in VARIABLES if c != "independent"]
+
+def _ctrl() -> ModelSpec:
+    return ModelSpec("ctrl", "a PD law with direct feedthrough", [
+        Var("meas.y[1]", 1, "Float64", "input", "continuous", 0.0),
+        Var("meas.y[2]", 2, "Float64", "input", "continuous", 0.0),
+        Var("'ref.value'", 3, "Float64", "parameter", "tunable", 1.0),
+        Var("gain.k[1]", 4, "Float64", "parameter", "fixed", 2.0),
+        Var("gain.k[2]", 5, "Float64", "parameter", "fixed", 1.0),
+        Var("act.f", 6, "Float64", "output", depends=("meas.y[1]", "meas.y[2]"),
+            description="gain.k[1] ('ref.value' - meas.y[1]) - gain.k[2] meas.y[2]")])
+
+
+def _quadrotor() -> ModelSpec:
+    from components.quadrotor.native import SOURCE_DIR
+
+    vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u,
+              min=1e-9 if n == "h_internal" else None)  # a zero sub-step never ends
+          for n, vr, c, v, s, u, d in QUADROTOR_VARIABLES if c != "independent"]
     return ModelSpec("quadrotor", "hycosim D1 quadrotor plant, RK4 inside doStep", vs,
-                     time_vr=999, instantiation_token=TOKEN, c_dirs=("quadrotor",))
+                     time_vr=999, instantiation_token=QUADROTOR_TOKEN,
+                     c_dirs=(str(SOURCE_DIR),))
+
+
+def _crasher() -> ModelSpec:
+    q = _quadrotor()
+    return ModelSpec("crasher", "the quadrotor plant, crashing on purpose past crash_time", [
+        *q.variables,
+        Var("crash_time", 300, "Float64", "parameter", "fixed", -1.0,
+            description="the first doStep past this time crashes (< 0: never)"),
+        Var("crash_mode", 301, "Float64", "parameter", "fixed", 1.0,
+            description="1 segfault, 2 abort, 3 hang, 4 exit(3), 5 SIGKILL, 6 stack overflow")],
+        time_vr=999, instantiation_token="{hycosim-crasher-1}", c_dirs=q.c_dirs)
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
-                                                    _timer(), _quadrotor())}
+                                                    _timer(), _crane(), _ctrl(),
+                                                    _quadrotor(), _crasher())}

@@ -1,4 +1,4 @@
-"""FMI variables as typed values: the type table of FMI 2.0 and 3.0, array sizes,
+"""FMI variables as typed values: the type table of FMI 1.0, 2.0 and 3.0, array sizes,
 element names (``u[2]``), conversion and checking of values by the variable's
 type, and the transfer buffers that move a block's ports to and from the FMU.
 
@@ -13,9 +13,10 @@ elements are all Int64 (or all UInt64) carries an int64 (uint64) array, so
 64-bit values pass exactly; other ports carry float arrays. Values sent to the
 FMU are converted by the variable's type: Float32 rounds; integer kinds,
 Boolean and Enumeration must be exact members of the type (an error otherwise).
-String and Binary variables are not signals: they are parameters (``str`` /
-``bytes``) and are read and written with ``FMUBlock.get_value`` /
-``set_value``.
+String and Binary variables are ports too (scalar ones): their arrays are numpy
+object arrays of one ``str`` / ``bytes`` (recorded as such in the trace), set and
+read through the FMU's String/Binary functions; they can also be parameters and
+are read and written with ``FMUBlock.get_value`` / ``set_value``.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 
 from automaton.exceptions import ParameterError
 
-__all__ = ["Element", "Group", "TypeInfo", "convert_value", "enum_values", "is_signal",
+__all__ = ["Element", "Group", "TypeInfo", "convert_value", "enum_values", "is_signal", "is_text",
            "type_info"]
 
 _INT_BITS = {"Int8": (True, 8), "UInt8": (False, 8), "Int16": (True, 16), "UInt16": (False, 16),
@@ -68,20 +69,22 @@ class TypeInfo:
 def type_info(type_name: str, fmi: int) -> TypeInfo:
     """The :class:`TypeInfo` of an fmpy variable type under FMI ``fmi``."""
     if type_name in ("Real", "Float64"):
-        return TypeInfo(type_name, "Real" if fmi == 2 else "Float64", ctypes.c_double)
+        return TypeInfo(type_name, "Real" if fmi <= 2 else "Float64", ctypes.c_double)
     if type_name == "Float32":
         return TypeInfo(type_name, "Float32", ctypes.c_float)
     if type_name == "Boolean":
-        return TypeInfo(type_name, "Boolean", ctypes.c_int32 if fmi == 2 else ctypes.c_bool,
+        # fmi1Boolean is a char, fmi2Boolean an int, fmi3Boolean a bool
+        ctype = {1: ctypes.c_int8, 2: ctypes.c_int32}.get(fmi, ctypes.c_bool)
+        return TypeInfo(type_name, "Boolean", ctype,
                         0.0, 2.0, True)
     if type_name in ("String", "Binary"):
         return TypeInfo(type_name, type_name, None)
     if type_name == "Enumeration":
-        signed, bits = (True, 32) if fmi == 2 else (True, 64)
-        fn = "Integer" if fmi == 2 else "Int64"
+        signed, bits = (True, 32) if fmi <= 2 else (True, 64)
+        fn = "Integer" if fmi <= 2 else "Int64"
     elif type_name in _INT_BITS:
         signed, bits = _INT_BITS[type_name]
-        fn = "Integer" if fmi == 2 else type_name
+        fn = "Integer" if fmi <= 2 else type_name
     else:
         raise ParameterError(f"the FMI type {type_name!r} is not supported (clocks are not "
                              f"signals).")
@@ -91,8 +94,13 @@ def type_info(type_name: str, fmi: int) -> TypeInfo:
 
 
 def is_signal(var) -> bool:
-    """Whether ``var`` can be a signal (every type but String, Binary and Clock)."""
+    """Whether ``var`` can be a numeric signal (every type but String, Binary and Clock)."""
     return var.type not in ("String", "Binary", "Clock")
+
+
+def is_text(var) -> bool:
+    """Whether ``var`` is a String or Binary variable (a port of ``str`` / ``bytes``)."""
+    return var.type in ("String", "Binary")
 
 
 def enum_values(var) -> set[int] | None:
@@ -152,7 +160,24 @@ def convert_value(param: str, var, fmi: int, value, size: int):
             out.append(xi)
         else:
             out.append(float(x))
+    _within_declared(where, var, out)
     return out
+
+
+def _within_declared(where: str, var, values) -> None:
+    """The ``min`` / ``max`` the modelDescription declares for ``var``, if any."""
+    for bound, bad in (("min", lambda x, b: x < b), ("max", lambda x, b: x > b)):
+        raw = getattr(var, bound, None)
+        if raw is None or var.type == "Enumeration":
+            continue
+        try:
+            b = float(raw)
+        except ValueError:
+            continue
+        for x in values:
+            if bad(x, b):
+                raise ParameterError(where + f"variable declared with {bound}={raw}; got "
+                                     f"{x!r}.")
 
 
 @dataclass
