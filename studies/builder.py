@@ -36,6 +36,7 @@ from components.control.tube import TubeMPC
 from components.formation.consensus import ConsensusLaw
 from components.formation.graph import build_topology
 from components.formation.reference import CircleReference, FormationSlots
+from components.quadrotor.allocation import ControlAllocator, RotorEfficiencyEstimator
 from components.quadrotor.attitude import AttitudeError, attitude_error_model, attitude_switch
 from components.quadrotor.constants import DEFAULTS as QUADROTOR
 from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
@@ -254,6 +255,8 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
         record = {"reference": "reference.out", "state": "plant.state", "f_t": "mixer.f_t",
                   "torque": "mixer.torque", "thrusts": "mixer.thrusts",
                   "attitude_ref": "layer.attitude_ref", "torque_cmd": f"ctrl.{_cmd(kind)}"}
+        if "feta" in d.blocks:
+            record["eta_hat"] = "feta.eta"
     else:
         ctrl_blocks = [_wire(d, sc, params, kind, str(i), None, offsets, faults.get(i, ()),
                              sine, noise_seeds[i:i + 1]) for i in range(n)]
@@ -266,12 +269,14 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
                            f"agent{i}.thrusts": f"mixer{i}.thrusts",
                            f"agent{i}.attitude_ref": f"layer{i}.attitude_ref",
                            f"agent{i}.torque_cmd": f"ctrl{i}.{_cmd(kind)}"})
+            if f"feta{i}" in d.blocks:
+                record[f"agent{i}.eta_hat"] = f"feta{i}.eta"
     _, tube, tau, du = controllers(sc, params)
     info = {"topology": topo, "params": params, "law": d.blocks.get("law"), "offsets": offsets,
             "controller": kind, "torque_bounds": tau, "dtorque_bounds": du,
             "controllers": ctrl_blocks, "reference": refblk, "layout": layout,
             "record": record, "tube": tube if kind in ("hybrid", "tube") else None,
-            "seeds": seeds, "base": base}
+            "seeds": seeds, "base": base, "slot_error_limit": f["slot_error_limit"]}
     return d, info
 
 
@@ -322,8 +327,7 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
         d.connect(f"err{ix}.xi", f"ctrl{ix}.x")
         _estimator(d, sc, params, ix, instances)
     d.add(Mixer(f"mixer{ix}", params, faults, instances=instances))
-    d.connect(f"layer{ix}.f_t", f"mixer{ix}.f_t")
-    d.connect(f"ctrl{ix}.{_cmd(kind)}", f"mixer{ix}.torque")
+    _allocation(d, sc, params, kind, ix, instances, faults)
     d.connect(f"mixer{ix}.f_t", f"plant.f_t{ix}")
     d.connect(f"mixer{ix}.torque", f"plant.torque{ix}")
     noise_seeds = {"seed": seeds[0]} if instances is None else {"seeds": seeds}
@@ -339,6 +343,39 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
         noise = f"attitude_dist{ix}.out"
     d.connect(noise, f"plant.noise{ix}")
     return ctrl
+
+
+def _allocation(d: Diagram, sc, params, kind, ix: str, instances: int | None, faults) -> None:
+    """The wrench to ``mixer{ix}``: directly, or through the fault-aware allocator with the
+    known efficiencies or with those estimated from a torque-disturbance estimate."""
+    how, dt = sc["controller"]["allocation"], sc["dt"]
+    cmd = f"ctrl{ix}.{_cmd(kind)}"
+    if how == "none":
+        d.connect(f"layer{ix}.f_t", f"mixer{ix}.f_t")
+        d.connect(cmd, f"mixer{ix}.torque")
+        return
+    alloc = f"alloc{ix}"
+    d.add(ControlAllocator(alloc, params, faults if how == "known" else None,
+                           instances=instances))
+    d.connect(f"layer{ix}.f_t", f"{alloc}.f_t")
+    d.connect(cmd, f"{alloc}.torque")
+    d.connect(f"{alloc}.f_t", f"mixer{ix}.f_t")
+    d.connect(f"{alloc}.torque", f"mixer{ix}.torque")
+    if how == "estimated":
+        if f"err{ix}" not in d.blocks:  # the PID has no error block: one for the estimator
+            d.add(AttitudeError(f"err{ix}", dt, instances=instances))
+            d.connect(f"layer{ix}.attitude_ref", f"err{ix}.attitude_ref")
+            d.connect(f"plant.state{ix}", f"err{ix}.state")
+        A, B = attitude_error_model(params.inertia, dt)
+        d.add(DisturbanceEstimator(f"fdist{ix}", A, B, gain=sc["controller"]["estimator_gain"],
+                                   period=dt, instances=instances))
+        d.connect(f"err{ix}.xi", f"fdist{ix}.x")
+        d.connect(cmd, f"fdist{ix}.u")
+        d.add(RotorEfficiencyEstimator(f"feta{ix}", params, period=dt, instances=instances))
+        d.connect(f"fdist{ix}.d", f"feta{ix}.d")
+        d.connect(f"{alloc}.f_t", f"feta{ix}.f_t")
+        d.connect(f"{alloc}.torque", f"feta{ix}.torque")
+        d.connect(f"feta{ix}.eta", f"{alloc}.eta")
 
 
 def _estimator(d: Diagram, sc, params, i: str, instances: int | None) -> None:

@@ -8,7 +8,9 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
     agents, topology (name or file), leaders (0-based), pinning, k1, k2,
     offsets (agents x 3, m), estimator_gain, sensing_range (m, 0 =
     unlimited), observer_bandwidth (rad/s, 0 = no disturbance observer;
-    Assumption 5)
+    Assumption 5), slot_error_limit (m, > 0: an agent farther than this from
+    its slot is a formation loss, exit 5; default 5 m, raise it for a large
+    formation that converges slowly)
 ``[reference]``
     kind ("circle" or "hover"), radius (m), period (s), altitude (m)
 ``[plant]``
@@ -45,7 +47,12 @@ default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
     switch_level; "random", TUBE in a seeded random share switch_level of slots of
     switch_period s, the time-sharing null), switch_level (> 0), switch_period (s,
     > 0); the "constraint" and "disturbance" laws use a hysteresis band of 10 % of
-    switch_level and the dwell, "random" neither
+    switch_level and the dwell, "random" neither,
+    allocation (the rotor commands: "none", the plain mixer;
+    "known", fault-aware allocation with the fault schedule's efficiencies;
+    "estimated", fault-aware allocation with efficiencies estimated from a
+    torque-disturbance estimate, see ``components.quadrotor.allocation``;
+    both layouts)
 ``[disturbance]``
     noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
     constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz) of
@@ -107,7 +114,7 @@ DEFAULTS: dict[str, Any] = {
                   "k2": 2.0, "offsets": [[0.0, 0.0, 0.0], [-1.0, 1.0, 0.0], [-2.0, 0.0, 0.0],
                                          [-1.0, -1.0, 0.0]],
                   "estimator_gain": 20.0, "sensing_range": 0.0,
-                  "observer_bandwidth": 0.0},
+                  "observer_bandwidth": 0.0, "slot_error_limit": 5.0},
     "reference": {"kind": "circle", "radius": 3.0, "period": 30.0, "altitude": 2.0},
     "plant": {"kind": "python", "substeps": 1, "fmu": "", "fmu_version": 2,
               "fmu_thrusts": ["T1", "T2", "T3", "T4"],
@@ -122,7 +129,7 @@ DEFAULTS: dict[str, Any] = {
                    "offset_free": False, "estimator_gain": 0.2, "pid_tuning": "default",
                    "dwell_edges": "both", "pid_omega": 0.0, "pd_omega": 30.0,
                    "pd_zeta": 1.0, "switching": "error", "switch_level": 0.5,
-                   "switch_period": 0.5},
+                   "switch_period": 0.5, "allocation": "none"},
     "disturbance": {"noise_sigma": [0.0, 0.0, 0.0], "noise_start": 0.0,
                     "constant": [0.0, 0.0, 0.0], "constant_start": 0.0,
                     "sine_amplitude": [0.0, 0.0, 0.0], "sine_frequency": [0.0, 0.0, 0.0],
@@ -138,8 +145,10 @@ _CHOICES = {("reference", "kind"): ("circle", "hover"), ("plant", "kind"): ("pyt
             ("controller", "switching"): ("error", "constraint", "disturbance", "random"),
             ("controller", "solver"): ("daqp", "quadprog"),
             ("controller", "pid_tuning"): ("default", "tube"),
-            ("controller", "dwell_edges"): ("both", "to-mpc"), ("plant", "fmu_version"): (2, 3)}
+            ("controller", "dwell_edges"): ("both", "to-mpc"), ("plant", "fmu_version"): (2, 3),
+            ("controller", "allocation"): ("none", "known", "estimated")}
 _POSITIVE = {("", "duration"), ("", "dt"), ("formation", "k1"), ("formation", "pinning"),
+             ("formation", "slot_error_limit"),
              ("reference", "period"), ("controller", "eps"), ("controller", "r_rate"),
              ("controller", "lqr_r"), ("controller", "pd_omega"), ("controller", "pd_zeta"),
              ("controller", "switch_level"), ("controller", "switch_period"), ("plant", "m"),

@@ -297,7 +297,10 @@ class TubeController(ControllerBlock):
     Each instance starts its nominal system (``z := x``, ``v := u_prev``) at
     its first sample and whenever it becomes active in a switching controller.
     ``projected`` counts, per instance, the samples whose u had to be
-    projected onto the hard bounds (a disturbance outside W). ``kernel`` as
+    projected onto the hard bounds (a disturbance outside W). With
+    ``tube.reference`` the block has an input ``r`` (n), with ``tube.E`` an
+    input ``d`` (nd); such a design acts around its steady-state target and
+    takes the numpy path (the compiled kernel has no target). ``kernel`` as
     :class:`MPCController`.
     """
 
@@ -305,7 +308,9 @@ class TubeController(ControllerBlock):
                  period: float | None = None, u0=None, kernel: str = "auto"):
         if not isinstance(tube, TubeMPC):
             raise ParameterError(f"`tube` must be a TubeMPC; got {type(tube).__name__}.")
-        extra = {} if tube.E is None else {"d": tube.nominal.nd}
+        extra = {"r": tube.n} if tube.reference else {}
+        if tube.E is not None:
+            extra["d"] = tube.nd
         super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,
                          extra=extra, kernel=kernel)
         self.tube = tube
@@ -317,12 +322,11 @@ class TubeController(ControllerBlock):
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True
-        if not fits(nom, tube.n, tube.m):
+        if tube.targets or not fits(nom, tube.n, tube.m):
             self._lib = None
         if self._lib is not None:
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
-                                     projected=self.projected,
-                                     D=None if tube.E is None else (N, nom.nd))
+                                     projected=self.projected)
             self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
@@ -342,10 +346,21 @@ class TubeController(ControllerBlock):
         self.tube.nominal.backend.reset()
 
     def enter(self, idx: Index, t: float) -> None:
-        nom = self.tube.nominal  # start_rows, without its copies (a switch enters often)
-        self.z[idx] = self.rows("x")[idx]
-        self.v[idx] = np.minimum(np.maximum(self.u_prev[idx], nom.u_min), nom.u_max)
+        tube = self.tube
+        if tube.targets:
+            self.z[idx], self.v[idx] = tube.start_rows(self.rows("x")[idx], self.u_prev[idx],
+                                                       *self._target_inputs(idx))
+        else:  # start_rows, without its copies (a switch enters often)
+            nom = tube.nominal
+            self.z[idx] = self.rows("x")[idx]
+            self.v[idx] = np.minimum(np.maximum(self.u_prev[idx], nom.u_min), nom.u_max)
         self.started[idx] = True
+
+    def _target_inputs(self, idx: Index) -> tuple:
+        """The estimate ``d`` and reference ``r`` rows of instances ``idx`` (None where
+        the design has none)."""
+        return (None if self.tube.E is None else self.rows("d")[idx],
+                self.rows("r")[idx] if self.tube.reference else None)
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
         fresh = ~self.started[idx]
@@ -369,8 +384,6 @@ class TubeController(ControllerBlock):
             self._first_call = False
         b = self._cb
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
-        if self.tube.E is not None:
-            b.D[...] = self.u["d"]
         before = self.projected.copy()
         refused = checked(call())
         if refused:  # their nominal move needs the QP: the numpy path, which has it
@@ -389,12 +402,13 @@ class TubeController(ControllerBlock):
         z, v, plans, active = self.z[idx], self.v[idx], self.plans[idx], self.active[idx]
         X, U_prev = self.rows("x")[idx], self.u_prev[idx]
         z0, v0 = z.copy(), v.copy()
-        d = None if self.tube.E is None else self.rows("d")[idx]
-        U, status, out = self.tube.solve_rows(X, U_prev, z, v, plans, d, active=active,
-                                              lib=self._lib)
+        U, status, out = self.tube.solve_rows(X, U_prev, z, v, plans, *self._target_inputs(idx),
+                                              active=active, lib=self._lib)
         self.z[idx], self.v[idx], self.plans[idx], self.active[idx] = z, v, plans, active
         fb = status == FALLBACK
         if fb.any():
+            # the cause, judged on the first move's box (exact without a target; with one,
+            # the target's shift is left out of this check)
             empty = self._tightened_empty(X[fb], U_prev[fb], z0[fb], v0[fb])
             rows = self._rows[idx][fb]
             self._log(t, rows[empty], "infeasible tightened problem")

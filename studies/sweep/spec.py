@@ -19,7 +19,7 @@ DEFAULT_METRICS = ("formation_rms_error_m", "rms_position_error_m", "rms_attitud
                    "inter_agent_distance_cv", "constraint_violations", "switches")
 _FAULT_KEY = re.compile(r"^fault(?:\[(\d+)\])?\.(\w+)$")
 #: Statuses of a run (D17); an interrupted run is not a finished run.
-STATUSES = ("ok", "lost-control", "failed", "interrupted")
+STATUSES = ("ok", "lost-control", "lost-formation", "failed", "interrupted")
 _HINT = "pip install 'hycosim[sweep]'"
 
 
