@@ -75,7 +75,7 @@ def aggregate(cases: list[dict], rows: list[dict], metrics: list[str]) -> list[d
     out = []
     for case in cases:
         mine = [r for r in rows if r["case"] == case["index"]]
-        done = [r for r in mine if r["status"] in ("ok", "lost-control")]
+        done = [r for r in mine if r["status"] in ("ok", "lost-control", "lost-formation")]
         viol = [r.get("constraint_violations") or 0 for r in done]
         out.append({"case": case["index"], "label": case["label"], "values": case["values"],
                     "runs": len(mine),
@@ -222,7 +222,7 @@ def sweep_figures(out: Path, cases: list[dict], rows: list[dict], agg: list[dict
     fig, axes = _panels(plt, len(shown), (1.5, 1.0) if wide else (0.0, 0.0))
     for ax, q in zip(axes, shown):
         data = [[v for r in rows if r["case"] == c["index"]
-                 and r["status"] in ("ok", "lost-control")
+                 and r["status"] in ("ok", "lost-control", "lost-formation")
                  and (v := _value(r, qty[q])) is not None and math.isfinite(v)]
                 for c in cases]
         _distribution_panel(ax, q, cases, data, wide)
