@@ -403,6 +403,9 @@ AGENT_SIGNALS = {
     "attitude_ref": (("phi_ref", "theta_ref", "psi_ref"), ("rad",) * 3),
     "mode": (("mode",), ("",)),
 }
+#: Per-agent signals recorded only by some scenarios (the estimated rotor efficiencies of
+#: ``controller.allocation = "estimated"``).
+OPTIONAL_SIGNALS = {"eta_hat": (("eta1_hat", "eta2_hat", "eta3_hat", "eta4_hat"), ("",) * 4)}
 REFERENCE_SIGNAL = (("ref.x", "ref.y", "ref.z", "ref.vx", "ref.vy", "ref.vz", "ref.ax", "ref.ay",
                      "ref.az"), ("m",) * 3 + ("m/s",) * 3 + ("m/s^2",) * 3)
 
@@ -412,7 +415,8 @@ def label_signals(trace: Trace, n_agents: int) -> None:
     (``trace["agent0.state"]``) and give their components names (column
     ``agent0.phi``) and units: one list per signal, not per agent."""
     trace.set_labels("reference", *REFERENCE_SIGNAL)
-    for sig, (names, units) in AGENT_SIGNALS.items():
+    optional = {k: v for k, v in OPTIONAL_SIGNALS.items() if k in trace.signals}
+    for sig, (names, units) in {**AGENT_SIGNALS, **optional}.items():
         if trace.signals[sig].shape[1] != n_agents:
             raise ShapeError(f"`n_agents` must be the agents of signal {sig!r}, "
                              f"{trace.signals[sig].shape[1]}; got {n_agents}.")
@@ -505,8 +509,10 @@ def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> 
     tr = trace if not copy else Trace(trace.t, {"reference": trace.signals["reference"]},
                                       meta=dict(trace.meta))
     K = len(trace.t)
+    names = [*AGENT_SIGNALS, *(k for k in OPTIONAL_SIGNALS
+                               if (k if layout == "fleet" else f"agent0.{k}") in trace.signals)]
     if layout == "fleet":
-        for name in AGENT_SIGNALS:
+        for name in names:
             if name != "mode":
                 tr.signals[name] = trace.signals[name][:, rows] if copy else \
                     trace.signals[name]
@@ -520,7 +526,7 @@ def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> 
                         if j.instance is not None and rows.start <= j.instance < rows.stop]
         mode = None if mode is None else mode[:, rows]
     else:
-        for name in AGENT_SIGNALS:
+        for name in names:
             if name != "mode":
                 tr.signals[name] = np.stack([trace.signals.pop(f"agent{i}.{name}")
                                              for i in range(n)], axis=1)
