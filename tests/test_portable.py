@@ -15,9 +15,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 #: Run in a fresh interpreter where ``import fcntl`` fails as it does on Windows; the study
-#: is its smallest form (2 seeds, 2 eps, 2 fault levels, 0.2 s: the same code paths as the
-#: full study, in a tenth of its time) with its figures and report pages replaced, because
-#: they touch no file lock and take most of its time.
+#: is its quick form (the same code paths as the full study, figures and report included;
+#: a shorter flight would end before the disturbances' onset and leave nothing to plot).
 _SCRIPT = textwrap.dedent("""
     import sys
     sys.modules["fcntl"] = None  # `import fcntl` raises ImportError, as on Windows
@@ -26,13 +25,6 @@ _SCRIPT = textwrap.dedent("""
     from studies import cli
     for module in cli._COMMANDS.values():
         importlib.import_module(module)
-    import studies.paper.study as st
-    st.SEEDS, st.EPS_SWEEP, st.FAULT_ETAS = (1, 2), (7e-4, 1e-3), (0.9, 0.7)
-    st._figures = lambda folder, *a: {}
-    st._nmpc_run = lambda sc: {}
-    st._claims = lambda *a: []
-    st._report = lambda *a: "# report"
-    st._html_report = lambda *a: None
     out = Path(sys.argv[1])
     (out / "sweep.toml").write_text('base = "paper-nominal"\\nseeds = [1]\\n'
                                     '[set]\\nduration = 0.2\\n')
@@ -41,7 +33,7 @@ _SCRIPT = textwrap.dedent("""
                          "--out", str(out / "run")]),
         "sweep": cli.main(["sweep", str(out / "sweep.toml"), "--workers", "1",
                            "--no-figures", "--out", str(out / "sweep")]),
-        "study": cli.main(["study", "paper", "--duration", "0.2", "--out", str(out / "study")]),
+        "study": cli.main(["study", "paper", "--quick", "--out", str(out / "study")]),
         "stability": cli.main(["stability", "--topology", "ring", "--agents", "5",
                                "--out", str(out / "stability")]),
     }

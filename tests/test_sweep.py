@@ -180,7 +180,8 @@ def test_aggregate_statistics():
                             ("ok", 4.0, 1))]
     rows.append({"case": 0, "status": "failed", "error": "SimulationError: x"})
     (a,) = sweep.aggregate(cases, rows, ["m", "p", "absent"])
-    assert a["status"] == {"ok": 3, "lost-control": 1, "failed": 1, "interrupted": 0}
+    assert a["status"] == {"ok": 3, "lost-control": 1, "lost-formation": 0, "failed": 1,
+                           "interrupted": 0}
     assert (a["runs_with_violations"], a["constraint_violations"]) == (2, 4)
     assert a["errors"] == ["SimulationError: x"]
     s = a["metrics"]["m"]
@@ -292,7 +293,8 @@ def test_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
     assert sweep.flatten_summary(summary)["formation_rms_error_m"] == \
         good["formation_rms_error_m"]
     doc = json.loads((tmp_path / "o" / "sweep.json").read_text())
-    assert doc["status"] == {"ok": 1, "lost-control": 0, "failed": 1, "interrupted": 0}
+    assert doc["status"] == {"ok": 1, "lost-control": 0, "lost-formation": 0, "failed": 1,
+                             "interrupted": 0}
     report = (tmp_path / "o" / "REPORT.md").read_text()
     assert "/nonexistent/quad.fmu" in report
     assert "Metrics in the spec that no run reported: formation_rms_eror_m." in report
