@@ -52,11 +52,13 @@ class SaturatedFeedback(ControllerBlock):
         if (du_min is None) != (du_max is None):
             raise ParameterError("`du_min` and `du_max` must be given together; got "
                                  f"du_min={du_min!r}, du_max={du_max!r}.")
-        self.du_min = None if du_min is None else as_array("du_min", du_min, (m,))
-        self.du_max = None if du_max is None else as_array("du_max", du_max, (m,))
-        if self.du_min is not None and (np.any(self.du_min > 0) or np.any(self.du_max < 0)):
-            raise ParameterError(f"`du_min` <= 0 <= `du_max` is needed; got "
-                                 f"{self.du_min.tolist()} and {self.du_max.tolist()}.")
+        self.du_min = self.du_max = None
+        if du_min is not None and du_max is not None:
+            lo, hi = as_array("du_min", du_min, (m,)), as_array("du_max", du_max, (m,))
+            if np.any(lo > 0) or np.any(hi < 0):
+                raise ParameterError(f"`du_min` <= 0 <= `du_max` is needed; got "
+                                     f"{lo.tolist()} and {hi.tolist()}.")
+            self.du_min, self.du_max = lo, hi
         self.clipped = np.zeros(self.N, dtype=np.int64)
 
     def initialize(self, t0: float) -> None:

@@ -39,7 +39,8 @@ class PID:
 
     def reset(self) -> None:
         shape = (self.kp.size,) if self.instances is None else (self.instances, self.kp.size)
-        self.integral, self.dy, self.y_prev = np.zeros(shape), np.zeros(shape), None
+        self.integral, self.dy = np.zeros(shape), np.zeros(shape)
+        self.y_prev: np.ndarray | None = None
 
     def get_state(self):
         return (self.integral.copy(), self.dy.copy(),

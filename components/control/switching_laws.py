@@ -116,7 +116,8 @@ class DisturbanceGuard:
         dt, tau = positive_float("dt", dt), positive_float("tau", tau)
         self.gain = 1.0 - np.exp(-dt / tau)
         self._t = np.inf
-        self._x = self._f = self._g = None
+        self._x: np.ndarray | None = None
+        self._f, self._g = np.zeros(0), np.zeros(0)
 
     def __call__(self, t: float, x, u) -> np.ndarray:
         if t != self._t:  # once per sample: the edges of one round share the answer

@@ -125,7 +125,8 @@ class ConsensusLaw(Block):
             w = np.zeros((n, max(dmax, 1)))
             self._nbr[rows, pos], w[rows, pos] = cols, weights
             self._w3 = w[:, :, None]
-        self._G, self._A = (None, None) if self.sparse else (topo.G, topo.adjacency)
+        self._G: np.ndarray | None = None if self.sparse else topo.G
+        self._A: np.ndarray | None = None if self.sparse else topo.adjacency
         self._deg = topo.adjacency.sum(axis=1)[:, None] if not self.sparse else \
             topo.degree()[:, None]
         self._gdiag = self._deg + topo.pinning[:, None]

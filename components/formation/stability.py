@@ -159,9 +159,9 @@ def mode_table(mu: np.ndarray, k1: float, k2: float) -> list[dict]:
     mu those of the slower pole (``omega_n = |s|``, ``zeta = -Re(s) / |s|``).
     Sorted slowest first."""
     uniq, mult = _distinct(np.asarray(mu, complex))
-    rows = []
+    rows: list[dict] = []
     for m_, k in zip(uniq, mult):
-        s = poles([m_], k1, k2)[0]
+        s = poles(np.array([m_]), k1, k2)[0]
         real = abs(m_.imag) <= 1e-12 * max(1.0, abs(m_))
         if real:
             wn = math.sqrt(k1 * m_.real) if m_.real > 0 else 0.0
@@ -220,7 +220,7 @@ def settling_time(A: np.ndarray, P: np.ndarray | None = None, fraction: float = 
     if sigma <= 0:
         raise ParameterError(f"`A` must be Hurwitz for a settling time; got max Re "
                              f"{-sigma:.4g}.")
-    out = {"fraction": fraction, "eigen_estimate_s": math.log(1 / fraction) / sigma,
+    out: dict = {"fraction": fraction, "eigen_estimate_s": math.log(1 / fraction) / sigma,
            "bound_s": None, "time_s": None, "peak_gain": None, "peak_t_s": None,
            "method": "Lyapunov bound"}
     horizon = 60.0 / sigma
@@ -364,7 +364,7 @@ def analyze(topology: Topology, k1: float, k2: float, *, dim: int = 1, tol: floa
     modes = mode_table(eig_G, k1, k2)
     A = a_hs(topology.G, k1, k2, dim) if dense else None
     P = residual = decay = settling = None
-    if hurwitz and dense:
+    if hurwitz and A is not None:
         import control
 
         Q = np.eye(A.shape[0])

@@ -107,7 +107,7 @@ class GaussNewtonMPC:
         """dr/d(dU) by chaining the one-step Jacobians (central differences of F)."""
         n, m, Nc = 6, 3, self.Nc
         S = np.zeros((n, Nc * m))  # d x_i / d dU
-        rows = []
+        rows: list[np.ndarray] = []
         x = x0
         eps = 1e-6
         for i, u in enumerate(self._inputs(u_prev, dU)):

@@ -80,8 +80,8 @@ def hover_thrust(params: QuadrotorParams) -> float:
     return params.m * params.g
 
 
-def fleet_dynamics(x: np.ndarray, f_t: np.ndarray, torque: np.ndarray, params: QuadrotorParams,
-                   noise: np.ndarray | None = None,
+def fleet_dynamics(x: np.ndarray, f_t: np.ndarray | float, torque: np.ndarray,
+                   params: QuadrotorParams, noise: np.ndarray | None = None,
                    disturbance: np.ndarray | None = None) -> np.ndarray:
     """Eqs. (12)-(17) for states of shape (..., 12) (one agent or a fleet).
 

@@ -74,7 +74,7 @@ def fault_trim_limit(params: QuadrotorParams, torque_bounds, thrust_range=(0.5, 
         hi = float(thrust_range[1])
         limits["thrust"] = 1.0 / (4.0 * hi - 3.0) if 4.0 * hi > 3.0 else 1.0
         limits["t_max"] = q / params.t_max  # the faulty rotor's command q / eta <= t_max
-        binding = max(limits, key=limits.get)
+        binding = max(limits, key=lambda name: limits[name])
         out.append({"rotor": k, "eta_min": float(limits[binding]), "binding": binding,
                     "limits": {n: float(v) for n, v in limits.items()}})
     return out
