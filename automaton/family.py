@@ -19,9 +19,11 @@ and the instance has stayed ``dwell`` seconds in its mode. The edge just
 taken is disarmed for that instance until its guard is seen not enabled.
 Among the edges that can fire for one instance the highest ``priority``
 wins, then the one declared first. After a round of jumps the new modes'
-edges are checked again at the same instant (cascades); more than
-``max_jumps`` rounds at one instant raise :class:`ZenoError` naming the
-instances. A guard value that is NaN is an error, not a crossing.
+edges are checked again at the same instant (cascades); an instance that
+jumps more than ``max_jumps`` times at one instant raises :class:`ZenoError`
+naming the instances. A guard value that is NaN is an error, not a crossing.
+These rules are :class:`~automaton.firing.Firing`'s, shared with the single
+automaton.
 
 Guards are vectorised: ``guard(t, x, u) -> (N,)`` with ``x`` the family's
 continuous state ``(N, n)`` (may have n = 0) and ``u`` its input dict. In
@@ -44,7 +46,7 @@ import numpy as np
 
 from .block import Block, PortSpec, port_shape
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
-from .hybrid import Edge, check_edges
+from .firing import Edge, Firing, check_edges
 from .native import Buffers, Call, choose, family_kernel
 from .trace import Jump
 from .validate import positive_int
@@ -117,11 +119,6 @@ class HybridFamily(Block):
         self._mode_ix = {m: i for i, m in enumerate(self.mode_names)}
         self._edges = list(edges)
         check_edges(self._edges, self.mode_names)
-        # Firing preference: priority desc, then declaration order.
-        self._order = sorted(range(len(self._edges)), key=lambda i: (-self._edges[i].priority, i))
-        # int64 throughout: the compiled round reads these arrays as int64_t
-        self._src = np.array([self._mode_ix[e.source] for e in self._edges], dtype=np.int64)
-        self._dst = np.array([self._mode_ix[e.target] for e in self._edges], dtype=np.int64)
         names = [init_mode] * N if isinstance(init_mode, str) else list(init_mode)
         if len(names) != N:
             raise ShapeError(f"`init_mode` must be one mode or {N} modes; got {len(names)}.")
@@ -130,17 +127,17 @@ class HybridFamily(Block):
                 raise ParameterError(f"`init_mode`: unknown mode {m!r}"
                                      f"{did_you_mean(m, self.mode_names)}; modes: "
                                      f"{self.mode_names}.")
-        self._init = np.array([self._mode_ix[m] for m in names], dtype=np.int64)
+        # The discrete state and the rules that move it; its arrays are updated in place,
+        # never replaced (the compiled round reads them by address), and shown here.
+        f = self._fire = Firing(self._edges, self.mode_names,
+                                [self._mode_ix[m] for m in names], max_jumps=self.max_jumps)
+        self._order, self._src, self._dst = f.order, f.src, f.dst
+        self.mode_index, self.t_entry, self.jump_count = f.mode_index, f.t_entry, f.jump_count
+        self._armed = f.armed  # (E, N): rows contiguous
         self.x0 = np.zeros((N, 0)) if x0 is None else np.array(x0, dtype=float)
         if self.x0.ndim != 2 or self.x0.shape[0] != N:
             raise ShapeError(f"`x0` must have shape ({N}, n); got {self.x0.shape}.")
         self._all = np.arange(N)
-        # Per-instance state lives in arrays that are updated in place, never replaced:
-        # the compiled round reads them by address.
-        self.mode_index = self._init.copy()
-        self.t_entry = np.full(N, -np.inf)
-        self.jump_count = np.zeros(N, dtype=np.int64)
-        self._armed = np.ones((len(self._edges), N), dtype=bool)  # (E, N): rows contiguous
         # One row of guard values per distinct guard (edges may share one), and whether
         # every guard has an edge out of every mode (then each round evaluates them all).
         self._guard_edges = list({id(e.guard): e for e in self._edges
@@ -177,17 +174,16 @@ class HybridFamily(Block):
                 self.jump_count, b.fired, b.nfire, b.t, len(norms), *spec,
                 np.array([g.offset for _, g in norms]))
             self._round.keep += list(self._norm_in.values())
+        # The instant being settled and its round's guard values (for the jump records).
+        self._t, self._cache = 0.0, cast(dict[int, tuple[np.ndarray, bool]], {})
         self.reset_state()
 
     # -- state --------------------------------------------------------------------------------
     def reset_state(self) -> None:
         """Return every instance to Init: initial mode and state, no jumps."""
         self.x = self.x0.copy()
-        self.mode_index[:] = self._init
-        self.t_entry[:] = -np.inf
-        self.jump_count[:] = 0
+        self._fire.reset()
         self.jumps: list[Jump] = []
-        self._armed[:] = True
 
     def initialize(self, t0: float) -> None:
         # Guards are first evaluated in output(t0), when the inputs of t0 are wired.
@@ -195,14 +191,12 @@ class HybridFamily(Block):
         self.t_entry[:] = t0
 
     def get_state(self):
-        return (self.x.copy(), self.mode_index.copy(), self.t_entry.copy(),
-                self.jump_count.copy(), len(self.jumps), self._armed.copy())
+        return self.x.copy(), self._fire.get_state(), len(self.jumps)
 
     def set_state(self, state) -> None:
-        x, mode, t_entry, jc, nj, armed = state
+        x, fire, nj = state
         self.x = x.copy()
-        self.mode_index[:], self.t_entry[:], self.jump_count[:], self._armed[:] = \
-            mode, t_entry, jc, armed
+        self._fire.set_state(fire)
         del self.jumps[nj:]
 
     def members(self, mode: str) -> np.ndarray:
@@ -249,103 +243,55 @@ class HybridFamily(Block):
 
     def settle(self, t: float) -> None:
         """Take every edge that can fire at ``t``, for all instances (cascades capped)."""
+        self._t = t
         if self._lib is not None:
-            return self._settle_c(t)
-        edges, armed = self._edges, self._armed
-        jumped: np.ndarray | None = None
-        for _ in range(self.max_jumps + 1):
-            cache = self._round_guards(t)
-            mode = self.mode_index
-            fired = False
-            for i in self._order:
-                e = edges[i]
-                here = mode == self._src[i]
-                if jumped is not None:
-                    here &= ~jumped
-                if not here.any():
-                    continue
-                if e.guard is None:
-                    fire = here & armed[i]
-                else:
-                    g, nan = self._guard_values(e, t, cache)
-                    phi = g if e.direction == 1 and e.hysteresis == 0.0 else \
-                        e.direction * g - e.hysteresis
-                    on = phi > 0.0  # False where NaN
-                    if nan:
-                        bad = np.flatnonzero(here & np.isnan(phi))
-                        if bad.size:
-                            raise SimulationError(
-                                f"family {self.name!r}: the guard of edge {e.label!r} is NaN "
-                                f"at t = {t:.9g} s for instance(s) {bad.tolist()}.", t=t,
-                                block=self.name)
-                    armed[i] |= here > on  # here and seen not enabled: armed again
-                    fire = here & on
-                    fire &= armed[i]
-                if e.dwell > 0.0:
-                    fire &= t - self.t_entry >= e.dwell - 1e-12
-                if fire.any():
-                    if jumped is None:
-                        jumped = np.zeros(self.n_instances, dtype=bool)
-                    self._jump(i, t, np.flatnonzero(fire),
-                               None if e.guard is None else cache[id(e.guard)][0])
-                    jumped |= fire
-                    fired = True
-            if not fired or jumped is None:
-                return
-            last = jumped.copy()
-            jumped[:] = False
-        raise self._zeno(t, last)
+            self._cb.t[0] = t
+            return self._fire.settle(t, self._round_c, self._taken_now, self._zeno)
+        self._fire.settle(t, self._round_numpy, self._taken_now, self._zeno)
 
-    def _settle_c(self, t: float) -> None:
-        """:meth:`settle` with each round's arithmetic in one compiled call; the guards
-        are evaluated here, once per round, and the jumps taken here."""
-        b, lib = self._cb, self._lib
-        b.t[0] = t
-        py_guards = len(self._norm_ids) < len(self._guard_edges)
-        for _ in range(self.max_jumps + 1):
-            cache = self._round_guards(t, nan=False, skip=self._norm_ids) if py_guards else {}
-            if py_guards:
-                for r, e in enumerate(self._guard_edges):
-                    hit = cache.get(id(e.guard))
-                    if hit is not None:  # else no instance is in a mode this guard leaves
-                        b.G[r] = hit[0]
-            if self._norm_in:
-                inputs = self._guard_inputs()
-                for port, buf in self._norm_in.items():
-                    buf[...] = inputs[port]
-            n = self._round()
-            if n == 0:
-                return
-            for r, e in self._norm_rows:  # the kernel's guard values, for the jump records
-                cache[id(e.guard)] = (b.G[r], False)
-            if n < 0:  # a NaN guard where its edge applies: the numpy round names it
-                self._lib = None
-                try:
-                    return self.settle(t)
-                finally:
-                    self._lib = lib
-            fired = b.fired.copy()
-            for i in self._order:  # the kernel took the jumps: resets, records, hooks here
-                if b.nfire[i]:
-                    e = self._edges[i]
-                    self._taken(i, t, np.flatnonzero(fired == i),
-                                None if e.guard is None else cache[id(e.guard)][0])
-            last = fired >= 0
-        raise self._zeno(t, last)
+    def _round_numpy(self, t: float) -> np.ndarray | None:
+        cache = self._cache = self._round_guards(t)
+        return self._fire.round(t, lambda i: self._guard_values(self._edges[i], t, cache),
+                                self._nan)
 
-    def _zeno(self, t: float, last: np.ndarray) -> ZenoError:
-        many = np.flatnonzero(last).tolist()
-        return ZenoError(f"family {self.name!r}: instance(s) {many} jumped more than "
+    def _round_c(self, t: float) -> np.ndarray | None:
+        """:meth:`Firing.round` in one compiled call (the guards evaluated here, once per
+        round, the compiled ones by the kernel)."""
+        b = self._cb
+        if len(self._norm_ids) < len(self._guard_edges):
+            cache = self._cache = self._round_guards(t, nan=False, skip=self._norm_ids)
+            for r, e in enumerate(self._guard_edges):
+                hit = cache.get(id(e.guard))
+                if hit is not None:  # else no instance is in a mode this guard leaves
+                    b.G[r] = hit[0]
+        else:
+            cache = self._cache = {}
+        if self._norm_in:
+            inputs = self._guard_inputs()
+            for port, buf in self._norm_in.items():
+                buf[...] = inputs[port]
+        n = self._round()
+        if n == 0:
+            return None
+        if n < 0:  # a NaN guard where its edge applies (nothing taken): numpy names it
+            return self._round_numpy(t)
+        for r, e in self._norm_rows:  # the kernel's guard values, for the jump records
+            cache[id(e.guard)] = (b.G[r], False)
+        return b.fired
+
+    def _nan(self, i: int, t: float, bad: np.ndarray) -> None:
+        raise SimulationError(f"family {self.name!r}: the guard of edge {self._edges[i].label!r} "
+                              f"is NaN at t = {t:.9g} s for instance(s) {bad.tolist()}.", t=t,
+                              block=self.name)
+
+    def _zeno(self, t: float, many: np.ndarray) -> ZenoError:
+        return ZenoError(f"family {self.name!r}: instance(s) {many.tolist()} jumped more than "
                          f"{self.max_jumps} times at t = {t:.9g} s (Zeno); add a hysteresis "
                          f"band or a dwell time.", t=t, block=self.name)
 
-    def _jump(self, i: int, t: float, idx: np.ndarray, g: np.ndarray | None) -> None:
-        self.mode_index[idx] = self._dst[i]
-        self.t_entry[idx] = t
-        self.jump_count[idx] += 1
-        self._armed[:, idx] = True
-        self._armed[i, idx] = False
-        self._taken(i, t, idx, g)
+    def _taken_now(self, i: int, idx: np.ndarray) -> None:
+        g = self._edges[i].guard
+        self._taken(i, self._t, idx, None if g is None else self._cache[id(g)][0])
 
     def _taken(self, i: int, t: float, idx: np.ndarray, g: np.ndarray | None) -> None:
         """Instances ``idx`` have taken edge ``i`` (modes, entry times, counters and

@@ -75,6 +75,7 @@ import numpy as np
 from .block import Block
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .events import bracket_root
+from .firing import Edge, Firing, check_edges
 from .integrate import rk4_step
 from .trace import Jump
 from .validate import as_array, nonnegative_float, positive_int
@@ -112,45 +113,6 @@ class Mode:
     active: tuple[str, ...] = ()
 
 
-@dataclass(frozen=True)
-class Edge:
-    """A transition ``source -> target``.
-
-    Parameters
-    ----------
-    source, target : str
-        Mode names.
-    guard : callable ``(t, x, u) -> float``, optional
-        Signed guard; ``None`` makes a timed edge (fires after ``dwell``).
-    direction : {+1, -1}
-        Enabled when ``direction * guard > hysteresis``.
-    reset : callable ``(t, x, u) -> x``, optional
-        Reset map applied on the jump (default identity).
-    priority : int
-        Higher wins among edges that can fire at one instant.
-    hysteresis : float
-        Band ``b >= 0`` the guard must pass.
-    dwell : float
-        Minimum time in ``source`` before the edge may fire.
-    name : str, optional
-        Default ``"source->target"``.
-    """
-
-    source: str
-    target: str
-    guard: Fn | None = None
-    direction: int = 1
-    reset: Fn | None = None
-    priority: int = 0
-    hysteresis: float = 0.0
-    dwell: float = 0.0
-    name: str = ""
-
-    @property
-    def label(self) -> str:
-        return self.name or f"{self.source}->{self.target}"
-
-
 class _ReadRecorder(dict):
     """A copy of an input dict that records which ports are read."""
 
@@ -165,32 +127,6 @@ class _ReadRecorder(dict):
     def get(self, port, default=None):
         self.read.add(port)
         return super().get(port, default)
-
-
-def check_edges(edges: Sequence[Edge], names: Sequence[str]) -> None:
-    """Raise a ParameterError for an edge with an unknown mode, a direction other than
-    +1 or -1, a negative hysteresis or dwell, or a second unguarded edge out of a mode
-    (shared by :class:`HybridAutomaton` and :class:`~automaton.family.HybridFamily`)."""
-    unguarded: dict[str, str] = {}
-    for e in edges:
-        if not isinstance(e, Edge):
-            raise ParameterError(f"`edges` must hold Edge objects; got {type(e).__name__}.")
-        for end in ("source", "target"):
-            q = getattr(e, end)
-            if q not in names:
-                raise ParameterError(f"edge {e.label!r}: unknown {end} mode {q!r}"
-                                     f"{did_you_mean(q, names)}; modes: {list(names)}.")
-        if e.direction not in (1, -1):
-            raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
-                                 f"got {e.direction!r}.")
-        nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
-        nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
-        if e.guard is None:
-            if e.source in unguarded:
-                raise ParameterError(f"mode {e.source!r} has two unguarded edges "
-                                     f"({unguarded[e.source]!r} and {e.label!r}); the "
-                                     f"automaton would be non-deterministic.")
-            unguarded[e.source] = e.label
 
 
 class HybridAutomaton(Block):
@@ -247,12 +183,11 @@ class HybridAutomaton(Block):
         self._validate(init_mode, x0)
         self.mode_names = [m.name for m in self._modes]
         self._mode_ix = {m.name: i for i, m in enumerate(self._modes)}
-        # Edges out of each mode, in firing preference: priority desc, then declaration order.
-        self._out: list[list[int]] = [[] for _ in self._modes]
-        for i, e in enumerate(self._edges):
-            self._out[self._mode_ix[e.source]].append(i)
-        for lst in self._out:
-            lst.sort(key=lambda i: (-self._edges[i].priority, i))
+        # The discrete state and the firing rules: a family's, for one instance.
+        self._fire = Firing(self._edges, self.mode_names, [self._mode_ix[init_mode]],
+                            max_jumps=self.max_jumps, zeno_window=self.zeno_window)
+        self._out = self._fire.out  # per mode, its edges in firing order
+        self._g: dict[int, float] = {}  # the guard values of the round being settled
         self.init_mode, self.x0 = init_mode, x0
         self.master_locates = False  #: set by a Master with event_location=True
         self.reset_state()
@@ -310,13 +245,8 @@ class HybridAutomaton(Block):
     def reset_state(self) -> None:
         """Return to Init: initial mode and state, no jumps."""
         self.x = self.x0.copy()
-        self.mode_index = self._mode_ix[self.init_mode]
-        self.t_entry = -np.inf
-        self.jump_count = 0
+        self._fire.reset()
         self.jumps: list[Jump] = []
-        self._armed = [True] * len(self._edges)
-        self._cluster_t, self._cluster_n = -np.inf, 0
-        self._cluster_edges: list[str] = []
         self._unsettled = False
 
     @property
@@ -324,9 +254,24 @@ class HybridAutomaton(Block):
         """Name of the current mode."""
         return self._modes[self.mode_index].name
 
+    @property
+    def mode_index(self) -> int:
+        """Index of the current mode in :attr:`mode_names`."""
+        return int(self._fire.mode_index[0])
+
+    @property
+    def jump_count(self) -> int:
+        """Jumps taken since the start."""
+        return int(self._fire.jump_count[0])
+
+    @property
+    def t_entry(self) -> float:
+        """Time the current mode was entered."""
+        return float(self._fire.t_entry[0])
+
     def initialize(self, t0: float) -> None:
         self.reset_state()
-        self.t_entry = t0
+        self._fire.t_entry[0] = t0
         for b in self.blocks.values():
             b.initialize(t0)
         # The guards are first evaluated once the inputs of t0 are set: in output(t0) for
@@ -336,81 +281,82 @@ class HybridAutomaton(Block):
 
     def get_state(self):
         inner = {n: b.get_state() for n, b in self.blocks.items() if b.supports_rollback}
-        return (self.x.copy(), self.mode_index, self.t_entry, self.jump_count, len(self.jumps),
-                list(self._armed), inner, self._unsettled)
+        return self.x.copy(), self._fire.get_state(), len(self.jumps), inner, self._unsettled
 
     def set_state(self, state) -> None:
-        x, self.mode_index, self.t_entry, self.jump_count, nj, armed, inner, self._unsettled = \
-            state
+        x, fire, nj, inner, self._unsettled = state
         self.x = x.copy()
+        self._fire.set_state(fire)
         del self.jumps[nj:]
-        self._armed = list(armed)
         for n, s in inner.items():
             self.blocks[n].set_state(s)
 
     # -- guards and jumps ---------------------------------------------------------------------
-    def _phi(self, e: Edge, t: float, x: np.ndarray) -> float:
-        g = float(cast(Fn, e.guard)(t, x, self.u))
+    def _phi(self, i: int, t: float, x: np.ndarray) -> float:
+        g = float(cast(Fn, self._edges[i].guard)(t, x, self.u))
         if np.isnan(g):  # NaN: neither side of the threshold, so neither a crossing nor a rest
-            raise SimulationError(f"automaton {self.name!r}: the guard of edge {e.label!r} is "
-                                  f"NaN at t = {t:.9g} s in mode {self.mode!r}; a guard must "
-                                  f"be a number (check its inputs).", t=t, block=self.name)
-        return e.direction * g - e.hysteresis
+            self._nan(i, t)
+        return self._fire.phi(i, g)
+
+    def _nan(self, i: int, t: float, idx=None) -> None:
+        raise SimulationError(f"automaton {self.name!r}: the guard of edge "
+                              f"{self._edges[i].label!r} is NaN at t = {t:.9g} s in mode "
+                              f"{self.mode!r}; a guard must be a number (check its inputs).",
+                              t=t, block=self.name)
 
     def _can_fire(self, i: int, t: float) -> bool:
-        return self._armed[i] and t - self.t_entry >= self._edges[i].dwell - 1e-12
+        return bool(self._fire.ready(i, t)[0])
+
+    def _value(self, t: float, i: int) -> tuple[np.ndarray, bool]:
+        g = float(cast(Fn, self._edges[i].guard)(t, self.x, self.u))
+        self._g[i] = g
+        return np.array((g,)), g != g
+
+    def _round(self, t: float) -> np.ndarray | None:
+        self._g.clear()
+        return self._fire.round(t, lambda i: self._value(t, i), self._nan)
 
     def _settle(self, t: float) -> None:
         """Take every enabled edge at instant ``t`` (cascades), then check the invariant."""
-        while True:
-            fired = False
-            for i in self._out[self.mode_index]:
-                e = self._edges[i]
-                if e.guard is None:
-                    if self._can_fire(i, t):
-                        self._jump(i, t, 0.0)
-                        fired = True
-                        break
-                    continue
-                phi = self._phi(e, t, self.x)
-                if phi <= 0.0:
-                    self._armed[i] = True
-                elif self._can_fire(i, t):
-                    self._jump(i, t, phi + e.hysteresis)
-                    fired = True
-                    break
-            if not fired:
-                break
+        self._t = t
+        self._fire.settle(t, self._round, self._taken_now, self._zeno)
         inv = self._modes[self.mode_index].invariant
         if inv is not None and float(inv(t, self.x, self.u)) < 0.0:
             raise SimulationError(f"automaton {self.name!r}: the invariant of mode {self.mode!r} "
                                   f"is violated at t = {t:.9g} s and no edge can be taken.",
                                   t=t, block=self.name)
 
+    def _taken_now(self, i: int, idx: np.ndarray) -> None:
+        # The oriented guard, d*g, as phi + b; a timed edge has none: 0.
+        g = self._g.get(i)
+        self._taken(i, self._t,
+                    0.0 if g is None else self._fire.phi(i, g) + self._edges[i].hysteresis)
+
     def _jump(self, i: int, t: float, guard_value: float) -> None:
+        """Take edge ``i`` at ``t`` outside a round (a located event)."""
+        self._fire.jump(i, 0, t)
+        self._taken(i, t, guard_value)
+        if self._fire.count(0, t).size:
+            raise self._zeno(t)
+
+    def _taken(self, i: int, t: float, guard_value: float) -> None:
+        """Edge ``i`` has been taken (mode, entry time, counter, arming): reset and record."""
         e = self._edges[i]
-        if t - self._cluster_t > self.zeno_window:
-            self._cluster_t, self._cluster_n, self._cluster_edges = t, 0, []
-        self._cluster_n += 1
-        self._cluster_edges.append(e.label)
-        if self._cluster_n > self.max_jumps:
-            raise ZenoError(f"automaton {self.name!r}: more than {self.max_jumps} jumps within "
-                            f"{self.zeno_window:g} s at t = {t:.9g} s in mode {self.mode!r} "
-                            f"(Zeno); last edges: {', '.join(self._cluster_edges[-4:])}. Add a "
-                            f"hysteresis band or a dwell time.", t=t, block=self.name)
         if e.reset is not None:
             x = np.asarray(e.reset(t, self.x, self.u), dtype=float)
             if x.shape != self.x.shape:
                 raise ShapeError(f"edge {e.label!r}: reset returned shape {x.shape}; expected "
                                  f"{self.x.shape}.")
             self.x = x
-        self.mode_index = self._mode_ix[e.target]
-        self.t_entry = t
-        self.jump_count += 1
         self.jumps.append(Jump(self.name, float(t), self.jump_count, e.label, e.source, e.target,
                                float(guard_value)))
-        self._armed = [True] * len(self._edges)
-        self._armed[i] = False
+
+    def _zeno(self, t: float, idx=None) -> ZenoError:
+        last = self.jumps[-min(4, self._fire.cluster_size(0)):]
+        return ZenoError(f"automaton {self.name!r}: more than {self.max_jumps} jumps within "
+                         f"{self.zeno_window:g} s at t = {t:.9g} s in mode {last[-1].source!r} "
+                         f"(Zeno); last edges: {', '.join(j.edge for j in last)}. Add a "
+                         f"hysteresis band or a dwell time.", t=t, block=self.name)
 
     # -- block protocol -----------------------------------------------------------------------
     def output(self, t: float) -> None:
@@ -467,9 +413,10 @@ class HybridAutomaton(Block):
             out = self._out[self.mode_index]
             t_next = grid[gi]
             # Split at the next dwell expiry so timed and dwell-gated edges fire on time.
+            t_entry, armed = self.t_entry, self._fire.armed
             for i in out:
-                te = self.t_entry + self._edges[i].dwell
-                if tc < te < t_next and self._armed[i]:
+                te = t_entry + self._edges[i].dwell
+                if tc < te < t_next and armed[i, 0]:
                     t_next = te
             x_new = rk4_step(cast(Fn, mode.flow), tc, self.x, t_next - tc, self.u)
             best = None  # (tau, rank, edge index) of the earliest crossing
@@ -477,13 +424,13 @@ class HybridAutomaton(Block):
                 e = self._edges[i]
                 if e.guard is None or not self._can_fire(i, t_next):
                     continue
-                p0 = self._phi(e, tc, self.x)
+                p0 = self._phi(i, tc, self.x)
                 if p0 > 0.0:
                     continue  # enabled but disarmed (just taken): not a crossing
-                p1 = self._phi(e, t_next, x_new)
+                p1 = self._phi(i, t_next, x_new)
                 if p1 <= 0.0:
                     continue
-                tau = self._locate(cast(Fn, mode.flow), e, tc, self.x, 0.0, t_next - tc, p0, p1)
+                tau = self._locate(cast(Fn, mode.flow), i, tc, self.x, 0.0, t_next - tc, p0, p1)
                 if best is None or (tau, rank) < best[:2]:
                     best = (tau, rank, i)
             if best is None:
@@ -500,26 +447,26 @@ class HybridAutomaton(Block):
             self._settle(te)
             tc = te
 
-    def _locate(self, flow: Fn, e: Edge, t0: float, x0: np.ndarray, a: float, b: float,
+    def _locate(self, flow: Fn, i: int, t0: float, x0: np.ndarray, a: float, b: float,
                 fa: float, fb: float) -> float:
         """The far end (``phi > 0``) of the located crossing of ``phi(RK4 step of tau)``.
 
         The edge is taken on the event's right side, where its guard holds: a reset
         that keeps the state there cannot leave it inside the reverse edge's guard."""
         u = self.u
-        _, hi = bracket_root(lambda c: self._phi(e, t0 + c, rk4_step(flow, t0, x0, c, u)),
+        _, hi = bracket_root(lambda c: self._phi(i, t0 + c, rk4_step(flow, t0, x0, c, u)),
                              a, b, fa, fb, self.locate_tol * max(1.0, abs(t0)))
         return hi
 
     # -- hooks for the master's event location (guards on other blocks' signals) -------------
     def armed_phis(self, t: float) -> list[tuple[int, float]]:
         """``(edge index, phi)`` of the guarded edges of the current mode that can fire."""
-        return [(i, self._phi(self._edges[i], t, self.x)) for i in self._out[self.mode_index]
+        return [(i, self._phi(i, t, self.x)) for i in self._out[self.mode_index]
                 if self._edges[i].guard is not None and self._can_fire(i, t)]
 
     def phi(self, i: int, t: float) -> float:
         """``direction * guard - hysteresis`` of edge ``i`` now."""
-        return self._phi(self._edges[i], t, self.x)
+        return self._phi(i, t, self.x)
 
     def fire(self, i: int, t: float) -> None:
         """Take edge ``i`` at ``t`` (located by the master), then settle cascades."""

@@ -1,0 +1,296 @@
+"""The firing rules of hybrid automata, once, for one instance or N at a time.
+
+:class:`~automaton.hybrid.HybridAutomaton` (one instance, its guards scalar) and
+:class:`~automaton.family.HybridFamily` (N instances, guards vectorised) both keep
+their discrete state in a :class:`Firing` and take their jumps through it; the
+compiled round of a family (``automaton/native/family.c``) is the accelerated twin of
+:meth:`Firing.round` (it works on the same arrays, in place).
+
+The rules
+---------
+Enabled. An edge with direction ``d`` (+1 or -1) and hysteresis band ``b >= 0`` is
+enabled for an instance where ``phi = d*g - b > 0``, ``g`` the instance's guard value.
+A NaN ``phi`` is neither enabled nor not: an error, raised by the owner.
+
+Arming. An edge is armed for an instance unless it is the edge that instance took
+last and its guard has not been seen not enabled (``phi <= 0``) since; entering a mode
+arms every other edge. So a reset that leaves the state inside the guard just taken
+does not take it again.
+
+Ready. An edge may fire for an instance when armed and the instance has been
+``dwell`` seconds in the edge's source mode (``1e-12`` s of slack for rounding).
+
+Choice. Edges are visited in firing order, the highest ``priority`` first, then the
+one declared first; an instance takes the first edge out of its mode that is ready and
+enabled (a guarded edge) or just ready (a timed edge, no guard), and the edges after
+it are not visited for it in that round (their arming waits for the next round).
+
+Rounds. One round evaluates every guard once, at the round's start, then takes the
+chosen jumps: modes, entry times, counters, arming; the owner applies the resets,
+records the jumps and runs its entry hooks. Rounds repeat at the same instant until
+none fires (cascades). An instance's jumps are counted in clusters: a jump more than
+``zeno_window`` seconds after its cluster's first starts a new one (a family's window
+is 0: one instant); a cluster of more than ``max_jumps`` jumps is Zeno, raised by the
+owner once that jump is taken.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .exceptions import ParameterError, did_you_mean
+from .validate import nonnegative_float, positive_int
+
+__all__ = ["Edge", "Firing", "check_edges"]
+
+Fn = Callable[..., Any]
+
+
+@dataclass(frozen=True)
+class Edge:
+    """A transition ``source -> target``.
+
+    Parameters
+    ----------
+    source, target : str
+        Mode names.
+    guard : callable ``(t, x, u) -> float``, optional
+        Signed guard; ``None`` makes a timed edge (fires after ``dwell``).
+    direction : {+1, -1}
+        Enabled when ``direction * guard > hysteresis``.
+    reset : callable ``(t, x, u) -> x``, optional
+        Reset map applied on the jump (default identity).
+    priority : int
+        Higher wins among edges that can fire at one instant.
+    hysteresis : float
+        Band ``b >= 0`` the guard must pass.
+    dwell : float
+        Minimum time in ``source`` before the edge may fire.
+    name : str, optional
+        Default ``"source->target"``.
+    """
+
+    source: str
+    target: str
+    guard: Fn | None = None
+    direction: int = 1
+    reset: Fn | None = None
+    priority: int = 0
+    hysteresis: float = 0.0
+    dwell: float = 0.0
+    name: str = ""
+
+    @property
+    def label(self) -> str:
+        return self.name or f"{self.source}->{self.target}"
+
+
+def check_edges(edges: Sequence[Edge], names: Sequence[str]) -> None:
+    """Raise a ParameterError for an edge with an unknown mode, a direction other than
+    +1 or -1, a negative hysteresis or dwell, or a second unguarded edge out of a mode."""
+    unguarded: dict[str, str] = {}
+    for e in edges:
+        if not isinstance(e, Edge):
+            raise ParameterError(f"`edges` must hold Edge objects; got {type(e).__name__}.")
+        for end in ("source", "target"):
+            q = getattr(e, end)
+            if q not in names:
+                raise ParameterError(f"edge {e.label!r}: unknown {end} mode {q!r}"
+                                     f"{did_you_mean(q, names)}; modes: {list(names)}.")
+        if e.direction not in (1, -1):
+            raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
+                                 f"got {e.direction!r}.")
+        nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
+        nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
+        if e.guard is None:
+            if e.source in unguarded:
+                raise ParameterError(f"mode {e.source!r} has two unguarded edges "
+                                     f"({unguarded[e.source]!r} and {e.label!r}); the "
+                                     f"automaton would be non-deterministic.")
+            unguarded[e.source] = e.label
+
+
+#: ``value(i) -> (g, has_nan)``: edge ``i``'s guard values (N,) in this round
+Values = Callable[[int], "tuple[np.ndarray, bool]"]
+#: ``nan(i, t, idx)``: raise for the instances ``idx`` whose guard of edge ``i`` is NaN
+NanError = Callable[[int, float, np.ndarray], None]
+
+
+class Firing:
+    """The discrete state of N instances of one automaton and the rules that move it.
+
+    Parameters
+    ----------
+    edges : sequence of Edge
+    mode_names : sequence of str
+    init : sequence of int
+        The initial mode index of each instance (N = its length).
+    max_jumps : int
+        Most jumps of one instance in one cluster.
+    zeno_window : float
+        Width of a cluster, seconds (0: one instant).
+
+    Attributes
+    ----------
+    mode_index, t_entry, jump_count : ndarray (N,)
+        Mode, time of entry into it, jumps taken; updated in place, never replaced (the
+        compiled round holds their addresses).
+    armed : ndarray (E, N) of bool
+        Per edge (rows contiguous, for the compiled round) and instance.
+    order : list of int
+        The edges in firing order.
+    out : list of list of int
+        Per mode, its edges in firing order.
+    """
+
+    def __init__(self, edges: Sequence[Edge], mode_names: Sequence[str], init: Sequence[int],
+                 *, max_jumps: int = 50, zeno_window: float = 0.0):
+        self.edges = list(edges)
+        check_edges(self.edges, mode_names)
+        self.max_jumps = positive_int("max_jumps", max_jumps)
+        self.zeno_window = nonnegative_float("zeno_window", zeno_window)
+        ix = {m: i for i, m in enumerate(mode_names)}
+        E = len(self.edges)
+        self.order = sorted(range(E), key=lambda i: (-self.edges[i].priority, i))
+        self.out: list[list[int]] = [[i for i in self.order if ix[self.edges[i].source] == q]
+                                     for q in range(len(mode_names))]
+        # int64 throughout: the compiled round reads these arrays as int64_t
+        self.src = np.array([ix[e.source] for e in self.edges], dtype=np.int64)
+        self.dst = np.array([ix[e.target] for e in self.edges], dtype=np.int64)
+        self.direction = np.array([float(e.direction) for e in self.edges])
+        self.hysteresis = np.array([float(e.hysteresis) for e in self.edges])
+        self.dwell = np.array([float(e.dwell) for e in self.edges])
+        # Python scalars of the same, for the per-edge loop (numpy scalars are slower).
+        self._src, self._dst = self.src.tolist(), self.dst.tolist()
+        self._d, self._b = [e.direction for e in self.edges], [e.hysteresis for e in self.edges]
+        self._dw = [e.dwell for e in self.edges]
+        self._plain = [e.direction == 1 and e.hysteresis == 0.0 for e in self.edges]
+        self.init = np.array(init, dtype=np.int64).reshape(-1)
+        N = self.init.size
+        self.mode_index = self.init.copy()
+        self.t_entry = np.full(N, -np.inf)
+        self.jump_count = np.zeros(N, dtype=np.int64)
+        self.armed = np.ones((E, N), dtype=bool)
+        self._cluster_t = np.full(N, -np.inf)
+        self._cluster_n = np.zeros(N, dtype=np.int64)
+
+    # -- state --------------------------------------------------------------------------------
+    def reset(self, t0: float = -np.inf) -> None:
+        """Every instance in its initial mode since ``t0``, every edge armed, no jumps."""
+        self.mode_index[:] = self.init
+        self.t_entry[:] = t0
+        self.jump_count[:] = 0
+        self.armed[:] = True
+        self._cluster_t[:] = -np.inf
+        self._cluster_n[:] = 0
+
+    def get_state(self) -> tuple:
+        return (self.mode_index.copy(), self.t_entry.copy(), self.jump_count.copy(),
+                self.armed.copy(), self._cluster_t.copy(), self._cluster_n.copy())
+
+    def set_state(self, state: tuple) -> None:
+        (self.mode_index[:], self.t_entry[:], self.jump_count[:], self.armed[:],
+         self._cluster_t[:], self._cluster_n[:]) = state
+
+    # -- the rules ----------------------------------------------------------------------------
+    def phi(self, i: int, g):
+        """``direction * g - hysteresis`` of edge ``i`` (> 0: enabled), scalar or array."""
+        return g if self._plain[i] else self._d[i] * g - self._b[i]
+
+    def ready(self, i: int, t: float) -> np.ndarray:
+        """(N,) bool: edge ``i`` is armed and its dwell has passed (whatever the mode)."""
+        r = self.armed[i]
+        if self._dw[i] > 0.0:
+            return r & (t - self.t_entry >= self._dw[i] - 1e-12)
+        return r.copy()
+
+    def select(self, t: float, value: Values, nan: NanError) -> np.ndarray:
+        """The choice of one round: per instance the edge it takes, -1 for none (no jump is
+        taken here); the guards' arming is updated in place. ``value(i)`` gives edge ``i``'s
+        guard values, asked only for edges some instance still visits."""
+        mode, armed = self.mode_index, self.armed
+        fired = np.full(mode.size, -1, dtype=np.int64)
+        free: np.ndarray | None = None  # instances without a jump in this round yet
+        for i in self.order:
+            here = mode == self._src[i]
+            if free is not None:
+                here &= free
+            if not here.any():
+                continue
+            if self.edges[i].guard is None:
+                fire = here & armed[i]
+            else:
+                g, has_nan = value(i)
+                phi = self.phi(i, g)
+                on = phi > 0.0  # False where NaN
+                if has_nan:
+                    bad = np.flatnonzero(here & np.isnan(phi))
+                    if bad.size:
+                        nan(i, t, bad)
+                armed[i] |= here > on  # here and seen not enabled: armed again
+                fire = here & on
+                fire &= armed[i]
+            if self._dw[i] > 0.0:
+                fire &= t - self.t_entry >= self._dw[i] - 1e-12
+            if fire.any():
+                fired[fire] = i
+                free = ~fire if free is None else free & ~fire
+        return fired
+
+    def jump(self, i: int, idx, t: float) -> None:
+        """Instances ``idx`` take edge ``i`` at ``t``: mode, entry time, counter, arming."""
+        self.mode_index[idx] = self._dst[i]
+        self.t_entry[idx] = t
+        self.jump_count[idx] += 1
+        self.armed[:, idx] = True
+        self.armed[i, idx] = False
+
+    def take(self, fired: np.ndarray, t: float) -> None:
+        """Take the jumps a round chose (:meth:`select`)."""
+        for i, idx in self.taken(fired):
+            self.jump(i, idx, t)
+
+    def taken(self, fired: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """``(edge, instances)`` of a round's jumps, edges in firing order."""
+        return [(i, idx) for i in self.order if (idx := np.flatnonzero(fired == i)).size]
+
+    def round(self, t: float, value: Values, nan: NanError) -> np.ndarray | None:
+        """One round (:meth:`select`, :meth:`take`): its ``fired``, or None if none fires."""
+        fired = self.select(t, value, nan)
+        if not (fired >= 0).any():
+            return None
+        self.take(fired, t)
+        return fired
+
+    def count(self, idx, t: float) -> np.ndarray:
+        """Count jumps of instances ``idx`` at ``t`` in their clusters; the instances whose
+        cluster now holds more than ``max_jumps`` (Zeno)."""
+        new = np.zeros(self.mode_index.size, dtype=bool)
+        new[idx] = True
+        jumped = new.copy()
+        new &= t - self._cluster_t > self.zeno_window
+        self._cluster_t[new] = t
+        self._cluster_n[new] = 0
+        self._cluster_n[jumped] += 1
+        return np.flatnonzero(jumped & (self._cluster_n > self.max_jumps))
+
+    def cluster_size(self, k: int) -> int:
+        """The jumps in instance ``k``'s present cluster."""
+        return int(self._cluster_n[k])
+
+    def settle(self, t: float, round_: Callable[[float], np.ndarray | None],
+               taken: Callable[[int, np.ndarray], None],
+               zeno: Callable[[float, np.ndarray], Exception]) -> None:
+        """Rounds at ``t`` until none fires. ``round_(t)`` chooses and takes a round's jumps
+        (:meth:`round`, or the compiled twin) and returns ``fired``; ``taken(i, idx)`` is
+        the owner's part of each edge's jumps (resets, records, hooks); ``zeno(t, idx)``
+        makes the error for the instances ``idx`` past ``max_jumps``."""
+        while (fired := round_(t)) is not None:
+            for i, idx in self.taken(fired):
+                taken(i, idx)
+            over = self.count(fired >= 0, t)
+            if over.size:
+                raise zeno(t, over)
