@@ -176,6 +176,8 @@ class HybridFamily(Block):
             self._round.keep += list(self._norm_in.values())
         # The instant being settled and its round's guard values (for the jump records).
         self._t, self._cache = 0.0, cast(dict[int, tuple[np.ndarray, bool]], {})
+        # whether a compiled round still needs guards evaluated in Python
+        self._py_guards = self._lib is not None and len(self._norm_ids) < len(self._guard_edges)
         self.reset_state()
 
     # -- state --------------------------------------------------------------------------------
@@ -258,7 +260,7 @@ class HybridFamily(Block):
         """:meth:`Firing.round` in one compiled call (the guards evaluated here, once per
         round, the compiled ones by the kernel)."""
         b = self._cb
-        if len(self._norm_ids) < len(self._guard_edges):
+        if self._py_guards:
             cache = self._cache = self._round_guards(t, nan=False, skip=self._norm_ids)
             for r, e in enumerate(self._guard_edges):
                 hit = cache.get(id(e.guard))

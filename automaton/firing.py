@@ -113,8 +113,9 @@ def check_edges(edges: Sequence[Edge], names: Sequence[str]) -> None:
             unguarded[e.source] = e.label
 
 
-#: ``value(i) -> (g, has_nan)``: edge ``i``'s guard values (N,) in this round
-Values = Callable[[int], "tuple[np.ndarray, bool]"]
+#: ``value(i) -> (g, has_nan)``: edge ``i``'s guard values (N,) in this round (a float
+#: for one instance)
+Values = Callable[[int], "tuple[np.ndarray | float, bool]"]
 #: ``nan(i, t, idx)``: raise for the instances ``idx`` whose guard of edge ``i`` is NaN
 NanError = Callable[[int, float, np.ndarray], None]
 
@@ -174,6 +175,8 @@ class Firing:
         self.t_entry = np.full(N, -np.inf)
         self.jump_count = np.zeros(N, dtype=np.int64)
         self.armed = np.ones((E, N), dtype=bool)
+        self._rows = list(self.armed)  # views of its rows (1-d indexing is the cheaper)
+        self._fired = np.full(N, -1, dtype=np.int64)
         self._cluster_t = np.full(N, -np.inf)
         self._cluster_n = np.zeros(N, dtype=np.int64)
 
@@ -200,28 +203,39 @@ class Firing:
         """``direction * g - hysteresis`` of edge ``i`` (> 0: enabled), scalar or array."""
         return g if self._plain[i] else self._d[i] * g - self._b[i]
 
-    def ready(self, i: int, t: float) -> np.ndarray:
-        """(N,) bool: edge ``i`` is armed and its dwell has passed (whatever the mode)."""
-        r = self.armed[i]
+    def ready(self, i: int, t: float, k: Any = slice(None)):
+        """Edge ``i`` is armed and its dwell has passed (whatever the mode), for instance
+        ``k`` (an int: a bool) or all (an (N,) bool array, not to be written to)."""
+        r = self._rows[i][k]
         if self._dw[i] > 0.0:
-            return r & (t - self.t_entry >= self._dw[i] - 1e-12)
-        return r.copy()
+            return r & (t - self.t_entry[k] >= self._dw[i] - 1e-12)
+        return r
 
-    def select(self, t: float, value: Values, nan: NanError) -> np.ndarray:
-        """The choice of one round: per instance the edge it takes, -1 for none (no jump is
-        taken here); the guards' arming is updated in place. ``value(i)`` gives edge ``i``'s
-        guard values, asked only for edges some instance still visits."""
-        mode, armed = self.mode_index, self.armed
-        fired = np.full(mode.size, -1, dtype=np.int64)
-        free: np.ndarray | None = None  # instances without a jump in this round yet
-        for i in self.order:
-            here = mode == self._src[i]
+    def select(self, t: float, value: Values, nan: NanError) -> tuple[np.ndarray, int]:
+        """The choice of one round: per instance the edge it takes, -1 for none, and how
+        many take one (no jump is taken here); the guards' arming is updated in place.
+        ``value(i)`` gives edge ``i``'s guard values, asked only for edges some instance
+        still visits."""
+        mode, rows = self.mode_index, self._rows
+        N = mode.size
+        # One instance: numpy scalars (k = 0) instead of (1,) arrays, the same expressions;
+        # it visits only its mode's edges (the others cannot apply to it).
+        one = N == 1
+        k: Any = 0 if one else slice(None)
+        count: Callable[[Any], Any] = bool if one else np.count_nonzero
+        q, t_entry = mode[k], self.t_entry[k]
+        fired = self._fired  # reused: a round's choice is used up before the next round
+        fired.fill(-1)
+        free: Any = None  # instances without a jump in this round yet
+        n = 0
+        for i in (self.out[q] if one else self.order):
+            here = q == self._src[i]
             if free is not None:
                 here &= free
-            if not here.any():
+            if not count(here):
                 continue
             if self.edges[i].guard is None:
-                fire = here & armed[i]
+                fire = here & rows[i][k]
             else:
                 g, has_nan = value(i)
                 phi = self.phi(i, g)
@@ -230,15 +244,20 @@ class Firing:
                     bad = np.flatnonzero(here & np.isnan(phi))
                     if bad.size:
                         nan(i, t, bad)
-                armed[i] |= here > on  # here and seen not enabled: armed again
+                row = rows[i]
+                row[k] |= here > on  # here and seen not enabled: armed again
                 fire = here & on
-                fire &= armed[i]
+                fire &= row[k]
             if self._dw[i] > 0.0:
-                fire &= t - self.t_entry >= self._dw[i] - 1e-12
-            if fire.any():
-                fired[fire] = i
+                fire &= t - t_entry >= self._dw[i] - 1e-12
+            m = int(count(fire))
+            if m:
+                fired[fire] = i  # a True scalar index (N = 1) selects the whole array
+                n += m
+                if n == N:  # every instance has its edge: none left to visit
+                    break
                 free = ~fire if free is None else free & ~fire
-        return fired
+        return fired, n
 
     def jump(self, i: int, idx, t: float) -> None:
         """Instances ``idx`` take edge ``i`` at ``t``: mode, entry time, counter, arming."""
@@ -259,8 +278,8 @@ class Firing:
 
     def round(self, t: float, value: Values, nan: NanError) -> np.ndarray | None:
         """One round (:meth:`select`, :meth:`take`): its ``fired``, or None if none fires."""
-        fired = self.select(t, value, nan)
-        if not (fired >= 0).any():
+        fired, n = self.select(t, value, nan)
+        if not n:
             return None
         self.take(fired, t)
         return fired

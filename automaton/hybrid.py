@@ -188,6 +188,7 @@ class HybridAutomaton(Block):
                             max_jumps=self.max_jumps, zeno_window=self.zeno_window)
         self._out = self._fire.out  # per mode, its edges in firing order
         self._g: dict[int, float] = {}  # the guard values of the round being settled
+        self._t = 0.0  # the instant being settled
         self.init_mode, self.x0 = init_mode, x0
         self.master_locates = False  #: set by a Master with event_location=True
         self.reset_state()
@@ -305,22 +306,23 @@ class HybridAutomaton(Block):
                               t=t, block=self.name)
 
     def _can_fire(self, i: int, t: float) -> bool:
-        return bool(self._fire.ready(i, t)[0])
+        return bool(self._fire.ready(i, t, 0))
 
-    def _value(self, t: float, i: int) -> tuple[np.ndarray, bool]:
-        g = float(cast(Fn, self._edges[i].guard)(t, self.x, self.u))
+    def _value(self, i: int) -> tuple[float, bool]:
+        # A float broadcasts against the engine's (1,) arrays, and costs less than one.
+        g = float(cast(Fn, self._edges[i].guard)(self._t, self.x, self.u))
         self._g[i] = g
-        return np.array((g,)), g != g
+        return g, g != g
 
     def _round(self, t: float) -> np.ndarray | None:
         self._g.clear()
-        return self._fire.round(t, lambda i: self._value(t, i), self._nan)
+        return self._fire.round(t, self._value, self._nan)
 
     def _settle(self, t: float) -> None:
         """Take every enabled edge at instant ``t`` (cascades), then check the invariant."""
         self._t = t
         self._fire.settle(t, self._round, self._taken_now, self._zeno)
-        inv = self._modes[self.mode_index].invariant
+        inv = self._modes[self._fire.mode_index[0]].invariant
         if inv is not None and float(inv(t, self.x, self.u)) < 0.0:
             raise SimulationError(f"automaton {self.name!r}: the invariant of mode {self.mode!r} "
                                   f"is violated at t = {t:.9g} s and no edge can be taken.",
