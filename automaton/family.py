@@ -46,7 +46,8 @@ import numpy as np
 
 from .block import Block, PortSpec, port_shape
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
-from .firing import Edge, Firing, check_edges
+from .firing import Firing
+from .hybrid import Edge, check_edges
 from .native import Buffers, Call, choose, family_kernel
 from .trace import Jump
 from .validate import positive_int

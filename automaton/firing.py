@@ -36,81 +36,16 @@ owner once that jump is taken.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from .exceptions import ParameterError, did_you_mean
 from .validate import nonnegative_float, positive_int
 
-__all__ = ["Edge", "Firing", "check_edges"]
+if TYPE_CHECKING:  # the edges are read, not built, here (hybrid.py imports this module)
+    from .hybrid import Edge
 
-Fn = Callable[..., Any]
-
-
-@dataclass(frozen=True)
-class Edge:
-    """A transition ``source -> target``.
-
-    Parameters
-    ----------
-    source, target : str
-        Mode names.
-    guard : callable ``(t, x, u) -> float``, optional
-        Signed guard; ``None`` makes a timed edge (fires after ``dwell``).
-    direction : {+1, -1}
-        Enabled when ``direction * guard > hysteresis``.
-    reset : callable ``(t, x, u) -> x``, optional
-        Reset map applied on the jump (default identity).
-    priority : int
-        Higher wins among edges that can fire at one instant.
-    hysteresis : float
-        Band ``b >= 0`` the guard must pass.
-    dwell : float
-        Minimum time in ``source`` before the edge may fire.
-    name : str, optional
-        Default ``"source->target"``.
-    """
-
-    source: str
-    target: str
-    guard: Fn | None = None
-    direction: int = 1
-    reset: Fn | None = None
-    priority: int = 0
-    hysteresis: float = 0.0
-    dwell: float = 0.0
-    name: str = ""
-
-    @property
-    def label(self) -> str:
-        return self.name or f"{self.source}->{self.target}"
-
-
-def check_edges(edges: Sequence[Edge], names: Sequence[str]) -> None:
-    """Raise a ParameterError for an edge with an unknown mode, a direction other than
-    +1 or -1, a negative hysteresis or dwell, or a second unguarded edge out of a mode."""
-    unguarded: dict[str, str] = {}
-    for e in edges:
-        if not isinstance(e, Edge):
-            raise ParameterError(f"`edges` must hold Edge objects; got {type(e).__name__}.")
-        for end in ("source", "target"):
-            q = getattr(e, end)
-            if q not in names:
-                raise ParameterError(f"edge {e.label!r}: unknown {end} mode {q!r}"
-                                     f"{did_you_mean(q, names)}; modes: {list(names)}.")
-        if e.direction not in (1, -1):
-            raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
-                                 f"got {e.direction!r}.")
-        nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
-        nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
-        if e.guard is None:
-            if e.source in unguarded:
-                raise ParameterError(f"mode {e.source!r} has two unguarded edges "
-                                     f"({unguarded[e.source]!r} and {e.label!r}); the "
-                                     f"automaton would be non-deterministic.")
-            unguarded[e.source] = e.label
+__all__ = ["Firing"]
 
 
 #: ``value(i) -> (g, has_nan)``: edge ``i``'s guard values (N,) in this round (a float
@@ -125,7 +60,8 @@ class Firing:
 
     Parameters
     ----------
-    edges : sequence of Edge
+    edges : sequence of :class:`~automaton.hybrid.Edge`
+        Checked by the owner (:func:`~automaton.hybrid.check_edges`).
     mode_names : sequence of str
     init : sequence of int
         The initial mode index of each instance (N = its length).
@@ -150,7 +86,6 @@ class Firing:
     def __init__(self, edges: Sequence[Edge], mode_names: Sequence[str], init: Sequence[int],
                  *, max_jumps: int = 50, zeno_window: float = 0.0):
         self.edges = list(edges)
-        check_edges(self.edges, mode_names)
         self.max_jumps = positive_int("max_jumps", max_jumps)
         self.zeno_window = nonnegative_float("zeno_window", zeno_window)
         ix = {m: i for i, m in enumerate(mode_names)}

@@ -75,7 +75,7 @@ import numpy as np
 from .block import Block
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .events import bracket_root
-from .firing import Edge, Firing, check_edges
+from .firing import Firing
 from .integrate import rk4_step
 from .trace import Jump
 from .validate import as_array, nonnegative_float, positive_int
@@ -113,6 +113,45 @@ class Mode:
     active: tuple[str, ...] = ()
 
 
+@dataclass(frozen=True)
+class Edge:
+    """A transition ``source -> target``.
+
+    Parameters
+    ----------
+    source, target : str
+        Mode names.
+    guard : callable ``(t, x, u) -> float``, optional
+        Signed guard; ``None`` makes a timed edge (fires after ``dwell``).
+    direction : {+1, -1}
+        Enabled when ``direction * guard > hysteresis``.
+    reset : callable ``(t, x, u) -> x``, optional
+        Reset map applied on the jump (default identity).
+    priority : int
+        Higher wins among edges that can fire at one instant.
+    hysteresis : float
+        Band ``b >= 0`` the guard must pass.
+    dwell : float
+        Minimum time in ``source`` before the edge may fire.
+    name : str, optional
+        Default ``"source->target"``.
+    """
+
+    source: str
+    target: str
+    guard: Fn | None = None
+    direction: int = 1
+    reset: Fn | None = None
+    priority: int = 0
+    hysteresis: float = 0.0
+    dwell: float = 0.0
+    name: str = ""
+
+    @property
+    def label(self) -> str:
+        return self.name or f"{self.source}->{self.target}"
+
+
 class _ReadRecorder(dict):
     """A copy of an input dict that records which ports are read."""
 
@@ -127,6 +166,32 @@ class _ReadRecorder(dict):
     def get(self, port, default=None):
         self.read.add(port)
         return super().get(port, default)
+
+
+def check_edges(edges: Sequence[Edge], names: Sequence[str]) -> None:
+    """Raise a ParameterError for an edge with an unknown mode, a direction other than
+    +1 or -1, a negative hysteresis or dwell, or a second unguarded edge out of a mode
+    (shared by :class:`HybridAutomaton` and :class:`~automaton.family.HybridFamily`)."""
+    unguarded: dict[str, str] = {}
+    for e in edges:
+        if not isinstance(e, Edge):
+            raise ParameterError(f"`edges` must hold Edge objects; got {type(e).__name__}.")
+        for end in ("source", "target"):
+            q = getattr(e, end)
+            if q not in names:
+                raise ParameterError(f"edge {e.label!r}: unknown {end} mode {q!r}"
+                                     f"{did_you_mean(q, names)}; modes: {list(names)}.")
+        if e.direction not in (1, -1):
+            raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
+                                 f"got {e.direction!r}.")
+        nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
+        nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
+        if e.guard is None:
+            if e.source in unguarded:
+                raise ParameterError(f"mode {e.source!r} has two unguarded edges "
+                                     f"({unguarded[e.source]!r} and {e.label!r}); the "
+                                     f"automaton would be non-deterministic.")
+            unguarded[e.source] = e.label
 
 
 class HybridAutomaton(Block):
