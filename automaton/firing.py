@@ -25,13 +25,14 @@ one declared first; an instance takes the first edge out of its mode that is rea
 enabled (a guarded edge) or just ready (a timed edge, no guard), and the edges after
 it are not visited for it in that round (their arming waits for the next round).
 
-Rounds. One round evaluates every guard once, at the round's start, then takes the
-chosen jumps: modes, entry times, counters, arming; the owner applies the resets,
-records the jumps and runs its entry hooks. Rounds repeat at the same instant until
-none fires (cascades). An instance's jumps are counted in clusters: a jump more than
-``zeno_window`` seconds after its cluster's first starts a new one (a family's window
-is 0: one instant); a cluster of more than ``max_jumps`` jumps is Zeno, raised by the
-owner once that jump is taken.
+Rounds. A round reads each guard it visits once, all before any of its jumps (the
+jumps of a round are simultaneous), then takes the chosen jumps: modes, entry times,
+counters, arming; the owner applies the resets, records the jumps (the single
+automaton its oriented guard ``d*g``, a family the guard ``g``) and runs its hooks.
+Rounds repeat at the same instant until none fires (cascades). An instance's jumps
+are counted in clusters: a jump more than ``zeno_window`` seconds after its cluster's
+first starts a new one (a family's window is 0: one instant); a cluster of more than
+``max_jumps`` jumps is Zeno, raised by the owner once that jump is taken.
 """
 
 from __future__ import annotations

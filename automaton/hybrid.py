@@ -63,6 +63,10 @@ edges taken, instead of hanging.
 Invariants. A mode's ``invariant(t, x, u) >= 0`` must hold whenever the
 automaton rests in it; a violation with no edge to take is a
 :class:`SimulationError`.
+
+The rules of enabling, arming, dwell, choice, the jumps' bookkeeping and the Zeno
+count are :class:`~automaton.firing.Firing`'s, for one instance: the same code as a
+:class:`~automaton.family.HybridFamily`'s round.
 """
 
 from __future__ import annotations
