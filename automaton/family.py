@@ -249,8 +249,9 @@ class HybridFamily(Block):
         self._t = t
         if self._lib is not None:
             self._cb.t[0] = t
-            return self._fire.settle(t, self._round_c, self._taken_now, self._zeno)
-        self._fire.settle(t, self._round_numpy, self._taken_now, self._zeno)
+            return self._fire.settle(t, None, self._nan, self._taken_now, self._zeno,
+                                     self._round_c)
+        self._fire.settle(t, None, self._nan, self._taken_now, self._zeno, self._round_numpy)
 
     def _round_numpy(self, t: float) -> np.ndarray | None:
         cache = self._cache = self._round_guards(t)

@@ -37,7 +37,7 @@ first starts a new one (a family's window is 0: one instant); a cluster of more 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence, cast
 
 import numpy as np
 
@@ -54,6 +54,14 @@ __all__ = ["Firing"]
 Values = Callable[[int], "tuple[np.ndarray | float, bool]"]
 #: ``nan(i, t, idx)``: raise for the instances ``idx`` whose guard of edge ``i`` is NaN
 NanError = Callable[[int, float, np.ndarray], None]
+
+
+def _first(a: np.ndarray) -> Any:
+    return a.item(0)
+
+
+def _whole(a: np.ndarray) -> np.ndarray:
+    return a
 
 
 class Firing:
@@ -154,12 +162,14 @@ class Firing:
         still visits."""
         mode, rows = self.mode_index, self._rows
         N = mode.size
-        # One instance: numpy scalars (k = 0) instead of (1,) arrays, the same expressions;
-        # it visits only its mode's edges (the others cannot apply to it).
+        # One instance: Python scalars (get = its element) instead of (1,) arrays, the same
+        # expressions (& | > ^ act alike on bools and bool arrays); it visits only its
+        # mode's edges (the others cannot apply to it).
         one = N == 1
         k: Any = 0 if one else slice(None)
+        get: Callable[[np.ndarray], Any] = _first if one else _whole
         count: Callable[[Any], Any] = bool if one else np.count_nonzero
-        q, t_entry = mode[k], self.t_entry[k]
+        q, t_entry = get(mode), get(self.t_entry)
         fired = self._fired  # reused: a round's choice is used up before the next round
         fired.fill(-1)
         free: Any = None  # instances without a jump in this round yet
@@ -167,11 +177,12 @@ class Firing:
         for i in (self.out[q] if one else self.order):
             here = q == self._src[i]
             if free is not None:
-                here &= free
+                here = here & free
             if not count(here):
                 continue
+            row = rows[i]
             if self.edges[i].guard is None:
-                fire = here & rows[i][k]
+                fire = here & get(row)
             else:
                 g, has_nan = value(i)
                 phi = self.phi(i, g)
@@ -180,19 +191,18 @@ class Firing:
                     bad = np.flatnonzero(here & np.isnan(phi))
                     if bad.size:
                         nan(i, t, bad)
-                row = rows[i]
-                row[k] |= here > on  # here and seen not enabled: armed again
-                fire = here & on
-                fire &= row[k]
+                armed = get(row) | (here > on)  # here and seen not enabled: armed again
+                row[k] = armed
+                fire = here & on & armed
             if self._dw[i] > 0.0:
-                fire &= t - t_entry >= self._dw[i] - 1e-12
+                fire = fire & (t - t_entry >= self._dw[i] - 1e-12)
             m = int(count(fire))
             if m:
                 fired[fire] = i  # a True scalar index (N = 1) selects the whole array
                 n += m
                 if n == N:  # every instance has its edge: none left to visit
                     break
-                free = ~fire if free is None else free & ~fire
+                free = fire ^ True if free is None else free & (fire ^ True)
         return fired, n
 
     def jump(self, i: int, idx, t: float) -> None:
@@ -236,14 +246,17 @@ class Firing:
         """The jumps in instance ``k``'s present cluster."""
         return int(self._cluster_n[k])
 
-    def settle(self, t: float, round_: Callable[[float], np.ndarray | None],
+    def settle(self, t: float, value: Values | None, nan: NanError,
                taken: Callable[[int, np.ndarray], None],
-               zeno: Callable[[float, np.ndarray], Exception]) -> None:
-        """Rounds at ``t`` until none fires. ``round_(t)`` chooses and takes a round's jumps
-        (:meth:`round`, or the compiled twin) and returns ``fired``; ``taken(i, idx)`` is
+               zeno: Callable[[float, np.ndarray], Exception],
+               round_: Callable[[float], np.ndarray | None] | None = None) -> None:
+        """Rounds at ``t`` until none fires: :meth:`round` with ``value`` and ``nan``, or
+        ``round_(t)`` that chooses and takes a round's jumps its own way (the compiled
+        twin, or fresh guard values per round) and returns ``fired``. ``taken(i, idx)`` is
         the owner's part of each edge's jumps (resets, records, hooks); ``zeno(t, idx)``
         makes the error for the instances ``idx`` past ``max_jumps``."""
-        while (fired := round_(t)) is not None:
+        while (fired := self.round(t, cast(Values, value), nan) if round_ is None
+               else round_(t)) is not None:
             for i, idx in self.taken(fired):
                 taken(i, idx)
             over = self.count(fired >= 0, t)

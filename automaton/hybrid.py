@@ -256,7 +256,8 @@ class HybridAutomaton(Block):
         self._fire = Firing(self._edges, self.mode_names, [self._mode_ix[init_mode]],
                             max_jumps=self.max_jumps, zeno_window=self.zeno_window)
         self._out = self._fire.out  # per mode, its edges in firing order
-        self._g: dict[int, float] = {}  # the guard values of the round being settled
+        # The guard values of the edges visited last (a jump's edge was visited in its round).
+        self._g: dict[int, float] = {}
         self._t = 0.0  # the instant being settled
         self.init_mode, self.x0 = init_mode, x0
         self.master_locates = False  #: set by a Master with event_location=True
@@ -383,14 +384,10 @@ class HybridAutomaton(Block):
         self._g[i] = g
         return g, g != g
 
-    def _round(self, t: float) -> np.ndarray | None:
-        self._g.clear()
-        return self._fire.round(t, self._value, self._nan)
-
     def _settle(self, t: float) -> None:
         """Take every enabled edge at instant ``t`` (cascades), then check the invariant."""
         self._t = t
-        self._fire.settle(t, self._round, self._taken_now, self._zeno)
+        self._fire.settle(t, self._value, self._nan, self._taken_now, self._zeno)
         inv = self._modes[self._fire.mode_index[0]].invariant
         if inv is not None and float(inv(t, self.x, self.u)) < 0.0:
             raise SimulationError(f"automaton {self.name!r}: the invariant of mode {self.mode!r} "
