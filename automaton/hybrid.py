@@ -328,17 +328,17 @@ class HybridAutomaton(Block):
     @property
     def mode_index(self) -> int:
         """Index of the current mode in :attr:`mode_names`."""
-        return int(self._fire.mode_index[0])
+        return self._fire.mode_index.item(0)
 
     @property
     def jump_count(self) -> int:
         """Jumps taken since the start."""
-        return int(self._fire.jump_count[0])
+        return self._fire.jump_count.item(0)
 
     @property
     def t_entry(self) -> float:
         """Time the current mode was entered."""
-        return float(self._fire.t_entry[0])
+        return self._fire.t_entry.item(0)
 
     def initialize(self, t0: float) -> None:
         self.reset_state()
