@@ -379,7 +379,7 @@ class HybridAutomaton(Block):
         return bool(self._fire.ready(i, t, 0))
 
     def _value(self, i: int) -> tuple[float, bool]:
-        # A float broadcasts against the engine's (1,) arrays, and costs less than one.
+        # A float: the engine's one-instance round works on Python scalars.
         g = float(cast(Fn, self._edges[i].guard)(self._t, self.x, self.u))
         self._g[i] = g
         return g, g != g
