@@ -126,11 +126,13 @@ def register(sub) -> None:
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default "
                         "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
-    p.add_argument("--record-every", type=_positive_int, default=1, metavar="K",
+    p.add_argument("--record-every", type=_positive_int, default=None, metavar="K",
                    help="record every K-th step (and the last): a smaller trace for very "
-                        "large runs; the rate metrics then need every step and are null")
+                        "large runs; the rate metrics then need every step and are null "
+                        "(overrides the scenario's output.record_every, default 1)")
     p.add_argument("--float32", action="store_true",
-                   help="record the signals as float32 (half the trace's memory and file)")
+                   help="record the signals as float32 (half the trace's memory and file; "
+                        "overrides the scenario's output.dtype)")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
     p.add_argument("--isolate", action="store_true",
@@ -210,6 +212,10 @@ def _cli(args) -> int:
             raise ParameterError(f"`--plant` must be python, fmu or a path ending in .fmu; "
                                  f"got {args.plant!r}.")
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
+    if args.record_every is not None:  # the flags override the scenario's [output]
+        over["output.record_every"] = args.record_every
+    if args.float32:
+        over["output.dtype"] = "float32"
     formats = parse_formats(args.format)
     if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
         raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
@@ -225,8 +231,7 @@ def _cli(args) -> int:
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
         (out.staging / "scenario.toml").write_text(dump_scenario(sc), encoding="utf-8")
-        rec = {"record_every": args.record_every,
-               "record_dtype": "float32" if args.float32 else "float64"}
+        rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
         if args.isolate:
             trace, summary, info = _simulate_isolated(sc, args, progress, stop, rec)
         else:
@@ -426,7 +431,7 @@ def label_signals(trace: Trace, n_agents: int) -> None:
 def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
                       layout: str = "fleet", *,
                       on_master: Callable[[Master], None] | None = None,
-                      record_every: int = 1, record_dtype: str = "float64"):
+                      record_every: int | None = None, record_dtype: str | None = None):
     """Build and run the formation of ``sc``; returns (trace, summary, info).
 
     The trace holds the fleet signals ``state``, ``f_t``, ``torque``, ``thrusts``,
@@ -437,7 +442,8 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
     summary with ``status = "failed"`` and the ``error``; ``on_master`` is called
     with the :class:`Master` before it runs (to keep a handle for ``request_stop``);
     ``record_every`` and ``record_dtype`` thin and narrow the trace of a very large run
-    (:class:`~automaton.master.Master`; the summary's ``recording`` says so).
+    (:class:`~automaton.master.Master`; the summary's ``recording`` says so; None: the
+    scenario's ``output.record_every`` and ``output.dtype``).
     Bad input (the diagram cannot be built) raises.
     """
     runs, info = _simulate(sc, controller, progress, layout, on_master, None, record_every,
@@ -462,9 +468,12 @@ def simulate_seeds(sc: dict, seeds, controller: str | None = None,
     return runs, info
 
 
-def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=1,
-              record_dtype="float64"):
+def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=None,
+              record_dtype=None):
     from .builder import build
+
+    record_every = sc.output.record_every if record_every is None else record_every
+    record_dtype = sc.output.dtype if record_dtype is None else record_dtype
 
     diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)

@@ -1,68 +1,14 @@
 """Scenarios: TOML files with a checked schema.
 
-A scenario file sets any of the keys below; every key not set takes its
-default. Top level: ``name``, ``duration`` (s, > 0, a multiple of ``dt``),
-``dt`` (s, > 0), ``seed`` (int >= 0). Sections:
-
-``[formation]``
-    agents, topology (name or file), leaders (0-based), pinning, k1, k2,
-    offsets (agents x 3, m), estimator_gain, sensing_range (m, 0 =
-    unlimited), observer_bandwidth (rad/s, 0 = no disturbance observer;
-    Assumption 5), slot_error_limit (m, > 0: an agent farther than this from
-    its slot is a formation loss, exit 5; default 5 m, raise it for a large
-    formation that converges slowly)
-``[reference]``
-    kind ("circle" or "hover"), radius (m), period (s), altitude (m)
-``[plant]``
-    kind ("python" or "fmu"), substeps, the QuadrotorParams fields m, Ixx,
-    Iyy, Izz, l, C, t_max, g; for an FMU plant: fmu (path; empty = hycosim's
-    own quadrotor FMU, built on demand), fmu_version (2 or 3, for our own),
-    and the variable mapping fmu_thrusts (4 inputs), fmu_states (12 outputs),
-    fmu_noise (3 inputs or []), fmu_disturbance (3 inputs or []),
-    fmu_initial_states (12 parameters or []), fmu_parameters (a table
-    name = number of start values passed to the FMU, e.g. its mass), fmu_check
-    (true: run the hover-trim check of ``components.quadrotor.fmu_fleet``
-    first). Noise or a sine disturbance with an empty fmu_noise, or a constant
-    disturbance with an empty fmu_disturbance, is an error.
-``[controller]``
-    kind ("hybrid", "mpc", "tube", "pid", "pid-attitude", "lqr": the tube's LQR gain
-    clipped onto the torque and rate bounds, "pd": a PD on the attitude error xi with
-    gains I pd_omega^2 and 2 pd_zeta pd_omega I, clipped onto the torque bounds), Np, Nc,
-    q_angle,
-    q_rate, r_rate, du_max (3, N m per step), eps, hysteresis, dwell,
-    dwell_edges ("both": the dwell holds on MPC -> TUBE and TUBE -> MPC;
-    "to-mpc": on TUBE -> MPC only),
-    lqr_q_angle, lqr_q_rate, lqr_r, solver, offset_free (estimate a constant
-    torque disturbance and let the MPC and the tube compensate it),
-    estimator_gain (in (0, 1], the estimate's filter gain per sample),
-    pid_tuning (the attitude PID's gains: "default", poles at about 15 rad/s
-    with damping 0.8; or "tube", the proportional and derivative gains of the
-    tube's ancillary LQR feedback per axis, hence the same closed-loop
-    bandwidth), pid_omega (rad/s, > 0: the attitude PID's natural frequency, damping
-    0.8, overriding pid_tuning; 0: by pid_tuning), pd_omega, pd_zeta (the "pd"
-    controller), switching (the hybrid's switching law: "error", the paper's guard
-    ||e_Theta||_inf - eps with hysteresis and dwell; "constraint", the primary MPC's
-    unconstrained plan using more than switch_level of a bound; "disturbance", the
-    one-step model residual, filtered over 0.2 s and scaled by the tube's W, above
-    switch_level; "random", TUBE in a seeded random share switch_level of slots of
-    switch_period s, the time-sharing null), switch_level (> 0), switch_period (s,
-    > 0); the "constraint" and "disturbance" laws use a hysteresis band of 10 % of
-    switch_level and the dwell, "random" neither,
-    allocation (the rotor commands: "none", the plain mixer;
-    "known", fault-aware allocation with the fault schedule's efficiencies;
-    "estimated", fault-aware allocation with efficiencies estimated from a
-    torque-disturbance estimate, see ``components.quadrotor.allocation``;
-    both layouts)
-``[disturbance]``
-    noise_sigma (3, rad/s^2), noise_start, constant (3, m/s^2),
-    constant_start, sine_amplitude (3, rad/s^2) and sine_frequency (3, Hz) of
-    a high-frequency attitude disturbance from sine_start, tube_noise_bound
-    (3, rad/s^2: the W of the tube; it must cover the noise clip 3 sigma plus
-    the sine amplitude for the tube's guarantee), burst_period and burst_on (s: with
-    burst_period > 0 the noise is on only during the first burst_on seconds of every
-    burst_period after noise_start, calm in between; 0 = continuous)
-``[[fault]]``
-    agent, rotor (0-3), eta (0-1), t_start
+A scenario file sets any of the keys listed below; every key not set takes its
+default. The schema is a tree of frozen dataclasses (:class:`Scenario`, its
+sections :class:`Formation`, :class:`Reference`, :class:`Plant`,
+:class:`Controller`, :class:`Disturbance`, :class:`Output` and the
+``[[fault]]`` tables :class:`Fault`): every field declares its default, its
+range or choices and its one-line doc in one place (:func:`rule`), and the
+checks, this listing, the TOML dump, the dotted-key overrides and a sweep's run
+keys all derive from it. :func:`load_scenario` returns a :class:`Scenario`
+(``sc.controller.eps``); change one with :func:`dataclasses.replace`.
 
 Built-in scenarios live next to this module in ``scenarios/``.
 
@@ -71,7 +17,9 @@ file) are relative to the scenario file, so a scenario runs the same from any
 working folder; paths given as overrides (``--set``, ``--plant``) are relative
 to the working folder. The loaded scenario holds them made absolute. A
 topology file fixes ``formation.agents`` (its number of nodes); setting both to
-different numbers is an error.
+different numbers is an error. For an FMU plant, noise or a sine disturbance
+with an empty ``plant.fmu_noise``, or a constant disturbance with an empty
+``plant.fmu_disturbance``, is an error.
 
 Overrides (:func:`load_scenario`'s ``overrides``, ``--set KEY=VALUE`` on the
 command line, :func:`parse_set`) use dotted keys (``controller.eps``,
@@ -87,86 +35,353 @@ message): the recorded trace (``duration / dt`` x the recorded values, limit
 :data:`automaton.master.MAX_TRACE_BYTES`), the MPC's condensed matrices
 (``controller.Np``, :data:`MAX_MPC_BYTES`) and the plant's RK4 sub-steps
 (``plant.substeps``, :data:`MAX_RK4_STEPS`).
+
+The keys (generated from the schema by :func:`scenario_keys`):
+
 """
 
 from __future__ import annotations
 
-import copy
+import dataclasses
 import math
 import os
 import re
 import tomllib
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from automaton.exceptions import ParameterError, did_you_mean
 from components.quadrotor.constants import DEFAULTS as QUADROTOR
-from components.quadrotor.constants import STATE_NAMES
+from components.quadrotor.constants import PARAMETERS, STATE_NAMES
 
-__all__ = ["DEFAULTS", "MAX_MPC_BYTES", "MAX_RK4_STEPS", "add_set_option", "builtin_scenarios",
-           "dump_scenario", "load_scenario", "parse_set"]
+__all__ = ["Check", "Controller", "DEFAULTS", "Disturbance", "Fault", "Formation",
+           "MAX_MPC_BYTES", "MAX_RK4_STEPS", "Output", "Plant", "Reference", "Scenario",
+           "add_set_option", "builtin_scenarios", "dump_scenario", "fault_overrides",
+           "load_scenario", "parse_set", "plain", "read_toml", "rule", "run_identity",
+           "scenario_files", "scenario_keys"]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
-DEFAULTS: dict[str, Any] = {
-    "name": "custom", "duration": 30.0, "dt": 0.01, "seed": 1,
-    "formation": {"agents": 4, "topology": "paper", "leaders": [0], "pinning": 1.0, "k1": 1.0,
-                  "k2": 2.0, "offsets": [[0.0, 0.0, 0.0], [-1.0, 1.0, 0.0], [-2.0, 0.0, 0.0],
-                                         [-1.0, -1.0, 0.0]],
-                  "estimator_gain": 20.0, "sensing_range": 0.0,
-                  "observer_bandwidth": 0.0, "slot_error_limit": 5.0},
-    "reference": {"kind": "circle", "radius": 3.0, "period": 30.0, "altitude": 2.0},
-    "plant": {"kind": "python", "substeps": 1, "fmu": "", "fmu_version": 2,
-              "fmu_thrusts": ["T1", "T2", "T3", "T4"],
-              "fmu_states": list(STATE_NAMES),
-              "fmu_noise": ["n1", "n2", "n3"], "fmu_disturbance": ["d1", "d2", "d3"],
-              "fmu_initial_states": [f"{n}0" for n in STATE_NAMES],
-              "fmu_parameters": {}, "fmu_check": True, **QUADROTOR},
-    "controller": {"kind": "hybrid", "Np": 20, "Nc": 15, "q_angle": 1000.0, "q_rate": 10.0,
-                   "r_rate": 1.0, "du_max": [0.3, 0.3, 0.03], "eps": 0.0007,
-                   "hysteresis": 0.0001, "dwell": 0.5, "lqr_q_angle": 2000.0,
-                   "lqr_q_rate": 20.0, "lqr_r": 0.05, "solver": "daqp",
-                   "offset_free": False, "estimator_gain": 0.2, "pid_tuning": "default",
-                   "dwell_edges": "both", "pid_omega": 0.0, "pd_omega": 30.0,
-                   "pd_zeta": 1.0, "switching": "error", "switch_level": 0.5,
-                   "switch_period": 0.5, "allocation": "none"},
-    "disturbance": {"noise_sigma": [0.0, 0.0, 0.0], "noise_start": 0.0,
-                    "constant": [0.0, 0.0, 0.0], "constant_start": 0.0,
-                    "sine_amplitude": [0.0, 0.0, 0.0], "sine_frequency": [0.0, 0.0, 0.0],
-                    "sine_start": 0.0,
-                    "tube_noise_bound": [3.0, 3.0, 0.3], "burst_period": 0.0,
-                    "burst_on": 0.0},
-    "fault": [],
-}
-_FAULT_KEYS = {"agent": 0, "rotor": 0, "eta": 1.0, "t_start": 0.0}
-_CHOICES = {("reference", "kind"): ("circle", "hover"), ("plant", "kind"): ("python", "fmu"),
-            ("controller", "kind"): ("hybrid", "mpc", "tube", "pid", "pid-attitude", "lqr",
-                                     "pd"),
-            ("controller", "switching"): ("error", "constraint", "disturbance", "random"),
-            ("controller", "solver"): ("daqp", "quadprog"),
-            ("controller", "pid_tuning"): ("default", "tube"),
-            ("controller", "dwell_edges"): ("both", "to-mpc"), ("plant", "fmu_version"): (2, 3),
-            ("controller", "allocation"): ("none", "known", "estimated")}
-_POSITIVE = {("", "duration"), ("", "dt"), ("formation", "k1"), ("formation", "pinning"),
-             ("formation", "slot_error_limit"),
-             ("reference", "period"), ("controller", "eps"), ("controller", "r_rate"),
-             ("controller", "lqr_r"), ("controller", "pd_omega"), ("controller", "pd_zeta"),
-             ("controller", "switch_level"), ("controller", "switch_period"), ("plant", "m"),
-             ("plant", "Ixx"), ("plant", "Iyy"),
-             ("plant", "Izz"), ("plant", "l"), ("plant", "C"), ("plant", "t_max"),
-             ("plant", "g")}
-_INTS = {("", "seed"), ("formation", "agents"), ("plant", "substeps"), ("controller", "Np"),
-         ("controller", "Nc")}
-_NONNEGATIVE = {("formation", "k2"), ("formation", "estimator_gain"),
-                ("formation", "sensing_range"), ("formation", "observer_bandwidth"),
-                ("reference", "radius"), ("controller", "q_angle"), ("controller", "q_rate"),
-                ("controller", "hysteresis"), ("controller", "dwell"),
-                ("controller", "lqr_q_angle"), ("controller", "lqr_q_rate"),
-                ("controller", "pid_omega"), ("disturbance", "burst_period"),
-                ("disturbance", "burst_on"),
-                ("disturbance", "noise_sigma"), ("disturbance", "noise_start"),
-                ("disturbance", "constant_start"), ("disturbance", "sine_frequency"),
-                ("disturbance", "sine_start"), ("disturbance", "tube_noise_bound")}
+
+# -- the rule vocabulary --------------------------------------------------------------------
+class Check:
+    """One range rule of a field: ``test(value)`` true when it holds; the message is
+    "scenario key `KEY` must PHRASE; got VALUE." (with a close-match hint for choices).
+    (A plain class: one dataclass fewer to build at import.)"""
+
+    __slots__ = ("phrase", "test", "allowed")
+
+    def __init__(self, phrase: str, test: Callable[[Any], bool], allowed: tuple = ()):
+        self.phrase, self.test, self.allowed = phrase, test, allowed
+
+    def __repr__(self) -> str:
+        return f"Check({self.phrase!r})"
+
+
+def _min(v) -> float:
+    return min(v if isinstance(v, (list, tuple)) else [v], default=0.0)
+
+
+positive = Check("be > 0", lambda v: v > 0)
+nonnegative = Check("be >= 0", lambda v: _min(v) >= 0)
+at_least_one = Check("be >= 1", lambda v: v >= 1)
+unit_interval = Check("be in (0, 1]", lambda v: 0.0 < v <= 1.0)
+three = Check("have 3 numbers", lambda v: len(v) == 3)
+three_positive = Check("be 3 numbers > 0", lambda v: len(v) == 3 and min(v) > 0)
+
+
+def one_of(*allowed) -> Check:
+    """The value must be one of ``allowed``."""
+    return Check(f"be one of {allowed}", lambda v: v in allowed, allowed)
+
+
+def rule(*checks: Check, doc: str, unit: str = "", runs: bool = True) -> dict[str, Any]:
+    """A field's metadata: its range ``checks`` (applied in order), its one-line ``doc``,
+    its ``unit``; ``runs=False`` for a key that does not change what a run computes
+    (left out of a sweep's run key)."""
+    return {"checks": checks, "doc": doc, "unit": unit, "runs": runs}
+
+
+def _key(default, *checks: Check, doc: str, unit: str = "", runs: bool = True):
+    """A scenario key: ``field`` with a default and its :func:`rule` (a tuple default
+    stands for a TOML array, a dict for a table)."""
+    meta = rule(*checks, doc=doc, unit=unit, runs=runs)
+    if isinstance(default, dict):
+        return field(default_factory=lambda: dict(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _section(cls, doc: str, runs: bool | str = True):
+    """A ``[section]`` of the scenario: ``runs="changed"`` counts in a run key only when
+    it differs from its defaults (a section added after run keys existed)."""
+    return field(default_factory=cls, metadata={"section": cls, "doc": doc, "runs": runs})
+
+
+# -- the schema -----------------------------------------------------------------------------
+class _Lookup:
+    """Transitional: ``sc["controller"]["eps"]`` reads ``sc.controller.eps`` until every
+    consumer is converted to attribute access (then this goes)."""
+
+    def __getitem__(self, key: str):
+        return getattr(self, key)
+
+    def get(self, key: str, default=None):
+        return getattr(self, key, default)
+
+    def keys(self):
+        return [f.name for f in fields(self)]  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Formation(_Lookup):
+    """``[formation]``: the agents, their graph and the consensus law."""
+
+    agents: int = _key(4, at_least_one, doc="number of agents (a topology file fixes it)")
+    topology: str = _key("paper", doc="a built-in graph's name or a topology file "
+                                      "(.csv, .json, .graphml)")
+    leaders: tuple[int, ...] = _key((0,), doc="the pinned agents (0-based)")
+    pinning: float = _key(1.0, positive, doc="the leaders' pinning gain")
+    k1: float = _key(1.0, positive, doc="the consensus law's position gain")
+    k2: float = _key(2.0, nonnegative, doc="the consensus law's velocity gain")
+    offsets: tuple[tuple[float, ...], ...] = _key(
+        ((0.0, 0.0, 0.0), (-1.0, 1.0, 0.0), (-2.0, 0.0, 0.0), (-1.0, -1.0, 0.0)),
+        doc="the slots, agents x 3", unit="m")
+    estimator_gain: float = _key(20.0, nonnegative, doc="the reference estimator's gain")
+    sensing_range: float = _key(0.0, nonnegative, doc="neighbours farther are unseen "
+                                                      "(0 = unlimited)", unit="m")
+    observer_bandwidth: float = _key(0.0, nonnegative, doc="the disturbance observer "
+                                     "(Assumption 5; 0 = none)", unit="rad/s")
+    slot_error_limit: float = _key(5.0, positive, doc="an agent farther from its slot is a "
+                                   "formation loss, exit 5 (raise it for a large formation "
+                                   "that converges slowly)", unit="m")
+
+
+@dataclass(frozen=True)
+class Reference(_Lookup):
+    """``[reference]``: the leader's path."""
+
+    kind: str = _key("circle", one_of("circle", "hover"), doc="the path")
+    radius: float = _key(3.0, nonnegative, doc="the circle's radius", unit="m")
+    period: float = _key(30.0, positive, doc="the circle's period", unit="s")
+    altitude: float = _key(2.0, doc="the flight altitude", unit="m")
+
+
+_QDOC = {name: (unit, doc) for name, _, unit, doc in PARAMETERS}
+
+
+def _q(name: str):
+    """A QuadrotorParams field as a plant key (its default, unit and doc from
+    :data:`components.quadrotor.constants.PARAMETERS`)."""
+    return _key(QUADROTOR[name], positive, doc=_QDOC[name][1], unit=_QDOC[name][0])
+
+
+@dataclass(frozen=True)
+class Plant(_Lookup):
+    """``[plant]``: the quadrotors, Python or an FMU, and an FMU's variable mapping."""
+
+    kind: str = _key("python", one_of("python", "fmu"), doc="the plant")
+    substeps: int = _key(1, at_least_one, doc="RK4 sub-steps per step")
+    fmu: str = _key("", doc="the FMU's path (empty: hycosim's own quadrotor FMU, built on "
+                            "demand)")
+    fmu_version: int = _key(2, one_of(2, 3), doc="FMI version of our own FMU")
+    fmu_thrusts: tuple[str, ...] = _key(("T1", "T2", "T3", "T4"), doc="the FMU's 4 thrust "
+                                        "inputs")
+    fmu_states: tuple[str, ...] = _key(tuple(STATE_NAMES), doc="the FMU's 12 state outputs")
+    fmu_noise: tuple[str, ...] = _key(("n1", "n2", "n3"), doc="the FMU's 3 attitude noise "
+                                      "inputs, or []")
+    fmu_disturbance: tuple[str, ...] = _key(("d1", "d2", "d3"), doc="the FMU's 3 "
+                                            "translational disturbance inputs, or []")
+    fmu_initial_states: tuple[str, ...] = _key(tuple(f"{n}0" for n in STATE_NAMES),
+                                               doc="the FMU's 12 initial-state parameters, "
+                                                   "or []")
+    fmu_parameters: dict[str, float] = _key({}, doc="a table FMU variable = number of start "
+                                                    "values passed to the FMU (its mass, say)")
+    fmu_check: bool = _key(True, doc="run the hover-trim check of "
+                                     "components.quadrotor.fmu_fleet first")
+    m: float = _q("m")
+    Ixx: float = _q("Ixx")
+    Iyy: float = _q("Iyy")
+    Izz: float = _q("Izz")
+    l: float = _q("l")  # noqa: E741 (the arm length's name in the model)
+    C: float = _q("C")
+    t_max: float = _q("t_max")
+    g: float = _q("g")
+
+
+@dataclass(frozen=True)
+class Controller(_Lookup):
+    """``[controller]``: the attitude loop and its switching law."""
+
+    kind: str = _key("hybrid", one_of("hybrid", "mpc", "tube", "pid", "pid-attitude", "lqr",
+                                      "pd"),
+                     doc="the attitude controller (lqr: the tube's LQR gain clipped onto the "
+                         "bounds; pd: a PD on the attitude error)")
+    Np: int = _key(20, at_least_one, doc="the MPC's prediction horizon")
+    Nc: int = _key(15, at_least_one, doc="the MPC's control horizon (<= Np)")
+    q_angle: float = _key(1000.0, nonnegative, doc="the MPC's angle weight")
+    q_rate: float = _key(10.0, nonnegative, doc="the MPC's rate weight")
+    r_rate: float = _key(1.0, positive, doc="the MPC's input-rate weight")
+    du_max: tuple[float, ...] = _key((0.3, 0.3, 0.03), three_positive,
+                                     doc="the torque change per step", unit="N m")
+    eps: float = _key(0.0007, positive, doc="the guard ||e_Theta||_inf - eps", unit="rad")
+    hysteresis: float = _key(0.0001, nonnegative, doc="the guard's hysteresis", unit="rad")
+    dwell: float = _key(0.5, nonnegative, doc="the least time in a mode", unit="s")
+    lqr_q_angle: float = _key(2000.0, nonnegative, doc="the tube's LQR angle weight")
+    lqr_q_rate: float = _key(20.0, nonnegative, doc="the tube's LQR rate weight")
+    lqr_r: float = _key(0.05, positive, doc="the tube's LQR input weight")
+    solver: str = _key("daqp", one_of("daqp", "quadprog"), doc="the QP solver")
+    offset_free: bool = _key(False, doc="estimate a constant torque disturbance and let the "
+                                        "MPC and the tube compensate it")
+    estimator_gain: float = _key(0.2, unit_interval, doc="the offset-free estimate's filter "
+                                                         "gain per sample")
+    pid_tuning: str = _key("default", one_of("default", "tube"),
+                           doc="the attitude PID's gains: poles at about 15 rad/s, damping "
+                               "0.8; or the tube's ancillary LQR gains per axis")
+    dwell_edges: str = _key("both", one_of("both", "to-mpc"),
+                            doc="the dwell holds on both switches, or on TUBE -> MPC only")
+    pid_omega: float = _key(0.0, nonnegative, doc="the attitude PID's natural frequency, "
+                            "damping 0.8, overriding pid_tuning (0: by pid_tuning)",
+                            unit="rad/s")
+    pd_omega: float = _key(30.0, positive, doc="the pd controller's gain I pd_omega^2",
+                           unit="rad/s")
+    pd_zeta: float = _key(1.0, positive, doc="the pd controller's damping "
+                                             "(gain 2 pd_zeta pd_omega I)")
+    switching: str = _key("error", one_of("error", "constraint", "disturbance", "random"),
+                          doc="the hybrid's law: the guard on the error; the MPC plan using "
+                              "more than switch_level of a bound; the filtered model residual "
+                              "over the tube's W above switch_level; a seeded random share")
+    switch_level: float = _key(0.5, positive, doc="the constraint, disturbance or random "
+                                                  "law's level (random: in (0, 1])")
+    switch_period: float = _key(0.5, positive, doc="the random law's slot length", unit="s")
+    allocation: str = _key("none", one_of("none", "known", "estimated"),
+                           doc="the rotor commands: the plain mixer; fault-aware allocation "
+                               "with the fault schedule's or estimated efficiencies")
+
+
+@dataclass(frozen=True)
+class Disturbance(_Lookup):
+    """``[disturbance]``: noise, a constant push, a sine, the tube's bound, bursts."""
+
+    noise_sigma: tuple[float, ...] = _key((0.0, 0.0, 0.0), nonnegative, three,
+                                          doc="white attitude noise", unit="rad/s^2")
+    noise_start: float = _key(0.0, nonnegative, doc="the noise's onset", unit="s")
+    constant: tuple[float, ...] = _key((0.0, 0.0, 0.0), three,
+                                       doc="a constant translational push", unit="m/s^2")
+    constant_start: float = _key(0.0, nonnegative, doc="the push's onset", unit="s")
+    sine_amplitude: tuple[float, ...] = _key((0.0, 0.0, 0.0), three,
+                                             doc="a high-frequency attitude sine",
+                                             unit="rad/s^2")
+    sine_frequency: tuple[float, ...] = _key((0.0, 0.0, 0.0), nonnegative, three,
+                                             doc="the sine's frequencies", unit="Hz")
+    sine_start: float = _key(0.0, nonnegative, doc="the sine's onset", unit="s")
+    tube_noise_bound: tuple[float, ...] = _key(
+        (3.0, 3.0, 0.3), nonnegative, three, unit="rad/s^2",
+        doc="the tube's W: it must cover the noise clip 3 sigma plus the sine amplitude")
+    burst_period: float = _key(0.0, nonnegative, doc="noise on only for burst_on s of every "
+                                                     "burst_period (0 = continuous)", unit="s")
+    burst_on: float = _key(0.0, nonnegative, doc="the noise's time on per burst_period",
+                           unit="s")
+
+
+@dataclass(frozen=True)
+class Fault(_Lookup):
+    """``[[fault]]``: a rotor losing efficiency."""
+
+    agent: int = _key(0, doc="the agent (0-based)")
+    rotor: int = _key(0, doc="the rotor, 0..3")
+    eta: float = _key(1.0, doc="the remaining efficiency, in [0, 1]")
+    t_start: float = _key(0.0, doc="the fault's onset", unit="s")
+
+
+@dataclass(frozen=True)
+class Output(_Lookup):
+    """``[output]``: how a run records its trace (``hycosim run --record-every``,
+    ``--float32`` override it)."""
+
+    record_every: int = _key(1, at_least_one, doc="record every K-th step (and the last); "
+                             "the rate metrics then need every step and are null")
+    dtype: str = _key("float64", one_of("float64", "float32"),
+                      doc="the recorded signals' type (float32: half the memory and file)")
+
+
+@dataclass(frozen=True)
+class Scenario(_Lookup):
+    """A loaded scenario: the top-level keys and the sections (see the module)."""
+
+    name: str = _key("custom", doc="the scenario's name (the run folder's)", runs=False)
+    duration: float = _key(30.0, positive, doc="the flight, a multiple of dt", unit="s")
+    dt: float = _key(0.01, positive, doc="the step", unit="s")
+    seed: int = _key(1, Check("be >= 0", lambda v: v >= 0), doc="the noise's seed", runs=False)
+    formation: Formation = _section(Formation, "the agents, their graph, the consensus law")
+    reference: Reference = _section(Reference, "the leader's path")
+    plant: Plant = _section(Plant, "the quadrotors")
+    controller: Controller = _section(Controller, "the attitude loop")
+    disturbance: Disturbance = _section(Disturbance, "what pushes the agents")
+    fault: tuple[Fault, ...] = field(default=(), metadata={"doc": "rotor faults "
+                                                                  "([[fault]] tables)"})
+    output: Output = _section(Output, "the trace's recording", runs="changed")
+    #: The file the scenario was loaded from (not a key).
+    source: str = field(default="", metadata={"internal": True})
+
+
+def _keys(cls) -> list[dataclasses.Field]:
+    return [f for f in fields(cls) if not f.metadata.get("internal")]
+
+
+def plain(obj) -> Any:
+    """A schema object (or a value in one) as plain TOML/JSON data: dataclasses as dicts,
+    tuples as lists; :class:`Scenario` without ``source``."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: plain(getattr(obj, f.name)) for f in _keys(type(obj))}
+    if isinstance(obj, (tuple, list)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: plain(v) for k, v in obj.items()}
+    return obj
+
+
+#: The defaults as plain data (derived from the schema; the key checks merge into a copy).
+DEFAULTS: dict[str, Any] = plain(Scenario())
+_FAULT_KEYS = plain(Fault())
+#: Keys whose value is a table kept whole (not a section): ``plant.fmu_parameters``.
+TABLE_KEYS = tuple(f"{s}.{k}" for s, sec in DEFAULTS.items() if isinstance(sec, dict)
+                   for k, v in sec.items() if isinstance(v, dict))
+
+
+def scenario_keys() -> list[tuple[str, str, Any, str, str]]:
+    """Every scenario key as ``(key, unit, default, range, doc)``, from the schema (the
+    module's listing; ``range`` joins the key's rules, empty where it has none)."""
+    out = []
+
+    def add(prefix: str, cls) -> None:
+        for f in _keys(cls):
+            if "section" in f.metadata:
+                add(f"{f.name}.", f.metadata["section"])
+                continue
+            if f.name == "fault":
+                add("fault[i].", Fault)
+                continue
+            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+            rng = ", ".join(c.phrase.removeprefix("be ") for c in f.metadata.get("checks", ()))
+            out.append((prefix + f.name, f.metadata.get("unit", ""), plain(default), rng,
+                        f.metadata["doc"]))
+
+    add("", Scenario)
+    return out
+
+
+def _listing() -> str:
+    lines = []
+    for key, unit, default, rng, doc in scenario_keys():
+        extra = "; ".join(x for x in (unit, rng) if x)
+        lines.append(f"``{key}`` = ``{default!r}``{f' ({extra})' if extra else ''}\n"
+                     f"    {doc}")
+    return "\n".join(lines) + "\n"
+
+
+if __doc__ is not None:  # (python -OO drops docstrings)
+    __doc__ += _listing()
 
 #: Values ``hycosim run`` records per agent and step (state 12, f_t 1, torque 3, thrusts 4,
 #: attitude_ref 3, torque_cmd 3, mode 1, the automaton's mode and jump counter 2), and for
@@ -186,8 +401,40 @@ def builtin_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def load_scenario(ref: str | Path, overrides: dict | None = None) -> dict:
-    """Load a built-in scenario by name or a TOML file; check it against the schema."""
+def read_toml(path: Path, what: str, hex_byte: bool = False) -> dict:
+    """Read the TOML file ``path``; every failure is one :class:`ParameterError` naming
+    ``what`` (```scenario` file``, ```spec` file``) and the file. ``hex_byte``: show a
+    byte that is not UTF-8 as ``0xe9`` (else as ``b'\\xe9'``)."""
+    try:
+        return tomllib.loads(path.read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise ParameterError(f"{what} {str(path)!r} cannot be read: "
+                             f"{exc.strerror or exc}.") from None
+    except UnicodeDecodeError as exc:
+        bad = f"{exc.object[exc.start]:#04x}" if hex_byte \
+            else repr(exc.object[exc.start:exc.start + 1])
+        raise ParameterError(f"{what} {str(path)!r} is not UTF-8 text (TOML must be): "
+                             f"byte {exc.start} is {bad}.") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{what} {str(path)!r} is not valid TOML: {exc}") from None
+
+
+def load_scenario(ref: str | Path, overrides: dict | None = None) -> Scenario:
+    """Load a built-in scenario by name or a TOML file; check it against the schema.
+
+    Parameters
+    ----------
+    ref : str or Path
+        A built-in scenario's name or a TOML file.
+    overrides : dict, optional
+        Dotted keys (``controller.eps``, ``fault[0].eta``) and their values, applied
+        after the file and checked like it.
+
+    Returns
+    -------
+    Scenario
+        The frozen, checked scenario (``source``: the file it came from).
+    """
     ref = str(ref)
     path = SCENARIO_DIR / f"{ref}.toml" if ref in builtin_scenarios() else Path(ref)
     if not path.is_file():
@@ -195,32 +442,38 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> dict:
         raise ParameterError(f"`scenario` {ref!r} is neither a built-in scenario "
                              f"({', '.join(names)}) nor an existing file"
                              f"{did_you_mean(ref, names)}.")
-    try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
-    except OSError as exc:
-        raise ParameterError(f"`scenario` file {str(path)!r} cannot be read: "
-                             f"{exc.strerror or exc}.") from None
-    except UnicodeDecodeError as exc:
-        raise ParameterError(f"`scenario` file {str(path)!r} is not UTF-8 text (TOML must be): "
-                             f"byte {exc.start} is {exc.object[exc.start:exc.start + 1]!r}."
-                             ) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"`scenario` file {str(path)!r} is not valid TOML: {exc}") from None
-    sc = copy.deepcopy(DEFAULTS)
+    data = read_toml(path, "`scenario` file")
+    sc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULTS.items()}
     _merge(sc, data, "")
     _resolve_paths(sc, path.parent)  # the file's own paths: relative to the file
     # where each key was set: 1 the file, 2 an override (a later level wins)
     given = {f"{sec}.{k}" if isinstance(v, dict) else sec: 1
              for sec, v in data.items() for k in (v if isinstance(v, dict) else [sec])}
-    for key, value in _fault_keys(sc["fault"], dict(overrides or {})).items():
+    for key, value in fault_overrides(sc["fault"], dict(overrides or {})).items():
         section, _, name = key.rpartition(".")
         _merge(sc, _nest(section, name, value), "")
         given[key] = 2
     _resolve_paths(sc, Path.cwd())  # the overrides' paths: relative to the working folder
     _agents_from_topology(sc, given)
-    _check(sc)
-    sc["source"] = str(path)
-    return sc
+    out = replace(_frozen(Scenario, sc), source=str(path))
+    _check(out)
+    return out
+
+
+def _frozen(cls, data: dict):
+    """The schema object ``cls`` of merged, type-checked plain ``data`` (arrays as
+    tuples, sections and faults as their dataclasses)."""
+    kw = {}
+    for f in _keys(cls):
+        v = data[f.name]
+        if "section" in f.metadata:
+            v = _frozen(f.metadata["section"], v)
+        elif f.name == "fault":
+            v = tuple(_frozen(Fault, ft) for ft in v)
+        elif isinstance(v, list):
+            v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
+        kw[f.name] = v
+    return cls(**kw)
 
 
 def _nest(section: str, name: str, value) -> dict:
@@ -239,6 +492,31 @@ def _resolve_paths(sc: dict, base: Path) -> None:
     if Path(f["topology"]).suffix.lower() in TOPOLOGY_SUFFIXES \
             and not Path(f["topology"]).is_absolute():
         f["topology"] = os.path.abspath(base / f["topology"])
+
+
+def scenario_files(sc: Scenario) -> list[str]:
+    """The files a run of ``sc`` reads: an FMU plant's FMU, a topology file."""
+    out = []
+    if sc.plant.kind == "fmu" and sc.plant.fmu:
+        out.append(sc.plant.fmu)
+    if Path(sc.formation.topology).suffix.lower() in TOPOLOGY_SUFFIXES:
+        out.append(sc.formation.topology)
+    return out
+
+
+def run_identity(sc: Scenario) -> dict[str, Any]:
+    """What of ``sc`` changes a run, as plain data: every key but those the schema marks
+    ``runs=False`` (name, seed), and a section marked ``runs="changed"`` only when it
+    differs from its defaults (so the run keys of scenarios that leave it alone stay as
+    they were before it existed)."""
+    out = {}
+    for f in _keys(Scenario):
+        runs = f.metadata.get("runs", True)
+        v = getattr(sc, f.name)
+        if runs is False or (runs == "changed" and v == f.metadata["section"]()):
+            continue
+        out[f.name] = plain(v)
+    return out
 
 
 def _agents_from_topology(sc: dict, given: dict[str, int]) -> None:
@@ -265,25 +543,37 @@ def _agents_from_topology(sc: dict, given: dict[str, int]) -> None:
 _FAULT_KEY = re.compile(r"^fault(?:\[(\d+)\])?\.(\w+)$")
 
 
-def _fault_keys(base: list[dict], overrides: dict) -> dict:
+def fault_overrides(base, overrides: dict, what: str = "scenario") -> dict:
     """``overrides`` with every ``fault.KEY`` / ``fault[i].KEY`` folded into one ``fault``
-    list: the scenario's faults ``base`` (or the overrides' ``fault``) with those keys set."""
+    list: the scenario's faults ``base`` (or the overrides' ``fault``) with those keys set.
+
+    ``what`` names the keys in the messages: ``"scenario"`` (``--set``, ``load_scenario``)
+    or ``"sweep"`` (a sweep spec's keys, whose ``fault`` must be a list of tables).
+    """
     out, faults = {}, None
+    src = overrides.get("fault", base)
+    if what == "sweep" and "fault" in overrides and (
+            not isinstance(src, list) or not all(isinstance(f, dict) for f in src)):
+        raise ParameterError(f"sweep key `fault` must be a list of fault tables "
+                             f"({{agent, rotor, eta, ...}}); got {src!r}.")
     for key, value in overrides.items():
         m = _FAULT_KEY.match(key)
         if m is None:
             out[key] = value
             continue
         if faults is None:
-            src = overrides.get("fault", base)
-            faults = [dict(ft) for ft in src] if isinstance(src, list) else []
+            faults = [plain(ft) if isinstance(ft, Fault) else dict(ft) for ft in src] \
+                if isinstance(src, (list, tuple)) else []
         if not faults:
-            raise ParameterError(f"scenario key `{key}` needs a fault to set, but the scenario "
-                                 f"has no [[fault]] table.")
+            raise ParameterError(
+                f"scenario key `{key}` needs a fault to set, but the scenario has no [[fault]] "
+                f"table." if what == "scenario" else
+                f"sweep key `{key}` needs a fault to set, but the base scenario has no "
+                f"[[fault]] table.")
         i = m.group(1)
         if i is not None and int(i) >= len(faults):
-            raise ParameterError(f"scenario key `{key}`: the fault index must be in "
-                                 f"[0, {len(faults) - 1}]; got {i}.")
+            raise ParameterError(f"{what} key `{key}`: {'the ' if what == 'scenario' else ''}"
+                                 f"fault index must be in [0, {len(faults) - 1}]; got {i}.")
         for ft in faults if i is None else [faults[int(i)]]:
             ft[m.group(2)] = value
     if faults is not None:
@@ -328,12 +618,12 @@ def add_set_option(parser) -> None:
                              "else a string; options such as --duration take precedence")
 
 
-def dump_scenario(sc: dict) -> str:
+def dump_scenario(sc: Scenario) -> str:
     """A loaded scenario as TOML text that :func:`load_scenario` reads back to the same
     scenario (paths are absolute in a loaded scenario, so it loads from anywhere)."""
     import tomli_w
 
-    return tomli_w.dumps({k: v for k, v in sc.items() if k != "source"})
+    return tomli_w.dumps(plain(sc))
 
 
 def _merge(dst: dict, src: dict, where: str) -> None:
@@ -352,6 +642,7 @@ def _merge(dst: dict, src: dict, where: str) -> None:
         elif isinstance(dst[key], dict):
             if not isinstance(value, dict):
                 raise ParameterError(f"scenario key `{full}` must be a table; got {value!r}.")
+            dst[key] = dict(dst[key])  # (DEFAULTS' tables stay untouched)
             _merge(dst[key], value, full)
         else:
             dst[key] = _typed(full, dst[key], value)
@@ -379,25 +670,46 @@ def _fmu_parameters(value, full: str) -> dict[str, float]:
     return out
 
 
-def _check_fmu_mapping(sc: dict) -> None:
+def _check_fmu_mapping(sc: Scenario) -> None:
     """An FMU plant: the mapped lists have the right lengths, and every configured
     disturbance has an FMU input to go to (else it would be dropped silently)."""
-    p, d = sc["plant"], sc["disturbance"]
+    p, d = sc.plant, sc.disturbance
     for key, n, optional in (("fmu_thrusts", 4, False), ("fmu_states", 12, False),
                              ("fmu_noise", 3, True), ("fmu_disturbance", 3, True),
                              ("fmu_initial_states", 12, True)):
-        if len(p[key]) != n and not (optional and not p[key]):
+        v = getattr(p, key)
+        if len(v) != n and not (optional and not v):
             raise ParameterError(f"scenario key `plant.{key}` must list {n} FMU variable names"
-                                 f"{' (or none)' if optional else ''}; got {p[key]!r}.")
+                                 f"{' (or none)' if optional else ''}; got {list(v)!r}.")
     for key, what, used in (("fmu_noise", "attitude noise", ("noise_sigma", "sine_amplitude")),
                             ("fmu_disturbance", "translational disturbance", ("constant",))):
-        on = [k for k in used if any(d[k])]
-        if on and not p[key]:
+        on = [k for k in used if any(getattr(d, k))]
+        if on and not getattr(p, key):
             raise ParameterError(
                 f"scenario key `plant.{key}` is empty, so the FMU would get no {what}, but "
-                f"{' and '.join(f'`disturbance.{k}` = {d[k]}' for k in on)} configure(s) it; "
-                f"map the FMU's 3 {what} inputs in `plant.{key}` or set "
+                f"{' and '.join(f'`disturbance.{k}` = {list(getattr(d, k))}' for k in on)} "
+                f"configure(s) it; map the FMU's 3 {what} inputs in `plant.{key}` or set "
                 f"{' and '.join(f'`disturbance.{k}`' for k in on)} to zeros.")
+
+
+def _numbers(value: list) -> list | None:
+    """A list of lists of numbers as floats in one vectorised pass (``formation.offsets``
+    of a large fleet), or None when anything is off (the element-wise path then names
+    the element)."""
+    if not all(type(row) is list for row in value):
+        return None
+    flat = [x for row in value for x in row]
+    if not all(type(x) is float or type(x) is int for x in flat):
+        return None
+    import numpy as np
+
+    try:
+        arr = np.array(value, dtype=float)
+    except ValueError:  # ragged: the shape check names it
+        return None
+    if not np.isfinite(arr).all():
+        return None
+    return arr.tolist()
 
 
 def _typed(full: str, default, value):
@@ -417,7 +729,10 @@ def _typed(full: str, default, value):
     elif isinstance(default, list):
         ok = isinstance(value, list)
         if ok and default:
-            value = [_typed(f"{full}[{i}]", default[0], v) for i, v in enumerate(value)]
+            fast = _numbers(value) if len(value) > 16 and isinstance(default[0], list) \
+                and isinstance(default[0][0], float) else None
+            value = fast if fast is not None else \
+                [_typed(f"{full}[{i}]", default[0], v) for i, v in enumerate(value)]
     else:  # pragma: no cover
         ok = True
     if not ok:
@@ -426,102 +741,81 @@ def _typed(full: str, default, value):
     return value
 
 
-def _check(sc: dict) -> None:
-    def get(section, key):
-        return sc[key] if not section else sc[section][key]
+def _rules(obj, prefix: str) -> None:
+    """Every field's range rules (:func:`rule`), sections first to last."""
+    for f in _keys(type(obj)):
+        v = getattr(obj, f.name)
+        if "section" in f.metadata:
+            _rules(v, f"{f.name}.")
+            continue
+        for c in f.metadata.get("checks", ()):
+            if not c.test(v):
+                hint = did_you_mean(str(v), [str(a) for a in c.allowed]) if c.allowed else ""
+                raise ParameterError(f"scenario key `{prefix}{f.name}` must {c.phrase}; got "
+                                     f"{plain(v)!r}{hint}.")
 
-    for section, key in _POSITIVE:
-        if get(section, key) <= 0:
-            raise ParameterError(f"scenario key `{(section + '.') if section else ''}{key}` must "
-                                 f"be > 0; got {get(section, key)!r}.")
-    for section, key in _INTS - {("", "seed")}:
-        if get(section, key) < 1:
-            raise ParameterError(f"scenario key `{section}.{key}` must be >= 1; got "
-                                 f"{get(section, key)!r}.")
-    if sc["seed"] < 0:
-        raise ParameterError(f"scenario key `seed` must be >= 0; got {sc['seed']!r}.")
-    for section, key in _NONNEGATIVE:
-        v = get(section, key)
-        if min(v if isinstance(v, list) else [v], default=0.0) < 0:
-            raise ParameterError(f"scenario key `{section}.{key}` must be >= 0; got {v!r}.")
+
+def _check(sc: Scenario) -> None:
+    _rules(sc, "")
     _check_sizes(sc)
-    for (section, key), allowed in _CHOICES.items():
-        v = get(section, key)
-        if v not in allowed:
-            raise ParameterError(f"scenario key `{section}.{key}` must be one of {allowed}; "
-                                 f"got {v!r}{did_you_mean(str(v), [str(a) for a in allowed])}.")
-    c = sc["controller"]
-    if c["Nc"] > c["Np"]:
+    c, f, dist = sc.controller, sc.formation, sc.disturbance
+    if c.Nc > c.Np:
         raise ParameterError(f"scenario key `controller.Nc` must be <= `controller.Np` = "
-                             f"{c['Np']}; got {c['Nc']}.")
-    f = sc["formation"]
-    n = f["agents"]
-    if len(f["offsets"]) != n or any(len(o) != 3 for o in f["offsets"]):
-        why = f" (one per node of the topology file {f['topology']!r})" \
-            if Path(f["topology"]).suffix.lower() in TOPOLOGY_SUFFIXES else ""
+                             f"{c.Np}; got {c.Nc}.")
+    n = f.agents
+    if len(f.offsets) != n or any(len(o) != 3 for o in f.offsets):
+        why = f" (one per node of the topology file {f.topology!r})" \
+            if Path(f.topology).suffix.lower() in TOPOLOGY_SUFFIXES else ""
         raise ParameterError(f"scenario key `formation.offsets` must be {n} rows of 3 numbers"
-                             f"{why}; got {f['offsets']!r}.")
-    for key in ("noise_sigma", "constant", "tube_noise_bound", "sine_amplitude",
-                "sine_frequency"):
-        v = sc["disturbance"][key]
-        if len(v) != 3:
-            raise ParameterError(f"scenario key `disturbance.{key}` must have 3 numbers; got "
-                                 f"{v!r}.")
-    if not 0.0 < c["estimator_gain"] <= 1.0:
-        raise ParameterError(f"scenario key `controller.estimator_gain` must be in (0, 1]; got "
-                             f"{c['estimator_gain']!r}.")
-    if len(c["du_max"]) != 3 or min(c["du_max"]) <= 0:
-        raise ParameterError(f"scenario key `controller.du_max` must be 3 numbers > 0; got "
-                             f"{c['du_max']!r}.")
-    if c["switching"] == "random" and c["switch_level"] > 1.0:
+                             f"{why}; got {plain(f.offsets)!r}.")
+    if c.switching == "random" and c.switch_level > 1.0:
         raise ParameterError(f"scenario key `controller.switch_level` is the tube's time share "
                              f"with switching = 'random' and must be in (0, 1]; got "
-                             f"{c['switch_level']!r}.")
-    dist = sc["disturbance"]
-    if dist["burst_period"] and not 0.0 < dist["burst_on"] <= dist["burst_period"]:
+                             f"{c.switch_level!r}.")
+    if dist.burst_period and not 0.0 < dist.burst_on <= dist.burst_period:
         raise ParameterError(f"scenario key `disturbance.burst_on` must be in (0, burst_period = "
-                             f"{dist['burst_period']!r}]; got {dist['burst_on']!r}.")
-    if sc["plant"]["kind"] == "fmu":
+                             f"{dist.burst_period!r}]; got {dist.burst_on!r}.")
+    if sc.plant.kind == "fmu":
         _check_fmu_mapping(sc)
-    for i, ft in enumerate(sc["fault"]):
-        if not 0 <= ft["agent"] < n or ft["rotor"] not in (0, 1, 2, 3) \
-                or not 0.0 <= ft["eta"] <= 1.0:
+    for i, ft in enumerate(sc.fault):
+        if not 0 <= ft.agent < n or ft.rotor not in (0, 1, 2, 3) or not 0.0 <= ft.eta <= 1.0:
             raise ParameterError(f"scenario key `fault[{i}]` needs agent in [0, {n - 1}], rotor "
-                                 f"in 0..3 and eta in [0, 1]; got {ft!r}.")
+                                 f"in 0..3 and eta in [0, 1]; got {plain(ft)!r}.")
     from components.formation.graph import build_topology
 
     try:
-        topo = build_topology(f["topology"], n, f["leaders"], f["pinning"])
+        topo = build_topology(f.topology, n, list(f.leaders), f.pinning)
         topo.check()
     except ParameterError as exc:
         raise ParameterError(f"scenario key `formation.topology`: {exc}") from None
 
 
-def _check_sizes(sc: dict) -> None:
+def _check_sizes(sc: Scenario) -> None:
     """Refuse, before anything is allocated, a run whose estimated cost is unreasonable."""
     from automaton.master import MAX_TRACE_BYTES
 
-    span = sc["duration"] / sc["dt"]
+    span = sc.duration / sc.dt
     steps = round(span)
     if abs(span - steps) > 1e-9 * max(1.0, span):
         raise ParameterError(f"scenario key `duration` must be a whole number of steps "
-                             f"`dt` = {sc['dt']!r} s; got {sc['duration']!r} ({span:.6g} steps).")
-    n = sc["formation"]["agents"]
+                             f"`dt` = {sc.dt!r} s; got {sc.duration!r} ({span:.6g} steps).")
+    n = sc.formation.agents
     need = 8.0 * (steps + 1) * (_RECORDED_SHARED + _RECORDED_PER_AGENT * n)
     if need > MAX_TRACE_BYTES:
-        raise ParameterError(f"scenario keys `duration` / `dt` = {sc['duration']:g} / "
-                             f"{sc['dt']:g} s mean {steps:.3g} steps: a trace of about "
+        raise ParameterError(f"scenario keys `duration` / `dt` = {sc.duration:g} / "
+                             f"{sc.dt:g} s mean {steps:.3g} steps: a trace of about "
                              f"{need / 2**30:.3g} GiB for {n} agents; the limit is "
                              f"{MAX_TRACE_BYTES / 2**30:.3g} GiB.")
-    c = sc["controller"]
+    c = sc.controller
     nx, nu = 6, 3
-    need = 8.0 * (c["Np"] * nx) * (c["Np"] * nx + 2 * c["Np"] * nu) + 8.0 * (c["Nc"] * nu) ** 2
+    need = 8.0 * (c.Np * nx) * (c.Np * nx + 2 * c.Np * nu) + 8.0 * (c.Nc * nu) ** 2
     if need > MAX_MPC_BYTES:
-        raise ParameterError(f"scenario key `controller.Np` = {c['Np']} means condensed MPC "
+        raise ParameterError(f"scenario key `controller.Np` = {c.Np} means condensed MPC "
                              f"matrices of about {need / 2**20:.3g} MiB; the limit is "
                              f"{MAX_MPC_BYTES / 2**20:.3g} MiB.")
-    work = steps * sc["plant"]["substeps"]
+    work = steps * sc.plant.substeps
     if work > MAX_RK4_STEPS:
-        raise ParameterError(f"scenario key `plant.substeps` = {sc['plant']['substeps']} means "
+        raise ParameterError(f"scenario key `plant.substeps` = {sc.plant.substeps} means "
                              f"{work:.3g} RK4 sub-steps per agent over {steps} steps; the limit "
                              f"is {MAX_RK4_STEPS:.3g}.")
+

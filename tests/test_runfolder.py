@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -50,8 +51,7 @@ def test_the_scenario_toml_loads_back_to_the_same_scenario(tmp_path, name):
     sc = load_scenario(name, {"fault[0].eta": 0.8} if name == "paper-fault" else {})
     (tmp_path / "s.toml").write_text(dump_scenario(sc))
     back = load_scenario(tmp_path / "s.toml")
-    assert {k: v for k, v in back.items() if k != "source"} == \
-        {k: v for k, v in sc.items() if k != "source"}
+    assert replace(back, source="") == replace(sc, source="")
 
 
 def _csv(path: Path, n: int) -> Path:

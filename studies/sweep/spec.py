@@ -5,10 +5,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import re
-import tomllib
 from pathlib import Path
-from typing import Any
 
 from automaton.exceptions import ParameterError, did_you_mean
 
@@ -17,7 +14,6 @@ _SPEC_KEYS = ("name", "base", "seeds", "set", "vary", "cases", "metrics", "timeo
 MAX_SEED = 2**63 - 1
 DEFAULT_METRICS = ("formation_rms_error_m", "rms_position_error_m", "rms_attitude_error_rad",
                    "inter_agent_distance_cv", "constraint_violations", "switches")
-_FAULT_KEY = re.compile(r"^fault(?:\[(\d+)\])?\.(\w+)$")
 #: Statuses of a run (D17); an interrupted run is not a finished run.
 STATUSES = ("ok", "lost-control", "lost-formation", "failed", "interrupted")
 _HINT = "pip install 'hycosim[sweep]'"
@@ -31,16 +27,16 @@ def builtin_sweeps() -> list[str]:
     return sorted(p.stem for p in SWEEP_DIR.glob("*.toml"))
 
 
-#: Scenario keys whose value is a table (kept whole, not flattened into keys).
-_TABLE_KEYS = ("plant.fmu_parameters",)
-
-
 def _flat(table: dict, prefix: str = "") -> dict:
-    """TOML's bare dotted keys nest (``controller.eps = 1`` is a table); flatten them back."""
+    """TOML's bare dotted keys nest (``controller.eps = 1`` is a table); flatten them back,
+    but for the scenario keys whose value is a table (kept whole: the schema's
+    :data:`~studies.scenario.TABLE_KEYS`)."""
+    from ..scenario import TABLE_KEYS
+
     out = {}
     for k, v in table.items():
         key = f"{prefix}.{k}" if prefix else k
-        if isinstance(v, dict) and key not in _TABLE_KEYS:
+        if isinstance(v, dict) and key not in TABLE_KEYS:
             out.update(_flat(v, key))
         else:
             out[key] = v
@@ -85,7 +81,7 @@ def load_spec(spec: str | Path | dict) -> dict:
         ``metrics`` (list). The scenario keys are not checked here: :func:`expand`
         loads every case against the scenario schema.
     """
-    from ..scenario import builtin_scenarios
+    from ..scenario import builtin_scenarios, read_toml
 
     where = Path(".")
     if isinstance(spec, dict):
@@ -98,16 +94,7 @@ def load_spec(spec: str | Path | dict) -> dict:
             raise ParameterError(f"`spec` must be a built-in sweep ({', '.join(builtin_sweeps())})"
                                  f" or an existing TOML file; got {str(spec)!r}"
                                  f"{did_you_mean(str(spec), builtin_sweeps())}.")
-        try:
-            data = tomllib.loads(path.read_bytes().decode("utf-8"))
-        except OSError as exc:
-            raise ParameterError(f"`spec` file {str(path)!r} cannot be read: "
-                                 f"{exc.strerror or exc}.") from None
-        except UnicodeDecodeError as exc:
-            raise ParameterError(f"`spec` file {str(path)!r} is not UTF-8 text (TOML must be): "
-                                 f"byte {exc.start} is {exc.object[exc.start]:#04x}.") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ParameterError(f"`spec` file {str(path)!r} is not valid TOML: {exc}") from None
+        data = read_toml(path, "`spec` file", hex_byte=True)
         where, name = path.parent, path.stem
     for k in data:
         if k not in _SPEC_KEYS:
@@ -161,54 +148,20 @@ def load_spec(spec: str | Path | dict) -> dict:
             "timeout": None if timeout is None else float(timeout)}
 
 
-def _overrides(base_faults: list[dict], assignment: dict) -> dict:
-    """Scenario overrides of ``load_scenario`` from sweep keys (``fault.eta`` -> ``fault``)."""
-    over: dict[str, Any] = {}
-    faults = None
-    for key, value in assignment.items():
-        m = _FAULT_KEY.match(key)
-        if key == "fault":
-            if not isinstance(value, list) or not all(isinstance(f, dict) for f in value):
-                raise ParameterError(f"sweep key `fault` must be a list of fault tables "
-                                     f"({{agent, rotor, eta, ...}}); got {value!r}.")
-            faults = [dict(f) for f in value]
-        elif m:
-            faults = faults if faults is not None else [dict(f) for f in base_faults]
-            if not isinstance(faults, list) or not faults:
-                raise ParameterError(f"sweep key `{key}` needs a fault to set, but the base "
-                                     f"scenario has no [[fault]] table.")
-            if m.group(1) is None:
-                targets = faults
-            else:
-                i = int(m.group(1))
-                if i >= len(faults):
-                    raise ParameterError(f"sweep key `{key}`: fault index must be in "
-                                         f"[0, {len(faults) - 1}]; got {i}.")
-                targets = [faults[i]]
-            for f in targets:
-                f[m.group(2)] = value
-        else:
-            over[key] = value
-    if faults is not None:
-        over["fault"] = faults
-    return over
+def _identity(sc) -> str:
+    """A loaded scenario as text, without what does not change a run (the schema's
+    :func:`~studies.scenario.run_identity`: not name, file or seed)."""
+    from ..scenario import run_identity
+
+    return json.dumps(run_identity(sc), sort_keys=True)
 
 
-def _identity(sc: dict) -> str:
-    """A loaded scenario as text, without what does not change a run (name, file, seed)."""
-    return json.dumps({k: v for k, v in sc.items() if k not in ("name", "source", "seed")},
-                      sort_keys=True)
-
-
-def _files(sc: dict, memo: dict[str, str]) -> dict[str, str]:
+def _files(sc, memo: dict[str, str]) -> dict[str, str]:
     """The files a run of ``sc`` reads (an FMU plant, a topology file) -> their SHA-256."""
-    paths = []
-    if sc["plant"]["kind"] == "fmu" and sc["plant"]["fmu"]:
-        paths.append(sc["plant"]["fmu"])
-    if Path(sc["formation"]["topology"]).suffix.lower() in (".csv", ".json", ".graphml"):
-        paths.append(sc["formation"]["topology"])
+    from ..scenario import scenario_files
+
     out = {}
-    for p in paths:
+    for p in scenario_files(sc):
         if p not in memo:
             try:
                 memo[p] = hashlib.sha256(Path(p).read_bytes()).hexdigest()
@@ -244,10 +197,10 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
         ``load_scenario``), ``values``, ``files`` (path -> SHA-256 of each file a
         run reads); in case order, then seed order.
     """
-    from ..scenario import load_scenario
+    from ..scenario import fault_overrides, load_scenario
 
     base_sc = load_scenario(spec["base"])
-    seeds = spec["seeds"] or [base_sc["seed"]]
+    seeds = spec["seeds"] or [base_sc.seed]
     names = list(spec["grid"])
     cases, tasks, seen = [], [], {}
     memo: dict[str, str] = {}
@@ -256,7 +209,7 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
             values = {**explicit, **dict(zip(names, point))}
             assignment = {**spec["set"], **values}
             try:
-                over = _overrides(base_sc["fault"], assignment)
+                over = fault_overrides(base_sc.fault, assignment, "sweep")
                 sc = load_scenario(spec["base"], over)
                 ident, files = _identity(sc), _files(sc, memo)
             except ParameterError as exc:
