@@ -155,7 +155,7 @@ def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None, *,
     from automaton import Trace
     from components.formation.graph import build_topology
 
-    from .scenario import builtin_scenarios, load_scenario
+    from .scenario import Scenario, builtin_scenarios, load_scenario, plain
 
     run_dir = Path(run_dir)
     files = [run_dir / "trace.npz", run_dir / "summary.json"]
@@ -171,8 +171,8 @@ def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None, *,
         if scenario is None:
             scenario = sc_run
         else:
-            sc_arg = scenario if isinstance(scenario, dict) else load_scenario(scenario)
-            diff = _differences(sc_run, sc_arg)
+            sc_arg = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+            diff = _differences(plain(sc_run), plain(sc_arg))
             if diff and not scenario_override:
                 raise ParameterError(
                     f"`scenario` {_name(scenario)} differs from the run's own {str(own)!r} in "
@@ -191,27 +191,29 @@ def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None, *,
             raise ParameterError(f"the run's scenario {summary['scenario']!r} is not a built-in "
                                  f"one; pass its file with --scenario.")
         scenario = summary["scenario"]
-    sc = scenario if isinstance(scenario, dict) else load_scenario(scenario)
-    f = sc["formation"]
-    n = int(summary.get("agents", f["agents"]))
-    if f["agents"] != n:
-        raise ParameterError(f"`scenario` has {f['agents']} agents but the run has {n}.")
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    f = sc.formation
+    n = int(summary.get("agents", f.agents))
+    if f.agents != n:
+        raise ParameterError(f"`scenario` has {f.agents} agents but the run has {n}.")
     x = np.array([tr[f"agent{i}.state"] for i in range(n)])
     mode = np.array([tr[f"agent{i}.mode"] for i in range(n)]).astype(int)
     lost = _lost_times(summary, n)
     status = np.where(tr.t[None, :] >= lost[:, None], LOST, mode)
-    title = f"{summary['scenario']} / {summary.get('controller', sc['controller']['kind'])}"
+    title = f"{summary['scenario']} / {summary.get('controller', sc.controller.kind)}"
     if summary.get("status", "ok") != "ok":  # a partial or lost run says so on every frame
         title += f" ({summary['status']})"
     return RunView(title, tr.t,
                    tr["reference"][:, :3], x[:, :, :3], x[:, :, 6:9], status,
-                   summary.get("switches", []), np.array(f["offsets"], dtype=float),
-                   build_topology(f["topology"], n, f["leaders"], f["pinning"]),
-                   float(f["sensing_range"]), float(sc["plant"]["l"]))
+                   summary.get("switches", []), np.array(f.offsets, dtype=float),
+                   build_topology(f.topology, n, f.leaders, f.pinning),
+                   float(f.sensing_range), float(sc.plant.l))
 
 
 def _name(scenario) -> str:
-    return repr(scenario.get("source", scenario.get("name"))) if isinstance(scenario, dict) \
+    from .scenario import Scenario
+
+    return repr(scenario.source or scenario.name) if isinstance(scenario, Scenario) \
         else repr(str(scenario))
 
 

@@ -59,25 +59,25 @@ def controllers(sc: dict, params: QuadrotorParams):
     on, so a sweep worker designs once for all its runs (the blocks keep the
     per-agent state and start every run cold).
     """
-    c, dist, dt = sc["controller"], sc["disturbance"], sc["dt"]
+    c, dist, dt = sc.controller, sc.disturbance, sc.dt
     keys = ("Np", "Nc", "q_angle", "q_rate", "r_rate", "lqr_q_angle", "lqr_q_rate", "lqr_r",
             "solver", "offset_free")
-    key = (params, dt, tuple(c[k] for k in keys), tuple(c["du_max"]),
-           tuple(dist["tube_noise_bound"]))
+    key = (params, dt, tuple(getattr(c, k) for k in keys), tuple(c.du_max),
+           tuple(dist.tube_noise_bound))
     if key not in _DESIGNS:
         A, B = attitude_error_model(params.inertia, dt)
-        Q = np.diag([c["q_angle"]] * 3 + [c["q_rate"]] * 3)
-        R = c["r_rate"] * np.eye(3)
+        Q = np.diag([c.q_angle] * 3 + [c.q_rate] * 3)
+        R = c.r_rate * np.eye(3)
         tau = torque_bounds(params)
-        du = np.array(c["du_max"], dtype=float)
+        du = np.array(c.du_max, dtype=float)
         # Offset-free: the designs predict with the estimated torque disturbance (E = B).
-        bounds = dict(Np=c["Np"], Nc=c["Nc"], Q=Q, R=R, u_min=-tau, u_max=tau, du_min=-du,
-                      du_max=du, solver=c["solver"], E=B if c["offset_free"] else None, dt=dt)
+        bounds = dict(Np=c.Np, Nc=c.Nc, Q=Q, R=R, u_min=-tau, u_max=tau, du_min=-du,
+                      du_max=du, solver=c.solver, E=B if c.offset_free else None, dt=dt)
         mpc = LinearMPC(A, B, **bounds)
-        n_bar = np.array(dist["tube_noise_bound"], dtype=float)
+        n_bar = np.array(dist.tube_noise_bound, dtype=float)
         w_bar = np.concatenate([0.5 * dt ** 2 * n_bar, dt * n_bar])
-        Qk = np.diag([c["lqr_q_angle"]] * 3 + [c["lqr_q_rate"]] * 3)
-        tube = TubeMPC(A, B, **bounds, w_bar=w_bar, Qk=Qk, Rk=c["lqr_r"] * np.eye(3))
+        Qk = np.diag([c.lqr_q_angle] * 3 + [c.lqr_q_rate] * 3)
+        tube = TubeMPC(A, B, **bounds, w_bar=w_bar, Qk=Qk, Rk=c.lqr_r * np.eye(3))
         _DESIGNS[key] = (mpc, tube, tau, du)
     return _DESIGNS[key]
 
@@ -97,25 +97,25 @@ def matched_pid(K, inertia) -> tuple[np.ndarray, np.ndarray]:
 
 def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams,
                          instances: int | None, seeds=()):
-    dt, c = sc["dt"], sc["controller"]
+    dt, c = sc.dt, sc.controller
     mpc, tube, tau, du = controllers(sc, params)
     if kind in ("pid", "pid-attitude"):
-        gains = {} if c["pid_tuning"] == "default" else \
+        gains = {} if c.pid_tuning == "default" else \
             dict(zip(("omega", "zeta"), matched_pid(tube.K, params.inertia)))
-        if c["pid_omega"]:
-            gains = {"omega": c["pid_omega"]}
+        if c.pid_omega:
+            gains = {"omega": c.pid_omega}
         return AttitudePID(name, params.inertia, dt, torque_max=torque_bounds(params),
                            instances=instances, **gains)
     if kind in ("lqr", "pd"):  # saturated linear feedback on xi, clipped onto both bounds
         I = params.inertia
         K = tube.K if kind == "lqr" else -np.hstack(
-            [np.diag(I * c["pd_omega"] ** 2), np.diag(2.0 * c["pd_zeta"] * c["pd_omega"] * I)])
+            [np.diag(I * c.pd_omega ** 2), np.diag(2.0 * c.pd_zeta * c.pd_omega * I)])
         return SaturatedFeedback(name, K, -tau, tau, -du, du, instances=instances, period=dt)
-    if kind == "hybrid" and c["switching"] != "error":
+    if kind == "hybrid" and c.switching != "error":
         return _switching_law(name, sc, mpc, tube, instances, seeds)
     if kind == "hybrid":
-        return attitude_switch(name, mpc, tube, dt, eps=c["eps"], hysteresis=c["hysteresis"],
-                               dwell=c["dwell"], dwell_edges=c["dwell_edges"],
+        return attitude_switch(name, mpc, tube, dt, eps=c.eps, hysteresis=c.hysteresis,
+                               dwell=c.dwell, dwell_edges=c.dwell_edges,
                                instances=instances)
     if kind == "mpc":
         return MPCController(name, mpc, instances=instances, period=dt)
@@ -128,18 +128,18 @@ def _switching_law(name: str, sc: dict, mpc, tube, instances, seeds) -> Switchin
     from components.control.switching_laws import (ConstraintActivityGuard, DisturbanceGuard,
                                                    RandomShareGuard)
 
-    c, dt = sc["controller"], sc["dt"]
+    c, dt = sc.controller, sc.dt
     ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt),
              "TUBE": TubeController(f"{name}_tube", tube, instances=instances, period=dt)}
-    level, law = c["switch_level"], c["switching"]
+    level, law = c.switch_level, c.switching
     if law == "random":  # each agent's schedule from its noise seed: paired across controllers
-        guard = RandomShareGuard(level, c["switch_period"], [s + 7 for s in seeds],
-                                 sc["duration"])
+        guard = RandomShareGuard(level, c.switch_period, [s + 7 for s in seeds],
+                                 sc.duration)
         band, dwell = 0.0, 0.0
     else:
         guard = ConstraintActivityGuard(mpc, ctrls["MPC"], level) if law == "constraint" else \
             DisturbanceGuard(mpc.A, mpc.B, tube.w_bar, ctrls["MPC"], level, dt)
-        band, dwell = 0.1 * level, c["dwell"]
+        band, dwell = 0.1 * level, c.dwell
     edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=band, dwell=dwell, name="mpc_to_tube"),
              Edge("TUBE", "MPC", guard, -1, hysteresis=band, dwell=dwell, name="tube_to_mpc")]
     return SwitchingController(name, ctrls, edges, "MPC")
@@ -158,10 +158,10 @@ class _BurstNoise(WhiteNoise):
 
 
 def _noise(name: str, dist: dict, **kw) -> WhiteNoise:
-    if dist["burst_period"]:
-        return _BurstNoise(name, dist["noise_sigma"], t_start=dist["noise_start"],
-                           period=dist["burst_period"], on=dist["burst_on"], **kw)
-    return WhiteNoise(name, dist["noise_sigma"], t_start=dist["noise_start"], **kw)
+    if dist.burst_period:
+        return _BurstNoise(name, dist.noise_sigma, t_start=dist.noise_start,
+                           period=dist.burst_period, on=dist.burst_on, **kw)
+    return WhiteNoise(name, dist.noise_sigma, t_start=dist.noise_start, **kw)
 
 
 def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
@@ -171,7 +171,7 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
     Parameters
     ----------
     controller : {'hybrid', 'mpc', 'tube', 'pid', 'pid-attitude', 'lqr', 'pd'}, optional
-        Overrides ``sc['controller']['kind']``. 'pid' is the cascaded PID
+        Overrides ``sc.controller.kind``. 'pid' is the cascaded PID
         baseline (position PID per slot and attitude PID); 'pid-attitude' keeps
         the consensus law and replaces only the attitude controller by the PID.
     plant_blocks : callable ``(sc, params, x0, array_ports) -> Block``, optional
@@ -198,22 +198,22 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
         from automaton.exceptions import ParameterError, did_you_mean
         raise ParameterError(f"`layout` must be one of {LAYOUTS}; got {layout!r}"
                              f"{did_you_mean(str(layout), LAYOUTS)}.")
-    kind = controller or sc["controller"]["kind"]
+    kind = controller or sc.controller.kind
     outer_pid = kind == "pid"
-    f, ref, dist = sc["formation"], sc["reference"], sc["disturbance"]
-    n = f["agents"]
-    p = sc["plant"]
-    params = QuadrotorParams(**{k: p[k] for k in QUADROTOR})
-    topo = build_topology(f["topology"], n, f["leaders"], f["pinning"])
-    offsets = np.array(f["offsets"], dtype=float)
+    f, ref, dist = sc.formation, sc.reference, sc.disturbance
+    n = f.agents
+    p = sc.plant
+    params = QuadrotorParams(**{k: getattr(p, k) for k in QUADROTOR})
+    topo = build_topology(f.topology, n, f.leaders, f.pinning)
+    offsets = np.array(f.offsets, dtype=float)
     base = (topo, offsets, n)
-    seeds = [sc["seed"]] if seeds is None else [int(v) for v in seeds]
-    if len(seeds) > 1 or seeds != [sc["seed"]]:
+    seeds = [sc.seed] if seeds is None else [int(v) for v in seeds]
+    if len(seeds) > 1 or seeds != [sc.seed]:
         from automaton.exceptions import ParameterError
-        if layout != "fleet" or f["sensing_range"]:
+        if layout != "fleet" or f.sensing_range:
             raise ParameterError("`seeds` (replicas in one fleet) needs layout='fleet' and no "
                                  f"`formation.sensing_range`; got layout={layout!r}, "
-                                 f"sensing_range={f['sensing_range']!r}.")
+                                 f"sensing_range={f.sensing_range!r}.")
     R = len(seeds)
     if R > 1:  # R independent copies: block-diagonal graph, tiled slots
         from components.formation.graph import Topology
@@ -221,8 +221,8 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
                         topo.directed, f"{topo.name} x{R}")
         offsets = np.tile(offsets, (R, 1))
         n = n * R
-    refblk = CircleReference("reference", ref["radius"] if ref["kind"] == "circle" else 0.0,
-                             ref["period"], ref["altitude"])
+    refblk = CircleReference("reference", ref.radius if ref.kind == "circle" else 0.0,
+                             ref.period, ref.altitude)
     r0 = refblk.at(0.0)
     x0 = np.zeros((n, 12))
     x0[:, :3] = r0[:3] + offsets  # every agent starts in its slot, moving with the reference
@@ -232,23 +232,23 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
     d.add(refblk)
     d.add(Constant("psi_ref", [0.0]))
     plant = plant_blocks(sc, params, x0, fleet) if plant_blocks else \
-        QuadrotorFleet("plant", n, params, x0, substeps=p["substeps"], array_ports=fleet)
+        QuadrotorFleet("plant", n, params, x0, substeps=p.substeps, array_ports=fleet)
     d.add(plant)
     if not outer_pid:
-        d.add(ConsensusLaw("law", topo, f["k1"], f["k2"], offsets,
-                           estimator_gain=f["estimator_gain"],
-                           sensing_range=f["sensing_range"] or None, array_ports=fleet))
+        d.add(ConsensusLaw("law", topo, f.k1, f.k2, offsets,
+                           estimator_gain=f.estimator_gain,
+                           sensing_range=f.sensing_range or None, array_ports=fleet))
         d.connect("reference.out", "law.reference")
     faults = {}
     n0 = base[2]
     for r in range(R):
-        for ft in sc["fault"]:
-            faults.setdefault(r * n0 + ft["agent"], []).append(
-                RotorFault(ft["rotor"], ft["eta"], ft["t_start"]))
-    sine = any(dist["sine_amplitude"])
+        for ft in sc.fault:
+            faults.setdefault(r * n0 + ft.agent, []).append(
+                RotorFault(ft.rotor, ft.eta, ft.t_start))
+    sine = any(dist.sine_amplitude)
     noise_seeds = [s * 1000 + i for s in seeds for i in range(n0)]
-    push = dict(t_start=dist["constant_start"], instances=n if fleet else None)
-    d.add(ConstantDisturbance("push", dist["constant"], **push))
+    push = dict(t_start=dist.constant_start, instances=n if fleet else None)
+    d.add(ConstantDisturbance("push", dist.constant, **push))
     if fleet:
         ctrl_blocks = [_wire(d, sc, params, kind, "", n, offsets, faults, sine, noise_seeds)]
         d.connect("push.out", "plant.disturbance")
@@ -276,7 +276,7 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
             "controller": kind, "torque_bounds": tau, "dtorque_bounds": du,
             "controllers": ctrl_blocks, "reference": refblk, "layout": layout,
             "record": record, "tube": tube if kind in ("hybrid", "tube") else None,
-            "seeds": seeds, "base": base, "slot_error_limit": f["slot_error_limit"]}
+            "seeds": seeds, "base": base, "slot_error_limit": f.slot_error_limit}
     return d, info
 
 
@@ -292,7 +292,7 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
     ``instances = None``: blocks ``layer{i}``... with vector ports, the plant's and law's
     per-agent ports ``state{i}``, ``accel{i}``...). One wiring serves both layouts: a block's
     name and a per-agent port of the plant or the law are the base name plus ``ix``."""
-    dist, dt, bw = sc["disturbance"], sc["dt"], sc["formation"]["observer_bandwidth"] or None
+    dist, dt, bw = sc.disturbance, sc.dt, sc.formation.observer_bandwidth or None
     state = f"plant.state{ix}"
     if kind == "pid":
         if instances is None:  # the agent's slot: the reference moved by its offset
@@ -335,8 +335,8 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
     noise = f"noise{ix}.out"
     if sine:  # noise + a high-frequency sinusoid on the attitude accelerations
         shape = 3 if instances is None else (instances, 3)
-        d.add(Sinusoid(f"sine{ix}", dist["sine_amplitude"], dist["sine_frequency"],
-                       t_start=dist["sine_start"], instances=instances))
+        d.add(Sinusoid(f"sine{ix}", dist.sine_amplitude, dist.sine_frequency,
+                       t_start=dist.sine_start, instances=instances))
         d.add(Sum(f"attitude_dist{ix}", shape, "++"))
         d.connect(noise, f"attitude_dist{ix}.in0")
         d.connect(f"sine{ix}.out", f"attitude_dist{ix}.in1")
@@ -348,7 +348,7 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
 def _allocation(d: Diagram, sc, params, kind, ix: str, instances: int | None, faults) -> None:
     """The wrench to ``mixer{ix}``: directly, or through the fault-aware allocator with the
     known efficiencies or with those estimated from a torque-disturbance estimate."""
-    how, dt = sc["controller"]["allocation"], sc["dt"]
+    how, dt = sc.controller.allocation, sc.dt
     cmd = f"ctrl{ix}.{_cmd(kind)}"
     if how == "none":
         d.connect(f"layer{ix}.f_t", f"mixer{ix}.f_t")
@@ -367,7 +367,7 @@ def _allocation(d: Diagram, sc, params, kind, ix: str, instances: int | None, fa
             d.connect(f"layer{ix}.attitude_ref", f"err{ix}.attitude_ref")
             d.connect(f"plant.state{ix}", f"err{ix}.state")
         A, B = attitude_error_model(params.inertia, dt)
-        d.add(DisturbanceEstimator(f"fdist{ix}", A, B, gain=sc["controller"]["estimator_gain"],
+        d.add(DisturbanceEstimator(f"fdist{ix}", A, B, gain=sc.controller.estimator_gain,
                                    period=dt, instances=instances))
         d.connect(f"err{ix}.xi", f"fdist{ix}.x")
         d.connect(cmd, f"fdist{ix}.u")
@@ -380,11 +380,11 @@ def _allocation(d: Diagram, sc, params, kind, ix: str, instances: int | None, fa
 
 def _estimator(d: Diagram, sc, params, i: str, instances: int | None) -> None:
     """With ``controller.offset_free``: the torque disturbance estimate fed to ``ctrl{i}.d``."""
-    c = sc["controller"]
-    if not c["offset_free"]:
+    c = sc.controller
+    if not c.offset_free:
         return
-    A, B = attitude_error_model(params.inertia, sc["dt"])
-    d.add(DisturbanceEstimator(f"dist{i}", A, B, gain=c["estimator_gain"], period=sc["dt"],
+    A, B = attitude_error_model(params.inertia, sc.dt)
+    d.add(DisturbanceEstimator(f"dist{i}", A, B, gain=c.estimator_gain, period=sc.dt,
                                instances=instances))
     d.connect(f"err{i}.xi", f"dist{i}.x")
     d.connect(f"ctrl{i}.u", f"dist{i}.u")
@@ -424,7 +424,7 @@ if __name__ == "__main__":  # pragma: no cover - a demonstration
         print(f"{lay}: {len(diagram.blocks)} blocks, {len(diagram.connections)} connections")
         for c in diagram.connections[:8]:
             print("  ", c)
-        tr = Master(diagram, sc["dt"], record=info["record"]).run(5.0)
+        tr = Master(diagram, sc.dt, record=info["record"]).run(5.0)
         pos = tr["state"][-1, :, :3] if lay == "fleet" else \
             np.array([tr[f"agent{i}.state"][-1, :3] for i in range(4)])
         print("  positions at t = 5 s:", np.round(pos, 3).tolist())

@@ -53,13 +53,15 @@ OUTPUTS = ("T1", "T2", "T3", "T4", "tau1", "tau2", "tau3", "mode")
 
 def controller_config(sc: dict, mode: str) -> dict[str, Any]:
     """What the FMU needs of a loaded scenario ``sc``: a dict of plain literals."""
+    from .scenario import plain
+
     if mode not in MODES:
         raise ParameterError(f"`mode` must be one of {MODES}; got {mode!r}"
                              f"{did_you_mean(str(mode), MODES)}.")
-    return {"scenario": sc["name"], "mode": mode, "dt": float(sc["dt"]),
-            "controller": dict(sc["controller"]),
-            "disturbance": {"tube_noise_bound": list(sc["disturbance"]["tube_noise_bound"])},
-            "plant": {k: float(sc["plant"][k]) for k in DEFAULTS}}
+    return {"scenario": sc.name, "mode": mode, "dt": float(sc.dt),
+            "controller": plain(sc.controller),
+            "disturbance": {"tube_noise_bound": list(sc.disturbance.tube_noise_bound)},
+            "plant": {k: float(getattr(sc.plant, k)) for k in DEFAULTS}}
 
 
 def attitude_loop(config: dict) -> Subsystem:
@@ -76,14 +78,16 @@ def attitude_loop(config: dict) -> Subsystem:
     from components.quadrotor.mixer import Mixer
     from components.quadrotor.plant import QuadrotorParams
     from studies.builder import _attitude_controller, _estimator
+    from studies.scenario import scenario_from_dict
 
     params, dt = QuadrotorParams(**config["plant"]), config["dt"]
+    sc = scenario_from_dict({k: config[k] for k in ("dt", "controller", "disturbance", "plant")})
     d = Diagram([AttitudeError("err", dt),
-                 _attitude_controller(config["mode"], "ctrl", config, params, None),
+                 _attitude_controller(config["mode"], "ctrl", sc, params, None),
                  Mixer("mixer", params)])
     d.connect("err.xi", "ctrl.x")
     d.connect("ctrl.u", "mixer.torque")
-    _estimator(d, config, params, "", None)  # with controller.offset_free
+    _estimator(d, sc, params, "", None)  # with controller.offset_free
     return Subsystem("attitude", d, inputs={"state": "err.state",
                                             "attitude_ref": "err.attitude_ref",
                                             "f_t": "mixer.f_t"},
@@ -137,7 +141,7 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
                            "pip install 'hycosim[pythonfmu]'") from None
     out = Path(out) if out is not None else BUILD_DIR
     out.mkdir(parents=True, exist_ok=True)
-    safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in sc["name"])
+    safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in sc.name)
     target = out / f"hycosim_attitude_{safe}_{mode}.fmu"
     text = SCRIPT.read_text()
     if _MARK not in text:

@@ -45,6 +45,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -222,11 +223,11 @@ def _cli(args) -> int:
                              f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     sc = load_scenario(args.scenario, over)
     fresh = args.out is None
-    args.out = str(new_run_folder(sc["name"]) if fresh else args.out)
-    if sc["plant"]["kind"] == "fmu" and sc["plant"]["fmu"]:
+    args.out = str(new_run_folder(sc.name) if fresh else args.out)
+    if sc.plant.kind == "fmu" and sc.plant.fmu:
         from .isolate import check_fmu
 
-        check_fmu(sc["plant"]["fmu"])  # a truncated binary: one line here, not a SIGBUS
+        check_fmu(sc.plant.fmu)  # a truncated binary: one line here, not a SIGBUS
     progress = args.progress or sys.stderr.isatty()
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
@@ -305,7 +306,7 @@ def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _Sto
 
 
 def _no_trace(sc: dict, status: str, message: str | None = None) -> dict:
-    return {"scenario": sc["name"], "status": status, "t_reached": None,
+    return {"scenario": sc.name, "status": status, "t_reached": None,
             "error": None if message is None else {"message": message}, "control": [],
             "loss": {"vehicle": [], "formation": []}, "warnings": []}
 
@@ -322,12 +323,12 @@ def _simulate_isolated(sc: dict, args, progress: bool, stop: _StopOnSignals,
                        rec: dict | None = None):
     from .isolate import IsolatedRunDied, run_isolated
 
-    fmu = f" (FMU {sc['plant']['fmu'] or 'hycosim quadrotor'})" \
-        if sc["plant"]["kind"] == "fmu" else ""
+    fmu = f" (FMU {sc.plant.fmu or 'hycosim quadrotor'})" \
+        if sc.plant.kind == "fmu" else ""
     try:
         trace, summary, signum = run_isolated(_isolated_child, sc, args.controller, progress,
                                               args.layout, rec, timeout=args.timeout,
-                                              what=f"scenario {sc['name']!r}")
+                                              what=f"scenario {sc.name!r}")
     except IsolatedRunDied as exc:
         return None, _no_trace(sc, "failed", f"{exc}{fmu}"), {}
     except KeyboardInterrupt:
@@ -476,15 +477,15 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
     record_dtype = sc.output.dtype if record_dtype is None else record_dtype
 
     diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
-                          plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)
-    master = Master(diagram, sc["dt"], record=info["record"], progress=progress,
+                          plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
+    master = Master(diagram, sc.dt, record=info["record"], progress=progress,
                     record_every=record_every, record_dtype=record_dtype)
     if on_master is not None:
         on_master(master)
     wall = time.perf_counter()
     error = None
     try:
-        trace = master.run(sc["duration"])
+        trace = master.run(sc.duration)
     except SimulationError as exc:
         trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
@@ -495,7 +496,7 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
         rows = slice(r * n, (r + 1) * n)
         tr = _agent_trace(trace, layout, n, rows, len(seeds) > 1)
         label_signals(tr, n)
-        sc_r = sc if len(seeds) == 1 else {**sc, "seed": seed}
+        sc_r = sc if len(seeds) == 1 else replace(sc, seed=seed)
         info_r = info if len(seeds) == 1 else {**info, "topology": topo, "offsets": offsets,
                                                "rows": rows,
                                                "law": info["law"] and _static_log(topo, trace)}
@@ -595,30 +596,30 @@ def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
     from components.quadrotor.fmu_fleet import (FMUFleet, check_fmu_units, check_fmu_variables,
                                                 check_hover_trim)
 
-    p = sc["plant"]
-    path = p["fmu"]
+    p = sc.plant
+    path = p.fmu
     if not path:
         from fmus.build import BUILD_DIR, build_fmu
 
-        path = BUILD_DIR / f"quadrotor-fmi{p['fmu_version']}.fmu"
+        path = BUILD_DIR / f"quadrotor-fmi{p.fmu_version}.fmu"
         if not path.is_file():
-            path = build_fmu(p["fmu_version"])
+            path = build_fmu(p.fmu_version)
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
-        if not p["fmu"] else {}
-    start = {**own, **p["fmu_parameters"]}
-    mapped = {k: list(start) if k == "fmu_parameters" else p[k] for k in _FMU_KEYS}
+        if not p.fmu else {}
+    start = {**own, **p.fmu_parameters}
+    mapped = {k: list(start) if k == "fmu_parameters" else getattr(p, k) for k in _FMU_KEYS}
     key = {k: f"scenario key `plant.{k}`" for k in _FMU_KEYS}
     md, name = read_description(path), f"the FMU {Path(path).name!r}"
     check_fmu_variables(md, {key[k]: (mapped[k], c) for k, (_, c) in _FMU_KEYS.items()}, name)
     check_fmu_units(md, {key[k]: (kind, mapped[k]) for k, (kind, _) in _FMU_KEYS.items()}, name)
-    fleet = FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
-                     thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
-                     disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
+    fleet = FMUFleet("plant", path, sc.formation.agents, params, x0,
+                     thrusts=p.fmu_thrusts, states=p.fmu_states, noise=p.fmu_noise,
+                     disturbance=p.fmu_disturbance, initial_states=p.fmu_initial_states,
                      parameters=start, array_ports=array_ports)
-    if p["fmu_check"]:
-        check_hover_trim(path, params, thrusts=p["fmu_thrusts"], states=p["fmu_states"],
-                         initial_states=p["fmu_initial_states"], noise=p["fmu_noise"],
-                         disturbance=p["fmu_disturbance"], parameters=start, dt=sc["dt"],
+    if p.fmu_check:
+        check_hover_trim(path, params, thrusts=p.fmu_thrusts, states=p.fmu_states,
+                         initial_states=p.fmu_initial_states, noise=p.fmu_noise,
+                         disturbance=p.fmu_disturbance, parameters=start, dt=sc.dt,
                          where={"thrusts": key["fmu_thrusts"], "states": key["fmu_states"],
                                 "initial_states": "`plant.fmu_initial_states`",
                                 "mass": "scenario key `plant.m`"})
@@ -644,7 +645,7 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     (:func:`simulate_scenario` sets ``"failed"`` and ``"interrupted"``); ``metrics`` is
     None for a trace of fewer than two samples.
     """
-    n, dt = sc["formation"]["agents"], sc["dt"]
+    n, dt = sc.formation.agents, sc.dt
     with np.errstate(all="ignore"):  # a diverged run has inf metrics: they become null
         control = control_report(trace, info)
         loss = loss_summary(control)
@@ -662,13 +663,13 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
                         if every > 1 else np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
     from .builder import solver_counts
     tb, db = info["torque_bounds"], info["dtorque_bounds"]
-    plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
-        f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"
-    return {"scenario": sc["name"], "controller": info["controller"], "plant": plant,
+    plant = sc.plant.kind if sc.plant.kind == "python" else \
+        f"fmu:{Path(sc.plant.fmu).name or 'quadrotor-fmi%d.fmu' % sc.plant.fmu_version}"
+    return {"scenario": sc.name, "controller": info["controller"], "plant": plant,
             "status": run_status(loss), "loss": loss,
             "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
             "control": control, "warnings": _warnings(sc, trace, info),
-            "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": sc["duration"],
+            "seed": sc.seed, "agents": n, "dt": dt, "duration_s": sc.duration,
             "steps": int(round((trace.t[-1] - trace.t[0]) / dt)) if len(trace.t) else 0,
             "wall_time_s": wall,
             "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
@@ -743,7 +744,7 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
         max_tau[b], max_dtau[b] = atau.max(axis=0), adtau.max(axis=0)
         # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
         out["tau"][b] = np.sqrt(_sumsq(tau).mean(axis=0))
-        out["dtau"][b] = np.sqrt(_sumsq(dtau / sc["dt"]).mean(axis=0))
+        out["dtau"][b] = np.sqrt(_sumsq(dtau / sc.dt).mean(axis=0))
         viol += int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
         # a bound is active where the command sits on it (to 1e-6 of the bound)
         on = _any_last(atau[1:] >= tb * (1 - 1e-6))
@@ -778,10 +779,11 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
 
 def disturbance_onset(sc: dict) -> float:
     """When the first disturbance or fault of ``sc`` starts (s); 0 without any."""
-    d = sc["disturbance"]
-    starts = [d[f"{k}_start"] for k, v in (("noise", d["noise_sigma"]), ("constant", d["constant"]),
-                                          ("sine", d["sine_amplitude"])) if any(v)]
-    starts += [f["t_start"] for f in sc["fault"] if f["eta"] < 1.0]
+    d = sc.disturbance
+    starts = [getattr(d, f"{k}_start") for k, v in (("noise", d.noise_sigma),
+                                                    ("constant", d.constant),
+                                                    ("sine", d.sine_amplitude)) if any(v)]
+    starts += [f.t_start for f in sc.fault if f.eta < 1.0]
     return float(min(starts, default=0.0))
 
 
@@ -878,7 +880,7 @@ def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
     alone = [(t0, t1) for (t0, key), t1 in zip(seq, ends) if not key]
     if alone:
         total = sum(t1 - t0 for t0, t1 in alone)
-        out.append(f"`formation.sensing_range` = {sc['formation']['sensing_range']!r} m "
+        out.append(f"`formation.sensing_range` = {sc.formation.sensing_range!r} m "
                    f"isolates every agent for {total:.6g} s of the run (first from t = "
                    f"{alone[0][0]:.6g} s): no agent sees a neighbour, so the followers fly "
                    f"without the formation law's coupling.")

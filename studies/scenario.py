@@ -59,7 +59,7 @@ __all__ = ["Check", "Controller", "DEFAULTS", "Disturbance", "Fault", "Formation
            "MAX_MPC_BYTES", "MAX_RK4_STEPS", "Output", "Plant", "Reference", "Scenario",
            "add_set_option", "builtin_scenarios", "dump_scenario", "fault_overrides",
            "load_scenario", "parse_set", "plain", "read_toml", "rule", "run_identity",
-           "scenario_files", "scenario_keys"]
+           "scenario_files", "scenario_from_dict", "scenario_keys"]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -119,22 +119,8 @@ def _section(cls, doc: str, runs: bool | str = True):
 
 
 # -- the schema -----------------------------------------------------------------------------
-class _Lookup:
-    """Transitional: ``sc["controller"]["eps"]`` reads ``sc.controller.eps`` until every
-    consumer is converted to attribute access (then this goes)."""
-
-    def __getitem__(self, key: str):
-        return getattr(self, key)
-
-    def get(self, key: str, default=None):
-        return getattr(self, key, default)
-
-    def keys(self):
-        return [f.name for f in fields(self)]  # type: ignore[arg-type]
-
-
 @dataclass(frozen=True)
-class Formation(_Lookup):
+class Formation:
     """``[formation]``: the agents, their graph and the consensus law."""
 
     agents: int = _key(4, at_least_one, doc="number of agents (a topology file fixes it)")
@@ -158,7 +144,7 @@ class Formation(_Lookup):
 
 
 @dataclass(frozen=True)
-class Reference(_Lookup):
+class Reference:
     """``[reference]``: the leader's path."""
 
     kind: str = _key("circle", one_of("circle", "hover"), doc="the path")
@@ -177,7 +163,7 @@ def _q(name: str):
 
 
 @dataclass(frozen=True)
-class Plant(_Lookup):
+class Plant:
     """``[plant]``: the quadrotors, Python or an FMU, and an FMU's variable mapping."""
 
     kind: str = _key("python", one_of("python", "fmu"), doc="the plant")
@@ -210,7 +196,7 @@ class Plant(_Lookup):
 
 
 @dataclass(frozen=True)
-class Controller(_Lookup):
+class Controller:
     """``[controller]``: the attitude loop and its switching law."""
 
     kind: str = _key("hybrid", one_of("hybrid", "mpc", "tube", "pid", "pid-attitude", "lqr",
@@ -260,7 +246,7 @@ class Controller(_Lookup):
 
 
 @dataclass(frozen=True)
-class Disturbance(_Lookup):
+class Disturbance:
     """``[disturbance]``: noise, a constant push, a sine, the tube's bound, bursts."""
 
     noise_sigma: tuple[float, ...] = _key((0.0, 0.0, 0.0), nonnegative, three,
@@ -285,7 +271,7 @@ class Disturbance(_Lookup):
 
 
 @dataclass(frozen=True)
-class Fault(_Lookup):
+class Fault:
     """``[[fault]]``: a rotor losing efficiency."""
 
     agent: int = _key(0, doc="the agent (0-based)")
@@ -295,7 +281,7 @@ class Fault(_Lookup):
 
 
 @dataclass(frozen=True)
-class Output(_Lookup):
+class Output:
     """``[output]``: how a run records its trace (``hycosim run --record-every``,
     ``--float32`` override it)."""
 
@@ -306,7 +292,7 @@ class Output(_Lookup):
 
 
 @dataclass(frozen=True)
-class Scenario(_Lookup):
+class Scenario:
     """A loaded scenario: the top-level keys and the sections (see the module)."""
 
     name: str = _key("custom", doc="the scenario's name (the run folder's)", runs=False)
@@ -456,6 +442,17 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> Scenario:
     _resolve_paths(sc, Path.cwd())  # the overrides' paths: relative to the working folder
     _agents_from_topology(sc, given)
     out = replace(_frozen(Scenario, sc), source=str(path))
+    _check(out)
+    return out
+
+
+def scenario_from_dict(data: dict) -> Scenario:
+    """A plain dict of scenario keys (as :func:`plain` gives, or part of one: the rest
+    take their defaults) as a checked :class:`Scenario`, e.g. the controller FMU's
+    configuration; messages as for a file's keys."""
+    sc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULTS.items()}
+    _merge(sc, data, "")
+    out = _frozen(Scenario, sc)
     _check(out)
     return out
 
@@ -727,7 +724,8 @@ def _typed(full: str, default, value):
     elif isinstance(default, str):
         ok = isinstance(value, str)
     elif isinstance(default, list):
-        ok = isinstance(value, list)
+        ok = isinstance(value, (list, tuple))  # (a tuple: a loaded scenario's array)
+        value = list(value) if ok else value
         if ok and default:
             fast = _numbers(value) if len(value) > 16 and isinstance(default[0], list) \
                 and isinstance(default[0][0], float) else None

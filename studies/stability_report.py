@@ -107,9 +107,9 @@ def _inputs(args: argparse.Namespace) -> dict:
     sets = parse_set(getattr(args, "set", None))
     if args.attitude:
         sc = load_scenario(args.attitude, sets)
-        fs = sc["formation"]
-        f = {"topology": fs["topology"], "agents": fs["agents"], "leaders": fs["leaders"],
-             "pinning": fs["pinning"], "k1": fs["k1"], "k2": fs["k2"]}
+        fs = sc.formation
+        f = {"topology": fs.topology, "agents": fs.agents, "leaders": fs.leaders,
+             "pinning": fs.pinning, "k1": fs.k1, "k2": fs.k2}
     else:  # no scenario: --set names the formation keys this report reads
         keys = ("topology", "agents", "leaders", "pinning", "k1", "k2")
         for key, value in sets.items():
@@ -208,16 +208,16 @@ def attitude_analysis(scenario: str | dict) -> dict:
     from studies.scenario import load_scenario
 
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    p, c, dt = sc["plant"], sc["controller"], sc["dt"]
-    params = QuadrotorParams(**{k: p[k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max",
-                                                  "g")})
+    p, c, dt = sc.plant, sc.controller, sc.dt
+    params = QuadrotorParams(**{k: getattr(p, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
+                                                          "t_max", "g")})
     mpc, tube, _, _ = controllers(sc, params)
     modes = switched_mpc_tube(mpc, tube)
-    dwell_steps = math.floor(c["dwell"] / dt + 1e-9)
+    dwell_steps = math.floor(c.dwell / dt + 1e-9)
     res = analyze_switching(modes.M, dwell_steps=dwell_steps)
     need = res["min_dwell_steps"]
     settings = []
-    for label, hyst, dwell in (("scenario", c["hysteresis"], c["dwell"]),
+    for label, hyst, dwell in (("scenario", c.hysteresis, c.dwell),
                                ("paper's exact switching", 0.0, 0.0)):
         steps = math.floor(dwell / dt + 1e-9)
         ok = need is not None and steps >= need
@@ -226,8 +226,8 @@ def attitude_analysis(scenario: str | dict) -> dict:
     common = res["common"] or {}
     same = bool(np.allclose(mpc.Kx, tube.nominal.Kx) and np.allclose(mpc.Ku, tube.nominal.Ku))
     rho = {k: float(v) for k, v in res["spectral_radius"].items()}
-    return {"scenario": sc.get("name", str(scenario)), "source": sc.get("source"),
-            "dt": dt, "controller_kind": c["kind"], "eps": c["eps"],
+    return {"scenario": sc.name, "source": sc.source,
+            "dt": dt, "controller_kind": c.kind, "eps": c.eps,
             "Np": mpc.Np, "Nc": mpc.Nc, "state": modes.description,
             "spectral_radius": rho,
             "time_constant_s": {k: (-dt / math.log(v) if 0 < v < 1 else None)

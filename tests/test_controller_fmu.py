@@ -48,19 +48,19 @@ def ctrl_fmu(out, request):
 
 
 def _controller(mode: str, sc: dict, P: QuadrotorParams):
-    c, dt = sc["controller"], sc["dt"]
+    c, dt = sc.controller, sc.dt
     mpc, tube, _, _ = controllers(sc, P)
     if mode == "mpc":
         return MPCController("ctrl", mpc, period=dt)
     if mode == "tube":
         return TubeController("ctrl", tube, period=dt)
-    return attitude_switch("ctrl", mpc, tube, dt, eps=c["eps"], hysteresis=c["hysteresis"],
-                           dwell=c["dwell"])
+    return attitude_switch("ctrl", mpc, tube, dt, eps=c.eps, hysteresis=c.hysteresis,
+                           dwell=c.dwell)
 
 
 def _python_loop(plant_fmu, mode: str) -> Master:
     sc = load_scenario("paper-nominal")
-    P, dt = QuadrotorParams(), sc["dt"]
+    P, dt = QuadrotorParams(), sc.dt
     d = Diagram()
     d.add(FMUBlock("plant", plant_fmu, inputs={"thrusts": ["T1", "T2", "T3", "T4"]},
                    outputs={"state": list(STATES)}, parameters=TILT))
@@ -163,13 +163,13 @@ def test_offset_free_design_matches_the_python_blocks():
     """With controller.offset_free the loop holds the disturbance estimator too."""
     sc = load_scenario("paper-nominal", {"controller.offset_free": True,
                                          "controller.kind": "mpc"})
-    P, dt = QuadrotorParams(), sc["dt"]
+    P, dt = QuadrotorParams(), sc.dt
     loop = _loop(controller_config(sc, "mpc"))
     assert "dist" in loop.diagram.blocks
     mpc, _, _, _ = controllers(sc, P)
     A, B = attitude_error_model(P.inertia, dt)
     ctrl, est = MPCController("c", mpc, period=dt), DisturbanceEstimator(
-        "e", A, B, gain=sc["controller"]["estimator_gain"], period=dt)
+        "e", A, B, gain=sc.controller.estimator_gain, period=dt)
     for blk in (ctrl, est):
         blk.initialize(0.0)
     rng = np.random.default_rng(3)

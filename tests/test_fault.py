@@ -3,6 +3,8 @@ fault-aware allocation, the rotor-efficiency estimate and the three limits."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -149,7 +151,7 @@ def test_offset_free_tube_and_hybrid_keep_control_past_the_old_0_82_limit_under_
 
 def test_the_estimated_efficiency_converges_and_lets_the_hybrid_fly_at_0_6():
     sc = load_scenario("paper-fault", {"controller.allocation": "estimated", "duration": 15.0})
-    sc["fault"] = [{**sc["fault"][0], "eta": 0.6}]
+    sc = replace(sc, fault=(replace(sc.fault[0], eta=0.6),))
     tr, s, _ = simulate_scenario(sc, "hybrid")
     assert s["status"] == "ok"
     eta = tr["agent1.eta_hat"]
@@ -193,7 +195,7 @@ def test_allocation_fleet_equals_agents(allocation):
     """One wiring for both layouts: the allocator and the estimator per agent give the
     fleet's trace (to 1e-9), also for the estimate."""
     sc = load_scenario("paper-fault", {"duration": 10.5, "controller.allocation": allocation})
-    sc["fault"] = [{**sc["fault"][0], "eta": 0.6}]
+    sc = replace(sc, fault=(replace(sc.fault[0], eta=0.6),))
     fl, _, _ = simulate_scenario(sc, "mpc", layout="fleet")
     ag, _, _ = simulate_scenario(sc, "mpc", layout="agents")
     for i in range(4):

@@ -1,6 +1,8 @@
 """The fleet diagram (one block per stage, (N, k) ports) against the per-agent
 reference diagram: the same trace, modes and switching instants."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -18,7 +20,7 @@ def test_fleet_equals_agents(scenario, controller, duration):
     sc = load_scenario(scenario, {"duration": duration})
     fl, sf, _ = simulate_scenario(sc, controller, layout="fleet")
     ag, sa, _ = simulate_scenario(sc, controller, layout="agents")
-    n = sc["formation"]["agents"]
+    n = sc.formation.agents
     for i in range(n):
         for s in SIGNALS:
             a, b = fl[f"agent{i}.{s}"], ag[f"agent{i}.{s}"]
@@ -69,7 +71,7 @@ def test_offset_free_attitude_control_removes_the_fault_offset():
     for offset_free in (False, True):
         sc = load_scenario("paper-fault", {"duration": 20.0,
                                            "controller.offset_free": offset_free})
-        sc["fault"][0]["eta"] = 0.85
+        sc = replace(sc, fault=(replace(sc.fault[0], eta=0.85),))
         tr, s, _ = simulate_scenario(sc, "hybrid")
         e = tr["agent1.state"][:, 6:9] - tr["agent1.attitude_ref"]
         late[offset_free] = float(np.abs(e[tr.t > 17.0]).max())

@@ -39,7 +39,7 @@ def test_a_run_folder_reproduces_its_run_bit_for_bit(tmp_path, capsys):
         + f" {first}"
     assert set(prov) == {"hycosim", "command", "date", "python", "platform"}
     sc = load_scenario(first / "scenario.toml")
-    assert (sc["seed"], sc["duration"], sc["controller"]["eps"], sc["formation"]["k2"]) == \
+    assert (sc.seed, sc.duration, sc.controller.eps, sc.formation.k2) == \
         (3, 1.0, 0.001, 2.5)
     assert main(["run", str(first / "scenario.toml"), "--no-figures", "--out", str(again)]) == 0
     _same_trace(first, again)
@@ -87,8 +87,8 @@ def test_a_scenario_in_another_folder_runs_from_any_working_folder(tmp_path, mon
         s = json.loads((out / "summary.json").read_text())
         assert s["plant"] == "fmu:plant.fmu" and s["agents"] == 4
         sc = load_scenario(out / "scenario.toml")
-        assert sc["plant"]["fmu"] == str(home / "plant.fmu")
-        assert sc["formation"]["topology"] == str(home / "graphs" / "ring4.csv")
+        assert sc.plant.fmu == str(home / "plant.fmu")
+        assert sc.formation.topology == str(home / "graphs" / "ring4.csv")
         outs.append(out)
     _same_trace(*outs)
 
@@ -98,18 +98,18 @@ def test_override_paths_are_relative_to_the_working_folder(tmp_path, monkeypatch
     monkeypatch.chdir(tmp_path)
     sc = load_scenario("paper-nominal", {"formation.topology": "ring5.csv",
                                          "formation.offsets": [[0.0, 0.0, 0.0]] * 5})
-    assert sc["formation"]["topology"] == str(tmp_path / "ring5.csv")
-    assert sc["formation"]["agents"] == 5
+    assert sc.formation.topology == str(tmp_path / "ring5.csv")
+    assert sc.formation.agents == 5
 
 
 def test_a_topology_file_fixes_the_number_of_agents(tmp_path):
     _csv(tmp_path / "ring6.csv", 6)
     base = 'topology = "ring6.csv"\n'
     (tmp_path / "ok.toml").write_text(f"[formation]\n{base}offsets = {_offsets(6)}\n")
-    assert load_scenario(tmp_path / "ok.toml")["formation"]["agents"] == 6
+    assert load_scenario(tmp_path / "ok.toml").formation.agents == 6
     (tmp_path / "both.toml").write_text(f"[formation]\n{base}agents = 6\n"
                                         f"offsets = {_offsets(6)}\n")
-    assert load_scenario(tmp_path / "both.toml")["formation"]["agents"] == 6
+    assert load_scenario(tmp_path / "both.toml").formation.agents == 6
     (tmp_path / "bad.toml").write_text(f"[formation]\n{base}agents = 4\n"
                                        f"offsets = {_offsets(4)}\n")
     with pytest.raises(ParameterError, match=r"scenario key `formation.agents` = 4 disagrees "
@@ -143,7 +143,7 @@ def test_set_on_the_command_line_names_a_wrong_key(tmp_path, capsys):
                "--duration", "0.1", "--no-figures", "--out", str(tmp_path / "f")])
     assert rc == 0
     sc = load_scenario(tmp_path / "f" / "scenario.toml")
-    assert [(f["eta"], f["t_start"]) for f in sc["fault"]] == [(0.8, 1.5)]
+    assert [(f.eta, f.t_start) for f in sc.fault] == [(0.8, 1.5)]
     capsys.readouterr()
     for item, msg in (("controller.epz=1", "unknown scenario key `controller.epz` (did you mean "
                                            "'eps'?)"),

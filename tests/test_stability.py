@@ -264,8 +264,8 @@ def test_switched_matrices_are_the_controllers_laws():
     from studies.scenario import load_scenario
 
     sc = load_scenario("paper-noise")
-    p = sc["plant"]
-    params = QuadrotorParams(**{k: p[k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
+    p = sc.plant
+    params = QuadrotorParams(**{k: getattr(p, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
                                                   "t_max", "g")})
     mpc, tube, _, _ = controllers(sc, params)
     modes = switched_mpc_tube(mpc, tube)

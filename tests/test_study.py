@@ -26,7 +26,7 @@ def test_nominal_hybrid_never_switches():
 def test_noise_switches_to_tube_after_the_noise_and_lowers_the_error(noise_runs):
     sc, hyb, mpc = noise_runs
     to_tube = [x["t"] for x in hyb["switches"] if x["to"] == "TUBE"]
-    assert to_tube and min(to_tube) >= sc["disturbance"]["noise_start"]
+    assert to_tube and min(to_tube) >= sc.disturbance.noise_start
     assert np.mean(hyb["metrics"]["rms_attitude_error_rad"]) < \
         np.mean(mpc["metrics"]["rms_attitude_error_rad"])
 
@@ -54,7 +54,7 @@ def test_recorded_states_obey_the_plant_equations():
 
     sc = load_scenario("paper-fault", {"duration": 12.0})
     tr = simulate_scenario(sc, "hybrid")[0]
-    P, h = QuadrotorParams(), sc["dt"]
+    P, h = QuadrotorParams(), sc.dt
     worst = 0.0
     for i in range(4):
         x = tr[f"agent{i}.state"]
@@ -93,7 +93,7 @@ def test_attitude_controllers_and_agent_blocks_roll_back_bit_identically(control
     d, _ = build(sc, controller=controller)
     stateful = [b for b in d.blocks.values() if not b.stateless]
     assert all(b.supports_rollback for b in stateful)
-    Master(d, sc["dt"], record=[]).run(6.0)  # brings every block to t = 6 s (noise is on)
+    Master(d, sc.dt, record=[]).run(6.0)  # brings every block to t = 6 s (noise is on)
     snap = [(b, b.get_state()) for b in stateful]
 
     order = [d.blocks[n] for n in d.build()]
@@ -143,7 +143,7 @@ def test_effort_and_after_onset_metrics():
     m = s["metrics"]
     tau = tr["agent2.torque_cmd"]
     assert np.isclose(m["rms_torque_Nm"][2], np.sqrt(np.mean(np.sum(tau ** 2, axis=1))))
-    rate = np.diff(tau, axis=0) / sc["dt"]
+    rate = np.diff(tau, axis=0) / sc.dt
     assert np.isclose(m["rms_torque_rate_Nm_per_s"][2], np.sqrt(np.mean(np.sum(rate ** 2, 1))))
     k = tr.t >= 5.0 - 1e-9
     e = tr["agent2.state"][k, 6:9] - tr["agent2.attitude_ref"][k]
@@ -170,9 +170,9 @@ def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
     d, _ = build(sc, controller="pid-attitude")
     pid = d.blocks["ctrl"].pid
     assert np.allclose(pid.kp, -np.diag(K[:, :3])) and np.allclose(pid.kd, -np.diag(K[:, 3:]))
-    A, B = attitude_error_model(P.inertia, sc["dt"])
+    A, B = attitude_error_model(P.inertia, sc.dt)
     z = np.linalg.eigvals(A + B @ K)
-    slow_discrete = np.max(np.log(np.abs(z)) / sc["dt"])
+    slow_discrete = np.max(np.log(np.abs(z)) / sc.dt)
     I = np.array(P.inertia)
     slow_pid = max(np.max(np.roots([I[a], pid.kd[a], pid.kp[a]]).real) for a in range(3))
     assert abs(slow_pid / slow_discrete - 1) < 0.02, (slow_pid, slow_discrete)
@@ -201,7 +201,7 @@ def test_dwell_on_the_tube_to_mpc_edge_only():
     from studies.builder import build
 
     sc = load_scenario("paper-noise", {"duration": 12.0, "controller.dwell_edges": "to-mpc"})
-    dwell = sc["controller"]["dwell"]
+    dwell = sc.controller.dwell
     edges = {(e.source, e.target): e.dwell for e in build(sc)[0].blocks["ctrl"]._edges}
     assert edges == {("MPC", "TUBE"): 0.0, ("TUBE", "MPC"): dwell}
     both = build(load_scenario("paper-noise"))[0].blocks["ctrl"]._edges

@@ -3,6 +3,8 @@ the burst noise, the fallback causes and the scenario keys that select them."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -115,7 +117,7 @@ def test_scenario_keys_of_the_laws_and_the_bursts():
     from studies.scenario import load_scenario
 
     sc = load_scenario("paper-bursts")
-    assert sc["disturbance"]["burst_period"] == 5.0
+    assert sc.disturbance.burst_period == 5.0
     with pytest.raises(ParameterError, match=r"`controller.switch_level` is the tube's time "
                                              r"share .* must be in \(0, 1\]; got 2.0"):
         load_scenario("paper-noise", {"controller.switching": "random",
@@ -132,9 +134,9 @@ def test_burst_noise_is_on_only_in_its_bursts_and_equal_to_the_plain_noise_there
     from studies.builder import _noise
     from studies.scenario import load_scenario
 
-    d = load_scenario("paper-bursts")["disturbance"]
+    d = load_scenario("paper-bursts").disturbance
     burst = _noise("n", d, seed=3)
-    plain = _noise("p", {**d, "burst_period": 0.0}, seed=3)
+    plain = _noise("p", replace(d, burst_period=0.0), seed=3)
     for k in range(1200):
         t = 0.01 * k
         burst.output(t)

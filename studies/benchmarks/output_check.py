@@ -50,8 +50,8 @@ def main(argv: list[str] | None = None) -> dict:
     res = {"engine_chain_10_blocks": {"steps": args.steps,
                                       **_best(lambda: (chain(10), 1e-3, []),
                                               args.steps * 1e-3, args.repeat)},
-           "formation_4_agents": {"steps": round(args.duration / sc["dt"]),
-                                  **_best(lambda: (formation(sc)[0], sc["dt"], None),
+           "formation_4_agents": {"steps": round(args.duration / sc.dt),
+                                  **_best(lambda: (formation(sc)[0], sc.dt, None),
                                           args.duration, args.repeat)}}
     print(json.dumps(res, indent=2))
     return res

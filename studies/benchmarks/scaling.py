@@ -65,11 +65,11 @@ def measure(sc: dict, layout: str, kernel: str = "auto") -> dict:
     t0 = time.perf_counter()
     d, info = build(sc, controller="hybrid", layout=layout)
     del os.environ["HYCOSIM_KERNEL"]
-    master = Master(d, sc["dt"], record=info["record"], progress=False)
+    master = Master(d, sc.dt, record=info["record"], progress=False)
     t1 = time.perf_counter()
-    master.run(sc["duration"])
+    master.run(sc.duration)
     t2 = time.perf_counter()
-    n, k = sc["formation"]["agents"], int(round(sc["duration"] / sc["dt"]))
+    n, k = sc.formation.agents, int(round(sc.duration / sc.dt))
     return {"build_s": round(t1 - t0, 4), "run_s": round(t2 - t1, 4),
             "us_per_agent_step": round(1e6 * (t2 - t1) / (n * k), 3)}
 
@@ -99,11 +99,13 @@ def cli_run(n: int, duration: float) -> dict:
     """``hycosim run`` of the N-agent ring scenario: wall time and peak memory."""
     import tempfile
 
+    from studies.scenario import plain
+
     sc = scenario(n, duration)
-    f = sc["formation"]
+    f = sc.formation
     toml = (f'name = "ring{n}"\nduration = {duration}\n[formation]\nagents = {n}\n'
-            f'topology = "ring"\nleaders = {f["leaders"]}\noffsets = {f["offsets"]}\n'
-            f'[disturbance]\nnoise_sigma = {sc["disturbance"]["noise_sigma"]}\n')
+            f'topology = "ring"\nleaders = {plain(f.leaders)}\noffsets = {plain(f.offsets)}\n'
+            f'[disturbance]\nnoise_sigma = {plain(sc.disturbance.noise_sigma)}\n')
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"ring{n}.toml"
         path.write_text(toml)
@@ -131,7 +133,7 @@ def paper_noise(repeat: int) -> dict:
     sc = load_scenario("paper-noise")
     measure(load_scenario("paper-noise", {"duration": 0.05}), "fleet")
     m = median_of(repeat, sc, "fleet")
-    m["real_time_factor"] = round(sc["duration"] / m["run_s"], 1)
+    m["real_time_factor"] = round(sc.duration / m["run_s"], 1)
     return m
 
 

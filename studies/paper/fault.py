@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -46,13 +47,12 @@ def fault_scenario(eta: float, rotor: int = 0, overrides: dict | None = None, *,
 
     over = dict(overrides or {})
     if noise:
-        over.update({"disturbance.noise_sigma": load_scenario("paper-noise")["disturbance"][
-            "noise_sigma"], "disturbance.noise_start": 0.0})
+        over.update({"disturbance.noise_sigma": load_scenario("paper-noise").disturbance
+                     .noise_sigma, "disturbance.noise_start": 0.0})
     sc = load_scenario(base, over)
-    ft = sc["fault"][0]
-    sc["fault"] = [{**ft, "eta": float(eta), "rotor": int(rotor)}]
-    sc["duration"] = round((ft["t_start"] + after) / sc["dt"]) * sc["dt"]
-    return sc
+    ft = sc.fault[0]
+    return replace(sc, fault=(replace(ft, eta=float(eta), rotor=int(rotor)),),
+                   duration=round((ft.t_start + after) / sc.dt) * sc.dt)
 
 
 def survival(sc: dict, controller: str, seeds) -> dict:
@@ -72,7 +72,7 @@ def survival(sc: dict, controller: str, seeds) -> dict:
             losses.append({"seed": seed, "agent": v[0]["agent"], "t": v[0]["t"],
                            "reason": v[0]["reason"]})
     n = len(list(seeds))
-    return {"eta": float(sc["fault"][0]["eta"]), "p_survive": (n - len(losses)) / n,
+    return {"eta": float(sc.fault[0].eta), "p_survive": (n - len(losses)) / n,
             "losses": losses}
 
 
@@ -126,8 +126,8 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
     if quick:
         configs = configs[1:4]
     sc = fault_scenario(0.8, 0, {"controller.offset_free": True})
-    params = QuadrotorParams(**{k: sc["plant"][k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
-                                                           "t_max", "g")})
+    params = QuadrotorParams(**{k: getattr(sc.plant, k) for k in ("m", "Ixx", "Iyy", "Izz", "l",
+                                                                   "C", "t_max", "g")})
     _, tube, tau, _ = controllers(sc, params)
     limits = fault_limits(params, tau, tube.kz)
     # Every rotor of the x500's plus layout has the same yaw lever C (|M[3, k]| = C), so
@@ -135,7 +135,7 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
     rotors = ([0] if quick else [0, 1]) if rotors is None else list(rotors)
     t0 = time.perf_counter()
     res = {"seeds": len(seeds), "after_fault_s": after, "tol": tol, "quick": quick,
-           "noise_sigma": sc["disturbance"]["noise_sigma"], "agent": sc["fault"][0]["agent"],
+           "noise_sigma": sc.disturbance.noise_sigma, "agent": sc.fault[0].agent,
            "limits": limits, "envelopes": []}
     for rotor in rotors:
         for label, ctrl, over, bracket in configs:

@@ -98,7 +98,7 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     f["fig5"] = _save(fig, folder / "fig05_formation_nominal.png")
     no = runs["noise"]
     sc2, tr2, s2 = no["sc"], no["trace"], no["summary"]
-    t_noise = sc2["disturbance"]["noise_start"]
+    t_noise = sc2.disturbance.noise_start
     fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 1.3))
     attitude_error_plot(axs[0], tr2, 0, s2)
     axs[0].axvline(t_noise, color="r", lw=1, label="noise starts")
@@ -114,7 +114,7 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     e = _att_err(tr2, 0)
     # the error's rate from the measured roll rate less the reference's (backward difference)
     ref = tr2["agent0.attitude_ref"][:, 0]
-    de = tr2["agent0.state"][:, 9] - np.concatenate([[0.0], np.diff(ref) / sc2["dt"]])
+    de = tr2["agent0.state"][:, 9] - np.concatenate([[0.0], np.diff(ref) / sc2.dt])
     mode = tr2["agent0.mode"]
     late = tr2.t >= t_noise
     for m, lab, col in ((0, "MPC", "C0"), (1, "TUBE", "C3")):
@@ -127,18 +127,18 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
                  fontsize=9)
     f["fig8"] = _save(fig, folder / "fig08_phase_portrait.png")
     tr3 = runs["noise_mpc"]["trace"]
-    c = sc2["controller"]
+    c = sc2.controller
     fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 0.8))
     ax = axs[0]
     ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6, label="MPC only")
     ax.semilogy(tr2.t, np.abs(_att_err(tr2, 1)).max(axis=1), lw=0.6, label="hybrid")
-    ax.axhspan(c["eps"] - c["hysteresis"], c["eps"] + c["hysteresis"], color="k", alpha=0.15,
+    ax.axhspan(c.eps - c.hysteresis, c.eps + c.hysteresis, color="k", alpha=0.15,
                label="eps +- hysteresis (MPC->TUBE above, TUBE->MPC below)")
-    ax.axhline(c["eps"], color="k", ls="--", lw=0.8, label="eps")
+    ax.axhline(c.eps, color="k", ls="--", lw=0.8, label="eps")
     for x_ in s2["switches"]:
         if x_["agent"] == 1:
-            ax.plot(x_["t"], c["eps"] + (c["hysteresis"] if x_["to"] == "TUBE" else
-                                         -c["hysteresis"]),
+            ax.plot(x_["t"], c.eps + (c.hysteresis if x_["to"] == "TUBE" else
+                                         -c.hysteresis),
                     "^" if x_["to"] == "TUBE" else "v", ms=4,
                     color="C3" if x_["to"] == "TUBE" else "C0")
     ax.set_ylim(1e-5, None), ax.set_ylabel("||e_Theta||_inf [rad] (guard input)")
@@ -152,7 +152,7 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
         trx = runs[k]["trace"]
         err = np.linalg.norm(trx["agent0.state"][:, :3] - trx["reference"][:, :3], axis=1)
         ax.plot(trx.t, err, lw=0.8, label=runs[k]["label"])
-    ax.axvline(sc2["disturbance"]["constant_start"], color="r", lw=1, label="disturbance starts")
+    ax.axvline(sc2.disturbance.constant_start, color="r", lw=1, label="disturbance starts")
     ax.set_xlabel("t [s]"), ax.set_ylabel("leader position error [m]"), ax.grid(alpha=0.3)
     ax.legend(fontsize=8), ax.set_title("Fig. 11: hybrid against PID under disturbance (seed 1)")
     f["fig11"] = _save(fig, folder / "fig11_hybrid_vs_pid.png")
@@ -247,7 +247,7 @@ def _maneuver_figure(P, folder: Path, run: dict) -> Path:
         ax.axhline(db[k], color="r", ls="--", lw=1, label="rate bound")
         ax.axhline(-db[k], color="r", ls="--", lw=1)
         ax.set_ylabel(f"d tau{k + 1} [N m]"), ax.grid(alpha=0.3), ax.legend(fontsize=7)
-    _mode_strip(axs[4], tr, [agent], sc["disturbance"]["sine_start"])
+    _mode_strip(axs[4], tr, [agent], sc.disturbance.sine_start)
     axs[0].set_title(f"Fig. 14: paper-maneuver, hybrid, agent {agent}: commanded torque and "
                      f"its rate against the bounds (seed 1)", fontsize=9)
     return _save(fig, folder / "fig14_maneuver_bounds.png")

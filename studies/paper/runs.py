@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,20 +32,20 @@ COLUMNS = (
 
 def _deterministic(sc: dict) -> bool:
     """No random input: every seed gives the same run (reported once, n = 1)."""
-    return not any(sc["disturbance"]["noise_sigma"])
+    return not any(sc.disturbance.noise_sigma)
 
 
 def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict) -> dict:
     """A table row from a run's flattened summary (:func:`studies.sweep.flatten_summary`,
     plus its ``status``)."""
-    n, dur = sc["formation"]["agents"], sc["duration"]
+    n, dur = sc.formation.agents, sc.duration
 
     def mean(name):
         vals = [flat.get(f"{name}[{i}]") for i in range(n)]
         return math.nan if any(v is None for v in vals) else float(np.mean(vals))
 
-    steps = max(round(dur / sc["dt"]), 1) * n
-    return {"run": key, "regime": regime, "scenario": sc["name"], "arch": arch.key,
+    steps = max(round(dur / sc.dt), 1) * n
+    return {"run": key, "regime": regime, "scenario": sc.name, "arch": arch.key,
             "controller": arch.label, "tuning": plan.tuning_label(overrides),
             "overrides": json.dumps(overrides, sort_keys=True), "seed": seed,
             "n_seeds": n_seeds, "deterministic": _deterministic(sc), "source": source,
@@ -86,12 +87,12 @@ def _w_outside(sc: dict, tr, n: int) -> tuple[float, np.ndarray]:
     from components.quadrotor.plant import QuadrotorParams
     from studies.run import disturbance_onset
 
-    p = sc["plant"]
-    params = QuadrotorParams(**{k: p[k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max",
-                                                  "g")})
-    dt = sc["dt"]
+    p = sc.plant
+    params = QuadrotorParams(**{k: getattr(p, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
+                                                          "t_max", "g")})
+    dt = sc.dt
     A, B = attitude_error_model(params.inertia, dt)
-    nb = np.array(sc["disturbance"]["tube_noise_bound"], dtype=float)
+    nb = np.array(sc.disturbance.tube_noise_bound, dtype=float)
     w_bar = np.concatenate([0.5 * dt ** 2 * nb, dt * nb])
     late = tr.t[:-1] >= disturbance_onset(sc) - 1e-9
     out = []
@@ -130,25 +131,25 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
     batch, info = simulate_seeds(sc, seeds, a.kind)
     if batch[0][1]["status"] == "failed":
         raise SimulationError(f"the study's {key} run failed: {batch[0][1]['error']['message']}")
-    n0 = sc["formation"]["agents"]
+    n0 = sc.formation.agents
     events = _events(info, n0)
     regime = next((r for r, (s, _) in plan.REGIMES.items() if s == scen), "")
     lost = [lost_of(s) for _, s in batch]
     # a fallback after the agent lost control says nothing about the optimiser
     events = [(c, t, i, blk, "after loss of control" if cause in _FALLBACKS and i in lost[c]
                and t > lost[c][i] else cause) for c, t, i, blk, cause in events]
-    win = round(1.0 / sc["dt"])
+    win = round(1.0 / sc.dt)
     rows = []
     for r, ((tr, s), seed) in enumerate(zip(batch, seeds)):
         flat = {**flatten_summary(s), "status": s["status"]}
-        row = _row(key, regime, {**sc, "seed": seed}, a, overrides, seed, len(seeds),
+        row = _row(key, regime, replace(sc, seed=seed), a, overrides, seed, len(seeds),
                    "detail", flat)
         mine = [e for e in events if e[0] == r]
         fb = [e for e in mine if e[4] in (*_FALLBACKS, "after loss of control")]
         share, bad = _w_outside(sc, tr, n0)
         # a projection with the realised w inside W over the preceding second: the tube's
         # guarantee failed (x - z had no disturbance outside W to leave Z by)
-        k = [round(e[1] / sc["dt"]) for e in mine]
+        k = [round(e[1] / sc.dt) for e in mine]
         inside = sum(e[4] == "projection" and not bad[e[2], max(0, j - win):j].any()
                      for e, j in zip(mine, k))
         sv = s["solver"]
@@ -165,7 +166,7 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
         rows.append(row)
     tr, s = batch[0]
     save_run(out / "runs" / key, tr, s, info, figures=False)
-    ev = [{"run": key, "scenario": sc["name"], "seed": seeds[c], "t": t, "agent": i,
+    ev = [{"run": key, "scenario": sc.name, "seed": seeds[c], "t": t, "agent": i,
            "block": blk, "cause": cause} for c, t, i, blk, cause in events]
     per_seed = {k: np.array([row[k] for row in rows], dtype=float)
                 for k in ("att", "pos", "pos_all", "att_all", "dtau", "tau", "cv", "formation",

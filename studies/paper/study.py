@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -200,19 +201,19 @@ def fault_envelope(etas=FAULT_ETAS, controllers=ENVELOPE, duration: float | None
     from studies.scenario import load_scenario
 
     base = load_scenario(scenario, {} if duration is None else {"duration": duration})
-    ft = base["fault"][0]
-    params = QuadrotorParams(**{k: base["plant"][k] for k in ("m", "Ixx", "Iyy", "Izz", "l",
+    ft = base.fault[0]
+    params = QuadrotorParams(**{k: getattr(base.plant, k) for k in ("m", "Ixx", "Iyy", "Izz", "l",
                                                                "C", "t_max", "g")})
-    limit = fault_trim_limit(params, torque_bounds(params))[ft["rotor"]]
-    out = {"scenario": scenario, "agent": ft["agent"], "rotor": ft["rotor"],
-           "t_start": ft["t_start"], "duration_s": base["duration"],
+    limit = fault_trim_limit(params, torque_bounds(params))[ft.rotor]
+    out = {"scenario": scenario, "agent": ft.agent, "rotor": ft.rotor,
+           "t_start": ft.t_start, "duration_s": base.duration,
            "eta_limit": limit["eta_min"], "binding": limit["binding"], "controllers": []}
     for ctl, extra, label in controllers:
         tried, survived = [], None
         # a run that ends before the fault starts tests nothing: no runs
-        for eta in etas if base["duration"] > ft["t_start"] else ():
+        for eta in etas if base.duration > ft.t_start else ():
             sc = load_scenario(scenario, {**({} if duration is None else {"duration": duration}),
-                                          **extra, "fault": [{**ft, "eta": eta}]})
+                                          **extra, "fault": [{**asdict(ft), "eta": eta}]})
             s = simulate_scenario(sc, ctl)[1]
             lost = [c for c in s["control"] if not c["kept"]]
             tried.append({"eta": eta, "status": s["status"],
@@ -232,16 +233,16 @@ def _nmpc_run(sc: dict, steps: int = 150) -> dict:
     from components.quadrotor.nmpc import GaussNewtonMPC
     from components.quadrotor.plant import QuadrotorParams, torque_bounds
 
-    c, dt = sc["controller"], sc["dt"]
+    c, dt = sc.controller, sc.dt
     params = QuadrotorParams()
     tau = torque_bounds(params)
-    du = np.array(c["du_max"])
-    Q = np.diag([c["q_angle"]] * 3 + [c["q_rate"]] * 3)
-    gn = GaussNewtonMPC(params.inertia, dt, c["Np"], c["Nc"], Q, c["r_rate"] * np.eye(3),
+    du = np.array(c.du_max)
+    Q = np.diag([c.q_angle] * 3 + [c.q_rate] * 3)
+    gn = GaussNewtonMPC(params.inertia, dt, c.Np, c.Nc, Q, c.r_rate * np.eye(3),
                         -tau, tau, -du, du)
     x = np.array([np.radians(20), -np.radians(20), np.radians(20), 0.0, 0.0, 0.3])
     # The first (cold) solve with the paper's fixed step alpha = 0.2, for comparison.
-    fixed = GaussNewtonMPC(params.inertia, dt, c["Np"], c["Nc"], Q, c["r_rate"] * np.eye(3),
+    fixed = GaussNewtonMPC(params.inertia, dt, c.Np, c.Nc, Q, c.r_rate * np.eye(3),
                            -tau, tau, -du, du, alpha=0.2, max_iter=40)
     fixed.solve(x, np.zeros(3))
     u = np.zeros(3)
@@ -262,12 +263,12 @@ def _nmpc_run(sc: dict, steps: int = 150) -> dict:
 def _fault_note(runs: dict, env: dict) -> str:
     """What paper-fault's hybrid run did, and why (from the run and the trim limit)."""
     sc, s = runs["fault"]["sc"], runs["fault"]["summary"]
-    ft = sc["fault"][0]
+    ft = sc.fault[0]
     lost = "; ".join(f"agent {c['agent']} lost control at t = {c['lost_at_s']:.4g} s "
                      f"({c['reason']})" for c in s["control"] if not c["kept"])
     return (f"paper-fault keeps its honest outcome ({s['status']}): from t = "
-            f"{ft['t_start']:g} s rotor {ft['rotor']} of agent {ft['agent']} gives "
-            f"{ft['eta']:.0%} of its thrust, below the analytic trim limit eta = "
+            f"{ft.t_start:g} s rotor {ft.rotor} of agent {ft.agent} gives "
+            f"{ft.eta:.0%} of its thrust, below the analytic trim limit eta = "
             f"{env['eta_limit']:.3f} (set by the {env['binding']} bound, Fig. 13): holding "
             f"roll, pitch and yaw needs more yaw torque than the bound, so no controller "
             f"within the bounds can; {lost or 'no agent lost control'}.")
