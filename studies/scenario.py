@@ -112,10 +112,13 @@ def _key(default, *checks: Check, doc: str, unit: str = "", runs: bool = True):
     return field(default=default, metadata=meta)
 
 
-def _section(cls, doc: str, runs: bool | str = True):
-    """A ``[section]`` of the scenario: ``runs="changed"`` counts in a run key only when
-    it differs from its defaults (a section added after run keys existed)."""
-    return field(default_factory=cls, metadata={"section": cls, "doc": doc, "runs": runs})
+def _section(cls, doc: str, optional: bool = False):
+    """A ``[section]`` of the scenario. ``optional``: a section added after run folders
+    and run keys existed, which the dump and a sweep's run key hold only when it differs
+    from its defaults (so a run folder that leaves it alone still loads in an older
+    hycosim, and the run keys of sweeps that leave it alone stay as they were)."""
+    return field(default_factory=cls,
+                 metadata={"section": cls, "doc": doc, "optional": optional})
 
 
 # -- the schema -----------------------------------------------------------------------------
@@ -306,7 +309,7 @@ class Scenario:
     disturbance: Disturbance = _section(Disturbance, "what pushes the agents")
     fault: tuple[Fault, ...] = field(default=(), metadata={"doc": "rotor faults "
                                                                   "([[fault]] tables)"})
-    output: Output = _section(Output, "the trace's recording", runs="changed")
+    output: Output = _section(Output, "the trace's recording", optional=True)
     #: The file the scenario was loaded from (not a key).
     source: str = field(default="", metadata={"internal": True})
 
@@ -503,17 +506,21 @@ def scenario_files(sc: Scenario) -> list[str]:
 
 def run_identity(sc: Scenario) -> dict[str, Any]:
     """What of ``sc`` changes a run, as plain data: every key but those the schema marks
-    ``runs=False`` (name, seed), and a section marked ``runs="changed"`` only when it
-    differs from its defaults (so the run keys of scenarios that leave it alone stay as
-    they were before it existed)."""
-    out = {}
-    for f in _keys(Scenario):
-        runs = f.metadata.get("runs", True)
-        v = getattr(sc, f.name)
-        if runs is False or (runs == "changed" and v == f.metadata["section"]()):
-            continue
-        out[f.name] = plain(v)
-    return out
+    ``runs=False`` (name, seed), an optional section (:func:`_section`) only when it
+    differs from its defaults."""
+    return {k: v for k, v in _plain_keys(sc).items()
+            if _field(k).metadata.get("runs", True)}
+
+
+def _field(name: str) -> dataclasses.Field:
+    return Scenario.__dataclass_fields__[name]
+
+
+def _plain_keys(sc: Scenario) -> dict[str, Any]:
+    """``plain(sc)`` without the optional sections left at their defaults."""
+    return {f.name: plain(getattr(sc, f.name)) for f in _keys(Scenario)
+            if not (f.metadata.get("optional")
+                    and getattr(sc, f.name) == f.metadata["section"]())}
 
 
 def _agents_from_topology(sc: dict, given: dict[str, int]) -> None:
@@ -620,7 +627,7 @@ def dump_scenario(sc: Scenario) -> str:
     scenario (paths are absolute in a loaded scenario, so it loads from anywhere)."""
     import tomli_w
 
-    return tomli_w.dumps(plain(sc))
+    return tomli_w.dumps(_plain_keys(sc))
 
 
 def _merge(dst: dict, src: dict, where: str) -> None:

@@ -85,6 +85,8 @@ def test_the_output_section_dumps_loads_and_counts_in_a_run_key_only_when_set(tm
     assert dataclasses.replace(back, source="") == dataclasses.replace(sc, source="")
     default = load_scenario("paper-noise")
     assert "output" not in run_identity(default)  # the run keys from before [output] hold
+    assert "[output]" not in dump_scenario(default)  # older versions read the run folder
+    assert "[output]" in dump_scenario(sc)
     assert run_identity(sc)["output"] == {"record_every": 3, "dtype": "float32"}
     ident = run_identity(default)
     assert not {"name", "seed", "source"} & set(ident)
