@@ -24,6 +24,9 @@ both layouts, runs 5 s and prints the wiring and the final positions.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Any
+
 import numpy as np
 
 from automaton import Block, Constant, Diagram, Sum
@@ -45,7 +48,39 @@ from components.quadrotor.pid import AttitudePID, PositionPID
 from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
 from components.quadrotor.position import PositionLayer
 
-__all__ = ["build", "controllers", "LAYOUTS", "matched_pid", "solver_counts"]
+__all__ = ["build", "controllers", "LAYOUTS", "matched_pid", "RunInfo", "solver_counts"]
+
+
+@dataclass(frozen=True, eq=False)
+class RunInfo:
+    """What :func:`build` knows of a run beside its diagram, read by the run's summary,
+    metrics, control report and figures (``studies.run``). Every field has a default so
+    a test can give only what the function it calls reads."""
+
+    #: The graph the law uses (of all replicas), the slots (N, 3) and the number of agents
+    #: of one copy: ``base`` is ``(topology, offsets, n)`` of a single formation.
+    topology: Any = None
+    params: QuadrotorParams | None = None
+    #: The consensus law block (None for the cascaded PID, which has none).
+    law: Any = None
+    offsets: Any = None
+    #: The attitude controller's kind.
+    controller: str = ""
+    torque_bounds: Any = None
+    dtorque_bounds: Any = None
+    #: The attitude controller blocks (one for the fleet layout, one per agent else).
+    controllers: list = field(default_factory=list)
+    reference: Any = None
+    layout: str = "fleet"
+    #: alias -> 'block.port' of the signals a run records.
+    record: dict = field(default_factory=dict)
+    tube: Any = None
+    seeds: list = field(default_factory=list)
+    base: tuple = ()
+    #: ``formation.slot_error_limit`` (m).
+    slot_error_limit: float = 5.0
+    #: The rows of one replica in a batch of seeds (all rows for a single run).
+    rows: slice = field(default_factory=lambda: slice(None))
 
 LAYOUTS = ("fleet", "agents")
 _DESIGNS: dict[tuple, tuple] = {}
@@ -190,9 +225,9 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
     Returns
     -------
     diagram, info
-        ``info`` holds the topology, bounds, offsets, the attitude controller
-        blocks, the consensus law, the layout and ``record``: alias -> 'block.port'
-        of the signals a run records (per agent, or for the fleet as (N, k)).
+        ``info`` (:class:`RunInfo`) holds the topology, bounds, offsets, the attitude
+        controller blocks, the consensus law, the layout and ``record``: alias ->
+        'block.port' of the signals a run records (per agent, or for the fleet as (N, k)).
     """
     if layout not in LAYOUTS:
         from automaton.exceptions import ParameterError, did_you_mean
@@ -272,11 +307,11 @@ def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
             if f"feta{i}" in d.blocks:
                 record[f"agent{i}.eta_hat"] = f"feta{i}.eta"
     _, tube, tau, du = controllers(sc, params)
-    info = {"topology": topo, "params": params, "law": d.blocks.get("law"), "offsets": offsets,
-            "controller": kind, "torque_bounds": tau, "dtorque_bounds": du,
-            "controllers": ctrl_blocks, "reference": refblk, "layout": layout,
-            "record": record, "tube": tube if kind in ("hybrid", "tube") else None,
-            "seeds": seeds, "base": base, "slot_error_limit": f.slot_error_limit}
+    info = RunInfo(topology=topo, params=params, law=d.blocks.get("law"), offsets=offsets,
+                   controller=kind, torque_bounds=tau, dtorque_bounds=du,
+                   controllers=ctrl_blocks, reference=refblk, layout=layout,
+                   record=record, tube=tube if kind in ("hybrid", "tube") else None,
+                   seeds=seeds, base=base, slot_error_limit=f.slot_error_limit)
     return d, info
 
 
@@ -424,7 +459,7 @@ if __name__ == "__main__":  # pragma: no cover - a demonstration
         print(f"{lay}: {len(diagram.blocks)} blocks, {len(diagram.connections)} connections")
         for c in diagram.connections[:8]:
             print("  ", c)
-        tr = Master(diagram, sc.dt, record=info["record"]).run(5.0)
+        tr = Master(diagram, sc.dt, record=info.record).run(5.0)
         pos = tr["state"][-1, :, :3] if lay == "fleet" else \
             np.array([tr[f"agent{i}.state"][-1, :3] for i in range(4)])
         print("  positions at t = 5 s:", np.round(pos, 3).tolist())

@@ -478,7 +478,7 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
 
     diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
-    master = Master(diagram, sc.dt, record=info["record"], progress=progress,
+    master = Master(diagram, sc.dt, record=info.record, progress=progress,
                     record_every=record_every, record_dtype=record_dtype)
     if on_master is not None:
         on_master(master)
@@ -489,17 +489,17 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
     except SimulationError as exc:
         trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
-    topo, offsets, n = info["base"]
-    seeds = info["seeds"]
+    topo, offsets, n = info.base
+    seeds = info.seeds
     out = []
     for r, seed in enumerate(seeds):
         rows = slice(r * n, (r + 1) * n)
         tr = _agent_trace(trace, layout, n, rows, len(seeds) > 1)
         label_signals(tr, n)
         sc_r = sc if len(seeds) == 1 else replace(sc, seed=seed)
-        info_r = info if len(seeds) == 1 else {**info, "topology": topo, "offsets": offsets,
-                                               "rows": rows,
-                                               "law": info["law"] and _static_log(topo, trace)}
+        info_r = info if len(seeds) == 1 else replace(info, topology=topo, offsets=offsets,
+                                                      rows=rows,
+                                                      law=info.law and _static_log(topo, trace))
         summary = summarize(sc_r, tr, info_r, wall / len(seeds))
         summary["end"] = trace.meta.get("end")
         if error is not None:
@@ -628,7 +628,7 @@ def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
 
 def _tube_report(info) -> dict | None:
     """The mRPI set and the tightening of the tube (all agents share the design)."""
-    tube = info.get("tube")
+    tube = info.tube
     if tube is None:
         return None
     Z = tube.Z
@@ -651,10 +651,10 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
         loss = loss_summary(control)
         metrics = _metrics(sc, trace, info) if len(trace.t) >= 2 else None
     switches = []
-    names = {c.name: i for i, c in enumerate(info["controllers"])}
+    names = {c.name: i for i, c in enumerate(info.controllers)}
     for j in trace.jumps:
         if j.block in names:
-            agent = j.instance if info["layout"] == "fleet" else names[j.block]
+            agent = j.instance if info.layout == "fleet" else names[j.block]
             switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
                              "to": j.target})
     every = int(trace.meta.get("record_every", 1))
@@ -662,10 +662,10 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     tube_time = _floats(np.sum((trace["mode"][:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
                         if every > 1 else np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
     from .builder import solver_counts
-    tb, db = info["torque_bounds"], info["dtorque_bounds"]
+    tb, db = info.torque_bounds, info.dtorque_bounds
     plant = sc.plant.kind if sc.plant.kind == "python" else \
         f"fmu:{Path(sc.plant.fmu).name or 'quadrotor-fmi%d.fmu' % sc.plant.fmu_version}"
-    return {"scenario": sc.name, "controller": info["controller"], "plant": plant,
+    return {"scenario": sc.name, "controller": info.controller, "plant": plant,
             "status": run_status(loss), "loss": loss,
             "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
             "control": control, "warnings": _warnings(sc, trace, info),
@@ -675,12 +675,12 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
             "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
             "metrics": metrics,
             "switches": switches, "time_in_tube_s": tube_time,
-            "topologies": info["law"].log.summary() if info.get("law") is not None else [],
+            "topologies": info.law.log.summary() if info.law is not None else [],
             "tube": _tube_report(info),
-            "layout": info["layout"],
+            "layout": info.layout,
             "recording": {"every": every, "dtype": trace.meta.get("record_dtype", "float64"),
                           "samples": len(trace.t)},
-            "solver": solver_counts(info["controllers"], info.get("rows", slice(None)))}
+            "solver": solver_counts(info.controllers, info.rows)}
 
 
 def _floats(a) -> list:
@@ -712,7 +712,7 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     """The run's metrics, over the (K, N, k) fleet signals, a block of agents (and of
     agent pairs) at a time: vectorised, with temporaries of a block's size, not the
     trace's."""
-    off, topo = info["offsets"], info["topology"]
+    off, topo = info.offsets, info.topology
     r = trace["reference"]
     X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
     K, n = X.shape[:2]
@@ -720,8 +720,8 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     late = trace.t >= onset - 1e-9
     if not late.any():  # the run ends before the disturbance: nothing after the onset
         late = None
-    tb, db = info["torque_bounds"], info["dtorque_bounds"]
-    rate_bound = not info["controller"].startswith("pid")  # the PID has no rate bound
+    tb, db = info.torque_bounds, info.dtorque_bounds
+    rate_bound = not info.controller.startswith("pid")  # the PID has no rate bound
     # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
     rates = int(trace.meta.get("record_every", 1)) == 1
     out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
@@ -791,7 +791,7 @@ def yaw_rate_limit(info: dict) -> float:
     """The yaw rate (rad/s) from which even the full yaw torque bound cannot stop the yaw
     within :data:`ATTITUDE_ERROR_LIMIT_RAD`: sqrt(2 (tau_z,max / Izz) limit); above it the
     yaw has run away. 0.74 rad/s for the x500 (healthy built-in runs stay below 0.01)."""
-    return float(np.sqrt(2.0 * info["torque_bounds"][2] / info["params"].Izz
+    return float(np.sqrt(2.0 * info.torque_bounds[2] / info.params.Izz
                          * ATTITUDE_ERROR_LIMIT_RAD))
 
 
@@ -801,7 +801,7 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
     Two kinds of loss, each at its first sample past its bound: ``vehicle`` - the
     state is non-finite, the attitude error exceeds :data:`ATTITUDE_ERROR_LIMIT_RAD`
     or the yaw rate exceeds :func:`yaw_rate_limit`; ``formation`` - the distance from
-    the slot exceeds ``info["slot_error_limit"]`` (the scenario key
+    the slot exceeds ``info.slot_error_limit`` (the scenario key
     ``formation.slot_error_limit``, default :data:`POSITION_ERROR_LIMIT_M`).
 
     Returns
@@ -814,8 +814,8 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
     out = []
     r = trace["reference"][:, :3]
     yaw_max = yaw_rate_limit(info)
-    slot_max = float(info.get("slot_error_limit", POSITION_ERROR_LIMIT_M))
-    for i, off in enumerate(info["offsets"]):
+    slot_max = float(info.slot_error_limit)
+    for i, off in enumerate(info.offsets):
         x = trace[f"agent{i}.state"]
         e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
         # (kind, criterion, value per sample or None, bound, unit)
@@ -871,7 +871,7 @@ def run_status(loss: dict) -> str:
 
 def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
     """Physically meaningless configurations the run went through."""
-    law, out = info.get("law"), []
+    law, out = info.law, []
     if law is None or not law.log.sequence or len(trace.t) == 0:
         return out
     # time spent in a topology without a single edge: nobody sees anybody

@@ -98,7 +98,7 @@ def test_seeds_in_one_fleet_equal_separate_runs(scenario, controller):
     sc = load_scenario(scenario, {"duration": 12.0})
     seeds = [3, 1, 7]
     runs, info = simulate_seeds(sc, seeds, controller)
-    assert info["topology"].n == 12
+    assert info.topology.n == 12
     for seed, (tr, s) in zip(seeds, runs, strict=True):
         one, s1, _ = simulate_scenario(load_scenario(scenario, {"duration": 12.0,
                                                                 "seed": seed}), controller)

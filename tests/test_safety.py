@@ -12,6 +12,7 @@ import pytest
 from automaton import Block, Diagram, Master, Trace, simulate
 from automaton.exceptions import HycosimError, ParameterError, SimulationError
 from automaton.master import MAX_TRACE_BYTES
+from studies.builder import RunInfo
 from studies.output import OutputDir, strict_json
 from studies.run import (
     ATTITUDE_ERROR_LIMIT_RAD,
@@ -291,8 +292,8 @@ def _agent_trace(n: int = 101) -> tuple[Trace, dict]:
     tr = Trace(np.arange(n) * 0.01, {"reference": np.zeros((n, 9)),
                                      "agent0.state": np.zeros((n, 12)),
                    "agent0.attitude_ref": np.zeros((n, 3))})
-    info = {"offsets": np.zeros((1, 3)), "torque_bounds": np.array([0.1, 0.1, 0.031392]),
-            "params": _Params()}
+    info = RunInfo(offsets=np.zeros((1, 3)), torque_bounds=np.array([0.1, 0.1, 0.031392]),
+                   params=_Params())
     return tr, info
 
 
@@ -325,7 +326,7 @@ def test_control_is_lost_at_the_first_sample_past_a_bound(col, inside, value, re
 
 def test_the_yaw_rate_limit_is_the_rate_the_torque_bound_can_still_stop():
     """From psi_dot = w, full torque tau/Izz stops the yaw after w^2 / (2 tau / Izz) rad."""
-    w = yaw_rate_limit({"torque_bounds": np.array([0, 0, 0.031392]), "params": _Params()})
+    w = yaw_rate_limit(RunInfo(torque_bounds=np.array([0, 0, 0.031392]), params=_Params()))
     assert w ** 2 / (2 * 0.031392 / 0.04) == pytest.approx(ATTITUDE_ERROR_LIMIT_RAD, rel=1e-12)
     assert w == pytest.approx(0.7402, abs=1e-4)
 

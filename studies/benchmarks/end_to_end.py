@@ -128,12 +128,12 @@ def qp_share(n: int, duration: float, rounds: int) -> dict:
     for _ in range(rounds):
         for kind, sc in scs.items():
             d, info = build(sc, layout="fleet")
-            m = Master(d, sc.dt, record=info["record"], progress=False)
+            m = Master(d, sc.dt, record=info.record, progress=False)
             t0 = time.perf_counter()
             m.run(sc.duration)
             run = time.perf_counter() - t0
             steps = int(round(sc.duration / sc.dt))
-            c = solver_counts(info["controllers"])
+            c = solver_counts(info.controllers)
             out[kind]["us_per_agent_step_all"].append(round(1e6 * run / (n * steps), 3))
             out[kind]["qp_share"] = round(c["qp"] / c["solves"], 4)
             out[kind]["fallbacks"] = c["fallbacks"]

@@ -65,7 +65,7 @@ def measure(sc: dict, layout: str, kernel: str = "auto") -> dict:
     t0 = time.perf_counter()
     d, info = build(sc, controller="hybrid", layout=layout)
     del os.environ["HYCOSIM_KERNEL"]
-    master = Master(d, sc.dt, record=info["record"], progress=False)
+    master = Master(d, sc.dt, record=info.record, progress=False)
     t1 = time.perf_counter()
     master.run(sc.duration)
     t2 = time.perf_counter()

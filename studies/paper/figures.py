@@ -164,13 +164,13 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
 
 def _pairs(info) -> list[tuple[int, int]]:
     """The neighbour pairs of one copy of the formation (``info`` of a batch)."""
-    return sorted({(min(i, j), max(i, j)) for i, j in info["base"][0].edge_set()})
+    return sorted({(min(i, j), max(i, j)) for i, j in info.base[0].edge_set()})
 
 
 def _snapshots(ax, tr, info, n: int, count: int = 4) -> None:
     """Formation snapshots: agents (filled), their slots (reference + offset, hollow) and
     the graph edges between neighbours, at ``count`` instants."""
-    off = info["base"][1]
+    off = info.base[1]
     for k in np.linspace(0, len(tr.t) - 1, count).astype(int):
         pos = np.array([tr[f"agent{i}.state"][k, :2] for i in range(n)])
         for i, j in _pairs(info):

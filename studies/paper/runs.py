@@ -71,7 +71,7 @@ def _events(info, n0: int) -> list[tuple[int, float, int, str, str]]:
     from components.control.blocks import SwitchingController
 
     seen = set()
-    for b in info["controllers"]:
+    for b in info.controllers:
         for c in (b.controllers.values() if isinstance(b, SwitchingController) else [b]):
             for t, i, cause in getattr(c, "events", ()):
                 seen.add((i // n0, t, i % n0, c.name, cause))
