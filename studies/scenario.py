@@ -318,13 +318,19 @@ def _keys(cls) -> list[dataclasses.Field]:
     return [f for f in fields(cls) if not f.metadata.get("internal")]
 
 
+_SCALARS = frozenset((int, float, str, bool))
+
+
 def plain(obj) -> Any:
     """A schema object (or a value in one) as plain TOML/JSON data: dataclasses as dicts,
     tuples as lists; :class:`Scenario` without ``source``."""
+    kind = type(obj)
+    if kind in _SCALARS:
+        return obj
+    if kind is tuple or kind is list:  # (scalars inline: 4096 offsets rows stay cheap)
+        return [v if type(v) in _SCALARS else plain(v) for v in obj]
     if dataclasses.is_dataclass(obj):
         return {f.name: plain(getattr(obj, f.name)) for f in _keys(type(obj))}
-    if isinstance(obj, (tuple, list)):
-        return [plain(v) for v in obj]
     if isinstance(obj, dict):
         return {k: plain(v) for k, v in obj.items()}
     return obj
