@@ -45,6 +45,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -126,11 +127,13 @@ def register(sub) -> None:
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default "
                         "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
-    p.add_argument("--record-every", type=_positive_int, default=1, metavar="K",
+    p.add_argument("--record-every", type=_positive_int, default=None, metavar="K",
                    help="record every K-th step (and the last): a smaller trace for very "
-                        "large runs; the rate metrics then need every step and are null")
+                        "large runs; the rate metrics then need every step and are null "
+                        "(overrides the scenario's output.record_every, default 1)")
     p.add_argument("--float32", action="store_true",
-                   help="record the signals as float32 (half the trace's memory and file)")
+                   help="record the signals as float32 (half the trace's memory and file; "
+                        "overrides the scenario's output.dtype)")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
     p.add_argument("--isolate", action="store_true",
@@ -210,23 +213,26 @@ def _cli(args) -> int:
             raise ParameterError(f"`--plant` must be python, fmu or a path ending in .fmu; "
                                  f"got {args.plant!r}.")
         over.update({"plant.kind": "fmu", "plant.fmu": args.plant})
+    if args.record_every is not None:  # the flags override the scenario's [output]
+        over["output.record_every"] = args.record_every
+    if args.float32:
+        over["output.dtype"] = "float32"
     formats = parse_formats(args.format)
     if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
         raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
                              f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     sc = load_scenario(args.scenario, over)
     fresh = args.out is None
-    args.out = str(new_run_folder(sc["name"]) if fresh else args.out)
-    if sc["plant"]["kind"] == "fmu" and sc["plant"]["fmu"]:
+    args.out = str(new_run_folder(sc.name) if fresh else args.out)
+    if sc.plant.kind == "fmu" and sc.plant.fmu:
         from .isolate import check_fmu
 
-        check_fmu(sc["plant"]["fmu"])  # a truncated binary: one line here, not a SIGBUS
+        check_fmu(sc.plant.fmu)  # a truncated binary: one line here, not a SIGBUS
     progress = args.progress or sys.stderr.isatty()
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json") as out:
         (out.staging / "scenario.toml").write_text(dump_scenario(sc), encoding="utf-8")
-        rec = {"record_every": args.record_every,
-               "record_dtype": "float32" if args.float32 else "float64"}
+        rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
         if args.isolate:
             trace, summary, info = _simulate_isolated(sc, args, progress, stop, rec)
         else:
@@ -300,7 +306,7 @@ def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _Sto
 
 
 def _no_trace(sc: dict, status: str, message: str | None = None) -> dict:
-    return {"scenario": sc["name"], "status": status, "t_reached": None,
+    return {"scenario": sc.name, "status": status, "t_reached": None,
             "error": None if message is None else {"message": message}, "control": [],
             "loss": {"vehicle": [], "formation": []}, "warnings": []}
 
@@ -317,12 +323,12 @@ def _simulate_isolated(sc: dict, args, progress: bool, stop: _StopOnSignals,
                        rec: dict | None = None):
     from .isolate import IsolatedRunDied, run_isolated
 
-    fmu = f" (FMU {sc['plant']['fmu'] or 'hycosim quadrotor'})" \
-        if sc["plant"]["kind"] == "fmu" else ""
+    fmu = f" (FMU {sc.plant.fmu or 'hycosim quadrotor'})" \
+        if sc.plant.kind == "fmu" else ""
     try:
         trace, summary, signum = run_isolated(_isolated_child, sc, args.controller, progress,
                                               args.layout, rec, timeout=args.timeout,
-                                              what=f"scenario {sc['name']!r}")
+                                              what=f"scenario {sc.name!r}")
     except IsolatedRunDied as exc:
         return None, _no_trace(sc, "failed", f"{exc}{fmu}"), {}
     except KeyboardInterrupt:
@@ -426,7 +432,7 @@ def label_signals(trace: Trace, n_agents: int) -> None:
 def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
                       layout: str = "fleet", *,
                       on_master: Callable[[Master], None] | None = None,
-                      record_every: int = 1, record_dtype: str = "float64"):
+                      record_every: int | None = None, record_dtype: str | None = None):
     """Build and run the formation of ``sc``; returns (trace, summary, info).
 
     The trace holds the fleet signals ``state``, ``f_t``, ``torque``, ``thrusts``,
@@ -437,7 +443,8 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
     summary with ``status = "failed"`` and the ``error``; ``on_master`` is called
     with the :class:`Master` before it runs (to keep a handle for ``request_stop``);
     ``record_every`` and ``record_dtype`` thin and narrow the trace of a very large run
-    (:class:`~automaton.master.Master`; the summary's ``recording`` says so).
+    (:class:`~automaton.master.Master`; the summary's ``recording`` says so; None: the
+    scenario's ``output.record_every`` and ``output.dtype``).
     Bad input (the diagram cannot be built) raises.
     """
     runs, info = _simulate(sc, controller, progress, layout, on_master, None, record_every,
@@ -462,34 +469,37 @@ def simulate_seeds(sc: dict, seeds, controller: str | None = None,
     return runs, info
 
 
-def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=1,
-              record_dtype="float64"):
+def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=None,
+              record_dtype=None):
     from .builder import build
 
+    record_every = sc.output.record_every if record_every is None else record_every
+    record_dtype = sc.output.dtype if record_dtype is None else record_dtype
+
     diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
-                          plant_blocks=fmu_plant if sc["plant"]["kind"] == "fmu" else None)
-    master = Master(diagram, sc["dt"], record=info["record"], progress=progress,
+                          plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
+    master = Master(diagram, sc.dt, record=info.record, progress=progress,
                     record_every=record_every, record_dtype=record_dtype)
     if on_master is not None:
         on_master(master)
     wall = time.perf_counter()
     error = None
     try:
-        trace = master.run(sc["duration"])
+        trace = master.run(sc.duration)
     except SimulationError as exc:
         trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
-    topo, offsets, n = info["base"]
-    seeds = info["seeds"]
+    topo, offsets, n = info.base
+    seeds = info.seeds
     out = []
     for r, seed in enumerate(seeds):
         rows = slice(r * n, (r + 1) * n)
         tr = _agent_trace(trace, layout, n, rows, len(seeds) > 1)
         label_signals(tr, n)
-        sc_r = sc if len(seeds) == 1 else {**sc, "seed": seed}
-        info_r = info if len(seeds) == 1 else {**info, "topology": topo, "offsets": offsets,
-                                               "rows": rows,
-                                               "law": info["law"] and _static_log(topo, trace)}
+        sc_r = sc if len(seeds) == 1 else replace(sc, seed=seed)
+        info_r = info if len(seeds) == 1 else replace(info, topology=topo, offsets=offsets,
+                                                      rows=rows,
+                                                      law=info.law and _static_log(topo, trace))
         summary = summarize(sc_r, tr, info_r, wall / len(seeds))
         summary["end"] = trace.meta.get("end")
         if error is not None:
@@ -586,30 +596,30 @@ def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
     from components.quadrotor.fmu_fleet import (FMUFleet, check_fmu_units, check_fmu_variables,
                                                 check_hover_trim)
 
-    p = sc["plant"]
-    path = p["fmu"]
+    p = sc.plant
+    path = p.fmu
     if not path:
         from fmus.build import BUILD_DIR, build_fmu
 
-        path = BUILD_DIR / f"quadrotor-fmi{p['fmu_version']}.fmu"
+        path = BUILD_DIR / f"quadrotor-fmi{p.fmu_version}.fmu"
         if not path.is_file():
-            path = build_fmu(p["fmu_version"])
+            path = build_fmu(p.fmu_version)
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
-        if not p["fmu"] else {}
-    start = {**own, **p["fmu_parameters"]}
-    mapped = {k: list(start) if k == "fmu_parameters" else p[k] for k in _FMU_KEYS}
+        if not p.fmu else {}
+    start = {**own, **p.fmu_parameters}
+    mapped = {k: list(start) if k == "fmu_parameters" else getattr(p, k) for k in _FMU_KEYS}
     key = {k: f"scenario key `plant.{k}`" for k in _FMU_KEYS}
     md, name = read_description(path), f"the FMU {Path(path).name!r}"
     check_fmu_variables(md, {key[k]: (mapped[k], c) for k, (_, c) in _FMU_KEYS.items()}, name)
     check_fmu_units(md, {key[k]: (kind, mapped[k]) for k, (kind, _) in _FMU_KEYS.items()}, name)
-    fleet = FMUFleet("plant", path, sc["formation"]["agents"], params, x0,
-                     thrusts=p["fmu_thrusts"], states=p["fmu_states"], noise=p["fmu_noise"],
-                     disturbance=p["fmu_disturbance"], initial_states=p["fmu_initial_states"],
+    fleet = FMUFleet("plant", path, sc.formation.agents, params, x0,
+                     thrusts=p.fmu_thrusts, states=p.fmu_states, noise=p.fmu_noise,
+                     disturbance=p.fmu_disturbance, initial_states=p.fmu_initial_states,
                      parameters=start, array_ports=array_ports)
-    if p["fmu_check"]:
-        check_hover_trim(path, params, thrusts=p["fmu_thrusts"], states=p["fmu_states"],
-                         initial_states=p["fmu_initial_states"], noise=p["fmu_noise"],
-                         disturbance=p["fmu_disturbance"], parameters=start, dt=sc["dt"],
+    if p.fmu_check:
+        check_hover_trim(path, params, thrusts=p.fmu_thrusts, states=p.fmu_states,
+                         initial_states=p.fmu_initial_states, noise=p.fmu_noise,
+                         disturbance=p.fmu_disturbance, parameters=start, dt=sc.dt,
                          where={"thrusts": key["fmu_thrusts"], "states": key["fmu_states"],
                                 "initial_states": "`plant.fmu_initial_states`",
                                 "mass": "scenario key `plant.m`"})
@@ -618,7 +628,7 @@ def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
 
 def _tube_report(info) -> dict | None:
     """The mRPI set and the tightening of the tube (all agents share the design)."""
-    tube = info.get("tube")
+    tube = info.tube
     if tube is None:
         return None
     Z = tube.Z
@@ -635,16 +645,16 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     (:func:`simulate_scenario` sets ``"failed"`` and ``"interrupted"``); ``metrics`` is
     None for a trace of fewer than two samples.
     """
-    n, dt = sc["formation"]["agents"], sc["dt"]
+    n, dt = sc.formation.agents, sc.dt
     with np.errstate(all="ignore"):  # a diverged run has inf metrics: they become null
         control = control_report(trace, info)
         loss = loss_summary(control)
         metrics = _metrics(sc, trace, info) if len(trace.t) >= 2 else None
     switches = []
-    names = {c.name: i for i, c in enumerate(info["controllers"])}
+    names = {c.name: i for i, c in enumerate(info.controllers)}
     for j in trace.jumps:
         if j.block in names:
-            agent = j.instance if info["layout"] == "fleet" else names[j.block]
+            agent = j.instance if info.layout == "fleet" else names[j.block]
             switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
                              "to": j.target})
     every = int(trace.meta.get("record_every", 1))
@@ -652,25 +662,25 @@ def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
     tube_time = _floats(np.sum((trace["mode"][:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
                         if every > 1 else np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
     from .builder import solver_counts
-    tb, db = info["torque_bounds"], info["dtorque_bounds"]
-    plant = sc["plant"]["kind"] if sc["plant"]["kind"] == "python" else \
-        f"fmu:{Path(sc['plant']['fmu']).name or 'quadrotor-fmi%d.fmu' % sc['plant']['fmu_version']}"
-    return {"scenario": sc["name"], "controller": info["controller"], "plant": plant,
+    tb, db = info.torque_bounds, info.dtorque_bounds
+    plant = sc.plant.kind if sc.plant.kind == "python" else \
+        f"fmu:{Path(sc.plant.fmu).name or 'quadrotor-fmi%d.fmu' % sc.plant.fmu_version}"
+    return {"scenario": sc.name, "controller": info.controller, "plant": plant,
             "status": run_status(loss), "loss": loss,
             "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
             "control": control, "warnings": _warnings(sc, trace, info),
-            "seed": sc["seed"], "agents": n, "dt": dt, "duration_s": sc["duration"],
+            "seed": sc.seed, "agents": n, "dt": dt, "duration_s": sc.duration,
             "steps": int(round((trace.t[-1] - trace.t[0]) / dt)) if len(trace.t) else 0,
             "wall_time_s": wall,
             "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
             "metrics": metrics,
             "switches": switches, "time_in_tube_s": tube_time,
-            "topologies": info["law"].log.summary() if info.get("law") is not None else [],
+            "topologies": info.law.log.summary() if info.law is not None else [],
             "tube": _tube_report(info),
-            "layout": info["layout"],
+            "layout": info.layout,
             "recording": {"every": every, "dtype": trace.meta.get("record_dtype", "float64"),
                           "samples": len(trace.t)},
-            "solver": solver_counts(info["controllers"], info.get("rows", slice(None)))}
+            "solver": solver_counts(info.controllers, info.rows)}
 
 
 def _floats(a) -> list:
@@ -702,7 +712,7 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     """The run's metrics, over the (K, N, k) fleet signals, a block of agents (and of
     agent pairs) at a time: vectorised, with temporaries of a block's size, not the
     trace's."""
-    off, topo = info["offsets"], info["topology"]
+    off, topo = info.offsets, info.topology
     r = trace["reference"]
     X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
     K, n = X.shape[:2]
@@ -710,8 +720,8 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     late = trace.t >= onset - 1e-9
     if not late.any():  # the run ends before the disturbance: nothing after the onset
         late = None
-    tb, db = info["torque_bounds"], info["dtorque_bounds"]
-    rate_bound = not info["controller"].startswith("pid")  # the PID has no rate bound
+    tb, db = info.torque_bounds, info.dtorque_bounds
+    rate_bound = not info.controller.startswith("pid")  # the PID has no rate bound
     # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
     rates = int(trace.meta.get("record_every", 1)) == 1
     out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
@@ -734,7 +744,7 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
         max_tau[b], max_dtau[b] = atau.max(axis=0), adtau.max(axis=0)
         # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
         out["tau"][b] = np.sqrt(_sumsq(tau).mean(axis=0))
-        out["dtau"][b] = np.sqrt(_sumsq(dtau / sc["dt"]).mean(axis=0))
+        out["dtau"][b] = np.sqrt(_sumsq(dtau / sc.dt).mean(axis=0))
         viol += int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
         # a bound is active where the command sits on it (to 1e-6 of the bound)
         on = _any_last(atau[1:] >= tb * (1 - 1e-6))
@@ -769,10 +779,11 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
 
 def disturbance_onset(sc: dict) -> float:
     """When the first disturbance or fault of ``sc`` starts (s); 0 without any."""
-    d = sc["disturbance"]
-    starts = [d[f"{k}_start"] for k, v in (("noise", d["noise_sigma"]), ("constant", d["constant"]),
-                                          ("sine", d["sine_amplitude"])) if any(v)]
-    starts += [f["t_start"] for f in sc["fault"] if f["eta"] < 1.0]
+    d = sc.disturbance
+    starts = [getattr(d, f"{k}_start") for k, v in (("noise", d.noise_sigma),
+                                                    ("constant", d.constant),
+                                                    ("sine", d.sine_amplitude)) if any(v)]
+    starts += [f.t_start for f in sc.fault if f.eta < 1.0]
     return float(min(starts, default=0.0))
 
 
@@ -780,7 +791,7 @@ def yaw_rate_limit(info: dict) -> float:
     """The yaw rate (rad/s) from which even the full yaw torque bound cannot stop the yaw
     within :data:`ATTITUDE_ERROR_LIMIT_RAD`: sqrt(2 (tau_z,max / Izz) limit); above it the
     yaw has run away. 0.74 rad/s for the x500 (healthy built-in runs stay below 0.01)."""
-    return float(np.sqrt(2.0 * info["torque_bounds"][2] / info["params"].Izz
+    return float(np.sqrt(2.0 * info.torque_bounds[2] / info.params.Izz
                          * ATTITUDE_ERROR_LIMIT_RAD))
 
 
@@ -790,7 +801,7 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
     Two kinds of loss, each at its first sample past its bound: ``vehicle`` - the
     state is non-finite, the attitude error exceeds :data:`ATTITUDE_ERROR_LIMIT_RAD`
     or the yaw rate exceeds :func:`yaw_rate_limit`; ``formation`` - the distance from
-    the slot exceeds ``info["slot_error_limit"]`` (the scenario key
+    the slot exceeds ``info.slot_error_limit`` (the scenario key
     ``formation.slot_error_limit``, default :data:`POSITION_ERROR_LIMIT_M`).
 
     Returns
@@ -803,8 +814,8 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
     out = []
     r = trace["reference"][:, :3]
     yaw_max = yaw_rate_limit(info)
-    slot_max = float(info.get("slot_error_limit", POSITION_ERROR_LIMIT_M))
-    for i, off in enumerate(info["offsets"]):
+    slot_max = float(info.slot_error_limit)
+    for i, off in enumerate(info.offsets):
         x = trace[f"agent{i}.state"]
         e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
         # (kind, criterion, value per sample or None, bound, unit)
@@ -860,7 +871,7 @@ def run_status(loss: dict) -> str:
 
 def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
     """Physically meaningless configurations the run went through."""
-    law, out = info.get("law"), []
+    law, out = info.law, []
     if law is None or not law.log.sequence or len(trace.t) == 0:
         return out
     # time spent in a topology without a single edge: nobody sees anybody
@@ -869,7 +880,7 @@ def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
     alone = [(t0, t1) for (t0, key), t1 in zip(seq, ends) if not key]
     if alone:
         total = sum(t1 - t0 for t0, t1 in alone)
-        out.append(f"`formation.sensing_range` = {sc['formation']['sensing_range']!r} m "
+        out.append(f"`formation.sensing_range` = {sc.formation.sensing_range!r} m "
                    f"isolates every agent for {total:.6g} s of the run (first from t = "
                    f"{alone[0][0]:.6g} s): no agent sees a neighbour, so the followers fly "
                    f"without the formation law's coupling.")
