@@ -73,15 +73,23 @@ def strict_json(data: Any) -> str:
     indented at its top level only, each value on one line: that text comes from
     json's C encoder, without a Python step per number.
     """
-    try:  # the common case, every number finite: json's C encoder checks it
+    if isinstance(data, dict):  # each top-level value encoded once, by json's C encoder
+        try:  # the common case, every number finite: the encoder checks it
+            parts = [(json.dumps(str(k)), json.dumps(v, allow_nan=False, default=_plain))
+                     for k, v in data.items()]
+        except ValueError:
+            data = _finite(data)
+            parts = [(json.dumps(str(k)), json.dumps(v, allow_nan=False))
+                     for k, v in data.items()]
+        if sum(len(v) for _, v in parts) >= 200_000:
+            return "{\n" + ",\n".join(f"  {k}: {v}" for k, v in parts) + "\n}"
+        return json.dumps(json.loads("{" + ", ".join(f"{k}: {v}" for k, v in parts) + "}"),
+                          indent=2)
+    try:
         compact = json.dumps(data, allow_nan=False, default=_plain)
     except ValueError:
-        data = _finite(data)
-        compact = json.dumps(data, allow_nan=False)
-    if len(compact) < 200_000 or not isinstance(data, dict):
-        return json.dumps(json.loads(compact), indent=2)
-    return "{\n" + ",\n".join(f"  {json.dumps(k)}: {json.dumps(v, default=_plain)}"
-                              for k, v in data.items()) + "\n}"
+        compact = json.dumps(_finite(data), allow_nan=False)
+    return json.dumps(json.loads(compact), indent=2)
 
 
 def write_json(path: Path, data: Any) -> Path:

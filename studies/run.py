@@ -355,7 +355,7 @@ def _report(args, summary: dict, signum: int | None) -> int:
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "
           f"{summary['wall_time_s']:.2f} s; RMS position error "
-          f"{np.round(m['rms_position_error_m'], 3)} m; "
+          f"{_per_agent_text(m['rms_position_error_m'], 'm')}; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
     if status == "terminated":
@@ -372,6 +372,23 @@ def _report(args, summary: dict, signum: int | None) -> int:
                 f"agent {c['agent']} at t = {c['t']:.6g} s ({c['reason']})" for c in lost[:5])
                 + more, file=err)
     return EXIT_CODES[status]
+
+
+#: Up to this many agents the result line lists every agent's RMS error; above, the
+#: median and the worst agent (summary.json has them all).
+REPORT_AGENTS = 8
+
+
+def _per_agent_text(values: list, unit: str) -> str:
+    """Per-agent values for the result line: each (to 3 decimals) up to
+    :data:`REPORT_AGENTS` agents, else the median and the worst agent (non-finite counts
+    as worst)."""
+    v = np.array([np.inf if x is None else x for x in values], dtype=float)
+    if len(v) <= REPORT_AGENTS:
+        return f"{np.round(v, 3)} {unit}"
+    worst = int(np.argmax(v))
+    return f"median {np.median(v):.3g} {unit}, worst {v[worst]:.3g} {unit} (agent {worst} of " \
+           f"{len(v)})"
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
@@ -690,6 +707,14 @@ def _sumsq(v: np.ndarray) -> np.ndarray:
     return np.einsum("...c,...c->...", v, v)
 
 
+def _all_last(mask: np.ndarray) -> np.ndarray:
+    """``mask.all(axis=-1)`` for a short last axis, as element-wise ands."""
+    out = mask[..., 0].copy()
+    for c in range(1, mask.shape[-1]):
+        out &= mask[..., c]
+    return out
+
+
 def _any_last(mask: np.ndarray) -> np.ndarray:
     """``mask.any(axis=-1)`` for a short last axis, as element-wise ors."""
     out = mask[..., 0].copy()
@@ -717,7 +742,9 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
     max_tau, max_dtau = np.empty((n, 3)), np.empty((n, 3))
     viol = active = 0
-    step = max(1, 2 ** 22 // max(1, K * 3))  # agents per block: some 32 MB per temporary
+    # agents per block: temporaries of ~2 MB, which malloc reuses; of 32 MB each is a fresh
+    # mmap, and its first touch (page faults) cost more than the arithmetic
+    step = max(1, 2 ** 18 // max(1, K * 3))
     for a in range(0, n, step):
         b = slice(a, min(n, a + step))
         e2 = _sumsq(X[:, b, :3] - r[:, None, :3] - off[b])  # (K, block)
@@ -793,6 +820,9 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
     the slot exceeds ``info["slot_error_limit"]`` (the scenario key
     ``formation.slot_error_limit``, default :data:`POSITION_ERROR_LIMIT_M`).
 
+    The criteria are evaluated over the (K, N, k) fleet signals a block of agents at a
+    time (vectorised); only the agents that lost control get a Python step.
+
     Returns
     -------
     list of dict, one per agent
@@ -800,48 +830,69 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
         first loss of either kind); ``vehicle`` and ``formation``: None while kept,
         else ``{"t", "reason", "threshold", "unit"}`` of that kind's first loss.
     """
-    out = []
+    off = np.asarray(info["offsets"], dtype=float)
+    n = len(off)
+    X, A = _fleet_signal(trace, "state", n), _fleet_signal(trace, "attitude_ref", n)
     r = trace["reference"][:, :3]
     yaw_max = yaw_rate_limit(info)
     slot_max = float(info.get("slot_error_limit", POSITION_ERROR_LIMIT_M))
-    for i, off in enumerate(info["offsets"]):
-        x = trace[f"agent{i}.state"]
-        e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
-        # (kind, criterion, value per sample or None, bound, unit)
-        # the attitude error per axis, so the reason names the axis that was lost
-        tests = (("vehicle", "non-finite state", ~np.isfinite(x).all(axis=1), None, ""),
-                 ("vehicle", "attitude error (roll)", e[:, 0], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
-                 ("vehicle", "attitude error (pitch)", e[:, 1], ATTITUDE_ERROR_LIMIT_RAD,
-                  "rad"),
-                 ("vehicle", "attitude error (yaw)", e[:, 2], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
-                 ("vehicle", "yaw rate", np.abs(x[:, 11]), yaw_max, "rad/s"),
-                 ("formation", "distance from slot",
-                  np.linalg.norm(x[:, :3] - r - off, axis=1), slot_max, "m"))
-        first: dict[str, list] = {"vehicle": [], "formation": []}
-        for kind, name, val, bound, unit in tests:
-            bad = val if bound is None else val > bound
-            if bad.any():
-                k = int(np.argmax(bad))
-                text = name if bound is None else f"{name} {val[k]:.5g} > {bound:.5g} {unit}"
-                first[kind].append((k, text, bound, unit))
-        rec: dict = {"agent": i, "kept": True, "lost_at_s": None, "reason": None}
+    # (kind, criterion, bound, unit); the attitude error per axis, so the reason names the
+    # axis that was lost
+    tests = (("vehicle", "non-finite state", None, ""),
+             ("vehicle", "attitude error (roll)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "attitude error (pitch)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "attitude error (yaw)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "yaw rate", yaw_max, "rad/s"),
+             ("formation", "distance from slot", slot_max, "m"))
+    K = X.shape[0]
+    first = np.full((n, len(tests)), -1, dtype=np.int64)  # first sample past the bound
+    value = np.zeros((n, len(tests)))  # the value there
+    step = max(1, 2 ** 18 // max(1, K * 3))  # agents per block: temporaries of ~2 MB
+    for a in range(0, n, step):
+        b = slice(a, min(n, a + step))
+        x = X[:, b]
+        e = np.abs((x[..., 6:9] - A[:, b] + np.pi) % (2 * np.pi) - np.pi)  # (K, block, 3)
+        vals = (None, e[..., 0], e[..., 1], e[..., 2], np.abs(x[..., 11]),
+                np.sqrt(_sumsq(x[..., :3] - r[:, None] - off[b])))
+        for c, ((_, _, bound, _), val) in enumerate(zip(tests, vals, strict=True)):
+            bad = ~_all_last(np.isfinite(x)) if val is None else val > bound
+            hit = bad.any(axis=0)
+            if hit.any():
+                k = np.argmax(bad, axis=0)
+                first[b, c] = np.where(hit, k, -1)
+                if val is not None:
+                    value[b, c] = val[k, np.arange(val.shape[1])]
+    t = trace.t
+    out = [{"agent": i, "kept": True, "lost_at_s": None, "reason": None, "vehicle": None,
+            "formation": None} for i in range(n)]
+    for i in np.flatnonzero((first >= 0).any(axis=1)).tolist():
+        rec = out[i]
         events = []
-        for kind, hits in first.items():
+        for kind in LOSS_KINDS:
+            hits = [(int(first[i, c]), name if bound is None else
+                     f"{name} {value[i, c]:.5g} > {bound:.5g} {unit}", bound, unit)
+                    for c, (knd, name, bound, unit) in enumerate(tests)
+                    if knd == kind and first[i, c] >= 0]
             if not hits:
-                rec[kind] = None
                 continue
             k = min(h[0] for h in hits)
             why = ", ".join(h[1] for h in hits if h[0] == k)
             bound, unit = next((h[2], h[3]) for h in hits if h[0] == k)
-            rec[kind] = {"t": float(trace.t[k]), "reason": why, "threshold": bound,
-                         "unit": unit}
+            rec[kind] = {"t": float(t[k]), "reason": why, "threshold": bound, "unit": unit}
             events.append((k, why))
-        if events:
-            k = min(ev[0] for ev in events)
-            rec.update(kept=False, lost_at_s=float(trace.t[k]),
-                       reason=", ".join(w for kk, w in events if kk == k))
-        out.append(rec)
+        k = min(ev[0] for ev in events)
+        rec.update(kept=False, lost_at_s=float(t[k]),
+                   reason=", ".join(w for kk, w in events if kk == k))
     return out
+
+
+def _fleet_signal(trace: Trace, name: str, n: int) -> np.ndarray:
+    """Signal ``name`` of ``n`` agents as (K, n, k): the fleet signal, or the per-agent
+    signals ``agent{i}.name`` stacked."""
+    v = trace.signals.get(name)
+    if v is not None and v.ndim == 3 and v.shape[1] == n:
+        return v
+    return np.stack([trace[f"agent{i}.{name}"] for i in range(n)], axis=1)
 
 
 def loss_summary(control: list[dict]) -> dict:

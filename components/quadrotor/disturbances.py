@@ -61,20 +61,34 @@ class WhiteNoise(_Source):
             from automaton.exceptions import ShapeError
             raise ShapeError(f"`seeds` must hold {self.N} seeds; got {len(self.seeds)}.")
         self.chunk = positive_int("chunk", chunk)
+        self._rngs: list = []
+        self._seeded: list | None = None  # the generators' seeded states, once drawn from
         self.initialize(0.0)
 
     def initialize(self, t0: float) -> None:
-        self._rngs = [np.random.default_rng(s) for s in self.seeds]
+        # Each agent's stream is default_rng(its seed), as it always was: the same numbers
+        # whatever N and from each seed alone. The generators are seeded once, at the first
+        # draw (some 6 us per agent), and a later initialize rewinds them to their seeded
+        # states (under 1 us per agent) instead of seeding them again.
+        if self._seeded is not None:
+            for g, st in zip(self._rngs, self._seeded, strict=True):
+                g.bit_generator.state = st
         self._buf = np.zeros((self.N, self.chunk, 3))
         self._k = self.chunk  # next unused row of the buffer
+
+    def _generators(self) -> list:
+        if self._seeded is None:
+            self._rngs = [np.random.default_rng(s) for s in self.seeds]
+            self._seeded = [g.bit_generator.state for g in self._rngs]
+        return self._rngs
 
     def output(self, t: float) -> None:
         if not self._on(t):
             self.y["out"] = self._zero
             return
         if self._k == self.chunk:
-            for i, g in enumerate(self._rngs):
-                self._buf[i] = g.standard_normal((self.chunk, 3))
+            for g, row in zip(self._generators(), self._buf, strict=True):
+                g.standard_normal(out=row)
             np.clip(self._buf, -self.clip, self.clip, out=self._buf)
             self._k = 0
         z = self.sigma * self._buf[:, self._k]
@@ -85,11 +99,11 @@ class WhiteNoise(_Source):
         return self.clip * self.sigma
 
     def get_state(self):
-        return [g.bit_generator.state for g in self._rngs], self._buf.copy(), self._k
+        return [g.bit_generator.state for g in self._generators()], self._buf.copy(), self._k
 
     def set_state(self, state) -> None:
         rngs, buf, self._k = state
-        for g, st in zip(self._rngs, rngs, strict=True):
+        for g, st in zip(self._generators(), rngs, strict=True):
             g.bit_generator.state = st
         self._buf[:] = buf
 
