@@ -414,6 +414,10 @@ def solver_counts(blocks, rows=slice(None)) -> dict:
     return out
 
 
+#: Public aliases for other studies modules (studies.controller_fmu builds the same loop).
+attitude_controller, estimator = _attitude_controller, _estimator
+
+
 if __name__ == "__main__":  # pragma: no cover - a demonstration
     from automaton import Master
     from studies.scenario import load_scenario

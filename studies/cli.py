@@ -12,7 +12,7 @@ import re
 import signal
 import sys
 
-__all__ = ["main"]
+__all__ = ["main", "positive_int"]
 
 #: Sub-command -> the module whose ``register`` adds it (in the order of ``--help``).
 _COMMANDS = {"run": "studies.run", "sweep": "studies.sweep", "study": "studies.paper.study",
@@ -47,6 +47,29 @@ def _plain(text: str) -> str:
     """reStructuredText of a docstring as plain text on one line."""
     text = re.sub(r":\w+:`~?([^`]+)`", r"\1", text).replace("``", "")
     return " ".join(text.split())
+
+
+def positive_int(*words: str):
+    """An argparse ``type`` for an int >= 1 or one of ``words`` (returned as given): the
+    option's error then reads ``must be an int >= 1 (or 'auto'); got '0'``.
+
+    >>> positive_int("auto")("auto"), positive_int()("3")
+    ('auto', 3)
+    """
+    def parse(text: str) -> int | str:
+        if text in words:
+            return text
+        try:
+            v = int(text)
+        except ValueError:
+            v = 0
+        if v < 1:
+            alt = "".join(f" or {w!r}" for w in words)
+            raise argparse.ArgumentTypeError(f"must be an int >= 1{alt}; got {text!r}")
+        return v
+
+    parse.__name__ = "positive int"  # argparse names the type in some errors
+    return parse
 
 
 class _Terminated(KeyboardInterrupt):

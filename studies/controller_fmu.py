@@ -75,15 +75,15 @@ def attitude_loop(config: dict) -> Subsystem:
     from components.quadrotor.attitude import AttitudeError
     from components.quadrotor.mixer import Mixer
     from components.quadrotor.plant import QuadrotorParams
-    from studies.builder import _attitude_controller, _estimator
+    from studies.builder import attitude_controller, estimator
 
     params, dt = QuadrotorParams(**config["plant"]), config["dt"]
     d = Diagram([AttitudeError("err", dt),
-                 _attitude_controller(config["mode"], "ctrl", config, params, None),
+                 attitude_controller(config["mode"], "ctrl", config, params, None),
                  Mixer("mixer", params)])
     d.connect("err.xi", "ctrl.x")
     d.connect("ctrl.u", "mixer.torque")
-    _estimator(d, config, params, "", None)  # with controller.offset_free
+    estimator(d, config, params, "", None)  # with controller.offset_free
     return Subsystem("attitude", d, inputs={"state": "err.state",
                                             "attitude_ref": "err.attitude_ref",
                                             "f_t": "mixer.f_t"},

@@ -120,14 +120,19 @@ class OutputDir:
         How the folder was given (for messages), e.g. ``"--out"``.
     last : str, optional
         The name moved into place after all others (the run's status file).
+    fresh : bool
+        ``path`` was just made for this command (:func:`new_run_folder`): an
+        exception removes it as if this object had created it.
 
     Use as a context manager: the lock is taken on entry; on a normal exit the
     staged files are committed, on an exception they are discarded and an
-    earlier run's results stay as they were.
+    earlier run's results stay as they were, and so does the folder: one this
+    command created is removed again (with its lock file) if nothing else came
+    into it, so bad input found late leaves no empty folder behind.
     """
 
     def __init__(self, path: str | Path, owned: Iterable[str], *, force: bool = False,
-                 option: str = "--out", last: str | None = None):
+                 option: str = "--out", last: str | None = None, fresh: bool = False):
         if not str(path).strip():
             raise ParameterError(f"`{option}` must name a folder; got {str(path)!r}.")
         self.path, self.owned, self.force = Path(path), set(owned), bool(force)
@@ -135,6 +140,8 @@ class OutputDir:
         self._lock: FileLock | None = None
         self.staging: Path = self.path / f"{_STAGING_PREFIX}{os.getpid()}"
         self.committed = False
+        self._made: list[Path] = []  # what open() created: the lock file, then the folder
+        self._fresh = bool(fresh)
 
     def _where(self) -> str:
         return f"`{self.option}` {str(self.path)!r}"
@@ -145,6 +152,8 @@ class OutputDir:
             raise ParameterError(f"{self._where()} exists and is not a folder.")
         lock_path = self.path / LOCK_NAME
         lock = FileLock(lock_path, timeout=0)
+        made = [p for p in (lock_path, self.path) if not p.exists() or
+                (self._fresh and p == self.path)]
         try:
             self.path.mkdir(parents=True, exist_ok=True)
             lock.acquire()
@@ -155,7 +164,7 @@ class OutputDir:
         except OSError as exc:
             raise ParameterError(f"{self._where()} cannot be written: "
                                  f"{exc.strerror or exc}.") from None
-        self._lock = lock
+        self._lock, self._made = lock, made
         try:
             _write_holder(lock_path)
             used = sorted(self._previous() - {MANIFEST_NAME})
@@ -168,6 +177,7 @@ class OutputDir:
             self.staging.mkdir()
         except BaseException:
             self.close()
+            self.discard()
             raise
         return self
 
@@ -213,6 +223,20 @@ class OutputDir:
                 self.commit()
         finally:
             self.close()
+            if not self.committed:
+                self.discard()
+
+    def discard(self) -> None:
+        """After :meth:`close` without a commit: remove the lock file and the folder if
+        :meth:`open` created them and nothing else is in the folder."""
+        made, self._made = self._made, []
+        if self.path in made and any(p.name != LOCK_NAME for p in self.path.iterdir()):
+            return
+        for p in made:
+            try:
+                p.rmdir() if p == self.path else p.unlink()
+            except OSError:  # another writer came in meanwhile: its folder now
+                return
 
 
 def new_run_folder(name: str, root: str | Path = "runs") -> Path:

@@ -57,7 +57,7 @@ from .output import OutputDir, write_json
 
 __all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "LOSS_KINDS", "POSITION_ERROR_LIMIT_M",
            "RUN_FILES", "control_report", "disturbance_onset", "label_signals", "loss_summary",
-           "parse_formats", "register", "run_status",
+           "own_fmu", "parse_formats", "register", "run_status",
            "save_run", "simulate_scenario", "simulate_seeds", "summarize", "yaw_rate_limit"]
 
 #: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
@@ -88,6 +88,7 @@ EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "terminated": 4, "lost-fo
 
 
 def register(sub) -> None:
+    from .cli import positive_int
     from .scenario import add_set_option, builtin_scenarios
 
     p = sub.add_parser("run", help="run a scenario",
@@ -126,7 +127,7 @@ def register(sub) -> None:
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default "
                         "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
-    p.add_argument("--record-every", type=_positive_int, default=1, metavar="K",
+    p.add_argument("--record-every", type=positive_int(), default=1, metavar="K",
                    help="record every K-th step (and the last): a smaller trace for very "
                         "large runs; the rate metrics then need every step and are null")
     p.add_argument("--float32", action="store_true",
@@ -139,18 +140,6 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=float, metavar="SECONDS",
                    help="with --isolate: wall-clock limit of the simulation (then killed)")
     p.set_defaults(func=_cli)
-
-
-def _positive_int(text: str) -> int:
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive int; got {text!r}")
-    return v
 
 
 class _StopOnSignals:
@@ -215,15 +204,16 @@ def _cli(args) -> int:
         raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
                              f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     sc = load_scenario(args.scenario, over)
-    fresh = args.out is None
-    args.out = str(new_run_folder(sc["name"]) if fresh else args.out)
     if sc["plant"]["kind"] == "fmu" and sc["plant"]["fmu"]:
         from .isolate import check_fmu
 
         check_fmu(sc["plant"]["fmu"])  # a truncated binary: one line here, not a SIGBUS
+    fresh = args.out is None
+    args.out = str(new_run_folder(sc["name"]) if fresh else args.out)
     progress = args.progress or sys.stderr.isatty()
+    # bad input found later (the diagram's checks) removes the folder again if it is new
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
-                                             last="summary.json") as out:
+                                             last="summary.json", fresh=fresh) as out:
         (out.staging / "scenario.toml").write_text(dump_scenario(sc), encoding="utf-8")
         rec = {"record_every": args.record_every,
                "record_dtype": "float32" if args.float32 else "float64"}
@@ -591,6 +581,44 @@ _FMU_KEYS = {"fmu_thrusts": ("thrusts", ("input",)), "fmu_states": ("states", ("
              "fmu_parameters": ("parameters", ("parameter", "input"))}
 
 
+def own_fmu(fmi: int) -> Path:
+    """hycosim's quadrotor FMU for FMI ``fmi``, built on first use into the user cache
+    (``$XDG_CACHE_HOME/hycosim/fmus/<hash>/``, else ``~/.cache``), never into the installed
+    package: the hash covers its C sources and generated tables, so a changed model gets
+    its own build. Where the cache cannot be written it is built into a temporary folder
+    that lives as long as the process."""
+    import hashlib
+    import os
+
+    from automaton.exceptions import ParameterError
+    from components.quadrotor.native import SOURCE_DIR
+    from fmus import build, generate
+    from fmus.models import MODELS
+
+    here = Path(build.__file__).parent
+    spec = MODELS["quadrotor"]
+    h = hashlib.sha256(f"fmi{fmi}".encode())
+    for text in (*generate.c_tables(spec), {2: generate.md2, 3: generate.md3}[fmi](spec)):
+        h.update(text.encode())
+    for d in (here / "common", here / "models" / "quadrotor", Path(SOURCE_DIR)):
+        for f in sorted(d.glob("*.[ch]")):
+            h.update(f.name.encode() + f.read_bytes())
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    folder = Path(base) / "hycosim" / "fmus" / h.hexdigest()[:16]
+    target = folder / f"quadrotor-fmi{fmi}.fmu"
+    if target.is_file():
+        return target
+    try:
+        return build.build_fmu(fmi, folder)
+    except ParameterError:  # the cache cannot be written: a folder of this process
+        import atexit
+        import tempfile
+
+        tmp = tempfile.mkdtemp(prefix="hycosim-fmu-")
+        atexit.register(shutil.rmtree, tmp, ignore_errors=True)
+        return build.build_fmu(fmi, tmp)
+
+
 def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
     """The formation's plant as N FMU instances (our quadrotor FMU by default).
 
@@ -606,11 +634,7 @@ def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
     p = sc["plant"]
     path = p["fmu"]
     if not path:
-        from fmus.build import BUILD_DIR, build_fmu
-
-        path = BUILD_DIR / f"quadrotor-fmi{p['fmu_version']}.fmu"
-        if not path.is_file():
-            path = build_fmu(p["fmu_version"])
+        path = own_fmu(p["fmu_version"])
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
         if not p["fmu"] else {}
     start = {**own, **p["fmu_parameters"]}

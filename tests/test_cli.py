@@ -384,3 +384,21 @@ def test_every_help_text_ends_its_sentences(command, capsys):
     description = text.split("\n\n")[1]
     assert description.startswith(f"hycosim {command}") and description.rstrip()[-1] in ".)", \
         description
+
+
+@pytest.mark.parametrize("argv,alt", [(["run", "paper-noise", "--record-every"], ""),
+                                      (["sweep", "paper-seeds", "--batch"], " or 'auto'")])
+@pytest.mark.parametrize("bad", ["0", "-2", "x", "1.5"])
+def test_positive_int_options_share_one_parser(capsys, argv, alt, bad):
+    with pytest.raises(SystemExit) as e:
+        main([*argv, bad])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert err.endswith(f"must be an int >= 1{alt}; got {bad!r}")
+
+
+def test_positive_int_returns_the_int_or_the_word():
+    from studies.cli import positive_int
+
+    assert positive_int()("3") == 3 and positive_int("auto")("auto") == "auto"
+    assert positive_int("auto")("12") == 12

@@ -186,3 +186,47 @@ def test_a_real_latest_folder_is_left_alone(tmp_path, monkeypatch):
 def test_version_option(capsys):
     assert main(["--version"]) == 0
     assert capsys.readouterr().out == f"hycosim {version()}\n"
+
+
+def test_bad_input_found_after_the_folder_was_made_leaves_no_folder(tmp_path, monkeypatch,
+                                                                    capsys, quadrotor_fmus):
+    """The FMU's mapping is checked while the diagram is built, after the run folder was
+    made: the new folder (and its lock file) goes again; a folder that was there stays,
+    without a lock file."""
+    monkeypatch.chdir(tmp_path)
+    bad = ["--plant", str(quadrotor_fmus[2]), "--set", 'plant.fmu_thrusts=["X1","T2","T3","T4"]',
+           "--no-figures"]
+    msg = "scenario key `plant.fmu_thrusts`: the FMU 'quadrotor-fmi2.fmu' has no input 'X1'"
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    for out in ([], ["--out", str(tmp_path / "new" / "out")], ["--out", str(mine)]):
+        assert main(["run", "paper-nominal", *bad, *out]) == 2
+        assert msg in capsys.readouterr().err
+    assert [p.name for p in (tmp_path / "runs").iterdir()] == []
+    assert not (tmp_path / "new" / "out").exists() and (tmp_path / "new").is_dir()
+    assert mine.is_dir() and list(mine.iterdir()) == []
+    # the same mapping done right runs into the folder that was refused before
+    assert main(["run", "paper-nominal", "--plant", str(quadrotor_fmus[2]), "--duration", "0.1",
+                 "--no-figures", "--out", str(mine)]) == 0
+
+
+def test_an_output_folder_discards_only_what_it_created(tmp_path):
+    from studies.output import LOCK_NAME, OutputDir
+
+    class Bad(Exception):
+        pass
+
+    new = tmp_path / "new"
+    with pytest.raises(Bad), OutputDir(new, ["a"]):
+        raise Bad
+    assert not new.exists()
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / LOCK_NAME).write_text("")  # an earlier command's lock file stays
+    with pytest.raises(Bad), OutputDir(old, ["a"]):
+        raise Bad
+    assert sorted(p.name for p in old.iterdir()) == [LOCK_NAME]
+    with pytest.raises(Bad), OutputDir(new, ["a"]) as out:  # something else came in: kept
+        (out.path / "other.txt").write_text("x")
+        raise Bad
+    assert sorted(p.name for p in new.iterdir()) == [LOCK_NAME, "other.txt"]

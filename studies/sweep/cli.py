@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 from automaton.exceptions import ParameterError
 
+from ..cli import positive_int
 from .execute import run_sweep
 from .spec import STATUSES, builtin_sweeps, load_spec
 
@@ -41,16 +41,7 @@ def register(sub) -> None:
     p.set_defaults(func=_cli)
 
 
-def _batch(text: str) -> int | str:
-    if text == "auto":
-        return text
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be an int >= 1 or 'auto'; got {text!r}")
-    return n
+_batch = positive_int("auto")  # --batch: an int >= 1 or auto (studies.cli)
 
 
 def _cli(args) -> int:
