@@ -1,7 +1,8 @@
 """Swapping in a foreign FMU cannot go silently wrong: each mistake of the
-scenario's [plant] mapping fails (or warns, for units) with one line that names
-the key to fix. The foreign FMU is hycosim's Python plant exported with
-pythonfmu (other variable names, no noise or disturbance inputs)."""
+scenario's [plant] mapping fails with one line that names the key to fix, and a
+declared unit other than hycosim's is converted (or refused when it cannot be). The
+foreign FMU is hycosim's Python plant exported with pythonfmu (other variable names,
+no noise or disturbance inputs)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from automaton import ParameterError
-from components.quadrotor.fmu_fleet import FMUUnitWarning, check_fmu_units
+from components.quadrotor.fmu_fleet import check_fmu_units
 from studies.cli import main
 from studies.scenario import load_scenario
 
@@ -146,23 +147,105 @@ def _with_unit(src, dst, var, unit):
     return dst
 
 
-def test_a_declared_unit_that_differs_warns(tmp_path, capsys):
+def test_declared_units_convert_when_their_dimensions_agree_and_are_refused_otherwise(
+        tmp_path, capsys):
     from components.fmi.block import read_description
     from fmus.build import build_fmu
 
     own = build_fmu(2, tmp_path)
     md = read_description(own)
-    assert check_fmu_units(md, {"k": ("states", STATES), "p": ("parameters", ["m", "Ixx"])}) == []
+    assert check_fmu_units(md, {"k": ("states", STATES), "p": ("parameters", ["m", "Ixx"])}) == {}
+    # 'deg' without a BaseUnit (our FMUs write bare <Unit name=.../>) is known by name
     deg = _with_unit(own, tmp_path / "deg.fmu", "theta", "deg")
-    with pytest.warns(FMUUnitWarning, match=r"^scenario key `plant.fmu_states`: the FMU "
-                                            r"'deg.fmu' declares unit 'deg' for 'theta'; hycosim "
-                                            r"uses 'rad' there"):
-        rc = main(["run", "paper-nominal", "--plant", str(deg), "--duration", "0.05",
-                   "--out", str(tmp_path / "out"), "--no-figures"])
-    assert rc == 0
-    # Other spellings of the same unit are accepted.
+    assert check_fmu_units(read_description(deg), {"k": ("states", STATES)}) == {
+        "theta": (np.pi / 180, 0.0)}
+    # Other spellings of the same unit are the same unit.
     g = _with_unit(own, tmp_path / "g.fmu", "g", "m/s^2")
-    assert check_fmu_units(read_description(g), {"p": ("parameters", ["g"])}) == []
+    assert check_fmu_units(read_description(g), {"p": ("parameters", ["g"])}) == {}
+    # A length where an angle is expected, and a unit nobody defines: refused, one line.
+    for unit, why in (("m", "'m' is m and 'rad' is rad: no conversion exists"),
+                      ("furlong", "'furlong' has no BaseUnit in the FMU's UnitDefinitions and "
+                                  "is none of the units known by name")):
+        bad = _with_unit(own, tmp_path / f"{unit}.fmu", "theta", unit)
+        rc = main(["run", "paper-nominal", "--plant", str(bad), "--duration", "0.05",
+                   "--out", str(tmp_path / unit), "--no-figures"])
+        err = capsys.readouterr().err.splitlines()
+        assert rc == 2 and len(err) == 1, err
+        assert err[0].startswith(f"hycosim run: error: scenario key `plant.fmu_states`: the FMU "
+                                 f"'{unit}.fmu' declares unit {unit!r} for 'theta', where "
+                                 f"hycosim exchanges 'rad', and {why}"), err[0]
+        assert "FMUFleet's `units={'theta': 'rad'}` overrides it" in err[0]
+        assert not (tmp_path / unit).exists()  # refused before anything was written
+    # a wrong declaration is overridden by `units=`
+    bad = read_description(tmp_path / "m.fmu")
+    assert check_fmu_units(bad, {"k": ("states", STATES)}, units={"theta": "rad"}) == {}
+    with pytest.raises(ParameterError, match=r"^k: the FMU is given unit 'rad/s' for 'theta', "
+                                             r"where hycosim exchanges 'rad', and 'rad/s' is s-1 "
+                                             r"rad and 'rad' is rad"):
+        check_fmu_units(md, {"k": ("states", STATES)}, units={"theta": "rad/s"})
+
+
+def _deg_fmu(tmp_path):
+    """The quadrotor FMU exchanging angles in deg and rates in deg/s, declared so with
+    BaseUnits in its UnitDefinitions (tests/fmu_sources/quadrotor_deg.py; pythonfmu writes
+    no units, so they are added to its modelDescription here)."""
+    from pathlib import Path
+
+    from pythonfmu.builder import FmuBuilder
+
+    src = Path(__file__).parent / "fmu_sources" / "quadrotor_deg.py"
+    raw = Path(FmuBuilder.build_FMU(src, dest=tmp_path / "raw"))
+    rad = f"{np.pi / 180!r}"
+    defs = (f'<UnitDefinitions><Unit name="deg"><BaseUnit rad="1" factor="{rad}"/></Unit>'
+            f'<Unit name="deg/s"><BaseUnit rad="1" s="-1" factor="{rad}"/></Unit>'
+            f'</UnitDefinitions>')
+    dst = tmp_path / "QuadrotorDeg.fmu"
+    with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                xml = re.sub(r"(<CoSimulation[^>]*/>)", rf"\g<1>{defs}", data.decode(), count=1)
+                for s, unit in zip(STATES[6:], ["deg"] * 3 + ["deg/s"] * 3):
+                    for name in (s, f"init_{s}"):
+                        xml, n = re.subn(rf'(name="{name}"[^>]*>\s*<Real)', rf'\g<1> unit="{unit}"',
+                                         xml, count=1)
+                        assert n == 1, name
+                data = xml.encode()
+            zout.writestr(item, data)
+    return dst
+
+
+def test_an_fmu_in_degrees_flies_as_the_radian_fmu(tmp_path, capsys, foreign):
+    """The same plant exchanging deg and deg/s (declared with BaseUnits): the closed loop
+    matches the radian FMU's to 1e-9 (the conversions round, nothing else differs), and the
+    FMU really exchanges degrees."""
+    from automaton import Trace
+
+    deg = _deg_fmu(tmp_path)
+    runs = {}
+    for fmu in (foreign, deg):
+        out = tmp_path / fmu.stem
+        sc = tmp_path / "swap.toml"
+        sc.write_text(f'name = "swap"\nduration = 1.0\n[plant]\nfmu_noise = []\n'
+                      f'fmu_disturbance = []\n'
+                      f'fmu_initial_states = {_list("init_" + s for s in STATES)}\n')
+        assert main(["run", str(sc), "--plant", str(fmu), "--out", str(out),
+                     "--no-figures"]) == 0, capsys.readouterr().err
+        runs[fmu.stem] = Trace.load_npz(out / "trace.npz")
+    a, b = runs["QuadrotorPy"]["state"], runs["QuadrotorDeg"]["state"]
+    assert np.abs(a[:, :, 6:]).max() > 1e-3  # the angles move: the test can see a factor
+    assert np.allclose(a, b, rtol=0, atol=1e-9), np.abs(a - b).max()
+    # the FMU really exchanges degrees: its declared BaseUnits give the factors, and its raw
+    # output is the angle it was given in deg
+    from components.fmi.block import FMUBlock, read_description
+
+    conv = check_fmu_units(read_description(deg), {"k": ("states", STATES)})
+    assert conv == {s: (np.pi / 180, 0.0) for s in STATES[6:]}
+    blk = FMUBlock("q", deg, outputs={"state": STATES}, parameters={"init_theta": 5.0})
+    blk.initialize(0.0)
+    blk.output(0.0)
+    assert blk.y["state"][7] == 5.0
+    blk.close()
 
 
 def test_the_hover_check_passes_for_our_fmu_to_round_off(tmp_path):

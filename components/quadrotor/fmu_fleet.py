@@ -13,14 +13,15 @@ accelerations in m/s^2.
 
 The checks are separate functions, independent of the fleet's port handling:
 :func:`check_fmu_variables` (every mapped variable exists with the right
-causality), :func:`check_fmu_units` (declared units; warns) and
+causality), :func:`check_fmu_units` (declared units: converted where the FMU's unit
+converts into hycosim's, refused where it does not) and
 :func:`check_hover_trim` (the FMU reproduces the initial state, stays put at
 hover thrust, and turns about the right axes).
 """
 
 from __future__ import annotations
 
-import warnings
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -29,10 +30,11 @@ from automaton.block import Block
 from automaton.exceptions import ParameterError, did_you_mean
 from automaton.validate import as_array, positive_int
 
-from ..fmi.block import FMUBlock
+from ..fmi.block import FMUBlock, read_description
+from ..fmi.units import declared_unit, fmu_unit_definitions, unit_conversion
 from .plant import STATE_NAMES, QuadrotorParams, _unmix_matrix, fleet_ports
 
-__all__ = ["FMUFleet", "FMUUnitWarning", "check_fmu_variables", "check_fmu_units",
+__all__ = ["FMUFleet", "check_fmu_variables", "check_fmu_units",
            "check_hover_trim", "EXPECTED_UNITS", "HOVER_TOLERANCE"]
 
 _STATE_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("rad/s",) * 3
@@ -46,10 +48,6 @@ _PARAM_UNITS = {"m": "kg", "Ixx": "kg.m2", "Iyy": "kg.m2", "Izz": "kg.m2", "l": 
 
 #: Hover-trim check: horizon (s), and how far positions (m) and angles (rad) may move.
 HOVER_TOLERANCE = {"horizon": 0.5, "position": 1e-3, "angle": 1e-3}
-
-
-class FMUUnitWarning(UserWarning):
-    """A mapped FMU variable declares a unit other than the one hycosim uses."""
 
 
 def check_fmu_variables(md, mapping: Mapping[str, tuple[Sequence[str], Sequence[str]]],
@@ -84,17 +82,16 @@ def check_fmu_variables(md, mapping: Mapping[str, tuple[Sequence[str], Sequence[
                                  f"{', '.join(avail) or 'none'}.")
 
 
-def _unit_key(u: str) -> str:
-    # FMI unit names are free text: compare spellings of the same unit ("m/s^2", "m/s2",
-    # "m.s-2", "kg*m^2", "N.m").
-    u = u.replace(" ", "").replace("^", "").replace("*", ".").replace("·", ".")
-    return {"m.s-2": "m/s2", "m.s-1": "m/s", "rad.s-1": "rad/s", "rad.s-2": "rad/s2",
-            "1/s": "rad/s", "kgm2": "kg.m2", "m2.kg": "kg.m2", "Nm": "N.m", "m.N": "N.m"}.get(u, u)
-
-
 def check_fmu_units(md, mapping: Mapping[str, tuple[str, Sequence[str]]],
-                    fmu_name: str = "the FMU") -> list[str]:
-    """Warn (:class:`FMUUnitWarning`) for each mapped variable whose declared unit differs.
+                    fmu_name: str = "the FMU",
+                    units: Mapping[str, str] | None = None) -> dict[str, tuple[float, float]]:
+    """The unit conversions of the mapped variables, or an error where there is none.
+
+    A variable whose declared unit differs from hycosim's (:data:`EXPECTED_UNITS`) is
+    converted when the two units have the same SI base-unit exponents (the FMU's
+    ``UnitDefinitions``, else :data:`components.fmi.units.KNOWN_UNITS`): ``deg`` for an
+    angle, ``deg/s`` for a rate. Otherwise (``m`` where an angle is expected, a unit
+    nobody defines) the mapping is refused: never a value exchanged in the wrong unit.
 
     Parameters
     ----------
@@ -102,16 +99,28 @@ def check_fmu_units(md, mapping: Mapping[str, tuple[str, Sequence[str]]],
     mapping : mapping of label -> (kind, variable names)
         ``kind`` is a key of :data:`EXPECTED_UNITS` or ``"parameters"`` (then
         the hycosim parameter names of :class:`QuadrotorParams` are checked
-        where the FMU variable is named like them).
+        where the FMU variable is named like them). The label names the setting
+        in the error (e.g. ``"scenario key `plant.fmu_states`"``).
     fmu_name : str
+    units : mapping of variable name -> unit, optional
+        The unit a variable really exchanges where its declaration is wrong (it
+        replaces the declared one).
 
     Returns
     -------
-    list of str
-        The warning messages (variables that declare no unit are not checked).
+    dict of variable name -> (scale, offset)
+        For each variable to convert: ``hycosim value = scale * FMU value + offset``
+        (variables in hycosim's unit, or that declare none, are not listed).
+
+    Raises
+    ------
+    ParameterError
+        Naming the setting, the variable, both units and how to fix it.
     """
     variables = {v.name: v for v in md.modelVariables}
-    out = []
+    defs = fmu_unit_definitions(md)
+    units = dict(units or {})
+    out = {}
     for label, (kind, names) in mapping.items():
         if kind == "parameters":
             want = [_PARAM_UNITS.get(n) for n in names]
@@ -120,14 +129,62 @@ def check_fmu_units(md, mapping: Mapping[str, tuple[str, Sequence[str]]],
             want = list(exp) if len(exp) == len(names) else [exp[0]] * len(names)
         for n, w in zip(names, want, strict=True):
             v = variables.get(n)
-            unit = None if v is None else (v.unit or getattr(v.declaredType, "unit", None))
-            if w is None or not unit or _unit_key(unit) == _unit_key(w):
+            unit = units.get(n) or (None if v is None else declared_unit(v))
+            if w is None or not unit:
                 continue
-            msg = (f"{label}: {fmu_name} declares unit {unit!r} for {n!r}; hycosim uses {w!r} "
-                   f"there, so values are exchanged as if in {w!r}.")
-            warnings.warn(msg, FMUUnitWarning, stacklevel=2)
-            out.append(msg)
+            try:
+                conv = unit_conversion(unit, w, defs)
+            except ParameterError as exc:
+                given = "is given" if n in units else "declares"
+                raise ParameterError(
+                    f"{label}: {fmu_name} {given} unit {unit!r} for {n!r}, where hycosim "
+                    f"exchanges {w!r}, and {exc}; map a variable in {w!r} (or in a unit of its "
+                    f"dimension) there, or, if the FMU's declaration is wrong, correct it in "
+                    f"its modelDescription.xml (FMUFleet's `units={{{n!r}: {w!r}}}` "
+                    f"overrides it).") from None
+            if conv != (1.0, 0.0):
+                out[n] = conv
     return out
+
+
+class _UnitMap:
+    """The conversions of one FMU's mapped ports and start values: hycosim's units on
+    the ports, the FMU's inside."""
+
+    def __init__(self, conv: Mapping[str, tuple[float, float]],
+                 ports: Mapping[str, Sequence[str]]):
+        self.conv = dict(conv)
+        self.ports = {}
+        for port, names in ports.items():
+            if any(n in self.conv for n in names):
+                a = np.array([self.conv.get(n, (1.0, 0.0)) for n in names])
+                self.ports[port] = (a[:, 0].copy(), a[:, 1].copy())
+
+    def to_fmu(self, port: str, x: np.ndarray) -> np.ndarray:
+        c = self.ports.get(port)
+        return x if c is None else (x - c[1]) / c[0]
+
+    def from_fmu(self, port: str, y: np.ndarray) -> np.ndarray:
+        c = self.ports.get(port)
+        return y if c is None else c[0] * y + c[1]
+
+    def start(self, values: Mapping[str, float]) -> dict:
+        return {k: (v - self.conv[k][1]) / self.conv[k][0] if k in self.conv else v
+                for k, v in values.items()}
+
+
+def _unit_map(path, ports: Mapping[str, Sequence[str]], initial_states: Sequence[str],
+              parameters: Sequence[str], units: Mapping[str, str] | None) -> _UnitMap:
+    """The :class:`_UnitMap` of the FMU at ``path`` for ports named like the mapping kinds
+    (``thrusts``, ``states``, ``noise``, ``disturbance``)."""
+    md = read_description(path)
+    mapping = {f"`{k}`": (k, list(v)) for k, v in ports.items() if v}
+    if initial_states:
+        mapping["`initial_states`"] = ("initial_states", list(initial_states))
+    mapping["`parameters`"] = ("parameters", list(parameters))
+    conv = check_fmu_units(md, mapping, f"the FMU {Path(path).name!r}", units)
+    return _UnitMap(conv, {"thrusts": ports["thrusts"], "state": ports["states"],
+                           **{k: ports[k] for k in ("noise", "disturbance") if ports.get(k)}})
 
 
 def _hover_state() -> np.ndarray:
@@ -143,7 +200,8 @@ def check_hover_trim(path, params: QuadrotorParams, *,
                      states: Sequence[str] = STATE_NAMES, initial_states: Sequence[str] = (),
                      noise: Sequence[str] = (), disturbance: Sequence[str] = (),
                      parameters: Mapping[str, float] | None = None,
-                     where: Mapping[str, str] | None = None, dt: float = 0.01) -> None:
+                     where: Mapping[str, str] | None = None, dt: float = 0.01,
+                     units: Mapping[str, str] | None = None) -> None:
     """Check an FMU against hycosim's state order, rotor layout and mass.
 
     Three probes, each on a fresh instance of the FMU at ``path`` with the
@@ -177,6 +235,9 @@ def check_hover_trim(path, params: QuadrotorParams, *,
         ``"initial_states"`` and ``"mass"`` (e.g. as scenario keys).
     dt : float
         Step of the probes, s.
+    units : mapping of str to str, optional
+        As for :class:`FMUFleet`: the probes exchange hycosim's units, converted as the
+        fleet converts them.
 
     Raises
     ------
@@ -190,19 +251,23 @@ def check_hover_trim(path, params: QuadrotorParams, *,
         if names_:
             ins[port] = list(names_)
 
+    conv = _unit_map(path, {"states": states, **ins}, initial_states, list(parameters or {}),
+                     units)
+
     def run(x0, T, n_steps):
-        start = {**(parameters or {}), **dict(zip(initial_states, x0, strict=False))}
+        start = conv.start({**(parameters or {}),
+                            **dict(zip(initial_states, x0, strict=False))})
         block = FMUBlock("hover_check", path, inputs=ins, outputs={"state": list(states)},
                          parameters=start)
         block.initialize(0.0)
         for port, n in block.inputs.items():
-            block.u[port] = np.zeros(n)
-        block.u["thrusts"] = T
+            block.u[port] = conv.to_fmu(port, np.zeros(n))
+        block.u["thrusts"] = conv.to_fmu("thrusts", T)
         ys = []
         try:
             for k in range(n_steps + 1):
                 block.output(k * dt)
-                ys.append(block.y["state"].copy())
+                ys.append(conv.from_fmu("state", block.y["state"]))
                 if k < n_steps:
                     block.do_step(k * dt, dt)
         finally:
@@ -294,6 +359,12 @@ class FMUFleet(Block):
         has none (then those inputs must stay zero).
     initial_states : names of 12 parameters that set the initial state, or empty.
     parameters : extra start values.
+    units : mapping of FMU variable name -> unit, optional
+        The unit a variable really exchanges where its declaration is wrong. Every
+        mapped variable whose unit differs from hycosim's is converted on the way in
+        and out (and so are the start values of ``initial_states`` and of parameters
+        named like :class:`QuadrotorParams`'), or refused when no conversion exists
+        (:func:`check_fmu_units`).
     """
 
     def __init__(self, name: str, path, n_agents: int, params, x0, *,
@@ -302,7 +373,8 @@ class FMUFleet(Block):
                  noise=("n1", "n2", "n3"), disturbance=("d1", "d2", "d3"),
                  initial_states=("x0", "y0", "z0", "vx0", "vy0", "vz0", "phi0", "theta0",
                                  "psi0", "dphi0", "dtheta0", "dpsi0"),
-                 parameters: Mapping[str, float] | None = None, array_ports: bool = False):
+                 parameters: Mapping[str, float] | None = None, array_ports: bool = False,
+                 units: Mapping[str, str] | None = None):
         n = positive_int("n_agents", n_agents)
         self.array_ports = bool(array_ports)
         super().__init__(name, *fleet_ports(n, self.array_ports))
@@ -315,6 +387,8 @@ class FMUFleet(Block):
             mapping["noise"] = list(noise)
         if disturbance:
             mapping["disturbance"] = list(disturbance)
+        self._conv = _unit_map(path, {"states": list(states), **mapping}, initial_states,
+                               list(parameters or {}), units)
         self.units = []
         for i in range(n):
             start = dict(parameters or {})
@@ -324,7 +398,8 @@ class FMUFleet(Block):
                 raise ParameterError("`initial_states` is empty but the agents start away from "
                                      "the origin; map the FMU's initial-state parameters.")
             self.units.append(FMUBlock(f"{name}_{i}", path, inputs=mapping,
-                                       outputs={"state": list(states)}, parameters=start))
+                                       outputs={"state": list(states)},
+                                       parameters=self._conv.start(start)))
         self._U = _unmix_matrix(params)
         self._has_noise, self._has_dist = bool(noise), bool(disturbance)
         self.n = n
@@ -339,22 +414,24 @@ class FMUFleet(Block):
     def output(self, t: float) -> None:
         for u in self.units:
             u.output(t)
+        c = self._conv.from_fmu
         if self.array_ports:
-            self.y["state"] = np.array([u.y["state"] for u in self.units])
+            self.y["state"] = c("state", np.array([u.y["state"] for u in self.units]))
         else:
             for i, u in enumerate(self.units):
-                self.y[f"state{i}"] = u.y["state"]
+                self.y[f"state{i}"] = c("state", u.y["state"])
 
     def do_step(self, t: float, h: float) -> None:
         w = np.empty(4)
         for i, unit in enumerate(self.units):
             w[0] = self._port("f_t", i)[0]
             w[1:] = self._port("torque", i)
-            unit.u["thrusts"] = self._U @ w
+            c = self._conv.to_fmu
+            unit.u["thrusts"] = c("thrusts", self._U @ w)
             if self._has_noise:
-                unit.u["noise"] = self._port("noise", i)
+                unit.u["noise"] = c("noise", self._port("noise", i))
             if self._has_dist:
-                unit.u["disturbance"] = self._port("disturbance", i)
+                unit.u["disturbance"] = c("disturbance", self._port("disturbance", i))
             unit.do_step(t, h)
 
     @property
