@@ -798,9 +798,9 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     cv = -np.inf
     for a in range(0, max(len(I), 1), step):
         i, j = I[a:a + step], J[a:a + step]
-        PI, PJ = X[:, i, :3], X[:, j, :3]
-        ferr2 += float(np.sum(_sumsq((PI - off[i]) - (PJ - off[j]))))  # the slots' errors
-        dist = np.sqrt(_sumsq(PI - PJ))
+        D = X[:, i, :3] - X[:, j, :3]
+        ferr2 += float(np.sum(_sumsq(D - (off[i] - off[j]))))  # the slots' errors
+        dist = np.sqrt(_sumsq(D))
         cv = max(cv, float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0))))
     return {"rms_position_error_m": _floats(out["pos"]),
             "rms_attitude_error_rad": _floats(out["att"]),
@@ -875,7 +875,11 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
     for a in range(0, n, step):
         b = slice(a, min(n, a + step))
         x = X[:, b]
-        e = np.abs((x[..., 6:9] - A[:, b] + np.pi) % (2 * np.pi) - np.pi)  # (K, block, 3)
+        d = x[..., 6:9] - A[:, b]
+        e = np.abs(d)  # (K, block, 3), wrapped to [0, pi] where it is larger (rare)
+        wrap = e > np.pi
+        if wrap.any():
+            e[wrap] = np.abs((d[wrap] + np.pi) % (2 * np.pi) - np.pi)
         vals = (None, e[..., 0], e[..., 1], e[..., 2], np.abs(x[..., 11]),
                 np.sqrt(_sumsq(x[..., :3] - r[:, None] - off[b])))
         for c, ((_, _, bound, _), val) in enumerate(zip(tests, vals, strict=True)):

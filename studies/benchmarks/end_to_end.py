@@ -17,8 +17,13 @@ disturbance (about 0.3 %), interleaved rounds: the cost per agent-step of each,
 their ratio and the QP share.
 
     python studies/benchmarks/end_to_end.py [--sizes 4,64,1024,4096,16384]
-        [--duration 2] [--rounds 3] [--extra-args "--record-every 10"]
+        [--duration 2] [--rounds 3] [--extra-args="--record-every 10"] [--no-bytecode]
     python studies/benchmarks/end_to_end.py --qp 1024 [--duration 2] [--rounds 3]
+    python studies/benchmarks/end_to_end.py --phases 4096 [--duration 2] [--rounds 5]
+
+``--phases N``: the phases of one run (loading, building, stepping, the summary, the
+trace's and the summary's writing) timed in one process, interleaved rounds, and the
+imports in fresh processes; the ratio of their sum to the stepping.
 
 Aims (issue 27): the whole command at most 2x its stepping at 4096 agents; 16384
 agents for 2 s under 60 s and 4 GB; with 14 % of the agent-steps on the QP path,
@@ -38,6 +43,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+#: Whether the child processes may write and use bytecode caches (``--no-bytecode``: not).
+BYTECODE = True
 
 
 def ring_toml(n: int, duration: float, maneuver: bool = False) -> str:
@@ -77,6 +84,8 @@ def cli_once(n: int, duration: float, tmp: Path, extra: list[str]) -> dict:
     timer = shutil.which("time") and Path("/usr/bin/time").is_file()
     cmd = (["/usr/bin/time", "-v"] if timer else []) + [sys.executable, "-c", code]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    if BYTECODE:  # as an installed hycosim runs: compiled once, not at every start
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     t0 = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
     wall = time.perf_counter() - t0
@@ -98,6 +107,7 @@ def cli(sizes: list[int], duration: float, rounds: int, extra: list[str]) -> dic
     runs: dict[int, list[dict]] = {n: [] for n in sizes}
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
+        cli_once(min(sizes), duration, Path(tmp), extra)  # warm-up: bytecode, kernels
         for _ in range(rounds):  # interleaved: a slow spell hits every size alike
             for n in sizes:
                 runs[n].append(cli_once(n, duration, Path(tmp), extra))
@@ -108,7 +118,7 @@ def cli(sizes: list[int], duration: float, rounds: int, extra: list[str]) -> dic
                      [r["ratio_command_to_stepping"] for r in rs],
                      "peak_rss_MB": max(r["peak_rss_MB"] or 0 for r in rs)})
     return {"flight_s": duration, "extra_args": extra, "sizes": rows,
-            "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
+            "load_average": [round(load, 2), round(os.getloadavg()[0], 2)], "bytecode": BYTECODE}
 
 
 def qp_share(n: int, duration: float, rounds: int) -> dict:
@@ -146,6 +156,69 @@ def qp_share(n: int, duration: float, rounds: int) -> dict:
             "ratio_all": [round(r, 3) for r in ratios], "aim": 1.5}
 
 
+def phases(n: int, duration: float, rounds: int, extra: list[str]) -> dict:
+    """The phases of ``hycosim run`` at N agents, in ONE process (interleaved rounds,
+    medians): scenario loading, building, stepping, the summary, writing the trace and
+    the summary; and the imports, timed in fresh processes. The command's ratio to its
+    stepping then follows from the medians, less exposed to a slow spell than whole
+    commands are."""
+    import statistics
+
+    from automaton import Master
+    from studies import run as R
+    from studies.builder import build
+    from studies.output import write_json
+    from studies.scenario import load_scenario
+
+    dtype = "float32" if "--float32" in extra else "float64"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    if BYTECODE:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+    imp = ("import time; t = time.perf_counter(); import studies.cli, studies.run, "
+           "studies.builder, studies.scenario, automaton, studies.output; "
+           "print(time.perf_counter() - t)")
+    times: dict[str, list[float]] = {k: [] for k in ("imports", "load", "build", "stepping",
+                                                     "summary", "write_trace", "write_json")}
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"ring{n}.toml"
+        path.write_text(ring_toml(n, duration))
+        subprocess.run([sys.executable, "-c", imp], env=env, capture_output=True)  # warm-up
+        for r in range(rounds):
+            out = subprocess.run([sys.executable, "-c", imp], env=env, capture_output=True,
+                                 text=True, check=True)
+            times["imports"].append(float(out.stdout.split()[-1]))
+            t0 = time.perf_counter()
+            sc = load_scenario(str(path))
+            t1 = time.perf_counter()
+            d, info = build(sc, layout="fleet")
+            m = Master(d, sc["dt"], record=info["record"], progress=False, record_dtype=dtype)
+            t2 = time.perf_counter()
+            tr = m.run(sc["duration"])
+            t3 = time.perf_counter()
+            tr = R._agent_trace(tr, "fleet", n, slice(0, n), False)
+            R.label_signals(tr, n)
+            summary = R.summarize(sc, tr, info, t3 - t2)
+            t4 = time.perf_counter()
+            tr.save(Path(tmp) / f"trace{r}", "npz")
+            t5 = time.perf_counter()
+            write_json(Path(tmp) / f"summary{r}.json", summary)
+            t6 = time.perf_counter()
+            for k, v in zip(list(times)[1:], (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4,
+                                               t6 - t5), strict=True):
+                times[k].append(v)
+            (Path(tmp) / f"trace{r}.npz").unlink()
+            del tr, d, m, info
+    med = {k: round(statistics.median(v), 4) for k, v in times.items()}
+    rest = sum(v for k, v in med.items() if k != "stepping")
+    return {"agents": n, "flight_s": duration, "dtype": dtype, "median_s": med,
+            "all_s": {k: [round(x, 4) for x in v] for k, v in times.items()},
+            "ratio_command_to_stepping": round((rest + med["stepping"]) / med["stepping"], 3),
+            "ratio_without_trace_write": round((rest - med["write_trace"] + med["stepping"])
+                                               / med["stepping"], 3),
+            "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="4,64,1024,4096,16384")
@@ -153,9 +226,17 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--extra-args", default="", help="more `hycosim run` options")
     ap.add_argument("--qp", type=int, help="the QP-share measurement at N agents")
+    ap.add_argument("--phases", type=int, metavar="N",
+                    help="the run's phases at N agents, in one process (see phases())")
+    ap.add_argument("--no-bytecode", action="store_true",
+                    help="keep PYTHONDONTWRITEBYTECODE if set (every start compiles hycosim)")
     args = ap.parse_args(argv)
+    global BYTECODE
+    BYTECODE = not args.no_bytecode
     if args.qp:
         res = qp_share(args.qp, args.duration, args.rounds)
+    elif args.phases:
+        res = phases(args.phases, args.duration, args.rounds, args.extra_args.split())
     else:
         res = cli([int(v) for v in args.sizes.split(",")], args.duration, args.rounds,
                   args.extra_args.split())
