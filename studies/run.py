@@ -541,7 +541,9 @@ def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> 
         modes = [trace.modes.get(f"ctrl{i}") for i in range(n)]
         mode = None if modes[0] is None else \
             np.stack([m.reshape(K, -1)[:, 0] for m in modes], axis=1)
-    tr.signals["mode"] = mode.astype(float) if mode is not None else np.full((K, n), -1.0)
+    # in the recording's float type: a float32 trace keeps its modes as float32 too
+    dtype = tr.signals["state"].dtype if tr.signals["state"].dtype.kind == "f" else float
+    tr.signals["mode"] = mode.astype(dtype) if mode is not None else np.full((K, n), -1.0, dtype)
     return tr
 
 
