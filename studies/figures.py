@@ -203,9 +203,9 @@ def overview_figure(path: Path, trace, summary: dict) -> Path:
                           bottom=0.1, top=0.9, wspace=0.22, hspace=0.12)
     xy_plot(fig.add_subplot(gs[:, 0]), trace, n, "positions")
     ax = fig.add_subplot(gs[0, 1])
-    err = np.stack([np.degrees(np.max(np.abs(trace[f"agent{i}.state"][:, 6:9]
-                                             - trace[f"agent{i}.attitude_ref"]), axis=1))
-                    for i in range(n)])
+    # over the (K, N, k) fleet arrays at once: (N, K)
+    err = np.degrees(np.max(np.abs(trace["state"][:, :, 6:9] - trace["attitude_ref"]),
+                            axis=2)).T
     lines = [(err[i], f"agent {i}") for i in range(n)] if n <= MAX_AGENT_PANELS else \
         [(err.max(axis=0), "worst agent"), (np.median(err, axis=0), "median agent")]
     for e, label in lines:  # log scale: the start-up transient and the noise floor
@@ -226,7 +226,7 @@ def overview_figure(path: Path, trace, summary: dict) -> Path:
         mx.step(trace.t, trace[f"agent{i}.mode"] + 0.04 * i, where="post", lw=0.9)
     if n > MAX_AGENT_PANELS:
         mx.set_title(f"agents 0-{MAX_AGENT_PANELS - 1} of {n}", fontsize=8)
-    moded = all(np.all(trace[f"agent{i}.mode"] >= 0) for i in range(n))
+    moded = bool(np.all(trace["mode"] >= 0))
     mx.set_yticks([0, 1] if moded else [-1, 0, 1], ["MPC", "TUBE"] if moded else
                   ["none", "MPC", "TUBE"])
     mx.set_ylim(-0.3 if moded else -1.3, 1.5)
