@@ -223,18 +223,19 @@ def test_an_fmu_in_degrees_flies_as_the_radian_fmu(tmp_path, capsys, foreign):
 
     deg = _deg_fmu(tmp_path)
     runs = {}
-    for fmu in (foreign, deg):
-        out = tmp_path / fmu.stem
-        sc = tmp_path / "swap.toml"
-        sc.write_text(f'name = "swap"\nduration = 1.0\n[plant]\nfmu_noise = []\n'
-                      f'fmu_disturbance = []\n'
-                      f'fmu_initial_states = {_list("init_" + s for s in STATES)}\n')
-        assert main(["run", str(sc), "--plant", str(fmu), "--out", str(out),
-                     "--no-figures"]) == 0, capsys.readouterr().err
-        runs[fmu.stem] = Trace.load_npz(out / "trace.npz")
-    a, b = runs["QuadrotorPy"]["state"], runs["QuadrotorDeg"]["state"]
+    sc = tmp_path / "swap.toml"
+    sc.write_text(f'name = "swap"\nduration = 1.0\n[plant]\nfmu_noise = []\n'
+                  f'fmu_disturbance = []\n'
+                  f'fmu_initial_states = {_list("init_" + s for s in STATES)}\n')
+    for fmu, layout in ((foreign, "fleet"), (deg, "fleet"), (deg, "agents")):
+        out = tmp_path / f"{fmu.stem}-{layout}"
+        assert main(["run", str(sc), "--plant", str(fmu), "--out", str(out), "--no-figures",
+                     "--layout", layout]) == 0, capsys.readouterr().err
+        runs[out.name] = Trace.load_npz(out / "trace.npz")["state"]
+    a = runs["QuadrotorPy-fleet"]
     assert np.abs(a[:, :, 6:]).max() > 1e-3  # the angles move: the test can see a factor
-    assert np.allclose(a, b, rtol=0, atol=1e-9), np.abs(a - b).max()
+    for b in (runs["QuadrotorDeg-fleet"], runs["QuadrotorDeg-agents"]):  # both port layouts
+        assert np.allclose(a, b, rtol=0, atol=1e-9), np.abs(a - b).max()
     # the FMU really exchanges degrees: its declared BaseUnits give the factors, and its raw
     # output is the angle it was given in deg
     from components.fmi.block import FMUBlock, read_description
