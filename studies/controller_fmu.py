@@ -77,17 +77,17 @@ def attitude_loop(config: dict) -> Subsystem:
     from components.quadrotor.attitude import AttitudeError
     from components.quadrotor.mixer import Mixer
     from components.quadrotor.plant import QuadrotorParams
-    from studies.builder import _attitude_controller, _estimator
+    from studies.builder import attitude_controller, estimator
     from studies.scenario import scenario_from_dict
 
     params, dt = QuadrotorParams(**config["plant"]), config["dt"]
     sc = scenario_from_dict({k: config[k] for k in ("dt", "controller", "disturbance", "plant")})
     d = Diagram([AttitudeError("err", dt),
-                 _attitude_controller(config["mode"], "ctrl", sc, params, None),
+                 attitude_controller(config["mode"], "ctrl", sc, params, None),
                  Mixer("mixer", params)])
     d.connect("err.xi", "ctrl.x")
     d.connect("ctrl.u", "mixer.torque")
-    _estimator(d, sc, params, "", None)  # with controller.offset_free
+    estimator(d, sc, params, "", None)  # with controller.offset_free
     return Subsystem("attitude", d, inputs={"state": "err.state",
                                             "attitude_ref": "err.attitude_ref",
                                             "f_t": "mixer.f_t"},

@@ -58,7 +58,7 @@ from .output import OutputDir, write_json
 
 __all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "LOSS_KINDS", "POSITION_ERROR_LIMIT_M",
            "RUN_FILES", "control_report", "disturbance_onset", "label_signals", "loss_summary",
-           "parse_formats", "register", "run_status",
+           "own_fmu", "parse_formats", "register", "run_status",
            "save_run", "simulate_scenario", "simulate_seeds", "summarize", "yaw_rate_limit"]
 
 #: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
@@ -89,6 +89,7 @@ EXIT_CODES = {"ok": 0, "failed": 1, "lost-control": 3, "terminated": 4, "lost-fo
 
 
 def register(sub) -> None:
+    from .cli import positive_int
     from .scenario import add_set_option, builtin_scenarios
 
     p = sub.add_parser("run", help="run a scenario",
@@ -127,7 +128,7 @@ def register(sub) -> None:
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default "
                         "npz; e.g. npz,csv adds trace.csv; parquet needs hycosim[parquet])")
-    p.add_argument("--record-every", type=_positive_int, default=None, metavar="K",
+    p.add_argument("--record-every", type=positive_int(), default=None, metavar="K",
                    help="record every K-th step (and the last): a smaller trace for very "
                         "large runs; the rate metrics then need every step and are null "
                         "(overrides the scenario's output.record_every, default 1)")
@@ -142,18 +143,6 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=float, metavar="SECONDS",
                    help="with --isolate: wall-clock limit of the simulation (then killed)")
     p.set_defaults(func=_cli)
-
-
-def _positive_int(text: str) -> int:
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive int; got {text!r}")
-    return v
 
 
 class _StopOnSignals:
@@ -222,15 +211,16 @@ def _cli(args) -> int:
         raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
                              f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     sc = load_scenario(args.scenario, over)
-    fresh = args.out is None
-    args.out = str(new_run_folder(sc.name) if fresh else args.out)
     if sc.plant.kind == "fmu" and sc.plant.fmu:
         from .isolate import check_fmu
 
         check_fmu(sc.plant.fmu)  # a truncated binary: one line here, not a SIGBUS
+    fresh = args.out is None
+    args.out = str(new_run_folder(sc.name) if fresh else args.out)
     progress = args.progress or sys.stderr.isatty()
+    # bad input found later (the diagram's checks) removes the folder again if it is new
     with _StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
-                                             last="summary.json") as out:
+                                             last="summary.json", fresh=fresh) as out:
         (out.staging / "scenario.toml").write_text(dump_scenario(sc), encoding="utf-8")
         rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
         if args.isolate:
@@ -361,7 +351,7 @@ def _report(args, summary: dict, signum: int | None) -> int:
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "
           f"{summary['wall_time_s']:.2f} s; RMS position error "
-          f"{np.round(m['rms_position_error_m'], 3)} m; "
+          f"{_per_agent_text(m['rms_position_error_m'], 'm')}; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}\nwritten to {args.out}")
     if status == "terminated":
@@ -378,6 +368,23 @@ def _report(args, summary: dict, signum: int | None) -> int:
                 f"agent {c['agent']} at t = {c['t']:.6g} s ({c['reason']})" for c in lost[:5])
                 + more, file=err)
     return EXIT_CODES[status]
+
+
+#: Up to this many agents the result line lists every agent's RMS error; above, the
+#: median and the worst agent (summary.json has them all).
+REPORT_AGENTS = 8
+
+
+def _per_agent_text(values: list, unit: str) -> str:
+    """Per-agent values for the result line: each (to 3 decimals) up to
+    :data:`REPORT_AGENTS` agents, else the median and the worst agent (non-finite counts
+    as worst)."""
+    v = np.array([np.inf if x is None else x for x in values], dtype=float)
+    if len(v) <= REPORT_AGENTS:
+        return f"{np.round(v, 3)} {unit}"
+    worst = int(np.argmax(v))
+    return f"median {np.median(v):.3g} {unit}, worst {v[worst]:.3g} {unit} (agent {worst} of " \
+           f"{len(v)})"
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
@@ -544,7 +551,9 @@ def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> 
         modes = [trace.modes.get(f"ctrl{i}") for i in range(n)]
         mode = None if modes[0] is None else \
             np.stack([m.reshape(K, -1)[:, 0] for m in modes], axis=1)
-    tr.signals["mode"] = mode.astype(float) if mode is not None else np.full((K, n), -1.0)
+    # in the recording's float type: a float32 trace keeps its modes as float32 too
+    dtype = tr.signals["state"].dtype if tr.signals["state"].dtype.kind == "f" else float
+    tr.signals["mode"] = mode.astype(dtype) if mode is not None else np.full((K, n), -1.0, dtype)
     return tr
 
 
@@ -584,6 +593,44 @@ _FMU_KEYS = {"fmu_thrusts": ("thrusts", ("input",)), "fmu_states": ("states", ("
              "fmu_parameters": ("parameters", ("parameter", "input"))}
 
 
+def own_fmu(fmi: int) -> Path:
+    """hycosim's quadrotor FMU for FMI ``fmi``, built on first use into the user cache
+    (``$XDG_CACHE_HOME/hycosim/fmus/<hash>/``, else ``~/.cache``), never into the installed
+    package: the hash covers its C sources and generated tables, so a changed model gets
+    its own build. Where the cache cannot be written it is built into a temporary folder
+    that lives as long as the process."""
+    import hashlib
+    import os
+
+    from automaton.exceptions import ParameterError
+    from components.quadrotor.native import SOURCE_DIR
+    from fmus import build, generate
+    from fmus.models import MODELS
+
+    here = Path(build.__file__).parent
+    spec = MODELS["quadrotor"]
+    h = hashlib.sha256(f"fmi{fmi}".encode())
+    for text in (*generate.c_tables(spec), {2: generate.md2, 3: generate.md3}[fmi](spec)):
+        h.update(text.encode())
+    for d in (here / "common", here / "models" / "quadrotor", Path(SOURCE_DIR)):
+        for f in sorted(d.glob("*.[ch]")):
+            h.update(f.name.encode() + f.read_bytes())
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    folder = Path(base) / "hycosim" / "fmus" / h.hexdigest()[:16]
+    target = folder / f"quadrotor-fmi{fmi}.fmu"
+    if target.is_file():
+        return target
+    try:
+        return build.build_fmu(fmi, folder)
+    except ParameterError:  # the cache cannot be written: a folder of this process
+        import atexit
+        import tempfile
+
+        tmp = tempfile.mkdtemp(prefix="hycosim-fmu-")
+        atexit.register(shutil.rmtree, tmp, ignore_errors=True)
+        return build.build_fmu(fmi, tmp)
+
+
 def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
     """The formation's plant as N FMU instances (our quadrotor FMU by default).
 
@@ -599,11 +646,7 @@ def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
     p = sc.plant
     path = p.fmu
     if not path:
-        from fmus.build import BUILD_DIR, build_fmu
-
-        path = BUILD_DIR / f"quadrotor-fmi{p.fmu_version}.fmu"
-        if not path.is_file():
-            path = build_fmu(p.fmu_version)
+        path = own_fmu(p.fmu_version)
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
         if not p.fmu else {}
     start = {**own, **p.fmu_parameters}
@@ -700,6 +743,14 @@ def _sumsq(v: np.ndarray) -> np.ndarray:
     return np.einsum("...c,...c->...", v, v)
 
 
+def _all_last(mask: np.ndarray) -> np.ndarray:
+    """``mask.all(axis=-1)`` for a short last axis, as element-wise ands."""
+    out = mask[..., 0].copy()
+    for c in range(1, mask.shape[-1]):
+        out &= mask[..., c]
+    return out
+
+
 def _any_last(mask: np.ndarray) -> np.ndarray:
     """``mask.any(axis=-1)`` for a short last axis, as element-wise ors."""
     out = mask[..., 0].copy()
@@ -727,7 +778,9 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
     max_tau, max_dtau = np.empty((n, 3)), np.empty((n, 3))
     viol = active = 0
-    step = max(1, 2 ** 22 // max(1, K * 3))  # agents per block: some 32 MB per temporary
+    # agents per block: temporaries of ~2 MB, which malloc reuses; of 32 MB each is a fresh
+    # mmap, and its first touch (page faults) cost more than the arithmetic
+    step = max(1, 2 ** 18 // max(1, K * 3))
     for a in range(0, n, step):
         b = slice(a, min(n, a + step))
         e2 = _sumsq(X[:, b, :3] - r[:, None, :3] - off[b])  # (K, block)
@@ -757,9 +810,9 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
     cv = -np.inf
     for a in range(0, max(len(I), 1), step):
         i, j = I[a:a + step], J[a:a + step]
-        PI, PJ = X[:, i, :3], X[:, j, :3]
-        ferr2 += float(np.sum(_sumsq((PI - off[i]) - (PJ - off[j]))))  # the slots' errors
-        dist = np.sqrt(_sumsq(PI - PJ))
+        D = X[:, i, :3] - X[:, j, :3]
+        ferr2 += float(np.sum(_sumsq(D - (off[i] - off[j]))))  # the slots' errors
+        dist = np.sqrt(_sumsq(D))
         cv = max(cv, float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0))))
     return {"rms_position_error_m": _floats(out["pos"]),
             "rms_attitude_error_rad": _floats(out["att"]),
@@ -804,6 +857,9 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
     the slot exceeds ``info.slot_error_limit`` (the scenario key
     ``formation.slot_error_limit``, default :data:`POSITION_ERROR_LIMIT_M`).
 
+    The criteria are evaluated over the (K, N, k) fleet signals a block of agents at a
+    time (vectorised); only the agents that lost control get a Python step.
+
     Returns
     -------
     list of dict, one per agent
@@ -811,48 +867,73 @@ def control_report(trace: Trace, info: dict) -> list[dict]:
         first loss of either kind); ``vehicle`` and ``formation``: None while kept,
         else ``{"t", "reason", "threshold", "unit"}`` of that kind's first loss.
     """
-    out = []
+    off = np.asarray(info.offsets, dtype=float)
+    n = len(off)
+    X, A = _fleet_signal(trace, "state", n), _fleet_signal(trace, "attitude_ref", n)
     r = trace["reference"][:, :3]
     yaw_max = yaw_rate_limit(info)
     slot_max = float(info.slot_error_limit)
-    for i, off in enumerate(info.offsets):
-        x = trace[f"agent{i}.state"]
-        e = np.abs((x[:, 6:9] - trace[f"agent{i}.attitude_ref"] + np.pi) % (2 * np.pi) - np.pi)
-        # (kind, criterion, value per sample or None, bound, unit)
-        # the attitude error per axis, so the reason names the axis that was lost
-        tests = (("vehicle", "non-finite state", ~np.isfinite(x).all(axis=1), None, ""),
-                 ("vehicle", "attitude error (roll)", e[:, 0], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
-                 ("vehicle", "attitude error (pitch)", e[:, 1], ATTITUDE_ERROR_LIMIT_RAD,
-                  "rad"),
-                 ("vehicle", "attitude error (yaw)", e[:, 2], ATTITUDE_ERROR_LIMIT_RAD, "rad"),
-                 ("vehicle", "yaw rate", np.abs(x[:, 11]), yaw_max, "rad/s"),
-                 ("formation", "distance from slot",
-                  np.linalg.norm(x[:, :3] - r - off, axis=1), slot_max, "m"))
-        first: dict[str, list] = {"vehicle": [], "formation": []}
-        for kind, name, val, bound, unit in tests:
-            bad = val if bound is None else val > bound
-            if bad.any():
-                k = int(np.argmax(bad))
-                text = name if bound is None else f"{name} {val[k]:.5g} > {bound:.5g} {unit}"
-                first[kind].append((k, text, bound, unit))
-        rec: dict = {"agent": i, "kept": True, "lost_at_s": None, "reason": None}
+    # (kind, criterion, bound, unit); the attitude error per axis, so the reason names the
+    # axis that was lost
+    tests = (("vehicle", "non-finite state", None, ""),
+             ("vehicle", "attitude error (roll)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "attitude error (pitch)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "attitude error (yaw)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "yaw rate", yaw_max, "rad/s"),
+             ("formation", "distance from slot", slot_max, "m"))
+    K = X.shape[0]
+    first = np.full((n, len(tests)), -1, dtype=np.int64)  # first sample past the bound
+    value = np.zeros((n, len(tests)))  # the value there
+    step = max(1, 2 ** 18 // max(1, K * 3))  # agents per block: temporaries of ~2 MB
+    for a in range(0, n, step):
+        b = slice(a, min(n, a + step))
+        x = X[:, b]
+        d = x[..., 6:9] - A[:, b]
+        e = np.abs(d)  # (K, block, 3), wrapped to [0, pi] where it is larger (rare)
+        wrap = e > np.pi
+        if wrap.any():
+            e[wrap] = np.abs((d[wrap] + np.pi) % (2 * np.pi) - np.pi)
+        vals = (None, e[..., 0], e[..., 1], e[..., 2], np.abs(x[..., 11]),
+                np.sqrt(_sumsq(x[..., :3] - r[:, None] - off[b])))
+        for c, ((_, _, bound, _), val) in enumerate(zip(tests, vals, strict=True)):
+            bad = ~_all_last(np.isfinite(x)) if val is None else val > bound
+            hit = bad.any(axis=0)
+            if hit.any():
+                k = np.argmax(bad, axis=0)
+                first[b, c] = np.where(hit, k, -1)
+                if val is not None:
+                    value[b, c] = val[k, np.arange(val.shape[1])]
+    t = trace.t
+    out = [{"agent": i, "kept": True, "lost_at_s": None, "reason": None, "vehicle": None,
+            "formation": None} for i in range(n)]
+    for i in np.flatnonzero((first >= 0).any(axis=1)).tolist():
+        rec = out[i]
         events = []
-        for kind, hits in first.items():
+        for kind in LOSS_KINDS:
+            hits = [(int(first[i, c]), name if bound is None else
+                     f"{name} {value[i, c]:.5g} > {bound:.5g} {unit}", bound, unit)
+                    for c, (knd, name, bound, unit) in enumerate(tests)
+                    if knd == kind and first[i, c] >= 0]
             if not hits:
-                rec[kind] = None
                 continue
             k = min(h[0] for h in hits)
             why = ", ".join(h[1] for h in hits if h[0] == k)
             bound, unit = next((h[2], h[3]) for h in hits if h[0] == k)
-            rec[kind] = {"t": float(trace.t[k]), "reason": why, "threshold": bound,
-                         "unit": unit}
+            rec[kind] = {"t": float(t[k]), "reason": why, "threshold": bound, "unit": unit}
             events.append((k, why))
-        if events:
-            k = min(ev[0] for ev in events)
-            rec.update(kept=False, lost_at_s=float(trace.t[k]),
-                       reason=", ".join(w for kk, w in events if kk == k))
-        out.append(rec)
+        k = min(ev[0] for ev in events)
+        rec.update(kept=False, lost_at_s=float(t[k]),
+                   reason=", ".join(w for kk, w in events if kk == k))
     return out
+
+
+def _fleet_signal(trace: Trace, name: str, n: int) -> np.ndarray:
+    """Signal ``name`` of ``n`` agents as (K, n, k): the fleet signal, or the per-agent
+    signals ``agent{i}.name`` stacked."""
+    v = trace.signals.get(name)
+    if v is not None and v.ndim == 3 and v.shape[1] == n:
+        return v
+    return np.stack([trace[f"agent{i}.{name}"] for i in range(n)], axis=1)
 
 
 def loss_summary(control: list[dict]) -> dict:
