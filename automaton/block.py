@@ -14,10 +14,9 @@ it through two calls per communication point ``t_k``:
 Blocks must not modify the arrays in ``self.u`` (they belong to the upstream
 block). Outputs are set in ``output()`` only, never in ``do_step()`` (so every
 block that steps at ``t_k`` sees its inputs at ``t_k``); a block may assign new
-arrays to ``self.y[...]`` or write into them in place. An input array is valid
-until the upstream block's next ``output`` but one (the fleet blocks write their
-outputs into two buffers used in turn): a block that keeps an input beyond its
-next step copies it. ``get_state()``/``set_state()``
+arrays to ``self.y[...]`` or write into them in place, so an input array is valid
+until the upstream block's next ``output``: a block that keeps an input beyond
+that copies it. ``get_state()``/``set_state()``
 are optional; a block that implements them can be rolled back (``supports_rollback``).
 
 A block with a ``period`` is sampled: the master calls it only at

@@ -45,7 +45,7 @@ import numpy as np
 from .block import Block, PortSpec, port_shape
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .hybrid import Edge, check_edges
-from .native import Buffers, Call, choose, family_kernel
+from .native import FAMILY_ROUND, Buffers, choose, family_kernel
 from .trace import Jump
 from .validate import positive_int
 
@@ -148,35 +148,38 @@ class HybridFamily(Block):
         self._every_mode_guarded = all(
             {e.source for e in self._edges if e.guard is g.guard} == set(self.mode_names)
             for g in self._guard_edges)
-        self._lib = choose(kernel, family_kernel)
+        self._lib = choose(kernel, family_kernel, "family")
         if self._lib is not None:
             guards = [e.guard for e in self._guard_edges]
             gidx = [next((r for r, g in enumerate(guards) if e.guard is g), -1)
                     for e in self._edges]
             self._cb = b = Buffers(G=(max(len(guards), 1), N), fired=np.zeros(N, np.int64),
-                                   nfire=np.zeros(len(self._edges), np.int64), t=(1,))
+                                   nfire=np.zeros(len(self._edges), np.int64))
             # Rows of G the kernel computes itself from a copy of the input it reads.
             norms = [(r, g) for r, g in enumerate(guards) if isinstance(g, InfNormGuard)
                      and g.port in self.inputs
                      and g.hi <= port_shape(self.inputs[g.port])[-1]]
             self._norm_ids = {id(g) for _, g in norms}
-            self._norm_in = {g.port: np.zeros((N, port_shape(self.inputs[g.port])[-1]))
-                             for _, g in norms}
+            widths = {g.port: port_shape(self.inputs[g.port])[-1] for _, g in norms}
+            starts = dict(zip(widths, np.cumsum([0, *[N * k for k in widths.values()]])))
+            xn = np.zeros(max(sum(N * k for k in widths.values()), 1))  # the ports, in one
+            self._norm_in = {p: xn[starts[p]:starts[p] + N * k].reshape(N, k)
+                             for p, k in widths.items()}
             self._norm_rows = [(r, self._guard_edges[r]) for r, _ in norms]
-            spec = [np.array(v, dtype=np.int64) for v in
-                    ([r for r, _ in norms], [self._norm_in[g.port].ctypes.data for _, g in norms],
-                     [self._norm_in[g.port].shape[1] for _, g in norms],
-                     [g.lo for _, g in norms], [g.hi for _, g in norms])]
-            self._round = Call(
-                self._lib.k_family_round, N, len(self._edges),
-                np.array(self._order, dtype=np.int64), self._src, self._dst,
-                np.array([float(e.direction) for e in self._edges]),
-                np.array([float(e.hysteresis) for e in self._edges]),
-                np.array([float(e.dwell) for e in self._edges]), np.array(gidx, dtype=np.int64),
-                b.G, self.mode_index, self._armed.view(np.uint8), self.t_entry,
-                self.jump_count, b.fired, b.nfire, b.t, len(norms), *spec,
-                np.array([g.offset for _, g in norms]))
-            self._round.keep += list(self._norm_in.values())
+            i64 = [np.array(v, dtype=np.int64) for v in ([r for r, _ in norms],
+                   [starts[g.port] for _, g in norms], [widths[g.port] for _, g in norms],
+                   [g.lo for _, g in norms], [g.hi for _, g in norms])]
+            self._round = FAMILY_ROUND.bind(
+                self._lib, N=N, E=len(self._edges), order=np.array(self._order, dtype=np.int64),
+                src=self._src, dst=self._dst,
+                dir=np.array([float(e.direction) for e in self._edges]),
+                hyst=np.array([float(e.hysteresis) for e in self._edges]),
+                dwell=np.array([float(e.dwell) for e in self._edges]),
+                gidx=np.array(gidx, dtype=np.int64), G=b.G, mode=self.mode_index,
+                armed=self._armed.view(np.uint8), t_entry=self.t_entry,
+                jump_count=self.jump_count, fired=b.fired, nfire=b.nfire, t=0.0, NR=len(norms),
+                row=i64[0], Xn=xn, off=i64[1], k=i64[2], lo=i64[3], hi=i64[4],
+                offset=np.array([g.offset for _, g in norms]))
         self.reset_state()
 
     # -- state --------------------------------------------------------------------------------
@@ -300,7 +303,7 @@ class HybridFamily(Block):
         """:meth:`settle` with each round's arithmetic in one compiled call; the guards
         are evaluated here, once per round, and the jumps taken here."""
         b, lib = self._cb, self._lib
-        b.t[0] = t
+        self._round.args.t = t
         py_guards = len(self._norm_ids) < len(self._guard_edges)
         for _ in range(self.max_jumps + 1):
             cache = self._round_guards(t, nan=False, skip=self._norm_ids) if py_guards else {}

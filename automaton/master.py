@@ -45,7 +45,6 @@ from .diagram import Diagram
 from .events import bracket_root
 from .exceptions import (ParameterError, SimulationError, SimulationTerminated, WiringError,
                          did_you_mean)
-from .native import check_kernel, choose
 from .progress import Progress
 from .protocols import Located, Modal
 from .trace import Trace
@@ -579,29 +578,22 @@ class _OutputCheck:
     """The master's check of every output after each output pass: the declared shape
     and finite values.
 
-    One call per step: the compiled check (:func:`automaton.native.check_kernel`)
-    reads every port's buffer, any strides; without it, the small outputs are
-    gathered into one vector whose ``vdot`` with zeros is the finiteness test (0*inf
-    and 0*nan are nan, 0*finite is 0) and the large ones use ``np.isfinite``, which
-    stays off BLAS (a threaded dot product stalls on a busy machine). Only when a test
+    The small outputs are gathered into one vector whose ``vdot`` with zeros is the
+    finiteness test (0*inf and 0*nan are nan, 0*finite is 0) and the large ones use
+    ``np.isfinite``, which stays off BLAS (a threaded dot product stalls on a busy
+    machine). (A compiled twin of this check bought nothing end to end and was
+    removed: docs/decisions.md, D20.) Only when a test
     fails does :meth:`precise` walk the blocks in order to name the first block, port
     and index (or accept a value that is not an array of doubles but converts to one).
     """
 
     SMALL = 4096
 
-    def __init__(self, blocks: list[Block], kernel: str = "auto"):
+    def __init__(self, blocks: list[Block]):
         self.blocks = blocks
         # ports of objects (an FMU's strings) cannot be non-finite: not checked
         self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()
                       if _numeric(b.y.get(p))]
-        self._lib = choose(kernel, check_kernel)
-        if self._lib is not None:
-            self._pairs = [(b.y, p) for b, p, _ in self.ports]
-            self._dims = np.array([w for *_, s in self.ports for w in (len(s), *s)],
-                                  dtype=np.int64)
-            self._fn, self._dptr = self._lib.check_outputs, self._dims.ctypes.data
-            return
         small = [(b.y, p, s) for b, p, s in self.ports if int(np.prod(s)) <= self.SMALL]
         self.small = [(y, p) for y, p, _ in small]
         self.shapes = [s for *_, s in small]
@@ -609,10 +601,6 @@ class _OutputCheck:
         self.zero = np.zeros(sum(int(np.prod(s)) for s in self.shapes))
 
     def __call__(self, t: float, k: int) -> None:
-        if self._lib is not None:
-            if self._fn(self._pairs, self._dptr) >= 0:
-                self.precise(t, k)
-            return
         vals = [y[p] for y, p in self.small]
         try:
             ok = [v.shape for v in vals] == self.shapes

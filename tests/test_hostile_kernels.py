@@ -23,10 +23,10 @@ pytestmark = pytest.mark.skipif(_CC is None or os.name != "posix",
 #: Loads the fleet plant's kernel library and prints automaton.native.status() as JSON.
 LOAD_FLEET = ("import json; from automaton.native import status; "
               "from components.quadrotor.kernel import load; load(); print(json.dumps(status()))")
-#: Loads the four kernel libraries and prints automaton.native.status() as JSON.
-LOAD = ("import json; from automaton.native import check_kernel, family_kernel, status; "
+#: Loads the three kernel libraries and prints automaton.native.status() as JSON.
+LOAD = ("import json; from automaton.native import family_kernel, status; "
         "from components.native import kernels; from components.quadrotor.kernel import load; "
-        "check_kernel(); family_kernel(); kernels(); load(); print(json.dumps(status()))")
+        "family_kernel(); kernels(); load(); print(json.dumps(status()))")
 
 
 def _python(code: str, cache: Path, **env) -> subprocess.CompletedProcess:
@@ -42,11 +42,11 @@ def _notices(err: str) -> list[str]:
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
-    """A kernel cache with the four libraries built by the usual compiler."""
+    """A kernel cache with the three libraries built by the usual compiler."""
     cache = tmp_path_factory.mktemp("cache")
     res = _python(LOAD, cache)
     assert res.returncode == 0 and json.loads(res.stdout)["in_use"], res.stderr
-    assert len(list((cache / "hycosim").glob("*.so"))) == 4
+    assert len(list((cache / "hycosim").glob("*.so"))) == 3
     return cache
 
 
@@ -107,7 +107,7 @@ os.execv({_CC!r}, [{_CC!r}, *args])
     assert line.startswith("hycosim: the freshly built kernel 'quadfleet' differs from its "
                            "numpy reference (QuadrotorFleet ") and "it is not used" in line
     # another compiler, another cache entry: built anew (and refused), gcc's left as it was
-    assert len(list((cache / "hycosim").glob("*.so"))) == 4
+    assert len(list((cache / "hycosim").glob("*.so"))) == 3
     assert len(list((cache / "hycosim").glob("quadfleet-*.bad"))) == 1
     # remembered as bad for that compiler: not built again, said again
     res = _python(LOAD_FLEET, cache, CC=str(wrapper))

@@ -1,32 +1,42 @@
-"""The compiled block kernels against their numpy paths (the reference), 1e-12.
+"""Every registered accelerated kernel against its numpy reference, and the seam.
 
-Each block is built twice, ``kernel='c'`` and ``kernel='numpy'``, fed the same
-random inputs for many steps (inputs that make the paths branch: saturation,
-tilt limits, bounds that bind, switches, faults), and every output and state
-compared. The closed loop is checked on paper-noise and paper-fault.
+The twin harness iterates :func:`components.native.registered` (so a new kernel
+cannot be left out: a kernel without a case here fails
+``test_every_registered_kernel_has_a_twin_case``): for each kernel, hypothesis draws
+the size (one instance, vector ports, a few), the inputs (ranges that make the paths
+branch: saturation, tilt limits, bounds that bind, faults, switches) and whether one
+input entry is NaN at one step; the block is built twice, with that kernel alone
+switched off (``HYCOSIM_KERNEL_OFF``, its numpy reference) and on, and every output
+and state must agree to 1e-12 (NaN where the reference has NaN), or both raise the
+same error. Below it: the seam's own checks (named, typed arguments) and the
+block-level tests of the paths' branches.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import shutil
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from automaton import Block, Diagram, Master
 from automaton.exceptions import ParameterError, SimulationError, ZenoError
 from automaton.hybrid import Edge
-from automaton.native import Buffers, Call, choose, family_kernel
-from automaton.family import HybridFamily
+from automaton.native import Buffers, Frozen, Signature, choose, family_kernel, header
+from automaton.family import HybridFamily, InfNormGuard
 from components.control.blocks import ControllerBlock, MPCController, TubeController
 from components.control.mpc import LinearMPC
 from components.control.tube import TubeMPC
 from components.formation.consensus import ConsensusLaw
 from components.formation.graph import build_topology
-from components.native import kernels
+from components.native import kernels, registered
 from components.quadrotor.attitude import AttitudeError, attitude_error_model, attitude_switch
 from components.quadrotor.mixer import Mixer, RotorFault
+from components.quadrotor.plant import QuadrotorFleet
 from components.quadrotor.position import PositionLayer
 
 TOL = 1e-12
@@ -36,13 +46,287 @@ pytestmark = pytest.mark.skipif(_CC is None or shutil.which(_CC) is None,
                                 reason="no C compiler for the kernels")
 
 
+def _off(name: str | None, make):
+    """``make()`` with kernel ``name`` alone switched off (None: all on)."""
+    old = os.environ.pop("HYCOSIM_KERNEL_OFF", None)
+    if name is not None:
+        os.environ["HYCOSIM_KERNEL_OFF"] = name
+    try:
+        return make()
+    finally:
+        os.environ.pop("HYCOSIM_KERNEL_OFF", None)
+        if old is not None:
+            os.environ["HYCOSIM_KERNEL_OFF"] = old
+
+
+def _same(x, ref, what: str) -> None:
+    x, ref = np.asarray(x, float), np.asarray(ref, float)
+    assert x.shape == ref.shape, what
+    np.testing.assert_array_equal(np.isnan(x), np.isnan(ref), err_msg=what)
+    ok = ~np.isnan(ref)
+    np.testing.assert_allclose(x[ok], ref[ok], rtol=0, atol=TOL * max(1.0, np.abs(ref[ok]).max()
+                               if ok.any() else 1.0), err_msg=what)
+
+
+def _run_twins(name: str, make, inputs, steps: int, after=None, h: float = 0.01) -> None:
+    """Drive the twins (kernel ``name`` on, and off alone) with the same ``inputs(k)``;
+    every output (and ``after(block)``) agrees, or both raise the same error."""
+    on, ref = _off(None, make), _off(name, make)
+    for b in (on, ref):
+        b.initialize(0.0)
+    for k in range(steps):
+        u = inputs(k)
+        errors = []
+        for b in (on, ref):
+            for p, v in u.items():
+                b.u[p] = np.array(v, dtype=float)
+            try:
+                b.output(k * h)
+                errors.append(None)
+            except Exception as exc:  # noqa: BLE001 - compared below
+                errors.append(f"{type(exc).__name__}: {exc}")
+        assert errors[0] == errors[1], f"step {k}: {errors}"
+        if errors[0] is not None:
+            return
+        for p in ref.y:
+            _same(on.y[p], ref.y[p], f"{name}: output {p!r} at step {k}")
+        if after is not None:
+            _same(after(on), after(ref), f"{name}: state at step {k}")
+        errors = []
+        for b in (on, ref):
+            try:
+                b.do_step(k * h, h)
+                errors.append(None)
+            except Exception as exc:  # noqa: BLE001
+                errors.append(f"{type(exc).__name__}: {exc}")
+        assert errors[0] == errors[1], f"step {k}: {errors}"
+        if errors[0] is not None:
+            return
+
+
+def _twin_designs():
+    A, B = attitude_error_model([0.0075, 0.0075, 0.013], 0.01)
+    kw = dict(Np=6, Nc=3, Q=np.diag([100.0] * 3 + [1.0] * 3), R=0.1 * np.eye(3),
+              u_min=np.full(3, -0.08), u_max=np.full(3, 0.08), du_min=np.full(3, -0.01),
+              du_max=np.full(3, 0.01), dt=0.01)
+    return LinearMPC(A, B, **kw), TubeMPC(A, B, **kw, w_bar=np.full(6, 1e-5))
+
+
+_MPC, _TUBE = None, None
+
+
+def _mpc_tube():
+    global _MPC, _TUBE
+    if _MPC is None:
+        _MPC, _TUBE = _twin_designs()
+    return _MPC, _TUBE
+
+
+def _state(rng, N):
+    x = rng.normal(0, 0.5, (N, 12))
+    x[:, 8] = rng.uniform(-3 * np.pi, 3 * np.pi, N)  # yaw wraps both ways
+    return x
+
+
+def _case(name: str, rng, N: int, batched: bool, nan_at: int | None):
+    """(make, inputs, steps, after) of kernel ``name``'s twin case."""
+    inst = N if batched else None
+    N = N if batched else 1
+
+    def shape(k):
+        return (N, k) if batched else (k,)
+
+    def poison(k, u):  # one NaN entry of the first input, at step nan_at
+        if k == nan_at:
+            first = next(iter(u))
+            u[first] = np.array(u[first], dtype=float)
+            u[first].reshape(-1)[rng.integers(u[first].size)] = np.nan
+        return u
+
+    if name == "position":
+        return (lambda: PositionLayer("l", instances=inst, observer_bandwidth=5.0),
+                lambda k: poison(k, {"accel": rng.normal(0, 6.0, shape(3)),
+                                     "state": _state(rng, N).reshape(shape(12)),
+                                     "psi_ref": np.array([rng.uniform(-1, 1)])}),
+                8, lambda b: b.d_hat)
+    if name == "attitude_error":
+        return (lambda: AttitudeError("e", 0.01, instances=inst),
+                lambda k: poison(k, {"state": _state(rng, N).reshape(shape(12)),
+                                     "attitude_ref": rng.normal(0, 1.0, shape(3))}), 6, None)
+    if name == "consensus":
+        n = max(N, 3)
+        topo = build_topology("ring" if n > 3 else "complete", n, [0], 1.0)
+        offs = rng.normal(0, 1, (n, 3))
+        # the compiled law always goes through neighbour lists: its reference is the numpy
+        # law through them too (dense G @ e would spread a NaN through zero weights)
+        return (lambda: ConsensusLaw("law", topo, 1.5, 2.5, offs, estimator_gain=20.0,
+                                     array_ports=True, sparse=True),
+                lambda k: poison(k, {"state": _state(rng, n), "reference": rng.normal(0, 1, 9)}),
+                8, lambda b: b.a_hat)
+    if name == "mixer":
+        faults = {0: [RotorFault(1, 0.6, 0.02)]}
+        if N > 2:
+            faults[2] = [RotorFault(3, 0.0, 0.03)]
+        lag = 0.02 if rng.random() < 0.5 else None
+        return (lambda: Mixer("mix", faults=faults if batched else faults[0], motor_tau=lag,
+                              instances=inst),
+                lambda k: poison(k, {"f_t": rng.uniform(-5, 45, shape(1)),
+                                     "torque": rng.normal(0, 0.5, shape(3))}), 8, None)
+    if name == "plant":
+        x0 = rng.normal(0, 0.3, (N, 12))
+        return (lambda: QuadrotorFleet("p", N, x0=x0, substeps=2, array_ports=True),
+                lambda k: poison(k, {"f_t": rng.uniform(10, 30, (N, 1)),
+                                     "torque": rng.normal(0, 0.2, (N, 3)),
+                                     "noise": rng.normal(0, 0.5, (N, 3)),
+                                     "disturbance": rng.normal(0, 0.5, (N, 3))}),
+                6, lambda b: b.x)
+    mpc, tube = _mpc_tube()
+    if name in ("mpc", "qp"):
+        big = 100.0 if name == "mpc" else 300.0  # qp: most rows need the QP
+        return (lambda: MPCController("m", mpc, instances=inst, period=0.01),
+                lambda k: poison(k, {"x": (rng.normal(0, 2e-4, (N, 6)) * np.where(
+                    rng.random((N, 1)) < 0.4, big, 1.0)).reshape(shape(6))}),
+                8, lambda b: np.hstack([b.plans, b.active]))
+    if name == "tube":
+        return (lambda: TubeController("t", tube, instances=inst, period=0.01),
+                lambda k: poison(k, {"x": (rng.normal(0, 0.02, (N, 6)) * np.where(
+                    rng.random((N, 1)) < 0.3, 30.0, 1.0)).reshape(shape(6))}),
+                8, lambda b: np.hstack([b.z, b.v, b.plans, b.projected[:, None]]))
+    raise KeyError(name)
+
+
+class _Guards(Block):  # guard signals crossing zero fast and slowly, some NaN
+    def __init__(self, name, N, nan_at):
+        super().__init__(name, outputs={"g": (N, 2)})
+        self.N, self.nan_at = N, nan_at
+
+    def output(self, t):
+        g = np.sin(np.geomspace(40.0, 2.0, self.N)[:, None] * t + np.arange(2 * self.N).reshape(
+            self.N, 2))
+        if self.nan_at is not None and abs(t - 0.01 * self.nan_at) < 1e-9:
+            g[0, 0] = np.nan
+        self.y["g"] = g
+
+
+def _family_twins(N: int, nan_at: int | None, dwell: float) -> None:
+    """The family round: both runs give the same modes and jumps, or the same error."""
+    edges = [Edge("A", "B", InfNormGuard("g", (0, 2), 0.5), +1, hysteresis=0.1),
+             Edge("B", "A", lambda t, x, u: u["g"][:, 1], -1, dwell=dwell),
+             Edge("B", "C", None, dwell=0.2, priority=1),
+             Edge("C", "A", lambda t, x, u: u["g"][:, 0], +1)]
+    runs = []
+    for off in (None, "family"):
+        def make():
+            d = Diagram([_Guards("src", N, nan_at),
+                         HybridFamily("fam", N, ["A", "B", "C"], edges, "A",
+                                      inputs={"g": (N, 2)}, feedthrough=True)])
+            d.connect("src.g", "fam.g")
+            return d
+        try:
+            tr = Master(_off(off, make), 0.01).run(0.8)
+            runs.append((tr.modes["fam"].tolist(), [(j.t, j.instance, j.edge, j.guard)
+                                                     for j in tr.jumps]))
+        except SimulationError as exc:
+            runs.append(str(exc))
+    assert runs[0] == runs[1]
+
+
+def test_every_registered_kernel_has_a_twin_case():
+    reg = registered()
+    cases = {"position", "attitude_error", "consensus", "mixer", "plant", "mpc", "qp", "tube",
+             "family"}
+    assert set(reg) == cases, f"kernels without a twin case: {set(reg) - cases}"
+    for name, entry in reg.items():
+        assert entry.name == name and entry.entries and entry.reference
+
+
+@pytest.mark.parametrize("name", sorted(registered()))
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2 ** 32 - 1), N=st.integers(1, 7), batched=st.booleans(),
+       nan_at=st.one_of(st.none(), st.integers(0, 5)))
+def test_each_registered_kernel_equals_its_numpy_reference(name, seed, N, batched, nan_at):
+    if name == "family":
+        return _family_twins(N, nan_at, dwell=0.05 * (seed % 3))
+    make, inputs, steps, after = _case(name, np.random.default_rng(seed), N, batched, nan_at)
+    _run_twins(name, make, inputs, steps, after)
+
+
+def test_a_kernel_switched_off_alone_leaves_the_others_on(monkeypatch):
+    monkeypatch.setenv("HYCOSIM_KERNEL_OFF", "mixer, position")
+    assert type(Mixer("m", instances=2)._k).__name__ == "MixerKernel"
+    assert type(PositionLayer("l", instances=2)._k).__name__ == "PositionKernel"
+    assert type(AttitudeError("e", 0.01, instances=2)._k).__name__ == "ErrorTwin"
+    # an explicit 'c' is not overridden by the switch
+    assert type(Mixer("m", instances=2, kernel="c")._k).__name__ == "MixerTwin"
+
+
+def test_arguments_are_named_typed_and_checked():
+    sig = Signature("k_demo", "int n; double a; const double *x; double *y; const int8_t *m?")
+    assert "struct k_demo_args {\n    int n;\n    double a;\n    const double *x;" in \
+        sig.c_declaration()
+    assert "int k_demo(const struct k_demo_args *a);" in header([sig], "G")
+    lib = kernels()
+    mix = lib and __import__("components.native", fromlist=["SIGNATURES"]).SIGNATURES[
+        "k_mixer_output"]
+    good = dict(N=2, f_t=np.zeros(2), tau=np.zeros((2, 3)), UT=np.eye(4), MT=np.eye(4),
+                t_max=1.0, eta=None, lag=None, T=np.zeros((2, 4)), w=np.zeros((2, 4)),
+                sat=np.zeros((2, 1)))
+    assert mix.bind(lib, **good)() == 0
+    with pytest.raises(ParameterError, match=r"kernel 'k_mixer_output' has no argument 'tmax'"
+                                             r".*did you mean 't_max'"):
+        mix.bind(lib, **{**good, "tmax": 1.0})
+    with pytest.raises(ParameterError, match=r"argument 'sat' is not given"):
+        mix.bind(lib, **{k: v for k, v in good.items() if k != "sat"})
+    with pytest.raises(ParameterError, match=r"argument 'tau' \(const double \*\) must be a "
+                                             r"float64 array; got int64"):
+        mix.bind(lib, **{**good, "tau": np.zeros((2, 3), dtype=np.int64)})
+    with pytest.raises(ParameterError, match=r"argument 'T' must be C-contiguous; got strides"):
+        mix.bind(lib, **{**good, "T": np.zeros((2, 8))[:, ::2]})
+    with pytest.raises(ParameterError, match=r"argument 'f_t' \(const double \*\) may not be "
+                                             r"NULL"):
+        mix.bind(lib, **{**good, "f_t": None})
+    ro = np.zeros((2, 4))
+    ro.flags.writeable = False
+    with pytest.raises(ParameterError, match=r"argument 'w' \(double \*\) is written by the "
+                                             r"kernel; got a read-only array"):
+        mix.bind(lib, **{**good, "w": ro})
+    call = mix.bind(lib, **good)
+    with pytest.raises(AttributeError):
+        call.args.tmax = 2.0  # a misspelt scalar is refused, not added
+    with pytest.raises(TypeError):
+        call.args.N = 2.5
+    other = Signature("k_mixer_output", "int N")  # another struct for the same entry point
+    with pytest.raises(ctypes.ArgumentError):
+        mix.entry_point(lib)(ctypes.byref(other.struct()))
+    with pytest.raises(ParameterError, match=r"cannot declare 'float \*x'"):
+        Signature("k_bad", "float *x")
+
+
+def test_parameters_copied_into_a_kernel_are_fixed():
+    law = PositionLayer("l", instances=2)
+    with pytest.raises(ParameterError, match=r"`max_tilt` of PositionLayer 'l' is fixed when "
+                                             r"the block is built"):
+        law.max_tilt = 0.1
+    with pytest.raises(ParameterError, match=r"`k1` of ConsensusLaw 'c' is fixed"):
+        ConsensusLaw("c", build_topology("ring", 4, [0], 1.0), 1.0, 2.0).k1 = 3.0
+    with pytest.raises(ParameterError, match=r"`motor_tau` of Mixer 'm' is fixed"):
+        Mixer("m", instances=2).motor_tau = 0.1
+    assert isinstance(PositionLayer.__dict__["max_tilt"], Frozen)
+
+
 def test_the_kernels_build_where_there_is_a_compiler():
     assert kernels() is not None and family_kernel() is not None
 
 
+def _compiled(b) -> bool:
+    k = getattr(b, "_k", None)
+    return type(k).__module__ == "components.native.twins" if k is not None else \
+        b._lib is not None
+
+
 def _twins(make):
     c, n = make("c"), make("numpy")
-    assert c._lib is not None and n._lib is None
+    assert _compiled(c) and not _compiled(n)
     return c, n
 
 
@@ -288,47 +572,10 @@ def test_kernel_choice_and_buffers_are_checked(monkeypatch):
         choose("c", lambda: None)
     assert choose("auto", lambda: None) is None
     monkeypatch.setenv("HYCOSIM_KERNEL", "numpy")
-    assert PositionLayer("l", instances=2)._lib is None
-    assert PositionLayer("l", instances=2, kernel="c")._lib is not None
+    assert not _compiled(PositionLayer("l", instances=2))
+    assert _compiled(PositionLayer("l", instances=2, kernel="c"))
     with pytest.raises(ValueError, match=r"buffer 'x' must be C-contiguous"):
         Buffers(x=np.zeros((4, 4))[:, 1])
-    with pytest.raises(ValueError, match=r"argument 2 of the kernel call must be a "
-                                         r"C-contiguous array; got strides \(32,\)"):
-        Call(len, 4, np.zeros(3), np.zeros((4, 4))[:, 1])
-    call = Call(lambda p: 7, 4, None, True)  # words: ints as they are, None as 0
-    assert call() == 7 and call.a.tolist() == [4, 0, 1]
-
-
-class _Out(Block):
-    """A block whose output ``y`` is whatever the test sets."""
-
-    def __init__(self, shape):
-        super().__init__("b", outputs={"y": shape})
-
-
-@pytest.mark.parametrize("value,error", [
-    (np.ones((3, 2)), None),
-    (np.ones((6, 6))[::2, ::3], None),                     # strided view, finite
-    ([[1.0, 2.0]] * 3, None),                             # a list converts: accepted
-    (np.ones((3, 2), dtype=int), None),                   # ints are finite
-    (np.array([[1.0, 2.0], [np.nan, 0.0], [0.0, 0.0]]), r"to a non-finite value at index \(1, 0\)"),
-    (np.full((6, 4), np.inf)[::2, ::2], r"to a non-finite value at index \(0, 0\)"),
-    (np.ones((2, 3)), r"with shape \(2, 3\); its port declares \(3, 2\)"),
-    (np.ones(6), r"with shape \(6,\); its port declares \(3, 2\)"),
-])
-def test_output_check_compiled_and_numpy_agree(value, error):
-    from automaton.master import _OutputCheck
-
-    for kernel in ("c", "numpy"):
-        b = _Out((3, 2))
-        check = _OutputCheck([b], kernel)
-        assert (check._lib is not None) == (kernel == "c")
-        b.y["y"] = value
-        if error is None:
-            check(0.5, 3)
-        else:
-            with pytest.raises(SimulationError, match=r"block 'b' set output 'y' " + error):
-                check(0.5, 3)
 
 
 def test_a_design_too_big_for_the_kernels_keeps_numpy():

@@ -22,13 +22,17 @@ whether compiled kernels are in use and why not. Blocks take ``kernel = 'auto'``
 when it builds), ``'c'`` (required) or ``'numpy'`` (:func:`choose`);
 ``HYCOSIM_KERNEL=numpy`` in the environment makes ``'auto'`` mean numpy.
 
-Calls go through ctypes with one argument, a table of the buffer addresses
-packed once (:class:`Call`; taking an address costs about as much as a call,
-and a call with eighteen arguments three times one with one): a block copies
-its inputs into :class:`Buffers` it owns and writes its outputs into two sets
-used in turn, so a value a consumer read at one step stays valid through the
-next. A block packs its parameters when it is built: changing one of its
-attributes afterwards reaches the numpy path only (build a new block instead).
+Calls go through ctypes with one argument, a pointer to a struct of named,
+typed fields (a call with eighteen arguments costs three times one with one):
+each kernel's fields are declared once (:class:`Signature`), and from that list
+come both the :class:`ctypes.Structure` and the C struct of a generated header
+the source includes (part of the build's hash), so a field cannot be misplaced;
+the entry point takes a pointer to that structure only, and :meth:`Signature.bind`
+checks every array (element type, C-contiguity, writeability) and every name.
+The kernel objects that make these calls own their :class:`Buffers` and their
+double-buffering (components/native/twins.py); a block's parameters that a kernel
+copies are :class:`Frozen`. Every accelerated kernel is in :data:`REGISTRY`;
+``HYCOSIM_KERNEL_OFF=name,...`` switches single ones off (:func:`switched_off`).
 """
 
 from __future__ import annotations
@@ -41,15 +45,17 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Callable, Sequence, TypeVar
+from dataclasses import dataclass
+from typing import Callable, Mapping, NamedTuple, Sequence, TypeVar
 
 import numpy as np
 
 from automaton.atomic import atomic_path, write_text
-from automaton.exceptions import ParameterError
+from automaton.exceptions import ParameterError, did_you_mean
 
-__all__ = ["compile_library", "typed", "choose", "check_kernel", "family_kernel", "status",
-           "agree", "Buffers", "Call", "KERNELS", "COMPILE_TIMEOUT_S"]
+__all__ = ["compile_library", "choose", "switched_off", "family_kernel", "FAMILY_ROUND", "status",
+           "agree", "Buffers", "Call", "Frozen", "Signature", "header", "register", "REGISTRY",
+           "KERNELS", "COMPILE_TIMEOUT_S"]
 
 KERNELS = ("auto", "c", "numpy")
 K = TypeVar("K")
@@ -160,10 +166,12 @@ def status() -> dict:
 
 
 def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] = (), *,
-                    python: bool = False,
+                    generated: Mapping[str, str] | None = None, python: bool = False,
                     selftest: Callable[[], None] | None = None) -> ctypes.CDLL | None:
     """Build (once, cached) and load a shared library from C ``sources``.
 
+    ``generated`` maps header file names to their text (the kernels' argument structs,
+    :func:`header`): they are written beside the build and are part of its hash.
     The cache entry is named by a hash of the sources, headers, flags and the
     compiler (its resolved path, arguments and ``--version``), so changing any of
     them (``CC`` included) builds a new one. Beside each library its SHA-256 is
@@ -195,7 +203,8 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
         reason = "its sources are missing"
     else:
         try:
-            lib, reason = _build_and_load(key, stem, cc, sources, headers, python, selftest)
+            lib, reason = _build_and_load(key, stem, cc, sources, headers, dict(generated or {}),
+                                          python, selftest)
         except _NoBuild as exc:
             reason = str(exc)
         except OSError as exc:  # no usable cache folder
@@ -206,7 +215,8 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
 
 
 def _build_and_load(key: str, stem: str, cc: tuple[list[str], str], sources, headers,
-                    python: bool, selftest) -> tuple[ctypes.CDLL | None, str | None]:
+                    generated: dict[str, str], python: bool, selftest
+                    ) -> tuple[ctypes.CDLL | None, str | None]:
     # -O3 vectorises the small dense loops; no -ffast-math and no fused multiply-adds,
     # so each operation rounds as numpy's does.
     flags = ["-O3", "-ffp-contract=off", "-shared", "-fPIC"]
@@ -216,7 +226,8 @@ def _build_and_load(key: str, stem: str, cc: tuple[list[str], str], sources, hea
         # the interpreter is part of the key: another Python gets its own build
         flags += [f"-I{sysconfig.get_paths()['include']}", f"-DHYCOSIM_PY={sys.hexversion}"]
     digest = hashlib.sha256("\n".join([cc[1], *flags]).encode() +
-                            b"".join(f.read_bytes() for f in [*sources, *headers])
+                            b"".join(f.read_bytes() for f in [*sources, *headers]) +
+                            "".join(f"{k}\n{v}" for k, v in sorted(generated.items())).encode()
                             ).hexdigest()[:16]
     target = _cache_dir() / f"{stem}-{digest}.so"
     stamp, bad = target.with_suffix(".sha256"), target.with_suffix(".bad")
@@ -235,6 +246,12 @@ def _build_and_load(key: str, stem: str, cc: tuple[list[str], str], sources, hea
                     f"one recorded); rebuilding it.")
     target.parent.mkdir(parents=True, exist_ok=True)
     includes = sorted({f"-I{h.parent}" for h in headers})
+    if generated:  # the generated headers, in a folder of this build's own
+        gen = target.with_suffix(".include")
+        gen.mkdir(exist_ok=True)
+        for name, text in generated.items():
+            write_text(gen / name, text)
+        includes.append(f"-I{gen}")
     # Build beside the target and rename: concurrent first uses never see a half-written
     # library, and the stamp, written last, vouches for a whole one.
     with atomic_path(target) as tmp:
@@ -273,45 +290,211 @@ class _NoBuild(OSError):
     """A build that gives no library (its reason in the message)."""
 
 
-def typed(lib: ctypes.CDLL, names: Sequence[str]) -> ctypes.CDLL:
-    """Declare the table entry points ``names`` of ``lib``: ``int name(const int64_t *)``
-    (see :class:`Call`); returns ``lib``."""
-    for name in names:
-        f = getattr(lib, name)
-        f.restype, f.argtypes = ctypes.c_int, [ctypes.c_void_p]
-    return lib
+_SCALARS = {"int": ctypes.c_int, "int64_t": ctypes.c_int64, "double": ctypes.c_double}
+_POINTEES = {"double": np.dtype(np.float64), "int64_t": np.dtype(np.int64),
+             "int8_t": np.dtype(np.int8), "uint8_t": np.dtype(np.uint8)}
+
+
+class Field(NamedTuple):
+    """One named argument of a kernel: its C type and whether it may be NULL."""
+
+    name: str
+    ctype: str       #: ``int``, ``int64_t``, ``double`` or a pointer such as ``const double *``
+    pointer: bool
+    const: bool
+    optional: bool   #: a pointer that may be ``None`` (NULL)
+
+
+class Signature:
+    """The named, typed arguments of one kernel entry point, declared once.
+
+    ``Signature("k_scale", "int n; double a; const double *x; double *y; "
+    "const int8_t *mask?")`` declares ``int k_scale(const struct k_scale_args *)``;
+    a ``?`` after a pointer's name lets it be ``None`` (NULL). From it come the
+    :class:`ctypes.Structure` the entry point takes (:attr:`struct`) and the C struct
+    definition (:meth:`c_declaration`, written into the generated header the C source
+    includes, so both sides read one list). :meth:`bind` makes a :class:`Call`.
+    """
+
+    def __init__(self, entry: str, fields: str):
+        self.entry = entry
+        self.fields: list[Field] = []
+        for decl in (d.strip() for d in fields.split(";")):
+            if not decl:
+                continue
+            words = decl.replace("*", " * ").split()
+            optional = words[-1].endswith("?")
+            name = words[-1].rstrip("?")
+            const = words[0] == "const"
+            base = words[1] if const else words[0]
+            pointer = "*" in words
+            if (base not in _POINTEES if pointer else base not in _SCALARS) or \
+                    (optional and not pointer) or not name.isidentifier():
+                raise ParameterError(f"kernel {entry!r}: cannot declare {decl!r} (a field is "
+                                     f"'[const] T *name[?]' with T in {sorted(_POINTEES)} or "
+                                     f"'T name' with T in {sorted(_SCALARS)}).")
+            self.fields.append(Field(name, f"{'const ' if const else ''}{base}"
+                                     f"{' *' if pointer else ''}", pointer, const, optional))
+        self.names = {f.name: f for f in self.fields}
+        if len(self.names) != len(self.fields):
+            raise ParameterError(f"kernel {entry!r}: a field name is declared twice.")
+        self.struct = type(f"{entry}_args", (ctypes.Structure,), {
+            "__slots__": (),  # a misspelt field is refused, not added
+            "_fields_": [(f.name, ctypes.c_void_p if f.pointer else _SCALARS[f.ctype])
+                         for f in self.fields]})
+
+    def c_declaration(self) -> str:
+        """The C struct and the entry point's prototype."""
+        body = "".join(f"    {f.ctype}{'' if f.pointer else ' '}{f.name};\n"
+                       for f in self.fields)
+        return (f"struct {self.entry}_args {{\n{body}}};\n"
+                f"int {self.entry}(const struct {self.entry}_args *a);\n")
+
+    def entry_point(self, lib: ctypes.CDLL):
+        """``lib``'s entry point, declared to take a pointer to :attr:`struct` only."""
+        fn = getattr(lib, self.entry)
+        fn.restype, fn.argtypes = ctypes.c_int, [ctypes.POINTER(self.struct)]
+        return fn
+
+    def bind(self, lib: ctypes.CDLL, **values) -> "Call":
+        """A :class:`Call` of this kernel of ``lib`` with every field given by name."""
+        unknown = sorted(set(values) - set(self.names))
+        if unknown:
+            raise ParameterError(f"kernel {self.entry!r} has no argument {unknown[0]!r}"
+                                 f"{did_you_mean(unknown[0], list(self.names))}; its arguments: "
+                                 f"{list(self.names)}.")
+        missing = [n for n in self.names if n not in values]
+        if missing:
+            raise ParameterError(f"kernel {self.entry!r}: argument {missing[0]!r} is not given "
+                                 f"(every argument is named; None for an optional pointer).")
+        return Call(self, self.entry_point(lib), values)
+
+    def check(self, name: str, value) -> int | float:
+        """The struct word for ``value`` of field ``name`` (an array's address), checked:
+        an array of the declared element type, C-contiguous, writeable unless const."""
+        f = self.names[name]
+        if not f.pointer:
+            return value
+        if value is None:
+            if not f.optional:
+                raise ParameterError(f"kernel {self.entry!r}: argument {name!r} ({f.ctype}) "
+                                     f"may not be NULL; got None.")
+            return 0
+        want = _POINTEES[f.ctype.replace("const ", "")[:-2]]
+        if not isinstance(value, np.ndarray) or value.dtype != want:
+            got = value.dtype if isinstance(value, np.ndarray) else type(value).__name__
+            raise ParameterError(f"kernel {self.entry!r}: argument {name!r} ({f.ctype}) must be "
+                                 f"a {want} array; got {got}.")
+        if not value.flags.c_contiguous:
+            raise ParameterError(f"kernel {self.entry!r}: argument {name!r} must be "
+                                 f"C-contiguous; got strides {value.strides} for shape "
+                                 f"{value.shape}.")
+        if not f.const and not value.flags.writeable:
+            raise ParameterError(f"kernel {self.entry!r}: argument {name!r} ({f.ctype}) is "
+                                 f"written by the kernel; got a read-only array.")
+        return value.ctypes.data
+
+
+def header(signatures: Sequence[Signature], guard: str) -> str:
+    """The generated C header of ``signatures`` (included by the kernels' source)."""
+    body = "\n".join(s.c_declaration() for s in signatures)
+    return (f"/* Generated from the kernels' Python declarations (automaton.native.Signature); "
+            f"do not edit. */\n#ifndef {guard}\n#define {guard}\n#include <stdint.h>\n\n"
+            f"{body}\n#endif\n")
 
 
 class Call:
-    """One kernel call with its argument table packed once.
+    """One kernel call with its arguments bound by name (:meth:`Signature.bind`).
 
-    ``Call(lib.k_name, N, X, out, None)``: each argument becomes an int64 word, an
-    int (or bool) as it is, an array by its address (the array is kept alive here;
-    it must be C-contiguous, and a double scalar is passed as a 1-element array),
-    ``None`` as 0. ``call()`` runs the kernel and returns its int; a word that
-    changes between steps is set in ``call.a``.
+    The arrays are kept alive here and are read by address, so an array bound to a
+    call is written in place, never replaced; :meth:`set` rebinds a field (checked).
+    A scalar that changes between steps is set by name on :attr:`args` (the ctypes
+    struct: a misspelt name or a wrong type raises). ``call()`` runs the kernel and
+    returns its int.
     """
 
-    def __init__(self, fn: Callable[[int], int], *args: int | bool | np.ndarray | None):
-        self.keep = [x for x in args if isinstance(x, np.ndarray)]
-        for k, x in enumerate(args):
-            if isinstance(x, np.ndarray) and not x.flags.c_contiguous:
-                raise ValueError(f"argument {k} of the kernel call must be a C-contiguous "
-                                 f"array; got strides {x.strides} for shape {x.shape}")
-        self.a = np.array([x.ctypes.data if isinstance(x, np.ndarray) else int(x or 0)
-                           for x in args], dtype=np.int64)
-        self._fn, self._p = fn, self.a.ctypes.data
+    def __init__(self, signature: Signature, fn, values: Mapping):
+        self.signature, self._fn = signature, fn
+        self.args = signature.struct()
+        self._keep: dict[str, object] = {}
+        self._ref = ctypes.byref(self.args)
+        self.set(**values)
+
+    def set(self, **values) -> None:
+        """Bind fields by name (arrays checked as in :meth:`Signature.bind`)."""
+        sig = self.signature
+        for name, v in values.items():
+            if name not in sig.names:
+                raise ParameterError(f"kernel {sig.entry!r} has no argument {name!r}"
+                                     f"{did_you_mean(name, list(sig.names))}.")
+            setattr(self.args, name, sig.check(name, v))
+            self._keep[name] = v
 
     def __call__(self) -> int:
-        return self._fn(self._p)
+        return self._fn(self._ref)
 
 
-def choose(kernel: str, loader: Callable[[], K | None]) -> K | None:
+class Frozen:
+    """A block parameter its kernel object copies when the block is built: read as an
+    attribute, set once (in ``__init__``); setting it again is refused, so a change can
+    never reach the numpy path and silently miss the compiled one."""
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            return self
+        try:
+            return obj.__dict__[self.name]
+        except KeyError:
+            raise AttributeError(self.name) from None
+
+    def __set__(self, obj, value) -> None:
+        if self.name in obj.__dict__:
+            raise ParameterError(f"`{self.name}` of {type(obj).__name__} "
+                                 f"{getattr(obj, 'name', '')!r} is fixed when the block is "
+                                 f"built (its kernel holds a copy); build a new block instead.")
+        obj.__dict__[self.name] = value
+
+
+@dataclass(frozen=True)
+class Accelerated:
+    """A registered accelerated kernel: the name ``HYCOSIM_KERNEL_OFF`` knows it by, its
+    library, its entry points and the numpy reference it is the twin of."""
+
+    name: str
+    library: str
+    entries: tuple[str, ...]
+    reference: str
+
+
+#: Every accelerated kernel, by name (``tests/test_kernels.py`` checks each against its
+#: numpy reference; ``studies/benchmarks/kernel_worth.py`` measures each).
+REGISTRY: dict[str, Accelerated] = {}
+
+
+def register(name: str, library: str, entries: Sequence[str], reference: str) -> None:
+    """Add an accelerated kernel to :data:`REGISTRY` (done where its library is declared)."""
+    REGISTRY[name] = Accelerated(name, library, tuple(entries), reference)
+
+
+def switched_off(name: str | None) -> bool:
+    """Whether the accelerated kernel ``name`` is switched off alone in this process
+    (``HYCOSIM_KERNEL_OFF=mixer,position``, a comma-separated list of :data:`REGISTRY`
+    names; read when a block is built)."""
+    off = os.environ.get("HYCOSIM_KERNEL_OFF") or ""
+    return name is not None and name in {w.strip() for w in off.split(",")}
+
+
+def choose(kernel: str, loader: Callable[[], K | None], name: str | None = None) -> K | None:
     """The library for a block's ``kernel`` choice: ``'auto'`` (``loader()``, unless
-    ``HYCOSIM_KERNEL=numpy`` is set), ``'c'`` (required) or ``'numpy'`` (None)."""
+    ``HYCOSIM_KERNEL=numpy`` is set or the kernel ``name`` is listed in
+    ``HYCOSIM_KERNEL_OFF``), ``'c'`` (required) or ``'numpy'`` (None)."""
     if kernel not in KERNELS:
         raise ParameterError(f"`kernel` must be 'auto', 'c' or 'numpy'; got {kernel!r}.")
-    if kernel == "numpy" or (kernel == "auto" and os.environ.get("HYCOSIM_KERNEL") == "numpy"):
+    if kernel == "numpy" or (kernel == "auto" and (os.environ.get("HYCOSIM_KERNEL") == "numpy"
+                                                   or switched_off(name))):
         return None
     lib = loader()
     if kernel == "c" and lib is None:
@@ -356,26 +539,6 @@ def agree(make: Callable[[str], object], inputs: Callable[[int], dict], steps: i
             b.do_step(t, h)  # type: ignore[attr-defined]
 
 
-def _check_selftest() -> None:
-    from ..master import _OutputCheck
-    from ..block import Block
-
-    rng = np.random.default_rng(0)
-    for value in (rng.normal(size=(3, 2)), np.array([[1.0, 2.0], [np.nan, 0.0], [0.0, 1.0]]),
-                  np.full((3, 2), np.inf)):
-        errors: list[str | None] = []
-        for kernel in ("c", "numpy"):
-            b = Block("b", outputs={"y": (3, 2)})
-            b.y["y"] = value
-            try:
-                _OutputCheck([b], kernel)(0.5, 3)
-                errors.append(None)
-            except Exception as exc:  # noqa: BLE001 - compared below
-                errors.append(str(exc))
-        if errors[0] != errors[1]:
-            raise ValueError(f"the output check says {errors[0]!r}, numpy {errors[1]!r}")
-
-
 def _family_selftest() -> None:
     from ..block import Block
     from ..diagram import Diagram
@@ -405,19 +568,23 @@ def _family_selftest() -> None:
                          "numpy's")
 
 
-def check_kernel() -> ctypes.CDLL | None:
-    """The compiled output check of :class:`automaton.master.Master` (``check.c``)."""
-    lib = compile_library("check", [_HERE / "check.c"], python=True, selftest=_check_selftest)
-    if lib is not None:
-        f = lib.check_outputs
-        f.restype, f.argtypes = ctypes.c_ssize_t, [ctypes.py_object, ctypes.c_void_p]
-    return lib
+#: The arguments of ``k_family_round`` (``family.c``).
+FAMILY_ROUND = Signature("k_family_round", """
+    int N; int E; const int64_t *order; const int64_t *src; const int64_t *dst;
+    const double *dir; const double *hyst; const double *dwell; const int64_t *gidx;
+    double *G; int64_t *mode; uint8_t *armed; double *t_entry; int64_t *jump_count;
+    int64_t *fired; int64_t *nfire; double t; int NR; const int64_t *row; const double *Xn;
+    const int64_t *off; const int64_t *k; const int64_t *lo; const int64_t *hi;
+    const double *offset""")
+register("family", "family", ["k_family_round"], "automaton.family.HybridFamily.settle")
 
 
 def family_kernel() -> ctypes.CDLL | None:
     """The compiled round of :class:`automaton.family.HybridFamily` (``family.c``)."""
-    lib = compile_library("family", [_HERE / "family.c"], selftest=_family_selftest)
-    return lib and typed(lib, ["k_family_round"])
+    return compile_library("family", [_HERE / "family.c"],
+                           generated={"family_args.h": header([FAMILY_ROUND],
+                                                              "HYCOSIM_FAMILY_ARGS_H")},
+                           selftest=_family_selftest)
 
 
 class Buffers:

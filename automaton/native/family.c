@@ -17,13 +17,16 @@
 #include <math.h>
 #include <stdint.h>
 
+#include "family_args.h"
+
 /* Guard rows the round computes itself (automaton.family.InfNormGuard): for r < NR,
  * G[row[r], i] = max over columns lo[r] <= j < hi[r] of |X_r[i, j]| - offset[r], with X_r
- * the (N x k[r]) array at address buf[r]. A NaN entry gives NaN. */
-static void norm_rows(int N, int NR, const int64_t *row, const int64_t *buf, const int64_t *k,
-                      const int64_t *lo, const int64_t *hi, const double *offset, double *G) {
+ * the (N x k[r]) array starting at entry off[r] of Xn. A NaN entry gives NaN. */
+static void norm_rows(int N, int NR, const int64_t *row, const double *Xn, const int64_t *off,
+                      const int64_t *k, const int64_t *lo, const int64_t *hi,
+                      const double *offset, double *G) {
     for (int r = 0; r < NR; r++) {
-        const double *X = (const double *)(intptr_t)buf[r];
+        const double *X = Xn + off[r];
         double *g = G + row[r] * N;
         for (int i = 0; i < N; i++) {
             const double *x = X + i * k[r];
@@ -80,11 +83,11 @@ static int family_round(int N, int E, const int64_t *order, const int64_t *src,
     return count;
 }
 
-/* The entry point: the parameters above in order as int64 words (t by its address),
- * then NR and the norm_rows arrays; those rows of G are computed first. */
-#define W(k) ((void *)(intptr_t)a[k])
-int k_family_round(const int64_t *a) {
-    norm_rows((int)a[0], (int)a[17], W(18), W(19), W(20), W(21), W(22), W(23), W(9));
-    return family_round((int)a[0], (int)a[1], W(2), W(3), W(4), W(5), W(6), W(7), W(8), W(9),
-                        W(10), W(11), W(12), W(13), W(14), W(15), *(const double *)W(16));
+/* The entry point: the arguments above by name (family_args.h, generated from
+ * automaton.native.FAMILY_ROUND); the norm rows of G are computed first. */
+int k_family_round(const struct k_family_round_args *a) {
+    norm_rows(a->N, a->NR, a->row, a->Xn, a->off, a->k, a->lo, a->hi, a->offset, a->G);
+    return family_round(a->N, a->E, a->order, a->src, a->dst, a->dir, a->hyst, a->dwell,
+                        a->gidx, a->G, a->mode, a->armed, a->t_entry, a->jump_count, a->fired,
+                        a->nfire, a->t);
 }

@@ -38,7 +38,10 @@ from automaton.family import HybridFamily
 from automaton.hybrid import Edge
 from automaton.validate import as_array, positive_int
 
-from ..native import Buffers, Call, checked, choose, fits
+from automaton.native import Call
+
+from ..native import Buffers, accelerate, checked, choose, fits
+from ..native.twins import mpc_select, tube_select
 from .mpc import FALLBACK, LinearMPC
 from .tube import TubeMPC
 
@@ -72,10 +75,14 @@ class ControllerBlock(Block):
         The compiled fast path (:mod:`components.native`) or numpy.
     """
 
+    _kernel_name: str | None = None  # the accelerated kernel's name (HYCOSIM_KERNEL_OFF)
+
     def __init__(self, name: str, n: int, m: int, *, instances: int | None = None,
                  period: float | None = None, extra: Mapping[str, int] | None = None, u0=None,
                  kernel: str = "auto"):
-        self._lib = choose(kernel) if self._compiles() else None
+        self._lib = choose(kernel, self._kernel_name) if self._compiles() else None
+        # the batched QP of the rows that need it: compiled, or None (the numpy reference)
+        self._qp = accelerate("qp", kernel, None) if self._compiles() else None
         self.batched = instances is not None
         self.N = positive_int("instances", instances) if self.batched else 1
         self.n, self.m = n, m
@@ -221,6 +228,8 @@ class MPCController(ControllerBlock):
         The fast path: compiled (:mod:`components.native`) or numpy.
     """
 
+    _kernel_name = "mpc"
+
     def __init__(self, name: str, mpc: LinearMPC, *, instances: int | None = None,
                  period: float | None = None, u0=None, kernel: str = "auto"):
         if not isinstance(mpc, LinearMPC):
@@ -239,7 +248,7 @@ class MPCController(ControllerBlock):
         self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
         self.active = np.zeros((self.N, 2 * mpc.Nc * mpc.m), dtype=np.int8)  # QP warm starts
         if not fits(mpc):
-            self._lib = None
+            self._lib = self._qp = None
         if self._lib is not None:
             ne = mpc.nz - mpc.n - mpc.m
             self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
@@ -247,7 +256,7 @@ class MPCController(ControllerBlock):
             self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
-        return self.mpc.kernel_call(self._lib, self._cb, modes, code, U)
+        return mpc_select(self._lib, self.mpc, self._cb, modes, code, U)
 
     @property
     def design_period(self) -> float | None:
@@ -265,7 +274,12 @@ class MPCController(ControllerBlock):
         if self._extra:
             np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
         fb = self._counts[:, FALLBACK].copy()
-        self.mpc.solve_instances(call, b, U, self._lib)
+        refused = checked(call())
+        if refused:  # the instances that fail the box test: their QPs in one call
+            idx = b.rej[:refused]
+            status = self.mpc._qp_rows(b.Z, b.plans, None, idx, b.act, self._qp)
+            U[idx] = b.U_prev[idx] + b.plans[idx, :self.m]
+            b.counts[idx, status] += 1
         new = np.flatnonzero(self._counts[:, FALLBACK] != fb)
         if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
             self._log(t, new, "solver failure")
@@ -304,6 +318,8 @@ class TubeController(ControllerBlock):
     :class:`MPCController`.
     """
 
+    _kernel_name = "tube"
+
     def __init__(self, name: str, tube: TubeMPC, *, instances: int | None = None,
                  period: float | None = None, u0=None, kernel: str = "auto"):
         if not isinstance(tube, TubeMPC):
@@ -322,7 +338,9 @@ class TubeController(ControllerBlock):
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True
-        if tube.targets or not fits(nom, tube.n, tube.m):
+        if not fits(nom, tube.n, tube.m):
+            self._lib = self._qp = None
+        if tube.targets:
             self._lib = None
         if self._lib is not None:
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
@@ -330,7 +348,7 @@ class TubeController(ControllerBlock):
             self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
-        return self.tube.kernel_call(self._lib, self._cb, modes, code, U)
+        return tube_select(self._lib, self.tube, self._cb, modes, code, U)
 
     @property
     def design_period(self) -> float | None:
@@ -403,7 +421,7 @@ class TubeController(ControllerBlock):
         X, U_prev = self.rows("x")[idx], self.u_prev[idx]
         z0, v0 = z.copy(), v.copy()
         U, status, out = self.tube.solve_rows(X, U_prev, z, v, plans, *self._target_inputs(idx),
-                                              active=active, lib=self._lib)
+                                              active=active, qp=self._qp)
         self.z[idx], self.v[idx], self.plans[idx], self.active[idx] = z, v, plans, active
         fb = status == FALLBACK
         if fb.any():

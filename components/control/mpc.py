@@ -41,7 +41,7 @@ import numpy as np
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.validate import as_array, positive_float, positive_int
 
-from ..native import Buffers, Call, checked, choose, fits
+from ..native import SIGNATURES, Buffers, choose, fits
 
 __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "LinearMPC", "SolveStats"]
 
@@ -354,7 +354,7 @@ class LinearMPC:
     def _lone(self) -> tuple | bool:
         """The compiled single-call fast path (buffers and call), or False without the
         kernels (or with ``HYCOSIM_KERNEL=numpy``)."""
-        lib = choose("auto") if fits(self) and self._nv + self.m <= 512 else None
+        lib = choose("auto", "mpc") if fits(self) and self._nv + self.m <= 512 else None
         if lib is None:
             self._one = False
             return False
@@ -363,9 +363,10 @@ class LinearMPC:
                     plans=(1, self._nv // 2), U=(1, m), Z=(1, self.nz),
                     counts=np.zeros((1, 3), np.int64), rej=np.zeros(1, np.int64),
                     WT1=np.ascontiguousarray(self._W1.T), c1=self._c1, h1=self._h1)
-        call = Call(lib.k_mpc_select, 1, None, 0, n, m, ne, self._nv // 2, b.X, b.U_prev,
-                    b.extra, b.WT1, b.c1, b.h1, b.plans, b.U, b.Z, b.counts, b.rej,
-                    self._nv + m)
+        call = SIGNATURES["k_mpc_select"].bind(
+            lib, N=1, mode=None, code=0, n=n, m=m, ne=ne, nd=self._nv // 2, X=b.X, Up=b.U_prev,
+            Ex=b.extra, WT=b.WT1, centre=b.c1, half=b.h1, plans=b.plans, U=b.U, Zout=b.Z,
+            counts=b.counts, rej=b.rej, nv=self._nv + m)
         self._one = (b, call)
         return self._one
 
@@ -432,7 +433,7 @@ class LinearMPC:
 
     # -- the fast path loops call ------------------------------------------------------------
     def solve_rows(self, Z: np.ndarray, plans: np.ndarray, du0=None, *,
-                   active: np.ndarray | None = None, lib=None) -> tuple[np.ndarray, np.ndarray]:
+                   active: np.ndarray | None = None, qp=None) -> tuple[np.ndarray, np.ndarray]:
         """Solve k problems at once: no validation (the blocks' hot path).
 
         Parameters
@@ -446,8 +447,9 @@ class LinearMPC:
         active : array (k, 2 Nc m) of int8, optional
             Per-row warm starts of the active set (+1 upper, -1 lower bound active),
             updated in place; without it every QP starts cold.
-        lib : the compiled kernels (:func:`components.native.kernels`), optional
-            Solve the QP rows in C, in one call; ``None``: :meth:`_active_set`
+        qp : the batched QP kernel object, optional
+            Solves the QP rows in one compiled call
+            (:class:`components.native.twins.QPTwin`); ``None``: :meth:`_active_set`
             row by row (the reference).
 
         Returns
@@ -475,58 +477,26 @@ class LinearMPC:
             act = None if active is None else np.ascontiguousarray(active[bad])
             b0 = None if du0 is None else (np.ascontiguousarray(du0[0][bad]),
                                            np.ascontiguousarray(du0[1][bad]))
-            status[bad] = self._qp_rows(sub, sol, b0, np.arange(len(bad)), act, lib)
+            status[bad] = self._qp_rows(sub, sol, b0, np.arange(len(bad)), act, qp)
             dU[bad] = sol
             if active is not None:
                 active[bad] = act
         plans[:] = dU
         return Z[:, n:n + m] + dU[:, :m], status
 
-    def kernel_call(self, lib, b, modes: np.ndarray | None, code: int, U: np.ndarray):
-        """The compiled :meth:`solve_rows` (``k_mpc_select`` of ``lib``,
-        :mod:`components.native`) for the instances whose entry of ``modes`` is
-        ``code`` (all for ``None``), on a block's :class:`~automaton.native.Buffers`
-        ``b``: ``X`` (N, n), ``U_prev`` (N, m), ``extra`` (N, nz - n - m: the stacked r
-        and d, or None) and ``plans`` (N, Nc*m) read per instance, ``plans`` and
-        ``counts`` (N, 3) advanced, the inputs written to their rows of ``U``; the
-        refused instances listed in ``b.rej`` with their z in ``b.Z``. Run it with
-        :meth:`solve_instances`.
-        """
-        from automaton.native import Call
-
-        n, m = self.n, self.m
-        return Call(lib.k_mpc_select, len(U), modes, code, n, m, self.nz - n - m,
-                    self.Nc * m, b.X, b.U_prev, b.extra, self._WT, self._centre, self._half,
-                    b.plans, U, b.Z, b.counts, b.rej, 2 * self.Nc * m)
-
-    def solve_instances(self, call, b, U: np.ndarray, lib=None) -> None:
-        """Run a :meth:`kernel_call`; the instances that fail the box test go to the QP
-        here, all in one call of ``lib`` (with their warm starts ``b.act`` when the
-        buffers hold them), as in :meth:`solve_rows`."""
-        refused = checked(call())
-        if refused:
-            idx = b.rej[:refused]
-            status = self._qp_rows(b.Z, b.plans, None, idx, getattr(b, "act", None), lib)
-            U[idx] = b.U_prev[idx] + b.plans[idx, :self.m]
-            b.counts[idx, status] += 1
-
     def _qp_rows(self, Z: np.ndarray, plans: np.ndarray, du0, rows: np.ndarray,
-                 active: np.ndarray | None, lib) -> np.ndarray:
+                 active: np.ndarray | None, qp) -> np.ndarray:
         """The QPs of rows ``rows`` of ``Z``: their plans written to ``plans``, ``active``
         (the warm starts, or None) updated; returns their status codes. The batched
-        active set (in C with ``lib``, else :meth:`_active_set`) first; a row it does
-        not settle goes to :meth:`_qp` (the QP solver, then the fallback)."""
-        k, m = len(rows), self.m
+        active set first (the compiled kernel object ``qp`` when given, else
+        :meth:`_active_set` row by row, its reference); a row it does not settle goes
+        to :meth:`_qp` (the QP solver, then the fallback)."""
+        k = len(rows)
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         st = np.full(len(Z), FALLBACK, dtype=np.int8)
         info = np.zeros((len(Z), 2), dtype=np.int64)
-        if lib is not None:
-            from automaton.native import Call
-
-            lo0, hi0 = (None, None) if du0 is None else du0
-            checked(Call(lib.k_mpc_qp, k, rows, self.nz, self._nv, self._nv // 2, m, Z,
-                         self._WT, self._M, self._vlo, self._vhi, lo0, hi0, active, plans, st,
-                         info, self._maxit)())
+        if qp is not None:
+            qp.solve(self, Z, rows, du0, active, plans, st, info)
         else:
             for i in rows.tolist():
                 b0 = None if du0 is None else (du0[0][i], du0[1][i])

@@ -255,11 +255,11 @@ class TubeMPC:
         self.z, self.v_prev = z[0], v[0]
 
     def solve_rows(self, X, U_prev, z, v_prev, plans, d=None, r=None, *, active=None,
-                   lib=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   qp=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One tube step for k instances (rows); ``z``, ``v_prev`` and ``plans`` are
         updated in place (with a target they are the deviation from it); ``d``
         (k, nd) is the disturbance estimate when the design has an ``E``, ``r``
-        (k, n) the reference when it tracks one; ``active`` and ``lib`` as
+        (k, n) the reference when it tracks one; ``active`` and ``qp`` as
         :meth:`LinearMPC.solve_rows <components.control.mpc.LinearMPC.solve_rows>`.
 
         Returns
@@ -284,7 +284,7 @@ class TubeMPC:
         hi = u_hi - Ke - v_prev
         lo = np.minimum(lo, hi)  # an empty box (e far outside Z) goes to the fallback
         V, status = self.nominal.solve_rows(np.hstack((z, v_prev)), plans, (lo, hi),
-                                            active=active, lib=lib)
+                                            active=active, qp=qp)
         U = V + Ke
         out = (U < u_lo - 1e-12).any(axis=1) | (U > u_hi + 1e-12).any(axis=1)
         if out.any():
@@ -300,26 +300,6 @@ class TubeMPC:
         z[np.abs(z) < TINY] = 0.0
         v_prev[np.abs(v_prev) < TINY] = 0.0
         return U, status, out
-
-    def kernel_call(self, lib, b, modes: np.ndarray | None, code: int, U: np.ndarray):
-        """The compiled :meth:`solve_rows` (``k_tube_select`` of ``lib``) for the
-        instances whose entry of ``modes`` is ``code`` (all for ``None``), on a block's
-        :class:`~automaton.native.Buffers` ``b`` (``X``, ``U_prev``, ``D`` when the
-        design has an ``E`` else None, the nominal ``Zs``, ``Vs``, ``plans``, and
-        ``counts``, ``projected``, advanced in place); the inputs go to their rows of
-        ``U``. Only for a design without a target (:attr:`targets`): the kernel has no
-        target, so those designs take the numpy path. Calling it returns how many
-        instances need the QP for their nominal move: those are left untouched and
-        listed in ``b.rej`` (the caller redoes them with :meth:`solve_rows`).
-        """
-        from automaton.native import Call
-
-        nom = self.nominal
-        return Call(lib.k_tube_select, len(U), modes, code, self.n, self.m, nom.nd,
-                    nom.Nc * nom.m, b.X, b.U_prev, None, b.Zs, b.Vs, b.plans, self._KT,
-                    self._AT, self._BT, None, self.u_min, self.u_max, self.du_min,
-                    self.du_max, nom._WT, nom._centre, nom._half, U, b.projected, b.counts,
-                    b.rej)
 
     def solve(self, x: np.ndarray, u_prev: np.ndarray, *, d=None, r=None) -> np.ndarray:
         """The applied input u_k of this object's single instance; advances z (``d`` and

@@ -2,13 +2,15 @@
  *
  * Each function is the compiled twin of a numpy path in the block that calls it
  * (named above each function); the numpy path stays the reference and the
- * fallback, and a test checks that both agree to 1e-12. Arrays are C-contiguous
+ * fallback, and tests/test_kernels.py checks that both agree. Arrays are C-contiguous
  * float64, row i holding instance i. No function allocates or keeps state: the
- * blocks own every buffer.
+ * kernel objects of components/native own every buffer.
  */
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+
+#include "kernel_args.h"
 
 #define PI 3.141592653589793238462643383279502884
 #define TINY 1e-150 /* components.control.tube.TINY */
@@ -507,57 +509,58 @@ static void mixer_output(int N, const double *f_t, const double *tau, const doub
     }
 }
 
-/* The entry points the blocks call: one argument, a table of int64 words holding the
- * parameters above in order (ints, addresses of arrays, addresses of double scalars),
- * which a block builds once; a foreign call with one argument costs a third of one
- * with eighteen. */
-#define I(k) ((int)a[k])
-#define A(k) ((void *)(intptr_t)a[k])
-#define D(k) (*(const double *)(intptr_t)a[k])
+/* The entry points the blocks call: one argument, a pointer to the kernel's struct of
+ * named fields (kernel_args.h, generated from the declarations in
+ * components/native/__init__.py, which ctypes uses too). */
 
-int k_mpc_select(const int64_t *a) {
-    return mpc_select(I(0), A(1), a[2], I(3), I(4), I(5), I(6), A(7), A(8), A(9), A(10), A(11),
-                      A(12), A(13), A(14), A(15), A(16), A(17), I(18));
+int k_mpc_select(const struct k_mpc_select_args *a) {
+    return mpc_select(a->N, a->mode, a->code, a->n, a->m, a->ne, a->nd, a->X, a->Up, a->Ex,
+                      a->WT, a->centre, a->half, a->plans, a->U, a->Zout, a->counts, a->rej,
+                      a->nv);
 }
 
-int k_mpc_qp(const int64_t *a) {
-    return mpc_qp(I(0), A(1), I(2), I(3), I(4), I(5), A(6), A(7), A(8), A(9), A(10), A(11),
-                  A(12), A(13), A(14), A(15), A(16), I(17));
+int k_mpc_qp(const struct k_mpc_qp_args *a) {
+    return mpc_qp(a->k, a->rows, a->nz, a->nv, a->nd, a->m, a->Z, a->WT, a->M, a->lo, a->hi,
+                  a->lo0, a->hi0, a->act, a->plans, a->status, a->info, a->maxit);
 }
 
-int k_tube_select(const int64_t *a) {
-    return tube_select(I(0), A(1), a[2], I(3), I(4), I(5), I(6), A(7), A(8), A(9), A(10), A(11),
-                       A(12), A(13), A(14), A(15), A(16), A(17), A(18), A(19), A(20), A(21),
-                       A(22), A(23), A(24), A(25), A(26), A(27));
+int k_tube_select(const struct k_tube_select_args *a) {
+    return tube_select(a->N, a->mode, a->code, a->n, a->m, a->ndist, a->nd, a->X, a->Up, a->D,
+                       a->Zs, a->Vs, a->plans, a->KT, a->AT, a->BT, a->ET, a->u_min, a->u_max,
+                       a->du_min, a->du_max, a->WT, a->centre, a->half, a->U, a->projected,
+                       a->counts, a->rej);
 }
 
-int k_position_output(const int64_t *a) {
-    position_output(I(0), A(1), A(2), A(3), A(4), A(5), A(6), A(7));
+int k_position_output(const struct k_position_output_args *a) {
+    position_output(a->N, a->accel, a->state, a->d_hat, a->p, a->f_t, a->att, a->cmd);
     return 0;
 }
 
-int k_position_observer(const int64_t *a) {
-    position_observer(I(0), I(1), A(2), A(3), A(4), A(5), A(6), A(7), A(8), A(9), A(10));
+int k_position_observer(const struct k_position_observer_args *a) {
+    position_observer(a->N, a->has_prev, a->state, a->f_t, a->v_prev, a->a_pred, a->d_hat,
+                      a->p, a->v_out, a->a_out, a->d_out);
     return 0;
 }
 
-int k_attitude_error(const int64_t *a) {
-    attitude_error(I(0), I(1), D(2), A(3), A(4), A(5), A(6));
+int k_attitude_error(const struct k_attitude_error_args *a) {
+    attitude_error(a->N, a->started, a->dt, a->state, a->ref, a->prev_ref, a->xi);
     return 0;
 }
 
-int k_consensus_output(const int64_t *a) {
-    consensus_output(I(0), I(1), A(2), A(3), A(4), A(5), A(6), A(7), A(8), A(9), A(10), A(11),
-                     A(12), A(13));
+int k_consensus_output(const struct k_consensus_output_args *a) {
+    consensus_output(a->N, a->dmax, a->state, a->ref, a->offsets, a->nbr, a->w, a->gdiag,
+                     a->leader, a->a_hat, a->p, a->acc, a->Z, a->ff);
     return 0;
 }
 
-int k_consensus_estimator(const int64_t *a) {
-    consensus_estimator(I(0), I(1), A(2), A(3), A(4), A(5), A(6), A(7), A(8), A(9));
+int k_consensus_estimator(const struct k_consensus_estimator_args *a) {
+    consensus_estimator(a->N, a->dmax, a->nbr, a->w, a->deg, a->b, a->ref_acc, a->a_hat, a->p,
+                        a->a_out);
     return 0;
 }
 
-int k_mixer_output(const int64_t *a) {
-    mixer_output(I(0), A(1), A(2), A(3), A(4), D(5), A(6), A(7), A(8), A(9), A(10));
+int k_mixer_output(const struct k_mixer_output_args *a) {
+    mixer_output(a->N, a->f_t, a->tau, a->UT, a->MT, a->t_max, a->eta, a->lag, a->T, a->w,
+                 a->sat);
     return 0;
 }

@@ -20,12 +20,12 @@ from automaton.family import InfNormGuard
 from automaton.hybrid import Edge
 from automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
-from ..native import Buffers, Call, choose
+from ..native import accelerate
 from ..control.blocks import MPCController, SwitchingController, TubeController
 from ..control.mpc import LinearMPC
 from ..control.tube import TubeMPC
 
-__all__ = ["attitude_error_model", "AttitudeError", "attitude_switch", "MODE_CODES"]
+__all__ = ["attitude_error_model", "ErrorKernel", "AttitudeError", "attitude_switch", "MODE_CODES"]
 
 #: Mode index of the hybrid attitude controller in traces.
 MODE_CODES = {"MPC": 0, "TUBE": 1}
@@ -45,59 +45,19 @@ def attitude_error_model(inertia, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
-class AttitudeError(Block):
-    """``xi = [e, e']`` from the measured state and the attitude reference.
+class ErrorKernel:
+    """The error ``xi`` of N agents in numpy, with its state (the last reference and
+    whether there was one): the reference of its compiled twin
+    (:class:`components.native.twins.ErrorTwin`)."""
 
-    Inputs ``state`` (12) and ``attitude_ref`` (3), output ``xi`` (6); with
-    ``instances = N`` the ports are (N, 12), (N, 3) and (N, 6). The yaw error
-    is wrapped to [-pi, pi); ``Theta_d'`` is the backward difference of the
-    reference over ``dt`` (0 at the first sample). ``kernel`` ('auto', 'c',
-    'numpy') chooses the compiled output (:mod:`components.native`) or numpy.
-    """
-
-    def __init__(self, name: str, dt: float, *, instances: int | None = None,
-                 kernel: str = "auto"):
-        self._lib = choose(kernel)
-        self.N = 1 if instances is None else positive_int("instances", instances)
-
-        def port(k):
-            return k if instances is None else (self.N, k)
-
-        self.dt = positive_float("dt", dt)
-        super().__init__(name, {"state": port(12), "attitude_ref": port(3)}, {"xi": port(6)},
-                         feedthrough=True, period=dt)
-        self.batched = instances is not None
-        self.prev_ref = np.zeros((self.N, 3))
-        self.started = False
-        if self._lib is not None:
-            b = self._in = Buffers(state=(self.N, 12), ref=(self.N, 3), dt=np.array([self.dt]))
-            self._out = (np.zeros((self.N, 6)), np.zeros((self.N, 6)))
-            self._calls = [Call(self._lib.k_attitude_error, self.N, 1, b.dt, b.state, b.ref,
-                                self.prev_ref, xi) for xi in self._out]
-            self._flip = 0
-
-    def initialize(self, t0: float) -> None:
+    def __init__(self, N: int, dt: float):
+        self.N, self.dt = N, dt
+        self.prev_ref = np.zeros((N, 3))  # written in place (the twin reads it by address)
         self.started = False
 
-    def output(self, t: float) -> None:
-        X = self.u["state"].reshape(self.N, 12)
-        ref = self.u["attitude_ref"].reshape(self.N, 3)
-        if self._lib is not None:
-            b = self._in
-            self._flip ^= 1
-            call = self._calls[self._flip]
-            b.state[...] = X
-            b.ref[...] = ref
-            if self.started:
-                call()  # also stores ref into prev_ref
-            else:  # no backward difference at the first sample
-                call.a[1] = 0
-                call()
-                call.a[1] = 1
-            self.started = True
-            xi = self._out[self._flip]
-            self.y["xi"] = xi if self.batched else xi[0]
-            return
+    def output(self, state, ref) -> np.ndarray:
+        """``xi`` (N, 6) from the ``state`` (N, 12) and the attitude reference (N, 3)."""
+        X, ref = state.reshape(self.N, 12), ref.reshape(self.N, 3)
         xi = np.empty((self.N, 6))
         e = xi[:, :3]
         np.subtract(X[:, 6:9], ref, out=e)
@@ -108,14 +68,51 @@ class AttitudeError(Block):
             xi[:, 3:] = X[:, 9:12]
         self.prev_ref[:] = ref
         self.started = True
+        return xi
+
+
+class AttitudeError(Block):
+    """``xi = [e, e']`` from the measured state and the attitude reference.
+
+    Inputs ``state`` (12) and ``attitude_ref`` (3), output ``xi`` (6); with
+    ``instances = N`` the ports are (N, 12), (N, 3) and (N, 6). The yaw error
+    is wrapped to [-pi, pi); ``Theta_d'`` is the backward difference of the
+    reference over ``dt`` (0 at the first sample). ``kernel`` ('auto', 'c',
+    'numpy') chooses the compiled kernel (:mod:`components.native`) or numpy
+    (:class:`ErrorKernel`).
+    """
+
+    def __init__(self, name: str, dt: float, *, instances: int | None = None,
+                 kernel: str = "auto"):
+        self.N = 1 if instances is None else positive_int("instances", instances)
+
+        def port(k):
+            return k if instances is None else (self.N, k)
+
+        dt = positive_float("dt", dt)
+        super().__init__(name, {"state": port(12), "attitude_ref": port(3)}, {"xi": port(6)},
+                         feedthrough=True, period=dt)
+        self.batched = instances is not None
+        self._k = accelerate("attitude_error", kernel, ErrorKernel(self.N, dt))
+
+    @property
+    def dt(self) -> float:
+        """The sample time of the backward difference (fixed when built)."""
+        return self._k.dt
+
+    def initialize(self, t0: float) -> None:
+        self._k.started = False
+
+    def output(self, t: float) -> None:
+        xi = self._k.output(self.u["state"], self.u["attitude_ref"])
         self.y["xi"] = xi if self.batched else xi[0]
 
     def get_state(self):
-        return self.prev_ref.copy(), self.started
+        return self._k.prev_ref.copy(), self._k.started
 
     def set_state(self, state) -> None:
-        prev, self.started = state
-        self.prev_ref[:] = prev
+        prev, self._k.started = state
+        self._k.prev_ref[:] = prev
 
 
 def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps: float,

@@ -11,10 +11,12 @@ from automaton.block import Block
 from automaton.exceptions import ParameterError
 from automaton.validate import in_range, nonnegative_float, positive_float, positive_int
 
-from ..native import Buffers, Call, choose
+from automaton.native import Frozen
+
+from ..native import accelerate
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix
 
-__all__ = ["RotorFault", "Mixer", "efficiency"]
+__all__ = ["RotorFault", "MixerKernel", "Mixer", "efficiency"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,39 @@ def efficiency(faults: Sequence[RotorFault], t: float) -> np.ndarray:
     return eta
 
 
+class MixerKernel:
+    """The mixer's output for N agents in numpy: the reference of its compiled twin
+    (:class:`components.native.twins.MixerTwin`). ``UT``, ``MT`` (4 x 4) are the
+    transposed unmixing and mixing matrices, ``t_max`` the rotor limit, ``lagged``
+    whether the thrusts come from a motor lag state."""
+
+    def __init__(self, N: int, UT: np.ndarray, MT: np.ndarray, t_max: float, lagged: bool):
+        self.N, self.UT, self.MT, self.t_max, self.lagged = N, UT, MT, t_max, lagged
+        self._w = np.zeros((N, 4))
+
+    def commanded(self, f_t, tau) -> tuple[np.ndarray, np.ndarray]:
+        """The commanded rotor thrusts (N, 4), saturated, and how many hit a limit (N,)."""
+        w = self._w
+        w[:, 0] = f_t.reshape(self.N)
+        w[:, 1:] = tau.reshape(self.N, 3)
+        T = w @ self.UT
+        Ts = np.minimum(np.maximum(T, 0.0), self.t_max)
+        return Ts, (Ts != T).sum(axis=1)
+
+    def output(self, f_t, tau, eta: np.ndarray | None, lag: np.ndarray | None):
+        """Actual thrusts (N, 4), re-mixed ``f_t`` (N, 1) and torque (N, 3), and the
+        saturated count (N, 1), from the commands (or the lagged thrusts ``lag``) and the
+        efficiencies ``eta`` (N, 4; None: healthy)."""
+        if lag is None:
+            T, nsat = self.commanded(f_t, tau)
+        else:
+            T, nsat = lag, np.zeros(self.N, dtype=int)
+        if eta is not None:
+            T = T * eta
+        w = T @ self.MT
+        return T, w[:, :1], w[:, 1:], nsat[:, None].astype(float)
+
+
 class Mixer(Block):
     """Commanded ``f_t`` (1) and ``torque`` (3) -> rotor thrusts, saturated to
     ``[0, t_max]``, times the efficiencies ``eta_i(t)``, optionally through a
@@ -51,14 +86,16 @@ class Mixer(Block):
     from the actual thrusts, and ``saturated`` (1: how many rotors hit a limit).
     With ``instances = N`` every port holds N rows ((N, 1), (N, 3), ...) and
     ``faults`` maps an agent index to its fault schedule. ``kernel`` ('auto', 'c',
-    'numpy') chooses the compiled output (:mod:`components.native`) or numpy.
+    'numpy') chooses the compiled kernel (:mod:`components.native`) or numpy
+    (:class:`MixerKernel`). The parameters are fixed once built.
     """
+
+    params, faults, motor_tau = Frozen(), Frozen(), Frozen()
 
     def __init__(self, name: str, params: QuadrotorParams | None = None,
                  faults: Sequence[RotorFault] | Mapping[int, Sequence[RotorFault]] = (),
                  motor_tau: float | None = None, *, instances: int | None = None,
                  kernel: str = "auto"):
-        self._lib = choose(kernel)
         lag = motor_tau is not None
         self.batched = instances is not None
         self.N = N = positive_int("instances", instances) if self.batched else 1
@@ -83,21 +120,10 @@ class Mixer(Block):
         times = sorted({f.t_start for lst in self.faults.values() for f in lst})
         self._eta_at = [(tc, self._eta(tc)) for tc in times]
         self.motor_tau = None if not lag else positive_float("motor_tau", motor_tau)
-        self._UT = _unmix_matrix(self.params).T.copy()
-        self._MT = mixer_matrix(self.params).T.copy()
-        self._w = np.zeros((N, 4))
+        self._k = accelerate("mixer", kernel, MixerKernel(
+            N, _unmix_matrix(self.params).T.copy(), mixer_matrix(self.params).T.copy(),
+            self.params.t_max, lag))
         self.thrust = np.full((N, 4), self.params.m * self.params.g / 4)  # lag state
-        if self._lib is not None:
-            b = self._in = Buffers(f_t=(N,), tau=(N, 3), t_max=np.array([self.params.t_max]))
-            self._out = tuple(Buffers(T=(N, 4), w=(N, 4), sat=(N, 1)) for _ in range(2))
-            self._calls = [Call(self._lib.k_mixer_output, N, b.f_t, b.tau, self._UT, self._MT,
-                                b.t_max, None, None, o.T, o.w, o.sat) for o in self._out]
-            # the efficiency tables by identity (they are kept in _eta_at) -> address
-            self._eta_ptr = {id(e): e.ctypes.data for _, e in self._eta_at}
-            # the outputs of each buffer set: thrusts, f_t, torque, saturated
-            self._views = [(o.T, o.w[:, :1], o.w[:, 1:], o.sat) if self.batched else
-                           (o.T[0], o.w[0, :1], o.w[0, 1:], o.sat[0]) for o in self._out]
-            self._flip = 0
 
     def _eta(self, t: float) -> np.ndarray:
         eta = np.ones((self.N, 4))
@@ -116,50 +142,18 @@ class Mixer(Block):
     def initialize(self, t0: float) -> None:
         self.thrust = np.full((self.N, 4), self.params.m * self.params.g / 4)
 
-    def _commanded(self) -> tuple[np.ndarray, np.ndarray]:
-        w = self._w
-        w[:, 0] = self.u["f_t"].reshape(self.N)
-        w[:, 1:] = self.u["torque"].reshape(self.N, 3)
-        T = w @ self._UT
-        Ts = np.minimum(np.maximum(T, 0.0), self.params.t_max)
-        return Ts, (Ts != T).sum(axis=1)
-
     def output(self, t: float) -> None:
-        if self._lib is not None:
-            return self._output_c(t)
-        if self.motor_tau is None:
-            T, nsat = self._commanded()
-        else:
-            T, nsat = self.thrust, np.zeros(self.N, dtype=int)
-        eta = self.efficiency(t)
-        if eta is not None:
-            T = T * eta
-        w = T @ self._MT
-        sat = nsat[:, None].astype(float)
-        if self.batched:
-            self.y.update(thrusts=T, f_t=w[:, :1], torque=w[:, 1:], saturated=sat)
-        else:
-            self.y.update(thrusts=T[0], f_t=w[0, :1], torque=w[0, 1:], saturated=sat[0])
-
-    def _output_c(self, t: float) -> None:
-        b, N = self._in, self.N
-        self._flip ^= 1
-        b.f_t[...] = self.u["f_t"].reshape(N)
-        b.tau[...] = self.u["torque"]  # (N, 3), or (3,) broadcast into N = 1
-        call = self._calls[self._flip]
-        if self._eta_at:
-            eta = self.efficiency(t)
-            call.a[6] = 0 if eta is None else self._eta_ptr[id(eta)]
-        if self.motor_tau is not None:  # the lag state is a new array each step
-            lag = np.ascontiguousarray(self.thrust)  # alive until the call returns
-            call.a[7] = lag.ctypes.data
-        call()
+        T, f_t, tau, sat = self._k.output(self.u["f_t"], self.u["torque"], self.efficiency(t),
+                                          None if self.motor_tau is None else self.thrust)
         y = self.y
-        y["thrusts"], y["f_t"], y["torque"], y["saturated"] = self._views[self._flip]
+        if self.batched:
+            y["thrusts"], y["f_t"], y["torque"], y["saturated"] = T, f_t, tau, sat
+        else:
+            y["thrusts"], y["f_t"], y["torque"], y["saturated"] = T[0], f_t[0], tau[0], sat[0]
 
     def do_step(self, t: float, h: float) -> None:
         if self.motor_tau is not None:
-            T, _ = self._commanded()
+            T, _ = self._k.commanded(self.u["f_t"], self.u["torque"])
             self.thrust = self.thrust + (1.0 - np.exp(-h / self.motor_tau)) * (T - self.thrust)
 
     def get_state(self):

@@ -13,6 +13,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from automaton.block import Block
+from automaton.native import Frozen
 from automaton.exceptions import ParameterError, SimulationError
 from automaton.integrate import rk4
 from automaton.validate import as_array, positive_int
@@ -215,6 +216,23 @@ class QuadrotorPlant(Block):
         self.x = np.array(state, dtype=float)
 
 
+class FleetRK4:
+    """One RK4 step (with ``substeps``) of N agents in numpy: the reference of the compiled
+    twin (:class:`components.native.twins.FleetTwin`, the quadrotor FMU's C model)."""
+
+    def __init__(self, n: int, params: QuadrotorParams, substeps: int):
+        self.n, self.params, self.substeps = n, params, substeps
+
+    def _f(self, t, x, f_t, tau, n, d):
+        return fleet_dynamics(x, f_t, tau, self.params, n, d)
+
+    def step(self, x, f_t, tau, noise, dist, t: float, h: float) -> tuple[np.ndarray, bool]:
+        """The states (N, 12) after ``h`` from ``x`` with the inputs held, and whether
+        any entry is not finite."""
+        x = rk4(self._f, t, x, h, self.substeps, f_t, tau, noise, dist)
+        return x, not np.isfinite(x).all()
+
+
 def fleet_ports(n: int, array_ports: bool) -> tuple[dict, dict]:
     """Inputs and outputs of a plant of N agents: (N, k) arrays, or ports per agent."""
     if array_ports:
@@ -238,8 +256,11 @@ class QuadrotorFleet(Block):
 
     ``kernel='auto'`` steps the fleet with the compiled C model of
     :mod:`components.quadrotor.kernel` when a C compiler is there, else with
-    numpy (``'numpy'`` forces that; ``'c'`` requires the compiled one).
+    numpy (:class:`FleetRK4`; ``'numpy'`` forces that; ``'c'`` requires the compiled
+    one). ``params`` and ``substeps`` are fixed once built.
     """
+
+    params, substeps = Frozen(), Frozen()
 
     def __init__(self, name: str, n_agents: int, params: QuadrotorParams | None = None,
                  x0=None, *, substeps: int = 1, array_ports: bool = False,
@@ -256,23 +277,13 @@ class QuadrotorFleet(Block):
                       for i in range(n)]
         self._f_t = np.zeros(n)
         self._tau, self._noise, self._dist = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-        from automaton.native import choose
-
+        from ..native import accelerate
         from .kernel import load
-        self._kernel = choose(kernel, load)
-        self.kernel = "numpy" if self._kernel is None else "c"
-        if self._kernel is not None:
-            p = self.params
-            self._buf = (np.zeros((n, 12)), np.zeros((n, 12)))
-            self._kernel.bind(n, self.substeps,
-                              np.array([p.m, p.Ixx, p.Iyy, p.Izz, p.l, p.C, p.t_max, p.g]),
-                              self._f_t, self._tau, self._noise, self._dist, self._buf)
+        self._k = accelerate("plant", kernel, FleetRK4(n, self.params, self.substeps), load)
+        self.kernel = "numpy" if isinstance(self._k, FleetRK4) else "c"
 
     def initialize(self, t0: float) -> None:
         self.x = self.x0.copy()
-        if self._kernel is not None:
-            self.x = self._buf[0]
-            self.x[:] = self.x0
 
     def output(self, t: float) -> None:
         y, x = self.y, self.x
@@ -282,18 +293,10 @@ class QuadrotorFleet(Block):
         for i, k in enumerate(self._keys):
             y[k[4]] = x[i]
 
-    def _f(self, t, x, f_t, tau, n, d):
-        return fleet_dynamics(x, f_t, tau, self.params, n, d)
-
     def do_step(self, t: float, h: float) -> None:
         u = self.u
         if self.array_ports:
             f_t, tau, noise, dist = u["f_t"][:, 0], u["torque"], u["noise"], u["disturbance"]
-            if self._kernel is not None:  # contiguous float64 copies for the C call
-                self._f_t[...] = f_t
-                self._tau[...] = tau
-                self._noise[...] = noise
-                self._dist[...] = dist
         else:
             for i, (kf, kt, kn, kd, _) in enumerate(self._keys):
                 self._f_t[i] = u[kf][0]
@@ -301,14 +304,7 @@ class QuadrotorFleet(Block):
                 self._noise[i] = u[kn]
                 self._dist[i] = u[kd]
             f_t, tau, noise, dist = self._f_t, self._tau, self._noise, self._dist
-        if self._kernel is not None:
-            # Into the other of two buffers: blocks stepping after the plant still read x_k.
-            src = 0 if self.x is self._buf[0] else 1
-            bad = self._kernel.step(src, h)
-            x = self._buf[1 - src]
-        else:
-            x = rk4(self._f, t, self.x, h, self.substeps, f_t, tau, noise, dist)
-            bad = not np.isfinite(x).all()
+        x, bad = self._k.step(self.x, f_t, tau, noise, dist, t, h)
         if bad:
             agents = np.flatnonzero(~np.isfinite(x).all(axis=1)).tolist()
             raise SimulationError(f"fleet {self.name!r}: the state of agent(s) {agents} became "
@@ -323,8 +319,4 @@ class QuadrotorFleet(Block):
         return self.x.copy()
 
     def set_state(self, state) -> None:
-        if self._kernel is not None:
-            self.x = self._buf[0]
-            self.x[:] = state
-        else:
-            self.x = np.array(state, dtype=float)
+        self.x = np.array(state, dtype=float)

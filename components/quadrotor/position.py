@@ -15,10 +15,12 @@ import numpy as np
 from automaton.block import Block
 from automaton.validate import in_range, positive_float, positive_int
 
-from ..native import Buffers, Call, choose
+from automaton.native import Frozen
+
+from ..native import accelerate
 from .plant import QuadrotorParams, hover_thrust
 
-__all__ = ["attitude_from_acceleration", "limit_acceleration", "PositionLayer"]
+__all__ = ["attitude_from_acceleration", "limit_acceleration", "PositionKernel", "PositionLayer"]
 
 
 def attitude_from_acceleration(accel, psi: float, params: QuadrotorParams
@@ -53,6 +55,74 @@ def limit_acceleration(accel: np.ndarray, g: float, max_tilt: float,
     return a
 
 
+class PositionKernel:
+    """The position layer's arithmetic for N agents in numpy: the reference (and the
+    fallback) of its compiled twin (:class:`components.native.twins.PositionTwin`).
+
+    Parameters are fixed when it is built (``params`` of the vehicle, the thrust range
+    ``f_range`` (N), ``max_tilt`` (rad), the observer ``bandwidth`` (rad/s or None)).
+    """
+
+    def __init__(self, N: int, params: QuadrotorParams, f_range: tuple[float, float],
+                 max_tilt: float, bandwidth: float | None):
+        self.N, self.params, self.f_range = N, params, f_range
+        self.max_tilt, self.bandwidth = max_tilt, bandwidth
+
+    def output(self, accel, state, d_hat: np.ndarray, psi: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``f_t`` (N, 1), the attitude reference (N, 3) and the limited acceleration
+        (N, 3) for the desired ``accel`` (N, 3), the ``state`` (N, 12), the disturbance
+        estimate ``d_hat`` (N, 3) and the yaw reference ``psi``."""
+        N, P = self.N, self.params
+        x = state.reshape(N, 12)
+        g = P.g
+        # limit_acceleration and attitude_from_acceleration, for all agents at once
+        a = accel.reshape(N, 3) - d_hat
+        a3 = np.maximum(a[:, 2] + g, self.f_range[0] / P.m)
+        horiz = np.hypot(a[:, 0], a[:, 1])
+        hmax = a3 * math.tan(self.max_tilt)
+        scale = np.where(horiz > hmax, hmax / np.where(horiz > 0, horiz, 1.0), 1.0)
+        ax, ay, az = a[:, 0] * scale, a[:, 1] * scale, a3 - g
+        a3 = az + g  # as the inversion sees the limited acceleration
+        psi_x = x[:, 8]
+        c, s = np.cos(psi_x), np.sin(psi_x)
+        a1, a2 = ax * c + ay * s, ax * s - ay * c
+        theta = np.arctan2(a1, a3)
+        phi = np.arctan2(a2, np.hypot(a1, a3))
+        f_t = P.m * a3 / (np.cos(phi) * np.cos(theta))
+        f_t = np.minimum(np.maximum(f_t, self.f_range[0]), self.f_range[1])
+        att = np.empty((N, 3))
+        att[:, 0], att[:, 1], att[:, 2] = phi, theta, psi
+        cmd = np.empty((N, 3))
+        cmd[:, 0], cmd[:, 1], cmd[:, 2] = ax, ay, az
+        return f_t[:, None], att, cmd
+
+    def model_accel(self, x: np.ndarray, f_t: np.ndarray) -> np.ndarray:
+        """The acceleration (N, 3) thrust ``f_t`` (N,) gives at the attitude of ``x``."""
+        c, s = np.cos(x[:, 6:9]), np.sin(x[:, 6:9])
+        cph, cth, cps = c[:, 0], c[:, 1], c[:, 2]
+        sph, sth, sps = s[:, 0], s[:, 1], s[:, 2]
+        a = f_t / self.params.m
+        out = np.empty((len(x), 3))
+        sth_cph = sth * cph
+        out[:, 0] = (cps * sth_cph + sps * sph) * a
+        out[:, 1] = (sps * sth_cph - cps * sph) * a
+        out[:, 2] = cth * cph * a - self.params.g
+        return out
+
+    def observe(self, state, f_t: np.ndarray, prev, d_hat: np.ndarray, h: float):
+        """The disturbance observer's step: ``(d_hat, prev)`` after the step from the
+        ``state`` (N, 12), the thrust ``f_t`` (N,) of the last output and ``prev``
+        (velocity and predicted acceleration of the step before, or None)."""
+        x = state.reshape(self.N, 12)
+        v = x[:, 3:6].copy()
+        if prev is not None:
+            v_prev, a_pred = prev
+            residual = (v - v_prev) / h - a_pred
+            d_hat = d_hat + (1.0 - math.exp(-self.bandwidth * h)) * (residual - d_hat)
+        return d_hat, (v, self.model_accel(x, f_t))
+
+
 class PositionLayer(Block):
     """Desired acceleration -> ``f_t`` and ``attitude_ref`` [phi_d, theta_d, psi_d].
 
@@ -75,14 +145,16 @@ class PositionLayer(Block):
         have produced, and the layer subtracts the estimate.
     instances : int, optional
     kernel : {'auto', 'c', 'numpy'}
-        The compiled step (:mod:`components.native`) or the numpy one.
+        The compiled kernel (:mod:`components.native`) or the numpy one
+        (:class:`PositionKernel`). The parameters are fixed once built.
     """
+
+    params, max_tilt, f_range, bandwidth = Frozen(), Frozen(), Frozen(), Frozen()
 
     def __init__(self, name: str, params: QuadrotorParams | None = None, *,
                  max_tilt: float = math.radians(30.0), thrust_range=(0.5, 1.2),
                  observer_bandwidth: float | None = None, instances: int | None = None,
                  kernel: str = "auto"):
-        self._lib = choose(kernel)
         self.batched = instances is not None
         self.N = N = positive_int("instances", instances) if self.batched else 1
 
@@ -102,89 +174,27 @@ class PositionLayer(Block):
         self.f_range = (lo * hover_thrust(self.params), hi * hover_thrust(self.params))
         self.bandwidth = None if observer_bandwidth is None else \
             positive_float("observer_bandwidth", observer_bandwidth)
+        self._k = accelerate("position", kernel, PositionKernel(
+            N, self.params, self.f_range, self.max_tilt, self.bandwidth))
         self.d_hat = np.zeros((N, 3))
         self._f_t = np.zeros(N)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # (velocity, predicted accel)
-        if self._lib is not None:
-            self._in = Buffers(accel=(N, 3), state=(N, 12), d_hat=(N, 3), f_t=(N,),
-                               v_prev=(N, 3), a_pred=(N, 3),
-                               par=np.array([self.params.m, self.params.g, *self.f_range,
-                                           math.tan(self.max_tilt), 0.0]), obs=(4,))
-            b = self._in
-            self._out = tuple(Buffers(f_t=(N, 1), att=(N, 3), cmd=(N, 3)) for _ in range(2))
-            self._calls = [Call(self._lib.k_position_output, N, b.accel, b.state, b.d_hat,
-                                b.par, o.f_t, o.att, o.cmd) for o in self._out]
-            # In place: the kernel reads each entry of v_prev, a_pred, d_hat before it
-            # overwrites it.
-            self._observe = Call(self._lib.k_position_observer, N, 0, b.state, b.f_t,
-                                 b.v_prev, b.a_pred, b.d_hat, b.obs, b.v_prev, b.a_pred,
-                                 b.d_hat)
-            self._flip = 0
 
     def initialize(self, t0: float) -> None:
         self.d_hat = np.zeros((self.N, 3))
         self._prev = None
 
-    def _model_accel(self, x: np.ndarray, f_t: np.ndarray) -> np.ndarray:
-        c, s = np.cos(x[:, 6:9]), np.sin(x[:, 6:9])
-        cph, cth, cps = c[:, 0], c[:, 1], c[:, 2]
-        sph, sth, sps = s[:, 0], s[:, 1], s[:, 2]
-        a = f_t / self.params.m
-        out = np.empty((len(x), 3))
-        sth_cph = sth * cph
-        out[:, 0] = (cps * sth_cph + sps * sph) * a
-        out[:, 1] = (sps * sth_cph - cps * sph) * a
-        out[:, 2] = cth * cph * a - self.params.g
-        return out
-
     def output(self, t: float) -> None:
-        if self._lib is not None:
-            return self._output_c()
-        N, P = self.N, self.params
-        x = self.u["state"].reshape(N, 12)
-        g = P.g
-        # limit_acceleration and attitude_from_acceleration, for all agents at once
-        a = self.u["accel"].reshape(N, 3) - self.d_hat
-        a3 = np.maximum(a[:, 2] + g, self.f_range[0] / P.m)
-        horiz = np.hypot(a[:, 0], a[:, 1])
-        hmax = a3 * math.tan(self.max_tilt)
-        scale = np.where(horiz > hmax, hmax / np.where(horiz > 0, horiz, 1.0), 1.0)
-        ax, ay, az = a[:, 0] * scale, a[:, 1] * scale, a3 - g
-        a3 = az + g  # as the inversion sees the limited acceleration
-        psi = x[:, 8]
-        c, s = np.cos(psi), np.sin(psi)
-        a1, a2 = ax * c + ay * s, ax * s - ay * c
-        theta = np.arctan2(a1, a3)
-        phi = np.arctan2(a2, np.hypot(a1, a3))
-        f_t = P.m * a3 / (np.cos(phi) * np.cos(theta))
-        f_t = np.minimum(np.maximum(f_t, self.f_range[0]), self.f_range[1])
-        self._f_t = f_t
-        att = np.empty((N, 3))
-        att[:, 0], att[:, 1], att[:, 2] = phi, theta, self.u["psi_ref"][0]
-        cmd = np.empty((N, 3))
-        cmd[:, 0], cmd[:, 1], cmd[:, 2] = ax, ay, az
-        out = {"f_t": f_t[:, None], "attitude_ref": att, "accel_cmd": cmd,
-               "disturbance_estimate": self.d_hat.copy()}
-        self.y.update(out if self.batched else {k: v[0] for k, v in out.items()})
-
-    def _output_c(self) -> None:
-        b, u = self._in, self.u
-        self._flip ^= 1
-        o = self._out[self._flip]
-        b.accel[...] = u["accel"]  # (N, 3), or (3,) broadcast into N = 1
-        b.state[...] = u["state"]
-        if self.d_hat is not b.d_hat:  # else the observer's buffer already
-            b.d_hat[...] = self.d_hat
-        b.par[5] = u["psi_ref"][0]
-        self._calls[self._flip]()
-        self._f_t = o.f_t[:, 0]
+        u = self.u
+        f_t, att, cmd = self._k.output(u["accel"], u["state"], self.d_hat, u["psi_ref"][0])
+        self._f_t = f_t[:, 0]
         y, d_hat = self.y, self.d_hat.copy()
         if self.batched:
             y["f_t"], y["attitude_ref"], y["accel_cmd"], y["disturbance_estimate"] = \
-                o.f_t, o.att, o.cmd, d_hat
+                f_t, att, cmd, d_hat
         else:
             y["f_t"], y["attitude_ref"], y["accel_cmd"], y["disturbance_estimate"] = \
-                o.f_t[0], o.att[0], o.cmd[0], d_hat[0]
+                f_t[0], att[0], cmd[0], d_hat[0]
 
     def get_state(self):
         prev = None if self._prev is None else (self._prev[0].copy(), self._prev[1].copy())
@@ -196,28 +206,6 @@ class PositionLayer(Block):
         self._prev = None if prev is None else (prev[0].copy(), prev[1].copy())
 
     def do_step(self, t: float, h: float) -> None:
-        if self.bandwidth is None:
-            return
-        if self._lib is not None:
-            b = self._in
-            b.state[...] = self.u["state"]
-            b.f_t[...] = self._f_t
-            if self.d_hat is not b.d_hat:
-                b.d_hat[...] = self.d_hat
-            if self._prev is not None and self._prev[0] is not b.v_prev:  # after set_state
-                b.v_prev[...] = self._prev[0]
-                b.a_pred[...] = self._prev[1]
-            if b.obs[3] != h:
-                b.obs[:] = (self.params.m, self.params.g, 1.0 - math.exp(-self.bandwidth * h), h)
-            self._observe.a[1] = self._prev is not None
-            self._observe()
-            self._prev, self.d_hat = (b.v_prev, b.a_pred), b.d_hat
-            return
-        x = self.u["state"].reshape(self.N, 12)
-        v = x[:, 3:6].copy()
-        if self._prev is not None:
-            v_prev, a_pred = self._prev
-            residual = (v - v_prev) / h - a_pred
-            self.d_hat = self.d_hat + (1.0 - math.exp(-self.bandwidth * h)) * \
-                (residual - self.d_hat)
-        self._prev = (v, self._model_accel(x, self._f_t))
+        if self.bandwidth is not None:
+            self.d_hat, self._prev = self._k.observe(self.u["state"], self._f_t, self._prev,
+                                                     self.d_hat, h)

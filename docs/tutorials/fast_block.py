@@ -1,17 +1,14 @@
 """A compiled kernel for your own fleet block.
 
 A block serving N instances spends its time in numpy's per-call cost when N is
-small: a handful of array operations on arrays of a few elements. This
-tutorial gives such a block (a first-order filter per instance, with a
-saturation, ``x+ = x + a (clip(u) - x)``) a C twin of its step, the way the
-project's own fleet blocks have theirs:
+small. This block (a first-order filter per instance with a saturation,
+``x+ = x + a (clip(u) - x)``) gets a C twin of its step in three steps:
 
-1. the numpy path stays, as the reference and the fallback;
-2. the C source is compiled on first use and cached (``compile_library``);
-3. the block owns its buffers and packs the addresses once into a ``Call``
-   (one foreign call per step, one argument);
-4. both paths are run on the same inputs and must agree (here exactly: the
-   same operations in the same order).
+1. the block calls one kernel object; its numpy version is the reference;
+2. the C twin's arguments are declared once, by name and type (``Signature``):
+   the ctypes struct and the C struct (a generated header) come from that list;
+3. the twin has the reference's methods and owns its buffers; ``choose``
+   picks it (or the reference, with ``kernel='numpy'`` or no compiler).
 
     python docs/tutorials/fast_block.py [--out DIR] [--instances 8]
 """
@@ -28,25 +25,40 @@ from pathlib import Path
 import numpy as np
 
 from automaton import Block, Diagram, Master
-from automaton.native import Buffers, Call, choose, compile_library, typed
+from automaton.native import Signature, choose, compile_library, header
 
 SOURCE = r"""
 #include <math.h>
-#include <stdint.h>
+#include "filter_args.h"
 
-/* x <- x + a * (min(max(u, lo), hi) - x) for N x k values. */
-static void filter_step(int n, const double *u, double *x, const double *p) {
-    const double a = p[0], lo = p[1], hi = p[2];
-    for (int i = 0; i < n; i++) x[i] += a * (fmin(fmax(u[i], lo), hi) - x[i]);
-}
-
-/* The entry point: its parameters as int64 words (ints and addresses). */
-int k_filter_step(const int64_t *w) {
-    filter_step((int)w[0], (const double *)(intptr_t)w[1], (double *)(intptr_t)w[2],
-                (const double *)(intptr_t)w[3]);
+int k_filter_step(const struct k_filter_step_args *a) {
+    for (int i = 0; i < a->n; i++)
+        a->x[i] += a->a * (fmin(fmax(a->u[i], a->lo), a->hi) - a->x[i]);
     return 0;
 }
 """
+STEP = Signature("k_filter_step", "int n; double a; double lo; double hi; const double *u; "
+                                  "double *x")
+
+
+class FilterKernel:  # 1. the reference: numpy
+    def __init__(self, lo: float, hi: float):
+        self.lo, self.hi = lo, hi
+
+    def step(self, x: np.ndarray, u: np.ndarray, a: float) -> None:
+        x += a * (np.minimum(np.maximum(u, self.lo), self.hi) - x)
+
+
+class FilterTwin(FilterKernel):  # 3. the same method in C, with its own buffers
+    def __init__(self, lo: float, hi: float, lib, x: np.ndarray):
+        super().__init__(lo, hi)
+        self.u = np.zeros_like(x)
+        self.call = STEP.bind(lib, n=x.size, a=0.0, lo=lo, hi=hi, u=self.u, x=x)  # checked
+
+    def step(self, x: np.ndarray, u: np.ndarray, a: float) -> None:
+        np.copyto(self.u, u)
+        self.call.args.a = a  # a scalar set by name
+        self.call()
 
 
 class SaturatedFilter(Block):
@@ -55,18 +67,11 @@ class SaturatedFilter(Block):
     def __init__(self, name: str, instances: int, k: int, tau: float, lo: float, hi: float,
                  *, source: Path, kernel: str = "auto"):
         super().__init__(name, {"u": (instances, k)}, {"y": (instances, k)})
-        self.tau, self.lo, self.hi = tau, lo, hi
-        self.x = np.zeros((instances, k))  # updated in place: the kernel keeps its address
-
-        def load():
-            lib = compile_library("tutorial-filter", [source])
-            return lib and typed(lib, ["k_filter_step"])
-
-        self._lib = choose(kernel, load)
-        if self._lib is not None:
-            self._b = Buffers(u=(instances, k), p=np.zeros(3))
-            self._step = Call(self._lib.k_filter_step, self.x.size, self._b.u, self.x,
-                              self._b.p)
+        self.tau = tau
+        self.x = np.zeros((instances, k))  # written in place: the twin holds its address
+        lib = choose(kernel, lambda: compile_library(  # 2. the header from the Signature
+            "tutorial-filter", [source], generated={"filter_args.h": header([STEP], "FILTER")}))
+        self.kernel = FilterKernel(lo, hi) if lib is None else FilterTwin(lo, hi, lib, self.x)
 
     def initialize(self, t0: float) -> None:
         self.x[:] = 0.0
@@ -75,19 +80,7 @@ class SaturatedFilter(Block):
         self.y["y"] = self.x.copy()
 
     def do_step(self, t: float, h: float) -> None:
-        a = 1.0 - math.exp(-h / self.tau)
-        if self._lib is None:  # the reference
-            self.x += a * (np.minimum(np.maximum(self.u["u"], self.lo), self.hi) - self.x)
-            return
-        np.copyto(self._b.u, self.u["u"])
-        self._b.p[:] = (a, self.lo, self.hi)
-        self._step()
-
-    def get_state(self):
-        return self.x.copy()
-
-    def set_state(self, state) -> None:
-        self.x[:] = state
+        self.kernel.step(self.x, self.u["u"], 1.0 - math.exp(-h / self.tau))
 
 
 class Held(Block):

@@ -108,13 +108,3 @@ int fleet_step(int n, int steps, double h, const double *params, const double *x
     }
     return bad;
 }
-
-/* fleet_step with its parameters as int64 words in order (ints, array addresses, h by
- * its address): the one-argument form the Python fleet calls (automaton.native.Call). */
-int k_fleet_step(const int64_t *a) {
-    return fleet_step((int)a[0], (int)a[1], *(const double *)(intptr_t)a[2],
-                      (const double *)(intptr_t)a[3], (const double *)(intptr_t)a[4],
-                      (double *)(intptr_t)a[5], (const double *)(intptr_t)a[6],
-                      (const double *)(intptr_t)a[7], (const double *)(intptr_t)a[8],
-                      (const double *)(intptr_t)a[9]);
-}

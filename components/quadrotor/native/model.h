@@ -43,7 +43,5 @@ int model_do_step(ModelState *s, double h, char *msg, size_t n);
 int fleet_step(int n, int steps, double h, const double *params, const double *x_in,
                double *x_out, const double *f_t, const double *tau, const double *noise,
                const double *dist);
-/* fleet_step taking its parameters as a table of int64 words (h by address). */
-int k_fleet_step(const int64_t *a);
 
 #endif
