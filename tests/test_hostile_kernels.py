@@ -59,11 +59,11 @@ def _copy(built: Path, tmp_path: Path) -> Path:
 def test_truncated_or_altered_libraries_are_rebuilt_with_one_line_each(built, tmp_path):
     cache = _copy(built, tmp_path)
     libs = sorted((cache / "hycosim").glob("*.so"))
-    for so in libs[:3]:  # cut in half, as a full disk or an interrupted copy leaves it
+    for so in libs[:2]:  # cut in half, as a full disk or an interrupted copy leaves it
         so.write_bytes(so.read_bytes()[: so.stat().st_size // 2])
-    data = bytearray(libs[3].read_bytes())
+    data = bytearray(libs[2].read_bytes())
     data[len(data) // 2] ^= 0x01  # one flipped bit
-    libs[3].write_bytes(bytes(data))
+    libs[2].write_bytes(bytes(data))
     res = subprocess.run([sys.executable, "-m", "studies.cli", "run", "paper-noise",
                           "--duration", "0.1", "--no-figures", "--out", str(tmp_path / "r")],
                          cwd=ROOT, capture_output=True, text=True, timeout=300,

@@ -14,7 +14,7 @@ from automaton.trace import Jump
 from components.control.blocks import MPCController
 from components.control.mpc import OPTIMAL, LinearMPC
 from components.formation.graph import Topology, line, ring, sensing_topology
-from components.native import kernels
+from components.native import accelerate
 from components.quadrotor.attitude import attitude_error_model
 from components.quadrotor.plant import QuadrotorParams, torque_bounds
 
@@ -255,7 +255,7 @@ def test_a_controller_period_other_than_its_design_dt_is_refused():
 
 @pytest.mark.parametrize("compiled", [False, True])
 def test_batched_qp_rows_equal_daqp_and_their_warm_start(compiled):
-    lib = kernels() if compiled else None
+    lib = accelerate("qp", "auto", None) if compiled else None  # the batched QP's twin
     if compiled and lib is None:
         pytest.skip("no C compiler")
     mpc = _paper_mpc()
@@ -265,7 +265,7 @@ def test_batched_qp_rows_equal_daqp_and_their_warm_start(compiled):
     Z = mpc.stack(X, U0)
     plans = np.zeros((40, mpc.Nc * 3))
     active = np.zeros((40, 2 * mpc.Nc * 3), np.int8)
-    U, status = mpc.solve_rows(Z, plans, active=active, lib=lib)
+    U, status = mpc.solve_rows(Z, plans, active=active, qp=lib)
     assert (status == OPTIMAL).sum() > 30
     for k in np.flatnonzero(status == OPTIMAL):
         lo = np.r_[mpc._du_lo, mpc._u_lo - np.tile(U0[k], mpc.Nc)]
@@ -278,12 +278,12 @@ def test_batched_qp_rows_equal_daqp_and_their_warm_start(compiled):
         assert active[k].any() and np.all(at[active[k] != 0])
     # warm-started from those active sets, the same problems give the same plans
     again = np.zeros_like(plans)
-    mpc.solve_rows(Z, again, active=active, lib=lib)
+    mpc.solve_rows(Z, again, active=active, qp=lib)
     np.testing.assert_allclose(again, plans, rtol=0, atol=1e-12)
 
 
 def test_compiled_and_numpy_active_sets_agree():
-    lib = kernels()
+    lib = accelerate("qp", "auto", None)
     if lib is None:
         pytest.skip("no C compiler")
     mpc = _paper_mpc()
@@ -294,7 +294,7 @@ def test_compiled_and_numpy_active_sets_agree():
     out = []
     for L in (lib, None):
         plans, act = np.zeros((30, mpc.Nc * 3)), np.zeros((30, 2 * mpc.Nc * 3), np.int8)
-        out.append((mpc.solve_rows(Z, plans, du0, active=act, lib=L), plans, act))
+        out.append((mpc.solve_rows(Z, plans, du0, active=act, qp=L), plans, act))
     (a, pa, aa), (b, pb, ab) = out
     np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-12)
     assert np.array_equal(a[1], b[1]) and np.array_equal(aa, ab)
