@@ -579,12 +579,13 @@ class _OutputCheck:
     and finite values.
 
     The small outputs are gathered into one vector whose ``vdot`` with zeros is the
-    finiteness test (0*inf and 0*nan are nan, 0*finite is 0) and the large ones use
-    ``np.isfinite``, which stays off BLAS (a threaded dot product stalls on a busy
-    machine). (A compiled twin of this check bought nothing end to end and was
-    removed: docs/decisions.md, D20.) Only when a test
-    fails does :meth:`precise` walk the blocks in order to name the first block, port
-    and index (or accept a value that is not an array of doubles but converts to one).
+    finiteness test (0*inf and 0*nan are nan, 0*finite is 0) while it is short, and the
+    long ones use ``np.isfinite``, which stays off BLAS (a threaded dot product stalls
+    on a busy machine: 13 ms for 41 000 entries at 1024 agents, against 10 us). A
+    compiled twin of this check bought nothing end to end and was removed
+    (docs/decisions.md, D20). Only when a test fails does :meth:`precise` walk the
+    blocks in order to name the first block, port and index (or accept a value that
+    is not an array of doubles but converts to one).
     """
 
     SMALL = 4096
@@ -607,7 +608,10 @@ class _OutputCheck:
         except AttributeError:  # not an array: the precise check converts it
             ok = False
         if ok and vals:
-            ok = np.vdot(np.concatenate(vals, axis=None), self.zero) == 0.0
+            cat = np.concatenate(vals, axis=None)
+            # a long vdot goes to a threaded BLAS, which stalls on a busy machine
+            ok = np.vdot(cat, self.zero) == 0.0 if cat.size <= self.SMALL else \
+                bool(np.isfinite(cat).all())
         if ok:
             ok = all(np.isfinite(y[p]).all() for y, p in self.large)
         if not ok:

@@ -404,16 +404,17 @@ class TubeController(ControllerBlock):
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         before = self.projected.copy()
         refused = checked(call())
-        if refused:  # their nominal move needs the QP: the numpy path, which has it
+        if refused:  # their nominal move needs the QP: straight to the batched QP
             idx = b.rej[:refused].copy()
-            U[idx], status, out = self._solve(idx, t)
+            U[idx], status, out = self._solve(idx, t, constrained=True)
             self._counts[idx, status] += 1
             self.projected[idx[out]] += 1
         new = np.flatnonzero(self.projected != before)
         if new.size:
             self._log(t, new, "projection")
 
-    def _solve(self, idx: Index, t: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _solve(self, idx: Index, t: float = 0.0, constrained: bool = False
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The numpy tube step of instances ``idx`` (the reference of the kernel; its QP
         rows in one compiled call when the block has the kernels); its fallbacks are
         logged with their cause."""
@@ -421,7 +422,8 @@ class TubeController(ControllerBlock):
         X, U_prev = self.rows("x")[idx], self.u_prev[idx]
         z0, v0 = z.copy(), v.copy()
         U, status, out = self.tube.solve_rows(X, U_prev, z, v, plans, *self._target_inputs(idx),
-                                              active=active, qp=self._qp)
+                                              active=active, qp=self._qp,
+                                              constrained=constrained)
         self.z[idx], self.v[idx], self.plans[idx], self.active[idx] = z, v, plans, active
         fb = status == FALLBACK
         if fb.any():

@@ -433,7 +433,8 @@ class LinearMPC:
 
     # -- the fast path loops call ------------------------------------------------------------
     def solve_rows(self, Z: np.ndarray, plans: np.ndarray, du0=None, *,
-                   active: np.ndarray | None = None, qp=None) -> tuple[np.ndarray, np.ndarray]:
+                   active: np.ndarray | None = None, qp=None, constrained: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray]:
         """Solve k problems at once: no validation (the blocks' hot path).
 
         Parameters
@@ -451,6 +452,9 @@ class LinearMPC:
             Solves the QP rows in one compiled call
             (:class:`components.native.twins.QPTwin`); ``None``: :meth:`_active_set`
             row by row (the reference).
+        constrained : bool
+            Every row is known to fail the unconstrained move's box test (a kernel's
+            test refused it): their QPs are solved straight away, without the test.
 
         Returns
         -------
@@ -460,6 +464,16 @@ class LinearMPC:
             :data:`UNCONSTRAINED`, :data:`OPTIMAL` or :data:`FALLBACK` per row.
         """
         m, n, nd = self.m, self.n, self.Nc * self.m
+        if constrained:  # straight to the batched QP (as the MPC's refused rows go)
+            sol = np.ascontiguousarray(plans)
+            act = None if active is None else np.ascontiguousarray(active)
+            b0 = None if du0 is None else (np.ascontiguousarray(du0[0]),
+                                           np.ascontiguousarray(du0[1]))
+            status = self._qp_rows(np.ascontiguousarray(Z), sol, b0, np.arange(len(Z)), act, qp)
+            plans[:] = sol
+            if active is not None:
+                active[:] = act
+            return Z[:, n:n + m] + sol[:, :m], status
         V = Z @ self._WT
         dev = np.abs(V - self._centre)
         if du0 is None:

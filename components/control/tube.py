@@ -255,11 +255,12 @@ class TubeMPC:
         self.z, self.v_prev = z[0], v[0]
 
     def solve_rows(self, X, U_prev, z, v_prev, plans, d=None, r=None, *, active=None,
-                   qp=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   qp=None, constrained: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One tube step for k instances (rows); ``z``, ``v_prev`` and ``plans`` are
         updated in place (with a target they are the deviation from it); ``d``
         (k, nd) is the disturbance estimate when the design has an ``E``, ``r``
-        (k, n) the reference when it tracks one; ``active`` and ``qp`` as
+        (k, n) the reference when it tracks one; ``active``, ``qp`` and ``constrained``
+        (every row's nominal move is known to need the QP) as
         :meth:`LinearMPC.solve_rows <components.control.mpc.LinearMPC.solve_rows>`.
 
         Returns
@@ -284,7 +285,7 @@ class TubeMPC:
         hi = u_hi - Ke - v_prev
         lo = np.minimum(lo, hi)  # an empty box (e far outside Z) goes to the fallback
         V, status = self.nominal.solve_rows(np.hstack((z, v_prev)), plans, (lo, hi),
-                                            active=active, qp=qp)
+                                            active=active, qp=qp, constrained=constrained)
         U = V + Ke
         out = (U < u_lo - 1e-12).any(axis=1) | (U > u_hi + 1e-12).any(axis=1)
         if out.any():
