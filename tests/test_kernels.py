@@ -769,3 +769,33 @@ def test_inf_norm_guard_in_the_compiled_round_equals_its_numpy_call():
     with pytest.raises(ParameterError, match=r"`columns` must be \(lo, hi\) with 0 <= lo < hi; "
                                              r"got \(3, 3\)"):
         InfNormGuard("x", (3, 3), 0.1)
+
+
+def test_tube_solve_fast_path_equals_the_checked_path(monkeypatch):
+    """TubeMPC.solve's compiled single call against the numpy path over a closed loop
+    whose nominal moves are sometimes constrained (the QP, taken by the checked path)."""
+    _, proto = _designs()
+    A, B = proto.A, proto.B
+    runs = []
+    for env in ("auto", "numpy"):
+        monkeypatch.setenv("HYCOSIM_KERNEL", env)
+        tube = TubeMPC(A, B, Np=6, Nc=3, Q=np.diag([100.0] * 3 + [1.0] * 3), R=0.1 * np.eye(3),
+                       u_min=np.full(3, -0.08), u_max=np.full(3, 0.08),
+                       du_min=np.full(3, -0.01), du_max=np.full(3, 0.01),
+                       w_bar=np.full(6, 1e-5))
+        rng = np.random.default_rng(5)
+        x, u = rng.normal(0, 0.02, 6), np.zeros(3)
+        tube.start(x, u)
+        out = []
+        for k in range(60):
+            u = tube.solve(x, u)
+            out.append(np.r_[u, tube.z, tube.v_prev, tube.nominal.plan])
+            x = A @ x + B @ u + rng.normal(0, 1e-5, 6) * (30.0 if k % 20 == 0 else 1.0)
+        runs.append((np.array(out), tube.clipped, tube.nominal.fallbacks,
+                     tube._one is not False))
+    (a, ca, fa, compiled), (b, cb, fb, numpy_) = runs
+    assert compiled and not numpy_
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    assert (ca, fa) == (cb, fb)
+    with pytest.raises(ParameterError, match=r"`d` is not used and `r` not used by this tube"):
+        tube.solve(x, u, d=np.zeros(3))

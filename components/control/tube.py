@@ -215,6 +215,8 @@ class TubeMPC:
         self.z = np.zeros(n)
         self.v_prev = np.zeros(m)
         self.clipped = 0  #: steps of :meth:`solve` whose u had to be projected onto the bounds
+        self._xs, self._us = (n,), (m,)
+        self._one: tuple | bool | None = None  # solve's compiled fast path, made on first use
 
     @property
     def tube_size(self) -> np.ndarray:
@@ -304,7 +306,55 @@ class TubeMPC:
 
     def solve(self, x: np.ndarray, u_prev: np.ndarray, *, d=None, r=None) -> np.ndarray:
         """The applied input u_k of this object's single instance; advances z (``d`` and
-        ``r`` as in :meth:`solve_rows`, for one instance)."""
+        ``r`` as in :meth:`solve_rows`, for one instance).
+
+        Float arrays of the right shapes for a design without a target whose nominal
+        move is unconstrained take a compiled fast path (one kernel call); everything
+        else (and every nominal move that needs the QP) takes the checked path.
+        """
+        if d is None and r is None and type(x) is np.ndarray and type(u_prev) is np.ndarray \
+                and x.shape == self._xs and u_prev.shape == self._us \
+                and x.dtype == np.float64 and u_prev.dtype == np.float64:
+            one = self._one if self._one is not None else self._lone()
+            if one:
+                b, call = one
+                nom = self.nominal
+                if self.z is not b.zrow:  # set by start() or the checked path
+                    b.Zs[0] = self.z
+                if self.v_prev is not b.vrow:
+                    b.Vs[0] = self.v_prev
+                if nom._plan is not b.prow:
+                    b.plans[0] = nom._plan
+                b.X[0], b.U_prev[0] = x, u_prev
+                if not call():
+                    self.z, self.v_prev, nom._plan = b.zrow, b.vrow, b.prow
+                    if b.projected[0]:
+                        self.clipped += 1
+                        b.projected[0] = 0
+                    return b.U[0].copy()
+        return self._solve_checked(x, u_prev, d, r)
+
+    def _lone(self) -> tuple | bool:
+        """The compiled single-call path (buffers and call), or False without the kernels
+        (or with ``HYCOSIM_KERNEL=numpy``, or for a design with a target)."""
+        from ..native import Buffers, choose, fits
+        from ..native.twins import tube_select
+
+        nom = self.nominal
+        lib = None if self.targets or not fits(nom, self.n, self.m) else \
+            choose("auto", "tube")
+        if lib is None:
+            self._one = False
+            return False
+        n, m = self.n, self.m
+        b = Buffers(X=(1, n), U_prev=(1, m), Zs=(1, n), Vs=(1, m), plans=(1, nom.Nc * m),
+                    U=(1, m), projected=np.zeros(1, np.int64), counts=np.zeros((1, 3), np.int64),
+                    rej=np.zeros(1, np.int64))
+        b.zrow, b.vrow, b.prow = b.Zs[0], b.Vs[0], b.plans[0]
+        self._one = (b, tube_select(lib, self, b, None, 0, b.U))
+        return self._one
+
+    def _solve_checked(self, x, u_prev, d, r) -> np.ndarray:
         if (d is None) != (self._SdT is None) or (r is None) != (self._SrT is None):
             raise ParameterError(f"`d` is {'required' if self.E is not None else 'not used'} "
                                  f"and `r` {'required' if self.reference else 'not used'} by "

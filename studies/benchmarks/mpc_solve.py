@@ -6,7 +6,8 @@ python-control needs) solved by python-control's ``create_mpc_iosystem``, as
 a ratio measured in the same process. Also checks that both give the same
 input. And the public single call against a 6 x 6 ``np.dot`` in the same
 process (``solve_over_dot``: medians of interleaved rounds of 20 000 calls
-each, an unconstrained solve; aim at most 5).
+each, an unconstrained solve; aim at most 5), and ``TubeMPC.solve`` the same way
+(``tube_ratio_median``).
 
     python studies/benchmarks/mpc_solve.py [--solves 2000] [--control-solves 5]
 """
@@ -20,6 +21,7 @@ import time
 import numpy as np
 
 from components.control.mpc import QP_BACKENDS, LinearMPC
+from components.control.tube import TubeMPC
 from components.quadrotor.attitude import attitude_error_model
 from components.quadrotor.plant import QuadrotorParams, torque_bounds
 
@@ -99,16 +101,27 @@ def solve_over_dot(rounds: int = 7, calls: int = 20000) -> dict:
             f()
         return 1e6 * (time.perf_counter() - t0) / calls
 
+    tube = TubeMPC(A, B, Np=20, Nc=15, Q=Q, R=R, u_min=-TAU, u_max=TAU, du_min=-DU,
+                   du_max=DU, dt=0.01, w_bar=np.full(6, 1e-5))
+    xt = np.full(6, 1e-6)  # an error whose nominal move is unconstrained
     mpc.solve(x, u)
     assert mpc.stats.status == "unconstrained"
-    s, d = [], []
+    tube.start(xt, u)
+    tube.solve(xt, u)
+    assert tube.nominal.fallbacks == 0 and tube.clipped == 0
+    s, t, d = [], [], []
     for _ in range(rounds):
         s.append(per_call(lambda: mpc.solve(x, u)))
+        t.append(per_call(lambda: tube.solve(xt, u)))
         d.append(per_call(lambda: np.dot(M1, M2)))
     ratios = [a / b for a, b in zip(s, d)]
+    tratios = [a / b for a, b in zip(t, d)]
     return {"solve_us": round(float(np.median(s)), 3), "dot6x6_us": round(float(np.median(d)), 3),
             "ratio_median": round(float(np.median(ratios)), 2),
-            "ratio_all": [round(r, 2) for r in ratios], "aim": 5.0}
+            "ratio_all": [round(r, 2) for r in ratios],
+            "tube_solve_us": round(float(np.median(t)), 3),
+            "tube_ratio_median": round(float(np.median(tratios)), 2),
+            "tube_ratio_all": [round(r, 2) for r in tratios], "aim": 5.0}
 
 
 def main(argv: list[str] | None = None) -> dict:
