@@ -251,6 +251,20 @@ def test_each_registered_kernel_equals_its_numpy_reference(name, seed, N, batche
     _run_twins(name, make, inputs, steps, after)
 
 
+def test_a_switch_mixes_a_compiled_and_a_numpy_controller(monkeypatch):
+    """The tube's kernel off alone: the switch runs the MPC compiled, the tube in numpy,
+    and gives what the all-numpy switch gives."""
+    mpc, tube = _mpc_tube()
+    monkeypatch.setenv("HYCOSIM_KERNEL_OFF", "tube")
+    mixed = attitude_switch("s", mpc, tube, 0.01, eps=0.02, instances=6)
+    assert [type(srv[0]).__name__ for srv in mixed._servers] == ["_Compiled", "_Reference"]
+    ref = attitude_switch("s", mpc, tube, 0.01, eps=0.02, instances=6, kernel="numpy")
+    rng = np.random.default_rng(9)
+    _drive((mixed, ref), lambda k: {"x": rng.normal(0, 0.02, (6, 6))}, 60,
+           after=lambda b: b.mode_index.astype(float))
+    assert len(ref.jumps) > 5
+
+
 def test_a_kernel_switched_off_alone_leaves_the_others_on(monkeypatch):
     monkeypatch.setenv("HYCOSIM_KERNEL_OFF", "mixer, position")
     assert type(Mixer("m", instances=2)._k).__name__ == "MixerKernel"
@@ -479,7 +493,8 @@ def test_switching_controller_modes_jumps_and_inputs(hysteresis, dwell):
     c, n = _twins(lambda k: attitude_switch("ctrl", mpc, tube, 0.01, eps=0.02,
                                             hysteresis=hysteresis, dwell=dwell, instances=N,
                                             kernel=k))
-    assert c._compiled and not n._compiled
+    kinds = [{type(srv).__name__ for srv in servers} for b in (c, n) for servers in b._servers]
+    assert kinds == [{"_Compiled"}] * 2 + [{"_Reference"}] * 2
 
     def inputs(k):
         return {"x": rng.normal(0, 0.02, (N, 6))}

@@ -52,6 +52,33 @@ Index = slice | np.ndarray
 _ALL = slice(None)
 
 
+class _Reference:
+    """A controller's numpy path serving the instances of one mode (all for None)."""
+
+    def __init__(self, block: "ControllerBlock", modes, code: int, out: np.ndarray):
+        self.block, self.modes, self.code, self.out = block, modes, code, out
+
+    def __call__(self, t: float) -> None:
+        if self.modes is None:
+            self.out[:] = self.block._control(t, _ALL)
+            return
+        idx = np.flatnonzero(self.modes == self.code)
+        if idx.size == len(self.modes):  # every instance in this mode
+            self.out[:] = self.block._control(t, _ALL)
+        elif idx.size:
+            self.out[idx] = self.block._control(t, idx)
+
+
+class _Compiled:
+    """A controller's compiled path: its kernel call, bound to its output array."""
+
+    def __init__(self, block: "ControllerBlock", call: Call, out: np.ndarray):
+        self.block, self.call, self.out = block, call, out
+
+    def __call__(self, t: float) -> None:
+        self.block._control_into(t, self.call, self.out)
+
+
 class ControllerBlock(Block):
     """Base class: ports, per-instance ``u_prev``, the control call.
 
@@ -93,6 +120,7 @@ class ControllerBlock(Block):
         self.u_prev = np.tile(self.u0, (self.N, 1))
         self._counts = np.zeros((self.N, 3), dtype=np.int64)
         self._flip = 0
+        self._lone: list | None = None  # the lone block's servers (see serve)
         self._n_fast = np.zeros(self.N, dtype=int)
         self._rows = np.arange(self.N)
         #: ``(t, instance, cause)`` of every fallback, projection or clip, in order (causes:
@@ -120,11 +148,9 @@ class ControllerBlock(Block):
                                  f"s (design the controller for that period instead).")
 
     def _buffers(self, **specs) -> Buffers:
-        """The kernel's buffers: ``specs``, ``U_prev``, the counts, the refused list and
-        the output pair ``U0``/``U1`` of a lone block (its calls are ``self._lone``)."""
-        N = self.N
+        """The kernel's buffers: ``specs``, ``U_prev``, the counts and the refused list."""
         return Buffers(**specs, U_prev=self.u_prev, counts=self._counts,
-                       rej=np.zeros(N, np.int64), U0=(N, self.m), U1=(N, self.m))
+                       rej=np.zeros(self.N, np.int64))
 
     @classmethod
     def _compiles(cls) -> bool:
@@ -134,14 +160,20 @@ class ControllerBlock(Block):
         owner = next(c for c in cls.__mro__ if "_control" in c.__dict__)
         return "_call" in owner.__dict__ and "_control_into" in owner.__dict__
 
-    def _calls(self, modes: np.ndarray | None, code: int, outs) -> list[Call]:
-        """The kernel calls that serve the instances whose entry of ``modes`` (int64)
-        is ``code`` (all for ``None``), one per output array of ``outs``; each carries
-        its ``out``, ``modes`` and ``code``."""
-        calls = [self._call(modes, code, U) for U in outs]
-        for c, U in zip(calls, outs):
-            c.out, c.modes, c.code = U, modes, code
-        return calls
+    def serve(self, modes: np.ndarray | None, code: int, outs) -> list:
+        """The controller's one path: per output array of ``outs`` (N, m), a callable
+        ``server(t)`` that writes the inputs of the instances whose entry of ``modes``
+        (int64) is ``code`` (all for ``None``) into their rows of that array and
+        advances their state. Compiled (the block's kernel, :meth:`_control_into`) or
+        the numpy reference (:meth:`_control`); a switch serves each mode this way."""
+        if self._lib is None:
+            return [_Reference(self, modes, code, U) for U in outs]
+        servers = []
+        for U in outs:
+            call = self._call(modes, code, U)
+            call.out, call.modes, call.code = U, modes, code
+            servers.append(_Compiled(self, call, U))
+        return servers
 
     def _call(self, modes: np.ndarray | None, code: int, U: np.ndarray) -> Call:
         raise NotImplementedError
@@ -157,17 +189,18 @@ class ControllerBlock(Block):
         self.events.clear()
 
     def output(self, t: float) -> None:
-        if self._lib is not None:
-            self._flip ^= 1
-            U = self._lone[self._flip].out
-            self._control_into(t, self._lone[self._flip], U)
-        else:
-            U = self._control(t, _ALL)
+        if self._lone is None:  # made here: a subclass builds its buffers after __init__
+            N, m = self.N, self.m
+            self._lone = self.serve(None, 0, (np.zeros((N, m)), np.zeros((N, m))))
+        self._flip ^= 1
+        server = self._lone[self._flip]
+        server(t)
+        U = server.out
         self.u_prev[:] = U
         self.y["u"] = U if self.batched else U[0]
 
     def _control_into(self, t: float, call: Call, U: np.ndarray) -> None:
-        """The compiled path: ``call`` (from :meth:`_calls`) writes the inputs of the
+        """The compiled path: ``call`` (from :meth:`serve`) writes the inputs of the
         instances it serves into their rows of ``U`` (N, m); advances their state."""
         raise NotImplementedError
 
@@ -253,7 +286,6 @@ class MPCController(ControllerBlock):
             ne = mpc.nz - mpc.n - mpc.m
             self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
                                      extra=(self.N, ne) if ne else None, act=self.active)
-            self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
         return mpc_select(self._lib, self.mpc, self._cb, modes, code, U)
@@ -345,7 +377,6 @@ class TubeController(ControllerBlock):
         if self._lib is not None:
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
                                      projected=self.projected)
-            self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
         return tube_select(self._lib, self.tube, self._cb, modes, code, U)
@@ -512,15 +543,13 @@ class SwitchingController(HybridFamily):
         self.batched, self.N = first.batched, first.N
         for c in self._ctrl_list:
             c.u = self.u  # the controllers read the switch's inputs, wired by the master
-        self._U = np.zeros((self.N, first.m))
         self._rows_view: dict[str, np.ndarray] = {}
-        # Compiled controllers write their instances' rows of one output (two used in turn).
-        self._compiled = all(c._lib is not None for c in self._ctrl_list)
-        if self._compiled:
-            outs = (np.zeros((self.N, first.m)), np.zeros((self.N, first.m)))
-            self._switched = [c._calls(self.mode_index, code, outs)
-                              for code, c in enumerate(self._ctrl_list)]
-            self._flip = 0
+        # Each controller writes its instances' rows of one output (two used in turn),
+        # compiled or in numpy, each as its own kernel choice says.
+        self._outs = (np.zeros((self.N, first.m)), np.zeros((self.N, first.m)))
+        self._servers = [c.serve(self.mode_index, code, self._outs)
+                         for code, c in enumerate(self._ctrl_list)]
+        self._flip = 0
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
@@ -540,26 +569,10 @@ class SwitchingController(HybridFamily):
         self.controllers[mode].enter(idx, t)
 
     def _output(self, t: float) -> None:
-        if self._compiled:
-            self._flip ^= 1
-            U = self._switched[0][self._flip].out
-            for c, calls in zip(self._ctrl_list, self._switched):
-                c._control_into(t, calls[self._flip], U)
-            for c in self._ctrl_list:
-                c.track(U)
-            self.y["u"] = U if self.batched else U[0]
-            return
-        mode = self.mode_index
-        first = int(mode[0])
-        if (mode == first).all():  # the common case: every instance in one mode
-            U = self._ctrl_list[first]._control(t, _ALL)
-        else:
-            U = self._U
-            for i, c in enumerate(self._ctrl_list):
-                idx = np.flatnonzero(mode == i)
-                if idx.size:
-                    U[idx] = c._control(t, idx)
-            U = U.copy()
+        self._flip ^= 1
+        for servers in self._servers:
+            servers[self._flip](t)
+        U = self._outs[self._flip]
         for c in self._ctrl_list:
             c.track(U)
         self.y["u"] = U if self.batched else U[0]

@@ -6,12 +6,13 @@ seconds of flight; and the ring fleets of ``scaling.py`` at N agents, ``--durati
 seconds), built with every kernel on and once with each registered kernel
 (:data:`automaton.native.REGISTRY`) off alone. Everything runs in ONE process; each
 round runs every (size, configuration) once in turn (interleaved, so a slow spell of
-this shared machine hits them alike) and the reported cost is the median over the
-rounds of ``stepping time (off) / stepping time (all on)`` of the same round, minus 1
+this shared machine hits them alike; ``--repeat`` runs of each, the fastest kept) and
+the reported cost is the median over the rounds of ``stepping time (off) / stepping
+time (all on)`` of the same round, minus 1
 (``+0.25`` = 25 % slower without the kernel). ``--maneuver N`` adds the ring on
 paper-maneuver's circle (its QP share, about 14 %), where the QP and the tube work.
 
-    python studies/benchmarks/kernel_worth.py [--sizes 64,256,1024] [--rounds 5]
+    python studies/benchmarks/kernel_worth.py [--sizes 64,256,1024] [--rounds 5] [--repeat 2]
         [--duration 2] [--single-s 10] [--maneuver 256] [--kernels mixer,check]
 
 The criterion (docs/decisions.md, D20): a kernel stays if switching it off alone
@@ -75,6 +76,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--single-s", type=float, default=10.0)
     ap.add_argument("--maneuver", type=int, default=256)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="runs of each configuration per round; the fastest is kept")
     ap.add_argument("--kernels", default="", help="only these (default: every registered)")
     args = ap.parse_args(argv)
     if args.kernels:
@@ -92,10 +95,11 @@ def main(argv: list[str] | None = None) -> dict:
     base_s: dict[str, list[float]] = {k: [] for k in scs}
     for _ in range(args.rounds):
         for key, sc in scs.items():
-            on = run_once(sc, None)
+            on = min(run_once(sc, None) for _ in range(args.repeat))
             base_s[key].append(on)
             for name in names:
-                ratios[key][name].append(run_once(sc, name) / on)
+                off = min(run_once(sc, name) for _ in range(args.repeat))
+                ratios[key][name].append(off / on)
 
     def med(v):
         return sorted(v)[len(v) // 2]
