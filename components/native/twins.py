@@ -168,8 +168,9 @@ class ConsensusTwin(_Twin):
         nbr = np.ascontiguousarray(ref.nbr, dtype=np.int64)
         w = np.ascontiguousarray(ref._w3[:, :, 0])
         lead = ref.leaders.astype(np.int8)
-        gdiag = np.ascontiguousarray(ref.gdiag[:, 0])
-        deg = np.ascontiguousarray(ref.deg[:, 0])
+        # float64 whatever the topology gives (an edgeless one has int degrees)
+        gdiag = np.ascontiguousarray(ref.gdiag[:, 0], dtype=float)
+        deg = np.ascontiguousarray(ref.deg[:, 0], dtype=float)
         pin = np.ascontiguousarray(ref.b[:, 0], dtype=float)
         n, dmax = ref.n, nbr.shape[1]
         # [flip][slot of a_hat]; the estimator from slot s into the other one, with
