@@ -325,6 +325,9 @@ def test_parameters_copied_into_a_kernel_are_fixed():
         ConsensusLaw("c", build_topology("ring", 4, [0], 1.0), 1.0, 2.0).k1 = 3.0
     with pytest.raises(ParameterError, match=r"`motor_tau` of Mixer 'm' is fixed"):
         Mixer("m", instances=2).motor_tau = 0.1
+    mpc, _ = _mpc_tube()
+    with pytest.raises(ParameterError, match=r"`mpc` of MPCController 'm' is fixed"):
+        MPCController("m", mpc, instances=2, period=0.01).mpc = mpc
     assert isinstance(PositionLayer.__dict__["max_tilt"], Frozen)
 
 

@@ -38,7 +38,7 @@ from automaton.family import HybridFamily
 from automaton.hybrid import Edge
 from automaton.validate import as_array, positive_int
 
-from automaton.native import Call
+from automaton.native import Call, Frozen
 
 from ..native import Buffers, accelerate, checked, choose, fits
 from ..native.twins import mpc_select, tube_select
@@ -262,6 +262,7 @@ class MPCController(ControllerBlock):
     """
 
     _kernel_name = "mpc"
+    mpc = Frozen()  # its matrices are bound to the kernel's call
 
     def __init__(self, name: str, mpc: LinearMPC, *, instances: int | None = None,
                  period: float | None = None, u0=None, kernel: str = "auto"):
@@ -351,6 +352,7 @@ class TubeController(ControllerBlock):
     """
 
     _kernel_name = "tube"
+    tube = Frozen()
 
     def __init__(self, name: str, tube: TubeMPC, *, instances: int | None = None,
                  period: float | None = None, u0=None, kernel: str = "auto"):
