@@ -45,6 +45,7 @@ from .diagram import Diagram
 from .events import bracket_root
 from .exceptions import (ParameterError, SimulationError, SimulationTerminated, WiringError,
                          did_you_mean)
+from .native import CHECK_OUTPUTS, check_kernel, choose
 from .progress import Progress
 from .protocols import Located, Modal
 from .trace import Trace
@@ -578,23 +579,27 @@ class _OutputCheck:
     """The master's check of every output after each output pass: the declared shape
     and finite values.
 
-    The small outputs are gathered into one vector whose ``vdot`` with zeros is the
-    finiteness test (0*inf and 0*nan are nan, 0*finite is 0) while it is short, and the
-    long ones use ``np.isfinite``, which stays off BLAS (a threaded dot product stalls
-    on a busy machine: 13 ms for 41 000 entries at 1024 agents, against 10 us). A
-    compiled twin of this check bought nothing end to end and was removed
-    (docs/decisions.md, D20). Only when a test fails does :meth:`precise` walk the
-    blocks in order to name the first block, port and index (or accept a value that
-    is not an array of doubles but converts to one).
+    One call per step: the compiled check (``check.c``, :func:`automaton.native.
+    check_kernel`) reads every port's buffer, any strides. Its numpy reference gathers
+    the small outputs into one vector whose ``vdot`` with zeros is the finiteness test
+    (0*inf and 0*nan are nan, 0*finite is 0) while it is short; the long ones use
+    ``np.isfinite``, which stays off BLAS (a threaded dot product stalls on a busy
+    machine: 13 ms for 41 000 entries at 1024 agents, against 10 us). Only when a test
+    fails does :meth:`precise` walk the blocks in order to name the first block, port
+    and index (or accept a value that is not an array of doubles but converts to one).
     """
 
     SMALL = 4096
 
-    def __init__(self, blocks: list[Block]):
+    def __init__(self, blocks: list[Block], kernel: str = "auto"):
         self.blocks = blocks
         # ports of objects (an FMU's strings) cannot be non-finite: not checked
         self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()
                       if _numeric(b.y.get(p))]
+        lib = choose(kernel, check_kernel, "check")
+        self._call = None if lib is None else CHECK_OUTPUTS.bind(
+            lib, ports=[(b.y, p) for b, p, _ in self.ports],
+            dims=np.array([w for *_, s in self.ports for w in (len(s), *s)], dtype=np.int64))
         small = [(b.y, p, s) for b, p, s in self.ports if int(np.prod(s)) <= self.SMALL]
         self.small = [(y, p) for y, p, _ in small]
         self.shapes = [s for *_, s in small]
@@ -602,6 +607,10 @@ class _OutputCheck:
         self.zero = np.zeros(sum(int(np.prod(s)) for s in self.shapes))
 
     def __call__(self, t: float, k: int) -> None:
+        if self._call is not None:
+            if self._call() >= 0:
+                self.precise(t, k)
+            return
         vals = [y[p] for y, p in self.small]
         try:
             ok = [v.shape for v in vals] == self.shapes

@@ -23,10 +23,10 @@ pytestmark = pytest.mark.skipif(_CC is None or os.name != "posix",
 #: Loads the fleet plant's kernel library and prints automaton.native.status() as JSON.
 LOAD_FLEET = ("import json; from automaton.native import status; "
               "from components.quadrotor.kernel import load; load(); print(json.dumps(status()))")
-#: Loads the three kernel libraries and prints automaton.native.status() as JSON.
-LOAD = ("import json; from automaton.native import family_kernel, status; "
+#: Loads the four kernel libraries and prints automaton.native.status() as JSON.
+LOAD = ("import json; from automaton.native import check_kernel, family_kernel, status; "
         "from components.native import kernels; from components.quadrotor.kernel import load; "
-        "family_kernel(); kernels(); load(); print(json.dumps(status()))")
+        "check_kernel(); family_kernel(); kernels(); load(); print(json.dumps(status()))")
 
 
 def _python(code: str, cache: Path, **env) -> subprocess.CompletedProcess:
@@ -42,11 +42,11 @@ def _notices(err: str) -> list[str]:
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
-    """A kernel cache with the three libraries built by the usual compiler."""
+    """A kernel cache with the four libraries built by the usual compiler."""
     cache = tmp_path_factory.mktemp("cache")
     res = _python(LOAD, cache)
     assert res.returncode == 0 and json.loads(res.stdout)["in_use"], res.stderr
-    assert len(list((cache / "hycosim").glob("*.so"))) == 3
+    assert len(list((cache / "hycosim").glob("*.so"))) == 4
     return cache
 
 
@@ -59,11 +59,11 @@ def _copy(built: Path, tmp_path: Path) -> Path:
 def test_truncated_or_altered_libraries_are_rebuilt_with_one_line_each(built, tmp_path):
     cache = _copy(built, tmp_path)
     libs = sorted((cache / "hycosim").glob("*.so"))
-    for so in libs[:2]:  # cut in half, as a full disk or an interrupted copy leaves it
+    for so in libs[:3]:  # cut in half, as a full disk or an interrupted copy leaves it
         so.write_bytes(so.read_bytes()[: so.stat().st_size // 2])
-    data = bytearray(libs[2].read_bytes())
+    data = bytearray(libs[3].read_bytes())
     data[len(data) // 2] ^= 0x01  # one flipped bit
-    libs[2].write_bytes(bytes(data))
+    libs[3].write_bytes(bytes(data))
     res = subprocess.run([sys.executable, "-m", "studies.cli", "run", "paper-noise",
                           "--duration", "0.1", "--no-figures", "--out", str(tmp_path / "r")],
                          cwd=ROOT, capture_output=True, text=True, timeout=300,
@@ -107,7 +107,7 @@ os.execv({_CC!r}, [{_CC!r}, *args])
     assert line.startswith("hycosim: the freshly built kernel 'quadfleet' differs from its "
                            "numpy reference (QuadrotorFleet ") and "it is not used" in line
     # another compiler, another cache entry: built anew (and refused), gcc's left as it was
-    assert len(list((cache / "hycosim").glob("*.so"))) == 3
+    assert len(list((cache / "hycosim").glob("*.so"))) == 4
     assert len(list((cache / "hycosim").glob("quadfleet-*.bad"))) == 1
     # remembered as bad for that compiler: not built again, said again
     res = _python(LOAD_FLEET, cache, CC=str(wrapper))

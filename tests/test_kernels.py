@@ -231,10 +231,44 @@ def _family_twins(N: int, nan_at: int | None, dwell: float) -> None:
     assert runs[0] == runs[1]
 
 
+class _Out(Block):
+    """A block whose output ``y`` is whatever the test sets."""
+
+    def __init__(self, shape):
+        super().__init__("b", outputs={"y": shape})
+
+
+def _check_twins(rng, N: int, batched: bool, nan_at: int | None) -> None:
+    """The output check: compiled and numpy accept the same values and name the same
+    first bad one (NaN, inf, another shape, a strided view, ints, a list)."""
+    from automaton.master import _OutputCheck
+
+    shape = (N, 3) if batched else (N,)
+    values = [rng.normal(size=shape), np.ones(shape, dtype=int), rng.normal(size=shape).tolist(),
+              np.repeat(rng.normal(size=shape), 2, axis=-1)[..., ::2], np.ones((N + 1, 2))]
+    if nan_at is not None:
+        bad = rng.normal(size=shape)
+        bad.reshape(-1)[nan_at % bad.size] = [np.nan, np.inf, -np.inf][nan_at % 3]
+        values.append(bad)
+    for value in values:
+        errors = []
+        for off in (None, "check"):
+            b = _Out(shape)
+            check = _off(off, lambda: _OutputCheck([b]))
+            assert (check._call is not None) == (off is None)
+            b.y["y"] = value
+            try:
+                check(0.5, 3)
+                errors.append(None)
+            except SimulationError as exc:
+                errors.append(str(exc))
+        assert errors[0] == errors[1], errors
+
+
 def test_every_registered_kernel_has_a_twin_case():
     reg = registered()
     cases = {"position", "attitude_error", "consensus", "mixer", "plant", "mpc", "qp", "tube",
-             "family"}
+             "family", "check"}
     assert set(reg) == cases, f"kernels without a twin case: {set(reg) - cases}"
     for name, entry in reg.items():
         assert entry.name == name and entry.entries and entry.reference
@@ -247,6 +281,8 @@ def test_every_registered_kernel_has_a_twin_case():
 def test_each_registered_kernel_equals_its_numpy_reference(name, seed, N, batched, nan_at):
     if name == "family":
         return _family_twins(N, nan_at, dwell=0.05 * (seed % 3))
+    if name == "check":
+        return _check_twins(np.random.default_rng(seed), N, batched, nan_at)
     make, inputs, steps, after = _case(name, np.random.default_rng(seed), N, batched, nan_at)
     _run_twins(name, make, inputs, steps, after)
 

@@ -53,7 +53,8 @@ import numpy as np
 from automaton.atomic import atomic_path, write_text
 from automaton.exceptions import ParameterError, did_you_mean
 
-__all__ = ["compile_library", "choose", "switched_off", "family_kernel", "FAMILY_ROUND", "status",
+__all__ = ["compile_library", "choose", "switched_off", "check_kernel", "CHECK_OUTPUTS",
+           "family_kernel", "FAMILY_ROUND", "status",
            "agree", "Buffers", "Call", "Frozen", "Signature", "header", "register", "REGISTRY",
            "KERNELS", "COMPILE_TIMEOUT_S"]
 
@@ -310,7 +311,8 @@ class Signature:
 
     ``Signature("k_scale", "int n; double a; const double *x; double *y; "
     "const int8_t *mask?")`` declares ``int k_scale(const struct k_scale_args *)``;
-    a ``?`` after a pointer's name lets it be ``None`` (NULL). From it come the
+    a ``?`` after a pointer's name lets it be ``None`` (NULL); ``PyObject *name`` is a
+    Python object (for a source that uses the Python C API). From it come the
     :class:`ctypes.Structure` the entry point takes (:attr:`struct`) and the C struct
     definition (:meth:`c_declaration`, written into the generated header the C source
     includes, so both sides read one list). :meth:`bind` makes a :class:`Call`.
@@ -328,6 +330,10 @@ class Signature:
             const = words[0] == "const"
             base = words[1] if const else words[0]
             pointer = "*" in words
+            if base == "PyObject" and pointer and not const and not optional:
+                # a Python object, for a source built against the C API (``python=True``)
+                self.fields.append(Field(name, "PyObject *", True, False, False))
+                continue
             if (base not in _POINTEES if pointer else base not in _SCALARS) or \
                     (optional and not pointer) or not name.isidentifier():
                 raise ParameterError(f"kernel {entry!r}: cannot declare {decl!r} (a field is "
@@ -340,7 +346,8 @@ class Signature:
             raise ParameterError(f"kernel {entry!r}: a field name is declared twice.")
         self.struct = type(f"{entry}_args", (ctypes.Structure,), {
             "__slots__": (),  # a misspelt field is refused, not added
-            "_fields_": [(f.name, ctypes.c_void_p if f.pointer else _SCALARS[f.ctype])
+            "_fields_": [(f.name, ctypes.py_object if f.ctype == "PyObject *" else
+                          ctypes.c_void_p if f.pointer else _SCALARS[f.ctype])
                          for f in self.fields]})
 
     def c_declaration(self) -> str:
@@ -373,7 +380,7 @@ class Signature:
         """The struct word for ``value`` of field ``name`` (an array's address), checked:
         an array of the declared element type, C-contiguous, writeable unless const."""
         f = self.names[name]
-        if not f.pointer:
+        if not f.pointer or f.ctype == "PyObject *":
             return value
         if value is None:
             if not f.optional:
@@ -537,6 +544,40 @@ def agree(make: Callable[[str], object], inputs: Callable[[int], dict], steps: i
                                  f"differ (largest difference {worst})")
         for b in (c, n):
             b.do_step(t, h)  # type: ignore[attr-defined]
+
+
+def _check_selftest() -> None:
+    from ..master import _OutputCheck
+    from ..block import Block
+
+    rng = np.random.default_rng(0)
+    for value in (rng.normal(size=(3, 2)), np.array([[1.0, 2.0], [np.nan, 0.0], [0.0, 1.0]]),
+                  np.full((3, 2), np.inf)):
+        errors: list[str | None] = []
+        for kernel in ("c", "numpy"):
+            b = Block("b", outputs={"y": (3, 2)})
+            b.y["y"] = value
+            try:
+                _OutputCheck([b], kernel)(0.5, 3)
+                errors.append(None)
+            except Exception as exc:  # noqa: BLE001 - compared below
+                errors.append(str(exc))
+        if errors[0] != errors[1]:
+            raise ValueError(f"the output check says {errors[0]!r}, numpy {errors[1]!r}")
+
+
+#: The arguments of ``k_check_outputs`` (``check.c``): the ports, a list of 2-tuples
+#: (dict y, key), and per port its ndim then its shape (int64).
+CHECK_OUTPUTS = Signature("k_check_outputs", "PyObject *ports; const int64_t *dims")
+register("check", "check", ["k_check_outputs"], "automaton.master._OutputCheck")
+
+
+def check_kernel() -> ctypes.CDLL | None:
+    """The compiled output check of :class:`automaton.master.Master` (``check.c``)."""
+    return compile_library("check", [_HERE / "check.c"], python=True,
+                           generated={"check_args.h": header([CHECK_OUTPUTS],
+                                                             "HYCOSIM_CHECK_ARGS_H")},
+                           selftest=_check_selftest)
 
 
 def _family_selftest() -> None:

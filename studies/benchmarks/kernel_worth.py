@@ -57,16 +57,16 @@ def run_once(sc: dict, off: str | None) -> float:
 
     if off is None:
         os.environ.pop("HYCOSIM_KERNEL_OFF", None)
-    else:
-        os.environ["HYCOSIM_KERNEL_OFF"] = off  # read when the blocks and master are built
+    else:  # read when the blocks are built and when the run starts (the output check)
+        os.environ["HYCOSIM_KERNEL_OFF"] = off
     try:
         d, info = build(sc, controller="hybrid", layout="fleet")
         master = Master(d, sc["dt"], record=info["record"], progress=False)
+        t0 = time.perf_counter()
+        master.run(sc["duration"])
+        return time.perf_counter() - t0
     finally:
         os.environ.pop("HYCOSIM_KERNEL_OFF", None)
-    t0 = time.perf_counter()
-    master.run(sc["duration"])
-    return time.perf_counter() - t0
 
 
 def main(argv: list[str] | None = None) -> dict:
