@@ -293,7 +293,7 @@ def test_a_switch_mixes_a_compiled_and_a_numpy_controller(monkeypatch):
     mpc, tube = _mpc_tube()
     monkeypatch.setenv("HYCOSIM_KERNEL_OFF", "tube")
     mixed = attitude_switch("s", mpc, tube, 0.01, eps=0.02, instances=6)
-    assert [type(srv[0]).__name__ for srv in mixed._servers] == ["_Compiled", "_Reference"]
+    assert [type(srv[0]).__name__ for srv in mixed._servers] == ["partial", "_Reference"]
     ref = attitude_switch("s", mpc, tube, 0.01, eps=0.02, instances=6, kernel="numpy")
     rng = np.random.default_rng(9)
     _drive((mixed, ref), lambda k: {"x": rng.normal(0, 0.02, (6, 6))}, 60,
@@ -533,7 +533,7 @@ def test_switching_controller_modes_jumps_and_inputs(hysteresis, dwell):
                                             hysteresis=hysteresis, dwell=dwell, instances=N,
                                             kernel=k))
     kinds = [{type(srv).__name__ for srv in servers} for b in (c, n) for servers in b._servers]
-    assert kinds == [{"_Compiled"}] * 2 + [{"_Reference"}] * 2
+    assert kinds == [{"partial"}] * 2 + [{"_Reference"}] * 2
 
     def inputs(k):
         return {"x": rng.normal(0, 0.02, (N, 6))}

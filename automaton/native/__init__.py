@@ -374,7 +374,13 @@ class Signature:
         if missing:
             raise ParameterError(f"kernel {self.entry!r}: argument {missing[0]!r} is not given "
                                  f"(every argument is named; None for an optional pointer).")
-        return Call(self, self.entry_point(lib), values)
+        self.entry_point(lib)  # the typed entry point (a pointer to this struct only)
+        # The call itself passes the address of the struct it made from this signature
+        # (so of this type by construction) through an untyped alias of the same entry
+        # point: 0.13 us a call instead of 0.21 us through the typed pointer's check.
+        fast = lib[self.entry]
+        fast.restype, fast.argtypes = ctypes.c_int, [ctypes.c_void_p]
+        return Call(self, fast, values)
 
     def check(self, name: str, value) -> int | float:
         """The struct word for ``value`` of field ``name`` (an array's address), checked:
@@ -424,7 +430,7 @@ class Call:
         self.signature, self._fn = signature, fn
         self.args = signature.struct()
         self._keep: dict[str, object] = {}
-        self._ref = ctypes.byref(self.args)
+        self._ref = ctypes.addressof(self.args)
         self.set(**values)
 
     def set(self, **values) -> None:

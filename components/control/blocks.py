@@ -28,6 +28,7 @@ status (``counts[:, s]`` for :data:`~components.control.mpc.UNCONSTRAINED`,
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -67,16 +68,6 @@ class _Reference:
             self.out[:] = self.block._control(t, _ALL)
         elif idx.size:
             self.out[idx] = self.block._control(t, idx)
-
-
-class _Compiled:
-    """A controller's compiled path: its kernel call, bound to its output array."""
-
-    def __init__(self, block: "ControllerBlock", call: Call, out: np.ndarray):
-        self.block, self.call, self.out = block, call, out
-
-    def __call__(self, t: float) -> None:
-        self.block._control_into(t, self.call, self.out)
 
 
 class ControllerBlock(Block):
@@ -172,7 +163,9 @@ class ControllerBlock(Block):
         for U in outs:
             call = self._call(modes, code, U)
             call.out, call.modes, call.code = U, modes, code
-            servers.append(_Compiled(self, call, U))
+            server = partial(self._control_into, call, U)  # server(t): one C-level call
+            server.out = U  # type: ignore[attr-defined]
+            servers.append(server)
         return servers
 
     def _call(self, modes: np.ndarray | None, code: int, U: np.ndarray) -> Call:
@@ -199,7 +192,7 @@ class ControllerBlock(Block):
         self.u_prev[:] = U
         self.y["u"] = U if self.batched else U[0]
 
-    def _control_into(self, t: float, call: Call, U: np.ndarray) -> None:
+    def _control_into(self, call: Call, U: np.ndarray, t: float) -> None:
         """The compiled path: ``call`` (from :meth:`serve`) writes the inputs of the
         instances it serves into their rows of ``U`` (N, m); advances their state."""
         raise NotImplementedError
@@ -301,7 +294,7 @@ class MPCController(ControllerBlock):
         self.active[:] = 0
         self.mpc.backend.reset()
 
-    def _control_into(self, t, call, U) -> None:
+    def _control_into(self, call, U, t) -> None:
         b = self._cb
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if self._extra:
@@ -424,7 +417,7 @@ class TubeController(ControllerBlock):
             self._log(t, self._rows[idx][out], "projection")
         return U
 
-    def _control_into(self, t, call, U) -> None:
+    def _control_into(self, call, U, t) -> None:
         if self._first_call:
             # Instances that start in this mode (a switch starts the others as they enter).
             served = np.ones(self.N, dtype=bool) if call.modes is None else \

@@ -111,9 +111,13 @@ class ErrorTwin(_Twin):
         call = self._calls[self._flip]
         b.state[...] = state
         b.ref[...] = ref
-        call.args.started = k.started  # no backward difference at the first sample
-        call()  # also stores ref into prev_ref
-        k.started = True
+        if k.started:
+            call()  # also stores ref into prev_ref
+        else:  # no backward difference at the first sample
+            call.args.started = 0
+            call()
+            call.args.started = 1
+            k.started = True
         return self._out[self._flip]
 
 
@@ -130,12 +134,12 @@ class MixerTwin(_Twin):
             lag=b.lag if ref.lagged else None, T=o.T, w=o.w, sat=o.sat) for o in out]
         self._views = [(o.T, o.w[:, :1], o.w[:, 1:], o.sat) for o in out]
         self._eta: object = None  # the efficiency table bound to the calls
-        self._flip = 0
+        self._flip, self._N = 0, N
 
     def output(self, f_t, tau, eta, lag):
         b = self._in
         self._flip ^= 1
-        b.f_t[...] = f_t.reshape(self.reference.N)
+        b.f_t[...] = f_t.reshape(self._N)
         b.tau[...] = tau  # (N, 3), or (3,) broadcast into N = 1
         if eta is not self._eta:  # the tables change at the fault start times only
             for c in self._calls:
@@ -155,7 +159,7 @@ class ConsensusTwin(_Twin):
         super().__init__(ref)
         n = ref.n
         ref.padded = True
-        self._lib = lib
+        self._lib, self._gamma = lib, ref.gamma
         self._in = Buffers(state=(n, 12), ref=(9,), offsets=np.array(ref.offsets),
                            gains=np.array([ref.k1, ref.k2]), gh=(1,))
         self._out = tuple(Buffers(acc=(n, 3), Z=(n, 6), ff=(n, 3)) for _ in range(2))
@@ -208,7 +212,7 @@ class ConsensusTwin(_Twin):
 
     def estimate(self, a_hat, h):
         s = self._slot(a_hat)
-        self._in.gh[0] = self.reference.gamma * h
+        self._in.gh[0] = self._gamma * h
         self._estimate[s]()
         return self._ah[1 - s]
 

@@ -119,7 +119,7 @@ class Mixer(Block):
         # Efficiencies change only at the fault start times: (time, eta (N, 4)) after each.
         times = sorted({f.t_start for lst in self.faults.values() for f in lst})
         self._eta_at = [(tc, self._eta(tc)) for tc in times]
-        self.motor_tau = None if not lag else positive_float("motor_tau", motor_tau)
+        self.motor_tau = self._tau = None if not lag else positive_float("motor_tau", motor_tau)
         self._k = accelerate("mixer", kernel, MixerKernel(
             N, _unmix_matrix(self.params).T.copy(), mixer_matrix(self.params).T.copy(),
             self.params.t_max, lag))
@@ -143,8 +143,9 @@ class Mixer(Block):
         self.thrust = np.full((self.N, 4), self.params.m * self.params.g / 4)
 
     def output(self, t: float) -> None:
-        T, f_t, tau, sat = self._k.output(self.u["f_t"], self.u["torque"], self.efficiency(t),
-                                          None if self.motor_tau is None else self.thrust)
+        T, f_t, tau, sat = self._k.output(self.u["f_t"], self.u["torque"],
+                                          self.efficiency(t) if self._eta_at else None,
+                                          None if self._tau is None else self.thrust)
         y = self.y
         if self.batched:
             y["thrusts"], y["f_t"], y["torque"], y["saturated"] = T, f_t, tau, sat
