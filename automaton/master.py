@@ -45,7 +45,7 @@ from .diagram import Diagram
 from .events import bracket_root
 from .exceptions import (ParameterError, SimulationError, SimulationTerminated, WiringError,
                          did_you_mean)
-from .native import check_kernel, choose
+from .native import CHECK_OUTPUTS, check_kernel, choose
 from .progress import Progress
 from .protocols import Located, Modal
 from .trace import Trace
@@ -579,11 +579,12 @@ class _OutputCheck:
     """The master's check of every output after each output pass: the declared shape
     and finite values.
 
-    One call per step: the compiled check (:func:`automaton.native.check_kernel`)
-    reads every port's buffer, any strides; without it, the small outputs are
-    gathered into one vector whose ``vdot`` with zeros is the finiteness test (0*inf
-    and 0*nan are nan, 0*finite is 0) and the large ones use ``np.isfinite``, which
-    stays off BLAS (a threaded dot product stalls on a busy machine). Only when a test
+    One call per step: the compiled check (``check.c``, :func:`automaton.native.
+    check_kernel`) reads every port's buffer, any strides. Its numpy reference gathers
+    the small outputs into one vector whose ``vdot`` with zeros is the finiteness test
+    (0*inf and 0*nan are nan, 0*finite is 0) while it is short; the long ones use
+    ``np.isfinite``, which stays off BLAS (a threaded dot product stalls on a busy
+    machine: 13 ms for 41 000 entries at 1024 agents, against 10 us). Only when a test
     fails does :meth:`precise` walk the blocks in order to name the first block, port
     and index (or accept a value that is not an array of doubles but converts to one).
     """
@@ -595,13 +596,10 @@ class _OutputCheck:
         # ports of objects (an FMU's strings) cannot be non-finite: not checked
         self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()
                       if _numeric(b.y.get(p))]
-        self._lib = choose(kernel, check_kernel)
-        if self._lib is not None:
-            self._pairs = [(b.y, p) for b, p, _ in self.ports]
-            self._dims = np.array([w for *_, s in self.ports for w in (len(s), *s)],
-                                  dtype=np.int64)
-            self._fn, self._dptr = self._lib.check_outputs, self._dims.ctypes.data
-            return
+        lib = choose(kernel, check_kernel, "check")
+        self._call = None if lib is None else CHECK_OUTPUTS.bind(
+            lib, ports=[(b.y, p) for b, p, _ in self.ports],
+            dims=np.array([w for *_, s in self.ports for w in (len(s), *s)], dtype=np.int64))
         small = [(b.y, p, s) for b, p, s in self.ports if int(np.prod(s)) <= self.SMALL]
         self.small = [(y, p) for y, p, _ in small]
         self.shapes = [s for *_, s in small]
@@ -609,8 +607,8 @@ class _OutputCheck:
         self.zero = np.zeros(sum(int(np.prod(s)) for s in self.shapes))
 
     def __call__(self, t: float, k: int) -> None:
-        if self._lib is not None:
-            if self._fn(self._pairs, self._dptr) >= 0:
+        if self._call is not None:
+            if self._call() >= 0:
                 self.precise(t, k)
             return
         vals = [y[p] for y, p in self.small]
@@ -619,7 +617,10 @@ class _OutputCheck:
         except AttributeError:  # not an array: the precise check converts it
             ok = False
         if ok and vals:
-            ok = np.vdot(np.concatenate(vals, axis=None), self.zero) == 0.0
+            cat = np.concatenate(vals, axis=None)
+            # a long vdot goes to a threaded BLAS, which stalls on a busy machine
+            ok = np.vdot(cat, self.zero) == 0.0 if cat.size <= self.SMALL else \
+                bool(np.isfinite(cat).all())
         if ok:
             ok = all(np.isfinite(y[p]).all() for y, p in self.large)
         if not ok:

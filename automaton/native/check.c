@@ -13,6 +13,8 @@
 #include <stdint.h>
 #include <string.h>
 
+#include "check_args.h"
+
 static int finite_nd(const char *p, int ndim, const Py_ssize_t *shape,
                      const Py_ssize_t *strides) {
     if (ndim == 0) return isfinite(*(const double *)p);
@@ -32,7 +34,7 @@ static int is_double(const char *f) {
     return strcmp(f, "d") == 0;
 }
 
-Py_ssize_t check_outputs(PyObject *ports, const int64_t *dims) {
+static Py_ssize_t check_outputs(PyObject *ports, const int64_t *dims) {
     const Py_ssize_t n = PyList_GET_SIZE(ports);
     const int64_t *d = dims;
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -54,4 +56,10 @@ Py_ssize_t check_outputs(PyObject *ports, const int64_t *dims) {
         if (bad) return i;
     }
     return -1;
+}
+
+/* The entry point: its arguments by name (check_args.h, generated from
+ * automaton.native.CHECK_OUTPUTS). */
+int k_check_outputs(const struct k_check_outputs_args *a) {
+    return (int)check_outputs(a->ports, a->dims);
 }

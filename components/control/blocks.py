@@ -28,6 +28,7 @@ status (``counts[:, s]`` for :data:`~components.control.mpc.UNCONSTRAINED`,
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -38,7 +39,10 @@ from automaton.family import HybridFamily
 from automaton.hybrid import Edge
 from automaton.validate import as_array, positive_int
 
-from ..native import Buffers, Call, checked, choose, fits
+from automaton.native import Call, Frozen
+
+from ..native import Buffers, accelerate, checked, choose, fits
+from ..native.twins import mpc_select, tube_select
 from .mpc import FALLBACK, LinearMPC
 from .tube import TubeMPC
 
@@ -47,6 +51,23 @@ __all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingContr
 
 Index = slice | np.ndarray
 _ALL = slice(None)
+
+
+class _Reference:
+    """A controller's numpy path serving the instances of one mode (all for None)."""
+
+    def __init__(self, block: "ControllerBlock", modes, code: int, out: np.ndarray):
+        self.block, self.modes, self.code, self.out = block, modes, code, out
+
+    def __call__(self, t: float) -> None:
+        if self.modes is None:
+            self.out[:] = self.block._control(t, _ALL)
+            return
+        idx = np.flatnonzero(self.modes == self.code)
+        if idx.size == len(self.modes):  # every instance in this mode
+            self.out[:] = self.block._control(t, _ALL)
+        elif idx.size:
+            self.out[idx] = self.block._control(t, idx)
 
 
 class ControllerBlock(Block):
@@ -72,10 +93,14 @@ class ControllerBlock(Block):
         The compiled fast path (:mod:`components.native`) or numpy.
     """
 
+    _kernel_name: str | None = None  # the accelerated kernel's name (HYCOSIM_KERNEL_OFF)
+
     def __init__(self, name: str, n: int, m: int, *, instances: int | None = None,
                  period: float | None = None, extra: Mapping[str, int] | None = None, u0=None,
                  kernel: str = "auto"):
-        self._lib = choose(kernel) if self._compiles() else None
+        self._lib = choose(kernel, self._kernel_name) if self._compiles() else None
+        # the batched QP of the rows that need it: compiled, or None (the numpy reference)
+        self._qp = accelerate("qp", kernel, None) if self._compiles() else None
         self.batched = instances is not None
         self.N = positive_int("instances", instances) if self.batched else 1
         self.n, self.m = n, m
@@ -86,6 +111,7 @@ class ControllerBlock(Block):
         self.u_prev = np.tile(self.u0, (self.N, 1))
         self._counts = np.zeros((self.N, 3), dtype=np.int64)
         self._flip = 0
+        self._lone: list | None = None  # the lone block's servers (see serve)
         self._n_fast = np.zeros(self.N, dtype=int)
         self._rows = np.arange(self.N)
         #: ``(t, instance, cause)`` of every fallback, projection or clip, in order (causes:
@@ -113,11 +139,9 @@ class ControllerBlock(Block):
                                  f"s (design the controller for that period instead).")
 
     def _buffers(self, **specs) -> Buffers:
-        """The kernel's buffers: ``specs``, ``U_prev``, the counts, the refused list and
-        the output pair ``U0``/``U1`` of a lone block (its calls are ``self._lone``)."""
-        N = self.N
+        """The kernel's buffers: ``specs``, ``U_prev``, the counts and the refused list."""
         return Buffers(**specs, U_prev=self.u_prev, counts=self._counts,
-                       rej=np.zeros(N, np.int64), U0=(N, self.m), U1=(N, self.m))
+                       rej=np.zeros(self.N, np.int64))
 
     @classmethod
     def _compiles(cls) -> bool:
@@ -127,14 +151,22 @@ class ControllerBlock(Block):
         owner = next(c for c in cls.__mro__ if "_control" in c.__dict__)
         return "_call" in owner.__dict__ and "_control_into" in owner.__dict__
 
-    def _calls(self, modes: np.ndarray | None, code: int, outs) -> list[Call]:
-        """The kernel calls that serve the instances whose entry of ``modes`` (int64)
-        is ``code`` (all for ``None``), one per output array of ``outs``; each carries
-        its ``out``, ``modes`` and ``code``."""
-        calls = [self._call(modes, code, U) for U in outs]
-        for c, U in zip(calls, outs):
-            c.out, c.modes, c.code = U, modes, code
-        return calls
+    def serve(self, modes: np.ndarray | None, code: int, outs) -> list:
+        """The controller's one path: per output array of ``outs`` (N, m), a callable
+        ``server(t)`` that writes the inputs of the instances whose entry of ``modes``
+        (int64) is ``code`` (all for ``None``) into their rows of that array and
+        advances their state. Compiled (the block's kernel, :meth:`_control_into`) or
+        the numpy reference (:meth:`_control`); a switch serves each mode this way."""
+        if self._lib is None:
+            return [_Reference(self, modes, code, U) for U in outs]
+        servers = []
+        for U in outs:
+            call = self._call(modes, code, U)
+            call.out, call.modes, call.code = U, modes, code
+            server = partial(self._control_into, call, U)  # server(t): one C-level call
+            server.out = U  # type: ignore[attr-defined]
+            servers.append(server)
+        return servers
 
     def _call(self, modes: np.ndarray | None, code: int, U: np.ndarray) -> Call:
         raise NotImplementedError
@@ -150,17 +182,18 @@ class ControllerBlock(Block):
         self.events.clear()
 
     def output(self, t: float) -> None:
-        if self._lib is not None:
-            self._flip ^= 1
-            U = self._lone[self._flip].out
-            self._control_into(t, self._lone[self._flip], U)
-        else:
-            U = self._control(t, _ALL)
+        if self._lone is None:  # made here: a subclass builds its buffers after __init__
+            N, m = self.N, self.m
+            self._lone = self.serve(None, 0, (np.zeros((N, m)), np.zeros((N, m))))
+        self._flip ^= 1
+        server = self._lone[self._flip]
+        server(t)
+        U = server.out
         self.u_prev[:] = U
         self.y["u"] = U if self.batched else U[0]
 
-    def _control_into(self, t: float, call: Call, U: np.ndarray) -> None:
-        """The compiled path: ``call`` (from :meth:`_calls`) writes the inputs of the
+    def _control_into(self, call: Call, U: np.ndarray, t: float) -> None:
+        """The compiled path: ``call`` (from :meth:`serve`) writes the inputs of the
         instances it serves into their rows of ``U`` (N, m); advances their state."""
         raise NotImplementedError
 
@@ -221,6 +254,9 @@ class MPCController(ControllerBlock):
         The fast path: compiled (:mod:`components.native`) or numpy.
     """
 
+    _kernel_name = "mpc"
+    mpc = Frozen()  # its matrices are bound to the kernel's call
+
     def __init__(self, name: str, mpc: LinearMPC, *, instances: int | None = None,
                  period: float | None = None, u0=None, kernel: str = "auto"):
         if not isinstance(mpc, LinearMPC):
@@ -239,15 +275,14 @@ class MPCController(ControllerBlock):
         self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
         self.active = np.zeros((self.N, 2 * mpc.Nc * mpc.m), dtype=np.int8)  # QP warm starts
         if not fits(mpc):
-            self._lib = None
+            self._lib = self._qp = None
         if self._lib is not None:
             ne = mpc.nz - mpc.n - mpc.m
             self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
                                      extra=(self.N, ne) if ne else None, act=self.active)
-            self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
-        return self.mpc.kernel_call(self._lib, self._cb, modes, code, U)
+        return mpc_select(self._lib, self.mpc, self._cb, modes, code, U)
 
     @property
     def design_period(self) -> float | None:
@@ -259,13 +294,18 @@ class MPCController(ControllerBlock):
         self.active[:] = 0
         self.mpc.backend.reset()
 
-    def _control_into(self, t, call, U) -> None:
+    def _control_into(self, call, U, t) -> None:
         b = self._cb
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if self._extra:
             np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
         fb = self._counts[:, FALLBACK].copy()
-        self.mpc.solve_instances(call, b, U, self._lib)
+        refused = checked(call())
+        if refused:  # the instances that fail the box test: their QPs in one call
+            idx = b.rej[:refused]
+            status = self.mpc._qp_rows(b.Z, b.plans, None, idx, b.act, self._qp)
+            U[idx] = b.U_prev[idx] + b.plans[idx, :self.m]
+            b.counts[idx, status] += 1
         new = np.flatnonzero(self._counts[:, FALLBACK] != fb)
         if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
             self._log(t, new, "solver failure")
@@ -304,6 +344,9 @@ class TubeController(ControllerBlock):
     :class:`MPCController`.
     """
 
+    _kernel_name = "tube"
+    tube = Frozen()
+
     def __init__(self, name: str, tube: TubeMPC, *, instances: int | None = None,
                  period: float | None = None, u0=None, kernel: str = "auto"):
         if not isinstance(tube, TubeMPC):
@@ -322,15 +365,16 @@ class TubeController(ControllerBlock):
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True
-        if tube.targets or not fits(nom, tube.n, tube.m):
+        if not fits(nom, tube.n, tube.m):
+            self._lib = self._qp = None
+        if tube.targets:
             self._lib = None
         if self._lib is not None:
             self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
                                      projected=self.projected)
-            self._lone = self._calls(None, 0, (self._cb.U0, self._cb.U1))
 
     def _call(self, modes, code, U):
-        return self.tube.kernel_call(self._lib, self._cb, modes, code, U)
+        return tube_select(self._lib, self.tube, self._cb, modes, code, U)
 
     @property
     def design_period(self) -> float | None:
@@ -373,7 +417,7 @@ class TubeController(ControllerBlock):
             self._log(t, self._rows[idx][out], "projection")
         return U
 
-    def _control_into(self, t, call, U) -> None:
+    def _control_into(self, call, U, t) -> None:
         if self._first_call:
             # Instances that start in this mode (a switch starts the others as they enter).
             served = np.ones(self.N, dtype=bool) if call.modes is None else \
@@ -386,16 +430,17 @@ class TubeController(ControllerBlock):
         b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
         before = self.projected.copy()
         refused = checked(call())
-        if refused:  # their nominal move needs the QP: the numpy path, which has it
+        if refused:  # their nominal move needs the QP: straight to the batched QP
             idx = b.rej[:refused].copy()
-            U[idx], status, out = self._solve(idx, t)
+            U[idx], status, out = self._solve(idx, t, constrained=True)
             self._counts[idx, status] += 1
             self.projected[idx[out]] += 1
         new = np.flatnonzero(self.projected != before)
         if new.size:
             self._log(t, new, "projection")
 
-    def _solve(self, idx: Index, t: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _solve(self, idx: Index, t: float = 0.0, constrained: bool = False
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The numpy tube step of instances ``idx`` (the reference of the kernel; its QP
         rows in one compiled call when the block has the kernels); its fallbacks are
         logged with their cause."""
@@ -403,7 +448,8 @@ class TubeController(ControllerBlock):
         X, U_prev = self.rows("x")[idx], self.u_prev[idx]
         z0, v0 = z.copy(), v.copy()
         U, status, out = self.tube.solve_rows(X, U_prev, z, v, plans, *self._target_inputs(idx),
-                                              active=active, lib=self._lib)
+                                              active=active, qp=self._qp,
+                                              constrained=constrained)
         self.z[idx], self.v[idx], self.plans[idx], self.active[idx] = z, v, plans, active
         fb = status == FALLBACK
         if fb.any():
@@ -492,15 +538,13 @@ class SwitchingController(HybridFamily):
         self.batched, self.N = first.batched, first.N
         for c in self._ctrl_list:
             c.u = self.u  # the controllers read the switch's inputs, wired by the master
-        self._U = np.zeros((self.N, first.m))
         self._rows_view: dict[str, np.ndarray] = {}
-        # Compiled controllers write their instances' rows of one output (two used in turn).
-        self._compiled = all(c._lib is not None for c in self._ctrl_list)
-        if self._compiled:
-            outs = (np.zeros((self.N, first.m)), np.zeros((self.N, first.m)))
-            self._switched = [c._calls(self.mode_index, code, outs)
-                              for code, c in enumerate(self._ctrl_list)]
-            self._flip = 0
+        # Each controller writes its instances' rows of one output (two used in turn),
+        # compiled or in numpy, each as its own kernel choice says.
+        self._outs = (np.zeros((self.N, first.m)), np.zeros((self.N, first.m)))
+        self._servers = [c.serve(self.mode_index, code, self._outs)
+                         for code, c in enumerate(self._ctrl_list)]
+        self._flip = 0
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
@@ -520,26 +564,10 @@ class SwitchingController(HybridFamily):
         self.controllers[mode].enter(idx, t)
 
     def _output(self, t: float) -> None:
-        if self._compiled:
-            self._flip ^= 1
-            U = self._switched[0][self._flip].out
-            for c, calls in zip(self._ctrl_list, self._switched):
-                c._control_into(t, calls[self._flip], U)
-            for c in self._ctrl_list:
-                c.track(U)
-            self.y["u"] = U if self.batched else U[0]
-            return
-        mode = self.mode_index
-        first = int(mode[0])
-        if (mode == first).all():  # the common case: every instance in one mode
-            U = self._ctrl_list[first]._control(t, _ALL)
-        else:
-            U = self._U
-            for i, c in enumerate(self._ctrl_list):
-                idx = np.flatnonzero(mode == i)
-                if idx.size:
-                    U[idx] = c._control(t, idx)
-            U = U.copy()
+        self._flip ^= 1
+        for servers in self._servers:
+            servers[self._flip](t)
+        U = self._outs[self._flip]
         for c in self._ctrl_list:
             c.track(U)
         self.y["u"] = U if self.batched else U[0]

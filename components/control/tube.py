@@ -215,6 +215,8 @@ class TubeMPC:
         self.z = np.zeros(n)
         self.v_prev = np.zeros(m)
         self.clipped = 0  #: steps of :meth:`solve` whose u had to be projected onto the bounds
+        self._xs, self._us = (n,), (m,)
+        self._one: tuple | bool | None = None  # solve's compiled fast path, made on first use
 
     @property
     def tube_size(self) -> np.ndarray:
@@ -255,11 +257,12 @@ class TubeMPC:
         self.z, self.v_prev = z[0], v[0]
 
     def solve_rows(self, X, U_prev, z, v_prev, plans, d=None, r=None, *, active=None,
-                   lib=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   qp=None, constrained: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One tube step for k instances (rows); ``z``, ``v_prev`` and ``plans`` are
         updated in place (with a target they are the deviation from it); ``d``
         (k, nd) is the disturbance estimate when the design has an ``E``, ``r``
-        (k, n) the reference when it tracks one; ``active`` and ``lib`` as
+        (k, n) the reference when it tracks one; ``active``, ``qp`` and ``constrained``
+        (every row's nominal move is known to need the QP) as
         :meth:`LinearMPC.solve_rows <components.control.mpc.LinearMPC.solve_rows>`.
 
         Returns
@@ -284,7 +287,7 @@ class TubeMPC:
         hi = u_hi - Ke - v_prev
         lo = np.minimum(lo, hi)  # an empty box (e far outside Z) goes to the fallback
         V, status = self.nominal.solve_rows(np.hstack((z, v_prev)), plans, (lo, hi),
-                                            active=active, lib=lib)
+                                            active=active, qp=qp, constrained=constrained)
         U = V + Ke
         out = (U < u_lo - 1e-12).any(axis=1) | (U > u_hi + 1e-12).any(axis=1)
         if out.any():
@@ -301,29 +304,57 @@ class TubeMPC:
         v_prev[np.abs(v_prev) < TINY] = 0.0
         return U, status, out
 
-    def kernel_call(self, lib, b, modes: np.ndarray | None, code: int, U: np.ndarray):
-        """The compiled :meth:`solve_rows` (``k_tube_select`` of ``lib``) for the
-        instances whose entry of ``modes`` is ``code`` (all for ``None``), on a block's
-        :class:`~automaton.native.Buffers` ``b`` (``X``, ``U_prev``, ``D`` when the
-        design has an ``E`` else None, the nominal ``Zs``, ``Vs``, ``plans``, and
-        ``counts``, ``projected``, advanced in place); the inputs go to their rows of
-        ``U``. Only for a design without a target (:attr:`targets`): the kernel has no
-        target, so those designs take the numpy path. Calling it returns how many
-        instances need the QP for their nominal move: those are left untouched and
-        listed in ``b.rej`` (the caller redoes them with :meth:`solve_rows`).
-        """
-        from automaton.native import Call
-
-        nom = self.nominal
-        return Call(lib.k_tube_select, len(U), modes, code, self.n, self.m, nom.nd,
-                    nom.Nc * nom.m, b.X, b.U_prev, None, b.Zs, b.Vs, b.plans, self._KT,
-                    self._AT, self._BT, None, self.u_min, self.u_max, self.du_min,
-                    self.du_max, nom._WT, nom._centre, nom._half, U, b.projected, b.counts,
-                    b.rej)
-
     def solve(self, x: np.ndarray, u_prev: np.ndarray, *, d=None, r=None) -> np.ndarray:
         """The applied input u_k of this object's single instance; advances z (``d`` and
-        ``r`` as in :meth:`solve_rows`, for one instance)."""
+        ``r`` as in :meth:`solve_rows`, for one instance).
+
+        Float arrays of the right shapes for a design without a target whose nominal
+        move is unconstrained take a compiled fast path (one kernel call); everything
+        else (and every nominal move that needs the QP) takes the checked path.
+        """
+        if d is None and r is None and type(x) is np.ndarray and type(u_prev) is np.ndarray \
+                and x.shape == self._xs and u_prev.shape == self._us \
+                and x.dtype == np.float64 and u_prev.dtype == np.float64:
+            one = self._one if self._one is not None else self._lone()
+            if one:
+                b, call = one
+                nom = self.nominal
+                if self.z is not b.zrow:  # set by start() or the checked path
+                    b.Zs[0] = self.z
+                if self.v_prev is not b.vrow:
+                    b.Vs[0] = self.v_prev
+                if nom._plan is not b.prow:
+                    b.plans[0] = nom._plan
+                b.X[0], b.U_prev[0] = x, u_prev
+                if not call():
+                    self.z, self.v_prev, nom._plan = b.zrow, b.vrow, b.prow
+                    if b.projected[0]:
+                        self.clipped += 1
+                        b.projected[0] = 0
+                    return b.U[0].copy()
+        return self._solve_checked(x, u_prev, d, r)
+
+    def _lone(self) -> tuple | bool:
+        """The compiled single-call path (buffers and call), or False without the kernels
+        (or with ``HYCOSIM_KERNEL=numpy``, or for a design with a target)."""
+        from ..native import Buffers, choose, fits
+        from ..native.twins import tube_select
+
+        nom = self.nominal
+        lib = None if self.targets or not fits(nom, self.n, self.m) else \
+            choose("auto", "tube")
+        if lib is None:
+            self._one = False
+            return False
+        n, m = self.n, self.m
+        b = Buffers(X=(1, n), U_prev=(1, m), Zs=(1, n), Vs=(1, m), plans=(1, nom.Nc * m),
+                    U=(1, m), projected=np.zeros(1, np.int64), counts=np.zeros((1, 3), np.int64),
+                    rej=np.zeros(1, np.int64))
+        b.zrow, b.vrow, b.prow = b.Zs[0], b.Vs[0], b.plans[0]
+        self._one = (b, tube_select(lib, self, b, None, 0, b.U))
+        return self._one
+
+    def _solve_checked(self, x, u_prev, d, r) -> np.ndarray:
         if (d is None) != (self._SdT is None) or (r is None) != (self._SrT is None):
             raise ParameterError(f"`d` is {'required' if self.E is not None else 'not used'} "
                                  f"and `r` {'required' if self.reference else 'not used'} by "
