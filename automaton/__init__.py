@@ -2,12 +2,37 @@
 automata and traces. It knows nothing about quadrotors."""
 
 from .block import Block
-from .blocks import (Affine, BandLimitedWhiteNoise, Constant, Demux, Gain, Mux, NonlinearIOBlock,
-                     ODEBlock, RateTransition, Recorder, Saturation, Selector, StateSpace, Step,
-                     Sum, Table, UnitDelay, ZeroOrderHold)
+from .blocks import (
+                     Affine,
+                     BandLimitedWhiteNoise,
+                     Constant,
+                     Demux,
+                     Gain,
+                     Mux,
+                     NonlinearIOBlock,
+                     ODEBlock,
+                     RateTransition,
+                     Recorder,
+                     Saturation,
+                     Selector,
+                     StateSpace,
+                     Step,
+                     Sum,
+                     Table,
+                     UnitDelay,
+                     ZeroOrderHold,
+)
 from .diagram import Connection, Diagram
-from .exceptions import (AlgebraicLoopError, FMUError, HycosimError, ParameterError, ShapeError,
-                         SimulationError, WiringError, ZenoError)
+from .exceptions import (
+                     AlgebraicLoopError,
+                     FMUError,
+                     HycosimError,
+                     ParameterError,
+                     ShapeError,
+                     SimulationError,
+                     WiringError,
+                     ZenoError,
+)
 from .family import HybridFamily, InfNormGuard
 from .hybrid import Edge, HybridAutomaton, Mode
 from .integrate import rk4, rk4_step

@@ -18,11 +18,10 @@ networkx DiGraph.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, Iterable
-
 import heapq
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable, Iterable
+
 import numpy as np
 
 from .block import Block, port_shape

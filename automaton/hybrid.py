@@ -77,8 +77,8 @@ from typing import Any, Callable, Mapping, Sequence, cast
 import numpy as np
 
 from .block import Block
-from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .events import bracket_root
+from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .firing import Firing
 from .integrate import rk4_step
 from .trace import Jump

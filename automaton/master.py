@@ -43,8 +43,13 @@ import numpy as np
 from .block import Block, port_shape
 from .diagram import Diagram
 from .events import bracket_root
-from .exceptions import (ParameterError, SimulationError, SimulationTerminated, WiringError,
-                         did_you_mean)
+from .exceptions import (
+    ParameterError,
+    SimulationError,
+    SimulationTerminated,
+    WiringError,
+    did_you_mean,
+)
 from .native import CHECK_OUTPUTS, check_kernel, choose
 from .progress import Progress
 from .protocols import Located, Modal

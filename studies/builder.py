@@ -31,8 +31,12 @@ import numpy as np
 
 from automaton import Block, Constant, Diagram, Sum
 from automaton.hybrid import Edge
-from components.control.blocks import (DisturbanceEstimator, MPCController,
-                                       SwitchingController, TubeController)
+from components.control.blocks import (
+    DisturbanceEstimator,
+    MPCController,
+    SwitchingController,
+    TubeController,
+)
 from components.control.feedback import SaturatedFeedback
 from components.control.mpc import LinearMPC
 from components.control.tube import TubeMPC
@@ -160,8 +164,11 @@ def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams
 def _switching_law(name: str, sc: dict, mpc, tube, instances, seeds) -> SwitchingController:
     """The hybrid MPC/TUBE with one of the alternative laws of ``controller.switching``
     (:mod:`components.control.switching_laws`) in place of the paper's error guard."""
-    from components.control.switching_laws import (ConstraintActivityGuard, DisturbanceGuard,
-                                                   RandomShareGuard)
+    from components.control.switching_laws import (
+        ConstraintActivityGuard,
+        DisturbanceGuard,
+        RandomShareGuard,
+    )
 
     c, dt = sc.controller, sc.dt
     ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt),

@@ -51,8 +51,8 @@ from pathlib import Path
 import numpy as np
 
 from automaton import Master, Trace
-from components.quadrotor.plant import STATE_NAMES
 from automaton.exceptions import ShapeError, SimulationError
+from components.quadrotor.plant import STATE_NAMES
 
 from .output import OutputDir, write_json
 
@@ -640,8 +640,12 @@ def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
     instance; each names the scenario key to fix.
     """
     from components.fmi.block import read_description
-    from components.quadrotor.fmu_fleet import (FMUFleet, check_fmu_units, check_fmu_variables,
-                                                check_hover_trim)
+    from components.quadrotor.fmu_fleet import (
+        FMUFleet,
+        check_fmu_units,
+        check_fmu_variables,
+        check_hover_trim,
+    )
 
     p = sc.plant
     path = p.fmu

@@ -7,9 +7,22 @@ import control
 import numpy as np
 import pytest
 
-from automaton import (BandLimitedWhiteNoise, Constant, Demux, Diagram, Mux, NonlinearIOBlock,
-                       ParameterError, RateTransition, Saturation, Selector, ShapeError,
-                       StateSpace, Table, simulate)
+from automaton import (
+    BandLimitedWhiteNoise,
+    Constant,
+    Demux,
+    Diagram,
+    Mux,
+    NonlinearIOBlock,
+    ParameterError,
+    RateTransition,
+    Saturation,
+    Selector,
+    ShapeError,
+    StateSpace,
+    Table,
+    simulate,
+)
 
 
 def test_mux_demux_and_selector_route_components():

@@ -10,8 +10,13 @@ from scipy.linalg import expm
 
 from automaton import Diagram, Master, ParameterError, ShapeError
 from automaton.hybrid import Edge
-from components.control.blocks import (ControllerBlock, DisturbanceEstimator, MPCController,
-                                       SwitchingController, TubeController)
+from components.control.blocks import (
+    ControllerBlock,
+    DisturbanceEstimator,
+    MPCController,
+    SwitchingController,
+    TubeController,
+)
 from components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED, LinearMPC
 from components.control.tube import TubeMPC, lqr_gain
 

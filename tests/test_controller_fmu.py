@@ -9,16 +9,19 @@ import numpy as np
 import pytest
 
 from automaton import Constant, Diagram, Master, ParameterError
-from components.fmi import FMUBlock, read_ssp, write_ssp
 from components.control.blocks import DisturbanceEstimator, MPCController, TubeController
-from components.quadrotor.attitude import (MODE_CODES, AttitudeError, attitude_error_model,
-                                           attitude_switch)
+from components.fmi import FMUBlock, read_ssp, write_ssp
+from components.quadrotor.attitude import (
+    MODE_CODES,
+    AttitudeError,
+    attitude_error_model,
+    attitude_switch,
+)
 from components.quadrotor.mixer import Mixer
 from components.quadrotor.plant import QuadrotorParams
-from studies.cli import main
-from studies.controller_fmu import (attitude_loop, controller_config, loop_outputs,
-                                    set_loop_inputs)
 from studies.builder import controllers
+from studies.cli import main
+from studies.controller_fmu import attitude_loop, controller_config, loop_outputs, set_loop_inputs
 from studies.run import ATTITUDE_ERROR_LIMIT_RAD
 from studies.scenario import load_scenario
 

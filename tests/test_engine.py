@@ -8,9 +8,26 @@ import control
 import numpy as np
 import pytest
 
-from automaton import (AlgebraicLoopError, Block, Constant, Diagram, Gain, Master, ODEBlock,
-                       ParameterError, Recorder, SimulationError, StateSpace, Step, Sum, Table,
-                       Trace, WiringError, ZeroOrderHold, simulate)
+from automaton import (
+    AlgebraicLoopError,
+    Block,
+    Constant,
+    Diagram,
+    Gain,
+    Master,
+    ODEBlock,
+    ParameterError,
+    Recorder,
+    SimulationError,
+    StateSpace,
+    Step,
+    Sum,
+    Table,
+    Trace,
+    WiringError,
+    ZeroOrderHold,
+    simulate,
+)
 
 
 class Clock(Block):

@@ -3,8 +3,20 @@
 import numpy as np
 import pytest
 
-from automaton import (Block, Diagram, Edge, HybridAutomaton, HybridFamily, Master, Mode,
-                       ParameterError, ShapeError, SimulationError, Trace, ZenoError)
+from automaton import (
+    Block,
+    Diagram,
+    Edge,
+    HybridAutomaton,
+    HybridFamily,
+    Master,
+    Mode,
+    ParameterError,
+    ShapeError,
+    SimulationError,
+    Trace,
+    ZenoError,
+)
 
 N = 5
 PHASES = np.linspace(0.0, 2.0, N)

@@ -6,8 +6,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from automaton import (Block, Diagram, Edge, HybridAutomaton, HybridFamily, Master, Mode,
-                       ParameterError)
+from automaton import (
+    Block,
+    Diagram,
+    Edge,
+    HybridAutomaton,
+    HybridFamily,
+    Master,
+    Mode,
+    ParameterError,
+)
 from automaton.firing import Firing
 from automaton.protocols import Located, Modal
 

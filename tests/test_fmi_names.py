@@ -19,8 +19,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from automaton import (Affine, AlgebraicLoopError, Diagram, Master, ParameterError,
-                       SimulationError, WiringError)
+from automaton import (
+    Affine,
+    AlgebraicLoopError,
+    Diagram,
+    Master,
+    ParameterError,
+    SimulationError,
+    WiringError,
+)
 from components.fmi import FMUBlock, read_ssp
 from components.fmi.ssp import LinearTransform, ValueMapping
 from fmus.build import build_model

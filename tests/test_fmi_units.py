@@ -10,8 +10,13 @@ import numpy as np
 import pytest
 
 from automaton import ParameterError
-from components.fmi.units import (KNOWN_UNITS, UnitDef, fmu_unit_definitions, normalize,
-                                  unit_conversion)
+from components.fmi.units import (
+    KNOWN_UNITS,
+    UnitDef,
+    fmu_unit_definitions,
+    normalize,
+    unit_conversion,
+)
 
 
 @pytest.mark.parametrize("declared,expected,scale,offset", [

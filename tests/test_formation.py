@@ -13,10 +13,21 @@ from hypothesis import strategies as st
 
 from automaton import Constant, Diagram, ParameterError, simulate
 from components.formation.consensus import ConsensusLaw, formation_error
-from components.formation.graph import (Topology, TopologyLog, build_topology, load_topology,
-                              paper_topology, sensing_topology)
-from components.formation.stability import (a_hs, analyze, common_lyapunov, gain_condition,
-                                  sensing_subtopologies)
+from components.formation.graph import (
+    Topology,
+    TopologyLog,
+    build_topology,
+    load_topology,
+    paper_topology,
+    sensing_topology,
+)
+from components.formation.stability import (
+    a_hs,
+    analyze,
+    common_lyapunov,
+    gain_condition,
+    sensing_subtopologies,
+)
 from studies.cli import main as cli
 
 

@@ -11,8 +11,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from automaton import (Block, Constant, Diagram, Edge, HybridAutomaton, Master, Mode,
-                       ParameterError, SimulationError, ZenoError, simulate)
+from automaton import (
+    Block,
+    Constant,
+    Diagram,
+    Edge,
+    HybridAutomaton,
+    Master,
+    Mode,
+    ParameterError,
+    SimulationError,
+    ZenoError,
+    simulate,
+)
 from studies.examples import bouncing_ball, thermostat
 
 ROOT = Path(__file__).resolve().parents[1]

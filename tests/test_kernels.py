@@ -25,9 +25,9 @@ from hypothesis import strategies as st
 
 from automaton import Block, Diagram, Master
 from automaton.exceptions import ParameterError, SimulationError, ZenoError
+from automaton.family import HybridFamily, InfNormGuard
 from automaton.hybrid import Edge
 from automaton.native import Buffers, Frozen, Signature, choose, family_kernel, header
-from automaton.family import HybridFamily, InfNormGuard
 from components.control.blocks import ControllerBlock, MPCController, TubeController
 from components.control.mpc import LinearMPC
 from components.control.tube import TubeMPC

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import quadprog
 
 from automaton import ParameterError, ShapeError
 from components.control.mpc import FALLBACK, LinearMPC
+from components.control.tube import TubeMPC, mrpi_outer
 from components.quadrotor.attitude import attitude_error_model
 from components.quadrotor.plant import QuadrotorParams, torque_bounds
-from components.control.tube import TubeMPC, mrpi_outer
 
 P = QuadrotorParams()
 A, B = attitude_error_model(P.inertia, 0.01)

@@ -11,13 +11,21 @@ from hypothesis import strategies as st
 
 from automaton import Constant, Diagram, ParameterError, ShapeError, SimulationError, simulate
 from automaton.integrate import rk4
+from components.control.pid import step_response_metrics
 from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
 from components.quadrotor.mixer import Mixer, RotorFault, efficiency
-from components.control.pid import step_response_metrics
 from components.quadrotor.pid import AttitudePID, PositionPID
+from components.quadrotor.plant import (
+    QuadrotorFleet,
+    QuadrotorParams,
+    QuadrotorPlant,
+    dynamics,
+    fleet_dynamics,
+    mix,
+    torque_bounds,
+    unmix,
+)
 from components.quadrotor.position import PositionLayer, attitude_from_acceleration
-from components.quadrotor.plant import (QuadrotorFleet, QuadrotorParams, QuadrotorPlant, dynamics,
-                                  fleet_dynamics, mix, torque_bounds, unmix)
 
 P = QuadrotorParams()
 

@@ -13,8 +13,16 @@ import pytest
 import studies.scenario as S
 from automaton.exceptions import ParameterError
 from studies.cli import main
-from studies.scenario import (DEFAULTS, Output, Scenario, dump_scenario, load_scenario, plain,
-                              run_identity, scenario_keys)
+from studies.scenario import (
+    DEFAULTS,
+    Output,
+    Scenario,
+    dump_scenario,
+    load_scenario,
+    plain,
+    run_identity,
+    scenario_keys,
+)
 
 
 def _flat_keys(d: dict, prefix: str = "") -> set[str]:

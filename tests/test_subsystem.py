@@ -8,9 +8,24 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from automaton import (Block, Diagram, Edge, Gain, HybridAutomaton, Master, Mode, ODEBlock,
-                       ParameterError, SimulationError, Subsystem, Sum, Table, UnitDelay,
-                       WiringError, ZeroOrderHold)
+from automaton import (
+    Block,
+    Diagram,
+    Edge,
+    Gain,
+    HybridAutomaton,
+    Master,
+    Mode,
+    ODEBlock,
+    ParameterError,
+    SimulationError,
+    Subsystem,
+    Sum,
+    Table,
+    UnitDelay,
+    WiringError,
+    ZeroOrderHold,
+)
 
 DT = 0.01
 N = 120

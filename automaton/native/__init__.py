@@ -44,8 +44,8 @@ import shlex
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Mapping, NamedTuple, Sequence, TypeVar
 
 import numpy as np
@@ -553,8 +553,8 @@ def agree(make: Callable[[str], object], inputs: Callable[[int], dict], steps: i
 
 
 def _check_selftest() -> None:
-    from ..master import _OutputCheck
     from ..block import Block
+    from ..master import _OutputCheck
 
     rng = np.random.default_rng(0)
     for value in (rng.normal(size=(3, 2)), np.array([[1.0, 2.0], [np.nan, 0.0], [0.0, 1.0]]),

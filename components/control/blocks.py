@@ -37,9 +37,8 @@ from automaton.block import Block
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.family import HybridFamily
 from automaton.hybrid import Edge
-from automaton.validate import as_array, positive_int
-
 from automaton.native import Call, Frozen
+from automaton.validate import as_array, positive_int
 
 from ..native import Buffers, accelerate, checked, choose, fits
 from ..native.twins import mpc_select, tube_select

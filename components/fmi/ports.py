@@ -10,13 +10,11 @@ import re
 from typing import Any
 
 import numpy as np
-
 from fmpy.fmi1 import FMICallException
 
 from automaton.exceptions import ParameterError, did_you_mean
 
-from .variables import (Element, Group, convert_value, enum_values, is_signal, is_text,
-                        type_info)
+from .variables import Element, Group, convert_value, enum_values, is_signal, is_text, type_info
 
 __all__ = ["FMUPorts"]
 

@@ -18,9 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from automaton.block import Block
-from automaton.validate import as_array, nonnegative_float, positive_float
-
 from automaton.native import Frozen
+from automaton.validate import as_array, nonnegative_float, positive_float
 
 from ..native import accelerate
 from .graph import Topology, TopologyLog, sensing_topology

@@ -16,7 +16,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -969,9 +969,9 @@ def _json_edges(path: Path, data: dict, pinning: float, directed: bool, name: st
 
 
 def _read_graphml(path: Path, pinning: float, directed: bool) -> Topology:
-    import networkx as nx
-
     import xml.etree.ElementTree as ET
+
+    import networkx as nx
 
     try:
         g = nx.read_graphml(path)

@@ -18,8 +18,7 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 
-from automaton.native import REGISTRY, Buffers, Call, Signature, compile_library, header, \
-    register
+from automaton.native import REGISTRY, Buffers, Call, Signature, compile_library, header, register
 from automaton.native import choose as _choose
 
 __all__ = ["Buffers", "Call", "LIMITS", "SIGNATURES", "accelerate", "checked", "choose", "fits",

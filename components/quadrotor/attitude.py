@@ -20,10 +20,10 @@ from automaton.family import InfNormGuard
 from automaton.hybrid import Edge
 from automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
-from ..native import accelerate
 from ..control.blocks import MPCController, SwitchingController, TubeController
 from ..control.mpc import LinearMPC
 from ..control.tube import TubeMPC
+from ..native import accelerate
 
 __all__ = ["attitude_error_model", "ErrorKernel", "AttitudeError", "attitude_switch", "MODE_CODES"]
 

@@ -9,9 +9,8 @@ import numpy as np
 
 from automaton.block import Block
 from automaton.exceptions import ParameterError
-from automaton.validate import in_range, nonnegative_float, positive_float, positive_int
-
 from automaton.native import Frozen
+from automaton.validate import in_range, nonnegative_float, positive_float, positive_int
 
 from ..native import accelerate
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix

@@ -13,9 +13,9 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from automaton.block import Block
-from automaton.native import Frozen
 from automaton.exceptions import ParameterError, SimulationError
 from automaton.integrate import rk4
+from automaton.native import Frozen
 from automaton.validate import as_array, positive_int
 
 from .constants import DEFAULTS, STATE_NAMES

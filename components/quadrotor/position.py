@@ -13,9 +13,8 @@ import math
 import numpy as np
 
 from automaton.block import Block
-from automaton.validate import in_range, positive_float, positive_int
-
 from automaton.native import Frozen
+from automaton.validate import in_range, positive_float, positive_int
 
 from ..native import accelerate
 from .plant import QuadrotorParams, hover_thrust

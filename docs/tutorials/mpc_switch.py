@@ -16,8 +16,12 @@ import numpy as np
 from scipy.linalg import expm
 
 from automaton import Diagram, Edge, Master, ODEBlock, Step
-from components.control.blocks import (DisturbanceEstimator, MPCController,
-                                       SwitchingController, TubeController)
+from components.control.blocks import (
+    DisturbanceEstimator,
+    MPCController,
+    SwitchingController,
+    TubeController,
+)
 from components.control.mpc import LinearMPC
 from components.control.tube import TubeMPC
 

@@ -9,7 +9,8 @@ so the Python environment that loads it must have hycosim installed.
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
-from components.quadrotor.constants import DEFAULTS, STATE_NAMES as STATES
+from components.quadrotor.constants import DEFAULTS
+from components.quadrotor.constants import STATE_NAMES as STATES
 
 
 class QuadrotorPy(Fmi2Slave):

@@ -21,8 +21,7 @@ from xml.etree.ElementTree import SubElement
 
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
-from studies.controller_fmu import (INPUTS, OUTPUTS, attitude_loop, loop_outputs,
-                                    set_loop_inputs)
+from studies.controller_fmu import INPUTS, OUTPUTS, attitude_loop, loop_outputs, set_loop_inputs
 
 CONFIG = None  # the exporter replaces this line by the scenario's design
 

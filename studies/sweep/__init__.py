@@ -49,11 +49,17 @@ from __future__ import annotations
 # The package's public names, importable from ``studies.sweep`` as before the split.
 from .cli import register  # noqa: F401
 from .execute import (  # noqa: F401
-    SweepResult, batches, dask_pool, flatten_summary, local_pool, run_batch,
-    run_sweep, run_task)
+    SweepResult,
+    batches,
+    dask_pool,
+    flatten_summary,
+    local_pool,
+    run_batch,
+    run_sweep,
+    run_task,
+)
 from .report import aggregate, metric_columns, sweep_figures, write_report  # noqa: F401
-from .spec import (  # noqa: F401
-    DEFAULT_METRICS, STATUSES, SWEEP_DIR, builtin_sweeps, expand, load_spec)
+from .spec import DEFAULT_METRICS, STATUSES, SWEEP_DIR, builtin_sweeps, expand, load_spec  # noqa: F401
 from .store import RowStore, write_tables  # noqa: F401
 
 __all__ = [

@@ -13,7 +13,6 @@ from pathlib import Path
 from automaton.atomic import atomic_path
 from automaton.exceptions import ParameterError
 
-
 #: The keys every stored row has.
 ROW_KEYS = ("key", "case", "seed", "status")
 

@@ -7,7 +7,8 @@ import math
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
-from components.quadrotor.constants import DEFAULTS, STATE_NAMES as STATES
+from components.quadrotor.constants import DEFAULTS
+from components.quadrotor.constants import STATE_NAMES as STATES
 
 #: Per state: the factor from hycosim's unit (m, m/s, rad, rad/s) to this FMU's.
 _TO_FMU = [1.0] * 6 + [180.0 / math.pi] * 6
