@@ -435,7 +435,8 @@ class Demux(Block):
         super().__init__(name, {"in": sum(sizes)},
                          {f"out{i}": n for i, n in enumerate(sizes)}, feedthrough=True)
         ends = np.cumsum(sizes)
-        self._cuts = [(f"out{i}", int(e - n), int(e)) for i, (n, e) in enumerate(zip(sizes, ends))]
+        self._cuts = [(f"out{i}", int(e - n), int(e))
+                      for i, (n, e) in enumerate(zip(sizes, ends, strict=True))]
 
     def output(self, t: float) -> None:
         u = self.u["in"]

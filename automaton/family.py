@@ -159,7 +159,8 @@ class HybridFamily(Block):
                      and g.hi <= port_shape(self.inputs[g.port])[-1]]
             self._norm_ids = {id(g) for _, g in norms}
             widths = {g.port: port_shape(self.inputs[g.port])[-1] for _, g in norms}
-            starts = dict(zip(widths, np.cumsum([0, *[N * k for k in widths.values()]])))
+            starts = dict(zip(widths, np.cumsum([0, *[N * k for k in widths.values()]])[:-1],
+                              strict=True))
             xn = np.zeros(max(sum(N * k for k in widths.values()), 1))  # the ports, in one
             self._norm_in = {p: xn[starts[p]:starts[p] + N * k].reshape(N, k)
                              for p, k in widths.items()}
@@ -242,7 +243,7 @@ class HybridFamily(Block):
                     self._guard_values(e, t, cache, nan)
             return cache
         occupied = np.bincount(self.mode_index, minlength=len(self.mode_names)) > 0
-        for e, src in zip(self._edges, self._src.tolist()):
+        for e, src in zip(self._edges, self._src.tolist(), strict=True):
             if e.guard is not None and occupied[src] and id(e.guard) not in skip:
                 self._guard_values(e, t, cache, nan)
         return cache

@@ -317,7 +317,8 @@ class Master:
             if not cands:
                 return
 
-            def g(tau: float) -> float:
+            # bound now: bracket_root calls g within this pass only
+            def g(tau: float, snap=snap, tc=tc, first=first, cands=cands) -> float:
                 for b, s in snap:
                     b.set_state(s)
                 self._advance(plan, k, tc, tau, first)

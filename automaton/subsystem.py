@@ -239,7 +239,7 @@ class Subsystem(Block):
         # bytes: a cheap exact test for small inputs (np.array_equal costs microseconds)
         seen, u = self._seen, self.u
         return seen is not None and all(s == np.asarray(u[key], dtype=float).tobytes()
-                                        for s, key in zip(seen, self.inputs))
+                                        for s, key in zip(seen, self.inputs, strict=True))
 
     def _take(self) -> tuple | None:
         if not self._rollback:
@@ -249,9 +249,9 @@ class Subsystem(Block):
 
     def _put(self, snap: tuple) -> None:
         states, held = snap
-        for b, s in zip(self._stateful, states):
+        for b, s in zip(self._stateful, states, strict=True):
             b.set_state(s)
-        for b, y in zip(self._held, held):
+        for b, y in zip(self._held, held, strict=True):
             b.y.update({p: v.copy() for p, v in y.items()})
 
     def _unrollable(self) -> str:

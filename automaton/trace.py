@@ -375,14 +375,14 @@ class Trace:
             raise ParameterError("`names`: the trace has no signal to plot.")
         fig, axs = plt.subplots(len(names), 1, sharex=True, squeeze=False,
                                 figsize=(7, 1.0 + 1.8 * len(names)))
-        for ax, name in zip(axs[:, 0], names):
+        for ax, name in zip(axs[:, 0], names, strict=True):
             v = self[name]
             if name in self.fleets:
                 cols = self.instance_columns(name)
                 lines = [(v[:, i].reshape(len(self.t), -1)[:, c], f"{self.fleets[name]}.{lab}"
                           .replace("{i}", str(i))) for i in agents for c, lab in enumerate(cols)]
             else:
-                lines = list(zip(self._flat(name).T, self.columns(name)))
+                lines = list(zip(self._flat(name).T, self.columns(name), strict=True))
             for y, lab in lines[:max_lines]:
                 ax.plot(self.t, y, lw=1, label=lab)
             units = sorted(set(self.units.get(name, ())) - {""})

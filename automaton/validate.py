@@ -70,7 +70,8 @@ def as_array(name: str, value: Any, shape: Sequence[int | None] | None = None,
     except (TypeError, ValueError):
         raise ParameterError(f"`{name}` must be a numeric array; got {value!r}.") from None
     if shape is not None:
-        ok = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
+        ok = arr.ndim == len(shape) and all(s is None or s == a
+                                            for s, a in zip(shape, arr.shape, strict=True))
         if not ok:
             want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + \
                    ("," if len(shape) == 1 else "") + ")"

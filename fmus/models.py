@@ -67,7 +67,7 @@ _PARAMS = [*PARAMETERS,
 QUADROTOR_VARIABLES: list[tuple] = (
     [("time", 999, "independent", "continuous", None, "s", "simulation time")]
     + [(n, i, "output", "continuous", None, u, f"state {n}")
-     for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
+     for i, (n, u) in enumerate(zip(_STATES, _UNITS, strict=True))]
     + [(f"T{i + 1}", 100 + i, "input", "continuous", 0.0, "N", f"commanded thrust of rotor {i + 1}")
        for i in range(4)]
     + [(f"n{i + 1}", 104 + i, "input", "continuous", 0.0, "rad/s2",
@@ -76,7 +76,7 @@ QUADROTOR_VARIABLES: list[tuple] = (
         f"translational disturbance acceleration along axis {i + 1}") for i in range(3)]
     + [(n, 200 + i, "parameter", "fixed", v, u, d) for i, (n, v, u, d) in enumerate(_PARAMS)]
     + [(f"{n}0", 214 + i, "parameter", "fixed", 0.0, u, f"initial {n}")
-       for i, (n, u) in enumerate(zip(_STATES, _UNITS))]
+       for i, (n, u) in enumerate(zip(_STATES, _UNITS, strict=True))]
 )
 
 

@@ -140,7 +140,7 @@ def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams
     mpc, tube, tau, du = controllers(sc, params)
     if kind in ("pid", "pid-attitude"):
         gains = {} if c.pid_tuning == "default" else \
-            dict(zip(("omega", "zeta"), matched_pid(tube.K, params.inertia)))
+            dict(zip(("omega", "zeta"), matched_pid(tube.K, params.inertia), strict=True))
         if c.pid_omega:
             gains = {"omega": c.pid_omega}
         return AttitudePID(name, params.inertia, dt, torque_max=torque_bounds(params),

@@ -154,7 +154,7 @@ def _fleet_figures(P, folder: Path, trace, summary: dict, n: int) -> list[Path]:
     err = np.stack([np.abs(np.degrees(trace[f"agent{i}.state"][:, 6:9]
                                       - trace[f"agent{i}.attitude_ref"])) for i in range(n)])
     fig, axs = P.subplots(3, 1, figsize=(8, 6), sharex=True)
-    for k, (ax, name) in enumerate(zip(axs, ("phi", "theta", "psi"))):
+    for k, (ax, name) in enumerate(zip(axs, ("phi", "theta", "psi"), strict=True)):
         ax.plot(trace.t, err[:, :, k].max(axis=0), lw=0.8, color="C3", label="worst agent")
         ax.plot(trace.t, np.median(err[:, :, k], axis=0), lw=0.8, color="C0",
                 label="median agent")

@@ -962,7 +962,7 @@ def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
     # time spent in a topology without a single edge: nobody sees anybody
     seq = law.log.sequence
     ends = [t for t, _ in seq[1:]] + [float(trace.t[-1])]
-    alone = [(t0, t1) for (t0, key), t1 in zip(seq, ends) if not key]
+    alone = [(t0, t1) for (t0, key), t1 in zip(seq, ends, strict=True) if not key]
     if alone:
         total = sum(t1 - t0 for t0, t1 in alone)
         out.append(f"`formation.sensing_range` = {sc.formation.sensing_range!r} m "

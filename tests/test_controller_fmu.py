@@ -118,7 +118,7 @@ def test_round_trip_two_fmus_in_an_ssp_match_the_python_attitude_loop(plant_fmu,
 
 def _inputs(state) -> dict:
     P = QuadrotorParams()
-    return {**dict(zip(STATES, map(float, state))), "phi_ref": 0.0, "theta_ref": 0.0,
+    return {**dict(zip(STATES, map(float, state), strict=True)), "phi_ref": 0.0, "theta_ref": 0.0,
             "psi_ref": 0.0, "f_t": P.m * P.g}
 
 

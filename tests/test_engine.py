@@ -303,7 +303,7 @@ def test_order_and_cycles_agree_with_networkx():
             order = d.build()
         except AlgebraicLoopError as exc:
             cyc = exc.cycle
-            assert all(g.has_edge(a, b) for a, b in zip(cyc, cyc[1:] + cyc[:1]))
+            assert all(g.has_edge(a, b) for a, b in zip(cyc, cyc[1:] + cyc[:1], strict=True))
             continue
         index = {name: k for k, name in enumerate(d.blocks)}
         assert order == list(nx.lexicographical_topological_sort(g, key=index.__getitem__))

@@ -175,7 +175,7 @@ def test_the_tube_block_with_a_reference_and_an_estimate_equals_the_single_desig
     R, D = rng.normal(0, 0.01, (3, 6)), rng.normal(0, 0.005, (3, 3))
     X, U = rng.normal(0, 0.01, (3, 6)), np.zeros((3, 3))
     singles = [_tube(E=B, reference=True)[2] for _ in range(3)]
-    for s, x, u, r, d in zip(singles, X, U, R, D):
+    for s, x, u, r, d in zip(singles, X, U, R, D, strict=True):
         s.start(x, u, d=d, r=r)
     blk.initialize(0.0)
     Xs = X.copy()

@@ -75,7 +75,7 @@ def fmpy_jacobi(fmus, steps: int, factor: float = 1.0, offset: float = 0.0,
     for k in range(steps + 1):
         y = {b: f[b].getReal([vr[b][o] for o in os]) for b, os in OUTS.items()}
         for b, os in OUTS.items():
-            for o, v in zip(os, y[b]):
+            for o, v in zip(os, y[b], strict=True):
                 rec[f"{b}.{o}"][k] = v
         if k == steps:
             break

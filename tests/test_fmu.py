@@ -166,7 +166,8 @@ def test_fmu_build_command_and_validation(tmp_path, capsys):
 
     assert main(["fmu", "build", "--out", str(tmp_path)]) == 0
     paths = capsys.readouterr().out.split()
-    assert [p.endswith(f"quadrotor-fmi{v}.fmu") for v, p in zip((2, 3), paths)] == [True, True]
+    assert [p.endswith(f"quadrotor-fmi{v}.fmu")
+            for v, p in zip((2, 3), paths, strict=True)] == [True, True]
     for p in paths:
         assert validate_fmu(p) == []
 

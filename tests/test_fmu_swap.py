@@ -205,7 +205,7 @@ def _deg_fmu(tmp_path):
             data = zin.read(item.filename)
             if item.filename == "modelDescription.xml":
                 xml = re.sub(r"(<CoSimulation[^>]*/>)", rf"\g<1>{defs}", data.decode(), count=1)
-                for s, unit in zip(STATES[6:], ["deg"] * 3 + ["deg/s"] * 3):
+                for s, unit in zip(STATES[6:], ["deg"] * 3 + ["deg/s"] * 3, strict=True):
                     for name in (s, f"init_{s}"):
                         xml, n = re.subn(rf'(name="{name}"[^>]*>\s*<Real)', rf'\g<1> unit="{unit}"',
                                          xml, count=1)

@@ -41,7 +41,7 @@ def test_paper_graph_eigenvalues_and_lyapunov():
     assert 0 < res.decay_rate_bound <= -res.max_real_part
     # In 3-D (kron I3) the spectrum is the same, each eigenvalue three times.
     res3 = analyze(paper_topology(), 1.0, 2.0, dim=3)
-    key = lambda z: sorted(zip(np.round(z.real, 8), np.round(z.imag, 8)))  # noqa: E731
+    key = lambda z: sorted(zip(np.round(z.real, 8), np.round(z.imag, 8), strict=True))  # noqa: E731
     assert key(res3.eig_A) == key(np.repeat(res.eig_A, 3))
 
 

@@ -158,9 +158,9 @@ def test_sigterm_or_sigint_ends_a_sweep_within_5_s_whatever_the_workers_do(crash
         d.mkdir()
         spec = _spec(d, _fmu_case(crasher, 1) + _fmu_case(crasher, 3))
         runs[sig] = (d / "o", _sweep(spec, "--out", d / "o", "--workers", "2", "--no-figures"))
-    for sig, (out, p) in runs.items():
-        wait_until(lambda: _lines(out / "runs.jsonl") >= 1 or p.poll() is not None, 120,
-                   "the row of the segfaulting case")
+    for out, p in runs.values():
+        wait_until(lambda out=out, p=p: _lines(out / "runs.jsonl") >= 1 or p.poll() is not None,
+                   120, "the row of the segfaulting case")
     for sig, (out, p) in runs.items():
         assert p.poll() is None
         workers = _workers(p.pid)

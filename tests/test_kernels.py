@@ -254,7 +254,7 @@ def _check_twins(rng, N: int, batched: bool, nan_at: int | None) -> None:
         errors = []
         for off in (None, "check"):
             b = _Out(shape)
-            check = _off(off, lambda: _OutputCheck([b]))
+            check = _off(off, lambda b=b: _OutputCheck([b]))
             assert (check._call is not None) == (off is None)
             b.y["y"] = value
             try:
@@ -747,7 +747,7 @@ def test_rollback_on_the_compiled_blocks_equals_numpy():
                       "psi_ref": rng.normal(0, 1, 1)},
              lambda: {"state": rng.normal(0, 1, (5, 12)), "reference": rng.normal(0, 1, 9)},
              lambda: {"x": rng.normal(0, 0.02, (5, 6))}]
-    for make, feed in zip(makers, feeds):
+    for make, feed in zip(makers, feeds, strict=True):
         c, n = _twins(make)
         inputs = [feed() for _ in range(12)]
         outs = []
@@ -770,7 +770,7 @@ def test_rollback_on_the_compiled_blocks_equals_numpy():
                 seen.append({p: np.array(v, dtype=float) for p, v in b.y.items()})
                 b.do_step((6 + k) * 0.01, 0.01)
             outs.append(seen)
-        for a, b in zip(*outs):
+        for a, b in zip(*outs, strict=True):
             for p in a:
                 np.testing.assert_allclose(a[p], b[p], rtol=0, atol=TOL)
 

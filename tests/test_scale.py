@@ -330,7 +330,7 @@ def test_sparse_topology_checks_equal_the_dense_ones():
     np.testing.assert_array_equal(sparse.G, dense.G)
     assert sparse.unreached() == dense.unreached() == []
     I, J = sparse.edge_pairs()
-    assert list(zip(I.tolist(), J.tolist())) == sorted(
+    assert list(zip(I.tolist(), J.tolist(), strict=True)) == sorted(
         {(min(i, j), max(i, j)) for i, j in dense.edge_set()})
     A = np.zeros((5, 5))
     A[0, 1] = A[1, 0] = A[2, 3] = A[3, 2] = 1.0
@@ -349,7 +349,8 @@ def test_sparse_topology_checks_equal_the_dense_ones():
     pos[7:] += 10.0
     near = sensing_topology(sparse, pos, 1.5)
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
-    assert near.edge_set() == frozenset(zip(*np.nonzero(np.where(d <= 1.5, dense.adjacency, 0))))
+    assert near.edge_set() == frozenset(
+        zip(*np.nonzero(np.where(d <= 1.5, dense.adjacency, 0)), strict=True))
 
 
 def test_a_ring_of_16384_agents_is_checked_without_a_dense_matrix():

@@ -40,7 +40,7 @@ def test_every_key_is_listed_with_a_doc_and_the_module_docs_are_generated():
     assert listed - {f"fault[i].{k}" for k in ("agent", "rotor", "eta", "t_start")} == \
         _flat_keys(DEFAULTS)
     assert len(listed) > 70
-    for key, unit, default, rng, doc in scenario_keys():
+    for key, _, default, _, doc in scenario_keys():
         assert doc.strip(), key
         assert f"``{key}`` = ``{default!r}``" in S.__doc__, key
     rows = {k: (u, r) for k, u, _, r, _ in scenario_keys()}

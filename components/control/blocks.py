@@ -577,7 +577,7 @@ class SwitchingController(HybridFamily):
     def set_state(self, state) -> None:
         base, inner = state
         super().set_state(base)
-        for c, s in zip(self._ctrl_list, inner):
+        for c, s in zip(self._ctrl_list, inner, strict=True):
             c.set_state(s)
 
 

@@ -556,7 +556,7 @@ class LinearMPC:
 
         def multipliers(W: list, sg: list, L: list) -> list:
             return _chol_bwd(L, _chol_fwd(L, [float(v0[j]) - bound(j, g)
-                                              for j, g in zip(W, sg)]))
+                                              for j, g in zip(W, sg, strict=True)]))
 
         W = [] if act is None else np.flatnonzero(act).tolist()[:QP_MAX_ACTIVE]
         sg = [] if act is None else [int(act[j]) for j in W]
@@ -565,12 +565,12 @@ class LinearMPC:
         if W:  # the warm start, if dual feasible
             L = _chol_factor(M, W)
             got = None if L is None else multipliers(W, sg, L)
-            if got is None or any(g * x < 0.0 for g, x in zip(sg, got)):
+            if got is None or any(g * x < 0.0 for g, x in zip(sg, got, strict=True)):
                 W, sg, L = [], [], []
             else:
                 lam = got
         v = v0.copy()
-        for j, x in zip(W, lam):
+        for j, x in zip(W, lam, strict=True):
             v -= M[:, j] * x
         it = 0
         while it < self._maxit:
@@ -600,7 +600,7 @@ class LinearMPC:
                 full = schur > 1e-12 * float(M[add, add])
                 t_full = viol / schur if full else 0.0
                 drop, t_part = -1, 0.0
-                for p, (g, x) in enumerate(zip(sg, r)):
+                for p, (g, x) in enumerate(zip(sg, r, strict=True)):
                     dmu = g * x
                     if dmu < 0.0:
                         tp = (g * lam[p]) / -dmu
@@ -611,10 +611,10 @@ class LinearMPC:
                 partial = drop >= 0 and (not full or t_part < t_full)
                 t = t_part if partial else t_full
                 dv = M[:, add] * asg
-                for j, x in zip(W, r):
+                for j, x in zip(W, r, strict=True):
                     dv += M[:, j] * x
                 v -= dv * t
-                lam = [x + y * t for x, y in zip(lam, r)]
+                lam = [x + y * t for x, y in zip(lam, r, strict=True)]
                 mu += t
                 if not partial:  # the bound joins: one more row of L
                     if len(W) == QP_MAX_ACTIVE:
@@ -639,7 +639,7 @@ class LinearMPC:
                 return None
             lam = multipliers(W, sg, L)
         v = v0.copy()
-        for j, x in zip(W, lam):
+        for j, x in zip(W, lam, strict=True):
             v -= M[:, j] * x
         if (v - hi > 1e-7).any() or (lo - v > 1e-7).any():
             return None

@@ -247,7 +247,7 @@ def dwell_time_lyapunov(Ms: Sequence[np.ndarray]) -> dict:
                 "reason": f"a mode is not Schur stable (spectral radii {rad})."}
     Ps = [_mode_lyapunov(M) for M in Ms]
     lam, mu = 0.0, 1.0
-    for q, (M, Pq) in enumerate(zip(Ms, Ps)):
+    for q, (M, Pq) in enumerate(zip(Ms, Ps, strict=True)):
         Li = np.linalg.inv(np.linalg.cholesky(Pq))
         lam = max(lam, float(np.linalg.eigvalsh(Li @ M.T @ Pq @ M @ Li.T)[-1]))
         for r, Pr in enumerate(Ps):
@@ -332,7 +332,7 @@ def analyze_switching(Ms: dict[str, np.ndarray], *, dwell_steps: int | None = No
         ``min_dwell_steps`` (0 = arbitrary switching), ``covered`` and a ``statement``.
     """
     names, mats = list(Ms), list(Ms.values())
-    rad = dict(zip(names, _schur(mats)))
+    rad = dict(zip(names, _schur(mats), strict=True))
     out: dict = {"modes": names, "spectral_radius": rad, "dwell_steps": dwell_steps}
     if max(rad.values()) >= 1.0:
         bad = [k for k, v in rad.items() if v >= 1.0]

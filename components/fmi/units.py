@@ -38,8 +38,8 @@ class UnitDef:
 
     def dimension(self) -> str:
         """The exponents as text, ``"m s-2"``; ``"1"`` when dimensionless."""
-        return " ".join(b if e == 1 else f"{b}{e}" for b, e in zip(SI_BASE, self.exponents)
-                        if e) or "1"
+        return " ".join(b if e == 1 else f"{b}{e}"
+                        for b, e in zip(SI_BASE, self.exponents, strict=True) if e) or "1"
 
 
 def _u(factor: float = 1.0, **exp: int) -> UnitDef:

@@ -281,7 +281,7 @@ class Topology:
 
     def edge_set(self) -> frozenset[tuple[int, int]]:
         """Pairs ``(i, j)`` with ``a_ij != 0`` (i takes information from j)."""
-        return frozenset(zip(self._rows.tolist(), self._cols.tolist()))
+        return frozenset(zip(self._rows.tolist(), self._cols.tolist(), strict=True))
 
     def edge_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """The agent pairs ``i < j`` joined by an edge in either direction, sorted, as
@@ -335,7 +335,7 @@ class Topology:
         g = nx.DiGraph()
         g.add_nodes_from(range(self.n))
         g.add_weighted_edges_from(zip(self._cols.tolist(), self._rows.tolist(),
-                                      self._w.tolist()))
+                                      self._w.tolist(), strict=True))
         return g
 
     def to_networkx(self) -> nx.Graph:
@@ -714,7 +714,7 @@ def _csv_rows(path: Path) -> list[tuple[int, list[str]]]:
         sep = next((c for c in ";,\t" if c in sample), " ")
     reader = csv.reader([ln if sep != " " else " ".join(ln.split()) for _, ln in lines],
                         delimiter=sep, skipinitialspace=True)
-    return [(k, [c.strip() for c in cells]) for (k, _), cells in zip(lines, reader)]
+    return [(k, [c.strip() for c in cells]) for (k, _), cells in zip(lines, reader, strict=True)]
 
 
 def _read_csv(path: Path, pinning: float, directed: bool) -> Topology:

@@ -160,7 +160,7 @@ def mode_table(mu: np.ndarray, k1: float, k2: float) -> list[dict]:
     Sorted slowest first."""
     uniq, mult = _distinct(np.asarray(mu, complex))
     rows: list[dict] = []
-    for m_, k in zip(uniq, mult):
+    for m_, k in zip(uniq, mult, strict=True):
         s = poles(np.array([m_]), k1, k2)[0]
         real = abs(m_.imag) <= 1e-12 * max(1.0, abs(m_))
         if real:

@@ -393,7 +393,7 @@ class FMUFleet(Block):
         for i in range(n):
             start = dict(parameters or {})
             if initial_states:
-                start.update(zip(initial_states, x0[i].tolist()))
+                start.update(zip(initial_states, x0[i].tolist(), strict=True))
             elif np.any(x0[i]):
                 raise ParameterError("`initial_states` is empty but the agents start away from "
                                      "the origin; map the FMU's initial-state parameters.")
@@ -442,7 +442,7 @@ class FMUFleet(Block):
         return [u.get_state() for u in self.units]
 
     def set_state(self, state) -> None:
-        for u, s in zip(self.units, state):
+        for u, s in zip(self.units, state, strict=True):
             u.set_state(s)
 
     def close(self) -> None:

@@ -147,7 +147,7 @@ class GaussNewtonMPC:
         r = self.residuals(x0, u_prev, dU)
         f = float(r @ r)
         self.history, self.armijo_ok = [f], []
-        for it in range(self.max_iter):
+        for _ in range(self.max_iter):
             J = self.jacobian(x0, u_prev, dU)
             g = 2.0 * J.T @ r
             H = 2.0 * J.T @ J + 1e-10 * np.eye(J.shape[1])

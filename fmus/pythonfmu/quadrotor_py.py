@@ -50,6 +50,6 @@ class QuadrotorPy(Fmi2Slave):
         f_t, tau = mix(T, P)
         x = np.array([getattr(self, n) for n in STATES])
         x = rk4(lambda t, x: fleet_dynamics(x, f_t, tau, P), current_time, x, step_size, 1)
-        for n, v in zip(STATES, x):
+        for n, v in zip(STATES, x, strict=True):
             setattr(self, n, float(v))
         return True

@@ -102,7 +102,7 @@ def measure(mode: str, args: list[str], repeats: int) -> dict:
             floor_np.append(_timed(py + ["-c", "import numpy"], cwd, env))
     med = statistics.median
     command, numpy = med(walls), med(floor_np)
-    rest = med(w - s for w, s in zip(walls, steps))
+    rest = med(w - s for w, s in zip(walls, steps, strict=True))
     return {"command_s": round(command, 3), "stepping_s": round(med(steps), 3),
             "rest_s": round(rest, 3), "python_s": round(med(floor_py), 3),
             "numpy_s": round(numpy, 3), "command_over_numpy": round(command / numpy, 2),

@@ -112,7 +112,7 @@ def cli(sizes: list[int], duration: float, rounds: int, extra: list[str]) -> dic
             for n in sizes:
                 runs[n].append(cli_once(n, duration, Path(tmp), extra))
     rows = []
-    for n, rs in runs.items():
+    for rs in runs.values():
         med = sorted(rs, key=lambda r: r["ratio_command_to_stepping"])[len(rs) // 2]
         rows.append({**med, "ratio_command_to_stepping_all":
                      [r["ratio_command_to_stepping"] for r in rs],
@@ -148,7 +148,7 @@ def qp_share(n: int, duration: float, rounds: int) -> dict:
             out[kind]["qp_share"] = round(c["qp"] / c["solves"], 4)
             out[kind]["fallbacks"] = c["fallbacks"]
     ratios = [a / b for a, b in zip(out["maneuver"]["us_per_agent_step_all"],
-                                    out["unconstrained"]["us_per_agent_step_all"])]
+                                    out["unconstrained"]["us_per_agent_step_all"], strict=True)]
     for v in out.values():
         v["us_per_agent_step"] = sorted(v["us_per_agent_step_all"])[rounds // 2]
     return {"agents": n, "flight_s": duration, **out,

@@ -73,7 +73,7 @@ def fmpy_loop(crane, ctrl, steps: int):
         f.exitInitializationMode()
         fmus.append(f)
         vrs.append(v)
-    (fc, vc), (fk, vk) = zip(fmus, vrs)
+    (fc, vc), (fk, vk) = zip(fmus, vrs, strict=True)
     c_out = [vc[n] for n in ("body.x", "body.v", "sensor.y[1]", "sensor.y[2]")]
     c_in, k_in, k_out = [vc["f.u[1]"]], [vk["meas.y[1]"], vk["meas.y[2]"]], [vk["act.f"]]
     u_c, u_k = [0.0], [0.0, 0.0]

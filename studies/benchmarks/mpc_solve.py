@@ -114,8 +114,8 @@ def solve_over_dot(rounds: int = 7, calls: int = 20000) -> dict:
         s.append(per_call(lambda: mpc.solve(x, u)))
         t.append(per_call(lambda: tube.solve(xt, u)))
         d.append(per_call(lambda: np.dot(M1, M2)))
-    ratios = [a / b for a, b in zip(s, d)]
-    tratios = [a / b for a, b in zip(t, d)]
+    ratios = [a / b for a, b in zip(s, d, strict=True)]
+    tratios = [a / b for a, b in zip(t, d, strict=True)]
     return {"solve_us": round(float(np.median(s)), 3), "dot6x6_us": round(float(np.median(d)), 3),
             "ratio_median": round(float(np.median(ratios)), 2),
             "ratio_all": [round(r, 2) for r in ratios],

@@ -76,7 +76,7 @@ def main(argv=None) -> dict:
 
     trees = {"this": ROOT} | ({"other": args.against.resolve()} if args.against else {})
     mods = {k: _module(root, f"scenario_{k}") for k, root in trees.items()}
-    for k, mod in mods.items():  # built-in names from this tree in both
+    for mod in mods.values():  # built-in names from this tree in both
         mod.SCENARIO_DIR = mods["this"].SCENARIO_DIR
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -87,14 +87,14 @@ def main(argv=None) -> dict:
             t: dict[str, list[float]] = {k: [] for k in [*mods, "tomllib"]}
             for _ in range(rounds):
                 for k, mod in mods.items():
-                    t[k].append(_time(lambda: mod.load_scenario(ref)))
+                    t[k].append(_time(lambda mod=mod, ref=ref: mod.load_scenario(ref)))
                 if name != "paper-noise":
-                    t["tomllib"].append(_time(lambda: tomllib.loads(Path(ref).read_text())))
+                    t["tomllib"].append(_time(lambda ref=ref: tomllib.loads(Path(ref).read_text())))
             out[f"load {name} ms"] = {k: round(statistics.median(v) * 1e3, 3)
                                       for k, v in t.items() if v}
             if name != "paper-noise":
                 loaded = {k: mod.load_scenario(ref) for k, mod in mods.items()}
-                d = {k: [_time(lambda: mods[k].dump_scenario(loaded[k]))
+                d = {k: [_time(lambda k=k, loaded=loaded: mods[k].dump_scenario(loaded[k]))
                          for _ in range(rounds)] for k in mods}
                 out[f"dump {name} ms"] = {k: round(statistics.median(v) * 1e3, 3)
                                           for k, v in d.items()}
@@ -108,7 +108,7 @@ def main(argv=None) -> dict:
     if args.against:
         out["ratios this/other"] = {
             key: (round(v["this"] / v["other"], 2) if not isinstance(v["this"], tuple) else
-                  tuple(round(a / b, 2) for a, b in zip(v["this"], v["other"])))
+                  tuple(round(a / b, 2) for a, b in zip(v["this"], v["other"], strict=True)))
             for key, v in out.items()}
     print(json.dumps(out, indent=1))
     return out

@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.compare:
         exact = analytic_impacts(len(times))
         result["analytic"] = exact
-        result["max_abs_error_s"] = max(abs(a - b) for a, b in zip(times, exact))
+        result["max_abs_error_s"] = max(abs(a - b) for a, b in zip(times, exact, strict=True))
     print(json.dumps(result))
     return result
 

@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> dict:
         result = {"switch_times": times, "analytic": exact, "band": band,
                   "layout": "separate" if args.separate else "one automaton",
                   "event_location": bool(args.separate and not args.no_locate),
-                  "max_abs_error_s": max(abs(a - b) for a, b in zip(times, exact))
+                  "max_abs_error_s": max(abs(a - b) for a, b in zip(times, exact, strict=True))
                   if len(times) == len(exact) else None}
     print(json.dumps(result))
     return result

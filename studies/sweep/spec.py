@@ -206,7 +206,7 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
     memo: dict[str, str] = {}
     for explicit in spec["cases"]:
         for point in itertools.product(*spec["grid"].values()):
-            values = {**explicit, **dict(zip(names, point))}
+            values = {**explicit, **dict(zip(names, point, strict=True))}
             assignment = {**spec["set"], **values}
             try:
                 over = fault_overrides(base_sc.fault, assignment, "sweep")

@@ -37,11 +37,11 @@ class QuadrotorDeg(Fmi2Slave):
         self._x = [0.0] * 12  # the state in SI units
 
     def exit_initialization_mode(self):
-        self._x = [getattr(self, f"init_{n}") / f for n, f in zip(STATES, _TO_FMU)]
+        self._x = [getattr(self, f"init_{n}") / f for n, f in zip(STATES, _TO_FMU, strict=True)]
         self._publish()
 
     def _publish(self):
-        for n, v, f in zip(STATES, self._x, _TO_FMU):
+        for n, v, f in zip(STATES, self._x, _TO_FMU, strict=True):
             setattr(self, n, v * f)
 
     def do_step(self, current_time, step_size):
