@@ -46,12 +46,15 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Mapping, NamedTuple, Sequence, TypeVar
+from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence, TypeVar
 
 import numpy as np
 
 from automaton.atomic import atomic_path, write_text
 from automaton.exceptions import ParameterError, did_you_mean
+
+if TYPE_CHECKING:
+    from automaton.block import Block
 
 __all__ = ["compile_library", "choose", "switched_off", "check_kernel", "CHECK_OUTPUTS",
            "family_kernel", "FAMILY_ROUND", "status",
@@ -517,8 +520,11 @@ def choose(kernel: str, loader: Callable[[], K | None], name: str | None = None)
     return lib
 
 
-def agree(make: Callable[[str], object], inputs: Callable[[int], dict], steps: int, *,
-          after: Callable[[object], np.ndarray] | None = None, h: float = 0.01,
+_B = TypeVar("_B", bound="Block")
+
+
+def agree(make: Callable[[str], _B], inputs: Callable[[int], dict], steps: int, *,
+          after: Callable[[_B], np.ndarray] | None = None, h: float = 0.01,
           tol: float = 1e-9) -> None:
     """Drive the twins ``make("c")`` and ``make("numpy")`` of a block with the same
     ``inputs(k)`` for ``steps`` steps; raise ``ValueError`` at the first output (or
@@ -528,15 +534,15 @@ def agree(make: Callable[[str], object], inputs: Callable[[int], dict], steps: i
     """
     c, n = make("c"), make("numpy")
     for b in (c, n):
-        b.initialize(0.0)  # type: ignore[attr-defined]
+        b.initialize(0.0)
     for k in range(steps):
         t = k * h
         u = inputs(k)
         for b in (c, n):
             for port, v in u.items():
-                b.u[port] = np.array(v, dtype=float)  # type: ignore[attr-defined]
-            b.output(t)  # type: ignore[attr-defined]
-        pairs = [(f"output {p!r}", c.y[p], n.y[p]) for p in n.y]  # type: ignore[attr-defined]
+                b.u[port] = np.array(v, dtype=float)
+            b.output(t)
+        pairs = [(f"output {p!r}", c.y[p], n.y[p]) for p in n.y]
         if after is not None:
             pairs.append(("state", after(c), after(n)))
         for what, x, ref in pairs:
@@ -549,7 +555,7 @@ def agree(make: Callable[[str], object], inputs: Callable[[int], dict], steps: i
                 raise ValueError(f"{type(n).__name__} {what} at step {k}: compiled and numpy "
                                  f"differ (largest difference {worst})")
         for b in (c, n):
-            b.do_step(t, h)  # type: ignore[attr-defined]
+            b.do_step(t, h)
 
 
 def _check_selftest() -> None:
@@ -655,4 +661,7 @@ class Buffers:
 
     def __getattr__(self, name: str) -> np.ndarray:  # the buffers, for type checkers
         raise AttributeError(f"no buffer {name!r}")
+
+    if TYPE_CHECKING:  # an owner may keep views of its buffers here too (b.zrow = b.Zs[0])
+        def __setattr__(self, name: str, value: np.ndarray | None) -> None: ...
 

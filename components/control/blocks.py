@@ -161,7 +161,8 @@ class ControllerBlock(Block):
         servers = []
         for U in outs:
             call = self._call(modes, code, U)
-            call.out, call.modes, call.code = U, modes, code
+            # the block's tags on its call, read back when it is served (Call has no such fields)
+            call.out, call.modes, call.code = U, modes, code  # type: ignore[attr-defined]
             server = partial(self._control_into, call, U)  # server(t): one C-level call
             server.out = U  # type: ignore[attr-defined]
             servers.append(server)
@@ -510,6 +511,10 @@ class SwitchingController(HybridFamily):
         controllers' own choice decides their path.
     """
 
+    #: the guard's threshold (rad), set by the attitude factory
+    #: (:func:`~components.quadrotor.attitude.attitude_switch`); a type only here
+    eps: float
+
     def __init__(self, name: str, controllers: Mapping[str, ControllerBlock],
                  edges: Sequence[Edge], init_mode: str | Sequence[str], *, max_jumps: int = 50,
                  kernel: str = "auto"):
@@ -528,7 +533,7 @@ class SwitchingController(HybridFamily):
                          max_jumps=max_jumps, kernel=kernel)
         self.controllers = ctrls
         self._ctrl_list = list(ctrls.values())
-        dts = {c.design_period for c in self._ctrl_list} - {None}
+        dts = {dt for c in self._ctrl_list if (dt := c.design_period) is not None}
         if len(dts) > 1:
             raise ParameterError(f"every controller of a switch needs one design sample time; "
                                  f"got dt = {sorted(dts)} s.")

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -117,7 +118,8 @@ class _QuadProg:
         return x, int(it[0]), lam
 
 
-QP_BACKENDS = {"daqp": _DAQP, "quadprog": _QuadProg}
+QP_BACKENDS: dict[str, type[_DAQP] | type[_QuadProg]] = {"daqp": _DAQP,
+                                                         "quadprog": _QuadProg}
 
 
 class LinearMPC:
@@ -157,6 +159,9 @@ class LinearMPC:
     ...                 du_min=-0.1, du_max=0.1)                    # doctest: +SKIP
     >>> u = mpc.solve(x, u_prev)                                    # doctest: +SKIP
     """
+
+    #: (iterations, active bounds) of the last QP solved (set by the solve paths)
+    _last_qp: tuple[int, ...]
 
     def __init__(self, A, B, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max, P=None,
                  E=None, reference: bool = False, solver: str = "daqp", dt: float | None = None):
@@ -220,7 +225,8 @@ class LinearMPC:
         self._c1 = np.concatenate([self._centre, 0.5 * (self.u_min + self.u_max)])
         self._h1 = np.concatenate([self._half, 0.5 * (self.u_max - self.u_min) + 1e-9])
         self._nv = nv
-        self._one: tuple | None = None  # solve's compiled fast path, made on first use
+        # solve's compiled fast path, made on first use (False: none)
+        self._one: tuple | Literal[False] | None = None
 
     def _condense(self) -> None:
         n, m, Np, Nc = self.n, self.m, self.Np, self.Nc
@@ -351,7 +357,7 @@ class LinearMPC:
                     return u_prev + v[:self.m]
         return self._solve_checked(x, u_prev, r, d, du0_bounds)
 
-    def _lone(self) -> tuple | bool:
+    def _lone(self) -> tuple | Literal[False]:
         """The compiled single-call fast path (buffers and call), or False without the
         kernels (or with ``HYCOSIM_KERNEL=numpy``)."""
         lib = choose("auto", "mpc") if fits(self) and self._nv + self.m <= 512 else None
@@ -563,12 +569,13 @@ class LinearMPC:
         lam: list = []
         L: list = []
         if W:  # the warm start, if dual feasible
-            L = _chol_factor(M, W)
-            got = None if L is None else multipliers(W, sg, L)
-            if got is None or any(g * x < 0.0 for g, x in zip(sg, got, strict=True)):
+            Lw = _chol_factor(M, W)
+            got = None if Lw is None else multipliers(W, sg, Lw)
+            if Lw is None or got is None or any(g * x < 0.0
+                                                for g, x in zip(sg, got, strict=True)):
                 W, sg, L = [], [], []
             else:
-                lam = got
+                L, lam = Lw, got
         v = v0.copy()
         for j, x in zip(W, lam, strict=True):
             v -= M[:, j] * x
@@ -625,19 +632,20 @@ class LinearMPC:
                     lam.append(asg * mu)
                     break
                 del W[drop], sg[drop], lam[drop]
-                L = _chol_factor(M, W) if W else []
-                if L is None:
+                Lw = _chol_factor(M, W) if W else []
+                if Lw is None:
                     return None
+                L = Lw
                 if it >= self._maxit:
                     return None
         else:
             return None
         # the multipliers and v afresh from the final active set
         if W:
-            L = _chol_factor(M, W)
-            if L is None:
+            Lw = _chol_factor(M, W)
+            if Lw is None:
                 return None
-            lam = multipliers(W, sg, L)
+            lam = multipliers(W, sg, Lw)
         v = v0.copy()
         for j, x in zip(W, lam, strict=True):
             v -= M[:, j] * x

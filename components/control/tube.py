@@ -27,6 +27,8 @@ target uses the margin K Z (see docs/decisions.md, "Offset-free tube").
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
 from automaton.exceptions import ParameterError
@@ -95,7 +97,7 @@ class MRPISet:
 
     def box(self) -> np.ndarray:
         """Half-widths of the smallest box containing Z (its support on +-e_j)."""
-        return self.support(np.eye(self.AK.shape[0]))
+        return np.atleast_1d(self.support(np.eye(self.AK.shape[0])))  # n = 1: one entry
 
     def contains(self, e, tol: float = 1e-12) -> bool:
         """A necessary test (the bounding box); exact for the axis directions."""
@@ -216,7 +218,8 @@ class TubeMPC:
         self.v_prev = np.zeros(m)
         self.clipped = 0  #: steps of :meth:`solve` whose u had to be projected onto the bounds
         self._xs, self._us = (n,), (m,)
-        self._one: tuple | bool | None = None  # solve's compiled fast path, made on first use
+        # solve's compiled fast path, made on first use (False: none)
+        self._one: tuple | Literal[False] | None = None
 
     @property
     def tube_size(self) -> np.ndarray:
@@ -252,7 +255,8 @@ class TubeMPC:
 
     def start(self, x, u_prev, *, d=None, r=None) -> None:
         """Reset this object's single instance (see :meth:`start_rows`)."""
-        z, v = self.start_rows(*(None if a is None else np.atleast_2d(np.asarray(a, dtype=float))
+        # x and u_prev are required: None reaches start_rows and fails there, as it always has
+        z, v = self.start_rows(*(None if a is None else np.atleast_2d(np.asarray(a, dtype=float))  # type: ignore[arg-type]
                                  for a in (x, u_prev, d, r)))
         self.z, self.v_prev = z[0], v[0]
 
@@ -334,7 +338,7 @@ class TubeMPC:
                     return b.U[0].copy()
         return self._solve_checked(x, u_prev, d, r)
 
-    def _lone(self) -> tuple | bool:
+    def _lone(self) -> tuple | Literal[False]:
         """The compiled single-call path (buffers and call), or False without the kernels
         (or with ``HYCOSIM_KERNEL=numpy``, or for a design with a target)."""
         from ..native import Buffers, choose, fits

@@ -137,7 +137,8 @@ class FMUBlock(_FMUBase):
     def initialize(self, t0: float) -> None:
         fmu = self._instantiate(t0)
         # fmi2DoStep without fmpy's checking wrapper (the status is checked in do_step)
-        self._do_step_raw = getattr(fmu, "_functions", {}).get("fmi2DoStep") or \
+        # a ctypes function of the FMU's library (typed Any: ctypes' are not), or None
+        self._do_step_raw: Any = getattr(fmu, "_functions", {}).get("fmi2DoStep") or \
             fmu.fmi2DoStep if self.fmi == 2 else None
         if self.fmi == 1:
             self._call("fmiInitializeSlave", fmu.initialize, t0)

@@ -33,7 +33,7 @@ from fmpy.fmi1 import FMICallException
 
 from automaton.exceptions import FMUError, ParameterError, SimulationTerminated
 
-from .ports import _reraise, _unchecked
+from .ports import _FMUHost, _reraise, _unchecked
 from .variables import convert_value, type_info
 
 __all__ = ["MAX_COMPRESSION_RATIO", "MAX_MODEL_DESCRIPTION_BYTES", "MAX_UNPACKED_BYTES",
@@ -141,7 +141,7 @@ def _fmi2_logger(env, instance, status, category, message):
         block._log(status, message)
 
 
-class FMUInstance:
+class FMUInstance(_FMUHost):
     """Mixin of the FMU blocks: the fmpy instance's lifecycle. Expects ``path``,
     ``md``, ``fmi``, ``_vars``, ``parameters``, ``name`` and ``_interface`` (set
     by the block) and ``_var``/``size_of`` (:class:`~components.fmi.ports.FMUPorts`)."""

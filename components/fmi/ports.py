@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import ctypes
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
@@ -20,8 +20,54 @@ __all__ = ["FMUPorts"]
 
 _ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
 
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+    from pathlib import Path
 
-class FMUPorts:
+    from automaton.block import PortSpec
+
+    class _FMUHost:
+        """For the type checker only (at run time the mixins' base is ``object``): what
+        the FMU block (``components.fmi.block._FMUBase`` and :class:`~automaton.Block`)
+        sets, and what each mixin calls of the other."""
+
+        # the block's
+        name: str
+        inputs: dict[str, PortSpec]
+        outputs: dict[str, PortSpec]
+        u: dict[str, np.ndarray]
+        y: dict[str, np.ndarray]
+        path: Path
+        md: Any  # fmpy's ModelDescription (fmpy ships no type information)
+        fmi: int
+        _interface: str
+        _vars: dict[str, Any]
+        parameters: dict[str, Any]
+        logging: bool
+        log: list[str]
+        can_rollback: bool
+        _fmu: Any
+        _unzipped: str | None
+        _condition: str
+        _key: int
+        _sent: bool
+
+        # FMUInstance's, called by FMUPorts
+        def _live(self): ...
+        def _call(self, function: str, fn, *args, **kwargs): ...
+        def _set_values(self, values: Mapping[str, Any]) -> None: ...
+        def get_value(self, name: str): ...
+
+        # FMUPorts', called by FMUInstance
+        def _var(self, param: str, name: str): ...
+        def size_of(self, var) -> int: ...
+        def _bind_transfer(self, fmu) -> None: ...
+        def _pull_outputs(self) -> None: ...
+else:
+    _FMUHost = object
+
+
+class FMUPorts(_FMUHost):
     """Mixin of the FMU blocks: variables, ports and their transfer. Expects
     ``path``, ``md``, ``fmi``, ``_vars``, ``parameters`` (set by the block) and
     ``_live``/``_call`` (:class:`~components.fmi.instance.FMUInstance`)."""

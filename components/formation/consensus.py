@@ -66,6 +66,9 @@ class ConsensusKernel:
             w = np.zeros((n, max(dmax, 1)))
             self.nbr[rows, pos], w[rows, pos] = cols, weights
             self._w3 = w[:, :, None]
+        # dense G and adjacency, or None when sparse (then only the neighbour lists serve)
+        self._G: np.ndarray | None
+        self._A: np.ndarray | None
         self._G, self._A = (None, None) if self.sparse else (topo.G, topo.adjacency)
         self.deg = topo.adjacency.sum(axis=1)[:, None] if not self.sparse else \
             topo.degree()[:, None]

@@ -11,6 +11,8 @@ tens of milliseconds; the full comparisons are in ``tests/test_kernels.py``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from automaton.native import agree
@@ -53,7 +55,7 @@ def kernels_selftest() -> None:
           lambda k: {"f_t": rng.uniform(0, 40, (n, 1)), "torque": rng.normal(0, 0.5, (n, 3))},
           10)
     A, B = attitude_error_model([0.0075, 0.0075, 0.013], 0.01)
-    kw = dict(Np=6, Nc=3, Q=np.diag([100.0] * 3 + [1.0] * 3), R=0.1 * np.eye(3),
+    kw: dict[str, Any] = dict(Np=6, Nc=3, Q=np.diag([100.0] * 3 + [1.0] * 3), R=0.1 * np.eye(3),
               u_min=np.full(3, -0.08), u_max=np.full(3, 0.08), du_min=np.full(3, -0.01),
               du_max=np.full(3, 0.01))
     mpc, tube = LinearMPC(A, B, **kw), TubeMPC(A, B, **kw, w_bar=np.full(6, 1e-5))

@@ -116,6 +116,9 @@ class PositionKernel:
         x = state.reshape(self.N, 12)
         v = x[:, 3:6].copy()
         if prev is not None:
+            if self.bandwidth is None:  # the block observes only with one (its do_step)
+                from automaton.exceptions import ParameterError
+                raise ParameterError("`bandwidth`: the observer needs a bandwidth; got None.")
             v_prev, a_pred = prev
             residual = (v - v_prev) / h - a_pred
             d_hat = d_hat + (1.0 - math.exp(-self.bandwidth * h)) * (residual - d_hat)
