@@ -77,7 +77,10 @@ def test_report_is_self_contained_with_each_claim_beside_its_figures(study):
         for p in _claim_figures(c):
             assert html.escape(f"{c['id']}: {p.split('/')[-1]}") in block.group(1)
     frontiers = [s for s in srcs if s.startswith("data:image/png")][:3]
-    assert len(srcs) == 1 + 3 + sum(len(_claim_figures(c)) for c in claims)
+    # the animation, the frontiers, each claim's figures and the fault section's Fig. 13
+    assert len(srcs) == 1 + 3 + sum(len(_claim_figures(c)) for c in claims) + 1
+    fault = page[page.index("<h2>Fault envelope under noise</h2>"):]
+    assert fault.count("<img ") == 1 and "offset-free MPC down to" in fault
     # the page leads with the frontier figures and the switching-law table
     assert page.index(frontiers[0]) < page.index("<h2>Switching laws</h2>") < \
         page.index("<h2>Claims</h2>")
@@ -90,7 +93,7 @@ def test_report_opens_in_headless_chromium_with_every_image_decoded(study, tmp_p
     out, claims = study
     probe, console = browser_check(out / "report.html", tmp_path)
     assert console == []
-    assert probe == {"n": 1 + 3 + sum(len(_claim_figures(c)) for c in claims), "bad": []}
+    assert probe == {"n": 1 + 3 + sum(len(_claim_figures(c)) for c in claims) + 1, "bad": []}
 
 
 def test_the_browser_check_catches_a_broken_image_and_a_script_error(tmp_path):

@@ -182,19 +182,6 @@ def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
         load_scenario("paper-noise", {"controller.pid_tuning": "fast"})
 
 
-def test_fault_envelope_brackets_the_analytic_trim_limit():
-    """The MPC survives a rotor at 75 % and loses control at 70 %: the analytic limit
-    1/1.4 = 0.714 (tests/test_trim.py) lies between, and the loss comes after the fault."""
-    from studies.paper.study import fault_envelope
-
-    env = fault_envelope((0.75, 0.70), (("mpc", {}, "MPC"),), duration=16.0)
-    (c,) = env["controllers"]
-    assert c["eta_survived"] == 0.75 < env["eta_limit"] + 0.05
-    assert [r["status"] for r in c["runs"]] == ["ok", "lost-control"]
-    assert 0.70 < env["eta_limit"] < 0.75
-    assert c["runs"][1]["lost_at_s"] > env["t_start"]
-
-
 def test_dwell_on_the_tube_to_mpc_edge_only():
     """controller.dwell_edges = 'to-mpc': the MPC -> TUBE edge has no dwell, TUBE -> MPC
     keeps it, and in closed loop every TUBE episode lasts at least the dwell."""

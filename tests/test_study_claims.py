@@ -191,6 +191,12 @@ def test_the_verdicts_say_what_the_frontiers_show(study):
     assert report.index("## Frontiers") < report.index("## Switching laws") \
         < report.index("## Claims")
     assert len(list((out / "figures").glob("*.png"))) == 16
+    env = json.loads((out / "fault_envelope.json").read_text())
+    assert env["budget"] == "quick" and len(env["envelopes"]) == 5
+    fault = report[report.index("## Fault envelope under noise"):report.index("## Method")]
+    assert f"every one of {env['seeds']} seeds" in fault and "fig13_fault_envelope.png" in fault
+    for e in env["envelopes"]:
+        assert e["label"] in fault and (e["eta_min"] is None or f"{e['eta_min']:.4g}" in fault)
     events = (out / "events.csv").read_text().splitlines()
     assert events[0] == "run,scenario,seed,t,agent,block,cause"
     import matplotlib.pyplot as plt

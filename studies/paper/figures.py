@@ -207,27 +207,10 @@ def _distance_figure(P, folder: Path, runs: dict) -> Path:
 
 
 def _envelope_figure(P, folder: Path, env: dict) -> Path:
-    fig, ax = P.subplots(figsize=(8, 4.5))
-    seen = set()
-    for k, c in enumerate(env["controllers"]):
-        for r in c["runs"]:
-            ok = r["status"] != "lost-control"
-            lab = "survives" if ok else "loses control"
-            ax.plot(k, r["eta"], "o" if ok else "x", color="C2" if ok else "C3", ms=7,
-                    label=None if lab in seen else lab)
-            seen.add(lab)
-        if c["eta_survived"] is not None:
-            ax.annotate(f"{c['eta_survived']:g}", (k, c["eta_survived"]), xytext=(8, -3),
-                        textcoords="offset points", fontsize=8)
-    ax.axhline(env["eta_limit"], color="k", ls="--",
-               label=f"analytic trim limit eta = {env['eta_limit']:.3f} ({env['binding']} bound)")
-    ax.set_xticks(range(len(env["controllers"])), [c["label"] for c in env["controllers"]])
-    ax.set_ylabel(f"efficiency eta of rotor {env['rotor']}"), ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3)
-    ax.set_title(f"Fig. 13: fault envelope ({env['scenario']}, agent {env['agent']}, from "
-                 f"t = {env['t_start']:g} s): each controller's sweep down to its first loss of "
-                 "control", fontsize=9)
-    return _save(fig, folder / "fig13_fault_envelope.png")
+    """Fig. 13: the fault envelope under noise (:mod:`studies.paper.fault`)."""
+    from .fault import plot_fault_envelope
+
+    return plot_fault_envelope(env, folder / "fig13_fault_envelope.png")
 
 
 def _maneuver_figure(P, folder: Path, run: dict) -> Path:

@@ -78,12 +78,98 @@ def _events_rows(events: list[dict]) -> tuple[list[str], list[list[str]]]:
     return ["run", "cause", "events", "seeds", "t [s]", "agents", "block"], rows
 
 
-def _envelope_rows(env: dict) -> tuple[list[str], list[list[str]]]:
-    rows = [[c["label"], "-" if c["eta_survived"] is None else f"{c['eta_survived']:g}",
-             ", ".join(f"{r['eta']:g}: " + ("ok" if r["status"] != "lost-control" else
-                                            f"lost at {r['lost_at_s']:.4g} s ({r['reason']})")
-                       for r in c["runs"])] for c in env["controllers"]]
-    return ["controller", "smallest eta survived", "runs"], rows
+def _eta(v, d: str = ".4g") -> str:
+    return "-" if v is None else f"{v:{d}}"
+
+
+def fault_rows(env: dict) -> tuple[list[str], list[list[str]]]:
+    """One row per configuration and rotor of the fault envelope under noise."""
+    lim = env["limits"]
+    rows = [[e["label"], str(e["rotor"]), _eta(e["eta_min"]), _eta(e.get("eta_lost")),
+             "-" if e["eta_min"] is None else f"{e['eta_min'] - lim[e['rotor']]['physical']:+.4f}",
+             "-" if e["eta_min"] is None else f"{e['eta_min'] - lim[e['rotor']]['box']:+.4f}",
+             ", ".join(f"{p['eta']:.4g}: {p['p_survive']:.0%}" for p in e["points"]),
+             f"{e['wall_time_s']:.0f}"] for e in env["envelopes"]]
+    return (["configuration", "rotor", "smallest surviving eta (every seed keeps its vehicles)",
+             "largest eta losing a seed", "minus physical limit", "minus box limit",
+             "evaluated eta: share of seeds surviving", "wall time [s]"], rows)
+
+
+def _find(env: dict, controller: str, key: str, value, rotor: int = 0) -> dict | None:
+    return next((e for e in env["envelopes"] if e["controller"] == controller
+                 and e["rotor"] == rotor and e["overrides"].get(key) == value), None)
+
+
+def fault_findings(env: dict) -> list[str]:
+    """The fault section's text: the budget, the three limits, the offset-free finding of
+    D22 and its closed form, and what allocation with a known and an estimated
+    efficiency reach, every number from ``env`` (the run) or computed."""
+    from .fault import BUDGETS
+
+    full, cf = BUDGETS["full"], env["closed_form"]
+    rotors = sorted({e["rotor"] for e in env["envelopes"]})
+    lim = env["limits"][rotors[0]] if rotors else env["limits"][0]
+    out = [f"Each configuration's smallest efficiency of the faulty rotor at which every one "
+           f"of {env['seeds']} seeds keeps all its vehicles (a formation loss does not count),"
+           f" bisected to {env['tol']:g} with {env['after_fault_s']:g} s of flight after the "
+           f"fault at t = {env['t_fault_s']:g} s, under the paper's noise (sigma = "
+           f"{env['noise_sigma']} rad/s^2 from t = 0), rotor {', '.join(map(str, rotors))} of "
+           f"agent {env['agent']} (budget `{env['budget']}`). The full form, `hycosim study "
+           f"fault`, uses {full['seeds']} seeds, {full['after']:g} s after the fault, "
+           f"{full['tol']:g} and rotors {', '.join(map(str, full['rotors']))}."
+           + (f" Every run had `--set` {_sets(env['sets'])} beneath each configuration's own "
+              f"keys." if env.get("sets") else ""),
+           f"Three limits per rotor (components.quadrotor.trim.fault_limits, D22): physical "
+           f"m g / (4 t_max) = {lim['physical']:.4f} (the rotors' own limit with a "
+           f"fault-aware allocation), box {lim['box']:.4f} (the controllers' torque box with "
+           f"the plain mixer), tightened {_eta(lim['tightened'])} (the tube's nominal bounds "
+           f"U - K Z with the plain mixer)."]
+    old = env["before_fix"]
+    out.append(f"Offset-free finding: before the fix (docs/decisions.md D22; recorded, that "
+               f"tube no longer exists) the offset-free tube lost control at eta "
+               f"{old['tube']:g} and the hybrid at {old['hybrid']:g}, against the closed form "
+               f"1/(1 + (tau_yaw - (K Z)_yaw) / (C m g / 4)) = 1/(1 + "
+               f"({cf['yaw_bound_Nm']:.6f} - {cf['yaw_margin_Nm']:.6f}) / "
+               f"{cf['yaw_per_rotor_Nm']:.6f}) = {cf['tightened']:.5f}: its nominal input "
+               f"had to cancel the fault's yaw trim C (m g / 4)(1/eta - 1) inside U - K Z. "
+               f"Now the estimate enters through a steady-state target on the full box "
+               f"(D22), and the nominal problem on the deviation is tightened by K Z only.")
+    mpc = _find(env, "mpc", "controller.offset_free", True)
+    for ctrl, name in (("tube", "offset-free tube"), ("hybrid", "offset-free hybrid")):
+        e = _find(env, ctrl, "controller.offset_free", True)
+        if e is None or mpc is None or e["eta_min"] is None or mpc["eta_min"] is None:
+            continue
+        d = e["eta_min"] - mpc["eta_min"]
+        same = ("the same within the bisection tolerance" if abs(d) <= env["tol"] + 1e-12
+                else f"{'above' if d > 0 else 'below'} MPC's by {abs(d):.4g}")
+        out.append(f"The {name} keeps control down to eta {e['eta_min']:.4g}, offset-free "
+                   f"MPC down to {mpc['eta_min']:.4g}: {same} ({cf['tightened'] - e['eta_min']:.4f}"
+                   f" below the old tube's closed-form limit, "
+                   f"{e['eta_min'] - lim['box']:+.4f} from the box limit).")
+    for value, name in (("known", "known"), ("estimated", "estimated")):
+        e = _find(env, "hybrid", "controller.allocation", value)
+        if e is None:
+            continue
+        if e["eta_min"] is None:
+            out.append(f"Fault-aware allocation with the {name} efficiency: a seed is lost "
+                       f"already at the bracket's top.")
+            continue
+        out.append(f"Fault-aware allocation with the {name} efficiency (hybrid): every seed "
+                   f"keeps its vehicles down to eta {e['eta_min']:.4g}, "
+                   f"{e['eta_min'] - lim['physical']:.4f} above the physical limit "
+                   f"{lim['physical']:.4f} and {lim['box'] - e['eta_min']:.4f} below the box "
+                   f"limit" + ("" if e.get("eta_lost") is None else
+                               f"; at {e['eta_lost']:.4g} {_share(e, e['eta_lost'])} of the "
+                               f"seeds do") + ".")
+    return out
+
+
+def _share(e: dict, eta: float) -> str:
+    return next(f"{p['p_survive']:.0%}" for p in e["points"] if p["eta"] == eta)
+
+
+def _sets(sets: dict) -> str:
+    return ", ".join(f"`{k}={v}`" for k, v in sets.items())
 
 
 def _md_table(header, rows) -> list[str]:
@@ -129,7 +215,7 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                   animation: tuple[Path, str] | None) -> None:
     """``REPORT.md`` and ``report.html`` into ``out``."""
     dom, sw = dominance_rows(tables), switching_rows(switching)
-    ev, en = _events_rows(events), _envelope_rows(env)
+    ev, en, fnote = _events_rows(events), fault_rows(env), fault_findings(env)
     lines = ["# The paper study: frontiers, switching laws, claims", "", _intro(seeds, quick),
              "", "## Frontiers", ""]
     lines += [f"![{plan.REGIMES[r][1]}](figures/frontier_{r}.png)" for r in tables]
@@ -143,8 +229,9 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                  c["measured"], c["scope"], figs]
         lines.append("| " + " | ".join(x.replace("|", "/") for x in cells) + " |")
     lines += ["", "## Fallbacks, projections by cause (detail runs)", "", *_md_table(*ev), "",
-              f"## Fault envelope (analytic trim limit eta = {env['eta_limit']:.4f}, "
-              f"{env['binding']} bound)", "", *_md_table(*en), "", "## Method", "",
+              "## Fault envelope under noise", "", fnote[0], "", *_md_table(*en), "",
+              *(x for f in fnote[1:] for x in (f, "")),
+              "![Fig. 13](figures/fig13_fault_envelope.png)", "", "## Method", "",
               *(f"- {m}" for m in _METHOD), f"- {fault_note}", ""]
     lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"]
               if not Path(p).name.startswith("frontier")]
@@ -159,5 +246,9 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                [{**c, "figures": [p for p in c["figures"]
                                   if not Path(p).name.startswith("frontier")]} for c in claims],
                out, [("Fallbacks, projections by cause (detail runs)", table(*ev)),
-                     (f"Fault envelope (analytic trim limit eta = {env['eta_limit']:.4f})",
-                      table(*en)), ("Method", f"<ul>{notes}</ul>")], animation, lead)
+                     ("Fault envelope under noise",
+                      f"<p>{html.escape(fnote[0])}</p>" + table(*en)
+                      + "".join(f"<p>{html.escape(f)}</p>" for f in fnote[1:])
+                      + figure(out / "figures" / "fig13_fault_envelope.png",
+                               "Fig. 13: the fault envelope under noise")),
+                     ("Method", f"<ul>{notes}</ul>")], animation, lead)

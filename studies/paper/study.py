@@ -6,31 +6,37 @@ clipped LQR - and the switching laws (the paper's error guard, a guard on predic
 constraint activity, one on the disturbance estimate, a random time share as the null)
 runs over its tuning grid on paired seeds (:mod:`studies.paper.plan`), on the sweep
 machinery; the runs behind the paper's figures run here with their traces and event
-logs, and the fault envelope against the analytic trim limit. Writes ``runs.csv`` and
+logs, and the fault envelope under noise against its three analytic limits
+(:mod:`studies.paper.fault`, within a budget: ``--fault``). Writes ``runs.csv`` and
 ``runs.parquet`` (one row per run), ``events.csv``, ``claims.json`` (recomputable from
 the table alone), ``frontiers.json``, ``switching.json``, ``fault_envelope.json``, the
 figures, ``REPORT.md`` and ``report.html`` (one self-contained page with the noisy run's
 animation). ``--quick``: fewer seeds and grid points, the same figures.
+``hycosim study fault`` runs the fault envelope alone in its full form.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from . import plan
 
-__all__ = ["ENVELOPE", "FAULT_ETAS", "STUDY_FILES", "fault_envelope", "register", "run_study"]
+__all__ = ["FAULT_FILES", "STUDY_FILES", "register", "run_fault", "run_study"]
 
 
 def register(sub) -> None:
     p = sub.add_parser("study", help="reproduce a study (paper)",
                        description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("name", choices=("paper",), help="the study to run")
-    p.add_argument("--out", default="runs/paper-study", help="output folder")
+    p.add_argument("name", choices=("paper", "fault"),
+                   help="the study to run: paper (the whole study), fault (the fault envelope "
+                        "alone, in its full form: 20 seeds, 60 s after the fault, eta to 1e-3)")
+    p.add_argument("--out", default=None,
+                   help="output folder (default runs/paper-study, runs/fault-envelope)")
     p.add_argument("--force", action="store_true",
                    help="replace the results of an earlier study in --out")
     p.add_argument("--duration", type=float, default=None, help="override the duration (s)")
@@ -40,15 +46,29 @@ def register(sub) -> None:
                    help="worker processes of the frontier sweeps (default: the CPU count)")
     p.add_argument("--dask", default=None,
                    help="run the frontier sweeps on Dask: a scheduler address or 'local'")
+    p.add_argument("--fault", choices=("study", "full", "quick"), default=None,
+                   help="the fault envelope's budget (studies/paper/fault.py BUDGETS); default: "
+                        "study for paper, full for fault, quick with --quick")
     p.set_defaults(func=_cli)
 
 
 def _cli(args) -> int:
-    claims = run_study(Path(args.out), duration=args.duration, force=args.force,
-                       quick=args.quick, workers=args.workers, dask=args.dask)
+    if args.name == "fault":
+        res = run_fault(Path(args.out or "runs/fault-envelope"), force=args.force,
+                        budget=args.fault or ("quick" if args.quick else "full"),
+                        workers=args.workers)
+        for e in res["envelopes"]:
+            tag = "none" if e["eta_min"] is None else f"{e['eta_min']:.4g}"
+            print(f"{e['label']}, rotor {e['rotor']}: smallest surviving eta {tag}")
+        print(f"report: {Path(args.out or 'runs/fault-envelope') / 'fault_envelope_noise.json'}")
+        return 0
+    claims = run_study(Path(args.out or "runs/paper-study"), duration=args.duration,
+                       force=args.force, quick=args.quick, workers=args.workers,
+                       dask=args.dask, fault=args.fault)
     for c in claims:
         print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {c['measured']}")
-    print(f"report: {Path(args.out) / 'REPORT.md'} (one page: {Path(args.out) / 'report.html'})")
+    out = Path(args.out or "runs/paper-study")
+    print(f"report: {out / 'REPORT.md'} (one page: {out / 'report.html'})")
     return 0
 
 
@@ -60,32 +80,42 @@ STUDY_FILES = ("runs", "sweeps", "figures", "runs.csv", "runs.parquet", "events.
 
 
 def run_study(out: Path, duration: float | None = None, force: bool = False, *,
-              quick: bool = False, workers: int | None = None, dask: str | None = None
-              ) -> list[dict]:
+              quick: bool = False, workers: int | None = None, dask: str | None = None,
+              fault: str | None = None) -> list[dict]:
     """Run the study into ``out`` (locked, committed atomically; see studies.output) and
-    return its claims."""
+    return its claims. ``fault``: the fault envelope's budget (default ``study``,
+    ``quick`` with ``quick``)."""
     from studies.output import OutputDir
 
+    fault = fault or ("quick" if quick else "study")
     with OutputDir(out, STUDY_FILES, force=force, last="REPORT.md") as od:
-        return _run_study(od.staging, duration, quick, workers, dask)
+        return _run_study(od.staging, duration, quick, workers, dask, fault)
 
 
-#: Rotor-0 efficiencies of the fault envelope (agent 1, from t = 10 s), from mild to past
-#: the analytic trim limit (1/1.4 = 0.714 for the x500); each controller's sweep stops at
-#: its first loss of control.
-FAULT_ETAS = (0.9, 0.8, 0.75, 0.73, 0.72, 0.71, 0.70, 0.65)
-FAULT_ETAS_QUICK = (0.8, 0.72, 0.70)
-
-#: The controllers of the fault envelope: (controller, overrides, label).
-ENVELOPE = (("hybrid", {}, "hybrid"), ("mpc", {}, "MPC"), ("tube", {}, "tube-MPC"),
-            ("pid-attitude", {"controller.pid_tuning": "tube"}, "attitude PID (matched)"))
+#: What ``hycosim study fault`` writes.
+FAULT_FILES = ("fault_envelope_noise.json", "fig_fault_envelope_noise.png")
 
 
-def _run_study(out: Path, duration, quick: bool, workers, dask) -> list[dict]:
+def run_fault(out: Path, force: bool = False, budget: str = "full",
+              workers: int | None = None) -> dict:
+    """The fault envelope alone (:func:`studies.paper.fault.fault_experiment`) into
+    ``out``, locked and committed like the study, its configurations on ``workers``
+    processes (default: the CPU count)."""
+    from studies.output import OutputDir
+
+    from .fault import fault_experiment
+
+    with OutputDir(out, FAULT_FILES, force=force, last="fault_envelope_noise.json") as od, \
+            _side_process(workers) as pool:
+        return fault_experiment(od.staging, budget=budget, pool=pool)
+
+
+def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str) -> list[dict]:
     from automaton.progress import progress
     from studies.output import write_json
 
     from .claims import evaluate, frontier_tables, switching_table
+    from .fault import fault_experiment
     from .figures import _figures
     from .report import write_reports
     from .runs import _nmpc_rows, planned_runs, run_all, write_table
@@ -94,13 +124,14 @@ def _run_study(out: Path, duration, quick: bool, workers, dask) -> list[dict]:
     t0, cpu0 = time.perf_counter(), time.process_time()
     # the runs, and three steps: the fault envelope, the NMPC, the figures and report
     with progress(planned_runs(quick, duration) + 3, "study paper", "run") as bar, \
-            _side_process() as side:
+            _side_process(1) as side, _side_process(2) as fault_pool, \
+            ThreadPoolExecutor(1) as waiter:
         bar.write(f"study paper: {len(plan.grid(quick))} tunings x {len(plan.REGIMES)} regimes "
                   f"x {len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
-        # independent of every other run: the fault envelope and the NMPC of Fig. 4 in a
-        # process of their own, beside the sweeps' pool and the detail runs here
-        envelope = side.submit(fault_envelope, FAULT_ETAS_QUICK if quick else FAULT_ETAS,
-                               duration=duration)
+        # independent of every other run: the fault envelope (its configurations side by
+        # side, a thread here waiting on them) and the NMPC of Fig. 4 in processes of their
+        # own, beside the sweeps' pool and the detail runs here
+        envelope = waiter.submit(fault_experiment, None, budget=fault, pool=fault_pool)
         nmpc = side.submit(_nmpc_run, _nominal(duration))
         rows, events, details = run_all(out, quick=quick, duration=duration, workers=workers,
                                         dask=dask, bar=bar)
@@ -135,12 +166,13 @@ def _run_study(out: Path, duration, quick: bool, workers, dask) -> list[dict]:
     return claims
 
 
-def _side_process():
-    """One spawned worker process for the jobs that need nothing else of the study."""
+def _side_process(workers: int | None = 1):
+    """Spawned worker processes for the jobs that need nothing else of the study (the
+    NMPC, the animation, the frontier figures; the fault envelope's configurations)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    return ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
 
 def _frontier_figure(folder: Path, rows: list[dict], regime: str) -> Path:
@@ -186,46 +218,6 @@ def _jsonable(obj):
     return obj
 
 
-def fault_envelope(etas=FAULT_ETAS, controllers=ENVELOPE, duration: float | None = None,
-                   scenario: str = "paper-fault") -> dict:
-    """Sweep the efficiency of ``scenario``'s faulty rotor down ``etas`` per controller:
-    the smallest eta each survives without loss of control (each sweep stops at the
-    first loss), beside the analytic trim limit of :func:`fault_trim_limit`.
-
-    The fault scenario has no noise, so one seed is the whole story here.
-    """
-    from components.quadrotor.plant import QuadrotorParams, torque_bounds
-    from components.quadrotor.trim import fault_trim_limit
-    from studies.run import simulate_scenario
-    from studies.scenario import load_scenario
-
-    base = load_scenario(scenario, {} if duration is None else {"duration": duration})
-    ft = base["fault"][0]
-    params = QuadrotorParams(**{k: base["plant"][k] for k in ("m", "Ixx", "Iyy", "Izz", "l",
-                                                               "C", "t_max", "g")})
-    limit = fault_trim_limit(params, torque_bounds(params))[ft["rotor"]]
-    out = {"scenario": scenario, "agent": ft["agent"], "rotor": ft["rotor"],
-           "t_start": ft["t_start"], "duration_s": base["duration"],
-           "eta_limit": limit["eta_min"], "binding": limit["binding"], "controllers": []}
-    for ctl, extra, label in controllers:
-        tried, survived = [], None
-        # a run that ends before the fault starts tests nothing: no runs
-        for eta in etas if base["duration"] > ft["t_start"] else ():
-            sc = load_scenario(scenario, {**({} if duration is None else {"duration": duration}),
-                                          **extra, "fault": [{**ft, "eta": eta}]})
-            s = simulate_scenario(sc, ctl)[1]
-            lost = [c for c in s["control"] if not c["kept"]]
-            tried.append({"eta": eta, "status": s["status"],
-                          "lost_at_s": lost[0]["lost_at_s"] if lost else None,
-                          "reason": lost[0]["reason"] if lost else None})
-            if lost:
-                break
-            survived = eta
-        out["controllers"].append({"controller": ctl, "label": label, "eta_survived": survived,
-                                   "runs": tried})
-    return out
-
-
 def _nmpc_run(sc: dict, steps: int = 150) -> dict:
     """The Gauss-Newton NMPC (gyroscopic terms, Armijo) in closed loop on the nonlinear
     attitude error model from 20 deg errors and a 1 rad/s yaw rate (the paper's Fig. 4)."""
@@ -260,14 +252,17 @@ def _nmpc_run(sc: dict, steps: int = 150) -> dict:
 
 
 def _fault_note(runs: dict, env: dict) -> str:
-    """What paper-fault's hybrid run did, and why (from the run and the trim limit)."""
+    """What paper-fault's hybrid run did, and why (from the run and the box limit)."""
     sc, s = runs["fault"]["sc"], runs["fault"]["summary"]
     ft = sc["fault"][0]
+    box = env["limits"][ft["rotor"]]["box"]
     lost = "; ".join(f"agent {c['agent']} lost control at t = {c['lost_at_s']:.4g} s "
                      f"({c['reason']})" for c in s["control"] if not c["kept"])
     return (f"paper-fault keeps its honest outcome ({s['status']}): from t = "
             f"{ft['t_start']:g} s rotor {ft['rotor']} of agent {ft['agent']} gives "
-            f"{ft['eta']:.0%} of its thrust, below the analytic trim limit eta = "
-            f"{env['eta_limit']:.3f} (set by the {env['binding']} bound, Fig. 13): holding "
-            f"roll, pitch and yaw needs more yaw torque than the bound, so no controller "
-            f"within the bounds can; {lost or 'no agent lost control'}.")
+            f"{ft['eta']:.0%} of its thrust, "
+            f"{'below' if ft['eta'] < box else 'above'} the box limit eta = {box:.4f} "
+            f"(Fig. 13): with the plain mixer, holding roll, pitch and yaw then needs more "
+            f"yaw torque than the controllers' box, so no controller within it can (the "
+            f"fault-aware allocation of the fault section can); "
+            f"{lost or 'no agent lost control'}.")

@@ -1,0 +1,116 @@
+"""The study's fault envelope (studies/paper/fault.py): the bisection on a synthetic
+survival law, a real noisy fleet on both sides of the box limit, the closed form of the
+old tube's limit against the numerical trim limit, and the report's text following the
+run's numbers."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from automaton.exceptions import ParameterError
+from studies.paper import fault
+from studies.paper.report import fault_findings, fault_rows
+
+
+def _synthetic(monkeypatch, threshold: float, calls: list):
+    """Survival is 1 at and above ``threshold``, 0 below (no simulation)."""
+    monkeypatch.setattr(fault, "fault_scenario", lambda eta, *a, **k: eta)
+    monkeypatch.setattr(fault, "survival", lambda eta, ctrl, seeds: (
+        calls.append(eta), {"eta": eta, "p_survive": float(eta >= threshold), "losses": []})[1])
+
+
+def test_bisection_brackets_the_threshold_to_the_tolerance(monkeypatch):
+    calls: list = []
+    _synthetic(monkeypatch, 0.7234, calls)
+    r = fault.smallest_surviving_eta("mpc", {}, 0, [1, 2], (0.6, 0.9), tol=1e-3)
+    assert r["eta_lost"] < 0.7234 <= r["eta_min"] and r["eta_min"] - r["eta_lost"] <= 1e-3
+    assert len(calls) == 2 + math.ceil(math.log2(0.3 / 1e-3))
+    assert all(p["p_survive"] == (1.0 if p["eta"] >= r["eta_min"] else 0.0)
+               for p in r["points"])
+    assert [p["eta"] for p in r["points"]] == sorted(calls)
+
+
+@pytest.mark.parametrize("threshold, eta_min, note", [(0.95, None, "loses a seed at 0.9"),
+                                                     (0.5, 0.6, "below the bracket")])
+def test_bisection_says_when_the_limit_is_outside_the_bracket(monkeypatch, threshold,
+                                                              eta_min, note):
+    _synthetic(monkeypatch, threshold, [])
+    r = fault.smallest_surviving_eta("mpc", {}, 0, [1], (0.6, 0.9))
+    assert r["eta_min"] == eta_min and note in r["note"]
+
+
+def test_unknown_budget_is_refused():
+    with pytest.raises(ParameterError, match=r"`budget` must be one of full, study, quick; "
+                                             r"got 'huge'"):
+        fault.fault_experiment(budget="huge")
+
+
+def test_noisy_fleet_survives_above_the_box_limit_and_loses_below():
+    """Offset-free MPC under the paper's noise, 2 seeds as one fleet: at 0.75 (above the box
+    limit 1/1.4) every vehicle is kept, at 0.70 (below it: no trim within the torque box)
+    every seed loses one, after the fault starts."""
+    over = {"controller.offset_free": True}
+    ok = fault.survival(fault.fault_scenario(0.75, 0, over, after=8.0), "mpc", [1, 2])
+    lost = fault.survival(fault.fault_scenario(0.70, 0, over, after=8.0), "mpc", [1, 2])
+    assert ok["p_survive"] == 1.0 and ok["losses"] == []
+    assert lost["p_survive"] == 0.0 and {x["seed"] for x in lost["losses"]} == {1, 2}
+    assert all(x["t"] > 10.0 and x["agent"] == 1 for x in lost["losses"])
+    sc = fault.fault_scenario(0.7, 1, over, after=8.0, sets={"controller.offset_free": False,
+                                                             "formation.k1": 2.0})
+    # the configuration's keys win over a study's --set; other keys apply
+    assert sc["controller"]["offset_free"] is True and sc["formation"]["k1"] == 2.0
+    assert sc["fault"][0]["rotor"] == 1 and sc["duration"] == pytest.approx(18.0)
+
+
+def _env(tube_eta: float, mpc_eta: float, tol: float) -> dict:
+    from components.quadrotor.plant import QuadrotorParams, hover_thrust
+
+    p = QuadrotorParams()
+    lim = {"rotor": 0, "physical": hover_thrust(p) / (4 * p.t_max), "box": 1 / 1.4,
+           "tightened": 0.8204}
+
+    def e(label, ctrl, over, eta):
+        pts = [{"eta": eta - tol, "p_survive": 0.25}, {"eta": eta, "p_survive": 1.0}]
+        return {"label": label, "controller": ctrl, "overrides": over, "rotor": 0,
+                "eta_min": eta, "eta_lost": eta - tol, "points": pts, "wall_time_s": 1.0}
+
+    return {"budget": "study", "seeds": 4, "after_fault_s": 20.0, "tol": tol, "sets": {},
+            "noise_sigma": [1.0, 1.0, 0.1], "agent": 1, "t_fault_s": 10.0, "limits": [lim],
+            "closed_form": {"yaw_bound_Nm": 0.031392, "yaw_margin_Nm": 0.014206,
+                            "yaw_per_rotor_Nm": 0.07848, "tightened": 0.82036},
+            "before_fix": fault.BEFORE_FIX,
+            "envelopes": [e("MPC", "mpc", {"controller.offset_free": True}, mpc_eta),
+                          e("tube", "tube", {"controller.offset_free": True}, tube_eta),
+                          e("known", "hybrid", {"controller.allocation": "known"}, 0.5781)]}
+
+
+def test_report_text_follows_the_run():
+    same = " ".join(fault_findings(_env(0.7171, 0.7163, 2e-3)))
+    apart = " ".join(fault_findings(_env(0.7371, 0.7163, 2e-3)))
+    assert "down to eta 0.7171, offset-free MPC down to 0.7163: the same within" in same
+    assert "down to eta 0.7371" in apart and "above MPC's by 0.0208" in apart
+    assert "every one of 4 seeds" in same and "bisected to 0.002" in same
+    assert "lost control at eta 0.815 and the hybrid at 0.8" in same and "0.82036" in same
+    assert "known efficiency (hybrid): every seed keeps its vehicles down to eta 0.5781" in same
+    assert "at 0.5761 25% of the seeds do" in same
+    header, rows = fault_rows(_env(0.7171, 0.7163, 2e-3))
+    assert len(rows) == 3 and rows[1][2] == "0.7171" and len(header) == len(rows[0])
+
+
+def test_closed_form_of_the_old_tube_matches_the_numerical_trim_limit():
+    """1/(1 + (tau_yaw - (K Z)_yaw)/(C m g/4)) against fault_limits' tightened limit (a
+    search over the trim's torque per axis) and the box limit 1/(1 + tau_yaw/(C m g/4))."""
+    from components.quadrotor.plant import QuadrotorParams, hover_thrust
+    from components.quadrotor.trim import fault_limits
+    from studies.builder import controllers
+
+    sc = fault.fault_scenario(0.8, 0, {"controller.offset_free": True})
+    p = QuadrotorParams(**{k: sc["plant"][k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
+                                                       "t_max", "g")})
+    _, tube, tau, _ = controllers(sc, p)
+    lim = fault_limits(p, tau, tube.kz)[0]
+    per = p.C * hover_thrust(p) / 4
+    assert 1 / (1 + (tau[2] - tube.kz[2]) / per) == pytest.approx(lim["tightened"], abs=1e-6)
+    assert 1 / (1 + tau[2] / per) == pytest.approx(lim["box"], abs=1e-6)
