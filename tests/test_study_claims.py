@@ -127,13 +127,20 @@ def test_switching_table_has_the_random_null_per_regime():
 # ------------------------------------------------------------------------ the study
 
 
+#: The quick study's --set: the circle half a metre higher (every metric is relative to the
+#: reference, so the claims do not move; the traces and the record show it).
+SETS = {"reference.altitude": 2.5}
+
+
 @functools.lru_cache(maxsize=1)
 def quick_study(root: str):
-    """The study with --quick over 8 s (3 s of noise), run once per test session."""
+    """The study with --quick over 8 s (3 s of noise) and :data:`SETS`, run once per test
+    session."""
     from studies.paper.study import run_study
 
     out = Path(root) / "quick-study"
-    return out, run_study(out, duration=8.0, quick=True)
+    return out, run_study(out, duration=8.0, quick=True, sets=SETS,
+                          argv=["study", "paper", "--quick", "--set", "reference.altitude=2.5"])
 
 
 @pytest.fixture(scope="module")
@@ -201,3 +208,37 @@ def test_the_verdicts_say_what_the_frontiers_show(study):
     assert events[0] == "run,scenario,seed,t,agent,block,cause"
     import matplotlib.pyplot as plt
     assert plt.get_fignums() == []
+
+
+def test_set_reaches_every_run_and_is_recorded(study):
+    """--set reference.altitude=2.5: the detail runs fly the circle at 2.5 m (the scenarios
+    say 2.0), the frontier sweeps and the fault envelope load it, provenance.json and the
+    report record it."""
+    from studies.scenario import load_scenario
+
+    out, _ = study
+    assert load_scenario("paper-noise")["reference"]["altitude"] != 2.5
+    for run in ("nominal", "noise", "fault"):
+        ref = np.load(out / "runs" / run / "trace.npz")["reference"]
+        assert np.allclose(ref[:, 2], 2.5), run
+    for reg in plan.REGIMES:
+        spec = json.loads((out / "sweeps" / reg / "spec.json").read_text())
+        assert spec["set"]["reference.altitude"] == 2.5 and spec["set"]["duration"] == 8.0
+    assert json.loads((out / "fault_envelope.json").read_text())["sets"] == SETS
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["set"] == SETS and "--set reference.altitude=2.5" in prov["command"]
+    report = (out / "REPORT.md").read_text()
+    assert "- --set reference.altitude: 2.5: every run; 0 of " in report
+
+
+def test_an_unknown_set_key_is_refused_before_anything_runs(tmp_path, capsys):
+    from automaton.exceptions import ParameterError
+    from studies.cli import main
+    from studies.paper.study import run_study
+
+    with pytest.raises(ParameterError, match=r"unknown scenario key `controller\.epz`"):
+        run_study(tmp_path / "a", quick=True, sets={"controller.epz": 1})
+    assert not (tmp_path / "a").exists()
+    assert main(["study", "paper", "--quick", "--out", str(tmp_path / "b"),
+                 "--set", "controller.epz=1"]) == 2
+    assert "`controller.epz`" in capsys.readouterr().err and not (tmp_path / "b").exists()

@@ -210,12 +210,33 @@ def _intro(seeds: int, quick: bool) -> str:
             f"C1-C8 derived from them and from the detail runs, as they came out.")
 
 
+def provenance_rows(prov: dict, rows: list[dict], env: dict) -> tuple[list[str], list[list]]:
+    """How the study was made, and each ``--set`` key with the runs whose own tuning (or
+    fault configuration) sets that key themselves and so keep their value."""
+    import json
+
+    out = [[k, "-" if prov.get(k) is None else str(prov[k])]
+           for k in ("hycosim", "command", "date", "python", "platform", "quick", "duration",
+                     "fault")]
+    for key, value in prov.get("set", {}).items():
+        own = sum(key in json.loads(r.get("overrides") or "{}") for r in rows)
+        cfg = sum(key in e["overrides"] for e in env["envelopes"])
+        out.append([f"--set {key}", f"{value!r}: every run; "
+                    f"{own} of {len(rows)} table rows and {cfg} of {len(env['envelopes'])} "
+                    f"fault configurations set it themselves and keep their value"])
+    if not prov.get("set"):
+        out.append(["--set", "none"])
+    return ["", ""], out
+
+
 def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[dict],
                   events: list[dict], env: dict, fault_note: str, seeds: int, quick: bool,
+                  prov: dict, rows: list[dict],
                   animation: tuple[Path, str] | None) -> None:
     """``REPORT.md`` and ``report.html`` into ``out``."""
     dom, sw = dominance_rows(tables), switching_rows(switching)
     ev, en, fnote = _events_rows(events), fault_rows(env), fault_findings(env)
+    pv = provenance_rows(prov, rows, env)
     lines = ["# The paper study: frontiers, switching laws, claims", "", _intro(seeds, quick),
              "", "## Frontiers", ""]
     lines += [f"![{plan.REGIMES[r][1]}](figures/frontier_{r}.png)" for r in tables]
@@ -232,7 +253,8 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
               "## Fault envelope under noise", "", fnote[0], "", *_md_table(*en), "",
               *(x for f in fnote[1:] for x in (f, "")),
               "![Fig. 13](figures/fig13_fault_envelope.png)", "", "## Method", "",
-              *(f"- {m}" for m in _METHOD), f"- {fault_note}", ""]
+              *(f"- {m}" for m in _METHOD), f"- {fault_note}", "", "## Provenance", "",
+              *(f"- {k}: {v}" for k, v in pv[1]), ""]
     lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"]
               if not Path(p).name.startswith("frontier")]
     (out / "REPORT.md").write_text("\n".join(lines) + "\n")
@@ -251,4 +273,7 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                       + "".join(f"<p>{html.escape(f)}</p>" for f in fnote[1:])
                       + figure(out / "figures" / "fig13_fault_envelope.png",
                                "Fig. 13: the fault envelope under noise")),
-                     ("Method", f"<ul>{notes}</ul>")], animation, lead)
+                     ("Method", f"<ul>{notes}</ul>"),
+                     ("Provenance", "<ul>" + "".join(
+                         f"<li>{html.escape(k)}: {html.escape(v)}</li>" for k, v in pv[1])
+                      + "</ul>")], animation, lead)

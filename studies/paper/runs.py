@@ -15,7 +15,7 @@ import numpy as np
 
 from . import plan
 
-__all__ = ["COLUMNS", "read_table", "run_all", "write_table"]
+__all__ = ["COLUMNS", "base_overrides", "read_table", "run_all", "write_table"]
 
 #: The per-run table's columns: identity first, then the metrics (NaN where a run kind
 #: does not measure one; the detail runs measure all).
@@ -27,6 +27,12 @@ COLUMNS = (
     "last_fallback_t", "projections_inside_w", "w_outside_share", "lost", "lost_at",
     "formation", "cv", "late_att_max", "conv_factor", "iterations", "armijo_share",
 )
+
+
+def base_overrides(duration: float | None, sets: dict | None) -> dict:
+    """What every run of the study loads its scenario with beneath its own tuning: the
+    study's ``--set`` and (taking precedence, as in ``hycosim run``) ``--duration``."""
+    return {**(sets or {}), **({} if duration is None else {"duration": duration})}
 
 
 def _deterministic(sc: dict) -> bool:
@@ -115,7 +121,8 @@ def _late_att_max(tr, n: int) -> float:
                                    - tr[f"agent{i}.attitude_ref"][late]))) for i in range(n))
 
 
-def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration, out: Path):
+def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration, out: Path,
+            sets: dict | None = None):
     """One detail run over its seeds (one seed where nothing is random): rows, events,
     seed 1's trace, summary and info (saved under ``out/runs/key``)."""
     from automaton.exceptions import SimulationError
@@ -124,8 +131,7 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
     from studies.sweep import flatten_summary
 
     a = plan.arch(arch_key)
-    sc = load_scenario(scen, {**({} if duration is None else {"duration": duration}),
-                              **overrides})
+    sc = load_scenario(scen, {**base_overrides(duration, sets), **overrides})
     seeds = [seeds[0]] if _deterministic(sc) else list(seeds)
     batch, info = simulate_seeds(sc, seeds, a.kind)
     if batch[0][1]["status"] == "failed":
@@ -183,7 +189,7 @@ def lost_of(summary: dict) -> dict:
 
 
 def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, duration,
-                  out: Path, workers, dask) -> list[dict]:
+                  out: Path, workers, dask, sets: dict | None = None) -> list[dict]:
     """The frontier points of one regime on the sweep machinery: one case per tuning,
     its seeds as one fleet."""
     from studies.scenario import load_scenario
@@ -191,7 +197,7 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, durat
 
     scen = plan.REGIMES[regime][0]
     spec = {"name": f"frontier-{regime}", "base": scen, "seeds": list(seeds),
-            "set": {} if duration is None else {"duration": duration},
+            "set": base_overrides(duration, sets),
             "cases": [{"controller.kind": a.kind, **o} for a, o in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
@@ -245,19 +251,20 @@ def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict]]]:
             for reg, (scen, _) in plan.REGIMES.items()}
 
 
-def planned_runs(quick: bool, duration: float | None = None) -> int:
+def planned_runs(quick: bool, duration: float | None = None, sets: dict | None = None) -> int:
     """How many runs (seeds) :func:`run_all` makes: the progress bar's total."""
     from studies.scenario import load_scenario
 
     n = len(plan.QUICK_SEEDS if quick else plan.SEEDS)
-    over = {} if duration is None else {"duration": duration}
+    over = base_overrides(duration, sets)
     det = sum(1 if _deterministic(load_scenario(scen, over)) else n
               for _, scen, _, _ in plan.DETAIL)
     return det + n * (sum(map(len, _sweep_cases(quick).values())) + len(plan.REGIMES))
 
 
 def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | None,
-            dask: str | None, bar) -> tuple[list[dict], list[dict], dict]:
+            dask: str | None, bar, sets: dict | None = None
+            ) -> tuple[list[dict], list[dict], dict]:
     """Every run of the study: (table rows, event rows, detail runs by key).
 
     The frontier sweeps run on the sweep machinery's pool while this process runs the
@@ -271,7 +278,7 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
     def sweeps():
         got = []
         for regime, cs in cases.items():
-            got += _sweep_regime(regime, cs, seeds, duration, out, workers, dask)
+            got += _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets)
             bar.update(len(cs) * len(seeds), note=f"frontiers of regime {regime}")
         return got
 
@@ -279,7 +286,7 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
     with ThreadPoolExecutor(1) as pool:
         swept = pool.submit(sweeps)
         for key, scen, a, over in plan.DETAIL:
-            r, ev, d = _detail(key, scen, a, over, seeds, duration, out)
+            r, ev, d = _detail(key, scen, a, over, seeds, duration, out, sets)
             rows += r
             events += ev
             details[key] = d
@@ -292,7 +299,7 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
         share = min(max(round(float(np.mean(hyb)), 3), 0.001), 1.0)
         r, ev, _ = _detail(f"null_{regime}", scen, "sw_random",
                            {"controller.switching": "random", "controller.switch_level": share},
-                           seeds, duration, out)
+                           seeds, duration, out, sets)
         rows += r
         events += ev
         bar.update(len(r), note=f"random time share at the hybrid's share, regime {regime}")

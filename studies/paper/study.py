@@ -30,6 +30,8 @@ __all__ = ["FAULT_FILES", "STUDY_FILES", "register", "run_fault", "run_study"]
 
 
 def register(sub) -> None:
+    from studies.scenario import add_set_option
+
     p = sub.add_parser("study", help="reproduce a study (paper)",
                        description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("name", choices=("paper", "fault"),
@@ -46,6 +48,7 @@ def register(sub) -> None:
                    help="worker processes of the frontier sweeps (default: the CPU count)")
     p.add_argument("--dask", default=None,
                    help="run the frontier sweeps on Dask: a scheduler address or 'local'")
+    add_set_option(p)
     p.add_argument("--fault", choices=("study", "full", "quick"), default=None,
                    help="the fault envelope's budget (studies/paper/fault.py BUDGETS); default: "
                         "study for paper, full for fault, quick with --quick")
@@ -53,10 +56,13 @@ def register(sub) -> None:
 
 
 def _cli(args) -> int:
+    from studies.scenario import parse_set
+
+    sets = parse_set(args.set)
     if args.name == "fault":
         res = run_fault(Path(args.out or "runs/fault-envelope"), force=args.force,
                         budget=args.fault or ("quick" if args.quick else "full"),
-                        workers=args.workers)
+                        workers=args.workers, sets=sets)
         for e in res["envelopes"]:
             tag = "none" if e["eta_min"] is None else f"{e['eta_min']:.4g}"
             print(f"{e['label']}, rotor {e['rotor']}: smallest surviving eta {tag}")
@@ -64,7 +70,8 @@ def _cli(args) -> int:
         return 0
     claims = run_study(Path(args.out or "runs/paper-study"), duration=args.duration,
                        force=args.force, quick=args.quick, workers=args.workers,
-                       dask=args.dask, fault=args.fault)
+                       dask=args.dask, fault=args.fault, sets=sets,
+                       argv=getattr(args, "argv", None))
     for c in claims:
         print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {c['measured']}")
     out = Path(args.out or "runs/paper-study")
@@ -76,20 +83,38 @@ def _cli(args) -> int:
 STUDY_FILES = ("runs", "sweeps", "figures", "runs.csv", "runs.parquet", "events.csv",
                "events.parquet",
                "claims.json", "frontiers.json", "switching.json", "fault_envelope.json",
+               "provenance.json",
                "animation.gif", "report.html", "REPORT.md")
 
 
 def run_study(out: Path, duration: float | None = None, force: bool = False, *,
               quick: bool = False, workers: int | None = None, dask: str | None = None,
-              fault: str | None = None) -> list[dict]:
+              fault: str | None = None, sets: dict | None = None,
+              argv: list[str] | None = None) -> list[dict]:
     """Run the study into ``out`` (locked, committed atomically; see studies.output) and
     return its claims. ``fault``: the fault envelope's budget (default ``study``,
-    ``quick`` with ``quick``)."""
+    ``quick`` with ``quick``). ``sets``: scenario overrides (``--set``, dotted keys) for
+    every run, beneath each run's own tuning and ``duration``; refused before any run if a
+    scenario of the study does not take them. ``argv``: the command line, for
+    ``provenance.json``."""
     from studies.output import OutputDir
 
     fault = fault or ("quick" if quick else "study")
+    sets = dict(sets or {})
+    _check_sets(sets)
     with OutputDir(out, STUDY_FILES, force=force, last="REPORT.md") as od:
-        return _run_study(od.staging, duration, quick, workers, dask, fault)
+        return _run_study(od.staging, duration, quick, workers, dask, fault, sets, argv)
+
+
+def _check_sets(sets: dict) -> None:
+    """Load every scenario of the study with ``sets``: a key no scenario takes (or a
+    value of the wrong type) raises ParameterError naming it, before anything runs."""
+    from studies.scenario import load_scenario
+
+    if sets:
+        for scen in sorted({s for _, s, _, _ in plan.DETAIL}
+                           | {s for s, _ in plan.REGIMES.values()} | {"paper-fault"}):
+            load_scenario(scen, sets)
 
 
 #: What ``hycosim study fault`` writes.
@@ -97,7 +122,7 @@ FAULT_FILES = ("fault_envelope_noise.json", "fig_fault_envelope_noise.png")
 
 
 def run_fault(out: Path, force: bool = False, budget: str = "full",
-              workers: int | None = None) -> dict:
+              workers: int | None = None, sets: dict | None = None) -> dict:
     """The fault envelope alone (:func:`studies.paper.fault.fault_experiment`) into
     ``out``, locked and committed like the study, its configurations on ``workers``
     processes (default: the CPU count)."""
@@ -107,12 +132,13 @@ def run_fault(out: Path, force: bool = False, budget: str = "full",
 
     with OutputDir(out, FAULT_FILES, force=force, last="fault_envelope_noise.json") as od, \
             _side_process(workers) as pool:
-        return fault_experiment(od.staging, budget=budget, pool=pool)
+        return fault_experiment(od.staging, budget=budget, pool=pool, sets=sets)
 
 
-def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str) -> list[dict]:
+def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets: dict,
+               argv) -> list[dict]:
     from automaton.progress import progress
-    from studies.output import write_json
+    from studies.output import provenance, write_json
 
     from .claims import evaluate, frontier_tables, switching_table
     from .fault import fault_experiment
@@ -123,7 +149,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str) -> l
     seeds = plan.QUICK_SEEDS if quick else plan.SEEDS
     t0, cpu0 = time.perf_counter(), time.process_time()
     # the runs, and three steps: the fault envelope, the NMPC, the figures and report
-    with progress(planned_runs(quick, duration) + 3, "study paper", "run") as bar, \
+    with progress(planned_runs(quick, duration, sets) + 3, "study paper", "run") as bar, \
             _side_process(1) as side, _side_process(2) as fault_pool, \
             ThreadPoolExecutor(1) as waiter:
         bar.write(f"study paper: {len(plan.grid(quick))} tunings x {len(plan.REGIMES)} regimes "
@@ -131,10 +157,11 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str) -> l
         # independent of every other run: the fault envelope (its configurations side by
         # side, a thread here waiting on them) and the NMPC of Fig. 4 in processes of their
         # own, beside the sweeps' pool and the detail runs here
-        envelope = waiter.submit(fault_experiment, None, budget=fault, pool=fault_pool)
-        nmpc = side.submit(_nmpc_run, _nominal(duration))
+        envelope = waiter.submit(fault_experiment, None, budget=fault, pool=fault_pool,
+                                 sets=sets)
+        nmpc = side.submit(_nmpc_run, _nominal(duration, sets))
         rows, events, details = run_all(out, quick=quick, duration=duration, workers=workers,
-                                        dask=dask, bar=bar)
+                                        dask=dask, bar=bar, sets=sets)
         anim = side.submit(_animation, out, details["noise"]["sc"])
         envelope = envelope.result()
         bar.update(1, note="fault envelope")
@@ -155,8 +182,11 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str) -> l
         write_json(out / "frontiers.json", _jsonable(tables))
         write_json(out / "switching.json", _jsonable(switching))
         write_json(out / "fault_envelope.json", envelope)
+        prov = {**provenance(argv), "quick": quick, "duration": duration, "fault": fault,
+                "set": sets}
+        write_json(out / "provenance.json", prov)
         write_reports(out, claims, tables, switching, events, envelope,
-                      _fault_note(details, envelope), len(seeds), quick,
+                      _fault_note(details, envelope), len(seeds), quick, prov, rows,
                       (anim.result(), "paper-noise, hybrid controller: each quadrotor drawn "
                        "with its attitude and coloured by its mode (MPC / TUBE), its trail, "
                        "its slot, the graph edges and the leader's reference."))
@@ -181,10 +211,12 @@ def _frontier_figure(folder: Path, rows: list[dict], regime: str) -> Path:
     return frontier_figure(plt(), folder, rows, regime)
 
 
-def _nominal(duration: float | None) -> dict:
+def _nominal(duration: float | None, sets: dict | None = None) -> dict:
     from studies.scenario import load_scenario
 
-    return load_scenario("paper-nominal", {} if duration is None else {"duration": duration})
+    from .runs import base_overrides
+
+    return load_scenario("paper-nominal", base_overrides(duration, sets))
 
 
 def _animation(out: Path, sc: dict) -> Path:
