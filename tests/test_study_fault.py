@@ -114,3 +114,43 @@ def test_closed_form_of_the_old_tube_matches_the_numerical_trim_limit():
     per = p.C * hover_thrust(p) / 4
     assert 1 / (1 + (tau[2] - tube.kz[2]) / per) == pytest.approx(lim["tightened"], abs=1e-6)
     assert 1 / (1 + tau[2] / per) == pytest.approx(lim["box"], abs=1e-6)
+
+
+class _Bar:
+    def __init__(self):
+        self.n, self.notes = 0, []
+
+    def update(self, n, note=None):
+        self.n += n
+        self.notes.append(note)
+
+
+def test_study_progress_counts_expected_cost_and_ends_at_its_total():
+    """The study's bar advances by expected CPU seconds, not runs: a cheap sweep row moves it
+    less than a detail run; a bisection that stops at its bracket still completes its
+    configuration's share; from many threads at once the total comes out exact."""
+    import threading
+
+    from studies.paper.study import _Work
+
+    bar = _Bar()
+    w = _Work(bar, runs=101, cost=100.0)
+    w.expect_fault({"tube": {"run": 5.0, "total": 40.0}})
+    w.update(1, "detail", cost=10.0)
+    assert bar.n == 100 and "1/101 runs: detail" in bar.notes[-1]
+    threads = [threading.Thread(target=lambda: [w.update(1, "sweep", cost=0.1)
+                                               for _ in range(100)]) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    # 400 rows of 0.1 s (the threads ran 4 x 100; the plan said 100 runs: counting only)
+    assert bar.n == 500 and w.done_runs == 401
+    w.fault_run("tube", 0, {"eta": 0.72})
+    assert bar.n == 550
+    w.fault_done({"label": "tube", "rotor": 0})  # stopped early: the rest of its 40 s
+    assert bar.n == 900
+    w.update(0, "report", cost=10.0)
+    assert bar.n == _Work.SCALE
+    w.update(0, "more than planned", cost=5.0)
+    assert bar.n == _Work.SCALE

@@ -24,7 +24,8 @@ import time
 from pathlib import Path
 
 
-__all__ = ["BEFORE_FIX", "BUDGETS", "CONFIGS", "fault_experiment", "fault_scenario",
+__all__ = ["BEFORE_FIX", "BUDGETS", "CONFIGS", "expected_cost", "fault_experiment",
+           "fault_scenario",
            "plot_fault_envelope", "smallest_surviving_eta", "survival"]
 
 #: The configurations of the envelope: (label, controller, scenario overrides, bracket).
@@ -46,6 +47,12 @@ CONFIGS = (
 #: How far below a named limit a bracket starts.
 BELOW = 0.01
 
+#: Expected CPU cost of one agent-step of a configuration's bisection runs, microseconds of
+#: one core, measured with the study's budget on 2 cores (the lost runs near the limit
+#: dominate: a tumbling vehicle's QP falls back every step); for the study's ETA only.
+COST_US = {"MPC, offset-free": 5.0, "tube, offset-free": 45.0, "hybrid, offset-free": 45.0,
+           "hybrid, allocation (known eta)": 10.0, "hybrid, allocation (estimated eta)": 7.0}
+
 #: The experiment's budgets: seeds, seconds of flight after the fault, bisection
 #: tolerance, rotors, configurations (None: all of :data:`CONFIGS`).
 BUDGETS = {
@@ -58,6 +65,27 @@ BUDGETS = {
 #: efficiencies at which it and the hybrid lost control in paper-fault (no noise). That
 #: tube no longer exists, so these are the record, not a run of this study.
 BEFORE_FIX = {"tube": 0.815, "hybrid": 0.80}
+
+
+def expected_cost(budget: str = "study", configs=CONFIGS) -> dict[str, dict]:
+    """Expected CPU seconds of one run (``run``) and of the whole envelope (``total``,
+    summed over the budget's rotors) of each configuration under ``budget``: its
+    bisection's runs times :data:`COST_US`."""
+    from components.quadrotor.plant import QuadrotorParams, hover_thrust, torque_bounds
+    from components.quadrotor.trim import fault_trim_limit
+
+    bud, p = BUDGETS[budget], QuadrotorParams()
+    lim = {"box": min(r["eta_min"] for r in fault_trim_limit(p, torque_bounds(p))),
+           "physical": hover_thrust(p) / (4.0 * p.t_max)}
+    sc = fault_scenario(0.8, 0, after=bud["after"], noise=False)
+    steps = round(sc["duration"] / sc["dt"]) * sc["formation"]["agents"] * bud["seeds"]
+    out = {}
+    for label, _, _, (lo, hi) in configs:
+        lo = lim[lo] - BELOW if isinstance(lo, str) else lo
+        runs = 2 + math.ceil(math.log2((hi - lo) / bud["tol"]))
+        one = COST_US.get(label, 45.0) * 1e-6 * steps
+        out[label] = {"run": one, "total": one * runs * len(bud["rotors"])}
+    return out
 
 
 def fault_scenario(eta: float, rotor: int = 0, overrides: dict | None = None, *,
@@ -103,19 +131,24 @@ def survival(sc: dict, controller: str, seeds) -> dict:
 
 def smallest_surviving_eta(controller: str, overrides: dict, rotor: int, seeds,
                            bracket=(0.6, 0.9), tol: float = 1e-3, after: float = 60.0,
-                           sets: dict | None = None) -> dict:
+                           sets: dict | None = None, survive=None, on_point=None) -> dict:
     """Bisect the smallest eta at which every seed survives, to ``tol``.
 
     Returns ``eta_min`` (the smallest surviving eta found; None if even ``bracket[1]``
     loses a seed, ``bracket[0]`` if that survives: the limit is below the bracket) and
-    ``points``, the survival of every eta evaluated.
+    ``points``, the survival of every eta evaluated. ``survive(sc, controller, seeds)``
+    replaces :func:`survival` (e.g. to run it in a pool); ``on_point(point)`` hears of
+    every evaluated eta.
     """
     seeds = list(seeds)
     lo, hi = map(float, bracket)
 
     def run(eta):
-        return survival(fault_scenario(eta, rotor, overrides, after=after, sets=sets),
-                        controller, seeds)
+        point = (survive or survival)(fault_scenario(eta, rotor, overrides, after=after,
+                                                     sets=sets), controller, seeds)
+        if on_point is not None:
+            on_point(point)
+        return point
 
     points = [run(hi)]
     if points[-1]["p_survive"] < 1.0:
@@ -136,7 +169,7 @@ def smallest_surviving_eta(controller: str, overrides: dict, rotor: int, seeds,
 def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
                      budget: str | None = None, configs=CONFIGS, rotors=None,
                      sets: dict | None = None, figure: str | Path | None = None,
-                     pool=None, on_envelope=None) -> dict:
+                     pool=None, on_envelope=None, on_point=None) -> dict:
     """The envelope of every configuration for the rotor worst for yaw and another one,
     with the three limits; writes ``fault_envelope_noise.json`` and the figure
     (``figure``, default ``out/fig_fault_envelope_noise.png``) into ``out`` when given.
@@ -145,8 +178,9 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
     ``quick``). Full: 20 seeds, 60 s after the fault, ``tol`` 1e-3, rotors 0 and 1, all
     five configurations. ``rotors`` overrides the budget's. ``sets`` (a study's
     ``--set``) apply to every run beneath each configuration's own keys. ``pool`` (a
-    :class:`concurrent.futures.Executor`) runs the envelopes side by side;
-    ``on_envelope(envelope)`` is called as each one is done.
+    :class:`concurrent.futures.Executor`) runs the envelopes' runs side by side (a
+    thread here drives each bisection); ``on_envelope(envelope)`` is called as each one
+    is done, ``on_point(label, rotor, point)`` as each run is.
     """
     from automaton.exceptions import ParameterError
     from components.quadrotor.plant import QuadrotorParams, hover_thrust
@@ -191,9 +225,20 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
             if isinstance(lo, str):
                 lo = round(limits[rotor][lo] - BELOW, 4)
             jobs.append((label, ctrl, over, rotor, (lo, hi), seeds, tol, after, sets))
-    pending = [pool.submit(_envelope, *j) for j in jobs] if pool is not None else jobs
+    drivers = None
+    if pool is not None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        def survive(sc, ctrl, seeds):
+            return pool.submit(survival, sc, ctrl, seeds).result()
+
+        drivers = ThreadPoolExecutor(len(jobs) or 1)
+        pending = [drivers.submit(_envelope, *j, survive=survive, on_point=on_point)
+                   for j in jobs]
+    else:
+        pending = jobs
     for job in pending:
-        env = job.result() if pool is not None else _envelope(*job)
+        env = job.result() if pool is not None else _envelope(*job, on_point=on_point)
         res["envelopes"].append(env)
         res["wall_time_s"] = time.perf_counter() - t0
         if on_envelope is not None:
@@ -201,6 +246,8 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
         if out is not None:  # after every envelope: a long run shows its progress
             Path(out).mkdir(parents=True, exist_ok=True)
             write_json(Path(out) / "fault_envelope_noise.json", res)
+    if drivers is not None:
+        drivers.shutdown()
     res["wall_time_s"] = time.perf_counter() - t0
     if out is not None:
         out = Path(out)
@@ -210,10 +257,13 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
     return res
 
 
-def _envelope(label, ctrl, over, rotor, bracket, seeds, tol, after, sets) -> dict:
+def _envelope(label, ctrl, over, rotor, bracket, seeds, tol, after, sets, survive=None,
+              on_point=None) -> dict:
     """One configuration's envelope (a job of :func:`fault_experiment`)."""
     t1 = time.perf_counter()
-    env = smallest_surviving_eta(ctrl, over, rotor, seeds, bracket, tol, after, sets)
+    env = smallest_surviving_eta(
+        ctrl, over, rotor, seeds, bracket, tol, after, sets, survive,
+        None if on_point is None else lambda p: on_point(label, rotor, p))
     return {"label": label, "controller": ctrl, "overrides": over, "rotor": rotor,
             "bracket": list(bracket), **env, "wall_time_s": time.perf_counter() - t1}
 

@@ -189,7 +189,8 @@ def lost_of(summary: dict) -> dict:
 
 
 def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, duration,
-                  out: Path, workers, dask, sets: dict | None = None) -> list[dict]:
+                  out: Path, workers, dask, sets: dict | None = None, on_row=None
+                  ) -> list[dict]:
     """The frontier points of one regime on the sweep machinery: one case per tuning,
     its seeds as one fleet."""
     from studies.scenario import load_scenario
@@ -201,7 +202,7 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, durat
             "cases": [{"controller.kind": a.kind, **o} for a, o in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
-                    progress=False, batch=len(seeds))
+                    progress=False, batch=len(seeds), on_row=on_row)
     rows = []
     for r in res.rows:
         a, o = cases[r["case"]]
@@ -251,15 +252,43 @@ def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict]]]:
             for reg, (scen, _) in plan.REGIMES.items()}
 
 
+#: Expected CPU cost of one agent-step by kind of run, in microseconds of one core (their
+#: ratios are what matters: the progress bar's ETA is elapsed time over the share of the
+#: expected cost done). Measured on the study on 2 cores: a frontier sweep's batched
+#: fleet records nothing but its metrics; a detail run keeps its trace and event log and
+#: measures every metric.
+COST_US = {"sweep": 1.8, "detail": 4.5}
+
+
+def run_cost(sc: dict, kind: str, seeds: int = 1) -> float:
+    """Expected CPU seconds of ``seeds`` runs of ``sc`` of ``kind`` (:data:`COST_US`)."""
+    steps = max(round(sc["duration"] / sc["dt"]), 1)
+    return COST_US[kind] * 1e-6 * steps * sc["formation"]["agents"] * seeds
+
+
 def planned_runs(quick: bool, duration: float | None = None, sets: dict | None = None) -> int:
-    """How many runs (seeds) :func:`run_all` makes: the progress bar's total."""
+    """How many runs (seeds) :func:`run_all` makes."""
+    return planned_work(quick, duration, sets)[0]
+
+
+def planned_work(quick: bool, duration: float | None = None, sets: dict | None = None
+                 ) -> tuple[int, float]:
+    """How many runs (seeds) :func:`run_all` makes and their expected CPU seconds
+    (:func:`run_cost`): the progress bar's total."""
     from studies.scenario import load_scenario
 
     n = len(plan.QUICK_SEEDS if quick else plan.SEEDS)
     over = base_overrides(duration, sets)
-    det = sum(1 if _deterministic(load_scenario(scen, over)) else n
-              for _, scen, _, _ in plan.DETAIL)
-    return det + n * (sum(map(len, _sweep_cases(quick).values())) + len(plan.REGIMES))
+    runs, cost = 0, 0.0
+    for _, scen, _, _ in plan.DETAIL:
+        sc = load_scenario(scen, over)
+        k = 1 if _deterministic(sc) else n
+        runs, cost = runs + k, cost + run_cost(sc, "detail", k)
+    for reg, cs in _sweep_cases(quick).items():
+        sc = load_scenario(plan.REGIMES[reg][0], over)
+        runs, cost = runs + n * (len(cs) + 1), \
+            cost + run_cost(sc, "sweep", n * len(cs)) + run_cost(sc, "detail", n)
+    return runs, cost
 
 
 def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | None,
@@ -268,7 +297,9 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
     """Every run of the study: (table rows, event rows, detail runs by key).
 
     The frontier sweeps run on the sweep machinery's pool while this process runs the
-    detail runs (a thread waits on the pool), so both cores stay busy.
+    detail runs (a thread waits on the pool), so both cores stay busy. ``bar.update(runs,
+    note, cost=...)`` hears of every finished run with its expected CPU seconds
+    (:func:`run_cost`); a sweep's rows as they come.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -278,8 +309,13 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
     def sweeps():
         got = []
         for regime, cs in cases.items():
-            got += _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets)
-            bar.update(len(cs) * len(seeds), note=f"frontiers of regime {regime}")
+            from studies.scenario import load_scenario
+
+            one = run_cost(load_scenario(plan.REGIMES[regime][0],
+                                         base_overrides(duration, sets)), "sweep")
+            got += _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets,
+                                 on_row=lambda row, reg=regime, c=one: bar.update(
+                                     1, note=f"frontiers of regime {reg}", cost=c))
         return got
 
     rows, events, details = [], [], {}
@@ -290,19 +326,20 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
             rows += r
             events += ev
             details[key] = d
-            bar.update(len(r), note=key)
+            bar.update(len(r), note=key, cost=run_cost(d["sc"], "detail", len(r)))
         rows += swept.result()
     for regime, (scen, _) in plan.REGIMES.items():
         # the null at the hybrid's own measured tube share (scenario tuning)
         hyb = [r["tube_share"] for r in rows if r["scenario"] == scen and r["arch"] == "hybrid"
                and r["tuning"] == "eps=0.0007"]
         share = min(max(round(float(np.mean(hyb)), 3), 0.001), 1.0)
-        r, ev, _ = _detail(f"null_{regime}", scen, "sw_random",
+        r, ev, d = _detail(f"null_{regime}", scen, "sw_random",
                            {"controller.switching": "random", "controller.switch_level": share},
                            seeds, duration, out, sets)
         rows += r
         events += ev
-        bar.update(len(r), note=f"random time share at the hybrid's share, regime {regime}")
+        bar.update(len(r), note=f"random time share at the hybrid's share, regime {regime}",
+                   cost=run_cost(d["sc"], "detail", len(r)))
     return rows, events, details
 
 

@@ -141,33 +141,41 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
     from studies.output import provenance, write_json
 
     from .claims import evaluate, frontier_tables, switching_table
-    from .fault import fault_experiment
+    from .fault import BUDGETS, expected_cost, fault_experiment
     from .figures import _figures
     from .report import write_reports
-    from .runs import _nmpc_rows, planned_runs, run_all, write_table
+    from .runs import _nmpc_rows, planned_work, run_all, write_table
 
     seeds = plan.QUICK_SEEDS if quick else plan.SEEDS
     t0, cpu0 = time.perf_counter(), time.process_time()
-    # the runs, and three steps: the fault envelope, the NMPC, the figures and report
-    with progress(planned_runs(quick, duration, sets) + 3, "study paper", "run") as bar, \
+    runs, cost = planned_work(quick, duration, sets)
+    fault_cost = expected_cost(fault)
+    with progress(_Work.SCALE, "study paper", "work unit") as shown, \
             _side_process(1) as side, _side_process(2) as fault_pool, \
             ThreadPoolExecutor(1) as waiter:
+        # the runs, the fault envelope's configurations, the NMPC, the figures and report
+        bar = _Work(shown, runs,
+                    cost + sum(c["total"] for c in fault_cost.values()) + _NMPC_S + _START_S
+                    + _REPORT_S)
+        bar.expect_fault(fault_cost)
+        bar.last_rotor = max(BUDGETS[fault]["rotors"])
         bar.write(f"study paper: {len(plan.grid(quick))} tunings x {len(plan.REGIMES)} regimes "
                   f"x {len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
         # independent of every other run: the fault envelope (its configurations side by
         # side, a thread here waiting on them) and the NMPC of Fig. 4 in processes of their
         # own, beside the sweeps' pool and the detail runs here
         envelope = waiter.submit(fault_experiment, None, budget=fault, pool=fault_pool,
-                                 sets=sets)
+                                 sets=sets, on_point=bar.fault_run,
+                                 on_envelope=bar.fault_done)
         nmpc = side.submit(_nmpc_run, _nominal(duration, sets))
+        bar.update(0, note="started", cost=_START_S)
         rows, events, details = run_all(out, quick=quick, duration=duration, workers=workers,
                                         dask=dask, bar=bar, sets=sets)
         anim = side.submit(_animation, out, details["noise"]["sc"])
-        envelope = envelope.result()
-        bar.update(1, note="fault envelope")
         details["nmpc"] = nmpc.result()
+        bar.update(0, note="NMPC (Fig. 4)", cost=_NMPC_S)
+        envelope = envelope.result()
         rows += _nmpc_rows(details["nmpc"])
-        bar.update(1, note="NMPC (Fig. 4)")
         write_table(out, rows)
         write_table(out, events, "events")
         claims = evaluate(rows)
@@ -190,10 +198,69 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                       (anim.result(), "paper-noise, hybrid controller: each quadrotor drawn "
                        "with its attitude and coloured by its mode (MPC / TUBE), its trail, "
                        "its slot, the graph edges and the leader's reference."))
-        bar.update(1, note="figures and report")
+        bar.update(0, note="figures and report", cost=_REPORT_S)
     sys.stderr.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s "
                      f"({_cpu(cpu0)})\n")
     return claims
+
+
+#: Expected CPU seconds of the NMPC of Fig. 4 (in its own process), of the start (five
+#: processes spawned and importing, the designs; counted as done once the jobs are
+#: submitted, so that the first rate is not the start's) and of the figures and the report
+#: at the end, which run alone: counted twice, as a 2-core machine's wall time.
+_NMPC_S, _START_S, _REPORT_S = 2.0, 4.0, 12.0
+
+
+class _Work:
+    """The study's progress in expected CPU seconds done, not in runs: a frontier sweep's
+    run costs a fraction of a detail run's and the fault envelope's lost runs many times
+    one (runs.run_cost, fault.expected_cost), so an ETA over runs reads minutes off in the
+    first seconds. Shown as :attr:`SCALE` work units; thread-safe (the sweeps and the
+    fault envelope report from threads of their own)."""
+
+    SCALE = 1000
+
+    def __init__(self, bar, runs: int, cost: float):
+        import threading
+
+        self.bar, self.runs, self.cost = bar, runs, max(cost, 1e-9)
+        self.done_runs, self.done_cost, self.shown = 0, 0.0, 0
+        self._lock = threading.RLock()
+        self.fault_cost: dict = {}
+        self.fault_shown: dict = {}
+        self.last_rotor = 0
+
+    def update(self, runs: int, note: str | None = None, cost: float = 0.0) -> None:
+        with self._lock:
+            self.done_runs += runs
+            self.done_cost += cost
+            n = min(round(self.done_cost / self.cost * self.SCALE), self.SCALE) - self.shown
+            self.shown += n
+            self.bar.update(n, note=f"{self.done_runs}/{self.runs} runs: {note}")
+
+    def write(self, message: str) -> None:
+        self.bar.write(message)
+
+    def expect_fault(self, cost: dict) -> None:
+        """The fault envelope's expected costs (fault.expected_cost)."""
+        self.fault_cost, self.fault_shown = cost, dict.fromkeys(cost, 0.0)
+
+    def fault_run(self, label: str, rotor: int, point: dict) -> None:
+        one = self.fault_cost.get(label, {"run": 0.0})["run"]
+        with self._lock:
+            self.fault_shown[label] = self.fault_shown.get(label, 0.0) + one
+            self.update(0, note=f"fault envelope: {label}, eta {point['eta']:.4g}", cost=one)
+
+    def fault_done(self, env: dict) -> None:
+        """An envelope is done: the rest of its expected cost (a bisection that ends at
+        its bracket runs fewer runs), once its last configuration's rotor is."""
+        label = env["label"]
+        with self._lock:
+            rest = self.fault_cost.get(label, {"total": 0.0})["total"] \
+                - self.fault_shown.get(label, 0.0)
+            if env["rotor"] == self.last_rotor and rest > 0:
+                self.fault_shown[label] = self.fault_shown.get(label, 0.0) + rest
+                self.update(0, note=f"fault envelope: {label} done", cost=rest)
 
 
 def _side_process(workers: int | None = 1):

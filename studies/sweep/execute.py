@@ -337,7 +337,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
               figures: bool = True, progress: bool | None = None,
               executor: Callable | None = None, batch: int | str = 1,
               timeout: float | None = None, retry_failed: bool = False,
-              force: bool = False) -> SweepResult:
+              force: bool = False, on_row: Callable[[dict], None] | None = None
+              ) -> SweepResult:
     """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
 
     Parameters
@@ -376,6 +377,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         With ``resume``: run again the runs stored as failed.
     force : bool
         Replace the results in ``out`` (see ``out``).
+    on_row : callable, optional
+        Called with each finished row as it is stored (a caller's own progress).
 
     Returns
     -------
@@ -442,6 +445,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                         if row.get("status") == "interrupted":
                             raise KeyboardInterrupt
                         store.append(row)
+                        if on_row is not None:
+                            on_row(row)
                         bar.update(1, note=f"case {row['case']} seed {row['seed']}: "
                                            f"{row['status']}")
                         if row["status"] == "failed":
