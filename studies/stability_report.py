@@ -10,9 +10,7 @@ stable; errors exit 2.
 from __future__ import annotations
 
 import argparse
-import base64
 import contextlib
-import html
 import json
 import math
 import sys
@@ -529,62 +527,38 @@ def _attitude_blocks(a: dict) -> list[tuple]:
     return B
 
 
-def _markdown(blocks: list[tuple]) -> str:
+def _render(blocks: list[tuple], figs: dict[str, bytes] | None = None) -> list:
+    """The report's blocks for :mod:`studies.report_render` (``("h1", text)``, ``("h2",
+    text)``, ``("p", text)``, ``("code", text)``, ``("table", header, rows)``, ``("fig",
+    file, caption)``)."""
+    from .report_render import Code, Figure, Heading, Para, Table
+
     out = []
     for b in blocks:
         kind = b[0]
-        if kind == "h1":
-            out += [f"# {b[1]}", ""]
-        elif kind == "h2":
-            out += [f"## {b[1]}", ""]
+        if kind in ("h1", "h2"):
+            out.append(Heading(b[1], int(kind[1])))
         elif kind == "p":
-            out += [b[1], ""]
+            out.append(Para(b[1]))
         elif kind == "code":
-            out += ["```", b[1], "```", ""]
+            out.append(Code(b[1]))
         elif kind == "table":
-            out.append("| " + " | ".join(b[1]) + " |")
-            out.append("|" + "---|" * len(b[1]))
-            out += ["| " + " | ".join(str(c).replace("|", "/") for c in r) + " |" for r in b[2]]
-            out.append("")
+            out.append(Table(b[1], b[2]))
         elif kind == "fig":
-            out += [f"![{b[2]}]({b[1]})", ""]
-    return "\n".join(out)
+            out.append(Figure(b[1], b[2], None if figs is None else figs[b[1]]))
+    return out
 
 
-def _inline(text: str) -> str:
-    """**bold** and `code` of the markdown text, escaped for HTML."""
-    import re
+def _markdown(blocks: list[tuple]) -> str:
+    from .report_render import markdown
 
-    s = html.escape(str(text))
-    s = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", s)
-    return re.sub(r"`(.+?)`", r"<code>\1</code>", s)
+    return markdown(_render(blocks))
 
 
 def _html(blocks: list[tuple], figs: dict[str, bytes], title: str) -> str:
-    body = []
-    for b in blocks:
-        kind = b[0]
-        if kind in ("h1", "h2"):
-            body.append(f"<{kind}>{_inline(b[1])}</{kind}>")
-        elif kind == "p":
-            body.append(f"<p>{_inline(b[1])}</p>")
-        elif kind == "code":
-            body.append(f"<pre>{html.escape(b[1])}</pre>")
-        elif kind == "table":
-            head = "".join(f"<th>{_inline(h)}</th>" for h in b[1])
-            rows = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>"
-                           for r in b[2])
-            body.append(f"<table><tr>{head}</tr>{rows}</table>")
-        elif kind == "fig":
-            src = base64.b64encode(figs[b[1]]).decode("ascii")
-            body.append(f'<figure><img alt="{html.escape(b[2])}" src="data:image/png;base64,'
-                        f'{src}"><figcaption>{html.escape(b[2])}</figcaption></figure>')
-    css = ("body{font-family:sans-serif;max-width:60em;margin:2em auto;line-height:1.4}"
-           "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 6px}"
-           "img{max-width:100%}pre{background:#f4f4f4;padding:6px}")
-    return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}"
-            f"</title><style>{css}</style></head><body>\n" + "\n".join(body)
-            + "\n</body></html>\n")
+    from .report_render import html
+
+    return html(_render(blocks, figs), title)
 
 
 # -- figures -----------------------------------------------------------------------------------

@@ -6,12 +6,10 @@ fault envelope."""
 
 from __future__ import annotations
 
-import html
 import math
 from pathlib import Path
 
 from . import plan
-from .html_report import figure, table, write_page
 
 __all__ = ["dominance_rows", "switching_rows", "write_reports"]
 
@@ -172,11 +170,6 @@ def _sets(sets: dict) -> str:
     return ", ".join(f"`{k}={v}`" for k, v in sets.items())
 
 
-def _md_table(header, rows) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|---" * len(header) + "|",
-            *("| " + " | ".join(str(c).replace("|", "/") for c in r) + " |" for r in rows)]
-
-
 _METHOD = [
     "'A is better than B' means: A's frontier (tracking error against effort over A's "
     "tuning knobs) dominates B's over the effort range where both exist - every B frontier "
@@ -233,47 +226,47 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                   events: list[dict], env: dict, fault_note: str, seeds: int, quick: bool,
                   prov: dict, rows: list[dict],
                   animation: tuple[Path, str] | None) -> None:
-    """``REPORT.md`` and ``report.html`` into ``out``."""
-    dom, sw = dominance_rows(tables), switching_rows(switching)
-    ev, en, fnote = _events_rows(events), fault_rows(env), fault_findings(env)
-    pv = provenance_rows(prov, rows, env)
-    lines = ["# The paper study: frontiers, switching laws, claims", "", _intro(seeds, quick),
-             "", "## Frontiers", ""]
-    lines += [f"![{plan.REGIMES[r][1]}](figures/frontier_{r}.png)" for r in tables]
-    lines += ["", "## Dominance verdicts (the hybrid against every fixed architecture)", "",
-              *_md_table(*dom), "", "## Switching laws", "", *_md_table(*sw), "",
-              "## Claims", "", "| claim | holds | measured | scope | figures |",
-              "|---|---|---|---|---|"]
-    for c in claims:
-        figs = ", ".join(f"[{Path(p).name}]({p})" for p in c["figures"])
-        cells = [f"**{c['id']}** {c['statement']}", "yes" if c["holds"] else "**no**",
-                 c["measured"], c["scope"], figs]
-        lines.append("| " + " | ".join(x.replace("|", "/") for x in cells) + " |")
-    lines += ["", "## Fallbacks, projections by cause (detail runs)", "", *_md_table(*ev), "",
-              "## Fault envelope under noise", "", fnote[0], "", *_md_table(*en), "",
-              *(x for f in fnote[1:] for x in (f, "")),
-              "![Fig. 13](figures/fig13_fault_envelope.png)", "", "## Method", "",
-              *(f"- {m}" for m in _METHOD), f"- {fault_note}", "", "## Provenance", "",
-              *(f"- {k}: {v}" for k, v in pv[1]), ""]
-    lines += [f"![{c['id']}]({p})" for c in claims for p in c["figures"]
-              if not Path(p).name.startswith("frontier")]
-    (out / "REPORT.md").write_text("\n".join(lines) + "\n")
-    lead = [("Frontiers", "".join(figure(out / "figures" / f"frontier_{r}.png",
-                                         f"frontiers {plan.REGIMES[r][1]}") for r in tables)),
-            ("Dominance verdicts (the hybrid against every fixed architecture)", table(*dom)),
-            ("Switching laws", table(*sw))]
-    notes = "".join(f"<li>{html.escape(n)}</li>" for n in (*_METHOD, fault_note))
-    write_page(out / "report.html", "The paper study: frontiers, switching laws, claims",
-               _intro(seeds, quick),
-               [{**c, "figures": [p for p in c["figures"]
-                                  if not Path(p).name.startswith("frontier")]} for c in claims],
-               out, [("Fallbacks, projections by cause (detail runs)", table(*ev)),
-                     ("Fault envelope under noise",
-                      f"<p>{html.escape(fnote[0])}</p>" + table(*en)
-                      + "".join(f"<p>{html.escape(f)}</p>" for f in fnote[1:])
-                      + figure(out / "figures" / "fig13_fault_envelope.png",
-                               "Fig. 13: the fault envelope under noise")),
-                     ("Method", f"<ul>{notes}</ul>"),
-                     ("Provenance", "<ul>" + "".join(
-                         f"<li>{html.escape(k)}: {html.escape(v)}</li>" for k, v in pv[1])
-                      + "</ul>")], animation, lead)
+    """``REPORT.md`` and ``report.html`` into ``out``, from one list of blocks
+    (:mod:`studies.report_render`): the claims as a table in Markdown, each beside its
+    figures on the page; the page leads with the noisy run's animation."""
+    from studies.report_render import (Bullets, Figure, Heading, Only, Panel, Para, Table,
+                                       html, markdown, provenance_blocks)
+
+    title = "The paper study: frontiers, switching laws, claims"
+    en, fnote = fault_rows(env), fault_findings(env)
+    pv = provenance_rows(prov, rows, env)[1]
+    blocks: list = [Heading(title, 1), Para(_intro(seeds, quick))]
+    if animation is not None:
+        blocks.append(Only("html", [Figure(str(Path(animation[0]).relative_to(out)),
+                                           animation[1])]))
+    blocks += [Heading("Frontiers"),
+               *(Figure(f"figures/frontier_{r}.png", f"frontiers {plan.REGIMES[r][1]}")
+                 for r in tables),
+               Heading("Dominance verdicts (the hybrid against every fixed architecture)"),
+               Table(*dominance_rows(tables)), Heading("Switching laws"),
+               Table(*switching_rows(switching)), Heading("Claims")]
+    blocks.append(Only("md", [Table(
+        ["claim", "holds", "measured", "scope", "figures"],
+        [[f"**{c['id']}** {c['statement']}", "yes" if c["holds"] else "**no**", c["measured"],
+          c["scope"], ", ".join(f"[{Path(p).name}]({p})" for p in c["figures"])]
+         for c in claims])]))
+    blocks.append(Only("html", [Panel(
+        [Para(f"**{c['id']}** {c['statement']}"),
+         Para("holds" if c["holds"] else "does not hold", "holds" if c["holds"] else "fails"),
+         Para(c["measured"], "measured")],
+        [Figure(p, f"{c['id']}: {Path(p).name}") for p in c["figures"]
+         if not Path(p).name.startswith("frontier")], id=c["id"]) for c in claims]))
+    blocks += [Heading("Fallbacks, projections by cause (detail runs)"),
+               Table(*_events_rows(events)),
+               Heading("Fault envelope under noise"), Para(fnote[0]), Table(*en),
+               *(Para(f) for f in fnote[1:]),
+               Figure("figures/fig13_fault_envelope.png", "Fig. 13: the fault envelope under "
+                      "noise"),
+               Heading("Method"), Bullets([*_METHOD, fault_note]),
+               *provenance_blocks(prov, extra=[f"{k}: {v}" for k, v in pv
+                                               if k not in ("hycosim", "command", "date",
+                                                            "python", "platform")]),
+               Only("md", [Figure(p, c["id"]) for c in claims for p in c["figures"]
+                           if not Path(p).name.startswith("frontier")])]
+    (out / "REPORT.md").write_text(markdown(blocks))
+    (out / "report.html").write_text(html(blocks, title, root=out), encoding="utf-8")

@@ -257,45 +257,45 @@ _TABLES_NOTE = ("Per-agent columns, and every run, are in `runs.csv` / `runs.par
 
 
 def write_report(out: Path, spec: dict, result: SweepResult, figures: list[Path]) -> None:
+    from ..report_render import Bullets, Figure, Heading, Para, Table, markdown
+
     agg = result.aggregates
     state = "complete" if result.complete else "INCOMPLETE: run it again with --resume"
     head = (f"Base scenario `{spec['base']}`; {len(result.cases)} case(s), {result.total} runs; "
             f"{result.done} finished ({state}); executor {result.executor}; wall time of this "
             f"invocation {result.wall_time_s:.1f} s; CPU time of the finished runs "
             f"{result.cpu_time_s:.1f} s ({result.cpu_time_s / max(result.done, 1):.2f} s a run).")
-    lines = [f"# Sweep `{spec['name']}`", "", head, ""]
+    blocks: list = [Heading(f"Sweep `{spec['name']}`", 1), Para(head)]
     if spec["set"]:
-        lines += ["Fixed for every run: " + ", ".join(f"`{k}` = {v!r}"
-                                                      for k, v in spec["set"].items()) + ".", ""]
-    lines += ["| case | runs | ok | lost control | failed | runs with violations | violations |",
-              "|---|---|---|---|---|---|---|"]
-    for a in agg:
-        lines.append(f"| {a['case']}: {a['label']} | {a['runs']} | {a['status']['ok']} | "
-                     f"{a['lost_control']} | {a['failed']} | {a['runs_with_violations']} | "
-                     f"{a['constraint_violations']} |")
-    lines += ["", _STATS_NOTE, ""]
+        blocks.append(Para("Fixed for every run: " + ", ".join(f"`{k}` = {v!r}"
+                                                             for k, v in spec["set"].items())
+                           + "."))
+    blocks.append(Table(["case", "runs", "ok", "lost control", "failed", "runs with violations",
+                         "violations"],
+                        [[f"{a['case']}: {a['label']}", a["runs"], a["status"]["ok"],
+                          a["lost_control"], a["failed"], a["runs_with_violations"],
+                          a["constraint_violations"]] for a in agg]))
+    blocks.append(Para(_STATS_NOTE))
     qty = list(agg[0]["metrics"]) if agg else []
     shown = [q for q in qty if "[" not in q] or qty
-    lines += ["| case | " + " | ".join(f"`{q}`" for q in shown) + " |",
-              "|---|" + "---|" * len(shown)]
+    rows = []
     for a in agg:
         cells = []
         for q in shown:
-            s = a["metrics"][q]
-            cells.append("-" if not s.get("n") else
-                         f"{_num(s['mean'])} [{_num(s['ci95'][0])}, {_num(s['ci95'][1])}] "
-                         f"({_num(s['min'])} - {_num(s['max'])})")
-        lines.append(f"| {a['case']}: {a['label']} | " + " | ".join(cells) + " |")
+            st = a["metrics"][q]
+            cells.append("-" if not st.get("n") else
+                         f"{_num(st['mean'])} [{_num(st['ci95'][0])}, {_num(st['ci95'][1])}] "
+                         f"({_num(st['min'])} - {_num(st['max'])})")
+        rows.append([f"{a['case']}: {a['label']}", *cells])
+    blocks.append(Table(["case", *(f"`{q}`" for q in shown)], rows))
     missing = [m for m in spec["metrics"] if m not in qty and f"max({m})" not in qty]
     if missing and result.rows:
-        lines += ["", f"Metrics in the spec that no run reported: {', '.join(missing)}."]
+        blocks.append(Para(f"Metrics in the spec that no run reported: {', '.join(missing)}."))
     errors = [(a["label"], e) for a in agg for e in a["errors"]]
     if errors:
-        lines += ["", "Errors of failed runs (up to 5 distinct ones per case):", ""]
-        lines += [f"- {lbl}: `{' '.join(e.split())}`" for lbl, e in errors]
+        blocks += [Para("Errors of failed runs (up to 5 distinct ones per case):"),
+                   Bullets([f"{lbl}: `{' '.join(e.split())}`" for lbl, e in errors])]
     if figures:
-        lines += ["", "## Figures", ""] + [f"![{f.stem}](figures/{f.name})" for f in figures]
-    lines += ["", _TABLES_NOTE, ""]
-    write_text(out / "REPORT.md", "\n".join(lines))
-
-
+        blocks += [Heading("Figures"), *(Figure(f"figures/{f.name}", f.stem) for f in figures)]
+    blocks.append(Para(_TABLES_NOTE))
+    write_text(out / "REPORT.md", markdown(blocks))
