@@ -154,3 +154,22 @@ def test_study_progress_counts_expected_cost_and_ends_at_its_total():
     assert bar.n == _Work.SCALE
     w.update(0, "more than planned", cost=5.0)
     assert bar.n == _Work.SCALE
+
+
+def test_hycosim_study_fault_writes_the_envelope_and_its_figure(tmp_path, capsys):
+    """`hycosim study fault --quick`: every configuration, the figure, the budget recorded;
+    the folder is the command's own (a second run needs --force)."""
+    import json
+
+    from studies.cli import main
+
+    out = tmp_path / "f"
+    assert main(["study", "fault", "--quick", "--out", str(out)]) == 0
+    res = json.loads((out / "fault_envelope_noise.json").read_text())
+    assert res["budget"] == "quick" and res["seeds"] == fault.BUDGETS["quick"]["seeds"]
+    assert [e["label"] for e in res["envelopes"]] == [c[0] for c in fault.CONFIGS]
+    assert (out / "fig_fault_envelope_noise.png").stat().st_size > 10_000
+    printed = capsys.readouterr().out
+    assert all(f"{e['label']}, rotor 0: smallest surviving eta" in printed
+               for e in res["envelopes"])
+    assert main(["study", "fault", "--quick", "--out", str(out)]) == 2
