@@ -90,7 +90,8 @@ def fault_rows(env: dict) -> tuple[list[str], list[list[str]]]:
              f"{e['wall_time_s']:.0f}"] for e in env["envelopes"]]
     return (["configuration", "rotor", "smallest surviving eta (every seed keeps its vehicles)",
              "largest eta losing a seed", "minus physical limit", "minus box limit",
-             "evaluated eta: share of seeds surviving", "wall time [s]"], rows)
+             "evaluated eta: share of seeds surviving",
+             "wall time of its bisection [s] (side by side with the others on one pool)"], rows)
 
 
 def _find(env: dict, controller: str, key: str, value, rotor: int = 0) -> dict | None:
