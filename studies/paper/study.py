@@ -45,7 +45,8 @@ def register(sub) -> None:
     p.add_argument("--quick", action="store_true",
                    help=f"{len(plan.QUICK_SEEDS)} seeds and fewer grid points (same figures)")
     p.add_argument("--workers", type=int, default=None,
-                   help="worker processes of the frontier sweeps (default: the CPU count)")
+                   help="worker processes of the frontier sweeps, or of the fault envelope's runs "
+                        "with fault (default: the CPU count)")
     p.add_argument("--dask", default=None,
                    help="run the frontier sweeps on Dask: a scheduler address or 'local'")
     add_set_option(p)
