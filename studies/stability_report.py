@@ -10,9 +10,7 @@ stable; errors exit 2.
 from __future__ import annotations
 
 import argparse
-import base64
 import contextlib
-import html
 import json
 import math
 import sys
@@ -131,11 +129,10 @@ def _inputs(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from automaton.progress import progress
+    from automaton.validate import nonnegative_float, positive_float
 
     from .output import OutputDir, provenance
     from .scenario import load_scenario, parse_set
-
-    from automaton.validate import nonnegative_float, positive_float
 
     inp = _inputs(args)
     topo = build_topology(inp["topology"], inp["agents"], inp["leaders"], inp["pinning"],
@@ -529,62 +526,38 @@ def _attitude_blocks(a: dict) -> list[tuple]:
     return B
 
 
-def _markdown(blocks: list[tuple]) -> str:
+def _render(blocks: list[tuple], figs: dict[str, bytes] | None = None) -> list:
+    """The report's blocks for :mod:`studies.report_render` (``("h1", text)``, ``("h2",
+    text)``, ``("p", text)``, ``("code", text)``, ``("table", header, rows)``, ``("fig",
+    file, caption)``)."""
+    from .report_render import Code, Figure, Heading, Para, Table
+
     out = []
     for b in blocks:
         kind = b[0]
-        if kind == "h1":
-            out += [f"# {b[1]}", ""]
-        elif kind == "h2":
-            out += [f"## {b[1]}", ""]
+        if kind in ("h1", "h2"):
+            out.append(Heading(b[1], int(kind[1])))
         elif kind == "p":
-            out += [b[1], ""]
+            out.append(Para(b[1]))
         elif kind == "code":
-            out += ["```", b[1], "```", ""]
+            out.append(Code(b[1]))
         elif kind == "table":
-            out.append("| " + " | ".join(b[1]) + " |")
-            out.append("|" + "---|" * len(b[1]))
-            out += ["| " + " | ".join(str(c).replace("|", "/") for c in r) + " |" for r in b[2]]
-            out.append("")
+            out.append(Table(b[1], b[2]))
         elif kind == "fig":
-            out += [f"![{b[2]}]({b[1]})", ""]
-    return "\n".join(out)
+            out.append(Figure(b[1], b[2], None if figs is None else figs[b[1]]))
+    return out
 
 
-def _inline(text: str) -> str:
-    """**bold** and `code` of the markdown text, escaped for HTML."""
-    import re
+def _markdown(blocks: list[tuple]) -> str:
+    from .report_render import markdown
 
-    s = html.escape(str(text))
-    s = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", s)
-    return re.sub(r"`(.+?)`", r"<code>\1</code>", s)
+    return markdown(_render(blocks))
 
 
 def _html(blocks: list[tuple], figs: dict[str, bytes], title: str) -> str:
-    body = []
-    for b in blocks:
-        kind = b[0]
-        if kind in ("h1", "h2"):
-            body.append(f"<{kind}>{_inline(b[1])}</{kind}>")
-        elif kind == "p":
-            body.append(f"<p>{_inline(b[1])}</p>")
-        elif kind == "code":
-            body.append(f"<pre>{html.escape(b[1])}</pre>")
-        elif kind == "table":
-            head = "".join(f"<th>{_inline(h)}</th>" for h in b[1])
-            rows = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>"
-                           for r in b[2])
-            body.append(f"<table><tr>{head}</tr>{rows}</table>")
-        elif kind == "fig":
-            src = base64.b64encode(figs[b[1]]).decode("ascii")
-            body.append(f'<figure><img alt="{html.escape(b[2])}" src="data:image/png;base64,'
-                        f'{src}"><figcaption>{html.escape(b[2])}</figcaption></figure>')
-    css = ("body{font-family:sans-serif;max-width:60em;margin:2em auto;line-height:1.4}"
-           "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 6px}"
-           "img{max-width:100%}pre{background:#f4f4f4;padding:6px}")
-    return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}"
-            f"</title><style>{css}</style></head><body>\n" + "\n".join(body)
-            + "\n</body></html>\n")
+    from .report_render import html
+
+    return html(_render(blocks, figs), title)
 
 
 # -- figures -----------------------------------------------------------------------------------
@@ -619,7 +592,7 @@ def _poles_png(res: StabilityResult) -> bytes:
     z = np.array([complex(*k) for k in pts])
     mult = np.array(list(pts.values()))
     slow = res.max_real_part
-    for ax, zoom in zip(axes, (False, True)):
+    for ax, zoom in zip(axes, (False, True), strict=True):
         ax.axvline(0.0, color="k", lw=0.8)
         ax.axhline(0.0, color="k", lw=0.5)
         sel = np.ones(z.size, bool)
@@ -631,7 +604,7 @@ def _poles_png(res: StabilityResult) -> bytes:
             ax.set_ylim(-1.2 * max(ims.max(), 0.1), 1.2 * max(ims.max(), 0.1))
         ax.scatter(z[sel].real, z[sel].imag, marker="x", s=50, color="C3",
                    label="poles of A_HS")
-        for zz, k in zip(z[sel], mult[sel]):
+        for zz, k in zip(z[sel], mult[sel], strict=True):
             if k > 1 and (zoom or sel.sum() <= 40):
                 ax.annotate(f"x{k}", (zz.real, zz.imag), textcoords="offset points",
                             xytext=(4, 4), fontsize=7)
@@ -755,7 +728,7 @@ def _attitude_png(a: dict) -> bytes:
             "random switching": list(rng.integers(0, 2, K))}
     fig, ax = plt.subplots(figsize=(6.5, 4.3))
     t = np.arange(K + 1) * a["dt"]
-    for (label, seq), ls in zip(seqs.items(), ("-", "--", "-.", ":")):
+    for (label, seq), ls in zip(seqs.items(), ("-", "--", "-.", ":"), strict=False):  # <= 4 styles
         s, V = s0.copy(), [s0 @ P @ s0]
         for q in seq:
             s = Ms[q] @ s

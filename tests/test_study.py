@@ -3,6 +3,8 @@ scenario, and the recorded states against the plant equations."""
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -60,7 +62,10 @@ def test_recorded_states_obey_the_plant_equations():
         x = tr[f"agent{i}.state"]
         f_t, tau = tr[f"agent{i}.f_t"][:, 0], tr[f"agent{i}.torque"]
         for k in range(0, len(x) - 1, 10):
-            sol = solve_ivp(lambda t, y: fleet_dynamics(y, f_t[k], tau[k], P), (0.0, h), x[k],
+            def rhs(t, y, f=f_t[k], u=tau[k]):
+                return fleet_dynamics(y, f, u, P)
+
+            sol = solve_ivp(rhs, (0.0, h), x[k],
                             method="DOP853", rtol=1e-11, atol=1e-12)
             worst = max(worst, float(np.max(np.abs(sol.y[:, -1] - x[k + 1]))))
     assert worst < 1e-8, worst
@@ -182,19 +187,6 @@ def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
         load_scenario("paper-noise", {"controller.pid_tuning": "fast"})
 
 
-def test_fault_envelope_brackets_the_analytic_trim_limit():
-    """The MPC survives a rotor at 75 % and loses control at 70 %: the analytic limit
-    1/1.4 = 0.714 (tests/test_trim.py) lies between, and the loss comes after the fault."""
-    from studies.paper.study import fault_envelope
-
-    env = fault_envelope((0.75, 0.70), (("mpc", {}, "MPC"),), duration=16.0)
-    (c,) = env["controllers"]
-    assert c["eta_survived"] == 0.75 < env["eta_limit"] + 0.05
-    assert [r["status"] for r in c["runs"]] == ["ok", "lost-control"]
-    assert 0.70 < env["eta_limit"] < 0.75
-    assert c["runs"][1]["lost_at_s"] > env["t_start"]
-
-
 def test_dwell_on_the_tube_to_mpc_edge_only():
     """controller.dwell_edges = 'to-mpc': the MPC -> TUBE edge has no dwell, TUBE -> MPC
     keeps it, and in closed loop every TUBE episode lasts at least the dwell."""
@@ -207,7 +199,7 @@ def test_dwell_on_the_tube_to_mpc_edge_only():
     both = build(load_scenario("paper-noise"))[0].blocks["ctrl"]._edges
     assert [e.dwell for e in both] == [dwell, dwell]
     sw = [x for x in simulate_scenario(sc, "hybrid")[1]["switches"] if x["agent"] == 0]
-    tube = [b["t"] - a["t"] for a, b in zip(sw, sw[1:]) if a["to"] == "TUBE"]
+    tube = [b["t"] - a["t"] for a, b in pairwise(sw) if a["to"] == "TUBE"]
     assert tube and min(tube) >= dwell - 1e-9
     with pytest.raises(ParameterError, match=r"`controller.dwell_edges` must be one of"):
         load_scenario("paper-noise", {"controller.dwell_edges": "exit"})

@@ -12,8 +12,11 @@ from automaton.exceptions import ParameterError, ShapeError
 from components.control.blocks import MPCController, TubeController
 from components.control.feedback import SaturatedFeedback
 from components.control.mpc import LinearMPC
-from components.control.switching_laws import (ConstraintActivityGuard, DisturbanceGuard,
-                                               RandomShareGuard)
+from components.control.switching_laws import (
+    ConstraintActivityGuard,
+    DisturbanceGuard,
+    RandomShareGuard,
+)
 from components.control.tube import TubeMPC
 
 

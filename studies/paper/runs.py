@@ -16,7 +16,7 @@ import numpy as np
 
 from . import plan
 
-__all__ = ["COLUMNS", "read_table", "run_all", "write_table"]
+__all__ = ["COLUMNS", "base_overrides", "read_table", "run_all", "write_table"]
 
 #: The per-run table's columns: identity first, then the metrics (NaN where a run kind
 #: does not measure one; the detail runs measure all).
@@ -28,6 +28,12 @@ COLUMNS = (
     "last_fallback_t", "projections_inside_w", "w_outside_share", "lost", "lost_at",
     "formation", "cv", "late_att_max", "conv_factor", "iterations", "armijo_share",
 )
+
+
+def base_overrides(duration: float | None, sets: dict | None) -> dict:
+    """What every run of the study loads its scenario with beneath its own tuning: the
+    study's ``--set`` and (taking precedence, as in ``hycosim run``) ``--duration``."""
+    return {**(sets or {}), **({} if duration is None else {"duration": duration})}
 
 
 def _deterministic(sc: dict) -> bool:
@@ -116,7 +122,8 @@ def _late_att_max(tr, n: int) -> float:
                                    - tr[f"agent{i}.attitude_ref"][late]))) for i in range(n))
 
 
-def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration, out: Path):
+def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration, out: Path,
+            sets: dict | None = None):
     """One detail run over its seeds (one seed where nothing is random): rows, events,
     seed 1's trace, summary and info (saved under ``out/runs/key``)."""
     from automaton.exceptions import SimulationError
@@ -125,8 +132,7 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
     from studies.sweep import flatten_summary
 
     a = plan.arch(arch_key)
-    sc = load_scenario(scen, {**({} if duration is None else {"duration": duration}),
-                              **overrides})
+    sc = load_scenario(scen, {**base_overrides(duration, sets), **overrides})
     seeds = [seeds[0]] if _deterministic(sc) else list(seeds)
     batch, info = simulate_seeds(sc, seeds, a.kind)
     if batch[0][1]["status"] == "failed":
@@ -140,7 +146,7 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
                and t > lost[c][i] else cause) for c, t, i, blk, cause in events]
     win = round(1.0 / sc.dt)
     rows = []
-    for r, ((tr, s), seed) in enumerate(zip(batch, seeds)):
+    for r, ((tr, s), seed) in enumerate(zip(batch, seeds, strict=True)):
         flat = {**flatten_summary(s), "status": s["status"]}
         row = _row(key, regime, replace(sc, seed=seed), a, overrides, seed, len(seeds),
                    "detail", flat)
@@ -151,7 +157,7 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
         # guarantee failed (x - z had no disturbance outside W to leave Z by)
         k = [round(e[1] / sc.dt) for e in mine]
         inside = sum(e[4] == "projection" and not bad[e[2], max(0, j - win):j].any()
-                     for e, j in zip(mine, k))
+                     for e, j in zip(mine, k, strict=True))
         sv = s["solver"]
         row.update(
             qp_share=sv["qp"] / sv["solves"] if sv["solves"] else 0.0,
@@ -184,7 +190,8 @@ def lost_of(summary: dict) -> dict:
 
 
 def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, duration,
-                  out: Path, workers, dask) -> list[dict]:
+                  out: Path, workers, dask, sets: dict | None = None, on_row=None
+                  ) -> list[dict]:
     """The frontier points of one regime on the sweep machinery: one case per tuning,
     its seeds as one fleet."""
     from studies.scenario import load_scenario
@@ -192,11 +199,11 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, durat
 
     scen = plan.REGIMES[regime][0]
     spec = {"name": f"frontier-{regime}", "base": scen, "seeds": list(seeds),
-            "set": {} if duration is None else {"duration": duration},
+            "set": base_overrides(duration, sets),
             "cases": [{"controller.kind": a.kind, **o} for a, o in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
-                    progress=False, batch=len(seeds))
+                    progress=False, batch=len(seeds), on_row=on_row)
     rows = []
     for r in res.rows:
         a, o = cases[r["case"]]
@@ -246,23 +253,54 @@ def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict]]]:
             for reg, (scen, _) in plan.REGIMES.items()}
 
 
-def planned_runs(quick: bool, duration: float | None = None) -> int:
-    """How many runs (seeds) :func:`run_all` makes: the progress bar's total."""
+#: Expected CPU cost of one agent-step by kind of run, in microseconds of one core (their
+#: ratios are what matters: the progress bar's ETA is elapsed time over the share of the
+#: expected cost done). Measured on the study on 2 cores: a frontier sweep's batched
+#: fleet records nothing but its metrics; a detail run keeps its trace and event log and
+#: measures every metric.
+COST_US = {"sweep": 1.8, "detail": 4.5}
+
+
+def run_cost(sc: dict, kind: str, seeds: int = 1) -> float:
+    """Expected CPU seconds of ``seeds`` runs of ``sc`` of ``kind`` (:data:`COST_US`)."""
+    steps = max(round(sc.duration / sc.dt), 1)
+    return COST_US[kind] * 1e-6 * steps * sc.formation.agents * seeds
+
+
+def planned_runs(quick: bool, duration: float | None = None, sets: dict | None = None) -> int:
+    """How many runs (seeds) :func:`run_all` makes."""
+    return planned_work(quick, duration, sets)[0]
+
+
+def planned_work(quick: bool, duration: float | None = None, sets: dict | None = None
+                 ) -> tuple[int, float]:
+    """How many runs (seeds) :func:`run_all` makes and their expected CPU seconds
+    (:func:`run_cost`): the progress bar's total."""
     from studies.scenario import load_scenario
 
     n = len(plan.QUICK_SEEDS if quick else plan.SEEDS)
-    over = {} if duration is None else {"duration": duration}
-    det = sum(1 if _deterministic(load_scenario(scen, over)) else n
-              for _, scen, _, _ in plan.DETAIL)
-    return det + n * (sum(map(len, _sweep_cases(quick).values())) + len(plan.REGIMES))
+    over = base_overrides(duration, sets)
+    runs, cost = 0, 0.0
+    for _, scen, _, _ in plan.DETAIL:
+        sc = load_scenario(scen, over)
+        k = 1 if _deterministic(sc) else n
+        runs, cost = runs + k, cost + run_cost(sc, "detail", k)
+    for reg, cs in _sweep_cases(quick).items():
+        sc = load_scenario(plan.REGIMES[reg][0], over)
+        runs, cost = runs + n * (len(cs) + 1), \
+            cost + run_cost(sc, "sweep", n * len(cs)) + run_cost(sc, "detail", n)
+    return runs, cost
 
 
 def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | None,
-            dask: str | None, bar) -> tuple[list[dict], list[dict], dict]:
+            dask: str | None, bar, sets: dict | None = None
+            ) -> tuple[list[dict], list[dict], dict]:
     """Every run of the study: (table rows, event rows, detail runs by key).
 
     The frontier sweeps run on the sweep machinery's pool while this process runs the
-    detail runs (a thread waits on the pool), so both cores stay busy.
+    detail runs (a thread waits on the pool), so both cores stay busy. ``bar.update(runs,
+    note, cost=...)`` hears of every finished run with its expected CPU seconds
+    (:func:`run_cost`); a sweep's rows as they come.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -272,31 +310,37 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
     def sweeps():
         got = []
         for regime, cs in cases.items():
-            got += _sweep_regime(regime, cs, seeds, duration, out, workers, dask)
-            bar.update(len(cs) * len(seeds), note=f"frontiers of regime {regime}")
+            from studies.scenario import load_scenario
+
+            one = run_cost(load_scenario(plan.REGIMES[regime][0],
+                                         base_overrides(duration, sets)), "sweep")
+            got += _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets,
+                                 on_row=lambda row, reg=regime, c=one: bar.update(
+                                     1, note=f"frontiers of regime {reg}", cost=c))
         return got
 
     rows, events, details = [], [], {}
     with ThreadPoolExecutor(1) as pool:
         swept = pool.submit(sweeps)
         for key, scen, a, over in plan.DETAIL:
-            r, ev, d = _detail(key, scen, a, over, seeds, duration, out)
+            r, ev, d = _detail(key, scen, a, over, seeds, duration, out, sets)
             rows += r
             events += ev
             details[key] = d
-            bar.update(len(r), note=key)
+            bar.update(len(r), note=key, cost=run_cost(d["sc"], "detail", len(r)))
         rows += swept.result()
     for regime, (scen, _) in plan.REGIMES.items():
         # the null at the hybrid's own measured tube share (scenario tuning)
         hyb = [r["tube_share"] for r in rows if r["scenario"] == scen and r["arch"] == "hybrid"
                and r["tuning"] == "eps=0.0007"]
         share = min(max(round(float(np.mean(hyb)), 3), 0.001), 1.0)
-        r, ev, _ = _detail(f"null_{regime}", scen, "sw_random",
+        r, ev, d = _detail(f"null_{regime}", scen, "sw_random",
                            {"controller.switching": "random", "controller.switch_level": share},
-                           seeds, duration, out)
+                           seeds, duration, out, sets)
         rows += r
         events += ev
-        bar.update(len(r), note=f"random time share at the hybrid's share, regime {regime}")
+        bar.update(len(r), note=f"random time share at the hybrid's share, regime {regime}",
+                   cost=run_cost(d["sc"], "detail", len(r)))
     return rows, events, details
 
 

@@ -6,50 +6,77 @@ clipped LQR - and the switching laws (the paper's error guard, a guard on predic
 constraint activity, one on the disturbance estimate, a random time share as the null)
 runs over its tuning grid on paired seeds (:mod:`studies.paper.plan`), on the sweep
 machinery; the runs behind the paper's figures run here with their traces and event
-logs, and the fault envelope against the analytic trim limit. Writes ``runs.csv`` and
+logs, and the fault envelope under noise against its three analytic limits
+(:mod:`studies.paper.fault`, within a budget: ``--fault``). Writes ``runs.csv`` and
 ``runs.parquet`` (one row per run), ``events.csv``, ``claims.json`` (recomputable from
 the table alone), ``frontiers.json``, ``switching.json``, ``fault_envelope.json``, the
 figures, ``REPORT.md`` and ``report.html`` (one self-contained page with the noisy run's
 animation). ``--quick``: fewer seeds and grid points, the same figures.
+``hycosim study fault`` runs the fault envelope alone in its full form.
 """
 
 from __future__ import annotations
 
 import sys
 import time
-from dataclasses import asdict
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from . import plan
 
-__all__ = ["ENVELOPE", "FAULT_ETAS", "STUDY_FILES", "fault_envelope", "register", "run_study"]
+__all__ = ["FAULT_FILES", "STUDY_FILES", "register", "run_fault", "run_study"]
 
 
 def register(sub) -> None:
+    from studies.scenario import add_set_option
+
     p = sub.add_parser("study", help="reproduce a study (paper)",
                        description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("name", choices=("paper",), help="the study to run")
-    p.add_argument("--out", default="runs/paper-study", help="output folder")
+    p.add_argument("name", choices=("paper", "fault"),
+                   help="the study to run: paper (the whole study), fault (the fault envelope "
+                        "alone, in its full form: 20 seeds, 60 s after the fault, eta to 1e-3)")
+    p.add_argument("--out", default=None,
+                   help="output folder (default runs/paper-study, runs/fault-envelope)")
     p.add_argument("--force", action="store_true",
                    help="replace the results of an earlier study in --out")
     p.add_argument("--duration", type=float, default=None, help="override the duration (s)")
     p.add_argument("--quick", action="store_true",
                    help=f"{len(plan.QUICK_SEEDS)} seeds and fewer grid points (same figures)")
     p.add_argument("--workers", type=int, default=None,
-                   help="worker processes of the frontier sweeps (default: the CPU count)")
+                   help="worker processes of the frontier sweeps, or of the fault envelope's runs "
+                        "with fault (default: the CPU count)")
     p.add_argument("--dask", default=None,
                    help="run the frontier sweeps on Dask: a scheduler address or 'local'")
+    add_set_option(p)
+    p.add_argument("--fault", choices=("study", "full", "quick"), default=None,
+                   help="the fault envelope's budget (studies/paper/fault.py BUDGETS); default: "
+                        "study for paper, full for fault, quick with --quick")
     p.set_defaults(func=_cli)
 
 
 def _cli(args) -> int:
-    claims = run_study(Path(args.out), duration=args.duration, force=args.force,
-                       quick=args.quick, workers=args.workers, dask=args.dask)
+    from studies.scenario import parse_set
+
+    sets = parse_set(args.set)
+    if args.name == "fault":
+        res = run_fault(Path(args.out or "runs/fault-envelope"), force=args.force,
+                        budget=args.fault or ("quick" if args.quick else "full"),
+                        workers=args.workers, sets=sets)
+        for e in res["envelopes"]:
+            tag = "none" if e["eta_min"] is None else f"{e['eta_min']:.4g}"
+            print(f"{e['label']}, rotor {e['rotor']}: smallest surviving eta {tag}")
+        print(f"report: {Path(args.out or 'runs/fault-envelope') / 'fault_envelope_noise.json'}")
+        return 0
+    claims = run_study(Path(args.out or "runs/paper-study"), duration=args.duration,
+                       force=args.force, quick=args.quick, workers=args.workers,
+                       dask=args.dask, fault=args.fault, sets=sets,
+                       argv=getattr(args, "argv", None))
     for c in claims:
         print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {c['measured']}")
-    print(f"report: {Path(args.out) / 'REPORT.md'} (one page: {Path(args.out) / 'report.html'})")
+    out = Path(args.out or "runs/paper-study")
+    print(f"report: {out / 'REPORT.md'} (one page: {out / 'report.html'})")
     return 0
 
 
@@ -57,60 +84,99 @@ def _cli(args) -> int:
 STUDY_FILES = ("runs", "sweeps", "figures", "runs.csv", "runs.parquet", "events.csv",
                "events.parquet",
                "claims.json", "frontiers.json", "switching.json", "fault_envelope.json",
+               "provenance.json",
                "animation.gif", "report.html", "REPORT.md")
 
 
 def run_study(out: Path, duration: float | None = None, force: bool = False, *,
-              quick: bool = False, workers: int | None = None, dask: str | None = None
-              ) -> list[dict]:
+              quick: bool = False, workers: int | None = None, dask: str | None = None,
+              fault: str | None = None, sets: dict | None = None,
+              argv: list[str] | None = None) -> list[dict]:
     """Run the study into ``out`` (locked, committed atomically; see studies.output) and
-    return its claims."""
+    return its claims. ``fault``: the fault envelope's budget (default ``study``,
+    ``quick`` with ``quick``). ``sets``: scenario overrides (``--set``, dotted keys) for
+    every run, beneath each run's own tuning and ``duration``; refused before any run if a
+    scenario of the study does not take them. ``argv``: the command line, for
+    ``provenance.json``."""
     from studies.output import OutputDir
 
+    fault = fault or ("quick" if quick else "study")
+    sets = dict(sets or {})
+    _check_sets(sets)
     with OutputDir(out, STUDY_FILES, force=force, last="REPORT.md") as od:
-        return _run_study(od.staging, duration, quick, workers, dask)
+        return _run_study(od.staging, duration, quick, workers, dask, fault, sets, argv)
 
 
-#: Rotor-0 efficiencies of the fault envelope (agent 1, from t = 10 s), from mild to past
-#: the analytic trim limit (1/1.4 = 0.714 for the x500); each controller's sweep stops at
-#: its first loss of control.
-FAULT_ETAS = (0.9, 0.8, 0.75, 0.73, 0.72, 0.71, 0.70, 0.65)
-FAULT_ETAS_QUICK = (0.8, 0.72, 0.70)
+def _check_sets(sets: dict) -> None:
+    """Load every scenario of the study with ``sets``: a key no scenario takes (or a
+    value of the wrong type) raises ParameterError naming it, before anything runs."""
+    from studies.scenario import load_scenario
 
-#: The controllers of the fault envelope: (controller, overrides, label).
-ENVELOPE = (("hybrid", {}, "hybrid"), ("mpc", {}, "MPC"), ("tube", {}, "tube-MPC"),
-            ("pid-attitude", {"controller.pid_tuning": "tube"}, "attitude PID (matched)"))
+    if sets:
+        for scen in sorted({s for _, s, _, _ in plan.DETAIL}
+                           | {s for s, _ in plan.REGIMES.values()} | {"paper-fault"}):
+            load_scenario(scen, sets)
 
 
-def _run_study(out: Path, duration, quick: bool, workers, dask) -> list[dict]:
+#: What ``hycosim study fault`` writes.
+FAULT_FILES = ("fault_envelope_noise.json", "fig_fault_envelope_noise.png")
+
+
+def run_fault(out: Path, force: bool = False, budget: str = "full",
+              workers: int | None = None, sets: dict | None = None) -> dict:
+    """The fault envelope alone (:func:`studies.paper.fault.fault_experiment`) into
+    ``out``, locked and committed like the study, its configurations on ``workers``
+    processes (default: the CPU count)."""
+    from studies.output import OutputDir
+
+    from .fault import fault_experiment
+
+    with OutputDir(out, FAULT_FILES, force=force, last="fault_envelope_noise.json") as od, \
+            _side_process(workers) as pool:
+        return fault_experiment(od.staging, budget=budget, pool=pool, sets=sets)
+
+
+def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets: dict,
+               argv) -> list[dict]:
     from automaton.progress import progress
-    from studies.output import write_json
+    from studies.output import provenance, write_json
 
     from .claims import evaluate, frontier_tables, switching_table
+    from .fault import BUDGETS, expected_cost, fault_experiment
     from .figures import _figures
     from .report import write_reports
-    from .runs import _nmpc_rows, planned_runs, run_all, write_table
+    from .runs import _nmpc_rows, planned_work, run_all, write_table
 
     seeds = plan.QUICK_SEEDS if quick else plan.SEEDS
     t0, cpu0 = time.perf_counter(), time.process_time()
-    # the runs, and three steps: the fault envelope, the NMPC, the figures and report
-    with progress(planned_runs(quick, duration) + 3, "study paper", "run") as bar, \
-            _side_process() as side:
+    runs, cost = planned_work(quick, duration, sets)
+    fault_cost = expected_cost(fault)
+    with progress(_Work.SCALE, "study paper", "work unit") as shown, \
+            _side_process(1) as side, _side_process(2) as fault_pool, \
+            ThreadPoolExecutor(1) as waiter:
+        # the runs, the fault envelope's configurations, the NMPC, the figures and report
+        bar = _Work(shown, runs,
+                    cost + sum(c["total"] for c in fault_cost.values()) + _NMPC_S + _START_S
+                    + _REPORT_S)
+        bar.expect_fault(fault_cost)
+        bar.last_rotor = max(BUDGETS[fault]["rotors"])
         bar.write(f"study paper: {len(plan.grid(quick))} tunings x {len(plan.REGIMES)} regimes "
                   f"x {len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
-        # independent of every other run: the fault envelope and the NMPC of Fig. 4 in a
-        # process of their own, beside the sweeps' pool and the detail runs here
-        envelope = side.submit(fault_envelope, FAULT_ETAS_QUICK if quick else FAULT_ETAS,
-                               duration=duration)
-        nmpc = side.submit(_nmpc_run, _nominal(duration))
+        # independent of every other run: the fault envelope (its configurations side by
+        # side, a thread here waiting on them) and the NMPC of Fig. 4 in processes of their
+        # own, beside the sweeps' pool and the detail runs here
+        envelope = waiter.submit(fault_experiment, None, budget=fault, pool=fault_pool,
+                                 sets=sets, on_point=bar.fault_run,
+                                 on_envelope=bar.fault_done)
+        nmpc = side.submit(_nmpc_run, _nominal(duration, sets))
+        bar.update(0, note="started", cost=_START_S)
         rows, events, details = run_all(out, quick=quick, duration=duration, workers=workers,
-                                        dask=dask, bar=bar)
+                                        dask=dask, bar=bar, sets=sets)
         anim = side.submit(_animation, out, details["noise"]["sc"])
-        envelope = envelope.result()
-        bar.update(1, note="fault envelope")
         details["nmpc"] = nmpc.result()
+        bar.update(0, note="NMPC (Fig. 4)", cost=_NMPC_S)
+        envelope = envelope.result()
         rows += _nmpc_rows(details["nmpc"])
-        bar.update(1, note="NMPC (Fig. 4)")
         write_table(out, rows)
         write_table(out, events, "events")
         claims = evaluate(rows)
@@ -125,23 +191,86 @@ def _run_study(out: Path, duration, quick: bool, workers, dask) -> list[dict]:
         write_json(out / "frontiers.json", _jsonable(tables))
         write_json(out / "switching.json", _jsonable(switching))
         write_json(out / "fault_envelope.json", envelope)
+        prov = {**provenance(argv), "quick": quick, "duration": duration, "fault": fault,
+                "set": sets}
+        write_json(out / "provenance.json", prov)
         write_reports(out, claims, tables, switching, events, envelope,
-                      _fault_note(details, envelope), len(seeds), quick,
+                      _fault_note(details, envelope), len(seeds), quick, prov, rows,
                       (anim.result(), "paper-noise, hybrid controller: each quadrotor drawn "
                        "with its attitude and coloured by its mode (MPC / TUBE), its trail, "
                        "its slot, the graph edges and the leader's reference."))
-        bar.update(1, note="figures and report")
+        bar.update(0, note="figures and report", cost=_REPORT_S)
     sys.stderr.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s "
                      f"({_cpu(cpu0)})\n")
     return claims
 
 
-def _side_process():
-    """One spawned worker process for the jobs that need nothing else of the study."""
+#: Expected CPU seconds of the NMPC of Fig. 4 (in its own process), of the start (five
+#: processes spawned and importing, the designs; counted as done once the jobs are
+#: submitted, so that the first rate is not the start's) and of the figures and the report
+#: at the end, which run alone: counted twice, as a 2-core machine's wall time.
+_NMPC_S, _START_S, _REPORT_S = 2.0, 4.0, 12.0
+
+
+class _Work:
+    """The study's progress in expected CPU seconds done, not in runs: a frontier sweep's
+    run costs a fraction of a detail run's and the fault envelope's lost runs many times
+    one (runs.run_cost, fault.expected_cost), so an ETA over runs reads minutes off in the
+    first seconds. Shown as :attr:`SCALE` work units; thread-safe (the sweeps and the
+    fault envelope report from threads of their own)."""
+
+    SCALE = 1000
+
+    def __init__(self, bar, runs: int, cost: float):
+        import threading
+
+        self.bar, self.runs, self.cost = bar, runs, max(cost, 1e-9)
+        self.done_runs, self.done_cost, self.shown = 0, 0.0, 0
+        self._lock = threading.RLock()
+        self.fault_cost: dict = {}
+        self.fault_shown: dict = {}
+        self.last_rotor = 0
+
+    def update(self, runs: int, note: str | None = None, cost: float = 0.0) -> None:
+        with self._lock:
+            self.done_runs += runs
+            self.done_cost += cost
+            n = min(round(self.done_cost / self.cost * self.SCALE), self.SCALE) - self.shown
+            self.shown += n
+            self.bar.update(n, note=f"{self.done_runs}/{self.runs} runs: {note}")
+
+    def write(self, message: str) -> None:
+        self.bar.write(message)
+
+    def expect_fault(self, cost: dict) -> None:
+        """The fault envelope's expected costs (fault.expected_cost)."""
+        self.fault_cost, self.fault_shown = cost, dict.fromkeys(cost, 0.0)
+
+    def fault_run(self, label: str, rotor: int, point: dict) -> None:
+        one = self.fault_cost.get(label, {"run": 0.0})["run"]
+        with self._lock:
+            self.fault_shown[label] = self.fault_shown.get(label, 0.0) + one
+            self.update(0, note=f"fault envelope: {label}, eta {point['eta']:.4g}", cost=one)
+
+    def fault_done(self, env: dict) -> None:
+        """An envelope is done: the rest of its expected cost (a bisection that ends at
+        its bracket runs fewer runs), once its last configuration's rotor is."""
+        label = env["label"]
+        with self._lock:
+            rest = self.fault_cost.get(label, {"total": 0.0})["total"] \
+                - self.fault_shown.get(label, 0.0)
+            if env["rotor"] == self.last_rotor and rest > 0:
+                self.fault_shown[label] = self.fault_shown.get(label, 0.0) + rest
+                self.update(0, note=f"fault envelope: {label} done", cost=rest)
+
+
+def _side_process(workers: int | None = 1):
+    """Spawned worker processes for the jobs that need nothing else of the study (the
+    NMPC, the animation, the frontier figures; the fault envelope's configurations)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    return ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
 
 def _frontier_figure(folder: Path, rows: list[dict], regime: str) -> Path:
@@ -150,10 +279,12 @@ def _frontier_figure(folder: Path, rows: list[dict], regime: str) -> Path:
     return frontier_figure(plt(), folder, rows, regime)
 
 
-def _nominal(duration: float | None) -> dict:
+def _nominal(duration: float | None, sets: dict | None = None) -> dict:
     from studies.scenario import load_scenario
 
-    return load_scenario("paper-nominal", {} if duration is None else {"duration": duration})
+    from .runs import base_overrides
+
+    return load_scenario("paper-nominal", base_overrides(duration, sets))
 
 
 def _animation(out: Path, sc: dict) -> Path:
@@ -185,46 +316,6 @@ def _jsonable(obj):
     if isinstance(obj, float) and not np.isfinite(obj):
         return None
     return obj
-
-
-def fault_envelope(etas=FAULT_ETAS, controllers=ENVELOPE, duration: float | None = None,
-                   scenario: str = "paper-fault") -> dict:
-    """Sweep the efficiency of ``scenario``'s faulty rotor down ``etas`` per controller:
-    the smallest eta each survives without loss of control (each sweep stops at the
-    first loss), beside the analytic trim limit of :func:`fault_trim_limit`.
-
-    The fault scenario has no noise, so one seed is the whole story here.
-    """
-    from components.quadrotor.plant import QuadrotorParams, torque_bounds
-    from components.quadrotor.trim import fault_trim_limit
-    from studies.run import simulate_scenario
-    from studies.scenario import load_scenario
-
-    base = load_scenario(scenario, {} if duration is None else {"duration": duration})
-    ft = base.fault[0]
-    params = QuadrotorParams(**{k: getattr(base.plant, k) for k in ("m", "Ixx", "Iyy", "Izz", "l",
-                                                               "C", "t_max", "g")})
-    limit = fault_trim_limit(params, torque_bounds(params))[ft.rotor]
-    out = {"scenario": scenario, "agent": ft.agent, "rotor": ft.rotor,
-           "t_start": ft.t_start, "duration_s": base.duration,
-           "eta_limit": limit["eta_min"], "binding": limit["binding"], "controllers": []}
-    for ctl, extra, label in controllers:
-        tried, survived = [], None
-        # a run that ends before the fault starts tests nothing: no runs
-        for eta in etas if base.duration > ft.t_start else ():
-            sc = load_scenario(scenario, {**({} if duration is None else {"duration": duration}),
-                                          **extra, "fault": [{**asdict(ft), "eta": eta}]})
-            s = simulate_scenario(sc, ctl)[1]
-            lost = [c for c in s["control"] if not c["kept"]]
-            tried.append({"eta": eta, "status": s["status"],
-                          "lost_at_s": lost[0]["lost_at_s"] if lost else None,
-                          "reason": lost[0]["reason"] if lost else None})
-            if lost:
-                break
-            survived = eta
-        out["controllers"].append({"controller": ctl, "label": label, "eta_survived": survived,
-                                   "runs": tried})
-    return out
 
 
 def _nmpc_run(sc: dict, steps: int = 150) -> dict:
@@ -261,14 +352,17 @@ def _nmpc_run(sc: dict, steps: int = 150) -> dict:
 
 
 def _fault_note(runs: dict, env: dict) -> str:
-    """What paper-fault's hybrid run did, and why (from the run and the trim limit)."""
+    """What paper-fault's hybrid run did, and why (from the run and the box limit)."""
     sc, s = runs["fault"]["sc"], runs["fault"]["summary"]
     ft = sc.fault[0]
+    box = env["limits"][ft.rotor]["box"]
     lost = "; ".join(f"agent {c['agent']} lost control at t = {c['lost_at_s']:.4g} s "
                      f"({c['reason']})" for c in s["control"] if not c["kept"])
     return (f"paper-fault keeps its honest outcome ({s['status']}): from t = "
             f"{ft.t_start:g} s rotor {ft.rotor} of agent {ft.agent} gives "
-            f"{ft.eta:.0%} of its thrust, below the analytic trim limit eta = "
-            f"{env['eta_limit']:.3f} (set by the {env['binding']} bound, Fig. 13): holding "
-            f"roll, pitch and yaw needs more yaw torque than the bound, so no controller "
-            f"within the bounds can; {lost or 'no agent lost control'}.")
+            f"{ft.eta:.0%} of its thrust, "
+            f"{'below' if ft.eta < box else 'above'} the box limit eta = {box:.4f} "
+            f"(Fig. 13): with the plain mixer, holding roll, pitch and yaw then needs more "
+            f"yaw torque than the controllers' box, so no controller within it can (the "
+            f"fault-aware allocation of the fault section can); "
+            f"{lost or 'no agent lost control'}.")

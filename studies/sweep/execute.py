@@ -18,9 +18,9 @@ from automaton.atomic import write_text
 from automaton.exceptions import ParameterError
 from automaton.progress import Progress
 
+from .pool import failed_rows, local_pool
 from .report import aggregate, sweep_figures, write_report
 from .spec import _HINT, STATUSES, expand, load_spec
-from .pool import failed_rows, local_pool
 from .store import RowStore, write_tables
 
 
@@ -140,8 +140,10 @@ def _worker_init() -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from .. import run  # noqa: F401
-    from .. import builder  # noqa: F401 - the heavy imports, once per worker
+    from .. import (
+        builder,  # noqa: F401 - the heavy imports, once per worker
+        run,  # noqa: F401
+    )
 
 
 @contextlib.contextmanager
@@ -260,7 +262,7 @@ def dask_pool(tasks: list[list[dict]], address: str, workers: int
                                  f"import studies.sweep; install hycosim (this version) on "
                                  f"them.")
         futures = client.map(run_batch, tasks, pure=False)
-        index = {f.key: b for f, b in zip(futures, tasks)}
+        index = {f.key: b for f, b in zip(futures, tasks, strict=True)}
 
         def rows():
             for fut in as_completed(futures):
@@ -337,7 +339,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
               figures: bool = True, progress: bool | None = None,
               executor: Callable | None = None, batch: int | str = 1,
               timeout: float | None = None, retry_failed: bool = False,
-              force: bool = False) -> SweepResult:
+              force: bool = False, on_row: Callable[[dict], None] | None = None
+              ) -> SweepResult:
     """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
 
     Parameters
@@ -376,6 +379,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         With ``resume``: run again the runs stored as failed.
     force : bool
         Replace the results in ``out`` (see ``out``).
+    on_row : callable, optional
+        Called with each finished row as it is stored (a caller's own progress).
 
     Returns
     -------
@@ -442,6 +447,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                         if row.get("status") == "interrupted":
                             raise KeyboardInterrupt
                         store.append(row)
+                        if on_row is not None:
+                            on_row(row)
                         bar.update(1, note=f"case {row['case']} seed {row['seed']}: "
                                            f"{row['status']}")
                         if row["status"] == "failed":
