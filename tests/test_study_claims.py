@@ -217,7 +217,7 @@ def test_set_reaches_every_run_and_is_recorded(study):
     from studies.scenario import load_scenario
 
     out, _ = study
-    assert load_scenario("paper-noise")["reference"]["altitude"] != 2.5
+    assert load_scenario("paper-noise").reference.altitude != 2.5
     for run in ("nominal", "noise", "fault"):
         ref = np.load(out / "runs" / run / "trace.npz")["reference"]
         assert np.allclose(ref[:, 2], 2.5), run

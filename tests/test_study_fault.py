@@ -60,8 +60,8 @@ def test_noisy_fleet_survives_above_the_box_limit_and_loses_below():
     sc = fault.fault_scenario(0.7, 1, over, after=8.0, sets={"controller.offset_free": False,
                                                              "formation.k1": 2.0})
     # the configuration's keys win over a study's --set; other keys apply
-    assert sc["controller"]["offset_free"] is True and sc["formation"]["k1"] == 2.0
-    assert sc["fault"][0]["rotor"] == 1 and sc["duration"] == pytest.approx(18.0)
+    assert sc.controller.offset_free is True and sc.formation.k1 == 2.0
+    assert sc.fault[0].rotor == 1 and sc.duration == pytest.approx(18.0)
 
 
 def _env(tube_eta: float, mpc_eta: float, tol: float) -> dict:
@@ -107,7 +107,7 @@ def test_closed_form_of_the_old_tube_matches_the_numerical_trim_limit():
     from studies.builder import controllers
 
     sc = fault.fault_scenario(0.8, 0, {"controller.offset_free": True})
-    p = QuadrotorParams(**{k: sc["plant"][k] for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
+    p = QuadrotorParams(**{k: getattr(sc.plant, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
                                                        "t_max", "g")})
     _, tube, tau, _ = controllers(sc, p)
     lim = fault_limits(p, tau, tube.kz)[0]
