@@ -23,6 +23,7 @@ from __future__ import annotations
 import ctypes
 import itertools
 import shutil
+import sys
 import weakref
 import zipfile
 from collections.abc import Mapping
@@ -438,6 +439,11 @@ class FMUInstance(_FMUHost):
             self._unzipped = None
 
     def __del__(self):
+        # Not while the interpreter shuts down: an FMU's freeInstance may run code (a
+        # pythonfmu slave is Python) against a half-finalised interpreter; the OS frees
+        # the process's memory anyway (the unzipped copy is still removed).
+        if sys.is_finalizing():
+            self._fmu = None
         try:
             self._release()
         except Exception:  # noqa: BLE001
@@ -454,6 +460,8 @@ class _StateHandle:
         self.state = state
 
     def __del__(self):
+        if sys.is_finalizing():  # as FMUInstance.__del__
+            return
         b = self.owner()
         if b is not None and b._fmu is not None and b._key == self.generation:
             try:

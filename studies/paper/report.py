@@ -116,6 +116,10 @@ def fault_findings(env: dict) -> list[str]:
            f"agent {env['agent']} (budget `{env['budget']}`). The full form, `hycosim study "
            f"fault`, uses {full['seeds']} seeds, {full['after']:g} s after the fault, "
            f"{full['tol']:g} and rotors {', '.join(map(str, full['rotors']))}."
+           + (" A smaller budget can only flatter a configuration: fewer seeds and shorter "
+              "flights find fewer losses, so its smallest eta lies at or below the full "
+              "form's, within the tolerances (the estimated-efficiency allocation, with its "
+              "adaptation transient, is the most sensitive)." if env["budget"] != "full" else "")
            + (f" Every run had `--set` {_sets(env['sets'])} beneath each configuration's own "
               f"keys." if env.get("sets") else ""),
            f"Three limits per rotor (components.quadrotor.trim.fault_limits, D22): physical "
