@@ -18,7 +18,7 @@ their ratio and the QP share.
 
     python studies/benchmarks/end_to_end.py [--sizes 4,64,1024,4096,16384]
         [--duration 2] [--rounds 3] [--extra-args="--record-every 10"] [--no-bytecode]
-    python studies/benchmarks/end_to_end.py --qp 1024 [--duration 2] [--rounds 3]
+    python studies/benchmarks/end_to_end.py --qp 1024 [--duration 2] [--rounds 3] [--sine 1]
     python studies/benchmarks/end_to_end.py --phases 4096 [--duration 2] [--rounds 5]
 
 ``--phases N``: the phases of one run (loading, building, stepping, the summary, the
@@ -47,8 +47,9 @@ ROOT = Path(__file__).resolve().parents[2]
 BYTECODE = True
 
 
-def ring_toml(n: int, duration: float, maneuver: bool = False) -> str:
-    """The N-agent ring scenario as TOML (slots on a square grid 1.5 m apart)."""
+def ring_toml(n: int, duration: float, maneuver: bool = False, sine: float = 1.0) -> str:
+    """The N-agent ring scenario as TOML (slots on a square grid 1.5 m apart); ``sine``
+    scales the maneuver's sinusoidal torque disturbance (and so the QP share)."""
     side = int(n ** 0.5 + 0.999)
     offsets = [[-1.5 * (i // side), 1.5 * (i % side), 0.0] for i in range(n)]
     leaders = list(range(0, n, 16)) if n > 4 else [0]
@@ -61,7 +62,8 @@ def ring_toml(n: int, duration: float, maneuver: bool = False) -> str:
                  'kind = "circle"\nradius = 3.0\nperiod = 10.0\naltitude = 2.0\n'
                  '[disturbance]\nnoise_sigma = [1.0, 1.0, 0.1]\nnoise_start = 0.0\n'
                  'constant = [0.3, -0.2, 0.0]\nconstant_start = 0.0\n'
-                 'sine_amplitude = [5.0, 5.0, 0.75]\nsine_frequency = [1.0, 0.8, 0.5]\n'
+                 f'sine_amplitude = {[5.0 * sine, 5.0 * sine, 0.75 * sine]}\n'
+                 'sine_frequency = [1.0, 0.8, 0.5]\n'
                  'sine_start = 0.0\ntube_noise_bound = [3.0, 3.0, 0.3]\n')
     else:  # paper-noise's disturbance from t = 0
         text += ('[disturbance]\nnoise_sigma = [1.0, 1.0, 0.1]\nnoise_start = 0.0\n'
@@ -121,7 +123,7 @@ def cli(sizes: list[int], duration: float, rounds: int, extra: list[str]) -> dic
             "load_average": [round(load, 2), round(os.getloadavg()[0], 2)], "bytecode": BYTECODE}
 
 
-def qp_share(n: int, duration: float, rounds: int) -> dict:
+def qp_share(n: int, duration: float, rounds: int, sine: float = 1.0) -> dict:
     """Cost per agent-step with paper-maneuver's share of QP steps against a nearly
     unconstrained fleet, both in this process."""
     from automaton import Master
@@ -132,7 +134,7 @@ def qp_share(n: int, duration: float, rounds: int) -> dict:
         scs = {}
         for kind in ("maneuver", "unconstrained"):
             p = Path(tmp) / f"{kind}.toml"
-            p.write_text(ring_toml(n, duration, maneuver=kind == "maneuver"))
+            p.write_text(ring_toml(n, duration, maneuver=kind == "maneuver", sine=sine))
             scs[kind] = load_scenario(str(p))
     out: dict = {k: {"us_per_agent_step_all": []} for k in scs}
     for _ in range(rounds):
@@ -151,7 +153,7 @@ def qp_share(n: int, duration: float, rounds: int) -> dict:
                                     out["unconstrained"]["us_per_agent_step_all"], strict=True)]
     for v in out.values():
         v["us_per_agent_step"] = sorted(v["us_per_agent_step_all"])[rounds // 2]
-    return {"agents": n, "flight_s": duration, **out,
+    return {"agents": n, "flight_s": duration, "sine_scale": sine, **out,
             "ratio_maneuver_to_unconstrained": round(sorted(ratios)[rounds // 2], 3),
             "ratio_all": [round(r, 3) for r in ratios], "aim": 1.5}
 
@@ -226,6 +228,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--extra-args", default="", help="more `hycosim run` options")
     ap.add_argument("--qp", type=int, help="the QP-share measurement at N agents")
+    ap.add_argument("--sine", type=float, default=1.0,
+                    help="with --qp: scale of the maneuver's sine disturbance (QP share)")
     ap.add_argument("--phases", type=int, metavar="N",
                     help="the run's phases at N agents, in one process (see phases())")
     ap.add_argument("--no-bytecode", action="store_true",
@@ -234,7 +238,7 @@ def main(argv: list[str] | None = None) -> dict:
     global BYTECODE
     BYTECODE = not args.no_bytecode
     if args.qp:
-        res = qp_share(args.qp, args.duration, args.rounds)
+        res = qp_share(args.qp, args.duration, args.rounds, args.sine)
     elif args.phases:
         res = phases(args.phases, args.duration, args.rounds, args.extra_args.split())
     else:
