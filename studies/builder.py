@@ -25,7 +25,7 @@ both layouts, runs 5 s and prints the wiring and the final positions.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -51,6 +51,9 @@ from components.quadrotor.mixer import Mixer, RotorFault
 from components.quadrotor.pid import AttitudePID, PositionPID
 from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
 from components.quadrotor.position import PositionLayer
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 __all__ = ["build", "controllers", "LAYOUTS", "matched_pid", "RunInfo", "solver_counts"]
 
@@ -90,7 +93,7 @@ LAYOUTS = ("fleet", "agents")
 _DESIGNS: dict[tuple, tuple] = {}
 
 
-def controllers(sc: dict, params: QuadrotorParams):
+def controllers(sc: Scenario, params: QuadrotorParams):
     """The attitude MPC and tube-MPC designs from the scenario's numbers, and the
     torque and torque-rate bounds: ``(mpc, tube, tau, du)``.
 
@@ -134,7 +137,7 @@ def matched_pid(K, inertia) -> tuple[np.ndarray, np.ndarray]:
     return omega, kd / (2.0 * omega * I)
 
 
-def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams,
+def _attitude_controller(kind: str, name: str, sc: Scenario, params: QuadrotorParams,
                          instances: int | None, seeds=()):
     dt, c = sc.dt, sc.controller
     mpc, tube, tau, du = controllers(sc, params)
@@ -161,7 +164,7 @@ def _attitude_controller(kind: str, name: str, sc: dict, params: QuadrotorParams
     return TubeController(name, tube, instances=instances, period=dt)
 
 
-def _switching_law(name: str, sc: dict, mpc, tube, instances, seeds) -> SwitchingController:
+def _switching_law(name: str, sc: Scenario, mpc, tube, instances, seeds) -> SwitchingController:
     """The hybrid MPC/TUBE with one of the alternative laws of ``controller.switching``
     (:mod:`components.control.switching_laws`) in place of the paper's error guard."""
     from components.control.switching_laws import (
@@ -206,8 +209,8 @@ def _noise(name: str, dist: dict, **kw) -> WhiteNoise:
     return WhiteNoise(name, dist.noise_sigma, t_start=dist.noise_start, **kw)
 
 
-def build(sc: dict, *, controller: str | None = None, plant_blocks=None,
-          layout: str = "fleet", seeds=None) -> tuple[Diagram, dict]:
+def build(sc: Scenario, *, controller: str | None = None, plant_blocks=None,
+          layout: str = "fleet", seeds=None) -> tuple[Diagram, RunInfo]:
     """Assemble the formation diagram of scenario ``sc``.
 
     Parameters

@@ -47,6 +47,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -55,6 +56,10 @@ from automaton.exceptions import ShapeError, SimulationError
 from components.quadrotor.plant import STATE_NAMES
 
 from .output import OutputDir, write_json
+
+if TYPE_CHECKING:
+    from .builder import RunInfo
+    from .scenario import Scenario
 
 __all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "EXIT_CODES", "LOSS_KINDS", "POSITION_ERROR_LIMIT_M",
            "RUN_FILES", "control_report", "disturbance_onset", "label_signals", "loss_summary",
@@ -280,7 +285,7 @@ def _kernels() -> tuple[str | None, str]:
     return "numpy", "; ".join(reasons) or "no working C compiler"
 
 
-def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _StopOnSignals,
+def _simulate_here(sc: Scenario, controller, progress: bool, layout: str, stop: _StopOnSignals,
                    rec: dict | None = None):
     """simulate_scenario with the signals stopping the master; a signal while the diagram
     is built gives no trace and an ``interrupted`` summary. ``rec``: the recording
@@ -295,13 +300,13 @@ def _simulate_here(sc: dict, controller, progress: bool, layout: str, stop: _Sto
         return None, _no_trace(sc, "interrupted"), {}
 
 
-def _no_trace(sc: dict, status: str, message: str | None = None) -> dict:
+def _no_trace(sc: Scenario, status: str, message: str | None = None) -> dict:
     return {"scenario": sc.name, "status": status, "t_reached": None,
             "error": None if message is None else {"message": message}, "control": [],
             "loss": {"vehicle": [], "formation": []}, "warnings": []}
 
 
-def _isolated_child(sc: dict, controller, progress: bool, layout: str, rec: dict | None = None):
+def _isolated_child(sc: Scenario, controller, progress: bool, layout: str, rec: dict | None = None):
     """The child of ``hycosim run --isolate``: the run, its summary and the signal that
     stopped it (the info holds compiled kernels, which stay here)."""
     with _StopOnSignals() as stop:
@@ -309,7 +314,7 @@ def _isolated_child(sc: dict, controller, progress: bool, layout: str, rec: dict
     return trace, summary, stop.signum
 
 
-def _simulate_isolated(sc: dict, args, progress: bool, stop: _StopOnSignals,
+def _simulate_isolated(sc: Scenario, args, progress: bool, stop: _StopOnSignals,
                        rec: dict | None = None):
     from .isolate import IsolatedRunDied, run_isolated
 
@@ -436,7 +441,7 @@ def label_signals(trace: Trace, n_agents: int) -> None:
         trace.set_fleet(sig, "agent{i}", names, units)
 
 
-def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | None = None,
+def simulate_scenario(sc: Scenario, controller: str | None = None, progress: bool | None = None,
                       layout: str = "fleet", *,
                       on_master: Callable[[Master], None] | None = None,
                       record_every: int | None = None, record_dtype: str | None = None):
@@ -460,7 +465,7 @@ def simulate_scenario(sc: dict, controller: str | None = None, progress: bool | 
     return trace, summary, info
 
 
-def simulate_seeds(sc: dict, seeds, controller: str | None = None,
+def simulate_seeds(sc: Scenario, seeds, controller: str | None = None,
                    progress: bool | None = None, *,
                    on_master: Callable[[Master], None] | None = None):
     """Run the formation of ``sc`` for every seed of ``seeds`` at once, as one fleet
@@ -631,7 +636,7 @@ def own_fmu(fmi: int) -> Path:
         return build.build_fmu(fmi, tmp)
 
 
-def fmu_plant(sc: dict, params, x0, array_ports: bool = False):
+def fmu_plant(sc: Scenario, params, x0, array_ports: bool = False):
     """The formation's plant as N FMU instances (our quadrotor FMU by default).
 
     Before the run the mapping is checked (missing variables, declared units)
@@ -685,7 +690,7 @@ def _tube_report(info) -> dict | None:
             "w_bar": tube.w_bar.tolist()}
 
 
-def summarize(sc: dict, trace: Trace, info: dict, wall: float) -> dict:
+def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
     """The run summary: status, control per agent, warnings, metrics, switches, solver.
 
     ``status`` is ``"ok"``, ``"lost-control"`` or ``"lost-formation"`` here
@@ -763,7 +768,7 @@ def _any_last(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
+def _metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     """The run's metrics, over the (K, N, k) fleet signals, a block of agents (and of
     agent pairs) at a time: vectorised, with temporaries of a block's size, not the
     trace's."""
@@ -834,7 +839,7 @@ def _metrics(sc: dict, trace: Trace, info: dict) -> dict:
             "inter_agent_distance_cv": cv}
 
 
-def disturbance_onset(sc: dict) -> float:
+def disturbance_onset(sc: Scenario) -> float:
     """When the first disturbance or fault of ``sc`` starts (s); 0 without any."""
     d = sc.disturbance
     starts = [getattr(d, f"{k}_start") for k, v in (("noise", d.noise_sigma),
@@ -844,7 +849,7 @@ def disturbance_onset(sc: dict) -> float:
     return float(min(starts, default=0.0))
 
 
-def yaw_rate_limit(info: dict) -> float:
+def yaw_rate_limit(info: RunInfo) -> float:
     """The yaw rate (rad/s) from which even the full yaw torque bound cannot stop the yaw
     within :data:`ATTITUDE_ERROR_LIMIT_RAD`: sqrt(2 (tau_z,max / Izz) limit); above it the
     yaw has run away. 0.74 rad/s for the x500 (healthy built-in runs stay below 0.01)."""
@@ -852,7 +857,7 @@ def yaw_rate_limit(info: dict) -> float:
                          * ATTITUDE_ERROR_LIMIT_RAD))
 
 
-def control_report(trace: Trace, info: dict) -> list[dict]:
+def control_report(trace: Trace, info: RunInfo) -> list[dict]:
     """Per agent: whether control was kept (DESIGN D16) and, if not, when and why.
 
     Two kinds of loss, each at its first sample past its bound: ``vehicle`` - the
@@ -954,7 +959,7 @@ def run_status(loss: dict) -> str:
         else "ok"
 
 
-def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
+def _warnings(sc: Scenario, trace: Trace, info: RunInfo) -> list[str]:
     """Physically meaningless configurations the run went through."""
     law, out = info.law, []
     if law is None or not law.log.sequence or len(trace.t) == 0:
@@ -972,7 +977,7 @@ def _warnings(sc: dict, trace: Trace, info: dict) -> list[str]:
     return out
 
 
-def save_run(out: Path, trace: Trace, summary: dict, info: dict,
+def save_run(out: Path, trace: Trace, summary: dict, info: RunInfo,
              figures: bool | str = "overview", formats: tuple[str, ...] = ("npz",)) -> None:
     """Write the trace in ``formats`` (``trace.npz``, ``trace.csv`` with its
     ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the

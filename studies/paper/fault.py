@@ -23,6 +23,10 @@ import math
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from studies.scenario import Scenario
 
 __all__ = ["BEFORE_FIX", "BUDGETS", "CONFIGS", "expected_cost", "fault_experiment",
            "fault_scenario",
@@ -90,7 +94,7 @@ def expected_cost(budget: str = "study", configs=CONFIGS) -> dict[str, dict]:
 
 def fault_scenario(eta: float, rotor: int = 0, overrides: dict | None = None, *,
                    after: float = 60.0, noise: bool = True, base: str = "paper-fault",
-                   sets: dict | None = None) -> dict:
+                   sets: dict | None = None) -> Scenario:
     """``base`` with the fault at efficiency ``eta`` on ``rotor``, ``after`` seconds of
     flight after the fault starts, and (``noise``) the paper's attitude noise from t = 0.
     ``sets`` (a study's ``--set``) apply first; the configuration's ``overrides``, the
@@ -107,7 +111,7 @@ def fault_scenario(eta: float, rotor: int = 0, overrides: dict | None = None, *,
                    duration=round((ft.t_start + after) / sc.dt) * sc.dt)
 
 
-def survival(sc: dict, controller: str, seeds) -> dict:
+def survival(sc: Scenario, controller: str, seeds) -> dict:
     """Run ``sc`` for every seed (one fleet); the share of seeds whose vehicles all kept
     control, and each seed's first vehicle loss."""
     from studies.run import simulate_seeds

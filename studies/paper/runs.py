@@ -11,10 +11,14 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import plan
+
+if TYPE_CHECKING:
+    from studies.scenario import Scenario
 
 __all__ = ["COLUMNS", "base_overrides", "read_table", "run_all", "write_table"]
 
@@ -36,7 +40,7 @@ def base_overrides(duration: float | None, sets: dict | None) -> dict:
     return {**(sets or {}), **({} if duration is None else {"duration": duration})}
 
 
-def _deterministic(sc: dict) -> bool:
+def _deterministic(sc: Scenario) -> bool:
     """No random input: every seed gives the same run (reported once, n = 1)."""
     return not any(sc.disturbance.noise_sigma)
 
@@ -84,7 +88,7 @@ def _events(info, n0: int) -> list[tuple[int, float, int, str, str]]:
     return sorted(seen, key=lambda e: (e[0], e[1], e[2]))
 
 
-def _w_outside(sc: dict, tr, n: int) -> tuple[float, np.ndarray]:
+def _w_outside(sc: Scenario, tr, n: int) -> tuple[float, np.ndarray]:
     """The realised disturbance of the attitude error model, ``w_k = xi_{k+1} - A xi_k -
     B u_k`` from the trace: the share of agent-steps after the onset where it leaves the
     tube's W (any component beyond its half-width, 1e-9 slack), and per agent and step
@@ -261,7 +265,7 @@ def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict]]]:
 COST_US = {"sweep": 1.8, "detail": 4.5}
 
 
-def run_cost(sc: dict, kind: str, seeds: int = 1) -> float:
+def run_cost(sc: Scenario, kind: str, seeds: int = 1) -> float:
     """Expected CPU seconds of ``seeds`` runs of ``sc`` of ``kind`` (:data:`COST_US`)."""
     steps = max(round(sc.duration / sc.dt), 1)
     return COST_US[kind] * 1e-6 * steps * sc.formation.agents * seeds
