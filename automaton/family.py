@@ -305,13 +305,14 @@ class HybridFamily(Block):
         """Instances ``idx`` have taken edge ``i`` (modes, entry times, counters and
         arming updated): apply its reset, record the jumps, run the entry hook."""
         e = self._edges[i]
+        past = None if g is None else self._fire.record(i, g)  # before the reset
         if e.reset is not None:
             rows = e.reset(t, self.x, self.u, idx)
             if rows is not None:
                 self.x[idx] = np.asarray(rows, dtype=float)
         for k in idx.tolist():
             self.jumps.append(Jump(self.name, float(t), int(self.jump_count[k]), e.label,
-                                   e.source, e.target, 0.0 if g is None else float(g[k]),
+                                   e.source, e.target, 0.0 if past is None else float(past[k]),
                                    instance=k))
         self._entered(idx, e.target, t)
 

@@ -27,8 +27,9 @@ it are not visited for it in that round (their arming waits for the next round).
 
 Rounds. A round reads each guard it visits once, all before any of its jumps (the
 jumps of a round are simultaneous), then takes the chosen jumps: modes, entry times,
-counters, arming; the owner applies the resets, records the jumps (the single
-automaton its oriented guard ``d*g``, a family the guard ``g``) and runs its hooks.
+counters, arming; the owner applies the resets, records the jumps (each with its
+``phi`` before the reset, :meth:`Firing.record`, the same for one instance or N) and runs
+its hooks.
 Rounds repeat at the same instant until none fires (cascades). An instance's jumps
 are counted in clusters: a jump more than ``zeno_window`` seconds after its cluster's
 first starts a new one (a family's window is 0: one instant); a cluster of more than
@@ -146,6 +147,13 @@ class Firing:
     def phi(self, i: int, g):
         """``direction * g - hysteresis`` of edge ``i`` (> 0: enabled), scalar or array."""
         return g if self._plain[i] else self._d[i] * g - self._b[i]
+
+    def record(self, i: int, g):
+        """What a jump record of edge ``i`` holds (:attr:`~automaton.trace.Jump.guard`): the
+        signed distance past the threshold, ``phi = direction * g - hysteresis`` (> 0 for a
+        jump on a guard), for a guard value ``g`` (scalar or array); a timed edge
+        (``g`` None) has none: 0.0."""
+        return 0.0 if g is None else self.phi(i, g)
 
     def ready(self, i: int, t: float, k: Any = slice(None)):
         """Edge ``i`` is armed and its dwell has passed (whatever the mode), for instance

@@ -395,21 +395,20 @@ class HybridAutomaton(Block):
                                   t=t, block=self.name)
 
     def _taken_now(self, i: int, idx: np.ndarray) -> None:
-        # The oriented guard, d*g, as phi + b; a timed edge has none: 0.
-        g = self._g.get(i)
-        self._taken(i, self._t,
-                    0.0 if g is None else self._fire.phi(i, g) + self._edges[i].hysteresis)
+        self._taken(i, self._t, self._g.get(i))  # the round's guard value (None: timed)
 
-    def _jump(self, i: int, t: float, guard_value: float) -> None:
+    def _jump(self, i: int, t: float) -> None:
         """Take edge ``i`` at ``t`` outside a round (a located event)."""
         self._fire.jump(i, 0, t)
-        self._taken(i, t, guard_value)
+        self._taken(i, t, float(cast(Fn, self._edges[i].guard)(t, self.x, self.u)))
         if self._fire.count(0, t).size:
             raise self._zeno(t)
 
-    def _taken(self, i: int, t: float, guard_value: float) -> None:
-        """Edge ``i`` has been taken (mode, entry time, counter, arming): reset and record."""
+    def _taken(self, i: int, t: float, g: float | None) -> None:
+        """Edge ``i`` has been taken (mode, entry time, counter, arming) where its guard was
+        ``g`` (None: a timed edge): reset and record (:meth:`Firing.record`)."""
         e = self._edges[i]
+        past = self._fire.record(i, g)  # of the state before the reset
         if e.reset is not None:
             x = np.asarray(e.reset(t, self.x, self.u), dtype=float)
             if x.shape != self.x.shape:
@@ -417,7 +416,7 @@ class HybridAutomaton(Block):
                                  f"{self.x.shape}.")
             self.x = x
         self.jumps.append(Jump(self.name, float(t), self.jump_count, e.label, e.source, e.target,
-                               float(guard_value)))
+                               past))
 
     def _zeno(self, t: float, idx=None) -> ZenoError:
         last = self.jumps[-min(4, self._fire.cluster_size(0)):]
@@ -510,8 +509,7 @@ class HybridAutomaton(Block):
             tau, _, i = best
             te = tc + tau
             self.x = rk4_step(cast(Fn, mode.flow), tc, self.x, tau, self.u)
-            e = self._edges[i]
-            self._jump(i, te, e.direction * float(cast(Fn, e.guard)(te, self.x, self.u)))
+            self._jump(i, te)
             self._settle(te)
             tc = te
 
@@ -538,6 +536,5 @@ class HybridAutomaton(Block):
 
     def fire(self, i: int, t: float) -> None:
         """Take edge ``i`` at ``t`` (located by the master), then settle cascades."""
-        e = self._edges[i]
-        self._jump(i, t, e.direction * float(cast(Fn, e.guard)(t, self.x, self.u)))
+        self._jump(i, t)
         self._settle(t)

@@ -3,8 +3,9 @@
 A :class:`Trace` holds the communication times ``t`` (K,), every recorded
 signal (K, n), for each hybrid automaton its mode index and jump counter ``j``
 at each time (so a sample is a point ``(t, j, mode)`` of the hybrid time
-domain), and the list of jumps with the edge taken and the guard value. Each
-signal may carry names and units for its components (:meth:`Trace.set_labels`).
+domain), and the list of jumps with the edge taken and the distance past its
+threshold. Each signal may carry names and units for its components
+(:meth:`Trace.set_labels`).
 
 Formats
 -------
@@ -80,7 +81,17 @@ def _load_errors(kind: str):
 
 @dataclass(frozen=True)
 class Jump:
-    """One discrete transition of a hybrid automaton."""
+    """One discrete transition of a hybrid automaton.
+
+    ``guard`` is the signed distance past the edge's threshold when it was taken,
+    ``phi = direction * g - hysteresis`` with ``g`` the guard value before the reset:
+    positive for a jump on a guard (an edge fires only where ``phi > 0``; a located
+    event's ``phi`` is small, the event being put just on its right side), ``0.0`` for a
+    timed edge. A :class:`~automaton.hybrid.HybridAutomaton` and each instance of a
+    :class:`~automaton.family.HybridFamily` record the same value
+    (:meth:`automaton.firing.Firing.record`). Traces written before this convention hold
+    ``direction * g`` (single automata) or ``g`` (families) here.
+    """
 
     block: str      #: the automaton's block name
     t: float        #: time of the jump
@@ -88,7 +99,7 @@ class Jump:
     edge: str       #: edge name
     source: str     #: mode left
     target: str     #: mode entered
-    guard: float    #: guard value at the jump (signed distance past the threshold)
+    guard: float    #: ``direction * g - hysteresis`` at the jump (0.0: a timed edge)
     instance: int | None = None  #: the instance of a :class:`~automaton.family.HybridFamily`
 
 

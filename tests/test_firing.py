@@ -106,7 +106,9 @@ def test_one_automaton_and_a_family_of_n_take_the_same_jumps(n, same, data, h, d
                                                                d_timed, c):
     """N single automata and one family of N (identical or different instances, each
     round numpy and compiled) on random guard signals, hysteresis and dwell: the same
-    modes at every sample, the same jump records, the same states after the resets."""
+    modes at every sample, the same jump records (their ``guard`` too: the signed distance
+    ``d*g - b`` past the threshold, checked against the signals), the same states after
+    the resets."""
     vals = st.floats(0.3, 1.5)
     if same:
         p = [np.full(n, data.draw(v)) for v in (vals, st.floats(1.0, 9.0), st.floats(0, 6),
@@ -133,11 +135,17 @@ def test_one_automaton_and_a_family_of_n_take_the_same_jumps(n, same, data, h, d
             assert np.array_equal(fam.jump_counts["fam"][:, i], one.jump_counts[f"h{i}"])
             assert jumps_of(fam, "fam", i) == jumps_of(one, f"h{i}")
             assert np.array_equal(d2.blocks["fam"].x[i], d1.blocks[f"h{i}"].x)  # resets
-            # the automaton records the oriented guard d*g (as phi + b), the family g
-            sgn = {e[8]: e[3] for e in specs}
+            # both record the same guard field, to the bit: phi = d*g - b before the reset
             g1 = [j.guard for j in one.jumps if j.block == f"h{i}"]
-            g2 = [sgn[j.edge] * j.guard for j in fam.jumps if j.instance == i]
-            np.testing.assert_allclose(g2, g1, rtol=0, atol=1e-15)
+            g2 = [j.guard for j in fam.jumps if j.instance == i]
+            assert g2 == g1
+            spec = {e[8]: e for e in specs}
+            sig = Rows("ref", *p)
+            for j in (j for j in one.jumps if j.block == f"h{i}"):
+                _, _, off, d, hyst, *_ = spec[j.edge]
+                want = 0.0 if off is None else d * (sig.values(j.t)[i] - off) - hyst
+                assert j.guard == pytest.approx(want, abs=1e-12), j
+                assert j.guard > 0.0 if off is not None else j.guard == 0.0
         got = jumps_of(fam, "fam")
         assert ref is None or got == ref  # the two rounds agree
         ref = got
@@ -241,3 +249,22 @@ def test_the_automaton_and_the_family_declare_the_masters_protocols():
     a, fam = single("h", specs), family(2, specs, "A", "numpy")
     assert isinstance(a, Located) and isinstance(fam, Modal) and not isinstance(fam, Located)
     assert isinstance(a.mode_index, int) and a.mode_index == 0 and a.jump_count == 0
+
+
+def test_a_located_jump_records_its_distance_past_the_threshold():
+    """A located crossing of x = 1 + b (flow x' = 1, band b = 0.2, direction -1 on the
+    guard 1 - x): the record is phi = d*g - b, just past 0 (the event put on its right
+    side), not the oriented guard d*g = b; the reverse edge's record is the same rule."""
+    def g(t, x, u):
+        return 1.0 - x[0]
+    flow = {"UP": lambda t, x, u: np.array([1.0]), "DOWN": lambda t, x, u: np.array([-1.0])}
+    modes = [Mode(q, flow=f, output=lambda t, x, u: {"x": x.copy()}) for q, f in flow.items()]
+    edges = [Edge("UP", "DOWN", g, -1, hysteresis=0.2, name="top"),
+             Edge("DOWN", "UP", g, +1, hysteresis=0.2, name="bottom")]
+    h = HybridAutomaton("h", modes, edges, "UP", x0=[0.0], outputs={"x": 1},
+                        semantics="located")
+    tr = Master(Diagram([h]), 0.1).run(2.0)
+    assert [j.edge for j in tr.jumps] == ["top", "bottom"]
+    assert [j.t for j in tr.jumps] == pytest.approx([1.2, 1.6], abs=1e-6)
+    for j in tr.jumps:
+        assert 0.0 < j.guard < 1e-6, j
