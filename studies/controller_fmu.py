@@ -118,8 +118,9 @@ def loop_outputs(loop: Subsystem, mode: str) -> dict[str, float]:
 def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
                           out: str | Path | None = None) -> Path:
     """Build the attitude controller of ``scenario`` (a built-in name or a TOML file) in
-    ``mode`` as ``hycosim_attitude_<scenario>_<mode>.fmu`` in ``out`` (default
-    ``fmus/build``); return its path.
+    ``mode`` as ``hycosim_attitude_<scenario>_<mode>.fmu`` in the folder ``out``
+    (created if missing; default the current working folder, never the installed
+    package); return its path.
 
     Raises
     ------
@@ -128,7 +129,6 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
     HycosimError
         When pythonfmu is not installed.
     """
-    from fmus.build import BUILD_DIR
     from studies.scenario import load_scenario
 
     sc = load_scenario(scenario)
@@ -139,7 +139,7 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
     except ImportError:
         raise HycosimError("exporting a controller needs pythonfmu: "
                            "pip install 'hycosim[pythonfmu]'") from None
-    out = Path(out) if out is not None else BUILD_DIR
+    out = Path(out) if out is not None else Path.cwd()
     out.mkdir(parents=True, exist_ok=True)
     safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in sc.name)
     target = out / f"hycosim_attitude_{safe}_{mode}.fmu"

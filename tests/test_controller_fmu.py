@@ -240,3 +240,22 @@ def test_the_fmu_recomputes_when_an_importer_sets_new_inputs_at_one_time(ctrl_fm
         for f in fmus:
             f.terminate()
             f.freeInstance()
+
+
+def test_export_without_out_writes_into_the_working_folder(tmp_path, monkeypatch):
+    """No ``out``: the FMU lands in the working folder, and nothing is written into the
+    package (its ``fmus/build`` is as it was)."""
+    import fmus.build
+    from studies.controller_fmu import export_controller_fmu
+
+    def listing():
+        d = fmus.build.BUILD_DIR
+        return sorted((p.name, p.stat().st_mtime_ns) for p in d.iterdir()) if d.exists() \
+            else None
+    before = listing()
+    monkeypatch.chdir(tmp_path)
+    path = export_controller_fmu("paper-nominal", "mpc")
+    assert path == tmp_path / "hycosim_attitude_paper-nominal_mpc.fmu"
+    assert path.is_file() and path.stat().st_size > 0
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no part file left over
+    assert listing() == before
