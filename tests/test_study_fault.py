@@ -173,3 +173,28 @@ def test_hycosim_study_fault_writes_the_envelope_and_its_figure(tmp_path, capsys
     assert all(f"{e['label']}, rotor 0: smallest surviving eta" in printed
                for e in res["envelopes"])
     assert main(["study", "fault", "--quick", "--out", str(out)]) == 2
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--dask", "local", "hycosim study: error: `--dask` is not supported by `study fault` "
+                        "(its runs use local worker processes, --workers); run the frontier "
+                        "study (`study paper --dask`) with --dask or drop it; got 'local'."),
+    ("--duration", "5", "hycosim study: error: `--duration` is not supported by `study fault` "
+                        "(each run lasts its --fault budget's time after the fault: full 60 s, "
+                        "study 20 s, quick 10 s); choose a budget with --fault or drop it; "
+                        "got 5."),
+])
+def test_hycosim_study_fault_refuses_what_it_cannot_honour(tmp_path, capsys, monkeypatch,
+                                                          option, value, message):
+    """`--dask` and `--duration` are the paper study's: `study fault` refuses them (exit 2,
+    the option named) before any run, and writes nothing."""
+    import studies.paper.study as study
+    from studies.cli import main
+
+    def never(*a, **k):
+        raise AssertionError("run_fault must not be called")
+    monkeypatch.setattr(study, "run_fault", never)
+    out = tmp_path / "f"
+    assert main(["study", "fault", "--quick", option, value, "--out", str(out)]) == 2
+    assert capsys.readouterr().err.splitlines() == [message]
+    assert not out.exists()

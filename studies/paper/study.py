@@ -41,14 +41,17 @@ def register(sub) -> None:
                    help="output folder (default runs/paper-study, runs/fault-envelope)")
     p.add_argument("--force", action="store_true",
                    help="replace the results of an earlier study in --out")
-    p.add_argument("--duration", type=float, default=None, help="override the duration (s)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="override the duration (s); paper only (fault: its --fault budget "
+                        "sets the time after the fault)")
     p.add_argument("--quick", action="store_true",
                    help=f"{len(plan.QUICK_SEEDS)} seeds and fewer grid points (same figures)")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes of the frontier sweeps, or of the fault envelope's runs "
                         "with fault (default: the CPU count)")
     p.add_argument("--dask", default=None,
-                   help="run the frontier sweeps on Dask: a scheduler address or 'local'")
+                   help="run the frontier sweeps on Dask: a scheduler address or 'local' "
+                        "(paper only)")
     add_set_option(p)
     p.add_argument("--fault", choices=("study", "full", "quick"), default=None,
                    help="the fault envelope's budget (studies/paper/fault.py BUDGETS); default: "
@@ -61,6 +64,7 @@ def _cli(args) -> int:
 
     sets = parse_set(args.set)
     if args.name == "fault":
+        _refuse_for_fault(args)
         res = run_fault(Path(args.out or "runs/fault-envelope"), force=args.force,
                         budget=args.fault or ("quick" if args.quick else "full"),
                         workers=args.workers, sets=sets)
@@ -78,6 +82,26 @@ def _cli(args) -> int:
     out = Path(args.out or "runs/paper-study")
     print(f"report: {out / 'REPORT.md'} (one page: {out / 'report.html'})")
     return 0
+
+
+def _refuse_for_fault(args) -> None:
+    """``study fault`` has no use for ``--dask`` (its runs are local worker processes) or
+    ``--duration`` (its budget fixes each run's time after the fault): refuse them rather
+    than run without them."""
+    from automaton.exceptions import ParameterError
+
+    from .fault import BUDGETS
+
+    if args.dask is not None:
+        raise ParameterError(f"`--dask` is not supported by `study fault` (its runs use local "
+                             f"worker processes, --workers); run the frontier study "
+                             f"(`study paper --dask`) with --dask or drop it; got "
+                             f"{args.dask!r}.")
+    if args.duration is not None:
+        after = ", ".join(f"{k} {b['after']:g} s" for k, b in BUDGETS.items())
+        raise ParameterError(f"`--duration` is not supported by `study fault` (each run lasts "
+                             f"its --fault budget's time after the fault: {after}); choose a "
+                             f"budget with --fault or drop it; got {args.duration:g}.")
 
 
 #: What the study writes at the top of its folder (a rerun with force replaces all of them).
