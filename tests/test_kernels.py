@@ -310,6 +310,27 @@ def test_a_kernel_switched_off_alone_leaves_the_others_on(monkeypatch):
     assert type(Mixer("m", instances=2, kernel="c")._k).__name__ == "MixerTwin"
 
 
+def test_controllers_call_one_kernel_object_whose_twin_reads_the_design_accessors(monkeypatch):
+    """The MPC and tube blocks serve through their kernel object: the numpy reference
+    with the kernel off, the compiled twin (its buffers its own) otherwise; the twin
+    reads the design through ``kernel_arrays``, the design's own arrays."""
+    mpc, tube = _mpc_tube()
+    monkeypatch.setenv("HYCOSIM_KERNEL_OFF", "tube")
+    m = MPCController("m", mpc, instances=3, period=0.01)
+    t = TubeController("t", tube, instances=3, period=0.01)
+    assert (type(m._k).__name__, type(t._k).__name__) == ("MPCTwin", "TubeKernel")
+    assert m._k.reference.block is m and not hasattr(m, "_cb")
+    assert m._k._b.plans is m.plans and m._k._b.act is m.active  # the state by address
+    assert type(m.serve(None, 0, [np.zeros((3, mpc.m))])[0]).__name__ == "partial"
+    assert type(t.serve(None, 0, [np.zeros((3, tube.m))])[0]).__name__ == "_Reference"
+    k, kt = mpc.kernel_arrays, tube.kernel_arrays
+    assert k.WT is mpc.kernel_arrays.WT and k.nv == 2 * mpc.Nc * mpc.m
+    assert k.WT.shape == (mpc.nz, k.nv) and k.M.shape == (k.nv, k.nv)
+    np.testing.assert_array_equal(kt.KT, tube.K.T)
+    np.testing.assert_array_equal(kt.AT, tube.A.T)
+    np.testing.assert_array_equal(kt.BT, tube.B.T)
+
+
 def test_arguments_are_named_typed_and_checked():
     sig = Signature("k_demo", "int n; double a; const double *x; double *y; const int8_t *m?")
     assert "struct k_demo_args {\n    int n;\n    double a;\n    const double *x;" in \

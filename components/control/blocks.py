@@ -28,7 +28,6 @@ status (``counts[:, s]`` for :data:`~components.control.mpc.UNCONSTRAINED`,
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -37,43 +36,28 @@ from automaton.block import Block
 from automaton.exceptions import ParameterError, ShapeError
 from automaton.family import HybridFamily
 from automaton.hybrid import Edge
-from automaton.native import Call, Frozen
+from automaton.native import Frozen
 from automaton.validate import as_array, positive_int
 
-from ..native import Buffers, accelerate, checked, choose, fits
-from ..native.twins import mpc_select, tube_select
-from .mpc import FALLBACK, LinearMPC
+from ..native import accelerate, choose, fits
+from .kernels import ControlKernel, MPCKernel, TubeKernel
+from .mpc import LinearMPC
 from .tube import TubeMPC
 
 __all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingController",
            "DisturbanceEstimator"]
 
 Index = slice | np.ndarray
-_ALL = slice(None)
-
-
-class _Reference:
-    """A controller's numpy path serving the instances of one mode (all for None)."""
-
-    def __init__(self, block: "ControllerBlock", modes, code: int, out: np.ndarray):
-        self.block, self.modes, self.code, self.out = block, modes, code, out
-
-    def __call__(self, t: float) -> None:
-        if self.modes is None:
-            self.out[:] = self.block._control(t, _ALL)
-            return
-        idx = np.flatnonzero(self.modes == self.code)
-        if idx.size == len(self.modes):  # every instance in this mode
-            self.out[:] = self.block._control(t, _ALL)
-        elif idx.size:
-            self.out[idx] = self.block._control(t, idx)
 
 
 class ControllerBlock(Block):
     """Base class: ports, per-instance ``u_prev``, the control call.
 
-    Subclasses implement :meth:`_control` for a set of instances; the block
-    protocol and the switching controller call it.
+    The block calls one kernel object (``_k``), through :meth:`serve`: by default
+    :class:`~components.control.kernels.ControlKernel`, which runs the subclass's
+    :meth:`_control` for a set of instances (a user's controller implements that);
+    the MPC and the tube have kernel objects of their own (numpy references in
+    :mod:`components.control.kernels`, compiled twins in :mod:`components.native.twins`).
 
     Parameters
     ----------
@@ -116,6 +100,8 @@ class ControllerBlock(Block):
         #: ``(t, instance, cause)`` of every fallback, projection or clip, in order (causes:
         #: "solver failure", "infeasible tightened problem", "projection", "clip").
         self.events: list[tuple[float, int, str]] = []
+        #: the kernel object :meth:`serve` calls (a subclass with its own sets it)
+        self._k: ControlKernel = ControlKernel(self)
 
     def _log(self, t: float, rows, cause: str) -> None:
         self.events.extend((float(t), int(i), cause) for i in np.atleast_1d(rows))
@@ -137,39 +123,31 @@ class ControllerBlock(Block):
                                  f"its design was made for, dt = {dt!r} s; got {self.period!r} "
                                  f"s (design the controller for that period instead).")
 
-    def _buffers(self, **specs) -> Buffers:
-        """The kernel's buffers: ``specs``, ``U_prev``, the counts and the refused list."""
-        return Buffers(**specs, U_prev=self.u_prev, counts=self._counts,
-                       rej=np.zeros(self.N, np.int64))
+    def _kernel(self, name: str, kernel: str, reference: ControlKernel):
+        """The kernel object for ``reference``: its compiled twin where the block has
+        the kernels (``_lib``), else ``reference``; a subclass that overrides
+        ``_control`` alone gets the default kernel object, which runs it."""
+        if not self._compiles():
+            return ControlKernel(self)
+        return reference if self._lib is None else accelerate(name, kernel, reference)
 
     @classmethod
     def _compiles(cls) -> bool:
         """Whether the class's compiled path is its own: the class that defines the
-        ``_control`` in force also defines ``_call`` and ``_control_into`` (a subclass
-        that overrides ``_control`` alone runs its own numpy code)."""
-        owner = next(c for c in cls.__mro__ if "_control" in c.__dict__)
-        return "_call" in owner.__dict__ and "_control_into" in owner.__dict__
+        ``_control`` or ``_reference`` in force defines ``_reference`` (a subclass that
+        overrides ``_control`` alone runs its own numpy code)."""
+        owner = next(c for c in cls.__mro__ if "_control" in c.__dict__ or
+                     "_reference" in c.__dict__)
+        return owner is not ControllerBlock and "_reference" in owner.__dict__
 
     def serve(self, modes: np.ndarray | None, code: int, outs) -> list:
         """The controller's one path: per output array of ``outs`` (N, m), a callable
         ``server(t)`` that writes the inputs of the instances whose entry of ``modes``
         (int64) is ``code`` (all for ``None``) into their rows of that array and
-        advances their state. Compiled (the block's kernel, :meth:`_control_into`) or
-        the numpy reference (:meth:`_control`); a switch serves each mode this way."""
-        if self._lib is None:
-            return [_Reference(self, modes, code, U) for U in outs]
-        servers = []
-        for U in outs:
-            call = self._call(modes, code, U)
-            # the block's tags on its call, read back when it is served (Call has no such fields)
-            call.out, call.modes, call.code = U, modes, code  # type: ignore[attr-defined]
-            server = partial(self._control_into, call, U)  # server(t): one C-level call
-            server.out = U  # type: ignore[attr-defined]
-            servers.append(server)
-        return servers
-
-    def _call(self, modes: np.ndarray | None, code: int, U: np.ndarray) -> Call:
-        raise NotImplementedError
+        advances their state (the kernel object's
+        :meth:`~components.control.kernels.ControlKernel.server`, compiled or numpy); a
+        switch serves each mode this way."""
+        return [self._k.server(modes, code, U) for U in outs]
 
     def rows(self, port: str) -> np.ndarray:
         """Input ``port`` as an (N, k) view, batched or not."""
@@ -192,14 +170,10 @@ class ControllerBlock(Block):
         self.u_prev[:] = U
         self.y["u"] = U if self.batched else U[0]
 
-    def _control_into(self, call: Call, U: np.ndarray, t: float) -> None:
-        """The compiled path: ``call`` (from :meth:`serve`) writes the inputs of the
-        instances it serves into their rows of ``U`` (N, m); advances their state."""
-        raise NotImplementedError
-
     def _control(self, t: float, idx: Index) -> np.ndarray:
         """The inputs (k, m) of instances ``idx`` (a slice or index array) at ``t``;
-        advances their controller state."""
+        advances their controller state (a subclass without a kernel object of its own
+        implements this)."""
         raise NotImplementedError
 
     def enter(self, idx: Index, t: float) -> None:
@@ -276,13 +250,11 @@ class MPCController(ControllerBlock):
         self.active = np.zeros((self.N, 2 * mpc.Nc * mpc.m), dtype=np.int8)  # QP warm starts
         if not fits(mpc):
             self._lib = self._qp = None
-        if self._lib is not None:
-            ne = mpc.nz - mpc.n - mpc.m
-            self._cb = self._buffers(X=(self.N, mpc.n), plans=self.plans, Z=(self.N, mpc.nz),
-                                     extra=(self.N, ne) if ne else None, act=self.active)
+        self._k = self._kernel("mpc", kernel, self._reference())
 
-    def _call(self, modes, code, U):
-        return mpc_select(self._lib, self.mpc, self._cb, modes, code, U)
+    def _reference(self) -> ControlKernel:
+        """The block's numpy kernel object (the compiled one's reference)."""
+        return MPCKernel(self)
 
     @property
     def design_period(self) -> float | None:
@@ -293,36 +265,6 @@ class MPCController(ControllerBlock):
         self.plans[:] = 0.0
         self.active[:] = 0
         self.mpc.backend.reset()
-
-    def _control_into(self, call, U, t) -> None:
-        b = self._cb
-        b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
-        if self._extra:
-            np.concatenate([self.rows(p) for p in self._extra], axis=1, out=b.extra)
-        fb = self._counts[:, FALLBACK].copy()
-        refused = checked(call())
-        if refused:  # the instances that fail the box test: their QPs in one call
-            idx = b.rej[:refused]
-            status = self.mpc._qp_rows(b.Z, b.plans, None, idx, b.act, self._qp)
-            U[idx] = b.U_prev[idx] + b.plans[idx, :self.m]
-            b.counts[idx, status] += 1
-        new = np.flatnonzero(self._counts[:, FALLBACK] != fb)
-        if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
-            self._log(t, new, "solver failure")
-
-    def _control(self, t: float, idx: Index) -> np.ndarray:
-        if self._extra:
-            Z = np.hstack([self.rows("x")[idx], self.u_prev[idx]] +
-                          [self.rows(p)[idx] for p in self._extra])
-        else:
-            Z = np.concatenate((self.rows("x")[idx], self.u_prev[idx]), axis=1)
-        plans, active = self.plans[idx], self.active[idx]
-        U, status = self.mpc.solve_rows(Z, plans, active=active)
-        self.plans[idx], self.active[idx] = plans, active
-        self._count(idx, status)
-        if status.any() and (status == FALLBACK).any():
-            self._log(t, self._rows[idx][status == FALLBACK], "solver failure")
-        return U
 
     def _solver_state(self):
         return self.plans.copy(), self.active.copy()
@@ -369,12 +311,11 @@ class TubeController(ControllerBlock):
             self._lib = self._qp = None
         if tube.targets:
             self._lib = None
-        if self._lib is not None:
-            self._cb = self._buffers(X=(N, tube.n), Zs=self.z, Vs=self.v, plans=self.plans,
-                                     projected=self.projected)
+        self._k = self._kernel("tube", kernel, self._reference())
 
-    def _call(self, modes, code, U):
-        return tube_select(self._lib, self.tube, self._cb, modes, code, U)
+    def _reference(self) -> ControlKernel:
+        """The block's numpy kernel object (the compiled one's reference)."""
+        return TubeKernel(self)
 
     @property
     def design_period(self) -> float | None:
@@ -405,61 +346,6 @@ class TubeController(ControllerBlock):
         the design has none)."""
         return (None if self.tube.E is None else self.rows("d")[idx],
                 self.rows("r")[idx] if self.tube.reference else None)
-
-    def _control(self, t: float, idx: Index) -> np.ndarray:
-        fresh = ~self.started[idx]
-        if fresh.any():
-            self.enter(self._rows[idx][fresh], t)
-        U, status, out = self._solve(idx, t)
-        self._count(idx, status)
-        if out.any():
-            self.projected[self._rows[idx][out]] += 1
-            self._log(t, self._rows[idx][out], "projection")
-        return U
-
-    def _control_into(self, call, U, t) -> None:
-        if self._first_call:
-            # Instances that start in this mode (a switch starts the others as they enter).
-            served = np.ones(self.N, dtype=bool) if call.modes is None else \
-                call.modes == call.code
-            fresh = served & ~self.started
-            if fresh.any():
-                self.enter(np.flatnonzero(fresh), t)
-            self._first_call = False
-        b = self._cb
-        b.X[...] = self.u["x"]  # (N, n), or (n,) broadcast into N = 1
-        before = self.projected.copy()
-        refused = checked(call())
-        if refused:  # their nominal move needs the QP: straight to the batched QP
-            idx = b.rej[:refused].copy()
-            U[idx], status, out = self._solve(idx, t, constrained=True)
-            self._counts[idx, status] += 1
-            self.projected[idx[out]] += 1
-        new = np.flatnonzero(self.projected != before)
-        if new.size:
-            self._log(t, new, "projection")
-
-    def _solve(self, idx: Index, t: float = 0.0, constrained: bool = False
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The numpy tube step of instances ``idx`` (the reference of the kernel; its QP
-        rows in one compiled call when the block has the kernels); its fallbacks are
-        logged with their cause."""
-        z, v, plans, active = self.z[idx], self.v[idx], self.plans[idx], self.active[idx]
-        X, U_prev = self.rows("x")[idx], self.u_prev[idx]
-        z0, v0 = z.copy(), v.copy()
-        U, status, out = self.tube.solve_rows(X, U_prev, z, v, plans, *self._target_inputs(idx),
-                                              active=active, qp=self._qp,
-                                              constrained=constrained)
-        self.z[idx], self.v[idx], self.plans[idx], self.active[idx] = z, v, plans, active
-        fb = status == FALLBACK
-        if fb.any():
-            # the cause, judged on the first move's box (exact without a target; with one,
-            # the target's shift is left out of this check)
-            empty = self._tightened_empty(X[fb], U_prev[fb], z0[fb], v0[fb])
-            rows = self._rows[idx][fb]
-            self._log(t, rows[empty], "infeasible tightened problem")
-            self._log(t, rows[~empty], "solver failure")
-        return U, status, out
 
     def _tightened_empty(self, X, U_prev, z, v) -> np.ndarray:
         """Rows whose tightened nominal problem has no solution: the first nominal move

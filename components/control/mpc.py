@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -44,7 +44,8 @@ from automaton.validate import as_array, positive_float, positive_int
 
 from ..native import SIGNATURES, Buffers, choose, fits
 
-__all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "LinearMPC", "SolveStats"]
+__all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "KernelArrays", "LinearMPC",
+           "SolveStats"]
 
 #: Status codes of :meth:`LinearMPC.solve_rows`, one per row.
 UNCONSTRAINED, OPTIMAL, FALLBACK = 0, 1, 2
@@ -53,6 +54,21 @@ _STATUS = ("unconstrained", "optimal", "fallback")
 #: The most bounds the batched active set holds at once (``QP_MAXA`` in kernels.c); a
 #: row that needs more goes to the QP solver.
 QP_MAX_ACTIVE = 64
+
+
+class KernelArrays(NamedTuple):
+    """The condensed problem of a :class:`LinearMPC` as the compiled controller kernels
+    read it (:mod:`components.native.twins`): the design's own arrays, not copies, so
+    their addresses hold for the design's life (read them, never write them)."""
+
+    WT: np.ndarray  #: (nz, nv) W', with v = W z the unconstrained plan's du and u
+    centre: np.ndarray  #: (nv,) the centres of the bounds on v
+    half: np.ndarray  #: (nv,) their half widths (+ 1e-9)
+    M: np.ndarray  #: (nv, nv) S H^-1 S', the batched active set's matrix
+    lo: np.ndarray  #: (nv,) the lower bounds on v
+    hi: np.ndarray  #: (nv,) the upper bounds on v
+    nv: int  #: 2 Nc m, the entries of v
+    maxit: int  #: the active set's iteration limit
 
 
 @dataclass
@@ -296,6 +312,12 @@ class LinearMPC:
         self._Phi, self._Gam, self._T, self._Qb, self._ones, self._Gd = Phi, Gam, T, Qb, ones, Gd
 
     # -- public -------------------------------------------------------------------------------
+    @property
+    def kernel_arrays(self) -> KernelArrays:
+        """The condensed problem as the compiled kernels read it (:class:`KernelArrays`)."""
+        return KernelArrays(self._WT, self._centre, self._half, self._M, self._vlo, self._vhi,
+                            self._nv, self._maxit)
+
     def stack(self, x, u_prev, r=None, d=None) -> np.ndarray:
         """The exogenous vector(s) ``z = [x, u_prev, r, d]`` of :meth:`solve_rows`,
         for one problem (1-D arguments) or k problems (2-D, one row each)."""

@@ -27,7 +27,7 @@ target uses the margin K Z (see docs/decisions.md, "Offset-free tube").
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -36,7 +36,7 @@ from automaton.validate import as_array, positive_float
 
 from .mpc import LinearMPC
 
-__all__ = ["MRPISet", "mrpi_outer", "TubeMPC", "lqr_gain"]
+__all__ = ["MRPISet", "mrpi_outer", "TubeArrays", "TubeMPC", "lqr_gain"]
 
 
 #: Nominal states and inputs below this magnitude are flushed to 0 (see solve_rows).
@@ -135,6 +135,17 @@ def mrpi_outer(AK, w_bar, eps: float = 1e-4, s_max: int = 2000) -> MRPISet:
                          f"too slowly.")
 
 
+class TubeArrays(NamedTuple):
+    """The row maps of a :class:`TubeMPC` as the compiled tube kernel reads them
+    (:mod:`components.native.twins`; the nominal MPC's are its
+    :attr:`~components.control.mpc.LinearMPC.kernel_arrays`): the design's own arrays,
+    not copies (read them, never write them)."""
+
+    KT: np.ndarray  #: (n, m) K', the ancillary feedback
+    AT: np.ndarray  #: (n, n) A'
+    BT: np.ndarray  #: (m, n) B'
+
+
 class TubeMPC:
     """Nominal MPC on z with tightened bounds plus ``u = v + K (x - z)``.
 
@@ -220,6 +231,11 @@ class TubeMPC:
         self._xs, self._us = (n,), (m,)
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
+
+    @property
+    def kernel_arrays(self) -> TubeArrays:
+        """The row maps as the compiled kernel reads them (:class:`TubeArrays`)."""
+        return TubeArrays(self._KT, self._AT, self._BT)
 
     @property
     def tube_size(self) -> np.ndarray:

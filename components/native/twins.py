@@ -11,16 +11,18 @@ back an array of its own (after ``set_state``, say). None of that reaches the bl
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 
 from automaton.native import Buffers
+from components.control.mpc import FALLBACK
 
 from . import SIGNATURES as S
 from . import checked
 
 __all__ = ["TWINS", "PositionTwin", "ErrorTwin", "ConsensusTwin", "MixerTwin", "FleetTwin",
-           "QPTwin", "mpc_select", "tube_select"]
+           "QPTwin", "MPCTwin", "TubeTwin", "mpc_select", "tube_select"]
 
 
 class _Twin:
@@ -265,10 +267,11 @@ class QPTwin:
         """Rows ``rows`` of ``Z``: ``plans``, ``status`` (OPTIMAL, or left FALLBACK for
         the caller), ``info`` and the warm starts ``active`` written in place."""
         lo0, hi0 = (None, None) if du0 is None else du0
+        k = mpc.kernel_arrays
         checked(S["k_mpc_qp"].bind(
-            self._lib, k=len(rows), rows=rows, nz=mpc.nz, nv=mpc._nv, nd=mpc._nv // 2, m=mpc.m,
-            Z=Z, WT=mpc._WT, M=mpc._M, lo=mpc._vlo, hi=mpc._vhi, lo0=lo0, hi0=hi0, act=active,
-            plans=plans, status=status, info=info, maxit=mpc._maxit)())
+            self._lib, k=len(rows), rows=rows, nz=mpc.nz, nv=k.nv, nd=k.nv // 2, m=mpc.m,
+            Z=Z, WT=k.WT, M=k.M, lo=k.lo, hi=k.hi, lo0=lo0, hi0=hi0, act=active,
+            plans=plans, status=status, info=info, maxit=k.maxit)())
 
 
 def mpc_select(lib, mpc, b, modes, code, U):
@@ -278,10 +281,10 @@ def mpc_select(lib, mpc, b, modes, code, U):
     (``X``, ``U_prev``, ``extra`` or None, ``plans``, ``counts``, ``Z``, ``rej``); the
     inputs go to their rows of ``U``, the refused instances to ``b.rej`` (their z in
     ``b.Z``)."""
-    n, m = mpc.n, mpc.m
+    n, m, k = mpc.n, mpc.m, mpc.kernel_arrays
     return S["k_mpc_select"].bind(
         lib, N=len(U), mode=modes, code=code, n=n, m=m, ne=mpc.nz - n - m, nd=mpc.Nc * m,
-        X=b.X, Up=b.U_prev, Ex=b.extra, WT=mpc._WT, centre=mpc._centre, half=mpc._half,
+        X=b.X, Up=b.U_prev, Ex=b.extra, WT=k.WT, centre=k.centre, half=k.half,
         plans=b.plans, U=U, Zout=b.Z, counts=b.counts, rej=b.rej, nv=2 * mpc.Nc * m)
 
 
@@ -292,16 +295,108 @@ def tube_select(lib, tube, b, modes, code, U):
     ``U_prev``, the nominal ``Zs``, ``Vs``, ``plans``, ``counts``, ``projected``); the
     inputs go to their rows of ``U``. The instances whose nominal move needs the QP are
     left untouched and listed in ``b.rej``. Only for a design without a target."""
-    nom = tube.nominal
+    nom, t = tube.nominal, tube.kernel_arrays
+    k = nom.kernel_arrays
     return S["k_tube_select"].bind(
         lib, N=len(U), mode=modes, code=code, n=tube.n, m=tube.m, ndist=nom.nd,
         nd=nom.Nc * nom.m, X=b.X, Up=b.U_prev, D=None, Zs=b.Zs, Vs=b.Vs, plans=b.plans,
-        KT=tube._KT, AT=tube._AT, BT=tube._BT, ET=None, u_min=tube.u_min, u_max=tube.u_max,
-        du_min=tube.du_min, du_max=tube.du_max, WT=nom._WT, centre=nom._centre,
-        half=nom._half, U=U, projected=b.projected, counts=b.counts, rej=b.rej)
+        KT=t.KT, AT=t.AT, BT=t.BT, ET=None, u_min=tube.u_min, u_max=tube.u_max,
+        du_min=tube.du_min, du_max=tube.du_max, WT=k.WT, centre=k.centre,
+        half=k.half, U=U, projected=b.projected, counts=b.counts, rej=b.rej)
 
 
-#: The twin of each registered kernel that has a kernel object (the family round's is
-#: in automaton.native; "mpc" and "tube" are the controllers' calls above).
+class _ControlTwin(_Twin):
+    """A controller kernel in C: :meth:`server` binds the kernel's call on the twin's
+    buffers for one output array; the server writes the instances' inputs there."""
+
+    def __init__(self, ref, lib) -> None:
+        super().__init__(ref)
+        self._lib = lib
+
+    def _buffers(self, **specs) -> Buffers:
+        """``specs``, with the block's ``U_prev`` and counts (by address) and the list
+        of the instances the kernel refuses."""
+        blk = self.reference.block
+        return Buffers(**specs, U_prev=blk.u_prev, counts=blk._counts,
+                       rej=np.zeros(blk.N, np.int64))
+
+    def server(self, modes, code, out):
+        call = self._select(modes, code, out)
+        server = partial(self._control_into, call, out, modes, code)  # one C-level call
+        server.out = out  # type: ignore[attr-defined]
+        return server
+
+
+class MPCTwin(_ControlTwin):
+    """:class:`components.control.kernels.MPCKernel` in C: the box test of every served
+    instance in one call, the refused ones' QPs in one batched call."""
+
+    def __init__(self, ref, lib) -> None:
+        super().__init__(ref, lib)
+        blk, mpc = ref.block, ref.block.mpc
+        N, ne = blk.N, mpc.nz - mpc.n - mpc.m
+        self._b = self._buffers(X=(N, mpc.n), plans=blk.plans, Z=(N, mpc.nz),
+                                extra=(N, ne) if ne else None, act=blk.active)
+
+    def _select(self, modes, code, out):
+        return mpc_select(self._lib, self.reference.block.mpc, self._b, modes, code, out)
+
+    def _control_into(self, call, U, modes, code, t) -> None:
+        b, blk = self._b, self.reference.block
+        b.X[...] = blk.u["x"]  # (N, n), or (n,) broadcast into N = 1
+        if blk._extra:
+            np.concatenate([blk.rows(p) for p in blk._extra], axis=1, out=b.extra)
+        counts = b.counts
+        fb = counts[:, FALLBACK].copy()
+        refused = checked(call())
+        if refused:  # the instances that fail the box test: their QPs in one call
+            idx = b.rej[:refused]
+            status = self.reference.qp_rows(b.Z, b.plans, idx, b.act, blk._qp)
+            U[idx] = b.U_prev[idx] + b.plans[idx, :blk.m]
+            counts[idx, status] += 1
+        new = np.flatnonzero(counts[:, FALLBACK] != fb)
+        if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
+            blk._log(t, new, "solver failure")
+
+
+class TubeTwin(_ControlTwin):
+    """:class:`components.control.kernels.TubeKernel` in C where the nominal MPC's
+    unconstrained move holds; the instances whose move needs the QP go to the
+    reference's :meth:`~components.control.kernels.TubeKernel.solve` in one batch."""
+
+    def __init__(self, ref, lib) -> None:
+        super().__init__(ref, lib)
+        blk = ref.block
+        self._b = self._buffers(X=(blk.N, blk.tube.n), Zs=blk.z, Vs=blk.v, plans=blk.plans,
+                                projected=blk.projected)
+
+    def _select(self, modes, code, out):
+        return tube_select(self._lib, self.reference.block.tube, self._b, modes, code, out)
+
+    def _control_into(self, call, U, modes, code, t) -> None:
+        blk = self.reference.block
+        if blk._first_call:
+            # Instances that start in this mode (a switch starts the others as they enter).
+            served = np.ones(blk.N, dtype=bool) if modes is None else modes == code
+            fresh = served & ~blk.started
+            if fresh.any():
+                blk.enter(np.flatnonzero(fresh), t)
+            blk._first_call = False
+        b = self._b
+        b.X[...] = blk.u["x"]  # (N, n), or (n,) broadcast into N = 1
+        before = blk.projected.copy()
+        refused = checked(call())
+        if refused:  # their nominal move needs the QP: straight to the batched QP
+            idx = b.rej[:refused].copy()
+            U[idx], status, out = self.reference.solve(idx, t, constrained=True)
+            b.counts[idx, status] += 1
+            blk.projected[idx[out]] += 1
+        new = np.flatnonzero(blk.projected != before)
+        if new.size:
+            blk._log(t, new, "projection")
+
+
+#: The twin of each registered kernel that has a kernel object (the family round's and
+#: the output check's are in automaton.native).
 TWINS = {"qp": QPTwin, "plant": FleetTwin, "consensus": ConsensusTwin, "position": PositionTwin,
-         "attitude_error": ErrorTwin, "mixer": MixerTwin}
+         "attitude_error": ErrorTwin, "mixer": MixerTwin, "mpc": MPCTwin, "tube": TubeTwin}
