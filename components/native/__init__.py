@@ -70,9 +70,9 @@ SIGNATURES = {s.entry: s for s in (
 )}
 
 for _name, _entries, _ref in (
-        ("mpc", ["k_mpc_select"], "components.control.mpc.LinearMPC.solve_rows"),
+        ("mpc", ["k_mpc_select"], "components.control.kernels.MPCKernel"),
         ("qp", ["k_mpc_qp"], "components.control.mpc.LinearMPC._active_set"),
-        ("tube", ["k_tube_select"], "components.control.tube.TubeMPC.solve_rows"),
+        ("tube", ["k_tube_select"], "components.control.kernels.TubeKernel"),
         ("position", ["k_position_output", "k_position_observer"],
          "components.quadrotor.position.PositionKernel"),
         ("attitude_error", ["k_attitude_error"], "components.quadrotor.attitude.ErrorKernel"),
