@@ -138,7 +138,6 @@ class HybridFamily(Block):
         self.x0 = np.zeros((N, 0)) if x0 is None else np.array(x0, dtype=float)
         if self.x0.ndim != 2 or self.x0.shape[0] != N:
             raise ShapeError(f"`x0` must have shape ({N}, n); got {self.x0.shape}.")
-        self._all = np.arange(N)
         # One row of guard values per distinct guard (edges may share one), and whether
         # every guard has an edge out of every mode (then each round evaluates them all).
         self._guard_edges = list({id(e.guard): e for e in self._edges

@@ -35,8 +35,16 @@ class QuadrotorPy(Fmi2Slave):
                                         variability=Fmi2Variability.fixed))
 
     def exit_initialization_mode(self):
-        for name in STATES:
-            setattr(self, name, getattr(self, f"init_{name}"))
+        self._set_state([getattr(self, f"init_{name}") for name in STATES])
+
+    def _state(self) -> list:
+        """The state in hycosim's units (m, m/s, rad, rad/s), from the outputs."""
+        return [getattr(self, n) for n in STATES]
+
+    def _set_state(self, x) -> None:
+        """Publish the state ``x`` (hycosim's units) on the outputs."""
+        for n, v in zip(STATES, x, strict=True):
+            setattr(self, n, float(v))
 
     def do_step(self, current_time, step_size):
         import numpy as np
@@ -48,8 +56,7 @@ class QuadrotorPy(Fmi2Slave):
                             self.g)
         T = np.clip([self.T1, self.T2, self.T3, self.T4], 0.0, self.t_max)
         f_t, tau = mix(T, P)
-        x = np.array([getattr(self, n) for n in STATES])
-        x = rk4(lambda t, x: fleet_dynamics(x, f_t, tau, P), current_time, x, step_size, 1)
-        for n, v in zip(STATES, x, strict=True):
-            setattr(self, n, float(v))
+        x = rk4(lambda t, x: fleet_dynamics(x, f_t, tau, P), current_time,
+                np.array(self._state()), step_size, 1)
+        self._set_state(x)
         return True

@@ -271,11 +271,6 @@ def run_cost(sc: Scenario, kind: str, seeds: int = 1) -> float:
     return COST_US[kind] * 1e-6 * steps * sc.formation.agents * seeds
 
 
-def planned_runs(quick: bool, duration: float | None = None, sets: dict | None = None) -> int:
-    """How many runs (seeds) :func:`run_all` makes."""
-    return planned_work(quick, duration, sets)[0]
-
-
 def planned_work(quick: bool, duration: float | None = None, sets: dict | None = None
                  ) -> tuple[int, float]:
     """How many runs (seeds) :func:`run_all` makes and their expected CPU seconds
