@@ -209,7 +209,7 @@ class Diagram:
         raise AlgebraicLoopError("algebraic loop through the feedthrough blocks "
                                  + " -> ".join(names + [names[0]])
                                  + "; break it with a block without feedthrough (e.g. "
-                                   "automaton.UnitDelay on the feedback path) or use "
+                                   "hycosim.automaton.UnitDelay on the feedback path) or use "
                                    "scheme='jacobi'.", names)
 
 

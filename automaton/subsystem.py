@@ -69,7 +69,7 @@ class Subsystem(Block):
 
     Examples
     --------
-    >>> from automaton import Diagram, Gain, UnitDelay
+    >>> from hycosim.automaton import Diagram, Gain, UnitDelay
     >>> d = Diagram([Gain("k", 2.0), UnitDelay("z", 1, period=0.1)])
     >>> _ = d.connect("k.out", "z.in")
     >>> sub = Subsystem("s", d, inputs={"u": "k.in"}, outputs={"y": "z.out"}, step=0.1)

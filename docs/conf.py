@@ -4,11 +4,7 @@ Markdown pages (model, decisions, tutorials) through myst-parser.
 Build: ``sphinx-build -W -b html docs docs/_build/html`` (a test does this).
 """
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+# hycosim is imported as installed (``pip install -e .``): its rooms map into one namespace.
 project = "hycosim"
 author = "hycosim developers"
 copyright = "hycosim developers"  # noqa: A001 - Sphinx reads this name

@@ -21,8 +21,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from automaton.exceptions import HycosimError, ParameterError, did_you_mean
-from components.quadrotor.native import SOURCE_DIR
+from hycosim.automaton.exceptions import HycosimError, ParameterError, did_you_mean
+from hycosim.components.quadrotor.native import SOURCE_DIR
 
 from . import generate
 from .models import MODELS

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from components.quadrotor.constants import PARAMETERS, STATE_NAMES, STATE_UNITS
+from hycosim.components.quadrotor.constants import PARAMETERS, STATE_NAMES, STATE_UNITS
 
 __all__ = ["FMI2_TYPES", "FMI3_TYPES", "MODELS", "QUADROTOR_TOKEN", "QUADROTOR_VARIABLES",
            "ModelSpec", "Var"]
@@ -263,7 +263,7 @@ def _ctrl() -> ModelSpec:
 
 
 def _quadrotor() -> ModelSpec:
-    from components.quadrotor.native import SOURCE_DIR
+    from hycosim.components.quadrotor.native import SOURCE_DIR
 
     vs = [Var(n, vr, "Float64", c, v, s, description=d, unit=u,
               min=1e-9 if n == "h_internal" else None)  # a zero sub-step never ends

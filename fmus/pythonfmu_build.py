@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from automaton.exceptions import HycosimError
+from hycosim.automaton.exceptions import HycosimError
 
 __all__ = ["build_python_fmu"]
 

@@ -1,11 +1,10 @@
 """The ``hycosim`` command line, scenarios, the paper study, examples and benchmarks."""
 
-__all__ = ["__version__", "version"]
+from hycosim import __version__
 
-#: hycosim's version: the one source, which pyproject.toml reads (``tool.setuptools.dynamic``).
-__version__ = "0.1.0"
+__all__ = ["__version__", "version"]
 
 
 def version() -> str:
-    """hycosim's version (:data:`__version__`)."""
+    """hycosim's version (:data:`hycosim.__version__`, the one source pyproject.toml reads)."""
     return __version__

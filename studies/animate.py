@@ -29,11 +29,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
+from hycosim.automaton.exceptions import ParameterError
 
 if TYPE_CHECKING:
-    from components.formation.graph import Topology
+    from hycosim.components.formation.graph import Topology
 
 __all__ = [
     "LOST",
@@ -152,8 +151,8 @@ def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None, *,
     """
     import json
 
-    from automaton import Trace
-    from components.formation.graph import build_topology
+    from hycosim.automaton import Trace
+    from hycosim.components.formation.graph import build_topology
 
     from .scenario import Scenario, builtin_scenarios, load_scenario, plain
 
@@ -235,7 +234,7 @@ def _differences(a: dict, b: dict, where: str = "") -> list[str]:
 def edges_at(v: RunView, positions: np.ndarray) -> list[tuple[int, int]]:
     """The graph's edges (i < j) at agent ``positions`` (N, 3): the scenario's topology,
     restricted to the sensing range when it has one."""
-    from components.formation.graph import sensing_topology
+    from hycosim.components.formation.graph import sensing_topology
 
     topo = v.topology if v.sensing_range <= 0 else sensing_topology(v.topology, positions,
                                                                     v.sensing_range)
@@ -454,10 +453,10 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
     -------
     Rendered
     """
-    from automaton.atomic import atomic_path
-    from automaton.exceptions import HycosimError
-    from automaton.progress import progress
-    from automaton.validate import positive_float, positive_int
+    from hycosim.automaton.atomic import atomic_path
+    from hycosim.automaton.exceptions import HycosimError
+    from hycosim.automaton.progress import progress
+    from hycosim.automaton.validate import positive_float, positive_int
 
     from .figures import plt
 

@@ -28,29 +28,32 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from automaton import Block, Constant, Diagram, Sum
-from automaton.hybrid import Edge
-from components.control.blocks import (
+from hycosim.automaton import Block, Constant, Diagram, Sum
+from hycosim.automaton.hybrid import Edge
+from hycosim.components.control.blocks import (
     DisturbanceEstimator,
     MPCController,
     SwitchingController,
     TubeController,
 )
-from components.control.feedback import SaturatedFeedback
-from components.control.mpc import LinearMPC
-from components.control.tube import TubeMPC
-from components.formation.consensus import ConsensusLaw
-from components.formation.graph import build_topology
-from components.formation.reference import CircleReference, FormationSlots
-from components.quadrotor.allocation import ControlAllocator, RotorEfficiencyEstimator
-from components.quadrotor.attitude import AttitudeError, attitude_error_model, attitude_switch
-from components.quadrotor.constants import DEFAULTS as QUADROTOR
-from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
-from components.quadrotor.mixer import Mixer, RotorFault
-from components.quadrotor.pid import AttitudePID, PositionPID
-from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
-from components.quadrotor.position import PositionLayer
+from hycosim.components.control.feedback import SaturatedFeedback
+from hycosim.components.control.mpc import LinearMPC
+from hycosim.components.control.tube import TubeMPC
+from hycosim.components.formation.consensus import ConsensusLaw
+from hycosim.components.formation.graph import build_topology
+from hycosim.components.formation.reference import CircleReference, FormationSlots
+from hycosim.components.quadrotor.allocation import ControlAllocator, RotorEfficiencyEstimator
+from hycosim.components.quadrotor.attitude import (
+    AttitudeError,
+    attitude_error_model,
+    attitude_switch,
+)
+from hycosim.components.quadrotor.constants import DEFAULTS as QUADROTOR
+from hycosim.components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
+from hycosim.components.quadrotor.mixer import Mixer, RotorFault
+from hycosim.components.quadrotor.pid import AttitudePID, PositionPID
+from hycosim.components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
+from hycosim.components.quadrotor.position import PositionLayer
 
 if TYPE_CHECKING:
     from .scenario import Scenario
@@ -167,7 +170,7 @@ def _attitude_controller(kind: str, name: str, sc: Scenario, params: QuadrotorPa
 def _switching_law(name: str, sc: Scenario, mpc, tube, instances, seeds) -> SwitchingController:
     """The hybrid MPC/TUBE with one of the alternative laws of ``controller.switching``
     (:mod:`components.control.switching_laws`) in place of the paper's error guard."""
-    from components.control.switching_laws import (
+    from hycosim.components.control.switching_laws import (
         ConstraintActivityGuard,
         DisturbanceGuard,
         RandomShareGuard,
@@ -240,7 +243,7 @@ def build(sc: Scenario, *, controller: str | None = None, plant_blocks=None,
         'block.port' of the signals a run records (per agent, or for the fleet as (N, k)).
     """
     if layout not in LAYOUTS:
-        from automaton.exceptions import ParameterError, did_you_mean
+        from hycosim.automaton.exceptions import ParameterError, did_you_mean
         raise ParameterError(f"`layout` must be one of {LAYOUTS}; got {layout!r}"
                              f"{did_you_mean(str(layout), LAYOUTS)}.")
     kind = controller or sc.controller.kind
@@ -254,14 +257,14 @@ def build(sc: Scenario, *, controller: str | None = None, plant_blocks=None,
     base = (topo, offsets, n)
     seeds = [sc.seed] if seeds is None else [int(v) for v in seeds]
     if len(seeds) > 1 or seeds != [sc.seed]:
-        from automaton.exceptions import ParameterError
+        from hycosim.automaton.exceptions import ParameterError
         if layout != "fleet" or f.sensing_range:
             raise ParameterError("`seeds` (replicas in one fleet) needs layout='fleet' and no "
                                  f"`formation.sensing_range`; got layout={layout!r}, "
                                  f"sensing_range={f.sensing_range!r}.")
     R = len(seeds)
     if R > 1:  # R independent copies: block-diagonal graph, tiled slots
-        from components.formation.graph import Topology
+        from hycosim.components.formation.graph import Topology
         topo = Topology(np.kron(np.eye(R), topo.adjacency), np.tile(topo.pinning, R),
                         topo.directed, f"{topo.name} x{R}")
         offsets = np.tile(offsets, (R, 1))
@@ -440,7 +443,7 @@ def solver_counts(blocks, rows=slice(None)) -> dict:
     """Solves of the attitude controllers by outcome, summed over agents (the fleet's
     instances ``rows``): on the unconstrained path, QPs solved, fallbacks, and tube
     inputs projected onto the hard bounds (0 for the PID)."""
-    from components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
+    from hycosim.components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
 
     out = {"unconstrained": 0, "qp": 0, "fallbacks": 0, "tube_inputs_projected": 0}
     for b in blocks:
@@ -464,8 +467,8 @@ attitude_controller, estimator = _attitude_controller, _estimator
 
 
 if __name__ == "__main__":  # pragma: no cover - a demonstration
-    from automaton import Master
-    from studies.scenario import load_scenario
+    from hycosim.automaton import Master
+    from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario("paper-nominal")
     for lay in LAYOUTS:

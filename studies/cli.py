@@ -15,16 +15,17 @@ import sys
 __all__ = ["main", "positive_int"]
 
 #: Sub-command -> the module whose ``register`` adds it (in the order of ``--help``).
-_COMMANDS = {"run": "studies.run", "sweep": "studies.sweep", "study": "studies.paper.study",
-             "stability": "studies.stability_report", "fmu": "studies.fmu_cli",
-             "animate": "studies.animate", "run-ssp": "studies.ssp_cli"}
+_COMMANDS = {"run": "hycosim.studies.run", "sweep": "hycosim.studies.sweep",
+             "study": "hycosim.studies.paper.study",
+             "stability": "hycosim.studies.stability_report", "fmu": "hycosim.studies.fmu_cli",
+             "animate": "hycosim.studies.animate", "run-ssp": "hycosim.studies.ssp_cli"}
 
 
 def _parser(argv: list[str]) -> argparse.ArgumentParser:
     """The parser for ``argv``: with the module of its command alone if ``argv`` starts
     with one (the top level has no option but ``-h`` and ``--version``), else with every
     command."""
-    from studies import version
+    from hycosim.studies import version
 
     ap = argparse.ArgumentParser(prog="hycosim", description="Hybrid-automaton and FMI "
                                  "co-simulation control studies.",
@@ -87,11 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     operation, 2 bad input, 3 (``run``) an agent lost control, 130 / 143
     interrupted by SIGINT / SIGTERM. Errors are one line on stderr.
     """
-    from automaton.exceptions import HycosimError, SimulationError
+    from hycosim.automaton.exceptions import HycosimError, SimulationError
 
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["--version"]:  # without importing every command
-        from studies import version
+        from hycosim.studies import version
 
         print(f"hycosim {version()}")
         return 0

@@ -32,10 +32,9 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-
-from automaton import Diagram, Subsystem
-from automaton.exceptions import HycosimError, ParameterError, did_you_mean
-from components.quadrotor.constants import DEFAULTS, STATE_NAMES
+from hycosim.automaton import Diagram, Subsystem
+from hycosim.automaton.exceptions import HycosimError, ParameterError, did_you_mean
+from hycosim.components.quadrotor.constants import DEFAULTS, STATE_NAMES
 
 __all__ = ["INPUTS", "MODES", "OUTPUTS", "SCRIPT", "attitude_loop", "controller_config",
            "export_controller_fmu", "loop_outputs", "set_loop_inputs"]
@@ -74,11 +73,11 @@ def attitude_loop(config: dict) -> Subsystem:
     config : dict
         From :func:`controller_config`.
     """
-    from components.quadrotor.attitude import AttitudeError
-    from components.quadrotor.mixer import Mixer
-    from components.quadrotor.plant import QuadrotorParams
-    from studies.builder import attitude_controller, estimator
-    from studies.scenario import scenario_from_dict
+    from hycosim.components.quadrotor.attitude import AttitudeError
+    from hycosim.components.quadrotor.mixer import Mixer
+    from hycosim.components.quadrotor.plant import QuadrotorParams
+    from hycosim.studies.builder import attitude_controller, estimator
+    from hycosim.studies.scenario import scenario_from_dict
 
     params, dt = QuadrotorParams(**config["plant"]), config["dt"]
     sc = scenario_from_dict({k: config[k] for k in ("dt", "controller", "disturbance", "plant")})
@@ -105,7 +104,7 @@ def loop_outputs(loop: Subsystem, mode: str) -> dict[str, float]:
     """The FMU's outputs :data:`OUTPUTS` from ``loop``'s last output pass; ``mode`` (the
     exported one, see :data:`MODES`) is the switch's mode for 'hybrid' (0 MPC, 1 TUBE),
     else that controller's code."""
-    from components.quadrotor.attitude import MODE_CODES
+    from hycosim.components.quadrotor.attitude import MODE_CODES
 
     T, tau = loop.y["thrusts"], loop.y["torque"]
     code = loop.diagram.blocks["ctrl"].mode_index if mode == "hybrid" else \
@@ -129,7 +128,7 @@ def export_controller_fmu(scenario: str | Path, mode: str = "hybrid",
     HycosimError
         When pythonfmu is not installed.
     """
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario(scenario)
     config = controller_config(sc, mode)

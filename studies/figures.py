@@ -244,7 +244,7 @@ def run_figures(folder: Path, trace, summary: dict, info: dict,
     with ``which = "all"`` also ``positions.png``, ``attitude_error.png`` (per agent and
     axis), ``torque_agent0.png`` (with the hard bounds) and ``modes.png``."""
     if which not in FIGURE_SETS:
-        from automaton.exceptions import ParameterError
+        from hycosim.automaton.exceptions import ParameterError
 
         raise ParameterError(f"`figures` must be one of {FIGURE_SETS}; got {which!r}.")
     out = [overview_figure(folder / "overview.png", trace, summary)]

@@ -28,12 +28,12 @@ def register(sub) -> None:
 
 
 def _build(args) -> int:
-    from fmus.build import build_fmu
+    from hycosim.fmus.build import build_fmu
 
     for v in ([int(args.fmi)] if args.fmi else [2, 3]):
         print(build_fmu(v, args.out or "."))
     if args.python:
-        from fmus.pythonfmu_build import build_python_fmu
+        from hycosim.fmus.pythonfmu_build import build_python_fmu
         print(build_python_fmu(args.out or "."))
     return 0
 

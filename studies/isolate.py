@@ -39,7 +39,7 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
-from automaton.exceptions import HycosimError, ParameterError
+from hycosim.automaton.exceptions import HycosimError, ParameterError
 
 __all__ = ["GRACE_S", "IsolatedRunDied", "check_binary", "check_fmu", "describe_exit",
            "run_isolated"]

@@ -33,8 +33,7 @@ from typing import Any
 
 import numpy as np
 from filelock import FileLock, Timeout
-
-from automaton.exceptions import HycosimError, ParameterError
+from hycosim.automaton.exceptions import HycosimError, ParameterError
 
 __all__ = ["OutputDir", "link_latest", "new_run_folder", "provenance", "strict_json", "write_json"]
 
@@ -282,7 +281,7 @@ def provenance(argv: list[str] | None) -> dict:
     import shlex
     from datetime import datetime, timezone
 
-    from studies import version
+    from hycosim.studies import version
 
     return {"hycosim": version(),
             "command": None if argv is None else shlex.join(["hycosim", *argv]),

@@ -8,7 +8,7 @@ page: every image a data URI, no script, no external resource, so the file can b
 or archived alone. The page is a Jinja2 template (autoescaped); in both formats
 ``**bold**`` and ```code``` in a text are markup, everything else is text.
 
->>> from studies.report_render import Heading, Para, Table, markdown
+>>> from hycosim.studies.report_render import Heading, Para, Table, markdown
 >>> print(markdown([Heading("Runs", 1), Para("**2** runs"), Table(["a", "b"], [[1, 2]])]))
 # Runs
 <BLANKLINE>
@@ -213,7 +213,7 @@ def _inline(text: Any):
 def data_uri(path: str | Path, data: bytes | None = None) -> str:
     """The image at ``path`` (or its bytes ``data``) as a ``data:`` URI (PNG, GIF, JPEG or
     SVG, by the name's suffix)."""
-    from automaton.exceptions import ParameterError
+    from hycosim.automaton.exceptions import ParameterError
 
     path = Path(path)
     mime = _MIME.get(path.suffix.lower())
@@ -224,7 +224,7 @@ def data_uri(path: str | Path, data: bytes | None = None) -> str:
 
 
 def _bad(b) -> Exception:
-    from automaton.exceptions import ParameterError
+    from hycosim.automaton.exceptions import ParameterError
 
     return ParameterError(f"a report block must be one of {', '.join(__all__[1:9])}; "
                           f"got {type(b).__name__}.")

@@ -50,10 +50,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from automaton import Master, Trace
-from automaton.exceptions import ShapeError, SimulationError
-from components.quadrotor.plant import STATE_NAMES
+from hycosim.automaton import Master, Trace
+from hycosim.automaton.exceptions import ShapeError, SimulationError
+from hycosim.components.quadrotor.plant import STATE_NAMES
 
 from .output import OutputDir, write_json
 
@@ -186,7 +185,7 @@ class _StopOnSignals:
 
 
 def _cli(args) -> int:
-    from automaton.exceptions import ParameterError
+    from hycosim.automaton.exceptions import ParameterError
 
     from .output import link_latest, new_run_folder, provenance
     from .scenario import dump_scenario, load_scenario, parse_set
@@ -272,7 +271,7 @@ def _kernels() -> tuple[str | None, str]:
     """Whether the run's blocks ran compiled kernels (``"c"``, ``"numpy"``, None when none
     asked for one), and why not when they could not be built (empty when
     ``HYCOSIM_KERNEL=numpy`` asked for numpy)."""
-    from automaton.native import status
+    from hycosim.automaton.native import status
 
     st = status()
     if st["in_use"]:
@@ -394,8 +393,8 @@ def _per_agent_text(values: list, unit: str) -> str:
 
 def parse_formats(text: str) -> tuple[str, ...]:
     """``"npz,csv"`` -> ``("npz", "csv")``, each checked against :data:`automaton.trace.FORMATS`."""
-    from automaton.exceptions import ParameterError
-    from automaton.trace import FORMATS
+    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.automaton.trace import FORMATS
 
     fmts = tuple(dict.fromkeys(f.strip().lower() for f in text.split(",") if f.strip()))
     bad = [f for f in fmts if f not in FORMATS]
@@ -403,7 +402,7 @@ def parse_formats(text: str) -> tuple[str, ...]:
         raise ParameterError(f"`--format` must be a comma-separated list of {', '.join(FORMATS)}; "
                              f"got {text!r}.")
     if "parquet" in fmts:  # fail before the run, not after it
-        from automaton.trace import _optional
+        from hycosim.automaton.trace import _optional
 
         _optional("pandas", "parquet")
         _optional("pyarrow", "parquet")
@@ -566,7 +565,7 @@ def _static_log(topo, trace: Trace):
     """A stand-in for the consensus law of one copy: the fixed topology, logged at t0."""
     from types import SimpleNamespace
 
-    from components.formation.graph import TopologyLog
+    from hycosim.components.formation.graph import TopologyLog
 
     log = TopologyLog()
     if len(trace.t):
@@ -607,10 +606,10 @@ def own_fmu(fmi: int) -> Path:
     import hashlib
     import os
 
-    from automaton.exceptions import ParameterError
-    from components.quadrotor.native import SOURCE_DIR
-    from fmus import build, generate
-    from fmus.models import MODELS
+    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.components.quadrotor.native import SOURCE_DIR
+    from hycosim.fmus import build, generate
+    from hycosim.fmus.models import MODELS
 
     here = Path(build.__file__).parent
     spec = MODELS["quadrotor"]
@@ -644,8 +643,8 @@ def fmu_plant(sc: Scenario, params, x0, array_ports: bool = False):
     :func:`components.quadrotor.fmu_fleet.check_hover_trim` runs on one
     instance; each names the scenario key to fix.
     """
-    from components.fmi.block import read_description
-    from components.quadrotor.fmu_fleet import (
+    from hycosim.components.fmi.block import read_description
+    from hycosim.components.quadrotor.fmu_fleet import (
         FMUFleet,
         check_fmu_units,
         check_fmu_variables,

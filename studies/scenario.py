@@ -51,9 +51,9 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Callable
 
-from automaton.exceptions import ParameterError, did_you_mean
-from components.quadrotor.constants import DEFAULTS as QUADROTOR
-from components.quadrotor.constants import PARAMETERS, STATE_NAMES
+from hycosim.automaton.exceptions import ParameterError, did_you_mean
+from hycosim.components.quadrotor.constants import DEFAULTS as QUADROTOR
+from hycosim.components.quadrotor.constants import PARAMETERS, STATE_NAMES
 
 __all__ = ["Check", "Controller", "DEFAULTS", "Disturbance", "Fault", "Formation",
            "MAX_MPC_BYTES", "MAX_RK4_STEPS", "Output", "Plant", "Reference", "Scenario",
@@ -187,7 +187,7 @@ class Plant:
     fmu_parameters: dict[str, float] = _key({}, doc="a table FMU variable = number of start "
                                                     "values passed to the FMU (its mass, say)")
     fmu_check: bool = _key(True, doc="run the hover-trim check of "
-                                     "components.quadrotor.fmu_fleet first")
+                                     "hycosim.components.quadrotor.fmu_fleet first")
     m: float = _q("m")
     Ixx: float = _q("Ixx")
     Iyy: float = _q("Iyy")
@@ -536,7 +536,7 @@ def _agents_from_topology(sc: dict, given: dict[str, int]) -> None:
     f = sc["formation"]
     if Path(f["topology"]).suffix.lower() not in TOPOLOGY_SUFFIXES:
         return
-    from components.formation.graph import load_topology
+    from hycosim.components.formation.graph import load_topology
 
     try:
         n = load_topology(f["topology"]).n
@@ -792,7 +792,7 @@ def _check(sc: Scenario) -> None:
         if not 0 <= ft.agent < n or ft.rotor not in (0, 1, 2, 3) or not 0.0 <= ft.eta <= 1.0:
             raise ParameterError(f"scenario key `fault[{i}]` needs agent in [0, {n - 1}], rotor "
                                  f"in 0..3 and eta in [0, 1]; got {plain(ft)!r}.")
-    from components.formation.graph import build_topology
+    from hycosim.components.formation.graph import build_topology
 
     try:
         topo = build_topology(f.topology, n, list(f.leaders), f.pinning)
@@ -803,7 +803,7 @@ def _check(sc: Scenario) -> None:
 
 def _check_sizes(sc: Scenario) -> None:
     """Refuse, before anything is allocated, a run whose estimated cost is unreasonable."""
-    from automaton.master import MAX_TRACE_BYTES
+    from hycosim.automaton.master import MAX_TRACE_BYTES
 
     span = sc.duration / sc.dt
     steps = round(span)

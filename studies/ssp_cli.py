@@ -68,7 +68,7 @@ def register(sub) -> None:
 def parse_set(items: list[str]) -> dict[str, object]:
     """``["A.k=2", "B.name=x"]`` -> ``{"A.k": 2, "B.name": "x"}``: an int, a float,
     ``true``/``false``, else the text."""
-    from automaton.exceptions import ParameterError
+    from hycosim.automaton.exceptions import ParameterError
 
     out: dict[str, object] = {}
     for item in items:
@@ -90,7 +90,7 @@ def parse_set(items: list[str]) -> dict[str, object]:
 
 def choose_scheme(diagram, scheme: str) -> tuple[str, str]:
     """``(scheme, why)`` for ``--scheme`` (see the module's text)."""
-    from automaton.exceptions import AlgebraicLoopError
+    from hycosim.automaton.exceptions import AlgebraicLoopError
 
     if scheme == "jacobi":
         return scheme, "--scheme jacobi"
@@ -122,7 +122,7 @@ def choose_step(diagram, start: float, stop: float, given: float | None) -> tupl
                  if getattr(getattr(b, "md", None), "defaultExperiment", None) is not None
                  and b.md.defaultExperiment.stepSize]
         if not steps:
-            from automaton.exceptions import ParameterError
+            from hycosim.automaton.exceptions import ParameterError
 
             raise ParameterError("neither the SSD nor any FMU of the system gives a step "
                                  "size; give --step.")
@@ -135,10 +135,10 @@ def choose_step(diagram, start: float, stop: float, given: float | None) -> tupl
 
 
 def _run(args) -> int:
-    from automaton import Master
-    from automaton.exceptions import ParameterError
-    from automaton.validate import positive_float
-    from components.fmi import read_ssp
+    from hycosim.automaton import Master
+    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.automaton.validate import positive_float
+    from hycosim.components.fmi import read_ssp
 
     from .output import OutputDir, write_json
     from .run import parse_formats

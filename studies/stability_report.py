@@ -17,10 +17,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
-from components.formation.graph import Topology, build_topology
-from components.formation.stability import (
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.components.formation.graph import Topology, build_topology
+from hycosim.components.formation.stability import (
     DENSE_LIMIT,
     EXPM_LIMIT,
     SENSING_MAX_EDGES,
@@ -74,7 +73,7 @@ def register(sub) -> None:
                    help="also analyse the scenario's switched MPC / tube-MPC attitude loop; "
                         "the formation (topology, leaders, pinning, k1, k2) defaults to the "
                         "scenario's")
-    from studies.scenario import add_set_option
+    from hycosim.studies.scenario import add_set_option
 
     add_set_option(p)
     p.add_argument("--out", default="stability-report", help="output folder")
@@ -99,7 +98,7 @@ def parse_leaders(text: str | None) -> list[str] | None:
 
 def _inputs(args: argparse.Namespace) -> dict:
     """The formation inputs: command line first, then the scenario's, then the defaults."""
-    from studies.scenario import load_scenario, parse_set
+    from hycosim.studies.scenario import load_scenario, parse_set
 
     f = {}
     sets = parse_set(getattr(args, "set", None))
@@ -128,8 +127,8 @@ def _inputs(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from automaton.progress import progress
-    from automaton.validate import nonnegative_float, positive_float
+    from hycosim.automaton.progress import progress
+    from hycosim.automaton.validate import nonnegative_float, positive_float
 
     from .output import OutputDir, provenance
     from .scenario import load_scenario, parse_set
@@ -196,13 +195,13 @@ def attitude_analysis(scenario: str | dict) -> dict:
     :mod:`components.control.switching_stability`): both closed-loop matrices, the common
     quadratic Lyapunov function or the minimum dwell, and which of the scenario's
     hysteresis / dwell settings is covered."""
-    from components.control.switching_stability import (
+    from hycosim.components.control.switching_stability import (
         analyze_switching,
         switched_mpc_tube,
     )
-    from components.quadrotor.plant import QuadrotorParams
-    from studies.builder import controllers
-    from studies.scenario import load_scenario
+    from hycosim.components.quadrotor.plant import QuadrotorParams
+    from hycosim.studies.builder import controllers
+    from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     p, c, dt = sc.plant, sc.controller, sc.dt
@@ -397,7 +396,7 @@ def _region_text(res: StabilityResult, bound: float) -> str:
 
 
 def _gain_map(res: StabilityResult) -> dict:
-    from components.formation.stability import gain_bound
+    from hycosim.components.formation.stability import gain_bound
 
     b = gain_bound(res.eig_G)
     k1max = 3.0 * res.k1

@@ -59,7 +59,7 @@ def pytest_collection_modifyitems(config, items):
 def quadrotor_fmus(tmp_path_factory):
     """hycosim's quadrotor FMU for FMI 2.0 and 3.0, built once per session: ``{2: path, 3:
     path}``."""
-    from fmus.build import build_fmu
+    from hycosim.fmus.build import build_fmu
 
     out = tmp_path_factory.mktemp("quadrotor_fmus")
     return {v: build_fmu(v, out) for v in (2, 3)}

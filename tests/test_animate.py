@@ -10,13 +10,12 @@ from contextlib import nullcontext
 
 import numpy as np
 import pytest
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.animate import LOST, MODE_COLOURS, animate_run, edges_at, load_run
+from hycosim.studies.cli import main
+from hycosim.studies.scenario import load_scenario
 from matplotlib.colors import to_rgb
 from PIL import Image
-
-from automaton.exceptions import ParameterError
-from studies.animate import LOST, MODE_COLOURS, animate_run, edges_at, load_run
-from studies.cli import main
-from studies.scenario import load_scenario
 
 FPS = 10
 

@@ -6,8 +6,7 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
-
-from automaton import (
+from hycosim.automaton import (
     BandLimitedWhiteNoise,
     Constant,
     Demux,

@@ -12,9 +12,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from automaton import Trace
-from studies.cli import main
+from hycosim.automaton import Trace
+from hycosim.studies.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,7 +40,7 @@ def _toml(tmp_path: Path, text: str | bytes, name: str = "s.toml") -> Path:
 
 # -- start-up: a command imports its own module and what it needs, nothing else -------------
 def test_help_lists_every_command_and_a_command_registers_its_module_alone(capsys):
-    from studies.cli import _COMMANDS, _parser
+    from hycosim.studies.cli import _COMMANDS, _parser
 
     def commands(argv):
         (sub,) = [a for a in _parser(argv)._actions if a.dest == "command"]
@@ -62,7 +61,7 @@ def test_help_lists_every_command_and_a_command_registers_its_module_alone(capsy
 
 
 def test_hycosim_run_without_figures_imports_no_plotting_graph_or_other_command(tmp_path):
-    code = ("import sys; from studies.cli import main; "
+    code = ("import sys; from hycosim.studies.cli import main; "
             f"rc = main(['run', 'paper-noise', '--duration', '0.1', '--no-figures', '--out', "
             f"{str(tmp_path / 'out')!r}]); print('\\nexit', rc, *sorted(sys.modules))")
     line = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
@@ -70,10 +69,11 @@ def test_hycosim_run_without_figures_imports_no_plotting_graph_or_other_command(
     assert line[:2] == ["exit", "0"]
     loaded = set(line[2:]) | {m.split(".")[0] for m in line[2:]}
     unneeded = {"matplotlib", "scipy", "networkx", "control", "pandas", "fmpy", "cvxpy", "csv",
-                "difflib", "studies.sweep", "studies.paper.study", "studies.stability_report",
-                "studies.animate", "studies.fmu_cli", "studies.ssp_cli", "studies.figures"}
+                "difflib"} | {f"hycosim.studies.{m}" for m in (
+                    "sweep", "paper.study", "stability_report", "animate", "fmu_cli", "ssp_cli",
+                    "figures")}
     assert loaded & unneeded == set()
-    assert {"numpy", "daqp", "studies.run", "studies.builder"} <= loaded
+    assert {"numpy", "daqp", "hycosim.studies.run", "hycosim.studies.builder"} <= loaded
 
 
 # -- bad input: one line naming the key or argument, exit 2, nothing run ---------------------
@@ -224,7 +224,7 @@ def test_sensing_range_isolating_everyone_warns_on_stderr(tmp_path, capsys):
 
 # -- signals and concurrent writers (real processes) ----------------------------------------
 def _start(out: Path, duration: float) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "studies.cli", "run", "paper-noise",
+    return subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "run", "paper-noise",
                              "--duration", str(duration), "--out", str(out), "--no-figures",
                              "--progress"], cwd=ROOT, stderr=subprocess.PIPE,
                             stdout=subprocess.DEVNULL)
@@ -284,7 +284,7 @@ def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
 
 def test_a_signal_while_the_diagram_is_built_ends_at_once_with_a_summary(tmp_path, capsys,
                                                                           monkeypatch):
-    import studies.run as run
+    import hycosim.studies.run as run
 
     def build_then_signal(*args, **kwargs):  # the signal arrives before a master exists
         os.kill(os.getpid(), signal.SIGINT)
@@ -305,7 +305,7 @@ def test_a_signal_while_the_diagram_is_built_ends_at_once_with_a_summary(tmp_pat
      "hycosim study: error: [Errno 28] No space left on device"),
 ])
 def test_other_commands_end_in_one_line_too(tmp_path, capsys, monkeypatch, exc, rc, line):
-    import studies.paper.study as study
+    import hycosim.studies.paper.study as study
 
     def fail(*args, **kwargs):
         raise exc
@@ -315,7 +315,7 @@ def test_other_commands_end_in_one_line_too(tmp_path, capsys, monkeypatch, exc, 
 
 
 def test_sigterm_outside_a_run_raises_like_ctrl_c_and_exits_143(tmp_path, capsys, monkeypatch):
-    import studies.paper.study as study
+    import hycosim.studies.paper.study as study
 
     monkeypatch.setattr(study, "run_study", lambda *a, **k: os.kill(os.getpid(), signal.SIGTERM))
     assert _cli(capsys, "study", "paper", "--out", tmp_path) == (
@@ -327,8 +327,8 @@ def test_a_block_that_asks_to_terminate_ends_the_run_with_status_and_exit_4(tmp_
                                                                             monkeypatch, capsys):
     """An FMU plant asking to stop (here the plant, made to raise what FMUBlock raises):
     exit 4, one stderr line with time and block, the trace kept up to that time."""
-    from automaton.exceptions import SimulationTerminated
-    from components.quadrotor.plant import QuadrotorFleet
+    from hycosim.automaton.exceptions import SimulationTerminated
+    from hycosim.components.quadrotor.plant import QuadrotorFleet
 
     step = QuadrotorFleet.do_step
 
@@ -398,7 +398,7 @@ def test_positive_int_options_share_one_parser(capsys, argv, alt, bad):
 
 
 def test_positive_int_returns_the_int_or_the_word():
-    from studies.cli import positive_int
+    from hycosim.studies.cli import positive_int
 
     assert positive_int()("3") == 3 and positive_int("auto")("auto") == "auto"
     assert positive_int("auto")("12") == 12

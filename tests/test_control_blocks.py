@@ -6,19 +6,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
-
-from automaton import Diagram, Master, ParameterError, ShapeError
-from automaton.hybrid import Edge
-from components.control.blocks import (
+from hycosim.automaton import Diagram, Master, ParameterError, ShapeError
+from hycosim.automaton.hybrid import Edge
+from hycosim.components.control.blocks import (
     ControllerBlock,
     DisturbanceEstimator,
     MPCController,
     SwitchingController,
     TubeController,
 )
-from components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED, LinearMPC
-from components.control.tube import TubeMPC, lqr_gain
+from hycosim.components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED, LinearMPC
+from hycosim.components.control.tube import TubeMPC, lqr_gain
+from scipy.linalg import expm
 
 ROOT = Path(__file__).resolve().parents[1]
 dt = 0.05
@@ -165,7 +164,7 @@ def test_switching_controller_checks_its_controllers():
 
 def test_fleet_switch_in_a_diagram_records_instances():
     """Three instances started apart switch at different times; jumps carry the instance."""
-    from automaton import Constant
+    from hycosim.automaton import Constant
     mpc = LinearMPC(A, B, **DESIGN)
     tube = TubeMPC(A, B, **DESIGN, w_bar=[1e-3, 1e-2])
     N = 3

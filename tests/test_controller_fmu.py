@@ -7,23 +7,27 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from automaton import Constant, Diagram, Master, ParameterError
-from components.control.blocks import DisturbanceEstimator, MPCController, TubeController
-from components.fmi import FMUBlock, read_ssp, write_ssp
-from components.quadrotor.attitude import (
+from hycosim.automaton import Constant, Diagram, Master, ParameterError
+from hycosim.components.control.blocks import DisturbanceEstimator, MPCController, TubeController
+from hycosim.components.fmi import FMUBlock, read_ssp, write_ssp
+from hycosim.components.quadrotor.attitude import (
     MODE_CODES,
     AttitudeError,
     attitude_error_model,
     attitude_switch,
 )
-from components.quadrotor.mixer import Mixer
-from components.quadrotor.plant import QuadrotorParams
-from studies.builder import controllers
-from studies.cli import main
-from studies.controller_fmu import attitude_loop, controller_config, loop_outputs, set_loop_inputs
-from studies.run import ATTITUDE_ERROR_LIMIT_RAD
-from studies.scenario import load_scenario
+from hycosim.components.quadrotor.mixer import Mixer
+from hycosim.components.quadrotor.plant import QuadrotorParams
+from hycosim.studies.builder import controllers
+from hycosim.studies.cli import main
+from hycosim.studies.controller_fmu import (
+    attitude_loop,
+    controller_config,
+    loop_outputs,
+    set_loop_inputs,
+)
+from hycosim.studies.run import ATTITUDE_ERROR_LIMIT_RAD
+from hycosim.studies.scenario import load_scenario
 
 pytest.importorskip("pythonfmu")
 
@@ -245,11 +249,11 @@ def test_the_fmu_recomputes_when_an_importer_sets_new_inputs_at_one_time(ctrl_fm
 def test_export_without_out_writes_into_the_working_folder(tmp_path, monkeypatch):
     """No ``out``: the FMU lands in the working folder, and nothing is written into the
     package (its ``fmus/build`` is as it was)."""
-    import fmus.build
-    from studies.controller_fmu import export_controller_fmu
+    import hycosim.fmus.build
+    from hycosim.studies.controller_fmu import export_controller_fmu
 
     def listing():
-        d = fmus.build.BUILD_DIR
+        d = hycosim.fmus.build.BUILD_DIR
         return sorted((p.name, p.stat().st_mtime_ns) for p in d.iterdir()) if d.exists() \
             else None
     before = listing()

@@ -32,8 +32,8 @@ def test_sphinx_builds_the_docs_with_warnings_as_errors(tmp_path):
     r = _run("-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html", DOCS, tmp_path)
     assert r.returncode == 0, r.stderr
     api = (tmp_path / "api.html").read_text()
-    for name in ("automaton.trace.Trace.save_mat", "automaton.blocks.UnitDelay",
-                 "components.quadrotor.fmu_fleet.check_hover_trim"):
+    for name in ("hycosim.automaton.trace.Trace.save_mat", "hycosim.automaton.blocks.UnitDelay",
+                 "hycosim.components.quadrotor.fmu_fleet.check_hover_trim"):
         assert f'id="{name}"' in api, name
     model = (tmp_path / "model.html").read_text()
     assert all(f"\\tag{{{n}}}" in model for n in (6, 9, 12, 17, 18, 20, 21, 47, 55))
@@ -43,13 +43,14 @@ def test_every_module_is_in_the_api_reference():
     api = (DOCS / "api.md").read_text()
     listed = set(re.findall(r"\.\. automodule:: (\S+)", api))
     # these import pythonfmu, which the docs do not need
-    skip = {"fmus.pythonfmu.quadrotor_py", "studies.fmu_templates.attitude_controller"}
+    skip = {"hycosim.fmus.pythonfmu.quadrotor_py",
+            "hycosim.studies.fmu_templates.attitude_controller"}
     for pkg in ("automaton", "components", "studies", "fmus"):
         for p in (ROOT / pkg).rglob("*.py"):
             rel = p.relative_to(ROOT).with_suffix("")
             if rel.name == "__init__" or rel.parts[1] in ("benchmarks", "examples"):
                 continue
-            mod = ".".join(rel.parts)
+            mod = ".".join(("hycosim", *rel.parts))
             assert mod in listed or mod in skip, f"{mod} is not in docs/api.md"
 
 

@@ -7,8 +7,7 @@ import math
 import control
 import numpy as np
 import pytest
-
-from automaton import (
+from hycosim.automaton import (
     AlgebraicLoopError,
     Block,
     Constant,
@@ -246,7 +245,7 @@ def test_sources_sum_zoh_and_recorder():
 
 # -- traces -------------------------------------------------------------------------------------
 def test_trace_round_trips_npz_and_csv(tmp_path):
-    from studies.examples.bouncing_ball import build
+    from hycosim.studies.examples.bouncing_ball import build
 
     d = Diagram([build("located"), Clock("c")])
     tr = simulate(d, 0.01, 1.5)
@@ -267,7 +266,7 @@ def test_trace_round_trips_npz_and_csv(tmp_path):
 
 def test_hybrid_trace_time_domain_is_monotone():
     """(t, j) is a hybrid time domain: t non-decreasing, j counts the jumps up to t."""
-    from studies.examples.bouncing_ball import build
+    from hycosim.studies.examples.bouncing_ball import build
 
     tr = simulate(Diagram([build("located")]), 0.01, 3.0)
     jt = np.array([j.t for j in tr.jumps])

@@ -2,8 +2,7 @@
 
 import numpy as np
 import pytest
-
-from automaton import (
+from hycosim.automaton import (
     Block,
     Diagram,
     Edge,

@@ -7,19 +7,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.components.control.tube import TubeMPC
+from hycosim.components.quadrotor.allocation import ControlAllocator, allocate
+from hycosim.components.quadrotor.attitude import attitude_error_model
+from hycosim.components.quadrotor.mixer import RotorFault
+from hycosim.components.quadrotor.plant import QuadrotorParams, mixer_matrix, torque_bounds
+from hycosim.components.quadrotor.trim import fault_limits
+from hycosim.studies.builder import controllers
+from hycosim.studies.paper.fault import fault_scenario, survival
+from hycosim.studies.run import simulate_scenario
+from hycosim.studies.scenario import load_scenario
 from scipy.optimize import linprog
-
-from automaton.exceptions import ParameterError
-from components.control.tube import TubeMPC
-from components.quadrotor.allocation import ControlAllocator, allocate
-from components.quadrotor.attitude import attitude_error_model
-from components.quadrotor.mixer import RotorFault
-from components.quadrotor.plant import QuadrotorParams, mixer_matrix, torque_bounds
-from components.quadrotor.trim import fault_limits
-from studies.builder import controllers
-from studies.paper.fault import fault_scenario, survival
-from studies.run import simulate_scenario
-from studies.scenario import load_scenario
 
 P = QuadrotorParams()
 
@@ -165,7 +164,7 @@ def test_the_estimated_efficiency_converges_and_lets_the_hybrid_fly_at_0_6():
 def test_the_tube_block_with_a_reference_and_an_estimate_equals_the_single_design():
     """TubeController(instances=3) with inputs r and d (numpy path: the kernel has no target)
     gives, row by row, what TubeMPC.solve gives for each instance alone."""
-    from components.control.blocks import TubeController
+    from hycosim.components.control.blocks import TubeController
 
     A, B = attitude_error_model(P.inertia, 0.01)
     _, _, tube = _tube(E=B, reference=True)

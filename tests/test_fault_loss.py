@@ -6,9 +6,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
-
-from studies.cli import main
-from studies.run import EXIT_CODES
+from hycosim.studies.cli import main
+from hycosim.studies.run import EXIT_CODES
 
 
 def test_a_slow_1024_ring_is_a_formation_loss_not_a_vehicle_loss(tmp_path, capsys):

@@ -3,10 +3,7 @@ family (numpy and compiled rounds) taking the same jumps through it."""
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from automaton import (
+from hycosim.automaton import (
     Block,
     Diagram,
     Edge,
@@ -16,8 +13,10 @@ from automaton import (
     Mode,
     ParameterError,
 )
-from automaton.firing import Firing
-from automaton.protocols import Located, Modal
+from hycosim.automaton.firing import Firing
+from hycosim.automaton.protocols import Located, Modal
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 MODES = ["A", "B", "C"]
 

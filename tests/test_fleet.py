@@ -5,9 +5,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from studies.run import simulate_scenario
-from studies.scenario import load_scenario
+from hycosim.studies.run import simulate_scenario
+from hycosim.studies.scenario import load_scenario
 
 SIGNALS = ("state", "torque_cmd", "torque", "thrusts", "attitude_ref", "f_t", "mode")
 
@@ -34,7 +33,7 @@ def test_fleet_equals_agents(scenario, controller, duration):
 
 def test_compiled_plant_kernel_agrees_with_numpy():
     """The fleet plant's C kernel (the FMU's model) against the numpy RK4, 1e-12."""
-    from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams
+    from hycosim.components.quadrotor.plant import QuadrotorFleet, QuadrotorParams
 
     fast = QuadrotorFleet("p", 8, QuadrotorParams(), np.zeros((8, 12)), substeps=3,
                           array_ports=True, kernel="auto")
@@ -56,8 +55,8 @@ def test_compiled_plant_kernel_agrees_with_numpy():
 
 
 def test_kernel_choice_is_checked():
-    from automaton import ParameterError
-    from components.quadrotor.plant import QuadrotorFleet
+    from hycosim.automaton import ParameterError
+    from hycosim.components.quadrotor.plant import QuadrotorFleet
 
     with pytest.raises(ParameterError, match=r"`kernel` must be 'auto', 'c' or 'numpy'; "
                                              r"got 'fortran'"):
@@ -93,7 +92,7 @@ def test_offset_free_fleet_equals_agents():
                                                   ("paper-noise", "pid")])
 def test_seeds_in_one_fleet_equal_separate_runs(scenario, controller):
     """Monte Carlo as one fleet of independent copies gives each seed's own run."""
-    from studies.run import simulate_seeds
+    from hycosim.studies.run import simulate_seeds
 
     sc = load_scenario(scenario, {"duration": 12.0})
     seeds = [3, 1, 7]
@@ -116,8 +115,8 @@ def test_seeds_in_one_fleet_equal_separate_runs(scenario, controller):
 
 
 def test_seeds_need_the_fleet_and_no_sensing_range():
-    from automaton import ParameterError
-    from studies.run import simulate_seeds
+    from hycosim.automaton import ParameterError
+    from hycosim.studies.run import simulate_seeds
 
     sc = load_scenario("paper-noise", {"duration": 1.0, "formation.sensing_range": 5.0})
     with pytest.raises(ParameterError, match=r"`seeds` \(replicas in one fleet\) needs "

@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from automaton import Diagram, Master, ParameterError
-from components.fmi import FMUBlock
-from fmus.build import build_model
+from hycosim.automaton import Diagram, Master, ParameterError
+from hycosim.components.fmi import FMUBlock
+from hycosim.fmus.build import build_model
 
 
 @pytest.fixture(scope="module")

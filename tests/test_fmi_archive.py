@@ -7,11 +7,10 @@ from __future__ import annotations
 import re
 import zipfile
 
+import hycosim.components.fmi.instance as instance
 import pytest
-
-import components.fmi.instance as instance
-from automaton import FMUError, ParameterError
-from components.fmi import FMUBlock
+from hycosim.automaton import FMUError, ParameterError
+from hycosim.components.fmi import FMUBlock
 
 MD = ('<?xml version="1.0"?><fmiModelDescription fmiVersion="2.0" modelName="m" guid="{x}">'
       '<CoSimulation modelIdentifier="m"/><ModelVariables/><ModelStructure/>'
@@ -55,7 +54,7 @@ def test_a_zip_bomb_and_oversized_descriptions_are_refused_before_extraction(tmp
 
 
 def test_a_declared_min_refuses_a_parameter_below_it(tmp_path):
-    from fmus.build import build_fmu
+    from hycosim.fmus.build import build_fmu
 
     path = build_fmu(2, tmp_path)
     with pytest.raises(ParameterError, match=r"`parameters`: 'h_internal' is a Real variable "

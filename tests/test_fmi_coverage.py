@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from automaton import (
+from hycosim.automaton import (
     AlgebraicLoopError,
     Diagram,
     FMUError,
@@ -18,12 +17,12 @@ from automaton import (
     SimulationError,
     simulate,
 )
-from automaton.blocks import Table
-from automaton.hybrid import Edge, HybridAutomaton, Mode
-from components.fmi.block import FMUBlock
-from components.fmi.me import FMUModelExchangeBlock
-from fmus.build import build_model
-from fmus.models import FMI2_TYPES, FMI3_TYPES
+from hycosim.automaton.blocks import Table
+from hycosim.automaton.hybrid import Edge, HybridAutomaton, Mode
+from hycosim.components.fmi.block import FMUBlock
+from hycosim.components.fmi.me import FMUModelExchangeBlock
+from hycosim.fmus.build import build_model
+from hycosim.fmus.models import FMI2_TYPES, FMI3_TYPES
 
 
 @pytest.fixture(scope="session")

@@ -18,8 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
-from automaton import (
+from hycosim.automaton import (
     Affine,
     AlgebraicLoopError,
     Diagram,
@@ -28,11 +27,11 @@ from automaton import (
     SimulationError,
     WiringError,
 )
-from components.fmi import FMUBlock, read_ssp
-from components.fmi.ssp import LinearTransform, ValueMapping
-from fmus.build import build_model
-from studies.cli import main
-from studies.ssp_cli import choose_step, parse_set
+from hycosim.components.fmi import FMUBlock, read_ssp
+from hycosim.components.fmi.ssp import LinearTransform, ValueMapping
+from hycosim.fmus.build import build_model
+from hycosim.studies.cli import main
+from hycosim.studies.ssp_cli import choose_step, parse_set
 
 H = 1e-3
 OUTS = {"crane": ["body.x", "body.v", "sensor.y[1]", "sensor.y[2]"], "ctrl": ["act.f"]}
@@ -361,7 +360,7 @@ def test_value_mapping():
 def test_string_and_binary_ports_appear_in_the_trace(tmp_path):
     """FMI 3 String and Binary variables are ports of one str / bytes: wired from one
     FMU to another, recorded as object arrays, saved to .npz (numpy text) and CSV."""
-    from automaton.trace import Trace
+    from hycosim.automaton.trace import Trace
 
     path = build_model("types", 3, tmp_path)
     a, b = FMUBlock("a", path), FMUBlock("b", path)

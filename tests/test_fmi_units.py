@@ -8,9 +8,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
-from automaton import ParameterError
-from components.fmi.units import (
+from hycosim.automaton import ParameterError
+from hycosim.components.fmi.units import (
     KNOWN_UNITS,
     UnitDef,
     fmu_unit_definitions,

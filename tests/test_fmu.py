@@ -8,11 +8,10 @@ import zipfile
 
 import numpy as np
 import pytest
-
-from automaton import Diagram, FMUError, ParameterError, SimulationError, simulate
-from components.fmi.block import FMUBlock
-from components.quadrotor.plant import QuadrotorParams, QuadrotorPlant, mix
-from fmus.build import build_fmu
+from hycosim.automaton import Diagram, FMUError, ParameterError, SimulationError, simulate
+from hycosim.components.fmi.block import FMUBlock
+from hycosim.components.quadrotor.plant import QuadrotorParams, QuadrotorPlant, mix
+from hycosim.fmus.build import build_fmu
 
 P = QuadrotorParams()
 STATES = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi"]
@@ -161,8 +160,7 @@ def test_default_ports_come_from_the_model_description(fmus):
 
 def test_fmu_build_command_and_validation(tmp_path, capsys):
     from fmpy.validation import validate_fmu
-
-    from studies.cli import main
+    from hycosim.studies.cli import main
 
     assert main(["fmu", "build", "--out", str(tmp_path)]) == 0
     paths = capsys.readouterr().out.split()
@@ -173,7 +171,7 @@ def test_fmu_build_command_and_validation(tmp_path, capsys):
 
 
 def test_run_with_the_fmu_plant_reproduces_the_python_metrics(tmp_path):
-    from studies.cli import main
+    from hycosim.studies.cli import main
 
     for plant in ("python", "fmu"):
         assert main(["run", "paper-noise", "--plant", plant, "--duration", "8",
@@ -189,7 +187,7 @@ def test_run_with_the_fmu_plant_reproduces_the_python_metrics(tmp_path):
 
 def test_python_plant_exported_with_pythonfmu_runs_as_an_fmu(tmp_path):
     pytest.importorskip("pythonfmu")
-    from fmus.pythonfmu_build import build_python_fmu
+    from hycosim.fmus.pythonfmu_build import build_python_fmu
 
     path = build_python_fmu(tmp_path)
     b = FMUBlock("q", path, inputs={"thrusts": ["T1", "T2", "T3", "T4"]},
@@ -216,8 +214,8 @@ def test_plant_swap_to_another_fmu_with_a_variable_mapping(tmp_path):
     """`hycosim run --plant PATH.fmu`: the pythonfmu FMU has other names and no noise or
     disturbance inputs; the scenario file maps them, and the run matches the Python plant."""
     pytest.importorskip("pythonfmu")
-    from fmus.pythonfmu_build import build_python_fmu
-    from studies.cli import main
+    from hycosim.fmus.pythonfmu_build import build_python_fmu
+    from hycosim.studies.cli import main
 
     path = build_python_fmu(tmp_path)
     states = ", ".join(f'"init_{s}"' for s in STATES)

@@ -11,11 +11,10 @@ import zipfile
 
 import numpy as np
 import pytest
-
-from automaton import ParameterError
-from components.quadrotor.fmu_fleet import check_fmu_units
-from studies.cli import main
-from studies.scenario import load_scenario
+from hycosim.automaton import ParameterError
+from hycosim.components.quadrotor.fmu_fleet import check_fmu_units
+from hycosim.studies.cli import main
+from hycosim.studies.scenario import load_scenario
 
 STATES = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi"]
 
@@ -27,7 +26,7 @@ def _list(names):
 @pytest.fixture(scope="module")
 def foreign(tmp_path_factory):
     pytest.importorskip("pythonfmu")
-    from fmus.pythonfmu_build import build_python_fmu
+    from hycosim.fmus.pythonfmu_build import build_python_fmu
 
     return build_python_fmu(tmp_path_factory.mktemp("pyfmu"))
 
@@ -149,8 +148,8 @@ def _with_unit(src, dst, var, unit):
 
 def test_declared_units_convert_when_their_dimensions_agree_and_are_refused_otherwise(
         tmp_path, capsys):
-    from components.fmi.block import read_description
-    from fmus.build import build_fmu
+    from hycosim.components.fmi.block import read_description
+    from hycosim.fmus.build import build_fmu
 
     own = build_fmu(2, tmp_path)
     md = read_description(own)
@@ -219,7 +218,7 @@ def test_an_fmu_in_degrees_flies_as_the_radian_fmu(tmp_path, capsys, foreign):
     """The same plant exchanging deg and deg/s (declared with BaseUnits): the closed loop
     matches the radian FMU's to 1e-9 (the conversions round, nothing else differs), and the
     FMU really exchanges degrees."""
-    from automaton import Trace
+    from hycosim.automaton import Trace
 
     deg = _deg_fmu(tmp_path)
     runs = {}
@@ -238,7 +237,7 @@ def test_an_fmu_in_degrees_flies_as_the_radian_fmu(tmp_path, capsys, foreign):
         assert np.allclose(a, b, rtol=0, atol=1e-9), np.abs(a - b).max()
     # the FMU really exchanges degrees: its declared BaseUnits give the factors, and its raw
     # output is the angle it was given in deg
-    from components.fmi.block import FMUBlock, read_description
+    from hycosim.components.fmi.block import FMUBlock, read_description
 
     conv = check_fmu_units(read_description(deg), {"k": ("states", STATES)})
     assert conv == {s: (np.pi / 180, 0.0) for s in STATES[6:]}
@@ -250,10 +249,10 @@ def test_an_fmu_in_degrees_flies_as_the_radian_fmu(tmp_path, capsys, foreign):
 
 
 def test_the_hover_check_passes_for_our_fmu_to_round_off(tmp_path):
-    from components.fmi.block import FMUBlock
-    from components.quadrotor.fmu_fleet import _hover_state
-    from components.quadrotor.plant import QuadrotorParams
-    from fmus.build import build_fmu
+    from hycosim.components.fmi.block import FMUBlock
+    from hycosim.components.quadrotor.fmu_fleet import _hover_state
+    from hycosim.components.quadrotor.plant import QuadrotorParams
+    from hycosim.fmus.build import build_fmu
 
     b = FMUBlock("q", build_fmu(3, tmp_path), inputs={"thrusts": ["T1", "T2", "T3", "T4"]},
                  outputs={"state": STATES},

@@ -8,12 +8,9 @@ import json
 import networkx as nx
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from automaton import Constant, Diagram, ParameterError, simulate
-from components.formation.consensus import ConsensusLaw, formation_error
-from components.formation.graph import (
+from hycosim.automaton import Constant, Diagram, ParameterError, simulate
+from hycosim.components.formation.consensus import ConsensusLaw, formation_error
+from hycosim.components.formation.graph import (
     Topology,
     TopologyLog,
     build_topology,
@@ -21,14 +18,16 @@ from components.formation.graph import (
     paper_topology,
     sensing_topology,
 )
-from components.formation.stability import (
+from hycosim.components.formation.stability import (
     a_hs,
     analyze,
     common_lyapunov,
     gain_condition,
     sensing_subtopologies,
 )
-from studies.cli import main as cli
+from hycosim.studies.cli import main as cli
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 
 def test_paper_graph_eigenvalues_and_lyapunov():
@@ -175,7 +174,7 @@ def test_formation_error_is_eq_30():
 
 def test_consensus_law_double_integrators_converge_at_a_hs_rate():
     """Point-mass agents under the law: the errors decay like exp(max Re eig(A_HS) t)."""
-    from automaton import ODEBlock
+    from hycosim.automaton import ODEBlock
 
     topo = paper_topology()
     offsets = np.array([[0, 0, 0], [-1, 1, 0], [-1, -1, 0], [-2, 0, 0]], float)
@@ -243,7 +242,7 @@ def _spreadsheet_csv(path):
 
 
 def test_a_spreadsheet_written_csv_loads_with_its_ids(tmp_path):
-    from components.formation.graph import load_topology
+    from hycosim.components.formation.graph import load_topology
 
     path, A = _spreadsheet_csv(tmp_path / "sheet.csv")
     topo = load_topology(path, ["uav2"])
@@ -252,7 +251,7 @@ def test_a_spreadsheet_written_csv_loads_with_its_ids(tmp_path):
 
 
 def test_an_edge_list_csv_loads_in_the_order_of_first_appearance(tmp_path):
-    from components.formation.graph import load_topology
+    from hycosim.components.formation.graph import load_topology
 
     path = tmp_path / "edges.csv"
     path.write_text('Source,Target,Weight\r\nuav1,uav2,1\r\n"uav2",uav3,2.5\r\nuav3,uav4,1\r\n')
@@ -277,7 +276,7 @@ def test_an_edge_list_csv_loads_in_the_order_of_first_appearance(tmp_path):
     ("a,b\nx,y\n", r"line 2: expected 2 rows of weights .*; got 1 \(for an edge list, start"),
 ])
 def test_edge_list_errors_name_the_line(tmp_path, text, match):
-    from components.formation.graph import load_topology
+    from hycosim.components.formation.graph import load_topology
 
     (tmp_path / "e.csv").write_text(text)
     with pytest.raises(ParameterError, match=match):
@@ -288,8 +287,7 @@ def test_networkx_node_link_json_goes_through_networkx(tmp_path):
     import json
 
     import networkx as nx
-
-    from components.formation.graph import load_topology
+    from hycosim.components.formation.graph import load_topology
 
     g = nx.DiGraph()
     g.add_node("A", leader=True)
@@ -302,7 +300,7 @@ def test_networkx_node_link_json_goes_through_networkx(tmp_path):
 
 @pytest.mark.parametrize("kind", ["spreadsheet", "edges"])
 def test_leaders_by_id_work_on_both_csv_kinds_from_the_command_line(tmp_path, kind):
-    from studies.cli import main
+    from hycosim.studies.cli import main
 
     if kind == "spreadsheet":
         path = _spreadsheet_csv(tmp_path / "sheet.csv")[0]

@@ -9,15 +9,14 @@ import zipfile
 
 import numpy as np
 import pytest
-
-from automaton import Diagram, HycosimError, ParameterError, Trace, simulate
-from automaton.trace import matlab_name
+from hycosim.automaton import Diagram, HycosimError, ParameterError, Trace, simulate
+from hycosim.automaton.trace import matlab_name
 
 MATLAB_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
 
 
 def _ball_trace():
-    from studies.examples.bouncing_ball import build
+    from hycosim.studies.examples.bouncing_ball import build
 
     tr = simulate(Diagram([build("located")]), 0.01, 1.5)
     tr.set_labels("ball.x", ["h", "v"], ["m", "m/s"])
@@ -38,9 +37,8 @@ def _same(a: Trace, b: Trace) -> None:
 
 def test_hycosim_run_writes_mat_and_csv_that_matlab_and_pandas_read(tmp_path, capsys):
     pd = pytest.importorskip("pandas")
+    from hycosim.studies.cli import main
     from scipy.io import loadmat
-
-    from studies.cli import main
 
     out = tmp_path / "run"
     assert main(["run", "paper-noise", "--duration", "1", "--format", "mat,csv",
@@ -212,7 +210,7 @@ def test_many_signals_labelled_at_once_as_one_by_one_and_nothing_changes_on_an_e
 
 
 def test_run_rejects_an_unknown_format(capsys):
-    from studies.cli import main
+    from hycosim.studies.cli import main
 
     assert main(["run", "paper-noise", "--format", "csv,xlsx"]) == 2
     assert capsys.readouterr().err.splitlines()[0] == (

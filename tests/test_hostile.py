@@ -11,9 +11,8 @@ import time
 
 import numpy as np
 import pytest
-
-from automaton import Trace, atomic
-from studies.cli import main
+from hycosim.automaton import Trace, atomic
+from hycosim.studies.cli import main
 
 
 def test_an_interrupted_atomic_write_leaves_the_old_file(tmp_path):
@@ -31,7 +30,7 @@ def test_an_interrupted_atomic_write_leaves_the_old_file(tmp_path):
 
 
 def test_ctrl_c_during_animate_leaves_the_old_gif(tmp_path, monkeypatch, capsys):
-    from studies import animate
+    from hycosim.studies import animate
 
     assert main(["run", "paper-nominal", "--duration", "1", "--no-figures", "--animate",
                  "--out", str(tmp_path)]) == 0
@@ -68,7 +67,7 @@ def test_sigint_during_the_figures_of_300_agents_keeps_the_trace(tmp_path, monke
                                                                  capsys):
     """The signal arrives as the first figure is saved; the run ends within 5 s with the
     trace and summary saved and no figures."""
-    from studies import figures
+    from hycosim.studies import figures
 
     save, sent = figures._write, []  # the default overview's writer
 
@@ -93,9 +92,8 @@ def test_sigint_during_the_figures_of_300_agents_keeps_the_trace(tmp_path, monke
 
 
 def test_large_fleets_get_summary_figures_of_a_fixed_size(tmp_path):
+    from hycosim.studies.figures import MAX_AGENT_PANELS
     from PIL import Image
-
-    from studies.figures import MAX_AGENT_PANELS
 
     out = tmp_path / "o"
     assert main(["run", str(_fleet(tmp_path, MAX_AGENT_PANELS + 1)), "--figures", "all",

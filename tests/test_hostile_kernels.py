@@ -21,11 +21,13 @@ pytestmark = pytest.mark.skipif(_CC is None or os.name != "posix",
                                 reason="needs a C compiler and POSIX shell scripts")
 
 #: Loads the fleet plant's kernel library and prints automaton.native.status() as JSON.
-LOAD_FLEET = ("import json; from automaton.native import status; "
-              "from components.quadrotor.kernel import load; load(); print(json.dumps(status()))")
+LOAD_FLEET = ("import json; from hycosim.automaton.native import status; "
+              "from hycosim.components.quadrotor.kernel import load; load(); "
+              "print(json.dumps(status()))")
 #: Loads the four kernel libraries and prints automaton.native.status() as JSON.
-LOAD = ("import json; from automaton.native import check_kernel, family_kernel, status; "
-        "from components.native import kernels; from components.quadrotor.kernel import load; "
+LOAD = ("import json; from hycosim.automaton.native import check_kernel, family_kernel, status; "
+        "from hycosim.components.native import kernels; "
+        "from hycosim.components.quadrotor.kernel import load; "
         "check_kernel(); family_kernel(); kernels(); load(); print(json.dumps(status()))")
 
 
@@ -64,7 +66,7 @@ def test_truncated_or_altered_libraries_are_rebuilt_with_one_line_each(built, tm
     data = bytearray(libs[3].read_bytes())
     data[len(data) // 2] ^= 0x01  # one flipped bit
     libs[3].write_bytes(bytes(data))
-    res = subprocess.run([sys.executable, "-m", "studies.cli", "run", "paper-noise",
+    res = subprocess.run([sys.executable, "-m", "hycosim.studies.cli", "run", "paper-noise",
                           "--duration", "0.1", "--no-figures", "--out", str(tmp_path / "r")],
                          cwd=ROOT, capture_output=True, text=True, timeout=300,
                          env={**os.environ, "PYTHONPATH": str(ROOT),

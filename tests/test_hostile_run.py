@@ -14,9 +14,9 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from hycosim.studies.cli import main
+from hycosim.studies.isolate import GRACE_S
 
-from studies.cli import main
-from studies.isolate import GRACE_S
 from tests import test_hostile_sweep
 from tests.test_sweep import wait_until
 
@@ -64,7 +64,7 @@ def test_an_isolated_hanging_do_step_ends_at_its_time_limit(crasher, tmp_path, c
 @linux
 def test_sigint_ends_an_isolated_run_hung_in_do_step(crasher, tmp_path):
     out = tmp_path / "o"
-    p = subprocess.Popen([sys.executable, "-m", "studies.cli", "run",
+    p = subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "run",
                           str(_scenario(tmp_path, crasher, 3, at=0.0)), "--isolate",
                           "--no-figures", "--out", str(out)], cwd=ROOT,
                          env={**os.environ, "PYTHONPATH": str(ROOT)}, stderr=subprocess.PIPE,

@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies import sweep
+from hycosim.studies.cli import main
 
-from automaton.exceptions import ParameterError
-from studies import sweep
-from studies.cli import main
 from tests.test_sweep import _lines, _serial, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,7 +29,7 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
 @pytest.fixture(scope="module")
 def crasher(tmp_path_factory) -> Path:
     """The quadrotor FMU that crashes past ``crash_time`` as ``crash_mode`` says."""
-    from fmus.build import build_model
+    from hycosim.fmus.build import build_model
 
     return build_model("crasher", 2, tmp_path_factory.mktemp("fmu"))
 
@@ -46,7 +46,7 @@ def _spec(tmp_path: Path, body: str, seeds: str = "[1]") -> Path:
 
 
 def _sweep(*args, **popen) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "studies.cli", "sweep", *map(str, args)],
+    return subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "sweep", *map(str, args)],
                             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, **popen)
@@ -131,7 +131,7 @@ def _maps(pid: int) -> bytes:
 
 
 def test_retry_failed_with_resume_runs_the_failed_runs_again(tmp_path):
-    from studies.sweep.pool import failed_rows
+    from hycosim.studies.sweep.pool import failed_rows
 
     spec, out = _spec(tmp_path, "", "[1, 2]"), tmp_path / "o"
 
@@ -182,7 +182,7 @@ def test_sigterm_or_sigint_ends_a_sweep_within_5_s_whatever_the_workers_do(crash
 
 def test_a_short_write_is_completed_and_a_full_disk_stops_the_sweep(tmp_path, monkeypatch,
                                                                     capsys):
-    from studies.sweep import execute, store
+    from hycosim.studies.sweep import execute, store
 
     spec = _spec(tmp_path, "", "[1, 2, 3, 4]")
     real, calls = os.write, []
@@ -332,7 +332,7 @@ def test_bad_specs_are_one_line_and_exit_2(tmp_path, capsys, data, first):
 
 
 def test_auto_batches_are_about_four_per_worker():
-    from studies.sweep.execute import auto_batch
+    from hycosim.studies.sweep.execute import auto_batch
 
     assert [auto_batch(n, 2) for n in (1, 8, 9, 20, 1000, 10**6)] == [1, 1, 2, 3, 50, 50]
 
@@ -364,7 +364,7 @@ def test_a_port_that_is_not_a_dask_scheduler_is_one_line(tmp_path, capsys, monke
     import threading
 
     pytest.importorskip("dask.distributed")
-    from studies.sweep import execute
+    from hycosim.studies.sweep import execute
 
     monkeypatch.setattr(execute, "DASK_CONNECT_TIMEOUT_S", 2.0)
     server = socket.create_server(("127.0.0.1", 0))

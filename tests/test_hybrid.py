@@ -10,8 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from automaton import (
+from hycosim.automaton import (
     Block,
     Constant,
     Diagram,
@@ -24,7 +23,7 @@ from automaton import (
     ZenoError,
     simulate,
 )
-from studies.examples import bouncing_ball, thermostat
+from hycosim.studies.examples import bouncing_ball, thermostat
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from automaton import Diagram, Master, SimulationError, simulate
-from automaton.blocks import Table
-from automaton.hybrid import Edge, HybridAutomaton, Mode
+from hycosim.automaton import Diagram, Master, SimulationError, simulate
+from hycosim.automaton.blocks import Table
+from hycosim.automaton.hybrid import Edge, HybridAutomaton, Mode
 
 
 def _low_watcher(**kw) -> HybridAutomaton:

@@ -7,8 +7,7 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
-
-from automaton import (
+from hycosim.automaton import (
     AlgebraicLoopError,
     Constant,
     Diagram,

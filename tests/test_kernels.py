@@ -20,24 +20,27 @@ import shutil
 
 import numpy as np
 import pytest
+from hycosim.automaton import Block, Diagram, Master
+from hycosim.automaton.exceptions import ParameterError, SimulationError, ZenoError
+from hycosim.automaton.family import HybridFamily, InfNormGuard
+from hycosim.automaton.hybrid import Edge
+from hycosim.automaton.native import Buffers, Frozen, Signature, choose, family_kernel, header
+from hycosim.components.control.blocks import ControllerBlock, MPCController, TubeController
+from hycosim.components.control.mpc import LinearMPC
+from hycosim.components.control.tube import TubeMPC
+from hycosim.components.formation.consensus import ConsensusLaw
+from hycosim.components.formation.graph import build_topology
+from hycosim.components.native import kernels, registered
+from hycosim.components.quadrotor.attitude import (
+    AttitudeError,
+    attitude_error_model,
+    attitude_switch,
+)
+from hycosim.components.quadrotor.mixer import Mixer, RotorFault
+from hycosim.components.quadrotor.plant import QuadrotorFleet
+from hycosim.components.quadrotor.position import PositionLayer
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from automaton import Block, Diagram, Master
-from automaton.exceptions import ParameterError, SimulationError, ZenoError
-from automaton.family import HybridFamily, InfNormGuard
-from automaton.hybrid import Edge
-from automaton.native import Buffers, Frozen, Signature, choose, family_kernel, header
-from components.control.blocks import ControllerBlock, MPCController, TubeController
-from components.control.mpc import LinearMPC
-from components.control.tube import TubeMPC
-from components.formation.consensus import ConsensusLaw
-from components.formation.graph import build_topology
-from components.native import kernels, registered
-from components.quadrotor.attitude import AttitudeError, attitude_error_model, attitude_switch
-from components.quadrotor.mixer import Mixer, RotorFault
-from components.quadrotor.plant import QuadrotorFleet
-from components.quadrotor.position import PositionLayer
 
 TOL = 1e-12
 
@@ -241,7 +244,7 @@ class _Out(Block):
 def _check_twins(rng, N: int, batched: bool, nan_at: int | None) -> None:
     """The output check: compiled and numpy accept the same values and name the same
     first bad one (NaN, inf, another shape, a strided view, ints, a list)."""
-    from automaton.master import _OutputCheck
+    from hycosim.automaton.master import _OutputCheck
 
     shape = (N, 3) if batched else (N,)
     values = [rng.normal(size=shape), np.ones(shape, dtype=int), rng.normal(size=shape).tolist(),
@@ -337,7 +340,7 @@ def test_arguments_are_named_typed_and_checked():
         sig.c_declaration()
     assert "int k_demo(const struct k_demo_args *a);" in header([sig], "G")
     lib = kernels()
-    mix = lib and __import__("components.native", fromlist=["SIGNATURES"]).SIGNATURES[
+    mix = lib and __import__("hycosim.components.native", fromlist=["SIGNATURES"]).SIGNATURES[
         "k_mixer_output"]
     good = dict(N=2, f_t=np.zeros(2), tau=np.zeros((2, 3)), UT=np.eye(4), MT=np.eye(4),
                 t_max=1.0, eta=None, lag=None, T=np.zeros((2, 4)), w=np.zeros((2, 4)),
@@ -394,7 +397,7 @@ def test_the_kernels_build_where_there_is_a_compiler():
 
 def _compiled(b) -> bool:
     k = getattr(b, "_k", None)
-    return type(k).__module__ == "components.native.twins" if k is not None else \
+    return type(k).__module__ == "hycosim.components.native.twins" if k is not None else \
         b._lib is not None
 
 
@@ -621,8 +624,8 @@ def test_family_kernel_reports_a_nan_guard_and_zeno_like_numpy():
 
 
 def test_closed_loop_paper_runs_agree_with_numpy(monkeypatch):
-    from studies.run import simulate_scenario
-    from studies.scenario import load_scenario
+    from hycosim.studies.run import simulate_scenario
+    from hycosim.studies.scenario import load_scenario
 
     for name, duration in (("paper-noise", 6.0), ("paper-fault", 14.0)):
         sc = load_scenario(name, {"duration": duration})
@@ -654,7 +657,7 @@ def test_kernel_choice_and_buffers_are_checked(monkeypatch):
 
 
 def test_a_design_too_big_for_the_kernels_keeps_numpy():
-    from components.native import fits
+    from hycosim.components.native import fits
 
     A, B = np.array([[1.0, 0.01], [0.0, 1.0]]), np.array([[0.0], [0.01]])
     big = LinearMPC(A, B, Np=300, Nc=300, Q=np.eye(2), R=np.eye(1), u_min=-1.0, u_max=1.0,
@@ -799,7 +802,7 @@ def test_rollback_on_the_compiled_blocks_equals_numpy():
 def test_the_tube_nominal_state_is_flushed_to_zero_before_subnormals():
     """The nominal system converges geometrically to 0; both paths flush it below TINY,
     so a long stay in the tube never computes on subnormal numbers (~100x slower)."""
-    from components.control.tube import TINY
+    from hycosim.components.control.tube import TINY
 
     _, tube = _designs()
     c, n = _twins(lambda k: TubeController("t", tube, instances=2, period=0.01, kernel=k))
@@ -817,7 +820,7 @@ def test_the_tube_nominal_state_is_flushed_to_zero_before_subnormals():
 def test_inf_norm_guard_in_the_compiled_round_equals_its_numpy_call():
     """The round computes InfNormGuard rows itself; values, jumps (with the guard values
     recorded) and the NaN error match the numpy round, and bad columns are refused."""
-    from automaton.family import InfNormGuard
+    from hycosim.automaton.family import InfNormGuard
 
     rng = np.random.default_rng(11)
     g = InfNormGuard("x", (1, 4), 0.5)

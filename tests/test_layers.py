@@ -23,7 +23,7 @@ def _modules() -> dict[str, Path]:
         for path in sorted((ROOT / top).rglob("*.py")):
             rel = path.relative_to(ROOT).with_suffix("")
             parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
-            mods[".".join(parts)] = path
+            mods[".".join(("hycosim", *parts))] = path
     return mods
 
 
@@ -72,6 +72,11 @@ def _module_level(tree: ast.Module):
             stack.extend(ast.iter_child_nodes(node))
 
 
+def _layer(module: str) -> str:
+    """The room of ``hycosim.<room>.rest``."""
+    return module.split(".")[1]
+
+
 def _graph(lazy: bool) -> nx.DiGraph:
     g = nx.DiGraph()
     for name, path in MODULES.items():
@@ -84,14 +89,14 @@ GRAPH = _graph(lazy=True)
 
 
 def test_the_modules_are_found():
-    assert {"automaton.master", "components.control.mpc", "fmus.build", "studies.cli"} \
-        <= set(MODULES)
+    assert {"hycosim.automaton.master", "hycosim.components.control.mpc", "hycosim.fmus.build",
+            "hycosim.studies.cli"} <= set(MODULES)
 
 
 @pytest.mark.parametrize("layer", LAYERS)
 def test_no_module_imports_from_a_layer_above_its_own(layer):
     up = sorted(f"{a} -> {b}" for a, b in GRAPH.edges
-                if a.split(".")[0] == layer and RANK[b.split(".")[0]] > RANK[layer])
+                if _layer(a) == layer and RANK[_layer(b)] > RANK[layer])
     assert up == [], f"imports that run up the layers from {layer}/: {up}"
 
 
@@ -106,11 +111,13 @@ def test_the_checker_sees_upward_and_relative_imports(tmp_path):
     # the checker itself: a relative import two levels up and a lazy import in a function
     f = tmp_path / "m.py"
     f.write_text("from ..control import mpc\n"
-                 "def g():\n    from studies import cli\n    import automaton.trace\n")
-    found = _imports("components.quadrotor.m", f)
-    assert found == {"components.control.mpc", "studies.cli", "automaton.trace"}
+                 "def g():\n    from hycosim.studies import cli\n"
+                 "    import hycosim.automaton.trace\n")
+    found = _imports("hycosim.components.quadrotor.m", f)
+    assert found == {"hycosim.components.control.mpc", "hycosim.studies.cli",
+                     "hycosim.automaton.trace"}
     # at module level only: the lazy import and the type-only one are not import-time arrows
-    f.write_text("from typing import TYPE_CHECKING\nimport automaton.trace\n"
-                 "if TYPE_CHECKING:\n    from studies import cli\n"
-                 "def g():\n    from components.control import mpc\n")
-    assert _imports("components.quadrotor.m", f, lazy=False) == {"automaton.trace"}
+    f.write_text("from typing import TYPE_CHECKING\nimport hycosim.automaton.trace\n"
+                 "if TYPE_CHECKING:\n    from hycosim.studies import cli\n"
+                 "def g():\n    from hycosim.components.control import mpc\n")
+    assert _imports("hycosim.components.quadrotor.m", f, lazy=False) == {"hycosim.automaton.trace"}

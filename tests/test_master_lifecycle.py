@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from automaton import HybridAutomaton, Master
-from automaton.protocols import Located, Modal
-from studies.examples import thermostat
+from hycosim.automaton import HybridAutomaton, Master
+from hycosim.automaton.protocols import Located, Modal
+from hycosim.studies.examples import thermostat
 
 
 def _switch_times(master: Master, t_stop: float = 30.0) -> list[float]:

@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import quadprog
-
-from automaton import ParameterError, ShapeError
-from components.control.mpc import FALLBACK, LinearMPC
-from components.control.tube import TubeMPC, mrpi_outer
-from components.quadrotor.attitude import attitude_error_model
-from components.quadrotor.plant import QuadrotorParams, torque_bounds
+from hycosim.automaton import ParameterError, ShapeError
+from hycosim.components.control.mpc import FALLBACK, LinearMPC
+from hycosim.components.control.tube import TubeMPC, mrpi_outer
+from hycosim.components.quadrotor.attitude import attitude_error_model
+from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
 
 P = QuadrotorParams()
 A, B = attitude_error_model(P.inertia, 0.01)
@@ -151,8 +150,8 @@ def test_tube_closed_loop_never_leaves_the_hard_bounds():
 
 
 def test_run_is_deterministic_and_seeded(tmp_path):
-    from studies.run import simulate_scenario
-    from studies.scenario import load_scenario
+    from hycosim.studies.run import simulate_scenario
+    from hycosim.studies.scenario import load_scenario
 
     def summary(seed):
         sc = load_scenario("paper-noise", {"duration": 6.0, "seed": seed})
@@ -167,7 +166,7 @@ def test_run_is_deterministic_and_seeded(tmp_path):
 
 
 def test_scenario_errors_name_the_key(tmp_path):
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     bad = tmp_path / "bad.toml"
     bad.write_text("[controller]\nNpp = 3\n")
@@ -202,7 +201,7 @@ def test_scenario_errors_name_the_key(tmp_path):
 
 # -- Gauss-Newton NMPC --------------------------------------------------------------------------
 def _gn(inertia, **kw):
-    from components.quadrotor.nmpc import GaussNewtonMPC
+    from hycosim.components.quadrotor.nmpc import GaussNewtonMPC
     return GaussNewtonMPC(inertia, 0.01, 20, 15, Q, R, -TAU, TAU, -DU, DU, **kw)
 
 

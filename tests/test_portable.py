@@ -22,7 +22,7 @@ _SCRIPT = textwrap.dedent("""
     sys.modules["fcntl"] = None  # `import fcntl` raises ImportError, as on Windows
     import importlib, json
     from pathlib import Path
-    from studies import cli
+    from hycosim.studies import cli
     for module in cli._COMMANDS.values():
         importlib.import_module(module)
     out = Path(sys.argv[1])
@@ -77,8 +77,8 @@ def test_pyproject_names_the_platforms_and_pythons_it_supports():
 @pytest.mark.parametrize("status", ["c", "numpy"])
 def test_the_kernel_notice_and_the_summary_field(tmp_path, monkeypatch, capsys, status):
     """Without a C compiler a run says so in one line and summary.json records it."""
-    import automaton.native as native
-    from studies.cli import main
+    import hycosim.automaton.native as native
+    from hycosim.studies.cli import main
 
     if status == "numpy":  # what a machine without a compiler sees: every build fails
         for table in ("_LOADED", "_STATUS", "_COMPILERS"):

@@ -6,8 +6,7 @@ from __future__ import annotations
 import io
 
 import pytest
-
-from automaton import progress as P
+from hycosim.automaton import progress as P
 
 
 class _Clock:

@@ -6,16 +6,20 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from automaton import Constant, Diagram, ParameterError, ShapeError, SimulationError, simulate
-from automaton.integrate import rk4
-from components.control.pid import step_response_metrics
-from components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
-from components.quadrotor.mixer import Mixer, RotorFault, efficiency
-from components.quadrotor.pid import AttitudePID, PositionPID
-from components.quadrotor.plant import (
+from hycosim.automaton import (
+    Constant,
+    Diagram,
+    ParameterError,
+    ShapeError,
+    SimulationError,
+    simulate,
+)
+from hycosim.automaton.integrate import rk4
+from hycosim.components.control.pid import step_response_metrics
+from hycosim.components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
+from hycosim.components.quadrotor.mixer import Mixer, RotorFault, efficiency
+from hycosim.components.quadrotor.pid import AttitudePID, PositionPID
+from hycosim.components.quadrotor.plant import (
     QuadrotorFleet,
     QuadrotorParams,
     QuadrotorPlant,
@@ -25,7 +29,9 @@ from components.quadrotor.plant import (
     torque_bounds,
     unmix,
 )
-from components.quadrotor.position import PositionLayer, attitude_from_acceleration
+from hycosim.components.quadrotor.position import PositionLayer, attitude_from_acceleration
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 P = QuadrotorParams()
 

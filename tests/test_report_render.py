@@ -7,9 +7,8 @@ import base64
 import re
 
 import pytest
-
-from automaton.exceptions import ParameterError
-from studies.report_render import (
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.report_render import (
     Bullets,
     Code,
     Figure,

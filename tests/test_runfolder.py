@@ -11,12 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from automaton import Trace
-from automaton.exceptions import ParameterError
-from studies import version
-from studies.cli import main
-from studies.scenario import dump_scenario, load_scenario, parse_set
+from hycosim.automaton import Trace
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies import version
+from hycosim.studies.cli import main
+from hycosim.studies.scenario import dump_scenario, load_scenario, parse_set
 
 
 def _same_trace(a: Path, b: Path) -> None:
@@ -68,7 +67,7 @@ def _offsets(n: int) -> str:
 
 
 def test_a_scenario_in_another_folder_runs_from_any_working_folder(tmp_path, monkeypatch):
-    from fmus.build import build_fmu
+    from hycosim.fmus.build import build_fmu
 
     home = tmp_path / "project" / "scenarios"
     home.mkdir(parents=True)
@@ -173,7 +172,7 @@ def test_runs_without_out_get_new_folders_and_latest_points_at_the_last(tmp_path
 
 
 def test_a_real_latest_folder_is_left_alone(tmp_path, monkeypatch):
-    from studies.output import link_latest, new_run_folder
+    from hycosim.studies.output import link_latest, new_run_folder
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "runs" / "latest").mkdir(parents=True)
@@ -211,7 +210,7 @@ def test_bad_input_found_after_the_folder_was_made_leaves_no_folder(tmp_path, mo
 
 
 def test_an_output_folder_discards_only_what_it_created(tmp_path):
-    from studies.output import LOCK_NAME, OutputDir
+    from hycosim.studies.output import LOCK_NAME, OutputDir
 
     class Bad(Exception):
         pass

@@ -8,20 +8,19 @@ import os
 
 import numpy as np
 import pytest
-
-from automaton import Block, Diagram, Master, Trace, simulate
-from automaton.exceptions import HycosimError, ParameterError, SimulationError
-from automaton.master import MAX_TRACE_BYTES
-from studies.builder import RunInfo
-from studies.output import OutputDir, strict_json
-from studies.run import (
+from hycosim.automaton import Block, Diagram, Master, Trace, simulate
+from hycosim.automaton.exceptions import HycosimError, ParameterError, SimulationError
+from hycosim.automaton.master import MAX_TRACE_BYTES
+from hycosim.studies.builder import RunInfo
+from hycosim.studies.output import OutputDir, strict_json
+from hycosim.studies.run import (
     ATTITUDE_ERROR_LIMIT_RAD,
     POSITION_ERROR_LIMIT_M,
     control_report,
     simulate_scenario,
     yaw_rate_limit,
 )
-from studies.scenario import load_scenario
+from hycosim.studies.scenario import load_scenario
 
 
 class _Emit(Block):
@@ -362,7 +361,7 @@ def test_a_failing_run_returns_its_partial_trace_and_a_failed_summary(layout, po
 
 
 def test_missing_c_compiler_is_one_error(monkeypatch, tmp_path):
-    from fmus import build
+    from hycosim.fmus import build
 
     with pytest.raises(HycosimError, match=r"no C compiler: '/no/such/cc' \(from `cc`\) is not "
                                            r"on the PATH; install gcc or set CC"):

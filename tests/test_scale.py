@@ -8,15 +8,14 @@ import json
 
 import numpy as np
 import pytest
-
-from automaton import Diagram, Master, ParameterError, ShapeError, Trace
-from automaton.trace import Jump
-from components.control.blocks import MPCController
-from components.control.mpc import OPTIMAL, LinearMPC
-from components.formation.graph import Topology, line, ring, sensing_topology
-from components.native import accelerate
-from components.quadrotor.attitude import attitude_error_model
-from components.quadrotor.plant import QuadrotorParams, torque_bounds
+from hycosim.automaton import Diagram, Master, ParameterError, ShapeError, Trace
+from hycosim.automaton.trace import Jump
+from hycosim.components.control.blocks import MPCController
+from hycosim.components.control.mpc import OPTIMAL, LinearMPC
+from hycosim.components.formation.graph import Topology, line, ring, sensing_topology
+from hycosim.components.native import accelerate
+from hycosim.components.quadrotor.attitude import attitude_error_model
+from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
 
 K, N = 6, 3
 NAMES = ["x", "y", "phi", "p"]
@@ -189,7 +188,7 @@ def test_plot_draws_a_panel_per_signal():
 
 
 def _ramp_diagram():
-    from automaton.blocks import Table
+    from hycosim.automaton.blocks import Table
 
     return Diagram([Table("ramp", [0.0, 1.0], [[0.0, 1.0], [1.0, 3.0]])])
 
@@ -212,7 +211,7 @@ def test_thinned_and_float32_recording():
 
 
 def test_cli_states_a_thinned_recording_in_the_summary(tmp_path, capsys):
-    from studies.cli import main
+    from hycosim.studies.cli import main
 
     out = tmp_path / "r"
     assert main(["run", "paper-noise", "--duration", "1", "--record-every", "10", "--float32",
@@ -241,7 +240,7 @@ def test_a_controller_period_other_than_its_design_dt_is_refused():
     with pytest.raises(ParameterError, match=r"`period` of block 'm' must be the sample time "
                                              r"its design was made for, dt = 0.01 s; got 0.02"):
         MPCController("m", mpc, period=0.02)
-    from automaton.blocks import Constant
+    from hycosim.automaton.blocks import Constant
 
     d = Diagram()
     d.add(Constant("x", np.zeros(6)))

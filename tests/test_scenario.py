@@ -8,12 +8,11 @@ import dataclasses
 import json
 from pathlib import Path
 
+import hycosim.studies.scenario as S
 import pytest
-
-import studies.scenario as S
-from automaton.exceptions import ParameterError
-from studies.cli import main
-from studies.scenario import (
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.cli import main
+from hycosim.studies.scenario import (
     DEFAULTS,
     Output,
     Scenario,

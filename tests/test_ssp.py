@@ -14,12 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from automaton import Affine, Constant, Diagram, Master, ParameterError, ShapeError
-from components.fmi import FMUBlock, read_ssp, write_ssp
-from components.fmi.ssp import LinearTransform
-from fmus.build import build_model
-from studies.cli import main
+from hycosim.automaton import Affine, Constant, Diagram, Master, ParameterError, ShapeError
+from hycosim.components.fmi import FMUBlock, read_ssp, write_ssp
+from hycosim.components.fmi.ssp import LinearTransform
+from hycosim.fmus.build import build_model
+from hycosim.studies.cli import main
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"

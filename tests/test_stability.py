@@ -9,19 +9,16 @@ import json
 import networkx as nx
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from automaton import ParameterError
-from components.control.switching_stability import (
+from hycosim.automaton import ParameterError
+from hycosim.components.control.switching_stability import (
     analyze_switching,
     certificate_check,
     dwell_time_lmi,
     dwell_time_lyapunov,
     switched_mpc_tube,
 )
-from components.formation.graph import Topology, build_topology, load_topology, ring
-from components.formation.stability import (
+from hycosim.components.formation.graph import Topology, build_topology, load_topology, ring
+from hycosim.components.formation.stability import (
     DENSE_LIMIT,
     a_hs,
     analyze,
@@ -30,7 +27,9 @@ from components.formation.stability import (
     poles,
     sensing_subtopologies,
 )
-from studies.cli import main as cli
+from hycosim.studies.cli import main as cli
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 
 @pytest.fixture(autouse=True)
@@ -77,7 +76,7 @@ def test_graphml_ids_leaders_weights_follow_the_file(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["leader_ids"] == ["uav1", "uav4"]
     assert build_topology(str(f), leaders=["0"]).leader_ids == ["uav3"]
     # The drawing shows the ids and the edge weights, not indices.
-    from studies.stability_report import topology_figure
+    from hycosim.studies.stability_report import topology_figure
 
     texts = {x.get_text() for x in topology_figure(t).axes[0].texts}
     assert set(t.ids) <= texts and "2.5" in texts and "0" not in texts
@@ -252,16 +251,16 @@ def test_report_files_first_lines_and_html(tmp_path):
 # -- the switched attitude loop --------------------------------------------------------------
 @pytest.fixture(scope="module")
 def paper_noise():
-    from studies.stability_report import attitude_analysis
+    from hycosim.studies.stability_report import attitude_analysis
 
     return attitude_analysis("paper-noise")
 
 
 def test_switched_matrices_are_the_controllers_laws():
     """One step of each mode from an unconstrained state equals the real controllers."""
-    from components.quadrotor.plant import QuadrotorParams
-    from studies.builder import controllers
-    from studies.scenario import load_scenario
+    from hycosim.components.quadrotor.plant import QuadrotorParams
+    from hycosim.studies.builder import controllers
+    from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario("paper-noise")
     p = sc.plant
@@ -438,8 +437,8 @@ def _fine_grid_settling(A, dt=1e-3, t_end=12.0):
 
 
 def test_the_directed_chain_settles_as_the_matrix_exponential_says(tmp_path):
-    from components.formation.graph import load_topology
-    from components.formation.stability import a_hs
+    from hycosim.components.formation.graph import load_topology
+    from hycosim.components.formation.stability import a_hs
 
     topo = load_topology(_chain(tmp_path))
     assert topo.leader_ids == ["A"] and topo.directed
@@ -454,7 +453,7 @@ def test_the_directed_chain_settles_as_the_matrix_exponential_says(tmp_path):
 
 
 def test_an_undirected_graph_settles_close_to_its_eigenvalue_estimate():
-    from components.formation.stability import a_hs
+    from hycosim.components.formation.stability import a_hs
 
     res = analyze(build_topology("paper"), 1.0, 2.0)
     fine = _fine_grid_settling(a_hs(res.topology.G, 1.0, 2.0), dt=4e-3, t_end=60.0)
@@ -462,7 +461,7 @@ def test_an_undirected_graph_settles_close_to_its_eigenvalue_estimate():
 
 
 def test_the_settling_bound_above_the_expm_limit_is_a_bound():
-    from components.formation.stability import EXPM_LIMIT, settling_time
+    from hycosim.components.formation.stability import EXPM_LIMIT, settling_time
 
     res = analyze(build_topology("line", EXPM_LIMIT + 1), 1.0, 2.0)
     st = res.settling

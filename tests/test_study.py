@@ -7,11 +7,10 @@ from itertools import pairwise
 
 import numpy as np
 import pytest
-
-from automaton.exceptions import ParameterError
-from components.quadrotor.plant import QuadrotorParams, fleet_dynamics
-from studies.run import simulate_scenario
-from studies.scenario import load_scenario
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.components.quadrotor.plant import QuadrotorParams, fleet_dynamics
+from hycosim.studies.run import simulate_scenario
+from hycosim.studies.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -91,8 +90,8 @@ def test_sensing_range_and_sinusoid_from_the_scenario(tmp_path):
 @pytest.mark.parametrize("controller", ["hybrid", "mpc", "tube"])
 def test_attitude_controllers_and_agent_blocks_roll_back_bit_identically(controller):
     """Save every block of the formation mid-run, run on, restore, run again: same numbers."""
-    from automaton import Master
-    from studies.builder import build
+    from hycosim.automaton import Master
+    from hycosim.studies.builder import build
 
     sc = load_scenario("paper-noise", {"duration": 7.0})
     d, _ = build(sc, controller=controller)
@@ -141,7 +140,7 @@ def test_effort_and_after_onset_metrics():
     """RMS torque and torque rate recomputed from the trace by hand; the after-onset
     errors use the samples from the first disturbance on (5 s in paper-noise; a run
     without disturbance has its onset at 0, so both RMS agree)."""
-    from studies.run import disturbance_onset
+    from hycosim.studies.run import disturbance_onset
 
     sc = load_scenario("paper-noise", {"duration": 7.0})
     tr, s, _ = simulate_scenario(sc, "hybrid")
@@ -166,8 +165,8 @@ def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
     """pid_tuning = 'tube': the PID's kp and kd per axis are the tube's -K diagonal, and
     the dominant pole of I s^2 + kd s + kp (continuous) is the dominant eigenvalue of the
     discrete A + B K taken to continuous time, ln(z) / dt, to 2 %."""
-    from components.quadrotor.attitude import attitude_error_model
-    from studies.builder import build, controllers
+    from hycosim.components.quadrotor.attitude import attitude_error_model
+    from hycosim.studies.builder import build, controllers
 
     sc = load_scenario("paper-noise", {"controller.pid_tuning": "tube"})
     P = QuadrotorParams()
@@ -190,7 +189,7 @@ def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
 def test_dwell_on_the_tube_to_mpc_edge_only():
     """controller.dwell_edges = 'to-mpc': the MPC -> TUBE edge has no dwell, TUBE -> MPC
     keeps it, and in closed loop every TUBE episode lasts at least the dwell."""
-    from studies.builder import build
+    from hycosim.studies.builder import build
 
     sc = load_scenario("paper-noise", {"duration": 12.0, "controller.dwell_edges": "to-mpc"})
     dwell = sc.controller.dwell

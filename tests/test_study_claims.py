@@ -10,11 +10,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from studies.paper import plan
-from studies.paper.claims import _c5, evaluate, switching_table
-from studies.paper.frontier import beats_envelope, dominance, pareto, points, time_share, verdict
-from studies.paper.runs import convergence_factor, read_table
+from hycosim.studies.paper import plan
+from hycosim.studies.paper.claims import _c5, evaluate, switching_table
+from hycosim.studies.paper.frontier import (
+    beats_envelope,
+    dominance,
+    pareto,
+    points,
+    time_share,
+    verdict,
+)
+from hycosim.studies.paper.runs import convergence_factor, read_table
 
 
 def _rows(scenario, arch, tuning, x, y, seeds=(1, 2, 3, 4), noise=0.01, **extra):
@@ -136,7 +142,7 @@ SETS = {"reference.altitude": 2.5}
 def quick_study(root: str):
     """The study with --quick over 8 s (3 s of noise) and :data:`SETS`, run once per test
     session."""
-    from studies.paper.study import run_study
+    from hycosim.studies.paper.study import run_study
 
     out = Path(root) / "quick-study"
     return out, run_study(out, duration=8.0, quick=True, sets=SETS,
@@ -214,7 +220,7 @@ def test_set_reaches_every_run_and_is_recorded(study):
     """--set reference.altitude=2.5: the detail runs fly the circle at 2.5 m (the scenarios
     say 2.0), the frontier sweeps and the fault envelope load it, provenance.json and the
     report record it."""
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     out, _ = study
     assert load_scenario("paper-noise").reference.altitude != 2.5
@@ -232,9 +238,9 @@ def test_set_reaches_every_run_and_is_recorded(study):
 
 
 def test_an_unknown_set_key_is_refused_before_anything_runs(tmp_path, capsys):
-    from automaton.exceptions import ParameterError
-    from studies.cli import main
-    from studies.paper.study import run_study
+    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.studies.cli import main
+    from hycosim.studies.paper.study import run_study
 
     with pytest.raises(ParameterError, match=r"unknown scenario key `controller\.epz`"):
         run_study(tmp_path / "a", quick=True, sets={"controller.epz": 1})

@@ -8,10 +8,9 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from automaton.exceptions import ParameterError
-from studies.paper import fault
-from studies.paper.report import fault_findings, fault_rows
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.paper import fault
+from hycosim.studies.paper.report import fault_findings, fault_rows
 
 
 def _synthetic(monkeypatch, threshold: float, calls: list):
@@ -65,7 +64,7 @@ def test_noisy_fleet_survives_above_the_box_limit_and_loses_below():
 
 
 def _env(tube_eta: float, mpc_eta: float, tol: float) -> dict:
-    from components.quadrotor.plant import QuadrotorParams, hover_thrust
+    from hycosim.components.quadrotor.plant import QuadrotorParams, hover_thrust
 
     p = QuadrotorParams()
     lim = {"rotor": 0, "physical": hover_thrust(p) / (4 * p.t_max), "box": 1 / 1.4,
@@ -102,9 +101,9 @@ def test_report_text_follows_the_run():
 def test_closed_form_of_the_old_tube_matches_the_numerical_trim_limit():
     """1/(1 + (tau_yaw - (K Z)_yaw)/(C m g/4)) against fault_limits' tightened limit (a
     search over the trim's torque per axis) and the box limit 1/(1 + tau_yaw/(C m g/4))."""
-    from components.quadrotor.plant import QuadrotorParams, hover_thrust
-    from components.quadrotor.trim import fault_limits
-    from studies.builder import controllers
+    from hycosim.components.quadrotor.plant import QuadrotorParams, hover_thrust
+    from hycosim.components.quadrotor.trim import fault_limits
+    from hycosim.studies.builder import controllers
 
     sc = fault.fault_scenario(0.8, 0, {"controller.offset_free": True})
     p = QuadrotorParams(**{k: getattr(sc.plant, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
@@ -131,7 +130,7 @@ def test_study_progress_counts_expected_cost_and_ends_at_its_total():
     configuration's share; from many threads at once the total comes out exact."""
     import threading
 
-    from studies.paper.study import _Work
+    from hycosim.studies.paper.study import _Work
 
     bar = _Bar()
     w = _Work(bar, runs=101, cost=100.0)
@@ -161,7 +160,7 @@ def test_hycosim_study_fault_writes_the_envelope_and_its_figure(tmp_path, capsys
     the folder is the command's own (a second run needs --force)."""
     import json
 
-    from studies.cli import main
+    from hycosim.studies.cli import main
 
     out = tmp_path / "f"
     assert main(["study", "fault", "--quick", "--out", str(out)]) == 0
@@ -188,8 +187,8 @@ def test_hycosim_study_fault_refuses_what_it_cannot_honour(tmp_path, capsys, mon
                                                           option, value, message):
     """`--dask` and `--duration` are the paper study's: `study fault` refuses them (exit 2,
     the option named) before any run, and writes nothing."""
-    import studies.paper.study as study
-    from studies.cli import main
+    import hycosim.studies.paper.study as study
+    from hycosim.studies.cli import main
 
     def never(*a, **k):
         raise AssertionError("run_fault must not be called")

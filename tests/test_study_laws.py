@@ -7,17 +7,16 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from automaton.exceptions import ParameterError, ShapeError
-from components.control.blocks import MPCController, TubeController
-from components.control.feedback import SaturatedFeedback
-from components.control.mpc import LinearMPC
-from components.control.switching_laws import (
+from hycosim.automaton.exceptions import ParameterError, ShapeError
+from hycosim.components.control.blocks import MPCController, TubeController
+from hycosim.components.control.feedback import SaturatedFeedback
+from hycosim.components.control.mpc import LinearMPC
+from hycosim.components.control.switching_laws import (
     ConstraintActivityGuard,
     DisturbanceGuard,
     RandomShareGuard,
 )
-from components.control.tube import TubeMPC
+from hycosim.components.control.tube import TubeMPC
 
 
 def _model(dt=0.1):
@@ -117,7 +116,7 @@ def test_a_tube_fallback_names_an_infeasible_tightened_problem():
 
 
 def test_scenario_keys_of_the_laws_and_the_bursts():
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario("paper-bursts")
     assert sc.disturbance.burst_period == 5.0
@@ -134,8 +133,8 @@ def test_scenario_keys_of_the_laws_and_the_bursts():
 
 
 def test_burst_noise_is_on_only_in_its_bursts_and_equal_to_the_plain_noise_there():
-    from studies.builder import _noise
-    from studies.scenario import load_scenario
+    from hycosim.studies.builder import _noise
+    from hycosim.studies.scenario import load_scenario
 
     d = load_scenario("paper-bursts").disturbance
     burst = _noise("n", d, seed=3)

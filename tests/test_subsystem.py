@@ -1,4 +1,4 @@
-"""automaton.Subsystem: a diagram stepped as one block, against a plain Master run of
+"""hycosim.automaton.Subsystem: a diagram stepped as one block, against a plain Master run of
 the same blocks in one flat diagram (the Subsystem runs the master's own passes, so the
 numbers must be equal, not close), with multirate inner blocks, a hybrid automaton
 that jumps in its output pass, repeated output calls, rollback and the error paths."""
@@ -7,8 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from automaton import (
+from hycosim.automaton import (
     Block,
     Diagram,
     Edge,

@@ -17,10 +17,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from automaton.exceptions import ParameterError
-from studies import sweep
-from studies.cli import main
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies import sweep
+from hycosim.studies.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -243,7 +242,7 @@ def test_interrupt_then_resume_runs_everything_exactly_once(tmp_path):
     spec = _spec(tmp_path, SHORT.format(duration=1.0))
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "studies.cli", "sweep", str(spec),
+    proc = subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "sweep", str(spec),
                              "--out", str(out), "--workers", "2", "--no-figures"],
                             cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)

@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
+from hycosim.automaton import ParameterError
+from hycosim.components.quadrotor.plant import QuadrotorParams, mixer_matrix, torque_bounds
+from hycosim.components.quadrotor.trim import fault_trim_limit, trim_commands
 from scipy.optimize import linprog
-
-from automaton import ParameterError
-from components.quadrotor.plant import QuadrotorParams, mixer_matrix, torque_bounds
-from components.quadrotor.trim import fault_trim_limit, trim_commands
 
 P = QuadrotorParams()
 TB = torque_bounds(P)

@@ -49,12 +49,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence, TypeVar
 
 import numpy as np
-
-from automaton.atomic import atomic_path, write_text
-from automaton.exceptions import ParameterError, did_you_mean
+from hycosim.automaton.atomic import atomic_path, write_text
+from hycosim.automaton.exceptions import ParameterError, did_you_mean
 
 if TYPE_CHECKING:
-    from automaton.block import Block
+    from hycosim.automaton.block import Block
 
 __all__ = ["compile_library", "choose", "switched_off", "check_kernel", "CHECK_OUTPUTS",
            "family_kernel", "FAMILY_ROUND", "status",
@@ -581,7 +580,7 @@ def _check_selftest() -> None:
 #: The arguments of ``k_check_outputs`` (``check.c``): the ports, a list of 2-tuples
 #: (dict y, key), and per port its ndim then its shape (int64).
 CHECK_OUTPUTS = Signature("k_check_outputs", "PyObject *ports; const int64_t *dims")
-register("check", "check", ["k_check_outputs"], "automaton.master._OutputCheck")
+register("check", "check", ["k_check_outputs"], "hycosim.automaton.master._OutputCheck")
 
 
 def check_kernel() -> ctypes.CDLL | None:
@@ -629,7 +628,7 @@ FAMILY_ROUND = Signature("k_family_round", """
     int64_t *fired; int64_t *nfire; double t; int NR; const int64_t *row; const double *Xn;
     const int64_t *off; const int64_t *k; const int64_t *lo; const int64_t *hi;
     const double *offset""")
-register("family", "family", ["k_family_round"], "automaton.family.HybridFamily.settle")
+register("family", "family", ["k_family_round"], "hycosim.automaton.family.HybridFamily.settle")
 
 
 def family_kernel() -> ctypes.CDLL | None:

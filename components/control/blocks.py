@@ -31,13 +31,12 @@ from __future__ import annotations
 from typing import Mapping, Sequence
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.exceptions import ParameterError, ShapeError
-from automaton.family import HybridFamily
-from automaton.hybrid import Edge
-from automaton.native import Frozen
-from automaton.validate import as_array, positive_int
+from hycosim.automaton.block import Block
+from hycosim.automaton.exceptions import ParameterError, ShapeError
+from hycosim.automaton.family import HybridFamily
+from hycosim.automaton.hybrid import Edge
+from hycosim.automaton.native import Frozen
+from hycosim.automaton.validate import as_array, positive_int
 
 from ..native import accelerate, choose, fits
 from .kernels import ControlKernel, MPCKernel, TubeKernel
@@ -493,7 +492,7 @@ class DisturbanceEstimator(Block):
                  instances: int | None = None):
         A = as_array("A", A)
         B = as_array("B", B, (A.shape[0], None))
-        from automaton.validate import in_range
+        from hycosim.automaton.validate import in_range
 
         self.gain = in_range("gain", gain, 1e-12, 1.0)
         self.batched = instances is not None

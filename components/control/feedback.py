@@ -11,9 +11,8 @@ margin: each clip is counted (``clipped``, per instance) and logged as an event
 from __future__ import annotations
 
 import numpy as np
-
-from automaton.exceptions import ParameterError, ShapeError
-from automaton.validate import as_array
+from hycosim.automaton.exceptions import ParameterError, ShapeError
+from hycosim.automaton.validate import as_array
 
 from .blocks import ControllerBlock, Index
 

@@ -38,9 +38,8 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 import numpy as np
-
-from automaton.exceptions import ParameterError, ShapeError
-from automaton.validate import as_array, positive_float, positive_int
+from hycosim.automaton.exceptions import ParameterError, ShapeError
+from hycosim.automaton.validate import as_array, positive_float, positive_int
 
 from ..native import SIGNATURES, Buffers, choose, fits
 
@@ -219,7 +218,7 @@ class LinearMPC:
                                  f"allowed); got {self.du_min.tolist()} and "
                                  f"{self.du_max.tolist()}.")
         if solver not in QP_BACKENDS:
-            from automaton.exceptions import did_you_mean
+            from hycosim.automaton.exceptions import did_you_mean
             raise ParameterError(f"`solver` must be one of {sorted(QP_BACKENDS)}; got {solver!r}"
                                  f"{did_you_mean(str(solver), QP_BACKENDS)}.")
         self.A, self.B, self.Q, self.R, self.P = A, B, Q, R, Pt

@@ -5,9 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
-from automaton.validate import as_array, positive_float, positive_int
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.validate import as_array, positive_float, positive_int
 
 __all__ = ["PID", "step_response_metrics"]
 

@@ -26,9 +26,8 @@ round gives one answer.
 from __future__ import annotations
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
-from automaton.validate import as_array, positive_float
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.validate import as_array, positive_float
 
 from .blocks import ControllerBlock
 from .mpc import LinearMPC

@@ -56,8 +56,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
+from hycosim.automaton.exceptions import ParameterError
 
 __all__ = [
     "SwitchedModes",

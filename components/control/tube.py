@@ -30,9 +30,8 @@ from __future__ import annotations
 from typing import Literal, NamedTuple
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
-from automaton.validate import as_array, positive_float
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.validate import as_array, positive_float
 
 from .mpc import LinearMPC
 

@@ -4,7 +4,7 @@
 is described in :mod:`components.fmi.variables`; SSP systems are read and written
 by :func:`read_ssp` and :func:`write_ssp` (:mod:`components.fmi.ssp`).
 
-The public names import from here (``from components.fmi import FMUBlock``); they
+The public names import from here (``from hycosim.components.fmi import FMUBlock``); they
 are loaded on first use, so importing the package does not load fmpy.
 """
 

@@ -26,9 +26,8 @@ from typing import Any
 import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Discard, fmi2LastSuccessfulTime, fmi2Terminated
-
-from automaton.block import Block
-from automaton.exceptions import FMUError
+from hycosim.automaton.block import Block
+from hycosim.automaton.exceptions import FMUError
 
 from .instance import _KEYS, FMUInstance, _reraise, read_description
 from .ports import FMUPorts

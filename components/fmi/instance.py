@@ -31,8 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from fmpy.fmi1 import FMICallException
-
-from automaton.exceptions import FMUError, ParameterError, SimulationTerminated
+from hycosim.automaton.exceptions import FMUError, ParameterError, SimulationTerminated
 
 from .ports import _FMUHost, _reraise, _unchecked
 from .variables import convert_value, type_info

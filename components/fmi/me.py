@@ -29,9 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from automaton.exceptions import FMUError, ParameterError
-from automaton.validate import positive_float
+from hycosim.automaton.exceptions import FMUError, ParameterError
+from hycosim.automaton.validate import positive_float
 
 from .block import _FMUBase
 

@@ -11,8 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
-
-from automaton.exceptions import ParameterError, did_you_mean
+from hycosim.automaton.exceptions import ParameterError, did_you_mean
 
 from .variables import Element, Group, convert_value, enum_values, is_signal, is_text, type_info
 
@@ -24,7 +23,7 @@ if TYPE_CHECKING:
     from collections.abc import Mapping
     from pathlib import Path
 
-    from automaton.block import PortSpec
+    from hycosim.automaton.block import PortSpec
 
     class _FMUHost:
         """For the type checker only (at run time the mixins' base is ``object``): what

@@ -62,10 +62,9 @@ from typing import Any
 from xml.etree import ElementTree as ET
 
 import numpy as np
-
-from automaton.blocks import Affine
-from automaton.diagram import Diagram
-from automaton.exceptions import HycosimError, ParameterError, did_you_mean
+from hycosim.automaton.blocks import Affine
+from hycosim.automaton.diagram import Diagram
+from hycosim.automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
 from .block import FMUBlock, read_description
 from .me import FMUModelExchangeBlock

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from automaton.exceptions import ParameterError
+from hycosim.automaton.exceptions import ParameterError
 
 __all__ = ["KNOWN_UNITS", "SI_BASE", "UnitDef", "declared_unit", "fmu_unit_definitions",
            "normalize", "unit_conversion"]

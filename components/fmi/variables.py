@@ -27,8 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
+from hycosim.automaton.exceptions import ParameterError
 
 __all__ = ["Element", "Group", "TypeInfo", "convert_value", "enum_values", "is_signal", "is_text",
            "type_info"]

@@ -16,10 +16,9 @@ leader leaves the followers a steady lag).
 from __future__ import annotations
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.native import Frozen
-from automaton.validate import as_array, nonnegative_float, positive_float
+from hycosim.automaton.block import Block
+from hycosim.automaton.native import Frozen
+from hycosim.automaton.validate import as_array, nonnegative_float, positive_float
 
 from ..native import accelerate
 from .graph import Topology, TopologyLog, sensing_topology

@@ -19,9 +19,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from automaton.exceptions import ParameterError, ShapeError
-from automaton.validate import positive_float, positive_int
+from hycosim.automaton.exceptions import ParameterError, ShapeError
+from hycosim.automaton.validate import positive_float, positive_int
 
 if TYPE_CHECKING:  # networkx is imported where a function needs it (start-up time)
     import networkx as nx
@@ -578,7 +577,7 @@ def build_topology(name: str, agents: int = 4, leaders: Sequence[Any] | None = (
     ``leaders`` are node ids or 0-based indices; ``None`` means the file's leaders
     (agent 0 for a built-in graph or a file that marks none).
     """
-    from automaton.exceptions import did_you_mean
+    from hycosim.automaton.exceptions import did_you_mean
 
     if name == "paper":
         if agents != 4:
@@ -789,7 +788,7 @@ def _keys(path: Path, where: str, d: Any, allowed: set[str], required: set[str])
     if not isinstance(d, dict):
         raise _fail(path, where, f"expected an object with keys {sorted(allowed)}; got "
                                  f"{type(d).__name__}.")
-    from automaton.exceptions import did_you_mean
+    from hycosim.automaton.exceptions import did_you_mean
 
     for k in d:
         if k not in allowed:

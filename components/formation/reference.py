@@ -5,9 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.validate import as_array, nonnegative_float, positive_float
+from hycosim.automaton.block import Block
+from hycosim.automaton.validate import as_array, nonnegative_float, positive_float
 
 __all__ = ["CircleReference", "FormationSlots"]
 

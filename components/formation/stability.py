@@ -32,9 +32,8 @@ from dataclasses import dataclass, field
 from itertools import combinations
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
-from automaton.validate import nonnegative_float, positive_float
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.validate import nonnegative_float, positive_float
 
 from .graph import Topology
 

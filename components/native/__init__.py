@@ -18,8 +18,16 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 
-from automaton.native import REGISTRY, Buffers, Call, Signature, compile_library, header, register
-from automaton.native import choose as _choose
+from hycosim.automaton.native import (
+    REGISTRY,
+    Buffers,
+    Call,
+    Signature,
+    compile_library,
+    header,
+    register,
+)
+from hycosim.automaton.native import choose as _choose
 
 __all__ = ["Buffers", "Call", "LIMITS", "SIGNATURES", "accelerate", "checked", "choose", "fits",
            "kernels", "registered"]
@@ -70,16 +78,17 @@ SIGNATURES = {s.entry: s for s in (
 )}
 
 for _name, _entries, _ref in (
-        ("mpc", ["k_mpc_select"], "components.control.kernels.MPCKernel"),
-        ("qp", ["k_mpc_qp"], "components.control.mpc.LinearMPC._active_set"),
-        ("tube", ["k_tube_select"], "components.control.kernels.TubeKernel"),
+        ("mpc", ["k_mpc_select"], "hycosim.components.control.kernels.MPCKernel"),
+        ("qp", ["k_mpc_qp"], "hycosim.components.control.mpc.LinearMPC._active_set"),
+        ("tube", ["k_tube_select"], "hycosim.components.control.kernels.TubeKernel"),
         ("position", ["k_position_output", "k_position_observer"],
-         "components.quadrotor.position.PositionKernel"),
-        ("attitude_error", ["k_attitude_error"], "components.quadrotor.attitude.ErrorKernel"),
+         "hycosim.components.quadrotor.position.PositionKernel"),
+        ("attitude_error", ["k_attitude_error"],
+         "hycosim.components.quadrotor.attitude.ErrorKernel"),
         ("consensus", ["k_consensus_output", "k_consensus_estimator"],
-         "components.formation.consensus.ConsensusKernel"),
-        ("mixer", ["k_mixer_output"], "components.quadrotor.mixer.MixerKernel"),
-        ("plant", ["k_fleet_step"], "components.quadrotor.plant.fleet_dynamics")):
+         "hycosim.components.formation.consensus.ConsensusKernel"),
+        ("mixer", ["k_mixer_output"], "hycosim.components.quadrotor.mixer.MixerKernel"),
+        ("plant", ["k_fleet_step"], "hycosim.components.quadrotor.plant.fleet_dynamics")):
     register(_name, "quadfleet" if _name == "plant" else "kernels", _entries, _ref)
 
 
@@ -96,7 +105,7 @@ def kernels() -> ctypes.CDLL | None:
 def registered() -> dict:
     """:data:`automaton.native.REGISTRY` with every accelerated kernel of the project
     (importing the modules that register theirs)."""
-    import automaton.family  # noqa: F401 - the family round registers itself there
+    import hycosim.automaton.family  # noqa: F401 - the family round registers itself there
 
     return dict(REGISTRY)
 

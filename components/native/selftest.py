@@ -14,22 +14,21 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
-from automaton.native import agree
+from hycosim.automaton.native import agree
 
 __all__ = ["fleet_selftest", "kernels_selftest"]
 
 
 def kernels_selftest() -> None:
     """The position layer, attitude error, consensus law, mixer, MPC and tube controllers."""
-    from components.control.blocks import MPCController, TubeController
-    from components.control.mpc import LinearMPC
-    from components.control.tube import TubeMPC
-    from components.formation.consensus import ConsensusLaw
-    from components.formation.graph import build_topology
-    from components.quadrotor.attitude import AttitudeError, attitude_error_model
-    from components.quadrotor.mixer import Mixer, RotorFault
-    from components.quadrotor.position import PositionLayer
+    from hycosim.components.control.blocks import MPCController, TubeController
+    from hycosim.components.control.mpc import LinearMPC
+    from hycosim.components.control.tube import TubeMPC
+    from hycosim.components.formation.consensus import ConsensusLaw
+    from hycosim.components.formation.graph import build_topology
+    from hycosim.components.quadrotor.attitude import AttitudeError, attitude_error_model
+    from hycosim.components.quadrotor.mixer import Mixer, RotorFault
+    from hycosim.components.quadrotor.position import PositionLayer
 
     rng = np.random.default_rng(1)
     n = 4
@@ -71,7 +70,7 @@ def kernels_selftest() -> None:
 
 def fleet_selftest() -> None:
     """The fleet plant's RK4 step (the quadrotor FMU's C model) with faults and noise."""
-    from components.quadrotor.plant import QuadrotorFleet
+    from hycosim.components.quadrotor.plant import QuadrotorFleet
 
     rng = np.random.default_rng(2)
     n = 3

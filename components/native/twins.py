@@ -14,9 +14,8 @@ import math
 from functools import partial
 
 import numpy as np
-
-from automaton.native import Buffers
-from components.control.mpc import FALLBACK
+from hycosim.automaton.native import Buffers
+from hycosim.components.control.mpc import FALLBACK
 
 from . import SIGNATURES as S
 from . import checked
@@ -225,7 +224,7 @@ class FleetTwin(_Twin):
     before the step stays as it was."""
 
     def __init__(self, ref, lib) -> None:
-        from components.quadrotor.kernel import SIGNATURE
+        from hycosim.components.quadrotor.kernel import SIGNATURE
 
         super().__init__(ref)
         n, p = ref.n, ref.params

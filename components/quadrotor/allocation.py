@@ -37,10 +37,9 @@ from __future__ import annotations
 from typing import Mapping, Sequence
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.exceptions import ParameterError
-from automaton.validate import in_range, nonnegative_float, positive_int
+from hycosim.automaton.block import Block
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.validate import in_range, nonnegative_float, positive_int
 
 from .mixer import RotorFault, efficiency
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix

@@ -13,12 +13,11 @@ them serve one agent (vector ports) or N agents at once ((N, k) ports).
 from __future__ import annotations
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.exceptions import ParameterError
-from automaton.family import InfNormGuard
-from automaton.hybrid import Edge
-from automaton.validate import as_array, nonnegative_float, positive_float, positive_int
+from hycosim.automaton.block import Block
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.family import InfNormGuard
+from hycosim.automaton.hybrid import Edge
+from hycosim.automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
 from ..control.blocks import MPCController, SwitchingController, TubeController
 from ..control.mpc import LinearMPC
@@ -134,7 +133,7 @@ def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps:
     eps = positive_float("eps", eps)
     hysteresis = nonnegative_float("hysteresis", hysteresis)
     if dwell_edges not in ("both", "to-mpc"):
-        from automaton.exceptions import ParameterError
+        from hycosim.automaton.exceptions import ParameterError
         raise ParameterError(f"`dwell_edges` must be 'both' or 'to-mpc'; got {dwell_edges!r}.")
 
     guard = InfNormGuard("x", (0, 3), eps)  # S = ||e_Theta||_inf - eps, per agent

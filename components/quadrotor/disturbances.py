@@ -12,9 +12,8 @@ Rotor faults are efficiency factors of the mixer: see
 from __future__ import annotations
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.validate import as_array, nonnegative_float, positive_float, positive_int
+from hycosim.automaton.block import Block
+from hycosim.automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
 __all__ = ["WhiteNoise", "ConstantDisturbance", "Sinusoid"]
 
@@ -51,14 +50,14 @@ class WhiteNoise(_Source):
         super().__init__(name, t_start, instances)
         self.sigma = np.broadcast_to(as_array("sigma", sigma), (3,)).copy()
         if np.any(self.sigma < 0):
-            from automaton.exceptions import ParameterError
+            from hycosim.automaton.exceptions import ParameterError
             raise ParameterError(f"`sigma` must be >= 0 per axis; got {self.sigma.tolist()}.")
         self.clip = positive_float("clip", clip)
         self.seed = int(seed)
         self.seeds = [self.seed + i for i in range(self.N)] if seeds is None else \
             [int(v) for v in seeds]
         if len(self.seeds) != self.N:
-            from automaton.exceptions import ShapeError
+            from hycosim.automaton.exceptions import ShapeError
             raise ShapeError(f"`seeds` must hold {self.N} seeds; got {len(self.seeds)}.")
         self.chunk = positive_int("chunk", chunk)
         self._rngs: list = []

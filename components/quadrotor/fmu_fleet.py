@@ -25,10 +25,9 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.exceptions import ParameterError, did_you_mean
-from automaton.validate import as_array, positive_int
+from hycosim.automaton.block import Block
+from hycosim.automaton.exceptions import ParameterError, did_you_mean
+from hycosim.automaton.validate import as_array, positive_int
 
 from ..fmi.block import FMUBlock, read_description
 from ..fmi.units import declared_unit, fmu_unit_definitions, unit_conversion

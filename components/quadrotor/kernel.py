@@ -15,7 +15,7 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 
-from automaton.native import Signature, compile_library, header
+from hycosim.automaton.native import Signature, compile_library, header
 
 from .native import SOURCE_DIR as _SOURCE
 
@@ -33,7 +33,7 @@ _ENTRY = Path(__file__).resolve().parents[1] / "native" / "fleet.c"
 def load() -> ctypes.CDLL | None:
     """The compiled kernel's library, building it if needed; ``None`` without a C
     compiler."""
-    from components.native.selftest import fleet_selftest
+    from hycosim.components.native.selftest import fleet_selftest
 
     return compile_library("quadfleet", [_SOURCE / "model.c", _ENTRY], [_SOURCE / "model.h"],
                            generated={"fleet_args.h": header([SIGNATURE], "HYCOSIM_FLEET_ARGS_H")},

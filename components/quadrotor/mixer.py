@@ -6,11 +6,10 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.exceptions import ParameterError
-from automaton.native import Frozen
-from automaton.validate import in_range, nonnegative_float, positive_float, positive_int
+from hycosim.automaton.block import Block
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.native import Frozen
+from hycosim.automaton.validate import in_range, nonnegative_float, positive_float, positive_int
 
 from ..native import accelerate
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix

@@ -19,9 +19,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
-from automaton.validate import as_array, in_range, positive_float, positive_int
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.validate import as_array, in_range, positive_float, positive_int
 
 __all__ = ["GaussNewtonMPC", "attitude_flow"]
 

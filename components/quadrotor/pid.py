@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.validate import as_array
+from hycosim.automaton.block import Block
+from hycosim.automaton.validate import as_array
 
 from ..control.pid import PID
 

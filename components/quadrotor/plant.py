@@ -11,12 +11,11 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.exceptions import ParameterError, SimulationError
-from automaton.integrate import rk4
-from automaton.native import Frozen
-from automaton.validate import as_array, positive_int
+from hycosim.automaton.block import Block
+from hycosim.automaton.exceptions import ParameterError, SimulationError
+from hycosim.automaton.integrate import rk4
+from hycosim.automaton.native import Frozen
+from hycosim.automaton.validate import as_array, positive_int
 
 from .constants import DEFAULTS, STATE_NAMES
 
@@ -69,7 +68,7 @@ class QuadrotorParams:
 
     def replace(self, **changes) -> "QuadrotorParams":
         """A copy with some fields changed (unknown names raise)."""
-        from automaton.validate import check_keywords
+        from hycosim.automaton.validate import check_keywords
 
         check_keywords("QuadrotorParams", changes, [f.name for f in fields(self)])
         return QuadrotorParams(**{**{f.name: getattr(self, f.name) for f in fields(self)},

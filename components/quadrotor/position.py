@@ -11,10 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from automaton.block import Block
-from automaton.native import Frozen
-from automaton.validate import in_range, positive_float, positive_int
+from hycosim.automaton.block import Block
+from hycosim.automaton.native import Frozen
+from hycosim.automaton.validate import in_range, positive_float, positive_int
 
 from ..native import accelerate
 from .plant import QuadrotorParams, hover_thrust
@@ -117,7 +116,7 @@ class PositionKernel:
         v = x[:, 3:6].copy()
         if prev is not None:
             if self.bandwidth is None:  # the block observes only with one (its do_step)
-                from automaton.exceptions import ParameterError
+                from hycosim.automaton.exceptions import ParameterError
                 raise ParameterError("`bandwidth`: the observer needs a bandwidth; got None.")
             v_prev, a_pred = prev
             residual = (v - v_prev) / h - a_pred
@@ -170,7 +169,7 @@ class PositionLayer(Block):
         self.max_tilt = in_range("max_tilt", max_tilt, 0.0, math.radians(60.0))
         lo, hi = (float(v) for v in thrust_range)
         if not 0.0 < lo < 1.0 < hi:
-            from automaton.exceptions import ParameterError
+            from hycosim.automaton.exceptions import ParameterError
             raise ParameterError(f"`thrust_range` must be (lo, hi) with 0 < lo < 1 < hi; "
                                  f"got {thrust_range!r}.")
         self.f_range = (lo * hover_thrust(self.params), hi * hover_thrust(self.params))

@@ -15,9 +15,8 @@ faulty rotor's command at most ``t_max``. Each condition is monotone in
 from __future__ import annotations
 
 import numpy as np
-
-from automaton.exceptions import ParameterError
-from automaton.validate import as_array
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.validate import as_array
 
 from .plant import QuadrotorParams, hover_thrust, mixer_matrix
 

@@ -23,9 +23,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from automaton import Block, Diagram, Master
-from automaton.native import Signature, choose, compile_library, header
+from hycosim.automaton import Block, Diagram, Master
+from hycosim.automaton.native import Signature, choose, compile_library, header
 
 SOURCE = r"""
 #include <math.h>

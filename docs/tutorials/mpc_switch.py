@@ -13,17 +13,16 @@ Run: ``python docs/tutorials/mpc_switch.py``.
 import sys
 
 import numpy as np
-from scipy.linalg import expm
-
-from automaton import Diagram, Edge, Master, ODEBlock, Step
-from components.control.blocks import (
+from hycosim.automaton import Diagram, Edge, Master, ODEBlock, Step
+from hycosim.components.control.blocks import (
     DisturbanceEstimator,
     MPCController,
     SwitchingController,
     TubeController,
 )
-from components.control.mpc import LinearMPC
-from components.control.tube import TubeMPC
+from hycosim.components.control.mpc import LinearMPC
+from hycosim.components.control.tube import TubeMPC
+from scipy.linalg import expm
 
 m, k, c, dt = 1.0, 2.0, 0.5, 0.05
 Ac = np.array([[0.0, 1.0], [-k / m, -c / m]])

@@ -26,9 +26,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from a clone
 
-from components.formation.graph import build_topology  # noqa: E402
-from components.formation.stability import analyze  # noqa: E402
-from studies.stability_report import sensing_analysis, write_report  # noqa: E402
+from hycosim.components.formation.graph import build_topology  # noqa: E402
+from hycosim.components.formation.stability import analyze  # noqa: E402
+from hycosim.studies.stability_report import sensing_analysis, write_report  # noqa: E402
 
 
 def main(out: Path) -> dict:

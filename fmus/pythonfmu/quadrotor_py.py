@@ -7,10 +7,9 @@ Build it with ``python -m fmus.pythonfmu_build`` (needs ``pip install
 so the Python environment that loads it must have hycosim installed.
 """
 
+from hycosim.components.quadrotor.constants import DEFAULTS
+from hycosim.components.quadrotor.constants import STATE_NAMES as STATES
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
-
-from components.quadrotor.constants import DEFAULTS
-from components.quadrotor.constants import STATE_NAMES as STATES
 
 
 class QuadrotorPy(Fmi2Slave):
@@ -48,9 +47,8 @@ class QuadrotorPy(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         import numpy as np
-
-        from automaton.integrate import rk4
-        from components.quadrotor.plant import QuadrotorParams, fleet_dynamics, mix
+        from hycosim.automaton.integrate import rk4
+        from hycosim.components.quadrotor.plant import QuadrotorParams, fleet_dynamics, mix
 
         P = QuadrotorParams(self.m, self.Ixx, self.Iyy, self.Izz, self.l, self.C, self.t_max,
                             self.g)

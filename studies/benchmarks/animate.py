@@ -17,9 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from studies.animate import animate_run
-from studies.run import save_run, simulate_scenario
-from studies.scenario import load_scenario
+from hycosim.studies.animate import animate_run
+from hycosim.studies.run import save_run, simulate_scenario
+from hycosim.studies.scenario import load_scenario
 
 FORMATION64 = Path(__file__).with_name("formation64.toml")
 

@@ -89,7 +89,7 @@ def measure(mode: str, args: list[str], repeats: int) -> dict:
             sys.exit(f"--modes: unknown mode {mode!r}; use warm, compile")
         env.pop("PYTHONPATH", None)
         py = [sys.executable]
-        cmd = py + ["-m", "studies.cli", *args, "--force"]
+        cmd = py + ["-m", "hycosim.studies.cli", *args, "--force"]
         out = tmp / "out"
         if mode == "warm":
             _timed(cmd + ["--out", str(out)], cwd, env)

@@ -76,7 +76,8 @@ def cli_once(n: int, duration: float, tmp: Path, extra: list[str]) -> dict:
     if not path.exists():
         path.write_text(ring_toml(n, duration))
     out = tmp / f"out{n}"
-    code = ("import json, sys, time; t = time.perf_counter(); from studies.cli import main; "
+    code = ("import json, sys, time; t = time.perf_counter(); "
+            "from hycosim.studies.cli import main; "
             "t1 = time.perf_counter(); "
             f"rc = main(['run', {str(path)!r}, '--no-figures', '--force', '--out', "
             f"{str(out)!r}, *{extra!r}]); t2 = time.perf_counter(); "
@@ -126,9 +127,9 @@ def cli(sizes: list[int], duration: float, rounds: int, extra: list[str]) -> dic
 def qp_share(n: int, duration: float, rounds: int, sine: float = 1.0) -> dict:
     """Cost per agent-step with paper-maneuver's share of QP steps against a nearly
     unconstrained fleet, both in this process."""
-    from automaton import Master
-    from studies.builder import build, solver_counts
-    from studies.scenario import load_scenario
+    from hycosim.automaton import Master
+    from hycosim.studies.builder import build, solver_counts
+    from hycosim.studies.scenario import load_scenario
 
     with tempfile.TemporaryDirectory() as tmp:
         scs = {}
@@ -166,18 +167,19 @@ def phases(n: int, duration: float, rounds: int, extra: list[str]) -> dict:
     commands are."""
     import statistics
 
-    from automaton import Master
-    from studies import run as R
-    from studies.builder import build
-    from studies.output import write_json
-    from studies.scenario import load_scenario
+    from hycosim.automaton import Master
+    from hycosim.studies import run as R
+    from hycosim.studies.builder import build
+    from hycosim.studies.output import write_json
+    from hycosim.studies.scenario import load_scenario
 
     dtype = "float32" if "--float32" in extra else "float64"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     if BYTECODE:
         env.pop("PYTHONDONTWRITEBYTECODE", None)
-    imp = ("import time; t = time.perf_counter(); import studies.cli, studies.run, "
-           "studies.builder, studies.scenario, automaton, studies.output; "
+    imp = ("import time; t = time.perf_counter(); import hycosim.studies.cli, hycosim.studies.run, "
+           "hycosim.studies.builder, hycosim.studies.scenario, hycosim.automaton, "
+           "hycosim.studies.output; "
            "print(time.perf_counter() - t)")
     times: dict[str, list[float]] = {k: [] for k in ("imports", "load", "build", "stepping",
                                                      "summary", "write_trace", "write_json")}

@@ -17,8 +17,7 @@ import json
 import time
 
 import numpy as np
-
-from automaton import Block, Diagram, Master
+from hycosim.automaton import Block, Diagram, Master
 
 
 class _Pass(Block):

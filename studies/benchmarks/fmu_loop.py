@@ -30,11 +30,10 @@ import tempfile
 import time
 
 import numpy as np
-
-from automaton import Diagram, Master
-from components.fmi import FMUBlock
-from components.fmi.ssp import LinearTransform
-from fmus.build import build_model
+from hycosim.automaton import Diagram, Master
+from hycosim.components.fmi import FMUBlock
+from hycosim.components.fmi.ssp import LinearTransform
+from hycosim.fmus.build import build_model
 
 FACTOR, OFFSET = 0.5, 0.1
 H = 1e-3

@@ -13,10 +13,9 @@ import tempfile
 import time
 
 import numpy as np
-
-from components.fmi.block import FMUBlock
-from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, QuadrotorPlant
-from fmus.build import build_fmu
+from hycosim.components.fmi.block import FMUBlock
+from hycosim.components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, QuadrotorPlant
+from hycosim.fmus.build import build_fmu
 
 P = QuadrotorParams()
 

@@ -19,11 +19,10 @@ import tempfile
 import time
 
 import numpy as np
-
-from automaton import Diagram, Master
-from automaton.hybrid import Edge, HybridAutomaton, Mode
-from components.fmi.block import FMUBlock
-from fmus.build import build_fmu
+from hycosim.automaton import Diagram, Master
+from hycosim.automaton.hybrid import Edge, HybridAutomaton, Mode
+from hycosim.components.fmi.block import FMUBlock
+from hycosim.fmus.build import build_fmu
 
 
 def _rss_mib() -> float:

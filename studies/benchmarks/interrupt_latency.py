@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def trial(out: Path, after: float, sig: signal.Signals) -> dict:
-    p = subprocess.Popen([sys.executable, "-m", "studies.cli", "run", "paper-noise",
+    p = subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "run", "paper-noise",
                           "--duration", "120", "--out", str(out), "--no-figures", "--progress"],
                          cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
     buf, stepped = b"", 0.0
@@ -40,7 +40,7 @@ def trial(out: Path, after: float, sig: signal.Signals) -> dict:
     p.send_signal(sig)
     p.communicate()
     latency = time.perf_counter() - t0
-    from automaton import Trace
+    from hycosim.automaton import Trace
 
     s = json.loads((out / "summary.json").read_text())
     tr = Trace.load_npz(out / "trace.npz")

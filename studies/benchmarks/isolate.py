@@ -16,9 +16,9 @@ import json
 import statistics
 import time
 
-from studies.isolate import run_isolated
-from studies.run import _isolated_child, _simulate_here, _StopOnSignals
-from studies.scenario import load_scenario
+from hycosim.studies.isolate import run_isolated
+from hycosim.studies.run import _isolated_child, _simulate_here, _StopOnSignals
+from hycosim.studies.scenario import load_scenario
 
 
 def main() -> None:

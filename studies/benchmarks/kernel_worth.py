@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _scenarios(sizes: list[int], duration: float, single_s: float, maneuver: int) -> dict:
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from end_to_end import ring_toml
@@ -52,8 +52,8 @@ def _scenarios(sizes: list[int], duration: float, single_s: float, maneuver: int
 
 def run_once(sc: dict, off: str | None) -> float:
     """Build ``sc`` with kernel ``off`` switched off (None: all on); stepping seconds."""
-    from automaton import Master
-    from studies.builder import build
+    from hycosim.automaton import Master
+    from hycosim.studies.builder import build
 
     if off is None:
         os.environ.pop("HYCOSIM_KERNEL_OFF", None)
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.kernels:
         names = args.kernels.split(",")
     else:
-        from components.native import registered
+        from hycosim.components.native import registered
 
         names = sorted(registered())
     scs = _scenarios([int(v) for v in args.sizes.split(",") if v], args.duration,

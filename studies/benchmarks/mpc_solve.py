@@ -19,11 +19,10 @@ import json
 import time
 
 import numpy as np
-
-from components.control.mpc import QP_BACKENDS, LinearMPC
-from components.control.tube import TubeMPC
-from components.quadrotor.attitude import attitude_error_model
-from components.quadrotor.plant import QuadrotorParams, torque_bounds
+from hycosim.components.control.mpc import QP_BACKENDS, LinearMPC
+from hycosim.components.control.tube import TubeMPC
+from hycosim.components.quadrotor.attitude import attitude_error_model
+from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
 
 P = QuadrotorParams()
 A, B = attitude_error_model(P.inertia, 0.01)

@@ -17,7 +17,7 @@ import argparse
 import json
 import time
 
-from automaton import Master
+from hycosim.automaton import Master
 
 
 def _best(make, t_stop: float, repeat: int) -> dict:
@@ -42,9 +42,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
 
-    from studies.benchmarks.engine_overhead import build as chain
-    from studies.builder import build as formation
-    from studies.scenario import load_scenario
+    from hycosim.studies.benchmarks.engine_overhead import build as chain
+    from hycosim.studies.builder import build as formation
+    from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario("paper-noise", {"duration": args.duration})
     res = {"engine_chain_10_blocks": {"steps": args.steps,

@@ -11,8 +11,7 @@ import json
 import time
 
 import numpy as np
-
-from components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, QuadrotorPlant
+from hycosim.components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, QuadrotorPlant
 
 
 def _time(fn, steps: int, repeats: int = 3) -> float:

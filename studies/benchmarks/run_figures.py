@@ -31,9 +31,9 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from studies.figures import run_figures
-    from studies.run import simulate_scenario
-    from studies.scenario import load_scenario
+    from hycosim.studies.figures import run_figures
+    from hycosim.studies.run import simulate_scenario
+    from hycosim.studies.scenario import load_scenario
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     trace, summary, info = simulate_scenario(load_scenario("paper-noise"), progress=False)
@@ -49,7 +49,7 @@ def main() -> None:
                 times[which].append(time.perf_counter() - t0)
             for key, extra in (("command", []), ("command_no_figures", ["--no-figures"])):
                 t0 = time.perf_counter()
-                subprocess.run([sys.executable, "-m", "studies.cli", "run", "paper-noise",
+                subprocess.run([sys.executable, "-m", "hycosim.studies.cli", "run", "paper-noise",
                                 "--out", str(Path(tmp) / f"{key}{r}"), *extra], cwd=tmp,
                                env=env, check=True, capture_output=True)
                 times[key].append(time.perf_counter() - t0)

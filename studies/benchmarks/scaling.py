@@ -43,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def scenario(n: int, duration: float) -> dict:
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     side = int(n ** 0.5 + 0.999)
     offsets = [[-1.5 * (i // side), 1.5 * (i % side), 0.0] for i in range(n)]
@@ -58,8 +58,8 @@ def scenario(n: int, duration: float) -> dict:
 def measure(sc: dict, layout: str, kernel: str = "auto") -> dict:
     """Build and run ``sc`` in ``layout`` with the blocks' ``kernel`` ('auto': compiled;
     'numpy'): build seconds, run seconds, us per agent-step."""
-    from automaton import Master
-    from studies.builder import build
+    from hycosim.automaton import Master
+    from hycosim.studies.builder import build
 
     os.environ["HYCOSIM_KERNEL"] = kernel  # read when the blocks are built
     t0 = time.perf_counter()
@@ -99,7 +99,7 @@ def cli_run(n: int, duration: float) -> dict:
     """``hycosim run`` of the N-agent ring scenario: wall time and peak memory."""
     import tempfile
 
-    from studies.scenario import plain
+    from hycosim.studies.scenario import plain
 
     sc = scenario(n, duration)
     f = sc.formation
@@ -109,7 +109,8 @@ def cli_run(n: int, duration: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"ring{n}.toml"
         path.write_text(toml)
-        code = ("import resource, sys, time; from studies.cli import main; t = time.perf_counter();"
+        code = ("import resource, sys, time; from hycosim.studies.cli import main; "
+                "t = time.perf_counter();"
                 f" rc = main(['run', {str(path)!r}, '--format', 'npz', '--no-figures', '--out',"
                 f" {str(Path(tmp) / 'out')!r}]); print('RESULT', rc, time.perf_counter() - t,"
                 " resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)")
@@ -128,7 +129,7 @@ def cli_run(n: int, duration: float) -> dict:
 
 
 def paper_noise(repeat: int) -> dict:
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario("paper-noise")
     measure(load_scenario("paper-noise", {"duration": 0.05}), "fleet")

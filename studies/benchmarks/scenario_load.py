@@ -1,4 +1,4 @@
-"""Start-up cost of the scenario schema: ``import studies.scenario``, ``load_scenario``
+"""Start-up cost of the scenario schema: ``import hycosim.studies.scenario``, ``load_scenario``
 of a built-in scenario and of N-agent ring scenario files (the TOML parser's share
 apart), and ``dump_scenario``.
 
@@ -42,7 +42,7 @@ def ring_file(folder: Path, n: int) -> Path:
 
 def _module(root: Path, name: str):
     if root == ROOT:
-        import studies.scenario as mod
+        import hycosim.studies.scenario as mod
 
         return mod
     spec = importlib.util.spec_from_file_location(name, root / "studies" / "scenario.py")
@@ -52,8 +52,9 @@ def _module(root: Path, name: str):
 
 
 def _import_us(root: Path) -> tuple[int, int]:
-    """(own, cumulative) microseconds of ``import studies.scenario`` in a fresh process."""
-    r = subprocess.run([sys.executable, "-X", "importtime", "-c", "import studies.scenario"],
+    """(own, cumulative) microseconds of ``import hycosim.studies.scenario`` in a fresh process."""
+    r = subprocess.run([sys.executable, "-X", "importtime", "-c",
+                        "import hycosim.studies.scenario"],
                        cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
                        capture_output=True, text=True, check=True)
     m = re.search(r"(\d+) \|\s+(\d+) \| studies\.scenario$", r.stderr, re.M)
@@ -102,7 +103,7 @@ def main(argv=None) -> dict:
     for _ in range(2 * args.rounds + 1):
         for k, root in trees.items():
             imp[k].append(_import_us(root))
-    out["import studies.scenario ms (own, cumulative)"] = {
+    out["import hycosim.studies.scenario ms (own, cumulative)"] = {
         k: (round(statistics.median(o for o, _ in v) / 1e3, 2),
             round(statistics.median(c for _, c in v) / 1e3, 1)) for k, v in imp.items()}
     if args.against:

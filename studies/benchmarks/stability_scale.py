@@ -15,10 +15,9 @@ import tempfile
 import time
 
 import numpy as np
-
-from components.formation.graph import complete
-from components.formation.stability import a_hs
-from studies.cli import main as cli
+from hycosim.components.formation.graph import complete
+from hycosim.components.formation.stability import a_hs
+from hycosim.studies.cli import main as cli
 
 
 def report_seconds(n: int) -> float:

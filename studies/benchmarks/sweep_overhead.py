@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from studies.sweep import run_sweep
+from hycosim.studies.sweep import run_sweep
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         for seed in range(1, args.runs + 1):
-            subprocess.run([sys.executable, "-m", "studies.cli", "run", "paper-noise",
+            subprocess.run([sys.executable, "-m", "hycosim.studies.cli", "run", "paper-noise",
                             "--seed", str(seed), "--duration", str(args.duration),
                             "--no-figures", "--out", f"{tmp}/loop{seed}"],
                            check=True, capture_output=True, cwd=root, env=env)

@@ -21,8 +21,7 @@ import json
 import math
 
 import numpy as np
-
-from automaton import Diagram, Edge, HybridAutomaton, Master, Mode
+from hycosim.automaton import Diagram, Edge, HybridAutomaton, Master, Mode
 
 G, E, H0 = 9.81, 0.8, 1.0
 

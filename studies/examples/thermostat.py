@@ -26,8 +26,7 @@ import json
 import math
 
 import numpy as np
-
-from automaton import Diagram, Edge, HybridAutomaton, Master, Mode, ODEBlock, ZenoError
+from hycosim.automaton import Diagram, Edge, HybridAutomaton, Master, Mode, ODEBlock, ZenoError
 
 A, T_AMB, Q, T_SET = 0.1, 15.0, 2.0, 20.0
 

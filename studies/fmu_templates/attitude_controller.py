@@ -19,9 +19,14 @@ that loads it must have hycosim installed.
 
 from xml.etree.ElementTree import SubElement
 
+from hycosim.studies.controller_fmu import (
+    INPUTS,
+    OUTPUTS,
+    attitude_loop,
+    loop_outputs,
+    set_loop_inputs,
+)
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
-
-from studies.controller_fmu import INPUTS, OUTPUTS, attitude_loop, loop_outputs, set_loop_inputs
 
 CONFIG = None  # the exporter replaces this line by the scenario's design
 

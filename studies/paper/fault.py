@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from studies.scenario import Scenario
+    from hycosim.studies.scenario import Scenario
 
 __all__ = ["BEFORE_FIX", "BUDGETS", "CONFIGS", "expected_cost", "fault_experiment",
            "fault_scenario",
@@ -75,8 +75,8 @@ def expected_cost(budget: str = "study", configs=CONFIGS) -> dict[str, dict]:
     """Expected CPU seconds of one run (``run``) and of the whole envelope (``total``,
     summed over the budget's rotors) of each configuration under ``budget``: its
     bisection's runs times :data:`COST_US`."""
-    from components.quadrotor.plant import QuadrotorParams, hover_thrust, torque_bounds
-    from components.quadrotor.trim import fault_trim_limit
+    from hycosim.components.quadrotor.plant import QuadrotorParams, hover_thrust, torque_bounds
+    from hycosim.components.quadrotor.trim import fault_trim_limit
 
     bud, p = BUDGETS[budget], QuadrotorParams()
     lim = {"box": min(r["eta_min"] for r in fault_trim_limit(p, torque_bounds(p))),
@@ -99,7 +99,7 @@ def fault_scenario(eta: float, rotor: int = 0, overrides: dict | None = None, *,
     flight after the fault starts, and (``noise``) the paper's attitude noise from t = 0.
     ``sets`` (a study's ``--set``) apply first; the configuration's ``overrides``, the
     noise, the fault and the window take precedence over them."""
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     over = {**(sets or {}), **(overrides or {})}
     if noise:
@@ -114,7 +114,7 @@ def fault_scenario(eta: float, rotor: int = 0, overrides: dict | None = None, *,
 def survival(sc: Scenario, controller: str, seeds) -> dict:
     """Run ``sc`` for every seed (one fleet); the share of seeds whose vehicles all kept
     control, and each seed's first vehicle loss."""
-    from studies.run import simulate_seeds
+    from hycosim.studies.run import simulate_seeds
 
     runs, _ = simulate_seeds(sc, seeds, controller)
     losses = []
@@ -185,11 +185,11 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
     thread here drives each bisection); ``on_envelope(envelope)`` is called as each one
     is done, ``on_point(label, rotor, point)`` as each run is.
     """
-    from automaton.exceptions import ParameterError
-    from components.quadrotor.plant import QuadrotorParams, hover_thrust
-    from components.quadrotor.trim import fault_limits
-    from studies.builder import controllers
-    from studies.output import write_json
+    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.components.quadrotor.plant import QuadrotorParams, hover_thrust
+    from hycosim.components.quadrotor.trim import fault_limits
+    from hycosim.studies.builder import controllers
+    from hycosim.studies.output import write_json
 
     name = budget if budget is not None else "quick" if quick else "full"
     if name not in BUDGETS:

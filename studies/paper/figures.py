@@ -5,8 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
-from studies.figures import _save, attitude_error_plot, plt, torque_plot, xy_plot
+from hycosim.studies.figures import _save, attitude_error_plot, plt, torque_plot, xy_plot
 
 from .stats import _ci
 

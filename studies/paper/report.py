@@ -234,7 +234,7 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
     """``REPORT.md`` and ``report.html`` into ``out``, from one list of blocks
     (:mod:`studies.report_render`): the claims as a table in Markdown, each beside its
     figures on the page; the page leads with the noisy run's animation."""
-    from studies.report_render import (
+    from hycosim.studies.report_render import (
         Bullets,
         Figure,
         Heading,

@@ -18,7 +18,7 @@ import numpy as np
 from . import plan
 
 if TYPE_CHECKING:
-    from studies.scenario import Scenario
+    from hycosim.studies.scenario import Scenario
 
 __all__ = ["COLUMNS", "base_overrides", "read_table", "run_all", "write_table"]
 
@@ -78,7 +78,7 @@ def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict) ->
 def _events(info, n0: int) -> list[tuple[int, float, int, str, str]]:
     """``(copy, t, agent, block, cause)`` of every logged fallback, projection and clip
     of a batch (a rolled-back step logs once)."""
-    from components.control.blocks import SwitchingController
+    from hycosim.components.control.blocks import SwitchingController
 
     seen = set()
     for b in info.controllers:
@@ -93,9 +93,9 @@ def _w_outside(sc: Scenario, tr, n: int) -> tuple[float, np.ndarray]:
     B u_k`` from the trace: the share of agent-steps after the onset where it leaves the
     tube's W (any component beyond its half-width, 1e-9 slack), and per agent and step
     whether it did."""
-    from components.quadrotor.attitude import attitude_error_model
-    from components.quadrotor.plant import QuadrotorParams
-    from studies.run import disturbance_onset
+    from hycosim.components.quadrotor.attitude import attitude_error_model
+    from hycosim.components.quadrotor.plant import QuadrotorParams
+    from hycosim.studies.run import disturbance_onset
 
     p = sc.plant
     params = QuadrotorParams(**{k: getattr(p, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
@@ -130,10 +130,10 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
             sets: dict | None = None):
     """One detail run over its seeds (one seed where nothing is random): rows, events,
     seed 1's trace, summary and info (saved under ``out/runs/key``)."""
-    from automaton.exceptions import SimulationError
-    from studies.run import save_run, simulate_seeds
-    from studies.scenario import load_scenario
-    from studies.sweep import flatten_summary
+    from hycosim.automaton.exceptions import SimulationError
+    from hycosim.studies.run import save_run, simulate_seeds
+    from hycosim.studies.scenario import load_scenario
+    from hycosim.studies.sweep import flatten_summary
 
     a = plan.arch(arch_key)
     sc = load_scenario(scen, {**base_overrides(duration, sets), **overrides})
@@ -198,8 +198,8 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, durat
                   ) -> list[dict]:
     """The frontier points of one regime on the sweep machinery: one case per tuning,
     its seeds as one fleet."""
-    from studies.scenario import load_scenario
-    from studies.sweep import run_sweep
+    from hycosim.studies.scenario import load_scenario
+    from hycosim.studies.sweep import run_sweep
 
     scen = plan.REGIMES[regime][0]
     spec = {"name": f"frontier-{regime}", "base": scen, "seeds": list(seeds),
@@ -275,7 +275,7 @@ def planned_work(quick: bool, duration: float | None = None, sets: dict | None =
                  ) -> tuple[int, float]:
     """How many runs (seeds) :func:`run_all` makes and their expected CPU seconds
     (:func:`run_cost`): the progress bar's total."""
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     n = len(plan.QUICK_SEEDS if quick else plan.SEEDS)
     over = base_overrides(duration, sets)
@@ -309,7 +309,7 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
     def sweeps():
         got = []
         for regime, cs in cases.items():
-            from studies.scenario import load_scenario
+            from hycosim.studies.scenario import load_scenario
 
             one = run_cost(load_scenario(plan.REGIMES[regime][0],
                                          base_overrides(duration, sets)), "sweep")

@@ -30,7 +30,7 @@ __all__ = ["FAULT_FILES", "STUDY_FILES", "register", "run_fault", "run_study"]
 
 
 def register(sub) -> None:
-    from studies.scenario import add_set_option
+    from hycosim.studies.scenario import add_set_option
 
     p = sub.add_parser("study", help="reproduce a study (paper)",
                        description=__doc__.splitlines()[0].replace("``", ""))
@@ -60,7 +60,7 @@ def register(sub) -> None:
 
 
 def _cli(args) -> int:
-    from studies.scenario import parse_set
+    from hycosim.studies.scenario import parse_set
 
     sets = parse_set(args.set)
     if args.name == "fault":
@@ -88,7 +88,7 @@ def _refuse_for_fault(args) -> None:
     """``study fault`` has no use for ``--dask`` (its runs are local worker processes) or
     ``--duration`` (its budget fixes each run's time after the fault): refuse them rather
     than run without them."""
-    from automaton.exceptions import ParameterError
+    from hycosim.automaton.exceptions import ParameterError
 
     from .fault import BUDGETS
 
@@ -122,7 +122,7 @@ def run_study(out: Path, duration: float | None = None, force: bool = False, *,
     every run, beneath each run's own tuning and ``duration``; refused before any run if a
     scenario of the study does not take them. ``argv``: the command line, for
     ``provenance.json``."""
-    from studies.output import OutputDir
+    from hycosim.studies.output import OutputDir
 
     fault = fault or ("quick" if quick else "study")
     sets = dict(sets or {})
@@ -134,7 +134,7 @@ def run_study(out: Path, duration: float | None = None, force: bool = False, *,
 def _check_sets(sets: dict) -> None:
     """Load every scenario of the study with ``sets``: a key no scenario takes (or a
     value of the wrong type) raises ParameterError naming it, before anything runs."""
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     if sets:
         for scen in sorted({s for _, s, _, _ in plan.DETAIL}
@@ -151,7 +151,7 @@ def run_fault(out: Path, force: bool = False, budget: str = "full",
     """The fault envelope alone (:func:`studies.paper.fault.fault_experiment`) into
     ``out``, locked and committed like the study, its configurations on ``workers``
     processes (default: the CPU count)."""
-    from studies.output import OutputDir
+    from hycosim.studies.output import OutputDir
 
     from .fault import fault_experiment
 
@@ -162,8 +162,8 @@ def run_fault(out: Path, force: bool = False, budget: str = "full",
 
 def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets: dict,
                argv) -> list[dict]:
-    from automaton.progress import progress
-    from studies.output import provenance, write_json
+    from hycosim.automaton.progress import progress
+    from hycosim.studies.output import provenance, write_json
 
     from .claims import evaluate, frontier_tables, switching_table
     from .fault import BUDGETS, expected_cost, fault_experiment
@@ -304,7 +304,7 @@ def _frontier_figure(folder: Path, rows: list[dict], regime: str) -> Path:
 
 
 def _nominal(duration: float | None, sets: dict | None = None) -> dict:
-    from studies.scenario import load_scenario
+    from hycosim.studies.scenario import load_scenario
 
     from .runs import base_overrides
 
@@ -313,7 +313,7 @@ def _nominal(duration: float | None, sets: dict | None = None) -> dict:
 
 def _animation(out: Path, sc: dict) -> Path:
     """The noisy run's animation (small and at 6 frames/s, so that it costs seconds)."""
-    from studies.animate import animate_run
+    from hycosim.studies.animate import animate_run
 
     return animate_run(out / "runs" / "noise", out / "animation.gif", fps=6, speed=2.0, dpi=70,
                        scenario=sc).path
@@ -345,8 +345,8 @@ def _jsonable(obj):
 def _nmpc_run(sc: dict, steps: int = 150) -> dict:
     """The Gauss-Newton NMPC (gyroscopic terms, Armijo) in closed loop on the nonlinear
     attitude error model from 20 deg errors and a 1 rad/s yaw rate (the paper's Fig. 4)."""
-    from components.quadrotor.nmpc import GaussNewtonMPC
-    from components.quadrotor.plant import QuadrotorParams, torque_bounds
+    from hycosim.components.quadrotor.nmpc import GaussNewtonMPC
+    from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
 
     c, dt = sc.controller, sc.dt
     params = QuadrotorParams()

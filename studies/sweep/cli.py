@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from automaton.exceptions import ParameterError
+from hycosim.automaton.exceptions import ParameterError
 
 from ..cli import positive_int
 from .execute import run_sweep

@@ -14,9 +14,9 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from automaton.atomic import write_text
-from automaton.exceptions import ParameterError
-from automaton.progress import Progress
+from hycosim.automaton.atomic import write_text
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.progress import Progress
 
 from .pool import failed_rows, local_pool
 from .report import aggregate, sweep_figures, write_report
@@ -254,12 +254,12 @@ def dask_pool(tasks: list[list[dict]], address: str, workers: int
                 raise ParameterError(f"`--dask` could not connect to the scheduler at "
                                      f"{address!r}: {exc}") from None
         # A lambda travels by value, so the probe reaches workers that lack hycosim.
-        probe = client.run(lambda: __import__("importlib.util").util.find_spec("studies.sweep")
-                           is not None)
+        probe = client.run(lambda: __import__("importlib.util").util.find_spec(
+            "hycosim.studies.sweep") is not None)
         missing = [w for w, ok in probe.items() if not ok]
         if missing:
             raise ParameterError(f"`--dask` {address!r}: workers {', '.join(missing)} cannot "
-                                 f"import studies.sweep; install hycosim (this version) on "
+                                 f"import hycosim.studies.sweep; install hycosim (this version) on "
                                  f"them.")
         futures = client.map(run_batch, tasks, pure=False)
         index = {f.key: b for f, b in zip(futures, tasks, strict=True)}

@@ -109,7 +109,7 @@ class _Worker:
 
 def _supervise(batches: list[list[dict]], limit_s: float | None,
                pool: list[_Worker], ctx) -> Iterator[list[dict]]:
-    from automaton.exceptions import HycosimError
+    from hycosim.automaton.exceptions import HycosimError
 
     pending = list(reversed(batches))
     dead_at_start = 0

@@ -9,7 +9,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from automaton.atomic import write_text
+from hycosim.automaton.atomic import write_text
 
 from .spec import STATUSES, _fmt
 

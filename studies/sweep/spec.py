@@ -7,7 +7,7 @@ import itertools
 import json
 from pathlib import Path
 
-from automaton.exceptions import ParameterError, did_you_mean
+from hycosim.automaton.exceptions import ParameterError, did_you_mean
 
 _SPEC_KEYS = ("name", "base", "seeds", "set", "vary", "cases", "metrics", "timeout")
 #: The largest seed: a seed is an int64 column of the Parquet table.

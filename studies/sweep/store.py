@@ -10,8 +10,8 @@ import os
 import signal
 from pathlib import Path
 
-from automaton.atomic import atomic_path
-from automaton.exceptions import ParameterError
+from hycosim.automaton.atomic import atomic_path
+from hycosim.automaton.exceptions import ParameterError
 
 #: The keys every stored row has.
 ROW_KEYS = ("key", "case", "seed", "status")

@@ -5,8 +5,8 @@ none), so a master that honours the declared units flies it like the radian FMU.
 
 import math
 
-from components.quadrotor.constants import STATE_NAMES as STATES
-from fmus.pythonfmu.quadrotor_py import QuadrotorPy
+from hycosim.components.quadrotor.constants import STATE_NAMES as STATES
+from hycosim.fmus.pythonfmu.quadrotor_py import QuadrotorPy
 
 #: Per state: the factor from hycosim's unit (m, m/s, rad, rad/s) to this FMU's.
 _TO_FMU = [1.0] * 6 + [180.0 / math.pi] * 6
