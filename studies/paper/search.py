@@ -1,0 +1,403 @@
+"""Frontiers by search: a multi-objective search over an architecture's knobs, and the test
+that certifies its frontier converged.
+
+An architecture's frontier of tracking error against effort is not a hand grid but the
+outcome of a search over every knob it has (:class:`Knob`), by optuna's multi-objective
+TPE sampler, on *training* seeds; each evaluation runs one tuning on all of them (paired:
+seed s is the same noise realisation whatever the tuning). The search stops after its
+budget; its convergence is shown two ways:
+
+* the hypervolume of the training frontier against evaluations (:func:`hypervolume`,
+  exact in two objectives), recorded after every batch;
+* the certificate (:func:`certify`): a further round of tunings - the sampler's next
+  proposals and local perturbations of every frontier point, each knob moved apart - is
+  evaluated, and the frontier counts as *converged* when none of them beats it
+  (:func:`beats`: lower error by more than ``tol`` at no more than ``1 + tol`` times the
+  effort of the frontier point it is set against, the paired 95 % interval of the error
+  difference below 0).
+
+Everything here is generic: an evaluation is a function from a batch of tunings (scenario
+overrides) to, per tuning, a mapping seed -> (effort, error), or None for a failed run.
+:mod:`studies.paper.tune` puts the study's architectures and regimes on it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from hycosim.automaton.exceptions import ParameterError
+
+from .stats import _ci
+
+__all__ = ["Certificate", "Knob", "SearchResult", "Tried", "beats", "certify", "holm",
+           "hypervolume", "local_moves", "pareto_front", "search", "thin"]
+
+#: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
+Evaluate = Callable[[list[dict]], list["dict[int, tuple[float, float]] | None"]]
+
+
+@dataclass(frozen=True)
+class Knob:
+    """One dimension of a search space: a scenario key and its range.
+
+    ``choices`` makes it categorical; otherwise it is a float (``integer`` for an int)
+    in ``[low, high]``, sampled on a log scale when ``log``.
+    """
+
+    key: str
+    low: float = 0.0
+    high: float = 1.0
+    log: bool = False
+    integer: bool = False
+    choices: tuple = ()
+
+    def __post_init__(self):
+        if not self.choices:
+            if not (math.isfinite(self.low) and math.isfinite(self.high)
+                    and self.low < self.high):
+                raise ParameterError(f"knob `{self.key}`: `low` < `high` must be finite; "
+                                     f"got {self.low!r}, {self.high!r}")
+            if self.log and self.low <= 0:
+                raise ParameterError(f"knob `{self.key}`: a log knob needs `low` > 0; "
+                                     f"got {self.low!r}")
+
+    def distribution(self):
+        """The optuna distribution of this knob."""
+        from optuna.distributions import (
+            CategoricalDistribution,
+            FloatDistribution,
+            IntDistribution,
+        )
+
+        if self.choices:
+            return CategoricalDistribution(list(self.choices))
+        if self.integer:
+            return IntDistribution(int(self.low), int(self.high), log=self.log)
+        return FloatDistribution(self.low, self.high, log=self.log)
+
+    def moved(self, value, factor: float, up: bool):
+        """``value`` moved one step of ``factor`` up or down, clipped to the range: times or
+        over ``factor`` on a log knob, a quarter of the range times ``factor - 1`` on a
+        linear one (1.5: an eighth of the range); a categorical knob moves to its
+        neighbouring choice."""
+        if self.choices:
+            i = list(self.choices).index(value) + (1 if up else -1)
+            return self.choices[min(max(i, 0), len(self.choices) - 1)]
+        if self.log:
+            v = value * factor if up else value / factor
+        else:
+            step = (self.high - self.low) * (factor - 1.0) / 4
+            v = value + step if up else value - step
+        v = min(max(v, self.low), self.high)
+        return int(round(v)) if self.integer else float(v)
+
+
+@dataclass
+class Tried:
+    """One evaluated tuning: its overrides, per seed (effort, error), and the means ``x``
+    (effort) and ``y`` (error), infinite for a failed evaluation (``ok`` False)."""
+
+    overrides: dict
+    by_seed: dict[int, tuple[float, float]] | None
+    origin: str = "search"
+    ok: bool = field(init=False)
+    x: float = field(init=False)
+    y: float = field(init=False)
+
+    def __post_init__(self):
+        v = np.array(list((self.by_seed or {}).values()), dtype=float).reshape(-1, 2)
+        self.ok = len(v) > 0 and bool(np.isfinite(v).all())
+        self.x, self.y = (float(m) for m in v.mean(axis=0)) if self.ok else (math.inf, math.inf)
+
+
+def pareto_front(tried: Sequence[Tried]) -> list[Tried]:
+    """The tunings no other beats in both means (effort, error), by effort; failed ones
+    never count."""
+    ok = [t for t in tried if t.ok]
+    front = [p for p in ok if not any(q.x <= p.x and q.y <= p.y and (q.x < p.x or q.y < p.y)
+                                      for q in ok)]
+    # equal means (a knob with no effect): keep the first
+    seen, out = set(), []
+    for p in sorted(front, key=lambda p: (p.x, p.y)):
+        if (p.x, p.y) not in seen:
+            seen.add((p.x, p.y))
+            out.append(p)
+    return out
+
+
+def hypervolume(points: Sequence[tuple[float, float]], ref: tuple[float, float]) -> float:
+    """The area dominated by ``points`` (both objectives minimised) and bounded by ``ref``:
+    exact, by sweeping the non-dominated points in order of the first objective."""
+    pts = sorted((x, y) for x, y in points if x < ref[0] and y < ref[1])
+    area, y_prev = 0.0, ref[1]
+    for x, y in pts:
+        if y < y_prev:
+            area += (ref[0] - x) * (y_prev - y)
+            y_prev = y
+    return area
+
+
+def _attained(x: float, front: Sequence[Tried]) -> tuple[list[tuple[Tried, float]], str]:
+    """The frontier's error at effort ``x`` as weights on its points: between two adjacent
+    points linearly (the curve through the points; a frontier of finitely many tunings
+    is a sample of a curve, and a new point in a gap between two of them on that curve is
+    no improvement), beyond its ends the end point."""
+    f = sorted(front, key=lambda p: p.x)
+    if x <= f[0].x:
+        return [(f[0], 1.0)], "cheaper"
+    if x >= f[-1].x:
+        return [(f[-1], 1.0)], "dearer"
+    j = next(i for i in range(1, len(f)) if f[i].x >= x)
+    a, b = f[j - 1], f[j]
+    w = (x - a.x) / (b.x - a.x) if b.x > a.x else 0.0
+    return [(a, 1.0 - w), (b, w)], "inside"
+
+
+def beats(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> Tried | None:
+    """The frontier point that ``q`` beats (the nearest of the two it falls between), or
+    None.
+
+    q beats the frontier where its error is below the frontier's at q's effort by more
+    than ``tol`` (relative; the frontier's error at an effort between two of its points
+    is their linear interpolation, beyond its dearest point that point's error), with the
+    paired 95 % interval of the difference (per seed, on the seeds all of them ran) below
+    0. A q cheaper than every frontier point beats it when its error is lower than the
+    cheapest point's by that margin.
+    """
+    if not q.ok or not front:
+        return None
+    parts, _ = _attained(q.x, front)
+    level = sum(w * p.y for p, w in parts)
+    if q.y >= level * (1 - tol):
+        return None
+    seeds = sorted(set(q.by_seed).intersection(*(p.by_seed for p, _ in parts)))
+    d = [q.by_seed[s][1] - sum(w * p.by_seed[s][1] for p, w in parts) for s in seeds]
+    nearest = max(parts, key=lambda pw: pw[1])[0]
+    if len(d) > 1:
+        return nearest if _ci(d)["high"] < 0 else None
+    return nearest if d and d[0] < 0 else None
+
+
+def holm(pvalues: Sequence[float], alpha: float = 0.05) -> list[bool]:
+    """Holm's step-down rejections of a family of tests at family-wise level ``alpha``:
+    sorted ascending, p_(k) is rejected while p_(k) <= alpha / (m - k + 1)."""
+    order = np.argsort(pvalues, kind="stable")
+    m = len(pvalues)
+    out = [False] * m
+    for rank, i in enumerate(order):
+        if pvalues[i] > alpha / (m - rank):
+            break
+        out[i] = True
+    return out
+
+
+@dataclass
+class SearchResult:
+    """A search's evaluations (in order), its hypervolume history and reference point."""
+
+    tried: list[Tried]
+    history: list[tuple[int, float]]
+    ref: tuple[float, float]
+    knobs: tuple[Knob, ...] = ()
+    fixed: dict = field(default_factory=dict)
+    #: the optuna study, whose sampler proposes the certificate's challengers
+    study: Any = None
+
+    @property
+    def front(self) -> list[Tried]:
+        return pareto_front(self.tried)
+
+    @property
+    def failed(self) -> list[Tried]:
+        return [t for t in self.tried if not t.ok]
+
+
+def _ref_point(tried: Sequence[Tried]) -> tuple[float, float]:
+    """A fixed reference point: 10 % beyond the worst finite mean in each objective of the
+    first batch (fixed for the whole search, so the history is monotone)."""
+    ok = [t for t in tried if t.ok]
+    if not ok:
+        raise ParameterError("the search's first batch had no successful evaluation; "
+                             "nothing to measure a hypervolume against")
+    return (1.1 * max(t.x for t in ok), 1.1 * max(t.y for t in ok))
+
+
+def search(knobs: Sequence[Knob], evaluate: Evaluate, *, budget: int, batch: int = 8,
+           seed: int = 0, start: Sequence[dict] = (), fixed: dict | None = None,
+           explore: float = 0.6, factor: float = 1.5, anchors: int = 8,
+           on_batch: Callable[[SearchResult], None] | None = None) -> SearchResult:
+    """Search ``knobs`` for the frontier of (effort, error), minimising both.
+
+    Two phases: optuna's multi-objective TPE sampler explores the whole space for a share
+    ``explore`` of the budget, then a polish refines the frontier it found: each round
+    evaluates every :func:`local_moves` (each knob moved alone, by ``factor``) of
+    ``anchors`` frontier points spread along it (:func:`thin`); a round that improves
+    nothing (no tuning of it :func:`beats` the frontier) shrinks the move to its square
+    root, as a pattern search does. Every evaluation is told to the sampler, so its later
+    proposals (the certificate's) know them all.
+
+    Parameters
+    ----------
+    knobs : sequence of Knob
+        The search space (at least one).
+    evaluate : callable
+        ``evaluate(tunings)`` -> per tuning ``{seed: (effort, error)}`` or None (failed).
+    budget : int
+        Evaluations in all, the ``start`` tunings included.
+    batch : int
+        Tunings asked for and evaluated together (one call of ``evaluate``).
+    seed : int
+        The sampler's seed (the search is reproducible for a deterministic ``evaluate``).
+    start : sequence of dict
+        Tunings evaluated first (e.g. the scenario's own and a former grid), so the search
+        can only improve on them.
+    fixed : dict, optional
+        Overrides added to every tuning (not searched).
+    explore : float
+        The share of the budget the sampler explores before the polish, in (0, 1].
+    factor : float
+        The polish's first move (> 1).
+    anchors : int
+        Frontier points the polish moves from per round.
+    on_batch : callable, optional
+        Called with the result so far after every batch.
+    """
+    try:
+        import optuna
+    except ImportError:
+        raise ParameterError("the frontier search needs optuna: pip install 'hycosim[tune]'"
+                             ) from None
+    if not knobs:
+        raise ParameterError("`knobs` must name at least one knob; got none")
+    if budget < 1 or batch < 1:
+        raise ParameterError(f"`budget` and `batch` must be >= 1; got {budget}, {batch}")
+    if not 0 < explore <= 1 or not factor > 1:
+        raise ParameterError(f"`explore` must be in (0, 1] and `factor` > 1; got {explore}, "
+                             f"{factor}")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    dists = {k.key: k.distribution() for k in knobs}
+    sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True,
+                                         n_startup_trials=max(2 * batch, 10))
+    study = optuna.create_study(directions=["minimize", "minimize"], sampler=sampler)
+    for s in start:
+        study.enqueue_trial({k: v for k, v in s.items() if k in dists})
+    fixed = dict(fixed or {})
+    result = SearchResult([], [], (math.inf, math.inf), tuple(knobs), fixed, study)
+    seen: set[tuple] = set()
+
+    def run(tunings, trials=None, origin="search"):
+        """Evaluate ``tunings`` and tell the sampler: the asked ``trials``, or (the
+        polish's own tunings) as trials added with their parameters."""
+        got = evaluate(tunings)
+        new = []
+        for i, (tuning, by_seed) in enumerate(zip(tunings, got, strict=True)):
+            tried = Tried(tuning, by_seed, origin)
+            if trials is not None and trials[i].number < len(start):
+                tried.origin = "start"
+            result.tried.append(tried)
+            seen.add(_key(tuning))
+            new.append(tried)
+            values = [tried.x, tried.y] if tried.ok else None
+            state = optuna.trial.TrialState.COMPLETE if tried.ok else \
+                optuna.trial.TrialState.FAIL
+            if trials is not None:
+                study.tell(trials[i], values, state=state)
+            else:
+                study.add_trial(optuna.trial.create_trial(
+                    params={k: tuning[k] for k in dists}, distributions=dists,
+                    values=values, state=state))
+        if not math.isfinite(result.ref[0]):
+            result.ref = _ref_point(result.tried)
+        result.history.append((len(result.tried), hypervolume(
+            [(p.x, p.y) for p in result.front], result.ref)))
+        if on_batch is not None:
+            on_batch(result)
+        return new
+
+    n_explore = max(min(budget, len(start) + batch), round(explore * budget))
+    while len(result.tried) < n_explore:
+        trials = [study.ask(dists) for _ in range(min(batch, n_explore - len(result.tried)))]
+        run([{**fixed, **t.params} for t in trials], trials)
+    step = factor
+    while len(result.tried) < budget and step > 1 + 1e-3:
+        front = result.front
+        moves = [m for m in local_moves(thin(front, anchors), knobs, step)
+                 if _key(m) not in seen][: budget - len(result.tried)]
+        new = []
+        for i in range(0, len(moves), batch):
+            new += run(moves[i:i + batch], origin="polish")
+        if not any(beats(n, front) for n in new):
+            step = math.sqrt(step)  # nothing better at this step: a finer one
+    return result
+
+
+def thin(front: Sequence[Tried], n: int) -> list[Tried]:
+    """At most ``n`` points of a frontier, spread evenly along it by rank (both ends kept):
+    the anchors a polish or a certificate moves from."""
+    f = list(front)
+    if len(f) <= n:
+        return f
+    return [f[round(i * (len(f) - 1) / (n - 1))] for i in range(n)] if n > 1 else f[:1]
+
+
+def _key(tuning: dict) -> tuple:
+    return tuple(sorted((k, repr(v)) for k, v in tuning.items()))
+
+
+@dataclass
+class Certificate:
+    """The outcome of :func:`certify`: the challengers evaluated, those that beat the
+    frontier (with the point each beat), and whether the frontier counts as converged."""
+
+    challengers: list[Tried]
+    beaten: list[tuple[Tried, Tried]]
+    tol: float
+
+    @property
+    def converged(self) -> bool:
+        return not self.beaten
+
+
+def local_moves(front: Sequence[Tried], knobs: Sequence[Knob], factor: float = 1.5
+                ) -> list[dict]:
+    """Every frontier point with each knob moved one step up and one down, alone (the
+    other knobs as they are): the tunings a hand tuner tries next."""
+    out, seen = [], set()
+    for p in front:
+        for k in knobs:
+            if k.key not in p.overrides:
+                continue
+            for up in (True, False):
+                o = {**p.overrides, k.key: k.moved(p.overrides[k.key], factor, up)}
+                key = tuple(sorted((a, repr(b)) for a, b in o.items()))
+                if o != p.overrides and key not in seen:
+                    seen.add(key)
+                    out.append(o)
+    return out
+
+
+def certify(result: SearchResult, evaluate: Evaluate, *, proposals: int = 8,
+            factor: float = 1.5, tol: float = 0.02, anchors: int = 8,
+            front: Sequence[Tried] | None = None) -> Certificate:
+    """Try to beat the frontier: ``proposals`` further tunings from the search's sampler
+    (when the result has one) plus :func:`local_moves` by ``factor`` of ``anchors``
+    frontier points spread along it (:func:`thin`); the frontier is converged when none
+    beats it (:func:`beats` with ``tol``).
+
+    ``front`` (default: the result's) is the frontier to challenge, e.g. the frontier
+    re-evaluated on other seeds; ``evaluate`` then runs on those seeds too.
+    """
+    front = list(result.front if front is None else front)
+    tunings = local_moves(thin(front, anchors), result.knobs, factor)
+    if result.study is not None and proposals:
+        dists = {k.key: k.distribution() for k in result.knobs}
+        tunings += [{**result.fixed, **result.study.ask(dists).params}
+                    for _ in range(proposals)]
+    got = evaluate(tunings) if tunings else []
+    challengers = [Tried(o, b, "challenge") for o, b in zip(tunings, got, strict=True)]
+    beaten = [(c, f) for c in challengers if (f := beats(c, front, tol)) is not None]
+    return Certificate(challengers, beaten, tol)

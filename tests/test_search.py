@@ -1,0 +1,165 @@
+"""studies.paper.search: the frontier search and its certificate on problems whose Pareto
+front is known in closed form, the exact 2-D hypervolume against a brute-force count, and
+Holm's correction against its definition."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.paper.search import (
+    Knob,
+    Tried,
+    beats,
+    certify,
+    holm,
+    hypervolume,
+    local_moves,
+    pareto_front,
+    search,
+)
+
+SEEDS = range(6)
+
+
+def _problem(noise: float = 0.0):
+    """Two knobs a in [0, 1] (the trade-off) and b in [0.1, 10] (log; only b = 1 is on the
+    front): effort a + (log b)^2, error (1 - a) + (log b)^2, plus a per-seed offset that
+    is the same for every tuning (paired seeds) and, with ``noise``, a small per-run part.
+    The front is effort + error = 1 at b = 1 (hypervolume against (2, 2): 4 - 1/2 - 1 =
+    2.5 exactly, the triangle below the line excluded)."""
+    rng = np.random.default_rng(7)
+    offset = {s: 0.01 * s for s in SEEDS}
+    calls = []
+
+    def evaluate(tunings):
+        calls.append(len(tunings))
+        out = []
+        for t in tunings:
+            a, lb = t["a"], math.log(t["b"])
+            out.append({s: (a + lb * lb + offset[s] + noise * rng.standard_normal(),
+                            1 - a + lb * lb + offset[s] + noise * rng.standard_normal())
+                        for s in SEEDS})
+        return out
+
+    knobs = (Knob("a", 0.0, 1.0), Knob("b", 0.1, 10.0, log=True))
+    return knobs, evaluate, calls
+
+
+def test_hypervolume_is_exact_against_a_brute_force_count():
+    rng = np.random.default_rng(1)
+    pts = [tuple(p) for p in rng.uniform(0, 1, (15, 2))]
+    ref = (1.2, 1.1)
+    # count the cells of a fine grid that some point dominates
+    g = np.linspace(0, 1.2, 1201)[:-1] + 0.0005, np.linspace(0, 1.1, 1101)[:-1] + 0.0005
+    X, Y = np.meshgrid(*g, indexing="ij")
+    dom = np.zeros(X.shape, bool)
+    for x, y in pts:
+        dom |= (X >= x) & (Y >= y)
+    assert hypervolume(pts, ref) == pytest.approx(dom.sum() * 0.001 * 0.001, abs=2e-3)
+    # dominated points and points beyond the reference add nothing
+    assert hypervolume(pts + [(1.0, 1.0), (5.0, 0.0)], ref) == hypervolume(pts, ref)
+    assert hypervolume([], ref) == 0.0
+
+
+def test_the_search_finds_the_known_front_and_certifies_it():
+    knobs, evaluate, calls = _problem()
+    res = search(knobs, evaluate, budget=200, batch=10, seed=3, start=[{"a": 0.5, "b": 5.0}])
+    assert sum(calls) == 200 and max(calls) == 10
+    assert {t.origin for t in res.tried} == {"start", "search", "polish"}
+    assert res.tried[0].origin == "start" and res.tried[0].overrides == {"a": 0.5, "b": 5.0}
+    # the history is monotone and ends near the best the front allows in the box the
+    # reference point draws
+    hv = [h for _, h in res.history]
+    assert all(b >= a - 1e-15 for a, b in zip(hv, hv[1:], strict=False))
+    front = res.front
+    off = np.mean([0.01 * s for s in SEEDS])
+    for p in front[len(front) // 4: -len(front) // 4 or None]:
+        # interior front points lie on effort + error = 1 (+ the seeds' mean offset)
+        assert p.x + p.y == pytest.approx(1 + 2 * off, abs=0.03)
+    cert = certify(res, evaluate, proposals=6, tol=0.02)
+    assert len(cert.challengers) >= 6
+    assert cert.converged, [(c.overrides, f.overrides) for c, f in cert.beaten[:3]]
+
+
+def test_a_truncated_search_is_not_certified():
+    # two evaluations, both far from the front (b = 5): a move of b towards 1 beats them
+    knobs, evaluate, _ = _problem()
+    res = search(knobs, evaluate, budget=2, batch=2, seed=0,
+                 start=[{"a": 0.2, "b": 5.0}, {"a": 0.8, "b": 5.0}])
+    cert = certify(res, evaluate, proposals=0, factor=2.0)
+    assert not cert.converged
+    challenger, beaten = cert.beaten[0]
+    assert challenger.y < beaten.y * 0.98 and challenger.origin == "challenge"
+
+
+def test_failed_evaluations_are_kept_and_never_on_the_front():
+    knobs, evaluate, _ = _problem()
+
+    def flaky(tunings):
+        got = evaluate(tunings)
+        return [None if t["a"] > 0.9 else g for t, g in zip(tunings, got, strict=True)]
+
+    res = search(knobs, flaky, budget=30, batch=10, seed=1, start=[{"a": 0.95, "b": 1.0}])
+    assert res.failed and res.failed[0].overrides["a"] == 0.95
+    assert all(p.ok for p in res.front)
+
+
+def test_beats_needs_a_paired_interval_below_zero():
+    f = Tried({"k": 1}, {s: (1.0, 1.0 + 0.1 * s) for s in SEEDS})
+    # lower on average by 5 %, but only through one seed: the interval straddles 0
+    q = Tried({"k": 2}, {s: (1.0, 1.0 + 0.1 * s - (0.3 if s == 0 else 0.0)) for s in SEEDS})
+    assert q.y < f.y * 0.98 and beats(q, [f]) is None
+    # lower on every seed by 10 %: beats
+    r = Tried({"k": 3}, {s: (1.0, 0.9 * (1.0 + 0.1 * s)) for s in SEEDS})
+    assert beats(r, [f]) is f
+    # as good but at 3 % more effort than the frontier point: set against it, not better
+    e = Tried({"k": 4}, {s: (1.03, 0.99 * (1.0 + 0.1 * s)) for s in SEEDS})
+    assert beats(e, [f]) is None
+
+
+def test_local_moves_move_one_knob_at_a_time_within_the_range():
+    knobs = (Knob("a", 0.0, 1.0), Knob("b", 0.1, 10.0, log=True), Knob("c", choices=(1, 2, 3)))
+    p = Tried({"a": 1.0, "b": 1.0, "c": 1, "fixed": "x"}, {0: (1.0, 1.0)})
+    moves = local_moves([p], knobs, factor=2.0)
+    # a linear knob moves by a quarter of its range times (factor - 1); up is clipped to
+    # the range (1.0 itself: no move), and a clipped move that changes nothing is dropped
+    assert {"a": 0.75, "b": 1.0, "c": 1, "fixed": "x"} in moves
+    assert {"a": 1.0, "b": 2.0, "c": 1, "fixed": "x"} in moves
+    assert {"a": 1.0, "b": 0.5, "c": 1, "fixed": "x"} in moves
+    assert {"a": 1.0, "b": 1.0, "c": 2, "fixed": "x"} in moves
+    assert all(sum(m[k] != p.overrides[k] for k in "abc") == 1 for m in moves)
+    assert len(moves) == 4  # a up and c down are clipped away
+
+
+def test_pareto_front_drops_dominated_failed_and_duplicate_points():
+    pts = [Tried({"i": i}, {0: xy}) for i, xy in enumerate(
+        [(1.0, 3.0), (2.0, 2.0), (2.0, 2.0), (3.0, 3.0), (3.0, 1.0)])]
+    pts.append(Tried({"i": 9}, None))
+    assert [p.overrides["i"] for p in pareto_front(pts)] == [0, 1, 4]
+
+
+def test_holm_follows_its_step_down_definition():
+    # m = 4 at alpha 0.05: thresholds 0.0125, 0.0167, 0.025, 0.05 for the sorted p
+    assert holm([0.01, 0.04, 0.03, 0.005]) == [True, False, False, True]
+    assert holm([0.01, 0.015, 0.024, 0.049]) == [True, True, True, True]
+    # the step-down stops at the first acceptance even where a later p is below its own
+    # threshold (0.049 <= 0.05, but 0.026 > 0.0167 stopped it)
+    assert holm([0.001, 0.03, 0.026, 0.049]) == [True, False, False, False]
+    assert holm([]) == []
+
+
+def test_bad_knobs_and_budgets_are_refused():
+    with pytest.raises(ParameterError, match=r"knob `q`: `low` < `high`.*got 2.0, 1.0"):
+        Knob("q", 2.0, 1.0)
+    with pytest.raises(ParameterError, match=r"knob `q`: a log knob needs `low` > 0; got 0.0"):
+        Knob("q", 0.0, 1.0, log=True)
+    knobs, evaluate, _ = _problem()
+    with pytest.raises(ParameterError, match=r"`budget` and `batch` must be >= 1; got 0, 4"):
+        search(knobs, evaluate, budget=0, batch=4)
+    with pytest.raises(ParameterError, match="`knobs` must name at least one knob"):
+        search((), evaluate, budget=4)
+    with pytest.raises(ParameterError, match="first batch had no successful evaluation"):
+        search(knobs, lambda ts: [None] * len(ts), budget=4, batch=4)
