@@ -64,8 +64,8 @@ __all__ = ["build", "controllers", "LAYOUTS", "matched_pid", "RunInfo", "solver_
 @dataclass(frozen=True, eq=False)
 class RunInfo:
     """What :func:`build` knows of a run beside its diagram, read by the run's summary,
-    metrics, control report and figures (``studies.run``). Every field has a default so
-    a test can give only what the function it calls reads."""
+    metrics, control report and figures (``studies.metrics``, ``studies.figures``). Every
+    field has a default so a test can give only what the function it calls reads."""
 
     #: The graph the law uses (of all replicas), the slots (N, 3) and the number of agents
     #: of one copy: ``base`` is ``(topology, offsets, n)`` of a single formation.

@@ -17,6 +17,9 @@ through :class:`OutputDir`:
   others: no reader ever sees a truncated file under its final name, and an
   interrupted write leaves only the staging folder, which the next writer
   removes.
+
+A run's folder is filled by :func:`save_run` (the trace in the formats of
+:func:`parse_formats`, the figures, ``summary.json`` last).
 """
 
 from __future__ import annotations
@@ -29,13 +32,19 @@ import shutil
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from filelock import FileLock, Timeout
 from hycosim.automaton.exceptions import HycosimError, ParameterError
 
-__all__ = ["OutputDir", "link_latest", "new_run_folder", "provenance", "strict_json", "write_json"]
+if TYPE_CHECKING:
+    from hycosim.automaton import Trace
+
+    from .builder import RunInfo
+
+__all__ = ["OutputDir", "link_latest", "new_run_folder", "parse_formats", "provenance", "save_run",
+           "strict_json", "write_json"]
 
 LOCK_NAME = ".hycosim.lock"
 MANIFEST_NAME = ".hycosim-files"
@@ -313,3 +322,53 @@ def _remove(path: Path) -> None:
         shutil.rmtree(path)
     elif path.exists() or path.is_symlink():
         path.unlink()
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``"npz,csv"`` -> ``("npz", "csv")``, each checked against :data:`automaton.trace.FORMATS`."""
+    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.automaton.trace import FORMATS
+
+    fmts = tuple(dict.fromkeys(f.strip().lower() for f in text.split(",") if f.strip()))
+    bad = [f for f in fmts if f not in FORMATS]
+    if not fmts or bad:
+        raise ParameterError(f"`--format` must be a comma-separated list of {', '.join(FORMATS)}; "
+                             f"got {text!r}.")
+    if "parquet" in fmts:  # fail before the run, not after it
+        from hycosim.automaton.trace import _optional
+
+        _optional("pandas", "parquet")
+        _optional("pyarrow", "parquet")
+    return fmts
+
+
+def save_run(out: Path, trace: Trace, summary: dict, info: RunInfo,
+             figures: bool | str = "overview", formats: tuple[str, ...] = ("npz",)) -> None:
+    """Write the trace in ``formats`` (``trace.npz``, ``trace.csv`` with its
+    ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the
+    figures (``"overview"``, ``"all"`` or False: see :func:`studies.figures.run_figures`;
+    True means the overview) and, last, ``summary.json`` (strict JSON) into the folder
+    ``out``. For a
+    folder that is locked, never mixed and filled atomically, write into
+    :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does).
+
+    The trace is written before the figures, so a ``KeyboardInterrupt`` while they
+    are drawn (``hycosim run`` raises it for SIGINT and SIGTERM) leaves the trace and
+    ``summary.json`` (with ``"figures": "interrupted"``, no figures) and propagates."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for fmt in formats:
+        trace.save(out / "trace", fmt)
+    if figures:
+        from .figures import plt, run_figures
+
+        try:
+            run_figures(out / "figures", trace, summary, info,
+                        "overview" if figures is True else figures)
+        except KeyboardInterrupt:  # a signal while drawing: the run is kept, the figures not
+            plt().close("all")
+            shutil.rmtree(out / "figures", ignore_errors=True)
+            summary["figures"] = "interrupted"
+            write_json(out / "summary.json", summary)
+            raise
+    write_json(out / "summary.json", summary)

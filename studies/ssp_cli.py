@@ -140,8 +140,7 @@ def _run(args) -> int:
     from hycosim.automaton.validate import positive_float
     from hycosim.components.fmi import read_ssp
 
-    from .output import OutputDir, write_json
-    from .run import parse_formats
+    from .output import OutputDir, parse_formats, write_json
 
     if args.step is not None:
         positive_float("--step", args.step)

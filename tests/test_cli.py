@@ -284,13 +284,13 @@ def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
 
 def test_a_signal_while_the_diagram_is_built_ends_at_once_with_a_summary(tmp_path, capsys,
                                                                           monkeypatch):
-    import hycosim.studies.run as run
+    import hycosim.studies.simulation as simulation
 
     def build_then_signal(*args, **kwargs):  # the signal arrives before a master exists
         os.kill(os.getpid(), signal.SIGINT)
         raise AssertionError("the handler should have aborted the build")
 
-    monkeypatch.setattr(run, "simulate_scenario", build_then_signal)
+    monkeypatch.setattr(simulation, "simulate_scenario", build_then_signal)
     out = tmp_path / "out"
     rc, err = _cli(capsys, "run", "paper-noise", "--out", out)
     assert rc == 130 and err == ["hycosim run: interrupted by SIGINT before the first step; "

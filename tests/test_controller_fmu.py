@@ -26,7 +26,7 @@ from hycosim.studies.controller_fmu import (
     loop_outputs,
     set_loop_inputs,
 )
-from hycosim.studies.run import ATTITUDE_ERROR_LIMIT_RAD
+from hycosim.studies.metrics import ATTITUDE_ERROR_LIMIT_RAD
 from hycosim.studies.scenario import load_scenario
 
 pytest.importorskip("pythonfmu")

@@ -16,8 +16,8 @@ from hycosim.components.quadrotor.plant import QuadrotorParams, mixer_matrix, to
 from hycosim.components.quadrotor.trim import fault_limits
 from hycosim.studies.builder import controllers
 from hycosim.studies.paper.fault import fault_scenario, survival
-from hycosim.studies.run import simulate_scenario
 from hycosim.studies.scenario import load_scenario
+from hycosim.studies.simulation import simulate_scenario
 from scipy.optimize import linprog
 
 P = QuadrotorParams()

@@ -5,8 +5,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hycosim.studies.run import simulate_scenario
 from hycosim.studies.scenario import load_scenario
+from hycosim.studies.simulation import simulate_scenario
 
 SIGNALS = ("state", "torque_cmd", "torque", "thrusts", "attitude_ref", "f_t", "mode")
 
@@ -92,7 +92,7 @@ def test_offset_free_fleet_equals_agents():
                                                   ("paper-noise", "pid")])
 def test_seeds_in_one_fleet_equal_separate_runs(scenario, controller):
     """Monte Carlo as one fleet of independent copies gives each seed's own run."""
-    from hycosim.studies.run import simulate_seeds
+    from hycosim.studies.simulation import simulate_seeds
 
     sc = load_scenario(scenario, {"duration": 12.0})
     seeds = [3, 1, 7]
@@ -116,7 +116,7 @@ def test_seeds_in_one_fleet_equal_separate_runs(scenario, controller):
 
 def test_seeds_need_the_fleet_and_no_sensing_range():
     from hycosim.automaton import ParameterError
-    from hycosim.studies.run import simulate_seeds
+    from hycosim.studies.simulation import simulate_seeds
 
     sc = load_scenario("paper-noise", {"duration": 1.0, "formation.sensing_range": 5.0})
     with pytest.raises(ParameterError, match=r"`seeds` \(replicas in one fleet\) needs "

@@ -624,8 +624,8 @@ def test_family_kernel_reports_a_nan_guard_and_zeno_like_numpy():
 
 
 def test_closed_loop_paper_runs_agree_with_numpy(monkeypatch):
-    from hycosim.studies.run import simulate_scenario
     from hycosim.studies.scenario import load_scenario
+    from hycosim.studies.simulation import simulate_scenario
 
     for name, duration in (("paper-noise", 6.0), ("paper-fault", 14.0)):
         sc = load_scenario(name, {"duration": duration})

@@ -150,8 +150,8 @@ def test_tube_closed_loop_never_leaves_the_hard_bounds():
 
 
 def test_run_is_deterministic_and_seeded(tmp_path):
-    from hycosim.studies.run import simulate_scenario
     from hycosim.studies.scenario import load_scenario
+    from hycosim.studies.simulation import simulate_scenario
 
     def summary(seed):
         sc = load_scenario("paper-noise", {"duration": 6.0, "seed": seed})

@@ -12,15 +12,15 @@ from hycosim.automaton import Block, Diagram, Master, Trace, simulate
 from hycosim.automaton.exceptions import HycosimError, ParameterError, SimulationError
 from hycosim.automaton.master import MAX_TRACE_BYTES
 from hycosim.studies.builder import RunInfo
-from hycosim.studies.output import OutputDir, strict_json
-from hycosim.studies.run import (
+from hycosim.studies.metrics import (
     ATTITUDE_ERROR_LIMIT_RAD,
     POSITION_ERROR_LIMIT_M,
     control_report,
-    simulate_scenario,
     yaw_rate_limit,
 )
+from hycosim.studies.output import OutputDir, strict_json
 from hycosim.studies.scenario import load_scenario
+from hycosim.studies.simulation import simulate_scenario
 
 
 class _Emit(Block):

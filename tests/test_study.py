@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.components.quadrotor.plant import QuadrotorParams, fleet_dynamics
-from hycosim.studies.run import simulate_scenario
 from hycosim.studies.scenario import load_scenario
+from hycosim.studies.simulation import simulate_scenario
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +140,7 @@ def test_effort_and_after_onset_metrics():
     """RMS torque and torque rate recomputed from the trace by hand; the after-onset
     errors use the samples from the first disturbance on (5 s in paper-noise; a run
     without disturbance has its onset at 0, so both RMS agree)."""
-    from hycosim.studies.run import disturbance_onset
+    from hycosim.studies.metrics import disturbance_onset
 
     sc = load_scenario("paper-noise", {"duration": 7.0})
     tr, s, _ = simulate_scenario(sc, "hybrid")

@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from a clone
 
 from hycosim.automaton.exceptions import ParameterError  # noqa: E402
 from hycosim.fmus.pythonfmu_build import build_python_fmu  # noqa: E402
-from hycosim.studies.run import simulate_scenario  # noqa: E402
 from hycosim.studies.scenario import load_scenario  # noqa: E402
+from hycosim.studies.simulation import simulate_scenario  # noqa: E402
 
 STATES = ["x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "dphi", "dtheta", "dpsi"]
 

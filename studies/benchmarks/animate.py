@@ -18,8 +18,9 @@ import time
 from pathlib import Path
 
 from hycosim.studies.animate import animate_run
-from hycosim.studies.run import save_run, simulate_scenario
+from hycosim.studies.output import save_run
 from hycosim.studies.scenario import load_scenario
+from hycosim.studies.simulation import simulate_scenario
 
 FORMATION64 = Path(__file__).with_name("formation64.toml")
 

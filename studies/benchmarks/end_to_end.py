@@ -168,7 +168,7 @@ def phases(n: int, duration: float, rounds: int, extra: list[str]) -> dict:
     import statistics
 
     from hycosim.automaton import Master
-    from hycosim.studies import run as R
+    from hycosim.studies import metrics, simulation
     from hycosim.studies.builder import build
     from hycosim.studies.output import write_json
     from hycosim.studies.scenario import load_scenario
@@ -200,9 +200,9 @@ def phases(n: int, duration: float, rounds: int, extra: list[str]) -> dict:
             t2 = time.perf_counter()
             tr = m.run(sc.duration)
             t3 = time.perf_counter()
-            tr = R._agent_trace(tr, "fleet", n, slice(0, n), False)
-            R.label_signals(tr, n)
-            summary = R.summarize(sc, tr, info, t3 - t2)
+            tr = simulation.agent_trace(tr, "fleet", n, slice(0, n), False)
+            simulation.label_signals(tr, n)
+            summary = metrics.summarize(sc, tr, info, t3 - t2)
             t4 = time.perf_counter()
             tr.save(Path(tmp) / f"trace{r}", "npz")
             t5 = time.perf_counter()

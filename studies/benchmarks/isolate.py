@@ -17,8 +17,8 @@ import statistics
 import time
 
 from hycosim.studies.isolate import run_isolated
-from hycosim.studies.run import _isolated_child, _simulate_here, _StopOnSignals
 from hycosim.studies.scenario import load_scenario
+from hycosim.studies.simulation import StopOnSignals, isolated_child, simulate_interruptible
 
 
 def main() -> None:
@@ -31,11 +31,11 @@ def main() -> None:
     here, iso = [], []
     for _ in range(args.rounds):
         t0 = time.perf_counter()
-        with _StopOnSignals() as stop:
-            trace, summary, _ = _simulate_here(sc, None, False, "fleet", stop)
+        with StopOnSignals() as stop:
+            trace, summary, _ = simulate_interruptible(sc, None, False, "fleet", stop)
         here.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        trace_i, summary_i, _ = run_isolated(_isolated_child, sc, None, False, "fleet")
+        trace_i, summary_i, _ = run_isolated(isolated_child, sc, None, False, "fleet")
         iso.append(time.perf_counter() - t0)
         assert summary["status"] == summary_i["status"] == "ok"
     steps = summary["steps"]

@@ -32,8 +32,8 @@ def main() -> None:
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     from hycosim.studies.figures import run_figures
-    from hycosim.studies.run import simulate_scenario
     from hycosim.studies.scenario import load_scenario
+    from hycosim.studies.simulation import simulate_scenario
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     trace, summary, info = simulate_scenario(load_scenario("paper-noise"), progress=False)

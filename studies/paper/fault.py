@@ -6,7 +6,7 @@ analytic limits (physical, box, tightened) of
 For one configuration (controller, offset-free or not, allocation) and one faulty
 rotor, a run is ``paper-fault`` with the paper's attitude noise (``paper-noise``'s
 ``noise_sigma``, from t = 0) and the fault's ``eta``; all seeds run as one fleet
-(:func:`studies.run.simulate_seeds`). A seed survives when no vehicle of its formation
+(:func:`studies.simulation.simulate_seeds`). A seed survives when no vehicle of its formation
 loses control (a formation loss does not count: the vehicles fly). The smallest
 surviving eta is bisected with the invariant "every seed survives at ``hi``, not every
 seed at ``lo``", to ``tol``. Every evaluated eta is a point of the survival
@@ -114,7 +114,7 @@ def fault_scenario(eta: float, rotor: int = 0, overrides: dict | None = None, *,
 def survival(sc: Scenario, controller: str, seeds) -> dict:
     """Run ``sc`` for every seed (one fleet); the share of seeds whose vehicles all kept
     control, and each seed's first vehicle loss."""
-    from hycosim.studies.run import simulate_seeds
+    from hycosim.studies.simulation import simulate_seeds
 
     runs, _ = simulate_seeds(sc, seeds, controller)
     losses = []

@@ -95,7 +95,7 @@ def _w_outside(sc: Scenario, tr, n: int) -> tuple[float, np.ndarray]:
     whether it did."""
     from hycosim.components.quadrotor.attitude import attitude_error_model
     from hycosim.components.quadrotor.plant import QuadrotorParams
-    from hycosim.studies.run import disturbance_onset
+    from hycosim.studies.metrics import disturbance_onset
 
     p = sc.plant
     params = QuadrotorParams(**{k: getattr(p, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
@@ -131,8 +131,9 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
     """One detail run over its seeds (one seed where nothing is random): rows, events,
     seed 1's trace, summary and info (saved under ``out/runs/key``)."""
     from hycosim.automaton.exceptions import SimulationError
-    from hycosim.studies.run import save_run, simulate_seeds
+    from hycosim.studies.output import save_run
     from hycosim.studies.scenario import load_scenario
+    from hycosim.studies.simulation import simulate_seeds
     from hycosim.studies.sweep import flatten_summary
 
     a = plan.arch(arch_key)

@@ -62,8 +62,8 @@ def run_task(task: dict) -> dict:
     ``keep_traces`` directory in the task gets the run's ``trace.npz`` and
     ``summary.json`` under the run's key.
     """
-    from ..run import simulate_scenario
     from ..scenario import load_scenario
+    from ..simulation import simulate_scenario
 
     row: dict[str, Any] = {"key": task["key"], "case": task["case"], "seed": task["seed"]}
     row.update(task["values"])
@@ -96,14 +96,14 @@ def _finish_row(row: dict, task: dict, trace, summary: dict) -> dict:
 
 def run_batch(batch: list[dict]) -> list[dict]:
     """Run tasks of one case that differ only in their seed, as one fleet of independent
-    copies (:func:`studies.run.simulate_seeds`, each copy equal to its own run to 1e-9);
+    copies (:func:`studies.simulation.simulate_seeds`, each copy equal to its own run to 1e-9);
     one row per task, ``wall_time_s`` and ``cpu_time_s`` the batch's shares. A batch of
     one, or one whose fleet run fails or cannot be built, runs its tasks one by one
     (so a failure is the failing seed's alone)."""
     if len(batch) == 1:
         return [run_task(batch[0])]
-    from ..run import simulate_seeds
     from ..scenario import load_scenario
+    from ..simulation import simulate_seeds
 
     wall, cpu = time.perf_counter(), time.process_time()
     try:
@@ -142,7 +142,7 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from .. import (
         builder,  # noqa: F401 - the heavy imports, once per worker
-        run,  # noqa: F401
+        simulation,  # noqa: F401
     )
 
 

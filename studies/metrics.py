@@ -1,0 +1,339 @@
+"""A run's summary and metrics: tracking errors, control effort, bound activity,
+the control report (who kept control, DESIGN D16), the switches and the tube.
+
+:func:`summarize` makes the ``summary.json`` of a run from its trace;
+:func:`formation_metrics` is its ``metrics`` (a new metric is one more entry of
+its dict, vectorised over the agents a block at a time as the others are).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from hycosim.automaton import Trace
+
+if TYPE_CHECKING:
+    from .builder import RunInfo
+    from .scenario import Scenario
+
+__all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "LOSS_KINDS", "POSITION_ERROR_LIMIT_M",
+           "control_report", "disturbance_onset", "formation_metrics", "loss_summary",
+           "run_status", "summarize", "yaw_rate_limit"]
+
+#: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
+#: 20 deg. Every controlled built-in run stays below 0.016 rad (~1 deg), so this is 20 times
+#: the worst seen, and the attitude controllers' linear hover model (Assumption 1) still
+#: holds to 2 % there (sin x / x at 20 deg); beyond it the design assumptions are gone.
+ATTITUDE_ERROR_LIMIT_RAD = float(np.radians(20.0))
+
+#: Distance (m) of an agent from its slot (reference + offset) beyond which it is out of
+#: the formation, the default of the scenario key ``formation.slot_error_limit``: 5 m, ten
+#: times the largest slot error of the built-in runs (0.52 m, the healthy agents of
+#: paper-fault) and more than the formation's spacing (1.4-2 m). A formation loss, not a
+#: vehicle loss: the vehicle may fly well.
+POSITION_ERROR_LIMIT_M = 5.0
+
+#: The kinds of loss and the criteria of each (see :func:`control_report`).
+LOSS_KINDS = {"vehicle": ("non-finite state", "attitude error", "yaw rate"),
+              "formation": ("distance from slot",)}
+
+
+def _tube_report(info) -> dict | None:
+    """The mRPI set and the tightening of the tube (all agents share the design)."""
+    tube = info.tube
+    if tube is None:
+        return None
+    Z = tube.Z
+    return {"s": Z.s, "alpha": Z.alpha, "eps": Z.eps, "Z_box_half_widths": Z.box().tolist(),
+            "input_margin_Nm": np.atleast_1d(tube.kz).tolist(),
+            "rate_margin_Nm": np.atleast_1d(tube.kdz).tolist(),
+            "w_bar": tube.w_bar.tolist()}
+
+
+def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
+    """The run summary: status, control per agent, warnings, metrics, switches, solver.
+
+    ``status`` is ``"ok"``, ``"lost-control"`` or ``"lost-formation"`` here
+    (:func:`simulate_scenario` sets ``"failed"`` and ``"interrupted"``); ``metrics`` is
+    None for a trace of fewer than two samples.
+    """
+    n, dt = sc.formation.agents, sc.dt
+    with np.errstate(all="ignore"):  # a diverged run has inf metrics: they become null
+        control = control_report(trace, info)
+        loss = loss_summary(control)
+        metrics = formation_metrics(sc, trace, info) if len(trace.t) >= 2 else None
+    switches = []
+    names = {c.name: i for i, c in enumerate(info.controllers)}
+    for j in trace.jumps:
+        if j.block in names:
+            agent = j.instance if info.layout == "fleet" else names[j.block]
+            switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
+                             "to": j.target})
+    every = int(trace.meta.get("record_every", 1))
+    # each sample but the last stands for the `every` steps up to the next one
+    tube_time = _floats(np.sum((trace["mode"][:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
+                        if every > 1 else np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
+    from .builder import solver_counts
+    tb, db = info.torque_bounds, info.dtorque_bounds
+    plant = sc.plant.kind if sc.plant.kind == "python" else \
+        f"fmu:{Path(sc.plant.fmu).name or 'quadrotor-fmi%d.fmu' % sc.plant.fmu_version}"
+    return {"scenario": sc.name, "controller": info.controller, "plant": plant,
+            "status": run_status(loss), "loss": loss,
+            "t_reached": float(trace.t[-1]) if len(trace.t) else None, "error": None,
+            "control": control, "warnings": _warnings(sc, trace, info),
+            "seed": sc.seed, "agents": n, "dt": dt, "duration_s": sc.duration,
+            "steps": int(round((trace.t[-1] - trace.t[0]) / dt)) if len(trace.t) else 0,
+            "wall_time_s": wall,
+            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
+            "metrics": metrics,
+            "switches": switches, "time_in_tube_s": tube_time,
+            "topologies": info.law.log.summary() if info.law is not None else [],
+            "tube": _tube_report(info),
+            "layout": info.layout,
+            "recording": {"every": every, "dtype": trace.meta.get("record_dtype", "float64"),
+                          "samples": len(trace.t)},
+            "solver": solver_counts(info.controllers, info.rows)}
+
+
+def _floats(a) -> list:
+    """``a.tolist()`` with every non-finite number None (strict JSON), in one pass."""
+    a = np.asarray(a, dtype=float)
+    bad = ~np.isfinite(a)
+    if not bad.any():
+        return a.tolist()
+    o = a.astype(object)
+    o[bad] = None
+    return o.tolist()
+
+
+def _sumsq(v: np.ndarray) -> np.ndarray:
+    """Sum of squares over the last (short) axis: einsum, as numpy's reductions over an
+    axis of 3 cost some ten times more."""
+    return np.einsum("...c,...c->...", v, v)
+
+
+def _all_last(mask: np.ndarray) -> np.ndarray:
+    """``mask.all(axis=-1)`` for a short last axis, as element-wise ands."""
+    out = mask[..., 0].copy()
+    for c in range(1, mask.shape[-1]):
+        out &= mask[..., c]
+    return out
+
+
+def _any_last(mask: np.ndarray) -> np.ndarray:
+    """``mask.any(axis=-1)`` for a short last axis, as element-wise ors."""
+    out = mask[..., 0].copy()
+    for c in range(1, mask.shape[-1]):
+        out |= mask[..., c]
+    return out
+
+
+def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
+    """The run's metrics, over the (K, N, k) fleet signals, a block of agents (and of
+    agent pairs) at a time: vectorised, with temporaries of a block's size, not the
+    trace's."""
+    off, topo = info.offsets, info.topology
+    r = trace["reference"]
+    X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
+    K, n = X.shape[:2]
+    onset = disturbance_onset(sc)
+    late = trace.t >= onset - 1e-9
+    if not late.any():  # the run ends before the disturbance: nothing after the onset
+        late = None
+    tb, db = info.torque_bounds, info.dtorque_bounds
+    rate_bound = not info.controller.startswith("pid")  # the PID has no rate bound
+    # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
+    rates = int(trace.meta.get("record_every", 1)) == 1
+    out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
+    max_tau, max_dtau = np.empty((n, 3)), np.empty((n, 3))
+    viol = active = 0
+    # agents per block: temporaries of ~2 MB, which malloc reuses; of 32 MB each is a fresh
+    # mmap, and its first touch (page faults) cost more than the arithmetic
+    step = max(1, 2 ** 18 // max(1, K * 3))
+    for a in range(0, n, step):
+        b = slice(a, min(n, a + step))
+        e2 = _sumsq(X[:, b, :3] - r[:, None, :3] - off[b])  # (K, block)
+        a2 = _sumsq(X[:, b, 6:9] - A[:, b])
+        out["pos"][b], out["att"][b] = np.sqrt(e2.mean(axis=0)), np.sqrt(a2.mean(axis=0))
+        if late is not None:
+            out["pos_late"][b] = np.sqrt(e2[late].mean(axis=0))
+            out["att_late"][b] = np.sqrt(a2[late].mean(axis=0))
+        # The hard bounds constrain the controller's input (the commanded torque); with a
+        # rotor fault the applied torque (torque) differs from it on purpose.
+        tau = tau_all[:, b]
+        dtau = np.diff(tau, axis=0)
+        atau, adtau = np.abs(tau), np.abs(dtau)
+        max_tau[b], max_dtau[b] = atau.max(axis=0), adtau.max(axis=0)
+        # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
+        out["tau"][b] = np.sqrt(_sumsq(tau).mean(axis=0))
+        out["dtau"][b] = np.sqrt(_sumsq(dtau / sc.dt).mean(axis=0))
+        viol += int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
+        # a bound is active where the command sits on it (to 1e-6 of the bound)
+        on = _any_last(atau[1:] >= tb * (1 - 1e-6))
+        if rate_bound and rates:
+            viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
+            on |= _any_last(adtau >= db * (1 - 1e-6))
+        active += int(np.count_nonzero(on))
+    I, J = topo.edge_pairs()
+    ferr2 = 0.0
+    cv = -np.inf
+    for a in range(0, max(len(I), 1), step):
+        i, j = I[a:a + step], J[a:a + step]
+        D = X[:, i, :3] - X[:, j, :3]
+        ferr2 += float(np.sum(_sumsq(D - (off[i] - off[j]))))  # the slots' errors
+        dist = np.sqrt(_sumsq(D))
+        cv = max(cv, float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0))))
+    return {"rms_position_error_m": _floats(out["pos"]),
+            "rms_attitude_error_rad": _floats(out["att"]),
+            "max_abs_torque_Nm": _floats(max_tau),
+            "max_abs_dtorque_Nm": _floats(max_dtau) if rates else None,
+            "constraint_violations": viol, "active_bound_steps": active,
+            "rms_torque_Nm": _floats(out["tau"]),
+            "rms_torque_rate_Nm_per_s": _floats(out["dtau"]) if rates else None,
+            "disturbance_onset_s": onset,
+            "rms_position_error_after_onset_m": None if late is None else
+            _floats(out["pos_late"]),
+            "rms_attitude_error_after_onset_rad": None if late is None else
+            _floats(out["att_late"]),
+            "formation_rms_error_m": float(np.sqrt(ferr2 / (K * len(I)))),
+            "inter_agent_distance_cv": cv}
+
+
+def disturbance_onset(sc: Scenario) -> float:
+    """When the first disturbance or fault of ``sc`` starts (s); 0 without any."""
+    d = sc.disturbance
+    starts = [getattr(d, f"{k}_start") for k, v in (("noise", d.noise_sigma),
+                                                    ("constant", d.constant),
+                                                    ("sine", d.sine_amplitude)) if any(v)]
+    starts += [f.t_start for f in sc.fault if f.eta < 1.0]
+    return float(min(starts, default=0.0))
+
+
+def yaw_rate_limit(info: RunInfo) -> float:
+    """The yaw rate (rad/s) from which even the full yaw torque bound cannot stop the yaw
+    within :data:`ATTITUDE_ERROR_LIMIT_RAD`: sqrt(2 (tau_z,max / Izz) limit); above it the
+    yaw has run away. 0.74 rad/s for the x500 (healthy built-in runs stay below 0.01)."""
+    return float(np.sqrt(2.0 * info.torque_bounds[2] / info.params.Izz
+                         * ATTITUDE_ERROR_LIMIT_RAD))
+
+
+def control_report(trace: Trace, info: RunInfo) -> list[dict]:
+    """Per agent: whether control was kept (DESIGN D16) and, if not, when and why.
+
+    Two kinds of loss, each at its first sample past its bound: ``vehicle`` - the
+    state is non-finite, the attitude error exceeds :data:`ATTITUDE_ERROR_LIMIT_RAD`
+    or the yaw rate exceeds :func:`yaw_rate_limit`; ``formation`` - the distance from
+    the slot exceeds ``info.slot_error_limit`` (the scenario key
+    ``formation.slot_error_limit``, default :data:`POSITION_ERROR_LIMIT_M`).
+
+    The criteria are evaluated over the (K, N, k) fleet signals a block of agents at a
+    time (vectorised); only the agents that lost control get a Python step.
+
+    Returns
+    -------
+    list of dict, one per agent
+        ``agent``; ``kept`` (neither kind of loss), ``lost_at_s`` and ``reason`` (the
+        first loss of either kind); ``vehicle`` and ``formation``: None while kept,
+        else ``{"t", "reason", "threshold", "unit"}`` of that kind's first loss.
+    """
+    off = np.asarray(info.offsets, dtype=float)
+    n = len(off)
+    X, A = _fleet_signal(trace, "state", n), _fleet_signal(trace, "attitude_ref", n)
+    r = trace["reference"][:, :3]
+    yaw_max = yaw_rate_limit(info)
+    slot_max = float(info.slot_error_limit)
+    # (kind, criterion, bound, unit); the attitude error per axis, so the reason names the
+    # axis that was lost
+    tests = (("vehicle", "non-finite state", None, ""),
+             ("vehicle", "attitude error (roll)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "attitude error (pitch)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "attitude error (yaw)", ATTITUDE_ERROR_LIMIT_RAD, "rad"),
+             ("vehicle", "yaw rate", yaw_max, "rad/s"),
+             ("formation", "distance from slot", slot_max, "m"))
+    K = X.shape[0]
+    first = np.full((n, len(tests)), -1, dtype=np.int64)  # first sample past the bound
+    value = np.zeros((n, len(tests)))  # the value there
+    step = max(1, 2 ** 18 // max(1, K * 3))  # agents per block: temporaries of ~2 MB
+    for a in range(0, n, step):
+        b = slice(a, min(n, a + step))
+        x = X[:, b]
+        d = x[..., 6:9] - A[:, b]
+        e = np.abs(d)  # (K, block, 3), wrapped to [0, pi] where it is larger (rare)
+        wrap = e > np.pi
+        if wrap.any():
+            e[wrap] = np.abs((d[wrap] + np.pi) % (2 * np.pi) - np.pi)
+        vals = (None, e[..., 0], e[..., 1], e[..., 2], np.abs(x[..., 11]),
+                np.sqrt(_sumsq(x[..., :3] - r[:, None] - off[b])))
+        for c, ((_, _, bound, _), val) in enumerate(zip(tests, vals, strict=True)):
+            bad = ~_all_last(np.isfinite(x)) if val is None else val > bound
+            hit = bad.any(axis=0)
+            if hit.any():
+                k = np.argmax(bad, axis=0)
+                first[b, c] = np.where(hit, k, -1)
+                if val is not None:
+                    value[b, c] = val[k, np.arange(val.shape[1])]
+    t = trace.t
+    out = [{"agent": i, "kept": True, "lost_at_s": None, "reason": None, "vehicle": None,
+            "formation": None} for i in range(n)]
+    for i in np.flatnonzero((first >= 0).any(axis=1)).tolist():
+        rec = out[i]
+        events = []
+        for kind in LOSS_KINDS:
+            hits = [(int(first[i, c]), name if bound is None else
+                     f"{name} {value[i, c]:.5g} > {bound:.5g} {unit}", bound, unit)
+                    for c, (knd, name, bound, unit) in enumerate(tests)
+                    if knd == kind and first[i, c] >= 0]
+            if not hits:
+                continue
+            k = min(h[0] for h in hits)
+            why = ", ".join(h[1] for h in hits if h[0] == k)
+            bound, unit = next((h[2], h[3]) for h in hits if h[0] == k)
+            rec[kind] = {"t": float(t[k]), "reason": why, "threshold": bound, "unit": unit}
+            events.append((k, why))
+        k = min(ev[0] for ev in events)
+        rec.update(kept=False, lost_at_s=float(t[k]),
+                   reason=", ".join(w for kk, w in events if kk == k))
+    return out
+
+
+def _fleet_signal(trace: Trace, name: str, n: int) -> np.ndarray:
+    """Signal ``name`` of ``n`` agents as (K, n, k): the fleet signal, or the per-agent
+    signals ``agent{i}.name`` stacked."""
+    v = trace.signals.get(name)
+    if v is not None and v.ndim == 3 and v.shape[1] == n:
+        return v
+    return np.stack([trace[f"agent{i}.{name}"] for i in range(n)], axis=1)
+
+
+def loss_summary(control: list[dict]) -> dict:
+    """The losses of :func:`control_report` by kind: ``{"vehicle": [...], "formation":
+    [...]}``, each entry ``{"agent", "t", "reason", "threshold", "unit"}``."""
+    return {kind: [{"agent": c["agent"], **c[kind]} for c in control if c.get(kind)]
+            for kind in LOSS_KINDS}
+
+
+def run_status(loss: dict) -> str:
+    """``lost-control`` if a vehicle lost control, else ``lost-formation`` if an agent
+    left its slot, else ``ok``."""
+    return "lost-control" if loss["vehicle"] else "lost-formation" if loss["formation"] \
+        else "ok"
+
+
+def _warnings(sc: Scenario, trace: Trace, info: RunInfo) -> list[str]:
+    """Physically meaningless configurations the run went through."""
+    law, out = info.law, []
+    if law is None or not law.log.sequence or len(trace.t) == 0:
+        return out
+    # time spent in a topology without a single edge: nobody sees anybody
+    seq = law.log.sequence
+    ends = [t for t, _ in seq[1:]] + [float(trace.t[-1])]
+    alone = [(t0, t1) for (t0, key), t1 in zip(seq, ends, strict=True) if not key]
+    if alone:
+        total = sum(t1 - t0 for t0, t1 in alone)
+        out.append(f"`formation.sensing_range` = {sc.formation.sensing_range!r} m "
+                   f"isolates every agent for {total:.6g} s of the run (first from t = "
+                   f"{alone[0][0]:.6g} s): no agent sees a neighbour, so the followers fly "
+                   f"without the formation law's coupling.")
+    return out

@@ -1,0 +1,303 @@
+"""Simulating a scenario: the drivers of ``hycosim run``, the sweeps and the study.
+
+:func:`simulate_scenario` (one run) and :func:`simulate_seeds` (many seeds as one
+fleet) build the formation of a scenario, run it and summarise it
+(:func:`studies.metrics.summarize`); :class:`StopOnSignals` makes SIGINT and
+SIGTERM stop a run at a step boundary, :func:`simulate_interruptible` and
+:func:`simulate_isolated` (in a child process) are the two ways ``hycosim run``
+calls them. The FMU plant is chosen in :mod:`studies.fmu_plant`.
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+from hycosim.automaton import Master, Trace
+from hycosim.automaton.exceptions import ShapeError, SimulationError
+from hycosim.components.quadrotor.plant import STATE_NAMES
+
+from .fmu_plant import fmu_plant
+from .metrics import summarize
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
+
+__all__ = ["AGENT_SIGNALS", "OPTIONAL_SIGNALS", "REFERENCE_SIGNAL", "StopOnSignals",
+           "agent_trace", "isolated_child", "label_signals", "no_trace_summary",
+           "simulate_interruptible", "simulate_isolated", "simulate_scenario",
+           "simulate_seeds"]
+
+
+class StopOnSignals:
+    """While active, SIGINT and SIGTERM ask the attached master to stop at the next step
+    boundary (the run then saves what it has) instead of killing the process; before a
+    master is attached (the diagram is being built) they abort with KeyboardInterrupt."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.master: Master | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> StopOnSignals:  # noqa: PYI034
+        try:
+            self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT,
+                                                                     signal.SIGTERM)}
+        except ValueError:  # not the main thread: signals stay as they are
+            self._old = {}
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        first, self.signum = self.signum is None, signum
+        if self.master is not None:
+            self.master.request_stop()
+        elif first:
+            raise KeyboardInterrupt
+
+    def attach(self, master: Master | None) -> None:
+        """Signals stop ``master`` at a step boundary; with None (after the run) they raise
+        KeyboardInterrupt, once."""
+        self.master = master
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def simulate_interruptible(sc: Scenario, controller, progress: bool, layout: str,
+                           stop: StopOnSignals, rec: dict | None = None):
+    """simulate_scenario with the signals stopping the master; a signal while the diagram
+    is built gives no trace and an ``interrupted`` summary. ``rec``: the recording
+    options (``record_every``, ``record_dtype``)."""
+    try:
+        # a state that overflows is reported by the plant or the master's output check
+        # (one line, with block and time); numpy's warnings about it would come first
+        with np.errstate(over="ignore", invalid="ignore"):
+            return simulate_scenario(sc, controller, progress=progress, layout=layout,
+                                     on_master=stop.attach, **(rec or {}))
+    except KeyboardInterrupt:  # while the diagram was being built: nothing ran
+        return None, no_trace_summary(sc, "interrupted"), {}
+
+
+def no_trace_summary(sc: Scenario, status: str, message: str | None = None) -> dict:
+    """The summary of a run that left no trace (``status`` ``interrupted`` or ``failed``)."""
+    return {"scenario": sc.name, "status": status, "t_reached": None,
+            "error": None if message is None else {"message": message}, "control": [],
+            "loss": {"vehicle": [], "formation": []}, "warnings": []}
+
+
+def isolated_child(sc: Scenario, controller, progress: bool, layout: str, rec: dict | None = None):
+    """The child of ``hycosim run --isolate``: the run, its summary and the signal that
+    stopped it (the info holds compiled kernels, which stay here)."""
+    with StopOnSignals() as stop:
+        trace, summary, _ = simulate_interruptible(sc, controller, progress, layout, stop, rec)
+    return trace, summary, stop.signum
+
+
+def simulate_isolated(sc: Scenario, controller, layout: str, timeout: float | None,
+                      progress: bool, stop: StopOnSignals, rec: dict | None = None):
+    """:func:`simulate_interruptible` in a child process (:func:`studies.isolate.run_isolated`,
+    wall-clock limit ``timeout``): a child that dies or is killed gives no trace and a
+    ``failed`` or ``interrupted`` summary; the child's stopping signal is put in ``stop``."""
+    from .isolate import IsolatedRunDied, run_isolated
+
+    fmu = f" (FMU {sc.plant.fmu or 'hycosim quadrotor'})" \
+        if sc.plant.kind == "fmu" else ""
+    try:
+        trace, summary, signum = run_isolated(isolated_child, sc, controller, progress,
+                                              layout, rec, timeout=timeout,
+                                              what=f"scenario {sc.name!r}")
+    except IsolatedRunDied as exc:
+        return None, no_trace_summary(sc, "failed", f"{exc}{fmu}"), {}
+    except KeyboardInterrupt:
+        stop.signum = stop.signum or signal.SIGINT
+        return None, no_trace_summary(sc, "interrupted", f"the isolated run did not stop within "
+                                                  f"a few seconds{fmu} and was killed"), {}
+    stop.signum = stop.signum or signum
+    return trace, summary, {}
+
+
+#: Component names and units of the signals ``simulate_scenario`` records per agent
+#: (``{i}`` is the agent), as (names, units).
+AGENT_SIGNALS = {
+    "state": (STATE_NAMES, ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 3 + ("rad/s",) * 3),
+    "f_t": (("f_t",), ("N",)),
+    "torque": (("tau1", "tau2", "tau3"), ("N m",) * 3),
+    "torque_cmd": (("tau1_cmd", "tau2_cmd", "tau3_cmd"), ("N m",) * 3),
+    "thrusts": (("T1", "T2", "T3", "T4"), ("N",) * 4),
+    "attitude_ref": (("phi_ref", "theta_ref", "psi_ref"), ("rad",) * 3),
+    "mode": (("mode",), ("",)),
+}
+#: Per-agent signals recorded only by some scenarios (the estimated rotor efficiencies of
+#: ``controller.allocation = "estimated"``).
+OPTIONAL_SIGNALS = {"eta_hat": (("eta1_hat", "eta2_hat", "eta3_hat", "eta4_hat"), ("",) * 4)}
+REFERENCE_SIGNAL = (("ref.x", "ref.y", "ref.z", "ref.vx", "ref.vy", "ref.vz", "ref.ax", "ref.ay",
+                     "ref.az"), ("m",) * 3 + ("m/s",) * 3 + ("m/s^2",) * 3)
+
+
+def label_signals(trace: Trace, n_agents: int) -> None:
+    """Make the formation's per-agent signals fleets of ``n_agents`` named ``agent{i}``
+    (``trace["agent0.state"]``) and give their components names (column
+    ``agent0.phi``) and units: one list per signal, not per agent."""
+    trace.set_labels("reference", *REFERENCE_SIGNAL)
+    optional = {k: v for k, v in OPTIONAL_SIGNALS.items() if k in trace.signals}
+    for sig, (names, units) in {**AGENT_SIGNALS, **optional}.items():
+        if trace.signals[sig].shape[1] != n_agents:
+            raise ShapeError(f"`n_agents` must be the agents of signal {sig!r}, "
+                             f"{trace.signals[sig].shape[1]}; got {n_agents}.")
+        trace.set_fleet(sig, "agent{i}", names, units)
+
+
+def simulate_scenario(sc: Scenario, controller: str | None = None, progress: bool | None = None,
+                      layout: str = "fleet", *,
+                      on_master: Callable[[Master], None] | None = None,
+                      record_every: int | None = None, record_dtype: str | None = None):
+    """Build and run the formation of ``sc``; returns (trace, summary, info).
+
+    The trace holds the fleet signals ``state``, ``f_t``, ``torque``, ``thrusts``,
+    ``attitude_ref``, ``torque_cmd`` (K, N, k) and ``mode`` (K, N), whatever the
+    ``layout``, with views per agent: ``trace["agent3.state"]`` (see
+    :meth:`automaton.trace.Trace.set_fleet`).
+    A run that fails part-way does not raise: it returns its partial trace and a
+    summary with ``status = "failed"`` and the ``error``; ``on_master`` is called
+    with the :class:`Master` before it runs (to keep a handle for ``request_stop``);
+    ``record_every`` and ``record_dtype`` thin and narrow the trace of a very large run
+    (:class:`~automaton.master.Master`; the summary's ``recording`` says so; None: the
+    scenario's ``output.record_every`` and ``output.dtype``).
+    Bad input (the diagram cannot be built) raises.
+    """
+    runs, info = _simulate(sc, controller, progress, layout, on_master, None, record_every,
+                           record_dtype)
+    trace, summary = runs[0]
+    return trace, summary, info
+
+
+def simulate_seeds(sc: Scenario, seeds, controller: str | None = None,
+                   progress: bool | None = None, *,
+                   on_master: Callable[[Master], None] | None = None):
+    """Run the formation of ``sc`` for every seed of ``seeds`` at once, as one fleet
+    of independent copies (Monte Carlo in one run; see ``build(seeds=...)``).
+
+    Returns a list of ``(trace, summary)``, one per seed, each as
+    :func:`simulate_scenario` would give for ``sc`` with that seed (a test checks
+    1e-9), and the info of the batch. ``wall_time_s`` of each summary is the
+    batch's wall time over the number of seeds. A failure anywhere fails the batch:
+    every summary is ``failed`` with the error (its ``agent`` names the copy's agent).
+    """
+    runs, info = _simulate(sc, controller, progress, "fleet", on_master, list(seeds))
+    return runs, info
+
+
+def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=None,
+              record_dtype=None):
+    from .builder import build
+
+    record_every = sc.output.record_every if record_every is None else record_every
+    record_dtype = sc.output.dtype if record_dtype is None else record_dtype
+
+    diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
+                          plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
+    master = Master(diagram, sc.dt, record=info.record, progress=progress,
+                    record_every=record_every, record_dtype=record_dtype)
+    if on_master is not None:
+        on_master(master)
+    wall = time.perf_counter()
+    error = None
+    try:
+        trace = master.run(sc.duration)
+    except SimulationError as exc:
+        trace, error = exc.trace, exc
+    wall = time.perf_counter() - wall
+    topo, offsets, n = info.base
+    seeds = info.seeds
+    out = []
+    for r, seed in enumerate(seeds):
+        rows = slice(r * n, (r + 1) * n)
+        tr = agent_trace(trace, layout, n, rows, len(seeds) > 1)
+        label_signals(tr, n)
+        sc_r = sc if len(seeds) == 1 else replace(sc, seed=seed)
+        info_r = info if len(seeds) == 1 else replace(info, topology=topo, offsets=offsets,
+                                                      rows=rows,
+                                                      law=info.law and _static_log(topo, trace))
+        summary = summarize(sc_r, tr, info_r, wall / len(seeds))
+        summary["end"] = trace.meta.get("end")
+        if error is not None:
+            summary["status"], summary["error"] = "failed", _error_report(error, layout, n)
+        elif trace.meta.get("stopped"):
+            summary["status"] = "interrupted"
+        elif summary["end"] and summary["end"]["reason"] not in ("completed", "stop requested"):
+            summary["status"] = "terminated"  # a block (an FMU) asked to end the run early
+        out.append((tr, summary))
+    return out, info
+
+
+def agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> Trace:
+    """The fleet trace of agents ``rows`` of a run (a copy of a batch, or the run): the
+    signals of :data:`AGENT_SIGNALS` as (K, n, k) arrays, ``mode`` (K, n) the switch's mode
+    (-1 without one). The per-agent layout's recordings are stacked into the same arrays."""
+    tr = trace if not copy else Trace(trace.t, {"reference": trace.signals["reference"]},
+                                      meta=dict(trace.meta))
+    K = len(trace.t)
+    names = [*AGENT_SIGNALS, *(k for k in OPTIONAL_SIGNALS
+                               if (k if layout == "fleet" else f"agent0.{k}") in trace.signals)]
+    if layout == "fleet":
+        for name in names:
+            if name != "mode":
+                tr.signals[name] = trace.signals[name][:, rows] if copy else \
+                    trace.signals[name]
+        mode = trace.modes.get("ctrl")
+        if copy and mode is not None:
+            tr.modes["ctrl"] = mode[:, rows]
+            tr.jump_counts["ctrl"] = trace.jump_counts["ctrl"][:, rows]
+            tr.mode_names["ctrl"] = trace.mode_names["ctrl"]
+            tr.jumps = [type(j)(j.block, j.t, j.j, j.edge, j.source, j.target, j.guard,
+                                j.instance - rows.start) for j in trace.jumps
+                        if j.instance is not None and rows.start <= j.instance < rows.stop]
+        mode = None if mode is None else mode[:, rows]
+    else:
+        for name in names:
+            if name != "mode":
+                tr.signals[name] = np.stack([trace.signals.pop(f"agent{i}.{name}")
+                                             for i in range(n)], axis=1)
+        # a switch for one agent is a family of one: (K, 1)
+        modes = [trace.modes.get(f"ctrl{i}") for i in range(n)]
+        mode = None if modes[0] is None else \
+            np.stack([m.reshape(K, -1)[:, 0] for m in modes], axis=1)
+    # in the recording's float type: a float32 trace keeps its modes as float32 too
+    dtype = tr.signals["state"].dtype if tr.signals["state"].dtype.kind == "f" else float
+    tr.signals["mode"] = mode.astype(dtype) if mode is not None else np.full((K, n), -1.0, dtype)
+    return tr
+
+
+def _static_log(topo, trace: Trace):
+    """A stand-in for the consensus law of one copy: the fixed topology, logged at t0."""
+    from types import SimpleNamespace
+
+    from hycosim.components.formation.graph import TopologyLog
+
+    log = TopologyLog()
+    if len(trace.t):
+        log.record(float(trace.t[0]), topo)
+        log.record(float(trace.t[-1]), topo)
+    return SimpleNamespace(log=log)
+
+
+def _error_report(exc: SimulationError, layout: str, n: int | None = None) -> dict:
+    """The error of a failed run: message, time, block, port, and the agent: the row of the
+    fault's index in a fleet's (N, k) port, or the number the per-agent layout puts at the
+    end of block (``ctrl2``) or port (``plant.state2``) names."""
+    block, port = exc.block, exc.port
+    if layout == "fleet":
+        agent = exc.index[0] if exc.index is not None and len(exc.index) == 2 else None
+        if agent is not None and n:  # the agent within its copy of a batch
+            agent = agent % n
+    else:
+        m = re.search(r"(\d+)$", block or "") or re.search(r"(\d+)$", port or "")
+        agent = int(m.group(1)) if m else None
+    return {"message": str(exc), "type": type(exc).__name__, "t": exc.t, "block": block,
+            "port": port, "agent": agent}
