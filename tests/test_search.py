@@ -16,6 +16,7 @@ from hycosim.studies.paper.search import (
     certify,
     holm,
     hypervolume,
+    joint_moves,
     local_moves,
     pareto_front,
     search,
@@ -163,3 +164,15 @@ def test_bad_knobs_and_budgets_are_refused():
         search((), evaluate, budget=4)
     with pytest.raises(ParameterError, match="first batch had no successful evaluation"):
         search(knobs, lambda ts: [None] * len(ts), budget=4, batch=4)
+
+
+def test_joint_moves_move_every_numeric_knob_within_one_step():
+    knobs = (Knob("a", 0.0, 1.0), Knob("b", 0.1, 10.0, log=True), Knob("c", choices=(1, 2)))
+    p = Tried({"a": 0.5, "b": 1.0, "c": 2}, {0: (1.0, 1.0)})
+    moves = joint_moves([p] * 50, knobs, factor=2.0, seed=4)
+    assert len(moves) == 50 and all(m["c"] == 2 for m in moves)
+    a = np.array([m["a"] for m in moves])
+    b = np.array([m["b"] for m in moves])
+    assert np.all(np.abs(a - 0.5) <= 0.25 + 1e-12) and np.all((b >= 0.5) & (b <= 2.0))
+    assert (a != 0.5).all() and (b != 1.0).all()
+    assert moves == joint_moves([p] * 50, knobs, factor=2.0, seed=4)  # seeded

@@ -34,7 +34,7 @@ from hycosim.automaton.exceptions import ParameterError
 from .stats import _ci
 
 __all__ = ["Certificate", "Knob", "SearchResult", "Tried", "beats", "certify", "holm",
-           "hypervolume", "local_moves", "pareto_front", "search", "thin"]
+           "hypervolume", "joint_moves", "local_moves", "pareto_front", "search", "thin"]
 
 #: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
 Evaluate = Callable[[list[dict]], list["dict[int, tuple[float, float]] | None"]]
@@ -377,6 +377,26 @@ def local_moves(front: Sequence[Tried], knobs: Sequence[Knob], factor: float = 1
                 if o != p.overrides and key not in seen:
                     seen.add(key)
                     out.append(o)
+    return out
+
+
+def joint_moves(front: Sequence[Tried], knobs: Sequence[Knob], factor: float = 1.3,
+                seed: int = 0) -> list[dict]:
+    """One tuning per frontier point with every knob moved at once by a random share of
+    one step of ``factor`` (log-uniform in [1/factor, factor] on a log knob, likewise in
+    steps on a linear one; a categorical knob keeps its value): the cheap check around
+    each point, one evaluation each."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for p in front:
+        o = dict(p.overrides)
+        for k in knobs:
+            if k.key not in o or k.choices:
+                continue
+            u = float(rng.uniform(-1.0, 1.0))
+            f = factor ** abs(u)
+            o[k.key] = k.moved(o[k.key], f, u > 0) if f > 1 else o[k.key]
+        out.append(o)
     return out
 
 

@@ -34,9 +34,11 @@ def register(sub) -> None:
 
     p = sub.add_parser("study", help="reproduce a study (paper)",
                        description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("name", choices=("paper", "fault"),
+    p.add_argument("name", choices=("paper", "fault", "tune"),
                    help="the study to run: paper (the whole study), fault (the fault envelope "
-                        "alone, in its full form: 20 seeds, 60 s after the fault, eta to 1e-3)")
+                        "alone, in its full form: 20 seeds, 60 s after the fault, eta to 1e-3), "
+                        "tune (every frontier by search on training seeds, into "
+                        "OUT/tunings.toml)")
     p.add_argument("--out", default=None,
                    help="output folder (default runs/paper-study, runs/fault-envelope)")
     p.add_argument("--force", action="store_true",
@@ -56,13 +58,38 @@ def register(sub) -> None:
     p.add_argument("--fault", choices=("study", "full", "quick"), default=None,
                    help="the fault envelope's budget (studies/paper/fault.py BUDGETS); default: "
                         "study for paper, full for fault, quick with --quick")
+    p.add_argument("--budget", choices=("full", "quick"), default=None,
+                   help="tune only: the search budget (studies/paper/tune.py BUDGETS; default "
+                        "full, quick with --quick)")
+    p.add_argument("--regime", action="append", default=None,
+                   help="tune only: a regime to search (repeatable; default all)")
+    p.add_argument("--arch", action="append", default=None,
+                   help="tune only: an architecture to search (repeatable; default all)")
     p.set_defaults(func=_cli)
+
+
+def _tune_cli(args, sets: dict) -> int:
+    from .tune import tune
+
+    out = Path(args.out or "runs/tune")
+    res = tune(out, regimes=args.regime, archs=args.arch,
+               budget=args.budget or ("quick" if args.quick else "full"),
+               workers=args.workers, dask=args.dask, sets=sets,
+               progress=lambda line: print(line, file=sys.stderr, flush=True))
+    m = res["meta"]
+    print(f"tunings: {out / 'tunings.toml'} ({m['wall_s']:.0f} s, {m['cpu_s']:.0f} s CPU in "
+          f"worker processes); to make them the study's, copy the file to "
+          f"studies/paper/tunings.toml")
+    return 0
 
 
 def _cli(args) -> int:
     from hycosim.studies.scenario import parse_set
 
     sets = parse_set(args.set)
+    _refuse_foreign(args)
+    if args.name == "tune":
+        return _tune_cli(args, sets)
     if args.name == "fault":
         _refuse_for_fault(args)
         res = run_fault(Path(args.out or "runs/fault-envelope"), force=args.force,
@@ -82,6 +109,25 @@ def _cli(args) -> int:
     out = Path(args.out or "runs/paper-study")
     print(f"report: {out / 'REPORT.md'} (one page: {out / 'report.html'})")
     return 0
+
+
+#: Options that only one study takes.
+_ONLY = {"budget": "tune", "regime": "tune", "arch": "tune", "fault": "paper"}
+
+
+def _refuse_foreign(args) -> None:
+    """An option of another study is refused, not ignored (``--fault`` is also fault's)."""
+    from hycosim.automaton.exceptions import ParameterError
+
+    for opt, owner in _ONLY.items():
+        if getattr(args, opt) is not None and args.name != owner and not (
+                opt == "fault" and args.name == "fault"):
+            raise ParameterError(f"`--{opt}` is not supported by `study {args.name}` (it is "
+                                 f"`study {owner}`'s); drop it; got {getattr(args, opt)!r}.")
+    if args.name == "tune" and args.duration is not None:
+        raise ParameterError(f"`--duration` is not supported by `study tune` (the search runs "
+                             f"the regimes' own flights, which the study reports on); got "
+                             f"{args.duration:g}.")
 
 
 def _refuse_for_fault(args) -> None:

@@ -1,0 +1,235 @@
+"""``hycosim study tune``: every architecture's frontier in every regime by search, on
+training seeds, stored as data that ``hycosim study paper`` evaluates on held-out seeds.
+
+Per regime and architecture the search (:func:`studies.paper.search.search`) runs on
+:data:`TRAIN_SEEDS` (disjoint from the study's :data:`studies.paper.plan.SEEDS`, which
+are held out for the report), starting from the scenario's own tuning; its frontier is
+then challenged (:func:`studies.paper.search.certify`) and stored, thinned to
+:data:`KEEP` points spread along it, with the search's hypervolume history, its
+evaluations and failures and the certificate's outcome, in ``tunings.toml``
+(:func:`write_tunings`; the shipped copy is ``studies/paper/tunings.toml``, read by
+:func:`load_tunings`). Evaluations run through the sweep's own batch runner
+(:func:`studies.sweep.execute.run_batch`: a tuning's seeds as one fleet), on a local pool
+of worker processes kept for the whole search, or on Dask.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from hycosim.automaton.exceptions import ParameterError
+
+from . import plan
+from .search import Knob, SearchResult, certify, search, thin
+
+__all__ = ["BUDGETS", "KEEP", "SPACES", "STORED", "TRAIN_SEEDS", "Evaluator", "load_tunings",
+           "tune", "write_tunings"]
+
+#: Seeds the search runs on; the study reports on plan.SEEDS only (held out).
+TRAIN_SEEDS = tuple(range(101, 107))
+#: Frontier points stored per architecture and regime (spread along the frontier).
+KEEP = 8
+#: The stored tunings the study evaluates.
+STORED = Path(__file__).with_name("tunings.toml")
+#: Search budgets: evaluations per architecture and regime, the batch, the certificate's
+#: sampler proposals.
+BUDGETS = {"full": {"budget": 240, "batch": 12, "proposals": 12},
+           "quick": {"budget": 36, "batch": 12, "proposals": 0}}
+
+_MPC = (Knob("controller.q_angle", 30.0, 1e5, log=True),
+        Knob("controller.q_rate", 0.03, 3e3, log=True),
+        # Nc <= Np always holds in these ranges (the schema refuses Nc > Np)
+        Knob("controller.Np", 15, 40, integer=True),
+        Knob("controller.Nc", 2, 15, integer=True))
+_TUBE = (Knob("controller.lqr_q_angle", 30.0, 1e5, log=True),
+         Knob("controller.lqr_q_rate", 0.03, 3e3, log=True))
+_GUARD = (Knob("controller.hysteresis", 0.0, 1e-3),
+          Knob("controller.dwell", 0.0, 1.0),
+          Knob("controller.dwell_edges", choices=("both", "to-mpc")))
+
+#: Each architecture's knobs: every weight apart (the input-rate weight r_rate and the
+#: tube's lqr_r are fixed at 1 and the scenario's: a cost scaled as a whole has the same
+#: minimiser, so they are redundant with the others), the horizons, the gains; the
+#: hybrid's two controllers and its guard jointly. A switching law's level replaces eps.
+SPACES: dict[str, tuple[Knob, ...]] = {
+    "mpc": _MPC,
+    "tube": _MPC + _TUBE,
+    "hybrid": _MPC + _TUBE + (Knob("controller.eps", 1e-4, 1e-2, log=True),) + _GUARD,
+    "pd": (Knob("controller.pd_omega", 3.0, 100.0, log=True),
+           Knob("controller.pd_zeta", 0.3, 2.0)),
+    "pid_att": (Knob("controller.pid_omega", 3.0, 100.0, log=True),),
+    "pid": (Knob("controller.pid_omega", 3.0, 60.0, log=True),),
+    "lqr": _TUBE,
+    "sw_constraint": _MPC + _TUBE + (Knob("controller.switch_level", 0.05, 0.95),) + _GUARD,
+    "sw_disturbance": _MPC + _TUBE + (Knob("controller.switch_level", 0.02, 1.0, log=True),)
+    + _GUARD,
+}
+
+
+class Evaluator:
+    """Runs tunings of one scenario on seeds through the sweep's batch runner: a local
+    pool of ``workers`` processes (kept until :meth:`close`) or a Dask client.
+
+    Calling it with a list of tunings (scenario overrides) returns, per tuning, ``{seed:
+    (RMS torque rate, RMS attitude error after the onset)}`` averaged over the agents, or
+    None where a run failed; :attr:`failures` keeps every failed tuning with its cause.
+    """
+
+    def __init__(self, workers: int | None = None, dask: str | None = None):
+        self.failures: list[dict] = []
+        self.evaluations = 0
+        self.cpu_s = 0.0
+        self._dask, self._workers = dask, workers or os.cpu_count() or 1
+        self._pool = None
+        if not dask:
+            from hycosim.studies.sweep.execute import _worker_init
+
+            self._pool = ProcessPoolExecutor(max_workers=self._workers,
+                                             initializer=_worker_init)
+
+    def __call__(self, scenario: str, sets: dict, tunings: list[dict], seeds: Sequence[int],
+                 kind: str) -> list[dict[int, tuple[float, float]] | None]:
+        from hycosim.studies.sweep.execute import dask_pool, run_batch
+
+        batches = [[{"key": f"{i}:{s}", "case": i, "seed": s, "base": scenario,
+                     "overrides": {**sets, "controller.kind": kind, **t, "seed": s},
+                     "values": {}} for s in seeds] for i, t in enumerate(tunings)]
+        if self._pool is None:  # Dask: the sweep's own connection, checks and failure rows
+            assert self._dask is not None
+            with dask_pool(batches, self._dask, self._workers) as done:
+                by_case = {got[0]["case"]: got for got in done}
+            rows = [by_case[i] for i in range(len(batches))]
+        else:
+            rows = list(self._pool.map(run_batch, batches))
+        out = []
+        for tuning, got in zip(tunings, rows, strict=True):
+            self.evaluations += 1
+            self.cpu_s += sum(r.get("cpu_time_s", 0.0) for r in got)
+            bad = [r for r in got if r.get("status") == "failed"]
+            if bad:
+                self.failures.append({"scenario": scenario, "kind": kind, "tuning": tuning,
+                                      "seed": bad[0]["seed"], "error": bad[0].get("error", "")})
+                out.append(None)
+                continue
+            out.append({r["seed"]: (_agents_mean(r, "rms_torque_rate_Nm_per_s"),
+                                    _agents_mean(r, "rms_attitude_error_after_onset_rad"))
+                        for r in got})
+        return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+
+
+def _agents_mean(row: dict, name: str) -> float:
+    vals = [v for k, v in row.items() if k.startswith(f"{name}[")]
+    return float(sum(vals) / len(vals)) if vals else math.nan
+
+
+def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str] | None = None,
+         budget: str = "full", workers: int | None = None, dask: str | None = None,
+         sets: dict | None = None, seed: int = 0,
+         progress: Callable[[str], None] | None = None) -> dict:
+    """Search every (regime, architecture) and write ``out/tunings.toml``.
+
+    Returns the tunings as :func:`load_tunings` reads them back.
+    """
+    regimes = list(regimes or plan.REGIMES)
+    archs = list(archs or SPACES)
+    for r in regimes:
+        if r not in plan.REGIMES:
+            raise ParameterError(f"`regime` must be one of {sorted(plan.REGIMES)}; got {r!r}")
+    for a in archs:
+        if a not in SPACES:
+            raise ParameterError(f"`arch` must be one of {sorted(SPACES)}; got {a!r}")
+    if budget not in BUDGETS:
+        raise ParameterError(f"`budget` must be one of {sorted(BUDGETS)}; got {budget!r}")
+    b = BUDGETS[budget]
+    say = progress or (lambda text: None)
+    ev = Evaluator(workers, dask)
+    result: dict = {"meta": {"train_seeds": list(TRAIN_SEEDS), "budget": budget,
+                             "sampler_seed": seed, "keep": KEEP}, "regimes": {}}
+    t0 = time.perf_counter()
+    try:
+        for r in regimes:
+            scen = plan.REGIMES[r][0]
+            for a in archs:
+                arch = plan.arch(a)
+                f0 = len(ev.failures)
+
+                def evaluate(tunings, scen=scen, kind=arch.kind):
+                    return ev(scen, dict(sets or {}), tunings, TRAIN_SEEDS, kind)
+
+                # the scenario's own tuning (the paper's) first: the search can only improve
+                start = _scenario_tuning(scen, sets, SPACES[a])
+                res = search(SPACES[a], evaluate, budget=b["budget"], batch=b["batch"],
+                             seed=seed, start=[start])
+                cert = certify(res, evaluate, proposals=b["proposals"], anchors=4)
+                result["regimes"].setdefault(r, {})[a] = _record(res, cert,
+                                                                 ev.failures[f0:])
+                say(f"regime {r}, {a}: {len(res.tried)} evaluations, "
+                    f"{len(res.front)} on the frontier, "
+                    f"{'converged' if cert.converged else f'{len(cert.beaten)} beat it'} "
+                    f"({time.perf_counter() - t0:.0f} s)")
+    finally:
+        ev.close()
+    result["meta"]["cpu_s"] = round(ev.cpu_s, 1)
+    result["meta"]["wall_s"] = round(time.perf_counter() - t0, 1)
+    out.mkdir(parents=True, exist_ok=True)
+    write_tunings(out / "tunings.toml", result)
+    return result
+
+
+def _scenario_tuning(scenario: str, sets: dict | None, knobs: Sequence[Knob]) -> dict:
+    """The knobs' values in the scenario as it loads (its own tuning), clipped into the
+    knobs' ranges."""
+    from hycosim.studies.scenario import load_scenario
+
+    sc = load_scenario(scenario, dict(sets or {}))
+    out = {}
+    for k in knobs:
+        v = getattr(sc.controller, k.key.split(".")[-1])
+        out[k.key] = v if k.choices else type(v)(min(max(v, k.low), k.high))
+    return out
+
+
+def _record(res: SearchResult, cert, failures: list[dict]) -> dict:
+    """What is stored of one search."""
+    return {"evaluations": len(res.tried) + len(cert.challengers),
+            "search_evaluations": len(res.tried),
+            "failed": len(res.failed) + sum(not c.ok for c in cert.challengers),
+            "failures": [{"tuning": f["tuning"], "seed": f["seed"], "error": f["error"]}
+                         for f in failures][:20],
+            "ref": list(res.ref), "hypervolume": [list(h) for h in res.history],
+            "converged": cert.converged, "challengers": len(cert.challengers),
+            "beaten": [{"tuning": c.overrides, "x": c.x, "y": c.y, "beat": f.overrides}
+                       for c, f in cert.beaten],
+            "front_size": len(res.front),
+            "points": [{"tuning": p.overrides, "x": p.x, "y": p.y}
+                       for p in thin(res.front, KEEP)]}
+
+
+def write_tunings(path: Path, tunings: dict) -> None:
+    """``tunings`` as TOML (written atomically)."""
+    import tomli_w
+
+    tmp = path.with_suffix(".toml.tmp")
+    tmp.write_text("# hycosim study tune: frontiers found by search (see studies/paper/tune.py)"
+                   "\n" + tomli_w.dumps(tunings), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def load_tunings(path: Path = STORED) -> dict:
+    """The stored tunings (:func:`tune`'s output)."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ParameterError(f"no stored tunings at {path}: run `hycosim study tune`") from None
