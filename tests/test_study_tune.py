@@ -4,14 +4,14 @@ TOML and read back; its rows equal hycosim sweep's for the same tuning and seeds
 from __future__ import annotations
 
 import pytest
-
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.studies.paper import tune as T
 
 
 @pytest.fixture
 def small(monkeypatch):
-    monkeypatch.setitem(T.BUDGETS, "test", {"budget": 6, "batch": 3, "proposals": 2})
+    monkeypatch.setitem(T.BUDGETS, "test", {"base": 6, "per_knob": 0, "cap": 6, "batch": 3,
+                                        "proposals": 2})
     monkeypatch.setattr(T, "TRAIN_SEEDS", (101, 102))
 
 

@@ -31,15 +31,16 @@ __all__ = ["BUDGETS", "KEEP", "SPACES", "STORED", "TRAIN_SEEDS", "Evaluator", "l
            "tune", "write_tunings"]
 
 #: Seeds the search runs on; the study reports on plan.SEEDS only (held out).
-TRAIN_SEEDS = tuple(range(101, 107))
+TRAIN_SEEDS = tuple(range(101, 105))
 #: Frontier points stored per architecture and regime (spread along the frontier).
 KEEP = 8
 #: The stored tunings the study evaluates.
 STORED = Path(__file__).with_name("tunings.toml")
-#: Search budgets: evaluations per architecture and regime, the batch, the certificate's
-#: sampler proposals.
-BUDGETS = {"full": {"budget": 240, "batch": 12, "proposals": 12},
-           "quick": {"budget": 36, "batch": 12, "proposals": 0}}
+#: Search budgets: evaluations per architecture and regime (``base`` plus ``per_knob``
+#: for each of its knobs, at most ``cap``), the batch, the certificate's sampler
+#: proposals.
+BUDGETS = {"full": {"base": 60, "per_knob": 20, "cap": 300, "batch": 12, "proposals": 12},
+           "quick": {"base": 24, "per_knob": 0, "cap": 24, "batch": 12, "proposals": 0}}
 
 _MPC = (Knob("controller.q_angle", 30.0, 1e5, log=True),
         Knob("controller.q_rate", 0.03, 3e3, log=True),
@@ -167,7 +168,8 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
 
                 # the scenario's own tuning (the paper's) first: the search can only improve
                 start = _scenario_tuning(scen, sets, SPACES[a])
-                res = search(SPACES[a], evaluate, budget=b["budget"], batch=b["batch"],
+                n = min(b["base"] + b["per_knob"] * len(SPACES[a]), b["cap"])
+                res = search(SPACES[a], evaluate, budget=n, batch=b["batch"],
                              seed=seed, start=[start])
                 cert = certify(res, evaluate, proposals=b["proposals"], anchors=4)
                 result["regimes"].setdefault(r, {})[a] = _record(res, cert,
