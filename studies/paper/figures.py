@@ -317,3 +317,35 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
     fig.suptitle(f"Frontiers {title}: mean over {n} paired seeds, band = 95 % CI of the error",
                  fontsize=10)
     return _save(fig, folder / f"frontier_{regime}.png")
+
+
+def convergence_figure(P, folder: Path, tunings: dict) -> Path:
+    """Each search's convergence, one panel per regime: the training frontier's
+    hypervolume (as a share of its last value) against evaluations, per architecture,
+    and whether its certificate held (solid: converged; dashed: a challenger beat it)."""
+    from . import plan
+
+    regimes = [r for r in plan.REGIMES if r in tunings.get("regimes", {})]
+    cols = min(len(regimes), 3) or 1
+    rows_ = -(-len(regimes) // cols) if regimes else 1
+    fig, axs = P.subplots(rows_, cols, figsize=(5.2 * cols, 3.9 * rows_), squeeze=False)
+    for ax, r in zip(axs.flat, regimes, strict=False):
+        for key, rec in tunings["regimes"][r].items():
+            h = np.array(rec["hypervolume"], dtype=float)
+            if not len(h) or h[-1, 1] <= 0:
+                continue
+            col, mk = STYLE.get(key, ("0.4", "."))
+            ax.plot(h[:, 0], h[:, 1] / h[-1, 1], "-" if rec["converged"] else "--",
+                    color=col, lw=1.3, label=f"{plan.arch(key).label} ({rec['evaluations']}"
+                    f"{'' if rec['converged'] else ', not converged'})")
+        ax.set_ylim(0, 1.05), ax.grid(alpha=0.3)
+        ax.set_xlabel("evaluations (each on every training seed)")
+        ax.set_ylabel("hypervolume / final")
+        ax.set_title(plan.REGIMES[r][1], fontsize=8)
+        ax.legend(fontsize=6, loc="lower right")
+    for ax in list(axs.flat)[len(regimes):]:
+        ax.set_visible(False)
+    seeds = tunings.get("meta", {}).get("train_seeds", [])
+    fig.suptitle(f"Search convergence on {len(seeds)} training seeds (evaluations in the "
+                 f"legend include the certificate's challengers)", fontsize=10)
+    return _save(fig, folder / "search_convergence.png")
