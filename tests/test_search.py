@@ -14,13 +14,13 @@ from hycosim.studies.paper.search import (
     Tried,
     beats,
     certify,
-    holm,
     hypervolume,
     joint_moves,
     local_moves,
     pareto_front,
     search,
 )
+from hycosim.studies.paper.stats import Family, holm, p_below_zero
 
 SEEDS = range(6)
 
@@ -176,3 +176,33 @@ def test_joint_moves_move_every_numeric_knob_within_one_step():
     assert np.all(np.abs(a - 0.5) <= 0.25 + 1e-12) and np.all((b >= 0.5) & (b <= 2.0))
     assert (a != 0.5).all() and (b != 1.0).all()
     assert moves == joint_moves([p] * 50, knobs, factor=2.0, seed=4)  # seeded
+
+
+def test_the_family_decides_with_holm_in_its_second_pass():
+    rng = np.random.default_rng(0)
+    strong = rng.normal(-1.0, 0.3, 12)  # clearly below 0
+    weak = rng.normal(-0.09, 0.3, 12)   # uncorrected p just under 0.05 (checked below)
+    p_weak = p_below_zero(weak)
+    assert 0.01 < p_weak < 0.05
+    fam = Family()
+    tests = {f"k{i}": strong if i == 0 else weak for i in range(4)}
+    first = {k: fam.better(k, d) for k, d in tests.items()}
+    assert all(first.values()) and fam.size == 4  # uncorrected: all four
+    fam.close()
+    second = {k: fam.better(k, d) for k, d in tests.items()}
+    # Holm: k0 at alpha/4 passes; the weak ones need p <= alpha/3 and fail (step-down stops)
+    assert second == {"k0": True, "k1": False, "k2": False, "k3": False}
+    assert fam.better("exact", [-1e-9]) is True and fam.better("exact", [0.0]) is False
+    with pytest.raises(KeyError, match="'new' was not made in the first pass"):
+        fam.better("new", weak)
+
+
+def test_p_below_zero_is_scipys_one_sided_paired_test():
+    from scipy.stats import ttest_rel
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(1.0, 0.2, 9), rng.normal(1.1, 0.2, 9)
+    assert p_below_zero(a - b) == pytest.approx(ttest_rel(a, b, alternative="less").pvalue,
+                                                rel=1e-12)
+    assert p_below_zero([-0.5] * 4) == 0.0 and p_below_zero([0.5] * 4) == 1.0
+    assert math.isnan(p_below_zero([-1.0]))

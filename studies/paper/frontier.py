@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from .stats import _ci
+from .stats import Family, _ci
 
 __all__ = ["beats_envelope", "dominance", "pareto", "points", "paired", "time_share"]
 
@@ -63,16 +63,24 @@ def paired(a: dict, b: dict, key: str) -> dict:
     return _ci(d)
 
 
-def _better(a: dict, b: dict, y: str) -> tuple[bool, dict]:
+def _better(a: dict, b: dict, y: str, family: Family | None = None) -> tuple[bool, dict]:
     """Whether point a has a lower error than b, significantly: the paired interval of
-    a - b lies below 0 (for n = 1, the difference itself)."""
+    a - b lies below 0, or with a ``family`` the one-sided paired test decided with the
+    family's (Holm's) correction; for n = 1 the difference itself."""
     d = paired(a, b, y)
     if d["n"] == 0:
         return False, d
+    if family is not None:
+        seeds = sorted(set(a["by_seed"]) & set(b["by_seed"]))
+        diffs = [a["by_seed"][s][y] - b["by_seed"][s][y] for s in seeds]
+        scen = next(iter(a["by_seed"].values())).get("scenario", "")
+        key = f"{scen}|{a['arch']}:{a['tuning']}|{b['arch']}:{b['tuning']}|{y}"
+        return family.better(key, diffs), d
     return (d["high"] < 0) if d["n"] > 1 else (d["mean"] < 0), d
 
 
-def dominance(front_a: list[dict], front_b: list[dict], y: str = "att") -> dict:
+def dominance(front_a: list[dict], front_b: list[dict], y: str = "att",
+              family: Family | None = None) -> dict:
     """Does frontier A dominate frontier B over the effort range where both exist?
 
     Every B point whose effort A can match or undercut (``x_b >= min x_A``) is compared
@@ -93,7 +101,7 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att") -> dict:
         if not cands:
             continue
         a = min(cands, key=lambda p: p["y"])
-        ok, d = _better(a, b, y)
+        ok, d = _better(a, b, y, family)
         compared.append({"b": b["tuning"], "b_x": b["x"], "a": a["tuning"], "a_x": a["x"],
                          "diff": d, "dominated": ok})
     rng = (compared[0]["b_x"], compared[-1]["b_x"]) if compared else None
@@ -102,9 +110,11 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att") -> dict:
 
 
 def verdict(name_a: str, front_a: list[dict], name_b: str, front_b: list[dict],
-            y: str = "att") -> dict:
-    """The pair's verdict in words, from :func:`dominance` both ways."""
-    ab, ba = dominance(front_a, front_b, y), dominance(front_b, front_a, y)
+            y: str = "att", family: Family | None = None) -> dict:
+    """The pair's verdict in words, from :func:`dominance` both ways: "A dominates B",
+    "B dominates A", or "neither dominates" with where each is significantly better (a
+    crossing, reversals, or no difference: they are not the same finding)."""
+    ab, ba = dominance(front_a, front_b, y, family), dominance(front_b, front_a, y, family)
     if ab["range"] is None and ba["range"] is None:
         text = "no common effort range"
     elif ab["dominates"] and not ba["dominates"]:
@@ -112,11 +122,25 @@ def verdict(name_a: str, front_a: list[dict], name_b: str, front_b: list[dict],
     elif ba["dominates"] and not ab["dominates"]:
         text = f"{name_b} dominates {name_a}"
     else:
-        text = "neither dominates (the frontiers cross or lie within the noise)"
+        wa = sum(c["dominated"] for c in ab["compared"])
+        wb = sum(c["dominated"] for c in ba["compared"])
+        if wa and wb:
+            how = (f"they cross: {name_a} is better at {wa} of {len(ab['compared'])} compared "
+                   f"{name_b} points, {name_b} at {wb} of {len(ba['compared'])} compared "
+                   f"{name_a} points")
+        elif wa or wb:
+            w, n, who, other = (wa, len(ab["compared"]), name_a, name_b) if wa else \
+                (wb, len(ba["compared"]), name_b, name_a)
+            how = (f"{who} is better at {w} of {n} compared {other} points, no significant "
+                   f"difference at the rest")
+        else:
+            how = "no significant difference at any compared point"
+        text = f"neither dominates ({how})"
     return {"a": name_a, "b": name_b, "a_over_b": ab, "b_over_a": ba, "text": text}
 
 
-def beats_envelope(front: list[dict], fixed: list[dict], y: str = "att") -> list[dict]:
+def beats_envelope(front: list[dict], fixed: list[dict], y: str = "att",
+                   family: Family | None = None) -> list[dict]:
     """The points of ``front`` that beat every fixed point of no more mean effort with
     paired intervals (and have at least one to beat): where a switched controller is
     better than any fixed tuning at its effort."""
@@ -125,7 +149,7 @@ def beats_envelope(front: list[dict], fixed: list[dict], y: str = "att") -> list
         rivals = [f for f in fixed if f["x"] <= p["x"] + 1e-12]
         if not rivals:
             continue
-        diffs = [_better(p, f, y) for f in rivals]
+        diffs = [_better(p, f, y, family) for f in rivals]
         if all(ok for ok, _ in diffs):
             best = min(rivals, key=lambda f: f["y"])
             out.append({"tuning": p["tuning"], "x": p["x"], "y": p["y"],

@@ -33,8 +33,8 @@ from hycosim.automaton.exceptions import ParameterError
 
 from .stats import _ci
 
-__all__ = ["Certificate", "Knob", "SearchResult", "Tried", "beats", "certify", "holm",
-           "hypervolume", "joint_moves", "local_moves", "pareto_front", "search", "thin"]
+__all__ = ["Certificate", "Knob", "SearchResult", "Tried", "beats", "certify", "hypervolume",
+           "joint_moves", "local_moves", "pareto_front", "search", "thin"]
 
 #: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
 Evaluate = Callable[[list[dict]], list["dict[int, tuple[float, float]] | None"]]
@@ -180,19 +180,6 @@ def beats(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> Tried | None:
     if len(d) > 1:
         return nearest if _ci(d)["high"] < 0 else None
     return nearest if d and d[0] < 0 else None
-
-
-def holm(pvalues: Sequence[float], alpha: float = 0.05) -> list[bool]:
-    """Holm's step-down rejections of a family of tests at family-wise level ``alpha``:
-    sorted ascending, p_(k) is rejected while p_(k) <= alpha / (m - k + 1)."""
-    order = np.argsort(pvalues, kind="stable")
-    m = len(pvalues)
-    out = [False] * m
-    for rank, i in enumerate(order):
-        if pvalues[i] > alpha / (m - rank):
-            break
-        out[i] = True
-    return out
 
 
 @dataclass
