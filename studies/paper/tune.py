@@ -156,6 +156,7 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
     result: dict = {"meta": {"train_seeds": list(TRAIN_SEEDS), "budget": budget,
                              "sampler_seed": seed, "keep": KEEP}, "regimes": {}}
     t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
     try:
         for r in regimes:
             scen = plan.REGIMES[r][0]
@@ -174,6 +175,8 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                 cert = certify(res, evaluate, proposals=b["proposals"], anchors=4)
                 result["regimes"].setdefault(r, {})[a] = _record(res, cert,
                                                                  ev.failures[f0:])
+                # written as it goes: an interrupted search keeps what it finished
+                write_tunings(out / "tunings.toml", result)
                 say(f"regime {r}, {a}: {len(res.tried)} evaluations, "
                     f"{len(res.front)} on the frontier, "
                     f"{'converged' if cert.converged else f'{len(cert.beaten)} beat it'} "
@@ -182,7 +185,6 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
         ev.close()
     result["meta"]["cpu_s"] = round(ev.cpu_s, 1)
     result["meta"]["wall_s"] = round(time.perf_counter() - t0, 1)
-    out.mkdir(parents=True, exist_ok=True)
     write_tunings(out / "tunings.toml", result)
     return result
 
