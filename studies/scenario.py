@@ -49,11 +49,25 @@ import re
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from hycosim.automaton.exceptions import ParameterError, did_you_mean
 from hycosim.components.quadrotor.constants import DEFAULTS as QUADROTOR
 from hycosim.components.quadrotor.constants import PARAMETERS, STATE_NAMES
+
+from .schema import (  # noqa: F401 (Check, rule, one_of: the schema's vocabulary, re-exported)
+    Check,
+    at_least_one,
+    nonnegative,
+    one_of,
+    positive,
+    rule,
+    three,
+    three_positive,
+    unit_interval,
+)
+from .schema import key as _key
+from .schema import section as _section
 
 __all__ = ["Check", "Controller", "DEFAULTS", "Disturbance", "Fault", "Formation",
            "MAX_MPC_BYTES", "MAX_RK4_STEPS", "Output", "Plant", "Reference", "Scenario",
@@ -62,63 +76,6 @@ __all__ = ["Check", "Controller", "DEFAULTS", "Disturbance", "Fault", "Formation
            "scenario_files", "scenario_from_dict", "scenario_keys"]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
-
-
-# -- the rule vocabulary --------------------------------------------------------------------
-class Check:
-    """One range rule of a field: ``test(value)`` true when it holds; the message is
-    "scenario key `KEY` must PHRASE; got VALUE." (with a close-match hint for choices).
-    (A plain class: one dataclass fewer to build at import.)"""
-
-    __slots__ = ("phrase", "test", "allowed")
-
-    def __init__(self, phrase: str, test: Callable[[Any], bool], allowed: tuple = ()):
-        self.phrase, self.test, self.allowed = phrase, test, allowed
-
-    def __repr__(self) -> str:
-        return f"Check({self.phrase!r})"
-
-
-def _min(v) -> float:
-    return min(v if isinstance(v, (list, tuple)) else [v], default=0.0)
-
-
-positive = Check("be > 0", lambda v: v > 0)
-nonnegative = Check("be >= 0", lambda v: _min(v) >= 0)
-at_least_one = Check("be >= 1", lambda v: v >= 1)
-unit_interval = Check("be in (0, 1]", lambda v: 0.0 < v <= 1.0)
-three = Check("have 3 numbers", lambda v: len(v) == 3)
-three_positive = Check("be 3 numbers > 0", lambda v: len(v) == 3 and min(v) > 0)
-
-
-def one_of(*allowed) -> Check:
-    """The value must be one of ``allowed``."""
-    return Check(f"be one of {allowed}", lambda v: v in allowed, allowed)
-
-
-def rule(*checks: Check, doc: str, unit: str = "", runs: bool = True) -> dict[str, Any]:
-    """A field's metadata: its range ``checks`` (applied in order), its one-line ``doc``,
-    its ``unit``; ``runs=False`` for a key that does not change what a run computes
-    (left out of a sweep's run key)."""
-    return {"checks": checks, "doc": doc, "unit": unit, "runs": runs}
-
-
-def _key(default, *checks: Check, doc: str, unit: str = "", runs: bool = True):
-    """A scenario key: ``field`` with a default and its :func:`rule` (a tuple default
-    stands for a TOML array, a dict for a table)."""
-    meta = rule(*checks, doc=doc, unit=unit, runs=runs)
-    if isinstance(default, dict):
-        return field(default_factory=lambda: dict(default), metadata=meta)
-    return field(default=default, metadata=meta)
-
-
-def _section(cls, doc: str, optional: bool = False):
-    """A ``[section]`` of the scenario. ``optional``: a section added after run folders
-    and run keys existed, which the dump and a sweep's run key hold only when it differs
-    from its defaults (so a run folder that leaves it alone still loads in an older
-    hycosim, and the run keys of sweeps that leave it alone stay as they were)."""
-    return field(default_factory=cls,
-                 metadata={"section": cls, "doc": doc, "optional": optional})
 
 
 # -- the schema -----------------------------------------------------------------------------
@@ -512,7 +469,7 @@ def scenario_files(sc: Scenario) -> list[str]:
 
 def run_identity(sc: Scenario) -> dict[str, Any]:
     """What of ``sc`` changes a run, as plain data: every key but those the schema marks
-    ``runs=False`` (name, seed), an optional section (:func:`_section`) only when it
+    ``runs=False`` (name, seed), an optional section (:func:`studies.schema.section`) only when it
     differs from its defaults."""
     return {k: v for k, v in _plain_keys(sc).items()
             if _field(k).metadata.get("runs", True)}
