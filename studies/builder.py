@@ -29,31 +29,23 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from hycosim.automaton import Block, Constant, Diagram, Sum
-from hycosim.automaton.hybrid import Edge
-from hycosim.components.control.blocks import (
-    DisturbanceEstimator,
-    MPCController,
-    SwitchingController,
-    TubeController,
-)
-from hycosim.components.control.feedback import SaturatedFeedback
-from hycosim.components.control.mpc import LinearMPC
-from hycosim.components.control.tube import TubeMPC
+from hycosim.components.control.blocks import DisturbanceEstimator, SwitchingController
 from hycosim.components.formation.consensus import ConsensusLaw
 from hycosim.components.formation.graph import build_topology
 from hycosim.components.formation.reference import CircleReference, FormationSlots
 from hycosim.components.quadrotor.allocation import ControlAllocator, RotorEfficiencyEstimator
-from hycosim.components.quadrotor.attitude import (
-    AttitudeError,
-    attitude_error_model,
-    attitude_switch,
-)
+from hycosim.components.quadrotor.attitude import AttitudeError, attitude_error_model
 from hycosim.components.quadrotor.constants import DEFAULTS as QUADROTOR
 from hycosim.components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
 from hycosim.components.quadrotor.mixer import Mixer, RotorFault
-from hycosim.components.quadrotor.pid import AttitudePID, PositionPID
-from hycosim.components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
+from hycosim.components.quadrotor.pid import PositionPID
+from hycosim.components.quadrotor.plant import QuadrotorFleet, QuadrotorParams
 from hycosim.components.quadrotor.position import PositionLayer
+
+from .controllers import Context, architecture
+from .controllers.mpc import mpc_design
+from .controllers.pid_attitude import matched_pid
+from .controllers.tube import tube_of
 
 if TYPE_CHECKING:
     from .scenario import Scenario
@@ -93,104 +85,22 @@ class RunInfo:
     rows: slice = field(default_factory=lambda: slice(None))
 
 LAYOUTS = ("fleet", "agents")
-_DESIGNS: dict[tuple, tuple] = {}
 
 
 def controllers(sc: Scenario, params: QuadrotorParams):
-    """The attitude MPC and tube-MPC designs from the scenario's numbers, and the
-    torque and torque-rate bounds: ``(mpc, tube, tau, du)``.
-
-    Identical agents share one design; it is cached by the numbers it depends
-    on, so a sweep worker designs once for all its runs (the blocks keep the
-    per-agent state and start every run cold).
-    """
-    c, dist, dt = sc.controller, sc.disturbance, sc.dt
-    keys = ("Np", "Nc", "q_angle", "q_rate", "r_rate", "lqr_q_angle", "lqr_q_rate", "lqr_r",
-            "solver", "offset_free")
-    key = (params, dt, tuple(getattr(c, k) for k in keys), tuple(c.du_max),
-           tuple(dist.tube_noise_bound))
-    if key not in _DESIGNS:
-        A, B = attitude_error_model(params.inertia, dt)
-        Q = np.diag([c.q_angle] * 3 + [c.q_rate] * 3)
-        R = c.r_rate * np.eye(3)
-        tau = torque_bounds(params)
-        du = np.array(c.du_max, dtype=float)
-        # Offset-free: the designs predict with the estimated torque disturbance (E = B).
-        bounds = dict(Np=c.Np, Nc=c.Nc, Q=Q, R=R, u_min=-tau, u_max=tau, du_min=-du,
-                      du_max=du, solver=c.solver, E=B if c.offset_free else None, dt=dt)
-        mpc = LinearMPC(A, B, **bounds)
-        n_bar = np.array(dist.tube_noise_bound, dtype=float)
-        w_bar = np.concatenate([0.5 * dt ** 2 * n_bar, dt * n_bar])
-        Qk = np.diag([c.lqr_q_angle] * 3 + [c.lqr_q_rate] * 3)
-        tube = TubeMPC(A, B, **bounds, w_bar=w_bar, Qk=Qk, Rk=c.lqr_r * np.eye(3))
-        _DESIGNS[key] = (mpc, tube, tau, du)
-    return _DESIGNS[key]
+    """The attitude MPC and tube-MPC designs of the scenario's ``[controller.mpc]`` and
+    ``[controller.tube]``, and the torque and torque-rate bounds: ``(mpc, tube, tau, du)``
+    (cached, :func:`studies.controllers.design`)."""
+    ctx = Context(sc, params)
+    tau, du = ctx.model.bounds()
+    return ctx.design(mpc_design, "mpc"), tube_of(ctx), tau, du
 
 
-def matched_pid(K, inertia) -> tuple[np.ndarray, np.ndarray]:
-    """The attitude PID's ``(omega, zeta)`` per axis whose proportional and derivative
-    gains equal the tube's ancillary feedback ``u = K x`` (K is 3 x 6, x = [angles,
-    rates]): kp = -K[a, a] = I omega^2 and kd = -K[a, 3 + a] = 2 zeta omega I, so the
-    PID closes the same PD loop around the same double integrator I e'' = tau and has
-    the same closed-loop bandwidth (its integral adds a slow pole and a zero).
-    """
-    I = np.asarray(inertia, dtype=float)
-    kp, kd = -np.diag(K[:, :3]), -np.diag(K[:, 3:])
-    omega = np.sqrt(kp / I)
-    return omega, kd / (2.0 * omega * I)
-
-
-def _attitude_controller(kind: str, name: str, sc: Scenario, params: QuadrotorParams,
-                         instances: int | None, seeds=()):
-    dt, c = sc.dt, sc.controller
-    mpc, tube, tau, du = controllers(sc, params)
-    if kind in ("pid", "pid-attitude"):
-        gains = {} if c.pid_tuning == "default" else \
-            dict(zip(("omega", "zeta"), matched_pid(tube.K, params.inertia), strict=True))
-        if c.pid_omega:
-            gains = {"omega": c.pid_omega}
-        return AttitudePID(name, params.inertia, dt, torque_max=torque_bounds(params),
-                           instances=instances, **gains)
-    if kind in ("lqr", "pd"):  # saturated linear feedback on xi, clipped onto both bounds
-        I = params.inertia
-        K = tube.K if kind == "lqr" else -np.hstack(
-            [np.diag(I * c.pd_omega ** 2), np.diag(2.0 * c.pd_zeta * c.pd_omega * I)])
-        return SaturatedFeedback(name, K, -tau, tau, -du, du, instances=instances, period=dt)
-    if kind == "hybrid" and c.switching != "error":
-        return _switching_law(name, sc, mpc, tube, instances, seeds)
-    if kind == "hybrid":
-        return attitude_switch(name, mpc, tube, dt, eps=c.eps, hysteresis=c.hysteresis,
-                               dwell=c.dwell, dwell_edges=c.dwell_edges,
-                               instances=instances)
-    if kind == "mpc":
-        return MPCController(name, mpc, instances=instances, period=dt)
-    return TubeController(name, tube, instances=instances, period=dt)
-
-
-def _switching_law(name: str, sc: Scenario, mpc, tube, instances, seeds) -> SwitchingController:
-    """The hybrid MPC/TUBE with one of the alternative laws of ``controller.switching``
-    (:mod:`components.control.switching_laws`) in place of the paper's error guard."""
-    from hycosim.components.control.switching_laws import (
-        ConstraintActivityGuard,
-        DisturbanceGuard,
-        RandomShareGuard,
-    )
-
-    c, dt = sc.controller, sc.dt
-    ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt),
-             "TUBE": TubeController(f"{name}_tube", tube, instances=instances, period=dt)}
-    level, law = c.switch_level, c.switching
-    if law == "random":  # each agent's schedule from its noise seed: paired across controllers
-        guard = RandomShareGuard(level, c.switch_period, [s + 7 for s in seeds],
-                                 sc.duration)
-        band, dwell = 0.0, 0.0
-    else:
-        guard = ConstraintActivityGuard(mpc, ctrls["MPC"], level) if law == "constraint" else \
-            DisturbanceGuard(mpc.A, mpc.B, tube.w_bar, ctrls["MPC"], level, dt)
-        band, dwell = 0.1 * level, c.dwell
-    edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=band, dwell=dwell, name="mpc_to_tube"),
-             Edge("TUBE", "MPC", guard, -1, hysteresis=band, dwell=dwell, name="tube_to_mpc")]
-    return SwitchingController(name, ctrls, edges, "MPC")
+def _attitude_controller(name: str, sc: Scenario, params: QuadrotorParams,
+                         instances: int | None, seeds=()) -> Block:
+    """The attitude controller block of ``sc.controller.kind`` (its registered factory)."""
+    arch = architecture(sc.controller.kind)
+    return arch.factory(Context(sc, params, tuple(seeds)), name, instances)
 
 
 class _BurstNoise(WhiteNoise):
@@ -212,16 +122,14 @@ def _noise(name: str, dist: dict, **kw) -> WhiteNoise:
     return WhiteNoise(name, dist.noise_sigma, t_start=dist.noise_start, **kw)
 
 
-def build(sc: Scenario, *, controller: str | None = None, plant_blocks=None,
-          layout: str = "fleet", seeds=None) -> tuple[Diagram, RunInfo]:
-    """Assemble the formation diagram of scenario ``sc``.
+def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
+          seeds=None) -> tuple[Diagram, RunInfo]:
+    """Assemble the formation diagram of scenario ``sc``; the attitude controller is
+    ``sc.controller.kind``'s (:mod:`studies.controllers`: its factory, its outer loop and
+    how it is wired), e.g. 'pid', the cascaded PID baseline with a position PID per slot.
 
     Parameters
     ----------
-    controller : {'hybrid', 'mpc', 'tube', 'pid', 'pid-attitude', 'lqr', 'pd'}, optional
-        Overrides ``sc.controller.kind``. 'pid' is the cascaded PID
-        baseline (position PID per slot and attitude PID); 'pid-attitude' keeps
-        the consensus law and replaces only the attitude controller by the PID.
     plant_blocks : callable ``(sc, params, x0, array_ports) -> Block``, optional
         Makes the plant: with ``array_ports`` a block with inputs ``f_t`` (N, 1),
         ``torque``, ``noise``, ``disturbance`` (N, 3) and output ``state`` (N, 12),
@@ -246,8 +154,8 @@ def build(sc: Scenario, *, controller: str | None = None, plant_blocks=None,
         from hycosim.automaton.exceptions import ParameterError, did_you_mean
         raise ParameterError(f"`layout` must be one of {LAYOUTS}; got {layout!r}"
                              f"{did_you_mean(str(layout), LAYOUTS)}.")
-    kind = controller or sc.controller.kind
-    outer_pid = kind == "pid"
+    arch = architecture(sc.controller.kind)
+    outer_pid = arch.outer == "position-pid"
     f, ref, dist = sc.formation, sc.reference, sc.disturbance
     n = f.agents
     p = sc.plant
@@ -298,15 +206,15 @@ def build(sc: Scenario, *, controller: str | None = None, plant_blocks=None,
     push = dict(t_start=dist.constant_start, instances=n if fleet else None)
     d.add(ConstantDisturbance("push", dist.constant, **push))
     if fleet:
-        ctrl_blocks = [_wire(d, sc, params, kind, "", n, offsets, faults, sine, noise_seeds)]
+        ctrl_blocks = [_wire(d, sc, params, arch, "", n, offsets, faults, sine, noise_seeds)]
         d.connect("push.out", "plant.disturbance")
         record = {"reference": "reference.out", "state": "plant.state", "f_t": "mixer.f_t",
                   "torque": "mixer.torque", "thrusts": "mixer.thrusts",
-                  "attitude_ref": "layer.attitude_ref", "torque_cmd": f"ctrl.{_cmd(kind)}"}
+                  "attitude_ref": "layer.attitude_ref", "torque_cmd": f"ctrl.{arch.command}"}
         if "feta" in d.blocks:
             record["eta_hat"] = "feta.eta"
     else:
-        ctrl_blocks = [_wire(d, sc, params, kind, str(i), None, offsets, faults.get(i, ()),
+        ctrl_blocks = [_wire(d, sc, params, arch, str(i), None, offsets, faults.get(i, ()),
                              sine, noise_seeds[i:i + 1]) for i in range(n)]
         for i in range(n):
             d.connect("push.out", f"plant.disturbance{i}")
@@ -316,23 +224,20 @@ def build(sc: Scenario, *, controller: str | None = None, plant_blocks=None,
                            f"agent{i}.torque": f"mixer{i}.torque",
                            f"agent{i}.thrusts": f"mixer{i}.thrusts",
                            f"agent{i}.attitude_ref": f"layer{i}.attitude_ref",
-                           f"agent{i}.torque_cmd": f"ctrl{i}.{_cmd(kind)}"})
+                           f"agent{i}.torque_cmd": f"ctrl{i}.{arch.command}"})
             if f"feta{i}" in d.blocks:
                 record[f"agent{i}.eta_hat"] = f"feta{i}.eta"
-    _, tube, tau, du = controllers(sc, params)
+    ctx = Context(sc, params, tuple(seeds))
+    tau, du = ctx.model.bounds()
     info = RunInfo(topology=topo, params=params, law=d.blocks.get("law"), offsets=offsets,
-                   controller=kind, torque_bounds=tau, dtorque_bounds=du,
+                   controller=arch.kind, torque_bounds=tau, dtorque_bounds=du,
                    controllers=ctrl_blocks, reference=refblk, layout=layout,
-                   record=record, tube=tube if kind in ("hybrid", "tube") else None,
+                   record=record, tube=arch.tube(ctx) if arch.tube else None,
                    seeds=seeds, base=base, slot_error_limit=f.slot_error_limit)
     return d, info
 
 
-def _cmd(kind: str) -> str:
-    return "torque" if kind in ("pid", "pid-attitude") else "u"
-
-
-def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets, faults,
+def _wire(d: Diagram, sc, params, arch, ix: str, instances: int | None, offsets, faults,
           sine, seeds) -> Block:
     """Wire one group of agents and return its attitude controller: the whole fleet
     (``ix = ""``, ``instances = N``: blocks ``layer``, ``ctrl``... with (N, k) ports, the
@@ -342,7 +247,7 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
     name and a per-agent port of the plant or the law are the base name plus ``ix``."""
     dist, dt, bw = sc.disturbance, sc.dt, sc.formation.observer_bandwidth or None
     state = f"plant.state{ix}"
-    if kind == "pid":
+    if arch.outer == "position-pid":
         if instances is None:  # the agent's slot: the reference moved by its offset
             d.add(Constant(f"slot{ix}", np.concatenate([offsets[int(ix)], np.zeros(6)])))
             d.add(Sum(f"ref{ix}", 9, "++"))
@@ -364,8 +269,8 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
     d.connect(accel, f"layer{ix}.accel")
     d.connect(state, f"layer{ix}.state")
     d.connect("psi_ref.out", f"layer{ix}.psi_ref")
-    ctrl = d.add(_attitude_controller(kind, f"ctrl{ix}", sc, params, instances, seeds))
-    if kind in ("pid", "pid-attitude"):
+    ctrl = d.add(_attitude_controller(f"ctrl{ix}", sc, params, instances, seeds))
+    if arch.feedback == "attitude":
         d.connect(f"layer{ix}.attitude_ref", f"ctrl{ix}.attitude_ref")
         d.connect(state, f"ctrl{ix}.state")
     else:
@@ -375,7 +280,7 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
         d.connect(f"err{ix}.xi", f"ctrl{ix}.x")
         _estimator(d, sc, params, ix, instances)
     d.add(Mixer(f"mixer{ix}", params, faults, instances=instances))
-    _allocation(d, sc, params, kind, ix, instances, faults)
+    _allocation(d, sc, params, arch, ix, instances, faults)
     d.connect(f"mixer{ix}.f_t", f"plant.f_t{ix}")
     d.connect(f"mixer{ix}.torque", f"plant.torque{ix}")
     noise_seeds = {"seed": seeds[0]} if instances is None else {"seeds": seeds}
@@ -393,11 +298,11 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
     return ctrl
 
 
-def _allocation(d: Diagram, sc, params, kind, ix: str, instances: int | None, faults) -> None:
+def _allocation(d: Diagram, sc, params, arch, ix: str, instances: int | None, faults) -> None:
     """The wrench to ``mixer{ix}``: directly, or through the fault-aware allocator with the
     known efficiencies or with those estimated from a torque-disturbance estimate."""
     how, dt = sc.controller.allocation, sc.dt
-    cmd = f"ctrl{ix}.{_cmd(kind)}"
+    cmd = f"ctrl{ix}.{arch.command}"
     if how == "none":
         d.connect(f"layer{ix}.f_t", f"mixer{ix}.f_t")
         d.connect(cmd, f"mixer{ix}.torque")

@@ -80,9 +80,10 @@ def attitude_loop(config: dict) -> Subsystem:
     from hycosim.studies.scenario import scenario_from_dict
 
     params, dt = QuadrotorParams(**config["plant"]), config["dt"]
-    sc = scenario_from_dict({k: config[k] for k in ("dt", "controller", "disturbance", "plant")})
+    data = {k: config[k] for k in ("dt", "controller", "disturbance", "plant")}
+    sc = scenario_from_dict({**data, "controller": {**data["controller"], "kind": config["mode"]}})
     d = Diagram([AttitudeError("err", dt),
-                 attitude_controller(config["mode"], "ctrl", sc, params, None),
+                 attitude_controller("ctrl", sc, params, None),
                  Mixer("mixer", params)])
     d.connect("err.xi", "ctrl.x")
     d.connect("ctrl.u", "mixer.torque")

@@ -106,8 +106,11 @@ def register(sub) -> None:
     p.add_argument("scenario", nargs="?", default="paper-noise",
                    help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file, e.g. "
                         f"the scenario.toml of an earlier run folder (default paper-noise)")
-    p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"),
-                   help="the attitude controller (default: the scenario's controller.kind)")
+    from .controllers import kinds
+
+    p.add_argument("--controller", choices=kinds(),
+                   help="the attitude controller: sets controller.kind (default: the "
+                        "scenario's)")
     p.add_argument("--plant", default=None,
                    help="python (the default), fmu (hycosim's own quadrotor FMU, built on "
                         "demand) or PATH.fmu (your co-simulation FMU; see the README)")
@@ -487,7 +490,11 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
     record_every = sc.output.record_every if record_every is None else record_every
     record_dtype = sc.output.dtype if record_dtype is None else record_dtype
 
-    diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
+    if controller is not None:  # (sets controller.kind: the one way to pick a controller)
+        from .controllers import architecture
+
+        sc = replace(sc, controller=replace(sc.controller, kind=architecture(controller).kind))
+    diagram, info = build(sc, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
     master = Master(diagram, sc.dt, record=info.record, progress=progress,
                     record_every=record_every, record_dtype=record_dtype)
@@ -780,7 +787,9 @@ def _metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     if not late.any():  # the run ends before the disturbance: nothing after the onset
         late = None
     tb, db = info.torque_bounds, info.dtorque_bounds
-    rate_bound = not info.controller.startswith("pid")  # the PID has no rate bound
+    from .controllers import architecture
+
+    rate_bound = architecture(info.controller).rate_bound
     # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
     rates = int(trace.meta.get("record_every", 1)) == 1
     out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}

@@ -8,7 +8,7 @@ sections :class:`Formation`, :class:`Reference`, :class:`Plant`,
 range or choices and its one-line doc in one place (:func:`rule`), and the
 checks, this listing, the TOML dump, the dotted-key overrides and a sweep's run
 keys all derive from it. :func:`load_scenario` returns a :class:`Scenario`
-(``sc.controller.eps``); change one with :func:`dataclasses.replace`.
+(``sc.controller["hybrid"].eps``); change one with :func:`dataclasses.replace`.
 
 Built-in scenarios live next to this module in ``scenarios/``.
 
@@ -22,7 +22,7 @@ with an empty ``plant.fmu_noise``, or a constant disturbance with an empty
 ``plant.fmu_disturbance``, is an error.
 
 Overrides (:func:`load_scenario`'s ``overrides``, ``--set KEY=VALUE`` on the
-command line, :func:`parse_set`) use dotted keys (``controller.eps``,
+command line, :func:`parse_set`) use dotted keys (``controller.hybrid.eps``,
 ``formation.k2``); a fault's key is ``fault.eta`` (every ``[[fault]]`` of the
 scenario) or ``fault[0].eta`` (one of them), and ``fault`` alone replaces the
 list, as in a sweep spec.
@@ -33,7 +33,7 @@ types (also inside arrays), NaN or inf in any number, values out of range,
 unreasonable (refused before anything is allocated, the estimate in the
 message): the recorded trace (``duration / dt`` x the recorded values, limit
 :data:`automaton.master.MAX_TRACE_BYTES`), the MPC's condensed matrices
-(``controller.Np``, :data:`MAX_MPC_BYTES`) and the plant's RK4 sub-steps
+(``controller.mpc.Np``, ``controller.tube.Np``, :data:`MAX_MPC_BYTES`) and the plant's RK4 sub-steps
 (``plant.substeps``, :data:`MAX_RK4_STEPS`).
 
 The keys (generated from the schema by :func:`scenario_keys`):
@@ -55,6 +55,8 @@ from hycosim.automaton.exceptions import ParameterError, did_you_mean
 from hycosim.components.quadrotor.constants import DEFAULTS as QUADROTOR
 from hycosim.components.quadrotor.constants import PARAMETERS, STATE_NAMES
 
+from .controllers import KINDS, kinds, moved_keys, registered
+from .controllers.mpc import MAX_MPC_BYTES
 from .schema import (  # noqa: F401 (Check, rule, one_of: the schema's vocabulary, re-exported)
     Check,
     at_least_one,
@@ -155,54 +157,53 @@ class Plant:
     g: float = _q("g")
 
 
+def _tables() -> dict[str, Any]:
+    """Every registered architecture's table at its defaults: kind -> settings."""
+    return {a.kind: a.settings() for a in registered()}
+
+
 @dataclass(frozen=True)
 class Controller:
-    """``[controller]``: the attitude loop and its switching law."""
+    """``[controller]``: the attitude controller's kind, what every kind shares (the
+    torque-rate bound, offset-free prediction, the rotor allocation) and one table
+    ``[controller.<kind>]`` per registered architecture (:mod:`studies.controllers`):
+    ``sc.controller["mpc"].Np``, ``sc.controller.settings`` (the kind's own)."""
 
-    kind: str = _key("hybrid", one_of("hybrid", "mpc", "tube", "pid", "pid-attitude", "lqr",
-                                      "pd"),
-                     doc="the attitude controller (lqr: the tube's LQR gain clipped onto the "
-                         "bounds; pd: a PD on the attitude error)")
-    Np: int = _key(20, at_least_one, doc="the MPC's prediction horizon")
-    Nc: int = _key(15, at_least_one, doc="the MPC's control horizon (<= Np)")
-    q_angle: float = _key(1000.0, nonnegative, doc="the MPC's angle weight")
-    q_rate: float = _key(10.0, nonnegative, doc="the MPC's rate weight")
-    r_rate: float = _key(1.0, positive, doc="the MPC's input-rate weight")
+    kind: str = _key("hybrid", KINDS, doc="the attitude controller (one of the tables below)")
     du_max: tuple[float, ...] = _key((0.3, 0.3, 0.03), three_positive,
                                      doc="the torque change per step", unit="N m")
-    eps: float = _key(0.0007, positive, doc="the guard ||e_Theta||_inf - eps", unit="rad")
-    hysteresis: float = _key(0.0001, nonnegative, doc="the guard's hysteresis", unit="rad")
-    dwell: float = _key(0.5, nonnegative, doc="the least time in a mode", unit="s")
-    lqr_q_angle: float = _key(2000.0, nonnegative, doc="the tube's LQR angle weight")
-    lqr_q_rate: float = _key(20.0, nonnegative, doc="the tube's LQR rate weight")
-    lqr_r: float = _key(0.05, positive, doc="the tube's LQR input weight")
-    solver: str = _key("daqp", one_of("daqp", "quadprog"), doc="the QP solver")
     offset_free: bool = _key(False, doc="estimate a constant torque disturbance and let the "
                                         "MPC and the tube compensate it")
     estimator_gain: float = _key(0.2, unit_interval, doc="the offset-free estimate's filter "
                                                          "gain per sample")
-    pid_tuning: str = _key("default", one_of("default", "tube"),
-                           doc="the attitude PID's gains: poles at about 15 rad/s, damping "
-                               "0.8; or the tube's ancillary LQR gains per axis")
-    dwell_edges: str = _key("both", one_of("both", "to-mpc"),
-                            doc="the dwell holds on both switches, or on TUBE -> MPC only")
-    pid_omega: float = _key(0.0, nonnegative, doc="the attitude PID's natural frequency, "
-                            "damping 0.8, overriding pid_tuning (0: by pid_tuning)",
-                            unit="rad/s")
-    pd_omega: float = _key(30.0, positive, doc="the pd controller's gain I pd_omega^2",
-                           unit="rad/s")
-    pd_zeta: float = _key(1.0, positive, doc="the pd controller's damping "
-                                             "(gain 2 pd_zeta pd_omega I)")
-    switching: str = _key("error", one_of("error", "constraint", "disturbance", "random"),
-                          doc="the hybrid's law: the guard on the error; the MPC plan using "
-                              "more than switch_level of a bound; the filtered model residual "
-                              "over the tube's W above switch_level; a seeded random share")
-    switch_level: float = _key(0.5, positive, doc="the constraint, disturbance or random "
-                                                  "law's level (random: in (0, 1])")
-    switch_period: float = _key(0.5, positive, doc="the random law's slot length", unit="s")
     allocation: str = _key("none", one_of("none", "known", "estimated"),
                            doc="the rotor commands: the plain mixer; fault-aware allocation "
                                "with the fault schedule's or estimated efficiencies")
+    #: kind -> its settings (the ``[controller.<kind>]`` tables).
+    tables: dict[str, Any] = field(default_factory=_tables, metadata={"tables": True})
+
+    def __getitem__(self, kind: str) -> Any:
+        """The ``[controller.<kind>]`` table."""
+        try:
+            return self.tables[kind]
+        except KeyError:
+            raise ParameterError(f"`controller` has no table {kind!r}; the tables: "
+                                 f"{', '.join(self.tables)}{did_you_mean(kind, self.tables)}."
+                                 ) from None
+
+    @property
+    def settings(self) -> Any:
+        """The table of the scenario's kind."""
+        return self[self.kind]
+
+    def __getattr__(self, name: str) -> Any:
+        """A table as an attribute: ``sc.controller.hybrid.eps``, ``.pid_attitude`` for
+        ``[controller.pid-attitude]``."""
+        tables = self.__dict__.get("tables") or {}  # (none yet while a copy is made)
+        for kind in (name, name.replace("_", "-")):
+            if kind in tables:
+                return tables[kind]
+        raise AttributeError(f"`controller` has no key or table {name!r}.")
 
 
 @dataclass(frozen=True)
@@ -287,18 +288,40 @@ def plain(obj) -> Any:
     if kind is tuple or kind is list:  # (scalars inline: 4096 offsets rows stay cheap)
         return [v if type(v) in _SCALARS else plain(v) for v in obj]
     if dataclasses.is_dataclass(obj):
-        return {f.name: plain(getattr(obj, f.name)) for f in _keys(type(obj))}
+        out = {}
+        for f in _keys(type(obj)):
+            v = getattr(obj, f.name)
+            if f.metadata.get("tables"):  # [controller.<kind>]: keys of the section itself
+                out.update({k: plain(t) for k, t in v.items()})
+            else:
+                out[f.name] = plain(v)
+        return out
     if isinstance(obj, dict):
         return {k: plain(v) for k, v in obj.items()}
     return obj
 
 
-#: The defaults as plain data (derived from the schema; the key checks merge into a copy).
-DEFAULTS: dict[str, Any] = plain(Scenario())
+_DEFAULTS: dict[tuple, dict[str, Any]] = {}
+
+
+def defaults() -> dict[str, Any]:
+    """The defaults as plain data, derived from the schema and the registered
+    architectures' tables (the key checks merge into a copy)."""
+    now = kinds()
+    if now not in _DEFAULTS:
+        _DEFAULTS.clear()
+        _DEFAULTS[now] = plain(Scenario())
+    return _DEFAULTS[now]
+
+
+#: The built-in defaults as plain data (:func:`defaults` follows later registrations).
+DEFAULTS: dict[str, Any] = defaults()
 _FAULT_KEYS = plain(Fault())
 #: Keys whose value is a table kept whole (not a section): ``plant.fmu_parameters``.
-TABLE_KEYS = tuple(f"{s}.{k}" for s, sec in DEFAULTS.items() if isinstance(sec, dict)
-                   for k, v in sec.items() if isinstance(v, dict))
+TABLE_KEYS = tuple(f"{s.name}.{k.name}" for s in _keys(Scenario) if "section" in s.metadata
+                   for k in _keys(s.metadata["section"])
+                   if "checks" in k.metadata and k.default_factory is not dataclasses.MISSING
+                   and isinstance(k.default_factory(), dict))
 
 
 def scenario_keys() -> list[tuple[str, str, Any, str, str]]:
@@ -309,7 +332,11 @@ def scenario_keys() -> list[tuple[str, str, Any, str, str]]:
     def add(prefix: str, cls) -> None:
         for f in _keys(cls):
             if "section" in f.metadata:
-                add(f"{f.name}.", f.metadata["section"])
+                add(f"{prefix}{f.name}.", f.metadata["section"])
+                continue
+            if f.metadata.get("tables"):
+                for a in registered():
+                    add(f"{prefix}{a.kind}.", a.settings)
                 continue
             if f.name == "fault":
                 add("fault[i].", Fault)
@@ -339,10 +366,6 @@ if __doc__ is not None:  # (python -OO drops docstrings)
 #: attitude_ref 3, torque_cmd 3, mode 1, the automaton's mode and jump counter 2), and for
 #: the reference (9): the basis of the trace-size estimate.
 _RECORDED_PER_AGENT, _RECORDED_SHARED = 29, 9
-
-#: The largest condensed MPC (about 8 (Np n)(Np n + 2 Np m) bytes for the attitude model,
-#: n = 6, m = 3): 256 MiB. The paper's Np = 20 needs 0.1 MiB; Np = 600 builds in ~15 s.
-MAX_MPC_BYTES = 256 * 2**20
 
 #: The most RK4 sub-steps per agent a run may take (``duration / dt * substeps``): 1e7,
 #: minutes of integration alone; beyond it a run would look hung.
@@ -379,7 +402,7 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> Scenario:
     ref : str or Path
         A built-in scenario's name or a TOML file.
     overrides : dict, optional
-        Dotted keys (``controller.eps``, ``fault[0].eta``) and their values, applied
+        Dotted keys (``controller.hybrid.eps``, ``fault[0].eta``) and their values, applied
         after the file and checked like it.
 
     Returns
@@ -395,7 +418,7 @@ def load_scenario(ref: str | Path, overrides: dict | None = None) -> Scenario:
                              f"({', '.join(names)}) nor an existing file"
                              f"{did_you_mean(ref, names)}.")
     data = read_toml(path, "`scenario` file")
-    sc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULTS.items()}
+    sc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in defaults().items()}
     _merge(sc, data, "")
     _resolve_paths(sc, path.parent)  # the file's own paths: relative to the file
     # where each key was set: 1 the file, 2 an override (a later level wins)
@@ -416,7 +439,7 @@ def scenario_from_dict(data: dict) -> Scenario:
     """A plain dict of scenario keys (as :func:`plain` gives, or part of one: the rest
     take their defaults) as a checked :class:`Scenario`, e.g. the controller FMU's
     configuration; messages as for a file's keys."""
-    sc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULTS.items()}
+    sc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in defaults().items()}
     _merge(sc, data, "")
     out = _frozen(Scenario, sc)
     _check(out)
@@ -426,8 +449,11 @@ def scenario_from_dict(data: dict) -> Scenario:
 def _frozen(cls, data: dict):
     """The schema object ``cls`` of merged, type-checked plain ``data`` (arrays as
     tuples, sections and faults as their dataclasses)."""
-    kw = {}
+    kw: dict[str, Any] = {}
     for f in _keys(cls):
+        if f.metadata.get("tables"):
+            kw[f.name] = {a.kind: _frozen(a.settings, data[a.kind]) for a in registered()}
+            continue
         v = data[f.name]
         if "section" in f.metadata:
             v = _frozen(f.metadata["section"], v)
@@ -440,7 +466,12 @@ def _frozen(cls, data: dict):
 
 
 def _nest(section: str, name: str, value) -> dict:
-    return {name: value} if not section else {section: {name: value}}
+    """``{a: {b: {name: value}}}`` of ``section`` ``a.b`` (a table in a section:
+    ``controller.mpc``)."""
+    out = {name: value}
+    for part in reversed(section.split(".") if section else []):
+        out = {part: out}
+    return out
 
 
 #: The topology files ``formation.topology`` may name (else it is a built-in graph's name).
@@ -565,8 +596,8 @@ def parse_set(items: list[str] | None, option: str = "--set") -> dict[str, Any]:
         key, eq, text = item.partition("=")
         key = key.strip()
         if not eq or not key:
-            raise ParameterError(f"`{option}` must be KEY=VALUE (e.g. controller.eps=0.001); "
-                                 f"got {item!r}.")
+            raise ParameterError(f"`{option}` must be KEY=VALUE (e.g. "
+                                 f"controller.hybrid.eps=0.001); got {item!r}.")
         try:
             value = tomllib.loads(f"v = {text.strip()}")["v"]
         except tomllib.TOMLDecodeError:
@@ -580,7 +611,7 @@ def add_set_option(parser) -> None:
     :func:`parse_set`."""
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="set a scenario key, repeatable: dotted keys as in a sweep spec "
-                             "(controller.eps=0.001, formation.k2=3, fault[0].eta=0.8, "
+                             "(controller.hybrid.eps=0.001, formation.k2=3, fault[0].eta=0.8, "
                              "disturbance.noise_sigma=[1,1,0.1]); VALUE is a TOML value, "
                              "else a string; options such as --duration take precedence")
 
@@ -596,8 +627,11 @@ def dump_scenario(sc: Scenario) -> str:
 def _merge(dst: dict, src: dict, where: str) -> None:
     for key, value in src.items():
         full = f"{where}.{key}" if where else key
+        if key not in dst and where == "controller" and key in moved_keys():
+            _moved(dst, key, value)
+            continue
         if key not in dst:
-            raise ParameterError(f"unknown scenario key `{full}`{did_you_mean(key, dst)}; "
+            raise ParameterError(f"unknown scenario key `{full}`{_hint(key, dst, where)}; "
                                  f"allowed here: {', '.join(sorted(dst))}.")
         if key == "fault":
             if not isinstance(value, list) or not all(isinstance(f, dict) for f in value):
@@ -613,6 +647,38 @@ def _merge(dst: dict, src: dict, where: str) -> None:
             _merge(dst[key], value, full)
         else:
             dst[key] = _typed(full, dst[key], value)
+
+
+def _hint(key: str, dst: dict, where: str) -> str:
+    """A close match among the keys here; in ``[controller]`` also among its tables' keys
+    (``epsilon``: did you mean 'hybrid.eps'?)."""
+    hint = did_you_mean(key, dst)
+    if hint or where != "controller":
+        return hint
+    import difflib
+
+    inner: dict[str, str] = {}
+    for t, table in dst.items():
+        for f in table if isinstance(table, dict) else ():
+            inner.setdefault(f, f"{t}.{f}")  # (the first table: mpc's Np before the tube's)
+    close = difflib.get_close_matches(key, list(inner), n=1)
+    return f" (did you mean {inner[close[0]]!r}?)" if close else ""
+
+
+def _moved(dst: dict, key: str, value) -> None:
+    """An old flat ``[controller]`` key: set where it moved, with a deprecation warning
+    (an old scenario file or run folder still loads and runs the same)."""
+    import warnings
+
+    to = moved_keys()[key]
+    warnings.warn(f"scenario key `controller.{key}` moved to "
+                  f"{' and '.join(f'`controller.{t}`' for t in to)} (the table of each "
+                  f"architecture that reads it); the flat key will be refused in a later "
+                  f"release.", FutureWarning, stacklevel=4)
+    for t in to:
+        kind, name = t.split(".")
+        table = dst[kind] = dict(dst[kind])
+        table[name] = _typed(f"controller.{t}", table[name], value)
 
 
 def _fault(f: dict, i: int) -> dict:
@@ -714,32 +780,32 @@ def _rules(obj, prefix: str) -> None:
     for f in _keys(type(obj)):
         v = getattr(obj, f.name)
         if "section" in f.metadata:
-            _rules(v, f"{f.name}.")
+            _rules(v, f"{prefix}{f.name}.")
+            continue
+        if f.metadata.get("tables"):
+            for kind, table in v.items():
+                _rules(table, f"{prefix}{kind}.")
             continue
         for c in f.metadata.get("checks", ()):
             if not c.test(v):
                 hint = did_you_mean(str(v), [str(a) for a in c.allowed]) if c.allowed else ""
                 raise ParameterError(f"scenario key `{prefix}{f.name}` must {c.phrase}; got "
                                      f"{plain(v)!r}{hint}.")
+    check = getattr(obj, "check", None)  # a table's rules across its fields
+    if check is not None:
+        check(prefix.removesuffix("."))
 
 
 def _check(sc: Scenario) -> None:
     _rules(sc, "")
     _check_sizes(sc)
-    c, f, dist = sc.controller, sc.formation, sc.disturbance
-    if c.Nc > c.Np:
-        raise ParameterError(f"scenario key `controller.Nc` must be <= `controller.Np` = "
-                             f"{c.Np}; got {c.Nc}.")
+    f, dist = sc.formation, sc.disturbance
     n = f.agents
     if len(f.offsets) != n or any(len(o) != 3 for o in f.offsets):
         why = f" (one per node of the topology file {f.topology!r})" \
             if Path(f.topology).suffix.lower() in TOPOLOGY_SUFFIXES else ""
         raise ParameterError(f"scenario key `formation.offsets` must be {n} rows of 3 numbers"
                              f"{why}; got {plain(f.offsets)!r}.")
-    if c.switching == "random" and c.switch_level > 1.0:
-        raise ParameterError(f"scenario key `controller.switch_level` is the tube's time share "
-                             f"with switching = 'random' and must be in (0, 1]; got "
-                             f"{c.switch_level!r}.")
     if dist.burst_period and not 0.0 < dist.burst_on <= dist.burst_period:
         raise ParameterError(f"scenario key `disturbance.burst_on` must be in (0, burst_period = "
                              f"{dist.burst_period!r}]; got {dist.burst_on!r}.")
@@ -774,13 +840,6 @@ def _check_sizes(sc: Scenario) -> None:
                              f"{sc.dt:g} s mean {steps:.3g} steps: a trace of about "
                              f"{need / 2**30:.3g} GiB for {n} agents; the limit is "
                              f"{MAX_TRACE_BYTES / 2**30:.3g} GiB.")
-    c = sc.controller
-    nx, nu = 6, 3
-    need = 8.0 * (c.Np * nx) * (c.Np * nx + 2 * c.Np * nu) + 8.0 * (c.Nc * nu) ** 2
-    if need > MAX_MPC_BYTES:
-        raise ParameterError(f"scenario key `controller.Np` = {c.Np} means condensed MPC "
-                             f"matrices of about {need / 2**20:.3g} MiB; the limit is "
-                             f"{MAX_MPC_BYTES / 2**20:.3g} MiB.")
     work = steps * sc.plant.substeps
     if work > MAX_RK4_STEPS:
         raise ParameterError(f"scenario key `plant.substeps` = {sc.plant.substeps} means "

@@ -204,16 +204,16 @@ def attitude_analysis(scenario: str | dict) -> dict:
     from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    p, c, dt = sc.plant, sc.controller, sc.dt
+    p, c, h, dt = sc.plant, sc.controller, sc.controller["hybrid"], sc.dt
     params = QuadrotorParams(**{k: getattr(p, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C",
                                                           "t_max", "g")})
     mpc, tube, _, _ = controllers(sc, params)
     modes = switched_mpc_tube(mpc, tube)
-    dwell_steps = math.floor(c.dwell / dt + 1e-9)
+    dwell_steps = math.floor(h.dwell / dt + 1e-9)
     res = analyze_switching(modes.M, dwell_steps=dwell_steps)
     need = res["min_dwell_steps"]
     settings = []
-    for label, hyst, dwell in (("scenario", c.hysteresis, c.dwell),
+    for label, hyst, dwell in (("scenario", h.hysteresis, h.dwell),
                                ("paper's exact switching", 0.0, 0.0)):
         steps = math.floor(dwell / dt + 1e-9)
         ok = need is not None and steps >= need
@@ -223,7 +223,7 @@ def attitude_analysis(scenario: str | dict) -> dict:
     same = bool(np.allclose(mpc.Kx, tube.nominal.Kx) and np.allclose(mpc.Ku, tube.nominal.Ku))
     rho = {k: float(v) for k, v in res["spectral_radius"].items()}
     return {"scenario": sc.name, "source": sc.source,
-            "dt": dt, "controller_kind": c.kind, "eps": c.eps,
+            "dt": dt, "controller_kind": c.kind, "eps": h.eps,
             "Np": mpc.Np, "Nc": mpc.Nc, "state": modes.description,
             "spectral_radius": rho,
             "time_constant_s": {k: (-dt / math.log(v) if 0 < v < 1 else None)

@@ -103,7 +103,8 @@ BAD_FILES = [
     ("[disturbance]\nnoise_sigma = [1.0, \"a\", 0.0]\n",
      "scenario key `disturbance.noise_sigma[1]` must be of type float; got 'a'."),
     ("[plant]\nfmu_version = 4\n", "scenario key `plant.fmu_version` must be one of (2, 3)"),
-    ("[controller]\nNp = 100000\n", "scenario key `controller.Np` = 100000 means condensed"),
+    ("[controller.mpc]\nNp = 100000\n", "scenario key `controller.mpc.Np` = 100000 means "
+                                          "condensed"),
     ("[plant]\nsubsteps = 1000000\n", "scenario key `plant.substeps` = 1000000 means 3e+09"),
     ("dt = nan\n", "scenario key `dt` must be a finite number; got nan."),
     ("[formation]\nsensing_range = inf\n", ("scenario key `formation.sensing_range` must be a "
@@ -368,9 +369,10 @@ def test_set_reaches_the_stability_report_and_names_what_does_not_apply(tmp_path
                  "--out", str(tmp_path / "s")]) == 0
     assert json.loads((tmp_path / "s" / "report.json").read_text())["k2"] == 3.0
     capsys.readouterr()
-    assert main(["stability", "--set", "controller.eps=1", "--out", str(tmp_path / "t")]) == 2
+    assert main(["stability", "--set", "controller.hybrid.eps=1", "--out",
+                 str(tmp_path / "t")]) == 2
     assert capsys.readouterr().err.startswith(
-        "hycosim stability: error: `--set` 'controller.eps': without --attitude only "
+        "hycosim stability: error: `--set` 'controller.hybrid.eps': without --attitude only "
         "formation.topology, ")
 
 

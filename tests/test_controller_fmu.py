@@ -55,7 +55,7 @@ def ctrl_fmu(out, request):
 
 
 def _controller(mode: str, sc: dict, P: QuadrotorParams):
-    c, dt = sc.controller, sc.dt
+    c, dt = sc.controller.hybrid, sc.dt
     mpc, tube, _, _ = controllers(sc, P)
     if mode == "mpc":
         return MPCController("ctrl", mpc, period=dt)

@@ -171,10 +171,11 @@ def test_scenario_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[controller]\nNpp = 3\n")
     with pytest.raises(ParameterError, match=r"unknown scenario key `controller.Npp`.*did you "
-                                             r"mean 'Np'"):
+                                             r"mean 'mpc.Np'"):
         load_scenario(bad)
-    bad.write_text("[controller]\nNc = 30\n")
-    with pytest.raises(ParameterError, match=r"`controller.Nc` must be <= `controller.Np` = 20"):
+    bad.write_text("[controller.mpc]\nNc = 30\n")
+    with pytest.raises(ParameterError, match=r"`controller.mpc.Nc` must be <= `controller.mpc.Np` "
+                                             r"= 20"):
         load_scenario(bad)
     bad.write_text("duration = 'long'\n")
     with pytest.raises(ParameterError, match=r"`duration` must be of type float; got 'long'"):

@@ -29,7 +29,7 @@ def _same_trace(a: Path, b: Path) -> None:
 def test_a_run_folder_reproduces_its_run_bit_for_bit(tmp_path, capsys):
     first, again = tmp_path / "first", tmp_path / "again"
     argv = ["run", "paper-noise", "--duration", "1", "--seed", "3", "--set",
-            "controller.eps=0.001", "--set", "formation.k2=2.5", "--no-figures", "--out",
+            "controller.hybrid.eps=0.001", "--set", "formation.k2=2.5", "--no-figures", "--out",
             str(first)]
     assert main(argv) == 0
     s = json.loads((first / "summary.json").read_text())
@@ -38,7 +38,7 @@ def test_a_run_folder_reproduces_its_run_bit_for_bit(tmp_path, capsys):
         + f" {first}"
     assert set(prov) == {"hycosim", "command", "date", "python", "platform"}
     sc = load_scenario(first / "scenario.toml")
-    assert (sc.seed, sc.duration, sc.controller.eps, sc.formation.k2) == \
+    assert (sc.seed, sc.duration, sc.controller.hybrid.eps, sc.formation.k2) == \
         (3, 1.0, 0.001, 2.5)
     assert main(["run", str(first / "scenario.toml"), "--no-figures", "--out", str(again)]) == 0
     _same_trace(first, again)
@@ -126,14 +126,14 @@ def test_a_topology_file_fixes_the_number_of_agents(tmp_path):
 
 
 def test_parse_set_reads_toml_values_and_strings():
-    assert parse_set(["controller.eps=0.001", "formation.leaders=[0, 2]", "seed = 4",
+    assert parse_set(["controller.hybrid.eps=0.001", "formation.leaders=[0, 2]", "seed = 4",
                       "formation.topology=my graph.csv", "controller.offset_free=true",
                       "name=\"a=b\""]) == \
-        {"controller.eps": 0.001, "formation.leaders": [0, 2], "seed": 4,
+        {"controller.hybrid.eps": 0.001, "formation.leaders": [0, 2], "seed": 4,
          "formation.topology": "my graph.csv", "controller.offset_free": True, "name": "a=b"}
-    for bad in ("controller.eps", "=1"):
+    for bad in ("controller.hybrid.eps", "=1"):
         with pytest.raises(ParameterError, match=r"`--set` must be KEY=VALUE \(e.g. "
-                                                 rf"controller.eps=0.001\); got '{bad}'"):
+                                                 rf"controller.hybrid.eps=0.001\); got '{bad}'"):
             parse_set([bad])
 
 
@@ -145,9 +145,9 @@ def test_set_on_the_command_line_names_a_wrong_key(tmp_path, capsys):
     assert [(f.eta, f.t_start) for f in sc.fault] == [(0.8, 1.5)]
     capsys.readouterr()
     for item, msg in (("controller.epz=1", "unknown scenario key `controller.epz` (did you mean "
-                                           "'eps'?)"),
-                      ("controller.eps=-1", "scenario key `controller.eps` must be > 0; got "
-                                            "-1.0."),
+                                           "'hybrid.eps'?)"),
+                      ("controller.hybrid.eps=-1", "scenario key `controller.hybrid.eps` must be > "
+                                                   "0; got -1.0."),
                       ("fault[3].eta=0.5", "scenario key `fault[3].eta`: the fault index must "
                                            "be in [0, 0]; got 3.")):
         assert main(["run", "paper-fault", "--set", item, "--out", str(tmp_path / "x")]) == 2

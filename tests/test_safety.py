@@ -186,7 +186,8 @@ BAD_SCENARIOS = [
     ("duration = 0.555", r"`duration` must be a whole number of steps `dt` = 0.01 s; got 0.555"),
     ("duration = 1e12", (r"`duration` / `dt` = 1e\+12 / 0.01 s mean 1e\+14 steps: a trace of "
                         r"about .* GiB for 4 agents; the limit is 2 GiB")),
-    ("[controller]\nNp = 100000", (r"`controller.Np` = 100000 means condensed MPC matrices of "
+    ("[controller.tube]\nNp = 100000", (r"`controller.tube.Np` = 100000 means condensed MPC "
+                                        r"matrices of "
                                   r"about .* MiB; the limit is 256 MiB")),
     ("[plant]\nsubsteps = 1000000", r"`plant.substeps` = 1000000 means 3e\+09 RK4 sub-steps"),
 ]

@@ -43,20 +43,23 @@ def test_every_key_is_listed_with_a_doc_and_the_module_docs_are_generated():
         assert doc.strip(), key
         assert f"``{key}`` = ``{default!r}``" in S.__doc__, key
     rows = {k: (u, r) for k, u, _, r, _ in scenario_keys()}
-    assert rows["controller.eps"] == ("rad", "> 0")
+    assert rows["controller.hybrid.eps"] == ("rad", "> 0")
     assert rows["reference.kind"] == ("", "one of ('circle', 'hover')")
     assert rows["disturbance.noise_sigma"] == ("rad/s^2", ">= 0, have 3 numbers")
 
 
 def test_the_defaults_are_the_schema_and_a_loaded_scenario_is_frozen():
     assert DEFAULTS == plain(Scenario())
-    assert DEFAULTS["controller"]["eps"] == Scenario().controller.eps == 0.0007
+    assert DEFAULTS["controller"]["hybrid"]["eps"] == Scenario().controller.hybrid.eps \
+        == Scenario().controller["hybrid"].eps == 0.0007
+    assert Scenario().controller.pid_attitude is Scenario().controller.tables["pid-attitude"] \
+        or Scenario().controller.pid_attitude == Scenario().controller["pid-attitude"]
     assert S.TABLE_KEYS == ("plant.fmu_parameters",)
     sc = load_scenario("paper-noise")
     assert isinstance(sc.disturbance.noise_sigma, tuple)
     assert isinstance(sc.formation.offsets[1], tuple)
     with pytest.raises(dataclasses.FrozenInstanceError):
-        sc.controller.eps = 1.0  # type: ignore[misc]
+        sc.controller.hybrid.eps = 1.0  # type: ignore[misc]
     with pytest.raises(dataclasses.FrozenInstanceError):
         sc.seed = 2  # type: ignore[misc]
     assert dataclasses.replace(sc, seed=2).seed == 2 and sc.seed == 1

@@ -3,6 +3,7 @@ scenario, and the recorded states against the plant equations."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from itertools import pairwise
 
 import numpy as np
@@ -93,8 +94,8 @@ def test_attitude_controllers_and_agent_blocks_roll_back_bit_identically(control
     from hycosim.automaton import Master
     from hycosim.studies.builder import build
 
-    sc = load_scenario("paper-noise", {"duration": 7.0})
-    d, _ = build(sc, controller=controller)
+    sc = load_scenario("paper-noise", {"duration": 7.0, "controller.kind": controller})
+    d, _ = build(sc)
     stateful = [b for b in d.blocks.values() if not b.stateless]
     assert all(b.supports_rollback for b in stateful)
     Master(d, sc.dt, record=[]).run(6.0)  # brings every block to t = 6 s (noise is on)
@@ -168,10 +169,10 @@ def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
     from hycosim.components.quadrotor.attitude import attitude_error_model
     from hycosim.studies.builder import build, controllers
 
-    sc = load_scenario("paper-noise", {"controller.pid_tuning": "tube"})
+    sc = load_scenario("paper-noise", {"controller.pid-attitude.tuning": "tube"})
     P = QuadrotorParams()
     K = controllers(sc, P)[1].K
-    d, _ = build(sc, controller="pid-attitude")
+    d, _ = build(replace(sc, controller=replace(sc.controller, kind="pid-attitude")))
     pid = d.blocks["ctrl"].pid
     assert np.allclose(pid.kp, -np.diag(K[:, :3])) and np.allclose(pid.kd, -np.diag(K[:, 3:]))
     A, B = attitude_error_model(P.inertia, sc.dt)
@@ -180,19 +181,19 @@ def test_matched_pid_has_the_tubes_feedback_gains_and_bandwidth():
     I = np.array(P.inertia)
     slow_pid = max(np.max(np.roots([I[a], pid.kd[a], pid.kp[a]]).real) for a in range(3))
     assert abs(slow_pid / slow_discrete - 1) < 0.02, (slow_pid, slow_discrete)
-    default = build(load_scenario("paper-noise"), controller="pid-attitude")[0]
+    default = build(load_scenario("paper-noise", {"controller.kind": "pid-attitude"}))[0]
     assert np.allclose(default.blocks["ctrl"].pid.kp, I * 15.0 ** 2)
-    with pytest.raises(ParameterError, match=r"`controller.pid_tuning` must be one of"):
-        load_scenario("paper-noise", {"controller.pid_tuning": "fast"})
+    with pytest.raises(ParameterError, match=r"`controller.pid-attitude.tuning` must be one of"):
+        load_scenario("paper-noise", {"controller.pid-attitude.tuning": "fast"})
 
 
 def test_dwell_on_the_tube_to_mpc_edge_only():
-    """controller.dwell_edges = 'to-mpc': the MPC -> TUBE edge has no dwell, TUBE -> MPC
+    """controller.hybrid.dwell_edges = 'to-mpc': the MPC -> TUBE edge has no dwell, TUBE -> MPC
     keeps it, and in closed loop every TUBE episode lasts at least the dwell."""
     from hycosim.studies.builder import build
 
-    sc = load_scenario("paper-noise", {"duration": 12.0, "controller.dwell_edges": "to-mpc"})
-    dwell = sc.controller.dwell
+    sc = load_scenario("paper-noise", {"duration": 12.0, "controller.hybrid.dwell_edges": "to-mpc"})
+    dwell = sc.controller.hybrid.dwell
     edges = {(e.source, e.target): e.dwell for e in build(sc)[0].blocks["ctrl"]._edges}
     assert edges == {("MPC", "TUBE"): 0.0, ("TUBE", "MPC"): dwell}
     both = build(load_scenario("paper-noise"))[0].blocks["ctrl"]._edges
@@ -200,5 +201,5 @@ def test_dwell_on_the_tube_to_mpc_edge_only():
     sw = [x for x in simulate_scenario(sc, "hybrid")[1]["switches"] if x["agent"] == 0]
     tube = [b["t"] - a["t"] for a, b in pairwise(sw) if a["to"] == "TUBE"]
     assert tube and min(tube) >= dwell - 1e-9
-    with pytest.raises(ParameterError, match=r"`controller.dwell_edges` must be one of"):
-        load_scenario("paper-noise", {"controller.dwell_edges": "exit"})
+    with pytest.raises(ParameterError, match=r"`controller.hybrid.dwell_edges` must be one of"):
+        load_scenario("paper-noise", {"controller.hybrid.dwell_edges": "exit"})

@@ -120,16 +120,16 @@ def test_scenario_keys_of_the_laws_and_the_bursts():
 
     sc = load_scenario("paper-bursts")
     assert sc.disturbance.burst_period == 5.0
-    with pytest.raises(ParameterError, match=r"`controller.switch_level` is the tube's time "
+    with pytest.raises(ParameterError, match=r"`controller.hybrid.switch_level` is the tube's time "
                                              r"share .* must be in \(0, 1\]; got 2.0"):
-        load_scenario("paper-noise", {"controller.switching": "random",
-                                      "controller.switch_level": 2.0})
+        load_scenario("paper-noise", {"controller.hybrid.switching": "random",
+                                      "controller.hybrid.switch_level": 2.0})
     with pytest.raises(ParameterError, match=r"`disturbance.burst_on` must be in \(0, "
                                              r"burst_period = 5.0\]; got 6.0"):
         load_scenario("paper-noise", {"disturbance.burst_period": 5.0,
                                       "disturbance.burst_on": 6.0})
-    with pytest.raises(ParameterError, match=r"`controller.switching` must be one of"):
-        load_scenario("paper-noise", {"controller.switching": "coin"})
+    with pytest.raises(ParameterError, match=r"`controller.hybrid.switching` must be one of"):
+        load_scenario("paper-noise", {"controller.hybrid.switching": "coin"})
 
 
 def test_burst_noise_is_on_only_in_its_bursts_and_equal_to_the_plain_noise_there():

@@ -32,7 +32,7 @@ duration = {duration}
 "disturbance.noise_start" = 0.0
 "disturbance.constant_start" = 0.0
 [vary]
-"controller.eps" = [0.0005, 0.001]
+"controller.hybrid.eps" = [0.0005, 0.001]
 "controller.kind" = ["hybrid", "mpc"]
 """
 
@@ -66,9 +66,9 @@ def _serial(batches):
     ('base = "paper-noise"\n[vary]\n"controler.eps" = [0.001]\n', (r"unknown scenario key "
      r"`controler`.*did you mean 'controller'")),
     ('base = "paper-noise"\n[vary]\n"controller.epsilon" = [0.001]\n', (r"case 0 .*"
-     r"`controller.epsilon`.*did you mean 'eps'")),
-    ('base = "paper-noise"\n[vary]\n"controller.eps" = [0.001, -1.0]\n',
-     r"case 1 \(controller.eps=-1.0\).*`controller.eps` must be > 0; got -1.0"),
+     r"`controller.epsilon`.*did you mean 'hybrid.eps'")),
+    ('base = "paper-noise"\n[vary]\n"controller.hybrid.eps" = [0.001, -1.0]\n',
+     r"case 1 \(controller.hybrid.eps=-1.0\).*`controller.hybrid.eps` must be > 0; got -1.0"),
     ('base = "paper-noise"\n[vary]\n"fault.eta" = [0.5]\n', (r"`fault.eta` needs a fault.*"
      r"no \[\[fault\]\]")),
     ('base = "paper-fault"\n[vary]\n"fault[1].eta" = [0.5]\n',
@@ -76,8 +76,8 @@ def _serial(batches):
     ('base = "paper-fault"\n[vary]\n"fault.etta" = [0.5]\n', r"`fault\[0\].etta`"),
     ('base = "paper-fault"\n[vary]\n"fault.eta" = [1.5]\n', r"eta in \[0, 1\]"),
     ('base = "paper-noise"\n[vary]\nseed = [1, 2]\n', r"`seed` is set by the spec key `seeds`"),
-    ('base = "paper-noise"\n[vary]\n"controller.eps" = 0.001\n',
-     r"`vary.controller.eps` must be a non-empty list"),
+    ('base = "paper-noise"\n[vary]\n"controller.hybrid.eps" = 0.001\n',
+     r"`vary.controller.hybrid.eps` must be a non-empty list"),
     ('base = "paper-noise"\nseed = [1]\n', r"unknown spec key `seed`.*did you mean 'seeds'"),
     ('base = "paper-noiz"\n', r"`scenario` 'paper-noiz'.*did you mean 'paper-noise'"),
     ('seeds = [1]\n', r"spec key `base` must name"),
@@ -87,8 +87,8 @@ def _serial(batches):
     ('base = "paper-noise"\nmetrics = "rms"\n', r"`metrics` must be a non-empty list"),
     ('base = "paper-noise"\n[vary]\n"controller.kind" = ["hybrid", "hybrid"]\n',
      r"case 1 repeats case 0"),
-    ('base = "paper-noise"\ncases = [{}, { "controller.eps" = 0.0007 }]\n',
-     r"case 1 repeats case 0: \{'controller.eps': 0.0007\}"),
+    ('base = "paper-noise"\ncases = [{}, { "controller.hybrid.eps" = 0.0007 }]\n',
+     r"case 1 repeats case 0: \{'controller.hybrid.eps': 0.0007\}"),
 ])
 def test_spec_errors_name_the_key(tmp_path, text, match):
     with pytest.raises(ParameterError, match=match):
@@ -219,10 +219,10 @@ def test_local_pool_and_dask_local_give_identical_rows(tmp_path):
     assert len({r["formation_rms_error_m"] for r in ra if r["case"] == "0"}) == 5
     # Parquet holds the same rows as the CSV, with the named columns first
     t = pq.read_table(tmp_path / "local" / "runs.parquet").to_pylist()
-    assert t[0]["controller.eps"] == 0.0005 and t[0]["controller.kind"] == "hybrid"
+    assert t[0]["controller.hybrid.eps"] == 0.0005 and t[0]["controller.kind"] == "hybrid"
     assert [r["key"] for r in t] == [r["key"] for r in ra]
     assert t[3]["formation_rms_error_m"] == float(ra[3]["formation_rms_error_m"])
-    assert list(t[0])[:7] == ["case", "seed", "status", "controller.eps", "controller.kind",
+    assert list(t[0])[:7] == ["case", "seed", "status", "controller.hybrid.eps", "controller.kind",
                               "wall_time_s", "cpu_time_s"]
     # aggregates and figures
     doc = json.loads((tmp_path / "local" / "sweep.json").read_text())
@@ -233,7 +233,7 @@ def test_local_pool_and_dask_local_give_identical_rows(tmp_path):
     assert m["ci95"][0] < m["mean"] < m["ci95"][1]
     figs = tmp_path / "local" / "figures"
     assert sorted(p.name for p in figs.iterdir()) == [
-        "distributions.png", "vs_controller.eps.png", "vs_controller.kind.png"]
+        "distributions.png", "vs_controller.hybrid.eps.png", "vs_controller.kind.png"]
     assert "| 2: eps=0.001, kind=hybrid | 5 | 5 | 0 | 0 | 0 | 0 |" in \
         (tmp_path / "local" / "REPORT.md").read_text()
 
@@ -346,7 +346,7 @@ def test_progress_lines_count_on_from_the_resumed_runs(tmp_path, capsys):
 def test_batched_seeds_give_the_rows_of_separate_runs(tmp_path):
     """--batch runs a case's seeds as one fleet of independent copies: the same rows."""
     text = ('base = "paper-noise"\nseeds = [1, 2, 3, 4]\n[set]\nduration = 6.0\n'
-            '[vary]\n"controller.eps" = [0.0005, 0.001]\n')
+            '[vary]\n"controller.hybrid.eps" = [0.0005, 0.001]\n')
     one = sweep.run_sweep(_spec(tmp_path, text), tmp_path / "a", executor=_serial,
                           progress=False, figures=False)
     many = sweep.run_sweep(_spec(tmp_path, text), tmp_path / "b", executor=_serial,

@@ -60,7 +60,7 @@ def run_once(sc: dict, off: str | None) -> float:
     else:  # read when the blocks are built and when the run starts (the output check)
         os.environ["HYCOSIM_KERNEL_OFF"] = off
     try:
-        d, info = build(sc, controller="hybrid", layout="fleet")
+        d, info = build(sc, layout="fleet")
         master = Master(d, sc["dt"], record=info["record"], progress=False)
         t0 = time.perf_counter()
         master.run(sc["duration"])

@@ -63,7 +63,7 @@ def measure(sc: dict, layout: str, kernel: str = "auto") -> dict:
 
     os.environ["HYCOSIM_KERNEL"] = kernel  # read when the blocks are built
     t0 = time.perf_counter()
-    d, info = build(sc, controller="hybrid", layout=layout)
+    d, info = build(sc, layout=layout)
     del os.environ["HYCOSIM_KERNEL"]
     master = Master(d, sc.dt, record=info.record, progress=False)
     t1 = time.perf_counter()

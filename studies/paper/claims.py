@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hycosim.studies.controllers import registered
 
 from . import plan
 from .frontier import beats_envelope, dominance, paired, pareto, points, verdict
@@ -154,13 +155,13 @@ def _c7(rows):
     scen = plan.REGIMES["a"][0]
     hyb = _front(rows, scen, "hybrid", y="pos")
     parts, ok = [], True
-    for k in ("pd", "pid_att", "pid"):
+    for k in (a.kind for a in registered() if a.classical):
         v = verdict("the hybrid", hyb, plan.arch(k).label, _front(rows, scen, k, y="pos"),
                     y="pos")
         ok &= v["a_over_b"]["dominates"]
         parts.append(v["text"])
     a = _sel(rows, run="noise")
-    b = _sel(rows, run="noise_pid_att")
+    b = _sel(rows, run="noise_pid-attitude")
     d = paired({"by_seed": {r["seed"]: r for r in b}}, {"by_seed": {r["seed"]: r for r in a}},
                "pos")
     text = ("position-error frontiers (RMS after the onset against RMS torque rate, "

@@ -126,7 +126,7 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
                  fontsize=9)
     f["fig8"] = _save(fig, folder / "fig08_phase_portrait.png")
     tr3 = runs["noise_mpc"]["trace"]
-    c = sc2.controller
+    c = sc2.controller["hybrid"]
     fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 0.8))
     ax = axs[0]
     ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6, label="MPC only")
@@ -147,7 +147,7 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
     fig, ax = P.subplots(figsize=(8, 3.5))
-    for k in ("noise", "noise_pid_att", "noise_pid"):
+    for k in ("noise", "noise_pid-attitude", "noise_pid"):
         trx = runs[k]["trace"]
         err = np.linalg.norm(trx["agent0.state"][:, :3] - trx["reference"][:, :3], axis=1)
         ax.plot(trx.t, err, lw=0.8, label=runs[k]["label"])
@@ -235,10 +235,6 @@ def _maneuver_figure(P, folder: Path, run: dict) -> Path:
     return _save(fig, folder / "fig14_maneuver_bounds.png")
 
 
-#: Colour and marker per architecture on the frontier figures.
-STYLE = {"mpc": ("C0", "s"), "tube": ("C3", "D"), "hybrid": ("C1", "o"), "pd": ("C2", "^"),
-         "pid_att": ("C4", "v"), "pid": ("C5", "P"), "lqr": ("C7", "X"),
-         "sw_constraint": ("C8", "<"), "sw_disturbance": ("C9", ">"), "sw_random": ("k", "*")}
 
 
 def _draw_front(ax, pts, key, label, bold=False) -> None:
@@ -248,7 +244,9 @@ def _draw_front(ax, pts, key, label, bold=False) -> None:
 
     if not pts:
         return
-    col, mk = STYLE[key]
+    from . import plan
+
+    col, mk = plan.arch(key).style  # (the registry's, or a switching law's)
     ax.plot([p["x"] for p in pts], [p["y"] for p in pts], mk, color=col, ms=4, alpha=0.45,
             mec="none")
     fr = pareto(pts)

@@ -15,10 +15,10 @@ Grids (why these points):
 * PD on the error xi (clipped onto both bounds, like every MPC-family input):
   natural frequency 10, 20, 30, 45 rad/s at damping 1 (the tube's LQR closes at about
   30 rad/s).
-* attitude PID (D on the measured rate, with integral): ``pid_omega`` 10, 25, 35 rad/s
-  (damping 0.8), and the tube-matched gains (``pid_tuning = "tube"``).
-* PID cascade (own position PID, no graph): attitude ``pid_omega`` 10, 15, 25 rad/s.
-* LQR clipped onto both bounds: ``lqr_q_angle`` 250, 2000, 8000, 32000.
+* attitude PID (D on the measured rate, with integral): ``omega`` 10, 25, 35 rad/s
+  (damping 0.8), and the tube-matched gains (``tuning = "tube"``).
+* PID cascade (own position PID, no graph): attitude ``omega`` 10, 15, 25 rad/s.
+* LQR clipped onto both bounds: ``q_angle`` 250, 2000, 8000, 32000.
 * switching laws: the constraint guard at 10, 30, 60 % of a bound; the disturbance
   guard at 0.1, 0.2, 0.3 of W; the random time share at 10-90 % TUBE in slots of 0.5 s
   (the hybrid's dwell).
@@ -26,8 +26,9 @@ Grids (why these points):
 
 from __future__ import annotations
 
-__all__ = ["ARCHS", "DETAIL", "FIXED", "QUICK_SEEDS", "REGIMES", "SEEDS", "SWITCHED",
-           "Arch", "grid"]
+# (ARCHS, FIXED and SWITCHED are read from the registry when asked: see __getattr__.)
+__all__ = ["DETAIL", "GRIDS", "LAWS", "QUICK_SEEDS", "REGIMES", "SEEDS", "Arch", "archs",
+           "grid"]
 
 #: Seeds of every noisy measurement (paired: seed s gives agent i the noise stream
 #: 1000 s + i whatever the controller); ``--quick`` uses the first three. Twelve keep the
@@ -47,58 +48,77 @@ REGIMES = {
 
 
 class Arch:
-    """An architecture: its label, controller kind, the tuning grid (scenario overrides
-    per point, the paper's or the scenario's own tuning first-class among them) and the
-    points ``--quick`` keeps."""
+    """An architecture as the study runs it: its key, label, controller kind, the tuning
+    grid (scenario overrides per point, the paper's or the scenario's own tuning
+    first-class among them), the points ``--quick`` keeps, the index of the scenario's
+    own tuning (``default``) and its colour and marker on the figures."""
 
     def __init__(self, key: str, label: str, kind: str, points: list[dict], quick: list[int],
-                 default: int, switched: bool = False):
+                 default: int, switched: bool = False, style: tuple[str, str] = ("k", "o")):
         self.key, self.label, self.kind = key, label, kind
         self.points, self.quick, self.default = points, quick, default
-        self.switched = switched
+        self.switched, self.style = switched, style
 
 
 def _pts(key: str, values, extra: dict | None = None) -> list[dict]:
     return [{key: v, **(extra or {})} for v in values]
 
 
-ARCHS = [
-    Arch("mpc", "MPC only", "mpc",
-         [{"controller.q_angle": q, "controller.q_rate": q / 100}
-          for q in (250.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0)], [2, 3, 5], 2),
-    Arch("tube", "tube-MPC only", "tube",
-         _pts("controller.lqr_q_angle", (500.0, 1000.0, 2000.0, 8000.0)), [0, 2], 2),
-    Arch("hybrid", "hybrid (error guard)", "hybrid",
-         _pts("controller.eps", (3e-4, 7e-4, 1e-3, 2e-3))
-         + [{"controller.eps": 7e-4, "controller.hysteresis": 0.0, "controller.dwell": 0.0},
-            {"controller.eps": 7e-4, "controller.dwell_edges": "to-mpc"}], [1, 3], 1, True),
-    Arch("pd", "PD on the error", "pd", _pts("controller.pd_omega", (10.0, 20.0, 30.0, 45.0)),
-         [0, 2], 2),
-    Arch("pid_att", "attitude PID (rate D)", "pid-attitude",
-         _pts("controller.pid_omega", (10.0, 25.0, 35.0)) + [{"controller.pid_tuning": "tube"}],
-         [1, 3], 3),
-    Arch("pid", "PID cascade", "pid", _pts("controller.pid_omega", (10.0, 15.0, 25.0)),
-         [1, 2], 1),
-    Arch("lqr", "LQR, clipped", "lqr",
-         _pts("controller.lqr_q_angle", (250.0, 2000.0, 8000.0, 32000.0)), [0, 2], 1),
+#: Each registered architecture's grid: kind -> (points, the points ``--quick`` keeps,
+#: the index of the scenario's own tuning). A kind without one (a new architecture) runs
+#: at the scenario's tuning alone.
+GRIDS: dict[str, tuple[list[dict], list[int], int]] = {
+    "mpc": ([{"controller.mpc.q_angle": q, "controller.mpc.q_rate": q / 100}
+             for q in (250.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0)], [2, 3, 5], 2),
+    "tube": (_pts("controller.tube.lqr_q_angle", (500.0, 1000.0, 2000.0, 8000.0)), [0, 2], 2),
+    "hybrid": (_pts("controller.hybrid.eps", (3e-4, 7e-4, 1e-3, 2e-3))
+               + [{"controller.hybrid.eps": 7e-4, "controller.hybrid.hysteresis": 0.0,
+                   "controller.hybrid.dwell": 0.0},
+                  {"controller.hybrid.eps": 7e-4, "controller.hybrid.dwell_edges": "to-mpc"}],
+               [1, 3], 1),
+    "pd": (_pts("controller.pd.omega", (10.0, 20.0, 30.0, 45.0)), [0, 2], 2),
+    "pid-attitude": (_pts("controller.pid-attitude.omega", (10.0, 25.0, 35.0))
+                     + [{"controller.pid-attitude.tuning": "tube"}], [1, 3], 3),
+    "pid": (_pts("controller.pid.omega", (10.0, 15.0, 25.0)), [1, 2], 1),
+    "lqr": (_pts("controller.lqr.q_angle", (250.0, 2000.0, 8000.0, 32000.0)), [0, 2], 1),
+}
+
+_LAW = "controller.hybrid.switching"
+_LEVEL = "controller.hybrid.switch_level"
+#: The alternative switching laws: the hybrid with another law in place of the error guard.
+LAWS = [
     Arch("sw_constraint", "switch on constraint activity", "hybrid",
-         _pts("controller.switch_level", (0.1, 0.3, 0.6), {"controller.switching": "constraint"}),
-         [0, 2], 1, True),
+         _pts(_LEVEL, (0.1, 0.3, 0.6), {_LAW: "constraint"}), [0, 2], 1, True, ("C8", "<")),
     Arch("sw_disturbance", "switch on the disturbance estimate", "hybrid",
-         _pts("controller.switch_level", (0.1, 0.2, 0.3), {"controller.switching": "disturbance"}),
-         [0, 2], 1, True),
+         _pts(_LEVEL, (0.1, 0.2, 0.3), {_LAW: "disturbance"}), [0, 2], 1, True, ("C9", ">")),
     Arch("sw_random", "random time share (null)", "hybrid",
-         _pts("controller.switch_level", (0.1, 0.3, 0.5, 0.7, 0.9),
-              {"controller.switching": "random"}), [0, 2, 4], 2, True),
+         _pts(_LEVEL, (0.1, 0.3, 0.5, 0.7, 0.9), {_LAW: "random"}), [0, 2, 4], 2, True,
+         ("k", "*")),
 ]
-FIXED = [a.key for a in ARCHS if not a.switched]
-SWITCHED = [a.key for a in ARCHS if a.switched]
-_BY_KEY = {a.key: a for a in ARCHS}
+
+
+def archs() -> list[Arch]:
+    """Every registered architecture (:mod:`studies.controllers`, in its order) with its
+    grid, then the switching laws."""
+    from hycosim.studies.controllers import registered
+
+    return [Arch(a.kind, a.label, a.kind, *GRIDS.get(a.kind, ([{}], [0], 0)),
+                 switched=a.switched, style=a.style) for a in registered()] + LAWS
+
+
+def __getattr__(name: str):
+    """``ARCHS``, ``FIXED`` (the architectures that do not switch) and ``SWITCHED``, read
+    from the registry when asked (so a registered architecture is in the plan)."""
+    if name == "ARCHS":
+        return archs()
+    if name in ("FIXED", "SWITCHED"):
+        return [a.key for a in archs() if a.switched == (name == "SWITCHED")]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def grid(quick: bool) -> list[tuple[Arch, int, dict]]:
     """``(arch, point index, overrides)`` of every frontier point."""
-    return [(a, i, p) for a in ARCHS for i, p in enumerate(a.points)
+    return [(a, i, p) for a in archs() for i, p in enumerate(a.points)
             if not quick or i in a.quick]
 
 
@@ -106,7 +126,7 @@ def tuning_label(overrides: dict) -> str:
     """A tuning as ``key=value`` text (the scenario's own tuning: ``scenario``)."""
     return ", ".join(f"{k.split('.')[-1]}={v:g}" if isinstance(v, float) else
                      f"{k.split('.')[-1]}={v}" for k, v in overrides.items()
-                     if k != "controller.switching") or "scenario"
+                     if k != _LAW) or "scenario"
 
 
 #: The runs behind the paper's figures and the cause-by-cause claims, in-process with
@@ -114,15 +134,17 @@ def tuning_label(overrides: dict) -> str:
 #: them stand for their frontier point (not run twice).
 DETAIL = (
     ("nominal", "paper-nominal", "hybrid", {}),
-    ("noise", "paper-noise", "hybrid", {"controller.eps": 7e-4}),
-    ("noise_mpc", "paper-noise", "mpc", {"controller.q_angle": 1000.0, "controller.q_rate": 10.0}),
-    ("noise_tube", "paper-noise", "tube", {"controller.lqr_q_angle": 2000.0}),
-    ("noise_pid_att", "paper-noise", "pid_att", {"controller.pid_tuning": "tube"}),
-    ("noise_pid", "paper-noise", "pid", {"controller.pid_omega": 15.0}),
-    ("bounds", "paper-bounds", "hybrid", {"controller.eps": 7e-4}),
-    ("bounds_mpc", "paper-bounds", "mpc", {"controller.q_angle": 1000.0,
-                                           "controller.q_rate": 10.0}),
-    ("bounds_tube", "paper-bounds", "tube", {"controller.lqr_q_angle": 2000.0}),
+    ("noise", "paper-noise", "hybrid", {"controller.hybrid.eps": 7e-4}),
+    ("noise_mpc", "paper-noise", "mpc", {"controller.mpc.q_angle": 1000.0,
+                                         "controller.mpc.q_rate": 10.0}),
+    ("noise_tube", "paper-noise", "tube", {"controller.tube.lqr_q_angle": 2000.0}),
+    ("noise_pid-attitude", "paper-noise", "pid-attitude",
+     {"controller.pid-attitude.tuning": "tube"}),
+    ("noise_pid", "paper-noise", "pid", {"controller.pid.omega": 15.0}),
+    ("bounds", "paper-bounds", "hybrid", {"controller.hybrid.eps": 7e-4}),
+    ("bounds_mpc", "paper-bounds", "mpc", {"controller.mpc.q_angle": 1000.0,
+                                           "controller.mpc.q_rate": 10.0}),
+    ("bounds_tube", "paper-bounds", "tube", {"controller.tube.lqr_q_angle": 2000.0}),
     ("maneuver", "paper-maneuver", "hybrid", {}),
     ("maneuver_mpc", "paper-maneuver", "mpc", {}),
     ("maneuver_tube", "paper-maneuver", "tube", {}),
@@ -131,4 +153,8 @@ DETAIL = (
 
 
 def arch(key: str) -> Arch:
-    return _BY_KEY[key]
+    """The architecture (or switching law) of ``key``."""
+    for a in archs():
+        if a.key == key:
+            return a
+    raise KeyError(key)

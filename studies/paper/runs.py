@@ -334,7 +334,8 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
                and r["tuning"] == "eps=0.0007"]
         share = min(max(round(float(np.mean(hyb)), 3), 0.001), 1.0)
         r, ev, d = _detail(f"null_{regime}", scen, "sw_random",
-                           {"controller.switching": "random", "controller.switch_level": share},
+                           {"controller.hybrid.switching": "random",
+                            "controller.hybrid.switch_level": share},
                            seeds, duration, out, sets)
         rows += r
         events += ev

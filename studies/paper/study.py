@@ -348,16 +348,16 @@ def _nmpc_run(sc: dict, steps: int = 150) -> dict:
     from hycosim.components.quadrotor.nmpc import GaussNewtonMPC
     from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
 
-    c, dt = sc.controller, sc.dt
+    c, m, dt = sc.controller, sc.controller["mpc"], sc.dt
     params = QuadrotorParams()
     tau = torque_bounds(params)
     du = np.array(c.du_max)
-    Q = np.diag([c.q_angle] * 3 + [c.q_rate] * 3)
-    gn = GaussNewtonMPC(params.inertia, dt, c.Np, c.Nc, Q, c.r_rate * np.eye(3),
+    Q = np.diag([m.q_angle] * 3 + [m.q_rate] * 3)
+    gn = GaussNewtonMPC(params.inertia, dt, m.Np, m.Nc, Q, m.r_rate * np.eye(3),
                         -tau, tau, -du, du)
     x = np.array([np.radians(20), -np.radians(20), np.radians(20), 0.0, 0.0, 0.3])
     # The first (cold) solve with the paper's fixed step alpha = 0.2, for comparison.
-    fixed = GaussNewtonMPC(params.inertia, dt, c.Np, c.Nc, Q, c.r_rate * np.eye(3),
+    fixed = GaussNewtonMPC(params.inertia, dt, m.Np, m.Nc, Q, m.r_rate * np.eye(3),
                            -tau, tau, -du, du, alpha=0.2, max_iter=40)
     fixed.solve(x, np.zeros(3))
     u = np.zeros(3)

@@ -7,7 +7,7 @@ A sweep spec is a TOML file::
     [set]                                # optional; scenario keys fixed for every run
     duration = 10.0
     [vary]                               # optional; scenario keys, a grid over the lists
-    "controller.eps" = [0.0005, 0.0007, 0.001]
+    "controller.hybrid.eps" = [0.0005, 0.0007, 0.001]
     "controller.kind" = ["hybrid", "mpc"]
 
 Optional top-level keys: ``name`` (default: the spec file's stem; a plain
@@ -18,7 +18,7 @@ per-agent metric stands for its columns ``name[i]`` and their worst agent
 ``max(name)``) and ``timeout`` (the wall-clock limit of one run, s).
 
 Keys are the dotted scenario keys of ``hycosim run``'s scenario files
-(``controller.eps``, ``formation.k2``, ``disturbance.noise_sigma``...).
+(``controller.hybrid.eps``, ``formation.k2``, ``disturbance.noise_sigma``...).
 Faults, a list of ``[[fault]]`` tables in the scenario, are addressed as
 ``fault.eta`` (every fault of the base scenario) or ``fault[0].eta`` (one of
 them); ``fault`` alone replaces the whole list. Every case is loaded against
