@@ -200,7 +200,11 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
     record_every = sc.output.record_every if record_every is None else record_every
     record_dtype = sc.output.dtype if record_dtype is None else record_dtype
 
-    diagram, info = build(sc, controller=controller, layout=layout, seeds=seeds,
+    if controller is not None:  # (sets controller.kind: the one way to pick a controller)
+        from .controllers import architecture
+
+        sc = replace(sc, controller=replace(sc.controller, kind=architecture(controller).kind))
+    diagram, info = build(sc, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
     master = Master(diagram, sc.dt, record=info.record, progress=progress,
                     record_every=record_every, record_dtype=record_dtype)

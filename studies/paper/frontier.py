@@ -63,30 +63,32 @@ def paired(a: dict, b: dict, key: str) -> dict:
     return _ci(d)
 
 
-def _better(a: dict, b: dict, y: str, family: Family | None = None) -> tuple[bool, dict]:
+def _better(a: dict, b: dict, y: str, margin: float = 0.0, family: Family | None = None
+            ) -> tuple[bool, dict]:
     """Whether point a has a lower error than b, significantly: the paired interval of
-    a - b lies below 0, or with a ``family`` the one-sided paired test decided with the
-    family's (Holm's) correction; for n = 1 the difference itself."""
+    a - b lies below ``margin``, or with a ``family`` the one-sided paired test of a - b
+    below ``margin`` decided with the family's (Holm's) correction; for n = 1 the
+    difference itself."""
     d = paired(a, b, y)
     if d["n"] == 0:
         return False, d
     if family is not None:
         seeds = sorted(set(a["by_seed"]) & set(b["by_seed"]))
-        diffs = [a["by_seed"][s][y] - b["by_seed"][s][y] for s in seeds]
+        diffs = [a["by_seed"][s][y] - b["by_seed"][s][y] - margin for s in seeds]
         scen = next(iter(a["by_seed"].values())).get("scenario", "")
-        key = f"{scen}|{a['arch']}:{a['tuning']}|{b['arch']}:{b['tuning']}|{y}"
+        key = f"{scen}|{a['arch']}:{a['tuning']}|{b['arch']}:{b['tuning']}|{y}|{margin:g}"
         return family.better(key, diffs), d
-    return (d["high"] < 0) if d["n"] > 1 else (d["mean"] < 0), d
+    return (d["high"] < margin) if d["n"] > 1 else (d["mean"] < margin), d
 
 
 def dominance(front_a: list[dict], front_b: list[dict], y: str = "att",
-              family: Family | None = None) -> dict:
+              margin: float = 0.0, family: Family | None = None) -> dict:
     """Does frontier A dominate frontier B over the effort range where both exist?
 
     Every B point whose effort A can match or undercut (``x_b >= min x_A``) is compared
     with the A points of no more mean effort; it is dominated when the best of them
-    (lowest mean error) is lower with its paired interval below 0. A dominates B when
-    every compared B point is dominated (and there is one).
+    (lowest mean error) is lower with its paired interval below ``margin`` (0: simply
+    lower). A dominates B when every compared B point is dominated (and there is one).
 
     Returns
     -------
@@ -101,7 +103,7 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att",
         if not cands:
             continue
         a = min(cands, key=lambda p: p["y"])
-        ok, d = _better(a, b, y, family)
+        ok, d = _better(a, b, y, margin, family)
         compared.append({"b": b["tuning"], "b_x": b["x"], "a": a["tuning"], "a_x": a["x"],
                          "diff": d, "dominated": ok})
     rng = (compared[0]["b_x"], compared[-1]["b_x"]) if compared else None
@@ -110,11 +112,12 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att",
 
 
 def verdict(name_a: str, front_a: list[dict], name_b: str, front_b: list[dict],
-            y: str = "att", family: Family | None = None) -> dict:
+            y: str = "att", margin: float = 0.0, family: Family | None = None) -> dict:
     """The pair's verdict in words, from :func:`dominance` both ways: "A dominates B",
     "B dominates A", or "neither dominates" with where each is significantly better (a
     crossing, reversals, or no difference: they are not the same finding)."""
-    ab, ba = dominance(front_a, front_b, y, family), dominance(front_b, front_a, y, family)
+    ab = dominance(front_a, front_b, y, margin, family)
+    ba = dominance(front_b, front_a, y, margin, family)
     if ab["range"] is None and ba["range"] is None:
         text = "no common effort range"
     elif ab["dominates"] and not ba["dominates"]:
