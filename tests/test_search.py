@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.controllers import Knob
 from hycosim.studies.paper.search import (
-    Knob,
     Tried,
     beats,
     certify,
@@ -153,10 +153,6 @@ def test_holm_follows_its_step_down_definition():
 
 
 def test_bad_knobs_and_budgets_are_refused():
-    with pytest.raises(ParameterError, match=r"knob `q`: `low` < `high`.*got 2.0, 1.0"):
-        Knob("q", 2.0, 1.0)
-    with pytest.raises(ParameterError, match=r"knob `q`: a log knob needs `low` > 0; got 0.0"):
-        Knob("q", 0.0, 1.0, log=True)
     knobs, evaluate, _ = _problem()
     with pytest.raises(ParameterError, match=r"`budget` and `batch` must be >= 1; got 0, 4"):
         search(knobs, evaluate, budget=0, batch=4)

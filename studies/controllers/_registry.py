@@ -253,10 +253,13 @@ def architecture(kind: str) -> Architecture:
 
 
 def space(kind: str) -> tuple[Knob, ...]:
-    """The search space of ``kind``: its own knobs after those of the tables it uses."""
+    """The search space of ``kind``: its own knobs, after those of the tables it uses when
+    it switches between their controllers (the hybrid's two modes are searched jointly
+    with its guard); a PID that reads the tube's gains only for its ``tube`` tuning keeps
+    its own knobs, since its searched ``omega`` replaces those gains."""
     arch = architecture(kind)
     out: list[Knob] = []
-    for k in (*arch.uses, kind):
+    for k in (*(arch.uses if arch.switched else ()), kind):
         out += [kn for kn in architecture(k).space if kn not in out]
     return tuple(out)
 

@@ -152,7 +152,7 @@ def beats_envelope(front: list[dict], fixed: list[dict], y: str = "att",
         rivals = [f for f in fixed if f["x"] <= p["x"] + 1e-12]
         if not rivals:
             continue
-        diffs = [_better(p, f, y, family) for f in rivals]
+        diffs = [_better(p, f, y, family=family) for f in rivals]
         if all(ok for ok, _ in diffs):
             best = min(rivals, key=lambda f: f["y"])
             out.append({"tuning": p["tuning"], "x": p["x"], "y": p["y"],

@@ -37,13 +37,15 @@ __all__ = ["DETAIL", "GRIDS", "LAWS", "QUICK_SEEDS", "REGIMES", "SEEDS", "Arch",
 SEEDS = tuple(range(1, 13))
 QUICK_SEEDS = SEEDS[:3]
 
-#: The three regimes: key -> (scenario, title).
+#: The regimes: key -> (scenario, title).
 REGIMES = {
     "a": ("paper-noise", "(a) paper-noise: the paper's noise, no bound active"),
     "b": ("paper-bounds", "(b) paper-bounds: bounds as tight as the tube allows, "
                           "disturbance inside W"),
     "c": ("paper-bursts", "(c) paper-bursts: noise bursts (1 s in 5 s, 3x sigma on roll, "
                           "pitch) and calm"),
+    "d": ("paper-maneuver", "(d) paper-maneuver: an aggressive manoeuvre where the torque "
+                            "bounds bind"),
 }
 
 

@@ -2,7 +2,8 @@
 that certifies its frontier converged.
 
 An architecture's frontier of tracking error against effort is not a hand grid but the
-outcome of a search over every knob it has (:class:`Knob`), by optuna's multi-objective
+outcome of a search over every knob it has (its registry entry's search space, a tuple of
+:class:`studies.controllers.Knob`), by optuna's multi-objective
 TPE sampler, on *training* seeds; each evaluation runs one tuning on all of them (paired:
 seed s is the same noise realisation whatever the tuning). The search stops after its
 budget; its convergence is shown two ways:
@@ -26,74 +27,53 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 
 from .stats import _ci
 
-__all__ = ["Certificate", "Knob", "SearchResult", "Tried", "beats", "certify", "hypervolume",
-           "joint_moves", "local_moves", "pareto_front", "search", "thin"]
+if TYPE_CHECKING:  # a knob is the registry's (studies.controllers.Knob); any alike will do
+    from hycosim.studies.controllers import Knob
+
+__all__ = ["Certificate", "SearchResult", "Tried", "beats", "certify", "distribution",
+           "hypervolume", "joint_moves", "local_moves", "moved", "pareto_front", "search", "thin"]
 
 #: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
 Evaluate = Callable[[list[dict]], list["dict[int, tuple[float, float]] | None"]]
 
 
-@dataclass(frozen=True)
-class Knob:
-    """One dimension of a search space: a scenario key and its range.
+def distribution(knob: Knob):
+    """The optuna distribution of a knob."""
+    from optuna.distributions import (
+        CategoricalDistribution,
+        FloatDistribution,
+        IntDistribution,
+    )
 
-    ``choices`` makes it categorical; otherwise it is a float (``integer`` for an int)
-    in ``[low, high]``, sampled on a log scale when ``log``.
-    """
+    if knob.choices:
+        return CategoricalDistribution(list(knob.choices))
+    if knob.integer:
+        return IntDistribution(int(knob.low), int(knob.high), log=knob.log)
+    return FloatDistribution(knob.low, knob.high, log=knob.log)
 
-    key: str
-    low: float = 0.0
-    high: float = 1.0
-    log: bool = False
-    integer: bool = False
-    choices: tuple = ()
 
-    def __post_init__(self):
-        if not self.choices:
-            if not (math.isfinite(self.low) and math.isfinite(self.high)
-                    and self.low < self.high):
-                raise ParameterError(f"knob `{self.key}`: `low` < `high` must be finite; "
-                                     f"got {self.low!r}, {self.high!r}")
-            if self.log and self.low <= 0:
-                raise ParameterError(f"knob `{self.key}`: a log knob needs `low` > 0; "
-                                     f"got {self.low!r}")
-
-    def distribution(self):
-        """The optuna distribution of this knob."""
-        from optuna.distributions import (
-            CategoricalDistribution,
-            FloatDistribution,
-            IntDistribution,
-        )
-
-        if self.choices:
-            return CategoricalDistribution(list(self.choices))
-        if self.integer:
-            return IntDistribution(int(self.low), int(self.high), log=self.log)
-        return FloatDistribution(self.low, self.high, log=self.log)
-
-    def moved(self, value, factor: float, up: bool):
-        """``value`` moved one step of ``factor`` up or down, clipped to the range: times or
-        over ``factor`` on a log knob, a quarter of the range times ``factor - 1`` on a
-        linear one (1.5: an eighth of the range); a categorical knob moves to its
-        neighbouring choice."""
-        if self.choices:
-            i = list(self.choices).index(value) + (1 if up else -1)
-            return self.choices[min(max(i, 0), len(self.choices) - 1)]
-        if self.log:
-            v = value * factor if up else value / factor
-        else:
-            step = (self.high - self.low) * (factor - 1.0) / 4
-            v = value + step if up else value - step
-        v = min(max(v, self.low), self.high)
-        return int(round(v)) if self.integer else float(v)
+def moved(knob: Knob, value, factor: float, up: bool):
+    """``value`` of ``knob`` moved one step of ``factor`` up or down, clipped to the range:
+    times or over ``factor`` on a log knob, a quarter of the range times ``factor - 1`` on
+    a linear one (1.5: an eighth of the range); a categorical knob moves to its
+    neighbouring choice."""
+    if knob.choices:
+        i = list(knob.choices).index(value) + (1 if up else -1)
+        return knob.choices[min(max(i, 0), len(knob.choices) - 1)]
+    if knob.log:
+        v = value * factor if up else value / factor
+    else:
+        step = (knob.high - knob.low) * (factor - 1.0) / 4
+        v = value + step if up else value - step
+    v = min(max(v, knob.low), knob.high)
+    return int(round(v)) if knob.integer else float(v)
 
 
 @dataclass
@@ -266,7 +246,7 @@ def search(knobs: Sequence[Knob], evaluate: Evaluate, *, budget: int, batch: int
         raise ParameterError(f"`explore` must be in (0, 1] and `factor` > 1; got {explore}, "
                              f"{factor}")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    dists = {k.key: k.distribution() for k in knobs}
+    dists = {k.key: distribution(k) for k in knobs}
     sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True,
                                          n_startup_trials=max(2 * batch, 10))
     study = optuna.create_study(directions=["minimize", "minimize"], sampler=sampler)
@@ -359,7 +339,7 @@ def local_moves(front: Sequence[Tried], knobs: Sequence[Knob], factor: float = 1
             if k.key not in p.overrides:
                 continue
             for up in (True, False):
-                o = {**p.overrides, k.key: k.moved(p.overrides[k.key], factor, up)}
+                o = {**p.overrides, k.key: moved(k, p.overrides[k.key], factor, up)}
                 key = tuple(sorted((a, repr(b)) for a, b in o.items()))
                 if o != p.overrides and key not in seen:
                     seen.add(key)
@@ -382,7 +362,7 @@ def joint_moves(front: Sequence[Tried], knobs: Sequence[Knob], factor: float = 1
                 continue
             u = float(rng.uniform(-1.0, 1.0))
             f = factor ** abs(u)
-            o[k.key] = k.moved(o[k.key], f, u > 0) if f > 1 else o[k.key]
+            o[k.key] = moved(k, o[k.key], f, u > 0) if f > 1 else o[k.key]
         out.append(o)
     return out
 
@@ -401,7 +381,7 @@ def certify(result: SearchResult, evaluate: Evaluate, *, proposals: int = 8,
     front = list(result.front if front is None else front)
     tunings = local_moves(thin(front, anchors), result.knobs, factor)
     if result.study is not None and proposals:
-        dists = {k.key: k.distribution() for k in result.knobs}
+        dists = {k.key: distribution(k) for k in result.knobs}
         tunings += [{**result.fixed, **result.study.ask(dists).params}
                     for _ in range(proposals)]
     got = evaluate(tunings) if tunings else []

@@ -23,12 +23,13 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.controllers import Knob
 
 from . import plan
-from .search import Knob, SearchResult, certify, search, thin
+from .search import SearchResult, certify, search, thin
 
-__all__ = ["BUDGETS", "KEEP", "SPACES", "STORED", "TRAIN_SEEDS", "Evaluator", "load_tunings",
-           "tune", "write_tunings"]
+__all__ = ["BUDGETS", "KEEP", "LAW_LEVELS", "STORED", "TRAIN_SEEDS", "Evaluator", "knobs",
+           "load_tunings", "searched", "tune", "write_tunings"]
 
 #: Seeds the search runs on; the study reports on plan.SEEDS only (held out).
 TRAIN_SEEDS = tuple(range(101, 105))
@@ -37,39 +38,36 @@ KEEP = 8
 #: The stored tunings the study evaluates.
 STORED = Path(__file__).with_name("tunings.toml")
 #: Search budgets: evaluations per architecture and regime (``base`` plus ``per_knob``
-#: for each of its knobs, at most ``cap``), the batch, the certificate's sampler
-#: proposals.
-BUDGETS = {"full": {"base": 60, "per_knob": 20, "cap": 300, "batch": 12, "proposals": 12},
-           "quick": {"base": 24, "per_knob": 0, "cap": 24, "batch": 12, "proposals": 0}}
+#: for each of its knobs, at most ``cap``; a switching law other than the paper's at most
+#: ``law_cap``), the batch, the certificate's anchors and sampler proposals.
+BUDGETS = {"full": {"base": 40, "per_knob": 15, "cap": 200, "law_cap": 120, "batch": 12,
+                    "anchors": 3, "proposals": 8},
+           "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
+                     "anchors": 2, "proposals": 0}}
 
-_MPC = (Knob("controller.q_angle", 30.0, 1e5, log=True),
-        Knob("controller.q_rate", 0.03, 3e3, log=True),
-        # Nc <= Np always holds in these ranges (the schema refuses Nc > Np)
-        Knob("controller.Np", 15, 40, integer=True),
-        Knob("controller.Nc", 2, 15, integer=True))
-_TUBE = (Knob("controller.lqr_q_angle", 30.0, 1e5, log=True),
-         Knob("controller.lqr_q_rate", 0.03, 3e3, log=True))
-_GUARD = (Knob("controller.hysteresis", 0.0, 1e-3),
-          Knob("controller.dwell", 0.0, 1.0),
-          Knob("controller.dwell_edges", choices=("both", "to-mpc")))
+#: The switching laws searched beside the hybrid: its space with the law's level in place
+#: of the error guard's eps (the random law is the null: matched, not searched).
+LAW_LEVELS = {"sw_constraint": Knob("controller.hybrid.switch_level", 0.05, 0.95),
+              "sw_disturbance": Knob("controller.hybrid.switch_level", 0.02, 1.0, log=True)}
 
-#: Each architecture's knobs: every weight apart (the input-rate weight r_rate and the
-#: tube's lqr_r are fixed at 1 and the scenario's: a cost scaled as a whole has the same
-#: minimiser, so they are redundant with the others), the horizons, the gains; the
-#: hybrid's two controllers and its guard jointly. A switching law's level replaces eps.
-SPACES: dict[str, tuple[Knob, ...]] = {
-    "mpc": _MPC,
-    "tube": _MPC + _TUBE,
-    "hybrid": _MPC + _TUBE + (Knob("controller.eps", 1e-4, 1e-2, log=True),) + _GUARD,
-    "pd": (Knob("controller.pd_omega", 3.0, 100.0, log=True),
-           Knob("controller.pd_zeta", 0.3, 2.0)),
-    "pid_att": (Knob("controller.pid_omega", 3.0, 100.0, log=True),),
-    "pid": (Knob("controller.pid_omega", 3.0, 60.0, log=True),),
-    "lqr": _TUBE,
-    "sw_constraint": _MPC + _TUBE + (Knob("controller.switch_level", 0.05, 0.95),) + _GUARD,
-    "sw_disturbance": _MPC + _TUBE + (Knob("controller.switch_level", 0.02, 1.0, log=True),)
-    + _GUARD,
-}
+
+def knobs(arch: str) -> tuple[Knob, ...]:
+    """``arch``'s search space: the registry's (:func:`studies.controllers.space`: every
+    weight apart, horizons, gains; the hybrid's two controllers and its guard jointly) or
+    a switching law's (:data:`LAW_LEVELS`)."""
+    from hycosim.studies.controllers import space
+
+    if arch in LAW_LEVELS:
+        return tuple(k for k in space("hybrid") if k.key != "controller.hybrid.eps") \
+            + (LAW_LEVELS[arch],)
+    return space(arch)
+
+
+def searched() -> list[str]:
+    """The architectures the study searches: every registered one, and the laws."""
+    from hycosim.studies.controllers import kinds
+
+    return [*kinds(), *LAW_LEVELS]
 
 
 class Evaluator:
@@ -141,13 +139,13 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
     Returns the tunings as :func:`load_tunings` reads them back.
     """
     regimes = list(regimes or plan.REGIMES)
-    archs = list(archs or SPACES)
+    archs = list(archs or searched())
     for r in regimes:
         if r not in plan.REGIMES:
             raise ParameterError(f"`regime` must be one of {sorted(plan.REGIMES)}; got {r!r}")
     for a in archs:
-        if a not in SPACES:
-            raise ParameterError(f"`arch` must be one of {sorted(SPACES)}; got {a!r}")
+        if a not in searched():
+            raise ParameterError(f"`arch` must be one of {searched()}; got {a!r}")
     if budget not in BUDGETS:
         raise ParameterError(f"`budget` must be one of {sorted(BUDGETS)}; got {budget!r}")
     b = BUDGETS[budget]
@@ -164,15 +162,22 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                 arch = plan.arch(a)
                 f0 = len(ev.failures)
 
+                space = knobs(a)
+                # what is not searched: a law's `switching`
+                fixed = {k: v for k, v in arch.default_point.items() if k not in
+                         {kn.key for kn in space}}
+
                 def evaluate(tunings, scen=scen, kind=arch.kind):
                     return ev(scen, dict(sets or {}), tunings, TRAIN_SEEDS, kind)
 
                 # the scenario's own tuning (the paper's) first: the search can only improve
-                start = _scenario_tuning(scen, sets, SPACES[a])
-                n = min(b["base"] + b["per_knob"] * len(SPACES[a]), b["cap"])
-                res = search(SPACES[a], evaluate, budget=n, batch=b["batch"],
-                             seed=seed, start=[start])
-                cert = certify(res, evaluate, proposals=b["proposals"], anchors=4)
+                start = {**_scenario_tuning(scen, sets, space),
+                         **{k: v for k, v in arch.default_point.items() if k not in fixed}}
+                n = min(b["base"] + b["per_knob"] * len(space),
+                        b["law_cap"] if a in LAW_LEVELS else b["cap"])
+                res = search(space, evaluate, budget=n, batch=b["batch"], seed=seed,
+                             start=[start], fixed=fixed)
+                cert = certify(res, evaluate, proposals=b["proposals"], anchors=b["anchors"])
                 result["regimes"].setdefault(r, {})[a] = _record(res, cert,
                                                                  ev.failures[f0:])
                 # written as it goes: an interrupted search keeps what it finished
@@ -189,15 +194,16 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
     return result
 
 
-def _scenario_tuning(scenario: str, sets: dict | None, knobs: Sequence[Knob]) -> dict:
+def _scenario_tuning(scenario: str, sets: dict | None, space: Sequence[Knob]) -> dict:
     """The knobs' values in the scenario as it loads (its own tuning), clipped into the
     knobs' ranges."""
     from hycosim.studies.scenario import load_scenario
 
     sc = load_scenario(scenario, dict(sets or {}))
     out = {}
-    for k in knobs:
-        v = getattr(sc.controller, k.key.split(".")[-1])
+    for k in space:
+        _, table, name = k.key.split(".")
+        v = getattr(sc.controller.tables[table], name)
         out[k.key] = v if k.choices else type(v)(min(max(v, k.low), k.high))
     return out
 
