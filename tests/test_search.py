@@ -13,6 +13,7 @@ from hycosim.studies.controllers import Knob
 from hycosim.studies.paper.search import (
     Tried,
     beats,
+    beats_both,
     certify,
     hypervolume,
     joint_moves,
@@ -119,6 +120,19 @@ def test_beats_needs_a_paired_interval_below_zero():
     # as good but at 3 % more effort than the frontier point: set against it, not better
     e = Tried({"k": 4}, {s: (1.03, 0.99 * (1.0 + 0.1 * s)) for s in SEEDS})
     assert beats(e, [f]) is None
+    # dearer than the whole frontier, however much better: it dominates no frontier point
+    d = Tried({"k": 5}, {s: (2.0, 0.5 * (1.0 + 0.1 * s)) for s in SEEDS})
+    assert beats(d, [f]) is None
+    # cheaper and better than the cheapest point: it dominates it
+    c = Tried({"k": 6}, {s: (0.5, 0.9 * (1.0 + 0.1 * s)) for s in SEEDS})
+    assert beats(c, [f]) is f
+    # between two frontier points, against their interpolation: (1, 1) and (3, 0.5) give
+    # 0.75 at effort 2; 0.72 is 4 % below it
+    g = Tried({"k": 7}, {s: (3.0, 0.5) for s in SEEDS})
+    h = Tried({"k": 8}, {s: (1.0, 1.0) for s in SEEDS})
+    m = Tried({"k": 9}, {s: (2.0, 0.72 + 0.001 * s) for s in SEEDS})
+    assert beats(m, [h, g]) is not None
+    assert beats(Tried({"k": 10}, {s: (2.0, 0.74) for s in SEEDS}), [h, g]) is None
 
 
 def test_local_moves_move_one_knob_at_a_time_within_the_range():
@@ -172,6 +186,15 @@ def test_joint_moves_move_every_numeric_knob_within_one_step():
     assert np.all(np.abs(a - 0.5) <= 0.25 + 1e-12) and np.all((b >= 0.5) & (b <= 2.0))
     assert (a != 0.5).all() and (b != 1.0).all()
     assert moves == joint_moves([p] * 50, knobs, factor=2.0, seed=4)  # seeded
+
+
+def test_beats_both_needs_two_percent_in_effort_and_error():
+    f = [Tried({"k": 1}, {0: (1.0, 1.0)}), Tried({"k": 2}, {0: (3.0, 0.5)})]
+    assert beats_both(Tried({}, {0: (1.9, 0.7)}), f)  # 2 % worse: (1.94, 0.714) < 0.765
+    assert not beats_both(Tried({}, {0: (2.0, 0.745)}), f)  # 0.760 > 0.745 * 1.02
+    assert beats_both(Tried({}, {0: (0.5, 0.5)}), f)  # cheaper and better than the cheapest
+    assert not beats_both(Tried({}, {0: (4.0, 0.1)}), f)  # dearer than the whole frontier
+    assert not beats_both(Tried({}, None), f)
 
 
 def test_the_family_decides_with_holm_in_its_second_pass():

@@ -9,19 +9,23 @@ verdicts of C5 and C7 follow from. Nothing here runs a simulation or draws a fig
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Mapping
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 
 import numpy as np
-from hycosim.studies.controllers import registered
+from hycosim.studies.controllers import architecture, registered
 
 from . import plan
 from .frontier import beats_envelope, dominance, paired, pareto, points, verdict
 from .runs import NMPC_ARMIJO, NMPC_FIXED_STEP
-from .stats import _ci
+from .search import Tried, beats, beats_both
+from .stats import Family, _ci
 
-__all__ = ["CLAIMS", "Claim", "evaluate", "frontier_tables", "switching_table"]
+__all__ = ["CLAIMS", "Claim", "compute_table", "convergence_table", "evaluate", "failed_runs",
+           "frontier_tables", "judge", "switching_table"]
 
 
 def _sel(rows, **match) -> list[dict]:
@@ -47,8 +51,19 @@ def _fmt(st: dict, d: str = ".3g") -> str:
     return f"{st['mean']:{d}} (95 % CI {st['low']:{d}} .. {st['high']:{d}}, n = {st['n']})"
 
 
+#: The family of every paired comparison of one evaluation (:func:`judge`), or None.
+_FAMILY: ContextVar[Family | None] = ContextVar("family", default=None)
+
+
 def _front(rows, scenario, arch, x="dtau", y="att"):
-    return pareto(points(rows, scenario, arch, x, y))
+    """``arch``'s frontier in ``scenario``: its stored search frontier as found on the
+    training seeds, measured here on the study's (held-out) seeds and not filtered again
+    (choosing points by their means on the seeds they are tested on would bias the test);
+    without a stored search, the Pareto points of its hand grid."""
+    reg = plan.regime_of(scenario)
+    if reg is not None and plan.searched(reg, arch):
+        return points(rows, scenario, arch, x, y, roles=("frontier",))
+    return pareto(points(rows, scenario, arch, x, y, roles=("grid", "scenario")))
 
 
 # ------------------------------------------------------------------------ the claims
@@ -159,7 +174,7 @@ def _c5(rows, claim: Claim):
     out, holds_a, first = [], False, None
     for reg, (scen, _) in plan.REGIMES.items():
         v = verdict("the hybrid", _front(rows, scen, "hybrid"), "MPC", _front(rows, scen, "mpc"),
-                    margin=claim.threshold)
+                    margin=claim.threshold, family=_FAMILY.get())
         worst = max(v["a_over_b"]["compared"], key=lambda c: c["diff"]["mean"], default=None)
         if reg == "a":
             holds_a = v["a_over_b"]["dominates"]
@@ -182,11 +197,20 @@ def _c7(rows, claim: Claim):
     scen = plan.REGIMES["a"][0]
     hyb = _front(rows, scen, "hybrid", y="pos")
     parts, ok = [], True
-    for k in (a.kind for a in registered() if a.classical):
+    # attitude controllers under one outer loop: the classical ones on the hybrid's own
+    # (the consensus law); a cascade with its own position loop compares outer loops, not
+    # attitude controllers, and is left to the cascades among themselves
+    outer = architecture("hybrid").outer
+    same = [a.kind for a in registered() if a.classical and a.outer == outer]
+    apart = [a.label for a in registered() if a.classical and a.outer != outer]
+    for k in same:
         v = verdict("the hybrid", hyb, plan.arch(k).label, _front(rows, scen, k, y="pos"),
-                    y="pos", margin=claim.threshold)
+                    y="pos", margin=claim.threshold, family=_FAMILY.get())
         ok &= v["a_over_b"]["dominates"]
         parts.append(v["text"])
+    if apart:
+        parts.append(f"not compared: {', '.join(apart)} (its own position loop: a "
+                     f"comparison of outer loops, not of attitude controllers)")
     a = _sel(rows, run="noise")
     b = _sel(rows, run="noise_pid-attitude")
     d = paired({"by_seed": {r["seed"]: r for r in b}}, {"by_seed": {r["seed"]: r for r in a}},
@@ -256,11 +280,13 @@ CLAIMS: tuple[Claim, ...] = (
           decide=_c5,
           quantity="paired difference hybrid - MPC of the RMS attitude error at the compared MPC "
                    "frontier point least favourable to the hybrid (paper-noise) [rad]",
-          scope="regimes (a) paper-noise (the verdict), (b) paper-bounds, (c) paper-bursts; every "
-                "tuning of each grid",
+          scope="regime (a) paper-noise is the verdict; every other regime is reported; each "
+                "architecture's searched frontier (its hand grid where none is stored) on the "
+                "study's held-out seeds",
           threshold=0,
           reason="'A is better than B' means A's frontier dominates B's over the common effort "
-                 "range, paired-seed 95 % intervals below 0",
+                 "range: one-sided paired tests, Holm-corrected over every comparison of the "
+                 "report",
           figures=("frontier_a.png", "frontier_b.png", "frontier_c.png",
                    "fig06_noise_attitude_error.png", "fig09_mpc_vs_hybrid.png")),
     Claim(id="C6",
@@ -277,8 +303,9 @@ CLAIMS: tuple[Claim, ...] = (
           decide=_c7,
           quantity="paired difference attitude PID (tube-matched) - hybrid of the RMS position "
                    "error at the scenario tunings [m]",
-          scope="paper-noise; the PD on the error, the attitude PID and the PID cascade, every "
-                "tuning of their grids",
+          scope="paper-noise; the attitude controllers under the hybrid's own outer loop "
+                "(the PD on the error, the attitude PID) over their frontiers; the PID "
+                "cascade has its own position loop and is not compared",
           threshold=0,
           reason="better = the hybrid's position-error frontier dominates each PID family's over "
                  "the common effort range, paired seeds",
@@ -319,8 +346,8 @@ def frontier_tables(rows: list[dict]) -> dict:
     out = {}
     for reg, (scen, _) in plan.REGIMES.items():
         fronts = {a.key: _front(rows, scen, a.key) for a in plan.ARCHS}
-        pairs = [verdict("the hybrid", fronts["hybrid"], plan.arch(k).label, fronts[k])
-                 for k in plan.FIXED]
+        pairs = [verdict("the hybrid", fronts["hybrid"], plan.arch(k).label, fronts[k],
+                         family=_FAMILY.get()) for k in plan.FIXED]
         out[reg] = {"scenario": scen, "fronts": fronts, "verdicts": pairs}
     return out
 
@@ -331,17 +358,18 @@ def switching_table(rows: list[dict]) -> list[dict]:
     it dominate the random time share (the null)?"""
     out = []
     for reg, (scen, _) in plan.REGIMES.items():
-        fixed = pareto([p for k in plan.FIXED for p in points(rows, scen, k)])
+        fixed = pareto([p for k in plan.FIXED for p in _front(rows, scen, k)])
         null = _front(rows, scen, "sw_random")
         for k in ("hybrid", "sw_constraint", "sw_disturbance", "sw_random"):
             front = _front(rows, scen, k)
-            beat = beats_envelope(front, fixed)
-            vs_null = dominance(null, front) if k != "sw_random" else None
+            fam = _FAMILY.get()
+            beat = beats_envelope(front, fixed, family=fam)
+            vs_null = dominance(null, front, family=fam) if k != "sw_random" else None
             out.append({"regime": reg, "scenario": scen, "law": plan.arch(k).label,
                         "points": len(front), "beats_fixed": beat,
                         "null_dominates": None if vs_null is None else vs_null["dominates"],
                         "dominates_null": None if k == "sw_random" else
-                        dominance(front, null)["dominates"]})
+                        dominance(front, null, family=fam)["dominates"]})
         null_at = _sel(rows, run=f"null_{reg}")
         if null_at:
             own = plan.arch("hybrid").default_tuning
@@ -352,4 +380,80 @@ def switching_table(rows: list[dict]) -> list[dict]:
             out.append({"regime": reg, "scenario": scen, "law": "hybrid vs random at its share",
                         "share": null_at[0]["tuning"], "att": paired(a, b, "att"),
                         "dtau": paired(a, b, "dtau")})
+    return out
+
+
+def judge(rows: list[dict]) -> tuple[list[dict], dict, list[dict], dict]:
+    """The claims, the frontier tables and the switching table with every paired
+    comparison they make in one family under Holm's correction (:class:`stats.Family`):
+    evaluated once to register the comparisons, then again to decide them. Returns
+    ``(claims, tables, switching, family)``, ``family`` saying how many comparisons the
+    correction covered."""
+    fam = Family()
+    token = _FAMILY.set(fam)
+    try:
+        evaluate(rows), frontier_tables(rows), switching_table(rows)
+        fam.close()
+        claims, tables, switching = evaluate(rows), frontier_tables(rows), switching_table(rows)
+    finally:
+        _FAMILY.reset(token)
+    return claims, tables, switching, {"method": "Holm", "alpha": fam.alpha,
+                                       "comparisons": fam.size}
+
+
+def _tried(p: dict, x: str = "dtau", y: str = "att") -> Tried:
+    """A frontier point (:func:`points`) as the search's :class:`Tried` (per seed)."""
+    return Tried(json.loads(next(iter(p["by_seed"].values())).get("overrides") or "{}"),
+                 {s: (r[x], r[y]) for s, r in p["by_seed"].items()})
+
+
+def convergence_table(rows: list[dict]) -> list[dict]:
+    """Per regime and architecture: how its frontier was found (stored search: its
+    evaluations, frontier size, certificate on the training seeds), and on the study's
+    seeds the cheap check (one joint move around each frontier point: how many beat the
+    frontier, :func:`search.beats`) and the hand tunings (how many beat it by more than
+    2 % in both error and effort, :func:`search.beats_both`)."""
+    out = []
+    for reg, (scen, _) in plan.REGIMES.items():
+        for a in plan.archs():
+            rec = plan.searched(reg, a.key)
+            front = [_tried(p) for p in _front(rows, scen, a.key)]
+            checks = [_tried(p) for p in points(rows, scen, a.key, roles=("check",))]
+            hand = [_tried(p) for p in points(rows, scen, a.key, roles=("hand",))]
+            beaten = [c for c in checks if beats(c, front) is not None]
+            by_hand = [h for h in hand if beats_both(h, front)]
+            out.append({
+                "regime": reg, "scenario": scen, "arch": a.key, "label": a.label,
+                "searched": rec is not None,
+                "evaluations": rec["evaluations"] if rec else 0,
+                "front_size": rec["front_size"] if rec else len(front),
+                "certified": rec["converged"] if rec else None,
+                "failed_in_search": rec["failed"] if rec else 0,
+                "points": len(front), "checks": len(checks), "checks_beating": len(beaten),
+                "hand": len(hand), "hand_beating": len(by_hand),
+                "hand_beating_tunings": [plan.tuning_label(h.overrides) for h in by_hand],
+                "converged": rec is not None and not beaten and not by_hand,
+            })
+    return out
+
+
+def failed_runs(rows: list[dict]) -> list[dict]:
+    """Every failed run of the study with its cause (the table's ``error``)."""
+    return [{k: r.get(k, "") for k in ("regime", "scenario", "arch", "role", "tuning", "seed",
+                                       "error")}
+            for r in rows if r.get("status") == "failed"]
+
+
+def compute_table(rows: list[dict]) -> list[dict]:
+    """Per architecture, its measured CPU cost per agent-step over its frontier sweeps'
+    runs: the median and the largest run's (a batched run's cost is its batch's share:
+    the worst single step is not measured)."""
+    out = []
+    for a in plan.archs():
+        v = [r["cpu_us_per_agent_step"] for r in rows if r["arch"] == a.key
+             and r.get("source") == "sweep" and math.isfinite(r.get("cpu_us_per_agent_step",
+                                                                    math.nan))]
+        if v:
+            out.append({"arch": a.key, "label": a.label, "runs": len(v),
+                        "median_us": float(np.median(v)), "max_us": float(np.max(v))})
     return out

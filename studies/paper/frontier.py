@@ -25,16 +25,19 @@ from .stats import Family, _ci
 __all__ = ["beats_envelope", "dominance", "pareto", "points", "paired", "time_share"]
 
 
-def points(rows: list[dict], scenario: str, arch: str, x: str = "dtau", y: str = "att"
-           ) -> list[dict]:
-    """Per tuning of ``arch`` in ``scenario``: ``tuning``, ``x``/``y`` (means) with
-    ``x_ci``/``y_ci``, ``n`` and ``by_seed`` (seed -> row), ordered by effort."""
+def points(rows: list[dict], scenario: str, arch: str, x: str = "dtau", y: str = "att",
+           roles: tuple[str, ...] | None = None) -> list[dict]:
+    """Per tuning of ``arch`` in ``scenario`` (of the runs of ``roles``, default all):
+    ``tuning``, ``x``/``y`` (means) with ``x_ci``/``y_ci``, ``n`` and ``by_seed`` (seed ->
+    row), ordered by effort. Tunings are told apart by their exact overrides."""
     groups: dict[str, dict[int, dict]] = {}
     for r in rows:
-        if r["scenario"] == scenario and r["arch"] == arch and r["status"] != "failed":
-            groups.setdefault(r["tuning"], {})[r["seed"]] = r
+        if r["scenario"] == scenario and r["arch"] == arch and r["status"] != "failed" \
+                and (roles is None or r.get("role", "scenario") in roles):
+            groups.setdefault(r.get("overrides") or r["tuning"], {})[r["seed"]] = r
     out = []
-    for tuning, by_seed in groups.items():
+    for by_seed in groups.values():
+        tuning = next(iter(by_seed.values()))["tuning"]
         xs = [r[x] for r in by_seed.values()]
         ys = [r[y] for r in by_seed.values()]
         if not all(map(math.isfinite, xs + ys)):

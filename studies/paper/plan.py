@@ -135,10 +135,20 @@ def grid(quick: bool) -> list[tuple[Arch, int, dict]]:
 
 
 def tuning_label(overrides: dict) -> str:
-    """A tuning as ``key=value`` text (the scenario's own tuning: ``scenario``)."""
-    return ", ".join(f"{k.split('.')[-1]}={v:g}" if isinstance(v, float) else
-                     f"{k.split('.')[-1]}={v}" for k, v in overrides.items()
-                     if k != _LAW) or "scenario"
+    """A tuning as ``key=value`` text, each key by its last part unless two tables share
+    it (the hybrid's ``mpc.q_angle`` and ``tube.q_angle``); the scenario's own tuning:
+    ``scenario``."""
+    keys = [k for k in overrides if k != _LAW]
+    last = [k.split(".")[-1] for k in keys]
+
+    def name(k: str) -> str:
+        return k.split(".")[-1] if last.count(k.split(".")[-1]) == 1 else \
+            ".".join(k.split(".")[1:])
+
+    def value(v) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    return ", ".join(f"{name(k)}={value(overrides[k])}" for k in keys) or "scenario"
 
 
 #: The runs behind the paper's figures and the cause-by-cause claims, in-process with
@@ -173,3 +183,85 @@ def arch(key: str) -> Arch:
         if a.key == key:
             return a
     raise KeyError(key)
+
+
+# --------------------------------------------------------------- frontiers by search
+
+#: Tunings a hand tuner tries first, in every direction the search could have missed
+#: (each weight apart, the horizons; for the hybrid, those MPCs under the guard): the
+#: study runs them on its seeds and says whether any beats the searched frontier.
+HAND: dict[str, list[dict]] = {
+    "mpc": [{"controller.mpc.q_angle": q, "controller.mpc.q_rate": r}
+            for q in (250.0, 1000.0, 4000.0, 16000.0, 64000.0)
+            for r in (1.0, 10.0, 100.0, 1000.0)]
+    + [{"controller.mpc.q_angle": 4000.0, "controller.mpc.q_rate": 100.0,
+        "controller.mpc.Np": n, "controller.mpc.Nc": c} for n, c in ((40, 10), (12, 4))],
+    "hybrid": [{"controller.mpc.q_angle": q, "controller.mpc.q_rate": r,
+                "controller.hybrid.eps": e}
+               for q, r in ((4000.0, 100.0), (16000.0, 100.0)) for e in (3e-4, 1e-3, 3e-3)]
+    + [{"controller.mpc.q_angle": 4000.0, "controller.mpc.q_rate": 100.0,
+        "controller.hybrid.eps": 1e-3, "controller.hybrid.hysteresis": 0.0,
+        "controller.hybrid.dwell": 0.0},
+       {"controller.tube.lqr_q_angle": 8000.0, "controller.hybrid.eps": 1e-3}],
+}
+#: Frontier points ``--quick`` keeps of each stored frontier (spread along it).
+QUICK_POINTS = 3
+#: The cheap convergence check's move around each frontier point (one joint move each).
+CHECK_FACTOR = 1.3
+
+
+def regime_of(scenario: str) -> str | None:
+    """The regime whose scenario ``scenario`` is, if any."""
+    return next((r for r, (s, _) in REGIMES.items() if s == scenario), None)
+
+
+def stored(path=None) -> dict:
+    """The stored search results (``studies/paper/tunings.toml``, :mod:`.tune`), or an
+    empty record where there are none."""
+    from .tune import STORED, load_tunings
+
+    p = STORED if path is None else path
+    key = str(p)
+    if key not in _STORED:
+        try:
+            _STORED[key] = load_tunings(p)
+        except Exception:  # noqa: BLE001 - no file yet: every frontier is its hand grid
+            _STORED[key] = {"meta": {}, "regimes": {}}
+    return _STORED[key]
+
+
+_STORED: dict[str, dict] = {}
+
+
+def searched(regime: str, key: str) -> dict | None:
+    """The stored search of ``key`` in ``regime`` (its record in tunings.toml), if any."""
+    return stored().get("regimes", {}).get(regime, {}).get(key)
+
+
+def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
+    """``(role, overrides)`` of every frontier run of architecture ``key`` in ``regime``.
+
+    Roles: ``frontier`` - the stored search's frontier points (``--quick``:
+    :data:`QUICK_POINTS` of them spread along it); ``check`` - one joint move of every
+    knob around each frontier point (:func:`studies.paper.search.joint_moves`, full study
+    only), the cheap convergence check on the study's seeds; ``hand`` - :data:`HAND`'s
+    tunings (full study only); ``scenario`` - the scenario's own tuning. Without a stored
+    search the architecture's hand grid (``grid``) is its frontier, as the report says.
+    """
+    from .search import Tried, joint_moves, thin
+    from .tune import knobs
+
+    a = arch(key)
+    rec = searched(regime, key)
+    out: list[tuple[str, dict]] = [("scenario", a.default_point)]
+    if rec is None:
+        pts = [p for i, p in enumerate(a.points) if not quick or i in a.quick]
+        return out + [("grid", p) for p in pts if p != a.default_point]
+    front = [Tried({**a.default_point, **p["tuning"]}, None) for p in rec["points"]]
+    keep = thin(front, QUICK_POINTS) if quick else front
+    out += [("frontier", p.overrides) for p in keep]
+    if not quick:
+        out += [("check", o) for o in joint_moves(front, knobs(key), CHECK_FACTOR,
+                                                    seed=len(regime))]
+        out += [("hand", {**a.default_point, **o}) for o in HAND.get(key, [])]
+    return out

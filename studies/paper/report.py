@@ -227,10 +227,66 @@ def provenance_rows(prov: dict, rows: list[dict], env: dict) -> tuple[list[str],
     return ["", ""], out
 
 
+def search_blocks(search: dict) -> list:
+    """How the frontiers were found: the searches (stored), their convergence figure, the
+    check on the study's seeds and the hand tunings, per regime and architecture; every
+    failed run with its cause; the family of comparisons."""
+    from hycosim.studies.report_render import Figure, Heading, Para, Table
+
+    meta = search.get("meta", {})
+    conv = search["convergence"]
+    fam = search["family"]
+    searched = sum(c["searched"] for c in conv)
+    text = (f"Every frontier is found by search (hycosim study tune: optuna's multi-objective "
+            f"TPE, then a pattern-search polish, over every knob of the architecture), on the "
+            f"training seeds {meta.get('train_seeds', '?')}, and reported here on the "
+            f"study's own seeds, which the search never ran: {searched} of {len(conv)} "
+            f"(regime, architecture) pairs have a stored search; the others run their hand "
+            f"grid and say so. A frontier counts as converged when its search's certificate "
+            f"held on the training seeds (nothing its sampler or a one-knob move proposed "
+            f"beat it by 2 % with a paired interval), no joint move around one of its points "
+            f"beats it on the study's seeds, and no hand tuning beats it by more than 2 % in "
+            f"both error and effort. Every paired comparison of this report ({fam['comparisons']}"
+            f") is one family under {fam['method']}'s correction at "
+            f"{100 * fam['alpha']:.0f} % family-wise.")
+    rows = [[c["regime"], c["label"], "search" if c["searched"] else "hand grid",
+             c["evaluations"] or "-", c["front_size"],
+             {None: "-", True: "held", False: "**failed**"}[c["certified"]],
+             f"{c['checks_beating']} of {c['checks']}" if c["checks"] else "-",
+             f"{c['hand_beating']} of {c['hand']}" + (
+                 f" ({'; '.join(c['hand_beating_tunings'][:2])})"
+                 if c["hand_beating"] else "") if c["hand"] else "-",
+             "yes" if c["converged"] else "**no**"] for c in conv]
+    failed = search["failed"]
+    compute = Table(["architecture", "runs", "median CPU per agent-step [us]",
+                     "largest run's [us]"],
+                    [[c["label"], c["runs"], f"{c['median_us']:.3g}", f"{c['max_us']:.3g}"]
+                     for c in search["compute"]])
+    out = [Heading("How the frontiers were found"), Para(text),
+           Figure("figures/search_convergence.png", "the searches' hypervolume against "
+                  "evaluations (training seeds)"),
+           Table(["regime", "architecture", "frontier", "evaluations", "frontier size",
+                  "certificate (training)", "checks beating (study seeds)",
+                  "hand tunings beating by > 2 % in both", "converged"], rows),
+           Heading("Compute: each controller's cost per agent-step"),
+           Para("Measured in the frontier sweeps (seeds batched as one fleet, the batch's CPU "
+                "time shared among its runs), beside the frontiers: what a point of a frontier "
+                "costs to run."), compute,
+           Heading("Failed runs")]
+    if failed:
+        out.append(Table(["regime", "scenario", "architecture", "role", "tuning", "seed",
+                          "cause"],
+                         [[f[k] for k in ("regime", "scenario", "arch", "role", "tuning",
+                                          "seed", "error")] for f in failed]))
+    else:
+        out.append(Para("None: every run of the study finished."))
+    return out
+
+
 def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[dict],
                   events: list[dict], env: dict, fault_note: str, seeds: int, quick: bool,
                   prov: dict, rows: list[dict],
-                  animation: tuple[Path, str] | None) -> None:
+                  animation: tuple[Path, str] | None, search: dict | None = None) -> None:
     """``REPORT.md`` and ``report.html`` into ``out``, from one list of blocks
     (:mod:`studies.report_render`): the claims as a table in Markdown, each beside its
     figures on the page; the page leads with the noisy run's animation."""
@@ -259,7 +315,9 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                  for r in tables),
                Heading("Dominance verdicts (the hybrid against every fixed architecture)"),
                Table(*dominance_rows(tables)), Heading("Switching laws"),
-               Table(*switching_rows(switching)), Heading("Claims")]
+               Table(*switching_rows(switching)),
+               *(search_blocks(search) if search is not None else []),
+               Heading("Claims")]
     blocks.append(Only("md", [Table(
         ["claim", "holds", "measured", "scope", "figures"],
         [[f"**{c['id']}** {c['statement']}", "yes" if c["holds"] else "**no**", c["measured"],

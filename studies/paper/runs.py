@@ -26,12 +26,21 @@ __all__ = ["COLUMNS", "base_overrides", "read_table", "run_all", "write_table"]
 #: does not measure one; the detail runs measure all).
 COLUMNS = (
     "run", "regime", "scenario", "arch", "controller", "tuning", "overrides", "seed", "n_seeds",
-    "deterministic", "source", "status", "att", "att_all", "pos", "pos_all", "tau", "dtau",
+    "heldout", "role", "deterministic", "source", "status", "error", "att", "att_all", "pos",
+    "pos_all", "tau", "dtau",
     "tube_share", "switches", "qp_share", "active_share", "violations", "fallbacks",
     "projected", "clips", "fb_solver", "fb_infeasible", "fb_after_loss", "first_fallback_t",
     "last_fallback_t", "projections_inside_w", "w_outside_share", "lost", "lost_at",
     "formation", "cv", "late_att_max", "conv_factor", "iterations", "armijo_share",
+    "cpu_us_per_agent_step",
 )
+#: The table's columns under the names ``hycosim run``'s summary.json gives the same
+#: quantities (the files carry these, so a reader joins them with any sweep's table).
+SUMMARY_NAMES = {"att": "rms_attitude_error_after_onset_rad", "att_all": "rms_attitude_error_rad",
+                 "pos": "rms_position_error_after_onset_m", "pos_all": "rms_position_error_m",
+                 "tau": "rms_torque_Nm", "dtau": "rms_torque_rate_Nm_per_s",
+                 "active_share": "active_bound_share", "violations": "constraint_violations",
+                 "formation": "formation_rms_error_m", "cv": "inter_agent_distance_cv"}
 
 
 def base_overrides(duration: float | None, sets: dict | None) -> dict:
@@ -45,9 +54,13 @@ def _deterministic(sc: Scenario) -> bool:
     return not any(sc.disturbance.noise_sigma)
 
 
-def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict) -> dict:
+def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict,
+         role: str = "scenario") -> dict:
     """A table row from a run's flattened summary (:func:`studies.sweep.flatten_summary`,
-    plus its ``status``)."""
+    plus its ``status``); ``role`` says what the run is for (:func:`plan.cases`), and
+    ``heldout`` that its seed is none the search ran on."""
+    from .tune import TRAIN_SEEDS
+
     n, dur = sc.formation.agents, sc.duration
 
     def mean(name):
@@ -55,11 +68,13 @@ def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict) ->
         return math.nan if any(v is None for v in vals) else float(np.mean(vals))
 
     steps = max(round(dur / sc.dt), 1) * n
+    cpu = flat.get("cpu_time_s")
     return {"run": key, "regime": regime, "scenario": sc.name, "arch": arch.key,
             "controller": arch.label, "tuning": plan.tuning_label(overrides),
             "overrides": json.dumps(overrides, sort_keys=True), "seed": seed,
-            "n_seeds": n_seeds, "deterministic": _deterministic(sc), "source": source,
-            "status": flat.get("status", "ok"),
+            "n_seeds": n_seeds, "heldout": seed not in TRAIN_SEEDS, "role": role,
+            "deterministic": _deterministic(sc), "source": source,
+            "status": flat.get("status", "ok"), "error": str(flat.get("error") or ""),
             "att": mean("rms_attitude_error_after_onset_rad"),
             "att_all": mean("rms_attitude_error_rad"),
             "pos": mean("rms_position_error_after_onset_m"),
@@ -72,7 +87,8 @@ def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict) ->
             "projected": flat.get("solver.tube_inputs_projected", 0),
             "lost": flat.get("status") == "lost-control",
             "formation": flat.get("formation_rms_error_m", math.nan),
-            "cv": flat.get("inter_agent_distance_cv", math.nan)}
+            "cv": flat.get("inter_agent_distance_cv", math.nan),
+            "cpu_us_per_agent_step": math.nan if cpu is None else 1e6 * cpu / steps}
 
 
 def _events(info, n0: int) -> list[tuple[int, float, int, str, str]]:
@@ -127,7 +143,7 @@ def _late_att_max(tr, n: int) -> float:
 
 
 def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration, out: Path,
-            sets: dict | None = None):
+            sets: dict | None = None, role: str = "scenario"):
     """One detail run over its seeds (one seed where nothing is random): rows, events,
     seed 1's trace, summary and info (saved under ``out/runs/key``)."""
     from hycosim.automaton.exceptions import SimulationError
@@ -154,7 +170,7 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
     for r, ((tr, s), seed) in enumerate(zip(batch, seeds, strict=True)):
         flat = {**flatten_summary(s), "status": s["status"]}
         row = _row(key, regime, replace(sc, seed=seed), a, overrides, seed, len(seeds),
-                   "detail", flat)
+                   "detail", flat, role)
         mine = [e for e in events if e[0] == r]
         fb = [e for e in mine if e[4] in (*_FALLBACKS, "after loss of control")]
         share, bad = _w_outside(sc, tr, n0)
@@ -194,27 +210,27 @@ def lost_of(summary: dict) -> dict:
     return {c["agent"]: c["lost_at_s"] for c in summary["control"] if not c["kept"]}
 
 
-def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, duration,
+def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, duration,
                   out: Path, workers, dask, sets: dict | None = None, on_row=None
                   ) -> list[dict]:
-    """The frontier points of one regime on the sweep machinery: one case per tuning,
-    its seeds as one fleet."""
+    """The frontier runs of one regime on the sweep machinery: one case per ``(arch,
+    overrides, role)``, its seeds as one fleet."""
     from hycosim.studies.scenario import load_scenario
     from hycosim.studies.sweep import run_sweep
 
     scen = plan.REGIMES[regime][0]
     spec = {"name": f"frontier-{regime}", "base": scen, "seeds": list(seeds),
             "set": base_overrides(duration, sets),
-            "cases": [{"controller.kind": a.kind, **o} for a, o in cases],
+            "cases": [{"controller.kind": a.kind, **o} for a, o, _ in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
                     progress=False, batch=len(seeds), on_row=on_row)
     rows = []
     for r in res.rows:
-        a, o = cases[r["case"]]
+        a, o, role = cases[r["case"]]
         sc = load_scenario(scen, {**spec["set"], **o, "seed": r["seed"]})
         rows.append(_row(f"{regime}:{a.key}:{r['case']}", regime, sc, a, o, r["seed"],
-                         len(seeds), "sweep", r))
+                         len(seeds), "sweep", r, role))
     return rows
 
 
@@ -253,12 +269,14 @@ def convergence_factor(history) -> float:
     return float(np.exp(np.mean(np.log(d[1:] / d[:-1]))))
 
 
-def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict]]]:
-    """Per regime, the frontier points the sweeps run: the grid less the points a detail
-    run already measures."""
-    done = {(scen, a, plan.tuning_label(o)) for _, scen, a, o in plan.DETAIL}
-    return {reg: [(a, o) for a, _, o in plan.grid(quick)
-                  if (scen, a.key, plan.tuning_label(o)) not in done]
+def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict, str]]]:
+    """Per regime, the runs the sweeps make (:func:`plan.cases`: the stored frontiers,
+    their checks, the hand tunings, the scenario's own tunings) less the scenario tunings
+    a detail run already measures."""
+    done = {(scen, a, json.dumps(o, sort_keys=True)) for _, scen, a, o in plan.DETAIL}
+    return {reg: [(a, o, role) for a in plan.archs() for role, o in plan.cases(reg, a.key, quick)
+                  if not (role == "scenario"
+                          and (scen, a.key, json.dumps(o, sort_keys=True)) in done)]
             for reg, (scen, _) in plan.REGIMES.items()}
 
 
@@ -334,15 +352,24 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
             bar.update(len(r), note=key, cost=run_cost(d["sc"], "detail", len(r)))
         rows += swept.result()
     for regime, (scen, _) in plan.REGIMES.items():
-        # the null at the hybrid's own measured tube share (scenario tuning)
+        # the null at the hybrid's own measured tube share and switching rate (scenario
+        # tuning): random slots of length T at share s switch 2 s (1 - s) / T times a
+        # second, so T = 2 s (1 - s) / rate
         own = plan.arch("hybrid").default_tuning
-        hyb = [r["tube_share"] for r in rows if r["scenario"] == scen and r["arch"] == "hybrid"
+        hyb = [r for r in rows if r["scenario"] == scen and r["arch"] == "hybrid"
                and r["tuning"] == own]
-        share = min(max(round(float(np.mean(hyb)), 3), 0.001), 1.0)
+        share = min(max(round(float(np.mean([r["tube_share"] for r in hyb])), 3), 0.001), 1.0)
+        from hycosim.studies.scenario import load_scenario
+
+        sc = load_scenario(scen, base_overrides(duration, sets))
+        rate = float(np.mean([r["switches"] for r in hyb])) / sc.duration
+        period = 2 * share * (1 - share) / rate if rate > 0 else sc.duration
+        period = float(min(max(round(period / sc.dt) * sc.dt, sc.dt), sc.duration))
         r, ev, d = _detail(f"null_{regime}", scen, "sw_random",
                            {"controller.hybrid.switching": "random",
-                            "controller.hybrid.switch_level": share},
-                           seeds, duration, out, sets)
+                            "controller.hybrid.switch_level": share,
+                            "controller.hybrid.switch_period": period},
+                           seeds, duration, out, sets, role="null")
         rows += r
         events += ev
         bar.update(len(r), note=f"random time share at the hybrid's share, regime {regime}",
@@ -353,37 +380,41 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
 def write_table(out: Path, rows: list[dict], name: str = "runs") -> list[Path]:
     """``name.csv`` (always) and ``name.parquet`` (with pyarrow) of ``rows``."""
     cols = list(COLUMNS) if name == "runs" else list(dict.fromkeys(k for r in rows for k in r))
+    names = SUMMARY_NAMES if name == "runs" else {}
     paths = [out / f"{name}.csv"]
     with open(paths[0], "w", newline="") as f:
-        w = csv.DictWriter(f, cols, restval="")
+        w = csv.DictWriter(f, [names.get(c, c) for c in cols], restval="")
         w.writeheader()
         for r in rows:
-            w.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else v)
+            w.writerow({names.get(k, k): ("" if isinstance(v, float) and math.isnan(v) else v)
                         for k, v in r.items()})
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError:  # the `parquet` extra: CSV alone then
         return paths
-    table = pa.Table.from_pylist([{k: r.get(k, None if k not in _FLOATS else math.nan)
+    table = pa.Table.from_pylist([{names.get(k, k): r.get(k, None if k not in _FLOATS
+                                                          else math.nan)
                                    for k in cols} for r in rows])
     pq.write_table(table, out / f"{name}.parquet")
     return [*paths, out / f"{name}.parquet"]
 
 
-_TEXT = ("run", "regime", "scenario", "arch", "controller", "tuning", "overrides", "source",
-         "status")
-_BOOL = ("deterministic", "lost")
+_TEXT = ("run", "regime", "scenario", "arch", "controller", "tuning", "overrides", "role",
+         "source", "status", "error")
+_BOOL = ("heldout", "deterministic", "lost")
 _FLOATS = tuple(c for c in COLUMNS if c not in _TEXT + _BOOL + ("seed", "n_seeds"))
 
 
 def read_table(path: Path) -> list[dict]:
-    """The per-run table back from its CSV (types restored; empty = NaN)."""
+    """The per-run table back from its CSV (types restored; empty = NaN; the columns under
+    their short names again, :data:`SUMMARY_NAMES`)."""
+    short = {v: k for k, v in SUMMARY_NAMES.items()}
     out = []
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
             row: dict = {}
-            for k, v in r.items():
+            for k, v in ((short.get(k, k), v) for k, v in r.items()):
                 if k in _TEXT:
                     row[k] = v
                 elif k in _BOOL:

@@ -37,8 +37,9 @@ from .stats import _ci
 if TYPE_CHECKING:  # a knob is the registry's (studies.controllers.Knob); any alike will do
     from hycosim.studies.controllers import Knob
 
-__all__ = ["Certificate", "SearchResult", "Tried", "beats", "certify", "distribution",
-           "hypervolume", "joint_moves", "local_moves", "moved", "pareto_front", "search", "thin"]
+__all__ = ["Certificate", "SearchResult", "Tried", "beats", "beats_both", "certify",
+           "distribution", "hypervolume", "joint_moves", "local_moves", "moved",
+           "pareto_front", "search", "thin"]
 
 #: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
 Evaluate = Callable[[list[dict]], list["dict[int, tuple[float, float]] | None"]]
@@ -141,16 +142,19 @@ def beats(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> Tried | None:
     """The frontier point that ``q`` beats (the nearest of the two it falls between), or
     None.
 
-    q beats the frontier where its error is below the frontier's at q's effort by more
-    than ``tol`` (relative; the frontier's error at an effort between two of its points
-    is their linear interpolation, beyond its dearest point that point's error), with the
-    paired 95 % interval of the difference (per seed, on the seeds all of them ran) below
-    0. A q cheaper than every frontier point beats it when its error is lower than the
-    cheapest point's by that margin.
+    q beats the frontier where it dominates it: its error is below the frontier's at q's
+    effort by more than ``tol`` (relative; the frontier's error at an effort between two
+    of its points is their linear interpolation), with the paired 95 % interval of the
+    difference (per seed, on the seeds all of them ran) below 0. A q cheaper than every
+    frontier point beats it when its error is lower than the cheapest point's by that
+    margin; a q dearer than every frontier point dominates none of them (it extends the
+    frontier, which the hypervolume history shows, but beats no point of it).
     """
     if not q.ok or not front:
         return None
-    parts, _ = _attained(q.x, front)
+    parts, where = _attained(q.x, front)
+    if where == "dearer":
+        return None  # dearer than the whole frontier: it dominates none of its points
     level = sum(w * p.y for p, w in parts)
     if q.y >= level * (1 - tol):
         return None
@@ -309,6 +313,20 @@ def thin(front: Sequence[Tried], n: int) -> list[Tried]:
     if len(f) <= n:
         return f
     return [f[round(i * (len(f) - 1) / (n - 1))] for i in range(n)] if n > 1 else f[:1]
+
+
+def beats_both(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> bool:
+    """Whether ``q`` beats the frontier by more than ``tol`` in both effort and error
+    (means): ``q`` made ``tol`` worse in both, ``(1 + tol) x, (1 + tol) y``, still lies
+    below the frontier (its error at that effort, interpolated between its points;
+    cheaper than all of them, its cheapest point's error). A q dearer than the whole
+    frontier cannot beat it in effort."""
+    if not q.ok or not front:
+        return False
+    parts, where = _attained(q.x * (1 + tol), front)
+    if where == "dearer":
+        return False
+    return q.y * (1 + tol) < sum(w * p.y for p, w in parts)
 
 
 def _key(tuning: dict) -> tuple:

@@ -153,7 +153,8 @@ def _refuse_for_fault(args) -> None:
 #: What the study writes at the top of its folder (a rerun with force replaces all of them).
 STUDY_FILES = ("runs", "sweeps", "figures", "runs.csv", "runs.parquet", "events.csv",
                "events.parquet",
-               "claims.json", "frontiers.json", "switching.json", "fault_envelope.json",
+               "claims.json", "frontiers.json", "switching.json", "search.json",
+               "fault_envelope.json",
                "provenance.json",
                "animation.gif", "report.html", "REPORT.md")
 
@@ -209,11 +210,12 @@ def run_fault(out: Path, force: bool = False, budget: str = "full",
 def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets: dict,
                argv) -> list[dict]:
     from hycosim.automaton.progress import progress
+    from hycosim.studies.figures import plt
     from hycosim.studies.output import provenance, write_json
 
-    from .claims import evaluate, frontier_tables, switching_table
+    from .claims import compute_table, convergence_table, failed_runs, judge
     from .fault import BUDGETS, expected_cost, fault_experiment
-    from .figures import _figures
+    from .figures import _figures, convergence_figure
     from .report import write_reports
     from .runs import _nmpc_rows, planned_work, run_all, write_table
 
@@ -230,8 +232,10 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                     + _REPORT_S)
         bar.expect_fault(fault_cost)
         bar.last_rotor = max(BUDGETS[fault]["rotors"])
-        bar.write(f"study paper: {len(plan.grid(quick))} tunings x {len(plan.REGIMES)} regimes "
-                  f"x {len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
+        n_cases = sum(len(plan.cases(r, a.key, quick)) for r in plan.REGIMES
+                      for a in plan.archs())
+        bar.write(f"study paper: {n_cases} tunings over {len(plan.REGIMES)} regimes x "
+                  f"{len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
         # independent of every other run: the fault envelope (its configurations side by
         # side, a thread here waiting on them) and the NMPC of Fig. 4 in processes of their
         # own, beside the sweeps' pool and the detail runs here
@@ -249,17 +253,20 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
         rows += _nmpc_rows(details["nmpc"])
         write_table(out, rows)
         write_table(out, events, "events")
-        claims = evaluate(rows)
-        tables = frontier_tables(rows)
-        switching = switching_table(rows)
+        claims, tables, switching, family = judge(rows)
+        search = {"meta": plan.stored().get("meta", {}), "family": family,
+                  "convergence": convergence_table(rows), "failed": failed_runs(rows),
+                  "compute": compute_table(rows)}
         (out / "figures").mkdir(exist_ok=True)
         fronts = [side.submit(_frontier_figure, out / "figures", rows, r) for r in plan.REGIMES]
         _figures(out / "figures", details, envelope)
+        convergence_figure(plt(), out / "figures", plan.stored())
         for f in fronts:
             f.result()
         write_json(out / "claims.json", claims)
         write_json(out / "frontiers.json", _jsonable(tables))
         write_json(out / "switching.json", _jsonable(switching))
+        write_json(out / "search.json", _jsonable(search))
         write_json(out / "fault_envelope.json", envelope)
         prov = {**provenance(argv), "quick": quick, "duration": duration, "fault": fault,
                 "set": sets}
@@ -268,7 +275,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                       _fault_note(details, envelope), len(seeds), quick, prov, rows,
                       (anim.result(), "paper-noise, hybrid controller: each quadrotor drawn "
                        "with its attitude and coloured by its mode (MPC / TUBE), its trail, "
-                       "its slot, the graph edges and the leader's reference."))
+                       "its slot, the graph edges and the leader's reference."), search)
         bar.update(0, note="figures and report", cost=_REPORT_S)
     sys.stderr.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s "
                      f"({_cpu(cpu0)})\n")

@@ -40,7 +40,7 @@ STORED = Path(__file__).with_name("tunings.toml")
 #: Search budgets: evaluations per architecture and regime (``base`` plus ``per_knob``
 #: for each of its knobs, at most ``cap``; a switching law other than the paper's at most
 #: ``law_cap``), the batch, the certificate's anchors and sampler proposals.
-BUDGETS = {"full": {"base": 40, "per_knob": 15, "cap": 200, "law_cap": 120, "batch": 12,
+BUDGETS = {"full": {"base": 60, "per_knob": 20, "cap": 240, "law_cap": 120, "batch": 12,
                     "anchors": 3, "proposals": 8},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "anchors": 2, "proposals": 0}}
