@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hycosim.studies.paper import plan
-from hycosim.studies.paper.claims import _c5, evaluate, switching_table
+from hycosim.studies.paper.claims import CLAIMS, _c5, _front, judge, switching_table
 from hycosim.studies.paper.frontier import (
     beats_envelope,
     dominance,
@@ -20,7 +20,7 @@ from hycosim.studies.paper.frontier import (
     time_share,
     verdict,
 )
-from hycosim.studies.paper.runs import convergence_factor, read_table
+from hycosim.studies.paper.runs import SUMMARY_NAMES, convergence_factor, read_table
 
 
 def _rows(scenario, arch, tuning, x, y, seeds=(1, 2, 3, 4), noise=0.01, **extra):
@@ -108,12 +108,15 @@ def _regime_rows(hybrid_y, mpc_extra=()):
     return rows
 
 
+_C5 = next(c for c in CLAIMS if c.id == "C5")
+
+
 def test_c5_follows_the_frontiers_whichever_way_they_come_out():
     # the hybrid beats the one MPC tuning at no more effort: it dominates
-    _, holds, text = _c5(_regime_rows(4e-4))
+    _, holds, text = _c5(_regime_rows(4e-4), _C5)
     assert holds and "(a) paper-noise: the hybrid dominates MPC" in text
     # a retuned MPC (q_angle 2000: less error at less effort) dominates the hybrid
-    _, holds, text = _c5(_regime_rows(4e-4, [("q_angle=2000", 2.1, 3.6e-4)]))
+    _, holds, text = _c5(_regime_rows(4e-4, [("q_angle=2000", 2.1, 3.6e-4)]), _C5)
     assert not holds and "(a) paper-noise: MPC dominates the hybrid" in text
 
 
@@ -159,12 +162,19 @@ def test_every_claim_recomputes_from_the_per_run_table_alone(study):
     on_disk = json.loads((out / "claims.json").read_text())
     assert on_disk == json.loads(json.dumps(claims))
     rows = read_table(out / "runs.csv")
-    assert json.loads(json.dumps(evaluate(rows))) == on_disk
+    assert json.loads(json.dumps(judge(rows)[0])) == on_disk
     assert [c["id"] for c in on_disk] == [f"C{i}" for i in range(1, 9)]
+    # the files carry the metrics under hycosim run's summary.json names
+    header = (out / "runs.csv").read_text().splitlines()[0].split(",")
+    assert {"rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s",
+            "active_bound_share", "heldout", "role", "overrides"} <= set(header)
+    assert "att" not in header and all(r["heldout"] for r in rows if r["arch"] != "nmpc")
     pq = pytest.importorskip("pyarrow.parquet")
     table = pq.read_table(out / "runs.parquet")
     assert table.num_rows == len(rows)
-    assert json.loads(json.dumps(evaluate(table.to_pylist()))) == on_disk
+    short = {v: k for k, v in SUMMARY_NAMES.items()}
+    parquet_rows = [{short.get(k, k): v for k, v in r.items()} for r in table.to_pylist()]
+    assert json.loads(json.dumps(judge(parquet_rows)[0])) == on_disk
 
 
 def test_table_holds_one_row_per_run_with_paired_seeds_and_retuned_mpcs(study):
@@ -174,9 +184,12 @@ def test_table_holds_one_row_per_run_with_paired_seeds_and_retuned_mpcs(study):
     assert len(keys) == len(set(keys))
     nominal = [r for r in rows if r["run"] == "nominal"]
     assert len(nominal) == 1 and nominal[0]["n_seeds"] == 1 and nominal[0]["deterministic"]
-    noise = {r["tuning"] for r in rows if r["scenario"] == "paper-noise" and r["arch"] == "mpc"}
-    assert {"q_angle=2000, q_rate=20", "q_angle=8000, q_rate=80"} <= noise
     for reg, (scen, _) in plan.REGIMES.items():
+        for a in plan.ARCHS:  # every planned run of every architecture, by its overrides
+            ran = {r["overrides"] for r in rows if r["scenario"] == scen
+                   and r["arch"] == a.key}
+            want = {json.dumps(o, sort_keys=True) for _, o in plan.cases(reg, a.key, True)}
+            assert want <= ran, (reg, a.key)
         assert (out / "figures" / f"frontier_{reg}.png").is_file()
         archs = {r["arch"] for r in rows if r["scenario"] == scen}
         assert {a.key for a in plan.ARCHS} <= archs, reg
@@ -189,11 +202,13 @@ def test_the_verdicts_say_what_the_frontiers_show(study):
     rows = read_table(out / "runs.csv")
     c = {x["id"]: x for x in claims}
     scen = plan.REGIMES["a"][0]
-    hyb = pareto(points(rows, scen, "hybrid"))
-    mpc = pareto(points(rows, scen, "mpc"))
+    hyb, mpc = _front(rows, scen, "hybrid"), _front(rows, scen, "mpc")
     if dominance(mpc, hyb)["dominates"]:  # no verdict may then say the hybrid beats MPC
         assert not c["C5"]["holds"] and "the hybrid dominates MPC" not in c["C5"]["measured"]
-    assert c["C5"]["holds"] == dominance(hyb, mpc)["dominates"]
+    # Holm can only take significance away: a verdict the corrected family gives holds
+    # uncorrected too
+    if c["C5"]["holds"]:
+        assert dominance(hyb, mpc)["dominates"]
     assert "factor" in c["C4"]["measured"] and "quadratic" in c["C4"]["measured"]
     assert "projections" in c["C3"]["measured"] and "pre-clip" in c["C3"]["measured"].lower()
     sw = json.loads((out / "switching.json").read_text())
@@ -202,7 +217,16 @@ def test_the_verdicts_say_what_the_frontiers_show(study):
         assert "random time share (null)" in laws and "hybrid vs random at its share" in laws
     report = (out / "REPORT.md").read_text()
     assert report.index("## Frontiers") < report.index("## Switching laws") \
+        < report.index("## How the frontiers were found") < report.index("## Failed runs") \
         < report.index("## Claims")
+    search = json.loads((out / "search.json").read_text())
+    assert search["family"]["method"] == "Holm" and search["family"]["comparisons"] > 0
+    conv = {(c["regime"], c["arch"]) for c in search["convergence"]}
+    assert conv == {(r, a.key) for r in plan.REGIMES for a in plan.ARCHS}
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert len(search["failed"]) == len(failed)
+    for f in failed:  # each failed run is listed with its cause
+        assert f["error"] and f["error"] in report
     assert len(list((out / "figures").glob("*.png"))) == 16
     env = json.loads((out / "fault_envelope.json").read_text())
     assert env["budget"] == "quick" and len(env["envelopes"]) == 5
