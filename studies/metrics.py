@@ -19,8 +19,8 @@ if TYPE_CHECKING:
     from .scenario import Scenario
 
 __all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "LOSS_KINDS", "POSITION_ERROR_LIMIT_M",
-           "control_report", "disturbance_onset", "formation_metrics", "loss_summary",
-           "run_status", "summarize", "yaw_rate_limit"]
+           "control_report", "disturbance_onset", "formation_metrics", "json_floats",
+           "loss_summary", "run_status", "summarize", "yaw_rate_limit"]
 
 #: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
 #: 20 deg. Every controlled built-in run stays below 0.016 rad (~1 deg), so this is 20 times
@@ -73,7 +73,7 @@ def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
                              "to": j.target})
     every = int(trace.meta.get("record_every", 1))
     # each sample but the last stands for the `every` steps up to the next one
-    tube_time = _floats(np.sum((trace["mode"][:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
+    tube_time = json_floats(np.sum((trace["mode"][:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
                         if every > 1 else np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
     from .builder import solver_counts
     tb, db = info.torque_bounds, info.dtorque_bounds
@@ -97,7 +97,7 @@ def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
             "solver": solver_counts(info.controllers, info.rows)}
 
 
-def _floats(a) -> list:
+def json_floats(a) -> list:
     """``a.tolist()`` with every non-finite number None (strict JSON), in one pass."""
     a = np.asarray(a, dtype=float)
     bad = ~np.isfinite(a)
@@ -185,18 +185,18 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
         ferr2 += float(np.sum(_sumsq(D - (off[i] - off[j]))))  # the slots' errors
         dist = np.sqrt(_sumsq(D))
         cv = max(cv, float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0))))
-    return {"rms_position_error_m": _floats(out["pos"]),
-            "rms_attitude_error_rad": _floats(out["att"]),
-            "max_abs_torque_Nm": _floats(max_tau),
-            "max_abs_dtorque_Nm": _floats(max_dtau) if rates else None,
+    return {"rms_position_error_m": json_floats(out["pos"]),
+            "rms_attitude_error_rad": json_floats(out["att"]),
+            "max_abs_torque_Nm": json_floats(max_tau),
+            "max_abs_dtorque_Nm": json_floats(max_dtau) if rates else None,
             "constraint_violations": viol, "active_bound_steps": active,
-            "rms_torque_Nm": _floats(out["tau"]),
-            "rms_torque_rate_Nm_per_s": _floats(out["dtau"]) if rates else None,
+            "rms_torque_Nm": json_floats(out["tau"]),
+            "rms_torque_rate_Nm_per_s": json_floats(out["dtau"]) if rates else None,
             "disturbance_onset_s": onset,
             "rms_position_error_after_onset_m": None if late is None else
-            _floats(out["pos_late"]),
+            json_floats(out["pos_late"]),
             "rms_attitude_error_after_onset_rad": None if late is None else
-            _floats(out["att_late"]),
+            json_floats(out["att_late"]),
             "formation_rms_error_m": float(np.sqrt(ferr2 / (K * len(I)))),
             "inter_agent_distance_cv": cv}
 

@@ -342,12 +342,13 @@ def parse_formats(text: str) -> tuple[str, ...]:
     return fmts
 
 
-def save_run(out: Path, trace: Trace, summary: dict, info: RunInfo,
+def save_run(out: Path, trace: Trace, summary: dict, info: RunInfo | None,
              figures: bool | str = "overview", formats: tuple[str, ...] = ("npz",)) -> None:
     """Write the trace in ``formats`` (``trace.npz``, ``trace.csv`` with its
     ``.jumps.csv`` and ``.signals.json``, ``trace.mat``, ``trace.parquet``), the
     figures (``"overview"``, ``"all"`` or False: see :func:`studies.figures.run_figures`;
-    True means the overview) and, last, ``summary.json`` (strict JSON) into the folder
+    True means the overview; with ``info`` None, a model's run, the overview of
+    :func:`studies.model.model_figures`) and, last, ``summary.json`` (strict JSON) into the folder
     ``out``. For a
     folder that is locked, never mixed and filled atomically, write into
     :class:`studies.output.OutputDir`'s ``staging`` (as ``hycosim run`` does).
@@ -363,8 +364,13 @@ def save_run(out: Path, trace: Trace, summary: dict, info: RunInfo,
         from .figures import plt, run_figures
 
         try:
-            run_figures(out / "figures", trace, summary, info,
-                        "overview" if figures is True else figures)
+            if info is None:  # a model's run (studies.model): its signals against time
+                from .model import model_figures
+
+                model_figures(out / "figures", trace, summary)
+            else:
+                run_figures(out / "figures", trace, summary, info,
+                            "overview" if figures is True else figures)
         except KeyboardInterrupt:  # a signal while drawing: the run is kept, the figures not
             plt().close("all")
             shutil.rmtree(out / "figures", ignore_errors=True)

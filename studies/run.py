@@ -73,7 +73,9 @@ def register(sub) -> None:
                               "SIGINT/SIGTERM (partial trace kept); summary.json says which.")
     p.add_argument("scenario", nargs="?", default="paper-noise",
                    help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file, e.g. "
-                        f"the scenario.toml of an earlier run folder (default paper-noise)")
+                        f"the scenario.toml of an earlier run folder (default paper-noise); "
+                        f"or your own model: a .py file with build(params) -> Diagram, an "
+                        f".fmu, an .ssp/.ssd (docs/own_model.md)")
     p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"),
                    help="the attitude controller (default: the scenario's controller.kind)")
     p.add_argument("--plant", default=None,
@@ -120,10 +122,20 @@ def register(sub) -> None:
 def _cli(args) -> int:
     from hycosim.automaton.exceptions import ParameterError
 
+    from .model import (
+        dump_model,
+        is_model,
+        isolated_model_child,
+        load_model,
+        simulate_model_interruptible,
+    )
     from .output import link_latest, new_run_folder, provenance
     from .scenario import dump_scenario, load_scenario, parse_set
 
     over = parse_set(args.set)
+    model = is_model(args.scenario)
+    if model:  # a user's model (studies.model): the formation's options do not apply
+        _refuse_formation_options(args)
     if args.controller is not None:
         over["controller.kind"] = args.controller
     if args.duration is not None:
@@ -147,23 +159,35 @@ def _cli(args) -> int:
     if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
         raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
                              f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
-    sc = load_scenario(args.scenario, over)
-    if sc.plant.kind == "fmu" and sc.plant.fmu:
-        from .isolate import check_fmu
+    if model:
+        sc = load_model(args.scenario, over)
+        text = dump_model(sc)
+    else:
+        sc = load_scenario(args.scenario, over)
+        text = dump_scenario(sc)
+        if sc.plant.kind == "fmu" and sc.plant.fmu:
+            from .isolate import check_fmu
 
-        check_fmu(sc.plant.fmu)  # a truncated binary: one line here, not a SIGBUS
+            check_fmu(sc.plant.fmu)  # a truncated binary: one line here, not a SIGBUS
     fresh = args.out is None
     args.out = str(new_run_folder(sc.name) if fresh else args.out)
     progress = args.progress or sys.stderr.isatty()
     # bad input found later (the diagram's checks) removes the folder again if it is new
     with StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json", fresh=fresh) as out:
-        (out.staging / "scenario.toml").write_text(dump_scenario(sc), encoding="utf-8")
-        rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
-        if args.isolate:
-            trace, summary, info = simulate_isolated(sc, args.controller, args.layout, args.timeout,
-                                                           progress, stop, rec)
+        (out.staging / "scenario.toml").write_text(text, encoding="utf-8")
+        if model and args.isolate:
+            trace, summary, info = simulate_isolated(
+                sc, None, "", args.timeout, progress, stop,
+                child=(isolated_model_child, (sc, progress)))
+        elif model:
+            trace, summary, info = simulate_model_interruptible(sc, progress, stop)
+        elif args.isolate:
+            rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
+            trace, summary, info = simulate_isolated(sc, args.controller, args.layout,
+                                                     args.timeout, progress, stop, rec)
         else:
+            rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
             trace, summary, info = simulate_interruptible(sc, args.controller, progress,
                                                           args.layout, stop, rec)
         if summary["status"] == "interrupted":
@@ -199,6 +223,22 @@ def _cli(args) -> int:
 
         print(f"animation: {animate_run(args.out, scenario=sc).path}")
     return rc
+
+
+#: The options of ``hycosim run`` that only the formation's scenarios have, and their
+#: defaults.
+_FORMATION_OPTIONS = {"controller": None, "plant": None, "layout": "fleet", "animate": False}
+
+
+def _refuse_formation_options(args) -> None:
+    """A model run refuses the options that only the formation has (they would be
+    ignored)."""
+    from hycosim.automaton.exceptions import ParameterError
+
+    for k, default in _FORMATION_OPTIONS.items():
+        if getattr(args, k) != default:
+            raise ParameterError(f"`--{k}` sets the formation's scenarios; the model "
+                                 f"{args.scenario!r} has none (its parameters: --set NAME=VALUE).")
 
 
 def _kernels() -> tuple[str | None, str]:
@@ -237,6 +277,16 @@ def _report(args, summary: dict, signum: int | None) -> int:
             where = f"; {summary['error']['message']}; nothing saved but summary.json"
         print(f"hycosim run: interrupted by {name} {where}", file=err)
         return 128 + (signum or signal.SIGINT)
+    if "model" in summary:  # a user's model: its steps and where it went
+        m = summary["metrics"] or {}
+        print(f"{summary['model']} ({summary['kind']}): {summary['steps']} steps of "
+              f"{summary['dt']:g} s in {summary['wall_time_s']:.2f} s; {len(m)} metrics in "
+              f"summary.json\nwritten to {args.out}")
+        if status == "terminated":
+            end = summary["end"]
+            print(f"hycosim run: terminated at t = {end['t']:.6g} s by block "
+                  f"{end.get('block')!r}: {end['reason']}", file=err)
+        return EXIT_CODES[status]
     m = summary["metrics"]
     print(f"{summary['scenario']} / {summary['controller']}: {summary['steps']} steps in "
           f"{summary['wall_time_s']:.2f} s; RMS position error "

@@ -100,17 +100,21 @@ def isolated_child(sc: Scenario, controller, progress: bool, layout: str, rec: d
 
 
 def simulate_isolated(sc: Scenario, controller, layout: str, timeout: float | None,
-                      progress: bool, stop: StopOnSignals, rec: dict | None = None):
+                      progress: bool, stop: StopOnSignals, rec: dict | None = None, *,
+                      child: tuple[Callable, tuple] | None = None):
     """:func:`simulate_interruptible` in a child process (:func:`studies.isolate.run_isolated`,
     wall-clock limit ``timeout``): a child that dies or is killed gives no trace and a
-    ``failed`` or ``interrupted`` summary; the child's stopping signal is put in ``stop``."""
+    ``failed`` or ``interrupted`` summary; the child's stopping signal is put in ``stop``.
+    ``child``: another child function and its arguments, returning (trace, summary,
+    signal) as :func:`isolated_child` does (a model's run: ``studies.model``)."""
     from .isolate import IsolatedRunDied, run_isolated
 
-    fmu = f" (FMU {sc.plant.fmu or 'hycosim quadrotor'})" \
-        if sc.plant.kind == "fmu" else ""
+    plant = getattr(sc, "plant", None)
+    fmu = f" (FMU {plant.fmu or 'hycosim quadrotor'})" \
+        if plant is not None and plant.kind == "fmu" else ""
+    fn, args = child or (isolated_child, (sc, controller, progress, layout, rec))
     try:
-        trace, summary, signum = run_isolated(isolated_child, sc, controller, progress,
-                                              layout, rec, timeout=timeout,
+        trace, summary, signum = run_isolated(fn, *args, timeout=timeout,
                                               what=f"scenario {sc.name!r}")
     except IsolatedRunDied as exc:
         return None, no_trace_summary(sc, "failed", f"{exc}{fmu}"), {}

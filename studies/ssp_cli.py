@@ -32,6 +32,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from .model import choose_scheme, choose_step
+
 __all__ = ["RUN_SSP_FILES", "choose_scheme", "choose_step", "parse_set", "register"]
 
 #: What ``hycosim run-ssp`` writes at the top of ``--out``.
@@ -86,52 +88,6 @@ def parse_set(items: list[str]) -> dict[str, object]:
             value = raw.lower() == "true"
         out[key] = value
     return out
-
-
-def choose_scheme(diagram, scheme: str) -> tuple[str, str]:
-    """``(scheme, why)`` for ``--scheme`` (see the module's text)."""
-    from hycosim.automaton.exceptions import AlgebraicLoopError
-
-    if scheme == "jacobi":
-        return scheme, "--scheme jacobi"
-    try:
-        diagram.build()
-    except AlgebraicLoopError as exc:
-        if scheme == "gauss-seidel":
-            raise AlgebraicLoopError(str(exc).replace("scheme='jacobi'", "--scheme jacobi"),
-                                     exc.cycle) from None
-        loop = " -> ".join([*exc.cycle, exc.cycle[0]])
-        return "jacobi", (f"algebraic loop {loop}: Gauss-Seidel cannot order it, so Jacobi "
-                          f"breaks it with the previous communication point's values "
-                          f"(--scheme gauss-seidel refuses it)")
-    return "gauss-seidel", ("--scheme gauss-seidel" if scheme == "gauss-seidel"
-                            else "no algebraic loop")
-
-
-def choose_step(diagram, start: float, stop: float, given: float | None) -> tuple[float, str]:
-    """``(step, where it came from)`` (see the module's text)."""
-    import math
-
-    if given is not None:
-        return given, "--step"
-    info = getattr(diagram, "ssp", None)
-    if info is not None and info.step is not None:
-        step, where = info.step, f"the SSD ({info.step_source})"
-    else:
-        steps = [float(b.md.defaultExperiment.stepSize) for b in diagram.blocks.values()
-                 if getattr(getattr(b, "md", None), "defaultExperiment", None) is not None
-                 and b.md.defaultExperiment.stepSize]
-        if not steps:
-            from hycosim.automaton.exceptions import ParameterError
-
-            raise ParameterError("neither the SSD nor any FMU of the system gives a step "
-                                 "size; give --step.")
-        step, where = min(steps), "the smallest default step of the FMUs"
-    span = stop - start
-    n = max(1, math.ceil(span / step * (1 - 1e-12)))
-    if abs(span / n - step) > 1e-12 * step:
-        where += f", shortened from {step:g} s to put the stop time on its grid"
-    return span / n, where
 
 
 def _run(args) -> int:

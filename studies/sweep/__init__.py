@@ -17,6 +17,11 @@ every grid point), ``metrics`` (the metric names to aggregate and draw; a
 per-agent metric stands for its columns ``name[i]`` and their worst agent
 ``max(name)``) and ``timeout`` (the wall-clock limit of one run, s).
 
+``base`` may also be your own model (:mod:`studies.model`: a ``.py`` file with
+``build(params)``, an ``.fmu``, an ``.ssp`` / ``.ssd``, or a model file): the keys
+are then its parameters (``k``, ``B.mu``) and run keys (``dt``, ``duration``), and
+the metrics its own (by default every one its runs report); docs/own_model.md.
+
 Keys are the dotted scenario keys of ``hycosim run``'s scenario files
 (``controller.eps``, ``formation.k2``, ``disturbance.noise_sigma``...).
 Faults, a list of ``[[fault]]`` tables in the scenario, are addressed as

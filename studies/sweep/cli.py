@@ -14,10 +14,11 @@ from .spec import STATUSES, builtin_sweeps, load_spec
 
 def register(sub) -> None:
     doc = sys.modules[__package__].__doc__ or ""
-    p = sub.add_parser("sweep", help="run a sweep or Monte Carlo of a scenario",
+    p = sub.add_parser("sweep", help="run a sweep or Monte Carlo of a scenario or a model",
                        description=doc.splitlines()[0].replace("``", ""))
     p.add_argument("spec", help=f"built-in sweep ({', '.join(builtin_sweeps())}) or a spec "
-                   f"file (.toml): base, seeds, [set], [vary], cases, metrics")
+                   f"file (.toml): base (a scenario or your model: .py, .fmu, .ssp, "
+                   f".ssd), seeds, [set], [vary], cases, metrics")
     p.add_argument("--out", help="output directory (default: sweeps/SPEC-NAME)")
     p.add_argument("--workers", type=int, help="worker processes (default: CPU count; "
                    "with --dask local: 2)")

@@ -44,14 +44,33 @@ def flatten_summary(summary: dict) -> dict:
         elif isinstance(v, (bool, int, float)) or v is None:
             out[name] = v
 
-    for k, v in summary.get("metrics", {}).items():
+    for k, v in (summary.get("metrics") or {}).items():
         put(k, v)
-    out["switches"] = len(summary.get("switches", []))
+    if "switches" in summary or "model" not in summary:  # a model has no switch of ours
+        out["switches"] = len(summary.get("switches", []))
     put("time_in_tube_s", summary.get("time_in_tube_s", []))
     solver = summary.get("solver") or {}
     for k in ("fallbacks", "tube_inputs_projected"):
         if k in solver:
             out[f"solver.{k}"] = solver[k]
+    return out
+
+
+def model_metrics(rows: list[dict], varied: list[str]) -> list[str]:
+    """The metric names of a model's rows: each column that is not the run's own (key,
+    case, seed, status, error, times, the varied keys), a per-component family
+    ``name[i]`` as ``name``."""
+    import re
+
+    own = {"key", "case", "seed", "status", "error", "wall_time_s", "cpu_time_s"}
+    out: list[str] = []
+    for r in rows:
+        if r.get("status") == "failed":
+            continue
+        for k in r:
+            m = re.sub(r"\[\d+\](\[\d+\])*$", "", k)
+            if k not in own and k not in varied and m not in out:
+                out.append(m)
     return out
 
 
@@ -62,6 +81,7 @@ def run_task(task: dict) -> dict:
     ``keep_traces`` directory in the task gets the run's ``trace.npz`` and
     ``summary.json`` under the run's key.
     """
+    from ..model import is_model, load_model, simulate_model
     from ..scenario import load_scenario
     from ..simulation import simulate_scenario
 
@@ -74,8 +94,11 @@ def run_task(task: dict) -> dict:
         return {"wall_time_s": time.perf_counter() - wall, "cpu_time_s": time.process_time() - cpu}
 
     try:
-        sc = load_scenario(task["base"], task["overrides"])
-        trace, summary, _ = simulate_scenario(sc, controller=None)
+        if is_model(task["base"]):
+            trace, summary = simulate_model(load_model(task["base"], task["overrides"]))[0]
+        else:
+            sc = load_scenario(task["base"], task["overrides"])
+            trace, summary, _ = simulate_scenario(sc, controller=None)
     except Exception as exc:  # noqa: BLE001 - a sweep records every failure and goes on
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}", **times())
         return row
@@ -96,19 +119,28 @@ def _finish_row(row: dict, task: dict, trace, summary: dict) -> dict:
 
 def run_batch(batch: list[dict]) -> list[dict]:
     """Run tasks of one case that differ only in their seed, as one fleet of independent
-    copies (:func:`studies.simulation.simulate_seeds`, each copy equal to its own run to 1e-9);
-    one row per task, ``wall_time_s`` and ``cpu_time_s`` the batch's shares. A batch of
-    one, or one whose fleet run fails or cannot be built, runs its tasks one by one
-    (so a failure is the failing seed's alone)."""
+    copies (:func:`studies.simulation.simulate_seeds`, each copy equal to its own run to 1e-9;
+    a model only if it declares ``BATCH = True``, see :mod:`studies.model`); one row per
+    task, ``wall_time_s`` and ``cpu_time_s`` the batch's shares. A batch of one, or one
+    whose fleet run fails or cannot be built, runs its tasks one by one (so a failure is
+    the failing seed's alone)."""
     if len(batch) == 1:
         return [run_task(batch[0])]
+    from ..model import is_model, load_model, simulate_model
     from ..scenario import load_scenario
     from ..simulation import simulate_seeds
 
     wall, cpu = time.perf_counter(), time.process_time()
     try:
-        sc = load_scenario(batch[0]["base"], batch[0]["overrides"])
-        runs, _ = simulate_seeds(sc, [t["seed"] for t in batch])
+        seeds = [t["seed"] for t in batch]
+        if is_model(batch[0]["base"]):
+            ms = load_model(batch[0]["base"], batch[0]["overrides"])
+            if not ms.batch:  # the model cannot build many seeds at once
+                return [run_task(t) for t in batch]
+            runs = simulate_model(ms, seeds=seeds)
+        else:
+            sc = load_scenario(batch[0]["base"], batch[0]["overrides"])
+            runs, _ = simulate_seeds(sc, seeds)
     except Exception:  # noqa: BLE001 - e.g. a sensing range: the runs go one by one
         return [run_task(t) for t in batch]
     if any(s.get("status") == "failed" for _, s in runs):
@@ -462,11 +494,13 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         # The tables come from the file, so they hold exactly the rows the store holds.
         latest = {r["key"]: r for r in store.read()[0] if r.get("status") != "interrupted"}
         rows = [latest[t["key"]] for t in tasks if t["key"] in latest]
+        varied = list(dict.fromkeys(k for c in cases for k in c["values"]))
+        if spec["metrics"] is None:  # a model's: every metric its runs report
+            spec["metrics"] = model_metrics(rows, varied)
         result = SweepResult(cases, rows, aggregate(cases, rows, spec["metrics"]), len(tasks),
                              len(rows), wall, label, stop is not None,
                              None if stop is None else
                              "SIGTERM" if isinstance(stop, _Terminated) else "SIGINT")
-        varied = list(dict.fromkeys(k for c in cases for k in c["values"]))
         staging = folder.staging
         write_tables(staging, rows, varied)
         # an interrupted sweep skips the figures, to end promptly

@@ -76,10 +76,12 @@ def load_spec(spec: str | Path | dict) -> dict:
     Returns
     -------
     dict
-        ``name``, ``base`` (resolved: a built-in name or a path), ``seeds`` (list),
-        ``set`` (dict), ``grid`` (dict key -> list), ``cases`` (list of dicts) and
-        ``metrics`` (list). The scenario keys are not checked here: :func:`expand`
-        loads every case against the scenario schema.
+        ``name``, ``base`` (resolved: a built-in name or a path), ``model`` (whether
+        ``base`` is a model of :mod:`studies.model` rather than a scenario), ``seeds``
+        (list), ``set`` (dict), ``grid`` (dict key -> list), ``cases`` (list of dicts)
+        and ``metrics`` (list; None for a model without ``metrics``: every metric its
+        runs report). The keys are not checked here: :func:`expand` loads every case
+        against the scenario schema or the model.
     """
     from ..scenario import builtin_scenarios, read_toml
 
@@ -103,8 +105,8 @@ def load_spec(spec: str | Path | dict) -> dict:
     base = data.get("base")
     if not isinstance(base, str) or not base:
         raise ParameterError(f"spec key `base` must name a built-in scenario "
-                             f"({', '.join(builtin_scenarios())}) or a scenario file; got "
-                             f"{base!r}.")
+                             f"({', '.join(builtin_scenarios())}), a scenario file or a "
+                             f"model (.py, .fmu, .ssp, .ssd); got {base!r}.")
     if base not in builtin_scenarios() and not Path(base).is_absolute() \
             and (where / base).is_file():
         base = str(where / base)  # a scenario file next to the spec
@@ -126,9 +128,13 @@ def load_spec(spec: str | Path | dict) -> dict:
         if k == "seed":
             raise ParameterError("scenario key `seed` is set by the spec key `seeds`, not by "
                                  "`set`, `vary` or `cases`.")
-    metrics = data.get("metrics", list(DEFAULT_METRICS))
-    if not isinstance(metrics, list) or not metrics \
-            or not all(isinstance(m, str) for m in metrics):
+    from ..model import is_model
+
+    model = is_model(base)
+    # a model's metrics are its own: by default every one its runs report (None here)
+    metrics = data.get("metrics", None if model else list(DEFAULT_METRICS))
+    if metrics is not None and (not isinstance(metrics, list) or not metrics
+                                or not all(isinstance(m, str) for m in metrics)):
         raise ParameterError(f"spec key `metrics` must be a non-empty list of metric names; "
                              f"got {metrics!r}.")
     name = data.get("name", name)
@@ -143,8 +149,8 @@ def load_spec(spec: str | Path | dict) -> dict:
         raise ParameterError(f"spec key `timeout` (s of wall-clock time a run may take) must be "
                              f"a number > 0; got {timeout!r}.")
     seeds = _seeds(data["seeds"]) if "seeds" in data else None
-    return {"name": name, "base": base, "seeds": seeds, "set": fixed, "grid": grid,
-            "cases": cases, "metrics": metrics,
+    return {"name": name, "base": base, "model": model, "seeds": seeds, "set": fixed,
+            "grid": grid, "cases": cases, "metrics": metrics,
             "timeout": None if timeout is None else float(timeout)}
 
 
@@ -156,12 +162,10 @@ def _identity(sc) -> str:
     return json.dumps(run_identity(sc), sort_keys=True)
 
 
-def _files(sc, memo: dict[str, str]) -> dict[str, str]:
-    """The files a run of ``sc`` reads (an FMU plant, a topology file) -> their SHA-256."""
-    from ..scenario import scenario_files
-
+def _files(paths: list[str], memo: dict[str, str]) -> dict[str, str]:
+    """The files a run reads (an FMU plant, a topology file, a model) -> their SHA-256."""
     out = {}
-    for p in scenario_files(sc):
+    for p in paths:
         if p not in memo:
             try:
                 memo[p] = hashlib.sha256(Path(p).read_bytes()).hexdigest()
@@ -183,9 +187,10 @@ def _key(identity: str, seed: int, files: dict[str, str] | None = None) -> str:
 def expand(spec: dict) -> tuple[list[dict], list[dict]]:
     """The cases and the tasks (one per run) of a spec from :func:`load_spec`.
 
-    Every case is loaded with :func:`studies.scenario.load_scenario`, so a key the
-    scenario schema does not know, or a value it refuses, raises
-    :class:`ParameterError` naming it before any run starts.
+    Every case is loaded with :func:`studies.scenario.load_scenario` (a model's with
+    :func:`studies.model.load_model`), so a key the scenario schema (or the model) does
+    not know, or a value it refuses, raises :class:`ParameterError` naming it before any
+    run starts.
 
     Returns
     -------
@@ -197,9 +202,12 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
         ``load_scenario``), ``values``, ``files`` (path -> SHA-256 of each file a
         run reads); in case order, then seed order.
     """
-    from ..scenario import fault_overrides, load_scenario
+    from ..model import load_model, model_files, model_identity
+    from ..scenario import fault_overrides, load_scenario, scenario_files
 
-    base_sc = load_scenario(spec["base"])
+    model = spec.get("model", False)
+    # (a model may need its [set] keys to load at all: a step, say)
+    base_sc = load_model(spec["base"], spec["set"]) if model else load_scenario(spec["base"])
     seeds = spec["seeds"] or [base_sc.seed]
     names = list(spec["grid"])
     cases, tasks, seen = [], [], {}
@@ -209,9 +217,15 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
             values = {**explicit, **dict(zip(names, point, strict=True))}
             assignment = {**spec["set"], **values}
             try:
-                over = fault_overrides(base_sc.fault, assignment, "sweep")
-                sc = load_scenario(spec["base"], over)
-                ident, files = _identity(sc), _files(sc, memo)
+                if model:  # a model's parameters and run keys (studies.model)
+                    over = assignment
+                    ms = load_model(spec["base"], over)
+                    ident = json.dumps(model_identity(ms), sort_keys=True, default=str)
+                    files = _files(model_files(ms), memo)
+                else:
+                    over = fault_overrides(base_sc.fault, assignment, "sweep")
+                    sc = load_scenario(spec["base"], over)
+                    ident, files = _identity(sc), _files(scenario_files(sc), memo)
             except ParameterError as exc:
                 label = ", ".join(f"{k}={v!r}" for k, v in values.items()) or "the base case"
                 raise ParameterError(f"case {len(cases)} ({label}): {exc}") from None
@@ -229,8 +243,11 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
 
 
 def _label(values: dict) -> str:
-    return ", ".join(f"{k.split('.')[-1] if '[' not in k else k}={_fmt(v)}"
-                     for k, v in values.items()) or "base"
+    """``eps=0.001, kind=hybrid``: each key by its last part, unless two keys share it
+    (``A.mu=1, B.mu=2``) or it is indexed (``fault[0].eta``)."""
+    short = [k.split(".")[-1] for k in values]
+    return ", ".join(f"{s if '[' not in k and short.count(s) == 1 else k}={_fmt(v)}"
+                     for k, s, v in zip(values, short, values.values(), strict=True)) or "base"
 
 
 def _fmt(v) -> str:
