@@ -17,8 +17,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
-import time
 import zipfile
 from pathlib import Path
 
@@ -30,6 +28,8 @@ from hycosim.fmus.build import build_model
 from hycosim.studies import sweep
 from hycosim.studies.cli import main
 from hycosim.studies.model import is_model, load_model, simulate_model
+
+from tests.test_sweep import _lines, _serial, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "studies" / "examples"
@@ -63,25 +63,6 @@ def _by_hand(vdp: Path, mu_a: float, mu_b: float) -> Diagram:
     d.connect("A.x0", "gain.in")
     d.connect("gain.out", "B.f")
     return d
-
-
-def wait_until(condition, timeout_s: float, what: str = "the condition") -> None:
-    """Wait for ``condition()`` to hold, checking every 20 ms; fail after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"{what} did not hold within {timeout_s} s"
-        threading.Event().wait(0.02)
-
-
-def _lines(path: Path) -> int:
-    return path.read_bytes().count(b"\n") if path.is_file() else 0
-
-
-def _serial(batches):
-    """An in-process executor: the rows of a pool, without process start-up."""
-    import contextlib
-
-    return contextlib.nullcontext(map(sweep.run_batch, batches))
 
 
 def _rows(out: Path) -> list[dict]:

@@ -132,7 +132,8 @@ def test_base_file_next_to_the_spec_and_default_seed(tmp_path):
 
 
 def test_shipped_specs_expand():
-    names = sweep.builtin_sweeps()
+    # the specs of models (ssp-vdp needs its FMU built) expand in tests/test_own_model.py
+    names = [n for n in sweep.builtin_sweeps() if not sweep.load_spec(n)["model"]]
     assert set(names) >= {"eps", "fault-eta", "monte-carlo"}
     sizes = {n: len(sweep.expand(sweep.load_spec(n))[1]) for n in names}
     assert sizes["monte-carlo"] == 1000
@@ -311,8 +312,8 @@ def test_cli_errors(tmp_path, capsys):
     assert capsys.readouterr().err.splitlines()[0] == \
         "hycosim sweep: error: `--workers` must be an int >= 1; got 0."
     assert main(["sweep", str(tmp_path / "none.toml")]) == 2
-    assert "`spec` must be a built-in sweep (eps, fault-eta, monte-carlo) or an existing TOML " \
-        "file" in capsys.readouterr().err
+    assert "`spec` must be a built-in sweep (eps, fault-eta, monte-carlo, oscillator, ssp-vdp) " \
+        "or an existing TOML file" in capsys.readouterr().err
     assert main(["sweep", "monte-carl"]) == 2
     assert "did you mean 'monte-carlo'" in capsys.readouterr().err
 
