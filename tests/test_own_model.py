@@ -369,3 +369,24 @@ def test_the_docs_example_runs_as_written_and_matches_the_exact_lag(tmp_path, ca
                  "--no-figures"]) == 0
     got = json.loads((out / "summary.json").read_text())["metrics"]["final_y"]
     assert got == pytest.approx(1 - math.exp(-9 / 4), abs=1e-9)
+
+
+def test_a_model_file_sets_the_run_and_the_parameters(pair, tmp_path):
+    """A hand-written model file (paths relative to it, [parameters] with dotted names) is
+    the same run as the overrides; --set goes over the file."""
+    shutil.copy(pair, tmp_path / "pair.ssp")
+    (tmp_path / "m.toml").write_text('model = "pair.ssp"\nduration = 2.0\ndt = 0.01\n'
+                                     '[parameters]\n"B.mu" = 3.0\n')
+    ms = load_model(tmp_path / "m.toml")
+    assert ms.model == str((tmp_path / "pair.ssp").resolve()) and ms.parameters == \
+        {"B.mu": 3.0} and ms.source == str((tmp_path / "m.toml").resolve())
+    by_file = simulate_model(ms)[0][0]
+    by_set = simulate_model(load_model(tmp_path / "pair.ssp", {"duration": 2.0, "dt": 0.01,
+                                                               "B.mu": 3.0}))[0][0]
+    np.testing.assert_array_equal(by_file["B.x0"], by_set["B.x0"])
+    over = load_model(tmp_path / "m.toml", {"parameters.B.mu": 1.5, "duration": 1.0})
+    assert over.parameters == {"B.mu": 1.5} and over.duration == 1.0
+    (tmp_path / "bad.toml").write_text('model = "pair.zip"\n')
+    with pytest.raises(ParameterError, match=r"key `model` of .* must name a .py, .fmu, .ssp, "
+                                             r".ssd file; got 'pair.zip'"):
+        load_model(tmp_path / "bad.toml")
