@@ -236,9 +236,9 @@ def choose_step(diagram: Diagram, start: float, stop: float, given: float | None
     if info is not None and info.step is not None:
         step, where = info.step, f"the SSD ({info.step_source})"
     else:
-        steps = [float(b.md.defaultExperiment.stepSize) for b in diagram.blocks.values()
-                 if getattr(getattr(b, "md", None), "defaultExperiment", None) is not None
-                 and b.md.defaultExperiment.stepSize]
+        exps = [getattr(getattr(b, "md", None), "defaultExperiment", None)
+                for b in diagram.blocks.values()]
+        steps = [float(e.stepSize) for e in exps if e is not None and e.stepSize]
         if not steps:
             raise ParameterError(f"neither the SSD nor any FMU of the system gives a step "
                                  f"size; give {option}.")
@@ -251,8 +251,8 @@ def choose_step(diagram: Diagram, start: float, stop: float, given: float | None
 
 
 def _fmu_default_experiment(d: Diagram) -> tuple[float, float | None] | None:
-    exp = [b.md.defaultExperiment for b in d.blocks.values()
-           if getattr(getattr(b, "md", None), "defaultExperiment", None) is not None]
+    exp = [e for b in d.blocks.values()
+           if (e := getattr(getattr(b, "md", None), "defaultExperiment", None)) is not None]
     if not exp:
         return None
     start = float(exp[0].startTime or 0.0)

@@ -160,17 +160,17 @@ def _cli(args) -> int:
         raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
                              f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     if model:
-        sc = load_model(args.scenario, over)
-        text = dump_model(sc)
+        ms = load_model(args.scenario, over)
+        name, text = ms.name, dump_model(ms)
     else:
         sc = load_scenario(args.scenario, over)
-        text = dump_scenario(sc)
+        name, text = sc.name, dump_scenario(sc)
         if sc.plant.kind == "fmu" and sc.plant.fmu:
             from .isolate import check_fmu
 
             check_fmu(sc.plant.fmu)  # a truncated binary: one line here, not a SIGBUS
     fresh = args.out is None
-    args.out = str(new_run_folder(sc.name) if fresh else args.out)
+    args.out = str(new_run_folder(name) if fresh else args.out)
     progress = args.progress or sys.stderr.isatty()
     # bad input found later (the diagram's checks) removes the folder again if it is new
     with StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
@@ -178,10 +178,10 @@ def _cli(args) -> int:
         (out.staging / "scenario.toml").write_text(text, encoding="utf-8")
         if model and args.isolate:
             trace, summary, info = simulate_isolated(
-                sc, None, "", args.timeout, progress, stop,
-                child=(isolated_model_child, (sc, progress)))
+                ms, None, "", args.timeout, progress, stop,
+                child=(isolated_model_child, (ms, progress)))
         elif model:
-            trace, summary, info = simulate_model_interruptible(sc, progress, stop)
+            trace, summary, info = simulate_model_interruptible(ms, progress, stop)
         elif args.isolate:
             rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
             trace, summary, info = simulate_isolated(sc, args.controller, args.layout,

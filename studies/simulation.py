@@ -26,6 +26,7 @@ from .fmu_plant import fmu_plant
 from .metrics import summarize
 
 if TYPE_CHECKING:
+    from .model import ModelScenario
     from .scenario import Scenario
 
 __all__ = ["AGENT_SIGNALS", "OPTIONAL_SIGNALS", "REFERENCE_SIGNAL", "StopOnSignals",
@@ -84,7 +85,8 @@ def simulate_interruptible(sc: Scenario, controller, progress: bool, layout: str
         return None, no_trace_summary(sc, "interrupted"), {}
 
 
-def no_trace_summary(sc: Scenario, status: str, message: str | None = None) -> dict:
+def no_trace_summary(sc: Scenario | ModelScenario, status: str, message: str | None = None
+                     ) -> dict:
     """The summary of a run that left no trace (``status`` ``interrupted`` or ``failed``)."""
     return {"scenario": sc.name, "status": status, "t_reached": None,
             "error": None if message is None else {"message": message}, "control": [],
@@ -99,7 +101,7 @@ def isolated_child(sc: Scenario, controller, progress: bool, layout: str, rec: d
     return trace, summary, stop.signum
 
 
-def simulate_isolated(sc: Scenario, controller, layout: str, timeout: float | None,
+def simulate_isolated(sc: Scenario | ModelScenario, controller, layout: str, timeout: float | None,
                       progress: bool, stop: StopOnSignals, rec: dict | None = None, *,
                       child: tuple[Callable, tuple] | None = None):
     """:func:`simulate_interruptible` in a child process (:func:`studies.isolate.run_isolated`,

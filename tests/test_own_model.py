@@ -390,3 +390,34 @@ def test_a_model_file_sets_the_run_and_the_parameters(pair, tmp_path):
     with pytest.raises(ParameterError, match=r"key `model` of .* must name a .py, .fmu, .ssp, "
                                              r".ssd file; got 'pair.zip'"):
         load_model(tmp_path / "bad.toml")
+
+
+_SELF_SIGNAL = """
+import os, signal
+from hycosim.automaton import Block, Diagram
+DT, DURATION = 0.1, 100.0
+
+class Clock(Block):
+    def __init__(self):
+        super().__init__("clock", outputs={"t": 1})
+    def output(self, t):
+        self.y["t"] = [t]
+    def do_step(self, t, h):
+        if abs(t - 1.0) < 1e-9:  # SIGINT to ourselves, as Ctrl-C would
+            os.kill(os.getpid(), signal.SIGINT)
+
+def build(params):
+    return Diagram([Clock()])
+"""
+
+
+def test_sigint_stops_a_model_run_at_a_step_and_keeps_its_trace(tmp_path, capsys):
+    (tmp_path / "clock.py").write_text(_SELF_SIGNAL)
+    out = tmp_path / "run"
+    assert main(["run", str(tmp_path / "clock.py"), "--out", str(out)]) == 130
+    assert "hycosim run: interrupted by SIGINT at t = 1.1 s" in capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["signal"] == "SIGINT" and s["t_reached"] == \
+        pytest.approx(1.1)
+    assert Trace.load_npz(out / "trace.npz")["clock.t"][-1, 0] == pytest.approx(1.1)
+    assert not (out / "figures").exists()  # a stopped run exits promptly

@@ -207,8 +207,12 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
 
     model = spec.get("model", False)
     # (a model may need its [set] keys to load at all: a step, say)
-    base_sc = load_model(spec["base"], spec["set"]) if model else load_scenario(spec["base"])
-    seeds = spec["seeds"] or [base_sc.seed]
+    if model:
+        default_seed, base_faults = load_model(spec["base"], spec["set"]).seed, ()
+    else:
+        base_sc = load_scenario(spec["base"])
+        default_seed, base_faults = base_sc.seed, base_sc.fault
+    seeds = spec["seeds"] or [default_seed]
     names = list(spec["grid"])
     cases, tasks, seen = [], [], {}
     memo: dict[str, str] = {}
@@ -223,7 +227,7 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
                     ident = json.dumps(model_identity(ms), sort_keys=True, default=str)
                     files = _files(model_files(ms), memo)
                 else:
-                    over = fault_overrides(base_sc.fault, assignment, "sweep")
+                    over = fault_overrides(base_faults, assignment, "sweep")
                     sc = load_scenario(spec["base"], over)
                     ident, files = _identity(sc), _files(scenario_files(sc), memo)
             except ParameterError as exc:
