@@ -32,6 +32,13 @@ The trace is written as ``trace.npz`` unless ``--format`` asks for more
 (``--format npz,csv`` adds ``trace.csv`` with its ``.jumps.csv`` and
 ``.signals.json``; ``mat`` and ``parquet`` are the others).
 
+Your own model (:mod:`studies.model`: a ``.py`` file with ``build(params)``, an
+``.fmu``, an ``.ssp`` / ``.ssd``, or a model file) runs the same way, with the same
+folder, statuses and exit codes: ``--set NAME=VALUE`` sets its parameters,
+``summary.json`` holds its metrics, ``figures/overview.png`` its signals; the
+formation's options (``--controller``, ``--plant``, ``--layout``, ``--animate``) are
+refused for it.
+
 Bad input (nothing run, nothing written) exits 2. The folder is written
 through :class:`studies.output.OutputDir`: locked, never mixed with an
 earlier run (``--force`` replaces one), every file renamed into place.
