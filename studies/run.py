@@ -83,8 +83,11 @@ def register(sub) -> None:
                         f"the scenario.toml of an earlier run folder (default paper-noise); "
                         f"or your own model: a .py file with build(params) -> Diagram, an "
                         f".fmu, an .ssp/.ssd (docs/own_model.md)")
-    p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"),
-                   help="the attitude controller (default: the scenario's controller.kind)")
+    from .controllers import kinds
+
+    p.add_argument("--controller", choices=kinds(),
+                   help="the attitude controller: sets controller.kind (default: the "
+                        "scenario's)")
     p.add_argument("--plant", default=None,
                    help="python (the default), fmu (hycosim's own quadrotor FMU, built on "
                         "demand) or PATH.fmu (your co-simulation FMU; see the README)")
