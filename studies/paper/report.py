@@ -233,13 +233,16 @@ def search_blocks(search: dict) -> list:
     failed run with its cause; the family of comparisons."""
     from hycosim.studies.report_render import Figure, Heading, Para, Table
 
+    from .tune import TRAIN_SEEDS
+
     meta = search.get("meta", {})
     conv = search["convergence"]
     fam = search["family"]
     searched = sum(c["searched"] for c in conv)
     text = (f"Every frontier is found by search (hycosim study tune: optuna's multi-objective "
             f"TPE, then a pattern-search polish, over every knob of the architecture), on the "
-            f"training seeds {meta.get('train_seeds', '?')}, and reported here on the "
+            f"training seeds {list(meta.get('train_seeds', TRAIN_SEEDS))}, and reported here "
+            f"on the "
             f"study's own seeds, which the search never ran: {searched} of {len(conv)} "
             f"(regime, architecture) pairs have a stored search; the others run their hand "
             f"grid and say so. A frontier counts as converged when its search's certificate "
