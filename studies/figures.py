@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FIGURE_SETS", "MAX_AGENT_PANELS", "overview_figure", "run_figures", "plt"]
+__all__ = ["FIGURE_SETS", "LOG_RATIO", "MAX_AGENT_PANELS", "NEAR_BOUND", "axis_scale",
+           "bound_lines", "overview_figure", "run_figures", "plt", "set_scales"]
 
 #: What ``hycosim run --figures`` may draw: the one overview (default) or every figure.
 FIGURE_SETS = ("overview", "all")
@@ -24,6 +25,45 @@ def plt():
     matplotlib.use("Agg")
     import matplotlib.pyplot as pyplot
     return pyplot
+
+
+#: A positive axis is drawn on a log scale when its largest value is at least this many times
+#: its smallest: below it (a decade and a bit) a log axis only bends a linear range and
+#: hides its differences (a 1 % range on a log axis reads as one tick).
+LOG_RATIO = 20.0
+
+
+def axis_scale(values, ratio: float = LOG_RATIO) -> str:
+    """``"log"`` or ``"linear"`` for an axis showing ``values`` (any nested sequence;
+    NaN and inf ignored): log only when every value is positive and they span at least
+    ``ratio`` (max / min), linear otherwise (also for no finite value).
+
+    Parameters
+    ----------
+    values : array_like
+        What the axis shows (means and interval ends alike).
+    ratio : float
+        The max / min ratio from which a log axis pays; must be > 1.
+    """
+    if not (isinstance(ratio, (int, float)) and ratio > 1):
+        from hycosim.automaton.exceptions import ParameterError
+
+        raise ParameterError(f"`ratio` must be a number > 1; got {ratio!r}.")
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v)]
+    if not len(v) or v.min() <= 0:
+        return "linear"
+    return "log" if v.max() / v.min() >= ratio else "linear"
+
+
+def set_scales(ax, x=None, y=None, ratio: float = LOG_RATIO) -> tuple[str, str]:
+    """Set each axis of ``ax`` given its values to :func:`axis_scale`'s choice (an axis
+    given None keeps its scale); returns the two scales."""
+    if x is not None:
+        ax.set_xscale(axis_scale(x, ratio))
+    if y is not None:
+        ax.set_yscale(axis_scale(y, ratio))
+    return ax.get_xscale(), ax.get_yscale()
 
 
 def _save(fig, path: Path) -> Path:
@@ -69,18 +109,47 @@ def attitude_error_plot(ax, trace, agent: int, summary: dict, label: str = "") -
 
 
 def torque_plot(axs, trace, agent: int, summary: dict, label: str = "applied",
-                bounds: bool = True) -> None:
+                bounds: bool = True, color: str | None = None) -> None:
+    """Agent ``agent``'s applied torques, one axis each, with the hard bounds
+    (:func:`bound_lines`) when ``bounds``; ``color`` of the lines (default: the cycle)."""
     tau = trace[f"agent{agent}.torque"]
     b = summary["bounds"]["torque_Nm"]
     for k, ax in enumerate(axs):
-        ax.plot(trace.t, tau[:, k], lw=0.8, label=f"tau{k + 1} {label}")
+        ax.plot(trace.t, tau[:, k], lw=0.8, label=f"tau{k + 1} {label}", color=color)
         if bounds:
-            ax.axhline(b[k], color="r", ls="--", lw=1, label="hard bound")
-            ax.axhline(-b[k], color="r", ls="--", lw=1)
+            bound_lines(ax, float(b[k]), "hard bound", "N m")
         ax.set_ylabel(f"tau{k + 1} [N m]")
         ax.grid(alpha=0.3)
     axs[-1].set_xlabel("t [s]")
     axs[0].legend(fontsize=7, loc="upper right")
+
+
+#: :func:`bound_lines` draws a bound as lines when the signal reaches this share of it.
+NEAR_BOUND = 0.4
+
+
+def bound_lines(ax, bound: float, label: str = "bound", unit: str = "",
+                near: float = NEAR_BOUND) -> bool:
+    """A symmetric bound +-``bound`` on ``ax`` for the lines drawn on it so far.
+
+    Where they reach ``near`` of the bound, it is drawn as dashed lines; below that the
+    axis keeps the signal's own range (a bound far outside it would flatten the signal
+    into a line) and the bound is stated in the panel, with a second scale on the right
+    in per cent of it. Returns whether the lines were drawn."""
+    ys = [np.asarray(ln.get_ydata(), dtype=float) for ln in ax.get_lines()]
+    peak = max((float(np.nanmax(np.abs(y))) for y in ys if y.size), default=0.0)
+    if peak >= near * bound:
+        ax.axhline(bound, color="r", ls="--", lw=1, label=label)
+        ax.axhline(-bound, color="r", ls="--", lw=1)
+        return True
+    sec = ax.secondary_yaxis("right", functions=(lambda v: 100.0 * v / bound,
+                                                 lambda p: p * bound / 100.0))
+    sec.set_ylabel("% of bound", fontsize=7)
+    sec.tick_params(labelsize=7)
+    ax.text(0.01, 0.04, f"{label} +-{bound:.3g} {unit} off this scale: the peak is "
+            f"{100.0 * peak / bound:.0f} % of it".replace("  ", " "), transform=ax.transAxes,
+            fontsize=7, color="r", va="bottom")
+    return False
 
 
 #: Above this many agents the per-agent figures become summary figures (the worst agent

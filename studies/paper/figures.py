@@ -5,7 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from hycosim.studies.figures import _save, attitude_error_plot, plt, torque_plot, xy_plot
+from hycosim.studies.figures import (
+    _save,
+    attitude_error_plot,
+    bound_lines,
+    plt,
+    set_scales,
+    torque_plot,
+    xy_plot,
+)
 
 from .stats import _ci
 
@@ -241,63 +249,129 @@ STYLE = {"mpc": ("C0", "s"), "tube": ("C3", "D"), "hybrid": ("C1", "o"), "pd": (
          "sw_constraint": ("C8", "<"), "sw_disturbance": ("C9", ">"), "sw_random": ("k", "*")}
 
 
-def _draw_front(ax, pts, key, label, bold=False) -> None:
-    """All tunings of an architecture (markers) and its frontier (line) with the 95 %
-    band of the error along it."""
+def seeds_label(seeds) -> str:
+    """Seeds as a title states them: ``seeds 1-12``, ``seeds 1, 3, 7``, ``seed 1``."""
+    s = sorted({int(x) for x in seeds})
+    if not s:
+        return "no seeds"
+    if len(s) > 2 and s == list(range(s[0], s[-1] + 1)):
+        return f"seeds {s[0]}-{s[-1]}"
+    return ("seed " if len(s) == 1 else "seeds ") + ", ".join(map(str, s))
+
+
+def _finite(v: float, fallback: float) -> float:
+    return v if np.isfinite(v) else fallback
+
+
+def _extent(pts, axis: str) -> list[float]:
+    """The values an axis shows for ``pts``: means and interval ends."""
+    out = []
+    for p in pts:
+        lo, hi = p[f"{axis}_ci"]
+        out += [p[axis], _finite(lo, p[axis]), _finite(hi, p[axis])]
+    return out
+
+
+def _draw_front(ax, pts, key, label, bold=False, bars: str = "y") -> None:
+    """All tunings of an architecture (faint markers) and its frontier (line), each
+    frontier point with its 95 % interval of the error (``bars="y"``) or of both
+    coordinates (``"xy"``) as bars, and the error's as a band along the line."""
     from .frontier import pareto
 
     if not pts:
         return
     col, mk = STYLE[key]
-    ax.plot([p["x"] for p in pts], [p["y"] for p in pts], mk, color=col, ms=4, alpha=0.45,
+    ax.plot([p["x"] for p in pts], [p["y"] for p in pts], mk, color=col, ms=4, alpha=0.35,
             mec="none")
     fr = pareto(pts)
     xs = [p["x"] for p in fr]
-    ax.plot(xs, [p["y"] for p in fr], "-", marker=mk, color=col, lw=2.2 if bold else 1.2,
-            ms=5, label=label)
-    lo = [p["y_ci"][0] if np.isfinite(p["y_ci"][0]) else p["y"] for p in fr]
-    hi = [p["y_ci"][1] if np.isfinite(p["y_ci"][1]) else p["y"] for p in fr]
+    ys = [p["y"] for p in fr]
+    ax.plot(xs, ys, "-", marker=mk, color=col, lw=2.2 if bold else 1.2, ms=5, label=label)
+    lo = [_finite(p["y_ci"][0], p["y"]) for p in fr]
+    hi = [_finite(p["y_ci"][1], p["y"]) for p in fr]
     if len(fr) > 1:
-        ax.fill_between(xs, lo, hi, color=col, alpha=0.18, lw=0)
-    else:
-        ax.errorbar(xs, [fr[0]["y"]], yerr=[[fr[0]["y"] - lo[0]], [hi[0] - fr[0]["y"]]],
-                    color=col, capsize=2, lw=1)
+        ax.fill_between(xs, lo, hi, color=col, alpha=0.25, lw=0.6, edgecolor=col)
+    xe = None
+    if "x" in bars:
+        xe = [[p["x"] - _finite(p["x_ci"][0], p["x"]) for p in fr],
+              [_finite(p["x_ci"][1], p["x"]) - p["x"] for p in fr]]
+    if "y" in bars:
+        ye = [[p["y"] - a for p, a in zip(fr, lo, strict=True)],
+              [b - p["y"] for p, b in zip(fr, hi, strict=True)]]
+        ax.errorbar(xs, ys, xerr=xe, yerr=ye, fmt="none", ecolor=col, capsize=2.5, lw=0.9)
 
 
-def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
-    """One regime's frontiers: attitude error against RMS torque rate and against RMS
-    torque, position error against torque rate, every fixed architecture and the hybrid
-    with their bands; and the switching laws against the best fixed controller's
-    frontier, the random time share and the time-sharing curve of MPC and tube."""
+def _scaled(ax, pts, bars: str = "y") -> None:
+    """Each axis linear or log by the range the points span (with their intervals where
+    they are drawn, ``bars``)."""
+    if pts:
+        set_scales(ax, x=_extent(pts, "x") if "x" in bars else [p["x"] for p in pts],
+                   y=_extent(pts, "y") if "y" in bars else [p["y"] for p in pts])
+
+
+def _short(tuning: str) -> str:
+    """A tuning's first setting, short enough to label a point."""
+    return tuning.split(",")[0].replace("q_angle=", "q ").replace("lqr_q_angle=", "lqr q ")
+
+
+def _paired_panel(ax, rows: list[dict], scen: str, seeds: str) -> list:
+    """The dominance tests against the hybrid, drawn: for the MPC and the tube, the paired
+    difference hybrid - other (mrad, 95 % CI over the seeds) of every pair the test
+    compares. Filled: each hybrid frontier point against the best of the other's
+    frontier points of no more effort (all above 0: the other dominates the hybrid);
+    hollow: the best hybrid point of no more effort against each of the other's points
+    (all below 0: the hybrid dominates it)."""
+    from . import plan
+    from .frontier import dominance, pareto, points
+
+    hyb = pareto(points(rows, scen, "hybrid"))
+    xs = []
+    for k in ("mpc", "tube"):
+        ref = pareto(points(rows, scen, k))
+        col, mk = STYLE[k]
+        lab = plan.arch(k).label
+        for comp, sign, face, text in (
+                (dominance(ref, hyb)["compared"], -1.0, col,
+                 f"hybrid point - best {lab} point of no more effort"),
+                (dominance(hyb, ref)["compared"], 1.0, "white",
+                 f"best hybrid point of no more effort - {lab} point")):
+            if not comp:
+                continue
+            x = np.array([c["b_x"] for c in comp])
+            m = np.array([sign * c["diff"]["mean"] for c in comp]) * 1e3
+            ends = np.array([[sign * _finite(c["diff"][e], c["diff"]["mean"]) for e in
+                              ("low", "high")] for c in comp]) * 1e3
+            lo, hi = ends.min(axis=1), ends.max(axis=1)
+            ax.errorbar(x, m, yerr=[m - lo, hi - m], fmt=mk, color=col, mfc=face, ms=6,
+                        capsize=4, lw=1.2, label=text)
+            xs += list(x)
+    ax.axhline(0.0, color="k", lw=0.9)
+    set_scales(ax, x=xs)
+    ax.grid(alpha=0.3, which="both")
+    ax.set_xlabel("RMS torque rate of the compared point [N m/s]")
+    ax.set_ylabel("paired difference hybrid - other [mrad]")
+    ax.set_title(f"the dominance tests, paired over {seeds} (95 % CI, unadjusted)\n"
+                 "above 0: the other is better at no more effort", fontsize=9)
+    return xs
+
+
+def _switching_panel(ax, rows: list[dict], scen: str, regime: str) -> None:
+    """The switching laws against the best fixed controller, zoomed onto the switching
+    laws' effort range."""
     from . import plan
     from .frontier import pareto, points, time_share
 
-    scen, title = plan.REGIMES[regime]
-    fig, axs = P.subplots(2, 2, figsize=(13, 10))
-    panels = ((axs[0, 0], "dtau", "att", "RMS torque rate [N m/s]",
-               "RMS attitude error after onset [rad]"),
-              (axs[0, 1], "tau", "att", "RMS torque [N m]", "RMS attitude error after onset [rad]"),
-              (axs[1, 0], "dtau", "pos", "RMS torque rate [N m/s]",
-               "RMS position error after onset [m]"))
-    for ax, x, y, xl, yl in panels:
-        for k in [*plan.FIXED, "hybrid"]:
-            _draw_front(ax, points(rows, scen, k, x, y), k, plan.arch(k).label, k == "hybrid")
-        if (x, y) == ("dtau", "att"):  # the retuned MPCs, named
-            for p in points(rows, scen, "mpc", x, y):
-                ax.annotate(p["tuning"].split(",")[0].replace("q_angle=", "q "), (p["x"], p["y"]),
-                            fontsize=6, xytext=(-4, -9), textcoords="offset points", color="C0",
-                            ha="right")
-        ax.set_xscale("log"), ax.set_yscale("log")
-        ax.set_xlabel(xl), ax.set_ylabel(yl), ax.grid(alpha=0.3, which="both")
-    axs[0, 0].legend(fontsize=7, loc="upper right")
-    ax = axs[1, 1]
     fixed = pareto([p for k in plan.FIXED for p in points(rows, scen, k)])
     ax.plot([p["x"] for p in fixed], [p["y"] for p in fixed], "-", color="0.2", lw=2.5,
             alpha=0.5, label="best fixed controller (all fixed tunings)")
+    sw = []
     for k in ("hybrid", "sw_constraint", "sw_disturbance", "sw_random"):
-        _draw_front(ax, points(rows, scen, k), k, plan.arch(k).label, k == "hybrid")
+        pts = points(rows, scen, k)
+        _draw_front(ax, pts, k, plan.arch(k).label, k == "hybrid")
+        sw += pts
     ends = [[p for p in points(rows, scen, k) if p["tuning"] == t]
             for k, t in (("mpc", "q_angle=1000, q_rate=10"), ("tube", "lqr_q_angle=2000"))]
+    extra_x, extra_y = [], []
     if all(ends):
         a, b = ends[0][0], ends[1][0]
         c = time_share((a["x"], a["y"]), (b["x"], b["y"]), np.linspace(0, 1, 41))
@@ -305,17 +379,103 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
                 label="time sharing MPC / tube (scenario tunings)")
         ax.plot([a["x"], b["x"]], [a["y"], b["y"]], ":", color="C6", lw=1,
                 label="straight chord (not a mixture)")
+        extra_x, extra_y = list(c[:, 0]), list(c[:, 1])
     null = [r for r in rows if r["run"] == f"null_{regime}"]
     if null:
-        ax.plot(np.mean([r["dtau"] for r in null]), np.mean([r["att"] for r in null]), "*",
-                color="r", ms=12, label=f"random at the hybrid's share ({null[0]['tuning']})")
-    ax.set_xscale("log"), ax.set_yscale("log"), ax.grid(alpha=0.3, which="both")
+        nx, ny = np.mean([r["dtau"] for r in null]), np.mean([r["att"] for r in null])
+        ax.plot(nx, ny, "*", color="r", ms=12,
+                label=f"random at the hybrid's share ({null[0]['tuning']})")
+        extra_x, extra_y = [*extra_x, nx], [*extra_y, ny]
+    xv = [p["x"] for p in sw] + extra_x
+    if xv:
+        x0, x1 = min(xv), max(xv)
+        pad = 0.06 * (x1 - x0 or abs(x1) or 1.0)
+        fx = np.array([p["x"] for p in fixed])
+        fy = np.array([p["y"] for p in fixed])
+        inside = list(fy[(fx >= x0) & (fx <= x1)])
+        if len(fx):  # the fixed envelope where it crosses the panel's edges
+            inside += list(np.interp([x0, x1], fx, fy))
+        yv = _extent(sw, "y") + extra_y + inside
+        set_scales(ax, x=xv, y=yv)
+        ax.set_xlim(x0 - pad, x1 + pad)
+        y0, y1 = min(yv), max(yv)
+        ypad = 0.08 * (y1 - y0 or abs(y1) or 1.0)
+        ax.set_ylim(y0 - ypad, y1 + ypad)
+    ax.grid(alpha=0.3, which="both")
+    ax.set_xlabel("RMS torque rate [N m/s]")
+    ax.set_ylabel("RMS attitude error after onset [rad]")
+    ax.set_title("switching laws against the best fixed controller\n(zoomed onto the "
+                 "switching laws' effort range)", fontsize=9)
+
+
+def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
+    """One regime's frontiers: attitude error against RMS torque rate and against RMS
+    torque, position error against torque rate, every fixed architecture and the hybrid
+    with their intervals; a zoom onto the MPC, the tube and the hybrid; the dominance
+    tests of the hybrid against them as paired differences; and the switching laws
+    against the best fixed controller's frontier, the random time share and the
+    time-sharing curve of MPC and tube. Every axis is linear unless its range spans
+    :data:`~studies.figures.LOG_RATIO`; legends sit in a column of their own."""
+    from . import plan
+    from .frontier import points
+
+    scen, title = plan.REGIMES[regime]
+    fig = P.figure(figsize=(21, 10.5))
+    gs = fig.add_gridspec(2, 4, width_ratios=(1, 1, 1, 0.55))
+    axs = [[fig.add_subplot(gs[r, c]) for c in range(3)] for r in range(2)]
+    panels = ((axs[0][0], "dtau", "att", "RMS torque rate [N m/s]",
+               "RMS attitude error after onset [rad]"),
+              (axs[1][0], "tau", "att", "RMS torque [N m]",
+               "RMS attitude error after onset [rad]"),
+              (axs[1][1], "dtau", "pos", "RMS torque rate [N m/s]",
+               "RMS position error after onset [m]"))
+    used: set[int] = set()
+    ns: list[int] = []
+    for ax, x, y, xl, yl in panels:
+        drawn = []
+        for k in [*plan.FIXED, "hybrid"]:
+            pts = points(rows, scen, k, x, y)
+            _draw_front(ax, pts, k, plan.arch(k).label, k == "hybrid")
+            drawn += pts
+        for p in drawn:
+            used |= set(p["by_seed"])
+            ns.append(p["n"])
+        _scaled(ax, drawn)
+        ax.set_xlabel(xl), ax.set_ylabel(yl), ax.grid(alpha=0.3, which="both")
+    axs[0][0].set_title("every fixed architecture and the hybrid", fontsize=9)
+    seeds = seeds_label(used)
+    ax = axs[0][1]  # the zoom: the paper's three controllers
+    near = []
+    for k in ("mpc", "tube", "hybrid"):
+        pts = points(rows, scen, k)
+        _draw_front(ax, pts, k, plan.arch(k).label, k == "hybrid", bars="xy")
+        near += pts
+    for p in points(rows, scen, "mpc"):  # the retuned MPCs, named
+        ax.annotate(_short(p["tuning"]), (p["x"], p["y"]), fontsize=6.5, xytext=(-5, -10),
+                    textcoords="offset points", color=STYLE["mpc"][0], ha="right")
+    _scaled(ax, near, bars="xy")
     ax.set_xlabel("RMS torque rate [N m/s]"), ax.set_ylabel("RMS attitude error after onset [rad]")
-    ax.legend(fontsize=7, loc="upper right")
-    ax.set_title("switching laws against the best fixed controller", fontsize=9)
-    n = max((p["n"] for p in fixed), default=0)
-    fig.suptitle(f"Frontiers {title}: mean over {n} paired seeds, band = 95 % CI of the error",
-                 fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.set_title("zoom: MPC, tube-MPC and hybrid (bars: 95 % CI in both coordinates)",
+                 fontsize=9)
+    _paired_panel(axs[0][2], rows, scen, seeds)
+    _switching_panel(axs[1][2], rows, scen, regime)
+    for r, (src, extra) in enumerate(((axs[0][0], axs[0][2]), (axs[1][2], None))):
+        lax = fig.add_subplot(gs[r, 3])
+        lax.axis("off")
+        h, lab = src.get_legend_handles_labels()
+        if extra is not None:
+            h2, l2 = extra.get_legend_handles_labels()
+            h, lab = [*h, *h2], [*lab, *l2]
+        if h:
+            lax.legend(h, lab, loc="center left", bbox_to_anchor=(-0.12, 0.5), fontsize=7.5,
+                       frameon=False,
+                       title=("architectures; dominance tests" if r == 0 else
+                              "switching laws"), title_fontsize=8)
+    span = f"{min(ns)}" if ns and min(ns) == max(ns) else \
+        f"{min(ns, default=0)}-{max(ns, default=0)}"
+    fig.suptitle(f"Frontiers {title}\nmeans over {seeds} ({span} paired seeds per tuning); "
+                 f"bars and bands = 95 % CI of the mean", fontsize=10)
     return _save(fig, folder / f"frontier_{regime}.png")
 
 
