@@ -28,9 +28,9 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from hycosim.studies.scenario import Scenario
 
-__all__ = ["BEFORE_FIX", "BUDGETS", "CONFIGS", "expected_cost", "fault_experiment",
-           "fault_scenario",
-           "plot_fault_envelope", "smallest_surviving_eta", "survival"]
+__all__ = ["BEFORE_FIX", "BUDGETS", "CONFIGS", "CONFIDENCE", "LIMIT_SEEDS", "expected_cost",
+           "fault_experiment", "fault_scenario", "limit_text", "plot_fault_envelope",
+           "smallest_surviving_eta", "survival", "survival_interval"]
 
 #: The configurations of the envelope: (label, controller, scenario overrides, bracket).
 #: A bracket's bottom may name a limit of :func:`~components.quadrotor.trim.fault_limits`:
@@ -64,6 +64,78 @@ BUDGETS = {
     "study": {"seeds": 4, "after": 20.0, "tol": 2e-3, "rotors": (0,), "configs": None},
     "quick": {"seeds": 3, "after": 10.0, "tol": 0.02, "rotors": (0,), "configs": None},
 }
+
+#: From this many seeds a bisected eta is reported as the configuration's limit; with fewer
+#: it is stated with the survival probability's interval there (:func:`survival_interval`):
+#: 4 of 4 seeds surviving bounds that probability only to [0.40, 1].
+LIMIT_SEEDS = 20
+
+#: Confidence of :func:`survival_interval` (two-sided).
+CONFIDENCE = 0.95
+
+#: How the interval is computed, as the report and the JSON name it.
+INTERVAL_METHOD = "Clopper-Pearson (exact binomial), two-sided 95 %"
+
+
+def survival_interval(survived: int, seeds: int, confidence: float = CONFIDENCE
+                      ) -> tuple[float, float]:
+    """The Clopper-Pearson interval of the survival probability when ``survived`` of
+    ``seeds`` independent seeds keep their vehicles: the beta quantiles
+    ``B(a/2; k, n - k + 1)`` and ``B(1 - a/2; k + 1, n - k)`` (0 and 1 at the ends),
+    exact (never below its confidence), hence conservative for few seeds.
+
+    Parameters
+    ----------
+    survived : int
+        Seeds that survived, 0 <= survived <= seeds.
+    seeds : int
+        Seeds run, >= 1.
+    confidence : float
+        Two-sided confidence level in (0, 1).
+    """
+    from hycosim.automaton.exceptions import ParameterError
+    from scipy.stats import beta
+
+    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
+        raise ParameterError(f"`seeds` must be a positive int; got {seeds!r}.")
+    if not isinstance(survived, int) or isinstance(survived, bool) \
+            or not 0 <= survived <= seeds:
+        raise ParameterError(f"`survived` must be an int in [0, {seeds}]; got {survived!r}.")
+    if not (isinstance(confidence, float) and 0.0 < confidence < 1.0):
+        raise ParameterError(f"`confidence` must be a float in (0, 1); got {confidence!r}.")
+    a, k, n = 1.0 - confidence, survived, seeds
+    low = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    high = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return low, high
+
+
+def _with_intervals(env: dict, seeds: int) -> dict:
+    """Each evaluated point's survivors and interval, and the reported limit's
+    (``limit``: its eta, survivors, interval, method and whether ``seeds`` reach
+    :data:`LIMIT_SEEDS`)."""
+    for p in env["points"]:
+        k = round(p["p_survive"] * seeds)
+        p["survived"], p["p_interval"] = k, list(survival_interval(k, seeds))
+    at = next((p for p in env["points"] if p["eta"] == env["eta_min"]), None)
+    env["limit"] = None if at is None else {
+        "eta": env["eta_min"], "survived": at["survived"], "seeds": seeds,
+        "p_interval": at["p_interval"], "method": INTERVAL_METHOD,
+        "established": seeds >= LIMIT_SEEDS}
+    return env
+
+
+def limit_text(env: dict, digits: str = ".4g") -> str:
+    """An envelope's reported limit in words: the eta alone from :data:`LIMIT_SEEDS`
+    seeds; with fewer, with the survival probability's interval there."""
+    lim = env.get("limit")
+    if env["eta_min"] is None:
+        return "-"
+    if lim is None or lim["established"]:
+        return f"{env['eta_min']:{digits}}"
+    lo, hi = lim["p_interval"]
+    return (f"{env['eta_min']:{digits}} ({lim['survived']}/{lim['seeds']} seeds survive: "
+            f"P(survive) in [{lo:.2f}, {hi:.2f}], {CONFIDENCE:.0%} Clopper-Pearson)")
+
 
 #: What the first offset-free tube did before the fix of D22 (docs/decisions.md): the
 #: efficiencies at which it and the hybrid lost control in paper-fault (no noise). That
@@ -267,22 +339,37 @@ def _envelope(label, ctrl, over, rotor, bracket, seeds, tol, after, sets, surviv
     env = smallest_surviving_eta(
         ctrl, over, rotor, seeds, bracket, tol, after, sets, survive,
         None if on_point is None else lambda p: on_point(label, rotor, p))
+    env = _with_intervals(env, len(list(seeds)))
     return {"label": label, "controller": ctrl, "overrides": over, "rotor": rotor,
             "bracket": list(bracket), **env, "wall_time_s": time.perf_counter() - t1}
 
 
+def _survivors(p: dict, seeds: int) -> tuple[int, tuple[float, float]]:
+    """A point's surviving seeds and the interval of its survival probability."""
+    k = p.get("survived", round(p["p_survive"] * seeds))
+    return k, tuple(p.get("p_interval") or survival_interval(k, seeds))
+
+
 def plot_fault_envelope(res: dict, path: str | Path, title: str | None = None) -> Path:
-    """The envelope of each configuration as a row: every evaluated efficiency, coloured
-    by the share of seeds that kept their vehicles, the bisected interval between the
-    last loss and the smallest survival, and the physical, box and tightened limits as
-    vertical lines (a row per configuration and rotor)."""
+    """The envelope of each configuration as a row (a row per configuration and rotor).
+
+    Left: every evaluated efficiency, coloured by the share of seeds that kept their
+    vehicles, the bisected interval between the last loss and the smallest survival, and
+    the physical, box and tightened limits as vertical lines. Right: a zoom onto each
+    bisection's last step (eta less its smallest surviving eta, so that an interval of
+    the tolerance's width is seen), with the seeds surviving at both ends and, below
+    :data:`LIMIT_SEEDS` seeds, the survival probability's interval at the reported eta
+    (:func:`survival_interval`)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     envs = res["envelopes"]
+    n = int(res["seeds"])
+    tol = float(res["tol"])
     rotors = sorted({e["rotor"] for e in envs})
-    fig, ax = plt.subplots(figsize=(10, 1.2 + 0.55 * len(envs)))
+    fig, (ax, zx) = plt.subplots(1, 2, sharey=True, width_ratios=(2.1, 1),
+                                 figsize=(14, 2.4 + 0.7 * len(envs)), layout="constrained")
     lim = res["limits"][rotors[0]]
     for name, col, ls in (("physical", "k", "-"), ("box", "tab:red", "--"),
                           ("tightened", "tab:purple", ":")):
@@ -293,12 +380,17 @@ def plot_fault_envelope(res: dict, path: str | Path, title: str | None = None) -
     sc = None
     labels = []
     before = False
+    # the zoom's half-width: a few of the widest last steps (at most the tolerance)
+    steps = [e["eta_min"] - e["eta_lost"] for e in envs
+             if e["eta_min"] is not None and e.get("eta_lost") is not None]
+    span = 3.0 * max(steps, default=tol)
     for k, e in enumerate(envs):
         y = len(envs) - 1 - k
         labels.append((y, e["label"] + (f", rotor {e['rotor']}" if len(rotors) > 1 else "")))
         pts = e["points"]
-        if e["eta_min"] is not None and e.get("eta_lost") is not None:
-            ax.plot([e["eta_lost"], e["eta_min"]], [y, y], color="0.2", lw=5, alpha=0.35,
+        bracketed = e["eta_min"] is not None and e.get("eta_lost") is not None
+        if bracketed:
+            ax.plot([e["eta_lost"], e["eta_min"]], [y, y], color="0.2", lw=6, alpha=0.45,
                     solid_capstyle="butt")
         sc = ax.scatter([p["eta"] for p in pts], [y] * len(pts),
                         c=[p["p_survive"] for p in pts], cmap=cmap, vmin=0, vmax=1, s=28,
@@ -306,6 +398,9 @@ def plot_fault_envelope(res: dict, path: str | Path, title: str | None = None) -
         tag = ("loses a seed at the bracket's top" if e["eta_min"] is None else
                f"eta_min = {e['eta_min']:.4g}" + (" (bracket's bottom)" if
                                                     e.get("eta_lost") is None else ""))
+        if e["eta_min"] is not None and n < LIMIT_SEEDS:
+            lo_, hi_ = _survivors(next(p for p in pts if p["eta"] == e["eta_min"]), n)[1]
+            tag += f", P(survive) in [{lo_:.2f}, {hi_:.2f}]"
         at = e["eta_min"] if e["eta_min"] is not None else max(p["eta"] for p in pts)
         ax.annotate(tag, (at, y), xytext=(4, 6), textcoords="offset points", fontsize=7.5)
         old = res.get("before_fix", {}).get(e["controller"])
@@ -313,6 +408,23 @@ def plot_fault_envelope(res: dict, path: str | Path, title: str | None = None) -
             ax.plot(old, y, "x", color="tab:purple", ms=8, mew=1.5,
                     label=None if before else "lost control before the D22 fix (recorded)")
             before = True
+        if e["eta_min"] is None:
+            zx.annotate("no surviving eta in the bracket", (0.0, y), ha="center",
+                        va="center", fontsize=7.5, color="0.3")
+            continue
+        near = [p for p in pts if abs(p["eta"] - e["eta_min"]) <= 0.95 * span]
+        if bracketed:
+            zx.plot([(e["eta_lost"] - e["eta_min"]) * 1e3, 0.0], [y, y], color="0.2", lw=6,
+                    alpha=0.45, solid_capstyle="butt")
+        zx.scatter([(p["eta"] - e["eta_min"]) * 1e3 for p in near], [y] * len(near),
+                   c=[p["p_survive"] for p in near], cmap=cmap, vmin=0, vmax=1, s=34,
+                   edgecolors="k", linewidths=0.5, zorder=3)
+        for p in near:
+            if p["eta"] not in (e["eta_min"], e.get("eta_lost")):
+                continue
+            zx.annotate(f"{_survivors(p, n)[0]}/{n}", ((p["eta"] - e["eta_min"]) * 1e3, y),
+                        xytext=(0, 7), textcoords="offset points", ha="center", va="bottom",
+                        fontsize=7)
     ax.set_yticks([y for y, _ in labels], [t for _, t in labels], fontsize=8)
     ax.set_ylim(-0.7, len(envs) - 0.3)
     lo = min(min(p["eta"] for e in envs for p in e["points"]), lim["physical"])
@@ -320,18 +432,26 @@ def plot_fault_envelope(res: dict, path: str | Path, title: str | None = None) -
     ax.set_xlim(lo - 0.02, hi + 0.05)
     ax.set_xlabel("efficiency eta of the faulty rotor (delivered / commanded thrust)")
     ax.grid(alpha=0.3, axis="x")
+    zx.set_xlim(-span * 1e3, span * 1e3)
+    zx.axvline(0.0, color="0.5", lw=0.8)
+    zx.grid(alpha=0.3, axis="x")
+    zx.set_xlabel("(eta - smallest surviving eta) x 1000")
+    zx.set_title(f"zoom on each bisection's last step (tolerance {tol:g}):\nseeds "
+                 f"surviving at its ends", fontsize=8)
     if sc is not None:
-        cb = fig.colorbar(sc, ax=ax, pad=0.01, fraction=0.04)
+        cb = fig.colorbar(sc, ax=[ax, zx], pad=0.01, fraction=0.025)
         cb.set_label("share of seeds keeping every vehicle", fontsize=8)
     ax.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.13 - 0.25 / len(envs)),
               ncol=2)
-    ax.set_title(title or (
+    seeds = f"seeds 1-{n}" if n > 1 else "seed 1"
+    fig.suptitle(title or (
         f"Fig. 13: fault envelope under the paper's noise (sigma = {res['noise_sigma']} "
         f"rad/s^2), rotor {', '.join(map(str, rotors))} of agent {res['agent']} from t = "
-        f"{res['t_fault_s']:g} s\n{res['seeds']} seeds, {res['after_fault_s']:g} s after the "
-        f"fault, bisected to {res['tol']:g}; grey: between the last loss and the smallest "
-        f"survival"), fontsize=9)
-    fig.tight_layout()
+        f"{res['t_fault_s']:g} s\n{seeds} ({n} seeds), {res['after_fault_s']:g} s after the "
+        f"fault, bisected to {tol:g}; grey: between the last loss and the smallest "
+        f"survival" + (f"; P(survive): its {CONFIDENCE:.0%} Clopper-Pearson interval at "
+                       f"eta_min ({n} < {LIMIT_SEEDS} seeds: not a limit)"
+                       if n < LIMIT_SEEDS else "")), fontsize=9)
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)

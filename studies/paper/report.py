@@ -82,16 +82,37 @@ def _eta(v, d: str = ".4g") -> str:
 
 def fault_rows(env: dict) -> tuple[list[str], list[list[str]]]:
     """One row per configuration and rotor of the fault envelope under noise."""
+    from .fault import limit_text
+
     lim = env["limits"]
-    rows = [[e["label"], str(e["rotor"]), _eta(e["eta_min"]), _eta(e.get("eta_lost")),
+    rows = [[e["label"], str(e["rotor"]), limit_text(e), _lost(e),
              "-" if e["eta_min"] is None else f"{e['eta_min'] - lim[e['rotor']]['physical']:+.4f}",
              "-" if e["eta_min"] is None else f"{e['eta_min'] - lim[e['rotor']]['box']:+.4f}",
              ", ".join(f"{p['eta']:.4g}: {p['p_survive']:.0%}" for p in e["points"]),
              f"{e['wall_time_s']:.0f}"] for e in env["envelopes"]]
-    return (["configuration", "rotor", "smallest surviving eta (every seed keeps its vehicles)",
-             "largest eta losing a seed", "minus physical limit", "minus box limit",
+    return (["configuration", "rotor", "smallest surviving eta (every seed keeps its vehicles"
+             + (f"; with fewer than {_limit_seeds()} seeds the survival probability's interval "
+                f"there" if env["seeds"] < _limit_seeds() else "") + ")",
+             "largest eta losing a seed (seeds surviving there)", "minus physical limit",
+             "minus box limit",
              "evaluated eta: share of seeds surviving",
              "wall time of its bisection [s] (side by side with the others on one pool)"], rows)
+
+
+def _limit_seeds() -> int:
+    from .fault import LIMIT_SEEDS
+
+    return LIMIT_SEEDS
+
+
+def _lost(e: dict) -> str:
+    """The largest eta losing a seed, with how many seeds kept their vehicles there."""
+    if e.get("eta_lost") is None:
+        return "-"
+    p = next((p for p in e["points"] if p["eta"] == e["eta_lost"]), None)
+    n = e["limit"]["seeds"] if e.get("limit") else None
+    return _eta(e["eta_lost"]) + ("" if p is None or n is None or "survived" not in p
+                                  else f" ({p['survived']}/{n})")
 
 
 def _find(env: dict, controller: str, key: str, value, rotor: int = 0) -> dict | None:
@@ -121,7 +142,8 @@ def fault_findings(env: dict) -> list[str]:
               "form's, within the tolerances (the estimated-efficiency allocation, with its "
               "adaptation transient, is the most sensitive)." if env["budget"] != "full" else "")
            + (f" Every run had `--set` {_sets(env['sets'])} beneath each configuration's own "
-              f"keys." if env.get("sets") else ""),
+              f"keys." if env.get("sets") else "")
+           + _interval_note(env),
            f"Three limits per rotor (components.quadrotor.trim.fault_limits, D22): physical "
            f"m g / (4 t_max) = {lim['physical']:.4f} (the rotors' own limit with a "
            f"fault-aware allocation), box {lim['box']:.4f} (the controllers' torque box with "
@@ -145,7 +167,7 @@ def fault_findings(env: dict) -> list[str]:
         d = e["eta_min"] - mpc["eta_min"]
         same = ("the same within the bisection tolerance" if abs(d) <= env["tol"] + 1e-12
                 else f"{'above' if d > 0 else 'below'} MPC's by {abs(d):.4g}")
-        out.append(f"The {name} keeps control down to eta {e['eta_min']:.4g}, offset-free "
+        out.append(f"The {name} keeps control down to eta {_limit(e)}, offset-free "
                    f"MPC down to {mpc['eta_min']:.4g}: {same} ({cf['tightened'] - e['eta_min']:.4f}"
                    f" below the old tube's closed-form limit, "
                    f"{e['eta_min'] - lim['box']:+.4f} from the box limit).")
@@ -158,13 +180,33 @@ def fault_findings(env: dict) -> list[str]:
                        f"already at the bracket's top.")
             continue
         out.append(f"Fault-aware allocation with the {name} efficiency (hybrid): every seed "
-                   f"keeps its vehicles down to eta {e['eta_min']:.4g}, "
+                   f"keeps its vehicles down to eta {_limit(e)}, "
                    f"{e['eta_min'] - lim['physical']:.4f} above the physical limit "
                    f"{lim['physical']:.4f} and {lim['box'] - e['eta_min']:.4f} below the box "
                    f"limit" + ("" if e.get("eta_lost") is None else
                                f"; at {e['eta_lost']:.4g} {_share(e, e['eta_lost'])} of the "
                                f"seeds do") + ".")
     return out
+
+
+def _limit(e: dict) -> str:
+    from .fault import limit_text
+
+    return limit_text(e)
+
+
+def _interval_note(env: dict) -> str:
+    """Why a limit from fewer than LIMIT_SEEDS seeds carries an interval, and which."""
+    from .fault import BUDGETS, INTERVAL_METHOD, LIMIT_SEEDS, survival_interval
+
+    n = env["seeds"]
+    if n >= LIMIT_SEEDS:
+        return ""
+    lo = survival_interval(n, n)[0]
+    return (f" With {n} seeds (fewer than {LIMIT_SEEDS}) an eta at which every seed survives "
+            f"is not a limit: it bounds the survival probability there only to "
+            f"[{lo:.2f}, 1] ({INTERVAL_METHOD}), so each limit below is stated with that "
+            f"interval (the full form, `hycosim study fault`, runs {BUDGETS['full']['seeds']}).")
 
 
 def _share(e: dict, eta: float) -> str:
