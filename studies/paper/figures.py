@@ -17,8 +17,6 @@ from hycosim.studies.figures import (
 
 from .stats import _ci
 
-#: Seeds of every multi-seed measurement (each claim is measured over all of them).
-SEEDS = tuple(range(1, 21))
 
 def _att_err(tr, i):
     return tr[f"agent{i}.state"][:, 6:9] - tr[f"agent{i}.attitude_ref"]
@@ -43,6 +41,18 @@ def _errorbars(ax, xs, stats, **kw):
     return ax.errorbar(xs, m, yerr=err, capsize=3, **kw)
 
 
+def _seed(run: dict) -> str:
+    """Which seed a detail run's trace is, for its figure's title."""
+    return f"seed {run['summary'].get('seed', '?')}"
+
+
+def _outside(ax, **kw) -> None:
+    """The legend right of the axes, off the data (and off a second scale on the right,
+    :func:`~studies.figures.bound_lines`)."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.11 if ax.child_axes else 1.01, 1.0),
+              borderaxespad=0.0, **{"fontsize": 7, **kw})
+
+
 def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     P = plt()
     f = {}
@@ -55,67 +65,54 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     axs[0].plot(r[:, 0], r[:, 1], "k--", label="reference")
     axs[0].plot(x[:, 0], x[:, 1], label="agent 0 (leader)")
     axs[0].set_xlabel("x [m]"), axs[0].set_ylabel("y [m]"), axs[0].set_aspect("equal", "datalim")
-    axs[0].legend(fontsize=8), axs[0].grid(alpha=0.3), axs[0].set_title("Fig. 1: nominal tracking")
+    axs[0].legend(fontsize=8, loc="center"), axs[0].grid(alpha=0.3)
+    axs[0].set_title("Fig. 1: nominal tracking (deterministic: one run)")
     for k, lab in enumerate("xyz"):
         axs[1].plot(tr.t, x[:, k] - r[:, k], label=f"{lab} - {lab}_ref")
     axs[1].set_xlabel("t [s]"), axs[1].set_ylabel("position error [m]"), axs[1].grid(alpha=0.3)
-    axs[1].legend(fontsize=8), axs[1].set_title("leader position error")
+    _outside(axs[1], fontsize=8), axs[1].set_title("leader position error")
     f["fig1"] = _save(fig, folder / "fig01_nominal_tracking.png")
-    fig, ax = P.subplots(figsize=(8, 3.5))
+    fig, ax = P.subplots(figsize=(9.5, 3.5))
     e = np.abs(_att_err(tr, 0))
     for k, name in enumerate(("phi", "theta", "psi")):
-        zero = " (exactly 0; drawn at 1e-12)" if not e[:, k].any() else ""
+        zero = "\n(exactly 0; drawn at 1e-12)" if not e[:, k].any() else ""
         ax.semilogy(tr.t, np.maximum(e[:, k], 1e-12), lw=0.8, label=f"|e_{name}|{zero}")
     ax.axhline(1e-3, color="k", ls="--", lw=0.8, label="C2 threshold 1e-3 rad")
     ax.set_xlabel("t [s]"), ax.set_ylabel("|attitude error| [rad]"), ax.grid(alpha=0.3)
-    ax.legend(fontsize=8), ax.set_title("Fig. 2: attitude error, agent 0, nominal (log scale)")
+    _outside(ax, fontsize=8)
+    ax.set_title("Fig. 2: attitude error, agent 0, nominal (deterministic: one run; log scale)",
+                 fontsize=10)
     f["fig2"] = _save(fig, folder / "fig02_attitude_error.png")
-    fig, axs = P.subplots(3, 1, figsize=(8, 6), sharex=True)
-    torque_plot(axs, runs["noise"]["trace"], 0, runs["noise"]["summary"], label="noise / hybrid")
-    torque_plot(axs, tr, 0, s, label="nominal", bounds=False)
-    axs[0].set_title("Fig. 3: applied torques of agent 0 and the hard bounds")
+    fig, axs = P.subplots(3, 1, figsize=(8.5, 6), sharex=True)
+    # the nominal run first, so that the bounds' scale (bound_lines) sees both runs
+    torque_plot(axs, tr, 0, s, label="nominal", bounds=False, color="C1")
+    torque_plot(axs, runs["noise"]["trace"], 0, runs["noise"]["summary"],
+                label=f"noise / hybrid ({_seed(runs['noise'])})", color="C0")
+    # above the axes (replacing torque_plot's inside them): right of them is the % scale
+    axs[0].legend(loc="lower right", bbox_to_anchor=(1.0, 1.01), ncol=2, fontsize=7,
+                  borderaxespad=0.0)
+    axs[0].set_title("Fig. 3: applied torques of agent 0\nand the hard bounds", fontsize=10,
+                     loc="left")
     f["fig3"] = _save(fig, folder / "fig03_control_bounds.png")
-    nm = runs["nmpc"]
-    fig, axs = P.subplots(1, 2, figsize=(11, 4))
-    f_star = min(min(nm["histories"][0]), min(nm["fixed_step_history"]))
-    from .runs import convergence_factor
-
-    for h, lab in ((nm["histories"][0], "Armijo line search (c1 = 1e-4)"),
-                   (nm["fixed_step_history"], "fixed step alpha = 0.2 (paper): measured "
-                    f"factor {convergence_factor(nm['fixed_step_history']):.3f} per iteration "
-                    "(linear)")):
-        h = np.array(h)
-        axs[0].semilogy(np.arange(len(h)), h - f_star + 1e-6, "o-", ms=3, label=lab)
-    axs[0].set_xlabel("Gauss-Newton iteration"), axs[0].set_ylabel("f - f* (+1e-6)")
-    axs[0].set_title("Fig. 4: first solve, cost per iteration (NMPC with gyroscopic terms)",
-                     fontsize=9)
-    axs[0].legend(fontsize=7), axs[0].grid(alpha=0.3)
-    tt = np.arange(len(nm["states"])) * nm["dt"]
-    for j, lab in enumerate(("e_phi", "e_theta", "e_psi")):
-        axs[1].plot(tt, np.degrees(nm["states"][:, j]), label=lab)
-    ax2 = axs[1].twinx()
-    ax2.step(tt[:-1], nm["iterations"], where="post", color="k", lw=0.8, label="iterations")
-    ax2.set_ylabel("GN iterations per step")
-    axs[1].set_xlabel("t [s]"), axs[1].set_ylabel("attitude error [deg]")
-    axs[1].set_title("NMPC closed loop from 20 deg errors", fontsize=9)
-    axs[1].legend(fontsize=7, loc="center right"), axs[1].grid(alpha=0.3)
-    f["fig4"] = _save(fig, folder / "fig04_optimiser.png")
+    f["fig4"] = _optimiser_figure(P, folder, runs["nmpc"])
     fig, ax = P.subplots(figsize=(6, 5))
-    xy_plot(ax, tr, n, "Fig. 5: formation, nominal")
+    xy_plot(ax, tr, n, "Fig. 5: formation, nominal (deterministic: one run)")
     f["fig5"] = _save(fig, folder / "fig05_formation_nominal.png")
     no = runs["noise"]
     sc2, tr2, s2 = no["sc"], no["trace"], no["summary"]
     t_noise = sc2.disturbance.noise_start
     fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 1.3))
     attitude_error_plot(axs[0], tr2, 0, s2)
+    axs[0].set_xlabel("")
     axs[0].axvline(t_noise, color="r", lw=1, label="noise starts")
-    axs[0].legend(fontsize=7, ncol=4)
-    axs[0].set_title("Fig. 6: attitude error under noise, agent 0, hybrid (seed 1)")
+    axs[0].legend(fontsize=7, ncol=4, loc="upper right")
+    axs[0].set_title(f"Fig. 6: attitude error under noise, agent 0, hybrid ({_seed(no)})")
     _mode_strip(axs[1], tr2, range(n), t_noise)
     f["fig6"] = _save(fig, folder / "fig06_noise_attitude_error.png")
     fig, ax = P.subplots(figsize=(6, 5))
-    xy_plot(ax, tr2, n, "Fig. 7: formation under noise and disturbance (hybrid)")
+    xy_plot(ax, tr2, n, f"Fig. 7: formation under noise and disturbance (hybrid, {_seed(no)})")
     _snapshots(ax, tr2, no["info"], n)
+    ax.title.set_fontsize(10)
     f["fig7"] = _save(fig, folder / "fig07_formation_noise.png")
     fig, ax = P.subplots(figsize=(6, 5))
     e = _att_err(tr2, 0)
@@ -129,18 +126,18 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
         ax.plot(np.degrees(e[k, 0]), np.degrees(de[k]), ".", ms=1.5, color=col, label=lab)
     ax.set_xlabel("e_phi [deg]")
     ax.set_ylabel("de_phi/dt = measured roll rate - reference rate [deg/s]", fontsize=8)
-    ax.grid(alpha=0.3), ax.legend(markerscale=6, fontsize=8)
-    ax.set_title(f"Fig. 8: phase portrait, agent 0 roll, hybrid, after t = {t_noise:g} s",
-                 fontsize=9)
+    ax.grid(alpha=0.3), ax.legend(markerscale=6, fontsize=8, loc="upper left")
+    ax.set_title(f"Fig. 8: phase portrait, agent 0 roll, hybrid ({_seed(no)}), after t = "
+                 f"{t_noise:g} s", fontsize=9)
     f["fig8"] = _save(fig, folder / "fig08_phase_portrait.png")
     tr3 = runs["noise_mpc"]["trace"]
     c = sc2.controller
-    fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 0.8))
+    fig, axs = P.subplots(2, 1, figsize=(10.5, 5), sharex=True, height_ratios=(3, 0.8))
     ax = axs[0]
     ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6, label="MPC only")
     ax.semilogy(tr2.t, np.abs(_att_err(tr2, 1)).max(axis=1), lw=0.6, label="hybrid")
     ax.axhspan(c.eps - c.hysteresis, c.eps + c.hysteresis, color="k", alpha=0.15,
-               label="eps +- hysteresis (MPC->TUBE above, TUBE->MPC below)")
+               label="eps +- hysteresis\n(MPC->TUBE above,\nTUBE->MPC below)")
     ax.axhline(c.eps, color="k", ls="--", lw=0.8, label="eps")
     for x_ in s2["switches"]:
         if x_["agent"] == 1:
@@ -148,25 +145,66 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
                                          -c.hysteresis),
                     "^" if x_["to"] == "TUBE" else "v", ms=4,
                     color="C3" if x_["to"] == "TUBE" else "C0")
+    ax.plot([], [], "^", color="C3", ms=4, label="switch to TUBE")
+    ax.plot([], [], "v", color="C0", ms=4, label="switch to MPC")
     ax.set_ylim(1e-5, None), ax.set_ylabel("||e_Theta||_inf [rad] (guard input)")
-    ax.grid(alpha=0.3), ax.legend(fontsize=7, loc="lower right")
-    ax.set_title("Fig. 9: the guard's input, MPC against hybrid under noise, agent 1 "
-                 "(triangles: switches to TUBE ^ / MPC v)", fontsize=9)
+    ax.grid(alpha=0.3)
+    _outside(ax)
+    ax.set_title(f"Fig. 9: the guard's input, MPC against hybrid under noise, agent 1 "
+                 f"({_seed(no)})", fontsize=9)
     _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
-    fig, ax = P.subplots(figsize=(8, 3.5))
+    fig, ax = P.subplots(figsize=(9.5, 3.5))
     for k in ("noise", "noise_pid_att", "noise_pid"):
         trx = runs[k]["trace"]
         err = np.linalg.norm(trx["agent0.state"][:, :3] - trx["reference"][:, :3], axis=1)
         ax.plot(trx.t, err, lw=0.8, label=runs[k]["label"])
     ax.axvline(sc2.disturbance.constant_start, color="r", lw=1, label="disturbance starts")
     ax.set_xlabel("t [s]"), ax.set_ylabel("leader position error [m]"), ax.grid(alpha=0.3)
-    ax.legend(fontsize=8), ax.set_title("Fig. 11: hybrid against PID under disturbance (seed 1)")
+    _outside(ax, fontsize=8)
+    ax.set_title(f"Fig. 11: hybrid against PID under noise and disturbance ({_seed(no)})",
+                 fontsize=10)
     f["fig11"] = _save(fig, folder / "fig11_hybrid_vs_pid.png")
     f["fig13"] = _envelope_figure(P, folder, envelope)
     f["fig14"] = _maneuver_figure(P, folder, runs["maneuver"])
     f["fig15"] = _distance_figure(P, folder, runs)
     return {k: str(v.relative_to(folder.parent)) for k, v in f.items()}
+
+
+def _optimiser_figure(P, folder: Path, nm: dict) -> Path:
+    """Fig. 4: the first solve's cost per Gauss-Newton iteration (Armijo against the
+    paper's fixed step) and the NMPC's closed loop with its iterations per step."""
+    from .runs import convergence_factor
+
+    fig = P.figure(figsize=(12, 4.6))
+    gs = fig.add_gridspec(2, 2, height_ratios=(3, 1.1))
+    ax = fig.add_subplot(gs[:, 0])
+    f_star = min(min(nm["histories"][0]), min(nm["fixed_step_history"]))
+    for h, lab in ((nm["histories"][0], "Armijo line search (c1 = 1e-4)"),
+                   (nm["fixed_step_history"], "fixed step alpha = 0.2 (paper):\nmeasured "
+                    f"factor {convergence_factor(nm['fixed_step_history']):.3f} per iteration "
+                    "(linear)")):
+        h = np.array(h)
+        ax.semilogy(np.arange(len(h)), h - f_star + 1e-6, "o-", ms=3, label=lab)
+    ax.set_xlabel("Gauss-Newton iteration"), ax.set_ylabel("f - f* (+1e-6)")
+    ax.set_title("Fig. 4: first solve, cost per iteration (NMPC with gyroscopic terms; "
+                 "deterministic)", fontsize=9)
+    ax.legend(fontsize=7, loc="upper right"), ax.grid(alpha=0.3)
+    tt = np.arange(len(nm["states"])) * nm["dt"]
+    top = fig.add_subplot(gs[0, 1])
+    for j, lab in enumerate(("e_phi", "e_theta", "e_psi")):
+        top.plot(tt, np.degrees(nm["states"][:, j]), label=lab)
+    top.set_ylabel("attitude error [deg]"), top.grid(alpha=0.3)
+    top.tick_params(labelbottom=False)
+    _outside(top)
+    top.set_title("NMPC closed loop from 20 deg errors", fontsize=9)
+    bot = fig.add_subplot(gs[1, 1], sharex=top)
+    bot.step(tt[:-1], nm["iterations"], where="post", color="k", lw=0.8)
+    bot.set_ylabel("GN iterations\nper step", fontsize=8), bot.set_xlabel("t [s]")
+    hi = max(nm["iterations"], default=1)
+    bot.set_yticks(range(0, hi + 1, max(1, -(-hi // 4)))), bot.set_ylim(0, hi + 0.5)
+    bot.grid(alpha=0.3)
+    return _save(fig, folder / "fig04_optimiser.png")
 
 
 def _pairs(info) -> list[tuple[int, int]]:
@@ -176,40 +214,68 @@ def _pairs(info) -> list[tuple[int, int]]:
 
 def _snapshots(ax, tr, info, n: int, count: int = 4) -> None:
     """Formation snapshots: agents (filled), their slots (reference + offset, hollow) and
-    the graph edges between neighbours, at ``count`` instants."""
+    the graph edges between neighbours, at ``count`` instants; each labelled with its time
+    outward from the reference's centre, instants where the formation is back at the same
+    place (a closed lap) sharing one label."""
     off = info.base[1]
+    centre = tr["reference"][:, :2].mean(axis=0)
+    scale = float(np.ptp(tr["reference"][:, :2], axis=0).max()) or 1.0
+    labels: list[tuple[np.ndarray, np.ndarray, list[float]]] = []
     for k in np.linspace(0, len(tr.t) - 1, count).astype(int):
         pos = np.array([tr[f"agent{i}.state"][k, :2] for i in range(n)])
         for i, j in _pairs(info):
             ax.plot(*pos[[i, j]].T, color="0.4", lw=0.7)
         ax.plot(*(tr["reference"][k, :2] + off[:, :2]).T, "o", mfc="none", mec="k", ms=7)
         ax.scatter(*pos.T, c=[f"C{i}" for i in range(n)], s=14, zorder=3)
-        ax.annotate(f"t = {tr.t[k]:.0f} s", pos[0], fontsize=7, xytext=(4, 4),
-                    textcoords="offset points")
+        mid = pos.mean(axis=0)
+        same = next((lab for lab in labels if np.linalg.norm(lab[0] - mid) < 0.05 * scale),
+                    None)
+        if same is None:
+            labels.append((mid, pos, [float(tr.t[k])]))
+        else:
+            same[2].append(float(tr.t[k]))
+    for mid, pos, times in labels:
+        d = mid - centre
+        d = d / (np.linalg.norm(d) or 1.0)
+        out = pos[np.argmax((pos - mid) @ d)]  # the agent furthest out: the label beyond it
+        ax.annotate("t = " + ", ".join(f"{t:.0f}" for t in times) + " s", out,
+                    xytext=tuple(9.0 * d), textcoords="offset points", fontsize=7.5,
+                    ha="left" if d[0] >= 0 else "right", va="bottom" if d[1] >= 0 else "top",
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                          "alpha": 0.8})
 
 
 def _distance_figure(P, folder: Path, runs: dict) -> Path:
-    """C8: each neighbour pair's distance over time (noise, seed 1) relative to its mean,
-    and the per-seed max CV against the 5 % threshold."""
+    """C8: each neighbour pair's distance over time (noise, its first seed) relative to its
+    mean, and the per-seed max CV against the 5 % threshold (the seeds counted from the
+    data)."""
     no = runs["noise"]
     tr = no["trace"]
-    fig, axs = P.subplots(1, 2, figsize=(12, 4), width_ratios=(2.2, 1))
+    fig, axs = P.subplots(1, 2, figsize=(13, 4), width_ratios=(2.2, 1))
     for i, j in _pairs(no["info"]):
         d = np.linalg.norm(tr[f"agent{i}.state"][:, :3] - tr[f"agent{j}.state"][:, :3], axis=1)
         axs[0].plot(tr.t, d / d.mean() - 1, lw=0.7, label=f"{i}-{j}")
     axs[0].axhspan(-0.05, 0.05, color="g", alpha=0.1, label="+-5 %")
     axs[0].set_xlabel("t [s]"), axs[0].set_ylabel("distance / its mean - 1")
-    axs[0].grid(alpha=0.3), axs[0].legend(fontsize=7, ncol=3)
-    axs[0].set_title("Fig. 15: neighbour distances under noise (hybrid, seed 1)", fontsize=9)
+    axs[0].grid(alpha=0.3), _outside(axs[0])
+    axs[0].set_title(f"Fig. 15: neighbour distances under noise (hybrid, {_seed(no)})",
+                     fontsize=9)
+    counts = []
     for k, key in enumerate(("nominal", "noise")):
         cv = runs[key]["seeds"]["cv"]
+        counts.append(len(cv))
         axs[1].plot(np.full(len(cv), k) + np.linspace(-0.1, 0.1, len(cv)), cv, "o", ms=3)
-        _errorbars(axs[1], [k + 0.25], [_ci(cv)], fmt="s", color="k")
+        if len(cv) > 1:
+            _errorbars(axs[1], [k + 0.25], [_ci(cv)], fmt="s", color="k")
     axs[1].axhline(0.05, color="r", ls="--", label="C8 threshold 0.05")
-    axs[1].set_xticks([0, 1], ["paper-nominal", "paper-noise"]), axs[1].set_ylim(0, 0.06)
+    axs[1].set_xticks([0, 1], [f"paper-nominal\n({counts[0]} run"
+                               f"{'' if counts[0] == 1 else 's'})",
+                               f"paper-noise\n({counts[1]} seeds)"])
+    axs[1].set_ylim(0, 0.06)
     axs[1].set_ylabel("max CV over neighbour pairs"), axs[1].grid(alpha=0.3)
-    axs[1].legend(fontsize=7), axs[1].set_title(f"per seed ({len(SEEDS)}), mean and 95 % CI",
-                                                fontsize=9)
+    axs[1].legend(fontsize=7, loc="upper left")
+    axs[1].set_title(f"per seed (paper-noise: {counts[1]} seeds, mean and 95 % CI)",
+                     fontsize=9)
     return _save(fig, folder / "fig15_distances.png")
 
 
@@ -225,21 +291,19 @@ def _maneuver_figure(P, folder: Path, run: dict) -> Path:
     tb, db = np.array(s["bounds"]["torque_Nm"]), np.array(s["bounds"]["dtorque_Nm"])
     agent = 1
     cmd, app = tr[f"agent{agent}.torque_cmd"], tr[f"agent{agent}.torque"]
-    fig, axs = P.subplots(5, 1, figsize=(9, 9), sharex=True, height_ratios=(2, 2, 2, 2, 0.7))
+    fig, axs = P.subplots(5, 1, figsize=(10.5, 9), sharex=True, height_ratios=(2, 2, 2, 2, 0.7))
     for ax, k in ((axs[0], 0), (axs[1], 2)):
         ax.plot(tr.t, cmd[:, k], lw=0.7, label=f"tau{k + 1} commanded")
         ax.plot(tr.t, app[:, k], lw=0.7, ls=":", label=f"tau{k + 1} applied")
-        ax.axhline(tb[k], color="r", ls="--", lw=1, label="hard bound")
-        ax.axhline(-tb[k], color="r", ls="--", lw=1)
-        ax.set_ylabel(f"tau{k + 1} [N m]"), ax.grid(alpha=0.3), ax.legend(fontsize=7, ncol=3)
+        bound_lines(ax, float(tb[k]), "hard bound", "N m")
+        ax.set_ylabel(f"tau{k + 1} [N m]"), ax.grid(alpha=0.3), _outside(ax)
     for ax, k in ((axs[2], 0), (axs[3], 2)):
         ax.plot(tr.t[1:], np.diff(cmd[:, k]), lw=0.7, label=f"d tau{k + 1} per step")
-        ax.axhline(db[k], color="r", ls="--", lw=1, label="rate bound")
-        ax.axhline(-db[k], color="r", ls="--", lw=1)
-        ax.set_ylabel(f"d tau{k + 1} [N m]"), ax.grid(alpha=0.3), ax.legend(fontsize=7)
+        bound_lines(ax, float(db[k]), "rate bound", "N m")
+        ax.set_ylabel(f"d tau{k + 1} [N m]"), ax.grid(alpha=0.3), _outside(ax)
     _mode_strip(axs[4], tr, [agent], sc.disturbance.sine_start)
     axs[0].set_title(f"Fig. 14: paper-maneuver, hybrid, agent {agent}: commanded torque and "
-                     f"its rate against the bounds (seed 1)", fontsize=9)
+                     f"its rate against the bounds ({_seed(run)})", fontsize=9)
     return _save(fig, folder / "fig14_maneuver_bounds.png")
 
 
