@@ -23,7 +23,8 @@ SLOW = {"test_animate", "test_cli", "test_controller_fmu", "test_docs", "test_fm
         "test_ssp", "test_study", "test_sweep", "test_fleet", "test_stability",
         "test_hostile", "test_hostile_sweep", "test_hostile_run", "test_hostile_kernels",
         "test_subsystem", "test_study_claims", "test_portable", "test_runfolder",
-        "test_scale", "test_fault", "test_fault_loss", "test_study_fault", "test_study_tune"}
+        "test_scale", "test_fault", "test_fault_loss", "test_study_fault", "test_study_tune",
+        "test_study_figures_written"}
 NEEDS_CC = {"test_controller_fmu", "test_fmi_coverage", "test_fmu", "test_fmu_swap",
             "test_kernels", "test_ssp", "test_interop", "test_hostile_sweep", "test_hostile_run",
             "test_hostile_kernels", "test_fmi_names", "test_fmi1", "test_fmi_archive"}
@@ -35,7 +36,8 @@ SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_stability_cli_writes_report_and_figures",
               "test_consensus_law_double_integrators_converge_at_a_hs_rate"}
 E2E = {"test_cli", "test_study", "test_report_html", "test_animate", "test_sweep", "test_docs",
-       "test_study_claims", "test_portable", "test_runfolder", "test_fault_loss"}
+       "test_study_claims", "test_portable", "test_runfolder", "test_fault_loss",
+       "test_study_figures_written"}
 
 
 def pytest_configure(config):
