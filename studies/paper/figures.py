@@ -414,8 +414,9 @@ def _paired_panel(ax, rows: list[dict], scen: str, seeds: str) -> list:
     ax.grid(alpha=0.3, which="both")
     ax.set_xlabel("RMS torque rate of the compared point [N m/s]")
     ax.set_ylabel("paired difference hybrid - other [mrad]")
-    ax.set_title(f"the dominance tests, paired over {seeds} (95 % CI, unadjusted)\n"
-                 "above 0: the other is better at no more effort", fontsize=9)
+    ax.set_title(f"the dominance tests' comparisons, paired over {seeds}: 95 % CI "
+                 "(unadjusted;\nthe verdicts correct over the report's family); above 0: the "
+                 "other is better at no more effort", fontsize=8.5)
     return xs
 
 
