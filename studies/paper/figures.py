@@ -518,6 +518,7 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
     for p in points(rows, scen, "mpc"):  # the retuned MPCs, named
         ax.annotate(_short(p["tuning"]), (p["x"], p["y"]), fontsize=6.5, xytext=(-5, -10),
                     textcoords="offset points", color=STYLE["mpc"][0], ha="right")
+    ax.margins(x=0.08)  # room for the tuning labels left of the points
     _scaled(ax, near, bars="xy")
     ax.set_xlabel("RMS torque rate [N m/s]"), ax.set_ylabel("RMS attitude error after onset [rad]")
     ax.grid(alpha=0.3, which="both")
