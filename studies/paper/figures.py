@@ -131,10 +131,11 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
                  f"{t_noise:g} s", fontsize=9)
     f["fig8"] = _save(fig, folder / "fig08_phase_portrait.png")
     tr3 = runs["noise_mpc"]["trace"]
-    c = sc2.controller
+    c = sc2.controller["hybrid"]
     fig, axs = P.subplots(2, 1, figsize=(10.5, 5), sharex=True, height_ratios=(3, 0.8))
     ax = axs[0]
-    ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6, label="MPC only")
+    ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6,
+                label=runs["noise_mpc"]["label"])
     ax.semilogy(tr2.t, np.abs(_att_err(tr2, 1)).max(axis=1), lw=0.6, label="hybrid")
     ax.axhspan(c.eps - c.hysteresis, c.eps + c.hysteresis, color="k", alpha=0.15,
                label="eps +- hysteresis\n(MPC->TUBE above,\nTUBE->MPC below)")
@@ -155,7 +156,7 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
     fig, ax = P.subplots(figsize=(9.5, 3.5))
-    for k in ("noise", "noise_pid_att", "noise_pid"):
+    for k in ("noise", "noise_pid-attitude", "noise_pid"):
         trx = runs[k]["trace"]
         err = np.linalg.norm(trx["agent0.state"][:, :3] - trx["reference"][:, :3], axis=1)
         ax.plot(trx.t, err, lw=0.8, label=runs[k]["label"])
@@ -307,10 +308,6 @@ def _maneuver_figure(P, folder: Path, run: dict) -> Path:
     return _save(fig, folder / "fig14_maneuver_bounds.png")
 
 
-#: Colour and marker per architecture on the frontier figures.
-STYLE = {"mpc": ("C0", "s"), "tube": ("C3", "D"), "hybrid": ("C1", "o"), "pd": ("C2", "^"),
-         "pid_att": ("C4", "v"), "pid": ("C5", "P"), "lqr": ("C7", "X"),
-         "sw_constraint": ("C8", "<"), "sw_disturbance": ("C9", ">"), "sw_random": ("k", "*")}
 
 
 def seeds_label(seeds) -> str:
@@ -344,7 +341,9 @@ def _draw_front(ax, pts, key, label, bold=False, bars: str = "y") -> None:
 
     if not pts:
         return
-    col, mk = STYLE[key]
+    from . import plan
+
+    col, mk = plan.arch(key).style  # (the registry's, or a switching law's)
     ax.plot([p["x"] for p in pts], [p["y"] for p in pts], mk, color=col, ms=4, alpha=0.35,
             mec="none")
     fr = pareto(pts)
@@ -392,7 +391,7 @@ def _paired_panel(ax, rows: list[dict], scen: str, seeds: str) -> list:
     xs = []
     for k in ("mpc", "tube"):
         ref = pareto(points(rows, scen, k))
-        col, mk = STYLE[k]
+        col, mk = plan.arch(k).style
         lab = plan.arch(k).label
         for comp, sign, face, text in (
                 (dominance(ref, hyb)["compared"], -1.0, col,
@@ -517,7 +516,7 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
         near += pts
     for p in points(rows, scen, "mpc"):  # the retuned MPCs, named
         ax.annotate(_short(p["tuning"]), (p["x"], p["y"]), fontsize=6.5, xytext=(-5, -10),
-                    textcoords="offset points", color=STYLE["mpc"][0], ha="right")
+                    textcoords="offset points", color=plan.arch("mpc").style[0], ha="right")
     ax.margins(x=0.08)  # room for the tuning labels left of the points
     _scaled(ax, near, bars="xy")
     ax.set_xlabel("RMS torque rate [N m/s]"), ax.set_ylabel("RMS attitude error after onset [rad]")
@@ -560,7 +559,7 @@ def convergence_figure(P, folder: Path, tunings: dict) -> Path:
             h = np.array(rec["hypervolume"], dtype=float)
             if not len(h) or h[-1, 1] <= 0:
                 continue
-            col, mk = STYLE.get(key, ("0.4", "."))
+            col, _ = plan.arch(key).style
             ax.plot(h[:, 0], h[:, 1] / h[-1, 1], "-" if rec["converged"] else "--",
                     color=col, lw=1.3, label=f"{plan.arch(key).label} ({rec['evaluations']}"
                     f"{'' if rec['converged'] else ', not converged'})")
