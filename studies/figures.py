@@ -58,12 +58,32 @@ def axis_scale(values, ratio: float = LOG_RATIO) -> str:
 
 def set_scales(ax, x=None, y=None, ratio: float = LOG_RATIO) -> tuple[str, str]:
     """Set each axis of ``ax`` given its values to :func:`axis_scale`'s choice (an axis
-    given None keeps its scale); returns the two scales."""
-    if x is not None:
-        ax.set_xscale(axis_scale(x, ratio))
-    if y is not None:
-        ax.set_yscale(axis_scale(y, ratio))
+    given None keeps its scale); returns the two scales. A log axis over at most
+    :data:`FEW_DECADES` is ticked at 1, 2 and 5 of each decade with plain labels (0.02,
+    0.05, 0.1): matplotlib's default labels its minor ticks there, crowding the axis."""
+    for values, axis, scale in ((x, ax.xaxis, ax.set_xscale), (y, ax.yaxis, ax.set_yscale)):
+        if values is None:
+            continue
+        scale(axis_scale(values, ratio))
+        if axis.get_scale() == "log":
+            _few_decades(axis, values)
     return ax.get_xscale(), ax.get_yscale()
+
+
+#: Up to this many decades a log axis gets ticks at 1, 2 and 5 of each (:func:`set_scales`).
+FEW_DECADES = 2.5
+
+
+def _few_decades(axis, values) -> None:
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v) & (v > 0)]
+    if not len(v) or np.log10(v.max() / v.min()) > FEW_DECADES:
+        return
+    axis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda t, _: f"{t:g}"))
+    axis.set_minor_formatter(NullFormatter())
 
 
 def _save(fig, path: Path) -> Path:

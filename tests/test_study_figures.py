@@ -118,3 +118,24 @@ def test_frontier_figure_chooses_each_axis_by_its_range(tmp_path, monkeypatch):
     assert "seeds 2-5 (4 paired seeds per tuning)" in got["fig"]._suptitle.get_text()
     assert all(ax.has_data() for ax in got["fig"].axes if ax.get_xlabel())
     assert got["fig"].number not in P.get_fignums()
+
+
+def test_a_log_axis_over_few_decades_is_ticked_at_1_2_5_with_plain_labels():
+    """0.015 .. 0.7 (1.7 decades): majors at 0.02, 0.05, 0.1, 0.2, 0.5 labelled as such,
+    minor ticks unlabelled; over 6 decades matplotlib's own ticks stay."""
+    P = F.plt()
+    fig, (a, b) = P.subplots(1, 2)
+    a.plot([0.0, 1.0], [0.015, 0.7])
+    assert F.set_scales(a, y=[0.015, 0.7]) == ("linear", "log")
+    a.set_ylim(0.015, 0.7)
+    fig.canvas.draw()
+    ticks = [t for t in a.get_yticks() if 0.015 <= t <= 0.7]
+    assert ticks == pytest.approx([0.02, 0.05, 0.1, 0.2, 0.5])
+    labels = [t.get_text() for t in a.get_yticklabels() if t.get_text()]
+    assert {"0.02", "0.05", "0.1", "0.2", "0.5"} <= set(labels)
+    assert all(not t.get_text() for t in a.yaxis.get_minorticklabels())
+    b.plot([0.0, 1.0], [1e-7, 0.1])
+    F.set_scales(b, y=[1e-7, 0.1])
+    assert type(b.yaxis.get_major_locator()).__name__ == "LogLocator"
+    assert type(b.yaxis.get_major_formatter()).__name__ != "FuncFormatter"
+    P.close(fig)

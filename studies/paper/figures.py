@@ -514,8 +514,11 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
         pts = points(rows, scen, k)
         _draw_front(ax, pts, k, plan.arch(k).label, k == "hybrid", bars="xy")
         near += pts
-    for p in points(rows, scen, "mpc"):  # the retuned MPCs, named
-        ax.annotate(_short(p["tuning"]), (p["x"], p["y"]), fontsize=6.5, xytext=(-5, -10),
+    named: dict[tuple[float, float], list[str]] = {}  # the retuned MPCs; one label a place
+    for p in points(rows, scen, "mpc"):
+        named.setdefault((round(p["x"], 9), round(p["y"], 12)), []).append(_short(p["tuning"]))
+    for (px, py), names in named.items():
+        ax.annotate(" = ".join(names), (px, py), fontsize=6.5, xytext=(-5, -10),
                     textcoords="offset points", color=plan.arch("mpc").style[0], ha="right")
     ax.margins(x=0.08)  # room for the tuning labels left of the points
     _scaled(ax, near, bars="xy")
