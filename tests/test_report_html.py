@@ -12,6 +12,7 @@ import shutil
 import subprocess
 
 import pytest
+from hycosim.studies.paper import plan
 
 from tests.test_study_claims import quick_study
 
@@ -76,9 +77,11 @@ def test_report_is_self_contained_with_each_claim_beside_its_figures(study):
         assert block.group(1).count("<img ") == len(_claim_figures(c))
         for p in _claim_figures(c):
             assert html.escape(f"{c['id']}: {p.split('/')[-1]}") in block.group(1)
-    frontiers = [s for s in srcs if s.startswith("data:image/png")][:3]
-    # the animation, the frontiers, each claim's figures and the fault section's Fig. 13
-    assert len(srcs) == 1 + 3 + sum(len(_claim_figures(c)) for c in claims) + 1
+    n = len(plan.REGIMES)
+    frontiers = [s for s in srcs if s.startswith("data:image/png")][:n]
+    # the animation, the frontiers, the search's convergence, each claim's figures and the
+    # fault section's Fig. 13
+    assert len(srcs) == 1 + n + 1 + sum(len(_claim_figures(c)) for c in claims) + 1
     fault = page[page.index("<h2>Fault envelope under noise</h2>"):]
     assert fault.count("<img ") == 1 and "offset-free MPC down to" in fault
     # the page leads with the frontier figures and the switching-law table

@@ -227,7 +227,8 @@ def test_the_verdicts_say_what_the_frontiers_show(study):
     assert len(search["failed"]) == len(failed)
     for f in failed:  # each failed run is listed with its cause
         assert f["error"] and f["error"] in report
-    assert len(list((out / "figures").glob("*.png"))) == 16
+    # Figs. 1-15 (9 and 10 in one), one frontier figure per regime, the search's convergence
+    assert len(list((out / "figures").glob("*.png"))) == 13 + len(plan.REGIMES) + 1
     env = json.loads((out / "fault_envelope.json").read_text())
     assert env["budget"] == "quick" and len(env["envelopes"]) == 5
     fault = report[report.index("## Fault envelope under noise"):report.index("## Method")]
