@@ -11,7 +11,8 @@ from hycosim.studies.paper import tune as T
 @pytest.fixture
 def small(monkeypatch):
     monkeypatch.setitem(T.BUDGETS, "test", {"base": 6, "per_knob": 0, "cap": 6, "law_cap": 6,
-                                        "batch": 3, "anchors": 2, "proposals": 2})
+                                        "batch": 3, "anchors": 2, "proposals": 2,
+                                        "rounds": 2})
     monkeypatch.setattr(T, "TRAIN_SEEDS", (101, 102))
 
 
@@ -20,6 +21,8 @@ def test_a_small_search_is_stored_and_read_back(small, tmp_path):
                  sets={"duration": 6.0})
     rec = res["regimes"]["a"]["pd"]
     assert rec["search_evaluations"] == 6 and rec["evaluations"] > 6  # + the certificate
+    assert rec["certificate_rounds"] in (1, 2) and (rec["converged"] or
+                                                    rec["certificate_rounds"] == 2)
     hv = [h for _, h in rec["hypervolume"]]
     assert all(b >= a for a, b in zip(hv, hv[1:], strict=False)) and hv[-1] > 0
     assert 1 <= len(rec["points"]) <= T.KEEP

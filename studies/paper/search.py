@@ -186,6 +186,24 @@ class SearchResult:
     def failed(self) -> list[Tried]:
         return [t for t in self.tried if not t.ok]
 
+    def absorb(self, challengers: Sequence[Tried]) -> None:
+        """Make a certificate's challengers part of the search (a further round): they join
+        the evaluations (so the frontier they improve is the one challenged next), the
+        sampler hears of them, and the hypervolume history gets a point."""
+        import optuna
+
+        dists = {k.key: distribution(k) for k in self.knobs}
+        for c in challengers:
+            self.tried.append(c)
+            if self.study is not None:
+                self.study.add_trial(optuna.trial.create_trial(
+                    params={k: c.overrides[k] for k in dists}, distributions=dists,
+                    values=[c.x, c.y] if c.ok else None,
+                    state=optuna.trial.TrialState.COMPLETE if c.ok
+                    else optuna.trial.TrialState.FAIL))
+        self.history.append((len(self.tried), hypervolume([(p.x, p.y) for p in self.front],
+                                                          self.ref)))
+
 
 def _ref_point(tried: Sequence[Tried]) -> tuple[float, float]:
     """A fixed reference point: 10 % beyond the worst finite mean in each objective of the

@@ -39,11 +39,13 @@ KEEP = 8
 STORED = Path(__file__).with_name("tunings.toml")
 #: Search budgets: evaluations per architecture and regime (``base`` plus ``per_knob``
 #: for each of its knobs, at most ``cap``; a switching law other than the paper's at most
-#: ``law_cap``), the batch, the certificate's anchors and sampler proposals.
+#: ``law_cap``), the batch, the certificate's anchors and sampler proposals, and how many
+#: certificate rounds a search may take (a beaten frontier absorbs its challengers and is
+#: challenged again; the last round's outcome is the one stored).
 BUDGETS = {"full": {"base": 60, "per_knob": 20, "cap": 240, "law_cap": 120, "batch": 12,
-                    "anchors": 3, "proposals": 8},
+                    "anchors": 3, "proposals": 8, "rounds": 3},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
-                     "anchors": 2, "proposals": 0}}
+                     "anchors": 2, "proposals": 0, "rounds": 1}}
 
 #: The switching laws searched beside the hybrid: its space with the law's level in place
 #: of the error guard's eps (the random law is the null: matched, not searched).
@@ -177,9 +179,16 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                         b["law_cap"] if a in LAW_LEVELS else b["cap"])
                 res = search(space, evaluate, budget=n, batch=b["batch"], seed=seed,
                              start=[start], fixed=fixed)
-                cert = certify(res, evaluate, proposals=b["proposals"], anchors=b["anchors"])
-                result["regimes"].setdefault(r, {})[a] = _record(res, cert,
-                                                                 ev.failures[f0:])
+                searched_n, rounds = len(res.tried), 0
+                while True:  # certificate rounds: a beaten frontier absorbs its challengers
+                    cert = certify(res, evaluate, proposals=b["proposals"],
+                                   anchors=b["anchors"])
+                    rounds += 1
+                    if cert.converged or rounds >= b["rounds"]:
+                        break
+                    res.absorb(cert.challengers)
+                result["regimes"].setdefault(r, {})[a] = _record(res, cert, ev.failures[f0:],
+                                                                 searched_n, rounds)
                 # written as it goes: an interrupted search keeps what it finished
                 write_tunings(out / "tunings.toml", result)
                 say(f"regime {r}, {a}: {len(res.tried)} evaluations, "
@@ -208,10 +217,12 @@ def _scenario_tuning(scenario: str, sets: dict | None, space: Sequence[Knob]) ->
     return out
 
 
-def _record(res: SearchResult, cert, failures: list[dict]) -> dict:
-    """What is stored of one search."""
+def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds: int
+            ) -> dict:
+    """What is stored of one search (``searched``: its evaluations before the certificate
+    rounds; ``rounds``: how many certificates were tried, the last one's outcome stored)."""
     return {"evaluations": len(res.tried) + len(cert.challengers),
-            "search_evaluations": len(res.tried),
+            "search_evaluations": searched, "certificate_rounds": rounds,
             "failed": len(res.failed) + sum(not c.ok for c in cert.challengers),
             "failures": [{"tuning": f["tuning"], "seed": f["seed"], "error": f["error"]}
                          for f in failures][:20],
