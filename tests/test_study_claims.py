@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hycosim.studies.paper import plan
-from hycosim.studies.paper.claims import _c5, evaluate, switching_table
+from hycosim.studies.paper.claims import CLAIMS, evaluate, switching_table
 from hycosim.studies.paper.frontier import (
     beats_envelope,
     dominance,
@@ -109,11 +109,12 @@ def _regime_rows(hybrid_y, mpc_extra=()):
 
 
 def test_c5_follows_the_frontiers_whichever_way_they_come_out():
+    c5 = next(c for c in CLAIMS if c.id == "C5")
     # the hybrid beats the one MPC tuning at no more effort: it dominates
-    _, holds, text = _c5(_regime_rows(4e-4))
+    _, holds, text = c5.decide(_regime_rows(4e-4), c5)
     assert holds and "(a) paper-noise: the hybrid dominates MPC" in text
     # a retuned MPC (q_angle 2000: less error at less effort) dominates the hybrid
-    _, holds, text = _c5(_regime_rows(4e-4, [("q_angle=2000", 2.1, 3.6e-4)]))
+    _, holds, text = c5.decide(_regime_rows(4e-4, [("q_angle=2000", 2.1, 3.6e-4)]), c5)
     assert not holds and "(a) paper-noise: MPC dominates the hybrid" in text
 
 

@@ -10,15 +10,18 @@ verdicts of C5 and C7 follow from. Nothing here runs a simulation or draws a fig
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 from hycosim.studies.controllers import registered
 
 from . import plan
 from .frontier import beats_envelope, dominance, paired, pareto, points, verdict
+from .runs import NMPC_ARMIJO, NMPC_FIXED_STEP
 from .stats import _ci
 
-__all__ = ["CLAIMS", "evaluate", "frontier_tables", "switching_table"]
+__all__ = ["CLAIMS", "Claim", "evaluate", "frontier_tables", "switching_table"]
 
 
 def _sel(rows, **match) -> list[dict]:
@@ -50,21 +53,43 @@ def _front(rows, scenario, arch, x="dtau", y="att"):
 
 # ------------------------------------------------------------------------ the claims
 
-def _c1(rows):
+@dataclass(frozen=True)
+class Claim:
+    """One of the paper's claims: what it states, how it is decided and against what.
+
+    ``decide(rows, claim)`` returns ``(statistic, holds, measured text)`` from the per-run
+    table's rows and reads its thresholds from ``claim``: ``threshold`` (the quantity's
+    limit; for C5 and C7 the dominance margin of the paired differences) and ``limits``
+    (named secondary limits, e.g. C4's ``convergence_factor``).
+    """
+
+    id: str
+    statement: str
+    decide: Callable[[list[dict], Claim], tuple[dict, bool, str]]
+    quantity: str
+    scope: str
+    threshold: float
+    reason: str
+    figures: tuple[str, ...]
+    limits: Mapping[str, float] = field(default_factory=dict)
+
+
+def _c1(rows, claim: Claim):
     st = _stat(r["pos_all"] for r in _sel(rows, run="nominal"))
-    return st, st["mean"] < 0.1, f"mean RMS slot error {_fmt(st, '.4f')} m"
+    return st, st["mean"] < claim.threshold, f"mean RMS slot error {_fmt(st, '.4f')} m"
 
 
-def _c2(rows):
+def _c2(rows, claim: Claim):
     st = _stat(r["late_att_max"] for r in _sel(rows, run="nominal"))
-    return st, st["mean"] < 1e-3, f"max abs(e_Theta) over the last 10 s {_fmt(st)} rad"
+    return st, st["mean"] < claim.threshold, \
+        f"max abs(e_Theta) over the last 10 s {_fmt(st)} rad"
 
 
 _C3_RUNS = ("bounds", "bounds_tube", "maneuver", "maneuver_tube", "noise", "noise_tube",
             "fault")
 
 
-def _c3(rows):
+def _c3(rows, claim: Claim):
     det = [r for r in rows if r["run"] in _C3_RUNS + ("bounds_mpc", "maneuver_mpc",
                                                        "noise_mpc")]
     viol = int(sum(r["violations"] for r in det))
@@ -88,10 +113,10 @@ def _c3(rows):
             f"fail is the tube's guarantee: projections with the disturbance inside W per "
             f"seed {_fmt(st)}. Pre-clip activity per run, summed over seeds: "
             + "; ".join(parts))
-    return st, viol == 0 and st["mean"] == 0, text
+    return st, viol == 0 and st["mean"] <= claim.threshold, text
 
 
-def _c4(rows):
+def _c4(rows, claim: Claim):
     det = [r for r in rows if r["source"] == "detail" and r["arch"] != "nmpc"
            and not math.isnan(r["fb_solver"])]
     solver = [r for r in det if r["fb_solver"] > 0]
@@ -114,8 +139,8 @@ def _c4(rows):
                           f"{n[0]} solver failures, {n[1]} infeasible tightened problems, "
                           f"{n[2]} after loss of control, at t = {t0:.4g}..{t1:.4g} s"
                           + (f" (control lost at {lost:.4g} s)" if math.isfinite(lost) else ""))
-    fixed = _sel(rows, run="nmpc", tuning="alpha=0.2 (paper)")
-    arm = _sel(rows, run="nmpc", tuning="Armijo line search")
+    fixed = _sel(rows, run="nmpc", tuning=NMPC_FIXED_STEP)
+    arm = _sel(rows, run="nmpc", tuning=NMPC_ARMIJO)
     factor = fixed[0]["conv_factor"] if fixed else math.nan
     ok_arm = bool(arm) and arm[0]["armijo_share"] == 1.0
     text = (f"solver failures on a feasible problem per seed {_fmt(st)} "
@@ -126,13 +151,15 @@ def _c4(rows):
               f"it to 0), not quadratically as the paper says; the Armijo search meets its "
               f"condition in {100 * arm[0]['armijo_share']:.0f} % of the closed-loop steps "
               f"with {arm[0]['iterations']:.2f} iterations per step" if arm else "")
-    return st, st["mean"] == 0 and ok_arm and factor < 0.1, text
+    return st, st["mean"] <= claim.threshold and ok_arm \
+        and factor < claim.limits["convergence_factor"], text
 
 
-def _c5(rows):
+def _c5(rows, claim: Claim):
     out, holds_a, first = [], False, None
     for reg, (scen, _) in plan.REGIMES.items():
-        v = verdict("the hybrid", _front(rows, scen, "hybrid"), "MPC", _front(rows, scen, "mpc"))
+        v = verdict("the hybrid", _front(rows, scen, "hybrid"), "MPC", _front(rows, scen, "mpc"),
+                    margin=claim.threshold)
         worst = max(v["a_over_b"]["compared"], key=lambda c: c["diff"]["mean"], default=None)
         if reg == "a":
             holds_a = v["a_over_b"]["dominates"]
@@ -145,19 +172,19 @@ def _c5(rows):
     return first, holds_a, text
 
 
-def _c6(rows):
+def _c6(rows, claim: Claim):
     st = _stat(r["formation"] for r in _sel(rows, run="noise"))
-    return st, st["high"] < 0.2 if st["n"] > 1 else st["mean"] < 0.2, \
+    return st, (st["high"] if st["n"] > 1 else st["mean"]) < claim.threshold, \
         f"formation RMS error {_fmt(st)} m (hybrid, paper-noise)"
 
 
-def _c7(rows):
+def _c7(rows, claim: Claim):
     scen = plan.REGIMES["a"][0]
     hyb = _front(rows, scen, "hybrid", y="pos")
     parts, ok = [], True
     for k in (a.kind for a in registered() if a.classical):
         v = verdict("the hybrid", hyb, plan.arch(k).label, _front(rows, scen, k, y="pos"),
-                    y="pos")
+                    y="pos", margin=claim.threshold)
         ok &= v["a_over_b"]["dominates"]
         parts.append(v["text"])
     a = _sel(rows, run="noise")
@@ -171,75 +198,112 @@ def _c7(rows):
     return d, ok, text
 
 
-def _c8(rows):
+def _c8(rows, claim: Claim):
     cv = [r["cv"] for r in _sel(rows, run="noise")] + [r["cv"] for r in
                                                         _sel(rows, run="nominal")]
     st = _stat(cv)
-    return st, max(cv, default=math.inf) < 0.05, \
+    return st, max(cv, default=math.inf) < claim.threshold, \
         f"max coefficient of variation of the neighbour distances {_fmt(st, '.4f')} " \
         f"(largest {max(cv, default=math.nan):.4f})"
 
 
-#: The claims: id, statement, evaluator, quantity, scope, threshold and its reason, figures.
-CLAIMS = (
-    ("C1", "nominal tracking: each agent tracks its slot on the circle", _c1,
-     "RMS slot error, mean over agents [m]", "paper-nominal (no noise: one run, n = 1)", 0.1,
-     "the paper shows the slots tracked without visible error at the 1.4-2 m spacing; 0.1 m "
-     "is 5-7 % of it", ("fig01_nominal_tracking.png", "fig05_formation_nominal.png")),
-    ("C2", "the attitude error converges (nominal)", _c2,
-     "max abs(e_Theta) over the last 10 s [rad]", "paper-nominal (n = 1)", 1e-3,
-     "the paper: the attitude error converges to zero (Fig. 2); 1e-3 rad is below what its "
-     "figure resolves", ("fig02_attitude_error.png",)),
-    ("C3", "inputs never leave the hard bounds on tau and d tau, also where the bounds bind",
-     _c3, "tube projections with the realised disturbance inside W, per seed",
-     "paper-bounds, paper-maneuver, paper-noise (hybrid, MPC, tube), paper-fault; "
-     "scenario tunings", 0,
-     "the MPC's constraints and the tube's invariance guarantee the bounds; applied "
-     "violations cannot occur (every controller clips), so the test is the guarantee: a "
-     "projection while w stayed inside W is its failure",
-     ("fig03_control_bounds.png", "fig14_maneuver_bounds.png")),
-    ("C4", "the optimiser converges at every step, quadratically (Gauss-Newton, the paper)",
-     _c4, "QP solver failures on feasible problems per seed, before any loss of control",
-     "the detail runs (scenario tunings); Fig. 4 on the attitude error model (n = 1)", 0,
-     "a fallback on a feasible problem is the optimiser's failure; an infeasible tightened "
-     "problem is the tube's design limit and a fallback after loss of control is no test; "
-     "'quadratic' needs a convergence factor near 0 (< 0.1)", ("fig04_optimiser.png",)),
-    ("C5", "under noise the hybrid lowers the attitude error below the primary MPC's", _c5,
-     "paired difference hybrid - MPC of the RMS attitude error at the compared MPC frontier "
-     "point least favourable to the hybrid (paper-noise) [rad]",
-     "regimes (a) paper-noise (the verdict), (b) paper-bounds, (c) paper-bursts; every tuning "
-     "of each grid", 0,
-     "'A is better than B' means A's frontier dominates B's over the common effort range, "
-     "paired-seed 95 % intervals below 0",
-     ("frontier_a.png", "frontier_b.png", "frontier_c.png", "fig06_noise_attitude_error.png",
-      "fig09_mpc_vs_hybrid.png")),
-    ("C6", "formation tracking under noise holds", _c6, "formation RMS error [m]",
-     "paper-noise, hybrid at the scenario's tuning", 0.2,
-     "the paper keeps the formation under noise (Fig. 7); 0.2 m is 10-14 % of the spacing",
-     ("fig07_formation_noise.png", "fig08_phase_portrait.png")),
-    ("C7", "the hybrid controller tracks better than PID under disturbance", _c7,
-     "paired difference attitude PID (tube-matched) - hybrid of the RMS position error at the "
-     "scenario tunings [m]", "paper-noise; the PD on the error, the attitude PID and the PID "
-     "cascade, every tuning of their grids", 0,
-     "better = the hybrid's position-error frontier dominates each PID family's over the "
-     "common effort range, paired seeds", ("frontier_a.png", "fig11_hybrid_vs_pid.png")),
-    ("C8", "inter-agent distances stay nearly uniform", _c8,
-     "max CV of the neighbour distances", "paper-nominal (n = 1) and paper-noise (n seeds)",
-     0.05, "the paper: the distances stay nearly uniform; 5 % of the spacing",
-     ("fig15_distances.png",)),
+#: The claims C1-C8 (:class:`Claim`); each decider reads its claim's thresholds.
+CLAIMS: tuple[Claim, ...] = (
+    Claim(id="C1",
+          statement="nominal tracking: each agent tracks its slot on the circle",
+          decide=_c1,
+          quantity="RMS slot error, mean over agents [m]",
+          scope="paper-nominal (no noise: one run, n = 1)",
+          threshold=0.1,
+          reason="the paper shows the slots tracked without visible error at the 1.4-2 m spacing; "
+                 "0.1 m is 5-7 % of it",
+          figures=("fig01_nominal_tracking.png", "fig05_formation_nominal.png")),
+    Claim(id="C2",
+          statement="the attitude error converges (nominal)",
+          decide=_c2,
+          quantity="max abs(e_Theta) over the last 10 s [rad]",
+          scope="paper-nominal (n = 1)",
+          threshold=0.001,
+          reason="the paper: the attitude error converges to zero (Fig. 2); 1e-3 rad is below "
+                 "what its figure resolves",
+          figures=("fig02_attitude_error.png",)),
+    Claim(id="C3",
+          statement="inputs never leave the hard bounds on tau and d tau, also where the bounds "
+                    "bind",
+          decide=_c3,
+          quantity="tube projections with the realised disturbance inside W, per seed",
+          scope="paper-bounds, paper-maneuver, paper-noise (hybrid, MPC, tube), paper-fault; "
+                "scenario tunings",
+          threshold=0,
+          reason="the MPC's constraints and the tube's invariance guarantee the bounds; applied "
+                 "violations cannot occur (every controller clips), so the test is the guarantee: "
+                 "a projection while w stayed inside W is its failure",
+          figures=("fig03_control_bounds.png", "fig14_maneuver_bounds.png")),
+    Claim(id="C4",
+          statement="the optimiser converges at every step, quadratically (Gauss-Newton, the "
+                    "paper)",
+          decide=_c4,
+          quantity="QP solver failures on feasible problems per seed, before any loss of control",
+          scope="the detail runs (scenario tunings); Fig. 4 on the attitude error model (n = 1)",
+          threshold=0,
+          reason="a fallback on a feasible problem is the optimiser's failure; an infeasible "
+                 "tightened problem is the tube's design limit and a fallback after loss of "
+                 "control is no test; 'quadratic' needs a convergence factor near 0 (< 0.1)",
+          figures=("fig04_optimiser.png",),
+          limits={"convergence_factor": 0.1}),
+    Claim(id="C5",
+          statement="under noise the hybrid lowers the attitude error below the primary MPC's",
+          decide=_c5,
+          quantity="paired difference hybrid - MPC of the RMS attitude error at the compared MPC "
+                   "frontier point least favourable to the hybrid (paper-noise) [rad]",
+          scope="regimes (a) paper-noise (the verdict), (b) paper-bounds, (c) paper-bursts; every "
+                "tuning of each grid",
+          threshold=0,
+          reason="'A is better than B' means A's frontier dominates B's over the common effort "
+                 "range, paired-seed 95 % intervals below 0",
+          figures=("frontier_a.png", "frontier_b.png", "frontier_c.png",
+                   "fig06_noise_attitude_error.png", "fig09_mpc_vs_hybrid.png")),
+    Claim(id="C6",
+          statement="formation tracking under noise holds",
+          decide=_c6,
+          quantity="formation RMS error [m]",
+          scope="paper-noise, hybrid at the scenario's tuning",
+          threshold=0.2,
+          reason="the paper keeps the formation under noise (Fig. 7); 0.2 m is 10-14 % of the "
+                 "spacing",
+          figures=("fig07_formation_noise.png", "fig08_phase_portrait.png")),
+    Claim(id="C7",
+          statement="the hybrid controller tracks better than PID under disturbance",
+          decide=_c7,
+          quantity="paired difference attitude PID (tube-matched) - hybrid of the RMS position "
+                   "error at the scenario tunings [m]",
+          scope="paper-noise; the PD on the error, the attitude PID and the PID cascade, every "
+                "tuning of their grids",
+          threshold=0,
+          reason="better = the hybrid's position-error frontier dominates each PID family's over "
+                 "the common effort range, paired seeds",
+          figures=("frontier_a.png", "fig11_hybrid_vs_pid.png")),
+    Claim(id="C8",
+          statement="inter-agent distances stay nearly uniform",
+          decide=_c8,
+          quantity="max CV of the neighbour distances",
+          scope="paper-nominal (n = 1) and paper-noise (n seeds)",
+          threshold=0.05,
+          reason="the paper: the distances stay nearly uniform; 5 % of the spacing",
+          figures=("fig15_distances.png",)),
 )
 
 
 def evaluate(rows: list[dict]) -> list[dict]:
     """``claims.json``'s entries from the per-run table's rows alone."""
     out = []
-    for cid, statement, fn, quantity, scope, thr, reason, figs in CLAIMS:
-        st, holds, measured = fn(rows)
-        out.append({"id": cid, "statement": statement, "holds": bool(holds),
-                    "measured": measured, "quantity": quantity, "mean": _num(st["mean"]),
+    for c in CLAIMS:
+        st, holds, measured = c.decide(rows, c)
+        out.append({"id": c.id, "statement": c.statement, "holds": bool(holds),
+                    "measured": measured, "quantity": c.quantity, "mean": _num(st["mean"]),
                     "ci95": [_num(st["low"]), _num(st["high"])], "n_seeds": int(st["n"]),
-                    "scope": scope, "threshold": {"value": thr, "reason": reason},
-                    "figures": [f"figures/{f}" for f in figs]})
+                    "scope": c.scope, "threshold": {"value": c.threshold, "reason": c.reason},
+                    "figures": [f"figures/{f}" for f in c.figures]})
     return out
 
 
@@ -280,8 +344,9 @@ def switching_table(rows: list[dict]) -> list[dict]:
                         dominance(front, null)["dominates"]})
         null_at = _sel(rows, run=f"null_{reg}")
         if null_at:
+            own = plan.arch("hybrid").default_tuning
             hyb = [r for r in rows if r["scenario"] == scen and r["arch"] == "hybrid"
-                   and r["tuning"] == "eps=0.0007"]
+                   and r["tuning"] == own]
             a = {"by_seed": {r["seed"]: r for r in hyb}}
             b = {"by_seed": {r["seed"]: r for r in null_at}}
             out.append({"regime": reg, "scenario": scen, "law": "hybrid vs random at its share",

@@ -129,7 +129,8 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     c = sc2.controller["hybrid"]
     fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 0.8))
     ax = axs[0]
-    ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6, label="MPC only")
+    ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6,
+                label=runs["noise_mpc"]["label"])
     ax.semilogy(tr2.t, np.abs(_att_err(tr2, 1)).max(axis=1), lw=0.6, label="hybrid")
     ax.axhspan(c.eps - c.hysteresis, c.eps + c.hysteresis, color="k", alpha=0.15,
                label="eps +- hysteresis (MPC->TUBE above, TUBE->MPC below)")

@@ -63,22 +63,23 @@ def paired(a: dict, b: dict, key: str) -> dict:
     return _ci(d)
 
 
-def _better(a: dict, b: dict, y: str) -> tuple[bool, dict]:
+def _better(a: dict, b: dict, y: str, margin: float = 0.0) -> tuple[bool, dict]:
     """Whether point a has a lower error than b, significantly: the paired interval of
-    a - b lies below 0 (for n = 1, the difference itself)."""
+    a - b lies below ``margin`` (for n = 1, the difference itself)."""
     d = paired(a, b, y)
     if d["n"] == 0:
         return False, d
-    return (d["high"] < 0) if d["n"] > 1 else (d["mean"] < 0), d
+    return (d["high"] < margin) if d["n"] > 1 else (d["mean"] < margin), d
 
 
-def dominance(front_a: list[dict], front_b: list[dict], y: str = "att") -> dict:
+def dominance(front_a: list[dict], front_b: list[dict], y: str = "att",
+              margin: float = 0.0) -> dict:
     """Does frontier A dominate frontier B over the effort range where both exist?
 
     Every B point whose effort A can match or undercut (``x_b >= min x_A``) is compared
     with the A points of no more mean effort; it is dominated when the best of them
-    (lowest mean error) is lower with its paired interval below 0. A dominates B when
-    every compared B point is dominated (and there is one).
+    (lowest mean error) is lower with its paired interval below ``margin`` (0: simply
+    lower). A dominates B when every compared B point is dominated (and there is one).
 
     Returns
     -------
@@ -93,7 +94,7 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att") -> dict:
         if not cands:
             continue
         a = min(cands, key=lambda p: p["y"])
-        ok, d = _better(a, b, y)
+        ok, d = _better(a, b, y, margin)
         compared.append({"b": b["tuning"], "b_x": b["x"], "a": a["tuning"], "a_x": a["x"],
                          "diff": d, "dominated": ok})
     rng = (compared[0]["b_x"], compared[-1]["b_x"]) if compared else None
@@ -102,9 +103,9 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att") -> dict:
 
 
 def verdict(name_a: str, front_a: list[dict], name_b: str, front_b: list[dict],
-            y: str = "att") -> dict:
+            y: str = "att", margin: float = 0.0) -> dict:
     """The pair's verdict in words, from :func:`dominance` both ways."""
-    ab, ba = dominance(front_a, front_b, y), dominance(front_b, front_a, y)
+    ab, ba = dominance(front_a, front_b, y, margin), dominance(front_b, front_a, y, margin)
     if ab["range"] is None and ba["range"] is None:
         text = "no common effort range"
     elif ab["dominates"] and not ba["dominates"]:

@@ -59,6 +59,16 @@ class Arch:
         self.points, self.quick, self.default = points, quick, default
         self.switched, self.style = switched, style
 
+    @property
+    def default_point(self) -> dict:
+        """The overrides of the scenario's own tuning (``points[default]``)."""
+        return self.points[self.default]
+
+    @property
+    def default_tuning(self) -> str:
+        """The scenario's own tuning as the table labels it (:func:`tuning_label`)."""
+        return tuning_label(self.default_point)
+
 
 def _pts(key: str, values, extra: dict | None = None) -> list[dict]:
     return [{key: v, **(extra or {})} for v in values]
@@ -132,19 +142,22 @@ def tuning_label(overrides: dict) -> str:
 #: The runs behind the paper's figures and the cause-by-cause claims, in-process with
 #: their traces and event logs: (key, scenario, arch, overrides). The regime runs among
 #: them stand for their frontier point (not run twice).
+def _own(kind: str) -> dict:
+    """The scenario's own tuning of ``kind`` in its grid (the regime runs stand for it)."""
+    points, _, default = GRIDS[kind]
+    return points[default]
+
+
 DETAIL = (
     ("nominal", "paper-nominal", "hybrid", {}),
-    ("noise", "paper-noise", "hybrid", {"controller.hybrid.eps": 7e-4}),
-    ("noise_mpc", "paper-noise", "mpc", {"controller.mpc.q_angle": 1000.0,
-                                         "controller.mpc.q_rate": 10.0}),
-    ("noise_tube", "paper-noise", "tube", {"controller.tube.lqr_q_angle": 2000.0}),
-    ("noise_pid-attitude", "paper-noise", "pid-attitude",
-     {"controller.pid-attitude.tuning": "tube"}),
-    ("noise_pid", "paper-noise", "pid", {"controller.pid.omega": 15.0}),
-    ("bounds", "paper-bounds", "hybrid", {"controller.hybrid.eps": 7e-4}),
-    ("bounds_mpc", "paper-bounds", "mpc", {"controller.mpc.q_angle": 1000.0,
-                                           "controller.mpc.q_rate": 10.0}),
-    ("bounds_tube", "paper-bounds", "tube", {"controller.tube.lqr_q_angle": 2000.0}),
+    ("noise", "paper-noise", "hybrid", _own("hybrid")),
+    ("noise_mpc", "paper-noise", "mpc", _own("mpc")),
+    ("noise_tube", "paper-noise", "tube", _own("tube")),
+    ("noise_pid-attitude", "paper-noise", "pid-attitude", _own("pid-attitude")),
+    ("noise_pid", "paper-noise", "pid", _own("pid")),
+    ("bounds", "paper-bounds", "hybrid", _own("hybrid")),
+    ("bounds_mpc", "paper-bounds", "mpc", _own("mpc")),
+    ("bounds_tube", "paper-bounds", "tube", _own("tube")),
     ("maneuver", "paper-maneuver", "hybrid", {}),
     ("maneuver_mpc", "paper-maneuver", "mpc", {}),
     ("maneuver_tube", "paper-maneuver", "tube", {}),

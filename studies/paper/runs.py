@@ -217,14 +217,18 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, durat
     return rows
 
 
+#: The tunings of the NMPC's rows (Fig. 4): the paper's fixed step and the Armijo search.
+NMPC_FIXED_STEP, NMPC_ARMIJO = "alpha=0.2 (paper)", "Armijo line search"
+
+
 def _nmpc_rows(nm: dict) -> list[dict]:
     """Fig. 4 as rows: the paper's fixed step and the Armijo search, each deterministic
     (n = 1): the measured convergence factor, iterations and Armijo share."""
     out = []
     for tuning, hist, iters, armijo in (
-            ("alpha=0.2 (paper)", nm["fixed_step_history"], len(nm["fixed_step_history"]) - 1,
+            (NMPC_FIXED_STEP, nm["fixed_step_history"], len(nm["fixed_step_history"]) - 1,
              math.nan),
-            ("Armijo line search", nm["histories"][0], float(np.mean(nm["iterations"])),
+            (NMPC_ARMIJO, nm["histories"][0], float(np.mean(nm["iterations"])),
              float(np.mean(nm["armijo"])))):
         out.append({"run": "nmpc", "regime": "", "scenario": "attitude error model",
                     "arch": "nmpc", "controller": "Gauss-Newton NMPC", "tuning": tuning,
@@ -330,8 +334,9 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
         rows += swept.result()
     for regime, (scen, _) in plan.REGIMES.items():
         # the null at the hybrid's own measured tube share (scenario tuning)
+        own = plan.arch("hybrid").default_tuning
         hyb = [r["tube_share"] for r in rows if r["scenario"] == scen and r["arch"] == "hybrid"
-               and r["tuning"] == "eps=0.0007"]
+               and r["tuning"] == own]
         share = min(max(round(float(np.mean(hyb)), 3), 0.001), 1.0)
         r, ev, d = _detail(f"null_{regime}", scen, "sw_random",
                            {"controller.hybrid.switching": "random",
