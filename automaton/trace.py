@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import HycosimError, ParameterError
+from .jsonsafe import json_default as _jsonable
 
 __all__ = ["FORMATS", "Jump", "Trace", "matlab_name"]
 
@@ -815,10 +816,3 @@ def _optional(module: str, extra: str):
         raise HycosimError(f"this needs {module}, an optional dependency: "
                            f"pip install 'hycosim[{extra}]'") from None
 
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

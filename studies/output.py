@@ -22,7 +22,6 @@ through :class:`OutputDir`:
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil
@@ -31,38 +30,15 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from filelock import FileLock, Timeout
 from hycosim.automaton.exceptions import HycosimError, ParameterError
+from hycosim.automaton.jsonsafe import finite, json_default
 
 __all__ = ["OutputDir", "link_latest", "new_run_folder", "provenance", "strict_json", "write_json"]
 
 LOCK_NAME = ".hycosim.lock"
 MANIFEST_NAME = ".hycosim-files"
 _STAGING_PREFIX = ".staging-"
-
-
-def _finite(x: Any) -> Any:
-    """``x`` with numpy values made plain and every non-finite number replaced by None."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _finite(x.tolist())
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 def strict_json(data: Any) -> str:
@@ -74,10 +50,10 @@ def strict_json(data: Any) -> str:
     """
     if isinstance(data, dict):  # each top-level value encoded once, by json's C encoder
         try:  # the common case, every number finite: the encoder checks it
-            parts = [(json.dumps(str(k)), json.dumps(v, allow_nan=False, default=_plain))
+            parts = [(json.dumps(str(k)), json.dumps(v, allow_nan=False, default=json_default))
                      for k, v in data.items()]
         except ValueError:
-            data = _finite(data)
+            data = finite(data)
             parts = [(json.dumps(str(k)), json.dumps(v, allow_nan=False))
                      for k, v in data.items()]
         if sum(len(v) for _, v in parts) >= 200_000:
@@ -85,9 +61,9 @@ def strict_json(data: Any) -> str:
         return json.dumps(json.loads("{" + ", ".join(f"{k}: {v}" for k, v in parts) + "}"),
                           indent=2)
     try:
-        compact = json.dumps(data, allow_nan=False, default=_plain)
+        compact = json.dumps(data, allow_nan=False, default=json_default)
     except ValueError:
-        compact = json.dumps(_finite(data), allow_nan=False)
+        compact = json.dumps(finite(data), allow_nan=False)
     return json.dumps(json.loads(compact), indent=2)
 
 

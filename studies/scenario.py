@@ -62,6 +62,7 @@ from .schema import (  # noqa: F401 (Check, rule, one_of: the schema's vocabular
     at_least_one,
     nonnegative,
     one_of,
+    parse_assignments,
     positive,
     rule,
     three,
@@ -580,30 +581,16 @@ def fault_overrides(base, overrides: dict, what: str = "scenario") -> dict:
 
 
 def parse_set(items: list[str] | None, option: str = "--set") -> dict[str, Any]:
-    """``KEY=VALUE`` strings (``--set`` on the command line) as scenario overrides.
-
-    ``VALUE`` is read as a TOML value (``0.001``, ``true``, ``[1, 2, 3]``, ``"text"``);
-    what is not TOML is taken as a string, so ``formation.topology=my.csv`` needs no
-    quotes. A key given twice keeps its last value.
+    """``KEY=VALUE`` strings (``--set`` on the command line) as scenario overrides: a TOML
+    value, else the text (:func:`studies.schema.parse_assignments`, whose rules these
+    are; NaN and inf are refused with the key named).
 
     Raises
     ------
     ParameterError
-        An item without ``=`` or with an empty key.
+        An item without ``=``, with an empty key, or a non-finite number.
     """
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, eq, text = item.partition("=")
-        key = key.strip()
-        if not eq or not key:
-            raise ParameterError(f"`{option}` must be KEY=VALUE (e.g. "
-                                 f"controller.hybrid.eps=0.001); got {item!r}.")
-        try:
-            value = tomllib.loads(f"v = {text.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = text.strip()
-        out[key] = value
-    return out
+    return parse_assignments(items, option=option)
 
 
 def add_set_option(parser) -> None:
@@ -612,8 +599,9 @@ def add_set_option(parser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="set a scenario key, repeatable: dotted keys as in a sweep spec "
                              "(controller.hybrid.eps=0.001, formation.k2=3, fault[0].eta=0.8, "
-                             "disturbance.noise_sigma=[1,1,0.1]); VALUE is a TOML value, "
-                             "else a string; options such as --duration take precedence")
+                             "disturbance.noise_sigma=[1,1,0.1]); VALUE is a TOML value "
+                             "(finite numbers), else a string; options such as --duration "
+                             "take precedence")
 
 
 def dump_scenario(sc: Scenario) -> str:

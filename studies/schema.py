@@ -66,3 +66,51 @@ def section(cls, doc: str, optional: bool = False):
     hycosim, and the run keys of sweeps that leave it alone stay as they were)."""
     return field(default_factory=cls,
                  metadata={"section": cls, "doc": doc, "optional": optional})
+
+
+def parse_assignments(items, *, option: str = "--set", form: str = "KEY=VALUE",
+                      example: str = "controller.hybrid.eps=0.001",
+                      key_ok: Callable[[str], bool] | None = None) -> dict[str, Any]:
+    """``KEY=VALUE`` strings of a command line's ``option`` as a dict: hycosim's one
+    ``--set`` parser (scenario keys, an SSP's start values).
+
+    ``VALUE`` is read as a TOML value (``0.001``, ``true``, ``[1, 2, 3]``, ``"text"``);
+    what is not TOML is taken as the text itself, so ``formation.topology=my.csv`` needs
+    no quotes. A key given twice keeps its last value.
+
+    Raises
+    ------
+    ParameterError
+        An item without ``=``, with an empty key or one ``key_ok`` refuses (the message
+        shows ``form`` and ``example``), or a number that is NaN or infinite (also inside
+        an array), naming the key.
+    """
+    import math
+    import tomllib
+
+    from hycosim.automaton.exceptions import ParameterError
+
+    def bad_number(v) -> bool:
+        if isinstance(v, float):
+            return not math.isfinite(v)
+        if isinstance(v, list):
+            return any(bad_number(x) for x in v)
+        if isinstance(v, dict):
+            return any(bad_number(x) for x in v.values())
+        return False
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or not key or (key_ok is not None and not key_ok(key)):
+            raise ParameterError(f"`{option}` must be {form} (e.g. {example}); got {item!r}.")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        if bad_number(value):
+            raise ParameterError(f"`{option}` {key}: a number must be finite; got "
+                                 f"{text.strip()!r}.")
+        out[key] = value
+    return out

@@ -57,7 +57,8 @@ def register(sub) -> None:
                    help="auto (default): Gauss-Seidel, or Jacobi when the system has an "
                         "algebraic loop")
     p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
-                   help="a start value over the bindings (repeatable)")
+                   help="a start value over the bindings (repeatable); VALUE as in the "
+                        "scenario's --set: a TOML value (finite numbers), else the text")
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default npz)")
     p.add_argument("--out", default="runs/ssp", help="output folder (default runs/ssp)")
@@ -66,26 +67,13 @@ def register(sub) -> None:
 
 
 def parse_set(items: list[str]) -> dict[str, object]:
-    """``["A.k=2", "B.name=x"]`` -> ``{"A.k": 2, "B.name": "x"}``: an int, a float,
-    ``true``/``false``, else the text."""
-    from hycosim.automaton.exceptions import ParameterError
+    """``["A.k=2", "B.name=x"]`` -> ``{"A.k": 2, "B.name": "x"}``: start values by the
+    rules of the scenario's ``--set`` (:func:`studies.schema.parse_assignments`: a TOML
+    value, else the text; NaN and inf refused), keys ``COMPONENT.VARIABLE``."""
+    from .schema import parse_assignments
 
-    out: dict[str, object] = {}
-    for item in items:
-        key, eq, raw = item.partition("=")
-        if not eq or "." not in key.strip(".") or key.startswith("."):
-            raise ParameterError(f"`--set` must be COMPONENT.VARIABLE=VALUE; got {item!r}.")
-        value: object = raw
-        for conv in (int, float):
-            try:
-                value = conv(raw)
-                break
-            except ValueError:
-                pass
-        if raw.lower() in ("true", "false"):
-            value = raw.lower() == "true"
-        out[key] = value
-    return out
+    return parse_assignments(items, form="COMPONENT.VARIABLE=VALUE", example="plant.k=2",
+                             key_ok=lambda k: "." in k.strip(".") and not k.startswith("."))
 
 
 def choose_scheme(diagram, scheme: str) -> tuple[str, str]:

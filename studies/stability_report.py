@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.jsonsafe import finite
 from hycosim.components.formation.graph import Topology, build_topology
 from hycosim.components.formation.stability import (
     DENSE_LIMIT,
@@ -350,10 +351,10 @@ def write_report(res: StabilityResult, out: Path, common: dict | None = None,
     gm = _gain_map(res)
     data["definition"] = A_HS_DEFINITION
     data["gain_map"] = {"condition": "k2^2 / k1 > bound (k1, k2 > 0)",
-                        "bound": _finite(gm["bound"]),
+                        "bound": finite(float(gm["bound"])),
                         "region": _region_text(res, gm["bound"]),
                         "k1": gm["k1"].tolist(), "k2": gm["k2"].tolist(),
-                        "boundary_k2": [_finite(v) for v in gm["boundary_k2"]],
+                        "boundary_k2": finite(gm["boundary_k2"]),
                         "max_real": gm["max_real"].tolist()}
     if common is not None:
         data["common_lyapunov"] = common
@@ -373,14 +374,10 @@ def write_report(res: StabilityResult, out: Path, common: dict | None = None,
         _write(out / name, png)
     data["figures"] = list(figs)
     blocks = _blocks(res, data, common, attitude)
-    _write(out / "report.json", json.dumps(data, indent=1))
+    _write(out / "report.json", json.dumps(finite(data), indent=1, allow_nan=False))
     _write(out / "report.md", _markdown(blocks))
     _write(out / "report.html", _html(blocks, figs, f"Stability report: {t.name}"))
     return data
-
-
-def _finite(v):
-    return None if v is None or not math.isfinite(v) else float(v)
 
 
 def _region_text(res: StabilityResult, bound: float) -> str:

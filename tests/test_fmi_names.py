@@ -277,7 +277,8 @@ def test_run_ssp_options(fmus, tmp_path, capsys):
     assert main(["run-ssp", str(ssp), "--ssd", "Nope", "--out", out]) == 2
     assert "holds SystemStructure.ssd, Variant.ssd" in capsys.readouterr().err
     assert main(["run-ssp", str(ssp), "--set", "k=1", "--out", out]) == 2
-    assert "`--set` must be COMPONENT.VARIABLE=VALUE; got 'k=1'" in capsys.readouterr().err
+    assert "`--set` must be COMPONENT.VARIABLE=VALUE (e.g. plant.k=2); got 'k=1'" \
+        in capsys.readouterr().err
     assert main(["run-ssp", str(ssp), "--set", "crame.x=1", "--out", out]) == 2
     assert "did you mean 'crane'" in capsys.readouterr().err
 

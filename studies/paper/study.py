@@ -332,13 +332,12 @@ def _cpu(cpu0: float) -> str:
 
 
 def _jsonable(obj):
-    """Frontier points without their per-seed rows (those are in runs.csv)."""
+    """Frontier points without their per-seed rows (those are in runs.csv); write_json
+    makes the rest strict JSON."""
     if isinstance(obj, dict):
         return {k: _jsonable(v) for k, v in obj.items() if k != "by_seed"}
     if isinstance(obj, (list, tuple)):
         return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
     return obj
 
 
