@@ -34,6 +34,8 @@ from hycosim.automaton.exceptions import ParameterError
 if TYPE_CHECKING:
     from hycosim.components.formation.graph import Topology
 
+    from .scenario import Scenario
+
 __all__ = [
     "LOST",
     "MODE_COLOURS",
@@ -135,7 +137,7 @@ def _lost_times(summary: dict, n: int) -> np.ndarray:
     return out
 
 
-def load_run(run_dir: str | Path, scenario: str | Path | dict | None = None, *,
+def load_run(run_dir: str | Path, scenario: str | Path | Scenario | None = None, *,
              scenario_override: bool = False) -> RunView:
     """Read ``trace.npz`` and ``summary.json`` of ``run_dir``, and the scenario (offsets,
     topology, sensing range): the run folder's own ``scenario.toml``; without one (a
@@ -430,7 +432,7 @@ def _frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
 
 
 def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int = 15,
-                speed: float = 1.0, scenario: str | Path | dict | None = None,
+                speed: float = 1.0, scenario: str | Path | Scenario | None = None,
                 scenario_override: bool = False, show_progress: bool = True,
                 size: tuple[float, float] = (7.0, 5.6), dpi: int = 80,
                 trail_s: float = 3.0) -> Rendered:

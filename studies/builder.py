@@ -48,7 +48,7 @@ from .controllers.pid_attitude import matched_pid
 from .controllers.tube import tube_of
 
 if TYPE_CHECKING:
-    from .scenario import Scenario
+    from .scenario import Disturbance, Scenario
 
 __all__ = ["build", "controllers", "LAYOUTS", "matched_pid", "RunInfo", "solver_counts"]
 
@@ -62,7 +62,7 @@ class RunInfo:
     #: The graph the law uses (of all replicas), the slots (N, 3) and the number of agents
     #: of one copy: ``base`` is ``(topology, offsets, n)`` of a single formation.
     topology: Any = None
-    params: QuadrotorParams | None = None
+    params: QuadrotorParams = field(default_factory=QuadrotorParams)
     #: The consensus law block (None for the cascaded PID, which has none).
     law: Any = None
     offsets: Any = None
@@ -112,10 +112,13 @@ class _BurstNoise(WhiteNoise):
         self.period, self.on = period, on
 
     def _on(self, t: float) -> bool:
-        return super()._on(t) and (t - self.t_start + 1e-12) % self.period < self.on
+        # (self.period is also Block's sample period: the master samples this block every
+        # burst period, so a burst holds one noise sample; kept as it runs)
+        return super()._on(t) \
+            and (t - self.t_start + 1e-12) % self.period < self.on  # type: ignore[operator]
 
 
-def _noise(name: str, dist: dict, **kw) -> WhiteNoise:
+def _noise(name: str, dist: Disturbance, **kw) -> WhiteNoise:
     if dist.burst_period:
         return _BurstNoise(name, dist.noise_sigma, t_start=dist.noise_start,
                            period=dist.burst_period, on=dist.burst_on, **kw)
@@ -195,7 +198,7 @@ def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
                            estimator_gain=f.estimator_gain,
                            sensing_range=f.sensing_range or None, array_ports=fleet))
         d.connect("reference.out", "law.reference")
-    faults = {}
+    faults: dict[int, list[RotorFault]] = {}
     n0 = base[2]
     for r in range(R):
         for ft in sc.fault:
@@ -203,8 +206,8 @@ def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
                 RotorFault(ft.rotor, ft.eta, ft.t_start))
     sine = any(dist.sine_amplitude)
     noise_seeds = [s * 1000 + i for s in seeds for i in range(n0)]
-    push = dict(t_start=dist.constant_start, instances=n if fleet else None)
-    d.add(ConstantDisturbance("push", dist.constant, **push))
+    d.add(ConstantDisturbance("push", dist.constant, t_start=dist.constant_start,
+                              instances=n if fleet else None))
     if fleet:
         ctrl_blocks = [_wire(d, sc, params, arch, "", n, offsets, faults, sine, noise_seeds)]
         d.connect("push.out", "plant.disturbance")

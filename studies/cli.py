@@ -39,8 +39,8 @@ def _parser(argv: list[str]) -> argparse.ArgumentParser:
         # alone stops mid-sentence where the paragraph wraps)
         for parser in {id(p): p for p in sub.choices.values()}.values():
             if parser.description and parser.description.startswith(
-                    _plain(module.__doc__.splitlines()[0])):
-                parser.description = _plain(module.__doc__.split("\n\n")[0])
+                    _plain((module.__doc__ or "").splitlines()[0])):
+                parser.description = _plain((module.__doc__ or "").split("\n\n")[0])
     return ap
 
 

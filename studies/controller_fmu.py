@@ -29,12 +29,15 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 from hycosim.automaton import Diagram, Subsystem
 from hycosim.automaton.exceptions import HycosimError, ParameterError, did_you_mean
 from hycosim.components.quadrotor.constants import DEFAULTS, STATE_NAMES
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 __all__ = ["INPUTS", "MODES", "OUTPUTS", "SCRIPT", "attitude_loop", "controller_config",
            "export_controller_fmu", "loop_outputs", "set_loop_inputs"]
@@ -50,7 +53,7 @@ INPUTS = (*STATE_NAMES, *_REFS, "f_t")
 OUTPUTS = ("T1", "T2", "T3", "T4", "tau1", "tau2", "tau3", "mode")
 
 
-def controller_config(sc: dict, mode: str) -> dict[str, Any]:
+def controller_config(sc: Scenario, mode: str) -> dict[str, Any]:
     """What the FMU needs of a loaded scenario ``sc``: a dict of plain literals."""
     from .scenario import plain
 
@@ -108,8 +111,11 @@ def loop_outputs(loop: Subsystem, mode: str) -> dict[str, float]:
     from hycosim.components.quadrotor.attitude import MODE_CODES
 
     T, tau = loop.y["thrusts"], loop.y["torque"]
-    code = loop.diagram.blocks["ctrl"].mode_index if mode == "hybrid" else \
-        MODE_CODES[mode.upper()]
+    from hycosim.components.control.blocks import SwitchingController
+
+    ctrl = loop.diagram.blocks["ctrl"]
+    code = ctrl.mode_index if mode == "hybrid" and isinstance(ctrl, SwitchingController) \
+        else MODE_CODES[mode.upper()]
     return {**{f"T{i + 1}": float(T[i]) for i in range(4)},
             **{f"tau{i + 1}": float(tau[i]) for i in range(3)},
             "mode": int(np.ravel(code)[0])}

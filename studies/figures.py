@@ -9,10 +9,14 @@ draw pass: the layout is fixed instead). ``--figures all`` adds the detailed one
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 __all__ = ["FIGURE_SETS", "MAX_AGENT_PANELS", "overview_figure", "run_figures", "plt"]
+
+if TYPE_CHECKING:
+    from .builder import RunInfo
 
 #: What ``hycosim run --figures`` may draw: the one overview (default) or every figure.
 FIGURE_SETS = ("overview", "all")
@@ -238,7 +242,7 @@ def overview_figure(path: Path, trace, summary: dict) -> Path:
     return _write(fig, path)
 
 
-def run_figures(folder: Path, trace, summary: dict, info: dict,
+def run_figures(folder: Path, trace, summary: dict, info: RunInfo,
                 which: str = "overview") -> list[Path]:
     """The figures of a run in ``folder``: ``overview.png`` (:func:`overview_figure`);
     with ``which = "all"`` also ``positions.png``, ``attitude_error.png`` (per agent and

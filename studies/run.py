@@ -47,7 +47,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from hycosim.automaton import Master, Trace
@@ -559,8 +559,8 @@ def _agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> 
                 tr.signals[name] = np.stack([trace.signals.pop(f"agent{i}.{name}")
                                              for i in range(n)], axis=1)
         # a switch for one agent is a family of one: (K, 1)
-        modes = [trace.modes.get(f"ctrl{i}") for i in range(n)]
-        mode = None if modes[0] is None else \
+        modes = [m for i in range(n) if (m := trace.modes.get(f"ctrl{i}")) is not None]
+        mode = None if len(modes) < n else \
             np.stack([m.reshape(K, -1)[:, 0] for m in modes], axis=1)
     # in the recording's float type: a float32 trace keeps its modes as float32 too
     dtype = tr.signals["state"].dtype if tr.signals["state"].dtype.kind == "f" else float
@@ -659,7 +659,7 @@ def fmu_plant(sc: Scenario, params, x0, array_ports: bool = False):
     )
 
     p = sc.plant
-    path = p.fmu
+    path: str | Path = p.fmu
     if not path:
         path = own_fmu(p.fmu_version)
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \
@@ -783,9 +783,9 @@ def _metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
     K, n = X.shape[:2]
     onset = disturbance_onset(sc)
-    late = trace.t >= onset - 1e-9
-    if not late.any():  # the run ends before the disturbance: nothing after the onset
-        late = None
+    after = trace.t >= onset - 1e-9
+    # None: the run ends before the disturbance, nothing after the onset
+    late = after if after.any() else None
     tb, db = info.torque_bounds, info.dtorque_bounds
     from .controllers import architecture
 
@@ -921,8 +921,8 @@ def control_report(trace: Trace, info: RunInfo) -> list[dict]:
                 if val is not None:
                     value[b, c] = val[k, np.arange(val.shape[1])]
     t = trace.t
-    out = [{"agent": i, "kept": True, "lost_at_s": None, "reason": None, "vehicle": None,
-            "formation": None} for i in range(n)]
+    out: list[dict[str, Any]] = [{"agent": i, "kept": True, "lost_at_s": None, "reason": None,
+                                  "vehicle": None, "formation": None} for i in range(n)]
     for i in np.flatnonzero((first >= 0).any(axis=1)).tolist():
         rec = out[i]
         events = []
@@ -969,7 +969,7 @@ def run_status(loss: dict) -> str:
 
 def _warnings(sc: Scenario, trace: Trace, info: RunInfo) -> list[str]:
     """Physically meaningless configurations the run went through."""
-    law, out = info.law, []
+    law, out = info.law, list[str]()
     if law is None or not law.log.sequence or len(trace.t) == 0:
         return out
     # time spent in a topology without a single edge: nobody sees anybody

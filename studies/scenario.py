@@ -342,7 +342,7 @@ def scenario_keys() -> list[tuple[str, str, Any, str, str]]:
             if f.name == "fault":
                 add("fault[i].", Fault)
                 continue
-            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+            default = f.default_factory() if callable(f.default_factory) else f.default
             rng = ", ".join(c.phrase.removeprefix("be ") for c in f.metadata.get("checks", ()))
             out.append((prefix + f.name, f.metadata.get("unit", ""), plain(default), rng,
                         f.metadata["doc"]))

@@ -150,7 +150,9 @@ def _run(args) -> int:
         for fmt in formats:
             trace.save(out.staging / "trace", fmt)
         write_json(out.staging / "summary.json", {
-            "system": str(Path(args.path)), "ssd": d.ssp.ssd, "start": start, "stop": stop,
+            "system": str(Path(args.path)),
+            "ssd": d.ssp.ssd,  # type: ignore[attr-defined]  # (read_ssp attaches the SSP)
+            "start": start, "stop": stop,
             "step": step, "step_source": step_source, "scheme": scheme, "scheme_reason": why,
             "blocks": sorted(d.blocks), "t_reached": float(trace.t[-1]),
             "end": trace.meta.get("end"), "signals": sorted(trace.signals)})

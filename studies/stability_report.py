@@ -15,6 +15,7 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from hycosim.automaton.exceptions import ParameterError
@@ -32,6 +33,9 @@ from hycosim.components.formation.stability import (
     root_locus,
     sensing_subtopologies,
 )
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 __all__ = ["PLOT_LIMIT", "analysed_inputs", "attitude_analysis", "parse_leaders", "register",
            "settling_text", "topology_figure", "write_report"]
@@ -184,14 +188,16 @@ def sensing_analysis(topo: Topology, res: StabilityResult) -> dict:
     can make of ``topo`` (the report's ``common_lyapunov`` section)."""
     pairs = len({(min(i, j), max(i, j)) for i, j in topo.edge_set()})
     subs = sensing_subtopologies(topo)
-    lmi = common_lyapunov([analyze(t, res.k1, res.k2).A for t in subs])
+    # (A is formed for every graph this small: the sensing analysis has few edges)
+    mats = [analyze(t, res.k1, res.k2).A for t in subs]
+    lmi = common_lyapunov([m for m in mats if m is not None])
     return {"subsets_checked": 2 ** pairs - 1, "topologies": len(subs), "found": lmi["found"],
             "max_eig": lmi["max_eig"], "status": lmi["status"], "statement": lmi["statement"],
             "limit_edges": SENSING_MAX_EDGES}
 
 
 # -- the switched attitude loop ----------------------------------------------------------------
-def attitude_analysis(scenario: str | dict) -> dict:
+def attitude_analysis(scenario: str | Scenario) -> dict:
     """The switched MPC / tube-MPC attitude loop of a scenario (see
     :mod:`components.control.switching_stability`): both closed-loop matrices, the common
     quadratic Lyapunov function or the minimum dwell, and which of the scenario's
@@ -528,7 +534,7 @@ def _render(blocks: list[tuple], figs: dict[str, bytes] | None = None) -> list:
     file, caption)``)."""
     from .report_render import Code, Figure, Heading, Para, Table
 
-    out = []
+    out: list = []
     for b in blocks:
         kind = b[0]
         if kind in ("h1", "h2"):

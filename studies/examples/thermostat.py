@@ -33,7 +33,8 @@ A, T_AMB, Q, T_SET = 0.1, 15.0, 2.0, 20.0
 
 def analytic_switches(t_stop: float, band: float, t0_temp: float = T_AMB) -> list[float]:
     """Exact switching times of the first-order thermostat up to ``t_stop``."""
-    times, t, temp, on = [], 0.0, t0_temp, True
+    times: list[float] = []
+    t, temp, on = 0.0, t0_temp, True
     while True:
         t_inf = T_AMB + (Q / A if on else 0.0)
         target = T_SET + band if on else T_SET - band
@@ -89,8 +90,9 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         trace = master.run(args.t_stop)
     except ZenoError as exc:
-        result = {"zeno_error": str(exc), "t": exc.t, "block": exc.block, "band": band,
-                  "jumps_before_error": len(exc.trace.jumps) if exc.trace else None}
+        result: dict[str, object] = {
+            "zeno_error": str(exc), "t": exc.t, "block": exc.block, "band": band,
+            "jumps_before_error": len(exc.trace.jumps) if exc.trace else None}
     else:
         times = [j.t for j in trace.jumps]
         exact = analytic_switches(args.t_stop, band)

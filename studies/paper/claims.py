@@ -93,10 +93,10 @@ def _c3(rows, claim: Claim):
     det = [r for r in rows if r["run"] in _C3_RUNS + ("bounds_mpc", "maneuver_mpc",
                                                        "noise_mpc")]
     viol = int(sum(r["violations"] for r in det))
-    by_run = {}
+    by_run: dict[str, list[dict]] = {}
     for r in det:
         by_run.setdefault(r["run"], []).append(r)
-    per_seed = {}
+    per_seed: dict[int, float] = {}
     for r in (r for r in det if r["run"] in _C3_RUNS):
         per_seed[r["seed"]] = per_seed.get(r["seed"], 0) + r["projections_inside_w"]
     st = _stat(per_seed.values())

@@ -23,7 +23,7 @@ import math
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from hycosim.studies.scenario import Scenario
@@ -59,7 +59,7 @@ COST_US = {"MPC, offset-free": 5.0, "tube, offset-free": 45.0, "hybrid, offset-f
 
 #: The experiment's budgets: seeds, seconds of flight after the fault, bisection
 #: tolerance, rotors, configurations (None: all of :data:`CONFIGS`).
-BUDGETS = {
+BUDGETS: dict[str, dict[str, Any]] = {
     "full": {"seeds": 20, "after": 60.0, "tol": 1e-3, "rotors": (0, 1), "configs": None},
     "study": {"seeds": 4, "after": 20.0, "tol": 2e-3, "rotors": (0,), "configs": None},
     "quick": {"seeds": 3, "after": 10.0, "tol": 0.02, "rotors": (0,), "configs": None},
@@ -217,12 +217,12 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
     # each is "worst for yaw"; rotor 0 and rotor 1 differ in spin direction and axis.
     rotors = list(bud["rotors"] if rotors is None else rotors)
     t0 = time.perf_counter()
-    res = {"budget": name, "seeds": len(seeds), "after_fault_s": after, "tol": tol,
+    res: dict[str, Any] = {"budget": name, "seeds": len(seeds), "after_fault_s": after, "tol": tol,
            "quick": name == "quick", "sets": dict(sets or {}),
            "noise_sigma": sc.disturbance.noise_sigma, "agent": sc.fault[0].agent,
            "t_fault_s": sc.fault[0].t_start, "limits": limits, "closed_form": closed,
            "before_fix": BEFORE_FIX, "envelopes": []}
-    jobs = []
+    jobs: list[tuple[Any, ...]] = []
     for rotor in rotors:
         for label, ctrl, over, (lo, hi) in configs:
             if isinstance(lo, str):
@@ -236,7 +236,7 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
             return pool.submit(survival, sc, ctrl, seeds).result()
 
         drivers = ThreadPoolExecutor(len(jobs) or 1)
-        pending = [drivers.submit(_envelope, *j, survive=survive, on_point=on_point)
+        pending: list[Any] = [drivers.submit(_envelope, *j, survive=survive, on_point=on_point)
                    for j in jobs]
     else:
         pending = jobs
@@ -260,7 +260,7 @@ def fault_experiment(out: str | Path | None = None, *, quick: bool = False,
     return res
 
 
-def _envelope(label, ctrl, over, rotor, bracket, seeds, tol, after, sets, survive=None,
+def _envelope(label, ctrl, over, rotor, bracket, seeds, tol, after, sets, *, survive=None,
               on_point=None) -> dict:
     """One configuration's envelope (a job of :func:`fault_experiment`)."""
     t1 = time.perf_counter()

@@ -148,10 +148,10 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
     fig, ax = P.subplots(figsize=(8, 3.5))
-    for k in ("noise", "noise_pid-attitude", "noise_pid"):
-        trx = runs[k]["trace"]
+    for key in ("noise", "noise_pid-attitude", "noise_pid"):
+        trx = runs[key]["trace"]
         err = np.linalg.norm(trx["agent0.state"][:, :3] - trx["reference"][:, :3], axis=1)
-        ax.plot(trx.t, err, lw=0.8, label=runs[k]["label"])
+        ax.plot(trx.t, err, lw=0.8, label=runs[key]["label"])
     ax.axvline(sc2.disturbance.constant_start, color="r", lw=1, label="disturbance starts")
     ax.set_xlabel("t [s]"), ax.set_ylabel("leader position error [m]"), ax.grid(alpha=0.3)
     ax.legend(fontsize=8), ax.set_title("Fig. 11: hybrid against PID under disturbance (seed 1)")

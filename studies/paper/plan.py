@@ -148,7 +148,7 @@ def _own(kind: str) -> dict:
     return points[default]
 
 
-DETAIL = (
+DETAIL: tuple[tuple[str, str, str, dict], ...] = (
     ("nominal", "paper-nominal", "hybrid", {}),
     ("noise", "paper-noise", "hybrid", _own("hybrid")),
     ("noise_mpc", "paper-noise", "mpc", _own("mpc")),

@@ -11,7 +11,7 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -202,7 +202,7 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict]], seeds, durat
     from hycosim.studies.sweep import run_sweep
 
     scen = plan.REGIMES[regime][0]
-    spec = {"name": f"frontier-{regime}", "base": scen, "seeds": list(seeds),
+    spec: dict[str, Any] = {"name": f"frontier-{regime}", "base": scen, "seeds": list(seeds),
             "set": base_overrides(duration, sets),
             "cases": [{"controller.kind": a.kind, **o} for a, o in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}

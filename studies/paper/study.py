@@ -21,10 +21,14 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import plan
+
+if TYPE_CHECKING:
+    from hycosim.studies.scenario import Scenario
 
 __all__ = ["FAULT_FILES", "STUDY_FILES", "register", "run_fault", "run_study"]
 
@@ -189,7 +193,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
         # independent of every other run: the fault envelope (its configurations side by
         # side, a thread here waiting on them) and the NMPC of Fig. 4 in processes of their
         # own, beside the sweeps' pool and the detail runs here
-        envelope = waiter.submit(fault_experiment, None, budget=fault, pool=fault_pool,
+        envelope_job = waiter.submit(fault_experiment, None, budget=fault, pool=fault_pool,
                                  sets=sets, on_point=bar.fault_run,
                                  on_envelope=bar.fault_done)
         nmpc = side.submit(_nmpc_run, _nominal(duration, sets))
@@ -199,7 +203,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
         anim = side.submit(_animation, out, details["noise"]["sc"])
         details["nmpc"] = nmpc.result()
         bar.update(0, note="NMPC (Fig. 4)", cost=_NMPC_S)
-        envelope = envelope.result()
+        envelope = envelope_job.result()
         rows += _nmpc_rows(details["nmpc"])
         write_table(out, rows)
         write_table(out, events, "events")
@@ -303,7 +307,7 @@ def _frontier_figure(folder: Path, rows: list[dict], regime: str) -> Path:
     return frontier_figure(plt(), folder, rows, regime)
 
 
-def _nominal(duration: float | None, sets: dict | None = None) -> dict:
+def _nominal(duration: float | None, sets: dict | None = None) -> Scenario:
     from hycosim.studies.scenario import load_scenario
 
     from .runs import base_overrides
@@ -311,7 +315,7 @@ def _nominal(duration: float | None, sets: dict | None = None) -> dict:
     return load_scenario("paper-nominal", base_overrides(duration, sets))
 
 
-def _animation(out: Path, sc: dict) -> Path:
+def _animation(out: Path, sc: Scenario) -> Path:
     """The noisy run's animation (small and at 6 frames/s, so that it costs seconds)."""
     from hycosim.studies.animate import animate_run
 
@@ -341,7 +345,7 @@ def _jsonable(obj):
     return obj
 
 
-def _nmpc_run(sc: dict, steps: int = 150) -> dict:
+def _nmpc_run(sc: Scenario, steps: int = 150) -> dict:
     """The Gauss-Newton NMPC (gyroscopic terms, Armijo) in closed loop on the nonlinear
     attitude error model from 20 deg errors and a 1 rad/s yaw rate (the paper's Fig. 4)."""
     from hycosim.components.quadrotor.nmpc import GaussNewtonMPC

@@ -436,7 +436,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
             n = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
             label = f"local pool, {n} workers"
             make = executor or (lambda ts: local_pool(ts, n, limit_s=limit))
-        size = auto_batch(len(todo), n) if batch == "auto" else batch
+        size = auto_batch(len(todo), n) if batch == "auto" else int(batch)
         write_text(out / "spec.json", json.dumps(spec, indent=2))
         bar = Progress(len(tasks), f"sweep {spec['name']}", "run", enabled=progress is not False,
                        done=len(tasks) - len(todo))

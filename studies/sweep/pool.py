@@ -27,6 +27,7 @@ import sys
 import time
 from collections.abc import Iterator
 from multiprocessing.connection import wait
+from typing import Any
 
 from ..isolate import describe_exit
 
@@ -129,7 +130,8 @@ def _supervise(batches: list[list[dict]], limit_s: float | None,
         timeout = None if soonest == math.inf else max(0.0, soonest - time.monotonic())
         ready = set(wait([x for w in watched for x in (w.conn, w.proc.sentinel)], timeout))
         for w in watched:
-            rows, error = None, None
+            rows: Any = None  # (the worker's message: its rows)
+            error: str | None = None
             if w.conn in ready:
                 try:
                     rows = w.conn.recv()

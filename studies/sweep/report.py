@@ -22,7 +22,7 @@ def _stats(values: list[float]) -> dict:
     from scipy import stats
 
     x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
-    out = {"n": int(x.size), "nonfinite": len(values) - int(x.size)}
+    out: dict[str, Any] = {"n": int(x.size), "nonfinite": len(values) - int(x.size)}
     if x.size == 0:
         return out
     mean = float(np.mean(x))
@@ -59,8 +59,8 @@ def metric_columns(rows: list[dict], metrics: Iterable[str]) -> dict[str, list[s
 
 
 def _value(row: dict, cols: list[str]):
-    vals = [row.get(c) for c in cols]
-    vals = [v for v in vals if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    vals: list[float] = [v for v in (row.get(c) for c in cols)
+                         if isinstance(v, (int, float)) and not isinstance(v, bool)]
     return max(vals) if len(vals) == len(cols) else None
 
 

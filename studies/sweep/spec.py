@@ -202,7 +202,9 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
     base_sc = load_scenario(spec["base"])
     seeds = spec["seeds"] or [base_sc.seed]
     names = list(spec["grid"])
-    cases, tasks, seen = [], [], {}
+    cases: list[dict] = []
+    tasks: list = []
+    seen: dict = {}
     memo: dict[str, str] = {}
     for explicit in spec["cases"]:
         for point in itertools.product(*spec["grid"].values()):
