@@ -76,7 +76,7 @@ def fmu_plant(sc: Scenario, params, x0, array_ports: bool = False):
     )
 
     p = sc.plant
-    path = p.fmu
+    path: str | Path = p.fmu
     if not path:
         path = own_fmu(p.fmu_version)
     own = {k: getattr(params, k) for k in ("m", "Ixx", "Iyy", "Izz", "l", "C", "t_max", "g")} \

@@ -9,7 +9,7 @@ its dict, vectorised over the agents a block at a time as the others are).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from hycosim.automaton import Trace
@@ -139,9 +139,9 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
     K, n = X.shape[:2]
     onset = disturbance_onset(sc)
-    late = trace.t >= onset - 1e-9
-    if not late.any():  # the run ends before the disturbance: nothing after the onset
-        late = None
+    after = trace.t >= onset - 1e-9
+    # None: the run ends before the disturbance, nothing after the onset
+    late = after if after.any() else None
     tb, db = info.torque_bounds, info.dtorque_bounds
     from .controllers import architecture
 
@@ -277,8 +277,8 @@ def control_report(trace: Trace, info: RunInfo) -> list[dict]:
                 if val is not None:
                     value[b, c] = val[k, np.arange(val.shape[1])]
     t = trace.t
-    out = [{"agent": i, "kept": True, "lost_at_s": None, "reason": None, "vehicle": None,
-            "formation": None} for i in range(n)]
+    out: list[dict[str, Any]] = [{"agent": i, "kept": True, "lost_at_s": None, "reason": None,
+                                  "vehicle": None, "formation": None} for i in range(n)]
     for i in np.flatnonzero((first >= 0).any(axis=1)).tolist():
         rec = out[i]
         events = []
@@ -325,7 +325,7 @@ def run_status(loss: dict) -> str:
 
 def _warnings(sc: Scenario, trace: Trace, info: RunInfo) -> list[str]:
     """Physically meaningless configurations the run went through."""
-    law, out = info.law, []
+    law, out = info.law, list[str]()
     if law is None or not law.log.sequence or len(trace.t) == 0:
         return out
     # time spent in a topology without a single edge: nobody sees anybody

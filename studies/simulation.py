@@ -275,8 +275,8 @@ def agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> T
                 tr.signals[name] = np.stack([trace.signals.pop(f"agent{i}.{name}")
                                              for i in range(n)], axis=1)
         # a switch for one agent is a family of one: (K, 1)
-        modes = [trace.modes.get(f"ctrl{i}") for i in range(n)]
-        mode = None if modes[0] is None else \
+        modes = [m for i in range(n) if (m := trace.modes.get(f"ctrl{i}")) is not None]
+        mode = None if len(modes) < n else \
             np.stack([m.reshape(K, -1)[:, 0] for m in modes], axis=1)
     # in the recording's float type: a float32 trace keeps its modes as float32 too
     dtype = tr.signals["state"].dtype if tr.signals["state"].dtype.kind == "f" else float

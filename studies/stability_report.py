@@ -15,9 +15,11 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.jsonsafe import finite
 from hycosim.components.formation.graph import Topology, build_topology
 from hycosim.components.formation.stability import (
     DENSE_LIMIT,
@@ -31,6 +33,9 @@ from hycosim.components.formation.stability import (
     root_locus,
     sensing_subtopologies,
 )
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 __all__ = ["PLOT_LIMIT", "analysed_inputs", "attitude_analysis", "parse_leaders", "register",
            "settling_text", "topology_figure", "write_report"]
@@ -183,14 +188,16 @@ def sensing_analysis(topo: Topology, res: StabilityResult) -> dict:
     can make of ``topo`` (the report's ``common_lyapunov`` section)."""
     pairs = len({(min(i, j), max(i, j)) for i, j in topo.edge_set()})
     subs = sensing_subtopologies(topo)
-    lmi = common_lyapunov([analyze(t, res.k1, res.k2).A for t in subs])
+    # (A is formed for every graph this small: the sensing analysis has few edges)
+    mats = [analyze(t, res.k1, res.k2).A for t in subs]
+    lmi = common_lyapunov([m for m in mats if m is not None])
     return {"subsets_checked": 2 ** pairs - 1, "topologies": len(subs), "found": lmi["found"],
             "max_eig": lmi["max_eig"], "status": lmi["status"], "statement": lmi["statement"],
             "limit_edges": SENSING_MAX_EDGES}
 
 
 # -- the switched attitude loop ----------------------------------------------------------------
-def attitude_analysis(scenario: str | dict) -> dict:
+def attitude_analysis(scenario: str | Scenario) -> dict:
     """The switched MPC / tube-MPC attitude loop of a scenario (see
     :mod:`components.control.switching_stability`): both closed-loop matrices, the common
     quadratic Lyapunov function or the minimum dwell, and which of the scenario's
@@ -350,10 +357,10 @@ def write_report(res: StabilityResult, out: Path, common: dict | None = None,
     gm = _gain_map(res)
     data["definition"] = A_HS_DEFINITION
     data["gain_map"] = {"condition": "k2^2 / k1 > bound (k1, k2 > 0)",
-                        "bound": _finite(gm["bound"]),
+                        "bound": finite(float(gm["bound"])),
                         "region": _region_text(res, gm["bound"]),
                         "k1": gm["k1"].tolist(), "k2": gm["k2"].tolist(),
-                        "boundary_k2": [_finite(v) for v in gm["boundary_k2"]],
+                        "boundary_k2": finite(gm["boundary_k2"]),
                         "max_real": gm["max_real"].tolist()}
     if common is not None:
         data["common_lyapunov"] = common
@@ -373,14 +380,10 @@ def write_report(res: StabilityResult, out: Path, common: dict | None = None,
         _write(out / name, png)
     data["figures"] = list(figs)
     blocks = _blocks(res, data, common, attitude)
-    _write(out / "report.json", json.dumps(data, indent=1))
+    _write(out / "report.json", json.dumps(finite(data), indent=1, allow_nan=False))
     _write(out / "report.md", _markdown(blocks))
     _write(out / "report.html", _html(blocks, figs, f"Stability report: {t.name}"))
     return data
-
-
-def _finite(v):
-    return None if v is None or not math.isfinite(v) else float(v)
 
 
 def _region_text(res: StabilityResult, bound: float) -> str:
@@ -531,7 +534,7 @@ def _render(blocks: list[tuple], figs: dict[str, bytes] | None = None) -> list:
     file, caption)``)."""
     from .report_render import Code, Figure, Heading, Para, Table
 
-    out = []
+    out: list = []
     for b in blocks:
         kind = b[0]
         if kind in ("h1", "h2"):

@@ -46,7 +46,7 @@ def _seed(run: dict) -> str:
     return f"seed {run['summary'].get('seed', '?')}"
 
 
-def _outside(ax, **kw) -> None:
+def _outside(ax, **kw):
     """The legend right of the axes, off the data (and off a second scale on the right,
     :func:`~studies.figures.bound_lines`)."""
     ax.legend(loc="upper left", bbox_to_anchor=(1.11 if ax.child_axes else 1.01, 1.0),
@@ -156,10 +156,10 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
     fig, ax = P.subplots(figsize=(9.5, 3.5))
-    for k in ("noise", "noise_pid-attitude", "noise_pid"):
-        trx = runs[k]["trace"]
+    for key in ("noise", "noise_pid-attitude", "noise_pid"):
+        trx = runs[key]["trace"]
         err = np.linalg.norm(trx["agent0.state"][:, :3] - trx["reference"][:, :3], axis=1)
-        ax.plot(trx.t, err, lw=0.8, label=runs[k]["label"])
+        ax.plot(trx.t, err, lw=0.8, label=runs[key]["label"])
     ax.axvline(sc2.disturbance.constant_start, color="r", lw=1, label="disturbance starts")
     ax.set_xlabel("t [s]"), ax.set_ylabel("leader position error [m]"), ax.grid(alpha=0.3)
     _outside(ax, fontsize=8)

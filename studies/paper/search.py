@@ -158,8 +158,9 @@ def beats(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> Tried | None:
     level = sum(w * p.y for p, w in parts)
     if q.y >= level * (1 - tol):
         return None
-    seeds = sorted(set(q.by_seed).intersection(*(p.by_seed for p, _ in parts)))
-    d = [q.by_seed[s][1] - sum(w * p.by_seed[s][1] for p, w in parts) for s in seeds]
+    mine, theirs = q.by_seed or {}, [(p.by_seed or {}, w) for p, w in parts]
+    seeds = sorted(set(mine).intersection(*(b for b, _ in theirs)))
+    d = [mine[s][1] - sum(w * b[s][1] for b, w in theirs) for s in seeds]
     nearest = max(parts, key=lambda pw: pw[1])[0]
     if len(d) > 1:
         return nearest if _ci(d)["high"] < 0 else None

@@ -107,7 +107,7 @@ class Evaluator:
             rows = [by_case[i] for i in range(len(batches))]
         else:
             rows = list(self._pool.map(run_batch, batches))
-        out = []
+        out: list[dict[int, tuple[float, float]] | None] = []
         for tuning, got in zip(tunings, rows, strict=True):
             self.evaluations += 1
             self.cpu_s += sum(r.get("cpu_time_s", 0.0) for r in got)

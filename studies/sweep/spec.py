@@ -207,14 +207,17 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
 
     model = spec.get("model", False)
     # (a model may need its [set] keys to load at all: a step, say)
+    base_faults: tuple = ()
     if model:
-        default_seed, base_faults = load_model(spec["base"], spec["set"]).seed, ()
+        default_seed = load_model(spec["base"], spec["set"]).seed
     else:
         base_sc = load_scenario(spec["base"])
         default_seed, base_faults = base_sc.seed, base_sc.fault
     seeds = spec["seeds"] or [default_seed]
     names = list(spec["grid"])
-    cases, tasks, seen = [], [], {}
+    cases: list[dict] = []
+    tasks: list = []
+    seen: dict = {}
     memo: dict[str, str] = {}
     for explicit in spec["cases"]:
         for point in itertools.product(*spec["grid"].values()):
