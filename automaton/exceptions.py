@@ -19,6 +19,7 @@ __all__ = [
     "SimulationError",
     "ZenoError",
     "FMUError",
+    "KernelError",
     "SimulationTerminated",
     "did_you_mean",
 ]
@@ -110,6 +111,12 @@ class FMUError(HycosimError, RuntimeError):
         if self.log:
             text += "\nFMU log:\n  " + "\n  ".join(self.log[-20:])
         super().__init__(text)
+
+
+class KernelError(HycosimError, RuntimeError):
+    """A compiled kernel refused its arguments (a code below its signature's results):
+    a caller passed sizes past the kernel's buffers, which the block should have checked
+    before choosing the compiled path."""
 
 
 class SimulationTerminated(HycosimError):

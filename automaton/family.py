@@ -40,6 +40,7 @@ discrete (sampled) controllers and supervisors.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Callable, Mapping, Sequence, cast
 
 import numpy as np
@@ -48,7 +49,7 @@ from .block import Block, PortSpec, port_shape
 from .exceptions import ParameterError, ShapeError, SimulationError, ZenoError, did_you_mean
 from .firing import Firing
 from .hybrid import Edge, check_edges
-from .native import FAMILY_ROUND, Buffers, choose, family_kernel
+from .native import Buffers, Library, Signature, choose, register
 from .trace import Jump
 from .validate import positive_int
 
@@ -145,7 +146,7 @@ class HybridFamily(Block):
         self._every_mode_guarded = all(
             {e.source for e in self._edges if e.guard is g.guard} == set(self.mode_names)
             for g in self._guard_edges)
-        self._lib = choose(kernel, family_kernel, "family")
+        self._lib = choose(kernel, FAMILY.load, "family")
         if self._lib is not None:
             guards = [e.guard for e in self._guard_edges]
             gidx = [next((r for r, g in enumerate(guards) if e.guard is g), -1)
@@ -325,3 +326,48 @@ class HybridFamily(Block):
 
     def _output(self, t: float) -> None:
         """Compute ``self.y`` from the modes now in force (subclasses implement it)."""
+
+
+#: The arguments of ``k_family_round`` (``family.c``): the number of instances that
+#: fire, or -1 for a NaN guard where its edge applies (numpy then names it).
+FAMILY_ROUND = Signature("k_family_round", """
+    int N; int E; const int64_t *order; const int64_t *src; const int64_t *dst;
+    const double *dir; const double *hyst; const double *dwell; const int64_t *gidx;
+    double *G; int64_t *mode; uint8_t *armed; double *t_entry; int64_t *jump_count;
+    int64_t *fired; int64_t *nfire; double t; int NR; const int64_t *row; const double *Xn;
+    const int64_t *off; const int64_t *k; const int64_t *lo; const int64_t *hi;
+    const double *offset""", lowest=-1)
+#: The compiled round of :class:`HybridFamily`.
+FAMILY = Library("family", [Path(__file__).resolve().parent / "family.c"], [FAMILY_ROUND])
+
+
+def _family_selftest() -> None:
+    """A compiled family gives numpy's modes and jumps (guards crossing fast and slowly,
+    hysteresis, dwell, a timed edge)."""
+    from .diagram import Diagram
+    from .master import Master
+
+    class Source(Block):  # guard signals crossing zero fast and slowly
+        def output(self, t):
+            self.y["g"] = np.sin(np.geomspace(40.0, 2.0, 5) * t + np.arange(5))[:, None]
+
+    def guard(t, x, u):
+        return u["g"][:, 0]
+
+    edges = [Edge("A", "B", guard, +1, hysteresis=0.1), Edge("B", "A", guard, -1, dwell=0.05),
+             Edge("B", "C", None, dwell=0.2, priority=1), Edge("C", "A", guard, +1)]
+    runs = []
+    for kernel in ("c", "numpy"):
+        d = Diagram([Source("src", outputs={"g": (5, 1)}),
+                     HybridFamily("fam", 5, ["A", "B", "C"], edges, "A", inputs={"g": (5, 1)},
+                                  feedthrough=True, kernel=kernel)])
+        d.connect("src.g", "fam.g")
+        tr = Master(d, 0.01).run(1.5)
+        runs.append((tr.modes["fam"].tolist(), [(j.t, j.instance, j.edge) for j in tr.jumps]))
+    if runs[0] != runs[1]:
+        raise ValueError("the compiled hybrid-family round gives other modes or jumps than "
+                         "numpy's")
+
+
+register("family", FAMILY, ["k_family_round"], "hycosim.automaton.family.HybridFamily.settle",
+         selftest=_family_selftest)

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 from typing import Iterable, Mapping
 
 import numpy as np
@@ -50,7 +51,7 @@ from .exceptions import (
     WiringError,
     did_you_mean,
 )
-from .native import CHECK_OUTPUTS, check_kernel, choose
+from .native import Library, Signature, choose, register
 from .progress import Progress
 from .protocols import Located, Modal
 from .trace import Trace
@@ -585,8 +586,8 @@ class _OutputCheck:
     """The master's check of every output after each output pass: the declared shape
     and finite values.
 
-    One call per step: the compiled check (``check.c``, :func:`automaton.native.
-    check_kernel`) reads every port's buffer, any strides. Its numpy reference gathers
+    One call per step: the compiled check (``check.c``, :data:`CHECK`) reads every
+    port's buffer, any strides. Its numpy reference gathers
     the small outputs into one vector whose ``vdot`` with zeros is the finiteness test
     (0*inf and 0*nan are nan, 0*finite is 0) while it is short; the long ones use
     ``np.isfinite``, which stays off BLAS (a threaded dot product stalls on a busy
@@ -602,7 +603,7 @@ class _OutputCheck:
         # ports of objects (an FMU's strings) cannot be non-finite: not checked
         self.ports = [(b, p, port_shape(n)) for b in blocks for p, n in b.outputs.items()
                       if _numeric(b.y.get(p))]
-        lib = choose(kernel, check_kernel, "check")
+        lib = choose(kernel, CHECK.load, "check")
         self._call = None if lib is None else CHECK_OUTPUTS.bind(
             lib, ports=[(b.y, p) for b, p, _ in self.ports],
             dims=np.array([w for *_, s in self.ports for w in (len(s), *s)], dtype=np.int64))
@@ -659,6 +660,38 @@ class _OutputCheck:
                 raise SimulationError(f"block {b.name!r} set output {port!r} to a non-finite "
                                       f"value{at} at t = {t:.6g} s (step {k}): {v!r}.", t=t,
                                       block=b.name, port=port, index=index)
+
+
+#: The arguments of ``k_check_outputs`` (``check.c``): the ports, a list of 2-tuples
+#: (dict y, key), and per port its ndim then its shape (int64); the index of the first
+#: port that fails, or -1.
+CHECK_OUTPUTS = Signature("k_check_outputs", "PyObject *ports; const int64_t *dims",
+                          lowest=-1)
+#: The compiled output check (built against this interpreter: it reads the ports' buffers).
+CHECK = Library("check", [Path(__file__).resolve().parent / "check.c"], [CHECK_OUTPUTS],
+                python=True)
+
+
+def _check_selftest() -> None:
+    """The compiled check says what numpy's says, for finite, NaN and inf outputs."""
+    rng = np.random.default_rng(0)
+    for value in (rng.normal(size=(3, 2)), np.array([[1.0, 2.0], [np.nan, 0.0], [0.0, 1.0]]),
+                  np.full((3, 2), np.inf)):
+        errors: list[str | None] = []
+        for kernel in ("c", "numpy"):
+            b = Block("b", outputs={"y": (3, 2)})
+            b.y["y"] = value
+            try:
+                _OutputCheck([b], kernel)(0.5, 3)
+                errors.append(None)
+            except Exception as exc:  # noqa: BLE001 - compared below
+                errors.append(str(exc))
+        if errors[0] != errors[1]:
+            raise ValueError(f"the output check says {errors[0]!r}, numpy {errors[1]!r}")
+
+
+register("check", CHECK, ["k_check_outputs"], "hycosim.automaton.master._OutputCheck",
+         selftest=_check_selftest)
 
 
 def simulate(diagram: Diagram, step: float, t_stop: float, **kwargs) -> Trace:

@@ -22,13 +22,14 @@ pytestmark = pytest.mark.skipif(_CC is None or os.name != "posix",
 
 #: Loads the fleet plant's kernel library and prints automaton.native.status() as JSON.
 LOAD_FLEET = ("import json; from hycosim.automaton.native import status; "
-              "from hycosim.components.quadrotor.kernel import load; load(); "
+              "from hycosim.components.quadrotor.plant import LIBRARY; LIBRARY.load(); "
               "print(json.dumps(status()))")
-#: Loads the four kernel libraries and prints automaton.native.status() as JSON.
-LOAD = ("import json; from hycosim.automaton.native import check_kernel, family_kernel, status; "
-        "from hycosim.components.native import kernels; "
-        "from hycosim.components.quadrotor.kernel import load; "
-        "check_kernel(); family_kernel(); kernels(); load(); print(json.dumps(status()))")
+#: Loads every kernel library and prints automaton.native.status() as JSON.
+LOAD = ("import json; from hycosim.automaton.native import status; "
+        "from hycosim.components import registered; "
+        "[a.library.load() for a in registered().values()]; print(json.dumps(status()))")
+#: The kernel libraries of the project (one per block module that has kernels).
+LIBRARIES = 8
 
 
 def _python(code: str, cache: Path, **env) -> subprocess.CompletedProcess:
@@ -44,11 +45,11 @@ def _notices(err: str) -> list[str]:
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
-    """A kernel cache with the four libraries built by the usual compiler."""
+    """A kernel cache with every library built by the usual compiler."""
     cache = tmp_path_factory.mktemp("cache")
     res = _python(LOAD, cache)
     assert res.returncode == 0 and json.loads(res.stdout)["in_use"], res.stderr
-    assert len(list((cache / "hycosim").glob("*.so"))) == 4
+    assert len(list((cache / "hycosim").glob("*.so"))) == LIBRARIES
     return cache
 
 
@@ -61,11 +62,11 @@ def _copy(built: Path, tmp_path: Path) -> Path:
 def test_truncated_or_altered_libraries_are_rebuilt_with_one_line_each(built, tmp_path):
     cache = _copy(built, tmp_path)
     libs = sorted((cache / "hycosim").glob("*.so"))
-    for so in libs[:3]:  # cut in half, as a full disk or an interrupted copy leaves it
+    for so in libs[:-1]:  # cut in half, as a full disk or an interrupted copy leaves it
         so.write_bytes(so.read_bytes()[: so.stat().st_size // 2])
-    data = bytearray(libs[3].read_bytes())
+    data = bytearray(libs[-1].read_bytes())
     data[len(data) // 2] ^= 0x01  # one flipped bit
-    libs[3].write_bytes(bytes(data))
+    libs[-1].write_bytes(bytes(data))
     res = subprocess.run([sys.executable, "-m", "hycosim.studies.cli", "run", "paper-noise",
                           "--duration", "0.1", "--no-figures", "--out", str(tmp_path / "r")],
                          cwd=ROOT, capture_output=True, text=True, timeout=300,
@@ -109,7 +110,7 @@ os.execv({_CC!r}, [{_CC!r}, *args])
     assert line.startswith("hycosim: the freshly built kernel 'quadfleet' differs from its "
                            "numpy reference (QuadrotorFleet ") and "it is not used" in line
     # another compiler, another cache entry: built anew (and refused), gcc's left as it was
-    assert len(list((cache / "hycosim").glob("*.so"))) == 4
+    assert len(list((cache / "hycosim").glob("*.so"))) == LIBRARIES
     assert len(list((cache / "hycosim").glob("quadfleet-*.bad"))) == 1
     # remembered as bad for that compiler: not built again, said again
     res = _python(LOAD_FLEET, cache, CC=str(wrapper))
@@ -127,7 +128,7 @@ def test_a_hanging_compiler_is_stopped_at_its_limit_with_one_line(tmp_path):
     res = _python(LOAD, tmp_path / "cache", CC=str(hang), HYCOSIM_CC_TIMEOUT="2")
     wall = time.monotonic() - t0
     assert res.returncode == 0, res.stderr
-    (line,) = _notices(res.stderr)  # the other three kernels do not wait again
+    (line,) = _notices(res.stderr)  # the other kernels do not wait again
     assert line.startswith("hycosim: the C compiler did not finish within 2 s building the "
                            "kernel ") and line.endswith("; numpy is used.")
     st = json.loads(res.stdout)

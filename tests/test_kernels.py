@@ -1,6 +1,6 @@
 """Every registered accelerated kernel against its numpy reference, and the seam.
 
-The twin harness iterates :func:`components.native.registered` (so a new kernel
+The twin harness iterates :func:`hycosim.components.registered` (so a new kernel
 cannot be left out: a kernel without a case here fails
 ``test_every_registered_kernel_has_a_twin_case``): for each kernel, hypothesis draws
 the size (one instance, vector ports, a few), the inputs (ranges that make the paths
@@ -21,16 +21,17 @@ import shutil
 import numpy as np
 import pytest
 from hycosim.automaton import Block, Diagram, Master
-from hycosim.automaton.exceptions import ParameterError, SimulationError, ZenoError
-from hycosim.automaton.family import HybridFamily, InfNormGuard
+from hycosim.automaton.exceptions import KernelError, ParameterError, SimulationError, ZenoError
+from hycosim.automaton.family import FAMILY, HybridFamily, InfNormGuard
 from hycosim.automaton.hybrid import Edge
-from hycosim.automaton.native import Buffers, Frozen, Signature, choose, family_kernel, header
+from hycosim.automaton.native import Buffers, Frozen, Signature, Twin, choose, header
+from hycosim.components import registered
 from hycosim.components.control.blocks import ControllerBlock, MPCController, TubeController
 from hycosim.components.control.mpc import LinearMPC
 from hycosim.components.control.tube import TubeMPC
 from hycosim.components.formation.consensus import ConsensusLaw
 from hycosim.components.formation.graph import build_topology
-from hycosim.components.native import kernels, registered
+from hycosim.components.quadrotor import mixer as mixer_module
 from hycosim.components.quadrotor.attitude import (
     AttitudeError,
     attitude_error_model,
@@ -339,9 +340,8 @@ def test_arguments_are_named_typed_and_checked():
     assert "struct k_demo_args {\n    int n;\n    double a;\n    const double *x;" in \
         sig.c_declaration()
     assert "int k_demo(const struct k_demo_args *a);" in header([sig], "G")
-    lib = kernels()
-    mix = lib and __import__("hycosim.components.native", fromlist=["SIGNATURES"]).SIGNATURES[
-        "k_mixer_output"]
+    lib = mixer_module.LIBRARY.load()
+    mix = mixer_module.LIBRARY["k_mixer_output"]
     good = dict(N=2, f_t=np.zeros(2), tau=np.zeros((2, 3)), UT=np.eye(4), MT=np.eye(4),
                 t_max=1.0, eta=None, lag=None, T=np.zeros((2, 4)), w=np.zeros((2, 4)),
                 sat=np.zeros((2, 1)))
@@ -392,13 +392,32 @@ def test_parameters_copied_into_a_kernel_are_fixed():
 
 
 def test_the_kernels_build_where_there_is_a_compiler():
-    assert kernels() is not None and family_kernel() is not None
+    libraries = {acc.library.stem: acc.library for acc in registered().values()}
+    assert FAMILY.stem in libraries and len(libraries) >= 8
+    assert all(lib.load() is not None for lib in libraries.values())
+
+
+def test_every_call_checks_its_return_code():
+    # the one call point: a code below the signature's results is the kernel refusing
+    # its sizes (past its stack buffers), raised, never read as a result
+    from hycosim.components.control.compiled import LIBRARY, mpc_select
+
+    lib = LIBRARY.load()
+    n, m, nz = 2, 1, 300  # z longer than the kernel's 256 entries
+    b = Buffers(X=(1, n), U_prev=(1, m), extra=(1, nz - n - m), plans=(1, 2), Z=(1, nz),
+                counts=np.zeros((1, 3), np.int64), rej=np.zeros(1, np.int64))
+    call = mpc_select(lib, b, None, 0, np.zeros((1, m)), n=n, m=m, WT=np.zeros((nz, 4)),
+                      centre=np.zeros(4), half=np.ones(4), nd=2)
+    with pytest.raises(KernelError, match=r"kernel 'k_mpc_select' refused its arguments \(it "
+                                          r"returned -1; its results are >= 0\)"):
+        call()
+    # -1 is a result of the family round (a NaN guard): not refused there
+    assert FAMILY["k_family_round"].lowest == -1 and LIBRARY["k_mpc_select"].lowest == 0
 
 
 def _compiled(b) -> bool:
     k = getattr(b, "_k", None)
-    return type(k).__module__ == "hycosim.components.native.twins" if k is not None else \
-        b._lib is not None
+    return isinstance(k, Twin) if k is not None else b._lib is not None
 
 
 def _twins(make):
@@ -657,7 +676,7 @@ def test_kernel_choice_and_buffers_are_checked(monkeypatch):
 
 
 def test_a_design_too_big_for_the_kernels_keeps_numpy():
-    from hycosim.components.native import fits
+    from hycosim.components.control.compiled import fits
 
     A, B = np.array([[1.0, 0.01], [0.0, 1.0]]), np.array([[0.0], [0.01]])
     big = LinearMPC(A, B, Np=300, Nc=300, Q=np.eye(2), R=np.eye(1), u_min=-1.0, u_max=1.0,

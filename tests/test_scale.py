@@ -9,11 +9,11 @@ import json
 import numpy as np
 import pytest
 from hycosim.automaton import Diagram, Master, ParameterError, ShapeError, Trace
+from hycosim.automaton.native import accelerate
 from hycosim.automaton.trace import Jump
 from hycosim.components.control.blocks import MPCController
 from hycosim.components.control.mpc import OPTIMAL, LinearMPC
 from hycosim.components.formation.graph import Topology, line, ring, sensing_topology
-from hycosim.components.native import accelerate
 from hycosim.components.quadrotor.attitude import attitude_error_model
 from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
 

@@ -29,9 +29,16 @@ come both the :class:`ctypes.Structure` and the C struct of a generated header
 the source includes (part of the build's hash), so a field cannot be misplaced;
 the entry point takes a pointer to that structure only, and :meth:`Signature.bind`
 checks every array (element type, C-contiguity, writeability) and every name.
-The kernel objects that make these calls own their :class:`Buffers` and their
-double-buffering (components/native/twins.py); a block's parameters that a kernel
-copies are :class:`Frozen`. Every accelerated kernel is in :data:`REGISTRY`;
+Every call goes through :class:`Call`, which checks the kernel's return code
+against its signature (:class:`KernelError` below it).
+
+This module is the generic machinery only; it knows no block. A block's module
+declares its kernels beside their numpy reference: the :class:`Library` (C sources
+beside the block, signatures), the compiled twin (a :class:`Twin`, which owns its
+:class:`Buffers` and their double-buffering and reads its reference's public
+attributes only) and :func:`register`, with the self-test a fresh build runs; the
+block calls :func:`accelerate`. A block's parameters that a kernel copies are
+:class:`Frozen`. Every accelerated kernel is in :data:`REGISTRY`;
 ``HYCOSIM_KERNEL_OFF=name,...`` switches single ones off (:func:`switched_off`).
 """
 
@@ -50,19 +57,18 @@ from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence, TypeV
 
 import numpy as np
 from hycosim.automaton.atomic import atomic_path, write_text
-from hycosim.automaton.exceptions import ParameterError, did_you_mean
+from hycosim.automaton.exceptions import KernelError, ParameterError, did_you_mean
 
 if TYPE_CHECKING:
     from hycosim.automaton.block import Block
 
-__all__ = ["compile_library", "choose", "switched_off", "check_kernel", "CHECK_OUTPUTS",
-           "family_kernel", "FAMILY_ROUND", "status",
-           "agree", "Buffers", "Call", "Frozen", "Signature", "header", "register", "REGISTRY",
-           "KERNELS", "COMPILE_TIMEOUT_S"]
+__all__ = ["compile_library", "compiler", "run_compiler", "choose", "switched_off", "status",
+           "agree", "Accelerated", "Buffers", "Call", "Frozen", "Library", "Signature", "Twin",
+           "accelerate", "header", "library", "register", "REGISTRY", "KERNELS",
+           "COMPILE_TIMEOUT_S"]
 
 KERNELS = ("auto", "c", "numpy")
 K = TypeVar("K")
-_HERE = Path(__file__).resolve().parent
 _LOADED: dict[str, ctypes.CDLL | None] = {}
 
 
@@ -95,10 +101,12 @@ def _cc_name() -> str:
     return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or ""
 
 
-def _compiler() -> tuple[list[str], str] | str:
+def compiler() -> tuple[list[str], str] | str:
     """The C compiler command (``$CC``, which may carry arguments, else ``cc`` or ``gcc``)
     and its identity for the cache key (resolved path, arguments, ``--version``), or the
-    reason there is none."""
+    reason there is none. Found once per ``CC`` and process; ``--version`` gets the
+    build's time limit (:data:`COMPILE_TIMEOUT_S`, ``HYCOSIM_CC_TIMEOUT``). The one
+    finder of the project: the kernels' build and the FMUs' (:mod:`fmus.build`)."""
     cc = _cc_name()
     if cc in _COMPILERS:
         return _COMPILERS[cc]
@@ -111,7 +119,7 @@ def _compiler() -> tuple[list[str], str] | str:
     else:
         cmd = [exe, *words[1:]]
         try:
-            res = _run([*cmd, "--version"])
+            res = run_compiler([*cmd, "--version"])
             version = res.stdout.decode(errors="replace").splitlines()[:1]
             found = (cmd, " ".join([os.path.realpath(exe), *words[1:], *version[:1]]))
         except subprocess.TimeoutExpired:
@@ -123,10 +131,11 @@ def _compiler() -> tuple[list[str], str] | str:
     return found
 
 
-def _run(cmd: list[str]) -> subprocess.CompletedProcess:
-    """Run the compiler with the time limit; on it, kill its whole process group (a
-    compiler's own children, cc1 or a wrapper's, would keep the pipes open) and raise
-    ``subprocess.TimeoutExpired``."""
+def run_compiler(cmd: list[str]) -> subprocess.CompletedProcess:
+    """Run the compiler with the time limit (:data:`COMPILE_TIMEOUT_S`,
+    ``HYCOSIM_CC_TIMEOUT``); on it, kill its whole process group (a compiler's own
+    children, cc1 or a wrapper's, would keep the pipes open) and raise
+    ``subprocess.TimeoutExpired``. Output captured (bytes)."""
     group = os.name == "posix"
     p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, start_new_session=group)
@@ -199,7 +208,7 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
         return _LOADED[key]
     lib, reason = None, None
     files = [*sources, *headers]
-    cc = _compiler()
+    cc = compiler()
     if isinstance(cc, str):
         reason = cc
     elif not all(f.is_file() for f in files):
@@ -259,7 +268,8 @@ def _build_and_load(key: str, stem: str, cc: tuple[list[str], str], sources, hea
     # library, and the stamp, written last, vouches for a whole one.
     with atomic_path(target) as tmp:
         try:
-            res = _run([*cc[0], *flags, *includes, *map(str, sources), "-o", str(tmp), "-lm"])
+            res = run_compiler([*cc[0], *flags, *includes, *map(str, sources), "-o", str(tmp),
+                                "-lm"])
         except subprocess.TimeoutExpired:
             why = f"the C compiler did not finish within {_timeout():g} s"
             _COMPILERS[_cc_name()] = why  # the other kernels of this process do not wait
@@ -318,10 +328,16 @@ class Signature:
     :class:`ctypes.Structure` the entry point takes (:attr:`struct`) and the C struct
     definition (:meth:`c_declaration`, written into the generated header the C source
     includes, so both sides read one list). :meth:`bind` makes a :class:`Call`.
+
+    The entry point returns an int: a count, an index or 0. ``lowest`` is the smallest
+    value that is a result (0 by default; -1 for a kernel whose "none" is -1); anything
+    below it is the kernel refusing its arguments (sizes past its stack buffers, say),
+    and :class:`Call` raises :class:`KernelError` for it, so no caller checks codes.
     """
 
-    def __init__(self, entry: str, fields: str):
+    def __init__(self, entry: str, fields: str, *, lowest: int = 0):
         self.entry = entry
+        self.lowest = lowest
         self.fields: list[Field] = []
         for decl in (d.strip() for d in fields.split(";")):
             if not decl:
@@ -425,7 +441,8 @@ class Call:
     call is written in place, never replaced; :meth:`set` rebinds a field (checked).
     A scalar that changes between steps is set by name on :attr:`args` (the ctypes
     struct: a misspelt name or a wrong type raises). ``call()`` runs the kernel and
-    returns its int.
+    returns its int, raising :class:`KernelError` for a code below the signature's
+    ``lowest`` (the one place return codes are checked).
     """
 
     def __init__(self, signature: Signature, fn, values: Mapping):
@@ -433,6 +450,7 @@ class Call:
         self.args = signature.struct()
         self._keep: dict[str, object] = {}
         self._ref = ctypes.addressof(self.args)
+        self._lowest = signature.lowest
         self.set(**values)
 
     def set(self, **values) -> None:
@@ -446,7 +464,14 @@ class Call:
             self._keep[name] = v
 
     def __call__(self) -> int:
-        return self._fn(self._ref)
+        # the one call point of every kernel: a code below the signature's lowest result
+        # is the kernel refusing its arguments, never a result
+        r = self._fn(self._ref)
+        if r < self._lowest:
+            raise KernelError(f"kernel {self.signature.entry!r} refused its arguments (it "
+                              f"returned {r}; its results are >= {self._lowest}): a caller "
+                              f"passed sizes past its buffers.")
+        return r
 
 
 class Frozen:
@@ -473,25 +498,122 @@ class Frozen:
         obj.__dict__[self.name] = value
 
 
+class Library:
+    """A compiled kernel library, declared once where its kernels' blocks live.
+
+    ``Library("mixer", [HERE / "native" / "mixer.c"], [SIG], headers=[...])``: the C
+    ``sources`` (and ``headers`` they include, part of the build's hash) and the
+    :class:`Signature` of each entry point, whose structs go into the generated header
+    ``<stem>_args.h`` the sources include. :meth:`load` builds it once (cached) and
+    returns it, or ``None`` without a compiler; a fresh build first runs the self-tests
+    of the kernels registered on it (:func:`register`), so a miscompiled one is not used.
+    """
+
+    def __init__(self, stem: str, sources: Sequence[Path], signatures: Sequence[Signature],
+                 headers: Sequence[Path] = (), *, python: bool = False) -> None:
+        self.stem, self.sources, self.headers = stem, list(sources), list(headers)
+        self.signatures = {s.entry: s for s in signatures}
+        self.python = python
+        self.selftests: list[Callable[[], None]] = []
+
+    def __getitem__(self, entry: str) -> Signature:
+        """The signature of entry point ``entry``."""
+        return self.signatures[entry]
+
+    def header(self) -> str:
+        """The generated ``<stem>_args.h``: the struct of every entry point."""
+        guard = "".join(c if c.isalnum() else "_" for c in self.stem.upper())
+        return header(list(self.signatures.values()), f"HYCOSIM_{guard}_ARGS_H")
+
+    def load(self) -> ctypes.CDLL | None:
+        """The library (built and self-tested on first use), or ``None``; see
+        :func:`compile_library`."""
+        tests = list(self.selftests)
+
+        def selftest() -> None:
+            for test in tests:
+                test()
+
+        return compile_library(self.stem, self.sources, self.headers, python=self.python,
+                               generated={f"{self.stem}_args.h": self.header()},
+                               selftest=selftest if tests else None)
+
+
 @dataclass(frozen=True)
 class Accelerated:
     """A registered accelerated kernel: the name ``HYCOSIM_KERNEL_OFF`` knows it by, its
-    library, its entry points and the numpy reference it is the twin of."""
+    library, its entry points, the numpy reference it is the twin of (a dotted name) and
+    the compiled twin class (``twin(reference, lib)``; None for a kernel its block binds
+    itself)."""
 
     name: str
-    library: str
+    library: Library
     entries: tuple[str, ...]
     reference: str
+    twin: Callable | None = None
 
 
 #: Every accelerated kernel, by name (``tests/test_kernels.py`` checks each against its
-#: numpy reference; ``studies/benchmarks/kernel_worth.py`` measures each).
+#: numpy reference; ``studies/benchmarks/kernel_worth.py`` measures each). Filled by the
+#: blocks' own modules as they are imported (:func:`register`).
 REGISTRY: dict[str, Accelerated] = {}
 
 
-def register(name: str, library: str, entries: Sequence[str], reference: str) -> None:
-    """Add an accelerated kernel to :data:`REGISTRY` (done where its library is declared)."""
-    REGISTRY[name] = Accelerated(name, library, tuple(entries), reference)
+def register(name: str, library: Library, entries: Sequence[str], reference: str, *,
+             twin: Callable | None = None,
+             selftest: Callable[[], None] | None = None) -> Accelerated:
+    """Add an accelerated kernel to :data:`REGISTRY`: done by the module of the block
+    that uses it, beside its numpy reference. ``selftest`` (compiled against numpy,
+    raising on a difference; :func:`agree`) runs on each fresh build of ``library``."""
+    missing = [e for e in entries if e not in library.signatures]
+    if missing:
+        raise ParameterError(f"kernel {name!r}: entry point {missing[0]!r} is not declared in "
+                             f"library {library.stem!r} (it has {sorted(library.signatures)}).")
+    if selftest is not None and selftest not in library.selftests:
+        library.selftests.append(selftest)
+    REGISTRY[name] = acc = Accelerated(name, library, tuple(entries), reference, twin)
+    return acc
+
+
+def library(name: str, kernel: str = "auto") -> ctypes.CDLL | None:
+    """The loaded library of the registered kernel ``name`` for a block's ``kernel``
+    choice (:func:`choose`), or ``None`` (numpy)."""
+    return choose(kernel, REGISTRY[name].library.load, name)
+
+
+def accelerate(name: str, kernel: str, reference: K) -> K:
+    """The kernel object a block calls: the compiled twin of its numpy kernel object
+    ``reference`` (the :attr:`Accelerated.twin` registered as ``name``) when ``kernel``
+    ('auto', 'c', 'numpy'), ``HYCOSIM_KERNEL`` and ``HYCOSIM_KERNEL_OFF`` allow it and a
+    compiler is there, else ``reference`` itself."""
+    acc = REGISTRY[name]
+    lib = choose(kernel, acc.library.load, name)
+    if lib is None or acc.twin is None:
+        return reference
+    return acc.twin(reference, lib)
+
+
+class Twin:
+    """The base of a compiled twin: the numpy kernel object it is built from
+    (:attr:`reference`, whose public attributes it reads as its own) and the library.
+
+    A twin has the methods of its reference and owns what the C calls need: the calls
+    (:meth:`bind`, fields by name), the buffers they point to (:class:`Buffers`), the
+    output buffers used in turn and the copies that keep those addresses stable. It
+    reads its reference's public attributes only.
+    """
+
+    def __init__(self, reference, lib: ctypes.CDLL, library: Library) -> None:
+        self.reference, self._lib, self._library = reference, lib, library
+
+    def bind(self, entry: str, **values) -> "Call":
+        """A call of entry point ``entry`` with every field given by name."""
+        return self._library[entry].bind(self._lib, **values)
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self.reference, name)
 
 
 def switched_off(name: str | None) -> bool:
@@ -555,88 +677,6 @@ def agree(make: Callable[[str], _B], inputs: Callable[[int], dict], steps: int, 
                                  f"differ (largest difference {worst})")
         for b in (c, n):
             b.do_step(t, h)
-
-
-def _check_selftest() -> None:
-    from ..block import Block
-    from ..master import _OutputCheck
-
-    rng = np.random.default_rng(0)
-    for value in (rng.normal(size=(3, 2)), np.array([[1.0, 2.0], [np.nan, 0.0], [0.0, 1.0]]),
-                  np.full((3, 2), np.inf)):
-        errors: list[str | None] = []
-        for kernel in ("c", "numpy"):
-            b = Block("b", outputs={"y": (3, 2)})
-            b.y["y"] = value
-            try:
-                _OutputCheck([b], kernel)(0.5, 3)
-                errors.append(None)
-            except Exception as exc:  # noqa: BLE001 - compared below
-                errors.append(str(exc))
-        if errors[0] != errors[1]:
-            raise ValueError(f"the output check says {errors[0]!r}, numpy {errors[1]!r}")
-
-
-#: The arguments of ``k_check_outputs`` (``check.c``): the ports, a list of 2-tuples
-#: (dict y, key), and per port its ndim then its shape (int64).
-CHECK_OUTPUTS = Signature("k_check_outputs", "PyObject *ports; const int64_t *dims")
-register("check", "check", ["k_check_outputs"], "hycosim.automaton.master._OutputCheck")
-
-
-def check_kernel() -> ctypes.CDLL | None:
-    """The compiled output check of :class:`automaton.master.Master` (``check.c``)."""
-    return compile_library("check", [_HERE / "check.c"], python=True,
-                           generated={"check_args.h": header([CHECK_OUTPUTS],
-                                                             "HYCOSIM_CHECK_ARGS_H")},
-                           selftest=_check_selftest)
-
-
-def _family_selftest() -> None:
-    from ..block import Block
-    from ..diagram import Diagram
-    from ..family import HybridFamily
-    from ..hybrid import Edge
-    from ..master import Master
-
-    class Source(Block):  # guard signals crossing zero fast and slowly
-        def output(self, t):
-            self.y["g"] = np.sin(np.geomspace(40.0, 2.0, 5) * t + np.arange(5))[:, None]
-
-    def guard(t, x, u):
-        return u["g"][:, 0]
-
-    edges = [Edge("A", "B", guard, +1, hysteresis=0.1), Edge("B", "A", guard, -1, dwell=0.05),
-             Edge("B", "C", None, dwell=0.2, priority=1), Edge("C", "A", guard, +1)]
-    runs = []
-    for kernel in ("c", "numpy"):
-        d = Diagram([Source("src", outputs={"g": (5, 1)}),
-                     HybridFamily("fam", 5, ["A", "B", "C"], edges, "A", inputs={"g": (5, 1)},
-                                  feedthrough=True, kernel=kernel)])
-        d.connect("src.g", "fam.g")
-        tr = Master(d, 0.01).run(1.5)
-        runs.append((tr.modes["fam"].tolist(), [(j.t, j.instance, j.edge) for j in tr.jumps]))
-    if runs[0] != runs[1]:
-        raise ValueError("the compiled hybrid-family round gives other modes or jumps than "
-                         "numpy's")
-
-
-#: The arguments of ``k_family_round`` (``family.c``).
-FAMILY_ROUND = Signature("k_family_round", """
-    int N; int E; const int64_t *order; const int64_t *src; const int64_t *dst;
-    const double *dir; const double *hyst; const double *dwell; const int64_t *gidx;
-    double *G; int64_t *mode; uint8_t *armed; double *t_entry; int64_t *jump_count;
-    int64_t *fired; int64_t *nfire; double t; int NR; const int64_t *row; const double *Xn;
-    const int64_t *off; const int64_t *k; const int64_t *lo; const int64_t *hi;
-    const double *offset""")
-register("family", "family", ["k_family_round"], "hycosim.automaton.family.HybridFamily.settle")
-
-
-def family_kernel() -> ctypes.CDLL | None:
-    """The compiled round of :class:`automaton.family.HybridFamily` (``family.c``)."""
-    return compile_library("family", [_HERE / "family.c"],
-                           generated={"family_args.h": header([FAMILY_ROUND],
-                                                              "HYCOSIM_FAMILY_ARGS_H")},
-                           selftest=_family_selftest)
 
 
 class Buffers:

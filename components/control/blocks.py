@@ -35,11 +35,11 @@ from hycosim.automaton.block import Block
 from hycosim.automaton.exceptions import ParameterError, ShapeError
 from hycosim.automaton.family import HybridFamily
 from hycosim.automaton.hybrid import Edge
-from hycosim.automaton.native import Frozen
+from hycosim.automaton.native import Frozen, accelerate, agree, choose, register
 from hycosim.automaton.validate import as_array, positive_int
 
-from ..native import accelerate, choose, fits
-from .kernels import ControlKernel, MPCKernel, TubeKernel
+from .compiled import LIBRARY, QPTwin, fits
+from .kernels import ControlKernel, MPCKernel, MPCTwin, TubeKernel, TubeTwin
 from .mpc import LinearMPC
 from .tube import TubeMPC
 
@@ -56,7 +56,7 @@ class ControllerBlock(Block):
     :class:`~components.control.kernels.ControlKernel`, which runs the subclass's
     :meth:`_control` for a set of instances (a user's controller implements that);
     the MPC and the tube have kernel objects of their own (numpy references in
-    :mod:`components.control.kernels`, compiled twins in :mod:`components.native.twins`).
+    :mod:`components.control.kernels`, compiled twins beside them).
 
     Parameters
     ----------
@@ -72,7 +72,7 @@ class ControllerBlock(Block):
     u0 : array (m,), optional
         The input applied before the first sample (``u_prev`` at t0), default 0.
     kernel : {'auto', 'c', 'numpy'}
-        The compiled fast path (:mod:`components.native`) or numpy.
+        The compiled fast path (:mod:`components.control.compiled`) or numpy.
     """
 
     _kernel_name: str | None = None  # the accelerated kernel's name (HYCOSIM_KERNEL_OFF)
@@ -80,7 +80,8 @@ class ControllerBlock(Block):
     def __init__(self, name: str, n: int, m: int, *, instances: int | None = None,
                  period: float | None = None, extra: Mapping[str, int] | None = None, u0=None,
                  kernel: str = "auto"):
-        self._lib = choose(kernel, self._kernel_name) if self._compiles() else None
+        self._lib = choose(kernel, LIBRARY.load, self._kernel_name) if self._compiles() \
+            else None
         # the batched QP of the rows that need it: compiled, or None (the numpy reference)
         self._qp = accelerate("qp", kernel, None) if self._compiles() else None
         self.batched = instances is not None
@@ -224,7 +225,7 @@ class MPCController(ControllerBlock):
     instances, period, u0 :
         As :class:`ControllerBlock`; ``u0`` must lie inside the input bounds.
     kernel : {'auto', 'c', 'numpy'}
-        The fast path: compiled (:mod:`components.native`) or numpy.
+        The fast path: compiled (:mod:`components.control.compiled`) or numpy.
     """
 
     _kernel_name = "mpc"
@@ -532,3 +533,33 @@ class DisturbanceEstimator(Block):
         d, prev = state
         self.d[:] = d
         self._prev = None if prev is None else (prev[0].copy(), prev[1].copy())
+
+
+def _selftest() -> None:
+    """A fresh build of the controllers' kernels against numpy: the MPC and the tube,
+    mostly on small errors (the unconstrained path), some large (bounds active, the
+    batched QP)."""
+    rng = np.random.default_rng(1)
+    n, Ts, inertia = 4, 0.01, np.array([0.0075, 0.0075, 0.013])
+    # a double integrator per axis, held over Ts (the quadrotor's attitude error model)
+    A = np.block([[np.eye(3), Ts * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+    B = np.vstack([np.diag(0.5 * Ts ** 2 / inertia), np.diag(Ts / inertia)])
+    kw: dict = dict(Np=6, Nc=3, Q=np.diag([100.0] * 3 + [1.0] * 3), R=0.1 * np.eye(3),
+                    u_min=np.full(3, -0.08), u_max=np.full(3, 0.08), du_min=np.full(3, -0.01),
+                    du_max=np.full(3, 0.01))
+    mpc, tube = LinearMPC(A, B, **kw), TubeMPC(A, B, **kw, w_bar=np.full(6, 1e-5))
+    agree(lambda k: MPCController("m", mpc, instances=n, period=Ts, kernel=k),
+          lambda k: {"x": rng.normal(0, 2e-4, (n, 6)) * np.where(
+              rng.random((n, 1)) < 0.3, 100.0, 1.0)}, 10, after=lambda b: b.plans)
+    agree(lambda k: TubeController("t", tube, instances=n, period=Ts, kernel=k),
+          lambda k: {"x": rng.normal(0, 0.02, (n, 6)) * np.where(
+              rng.random((n, 1)) < 0.3, 30.0, 1.0)}, 10,
+          after=lambda b: np.hstack([b.z, b.v, b.plans]))
+
+
+register("mpc", LIBRARY, ["k_mpc_select"], "hycosim.components.control.kernels.MPCKernel",
+         twin=MPCTwin, selftest=_selftest)
+register("qp", LIBRARY, ["k_mpc_qp"], "hycosim.components.control.mpc.LinearMPC._active_set",
+         twin=QPTwin)
+register("tube", LIBRARY, ["k_tube_select"], "hycosim.components.control.kernels.TubeKernel",
+         twin=TubeTwin)

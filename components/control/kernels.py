@@ -4,24 +4,28 @@ A controller block (:mod:`components.control.blocks`) calls one small kernel obj
 through one method, :meth:`ControlKernel.server`: per output array, a callable
 ``server(t)`` that writes the inputs of the instances it serves into their rows of
 that array and advances their controller state. The objects here are the numpy
-references; :func:`components.native.accelerate` swaps in the compiled twin of
-:class:`MPCKernel` or :class:`TubeKernel` (:mod:`components.native.twins`), which has
-the same method and owns its buffers and argument structs. The state (plans, warm
-starts, the tube's nominal system, the counts) stays the block's, read by address.
+references; :func:`automaton.native.accelerate` swaps in their compiled twins
+:class:`MPCTwin` and :class:`TubeTwin` (the calls of :mod:`.compiled`), which have the
+same method and own their buffers and argument structs. The state (plans, warm
+starts, the tube's nominal system, the counts) stays the block's, read by address; the
+twins reach it through the public methods of the numpy kernel they are built from.
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
+from hycosim.automaton.native import Buffers, Twin
 
+from .compiled import LIBRARY, mpc_select, tube_select
 from .mpc import FALLBACK
 
 if TYPE_CHECKING:
     from .blocks import ControllerBlock, MPCController, TubeController
 
-__all__ = ["ControlKernel", "MPCKernel", "TubeKernel"]
+__all__ = ["ControlKernel", "MPCKernel", "TubeKernel", "MPCTwin", "TubeTwin"]
 
 Index = slice | np.ndarray
 _ALL = slice(None)
@@ -68,6 +72,21 @@ class ControlKernel:
         advances their controller state."""
         return self.block._control(t, idx)
 
+    # The block's state as a compiled twin reads it (by address, or through these).
+    @property
+    def counts(self) -> np.ndarray:
+        """The block's (N, 3) solve counts per instance and status (written in place)."""
+        return self.block._counts
+
+    @property
+    def qp(self):
+        """The block's batched QP kernel object (compiled), or None (numpy)."""
+        return self.block._qp
+
+    def log(self, t: float, rows, cause: str) -> None:
+        """Record a fallback, projection or clip of instances ``rows`` at ``t``."""
+        self.block._log(t, rows, cause)
+
 
 class MPCKernel(ControlKernel):
     """:class:`~components.control.blocks.MPCController`'s step in numpy (the reference
@@ -89,6 +108,11 @@ class MPCKernel(ControlKernel):
         if status.any() and (status == FALLBACK).any():
             b._log(t, b._rows[idx][status == FALLBACK], "solver failure")
         return U
+
+    def extra_into(self, out: np.ndarray) -> None:
+        """The instances' extra inputs (r, d) side by side into ``out`` (N, ne)."""
+        b = self.block
+        np.concatenate([b.rows(p) for p in b._extra], axis=1, out=out)
 
     def qp_rows(self, Z: np.ndarray, plans: np.ndarray, idx: np.ndarray, active: np.ndarray,
                 qp) -> np.ndarray:
@@ -116,6 +140,18 @@ class TubeKernel(ControlKernel):
             b._log(t, b._rows[idx][out], "projection")
         return U
 
+    def start_served(self, modes, code: int, t: float) -> None:
+        """On the block's first call after it is (re)initialised, start the nominal
+        systems of the instances served (whose entry of ``modes`` is ``code``, all for
+        None) that have none yet; a switch starts the others as they enter."""
+        b = self.block
+        if b._first_call:
+            served = np.ones(b.N, dtype=bool) if modes is None else modes == code
+            fresh = served & ~b.started
+            if fresh.any():
+                b.enter(np.flatnonzero(fresh), t)
+            b._first_call = False
+
     def solve(self, idx: Index, t: float = 0.0, constrained: bool = False
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The numpy tube step of instances ``idx`` (its QP rows in one compiled call
@@ -136,3 +172,104 @@ class TubeKernel(ControlKernel):
             b._log(t, rows[empty], "infeasible tightened problem")
             b._log(t, rows[~empty], "solver failure")
         return U, status, out
+
+
+class _ControlTwin(Twin):
+    """A controller kernel in C: :meth:`server` binds the kernel's call on the twin's
+    buffers for one output array; the server writes the instances' inputs there."""
+
+    reference: ControlKernel
+
+    def __init__(self, ref: ControlKernel, lib) -> None:
+        super().__init__(ref, lib, LIBRARY)
+
+    def _buffers(self, **specs) -> Buffers:
+        """``specs``, with the block's ``U_prev`` and counts (by address) and the list
+        of the instances the kernel refuses."""
+        ref = self.reference
+        return Buffers(**specs, U_prev=ref.block.u_prev, counts=ref.counts,
+                       rej=np.zeros(ref.block.N, np.int64))
+
+    def server(self, modes, code, out):
+        call = self._select(modes, code, out)
+        server = partial(self._control_into, call, out, modes, code)  # one C-level call
+        server.out = out  # type: ignore[attr-defined]
+        return server
+
+    def _select(self, modes, code, out):
+        raise NotImplementedError
+
+    def _control_into(self, call, U, modes, code, t) -> None:
+        raise NotImplementedError
+
+
+class MPCTwin(_ControlTwin):
+    """:class:`MPCKernel` in C: the box test of every served instance in one call, the
+    refused ones' QPs in one batched call."""
+
+    reference: MPCKernel
+
+    def __init__(self, ref: MPCKernel, lib) -> None:
+        super().__init__(ref, lib)
+        blk, mpc = ref.block, ref.block.mpc
+        N, ne = blk.N, mpc.nz - mpc.n - mpc.m
+        self._b = self._buffers(X=(N, mpc.n), plans=blk.plans, Z=(N, mpc.nz),
+                                extra=(N, ne) if ne else None, act=blk.active)
+
+    def _select(self, modes, code, out):
+        mpc = self.reference.block.mpc
+        k = mpc.kernel_arrays
+        return mpc_select(self._lib, self._b, modes, code, out, n=mpc.n, m=mpc.m, WT=k.WT,
+                          centre=k.centre, half=k.half, nd=mpc.Nc * mpc.m)
+
+    def _control_into(self, call, U, modes, code, t) -> None:
+        b, ref = self._b, self.reference
+        blk = ref.block
+        b.X[...] = blk.u["x"]  # (N, n), or (n,) broadcast into N = 1
+        if b.extra is not None:
+            ref.extra_into(b.extra)
+        counts = b.counts
+        fb = counts[:, FALLBACK].copy()
+        refused = call()
+        if refused:  # the instances that fail the box test: their QPs in one call
+            idx = b.rej[:refused]
+            status = ref.qp_rows(b.Z, b.plans, idx, b.act, ref.qp)
+            U[idx] = b.U_prev[idx] + b.plans[idx, :blk.m]
+            counts[idx, status] += 1
+        new = np.flatnonzero(counts[:, FALLBACK] != fb)
+        if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
+            ref.log(t, new, "solver failure")
+
+
+class TubeTwin(_ControlTwin):
+    """:class:`TubeKernel` in C where the nominal MPC's unconstrained move holds; the
+    instances whose move needs the QP go to the reference's :meth:`TubeKernel.solve`
+    in one batch."""
+
+    reference: TubeKernel
+
+    def __init__(self, ref: TubeKernel, lib) -> None:
+        super().__init__(ref, lib)
+        blk = ref.block
+        self._b = self._buffers(X=(blk.N, blk.tube.n), Zs=blk.z, Vs=blk.v, plans=blk.plans,
+                                projected=blk.projected)
+
+    def _select(self, modes, code, out):
+        return tube_select(self._lib, self.reference.block.tube, self._b, modes, code, out)
+
+    def _control_into(self, call, U, modes, code, t) -> None:
+        ref = self.reference
+        blk = ref.block
+        ref.start_served(modes, code, t)
+        b = self._b
+        b.X[...] = blk.u["x"]  # (N, n), or (n,) broadcast into N = 1
+        before = blk.projected.copy()
+        refused = call()
+        if refused:  # their nominal move needs the QP: straight to the batched QP
+            idx = b.rej[:refused].copy()
+            U[idx], status, out = ref.solve(idx, t, constrained=True)
+            b.counts[idx, status] += 1
+            blk.projected[idx[out]] += 1
+        new = np.flatnonzero(blk.projected != before)
+        if new.size:
+            ref.log(t, new, "projection")

@@ -39,9 +39,10 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 from hycosim.automaton.exceptions import ParameterError, ShapeError
+from hycosim.automaton.native import Buffers, library
 from hycosim.automaton.validate import as_array, positive_float, positive_int
 
-from ..native import SIGNATURES, Buffers, choose, fits
+from .compiled import fits, mpc_select
 
 __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "KernelArrays", "LinearMPC",
            "SolveStats"]
@@ -57,7 +58,7 @@ QP_MAX_ACTIVE = 64
 
 class KernelArrays(NamedTuple):
     """The condensed problem of a :class:`LinearMPC` as the compiled controller kernels
-    read it (:mod:`components.native.twins`): the design's own arrays, not copies, so
+    read it (:mod:`components.control.compiled`): the design's own arrays, not copies, so
     their addresses hold for the design's life (read them, never write them)."""
 
     WT: np.ndarray  #: (nz, nv) W', with v = W z the unconstrained plan's du and u
@@ -381,7 +382,7 @@ class LinearMPC:
     def _lone(self) -> tuple | Literal[False]:
         """The compiled single-call fast path (buffers and call), or False without the
         kernels (or with ``HYCOSIM_KERNEL=numpy``)."""
-        lib = choose("auto", "mpc") if fits(self) and self._nv + self.m <= 512 else None
+        lib = library("mpc") if fits(self) and self._nv + self.m <= 512 else None
         if lib is None:
             self._one = False
             return False
@@ -390,10 +391,9 @@ class LinearMPC:
                     plans=(1, self._nv // 2), U=(1, m), Z=(1, self.nz),
                     counts=np.zeros((1, 3), np.int64), rej=np.zeros(1, np.int64),
                     WT1=np.ascontiguousarray(self._W1.T), c1=self._c1, h1=self._h1)
-        call = SIGNATURES["k_mpc_select"].bind(
-            lib, N=1, mode=None, code=0, n=n, m=m, ne=ne, nd=self._nv // 2, X=b.X, Up=b.U_prev,
-            Ex=b.extra, WT=b.WT1, centre=b.c1, half=b.h1, plans=b.plans, U=b.U, Zout=b.Z,
-            counts=b.counts, rej=b.rej, nv=self._nv + m)
+        # the blocks' box test, with the rows that also test u_prev
+        call = mpc_select(lib, b, None, 0, b.U, n=n, m=m, WT=b.WT1, centre=b.c1, half=b.h1,
+                          nd=self._nv // 2)
         self._one = (b, call)
         return self._one
 
@@ -477,7 +477,7 @@ class LinearMPC:
             updated in place; without it every QP starts cold.
         qp : the batched QP kernel object, optional
             Solves the QP rows in one compiled call
-            (:class:`components.native.twins.QPTwin`); ``None``: :meth:`_active_set`
+            (:class:`components.control.compiled.QPTwin`); ``None``: :meth:`_active_set`
             row by row (the reference).
         constrained : bool
             Every row is known to fail the unconstrained move's box test (a kernel's

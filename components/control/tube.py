@@ -136,7 +136,7 @@ def mrpi_outer(AK, w_bar, eps: float = 1e-4, s_max: int = 2000) -> MRPISet:
 
 class TubeArrays(NamedTuple):
     """The row maps of a :class:`TubeMPC` as the compiled tube kernel reads them
-    (:mod:`components.native.twins`; the nominal MPC's are its
+    (:mod:`components.control.compiled`; the nominal MPC's are its
     :attr:`~components.control.mpc.LinearMPC.kernel_arrays`): the design's own arrays,
     not copies (read them, never write them)."""
 
@@ -356,12 +356,13 @@ class TubeMPC:
     def _lone(self) -> tuple | Literal[False]:
         """The compiled single-call path (buffers and call), or False without the kernels
         (or with ``HYCOSIM_KERNEL=numpy``, or for a design with a target)."""
-        from ..native import Buffers, choose, fits
-        from ..native.twins import tube_select
+        from hycosim.automaton.native import Buffers, library
+
+        from .compiled import fits, tube_select
 
         nom = self.nominal
         lib = None if self.targets or not fits(nom, self.n, self.m) else \
-            choose("auto", "tube")
+            library("tube")
         if lib is None:
             self._one = False
             return False

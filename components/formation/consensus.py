@@ -15,15 +15,25 @@ leader leaves the followers a steady lag).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from hycosim.automaton.block import Block
-from hycosim.automaton.native import Frozen
+from hycosim.automaton.native import (
+    Buffers,
+    Frozen,
+    Library,
+    Signature,
+    Twin,
+    accelerate,
+    agree,
+    register,
+)
 from hycosim.automaton.validate import as_array, nonnegative_float, positive_float
 
-from ..native import accelerate
 from .graph import Topology, TopologyLog, sensing_topology
 
-__all__ = ["formation_error", "ConsensusKernel", "ConsensusLaw"]
+__all__ = ["formation_error", "ConsensusKernel", "ConsensusTwin", "ConsensusLaw", "LIBRARY"]
 
 
 def formation_error(topology: Topology, positions: np.ndarray, velocities: np.ndarray,
@@ -39,9 +49,10 @@ def formation_error(topology: Topology, positions: np.ndarray, velocities: np.nd
 
 class ConsensusKernel:
     """The consensus law and the leader-acceleration estimate of N agents in numpy: the
-    reference of its compiled twin (:class:`components.native.twins.ConsensusTwin`).
+    reference of its compiled twin (:class:`ConsensusTwin`).
     :meth:`use` makes a topology the one in force (dense G, or padded neighbour lists
-    when ``sparse``)."""
+    when ``sparse`` or ``padded``: :attr:`nbr` (n, dmax) and :attr:`weights`, row i's
+    neighbours and their weights, padded with (i, 0))."""
 
     def __init__(self, n: int, k1: float, k2: float, offsets: np.ndarray, gamma: float,
                  sparse: bool | None):
@@ -64,6 +75,7 @@ class ConsensusKernel:
             self.nbr = np.tile(np.arange(n)[:, None], (1, max(dmax, 1)))
             w = np.zeros((n, max(dmax, 1)))
             self.nbr[rows, pos], w[rows, pos] = cols, weights
+            self.weights = w
             self._w3 = w[:, :, None]
         # dense G and adjacency, or None when sparse (then only the neighbour lists serve)
         self._G: np.ndarray | None
@@ -130,7 +142,7 @@ class ConsensusLaw(Block):
         Multiply by G through padded neighbour lists (O(edges) per step instead of
         O(N^2)); default when the largest degree is below N / 8.
     kernel : {'auto', 'c', 'numpy'}
-        The compiled law (:mod:`components.native`, always through neighbour
+        The compiled law (:class:`ConsensusTwin`, always through neighbour
         lists) or numpy.
     """
 
@@ -211,3 +223,105 @@ class ConsensusLaw(Block):
 
     def set_state(self, state) -> None:
         self.a_hat = np.array(state, dtype=float)
+
+
+#: The compiled consensus law (``consensus.c``).
+LIBRARY = Library("consensus", [Path(__file__).resolve().parent / "consensus.c"], [
+    Signature("k_consensus_output", """
+        int N; int dmax; const double *state; const double *ref; const double *offsets;
+        const int64_t *nbr; const double *w; const double *gdiag; const int8_t *leader;
+        const double *a_hat; const double *p; double *acc; double *Z; double *ff"""),
+    Signature("k_consensus_estimator", """
+        int N; int dmax; const int64_t *nbr; const double *w; const double *deg;
+        const double *b; const double *ref_acc; const double *a_hat; const double *p;
+        double *a_out"""),
+])
+
+
+class ConsensusTwin(Twin):
+    """:class:`ConsensusKernel` in C (always through padded neighbour lists)."""
+
+    def __init__(self, ref: ConsensusKernel, lib) -> None:
+        super().__init__(ref, lib, LIBRARY)
+        n = ref.n
+        ref.padded = True
+        self._gamma = ref.gamma
+        self._in = Buffers(state=(n, 12), ref=(9,), offsets=np.array(ref.offsets),
+                           gains=np.array([ref.k1, ref.k2]), gh=(1,))
+        self._out = tuple(Buffers(acc=(n, 3), Z=(n, 6), ff=(n, 3)) for _ in range(2))
+        self._ah = (np.zeros((n, 3)), np.zeros((n, 3)))  # a_hat: two buffers in turn
+        self._flip = 0
+
+    def use(self, topo) -> None:
+        ref, b = self.reference, self._in
+        ref.use(topo)
+        nbr = np.ascontiguousarray(ref.nbr, dtype=np.int64)
+        w = np.ascontiguousarray(ref.weights)
+        lead = ref.leaders.astype(np.int8)
+        # float64 whatever the topology gives (an edgeless one has int degrees)
+        gdiag = np.ascontiguousarray(ref.gdiag[:, 0], dtype=float)
+        deg = np.ascontiguousarray(ref.deg[:, 0], dtype=float)
+        pin = np.ascontiguousarray(ref.b[:, 0], dtype=float)
+        n, dmax = ref.n, nbr.shape[1]
+        # [flip][slot of a_hat]; the estimator from slot s into the other one, with
+        # r'' of the last output (b.ref[6:9]), as the reference keeps it.
+        self._calls = [[self.bind(
+            "k_consensus_output", N=n, dmax=dmax, state=b.state, ref=b.ref, offsets=b.offsets,
+            nbr=nbr, w=w, gdiag=gdiag, leader=lead, a_hat=a, p=b.gains, acc=o.acc, Z=o.Z,
+            ff=o.ff) for a in self._ah] for o in self._out]
+        self._estimate = [self.bind(
+            "k_consensus_estimator", N=n, dmax=dmax, nbr=nbr, w=w, deg=deg, b=pin,
+            ref_acc=b.ref[6:], a_hat=self._ah[s], p=b.gh, a_out=self._ah[1 - s])
+            for s in (0, 1)]
+
+    @property
+    def sparse(self) -> bool:
+        return self.reference.sparse
+
+    def _slot(self, a_hat: np.ndarray) -> int:
+        """Which of the two buffers holds ``a_hat`` (copied into one if it is not)."""
+        ah = self._ah
+        if a_hat is ah[0]:
+            return 0
+        if a_hat is ah[1]:
+            return 1
+        ah[0][...] = a_hat  # the block's own array (after initialize or set_state)
+        return 0
+
+    def output(self, X, r, a_hat):
+        b = self._in
+        self._flip ^= 1
+        o = self._out[self._flip]
+        b.state[...] = X
+        b.ref[...] = r
+        self._calls[self._flip][self._slot(a_hat)]()
+        return o.acc, o.Z, o.ff
+
+    def estimate(self, a_hat, h):
+        s = self._slot(a_hat)
+        self._in.gh[0] = self._gamma * h
+        self._estimate[s]()
+        return self._ah[1 - s]
+
+
+def _selftest() -> None:
+    """A fresh build against numpy: a ring of four with one leader, the estimator."""
+    from .graph import build_topology
+
+    rng = np.random.default_rng(1)
+    n = 4
+
+    def state():
+        return rng.normal(0, 0.5, (n, 12))
+
+    topo = build_topology("ring", n, [0], 1.0)
+    offs = rng.normal(0, 1, (n, 3))
+    agree(lambda k: ConsensusLaw("law", topo, 1.5, 2.5, offs, estimator_gain=20.0,
+                                 array_ports=True, kernel=k),
+          lambda k: {"state": state(), "reference": rng.normal(0, 1, 9)}, 10,
+          after=lambda b: b.a_hat)
+
+
+register("consensus", LIBRARY, ["k_consensus_output", "k_consensus_estimator"],
+         "hycosim.components.formation.consensus.ConsensusKernel", twin=ConsensusTwin,
+         selftest=_selftest)

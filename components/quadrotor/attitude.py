@@ -12,19 +12,23 @@ them serve one agent (vector ports) or N agents at once ((N, k) ports).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from hycosim.automaton.block import Block
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.automaton.family import InfNormGuard
 from hycosim.automaton.hybrid import Edge
+from hycosim.automaton.native import Buffers, Library, Signature, Twin, accelerate, agree, register
 from hycosim.automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
 from ..control.blocks import MPCController, SwitchingController, TubeController
 from ..control.mpc import LinearMPC
 from ..control.tube import TubeMPC
-from ..native import accelerate
+from ..native import MATH_H
 
-__all__ = ["attitude_error_model", "ErrorKernel", "AttitudeError", "attitude_switch", "MODE_CODES"]
+__all__ = ["attitude_error_model", "ErrorKernel", "ErrorTwin", "AttitudeError", "attitude_switch",
+           "MODE_CODES", "LIBRARY"]
 
 #: Mode index of the hybrid attitude controller in traces.
 MODE_CODES = {"MPC": 0, "TUBE": 1}
@@ -47,7 +51,7 @@ def attitude_error_model(inertia, Ts: float) -> tuple[np.ndarray, np.ndarray]:
 class ErrorKernel:
     """The error ``xi`` of N agents in numpy, with its state (the last reference and
     whether there was one): the reference of its compiled twin
-    (:class:`components.native.twins.ErrorTwin`)."""
+    (:class:`ErrorTwin`)."""
 
     def __init__(self, N: int, dt: float):
         self.N, self.dt = N, dt
@@ -77,7 +81,7 @@ class AttitudeError(Block):
     ``instances = N`` the ports are (N, 12), (N, 3) and (N, 6). The yaw error
     is wrapped to [-pi, pi); ``Theta_d'`` is the backward difference of the
     reference over ``dt`` (0 at the first sample). ``kernel`` ('auto', 'c',
-    'numpy') chooses the compiled kernel (:mod:`components.native`) or numpy
+    'numpy') chooses the compiled kernel (:class:`ErrorTwin`) or numpy
     (:class:`ErrorKernel`).
     """
 
@@ -150,3 +154,67 @@ def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps:
     sw = SwitchingController(name, ctrls, edges, "MPC", kernel=kernel)
     sw.eps = eps
     return sw
+
+
+#: The compiled attitude error (``attitude.c``).
+LIBRARY = Library("attitude_error", [Path(__file__).resolve().parent / "attitude.c"], [
+    Signature("k_attitude_error", """
+        int N; int started; double dt; const double *state; const double *ref;
+        double *prev_ref; double *xi"""),
+], [MATH_H])
+
+
+class ErrorTwin(Twin):
+    """:class:`ErrorKernel` in C (its state is the reference's: ``prev_ref`` by address,
+    ``started``)."""
+
+    def __init__(self, ref: ErrorKernel, lib) -> None:
+        super().__init__(ref, lib, LIBRARY)
+        N = ref.N
+        b = self._in = Buffers(state=(N, 12), ref=(N, 3))
+        self._out = (np.zeros((N, 6)), np.zeros((N, 6)))
+        self._calls = [self.bind(
+            "k_attitude_error", N=N, started=1, dt=ref.dt, state=b.state, ref=b.ref,
+            prev_ref=ref.prev_ref, xi=xi) for xi in self._out]
+        self._flip = 0
+
+    @property
+    def started(self) -> bool:
+        return self.reference.started
+
+    @started.setter
+    def started(self, value: bool) -> None:
+        self.reference.started = value
+
+    def output(self, state, ref):
+        b, k = self._in, self.reference
+        self._flip ^= 1
+        call = self._calls[self._flip]
+        b.state[...] = state
+        b.ref[...] = ref
+        if k.started:
+            call()  # also stores ref into prev_ref
+        else:  # no backward difference at the first sample
+            call.args.started = 0
+            call()
+            call.args.started = 1
+            k.started = True
+        return self._out[self._flip]
+
+
+def _selftest() -> None:
+    """A fresh build against numpy: yaw errors that wrap both ways, the first sample."""
+    rng = np.random.default_rng(1)
+    n = 4
+
+    def state():
+        x = rng.normal(0, 0.5, (n, 12))
+        x[:, 8] = rng.uniform(-3 * np.pi, 3 * np.pi, n)
+        return x
+
+    agree(lambda k: AttitudeError("e", 0.01, instances=n, kernel=k),
+          lambda k: {"state": state(), "attitude_ref": rng.normal(0, 1.0, (n, 3))}, 5)
+
+
+register("attitude_error", LIBRARY, ["k_attitude_error"],
+         "hycosim.components.quadrotor.attitude.ErrorKernel", twin=ErrorTwin, selftest=_selftest)

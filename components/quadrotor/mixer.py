@@ -3,18 +3,28 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 from hycosim.automaton.block import Block
 from hycosim.automaton.exceptions import ParameterError
-from hycosim.automaton.native import Frozen
+from hycosim.automaton.native import (
+    Buffers,
+    Frozen,
+    Library,
+    Signature,
+    Twin,
+    accelerate,
+    agree,
+    register,
+)
 from hycosim.automaton.validate import in_range, nonnegative_float, positive_float, positive_int
 
-from ..native import accelerate
+from ..native import MATH_H
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix
 
-__all__ = ["RotorFault", "MixerKernel", "Mixer", "efficiency"]
+__all__ = ["RotorFault", "MixerKernel", "MixerTwin", "Mixer", "efficiency", "LIBRARY"]
 
 
 @dataclass(frozen=True)
@@ -44,7 +54,7 @@ def efficiency(faults: Sequence[RotorFault], t: float) -> np.ndarray:
 
 class MixerKernel:
     """The mixer's output for N agents in numpy: the reference of its compiled twin
-    (:class:`components.native.twins.MixerTwin`). ``UT``, ``MT`` (4 x 4) are the
+    (:class:`MixerTwin`). ``UT``, ``MT`` (4 x 4) are the
     transposed unmixing and mixing matrices, ``t_max`` the rotor limit, ``lagged``
     whether the thrusts come from a motor lag state."""
 
@@ -84,7 +94,7 @@ class Mixer(Block):
     from the actual thrusts, and ``saturated`` (1: how many rotors hit a limit).
     With ``instances = N`` every port holds N rows ((N, 1), (N, 3), ...) and
     ``faults`` maps an agent index to its fault schedule. ``kernel`` ('auto', 'c',
-    'numpy') chooses the compiled kernel (:mod:`components.native`) or numpy
+    'numpy') chooses the compiled kernel (:class:`MixerTwin`) or numpy
     (:class:`MixerKernel`). The parameters are fixed once built.
     """
 
@@ -160,3 +170,57 @@ class Mixer(Block):
 
     def set_state(self, state) -> None:
         self.thrust = np.array(state, dtype=float).reshape(self.N, 4)
+
+
+#: The compiled mixer (``mixer.c``).
+LIBRARY = Library("mixer", [Path(__file__).resolve().parent / "mixer.c"], [
+    Signature("k_mixer_output", """
+        int N; const double *f_t; const double *tau; const double *UT; const double *MT;
+        double t_max; const double *eta?; const double *lag?; double *T; double *w;
+        double *sat"""),
+], [MATH_H])
+
+
+class MixerTwin(Twin):
+    """:class:`MixerKernel` in C (``mixer.c``)."""
+
+    def __init__(self, ref: MixerKernel, lib) -> None:
+        super().__init__(ref, lib, LIBRARY)
+        N = ref.N
+        b = self._in = Buffers(f_t=(N,), tau=(N, 3), lag=(N, 4))
+        out = tuple(Buffers(T=(N, 4), w=(N, 4), sat=(N, 1)) for _ in range(2))
+        self._calls = [self.bind(
+            "k_mixer_output", N=N, f_t=b.f_t, tau=b.tau, UT=ref.UT, MT=ref.MT, t_max=ref.t_max,
+            eta=None, lag=b.lag if ref.lagged else None, T=o.T, w=o.w, sat=o.sat) for o in out]
+        self._views = [(o.T, o.w[:, :1], o.w[:, 1:], o.sat) for o in out]
+        self._eta: object = None  # the efficiency table bound to the calls
+        self._flip, self._N = 0, N
+
+    def output(self, f_t, tau, eta, lag):
+        b = self._in
+        self._flip ^= 1
+        b.f_t[...] = f_t.reshape(self._N)
+        b.tau[...] = tau  # (N, 3), or (3,) broadcast into N = 1
+        if eta is not self._eta:  # the tables change at the fault start times only
+            for c in self._calls:
+                c.set(eta=eta)
+            self._eta = eta
+        if lag is not None:
+            b.lag[...] = lag
+        self._calls[self._flip]()
+        return self._views[self._flip]
+
+
+def _selftest() -> None:
+    """A fresh build against numpy: saturation, a partial and a total rotor fault, the
+    motor lag."""
+    rng = np.random.default_rng(1)
+    n = 4
+    faults = {0: [RotorFault(1, 0.6, 0.02)], 2: [RotorFault(3, 0.0, 0.03)]}
+    agree(lambda k: Mixer("mix", faults=faults, motor_tau=0.02, instances=n, kernel=k),
+          lambda k: {"f_t": rng.uniform(0, 40, (n, 1)), "torque": rng.normal(0, 0.5, (n, 3))},
+          10)
+
+
+register("mixer", LIBRARY, ["k_mixer_output"], "hycosim.components.quadrotor.mixer.MixerKernel",
+         twin=MixerTwin, selftest=_selftest)

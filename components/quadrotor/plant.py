@@ -9,18 +9,30 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 from hycosim.automaton.block import Block
 from hycosim.automaton.exceptions import ParameterError, SimulationError
 from hycosim.automaton.integrate import rk4
-from hycosim.automaton.native import Frozen
+from hycosim.automaton.native import (
+    Buffers,
+    Frozen,
+    Library,
+    Signature,
+    Twin,
+    accelerate,
+    agree,
+    register,
+)
 from hycosim.automaton.validate import as_array, positive_int
 
 from .constants import DEFAULTS, STATE_NAMES
+from .native import SOURCE_DIR
 
 __all__ = ["STATE_NAMES", "QuadrotorParams", "dynamics", "fleet_dynamics", "mix", "unmix",
-           "mixer_matrix", "torque_bounds", "QuadrotorPlant", "QuadrotorFleet", "hover_thrust"]
+           "mixer_matrix", "torque_bounds", "QuadrotorPlant", "QuadrotorFleet", "hover_thrust",
+           "FleetRK4", "FleetTwin", "LIBRARY"]
 
 
 
@@ -217,7 +229,7 @@ class QuadrotorPlant(Block):
 
 class FleetRK4:
     """One RK4 step (with ``substeps``) of N agents in numpy: the reference of the compiled
-    twin (:class:`components.native.twins.FleetTwin`, the quadrotor FMU's C model)."""
+    twin (:class:`FleetTwin`, the quadrotor FMU's C model)."""
 
     def __init__(self, n: int, params: QuadrotorParams, substeps: int):
         self.n, self.params, self.substeps = n, params, substeps
@@ -253,8 +265,8 @@ class QuadrotorFleet(Block):
     (3); output ``state{i}`` (12). Agrees with N :class:`QuadrotorPlant` to
     round-off.
 
-    ``kernel='auto'`` steps the fleet with the compiled C model of
-    :mod:`components.quadrotor.kernel` when a C compiler is there, else with
+    ``kernel='auto'`` steps the fleet with the compiled C model (:class:`FleetTwin`,
+    the quadrotor FMU's ``model.c``) when a C compiler is there, else with
     numpy (:class:`FleetRK4`; ``'numpy'`` forces that; ``'c'`` requires the compiled
     one). ``params`` and ``substeps`` are fixed once built.
     """
@@ -276,9 +288,7 @@ class QuadrotorFleet(Block):
                       for i in range(n)]
         self._f_t = np.zeros(n)
         self._tau, self._noise, self._dist = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-        from ..native import accelerate
-        from .kernel import load
-        self._k = accelerate("plant", kernel, FleetRK4(n, self.params, self.substeps), load)
+        self._k = accelerate("plant", kernel, FleetRK4(n, self.params, self.substeps))
         self.kernel = "numpy" if isinstance(self._k, FleetRK4) else "c"
 
     def initialize(self, t0: float) -> None:
@@ -319,3 +329,67 @@ class QuadrotorFleet(Block):
 
     def set_state(self, state) -> None:
         self.x = np.array(state, dtype=float)
+
+
+#: The fleet plant's compiled step: the quadrotor's C model, which the quadrotor FMU is
+#: built from too (``native/model.c``, eqs. (12)-(17) and the RK4 sub-steps), with its
+#: entry point ``plant.c``. At a few agents numpy's per-call cost dominates the plant's
+#: step (about 30 array operations per right-hand side, four per RK4 step); one C call
+#: does the whole step.
+LIBRARY = Library("quadfleet", [SOURCE_DIR / "model.c", Path(__file__).resolve().parent /
+                                "plant.c"], [
+    Signature("k_fleet_step", """
+        int n; int substeps; double h; const double *params; const double *x_in;
+        double *x_out; const double *f_t; const double *tau; const double *noise;
+        const double *dist"""),
+], [SOURCE_DIR / "model.h"])
+
+
+class FleetTwin(Twin):
+    """:class:`FleetRK4` in C (the quadrotor FMU's model): the step writes into the other
+    of two state buffers, so the state a block read before the step stays as it was."""
+
+    def __init__(self, ref: FleetRK4, lib) -> None:
+        super().__init__(ref, lib, LIBRARY)
+        n, p = ref.n, ref.params
+        b = self._in = Buffers(f_t=(n,), tau=(n, 3), noise=(n, 3), dist=(n, 3),
+                               params=np.array([p.m, p.Ixx, p.Iyy, p.Izz, p.l, p.C, p.t_max,
+                                                p.g]))
+        self._x = (np.zeros((n, 12)), np.zeros((n, 12)))
+        self._calls = [self.bind("k_fleet_step", n=n, substeps=ref.substeps, h=0.0,
+                                 params=b.params, x_in=self._x[s], x_out=self._x[1 - s],
+                                 f_t=b.f_t, tau=b.tau, noise=b.noise, dist=b.dist)
+                       for s in (0, 1)]
+
+    def step(self, x, f_t, tau, noise, dist, t, h):
+        b, xs = self._in, self._x
+        if x is xs[0]:
+            s = 0
+        elif x is xs[1]:
+            s = 1
+        else:  # the block's own array (after initialize or set_state)
+            xs[0][...] = x
+            s = 0
+        b.f_t[...] = f_t
+        b.tau[...] = tau
+        b.noise[...] = noise
+        b.dist[...] = dist
+        call = self._calls[s]
+        call.args.h = h
+        return xs[1 - s], call() > 0
+
+
+def _selftest() -> None:
+    """A fresh build against numpy: the fleet plant's RK4 step with noise and
+    disturbances."""
+    rng = np.random.default_rng(2)
+    n = 3
+    x0 = rng.normal(0, 0.3, (n, 12))
+    agree(lambda k: QuadrotorFleet("p", n, x0=x0, substeps=2, array_ports=True, kernel=k),
+          lambda k: {"f_t": rng.uniform(10, 30, (n, 1)), "torque": rng.normal(0, 0.2, (n, 3)),
+                     "noise": rng.normal(0, 0.5, (n, 3)),
+                     "disturbance": rng.normal(0, 0.5, (n, 3))}, 10, after=lambda b: b.x)
+
+
+register("plant", LIBRARY, ["k_fleet_step"], "hycosim.components.quadrotor.plant.fleet_dynamics",
+         twin=FleetTwin, selftest=_selftest)

@@ -9,16 +9,27 @@ torque margin, and an optional disturbance observer (Assumption 5).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from hycosim.automaton.block import Block
-from hycosim.automaton.native import Frozen
+from hycosim.automaton.native import (
+    Buffers,
+    Frozen,
+    Library,
+    Signature,
+    Twin,
+    accelerate,
+    agree,
+    register,
+)
 from hycosim.automaton.validate import in_range, positive_float, positive_int
 
-from ..native import accelerate
+from ..native import MATH_H
 from .plant import QuadrotorParams, hover_thrust
 
-__all__ = ["attitude_from_acceleration", "limit_acceleration", "PositionKernel", "PositionLayer"]
+__all__ = ["attitude_from_acceleration", "limit_acceleration", "PositionKernel", "PositionLayer",
+           "PositionTwin", "LIBRARY"]
 
 
 def attitude_from_acceleration(accel, psi: float, params: QuadrotorParams
@@ -55,7 +66,7 @@ def limit_acceleration(accel: np.ndarray, g: float, max_tilt: float,
 
 class PositionKernel:
     """The position layer's arithmetic for N agents in numpy: the reference (and the
-    fallback) of its compiled twin (:class:`components.native.twins.PositionTwin`).
+    fallback) of its compiled twin (:class:`PositionTwin`).
 
     Parameters are fixed when it is built (``params`` of the vehicle, the thrust range
     ``f_range`` (N), ``max_tilt`` (rad), the observer ``bandwidth`` (rad/s or None)).
@@ -146,7 +157,7 @@ class PositionLayer(Block):
         have produced, and the layer subtracts the estimate.
     instances : int, optional
     kernel : {'auto', 'c', 'numpy'}
-        The compiled kernel (:mod:`components.native`) or the numpy one
+        The compiled kernel (:class:`PositionTwin`) or the numpy one
         (:class:`PositionKernel`). The parameters are fixed once built.
     """
 
@@ -210,3 +221,87 @@ class PositionLayer(Block):
         if self.bandwidth is not None:
             self.d_hat, self._prev = self._k.observe(self.u["state"], self._f_t, self._prev,
                                                      self.d_hat, h)
+
+
+#: The compiled position layer (``position.c``): its two entry points.
+LIBRARY = Library("position", [Path(__file__).resolve().parent / "position.c"], [
+    Signature("k_position_output", """
+        int N; const double *accel; const double *state; const double *d_hat;
+        const double *p; double *f_t; double *att; double *cmd"""),
+    Signature("k_position_observer", """
+        int N; int has_prev; const double *state; const double *f_t; const double *v_prev;
+        const double *a_pred; const double *d_hat; const double *p; double *v_out;
+        double *a_out; double *d_out"""),
+], [MATH_H])
+
+
+class PositionTwin(Twin):
+    """:class:`PositionKernel` in C (``position.c``)."""
+
+    def __init__(self, ref: PositionKernel, lib) -> None:
+        super().__init__(ref, lib, LIBRARY)
+        N, p = ref.N, ref.params
+        b = self._in = Buffers(accel=(N, 3), state=(N, 12), d_hat=(N, 3), f_t=(N,),
+                               v_prev=(N, 3), a_pred=(N, 3),
+                               par=np.array([p.m, p.g, *ref.f_range, math.tan(ref.max_tilt),
+                                             0.0]), obs=(4,))
+        self._out = tuple(Buffers(f_t=(N, 1), att=(N, 3), cmd=(N, 3)) for _ in range(2))
+        self._calls = [self.bind(
+            "k_position_output", N=N, accel=b.accel, state=b.state, d_hat=b.d_hat, p=b.par,
+            f_t=o.f_t, att=o.att, cmd=o.cmd) for o in self._out]
+        # In place: the kernel reads each entry of v_prev, a_pred, d_hat before it
+        # overwrites it.
+        self._observe = self.bind(
+            "k_position_observer", N=N, has_prev=0, state=b.state, f_t=b.f_t, v_prev=b.v_prev,
+            a_pred=b.a_pred, d_hat=b.d_hat, p=b.obs, v_out=b.v_prev, a_out=b.a_pred,
+            d_out=b.d_hat)
+        self._flip = 0
+
+    def output(self, accel, state, d_hat, psi):
+        b = self._in
+        self._flip ^= 1
+        o = self._out[self._flip]
+        b.accel[...] = accel  # (N, 3), or (3,) broadcast into N = 1
+        b.state[...] = state
+        if d_hat is not b.d_hat:  # else the observer's buffer already
+            b.d_hat[...] = d_hat
+        b.par[5] = psi
+        self._calls[self._flip]()
+        return o.f_t, o.att, o.cmd
+
+    def observe(self, state, f_t, prev, d_hat, h):
+        b = self._in
+        b.state[...] = state
+        b.f_t[...] = f_t
+        if d_hat is not b.d_hat:
+            b.d_hat[...] = d_hat
+        if prev is not None and prev[0] is not b.v_prev:  # after set_state
+            b.v_prev[...] = prev[0]
+            b.a_pred[...] = prev[1]
+        if b.obs[3] != h:
+            p = self.reference.params
+            b.obs[:] = (p.m, p.g, 1.0 - math.exp(-self.reference.bandwidth * h), h)
+        self._observe.args.has_prev = prev is not None
+        self._observe()
+        return b.d_hat, (b.v_prev, b.a_pred)
+
+
+def _selftest() -> None:
+    """A fresh build against numpy: saturated and tilt-limited commands, yaw wrapping
+    both ways, the observer (:func:`~hycosim.automaton.native.agree`)."""
+    rng = np.random.default_rng(1)
+    n = 4
+
+    def state():
+        x = rng.normal(0, 0.5, (n, 12))
+        x[:, 8] = rng.uniform(-3 * np.pi, 3 * np.pi, n)  # yaw wraps both ways
+        return x
+
+    agree(lambda k: PositionLayer("l", instances=n, observer_bandwidth=5.0, kernel=k),
+          lambda k: {"accel": rng.normal(0, 6.0, (n, 3)), "state": state(),
+                     "psi_ref": np.array([rng.uniform(-1, 1)])}, 10, after=lambda b: b.d_hat)
+
+
+register("position", LIBRARY, ["k_position_output", "k_position_observer"],
+         "hycosim.components.quadrotor.position.PositionKernel", twin=PositionTwin,
+         selftest=_selftest)

@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.kernels:
         names = args.kernels.split(",")
     else:
-        from hycosim.components.native import registered
+        from hycosim.components import registered
 
         names = sorted(registered())
     scs = _scenarios([int(v) for v in args.sizes.split(",") if v], args.duration,

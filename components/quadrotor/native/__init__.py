@@ -1,6 +1,6 @@
 """The quadrotor's C model (``model.c``, ``model.h``: eqs. (12)-(17) and the RK4
 sub-steps), one source for two builds: the fleet plant's compiled kernel
-(:mod:`components.quadrotor.kernel`) and the quadrotor FMU (:mod:`fmus.build`, which
+(:data:`components.quadrotor.plant.LIBRARY`) and the quadrotor FMU (:mod:`fmus.build`, which
 takes it from here)."""
 
 from __future__ import annotations

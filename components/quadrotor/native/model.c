@@ -52,8 +52,9 @@ static void deriv(const ModelState *s, const double *x, double f_t, const double
     dx[11] = (tau[2] + (Ix - Iy) * x[10] * x[9]) / Iz + s->u[6];
 }
 
-/* `steps` RK4 sub-steps of hs from x (in place), wrench held: the Python plant's integrator. */
-static void rk4(const ModelState *s, double *x, double f_t, const double tau[3], int steps,
+/* `steps` RK4 sub-steps of hs from x (in place), wrench held: the Python plant's integrator
+ * (also the fleet plant kernel's, components/quadrotor/plant.c). */
+void model_rk4(const ModelState *s, double *x, double f_t, const double tau[3], int steps,
                 double hs) {
     double k1[NX], k2[NX], k3[NX], k4[NX], xt[NX];
     for (int k = 0; k < steps; k++) {
@@ -80,7 +81,7 @@ int model_do_step(ModelState *s, double h, char *msg, size_t n) {
     int steps = (int)ceil(h / s->p[P_H] - 1e-9);
     if (steps < 1) steps = 1;
     double *x = s->x;
-    rk4(s, x, f_t, tau, steps, h / steps);
+    model_rk4(s, x, f_t, tau, steps, h / steps);
     for (int i = 0; i < NX; i++) {
         if (!isfinite(x[i])) {
             snprintf(msg, n, "the state became non-finite in the step from t = %g s", s->t);
@@ -89,22 +90,4 @@ int model_do_step(ModelState *s, double h, char *msg, size_t n) {
     }
     s->t += h;
     return 0;
-}
-
-int fleet_step(int n, int steps, double h, const double *params, const double *x_in,
-               double *x_out, const double *f_t, const double *tau, const double *noise,
-               const double *dist) {
-    ModelState s;
-    int bad = 0;
-    model_defaults(&s);
-    memcpy(s.p, params, 8 * sizeof(double));  /* m Ixx Iyy Izz l C t_max g */
-    for (int a = 0; a < n; a++) {
-        double *x = x_out + NX * a;
-        memcpy(x, x_in + NX * a, NX * sizeof(double));
-        memcpy(&s.u[4], noise + 3 * a, 3 * sizeof(double));
-        memcpy(&s.u[7], dist + 3 * a, 3 * sizeof(double));
-        rk4(&s, x, f_t[a], tau + 3 * a, steps, h / steps);
-        for (int i = 0; i < NX; i++) bad += !isfinite(x[i]);
-    }
-    return bad;
 }

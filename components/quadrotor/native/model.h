@@ -37,11 +37,9 @@ void model_start(ModelState *s);
 /* Returns 0 on success; otherwise writes why into msg and returns 1 (a
  * deliberate failure at fail_time, for testing masters) or 2 (non-finite state). */
 int model_do_step(ModelState *s, double h, char *msg, size_t n);
-/* N agents (row-major x (N, 12), f_t (N), tau, noise, dist (N, 3)) advanced by `steps`
- * RK4 sub-steps over h from x_in into x_out, the Python fleet's kernel; params are
- * m Ixx Iyy Izz l C t_max g. Returns how many state entries are not finite. */
-int fleet_step(int n, int steps, double h, const double *params, const double *x_in,
-               double *x_out, const double *f_t, const double *tau, const double *noise,
-               const double *dist);
+/* `steps` RK4 sub-steps of hs from x (in place) with the wrench f_t, tau held and the
+ * inputs' noise and disturbance in s->u (the Python plant's integrator). */
+void model_rk4(const ModelState *s, double *x, double f_t, const double tau[3], int steps,
+               double hs);
 
 #endif

@@ -34,11 +34,13 @@ static int is_double(const char *f) {
     return strcmp(f, "d") == 0;
 }
 
-static Py_ssize_t check_outputs(PyObject *ports, const int64_t *dims) {
-    const Py_ssize_t n = PyList_GET_SIZE(ports);
-    const int64_t *d = dims;
+/* The entry point: its fields by name (check_args.h, generated from
+ * automaton.master.CHECK_OUTPUTS). */
+int k_check_outputs(const struct k_check_outputs_args *arg) {
+    const Py_ssize_t n = PyList_GET_SIZE(arg->ports);
+    const int64_t *d = arg->dims;
     for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *pair = PyList_GET_ITEM(ports, i);
+        PyObject *pair = PyList_GET_ITEM(arg->ports, i);
         PyObject *v = PyDict_GetItemWithError(PyTuple_GET_ITEM(pair, 0),
                                               PyTuple_GET_ITEM(pair, 1));  /* borrowed */
         const int ndim = (int)*d++;
@@ -47,19 +49,13 @@ static Py_ssize_t check_outputs(PyObject *ports, const int64_t *dims) {
         Py_buffer b;
         if (!v || PyObject_GetBuffer(v, &b, PyBUF_RECORDS_RO) < 0) {
             PyErr_Clear();
-            return i;
+            return (int)i;
         }
         int bad = b.ndim != ndim || b.itemsize != 8 || !is_double(b.format);
         for (int k = 0; !bad && k < ndim; k++) bad = b.shape[k] != shape[k];
         if (!bad) bad = !finite_nd((const char *)b.buf, ndim, b.shape, b.strides);
         PyBuffer_Release(&b);
-        if (bad) return i;
+        if (bad) return (int)i;
     }
     return -1;
-}
-
-/* The entry point: its arguments by name (check_args.h, generated from
- * automaton.native.CHECK_OUTPUTS). */
-int k_check_outputs(const struct k_check_outputs_args *a) {
-    return (int)check_outputs(a->ports, a->dims);
 }
