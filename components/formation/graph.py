@@ -23,20 +23,20 @@ import numpy as np
 from hycosim.automaton.exceptions import ParameterError, ShapeError
 from hycosim.automaton.validate import positive_int
 
-from .topology import MAX_WEIGHT, Topology, natural_key
-from .topology_files import load_topology
+from .topology import MAX_WEIGHT as MAX_WEIGHT
+from .topology import Topology
+from .topology import natural_key as natural_key
+from .topology_files import load_topology as load_topology
 
+# Topology, MAX_WEIGHT, natural_key (.topology) and load_topology (.topology_files) are
+# re-exported: every import from graph keeps working.
 __all__ = [
     "BUILTIN",
-    "MAX_WEIGHT",
-    "Topology",
     "TopologyLog",
     "build_topology",
     "complete",
     "grid",
     "line",
-    "load_topology",
-    "natural_key",
     "paper_topology",
     "random_geometric",
     "ring",

@@ -1,7 +1,7 @@
 """What the components' compiled kernels share, and nothing else: the C header of
 numpy's scalar semantics they include (:data:`MATH_H`).
 
-Each accelerated kernel lives beside its block (D20, D30): its C source next to the
+Each accelerated kernel lives beside its block (D20): its C source next to the
 block's module (``components/quadrotor/mixer.c`` beside ``mixer.py``), its
 :class:`~hycosim.automaton.native.Signature`, :class:`~hycosim.automaton.native.Library`
 and compiled twin in the module of its numpy reference, registered there
