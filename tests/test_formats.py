@@ -3,6 +3,7 @@ xarray, Parquet, and ``hycosim run --format``."""
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import sys
 import zipfile
@@ -132,6 +133,18 @@ def test_to_pandas_round_trips_and_survives_parquet(tmp_path):
     _same(tr, Trace.from_pandas(pd.read_parquet(p)))
     with pytest.raises(ParameterError, match=r"`df` has no attrs\['hycosim'\] layout"):
         Trace.from_pandas(pd.DataFrame({"a": [1.0]}))
+
+
+def test_trace_load_reads_what_save_wrote_by_its_suffix(tmp_path):
+    tr = _ball_trace()
+    for fmt in ("npz", "csv"):
+        _same(tr, Trace.load(tr.save(tmp_path / f"b-{fmt}", fmt)))
+    if all(importlib.util.find_spec(m) for m in ("pandas", "pyarrow")):
+        _same(tr, Trace.load(tr.save(tmp_path / "b-pq", "parquet")))
+    mat = tr.save(tmp_path / "b", "mat")  # for MATLAB: not read back
+    with pytest.raises(ParameterError, match=r"`path` must end in .npz, .csv or .parquet; got "
+                                             r"'.*b\.mat'"):
+        Trace.load(mat)
 
 
 def test_to_xarray_has_time_named_components_and_units():
