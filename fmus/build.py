@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import platform
-import shlex
 import shutil
 import subprocess
 import tempfile
@@ -22,6 +21,7 @@ import zipfile
 from pathlib import Path
 
 from hycosim.automaton.exceptions import HycosimError, ParameterError, did_you_mean
+from hycosim.automaton.native import compile_timeout, compiler, run_compiler
 from hycosim.components.quadrotor.native import SOURCE_DIR
 
 from . import generate
@@ -65,15 +65,12 @@ def _headers() -> Path:
 
 def _compiler(cc: str | None) -> list[str]:
     """The compiler command: ``cc``, else ``$CC`` (either may carry arguments), else
-    ``cc`` or ``gcc`` on the PATH."""
-    given = cc or os.environ.get("CC")
-    words = shlex.split(given) if given else []
-    exe = shutil.which(words[0]) if words else shutil.which("cc") or shutil.which("gcc")
-    if exe is None:
-        what = f"{words[0]!r} (from {'`cc`' if cc else '$CC'})" if words else "cc or gcc"
-        raise HycosimError(f"no C compiler: {what} is not on the PATH; install gcc or set CC "
-                           f"to a C compiler.")
-    return [exe, *words[1:]]
+    ``cc`` or ``gcc`` on the PATH (:func:`automaton.native.compiler`, the kernels'
+    finder, with its cache and time limit)."""
+    found = compiler(cc)
+    if isinstance(found, str):
+        raise HycosimError(f"{found}; install gcc or set CC to a C compiler.")
+    return found[0]
 
 
 def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: list[Path],
@@ -102,10 +99,15 @@ def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: 
         cmd += [f"-I{d}" for d in includes] + [str(p) for p in sources]
         cmd += [str(src / n) for n in (extra or {}) if n.endswith(".c")]
         cmd += ["-o", str(lib), "-lm"]
-        res = subprocess.run(cmd, check=False, capture_output=True, text=True)
+        try:  # with the kernels' time limit (HYCOSIM_CC_TIMEOUT)
+            res = run_compiler(cmd)
+        except subprocess.TimeoutExpired:
+            raise HycosimError(f"compiling the FMI {fmi} FMU {ident!r}: the C compiler did not "
+                               f"finish within {compile_timeout():g} s (HYCOSIM_CC_TIMEOUT)"
+                               ) from None
         if res.returncode != 0:
             raise HycosimError(f"compiling the FMI {fmi} FMU {ident!r} failed:\n"
-                               f"{' '.join(cmd)}\n{res.stderr}")
+                               f"{' '.join(cmd)}\n{res.stderr.decode(errors='replace')}")
         (root / "modelDescription.xml").write_text(md)
         for p in sources:
             shutil.copy(p, src / p.name)

@@ -136,3 +136,23 @@ def test_a_hanging_compiler_is_stopped_at_its_limit_with_one_line(tmp_path):
     assert {v["reason"] for v in st["libraries"].values()} == {
         "the C compiler did not finish within 2 s"}
     assert not list((tmp_path / "cache" / "hycosim").glob("*.so"))  # nothing half-built kept
+
+
+def test_the_fmu_build_uses_the_same_finder_and_time_limit(tmp_path, monkeypatch):
+    # one compiler finder (automaton.native.compiler): the FMU build is stopped at the
+    # kernels' limit (HYCOSIM_CC_TIMEOUT) as they are, and names it
+    pytest.importorskip("fmpy")
+    from hycosim.automaton.exceptions import HycosimError
+    from hycosim.fmus import build
+
+    hang = tmp_path / "hang-cc"
+    hang.write_text(f"#!/bin/sh\n[ \"$1\" = --version ] && exec {_CC} --version\n"
+                    f"sleep 600 &\nwait\n")
+    hang.chmod(0o755)
+    monkeypatch.setenv("HYCOSIM_CC_TIMEOUT", "1")
+    t0 = time.monotonic()
+    with pytest.raises(HycosimError, match=r"compiling the FMI 2 FMU 'quadrotor': the C compiler "
+                                           r"did not finish within 1 s \(HYCOSIM_CC_TIMEOUT\)"):
+        build.build_fmu(2, tmp_path / "out", cc=str(hang))
+    assert time.monotonic() - t0 < 1 + 30
+    assert not list((tmp_path / "out").glob("*.fmu"))

@@ -62,8 +62,9 @@ from hycosim.automaton.exceptions import KernelError, ParameterError, did_you_me
 if TYPE_CHECKING:
     from hycosim.automaton.block import Block
 
-__all__ = ["compile_library", "compiler", "run_compiler", "choose", "switched_off", "status",
-           "agree", "Accelerated", "Buffers", "Call", "Frozen", "Library", "Signature", "Twin",
+__all__ = ["compile_library", "compile_timeout", "compiler", "run_compiler", "choose",
+           "switched_off", "status", "agree", "Accelerated", "Buffers", "Call", "Frozen",
+           "Library", "Signature", "Twin",
            "accelerate", "header", "library", "register", "REGISTRY", "KERNELS",
            "COMPILE_TIMEOUT_S"]
 
@@ -90,7 +91,8 @@ def _notice(message: str) -> None:
     sys.stderr.flush()
 
 
-def _timeout() -> float:
+def compile_timeout() -> float:
+    """Seconds a compiler may take: ``HYCOSIM_CC_TIMEOUT``, else :data:`COMPILE_TIMEOUT_S`."""
     try:
         return float(os.environ.get("HYCOSIM_CC_TIMEOUT", COMPILE_TIMEOUT_S))
     except ValueError:
@@ -101,21 +103,24 @@ def _cc_name() -> str:
     return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or ""
 
 
-def compiler() -> tuple[list[str], str] | str:
-    """The C compiler command (``$CC``, which may carry arguments, else ``cc`` or ``gcc``)
-    and its identity for the cache key (resolved path, arguments, ``--version``), or the
-    reason there is none. Found once per ``CC`` and process; ``--version`` gets the
-    build's time limit (:data:`COMPILE_TIMEOUT_S`, ``HYCOSIM_CC_TIMEOUT``). The one
-    finder of the project: the kernels' build and the FMUs' (:mod:`fmus.build`)."""
-    cc = _cc_name()
-    if cc in _COMPILERS:
-        return _COMPILERS[cc]
-    words = shlex.split(cc) if cc else []
+def compiler(cc: str | None = None) -> tuple[list[str], str] | str:
+    """The C compiler command (``cc`` if given, else ``$CC``; either may carry arguments;
+    else ``cc`` or ``gcc`` on the PATH) and its identity for the cache key (resolved path,
+    arguments, ``--version``), or the reason there is none. Found once per name and
+    process; ``--version`` gets the build's time limit (:data:`COMPILE_TIMEOUT_S`,
+    ``HYCOSIM_CC_TIMEOUT``). The one finder of the project: the kernels' build and the
+    FMUs' (:mod:`fmus.build`)."""
+    name = cc if cc else _cc_name()
+    key = name if not cc else f"cc={cc}"  # an explicit compiler: its own entry
+    if key in _COMPILERS:
+        return _COMPILERS[key]
+    words = shlex.split(name) if name else []
     exe = shutil.which(words[0]) if words else None
     found: tuple[list[str], str] | str
     if exe is None:
-        found = f"no C compiler ({words[0]!r} is not on the PATH)" if words else \
-            "no C compiler (set CC or install gcc)"
+        origin = "`cc`" if cc else "$CC"
+        found = f"no C compiler: {words[0]!r} (from {origin}) is not on the PATH" if words \
+            else "no C compiler: cc or gcc is not on the PATH"
     else:
         cmd = [exe, *words[1:]]
         try:
@@ -123,11 +128,12 @@ def compiler() -> tuple[list[str], str] | str:
             version = res.stdout.decode(errors="replace").splitlines()[:1]
             found = (cmd, " ".join([os.path.realpath(exe), *words[1:], *version[:1]]))
         except subprocess.TimeoutExpired:
-            found = f"the C compiler {cc!r} did not answer --version within {_timeout():g} s"
+            found = (f"the C compiler {name!r} did not answer --version within "
+                     f"{compile_timeout():g} s")
             _notice(f"{found}; numpy is used.")
         except OSError as exc:
-            found = f"the C compiler {cc!r} cannot run: {exc.strerror or exc}"
-    _COMPILERS[cc] = found
+            found = f"the C compiler {name!r} cannot run: {exc.strerror or exc}"
+    _COMPILERS[key] = found
     return found
 
 
@@ -140,7 +146,7 @@ def run_compiler(cmd: list[str]) -> subprocess.CompletedProcess:
     p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, start_new_session=group)
     try:
-        out, err = p.communicate(timeout=_timeout())
+        out, err = p.communicate(timeout=compile_timeout())
     except subprocess.TimeoutExpired:
         if group:
             import signal
@@ -271,7 +277,7 @@ def _build_and_load(key: str, stem: str, cc: tuple[list[str], str], sources, hea
             res = run_compiler([*cc[0], *flags, *includes, *map(str, sources), "-o", str(tmp),
                                 "-lm"])
         except subprocess.TimeoutExpired:
-            why = f"the C compiler did not finish within {_timeout():g} s"
+            why = f"the C compiler did not finish within {compile_timeout():g} s"
             _COMPILERS[_cc_name()] = why  # the other kernels of this process do not wait
             _notice(f"{why} building the kernel {stem!r}; numpy is used.")
             tmp.unlink(missing_ok=True)
