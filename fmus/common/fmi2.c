@@ -8,6 +8,7 @@
 
 #include "fmi2Functions.h"
 #include "store.h"
+#include "state.h"
 
 typedef struct {
     Store s;
@@ -162,48 +163,10 @@ SETTER(Boolean, fmi2Boolean, T_BOOLEAN, i->s.b[v->index] = value[k] != fmi2False
 SETTER(String, fmi2String, T_STRING,
        snprintf(i->s.s[v->index], STR_MAX, "%s", value[k] ? value[k] : ""))
 
-/* FMU state: a heap copy of the store. */
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
-    INST("fmi2GetFMUstate");
-    void *copy = store_save(&i->s, *state);
-    if (!copy) return fail(i, "fmi2GetFMUstate", "out of memory");
-    *state = copy;
-    return fmi2OK;
-}
-
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
-    if (!c || !state) return fmi2Error;
-    ((Inst *)c)->s = *(Store *)state;
-    return fmi2OK;
-}
-
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
-    (void)c;
-    free(*state);
-    *state = NULL;
-    return fmi2OK;
-}
-
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
-    (void)c; (void)state;
-    *size = sizeof(Store);
-    return fmi2OK;
-}
-
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte bytes[],
-                                 size_t size) {
-    if (size != sizeof(Store) || !state) return fail((Inst *)c, "fmi2SerializeFMUstate", "bad size");
-    memcpy(bytes, state, size);
-    return fmi2OK;
-}
-
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
-                                   fmi2FMUstate *state) {
-    void *copy = store_from_bytes(bytes, size, *state);
-    if (!copy) return fail((Inst *)c, "fmi2DeSerializeFMUstate", "the bytes are not a state of this model");
-    *state = copy;
-    return fmi2OK;
-}
+/* FMU state: a heap copy of the store (state.h, shared with the other wrapper). */
+FMU_STATE_FUNCTIONS(fmi2Component, fmi2FMUstate, fmi2Byte, fmi2Status, fmi2OK, fmi2Error,
+                    fmi2GetFMUstate, fmi2SetFMUstate, fmi2FreeFMUstate,
+                    fmi2SerializedFMUstateSize, fmi2SerializeFMUstate, fmi2DeSerializeFMUstate)
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
                                         size_t nu, const fmi2ValueReference z[], size_t nz,

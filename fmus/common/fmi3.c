@@ -10,6 +10,7 @@
 
 #include "fmi3Functions.h"
 #include "store.h"
+#include "state.h"
 
 typedef struct {
     Store s;
@@ -290,43 +291,10 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance c, fmi3ValueReference dep, s
     return unsupported(c, "fmi3GetVariableDependencies");
 }
 
-/* FMU state: a heap copy of the store. */
-fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *state) {
-    INST("fmi3GetFMUState");
-    void *copy = store_save(&i->s, *state);
-    if (!copy) return fail(i, "fmi3GetFMUState", "out of memory");
-    *state = copy;
-    return fmi3OK;
-}
-fmi3Status fmi3SetFMUState(fmi3Instance c, fmi3FMUState state) {
-    if (!c || !state) return fmi3Error;
-    ((Inst *)c)->s = *(Store *)state;
-    return fmi3OK;
-}
-fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *state) {
-    (void)c;
-    free(*state);
-    *state = NULL;
-    return fmi3OK;
-}
-fmi3Status fmi3SerializedFMUStateSize(fmi3Instance c, fmi3FMUState state, size_t *size) {
-    (void)c; (void)state;
-    *size = sizeof(Store);
-    return fmi3OK;
-}
-fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState state, fmi3Byte bytes[],
-                                 size_t size) {
-    if (size != sizeof(Store) || !state) return fail((Inst *)c, "fmi3SerializeFMUState", "bad size");
-    memcpy(bytes, state, size);
-    return fmi3OK;
-}
-fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte bytes[], size_t size,
-                                   fmi3FMUState *state) {
-    void *copy = store_from_bytes(bytes, size, *state);
-    if (!copy) return fail((Inst *)c, "fmi3DeserializeFMUState", "the bytes are not a state of this model");
-    *state = copy;
-    return fmi3OK;
-}
+/* FMU state: a heap copy of the store (state.h, shared with the other wrapper). */
+FMU_STATE_FUNCTIONS(fmi3Instance, fmi3FMUState, fmi3Byte, fmi3Status, fmi3OK, fmi3Error,
+                    fmi3GetFMUState, fmi3SetFMUState, fmi3FreeFMUState,
+                    fmi3SerializedFMUStateSize, fmi3SerializeFMUState, fmi3DeserializeFMUState)
 
 fmi3Status fmi3GetDirectionalDerivative(fmi3Instance c, const fmi3ValueReference u[],
                                         size_t nu, const fmi3ValueReference k[], size_t nk,
