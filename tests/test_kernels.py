@@ -896,3 +896,23 @@ def test_tube_solve_fast_path_equals_the_checked_path(monkeypatch):
     assert (ca, fa) == (cb, fb)
     with pytest.raises(ParameterError, match=r"`d` is not used and `r` not used by this tube"):
         tube.solve(x, u, d=np.zeros(3))
+
+
+def test_every_kernel_source_ships_with_the_package():
+    # the build reads its C from the installed package: each library's sources and
+    # headers must be package data (pyproject.toml), or a non-editable install has none
+    import tomllib
+    from pathlib import Path
+
+    cfg = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    data = cfg["tool"]["setuptools"]["package-data"]
+    dirs = cfg["tool"]["setuptools"]["package-dir"]
+    root = Path(__file__).resolve().parents[1]
+    libraries = {acc.library.stem: acc.library for acc in registered().values()}
+    for lib in libraries.values():
+        for f in [*lib.sources, *lib.headers]:
+            pkg = next(p for p, d in dirs.items() if p != "hycosim" and
+                       f.resolve().is_relative_to(root / d))
+            rel = f.resolve().relative_to(root / dirs[pkg]).as_posix()
+            assert any(Path(rel).match(g) and rel.count("/") == g.count("/")
+                       for g in data.get(pkg, [])), f"{rel} of {lib.stem!r} is not package data"
