@@ -4,12 +4,7 @@
 :class:`~.topology.Topology` (:mod:`.topology`), its files :mod:`.topology_files`;
 both are re-exported here.
 
-Convention: ``adjacency[i, j] = a_ij != 0`` when agent *i* takes information
-from agent *j* (information flows along the networkx edge ``j -> i`` of a
-directed graph); ``pinning[i] = b_i > 0`` marks a leader (Definition 2), which
-sees the reference. Agents are indexed 0..N-1 in the order of the file (or of
-the ids' natural order, see :func:`load_topology`); each also has an ``id``
-(the file's node name, default its index) and a ``label``.
+The conventions (who hears whom, leaders, ids) are :mod:`.topology`'s.
 """
 
 from __future__ import annotations
