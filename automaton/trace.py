@@ -53,7 +53,7 @@ from . import trace_formats as _formats
 from .exceptions import ParameterError
 from .jump import Jump, jump_dict
 from .trace_formats import FORMATS, matlab_name
-from .trace_formats import _optional as _optional  # noqa: F401 - studies.run asks it here
+from .trace_formats import _optional as _optional  # noqa: F401 - the studies ask it here
 
 __all__ = ["FORMATS", "Trace", "matlab_name"]  # and Jump (automaton.jump), re-exported
 
