@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.paper import plan
 from hycosim.studies.paper import tune as T
 
 
@@ -28,7 +29,7 @@ def test_a_small_search_is_stored_and_read_back(small, tmp_path):
     assert 1 <= len(rec["points"]) <= T.KEEP
     # the scenario's own tuning was the first evaluation: the frontier is at least as good
     assert isinstance(rec["converged"], bool)
-    back = T.load_tunings(tmp_path / "tunings.toml")
+    back = plan.load_tunings(tmp_path / "tunings.toml")
     assert back["regimes"]["a"]["pd"]["points"] == rec["points"]
     assert back["meta"]["train_seeds"] == [101, 102]
 
@@ -57,4 +58,4 @@ def test_unknown_regimes_archs_and_budgets_are_refused(tmp_path):
     with pytest.raises(ParameterError, match=r"`budget` must be one of .*got 'huge'"):
         T.tune(tmp_path, budget="huge")
     with pytest.raises(ParameterError, match="no stored tunings at .*run `hycosim study tune`"):
-        T.load_tunings(tmp_path / "missing.toml")
+        plan.load_tunings(tmp_path / "missing.toml")

@@ -61,7 +61,7 @@ def _front(rows, scenario, arch, x="dtau", y="att"):
     (choosing points by their means on the seeds they are tested on would bias the test);
     without a stored search, the Pareto points of its hand grid."""
     reg = plan.regime_of(scenario)
-    if reg is not None and plan.searched(reg, arch):
+    if reg is not None and plan.stored_search(reg, arch):
         return points(rows, scenario, arch, x, y, roles=("frontier",))
     return pareto(points(rows, scenario, arch, x, y, roles=("grid", "scenario")))
 
@@ -416,7 +416,7 @@ def convergence_table(rows: list[dict]) -> list[dict]:
     out = []
     for reg, (scen, _) in plan.REGIMES.items():
         for a in plan.archs():
-            rec = plan.searched(reg, a.key)
+            rec = plan.stored_search(reg, a.key)
             front = [_tried(p) for p in _front(rows, scen, a.key)]
             checks = [_tried(p) for p in points(rows, scen, a.key, roles=("check",))]
             hand = [_tried(p) for p in points(rows, scen, a.key, roles=("hand",))]

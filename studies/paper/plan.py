@@ -26,9 +26,15 @@ Grids (why these points):
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.controllers import Knob
+
 # (ARCHS, FIXED and SWITCHED are read from the registry when asked: see __getattr__.)
-__all__ = ["DETAIL", "GRIDS", "LAWS", "QUICK_SEEDS", "REGIMES", "SEEDS", "Arch", "archs",
-           "grid"]
+__all__ = ["DETAIL", "GRIDS", "HAND", "LAWS", "LAW_LEVELS", "QUICK_SEEDS", "REGIMES", "SEEDS",
+           "STORED", "TRAIN_SEEDS", "Arch", "archs", "cases", "grid", "knobs", "load_tunings",
+           "regime_of", "searched", "stored", "stored_search"]
 
 #: Seeds of every noisy measurement (paired: seed s gives agent i the noise stream
 #: 1000 s + i whatever the controller); ``--quick`` uses the first three. Twelve keep the
@@ -187,6 +193,47 @@ def arch(key: str) -> Arch:
 
 # --------------------------------------------------------------- frontiers by search
 
+#: Seeds the search runs on; the study reports on plan.SEEDS only (held out).
+TRAIN_SEEDS = tuple(range(101, 105))
+#: The stored tunings the study evaluates.
+STORED = Path(__file__).with_name("tunings.toml")
+#: The switching laws searched beside the hybrid: its space with the law's level in place
+#: of the error guard's eps (the random law is the null: matched, not searched).
+LAW_LEVELS = {"sw_constraint": Knob("controller.hybrid.switch_level", 0.05, 0.95),
+              "sw_disturbance": Knob("controller.hybrid.switch_level", 0.02, 1.0, log=True)}
+
+
+def knobs(arch: str) -> tuple[Knob, ...]:
+    """``arch``'s search space: the registry's (:func:`studies.controllers.space`: every
+    weight apart, horizons, gains; the hybrid's two controllers and its guard jointly) or
+    a switching law's (:data:`LAW_LEVELS`)."""
+    from hycosim.studies.controllers import space
+
+    if arch in LAW_LEVELS:
+        return tuple(k for k in space("hybrid") if k.key != "controller.hybrid.eps") \
+            + (LAW_LEVELS[arch],)
+    return space(arch)
+
+
+def searched() -> list[str]:
+    """The architectures the study searches: every registered one, and the laws."""
+    from hycosim.studies.controllers import kinds
+
+    return [*kinds(), *LAW_LEVELS]
+
+
+def load_tunings(path: Path = STORED) -> dict:
+    """The stored tunings (:func:`tune`'s output)."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ParameterError(f"no stored tunings at {path}: run `hycosim study tune`") from None
+
+
+
 #: Tunings a hand tuner tries first, in every direction the search could have missed
 #: (each weight apart, the horizons; for the hybrid, those MPCs under the guard): the
 #: study runs them on its seeds and says whether any beats the searched frontier.
@@ -218,8 +265,6 @@ def regime_of(scenario: str) -> str | None:
 def stored(path=None) -> dict:
     """The stored search results (``studies/paper/tunings.toml``, :mod:`.tune`), or an
     empty record where there are none."""
-    from .tune import STORED, load_tunings
-
     p = STORED if path is None else path
     key = str(p)
     if key not in _STORED:
@@ -233,7 +278,7 @@ def stored(path=None) -> dict:
 _STORED: dict[str, dict] = {}
 
 
-def searched(regime: str, key: str) -> dict | None:
+def stored_search(regime: str, key: str) -> dict | None:
     """The stored search of ``key`` in ``regime`` (its record in tunings.toml), if any."""
     return stored().get("regimes", {}).get(regime, {}).get(key)
 
@@ -249,10 +294,9 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
     search the architecture's hand grid (``grid``) is its frontier, as the report says.
     """
     from .search import Tried, joint_moves, thin
-    from .tune import knobs
 
     a = arch(key)
-    rec = searched(regime, key)
+    rec = stored_search(regime, key)
     out: list[tuple[str, dict]] = [("scenario", a.default_point)]
     if rec is None:
         pts = [p for i, p in enumerate(a.points) if not quick or i in a.quick]

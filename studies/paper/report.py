@@ -275,7 +275,7 @@ def search_blocks(search: dict) -> list:
     failed run with its cause; the family of comparisons."""
     from hycosim.studies.report_render import Figure, Heading, Para, Table
 
-    from .tune import TRAIN_SEEDS
+    from .plan import TRAIN_SEEDS
 
     meta = search.get("meta", {})
     conv = search["convergence"]

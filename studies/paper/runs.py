@@ -59,7 +59,7 @@ def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict,
     """A table row from a run's flattened summary (:func:`studies.sweep.flatten_summary`,
     plus its ``status``); ``role`` says what the run is for (:func:`plan.cases`), and
     ``heldout`` that its seed is none the search ran on."""
-    from .tune import TRAIN_SEEDS
+    from .plan import TRAIN_SEEDS
 
     n, dur = sc.formation.agents, sc.duration
 

@@ -21,22 +21,21 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hycosim.automaton.exceptions import ParameterError
-from hycosim.studies.controllers import Knob
 
 from . import plan
+from .plan import LAW_LEVELS, TRAIN_SEEDS, knobs, searched
+
+if TYPE_CHECKING:
+    from hycosim.studies.controllers import Knob
 from .search import SearchResult, certify, search, thin
 
-__all__ = ["BUDGETS", "KEEP", "LAW_LEVELS", "STORED", "TRAIN_SEEDS", "Evaluator", "knobs",
-           "load_tunings", "searched", "tune", "write_tunings"]
+__all__ = ["BUDGETS", "KEEP", "Evaluator", "tune", "write_tunings"]
 
-#: Seeds the search runs on; the study reports on plan.SEEDS only (held out).
-TRAIN_SEEDS = tuple(range(101, 105))
 #: Frontier points stored per architecture and regime (spread along the frontier).
 KEEP = 8
-#: The stored tunings the study evaluates.
-STORED = Path(__file__).with_name("tunings.toml")
 #: Search budgets: evaluations per architecture and regime (``base`` plus ``per_knob``
 #: for each of its knobs, at most ``cap``; a switching law other than the paper's at most
 #: ``law_cap``), the batch, the certificate's anchors and sampler proposals, and how many
@@ -46,31 +45,6 @@ BUDGETS = {"full": {"base": 60, "per_knob": 20, "cap": 240, "law_cap": 120, "bat
                     "anchors": 3, "proposals": 8, "rounds": 3},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "anchors": 2, "proposals": 0, "rounds": 1}}
-
-#: The switching laws searched beside the hybrid: its space with the law's level in place
-#: of the error guard's eps (the random law is the null: matched, not searched).
-LAW_LEVELS = {"sw_constraint": Knob("controller.hybrid.switch_level", 0.05, 0.95),
-              "sw_disturbance": Knob("controller.hybrid.switch_level", 0.02, 1.0, log=True)}
-
-
-def knobs(arch: str) -> tuple[Knob, ...]:
-    """``arch``'s search space: the registry's (:func:`studies.controllers.space`: every
-    weight apart, horizons, gains; the hybrid's two controllers and its guard jointly) or
-    a switching law's (:data:`LAW_LEVELS`)."""
-    from hycosim.studies.controllers import space
-
-    if arch in LAW_LEVELS:
-        return tuple(k for k in space("hybrid") if k.key != "controller.hybrid.eps") \
-            + (LAW_LEVELS[arch],)
-    return space(arch)
-
-
-def searched() -> list[str]:
-    """The architectures the study searches: every registered one, and the laws."""
-    from hycosim.studies.controllers import kinds
-
-    return [*kinds(), *LAW_LEVELS]
-
 
 class Evaluator:
     """Runs tunings of one scenario on seeds through the sweep's batch runner: a local
@@ -243,14 +217,3 @@ def write_tunings(path: Path, tunings: dict) -> None:
     tmp.write_text("# hycosim study tune: frontiers found by search (see studies/paper/tune.py)"
                    "\n" + tomli_w.dumps(tunings), encoding="utf-8")
     os.replace(tmp, path)
-
-
-def load_tunings(path: Path = STORED) -> dict:
-    """The stored tunings (:func:`tune`'s output)."""
-    import tomllib
-
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ParameterError(f"no stored tunings at {path}: run `hycosim study tune`") from None
