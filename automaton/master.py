@@ -8,9 +8,25 @@ One macro step from ``t_k = t0 + k*h`` (computed, never accumulated):
    feedthrough chains see values at ``t_k``. *Jacobi*: all blocks compute in
    parallel from the values exchanged at the previous communication point
    (feedthrough chains get a one-step delay; algebraic loops are allowed).
+   *Iterate*: as Gauss-Seidel, and each algebraic loop (a strongly connected set of
+   feedthrough blocks) is solved at ``t_k`` by iteration to ``loop_tol``
+   (:mod:`automaton.loops`: fixed point with relaxation, then Newton), its blocks
+   re-evaluated at the same time with new inputs (an FMU's inputs set and outputs read
+   again, as FMI allows between steps; a hybrid automaton rolled back before each
+   evaluation); iterations and residual go to ``trace.meta["loops"]``.
 2. the recorded signals are stored for ``t_k``;
 3. **step pass** - every block due at ``t_k`` reads its inputs at ``t_k`` and
    advances by its own period (``h`` or an integer multiple of it).
+
+Initialisation (``initialization='connected'``, the default, as FMI defines it): every
+FMU (a block of the :class:`~automaton.protocols.Initializable` protocol) enters
+initialisation mode with its start values and parameters set; then the blocks its inputs
+depend on are evaluated at ``t0`` in dependency order (an FMU's outputs by its initial
+unknowns), each connected input set from its source's value, and loops among them are
+iterated to ``loop_tol`` as above; then every FMU exits initialisation together.
+``trace.meta["initialization"]`` says how it converged; a loop that does not converge
+stops the run with one line naming it. ``initialization='start'``: each block
+initialises alone and FMUs leave initialisation with their inputs at their start values.
 
 When the run ends, normally or by an error, every block's ``close()`` is
 called (FMU instances are freed); ``initialize()`` starts a block afresh.
@@ -50,15 +66,17 @@ from .exceptions import (
     WiringError,
     did_you_mean,
 )
+from .loops import AlgebraicLoop, LoopStats, is_loop, schedule
 from .native import CHECK_OUTPUTS, check_kernel, choose
 from .progress import Progress
-from .protocols import Located, Modal
+from .protocols import Initializable, Located, Modal
 from .trace import Trace
 from .validate import positive_float, positive_int
 
 __all__ = ["MAX_TRACE_BYTES", "Master", "simulate"]
 
-_SCHEMES = ("gauss-seidel", "jacobi")
+_SCHEMES = ("gauss-seidel", "jacobi", "iterate")
+_INITIALIZATIONS = ("connected", "start")
 
 #: The largest trace (recorded samples x 8 bytes) a run may allocate: 2 GiB, so a typo in
 #: ``t_stop`` or the step fails at once with the estimate instead of exhausting memory.
@@ -76,7 +94,10 @@ class Master:
         integer multiple of it.
     t0 : float
         Start time.
-    scheme : {'gauss-seidel', 'jacobi'}
+    scheme : {'gauss-seidel', 'jacobi', 'iterate'}
+        How feedthrough blocks exchange values within a step: in evaluation order with
+        algebraic loops refused, in parallel with a one-step delay, or in evaluation
+        order with each algebraic loop solved by iteration.
     record : iterable of 'block.port', or mapping alias -> 'block.port', optional
         Signals to record; default every output of every block.
     progress : bool, optional
@@ -103,6 +124,16 @@ class Master:
     check_outputs : bool
         Check the shape and finiteness of every output after each output pass
         (default; switch off only to measure what the check costs).
+    initialization : {'connected', 'start'}
+        Initialise the FMUs together with their connected inputs set from their
+        sources at ``t0`` (FMI's initialisation), or each alone at its start values.
+    loop_tol : float
+        Tolerance of the algebraic loops solved by iteration (initialisation and the
+        'iterate' scheme): ``max|Phi(U) - U| <= loop_tol * (1 + max|U|)``.
+    loop_max_iter : int
+        Iterations of each method (fixed point, then Newton) per solve.
+    loop_relax : float
+        Relaxation of the fixed-point iteration, in (0, 1].
     """
 
     def __init__(self, diagram: Diagram, step: float, *, t0: float = 0.0,
@@ -110,7 +141,8 @@ class Master:
                  record: Iterable[str] | Mapping[str, str] | None = None,
                  progress: bool | None = None, event_location: bool = False,
                  event_tol: float = 1e-12, check_outputs: bool = True, record_every: int = 1,
-                 record_dtype: str = "float64"):
+                 record_dtype: str = "float64", initialization: str = "connected",
+                 loop_tol: float = 1e-10, loop_max_iter: int = 50, loop_relax: float = 1.0):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
         self.diagram = diagram
@@ -120,7 +152,31 @@ class Master:
             raise ParameterError(f"`scheme` must be one of {_SCHEMES}; got {scheme!r}"
                                  f"{did_you_mean(str(scheme), _SCHEMES)}.")
         self.scheme = scheme
-        self.order = diagram.build(allow_loops=(scheme == "jacobi"))
+        if initialization not in _INITIALIZATIONS:
+            raise ParameterError(f"`initialization` must be one of {_INITIALIZATIONS}; got "
+                                 f"{initialization!r}"
+                                 f"{did_you_mean(str(initialization), _INITIALIZATIONS)}.")
+        self.initialization = initialization
+        self.loop_tol = positive_float("loop_tol", loop_tol)
+        self.loop_max_iter = positive_int("loop_max_iter", loop_max_iter)
+        self.loop_relax = float(loop_relax)
+        if not 0.0 < self.loop_relax <= 1.0:
+            raise ParameterError(f"`loop_relax` must be in (0, 1]; got {loop_relax!r}.")
+        self.order = diagram.build(allow_loops=(scheme != "gauss-seidel"))
+        #: the evaluation order as groups: one block, or an algebraic loop ('iterate')
+        self.groups: list[tuple[str, ...]] = [(n,) for n in self.order]
+        if scheme == "iterate":
+            self.groups = schedule(diagram.blocks, diagram.connections, self.order,
+                                   lambda b: b.feedthrough)
+            self.order = [n for g in self.groups for n in g]
+            for g in self.groups:
+                for n in g if self._is_loop(g) else ():
+                    b = diagram.blocks[n]
+                    if isinstance(b, Modal) and not b.supports_rollback:
+                        raise ParameterError(f"block {n!r} is in the algebraic loop "
+                                             f"{' -> '.join(g)} and changes its mode when "
+                                             f"evaluated, but cannot roll back "
+                                             f"(get_state/set_state).")
         self.progress = progress
         self.check_outputs = bool(check_outputs)
         self.record_every = positive_int("record_every", record_every)
@@ -165,6 +221,10 @@ class Master:
                                      f"(get_state/set_state) nor is stateless.")
             self._located = [a for a in self._automata
                              if isinstance(a, Located) and a.semantics == "located"]
+
+    def _is_loop(self, group: tuple[str, ...]) -> bool:
+        d = self.diagram
+        return is_loop(group, d.blocks, d.connections, lambda b: b.feedthrough)
 
     def _period_ratio(self, b: Block) -> int:
         # A block made for one sample time (a discrete controller design, duck-typed by its
@@ -367,34 +427,129 @@ class _Passes:
 
     def __init__(self, master: Master):
         d = master.diagram
+        self.master = master
         self.blocks = blocks = [d.blocks[n] for n in master.order]
         for (bn, port), val in d.fixed_inputs.items():
             d.blocks[bn].u[port] = val
-        # Pre-resolved wires: (input dict, input name, source output dict, source port).
+        # Pre-resolved wires: (input dict, input name, source output dict, source port);
+        # with the blocks at both ends in ``self.full`` (the loops' tear variables).
         wires: dict[str, list[tuple]] = {n: [] for n in master.order}
+        self.full: dict[str, list[tuple]] = {n: [] for n in master.order}
         for c in d.connections:
             y = d.blocks[c.src].y
-            wires[c.dst].append((d.blocks[c.dst].u, c.dst_port,
-                                 y if c.transform is None else _Transformed(y, c.transform),
-                                 c.src_port))
+            w = (d.blocks[c.dst].u, c.dst_port,
+                 y if c.transform is None else _Transformed(y, c.transform), c.src_port)
+            wires[c.dst].append(w)
+            self.full[c.dst].append((d.blocks[c.dst], w[0], w[1], d.blocks[c.src], w[2], w[3]))
         ratio = master._ratio
         self.plan = plan = [(b, ratio[b.name], tuple(wires[b.name]), b.feedthrough)
                             for b in blocks]
-        self.gauss_seidel = gs = master.scheme == "gauss-seidel"
+        # 'iterate' is Gauss-Seidel with the loops solved where Gauss-Seidel refuses them
+        self.gauss_seidel = gs = master.scheme != "jacobi"
         # Gauss-Seidel wires a feedthrough block's inputs before its output, with values
         # final for t_k: its step needs no second wiring, and a block whose do_step is
         # Block's no-op (gains, sums) no step call at all; nor does such a block with no
         # inputs (sources), in either scheme.
         self.stepped = [(b, n, () if gs and ft else ws, ft) for b, n, ws, ft in plan
                         if not (type(b).do_step is Block.do_step and (not ws or gs and ft))]
-        # The output pass's wires: a feedthrough block's, in Gauss-Seidel only.
-        self.outputs = [(b, n, ws if gs and ft else ()) for b, n, ws, ft in plan]
+        # The output pass's wires: a feedthrough block's, in Gauss-Seidel only; a loop is
+        # one entry that solves it.
+        self.loops: list[AlgebraicLoop] = []
+        by_name = {b.name: (b, n, ws if gs and ft else ()) for b, n, ws, ft in plan}
+        self.outputs: list[tuple] = []
+        for g in master.groups:
+            if len(g) == 1 and not master._is_loop(g):
+                self.outputs.append(by_name[g[0]])
+                continue
+            loop = self._loop([d.blocks[n] for n in g], lambda b, t: b.output(t))
+            self.loops.append(loop)
+            self.outputs.append((_LoopStep(loop, self, ratio), 1, ()))
         self.check = _OutputCheck(blocks) if master.check_outputs else None
         self.current: Block | None = None
+        self.k = 0
+        self.initialization: dict = {}
+
+    def _loop(self, members: list[Block], evaluate) -> AlgebraicLoop:
+        m = self.master
+        return AlgebraicLoop(members, [w for b in members for w in self.full[b.name]],
+                             tol=m.loop_tol, max_iter=m.loop_max_iter, relax=m.loop_relax,
+                             evaluate=evaluate,
+                             restore=[b for b in members if isinstance(b, Modal)],
+                             label=" -> ".join(b.name for b in members + members[:1]))
+
+    def initialize(self, t0: float) -> None:
+        """Initialise every block at ``t0``: the FMUs (two-phase blocks) together, with
+        their connected inputs set from their sources at ``t0`` (see :class:`Master`)."""
+        master, d = self.master, self.master.diagram
+        two = {b.name for b in self.blocks if isinstance(b, Initializable) and b.two_phase}
+        if master.initialization == "start" or not two:
+            for b in self.blocks:
+                self.current = b
+                b.initialize(t0)
+            self.current = None
+            self.initialization = {"mode": master.initialization}
+            return
+        for b in self.blocks:
+            self.current = b
+            if b.name in two:
+                b.enter_initialization(t0)  # type: ignore[attr-defined]
+            else:
+                b.initialize(t0)
+        # the blocks the FMUs' inputs depend on, and the FMUs
+        need, todo = set(two), list(two)
+        src_of: dict[str, set[str]] = {n: set() for n in d.blocks}
+        for c in d.connections:
+            src_of[c.dst].add(c.src)
+        while todo:
+            for s in src_of[todo.pop()]:
+                if s not in need:
+                    need.add(s)
+                    todo.append(s)
+
+        def depends(b: Block) -> bool:
+            return b.initial_feedthrough if b.name in two else b.feedthrough  # type: ignore
+
+        def evaluate(b: Block, t: float) -> None:
+            if b.name in two:
+                b.initial_output(t)  # type: ignore[attr-defined]
+            else:
+                b.output(t)
+
+        names = [n for n in master.order if n in need]
+        # Our own blocks are evaluated here only to give the FMUs their inputs: their
+        # state goes back to where it was, so the first output pass at t0 is the first
+        # for them (a controller that acts in its output acts once).
+        probed = [(b, b.get_state()) for b in (d.blocks[n] for n in names)
+                  if b.name not in two and not b.stateless and b.supports_rollback]
+        stats: list[LoopStats] = []
+        for g in schedule(d.blocks, d.connections, names, depends):
+            members = [d.blocks[n] for n in g]
+            self.current = members[0]
+            if is_loop(g, d.blocks, d.connections, depends):
+                loop = self._loop(members, evaluate)
+                loop.solve(t0)
+                stats.append(loop.stats)
+            else:
+                for _, u, ip, _, y, op in self.full[g[0]]:
+                    u[ip] = y[op]
+                evaluate(members[0], t0)
+        for b, state in probed:
+            self.current = b
+            b.set_state(state)
+        for b in self.blocks:
+            if b.name in two:
+                self.current = b
+                b.exit_initialization()  # type: ignore[attr-defined]
+        self.current = None
+        self.initialization = {
+            "mode": "connected", "evaluated": len(names),
+            "loops": [dict(s.as_dict(), **s.last) for s in stats],
+            "converged": True}
 
     def output(self, k: int, t: float) -> None:
         """The output pass of step ``k`` at ``t``, and the output check."""
         check, current = self.check, None
+        self.k = k
         try:
             for current, n, ws in self.outputs:
                 if n != 1 and k % n:
@@ -469,10 +624,7 @@ class _Run:
         return self.passes.current
 
     def initialize(self) -> None:
-        for b in self.blocks:
-            self.passes.current = b
-            b.initialize(self.master.t0)
-        self.passes.current = None
+        self.passes.initialize(self.master.t0)
 
     def steps(self) -> None:
         """The macro steps: output pass, record, step pass. The loop keeps its state in
@@ -517,6 +669,10 @@ class _Run:
             trace.meta.update(record_every=m.record_every, record_dtype=m.record_dtype)
         trace.meta.update(step=m.step, t0=m.t0, t_stop=t_stop, scheme=m.scheme,
                           wall_time_s=time.perf_counter() - self.wall, stopped=stopped, end=end)
+        if self.passes.initialization:
+            trace.meta["initialization"] = self.passes.initialization
+        if self.passes.loops:
+            trace.meta["loops"] = [lp.stats.as_dict() for lp in self.passes.loops]
         return trace
 
     def completed(self) -> Trace:
@@ -579,6 +735,25 @@ class _Transformed:
 
     def __getitem__(self, port: str) -> np.ndarray:
         return np.asarray(self.fn(self.y[port]), dtype=float)
+
+
+class _LoopStep:
+    """An algebraic loop as one entry of the output pass: ``output(t)`` solves it at
+    ``t`` with the members due at the pass's step (a sampled member between its samples
+    holds its outputs)."""
+
+    def __init__(self, loop: AlgebraicLoop, passes: _Passes, ratio: dict[str, int]):
+        self.loop, self.passes = loop, passes
+        self.name = loop.label
+        self.ratio = {id(b): ratio[b.name] for b in loop.members}
+        self.sampled = any(r != 1 for r in self.ratio.values())
+
+    def output(self, t: float) -> None:
+        if self.sampled:
+            k = self.passes.k
+            self.loop.solve(t, lambda b: k % self.ratio[id(b)] == 0)
+        else:
+            self.loop.solve(t)
 
 
 class _OutputCheck:

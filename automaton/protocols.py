@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Modal", "Located"]
+__all__ = ["Initializable", "Modal", "Located"]
 
 
 @runtime_checkable
@@ -52,4 +52,32 @@ class Located(Modal, Protocol):
 
     def fire(self, i: int, t: float) -> None:
         """Take edge ``i`` at the located time ``t``."""
+        ...
+
+
+@runtime_checkable
+class Initializable(Protocol):
+    """A block initialised in two phases, as FMI defines it (an FMU): the master calls
+    ``enter_initialization(t0)`` on every such block (start values set, initialisation
+    mode entered), sets their connected inputs from their sources' values at ``t0`` in
+    dependency order, computing outputs with ``initial_output(t0)`` and iterating the
+    loops among them, then calls ``exit_initialization()`` on all of them.
+    ``initial_feedthrough``: whether an output depends on an input during
+    initialisation (an FMU's initial unknowns). ``two_phase`` False: the block cannot
+    (an FMI 1.0 slave) and is initialised with ``initialize(t0)``."""
+
+    name: str
+    two_phase: bool
+    initial_feedthrough: bool
+
+    def enter_initialization(self, t0: float) -> None:
+        """Instantiate, set the start values and enter initialisation mode."""
+        ...
+
+    def initial_output(self, t: float) -> None:
+        """The outputs in initialisation mode from the current inputs."""
+        ...
+
+    def exit_initialization(self) -> None:
+        """Leave initialisation mode: the block is ready to step."""
         ...

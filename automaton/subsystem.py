@@ -151,10 +151,10 @@ class Subsystem(Block):
     def initialize(self, t0: float) -> None:
         self._passes = passes = _Passes(self._master)
         self._t0, self._k, self._seen, self._snap = float(t0), 0, None, None
-        for b in passes.blocks:
-            passes.current = b
-            b.initialize(self._t0)
-        passes.current = None
+        for key, bu, p in self._feeds:  # the inputs as they are now
+            bu[p] = self.u[key]
+        # inner FMUs are initialised together across the inner connections (Master)
+        passes.initialize(self._t0)
 
     def output(self, t: float) -> None:
         k = self._at(t, "output")

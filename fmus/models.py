@@ -22,6 +22,13 @@ generic wrappers in ``fmus/common`` read, so the model's C file
 ``ctrl`` (CS)
     a PD law ``act.f = gain.k[1] ('ref.value' - meas.y[1]) - gain.k[2] meas.y[2]``
     with direct feedthrough: with ``crane`` an algebraic loop
+``mass``, ``coupling`` (ME, CS)
+    a dual-mass oscillator split in two FMUs: ``mass`` (mass 1 on a wall spring,
+    input ``F``, outputs ``x``, ``v``, ``a``; its initial position is calculated
+    in initialisation, the rest position ``F / k`` with ``steady`` = 1) and
+    ``coupling`` (the spring-damper ``F = c (x2 - x1) + dc (v2 - v1)`` and mass 2,
+    inputs ``x1``, ``v1``): their inputs' start values differ from the connected
+    values, so only an initialisation across the connections starts them right
 ``quadrotor`` (CS)
     the D1 quadrotor plant of the study (equations in ``components/quadrotor/native``)
 ``crasher`` (CS)
@@ -262,6 +269,54 @@ def _ctrl() -> ModelSpec:
             description="gain.k[1] ('ref.value' - meas.y[1]) - gain.k[2] meas.y[2]")])
 
 
+def _mass() -> ModelSpec:
+    return ModelSpec("mass", "mass 1 of a dual-mass oscillator, driven by the force F", [
+        Var("x", 1, "Float64", "output", unit="m",
+            description="position (calculated in initialisation)"),
+        Var("der(x)", 2, "Float64", "local", derivative="x"),
+        Var("v", 3, "Float64", "output", unit="m/s",
+            description="velocity (calculated in initialisation)"),
+        Var("der(v)", 4, "Float64", "local", derivative="v"),
+        Var("a", 5, "Float64", "output", unit="m/s2", depends=("F",),
+            description="acceleration (F - k x - d v) / m"),
+        Var("F", 6, "Float64", "input", "continuous", 100.0, unit="N",
+            description="force of the coupling on the mass (start 100 N)"),
+        Var("m", 7, "Float64", "parameter", "fixed", 1.0, unit="kg"),
+        Var("k", 8, "Float64", "parameter", "fixed", 10.0, description="wall spring (N/m)"),
+        Var("d", 9, "Float64", "parameter", "fixed", 0.2, description="wall damper (N s/m)"),
+        Var("x_start", 10, "Float64", "parameter", "fixed", 0.5, unit="m"),
+        Var("v_start", 11, "Float64", "parameter", "fixed", 0.0, unit="m/s"),
+        Var("steady", 12, "Float64", "parameter", "fixed", 0.0,
+            description="1: start at rest at x = F / k (the connected force), 0: at x_start"),
+        Var("h_fixed", 13, "Float64", "parameter", "fixed", 1e-4,
+            description="Euler step of the co-simulation (s)")],
+        states=["x", "v"], me=True)
+
+
+def _coupling() -> ModelSpec:
+    return ModelSpec("coupling", "the spring-damper to mass 1 and mass 2 of a dual-mass "
+                                 "oscillator", [
+        Var("x1", 1, "Float64", "input", "continuous", 0.0, unit="m",
+            description="position of mass 1 (start 0 m)"),
+        Var("v1", 2, "Float64", "input", "continuous", 0.0, unit="m/s",
+            description="velocity of mass 1"),
+        Var("F", 3, "Float64", "output", unit="N", depends=("x1", "v1"),
+            description="force on mass 1: c (x2 - x1) + dc (v2 - v1)"),
+        Var("x2", 4, "Float64", "output", "continuous", 2.0, unit="m"),
+        Var("der(x2)", 5, "Float64", "local", derivative="x2"),
+        Var("v2", 6, "Float64", "output", "continuous", 0.0, unit="m/s"),
+        Var("der(v2)", 7, "Float64", "local", derivative="v2"),
+        Var("c", 8, "Float64", "parameter", "fixed", 5.0, description="coupling spring (N/m)"),
+        Var("dc", 9, "Float64", "parameter", "fixed", 0.5,
+            description="coupling damper (N s/m)"),
+        Var("m2", 10, "Float64", "parameter", "fixed", 2.0, unit="kg"),
+        Var("k2", 11, "Float64", "parameter", "fixed", 5.0, description="wall spring (N/m)"),
+        Var("d2", 12, "Float64", "parameter", "fixed", 0.1, description="wall damper (N s/m)"),
+        Var("h_fixed", 13, "Float64", "parameter", "fixed", 1e-4,
+            description="Euler step of the co-simulation (s)")],
+        states=["x2", "v2"], me=True)
+
+
 def _quadrotor() -> ModelSpec:
     from hycosim.components.quadrotor.native import SOURCE_DIR
 
@@ -285,5 +340,5 @@ def _crasher() -> ModelSpec:
 
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
-                                                    _timer(), _crane(), _ctrl(),
-                                                    _quadrotor(), _crasher())}
+                                                    _timer(), _crane(), _ctrl(), _mass(),
+                                                    _coupling(), _quadrotor(), _crasher())}

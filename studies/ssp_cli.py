@@ -16,7 +16,13 @@ algebraic loop (a cycle of direct-feedthrough connections), which Gauss-Seidel
 cannot order; then it runs Jacobi, which breaks every loop by exchanging the
 values of the previous communication point, and says so on stderr.
 ``--scheme gauss-seidel`` refuses a loop; ``--scheme jacobi`` always exchanges in
-parallel.
+parallel; ``--scheme iterate`` solves every loop by iteration at each communication
+point (no delay).
+
+Initialisation: ``--initialization connected`` (default) initialises the FMUs together,
+their connected inputs set from their sources at the start time (loops iterated), as FMI
+defines it; ``start`` lets each leave initialisation with its inputs at their start
+values.
 
 Writes ``summary.json`` (system, ssd, start, stop, step and where it came from,
 scheme and why, blocks, ``t_reached``, the end status) and the trace (every
@@ -38,7 +44,8 @@ __all__ = ["RUN_SSP_FILES", "choose_scheme", "choose_step", "parse_set", "regist
 RUN_SSP_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv",
                  "trace.signals.json", "trace.mat", "trace.parquet")
 
-_SCHEMES = ("auto", "gauss-seidel", "jacobi")
+_SCHEMES = ("auto", "gauss-seidel", "jacobi", "iterate")
+_INITIALIZATIONS = ("connected", "start")
 
 
 def register(sub) -> None:
@@ -56,6 +63,9 @@ def register(sub) -> None:
     p.add_argument("--scheme", default="auto", choices=_SCHEMES,
                    help="auto (default): Gauss-Seidel, or Jacobi when the system has an "
                         "algebraic loop")
+    p.add_argument("--initialization", default="connected", choices=_INITIALIZATIONS,
+                   help="connected (default): the FMUs initialised together with their "
+                        "connected inputs set; start: each at its inputs' start values")
     p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
                    help="a start value over the bindings (repeatable)")
     p.add_argument("--format", default="npz",
@@ -92,8 +102,8 @@ def choose_scheme(diagram, scheme: str) -> tuple[str, str]:
     """``(scheme, why)`` for ``--scheme`` (see the module's text)."""
     from hycosim.automaton.exceptions import AlgebraicLoopError
 
-    if scheme == "jacobi":
-        return scheme, "--scheme jacobi"
+    if scheme in ("jacobi", "iterate"):
+        return scheme, f"--scheme {scheme}"
     try:
         diagram.build()
     except AlgebraicLoopError as exc:
@@ -158,12 +168,14 @@ def _run(args) -> int:
     if args.scheme == "auto" and scheme == "jacobi":
         print(f"hycosim run-ssp: {why}.", file=sys.stderr)
     with OutputDir(args.out, RUN_SSP_FILES, force=args.force, last="summary.json") as out:
-        trace = Master(d, step, t0=start, scheme=scheme).run(stop)
+        trace = Master(d, step, t0=start, scheme=scheme,
+                       initialization=args.initialization).run(stop)
         for fmt in formats:
             trace.save(out.staging / "trace", fmt)
         write_json(out.staging / "summary.json", {
             "system": str(Path(args.path)), "ssd": d.ssp.ssd, "start": start, "stop": stop,
             "step": step, "step_source": step_source, "scheme": scheme, "scheme_reason": why,
+            "initialization": trace.meta.get("initialization"), "loops": trace.meta.get("loops"),
             "blocks": sorted(d.blocks), "t_reached": float(trace.t[-1]),
             "end": trace.meta.get("end"), "signals": sorted(trace.signals)})
     print(f"hycosim run-ssp: {Path(args.path).name}: t = {start:g} .. {stop:g} s, step "

@@ -48,11 +48,14 @@ def fmus(tmp_path_factory):
 
 
 def fmpy_jacobi(fmus, steps: int, factor: float = 1.0, offset: float = 0.0,
-                start: dict | None = None) -> dict[str, np.ndarray]:
+                start: dict | None = None, connected: bool = False) -> dict[str, np.ndarray]:
     """The crane-ctrl loop on fmpy alone, Jacobi: at every communication point both
     FMUs' outputs are read with the inputs of the last exchange, then the inputs are
     set (``crane.f.u[1] = factor * ctrl.act.f + offset``) and both step. ``start``:
-    'block.variable' -> start value, set before initialisation."""
+    'block.variable' -> start value, set before initialisation. ``connected``: in
+    initialisation mode the exchange is repeated to a fixed point (FMI's initialisation
+    across the connections) before both FMUs leave it; else they leave it at their
+    inputs' start values."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
@@ -69,7 +72,22 @@ def fmpy_jacobi(fmus, steps: int, factor: float = 1.0, offset: float = 0.0,
             if block == name:
                 f[name].setReal([vr[name][var]], [value])
         f[name].enterInitializationMode()
-        f[name].exitInitializationMode()
+
+    def exchange():
+        y = {b: f[b].getReal([vr[b][o] for o in os]) for b, os in OUTS.items()}
+        f["crane"].setReal([vr["crane"]["f.u[1]"]], [factor * y["ctrl"][0] + offset])
+        f["ctrl"].setReal([vr["ctrl"]["meas.y[1]"], vr["ctrl"]["meas.y[2]"]],
+                          [y["crane"][2], y["crane"][3]])
+        return np.array(y["crane"] + y["ctrl"])
+
+    last = exchange() if connected else None
+    for _ in range(200 if connected else 0):
+        now = exchange()
+        if np.max(np.abs(now - last)) <= 1e-15 * (1 + np.max(np.abs(now))):
+            break
+        last = now
+    for b in f.values():
+        b.exitInitializationMode()
     rec = {f"{b}.{o}": np.empty(steps + 1) for b, os in OUTS.items() for o in os}
     for k in range(steps + 1):
         y = {b: f[b].getReal([vr[b][o] for o in os]) for b, os in OUTS.items()}
@@ -132,17 +150,24 @@ def test_the_loop_by_fmi_names_equals_a_plain_fmpy_loop(fmus):
     with pytest.raises(AlgebraicLoopError, match="crane -> ctrl -> crane"):
         Master(_loop(fmus), H)
     steps = 400
-    got = Master(_loop(fmus), H, scheme="jacobi").run(steps * H)
+    got = Master(_loop(fmus), H, scheme="jacobi", initialization="start").run(steps * H)
     want = fmpy_jacobi(fmus, steps)
     assert _max_diff(got, want) == 0.0
     assert np.ptp(want["crane.body.x"]) > 0.05  # it moves: the comparison means something
+    # initialised across the connections (the default): the loop iterated in
+    # initialisation mode, to each master's own tolerance
+    got = Master(_loop(fmus), H, scheme="jacobi").run(steps * H)
+    want = fmpy_jacobi(fmus, steps, connected=True)
+    assert _max_diff(got, want) < 1e-9
+    assert got.meta["initialization"]["loops"][0]["blocks"] == ["crane", "ctrl"]
 
 
 def test_a_transformed_loop_connection_has_no_lag(fmus):
     """The transformation is on the wire: the same trace as fmpy's loop with the
     transformation in the exchange; an Affine block on the wire would lag one step."""
     steps = 400
-    got = Master(_loop(fmus, LinearTransform(0.5, 0.1)), H, scheme="jacobi").run(steps * H)
+    got = Master(_loop(fmus, LinearTransform(0.5, 0.1)), H, scheme="jacobi",
+                 initialization="start").run(steps * H)
     want = fmpy_jacobi(fmus, steps, 0.5, 0.1)
     assert _max_diff(got, want) == 0.0
     lagged = Diagram([FMUBlock("crane", fmus["crane"]), FMUBlock("ctrl", fmus["ctrl"]),
@@ -151,7 +176,8 @@ def test_a_transformed_loop_connection_has_no_lag(fmus):
     lagged.connect("crane.sensor.y[2]", "ctrl.meas.y[2]")
     lagged.connect("ctrl.act.f", "g.in")
     lagged.connect("g.out", "crane.f.u[1]")
-    assert _max_diff(Master(lagged, H, scheme="jacobi").run(steps * H), want) > 1e-3
+    assert _max_diff(Master(lagged, H, scheme="jacobi", initialization="start").run(steps * H),
+                     want) > 1e-3
 
 
 def test_start_values_are_set_before_initialisation(fmus):
@@ -227,10 +253,11 @@ def test_run_ssp_runs_a_loop_system_with_no_options(fmus, tmp_path, capsys):
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert (s["scheme"], s["step"], s["stop"]) == ("jacobi", 1e-3, 0.4)
     assert "stepSize in the annotation 'org.openmodelica'" in s["step_source"]
+    assert s["initialization"]["mode"] == "connected"
     tr = np.load(tmp_path / "o" / "trace.npz")
-    want = fmpy_jacobi(fmus, 400, 0.5, 0.1, {"ctrl.gain.k[1]": 5.0})
-    assert max(float(np.max(np.abs(tr[k][:, 0] - v))) for k, v in want.items()) == 0.0
-    other = fmpy_jacobi(fmus, 400, 0.5, 0.1, {"ctrl.gain.k[1]": 3.0})
+    want = fmpy_jacobi(fmus, 400, 0.5, 0.1, {"ctrl.gain.k[1]": 5.0}, connected=True)
+    assert max(float(np.max(np.abs(tr[k][:, 0] - v))) for k, v in want.items()) < 1e-9
+    other = fmpy_jacobi(fmus, 400, 0.5, 0.1, {"ctrl.gain.k[1]": 3.0}, connected=True)
     assert float(np.max(np.abs(tr["crane.body.x"][:, 0] - other["crane.body.x"]))) > 1e-3
 
 
@@ -263,9 +290,9 @@ def test_run_ssp_options(fmus, tmp_path, capsys):
     assert main(["run-ssp", str(ssp), "--out", out]) == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["step"] == pytest.approx(2e-4) and "shortened from 0.001" in s["step_source"]
-    # --ssd, --set, --scheme
+    # --ssd, --set, --scheme, --initialization
     assert main(["run-ssp", str(ssp), "--ssd", "Variant", "--set", "ctrl.gain.k[2]=0",
-                 "--out", out, "--force"]) == 0
+                 "--initialization", "start", "--out", out, "--force"]) == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert (s["ssd"], s["stop"]) == ("Variant.ssd", 0.05)
     tr = np.load(tmp_path / "o" / "trace.npz")

@@ -61,6 +61,12 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
         ins = self._map_ports("inputs", inputs, ("input",), group_arrays)
         outs = self._map_ports("outputs", outputs, ("output",), group_arrays)
         ft = self._feedthrough(ins, outs)
+        #: whether a mapped output depends on a mapped input in initialisation mode
+        #: (the initial unknowns and their dependencies): the master's initial order
+        self.initial_feedthrough = self._initial_feedthrough(ins, outs)
+        #: FMI 2 and 3 initialise in two phases (the master sets the connected inputs
+        #: between them); FMI 1.0's fmiInitializeSlave is one call
+        self.two_phase = self.fmi != 1
         super().__init__(name, {p: len(es) for p, es in ins.items()},
                          {p: len(es) for p, es in outs.items()}, feedthrough=ft)
         #: port -> the FMU variables (``u[k]`` for an array element) it maps, per direction
@@ -134,6 +140,12 @@ class FMUBlock(_FMUBase):
     """
 
     def initialize(self, t0: float) -> None:
+        self.enter_initialization(t0)
+        self._exit_initialization()  # the inputs at their start values
+
+    def enter_initialization(self, t0: float) -> None:
+        """Instantiate, set the start values and parameters, enter initialisation mode
+        (FMI 1.0: initialise the slave, which has no such mode)."""
         fmu = self._instantiate(t0)
         # fmi2DoStep without fmpy's checking wrapper (the status is checked in do_step)
         # a ctypes function of the FMU's library (typed Any: ctypes' are not), or None
@@ -141,10 +153,24 @@ class FMUBlock(_FMUBase):
             fmu.fmi2DoStep if self.fmi == 2 else None
         if self.fmi == 1:
             self._call("fmiInitializeSlave", fmu.initialize, t0)
-        else:
+        self._t0 = t0
+
+    def initial_output(self, t: float) -> None:
+        """The outputs in initialisation mode, from the inputs set now."""
+        self._push_inputs()
+        self._pull_outputs()
+
+    def exit_initialization(self) -> None:
+        """Leave initialisation mode with the inputs the master set."""
+        if self.fmi != 1:
+            self._push_inputs()
+        self._exit_initialization()
+
+    def _exit_initialization(self) -> None:
+        fmu = self._live()
+        if self.fmi != 1:
             self._call(f"fmi{self.fmi}ExitInitializationMode", fmu.exitInitializationMode)
         self._condition = "running"
-        self._t0 = t0
 
     def output(self, t: float) -> None:
         if self.feedthrough:

@@ -88,8 +88,29 @@ class FMUModelExchangeBlock(_FMUBase):
 
     # -- lifecycle ----------------------------------------------------------------------------
     def initialize(self, t0: float) -> None:
+        self.enter_initialization(t0)
+        self._exit_initialization()  # the inputs at their start values
+
+    def enter_initialization(self, t0: float) -> None:
+        """Instantiate, set the start values and parameters, enter initialisation mode."""
         self._cvode = None
-        fmu = self._instantiate(t0)
+        self._instantiate(t0)
+        self._t = float(t0)
+
+    def initial_output(self, t: float) -> None:
+        """The outputs in initialisation mode, from the inputs set now."""
+        self._push_inputs()
+        self._pull_outputs()
+
+    def exit_initialization(self) -> None:
+        """Leave initialisation mode with the inputs the master set, iterate the first
+        event, start the integrator."""
+        self._push_inputs()
+        self._exit_initialization()
+
+    def _exit_initialization(self) -> None:
+        fmu = self._live()
+        t0 = self._t
         self._call(f"fmi{self.fmi}ExitInitializationMode", fmu.exitInitializationMode)
         self._t = float(t0)
         self._next_event = np.inf

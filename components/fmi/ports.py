@@ -163,6 +163,27 @@ class FMUPorts(_FMUHost):
                 return True
         return False
 
+    def _initial_feedthrough(self, ins, outs) -> bool:
+        """True when a mapped output depends on a mapped input in initialisation mode:
+        it is an initial unknown (declared, or without an exact start where the
+        modelDescription declares none) whose dependencies, when declared, name one."""
+        in_vars = {e.var.name for es in ins.values() for e in es}
+        out_vars = {e.var.name for es in outs.values() for e in es}
+        if not in_vars or not out_vars:
+            return False
+        if self.fmi == 1:
+            return True
+        unknowns = list(getattr(self.md, "initialUnknowns", None) or [])
+        if not unknowns:
+            return any(getattr(self._vars[n], "initial", None) != "exact" for n in out_vars) \
+                or self._feedthrough(ins, outs)
+        for u in unknowns:
+            if u.variable.name not in out_vars:
+                continue
+            if u.dependencies is None or in_vars & {d.name for d in u.dependencies}:
+                return True
+        return False
+
     def _plan(self, ports: dict[str, list[Element]], is_input: bool):
         """Transfer groups (one per Get/Set function) and, per port, its dtype and
         ``(group, positions in the group buffer, positions in the port)`` segments."""

@@ -1,0 +1,229 @@
+"""Systems of FMUs as the peer masters run them (issue 33, D28): initialisation across
+the connections, checked against an fmpy master written here and the monolithic
+solution of the same equations.
+
+The FMUs are ``mass`` and ``coupling`` of fmus/models.py (our C, FMI 2.0 and 3.0): a
+dual-mass oscillator split in two, exchanging force and motion. ``mass`` is mass 1 on a
+wall spring driven by the force ``F``; its initial position is calculated in
+initialisation (``x_start``, or with ``steady`` = 1 the rest position ``F / k`` under the
+connected force). ``coupling`` is the spring-damper ``F = c (x2 - x1) + dc (v2 - v1)`` and
+mass 2. Their inputs' start values (``F`` = 100 N, ``x1`` = ``v1`` = 0) differ from the
+connected values, so FMUs that leave initialisation alone start wrong.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hycosim.automaton import Diagram, Master, ParameterError, SimulationError
+from hycosim.components.fmi import FMUBlock
+from hycosim.fmus.build import build_model
+from scipy.integrate import solve_ivp
+
+#: the models' parameters (fmus/models.py)
+MASS = {"m": 1.0, "k": 10.0, "d": 0.2, "x_start": 0.5, "v_start": 0.0}
+COUPLING = {"c": 5.0, "dc": 0.5, "m2": 2.0, "k2": 5.0, "d2": 0.1, "x2": 2.0, "v2": 0.0}
+H_FIXED = 1e-4
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    out = tmp_path_factory.mktemp("systems")
+    return {(n, v): build_model(n, v, out) for n in ("mass", "coupling") for v in (2, 3)}
+
+
+def monolithic_start(steady: bool, c: float = COUPLING["c"]) -> dict[str, float]:
+    """The initial values of the one-model dual-mass oscillator: x1 from x_start, or at
+    rest under the coupling's force, k x1 = c (x2 - x1) + dc (v2 - v1) with v1 = 0."""
+    k, x2, v2, dc = MASS["k"], COUPLING["x2"], COUPLING["v2"], COUPLING["dc"]
+    if steady:
+        x1, v1 = (c * x2 + dc * v2) / (k + c), 0.0
+    else:
+        x1, v1 = MASS["x_start"], MASS["v_start"]
+    f = c * (x2 - x1) + dc * (v2 - v1)
+    return {"x1": x1, "v1": v1, "x2": x2, "v2": v2, "F": f,
+            "a1": (f - k * x1 - MASS["d"] * v1) / MASS["m"]}
+
+
+def monolithic(t_end: float, start: dict[str, float], rtol: float = 1e-12) -> np.ndarray:
+    """x1, v1, x2, v2 of the one-model oscillator at ``t_end`` (scipy, tight tolerance)."""
+    m, k, d = MASS["m"], MASS["k"], MASS["d"]
+    c, dc, m2, k2, d2 = (COUPLING[n] for n in ("c", "dc", "m2", "k2", "d2"))
+
+    def f(t, s):
+        x1, v1, x2, v2 = s
+        force = c * (x2 - x1) + dc * (v2 - v1)
+        return [v1, (force - k * x1 - d * v1) / m, v2, (-force - k2 * x2 - d2 * v2) / m2]
+
+    s0 = [start[n] for n in ("x1", "v1", "x2", "v2")]
+    return solve_ivp(f, (0.0, t_end), s0, method="DOP853", rtol=rtol, atol=1e-13).y[:, -1]
+
+
+def fmpy_master(fmus, steps: int, h: float, params: dict, connected: bool = True,
+                fmi: int = 2) -> dict[str, np.ndarray]:
+    """The two FMUs on fmpy alone: initialisation with the connected inputs iterated to a
+    fixed point (mass -> coupling -> mass, as FMI describes), then Gauss-Seidel steps:
+    mass's outputs, coupling's inputs and output, mass's input, both step."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+
+    f, vr = {}, {}
+    for name in ("mass", "coupling"):
+        path = str(fmus[(name, fmi)])
+        md = read_model_description(path)
+        vr[name] = {v.name: v.valueReference for v in md.modelVariables}
+        cls = FMU2Slave if fmi == 2 else FMU3Slave
+        f[name] = cls(guid=md.guid, unzipDirectory=extract(path), instanceName=name,
+                      modelIdentifier=md.coSimulation.modelIdentifier)
+        f[name].instantiate()
+        if fmi == 2:
+            f[name].setupExperiment(startTime=0.0)
+        for key, value in params.items():
+            block, _, var = key.partition(".")
+            if block == name:
+                f[name].setReal([vr[name][var]], [value]) if fmi == 2 else \
+                    f[name].setFloat64([vr[name][var]], [value])
+        f[name].enterInitializationMode()
+    get = {n: (f[n].getReal if fmi == 2 else f[n].getFloat64) for n in f}
+    put = {n: (f[n].setReal if fmi == 2 else f[n].setFloat64) for n in f}
+    m, c = vr["mass"], vr["coupling"]
+
+    def exchange():
+        x, v = get["mass"]([m["x"], m["v"]])
+        put["coupling"]([c["x1"], c["v1"]], [x, v])
+        (force,) = get["coupling"]([c["F"]])
+        put["mass"]([m["F"]], [force])
+        return np.array([x, v, force])
+
+    if connected:
+        last = exchange()
+        for _ in range(200):
+            now = exchange()
+            if np.max(np.abs(now - last)) <= 1e-14 * (1 + np.max(np.abs(now))):
+                break
+            last = now
+        else:
+            raise AssertionError("the fmpy master's initialisation did not converge")
+    for b in f.values():
+        b.exitInitializationMode()
+    rec = {k: np.empty(steps + 1) for k in ("x1", "v1", "x2", "v2", "F")}
+    for k in range(steps + 1):
+        x, v = get["mass"]([m["x"], m["v"]])
+        put["coupling"]([c["x1"], c["v1"]], [x, v])
+        force, x2, v2 = get["coupling"]([c["F"], c["x2"], c["v2"]])
+        for key, val in zip(("x1", "v1", "x2", "v2", "F"), (x, v, x2, v2, force),
+                            strict=True):
+            rec[key][k] = val
+        if k == steps:
+            break
+        put["mass"]([m["F"]], [force])
+        for b in f.values():
+            b.doStep(k * h, h)
+    for b in f.values():
+        b.terminate()
+        b.freeInstance()
+    return rec
+
+
+def two_masses(fmus, fmi: int = 2, params: dict | None = None, *,
+               all_outputs: bool = False) -> Diagram:
+    """mass.x, mass.v -> coupling.x1, coupling.v1 and coupling.F -> mass.F; with
+    ``all_outputs`` mass also shows its acceleration ``a``, which depends directly on F
+    (the blocks then form an algebraic loop)."""
+    params = params or {}
+    mass_p = {k.split(".", 1)[1]: v for k, v in params.items() if k.startswith("mass.")}
+    coup_p = {k.split(".", 1)[1]: v for k, v in params.items() if k.startswith("coupling.")}
+    outs = None if all_outputs else {"x": "x", "v": "v"}
+    d = Diagram([FMUBlock("mass", fmus[("mass", fmi)], parameters=mass_p, outputs=outs),
+                 FMUBlock("coupling", fmus[("coupling", fmi)], parameters=coup_p)])
+    d.connect("mass.x", "coupling.x1")
+    d.connect("mass.v", "coupling.v1")
+    d.connect("coupling.F", "mass.F")
+    return d
+
+
+def _got(trace) -> dict[str, np.ndarray]:
+    return {"x1": trace["mass.x"][:, 0], "v1": trace["mass.v"][:, 0],
+            "x2": trace["coupling.x2"][:, 0], "v2": trace["coupling.v2"][:, 0],
+            "F": trace["coupling.F"][:, 0]}
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+@pytest.mark.parametrize("steady", [False, True])
+def test_initialisation_across_connections_equals_the_monolithic_start(fmus, fmi, steady):
+    params = {"mass.steady": float(steady)}
+    h, steps = 1e-3, 100
+    tr = Master(two_masses(fmus, fmi, params), h).run(steps * h)
+    want = monolithic_start(steady)
+    got = _got(tr)
+    for key in ("x1", "v1", "x2", "v2", "F"):
+        assert got[key][0] == pytest.approx(want[key], abs=1e-12), key
+    # the same numbers as a plain fmpy master that initialises across the connections
+    # (exactly where the loop settles in two exchanges; with steady = 1 the iterations
+    # stop at each master's own tolerance)
+    ref = fmpy_master(fmus, steps, h, params, fmi=fmi)
+    assert max(float(np.max(np.abs(got[k] - ref[k]))) for k in ref) <= (1e-9 if steady
+                                                                         else 0.0)
+    # and the trajectory is the monolithic one up to the FMUs' Euler error (h_fixed)
+    mono = monolithic(steps * h, want)
+    end = np.array([got[k][-1] for k in ("x1", "v1", "x2", "v2")])
+    assert np.max(np.abs(end - mono)) < 2e-3
+    meta = tr.meta["initialization"]
+    assert meta["mode"] == "connected" and meta["converged"]
+    assert meta["loops"][0]["blocks"] == ["mass", "coupling"]
+    assert meta["loops"][0]["residual"] <= 1e-10
+
+
+def test_initialisation_at_start_values_starts_wrong(fmus):
+    """Each FMU alone (the old behaviour, ``initialization='start'``): mass 1 starts at
+    rest under its input's start value F = 100 N, x1 = 10 m, far from the monolithic
+    x1 = 0.667 m, and so does the run."""
+    h, steps = 1e-3, 100
+    params = {"mass.steady": 1.0}
+    tr = Master(two_masses(fmus, 2, params), h, initialization="start").run(steps * h)
+    got = _got(tr)
+    want = monolithic_start(True)
+    ref = fmpy_master(fmus, steps, h, params, connected=False)
+    assert max(float(np.max(np.abs(got[k] - ref[k]))) for k in ref) == 0.0
+    assert got["x1"][0] == pytest.approx(100.0 / MASS["k"], abs=1e-12)
+    mono = monolithic(steps * h, want)
+    end = np.array([got[k][-1] for k in ("x1", "v1", "x2", "v2")])
+    assert np.max(np.abs(end - mono)) > 0.05
+    assert tr.meta["initialization"] == {"mode": "start"}
+
+
+def test_an_initial_loop_that_does_not_contract_is_solved_by_newton(fmus):
+    """With c = 20 N/m > k the fixed point x1 = F / k diverges (factor c / k = 2):
+    Newton on the loop's residual finds the monolithic start."""
+    params = {"mass.steady": 1.0, "coupling.c": 20.0}
+    tr = Master(two_masses(fmus, 2, params), 1e-3).run(1e-3)
+    want = monolithic_start(True, c=20.0)
+    assert tr["mass.x"][0, 0] == pytest.approx(want["x1"], abs=1e-12)
+    assert tr["coupling.F"][0, 0] == pytest.approx(want["F"], abs=1e-10)
+    loop = tr.meta["initialization"]["loops"][0]
+    assert loop["method"] == "newton" and loop["residual"] <= 1e-10
+
+
+def test_an_initial_loop_without_a_solution_is_refused_in_one_line(fmus):
+    """c = -k: k x1 = c (x2 - x1) has no solution for x2 = 2."""
+    params = {"mass.steady": 1.0, "coupling.c": -10.0}
+    with pytest.raises(SimulationError, match=r"^the algebraic loop mass -> coupling -> mass "
+                                              r"did not converge at t = 0 s: residual .* "
+                                              r"Newton iterations \(tolerance 1e-10\); "
+                                              r"(its Jacobian is singular|the iterates "
+                                              r"diverge)\.$"):
+        Master(two_masses(fmus, 2, params), 1e-3, loop_max_iter=10).run(1e-3)
+
+
+def test_initialization_options_are_checked(fmus):
+    d = two_masses(fmus)
+    with pytest.raises(ParameterError, match=r"`initialization` must be one of \('connected', "
+                                             r"'start'\); got 'conected' \(did you mean "
+                                             r"'connected'\?\)"):
+        Master(d, 1e-3, initialization="conected")
+    with pytest.raises(ParameterError, match=r"`loop_relax` must be in \(0, 1\]; got 1.5"):
+        Master(d, 1e-3, loop_relax=1.5)
+    with pytest.raises(ParameterError, match=r"`loop_tol` must be a positive"):
+        Master(d, 1e-3, loop_tol=0.0)
+
