@@ -86,12 +86,40 @@ class Step(Block):
 
 
 class Table(Block):
-    """Output interpolated from a time table: ``'linear'`` or ``'zoh'``
-    (previous value); held constant outside the table."""
+    """Output from a time table, as users write them (Modelica's CombiTimeTable).
+
+    Parameters
+    ----------
+    name : str
+    times : 1-D array
+        Non-decreasing; a time written twice is a step: the first row is the value up to
+        it (the left limit), the second from it on (at the time itself the output is the
+        second). A time written three times is refused.
+    values : array of shape (len(times),) or (len(times), n)
+    kind : {'linear', 'hold'}
+        Linear interpolation between rows, or the last row at or before ``t`` (``'zoh'``
+        is the same as ``'hold'``).
+    extrapolation : {'hold', 'periodic', 'error'}
+        Outside ``[times[0], times[-1]]``: the first or last row; the table repeated with
+        period ``times[-1] - times[0]`` (a step at the period's boundary when the first
+        and last rows differ); or a :class:`SimulationError` naming the time and range.
+    names : sequence of str, optional
+        One name per column: each column is then also a scalar output port of its name
+        (``"setpoint.w"``) and the vector port ``out`` is labelled with them.
+
+    Notes
+    -----
+    :meth:`from_csv` reads a table from a CSV file by its header's column names. The
+    output at a time ``t`` on a step that rounding puts a few ulps early (``t0 + k*h``)
+    is the step's right value (a tolerance of 1e-12 relative to ``max(1, |t|)``).
+    """
 
     stateless = True
+    _KINDS = ("linear", "hold", "zoh")
+    _EXTRAPOLATIONS = ("hold", "periodic", "error")
 
-    def __init__(self, name: str, times, values, kind: str = "linear"):
+    def __init__(self, name: str, times, values, kind: str = "linear", *,
+                 extrapolation: str = "hold", names: Sequence[str] | None = None):
         tt = as_array("times", times, (None,))
         vv = as_array("values", values)
         if vv.ndim == 1:
@@ -99,21 +127,156 @@ class Table(Block):
         if vv.ndim != 2 or vv.shape[0] != tt.size:
             raise ShapeError(f"`values` must have shape ({tt.size}, n) to match `times`; "
                              f"got {np.shape(values)}.")
-        if tt.size < 1 or np.any(np.diff(tt) <= 0):
-            raise ParameterError("`times` must be strictly increasing and non-empty; "
+        if tt.size < 1 or not np.all(np.isfinite(tt)) or np.any(np.diff(tt) < 0):
+            raise ParameterError("`times` must be finite, non-decreasing and non-empty; "
                                  f"got {tt.tolist()}.")
-        if kind not in ("linear", "zoh"):
-            raise ParameterError(f"`kind` must be 'linear' or 'zoh'; got {kind!r}.")
-        super().__init__(name, outputs={"out": vv.shape[1]})
-        self.times, self.values, self.kind = tt, vv, kind
+        dup = np.flatnonzero((np.diff(tt[:-1]) == 0) & (np.diff(tt[1:]) == 0)) \
+            if tt.size > 2 else np.array([], dtype=int)
+        if dup.size:
+            raise ParameterError(f"`times`: {float(tt[dup[0]])!r} appears more than twice; a step "
+                                 f"is one time written twice (the values before and after).")
+        if kind not in self._KINDS:
+            raise ParameterError(f"`kind` must be 'linear' or 'hold'; got {kind!r}.")
+        if extrapolation not in self._EXTRAPOLATIONS:
+            raise ParameterError(f"`extrapolation` must be one of {self._EXTRAPOLATIONS}; got "
+                                 f"{extrapolation!r}.")
+        if extrapolation == "periodic" and not tt[-1] > tt[0]:
+            raise ParameterError("`extrapolation` = 'periodic' needs a table that spans a "
+                                 f"time; got times {tt.tolist()}.")
+        cols = vv.shape[1]
+        outs: dict[str, int] = {"out": cols}
+        if names is not None:
+            names = [str(n) for n in names]
+            if len(names) != cols or len(set(names)) != cols or "out" in names or \
+                    not all(names):
+                raise ParameterError(f"`names` must be {cols} distinct non-empty names other "
+                                     f"than 'out', one per column; got {names!r}.")
+            outs.update(dict.fromkeys(names, 1))
+            self.port_labels = {"out": list(names)}
+        super().__init__(name, outputs=outs)
+        self.times, self.values = tt, vv
+        self.kind = "hold" if kind == "zoh" else kind
+        self.extrapolation = extrapolation
+        self.names = names
+        self.source: str | None = None  #: the CSV file it was read from, if any
+
+    @classmethod
+    def from_csv(cls, name: str, path, columns: Sequence[str] | None = None, *,
+                 time: str | None = None, kind: str = "linear", extrapolation: str = "hold",
+                 delimiter: str | None = None) -> Table:
+        """A table from a CSV file with a header row: the ``time`` column (default the
+        first) and the ``columns`` named (default every other one), in that order.
+        Lines starting with ``#`` are comments; the delimiter is sniffed (``,``, ``;``,
+        tab) unless given. Read with pandas when it is installed, else with the
+        standard library's :mod:`csv`; both give the same floats."""
+        from pathlib import Path
+
+        path = Path(path)
+        if not path.is_file():
+            raise ParameterError(f"`path`: the table {str(path)!r} does not exist.")
+        header, rows = _read_csv(path, delimiter)
+        where = f"the table {path.name!r}"
+        tcol = header[0] if time is None else time
+        want = [h for h in header if h != tcol] if columns is None else list(columns)
+        for c in [tcol, *want]:
+            if c not in header:
+                raise ParameterError(f"`columns`: {where} has no column {c!r}; its header "
+                                     f"is {header}.")
+        if not want:
+            raise ParameterError(f"`columns`: {where} has no value column besides {tcol!r}.")
+        ix = [header.index(c) for c in [tcol, *want]]
+        data = rows[:, ix]
+        t = cls(name, data[:, 0], data[:, 1:], kind, extrapolation=extrapolation, names=want)
+        t.source = str(path)
+        return t
+
+    def _row(self, t: float) -> np.ndarray:
+        tt, vv = self.times, self.values
+        t0, t1 = tt[0], tt[-1]
+        if t < t0 or t > t1:
+            if self.extrapolation == "error":
+                from .exceptions import SimulationError
+
+                raise SimulationError(f"table {self.name!r} has no value at t = {t:.9g} s: "
+                                      f"its times span {t0:.9g} .. {t1:.9g} s and "
+                                      f"extrapolation is 'error'.", t=t, block=self.name)
+            if self.extrapolation == "periodic":
+                period = t1 - t0
+                t = t0 + (t - t0) % period
+                if t >= t1 - 1e-12 * max(1.0, abs(t1)):
+                    t = t0
+        tol = 1e-12 * max(1.0, abs(t))
+        # the last row at or before t (a step's second row at its time)
+        j = int(np.searchsorted(tt, t + tol, side="right")) - 1
+        if j < 0:
+            return vv[0]
+        if self.kind == "hold" or j >= tt.size - 1:
+            return vv[j]
+        w = min(max((t - tt[j]) / (tt[j + 1] - tt[j]), 0.0), 1.0)
+        return vv[j] + w * (vv[j + 1] - vv[j])
 
     def output(self, t: float) -> None:
-        tt, vv = self.times, self.values
-        if self.kind == "zoh":
-            i = max(0, int(np.searchsorted(tt, t + 1e-12, side="right")) - 1)
-            self.y["out"] = vv[i].copy()
-        else:
-            self.y["out"] = np.array([np.interp(t, tt, vv[:, j]) for j in range(vv.shape[1])])
+        row = np.array(self._row(t), dtype=float)
+        self.y["out"] = row
+        if self.names is not None:
+            for k, n in enumerate(self.names):
+                self.y[n] = row[k:k + 1]
+
+    def csv_text(self) -> str:
+        """The table as CSV text: a header ``time,<names>`` (``out[k]`` without names)
+        and one row per time, every float exact (``repr``)."""
+        names = self.names or [f"out[{k}]" for k in range(self.values.shape[1])]
+        lines = [",".join(["time", *names])]
+        lines += [",".join([repr(float(t)), *(repr(float(x)) for x in row)])
+                  for t, row in zip(self.times, self.values, strict=True)]
+        return "\n".join(lines) + "\n"
+
+    def write_csv(self, path) -> None:
+        """Write :meth:`csv_text` to ``path``."""
+        from pathlib import Path
+
+        Path(path).write_text(self.csv_text())
+
+
+def _read_csv(path, delimiter: str | None) -> tuple[list[str], np.ndarray]:
+    """``(header, rows)`` of a numeric CSV file (see :meth:`Table.from_csv`)."""
+    import csv
+
+    text = path.read_text()
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(lines) < 2:
+        raise ParameterError(f"`path`: the table {path.name!r} needs a header row and at "
+                             f"least one row of values.")
+    if delimiter is None:
+        try:
+            delimiter = csv.Sniffer().sniff(lines[0], delimiters=",;\t").delimiter
+        except csv.Error:
+            delimiter = ","
+    try:
+        import pandas as pd
+    except ImportError:
+        pd = None
+    if pd is not None:
+        from io import StringIO
+
+        frame = pd.read_csv(StringIO("\n".join(lines)), sep=delimiter, skipinitialspace=True,
+                            dtype=str)
+        header = [str(h).strip() for h in frame.columns]
+        cells = frame.to_numpy().tolist()
+    else:
+        reader = list(csv.reader(lines, delimiter=delimiter, skipinitialspace=True))
+        header, cells = [h.strip() for h in reader[0]], reader[1:]
+    rows = []
+    for k, r in enumerate(cells, start=2):
+        if len(r) != len(header):
+            raise ParameterError(f"`path`: row {k} of the table {path.name!r} has {len(r)} "
+                                 f"cells; its header has {len(header)}.")
+        try:
+            rows.append([float(str(x).strip()) for x in r])
+        except ValueError:
+            raise ParameterError(f"`path`: row {k} of the table {path.name!r} holds a cell "
+                                 f"that is not a number: {r!r}.") from None
+    return header, np.array(rows, dtype=float)
 
 
 class Gain(Block):

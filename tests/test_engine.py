@@ -237,8 +237,8 @@ def test_sources_sum_zoh_and_recorder():
     rec = d.blocks["rec"]
     assert np.allclose(rec.times, np.arange(11) * 0.1)
     assert np.allclose(rec.data["in"][:, 0], held[::2])
-    with pytest.raises(ParameterError, match=r"`times` must be strictly increasing"):
-        Table("bad", [0.0, 0.0], [1.0, 2.0])
+    with pytest.raises(ParameterError, match=r"`times` must be finite, non-decreasing"):
+        Table("bad", [0.0, -1.0], [1.0, 2.0])
     with pytest.raises(ParameterError, match=r"`signs` must be a non-empty string"):
         Sum("bad", 1, "+*")
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hycosim.automaton import Diagram, Master, ParameterError, SimulationError
+from hycosim.automaton import Diagram, Master, ParameterError, SimulationError, Table
 from hycosim.components.fmi import FMUBlock
 from hycosim.fmus.build import build_model
 from scipy.integrate import solve_ivp
@@ -227,3 +227,155 @@ def test_initialization_options_are_checked(fmus):
     with pytest.raises(ParameterError, match=r"`loop_tol` must be a positive"):
         Master(d, 1e-3, loop_tol=0.0)
 
+
+# -- a PI loop driven by a CSV table with steps --------------------------------------------
+SETPOINTS = """time,w
+0.0,0.0
+0.2,0.0
+0.2,1.0
+0.6,1.0
+0.6,-0.5
+1.0,-0.5
+"""
+KP, KI = 8.0, 20.0
+
+
+def _crane(tmp_path_factory):
+    return build_model("crane", 2, tmp_path_factory.mktemp("pi"))
+
+
+def fmpy_pi(crane, steps: int, h: float) -> dict[str, np.ndarray]:
+    """The PI loop on fmpy alone, the set-point's steps written by hand: w = 0 before
+    0.2 s, 1 from 0.2 s, -0.5 from 0.6 s; e = w - body.x; u = KP e + KI z with
+    z' = e held over the step (exact: z += h e)."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(crane))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(crane)), instanceName="crane",
+                  modelIdentifier=md.coSimulation.modelIdentifier)
+    f.instantiate()
+    f.setupExperiment(startTime=0.0)
+    f.enterInitializationMode()
+    f.exitInitializationMode()
+    z = 0.0
+    rec = {"x": np.empty(steps + 1), "u": np.empty(steps + 1), "w": np.empty(steps + 1)}
+    for k in range(steps + 1):
+        t = k * h
+        w = 0.0 if t < 0.2 - 1e-12 else 1.0 if t < 0.6 - 1e-12 else -0.5
+        (x,) = f.getReal([vr["body.x"]])
+        e = w - x
+        u = KP * e + KI * z
+        rec["x"][k], rec["u"][k], rec["w"][k] = x, u, w
+        if k == steps:
+            break
+        f.setReal([vr["f.u[1]"]], [u])
+        f.doStep(t, h)
+        z += h * e
+    f.terminate()
+    f.freeInstance()
+    return rec
+
+
+def test_a_pi_loop_driven_by_a_csv_with_repeated_times(tmp_path, tmp_path_factory):
+    from hycosim.automaton import StateSpace, Sum
+
+    crane = _crane(tmp_path_factory)
+    path = tmp_path / "setpoints.csv"
+    path.write_text(SETPOINTS)
+    d = Diagram([Table.from_csv("sp", path, ["w"], kind="hold"), Sum("e", 1, "+-"),
+                 StateSpace("pi", A=[[0.0]], B=[[1.0]], C=[[KI]], D=[[KP]]),
+                 FMUBlock("crane", crane, outputs={"body.x": "body.x"})])
+    d.connect("sp.w", "e.in0")
+    d.connect("crane.body.x", "e.in1")
+    d.connect("e.out", "pi.in")
+    d.connect("pi.out", "crane.f.u[1]")
+    h, steps = 1e-3, 1000
+    tr = Master(d, h).run(steps * h)
+    want = fmpy_pi(crane, steps, h)
+    assert np.array_equal(tr["sp.w"][:, 0], want["w"])  # the steps at 0.2 s and 0.6 s
+    assert np.max(np.abs(tr["crane.body.x"][:, 0] - want["x"])) < 1e-12
+    assert np.max(np.abs(tr["pi.out"][:, 0] - want["u"])) < 1e-10
+    assert np.ptp(want["x"]) > 0.2  # it moves with the set-point
+
+
+def test_a_table_round_trips_through_ssp_as_a_component_of_its_own(tmp_path,
+                                                                   tmp_path_factory):
+    from hycosim.components.fmi import read_ssp, write_ssp
+
+    crane = _crane(tmp_path_factory)
+    table = Table("force", [0.0, 0.1, 0.1, 0.25, 0.25], [[0.0, 1.0], [0.0, 1.0], [2.0, 1.0],
+                                                       [2.0, -1.0], [-1.0, 0.5]],
+                  kind="hold", extrapolation="periodic", names=["f", "g"])
+    d = Diagram([table, FMUBlock("crane", crane)])
+    d.connect("force.f", "crane.f.u[1]")
+    d.connect("force.g", "crane.f.u[2]")
+    path = write_ssp(d, tmp_path / "table.ssp")
+    back = read_ssp(path)
+    t = back.blocks["force"]
+    assert isinstance(t, Table) and t.names == ["f", "g"]
+    assert np.array_equal(t.times, table.times) and np.array_equal(t.values, table.values)
+    assert (t.kind, t.extrapolation) == ("hold", "periodic")
+    assert sorted(str(c) for c in back.connections) == sorted(str(c) for c in d.connections)
+    a = Master(d, 1e-3).run(0.6)
+    b = Master(back, 1e-3).run(0.6)
+    for key in ("crane.body.x", "force.f"):
+        assert np.array_equal(a[key], b[key]), key
+    assert np.ptp(a["force.f"]) == 3.0  # the steps and the period (0.25 s) are in the run
+    # a table whose columns have no names, or a wire from its vector port, cannot be written
+    unnamed = Diagram([Table("force", [0.0, 1.0], [0.0, 1.0]), FMUBlock("crane", crane)])
+    unnamed.connect("force.out", "crane.f.u[1]")
+    with pytest.raises(ParameterError, match=r"table 'force' has no column names"):
+        write_ssp(unnamed, tmp_path / "bad.ssp")
+    vector = Diagram([Table("force", [0.0, 1.0], [0.0, 1.0], names=["f"]),
+                      FMUBlock("crane", crane)])
+    vector.connect("force.out", "crane.f.u[1]")
+    with pytest.raises(ParameterError, match=r"leaves table 'force' by its vector port; "
+                                             r"connect its columns by name \(\['f'\]\)"):
+        write_ssp(vector, tmp_path / "bad.ssp")
+
+
+def _table_ssd(tmp_path, connectors: str, extra: str = "", connection: str = "") -> str:
+    (tmp_path / "sp.csv").write_text("time,w,z\n0,1,2\n1,1,2\n1,3,4\n")
+    ns = ('xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+          'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" '
+          'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"')
+    path = tmp_path / "t.ssd"
+    path.write_text(f"""<?xml version="1.0"?>
+<ssd:SystemStructureDescription {ns} version="1.0" name="t">
+  <ssd:System name="t"><ssd:Elements>
+    <ssd:Component name="sp" source="sp.csv"><ssd:Connectors>{connectors}</ssd:Connectors>
+      {extra}</ssd:Component>
+  </ssd:Elements><ssd:Connections>{connection}</ssd:Connections></ssd:System>
+</ssd:SystemStructureDescription>""")
+    return str(path)
+
+
+def test_a_csv_table_component_is_read_by_its_connectors(tmp_path):
+    from hycosim.components.fmi import read_ssp
+
+    d = read_ssp(_table_ssd(tmp_path, '<ssd:Connector name="z" kind="output"/>'))
+    t = d.blocks["sp"]
+    assert t.names == ["z"] and (t.kind, t.extrapolation) == ("linear", "hold")
+    t.output(1.0)
+    assert t.y["z"].tolist() == [4.0]
+    assert read_ssp(_table_ssd(tmp_path, "")).blocks["sp"].names == ["w", "z"]
+    with pytest.raises(ParameterError, match=r"a table component has output connectors only; "
+                                             r"got \['w'\]"):
+        read_ssp(_table_ssd(tmp_path, '<ssd:Connector name="w" kind="input"/>'))
+    binding = ('<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+               '<ssv:ParameterSet version="1.0" name="p"><ssv:Parameters>'
+               '<ssv:Parameter name="w"><ssv:Real value="1"/></ssv:Parameter>'
+               '</ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues>'
+               '</ssd:ParameterBinding></ssd:ParameterBindings>')
+    with pytest.raises(ParameterError, match=r"a table component takes no parameter bindings"):
+        read_ssp(_table_ssd(tmp_path, "", binding))
+    with pytest.raises(ParameterError, match=r"has no column 'q'"):
+        read_ssp(_table_ssd(tmp_path, '<ssd:Connector name="q" kind="output"/>'))
+    loop = ('<ssd:Connection startElement="sp" startConnector="w" endElement="sp" '
+            'endConnector="z"/>')
+    with pytest.raises(ParameterError, match=r"endConnector 'z' is 'output', not an input"):
+        read_ssp(_table_ssd(tmp_path, '<ssd:Connector name="w" kind="output"/>'
+                                      '<ssd:Connector name="z" kind="output"/>',
+                            connection=loop))

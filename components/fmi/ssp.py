@@ -29,6 +29,14 @@ standard library's XML parser and builds a :class:`~automaton.Diagram`:
   value of the FMU block (``parameters``).
 - the ``ssd:DefaultExperiment`` (``startTime``, ``stopTime``) as
   :attr:`~automaton.Diagram.default_experiment`.
+- a table component (``type="application/table"``, as OMSimulator writes a CSV
+  time table, or any component whose source is a ``.csv`` file): an
+  :class:`~automaton.blocks.Table` read by its header's names
+  (:meth:`~automaton.blocks.Table.from_csv`), one output connector per column it
+  shows (every column when it declares none); its interpolation (``linear``,
+  ``hold``) and extrapolation (``hold``, ``periodic``, ``error``) from an
+  ``ssc:Annotation type="org.hycosim.table"`` holding a ``Table`` element with
+  those attributes (default linear, hold).
 
 Everything else that would change the system's meaning is refused with one
 :class:`~automaton.exceptions.ParameterError` that names the element: nested
@@ -40,9 +48,10 @@ not numbers, unknown components or connectors, undefined units).
 
 Export (:func:`write_ssp`) writes a
 diagram made of FMU blocks whose ports each map one scalar variable named as the
-port (the default ports of an FMI 2 FMU), and of size-1 Affine blocks on wires
+port (the default ports of an FMI 2 FMU), of size-1 Affine blocks on wires
 between them (written as linear transformations; an imported diagram exports
-again): the FMUs as
+again), and of tables with named columns (each a table component of its own,
+``resources/<block>.csv``, connected by its column ports): the FMUs as
 ``resources/<block>.fmu``, one connector per port and parameter, one
 ``resources/<block>.ssv`` per block with parameters (fixed inputs included),
 so that :func:`read_ssp` gives the same blocks, connections, parameters and
@@ -62,7 +71,7 @@ from typing import Any
 from xml.etree import ElementTree as ET
 
 import numpy as np
-from hycosim.automaton.blocks import Affine
+from hycosim.automaton.blocks import Affine, Table
 from hycosim.automaton.diagram import Diagram
 from hycosim.automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
@@ -80,6 +89,8 @@ NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssm": "http://ssp-standard.org/SSP1/SystemStructureParameterMapping"}
 _PREFIX = {v: k for k, v in NS.items()}
 _FMU_TYPE = "application/x-fmu-sharedlibrary"
+_TABLE_TYPE = "application/table"
+_TABLE_ANNOTATION = "org.hycosim.table"
 _SSV_TYPE = "application/x-ssp-parameter-set"
 _EXPONENTS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 _REALS = {"Real", "Float64", "Float32"}
@@ -398,10 +409,29 @@ def _connectors(el: ET.Element) -> dict[str, tuple[str, str | None]]:
     return out
 
 
+def _is_table(el: ET.Element) -> bool:
+    return el.attrib.get("type") == _TABLE_TYPE or (
+        "type" not in el.attrib and el.attrib.get("source", "").lower().endswith(".csv"))
+
+
+def _table_options(el: ET.Element) -> dict[str, str]:
+    """``kind`` and ``extrapolation`` of a table component from its hycosim annotation."""
+    out = {"kind": "linear", "extrapolation": "hold"}
+    holder = el.find(_q("ssd:Annotations"))
+    for ann in ([] if holder is None else holder.findall(_q("ssc:Annotation"))):
+        if ann.attrib.get("type") != _TABLE_ANNOTATION:
+            continue
+        for e in ann.iter():
+            if e.tag.rpartition("}")[2] == "Table":
+                out["kind"] = e.attrib.get("interpolation", out["kind"])
+                out["extrapolation"] = e.attrib.get("extrapolation", out["extrapolation"])
+    return out
+
+
 def _component(el: ET.Element, reader: _Reader, path: str) -> _Component:
-    if el.attrib.get("type", _FMU_TYPE) != _FMU_TYPE:
-        raise _bad(el, f"only FMU components ({_FMU_TYPE}) are supported; got "
-                       f"type={el.attrib['type']!r}.")
+    if el.attrib.get("type", _FMU_TYPE) not in (_FMU_TYPE, _TABLE_TYPE) and not _is_table(el):
+        raise _bad(el, f"only FMU components ({_FMU_TYPE}) and CSV tables ({_TABLE_TYPE}) are "
+                       f"supported; got type={el.attrib['type']!r}.")
     impl = el.attrib.get("implementation", "any")
     if impl not in ("any", "CoSimulation", "ModelExchange"):
         raise _bad(el, f"implementation={impl!r} is not supported (any, CoSimulation, "
@@ -714,6 +744,9 @@ def _diagram(top: ET.Element, reader: _Reader, start_values: dict[str, Any]) -> 
     wires = _routes(reader)
     d = Diagram()
     for c in comps.values():
+        if _is_table(c.el):
+            d.add(_table(c))
+            continue
         connected = list(dict.fromkeys(y for _, _, _, b, y, _ in wires if b == c.name))
         fixed = {k: v for k, v in c.values.items()
                  if c.connectors.get(k, ("",))[0] == "input" and k not in connected}
@@ -755,6 +788,22 @@ def _diagram(top: ET.Element, reader: _Reader, start_values: dict[str, Any]) -> 
     return d
 
 
+def _table(c: _Component) -> Table:
+    """The :class:`Table` of a table component: its declared output connectors (or every
+    column) by name, its options from the annotation."""
+    if c.values:
+        raise _bad(c.el, f"a table component takes no parameter bindings; got "
+                         f"{sorted(c.values)}.")
+    bad = [k for k, (kind, _) in c.connectors.items() if kind != "output"]
+    if bad:
+        raise _bad(c.el, f"a table component has output connectors only; got {bad}.")
+    outs = list(c.connectors) or None
+    try:
+        return Table.from_csv(c.name, c.source, outs, **_table_options(c.el))
+    except HycosimError as exc:
+        raise _bad(c.el, str(exc)) from None
+
+
 # -- export ---------------------------------------------------------------------------------
 _SSV_KIND = {"Real": "Real", "Float64": "Float64", "Float32": "Float32", "Integer": "Integer",
              "Boolean": "Boolean", "String": "String", "Enumeration": "Integer"}
@@ -792,10 +841,14 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
     if path.suffix.lower() != ".ssp":
         raise ParameterError(f"`path` must end in .ssp; got {str(path)!r}.")
     for name, b in diagram.blocks.items():
-        if not isinstance(b, (FMUBlock, Affine)):
+        if not isinstance(b, (FMUBlock, Affine, Table)):
             raise ParameterError(f"`diagram`: block {name!r} is a {type(b).__name__}; only "
-                                 f"FMU blocks (and Affine blocks on wires between them) can be "
-                                 f"written to SSP.")
+                                 f"FMU blocks, tables and Affine blocks on wires between them "
+                                 f"can be written to SSP.")
+        if isinstance(b, Table) and b.names is None:
+            raise ParameterError(f"`diagram`: table {name!r} has no column names; an SSP "
+                                 f"table component connects its columns by name (give "
+                                 f"`names`).")
     wiring = _ssp_wires(diagram)
     for pre, uri in NS.items():
         ET.register_namespace(pre, uri)
@@ -805,6 +858,19 @@ def write_ssp(diagram: Diagram, path: str | Path, *,
     elements = ET.SubElement(system, _q("ssd:Elements"))
     files: dict[str, bytes | Path] = {}
     for name, b in diagram.blocks.items():
+        if isinstance(b, Table):
+            files[f"resources/{name}.csv"] = b.csv_text().encode()
+            comp = ET.SubElement(elements, _q("ssd:Component"),
+                                 {"name": name, "type": _TABLE_TYPE,
+                                  "source": f"resources/{name}.csv"})
+            conns = ET.SubElement(comp, _q("ssd:Connectors"))
+            for col in b.names or ():
+                ET.SubElement(conns, _q("ssd:Connector"), {"name": col, "kind": "output"})
+            anns = ET.SubElement(comp, _q("ssd:Annotations"))
+            ann = ET.SubElement(anns, _q("ssc:Annotation"), {"type": _TABLE_ANNOTATION})
+            ET.SubElement(ann, "Table", {"interpolation": b.kind,
+                                         "extrapolation": b.extrapolation})
+            continue
         if not isinstance(b, FMUBlock):  # an Affine: a transformation on a connection
             continue
         comp = ET.SubElement(elements, _q("ssd:Component"),
@@ -870,6 +936,10 @@ def _ssp_wires(diagram: Diagram) -> list[tuple]:
         g = blocks[c.src]
         if isinstance(blocks[c.dst], Affine):
             continue
+        if isinstance(g, Table) and c.src_port not in (g.names or ()):
+            raise ParameterError(f"`diagram`: the connection {c} leaves table {g.name!r} by "
+                                 f"its vector port; connect its columns by name "
+                                 f"({g.names}).")
         if not isinstance(g, Affine):
             if c.transform is not None and not isinstance(c.transform, (LinearTransform,
                                                                         ValueMapping)):
