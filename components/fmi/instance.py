@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ctypes
 import itertools
+import os
 import shutil
 import sys
 import weakref
@@ -205,7 +206,7 @@ class FMUInstance(_FMUHost):
         if self.fmi == 1:
             from fmpy import fmi1
 
-            self._fmu = fmu = self._call("load", fmi1.FMU1Slave, **kw)
+            self._fmu = fmu = self._load(fmi1.FMU1Slave, kw)
             # fmpy 0.3 declares the fmiStatus of several FMI 1.0 co-simulation functions
             # (fmiDoStep, fmiInitializeSlave, fmiGet*Status, ...) as a char*: a status
             # other than OK would be read as a string pointer (a crash) and never checked
@@ -234,7 +235,7 @@ class FMUInstance(_FMUHost):
             from fmpy import fmi2
 
             cls = fmi2.FMU2Slave if self._interface == "cs" else fmi2.FMU2Model
-            self._fmu = fmu = self._call("load", cls, **kw)
+            self._fmu = fmu = self._load(cls, kw)
             if _FMI2_LOGGER is None:
                 _FMI2_LOGGER = fmi2.fmi2CallbackLoggerTYPE(_fmi2_logger)
             cb = fmi2.fmi2CallbackFunctions()
@@ -258,11 +259,11 @@ class FMUInstance(_FMUHost):
             from fmpy import fmi3
 
             if self._interface == "cs":
-                self._fmu = fmu = self._call("load", fmi3.FMU3Slave, **kw)
+                self._fmu = fmu = self._load(fmi3.FMU3Slave, kw)
                 self._call("fmi3InstantiateCoSimulation", fmu.instantiate, False, self.logging,
                            False, False, self._logger3)
             else:
-                self._fmu = fmu = self._call("load", fmi3.FMU3Model, **kw)
+                self._fmu = fmu = self._load(fmi3.FMU3Model, kw)
                 self._call("fmi3InstantiateModelExchange", fmu.instantiate, False,
                            self.logging, self._logger3)
             structural = {k: v for k, v in self.parameters.items()
@@ -276,6 +277,43 @@ class FMUInstance(_FMUHost):
         self._bind_transfer(fmu)
         self._condition = "initialising"
         return fmu
+
+    def _load(self, cls, kw: dict):
+        """fmpy's ``cls(**kw)``, which loads the FMU's shared library from inside its
+        folder: the working folder is restored whatever happens (fmpy leaves it in the
+        unzipped folder when the library fails to load, and that folder is removed
+        next), and a library that cannot be loaded is one FMUError line naming it."""
+        try:
+            cwd: str | None = os.getcwd()
+        except FileNotFoundError:  # already gone (an earlier failure elsewhere)
+            cwd = None
+        try:
+            return cls(**kw)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exceptions here
+            if cwd is not None:
+                os.chdir(cwd)
+            why = self._load_failure(str(exc), kw)
+            self._fail("the shared library cannot be loaded")
+            self._condition = "not initialised (the shared library cannot be loaded)"
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name}): {why}") from None
+        finally:
+            if cwd is not None and _cwd() != cwd:
+                os.chdir(cwd)
+
+    def _load_failure(self, message: str, kw: dict) -> str:
+        """What fmpy's load error means, in one line, with the library's path inside the
+        archive (the unzipped folder is temporary)."""
+        root = str(kw["unzipDirectory"])
+        lib = next((w.rstrip(".") for w in message.split() if w.startswith(root)), "")
+        rel = os.path.relpath(lib, root) if lib else "its shared library"
+        if message.startswith("Cannot find shared library"):
+            have = sorted(str(p.relative_to(root)) for p in Path(root, "binaries").rglob("*")
+                          if p.is_file()) if Path(root, "binaries").is_dir() else []
+            return (f"the shared library {rel} is not in the archive (no binary for this "
+                    f"platform); it holds {', '.join(have) or 'no binaries'}.")
+        reason = message.split(lib, 1)[-1].strip(" .") if lib else message
+        reason = " ".join(reason.replace(root + os.sep, "").split())  # one line
+        return f"the shared library {rel} cannot be loaded: {reason}."
 
     def _set_values(self, values: Mapping[str, Any]) -> None:
         """Set converted values (see convert_value) grouped by Set function."""
@@ -447,6 +485,13 @@ class FMUInstance(_FMUHost):
             self._release()
         except Exception:  # noqa: BLE001
             pass
+
+
+def _cwd() -> str | None:
+    try:
+        return os.getcwd()
+    except FileNotFoundError:
+        return None
 
 
 class _StateHandle:
