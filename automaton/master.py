@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -99,7 +99,12 @@ class Master:
         algebraic loops refused, in parallel with a one-step delay, or in evaluation
         order with each algebraic loop solved by iteration.
     record : iterable of 'block.port', or mapping alias -> 'block.port', optional
-        Signals to record; default every output of every block.
+        Signals to record; default every output of every block. For a block that
+        offers it (an FMU: ``variable_size`` / ``variables_reader``) the part after the
+        dot may be any numeric variable that is not an output (a local, a parameter, a
+        calculated parameter, by its FMI name: ``"body.der(v)"``), read together once
+        per recorded sample, after the output pass (before that point's inputs reach a
+        block without feedthrough).
     progress : bool, optional
         Show a progress bar on stderr; default: when stderr is a terminal and
         the run has 10 000 steps or more.
@@ -191,18 +196,28 @@ class Master:
             record = {f"{n}.{p}": f"{n}.{p}" for n in self.order for p in blocks[n].outputs}
         elif not isinstance(record, Mapping):
             record = {r: r for r in record}
-        self._record: list[tuple[str, dict, str, tuple[int, ...]]] = []
+        self._record: list[tuple[str, Any, str, tuple[int, ...]]] = []
+        #: blocks whose variables other than outputs are recorded (an FMU's locals and
+        #: parameters): read together once per recorded sample
+        self._watches: dict[str, _Watch] = {}
         for alias, ref in record.items():
             name, port = diagram._split(ref, "record")
-            if port not in blocks[name].outputs:
+            b = blocks[name]
+            if port in b.outputs:
+                self._record.append((alias, b.y, port, port_shape(b.outputs[port])))
+                continue
+            size_of = getattr(b, "variable_size", None)
+            if size_of is None:
                 raise WiringError(f"`record`: block {name!r} has no output {port!r}"
-                                  f"{did_you_mean(port, blocks[name].outputs)}.")
-            self._record.append((alias, blocks[name].y, port,
-                                 port_shape(blocks[name].outputs[port])))
+                                  f"{did_you_mean(port, b.outputs)}.")
+            w = self._watches.setdefault(name, _Watch(b))
+            w.names.append(port)
+            self._record.append((alias, w, port, (int(size_of(port)),)))
         # components a block names (``port_labels``) become the trace's labels
         self._labels = {alias: [f"{n}.{c}" for c in labels] for alias, ref in record.items()
                         for n, port in [diagram._split(ref, "record")]
-                        if (labels := getattr(blocks[n], "port_labels", {}).get(port))
+                        if port in blocks[n].outputs
+                        and (labels := getattr(blocks[n], "port_labels", {}).get(port))
                         and len(labels) == int(np.prod(port_shape(blocks[n].outputs[port])))}
         # hybrid automata and families: they record a mode per sample
         self._automata: list[Modal] = [b for b in (blocks[n] for n in self.order)
@@ -598,7 +613,8 @@ class _Run:
         kept = master._recorded_steps(n_steps)  # every record_every-th step and the last
         # a port whose array holds objects (an FMU's String/Binary) records objects
         self.trace = trace = Trace(self.times[kept], {
-            a: np.zeros((len(kept), *shape), dtype=master.record_dtype) if _numeric(y[p]) else
+            a: np.zeros((len(kept), *shape), dtype=master.record_dtype)
+            if isinstance(y, _Watch) or _numeric(y[p]) else
             np.empty((len(kept), *shape), dtype=object) for a, y, p, shape in master._record})
         self.rec = [(trace.signals[a], y, p) for a, y, p, _ in master._record]
         trace.labels.update(master._labels)
@@ -630,6 +646,9 @@ class _Run:
         """The macro steps: output pass, record, step pass. The loop keeps its state in
         locals (the hot path) and leaves it on ``self`` only when it stops."""
         master, passes, rec, autos, bar = self.master, self.passes, self.rec, self.autos, self.bar
+        watches = list(master._watches.values())
+        for w in watches:
+            w.reset()
         n_steps, located, plan = self.n_steps, bool(master._located), self.plan
         output, step = passes.output, passes.step
         t0, h, every = master.t0, master.step, master.record_every
@@ -640,6 +659,8 @@ class _Run:
                 before = n_rec
                 output(k, t)
                 if every == 1 or k % every == 0 or k == n_steps:
+                    for w in watches:
+                        w.refresh()
                     for arr, y, p in rec:
                         arr[n_rec] = y[p]
                     for a, marr, jarr in autos:
@@ -735,6 +756,29 @@ class _Transformed:
 
     def __getitem__(self, port: str) -> np.ndarray:
         return np.asarray(self.fn(self.y[port]), dtype=float)
+
+
+class _Watch:
+    """The recorded variables of one block that are not its outputs (an FMU's locals,
+    parameters, calculated parameters, under their FMI names): ``refresh()`` reads them
+    all at once (the block's ``variables_reader``), ``w[name]`` gives one."""
+
+    def __init__(self, block: Block):
+        self.block = block
+        self.names: list[str] = []
+        self.values: dict[str, np.ndarray] = {}
+        self._read: Any = None
+
+    def reset(self) -> None:
+        self._read = None  # a new run: a new instance behind the block
+
+    def refresh(self) -> None:
+        if self._read is None:
+            self._read = self.block.variables_reader(self.names)  # type: ignore[attr-defined]
+        self.values = self._read()
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.values[name]
 
 
 class _LoopStep:

@@ -289,7 +289,9 @@ def _mass() -> ModelSpec:
         Var("steady", 12, "Float64", "parameter", "fixed", 0.0,
             description="1: start at rest at x = F / k (the connected force), 0: at x_start"),
         Var("h_fixed", 13, "Float64", "parameter", "fixed", 1e-4,
-            description="Euler step of the co-simulation (s)")],
+            description="Euler step of the co-simulation (s)"),
+        Var("omega", 14, "Float64", "calculatedParameter", "fixed", unit="rad/s",
+            description="natural frequency on the wall spring, sqrt(k / m)")],
         states=["x", "v"], me=True)
 
 

@@ -25,9 +25,10 @@ defines it; ``start`` lets each leave initialisation with its inputs at their st
 values.
 
 Writes ``summary.json`` (system, ssd, start, stop, step and where it came from,
-scheme and why, blocks, ``t_reached``, the end status) and the trace (every
-output of every block) in ``--format`` (``npz`` by default; ``csv``, ``mat``,
-``parquet`` as for ``hycosim run``) into ``--out`` through
+scheme and why, how initialisation converged, blocks, ``t_reached``, the end status) and
+the trace (every output of every block, and the FMU variables ``--record`` names: locals,
+parameters, calculated parameters, under their FMI names) in ``--format`` (``npz`` by
+default; ``csv``, ``mat``, ``parquet`` as for ``hycosim run``) into ``--out`` through
 :class:`studies.output.OutputDir` (locked, never mixed with an earlier run;
 ``--force`` replaces one). A run that fails writes nothing (exit 1); bad input
 exits 2.
@@ -68,6 +69,9 @@ def register(sub) -> None:
                         "connected inputs set; start: each at its inputs' start values")
     p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
                    help="a start value over the bindings (repeatable)")
+    p.add_argument("--record", action="append", default=[], metavar="COMPONENT.VARIABLE",
+                   help="also record this FMU variable (a local, parameter or calculated "
+                        "parameter, by its FMI name; repeatable)")
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default npz)")
     p.add_argument("--out", default="runs/ssp", help="output folder (default runs/ssp)")
@@ -168,8 +172,10 @@ def _run(args) -> int:
     if args.scheme == "auto" and scheme == "jacobi":
         print(f"hycosim run-ssp: {why}.", file=sys.stderr)
     with OutputDir(args.out, RUN_SSP_FILES, force=args.force, last="summary.json") as out:
-        trace = Master(d, step, t0=start, scheme=scheme,
-                       initialization=args.initialization).run(stop)
+        outputs = [f"{n}.{p}" for n, b in d.blocks.items() for p in b.outputs]
+        trace = Master(d, step, t0=start, scheme=scheme, initialization=args.initialization,
+                       record=[*outputs, *(r for r in args.record if r not in outputs)]
+                       ).run(stop)
         for fmt in formats:
             trace.save(out.staging / "trace", fmt)
         write_json(out.staging / "summary.json", {

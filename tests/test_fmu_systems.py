@@ -379,3 +379,40 @@ def test_a_csv_table_component_is_read_by_its_connectors(tmp_path):
         read_ssp(_table_ssd(tmp_path, '<ssd:Connector name="w" kind="output"/>'
                                       '<ssd:Connector name="z" kind="output"/>',
                             connection=loop))
+
+
+# -- any FMU variable recorded --------------------------------------------------------------
+def test_any_fmu_variable_is_recorded_under_its_fmi_name(fmus, tmp_path):
+    """Locals (the derivatives), parameters and a calculated parameter beside the
+    outputs, read once per recorded sample: equal to what the fmpy master reads."""
+    h, steps = 1e-3, 50
+    record = ["mass.x", "mass.der(v)", "mass.k", "mass.omega", "coupling.der(x2)",
+              "coupling.F"]
+    tr = Master(two_masses(fmus), h, record=record, record_every=5).run(steps * h)
+    assert list(tr.signals) == record and tr["mass.omega"].shape == (11, 1)
+    ref = fmpy_master(fmus, steps, h, {})
+    k = np.arange(0, steps + 1, 5)
+    assert np.array_equal(tr["mass.x"][:, 0], ref["x1"][k])
+    # der(v) at a sample: mass (no feedthrough) is read before this point's force is set,
+    # so it holds the force of the last exchange (at t0 the one set in initialisation)
+    force = np.concatenate([ref["F"][:1], ref["F"][:-1]])
+    a = (force - MASS["k"] * ref["x1"] - MASS["d"] * ref["v1"]) / MASS["m"]
+    assert np.max(np.abs(tr["mass.der(v)"][:, 0] - a[k])) < 1e-12
+    assert np.array_equal(tr["coupling.der(x2)"][:, 0], ref["v2"][k])
+    assert np.all(tr["mass.k"] == MASS["k"])
+    assert np.all(tr["mass.omega"] == np.sqrt(MASS["k"] / MASS["m"]))
+    with pytest.raises(ParameterError, match=r"`record`: the FMU 'mass-fmi2\.fmu' has no "
+                                             r"variable 'omgea' \(did you mean 'omega'\?\)"):
+        Master(two_masses(fmus), h, record=["mass.omgea"])
+
+
+def test_run_ssp_records_fmu_variables(fmus, tmp_path):
+    from hycosim.components.fmi import write_ssp
+    from hycosim.studies.cli import main
+
+    path = write_ssp(two_masses(fmus), tmp_path / "dmo.ssp", default_experiment=(0.0, 0.01))
+    assert main(["run-ssp", str(path), "--step", "1e-3", "--record", "mass.omega",
+                 "--record", "mass.der(v)", "--out", str(tmp_path / "o")]) == 0
+    tr = np.load(tmp_path / "o" / "trace.npz")
+    assert "mass.der(v)" in tr.files and "coupling.F" in tr.files
+    assert np.all(tr["mass.omega"] == np.sqrt(MASS["k"] / MASS["m"]))

@@ -31,6 +31,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from fmpy.fmi1 import FMICallException
 from hycosim.automaton.exceptions import FMUError, ParameterError, SimulationTerminated
 
@@ -380,6 +381,46 @@ class FMUInstance(_FMUHost):
         self._status_call(fmu, f"fmi{self.fmi}Get{info.fn}", (ctypes.c_uint32 * 1)(*vr), 1,
                           buf, *((n,) if self.fmi == 3 else ()))
         return [bool(x) for x in buf] if var.type == "Boolean" else list(buf)
+
+    # -- any variable recorded ---------------------------------------------------------------
+    def variable_size(self, name: str) -> int:
+        """The number of elements of a numeric variable (any causality: locals,
+        parameters, calculated parameters), for ``Master(record=...)``; a
+        ParameterError for an unknown or non-numeric one."""
+        var = self._var("record", name)
+        if var.type in ("String", "Binary", "Clock"):
+            raise ParameterError(f"`record`: {name!r} of the FMU {self.path.name!r} is a "
+                                 f"{var.type} variable; only numeric variables are recorded "
+                                 f"(a String or Binary output is a port).")
+        return self.size_of(var)
+
+    def variables_reader(self, names: list[str]):
+        """A function returning ``{name: float array}`` for the variables ``names`` of the
+        running instance, read with one Get call per type."""
+        fmu = self._live()
+        groups: dict[str, list] = {}
+        for n in names:
+            var = self._var("record", n)
+            groups.setdefault(type_info(var.type, self.fmi).fn, []).append(var)
+        calls = []
+        for vs in groups.values():
+            info = type_info(vs[0].type, self.fmi)
+            sizes = [self.size_of(v) for v in vs]
+            vr = (ctypes.c_uint32 * len(vs))(*[v.valueReference for v in vs])
+            buf = (info.ctype * sum(sizes))()
+            calls.append((f"fmi{self.fmi}Get{info.fn}", vr, len(vs), buf,
+                          (sum(sizes),) if self.fmi == 3 else (), vs, sizes))
+
+        def read() -> dict[str, np.ndarray]:
+            out = {}
+            for name, vr, n, buf, extra, vs, sizes in calls:
+                self._status_call(fmu, name, vr, n, buf, *extra)
+                at = 0
+                for v, k in zip(vs, sizes, strict=True):
+                    out[v.name] = np.array(buf[at:at + k], dtype=float)
+                    at += k
+            return out
+        return read
 
     # -- rollback -----------------------------------------------------------------------------
     @property

@@ -3,7 +3,10 @@
  * m x'' = F - k x - d x'; outputs x, v and the acceleration a (which depends
  * directly on F). Its initial position is calculated during initialisation:
  * x_start, or with steady = 1 the rest position under the connected force,
- * x = F / k (v = 0), so the initial values depend on the input. */
+ * x = F / k (v = 0), so the initial values depend on the input. omega = sqrt(k / m)
+ * is a calculated parameter. */
+#include <math.h>
+
 #include "store.h"
 
 void model_calc(Store *s) {
@@ -12,6 +15,7 @@ void model_calc(Store *s) {
         r[R_x] = r[R_steady] != 0.0 ? r[R_F] / r[R_k] : r[R_x_start];
         r[R_v] = r[R_steady] != 0.0 ? 0.0 : r[R_v_start];
     }
+    r[R_omega] = sqrt(r[R_k] / r[R_m]);
     r[R_der_x_] = r[R_v];
     r[R_der_v_] = (r[R_F] - r[R_k] * r[R_x] - r[R_d] * r[R_v]) / r[R_m];
     r[R_a] = r[R_der_v_];
