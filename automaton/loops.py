@@ -222,30 +222,31 @@ class AlgebraicLoop:
     def _solve(self, t: float) -> None:
         U = self._gather_inputs()
         tol = self.tol
+        # iterates far beyond the first guess's scale diverge, whatever their relative
+        # residual says (a runaway iterate's looks small)
+        bound = 1e8 * (1.0 + _norm(U))
         F = self._phi(U, t) - U
         r = _norm(F) / (1.0 + _norm(U))
         it, slow = 0, 0
-        best = (r, U)
+        best = (_norm(F), U)
         # fixed point with relaxation while it contracts fast enough
-        while r > tol and it < self.max_iter and slow < 3:
+        while r > tol and it < self.max_iter and slow < 3 and _norm(U) <= bound:
             it += 1
             U = U + self.relax * F
             F = self._phi(U, t) - U
             r_new = _norm(F) / (1.0 + _norm(U))
             slow = slow + 1 if not r_new < 0.5 * r else 0
             r = r_new
-            if r < best[0]:
-                best = (r, U)
-        if r <= tol:
+            if _norm(F) < best[0]:
+                best = (_norm(F), U)
+        if r <= tol and _norm(U) <= bound:
             self.stats.add(it, r, "fixed-point")
             return
         # Newton from the best point, the Jacobian assembled block by block
-        r, U = best
+        U = best[1]
         F = self._phi(U, t) - U
+        r = _norm(F) / (1.0 + _norm(U))
         newton, why = 0, ""
-        # a solution far beyond the first guess's scale is divergence, not convergence
-        # (the relative residual of a runaway iterate looks small)
-        bound = 1e8 * (1.0 + _norm(U))
         while r > tol and newton < self.max_iter:
             newton += 1
             J = self._jacobian(U, t) - np.eye(self.n)

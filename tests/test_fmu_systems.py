@@ -157,8 +157,10 @@ def test_initialisation_across_connections_equals_the_monolithic_start(fmus, fmi
     tr = Master(two_masses(fmus, fmi, params), h).run(steps * h)
     want = monolithic_start(steady)
     got = _got(tr)
+    # exact where the loop settles in two exchanges; with steady = 1 to the loop's
+    # tolerance (1e-10 relative to the exchanged values, F = 100 N at first)
     for key in ("x1", "v1", "x2", "v2", "F"):
-        assert got[key][0] == pytest.approx(want[key], abs=1e-12), key
+        assert got[key][0] == pytest.approx(want[key], abs=1e-8 if steady else 1e-15), key
     # the same numbers as a plain fmpy master that initialises across the connections
     # (exactly where the loop settles in two exchanges; with steady = 1 the iterations
     # stop at each master's own tolerance)
@@ -416,3 +418,131 @@ def test_run_ssp_records_fmu_variables(fmus, tmp_path):
     tr = np.load(tmp_path / "o" / "trace.npz")
     assert "mass.der(v)" in tr.files and "coupling.F" in tr.files
     assert np.all(tr["mass.omega"] == np.sqrt(MASS["k"] / MASS["m"]))
+
+
+# -- algebraic loops solved at every communication point -----------------------------------
+CRANE_H = 1e-4  # the crane's Euler step, below every communication step used here
+
+
+def _crane_ctrl(tmp_path_factory):
+    out = tmp_path_factory.mktemp("loop")
+    return {n: build_model(n, 2, out) for n in ("crane", "ctrl")}
+
+
+def _loop_diagram(paths) -> Diagram:
+    d = Diagram([FMUBlock("crane", paths["crane"], parameters={"'h fixed'": CRANE_H}),
+                 FMUBlock("ctrl", paths["ctrl"])])
+    d.connect("crane.sensor.y[1]", "ctrl.meas.y[1]")
+    d.connect("crane.sensor.y[2]", "ctrl.meas.y[2]")
+    d.connect("ctrl.act.f", "crane.f.u[1]")
+    return d
+
+
+def fmpy_iterating(paths, steps: int, h: float) -> dict[str, np.ndarray]:
+    """The crane-ctrl loop on fmpy alone, iterated at every communication point (and in
+    initialisation) until the exchanged values stop changing, then both FMUs step."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    f, vr = {}, {}
+    for name, path in paths.items():
+        md = read_model_description(str(path))
+        vr[name] = {v.name: v.valueReference for v in md.modelVariables}
+        f[name] = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        f[name].instantiate()
+        f[name].setupExperiment(startTime=0.0)
+        if name == "crane":
+            f[name].setReal([vr[name]["'h fixed'"]], [CRANE_H])
+        f[name].enterInitializationMode()
+    c, k = vr["crane"], vr["ctrl"]
+
+    def solve():
+        last = None
+        for _ in range(200):
+            y1, y2, x = f["crane"].getReal([c["sensor.y[1]"], c["sensor.y[2]"], c["body.x"]])
+            f["ctrl"].setReal([k["meas.y[1]"], k["meas.y[2]"]], [y1, y2])
+            (u,) = f["ctrl"].getReal([k["act.f"]])
+            f["crane"].setReal([c["f.u[1]"]], [u])
+            now = np.array([y1, y2, u])
+            if last is not None and np.max(np.abs(now - last)) <= 1e-15 * (1 + np.max(
+                    np.abs(now))):
+                return x, u
+            last = now
+        raise AssertionError("the fmpy master's loop did not converge")
+
+    solve()
+    for b in f.values():
+        b.exitInitializationMode()
+    rec = {"x": np.empty(steps + 1), "u": np.empty(steps + 1)}
+    for j in range(steps + 1):
+        rec["x"][j], rec["u"][j] = solve()
+        if j == steps:
+            break
+        for b in f.values():
+            b.doStep(j * h, h)
+    for b in f.values():
+        b.terminate()
+        b.freeInstance()
+    return rec
+
+
+def test_the_crane_loop_solved_by_iteration_equals_an_iterating_fmpy_master(tmp_path_factory):
+    paths = _crane_ctrl(tmp_path_factory)
+    h, steps = 1e-3, 400
+    tr = Master(_loop_diagram(paths), h, scheme="iterate").run(steps * h)
+    want = fmpy_iterating(paths, steps, h)
+    assert np.max(np.abs(tr["crane.body.x"][:, 0] - want["x"])) < 1e-9
+    assert np.max(np.abs(tr["ctrl.act.f"][:, 0] - want["u"])) < 1e-8
+    assert np.ptp(want["x"]) > 0.05
+    (loop,) = tr.meta["loops"]
+    assert loop["blocks"] == ["crane", "ctrl"] and loop["solves"] == steps + 1
+    assert 1 <= loop["max_iterations"] <= 30 and loop["max_residual"] <= 1e-10
+    assert loop["methods"] == {"fixed-point": steps + 1}
+
+
+def test_jacobi_differs_from_the_solved_loop_by_a_delay_error_that_shrinks_with_the_step(
+        tmp_path_factory):
+    """Jacobi breaks the loop with the last point's values: its error against the solved
+    loop is first order in the step (halving the step halves it)."""
+    paths = _crane_ctrl(tmp_path_factory)
+    t_end, errors = 0.4, []
+    for h in (4e-3, 2e-3, 1e-3):
+        steps = round(t_end / h)
+        solved = Master(_loop_diagram(paths), h, scheme="iterate").run(t_end)
+        jacobi = Master(_loop_diagram(paths), h, scheme="jacobi").run(t_end)
+        assert len(solved.t) == steps + 1
+        errors.append(float(np.max(np.abs(solved["crane.body.x"] - jacobi["crane.body.x"]))))
+    assert errors[0] > 1e-4  # the delay is visible
+    for coarse, fine in zip(errors, errors[1:], strict=False):
+        assert 1.6 < coarse / fine < 2.5, errors
+
+
+def test_a_loop_of_our_own_blocks_is_solved_exactly():
+    """x = 0.5 x + 1 at every point: x = 2 (Gauss-Seidel refuses the loop)."""
+    from hycosim.automaton import Constant, Gain, Sum
+
+    d = Diagram([Constant("c", [1.0]), Sum("s", 1, "++"), Gain("g", 0.5, size=1)])
+    d.connect("c.out", "s.in0")
+    d.connect("s.out", "g.in")
+    d.connect("g.out", "s.in1")
+    tr = Master(d, 0.1, scheme="iterate").run(0.3)
+    assert np.allclose(tr["s.out"][:, 0], 2.0, rtol=0, atol=1e-9)
+    # a gain of 2 diverges under the fixed point: Newton solves the linear loop at once
+    d.blocks["g"].K = np.array(2.0)
+    tr = Master(d, 0.1, scheme="iterate").run(0.3)
+    assert np.allclose(tr["s.out"][:, 0], -1.0, rtol=0, atol=1e-9)
+    loop = tr.meta["loops"][0]
+    assert loop["solves"] == 4 and loop["methods"]["newton"] >= 1
+
+
+def test_a_loop_that_does_not_converge_stops_the_run_naming_it(tmp_path_factory):
+    """gain.k[1] D = -1: u (1 + k1 D) = ... has no solution."""
+    paths = _crane_ctrl(tmp_path_factory)
+    d = _loop_diagram(paths)
+    d.blocks["ctrl"].parameters["gain.k[1]"] = [-10.0]
+    with pytest.raises(SimulationError, match=r"^the algebraic loop crane -> ctrl -> crane did "
+                                              r"not converge at t = 0 s: .*(singular|diverge)"
+                                              r"\.$") as err:
+        Master(d, 1e-3, scheme="iterate", initialization="start").run(0.01)
+    assert err.value.trace is not None
