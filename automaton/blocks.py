@@ -541,6 +541,34 @@ class ODEBlock(_VectorState, Block):
     def do_step(self, t: float, h: float) -> None:
         self.x = rk4(self.f, t, self.x, h, self.substeps, self.u)
 
+    # -- a continuous block (automaton.protocols.Continuous): integrated by another solver
+    n_indicators = 0
+
+    @property
+    def n_states(self) -> int:
+        return int(self.x0.size)
+
+    def continuous_states(self) -> np.ndarray:
+        return self.x.copy()
+
+    def set_continuous(self, t: float, x) -> None:
+        self._t, self.x = float(t), np.array(x, dtype=float)
+
+    def state_derivatives(self) -> np.ndarray:
+        return np.asarray(self.f(self._t, self.x, self.u), dtype=float)
+
+    def event_indicators(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def next_event_time(self) -> float:
+        return float("inf")
+
+    def handle_event(self, t: float) -> None:
+        """No events of its own."""
+
+    def resume(self, t: float) -> None:
+        """No events of its own."""
+
 
 class Recorder(Block):
     """Store its inputs at each of its sample times (``times``, ``data[port]``)."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Initializable", "Modal", "Located"]
+__all__ = ["Continuous", "Initializable", "Modal", "Located"]
 
 
 @runtime_checkable
@@ -80,4 +80,44 @@ class Initializable(Protocol):
 
     def exit_initialization(self) -> None:
         """Leave initialisation mode: the block is ready to step."""
+        ...
+
+
+@runtime_checkable
+class Continuous(Protocol):
+    """A block whose continuous state another solver may integrate (a model-exchange FMU,
+    an :class:`~automaton.blocks.ODEBlock`): a strongly coupled
+    :class:`~automaton.subsystem.Subsystem` integrates the states of all its blocks as
+    one ODE, evaluating the connections at every right-hand side.
+
+    ``set_continuous(t, x)`` puts the block at time ``t`` and state ``x``;
+    ``state_derivatives()`` is ``dx/dt`` there from the inputs set now;
+    ``event_indicators()`` the functions whose sign changes are state events,
+    ``next_event_time()`` the next time event (``inf``: none), ``handle_event(t)``
+    enters event mode and iterates the discrete states, ``resume(t)`` returns to
+    continuous time after every block of the system handled the event."""
+
+    name: str
+    n_states: int
+    n_indicators: int
+
+    def continuous_states(self) -> Any:
+        ...
+
+    def set_continuous(self, t: float, x: Any) -> None:
+        ...
+
+    def state_derivatives(self) -> Any:
+        ...
+
+    def event_indicators(self) -> Any:
+        ...
+
+    def next_event_time(self) -> float:
+        ...
+
+    def handle_event(self, t: float) -> None:
+        ...
+
+    def resume(self, t: float) -> None:
         ...

@@ -18,9 +18,13 @@ from .block import Block, port_shape
 from .diagram import Diagram
 from .exceptions import ParameterError, SimulationError, SimulationTerminated, WiringError
 from .master import Master, _Passes
+from .protocols import Continuous
 from .validate import positive_float
 
 __all__ = ["Subsystem"]
+
+_COUPLINGS = ("weak", "strong")
+_METHODS = ("BDF", "LSODA", "Radau", "RK45", "RK23", "DOP853")
 
 
 class Subsystem(Block):
@@ -53,6 +57,22 @@ class Subsystem(Block):
         multiple of it, and every ``h`` the Subsystem is stepped by too.
     period : float, optional
         The Subsystem's own sample period in an outer diagram (None: every outer step).
+    coupling : {'weak', 'strong'}
+        'weak' (default): the inner blocks are co-simulated on the inner grid. 'strong':
+        the continuous states of every inner block (model-exchange FMUs and
+        :class:`~automaton.blocks.ODEBlock`, the :class:`~automaton.protocols.Continuous`
+        protocol) are integrated as one ODE by one variable-step solver, the inner
+        connections evaluated at every right-hand side with algebraic loops solved there
+        (the inner master's 'iterate' passes); the state events (event indicators) and
+        time events of every block are located by the solver and handled together: every
+        block enters event mode, the discrete states are iterated, the connections
+        re-evaluated, then all return to continuous time. The other inner blocks must be
+        stateless (gains, sums, tables); blocks with a period are refused.
+    method : str
+        The solver of a strong coupling: scipy's ``solve_ivp`` methods ('BDF' by
+        default, 'LSODA', 'Radau', 'RK45', 'DOP853').
+    rtol, atol : float
+        Its tolerances.
 
     Notes
     -----
@@ -78,9 +98,17 @@ class Subsystem(Block):
     """
 
     def __init__(self, name: str, diagram: Diagram, *, inputs: Mapping[str, str | Sequence[str]],
-                 outputs: Mapping[str, str], step: float, period: float | None = None):
+                 outputs: Mapping[str, str], step: float, period: float | None = None,
+                 coupling: str = "weak", method: str = "BDF", rtol: float = 1e-8,
+                 atol: float = 1e-10):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
+        if coupling not in _COUPLINGS:
+            raise ParameterError(f"`coupling` must be one of {_COUPLINGS}; got {coupling!r}.")
+        if method not in _METHODS:
+            raise ParameterError(f"`method` must be one of {_METHODS}; got {method!r}.")
+        self.coupling, self.method = coupling, method
+        self.rtol, self.atol = positive_float("rtol", rtol), positive_float("atol", atol)
         self.step = positive_float("step", step)
         inner = Diagram(diagram.blocks.values())
         for c in diagram.connections:
@@ -125,7 +153,25 @@ class Subsystem(Block):
             self._shows.append((key, blocks[bn].y, p))
         # The inner master validates the step, the periods and the wiring (no algebraic
         # loop); its passes are the ones every Master run uses.
-        self._master = Master(inner, self.step, record={}, progress=False)
+        strong = coupling == "strong"
+        self._master = Master(inner, self.step, record={}, progress=False,
+                              scheme="iterate" if strong else "gauss-seidel",
+                              check_outputs=not strong)
+        #: the blocks whose states one solver integrates (a strong coupling)
+        self._continuous: list = []
+        if strong:
+            for n in self._master.order:
+                b = blocks[n]
+                if b.period is not None:
+                    raise ParameterError(f"`coupling` = 'strong' integrates continuous "
+                                         f"blocks; block {n!r} has a period ({b.period!r}).")
+                if isinstance(b, Continuous):
+                    self._continuous.append(b)
+                elif not b.stateless:
+                    raise ParameterError(f"`coupling` = 'strong': block {n!r} is neither "
+                                         f"continuous (a model-exchange FMU, an ODEBlock) nor "
+                                         f"stateless.")
+        self.solver_stats = {"rhs": 0, "events": 0}
         super().__init__(name, in_specs, out_specs, feedthrough=_feedthrough(inner, inputs,
                                                                              outputs),
                          period=period)
@@ -178,16 +224,123 @@ class Subsystem(Block):
                 self._restore("do_step")
             self._output_pass(k)
         passes = self._ready()
+        j = 0
         try:
             for j in range(n):
                 if j:
                     passes.output(k + j, self._time(k + j))
-                passes.step(k + j, self._time(k + j), self.step)
+                if self._continuous:
+                    self._integrate(self._time(k + j), self._time(k + j + 1))
+                else:
+                    passes.step(k + j, self._time(k + j), self.step)
         except (SimulationError, SimulationTerminated):
             raise
         except Exception as exc:
             raise self._failed(k + j, exc) from exc
         self._k, self._seen, self._snap = k + n, None, None
+
+    # -- strong coupling ----------------------------------------------------------------------
+    def _integrate(self, t: float, t_end: float) -> None:
+        """Integrate every continuous inner block from ``t`` to ``t_end`` as one ODE, the
+        inputs held, events located and handled together (see the class's text)."""
+        from scipy.integrate import solve_ivp
+
+        passes, cont = self._ready(), self._continuous
+        wires = {b.name: [(w[1], w[2], w[4], w[5]) for w in passes.full[b.name]] for b in cont}
+        sizes = [int(b.n_states) for b in cont]
+        cuts = np.cumsum([0, *sizes])
+        parts = [slice(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+        n_z = [int(b.n_indicators) for b in cont]
+        stats = self.solver_stats
+
+        def put(tau: float, X: np.ndarray) -> None:
+            for b, sl in zip(cont, parts, strict=True):
+                b.set_continuous(tau, X[sl])
+            passes.output(0, tau)  # every inner output at tau, loops solved
+            for b in cont:
+                for u, ip, y, op in wires[b.name]:
+                    u[ip] = y[op]
+
+        def rhs(tau: float, X: np.ndarray) -> np.ndarray:
+            stats["rhs"] += 1
+            put(tau, X)
+            return np.concatenate([b.state_derivatives() for b in cont]) if cont else X
+
+        def indicators(tau: float, X: np.ndarray) -> np.ndarray:
+            put(tau, X)
+            return np.concatenate([b.event_indicators() for b in cont])
+
+        def events_from(tc: float, X: np.ndarray, t_next: float) -> list:
+            """One terminal event per indicator. An indicator at zero where the segment
+            starts (left there by the event just handled) counts only when it comes back:
+            its direction is the opposite of the way it leaves zero."""
+            if not sum(n_z):
+                return []
+            z0 = indicators(tc, X)
+            dirs = np.zeros(z0.size)
+            near = np.abs(z0) <= 1e-9
+            if near.any():
+                d = 1e-6 * max(t_next - tc, 1e-9)
+                z1 = indicators(tc + d, X + d * rhs(tc, X))
+                dirs[near] = -np.sign(z1[near])
+            out = []
+            for i in range(z0.size):
+                def ev(tau, X, i=i):
+                    return float(indicators(tau, X)[i])
+                ev.terminal = True  # type: ignore[attr-defined]
+                ev.direction = float(dirs[i])  # type: ignore[attr-defined]
+                out.append(ev)
+            return out
+
+        X = np.concatenate([b.continuous_states() for b in cont])
+        tc, tol = float(t), 1e-12 * max(1.0, abs(t_end))
+        while tc < t_end - tol:
+            t_event = min([b.next_event_time() for b in cont] + [np.inf])
+            t_next = min(t_end, t_event)
+            events = events_from(tc, X, t_next)
+            z_start = indicators(tc, X) if events else None
+            if t_next > tc + tol:
+                sol = solve_ivp(rhs, (tc, t_next), X, method=self.method, rtol=self.rtol,
+                                atol=self.atol, events=events or None,
+                                dense_output=bool(events))
+                if sol.status == -1:
+                    raise SimulationError(f"subsystem {self.name!r}: the {self.method} solver "
+                                          f"failed at t = {float(sol.t[-1]):.9g} s: "
+                                          f"{sol.message}", t=float(sol.t[-1]), block=self.name)
+                hit = sol.status == 1
+                if hit:
+                    k = min((k for k, te in enumerate(sol.t_events) if len(te)),
+                            key=lambda k: sol.t_events[k][0])
+                    tc, X = float(sol.t_events[k][0]), np.array(sol.y_events[k][0])
+                    # the event's right side, where the indicator has changed sign (a
+                    # model tests its condition there, e.g. h <= 0)
+                    assert z_start is not None
+                    before = np.sign(z_start[k]) if abs(z_start[k]) > 1e-9 else \
+                        -events[k].direction
+                    d = 1e-12 * max(1.0, abs(tc))
+                    for _ in range(60):
+                        if np.sign(indicators(tc, X)[k]) != before or tc + d > t_next:
+                            break
+                        tc += d
+                        X = np.asarray(sol.sol(tc), dtype=float)
+                        d *= 2.0
+                else:
+                    tc, X = t_next, sol.y[:, -1].copy()
+            else:
+                hit, tc = False, t_next
+            put(tc, X)
+            step_event = any([b.completed_step() for b in cont if hasattr(b, "completed_step")])
+            if hit or step_event or abs(tc - t_event) <= tol:
+                stats["events"] += 1
+                for b in cont:  # every block enters event mode and iterates, together
+                    b.handle_event(tc)
+                passes.output(0, tc)  # the discrete changes cross the connections
+                for b in cont:
+                    for u, ip, y, op in wires[b.name]:
+                        u[ip] = y[op]
+                    b.resume(tc)
+                X = np.concatenate([b.continuous_states() for b in cont])
+        put(t_end, X)
 
     def get_state(self) -> Any:
         """The inner step index and the inner states before the output pass at it."""

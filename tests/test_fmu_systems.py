@@ -546,3 +546,77 @@ def test_a_loop_that_does_not_converge_stops_the_run_naming_it(tmp_path_factory)
                                               r"\.$") as err:
         Master(d, 1e-3, scheme="iterate", initialization="start").run(0.01)
     assert err.value.trace is not None
+
+
+# -- strongly coupled model exchange -----------------------------------------------------
+def _strong(fmus, rtol: float, method: str = "BDF", coupling: str = "strong"):
+    from hycosim.automaton import Subsystem
+    from hycosim.components.fmi import FMUModelExchangeBlock
+
+    inner = Diagram([FMUModelExchangeBlock("mass", fmus[("mass", 2)]),
+                     FMUModelExchangeBlock("coupling", fmus[("coupling", 2)])])
+    inner.connect("mass.x", "coupling.x1")
+    inner.connect("mass.v", "coupling.v1")
+    inner.connect("coupling.F", "mass.F")
+    return Subsystem("dmo", inner, inputs={}, step=0.05, coupling=coupling, method=method,
+                     rtol=rtol, atol=rtol * 1e-2,
+                     outputs={"x1": "mass.x", "v1": "mass.v", "x2": "coupling.x2",
+                              "v2": "coupling.v2", "a1": "mass.a"})
+
+
+def test_strongly_coupled_model_exchange_converges_to_the_monolithic_solution(fmus):
+    """One BDF solver over both FMUs' states, the connections (an algebraic loop at block
+    level: mass.a depends on F) evaluated at every right-hand side: the error against the
+    monolithic model shrinks with the tolerance."""
+    t_end = 2.0
+    want = monolithic(t_end, monolithic_start(False))
+    errors = []
+    for rtol in (1e-4, 1e-6, 1e-8, 1e-10):
+        sub = _strong(fmus, rtol)
+        tr = Master(Diagram([sub]), 0.05).run(t_end)
+        got = np.array([tr[f"dmo.{k}"][-1, 0] for k in ("x1", "v1", "x2", "v2")])
+        errors.append(float(np.max(np.abs(got - want))))
+        assert sub.solver_stats["rhs"] > 0
+    assert all(fine < coarse for coarse, fine in zip(errors, errors[1:], strict=False)), errors
+    assert errors[-1] < 1e-7, errors
+    # the start is the connected one and the acceleration sees the force of its time
+    start = monolithic_start(False)
+    assert tr["dmo.a1"][0, 0] == pytest.approx(start["a1"], abs=1e-12)
+
+
+def test_strong_coupling_handles_the_events_of_its_fmus(tmp_path_factory):
+    """The bouncing ball (a state event at h = 0, restitution e) integrated by the
+    strong coupling's solver: the first impact at sqrt(2 h0 / g), the bounce handled."""
+    from hycosim.automaton import Subsystem
+    from hycosim.components.fmi import FMUModelExchangeBlock
+
+    ball = build_model("ball", 2, tmp_path_factory.mktemp("ball"))
+    b = FMUModelExchangeBlock("ball", ball)
+    sub = Subsystem("s", Diagram([b]), inputs={}, outputs={"h": "ball.h", "v": "ball.v"},
+                    step=0.01, coupling="strong", rtol=1e-10, atol=1e-12)
+    tr = Master(Diagram([sub]), 0.01).run(0.6)
+    t_hit = np.sqrt(2 * 1.0 / 9.81)
+    assert len(b.event_times) == 1 and b.event_times[0] == pytest.approx(t_hit, abs=1e-7)
+    # after the bounce: v = -e v_impact, then free flight
+    t = tr.t[-1]
+    v_up = 0.7 * 9.81 * t_hit
+    assert tr["s.v"][-1, 0] == pytest.approx(v_up - 9.81 * (t - t_hit), abs=1e-6)
+
+
+def test_strong_coupling_options_are_checked(fmus):
+    from hycosim.automaton import Subsystem, UnitDelay
+
+    with pytest.raises(ParameterError, match=r"`coupling` must be one of \('weak', 'strong'\); "
+                                             r"got 'tight'"):
+        _strong(fmus, 1e-6, coupling="tight")
+    with pytest.raises(ParameterError, match=r"`method` must be one of"):
+        _strong(fmus, 1e-6, method="Euler")
+    d = Diagram([UnitDelay("z", 1, period=0.1)])
+    with pytest.raises(ParameterError, match=r"block 'z' has a period"):
+        Subsystem("s", d, inputs={"u": "z.in"}, outputs={"y": "z.out"}, step=0.1,
+                  coupling="strong")
+    d = Diagram([UnitDelay("z", 1)])
+    with pytest.raises(ParameterError, match=r"block 'z' is neither continuous"):
+        Subsystem("s", d, inputs={"u": "z.in"}, outputs={"y": "z.out"}, step=0.1,
+                  coupling="strong")
+

@@ -233,6 +233,71 @@ class FMUModelExchangeBlock(_FMUBase):
             return bool(np.any(((zp > 0) != (z > 0)) & (zp != 0))), t_new
         return False, t_new
 
+    # -- integrated by another solver (automaton.protocols.Continuous) ------------------------
+    @property
+    def n_states(self) -> int:
+        return self.nx
+
+    @property
+    def n_indicators(self) -> int:
+        return self.nz
+
+    def continuous_states(self) -> np.ndarray:
+        fmu = self._live()
+        if self.nx:
+            self._call("getContinuousStates", fmu.getContinuousStates, self._x, self.nx)
+        return np.array(self._x[:self.nx], dtype=float)
+
+    def set_continuous(self, t: float, x) -> None:
+        fmu = self._live()
+        self._t = float(t)
+        self._call("setTime", fmu.setTime, self._t)
+        if self.nx:
+            self._x[:self.nx] = list(np.asarray(x, dtype=float))
+            self._call("setContinuousStates", fmu.setContinuousStates, self._x, self.nx)
+
+    def state_derivatives(self) -> np.ndarray:
+        fmu = self._live()
+        if self.inputs:
+            self._push_inputs()
+        if self.nx:
+            self._call("getDerivatives", fmu.getContinuousStateDerivatives if self.fmi == 3
+                       else fmu.getDerivatives, self._dx, self.nx)
+        return np.array(self._dx[:self.nx], dtype=float)
+
+    def event_indicators(self) -> np.ndarray:
+        fmu = self._live()
+        if self.nz:
+            self._call("getEventIndicators", fmu.getEventIndicators, self._z, self.nz)
+        return np.array(self._z[:self.nz], dtype=float)
+
+    def next_event_time(self) -> float:
+        return float(self._next_event)
+
+    def handle_event(self, t: float) -> None:
+        """Event mode at ``t`` with the inputs set now; the discrete states iterated."""
+        fmu = self._live()
+        if self.inputs:
+            self._push_inputs()
+        self.event_times.append(float(t))
+        self._call("enterEventMode", fmu.enterEventMode)
+        self._event_iteration(t)
+
+    def resume(self, t: float) -> None:
+        """Back to continuous time after an event (:meth:`handle_event`)."""
+        fmu = self._live()
+        self._call("enterContinuousTimeMode", fmu.enterContinuousTimeMode)
+        self._t = float(t)
+
+    def completed_step(self) -> bool:
+        """``completedIntegratorStep``: True when the FMU asks for an event now."""
+        fmu = self._live()
+        step_event, terminate = self._call("completedIntegratorStep",
+                                           fmu.completedIntegratorStep)
+        if terminate:
+            self._terminated(self._t)
+        return bool(step_event)
+
     # -- rollback -----------------------------------------------------------------------------
     def get_state(self):
         state = (self._fmu_state(), self._t, self._next_event, len(self.event_times))
