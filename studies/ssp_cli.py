@@ -1,4 +1,5 @@
-"""``hycosim run-ssp PATH``: import an SSP system (``.ssp`` or ``.ssd``) and run it.
+"""``hycosim run-ssp PATH``: import an SSP system (``.ssp`` or ``.ssd``) or libcosim's
+``OspSystemStructure.xml`` (any ``.xml``: :func:`components.fmi.read_osp`) and run it.
 
 The system is read by :func:`components.fmi.read_ssp` (``--ssd NAME`` chooses a
 system description inside an archive that holds several; ``--set
@@ -52,7 +53,8 @@ _INITIALIZATIONS = ("connected", "start")
 def register(sub) -> None:
     p = sub.add_parser("run-ssp", help="import an SSP system of FMUs and run it",
                        description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("path", metavar="PATH", help="an .ssp archive or an .ssd file")
+    p.add_argument("path", metavar="PATH", help="an .ssp archive, an .ssd file or an "
+                                                "OspSystemStructure.xml")
     p.add_argument("--ssd", default=None, metavar="NAME",
                    help="the system description inside the archive (default "
                         "SystemStructure.ssd)")
@@ -150,7 +152,7 @@ def choose_step(diagram, start: float, stop: float, given: float | None) -> tupl
 
 def _run(args) -> int:
     from hycosim.automaton import Master
-    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.automaton.exceptions import ParameterError, did_you_mean
     from hycosim.automaton.validate import positive_float
     from hycosim.components.fmi import read_ssp
 
@@ -160,7 +162,21 @@ def _run(args) -> int:
     if args.step is not None:
         positive_float("--step", args.step)
     formats = parse_formats(args.format)
-    d = read_ssp(args.path, ssd=args.ssd, start_values=parse_set(args.set))
+    if Path(args.path).suffix.lower() == ".xml":
+        from hycosim.components.fmi import read_osp
+
+        if args.ssd is not None:
+            raise ParameterError("`--ssd` chooses a description inside an .ssp archive; an "
+                                 "OSP system structure is one file.")
+        d = read_osp(args.path)
+        for key, value in parse_set(args.set).items():
+            name, _, var = key.partition(".")
+            if name not in d.blocks:
+                raise ParameterError(f"`--set`: {key!r} names no simulator"
+                                     f"{did_you_mean(name, d.blocks)}.")
+            d.blocks[name]._set_start(var, value)  # type: ignore[attr-defined]
+    else:
+        d = read_ssp(args.path, ssd=args.ssd, start_values=parse_set(args.set))
     start, stop = d.default_experiment or (0.0, None)
     stop = args.stop if args.stop is not None else stop
     if stop is None:

@@ -13,6 +13,8 @@ connected values, so FMUs that leave initialisation alone start wrong.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hycosim.automaton import Diagram, Master, ParameterError, SimulationError, Table
@@ -620,3 +622,163 @@ def test_strong_coupling_options_are_checked(fmus):
         Subsystem("s", d, inputs={"u": "z.in"}, outputs={"y": "z.out"}, step=0.1,
                   coupling="strong")
 
+
+# -- libcosim's OspSystemStructure.xml -----------------------------------------------------
+OSP = """<?xml version="1.0" encoding="UTF-8"?>
+<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+                    version="0.1">
+  <StartTime>0.0</StartTime>
+  <BaseStepSize>0.001</BaseStepSize>
+  <Algorithm>fixedStep</Algorithm>
+  <Simulators>
+    <Simulator name="mass" source="fmus/mass.fmu">
+      <InitialValues>
+        <InitialValue variable="steady"><Real value="1"/></InitialValue>
+        <InitialValue variable="d"><Real value="0.4"/></InitialValue>
+      </InitialValues>
+    </Simulator>
+    <Simulator name="coupling" source="fmus/coupling.fmu" stepSize="0.001">
+      <InitialValues>
+        <InitialValue variable="c"><Real value="4.0"/></InitialValue>
+      </InitialValues>
+    </Simulator>
+  </Simulators>
+  <Connections>
+    <VariableConnection>
+      <Variable simulator="coupling" name="F"/>
+      <Variable simulator="mass" name="F"/>
+    </VariableConnection>
+    <VariableGroupConnection>
+      <VariableGroup simulator="mass" name="motion"/>
+      <VariableGroup simulator="coupling" name="motion of mass 1"/>
+    </VariableGroupConnection>
+  </Connections>
+</OspSystemStructure>
+"""
+GROUPS = """<?xml version="1.0" encoding="UTF-8"?>
+<OspModelDescription xmlns="http://opensimulationplatform.com/MSMI/OSPModelDescription"
+                     version="0.1">
+  <VariableGroups>
+    <LinearMechanicalPort name="{name}">
+      <LinearDisplacement name="{name} x"><Variable ref="{x}" unit="m"/></LinearDisplacement>
+      <LinearVelocity name="{name} v"><Variable ref="{v}" unit="m/s"/></LinearVelocity>
+    </LinearMechanicalPort>
+  </VariableGroups>
+</OspModelDescription>
+"""
+SSD = """<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+    version="1.0" name="dmo">
+  <ssd:System name="dmo">
+    <ssd:Connectors/>
+    <ssd:Elements>
+      <ssd:Component name="mass" source="fmus/mass.fmu">
+        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+          <ssv:ParameterSet version="1.0" name="m"><ssv:Parameters>
+            <ssv:Parameter name="steady"><ssv:Real value="1"/></ssv:Parameter>
+            <ssv:Parameter name="d"><ssv:Real value="0.4"/></ssv:Parameter>
+          </ssv:Parameters></ssv:ParameterSet>
+        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
+      </ssd:Component>
+      <ssd:Component name="coupling" source="fmus/coupling.fmu">
+        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+          <ssv:ParameterSet version="1.0" name="c"><ssv:Parameters>
+            <ssv:Parameter name="c"><ssv:Real value="4.0"/></ssv:Parameter>
+          </ssv:Parameters></ssv:ParameterSet>
+        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+      <ssd:Connection startElement="coupling" startConnector="F" endElement="mass"
+                      endConnector="F"/>
+      <ssd:Connection startElement="mass" startConnector="x" endElement="coupling"
+                      endConnector="x1"/>
+      <ssd:Connection startElement="mass" startConnector="v" endElement="coupling"
+                      endConnector="v1"/>
+    </ssd:Connections>
+  </ssd:System>
+  <ssd:DefaultExperiment startTime="0.0"/>
+</ssd:SystemStructureDescription>
+"""
+
+
+def _osp_folder(fmus, tmp_path) -> Path:
+    import shutil
+
+    (tmp_path / "fmus").mkdir()
+    for name in ("mass", "coupling"):
+        shutil.copy(fmus[(name, 2)], tmp_path / "fmus" / f"{name}.fmu")
+    (tmp_path / "fmus" / "mass_OspModelDescription.xml").write_text(
+        GROUPS.format(name="motion", x="x", v="v"))
+    (tmp_path / "fmus" / "coupling_OspModelDescription.xml").write_text(
+        GROUPS.format(name="motion of mass 1", x="x1", v="v1"))
+    (tmp_path / "OspSystemStructure.xml").write_text(OSP)
+    (tmp_path / "dmo.ssd").write_text(SSD)
+    return tmp_path
+
+
+def test_read_osp_equals_the_hand_written_ssd(fmus, tmp_path):
+    from hycosim.components.fmi import read_osp, read_ssp
+
+    folder = _osp_folder(fmus, tmp_path)
+    osp = read_osp(folder / "OspSystemStructure.xml")
+    ssd = read_ssp(folder / "dmo.ssd")
+    assert sorted(osp.blocks) == sorted(ssd.blocks) == ["coupling", "mass"]
+    for n in osp.blocks:
+        assert osp.blocks[n].parameters == ssd.blocks[n].parameters, n
+    assert sorted(map(str, osp.connections)) == sorted(map(str, ssd.connections))
+    assert osp.ssp.step == 1e-3 and osp.default_experiment == (0.0, None)
+    # mass.a depends on F: a loop of the two blocks, solved by iteration
+    a = Master(osp, 1e-3, scheme="iterate").run(0.2)
+    b = Master(ssd, 1e-3, scheme="iterate").run(0.2)
+    assert set(a.signals) == set(b.signals)
+    assert max(float(np.max(np.abs(a[k] - b[k]))) for k in a.signals) == 0.0
+    assert a["mass.x"][0, 0] == pytest.approx(4.0 * 2.0 / (10.0 + 4.0), abs=1e-8)
+
+
+def test_run_ssp_runs_an_osp_system_structure(fmus, tmp_path, capsys):
+    import json
+
+    from hycosim.studies.cli import main
+
+    folder = _osp_folder(fmus, tmp_path)
+    out = tmp_path / "o"
+    assert main(["run-ssp", str(folder / "OspSystemStructure.xml"), "--stop", "0.05",
+                 "--set", "coupling.c=5", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["step"] == 1e-3 and "BaseStepSize" in s["step_source"]
+    assert s["initialization"]["mode"] == "connected"
+    tr = np.load(out / "trace.npz")
+    assert tr["mass.x"][0, 0] == pytest.approx(5.0 * 2.0 / (10.0 + 5.0), abs=1e-8)
+
+
+def test_read_osp_refuses_what_it_cannot_read(fmus, tmp_path):
+    from hycosim.components.fmi import read_osp
+
+    folder = _osp_folder(fmus, tmp_path)
+    path = folder / "OspSystemStructure.xml"
+    with pytest.raises(ParameterError, match=r"does not exist"):
+        read_osp(folder / "nope.xml")
+    path.write_text(OSP.replace('name="motion of mass 1"', 'name="motion of mass one"'))
+    with pytest.raises(ParameterError, match=r"the simulator 'coupling' has no variable group "
+                                             r"'motion of mass one' \(did you mean 'motion of "
+                                             r"mass 1'\?\)"):
+        read_osp(path)
+    path.write_text(OSP.replace("<VariableConnection>", "<SignalConnection>").replace(
+        "</VariableConnection>", "</SignalConnection>"))
+    with pytest.raises(ParameterError, match=r"SignalConnection is not supported"):
+        read_osp(path)
+    path.write_text(OSP.replace('<Variable simulator="coupling" name="F"/>',
+                                '<Variable simulator="coupling" name="c"/>'))
+    with pytest.raises(ParameterError, match=r"coupling\.c and mass\.F are not an output and "
+                                             r"an input"):
+        read_osp(path)
+    path.write_text(OSP.replace('<Real value="0.4"/>', '<Real value="heavy"/>'))
+    with pytest.raises(ParameterError, match=r"'heavy' is not a Real"):
+        read_osp(path)
+    path.write_text(OSP.replace("fixedStep", "ecco"))
+    with pytest.raises(ParameterError, match=r"only the fixedStep algorithm is supported"):
+        read_osp(path)
