@@ -9,9 +9,11 @@ edges leave a choice). :class:`AlgebraicLoop` solves a loop at one time: its *te
 variables* are the inputs of its blocks wired from blocks of the loop, ``U``; one
 evaluation ``Phi(U)`` sets them, computes every block of the loop and reads the wires
 back. The solution ``U = Phi(U)`` is sought by fixed-point iteration with relaxation
-and, when that does not converge fast, by Newton's method on ``Phi(U) - U`` whose
+and, when that does not contract fast, by Newton's method on ``Phi(U) - U`` whose
 Jacobian is assembled block by block (each block's output sensitivities to its own tear
-inputs, by finite differences, through the wires' transforms). Converged means
+inputs, by finite differences, through the wires' transforms). The next solve of the
+loop starts with chord steps on that Jacobian (one step solves a linear loop) and
+assembles a new one only when they stall. Converged means
 ``max|Phi(U) - U| <= tol * (1 + max|U|)``.
 """
 
@@ -162,6 +164,7 @@ class AlgebraicLoop:
         self.label = label or " -> ".join(b.name for b in self.members)
         self.stats = LoopStats([b.name for b in self.members])
         self._slices: list[slice] | None = None
+        self._J: np.ndarray | None = None  # d(Phi(U) - U)/dU of the last Newton solve
         self._shapes: list[tuple] = []
         self._dtypes: list = []
 
@@ -227,15 +230,39 @@ class AlgebraicLoop:
         bound = 1e8 * (1.0 + _norm(U))
         F = self._phi(U, t) - U
         r = _norm(F) / (1.0 + _norm(U))
+        if r <= tol:
+            self.stats.add(0, r, "fixed-point")
+            return
         it, slow = 0, 0
         best = (_norm(F), U)
-        # fixed point with relaxation while it contracts fast enough
-        while r > tol and it < self.max_iter and slow < 3 and _norm(U) <= bound:
+        if self._J is not None:
+            # the last solve's Jacobian (a chord method): one step solves a linear loop,
+            # a few a mildly nonlinear one; a fresh Jacobian below when it stalls
+            while r > tol and it < self.max_iter and _norm(U) <= bound:
+                it += 1
+                U = U + np.linalg.solve(self._J, -F)
+                F = self._phi(U, t) - U
+                r_new = _norm(F) / (1.0 + _norm(U))
+                if _norm(F) < best[0]:
+                    best = (_norm(F), U)
+                if not r_new < 0.1 * r:
+                    r = r_new
+                    break
+                r = r_new
+            if r <= tol and _norm(U) <= bound:
+                self.stats.add(it, r, "newton")
+                return
+            U = best[1]
+            F = self._phi(U, t) - U
+            r = _norm(F) / (1.0 + _norm(U))
+        # fixed point with relaxation while it contracts fast (the residual a tenth of
+        # the last one): a slower rate costs more evaluations than Newton's Jacobian
+        while r > tol and it < self.max_iter and slow < 2 and _norm(U) <= bound:
             it += 1
             U = U + self.relax * F
             F = self._phi(U, t) - U
             r_new = _norm(F) / (1.0 + _norm(U))
-            slow = slow + 1 if not r_new < 0.5 * r else 0
+            slow = slow + 1 if not r_new < 0.1 * r else 0
             r = r_new
             if _norm(F) < best[0]:
                 best = (_norm(F), U)
@@ -252,7 +279,9 @@ class AlgebraicLoop:
             J = self._jacobian(U, t) - np.eye(self.n)
             if not np.all(np.isfinite(J)) or np.linalg.cond(J) > 1e12:
                 why = "; its Jacobian is singular"
+                self._J = None
                 break
+            self._J = J
             U = U + np.linalg.solve(J, -F)
             F = self._phi(U, t) - U
             r = _norm(F) / (1.0 + _norm(U))
@@ -263,6 +292,7 @@ class AlgebraicLoop:
         if r <= tol and not why:
             self.stats.add(it + newton, r, "newton")
             return
+        self._J = None
         raise SimulationError(
             f"the algebraic loop {self.label} did not converge at t = {t:.6g} s: residual "
             f"{r:.3g} after {it} fixed-point and {newton} Newton iterations (tolerance "

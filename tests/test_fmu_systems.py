@@ -499,8 +499,9 @@ def test_the_crane_loop_solved_by_iteration_equals_an_iterating_fmpy_master(tmp_
     assert np.ptp(want["x"]) > 0.05
     (loop,) = tr.meta["loops"]
     assert loop["blocks"] == ["crane", "ctrl"] and loop["solves"] == steps + 1
-    assert 1 <= loop["max_iterations"] <= 30 and loop["max_residual"] <= 1e-10
-    assert loop["methods"] == {"fixed-point": steps + 1}
+    assert loop["max_iterations"] <= 30 and loop["max_residual"] <= 1e-10
+    # after the first Newton solve, chord steps on its Jacobian: one per point (linear)
+    assert sum(loop["methods"].values()) == steps + 1 and loop["methods"]["newton"] >= steps
 
 
 def test_jacobi_differs_from_the_solved_loop_by_a_delay_error_that_shrinks_with_the_step(
