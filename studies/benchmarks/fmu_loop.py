@@ -1,25 +1,28 @@
-"""The master's cost on a two-FMU loop against a plain fmpy loop, in one process.
+"""The master's cost on systems of FMUs against plain fmpy masters, in one process,
+initialisation included (both sides time from loading the FMUs to the last step).
 
-The loop is our ``crane`` and ``ctrl`` FMUs (FMI 2.0 co-simulation, Modelica-style
-names, fmus/models.py): ``crane.sensor.y[1]`` -> ``ctrl.meas.y[1]``,
-``crane.sensor.y[2]`` -> ``ctrl.meas.y[2]``, ``ctrl.act.f`` -> ``crane.f.u[1]``
-through a linear transformation (factor 0.5, offset 0.1) on the wire, an
-algebraic loop (both have direct feedthrough), so both run Jacobi:
+Three systems of our FMUs (FMI 2.0 co-simulation, fmus/models.py):
 
-- hycosim: ``FMUBlock`` on each FMU with its FMI names as ports, ``Master(...,
-  scheme="jacobi")`` recording every output (5 signals);
-- plain fmpy: a loop over two ``fmpy.fmi2.FMU2Slave`` with one ``getReal``, one
-  ``setReal`` and one ``doStep`` per FMU per step, recording the same 5 values per
-  step into a preallocated array, the transformation applied in the loop.
+- ``crane-jacobi``: ``crane`` and ``ctrl`` (Modelica-style names), an algebraic loop
+  (both have direct feedthrough) broken by Jacobi, a linear transformation (factor 0.5,
+  offset 0.1) on the wire ``ctrl.act.f`` -> ``crane.f.u[1]``; each FMU leaves
+  initialisation at its start values (``initialization='start'``), as the plain loop
+  does: one ``getReal``, one ``setReal`` and one ``doStep`` per FMU per step;
+- ``dmo-connected``: the dual-mass oscillator split in two FMUs (``mass``, ``coupling``),
+  Gauss-Seidel, initialised across the connections (the default): the plain master
+  repeats the exchange in initialisation mode to a fixed point, then steps;
+- ``crane-iterate``: ``crane`` and ``ctrl`` with the loop solved at every communication
+  point (``scheme='iterate'``); the plain master repeats the exchange until the values
+  stop changing (1e-15), at every point and in initialisation.
 
-Both give the same trace (checked to 0.0). Rounds alternate between the two; the
-report is the median per macro step of each and the median of the per-round
-ratios, in CPU time of this process (``time.process_time``: a shared machine's
-other processes then inflate both sides alike rather than whichever round they
-preempt). Absolute microseconds depend on the machine; the ratio, measured back
-to back in one process, is what to compare.
+Each pair gives the same trace (the difference is reported: 0.0 for the first two, the
+loops' tolerance for the third). Rounds alternate between the two; the report is the
+median per macro step of each and the median of the per-round ratios, in CPU time of
+this process (``time.process_time``: a shared machine's other processes then inflate
+both sides alike). Absolute microseconds depend on the machine; the ratio, measured
+back to back in one process, is what to compare.
 
-    python studies/benchmarks/fmu_loop.py [--steps 20000] [--rounds 7]
+    python studies/benchmarks/fmu_loop.py [--steps 20000] [--rounds 7] [--system NAME]
 """
 
 from __future__ import annotations
@@ -39,45 +42,81 @@ FACTOR, OFFSET = 0.5, 0.1
 H = 1e-3
 
 
-def hycosim_loop(crane, ctrl, steps: int):
-    """The loop as a hycosim diagram; returns (trace as an array, seconds)."""
-    d = Diagram([FMUBlock("crane", crane), FMUBlock("ctrl", ctrl)])
-    d.connect("crane.sensor.y[1]", "ctrl.meas.y[1]")
-    d.connect("crane.sensor.y[2]", "ctrl.meas.y[2]")
-    d.connect("ctrl.act.f", "crane.f.u[1]", transform=LinearTransform(FACTOR, OFFSET))
-    m = Master(d, H, scheme="jacobi", progress=False)
+SYSTEMS = ("crane-jacobi", "dmo-connected", "crane-iterate")
+NAMES = {"crane-jacobi": ["crane.body.x", "crane.body.v", "crane.sensor.y[1]",
+                          "crane.sensor.y[2]", "ctrl.act.f"],
+         "crane-iterate": ["crane.body.x", "crane.sensor.y[1]", "ctrl.act.f"],
+         "dmo-connected": ["mass.x", "mass.v", "coupling.F"]}
+
+
+def hycosim_loop(system: str, paths: dict, steps: int):
+    """The system as a hycosim diagram; returns (trace as an array, seconds)."""
     t0 = time.process_time()
+    if system == "dmo-connected":
+        d = Diagram([FMUBlock("mass", paths["mass"], outputs={"x": "x", "v": "v"}),
+                     FMUBlock("coupling", paths["coupling"], outputs={"F": "F"})])
+        d.connect("mass.x", "coupling.x1")
+        d.connect("mass.v", "coupling.v1")
+        d.connect("coupling.F", "mass.F")
+        m = Master(d, H, progress=False)
+    else:
+        d = Diagram([FMUBlock("crane", paths["crane"]), FMUBlock("ctrl", paths["ctrl"])])
+        d.connect("crane.sensor.y[1]", "ctrl.meas.y[1]")
+        d.connect("crane.sensor.y[2]", "ctrl.meas.y[2]")
+        jacobi = system == "crane-jacobi"
+        d.connect("ctrl.act.f", "crane.f.u[1]",
+                  transform=LinearTransform(FACTOR, OFFSET) if jacobi else None)
+        m = Master(d, H, scheme="jacobi" if jacobi else "iterate", progress=False,
+                   initialization="start" if jacobi else "connected")
     tr = m.run(steps * H)
     wall = time.process_time() - t0
-    names = ["crane.body.x", "crane.body.v", "crane.sensor.y[1]", "crane.sensor.y[2]",
-             "ctrl.act.f"]
-    return np.column_stack([tr[n][:, 0] for n in names]), wall
+    return np.column_stack([tr[n][:, 0] for n in NAMES[system]]), wall
 
 
-def fmpy_loop(crane, ctrl, steps: int):
-    """The same loop written directly on fmpy (Jacobi: both FMUs read the values
-    exchanged at the last communication point); returns (array, seconds)."""
+def _open(paths: dict, names) -> tuple[dict, dict]:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    fmus, vrs = [], []
-    for path, name in ((crane, "crane"), (ctrl, "ctrl")):
-        md = read_model_description(path)
-        v = {x.name: x.valueReference for x in md.modelVariables}
-        f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+    fmus, vrs = {}, {}
+    for name in names:
+        md = read_model_description(paths[name])
+        vrs[name] = {x.name: x.valueReference for x in md.modelVariables}
+        f = FMU2Slave(guid=md.guid, unzipDirectory=extract(paths[name]),
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         f.instantiate()
         f.setupExperiment(startTime=0.0)
         f.enterInitializationMode()
+        fmus[name] = f
+    return fmus, vrs
+
+
+def _close(fmus: dict) -> None:
+    for f in fmus.values():
+        f.terminate()
+        f.freeInstance()
+
+
+def fmpy_loop(system: str, paths: dict, steps: int):
+    """The same system written directly on fmpy; returns (array, seconds)."""
+    t0 = time.process_time()
+    if system == "dmo-connected":
+        out = _fmpy_dmo(paths, steps)
+    elif system == "crane-iterate":
+        out = _fmpy_iterate(paths, steps)
+    else:
+        out = _fmpy_jacobi(paths, steps)
+    return out, time.process_time() - t0
+
+
+def _fmpy_jacobi(paths: dict, steps: int) -> np.ndarray:
+    fmus, vrs = _open(paths, ("crane", "ctrl"))
+    fc, fk, vc, vk = fmus["crane"], fmus["ctrl"], vrs["crane"], vrs["ctrl"]
+    for f in fmus.values():
         f.exitInitializationMode()
-        fmus.append(f)
-        vrs.append(v)
-    (fc, vc), (fk, vk) = zip(fmus, vrs, strict=True)
     c_out = [vc[n] for n in ("body.x", "body.v", "sensor.y[1]", "sensor.y[2]")]
     c_in, k_in, k_out = [vc["f.u[1]"]], [vk["meas.y[1]"], vk["meas.y[2]"]], [vk["act.f"]]
     u_c, u_k = [0.0], [0.0, 0.0]
     out = np.empty((steps + 1, 5))
-    t0 = time.process_time()
     fc.setReal(c_in, u_c)
     fk.setReal(k_in, u_k)
     for k in range(steps + 1):
@@ -88,48 +127,116 @@ def fmpy_loop(crane, ctrl, steps: int):
         out[k, 4] = yk[0]
         if k == steps:
             break
-        u_c = [FACTOR * yk[0] + OFFSET]
-        u_k = [yc[2], yc[3]]
-        fc.setReal(c_in, u_c)
-        fk.setReal(k_in, u_k)
+        fc.setReal(c_in, [FACTOR * yk[0] + OFFSET])
+        fk.setReal(k_in, [yc[2], yc[3]])
         fc.doStep(t, H)
         fk.doStep(t, H)
-    wall = time.process_time() - t0
-    for f in fmus:
-        f.terminate()
-        f.freeInstance()
-    return out, wall
+    _close(fmus)
+    return out
+
+
+def _fmpy_dmo(paths: dict, steps: int) -> np.ndarray:
+    fmus, vrs = _open(paths, ("mass", "coupling"))
+    fm, fc, vm, vc = fmus["mass"], fmus["coupling"], vrs["mass"], vrs["coupling"]
+    m_out, m_in = [vm["x"], vm["v"]], [vm["F"]]
+    c_in, c_out = [vc["x1"], vc["v1"]], [vc["F"]]
+
+    def exchange():
+        xv = fm.getReal(m_out)
+        fc.setReal(c_in, xv)
+        f = fc.getReal(c_out)
+        fm.setReal(m_in, f)
+        return xv + f
+
+    last = exchange()
+    for _ in range(100):  # initialisation across the connections, to a fixed point
+        now = exchange()
+        if now == last:
+            break
+        last = now
+    for f in fmus.values():
+        f.exitInitializationMode()
+    out = np.empty((steps + 1, 3))
+    for k in range(steps + 1):
+        xv = fm.getReal(m_out)
+        fc.setReal(c_in, xv)
+        f = fc.getReal(c_out)
+        out[k] = xv + f
+        if k == steps:
+            break
+        fm.setReal(m_in, f)
+        fm.doStep(k * H, H)
+        fc.doStep(k * H, H)
+    _close(fmus)
+    return out
+
+
+def _fmpy_iterate(paths: dict, steps: int) -> np.ndarray:
+    fmus, vrs = _open(paths, ("crane", "ctrl"))
+    fc, fk, vc, vk = fmus["crane"], fmus["ctrl"], vrs["crane"], vrs["ctrl"]
+    c_out = [vc["body.x"], vc["sensor.y[1]"], vc["sensor.y[2]"]]
+    c_in, k_in, k_out = [vc["f.u[1]"]], [vk["meas.y[1]"], vk["meas.y[2]"]], [vk["act.f"]]
+
+    def solve():
+        last = None
+        for _ in range(200):
+            x, y1, y2 = fc.getReal(c_out)
+            fk.setReal(k_in, [y1, y2])
+            (u,) = fk.getReal(k_out)
+            fc.setReal(c_in, [u])
+            now = (y1, y2, u)
+            if last is not None and max(abs(a - b) for a, b in zip(now, last, strict=True)) \
+                    <= 1e-15 * (1.0 + max(abs(a) for a in now)):
+                return x, y1, u
+            last = now
+        raise RuntimeError("the plain master's loop did not converge")
+
+    solve()
+    for f in fmus.values():
+        f.exitInitializationMode()
+    out = np.empty((steps + 1, 3))
+    for k in range(steps + 1):
+        out[k] = solve()
+        if k == steps:
+            break
+        fc.doStep(k * H, H)
+        fk.doStep(k * H, H)
+    _close(fmus)
+    return out
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--system", action="append", choices=SYSTEMS, default=None,
+                    help="one of the systems (repeatable; default all)")
     args = ap.parse_args(argv)
+    report = {"steps": args.steps, "rounds": args.rounds, "systems": {}}
     with tempfile.TemporaryDirectory() as tmp:
-        crane, ctrl = (str(build_model(n, 2, tmp)) for n in ("crane", "ctrl"))
-        ours, base, ratios = [], [], []
-        a, _ = hycosim_loop(crane, ctrl, 200)
-        b, _ = fmpy_loop(crane, ctrl, 200)
-        same = float(np.max(np.abs(a - b)))
-        for r in range(args.rounds):
-            if r % 2:
-                _, w_base = fmpy_loop(crane, ctrl, args.steps)
-                _, w_ours = hycosim_loop(crane, ctrl, args.steps)
-            else:
-                _, w_ours = hycosim_loop(crane, ctrl, args.steps)
-                _, w_base = fmpy_loop(crane, ctrl, args.steps)
-            ours.append(w_ours / args.steps * 1e6)
-            base.append(w_base / args.steps * 1e6)
-            ratios.append(w_ours / w_base)
-    out = {"steps": args.steps, "rounds": args.rounds,
-           "max_abs_difference": same,
-           "hycosim_us_per_step": float(np.median(ours)),
-           "fmpy_us_per_step": float(np.median(base)),
-           "ratio_median": float(np.median(ratios)),
-           "ratios": [round(x, 3) for x in ratios]}
-    print(json.dumps(out, indent=2))
-    return out
+        paths = {n: str(build_model(n, 2, tmp)) for n in ("crane", "ctrl", "mass", "coupling")}
+        for system in args.system or SYSTEMS:
+            a, _ = hycosim_loop(system, paths, 200)
+            b, _ = fmpy_loop(system, paths, 200)
+            ours, base, ratios = [], [], []
+            for r in range(args.rounds):
+                if r % 2:
+                    _, w_base = fmpy_loop(system, paths, args.steps)
+                    _, w_ours = hycosim_loop(system, paths, args.steps)
+                else:
+                    _, w_ours = hycosim_loop(system, paths, args.steps)
+                    _, w_base = fmpy_loop(system, paths, args.steps)
+                ours.append(w_ours / args.steps * 1e6)
+                base.append(w_base / args.steps * 1e6)
+                ratios.append(w_ours / w_base)
+            report["systems"][system] = {
+                "max_abs_difference": float(np.max(np.abs(a - b))),
+                "hycosim_us_per_step": float(np.median(ours)),
+                "fmpy_us_per_step": float(np.median(base)),
+                "ratio_median": float(np.median(ratios)),
+                "ratios": [round(x, 3) for x in ratios]}
+    print(json.dumps(report, indent=2))
+    return report
 
 
 if __name__ == "__main__":
