@@ -18,7 +18,6 @@ networkx DiGraph.
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable, Iterable
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from .block import Block, port_shape
 from .exceptions import AlgebraicLoopError, ParameterError, WiringError, did_you_mean
+from .loops import kahn
 
 if TYPE_CHECKING:
     import networkx as nx
@@ -187,25 +187,13 @@ class Diagram:
         if allow_loops:
             return list(self.blocks)
         succ = self._feedthrough_edges()
-        index = {n: i for i, n in enumerate(self.blocks)}
-        indeg = dict.fromkeys(self.blocks, 0)
-        for dsts in succ.values():
-            for dst in dsts:
-                indeg[dst] += 1
         # Kahn's algorithm, the earliest declared ready block first
-        ready = [(index[n], n) for n, d in indeg.items() if d == 0]
-        heapq.heapify(ready)
-        order: list[str] = []
-        while ready:
-            _, n = heapq.heappop(ready)
-            order.append(n)
-            for dst in succ[n]:
-                indeg[dst] -= 1
-                if indeg[dst] == 0:
-                    heapq.heappush(ready, (index[dst], dst))
+        order: list[str] = kahn(list(self.blocks), succ,
+                                {n: i for i, n in enumerate(self.blocks)})
         if len(order) == len(self.blocks):
             return order
-        names = _cycle(succ, [n for n in self.blocks if indeg[n] > 0])
+        done = set(order)
+        names = _cycle(succ, [n for n in self.blocks if n not in done])
         raise AlgebraicLoopError("algebraic loop through the feedthrough blocks "
                                  + " -> ".join(names + [names[0]])
                                  + "; break it with a block without feedthrough (e.g. "

@@ -45,8 +45,8 @@ def schedule(blocks: dict[str, Block], connections: Iterable, names: Sequence[st
     for c in connections:
         if c.src in inside and c.dst in inside and depends(blocks[c.dst]):
             succ[c.src].add(c.dst)
-    order = _kahn(list(names), {n: succ[n] - {n} for n in names}, index)
-    if order is not None:
+    order = kahn(list(names), {n: succ[n] - {n} for n in names}, index)
+    if len(order) == len(names):
         return [(n,) for n in order]
     import networkx as nx
 
@@ -61,9 +61,7 @@ def schedule(blocks: dict[str, Block], connections: Iterable, names: Sequence[st
             if of[a] != of[b]:
                 csucc[of[a]].add(of[b])
     first = {k: index[c[0]] for k, c in enumerate(comps)}
-    corder = _kahn(list(range(len(comps))), csucc, first)
-    assert corder is not None  # a condensation has no cycle
-    return [tuple(comps[k]) for k in corder]
+    return [tuple(comps[k]) for k in kahn(list(range(len(comps))), csucc, first)]
 
 
 def is_loop(group: tuple[str, ...], blocks: dict[str, Block], connections: Iterable,
@@ -76,7 +74,10 @@ def is_loop(group: tuple[str, ...], blocks: dict[str, Block], connections: Itera
     return depends(blocks[n]) and any(c.src == n and c.dst == n for c in connections)
 
 
-def _kahn(nodes: list, succ: dict, index: dict) -> list | None:
+def kahn(nodes: list, succ: dict, index: dict) -> list:
+    """Kahn's order of ``nodes`` (``succ``: node -> its successors), the smallest
+    ``index`` first among the ready ones; shorter than ``nodes`` when they hold a cycle
+    (the nodes left out are the ones on or after it)."""
     indeg = dict.fromkeys(nodes, 0)
     for n in nodes:
         for m in succ[n]:
@@ -91,7 +92,7 @@ def _kahn(nodes: list, succ: dict, index: dict) -> list | None:
             indeg[m] -= 1
             if indeg[m] == 0:
                 heapq.heappush(ready, (index[m], m))
-    return order if len(order) == len(nodes) else None
+    return order
 
 
 class LoopStats:
@@ -228,63 +229,60 @@ class AlgebraicLoop:
         # iterates far beyond the first guess's scale diverge, whatever their relative
         # residual says (a runaway iterate's looks small)
         bound = 1e8 * (1.0 + _norm(U))
-        F = self._phi(U, t) - U
-        r = _norm(F) / (1.0 + _norm(U))
+        best: list = [np.inf, U]
+
+        def at(V: np.ndarray) -> tuple[np.ndarray, float]:
+            """The residual at ``V`` and its relative size; the best point kept."""
+            F = self._phi(V, t) - V
+            if _norm(F) < best[0]:
+                best[:] = [_norm(F), V]
+            return F, _norm(F) / (1.0 + _norm(V))
+
+        F, r = at(U)
         if r <= tol:
             self.stats.add(0, r, "fixed-point")
             return
-        it, slow = 0, 0
-        best = (_norm(F), U)
+        it = 0
         if self._J is not None:
             # the last solve's Jacobian (a chord method): one step solves a linear loop,
             # a few a mildly nonlinear one; a fresh Jacobian below when it stalls
             while r > tol and it < self.max_iter and _norm(U) <= bound:
                 it += 1
                 U = U + np.linalg.solve(self._J, -F)
-                F = self._phi(U, t) - U
-                r_new = _norm(F) / (1.0 + _norm(U))
-                if _norm(F) < best[0]:
-                    best = (_norm(F), U)
-                if not r_new < 0.1 * r:
-                    r = r_new
+                F, r_new = at(U)
+                stalled, r = not r_new < 0.1 * r, r_new
+                if stalled:
                     break
-                r = r_new
             if r <= tol and _norm(U) <= bound:
                 self.stats.add(it, r, "newton")
                 return
             U = best[1]
-            F = self._phi(U, t) - U
-            r = _norm(F) / (1.0 + _norm(U))
+            F, r = at(U)
         # fixed point with relaxation while it contracts fast (the residual a tenth of
         # the last one): a slower rate costs more evaluations than Newton's Jacobian
+        slow = 0
         while r > tol and it < self.max_iter and slow < 2 and _norm(U) <= bound:
             it += 1
             U = U + self.relax * F
-            F = self._phi(U, t) - U
-            r_new = _norm(F) / (1.0 + _norm(U))
+            F, r_new = at(U)
             slow = slow + 1 if not r_new < 0.1 * r else 0
             r = r_new
-            if _norm(F) < best[0]:
-                best = (_norm(F), U)
         if r <= tol and _norm(U) <= bound:
             self.stats.add(it, r, "fixed-point")
             return
         # Newton from the best point, the Jacobian assembled block by block
         U = best[1]
-        F = self._phi(U, t) - U
-        r = _norm(F) / (1.0 + _norm(U))
+        F, r = at(U)
         newton, why = 0, ""
         while r > tol and newton < self.max_iter:
             newton += 1
             J = self._jacobian(U, t) - np.eye(self.n)
             if not np.all(np.isfinite(J)) or np.linalg.cond(J) > 1e12:
                 why = "; its Jacobian is singular"
-                self._J = None
                 break
             self._J = J
             U = U + np.linalg.solve(J, -F)
-            F = self._phi(U, t) - U
-            r = _norm(F) / (1.0 + _norm(U))
+            F, r = at(U)
             if not np.isfinite(r) or _norm(U) > bound:
                 why = "; the iterates diverge"
                 r = float("inf") if not np.isfinite(r) else r

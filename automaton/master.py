@@ -12,8 +12,9 @@ One macro step from ``t_k = t0 + k*h`` (computed, never accumulated):
    feedthrough blocks) is solved at ``t_k`` by iteration to ``loop_tol``
    (:mod:`automaton.loops`: fixed point with relaxation, then Newton), its blocks
    re-evaluated at the same time with new inputs (an FMU's inputs set and outputs read
-   again, as FMI allows between steps; a hybrid automaton rolled back before each
-   evaluation); iterations and residual go to ``trace.meta["loops"]``.
+   again, as FMI allows between steps; our own stateful blocks, a hybrid automaton or a
+   controller whose output changes its state, rolled back before each evaluation);
+   iterations and residual go to ``trace.meta["loops"]``.
 2. the recorded signals are stored for ``t_k``;
 3. **step pass** - every block due at ``t_k`` reads its inputs at ``t_k`` and
    advances by its own period (``h`` or an integer multiple of it).
@@ -489,7 +490,13 @@ class _Passes:
         return AlgebraicLoop(members, [w for b in members for w in self.full[b.name]],
                              tol=m.loop_tol, max_iter=m.loop_max_iter, relax=m.loop_relax,
                              evaluate=evaluate,
-                             restore=[b for b in members if isinstance(b, Modal)],
+                             # our own stateful blocks may change state in their output (a
+                             # jump, a controller's last input): each evaluation starts
+                             # from the state before the solve. An FMU's does not (FMI
+                             # allows setting inputs and reading outputs again).
+                             restore=[b for b in members if isinstance(b, Modal) or (
+                                 not b.stateless and b.supports_rollback
+                                 and not isinstance(b, Initializable))],
                              label=" -> ".join(b.name for b in members + members[:1]))
 
     def initialize(self, t0: float) -> None:
