@@ -61,32 +61,38 @@ def monolithic(t_end: float, start: dict[str, float], rtol: float = 1e-12) -> np
     return solve_ivp(f, (0.0, t_end), s0, method="DOP853", rtol=rtol, atol=1e-13).y[:, -1]
 
 
-def fmpy_master(fmus, steps: int, h: float, params: dict, connected: bool = True,
-                fmi: int = 2) -> dict[str, np.ndarray]:
-    """The two FMUs on fmpy alone: initialisation with the connected inputs iterated to a
-    fixed point (mass -> coupling -> mass, as FMI describes), then Gauss-Seidel steps:
-    mass's outputs, coupling's inputs and output, mass's input, both step."""
+def fmpy_open(paths: dict, params: dict | None = None, fmi: int = 2) -> tuple[dict, dict]:
+    """fmpy instances of the FMUs ``paths`` (name -> file) in initialisation mode, the
+    ``params`` ('name.variable' -> a real value) set before it; ``(fmus, value refs)``."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     from fmpy.fmi3 import FMU3Slave
 
     f, vr = {}, {}
-    for name in ("mass", "coupling"):
-        path = str(fmus[(name, fmi)])
-        md = read_model_description(path)
+    for name, path in paths.items():
+        md = read_model_description(str(path))
         vr[name] = {v.name: v.valueReference for v in md.modelVariables}
         cls = FMU2Slave if fmi == 2 else FMU3Slave
-        f[name] = cls(guid=md.guid, unzipDirectory=extract(path), instanceName=name,
+        f[name] = cls(guid=md.guid, unzipDirectory=extract(str(path)), instanceName=name,
                       modelIdentifier=md.coSimulation.modelIdentifier)
         f[name].instantiate()
         if fmi == 2:
             f[name].setupExperiment(startTime=0.0)
-        for key, value in params.items():
+        for key, value in (params or {}).items():
             block, _, var = key.partition(".")
             if block == name:
                 f[name].setReal([vr[name][var]], [value]) if fmi == 2 else \
                     f[name].setFloat64([vr[name][var]], [value])
         f[name].enterInitializationMode()
+    return f, vr
+
+
+def fmpy_master(fmus, steps: int, h: float, params: dict, connected: bool = True,
+                fmi: int = 2) -> dict[str, np.ndarray]:
+    """The two FMUs on fmpy alone: initialisation with the connected inputs iterated to a
+    fixed point (mass -> coupling -> mass, as FMI describes), then Gauss-Seidel steps:
+    mass's outputs, coupling's inputs and output, mass's input, both step."""
+    f, vr = fmpy_open({n: fmus[(n, fmi)] for n in ("mass", "coupling")}, params, fmi)
     get = {n: (f[n].getReal if fmi == 2 else f[n].getFloat64) for n in f}
     put = {n: (f[n].setReal if fmi == 2 else f[n].setFloat64) for n in f}
     m, c = vr["mass"], vr["coupling"]
@@ -252,16 +258,8 @@ def fmpy_pi(crane, steps: int, h: float) -> dict[str, np.ndarray]:
     """The PI loop on fmpy alone, the set-point's steps written by hand: w = 0 before
     0.2 s, 1 from 0.2 s, -0.5 from 0.6 s; e = w - body.x; u = KP e + KI z with
     z' = e held over the step (exact: z += h e)."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(str(crane))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(crane)), instanceName="crane",
-                  modelIdentifier=md.coSimulation.modelIdentifier)
-    f.instantiate()
-    f.setupExperiment(startTime=0.0)
-    f.enterInitializationMode()
+    fs, vrs = fmpy_open({"crane": crane})
+    f, vr = fs["crane"], vrs["crane"]
     f.exitInitializationMode()
     z = 0.0
     rec = {"x": np.empty(steps + 1), "u": np.empty(steps + 1), "w": np.empty(steps + 1)}
@@ -443,20 +441,7 @@ def _loop_diagram(paths) -> Diagram:
 def fmpy_iterating(paths, steps: int, h: float) -> dict[str, np.ndarray]:
     """The crane-ctrl loop on fmpy alone, iterated at every communication point (and in
     initialisation) until the exchanged values stop changing, then both FMUs step."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    f, vr = {}, {}
-    for name, path in paths.items():
-        md = read_model_description(str(path))
-        vr[name] = {v.name: v.valueReference for v in md.modelVariables}
-        f[name] = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
-                            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        f[name].instantiate()
-        f[name].setupExperiment(startTime=0.0)
-        if name == "crane":
-            f[name].setReal([vr[name]["'h fixed'"]], [CRANE_H])
-        f[name].enterInitializationMode()
+    f, vr = fmpy_open(paths, {"crane.'h fixed'": CRANE_H})
     c, k = vr["crane"], vr["ctrl"]
 
     def solve():
