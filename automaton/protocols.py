@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Modal", "Located"]
+__all__ = ["Continuous", "Initializable", "Modal", "Located"]
 
 
 @runtime_checkable
@@ -52,4 +52,72 @@ class Located(Modal, Protocol):
 
     def fire(self, i: int, t: float) -> None:
         """Take edge ``i`` at the located time ``t``."""
+        ...
+
+
+@runtime_checkable
+class Initializable(Protocol):
+    """A block initialised in two phases, as FMI defines it (an FMU): the master calls
+    ``enter_initialization(t0)`` on every such block (start values set, initialisation
+    mode entered), sets their connected inputs from their sources' values at ``t0`` in
+    dependency order, computing outputs with ``initial_output(t0)`` and iterating the
+    loops among them, then calls ``exit_initialization()`` on all of them.
+    ``initial_feedthrough``: whether an output depends on an input during
+    initialisation (an FMU's initial unknowns). ``two_phase`` False: the block cannot
+    (an FMI 1.0 slave) and is initialised with ``initialize(t0)``."""
+
+    name: str
+    two_phase: bool
+    initial_feedthrough: bool
+
+    def enter_initialization(self, t0: float) -> None:
+        """Instantiate, set the start values and enter initialisation mode."""
+        ...
+
+    def initial_output(self, t: float) -> None:
+        """The outputs in initialisation mode from the current inputs."""
+        ...
+
+    def exit_initialization(self) -> None:
+        """Leave initialisation mode: the block is ready to step."""
+        ...
+
+
+@runtime_checkable
+class Continuous(Protocol):
+    """A block whose continuous state another solver may integrate (a model-exchange FMU,
+    an :class:`~automaton.blocks.ODEBlock`): a strongly coupled
+    :class:`~automaton.subsystem.Subsystem` integrates the states of all its blocks as
+    one ODE, evaluating the connections at every right-hand side.
+
+    ``set_continuous(t, x)`` puts the block at time ``t`` and state ``x``;
+    ``state_derivatives()`` is ``dx/dt`` there from the inputs set now;
+    ``event_indicators()`` the functions whose sign changes are state events,
+    ``next_event_time()`` the next time event (``inf``: none), ``handle_event(t)``
+    enters event mode and iterates the discrete states, ``resume(t)`` returns to
+    continuous time after every block of the system handled the event."""
+
+    name: str
+    n_states: int
+    n_indicators: int
+
+    def continuous_states(self) -> Any:
+        ...
+
+    def set_continuous(self, t: float, x: Any) -> None:
+        ...
+
+    def state_derivatives(self) -> Any:
+        ...
+
+    def event_indicators(self) -> Any:
+        ...
+
+    def next_event_time(self) -> float:
+        ...
+
+    def handle_event(self, t: float) -> None:
+        ...
+
+    def resume(self, t: float) -> None:
         ...

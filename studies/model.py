@@ -205,11 +205,12 @@ def _block_name(path: str) -> str:
 def choose_scheme(diagram: Diagram, scheme: str) -> tuple[str, str]:
     """``(scheme, why)``: ``auto`` is Gauss-Seidel unless the diagram has an algebraic loop
     (then Jacobi, which breaks it with the previous communication point's values);
-    ``gauss-seidel`` refuses a loop, ``jacobi`` is always Jacobi."""
+    ``gauss-seidel`` refuses a loop, ``jacobi`` is always Jacobi, ``iterate`` solves every
+    loop by iteration at each communication point."""
     from hycosim.automaton.exceptions import AlgebraicLoopError
 
-    if scheme == "jacobi":
-        return scheme, "--scheme jacobi"
+    if scheme in ("jacobi", "iterate"):
+        return scheme, f"--scheme {scheme}"
     try:
         diagram.build()
     except AlgebraicLoopError as exc:

@@ -1,4 +1,5 @@
-"""``hycosim run-ssp PATH``: import an SSP system (``.ssp`` or ``.ssd``) and run it.
+"""``hycosim run-ssp PATH``: import an SSP system (``.ssp`` or ``.ssd``) or libcosim's
+``OspSystemStructure.xml`` (any ``.xml``: :func:`components.fmi.read_osp`) and run it.
 
 The system is read by :func:`components.fmi.read_ssp` (``--ssd NAME`` chooses a
 system description inside an archive that holds several; ``--set
@@ -16,12 +17,19 @@ algebraic loop (a cycle of direct-feedthrough connections), which Gauss-Seidel
 cannot order; then it runs Jacobi, which breaks every loop by exchanging the
 values of the previous communication point, and says so on stderr.
 ``--scheme gauss-seidel`` refuses a loop; ``--scheme jacobi`` always exchanges in
-parallel.
+parallel; ``--scheme iterate`` solves every loop by iteration at each communication
+point (no delay).
+
+Initialisation: ``--initialization connected`` (default) initialises the FMUs together,
+their connected inputs set from their sources at the start time (loops iterated), as FMI
+defines it; ``start`` lets each leave initialisation with its inputs at their start
+values.
 
 Writes ``summary.json`` (system, ssd, start, stop, step and where it came from,
-scheme and why, blocks, ``t_reached``, the end status) and the trace (every
-output of every block) in ``--format`` (``npz`` by default; ``csv``, ``mat``,
-``parquet`` as for ``hycosim run``) into ``--out`` through
+scheme and why, how initialisation converged, blocks, ``t_reached``, the end status) and
+the trace (every output of every block, and the FMU variables ``--record`` names: locals,
+parameters, calculated parameters, under their FMI names) in ``--format`` (``npz`` by
+default; ``csv``, ``mat``, ``parquet`` as for ``hycosim run``) into ``--out`` through
 :class:`studies.output.OutputDir` (locked, never mixed with an earlier run;
 ``--force`` replaces one). A run that fails writes nothing (exit 1); bad input
 exits 2.
@@ -40,13 +48,15 @@ __all__ = ["RUN_SSP_FILES", "choose_scheme", "choose_step", "parse_set", "regist
 RUN_SSP_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv",
                  "trace.signals.json", "trace.mat", "trace.parquet")
 
-_SCHEMES = ("auto", "gauss-seidel", "jacobi")
+_SCHEMES = ("auto", "gauss-seidel", "jacobi", "iterate")
+_INITIALIZATIONS = ("connected", "start")
 
 
 def register(sub) -> None:
     p = sub.add_parser("run-ssp", help="import an SSP system of FMUs and run it",
                        description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("path", metavar="PATH", help="an .ssp archive or an .ssd file")
+    p.add_argument("path", metavar="PATH", help="an .ssp archive, an .ssd file or an "
+                                                "OspSystemStructure.xml")
     p.add_argument("--ssd", default=None, metavar="NAME",
                    help="the system description inside the archive (default "
                         "SystemStructure.ssd)")
@@ -58,9 +68,15 @@ def register(sub) -> None:
     p.add_argument("--scheme", default="auto", choices=_SCHEMES,
                    help="auto (default): Gauss-Seidel, or Jacobi when the system has an "
                         "algebraic loop")
+    p.add_argument("--initialization", default="connected", choices=_INITIALIZATIONS,
+                   help="connected (default): the FMUs initialised together with their "
+                        "connected inputs set; start: each at its inputs' start values")
     p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
                    help="a start value over the bindings (repeatable); VALUE as in the "
                         "scenario's --set: a TOML value (finite numbers), else the text")
+    p.add_argument("--record", action="append", default=[], metavar="COMPONENT.VARIABLE",
+                   help="also record this FMU variable (a local, parameter or calculated "
+                        "parameter, by its FMI name; repeatable)")
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default npz)")
     p.add_argument("--out", default="runs/ssp", help="output folder (default runs/ssp)")
@@ -80,7 +96,7 @@ def parse_set(items: list[str]) -> dict[str, object]:
 
 def _run(args) -> int:
     from hycosim.automaton import Master
-    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.automaton.exceptions import ParameterError, did_you_mean
     from hycosim.automaton.validate import positive_float
     from hycosim.components.fmi import read_ssp
 
@@ -89,7 +105,21 @@ def _run(args) -> int:
     if args.step is not None:
         positive_float("--step", args.step)
     formats = parse_formats(args.format)
-    d = read_ssp(args.path, ssd=args.ssd, start_values=parse_set(args.set))
+    if Path(args.path).suffix.lower() == ".xml":
+        from hycosim.components.fmi import read_osp
+
+        if args.ssd is not None:
+            raise ParameterError("`--ssd` chooses a description inside an .ssp archive; an "
+                                 "OSP system structure is one file.")
+        d = read_osp(args.path)
+        for key, value in parse_set(args.set).items():
+            name, _, var = key.partition(".")
+            if name not in d.blocks:
+                raise ParameterError(f"`--set`: {key!r} names no simulator"
+                                     f"{did_you_mean(name, d.blocks)}.")
+            d.blocks[name]._set_start(var, value)  # type: ignore[attr-defined]
+    else:
+        d = read_ssp(args.path, ssd=args.ssd, start_values=parse_set(args.set))
     start, stop = d.default_experiment or (0.0, None)
     stop = args.stop if args.stop is not None else stop
     if stop is None:
@@ -101,7 +131,10 @@ def _run(args) -> int:
     if args.scheme == "auto" and scheme == "jacobi":
         print(f"hycosim run-ssp: {why}.", file=sys.stderr)
     with OutputDir(args.out, RUN_SSP_FILES, force=args.force, last="summary.json") as out:
-        trace = Master(d, step, t0=start, scheme=scheme).run(stop)
+        outputs = [f"{n}.{p}" for n, b in d.blocks.items() for p in b.outputs]
+        trace = Master(d, step, t0=start, scheme=scheme, initialization=args.initialization,
+                       record=[*outputs, *(r for r in args.record if r not in outputs)]
+                       ).run(stop)
         for fmt in formats:
             trace.save(out.staging / "trace", fmt)
         write_json(out.staging / "summary.json", {
@@ -109,6 +142,7 @@ def _run(args) -> int:
             "ssd": d.ssp.ssd,  # type: ignore[attr-defined]  # (read_ssp attaches the SSP)
             "start": start, "stop": stop,
             "step": step, "step_source": step_source, "scheme": scheme, "scheme_reason": why,
+            "initialization": trace.meta.get("initialization"), "loops": trace.meta.get("loops"),
             "blocks": sorted(d.blocks), "t_reached": float(trace.t[-1]),
             "end": trace.meta.get("end"), "signals": sorted(trace.signals)})
     print(f"hycosim run-ssp: {Path(args.path).name}: t = {start:g} .. {stop:g} s, step "

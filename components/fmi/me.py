@@ -88,8 +88,29 @@ class FMUModelExchangeBlock(_FMUBase):
 
     # -- lifecycle ----------------------------------------------------------------------------
     def initialize(self, t0: float) -> None:
+        self.enter_initialization(t0)
+        self._exit_initialization()  # the inputs at their start values
+
+    def enter_initialization(self, t0: float) -> None:
+        """Instantiate, set the start values and parameters, enter initialisation mode."""
         self._cvode = None
-        fmu = self._instantiate(t0)
+        self._instantiate(t0)
+        self._t = float(t0)
+
+    def initial_output(self, t: float) -> None:
+        """The outputs in initialisation mode, from the inputs set now."""
+        self._push_inputs()
+        self._pull_outputs()
+
+    def exit_initialization(self) -> None:
+        """Leave initialisation mode with the inputs the master set, iterate the first
+        event, start the integrator."""
+        self._push_inputs()
+        self._exit_initialization()
+
+    def _exit_initialization(self) -> None:
+        fmu = self._live()
+        t0 = self._t
         self._call(f"fmi{self.fmi}ExitInitializationMode", fmu.exitInitializationMode)
         self._t = float(t0)
         self._next_event = np.inf
@@ -211,6 +232,71 @@ class FMUModelExchangeBlock(_FMUBase):
             # a zero left by the last event (e.g. the ball put at h = 0) is not a crossing
             return bool(np.any(((zp > 0) != (z > 0)) & (zp != 0))), t_new
         return False, t_new
+
+    # -- integrated by another solver (automaton.protocols.Continuous) ------------------------
+    @property
+    def n_states(self) -> int:
+        return self.nx
+
+    @property
+    def n_indicators(self) -> int:
+        return self.nz
+
+    def continuous_states(self) -> np.ndarray:
+        fmu = self._live()
+        if self.nx:
+            self._call("getContinuousStates", fmu.getContinuousStates, self._x, self.nx)
+        return np.array(self._x[:self.nx], dtype=float)
+
+    def set_continuous(self, t: float, x) -> None:
+        fmu = self._live()
+        self._t = float(t)
+        self._call("setTime", fmu.setTime, self._t)
+        if self.nx:
+            self._x[:self.nx] = list(np.asarray(x, dtype=float))
+            self._call("setContinuousStates", fmu.setContinuousStates, self._x, self.nx)
+
+    def state_derivatives(self) -> np.ndarray:
+        fmu = self._live()
+        if self.inputs:
+            self._push_inputs()
+        if self.nx:
+            self._call("getDerivatives", fmu.getContinuousStateDerivatives if self.fmi == 3
+                       else fmu.getDerivatives, self._dx, self.nx)
+        return np.array(self._dx[:self.nx], dtype=float)
+
+    def event_indicators(self) -> np.ndarray:
+        fmu = self._live()
+        if self.nz:
+            self._call("getEventIndicators", fmu.getEventIndicators, self._z, self.nz)
+        return np.array(self._z[:self.nz], dtype=float)
+
+    def next_event_time(self) -> float:
+        return float(self._next_event)
+
+    def handle_event(self, t: float) -> None:
+        """Event mode at ``t`` with the inputs set now; the discrete states iterated."""
+        fmu = self._live()
+        if self.inputs:
+            self._push_inputs()
+        self.event_times.append(float(t))
+        self._call("enterEventMode", fmu.enterEventMode)
+        self._event_iteration(t)
+
+    def resume(self, t: float) -> None:
+        """Back to continuous time after an event (:meth:`handle_event`)."""
+        fmu = self._live()
+        self._call("enterContinuousTimeMode", fmu.enterContinuousTimeMode)
+        self._t = float(t)
+
+    def completed_step(self) -> bool:
+        """``completedIntegratorStep``: True when the FMU asks for an event now."""
+        fmu = self._live()
+        step_event, terminate = self._call("completedIntegratorStep",
+                                           fmu.completedIntegratorStep)
+        if terminate:
+            self._terminated(self._t)
+        return bool(step_event)
 
     # -- rollback -----------------------------------------------------------------------------
     def get_state(self):
