@@ -246,7 +246,7 @@ class MPCController(ControllerBlock):
         self._check_period()
         self._extra = list(extra)
         self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
-        self.active = np.zeros((self.N, 2 * mpc.Nc * mpc.m), dtype=np.int8)  # QP warm starts
+        self.active = np.zeros((self.N, mpc.n_bounds), dtype=np.int8)  # QP warm starts
         if not fits(mpc):
             self._lib = self._qp = None
         self._k = self._kernel("mpc", kernel, self._reference())
@@ -302,7 +302,7 @@ class TubeController(ControllerBlock):
         N, nom = self.N, tube.nominal
         self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
         self.plans = np.zeros((N, nom.Nc * nom.m))
-        self.active = np.zeros((N, 2 * nom.Nc * nom.m), dtype=np.int8)  # QP warm starts
+        self.active = np.zeros((N, nom.n_bounds), dtype=np.int8)  # QP warm starts
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True

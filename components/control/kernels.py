@@ -88,6 +88,8 @@ class MPCKernel(ControlKernel):
         b._count(idx, status)
         if status.any() and (status == FALLBACK).any():
             b._log(t, b._rows[idx][status == FALLBACK], "solver failure")
+        if b.mpc.soft and len(b.mpc.softened):  # the hard bounds could not all hold
+            b._log(t, b._rows[idx][b.mpc.softened], "softened")
         return U
 
     def qp_rows(self, Z: np.ndarray, plans: np.ndarray, idx: np.ndarray, active: np.ndarray,

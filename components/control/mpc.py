@@ -6,7 +6,11 @@ For ``x+ = A x + B u (+ E d)``, Np >= Nc >= 1, the problem is::
          + sum_{i=0..Nc-1} du_{k+i}' R du_{k+i}
     s.t. u_min <= u_{k+i} <= u_max,  du_min <= du_{k+i} <= du_max,  i = 0..Nc-1,
 
-with an optional constant state reference ``r`` and a known (or estimated)
+and optional bounds on the predicted states and outputs (``x_min <= x_{k+i} <=
+x_max``, i = 1..Np; ``y_min <= C x_{k+i} + D u_{k+i} <= y_max``, i = 0..Np), hard or softened
+with an exact l1 penalty (``soft``: ``+ rho sum(s)``, one slack s >= 0 per bound and
+step; see :meth:`LinearMPC.default_penalty`), with an optional constant state
+reference ``r`` and a known (or estimated)
 disturbance ``d`` held over the horizon (an affine term ``c`` is ``E = c``,
 ``d = 1``),
 ``du_{k+i} = u_{k+i} - u_{k+i-1}`` and the input held after Nc
@@ -23,6 +27,12 @@ all rows in one call when the kernels are built), warm-started from each
 instance's last active set; a row it cannot settle goes to the QP solver
 (DAQP by default), and a failed solve falls back to the shifted previous plan,
 kept inside the hard bounds.
+
+State and output bounds join v as further rows (``v = [dU; u; Y]``, ``Y = Gy dU +
+Fy z``), so the box test, the active set and the QP treat them as they treat the input's;
+a softened design takes the active set's (hard) answer only when its multipliers are
+below the penalty, else solves the softened QP in ``[dU; s]``. The compiled kernels hold
+input boxes only: such a design takes the numpy path (:func:`components.native.fits`).
 
 One design serves many instances: :meth:`LinearMPC.solve_rows` solves k
 problems at once (one matrix product and one box test for all; a QP only for
@@ -49,6 +59,66 @@ __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "KernelArrays"
 #: Status codes of :meth:`LinearMPC.solve_rows`, one per row.
 UNCONSTRAINED, OPTIMAL, FALLBACK = 0, 1, 2
 _STATUS = ("unconstrained", "optimal", "fallback")
+
+#: Stands for an infinite bound in the QPs (the solvers' own infinity differs).
+BIG = 1e20
+#: The slacks' quadratic weight (times H's largest diagonal entry): it keeps the softened QP
+#: strictly convex without changing where the l1 penalty is exact (its gradient at s = 0 is 0).
+SLACK_WEIGHT = 1e-6
+#: A slack above this counts as used (the plan leaves an output bound).
+SLACK_TOL = 1e-9
+
+
+def output_rows(n: int, m: int, x_min=None, x_max=None, C=None, D=None, y_min=None,
+                y_max=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The constrained outputs of a design as rows ``y = Cy x + Dy u`` with bounds
+    ``y_lo <= y <= y_hi`` (inf stands for none): the finite state bounds first (rows
+    of the identity), then the rows of ``C``/``D`` with a finite bound; infinite
+    bounds become :data:`BIG`. Returns ``(Cy (p, n), Dy (p, m), y_lo (p,), y_hi (p,))``.
+    """
+    def bounds(lo_name, lo, hi_name, hi, k):
+        out = []
+        for name, v, sign in ((lo_name, lo, -1.0), (hi_name, hi, 1.0)):
+            if v is None:
+                out.append(np.full(k, sign * np.inf))
+                continue
+            a = np.asarray(v, dtype=float)
+            a = np.broadcast_to(a, (k,)).copy() if a.ndim == 0 else a
+            if a.shape != (k,):
+                raise ShapeError(f"`{name}` must have shape ({k},); got shape {a.shape}.")
+            if np.isnan(a).any() or (a == -sign * np.inf).any():
+                raise ParameterError(f"`{name}` must hold numbers or {'+' if sign > 0 else '-'}"
+                                     f"inf (no bound); got {a.tolist()}.")
+            out.append(a)
+        if (out[0] >= out[1]).any():
+            raise ParameterError(f"`{lo_name}` must be < `{hi_name}`; got {out[0].tolist()} and "
+                                 f"{out[1].tolist()}.")
+        return out
+
+    xlo, xhi = bounds("x_min", x_min, "x_max", x_max, n)
+    keep = np.isfinite(xlo) | np.isfinite(xhi)
+    Cy, Dy = [np.eye(n)[keep]], [np.zeros((int(keep.sum()), m))]
+    lo, hi = [xlo[keep]], [xhi[keep]]
+    if C is not None or D is not None or y_min is not None or y_max is not None:
+        if C is None and D is None:
+            raise ParameterError("`y_min`/`y_max` need an output map `C` and/or `D`; got "
+                                 "neither.")
+        Ca = None if C is None else as_array("C", C, (None, n))
+        Da = None if D is None else as_array("D", D, (None, m))
+        k = (Ca if Ca is not None else Da).shape[0]
+        if Ca is not None and Da is not None and Da.shape[0] != k:
+            raise ShapeError(f"`D` must have shape ({k}, {m}) like `C`; got shape {Da.shape}.")
+        Ca = np.zeros((k, n)) if Ca is None else Ca
+        Da = np.zeros((k, m)) if Da is None else Da
+        ylo, yhi = bounds("y_min", y_min, "y_max", y_max, k)
+        keep = np.isfinite(ylo) | np.isfinite(yhi)
+        Cy.append(Ca[keep])
+        Dy.append(Da[keep])
+        lo.append(ylo[keep])
+        hi.append(yhi[keep])
+    y_lo, y_hi = np.concatenate(lo), np.concatenate(hi)
+    return (np.vstack(Cy), np.vstack(Dy), np.clip(y_lo, -BIG, BIG), np.clip(y_hi, -BIG, BIG))
+
 
 #: The most bounds the batched active set holds at once (``QP_MAXA`` in kernels.c); a
 #: row that needs more goes to the QP solver.
@@ -138,7 +208,8 @@ QP_BACKENDS: dict[str, type[_DAQP] | type[_QuadProg]] = {"daqp": _DAQP,
 
 
 class LinearMPC:
-    """Condensed linear MPC with hard bounds on u and du (see module docstring).
+    """Condensed linear MPC with hard bounds on u and du, and optional state and output
+    bounds, hard or soft (see module docstring).
 
     Parameters
     ----------
@@ -167,6 +238,22 @@ class LinearMPC:
         The sample time (s) ``A`` and ``B`` were discretised for; a controller
         block of this design refuses another period (:class:`~automaton.master.Master`
         checks it against the block's period).
+    x_min, x_max : arrays (n,), optional
+        Bounds on the predicted states ``x_{k+1} .. x_{k+Np}`` (``-inf``/``inf``: none
+        on that entry).
+    C, D, y_min, y_max : arrays (p, n), (p, m), (p,), (p,), optional
+        Bounds on the outputs ``y_{k+i} = C x_{k+i} + D u_{k+i}``, i = 0..Np (the
+        input held after Nc; at i = 0 only the rows with a ``D``, which the first move
+        reaches).
+    soft : bool
+        Soften the state and output bounds with one slack per bound and step and the
+        exact l1 penalty ``penalty`` (the input bounds stay hard), so the problem is
+        always feasible; False: hard (a state the bounds cannot hold goes to the
+        fallback).
+    penalty : float, optional
+        The l1 weight rho of the slacks (default :meth:`default_penalty`); the soft
+        problem returns the hard one's solution whenever that is feasible and rho
+        exceeds its largest output-bound multiplier.
 
     Examples
     --------
@@ -179,7 +266,9 @@ class LinearMPC:
     _last_qp: tuple[int, ...]
 
     def __init__(self, A, B, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max, P=None,
-                 E=None, reference: bool = False, solver: str = "daqp", dt: float | None = None):
+                 E=None, reference: bool = False, solver: str = "daqp", dt: float | None = None,
+                 x_min=None, x_max=None, C=None, D=None, y_min=None, y_max=None,
+                 soft: bool = False, penalty: float | None = None):
         A = as_array("A", A)
         self.dt = None if dt is None else positive_float("dt", dt)
         if A.ndim != 2 or A.shape[0] != A.shape[1]:
@@ -223,23 +312,46 @@ class LinearMPC:
                                  f"{did_you_mean(str(solver), QP_BACKENDS)}.")
         self.A, self.B, self.Q, self.R, self.P = A, B, Q, R, Pt
         self.n, self.m = n, m
+        #: the constrained outputs y = Cy x + Dy u (rows), their bounds, and the softening
+        self.Cy, self.Dy, self.y_lo, self.y_hi = output_rows(n, m, x_min, x_max, C, D, y_min,
+                                                             y_max)
+        self.p = len(self.y_lo)
+        self.soft = bool(soft)
+        if self.soft and not self.p:
+            raise ParameterError("`soft` needs state or output bounds (x_min, x_max, y_min, "
+                                 "y_max); got none.")
+        self.penalty = None if penalty is None else positive_float("penalty", penalty)
         #: width of the stacked exogenous vector z = [x, u_prev, r, d]
         self.nz = n + m + (n if self.reference else 0) + self.nd
         self._condense()
-        self.backend = QP_BACKENDS[solver](self.H, self._Tc)
+        self.backend = QP_BACKENDS[solver](self.H, np.vstack([self._Tc, self._Gy]))
+        if self.soft:  # [dU; s]: one slack per output row, l1 weight rho and a tiny quadratic
+            ny, nd = len(self._ylo), self.Nc * m
+            if self.penalty is None:
+                self.penalty = self.default_penalty()
+            Hs = np.zeros((nd + ny, nd + ny))
+            Hs[:nd, :nd] = self.H
+            Hs[nd:, nd:] = SLACK_WEIGHT * np.max(np.abs(np.diag(self.H))) * np.eye(ny)
+            As = np.block([[self._Tc, np.zeros((nd, ny))], [self._Gy, -np.eye(ny)],
+                           [self._Gy, np.eye(ny)]])
+            self._soft_backend = QP_BACKENDS[solver](Hs, As)
+            self._soft_lin = np.full(ny, self.penalty)
+        #: rows (of the last :meth:`solve_rows` call's ``Z``) whose plan used a slack: the
+        #: hard problem was infeasible there (or its multipliers exceeded the penalty)
+        self.softened = np.zeros(0, dtype=np.int64)
         self.stats = SolveStats()
         self.fallbacks = 0
         self._plan = np.zeros(self.Nc * m)
-        self._act = np.zeros((1, 2 * self.Nc * m), dtype=np.int8)  # solve's warm start
+        nv = self._nv_all
+        self._act = np.zeros((1, nv), dtype=np.int8)  # solve's warm start
         # solve's fast path: the inputs of one checked shape go straight to W z, and one box
         # test covers the plan and u_prev in [u_min, u_max] (anything else: the checked path)
-        nv = 2 * self.Nc * m
         sel = np.zeros((m, self.nz))
         sel[:, n:n + m] = np.eye(m)
         self._W1 = np.ascontiguousarray(np.vstack([self._W, sel]))
         self._c1 = np.concatenate([self._centre, 0.5 * (self.u_min + self.u_max)])
         self._h1 = np.concatenate([self._half, 0.5 * (self.u_max - self.u_min) + 1e-9])
-        self._nv = nv
+        self._nv = nv  # the bounded entries of v: 2 Nc m, plus Np p with output bounds
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
 
@@ -282,6 +394,34 @@ class LinearMPC:
             blocks.append(2.0 * M.T @ Qb @ Gd)
         self._F = np.hstack(blocks)
         self.Fx, self.Fu = blocks[0], blocks[1]
+        # The constrained outputs y_{k+i} = Cy x_{k+i} + Dy u_{k+i}, i = 0..Np (the input
+        # held after Nc; at i = 0 only the rows the first move reaches, those with a D),
+        # stacked: Y = Gy dU + Fy z. (With D, u_k is bounded with x_k, as the tube needs.)
+        p = self.p
+        Tb = [T[min(i, Nc - 1) * m:(min(i, Nc - 1) + 1) * m] for i in range(Np + 1)]
+        gy, fy, rows = [], [], []
+        now = np.flatnonzero(np.abs(self.Dy).sum(axis=1) > 0) if p else np.zeros(0, int)
+        for i in range(Np + 1):
+            sel = now if i == 0 else np.arange(p)
+            if not len(sel):
+                continue
+            Cs, Ds = self.Cy[sel], self.Dy[sel]
+            fx = Cs if i == 0 else Cs @ Phi[(i - 1) * n:i * n]
+            g = Ds @ Tb[i] + (0.0 if i == 0 else Cs @ M[(i - 1) * n:i * n])
+            fu = Ds + (0.0 if i == 0 else Cs @ (Gam @ ones)[(i - 1) * n:i * n])
+            f = [fx, np.broadcast_to(fu, (len(sel), m))]
+            if self.reference:
+                f.append(np.zeros((len(sel), n)))  # the bounds are on x itself, not x - r
+            if Gd is not None:
+                f.append(np.zeros((len(sel), self.nd)) if i == 0 else
+                         Cs @ Gd[(i - 1) * n:i * n])
+            gy.append(g)
+            fy.append(np.hstack(f))
+            rows.append(sel)
+        self._Gy = np.vstack(gy) if gy else np.zeros((0, Nc * m))
+        self._Fy = np.vstack(fy) if fy else np.zeros((0, self.nz))
+        sel = np.concatenate(rows) if rows else np.zeros(0, int)
+        self._ylo, self._yhi = self.y_lo[sel], self.y_hi[sel]
         self._Tc = T[:Nc * m].copy()           # u_{k..k+Nc-1} = 1 u_prev + Tc dU
         Hinv = np.linalg.inv(self.H)
         self.K = -Hinv @ self._F                #: unconstrained plan dU = K z
@@ -292,30 +432,44 @@ class LinearMPC:
         self._u_hi = np.tile(self.u_max, Nc)
         # Fast-path check: v = W z = [dU; u_k..u_{k+Nc-1}] of the unconstrained plan must
         # lie within centre +- half-width (one product and one comparison for all rows).
+        # The outputs' rows follow: v = [dU; u_k..u_{k+Nc-1}; Y], each between fixed bounds.
         ones_c = np.zeros((Nc * m, self.nz))
         ones_c[:, n:n + m] = np.tile(np.eye(m), (Nc, 1))
-        self._W = np.vstack([self.K, self._Tc @ self.K + ones_c])
+        self._W = np.vstack([self.K, self._Tc @ self.K + ones_c, self._Gy @ self.K + self._Fy])
         self._WT = np.ascontiguousarray(self._W.T)
-        lo = np.concatenate([self._du_lo, self._u_lo])
-        hi = np.concatenate([self._du_hi, self._u_hi])
+        lo = np.concatenate([self._du_lo, self._u_lo, self._ylo])
+        hi = np.concatenate([self._du_hi, self._u_hi, self._yhi])
         self._centre, self._half = 0.5 * (lo + hi), 0.5 * (hi - lo) + 1e-9
         self._lo, self._hi = lo.copy(), hi.copy()  # QP bounds, refreshed in place per solve
-        self._S = np.vstack([np.eye(Nc * m), self._Tc])
+        self._S = np.vstack([np.eye(Nc * m), self._Tc, self._Gy])
+        self._nv_all = len(lo)
         # The batched active set works on v = W z - M_:A lam with M = S H^-1 S' (v[:nd] is
         # dU); the first increment is bounded twice (du_0 and u_0 = u_prev + du_0), which
         # the dual steps handle (a dependent bound only ever replaces its twin).
         M = self._S @ Hinv @ self._S.T
         self._M = np.ascontiguousarray(0.5 * (M + M.T))
         self._vlo, self._vhi = lo.copy(), hi.copy()
-        self._maxit = 3 * Nc * m + 10
+        self._maxit = 3 * Nc * m + 10 + 3 * len(self._ylo)
         self._Phi, self._Gam, self._T, self._Qb, self._ones, self._Gd = Phi, Gam, T, Qb, ones, Gd
 
     # -- public -------------------------------------------------------------------------------
     @property
     def kernel_arrays(self) -> KernelArrays:
-        """The condensed problem as the compiled kernels read it (:class:`KernelArrays`)."""
+        """The condensed problem as the compiled kernels read it (:class:`KernelArrays`);
+        a design with state or output bounds has none (the kernels hold input boxes only,
+        and would drop the other bounds)."""
+        if self.p:
+            raise ParameterError(f"the compiled MPC kernels serve input and rate bounds only; "
+                                 f"this design has {self.p} state/output bounds per step "
+                                 f"(its blocks take the numpy path).")
         return KernelArrays(self._WT, self._centre, self._half, self._M, self._vlo, self._vhi,
                             self._nv, self._maxit)
+
+    @property
+    def n_bounds(self) -> int:
+        """The bounded entries of v (the length of a row's active-set warm start):
+        ``2 Nc m`` plus the state/output bounds over the horizon."""
+        return self._nv
 
     def stack(self, x, u_prev, r=None, d=None) -> np.ndarray:
         """The exogenous vector(s) ``z = [x, u_prev, r, d]`` of :meth:`solve_rows`,
@@ -372,7 +526,7 @@ class LinearMPC:
                     self.stack(x, u_prev, r, d)
                 v = self._W1 @ z
                 if (np.abs(v - self._c1) <= self._h1).all():  # NaN fails: the checked path
-                    self._plan = v[:self._nv // 2]
+                    self._plan = v[:self.Nc * self.m]
                     st = self.stats
                     st.status, st.iterations, st.active = "unconstrained", 0, 0
                     return u_prev + v[:self.m]
@@ -443,8 +597,55 @@ class LinearMPC:
 
     def _feasible(self, dU: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float = 1e-7
                   ) -> bool:
-        v = self._S @ dU  # [dU; T_c dU], the constrained quantities
+        v = self._S @ dU  # [dU; T_c dU; Gy dU], the constrained quantities
         return bool(((v - lo) >= -tol).all() and ((hi - v) >= -tol).all())
+
+    def _soft_qp(self, z: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+        """The softened QP in ``[dU; s]`` (the output rows of ``lo``/``hi`` already less
+        ``Fy z``): ``min 1/2 dU' H dU + (F z)' dU + rho 1's + 1/2 sigma s's`` with
+        ``Gy dU - s <= y_hi``, ``Gy dU + s >= y_lo``, ``s >= 0`` and the input bounds hard.
+        Returns (dU, iterations, multipliers) or (None, ...) when the solver fails."""
+        nd, ny = self.Nc * self.m, len(self._ylo)
+        big = np.full(ny, BIG)
+        slo = np.concatenate([lo[:nd], np.zeros(ny), lo[nd:2 * nd], -big, lo[2 * nd:]])
+        shi = np.concatenate([hi[:nd], big, hi[nd:2 * nd], hi[2 * nd:], big])
+        f = np.concatenate([self._F @ z, self._soft_lin])
+        x, it, lam = self._soft_backend.solve(f, slo, shi)
+        if x is None or not np.isfinite(x).all():
+            return None, it, None
+        dU, sl = x[:nd], x[nd:]
+        v = self._S @ dU
+        tol = 1e-7
+        y = v[2 * nd:]
+        if (v[:2 * nd] - lo[:2 * nd] < -tol).any() or (hi[:2 * nd] - v[:2 * nd] < -tol).any() \
+                or (sl < -tol).any() or (y - sl - hi[2 * nd:] > tol).any() \
+                or (lo[2 * nd:] - y - sl > tol).any():
+            return None, it, None  # checked, never trusted blindly
+        self._soft_used = bool((sl > SLACK_TOL).any())
+        return dU, it, lam
+
+    def default_penalty(self) -> float:
+        """The default l1 weight rho of the softened output bounds (``soft=True``).
+
+        The soft problem returns the hard one's solution whenever the hard one is
+        feasible and ``rho > ||lambda*||_inf``, its output bounds' largest Lagrange
+        multiplier (the exact penalty theorem; Kerrigan & Maciejowski 2000, "Soft
+        constraints and exact penalty functions in model predictive control"). With
+        one output bound active, ``lambda = delta / (g' H^-1 g)`` for its violation
+        ``delta`` by the unconstrained plan and its row ``g`` of Gy; the default
+        takes ``delta`` up to 100 widths of that bound's box (one side's magnitude for
+        a one-sided bound), over every row: ``rho = max_j 100 w_j / (g_j' H^-1 g_j)``.
+        Pass ``penalty`` for a larger region; :meth:`solve_rows` takes the hard
+        solution (the batched active set's) whenever its multipliers are below rho.
+        """
+        Hinv = np.linalg.inv(self.H)
+        g = np.einsum("ij,jk,ik->i", self._Gy, Hinv, self._Gy)
+        lo, hi = self._ylo, self._yhi
+        w = np.where((np.abs(lo) < BIG) & (np.abs(hi) < BIG), hi - lo,
+                     np.minimum(np.abs(lo), np.abs(hi)))
+        w = np.where(w > 0, w, 1.0)
+        keep = g > 1e-14 * max(1.0, float(np.max(g)))  # rows the plan can move at all
+        return float(np.max(100.0 * w[keep] / g[keep])) if keep.any() else 1.0
 
     @property
     def plan(self) -> np.ndarray:
@@ -497,6 +698,7 @@ class LinearMPC:
             b0 = None if du0 is None else (np.ascontiguousarray(du0[0]),
                                            np.ascontiguousarray(du0[1]))
             status = self._qp_rows(np.ascontiguousarray(Z), sol, b0, np.arange(len(Z)), act, qp)
+            self.softened = np.array(self._soft_rows, dtype=np.int64)
             plans[:] = sol
             if active is not None:
                 active[:] = act
@@ -511,6 +713,8 @@ class LinearMPC:
                 (np.abs(V[:, :m] - 0.5 * (lo0 + hi0)) <= 0.5 * (hi0 - lo0) + 1e-9).all(axis=1)
         status = np.zeros(len(Z), dtype=np.int8)
         dU = V[:, :nd]
+        if self.soft:
+            self.softened = np.zeros(0, dtype=np.int64)
         if not ok.all():
             bad = np.flatnonzero(~ok)
             sub = np.ascontiguousarray(Z[bad])
@@ -519,6 +723,8 @@ class LinearMPC:
             b0 = None if du0 is None else (np.ascontiguousarray(du0[0][bad]),
                                            np.ascontiguousarray(du0[1][bad]))
             status[bad] = self._qp_rows(sub, sol, b0, np.arange(len(bad)), act, qp)
+            if self.soft:
+                self.softened = bad[np.array(self._soft_rows, dtype=np.int64)]
             dU[bad] = sol
             if active is not None:
                 active[bad] = act
@@ -534,6 +740,8 @@ class LinearMPC:
         to :meth:`_qp` (the QP solver, then the fallback)."""
         k = len(rows)
         rows = np.ascontiguousarray(rows, dtype=np.int64)
+        self._lam_y_of: dict = {}
+        self._soft_rows: list = []
         st = np.full(len(Z), FALLBACK, dtype=np.int8)
         info = np.zeros((len(Z), 2), dtype=np.int64)
         if qp is not None:
@@ -545,10 +753,18 @@ class LinearMPC:
                 if res is not None:
                     plans[i], info[i] = res
                     st[i] = OPTIMAL
+                    if self.p:
+                        self._lam_y_of[i] = self._lam_y
+        if self.soft:  # the hard plan is the soft one's only if no multiplier exceeds rho
+            for i in rows[st[rows] == OPTIMAL].tolist():
+                if self._lam_y_of.get(i, 0.0) > self.penalty:
+                    st[i] = FALLBACK
         for i in rows[st[rows] != OPTIMAL].tolist():
             b0 = None if du0 is None else (du0[0][i], du0[1][i])
             plans[i], st[i] = self._qp(Z[i], plans[i], b0)
             info[i] = self._last_qp
+            if self.soft and self._soft_used:
+                self._soft_rows.append(i)
         if k:
             self._last_qp = tuple(int(v) for v in info[rows[-1]])
         return st[rows]
@@ -675,7 +891,10 @@ class LinearMPC:
         if act is not None:
             act[:] = 0
             act[W] = sg
-        return v[:nv // 2], (it, len(W))
+        if self.p:  # the largest multiplier of an output bound (the exact penalty's test)
+            self._lam_y = max((abs(x) for j, x in zip(W, lam, strict=True)
+                               if j >= 2 * self.Nc * self.m), default=0.0)
+        return v[:self.Nc * self.m], (it, len(W))
 
     def _qp(self, z: np.ndarray, plan: np.ndarray, du0) -> tuple[np.ndarray, int]:
         """One constrained solve; the shifted previous plan when it fails."""
@@ -685,10 +904,17 @@ class LinearMPC:
         lo, hi = self._lo, self._hi
         lo[:m] = self.du_min if du0 is None else du0[0]
         hi[:m] = self.du_max if du0 is None else du0[1]
-        np.subtract(self._u_lo.reshape(Nc, m), u_prev, out=lo[nd:].reshape(Nc, m))
-        np.subtract(self._u_hi.reshape(Nc, m), u_prev, out=hi[nd:].reshape(Nc, m))
+        np.subtract(self._u_lo.reshape(Nc, m), u_prev, out=lo[nd:2 * nd].reshape(Nc, m))
+        np.subtract(self._u_hi.reshape(Nc, m), u_prev, out=hi[nd:2 * nd].reshape(Nc, m))
+        if self.p:  # the outputs' bounds less their part fixed by z
+            fy = self._Fy @ z
+            np.subtract(self._ylo, fy, out=lo[2 * nd:])
+            np.subtract(self._yhi, fy, out=hi[2 * nd:])
+        self._soft_used = False
         if du0 is not None and (lo[:m] > hi[:m]).any():
             sol, it, lam = None, 0, None  # an empty box is infeasible, whatever a solver says
+        elif self.soft:
+            sol, it, lam = self._soft_qp(z, lo, hi)
         else:
             sol, it, lam = self.backend.solve(self._F @ z, lo, hi)
             if sol is not None and not self._feasible(sol, lo, hi):

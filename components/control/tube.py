@@ -33,7 +33,7 @@ import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.automaton.validate import as_array, positive_float
 
-from .mpc import LinearMPC
+from .mpc import LinearMPC, output_rows
 
 __all__ = ["MRPISet", "mrpi_outer", "TubeArrays", "TubeMPC", "lqr_gain"]
 
@@ -178,11 +178,18 @@ class TubeMPC:
     solver, dt :
         As :class:`~components.control.mpc.LinearMPC`: the QP solver and the
         sample time of the design (a controller block refuses another period).
+    x_min, x_max, C, D, y_min, y_max :
+        Hard bounds on the true state and output ``y = C x + D u``, as
+        :class:`~components.control.mpc.LinearMPC`'s: the nominal problem gets them
+        tightened by ``(C + D K) Z`` (the state's by Z), so while ``w`` stays in W and
+        the nominal problem is feasible the applied input keeps x and y inside them.
+        Not with a target (``E`` or ``reference``).
     """
 
     def __init__(self, A, B, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None, w_bar,
                  K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None, reference: bool = False,
-                 solver: str = "daqp", dt: float | None = None):
+                 solver: str = "daqp", dt: float | None = None, x_min=None, x_max=None, C=None,
+                 D=None, y_min=None, y_max=None):
         A, B = as_array("A", A), as_array("B", B)
         n, m = B.shape
         if K is None:
@@ -212,8 +219,30 @@ class TubeMPC:
                 f"u bounds {u_max.tolist()} and rate margin {d.tolist()} of du bounds "
                 f"{du_max.tolist()}; shrink W or soften K.")
         self.u_min, self.u_max, self.du_min, self.du_max = u_min, u_max, du_min, du_max
+        # State and output bounds, hard: y = C x + D u = (C z + D v) + (C + D K) e with e in
+        # Z, so the nominal's bounds are Y minus (C + D K) Z, row by row by the support
+        # function: h_Z((C_j + D_j K)') on both sides (Z is symmetric).
+        Cy, Dy, y_lo, y_hi = output_rows(n, m, x_min, x_max, C, D, y_min, y_max)
+        self.Cy, self.Dy, self.y_lo, self.y_hi = Cy, Dy, y_lo, y_hi
+        #: the tightening of each state/output bound (p,)
+        self.y_margin = np.atleast_1d(self.Z.support(Cy + Dy @ self.K)) if len(y_lo) else \
+            np.zeros(0)
+        if len(y_lo) and (E is not None or reference):
+            raise ParameterError("state/output bounds need a tube without a target (no `E`, "
+                                 "reference=False): the target would shift them per step.")
+        ty_lo, ty_hi = y_lo + self.y_margin, y_hi - self.y_margin
+        bad = np.flatnonzero(ty_lo >= ty_hi)
+        if len(bad):
+            j = int(bad[0])
+            raise ParameterError(
+                f"the tightened state/output constraints are empty: W (w_bar = "
+                f"{self.w_bar.tolist()}) with K = {np.round(self.K, 4).tolist()} needs margin "
+                f"{self.y_margin[j]:.6g} on both sides of bound row {j} (y = "
+                f"{np.round(Cy[j], 6).tolist()} x + {np.round(Dy[j], 6).tolist()} u in "
+                f"[{y_lo[j]:.6g}, {y_hi[j]:.6g}]); shrink W, stiffen K or widen the bound.")
+        yb = {} if not len(y_lo) else dict(C=Cy, D=Dy, y_min=ty_lo, y_max=ty_hi)
         self.nominal = LinearMPC(A, B, Np=Np, Nc=Nc, Q=Q, R=R, u_min=v_min, u_max=v_max,
-                                 du_min=dv_min, du_max=dv_max, P=P, solver=solver, dt=dt)
+                                 du_min=dv_min, du_max=dv_max, P=P, solver=solver, dt=dt, **yb)
         self.A, self.B = A, B
         self.E = None if E is None else as_array("E", E, (n, None))
         self.nd = 0 if self.E is None else self.E.shape[1]
