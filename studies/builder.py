@@ -24,6 +24,7 @@ both layouts, runs 5 s and prints the wiring and the final positions.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -49,8 +50,14 @@ from hycosim.components.quadrotor.attitude import (
     attitude_switch,
 )
 from hycosim.components.quadrotor.constants import DEFAULTS as QUADROTOR
-from hycosim.components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
-from hycosim.components.quadrotor.mixer import Mixer, RotorFault
+from hycosim.components.quadrotor.disturbances import (
+    ConstantDisturbance,
+    Sinusoid,
+    VertexSquareWave,
+    WhiteNoise,
+    most_sensitive_frequency,
+)
+from hycosim.components.quadrotor.mixer import CommandDelay, Mixer, RotorFault
 from hycosim.components.quadrotor.pid import AttitudePID, PositionPID
 from hycosim.components.quadrotor.plant import QuadrotorFleet, QuadrotorParams, torque_bounds
 from hycosim.components.quadrotor.position import PositionLayer
@@ -106,7 +113,7 @@ def controllers(sc: Scenario, params: QuadrotorParams):
     """
     c, dist, dt = sc.controller, sc.disturbance, sc.dt
     keys = ("Np", "Nc", "q_angle", "q_rate", "r_rate", "lqr_q_angle", "lqr_q_rate", "lqr_r",
-            "solver", "offset_free")
+            "solver", "offset_free", "angle_bound", "rate_bound")
     key = (params, dt, tuple(getattr(c, k) for k in keys), tuple(c.du_max),
            tuple(dist.tube_noise_bound))
     if key not in _DESIGNS:
@@ -118,13 +125,36 @@ def controllers(sc: Scenario, params: QuadrotorParams):
         # Offset-free: the designs predict with the estimated torque disturbance (E = B).
         bounds = dict(Np=c.Np, Nc=c.Nc, Q=Q, R=R, u_min=-tau, u_max=tau, du_min=-du,
                       du_max=du, solver=c.solver, E=B if c.offset_free else None, dt=dt)
-        mpc = LinearMPC(A, B, **bounds)
+        # State bounds (0 = none): soft with the exact penalty for the MPC, hard for the tube.
+        xb = np.array(list(c.angle_bound) + list(c.rate_bound), dtype=float)
+        xb = np.where(xb > 0, xb, np.inf)
+        states = {} if np.isinf(xb).all() else {"x_min": -xb, "x_max": xb}
+        mpc = LinearMPC(A, B, **bounds, **states, soft=bool(states))
         n_bar = np.array(dist.tube_noise_bound, dtype=float)
         w_bar = np.concatenate([0.5 * dt ** 2 * n_bar, dt * n_bar])
         Qk = np.diag([c.lqr_q_angle] * 3 + [c.lqr_q_rate] * 3)
-        tube = TubeMPC(A, B, **bounds, w_bar=w_bar, Qk=Qk, Rk=c.lqr_r * np.eye(3))
+        tube = TubeMPC(A, B, **bounds, **states, w_bar=w_bar, Qk=Qk, Rk=c.lqr_r * np.eye(3))
         _DESIGNS[key] = (mpc, tube, tau, du)
     return _DESIGNS[key]
+
+
+def vertex_frequencies(sc: Scenario, params: QuadrotorParams) -> np.ndarray:
+    """The vertex disturbance's switching frequency per axis (Hz): ``disturbance.
+    vertex_frequency`` where set, else the MPC loop's most sensitive frequency, the peak
+    gain from an attitude acceleration w to that axis's angle error under the MPC's
+    unconstrained first move (:func:`~components.quadrotor.disturbances.
+    most_sensitive_frequency`)."""
+    mpc = controllers(sc, params)[0]
+    dt, m = sc.dt, mpc.m
+    out = np.array(sc.disturbance.vertex_frequency, dtype=float)
+    for j in range(3):
+        if out[j] > 0:
+            continue
+        bw = np.zeros(6)
+        bw[j], bw[3 + j] = 0.5 * dt ** 2, dt
+        out[j] = most_sensitive_frequency(mpc.A, mpc.B, mpc.Kx[:m], mpc.Ku[:m], bw,
+                                          np.eye(6)[j], dt)[0]
+    return out
 
 
 def matched_pid(K, inertia) -> tuple[np.ndarray, np.ndarray]:
@@ -279,8 +309,12 @@ def build(sc: Scenario, *, controller: str | None = None, plant_blocks=None,
     d = Diagram()
     d.add(refblk)
     d.add(Constant("psi_ref", [0.0]))
-    plant = plant_blocks(sc, params, x0, fleet) if plant_blocks else \
-        QuadrotorFleet("plant", n, params, x0, substeps=p.substeps, array_ports=fleet)
+    # model mismatch: the plant's true inertia (the controllers keep the nominal params)
+    true = params if tuple(p.inertia_scale) == (1.0, 1.0, 1.0) else dataclasses.replace(
+        params, **{k: getattr(params, k) * s for k, s in zip(("Ixx", "Iyy", "Izz"),
+                                                             p.inertia_scale, strict=True)})
+    plant = plant_blocks(sc, true, x0, fleet) if plant_blocks else \
+        QuadrotorFleet("plant", n, true, x0, substeps=p.substeps, array_ports=fleet)
     d.add(plant)
     if not outer_pid:
         d.add(ConsensusLaw("law", topo, f.k1, f.k2, offsets,
@@ -374,13 +408,26 @@ def _wire(d: Diagram, sc, params, kind, ix: str, instances: int | None, offsets,
         d.connect(state, f"err{ix}.state")
         d.connect(f"err{ix}.xi", f"ctrl{ix}.x")
         _estimator(d, sc, params, ix, instances)
-    d.add(Mixer(f"mixer{ix}", params, faults, instances=instances))
+    d.add(Mixer(f"mixer{ix}", params, faults, motor_tau=sc.plant.rotor_lag or None,
+                instances=instances))
     _allocation(d, sc, params, kind, ix, instances, faults)
     d.connect(f"mixer{ix}.f_t", f"plant.f_t{ix}")
     d.connect(f"mixer{ix}.torque", f"plant.torque{ix}")
     noise_seeds = {"seed": seeds[0]} if instances is None else {"seeds": seeds}
     d.add(_noise(f"noise{ix}", dist, instances=instances, **noise_seeds))
     noise = f"noise{ix}.out"
+    if dist.vertex:  # + W's worst case: its vertices at the MPC loop's most sensitive rate
+        # its phases from the noise seeds, offset (paired across controllers, apart from noise)
+        vertex_seeds = {"seed": seeds[0] + 11} if instances is None else \
+            {"seeds": [v + 11 for v in seeds]}
+        shape = 3 if instances is None else (instances, 3)
+        d.add(VertexSquareWave(f"vertex{ix}", dist.tube_noise_bound,
+                               vertex_frequencies(sc, params), t_start=dist.vertex_start,
+                               instances=instances, **vertex_seeds))
+        d.add(Sum(f"vertex_dist{ix}", shape, "++"))
+        d.connect(noise, f"vertex_dist{ix}.in0")
+        d.connect(f"vertex{ix}.out", f"vertex_dist{ix}.in1")
+        noise = f"vertex_dist{ix}.out"
     if sine:  # noise + a high-frequency sinusoid on the attitude accelerations
         shape = 3 if instances is None else (instances, 3)
         d.add(Sinusoid(f"sine{ix}", dist.sine_amplitude, dist.sine_frequency,
@@ -398,6 +445,10 @@ def _allocation(d: Diagram, sc, params, kind, ix: str, instances: int | None, fa
     known efficiencies or with those estimated from a torque-disturbance estimate."""
     how, dt = sc.controller.allocation, sc.dt
     cmd = f"ctrl{ix}.{_cmd(kind)}"
+    if sc.plant.input_delay:  # model mismatch: the torque command a sample late
+        d.add(CommandDelay(f"delay{ix}", 3 if instances is None else (instances, 3), period=dt))
+        d.connect(cmd, f"delay{ix}.in")
+        cmd = f"delay{ix}.out"
     if how == "none":
         d.connect(f"layer{ix}.f_t", f"mixer{ix}.f_t")
         d.connect(cmd, f"mixer{ix}.torque")
@@ -441,11 +492,13 @@ def _estimator(d: Diagram, sc, params, i: str, instances: int | None) -> None:
 
 def solver_counts(blocks, rows=slice(None)) -> dict:
     """Solves of the attitude controllers by outcome, summed over agents (the fleet's
-    instances ``rows``): on the unconstrained path, QPs solved, fallbacks, and tube
-    inputs projected onto the hard bounds (0 for the PID)."""
+    instances ``rows``): on the unconstrained path, QPs solved, fallbacks, tube inputs
+    projected onto the hard bounds, and soft-MPC plans that left a state bound (0 for
+    the PID)."""
     from hycosim.components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
 
-    out = {"unconstrained": 0, "qp": 0, "fallbacks": 0, "tube_inputs_projected": 0}
+    out = {"unconstrained": 0, "qp": 0, "fallbacks": 0, "tube_inputs_projected": 0,
+           "softened": 0}
     for b in blocks:
         inner = b.controllers.values() if isinstance(b, SwitchingController) else [b]
         for c in inner:
@@ -458,6 +511,11 @@ def solver_counts(blocks, rows=slice(None)) -> dict:
             out["fallbacks"] += int(counts[:, FALLBACK].sum())
             out["tube_inputs_projected"] += int(getattr(c, "projected",
                                                         np.zeros(len(c.counts)))[rows].sum())
+            # plans of the soft MPC that left a state bound (its hard problem infeasible)
+            mine = np.zeros(len(c.counts), dtype=bool)
+            mine[rows] = True
+            out["softened"] += sum(1 for _, i, cause in getattr(c, "events", ())
+                                   if cause == "softened" and mine[i])
     out["solves"] = out["unconstrained"] + out["qp"]
     return out
 

@@ -785,7 +785,11 @@ def _metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     rates = int(trace.meta.get("record_every", 1)) == 1
     out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
     max_tau, max_dtau = np.empty((n, 3)), np.empty((n, 3))
-    viol = active = 0
+    viol = active = state_viol = 0
+    # the MPC family's state bounds (controller.angle_bound, rate_bound; 0 = none)
+    c = sc.controller
+    xb = np.array(list(c.angle_bound) + list(c.rate_bound), dtype=float)
+    xb = None if not xb.any() else np.where(xb > 0, xb, np.inf)
     # agents per block: temporaries of ~2 MB, which malloc reuses; of 32 MB each is a fresh
     # mmap, and its first touch (page faults) cost more than the arithmetic
     step = max(1, 2 ** 18 // max(1, K * 3))
@@ -813,6 +817,12 @@ def _metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
             viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
             on |= _any_last(adtau >= db * (1 - 1e-6))
         active += int(np.count_nonzero(on))
+        if xb is not None and rates:  # xi as the controller saw it (AttitudeError's)
+            e = X[:, b, 6:9] - A[:, b]
+            e[..., 2] = (e[..., 2] + np.pi) % (2 * np.pi) - np.pi
+            de = X[1:, b, 9:12] - np.diff(A[:, b], axis=0) / sc.dt
+            state_viol += int(np.count_nonzero(_any_last(np.abs(e[1:]) > xb[:3] + 1e-9) |
+                                               _any_last(np.abs(de) > xb[3:] + 1e-9)))
     I, J = topo.edge_pairs()
     ferr2 = 0.0
     cv = -np.inf
@@ -827,6 +837,10 @@ def _metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
             "max_abs_torque_Nm": _floats(max_tau),
             "max_abs_dtorque_Nm": _floats(max_dtau) if rates else None,
             "constraint_violations": viol, "active_bound_steps": active,
+            # agent-steps with a command on a bound, of all agent-steps after the first
+            "active_bound_share": active / max(1, (K - 1) * n),
+            # agent-steps whose attitude error left the state bounds (null: none set)
+            "state_constraint_violations": None if xb is None or not rates else state_viol,
             "rms_torque_Nm": _floats(out["tau"]),
             "rms_torque_rate_Nm_per_s": _floats(out["dtau"]) if rates else None,
             "disturbance_onset_s": onset,
@@ -843,7 +857,8 @@ def disturbance_onset(sc: Scenario) -> float:
     d = sc.disturbance
     starts = [getattr(d, f"{k}_start") for k, v in (("noise", d.noise_sigma),
                                                     ("constant", d.constant),
-                                                    ("sine", d.sine_amplitude)) if any(v)]
+                                                    ("sine", d.sine_amplitude),
+                                                    ("vertex", [d.vertex])) if any(v)]
     starts += [f.t_start for f in sc.fault if f.eta < 1.0]
     return float(min(starts, default=0.0))
 

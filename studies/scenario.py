@@ -188,6 +188,15 @@ class Plant:
                                                     "values passed to the FMU (its mass, say)")
     fmu_check: bool = _key(True, doc="run the hover-trim check of "
                                      "hycosim.components.quadrotor.fmu_fleet first")
+    # Model mismatch: the plant differs from the model the controllers are designed on.
+    inertia_scale: tuple[float, ...] = _key((1.0, 1.0, 1.0), three_positive,
+                                            doc="the plant's true inertia over Ixx, Iyy, Izz "
+                                                "(the controllers keep the nominal ones)")
+    rotor_lag: float = _key(0.0, nonnegative, doc="a first-order rotor thrust lag the "
+                                                  "controllers do not model (0 = none)",
+                            unit="s")
+    input_delay: int = _key(0, one_of(0, 1), doc="samples of delay on the torque command "
+                                                 "the controllers do not model")
     m: float = _q("m")
     Ixx: float = _q("Ixx")
     Iyy: float = _q("Iyy")
@@ -246,6 +255,14 @@ class Controller:
     allocation: str = _key("none", one_of("none", "known", "estimated"),
                            doc="the rotor commands: the plain mixer; fault-aware allocation "
                                "with the fault schedule's or estimated efficiencies")
+    # State bounds of the MPC family (issue 32; to move into the controllers' own tables):
+    # soft with an exact penalty for the MPC, hard and tightened by the mRPI set for the tube.
+    angle_bound: tuple[float, ...] = _key((0.0, 0.0, 0.0), nonnegative, three, unit="rad",
+                                          doc="|attitude error| bound per axis of the MPC "
+                                              "and the tube (0 = none)")
+    rate_bound: tuple[float, ...] = _key((0.0, 0.0, 0.0), nonnegative, three, unit="rad/s",
+                                         doc="|attitude rate error| bound per axis of the MPC "
+                                             "and the tube (0 = none)")
 
 
 @dataclass(frozen=True)
@@ -271,6 +288,14 @@ class Disturbance:
                                                      "burst_period (0 = continuous)", unit="s")
     burst_on: float = _key(0.0, nonnegative, doc="the noise's time on per burst_period",
                            unit="s")
+    vertex: bool = _key(False, doc="W's worst case on the attitude accelerations: "
+                                   "+-tube_noise_bound per axis, a square wave at "
+                                   "vertex_frequency, seeded phase")
+    vertex_start: float = _key(0.0, nonnegative, doc="the worst case's onset", unit="s")
+    vertex_frequency: tuple[float, ...] = _key(
+        (0.0, 0.0, 0.0), nonnegative, three, unit="Hz",
+        doc="its switching frequency per axis (0: the MPC loop's most sensitive one, the "
+            "peak gain from w to the angle error)")
 
 
 @dataclass(frozen=True)

@@ -132,7 +132,8 @@ def fits(mpc, n: int = 0, m: int = 0) -> bool:
     """Whether a :class:`~components.control.mpc.LinearMPC` design (with the tube's
     ``n``, ``m``) fits the kernels' buffers; a design with state or output bounds never
     does (the kernels hold input boxes only)."""
-    return (not getattr(mpc, "p", 0) and mpc.nz <= LIMITS["nz"] and 2 * mpc.Nc * mpc.m <= LIMITS["nv"] and
+    return (not getattr(mpc, "p", 0) and mpc.nz <= LIMITS["nz"] and
+            2 * mpc.Nc * mpc.m <= LIMITS["nv"] and
             n <= LIMITS["n"] and m <= LIMITS["m"])
 
 

@@ -15,7 +15,8 @@ import numpy as np
 from hycosim.automaton.block import Block
 from hycosim.automaton.validate import as_array, nonnegative_float, positive_float, positive_int
 
-__all__ = ["WhiteNoise", "ConstantDisturbance", "Sinusoid"]
+__all__ = ["WhiteNoise", "ConstantDisturbance", "Sinusoid", "VertexSquareWave",
+           "most_sensitive_frequency"]
 
 
 class _Source(Block):
@@ -147,3 +148,63 @@ class Sinusoid(_Source):
 
     def bound(self) -> np.ndarray:
         return np.abs(self.amplitude)
+
+
+class VertexSquareWave(_Source):
+    """W's worst case: per axis ``+-amplitude`` (a vertex of the box W), switching sign as a
+    square wave of ``frequency`` (Hz, per axis) from ``t_start``, with a seeded phase per
+    agent and axis (uniform in [0, 2 pi), from ``default_rng(seed)``; ``seeds`` (N,) for a
+    batched source, default ``seed + i``). On the attitude accelerations with
+    ``amplitude`` = the tube's noise bound, every sample's w is a vertex of the tube's W,
+    and the square wave puts its power at the frequency the loop amplifies most
+    (:func:`most_sensitive_frequency`)."""
+
+    stateless = True
+
+    def __init__(self, name: str, amplitude, frequency, *, t_start: float = 0.0,
+                 seed: int = 0, instances: int | None = None, seeds=None):
+        super().__init__(name, t_start, instances)
+        self.amplitude = np.broadcast_to(as_array("amplitude", amplitude), (3,)).copy()
+        self.frequency = np.broadcast_to(as_array("frequency", frequency), (3,)).copy()
+        if np.any(self.amplitude < 0) or np.any(self.frequency <= 0):
+            from hycosim.automaton.exceptions import ParameterError
+            raise ParameterError(f"`amplitude` must be >= 0 and `frequency` > 0 per axis; got "
+                                 f"{self.amplitude.tolist()} and {self.frequency.tolist()}.")
+        seeds = [int(seed) + i for i in range(self.N)] if seeds is None else \
+            [int(v) for v in seeds]
+        if len(seeds) != self.N:
+            from hycosim.automaton.exceptions import ShapeError
+            raise ShapeError(f"`seeds` must hold {self.N} seeds; got {len(seeds)}.")
+        self.phase = np.array([np.random.default_rng(v).uniform(0, 2 * np.pi, 3) for v in seeds])
+
+    def output(self, t: float) -> None:
+        if not self._on(t):
+            self.y["out"] = self._zero
+            return
+        # sign of the sine, +1 at its zeros: every sample on a vertex
+        s = np.sin(2 * np.pi * self.frequency * (t - self.t_start) + self.phase)
+        v = self.amplitude * np.where(s >= 0, 1.0, -1.0)
+        self.y["out"] = v if self.batched else v[0]
+
+    def bound(self) -> np.ndarray:
+        return np.abs(self.amplitude)
+
+
+def most_sensitive_frequency(A, B, Kx, Ku, Bw, Ce, dt: float, points: int = 4000
+                             ) -> tuple[float, float]:
+    """The frequency (Hz) of the largest gain from a disturbance ``w`` to an error ``e``
+    of the loop ``x+ = A x + B u + Bw w``, ``u = u_prev + Kx x + Ku u_prev`` (an MPC's
+    unconstrained first move, which acts on the increment), ``e = Ce x``: the peak of
+    ``|Ce (zI - A_cl)^-1 Bw_cl|`` on ``z = exp(j 2 pi f dt)`` over a grid of ``points``
+    frequencies up to Nyquist (SISO: ``Bw`` (n,), ``Ce`` (n,)). Returns ``(f, gain)``."""
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    n, m = B.shape
+    Acl = np.block([[A + B @ Kx, B @ (np.eye(m) + Ku)], [Kx, np.eye(m) + Ku]])
+    bw = np.concatenate([np.asarray(Bw, dtype=float), np.zeros(m)])
+    ce = np.concatenate([np.asarray(Ce, dtype=float), np.zeros(m)])
+    f = np.linspace(0.5 / (points * dt), 0.5 / dt, points, endpoint=False)
+    eye = np.eye(n + m)
+    gain = np.array([abs(ce @ np.linalg.solve(np.exp(2j * np.pi * fk * dt) * eye - Acl, bw))
+                     for fk in f])
+    k = int(np.argmax(gain))
+    return float(f[k]), float(gain[k])

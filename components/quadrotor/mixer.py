@@ -14,7 +14,7 @@ from hycosim.automaton.validate import in_range, nonnegative_float, positive_flo
 from ..native import accelerate
 from .plant import QuadrotorParams, _unmix_matrix, mixer_matrix
 
-__all__ = ["RotorFault", "MixerKernel", "Mixer", "efficiency"]
+__all__ = ["RotorFault", "MixerKernel", "Mixer", "CommandDelay", "efficiency"]
 
 
 @dataclass(frozen=True)
@@ -160,3 +160,29 @@ class Mixer(Block):
 
     def set_state(self, state) -> None:
         self.thrust = np.array(state, dtype=float).reshape(self.N, 4)
+
+
+class CommandDelay(Block):
+    """One sample of input delay: ``out(t_k) = in(t_{k-1})``, ``out(t_0) = x0``, for any
+    port shape (a fleet's (N, 3) torque command). No direct feedthrough."""
+
+    def __init__(self, name: str, shape, x0=None, period: float | None = None):
+        super().__init__(name, {"in": shape}, {"out": shape}, period=period)
+        self.x0 = np.zeros(shape) if x0 is None else np.broadcast_to(
+            np.asarray(x0, dtype=float), shape).copy()
+        self.x = self.x0.copy()
+
+    def initialize(self, t0: float) -> None:
+        self.x = self.x0.copy()
+
+    def output(self, t: float) -> None:
+        self.y["out"] = self.x.copy()
+
+    def do_step(self, t: float, h: float) -> None:
+        self.x = np.array(self.u["in"], dtype=float).reshape(self.x0.shape)
+
+    def get_state(self):
+        return self.x.copy()
+
+    def set_state(self, state) -> None:
+        self.x = state.copy()
