@@ -105,7 +105,8 @@ def output_rows(n: int, m: int, x_min=None, x_max=None, C=None, D=None, y_min=No
                                  "neither.")
         Ca = None if C is None else as_array("C", C, (None, n))
         Da = None if D is None else as_array("D", D, (None, m))
-        k = (Ca if Ca is not None else Da).shape[0]
+        first = Ca if Ca is not None else Da  # one of them is given (checked above)
+        k = 0 if first is None else first.shape[0]
         if Ca is not None and Da is not None and Da.shape[0] != k:
             raise ShapeError(f"`D` must have shape ({k}, {m}) like `C`; got shape {Da.shape}.")
         Ca = np.zeros((k, n)) if Ca is None else Ca
