@@ -57,7 +57,8 @@ def test_mismatch_keys_reach_the_plant_not_the_designs():
     d, info = build(sc)
     plant = d.blocks["plant"]
     assert plant.params.Ixx == info.params.Ixx
-    d3, info3 = build(load_scenario("regime-mismatch", overrides={"plant.inertia_scale": [1.3, 1.0, 2.0]}))
+    heavy = load_scenario("regime-mismatch", overrides={"plant.inertia_scale": [1.3, 1.0, 2.0]})
+    d3, info3 = build(heavy)
     assert d3.blocks["plant"].params.Izz == pytest.approx(2.0 * info3.params.Izz)
     assert isinstance(d.blocks["delay"], CommandDelay)
     sc2 = load_scenario("paper-noise", overrides={"plant.rotor_lag": 0.01})
