@@ -357,7 +357,10 @@ def _report(args, summary: dict, signum: int | None) -> int:
           f"{summary['wall_time_s']:.2f} s; RMS position error "
           f"{_per_agent_text(m['rms_position_error_m'], 'm')}; "
           f"switches {len(summary['switches'])}; constraint violations "
-          f"{m['constraint_violations']}\nwritten to {args.out}")
+          f"{m['constraint_violations']}; on a bound {100 * m['active_bound_share']:.1f} %"
+          + ("" if m.get("state_constraint_violations") is None else
+             f"; state-bound violations {m['state_constraint_violations']}")
+          + f"\nwritten to {args.out}")
     if status == "terminated":
         end = summary["end"]
         print(f"hycosim run: terminated at t = {end['t']:.6g} s by block {end.get('block')!r}: "
@@ -689,6 +692,17 @@ def _tube_report(info) -> dict | None:
             "w_bar": tube.w_bar.tolist()}
 
 
+def _worst_case_report(sc: Scenario, info: RunInfo) -> dict | None:
+    """W's worst case (``disturbance.vertex``): its vertex and switching frequency."""
+    if not sc.disturbance.vertex:
+        return None
+    from .builder import vertex_frequencies
+
+    return {"amplitude_rad_per_s2": list(sc.disturbance.tube_noise_bound),
+            "frequency_Hz": vertex_frequencies(sc, info.params).tolist(),
+            "start_s": sc.disturbance.vertex_start}
+
+
 def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
     """The run summary: status, control per agent, warnings, metrics, switches, solver.
 
@@ -728,6 +742,7 @@ def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
             "switches": switches, "time_in_tube_s": tube_time,
             "topologies": info.law.log.summary() if info.law is not None else [],
             "tube": _tube_report(info),
+            "worst_case": _worst_case_report(sc, info),
             "layout": info.layout,
             "recording": {"every": every, "dtype": trace.meta.get("record_dtype", "float64"),
                           "samples": len(trace.t)},

@@ -35,6 +35,7 @@ SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_stability_cli_writes_report_and_figures",
               "test_consensus_law_double_integrators_converge_at_a_hs_rate"}
 E2E = {"test_cli", "test_study", "test_report_html", "test_animate", "test_sweep", "test_docs",
+       "test_regimes",
        "test_study_claims", "test_portable", "test_runfolder", "test_fault_loss"}
 
 

@@ -108,3 +108,31 @@ def test_worst_case_regime_the_mpc_leaves_the_bound_the_tube_keeps_it():
     assert out["tube"]["solver"]["tube_inputs_projected"] == 0
     steps = out["mpc"]["steps"]
     assert m["active_bound_share"] == m["active_bound_steps"] / (steps * 4)
+
+
+def test_hycosim_run_reports_the_regimes_mechanism(tmp_path):
+    """`hycosim run regime-bounds` and `regime-worst-case` (the command line, as a user
+    runs them): the summary carries the mechanism each regime is for, and the result
+    line says it."""
+    import json
+    import subprocess
+    import sys
+
+    def run(name: str, kind: str) -> tuple[dict, str]:
+        out = tmp_path / f"{name}-{kind}"
+        p = subprocess.run([sys.executable, "-m", "hycosim.studies.cli", "run", name,
+                            "--controller", kind, "--out", str(out), "--no-figures"],
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        return json.loads((out / "summary.json").read_text()), p.stdout
+
+    bounds, text = run("regime-bounds", "mpc")
+    assert bounds["metrics"]["active_bound_share"] >= 0.10
+    assert "on a bound" in text
+    mpc, text = run("regime-worst-case", "mpc")
+    tube, _ = run("regime-worst-case", "tube")
+    assert mpc["metrics"]["state_constraint_violations"] > 0
+    assert f"state-bound violations {mpc['metrics']['state_constraint_violations']}" in text
+    assert tube["metrics"]["state_constraint_violations"] == 0
+    assert mpc["worst_case"]["amplitude_rad_per_s2"] == [3.0, 3.0, 0.3]
+    assert len(mpc["worst_case"]["frequency_Hz"]) == 3
