@@ -4,6 +4,7 @@ penalty property, the tube's constraint satisfaction under w in W, and the error
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
@@ -70,12 +71,19 @@ def _cvx(data, x0, u_prev, rho=None):
     return prob.status, dU.value.ravel(), lam
 
 
+@functools.lru_cache(maxsize=None)
+def _reference(seed: int, rho: float | None = None):
+    """:func:`_cvx` of instance ``seed`` (shared by the solvers' tests: cvxpy is slow)."""
+    _, data, x, u_prev = _instance(seed)
+    return _cvx(data, x, u_prev, rho)
+
+
 @pytest.mark.parametrize("solver", ["daqp", "quadprog"])
 def test_hard_bounds_match_cvxpy_on_random_instances(solver):
     feasible = infeasible = 0
     for seed in range(30):
         mpc, data, x, u_prev = _instance(seed, solver=solver)
-        status, dU, _ = _cvx(data, x, u_prev)
+        status, dU, _ = _reference(seed)
         mpc.solve(x, u_prev)
         if status == "optimal":
             feasible += 1
@@ -87,18 +95,19 @@ def test_hard_bounds_match_cvxpy_on_random_instances(solver):
     assert feasible >= 10 and infeasible >= 3  # both kinds were exercised
 
 
-def test_soft_bounds_are_exact_above_the_largest_multiplier():
-    """rho > ||lambda*||_inf: the soft QP (solved by DAQP itself, and through the solve
-    path) returns the hard solution; rho = ||lambda*|| / 2: it does not."""
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_soft_bounds_are_exact_above_the_largest_multiplier(solver):
+    """rho > ||lambda*||_inf: the soft QP (solved by the QP solver itself, and through the
+    solve path) returns the hard solution; rho = ||lambda*|| / 2: it does not."""
     checked = 0
     for seed in range(30):
         mpc, data, x, u_prev = _instance(seed)
-        status, dU, lam = _cvx(data, x, u_prev)
+        status, dU, lam = _reference(seed)
         if status != "optimal" or lam < 1e-6:
             continue
         checked += 1
         for factor, exact in ((1.05, True), (0.5, False)):
-            soft = _instance(seed, soft=True, penalty=factor * lam)[0]
+            soft = _instance(seed, soft=True, penalty=factor * lam, solver=solver)[0]
             soft.solve(x, u_prev)  # the solve path
             z = soft.stack(x, u_prev)
             direct, status_code = soft._qp(z, np.zeros(NC * M_), None)  # DAQP on [dU; s]
@@ -111,22 +120,23 @@ def test_soft_bounds_are_exact_above_the_largest_multiplier():
                 assert list(soft.softened) == [0]
                 # and it is the soft problem's own solution (cvxpy's, to the tiny
                 # quadratic weight of the slacks)
-                _, dU_soft, _ = _cvx(data, x, u_prev, rho=factor * lam)
+                _, dU_soft, _ = _reference(seed, factor * lam)
                 np.testing.assert_allclose(soft.plan, dU_soft, atol=1e-4)
     assert checked >= 8
 
 
-def test_soft_bounds_stay_feasible_where_the_hard_ones_are_not():
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_soft_bounds_stay_feasible_where_the_hard_ones_are_not(solver):
     checked = 0
     for seed in range(30):
         mpc, data, x, u_prev = _instance(seed)
-        if _cvx(data, x, u_prev)[0] == "optimal":
+        if _reference(seed)[0] == "optimal":
             continue
         checked += 1
-        soft = _instance(seed, soft=True, penalty=10.0)[0]
+        soft = _instance(seed, soft=True, penalty=10.0, solver=solver)[0]
         soft.solve(x, u_prev)
         assert soft.stats.status == "optimal" and list(soft.softened) == [0]
-        _, dU_soft, _ = _cvx(data, x, u_prev, rho=10.0)
+        _, dU_soft, _ = _reference(seed, 10.0)
         np.testing.assert_allclose(soft.plan, dU_soft, atol=2e-5)
         # the input bounds stay hard
         u = u_prev + np.cumsum(soft.plan.reshape(NC, M_), axis=0)
