@@ -290,3 +290,35 @@ def test_error_paths():
         TubeMPC(A, B, **kw, w_bar=w_bar, x_min=[-0.01, -1], x_max=[0.01, 1])
     with pytest.raises(ParameterError, match="state/output bounds need a tube without a target"):
         TubeMPC(A, B, **kw, w_bar=w_bar, x_max=[1, 1], reference=True)
+
+
+def test_the_mpc_block_logs_and_counts_softened_plans():
+    """A fleet MPC block on a soft design: the rows whose hard problem is infeasible are
+    logged as "softened" (and counted by the run's solver_counts); the others are not."""
+    from hycosim.studies.builder import solver_counts
+
+    mpc, data, _, _ = _instance(0, soft=True, penalty=10.0)
+    xmax = data[4]
+    block = MPCController("c", mpc, instances=4)
+    block.initialize(0.0)
+    # two states well inside the state bounds, two far outside them
+    X = np.array([0.05 * xmax, -0.05 * xmax, 3.0 * xmax, -3.0 * xmax])
+    U = np.zeros((4, M_))
+    block.u["x"] = X
+    block.u_prev[:] = U
+    out = block._k.control(0.0, slice(None))
+    assert out.shape == (4, M_)
+    rows = {i for _, i, cause in block.events if cause == "softened"}
+    expect = {i for i in range(4) if _hard_infeasible(mpc, X[i], U[i])}
+    assert rows == expect and 0 < len(expect) < 4  # both kinds of row
+    assert solver_counts([block])["softened"] == len(expect)
+
+
+def _hard_infeasible(mpc: LinearMPC, x, u_prev) -> bool:
+    """Whether the hard problem of ``mpc``'s bounds has no solution at (x, u_prev) (a hard
+    copy of the design, solved by its QP solver)."""
+    hard = LinearMPC(mpc.A, mpc.B, Np=mpc.Np, Nc=mpc.Nc, Q=mpc.Q, R=mpc.R, u_min=mpc.u_min,
+                     u_max=mpc.u_max, du_min=mpc.du_min, du_max=mpc.du_max, C=mpc.Cy,
+                     D=mpc.Dy, y_min=mpc.y_lo, y_max=mpc.y_hi)
+    hard.solve(x, u_prev)
+    return hard.stats.status == "fallback"
