@@ -96,8 +96,9 @@ class ControllerBlock(Block):
         self._lone: list | None = None  # the lone block's servers (see serve)
         self._n_fast = np.zeros(self.N, dtype=int)
         self._rows = np.arange(self.N)
-        #: ``(t, instance, cause)`` of every fallback, projection or clip, in order (causes:
-        #: "solver failure", "infeasible tightened problem", "projection", "clip").
+        #: ``(t, instance, cause)`` of every fallback, projection, clip or softened plan, in
+        #: order (causes: "solver failure", "infeasible tightened problem", "projection",
+        #: "clip", "softened": a soft MPC's plan that leaves a state or output bound).
         self.events: list[tuple[float, int, str]] = []
         #: the kernel object :meth:`serve` calls (a subclass with its own sets it)
         self._k: ControlKernel = ControlKernel(self)
