@@ -258,11 +258,11 @@ class Controller:
     # State bounds of the MPC family (issue 32; to move into the controllers' own tables):
     # soft with an exact penalty for the MPC, hard and tightened by the mRPI set for the tube.
     angle_bound: tuple[float, ...] = _key((0.0, 0.0, 0.0), nonnegative, three, unit="rad",
-                                          doc="|attitude error| bound per axis of the MPC "
-                                              "and the tube (0 = none)")
+                                          doc="bound on the attitude error's magnitude per "
+                                              "axis, MPC and tube (0 = none)")
     rate_bound: tuple[float, ...] = _key((0.0, 0.0, 0.0), nonnegative, three, unit="rad/s",
-                                         doc="|attitude rate error| bound per axis of the MPC "
-                                             "and the tube (0 = none)")
+                                         doc="bound on the attitude rate error's magnitude "
+                                             "per axis, MPC and tube (0 = none)")
 
 
 @dataclass(frozen=True)

@@ -29,8 +29,8 @@ def flatten_summary(summary: dict) -> dict:
 
     Every metric of ``summary['metrics']`` (per-agent lists as ``name[i]``, nested
     lists as ``name[i][j]``), ``switches`` (their count), ``time_in_tube_s[i]``, and
-    the solver's fallback and projection counts. Timing other than the run's wall
-    time is left out, so two runs of one case and seed give identical rows.
+    the solver's fallback, projection and softened-plan counts. Timing other than the
+    run's wall time is left out, so two runs of one case and seed give identical rows.
     """
     out: dict[str, Any] = {}
 
@@ -49,7 +49,7 @@ def flatten_summary(summary: dict) -> dict:
     out["switches"] = len(summary.get("switches", []))
     put("time_in_tube_s", summary.get("time_in_tube_s", []))
     solver = summary.get("solver") or {}
-    for k in ("fallbacks", "tube_inputs_projected"):
+    for k in ("fallbacks", "tube_inputs_projected", "softened"):
         if k in solver:
             out[f"solver.{k}"] = solver[k]
     return out
