@@ -155,7 +155,9 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     if not late.any():  # the run ends before the disturbance: nothing after the onset
         late = None
     tb, db = info.torque_bounds, info.dtorque_bounds
-    rate_bound = not info.controller.startswith("pid")  # the PID has no rate bound
+    from .controllers import architecture
+
+    rate_bound = architecture(info.controller).rate_bound
     # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
     rates = int(trace.meta.get("record_every", 1)) == 1
     out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}

@@ -74,8 +74,11 @@ def register(sub) -> None:
     p.add_argument("scenario", nargs="?", default="paper-noise",
                    help=f"built-in ({', '.join(builtin_scenarios())}) or a .toml file, e.g. "
                         f"the scenario.toml of an earlier run folder (default paper-noise)")
-    p.add_argument("--controller", choices=("hybrid", "mpc", "tube", "pid", "pid-attitude"),
-                   help="the attitude controller (default: the scenario's controller.kind)")
+    from .controllers import kinds
+
+    p.add_argument("--controller", choices=kinds(),
+                   help="the attitude controller: sets controller.kind (default: the "
+                        "scenario's)")
     p.add_argument("--plant", default=None,
                    help="python (the default), fmu (hycosim's own quadrotor FMU, built on "
                         "demand) or PATH.fmu (your co-simulation FMU; see the README)")

@@ -9,8 +9,8 @@ from hycosim.automaton import ParameterError, ShapeError
 from hycosim.components.quadrotor.disturbances import VertexSquareWave, most_sensitive_frequency
 from hycosim.components.quadrotor.mixer import CommandDelay
 from hycosim.studies.builder import build, controllers, vertex_frequencies
-from hycosim.studies.simulation import simulate_scenario
 from hycosim.studies.scenario import load_scenario
+from hycosim.studies.simulation import simulate_scenario
 
 
 def test_vertex_square_wave_sits_on_the_vertices_and_is_seeded():

@@ -25,16 +25,19 @@ from .stats import Family, _ci
 __all__ = ["beats_envelope", "dominance", "pareto", "points", "paired", "time_share"]
 
 
-def points(rows: list[dict], scenario: str, arch: str, x: str = "dtau", y: str = "att"
-           ) -> list[dict]:
-    """Per tuning of ``arch`` in ``scenario``: ``tuning``, ``x``/``y`` (means) with
-    ``x_ci``/``y_ci``, ``n`` and ``by_seed`` (seed -> row), ordered by effort."""
+def points(rows: list[dict], scenario: str, arch: str, x: str = "dtau", y: str = "att",
+           roles: tuple[str, ...] | None = None) -> list[dict]:
+    """Per tuning of ``arch`` in ``scenario`` (of the runs of ``roles``, default all):
+    ``tuning``, ``x``/``y`` (means) with ``x_ci``/``y_ci``, ``n`` and ``by_seed`` (seed ->
+    row), ordered by effort. Tunings are told apart by their exact overrides."""
     groups: dict[str, dict[int, dict]] = {}
     for r in rows:
-        if r["scenario"] == scenario and r["arch"] == arch and r["status"] != "failed":
-            groups.setdefault(r["tuning"], {})[r["seed"]] = r
+        if r["scenario"] == scenario and r["arch"] == arch and r["status"] != "failed" \
+                and (roles is None or r.get("role", "scenario") in roles):
+            groups.setdefault(r.get("overrides") or r["tuning"], {})[r["seed"]] = r
     out = []
-    for tuning, by_seed in groups.items():
+    for by_seed in groups.values():
+        tuning = next(iter(by_seed.values()))["tuning"]
         xs = [r[x] for r in by_seed.values()]
         ys = [r[y] for r in by_seed.values()]
         if not all(map(math.isfinite, xs + ys)):
@@ -63,30 +66,32 @@ def paired(a: dict, b: dict, key: str) -> dict:
     return _ci(d)
 
 
-def _better(a: dict, b: dict, y: str, family: Family | None = None) -> tuple[bool, dict]:
+def _better(a: dict, b: dict, y: str, margin: float = 0.0, family: Family | None = None
+            ) -> tuple[bool, dict]:
     """Whether point a has a lower error than b, significantly: the paired interval of
-    a - b lies below 0, or with a ``family`` the one-sided paired test decided with the
-    family's (Holm's) correction; for n = 1 the difference itself."""
+    a - b lies below ``margin``, or with a ``family`` the one-sided paired test of a - b
+    below ``margin`` decided with the family's (Holm's) correction; for n = 1 the
+    difference itself."""
     d = paired(a, b, y)
     if d["n"] == 0:
         return False, d
     if family is not None:
         seeds = sorted(set(a["by_seed"]) & set(b["by_seed"]))
-        diffs = [a["by_seed"][s][y] - b["by_seed"][s][y] for s in seeds]
+        diffs = [a["by_seed"][s][y] - b["by_seed"][s][y] - margin for s in seeds]
         scen = next(iter(a["by_seed"].values())).get("scenario", "")
-        key = f"{scen}|{a['arch']}:{a['tuning']}|{b['arch']}:{b['tuning']}|{y}"
+        key = f"{scen}|{a['arch']}:{a['tuning']}|{b['arch']}:{b['tuning']}|{y}|{margin:g}"
         return family.better(key, diffs), d
-    return (d["high"] < 0) if d["n"] > 1 else (d["mean"] < 0), d
+    return (d["high"] < margin) if d["n"] > 1 else (d["mean"] < margin), d
 
 
 def dominance(front_a: list[dict], front_b: list[dict], y: str = "att",
-              family: Family | None = None) -> dict:
+              margin: float = 0.0, family: Family | None = None) -> dict:
     """Does frontier A dominate frontier B over the effort range where both exist?
 
     Every B point whose effort A can match or undercut (``x_b >= min x_A``) is compared
     with the A points of no more mean effort; it is dominated when the best of them
-    (lowest mean error) is lower with its paired interval below 0. A dominates B when
-    every compared B point is dominated (and there is one).
+    (lowest mean error) is lower with its paired interval below ``margin`` (0: simply
+    lower). A dominates B when every compared B point is dominated (and there is one).
 
     Returns
     -------
@@ -101,7 +106,7 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att",
         if not cands:
             continue
         a = min(cands, key=lambda p: p["y"])
-        ok, d = _better(a, b, y, family)
+        ok, d = _better(a, b, y, margin, family)
         compared.append({"b": b["tuning"], "b_x": b["x"], "a": a["tuning"], "a_x": a["x"],
                          "diff": d, "dominated": ok})
     rng = (compared[0]["b_x"], compared[-1]["b_x"]) if compared else None
@@ -110,11 +115,12 @@ def dominance(front_a: list[dict], front_b: list[dict], y: str = "att",
 
 
 def verdict(name_a: str, front_a: list[dict], name_b: str, front_b: list[dict],
-            y: str = "att", family: Family | None = None) -> dict:
+            y: str = "att", margin: float = 0.0, family: Family | None = None) -> dict:
     """The pair's verdict in words, from :func:`dominance` both ways: "A dominates B",
     "B dominates A", or "neither dominates" with where each is significantly better (a
     crossing, reversals, or no difference: they are not the same finding)."""
-    ab, ba = dominance(front_a, front_b, y, family), dominance(front_b, front_a, y, family)
+    ab = dominance(front_a, front_b, y, margin, family)
+    ba = dominance(front_b, front_a, y, margin, family)
     if ab["range"] is None and ba["range"] is None:
         text = "no common effort range"
     elif ab["dominates"] and not ba["dominates"]:
@@ -149,7 +155,7 @@ def beats_envelope(front: list[dict], fixed: list[dict], y: str = "att",
         rivals = [f for f in fixed if f["x"] <= p["x"] + 1e-12]
         if not rivals:
             continue
-        diffs = [_better(p, f, y, family) for f in rivals]
+        diffs = [_better(p, f, y, family=family) for f in rivals]
         if all(ok for ok, _ in diffs):
             best = min(rivals, key=lambda f: f["y"])
             out.append({"tuning": p["tuning"], "x": p["x"], "y": p["y"],
