@@ -97,7 +97,10 @@ def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
             "seed": sc.seed, "agents": n, "dt": dt, "duration_s": sc.duration,
             "steps": int(round((trace.t[-1] - trace.t[0]) / dt)) if len(trace.t) else 0,
             "wall_time_s": wall,
-            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
+            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist(),
+                       # the MPC family's state bounds, |angle| then |rate| error (0: none)
+                       "attitude_error": list(sc.controller.angle_bound)
+                       + list(sc.controller.rate_bound)},
             "metrics": metrics,
             "switches": switches, "time_in_tube_s": tube_time,
             "topologies": info.law.log.summary() if info.law is not None else [],
@@ -216,8 +219,9 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
             "constraint_violations": viol, "active_bound_steps": active,
             # agent-steps with a command on a bound, of all agent-steps after the first
             "active_bound_share": active / max(1, (K - 1) * n),
-            # agent-steps whose attitude error left the state bounds (null: none set)
-            "state_constraint_violations": None if xb is None or not rates else state_viol,
+            # agent-steps whose attitude error left the state bounds (0 without bounds;
+            # null for a thinned trace, which has no rates)
+            "state_constraint_violations": state_viol if rates else None,
             "rms_torque_Nm": _floats(out["tau"]),
             "rms_torque_rate_Nm_per_s": _floats(out["dtau"]) if rates else None,
             "disturbance_onset_s": onset,

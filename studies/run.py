@@ -246,7 +246,7 @@ def _report(args, summary: dict, signum: int | None) -> int:
           f"{_per_agent_text(m['rms_position_error_m'], 'm')}; "
           f"switches {len(summary['switches'])}; constraint violations "
           f"{m['constraint_violations']}; on a bound {100 * m['active_bound_share']:.1f} %"
-          + ("" if m.get("state_constraint_violations") is None else
+          + ("" if not any(summary["bounds"].get("attitude_error", ())) else
              f"; state-bound violations {m['state_constraint_violations']}")
           + f"\nwritten to {args.out}")
     if status == "terminated":

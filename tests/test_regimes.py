@@ -128,11 +128,14 @@ def test_hycosim_run_reports_the_regimes_mechanism(tmp_path):
 
     bounds, text = run("regime-bounds", "mpc")
     assert bounds["metrics"]["active_bound_share"] >= 0.10
-    assert "on a bound" in text
+    assert "on a bound" in text and "state-bound" not in text  # it has no state bounds
+    assert bounds["metrics"]["state_constraint_violations"] == 0
+    assert bounds["bounds"]["attitude_error"] == [0.0] * 6
     mpc, text = run("regime-worst-case", "mpc")
     tube, _ = run("regime-worst-case", "tube")
     assert mpc["metrics"]["state_constraint_violations"] > 0
     assert f"state-bound violations {mpc['metrics']['state_constraint_violations']}" in text
     assert tube["metrics"]["state_constraint_violations"] == 0
+    assert mpc["bounds"]["attitude_error"] == [0.0042, 0.0042, 0.0005, 0.0, 0.0, 0.0]
     assert mpc["worst_case"]["amplitude_rad_per_s2"] == [3.0, 3.0, 0.3]
     assert len(mpc["worst_case"]["frequency_Hz"]) == 3
