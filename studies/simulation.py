@@ -26,6 +26,7 @@ from .fmu_plant import fmu_plant
 from .metrics import summarize
 
 if TYPE_CHECKING:
+    from .model import ModelScenario
     from .scenario import Scenario
 
 __all__ = ["AGENT_SIGNALS", "OPTIONAL_SIGNALS", "REFERENCE_SIGNAL", "StopOnSignals",
@@ -84,7 +85,8 @@ def simulate_interruptible(sc: Scenario, controller, progress: bool, layout: str
         return None, no_trace_summary(sc, "interrupted"), {}
 
 
-def no_trace_summary(sc: Scenario, status: str, message: str | None = None) -> dict:
+def no_trace_summary(sc: Scenario | ModelScenario, status: str, message: str | None = None
+                     ) -> dict:
     """The summary of a run that left no trace (``status`` ``interrupted`` or ``failed``)."""
     return {"scenario": sc.name, "status": status, "t_reached": None,
             "error": None if message is None else {"message": message}, "control": [],
@@ -99,18 +101,22 @@ def isolated_child(sc: Scenario, controller, progress: bool, layout: str, rec: d
     return trace, summary, stop.signum
 
 
-def simulate_isolated(sc: Scenario, controller, layout: str, timeout: float | None,
-                      progress: bool, stop: StopOnSignals, rec: dict | None = None):
+def simulate_isolated(sc: Scenario | ModelScenario, controller, layout: str, timeout: float | None,
+                      progress: bool, stop: StopOnSignals, rec: dict | None = None, *,
+                      child: tuple[Callable, tuple] | None = None):
     """:func:`simulate_interruptible` in a child process (:func:`studies.isolate.run_isolated`,
     wall-clock limit ``timeout``): a child that dies or is killed gives no trace and a
-    ``failed`` or ``interrupted`` summary; the child's stopping signal is put in ``stop``."""
+    ``failed`` or ``interrupted`` summary; the child's stopping signal is put in ``stop``.
+    ``child``: another child function and its arguments, returning (trace, summary,
+    signal) as :func:`isolated_child` does (a model's run: ``studies.model``)."""
     from .isolate import IsolatedRunDied, run_isolated
 
-    fmu = f" (FMU {sc.plant.fmu or 'hycosim quadrotor'})" \
-        if sc.plant.kind == "fmu" else ""
+    plant = getattr(sc, "plant", None)
+    fmu = f" (FMU {plant.fmu or 'hycosim quadrotor'})" \
+        if plant is not None and plant.kind == "fmu" else ""
+    fn, args = child or (isolated_child, (sc, controller, progress, layout, rec))
     try:
-        trace, summary, signum = run_isolated(isolated_child, sc, controller, progress,
-                                              layout, rec, timeout=timeout,
+        trace, summary, signum = run_isolated(fn, *args, timeout=timeout,
                                               what=f"scenario {sc.name!r}")
     except IsolatedRunDied as exc:
         return None, no_trace_summary(sc, "failed", f"{exc}{fmu}"), {}
