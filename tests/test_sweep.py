@@ -137,6 +137,8 @@ def test_shipped_specs_expand():
     assert set(names) >= {"eps", "fault-eta", "monte-carlo"}
     sizes = {n: len(sweep.expand(sweep.load_spec(n))[1]) for n in names}
     assert sizes["monte-carlo"] == 1000
+    # the regimes' mechanism sweeps: 12 seeds of the MPC, the tube and the hybrid
+    assert all(sizes[f"regime-{r}"] == 36 for r in ("bounds", "worst-case", "mismatch"))
 
 
 # ---------------------------------------------------------------------------- rows, store, stats
@@ -312,8 +314,9 @@ def test_cli_errors(tmp_path, capsys):
     assert capsys.readouterr().err.splitlines()[0] == \
         "hycosim sweep: error: `--workers` must be an int >= 1; got 0."
     assert main(["sweep", str(tmp_path / "none.toml")]) == 2
-    assert "`spec` must be a built-in sweep (eps, fault-eta, monte-carlo, oscillator, ssp-vdp) " \
-        "or an existing TOML file" in capsys.readouterr().err
+    assert "`spec` must be a built-in sweep (eps, fault-eta, monte-carlo, oscillator, " \
+        "regime-bounds, regime-mismatch, regime-worst-case, ssp-vdp) or an existing TOML " \
+        "file" in capsys.readouterr().err
     assert main(["sweep", "monte-carl"]) == 2
     assert "did you mean 'monte-carlo'" in capsys.readouterr().err
 

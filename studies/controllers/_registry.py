@@ -71,8 +71,8 @@ class Model:
     du_max: tuple[float, ...]
     offset_free: bool
     tube_noise_bound: tuple[float, ...]
-    #: the MPC family's state bounds, |angle error| then |rate error| per axis (0 = none;
-    #: ``controller.angle_bound``, ``rate_bound``, issue 32)
+    #: the MPC family's state bounds: the attitude error's magnitude per axis, then its
+    #: rate's (0 = none; ``controller.angle_bound``, ``rate_bound``, issue 32)
     state_bound: tuple[float, ...] = (0.0,) * 6
 
     @classmethod
