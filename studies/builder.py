@@ -24,6 +24,7 @@ both layouts, runs 5 s and prints the wiring and the final positions.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -36,8 +37,14 @@ from hycosim.components.formation.reference import CircleReference, FormationSlo
 from hycosim.components.quadrotor.allocation import ControlAllocator, RotorEfficiencyEstimator
 from hycosim.components.quadrotor.attitude import AttitudeError, attitude_error_model
 from hycosim.components.quadrotor.constants import DEFAULTS as QUADROTOR
-from hycosim.components.quadrotor.disturbances import ConstantDisturbance, Sinusoid, WhiteNoise
-from hycosim.components.quadrotor.mixer import Mixer, RotorFault
+from hycosim.components.quadrotor.disturbances import (
+    ConstantDisturbance,
+    Sinusoid,
+    VertexSquareWave,
+    WhiteNoise,
+    most_sensitive_frequency,
+)
+from hycosim.components.quadrotor.mixer import CommandDelay, Mixer, RotorFault
 from hycosim.components.quadrotor.pid import PositionPID
 from hycosim.components.quadrotor.plant import QuadrotorFleet, QuadrotorParams
 from hycosim.components.quadrotor.position import PositionLayer
@@ -94,6 +101,25 @@ def controllers(sc: Scenario, params: QuadrotorParams):
     ctx = Context(sc, params)
     tau, du = ctx.model.bounds()
     return ctx.design(mpc_design, "mpc"), tube_of(ctx), tau, du
+
+
+def vertex_frequencies(sc: Scenario, params: QuadrotorParams) -> np.ndarray:
+    """The vertex disturbance's switching frequency per axis (Hz): ``disturbance.
+    vertex_frequency`` where set, else the MPC loop's most sensitive frequency, the peak
+    gain from an attitude acceleration w to that axis's angle error under the MPC's
+    unconstrained first move (:func:`~components.quadrotor.disturbances.
+    most_sensitive_frequency`)."""
+    mpc = controllers(sc, params)[0]
+    dt, m = sc.dt, mpc.m
+    out = np.array(sc.disturbance.vertex_frequency, dtype=float)
+    for j in range(3):
+        if out[j] > 0:
+            continue
+        bw = np.zeros(6)
+        bw[j], bw[3 + j] = 0.5 * dt ** 2, dt
+        out[j] = most_sensitive_frequency(mpc.A, mpc.B, mpc.Kx[:m], mpc.Ku[:m], bw,
+                                          np.eye(6)[j], dt)[0]
+    return out
 
 
 def _attitude_controller(name: str, sc: Scenario, params: QuadrotorParams,
@@ -190,8 +216,12 @@ def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
     d = Diagram()
     d.add(refblk)
     d.add(Constant("psi_ref", [0.0]))
-    plant = plant_blocks(sc, params, x0, fleet) if plant_blocks else \
-        QuadrotorFleet("plant", n, params, x0, substeps=p.substeps, array_ports=fleet)
+    # model mismatch: the plant's true inertia (the controllers keep the nominal params)
+    true = params if tuple(p.inertia_scale) == (1.0, 1.0, 1.0) else dataclasses.replace(
+        params, **{k: getattr(params, k) * s for k, s in zip(("Ixx", "Iyy", "Izz"),
+                                                             p.inertia_scale, strict=True)})
+    plant = plant_blocks(sc, true, x0, fleet) if plant_blocks else \
+        QuadrotorFleet("plant", n, true, x0, substeps=p.substeps, array_ports=fleet)
     d.add(plant)
     if not outer_pid:
         d.add(ConsensusLaw("law", topo, f.k1, f.k2, offsets,
@@ -282,13 +312,26 @@ def _wire(d: Diagram, sc, params, arch, ix: str, instances: int | None, offsets,
         d.connect(state, f"err{ix}.state")
         d.connect(f"err{ix}.xi", f"ctrl{ix}.x")
         _estimator(d, sc, params, ix, instances)
-    d.add(Mixer(f"mixer{ix}", params, faults, instances=instances))
+    d.add(Mixer(f"mixer{ix}", params, faults, motor_tau=sc.plant.rotor_lag or None,
+                instances=instances))
     _allocation(d, sc, params, arch, ix, instances, faults)
     d.connect(f"mixer{ix}.f_t", f"plant.f_t{ix}")
     d.connect(f"mixer{ix}.torque", f"plant.torque{ix}")
     noise_seeds = {"seed": seeds[0]} if instances is None else {"seeds": seeds}
     d.add(_noise(f"noise{ix}", dist, instances=instances, **noise_seeds))
     noise = f"noise{ix}.out"
+    if dist.vertex:  # + W's worst case: its vertices at the MPC loop's most sensitive rate
+        # its phases from the noise seeds, offset (paired across controllers, apart from noise)
+        vertex_seeds = {"seed": seeds[0] + 11} if instances is None else \
+            {"seeds": [v + 11 for v in seeds]}
+        shape = 3 if instances is None else (instances, 3)
+        d.add(VertexSquareWave(f"vertex{ix}", dist.tube_noise_bound,
+                               vertex_frequencies(sc, params), t_start=dist.vertex_start,
+                               instances=instances, **vertex_seeds))
+        d.add(Sum(f"vertex_dist{ix}", shape, "++"))
+        d.connect(noise, f"vertex_dist{ix}.in0")
+        d.connect(f"vertex{ix}.out", f"vertex_dist{ix}.in1")
+        noise = f"vertex_dist{ix}.out"
     if sine:  # noise + a high-frequency sinusoid on the attitude accelerations
         shape = 3 if instances is None else (instances, 3)
         d.add(Sinusoid(f"sine{ix}", dist.sine_amplitude, dist.sine_frequency,
@@ -306,6 +349,10 @@ def _allocation(d: Diagram, sc, params, arch, ix: str, instances: int | None, fa
     known efficiencies or with those estimated from a torque-disturbance estimate."""
     how, dt = sc.controller.allocation, sc.dt
     cmd = f"ctrl{ix}.{arch.command}"
+    if sc.plant.input_delay:  # model mismatch: the torque command a sample late
+        d.add(CommandDelay(f"delay{ix}", 3 if instances is None else (instances, 3), period=dt))
+        d.connect(cmd, f"delay{ix}.in")
+        cmd = f"delay{ix}.out"
     if how == "none":
         d.connect(f"layer{ix}.f_t", f"mixer{ix}.f_t")
         d.connect(cmd, f"mixer{ix}.torque")
@@ -349,11 +396,13 @@ def _estimator(d: Diagram, sc, params, i: str, instances: int | None) -> None:
 
 def solver_counts(blocks, rows=slice(None)) -> dict:
     """Solves of the attitude controllers by outcome, summed over agents (the fleet's
-    instances ``rows``): on the unconstrained path, QPs solved, fallbacks, and tube
-    inputs projected onto the hard bounds (0 for the PID)."""
+    instances ``rows``): on the unconstrained path, QPs solved, fallbacks, tube inputs
+    projected onto the hard bounds, and soft-MPC plans that left a state bound (0 for
+    the PID)."""
     from hycosim.components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
 
-    out = {"unconstrained": 0, "qp": 0, "fallbacks": 0, "tube_inputs_projected": 0}
+    out = {"unconstrained": 0, "qp": 0, "fallbacks": 0, "tube_inputs_projected": 0,
+           "softened": 0}
     for b in blocks:
         inner = b.controllers.values() if isinstance(b, SwitchingController) else [b]
         for c in inner:
@@ -366,6 +415,11 @@ def solver_counts(blocks, rows=slice(None)) -> dict:
             out["fallbacks"] += int(counts[:, FALLBACK].sum())
             out["tube_inputs_projected"] += int(getattr(c, "projected",
                                                         np.zeros(len(c.counts)))[rows].sum())
+            # plans of the soft MPC that left a state bound (its hard problem infeasible)
+            mine = np.zeros(len(c.counts), dtype=bool)
+            mine[rows] = True
+            out["softened"] += sum(1 for _, i, cause in getattr(c, "events", ())
+                                   if cause == "softened" and mine[i])
     out["solves"] = out["unconstrained"] + out["qp"]
     return out
 

@@ -52,6 +52,17 @@ def _tube_report(info) -> dict | None:
             "w_bar": tube.w_bar.tolist()}
 
 
+def _worst_case_report(sc: Scenario, info: RunInfo) -> dict | None:
+    """W's worst case (``disturbance.vertex``): its vertex and switching frequency."""
+    if not sc.disturbance.vertex:
+        return None
+    from .builder import vertex_frequencies
+
+    return {"amplitude_rad_per_s2": list(sc.disturbance.tube_noise_bound),
+            "frequency_Hz": vertex_frequencies(sc, info.params).tolist(),
+            "start_s": sc.disturbance.vertex_start}
+
+
 def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
     """The run summary: status, control per agent, warnings, metrics, switches, solver.
 
@@ -86,11 +97,15 @@ def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
             "seed": sc.seed, "agents": n, "dt": dt, "duration_s": sc.duration,
             "steps": int(round((trace.t[-1] - trace.t[0]) / dt)) if len(trace.t) else 0,
             "wall_time_s": wall,
-            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist()},
+            "bounds": {"torque_Nm": tb.tolist(), "dtorque_Nm": db.tolist(),
+                       # the MPC family's state bounds, |angle| then |rate| error (0: none)
+                       "attitude_error": list(sc.controller.angle_bound)
+                       + list(sc.controller.rate_bound)},
             "metrics": metrics,
             "switches": switches, "time_in_tube_s": tube_time,
             "topologies": info.law.log.summary() if info.law is not None else [],
             "tube": _tube_report(info),
+            "worst_case": _worst_case_report(sc, info),
             "layout": info.layout,
             "recording": {"every": every, "dtype": trace.meta.get("record_dtype", "float64"),
                           "samples": len(trace.t)},
@@ -150,7 +165,11 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     rates = int(trace.meta.get("record_every", 1)) == 1
     out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
     max_tau, max_dtau = np.empty((n, 3)), np.empty((n, 3))
-    viol = active = 0
+    viol = active = state_viol = 0
+    # the MPC family's state bounds (controller.angle_bound, rate_bound; 0 = none)
+    c = sc.controller
+    bounds = np.array(list(c.angle_bound) + list(c.rate_bound), dtype=float)
+    xb = np.where(bounds > 0, bounds, np.inf) if bounds.any() else None
     # agents per block: temporaries of ~2 MB, which malloc reuses; of 32 MB each is a fresh
     # mmap, and its first touch (page faults) cost more than the arithmetic
     step = max(1, 2 ** 18 // max(1, K * 3))
@@ -178,6 +197,12 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
             viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
             on |= _any_last(adtau >= db * (1 - 1e-6))
         active += int(np.count_nonzero(on))
+        if xb is not None and rates:  # xi as the controller saw it (AttitudeError's)
+            e = X[:, b, 6:9] - A[:, b]
+            e[..., 2] = (e[..., 2] + np.pi) % (2 * np.pi) - np.pi
+            de = X[1:, b, 9:12] - np.diff(A[:, b], axis=0) / sc.dt
+            state_viol += int(np.count_nonzero(_any_last(np.abs(e[1:]) > xb[:3] + 1e-9) |
+                                               _any_last(np.abs(de) > xb[3:] + 1e-9)))
     I, J = topo.edge_pairs()
     ferr2 = 0.0
     cv = -np.inf
@@ -192,6 +217,11 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
             "max_abs_torque_Nm": json_floats(max_tau),
             "max_abs_dtorque_Nm": json_floats(max_dtau) if rates else None,
             "constraint_violations": viol, "active_bound_steps": active,
+            # agent-steps with a command on a bound, of all agent-steps after the first
+            "active_bound_share": active / max(1, (K - 1) * n),
+            # agent-steps whose attitude error left the state bounds (0 without bounds;
+            # null for a thinned trace, which has no rates)
+            "state_constraint_violations": state_viol if rates else None,
             "rms_torque_Nm": json_floats(out["tau"]),
             "rms_torque_rate_Nm_per_s": json_floats(out["dtau"]) if rates else None,
             "disturbance_onset_s": onset,
@@ -208,7 +238,8 @@ def disturbance_onset(sc: Scenario) -> float:
     d = sc.disturbance
     starts = [getattr(d, f"{k}_start") for k, v in (("noise", d.noise_sigma),
                                                     ("constant", d.constant),
-                                                    ("sine", d.sine_amplitude)) if any(v)]
+                                                    ("sine", d.sine_amplitude),
+                                                    ("vertex", [d.vertex])) if any(v)]
     starts += [f.t_start for f in sc.fault if f.eta < 1.0]
     return float(min(starts, default=0.0))
 

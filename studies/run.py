@@ -302,7 +302,10 @@ def _report(args, summary: dict, signum: int | None) -> int:
           f"{summary['wall_time_s']:.2f} s; RMS position error "
           f"{_per_agent_text(m['rms_position_error_m'], 'm')}; "
           f"switches {len(summary['switches'])}; constraint violations "
-          f"{m['constraint_violations']}\nwritten to {args.out}")
+          f"{m['constraint_violations']}; on a bound {100 * m['active_bound_share']:.1f} %"
+          + ("" if not any(summary["bounds"].get("attitude_error", ())) else
+             f"; state-bound violations {m['state_constraint_violations']}")
+          + f"\nwritten to {args.out}")
     if status == "terminated":
         end = summary["end"]
         print(f"hycosim run: terminated at t = {end['t']:.6g} s by block {end.get('block')!r}: "

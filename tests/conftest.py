@@ -25,7 +25,7 @@ SLOW = {"test_animate", "test_cli", "test_controller_fmu", "test_docs", "test_fm
         "test_subsystem", "test_study_claims", "test_portable", "test_runfolder",
         "test_scale", "test_fault", "test_fault_loss", "test_study_fault", "test_study_tune",
         "test_own_model", "test_study_figures_written", "test_fmu_systems",
-        "test_fmu_loading"}
+        "test_fmu_loading", "test_regimes", "test_constraints"}
 NEEDS_CC = {"test_controller_fmu", "test_fmi_coverage", "test_fmu", "test_fmu_swap",
             "test_kernels", "test_ssp", "test_interop", "test_hostile_sweep", "test_hostile_run",
             "test_hostile_kernels", "test_fmi_names", "test_fmi1", "test_fmi_archive",
@@ -39,7 +39,7 @@ SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_consensus_law_double_integrators_converge_at_a_hs_rate"}
 E2E = {"test_cli", "test_study", "test_report_html", "test_animate", "test_sweep", "test_docs",
        "test_study_claims", "test_portable", "test_runfolder", "test_fault_loss",
-       "test_own_model", "test_study_figures_written"}
+       "test_own_model", "test_study_figures_written", "test_regimes"}
 
 
 def pytest_configure(config):

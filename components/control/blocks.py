@@ -97,8 +97,9 @@ class ControllerBlock(Block):
         self._lone: list | None = None  # the lone block's servers (see serve)
         self._n_fast = np.zeros(self.N, dtype=int)
         self._rows = np.arange(self.N)
-        #: ``(t, instance, cause)`` of every fallback, projection or clip, in order (causes:
-        #: "solver failure", "infeasible tightened problem", "projection", "clip").
+        #: ``(t, instance, cause)`` of every fallback, projection, clip or softened plan, in
+        #: order (causes: "solver failure", "infeasible tightened problem", "projection",
+        #: "clip", "softened": a soft MPC's plan that leaves a state or output bound).
         self.events: list[tuple[float, int, str]] = []
         #: the kernel object :meth:`serve` calls (a subclass with its own sets it)
         self._k: ControlKernel = ControlKernel(self)
@@ -247,7 +248,7 @@ class MPCController(ControllerBlock):
         self._check_period()
         self._extra = list(extra)
         self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
-        self.active = np.zeros((self.N, 2 * mpc.Nc * mpc.m), dtype=np.int8)  # QP warm starts
+        self.active = np.zeros((self.N, mpc.n_bounds), dtype=np.int8)  # QP warm starts
         if not fits(mpc):
             self._lib = self._qp = None
         self._k = self._kernel("mpc", kernel, self._reference())
@@ -303,7 +304,7 @@ class TubeController(ControllerBlock):
         N, nom = self.N, tube.nominal
         self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
         self.plans = np.zeros((N, nom.Nc * nom.m))
-        self.active = np.zeros((N, 2 * nom.Nc * nom.m), dtype=np.int8)  # QP warm starts
+        self.active = np.zeros((N, nom.n_bounds), dtype=np.int8)  # QP warm starts
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True

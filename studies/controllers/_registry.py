@@ -71,12 +71,25 @@ class Model:
     du_max: tuple[float, ...]
     offset_free: bool
     tube_noise_bound: tuple[float, ...]
+    #: the MPC family's state bounds: the attitude error's magnitude per axis, then its
+    #: rate's (0 = none; ``controller.angle_bound``, ``rate_bound``, issue 32)
+    state_bound: tuple[float, ...] = (0.0,) * 6
 
     @classmethod
     def of(cls, sc: Scenario, params: QuadrotorParams) -> Model:
         c = sc.controller
         return cls(params, sc.dt, tuple(c.du_max), c.offset_free,
-                   tuple(sc.disturbance.tube_noise_bound))
+                   tuple(sc.disturbance.tube_noise_bound),
+                   tuple(c.angle_bound) + tuple(c.rate_bound))
+
+    def state_bounds(self) -> dict:
+        """``x_min``/``x_max`` of the attitude error for the MPC family's designs, or {}
+        without bounds (an entry of 0 is no bound on that entry)."""
+        xb = np.array(self.state_bound, dtype=float)
+        if not xb.any():
+            return {}
+        xb = np.where(xb > 0, xb, np.inf)
+        return {"x_min": -xb, "x_max": xb}
 
     def error_model(self) -> tuple[np.ndarray, np.ndarray]:
         """The attitude error model's ``(A, B)`` (Assumption 1) at this step."""

@@ -45,13 +45,14 @@ class MPCSettings:
 
 def mpc_problem(s: MPCSettings, m: Model) -> dict:
     """The keywords of :class:`~components.control.mpc.LinearMPC` for ``s`` (the tube's
-    nominal problem takes the same): horizons, weights, both bounds, the solver, and
-    with offset-free prediction the estimated torque disturbance entering as E = B."""
+    nominal problem takes the same): horizons, weights, both bounds, the solver, with
+    offset-free prediction the estimated torque disturbance entering as E = B, and the
+    state bounds where set (soft for the MPC, hard and tightened for the tube)."""
     A, B = m.error_model()
     tau, du = m.bounds()
     return dict(Np=s.Np, Nc=s.Nc, Q=np.diag([s.q_angle] * 3 + [s.q_rate] * 3),
                 R=s.r_rate * np.eye(3), u_min=-tau, u_max=tau, du_min=-du, du_max=du,
-                solver=s.solver, E=B if m.offset_free else None, dt=m.dt)
+                solver=s.solver, E=B if m.offset_free else None, dt=m.dt, **m.state_bounds())
 
 
 def mpc_design(s: MPCSettings, m: Model):
@@ -59,7 +60,8 @@ def mpc_design(s: MPCSettings, m: Model):
     from hycosim.components.control.mpc import LinearMPC
 
     A, B = m.error_model()
-    return LinearMPC(A, B, **mpc_problem(s, m))
+    # state bounds (issue 32): soft with the exact penalty, so the MPC stays feasible
+    return LinearMPC(A, B, **mpc_problem(s, m), soft=bool(m.state_bounds()))
 
 
 def _block(ctx: Context, name: str, instances: int | None):
