@@ -52,6 +52,12 @@ REGIMES = {
                           "pitch) and calm"),
     "d": ("paper-maneuver", "(d) paper-maneuver: an aggressive manoeuvre where the torque "
                             "bounds bind"),
+    "e": ("regime-bounds", "(e) regime-bounds: the manoeuvre with a yaw gust, the MPC's "
+                           "command on a bound in about 40 % of agent-steps"),
+    "f": ("regime-worst-case", "(f) regime-worst-case: W's vertex disturbance against an "
+                               "attitude-error bound the tube must keep"),
+    "g": ("regime-mismatch", "(g) regime-mismatch: one sample of torque delay the "
+                             "controllers do not model"),
 }
 
 
