@@ -42,6 +42,7 @@ from hycosim.automaton.exceptions import ParameterError, ShapeError
 from hycosim.automaton.validate import as_array, positive_float, positive_int
 
 from ..native import SIGNATURES, Buffers, choose, fits
+from .lti import discrete_model, is_lti
 
 __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "KernelArrays", "LinearMPC",
            "SolveStats"]
@@ -178,8 +179,17 @@ class LinearMPC:
     #: (iterations, active bounds) of the last QP solved (set by the solve paths)
     _last_qp: tuple[int, ...]
 
-    def __init__(self, A, B, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max, P=None,
-                 E=None, reference: bool = False, solver: str = "daqp", dt: float | None = None):
+    def __init__(self, A, B=None, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max,
+                 P=None, E=None, reference: bool = False, solver: str = "daqp",
+                 dt: float | None = None):
+        if is_lti(A):  # a python-control system: its discrete (A, B) at dt
+            if B is not None:
+                raise ParameterError(f"`B` must be None when `A` is a python-control system "
+                                     f"(its B is used); got {type(B).__name__}.")
+            A, B, _, _, dt = discrete_model(A, dt, param="A")[:5]
+        elif B is None:
+            raise ParameterError("`B` must be given with an array `A` (or pass a python-control "
+                                 "StateSpace as `A`); got None.")
         A = as_array("A", A)
         self.dt = None if dt is None else positive_float("dt", dt)
         if A.ndim != 2 or A.shape[0] != A.shape[1]:
@@ -242,6 +252,14 @@ class LinearMPC:
         self._nv = nv
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
+
+    @classmethod
+    def from_lti(cls, sys, *, dt: float | None = None, **design) -> LinearMPC:
+        """The MPC of the python-control system ``sys`` (``StateSpace`` or
+        ``TransferFunction``): discrete as it is, continuous discretised by zero-order hold
+        with ``dt``; ``design`` are the other parameters (``Np``, ``Q``, bounds, ...).
+        The same as ``LinearMPC(sys, dt=dt, **design)``."""
+        return cls(sys, dt=dt, **design)
 
     def _condense(self) -> None:
         n, m, Np, Nc = self.n, self.m, self.Np, self.Nc

@@ -33,6 +33,7 @@ import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.automaton.validate import as_array, positive_float
 
+from .lti import discrete_model, is_lti
 from .mpc import LinearMPC
 
 __all__ = ["MRPISet", "mrpi_outer", "TubeArrays", "TubeMPC", "lqr_gain"]
@@ -180,9 +181,17 @@ class TubeMPC:
         sample time of the design (a controller block refuses another period).
     """
 
-    def __init__(self, A, B, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None, w_bar,
-                 K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None, reference: bool = False,
-                 solver: str = "daqp", dt: float | None = None):
+    def __init__(self, A, B=None, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None,
+                 w_bar, K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None,
+                 reference: bool = False, solver: str = "daqp", dt: float | None = None):
+        if is_lti(A):  # a python-control system: its discrete (A, B) at dt
+            if B is not None:
+                raise ParameterError(f"`B` must be None when `A` is a python-control system "
+                                     f"(its B is used); got {type(B).__name__}.")
+            A, B, _, _, dt = discrete_model(A, dt, param="A")[:5]
+        elif B is None:
+            raise ParameterError("`B` must be given with an array `A` (or pass a python-control "
+                                 "StateSpace as `A`); got None.")
         A, B = as_array("A", A), as_array("B", B)
         n, m = B.shape
         if K is None:
@@ -230,6 +239,13 @@ class TubeMPC:
         self._xs, self._us = (n,), (m,)
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
+
+    @classmethod
+    def from_lti(cls, sys, *, dt: float | None = None, **design) -> TubeMPC:
+        """The tube-MPC of the python-control system ``sys``, as
+        :meth:`LinearMPC.from_lti <components.control.mpc.LinearMPC.from_lti>`; the same
+        as ``TubeMPC(sys, dt=dt, **design)``."""
+        return cls(sys, dt=dt, **design)
 
     @property
     def kernel_arrays(self) -> TubeArrays:
