@@ -94,6 +94,13 @@ class Diagram:
                 transform: Callable[[np.ndarray], np.ndarray] | None = None) -> Connection:
         """Connect output ``src`` ('block.port') to input ``dst`` ('block.port').
 
+        A port may also be named by a signal name: the component labels of a block
+        (``port_labels``) and a python-control system's input and output names
+        (``StateSpace`` and ``NonlinearIOBlock``, default names ``u[i]`` / ``y[i]`` too,
+        and ``u`` / ``y`` for all of them). A source signal that is some components of
+        its port connects those components (selected on the wire); an input signal must
+        be its whole port.
+
         ``transform``, a function of the source's array returning the target's (of the
         same shape, e.g. a unit conversion ``lambda v: 1e-3 * v``), is applied on the
         wire each time the master passes the value: the connection stays one wire,
@@ -105,13 +112,35 @@ class Diagram:
         sname, sport = self._split(src, "src")
         dname, dport = self._split(dst, "dst")
         sb, db = self.blocks[sname], self.blocks[dname]
+        pick: list[int] | None = None  # the source components a signal name selects
+        if sport not in sb.outputs and (hit := _signal(sb, sport, "output")) is not None:
+            sport, pick = hit
         if sport not in sb.outputs:
             raise WiringError(f"`src`: block {sname!r} has no output port {sport!r}"
                               f"{did_you_mean(sport, sb.outputs)}; outputs: {sorted(sb.outputs)}.")
+        if dport not in db.inputs and (hit := _signal(db, dport, "input")) is not None:
+            whole = list(range(int(np.prod(port_shape(db.inputs[hit[0]])))))
+            if hit[1] != whole:
+                raise WiringError(f"`dst`: {dport!r} is component(s) {hit[1]} of input port "
+                                  f"{hit[0]!r} of block {dname!r}; an input is connected "
+                                  f"whole (gather the signals with a Mux into "
+                                  f"{dname + '.' + hit[0]!r}).")
+            dport = hit[0]
         if dport not in db.inputs:
             raise WiringError(f"`dst`: block {dname!r} has no input port {dport!r}"
                               f"{did_you_mean(dport, db.inputs)}; inputs: {sorted(db.inputs)}.")
-        if port_shape(sb.outputs[sport]) != port_shape(db.inputs[dport]):
+        if pick is not None:
+            size = int(np.prod(port_shape(sb.outputs[sport])))
+            if pick == list(range(size)):
+                pick = None  # the signal name is the whole port
+            else:
+                transform = _Pick(pick, transform)
+        if pick is not None:
+            o, i = len(pick), db.inputs[dport]
+            if port_shape(i) != (o,):
+                raise WiringError(f"size mismatch on {src} -> {dst}: the signal has size {o}, "
+                                  f"input expects {i}.")
+        elif port_shape(sb.outputs[sport]) != port_shape(db.inputs[dport]):
             o, i = sb.outputs[sport], db.inputs[dport]
             kind = "size" if isinstance(o, int) and isinstance(i, int) else "shape"
             raise WiringError(f"size mismatch on {src} -> {dst}: output has {kind} {o}, "
@@ -131,6 +160,9 @@ class Diagram:
         """Give an unconnected input ``dst`` ('block.port') a constant value."""
         dname, dport = self._split(dst, "dst")
         db = self.blocks[dname]
+        if dport not in db.inputs and (hit := _signal(db, dport, "input")) is not None and \
+                hit[1] == list(range(int(np.prod(port_shape(db.inputs[hit[0]]))))):
+            dport = hit[0]  # a signal name that is the whole port
         if dport not in db.inputs:
             raise WiringError(f"`dst`: block {dname!r} has no input port {dport!r}"
                               f"{did_you_mean(dport, db.inputs)}.")
@@ -211,6 +243,57 @@ class Diagram:
                                  + "; break it with a block without feedthrough (e.g. "
                                    "hycosim.automaton.UnitDelay on the feedback path) or use "
                                    "scheme='jacobi'.", names)
+
+
+class _Pick:
+    """A wire's transform that selects components of the source (a signal name), then
+    applies the user's transform, if any."""
+
+    __slots__ = ("index", "then")
+
+    def __init__(self, index: list[int], then: Callable[[np.ndarray], np.ndarray] | None):
+        self.index, self.then = np.asarray(index), then
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        w = np.asarray(v).reshape(-1)[self.index]
+        return w if self.then is None else self.then(w)
+
+    def __repr__(self) -> str:
+        return f"components {self.index.tolist()}" + ("" if self.then is None else
+                                                      f" then {self.then!r}")
+
+
+def _signal_table(block: Block, kind: str) -> dict[str, tuple[str, list[int]]]:
+    """Signal names of a block's ports of ``kind`` ('input' or 'output'): name ->
+    (port, component indices). They come from ``port_labels`` and, for the python-control
+    wrappers, from their system's input and output names, default ones (``u[0]``,
+    ``y[1]``) included; a vector's base name (``u`` for ``u[0]``, ``u[1]``) names its
+    components together, as python-control's own ``interconnect`` reads it."""
+    from .blocks import NonlinearIOBlock, StateSpace
+
+    ports = block.inputs if kind == "input" else block.outputs
+    named: dict[str, list[str]] = {p: list(v) for p, v in
+                                   (getattr(block, "port_labels", None) or {}).items()
+                                   if p in ports}
+    if isinstance(block, (StateSpace, NonlinearIOBlock)):
+        port, attr = ("in", "input_labels") if kind == "input" else ("out", "output_labels")
+        named[port] = [str(n) for n in getattr(block.sys, attr, [])]
+    table: dict[str, tuple[str, list[int]]] = {}
+    for port, labels in named.items():
+        groups: dict[str, list[int]] = {}
+        for i, label in enumerate(labels):
+            table.setdefault(label, (port, [i]))
+            base, bracket, _ = label.partition("[")
+            if bracket and base:
+                groups.setdefault(base, []).append(i)
+        for base, idx in groups.items():
+            table.setdefault(base, (port, idx))
+    return table
+
+
+def _signal(block: Block, name: str, kind: str) -> tuple[str, list[int]] | None:
+    """(port, component indices) of signal ``name`` of ``block``, or None."""
+    return _signal_table(block, kind).get(name)
 
 
 def _cycle(succ: dict[str, list[str]], nodes: list[str]) -> list[str]:

@@ -1,4 +1,5 @@
-"""``hycosim fmu build``: compile the quadrotor FMU(s) and print their paths;
+"""``hycosim fmu build [MODEL ...]``: compile any FMU the repository ships (the quadrotor by
+default; ``--list`` names them all with what each is) and print their paths;
 ``hycosim fmu export-controller SCENARIO``: a scenario's attitude controller as an
 FMI 2.0 co-simulation FMU (:mod:`studies.controller_fmu`). Both write into the
 working folder, or ``--out``; never into the installed package."""
@@ -12,8 +13,13 @@ def register(sub) -> None:
     p = sub.add_parser("fmu", help="FMU tools",
                        description=__doc__.splitlines()[0].replace("``", ""))
     fsub = p.add_subparsers(dest="fmu_command", required=True, metavar="ACTION")
-    b = fsub.add_parser("build", help="build the quadrotor FMU (FMI 2.0 and/or 3.0 co-simulation)")
-    b.add_argument("--fmi", choices=("2", "3"), help="only this FMI version (default both)")
+    b = fsub.add_parser("build", help="build FMUs the repository ships (default the quadrotor; "
+                        "--list names them)")
+    b.add_argument("models", nargs="*", metavar="MODEL",
+                   help="models to build: names from --list, or 'all' (default quadrotor)")
+    b.add_argument("--list", action="store_true", help="list the models and exit")
+    b.add_argument("--fmi", choices=("1", "2", "3"),
+                   help="only this FMI version (default 2 and 3; 1 is FMI 1.0 co-simulation)")
     b.add_argument("--out", default=None, help="output folder (default: the working folder)")
     b.add_argument("--python", action="store_true",
                    help="also export the Python plant with pythonfmu (optional extra)")
@@ -27,11 +33,37 @@ def register(sub) -> None:
     e.set_defaults(func=_export)
 
 
-def _build(args) -> int:
-    from hycosim.fmus.build import build_fmu
+def _kinds(spec) -> str:
+    return "+".join(k for k, on in (("co-simulation", spec.cs), ("model exchange", spec.me))
+                    if on)
 
-    for v in ([int(args.fmi)] if args.fmi else [2, 3]):
-        print(build_fmu(v, args.out or "."))
+
+def _build(args) -> int:
+    from hycosim.automaton.exceptions import ParameterError, did_you_mean
+    from hycosim.fmus.build import build_model
+    from hycosim.fmus.models import MODELS
+
+    if args.list:
+        width = max(map(len, MODELS))
+        for name, spec in sorted(MODELS.items()):
+            print(f"{name:<{width}}  {spec.description} ({_kinds(spec)})")
+        return 0
+    names = args.models or ["quadrotor"]
+    if "all" in names:
+        names = sorted(MODELS)
+    for n in names:
+        if n not in MODELS:
+            raise ParameterError(f"MODEL: unknown model {n!r}{did_you_mean(n, MODELS)}; "
+                                 f"models: {', '.join(sorted(MODELS))} (or 'all').")
+    versions = [int(args.fmi)] if args.fmi else [2, 3]
+    for n in names:
+        for v in versions:
+            if v == 1 and not MODELS[n].cs:
+                if args.models and "all" not in args.models:
+                    raise ParameterError(f"--fmi 1 builds co-simulation FMUs; {n!r} is model "
+                                         f"exchange only.")
+                continue  # 'all' with --fmi 1: the co-simulation models only
+            print(build_model(n, v, args.out or "."))
     if args.python:
         from hycosim.fmus.pythonfmu_build import build_python_fmu
         print(build_python_fmu(args.out or "."))

@@ -23,7 +23,7 @@ def _pip(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
-    r = _pip("wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out), str(ROOT))
+    r = _pip("wheel", "--no-deps", "-q", "-w", str(out), str(ROOT))
     assert r.returncode == 0, r.stderr
     (whl,) = out.glob("hycosim-*.whl")
     return whl
@@ -42,11 +42,12 @@ def test_the_wheel_installs_hycosim_alone_with_py_typed(wheel):
 
 @pytest.fixture(scope="module")
 def site(wheel, tmp_path_factory) -> Path:
-    """The wheel installed into a scratch folder beside PyPI's ``automaton``."""
+    """The wheel installed into a scratch folder beside PyPI's ``automaton`` (with its own
+    dependencies; ours come from the running environment)."""
     target = tmp_path_factory.mktemp("site")
     r = _pip("install", "-q", "--no-deps", "--target", str(target), str(wheel))
     assert r.returncode == 0, r.stderr
-    r = _pip("install", "-q", "--no-deps", "--target", str(target), "automaton", timeout=300)
+    r = _pip("install", "-q", "--target", str(target), "automaton", timeout=300)
     if r.returncode != 0:
         pytest.skip("PyPI's `automaton` could not be installed (no network or index?): "
                     + (r.stderr.strip().splitlines() or ["no output"])[-1])
