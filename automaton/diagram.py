@@ -28,7 +28,10 @@ from .block import Block, port_shape
 from .exceptions import AlgebraicLoopError, ParameterError, WiringError, did_you_mean
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     import networkx as nx
+    from matplotlib.figure import Figure
 
 __all__ = ["Diagram", "Connection"]
 
@@ -176,6 +179,26 @@ class Diagram:
         if (dname, dport) in self._wired:
             raise WiringError(f"input {dst} is connected; it cannot also have a fixed value.")
         self.fixed_inputs[(dname, dport)] = arr
+
+    # -- display ------------------------------------------------------------------------------
+    def draw(self, path: str | Path | None = None) -> Figure:
+        """Draw the diagram: blocks with their ports, and the wires (loop-closing ones in
+        red, beneath). Saved to ``path`` (``.svg``, ``.png`` or ``.pdf``) when given;
+        returns the matplotlib figure, which is not registered with pyplot (nothing to
+        close). See :func:`~automaton.display.draw_diagram`."""
+        from .display import draw_diagram
+
+        return draw_diagram(self, path)
+
+    def _repr_svg_(self) -> str:
+        from .display import diagram_svg
+
+        return diagram_svg(self)
+
+    def _repr_html_(self) -> str:
+        from .display import diagram_html
+
+        return diagram_html(self)
 
     # -- analysis -----------------------------------------------------------------------------
     def feedthrough_graph(self) -> nx.DiGraph:

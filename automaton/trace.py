@@ -403,6 +403,13 @@ class Trace:
         fig.tight_layout()
         return fig
 
+    def _repr_html_(self) -> str:
+        """Jupyter's view: a small plot of the first signals and the table of every
+        signal (see :func:`~automaton.display.trace_html`)."""
+        from .display import trace_html
+
+        return trace_html(self)
+
     # -- npz ----------------------------------------------------------------------------------
     def save_npz(self, path: str | Path, compress: bool = False) -> Path:
         """Save as ``.npz``; returns the path written.
