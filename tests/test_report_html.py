@@ -81,9 +81,19 @@ def test_report_is_self_contained_with_each_claim_beside_its_figures(study):
     assert len(srcs) == 1 + 3 + sum(len(_claim_figures(c)) for c in claims) + 1
     fault = page[page.index("<h2>Fault envelope under noise</h2>"):]
     assert fault.count("<img ") == 1 and "offset-free MPC down to" in fault
-    # the page leads with the frontier figures and the switching-law table
-    assert page.index(frontiers[0]) < page.index("<h2>Switching laws</h2>") < \
-        page.index("<h2>Claims</h2>")
+    # the page opens with the answer (a paragraph and the one-line claims table), then the
+    # details: the frontier figures, the switching-law table, the claims in full
+    answer = page[:page.index("<h2>Details</h2>")]
+    assert "In our reproduction" in answer and "<img " not in answer
+    for c in claims:
+        row = re.search(rf"<tr><td><b>{c['id']}</b>.*?</tr>", answer, re.DOTALL)
+        assert row and ("does not hold" in row.group(0)) == (not c["holds"]), c["id"]
+    md = (out / "REPORT.md").read_text()
+    head = md[:md.index("## Details")]
+    assert head.splitlines()[2].startswith("In our reproduction") and "![" not in head
+    assert head.count("\n| **C") == len(claims)  # one table row per claim
+    assert page.index("<h2>Details</h2>") < page.index(frontiers[0]) < \
+        page.index("<h2>Switching laws</h2>") < page.index("<h2>Claims in detail</h2>")
     # the fallback log by cause: the tube enters paper-maneuver's gust with an infeasible
     # tightened problem in its first steps
     assert "<td>maneuver_tube</td><td>infeasible tightened problem</td>" in page

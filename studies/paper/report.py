@@ -1,17 +1,79 @@
-"""The study's report: ``REPORT.md`` and ``report.html``, led by the frontier figures,
-the dominance verdicts and the switching-law table; then each claim's verdict derived
-from them; then the fallback log, the fault envelope and the runs. Rendering only: every
-number comes from the per-run table (through :mod:`studies.paper.claims`) or the
-fault envelope."""
+"""The study's report: ``REPORT.md`` and ``report.html`` open with the answer - one
+paragraph and the claims table, one line per claim with its verdict - and give the details
+after it: the frontier figures, the dominance verdicts, the switching-law table, each claim
+with everything measured for it, the fallback log, the fault envelope and the runs.
+Rendering only: every number comes from the per-run table (through
+:mod:`studies.paper.claims`) or the fault envelope."""
 
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 from . import plan
 
-__all__ = ["dominance_rows", "switching_rows", "write_reports"]
+__all__ = ["answer", "dominance_rows", "switching_rows", "verdict_line", "write_reports"]
+
+#: the longest one-line verdict (characters) cut from a claim's measurements
+_LINE = 150
+
+
+def _unbracketed(text: str) -> str:
+    """``text`` without its parenthesised asides (`` (...)`` after a space, nested ones
+    too; ``abs(x)`` stays)."""
+    out: list[str] = []
+    depth = 0
+    for i, ch in enumerate(text):
+        if ch == "(" and (depth or i == 0 or text[i - 1] == " "):
+            depth += 1
+        elif ch == ")" and depth:
+            depth -= 1
+        elif not depth:
+            out.append(ch)
+    return " ".join("".join(out).split()).replace(" ,", ",").replace(" :", ":")
+
+
+#: words that carry a failing claim's reason
+_NEGATIVE = re.compile(r"\b(not|neither|fails?|lost|dominates)\b")
+
+
+def verdict_line(claim: dict) -> str:
+    """A claim's verdict in one line: its ``verdict`` field where the claims give one, else
+    cut from what was measured: the first clause (of the ``; ``- and sentence-separated
+    ones) that gives a failing claim's reason, or a holding claim's first clause, without
+    its asides, from its last heading on (``...: x``) when long, and cut at a word near
+    :data:`_LINE` characters (the full text stays in the details)."""
+    if claim.get("verdict"):
+        return " ".join(str(claim["verdict"]).split())
+    clauses = [c.strip() for c in re.split(r"; |\. (?=[A-Z])", _unbracketed(claim["measured"]))
+               if c.strip()]
+    pick = clauses[0] if clauses else ""
+    if not claim["holds"]:
+        pick = next((c for c in clauses if _NEGATIVE.search(c)), pick)
+    if len(pick) > _LINE and ": " in pick:
+        pick = pick.split(": ", 1)[1]
+    if len(pick) <= _LINE:
+        return pick
+    return pick[:_LINE].rsplit(" ", 1)[0].rstrip(",:;") + " ..."
+
+
+def answer(claims: list[dict], seeds: int, quick: bool) -> str:
+    """The report's opening paragraph: how many of the claims hold, which, and which do
+    not, with what they state, and on what the verdicts rest."""
+    held = [c for c in claims if c["holds"]]
+    failed = [c for c in claims if not c["holds"]]
+    q = " (--quick: fewer seeds and grid points)" if quick else ""
+    text = (f"In our reproduction {len(held)} of the paper's {len(claims)} claims hold"
+            + (f" ({', '.join(c['id'] for c in held)})" if held else ""))
+    if failed:
+        text += (f" and {len(failed)} do not: " + "; ".join(
+            f"{c['id']}, {c['statement']}" for c in failed))
+    return (text + f". The verdicts rest on frontiers of every architecture over its tuning "
+            f"grid in three regimes, {seeds} paired seeds per tuning{q}, each seed one "
+            f"independent copy of the paper's 4-agent formation, and on the detail runs; "
+            f"the table says each in one line, the sections after it give the figures and "
+            f"every number.")
 
 
 def _d(st: dict, scale: float = 1.0, digits: str = ".3g") -> str:
@@ -232,8 +294,9 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                   prov: dict, rows: list[dict],
                   animation: tuple[Path, str] | None) -> None:
     """``REPORT.md`` and ``report.html`` into ``out``, from one list of blocks
-    (:mod:`studies.report_render`): the claims as a table in Markdown, each beside its
-    figures on the page; the page leads with the noisy run's animation."""
+    (:mod:`studies.report_render`): the answer and the one-line claims table first, then
+    the details (the noisy run's animation on the page, the frontiers, the claims in
+    full: a table in Markdown, each beside its figures on the page)."""
     from hycosim.studies.report_render import (
         Bullets,
         Figure,
@@ -250,7 +313,12 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
     title = "The paper study: frontiers, switching laws, claims"
     en, fnote = fault_rows(env), fault_findings(env)
     pv = provenance_rows(prov, rows, env)[1]
-    blocks: list = [Heading(title, 1), Para(_intro(seeds, quick))]
+    blocks: list = [Heading(title, 1), Para(answer(claims, seeds, quick)),
+                    Table(["claim", "verdict", "in one line"],
+                          [[f"**{c['id']}** {c['statement']}",
+                            "holds" if c["holds"] else "**does not hold**", verdict_line(c)]
+                           for c in claims]),
+                    Heading("Details"), Para(_intro(seeds, quick))]
     if animation is not None:
         blocks.append(Only("html", [Figure(str(Path(animation[0]).relative_to(out)),
                                            animation[1])]))
@@ -259,7 +327,7 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                  for r in tables),
                Heading("Dominance verdicts (the hybrid against every fixed architecture)"),
                Table(*dominance_rows(tables)), Heading("Switching laws"),
-               Table(*switching_rows(switching)), Heading("Claims")]
+               Table(*switching_rows(switching)), Heading("Claims in detail")]
     blocks.append(Only("md", [Table(
         ["claim", "holds", "measured", "scope", "figures"],
         [[f"**{c['id']}** {c['statement']}", "yes" if c["holds"] else "**no**", c["measured"],

@@ -77,8 +77,10 @@ def _cli(args) -> int:
                        force=args.force, quick=args.quick, workers=args.workers,
                        dask=args.dask, fault=args.fault, sets=sets,
                        argv=getattr(args, "argv", None))
-    for c in claims:
-        print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {c['measured']}")
+    from .report import verdict_line
+
+    for c in claims:  # one line each; REPORT.md has everything measured
+        print(f"{c['id']}: {'HOLDS' if c['holds'] else 'DOES NOT HOLD'} - {verdict_line(c)}")
     out = Path(args.out or "runs/paper-study")
     print(f"report: {out / 'REPORT.md'} (one page: {out / 'report.html'})")
     return 0
