@@ -23,8 +23,9 @@ scheme and why, blocks, ``t_reached``, the end status) and the trace (every
 output of every block) in ``--format`` (``npz`` by default; ``csv``, ``mat``,
 ``parquet`` as for ``hycosim run``) into ``--out`` through
 :class:`studies.output.OutputDir` (locked, never mixed with an earlier run;
-``--force`` replaces one). A run that fails writes nothing (exit 1); bad input
-exits 2.
+``--force`` replaces one), and, as ``hycosim run`` does, ``figures/overview.png``: one
+panel per component with its numeric outputs against time (``--no-figures`` skips it). A run
+that fails writes nothing (exit 1); bad input exits 2.
 """
 
 from __future__ import annotations
@@ -32,11 +33,15 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-__all__ = ["RUN_SSP_FILES", "choose_scheme", "choose_step", "parse_set", "register"]
+__all__ = ["RUN_SSP_FILES", "choose_scheme", "choose_step", "overview", "parse_set",
+           "register"]
 
 #: What ``hycosim run-ssp`` writes at the top of ``--out``.
 RUN_SSP_FILES = ("summary.json", "trace.npz", "trace.csv", "trace.jumps.csv",
-                 "trace.signals.json", "trace.mat", "trace.parquet")
+                 "trace.signals.json", "trace.mat", "trace.parquet", "figures")
+
+#: the overview's most panels (components) and lines per panel
+_PANELS, _LINES = 8, 8
 
 _SCHEMES = ("auto", "gauss-seidel", "jacobi")
 
@@ -62,6 +67,8 @@ def register(sub) -> None:
                    help="comma-separated trace formats: npz, csv, mat, parquet (default npz)")
     p.add_argument("--out", default="runs/ssp", help="output folder (default runs/ssp)")
     p.add_argument("--force", action="store_true", help="replace an earlier run's results")
+    p.add_argument("--no-figures", action="store_true",
+                   help="write no figures/overview.png (faster)")
     p.set_defaults(func=_run)
 
 
@@ -161,11 +168,65 @@ def _run(args) -> int:
         trace = Master(d, step, t0=start, scheme=scheme).run(stop)
         for fmt in formats:
             trace.save(out.staging / "trace", fmt)
+        figure = None
+        if not getattr(args, "no_figures", False):
+            (out.staging / "figures").mkdir()
+            overview(trace, Path(args.path).name).savefig(
+                out.staging / "figures" / "overview.png", dpi=110)
+            figure = "figures/overview.png"
         write_json(out.staging / "summary.json", {
             "system": str(Path(args.path)), "ssd": d.ssp.ssd, "start": start, "stop": stop,
             "step": step, "step_source": step_source, "scheme": scheme, "scheme_reason": why,
             "blocks": sorted(d.blocks), "t_reached": float(trace.t[-1]),
-            "end": trace.meta.get("end"), "signals": sorted(trace.signals)})
+            "end": trace.meta.get("end"), "signals": sorted(trace.signals),
+            "figures": figure})
     print(f"hycosim run-ssp: {Path(args.path).name}: t = {start:g} .. {stop:g} s, step "
           f"{step:g} s ({step_source}), {scheme} -> {args.out}")
     return 0
+
+
+def overview(trace, title: str):
+    """The run at a glance: one panel per component (block) with its numeric outputs
+    against time (at most :data:`_PANELS` panels of :data:`_LINES` lines; the rest named
+    in the last panel's note), its modes and jumps as vertical lines. Returns a matplotlib
+    figure not registered with pyplot."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    groups: dict[str, list[str]] = {}
+    for name, v in trace.signals.items():
+        if np.issubdtype(v.dtype, np.number) and v.dtype != bool:
+            groups.setdefault(name.partition(".")[0], []).append(name)
+    shown = list(groups)[:_PANELS]
+    n = max(1, len(shown))
+    fig = Figure(figsize=(8.0, 1.2 + 1.7 * n))
+    axs = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+    t = trace.t
+    for ax, block in zip(axs, shown, strict=False):
+        lines = [(f"{name}{'' if w == 1 else f'[{j}]'}", col)
+                 for name in groups[block]
+                 for w in [trace.signals[name].reshape(len(t), -1).shape[1]]
+                 for j, col in enumerate(trace.signals[name].reshape(len(t), -1).T)]
+        for label, col in lines[:_LINES]:
+            ax.plot(t, col, lw=1.0, label=label.partition(".")[2] or label)
+        ax.set_ylabel(block, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6.5, loc="upper right",
+                  ncol=min(4, max(1, len(lines[:_LINES]))),
+                  title=None if len(lines) <= _LINES else f"{_LINES} of {len(lines)}",
+                  title_fontsize=6.5)
+        for jump in trace.jumps:
+            ax.axvline(jump.t, color="0.6", lw=0.6, ls=":")
+    if not shown:
+        axs[0].text(0.5, 0.5, "no numeric outputs", ha="center", va="center",
+                    transform=axs[0].transAxes)
+    rest = list(groups)[_PANELS:]
+    if rest:
+        axs[-1].annotate(f"not shown: {', '.join(rest)}", (0, -0.45),
+                         xycoords="axes fraction", fontsize=7)
+    axs[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{title}: {len(trace.signals)} signals, t = {t[0]:g} .. {t[-1]:g} s",
+                 fontsize=10)
+    fig.tight_layout()
+    return fig
