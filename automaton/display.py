@@ -104,7 +104,7 @@ def _size(spec) -> str:
 
 def draw_diagram(diagram: Diagram, path: str | Path | None = None) -> Figure:
     """Draw ``diagram``: a box per block (name, type, input ports on the left, outputs on
-    the right, with their sizes), a wire per connection (a ``~`` on a wire with a
+    the right, with their sizes and, up to three, their components' names), a wire per connection (a ``~`` on a wire with a
     transform), fixed inputs as their values. Saved to ``path`` when given (SVG, PNG or
     PDF by its suffix). Returns the matplotlib figure (not registered with pyplot)."""
     from matplotlib.figure import Figure
@@ -115,7 +115,10 @@ def draw_diagram(diagram: Diagram, path: str | Path | None = None) -> Figure:
     rows = _ordered(diagram, layer)
     chars = max((max(len(n) + 2, 0.75 * len(_kind(b))) for n, b in diagram.blocks.items()),
                 default=4)
-    ports_w = max((len(p) + len(_size(s)) for b in diagram.blocks.values()
+    ports_w = max((len(p) + len(_size(s)) + sum(len(x) + 2 for x in
+                                                 (getattr(b, "port_labels", None) or {})
+                                                 .get(p, [])[:3])
+                   for b in diagram.blocks.values()
                    for p, s in {**b.inputs, **b.outputs}.items()), default=1)
     width = max(1.6, 0.13 * max(chars, 2 * ports_w + 2))
     box: dict[str, tuple[float, float, float, float]] = {}  # x0, y_top, w, h
@@ -172,7 +175,9 @@ def draw_diagram(diagram: Diagram, path: str | Path | None = None) -> Figure:
             for p, spec in ports.items():
                 px, py = port_xy(n, p, side)
                 ax.plot([px], [py], marker="o", ms=3.2, color="#33507a")
-                ax.text(px + (0.08 if side == "in" else -0.08), py, p + _size(spec),
+                names = (getattr(b, "port_labels", None) or {}).get(p) or []
+                named = f" ({', '.join(names)})" if 0 < len(names) <= 3 else ""
+                ax.text(px + (0.08 if side == "in" else -0.08), py, p + _size(spec) + named,
                         ha="left" if side == "in" else "right", va="center", fontsize=6.5)
     k_back = 0
     for c in diagram.connections:
