@@ -139,10 +139,9 @@ class Diagram:
             else:
                 transform = _Pick(pick, transform)
         if pick is not None:
-            o, i = len(pick), db.inputs[dport]
-            if port_shape(i) != (o,):
-                raise WiringError(f"size mismatch on {src} -> {dst}: the signal has size {o}, "
-                                  f"input expects {i}.")
+            if port_shape(db.inputs[dport]) != (len(pick),):
+                raise WiringError(f"size mismatch on {src} -> {dst}: the signal has size "
+                                  f"{len(pick)}, input expects {db.inputs[dport]}.")
         elif port_shape(sb.outputs[sport]) != port_shape(db.inputs[dport]):
             o, i = sb.outputs[sport], db.inputs[dport]
             kind = "size" if isinstance(o, int) and isinstance(i, int) else "shape"
