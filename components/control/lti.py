@@ -14,7 +14,7 @@ import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.automaton.validate import positive_float
 
-__all__ = ["DiscreteModel", "is_lti", "discrete_model"]
+__all__ = ["DiscreteModel", "design_matrices", "discrete_model", "is_lti"]
 
 
 class DiscreteModel(NamedTuple):
@@ -90,3 +90,19 @@ def discrete_model(sys: Any, dt: float | None, *, param: str = "sys") -> Discret
     return DiscreteModel(arr(dsys.A), arr(dsys.B), arr(dsys.C), arr(dsys.D), float(step),
                          tuple(map(str, sys.input_labels)), tuple(map(str, sys.output_labels)),
                          tuple(map(str, sys.state_labels)))
+
+
+def design_matrices(A: Any, B: Any, dt: float | None) -> tuple[Any, Any, float | None]:
+    """A design's ``(A, B, dt)`` from its first arguments: a python-control system as
+    ``A`` (``B`` None) gives its discrete matrices at ``dt`` (:func:`discrete_model`);
+    arrays pass through as they are."""
+    if is_lti(A):
+        if B is not None:
+            raise ParameterError(f"`B` must be None when `A` is a python-control system (its "
+                                 f"B is used); got {type(B).__name__}.")
+        model = discrete_model(A, dt, param="A")
+        return model.A, model.B, model.dt
+    if B is None:
+        raise ParameterError("`B` must be given with an array `A` (or pass a python-control "
+                             "StateSpace as `A`); got None.")
+    return A, B, dt

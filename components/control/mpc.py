@@ -42,7 +42,7 @@ from hycosim.automaton.exceptions import ParameterError, ShapeError
 from hycosim.automaton.validate import as_array, positive_float, positive_int
 
 from ..native import SIGNATURES, Buffers, choose, fits
-from .lti import discrete_model, is_lti
+from .lti import design_matrices
 
 __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "KernelArrays", "LinearMPC",
            "SolveStats"]
@@ -182,14 +182,7 @@ class LinearMPC:
     def __init__(self, A, B=None, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max,
                  P=None, E=None, reference: bool = False, solver: str = "daqp",
                  dt: float | None = None):
-        if is_lti(A):  # a python-control system: its discrete (A, B) at dt
-            if B is not None:
-                raise ParameterError(f"`B` must be None when `A` is a python-control system "
-                                     f"(its B is used); got {type(B).__name__}.")
-            A, B, _, _, dt = discrete_model(A, dt, param="A")[:5]
-        elif B is None:
-            raise ParameterError("`B` must be given with an array `A` (or pass a python-control "
-                                 "StateSpace as `A`); got None.")
+        A, B, dt = design_matrices(A, B, dt)  # a python-control system: its (A, B) at dt
         A = as_array("A", A)
         self.dt = None if dt is None else positive_float("dt", dt)
         if A.ndim != 2 or A.shape[0] != A.shape[1]:

@@ -33,7 +33,7 @@ import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.automaton.validate import as_array, positive_float
 
-from .lti import discrete_model, is_lti
+from .lti import design_matrices
 from .mpc import LinearMPC
 
 __all__ = ["MRPISet", "mrpi_outer", "TubeArrays", "TubeMPC", "lqr_gain"]
@@ -184,14 +184,7 @@ class TubeMPC:
     def __init__(self, A, B=None, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None,
                  w_bar, K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None,
                  reference: bool = False, solver: str = "daqp", dt: float | None = None):
-        if is_lti(A):  # a python-control system: its discrete (A, B) at dt
-            if B is not None:
-                raise ParameterError(f"`B` must be None when `A` is a python-control system "
-                                     f"(its B is used); got {type(B).__name__}.")
-            A, B, _, _, dt = discrete_model(A, dt, param="A")[:5]
-        elif B is None:
-            raise ParameterError("`B` must be given with an array `A` (or pass a python-control "
-                                 "StateSpace as `A`); got None.")
+        A, B, dt = design_matrices(A, B, dt)  # a python-control system: its (A, B) at dt
         A, B = as_array("A", A), as_array("B", B)
         n, m = B.shape
         if K is None:
