@@ -2,8 +2,9 @@
 ports and the wires) and the rich displays of diagrams and traces in Jupyter.
 
 The drawing is a layered layout: the wires form a directed graph (networkx); the wires that
-close a loop (found by a depth-first search in declaration order) are set aside, every
-other block goes one layer right of its furthest source, the blocks of a layer are ordered
+close a loop are set aside (those leaving a block without direct feedthrough, such as a
+plant, then what a depth-first search in declaration order finds), every other block goes
+one layer right of its furthest source, the blocks of a layer are ordered
 by the barycentre of their neighbours (a few sweeps, which untangles most crossings), and
 the loop-closing wires run back beneath the blocks. matplotlib draws it (no graphviz
 needed) into a figure that is not registered with pyplot, so nothing has to be closed; it
@@ -41,12 +42,21 @@ def _layers(diagram: Diagram) -> tuple[dict[str, int], set[tuple[str, str]]]:
     g = nx.DiGraph()
     g.add_nodes_from(diagram.blocks)
     g.add_edges_from((c.src, c.dst) for c in diagram.connections if c.src != c.dst)
-    back: set[tuple[str, str]] = set()
+    # A loop is closed where a block's output does not depend on its inputs now (a plant, an
+    # estimator, a delay): those wires run back, so a loop reads reference -> controller ->
+    # plant, as drawn by hand. What is left of a cycle (an algebraic loop) is broken where a
+    # depth-first search in declaration order comes back to a block on its stack.
+    comp = {n: i for i, cc in enumerate(nx.strongly_connected_components(g)) for n in cc}
+    blocks = diagram.blocks
+    back: set[tuple[str, str]] = {(a, b) for a, b in g.edges if comp[a] == comp[b]
+                                  and not blocks[a].feedthrough and blocks[a].inputs}
+    rest = g.copy()
+    rest.remove_edges_from(back)
     state: dict[str, int] = {}  # 1 on the stack, 2 done
     for root in diagram.blocks:  # declaration order: the diagram's reading order
         if root in state:
             continue
-        stack = [(root, iter(g.successors(root)))]
+        stack = [(root, iter(rest.successors(root)))]
         state[root] = 1
         while stack:
             node, it = stack[-1]
@@ -58,7 +68,7 @@ def _layers(diagram: Diagram) -> tuple[dict[str, int], set[tuple[str, str]]]:
                 back.add((node, nxt))
             elif nxt not in state:
                 state[nxt] = 1
-                stack.append((nxt, iter(g.successors(nxt))))
+                stack.append((nxt, iter(rest.successors(nxt))))
     dag = g.copy()
     dag.remove_edges_from(back)
     layer: dict[str, int] = {}
@@ -186,7 +196,8 @@ def draw_diagram(diagram: Diagram, path: str | Path | None = None) -> Figure:
         if (c.src, c.dst) in back or c.src == c.dst or x2 <= x1:
             k_back += 1
             yb = y_floor - 0.45 * (k_back - 1)
-            verts = [(x1, y1), (x1 + 0.35, y1), (x1 + 0.35, yb), (x2 - 0.35, yb), (x2 - 0.35, y2),
+            jog = 0.2 + 0.13 * ((k_back - 1) % 6)  # each its own vertical lane
+            verts = [(x1, y1), (x1 + jog, y1), (x1 + jog, yb), (x2 - jog, yb), (x2 - jog, y2),
                      (x2, y2)]
             codes = [MPath.MOVETO] + [MPath.LINETO] * 5
             color = "#a33b3b"

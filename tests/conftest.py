@@ -35,7 +35,8 @@ SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_tube_closed_loop_never_leaves_the_hard_bounds",
               "test_k2_zero_is_not_hurwitz", "test_master_locates_guards_on_another_blocks_signal",
               "test_stability_cli_writes_report_and_figures",
-              "test_consensus_law_double_integrators_converge_at_a_hs_rate"}
+              "test_consensus_law_double_integrators_converge_at_a_hs_rate",
+              "test_draw_on_the_formation_diagram"}
 E2E = {"test_cli", "test_study", "test_report_html", "test_animate", "test_sweep", "test_docs",
        "test_study_claims", "test_portable", "test_runfolder", "test_fault_loss"}
 

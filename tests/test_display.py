@@ -93,7 +93,7 @@ def test_loops_are_drawn_back_beneath_and_fixed_inputs_show_their_values(tmp_pat
     wires = [p for p in ax.patches if isinstance(p, FancyArrowPatch)]
     back = [w for w in wires if np.allclose(w.get_facecolor()[:3], (0xa3 / 255, 0x3b / 255,
                                                                      0x3b / 255))]
-    assert len(back) == 1  # pid.u -> plant.in closes the loop
+    assert len(back) == 1  # plant.out -> pid.y closes the loop: the plant has no feedthrough
     assert "~" in _texts(fig)  # the wire with a transform
 
 
