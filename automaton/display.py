@@ -114,9 +114,10 @@ def _size(spec) -> str:
 
 def draw_diagram(diagram: Diagram, path: str | Path | None = None) -> Figure:
     """Draw ``diagram``: a box per block (name, type, input ports on the left, outputs on
-    the right, with their sizes and, up to three, their components' names), a wire per connection (a ``~`` on a wire with a
-    transform), fixed inputs as their values. Saved to ``path`` when given (SVG, PNG or
-    PDF by its suffix). Returns the matplotlib figure (not registered with pyplot)."""
+    the right, with their sizes and, up to three, their components' names), a wire per
+    connection (a ``~`` on a wire with a transform), fixed inputs as their values. Saved
+    to ``path`` when given (SVG, PNG or PDF by its suffix). Returns the matplotlib figure
+    (not registered with pyplot)."""
     from matplotlib.figure import Figure
     from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
     from matplotlib.path import Path as MPath
