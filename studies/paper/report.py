@@ -262,14 +262,6 @@ _METHOD = [
 ]
 
 
-def _intro(seeds: int, quick: bool) -> str:
-    q = " (--quick: fewer seeds and grid points)" if quick else ""
-    return (f"Frontiers of every architecture over its tuning grid in three regimes, "
-            f"{seeds} paired seeds per tuning{q}, each seed one independent copy of the "
-            f"paper's 4-agent formation; the claims "
-            f"C1-C8 derived from them and from the detail runs, as they came out.")
-
-
 def provenance_rows(prov: dict, rows: list[dict], env: dict) -> tuple[list[str], list[list]]:
     """How the study was made, and each ``--set`` key with the runs whose own tuning (or
     fault configuration) sets that key themselves and so keep their value."""
@@ -318,7 +310,7 @@ def write_reports(out: Path, claims: list[dict], tables: dict, switching: list[d
                           [[f"**{c['id']}** {c['statement']}",
                             "holds" if c["holds"] else "**does not hold**", verdict_line(c)]
                            for c in claims]),
-                    Heading("Details"), Para(_intro(seeds, quick))]
+                    Heading("Details")]
     if animation is not None:
         blocks.append(Only("html", [Figure(str(Path(animation[0]).relative_to(out)),
                                            animation[1])]))
