@@ -103,7 +103,8 @@ BAD_FILES = [
     ("[disturbance]\nnoise_sigma = [1.0, \"a\", 0.0]\n",
      "scenario key `disturbance.noise_sigma[1]` must be of type float; got 'a'."),
     ("[plant]\nfmu_version = 4\n", "scenario key `plant.fmu_version` must be one of (2, 3)"),
-    ("[controller]\nNp = 100000\n", "scenario key `controller.Np` = 100000 means condensed"),
+    ("[controller.mpc]\nNp = 100000\n", "scenario key `controller.mpc.Np` = 100000 means "
+                                          "condensed"),
     ("[plant]\nsubsteps = 1000000\n", "scenario key `plant.substeps` = 1000000 means 3e+09"),
     ("dt = nan\n", "scenario key `dt` must be a finite number; got nan."),
     ("[formation]\nsensing_range = inf\n", ("scenario key `formation.sensing_range` must be a "
@@ -284,13 +285,13 @@ def test_two_concurrent_runs_into_one_out_one_fails_at_once(tmp_path, capsys):
 
 def test_a_signal_while_the_diagram_is_built_ends_at_once_with_a_summary(tmp_path, capsys,
                                                                           monkeypatch):
-    import hycosim.studies.run as run
+    import hycosim.studies.simulation as simulation
 
     def build_then_signal(*args, **kwargs):  # the signal arrives before a master exists
         os.kill(os.getpid(), signal.SIGINT)
         raise AssertionError("the handler should have aborted the build")
 
-    monkeypatch.setattr(run, "simulate_scenario", build_then_signal)
+    monkeypatch.setattr(simulation, "simulate_scenario", build_then_signal)
     out = tmp_path / "out"
     rc, err = _cli(capsys, "run", "paper-noise", "--out", out)
     assert rc == 130 and err == ["hycosim run: interrupted by SIGINT before the first step; "
@@ -368,9 +369,10 @@ def test_set_reaches_the_stability_report_and_names_what_does_not_apply(tmp_path
                  "--out", str(tmp_path / "s")]) == 0
     assert json.loads((tmp_path / "s" / "report.json").read_text())["k2"] == 3.0
     capsys.readouterr()
-    assert main(["stability", "--set", "controller.eps=1", "--out", str(tmp_path / "t")]) == 2
+    assert main(["stability", "--set", "controller.hybrid.eps=1", "--out",
+                 str(tmp_path / "t")]) == 2
     assert capsys.readouterr().err.startswith(
-        "hycosim stability: error: `--set` 'controller.eps': without --attitude only "
+        "hycosim stability: error: `--set` 'controller.hybrid.eps': without --attitude only "
         "formation.topology, ")
 
 

@@ -26,7 +26,7 @@ from hycosim.studies.controller_fmu import (
     loop_outputs,
     set_loop_inputs,
 )
-from hycosim.studies.run import ATTITUDE_ERROR_LIMIT_RAD
+from hycosim.studies.metrics import ATTITUDE_ERROR_LIMIT_RAD
 from hycosim.studies.scenario import load_scenario
 
 pytest.importorskip("pythonfmu")
@@ -55,7 +55,7 @@ def ctrl_fmu(out, request):
 
 
 def _controller(mode: str, sc: dict, P: QuadrotorParams):
-    c, dt = sc.controller, sc.dt
+    c, dt = sc.controller.hybrid, sc.dt
     mpc, tube, _, _ = controllers(sc, P)
     if mode == "mpc":
         return MPCController("ctrl", mpc, period=dt)

@@ -150,8 +150,8 @@ def test_tube_closed_loop_never_leaves_the_hard_bounds():
 
 
 def test_run_is_deterministic_and_seeded(tmp_path):
-    from hycosim.studies.run import simulate_scenario
     from hycosim.studies.scenario import load_scenario
+    from hycosim.studies.simulation import simulate_scenario
 
     def summary(seed):
         sc = load_scenario("paper-noise", {"duration": 6.0, "seed": seed})
@@ -171,10 +171,11 @@ def test_scenario_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[controller]\nNpp = 3\n")
     with pytest.raises(ParameterError, match=r"unknown scenario key `controller.Npp`.*did you "
-                                             r"mean 'Np'"):
+                                             r"mean 'mpc.Np'"):
         load_scenario(bad)
-    bad.write_text("[controller]\nNc = 30\n")
-    with pytest.raises(ParameterError, match=r"`controller.Nc` must be <= `controller.Np` = 20"):
+    bad.write_text("[controller.mpc]\nNc = 30\n")
+    with pytest.raises(ParameterError, match=r"`controller.mpc.Nc` must be <= `controller.mpc.Np` "
+                                             r"= 20"):
         load_scenario(bad)
     bad.write_text("duration = 'long'\n")
     with pytest.raises(ParameterError, match=r"`duration` must be of type float; got 'long'"):

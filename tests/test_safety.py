@@ -12,15 +12,15 @@ from hycosim.automaton import Block, Diagram, Master, Trace, simulate
 from hycosim.automaton.exceptions import HycosimError, ParameterError, SimulationError
 from hycosim.automaton.master import MAX_TRACE_BYTES
 from hycosim.studies.builder import RunInfo
-from hycosim.studies.output import OutputDir, strict_json
-from hycosim.studies.run import (
+from hycosim.studies.metrics import (
     ATTITUDE_ERROR_LIMIT_RAD,
     POSITION_ERROR_LIMIT_M,
     control_report,
-    simulate_scenario,
     yaw_rate_limit,
 )
+from hycosim.studies.output import OutputDir, strict_json
 from hycosim.studies.scenario import load_scenario
+from hycosim.studies.simulation import simulate_scenario
 
 
 class _Emit(Block):
@@ -186,7 +186,8 @@ BAD_SCENARIOS = [
     ("duration = 0.555", r"`duration` must be a whole number of steps `dt` = 0.01 s; got 0.555"),
     ("duration = 1e12", (r"`duration` / `dt` = 1e\+12 / 0.01 s mean 1e\+14 steps: a trace of "
                         r"about .* GiB for 4 agents; the limit is 2 GiB")),
-    ("[controller]\nNp = 100000", (r"`controller.Np` = 100000 means condensed MPC matrices of "
+    ("[controller.tube]\nNp = 100000", (r"`controller.tube.Np` = 100000 means condensed MPC "
+                                        r"matrices of "
                                   r"about .* MiB; the limit is 256 MiB")),
     ("[plant]\nsubsteps = 1000000", r"`plant.substeps` = 1000000 means 3e\+09 RK4 sub-steps"),
 ]

@@ -126,10 +126,11 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
                  fontsize=9)
     f["fig8"] = _save(fig, folder / "fig08_phase_portrait.png")
     tr3 = runs["noise_mpc"]["trace"]
-    c = sc2.controller
+    c = sc2.controller["hybrid"]
     fig, axs = P.subplots(2, 1, figsize=(8, 5), sharex=True, height_ratios=(3, 0.8))
     ax = axs[0]
-    ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6, label="MPC only")
+    ax.semilogy(tr3.t, np.abs(_att_err(tr3, 1)).max(axis=1), lw=0.6,
+                label=runs["noise_mpc"]["label"])
     ax.semilogy(tr2.t, np.abs(_att_err(tr2, 1)).max(axis=1), lw=0.6, label="hybrid")
     ax.axhspan(c.eps - c.hysteresis, c.eps + c.hysteresis, color="k", alpha=0.15,
                label="eps +- hysteresis (MPC->TUBE above, TUBE->MPC below)")
@@ -147,7 +148,7 @@ def _figures(folder: Path, runs: dict, envelope: dict) -> dict:
     _mode_strip(axs[1], tr2, [1], t_noise)
     f["fig9"] = _save(fig, folder / "fig09_mpc_vs_hybrid.png")
     fig, ax = P.subplots(figsize=(8, 3.5))
-    for k in ("noise", "noise_pid_att", "noise_pid"):
+    for k in ("noise", "noise_pid-attitude", "noise_pid"):
         trx = runs[k]["trace"]
         err = np.linalg.norm(trx["agent0.state"][:, :3] - trx["reference"][:, :3], axis=1)
         ax.plot(trx.t, err, lw=0.8, label=runs[k]["label"])
@@ -235,10 +236,6 @@ def _maneuver_figure(P, folder: Path, run: dict) -> Path:
     return _save(fig, folder / "fig14_maneuver_bounds.png")
 
 
-#: Colour and marker per architecture on the frontier figures.
-STYLE = {"mpc": ("C0", "s"), "tube": ("C3", "D"), "hybrid": ("C1", "o"), "pd": ("C2", "^"),
-         "pid_att": ("C4", "v"), "pid": ("C5", "P"), "lqr": ("C7", "X"),
-         "sw_constraint": ("C8", "<"), "sw_disturbance": ("C9", ">"), "sw_random": ("k", "*")}
 
 
 def _draw_front(ax, pts, key, label, bold=False) -> None:
@@ -248,7 +245,9 @@ def _draw_front(ax, pts, key, label, bold=False) -> None:
 
     if not pts:
         return
-    col, mk = STYLE[key]
+    from . import plan
+
+    col, mk = plan.arch(key).style  # (the registry's, or a switching law's)
     ax.plot([p["x"] for p in pts], [p["y"] for p in pts], mk, color=col, ms=4, alpha=0.45,
             mec="none")
     fr = pareto(pts)
@@ -317,3 +316,35 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
     fig.suptitle(f"Frontiers {title}: mean over {n} paired seeds, band = 95 % CI of the error",
                  fontsize=10)
     return _save(fig, folder / f"frontier_{regime}.png")
+
+
+def convergence_figure(P, folder: Path, tunings: dict) -> Path:
+    """Each search's convergence, one panel per regime: the training frontier's
+    hypervolume (as a share of its last value) against evaluations, per architecture,
+    and whether its certificate held (solid: converged; dashed: a challenger beat it)."""
+    from . import plan
+
+    regimes = [r for r in plan.REGIMES if r in tunings.get("regimes", {})]
+    cols = min(len(regimes), 3) or 1
+    rows_ = -(-len(regimes) // cols) if regimes else 1
+    fig, axs = P.subplots(rows_, cols, figsize=(5.2 * cols, 3.9 * rows_), squeeze=False)
+    for ax, r in zip(axs.flat, regimes, strict=False):
+        for key, rec in tunings["regimes"][r].items():
+            h = np.array(rec["hypervolume"], dtype=float)
+            if not len(h) or h[-1, 1] <= 0:
+                continue
+            col, _ = plan.arch(key).style
+            ax.plot(h[:, 0], h[:, 1] / h[-1, 1], "-" if rec["converged"] else "--",
+                    color=col, lw=1.3, label=f"{plan.arch(key).label} ({rec['evaluations']}"
+                    f"{'' if rec['converged'] else ', not converged'})")
+        ax.set_ylim(0, 1.05), ax.grid(alpha=0.3)
+        ax.set_xlabel("evaluations (each on every training seed)")
+        ax.set_ylabel("hypervolume / final")
+        ax.set_title(plan.REGIMES[r][1], fontsize=8)
+        ax.legend(fontsize=6, loc="lower right")
+    for ax in list(axs.flat)[len(regimes):]:
+        ax.set_visible(False)
+    seeds = tunings.get("meta", {}).get("train_seeds", [])
+    fig.suptitle(f"Search convergence on {len(seeds)} training seeds (evaluations in the "
+                 f"legend include the certificate's challengers)", fontsize=10)
+    return _save(fig, folder / "search_convergence.png")

@@ -34,9 +34,11 @@ def register(sub) -> None:
 
     p = sub.add_parser("study", help="reproduce a study (paper)",
                        description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("name", choices=("paper", "fault"),
+    p.add_argument("name", choices=("paper", "fault", "tune"),
                    help="the study to run: paper (the whole study), fault (the fault envelope "
-                        "alone, in its full form: 20 seeds, 60 s after the fault, eta to 1e-3)")
+                        "alone, in its full form: 20 seeds, 60 s after the fault, eta to 1e-3), "
+                        "tune (every frontier by search on training seeds, into "
+                        "OUT/tunings.toml)")
     p.add_argument("--out", default=None,
                    help="output folder (default runs/paper-study, runs/fault-envelope)")
     p.add_argument("--force", action="store_true",
@@ -56,13 +58,38 @@ def register(sub) -> None:
     p.add_argument("--fault", choices=("study", "full", "quick"), default=None,
                    help="the fault envelope's budget (studies/paper/fault.py BUDGETS); default: "
                         "study for paper, full for fault, quick with --quick")
+    p.add_argument("--budget", choices=("full", "quick"), default=None,
+                   help="tune only: the search budget (studies/paper/tune.py BUDGETS; default "
+                        "full, quick with --quick)")
+    p.add_argument("--regime", action="append", default=None,
+                   help="tune only: a regime to search (repeatable; default all)")
+    p.add_argument("--arch", action="append", default=None,
+                   help="tune only: an architecture to search (repeatable; default all)")
     p.set_defaults(func=_cli)
+
+
+def _tune_cli(args, sets: dict) -> int:
+    from .tune import tune
+
+    out = Path(args.out or "runs/tune")
+    res = tune(out, regimes=args.regime, archs=args.arch,
+               budget=args.budget or ("quick" if args.quick else "full"),
+               workers=args.workers, dask=args.dask, sets=sets,
+               progress=lambda line: print(line, file=sys.stderr, flush=True))
+    m = res["meta"]
+    print(f"tunings: {out / 'tunings.toml'} ({m['wall_s']:.0f} s, {m['cpu_s']:.0f} s CPU in "
+          f"worker processes); to make them the study's, copy the file to "
+          f"studies/paper/tunings.toml")
+    return 0
 
 
 def _cli(args) -> int:
     from hycosim.studies.scenario import parse_set
 
     sets = parse_set(args.set)
+    _refuse_foreign(args)
+    if args.name == "tune":
+        return _tune_cli(args, sets)
     if args.name == "fault":
         _refuse_for_fault(args)
         res = run_fault(Path(args.out or "runs/fault-envelope"), force=args.force,
@@ -84,6 +111,25 @@ def _cli(args) -> int:
     out = Path(args.out or "runs/paper-study")
     print(f"report: {out / 'REPORT.md'} (one page: {out / 'report.html'})")
     return 0
+
+
+#: Options that only one study takes.
+_ONLY = {"budget": "tune", "regime": "tune", "arch": "tune", "fault": "paper"}
+
+
+def _refuse_foreign(args) -> None:
+    """An option of another study is refused, not ignored (``--fault`` is also fault's)."""
+    from hycosim.automaton.exceptions import ParameterError
+
+    for opt, owner in _ONLY.items():
+        if getattr(args, opt) is not None and args.name != owner and not (
+                opt == "fault" and args.name == "fault"):
+            raise ParameterError(f"`--{opt}` is not supported by `study {args.name}` (it is "
+                                 f"`study {owner}`'s); drop it; got {getattr(args, opt)!r}.")
+    if args.name == "tune" and args.duration is not None:
+        raise ParameterError(f"`--duration` is not supported by `study tune` (the search runs "
+                             f"the regimes' own flights, which the study reports on); got "
+                             f"{args.duration:g}.")
 
 
 def _refuse_for_fault(args) -> None:
@@ -109,7 +155,8 @@ def _refuse_for_fault(args) -> None:
 #: What the study writes at the top of its folder (a rerun with force replaces all of them).
 STUDY_FILES = ("runs", "sweeps", "figures", "runs.csv", "runs.parquet", "events.csv",
                "events.parquet",
-               "claims.json", "frontiers.json", "switching.json", "fault_envelope.json",
+               "claims.json", "frontiers.json", "switching.json", "search.json",
+               "fault_envelope.json",
                "provenance.json",
                "animation.gif", "report.html", "REPORT.md")
 
@@ -165,11 +212,12 @@ def run_fault(out: Path, force: bool = False, budget: str = "full",
 def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets: dict,
                argv) -> list[dict]:
     from hycosim.automaton.progress import progress
+    from hycosim.studies.figures import plt
     from hycosim.studies.output import provenance, write_json
 
-    from .claims import evaluate, frontier_tables, switching_table
+    from .claims import compute_table, convergence_table, failed_runs, judge
     from .fault import BUDGETS, expected_cost, fault_experiment
-    from .figures import _figures
+    from .figures import _figures, convergence_figure
     from .report import write_reports
     from .runs import _nmpc_rows, planned_work, run_all, write_table
 
@@ -186,8 +234,10 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                     + _REPORT_S)
         bar.expect_fault(fault_cost)
         bar.last_rotor = max(BUDGETS[fault]["rotors"])
-        bar.write(f"study paper: {len(plan.grid(quick))} tunings x {len(plan.REGIMES)} regimes "
-                  f"x {len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
+        n_cases = sum(len(plan.cases(r, a.key, quick)) for r in plan.REGIMES
+                      for a in plan.archs())
+        bar.write(f"study paper: {n_cases} tunings over {len(plan.REGIMES)} regimes x "
+                  f"{len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
         # independent of every other run: the fault envelope (its configurations side by
         # side, a thread here waiting on them) and the NMPC of Fig. 4 in processes of their
         # own, beside the sweeps' pool and the detail runs here
@@ -205,17 +255,20 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
         rows += _nmpc_rows(details["nmpc"])
         write_table(out, rows)
         write_table(out, events, "events")
-        claims = evaluate(rows)
-        tables = frontier_tables(rows)
-        switching = switching_table(rows)
+        claims, tables, switching, family = judge(rows)
+        search = {"meta": plan.stored().get("meta", {}), "family": family,
+                  "convergence": convergence_table(rows), "failed": failed_runs(rows),
+                  "compute": compute_table(rows)}
         (out / "figures").mkdir(exist_ok=True)
         fronts = [side.submit(_frontier_figure, out / "figures", rows, r) for r in plan.REGIMES]
         _figures(out / "figures", details, envelope)
+        convergence_figure(plt(), out / "figures", plan.stored())
         for f in fronts:
             f.result()
         write_json(out / "claims.json", claims)
         write_json(out / "frontiers.json", _jsonable(tables))
         write_json(out / "switching.json", _jsonable(switching))
+        write_json(out / "search.json", _jsonable(search))
         write_json(out / "fault_envelope.json", envelope)
         prov = {**provenance(argv), "quick": quick, "duration": duration, "fault": fault,
                 "set": sets}
@@ -224,7 +277,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                       _fault_note(details, envelope), len(seeds), quick, prov, rows,
                       (anim.result(), "paper-noise, hybrid controller: each quadrotor drawn "
                        "with its attitude and coloured by its mode (MPC / TUBE), its trail, "
-                       "its slot, the graph edges and the leader's reference."))
+                       "its slot, the graph edges and the leader's reference."), search)
         bar.update(0, note="figures and report", cost=_REPORT_S)
     sys.stderr.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s "
                      f"({_cpu(cpu0)})\n")
@@ -350,16 +403,16 @@ def _nmpc_run(sc: dict, steps: int = 150) -> dict:
     from hycosim.components.quadrotor.nmpc import GaussNewtonMPC
     from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
 
-    c, dt = sc.controller, sc.dt
+    c, m, dt = sc.controller, sc.controller["mpc"], sc.dt
     params = QuadrotorParams()
     tau = torque_bounds(params)
     du = np.array(c.du_max)
-    Q = np.diag([c.q_angle] * 3 + [c.q_rate] * 3)
-    gn = GaussNewtonMPC(params.inertia, dt, c.Np, c.Nc, Q, c.r_rate * np.eye(3),
+    Q = np.diag([m.q_angle] * 3 + [m.q_rate] * 3)
+    gn = GaussNewtonMPC(params.inertia, dt, m.Np, m.Nc, Q, m.r_rate * np.eye(3),
                         -tau, tau, -du, du)
     x = np.array([np.radians(20), -np.radians(20), np.radians(20), 0.0, 0.0, 0.3])
     # The first (cold) solve with the paper's fixed step alpha = 0.2, for comparison.
-    fixed = GaussNewtonMPC(params.inertia, dt, c.Np, c.Nc, Q, c.r_rate * np.eye(3),
+    fixed = GaussNewtonMPC(params.inertia, dt, m.Np, m.Nc, Q, m.r_rate * np.eye(3),
                            -tau, tau, -du, du, alpha=0.2, max_iter=40)
     fixed.solve(x, np.zeros(3))
     u = np.zeros(3)
