@@ -70,8 +70,9 @@ def answer(claims: list[dict], seeds: int, quick: bool) -> str:
         text += (f" and {len(failed)} do not: " + "; ".join(
             f"{c['id']}, {c['statement']}" for c in failed))
     return (text + f". The verdicts rest on frontiers of every architecture over its tuning "
-            f"grid in three regimes, {seeds} paired seeds per tuning{q}, each seed one "
-            f"independent copy of the paper's 4-agent formation, and on the detail runs; "
+            f"grid in {len(plan.REGIMES)} regimes, {seeds} paired seeds per tuning{q}, each "
+            f"seed one independent copy of the paper's 4-agent formation, and on the detail "
+            f"runs; "
             f"the table says each in one line, the sections after it give the figures and "
             f"every number.")
 
