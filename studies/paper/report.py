@@ -69,8 +69,8 @@ def answer(claims: list[dict], seeds: int, quick: bool) -> str:
     if failed:
         text += (f" and {len(failed)} do not: " + "; ".join(
             f"{c['id']}, {c['statement']}" for c in failed))
-    return (text + f". The verdicts rest on frontiers of every architecture over its tuning "
-            f"grid in {len(plan.REGIMES)} regimes, {seeds} paired seeds per tuning{q}, each "
+    return (text + f". The verdicts rest on frontiers of every architecture over its tunings "
+            f"in {len(plan.REGIMES)} regimes, {seeds} paired seeds per tuning{q}, each "
             f"seed one independent copy of the paper's 4-agent formation, and on the detail "
             f"runs; "
             f"the table says each in one line, the sections after it give the figures and "
