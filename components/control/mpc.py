@@ -53,6 +53,7 @@ from hycosim.automaton.native import Buffers, library
 from hycosim.automaton.validate import as_array, positive_float, positive_int
 
 from .compiled import fits, mpc_select
+from .lti import design_matrices
 
 __all__ = ["FALLBACK", "OPTIMAL", "QP_BACKENDS", "UNCONSTRAINED", "KernelArrays", "LinearMPC",
            "SolveStats"]
@@ -267,10 +268,11 @@ class LinearMPC:
     #: (iterations, active bounds) of the last QP solved (set by the solve paths)
     _last_qp: tuple[int, ...]
 
-    def __init__(self, A, B, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max, P=None,
-                 E=None, reference: bool = False, solver: str = "daqp", dt: float | None = None,
-                 x_min=None, x_max=None, C=None, D=None, y_min=None, y_max=None,
-                 soft: bool = False, penalty: float | None = None):
+    def __init__(self, A, B=None, *, Np: int, Nc: int, Q, R, u_min, u_max, du_min, du_max,
+                 P=None, E=None, reference: bool = False, solver: str = "daqp",
+                 dt: float | None = None, x_min=None, x_max=None, C=None, D=None, y_min=None,
+                 y_max=None, soft: bool = False, penalty: float | None = None):
+        A, B, dt = design_matrices(A, B, dt)  # a python-control system: its (A, B) at dt
         A = as_array("A", A)
         self.dt = None if dt is None else positive_float("dt", dt)
         if A.ndim != 2 or A.shape[0] != A.shape[1]:
@@ -356,6 +358,14 @@ class LinearMPC:
         self._nv = nv  # the bounded entries of v: 2 Nc m, plus Np p with output bounds
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
+
+    @classmethod
+    def from_lti(cls, sys, *, dt: float | None = None, **design) -> LinearMPC:
+        """The MPC of the python-control system ``sys`` (``StateSpace`` or
+        ``TransferFunction``): discrete as it is, continuous discretised by zero-order hold
+        with ``dt``; ``design`` are the other parameters (``Np``, ``Q``, bounds, ...).
+        The same as ``LinearMPC(sys, dt=dt, **design)``."""
+        return cls(sys, dt=dt, **design)
 
     def _condense(self) -> None:
         n, m, Np, Nc = self.n, self.m, self.Np, self.Nc

@@ -33,6 +33,7 @@ import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.automaton.validate import as_array, positive_float
 
+from .lti import design_matrices
 from .mpc import LinearMPC, output_rows
 
 __all__ = ["MRPISet", "mrpi_outer", "TubeArrays", "TubeMPC", "lqr_gain"]
@@ -186,10 +187,11 @@ class TubeMPC:
         Not with a target (``E`` or ``reference``).
     """
 
-    def __init__(self, A, B, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None, w_bar,
-                 K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None, reference: bool = False,
-                 solver: str = "daqp", dt: float | None = None, x_min=None, x_max=None, C=None,
-                 D=None, y_min=None, y_max=None):
+    def __init__(self, A, B=None, *, Np, Nc, Q, R, u_min, u_max, du_min, du_max, P=None,
+                 w_bar, K=None, Qk=None, Rk=None, eps: float = 1e-4, E=None,
+                 reference: bool = False, solver: str = "daqp", dt: float | None = None,
+                 x_min=None, x_max=None, C=None, D=None, y_min=None, y_max=None):
+        A, B, dt = design_matrices(A, B, dt)  # a python-control system: its (A, B) at dt
         A, B = as_array("A", A), as_array("B", B)
         n, m = B.shape
         if K is None:
@@ -259,6 +261,13 @@ class TubeMPC:
         self._xs, self._us = (n,), (m,)
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
+
+    @classmethod
+    def from_lti(cls, sys, *, dt: float | None = None, **design) -> TubeMPC:
+        """The tube-MPC of the python-control system ``sys``, as
+        :meth:`LinearMPC.from_lti <components.control.mpc.LinearMPC.from_lti>`; the same
+        as ``TubeMPC(sys, dt=dt, **design)``."""
+        return cls(sys, dt=dt, **design)
 
     @property
     def kernel_arrays(self) -> TubeArrays:
