@@ -129,6 +129,7 @@ class Master:
                                  f"{record_dtype!r}.")
         self.record_dtype = record_dtype
         self._stop_requested = False
+        self._run: _Run | None = None  # the run in progress, for :meth:`snapshot`
         blocks = diagram.blocks
         self._ratio = {n: self._period_ratio(b) for n, b in blocks.items()}
         if record is None:
@@ -193,6 +194,28 @@ class Master:
         """
         self._stop_requested = True
 
+    def snapshot(self) -> Trace | None:
+        """The trace recorded so far by the run in progress (None outside a run), without
+        ending it or touching its blocks.
+
+        For another thread, when a block's call never returns (a hung FMU ``doStep``): the
+        samples of the completed steps, ``meta["stopped"] = True`` and ``meta["end"]``
+        ``{"reason": "no return", "t": ..., "block": ...}`` naming the block being called.
+        """
+        run = self._run
+        if run is None:
+            return None
+        n = run.n_rec  # set after a sample is whole, so these rows are complete
+        trace = run.trace.truncated(n)
+        for a, _, _ in run.autos:
+            trace.jumps.extend(list(a.jumps))
+        trace.jumps.sort(key=lambda j: (j.t, j.block, -1 if j.instance is None else j.instance,
+                                        j.j))
+        t = float(trace.t[-1]) if n else self.t0
+        block = run.current or _calling()
+        return run._meta(trace, t, True, {"reason": "no return", "t": t,
+                                          "block": None if block is None else block.name})
+
     def run(self, t_stop: float) -> Trace:
         """Simulate from ``t0`` to ``t_stop`` and return the trace.
 
@@ -214,7 +237,7 @@ class Master:
             non-finite value; it carries ``t``, ``block`` and the partial ``trace``.
         """
         n_steps = self._steps_to(t_stop)
-        run = _Run(self, n_steps)
+        run = self._run = _Run(self, n_steps)
         # The master's marks on the blocks live for this run only: a Master built and never
         # run, or one that ran before, leaves the blocks as it found them.
         for a in self._located:
@@ -244,6 +267,7 @@ class Master:
             for a in self._located:
                 a.master_locates = False
             run.close()
+            self._run = None
 
     def _recorded_steps(self, n_steps: int) -> np.ndarray:
         """The steps whose samples are recorded: every ``record_every``-th and the last."""
@@ -354,6 +378,23 @@ class Master:
             trace.jumps.extend(a.jumps)
         trace.jumps.sort(key=lambda j: (j.t, j.block, -1 if j.instance is None else j.instance,
                                         j.j))
+
+
+def _calling() -> Block | None:
+    """The block a pass of another thread is calling: the passes keep it in a local (their
+    hot loop), which that thread's frame shows while the call has not returned."""
+    import threading
+
+    codes = (_Passes.output.__code__, _Passes.step.__code__)
+    me = threading.get_ident()
+    for ident, frame in sys._current_frames().items():
+        f = frame if ident != me else None
+        while f is not None:
+            if f.f_code in codes:
+                b = f.f_locals.get("current")
+                return b if isinstance(b, Block) else None
+            f = f.f_back
+    return None
 
 
 class _Passes:

@@ -12,8 +12,10 @@ pipe and its death together:
 - past the run's wall-clock limit (``--timeout``) the child is killed: ``failed``,
   one line, exit 1;
 - SIGINT or SIGTERM reaches the child, which stops at the next step boundary and
-  sends its partial trace; a child stuck in a call (a hung ``doStep``) is killed
-  after :data:`GRACE_S` and the run ends ``interrupted`` without a trace.
+  sends its partial trace; a child stuck in a call (a hung ``doStep``) sends the
+  trace to its last completed step from its signal-watching thread
+  (:class:`studies.simulation.StopOnSignals`) and ends; one that sends nothing within
+  :data:`GRACE_S` is killed and the run ends ``interrupted`` without a trace.
 
 The cost is the child's start (an interpreter and hycosim's imports, about a
 second) and one copy of the trace through the pipe; a step costs what it costs
@@ -41,8 +43,8 @@ from typing import Any
 
 from hycosim.automaton.exceptions import HycosimError, ParameterError
 
-__all__ = ["GRACE_S", "IsolatedRunDied", "check_binary", "check_fmu", "describe_exit",
-           "run_isolated"]
+__all__ = ["GRACE_S", "IsolatedRunDied", "answer", "check_binary", "check_fmu", "describe_exit",
+           "run_isolated", "watch_parent"]
 
 #: Seconds an isolated run has, after a signal, to stop at a step boundary and send its
 #: partial trace before it is killed.
@@ -63,11 +65,71 @@ def describe_exit(exitcode: int | None) -> str:
     return f"exited with code {exitcode}"
 
 
+def watch_parent(parent: int, interval: float = 0.5) -> None:
+    """End this process (``os._exit(1)``) as soon as the process ``parent`` ends.
+
+    For a worker or an isolated run's child, so that none outlives the command that
+    started it, whatever the parent died of (``kill -9`` included) and whatever the
+    worker is doing (a hung FMU call included): a daemon thread waits on the parent, on
+    a pidfd where the system has them (Linux 5.3), else by checking ``os.getppid()``
+    every ``interval`` s. On Linux the kernel is also asked to kill this process when
+    the parent dies (``PR_SET_PDEATHSIG``), which alone is not enough: it fires when
+    the parent's *thread* that started the child ends, not the process, and Linux only.
+    Call it first thing in the child.
+    """
+    import threading
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before we looked
+        os._exit(1)
+    fd = None
+    if hasattr(os, "pidfd_open"):
+        try:
+            fd = os.pidfd_open(parent)
+        except ProcessLookupError:
+            os._exit(1)
+        except OSError:  # an older kernel
+            fd = None
+
+    def watch() -> None:
+        if fd is not None:
+            import select
+
+            select.select([fd], [], [])  # readable when the parent has ended
+        else:
+            stop = threading.Event()
+            while os.getppid() == parent:
+                stop.wait(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="hycosim-parent-watch", daemon=True).start()
+
+
 class IsolatedRunDied(HycosimError, RuntimeError):
     """The child process of an isolated run died, or was killed at its time limit."""
 
 
-def _child(conn, fn: Callable, args: tuple) -> None:
+#: The pipe to the parent, in an isolated run's child (for :func:`answer`).
+_conn = None
+
+
+def answer(result: Any) -> None:
+    """In an isolated run's child: send ``result`` to the parent now, as if the child's
+    function had returned it (for a thread that ends a run whose main thread is stuck in
+    a call, then the process)."""
+    if _conn is not None:
+        with contextlib.suppress(BrokenPipeError, OSError):
+            _conn.send(result)
+
+
+def _child(conn, parent: int, fn: Callable, args: tuple) -> None:
+    global _conn
+    watch_parent(parent)
+    _conn = conn
     try:
         result = fn(*args)
     except BaseException as exc:  # noqa: BLE001 - sent to the parent, which raises it
@@ -107,20 +169,23 @@ def run_isolated(fn: Callable, *args: Any, timeout: float | None = None,
         The child died (its signal or exit code in the message) or was killed at
         ``timeout``.
     KeyboardInterrupt
-        A signal here, and the child did not answer within :data:`GRACE_S`.
+        A signal here, and the child did not answer within :data:`GRACE_S` (killed) or
+        ended without answering.
     """
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, fn, args), daemon=True)
+    proc = ctx.Process(target=_child, args=(child, os.getpid(), fn, args), daemon=True)
     proc.start()
     child.close()
     deadline = time.monotonic() + timeout if timeout else None
+    signalled = False
     try:
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
             try:
                 ready = wait([parent, proc.sentinel], left)
             except KeyboardInterrupt:  # the signal reached us: the child stops, or is killed
+                signalled = True
                 ready = _after_signal(proc, parent)
                 if not ready:
                     raise
@@ -129,6 +194,8 @@ def run_isolated(fn: Callable, *args: Any, timeout: float | None = None,
                     result = parent.recv()
                 except (EOFError, OSError):  # died as it answered
                     proc.join(GRACE_S)
+                    if signalled:  # it ended on the signal passed on: interrupted
+                        raise KeyboardInterrupt from None
                     raise IsolatedRunDied(f"the process of {what} "
                                           f"{describe_exit(proc.exitcode)}") from None
                 if isinstance(result, _Raised):
@@ -136,6 +203,8 @@ def run_isolated(fn: Callable, *args: Any, timeout: float | None = None,
                 return result
             if proc.sentinel in ready:
                 proc.join(GRACE_S)
+                if signalled:
+                    raise KeyboardInterrupt
                 raise IsolatedRunDied(f"the process of {what} {describe_exit(proc.exitcode)}")
             if deadline is not None and time.monotonic() >= deadline:
                 raise IsolatedRunDied(f"{what} exceeded its wall-clock limit of {timeout:g} s "

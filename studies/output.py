@@ -10,7 +10,9 @@ through :class:`OutputDir`:
 - **No mixing.** A folder holding an earlier run's results (its
   ``.hycosim-files`` manifest, or any name the command writes) is refused
   unless ``force``; with ``force`` every file of the earlier run is deleted when
-  the new results are committed, so the folder never holds parts of two runs.
+  the new results are committed, so the folder never holds parts of two runs, and
+  only by complete results: an interrupted run leaves the earlier run's in place
+  (:meth:`OutputDir.commit` with ``complete=False``).
 - **Atomic files.** Everything is written into a staging folder inside
   ``<out>`` (same file system) and moved into place with ``os.replace`` by
   :meth:`OutputDir.commit`, the ``last`` name (``summary.json``) after all the
@@ -148,6 +150,8 @@ class OutputDir:
         self._lock: FileLock | None = None
         self.staging: Path = self.path / f"{_STAGING_PREFIX}{os.getpid()}"
         self.committed = False
+        #: An incomplete result was not committed over the earlier run's (:meth:`commit`).
+        self.kept_old = False
         self._made: list[Path] = []  # what open() created: the lock file, then the folder
         self._fresh = bool(fresh)
 
@@ -202,10 +206,17 @@ class OutputDir:
         return {n for n in names if "/" not in n and n not in ("", ".", "..")
                 and (self.path / n).exists()}
 
-    def commit(self) -> None:
-        """Delete the earlier run's files and move the staged ones into place."""
+    def commit(self, complete: bool = True) -> None:
+        """Delete the earlier run's files and move the staged ones into place.
+
+        With ``complete`` False (an interrupted run) an earlier run's results are not
+        replaced: the staged files are dropped and :attr:`kept_old` is set, so that a
+        ``--force`` stopped part-way leaves the earlier result as it was."""
         new = sorted(p.name for p in self.staging.iterdir())
         old = self._previous()
+        if not complete and old - {MANIFEST_NAME}:
+            self.kept_old = self.committed = True
+            return
         if self.last in old:  # the status file goes first, so no old status outlives the rest
             (self.path / self.last).unlink()
         for name in old - {MANIFEST_NAME}:

@@ -52,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .output import OutputDir, parse_formats, save_run, write_json
+from .output import OutputDir, link_latest, parse_formats, provenance, save_run, write_json
 from .simulation import StopOnSignals, simulate_interruptible, simulate_isolated
 
 __all__ = ["EXIT_CODES", "RUN_FILES", "register"]
@@ -139,7 +139,7 @@ def _cli(args) -> int:
         load_model,
         simulate_model_interruptible,
     )
-    from .output import link_latest, new_run_folder, provenance
+    from .output import new_run_folder
     from .scenario import dump_scenario, load_scenario, parse_set
 
     over = parse_set(args.set)
@@ -186,6 +186,8 @@ def _cli(args) -> int:
     with StopOnSignals() as stop, OutputDir(args.out, RUN_FILES, force=args.force,
                                              last="summary.json", fresh=fresh) as out:
         (out.staging / "scenario.toml").write_text(text, encoding="utf-8")
+        stop.on_hang = lambda signum: _hung(args, out, stop, signum, sc if not model else ms,
+                                            formats, fresh)
         if model and args.isolate:
             trace, summary, info = simulate_isolated(
                 ms, None, "", args.timeout, progress, stop,
@@ -200,28 +202,15 @@ def _cli(args) -> int:
             rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
             trace, summary, info = simulate_interruptible(sc, args.controller, progress,
                                                           args.layout, stop, rec)
-        if summary["status"] == "interrupted":
-            summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
-        summary["provenance"] = provenance(getattr(args, "argv", None))
-        summary["kernels"], kernels_why = _kernels()
-        if trace is None:
-            write_json(out.staging / "summary.json", summary)
-        else:  # a stopped run exits promptly: no figures, no CSV (its npz converts)
-            done = summary["status"] in ("ok", "lost-control", "lost-formation", "terminated")
-            stop.attach(None)  # from here a signal interrupts (the figures, say)
-            try:
-                save_run(out.staging, trace, summary, info,
-                         figures=done and not args.no_figures and args.figures,
-                         formats=formats if summary["status"] != "interrupted" else ("npz",))
-            except KeyboardInterrupt:
-                if summary.get("figures") != "interrupted":
-                    raise  # before the trace was whole: nothing is kept
+        stop.attach(None)  # from here a signal interrupts (the figures, say)
+        kernels_why = _save(args, out, stop, trace, summary, info, formats)
+        out.commit(complete=summary["status"] != "interrupted")
     if fresh:
         link_latest(Path(args.out))
     if kernels_why:
         print(f"hycosim run: notice: the compiled kernels were not used ({kernels_why}); "
               f"the numpy paths ran, several times slower.", file=sys.stderr)
-    rc = _report(args, summary, stop.signum)
+    rc = _report(args, summary, stop.signum, out.kept_old)
     if summary.get("figures") == "interrupted":
         name = signal.Signals(stop.signum or signal.SIGINT).name
         print(f"hycosim run: interrupted by {name} while drawing the figures; the trace and "
@@ -233,6 +222,52 @@ def _cli(args) -> int:
 
         print(f"animation: {animate_run(args.out, scenario=sc).path}")
     return rc
+
+
+def _save(args, out: OutputDir, stop: StopOnSignals, trace, summary: dict, info,
+          formats: tuple[str, ...]) -> str:
+    """Write a run's results into ``out.staging``; why the compiled kernels were not used
+    (empty if they were)."""
+    if summary["status"] == "interrupted":
+        summary["signal"] = signal.Signals(stop.signum or signal.SIGINT).name
+    summary["provenance"] = provenance(getattr(args, "argv", None))
+    summary["kernels"], kernels_why = _kernels()
+    if trace is None:
+        write_json(out.staging / "summary.json", summary)
+        return kernels_why
+    # a stopped run exits promptly: no figures, no CSV (its npz converts)
+    done = summary["status"] in ("ok", "lost-control", "lost-formation", "terminated")
+    try:
+        save_run(out.staging, trace, summary, info,
+                 figures=done and not args.no_figures and args.figures,
+                 formats=formats if summary["status"] != "interrupted" else ("npz",))
+    except KeyboardInterrupt:
+        if summary.get("figures") != "interrupted":
+            raise  # before the trace was whole: nothing is kept
+    return kernels_why
+
+
+def _hung(args, out: OutputDir, stop: StopOnSignals, signum: int, sc, formats, fresh) -> None:
+    """From the signal-watching thread, the run stuck in a call that does not return (an
+    FMU's hung ``doStep``): save the trace to the last completed step and an
+    ``interrupted`` summary naming the block, print the line and end the process with
+    128 + signum (the main thread stays in the call: ``os._exit``)."""
+    import os
+
+    from .simulation import hung_run
+
+    trace, summary = hung_run(stop, sc, signum)
+    try:
+        _save(args, out, stop, trace, summary, None, formats)
+        out.commit(complete=False)
+        out.close()
+        if fresh:
+            link_latest(Path(args.out))
+        _report(args, summary, signum, out.kept_old)
+    finally:
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(128 + signum)
 
 
 #: The options of ``hycosim run`` that only the formation's scenarios have, and their
@@ -268,8 +303,9 @@ def _kernels() -> tuple[str | None, str]:
     return "numpy", "; ".join(reasons) or "no working C compiler"
 
 
-def _report(args, summary: dict, signum: int | None) -> int:
-    """Print the outcome (a result line on stdout, any problem as one line on stderr)."""
+def _report(args, summary: dict, signum: int | None, kept_old: bool = False) -> int:
+    """Print the outcome (a result line on stdout, any problem as one line on stderr);
+    ``kept_old``: an interrupted ``--force`` left the earlier result in place."""
     status, err = summary["status"], sys.stderr
     for w in summary["warnings"]:
         print(f"hycosim run: warning: {w}", file=err)
@@ -283,8 +319,15 @@ def _report(args, summary: dict, signum: int | None) -> int:
         name = summary["signal"]
         where = "before the first step; nothing ran" if summary["t_reached"] is None else \
             f"at t = {summary['t_reached']:.6g} s (partial trace in {args.out})"
-        if summary["t_reached"] is None and summary.get("error"):  # an isolated run killed
+        if summary.get("end") and summary["end"].get("reason") == "no return":  # hung
+            where += f"; {summary['error']['message']}"
+        elif summary["t_reached"] is None and summary.get("error"):  # an isolated run killed
             where = f"; {summary['error']['message']}; nothing saved but summary.json"
+        if kept_old:  # nothing of this run was kept: the earlier one is still there
+            where = (f"at t = {summary['t_reached']:.6g} s" if summary["t_reached"] is not
+                     None else "before the first step") + \
+                f"; the earlier result in {args.out} is kept (--force replaces it only with " \
+                f"a complete run)"
         print(f"hycosim run: interrupted by {name} {where}", file=err)
         return 128 + (signum or signal.SIGINT)
     if "model" in summary:  # a user's model: its steps and where it went

@@ -10,8 +10,12 @@ calls them. The FMU plant is chosen in :mod:`studies.fmu_plant`.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 import signal
+import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -29,21 +33,49 @@ if TYPE_CHECKING:
     from .model import ModelScenario
     from .scenario import Scenario
 
-__all__ = ["AGENT_SIGNALS", "OPTIONAL_SIGNALS", "REFERENCE_SIGNAL", "StopOnSignals",
-           "agent_trace", "isolated_child", "label_signals", "no_trace_summary",
+__all__ = ["AGENT_SIGNALS", "HANG_GRACE_S", "OPTIONAL_SIGNALS", "REFERENCE_SIGNAL", "StopOnSignals",
+           "agent_trace", "hung_run", "isolated_child", "label_signals", "no_trace_summary",
            "simulate_interruptible", "simulate_isolated", "simulate_scenario",
            "simulate_seeds"]
+
+
+#: Seconds a run has, after SIGINT or SIGTERM, to stop at a step boundary before the
+#: signal is taken as a hung call (an FMU's ``doStep`` that never returns) and the run is
+#: ended from the watching thread (:class:`StopOnSignals`).
+HANG_GRACE_S = 1.5
 
 
 class StopOnSignals:
     """While active, SIGINT and SIGTERM ask the attached master to stop at the next step
     boundary (the run then saves what it has) instead of killing the process; before a
-    master is attached (the diagram is being built) they abort with KeyboardInterrupt."""
+    master is attached (the diagram is being built) they abort with KeyboardInterrupt.
 
-    def __init__(self):
+    A Python signal handler runs only when the main thread returns to the interpreter, so a
+    native call that never returns (an FMU stuck in ``doStep``) would make the process deaf.
+    The signal is therefore also taken outside the interpreter's loop: the C handler writes
+    its number to a pipe (:func:`signal.set_wakeup_fd`) that a thread watches. When the run
+    has not returned :data:`HANG_GRACE_S` after a signal, that thread calls ``on_hang(signum)``
+    (which saves what the run has, :meth:`partial`, and ends the process with ``os._exit``),
+    or without one ends the process with exit 128 + signum. A watching thread rather than a
+    supervised child for every run: no second interpreter to start (about a second), no copy
+    of the trace, and the partial trace is still there to save; ``--isolate`` remains for the
+    FMUs that crash or exit.
+    """
+
+    def __init__(self, grace: float = HANG_GRACE_S):
         self.signum: int | None = None
         self.master: Master | None = None
+        self.grace = grace
+        #: Called by the watching thread with the signal when the run did not return.
+        self.on_hang: Callable[[int], None] | None = None
+        #: Set by the simulation: the (trace, summary) of the run so far, or None.
+        self.partial: Callable[[], tuple | None] | None = None
         self._old: dict = {}
+        self._pipe: tuple[int, int] | None = None
+        self._old_fd = -1
+        self._settled = threading.Event()
+        self._lock = threading.Lock()
+        self._taken = False  # the watching thread ends the run
 
     def __enter__(self) -> StopOnSignals:  # noqa: PYI034
         try:
@@ -51,6 +83,13 @@ class StopOnSignals:
                                                                      signal.SIGTERM)}
         except ValueError:  # not the main thread: signals stay as they are
             self._old = {}
+            return self
+        r, w = os.pipe()
+        os.set_blocking(w, False)  # the C handler must never block on it
+        self._pipe = (r, w)
+        self._old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        threading.Thread(target=self._watch, args=(r,), name="hycosim-signals",
+                         daemon=True).start()
         return self
 
     def _handle(self, signum, frame) -> None:
@@ -60,12 +99,65 @@ class StopOnSignals:
         elif first:
             raise KeyboardInterrupt
 
+    def _watch(self, r: int) -> None:
+        """The watching thread: each signal byte on ``r`` (EOF when the block ends)."""
+        while True:
+            try:
+                data = os.read(r, 64)
+            except OSError:
+                return
+            if not data:
+                os.close(r)
+                return
+            for signum in data:
+                if signum not in (signal.SIGINT, signal.SIGTERM) or self._settled.is_set():
+                    continue
+                if self.signum is None:
+                    self.signum = signum
+                master = self.master
+                if master is not None:
+                    master.request_stop()
+                if self._settled.wait(self.grace):
+                    continue
+                with self._lock:
+                    if self._settled.is_set():
+                        continue
+                    self._taken = True
+                self._end(signum)
+
+    def _end(self, signum: int) -> None:
+        """End a run that does not return: ``on_hang``, then the process."""
+        try:
+            if self.on_hang is not None:
+                self.on_hang(signum)
+        finally:
+            with contextlib.suppress(Exception):
+                sys.stderr.flush()
+            os._exit(128 + signum)
+
+    def settle(self) -> None:
+        """From here the main thread ends the run: it has returned (or never calls native
+        code: the parent of an isolated run). If the watching thread has already taken the
+        end (the run came back too late), wait for it to end the process."""
+        with self._lock:
+            if not self._taken:
+                self._settled.set()
+                return
+        threading.Event().wait()  # the watching thread ends the process
+
     def attach(self, master: Master | None) -> None:
         """Signals stop ``master`` at a step boundary; with None (after the run) they raise
-        KeyboardInterrupt, once."""
+        KeyboardInterrupt, once, and the run counts as returned (:meth:`settle`)."""
         self.master = master
+        if master is None:
+            self.settle()
 
     def __exit__(self, *exc) -> None:
+        if self._pipe is not None:
+            self.settle()
+            signal.set_wakeup_fd(self._old_fd)
+            os.close(self._pipe[1])  # the thread reads EOF and closes the read end
+            self._pipe = None
         for s, h in self._old.items():
             signal.signal(s, h)
 
@@ -80,9 +172,18 @@ def simulate_interruptible(sc: Scenario, controller, progress: bool, layout: str
         # (one line, with block and time); numpy's warnings about it would come first
         with np.errstate(over="ignore", invalid="ignore"):
             return simulate_scenario(sc, controller, progress=progress, layout=layout,
-                                     on_master=stop.attach, **(rec or {}))
+                                     on_master=stop.attach, on_partial=_setter(stop),
+                                     **(rec or {}))
     except KeyboardInterrupt:  # while the diagram was being built: nothing ran
         return None, no_trace_summary(sc, "interrupted"), {}
+    finally:
+        stop.settle()
+
+
+def _setter(stop: StopOnSignals) -> Callable:
+    def put(fn: Callable) -> None:
+        stop.partial = fn
+    return put
 
 
 def no_trace_summary(sc: Scenario | ModelScenario, status: str, message: str | None = None
@@ -93,10 +194,30 @@ def no_trace_summary(sc: Scenario | ModelScenario, status: str, message: str | N
             "loss": {"vehicle": [], "formation": []}, "warnings": []}
 
 
+def hung_run(stop: StopOnSignals, sc: Scenario | ModelScenario, signum: int) -> tuple:
+    """The (trace, summary) of a run stuck in a call that did not return after ``signum``
+    (from ``stop``'s watching thread): the trace to the last completed step (None if the
+    run had not started) and an ``interrupted`` summary whose ``error`` names the block."""
+    stop.signum = signum
+    got = stop.partial() if stop.partial is not None else None
+    trace, summary = got if got is not None else (None, no_trace_summary(sc, "interrupted"))
+    end = (trace.meta.get("end") if trace is not None else None) or {}
+    block = f"block {end['block']!r}" if end.get("block") else "a native call"
+    summary["end"] = end or None
+    summary["error"] = {"message": f"{block} did not return within {stop.grace:g} s of "
+                                   f"{signal.Signals(signum).name}; the process was ended "
+                                   f"without closing it", "block": end.get("block")}
+    return trace, summary
+
+
 def isolated_child(sc: Scenario, controller, progress: bool, layout: str, rec: dict | None = None):
     """The child of ``hycosim run --isolate``: the run, its summary and the signal that
-    stopped it (the info holds compiled kernels, which stay here)."""
+    stopped it (the info holds compiled kernels, which stay here). Stuck in a call after
+    a signal, it sends what it has (:func:`hung_run`) from the watching thread."""
+    from .isolate import answer
+
     with StopOnSignals() as stop:
+        stop.on_hang = lambda signum: answer((*hung_run(stop, sc, signum), signum))
         trace, summary, _ = simulate_interruptible(sc, controller, progress, layout, stop, rec)
     return trace, summary, stop.signum
 
@@ -115,6 +236,7 @@ def simulate_isolated(sc: Scenario | ModelScenario, controller, layout: str, tim
     fmu = f" (FMU {plant.fmu or 'hycosim quadrotor'})" \
         if plant is not None and plant.kind == "fmu" else ""
     fn, args = child or (isolated_child, (sc, controller, progress, layout, rec))
+    stop.settle()  # this process only waits on the child: its main thread takes the signals
     try:
         trace, summary, signum = run_isolated(fn, *args, timeout=timeout,
                                               what=f"scenario {sc.name!r}")
@@ -122,8 +244,9 @@ def simulate_isolated(sc: Scenario | ModelScenario, controller, layout: str, tim
         return None, no_trace_summary(sc, "failed", f"{exc}{fmu}"), {}
     except KeyboardInterrupt:
         stop.signum = stop.signum or signal.SIGINT
-        return None, no_trace_summary(sc, "interrupted", f"the isolated run did not stop within "
-                                                  f"a few seconds{fmu} and was killed"), {}
+        return None, no_trace_summary(sc, "interrupted", f"the isolated run{fmu} did not send "
+                                                  f"its trace within a few seconds of the signal"
+                                                  f" and ended"), {}
     stop.signum = stop.signum or signum
     return trace, summary, {}
 
@@ -162,6 +285,7 @@ def label_signals(trace: Trace, n_agents: int) -> None:
 def simulate_scenario(sc: Scenario, controller: str | None = None, progress: bool | None = None,
                       layout: str = "fleet", *,
                       on_master: Callable[[Master], None] | None = None,
+                      on_partial: Callable[[Callable], None] | None = None,
                       record_every: int | None = None, record_dtype: str | None = None):
     """Build and run the formation of ``sc``; returns (trace, summary, info).
 
@@ -174,11 +298,14 @@ def simulate_scenario(sc: Scenario, controller: str | None = None, progress: boo
     with the :class:`Master` before it runs (to keep a handle for ``request_stop``);
     ``record_every`` and ``record_dtype`` thin and narrow the trace of a very large run
     (:class:`~automaton.master.Master`; the summary's ``recording`` says so; None: the
-    scenario's ``output.record_every`` and ``output.dtype``).
+    scenario's ``output.record_every`` and ``output.dtype``). ``on_partial`` is called
+    with a function that gives, from another thread while the run is stuck in a block's
+    call, the (trace, summary) recorded so far (status ``interrupted``; None before the
+    run starts).
     Bad input (the diagram cannot be built) raises.
     """
     runs, info = _simulate(sc, controller, progress, layout, on_master, None, record_every,
-                           record_dtype)
+                           record_dtype, on_partial)
     trace, summary = runs[0]
     return trace, summary, info
 
@@ -200,7 +327,7 @@ def simulate_seeds(sc: Scenario, seeds, controller: str | None = None,
 
 
 def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=None,
-              record_dtype=None):
+              record_dtype=None, on_partial=None):
     from .builder import build
 
     record_every = sc.output.record_every if record_every is None else record_every
@@ -217,12 +344,23 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
     if on_master is not None:
         on_master(master)
     wall = time.perf_counter()
+    if on_partial is not None:
+        def partial():
+            tr = master.snapshot()
+            return None if tr is None else \
+                _results(sc, tr, info, layout, None, time.perf_counter() - wall, seeds)[0]
+        on_partial(partial)
     error = None
     try:
         trace = master.run(sc.duration)
     except SimulationError as exc:
         trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
+    return _results(sc, trace, info, layout, error, wall, seeds), info
+
+
+def _results(sc, trace, info, layout, error, wall, seeds) -> list:
+    """The (trace, summary) of each copy of a run from the master's ``trace``."""
     topo, offsets, n = info.base
     seeds = info.seeds
     out = []
@@ -243,7 +381,7 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
         elif summary["end"] and summary["end"]["reason"] not in ("completed", "stop requested"):
             summary["status"] = "terminated"  # a block (an FMU) asked to end the run early
         out.append((tr, summary))
-    return out, info
+    return out
 
 
 def agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> Trace:

@@ -13,6 +13,7 @@ import time
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hycosim.studies.cli import main
 from hycosim.studies.isolate import GRACE_S
@@ -119,3 +120,112 @@ def test_a_json_topology_of_the_wrong_shape_is_one_line_and_exit_2(tmp_path, cap
     assert line.startswith(f"hycosim run: error: scenario key `formation.topology`: topology "
                            f"file '{topo}', ")
     assert not (tmp_path / "o").exists()
+
+
+def _in_pause(pid: int) -> bool:
+    """The main thread of ``pid`` sleeps in pause(2) (the crasher's hang), or has ended."""
+    try:
+        call = Path(f"/proc/{pid}/task/{pid}/syscall").read_text().split()
+        wchan = Path(f"/proc/{pid}/task/{pid}/wchan").read_text()
+    except OSError:
+        return True
+    return (bool(call) and call[0] == "34" and sys.platform.startswith("linux")) \
+        or "pause" in wchan
+
+
+def _hanging_run(tmp_path: Path, crasher: Path, *extra: str) -> subprocess.Popen:
+    """``hycosim run`` (in-process FMU) that hangs in doStep past t = 0.05 s, once it hangs."""
+    p = subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "run",
+                          str(_scenario(tmp_path, crasher, 3, at=0.05)), "--no-figures",
+                          *extra], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                         stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    wait_until(lambda: p.poll() is not None or _in_pause(p.pid), 120, "the run hung in doStep")
+    assert p.poll() is None, p.communicate()
+    return p
+
+
+@linux
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_ends_a_run_hung_in_do_step_within_5_s_with_its_partial_trace(
+        crasher, tmp_path, sig):
+    from hycosim.automaton import Trace
+
+    out = tmp_path / "o"
+    p = _hanging_run(tmp_path, crasher, "--out", str(out))
+    t0 = time.monotonic()
+    p.send_signal(sig)
+    err = p.communicate(timeout=60)[1]
+    assert time.monotonic() - t0 < 5.0
+    assert p.returncode == 128 + sig, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and s["signal"] == sig.name
+    assert s["end"]["reason"] == "no return" and s["end"]["block"]
+    assert f"block {s['end']['block']!r} did not return" in s["error"]["message"]
+    tr = Trace.load_npz(out / "trace.npz")
+    # the samples of the steps before the hung one: t = 0 .. 0.05 on the 0.01 s grid
+    assert tr.t[-1] == pytest.approx(s["t_reached"]) and 0.04 <= tr.t[-1] <= 0.05 + 1e-9
+    assert np.all(np.isfinite(tr["state"]))
+    line = err.strip().splitlines()[-1]
+    assert line.startswith(f"hycosim run: interrupted by {sig.name} at t = ") and \
+        "did not return within" in line, err
+
+
+@linux
+def test_kill_9_of_an_isolated_run_leaves_no_process_behind_within_10_s(crasher, tmp_path):
+    from tests.test_hostile_sweep import _session
+
+    p = subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "run",
+                          str(_scenario(tmp_path, crasher, 3, at=0.0)), "--isolate",
+                          "--no-figures", "--out", str(tmp_path / "o")], cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, stderr=subprocess.PIPE,
+                         start_new_session=True)
+
+    def hung_child() -> bool:
+        kids = Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()
+        return any(_in_pause(int(k)) for k in kids if Path(f"/proc/{k}").exists())
+
+    wait_until(lambda: p.poll() is not None or hung_child(), 120, "the child hung in doStep")
+    assert p.poll() is None, p.communicate()
+    p.kill()
+    p.communicate(timeout=30)
+    wait_until(lambda: not _session(p.pid), 10, "no process of the run's session left")
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    """The results in ``folder`` (not the lock file, which holds its writer's pid)."""
+    return {p.name: p.read_bytes() for p in folder.iterdir()
+            if p.is_file() and p.name != ".hycosim.lock"}
+
+
+@pytest.mark.parametrize("hang", [False, True])
+def test_an_interrupted_force_keeps_the_earlier_result(crasher, tmp_path, hang):
+    """A complete run, then ``--force`` into the same folder stopped by SIGTERM part-way
+    (at a step boundary, or hung in an FMU's doStep): the earlier files are untouched."""
+    out = tmp_path / "o"
+    quick = tmp_path / "quick.toml"
+    quick.write_text("duration = 0.1\n")
+    assert main(["run", str(quick), "--no-figures", "--out", str(out)]) == 0
+    before = _files(out)
+    if hang:
+        if not sys.platform.startswith("linux"):
+            pytest.skip("the crashing test FMU is built on Linux only")
+        p = _hanging_run(tmp_path, crasher, "--out", str(out), "--force")
+    else:
+        slow = tmp_path / "slow.toml"
+        slow.write_text("duration = 600.0\n")
+        p = subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "run", str(slow),
+                              "--no-figures", "--force", "--out", str(out)], cwd=ROOT,
+                             env={**os.environ, "PYTHONPATH": str(ROOT)},
+                             stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        # its scenario.toml staged: the new run is under way
+        wait_until(lambda: p.poll() is not None or any(out.glob(".staging-*/scenario.toml")),
+                   120, "the new run staged")
+    p.send_signal(signal.SIGTERM)
+    err = p.communicate(timeout=60)[1]
+    assert p.returncode == 143, err
+    assert err.strip().splitlines()[-1].endswith(
+        f"; the earlier result in {out} is kept (--force replaces it only with a complete "
+        f"run)"), err
+    assert _files(out) == before
+    assert json.loads((out / "summary.json").read_text())["status"] == "ok"
+    assert not list(out.glob(".staging-*"))

@@ -399,3 +399,32 @@ def test_a_port_that_is_not_a_dask_scheduler_is_one_line(tmp_path, capsys, monke
         line.startswith(f"hycosim sweep: error: `--dask` could not connect to the scheduler "
                         f"at {address!r}")
     assert ("no Dask scheduler answered within 2 s" in line) == (reply is None)
+
+
+def _session(sid: int) -> list[int]:
+    """The live processes of session ``sid`` (Linux /proc; zombies left out)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":  # state, ppid, pgrp, session
+            found.append(int(stat.parent.name))
+    return found
+
+
+def test_kill_9_of_a_sweep_leaves_no_process_behind_within_10_s(crasher, tmp_path):
+    """Two workers hung in an FMU's doStep, and the resource tracker, when the sweep is
+    killed with SIGKILL (nothing of it runs to clean up): all gone within 10 s."""
+    spec = _spec(tmp_path, _fmu_case(crasher, 3), "[1, 2]")
+    p = _sweep(spec, "--out", tmp_path / "o", "--workers", "2", "--batch", "1", "--no-figures")
+    hung = lambda: [w for w in _workers(p.pid) if b"crasher" in _maps(w)]  # noqa: E731
+    wait_until(lambda: len(hung()) == 2 or p.poll() is not None, 120, "two workers in the FMU")
+    assert p.poll() is None, p.communicate()
+    assert len(_session(p.pid)) >= 3  # the sweep, its workers, the resource tracker
+    p.kill()
+    p.communicate(timeout=30)
+    t0 = time.monotonic()
+    wait_until(lambda: not _session(p.pid), 10, "no process of the sweep's session left")
+    assert time.monotonic() - t0 < 10

@@ -11,9 +11,10 @@ worker takes the next batch, and the sweep goes on. On any exit (Ctrl-C and
 SIGTERM included) the workers are terminated, then killed if they do not go
 within a second: no worker outlives the sweep, whatever it is doing.
 
-On Linux a worker also asks the kernel to kill it when the parent dies
-(``PR_SET_PDEATHSIG``), so a ``kill -9`` of the sweep leaves no orphan still
-running its batch. The pool uses the ``spawn`` start method on every system.
+A worker also ends as soon as its parent does (:func:`studies.isolate.watch_parent`:
+a thread waiting on the parent, and ``PR_SET_PDEATHSIG`` on Linux), so a ``kill -9``
+of the sweep leaves no orphan still running its batch, even one stuck in an FMU call.
+The pool uses the ``spawn`` start method on every system.
 """
 
 from __future__ import annotations
@@ -22,13 +23,11 @@ import contextlib
 import math
 import multiprocessing as mp
 import os
-import signal
-import sys
 import time
 from collections.abc import Iterator
 from multiprocessing.connection import wait
 
-from ..isolate import describe_exit
+from ..isolate import describe_exit, watch_parent
 
 __all__ = ["failed_rows", "local_pool"]
 
@@ -47,20 +46,9 @@ def _files(batch: list[dict]) -> str:
     return f" (files read: {', '.join(files)})" if files else ""
 
 
-def _die_with_parent(parent: int) -> None:
-    """Linux: the kernel kills this process when its parent dies."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    if os.getppid() != parent:  # the parent died before the request took hold
-        os._exit(1)
-
-
 def _worker_main(conn, parent: int) -> None:
     """A worker: run each batch received, send its rows back; end when the pipe closes."""
-    _die_with_parent(parent)
+    watch_parent(parent)
     from .execute import _worker_init, run_batch
 
     _worker_init()
