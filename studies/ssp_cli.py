@@ -23,12 +23,20 @@ scheme and why, blocks, ``t_reached``, the end status) and the trace (every
 output of every block) in ``--format`` (``npz`` by default; ``csv``, ``mat``,
 ``parquet`` as for ``hycosim run``) into ``--out`` through
 :class:`studies.output.OutputDir` (locked, never mixed with an earlier run;
-``--force`` replaces one). A run that fails writes nothing (exit 1); bad input
-exits 2.
+``--force`` replaces one, only with a complete run). ``summary.json``'s ``status``
+says how the run ended, as for ``hycosim run``: ``ok`` (exit 0; ``end`` says whether
+a block ended it early), ``failed`` (a block failed part-way, an FMU's
+``fmi2Error`` say: ``error`` names it, the trace up to the last completed step is
+kept; exit 1), ``interrupted`` (SIGINT or SIGTERM: the trace to the last completed
+step, also when an FMU hangs in ``doStep``; exit 130 / 143). ``--isolate`` runs the
+system in a child process (an FMU that crashes or exits fails the run with one line),
+``--timeout`` limits its wall-clock time. Bad input exits 2.
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 from pathlib import Path
 
@@ -63,7 +71,13 @@ def register(sub) -> None:
     p.add_argument("--format", default="npz",
                    help="comma-separated trace formats: npz, csv, mat, parquet (default npz)")
     p.add_argument("--out", default="runs/ssp", help="output folder (default runs/ssp)")
-    p.add_argument("--force", action="store_true", help="replace an earlier run's results")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier run's results (only with a complete run)")
+    p.add_argument("--isolate", action="store_true",
+                   help="simulate in a child process: an FMU that crashes, exits or hangs "
+                        "fails the run with one line instead of taking hycosim with it")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="with --isolate: wall-clock limit of the simulation (then killed)")
     p.set_defaults(func=_run)
 
 
@@ -90,16 +104,65 @@ def parse_set(items: list[str]) -> dict[str, object]:
     return out
 
 
-def _run(args) -> int:
+def _simulate(d, step: float, start: float, stop: float, scheme: str, sig) -> tuple:
+    """Run the system ``d`` with the signals of ``sig`` (a
+    :class:`studies.simulation.StopOnSignals`) stopping it: (trace, status, error)."""
     from hycosim.automaton import Master
+    from hycosim.automaton.exceptions import SimulationError
+
+    master = Master(d, step, t0=start, scheme=scheme)
+    sig.attach(master)
+    sig.partial = lambda: _hung(master.snapshot())
+    try:
+        trace = master.run(stop)
+    except SimulationError as exc:
+        return exc.trace, "failed", {"message": str(exc), "type": type(exc).__name__,
+                                     "t": exc.t, "block": exc.block}
+    finally:
+        sig.settle()
+    return trace, "interrupted" if trace.meta.get("stopped") else "ok", None
+
+
+def _hung(trace) -> tuple | None:
+    """The (trace, status, error) of a run stuck in a call after a signal."""
+    if trace is None:
+        return None
+    block = trace.meta["end"].get("block")
+    return trace, "interrupted", {"message": f"block {block!r} did not return after the "
+                                             f"signal; the process was ended without "
+                                             f"closing it", "block": block}
+
+
+def _child(path: str, ssd: str | None, values: dict, step: float, start: float, stop: float,
+           scheme: str) -> tuple:
+    """The child of ``run-ssp --isolate``: ((trace, status, error), the stopping signal)."""
+    from hycosim.components.fmi import read_ssp
+
+    from .isolate import answer
+    from .simulation import StopOnSignals
+
+    with StopOnSignals() as sig:
+        sig.on_hang = lambda signum: answer((sig.partial() if sig.partial else
+                                             (None, "interrupted", None), signum))
+        d = read_ssp(path, ssd=ssd, start_values=values)
+        result = _simulate(d, step, start, stop, scheme, sig)
+    return result, sig.signum
+
+
+def _run(args) -> int:
     from hycosim.automaton.exceptions import ParameterError
     from hycosim.automaton.validate import positive_float
     from hycosim.components.fmi import read_ssp
 
+    from .isolate import IsolatedRunDied, run_isolated
     from .output import OutputDir, parse_formats, write_json
+    from .simulation import StopOnSignals
 
     if args.step is not None:
         positive_float("--step", args.step)
+    if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
+        raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
+                             f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
     formats = parse_formats(args.format)
     d = read_ssp(args.path, ssd=args.ssd, start_values=parse_set(args.set))
     start, stop = d.default_experiment or (0.0, None)
@@ -112,15 +175,73 @@ def _run(args) -> int:
     scheme, why = choose_scheme(d, args.scheme)
     if args.scheme == "auto" and scheme == "jacobi":
         print(f"hycosim run-ssp: {why}.", file=sys.stderr)
-    with OutputDir(args.out, RUN_SSP_FILES, force=args.force, last="summary.json") as out:
-        trace = Master(d, step, t0=start, scheme=scheme).run(stop)
-        for fmt in formats:
-            trace.save(out.staging / "trace", fmt)
-        write_json(out.staging / "summary.json", {
-            "system": str(Path(args.path)), "ssd": d.ssp.ssd, "start": start, "stop": stop,
+    head = {"system": str(Path(args.path)), "ssd": d.ssp.ssd, "start": start, "stop": stop,
             "step": step, "step_source": step_source, "scheme": scheme, "scheme_reason": why,
-            "blocks": sorted(d.blocks), "t_reached": float(trace.t[-1]),
-            "end": trace.meta.get("end"), "signals": sorted(trace.signals)})
+            "blocks": sorted(d.blocks)}
+    with StopOnSignals() as sig, OutputDir(args.out, RUN_SSP_FILES, force=args.force,
+                                           last="summary.json") as out:
+        def save(result: tuple, signum: int | None) -> int:
+            trace, status, error = result
+            summary = {**head, "status": status, "error": error,
+                       "t_reached": float(trace.t[-1]) if trace is not None and len(trace.t)
+                       else None, "end": None if trace is None else trace.meta.get("end"),
+                       "signals": [] if trace is None else sorted(trace.signals)}
+            if status == "interrupted":
+                summary["signal"] = signal.Signals(signum or signal.SIGINT).name
+            if trace is not None:
+                for fmt in formats if status != "interrupted" else ("npz",):
+                    trace.save(out.staging / "trace", fmt)
+            write_json(out.staging / "summary.json", summary)
+            out.commit(complete=status != "interrupted")
+            return _say(args, summary, start, stop, step, step_source, scheme, out.kept_old)
+
+        def hung(signum: int) -> None:  # from the signal-watching thread: save, then exit
+            got = sig.partial() if sig.partial is not None else None
+            rc = save(got or (None, "interrupted", None), signum)
+            out.close()
+            sys.stderr.flush()
+            os._exit(rc)
+
+        sig.on_hang = hung
+        if args.isolate:
+            sig.settle()  # this process only waits on the child
+            try:
+                result, signum = run_isolated(
+                    _child, args.path, args.ssd, parse_set(args.set), step, start, stop,
+                    scheme, timeout=args.timeout, what=f"the system {Path(args.path).name!r}")
+                sig.signum = sig.signum or signum
+            except IsolatedRunDied as exc:
+                result = (None, "failed", {"message": str(exc)})
+            except KeyboardInterrupt:
+                result = (None, "interrupted", {"message": "the isolated run did not send its "
+                                                           "trace after the signal"})
+        else:
+            try:
+                result = _simulate(d, step, start, stop, scheme, sig)
+            except KeyboardInterrupt:  # before the master ran
+                result = (None, "interrupted", None)
+        sig.attach(None)
+        rc = save(result, sig.signum)
+    return rc
+
+
+def _say(args, summary: dict, start, stop, step, step_source, scheme, kept_old: bool) -> int:
+    """The outcome as one line (stdout for a run that ended, stderr otherwise); the exit
+    code."""
+    status = summary["status"]
+    t = summary["t_reached"]
+    at = "no sample" if t is None else f"partial trace to t = {t:.6g} s"
+    if status == "failed":
+        first = summary["error"]["message"].splitlines()[0]
+        print(f"hycosim run-ssp: failed: {first} ({at} in {args.out})", file=sys.stderr)
+        return 1
+    if status == "interrupted":
+        where = f"the earlier result in {args.out} is kept (--force replaces it only with a " \
+                f"complete run)" if kept_old else f"{at} in {args.out}"
+        why = f"; {summary['error']['message']}" if summary.get("error") else ""
+        print(f"hycosim run-ssp: interrupted by {summary['signal']}{why}; {where}",
+              file=sys.stderr)
+        return 128 + signal.Signals[summary["signal"]].value
     print(f"hycosim run-ssp: {Path(args.path).name}: t = {start:g} .. {stop:g} s, step "
           f"{step:g} s ({step_source}), {scheme} -> {args.out}")
     return 0

@@ -229,3 +229,87 @@ def test_an_interrupted_force_keeps_the_earlier_result(crasher, tmp_path, hang):
     assert _files(out) == before
     assert json.loads((out / "summary.json").read_text())["status"] == "ok"
     assert not list(out.glob(".staging-*"))
+
+
+# ---------------------------------------------------------------------------- run-ssp
+
+def _ssp(tmp_path: Path, fmu: Path, name: str, **parameters: float) -> Path:
+    """An SSP of one crasher FMU ``q`` with ``parameters``, 0.3 s by default."""
+    from hycosim.automaton import Diagram
+    from hycosim.components.fmi import FMUBlock, write_ssp
+
+    d = Diagram([FMUBlock("q", fmu, parameters=parameters)])
+    d.default_experiment = (0.0, 0.3)
+    return write_ssp(d, tmp_path / f"{name}.ssp")
+
+
+@linux
+def test_run_ssp_keeps_a_failed_summary_and_the_trace_when_an_fmu_fails(crasher, tmp_path,
+                                                                        capsys):
+    out = tmp_path / "o"
+    # a mass of 0: the FMU's doStep returns fmi2Error at the first step
+    assert main(["run-ssp", str(_ssp(tmp_path, crasher, "m0", m=0.0)), "--step", "0.01",
+                 "--out", str(out)]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("hycosim run-ssp: failed: step 0 (t = 0 s) failed in block 'q': "
+                           "FMUError: ") and "fmi2DoStep returned Error" in line
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and s["error"]["block"] == "q" and s["t_reached"] is None
+    assert (out / "trace.npz").is_file()
+
+
+@linux
+@pytest.mark.parametrize("mode, extra, what", [
+    (1, [], "the process of the system 'm1.ssp' died of SIGSEGV (Segmentation fault)"),
+    (4, [], "the process of the system 'm4.ssp' exited with code 3"),
+    (3, ["--timeout", "3"], "the system 'm3.ssp' exceeded its wall-clock limit of 3 s and was "
+                            "killed")])
+def test_run_ssp_isolate_turns_a_crash_exit_or_hang_into_a_failed_run(crasher, tmp_path,
+                                                                      capsys, mode, extra,
+                                                                      what):
+    out = tmp_path / "o"
+    ssp = _ssp(tmp_path, crasher, f"m{mode}", crash_time=0.05, crash_mode=float(mode))
+    assert main(["run-ssp", str(ssp), "--step", "0.01", "--isolate", *extra, "--out",
+                 str(out)]) == 1
+    assert capsys.readouterr().err.splitlines() == [
+        f"hycosim run-ssp: failed: {what} (no sample in {out})"]
+    assert json.loads((out / "summary.json").read_text())["status"] == "failed"
+
+
+def test_run_ssp_timeout_needs_isolate(tmp_path, capsys):
+    assert main(["run-ssp", str(tmp_path / "x.ssd"), "--timeout", "3"]) == 2
+    assert "`--timeout` must be a number of seconds > 0, with --isolate; got 3.0 without " \
+           "--isolate." in capsys.readouterr().err
+
+
+@linux
+@pytest.mark.parametrize("isolate", [False, True])
+def test_sigterm_ends_run_ssp_hung_in_do_step_with_its_partial_trace(crasher, tmp_path,
+                                                                     isolate):
+    from hycosim.automaton import Trace
+
+    out = tmp_path / "o"
+    ssp = _ssp(tmp_path, crasher, "hang", crash_time=0.05, crash_mode=3.0)
+    p = subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "run-ssp", str(ssp),
+                          "--step", "0.01", "--out", str(out),
+                          *(["--isolate"] if isolate else [])], cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, stderr=subprocess.PIPE,
+                         text=True)
+
+    def hung() -> bool:
+        kids = Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split() \
+            if isolate else [p.pid]
+        return any(_in_pause(int(k)) for k in kids if Path(f"/proc/{k}").exists())
+
+    wait_until(lambda: p.poll() is not None or hung(), 120, "the run hung in doStep")
+    assert p.poll() is None, p.communicate()
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    err = p.communicate(timeout=60)[1]
+    assert time.monotonic() - t0 < 5.0
+    assert p.returncode == 143, err
+    assert err.strip().splitlines()[-1].startswith(
+        "hycosim run-ssp: interrupted by SIGTERM; block 'q' did not return after the signal")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and 0.04 <= s["t_reached"] <= 0.05 + 1e-9
+    assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(s["t_reached"])
