@@ -428,3 +428,48 @@ def test_kill_9_of_a_sweep_leaves_no_process_behind_within_10_s(crasher, tmp_pat
     t0 = time.monotonic()
     wait_until(lambda: not _session(p.pid), 10, "no process of the sweep's session left")
     assert time.monotonic() - t0 < 10
+
+
+_GATE = None  # the Event that holds the runs a test's scheduler cancels
+
+
+def _held(batch: list[dict]) -> list[dict]:
+    _GATE.wait(60)
+    return sweep.run_batch(batch)
+
+
+def test_runs_a_dask_scheduler_cancelled_are_not_failed_and_resume_runs_them(tmp_path):
+    """The first batch finishes, the scheduler cancels the other two (as a lost scheduler
+    does: ``scheduler-connection-lost``): one row stored, none failed, the sweep
+    interrupted; ``--resume`` (without ``--retry-failed``) runs the two."""
+    global _GATE
+    import threading
+
+    dd = pytest.importorskip("dask.distributed")
+    from hycosim.studies.sweep.execute import dask_rows
+
+    spec, out = _spec(tmp_path, "", "[1, 2, 3]"), tmp_path / "o"
+    _GATE = threading.Event()
+
+    @contextlib.contextmanager
+    def cut(batches):
+        with dd.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                             dashboard_address=None) as cluster, dd.Client(cluster) as client:
+            first = client.submit(sweep.run_batch, batches[0], pure=False)
+            first.result()
+            rest = client.map(_held, batches[1:], pure=False)
+            client.cancel(rest)
+            try:
+                yield dask_rows([first, *rest], batches)
+            finally:
+                _GATE.set()
+
+    res = sweep.run_sweep(spec, out, executor=cut, batch=1, figures=False, progress=False)
+    assert res.interrupted and res.signal is None and res.done == 1
+    assert res.lost.startswith("the Dask scheduler cancelled 2 runs before they finished")
+    assert [r["status"] for r in res.rows] == ["ok"] and _lines(out / "runs.jsonl") == 1
+    assert json.loads((out / "sweep.json").read_text())["lost"] == res.lost
+    again = sweep.run_sweep(spec, out, resume=True, executor=_serial, figures=False,
+                            progress=False)
+    assert [r["status"] for r in again.rows] == ["ok"] * 3 and again.complete
+    assert _lines(out / "runs.jsonl") == 3

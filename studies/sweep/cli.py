@@ -63,6 +63,10 @@ def _cli(args) -> int:
           f"lost control, {st['failed']} failed), {viol} constraint violations, "
           f"{res.wall_time_s:.1f} s on {res.executor} (CPU time of the runs "
           f"{res.cpu_time_s:.1f} s)\nwritten to {out}")
+    if res.lost:  # not a failure: runs never finished, which --resume runs
+        print(f"hycosim sweep: interrupted: {res.lost}: {res.total - res.done} runs left; run "
+              f"it again with --resume", file=sys.stderr)
+        return 1
     if res.interrupted:
         print(f"hycosim sweep: interrupted by {res.signal}: {res.total - res.done} runs left; "
               f"run it again with --resume", file=sys.stderr)

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from hycosim.automaton.atomic import write_text
-from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.exceptions import HycosimError, ParameterError
 from hycosim.automaton.progress import Progress
 
 from .pool import failed_rows, local_pool
@@ -258,6 +258,44 @@ def _probe_scheduler(address: str) -> None:
                              f"{kind or 'nothing Dask knows'}).")
 
 
+class SchedulerLost(HycosimError, RuntimeError):
+    """Runs of a sweep that the Dask scheduler cancelled (it went away, or cancelled them)
+    before they finished: not failed runs, runs still to do (``--resume`` runs them)."""
+
+    def __init__(self, message: str, left: int):
+        super().__init__(message)
+        self.left = left
+
+
+def dask_rows(futures: list, tasks: list[list[dict]]) -> Iterator[list[dict]]:
+    """The rows of each batch of ``tasks`` as its Dask future (of ``run_batch``) finishes.
+
+    A future that raised fails its batch's runs (a lost worker fails its runs only); a
+    cancelled one (the scheduler lost, ``scheduler-connection-lost``) yields nothing, and
+    :class:`SchedulerLost` is raised at the end: those runs were never finished, so they
+    stay to do, and ``--resume`` runs them (``--retry-failed`` is for real failures)."""
+    from dask.distributed import as_completed
+
+    index = {f.key: b for f, b in zip(futures, tasks, strict=True)}
+    left, why = 0, ""
+    for fut in as_completed(futures):
+        if fut.cancelled():
+            left += len(index[fut.key])
+            if not why:
+                try:
+                    fut.result()
+                except BaseException as exc:  # noqa: BLE001 - its text is the reason
+                    why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            continue
+        try:
+            yield fut.result()
+        except Exception as exc:  # noqa: BLE001 - a lost worker fails its runs only
+            yield failed_rows(index[fut.key], f"{type(exc).__name__}: {exc}")
+    if left:
+        raise SchedulerLost(f"the Dask scheduler cancelled {left} runs before they finished "
+                            f"({why or 'cancelled'})", left)
+
+
 @contextlib.contextmanager
 def dask_pool(tasks: list[list[dict]], address: str, workers: int
               ) -> Iterator[Iterator[list[dict]]]:
@@ -267,7 +305,7 @@ def dask_pool(tasks: list[list[dict]], address: str, workers: int
     ``workers`` single-threaded processes (no dashboard).
     """
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, LocalCluster
     except ImportError:
         raise ParameterError(f"`--dask` needs dask.distributed: {_HINT}") from None
     cluster = client = None
@@ -294,16 +332,7 @@ def dask_pool(tasks: list[list[dict]], address: str, workers: int
                                  f"import hycosim.studies.sweep; install hycosim (this version) on "
                                  f"them.")
         futures = client.map(run_batch, tasks, pure=False)
-        index = {f.key: b for f, b in zip(futures, tasks, strict=True)}
-
-        def rows():
-            for fut in as_completed(futures):
-                try:
-                    yield fut.result()
-                except Exception as exc:  # noqa: BLE001 - a lost worker fails its runs only
-                    yield failed_rows(index[fut.key], f"{type(exc).__name__}: {exc}")
-
-        yield rows()
+        yield dask_rows(futures, tasks)
     finally:
         if client is not None:
             client.close()  # releases (and so cancels) the runs not yet finished
@@ -316,7 +345,9 @@ class SweepResult:
     aggregates, counts and the wall time of this invocation."""
 
     def __init__(self, cases, rows, aggregates, total, done, wall_time_s, executor,
-                 interrupted, signal=None):
+                 interrupted, signal=None, lost=None):
+        #: Why the Dask scheduler's cancelled runs were left (interrupted, no signal).
+        self.lost: str | None = lost
         self.cases, self.rows, self.aggregates = cases, rows, aggregates
         self.total, self.done, self.wall_time_s = total, done, wall_time_s
         self.executor, self.interrupted, self.signal = executor, interrupted, signal
@@ -486,7 +517,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                         if row["status"] == "failed":
                             bar.write(f"case {row['case']} seed {row['seed']} failed: "
                                       f"{row.get('error') or '?'}")
-            except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (studies.cli raises it)
+            except (KeyboardInterrupt, SchedulerLost) as exc:  # Ctrl-C, SIGTERM, Dask lost
                 stop = exc
             finally:
                 bar.close()
@@ -499,8 +530,9 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
             spec["metrics"] = model_metrics(rows, varied)
         result = SweepResult(cases, rows, aggregate(cases, rows, spec["metrics"]), len(tasks),
                              len(rows), wall, label, stop is not None,
-                             None if stop is None else
-                             "SIGTERM" if isinstance(stop, _Terminated) else "SIGINT")
+                             None if stop is None or isinstance(stop, SchedulerLost) else
+                             "SIGTERM" if isinstance(stop, _Terminated) else "SIGINT",
+                             lost=str(stop) if isinstance(stop, SchedulerLost) else None)
         staging = folder.staging
         write_tables(staging, rows, varied)
         # an interrupted sweep skips the figures, to end promptly
@@ -508,7 +540,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                              spec["metrics"], varied) if figures and rows and not stop else []
         doc = {"name": spec["name"], "base": spec["base"], "spec": spec, "runs": len(tasks),
                "finished": len(rows), "complete": result.complete,
-               "interrupted": result.interrupted, "executor": label, "wall_time_s": wall,
+               "interrupted": result.interrupted, "lost": result.lost, "executor": label,
+               "wall_time_s": wall,
                "cpu_time_s": result.cpu_time_s,
                "status": {s: sum(r["status"] == s for r in rows) for s in STATUSES},
                "cases": result.aggregates}
