@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import sys
 import time
+import types
 from typing import Iterable, Mapping
 
 import numpy as np
@@ -381,14 +382,11 @@ class Master:
 
 
 def _calling() -> Block | None:
-    """The block a pass of another thread is calling: the passes keep it in a local (their
-    hot loop), which that thread's frame shows while the call has not returned."""
-    import threading
-
+    """The block a pass (of any thread) is calling: the passes keep it in a local (their
+    hot loop), which the thread's frame shows while the call has not returned."""
     codes = (_Passes.output.__code__, _Passes.step.__code__)
-    me = threading.get_ident()
-    for ident, frame in sys._current_frames().items():
-        f = frame if ident != me else None
+    for frame in sys._current_frames().values():
+        f: types.FrameType | None = frame
         while f is not None:
             if f.f_code in codes:
                 b = f.f_locals.get("current")

@@ -7,6 +7,7 @@ them all, so the help lists every command and an error names the choices."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import re
 import signal
@@ -87,7 +88,48 @@ def main(argv: list[str] | None = None) -> int:
     Exit status: 0 success, 1 a run failed or the system refused a file
     operation, 2 bad input, 3 (``run``) an agent lost control, 130 / 143
     interrupted by SIGINT / SIGTERM. Errors are one line on stderr.
+
+    Called with ``argv`` None (the process's own command line, as the console script
+    does), a run in this process may hook the C library's ``exit()``
+    (:mod:`studies.simulation`: an FMU's ``exit(3)`` becomes a failed run, exit 1); the
+    process then ends here, after Python's ``atexit`` functions, with ``os._exit``, since
+    the hook cannot be called once the interpreter is finalised.
     """
+    from . import simulation
+
+    own = argv is None
+    simulation.C_EXIT_HOOK_ALLOWED = own
+    try:
+        rc = _main(argv)
+    except BaseException:
+        if not (own and simulation.c_exit_hooked()):
+            raise
+        import traceback
+
+        traceback.print_exc()
+        rc = 1
+    if own and simulation.c_exit_hooked():
+        _end_process(rc)
+    return rc
+
+
+def _end_process(rc: int) -> None:
+    """End the process with ``rc`` after Python's ``atexit`` functions, without the C
+    library's exit handlers."""
+    import atexit
+    import os
+
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    atexit._run_exitfuncs()
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(rc)
+
+
+def _main(argv: list[str] | None) -> int:
     from hycosim.automaton.exceptions import HycosimError, SimulationError
 
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -188,6 +188,9 @@ def _cli(args) -> int:
         (out.staging / "scenario.toml").write_text(text, encoding="utf-8")
         stop.on_hang = lambda signum: _hung(args, out, stop, signum, sc if not model else ms,
                                             formats, fresh)
+        if not args.isolate:  # an FMU's exit() in this process: a failed run, exit 1
+            stop.arm_exit(lambda: _hung(args, out, stop, None, sc if not model else ms,
+                                        formats, fresh))
         if model and args.isolate:
             trace, summary, info = simulate_isolated(
                 ms, None, "", args.timeout, progress, stop,
@@ -247,19 +250,23 @@ def _save(args, out: OutputDir, stop: StopOnSignals, trace, summary: dict, info,
     return kernels_why
 
 
-def _hung(args, out: OutputDir, stop: StopOnSignals, signum: int, sc, formats, fresh) -> None:
+def _hung(args, out: OutputDir, stop: StopOnSignals, signum: int | None, sc, formats,
+          fresh) -> None:
     """From the signal-watching thread, the run stuck in a call that does not return (an
     FMU's hung ``doStep``): save the trace to the last completed step and an
     ``interrupted`` summary naming the block, print the line and end the process with
-    128 + signum (the main thread stays in the call: ``os._exit``)."""
+    128 + signum (the main thread stays in the call: ``os._exit``). With ``signum`` None,
+    from the C library's ``exit()`` called in the run (an FMU's): a ``failed`` summary,
+    exit 1."""
     import os
 
-    from .simulation import hung_run
+    from .simulation import exited_run, hung_run
 
-    trace, summary = hung_run(stop, sc, signum)
+    trace, summary = hung_run(stop, sc, signum) if signum else exited_run(stop, sc)
+    rc = 128 + signum if signum else EXIT_CODES["failed"]
     try:
         _save(args, out, stop, trace, summary, None, formats)
-        out.commit(complete=False)
+        out.commit(complete=signum is None)
         out.close()
         if fresh:
             link_latest(Path(args.out))
@@ -267,7 +274,7 @@ def _hung(args, out: OutputDir, stop: StopOnSignals, signum: int, sc, formats, f
     finally:
         sys.stderr.flush()
         sys.stdout.flush()
-        os._exit(128 + signum)
+        os._exit(rc)
 
 
 #: The options of ``hycosim run`` that only the formation's scenarios have, and their

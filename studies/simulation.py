@@ -33,8 +33,9 @@ if TYPE_CHECKING:
     from .model import ModelScenario
     from .scenario import Scenario
 
-__all__ = ["AGENT_SIGNALS", "HANG_GRACE_S", "OPTIONAL_SIGNALS", "REFERENCE_SIGNAL", "StopOnSignals",
-           "agent_trace", "hung_run", "isolated_child", "label_signals", "no_trace_summary",
+__all__ = ["AGENT_SIGNALS", "HANG_GRACE_S", "OPTIONAL_SIGNALS", "REFERENCE_SIGNAL",
+           "StopOnSignals", "agent_trace", "exited_run", "hung_run", "isolated_child",
+           "label_signals", "no_trace_summary",
            "simulate_interruptible", "simulate_isolated", "simulate_scenario",
            "simulate_seeds"]
 
@@ -62,12 +63,19 @@ class StopOnSignals:
     FMUs that crash or exit.
     """
 
+    #: The active instances, innermost last, for the C-level exit hook (:func:`_c_exit`).
+    active: list[StopOnSignals] = []
+
     def __init__(self, grace: float = HANG_GRACE_S):
         self.signum: int | None = None
         self.master: Master | None = None
         self.grace = grace
         #: Called by the watching thread with the signal when the run did not return.
         self.on_hang: Callable[[int], None] | None = None
+        #: Called when native code calls ``exit()`` during the run (an FMU): it saves what
+        #: the run has and ends the process with a code of its own (else ``exit``'s stands).
+        self.on_exit: Callable[[], None] | None = None
+        self.exit_status: int | None = None  # the code native code passed to exit()
         #: Set by the simulation: the (trace, summary) of the run so far, or None.
         self.partial: Callable[[], tuple | None] | None = None
         self._old: dict = {}
@@ -78,6 +86,7 @@ class StopOnSignals:
         self._taken = False  # the watching thread ends the run
 
     def __enter__(self) -> StopOnSignals:  # noqa: PYI034
+        StopOnSignals.active.append(self)
         try:
             self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT,
                                                                      signal.SIGTERM)}
@@ -152,7 +161,15 @@ class StopOnSignals:
         if master is None:
             self.settle()
 
+    def arm_exit(self, on_exit: Callable[[], None]) -> None:
+        """Call ``on_exit`` if native code calls ``exit()`` during the run (see
+        :func:`_hook_c_exit`; a no-op where the hook is not allowed)."""
+        _hook_c_exit()
+        self.on_exit = on_exit
+
     def __exit__(self, *exc) -> None:
+        with contextlib.suppress(ValueError):
+            StopOnSignals.active.remove(self)
         if self._pipe is not None:
             self.settle()
             signal.set_wakeup_fd(self._old_fd)
@@ -160,6 +177,51 @@ class StopOnSignals:
             self._pipe = None
         for s, h in self._old.items():
             signal.signal(s, h)
+
+
+_C_EXIT_HOOK: list = []  # the ctypes callback registered with the C library's atexit
+#: Whether a run may hook the C library's ``exit()``: only a process whose end
+#: :func:`studies.cli.main` owns (its own command line), since the hook must not be
+#: called after the interpreter is finalised (it would crash the process's normal exit).
+C_EXIT_HOOK_ALLOWED = False
+
+
+def c_exit_hooked() -> bool:
+    """Whether :func:`_c_exit` is registered in this process."""
+    return bool(_C_EXIT_HOOK)
+
+
+def _c_exit(status: int = -1, arg=None) -> None:
+    """Run by the C library's ``exit()`` (before the process ends): native code that calls
+    it in a run (an FMU's ``exit(3)``) would otherwise end hycosim with a code the help
+    gives to another cause, and nothing written. Python's own exit finds no active run."""
+    stops = [s for s in StopOnSignals.active if s.on_exit is not None]
+    if stops and not stops[-1]._settled.is_set():
+        stops[-1].exit_status = None if status < 0 else status
+        stops[-1].on_exit()  # saves, then os._exit
+
+
+def _hook_c_exit() -> None:
+    """Register :func:`_c_exit` with the C library's exit (once): glibc's ``on_exit`` (which
+    passes the status), else ``__cxa_atexit``; nowhere else (Windows, musl without them)."""
+    if _C_EXIT_HOOK or sys.platform == "win32" or not C_EXIT_HOOK_ALLOWED:
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+    except OSError:
+        return
+    if hasattr(libc, "on_exit"):
+        hook = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_void_p)(_c_exit)
+        ok = libc.on_exit(hook, None) == 0
+    elif hasattr(libc, "__cxa_atexit"):
+        hook = ctypes.CFUNCTYPE(None, ctypes.c_void_p)(lambda arg: _c_exit())
+        ok = libc.__cxa_atexit(hook, None, None) == 0
+    else:
+        return
+    if ok:
+        _C_EXIT_HOOK.append(hook)  # kept alive: the C library calls it at exit
 
 
 def simulate_interruptible(sc: Scenario, controller, progress: bool, layout: str,
@@ -207,6 +269,21 @@ def hung_run(stop: StopOnSignals, sc: Scenario | ModelScenario, signum: int) -> 
     summary["error"] = {"message": f"{block} did not return within {stop.grace:g} s of "
                                    f"{signal.Signals(signum).name}; the process was ended "
                                    f"without closing it", "block": end.get("block")}
+    return trace, summary
+
+
+def exited_run(stop: StopOnSignals, sc: Scenario | ModelScenario) -> tuple:
+    """The (trace, summary) of a run in which native code called ``exit()``: the trace to
+    the last completed step and a ``failed`` summary naming the block."""
+    got = stop.partial() if stop.partial is not None else None
+    trace, summary = got if got is not None else (None, no_trace_summary(sc, "failed"))
+    end = (trace.meta.get("end") if trace is not None else None) or {}
+    block = f"block {end['block']!r}" if end.get("block") else "native code"
+    summary["status"], summary["end"] = "failed", None
+    code = "exit()" if stop.exit_status is None else f"exit({stop.exit_status})"
+    summary["error"] = {"message": f"{block} called {code} during its call, which would have "
+                                   f"ended hycosim with that code", "block": end.get("block"),
+                        "t": end.get("t"), "exit_status": stop.exit_status}
     return trace, summary
 
 

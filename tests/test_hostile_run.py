@@ -313,3 +313,25 @@ def test_sigterm_ends_run_ssp_hung_in_do_step_with_its_partial_trace(crasher, tm
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted" and 0.04 <= s["t_reached"] <= 0.05 + 1e-9
     assert Trace.load_npz(out / "trace.npz").t[-1] == pytest.approx(s["t_reached"])
+
+
+@linux
+def test_an_fmu_calling_exit_3_without_isolate_is_a_failed_run_and_exit_1(crasher, tmp_path):
+    """exit(3) in doStep would end hycosim with the code the help gives to "lost control":
+    the C library's exit hook saves the trace and a failed summary, and exits 1."""
+    from hycosim.automaton import Trace
+
+    out = tmp_path / "o"
+    p = subprocess.run([sys.executable, "-m", "hycosim.studies.cli", "run",
+                        str(_scenario(tmp_path, crasher, 4, at=0.05)), "--no-figures", "--out",
+                        str(out)], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and s["error"]["block"]
+    assert s["error"]["message"] == (f"block {s['error']['block']!r} called exit(3) during "
+                                     f"its call, which would have ended hycosim with that "
+                                     f"code")
+    assert 0.04 <= Trace.load_npz(out / "trace.npz").t[-1] <= 0.05 + 1e-9
+    assert p.stderr.strip().splitlines()[-1].startswith(
+        f"hycosim run: failed: block {s['error']['block']!r} called exit(3) during its call")
