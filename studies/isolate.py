@@ -43,7 +43,8 @@ from typing import Any
 
 from hycosim.automaton.exceptions import HycosimError, ParameterError
 
-__all__ = ["GRACE_S", "IsolatedRunDied", "answer", "check_binary", "check_fmu", "describe_exit",
+__all__ = ["GRACE_S", "IsolatedRunDied", "add_isolate_options", "answer", "check_binary",
+           "check_fmu", "check_isolate_options", "describe_exit",
            "run_isolated", "watch_parent"]
 
 #: Seconds an isolated run has, after a signal, to stop at a step boundary and send its
@@ -63,6 +64,23 @@ def describe_exit(exitcode: int | None) -> str:
             return f"died of signal {-exitcode}"
         return f"died of {sig.name} ({signal.strsignal(sig) or sig.name})"
     return f"exited with code {exitcode}"
+
+
+def add_isolate_options(p) -> None:
+    """The options ``--isolate`` and ``--timeout`` of a command that runs a simulation."""
+    p.add_argument("--isolate", action="store_true",
+                   help="simulate in a child process: an FMU that crashes, exits or hangs "
+                        "fails the run with one line instead of taking hycosim with it")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="with --isolate: wall-clock limit of the simulation (then killed)")
+
+
+def check_isolate_options(args) -> None:
+    """Refuse a ``--timeout`` that is not a positive number of seconds, or comes without
+    ``--isolate`` (only a child process can be stopped at its limit)."""
+    if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
+        raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
+                             f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
 
 
 def watch_parent(parent: int, interval: float = 0.5) -> None:

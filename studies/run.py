@@ -121,11 +121,9 @@ def register(sub) -> None:
                         "overrides the scenario's output.dtype)")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
-    p.add_argument("--isolate", action="store_true",
-                   help="simulate in a child process: an FMU that crashes, exits or hangs "
-                        "fails the run with one line instead of taking hycosim with it")
-    p.add_argument("--timeout", type=float, metavar="SECONDS",
-                   help="with --isolate: wall-clock limit of the simulation (then killed)")
+    from .isolate import add_isolate_options
+
+    add_isolate_options(p)
     p.set_defaults(func=_cli)
 
 
@@ -166,9 +164,9 @@ def _cli(args) -> int:
     if args.float32:
         over["output.dtype"] = "float32"
     formats = parse_formats(args.format)
-    if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
-        raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
-                             f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
+    from .isolate import check_isolate_options
+
+    check_isolate_options(args)
     if model:
         ms = load_model(args.scenario, over)
         name, text = ms.name, dump_model(ms)

@@ -73,11 +73,9 @@ def register(sub) -> None:
     p.add_argument("--out", default="runs/ssp", help="output folder (default runs/ssp)")
     p.add_argument("--force", action="store_true",
                    help="replace an earlier run's results (only with a complete run)")
-    p.add_argument("--isolate", action="store_true",
-                   help="simulate in a child process: an FMU that crashes, exits or hangs "
-                        "fails the run with one line instead of taking hycosim with it")
-    p.add_argument("--timeout", type=float, metavar="SECONDS",
-                   help="with --isolate: wall-clock limit of the simulation (then killed)")
+    from .isolate import add_isolate_options
+
+    add_isolate_options(p)
     p.set_defaults(func=_run)
 
 
@@ -160,9 +158,9 @@ def _run(args) -> int:
 
     if args.step is not None:
         positive_float("--step", args.step)
-    if args.timeout is not None and (not args.isolate or not 0 < args.timeout < float("inf")):
-        raise ParameterError(f"`--timeout` must be a number of seconds > 0, with --isolate; "
-                             f"got {args.timeout}{'' if args.isolate else ' without --isolate'}.")
+    from .isolate import check_isolate_options
+
+    check_isolate_options(args)
     formats = parse_formats(args.format)
     d = read_ssp(args.path, ssd=args.ssd, start_values=parse_set(args.set))
     start, stop = d.default_experiment or (0.0, None)
