@@ -114,6 +114,8 @@ def watch_parent(parent: int, interval: float = 0.5) -> None:
             fd = None
 
     def watch() -> None:
+        with contextlib.suppress(AttributeError, ValueError, OSError):  # not for signals
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
         if fd is not None:
             import select
 

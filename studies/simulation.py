@@ -110,6 +110,9 @@ class StopOnSignals:
 
     def _watch(self, r: int) -> None:
         """The watching thread: each signal byte on ``r`` (EOF when the block ends)."""
+        # the signals themselves go to the main thread, at once, as without this thread
+        with contextlib.suppress(AttributeError, ValueError, OSError):
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
         while True:
             try:
                 data = os.read(r, 64)
