@@ -306,7 +306,7 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
     out: list[tuple[str, dict]] = [("scenario", a.default_point)]
     if rec is None:
         pts = [p for i, p in enumerate(a.points) if not quick or i in a.quick]
-        return out + [("grid", p) for p in pts if p != a.default_point]
+        return _unique(out + [("grid", p) for p in pts])
     front = [Tried({**a.default_point, **p["tuning"]}, None) for p in rec["points"]]
     keep = thin(front, QUICK_POINTS) if quick else front
     out += [("frontier", p.overrides) for p in keep]
@@ -314,4 +314,19 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
         out += [("check", o) for o in joint_moves(front, knobs(key), CHECK_FACTOR,
                                                     seed=len(regime))]
         out += [("hand", {**a.default_point, **o}) for o in HAND.get(key, [])]
+    return _unique(out)
+
+
+def _unique(cases: list[tuple[str, dict]]) -> list[tuple[str, dict]]:
+    """``cases`` without a tuning met before (a hand tuning that is the scenario's own, a
+    frontier point that is): the first role it came with is kept."""
+    import json
+
+    seen: set[str] = set()
+    out = []
+    for role, o in cases:
+        k = json.dumps(o, sort_keys=True)
+        if k not in seen:
+            seen.add(k)
+            out.append((role, o))
     return out
