@@ -269,8 +269,15 @@ def _check_twins(rng, N: int, batched: bool, nan_at: int | None) -> None:
         assert errors[0] == errors[1], errors
 
 
+def _ours() -> dict:
+    """The registered kernels of hycosim's own blocks (a tutorial or a user registers its
+    own into the same registry when it runs in this process: not ours to check here)."""
+    return {k: v for k, v in registered().items()
+            if v.reference.startswith("hycosim.")}
+
+
 def test_every_registered_kernel_has_a_twin_case():
-    reg = registered()
+    reg = _ours()
     cases = {"position", "attitude_error", "consensus", "mixer", "plant", "mpc", "qp", "tube",
              "family", "check"}
     assert set(reg) == cases, f"kernels without a twin case: {set(reg) - cases}"
@@ -392,7 +399,7 @@ def test_parameters_copied_into_a_kernel_are_fixed():
 
 
 def test_the_kernels_build_where_there_is_a_compiler():
-    libraries = {acc.library.stem: acc.library for acc in registered().values()}
+    libraries = {acc.library.stem: acc.library for acc in _ours().values()}
     assert FAMILY.stem in libraries and len(libraries) >= 8
     assert all(lib.load() is not None for lib in libraries.values())
 
@@ -908,7 +915,7 @@ def test_every_kernel_source_ships_with_the_package():
     data = cfg["tool"]["setuptools"]["package-data"]
     dirs = cfg["tool"]["setuptools"]["package-dir"]
     root = Path(__file__).resolve().parents[1]
-    libraries = {acc.library.stem: acc.library for acc in registered().values()}
+    libraries = {acc.library.stem: acc.library for acc in _ours().values()}
     for lib in libraries.values():
         for f in [*lib.sources, *lib.headers]:
             pkg = next(p for p, d in dirs.items() if p != "hycosim" and

@@ -29,9 +29,11 @@ def _rows(scenario, arch, tuning, x, y, seeds=(1, 2, 3, 4), noise=0.01, **extra)
     out = []
     for s in seeds:
         f = 1.0 + noise * (s - 2.5)
+        reg = plan.regime_of(scenario)
+        role = "frontier" if reg and plan.stored_search(reg, arch) else "grid"
         out.append({"run": "", "regime": "a", "scenario": scenario, "arch": arch,
                     "tuning": tuning, "seed": s, "status": "ok", "dtau": x * f, "tau": x,
-                    "att": y * f, "pos": y, **extra})
+                    "att": y * f, "pos": y, "role": role, **extra})
     return out
 
 
@@ -99,11 +101,10 @@ def test_convergence_factor_of_linear_and_quadratic_sequences():
     assert convergence_factor([3.0, 1.0, 1.0, 1.0]) == 0.0  # one step, then nothing
 
 
-def _regime_rows(hybrid_y, mpc_extra=()):
+def _regime_rows(hybrid_y, mpc=(("q_angle=1000", 2.3, 5e-4),)):
     scen = plan.REGIMES["a"][0]
-    rows = (_rows(scen, "hybrid", "eps=0.0007", 2.2, hybrid_y)
-            + _rows(scen, "mpc", "q_angle=1000", 2.3, 5e-4))
-    for tuning, x, y in mpc_extra:
+    rows = _rows(scen, "hybrid", "eps=0.0007", 2.2, hybrid_y)
+    for tuning, x, y in mpc:
         rows += _rows(scen, "mpc", tuning, x, y)
     return rows
 
@@ -115,7 +116,8 @@ def test_c5_follows_the_frontiers_whichever_way_they_come_out():
     # the hybrid beats the one MPC tuning at no more effort: it dominates
     _, holds, text = _c5(_regime_rows(4e-4), _C5)
     assert holds and "(a) paper-noise: the hybrid dominates MPC" in text
-    # a retuned MPC (q_angle 2000: less error at less effort) dominates the hybrid
+    # a retuned MPC (q_angle 2000: less error at less effort) dominates the hybrid (as the
+    # MPC's frontier: a searched frontier is its stored points, not filtered again)
     _, holds, text = _c5(_regime_rows(4e-4, [("q_angle=2000", 2.1, 3.6e-4)]), _C5)
     assert not holds and "(a) paper-noise: MPC dominates the hybrid" in text
 
