@@ -200,8 +200,10 @@ def _c_exit(status: int = -1, arg=None) -> None:
     gives to another cause, and nothing written. Python's own exit finds no active run."""
     stops = [s for s in StopOnSignals.active if s.on_exit is not None]
     if stops and not stops[-1]._settled.is_set():
-        stops[-1].exit_status = None if status < 0 else status
-        stops[-1].on_exit()  # saves, then os._exit
+        last = stops[-1]
+        last.exit_status = None if status < 0 else status
+        if last.on_exit is not None:
+            last.on_exit()  # saves, then os._exit
 
 
 def _hook_c_exit() -> None:
