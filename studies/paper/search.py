@@ -281,29 +281,24 @@ def search(knobs: Sequence[Knob], evaluate: Evaluate, *, budget: int, batch: int
 
     def run(tunings, trials=None, origin="search"):
         """Evaluate ``tunings`` and tell the sampler: the asked ``trials``, or (the
-        polish's own tunings) as trials added with their parameters."""
+        polish's own tunings) as the evaluations :meth:`SearchResult.absorb` adds."""
         got = evaluate(tunings)
-        new = []
-        for i, (tuning, by_seed) in enumerate(zip(tunings, got, strict=True)):
-            tried = Tried(tuning, by_seed, origin)
-            if trials is not None and trials[i].number < len(start):
-                tried.origin = "start"
-            result.tried.append(tried)
-            seen.add(_key(tuning))
-            new.append(tried)
-            values = [tried.x, tried.y] if tried.ok else None
-            state = optuna.trial.TrialState.COMPLETE if tried.ok else \
-                optuna.trial.TrialState.FAIL
-            if trials is not None:
-                study.tell(trials[i], values, state=state)
-            else:
-                study.add_trial(optuna.trial.create_trial(
-                    params={k: tuning[k] for k in dists}, distributions=dists,
-                    values=values, state=state))
-        if not math.isfinite(result.ref[0]):
-            result.ref = _ref_point(result.tried)
-        result.history.append((len(result.tried), hypervolume(
-            [(p.x, p.y) for p in result.front], result.ref)))
+        new = [Tried(t, b, origin) for t, b in zip(tunings, got, strict=True)]
+        seen.update(_key(t) for t in tunings)
+        if trials is None:
+            result.absorb(new)
+        else:
+            for trial, tried in zip(trials, new, strict=True):
+                if trial.number < len(start):
+                    tried.origin = "start"
+                result.tried.append(tried)
+                study.tell(trial, [tried.x, tried.y] if tried.ok else None,
+                           state=optuna.trial.TrialState.COMPLETE if tried.ok
+                           else optuna.trial.TrialState.FAIL)
+            if not math.isfinite(result.ref[0]):
+                result.ref = _ref_point(result.tried)
+            result.history.append((len(result.tried), hypervolume(
+                [(p.x, p.y) for p in result.front], result.ref)))
         if on_batch is not None:
             on_batch(result)
         return new
