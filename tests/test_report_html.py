@@ -63,6 +63,12 @@ def _claim_figures(c):
     return [p for p in c["figures"] if not p.split("/")[-1].startswith("frontier")]
 
 
+def _expected_images(claims) -> int:
+    """The animation, one frontier per regime, the search's convergence, each claim's figures
+    and the fault section's Fig. 13."""
+    return 1 + len(plan.REGIMES) + 1 + sum(len(_claim_figures(c)) for c in claims) + 1
+
+
 def test_report_is_self_contained_with_each_claim_beside_its_figures(study):
     out, claims = study
     page = (out / "report.html").read_text(encoding="utf-8")
@@ -79,9 +85,7 @@ def test_report_is_self_contained_with_each_claim_beside_its_figures(study):
             assert html.escape(f"{c['id']}: {p.split('/')[-1]}") in block.group(1)
     n = len(plan.REGIMES)
     frontiers = [s for s in srcs if s.startswith("data:image/png")][:n]
-    # the animation, the frontiers, the search's convergence, each claim's figures and the
-    # fault section's Fig. 13
-    assert len(srcs) == 1 + n + 1 + sum(len(_claim_figures(c)) for c in claims) + 1
+    assert len(srcs) == _expected_images(claims)
     fault = page[page.index("<h2>Fault envelope under noise</h2>"):]
     assert fault.count("<img ") == 1 and "offset-free MPC down to" in fault
     # the page opens with the answer (a paragraph and the one-line claims table), then the
@@ -106,7 +110,7 @@ def test_report_opens_in_headless_chromium_with_every_image_decoded(study, tmp_p
     out, claims = study
     probe, console = browser_check(out / "report.html", tmp_path)
     assert console == []
-    assert probe == {"n": 1 + 3 + sum(len(_claim_figures(c)) for c in claims) + 1, "bad": []}
+    assert probe == {"n": _expected_images(claims), "bad": []}
 
 
 def test_the_browser_check_catches_a_broken_image_and_a_script_error(tmp_path):
