@@ -10,28 +10,37 @@ Markers (``pytest -m "not slow"`` is the fast subset, see CONTRIBUTING.md):
 ``e2e``
     files that run the ``hycosim`` command line or the study end to end.
 
-They are set here by file name (and for a few single tests by name), so a test file needs no
-decorators; a new file that is slow is added to ``SLOW``.
+They are set here by folder (``e2e/``: slow and e2e; ``hostile/``: slow) and otherwise by
+the file's path under ``tests/`` without ``.py`` (and for a few single tests by name), so a test
+file needs no decorators; a new file that is slow is added to ``SLOW``.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-SLOW = {"test_animate", "test_cli", "test_controller_fmu", "test_docs", "test_fmi_coverage",
-        "test_fmu", "test_fmu_swap", "test_kernels", "test_report_html", "test_safety",
-        "test_ssp", "test_study", "test_sweep", "test_fleet", "test_stability",
-        "test_hostile", "test_hostile_sweep", "test_hostile_run", "test_hostile_kernels",
-        "test_subsystem", "test_study_claims", "test_portable", "test_runfolder",
-        "test_scale", "test_fault", "test_fault_loss", "test_study_fault", "test_study_tune",
-        "test_own_model", "test_study_figures_written", "test_fmu_systems",
-        "test_fmu_loading", "test_regimes", "test_constraints", "test_namespace",
-        "test_fmu_cli", "test_readme", "test_ssp_figure"}
-NEEDS_CC = {"test_controller_fmu", "test_fmi_coverage", "test_fmu", "test_fmu_swap",
-            "test_kernels", "test_ssp", "test_interop", "test_hostile_sweep", "test_hostile_run",
-            "test_hostile_kernels", "test_fmi_names", "test_fmi1", "test_fmi_archive",
-            "test_own_model", "test_fmu_systems", "test_fmu_loading", "test_fmu_cli",
-            "test_ssp_figure"}
+#: Folders whose every file carries these markers.
+FOLDERS = {"e2e": {"slow", "e2e"}, "hostile": {"slow"}}
+SLOW = {"automaton/test_master_safety", "automaton/test_subsystem", "automaton/test_trace_fleet",
+        "components/control/test_mpc_constraints", "components/control/test_mpc_fast_path",
+        "components/control/test_switching_stability", "components/control/test_tube_offset_free",
+        "components/fmi/test_block", "components/fmi/test_coverage", "components/fmi/test_loading",
+        "components/fmi/test_ssp", "components/fmi/test_systems",
+        "components/formation/test_stability_analysis", "components/formation/test_topology_sparse",
+        "components/quadrotor/test_allocation", "components/test_kernels", "fmus/test_models",
+        "project/test_docs", "project/test_namespace", "project/test_readme",
+        "studies/paper/test_fault", "studies/paper/test_tune", "studies/test_controller_fmu",
+        "studies/test_fmu_plant", "studies/test_safety", "studies/test_simulation_fleet",
+        "studies/test_ssp_cli", "studies/test_stability_report"}
+NEEDS_CC = {"automaton/test_blocks_python_control", "components/fmi/test_block",
+            "components/fmi/test_coverage", "components/fmi/test_fmi1",
+            "components/fmi/test_instance", "components/fmi/test_loading",
+            "components/fmi/test_ports", "components/fmi/test_ssp", "components/fmi/test_systems",
+            "components/test_kernels", "e2e/test_own_model", "fmus/test_models",
+            "hostile/test_kernel_builds", "hostile/test_run", "hostile/test_sweep",
+            "studies/test_controller_fmu", "studies/test_fmu_plant", "studies/test_ssp_cli"}
 #: Single tests in otherwise fast files that take seconds each.
 SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_multirate_times_are_exact_over_a_million_steps",
@@ -40,9 +49,8 @@ SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_stability_cli_writes_report_and_figures",
               "test_consensus_law_double_integrators_converge_at_a_hs_rate",
               "test_draw_on_the_formation_diagram"}
-E2E = {"test_cli", "test_study", "test_report_html", "test_animate", "test_sweep", "test_docs",
-       "test_study_claims", "test_portable", "test_runfolder", "test_fault_loss",
-       "test_own_model", "test_study_figures_written", "test_regimes"}
+E2E = {"project/test_docs"}
+TESTS = Path(__file__).resolve().parent
 
 
 def pytest_configure(config):
@@ -54,12 +62,14 @@ def pytest_configure(config):
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        stem = item.path.stem
+        rel = item.path.resolve().relative_to(TESTS).with_suffix("").as_posix()
+        names = set(FOLDERS.get(rel.split("/", 1)[0], ()))
         if item.originalname in SLOW_TESTS:
-            item.add_marker(pytest.mark.slow)
-        for marker, files in (("slow", SLOW), ("needs_cc", NEEDS_CC), ("e2e", E2E)):
-            if stem in files:
-                item.add_marker(getattr(pytest.mark, marker))
+            names.add("slow")
+        names |= {m for m, files in (("slow", SLOW), ("needs_cc", NEEDS_CC), ("e2e", E2E))
+                  if rel in files}
+        for marker in sorted(names):
+            item.add_marker(getattr(pytest.mark, marker))
 
 
 @pytest.fixture(scope="session")

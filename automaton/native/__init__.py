@@ -559,7 +559,7 @@ class Accelerated:
     twin: Callable | None = None
 
 
-#: Every accelerated kernel, by name (``tests/test_kernels.py`` checks each against its
+#: Every accelerated kernel, by name (``tests/components/test_kernels.py`` checks each against its
 #: numpy reference; ``studies/benchmarks/kernel_worth.py`` measures each). Filled by the
 #: blocks' own modules as they are imported (:func:`register`).
 REGISTRY: dict[str, Accelerated] = {}

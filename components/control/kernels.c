@@ -1,7 +1,7 @@
 /* The controller blocks' per-step arithmetic, for all instances in one call: the
  * compiled twins of components.control.kernels.MPCKernel and TubeKernel and of
  * LinearMPC._active_set (their numpy paths stay the reference and the fallback;
- * tests/test_kernels.py checks that both agree). Each entry point reads the fields of
+ * tests/components/test_kernels.py checks that both agree). Each entry point reads the fields of
  * its struct (control_args.h, generated from components/control/compiled.py). Arrays
  * are C-contiguous, row i holding instance i. No function allocates or keeps state:
  * the twins own every buffer. */

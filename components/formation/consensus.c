@@ -2,7 +2,7 @@
  * twin of components.formation.consensus.ConsensusKernel.
  * Each entry point reads the fields of its struct (consensus_args.h, generated from the
  * declaration beside the block); the block's numpy path is the reference and the
- * fallback (tests/test_kernels.py checks that both agree). */
+ * fallback (tests/components/test_kernels.py checks that both agree). */
 #include <math.h>
 #include <stdint.h>
 

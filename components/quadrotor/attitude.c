@@ -2,7 +2,7 @@
  * compiled twin of components.quadrotor.attitude.ErrorKernel.
  * Each entry point reads the fields of its struct (attitude_error_args.h, generated from the
  * declaration beside the block); the block's numpy path is the reference and the
- * fallback (tests/test_kernels.py checks that both agree). */
+ * fallback (tests/components/test_kernels.py checks that both agree). */
 #include <math.h>
 #include <stdint.h>
 

@@ -291,7 +291,7 @@ _METHOD = [
     "Deterministic runs (paper-nominal, paper-fault) are run once and reported as n = 1 "
     "without an interval.",
     "runs.csv / runs.parquet hold one row per run (scenario, controller, tuning, seed, every "
-    "metric); claims.json recomputes from them alone (tests/test_study_claims.py checks it). "
+    "metric); claims.json recomputes from them alone (tests/e2e/test_study_claims.py checks it). "
     "events.csv lists every fallback, projection and clip of the detail runs with time, "
     "agent, block and cause.",
     "The Gauss-Newton NMPC is measured on the single-agent attitude error model only (Fig. 4,"
