@@ -22,6 +22,7 @@ costs >= 5 % of the stepping at some N in 64..1024 or >= 10 % on the 4-agent run
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -50,8 +51,9 @@ def _scenarios(sizes: list[int], duration: float, single_s: float, maneuver: int
     return scs
 
 
-def run_once(sc: dict, off: str | None) -> float:
-    """Build ``sc`` with kernel ``off`` switched off (None: all on); stepping seconds."""
+def run_once(sc, off: str | None) -> float:
+    """Build the scenario ``sc`` with kernel ``off`` switched off (None: all on); stepping
+    seconds."""
     from hycosim.automaton import Master
     from hycosim.studies.builder import build
 
@@ -61,9 +63,9 @@ def run_once(sc: dict, off: str | None) -> float:
         os.environ["HYCOSIM_KERNEL_OFF"] = off
     try:
         d, info = build(sc, layout="fleet")
-        master = Master(d, sc["dt"], record=info["record"], progress=False)
+        master = Master(d, sc.dt, record=info.record, progress=False)
         t0 = time.perf_counter()
-        master.run(sc["duration"])
+        master.run(sc.duration)
         return time.perf_counter() - t0
     finally:
         os.environ.pop("HYCOSIM_KERNEL_OFF", None)
@@ -89,7 +91,7 @@ def main(argv: list[str] | None = None) -> dict:
     scs = _scenarios([int(v) for v in args.sizes.split(",") if v], args.duration,
                      args.single_s, args.maneuver)
     for sc in scs.values():  # warm-up: imports, builds, design caches
-        run_once({**sc, "duration": 0.05}, None)
+        run_once(dataclasses.replace(sc, duration=0.05), None)
     load = os.getloadavg()[0]
     ratios: dict[str, dict[str, list[float]]] = {k: {n: [] for n in names} for k in scs}
     base_s: dict[str, list[float]] = {k: [] for k in scs}
