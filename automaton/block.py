@@ -68,6 +68,11 @@ class Block:
     #: Input ports that may stay unconnected: they keep the value the block put in
     #: ``self.u`` (e.g. an FMU input's start value).
     optional_inputs: frozenset[str] = frozenset()
+    #: Ports that carry clock ticks (activations, not values) as the number of ticks so
+    #: far: a clock output connects only to a clock input, and an input clock ticks when
+    #: that number changes (an FMU's Clocks, a hybrid automaton's ``ticks``).
+    clock_inputs: frozenset[str] = frozenset()
+    clock_outputs: frozenset[str] = frozenset()
 
     def __init__(self, name: str, inputs: Mapping[str, PortSpec] | None = None,
                  outputs: Mapping[str, PortSpec] | None = None, *, feedthrough: bool = False,

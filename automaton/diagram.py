@@ -147,6 +147,14 @@ class Diagram:
             kind = "size" if isinstance(o, int) and isinstance(i, int) else "shape"
             raise WiringError(f"size mismatch on {src} -> {dst}: output has {kind} {o}, "
                               f"input expects {i}.")
+        s_clock, d_clock = sport in sb.clock_outputs, dport in db.clock_inputs
+        if s_clock != d_clock or (s_clock and transform is not None):
+            what = "a clock output" if s_clock else "a value output"
+            raise WiringError(f"{src} -> {dst}: {what} connects "
+                              f"{'only to a clock input' if s_clock else 'to a value input'}; "
+                              f"{dst} is {'a clock' if d_clock else 'a value'} input (clock "
+                              f"ports carry ticks, not values"
+                              + (", and no transform" if s_clock and d_clock else "") + ").")
         old = self._wired.get((dname, dport))
         if old is not None:
             raise WiringError(f"input {dst} is already connected (from {old.src}.{old.src_port}).")

@@ -72,7 +72,8 @@ from .exceptions import (
 from .loops import AlgebraicLoop, LoopStats, is_loop, schedule
 from .native import Library, Signature, choose, register
 from .progress import Progress
-from .protocols import Initializable, Located, Modal
+from .protocols import Eventful, Initializable, Located, Modal
+from .superdense import Superdense
 from .trace import Trace
 from .validate import positive_float, positive_int
 
@@ -126,7 +127,12 @@ class Master:
         integrated from the event. Needs Gauss-Seidel and every block either
         ``stateless`` or rollback-capable. Discrete blocks (with a period) make
         their update once, at the start of the macro step; between events only
-        blocks without a period are advanced.
+        blocks without a period are advanced. Blocks with events of their own (FMI 3
+        co-simulation FMUs in Event Mode, :class:`~automaton.protocols.Eventful`) end
+        the macro step of the whole diagram at their events and go through FMI's event
+        iteration there with the blocks their outputs reach
+        (:mod:`automaton.superdense`); the values before and after each such instant
+        are in ``trace.events``.
     event_tol : float
         Width of the located event's bracket, seconds.
     check_outputs : bool
@@ -240,6 +246,13 @@ class Master:
                                      f"(get_state/set_state) nor is stateless.")
             self._located = [a for a in self._automata
                              if isinstance(a, Located) and a.semantics == "located"]
+        #: blocks with events of their own in their event mode (FMI 3 co-simulation FMUs):
+        #: with event location the master ends the macro step at their events
+        self._eventful: list[Any] = [blocks[n] for n in self.order
+                                     if getattr(blocks[n], "event_mode", False)
+                                     and isinstance(blocks[n], Eventful)]
+        self._hybrid = Superdense(self, self._eventful) \
+            if self.event_location and self._eventful else None
 
     def _is_loop(self, group: tuple[str, ...]) -> bool:
         d = self.diagram
@@ -287,6 +300,9 @@ class Master:
         trace = run.trace.truncated(n)
         for a, _, _ in run.autos:
             trace.jumps.extend(list(a.jumps))
+        if self._hybrid is not None:
+            trace.events.extend(e for e in list(self._hybrid.events)
+                                if n and e.t <= trace.t[-1])
         trace.jumps.sort(key=lambda j: (j.t, j.block, -1 if j.instance is None else j.instance,
                                         j.j))
         t = float(trace.t[-1]) if n else self.t0
@@ -320,6 +336,10 @@ class Master:
         # run, or one that ran before, leaves the blocks as it found them.
         for a in self._located:
             a.master_locates = True
+        if self._hybrid is not None:
+            self._hybrid.reset(run.plan)
+            for b in self._eventful:
+                b.master_events = True
         try:
             run.initialize()
             run.steps()
@@ -344,6 +364,8 @@ class Master:
         finally:
             for a in self._located:
                 a.master_locates = False
+            for b in self._eventful:
+                b.master_events = False
             run.close()
             self._run = None
 
@@ -696,7 +718,10 @@ class _Run:
         watches = list(master._watches.values())
         for w in watches:
             w.reset()
-        n_steps, located, plan = self.n_steps, bool(master._located), self.plan
+        n_steps, plan = self.n_steps, self.plan
+        located = bool(master._located) or master._hybrid is not None
+        step_events = master._step_with_events if master._hybrid is None else \
+            master._hybrid.step
         output, step = passes.output, passes.step
         t0, h, every = master.t0, master.step, master.record_every
         k, t, n_rec, before = 0, t0, 0, 0
@@ -718,7 +743,7 @@ class _Run:
                 if k == n_steps or master._stop_requested:
                     break
                 if located:
-                    master._step_with_events(plan, k, t, h)
+                    step_events(plan, k, t, h)
                 else:
                     step(k, t, h)
                 if bar.enabled:
@@ -782,6 +807,8 @@ class _Run:
         self.closed = True
         self.master._stop_requested = False
         self.bar.close()
+        if self.master._hybrid is not None:
+            self.trace.events.extend(self.master._hybrid.events)
         Master._finish(self.trace, self.autos)
         Master._close(self.blocks)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Continuous", "Initializable", "Modal", "Located"]
+__all__ = ["Continuous", "Eventful", "Initializable", "Modal", "Located"]
 
 
 @runtime_checkable
@@ -120,4 +120,56 @@ class Continuous(Protocol):
         ...
 
     def resume(self, t: float) -> None:
+        ...
+
+
+@runtime_checkable
+class Eventful(Protocol):
+    """A block with events of its own that it handles in an event mode, as FMI 3.0
+    co-simulation defines it (an FMU instantiated with ``eventModeUsed``): its
+    ``do_step`` may end before ``t + h`` at an event (``step_reached()``), it announces
+    time events (``next_event_time()``), and it takes part in the master's event
+    iteration at an instant ``t``.
+
+    ``event_mode`` says whether the block runs so (a block may have the members and not
+    use them); a :class:`~automaton.master.Master` with ``event_location=True`` sets
+    ``master_events`` for its run and then ends the macro step of the whole diagram at
+    the block's events (without it the block handles them inside its own step, its
+    inputs held). At an instant the master calls ``enter_event(t)`` on every block that
+    ``wants_event(t)``, then repeats rounds of ``event_output(t)`` (inputs set, outputs
+    and output clocks read, in the evaluation order, with the other blocks' outputs)
+    and ``event_update(t)`` (one superdense step: True when another is needed) until no
+    block needs one and no other block's inputs call for its event mode, then
+    ``exit_event(t)``."""
+
+    name: str
+    event_mode: bool
+    master_events: bool
+
+    def next_event_time(self) -> float:
+        """The absolute time of the block's next time event (``inf``: none known)."""
+        ...
+
+    def step_reached(self) -> float:
+        """The time the last ``do_step`` reached (before ``t + h`` on an early return)."""
+        ...
+
+    def wants_event(self, t: float) -> bool:
+        """Whether the block needs its event mode at ``t`` (its inputs set)."""
+        ...
+
+    def event_cause(self, t: float) -> str:
+        """Why the block wants its event mode at ``t``, in a few words."""
+        ...
+
+    def enter_event(self, t: float) -> None:
+        ...
+
+    def event_output(self, t: float) -> None:
+        ...
+
+    def event_update(self, t: float) -> bool:
+        ...
+
+    def exit_event(self, t: float) -> None:
         ...

@@ -51,11 +51,11 @@ import numpy as np
 
 from . import trace_formats as _formats
 from .exceptions import ParameterError
-from .jump import Jump, jump_dict
+from .jump import Event, Jump, event_dict, jump_dict
 from .trace_formats import FORMATS, matlab_name
 from .trace_formats import _optional as _optional  # noqa: F401 - the studies ask it here
 
-__all__ = ["FORMATS", "Trace", "matlab_name"]  # and Jump (automaton.jump), re-exported
+__all__ = ["FORMATS", "Trace", "matlab_name"]  # and Jump, Event (automaton.jump), re-exported
 
 
 @dataclass
@@ -83,6 +83,10 @@ class Trace:
     fleets : dict of str to str
         The fleet signals (shape (K, N, ...)) and the name pattern of their
         instances, ``"agent{i}"``: see :meth:`set_fleet`.
+    events : list of Event
+        The instants at which blocks went through their event mode (FMI 3 co-simulation
+        FMUs in Event Mode under a master with event location), each with every recorded
+        signal just before and just after it; :meth:`superdense` puts them in the rows.
     """
 
     t: np.ndarray
@@ -95,6 +99,7 @@ class Trace:
     labels: dict[str, list[str]] = field(default_factory=dict)
     units: dict[str, list[str]] = field(default_factory=dict)
     fleets: dict[str, str] = field(default_factory=dict)
+    events: list[Event] = field(default_factory=list)
 
     def __getitem__(self, name: str) -> np.ndarray:
         """Signal ``name``, or the view ``<instance>.<fleet signal>`` (``agent3.state``:
@@ -143,12 +148,52 @@ class Trace:
                 f"{autos}; {len(self.jumps)} jumps>")
 
     def truncated(self, k: int) -> Trace:
-        """The first ``k`` samples (used for the partial trace of a failed run)."""
+        """The first ``k`` samples (used for the partial trace of a failed run), with the
+        events up to the last one's time."""
         return Trace(self.t[:k].copy(), {n: v[:k].copy() for n, v in self.signals.items()},
                      {n: v[:k].copy() for n, v in self.modes.items()},
                      {n: v[:k].copy() for n, v in self.jump_counts.items()},
                      dict(self.mode_names), list(self.jumps), dict(self.meta),
-                     dict(self.labels), dict(self.units), dict(self.fleets))
+                     dict(self.labels), dict(self.units), dict(self.fleets),
+                     [e for e in self.events if k and e.t <= self.t[k - 1]])
+
+    def superdense(self) -> Trace:
+        """The trace on the superdense time domain: every :class:`Event`'s values before
+        and after its instant as two rows at its time ``t`` (before the regular sample
+        that follows it, which may have the same time), so a signal's jumps are in its
+        rows: ``tr.superdense()["ball.v"]`` holds the velocity before and after each
+        impact. Without events the trace itself."""
+        if not self.events:
+            return self
+        order = sorted(self.events, key=lambda e: (e.sample, e.t))
+        rows: list[tuple[float, dict | int]] = []
+        at = 0
+        for i in range(len(self.t) + 1):
+            while at < len(order) and order[at].sample <= i:
+                e = order[at]
+                rows += [(e.t, e.pre), (e.t, e.post)]
+                at += 1
+            if i < len(self.t):
+                rows.append((float(self.t[i]), i))
+
+        def column(name: str, arr: np.ndarray) -> np.ndarray:
+            out = np.empty((len(rows), *arr.shape[1:]), dtype=arr.dtype)
+            for r, (_, src) in enumerate(rows):
+                if isinstance(src, int):
+                    out[r] = arr[src]
+                else:
+                    out[r] = src.get(name, np.full(arr.shape[1:], np.nan)
+                                     if arr.dtype.kind == "f" else arr[0])
+            return out
+
+        t = np.array([r[0] for r in rows])
+        tr = Trace(t, {n: column(n, v) for n, v in self.signals.items()},
+                   {n: column(f"{n}.mode", v) for n, v in self.modes.items()},
+                   {n: column(f"{n}.j", v) for n, v in self.jump_counts.items()},
+                   dict(self.mode_names), list(self.jumps), dict(self.meta), dict(self.labels),
+                   dict(self.units), dict(self.fleets))
+        tr.meta["superdense"] = True
+        return tr
 
     # -- fleets -------------------------------------------------------------------------------
     def set_fleet(self, name: str, pattern: str = "agent{i}", labels=None, units=None) -> None:
@@ -326,6 +371,7 @@ class Trace:
                 "mode_widths": {n: 0 if v.ndim == 1 else v.shape[1]
                                 for n, v in self.modes.items()},
                 "mode_names": self.mode_names, "jumps": [jump_dict(j) for j in self.jumps],
+                "events": [event_dict(e) for e in self.events],
                 "meta": self.meta, "labels": self.labels, "units": self.units,
                 "fleets": self.fleets}
 

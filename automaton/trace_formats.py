@@ -19,7 +19,7 @@ import numpy as np
 
 from .exceptions import HycosimError, ParameterError
 from .jsonsafe import json_default as _jsonable
-from .jump import Jump
+from .jump import Event, Jump
 
 if TYPE_CHECKING:  # the trace is read and built here, never imported (it imports this)
     from .trace import Trace
@@ -91,7 +91,8 @@ def load_npz(cls: type[Trace], path: str | Path) -> Trace:
                    {n: z[f"{n}.mode"] for n in h["modes"]},
                    {n: z[f"{n}.j"] for n in h["modes"]},
                    h["mode_names"], [Jump(**j) for j in h["jumps"]], h["meta"],
-                   h.get("labels", {}), h.get("units", {}), h.get("fleets", {}))
+                   h.get("labels", {}), h.get("units", {}), h.get("fleets", {}),
+                   [Event.from_dict(e) for e in h.get("events", [])])
 
 # -- csv -----------------------------------------------------------------------------------------
 def save_csv(trace: Trace, path: str | Path) -> Path:

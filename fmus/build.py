@@ -154,6 +154,9 @@ def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
     if fmi == 1 and not spec.cs:
         raise ParameterError(f"`fmi` = 1 builds co-simulation FMUs; the model {name!r} is "
                              f"model exchange only.")
+    if fmi not in spec.fmi_versions:
+        raise ParameterError(f"`fmi` must be {' or '.join(map(str, spec.fmi_versions))} for the "
+                             f"model {name!r} (it uses FMI 3.0 features); got {fmi}.")
     out = Path(out) if out is not None else BUILD_DIR
     here = Path(__file__).parent
     common = here / "common"

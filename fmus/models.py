@@ -35,6 +35,23 @@ generic wrappers in ``fmus/common`` read, so the model's C file
     the quadrotor that, past ``crash_time``, kills its process as ``crash_mode``
     says (segfault, abort, hang, ``exit(3)``, SIGKILL, stack overflow): for the
     tests of worker supervision and isolation
+``bounce`` (CS, FMI 3.0 only, with Event Mode)
+    a bouncing ball integrated by RK4 sub-steps of ``h_int`` with each impact located
+    inside the sub-step (the bracket is 1e-14 s wide): with ``eventModeUsed`` and
+    ``earlyReturnAllowed`` ``doStep`` returns at the impact with ``eventHandlingNeeded``
+    and the impact is taken in ``fmi3UpdateDiscreteStates``; without them the FMU takes
+    it inside ``doStep``
+``stair`` (CS, FMI 3.0 only, with Event Mode)
+    ``y`` rises by ``height`` at every time event ``offset + k period`` (k >= 1), which
+    ``fmi3UpdateDiscreteStates`` announces as ``nextEventTime``; with Event Mode
+    ``doStep`` stops at it (early when it lies inside the step)
+``clocks`` (CS with Event Mode and SE, FMI 3.0 only)
+    input Clocks ``periodic`` (constant: interval 0.25 s, shift 0.1 s, priority 0),
+    ``countdown`` (its k-th interval is ``countdown_step`` k, priority 1) and ``trigger``
+    (triggered, priority 2), and the triggered output Clock ``out``, which ticks at
+    every ``out_every``-th tick of ``periodic`` with the clocked output ``y`` = the
+    number of ``periodic`` ticks; ``u`` is clocked by ``trigger`` and copied to
+    ``last_u`` at its ticks; ``n_*`` count each Clock's ticks
 
 The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
 of ``h_fixed`` (a communication step shorter than that leaves the state as it
@@ -109,6 +126,12 @@ class Var:
     vr2: int | None = None  #: FMI 2 value reference when it differs (unique per type only)
     depends: tuple[str, ...] = ()  #: inputs this output depends on directly (besides copy_of)
     min: float | None = None  #: the declared minimum (a Float64 attribute)
+    clocks: tuple[str, ...] = ()  #: the Clocks a clocked variable belongs to (FMI 3)
+    #: a Clock's intervalVariability ('constant', 'countdown', 'triggered', ...)
+    interval_variability: str | None = None
+    interval: float | None = None  #: a Clock's intervalDecimal
+    shift: float | None = None     #: a Clock's shiftDecimal
+    priority: int | None = None    #: an input Clock's priority (0 is the highest)
 
 
 @dataclass(frozen=True)
@@ -127,6 +150,13 @@ class ModelSpec:
     c_dirs: tuple[str, ...] = ()
     #: the modelDescription's DefaultExperiment stepSize (None: no DefaultExperiment)
     default_step: float | None = None
+    #: FMI 3 co-simulation with Event Mode and early return (hasEventMode,
+    #: mightReturnEarlyFromDoStep); the model's model_step may return 4
+    event_mode: bool = False
+    #: FMI 3 scheduled execution (the model defines model_activate)
+    se: bool = False
+    #: the FMI versions the model is built for
+    fmi_versions: tuple[int, ...] = (1, 2, 3)
 
     @property
     def token(self) -> str:
@@ -341,6 +371,66 @@ def _crasher() -> ModelSpec:
         time_vr=999, instantiation_token="{hycosim-crasher-1}", c_dirs=q.c_dirs)
 
 
+def _bounce() -> ModelSpec:
+    return ModelSpec("bounce", "bouncing ball, RK4 with located impacts, FMI 3 Event Mode", [
+        Var("h", 1, "Float64", "output", "continuous", 1.0, unit="m", description="height"),
+        Var("v", 2, "Float64", "output", "continuous", 0.0, unit="m/s",
+            description="velocity"),
+        Var("g", 3, "Float64", "parameter", "fixed", 9.81, unit="m/s2"),
+        Var("e", 4, "Float64", "parameter", "fixed", 0.7, description="restitution"),
+        Var("v_min", 5, "Float64", "parameter", "fixed", 0.1, unit="m/s",
+            description="the ball rests below this bounce speed"),
+        Var("h_int", 6, "Float64", "parameter", "fixed", 0.01, unit="s", min=1e-9,
+            description="RK4 sub-step inside doStep"),
+        Var("bounces", 7, "Int32", "output", "discrete", description="number of impacts"),
+        Var("resting", 8, "Boolean", "local", "discrete", False)],
+        event_mode=True, fmi_versions=(3,))
+
+
+def _stair() -> ModelSpec:
+    return ModelSpec("stair", "a staircase of time events, FMI 3 Event Mode", [
+        Var("y", 1, "Float64", "output", "discrete", description="steps * height"),
+        Var("steps", 2, "Int32", "output", "discrete", description="number of steps taken"),
+        Var("period", 3, "Float64", "parameter", "fixed", 0.3, unit="s", min=1e-9),
+        Var("offset", 4, "Float64", "parameter", "fixed", 0.0, unit="s",
+            description="the k-th step is at offset + k period"),
+        Var("height", 5, "Float64", "parameter", "fixed", 1.0)],
+        event_mode=True, fmi_versions=(3,))
+
+
+def _clocks() -> ModelSpec:
+    return ModelSpec("clocks", "periodic, countdown and triggered input Clocks, an output "
+                               "Clock", [
+        Var("periodic", 1, "Clock", "input", "discrete", interval_variability="constant",
+            interval=0.25, shift=0.1, priority=0, description="every 0.25 s from 0.1 s"),
+        Var("countdown", 2, "Clock", "input", "discrete", interval_variability="countdown",
+            priority=1, description="its k-th interval is countdown_step * k"),
+        Var("trigger", 3, "Clock", "input", "discrete", interval_variability="triggered",
+            priority=2, description="ticked by the importer"),
+        Var("out", 4, "Clock", "output", "discrete", interval_variability="triggered",
+            depends=("periodic",), description="every out_every-th tick of periodic"),
+        Var("u", 5, "Float64", "input", "discrete", 0.0, clocks=("trigger",),
+            description="clocked by trigger"),
+        Var("y", 6, "Float64", "output", "discrete", clocks=("out",), depends=("periodic",),
+            description="clocked by out: the number of periodic ticks"),
+        Var("n_periodic", 7, "Int32", "output", "discrete", depends=("periodic",)),
+        Var("n_countdown", 8, "Int32", "output", "discrete", depends=("countdown",)),
+        Var("n_trigger", 9, "Int32", "output", "discrete", depends=("trigger",)),
+        Var("n_out", 10, "Int32", "output", "discrete", depends=("periodic",)),
+        Var("last_u", 11, "Float64", "output", "discrete", depends=("trigger", "u"),
+            description="u at the last tick of trigger"),
+        Var("t_countdown", 12, "Float64", "output", "discrete", depends=("countdown",),
+            description="the time of the last countdown tick"),
+        Var("countdown_step", 13, "Float64", "parameter", "fixed", 0.3, unit="s", min=1e-9),
+        Var("out_every", 14, "Int32", "parameter", "fixed", 4),
+        Var("cd_changed", 15, "Boolean", "local", "discrete", True,
+            description="a new countdown interval not yet reported"),
+        Var("done", 16, "Int32", "local", "discrete", 0,
+            description="the model partitions run in this instant (bits)")],
+        event_mode=True, se=True, fmi_versions=(3,))
+
+
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (_types(), _stopper(), _ball(), _vdp(),
                                                     _timer(), _crane(), _ctrl(), _mass(),
-                                                    _coupling(), _quadrotor(), _crasher())}
+                                                    _coupling(), _quadrotor(), _crasher(),
+                                                    _bounce(), _stair(), _clocks())}

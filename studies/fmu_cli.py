@@ -34,8 +34,8 @@ def register(sub) -> None:
 
 
 def _kinds(spec) -> str:
-    return "+".join(k for k, on in (("co-simulation", spec.cs), ("model exchange", spec.me))
-                    if on)
+    return "+".join(k for k, on in (("co-simulation", spec.cs), ("model exchange", spec.me),
+                                     ("scheduled execution", spec.se)) if on)
 
 
 def _build(args) -> int:
@@ -63,6 +63,11 @@ def _build(args) -> int:
                     raise ParameterError(f"--fmi 1 builds co-simulation FMUs; {n!r} is model "
                                          f"exchange only.")
                 continue  # 'all' with --fmi 1: the co-simulation models only
+            if v not in MODELS[n].fmi_versions:
+                if args.models and "all" not in args.models:
+                    raise ParameterError(f"--fmi {v}: {n!r} is built for FMI "
+                                         f"{', '.join(map(str, MODELS[n].fmi_versions))} only.")
+                continue  # 'all': the models that FMI version can hold
             print(build_model(n, v, args.out or "."))
     if args.python:
         from hycosim.fmus.pythonfmu_build import build_python_fmu

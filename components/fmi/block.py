@@ -29,6 +29,7 @@ from fmpy.fmi2 import fmi2Discard, fmi2LastSuccessfulTime, fmi2Terminated
 from hycosim.automaton.block import Block
 from hycosim.automaton.exceptions import FMUError
 
+from .events import FMUEvents
 from .instance import _KEYS, FMUInstance, _reraise, read_description
 from .ports import FMUPorts
 from .variables import is_signal
@@ -36,7 +37,7 @@ from .variables import is_signal
 __all__ = ["FMUBlock", "read_description"]
 
 
-class _FMUBase(FMUPorts, FMUInstance, Block):
+class _FMUBase(FMUEvents, FMUPorts, FMUInstance, Block):
     """What co-simulation and model-exchange blocks share: variables, ports and
     their transfer, parameters, instance lifecycle, logging and rollback."""
 
@@ -46,7 +47,8 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
                  inputs: Mapping[str, str | Sequence[str]] | None = None,
                  outputs: Mapping[str, str | Sequence[str]] | None = None,
                  parameters: Mapping[str, Any] | None = None, logging: bool = False,
-                 group_arrays: bool = False):
+                 group_arrays: bool = False, event_mode: bool | None = False,
+                 early_return: bool | None = None):
         self.path = Path(path)
         md = read_description(self.path, self._interface)
         self.md = md
@@ -60,19 +62,22 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
             self._set_start(k, given[k])
         ins = self._map_ports("inputs", inputs, ("input",), group_arrays)
         outs = self._map_ports("outputs", outputs, ("output",), group_arrays)
-        ft = self._feedthrough(ins, outs)
+        # clocked variables and Clocks (FMI 3 with Event Mode) are ports of their own
+        ins, outs, ev_in, ev_out = self._event_ports(ins, outs, event_mode, early_return)
+        ft = self._feedthrough({**ins, **ev_in}, {**outs, **ev_out})
         #: whether a mapped output depends on a mapped input in initialisation mode
         #: (the initial unknowns and their dependencies): the master's initial order
         self.initial_feedthrough = self._initial_feedthrough(ins, outs)
         #: FMI 2 and 3 initialise in two phases (the master sets the connected inputs
         #: between them); FMI 1.0's fmiInitializeSlave is one call
         self.two_phase = self.fmi != 1
-        super().__init__(name, {p: len(es) for p, es in ins.items()},
-                         {p: len(es) for p, es in outs.items()}, feedthrough=ft)
+        super().__init__(name, {p: len(es) for p, es in {**ins, **ev_in}.items()},
+                         {p: len(es) for p, es in {**outs, **ev_out}.items()}, feedthrough=ft)
         #: port -> the FMU variables (``u[k]`` for an array element) it maps, per direction
         self.port_variables: dict[str, dict[str, list[str]]] = {
             d: {p: [e.var.name if e.size == 1 else f"{e.var.name}[{e.k + 1}]" for e in es]
-                for p, es in m.items()} for d, m in (("inputs", ins), ("outputs", outs))}
+                for p, es in m.items()} for d, m in (("inputs", {**ins, **ev_in}),
+                                                     ("outputs", {**outs, **ev_out}))}
         self._split_plans(ins, outs)
         for port, dtype, _ in self._out_plan:
             self.y[port] = np.zeros(self.outputs[port], dtype=dtype)
@@ -91,13 +96,19 @@ class _FMUBase(FMUPorts, FMUInstance, Block):
             self.u[port] = u = np.zeros(self.inputs[port], dtype=dtype)
             for g, gpos, ppos, _ in segs:
                 u[ppos] = g.np[gpos]
+        self._init_event_ports()
+        # an unconnected clock input never ticks
         self.optional_inputs = frozenset(
-            p for p, es in ins.items()
-            if all(e.var.start is not None or e.var.name in self.parameters for e in es))
-        #: inputs and outputs that are not ports (clocks, String/Binary arrays)
+            p for p, es in {**ins, **ev_in}.items()
+            if all(e.var.start is not None or e.var.name in self.parameters
+                   or e.var.type == "Clock" for e in es))
+        #: inputs and outputs that are not ports (clocks and clocked variables without
+        #: Event Mode, time-based input clocks, String/Binary arrays)
         self.non_signals = sorted(v.name for v in md.modelVariables
-                                  if v.causality in ("input", "output") and not is_signal(v)
-                                  and v.name not in ins and v.name not in outs)
+                                  if v.causality in ("input", "output")
+                                  and (not is_signal(v) or getattr(v, "clocks", None))
+                                  and v.name not in ins and v.name not in outs
+                                  and v.name not in ev_in and v.name not in ev_out)
         self.logging = logging
         self.log: list[str] = []
         self._fmu = None
@@ -137,7 +148,27 @@ class FMUBlock(_FMUBase):
     group_arrays : bool
         With the default ports: scalar variables named ``a[1]`` .. ``a[n]``
         (Modelica's array elements) become one port ``a`` of size n.
+    event_mode : bool, optional
+        FMI 3.0 co-simulation with Event Mode (``eventModeUsed``): the FMU's events
+        go through Event Mode, its Clocks and clocked variables are ports (see
+        :mod:`components.fmi.events`). Default: when the modelDescription declares
+        ``hasEventMode``. Under a Master with ``event_location=True`` the master ends
+        the macro step at the FMU's events; otherwise the block handles them inside
+        its step.
+    early_return : bool, optional
+        ``earlyReturnAllowed`` (default: with Event Mode): ``doStep`` may stop at an
+        event before the end of the step.
     """
+
+    def __init__(self, name: str, path: str | Path, *,
+                 inputs: Mapping[str, str | Sequence[str]] | None = None,
+                 outputs: Mapping[str, str | Sequence[str]] | None = None,
+                 parameters: Mapping[str, Any] | None = None, logging: bool = False,
+                 group_arrays: bool = False, event_mode: bool | None = None,
+                 early_return: bool | None = None):
+        super().__init__(name, path, inputs=inputs, outputs=outputs, parameters=parameters,
+                         logging=logging, group_arrays=group_arrays, event_mode=event_mode,
+                         early_return=early_return)
 
     def initialize(self, t0: float) -> None:
         self.enter_initialization(t0)
@@ -154,6 +185,8 @@ class FMUBlock(_FMUBase):
         if self.fmi == 1:
             self._call("fmiInitializeSlave", fmu.initialize, t0)
         self._t0 = t0
+        if self.event_mode:
+            self._events_reset(t0)
 
     def initial_output(self, t: float) -> None:
         """The outputs in initialisation mode, from the inputs set now."""
@@ -168,14 +201,20 @@ class FMUBlock(_FMUBase):
 
     def _exit_initialization(self) -> None:
         fmu = self._live()
+        if self.event_mode:
+            self._clock_timing()
         if self.fmi != 1:
             self._call(f"fmi{self.fmi}ExitInitializationMode", fmu.exitInitializationMode)
+        if self.event_mode:
+            self._events_after_init(self._t0)
         self._condition = "running"
 
     def output(self, t: float) -> None:
         if self.feedthrough:
             self._push_inputs()
         self._pull_outputs()
+        if self.event_mode:  # clock tick counts and clocked outputs, held between ticks
+            self.y.update(self._ev_y)
 
     def do_step(self, t: float, h: float) -> None:
         self._push_inputs()
@@ -211,6 +250,8 @@ class FMUBlock(_FMUBase):
                 t_end = self._call("fmi2GetRealStatus", fmu.getRealStatus,
                                    fmi2LastSuccessfulTime)
                 self._terminated(t_end)
+        elif self.event_mode:
+            self._event_do_step(t, h)
         else:
             _, terminate, early, t_last = self._call("fmi3DoStep", fmu.doStep, t, h, True)
             if terminate:
@@ -223,7 +264,16 @@ class FMUBlock(_FMUBase):
                                function="fmi3DoStep", status="OK", log=self.log)
 
     def get_state(self):
+        if self.event_mode:
+            return self._fmu_state(), self._events_state()
         return self._fmu_state()
 
     def set_state(self, state) -> None:
+        if self.event_mode:
+            if not (isinstance(state, tuple) and len(state) == 2):
+                raise FMUError(f"FMU block {self.name!r}: set_state needs a state from "
+                               f"get_state(); got {type(state).__name__}.")
+            self._restore_fmu_state(state[0])
+            self._restore_events(state[1])
+            return
         self._restore_fmu_state(state)

@@ -262,7 +262,7 @@ class FMUInstance(_FMUHost):
             if self._interface == "cs":
                 self._fmu = fmu = self._load(fmi3.FMU3Slave, kw)
                 self._call("fmi3InstantiateCoSimulation", fmu.instantiate, False, self.logging,
-                           False, False, self._logger3)
+                           self.event_mode, self.early_return, self._logger3)
             else:
                 self._fmu = fmu = self._load(fmi3.FMU3Model, kw)
                 self._call("fmi3InstantiateModelExchange", fmu.instantiate, False,

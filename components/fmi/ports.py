@@ -50,9 +50,13 @@ if TYPE_CHECKING:
         _condition: str
         _key: int
         _sent: bool
+        event_mode: bool
+        early_return: bool
 
-        # FMUInstance's, called by FMUPorts
+        # FMUInstance's, called by FMUPorts and FMUEvents
         def _live(self): ...
+        def _fail(self, why: str) -> None: ...
+        def _terminated(self, t_end: float) -> None: ...
         def _call(self, function: str, fn, *args, **kwargs): ...
         def _set_values(self, values: Mapping[str, Any]) -> None: ...
         def get_value(self, name: str): ...
@@ -62,6 +66,7 @@ if TYPE_CHECKING:
         def size_of(self, var) -> int: ...
         def _bind_transfer(self, fmu) -> None: ...
         def _pull_outputs(self) -> None: ...
+        def _push_inputs(self) -> None: ...
 else:
     _FMUHost = object
 
@@ -130,9 +135,12 @@ class FMUPorts(_FMUHost):
     def _map_ports(self, param, mapping, causalities,
                    group: bool = False) -> dict[str, list[Element]]:
         if mapping is None:
+            # clocked variables are exchanged at ticks only: ports of their own, with Event
+            # Mode (components.fmi.events)
             out = {v.name: self._elements(param, v.name, causalities)
                    for v in self._vars.values() if v.causality in causalities and
-                   (is_signal(v) or is_text(v) and self.size_of(v) == 1)}
+                   (is_signal(v) or is_text(v) and self.size_of(v) == 1)
+                   and not getattr(v, "clocks", None)}
             return _grouped(out) if group else out
         out = {}
         for port, names in mapping.items():

@@ -1,7 +1,9 @@
-/* FMI 3.0 wrapper (co-simulation and model exchange) of any model in
- * fmus/models over the generic store (store.h): every variable type, arrays
- * whose size is a structural parameter (set in configuration mode), and
- * termination through doStep's terminateSimulation. */
+/* FMI 3.0 wrapper (co-simulation, model exchange and scheduled execution) of any model
+ * in fmus/models over the generic store (store.h): every variable type, arrays whose
+ * size is a structural parameter (set in configuration mode), termination through
+ * doStep's terminateSimulation; for a model that declares them, co-simulation with Event
+ * Mode and early return (HAS_EVENT_MODE), Clocks and clocked variables (HAS_CLOCKS) and
+ * scheduled execution (HAS_SE). */
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -19,6 +21,8 @@ typedef struct {
     fmi3LogMessageCallback log;
     fmi3Boolean logging;
     int cs;
+    int se;                              /* instantiated for scheduled execution */
+    fmi3ClockUpdateCallback clock_update; /* scheduled execution's callback */
 } Inst;
 
 static void logmsg(Inst *c, fmi3Status st, const char *fmt, ...) {
@@ -60,7 +64,8 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n,
 
 static Inst *make(fmi3String name, fmi3String token, fmi3Boolean loggingOn,
                   fmi3InstanceEnvironment env, fmi3LogMessageCallback log, int cs) {
-    if (!token || strcmp(token, MODEL_TOKEN) != 0 || (cs && !HAS_CS) || (!cs && !HAS_ME)) {
+    if (!token || strcmp(token, MODEL_TOKEN) != 0 || (cs == 1 && !HAS_CS) || (!cs && !HAS_ME)
+        || (cs == 2 && !HAS_SE)) {
         if (log) log(env, fmi3Error, "error",
                      "instantiation token " MODEL_TOKEN " expected, or wrong interface type");
         return NULL;
@@ -93,9 +98,14 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
                                          fmi3InstanceEnvironment env,
                                          fmi3LogMessageCallback log,
                                          fmi3IntermediateUpdateCallback update) {
-    (void)res; (void)visible; (void)eventModeUsed; (void)earlyReturnAllowed; (void)required;
-    (void)nreq; (void)update;
-    return make(name, token, loggingOn, env, log, 1);
+    (void)res; (void)visible; (void)required; (void)nreq; (void)update;
+    Inst *c = make(name, token, loggingOn, env, log, 1);
+    if (c) {
+        /* a model without Event Mode handles its events inside doStep whatever is asked */
+        c->s.event_mode = HAS_EVENT_MODE && eventModeUsed;
+        c->s.early_return = HAS_EVENT_MODE && earlyReturnAllowed;
+    }
+    return c;
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token,
@@ -106,10 +116,20 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token
                                                fmi3ClockUpdateCallback clock,
                                                fmi3LockPreemptionCallback lock,
                                                fmi3UnlockPreemptionCallback unlock) {
-    (void)name; (void)token; (void)res; (void)visible; (void)loggingOn; (void)clock;
-    (void)lock; (void)unlock;
+    (void)res; (void)visible; (void)lock; (void)unlock;
+#if HAS_SE
+    Inst *c = make(name, token, loggingOn, env, log, 2);
+    if (c) {
+        c->cs = 0;
+        c->se = 1;
+        c->clock_update = clock;
+    }
+    return c;
+#else
+    (void)name; (void)token; (void)loggingOn; (void)clock;
     if (log) log(env, fmi3Error, "error", "scheduled execution is not supported by this FMU");
     return NULL;
+#endif
 }
 
 void fmi3FreeInstance(fmi3Instance c) { free(c); }
@@ -131,13 +151,17 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance c) {
 #if N_Z > 0
     model_z(&i->s, i->s.z);
 #endif
-    i->s.mode = i->cs ? M_STEP : M_EVENT;
+    /* FMI 3.0: co-simulation with Event Mode leaves initialisation in Event Mode (the
+     * importer iterates the discrete states, then enters Step Mode) */
+    i->s.mode = i->se ? M_CLOCKS : (i->cs && !i->s.event_mode) ? M_STEP : M_EVENT;
     return fmi3OK;
 }
 
 fmi3Status fmi3EnterEventMode(fmi3Instance c) {
     INST("fmi3EnterEventMode");
-    if (i->cs) return unsupported(c, "fmi3EnterEventMode in co-simulation");
+    if (i->se) return unsupported(c, "fmi3EnterEventMode in scheduled execution");
+    if (i->cs && !i->s.event_mode)
+        return unsupported(c, "fmi3EnterEventMode in co-simulation without eventModeUsed");
     i->s.mode = M_EVENT;
     return fmi3OK;
 }
@@ -168,6 +192,17 @@ static const VarInfo *lookup(Inst *i, const char *fn, fmi3ValueReference vr, int
     return v;
 }
 
+/* A clocked variable is accessed only while its Clock is active (co-simulation and model
+ * exchange, after initialisation; scheduled execution accesses it around the activation
+ * of its model partition). */
+static int clock_allows(Inst *i, const VarInfo *x) {
+    if (x->clock < 0 || i->se) return 1;
+    if (i->s.mode != M_STEP && i->s.mode != M_EVENT && i->s.mode != M_CONT) return 1;
+    if (i->s.b[x->clock]) return 1;
+    logmsg(i, fmi3Error, "%s is a clocked variable and its Clock is not active", x->name);
+    return 0;
+}
+
 #define NUMERIC(T, CT, TY1, TY2, ARR)                                                     \
     fmi3Status fmi3Get##T(fmi3Instance c, const fmi3ValueReference vr[], size_t n,        \
                           CT v[], size_t nv) {                                            \
@@ -177,6 +212,7 @@ static const VarInfo *lookup(Inst *i, const char *fn, fmi3ValueReference vr, int
         for (size_t k = 0; k < n; k++) {                                                  \
             const VarInfo *x = lookup(i, "fmi3Get" #T, vr[k], TY1, TY2);                  \
             if (!x) return fmi3Error;                                                     \
+            if (!clock_allows(i, x)) return fail(i, "fmi3Get" #T, x->name);              \
             int sz = var_size(&i->s, x);                                                  \
             if (m + sz > nv) return fail(i, "fmi3Get" #T, "nValues is too small");        \
             for (int e = 0; e < sz; e++) v[m++] = (CT)i->s.ARR[x->index + e];             \
@@ -194,6 +230,7 @@ static const VarInfo *lookup(Inst *i, const char *fn, fmi3ValueReference vr, int
                 logmsg(i, fmi3Error, "fmi3Set" #T ": %s cannot be set now", x->name);     \
                 return fmi3Error;                                                         \
             }                                                                             \
+            if (!clock_allows(i, x)) return fail(i, "fmi3Set" #T, x->name);              \
             int sz = var_size(&i->s, x);                                                  \
             if (m + sz > nv) return fail(i, "fmi3Set" #T, "nValues is too small");        \
             for (int e = 0; e < sz; e++) i->s.ARR[x->index + e] = v[m++];                 \
@@ -269,6 +306,33 @@ fmi3Status fmi3SetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t n
     return fmi3OK;
 }
 
+#if HAS_CLOCKS
+fmi3Status fmi3GetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                        fmi3Clock v[]) {
+    INST("fmi3GetClock");
+    model_calc(&i->s);  /* an active model partition computes its output Clocks */
+    for (size_t k = 0; k < n; k++) {
+        const VarInfo *x = lookup(i, "fmi3GetClock", vr[k], T_CLOCK, T_CLOCK);
+        if (!x) return fmi3Error;
+        v[k] = i->s.b[x->index] ? fmi3ClockActive : fmi3ClockInactive;
+        /* scheduled execution reports an output Clock's tick to the first call only */
+        if (i->se && !x->settable) i->s.b[x->index] = 0;
+    }
+    return fmi3OK;
+}
+fmi3Status fmi3SetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
+                        const fmi3Clock v[]) {
+    INST("fmi3SetClock");
+    if (i->s.mode != M_EVENT) return fail(i, "fmi3SetClock", "not in Event Mode");
+    for (size_t k = 0; k < n; k++) {
+        const VarInfo *x = lookup(i, "fmi3SetClock", vr[k], T_CLOCK, T_CLOCK);
+        if (!x) return fmi3Error;
+        if (!x->settable) return fail(i, "fmi3SetClock", "an output Clock cannot be set");
+        i->s.b[x->index] = v[k] ? 1 : 0;
+    }
+    return fmi3OK;
+}
+#else
 fmi3Status fmi3GetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
                         fmi3Clock v[]) {
     (void)vr; (void)v;
@@ -279,6 +343,7 @@ fmi3Status fmi3SetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
     (void)vr; (void)v;
     return n ? unsupported(c, "fmi3SetClock") : fmi3OK;
 }
+#endif
 fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance c, fmi3ValueReference vr,
                                                size_t *n) {
     (void)vr; (void)n;
@@ -326,8 +391,20 @@ fmi3Status fmi3ExitConfigurationMode(fmi3Instance c) {
 
 fmi3Status fmi3GetIntervalDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
                                   fmi3Float64 iv[], fmi3IntervalQualifier q[]) {
+#if HAS_CLOCKS
+    INST("fmi3GetIntervalDecimal");
+    for (size_t k = 0; k < n; k++) {
+        int qual = 0;
+        if (model_clock_interval(&i->s, vr[k], &iv[k], &qual))
+            return fail(i, "fmi3GetIntervalDecimal", "not a time-based Clock");
+        q[k] = qual == 2 ? fmi3IntervalChanged : qual == 1 ? fmi3IntervalUnchanged
+                                                           : fmi3IntervalNotYetKnown;
+    }
+    return fmi3OK;
+#else
     (void)vr; (void)n; (void)iv; (void)q;
     return unsupported(c, "fmi3GetIntervalDecimal");
+#endif
 }
 fmi3Status fmi3GetIntervalFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
                                    fmi3UInt64 cnt[], fmi3UInt64 res[],
@@ -337,8 +414,16 @@ fmi3Status fmi3GetIntervalFraction(fmi3Instance c, const fmi3ValueReference vr[]
 }
 fmi3Status fmi3GetShiftDecimal(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
                                fmi3Float64 s[]) {
+#if HAS_CLOCKS
+    INST("fmi3GetShiftDecimal");
+    for (size_t k = 0; k < n; k++)
+        if (model_clock_shift(&i->s, vr[k], &s[k]))
+            return fail(i, "fmi3GetShiftDecimal", "not a periodic Clock");
+    return fmi3OK;
+#else
     (void)vr; (void)n; (void)s;
     return unsupported(c, "fmi3GetShiftDecimal");
+#endif
 }
 fmi3Status fmi3GetShiftFraction(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
                                 fmi3UInt64 cnt[], fmi3UInt64 res[]) {
@@ -436,7 +521,11 @@ fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance c, size_t *n) {
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance c, size_t *n) {
     (void)c; *n = N_X; return fmi3OK;
 }
-fmi3Status fmi3EnterStepMode(fmi3Instance c) { (void)c; return fmi3OK; }
+fmi3Status fmi3EnterStepMode(fmi3Instance c) {
+    INST("fmi3EnterStepMode");
+    if (i->cs && i->s.mode == M_EVENT) i->s.mode = M_STEP;
+    return fmi3OK;
+}
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance c, const fmi3ValueReference vr[], size_t n,
                                     const fmi3Int32 orders[], fmi3Float64 v[], size_t nv) {
     (void)vr; (void)orders; (void)v; (void)nv;
@@ -455,6 +544,11 @@ fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean 
         return fail(i, "fmi3DoStep", "the communication point is not the FMU's time");
     int rc = model_step(&i->s, h);
     *lastTime = i->s.t;
+    if (rc == 4) {  /* stopped at an event: the importer enters Event Mode there */
+        *eventNeeded = fmi3True;
+        *early = i->s.t < t + h - 1e-12 * (1.0 + fabs(t + h)) ? fmi3True : fmi3False;
+        return fmi3OK;
+    }
     if (rc == 1) {
         logmsg(i, fmi3Warning, "fmi3DoStep: the model terminates at t = %g: %s", i->s.t,
                i->s.msg);
@@ -471,6 +565,16 @@ fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean 
 
 fmi3Status fmi3ActivateModelPartition(fmi3Instance c, fmi3ValueReference clock,
                                       fmi3Float64 t) {
+#if HAS_SE
+    INST("fmi3ActivateModelPartition");
+    if (!i->se || i->s.mode != M_CLOCKS)
+        return fail(i, "fmi3ActivateModelPartition", "not in Clock Activation Mode");
+    int rc = model_activate(&i->s, clock, t);
+    if (rc < 0) return fail(i, "fmi3ActivateModelPartition", "not an input Clock");
+    if (rc > 0 && i->clock_update) i->clock_update(i->env);
+    return fmi3OK;
+#else
     (void)clock; (void)t;
     return unsupported(c, "fmi3ActivateModelPartition");
+#endif
 }

@@ -11,7 +11,7 @@ extern const int ECHO[][2];  /* (destination, source) positions in VARS */
 int kind_of(int type) {
     switch (type) {
     case T_FLOAT32: case T_FLOAT64: return K_REAL;
-    case T_BOOLEAN: return K_BOOL;
+    case T_BOOLEAN: case T_CLOCK: return K_BOOL;
     case T_STRING: return K_STRING;
     case T_BINARY: return K_BINARY;
     default: return K_INT;
@@ -42,7 +42,7 @@ int var_size(const Store *s, const VarInfo *v) {
 int may_set(const Store *s, const VarInfo *v) {
     switch (s->mode) {
     case M_INSTANTIATED: case M_INIT: return (v->settable & SET_INIT) != 0;
-    case M_STEP: case M_EVENT: case M_CONT: return (v->settable & SET_RUN) != 0;
+    case M_STEP: case M_EVENT: case M_CONT: case M_CLOCKS: return (v->settable & SET_RUN) != 0;
     case M_CONFIG: return (v->settable & SET_CONFIG) != 0;
     default: return 0;
     }

@@ -15,12 +15,13 @@
 enum { K_REAL, K_INT, K_BOOL, K_STRING, K_BINARY };
 /* FMI types (the FMI 2 ones map onto these: Real=F64, Integer=I32). */
 enum { T_FLOAT32, T_FLOAT64, T_INT8, T_UINT8, T_INT16, T_UINT16, T_INT32, T_UINT32,
-       T_INT64, T_UINT64, T_BOOLEAN, T_STRING, T_BINARY, T_ENUM };
+       T_INT64, T_UINT64, T_BOOLEAN, T_STRING, T_BINARY, T_ENUM, T_CLOCK };
 /* When a variable may be set: bit 0 instantiated/initialisation, bit 1 while
  * stepping (inputs, tunable parameters), bit 2 configuration mode (structural). */
 enum { SET_INIT = 1, SET_RUN = 2, SET_CONFIG = 4 };
 /* Modes of an instance. */
-enum { M_INSTANTIATED, M_INIT, M_STEP, M_EVENT, M_CONT, M_CONFIG, M_TERMINATED, M_ERROR };
+enum { M_INSTANTIATED, M_INIT, M_STEP, M_EVENT, M_CONT, M_CONFIG, M_TERMINATED, M_ERROR,
+       M_CLOCKS /* FMI 3 scheduled execution: Clock Activation Mode */ };
 
 typedef struct {
     unsigned int vr;   /* FMI 3: unique */
@@ -30,6 +31,7 @@ typedef struct {
     int size;      /* number of elements reserved (the largest array size) */
     int size_from; /* index in i[] of the structural parameter giving the size, or -1 */
     int settable;  /* SET_* bits */
+    int clock;     /* index in b[] of the Clock this variable is clocked by, or -1 */
     const char *name;
 } VarInfo;
 
@@ -47,6 +49,8 @@ typedef struct {
     size_t binlen[N_BIN + 1];
     double z[N_Z + 1];  /* event indicators after the last accepted step (CS) */
     int mode;
+    int event_mode;     /* FMI 3 co-simulation: eventModeUsed (the importer handles events) */
+    int early_return;   /* FMI 3 co-simulation: earlyReturnAllowed */
     int terminate;      /* the model asks to stop at s->t */
     char msg[256];      /* why the last call failed */
 } Store;
@@ -73,8 +77,24 @@ void model_calc(Store *s);
 void model_z(Store *s, double *z);
 void model_event(Store *s);
 int model_step(Store *s, double h);
+/* model_step may also return 4: the step stopped at an event at s->t that needs Event
+ * Mode (only when s->event_mode; before t + h only when s->early_return too). */
 /* The next time event (model exchange), or a negative value for none. */
 double model_next_time(const Store *s);
+
+#if HAS_CLOCKS
+/* Clocks (stored in b[] as 0/1, prefix C_): the interval of a time-based Clock and its
+ * qualifier (0 not yet known, 1 unchanged, 2 changed), and its shift; each returns 0, or
+ * 1 when vr is not a Clock it can answer for. */
+int model_clock_interval(Store *s, unsigned int vr, double *interval, int *qualifier);
+int model_clock_shift(Store *s, unsigned int vr, double *shift);
+#endif
+#if HAS_SE
+/* Scheduled execution: run the model partition of the input Clock vr at time t; returns
+ * 1 when an output Clock ticked or a countdown interval changed (the importer is called
+ * back), 0 otherwise, -1 when vr is not an input Clock. */
+int model_activate(Store *s, unsigned int vr, double t);
+#endif
 
 /* FMU states (rollback): a heap copy of the store; `reuse` is a previous copy or
  * NULL. store_from_bytes returns NULL when the bytes are not a state of this
