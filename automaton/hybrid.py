@@ -222,6 +222,13 @@ class HybridAutomaton(Block):
         inner block's inputs are fed from the automaton's inputs of the same
         name; its outputs are read by the mode's output map through
         ``automaton.blocks[name].y``.
+    ticks : mapping of str to sequence of str (or None), optional
+        Clock outputs (:attr:`~automaton.block.Block.clock_outputs`): each port ticks
+        at every jump along the named edges (None: along every edge), carrying the
+        number of its ticks so far; wired to an input clock (an FMU's triggered input
+        Clock), it activates the clock at the jump times. A jump the master locates
+        ticks at its time; a jump inside the automaton's own step is seen at the next
+        communication point.
     max_jumps : int
         Cap on cascaded jumps within ``zeno_window`` seconds.
     zeno_window : float
@@ -234,11 +241,28 @@ class HybridAutomaton(Block):
                  outputs: Mapping[str, int] | None = None, semantics: str = "sampled",
                  substeps: int = 1, feedthrough: bool = False, period: float | None = None,
                  blocks: Mapping[str, Block] | None = None, max_jumps: int = 50,
-                 zeno_window: float = 1e-9, locate_tol: float = 1e-13):
+                 zeno_window: float = 1e-9, locate_tol: float = 1e-13,
+                 ticks: Mapping[str, Sequence[str] | None] | None = None):
         x0 = as_array("x0", x0, (None,))
         if outputs is None:
             outputs = {"x": x0.size} if x0.size else {}
-        super().__init__(name, inputs, outputs, feedthrough=feedthrough, period=period)
+        ticks = dict(ticks or {})
+        for port in ticks:
+            if port in outputs:
+                raise ParameterError(f"`ticks`: the clock output {port!r} is also an output "
+                                     f"port; give it another name.")
+        super().__init__(name, inputs, {**outputs, **dict.fromkeys(ticks, 1)},
+                         feedthrough=feedthrough, period=period)
+        self.clock_outputs = frozenset(ticks)
+        labels = [e.label for e in edges if isinstance(e, Edge)]
+        for port, on in ticks.items():
+            for lbl in on or ():
+                if lbl not in labels:
+                    raise ParameterError(f"`ticks`: port {port!r} names the edge {lbl!r}, "
+                                         f"which the automaton does not have"
+                                         f"{did_you_mean(str(lbl), labels)}; edges: {labels}.")
+        #: clock output port -> the edge labels it ticks on (None: every edge)
+        self._ticks = {p: None if on is None else frozenset(on) for p, on in ticks.items()}
         if semantics not in ("sampled", "located"):
             raise ParameterError(f"`semantics` must be 'sampled' or 'located'; got {semantics!r}.")
         self.semantics = semantics
@@ -284,9 +308,10 @@ class HybridAutomaton(Block):
                 if b not in self.blocks:
                     raise ParameterError(f"mode {m.name!r}: unknown inner block {b!r} in `active`"
                                          f"{did_you_mean(b, self.blocks)}.")
-            if m.output is None and self.outputs and set(self.outputs) != {"x"}:
+            values = set(self.outputs) - self.clock_outputs
+            if m.output is None and values and values != {"x"}:
                 raise ParameterError(f"mode {m.name!r} needs an `output` map for the outputs "
-                                     f"{sorted(self.outputs)}.")
+                                     f"{sorted(values)}.")
         if init_mode not in names:
             raise ParameterError(f"`init_mode`: unknown mode {init_mode!r}"
                                  f"{did_you_mean(init_mode, names)}; modes: {names}.")
@@ -319,6 +344,7 @@ class HybridAutomaton(Block):
         self._fire.reset()
         self.jumps: list[Jump] = []
         self._unsettled = False
+        self._tick_seen, self._tick_counts = 0, dict.fromkeys(self._ticks, 0)
 
     @property
     def mode(self) -> str:
@@ -359,6 +385,8 @@ class HybridAutomaton(Block):
         self.x = x.copy()
         self._fire.set_state(fire)
         del self.jumps[nj:]
+        if nj < self._tick_seen:  # the clock outputs count again from the kept jumps
+            self._tick_seen, self._tick_counts = 0, dict.fromkeys(self._ticks, 0)
         for n, s in inner.items():
             self.blocks[n].set_state(s)
 
@@ -442,6 +470,8 @@ class HybridAutomaton(Block):
             for p in b.inputs:
                 b.u[p] = self.u[p]
             b.output(t)
+        if self._ticks:
+            self._tick_outputs()
         if mode.output is None:
             if "x" in self.y:
                 self.y["x"] = self.x.copy()
@@ -450,8 +480,22 @@ class HybridAutomaton(Block):
         if isinstance(out, dict):
             self.y.update(out)
         else:
-            (port,) = self.y
+            (port,) = (p for p in self.y if p not in self._ticks)
             self.y[port] = out
+
+    def _tick_outputs(self) -> None:
+        """The clock outputs: the jumps along their edges so far (counted from the jumps
+        recorded since the last call; from scratch after a rollback)."""
+        n, counts = len(self.jumps), self._tick_counts
+        if n < self._tick_seen:
+            self._tick_seen, counts = 0, dict.fromkeys(self._ticks, 0)
+        for j in self.jumps[self._tick_seen:n]:
+            for port, on in self._ticks.items():
+                if on is None or j.edge in on:
+                    counts[port] += 1
+        self._tick_seen, self._tick_counts = n, counts
+        for port, c in counts.items():
+            self.y[port] = np.array([float(c)])
 
     def do_step(self, t: float, h: float) -> None:
         if self._unsettled:
