@@ -51,7 +51,8 @@ generic wrappers in ``fmus/common`` read, so the model's C file
     (triggered, priority 2), and the triggered output Clock ``out``, which ticks at
     every ``out_every``-th tick of ``periodic`` with the clocked output ``y`` = the
     number of ``periodic`` ticks; ``u`` is clocked by ``trigger`` and copied to
-    ``last_u`` at its ticks; ``n_*`` count each Clock's ticks
+    ``last_u`` at its ticks; ``n_*`` count each Clock's ticks, ``last`` names the
+    partition that ran last
 
 The co-simulation of ``ball`` and ``vdp`` advances in whole forward-Euler steps
 of ``h_fixed`` (a communication step shorter than that leaves the state as it
@@ -423,10 +424,13 @@ def _clocks() -> ModelSpec:
             description="the time of the last countdown tick"),
         Var("countdown_step", 13, "Float64", "parameter", "fixed", 0.3, unit="s", min=1e-9),
         Var("out_every", 14, "Int32", "parameter", "fixed", 4),
-        Var("cd_changed", 15, "Boolean", "local", "discrete", True,
+        Var("cd_changed", 15, "Boolean", "local", "discrete", False,
             description="a new countdown interval not yet reported"),
         Var("done", 16, "Int32", "local", "discrete", 0,
-            description="the model partitions run in this instant (bits)")],
+            description="the model partitions run in this instant (bits)"),
+        Var("last", 17, "Int32", "output", "discrete",
+            depends=("periodic", "countdown", "trigger"),
+            description="the value reference of the input Clock whose partition ran last")],
         event_mode=True, se=True, fmi_versions=(3,))
 
 

@@ -115,7 +115,7 @@ class _FMUBase(FMUEvents, FMUPorts, FMUInstance, Block):
         self._unzipped: str | None = None
         self._condition = "not initialised"
         self._key = next(_KEYS)
-        caps = md.coSimulation if self._interface == "cs" else md.modelExchange
+        caps = self._caps()
         self.can_rollback = bool(getattr(caps, "canGetAndSetFMUstate", False)
                                  or getattr(caps, "canGetAndSetFMUState", False))
         self.can_serialize = bool(getattr(caps, "canSerializeFMUstate", False)

@@ -93,12 +93,14 @@ class FMUEvents(_FMUHost):
                                  "ends the step at an event the master then handles); got "
                                  "event_mode=False.")
         self.event_mode, self.early_return = bool(want), bool(early)
+        # clocks and clocked variables are ports with Event Mode and in scheduled execution
+        ports = self.event_mode or self._interface == "se"
         self.clocks: dict[str, ClockInfo] = read_clocks(self.path) if self.fmi == 3 else {}
         clocked_in = {p: es for p, es in ins.items() if _clocked(es)}
         clocked_out = {p: es for p, es in outs.items() if _clocked(es)}
-        for kind, ports in (("inputs", clocked_in), ("outputs", clocked_out)):
-            for p, es in ports.items():
-                if not self.event_mode:
+        for kind, group in (("inputs", clocked_in), ("outputs", clocked_out)):
+            for p, es in group.items():
+                if not ports:
                     raise ParameterError(f"`{kind}`: port {p!r} maps the clocked variable "
                                          f"{es[0].var.name!r}; clocked variables are exchanged "
                                          f"at their Clocks' ticks, in Event Mode (FMUBlock "
@@ -108,7 +110,7 @@ class FMUEvents(_FMUHost):
                                          f"or several; a clocked variable is one port, whole.")
         ins = {p: es for p, es in ins.items() if p not in clocked_in}
         outs = {p: es for p, es in outs.items() if p not in clocked_out}
-        if self.event_mode:  # the clocked variables not mapped by name: ports of their own
+        if ports:  # the clocked variables not mapped by name: ports of their own
             mapped = {es[0].var.name for es in (*clocked_in.values(), *clocked_out.values())}
             for v in self._vars.values():
                 if getattr(v, "clocks", None) and v.name not in mapped and \
@@ -118,11 +120,11 @@ class FMUEvents(_FMUHost):
                         [Element(v, i, n) for i in range(n)]
         #: clock ports (triggered input Clocks, output Clocks) by name
         self._clock_in = [c.name for c in self.clocks.values()
-                          if self.event_mode and c.causality == "input" and not c.time_based]
+                          if ports and c.causality == "input" and not c.time_based]
         self._clock_out = [c.name for c in self.clocks.values()
-                           if self.event_mode and c.causality == "output"]
+                           if ports and c.causality == "output"]
         self._time_clocks = [c for c in self.clocks.values()
-                             if self.event_mode and c.causality == "input" and c.time_based]
+                             if ports and c.causality == "input" and c.time_based]
         extra_in = dict(clocked_in)
         extra_out = dict(clocked_out)
         for names, extra, kind in ((self._clock_in, extra_in, "inputs"),

@@ -90,9 +90,9 @@ def check_archive(path: str | Path) -> None:
 
 def read_description(path: str | Path, interface: str = "cs"):
     """Check that ``path`` is an FMI 1.0/2.0/3.0 FMU with the ``interface`` ('cs' for
-    co-simulation, 'me' for model exchange, 'any' for either); return fmpy's
-    ModelDescription. The archive is checked (:func:`check_archive`) before its
-    modelDescription is read."""
+    co-simulation, 'me' for model exchange, 'se' for scheduled execution, 'any' for
+    co-simulation or model exchange); return fmpy's ModelDescription. The archive is
+    checked (:func:`check_archive`) before its modelDescription is read."""
     from fmpy import read_model_description
 
     path = Path(path)
@@ -115,13 +115,16 @@ def read_description(path: str | Path, interface: str = "cs"):
                                                                 md.modelExchange),
                            ("scheduled execution", getattr(md, "scheduledExecution", None)))
             if a is not None]
-    want = {"cs": md.coSimulation, "me": md.modelExchange,
+    se = getattr(md, "scheduledExecution", None)
+    want = {"cs": md.coSimulation, "me": md.modelExchange, "se": se,
             "any": md.coSimulation or md.modelExchange}[interface]
     if want is None:
-        what = {"cs": "co-simulation", "me": "model exchange",
+        what = {"cs": "co-simulation", "me": "model exchange", "se": "scheduled execution",
                 "any": "co-simulation or model exchange"}[interface]
-        use = {"cs": " (use FMUModelExchangeBlock)" if md.modelExchange is not None else "",
+        use = {"cs": " (use FMUModelExchangeBlock)" if md.modelExchange is not None else
+               " (use FMUScheduledBlock)" if se is not None else "",
                "me": " (use FMUBlock)" if md.coSimulation is not None else "",
+               "se": " (use FMUBlock)" if md.coSimulation is not None else "",
                "any": ""}[interface]
         raise FMUError(f"{str(path)!r} does not provide {what}; it provides "
                        f"{' and '.join(have) or 'no interface'}{use}.")
@@ -201,7 +204,7 @@ class FMUInstance(_FMUHost):
             self._condition = "not initialised (extraction failed)"
             raise FMUError(f"FMU block {self.name!r}: the FMU {str(self.path)!r} cannot be "
                            f"extracted: {exc}", function="extract", status="Error") from None
-        caps = self.md.coSimulation if self._interface == "cs" else self.md.modelExchange
+        caps = self._caps()
         kw = dict(guid=self.md.guid, unzipDirectory=self._unzipped,
                   modelIdentifier=caps.modelIdentifier, instanceName=self.name)
         if self.fmi == 1:
@@ -263,6 +266,9 @@ class FMUInstance(_FMUHost):
                 self._fmu = fmu = self._load(fmi3.FMU3Slave, kw)
                 self._call("fmi3InstantiateCoSimulation", fmu.instantiate, False, self.logging,
                            self.event_mode, self.early_return, self._logger3)
+            elif self._interface == "se":
+                self._fmu = fmu = self._load(fmi3.FMU3ScheduledExecution, kw)
+                self._instantiate_se(fmu)
             else:
                 self._fmu = fmu = self._load(fmi3.FMU3Model, kw)
                 self._call("fmi3InstantiateModelExchange", fmu.instantiate, False,
@@ -278,6 +284,39 @@ class FMUInstance(_FMUHost):
         self._bind_transfer(fmu)
         self._condition = "initialising"
         return fmu
+
+    def _caps(self):
+        """The modelDescription's element of the block's interface."""
+        return {"cs": self.md.coSimulation, "me": self.md.modelExchange,
+                "se": getattr(self.md, "scheduledExecution", None)}[self._interface]
+
+    def _instantiate_se(self, fmu) -> None:
+        """``fmi3InstantiateScheduledExecution`` with the block's logger and its clock-update
+        callback (preemption locks: no-ops, the block runs the partitions in turn)."""
+        from fmpy import fmi3
+
+        def noop():
+            return None
+
+        # kept with the instance: the FMU calls them until it is freed
+        self._callbacks = (fmi3.fmi3LogMessageCallback(self._logger3),
+                           fmi3.fmi3ClockUpdateCallback(self._clock_update),
+                           fmi3.fmi3LockPreemptionCallback(noop),
+                           fmi3.fmi3UnlockPreemptionCallback(noop))
+        resources = os.path.join(fmu.unzipDirectory, "resources") + os.path.sep
+        fmu.component = self._call(
+            "fmi3InstantiateScheduledExecution", fmu.fmi3InstantiateScheduledExecution,
+            self.name.encode(), self.md.guid.encode(), resources.encode(), False,
+            self.logging, None, *self._callbacks)
+        if not fmu.component:
+            self._fail("fmi3InstantiateScheduledExecution returned NULL")
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name}): "
+                           f"fmi3InstantiateScheduledExecution failed",
+                           function="fmi3InstantiateScheduledExecution", status="Error",
+                           log=self.log)
+
+    def _clock_update(self, env) -> None:
+        """Scheduled execution's clock-update callback (see FMUScheduledBlock)."""
 
     def _load(self, cls, kw: dict):
         """fmpy's ``cls(**kw)``, which loads the FMU's shared library from inside its

@@ -5,7 +5,8 @@
  *   countdown (its k-th interval is countdown_step * k): counts n_countdown, keeps the
  *             time in t_countdown and announces its next interval;
  *   trigger   (triggered by the importer): counts n_trigger, copies the clocked input u
- *             to last_u. */
+ *             to last_u.
+ * `last` is the value reference of the Clock whose partition ran last. */
 #include <math.h>
 
 #include "store.h"
@@ -18,6 +19,7 @@ static void partitions(Store *s) {
     long long done = s->i[I_done];
     if (s->b[C_periodic] && !(done & DONE_PERIODIC)) {
         done |= DONE_PERIODIC;
+        s->i[I_last] = VR_periodic;
         s->i[I_n_periodic] += 1;
         if (s->i[I_out_every] > 0 && s->i[I_n_periodic] % s->i[I_out_every] == 0) {
             s->b[C_out] = 1;
@@ -27,12 +29,14 @@ static void partitions(Store *s) {
     }
     if (s->b[C_countdown] && !(done & DONE_COUNTDOWN)) {
         done |= DONE_COUNTDOWN;
+        s->i[I_last] = VR_countdown;
         s->i[I_n_countdown] += 1;
         s->r[R_t_countdown] = s->t;
         s->b[B_cd_changed] = 1;
     }
     if (s->b[C_trigger] && !(done & DONE_TRIGGER)) {
         done |= DONE_TRIGGER;
+        s->i[I_last] = VR_trigger;
         s->i[I_n_trigger] += 1;
         s->r[R_last_u] = s->r[R_u];
     }
@@ -69,8 +73,9 @@ int model_clock_interval(Store *s, unsigned int vr, double *interval, int *quali
     }
     if (vr == VR_countdown) {
         *interval = s->r[R_countdown_step] * (double)(s->i[I_n_countdown] + 1);
+        /* the first interval is new in initialisation, each next one after its tick */
         *qualifier = s->mode == M_INIT || s->b[B_cd_changed] ? 2 : 1;
-        if (s->mode != M_INIT) s->b[B_cd_changed] = 0;
+        s->b[B_cd_changed] = 0;
         return 0;
     }
     return 1;
