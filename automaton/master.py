@@ -251,6 +251,12 @@ class Master:
         self._eventful: list[Any] = [blocks[n] for n in self.order
                                      if getattr(blocks[n], "event_mode", False)
                                      and isinstance(blocks[n], Eventful)]
+        timed = [b.name for b in self._eventful if b.period is not None]
+        if self.event_location and timed:
+            raise ParameterError(f"`event_location` ends the macro step at the events of "
+                                 f"{', '.join(map(repr, timed))}, which run in Event Mode with "
+                                 f"a period; give them none (their events set their own "
+                                 f"communication points).")
         self._hybrid = Superdense(self, self._eventful) \
             if self.event_location and self._eventful else None
 

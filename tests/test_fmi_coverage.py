@@ -429,7 +429,7 @@ def test_an_fmu_without_the_needed_interface_is_named_for_what_it_provides(tmp_p
   <ModelStructure><Output valueReference="1"/></ModelStructure>
 </fmiModelDescription>""")
     with pytest.raises(FMUError, match=r"does not provide co-simulation; it provides scheduled "
-                                       r"execution\.$"):
+                                       r"execution \(use FMUScheduledBlock\)\.$"):
         FMUBlock("s", p)
     with pytest.raises(FMUError, match=r"does not provide model exchange; it provides "
                                        r"scheduled execution\.$"):

@@ -292,3 +292,12 @@ def test_an_event_iteration_without_fixed_point_stops_the_run():
                                               r"fixed point after 100 rounds: 'loop' still "
                                               r"ask"):
         Master(Diagram([Looper(True)]), 0.5, event_location=True).run(1.0)
+
+
+def test_an_eventful_block_with_a_period_is_refused_under_event_location():
+    lp = Looper(False)
+    lp.period = 1.0
+    with pytest.raises(ParameterError, match=r"`event_location` ends the macro step at the "
+                                             r"events of 'loop', which run in Event Mode with "
+                                             r"a period"):
+        Master(Diagram([lp]), 0.5, event_location=True)
