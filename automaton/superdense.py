@@ -175,11 +175,13 @@ class Superdense:
         pre = self._sample()
         entered: list = []
         causes: list[str] = []
+        names: list[str] = []
         rounds = 0
         todo = list(due)
         while todo:
             for b in todo:
                 causes.append(b.event_cause(t))
+                names.append(b.name)
                 b.enter_event(t)
                 entered.append(b)
             todo = []
@@ -189,6 +191,7 @@ class Superdense:
                 if more:  # an input clock ticked or an input changed: it joins the instant
                     for b in more:
                         causes.append(b.event_cause(t))
+                        names.append(b.name)
                         b.enter_event(t)
                         entered.append(b)
                     continue
@@ -222,7 +225,7 @@ class Superdense:
                 entered = []
         run = m._run
         self.events.append(Event(float(t), run.n_rec if run is not None else 0,
-                                 tuple(dict.fromkeys(c.split(":")[0] for c in causes)),
+                                 tuple(dict.fromkeys(names)),
                                  tuple(causes), rounds, pre, self._sample()))
 
     def _event_pass(self, plan, t: float, entered: list) -> None:
