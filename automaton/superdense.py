@@ -12,7 +12,9 @@ discrete happens, and every block is brought to each of them:
    Every block is stepped to it; an eventful block whose ``do_step`` ends earlier (FMI's
    early return with ``eventHandlingNeeded`` at ``lastSuccessfulTime``) moves the goal
    back to that time: the other blocks are rolled back to ``tc`` and stepped to it (the
-   block that returned early keeps its step).
+   block that returned early keeps its step). An eventful block stepped after it in the
+   same pass that offers FMI 3.0's intermediate update with early return is asked there
+   (``return_by``) to end its step at that time: it keeps its step as well.
 3. Guards of located hybrid automata that cross inside the piece are located as
    :meth:`Master._step_with_events` does (rollback, root on the step length); the edge
    fires at its time, which ends the piece there.
@@ -32,6 +34,7 @@ to ``trace.events`` (:class:`~automaton.jump.Event`).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -61,6 +64,12 @@ class Superdense:
         self.events: list[Event] = []
         # each eventful block's input wires (a clock input is read before its step)
         self._wires: dict[int, tuple] = {}
+        self._ids = {id(b) for b in self.eventful}
+        # the eventful blocks the master can ask to return early (FMI 3.0 intermediate
+        # update with early return): an earlier block's event ends their step too
+        self._asks = {id(b) for b in self.eventful
+                      if getattr(b, "intermediate_update", False)
+                      and getattr(b, "early_return", False)}
 
     def reset(self, plan) -> None:
         """A new run: no events yet; the plan's wires of the eventful blocks."""
@@ -107,8 +116,13 @@ class Superdense:
 
     def _advance(self, plan, k: int, tc: float, dt: float, first: bool, skip: tuple) -> None:
         """Step every block but ``skip`` from ``tc`` by ``dt``; discrete blocks only in the
-        first piece (as :meth:`Master._advance`)."""
+        first piece (as :meth:`Master._advance`). Once an eventful block has returned
+        early in this pass, an eventful block stepped after it that can be asked to
+        (FMI 3.0 intermediate update with early return: ``return_by``) ends its step at
+        that time too."""
         h = self.master.step
+        horizon = tc + dt
+        tol = 1e-12 * max(1.0, abs(horizon))
         for b, n, ws, _ in plan:
             if skip and b in skip:
                 continue
@@ -122,7 +136,16 @@ class Superdense:
                 dtb = dt
             for u, ip, y, op in ws:
                 u[ip] = y[op]
-            b.do_step(tc, dtb)
+            ask = id(b) in self._asks and horizon < tc + dtb - tol
+            if ask:
+                b.return_by = horizon
+            try:
+                b.do_step(tc, dtb)
+            finally:
+                if ask:
+                    b.return_by = math.inf
+            if id(b) in self._ids:
+                horizon = min(horizon, b.step_reached())
 
     def _locate(self, plan, k, tc, goal, first, snap, cands) -> float:
         """Locate the first guard crossing in ``(tc, goal]`` (as the master does for

@@ -95,6 +95,7 @@ def c_tables(spec: ModelSpec) -> tuple[str, str]:
          f"#define MODEL_ID {spec.name}",
          f"#define HAS_ME {int(spec.me)}", f"#define HAS_CS {int(spec.cs)}",
          f"#define HAS_EVENT_MODE {int(spec.event_mode)}", f"#define HAS_SE {int(spec.se)}",
+         f"#define HAS_INTERMEDIATE {int(spec.intermediate_update)}",
          f"#define HAS_CLOCKS {int(any(v.type == 'Clock' for v in spec.variables))}",
          f"#define N_VARS {len(spec.variables)}", f"#define N_ECHO {len(echo)}",
          f"#define N_X {len(spec.states)}", f"#define N_Z {len(spec.event_indicators)}"]
@@ -278,10 +279,12 @@ def md3(spec: ModelSpec) -> str:
                    'canGetAndSetFMUState="true" canSerializeFMUState="true"/>')
     if spec.cs:
         events = "true" if spec.event_mode else "false"
+        inter = "true" if spec.intermediate_update else "false"
         out.append(f'  <CoSimulation modelIdentifier="{spec.name}" '
                    'canHandleVariableCommunicationStepSize="true" canGetAndSetFMUState="true" '
-                   'canSerializeFMUState="true" providesIntermediateUpdate="false" '
-                   f'mightReturnEarlyFromDoStep="{events}" hasEventMode="{events}"/>')
+                   f'canSerializeFMUState="true" providesIntermediateUpdate="{inter}" '
+                   f'mightReturnEarlyFromDoStep="{events}" '
+                   f'canReturnEarlyAfterIntermediateUpdate="{inter}" hasEventMode="{events}"/>')
     if spec.se:
         out.append(f'  <ScheduledExecution modelIdentifier="{spec.name}" '
                    'canGetAndSetFMUState="true" canSerializeFMUState="true"/>')
@@ -310,6 +313,8 @@ def md3(spec: ModelSpec) -> str:
             attrs += f' min="{v.min!r}"'
         if v.clocks:
             attrs += f' clocks="{" ".join(str(vr[c]) for c in v.clocks)}"'
+        if v.intermediate:
+            attrs += ' intermediateUpdate="true"'
         if v.type == "Clock":
             attrs += _clock_attrs(v)
         children = []

@@ -40,7 +40,10 @@ generic wrappers in ``fmus/common`` read, so the model's C file
     inside the sub-step (the bracket is 1e-14 s wide): with ``eventModeUsed`` and
     ``earlyReturnAllowed`` ``doStep`` returns at the impact with ``eventHandlingNeeded``
     and the impact is taken in ``fmi3UpdateDiscreteStates``; without them the FMU takes
-    it inside ``doStep``
+    it inside ``doStep``. It provides intermediate update: when given the callback it
+    calls it at the start of every ``doStep`` and after every accepted sub-step and
+    impact (``h`` and ``v`` readable there), and returns early at the time the importer
+    requests (``updates`` and ``returns`` count both)
 ``stair`` (CS, FMI 3.0 only, with Event Mode)
     ``y`` rises by ``height`` at every time event ``offset + k period`` (k >= 1), which
     ``fmi3UpdateDiscreteStates`` announces as ``nextEventTime``; with Event Mode
@@ -133,6 +136,8 @@ class Var:
     interval: float | None = None  #: a Clock's intervalDecimal
     shift: float | None = None     #: a Clock's shiftDecimal
     priority: int | None = None    #: an input Clock's priority (0 is the highest)
+    #: FMI 3 ``intermediateUpdate``: readable (outputs) in the intermediate-update callback
+    intermediate: bool = False
 
 
 @dataclass(frozen=True)
@@ -156,6 +161,9 @@ class ModelSpec:
     event_mode: bool = False
     #: FMI 3 scheduled execution (the model defines model_activate)
     se: bool = False
+    #: FMI 3 co-simulation with intermediate update (providesIntermediateUpdate,
+    #: canReturnEarlyAfterIntermediateUpdate): the model calls fmu_intermediate
+    intermediate_update: bool = False
     #: the FMI versions the model is built for
     fmi_versions: tuple[int, ...] = (1, 2, 3)
 
@@ -374,9 +382,10 @@ def _crasher() -> ModelSpec:
 
 def _bounce() -> ModelSpec:
     return ModelSpec("bounce", "bouncing ball, RK4 with located impacts, FMI 3 Event Mode", [
-        Var("h", 1, "Float64", "output", "continuous", 1.0, unit="m", description="height"),
+        Var("h", 1, "Float64", "output", "continuous", 1.0, unit="m", description="height",
+            intermediate=True),
         Var("v", 2, "Float64", "output", "continuous", 0.0, unit="m/s",
-            description="velocity"),
+            description="velocity", intermediate=True),
         Var("g", 3, "Float64", "parameter", "fixed", 9.81, unit="m/s2"),
         Var("e", 4, "Float64", "parameter", "fixed", 0.7, description="restitution"),
         Var("v_min", 5, "Float64", "parameter", "fixed", 0.1, unit="m/s",
@@ -384,8 +393,12 @@ def _bounce() -> ModelSpec:
         Var("h_int", 6, "Float64", "parameter", "fixed", 0.01, unit="s", min=1e-9,
             description="RK4 sub-step inside doStep"),
         Var("bounces", 7, "Int32", "output", "discrete", description="number of impacts"),
-        Var("resting", 8, "Boolean", "local", "discrete", False)],
-        event_mode=True, fmi_versions=(3,))
+        Var("resting", 8, "Boolean", "local", "discrete", False),
+        Var("updates", 9, "Int32", "local", "discrete", 0,
+            description="intermediate-update callbacks the FMU made"),
+        Var("returns", 10, "Int32", "local", "discrete", 0,
+            description="early returns the importer requested and the FMU made")],
+        event_mode=True, intermediate_update=True, fmi_versions=(3,))
 
 
 def _stair() -> ModelSpec:

@@ -27,7 +27,8 @@ SLOW = {"automaton/test_master_safety", "automaton/test_subsystem", "automaton/t
         "components/control/test_mpc_constraints", "components/control/test_mpc_fast_path",
         "components/control/test_switching_stability", "components/control/test_tube_offset_free",
         "components/fmi/test_block", "components/fmi/test_clocks", "components/fmi/test_coverage",
-        "components/fmi/test_event_mode", "components/fmi/test_loading",
+        "components/fmi/test_event_mode", "components/fmi/test_intermediate",
+        "components/fmi/test_loading",
         "components/fmi/test_scheduled",
         "components/fmi/test_ssp", "components/fmi/test_systems",
         "components/formation/test_stability_analysis", "components/formation/test_topology_sparse",
@@ -38,6 +39,7 @@ SLOW = {"automaton/test_master_safety", "automaton/test_subsystem", "automaton/t
         "studies/test_ssp_cli", "studies/test_stability_report"}
 NEEDS_CC = {"automaton/test_blocks_python_control", "components/fmi/test_block",
             "components/fmi/test_clocks", "components/fmi/test_event_mode",
+            "components/fmi/test_intermediate",
             "components/fmi/test_scheduled",
             "components/fmi/test_coverage", "components/fmi/test_fmi1",
             "components/fmi/test_instance", "components/fmi/test_loading",

@@ -31,6 +31,7 @@ from hycosim.automaton.exceptions import FMUError
 
 from .events import FMUEvents
 from .instance import _KEYS, FMUInstance, _reraise, read_description
+from .intermediate import FMUIntermediate
 from .ports import FMUPorts
 from .variables import is_signal
 
@@ -122,7 +123,7 @@ class _FMUBase(FMUEvents, FMUPorts, FMUInstance, Block):
                                   or getattr(caps, "canSerializeFMUState", False))
 
 
-class FMUBlock(_FMUBase):
+class FMUBlock(FMUIntermediate, _FMUBase):
     """A co-simulation FMU in a diagram.
 
     Parameters
@@ -158,6 +159,16 @@ class FMUBlock(_FMUBase):
     early_return : bool, optional
         ``earlyReturnAllowed`` (default: with Event Mode): ``doStep`` may stop at an
         event before the end of the step.
+    intermediate_update : bool, optional
+        Give the FMU the ``fmi3IntermediateUpdateCallback`` (see
+        :mod:`components.fmi.intermediate`). Default: when the modelDescription
+        declares ``providesIntermediateUpdate``; otherwise the FMU gets none. With
+        early return the master may ask the FMU there to end its step at another
+        block's event.
+    on_intermediate : callable, optional
+        ``hook(t, values)`` called at each intermediate update, ``values`` the output
+        variables declared ``intermediateUpdate`` at ``t`` by name (empty where the FMU
+        allows no get); needs the callback.
     """
 
     def __init__(self, name: str, path: str | Path, *,
@@ -165,10 +176,12 @@ class FMUBlock(_FMUBase):
                  outputs: Mapping[str, str | Sequence[str]] | None = None,
                  parameters: Mapping[str, Any] | None = None, logging: bool = False,
                  group_arrays: bool = False, event_mode: bool | None = None,
-                 early_return: bool | None = None):
+                 early_return: bool | None = None, intermediate_update: bool | None = None,
+                 on_intermediate=None):
         super().__init__(name, path, inputs=inputs, outputs=outputs, parameters=parameters,
                          logging=logging, group_arrays=group_arrays, event_mode=event_mode,
                          early_return=early_return)
+        self._intermediate_setup(intermediate_update, on_intermediate)
 
     def initialize(self, t0: float) -> None:
         self.enter_initialization(t0)
@@ -254,6 +267,7 @@ class FMUBlock(_FMUBase):
             self._event_do_step(t, h)
         else:
             _, terminate, early, t_last = self._call("fmi3DoStep", fmu.doStep, t, h, True)
+            self._intermediate_done(t_last)
             if terminate:
                 self._terminated(t_last)
             if early and t_last < t + h - 1e-12 * max(1.0, abs(t)):

@@ -331,6 +331,7 @@ class FMUEvents(_FMUHost):
     def _step3(self, t: float, h: float) -> None:
         fmu = self._fmu
         event, terminate, early, t_last = self._call("fmi3DoStep", fmu.doStep, t, h, True)
+        self._intermediate_done(t_last)
         if terminate:
             self._terminated(t_last)
         self._pending = bool(event)
@@ -407,6 +408,9 @@ class FMUEvents(_FMUHost):
         out = (ctypes.c_double * n)()
         self._call("fmi3GetShiftDecimal", fmu.fmi3GetShiftDecimal, fmu.component, vr, n, out)
         return list(out)
+
+    def _intermediate_done(self, t_last: float) -> None:
+        """After fmi3DoStep (co-simulation's intermediate update: FMUIntermediate)."""
 
     def _no_fixed_point(self, t: float) -> None:
         self._fail("no fixed point of the event iteration")

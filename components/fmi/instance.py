@@ -264,8 +264,10 @@ class FMUInstance(_FMUHost):
 
             if self._interface == "cs":
                 self._fmu = fmu = self._load(fmi3.FMU3Slave, kw)
+                # the intermediate-update callback where the FMU provides it, else NULL
                 self._call("fmi3InstantiateCoSimulation", fmu.instantiate, False, self.logging,
-                           self.event_mode, self.early_return, self._logger3)
+                           self.event_mode, self.early_return, self._logger3,
+                           **self._intermediate_args())
             elif self._interface == "se":
                 self._fmu = fmu = self._load(fmi3.FMU3ScheduledExecution, kw)
                 self._instantiate_se(fmu)
@@ -317,6 +319,10 @@ class FMUInstance(_FMUHost):
 
     def _clock_update(self, env) -> None:
         """Scheduled execution's clock-update callback (see FMUScheduledBlock)."""
+
+    def _intermediate_args(self) -> dict[str, Any]:
+        """Co-simulation's intermediate-update keywords (see FMUBlock): none here."""
+        return {}
 
     def _load(self, cls, kw: dict):
         """fmpy's ``cls(**kw)``, which loads the FMU's shared library from inside its

@@ -23,6 +23,7 @@ typedef struct {
     int cs;
     int se;                              /* instantiated for scheduled execution */
     fmi3ClockUpdateCallback clock_update; /* scheduled execution's callback */
+    fmi3IntermediateUpdateCallback update; /* co-simulation's intermediate update, or NULL */
 } Inst;
 
 static void logmsg(Inst *c, fmi3Status st, const char *fmt, ...) {
@@ -98,15 +99,33 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
                                          fmi3InstanceEnvironment env,
                                          fmi3LogMessageCallback log,
                                          fmi3IntermediateUpdateCallback update) {
-    (void)res; (void)visible; (void)required; (void)nreq; (void)update;
+    (void)res; (void)visible; (void)required; (void)nreq;
     Inst *c = make(name, token, loggingOn, env, log, 1);
     if (c) {
         /* a model without Event Mode handles its events inside doStep whatever is asked */
         c->s.event_mode = HAS_EVENT_MODE && eventModeUsed;
         c->s.early_return = HAS_EVENT_MODE && earlyReturnAllowed;
+        /* only a model that provides intermediate update ever calls it */
+        c->update = HAS_INTERMEDIATE ? update : NULL;
     }
     return c;
 }
+
+#if HAS_INTERMEDIATE
+int fmu_intermediate(Store *s, double *t_return) {
+    Inst *c = (Inst *)s;  /* the store is the instance's first member */
+    if (!c->update) return -1;
+    fmi3Boolean asked = fmi3False;
+    fmi3Float64 when = s->t;
+    int can = s->early_return ? 1 : 0;
+    /* the state at s->t is accepted: outputs may be read, no input is requested */
+    c->update(c->env, s->t, fmi3False, fmi3True, fmi3True, can ? fmi3True : fmi3False,
+              &asked, &when);
+    if (!(can && asked)) return 0;
+    *t_return = when;
+    return 1;
+}
+#endif
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token,
                                                fmi3String res, fmi3Boolean visible,
@@ -544,6 +563,10 @@ fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean 
         return fail(i, "fmi3DoStep", "the communication point is not the FMU's time");
     int rc = model_step(&i->s, h);
     *lastTime = i->s.t;
+    if (rc == 5) {  /* the importer asked for an early return (intermediate update) */
+        *early = i->s.t < t + h - 1e-12 * (1.0 + fabs(t + h)) ? fmi3True : fmi3False;
+        return fmi3OK;
+    }
     if (rc == 4) {  /* stopped at an event: the importer enters Event Mode there */
         *eventNeeded = fmi3True;
         *early = i->s.t < t + h - 1e-12 * (1.0 + fabs(t + h)) ? fmi3True : fmi3False;

@@ -79,6 +79,8 @@ void model_event(Store *s);
 int model_step(Store *s, double h);
 /* model_step may also return 4: the step stopped at an event at s->t that needs Event
  * Mode (only when s->event_mode; before t + h only when s->early_return too). */
+/* ... or 5: the step stopped at s->t < t + h because the importer asked for an early
+ * return in the intermediate-update callback (no event). */
 /* The next time event (model exchange), or a negative value for none. */
 double model_next_time(const Store *s);
 
@@ -88,6 +90,14 @@ double model_next_time(const Store *s);
  * 1 when vr is not a Clock it can answer for. */
 int model_clock_interval(Store *s, unsigned int vr, double *interval, int *qualifier);
 int model_clock_shift(Store *s, unsigned int vr, double *shift);
+#endif
+#if HAS_INTERMEDIATE
+/* FMI 3 co-simulation with intermediate update (defined by fmi3.c): call the importer's
+ * intermediate-update callback at the model's time s->t (an accepted state: outputs
+ * readable, nothing set, the early return offered when earlyReturnAllowed). Returns -1
+ * when the importer gave no callback, 0 when it asked nothing, 1 when it asked for an
+ * early return at *t_return. */
+int fmu_intermediate(Store *s, double *t_return);
 #endif
 #if HAS_SE
 /* Scheduled execution: run the model partition of the input Clock vr at time t; returns

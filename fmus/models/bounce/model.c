@@ -7,7 +7,13 @@
  *
  * With eventModeUsed and earlyReturnAllowed, doStep returns at the impact with
  * eventHandlingNeeded (earlyReturn when it lies before the end of the step) and
- * fmi3UpdateDiscreteStates takes it; otherwise doStep takes it itself and goes on. */
+ * fmi3UpdateDiscreteStates takes it; otherwise doStep takes it itself and goes on.
+ *
+ * Intermediate update: given the importer's callback, the FMU calls it at the start of
+ * every doStep and at the end of every accepted sub-step and at every impact (before it
+ * is taken), h and v readable there. With earlyReturnAllowed the importer may ask for an
+ * early return at a time not before the callback's: the FMU integrates up to that time
+ * (its sub-steps cut to end there) and returns; an impact before it still comes first. */
 #include <math.h>
 #include <stdio.h>
 
@@ -65,21 +71,40 @@ static double locate(double g, double h, double v, double dt, double tol) {
     return b;
 }
 
+/* The importer's intermediate update at s->t: an early return it asks for moves the
+ * step's end t_stop back (never before s->t); 1 when the step ends now. */
+static int intermediate(Store *s, double *t_stop, double eps) {
+#if HAS_INTERMEDIATE
+    double tr = s->t;
+    int rc = fmu_intermediate(s, &tr);
+    if (rc < 0) return 0;  /* no callback given */
+    s->i[I_updates] += 1;
+    if (rc == 1) *t_stop = fmin(*t_stop, fmax(tr, s->t));
+    return *t_stop <= s->t + eps;
+#else
+    (void)s; (void)t_stop; (void)eps;
+    return 0;
+#endif
+}
+
 int model_step(Store *s, double h) {
-    double t_end = s->t + h, g = s->r[R_g], eps = 1e-13 * fmax(1.0, fabs(t_end));
+    double t_end = s->t + h, t_stop = t_end, g = s->r[R_g];
+    double eps = 1e-13 * fmax(1.0, fabs(t_end));
     int stop = s->event_mode && s->early_return;
     if (at_impact(s)) {  /* an impact at the start, not yet taken */
         if (stop) return 4;
         model_event(s);
     }
-    while (s->t < t_end - eps) {
+    int done = intermediate(s, &t_stop, eps);
+    while (!done && s->t < t_stop - eps) {
         if (s->b[B_resting]) break;
-        double dt = fmin(s->r[R_h_int], t_end - s->t), h1, v1;
+        double dt = fmin(s->r[R_h_int], t_stop - s->t), h1, v1;
         rk4(g, s->r[R_h], s->r[R_v], dt, &h1, &v1);
         if (h1 <= 0.0 && s->r[R_h] > 0.0) {
             double tau = locate(g, s->r[R_h], s->r[R_v], dt, 1e-14 * fmax(1.0, fabs(s->t)));
             rk4(g, s->r[R_h], s->r[R_v], tau, &s->r[R_h], &s->r[R_v]);
             s->t += tau;
+            done = intermediate(s, &t_stop, eps);
             if (stop) return 4;
             model_event(s);
             continue;
@@ -91,7 +116,12 @@ int model_step(Store *s, double h) {
             snprintf(s->msg, sizeof(s->msg), "the state is not finite");
             return 2;
         }
+        done = intermediate(s, &t_stop, eps);
     }
-    s->t = t_end;
+    s->t = t_stop;
+    if (t_stop < t_end - eps) {  /* the importer's early return */
+        s->i[I_returns] += 1;
+        return 5;
+    }
     return 0;
 }
