@@ -27,8 +27,13 @@ def register(sub) -> None:
     e = fsub.add_parser("export-controller", help="a scenario's attitude controller as an FMI 2.0 "
                         "co-simulation FMU (pythonfmu; hycosim must be installed where it runs)")
     e.add_argument("scenario", metavar="SCENARIO", help="a built-in scenario or a TOML file")
-    e.add_argument("--mode", choices=("hybrid", "mpc", "tube"), default="hybrid",
-                   help="the controller (default hybrid: MPC / tube-MPC switch, mode output)")
+    from .controller_fmu import modes
+
+    e.add_argument("--mode", choices=modes(), default="hybrid",
+                   help="the controller: a registered kind that can run as the attitude loop "
+                        "(default hybrid: the MPC / tube-MPC switch); the FMU's integer "
+                        "output `mode` is its registered mode_code (the hybrid's: its active "
+                        "controller's)")
     e.add_argument("--out", default=None, help="output folder (default: the working folder)")
     e.set_defaults(func=_export)
 

@@ -16,6 +16,7 @@ from ._registry import (
     Knob,
     Model,
     architecture,
+    attitude_kinds,
     design,
     kinds,
     moved_keys,
@@ -32,5 +33,6 @@ BUILTIN = ("mpc", "tube", "hybrid", "pd", "pid_attitude", "pid", "lqr")
 for _name in BUILTIN:
     importlib.import_module(f".{_name}", __name__)
 
-__all__ = ["BUILTIN", "KINDS", "Architecture", "Context", "Knob", "Model", "architecture", "design",
-           "kinds", "moved_keys", "register", "registered", "space", "unregister"]
+__all__ = ["BUILTIN", "KINDS", "Architecture", "Context", "Knob", "Model", "architecture",
+           "attitude_kinds", "design", "kinds", "moved_keys", "register", "registered", "space",
+           "unregister"]

@@ -6,8 +6,9 @@ with an :class:`Architecture`: its kind (``controller.kind``), its settings data
 :func:`studies.schema.key` like every scenario key), its factory of the attitude
 controller block for both layouts, its search space for the study, its plot style and
 how the builder wires it. The scenario check, ``hycosim run --controller``, the
-builder, the study's plan, figures and claims read the registry; nothing else lists
-the kinds.
+builder, the study's plan, figures and claims and the controller FMU export
+(``hycosim fmu export-controller --mode``, with each kind's ``mode_code``) read the
+registry; nothing else lists the kinds.
 
 Designs (a :class:`~components.control.mpc.LinearMPC`, a gain) are cached by
 :func:`design` under a key made of the design function, the settings it is given and
@@ -32,8 +33,9 @@ if TYPE_CHECKING:
 
     from ..scenario import Scenario
 
-__all__ = ["Architecture", "Context", "KINDS", "Knob", "Model", "architecture", "design",
-           "kinds", "moved_keys", "register", "registered", "space", "unregister"]
+__all__ = ["Architecture", "Context", "KINDS", "Knob", "Model", "architecture",
+           "attitude_kinds", "design", "kinds", "moved_keys", "register", "registered", "space",
+           "unregister"]
 
 
 @dataclass(frozen=True)
@@ -185,6 +187,14 @@ class Architecture:
         hybrid with each.
     tube : callable, optional
         ``context -> TubeMPC`` of the tube whose set a run reports (hybrid, tube).
+    mode_code : int, optional
+        The code the exported attitude controller (``hycosim fmu export-controller``,
+        :mod:`studies.controller_fmu`) reports on its integer output ``mode`` while this
+        controller acts: a non-negative int no other registered kind uses, required of
+        every kind that can run as the attitude loop (:attr:`attitude_loop`) unless it
+        switches. A switched architecture leaves it None: its modes are named by the
+        kinds it ``uses``, in upper case (the hybrid's ``MPC`` and ``TUBE``), and it
+        reports the code of the one active at each step.
     """
 
     kind: str
@@ -203,6 +213,14 @@ class Architecture:
     switched: bool = False
     classical: bool = False
     tube: Callable[[Context], Any] | None = None
+    mode_code: int | None = None
+
+    @property
+    def attitude_loop(self) -> bool:
+        """Whether it can run alone as one agent's attitude loop (and so be exported as
+        the controller FMU): it reads the attitude error ``xi`` and leaves the outer loop
+        to the consensus law."""
+        return self.feedback == "error" and self.outer == "consensus"
 
     def __post_init__(self):
         if not dataclasses.is_dataclass(self.settings):
@@ -218,6 +236,15 @@ class Architecture:
         if bad:
             raise ParameterError(f"architecture {self.kind!r}: `legacy` names fields its "
                                  f"settings lack: {bad}.")
+        code = self.mode_code
+        if code is not None and (isinstance(code, bool) or not isinstance(code, int)
+                                 or code < 0):
+            raise ParameterError(f"architecture {self.kind!r}: `mode_code` must be a "
+                                 f"non-negative int or None; got {code!r}.")
+        if code is not None and self.switched:
+            raise ParameterError(f"architecture {self.kind!r} switches: it reports the code "
+                                 f"of its active mode's controller, so `mode_code` must be "
+                                 f"None; got {code!r}.")
 
 
 _REGISTRY: dict[str, Architecture] = {}
@@ -233,6 +260,15 @@ def register(arch: Architecture) -> Architecture:
     if missing:
         raise ParameterError(f"architecture {arch.kind!r} uses the tables of {missing}, "
                              f"which are not registered (register them first).")
+    if arch.attitude_loop and not arch.switched and arch.mode_code is None:
+        raise ParameterError(f"architecture {arch.kind!r} reads the error `xi` under the "
+                             f"consensus law, so it exports as the attitude controller FMU: "
+                             f"it needs a `mode_code` (the FMU's `mode` output; taken: "
+                             f"{_codes()}); got None.")
+    taken = {c: k for k, c in _codes().items()}
+    if arch.mode_code is not None and arch.mode_code in taken:
+        raise ParameterError(f"architecture {arch.kind!r}: `mode_code` {arch.mode_code} is "
+                             f"{taken[arch.mode_code]!r}'s (taken: {_codes()}).")
     _REGISTRY[arch.kind] = arch
     return arch
 
@@ -254,6 +290,18 @@ def kinds() -> tuple[str, ...]:
 
 def registered() -> tuple[Architecture, ...]:
     return tuple(_REGISTRY.values())
+
+
+def attitude_kinds() -> tuple[str, ...]:
+    """The kinds that can run alone as one agent's attitude loop
+    (:attr:`Architecture.attitude_loop`), in registration order: the controllers
+    ``hycosim fmu export-controller --mode`` exports."""
+    return tuple(a.kind for a in _REGISTRY.values() if a.attitude_loop)
+
+
+def _codes() -> dict[str, int]:
+    """The registered kinds' ``mode_code`` s (kind -> code)."""
+    return {a.kind: a.mode_code for a in _REGISTRY.values() if a.mode_code is not None}
 
 
 def architecture(kind: str) -> Architecture:

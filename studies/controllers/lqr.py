@@ -36,7 +36,7 @@ def _block(ctx: Context, name: str, instances: int | None):
 
 register(Architecture(
     "lqr", LQRSettings, _block, label="LQR, clipped", style=("C7", "X"),
-    doc="the LQR gain clipped onto the bounds",
+    doc="the LQR gain clipped onto the bounds", mode_code=3,
     # r is left out: only the weights' ratios set the gain.
     space=(Knob("controller.lqr.q_angle", 50.0, 1e5, log=True),
            Knob("controller.lqr.q_rate", 0.1, 1e3, log=True)),

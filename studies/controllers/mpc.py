@@ -82,5 +82,5 @@ def mpc_space(table: str) -> tuple[Knob, ...]:
 
 register(Architecture(
     "mpc", MPCSettings, _block, label="MPC only", style=("C0", "s"), space=mpc_space("mpc"),
-    doc="the linear MPC",
+    doc="the linear MPC", mode_code=0,  # MODE_CODES["MPC"]: the hybrid's MPC mode
     legacy={k: k for k in ("Np", "Nc", "q_angle", "q_rate", "r_rate", "solver")}))

@@ -40,7 +40,7 @@ def _block(ctx: Context, name: str, instances: int | None):
 
 register(Architecture(
     "pd", PDSettings, _block, label="PD on the error", style=("C2", "^"), classical=True,
-    doc="a PD on the attitude error",
+    doc="a PD on the attitude error", mode_code=2,
     space=(Knob("controller.pd.omega", 5.0, 80.0, log=True),
            Knob("controller.pd.zeta", 0.3, 2.0)),
     legacy={"pd_omega": "omega", "pd_zeta": "zeta"}))

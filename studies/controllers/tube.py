@@ -58,5 +58,6 @@ ANCILLARY = (Knob("controller.tube.lqr_q_angle", 50.0, 5e4, log=True),
 register(Architecture(
     "tube", TubeSettings, _block, label="tube-MPC only", style=("C3", "D"),
     space=mpc_space("tube") + ANCILLARY, doc="the tube MPC", tube=tube_of,
+    mode_code=1,  # MODE_CODES["TUBE"]: the hybrid's TUBE mode
     legacy={k: k for k in ("Np", "Nc", "q_angle", "q_rate", "r_rate", "solver", "lqr_q_angle",
                            "lqr_q_rate", "lqr_r")}))

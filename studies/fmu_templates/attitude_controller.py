@@ -1,11 +1,13 @@
-"""A hycosim attitude controller (hybrid switch, MPC or tube-MPC of a scenario) as an
-FMI 2.0 co-simulation FMU, exported with pythonfmu by ``hycosim fmu
-export-controller`` (:mod:`studies.controller_fmu`).
+"""A hycosim attitude controller of a scenario (a registered kind that can run as the
+attitude loop: the hybrid switch, MPC, tube-MPC, PD, LQR, ...) as an FMI 2.0
+co-simulation FMU, exported with pythonfmu by ``hycosim fmu export-controller``
+(:mod:`studies.controller_fmu`).
 
 Inputs: the plant's 12 states (``x`` .. ``dpsi``), the attitude reference
 (``phi_ref``, ``theta_ref``, ``psi_ref``, rad) and the total thrust ``f_t`` (N,
 start: hover). Outputs: the rotor thrusts ``T1`` .. ``T4`` (N, saturated to
-[0, t_max]), the commanded torque ``tau1`` .. ``tau3`` (N m) and ``mode`` (0 MPC,
+[0, t_max]), the commanded torque ``tau1`` .. ``tau3`` (N m) and ``mode``, the
+registered ``mode_code`` of the controller acting (the hybrid's active mode: 0 MPC,
 1 TUBE). The outputs depend directly on the inputs: they are computed when read,
 from the inputs set at the current communication point, by hycosim's engine
 (:func:`studies.controller_fmu.attitude_loop`, an :class:`automaton.Subsystem`).
@@ -33,7 +35,7 @@ CONFIG = None  # the exporter replaces this line by the scenario's design
 
 class HycosimAttitude(Fmi2Slave):
     author = "hycosim"
-    description = "hycosim attitude controller (MPC / tube-MPC / hybrid switch)"
+    description = "hycosim attitude controller" + (f" ({CONFIG['mode']})" if CONFIG else "")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -51,8 +53,10 @@ class HycosimAttitude(Fmi2Slave):
         for n in OUTPUTS[:-1]:
             self.register_variable(Real(n, causality=Fmi2Causality.output,
                                         getter=lambda n=n: self._read(n)))
+        codes = ", ".join(f"{c} {k}" for k, c in CONFIG.get("mode_codes", {}).items())
         self.register_variable(Integer("mode", causality=Fmi2Causality.output,
                                        variability=Fmi2Variability.discrete,
+                                       description=f"the controller acting: {codes}",
                                        getter=lambda: self._read("mode")))
         self._loop = None
         self._values = None  # the outputs of the current inputs, once computed

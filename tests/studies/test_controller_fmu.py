@@ -1,7 +1,8 @@
 """The attitude controller of a scenario exported as an FMU (studies.controller_fmu,
-hycosim fmu export-controller): fmpy validate, and the round trip: our quadrotor FMU
-and the controller FMU wired in an .ssp, run through read_ssp, against the
-Python attitude loop of one agent on the same plant FMU."""
+hycosim fmu export-controller), for every registered kind that can run as the attitude
+loop: fmpy validate, and the round trip: our quadrotor FMU and the controller FMU wired
+in an .ssp, run through read_ssp, against the Python attitude loop of one agent on the
+same plant FMU, with the registry's mode codes on the FMU's ``mode`` output."""
 
 from __future__ import annotations
 
@@ -9,23 +10,26 @@ import numpy as np
 import pytest
 from hycosim.automaton import Constant, Diagram, Master, ParameterError
 from hycosim.components.control.blocks import DisturbanceEstimator, MPCController, TubeController
+from hycosim.components.control.feedback import SaturatedFeedback
+from hycosim.components.control.tube import lqr_gain
 from hycosim.components.fmi import FMUBlock, read_ssp, write_ssp
 from hycosim.components.quadrotor.attitude import (
-    MODE_CODES,
     AttitudeError,
     attitude_error_model,
     attitude_switch,
 )
 from hycosim.components.quadrotor.mixer import Mixer
-from hycosim.components.quadrotor.plant import QuadrotorParams
-from hycosim.studies.builder import controllers
+from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
+from hycosim.studies.builder import attitude_controller, controllers
 from hycosim.studies.cli import main
 from hycosim.studies.controller_fmu import (
     attitude_loop,
     controller_config,
     loop_outputs,
+    modes,
     set_loop_inputs,
 )
+from hycosim.studies.controllers import architecture
 from hycosim.studies.metrics import ATTITUDE_ERROR_LIMIT_RAD
 from hycosim.studies.scenario import load_scenario
 
@@ -46,7 +50,13 @@ def plant_fmu(quadrotor_fmus):
     return quadrotor_fmus[2]
 
 
-@pytest.fixture(scope="module", params=["hybrid", "mpc", "tube"])
+def test_every_attitude_loop_kind_is_exported():
+    """The kinds this file exports: every registered one that reads the error under the
+    consensus law (not the PIDs, which read the attitude or run their own outer loop)."""
+    assert modes() == ("mpc", "tube", "hybrid", "pd", "lqr")
+
+
+@pytest.fixture(scope="module", params=modes())
 def ctrl_fmu(out, request):
     mode = request.param
     assert main(["fmu", "export-controller", "paper-nominal", "--mode", mode,
@@ -54,15 +64,29 @@ def ctrl_fmu(out, request):
     return mode, out / f"hycosim_attitude_paper-nominal_{mode}.fmu"
 
 
-def _controller(mode: str, sc: dict, P: QuadrotorParams):
+def _controller(mode: str, sc, P: QuadrotorParams):
+    """The Python loop's controller, built from its design here (the registry's factory
+    only for a kind added later, which this file then covers too)."""
     c, dt = sc.controller.hybrid, sc.dt
     mpc, tube, _, _ = controllers(sc, P)
+    tau, du = torque_bounds(P), np.array(sc.controller.du_max)
     if mode == "mpc":
         return MPCController("ctrl", mpc, period=dt)
     if mode == "tube":
         return TubeController("ctrl", tube, period=dt)
-    return attitude_switch("ctrl", mpc, tube, dt, eps=c.eps, hysteresis=c.hysteresis,
-                           dwell=c.dwell)
+    if mode == "hybrid":
+        return attitude_switch("ctrl", mpc, tube, dt, eps=c.eps, hysteresis=c.hysteresis,
+                               dwell=c.dwell)
+    if mode == "pd":  # u = -(I omega^2 e + 2 zeta omega I e'), clipped onto both bounds
+        s, inertia = sc.controller.pd, P.inertia
+        K = -np.hstack([np.diag(inertia * s.omega ** 2), np.diag(2 * s.zeta * s.omega * inertia)])
+        return SaturatedFeedback("ctrl", K, -tau, tau, -du, du, period=dt)
+    if mode == "lqr":
+        s = sc.controller.lqr
+        A, B = attitude_error_model(P.inertia, dt)
+        K = lqr_gain(A, B, np.diag([s.q_angle] * 3 + [s.q_rate] * 3), s.r * np.eye(3))
+        return SaturatedFeedback("ctrl", K, -tau, tau, -du, du, period=dt)
+    return attitude_controller("ctrl", load_scenario(sc.name, {"controller.kind": mode}), P, None)
 
 
 def _python_loop(plant_fmu, mode: str) -> Master:
@@ -84,10 +108,17 @@ def _python_loop(plant_fmu, mode: str) -> Master:
 
 
 def test_exported_controller_passes_fmpy_validate(ctrl_fmu):
+    from fmpy import read_model_description
     from fmpy.validation import validate_fmu
 
-    assert validate_fmu(str(ctrl_fmu[1])) == []
-    assert FMUBlock("c", ctrl_fmu[1]).feedthrough  # outputs from this sample's inputs
+    mode, path = ctrl_fmu
+    assert validate_fmu(str(path)) == []
+    assert FMUBlock("c", path).feedthrough  # outputs from this sample's inputs
+    # the mode output says what its codes are: the registry's
+    kinds = ("mpc", "tube") if mode == "hybrid" else (mode,)
+    var = {v.name: v for v in read_model_description(str(path)).modelVariables}["mode"]
+    assert var.description == "the controller acting: " + ", ".join(
+        f"{architecture(k).mode_code} {k}" for k in kinds)
 
 
 def test_round_trip_two_fmus_in_an_ssp_match_the_python_attitude_loop(plant_fmu, ctrl_fmu,
@@ -111,11 +142,12 @@ def test_round_trip_two_fmus_in_an_ssp_match_the_python_attitude_loop(plant_fmu,
     np.testing.assert_allclose(X, want["plant.state"], rtol=0, atol=1e-12)
     U = np.column_stack([got[f"ctrl.tau{i}"][:, 0] for i in (1, 2, 3)])
     np.testing.assert_allclose(U, want["ctrl.u"], rtol=0, atol=1e-12)
-    if mode == "hybrid":
-        np.testing.assert_array_equal(got["ctrl.mode"].ravel(), want.modes["ctrl"].ravel())
+    if mode == "hybrid":  # the code of the controller acting: MPC's, then TUBE's and back
+        codes = np.array([architecture("mpc").mode_code, architecture("tube").mode_code])
+        np.testing.assert_array_equal(got["ctrl.mode"].ravel(), codes[want.modes["ctrl"].ravel()])
         assert 0 < want.modes["ctrl"].sum() < len(want.t)  # both modes were used
     else:
-        assert set(got["ctrl.mode"].ravel()) == {MODE_CODES[mode.upper()]}
+        assert set(got["ctrl.mode"].ravel()) == {architecture(mode).mode_code}
     att = np.abs(X[:, 6:9])
     assert att.max() < ATTITUDE_ERROR_LIMIT_RAD and att[-1].max() < 1e-6
 
@@ -184,7 +216,7 @@ def test_offset_free_design_matches_the_python_blocks():
         state = np.zeros(12)
         state[6:9], state[9:] = rng.normal(0, 0.02, 3), rng.normal(0, 0.05, 3)
         got = _read(loop, k * dt, _inputs(state), "mpc")
-        assert got["mode"] == MODE_CODES["MPC"]
+        assert got["mode"] == architecture("mpc").mode_code
         est.u["x"] = ctrl.u["x"] = state[[6, 7, 8, 9, 10, 11]]
         est.output(k * dt)
         ctrl.u["d"] = est.y["d"]
@@ -201,8 +233,10 @@ def test_export_controller_errors(tmp_path, capsys):
     assert main(["fmu", "export-controller", "no-such-scenario", "--out", str(tmp_path)]) == 2
     assert capsys.readouterr().err.splitlines()[0].startswith(
         "hycosim fmu: error: `scenario` 'no-such-scenario' is neither")
-    with pytest.raises(ParameterError, match="`mode` must be one of"):
-        controller_config(load_scenario("paper-nominal"), "pid")
+    for kind in ("pid", "pid-attitude"):  # they read the attitude, not the error
+        with pytest.raises(ParameterError, match=r"`mode` must be one of \('mpc', 'tube', "
+                                                 rf"'hybrid', 'pd', 'lqr'\); got '{kind}'"):
+            controller_config(load_scenario("paper-nominal"), kind)
 
 
 def test_the_fmu_recomputes_when_an_importer_sets_new_inputs_at_one_time(ctrl_fmu, tmp_path):

@@ -1,21 +1,27 @@
 """The controller registry (studies.controllers, D30): a scratch architecture registered in
-a test is in the scenario check, the CLI, the builder and the study plan with no other
-edit; designs are cached by their settings; the search spaces lie inside the schema; old
-flat ``[controller]`` keys still load, with a warning naming where they moved."""
+a test is in the scenario check, the CLI, the builder, the study plan and the controller
+FMU export with no other edit, and so is the one CONTRIBUTING.md's recipe adds; designs
+are cached by their settings; the search spaces lie inside the schema; old flat
+``[controller]`` keys still load, with a warning naming where they moved."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import re
+import sys
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.exceptions import HycosimError, ParameterError
 from hycosim.studies import controllers as C
 from hycosim.studies.controllers import Architecture, Knob
 from hycosim.studies.scenario import defaults, load_scenario, scenario_keys
 from hycosim.studies.schema import key, positive
+
+from tests.helpers import ROOT
 
 
 @dataclass(frozen=True)
@@ -42,7 +48,7 @@ def scratch():
     arch = C.register(Architecture("scratch", ScratchSettings, _scratch, label="scratch PD",
                                    doc="a test's PD", style=("C6", "d"),
                                    space=(Knob("controller.scratch.omega", 4.0, 40.0,
-                                               log=True),)))
+                                               log=True),), mode_code=9))
     yield arch
     C.unregister("scratch")
 
@@ -101,6 +107,108 @@ def test_a_registered_architecture_is_in_the_study_plan(scratch):
     assert "scratch" in plan.FIXED and "scratch" in [x.key for x in plan.ARCHS]
     assert ("scratch", 0, {}) in [(x.key, i, p) for x, i, p in plan.grid(quick=True)]
     assert C.space("scratch") == (Knob("controller.scratch.omega", 4.0, 40.0, log=True),)
+
+
+def _level_inputs(phi: float) -> dict:
+    from hycosim.components.quadrotor.plant import QuadrotorParams
+    from hycosim.studies.controller_fmu import INPUTS
+
+    P = QuadrotorParams()
+    return {**dict.fromkeys(INPUTS, 0.0), "phi": phi, "f_t": P.m * P.g}
+
+
+def test_a_registered_architecture_exports_as_the_controller_fmu(scratch, tmp_path, capsys):
+    from hycosim.components.control.feedback import SaturatedFeedback
+    from hycosim.components.quadrotor.plant import QuadrotorParams, torque_bounds
+    from hycosim.studies.cli import main
+    from hycosim.studies.controller_fmu import (
+        attitude_loop,
+        controller_config,
+        loop_outputs,
+        modes,
+        set_loop_inputs,
+    )
+
+    assert modes() == C.attitude_kinds() == ("mpc", "tube", "hybrid", "pd", "lqr", "scratch")
+    with pytest.raises(SystemExit):
+        main(["fmu", "export-controller", "--help"])
+    assert "scratch" in capsys.readouterr().out
+    sc = load_scenario("paper-nominal")
+    loop = attitude_loop(controller_config(sc, "scratch"))
+    assert isinstance(loop.diagram.blocks["ctrl"], SaturatedFeedback)
+    loop.initialize(0.0)
+    set_loop_inputs(loop, _level_inputs(0.02))
+    loop.output(0.0)
+    got = loop_outputs(loop, "scratch")
+    # its law on xi = (0.02, 0, 0, 0, 0, 0) from rest, clipped onto both bounds
+    P = QuadrotorParams()
+    tau, du = torque_bounds(P), np.array(sc.controller.du_max)
+    want = np.clip(-P.inertia[0] * 12.0 ** 2 * 0.02, max(-tau[0], -du[0]), min(tau[0], du[0]))
+    assert got["mode"] == 9 and got["tau1"] == pytest.approx(want, rel=1e-12)
+    assert got["tau2"] == got["tau3"] == 0.0
+    pytest.importorskip("pythonfmu")
+    fmpy = pytest.importorskip("fmpy")
+    assert main(["fmu", "export-controller", "paper-nominal", "--mode", "scratch",
+                 "--out", str(tmp_path)]) == 0
+    md = fmpy.read_model_description(str(tmp_path / "hycosim_attitude_paper-nominal_scratch.fmu"))
+    assert md.description == "hycosim attitude controller (scratch)"
+    assert {v.name: v for v in md.modelVariables}["mode"].description == \
+        "the controller acting: 9 scratch"
+
+
+def _switch(ctx: C.Context, name: str, instances: int | None):
+    """A switch from the scratch law to the PD past 0.01 rad (modes named by the kinds)."""
+    from hycosim.automaton.family import InfNormGuard
+    from hycosim.automaton.hybrid import Edge
+    from hycosim.components.control.blocks import SwitchingController
+    from hycosim.studies.builder import attitude_controller
+
+    modes = {"SCRATCH": _scratch(ctx, f"{name}_s", instances),
+             "PD": attitude_controller(f"{name}_pd", load_scenario(
+                 "paper-nominal", {"controller.kind": "pd"}), ctx.params, instances)}
+    if ctx.settings("scratch").omega == 13.0:  # a switch whose mode names no kind
+        modes["OTHER"] = modes.pop("PD")
+    first, second = modes
+    return SwitchingController(name, modes, [Edge(first, second, InfNormGuard("x", (0, 3), 0.01),
+                                                  +1)], first)
+
+
+def test_a_switched_architecture_reports_its_active_controllers_code(scratch):
+    """The hybrid's rule for any switch: the ``mode`` output is the code of the kind its
+    active mode is named for."""
+    from hycosim.studies.controller_fmu import (
+        attitude_loop,
+        controller_config,
+        loop_outputs,
+        set_loop_inputs,
+    )
+
+    C.register(Architecture("scratch-switch", ScratchSettings, _switch, "scratch switch", "x",
+                            ("k", "o"), uses=("scratch", "pd"), switched=True))
+    try:
+        loop = attitude_loop(controller_config(load_scenario("paper-nominal"), "scratch-switch"))
+        loop.initialize(0.0)
+        seen = []
+        for k, phi in enumerate((0.001, 0.005, 0.05)):
+            set_loop_inputs(loop, _level_inputs(phi))
+            loop.output(k * 0.01)
+            seen.append(loop_outputs(loop, "scratch-switch")["mode"])
+            loop.do_step(k * 0.01, 0.01)
+        assert seen == [9, 9, C.architecture("pd").mode_code]
+        sc = load_scenario("paper-nominal", {"controller.scratch.omega": 13.0})
+        with pytest.raises(HycosimError, match=r"controller kind 'scratch-switch': its modes "
+                                               r"\['OTHER'\] name none of the kinds it uses"):
+            attitude_loop(controller_config(sc, "scratch-switch"))
+    finally:
+        C.unregister("scratch-switch")
+
+
+def test_mode_codes_are_unique_and_kept_for_the_attitude_loop():
+    codes = {a.kind: a.mode_code for a in C.registered()}
+    assert codes == {"mpc": 0, "tube": 1, "hybrid": None, "pd": 2, "pid-attitude": None,
+                     "pid": None, "lqr": 3}
+    assert C.attitude_kinds() == tuple(a.kind for a in C.registered()
+                                       if a.feedback == "error" and a.outer == "consensus")
 
 
 def test_the_plan_holds_every_registered_kind_and_no_other_name():
@@ -220,6 +328,33 @@ def test_registration_errors(scratch):
                                              r"\['gain'\]"):
         Architecture("x", ScratchSettings, _scratch, "x", "x", ("k", "o"),
                      legacy={"old": "gain"})
+    with pytest.raises(ParameterError, match=r"architecture 'x' reads the error `xi` under "
+                                             r"the consensus law, so it exports as the "
+                                             r"attitude controller FMU: it needs a `mode_code` "
+                                             r"\(the FMU's `mode` output; taken: \{'mpc': 0, "
+                                             r"'tube': 1, 'pd': 2, 'lqr': 3, 'scratch': 9\}\); "
+                                             r"got None"):
+        C.register(Architecture("x", ScratchSettings, _scratch, "x", "x", ("k", "o")))
+    with pytest.raises(ParameterError, match=r"architecture 'x': `mode_code` 2 is 'pd''s"):
+        C.register(Architecture("x", ScratchSettings, _scratch, "x", "x", ("k", "o"),
+                                mode_code=2))
+    for bad in (-1, True, 1.0, "3"):
+        with pytest.raises(ParameterError, match=r"architecture 'x': `mode_code` must be a "
+                                                 rf"non-negative int or None; got {bad!r}"):
+            Architecture("x", ScratchSettings, _scratch, "x", "x", ("k", "o"),
+                         mode_code=bad)  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match=r"architecture 'x' switches: it reports the code "
+                                             r"of its active mode's controller, so `mode_code` "
+                                             r"must be None; got 4"):
+        Architecture("x", ScratchSettings, _scratch, "x", "x", ("k", "o"), switched=True,
+                     mode_code=4)
+    # one that reads the attitude is no attitude loop: it needs no code
+    C.register(Architecture("x", ScratchSettings, _scratch, "x", "x", ("k", "o"),
+                            feedback="attitude"))
+    try:
+        assert "x" in C.kinds() and "x" not in C.attitude_kinds()
+    finally:
+        C.unregister("x")
     with pytest.raises(ParameterError, match=r"controller kind 'nope' is not registered"):
         C.unregister("nope")
     with pytest.raises(ParameterError, match=r"controller kind 'tube' is used by \['hybrid', "
@@ -231,3 +366,47 @@ def test_registration_errors(scratch):
     with pytest.raises(ParameterError, match=r"knob `k` needs low <= high \(and low > 0 on a "
                                              r"log scale\); got low=0.0, high=1.0"):
         Knob("k", 0.0, 1.0, log=True)
+
+
+def _recipe() -> tuple[str, str]:
+    """The new module and the ``BUILTIN`` line of CONTRIBUTING.md's "adding a controller
+    architecture" diff."""
+    text = (ROOT / "CONTRIBUTING.md").read_text(encoding="utf-8")
+    diff = re.search(r"```diff\n--- /dev/null\n\+\+\+ b/studies/controllers/(\w+)\.py\n(.*?)```",
+                     text, re.S)
+    assert diff, "CONTRIBUTING.md lost its diff of adding a controller"
+    module, body = diff.group(1), diff.group(2)
+    new_file, _, init = body.partition("--- a/studies/controllers/__init__.py")
+    source = "\n".join(line[1:] for line in new_file.splitlines() if line.startswith("+"))
+    added = [line[1:] for line in init.splitlines() if line.startswith("+BUILTIN")]
+    assert len(added) == 1 and added[0].rstrip(")").endswith(f'"{module}"'), added
+    return module, source
+
+
+def test_the_contributing_recipe_adds_an_architecture_seen_everywhere(tmp_path):
+    """CONTRIBUTING.md's whole diff of adding one (its new module, imported as the package's
+    own) gives a kind the scenario check, the builder, the plan and the FMU export see."""
+    from hycosim.studies.controller_fmu import attitude_loop, controller_config, modes
+    from hycosim.studies.paper import plan
+
+    module, source = _recipe()
+    path = tmp_path / f"{module}.py"
+    path.write_text(source + "\n", encoding="utf-8")
+    name = f"hycosim.studies.controllers.{module}"
+    before = C.kinds()
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    try:
+        spec.loader.exec_module(mod)
+        (kind,) = [k for k in C.kinds() if k not in before]
+        sc = load_scenario("paper-noise", {"controller.kind": kind})
+        assert f"controller.{kind}.omega" in [k for k, *_ in scenario_keys()]
+        assert kind in modes() and kind in [a.key for a in plan.ARCHS]
+        loop = attitude_loop(controller_config(sc, kind))
+        assert type(loop.diagram.blocks["ctrl"]).__name__ == "SaturatedFeedback"
+    finally:
+        if len(C.kinds()) > len(before):
+            C.unregister(C.kinds()[-1])
+        sys.modules.pop(name, None)
