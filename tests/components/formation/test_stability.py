@@ -77,7 +77,9 @@ def test_directed_gain_condition_matches_hurwitz(n, seed, k1, k2):
     topo = Topology.from_adjacency(A, [0], directed=True)
     holds, bound = gain_condition(topo.G, k1, k2)
     if abs(k2 ** 2 / k1 - bound) > 1e-6:
-        assert holds == analyze(topo, k1, k2).hurwitz
+        # the verdict comes from the poles of eig(G) at any size; dense_limit=0 only skips
+        # what this check does not read (P, the settling time's 25 expm)
+        assert holds == analyze(topo, k1, k2, dense_limit=0).hurwitz
 
 
 def test_unreached_follower_and_leaderless_graph():
@@ -94,11 +96,13 @@ def test_unreached_follower_and_leaderless_graph():
 def test_common_lyapunov_over_sensing_topologies():
     subs = sensing_subtopologies(paper_topology())
     assert len(subs) == 14 and all(not t.unreached() for t in subs)
-    res = common_lyapunov([analyze(t, 1.0, 2.0).A for t in subs])
+    # analyze's A (checked on one), without its P and settling time on each of the 14
+    As = [a_hs(t.G, 1.0, 2.0) for t in subs]
+    assert np.array_equal(analyze(subs[-1], 1.0, 2.0).A, As[-1])
+    res = common_lyapunov(As)
     assert res["found"] and res["max_eig"] < 0
     P = res["P"]
-    for t in subs:
-        A = analyze(t, 1.0, 2.0).A
+    for A in As:
         assert np.max(np.linalg.eigvalsh(A.T @ P + P @ A)) < 0
     # An unstable member (k2 = 0 on every graph: purely imaginary poles) has none.
     none = common_lyapunov([a_hs(t.G, 1.0, 0.0) for t in subs[:3]])
