@@ -34,13 +34,13 @@ SLOW = {"automaton/test_master_safety", "automaton/test_subsystem", "automaton/t
         "studies/paper/test_fault", "studies/paper/test_tune", "studies/test_controller_fmu",
         "studies/test_fmu_plant", "studies/test_safety", "studies/test_simulation_fleet",
         "studies/test_ssp_cli", "studies/test_stability_report"}
-NEEDS_CC = {"automaton/test_blocks_python_control", "components/fmi/test_block",
-            "components/fmi/test_coverage", "components/fmi/test_fmi1",
-            "components/fmi/test_instance", "components/fmi/test_loading",
-            "components/fmi/test_ports", "components/fmi/test_ssp", "components/fmi/test_systems",
-            "components/test_kernels", "e2e/test_own_model", "fmus/test_models",
-            "hostile/test_kernel_builds", "hostile/test_run", "hostile/test_sweep",
-            "studies/test_controller_fmu", "studies/test_fmu_plant", "studies/test_ssp_cli"}
+NEEDS_CC = {"components/fmi/test_block", "components/fmi/test_coverage",
+            "components/fmi/test_fmi1", "components/fmi/test_instance",
+            "components/fmi/test_loading", "components/fmi/test_ports", "components/fmi/test_ssp",
+            "components/fmi/test_systems", "components/test_kernels", "e2e/test_own_model",
+            "e2e/test_runfolder", "fmus/test_models", "hostile/test_kernel_builds",
+            "hostile/test_run", "hostile/test_sweep", "studies/test_controller_fmu",
+            "studies/test_fmu_plant", "studies/test_ssp_cli"}
 #: Single tests in otherwise fast files that take seconds each.
 SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_multirate_times_are_exact_over_a_million_steps",
