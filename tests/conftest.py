@@ -12,7 +12,9 @@ Markers (``pytest -m "not slow"`` is the fast subset, see CONTRIBUTING.md):
 
 They are set here by folder (``e2e/``: slow and e2e; ``hostile/``: slow) and otherwise by
 the file's path under ``tests/`` without ``.py`` (and for a few single tests by name), so a test
-file needs no decorators; a new file that is slow is added to ``SLOW``.
+file needs no decorators; a new file that is slow is added to ``SLOW``. A file whose own
+markers leave none of its tests selected by ``-m`` is not imported at all (the fast subset
+skips reading the slow files, which was a third of its time).
 """
 
 from __future__ import annotations
@@ -60,16 +62,64 @@ def pytest_configure(config):
         config.addinivalue_line("markers", f"{name}: {text}")
 
 
+def _file_markers(rel: str) -> set[str]:
+    """The markers of every test in the file ``rel`` (its path under ``tests/``, no ``.py``)."""
+    names = set(FOLDERS.get(rel.split("/", 1)[0], ()))
+    return names | {m for m, files in (("slow", SLOW), ("needs_cc", NEEDS_CC), ("e2e", E2E))
+                    if rel in files}
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         rel = item.path.resolve().relative_to(TESTS).with_suffix("").as_posix()
-        names = set(FOLDERS.get(rel.split("/", 1)[0], ()))
+        names = _file_markers(rel)
         if item.originalname in SLOW_TESTS:
             names.add("slow")
-        names |= {m for m, files in (("slow", SLOW), ("needs_cc", NEEDS_CC), ("e2e", E2E))
-                  if rel in files}
         for marker in sorted(names):
             item.add_marker(getattr(pytest.mark, marker))
+
+
+def _may_select(markexpr: str, fixed: set[str]) -> bool:
+    """Whether ``-m markexpr`` can select a test that carries the markers ``fixed`` and maybe
+    others (its own decorators, ``SLOW_TESTS``): every assignment of the other names the
+    expression asks about is tried."""
+    try:
+        from _pytest.mark.expression import Expression
+
+        expr = Expression.compile(markexpr)
+    except Exception:  # noqa: BLE001 (pytest's own check reports a bad expression)
+        return True
+
+    def search(assigned: dict) -> bool:
+        asked: list = []
+
+        def match(name, /, **kwargs):
+            key = (name, tuple(sorted(kwargs.items())))
+            if not kwargs and name in fixed:
+                return True
+            if key not in assigned:
+                asked.append(key)
+            return assigned.get(key, False)
+
+        if expr.evaluate(match):
+            return True
+        return bool(asked) and any(search({**assigned, asked[0]: v}) for v in (False, True))
+
+    return search({})
+
+
+def pytest_ignore_collect(collection_path, config):
+    """Skip importing a test file none of whose tests ``-m`` can select by its markers."""
+    markexpr = config.option.markexpr
+    if not markexpr or not collection_path.name.startswith("test_") or \
+            collection_path.suffix != ".py":
+        return None
+    try:
+        rel = collection_path.resolve().relative_to(TESTS).with_suffix("").as_posix()
+    except ValueError:
+        return None
+    fixed = _file_markers(rel)
+    return True if fixed and not _may_select(markexpr, fixed) else None
 
 
 @pytest.fixture(scope="session")
