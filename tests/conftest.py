@@ -123,10 +123,23 @@ def pytest_ignore_collect(collection_path, config):
 
 
 @pytest.fixture(scope="session")
-def quadrotor_fmus(tmp_path_factory):
-    """hycosim's quadrotor FMU for FMI 2.0 and 3.0, built once per session: ``{2: path, 3:
-    path}``."""
-    from hycosim.fmus.build import build_fmu
+def fmu_model(tmp_path_factory):
+    """``fmu_model(name, fmi)``: the model ``name`` of :data:`fmus.models.MODELS` built for
+    FMI ``fmi`` (1, 2 or 3), compiled once per session by whichever test asks first. The
+    files are shared: a test that changes one works on a copy."""
+    from hycosim.fmus.build import build_model
 
-    out = tmp_path_factory.mktemp("quadrotor_fmus")
-    return {v: build_fmu(v, out) for v in (2, 3)}
+    out = tmp_path_factory.mktemp("fmus")
+    built: dict[tuple[str, int], Path] = {}
+
+    def get(name: str, fmi: int = 2) -> Path:
+        if (name, fmi) not in built:
+            built[name, fmi] = build_model(name, fmi, out)
+        return built[name, fmi]
+    return get
+
+
+@pytest.fixture(scope="session")
+def quadrotor_fmus(fmu_model):
+    """hycosim's quadrotor FMU for FMI 2.0 and 3.0: ``{2: path, 3: path}``."""
+    return {v: fmu_model("quadrotor", v) for v in (2, 3)}

@@ -8,7 +8,6 @@ import json
 
 import numpy as np
 import pytest
-from hycosim.fmus.build import build_model
 from hycosim.studies.cli import main
 from hycosim.studies.ssp_cli import overview
 
@@ -16,10 +15,9 @@ from tests.components.fmi.ssp_files import make_system, pack_ssp
 
 
 @pytest.fixture(scope="module")
-def two_fmus_ssp(tmp_path_factory):
+def two_fmus_ssp(tmp_path_factory, fmu_model):
     root = tmp_path_factory.mktemp("ssp_figure")
-    vdp = build_model("vdp", 2, root)
-    return pack_ssp(root / "two.ssp", vdp, make_system()[0])
+    return pack_ssp(root / "two.ssp", fmu_model("vdp", 2), make_system()[0])
 
 
 def test_run_ssp_writes_the_overview_figure(two_fmus_ssp, tmp_path):

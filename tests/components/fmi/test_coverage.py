@@ -21,20 +21,12 @@ from hycosim.automaton.blocks import Table
 from hycosim.automaton.hybrid import Edge, HybridAutomaton, Mode
 from hycosim.components.fmi.block import FMUBlock
 from hycosim.components.fmi.me import FMUModelExchangeBlock
-from hycosim.fmus.build import build_model
 from hycosim.fmus.models import FMI2_TYPES, FMI3_TYPES
 
 
 @pytest.fixture(scope="session")
-def fmu(tmp_path_factory):
-    out = tmp_path_factory.mktemp("test_fmus")
-    built = {}
-
-    def get(model: str, fmi: int):
-        if (model, fmi) not in built:
-            built[model, fmi] = build_model(model, fmi, out)
-        return built[model, fmi]
-    return get
+def fmu(fmu_model):
+    return fmu_model  # built once per session, shared with the other files
 
 
 # Extreme values of each type: both ends of the integer ranges, values that need every bit.

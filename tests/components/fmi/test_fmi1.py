@@ -8,13 +8,11 @@ import numpy as np
 import pytest
 from hycosim.automaton import Diagram, Master, ParameterError
 from hycosim.components.fmi import FMUBlock
-from hycosim.fmus.build import build_model
 
 
 @pytest.fixture(scope="module")
-def fmi1(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmi1")
-    return {n: build_model(n, 1, out) for n in ("crane", "stopper", "types")}
+def fmi1(fmu_model):
+    return {n: fmu_model(n, 1) for n in ("crane", "stopper", "types")}
 
 
 def test_fmi1_cs_matches_fmpy_simulate_fmu_at_the_same_step(fmi1):

@@ -53,10 +53,8 @@ def test_a_zip_bomb_and_oversized_descriptions_are_refused_before_extraction(tmp
         FMUBlock("b", tmp_path / "t.fmu")
 
 
-def test_a_declared_min_refuses_a_parameter_below_it(tmp_path):
-    from hycosim.fmus.build import build_fmu
-
-    path = build_fmu(2, tmp_path)
+def test_a_declared_min_refuses_a_parameter_below_it(fmu_model):
+    path = fmu_model("quadrotor", 2)
     with pytest.raises(ParameterError, match=r"`parameters`: 'h_internal' is a Real variable "
                                              r"declared with min=1e-09; got 0\.0"):
         FMUBlock("q", path, parameters={"h_internal": 0.0})

@@ -12,12 +12,11 @@ from pathlib import Path
 import pytest
 from hycosim.automaton import Diagram, FMUError, simulate
 from hycosim.components.fmi import FMUBlock
-from hycosim.fmus.build import build_model
 
 
 @pytest.fixture(scope="module")
-def crane(tmp_path_factory):
-    return build_model("crane", 2, tmp_path_factory.mktemp("loading"))
+def crane(fmu_model):
+    return fmu_model("crane", 2)
 
 
 def _rewrite(src: Path, dst: Path, library: bytes | None) -> Path:

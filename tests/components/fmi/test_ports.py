@@ -29,7 +29,6 @@ from hycosim.automaton import (
 )
 from hycosim.components.fmi import FMUBlock, read_ssp
 from hycosim.components.fmi.ssp import LinearTransform, ValueMapping
-from hycosim.fmus.build import build_model
 from hycosim.studies.cli import main
 from hycosim.studies.ssp_cli import choose_step, parse_set
 
@@ -42,9 +41,8 @@ NS = ('xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("names")
-    return {n: build_model(n, 2, out) for n in ("crane", "ctrl")}
+def fmus(fmu_model):
+    return {n: fmu_model(n, 2) for n in ("crane", "ctrl")}
 
 
 def fmpy_jacobi(fmus, steps: int, factor: float = 1.0, offset: float = 0.0,
@@ -385,12 +383,12 @@ def test_value_mapping():
     assert m == ValueMapping({1.0: 10.0, 2.0: 20.0}) and "ValueMapping" in repr(m)
 
 
-def test_string_and_binary_ports_appear_in_the_trace(tmp_path):
+def test_string_and_binary_ports_appear_in_the_trace(tmp_path, fmu_model):
     """FMI 3 String and Binary variables are ports of one str / bytes: wired from one
     FMU to another, recorded as object arrays, saved to .npz (numpy text) and CSV."""
     from hycosim.automaton.trace import Trace
 
-    path = build_model("types", 3, tmp_path)
+    path = fmu_model("types", 3)
     a, b = FMUBlock("a", path), FMUBlock("b", path)
     assert a.inputs["u_String"] == 1 and a.u["u_Binary"].tolist() == [b"\x00"]
     d = Diagram([a, b])

@@ -17,7 +17,6 @@ import pytest
 from hycosim.automaton import Affine, Constant, Diagram, Master, ParameterError, ShapeError
 from hycosim.components.fmi import FMUBlock, read_ssp, write_ssp
 from hycosim.components.fmi.ssp import LinearTransform
-from hycosim.fmus.build import build_model
 from hycosim.studies.cli import main
 
 from tests.components.fmi.ssp_files import (
@@ -30,8 +29,8 @@ from tests.helpers import ROOT
 
 
 @pytest.fixture(scope="module")
-def vdp(tmp_path_factory):
-    return build_model("vdp", 2, tmp_path_factory.mktemp("ssp_fmus"))
+def vdp(fmu_model):
+    return fmu_model("vdp", 2)
 
 
 def _by_hand(vdp: Path) -> Diagram:

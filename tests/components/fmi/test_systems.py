@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 from hycosim.automaton import Diagram, Master, ParameterError, SimulationError, Table
 from hycosim.components.fmi import FMUBlock
-from hycosim.fmus.build import build_model
 from scipy.integrate import solve_ivp
 
 #: the models' parameters (fmus/models.py)
@@ -29,9 +28,8 @@ H_FIXED = 1e-4
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("systems")
-    return {(n, v): build_model(n, v, out) for n in ("mass", "coupling") for v in (2, 3)}
+def fmus(fmu_model):
+    return {(n, v): fmu_model(n, v) for n in ("mass", "coupling") for v in (2, 3)}
 
 
 def monolithic_start(steady: bool, c: float = COUPLING["c"]) -> dict[str, float]:
@@ -250,8 +248,8 @@ SETPOINTS = """time,w
 KP, KI = 8.0, 20.0
 
 
-def _crane(tmp_path_factory):
-    return build_model("crane", 2, tmp_path_factory.mktemp("pi"))
+def _crane(fmu_model):
+    return fmu_model("crane", 2)
 
 
 def fmpy_pi(crane, steps: int, h: float) -> dict[str, np.ndarray]:
@@ -280,10 +278,10 @@ def fmpy_pi(crane, steps: int, h: float) -> dict[str, np.ndarray]:
     return rec
 
 
-def test_a_pi_loop_driven_by_a_csv_with_repeated_times(tmp_path, tmp_path_factory):
+def test_a_pi_loop_driven_by_a_csv_with_repeated_times(tmp_path, fmu_model):
     from hycosim.automaton import StateSpace, Sum
 
-    crane = _crane(tmp_path_factory)
+    crane = _crane(fmu_model)
     path = tmp_path / "setpoints.csv"
     path.write_text(SETPOINTS)
     d = Diagram([Table.from_csv("sp", path, ["w"], kind="hold"), Sum("e", 1, "+-"),
@@ -303,10 +301,10 @@ def test_a_pi_loop_driven_by_a_csv_with_repeated_times(tmp_path, tmp_path_factor
 
 
 def test_a_table_round_trips_through_ssp_as_a_component_of_its_own(tmp_path,
-                                                                   tmp_path_factory):
+                                                                   fmu_model):
     from hycosim.components.fmi import read_ssp, write_ssp
 
-    crane = _crane(tmp_path_factory)
+    crane = _crane(fmu_model)
     table = Table("force", [0.0, 0.1, 0.1, 0.25, 0.25], [[0.0, 1.0], [0.0, 1.0], [2.0, 1.0],
                                                        [2.0, -1.0], [-1.0, 0.5]],
                   kind="hold", extrapolation="periodic", names=["f", "g"])
@@ -424,9 +422,8 @@ def test_run_ssp_records_fmu_variables(fmus, tmp_path):
 CRANE_H = 1e-4  # the crane's Euler step, below every communication step used here
 
 
-def _crane_ctrl(tmp_path_factory):
-    out = tmp_path_factory.mktemp("loop")
-    return {n: build_model(n, 2, out) for n in ("crane", "ctrl")}
+def _crane_ctrl(fmu_model):
+    return {n: fmu_model(n, 2) for n in ("crane", "ctrl")}
 
 
 def _loop_diagram(paths) -> Diagram:
@@ -474,8 +471,8 @@ def fmpy_iterating(paths, steps: int, h: float) -> dict[str, np.ndarray]:
     return rec
 
 
-def test_the_crane_loop_solved_by_iteration_equals_an_iterating_fmpy_master(tmp_path_factory):
-    paths = _crane_ctrl(tmp_path_factory)
+def test_the_crane_loop_solved_by_iteration_equals_an_iterating_fmpy_master(fmu_model):
+    paths = _crane_ctrl(fmu_model)
     h, steps = 1e-3, 400
     tr = Master(_loop_diagram(paths), h, scheme="iterate").run(steps * h)
     want = fmpy_iterating(paths, steps, h)
@@ -490,10 +487,10 @@ def test_the_crane_loop_solved_by_iteration_equals_an_iterating_fmpy_master(tmp_
 
 
 def test_jacobi_differs_from_the_solved_loop_by_a_delay_error_that_shrinks_with_the_step(
-        tmp_path_factory):
+        fmu_model):
     """Jacobi breaks the loop with the last point's values: its error against the solved
     loop is first order in the step (halving the step halves it)."""
-    paths = _crane_ctrl(tmp_path_factory)
+    paths = _crane_ctrl(fmu_model)
     t_end, errors = 0.4, []
     for h in (4e-3, 2e-3, 1e-3):
         steps = round(t_end / h)
@@ -524,9 +521,9 @@ def test_a_loop_of_our_own_blocks_is_solved_exactly():
     assert loop["solves"] == 4 and loop["methods"]["newton"] >= 1
 
 
-def test_a_loop_that_does_not_converge_stops_the_run_naming_it(tmp_path_factory):
+def test_a_loop_that_does_not_converge_stops_the_run_naming_it(fmu_model):
     """gain.k[1] D = -1: u (1 + k1 D) = ... has no solution."""
-    paths = _crane_ctrl(tmp_path_factory)
+    paths = _crane_ctrl(fmu_model)
     d = _loop_diagram(paths)
     d.blocks["ctrl"].parameters["gain.k[1]"] = [-10.0]
     with pytest.raises(SimulationError, match=r"^the algebraic loop crane -> ctrl -> crane did "
@@ -572,13 +569,13 @@ def test_strongly_coupled_model_exchange_converges_to_the_monolithic_solution(fm
     assert tr["dmo.a1"][0, 0] == pytest.approx(start["a1"], abs=1e-12)
 
 
-def test_strong_coupling_handles_the_events_of_its_fmus(tmp_path_factory):
+def test_strong_coupling_handles_the_events_of_its_fmus(fmu_model):
     """The bouncing ball (a state event at h = 0, restitution e) integrated by the
     strong coupling's solver: the first impact at sqrt(2 h0 / g), the bounce handled."""
     from hycosim.automaton import Subsystem
     from hycosim.components.fmi import FMUModelExchangeBlock
 
-    ball = build_model("ball", 2, tmp_path_factory.mktemp("ball"))
+    ball = fmu_model("ball", 2)
     b = FMUModelExchangeBlock("ball", ball)
     sub = Subsystem("s", Diagram([b]), inputs={}, outputs={"h": "ball.h", "v": "ball.v"},
                     step=0.01, coupling="strong", rtol=1e-10, atol=1e-12)
