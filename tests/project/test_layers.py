@@ -11,6 +11,7 @@ with ``ast``, so the check needs none of the optional dependencies."""
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import networkx as nx
@@ -40,10 +41,10 @@ def _imports(name: str, path: Path, lazy: bool = True, typing: bool = True) -> s
     (``lazy=False``) at module level only (also inside a module-level ``if`` or ``try``, but
     not under ``if TYPE_CHECKING``); ``typing=False`` leaves out the imports under
     ``if TYPE_CHECKING`` at any depth (what runs)."""
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    tree = _parse(path.read_text(encoding="utf-8"), str(path))
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found: set[str] = set()
-    nodes = (ast.walk(tree) if typing else _running(tree)) if lazy else _module_level(tree)
+    nodes = _statements(tree, typing) if lazy else _module_level(tree)
     for node in nodes:
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
@@ -67,20 +68,34 @@ def _imports(name: str, path: Path, lazy: bool = True, typing: bool = True) -> s
     return found
 
 
+@functools.lru_cache(maxsize=None)
+def _parse(text: str, filename: str) -> ast.Module:
+    """The tree of a source, parsed once per text (both graphs read every module; the
+    trees are only read)."""
+    return ast.parse(text, filename=filename)
+
+
 def _type_only(node: ast.AST) -> bool:
     return isinstance(node, ast.If) and ast.unparse(node.test).endswith("TYPE_CHECKING")
 
 
-def _running(tree: ast.Module):
-    """Every node but those under ``if TYPE_CHECKING`` (the ``else`` branch runs)."""
-    stack: list[ast.AST] = [tree]
+#: The fields that hold statements (an import is a statement, so it sits in one of these
+#: at any depth: function, class, with, loop, try and its handlers, match cases).
+_BODIES = ("body", "orelse", "finalbody", "handlers", "cases")
+
+
+def _statements(tree: ast.Module, typing: bool = True):
+    """Every statement at any depth (no expression holds one); ``typing=False``: not those
+    under ``if TYPE_CHECKING`` (the ``else`` branch runs)."""
+    stack: list[ast.AST] = list(tree.body)
     while stack:
         node = stack.pop()
         yield node
-        if isinstance(node, ast.If) and _type_only(node):
-            stack.extend(node.orelse)
+        if not typing and _type_only(node):
+            stack.extend(node.orelse)  # type: ignore[attr-defined]  # (an If)
             continue
-        stack.extend(ast.iter_child_nodes(node))
+        for f in _BODIES:
+            stack.extend(getattr(node, f, ()))
 
 
 def _module_level(tree: ast.Module):

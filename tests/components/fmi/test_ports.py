@@ -284,13 +284,14 @@ def test_run_ssp_options(fmus, tmp_path, capsys):
     ssp = _archive(tmp_path / "two.ssp", fmus,
                    {"SystemStructure.ssd": base, "Variant.ssd": second})
     out = str(tmp_path / "o")
-    # no annotation: the FMUs' default step (1e-3 s), never longer than the run (2e-4 s)
-    assert main(["run-ssp", str(ssp), "--out", out]) == 0
+    # no annotation: the FMUs' default step (1e-3 s), never longer than the run (2e-4 s);
+    # (the overview figure, most of a run's time, is checked in tests/studies/test_ssp_cli)
+    assert main(["run-ssp", str(ssp), "--out", out, "--no-figures"]) == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["step"] == pytest.approx(2e-4) and "shortened from 0.001" in s["step_source"]
     # --ssd, --set, --scheme, --initialization
     assert main(["run-ssp", str(ssp), "--ssd", "Variant", "--set", "ctrl.gain.k[2]=0",
-                 "--initialization", "start", "--out", out, "--force"]) == 0
+                 "--initialization", "start", "--out", out, "--force", "--no-figures"]) == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert (s["ssd"], s["stop"]) == ("Variant.ssd", 0.05)
     tr = np.load(tmp_path / "o" / "trace.npz")

@@ -98,9 +98,15 @@ def test_networkx_node_link_json_goes_through_networkx(tmp_path):
 
 
 @pytest.mark.parametrize("kind", ["spreadsheet", "edges"])
-def test_leaders_by_id_work_on_both_csv_kinds_from_the_command_line(tmp_path, kind):
+def test_leaders_by_id_work_on_both_csv_kinds_from_the_command_line(tmp_path, kind,
+                                                                    monkeypatch):
+    from hycosim.studies import stability_report
     from hycosim.studies.cli import main
 
+    # the report's figures (drawn and checked by test_stability's CLI test) are most of a
+    # run's time and not read here: empty images
+    for figure in ("_poles_png", "_gain_map_png", "_root_locus_png", "_topology_png"):
+        monkeypatch.setattr(stability_report, figure, lambda *a: b"")
     if kind == "spreadsheet":
         path = _spreadsheet_csv(tmp_path / "sheet.csv")[0]
     else:

@@ -99,9 +99,8 @@ def test_frontier_figure_chooses_each_axis_by_its_range(tmp_path, monkeypatch):
     P = F.plt()
     got = {}
 
-    def keep(fig, path):
+    def keep(fig, path):  # (saving draws it: every artist renders)
         got["fig"], got["path"] = fig, path
-        fig.canvas.draw()
         return F._save(fig, path)
 
     monkeypatch.setattr(PF, "_save", keep)
