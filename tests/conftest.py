@@ -12,7 +12,9 @@ Markers (``pytest -m "not slow"`` is the fast subset, see CONTRIBUTING.md):
 
 They are set here by folder (``e2e/``: slow and e2e; ``hostile/``: slow) and otherwise by
 the file's path under ``tests/`` without ``.py`` (and for a few single tests by name), so a test
-file needs no decorators; a new file that is slow is added to ``SLOW``.
+file needs no decorators; a new file that is slow is added to ``SLOW``. A file whose own
+markers leave none of its tests selected by ``-m`` is not imported at all (the fast subset
+skips reading the slow files, which was a third of its time).
 """
 
 from __future__ import annotations
@@ -37,16 +39,15 @@ SLOW = {"automaton/test_master_safety", "automaton/test_subsystem", "automaton/t
         "studies/paper/test_fault", "studies/paper/test_tune", "studies/test_controller_fmu",
         "studies/test_fmu_plant", "studies/test_safety", "studies/test_simulation_fleet",
         "studies/test_ssp_cli", "studies/test_stability_report"}
-NEEDS_CC = {"automaton/test_blocks_python_control", "components/fmi/test_block",
-            "components/fmi/test_clocks", "components/fmi/test_event_mode",
-            "components/fmi/test_intermediate",
-            "components/fmi/test_scheduled",
-            "components/fmi/test_coverage", "components/fmi/test_fmi1",
-            "components/fmi/test_instance", "components/fmi/test_loading",
-            "components/fmi/test_ports", "components/fmi/test_ssp", "components/fmi/test_systems",
-            "components/test_kernels", "e2e/test_own_model", "fmus/test_models",
-            "hostile/test_kernel_builds", "hostile/test_run", "hostile/test_sweep",
-            "studies/test_controller_fmu", "studies/test_fmu_plant", "studies/test_ssp_cli"}
+NEEDS_CC = {"components/fmi/test_block", "components/fmi/test_clocks",
+            "components/fmi/test_coverage", "components/fmi/test_event_mode",
+            "components/fmi/test_fmi1", "components/fmi/test_instance",
+            "components/fmi/test_intermediate", "components/fmi/test_loading",
+            "components/fmi/test_ports", "components/fmi/test_scheduled", "components/fmi/test_ssp",
+            "components/fmi/test_systems", "components/test_kernels", "e2e/test_own_model",
+            "e2e/test_runfolder", "fmus/test_models", "hostile/test_kernel_builds",
+            "hostile/test_run", "hostile/test_sweep", "studies/test_controller_fmu",
+            "studies/test_fmu_plant", "studies/test_ssp_cli"}
 #: Single tests in otherwise fast files that take seconds each.
 SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_multirate_times_are_exact_over_a_million_steps",
@@ -66,23 +67,84 @@ def pytest_configure(config):
         config.addinivalue_line("markers", f"{name}: {text}")
 
 
+def _file_markers(rel: str) -> set[str]:
+    """The markers of every test in the file ``rel`` (its path under ``tests/``, no ``.py``)."""
+    names = set(FOLDERS.get(rel.split("/", 1)[0], ()))
+    return names | {m for m, files in (("slow", SLOW), ("needs_cc", NEEDS_CC), ("e2e", E2E))
+                    if rel in files}
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         rel = item.path.resolve().relative_to(TESTS).with_suffix("").as_posix()
-        names = set(FOLDERS.get(rel.split("/", 1)[0], ()))
+        names = _file_markers(rel)
         if item.originalname in SLOW_TESTS:
             names.add("slow")
-        names |= {m for m, files in (("slow", SLOW), ("needs_cc", NEEDS_CC), ("e2e", E2E))
-                  if rel in files}
         for marker in sorted(names):
             item.add_marker(getattr(pytest.mark, marker))
 
 
-@pytest.fixture(scope="session")
-def quadrotor_fmus(tmp_path_factory):
-    """hycosim's quadrotor FMU for FMI 2.0 and 3.0, built once per session: ``{2: path, 3:
-    path}``."""
-    from hycosim.fmus.build import build_fmu
+def _may_select(markexpr: str, fixed: set[str]) -> bool:
+    """Whether ``-m markexpr`` can select a test that carries the markers ``fixed`` and maybe
+    others (its own decorators, ``SLOW_TESTS``): every assignment of the other names the
+    expression asks about is tried."""
+    try:
+        from _pytest.mark.expression import Expression
 
-    out = tmp_path_factory.mktemp("quadrotor_fmus")
-    return {v: build_fmu(v, out) for v in (2, 3)}
+        expr = Expression.compile(markexpr)
+    except Exception:  # noqa: BLE001 (pytest's own check reports a bad expression)
+        return True
+
+    def search(assigned: dict) -> bool:
+        asked: list = []
+
+        def match(name, /, **kwargs):
+            key = (name, tuple(sorted(kwargs.items())))
+            if not kwargs and name in fixed:
+                return True
+            if key not in assigned:
+                asked.append(key)
+            return assigned.get(key, False)
+
+        if expr.evaluate(match):
+            return True
+        return bool(asked) and any(search({**assigned, asked[0]: v}) for v in (False, True))
+
+    return search({})
+
+
+def pytest_ignore_collect(collection_path, config):
+    """Skip importing a test file none of whose tests ``-m`` can select by its markers."""
+    markexpr = config.option.markexpr
+    if not markexpr or not collection_path.name.startswith("test_") or \
+            collection_path.suffix != ".py":
+        return None
+    try:
+        rel = collection_path.resolve().relative_to(TESTS).with_suffix("").as_posix()
+    except ValueError:
+        return None
+    fixed = _file_markers(rel)
+    return True if fixed and not _may_select(markexpr, fixed) else None
+
+
+@pytest.fixture(scope="session")
+def fmu_model(tmp_path_factory):
+    """``fmu_model(name, fmi)``: the model ``name`` of :data:`fmus.models.MODELS` built for
+    FMI ``fmi`` (1, 2 or 3), compiled once per session by whichever test asks first. The
+    files are shared: a test that changes one works on a copy."""
+    from hycosim.fmus.build import build_model
+
+    out = tmp_path_factory.mktemp("fmus")
+    built: dict[tuple[str, int], Path] = {}
+
+    def get(name: str, fmi: int = 2) -> Path:
+        if (name, fmi) not in built:
+            built[name, fmi] = build_model(name, fmi, out)
+        return built[name, fmi]
+    return get
+
+
+@pytest.fixture(scope="session")
+def quadrotor_fmus(fmu_model):
+    """hycosim's quadrotor FMU for FMI 2.0 and 3.0: ``{2: path, 3: path}``."""
+    return {v: fmu_model("quadrotor", v) for v in (2, 3)}

@@ -29,7 +29,6 @@ from hycosim.automaton import (
 )
 from hycosim.components.fmi import FMUBlock, read_ssp
 from hycosim.components.fmi.ssp import LinearTransform, ValueMapping
-from hycosim.fmus.build import build_model
 from hycosim.studies.cli import main
 from hycosim.studies.ssp_cli import choose_step, parse_set
 
@@ -42,9 +41,8 @@ NS = ('xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("names")
-    return {n: build_model(n, 2, out) for n in ("crane", "ctrl")}
+def fmus(fmu_model):
+    return {n: fmu_model(n, 2) for n in ("crane", "ctrl")}
 
 
 def fmpy_jacobi(fmus, steps: int, factor: float = 1.0, offset: float = 0.0,
@@ -286,13 +284,14 @@ def test_run_ssp_options(fmus, tmp_path, capsys):
     ssp = _archive(tmp_path / "two.ssp", fmus,
                    {"SystemStructure.ssd": base, "Variant.ssd": second})
     out = str(tmp_path / "o")
-    # no annotation: the FMUs' default step (1e-3 s), never longer than the run (2e-4 s)
-    assert main(["run-ssp", str(ssp), "--out", out]) == 0
+    # no annotation: the FMUs' default step (1e-3 s), never longer than the run (2e-4 s);
+    # (the overview figure, most of a run's time, is checked in tests/studies/test_ssp_cli)
+    assert main(["run-ssp", str(ssp), "--out", out, "--no-figures"]) == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["step"] == pytest.approx(2e-4) and "shortened from 0.001" in s["step_source"]
     # --ssd, --set, --scheme, --initialization
     assert main(["run-ssp", str(ssp), "--ssd", "Variant", "--set", "ctrl.gain.k[2]=0",
-                 "--initialization", "start", "--out", out, "--force"]) == 0
+                 "--initialization", "start", "--out", out, "--force", "--no-figures"]) == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert (s["ssd"], s["stop"]) == ("Variant.ssd", 0.05)
     tr = np.load(tmp_path / "o" / "trace.npz")
@@ -385,12 +384,12 @@ def test_value_mapping():
     assert m == ValueMapping({1.0: 10.0, 2.0: 20.0}) and "ValueMapping" in repr(m)
 
 
-def test_string_and_binary_ports_appear_in_the_trace(tmp_path):
+def test_string_and_binary_ports_appear_in_the_trace(tmp_path, fmu_model):
     """FMI 3 String and Binary variables are ports of one str / bytes: wired from one
     FMU to another, recorded as object arrays, saved to .npz (numpy text) and CSV."""
     from hycosim.automaton.trace import Trace
 
-    path = build_model("types", 3, tmp_path)
+    path = fmu_model("types", 3)
     a, b = FMUBlock("a", path), FMUBlock("b", path)
     assert a.inputs["u_String"] == 1 and a.u["u_Binary"].tolist() == [b"\x00"]
     d = Diagram([a, b])
