@@ -38,8 +38,9 @@ from hycosim.automaton.exceptions import FMUError, ParameterError, SimulationTer
 from .ports import _FMUHost, _reraise, _unchecked
 from .variables import convert_value, type_info
 
-__all__ = ["MAX_COMPRESSION_RATIO", "MAX_MODEL_DESCRIPTION_BYTES", "MAX_UNPACKED_BYTES",
-           "FMUInstance", "check_archive", "read_description"]
+__all__ = ["MAX_COMPRESSION_RATIO", "MAX_ENTRIES", "MAX_MODEL_DESCRIPTION_BYTES",
+           "MAX_UNPACKED_BYTES", "FMUInstance", "check_archive", "check_entries",
+           "read_description"]
 
 _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
@@ -49,14 +50,53 @@ _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 MAX_UNPACKED_BYTES = 2 * 2**30
 MAX_COMPRESSION_RATIO = 200.0
 MAX_MODEL_DESCRIPTION_BYTES = 32 * 2**20
+#: The most entries an archive (an FMU, an SSP) may hold: past it, unpacking costs the
+#: file system more than any model needs (a zip of a million empty files).
+MAX_ENTRIES = 10_000
+
+
+def check_entries(infos: list[zipfile.ZipInfo], where: str,
+                  error: type[Exception] = FMUError) -> None:
+    """Refuse an archive's entries before extraction (an FMU's, an SSP's): more than
+    :data:`MAX_ENTRIES` of them; one whose path is absolute, holds a backslash, a drive or
+    ``..``; one name twice (also in another case: the later copy would silently replace
+    the earlier); an entry larger than 1 MiB that unpacks more than
+    :data:`MAX_COMPRESSION_RATIO` times its packed size; more than
+    :data:`MAX_UNPACKED_BYTES` in all. Each is one ``error`` naming ``where`` (the
+    archive) and the entry."""
+    if len(infos) > MAX_ENTRIES:
+        raise error(f"{where} holds {len(infos)} entries, more than MAX_ENTRIES = "
+                    f"{MAX_ENTRIES}; refused before extraction.")
+    total = 0
+    seen: dict[str, str] = {}
+    for info in infos:
+        name = info.filename
+        parts = name.split("/")
+        if name.startswith("/") or "\\" in name or ".." in parts or \
+                (len(name) > 1 and name[1] == ":"):
+            raise error(f"{where}: the entry {name!r} is not a relative path inside the "
+                        f"archive (absolute, a drive, a backslash or '..').")
+        key = name.rstrip("/").casefold()
+        if key in seen:
+            same = "" if seen[key] == name else f" (as {seen[key]!r})"
+            raise error(f"{where} holds the entry {name!r} twice{same}: one copy would "
+                        f"silently replace the other; refused before extraction.")
+        seen[key] = name
+        total += info.file_size
+        if info.file_size > 2**20 and \
+                info.file_size > MAX_COMPRESSION_RATIO * max(info.compress_size, 1):
+            raise error(f"{where}: the entry {name!r} unpacks {info.file_size} bytes from "
+                        f"{info.compress_size} (more than {MAX_COMPRESSION_RATIO:g} times: "
+                        f"a zip bomb?); refused before extraction.")
+    if total > MAX_UNPACKED_BYTES:
+        raise error(f"{where} unpacks {total} bytes, more than MAX_UNPACKED_BYTES = "
+                    f"{MAX_UNPACKED_BYTES}; refused before extraction.")
 
 
 def check_archive(path: str | Path) -> None:
-    """Refuse an FMU archive before extraction: an entry whose path is absolute, holds
-    a backslash, a drive or ``..``; more than :data:`MAX_UNPACKED_BYTES` unpacked; an
-    entry that unpacks more than :data:`MAX_COMPRESSION_RATIO` times its packed size;
-    a modelDescription.xml above :data:`MAX_MODEL_DESCRIPTION_BYTES` or missing. Each
-    is one :class:`~automaton.exceptions.FMUError` naming the FMU and the entry."""
+    """Refuse an FMU archive before extraction: its entries by :func:`check_entries`; a
+    modelDescription.xml above :data:`MAX_MODEL_DESCRIPTION_BYTES` or missing. Each is
+    one :class:`~automaton.exceptions.FMUError` naming the FMU and the entry."""
     path = Path(path)
     where = f"the FMU {str(path)!r}"
     try:
@@ -64,27 +104,13 @@ def check_archive(path: str | Path) -> None:
             infos = z.infolist()
     except (zipfile.BadZipFile, OSError, ValueError) as exc:
         raise FMUError(f"{where} is not a readable zip archive: {exc}") from None
-    total = 0
+    check_entries(infos, where)
     for info in infos:
-        name = info.filename
-        parts = name.split("/")
-        if name.startswith("/") or "\\" in name or ".." in parts or \
-                (len(name) > 1 and name[1] == ":"):
-            raise FMUError(f"{where}: the entry {name!r} is not a relative path inside the "
-                           f"archive (absolute, a drive, a backslash or '..').")
-        total += info.file_size
-        if info.file_size > 2**20 and \
-                info.file_size > MAX_COMPRESSION_RATIO * max(info.compress_size, 1):
-            raise FMUError(f"{where}: the entry {name!r} unpacks {info.file_size} bytes from "
-                           f"{info.compress_size} (more than {MAX_COMPRESSION_RATIO:g} times: "
-                           f"a zip bomb?); refused before extraction.")
-        if name == "modelDescription.xml" and info.file_size > MAX_MODEL_DESCRIPTION_BYTES:
+        if info.filename == "modelDescription.xml" and \
+                info.file_size > MAX_MODEL_DESCRIPTION_BYTES:
             raise FMUError(f"{where}: the entry 'modelDescription.xml' has {info.file_size} "
                            f"bytes, more than MAX_MODEL_DESCRIPTION_BYTES = "
                            f"{MAX_MODEL_DESCRIPTION_BYTES}; refused before parsing.")
-    if total > MAX_UNPACKED_BYTES:
-        raise FMUError(f"{where} unpacks {total} bytes, more than MAX_UNPACKED_BYTES = "
-                       f"{MAX_UNPACKED_BYTES}; refused before extraction.")
     if "modelDescription.xml" not in {i.filename for i in infos}:
         raise FMUError(f"{str(path)!r} is not an FMU: it has no modelDescription.xml.")
 

@@ -76,6 +76,7 @@ from hycosim.automaton.diagram import Diagram
 from hycosim.automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
 from .block import FMUBlock, read_description
+from .instance import check_entries
 from .me import FMUModelExchangeBlock
 from .variables import is_signal
 
@@ -687,6 +688,20 @@ def read_ssp(path: str | Path, *, ssd: str | None = None,
             raise ParameterError(f"`path`: {str(path)!r} is not an SSP archive (not a zip).")
         name = "SystemStructure.ssd" if ssd is None else \
             ssd if ssd.lower().endswith(".ssd") else ssd + ".ssd"
+        try:
+            with zipfile.ZipFile(path) as z:
+                infos = z.infolist()
+        except (zipfile.BadZipFile, OSError, ValueError) as exc:
+            raise ParameterError(f"`path`: the SSP {str(path)!r} is not a readable zip "
+                                 f"archive: {exc}") from None
+        for info in infos:  # refuse names that would leave the folder
+            if info.filename.startswith(("/", "\\")) or ".." in info.filename.replace(
+                    "\\", "/").split("/") or info.filename[1:2] == ":":
+                raise ParameterError(f"`path`: the SSP {str(path)!r} holds a file outside "
+                                     f"its root: {info.filename!r}.")
+        # an FMU's limits (size, ratio, entries, one entry of a name) before anything is
+        # unpacked: a later SystemStructure.ssd would silently replace the first
+        check_entries(infos, f"`path`: the SSP {str(path)!r}", ParameterError)
         tmp = tempfile.TemporaryDirectory(prefix="hycosim-ssp-")
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
