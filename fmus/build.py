@@ -37,6 +37,8 @@ __all__ = [
     "VARIABLES",
     "build_fmu",
     "build_model",
+    "check_library",
+    "entry_points",
 ]
 
 BUILD_DIR = Path(__file__).parent / "build"
@@ -73,19 +75,105 @@ def _compiler(cc: str | None) -> list[str]:
     return found[0]
 
 
+def entry_points(fmi: int, ident: str, cs: bool = True) -> list[str]:
+    """The FMI functions a built library must export for an FMU of FMI ``fmi`` with the
+    model identifier ``ident``, co-simulation (``cs``) or model exchange (FMI 1.0 prefixes
+    them with ``ident``)."""
+    if fmi == 1:
+        return [f"{ident}_fmiGetVersion", f"{ident}_fmiInstantiateSlave",
+                f"{ident}_fmiDoStep", f"{ident}_fmiFreeSlaveInstance"]
+    if fmi == 2:
+        return ["fmi2GetVersion", "fmi2Instantiate", "fmi2FreeInstance", "fmi2GetReal",
+                "fmi2DoStep" if cs else "fmi2GetDerivatives"]
+    return ["fmi3GetVersion", "fmi3FreeInstance", "fmi3GetFloat64",
+            *(["fmi3InstantiateCoSimulation", "fmi3DoStep"] if cs else
+              ["fmi3InstantiateModelExchange", "fmi3GetContinuousStateDerivatives"])]
+
+
+#: Loads a library in a process of its own and prints the names it lacks (a library a
+#: compiler botched may crash the process that maps it; never this one).
+_LOAD_CHECK = ("import ctypes, sys\nlib = ctypes.CDLL(sys.argv[1])\n"
+               "print(' '.join(n for n in sys.argv[2:] if not hasattr(lib, n)))\n")
+
+
+def check_library(lib: Path, names: list[str], what: str, cc: str) -> None:
+    """Refuse what the compiler ``cc`` made for ``what``: no file or an empty one, one
+    that does not load (in a child process, within the compiler's time limit), or one
+    that lacks one of the FMI functions ``names``; one :class:`HycosimError` line naming
+    the compiler each time."""
+    import signal
+    import sys
+
+    by = f"the C compiler {cc!r}"
+    if not lib.is_file() or lib.stat().st_size == 0:
+        raise HycosimError(f"{what}: {by} reported success but wrote "
+                           f"{'an empty' if lib.is_file() else 'no'} library {lib.name}; "
+                           f"check that compiler (CC).")
+    try:
+        res = subprocess.run([sys.executable, "-c", _LOAD_CHECK, str(lib), *names],
+                             capture_output=True, timeout=compile_timeout(),
+                             stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        raise HycosimError(f"{what}: the library {by} made did not load within "
+                           f"{compile_timeout():g} s (HYCOSIM_CC_TIMEOUT)") from None
+    if res.returncode != 0:
+        if res.returncode < 0:
+            why = f"loading it died of {signal.Signals(-res.returncode).name}"
+        else:
+            lines = res.stderr.decode(errors="replace").strip().splitlines()
+            why = lines[-1].replace(f"{lib}: ", "") if lines else f"exit {res.returncode}"
+        raise HycosimError(f"{what}: the library {by} made does not load ({why}); check "
+                           f"that compiler (CC).")
+    missing = res.stdout.decode(errors="replace").split()
+    if missing:
+        raise HycosimError(f"{what}: the library {by} made does not export "
+                           f"{', '.join(missing)}; check that compiler (CC).")
+
+
+def _failed(what: str, cc: str, res: subprocess.CompletedProcess, cmd: list[str]) -> str:
+    """A failed compile in words: the compiler, its exit code and first error on the
+    first line, then its whole stderr (its last 40 lines) and the command."""
+    err = res.stderr.decode(errors="replace").strip().splitlines()
+    first = next((x.strip() for x in err if "error" in x.lower()), err[0].strip() if err
+                 else "no message on stderr")
+    tail = "\n".join(err[-40:])
+    return (f"{what}: the C compiler {cc!r} failed (exit {res.returncode}): {first}\n"
+            f"{tail}\ncommand: {' '.join(cmd)}")
+
+
 def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: list[Path],
-             md: str, cc: str | None, extra: dict[str, str] | None = None) -> Path:
-    """Compile ``sources`` into ``binaries/<platform>/<ident>.so``, add the
-    modelDescription and the sources, zip into ``target``. The ``.fmu`` is written
-    under a temporary name and renamed into place, so a concurrent or interrupted
-    build never leaves a truncated FMU."""
+             md: str, cc: str | None, extra: dict[str, str] | None = None,
+             exports: list[str] | None = None) -> Path:
+    """Compile ``sources`` into ``binaries/<platform>/<ident>.so``, check it
+    (:func:`check_library`: it loads and exports ``exports``, by default the FMI
+    functions of a co-simulation FMU), add the modelDescription and the sources, zip
+    into ``target``. The ``.fmu`` is written under a temporary name and renamed into
+    place, so a concurrent or interrupted build never leaves a truncated FMU; a failed
+    build leaves no folder it created."""
     out = target.parent
+    made = [d for d in (out, *out.parents) if not d.exists()]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ParameterError(f"`out` {str(out)!r} cannot be created: "
                              f"{exc.strerror or exc}.") from None
+    try:
+        return _build(target, fmi, ident, sources, includes, md, cc, extra,
+                      exports if exports is not None else entry_points(fmi, ident))
+    except BaseException:
+        for d in made:  # innermost first; a folder something else came into stays
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        raise
+
+
+def _build(target: Path, fmi: int, ident: str, sources: list[Path], includes: list[Path],
+           md: str, cc: str | None, extra: dict[str, str] | None, exports: list[str]) -> Path:
+    out = target.parent
     cc_cmd = _compiler(cc)
+    what = f"compiling the FMI {fmi} FMU {ident!r}"
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         src = root / "sources"
@@ -102,12 +190,11 @@ def _package(target: Path, fmi: int, ident: str, sources: list[Path], includes: 
         try:  # with the kernels' time limit (HYCOSIM_CC_TIMEOUT)
             res = run_compiler(cmd)
         except subprocess.TimeoutExpired:
-            raise HycosimError(f"compiling the FMI {fmi} FMU {ident!r}: the C compiler did not "
-                               f"finish within {compile_timeout():g} s (HYCOSIM_CC_TIMEOUT)"
-                               ) from None
+            raise HycosimError(f"{what}: the C compiler did not finish within "
+                               f"{compile_timeout():g} s (HYCOSIM_CC_TIMEOUT)") from None
         if res.returncode != 0:
-            raise HycosimError(f"compiling the FMI {fmi} FMU {ident!r} failed:\n"
-                               f"{' '.join(cmd)}\n{res.stderr.decode(errors='replace')}")
+            raise HycosimError(_failed(what, " ".join(cc_cmd), res, cmd))
+        check_library(lib, exports, what, " ".join(cc_cmd))
         (root / "modelDescription.xml").write_text(md)
         for p in sources:
             shutil.copy(p, src / p.name)
@@ -163,4 +250,4 @@ def build_model(name: str, fmi: int = 2, out: str | Path | None = None,
     sources += [p for d in dirs for p in sorted(d.glob("*.c"))]
     return _package(out / f"{name}-fmi{fmi}.fmu", fmi, name, sources, [common, *dirs],
                     {1: generate.md1, 2: generate.md2, 3: generate.md3}[fmi](spec), cc,
-                    {"vars.h": h, "vars.c": c})
+                    {"vars.h": h, "vars.c": c}, entry_points(fmi, name, spec.cs))
