@@ -138,7 +138,7 @@ def _cli(args) -> int:
         simulate_model_interruptible,
     )
     from .output import new_run_folder
-    from .scenario import dump_scenario, load_scenario, parse_set
+    from .scenario import dump_scenario, load_scenario, parse_set, refuse_unread
 
     over = parse_set(args.set)
     model = is_model(args.scenario)
@@ -172,6 +172,7 @@ def _cli(args) -> int:
         name, text = ms.name, dump_model(ms)
     else:
         sc = load_scenario(args.scenario, over)
+        refuse_unread(sc, parse_set(args.set))  # a key the run would drop without a word
         name, text = sc.name, dump_scenario(sc)
         if sc.plant.kind == "fmu" and sc.plant.fmu:
             from .isolate import check_fmu

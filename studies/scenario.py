@@ -76,7 +76,8 @@ __all__ = ["Check", "Controller", "DEFAULTS", "Disturbance", "Fault", "Formation
            "MAX_MPC_BYTES", "MAX_RK4_STEPS", "Output", "Plant", "Reference", "Scenario",
            "add_set_option", "builtin_scenarios", "dump_scenario", "fault_overrides",
            "load_scenario", "parse_set", "plain", "read_toml", "rule", "run_identity",
-           "scenario_files", "scenario_from_dict", "scenario_keys"]
+           "refuse_unread", "scenario_files", "scenario_from_dict", "scenario_keys",
+           "unread_keys"]
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -627,6 +628,94 @@ def add_set_option(parser) -> None:
                              "disturbance.noise_sigma=[1,1,0.1]); VALUE is a TOML value "
                              "(finite numbers), else a string; options such as --duration "
                              "take precedence")
+
+
+#: Keys only the FMU plant reads (``plant.kind = "fmu"``).
+_FMU_KEYS = ("fmu", "fmu_version", "fmu_thrusts", "fmu_states", "fmu_noise", "fmu_disturbance",
+             "fmu_initial_states", "fmu_parameters", "fmu_check")
+#: Disturbance keys that act only with another one: key -> (the key it needs, its test).
+_NEEDS = {
+    "noise_start": ("noise_sigma", lambda d: any(d.noise_sigma)),
+    "burst_period": ("noise_sigma", lambda d: any(d.noise_sigma)),
+    "burst_on": ("burst_period", lambda d: d.burst_period > 0),
+    "constant_start": ("constant", lambda d: any(d.constant)),
+    "sine_frequency": ("sine_amplitude", lambda d: any(d.sine_amplitude)),
+    "sine_start": ("sine_amplitude", lambda d: any(d.sine_amplitude)),
+    "vertex_start": ("vertex", lambda d: d.vertex),
+    "vertex_frequency": ("vertex", lambda d: d.vertex),
+}
+
+
+def _tables_read(sc: Scenario, kind: str) -> set[str]:
+    """The ``[controller.<kind>]`` tables a run of ``sc`` with controller ``kind`` reads:
+    its own, those it uses, and the MPC's where the vertex disturbance takes its frequency
+    from the MPC loop."""
+    from .controllers import architecture
+
+    read = {kind, *architecture(kind).uses}
+    d = sc.disturbance
+    if d.vertex and not all(d.vertex_frequency):
+        read.add("mpc")
+    return read
+
+
+def unread_keys(sc: Scenario, keys, kinds: tuple[str, ...] | None = None) -> dict[str, str]:
+    """Of the dotted scenario ``keys`` (as ``--set`` gives them), those no run of ``sc``
+    reads, each with why: an FMU plant's key for the Python plant (and the Python plant's
+    ``substeps`` for an FMU; ``fmu_version``, our own FMU's, beside ``fmu``), a
+    ``[controller.<kind>]`` table the controller does not read (``kinds``: the controllers
+    the runs use, default the scenario's), a disturbance key whose disturbance is off.
+    Such a key would be taken without a word and change nothing."""
+    kinds = kinds or (sc.controller.kind,)
+    out: dict[str, str] = {}
+    p, d = sc.plant, sc.disturbance
+    for full in keys:
+        section, _, rest = full.partition(".")
+        name = rest.split(".")[0]
+        if section == "plant" and name in _FMU_KEYS and p.kind != "fmu":
+            out[full] = (f"only the FMU plant reads it (plant.kind = \"fmu\"); this run's "
+                         f"plant is {p.kind!r}")
+        elif section == "plant" and name == "fmu_version" and p.fmu:
+            out[full] = (f"it is the FMI version of hycosim's own FMU, and plant.fmu names "
+                         f"another ({p.fmu!r})")
+        elif section == "plant" and name == "substeps" and p.kind == "fmu":
+            out[full] = "only the Python plant reads it; this run's plant is an FMU"
+        elif section == "controller" and "." in rest and name in sc.controller.tables:
+            read = set().union(*(_tables_read(sc, k) for k in kinds))
+            if name not in read:
+                ctl = " or ".join(repr(k) for k in kinds)
+                out[full] = (f"the controller {ctl} reads the tables "
+                             f"{', '.join(f'[controller.{t}]' for t in sorted(read))}, not "
+                             f"[controller.{name}]; choose the controller with controller.kind "
+                             f"(--controller)")
+        elif section == "disturbance" and name in _NEEDS:
+            need, on = _NEEDS[name]
+            if not on(d):
+                out[full] = f"it acts only with `disturbance.{need}` set, which is off here"
+    return out
+
+
+def refuse_unread(sc: Scenario, keys, option: str = "--set",
+                  kinds: tuple[str, ...] | None = None) -> None:
+    """``ParameterError`` for the first key of ``keys`` that no run of ``sc`` reads
+    (:func:`unread_keys`), naming it (as ``option KEY``; with ``option`` empty, as a
+    sweep's varied key), why and the keys of its section that do reach the run."""
+    unread = unread_keys(sc, keys, kinds)
+    if not unread:
+        return
+    full, why = next(iter(unread.items()))
+    section = full.partition(".")[0]
+    if section == "controller":  # the keys of the controller's own table
+        own = (kinds or (sc.controller.kind,))[0]
+        where, prefix = f"[controller.{own}]", f"controller.{own}."
+    else:
+        where, prefix = f"the {section} keys this run reads", f"{section}."
+    cands = [k for k, *_ in scenario_keys()
+             if k.startswith(prefix) and k not in unread_keys(sc, [k], kinds)]
+    shown = ", ".join(cands[:12]) + (", ..." if len(cands) > 12 else "")
+    label = f"`{option} {full}`" if option else f"the varied key `{full}`"
+    raise ParameterError(f"{label} would not reach the run: {why}; {where}: "
+                         f"{shown or 'none'}.")
 
 
 def dump_scenario(sc: Scenario) -> str:

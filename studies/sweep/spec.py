@@ -190,7 +190,9 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
     Every case is loaded with :func:`studies.scenario.load_scenario` (a model's with
     :func:`studies.model.load_model`), so a key the scenario schema (or the model) does
     not know, or a value it refuses, raises :class:`ParameterError` naming it before any
-    run starts.
+    run starts; so does a varied key that no case's run reads
+    (:func:`studies.scenario.unread_keys`: an FMU plant's key with the Python plant), whose
+    cases would differ in their label only.
 
     Returns
     -------
@@ -203,7 +205,13 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
         run reads); in case order, then seed order.
     """
     from ..model import load_model, model_files, model_identity
-    from ..scenario import fault_overrides, load_scenario, scenario_files
+    from ..scenario import (
+        fault_overrides,
+        load_scenario,
+        refuse_unread,
+        scenario_files,
+        unread_keys,
+    )
 
     model = spec.get("model", False)
     # (a model may need its [set] keys to load at all: a step, say)
@@ -219,6 +227,7 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
     tasks: list = []
     seen: dict = {}
     memo: dict[str, str] = {}
+    reach: dict[str, list] = {}  # varied key -> [a case's scenario, whether any case reads it]
     for explicit in spec["cases"]:
         for point in itertools.product(*spec["grid"].values()):
             values = {**explicit, **dict(zip(names, point, strict=True))}
@@ -232,6 +241,10 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
                 else:
                     over = fault_overrides(base_faults, assignment, "sweep")
                     sc = load_scenario(spec["base"], over)
+                    for k in values:  # which varied keys reach this case's runs
+                        if k != "fault" and "[" not in k:
+                            reach.setdefault(k, [sc, False])
+                            reach[k][1] |= not unread_keys(sc, [k])
                     ident, files = _identity(sc), _files(scenario_files(sc), memo)
             except ParameterError as exc:
                 label = ", ".join(f"{k}={v!r}" for k, v in values.items()) or "the base case"
@@ -246,6 +259,9 @@ def expand(spec: dict) -> tuple[list[dict], list[dict]]:
                 tasks.append({"key": _key(ident, seed, files), "case": len(cases) - 1,
                               "seed": seed, "base": spec["base"], "overrides": o,
                               "values": values, "files": files})
+    for k, (sc, read) in reach.items():  # varied, and no case's run reads it: cases alike
+        if not read:  # in all but their label
+            refuse_unread(sc, [k], "")
     return cases, tasks
 
 
