@@ -471,7 +471,8 @@ def _split(trace: Trace, seeds: list[int]) -> list[Trace]:
 
 def simulate_model(ms: ModelScenario, *, seeds: list[int] | None = None,
                    progress: bool | None = None,
-                   on_master: Callable[[Master], None] | None = None
+                   on_master: Callable[[Master], None] | None = None,
+                   on_partial: Callable[[Callable], None] | None = None
                    ) -> list[tuple[Trace, dict]]:
     """Build and run ``ms``; one ``(trace, summary)`` per seed of ``seeds`` (default: the
     scenario's seed alone; several need a batch model, or run one by one).
@@ -480,6 +481,10 @@ def simulate_model(ms: ModelScenario, *, seeds: list[int] | None = None,
     ``status = "failed"`` and the ``error`` come back; a model that cannot be built
     raises. ``summary["status"]`` is ``ok``, ``failed``, ``terminated`` (a block ended
     the run) or ``interrupted`` (``Master.request_stop``, e.g. a signal).
+    ``on_partial`` is called with a function that gives, from another thread while the
+    run is stuck in a block's call (a model's ``do_step`` that never returns), the
+    (trace, summary) of the first seed recorded so far (``interrupted``; None before the
+    run starts), as :func:`studies.simulation.simulate_scenario` does.
     """
     many = seeds is not None and len(seeds) > 1
     if many and not ms.batch:
@@ -494,12 +499,24 @@ def simulate_model(ms: ModelScenario, *, seeds: list[int] | None = None,
     if on_master is not None:
         on_master(master)
     wall = time.perf_counter()
+    if on_partial is not None:
+        def partial():
+            tr = master.snapshot()  # (stopped: the summary says interrupted)
+            return None if tr is None else \
+                _summaries(ms, tr, seeds, None, time.perf_counter() - wall, scheme, why)[0]
+        on_partial(partial)
     error = None
     try:
         trace = master.run(ms.start + ms.duration)
     except SimulationError as exc:
         trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
+    return _summaries(ms, trace, seeds, error, wall, scheme, why)
+
+
+def _summaries(ms: ModelScenario, trace: Trace, seeds: list[int], error, wall: float,
+               scheme: str, why: str) -> list[tuple[Trace, dict]]:
+    """The (trace, summary) of each seed of a model's run from the master's ``trace``."""
     traces = _split(trace, seeds) if ms.batch else [trace]
     out = []
     for seed, tr in zip(seeds, traces, strict=True):
@@ -535,13 +552,19 @@ def simulate_model(ms: ModelScenario, *, seeds: list[int] | None = None,
 def simulate_model_interruptible(ms: ModelScenario, progress: bool, stop: Any
                                  ) -> tuple[Trace | None, dict, None]:
     """:func:`simulate_model` with ``stop`` (a :class:`studies.simulation.StopOnSignals`)
-    stopping the master; a signal while the model is built gives no trace and an
-    ``interrupted`` summary. Returns (trace, summary, None) as ``hycosim run`` wants."""
+    stopping the master, and giving it the partial trace of a run stuck in a call (a
+    model's hung ``do_step``: :func:`studies.simulation.hung_run`); a signal while the
+    model is built gives no trace and an ``interrupted`` summary. Returns (trace,
+    summary, None) as ``hycosim run`` wants."""
     from .simulation import no_trace_summary
+
+    def put(fn: Callable) -> None:
+        stop.partial = fn
 
     try:
         with np.errstate(over="ignore", invalid="ignore"):
-            trace, summary = simulate_model(ms, progress=progress, on_master=stop.attach)[0]
+            trace, summary = simulate_model(ms, progress=progress, on_master=stop.attach,
+                                            on_partial=put)[0]
     except KeyboardInterrupt:  # while the model was being built: nothing ran
         return None, no_trace_summary(ms, "interrupted"), None
     return trace, summary, None
