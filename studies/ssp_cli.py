@@ -246,7 +246,25 @@ def _run(args) -> int:
             sys.stderr.flush()
             os._exit(rc)
 
+        def exited() -> None:  # native code called exit() in the run (an FMU's exit(3))
+            got = sig.partial() if sig.partial is not None else None
+            trace = got[0] if got else None
+            end = (trace.meta.get("end") if trace is not None else None) or {}
+            if trace is not None:
+                trace.meta["end"] = None  # the run did not end: the process was to end
+            who = f"block {end['block']!r}" if end.get("block") else "native code"
+            code = "exit()" if sig.exit_status is None else f"exit({sig.exit_status})"
+            error = {"message": f"{who} called {code} during its call, which would have "
+                                f"ended hycosim with that code", "block": end.get("block"),
+                     "t": end.get("t"), "exit_status": sig.exit_status}
+            rc = save((trace, "failed", error), None)
+            out.close()
+            sys.stderr.flush()
+            os._exit(rc)
+
         sig.on_hang = hung
+        if not args.isolate:  # an FMU's exit() in this process: a failed run, exit 1
+            sig.arm_exit(exited)
         if args.isolate:
             sig.settle()  # this process only waits on the child
             try:
