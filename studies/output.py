@@ -26,6 +26,7 @@ A run's folder is filled by :func:`save_run` (the trace in the formats of
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -109,6 +110,12 @@ class OutputDir:
     fresh : bool
         ``path`` was just made for this command (:func:`new_run_folder`): an
         exception removes it as if this object had created it.
+    staging : str, optional
+        A fixed name for the staging folder, which is kept when the command ends
+        without committing (an interrupt, an error, ``kill -9``): a resumable
+        command's finished work (``hycosim study``'s), which a later command on the
+        folder finds there and goes on from. Without it the staging folder is
+        ``.staging-<pid>``, removed on any end and by the next writer.
 
     Use as a context manager: the lock is taken on entry; on a normal exit the
     staged files are committed, on an exception they are discarded and an
@@ -118,13 +125,16 @@ class OutputDir:
     """
 
     def __init__(self, path: str | Path, owned: Iterable[str], *, force: bool = False,
-                 option: str = "--out", last: str | None = None, fresh: bool = False):
+                 option: str = "--out", last: str | None = None, fresh: bool = False,
+                 staging: str | None = None):
         if not str(path).strip():
             raise ParameterError(f"`{option}` must name a folder; got {str(path)!r}.")
         self.path, self.owned, self.force = Path(path), set(owned), bool(force)
         self.option, self.last = option, last
         self._lock: FileLock | None = None
-        self.staging: Path = self.path / f"{_STAGING_PREFIX}{os.getpid()}"
+        self.staging: Path = self.path / (staging or f"{_STAGING_PREFIX}{os.getpid()}")
+        self._keep = staging is not None  # the staging folder outlives an uncommitted end
+        self._moved = False  # the staged files were moved into place
         self.committed = False
         #: An incomplete result was not committed over the earlier run's (:meth:`commit`).
         self.kept_old = False
@@ -162,7 +172,7 @@ class OutputDir:
                                      f" pass --force to replace them, or choose another folder.")
             for stale in self.path.glob(f"{_STAGING_PREFIX}*"):  # from writers that died
                 shutil.rmtree(stale, ignore_errors=True)
-            self.staging.mkdir()
+            self.staging.mkdir(exist_ok=self._keep)
         except BaseException:
             self.close()
             self.discard()
@@ -200,11 +210,16 @@ class OutputDir:
         write_json(self.path / MANIFEST_NAME, new)
         for name in sorted(new, key=lambda n: n == self.last):
             os.replace(self.staging / name, self.path / name)
-        self.committed = True
+        self.committed = self._moved = True
 
     def close(self) -> None:
-        """Remove what is left of the staging folder and release the lock."""
-        shutil.rmtree(self.staging, ignore_errors=True)
+        """Remove what is left of the staging folder (a kept one only once committed, or
+        when empty) and release the lock."""
+        if not self._keep or self._moved:
+            shutil.rmtree(self.staging, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):  # not empty: the work is kept
+                self.staging.rmdir()
         if self._lock is not None:
             self._lock.release()
             self._lock = None

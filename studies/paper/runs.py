@@ -93,7 +93,8 @@ def _row(key, regime, sc, arch, overrides, seed, n_seeds, source, flat: dict,
 
 def _events(info, n0: int) -> list[tuple[int, float, int, str, str]]:
     """``(copy, t, agent, block, cause)`` of every logged fallback, projection and clip
-    of a batch (a rolled-back step logs once)."""
+    of a batch (a rolled-back step logs once), in that order (the whole tuple: two blocks'
+    events at one instant keep one order from run to run)."""
     from hycosim.components.control.blocks import SwitchingController
 
     seen = set()
@@ -101,7 +102,7 @@ def _events(info, n0: int) -> list[tuple[int, float, int, str, str]]:
         for c in (b.controllers.values() if isinstance(b, SwitchingController) else [b]):
             for t, i, cause in getattr(c, "events", ()):
                 seen.add((i // n0, t, i % n0, c.name, cause))
-    return sorted(seen, key=lambda e: (e[0], e[1], e[2]))
+    return sorted(seen)
 
 
 def _w_outside(sc: Scenario, tr, n: int) -> tuple[float, np.ndarray]:
@@ -143,9 +144,16 @@ def _late_att_max(tr, n: int) -> float:
 
 
 def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration, out: Path,
-            sets: dict | None = None, role: str = "scenario"):
+            sets: dict | None = None, role: str = "scenario", *, book: Path | None = None,
+            on_master=None, stop=None):
     """One detail run over its seeds (one seed where nothing is random): rows, events,
-    seed 1's trace, summary and info (saved under ``out/runs/key``)."""
+    seed 1's trace, summary and info (saved under ``out/runs/key``).
+
+    ``book``: the folder of the study's records of finished detail runs (a resumed study
+    takes a run it finds there instead of running it again; each run finished is recorded
+    there). ``on_master`` hears of the run's master (a signal stops it at a step
+    boundary) and of None after it; a run that a set ``stop`` ended is not finished:
+    ``KeyboardInterrupt``."""
     from hycosim.automaton.exceptions import SimulationError
     from hycosim.studies.output import save_run
     from hycosim.studies.scenario import load_scenario
@@ -155,7 +163,16 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
     a = plan.arch(arch_key)
     sc = load_scenario(scen, {**base_overrides(duration, sets), **overrides})
     seeds = [seeds[0]] if _deterministic(sc) else list(seeds)
-    batch, info = simulate_seeds(sc, seeds, a.kind)
+    kept = None if book is None else _kept_detail(book, key, sc, a, seeds, out)
+    if kept is not None:
+        return kept
+    try:
+        batch, info = simulate_seeds(sc, seeds, a.kind, on_master=on_master)
+    finally:
+        if on_master is not None:
+            on_master(None)
+    if stop is not None and stop.is_set() or batch[0][1]["status"] == "interrupted":
+        raise KeyboardInterrupt  # stopped part-way: not a finished run
     if batch[0][1]["status"] == "failed":
         raise SimulationError(f"the study's {key} run failed: {batch[0][1]['error']['message']}")
     n0 = sc.formation.agents
@@ -198,8 +215,59 @@ def _detail(key: str, scen: str, arch_key: str, overrides: dict, seeds, duration
     per_seed = {k: np.array([row[k] for row in rows], dtype=float)
                 for k in ("att", "pos", "pos_all", "att_all", "dtau", "tau", "cv", "formation",
                           "switches", "tube_share", "late_att_max")}
+    if book is not None:
+        _record_detail(book, key, sc, a.kind, seeds, rows, ev, s, per_seed)
     return rows, ev, {"sc": sc, "trace": tr, "summary": s, "info": info, "label": a.label,
                       "seeds": per_seed}
+
+
+def _detail_identity(sc: Scenario, kind: str, seeds) -> str:
+    """What a detail run's record must match to stand for the run: its loaded scenario,
+    controller and seeds."""
+    from hycosim.studies.scenario import run_identity
+
+    return json.dumps({"scenario": run_identity(sc), "kind": kind, "seeds": list(seeds)},
+                      sort_keys=True, default=str)
+
+
+def _record_detail(book: Path, key: str, sc: Scenario, kind: str, seeds, rows, events,
+                   summary: dict, per_seed: dict) -> None:
+    """Record a finished detail run (its trace is already in ``runs/key``) for a resumed
+    study: its rows, events, summary and per-seed metrics, in JSON that keeps NaN (what
+    the run gave, to the bit)."""
+    from hycosim.automaton.atomic import write_text
+    from hycosim.automaton.jsonsafe import json_default
+
+    (book / "details").mkdir(parents=True, exist_ok=True)
+    write_text(book / "details" / f"{key}.json", json.dumps(
+        {"identity": _detail_identity(sc, kind, seeds), "rows": rows, "events": events,
+         "summary": summary, "per_seed": per_seed}, default=json_default))
+
+
+def _kept_detail(book: Path, key: str, sc: Scenario, a: plan.Arch, seeds, out: Path):
+    """A detail run an interrupted study finished (:func:`_record_detail`), as
+    :func:`_detail` returns it, or None (not finished, or recorded for another run)."""
+    from hycosim.automaton import Trace
+    from hycosim.studies.builder import build
+    from hycosim.studies.controllers import architecture
+    from hycosim.studies.fmu_plant import fmu_plant
+
+    path, trace = book / "details" / f"{key}.json", out / "runs" / key / "trace.npz"
+    try:
+        rec = json.loads(path.read_text())
+        if rec["identity"] != _detail_identity(sc, a.kind, seeds):
+            return None
+        tr = Trace.load_npz(trace)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    # the info the figures read (the graph, the slots): the diagram built again, not run
+    sk = replace(sc, controller=replace(sc.controller, kind=architecture(a.kind).kind))
+    _, info = build(sk, layout="fleet", seeds=list(seeds),
+                    plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
+    per_seed = {k: np.array(v, dtype=float) for k, v in rec["per_seed"].items()}
+    return rec["rows"], rec["events"], {"sc": sc, "trace": tr, "summary": rec["summary"],
+                                        "info": info, "label": a.label,
+                                        "seeds": per_seed}
 
 
 _FALLBACKS = ("solver failure", "infeasible tightened problem")
@@ -211,10 +279,13 @@ def lost_of(summary: dict) -> dict:
 
 
 def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, duration,
-                  out: Path, workers, dask, sets: dict | None = None, on_row=None
-                  ) -> list[dict]:
+                  out: Path, workers, dask, sets: dict | None = None, on_row=None,
+                  stop=None) -> list[dict]:
     """The frontier runs of one regime on the sweep machinery: one case per ``(arch,
-    overrides, role)``, its seeds as one fleet."""
+    overrides, role)``, its seeds as one fleet. The sweep's folder is resumed: the runs an
+    interrupted study stored there are kept, the others run. ``stop`` (a
+    :class:`~studies.sweep.StopRequest`) stops it: ``KeyboardInterrupt``, its finished
+    runs stored."""
     from hycosim.studies.scenario import load_scenario
     from hycosim.studies.sweep import run_sweep
 
@@ -224,7 +295,9 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, 
             "cases": [{"controller.kind": a.kind, **o} for a, o, _ in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
-                    progress=False, batch=len(seeds), on_row=on_row)
+                    progress=False, batch=len(seeds), on_row=on_row, resume=True, stop=stop)
+    if res.interrupted:
+        raise KeyboardInterrupt  # a signal (or a lost scheduler): the study stops here too
     rows = []
     for r in res.rows:
         a, o, role = cases[r["case"]]
@@ -315,14 +388,20 @@ def planned_work(quick: bool, duration: float | None = None, sets: dict | None =
 
 
 def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | None,
-            dask: str | None, bar, sets: dict | None = None
-            ) -> tuple[list[dict], list[dict], dict]:
+            dask: str | None, bar, sets: dict | None = None, stop=None, on_master=None,
+            book: Path | None = None) -> tuple[list[dict], list[dict], dict]:
     """Every run of the study: (table rows, event rows, detail runs by key).
 
     The frontier sweeps run on the sweep machinery's pool while this process runs the
     detail runs (a thread waits on the pool), so both cores stay busy. ``bar.update(runs,
     note, cost=...)`` hears of every finished run with its expected CPU seconds
     (:func:`run_cost`); a sweep's rows as they come.
+
+    Resumable: each finished run stays in ``out`` (a sweep's rows in its row store, a
+    detail run's record in ``book``, see :func:`_detail`), and a run found there is not
+    run again. ``stop`` (a :class:`~studies.sweep.StopRequest`, set by a signal) ends
+    the sweeps at their next run and the detail runs at a step boundary
+    (``on_master``: see :func:`_detail`): ``KeyboardInterrupt``, every finished run kept.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -334,23 +413,42 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
         for regime, cs in cases.items():
             from hycosim.studies.scenario import load_scenario
 
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
             one = run_cost(load_scenario(plan.REGIMES[regime][0],
                                          base_overrides(duration, sets)), "sweep")
-            got += _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets,
-                                 on_row=lambda row, reg=regime, c=one: bar.update(
-                                     1, note=f"frontiers of regime {reg}", cost=c))
+            heard = [0]
+
+            def row_done(row, reg=regime, c=one, n=heard):
+                n[0] += 1
+                bar.update(1, note=f"frontiers of regime {reg}", cost=c)
+
+            mine = _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets,
+                                 on_row=row_done, stop=stop)
+            if len(mine) > heard[0]:  # runs an interrupted study had finished
+                bar.update(len(mine) - heard[0], note=f"frontiers of regime {regime} (kept)",
+                           cost=one * (len(mine) - heard[0]))
+            got += mine
         return got
+
+    def detail(*args, **kw):
+        return _detail(*args, **kw, book=book, on_master=on_master, stop=stop)
 
     rows, events, details = [], [], {}
     with ThreadPoolExecutor(1) as pool:
         swept = pool.submit(sweeps)
-        for key, scen, a, over in plan.DETAIL:
-            r, ev, d = _detail(key, scen, a, over, seeds, duration, out, sets)
-            rows += r
-            events += ev
-            details[key] = d
-            bar.update(len(r), note=key, cost=run_cost(d["sc"], "detail", len(r)))
-        rows += swept.result()
+        try:
+            for key, scen, a, over in plan.DETAIL:
+                r, ev, d = detail(key, scen, a, over, seeds, duration, out, sets)
+                rows += r
+                events += ev
+                details[key] = d
+                bar.update(len(r), note=key, cost=run_cost(d["sc"], "detail", len(r)))
+            rows += swept.result()
+        except BaseException:
+            if stop is not None:  # the sweeps stop too, at their next run
+                stop.set()
+            raise
     for regime, (scen, _) in plan.REGIMES.items():
         # the null at the hybrid's own measured tube share and switching rate (scenario
         # tuning): random slots of length T at share s switch 2 s (1 - s) / T times a
@@ -365,11 +463,11 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
         rate = float(np.mean([r["switches"] for r in hyb])) / sc.duration
         period = 2 * share * (1 - share) / rate if rate > 0 else sc.duration
         period = float(min(max(round(period / sc.dt) * sc.dt, sc.dt), sc.duration))
-        r, ev, d = _detail(f"null_{regime}", scen, "sw_random",
-                           {"controller.hybrid.switching": "random",
-                            "controller.hybrid.switch_level": share,
-                            "controller.hybrid.switch_period": period},
-                           seeds, duration, out, sets, role="null")
+        r, ev, d = detail(f"null_{regime}", scen, "sw_random",
+                          {"controller.hybrid.switching": "random",
+                           "controller.hybrid.switch_level": share,
+                           "controller.hybrid.switch_period": period},
+                          seeds, duration, out, sets, role="null")
         rows += r
         events += ev
         bar.update(len(r), note=f"random time share at the hybrid's share, regime {regime}",

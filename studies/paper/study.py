@@ -13,15 +13,27 @@ the table alone), ``frontiers.json``, ``switching.json``, ``fault_envelope.json`
 figures, ``REPORT.md`` and ``report.html`` (one self-contained page with the noisy run's
 animation). ``--quick``: fewer seeds and grid points, the same figures.
 ``hycosim study fault`` runs the fault envelope alone in its full form.
+
+SIGINT or SIGTERM stops the study within seconds at its runs' boundaries (a run under way
+is dropped, whatever its workers do) and keeps every finished run in
+``OUT/.study-resume``, which ``kill -9`` leaves too; ``--resume`` finishes the study with
+the rows an uninterrupted one gives. Results already in ``--out`` are replaced
+(``--force``) only by a complete study.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
+import signal
 import sys
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,7 +42,8 @@ from . import plan
 if TYPE_CHECKING:
     from hycosim.studies.scenario import Scenario
 
-__all__ = ["FAULT_FILES", "STUDY_FILES", "register", "run_fault", "run_study"]
+__all__ = ["FAULT_FILES", "STUDY_FILES", "WORK", "StudyInterrupted", "register", "run_fault",
+           "run_study"]
 
 
 def register(sub) -> None:
@@ -46,7 +59,11 @@ def register(sub) -> None:
     p.add_argument("--out", default=None,
                    help="output folder (default runs/paper-study, runs/fault-envelope)")
     p.add_argument("--force", action="store_true",
-                   help="replace the results of an earlier study in --out")
+                   help="replace the results of an earlier study in --out (only once the new "
+                        "one is complete), or start an interrupted one anew")
+    p.add_argument("--resume", action="store_true",
+                   help="paper only: finish the study interrupted in --out (its options are "
+                        "the interrupted study's), running only the runs it had not finished")
     p.add_argument("--duration", type=float, default=None,
                    help="override the duration (s); paper only (fault: its --fault budget "
                         "sets the time after the fault)")
@@ -104,10 +121,14 @@ def _cli(args) -> int:
             print(f"{e['label']}, rotor {e['rotor']}: smallest surviving eta {tag}")
         print(f"report: {Path(args.out or 'runs/fault-envelope') / 'fault_envelope_noise.json'}")
         return 0
-    claims = run_study(Path(args.out or "runs/paper-study"), duration=args.duration,
-                       force=args.force, quick=args.quick, workers=args.workers,
-                       dask=args.dask, fault=args.fault, sets=sets,
-                       argv=getattr(args, "argv", None))
+    try:
+        claims = run_study(Path(args.out or "runs/paper-study"), duration=args.duration,
+                           force=args.force, quick=args.quick, workers=args.workers,
+                           dask=args.dask, fault=args.fault, sets=sets,
+                           argv=getattr(args, "argv", None), resume=args.resume)
+    except StudyInterrupted as exc:
+        print(f"hycosim study: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     from .report import verdict_line
 
     for c in claims:  # one line each; REPORT.md has everything measured
@@ -130,6 +151,9 @@ def _refuse_foreign(args) -> None:
                 opt == "fault" and args.name == "fault"):
             raise ParameterError(f"`--{opt}` is not supported by `study {args.name}` (it is "
                                  f"`study {owner}`'s); drop it; got {getattr(args, opt)!r}.")
+    if args.resume and args.name != "paper":
+        raise ParameterError(f"`--resume` is not supported by `study {args.name}` (it finishes "
+                             f"an interrupted `study paper`); drop it.")
     if args.name == "tune" and args.duration is not None:
         raise ParameterError(f"`--duration` is not supported by `study tune` (the search runs "
                              f"the regimes' own flights, which the study reports on); got "
@@ -165,34 +189,280 @@ STUDY_FILES = ("runs", "sweeps", "figures", "runs.csv", "runs.parquet", "events.
                "animation.gif", "report.html", "REPORT.md")
 
 
+#: The study's work in ``--out`` until it is complete: the files it has written (the
+#: finished runs among them) and, in :data:`BOOK`, its options and the records a resumed
+#: study reads (:class:`studies.output.OutputDir`'s kept staging folder).
+WORK = ".study-resume"
+#: Inside :data:`WORK`: the options (``study.json``), the finished detail runs' records
+#: (``details/``) and fault envelope runs (``fault_runs.jsonl``); dropped at the commit.
+BOOK = ".book"
+
+
+class StudyInterrupted(KeyboardInterrupt):
+    """The study stopped on a signal, its finished runs kept in ``OUT/.study-resume``:
+    the message says how many and how to finish it; ``signum`` is the signal."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
 def run_study(out: Path, duration: float | None = None, force: bool = False, *,
               quick: bool = False, workers: int | None = None, dask: str | None = None,
               fault: str | None = None, sets: dict | None = None,
-              argv: list[str] | None = None) -> list[dict]:
+              argv: list[str] | None = None, resume: bool = False) -> list[dict]:
     """Run the study into ``out`` (locked, committed atomically; see studies.output) and
     return its claims. ``fault``: the fault envelope's budget (default ``study``,
     ``quick`` with ``quick``). ``sets``: scenario overrides (``--set``, dotted keys) for
     every run, beneath each run's own tuning and ``duration``; refused before any run if a
     scenario of the study does not take them. ``argv``: the command line, for
-    ``provenance.json``."""
-    from hycosim.studies.output import OutputDir
+    ``provenance.json``.
 
-    fault = fault or ("quick" if quick else "study")
-    sets = dict(sets or {})
-    _check_sets(sets)
-    with OutputDir(out, STUDY_FILES, force=force, last="REPORT.md") as od:
-        return _run_study(od.staging, duration, quick, workers, dask, fault, sets, argv)
+    SIGINT and SIGTERM (in the main thread) stop the study at its runs' boundaries
+    within seconds: :class:`StudyInterrupted`, every finished run kept in ``out/``
+    :data:`WORK`. ``resume`` finishes that study (its options are the interrupted one's:
+    those given here must agree) running only what it had not finished; without it a
+    folder holding an interrupted study is refused, and ``force`` starts it anew.
+    """
+    from hycosim.studies.output import OutputDir
+    from hycosim.studies.sweep import StopRequest
+
+    stop = StopRequest()
+    given = {"quick": quick, "duration": duration,
+             "fault": fault if resume else (fault or ("quick" if quick else "study")),
+             "set": dict(sets or {})}
+    if not resume:
+        _check_sets(given["set"])
+    od = OutputDir(out, STUDY_FILES, force=force or resume, last="REPORT.md", staging=WORK)
+    guard = _Signals(stop, lambda signum: _hung(od, stop, signum))
+    try:
+        with guard, od:
+            opts = _open_work(od, given, force, resume)
+            claims = _run_study(od.staging, opts["duration"], opts["quick"], workers, dask,
+                                opts["fault"], opts["set"], argv, stop=stop, guard=guard,
+                                resume=resume)
+            guard.settle()  # from here a signal waits: the commit is quick
+            _drop(od.staging / BOOK)
+            return claims
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, StudyInterrupted) or not od.staging.exists():
+            raise
+        stop.set()
+        raise StudyInterrupted(_interrupted_text(od, stop.signum), stop.signum
+                               or signal.SIGINT) from None
+    finally:
+        stop.close()
+
+
+def _open_work(od, given: dict, force: bool, resume: bool) -> dict:
+    """The options of the study in ``od`` (opened): ``given``, written to the record of a
+    new study; with ``resume`` the interrupted study's (those given must agree). A folder
+    holding an interrupted study is refused without ``resume`` or ``force`` (which clears
+    it)."""
+    import shutil
+
+    from hycosim.automaton.atomic import write_text
+    from hycosim.automaton.exceptions import ParameterError
+
+    record = od.staging / BOOK / "study.json"
+    where = f"`--out` {str(od.path)!r}"
+    rec = None
+    if record.is_file():
+        try:
+            rec = json.loads(record.read_text())
+            rec["options"]["quick"], rec["options"]["fault"]  # noqa: B018 - its shape
+        except (OSError, ValueError, KeyError, TypeError):
+            raise ParameterError(f"{where}: the record of its interrupted study "
+                                 f"({WORK}/{BOOK}/study.json) is damaged; pass --force to start "
+                                 f"the study anew.") from None
+    if rec is not None and not resume:
+        if not force:
+            raise ParameterError(f"{where} holds an interrupted study ({_finished(od.staging)} "
+                                 f"in {WORK}); pass --resume to finish it, or --force to start "
+                                 f"anew.")
+        shutil.rmtree(od.staging)
+        od.staging.mkdir()
+        rec = None
+    if resume:
+        if rec is None:
+            raise ParameterError(f"`--resume`: {where} holds no interrupted study to finish "
+                                 f"(no {WORK} there); run the study without --resume.")
+        opts = rec["options"]
+        for name, value in given.items():
+            if value not in (None, False, {}) and value != opts[name]:
+                shown = {"set": "--set", "quick": "--quick", "duration": "--duration",
+                         "fault": "--fault"}[name]
+                raise ParameterError(f"`--resume`: `{shown}` must be the interrupted study's "
+                                     f"({opts[name]!r}) or left out; got {value!r}.")
+        if od._previous() and not (force or rec.get("force")):
+            raise ParameterError(f"{where} holds the results of an earlier study besides the "
+                                 f"interrupted one; pass --force to replace them.")
+        _check_sets(opts["set"])
+        return opts
+    for stale in od.staging.iterdir():  # a study killed before it recorded anything
+        _drop(stale)
+    (od.staging / BOOK).mkdir()
+    write_text(record, json.dumps({"options": given, "force": force}, indent=2))
+    return given
+
+
+def _drop(path: Path) -> None:
+    import shutil
+
+    if path.is_dir():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def _finished(work: Path) -> str:
+    """What an interrupted study in ``work`` finished, in words."""
+    runs = 0
+    for store in (work / "sweeps").glob("*/runs.jsonl"):
+        with contextlib.suppress(OSError):
+            runs += store.read_bytes().count(b"\n")
+    for rec in (work / BOOK / "details").glob("*.json"):
+        with contextlib.suppress(OSError, ValueError):
+            runs += len(json.loads(rec.read_text())["rows"])
+    fault = 0
+    with contextlib.suppress(OSError):
+        fault = (work / BOOK / "fault_runs.jsonl").read_bytes().count(b"\n")
+    return f"{runs} runs and {fault} fault envelope runs finished"
+
+
+def _interrupted_text(od, signum: int | None) -> str:
+    name = signal.Signals(signum or signal.SIGINT).name
+    old = od._previous() - {".hycosim-files"}
+    return (f"interrupted by {name}; {_finished(od.staging)} are kept in "
+            f"{od.staging}: `hycosim study paper --out {od.path} --resume` finishes the study"
+            + (f" (the earlier study in {od.path} is kept until then)" if old else ""))
+
+
+def _hung(od, stop, signum: int) -> None:
+    """A signal the main thread did not answer (stuck in a native call: an FMU plant's
+    doStep): say what is kept (the work folder holds every finished run already) and
+    end the process; its workers end with it (they watch it)."""
+    stop.set(signum)
+    with contextlib.suppress(Exception):
+        sys.stderr.write(f"\nhycosim study: {_interrupted_text(od, signum)}; a run did not "
+                         f"return within {_Signals.GRACE_S:g} s of the signal and was "
+                         f"dropped\n")
+        sys.stderr.flush()
+    os._exit(128 + signum)
+
+
+class _Signals:
+    """SIGINT and SIGTERM while the study runs: the stop request is set (the sweeps' pools
+    and the fault envelope's runs stop at once), a detail run under way stops at its next
+    step boundary (:meth:`attach`) and is dropped, and elsewhere the main thread gets
+    ``KeyboardInterrupt``, once, so that every ``with`` unwinds.
+
+    The signal is also taken outside the interpreter's main loop (a wakeup file
+    descriptor watched by a thread, as :class:`studies.simulation.StopOnSignals` does):
+    when the study has not ended :attr:`GRACE_S` after it (the main thread stuck in a
+    native call that never returns, an FMU plant's doStep), the thread calls
+    ``on_hang(signum)``, which ends the process; the finished runs are on disk already.
+    """
+
+    #: Seconds the study has, after a signal, to end on its own.
+    GRACE_S = 3.0
+
+    def __init__(self, stop, on_hang: Callable[[int], None]):
+        self.stop, self.on_hang = stop, on_hang
+        self.master: Any = None
+        self._settled = False  # the study is complete: a signal waits for its commit
+        self._ended = threading.Event()
+        self._old: dict = {}
+        self._pipe: tuple[int, int] | None = None
+        self._old_fd = -1
+
+    def __enter__(self) -> _Signals:
+        try:
+            self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT,
+                                                                     signal.SIGTERM)}
+        except ValueError:  # not the main thread: the caller's signals stay as they are
+            self._old = {}
+            return self
+        r, w = os.pipe()
+        os.set_blocking(w, False)  # the C handler must never block on it
+        self._pipe = (r, w)
+        self._old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        threading.Thread(target=self._watch, args=(r,), name="hycosim-study-signals",
+                         daemon=True).start()
+        return self
+
+    def attach(self, master) -> None:
+        """A detail run's master (a signal stops it at a step boundary), or None after it."""
+        self.master = master
+        if master is not None and self.stop.is_set():
+            master.request_stop()
+
+    def settle(self) -> None:
+        """The study is complete: a signal from here neither raises nor ends the process
+        (the commit that follows takes a moment)."""
+        self._settled = True
+
+    def _handle(self, signum, frame) -> None:
+        first = not self.stop.is_set()
+        self.stop.set(signum)
+        master = self.master
+        if master is not None:
+            master.request_stop()
+        elif first and not self._settled:
+            raise KeyboardInterrupt
+
+    def _watch(self, r: int) -> None:
+        with contextlib.suppress(AttributeError, ValueError, OSError):  # not for signals
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        while True:
+            try:
+                data = os.read(r, 64)
+            except OSError:
+                return
+            if not data:
+                os.close(r)
+                return
+            for signum in data:
+                if signum not in (signal.SIGINT, signal.SIGTERM):
+                    continue
+                self.stop.set(signum)
+                master = self.master
+                if master is not None:
+                    master.request_stop()
+                if not self._ended.wait(self.GRACE_S) and not self._settled:
+                    self.on_hang(signum)
+
+    def __exit__(self, *exc) -> None:
+        self._ended.set()
+        if self._pipe is not None:
+            signal.set_wakeup_fd(self._old_fd)
+            os.close(self._pipe[1])  # the thread reads EOF and closes the read end
+            self._pipe = None
+        for s, h in self._old.items():
+            signal.signal(s, h)
 
 
 def _check_sets(sets: dict) -> None:
     """Load every scenario of the study with ``sets``: a key no scenario takes (or a
-    value of the wrong type) raises ParameterError naming it, before anything runs."""
-    from hycosim.studies.scenario import load_scenario
+    value of the wrong type), or one that no run of the study reads (an FMU plant's key
+    for the Python plant, say: :func:`studies.scenario.unread_keys`), raises
+    ParameterError naming it, before anything runs."""
+    from hycosim.studies.scenario import load_scenario, refuse_unread, unread_keys
 
     if sets:
-        for scen in sorted({s for _, s, _, _ in plan.DETAIL}
-                           | {s for s, _ in plan.REGIMES.values()} | {"paper-fault"}):
-            load_scenario(scen, sets)
+        scs = [load_scenario(scen, sets) for scen in sorted(
+            {s for _, s, _, _ in plan.DETAIL} | {s for s, _ in plan.REGIMES.values()}
+            | {"paper-fault"})]
+        # a key no run of the study reads (whatever its scenario and controller) is refused
+        kinds = tuple(dict.fromkeys(a.kind for a in plan.archs()))
+        unread = set(sets)
+        for sc in scs:
+            unread &= set(unread_keys(sc, sets, kinds))
+        if unread:
+            refuse_unread(scs[0], sorted(unread), kinds=kinds)
 
 
 #: What ``hycosim study fault`` writes.
@@ -209,12 +479,13 @@ def run_fault(out: Path, force: bool = False, budget: str = "full",
     from .fault import fault_experiment
 
     with OutputDir(out, FAULT_FILES, force=force, last="fault_envelope_noise.json") as od, \
-            _side_process(workers) as pool:
+            _side_process(workers) as pool, _halted_on_error(None, pool):
         return fault_experiment(od.staging, budget=budget, pool=pool, sets=sets)
 
 
 def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets: dict,
-               argv) -> list[dict]:
+               argv, *, stop=None, guard: _Signals | None = None, resume: bool = False
+               ) -> list[dict]:
     from hycosim.automaton.progress import progress
     from hycosim.studies.figures import plt
     from hycosim.studies.output import provenance, write_json
@@ -229,9 +500,12 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
     t0, cpu0 = time.perf_counter(), time.process_time()
     runs, cost = planned_work(quick, duration, sets)
     fault_cost = expected_cost(fault)
+    book = out / BOOK
+    book.mkdir(exist_ok=True)
     with progress(_Work.SCALE, "study paper", "work unit") as shown, \
+            ThreadPoolExecutor(1) as waiter, \
             _side_process(1) as side, _side_process(2) as fault_pool, \
-            ThreadPoolExecutor(1) as waiter:
+            _halted_on_error(stop, side, fault_pool):
         # the runs, the fault envelope's configurations, the NMPC, the figures and report
         bar = _Work(shown, runs,
                     cost + sum(c["total"] for c in fault_cost.values()) + _NMPC_S + _START_S
@@ -242,16 +516,22 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                       for a in plan.archs())
         bar.write(f"study paper: {n_cases} tunings over {len(plan.REGIMES)} regimes x "
                   f"{len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
+        if resume:
+            bar.write(f"study paper: resuming, {_finished(out)} are kept")
         # independent of every other run: the fault envelope (its configurations side by
         # side, a thread here waiting on them) and the NMPC of Fig. 4 in processes of their
-        # own, beside the sweeps' pool and the detail runs here
-        envelope_job = waiter.submit(fault_experiment, None, budget=fault, pool=fault_pool,
-                                 sets=sets, on_point=bar.fault_run,
-                                 on_envelope=bar.fault_done)
+        # own, beside the sweeps' pool and the detail runs here; the envelope's finished
+        # runs are remembered (a resumed study takes them from there)
+        envelope_job = waiter.submit(fault_experiment, None, budget=fault,
+                                     pool=_Remembered(fault_pool, book / "fault_runs.jsonl"),
+                                     sets=sets, on_point=bar.fault_run,
+                                     on_envelope=bar.fault_done)
         nmpc = side.submit(_nmpc_run, _nominal(duration, sets))
         bar.update(0, note="started", cost=_START_S)
         rows, events, details = run_all(out, quick=quick, duration=duration, workers=workers,
-                                        dask=dask, bar=bar, sets=sets)
+                                        dask=dask, bar=bar, sets=sets, stop=stop,
+                                        on_master=None if guard is None else guard.attach,
+                                        book=book)
         anim = side.submit(_animation, out, details["noise"]["sc"])
         details["nmpc"] = nmpc.result()
         bar.update(0, note="NMPC (Fig. 4)", cost=_NMPC_S)
@@ -275,7 +555,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
         write_json(out / "search.json", _jsonable(search))
         write_json(out / "fault_envelope.json", envelope)
         prov = {**provenance(argv), "quick": quick, "duration": duration, "fault": fault,
-                "set": sets}
+                "set": sets, "resumed": resume}
         write_json(out / "provenance.json", prov)
         write_reports(out, claims, tables, switching, events, envelope,
                       _fault_note(details, envelope), len(seeds), quick, prov, rows,
@@ -349,11 +629,90 @@ class _Work:
 
 def _side_process(workers: int | None = 1):
     """Spawned worker processes for the jobs that need nothing else of the study (the
-    NMPC, the animation, the frontier figures; the fault envelope's configurations)."""
+    NMPC, the animation, the frontier figures; the fault envelope's configurations). Each
+    ends as soon as this process does (:func:`studies.isolate.watch_parent`), so a
+    ``kill -9`` of the study leaves none running."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+    from hycosim.studies.isolate import watch_parent
+
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                               initializer=watch_parent, initargs=(os.getpid(),))
+
+
+def _halt(pool) -> None:
+    """End a process pool now: its queued jobs cancelled, its workers killed (a job under
+    way, a fault envelope's run of seconds, is dropped rather than waited for)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # (shutdown drops them)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        with contextlib.suppress(OSError, AttributeError, ValueError):
+            proc.kill()
+
+
+@contextlib.contextmanager
+def _halted_on_error(stop, *pools):
+    """On any exception out of the block (a signal's ``KeyboardInterrupt`` first), the
+    stop request is set and ``pools`` are halted before the ``with`` statements above wait
+    for their jobs."""
+    try:
+        yield
+    except BaseException:
+        if stop is not None:
+            stop.set()
+        for pool in pools:
+            _halt(pool)
+        raise
+
+
+class _Remembered:
+    """The fault envelope's pool with a memory: each finished run (its survival point) is
+    appended to ``path`` as one JSON line, keyed by what the run is (its loaded scenario,
+    controller and seeds), and a run found there is answered from it at once, so a
+    resumed study runs only the envelope's runs it had not finished (the bisections then
+    take the same steps)."""
+
+    def __init__(self, pool, path: Path):
+        self.pool, self.path = pool, path
+        self._lock = threading.Lock()
+        self.known: dict[str, Any] = {}
+        with contextlib.suppress(OSError):
+            for line in path.read_bytes().splitlines(keepends=True):
+                if not line.endswith(b"\n"):
+                    break  # torn: the writer was killed
+                with contextlib.suppress(ValueError, KeyError, TypeError):
+                    rec = json.loads(line)
+                    self.known[rec["key"]] = rec["point"]
+
+    @staticmethod
+    def key(sc, controller, seeds) -> str:
+        import hashlib
+
+        from hycosim.studies.scenario import run_identity
+
+        text = json.dumps({"scenario": run_identity(sc), "controller": controller,
+                           "seeds": list(seeds)}, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def submit(self, fn, sc, controller, seeds) -> Future:
+        key = self.key(sc, controller, seeds)
+        if key in self.known:
+            done: Future = Future()
+            done.set_result(self.known[key])
+            return done
+        fut = self.pool.submit(fn, sc, controller, seeds)
+        fut.add_done_callback(lambda f: self._store(key, f))
+        return fut
+
+    def _store(self, key: str, fut: Future) -> None:
+        if fut.cancelled() or fut.exception() is not None:
+            return
+        line = (json.dumps({"key": key, "point": fut.result()}) + "\n").encode()
+        with self._lock, open(self.path, "ab") as fh:
+            fh.write(line)
+            fh.flush()
+            os.fsync(fh.fileno())
 
 
 def _frontier_figure(folder: Path, rows: list[dict], regime: str) -> Path:

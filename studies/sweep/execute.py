@@ -18,7 +18,7 @@ from hycosim.automaton.atomic import write_text
 from hycosim.automaton.exceptions import HycosimError, ParameterError
 from hycosim.automaton.progress import Progress
 
-from .pool import failed_rows, local_pool
+from .pool import StopRequest, failed_rows, local_pool
 from .report import aggregate, sweep_figures, write_report
 from .spec import _HINT, STATUSES, expand, load_spec
 from .store import RowStore, write_tables
@@ -267,18 +267,37 @@ class SchedulerLost(HycosimError, RuntimeError):
         self.left = left
 
 
-def dask_rows(futures: list, tasks: list[list[dict]]) -> Iterator[list[dict]]:
+def _completed(futures: list, stop: StopRequest | None) -> Iterator:
+    """``futures`` as they finish (``as_completed``); with ``stop``, checked every 0.1 s
+    while none is ready (``KeyboardInterrupt`` once it is set, as Ctrl-C would)."""
+    from dask.distributed import as_completed
+
+    done = as_completed(futures)
+    if stop is None:
+        yield from done
+        return
+    while not done.is_empty():
+        if stop.is_set():
+            raise KeyboardInterrupt
+        if done.has_ready():
+            yield from done.next_batch(block=False)
+        else:
+            stop.wait(0.1)
+
+
+def dask_rows(futures: list, tasks: list[list[dict]], stop: StopRequest | None = None
+              ) -> Iterator[list[dict]]:
     """The rows of each batch of ``tasks`` as its Dask future (of ``run_batch``) finishes.
 
     A future that raised fails its batch's runs (a lost worker fails its runs only); a
     cancelled one (the scheduler lost, ``scheduler-connection-lost``) yields nothing, and
     :class:`SchedulerLost` is raised at the end: those runs were never finished, so they
-    stay to do, and ``--resume`` runs them (``--retry-failed`` is for real failures)."""
-    from dask.distributed import as_completed
-
+    stay to do, and ``--resume`` runs them (``--retry-failed`` is for real failures).
+    ``stop`` (a :class:`~studies.sweep.pool.StopRequest`) ends the rows with
+    ``KeyboardInterrupt`` once set."""
     index = {f.key: b for f, b in zip(futures, tasks, strict=True)}
     left, why = 0, ""
-    for fut in as_completed(futures):
+    for fut in _completed(futures, stop):
         if fut.cancelled():
             left += len(index[fut.key])
             if not why:
@@ -297,12 +316,13 @@ def dask_rows(futures: list, tasks: list[list[dict]]) -> Iterator[list[dict]]:
 
 
 @contextlib.contextmanager
-def dask_pool(tasks: list[list[dict]], address: str, workers: int
-              ) -> Iterator[Iterator[list[dict]]]:
+def dask_pool(tasks: list[list[dict]], address: str, workers: int,
+              stop: StopRequest | None = None) -> Iterator[Iterator[list[dict]]]:
     """Rows of each batch of ``tasks`` as it finishes, from a Dask distributed cluster.
 
     ``address`` is a scheduler address or ``"local"`` for a ``LocalCluster`` of
-    ``workers`` single-threaded processes (no dashboard).
+    ``workers`` single-threaded processes (no dashboard); ``stop`` as for
+    :func:`dask_rows`.
     """
     try:
         from dask.distributed import Client, LocalCluster
@@ -332,7 +352,7 @@ def dask_pool(tasks: list[list[dict]], address: str, workers: int
                                  f"import hycosim.studies.sweep; install hycosim (this version) on "
                                  f"them.")
         futures = client.map(run_batch, tasks, pure=False)
-        yield dask_rows(futures, tasks)
+        yield dask_rows(futures, tasks, stop)
     finally:
         if client is not None:
             client.close()  # releases (and so cancels) the runs not yet finished
@@ -380,6 +400,13 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM while the runs go: stops the sweep as Ctrl-C does."""
 
 
+def _signal_name(ended: BaseException, stop: StopRequest | None) -> str:
+    """The signal that stopped a sweep: the stop request's, else SIGTERM or SIGINT."""
+    if stop is not None and stop.signum is not None:
+        return signal.Signals(stop.signum).name
+    return "SIGTERM" if isinstance(ended, _Terminated) else "SIGINT"
+
+
 @contextlib.contextmanager
 def _sigterm_stops():
     """SIGTERM raises :class:`_Terminated` in the block (main thread only; else as it was)."""
@@ -402,8 +429,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
               figures: bool = True, progress: bool | None = None,
               executor: Callable | None = None, batch: int | str = 1,
               timeout: float | None = None, retry_failed: bool = False,
-              force: bool = False, on_row: Callable[[dict], None] | None = None
-              ) -> SweepResult:
+              force: bool = False, on_row: Callable[[dict], None] | None = None,
+              stop: StopRequest | None = None) -> SweepResult:
     """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
 
     Parameters
@@ -444,6 +471,12 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         Replace the results in ``out`` (see ``out``).
     on_row : callable, optional
         Called with each finished row as it is stored (a caller's own progress).
+    stop : StopRequest, optional
+        Stops the sweep as SIGINT does, from another thread (a caller that runs it in a
+        thread of its own, where signals do not reach: the study), as soon as it is set,
+        and at once: the finished runs are in the row store, the tables and the report
+        are left to the run that finishes it (``resume``) and the result has no
+        aggregates; ``signal`` is the request's signal, if it names one.
 
     Returns
     -------
@@ -471,7 +504,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
     ours = any((out / n).exists() for n in ("runs.jsonl", "spec.json"))
     folder = OutputDir(out, SWEEP_FILES, force=force or ours, last="sweep.json").open()
     t0 = time.perf_counter()
-    stop: BaseException | None = None
+    ended: BaseException | None = None
     try:
         if ours and force and not resume:
             for name in _IN_PLACE:
@@ -491,20 +524,23 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         if keep_traces:
             for t in todo:
                 t["keep_traces"] = str(out / "traces")
+        stopping = {} if stop is None else {"stop": stop}  # (a pool without a stop: as before)
         if dask:
             n = workers or 2
             label = f"dask LocalCluster, {n} workers" if dask == "local" else f"dask {dask}"
-            make = executor or (lambda ts: dask_pool(ts, dask, n))
+            make = executor or (lambda ts: dask_pool(ts, dask, n, **stopping))
         else:
             n = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
             label = f"local pool, {n} workers"
-            make = executor or (lambda ts: local_pool(ts, n, limit_s=limit))
+            make = executor or (lambda ts: local_pool(ts, n, limit_s=limit, **stopping))
         size = auto_batch(len(todo), n) if batch == "auto" else int(batch)
         write_text(out / "spec.json", json.dumps(spec, indent=2))
         bar = Progress(len(tasks), f"sweep {spec['name']}", "run", enabled=progress is not False,
                        done=len(tasks) - len(todo))
         if todo:
             try:
+                if stop is not None and stop.is_set():
+                    raise KeyboardInterrupt
                 with _sigterm_stops(), make(batches(todo, size)) as results:
                     for row in (r for rows in results for r in rows):
                         if row.get("status") == "interrupted":
@@ -512,32 +548,39 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                         store.append(row)
                         if on_row is not None:
                             on_row(row)
+                        if stop is not None and stop.is_set():  # (an executor of a caller's)
+                            raise KeyboardInterrupt
                         bar.update(1, note=f"case {row['case']} seed {row['seed']}: "
                                            f"{row['status']}")
                         if row["status"] == "failed":
                             bar.write(f"case {row['case']} seed {row['seed']} failed: "
                                       f"{row.get('error') or '?'}")
             except (KeyboardInterrupt, SchedulerLost) as exc:  # Ctrl-C, SIGTERM, Dask lost
-                stop = exc
+                ended = exc
             finally:
                 bar.close()
         wall = time.perf_counter() - t0
         # The tables come from the file, so they hold exactly the rows the store holds.
         latest = {r["key"]: r for r in store.read()[0] if r.get("status") != "interrupted"}
         rows = [latest[t["key"]] for t in tasks if t["key"] in latest]
+        if ended is not None and stop is not None and stop.is_set():
+            # the caller's stop: at once (the finished runs are in the row store; the
+            # tables and the report are the finishing run's, with resume)
+            return SweepResult(cases, rows, [], len(tasks), len(rows), wall, label, True,
+                               _signal_name(ended, stop))
         varied = list(dict.fromkeys(k for c in cases for k in c["values"]))
         if spec["metrics"] is None:  # a model's: every metric its runs report
             spec["metrics"] = model_metrics(rows, varied)
         result = SweepResult(cases, rows, aggregate(cases, rows, spec["metrics"]), len(tasks),
-                             len(rows), wall, label, stop is not None,
-                             None if stop is None or isinstance(stop, SchedulerLost) else
-                             "SIGTERM" if isinstance(stop, _Terminated) else "SIGINT",
-                             lost=str(stop) if isinstance(stop, SchedulerLost) else None)
+                             len(rows), wall, label, ended is not None,
+                             None if ended is None or isinstance(ended, SchedulerLost) else
+                             _signal_name(ended, stop),
+                             lost=str(ended) if isinstance(ended, SchedulerLost) else None)
         staging = folder.staging
         write_tables(staging, rows, varied)
         # an interrupted sweep skips the figures, to end promptly
         figs = sweep_figures(staging / "figures", cases, rows, result.aggregates,
-                             spec["metrics"], varied) if figures and rows and not stop else []
+                             spec["metrics"], varied) if figures and rows and not ended else []
         doc = {"name": spec["name"], "base": spec["base"], "spec": spec, "runs": len(tasks),
                "finished": len(rows), "complete": result.complete,
                "interrupted": result.interrupted, "lost": result.lost, "executor": label,

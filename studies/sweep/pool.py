@@ -11,6 +11,10 @@ worker takes the next batch, and the sweep goes on. On any exit (Ctrl-C and
 SIGTERM included) the workers are terminated, then killed if they do not go
 within a second: no worker outlives the sweep, whatever it is doing.
 
+A :class:`StopRequest` given to the pool (the study's, whose sweeps run in a thread the
+signals do not reach) stops it the same way as soon as it is set, from any thread or a
+signal handler: the parent waits on it beside the pipes.
+
 A worker also ends as soon as its parent does (:func:`studies.isolate.watch_parent`:
 a thread waiting on the parent, and ``PR_SET_PDEATHSIG`` on Linux), so a ``kill -9``
 of the sweep leaves no orphan still running its batch, even one stuck in an FMU call.
@@ -23,6 +27,9 @@ import contextlib
 import math
 import multiprocessing as mp
 import os
+import select
+import signal
+import socket
 import time
 from collections.abc import Iterator
 from multiprocessing.connection import wait
@@ -30,10 +37,55 @@ from typing import Any
 
 from ..isolate import describe_exit, watch_parent
 
-__all__ = ["failed_rows", "local_pool"]
+__all__ = ["StopRequest", "failed_rows", "local_pool"]
 
 #: Seconds a worker has to go after SIGTERM before it is killed.
 _GRACE_S = 1.0
+
+
+class StopRequest:
+    """A request that long work stop at its next run boundary, made from any thread or a
+    signal handler and seen by waits on other threads at once.
+
+    :meth:`set` only assigns an attribute and writes one byte to a socket pair, so a
+    Python signal handler may call it whatever the interrupted code holds (a
+    ``threading.Event`` there could deadlock on its own lock); a wait (:meth:`wait`, or
+    :func:`multiprocessing.connection.wait` on this object, which has a ``fileno``)
+    returns as soon as it is set.
+    """
+
+    def __init__(self) -> None:
+        self._r, self._w = socket.socketpair()
+        self._r.setblocking(False)
+        self._w.setblocking(False)
+        self._set = False
+        #: The signal that asked for the stop (its number), if one did.
+        self.signum: int | None = None
+
+    def set(self, signum: int | None = None) -> None:
+        """Ask for the stop (``signum``: the signal that asks; the first one is kept)."""
+        if signum is not None and self.signum is None:
+            self.signum = signum
+        self._set = True
+        with contextlib.suppress(OSError):  # full (already set) or closed: no matter
+            self._w.send(b"\0")
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait up to ``timeout`` s (None: for ever) for the stop; whether it was asked."""
+        if not self._set:
+            with contextlib.suppress(OSError, ValueError):
+                select.select([self._r], [], [], timeout)
+        return self._set
+
+    def fileno(self) -> int:
+        return self._r.fileno()
+
+    def close(self) -> None:
+        self._r.close()
+        self._w.close()
 
 
 def failed_rows(batch: list[dict], error: str) -> list[dict]:
@@ -97,12 +149,16 @@ class _Worker:
 
 
 def _supervise(batches: list[list[dict]], limit_s: float | None,
-               pool: list[_Worker], ctx) -> Iterator[list[dict]]:
+               pool: list[_Worker], ctx, stop: StopRequest | None = None
+               ) -> Iterator[list[dict]]:
     from hycosim.automaton.exceptions import HycosimError
 
     pending = list(reversed(batches))
     dead_at_start = 0
     while pending or any(w.batch is not None for w in pool):
+        if stop is not None and stop.is_set():
+            # as Ctrl-C (after the rows already in: they are finished runs); the pool stops
+            raise KeyboardInterrupt
         for w in pool:
             if w.ready and w.batch is None and pending:
                 try:
@@ -116,7 +172,8 @@ def _supervise(batches: list[list[dict]], limit_s: float | None,
         watched = [w for w in pool if w.batch is not None or (pending and not w.ready)]
         soonest = min((w.deadline for w in watched if w.batch is not None), default=math.inf)
         timeout = None if soonest == math.inf else max(0.0, soonest - time.monotonic())
-        ready = set(wait([x for w in watched for x in (w.conn, w.proc.sentinel)], timeout))
+        ready = set(wait([x for w in watched for x in (w.conn, w.proc.sentinel)]
+                         + ([] if stop is None else [stop]), timeout))
         for w in watched:
             rows: Any = None  # (the worker's message: its rows)
             error: str | None = None
@@ -140,6 +197,10 @@ def _supervise(batches: list[list[dict]], limit_s: float | None,
             else:
                 continue
             batch, w.batch = w.batch, None
+            if error is not None and w.proc.exitcode == -signal.SIGTERM:
+                # SIGTERM to the process group (a service stopped): an interruption, not a
+                # failure of the runs (they stay to do; the parent's own signal follows)
+                raise KeyboardInterrupt
             if error is not None:
                 pool[pool.index(w)] = _replace(w, ctx)
                 if batch is None:  # died while starting: its successor takes the next batch
@@ -161,8 +222,8 @@ def _replace(w: _Worker, ctx) -> _Worker:
 
 
 @contextlib.contextmanager
-def local_pool(tasks: list[list[dict]], workers: int, *, limit_s: float | None = None
-               ) -> Iterator[Iterator[list[dict]]]:
+def local_pool(tasks: list[list[dict]], workers: int, *, limit_s: float | None = None,
+               stop: StopRequest | None = None) -> Iterator[Iterator[list[dict]]]:
     """Rows of each batch of ``tasks`` as it finishes, from ``workers`` supervised processes.
 
     Parameters
@@ -174,12 +235,14 @@ def local_pool(tasks: list[list[dict]], workers: int, *, limit_s: float | None =
         Worker processes.
     limit_s : float, optional
         Wall-clock limit of one run, s; a batch of k runs gets k times as much.
+    stop : StopRequest, optional
+        Once set, the rows stop with ``KeyboardInterrupt`` and the workers are ended.
     """
     ctx = mp.get_context("spawn")
     pool: list[_Worker] = []
     try:
         pool.extend(_Worker(ctx) for _ in range(max(1, min(workers, len(tasks) or 1))))
-        yield _supervise(tasks, limit_s, pool, ctx)
+        yield _supervise(tasks, limit_s, pool, ctx, stop)
     finally:
         for w in pool:  # SIGTERM to all first, so their grace periods overlap
             with contextlib.suppress(OSError):
