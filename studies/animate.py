@@ -38,6 +38,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "LOST",
+    "MAX_FRAMES",
     "MODE_COLOURS",
     "Rendered",
     "RunView",
@@ -62,6 +63,9 @@ def register(sub) -> None:
     p.add_argument("--fps", type=int, default=15, help="frames per second (default 15)")
     p.add_argument("--speed", type=float, default=1.0,
                    help="simulated seconds per second of animation (default 1)")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N",
+                   help=f"refuse to render more than N frames (default {MAX_FRAMES}); the "
+                        f"refusal gives the estimate")
     p.add_argument("--scenario", default=None,
                    help="the run's scenario, for a run folder without scenario.toml (older "
                         "versions); a run folder's own scenario.toml is used otherwise, and "
@@ -79,7 +83,8 @@ def _cli(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UserWarning)
         r = animate_run(args.run_dir, args.out, fps=args.fps, speed=args.speed,
-                        scenario=args.scenario, scenario_override=args.scenario_override)
+                        scenario=args.scenario, scenario_override=args.scenario_override,
+                        max_frames=MAX_FRAMES if args.max_frames is None else args.max_frames)
     for w in caught:
         print(f"hycosim animate: warning: {w.message}", file=sys.stderr)
     print(f"{r.frames} frames ({r.frame_times[-1]:.2f} s of flight) in {r.seconds:.1f} s; "
@@ -165,7 +170,13 @@ def load_run(run_dir: str | Path, scenario: str | Path | Scenario | None = None,
         raise ParameterError(f"`run_dir` {str(run_dir)!r} must hold a run written by `hycosim "
                              f"run`; missing {', '.join(missing)}.")
     tr = Trace.load_npz(files[0])
-    summary = json.loads(files[1].read_text())
+    try:
+        summary = json.loads(files[1].read_text(encoding="utf-8"))
+        if not isinstance(summary, dict):
+            raise ValueError("not a JSON object")
+    except (ValueError, UnicodeDecodeError) as exc:  # cut short, or not hycosim's
+        raise ParameterError(f"`run_dir` {str(run_dir)!r}: its summary.json is not a run's "
+                             f"summary ({exc}); run the scenario again.") from None
     own = run_dir / "scenario.toml"
     if own.is_file():
         sc_run = load_scenario(own)
@@ -426,16 +437,40 @@ def _gif_writer(fps: int, palette):
     return Writer(fps=fps)
 
 
+#: The most frames an animation renders unless asked for more (``--max-frames``): a GIF
+#: keeps every frame in memory until it is written (a quarter of a megabyte each at the
+#: default size), and each costs tens of milliseconds to draw.
+MAX_FRAMES = 5000
+
+
+def _frame_count(t0: float, t1: float, fps: int, speed: float) -> int:
+    return int(np.floor((t1 - t0) * fps / speed + 1e-9)) + 1
+
+
 def _frame_times(t0: float, t1: float, fps: int, speed: float) -> np.ndarray:
     """Flight times shown by the frames: every ``speed / fps`` seconds from ``t0``."""
-    return t0 + np.arange(int(np.floor((t1 - t0) * fps / speed + 1e-9)) + 1) * speed / fps
+    return t0 + np.arange(_frame_count(t0, t1, fps, speed)) * speed / fps
+
+
+def _check_frames(frames: int, limit: int, span: float, fps: int, speed: float,
+                  size: tuple[float, float], dpi: int, gif: bool) -> None:
+    """Refuse, before anything is drawn, more than ``limit`` frames, with the estimate."""
+    if frames <= limit:
+        return
+    px = round(size[0] * dpi) * round(size[1] * dpi)
+    memory = f", about {frames * px / 2**30:.3g} GiB of GIF frames in memory" if gif else ""
+    fit = span * fps / max(limit - 1, 1)
+    raise ParameterError(f"`speed` = {speed:g} at `fps` = {fps} means {frames:.4g} frames for "
+                         f"{span:g} s of flight{memory}; the limit is {limit} frames: a "
+                         f"`--speed` of at least {fit:.3g}, a lower `--fps`, or a larger "
+                         f"`--max-frames`.")
 
 
 def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int = 15,
                 speed: float = 1.0, scenario: str | Path | Scenario | None = None,
                 scenario_override: bool = False, show_progress: bool = True,
                 size: tuple[float, float] = (7.0, 5.6), dpi: int = 80,
-                trail_s: float = 3.0) -> Rendered:
+                trail_s: float = 3.0, max_frames: int = MAX_FRAMES) -> Rendered:
     """Render the run in ``run_dir`` to ``out`` (.gif, or .mp4 with ffmpeg).
 
     Parameters
@@ -450,6 +485,8 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
     trail_s : length of the trails, s of flight
     show_progress : a progress bar on stderr (:mod:`automaton.progress`: a bar on a
         terminal, a line every 10 s and at the end elsewhere)
+    max_frames : more frames than this are refused before anything is drawn
+        (``ParameterError`` with the estimate)
 
     Returns
     -------
@@ -464,6 +501,7 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
 
     fps = positive_int("fps", fps)
     speed = positive_float("speed", speed)
+    max_frames = positive_int("max_frames", max_frames)
     out = Path(run_dir) / "animation.gif" if out is None else Path(out)
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):
@@ -475,8 +513,11 @@ def animate_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int 
         raise HycosimError("writing .mp4 needs ffmpeg, which is not on the PATH; install it "
                            "(e.g. apt-get install ffmpeg) or write a .gif.")
     v = load_run(run_dir, scenario, scenario_override=scenario_override)
+    t0, t1 = float(v.t[0]), float(v.t[-1])
+    _check_frames(_frame_count(t0, t1, fps, speed), max_frames, t1 - t0, fps, speed, size,
+                  dpi, suffix == ".gif")
     wall = time.perf_counter()
-    times = _frame_times(float(v.t[0]), float(v.t[-1]), fps, speed)
+    times = _frame_times(t0, t1, fps, speed)
     ks = np.clip(np.searchsorted(v.t, times + 1e-9, side="right") - 1, 0, len(v.t) - 1)
     out.parent.mkdir(parents=True, exist_ok=True)
     pixels = np.empty((len(ks), v.n, 2))

@@ -37,7 +37,8 @@ from hycosim.components.formation.stability import (
 if TYPE_CHECKING:
     from .scenario import Scenario
 
-__all__ = ["PLOT_LIMIT", "analysed_inputs", "attitude_analysis", "parse_leaders", "register",
+__all__ = ["MAX_DENSE_BYTES", "PLOT_LIMIT", "analysed_inputs", "answering", "attitude_analysis",
+           "check_size", "parse_leaders", "register",
            "settling_text", "topology_figure", "write_report"]
 
 #: Largest graph whose nodes and edges are drawn (beyond it the drawing is unreadable).
@@ -85,6 +86,10 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true",
                    help="replace an earlier report in --out")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
+    p.add_argument("--allow-large", action="store_true",
+                   help=f"analyse a graph whose dense matrices need more than "
+                        f"{MAX_DENSE_BYTES / 2**30:g} GiB (refused by default, with the "
+                        f"estimate)")
     p.add_argument("--check", action="store_true",
                    help="exit 1 when anything analysed is not stable (for CI gates)")
     p.set_defaults(func=run)
@@ -139,24 +144,28 @@ def run(args: argparse.Namespace) -> int:
     from .scenario import load_scenario, parse_set
 
     inp = _inputs(args)
+    allow = getattr(args, "allow_large", False)
+    if isinstance(inp["agents"], int):  # before the graph is built: 1e8 agents, say
+        check_size(inp["agents"], inp["directed"], allow)
     topo = build_topology(inp["topology"], inp["agents"], inp["leaders"], inp["pinning"],
                           inp["directed"])
+    check_size(topo.n, topo.directed, allow)
     positive_float("k1", inp["k1"]), nonnegative_float("k2", inp["k2"])  # before the folder
     steps = 2 + bool(args.sensing) + bool(args.attitude)
     # the folder first: a used --out is refused before minutes of analysis
     with OutputDir(args.out, REPORT_FILES, force=args.force, last="report.md") as out, \
             progress(steps, "stability", "step", enabled=not args.json) as bar, \
             _silent_on_error(bar):
-        res = analyze(topo, inp["k1"], inp["k2"])
+        res = answering(analyze, topo, inp["k1"], inp["k2"])
         bar.update(note="A_HS analysed")
         sensing = None
         if args.sensing:
-            sensing = sensing_analysis(topo, res)
+            sensing = answering(sensing_analysis, topo, res)
             bar.update(note="sensing-range LMI")
         attitude = None
         if args.attitude:
-            attitude = attitude_analysis(load_scenario(args.attitude,
-                                                       parse_set(getattr(args, "set", None))))
+            attitude = answering(attitude_analysis, load_scenario(
+                args.attitude, parse_set(getattr(args, "set", None))))
             bar.update(note="switched attitude loop")
         data = write_report(res, out.staging, common=sensing, attitude=attitude,
                             inputs=inp, provenance=provenance(getattr(args, "argv", None)))
@@ -171,6 +180,50 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+#: The most memory the report's dense matrices may take unless ``--allow-large``: the
+#: spectrum of G comes from a dense N x N eigenvalue problem (the matrix, numpy's copy and
+#: LAPACK's work: about 3 N^2 doubles symmetric, 5 N^2 general) in O(N^3) time.
+MAX_DENSE_BYTES = 2 * 2**30
+
+
+def check_size(n: int, directed: bool, allow: bool = False) -> None:
+    """Refuse, before anything is allocated, a graph of ``n`` agents whose dense
+    eigenvalue problem needs more than :data:`MAX_DENSE_BYTES`, with the estimate of its
+    memory and floating-point operations (``allow``: go ahead)."""
+    need = 8.0 * n * n * (5 if directed else 3)
+    if allow or need <= MAX_DENSE_BYTES:
+        return
+    flops = (10.0 if directed else 4.0 / 3.0) * float(n) ** 3
+    raise ParameterError(f"`--agents` = {n}: the spectrum of G is a dense {n} x {n} eigenvalue "
+                         f"problem, about {need / 2**30:.3g} GiB and {flops:.2g} floating-point "
+                         f"operations; the limit is {MAX_DENSE_BYTES / 2**30:g} GiB "
+                         f"(--allow-large lifts it).")
+
+
+def answering(fn, *args):
+    """``fn(*args)`` in a thread of its own while this one waits: a long LAPACK call
+    (the dense spectrum of a large graph) holds the thread that makes it for minutes, and
+    a signal must still reach the main thread within a fraction of a second (SIGINT,
+    SIGTERM: ``KeyboardInterrupt`` here; the daemon thread dies with the process)."""
+    import threading
+
+    got: dict = {}
+
+    def work() -> None:
+        try:
+            got["value"] = fn(*args)
+        except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
+            got["error"] = exc
+
+    t = threading.Thread(target=work, name="hycosim-stability", daemon=True)
+    t.start()
+    while t.is_alive():
+        t.join(0.1)
+    if "error" in got:
+        raise got["error"]
+    return got["value"]
 
 
 @contextlib.contextmanager

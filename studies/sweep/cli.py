@@ -9,7 +9,7 @@ from hycosim.automaton.exceptions import ParameterError
 
 from ..cli import positive_int
 from .execute import run_sweep
-from .spec import STATUSES, builtin_sweeps, load_spec
+from .spec import MAX_RUNS, STATUSES, builtin_sweeps, load_spec
 
 
 def register(sub) -> None:
@@ -39,6 +39,9 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true",
                    help="replace the results in --out (a run's, a study's or a sweep's)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--max-runs", type=positive_int(), default=MAX_RUNS, metavar="N",
+                   help=f"refuse a sweep of more than N runs, cases x seeds (default "
+                        f"{MAX_RUNS}); the refusal gives the estimate")
     p.set_defaults(func=_cli)
 
 
@@ -48,7 +51,7 @@ _batch = positive_int("auto")  # --batch: an int >= 1 or auto (studies.cli)
 def _cli(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise ParameterError(f"`--workers` must be an int >= 1; got {args.workers}.")
-    spec = load_spec(args.spec)
+    spec = load_spec(args.spec, args.max_runs)
     out = Path(args.out or Path("sweeps") / spec["name"])
     if args.dask and (args.timeout or spec["timeout"]):
         print("hycosim sweep: warning: the per-run time limit is enforced by the local pool "
@@ -56,7 +59,7 @@ def _cli(args) -> int:
     res = run_sweep(args.spec, out, workers=args.workers, dask=args.dask, resume=args.resume,
                     keep_traces=args.keep_traces, figures=not args.no_figures,
                     batch=args.batch, timeout=args.timeout, retry_failed=args.retry_failed,
-                    force=args.force)
+                    force=args.force, max_runs=args.max_runs)
     st = {s: sum(r["status"] == s for r in res.rows) for s in STATUSES}
     viol = sum(a["constraint_violations"] for a in res.aggregates)
     print(f"{spec['name']}: {res.done}/{res.total} runs ({st['ok']} ok, {st['lost-control']} "

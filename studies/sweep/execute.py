@@ -20,7 +20,7 @@ from hycosim.automaton.progress import Progress
 
 from .pool import StopRequest, failed_rows, local_pool
 from .report import aggregate, sweep_figures, write_report
-from .spec import _HINT, STATUSES, expand, load_spec
+from .spec import _HINT, MAX_RUNS, STATUSES, expand, load_spec
 from .store import RowStore, write_tables
 
 
@@ -430,7 +430,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
               executor: Callable | None = None, batch: int | str = 1,
               timeout: float | None = None, retry_failed: bool = False,
               force: bool = False, on_row: Callable[[dict], None] | None = None,
-              stop: StopRequest | None = None) -> SweepResult:
+              stop: StopRequest | None = None, max_runs: int = MAX_RUNS) -> SweepResult:
     """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
 
     Parameters
@@ -477,6 +477,9 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         and at once: the finished runs are in the row store, the tables and the report
         are left to the run that finishes it (``resume``) and the result has no
         aggregates; ``signal`` is the request's signal, if it names one.
+    max_runs : int
+        A spec of more runs (cases x seeds) is refused with the estimate of its work
+        (:func:`studies.sweep.spec.load_spec`).
 
     Returns
     -------
@@ -496,7 +499,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                              f"number > 0; got {timeout!r}.")
     if batch != "auto" and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
         raise ParameterError(f"`batch` must be an int >= 1 or 'auto'; got {batch!r}.")
-    spec = load_spec(spec)
+    spec = load_spec(spec, max_runs)
     limit = timeout if timeout is not None else spec["timeout"]
     cases, tasks = expand(spec)
     out = Path(out)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 from pathlib import Path
 
 from hycosim.automaton.exceptions import ParameterError, did_you_mean
@@ -12,6 +13,12 @@ from hycosim.automaton.exceptions import ParameterError, did_you_mean
 _SPEC_KEYS = ("name", "base", "seeds", "set", "vary", "cases", "metrics", "timeout")
 #: The largest seed: a seed is an int64 column of the Parquet table.
 MAX_SEED = 2**63 - 1
+#: The most runs (cases x seeds) a sweep takes unless asked for more (``--max-runs``):
+#: its tasks are held in memory (about a kilobyte each) and every run costs seconds.
+MAX_RUNS = 100_000
+#: CPU microseconds of one agent-step of a sweep's run, for the estimate of a refused sweep
+#: (the study's frontier runs: 1.8 batched, see studies/paper/runs.py COST_US).
+_US_PER_AGENT_STEP = 2.0
 DEFAULT_METRICS = ("formation_rms_error_m", "rms_position_error_m", "rms_attitude_error_rad",
                    "inter_agent_distance_cv", "constraint_violations", "switches")
 #: Statuses of a run (D17); an interrupted run is not a finished run.
@@ -43,7 +50,7 @@ def _flat(table: dict, prefix: str = "") -> dict:
     return out
 
 
-def _seeds(value) -> list[int]:
+def _seeds(value, max_runs: int = MAX_RUNS) -> list[int]:
     if isinstance(value, list):
         seeds = value
     elif isinstance(value, dict):
@@ -56,7 +63,12 @@ def _seeds(value) -> list[int]:
                    for k in value) or step < 1:
             raise ParameterError(f"spec key `seeds` needs int start and stop and a step >= 1; "
                                  f"got {value!r}.")
-        seeds = list(range(value["start"], value["stop"] + 1, step))
+        span = range(value["start"], value["stop"] + 1, step)
+        if len(span) > max_runs:  # counted before the list is made
+            raise ParameterError(f"spec key `seeds` = {value!r} means {len(span):.4g} seeds, "
+                                 f"more runs than the limit of {max_runs} (--max-runs); "
+                                 f"narrow it or raise the limit.")
+        seeds = list(span)
     else:
         raise ParameterError(f"spec key `seeds` must be a list of ints or a table "
                              f"{{start, stop[, step]}}; got {value!r}.")
@@ -70,8 +82,10 @@ def _seeds(value) -> list[int]:
     return seeds
 
 
-def load_spec(spec: str | Path | dict) -> dict:
-    """Read and check a sweep spec (a TOML file or an already parsed dict).
+def load_spec(spec: str | Path | dict, max_runs: int = MAX_RUNS) -> dict:
+    """Read and check a sweep spec (a TOML file or an already parsed dict); one of more
+    than ``max_runs`` runs (cases x seeds) is refused with the estimate of its work
+    before anything is expanded.
 
     Returns
     -------
@@ -148,10 +162,33 @@ def load_spec(spec: str | Path | dict) -> dict:
                                 or not 0 < timeout < float("inf")):
         raise ParameterError(f"spec key `timeout` (s of wall-clock time a run may take) must be "
                              f"a number > 0; got {timeout!r}.")
-    seeds = _seeds(data["seeds"]) if "seeds" in data else None
+    seeds = _seeds(data["seeds"], max_runs) if "seeds" in data else None
+    runs = len(seeds or [0]) * len(cases) * math.prod(len(v) for v in grid.values())
+    if runs > max_runs:
+        raise ParameterError(f"the sweep has {runs // len(seeds or [0]):.4g} cases x "
+                             f"{len(seeds or [0])} seeds = {runs:.4g} runs"
+                             f"{_work(base, model, fixed, runs)}; the limit is {max_runs} "
+                             f"(--max-runs): vary fewer keys or seeds, or raise the limit.")
     return {"name": name, "base": base, "model": model, "seeds": seeds, "set": fixed,
             "grid": grid, "cases": cases, "metrics": metrics,
             "timeout": None if timeout is None else float(timeout)}
+
+
+def _work(base: str, model: bool, fixed: dict, runs: int) -> str:
+    """The estimated CPU time of ``runs`` runs of the base scenario, in words (nothing for a
+    model, or a base that does not load: the expansion says why)."""
+    if model:
+        return ""
+    from ..scenario import load_scenario
+
+    try:
+        sc = load_scenario(base, {k: v for k, v in fixed.items() if not k.startswith("fault")})
+    except ParameterError:
+        return ""
+    agent_steps = runs * round(sc.duration / sc.dt) * sc.formation.agents
+    hours = agent_steps * _US_PER_AGENT_STEP * 1e-6 / 3600
+    return (f", about {hours:.3g} CPU hours ({agent_steps:.3g} agent-steps at "
+            f"~{_US_PER_AGENT_STEP:g} us each)")
 
 
 def _identity(sc) -> str:
