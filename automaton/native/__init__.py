@@ -185,7 +185,8 @@ def status() -> dict:
 
 def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] = (), *,
                     generated: Mapping[str, str] | None = None, python: bool = False,
-                    selftest: Callable[[], None] | None = None) -> ctypes.CDLL | None:
+                    selftest: Callable[[], None] | None = None,
+                    entries: Sequence[str] = ()) -> ctypes.CDLL | None:
     """Build (once, cached) and load a shared library from C ``sources``.
 
     ``generated`` maps header file names to their text (the kernels' argument structs,
@@ -194,7 +195,9 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
     compiler (its resolved path, arguments and ``--version``), so changing any of
     them (``CC`` included) builds a new one. Beside each library its SHA-256 is
     stored and checked before every ``dlopen``: a truncated or altered file is
-    rebuilt (one line on stderr), never loaded. A fresh build runs ``selftest``
+    rebuilt (one line on stderr), never loaded; so is a cached one that does not load or
+    lacks one of ``entries`` (its entry points: another library put in its place with
+    its stamp, a non-UTF-8 stamp). A fresh build runs ``selftest``
     (which compares the compiled kernels against their numpy reference and raises
     on a difference) before it is used; a build that fails it is not used and is
     remembered as bad for that compiler (one line; numpy serves). A compiler that
@@ -222,7 +225,7 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
     else:
         try:
             lib, reason = _build_and_load(key, stem, cc, sources, headers, dict(generated or {}),
-                                          python, selftest)
+                                          python, selftest, tuple(entries))
         except _NoBuild as exc:
             reason = str(exc)
         except OSError as exc:  # no usable cache folder
@@ -233,8 +236,8 @@ def compile_library(stem: str, sources: Sequence[Path], headers: Sequence[Path] 
 
 
 def _build_and_load(key: str, stem: str, cc: tuple[list[str], str], sources, headers,
-                    generated: dict[str, str], python: bool, selftest
-                    ) -> tuple[ctypes.CDLL | None, str | None]:
+                    generated: dict[str, str], python: bool, selftest,
+                    entries: tuple[str, ...] = ()) -> tuple[ctypes.CDLL | None, str | None]:
     # -O3 vectorises the small dense loops; no -ffast-math and no fused multiply-adds,
     # so each operation rounds as numpy's does.
     flags = ["-O3", "-ffp-contract=off", "-shared", "-fPIC"]
@@ -256,10 +259,21 @@ def _build_and_load(key: str, stem: str, cc: tuple[list[str], str], sources, hea
                 f"({why}); numpy is used (delete {bad} to try again).")
         return None, f"failed its self-test: {why}"
     if target.is_file():
-        want = stamp.read_text().strip() if stamp.is_file() else None
+        # (a stamp that is not UTF-8 is damaged like one of another digest)
+        want = stamp.read_text(errors="replace").strip() if stamp.is_file() else None
         if want is not None and _sha256(target) == want:
-            return load(str(target)), None
-        if want is not None:  # (no stamp: another process is building it now)
+            try:
+                lib = load(str(target))
+            except OSError as exc:  # its stamp vouches for a file that is no library
+                why = f"it does not load: {' '.join(str(exc).split())}"
+            else:
+                missing = [e for e in entries if not hasattr(lib, e)]
+                if not missing:
+                    return lib, None
+                why = f"it lacks {', '.join(missing)}: another library in its place"
+            _notice(f"the cached kernel library {target} cannot be used ({why}); rebuilding "
+                    f"it.")
+        elif want is not None:  # (no stamp: another process is building it now)
             _notice(f"the cached kernel library {target} is damaged (its SHA-256 is not the "
                     f"one recorded); rebuilding it.")
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -542,7 +556,8 @@ class Library:
 
         return compile_library(self.stem, self.sources, self.headers, python=self.python,
                                generated={f"{self.stem}_args.h": self.header()},
-                               selftest=selftest if tests else None)
+                               selftest=selftest if tests else None,
+                               entries=tuple(self.signatures))
 
 
 @dataclass(frozen=True)
