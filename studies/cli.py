@@ -129,6 +129,17 @@ def _end_process(rc: int) -> None:
     os._exit(rc)
 
 
+def _where(exc: OSError, args) -> str:
+    """Where a file operation that names no file failed (a full disk's ``write``): the
+    command's output folder, if it has one."""
+    out = getattr(args, "out", None)
+    if exc.filename is not None or not out:
+        return ""
+    from .output import shown
+
+    return f" (writing into {shown(out)})"
+
+
 def _main(argv: list[str] | None) -> int:
     from hycosim.automaton.exceptions import HycosimError, SimulationError
 
@@ -153,7 +164,7 @@ def _main(argv: list[str] | None) -> int:
         print(f"hycosim {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"hycosim {args.command}: error: {exc}", file=sys.stderr)
+        print(f"hycosim {args.command}: error: {exc}{_where(exc, args)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as exc:
         term = isinstance(exc, _Terminated)

@@ -46,7 +46,7 @@ if TYPE_CHECKING:
     from .builder import RunInfo
 
 __all__ = ["OutputDir", "link_latest", "new_run_folder", "parse_formats", "provenance", "save_run",
-           "strict_json", "write_json"]
+           "shown", "strict_json", "write_json"]
 
 LOCK_NAME = ".hycosim.lock"
 MANIFEST_NAME = ".hycosim-files"
@@ -142,11 +142,16 @@ class OutputDir:
         self._fresh = bool(fresh)
 
     def _where(self) -> str:
-        return f"`{self.option}` {str(self.path)!r}"
+        return f"`{self.option}` {shown(self.path)}"
 
     def open(self) -> OutputDir:
         """Create the folder, take the lock, refuse a used folder, prepare the staging folder."""
-        if self.path.exists() and not self.path.is_dir():
+        try:
+            is_file = self.path.exists() and not self.path.is_dir()
+        except OSError as exc:  # a name too long for the file system, say
+            raise ParameterError(f"{self._where()} cannot be used: "
+                                 f"{exc.strerror or exc}.") from None
+        if is_file:
             raise ParameterError(f"{self._where()} exists and is not a folder.")
         lock_path = self.path / LOCK_NAME
         lock = FileLock(lock_path, timeout=0)
@@ -249,12 +254,22 @@ class OutputDir:
                 return
 
 
+def shown(path: str | Path, keep: int = 120) -> str:
+    """``repr`` of a path for a message, its middle cut when it is longer than ``keep``
+    characters (with its length), so that a 100 000-character name stays one line."""
+    text = str(path)
+    if len(text) <= keep:
+        return repr(text)
+    return f"{text[:keep // 2]!r}...{text[-keep // 4:]!r} ({len(text)} characters)"
+
+
 def new_run_folder(name: str, root: str | Path = "runs") -> Path:
     """Create and return a new folder ``root/<name>-<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``...
-    when that second already has one): where a command writes without ``--out``."""
+    when that second already has one): where a command writes without ``--out``; a name
+    is cut to 100 characters (a file system takes 255 bytes a name)."""
     root = Path(root)
-    stem = f"{re.sub(r'[^A-Za-z0-9._-]+', '_', name).strip('.') or 'run'}-" \
-           f"{time.strftime('%Y%m%d-%H%M%S')}"
+    plain_name = re.sub(r'[^A-Za-z0-9._-]+', '_', name).strip('.')[:100]
+    stem = f"{plain_name or 'run'}-{time.strftime('%Y%m%d-%H%M%S')}"
     k = 1
     while True:
         path = root / (stem if k == 1 else f"{stem}-{k}")

@@ -408,7 +408,11 @@ def read_toml(path: Path, what: str, hex_byte: bool = False) -> dict:
     ``what`` (```scenario` file``, ```spec` file``) and the file. ``hex_byte``: show a
     byte that is not UTF-8 as ``0xe9`` (else as ``b'\\xe9'``)."""
     try:
-        return tomllib.loads(path.read_bytes().decode("utf-8"))
+        data = path.read_bytes()
+        if data.startswith(b"\xef\xbb\xbf"):  # a Windows editor's UTF-8 signature
+            raise ParameterError(f"{what} {str(path)!r} starts with a byte-order mark (BOM), "
+                                 f"which TOML does not allow; save it as UTF-8 without BOM.")
+        return tomllib.loads(data.decode("utf-8"))
     except OSError as exc:
         raise ParameterError(f"{what} {str(path)!r} cannot be read: "
                              f"{exc.strerror or exc}.") from None

@@ -303,7 +303,7 @@ def test_a_signal_while_the_diagram_is_built_ends_at_once_with_a_summary(tmp_pat
 @pytest.mark.parametrize("exc,rc,line", [
     (KeyboardInterrupt(), 130, "hycosim study: interrupted by SIGINT; nothing written"),
     (OSError(28, "No space left on device"), 1,
-     "hycosim study: error: [Errno 28] No space left on device"),
+     "hycosim study: error: [Errno 28] No space left on device (writing into {out!r})"),
 ])
 def test_other_commands_end_in_one_line_too(tmp_path, capsys, monkeypatch, exc, rc, line):
     import hycosim.studies.paper.study as study
@@ -312,7 +312,8 @@ def test_other_commands_end_in_one_line_too(tmp_path, capsys, monkeypatch, exc, 
         raise exc
 
     monkeypatch.setattr(study, "run_study", fail)
-    assert _cli(capsys, "study", "paper", "--out", tmp_path) == (rc, [line])
+    assert _cli(capsys, "study", "paper", "--out", tmp_path) == (
+        rc, [line.format(out=str(tmp_path))])
 
 
 def test_sigterm_outside_a_run_raises_like_ctrl_c_and_exits_143(tmp_path, capsys, monkeypatch):

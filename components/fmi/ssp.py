@@ -446,10 +446,19 @@ def _component(el: ET.Element, reader: _Reader, path: str) -> _Component:
     return comp
 
 
-def _system(system: ET.Element, reader: _Reader, path: str) -> None:
-    """Read one ``ssd:System`` (nested ones recursively) into ``reader``: components
-    named by their path, the wires between connectors of components and systems, and
-    the bindings, the enclosing system's over the inner ones (SSP 1.0)."""
+#: Systems nested deeper than this are refused (they are read recursively; a real SSP
+#: nests a few levels).
+MAX_SYSTEM_DEPTH = 100
+
+
+def _system(system: ET.Element, reader: _Reader, path: str, depth: int = 0) -> None:
+    """Read one ``ssd:System`` (nested ones recursively, at most
+    :data:`MAX_SYSTEM_DEPTH` deep) into ``reader``: components named by their path, the
+    wires between connectors of components and systems, and the bindings, the enclosing
+    system's over the inner ones (SSP 1.0)."""
+    if depth > MAX_SYSTEM_DEPTH:
+        raise _bad(system, f"systems nested more than MAX_SYSTEM_DEPTH = {MAX_SYSTEM_DEPTH} "
+                           f"levels deep are not supported.")
     reader.systems[path] = _connectors(system)
     local: dict[str, str] = {}  # element name -> component name or system path
     elements = system.find(_q("ssd:Elements"))
@@ -459,7 +468,7 @@ def _system(system: ET.Element, reader: _Reader, path: str) -> None:
             sub = _join(path, _attr(el, "name"))
             if "." in _attr(el, "name") or "/" in _attr(el, "name"):
                 raise _bad(el, "system names with '.' or '/' are not supported.")
-            _system(el, reader, sub)
+            _system(el, reader, sub, depth + 1)
             key = sub
         elif tag == "ssd:Component":
             c = _component(el, reader, path)

@@ -230,6 +230,10 @@ def run_study(out: Path, duration: float | None = None, force: bool = False, *,
     from hycosim.studies.output import OutputDir
     from hycosim.studies.sweep import StopRequest
 
+    if dask is not None and dask != "local":  # before any run ('' is no address)
+        from hycosim.studies.sweep.execute import check_dask_address
+
+        dask = check_dask_address(dask)
     stop = StopRequest()
     given = {"quick": quick, "duration": duration,
              "fault": fault if resume else (fault or ("quick" if quick else "study")),

@@ -224,6 +224,23 @@ def check_dask_address(address: str) -> str:
     return f"{scheme}://{m['host']}:{port}"
 
 
+def _reachable(address: str, limit: float) -> None:
+    """ParameterError at once when nothing listens at ``address`` (a refused connection:
+    Dask's own connect would retry it until its time limit and then say it timed out)."""
+    import socket
+
+    host, _, port = address.partition("://")[2].rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=limit):
+            pass
+    except ConnectionRefusedError:
+        raise ParameterError(f"`--dask` {address!r}: nothing listens there (connection "
+                             f"refused); start the scheduler (dask scheduler --port "
+                             f"{port}) or check the address.") from None
+    except (OSError, ValueError):
+        return  # unreachable or slow: Dask's connect says it in its words
+
+
 def _probe_scheduler(address: str) -> None:
     """Ask ``address`` who it is, within :data:`DASK_CONNECT_TIMEOUT_S`; ParameterError
     unless a Dask scheduler answers."""
@@ -232,6 +249,7 @@ def _probe_scheduler(address: str) -> None:
     from distributed.comm import connect
 
     limit = DASK_CONNECT_TIMEOUT_S
+    _reachable(address, limit)
 
     async def identity():
         comm = await connect(address, timeout=limit)
@@ -489,8 +507,9 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
     """
     from ..output import OutputDir, _remove
 
-    if dask and dask != "local":
+    if dask is not None and dask != "local":  # ('' is no address, not "no Dask")
         dask = check_dask_address(dask)  # before anything runs or is written
+        _probe_scheduler(dask)  # a scheduler that is not there leaves no folder behind
     if retry_failed and not resume:
         raise ParameterError("`--retry-failed` reruns the failed runs of a sweep in --out; it "
                              "needs --resume.")
