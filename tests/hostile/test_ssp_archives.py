@@ -103,3 +103,25 @@ def test_run_ssp_refuses_a_zip_bomb_in_one_line_with_exit_2(tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith(
         f"hycosim run-ssp: error: `path`: the SSP {str(p)!r}: the entry 'bomb.bin' unpacks "), err
     assert not (tmp_path / "o").exists()
+
+
+def test_an_external_entity_in_a_system_description_is_refused(tmp_path):
+    ssd = tmp_path / "xxe.ssd"
+    ssd.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<!DOCTYPE s [<!ENTITY x SYSTEM '
+                   '"file:///etc/passwd">]>\n' + SSD.split("\n", 1)[1].replace('name="s"',
+                                                                               'name="&x;"', 1))
+    with pytest.raises(ParameterError, match=r"^the system structure description 'xxe.ssd' is "
+                                             r"not well-formed XML: reference to external "
+                                             r"entity"):
+        read_ssp(ssd)
+
+
+def test_an_entity_bomb_in_a_system_description_is_refused(tmp_path):
+    ents = '<!ENTITY a "aaaaaaaaaa">' + "".join(
+        f'<!ENTITY {chr(98 + i)} "{("&" + chr(97 + i) + ";") * 10}">' for i in range(9))
+    ssd = tmp_path / "lol.ssd"
+    ssd.write_text(f'<?xml version="1.0"?>\n<!DOCTYPE s [{ents}]>\n'
+                   + SSD.split("\n", 1)[1].replace('name="s"', 'name="&j;"', 1))
+    with pytest.raises(ParameterError, match=r"is not well-formed XML: limit on input "
+                                             r"amplification factor"):
+        read_ssp(ssd)
