@@ -235,11 +235,12 @@ def run_study(out: Path, duration: float | None = None, force: bool = False, *,
 
         dask = check_dask_address(dask)
     stop = StopRequest()
-    given = {"quick": quick, "duration": duration,
-             "fault": fault if resume else (fault or ("quick" if quick else "study")),
-             "set": dict(sets or {})}
+    sets = dict(sets or {})
+    given: dict[str, Any] = {"quick": quick, "duration": duration, "set": sets,
+                             "fault": fault if resume else (fault or ("quick" if quick
+                                                                      else "study"))}
     if not resume:
-        _check_sets(given["set"])
+        _check_sets(sets)
     od = OutputDir(out, STUDY_FILES, force=force or resume, last="REPORT.md", staging=WORK)
     guard = _Signals(stop, lambda signum: _hung(od, stop, signum))
     try:
