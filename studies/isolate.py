@@ -146,9 +146,13 @@ def answer(result: Any) -> None:
             _conn.send(result)
 
 
-def _child(conn, parent: int, fn: Callable, args: tuple) -> None:
+def _child(conn, parent: int, fn: Callable, args: tuple, tmp: str | None = None) -> None:
     global _conn
     watch_parent(parent)
+    if tmp is not None:  # what it extracts (FMUs) goes where the parent removes it
+        import tempfile
+
+        os.environ["TMPDIR"] = tempfile.tempdir = tmp
     _conn = conn
     try:
         result = fn(*args)
@@ -192,10 +196,20 @@ def run_isolated(fn: Callable, *args: Any, timeout: float | None = None,
         A signal here, and the child did not answer within :data:`GRACE_S` (killed) or
         ended without answering.
     """
+    import shutil
+    import tempfile
+
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, os.getpid(), fn, args), daemon=True)
-    proc.start()
+    # the child's temporary files (each FMU it loads is unpacked there) in a folder this
+    # process removes however the child ends: a child that dies cleans up nothing
+    tmp = tempfile.mkdtemp(prefix="hycosim-isolated-")
+    proc = ctx.Process(target=_child, args=(child, os.getpid(), fn, args, tmp), daemon=True)
+    try:
+        proc.start()
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     child.close()
     deadline = time.monotonic() + timeout if timeout else None
     signalled = False
@@ -234,6 +248,7 @@ def run_isolated(fn: Callable, *args: Any, timeout: float | None = None,
         if proc.is_alive():
             proc.kill()
         proc.join(GRACE_S)
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _after_signal(proc, conn) -> list:
