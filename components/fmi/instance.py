@@ -114,6 +114,59 @@ def check_archive(path: str | Path) -> None:
     if "modelDescription.xml" not in {i.filename for i in infos}:
         raise FMUError(f"{str(path)!r} is not an FMU: it has no modelDescription.xml.")
 
+#: The attribute that identifies an FMU's build, by FMI version (its instances check it).
+_TOKEN = {"1.0": "guid", "2.0": "guid", "3.0": "instantiationToken"}
+
+
+def _check_description(path: Path) -> None:
+    """What fmpy's reader would stumble over with Python's words (``'NoneType' object has
+    no attribute 'encode'``): a modelDescription without its GUID (instantiation token),
+    or a variable without a name or a valueReference, text that is not in its declared
+    encoding, XML that is not well-formed; one :class:`FMUError` naming the FMU and what
+    is wrong."""
+    import re
+    from xml.etree import ElementTree as ET
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            data = z.read("modelDescription.xml")
+    except (KeyError, OSError, zipfile.BadZipFile, ValueError):
+        return  # (check_archive has said what is wrong with the archive)
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        declared = re.match(rb'<\?xml[^>]*encoding=["\']([A-Za-z0-9._-]+)', data)
+        encoding = declared.group(1).decode() if declared else "utf-8"
+        try:
+            data.decode(encoding)
+        except UnicodeDecodeError as bad:  # fmpy would name a file that does not exist
+            said = "the encoding its XML declaration gives" if declared else \
+                "XML's encoding without a declaration"
+            raise FMUError(f"{str(path)!r}: its modelDescription.xml is not {encoding} text "
+                           f"({said}): byte {bad.start} is {data[bad.start]:#04x}.") from None
+        except LookupError:
+            pass
+        raise FMUError(f"{str(path)!r}: its modelDescription.xml is not well-formed XML: "
+                       f"{exc}.") from None
+    version = root.get("fmiVersion", "")
+    token = _TOKEN.get(version)
+    if token is not None and not root.get(token):
+        raise FMUError(f"{str(path)!r}: its modelDescription (FMI {version}) has no `{token}`, "
+                       f"which every FMU carries to check its instances; rebuild or re-export "
+                       f"the FMU.")
+    variables = root.find("ModelVariables")
+    for k, v in enumerate([] if variables is None else list(variables), 1):
+        if not isinstance(v.tag, str) or v.tag in ("Dimension", "Annotations"):
+            continue
+        name = v.get("name")
+        missing = [a for a in ("name", "valueReference") if v.get(a) in (None, "")]
+        if missing:
+            who = f"{name!r}" if name else f"number {k}"
+            raise FMUError(f"{str(path)!r}: its modelDescription's variable {who} has no "
+                           f"`{missing[-1]}`; every variable needs a name and a "
+                           f"valueReference.")
+
+
 def read_description(path: str | Path, interface: str = "cs"):
     """Check that ``path`` is an FMI 1.0/2.0/3.0 FMU with the ``interface`` ('cs' for
     co-simulation, 'me' for model exchange, 'any' for either); return fmpy's
@@ -127,6 +180,7 @@ def read_description(path: str | Path, interface: str = "cs"):
     if not zipfile.is_zipfile(path):
         raise FMUError(f"{str(path)!r} is not an FMU: it is not a zip archive.")
     check_archive(path)
+    _check_description(path)
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:
