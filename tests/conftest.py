@@ -29,7 +29,7 @@ SLOW = {"test_animate", "test_cli", "test_controller_fmu", "test_docs", "test_fm
         "test_fmu_cli", "test_readme", "test_ssp_figure", "test_study_signals",
         "test_sweep_stop", "test_fmu_build", "test_model_hang", "test_run_ssp_exit",
         "test_work_limits", "test_stability_signals", "test_kernel_cache", "test_isolate_tmp",
-        "test_model_descriptions"}
+        "test_model_descriptions", "test_sweep_resume_spec"}
 NEEDS_CC = {"test_controller_fmu", "test_fmi_coverage", "test_fmu", "test_fmu_swap",
             "test_kernels", "test_ssp", "test_interop", "test_hostile_sweep", "test_hostile_run",
             "test_hostile_kernels", "test_fmi_names", "test_fmi1", "test_fmi_archive",

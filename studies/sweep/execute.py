@@ -418,6 +418,25 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM while the runs go: stops the sweep as Ctrl-C does."""
 
 
+#: What a resumed sweep must share with the one in its folder (its seeds may grow).
+_SAME = ("base", "model", "set", "grid", "cases")
+
+
+def _same_sweep(out: Path, spec: dict) -> None:
+    """Refuse to resume, in ``out``, a sweep of another spec than the one stored there (its
+    rows would stand beside runs of another sweep, and the tables of the two mix)."""
+    try:
+        old = json.loads((out / "spec.json").read_text())
+    except (OSError, ValueError):
+        return  # no record (an older version's folder): nothing to compare
+    new = json.loads(json.dumps(spec))
+    diff = [k for k in _SAME if old.get(k) != new.get(k)]
+    if diff:
+        raise ParameterError(f"`--resume`: `--out` {str(out)!r} holds a sweep of another spec "
+                             f"(its {', '.join(diff)} differ); resume it with its own spec, "
+                             f"start anew with --force, or choose another --out.")
+
+
 def _signal_name(ended: BaseException, stop: StopRequest | None) -> str:
     """The signal that stopped a sweep: the stop request's, else SIGTERM or SIGINT."""
     if stop is not None and stop.signum is not None:
@@ -540,6 +559,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
             raise ParameterError(f"`--out` {str(out)!r} already holds {len(store.rows)} runs "
                                  f"of a sweep; pass --resume to finish it, --force to start "
                                  f"it anew, or choose another --out.")
+        if store.rows and resume:
+            _same_sweep(out, spec)
         again = ("interrupted", "failed") if retry_failed else ("interrupted",)
         finished = {r["key"]: r["status"] for r in store.rows}
         todo = [t for t in tasks if finished.get(t["key"], "interrupted") in again]
