@@ -26,6 +26,7 @@ A run's folder is filled by :func:`save_run` (the trace in the formats of
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -45,7 +46,7 @@ if TYPE_CHECKING:
     from .builder import RunInfo
 
 __all__ = ["OutputDir", "link_latest", "new_run_folder", "parse_formats", "provenance", "save_run",
-           "strict_json", "write_json"]
+           "shown", "strict_json", "write_json"]
 
 LOCK_NAME = ".hycosim.lock"
 MANIFEST_NAME = ".hycosim-files"
@@ -109,6 +110,12 @@ class OutputDir:
     fresh : bool
         ``path`` was just made for this command (:func:`new_run_folder`): an
         exception removes it as if this object had created it.
+    staging : str, optional
+        A fixed name for the staging folder, which is kept when the command ends
+        without committing (an interrupt, an error, ``kill -9``): a resumable
+        command's finished work (``hycosim study``'s), which a later command on the
+        folder finds there and goes on from. Without it the staging folder is
+        ``.staging-<pid>``, removed on any end and by the next writer.
 
     Use as a context manager: the lock is taken on entry; on a normal exit the
     staged files are committed, on an exception they are discarded and an
@@ -118,13 +125,16 @@ class OutputDir:
     """
 
     def __init__(self, path: str | Path, owned: Iterable[str], *, force: bool = False,
-                 option: str = "--out", last: str | None = None, fresh: bool = False):
+                 option: str = "--out", last: str | None = None, fresh: bool = False,
+                 staging: str | None = None):
         if not str(path).strip():
             raise ParameterError(f"`{option}` must name a folder; got {str(path)!r}.")
         self.path, self.owned, self.force = Path(path), set(owned), bool(force)
         self.option, self.last = option, last
         self._lock: FileLock | None = None
-        self.staging: Path = self.path / f"{_STAGING_PREFIX}{os.getpid()}"
+        self.staging: Path = self.path / (staging or f"{_STAGING_PREFIX}{os.getpid()}")
+        self._keep = staging is not None  # the staging folder outlives an uncommitted end
+        self._moved = False  # the staged files were moved into place
         self.committed = False
         #: An incomplete result was not committed over the earlier run's (:meth:`commit`).
         self.kept_old = False
@@ -132,11 +142,16 @@ class OutputDir:
         self._fresh = bool(fresh)
 
     def _where(self) -> str:
-        return f"`{self.option}` {str(self.path)!r}"
+        return f"`{self.option}` {shown(self.path)}"
 
     def open(self) -> OutputDir:
         """Create the folder, take the lock, refuse a used folder, prepare the staging folder."""
-        if self.path.exists() and not self.path.is_dir():
+        try:
+            is_file = self.path.exists() and not self.path.is_dir()
+        except OSError as exc:  # a name too long for the file system, say
+            raise ParameterError(f"{self._where()} cannot be used: "
+                                 f"{exc.strerror or exc}.") from None
+        if is_file:
             raise ParameterError(f"{self._where()} exists and is not a folder.")
         lock_path = self.path / LOCK_NAME
         lock = FileLock(lock_path, timeout=0)
@@ -162,7 +177,7 @@ class OutputDir:
                                      f" pass --force to replace them, or choose another folder.")
             for stale in self.path.glob(f"{_STAGING_PREFIX}*"):  # from writers that died
                 shutil.rmtree(stale, ignore_errors=True)
-            self.staging.mkdir()
+            self.staging.mkdir(exist_ok=self._keep)
         except BaseException:
             self.close()
             self.discard()
@@ -200,11 +215,16 @@ class OutputDir:
         write_json(self.path / MANIFEST_NAME, new)
         for name in sorted(new, key=lambda n: n == self.last):
             os.replace(self.staging / name, self.path / name)
-        self.committed = True
+        self.committed = self._moved = True
 
     def close(self) -> None:
-        """Remove what is left of the staging folder and release the lock."""
-        shutil.rmtree(self.staging, ignore_errors=True)
+        """Remove what is left of the staging folder (a kept one only once committed, or
+        when empty) and release the lock."""
+        if not self._keep or self._moved:
+            shutil.rmtree(self.staging, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):  # not empty: the work is kept
+                self.staging.rmdir()
         if self._lock is not None:
             self._lock.release()
             self._lock = None
@@ -234,12 +254,22 @@ class OutputDir:
                 return
 
 
+def shown(path: str | Path, keep: int = 120) -> str:
+    """``repr`` of a path for a message, its middle cut when it is longer than ``keep``
+    characters (with its length), so that a 100 000-character name stays one line."""
+    text = str(path)
+    if len(text) <= keep:
+        return repr(text)
+    return f"{text[:keep // 2]!r}...{text[-keep // 4:]!r} ({len(text)} characters)"
+
+
 def new_run_folder(name: str, root: str | Path = "runs") -> Path:
     """Create and return a new folder ``root/<name>-<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``...
-    when that second already has one): where a command writes without ``--out``."""
+    when that second already has one): where a command writes without ``--out``; a name
+    is cut to 100 characters (a file system takes 255 bytes a name)."""
     root = Path(root)
-    stem = f"{re.sub(r'[^A-Za-z0-9._-]+', '_', name).strip('.') or 'run'}-" \
-           f"{time.strftime('%Y%m%d-%H%M%S')}"
+    plain_name = re.sub(r'[^A-Za-z0-9._-]+', '_', name).strip('.')[:100]
+    stem = f"{plain_name or 'run'}-{time.strftime('%Y%m%d-%H%M%S')}"
     k = 1
     while True:
         path = root / (stem if k == 1 else f"{stem}-{k}")

@@ -46,7 +46,9 @@ NEEDS_CC = {"components/fmi/test_block", "components/fmi/test_clocks",
             "components/fmi/test_ports", "components/fmi/test_scheduled", "components/fmi/test_ssp",
             "components/fmi/test_systems", "components/test_kernels", "e2e/test_own_model",
             "e2e/test_runfolder", "fmus/test_models", "hostile/test_kernel_builds",
-            "hostile/test_run", "hostile/test_sweep", "studies/test_controller_fmu",
+            "hostile/test_fmu_build", "hostile/test_isolate_tmp", "hostile/test_kernel_cache",
+            "hostile/test_model_descriptions", "hostile/test_run", "hostile/test_run_ssp_exit",
+            "hostile/test_sweep", "studies/test_controller_fmu",
             "studies/test_fmu_plant", "studies/test_ssp_cli"}
 #: Single tests in otherwise fast files that take seconds each.
 SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
@@ -56,7 +58,9 @@ SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_stability_cli_writes_report_and_figures",
               "test_consensus_law_double_integrators_converge_at_a_hs_rate",
               "test_draw_on_the_formation_diagram"}
-E2E = {"project/test_docs"}
+E2E = {"project/test_docs", "hostile/test_study_signals", "hostile/test_model_hang",
+       "hostile/test_run_ssp_exit", "hostile/test_work_limits", "hostile/test_stability_signals",
+       "hostile/test_isolate_tmp"}
 TESTS = Path(__file__).resolve().parent
 
 

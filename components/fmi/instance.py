@@ -38,8 +38,9 @@ from hycosim.automaton.exceptions import FMUError, ParameterError, SimulationTer
 from .ports import _FMUHost, _reraise, _unchecked
 from .variables import convert_value, type_info
 
-__all__ = ["MAX_COMPRESSION_RATIO", "MAX_MODEL_DESCRIPTION_BYTES", "MAX_UNPACKED_BYTES",
-           "FMUInstance", "check_archive", "read_description"]
+__all__ = ["MAX_COMPRESSION_RATIO", "MAX_ENTRIES", "MAX_MODEL_DESCRIPTION_BYTES",
+           "MAX_UNPACKED_BYTES", "FMUInstance", "check_archive", "check_entries",
+           "read_description"]
 
 _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
@@ -49,14 +50,53 @@ _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 MAX_UNPACKED_BYTES = 2 * 2**30
 MAX_COMPRESSION_RATIO = 200.0
 MAX_MODEL_DESCRIPTION_BYTES = 32 * 2**20
+#: The most entries an archive (an FMU, an SSP) may hold: past it, unpacking costs the
+#: file system more than any model needs (a zip of a million empty files).
+MAX_ENTRIES = 10_000
+
+
+def check_entries(infos: list[zipfile.ZipInfo], where: str,
+                  error: type[Exception] = FMUError) -> None:
+    """Refuse an archive's entries before extraction (an FMU's, an SSP's): more than
+    :data:`MAX_ENTRIES` of them; one whose path is absolute, holds a backslash, a drive or
+    ``..``; one name twice (also in another case: the later copy would silently replace
+    the earlier); an entry larger than 1 MiB that unpacks more than
+    :data:`MAX_COMPRESSION_RATIO` times its packed size; more than
+    :data:`MAX_UNPACKED_BYTES` in all. Each is one ``error`` naming ``where`` (the
+    archive) and the entry."""
+    if len(infos) > MAX_ENTRIES:
+        raise error(f"{where} holds {len(infos)} entries, more than MAX_ENTRIES = "
+                    f"{MAX_ENTRIES}; refused before extraction.")
+    total = 0
+    seen: dict[str, str] = {}
+    for info in infos:
+        name = info.filename
+        parts = name.split("/")
+        if name.startswith("/") or "\\" in name or ".." in parts or \
+                (len(name) > 1 and name[1] == ":"):
+            raise error(f"{where}: the entry {name!r} is not a relative path inside the "
+                        f"archive (absolute, a drive, a backslash or '..').")
+        key = name.rstrip("/").casefold()
+        if key in seen:
+            same = "" if seen[key] == name else f" (as {seen[key]!r})"
+            raise error(f"{where} holds the entry {name!r} twice{same}: one copy would "
+                        f"silently replace the other; refused before extraction.")
+        seen[key] = name
+        total += info.file_size
+        if info.file_size > 2**20 and \
+                info.file_size > MAX_COMPRESSION_RATIO * max(info.compress_size, 1):
+            raise error(f"{where}: the entry {name!r} unpacks {info.file_size} bytes from "
+                        f"{info.compress_size} (more than {MAX_COMPRESSION_RATIO:g} times: "
+                        f"a zip bomb?); refused before extraction.")
+    if total > MAX_UNPACKED_BYTES:
+        raise error(f"{where} unpacks {total} bytes, more than MAX_UNPACKED_BYTES = "
+                    f"{MAX_UNPACKED_BYTES}; refused before extraction.")
 
 
 def check_archive(path: str | Path) -> None:
-    """Refuse an FMU archive before extraction: an entry whose path is absolute, holds
-    a backslash, a drive or ``..``; more than :data:`MAX_UNPACKED_BYTES` unpacked; an
-    entry that unpacks more than :data:`MAX_COMPRESSION_RATIO` times its packed size;
-    a modelDescription.xml above :data:`MAX_MODEL_DESCRIPTION_BYTES` or missing. Each
-    is one :class:`~automaton.exceptions.FMUError` naming the FMU and the entry."""
+    """Refuse an FMU archive before extraction: its entries by :func:`check_entries`; a
+    modelDescription.xml above :data:`MAX_MODEL_DESCRIPTION_BYTES` or missing. Each is
+    one :class:`~automaton.exceptions.FMUError` naming the FMU and the entry."""
     path = Path(path)
     where = f"the FMU {str(path)!r}"
     try:
@@ -64,29 +104,68 @@ def check_archive(path: str | Path) -> None:
             infos = z.infolist()
     except (zipfile.BadZipFile, OSError, ValueError) as exc:
         raise FMUError(f"{where} is not a readable zip archive: {exc}") from None
-    total = 0
+    check_entries(infos, where)
     for info in infos:
-        name = info.filename
-        parts = name.split("/")
-        if name.startswith("/") or "\\" in name or ".." in parts or \
-                (len(name) > 1 and name[1] == ":"):
-            raise FMUError(f"{where}: the entry {name!r} is not a relative path inside the "
-                           f"archive (absolute, a drive, a backslash or '..').")
-        total += info.file_size
-        if info.file_size > 2**20 and \
-                info.file_size > MAX_COMPRESSION_RATIO * max(info.compress_size, 1):
-            raise FMUError(f"{where}: the entry {name!r} unpacks {info.file_size} bytes from "
-                           f"{info.compress_size} (more than {MAX_COMPRESSION_RATIO:g} times: "
-                           f"a zip bomb?); refused before extraction.")
-        if name == "modelDescription.xml" and info.file_size > MAX_MODEL_DESCRIPTION_BYTES:
+        if info.filename == "modelDescription.xml" and \
+                info.file_size > MAX_MODEL_DESCRIPTION_BYTES:
             raise FMUError(f"{where}: the entry 'modelDescription.xml' has {info.file_size} "
                            f"bytes, more than MAX_MODEL_DESCRIPTION_BYTES = "
                            f"{MAX_MODEL_DESCRIPTION_BYTES}; refused before parsing.")
-    if total > MAX_UNPACKED_BYTES:
-        raise FMUError(f"{where} unpacks {total} bytes, more than MAX_UNPACKED_BYTES = "
-                       f"{MAX_UNPACKED_BYTES}; refused before extraction.")
     if "modelDescription.xml" not in {i.filename for i in infos}:
         raise FMUError(f"{str(path)!r} is not an FMU: it has no modelDescription.xml.")
+
+#: The attribute that identifies an FMU's build, by FMI version (its instances check it).
+_TOKEN = {"1.0": "guid", "2.0": "guid", "3.0": "instantiationToken"}
+
+
+def _check_description(path: Path) -> None:
+    """What fmpy's reader would stumble over with Python's words (``'NoneType' object has
+    no attribute 'encode'``): a modelDescription without its GUID (instantiation token),
+    or a variable without a name or a valueReference, text that is not in its declared
+    encoding, XML that is not well-formed; one :class:`FMUError` naming the FMU and what
+    is wrong."""
+    import re
+    from xml.etree import ElementTree as ET
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            data = z.read("modelDescription.xml")
+    except (KeyError, OSError, zipfile.BadZipFile, ValueError):
+        return  # (check_archive has said what is wrong with the archive)
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        declared = re.match(rb'<\?xml[^>]*encoding=["\']([A-Za-z0-9._-]+)', data)
+        encoding = declared.group(1).decode() if declared else "utf-8"
+        try:
+            data.decode(encoding)
+        except UnicodeDecodeError as bad:  # fmpy would name a file that does not exist
+            said = "the encoding its XML declaration gives" if declared else \
+                "XML's encoding without a declaration"
+            raise FMUError(f"{str(path)!r}: its modelDescription.xml is not {encoding} text "
+                           f"({said}): byte {bad.start} is {data[bad.start]:#04x}.") from None
+        except LookupError:
+            pass
+        raise FMUError(f"{str(path)!r}: its modelDescription.xml is not well-formed XML: "
+                       f"{exc}.") from None
+    version = root.get("fmiVersion", "")
+    token = _TOKEN.get(version)
+    if token is not None and not root.get(token):
+        raise FMUError(f"{str(path)!r}: its modelDescription (FMI {version}) has no `{token}`, "
+                       f"which every FMU carries to check its instances; rebuild or re-export "
+                       f"the FMU.")
+    variables = root.find("ModelVariables")
+    for k, v in enumerate([] if variables is None else list(variables), 1):
+        if not isinstance(v.tag, str) or v.tag in ("Dimension", "Annotations"):
+            continue
+        name = v.get("name")
+        missing = [a for a in ("name", "valueReference") if v.get(a) in (None, "")]
+        if missing:
+            who = f"{name!r}" if name else f"number {k}"
+            raise FMUError(f"{str(path)!r}: its modelDescription's variable {who} has no "
+                           f"`{missing[-1]}`; every variable needs a name and a "
+                           f"valueReference.")
+
 
 def read_description(path: str | Path, interface: str = "cs"):
     """Check that ``path`` is an FMI 1.0/2.0/3.0 FMU with the ``interface`` ('cs' for
@@ -101,6 +180,7 @@ def read_description(path: str | Path, interface: str = "cs"):
     if not zipfile.is_zipfile(path):
         raise FMUError(f"{str(path)!r} is not an FMU: it is not a zip archive.")
     check_archive(path)
+    _check_description(path)
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:

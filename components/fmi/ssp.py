@@ -76,6 +76,7 @@ from hycosim.automaton.diagram import Diagram
 from hycosim.automaton.exceptions import HycosimError, ParameterError, did_you_mean
 
 from .block import FMUBlock, read_description
+from .instance import check_entries
 from .me import FMUModelExchangeBlock
 from .variables import is_signal
 
@@ -445,10 +446,19 @@ def _component(el: ET.Element, reader: _Reader, path: str) -> _Component:
     return comp
 
 
-def _system(system: ET.Element, reader: _Reader, path: str) -> None:
-    """Read one ``ssd:System`` (nested ones recursively) into ``reader``: components
-    named by their path, the wires between connectors of components and systems, and
-    the bindings, the enclosing system's over the inner ones (SSP 1.0)."""
+#: Systems nested deeper than this are refused (they are read recursively; a real SSP
+#: nests a few levels).
+MAX_SYSTEM_DEPTH = 100
+
+
+def _system(system: ET.Element, reader: _Reader, path: str, depth: int = 0) -> None:
+    """Read one ``ssd:System`` (nested ones recursively, at most
+    :data:`MAX_SYSTEM_DEPTH` deep) into ``reader``: components named by their path, the
+    wires between connectors of components and systems, and the bindings, the enclosing
+    system's over the inner ones (SSP 1.0)."""
+    if depth > MAX_SYSTEM_DEPTH:
+        raise _bad(system, f"systems nested more than MAX_SYSTEM_DEPTH = {MAX_SYSTEM_DEPTH} "
+                           f"levels deep are not supported.")
     reader.systems[path] = _connectors(system)
     local: dict[str, str] = {}  # element name -> component name or system path
     elements = system.find(_q("ssd:Elements"))
@@ -458,7 +468,7 @@ def _system(system: ET.Element, reader: _Reader, path: str) -> None:
             sub = _join(path, _attr(el, "name"))
             if "." in _attr(el, "name") or "/" in _attr(el, "name"):
                 raise _bad(el, "system names with '.' or '/' are not supported.")
-            _system(el, reader, sub)
+            _system(el, reader, sub, depth + 1)
             key = sub
         elif tag == "ssd:Component":
             c = _component(el, reader, path)
@@ -687,6 +697,20 @@ def read_ssp(path: str | Path, *, ssd: str | None = None,
             raise ParameterError(f"`path`: {str(path)!r} is not an SSP archive (not a zip).")
         name = "SystemStructure.ssd" if ssd is None else \
             ssd if ssd.lower().endswith(".ssd") else ssd + ".ssd"
+        try:
+            with zipfile.ZipFile(path) as z:
+                infos = z.infolist()
+        except (zipfile.BadZipFile, OSError, ValueError) as exc:
+            raise ParameterError(f"`path`: the SSP {str(path)!r} is not a readable zip "
+                                 f"archive: {exc}") from None
+        for info in infos:  # refuse names that would leave the folder
+            if info.filename.startswith(("/", "\\")) or ".." in info.filename.replace(
+                    "\\", "/").split("/") or info.filename[1:2] == ":":
+                raise ParameterError(f"`path`: the SSP {str(path)!r} holds a file outside "
+                                     f"its root: {info.filename!r}.")
+        # an FMU's limits (size, ratio, entries, one entry of a name) before anything is
+        # unpacked: a later SystemStructure.ssd would silently replace the first
+        check_entries(infos, f"`path`: the SSP {str(path)!r}", ParameterError)
         tmp = tempfile.TemporaryDirectory(prefix="hycosim-ssp-")
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
