@@ -43,6 +43,13 @@ the step grid (a shorter last step would break every discrete block designed
 for ``h``), and a trace that would not fit in :data:`MAX_TRACE_BYTES` is
 refused before anything is allocated.
 
+Streaming: with ``stream_to`` a path, a run whose trace would exceed ``stream_above``
+bytes records into a buffer of ``stream_chunk`` samples and appends each full buffer to
+that ``.npz`` (:mod:`automaton.trace_stream`), so its memory does not grow with its
+duration; the trace it returns reads its signals from the file, and
+``trace.meta["stream"]`` says where and in which chunks. Such a trace is limited by the
+free disk space, not by :data:`MAX_TRACE_BYTES`.
+
 Stopping early: :meth:`Master.request_stop` (safe to call from a signal
 handler or another thread) makes the run end at the next step boundary; the
 trace then ends at the last completed step and ``trace.meta["stopped"]`` is
@@ -74,6 +81,7 @@ from .native import Library, Signature, choose, register
 from .progress import Progress
 from .protocols import Initializable, Located, Modal
 from .trace import Trace
+from .trace_stream import NpzStore
 from .validate import positive_float, positive_int
 
 __all__ = ["MAX_TRACE_BYTES", "Master", "simulate"]
@@ -84,6 +92,21 @@ _INITIALIZATIONS = ("connected", "start")
 #: The largest trace (recorded samples x 8 bytes) a run may allocate: 2 GiB, so a typo in
 #: ``t_stop`` or the step fails at once with the estimate instead of exhausting memory.
 MAX_TRACE_BYTES = 2 * 2**30
+#: A streamed run's buffer: about this many bytes of samples.
+_CHUNK_BYTES = 8 * 2**20
+
+
+def _check_disk(path: Path, need: int) -> None:
+    """A streamed trace of ``need`` bytes must fit on the disk of ``path``."""
+    import shutil
+
+    folder = Path(path).resolve().parent
+    if not folder.is_dir():
+        raise ParameterError(f"`stream_to` {str(path)!r}: its folder does not exist.")
+    free = shutil.disk_usage(folder).free
+    if need > free:
+        raise ParameterError(f"`stream_to` {str(path)!r}: the trace needs {need / 2**30:.3g} "
+                             f"GiB and its disk has {free / 2**30:.3g} GiB free.")
 
 
 class Master:
@@ -142,6 +165,17 @@ class Master:
         Iterations of each method (fixed point, then Newton) per solve.
     loop_relax : float
         Relaxation of the fixed-point iteration, in (0, 1].
+    stream_to : str or Path, optional
+        Stream the trace to this ``.npz`` as the run goes (see the module docstring):
+        the file is written in chunks, complete when :meth:`run` returns, and the
+        returned trace's signals are read from it (:class:`~automaton.trace_stream.
+        StoredArray`). Numeric signals only.
+    stream_above : int
+        Stream only when the trace would exceed this many bytes (default 0: always,
+        when ``stream_to`` is given); below it the trace stays in memory and nothing
+        is written.
+    stream_chunk : int, optional
+        Samples per chunk; default about 8 MB of samples.
     """
 
     def __init__(self, diagram: Diagram, step: float, *, t0: float = 0.0,
@@ -150,7 +184,9 @@ class Master:
                  progress: bool | None = None, event_location: bool = False,
                  event_tol: float = 1e-12, check_outputs: bool = True, record_every: int = 1,
                  record_dtype: str = "float64", initialization: str = "connected",
-                 loop_tol: float = 1e-10, loop_max_iter: int = 50, loop_relax: float = 1.0):
+                 loop_tol: float = 1e-10, loop_max_iter: int = 50, loop_relax: float = 1.0,
+                 stream_to: str | Path | None = None, stream_above: int = 0,
+                 stream_chunk: int | None = None):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
         self.diagram = diagram
@@ -192,6 +228,18 @@ class Master:
             raise ParameterError(f"`record_dtype` must be 'float64' or 'float32'; got "
                                  f"{record_dtype!r}.")
         self.record_dtype = record_dtype
+        if stream_to is not None and not isinstance(stream_to, (str, Path)) or \
+                isinstance(stream_to, str) and not stream_to.strip():
+            raise ParameterError(f"`stream_to` must be a path (str or Path) or None; got "
+                                 f"{stream_to!r}.")
+        self.stream_to = None if stream_to is None else Path(stream_to)
+        if isinstance(stream_above, bool) or not isinstance(stream_above, (int, np.integer)) \
+                or stream_above < 0:
+            raise ParameterError(f"`stream_above` must be a non-negative int (bytes); got "
+                                 f"{stream_above!r}.")
+        self.stream_above = int(stream_above)
+        self.stream_chunk = None if stream_chunk is None else \
+            positive_int("stream_chunk", stream_chunk)
         self._stop_requested = False
         self._run: _Run | None = None  # the run in progress, for :meth:`snapshot`
         blocks = diagram.blocks
@@ -284,15 +332,17 @@ class Master:
         if run is None:
             return None
         n = run.n_rec  # set after a sample is whole, so these rows are complete
-        trace = run.trace.truncated(n)
+        trace = run._stored(n, flush=False) if run.store is not None else \
+            run.trace.truncated(n)
         for a, _, _ in run.autos:
             trace.jumps.extend(list(a.jumps))
         trace.jumps.sort(key=lambda j: (j.t, j.block, -1 if j.instance is None else j.instance,
                                         j.j))
         t = float(trace.t[-1]) if n else self.t0
         block = run.current or _calling()
-        return run._meta(trace, t, True, {"reason": "no return", "t": t,
-                                          "block": None if block is None else block.name})
+        trace = run._meta(trace, t, True, {"reason": "no return", "t": t,
+                                           "block": None if block is None else block.name})
+        return run._sealed(trace) if run.store is not None else trace
 
     def run(self, t_stop: float) -> Trace:
         """Simulate from ``t0`` to ``t_stop`` and return the trace.
@@ -353,7 +403,22 @@ class Master:
         return steps if steps[-1] == n_steps else np.append(steps, n_steps)
 
     def _steps_to(self, t_stop: float) -> int:
-        """The number of steps to ``t_stop``, which must be on the grid and fit in memory."""
+        """The number of steps to ``t_stop``, which must be on the grid and fit in memory
+        (or, streamed, on the disk)."""
+        n_steps = self._grid_steps(t_stop)
+        samples, width, need = self._trace_size(n_steps)
+        if self._streams(need):
+            _check_disk(self.stream_to, need)  # type: ignore[arg-type]
+        elif need > MAX_TRACE_BYTES:
+            raise ParameterError(f"`t_stop` = {float(t_stop):g} means {samples:.3g} samples "
+                                 f"of {width} recorded values, a trace of "
+                                 f"{need / 2**30:.3g} GiB; the limit is "
+                                 f"{MAX_TRACE_BYTES / 2**30:.3g} GiB (MAX_TRACE_BYTES; "
+                                 f"stream_to= streams it to disk instead).")
+        return n_steps
+
+    def _grid_steps(self, t_stop: float) -> int:
+        """The number of steps to ``t_stop``, which must be on the grid."""
         t_stop = float(t_stop)
         if not np.isfinite(t_stop) or t_stop <= self.t0:
             raise ParameterError(f"`t_stop` must be a finite time after t0 = {self.t0!r}; "
@@ -368,17 +433,23 @@ class Master:
             raise ParameterError(f"`t_stop` must be on the step grid t0 + k*{self.step!r}; got "
                                  f"{t_stop!r} (the nearest grid times are {lo:.12g} and "
                                  f"{hi:.12g}).")
+        return n_steps
+
+    def _trace_size(self, n_steps: int) -> tuple[int, int, int]:
+        """Samples, values per sample and bytes of the trace of ``n_steps`` steps."""
         width = sum(int(np.prod(shape)) for *_, shape in self._record) + \
             2 * sum(int(np.prod(np.shape(a.mode_index))) for a in self._automata)
         every = self.record_every  # the samples kept, counted without allocating them
         samples = n_steps // every + 1 + (1 if n_steps % every else 0)
-        need = np.dtype(self.record_dtype).itemsize * samples * width
-        if need > MAX_TRACE_BYTES:
-            raise ParameterError(f"`t_stop` = {t_stop:g} means {samples:.3g} samples of "
-                                 f"{width} recorded values, a trace of {need / 2**30:.3g} GiB; "
-                                 f"the limit is {MAX_TRACE_BYTES / 2**30:.3g} GiB "
-                                 f"(MAX_TRACE_BYTES).")
-        return n_steps
+        return samples, width, np.dtype(self.record_dtype).itemsize * samples * width
+
+    def _streams(self, nbytes: int) -> bool:
+        return self.stream_to is not None and nbytes > self.stream_above
+
+    def trace_nbytes(self, t_stop: float) -> int:
+        """The bytes of the trace a run to ``t_stop`` records (its signals at the
+        recording's float type, the automata's modes and jump counters at 8 bytes)."""
+        return self._trace_size(self._grid_steps(t_stop))[2]
 
     # -- event location across blocks -------------------------------------------------------
     def _advance(self, plan, k: int, t: float, dt: float, first: bool) -> None:
@@ -658,19 +729,37 @@ class _Run:
         self.blocks, self.plan = self.passes.blocks, self.passes.plan
         self.times = t0 + h * np.arange(n_steps + 1)
         kept = master._recorded_steps(n_steps)  # every record_every-th step and the last
+        # Streamed (master.stream_to, above its size): the arrays below are a buffer of
+        # `chunk` samples, appended to the store whenever it is full; `base` samples are
+        # in the store. In memory: they hold every sample and never fill.
+        samples, _, nbytes = master._trace_size(n_steps)
+        self.store: NpzStore | None = None
+        rows = len(kept)
+        if master._streams(nbytes):
+            per = max(1, nbytes // max(1, samples))
+            rows = min(len(kept), master.stream_chunk or max(1, _CHUNK_BYTES // per))
+        self.chunk, self.base = rows if master._streams(nbytes) else len(kept) + 1, 0
         # a port whose array holds objects (an FMU's String/Binary) records objects
-        self.trace = trace = Trace(self.times[kept], {
-            a: np.zeros((len(kept), *shape), dtype=master.record_dtype)
+        self.trace = trace = Trace(self.times[kept] if self.chunk > len(kept) else
+                                   np.zeros(rows), {
+            a: np.zeros((rows, *shape), dtype=master.record_dtype)
             if isinstance(y, _Watch) or _numeric(y[p]) else
-            np.empty((len(kept), *shape), dtype=object) for a, y, p, shape in master._record})
+            np.empty((rows, *shape), dtype=object) for a, y, p, shape in master._record})
         self.rec = [(trace.signals[a], y, p) for a, y, p, _ in master._record]
         trace.labels.update(master._labels)
         for a in master._automata:
             # A family of N instances records (K, N) modes and jump counters.
-            shape = (len(kept), *np.shape(a.mode_index))
+            shape = (rows, *np.shape(a.mode_index))
             trace.modes[a.name] = np.zeros(shape, dtype=int)
             trace.jump_counts[a.name] = np.zeros(shape, dtype=int)
             trace.mode_names[a.name] = list(a.mode_names)
+        if self.chunk <= len(kept):
+            self.buffers = {"t": trace.t, **trace.signals,
+                            **{f"{n}.mode": v for n, v in trace.modes.items()},
+                            **{f"{n}.j": v for n, v in trace.jump_counts.items()}}
+            self.store = NpzStore.create(master.stream_to,  # type: ignore[arg-type]
+                                         {n: (v.shape[1:], v.dtype)
+                                          for n, v in self.buffers.items()}, len(kept))
         self.autos = [(a, trace.modes[a.name], trace.jump_counts[a.name])
                       for a in master._automata]
         self.bar = _bar(n_steps, master.progress)
@@ -700,6 +789,9 @@ class _Run:
         output, step = passes.output, passes.step
         t0, h, every = master.t0, master.step, master.record_every
         k, t, n_rec, before = 0, t0, 0, 0
+        # streamed: sample n_rec goes to row n_rec - base of the buffers (see __init__)
+        chunk, base = self.chunk, 0
+        tbuf = self.trace.t if self.store is not None else None
         try:
             for k in range(n_steps + 1):
                 t = t0 + k * h
@@ -708,12 +800,18 @@ class _Run:
                 if every == 1 or k % every == 0 or k == n_steps:
                     for w in watches:
                         w.refresh()
+                    row = n_rec - base
                     for arr, y, p in rec:
-                        arr[n_rec] = y[p]
+                        arr[row] = y[p]
                     for a, marr, jarr in autos:
-                        marr[n_rec] = a.mode_index
-                        jarr[n_rec] = a.jump_count
+                        marr[row] = a.mode_index
+                        jarr[row] = a.jump_count
+                    if tbuf is not None:
+                        tbuf[row] = t
                     n_rec += 1
+                    if row + 1 == chunk:
+                        self.store.append(self.buffers, chunk)  # type: ignore[union-attr]
+                        base = self.base = n_rec
                     self.n_rec = n_rec
                 if k == n_steps or master._stop_requested:
                     break
@@ -729,7 +827,40 @@ class _Run:
     def partial(self) -> Trace:
         """The trace of a failed run, up to the failing step."""
         self.close()
+        if self.store is not None:
+            return self._sealed(self._stored(self.before))
         return self.trace.truncated(self.before)
+
+    def _stored(self, rows: int, flush: bool = True) -> Trace:
+        """Streamed: the trace of the first ``rows`` samples, its arrays read from the
+        store (the buffer's samples written first, and, with ``flush`` False, without
+        moving the writer on: from another thread, :meth:`Master.snapshot`)."""
+        store, base = self.store, self.base
+        assert store is not None
+        if rows > base:
+            if flush:
+                store.append(self.buffers, rows - base)
+                self.base = rows
+            else:
+                store.write_rows(self.buffers, rows - base, base)
+        tr = self.trace
+        out = Trace(np.asarray(store.stored("t", rows)),
+                    {n: store.stored(n, rows) for n in tr.signals},
+                    {n: store.stored(f"{n}.mode", rows) for n in tr.modes},
+                    {n: store.stored(f"{n}.j", rows) for n in tr.jump_counts},
+                    dict(tr.mode_names), list(tr.jumps), dict(tr.meta), dict(tr.labels),
+                    dict(tr.units), dict(tr.fleets))
+        out.meta["stream"] = {"path": str(store.path), "chunk_samples": self.chunk}
+        return out
+
+    @staticmethod
+    def _sealed(trace: Trace) -> Trace:
+        """The streamed ``trace`` with its file made a complete ``.npz`` (its header and
+        directory written)."""
+        from .trace_stream import save_stored_npz
+
+        save_stored_npz(trace, trace.meta["stream"]["path"])
+        return trace
 
     def _meta(self, trace: Trace, t_stop: float, stopped: bool, end: dict) -> Trace:
         m = self.master
@@ -748,10 +879,14 @@ class _Run:
         self.close()
         k = self.k
         stopped = k < self.n_steps
-        trace = self.trace.truncated(self.n_rec) if stopped else self.trace
+        if self.store is not None:
+            trace = self._stored(self.n_rec)
+        else:
+            trace = self.trace.truncated(self.n_rec) if stopped else self.trace
         t = float(self.times[k])
-        return self._meta(trace, t, stopped,
-                          {"reason": "stop requested" if stopped else "completed", "t": t})
+        trace = self._meta(trace, t, stopped,
+                           {"reason": "stop requested" if stopped else "completed", "t": t})
+        return self._sealed(trace) if self.store is not None else trace
 
     def ended(self, stop: SimulationTerminated) -> Trace:
         """The trace of a run a block ended early, up to its last recorded sample and,
@@ -760,20 +895,25 @@ class _Run:
         communication point (no other communication point lies between)."""
         # the stop came in the step from t (self.t): the sample goes in the next slot
         n, times, h = self.n_rec, self.trace.t, self.master.step
-        if self.current is not None and 0 < n < len(times) and \
+        row = n - self.base  # streamed: its row in the buffer (never full: see steps)
+        room = len(self.times) if self.store is None else \
+            self.store.members["t"].reserved
+        if self.current is not None and 0 < n < room and \
                 self.t < stop.t <= self.t + h * (1 + 1e-9):
-            times[n] = stop.t
+            times[row] = stop.t
             for arr, y, p in self.rec:
-                arr[n] = y[p]
+                arr[row] = y[p]
             for a, marr, jarr in self.autos:
-                marr[n] = a.mode_index
-                jarr[n] = a.jump_count
+                marr[row] = a.mode_index
+                jarr[row] = a.jump_count
             self.n_rec = n + 1
         self.close()
-        trace = self.trace.truncated(self.n_rec)
+        trace = self._stored(self.n_rec) if self.store is not None else \
+            self.trace.truncated(self.n_rec)
         t_stop = float(trace.t[-1]) if self.n_rec else self.master.t0
-        return self._meta(trace, t_stop, False, {"reason": stop.reason, "t": float(stop.t),
-                                                  "block": stop.block, "message": str(stop)})
+        trace = self._meta(trace, t_stop, False, {"reason": stop.reason, "t": float(stop.t),
+                                                   "block": stop.block, "message": str(stop)})
+        return self._sealed(trace) if self.store is not None else trace
 
     def close(self) -> None:
         """After any end (once): the bar closed, the jumps collected, the blocks released."""

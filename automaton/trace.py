@@ -20,7 +20,10 @@ The formats' readers and writers are :mod:`automaton.trace_formats`.
 ``.npz``
     Everything, exactly (:meth:`Trace.save_npz`, uncompressed unless asked;
     :meth:`Trace.load_npz` reads either): one array per signal, a fleet
-    signal as its (K, N, k) array.
+    signal as its (K, N, k) array. A run can write it in chunks as it goes
+    (``Master(..., stream_to=path)``, :mod:`automaton.trace_stream`): its trace's
+    arrays then stay in the file and are read as they are indexed
+    (``Trace.load_npz(path, lazy=True)`` reads any uncompressed one so).
 ``.csv``
     A ``time`` column, then one column per component, headed by its name and
     unit (``agent0.phi [rad]``), then ``<automaton>.mode`` and
@@ -372,9 +375,10 @@ class Trace:
         return _formats.save_npz(self, path, compress)
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> Trace:
-        """Load a trace saved by :meth:`save_npz` (:func:`~automaton.trace_formats.load_npz`)."""
-        return _formats.load_npz(cls, path)
+    def load_npz(cls, path: str | Path, lazy: bool = False) -> Trace:
+        """Load a trace saved by :meth:`save_npz`; ``lazy``: its arrays read from the file
+        as they are indexed (:func:`~automaton.trace_formats.load_npz`)."""
+        return _formats.load_npz(cls, path, lazy)
 
     def save_csv(self, path: str | Path) -> Path:
         """Save as CSV with ``<stem>.jumps.csv`` and ``<stem>.signals.json``

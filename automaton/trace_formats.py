@@ -38,9 +38,9 @@ def _load_errors(kind: str):
     ParameterError that names the path."""
     def wrap(load):
         @functools.wraps(load)
-        def checked(cls, path):
+        def checked(cls, path, *args):
             try:
-                return load(cls, path)
+                return load(cls, path, *args)
             except ParameterError:
                 raise
             except (OSError, ValueError, KeyError, IndexError, EOFError, StopIteration,
@@ -63,7 +63,14 @@ def save_npz(trace: Trace, path: str | Path, compress: bool = False) -> Path:
         Deflate the arrays (``np.savez_compressed``). Off by default: noisy
         float signals shrink by about a quarter only, for some twenty times
         the write time. :meth:`load_npz` reads both.
+
+    A trace whose arrays stream from a file (:mod:`automaton.trace_stream`) is written
+    uncompressed piece by piece, or, to the file it streams into, amended in place.
     """
+    from .trace_stream import is_stored, save_stored_npz
+
+    if is_stored(trace) and not compress:
+        return save_stored_npz(trace, path)
     path = Path(path)
     arrays: dict[str, np.ndarray] = {"t": trace.t}
     arrays.update(trace.signals)
@@ -80,16 +87,32 @@ def save_npz(trace: Trace, path: str | Path, compress: bool = False) -> Path:
     (np.savez_compressed if compress else np.savez)(path, **arrays)  # type: ignore[arg-type]
     return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
+def load_npz(cls: type[Trace], path: str | Path, lazy: bool = False) -> Trace:
+    """Load a trace saved by :meth:`save_npz`; with ``lazy``, an uncompressed file's
+    signals, modes and jump counters stay in the file as
+    :class:`~automaton.trace_stream.StoredArray` (read as they are indexed; the times are
+    read whole), a compressed one loads whole."""
+    if not isinstance(lazy, bool):
+        raise ParameterError(f"`lazy` must be True or False; got {lazy!r}.")
+    return _load_npz(cls, path, lazy)
+
+
 @_load_errors(".npz")
-def load_npz(cls: type[Trace], path: str | Path) -> Trace:
-    """Load a trace saved by :meth:`save_npz`."""
+def _load_npz(cls: type[Trace], path: str | Path, lazy: bool) -> Trace:
+    from .trace_stream import NpzStore
+
+    store = NpzStore.open(path) if lazy else None
     with np.load(path, allow_pickle=False) as z:
         if "__trace__" not in z:
             raise ParameterError(f"`path` {str(path)!r} is not a hycosim trace (no header).")
         h = json.loads(str(z["__trace__"]))
-        return cls(z["t"], {n: z[n] for n in h["signals"]},
-                   {n: z[f"{n}.mode"] for n in h["modes"]},
-                   {n: z[f"{n}.j"] for n in h["modes"]},
+
+        def get(key: str):
+            return z[key] if store is None else store.stored(key)
+
+        return cls(z["t"], {n: get(n) for n in h["signals"]},
+                   {n: get(f"{n}.mode") for n in h["modes"]},
+                   {n: get(f"{n}.j") for n in h["modes"]},
                    h["mode_names"], [Jump(**j) for j in h["jumps"]], h["meta"],
                    h.get("labels", {}), h.get("units", {}), h.get("fleets", {}))
 

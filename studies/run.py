@@ -32,6 +32,13 @@ The trace is written as ``trace.npz`` unless ``--format`` asks for more
 (``--format npz,csv`` adds ``trace.csv`` with its ``.jumps.csv`` and
 ``.signals.json``; ``mat`` and ``parquet`` are the others).
 
+A trace larger than :data:`STREAM_ABOVE_BYTES` (256 MiB: some 1000 agents over 15 s) is
+streamed: written to ``trace.npz`` in chunks as the run goes, so the command's memory
+does not grow with the flight's duration, and read back from the file for the summary
+and the figures (``--stream always`` / ``never`` decide it instead); the summary's
+``recording`` says ``streamed`` and the chunk's samples. The other formats read a
+streamed trace whole.
+
 Your own model (:mod:`studies.model`: a ``.py`` file with ``build(params)``, an
 ``.fmu``, an ``.ssp`` / ``.ssd``, or a model file) runs the same way, with the same
 folder, statuses and exit codes: ``--set NAME=VALUE`` sets its parameters,
@@ -55,7 +62,10 @@ import numpy as np
 from .output import OutputDir, link_latest, parse_formats, provenance, save_run, write_json
 from .simulation import StopOnSignals, simulate_interruptible, simulate_isolated
 
-__all__ = ["EXIT_CODES", "RUN_FILES", "register"]
+__all__ = ["EXIT_CODES", "RUN_FILES", "STREAM_ABOVE_BYTES", "register"]
+
+#: ``hycosim run --stream auto`` streams a trace larger than this (bytes) to disk.
+STREAM_ABOVE_BYTES = 256 * 2**20
 
 #: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
 RUN_FILES = ("summary.json", "scenario.toml", "trace.npz", "trace.csv", "trace.jumps.csv",
@@ -119,6 +129,10 @@ def register(sub) -> None:
     p.add_argument("--float32", action="store_true",
                    help="record the signals as float32 (half the trace's memory and file; "
                         "overrides the scenario's output.dtype)")
+    p.add_argument("--stream", choices=("auto", "always", "never"), default="auto",
+                   help="write the trace to trace.npz in chunks as the run goes, so memory "
+                        "does not grow with the duration: auto (default) when it exceeds "
+                        "256 MiB, always, or never (kept in memory)")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
     from .isolate import add_isolate_options
@@ -196,11 +210,13 @@ def _cli(args) -> int:
         elif model:
             trace, summary, info = simulate_model_interruptible(ms, progress, stop)
         elif args.isolate:
-            rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
+            rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype,
+                   **_stream_options(args, out)}
             trace, summary, info = simulate_isolated(sc, args.controller, args.layout,
                                                      args.timeout, progress, stop, rec)
         else:
-            rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype}
+            rec = {"record_every": sc.output.record_every, "record_dtype": sc.output.dtype,
+                   **_stream_options(args, out)}
             trace, summary, info = simulate_interruptible(sc, args.controller, progress,
                                                           args.layout, stop, rec)
         stop.attach(None)  # from here a signal interrupts (the figures, say)
@@ -225,6 +241,16 @@ def _cli(args) -> int:
     return rc
 
 
+def _stream_options(args, out: OutputDir) -> dict:
+    """The master's streaming options for ``--stream``: into the staging folder's
+    ``trace.npz``, above :data:`STREAM_ABOVE_BYTES` (auto), always, or not at all."""
+    mode = getattr(args, "stream", "auto")
+    if mode == "never":
+        return {}
+    return {"stream_to": out.staging / "trace.npz",
+            "stream_above": STREAM_ABOVE_BYTES if mode == "auto" else 0}
+
+
 def _save(args, out: OutputDir, stop: StopOnSignals, trace, summary: dict, info,
           formats: tuple[str, ...]) -> str:
     """Write a run's results into ``out.staging``; why the compiled kernels were not used
@@ -238,13 +264,21 @@ def _save(args, out: OutputDir, stop: StopOnSignals, trace, summary: dict, info,
         return kernels_why
     # a stopped run exits promptly: no figures, no CSV (its npz converts)
     done = summary["status"] in ("ok", "lost-control", "lost-formation", "terminated")
+    formats = formats if summary["status"] != "interrupted" else ("npz",)
     try:
         save_run(out.staging, trace, summary, info,
-                 figures=done and not args.no_figures and args.figures,
-                 formats=formats if summary["status"] != "interrupted" else ("npz",))
+                 figures=done and not args.no_figures and args.figures, formats=formats)
     except KeyboardInterrupt:
         if summary.get("figures") != "interrupted":
             raise  # before the trace was whole: nothing is kept
+    finally:
+        streamed = trace.meta.get("stream")
+        if streamed is not None:
+            from hycosim.automaton.trace_stream import release
+
+            release(trace)  # its file's map closed: the folder's files can be moved
+            if "npz" not in formats:  # streamed only to be read back: not a result
+                Path(streamed["path"]).unlink(missing_ok=True)
     return kernels_why
 
 

@@ -368,7 +368,8 @@ def simulate_scenario(sc: Scenario, controller: str | None = None, progress: boo
                       layout: str = "fleet", *,
                       on_master: Callable[[Master], None] | None = None,
                       on_partial: Callable[[Callable], None] | None = None,
-                      record_every: int | None = None, record_dtype: str | None = None):
+                      record_every: int | None = None, record_dtype: str | None = None,
+                      stream_to=None, stream_above: int = 0):
     """Build and run the formation of ``sc``; returns (trace, summary, info).
 
     The trace holds the fleet signals ``state``, ``f_t``, ``torque``, ``thrusts``,
@@ -383,11 +384,13 @@ def simulate_scenario(sc: Scenario, controller: str | None = None, progress: boo
     scenario's ``output.record_every`` and ``output.dtype``). ``on_partial`` is called
     with a function that gives, from another thread while the run is stuck in a block's
     call, the (trace, summary) recorded so far (status ``interrupted``; None before the
-    run starts).
+    run starts). ``stream_to`` (a path) streams the trace to that ``.npz`` as the run goes
+    when it would exceed ``stream_above`` bytes (:class:`~automaton.master.Master`); the
+    summary's ``recording`` says whether it did (``streamed``, ``chunk_samples``).
     Bad input (the diagram cannot be built) raises.
     """
     runs, info = _simulate(sc, controller, progress, layout, on_master, None, record_every,
-                           record_dtype, on_partial)
+                           record_dtype, on_partial, stream_to, stream_above)
     trace, summary = runs[0]
     return trace, summary, info
 
@@ -409,7 +412,7 @@ def simulate_seeds(sc: Scenario, seeds, controller: str | None = None,
 
 
 def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=None,
-              record_dtype=None, on_partial=None):
+              record_dtype=None, on_partial=None, stream_to=None, stream_above=0):
     from .builder import build
 
     record_every = sc.output.record_every if record_every is None else record_every
@@ -422,7 +425,8 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
     diagram, info = build(sc, layout=layout, seeds=seeds,
                           plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
     master = Master(diagram, sc.dt, record=info.record, progress=progress,
-                    record_every=record_every, record_dtype=record_dtype)
+                    record_every=record_every, record_dtype=record_dtype,
+                    stream_to=stream_to, stream_above=stream_above)
     if on_master is not None:
         on_master(master)
     wall = time.perf_counter()
@@ -455,6 +459,10 @@ def _results(sc, trace, info, layout, error, wall, seeds) -> list:
                                                       rows=rows,
                                                       law=info.law and _static_log(topo, trace))
         summary = summarize(sc_r, tr, info_r, wall / len(seeds))
+        stream = trace.meta.get("stream")
+        summary["recording"].update(streamed=stream is not None,
+                                    chunk_samples=None if stream is None else
+                                    stream["chunk_samples"])
         summary["end"] = trace.meta.get("end")
         if error is not None:
             summary["status"], summary["error"] = "failed", _error_report(error, layout, n)
@@ -488,7 +496,8 @@ def agent_trace(trace: Trace, layout: str, n: int, rows: slice, copy: bool) -> T
             tr.jumps = [type(j)(j.block, j.t, j.j, j.edge, j.source, j.target, j.guard,
                                 j.instance - rows.start) for j in trace.jumps
                         if j.instance is not None and rows.start <= j.instance < rows.stop]
-        mode = None if mode is None else mode[:, rows]
+        # the run's own (K, N) modes: not sliced, so that a streamed trace's stay in its file
+        mode = None if mode is None else mode[:, rows] if copy else mode
     else:
         for name in names:
             if name != "mode":

@@ -217,7 +217,8 @@ def test_cli_states_a_thinned_recording_in_the_summary(tmp_path, capsys):
     assert main(["run", "paper-noise", "--duration", "1", "--record-every", "10", "--float32",
                  "--no-figures", "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["recording"] == {"every": 10, "dtype": "float32", "samples": 11}
+    assert s["recording"] == {"every": 10, "dtype": "float32", "samples": 11, "streamed": False,
+                              "chunk_samples": None}
     assert s["steps"] == 100 and s["metrics"]["max_abs_dtorque_Nm"] is None
     tr = Trace.load_npz(out / "trace.npz")
     assert tr["agent3.state"].dtype == np.float32 and len(tr) == 11
