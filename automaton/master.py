@@ -84,7 +84,7 @@ from .trace import Trace
 from .trace_stream import NpzStore
 from .validate import positive_float, positive_int
 
-__all__ = ["MAX_TRACE_BYTES", "Master", "simulate"]
+__all__ = ["MAX_TRACE_BYTES", "Master", "register_loop", "simulate"]
 
 _SCHEMES = ("gauss-seidel", "jacobi", "iterate")
 _INITIALIZATIONS = ("connected", "start")
@@ -94,6 +94,46 @@ _INITIALIZATIONS = ("connected", "start")
 MAX_TRACE_BYTES = 2 * 2**30
 #: A streamed run's buffer: about this many bytes of samples.
 _CHUNK_BYTES = 8 * 2**20
+#: The macro steps of a compiled loop's first call (:func:`register_loop`); a call that
+#: took less than half of :data:`_FAST_CALL_S` doubles the next, so a stop request or the
+#: progress bar waits about that long at most, and cheap steps pay for few calls.
+_FAST_STEPS = 1024
+_FAST_CALL_S = 0.02
+#: Factories of compiled whole-run loops, tried in turn by each run (:func:`register_loop`).
+_LOOPS: list[Any] = []
+
+
+def register_loop(factory) -> None:
+    """Let ``factory(run)`` take over the macro steps of runs it can serve.
+
+    ``factory`` is called with each run (a ``_Run``, after its initialisation) and
+    returns None to leave it to the master's own loop, or an object whose
+    ``advance(run, k0, k1, step_first, row)`` runs, in one native call, the step pass of
+    step ``k0 - 1`` when ``step_first``, then for ``k = k0 .. k1`` the output pass, the
+    output check and the record of step ``k`` (into ``run.rec``'s arrays from row
+    ``row`` on, every ``record_every``-th step and the last) and, but for ``k1``, its
+    step pass, exactly as the master's loop would (the same calls, the same trace); it
+    returns the samples it recorded. On a failure it sets ``run.k``, ``run.t``,
+    ``run.n_rec``, ``run.before`` and ``run.passes.current`` where the master's loop
+    would have them and raises what that loop would raise. The FMU blocks register
+    theirs (``components.fmi.loop``); ``run.loop`` names the loop that ran.
+    """
+    if factory not in _LOOPS:
+        _LOOPS.append(factory)
+
+
+def _chunk_end(k0: int, room: int, every: int, n_steps: int, most: int) -> int:
+    """The last step ``k1`` of a compiled call from ``k0``: at most ``most`` steps and
+    at most ``room`` recorded samples in ``k0 .. k1`` (every ``every``-th step and the
+    last are recorded), ``n_steps`` at the latest."""
+    k1 = min(n_steps, k0 + most - 1)
+    first = -(-k0 // every) * every  # the first recorded multiple of every >= k0
+    k1 = min(k1, first + room * every - 1)  # the (room + 1)-th multiple is not reached
+    if k1 == n_steps and n_steps % every:  # the last step is recorded too
+        multiples = (n_steps - first) // every + 1 if first <= n_steps else 0
+        if multiples + 1 > room:
+            k1 = n_steps - 1
+    return max(k0, k1)
 
 
 def _check_disk(path: Path, need: int) -> None:
@@ -728,19 +768,22 @@ class _Run:
         self.passes = _Passes(master)
         self.blocks, self.plan = self.passes.blocks, self.passes.plan
         self.times = t0 + h * np.arange(n_steps + 1)
-        kept = master._recorded_steps(n_steps)  # every record_every-th step and the last
+        # every record_every-th step and the last (every step: the times themselves, no copy)
+        kept = master._recorded_steps(n_steps) if master.record_every > 1 else \
+            slice(0, n_steps + 1)
+        n_kept = len(self.times[kept])
         # Streamed (master.stream_to, above its size): the arrays below are a buffer of
         # `chunk` samples, appended to the store whenever it is full; `base` samples are
         # in the store. In memory: they hold every sample and never fill.
         samples, _, nbytes = master._trace_size(n_steps)
         self.store: NpzStore | None = None
-        rows = len(kept)
+        rows = n_kept
         if master._streams(nbytes):
             per = max(1, nbytes // max(1, samples))
-            rows = min(len(kept), master.stream_chunk or max(1, _CHUNK_BYTES // per))
-        self.chunk, self.base = rows if master._streams(nbytes) else len(kept) + 1, 0
+            rows = min(n_kept, master.stream_chunk or max(1, _CHUNK_BYTES // per))
+        self.chunk, self.base = rows if master._streams(nbytes) else n_kept + 1, 0
         # a port whose array holds objects (an FMU's String/Binary) records objects
-        self.trace = trace = Trace(self.times[kept] if self.chunk > len(kept) else
+        self.trace = trace = Trace(self.times[kept] if self.chunk > n_kept else
                                    np.zeros(rows), {
             a: np.zeros((rows, *shape), dtype=master.record_dtype)
             if isinstance(y, _Watch) or _numeric(y[p]) else
@@ -753,13 +796,13 @@ class _Run:
             trace.modes[a.name] = np.zeros(shape, dtype=int)
             trace.jump_counts[a.name] = np.zeros(shape, dtype=int)
             trace.mode_names[a.name] = list(a.mode_names)
-        if self.chunk <= len(kept):
+        if self.chunk <= n_kept:
             self.buffers = {"t": trace.t, **trace.signals,
                             **{f"{n}.mode": v for n, v in trace.modes.items()},
                             **{f"{n}.j": v for n, v in trace.jump_counts.items()}}
             self.store = NpzStore.create(master.stream_to,  # type: ignore[arg-type]
                                          {n: (v.shape[1:], v.dtype)
-                                          for n, v in self.buffers.items()}, len(kept))
+                                          for n, v in self.buffers.items()}, n_kept)
         self.autos = [(a, trace.modes[a.name], trace.jump_counts[a.name])
                       for a in master._automata]
         self.bar = _bar(n_steps, master.progress)
@@ -769,6 +812,7 @@ class _Run:
         self.before = 0  # the samples kept before step k (a failed step's partial trace)
         self.wall = time.perf_counter()
         self.closed = False
+        self.loop: str | None = None  # the compiled loop that ran the steps, if one did
 
     @property
     def current(self) -> Block | None:
@@ -780,7 +824,13 @@ class _Run:
 
     def steps(self) -> None:
         """The macro steps: output pass, record, step pass. The loop keeps its state in
-        locals (the hot path) and leaves it on ``self`` only when it stops."""
+        locals (the hot path) and leaves it on ``self`` only when it stops. A compiled
+        loop that takes the whole diagram (:func:`register_loop`) runs them instead."""
+        for factory in _LOOPS:
+            fast = factory(self)
+            if fast is not None:
+                self.loop = getattr(fast, "name", type(fast).__name__)
+                return self._fast_steps(fast)
         master, passes, rec, autos, bar = self.master, self.passes, self.rec, self.autos, self.bar
         watches = list(master._watches.values())
         for w in watches:
@@ -824,6 +874,55 @@ class _Run:
         finally:
             self.k, self.t, self.before = k, t, before
 
+    def recorded(self, k: int) -> bool:
+        """Whether step ``k``'s sample is recorded (every ``record_every``-th, the last)."""
+        every = self.master.record_every
+        return every == 1 or k % every == 0 or k == self.n_steps
+
+    def _fast_steps(self, fast) -> None:
+        """The macro steps through a compiled loop (:func:`register_loop`), in calls of
+        about :data:`_FAST_CALL_S` seconds at most that end where the stream's buffer fills, so
+        that the progress bar, a stop request and the stream see every call's end. The
+        loop keeps ``k``, ``t``, ``n_rec`` and ``before`` as :meth:`steps` does; when it
+        raises, it has set them (and ``passes.current``) where the failure was."""
+        master, n_steps, bar = self.master, self.n_steps, self.bar
+        k, step_first, most = 0, False, _FAST_STEPS
+        while True:
+            room = self.chunk - (self.n_rec - self.base)
+            k1 = _chunk_end(k, room, master.record_every, n_steps, most)
+            began, n0, row = time.perf_counter(), self.n_rec, self.n_rec - self.base
+            try:
+                recorded = fast.advance(self, k, k1, step_first, row)
+            except BaseException:
+                self._stream_times(k, row, self.n_rec - n0)  # the loop set n_rec
+                raise
+            self._stream_times(k, row, recorded)
+            if time.perf_counter() - began < _FAST_CALL_S / 2 and most < 2**24:
+                most *= 2  # cheap steps: longer calls, each still within _FAST_CALL_S
+            self.k, self.t = k1, master.t0 + k1 * master.step
+            self.before = self.n_rec + recorded - (1 if self.recorded(k1) else 0)
+            self.n_rec += recorded
+            if self.n_rec - self.base == self.chunk and self.store is not None:
+                self.store.append(self.buffers, self.chunk)
+                self.base = self.n_rec
+            if bar.enabled:
+                bar.update(k1 - k + (1 if step_first else 0))  # the step passes run
+            if k1 == n_steps or master._stop_requested:
+                return
+            k, step_first = k1 + 1, True
+
+    def _stream_times(self, k0: int, row: int, count: int) -> None:
+        """Streamed: the times of the ``count`` samples a compiled loop recorded from step
+        ``k0`` on, into the buffer from ``row`` (computed as the master's loop does)."""
+        if self.store is None or count <= 0:
+            return
+        m = self.master
+        every = m.record_every
+        first = -(-k0 // every) * every
+        ks = first + every * np.arange(count)
+        ks[-1] = min(ks[-1], self.n_steps)  # the last step is recorded too
+        self.trace.t[row:row + count] = m.t0 + ks * m.step
+
     def partial(self) -> Trace:
         """The trace of a failed run, up to the failing step."""
         self.close()
@@ -844,10 +943,11 @@ class _Run:
             else:
                 store.write_rows(self.buffers, rows - base, base)
         tr = self.trace
-        out = Trace(np.asarray(store.stored("t", rows)),
-                    {n: store.stored(n, rows) for n in tr.signals},
-                    {n: store.stored(f"{n}.mode", rows) for n in tr.modes},
-                    {n: store.stored(f"{n}.j", rows) for n in tr.jump_counts},
+        stored: Any = store.stored  # array-likes in the trace's dicts of arrays
+        out = Trace(np.asarray(stored("t", rows)),
+                    {n: stored(n, rows) for n in tr.signals},
+                    {n: stored(f"{n}.mode", rows) for n in tr.modes},
+                    {n: stored(f"{n}.j", rows) for n in tr.jump_counts},
                     dict(tr.mode_names), list(tr.jumps), dict(tr.meta), dict(tr.labels),
                     dict(tr.units), dict(tr.fleets))
         out.meta["stream"] = {"path": str(store.path), "chunk_samples": self.chunk}
@@ -872,6 +972,8 @@ class _Run:
             trace.meta["initialization"] = self.passes.initialization
         if self.passes.loops:
             trace.meta["loops"] = [lp.stats.as_dict() for lp in self.passes.loops]
+        if self.loop is not None:
+            trace.meta["compiled_loop"] = self.loop
         return trace
 
     def completed(self) -> Trace:
@@ -895,7 +997,10 @@ class _Run:
         communication point (no other communication point lies between)."""
         # the stop came in the step from t (self.t): the sample goes in the next slot
         n, times, h = self.n_rec, self.trace.t, self.master.step
-        row = n - self.base  # streamed: its row in the buffer (never full: see steps)
+        if self.store is not None and n - self.base >= self.chunk:  # a full buffer: out
+            self.store.append(self.buffers, n - self.base)
+            self.base = n
+        row = n - self.base  # streamed: its row in the buffer
         room = len(self.times) if self.store is None else \
             self.store.members["t"].reserved
         if self.current is not None and 0 < n < room and \

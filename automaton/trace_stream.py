@@ -416,7 +416,7 @@ class NpzStore:
 
 def _bytes(a) -> memoryview:
     """The bytes of array ``a`` in C order (a view where it is contiguous)."""
-    return memoryview(np.ascontiguousarray(a).reshape(-1).view(np.uint8))
+    return np.ascontiguousarray(a).reshape(-1).view(np.uint8).data
 
 
 def _pieces(arr):
@@ -522,13 +522,13 @@ class StoredArray(NDArrayOperatorsMixin):
         row = view.strides[0] if view.ndim else 0
         if not isinstance(first, slice) or not self.shape or \
                 (adv and adv != list(range(adv[0], adv[-1] + 1))):
-            out = np.array(view[index], dtype=self.dtype)  # a few rows, or numpy's own order
+            few = np.array(view[index], dtype=self.dtype)  # a few rows, or numpy's own order
             self.store.release(base, base + view.nbytes)
-            return out
+            return few
         rows = range(*first.indices(self.shape[0]))
         step = max(1, abs(rows.step))
         per = max(1, PIECE_BYTES // max(1, row * step))
-        out = None
+        out: np.ndarray | None = None
         for k in range(0, len(rows), per):
             sub = rows[k:k + per]
             piece = view[(slice(sub.start, sub.stop if sub.stop >= 0 else None, sub.step),

@@ -107,6 +107,13 @@ def is_model(ref: str | Path) -> bool:
     if p.suffix.lower() == ".toml" and p.is_file():
         from .scenario import read_toml
 
+        try:  # a file that cannot spell the key has none: not parsed twice (a scenario of
+            # 4096 agents' offsets takes 0.2 s to parse)
+            text = p.read_bytes()
+        except OSError:
+            text = b"model"
+        if b"model" not in text and b"\\u" not in text and b"\\U" not in text:
+            return False
         return "model" in read_toml(p, "`scenario` file")
     return False
 

@@ -195,22 +195,10 @@ class FMUBlock(_FMUBase):
         elif self.fmi == 2:
             try:
                 status = self._do_step_raw(fmu.component, t, h, 1)
-                if status > 1:
-                    raise FMICallException("fmi2DoStep", status)
             except FMICallException as exc:
-                if exc.status != fmi2Discard:
-                    self._call("fmi2DoStep", _reraise, exc)
-                terminated = self._call("fmi2GetBooleanStatus", fmu.getBooleanStatus,
-                                        fmi2Terminated)
-                if not terminated:
-                    self._fail("fmi2DoStep returned Discard")
-                    raise FMUError(f"FMU block {self.name!r} ({self.path.name}): the step "
-                                   f"from t = {t:.9g} s by {h:.9g} s was discarded and the "
-                                   f"FMU did not ask to terminate", function="fmi2DoStep",
-                                   status="Discard", log=self.log) from None
-                t_end = self._call("fmi2GetRealStatus", fmu.getRealStatus,
-                                   fmi2LastSuccessfulTime)
-                self._terminated(t_end)
+                status = exc.status
+            if status > 1:
+                self._step_refused(t, h, status)
         else:
             _, terminate, early, t_last = self._call("fmi3DoStep", fmu.doStep, t, h, True)
             if terminate:
@@ -222,8 +210,29 @@ class FMUBlock(_FMUBase):
                                f"block does not allow (earlyReturnAllowed is false)",
                                function="fmi3DoStep", status="OK", log=self.log)
 
+    def _step_refused(self, t: float, h: float, status: int) -> None:
+        """fmi2DoStep from ``t`` by ``h`` returned ``status`` (Discard, Error, Fatal):
+        the FMU asked to terminate (SimulationTerminated), or an FMUError. Also called by
+        the compiled loop (:mod:`components.fmi.loop`) for the step it made."""
+        fmu = self._fmu
+        if status != fmi2Discard:
+            self._call("fmi2DoStep", _reraise, FMICallException("fmi2DoStep", status))
+        terminated = self._call("fmi2GetBooleanStatus", fmu.getBooleanStatus, fmi2Terminated)
+        if not terminated:
+            self._fail("fmi2DoStep returned Discard")
+            raise FMUError(f"FMU block {self.name!r} ({self.path.name}): the step from "
+                           f"t = {t:.9g} s by {h:.9g} s was discarded and the FMU did not ask "
+                           f"to terminate", function="fmi2DoStep", status="Discard",
+                           log=self.log) from None
+        t_end = self._call("fmi2GetRealStatus", fmu.getRealStatus, fmi2LastSuccessfulTime)
+        self._terminated(t_end)
+
     def get_state(self):
         return self._fmu_state()
 
     def set_state(self, state) -> None:
         self._restore_fmu_state(state)
+
+
+# the compiled master loop for diagrams of these blocks (registered with the master)
+from . import loop as _loop  # noqa: E402, F401

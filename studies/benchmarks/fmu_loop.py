@@ -16,13 +16,26 @@ Three systems of our FMUs (FMI 2.0 co-simulation, fmus/models.py):
   stop changing (1e-15), at every point and in initialisation.
 
 Each pair gives the same trace (the difference is reported: 0.0 for the first two, the
-loops' tolerance for the third). Rounds alternate between the two; the report is the
+loops' tolerance for the third).
+
+``--c-loop``: ``crane-jacobi`` against a C loop calling the same FMUs
+(``fmu_loop_baseline.c``, built with the project's compiler finder,
+:func:`hycosim.automaton.native.compile_library`: per step one ``fmi2GetReal`` of every
+output of each FMU, the sample recorded, one ``fmi2SetReal`` of each FMU's connected
+inputs, one ``fmi2DoStep`` each), alternating in this process. Both sides run from
+loading the FMUs to the last step; the CPU per macro step is the difference between a
+run of ``--steps`` and one of a fifth of them, over the steps between (so loading and
+initialising cancel), and the whole-run times are reported beside it. hycosim's side
+is the master with its compiled FMU loop (``components/fmi/loop.py``;
+``trace.meta["compiled_loop"]``); ``HYCOSIM_KERNEL_OFF=fmu_loop`` measures its Python
+loop instead. Rounds alternate between the two; the report is the
 median per macro step of each and the median of the per-round ratios, in CPU time of
 this process (``time.process_time``: a shared machine's other processes then inflate
 both sides alike). Absolute microseconds depend on the machine; the ratio, measured
 back to back in one process, is what to compare.
 
     python studies/benchmarks/fmu_loop.py [--steps 20000] [--rounds 7] [--system NAME]
+    python studies/benchmarks/fmu_loop.py --c-loop [--steps 200000] [--rounds 7]
 """
 
 from __future__ import annotations
@@ -205,16 +218,124 @@ def _fmpy_iterate(paths: dict, steps: int) -> np.ndarray:
     return out
 
 
+_BASELINE = None
+
+
+def _baseline_library():
+    """The C loop of ``fmu_loop_baseline.c`` (built once per process), or exit."""
+    global _BASELINE
+    if _BASELINE is None:
+        from pathlib import Path
+
+        from hycosim.automaton.native import Library, Signature
+
+        sig = Signature("k_crane_jacobi", "int nc; int nk; int ik; int iy1; int iy2; "
+                        "int64_t steps; double t0; double h; double factor; double offset; "
+                        "const int64_t *fns; const int64_t *vrs; double *out", lowest=0)
+        lib = Library("fmu_baseline", [Path(__file__).resolve().parent /
+                                       "fmu_loop_baseline.c"], [sig])
+        loaded = lib.load()
+        if loaded is None:
+            raise SystemExit("no C compiler: the C loop cannot be built")
+        _BASELINE = (sig, loaded)
+    return _BASELINE
+
+
+def c_loop(paths: dict, steps: int):
+    """crane-jacobi through the C loop (fmu_loop_baseline.c); returns (array of
+    body.x, body.v, sensor.y[1], sensor.y[2], act.f, seconds from loading)."""
+    import ctypes
+
+    from hycosim.components.fmi.ports import _unchecked
+
+    t0 = time.process_time()
+    sig, lib = _baseline_library()
+    fmus, vrs = _open(paths, ("crane", "ctrl"))
+    fc, fk, vc, vk = fmus["crane"], fmus["ctrl"], vrs["crane"], vrs["ctrl"]
+    for f in fmus.values():
+        f.exitInitializationMode()
+    c_out = ["body.x", "body.v", "sensor.y[1]", "sensor.y[2]"]
+    arrays = [(ctypes.c_uint32 * len(v))(*v) for v in
+              ([vc[n] for n in c_out], [vc["f.u[1]"]], [vk["act.f"]],
+               [vk["meas.y[1]"], vk["meas.y[2]"]])]
+    fns = np.array([x for f in (fc, fk) for x in (
+        ctypes.c_void_p(f.component).value,
+        *(ctypes.cast(_unchecked(f, n), ctypes.c_void_p).value
+          for n in ("fmi2SetReal", "fmi2GetReal")),
+        ctypes.cast(f._functions["fmi2DoStep"], ctypes.c_void_p).value)], dtype=np.int64)
+    out = np.empty((steps + 1, 5))
+    call = sig.bind(lib, nc=4, nk=1, ik=0, iy1=2, iy2=3, steps=steps, t0=0.0, h=H,
+                    factor=FACTOR, offset=OFFSET, fns=fns,
+                    vrs=np.array([ctypes.addressof(a) for a in arrays], dtype=np.int64),
+                    out=out)
+    if call() != 0:
+        raise RuntimeError("an FMI call of the C loop failed")
+    _close(fmus)
+    return out, time.process_time() - t0
+
+
+def c_loop_report(paths: dict, steps: int, rounds: int) -> dict:
+    """hycosim against the C loop on crane-jacobi, alternating: CPU per macro step (the
+    difference of a run of ``steps`` and one of ``steps // 5``) and whole runs."""
+    a, _ = hycosim_loop("crane-jacobi", paths, 2000)
+    b, _ = c_loop(paths, 2000)
+    short = max(1, steps // 5)
+    per: dict[str, list[float]] = {"hycosim": [], "c": []}
+    whole: dict[str, list[float]] = {"hycosim": [], "c": []}
+    ratios, whole_ratios = [], []
+    for r in range(rounds):
+        got: dict[str, tuple[float, float]] = {}
+        order = ("hycosim", "c") if r % 2 == 0 else ("c", "hycosim")
+        for side in order:
+            run = (lambda n: hycosim_loop("crane-jacobi", paths, n)[1]) if side == "hycosim" \
+                else (lambda n: c_loop(paths, n)[1])
+            t_short, t_long = run(short), run(steps)
+            got[side] = ((t_long - t_short) / (steps - short), t_long)
+        for side in per:
+            per[side].append(got[side][0] * 1e6)
+            whole[side].append(got[side][1])
+        ratios.append(got["hycosim"][0] / got["c"][0])
+        whole_ratios.append(got["hycosim"][1] / got["c"][1])
+    from hycosim.automaton import Diagram, Master  # noqa: F401 - the loop that ran
+    return {"system": "crane-jacobi", "steps": steps, "short_steps": short, "rounds": rounds,
+            "max_abs_difference": float(np.max(np.abs(a - b))),
+            "compiled_loop": _which_loop(paths),
+            "hycosim_us_per_step": round(float(np.median(per["hycosim"])), 4),
+            "c_us_per_step": round(float(np.median(per["c"])), 4),
+            "ratio_per_step_median": round(float(np.median(ratios)), 3),
+            "ratios_per_step": [round(x, 3) for x in ratios],
+            "whole_run_s": {k: round(float(np.median(v)), 4) for k, v in whole.items()},
+            "ratio_whole_run_median": round(float(np.median(whole_ratios)), 3)}
+
+
+def _which_loop(paths: dict):
+    d = Diagram([FMUBlock("crane", paths["crane"]), FMUBlock("ctrl", paths["ctrl"])])
+    d.connect("crane.sensor.y[1]", "ctrl.meas.y[1]")
+    d.connect("crane.sensor.y[2]", "ctrl.meas.y[2]")
+    d.connect("ctrl.act.f", "crane.f.u[1]", transform=LinearTransform(FACTOR, OFFSET))
+    tr = Master(d, H, scheme="jacobi", progress=False, initialization="start").run(10 * H)
+    return tr.meta.get("compiled_loop")
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--system", action="append", choices=SYSTEMS, default=None,
                     help="one of the systems (repeatable; default all)")
+    ap.add_argument("--c-loop", action="store_true",
+                    help="crane-jacobi against a C loop of the same FMUs (see above)")
     args = ap.parse_args(argv)
     report = {"steps": args.steps, "rounds": args.rounds, "systems": {}}
     with tempfile.TemporaryDirectory() as tmp:
         paths = {n: str(build_model(n, 2, tmp)) for n in ("crane", "ctrl", "mass", "coupling")}
+        if args.c_loop:
+            import os
+
+            rep = c_loop_report(paths, args.steps, args.rounds)
+            rep["load_average"] = round(os.getloadavg()[0], 2)
+            print(json.dumps(rep, indent=2))
+            return rep
         for system in args.system or SYSTEMS:
             a, _ = hycosim_loop(system, paths, 200)
             b, _ = fmpy_loop(system, paths, 200)

@@ -55,7 +55,7 @@ def _same(a: Trace, b: Trace) -> None:
         assert np.array_equal(np.asarray(a.jump_counts[n]), np.asarray(b.jump_counts[n]))
     assert a.jumps == b.jumps and a.mode_names == b.mode_names
     assert (a.labels, a.units, a.fleets) == (b.labels, b.units, b.fleets)
-    drop = ("wall_time_s", "stream")
+    drop = ("wall_time_s", "stream", "compiled_loop")
     assert {k: v for k, v in a.meta.items() if k not in drop} == \
         {k: v for k, v in b.meta.items() if k not in drop}
 

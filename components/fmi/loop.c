@@ -1,0 +1,205 @@
+/* The master's macro steps for a diagram of FMI 2.0 co-simulation FMUs, in C: the
+ * wiring (with linear transformations), the inputs sent when they changed, getReal,
+ * doStep, the output check and the recording, in the order of the master's own loop
+ * (automaton/master.py, _Run.steps and _Passes), so the FMUs see the same calls with
+ * the same values and the trace is the same. components/fmi/loop.py builds the tables.
+ *
+ * blk, per block (evaluation order), 11 words: component, fmi2SetReal, fmi2GetReal,
+ * fmi2DoStep, the input value references, the input buffer (what the FMU was last
+ * given), the number of inputs, the output value references, the output buffer, the
+ * number of outputs, feedthrough.
+ * in_at[b] .. in_at[b + 1]: block b's input slots; per slot, wsrc: source block (-1:
+ * none, the value held in uval), offset in its output buffer, 1 for a linear
+ * transformation (wlin: factor, offset), the slot's place in the input buffer.
+ * rec, per recorded signal, 5 words: destination buffer, width, source block, offset
+ * in its output buffer, 1 when the destination is float32.
+ * info (out): what failed (the return code), step, block, FMI status, samples
+ * recorded in this call. */
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "fmu_loop_args.h"
+
+typedef int (*set_real_t)(void *, const unsigned int *, size_t, const double *);
+typedef int (*get_real_t)(void *, const unsigned int *, size_t, double *);
+typedef int (*do_step_t)(void *, double, double, int);
+
+enum { OK = 0, SET_OUTPUT = 1, GET = 2, NOT_FINITE = 3, SET_STEP = 4, DO_STEP = 5 };
+enum { COMP, SET, GETF, STEP, VR_IN, BUF_IN, N_IN, VR_OUT, BUF_OUT, N_OUT, FT, WORDS };
+#define MAX_BLOCKS 64
+
+/* one block's words, unpacked once per call */
+typedef struct {
+    void *comp;
+    set_real_t set;
+    get_real_t get;
+    do_step_t step;
+    const unsigned int *vr_in, *vr_out;
+    double *in, *out;
+    int64_t n_in, n_out, lo, hi;  /* lo .. hi: its input slots */
+    int ft;
+} Blk;
+
+typedef struct {
+    const struct k_fmu_steps_args *a;
+    Blk b[MAX_BLOCKS];
+    int nb, gs;
+    const int64_t *restrict wsrc;
+    const double *restrict wlin;
+    double *restrict uval;
+    int64_t *restrict sent;
+} Loop;
+
+static void wire(Loop *L, const Blk *b) {
+    for (int64_t i = b->lo; i < b->hi; i++) {
+        const int64_t *w = L->wsrc + 4 * i;
+        if (w[0] < 0)
+            continue;
+        double x = L->b[w[0]].out[w[1]];
+        if (w[2])
+            x = x * L->wlin[2 * i] + L->wlin[2 * i + 1];
+        L->uval[i] = x;
+    }
+}
+
+/* the inputs that changed since they were last sent (all of them after a new instance),
+ * in one fmi2SetReal of the whole group, as the block's _push_inputs does */
+static int push(Loop *L, int j) {
+    const Blk *b = &L->b[j];
+    if (b->n_in == 0)
+        return 0;
+    int same = L->sent[j] != 0;
+    for (int64_t i = b->lo; i < b->hi; i++) {
+        double x = L->uval[i];
+        double *slot = b->in + L->wsrc[4 * i + 3];
+        if (x != *slot) {
+            *slot = x;
+            same = 0;
+        }
+    }
+    if (same)
+        return 0;
+    int status = b->set(b->comp, b->vr_in, (size_t)b->n_in, b->in);
+    if (status <= 1)
+        L->sent[j] = 1;
+    return status;
+}
+
+static int fail(const struct k_fmu_steps_args *a, int code, int64_t k, int b, int status,
+                int64_t recorded) {
+    a->info[0] = code;
+    a->info[1] = k;
+    a->info[2] = b;
+    a->info[3] = status;
+    a->info[4] = recorded;
+    return code;
+}
+
+/* the step pass of step k: each block's inputs wired (Gauss-Seidel wired a feedthrough
+ * block's in the output pass), sent, and the step */
+static int step_pass(Loop *L, int64_t k, int *block, int *status) {
+    double t = L->a->t0 + (double)k * L->a->h, h = L->a->h;
+    for (int j = 0; j < L->nb; j++) {
+        const Blk *b = &L->b[j];
+        if (!(L->gs && b->ft))
+            wire(L, b);
+        int s = push(L, j);
+        if (s > 1) {
+            *block = j, *status = s;
+            return SET_STEP;
+        }
+        s = b->step(b->comp, t, h, 1);
+        if (s > 1) {
+            *block = j, *status = s;
+            return DO_STEP;
+        }
+    }
+    return OK;
+}
+
+int k_fmu_steps(const struct k_fmu_steps_args *a) {
+    int64_t row = a->row, recorded = 0;
+    int block = 0, status = 0, code;
+    Loop L;  /* some 6 kB on the stack: each call (and thread) its own */
+    if (a->nb > MAX_BLOCKS || a->nb < 0)
+        return -1;
+    L.a = a, L.nb = a->nb, L.gs = a->gs;
+    L.wsrc = a->wsrc, L.wlin = a->wlin, L.uval = a->uval, L.sent = a->sent;
+    for (int j = 0; j < a->nb; j++) {
+        const int64_t *w = a->blk + j * WORDS;
+        Blk *b = &L.b[j];
+        b->comp = (void *)(intptr_t)w[COMP];
+        b->set = (set_real_t)(intptr_t)w[SET];
+        b->get = (get_real_t)(intptr_t)w[GETF];
+        b->step = (do_step_t)(intptr_t)w[STEP];
+        b->vr_in = (const unsigned int *)(intptr_t)w[VR_IN];
+        b->in = (double *)(intptr_t)w[BUF_IN];
+        b->n_in = w[N_IN];
+        b->vr_out = (const unsigned int *)(intptr_t)w[VR_OUT];
+        b->out = (double *)(intptr_t)w[BUF_OUT];
+        b->n_out = w[N_OUT];
+        b->ft = (int)w[FT];
+        b->lo = a->in_at[j];
+        b->hi = a->in_at[j + 1];
+    }
+    a->info[0] = OK;
+    if (a->step_first) {
+        code = step_pass(&L, a->k0 - 1, &block, &status);
+        if (code)
+            return fail(a, code, a->k0 - 1, block, status, 0);
+    }
+    const int64_t every = a->every, n_steps = a->n_steps, nrec = a->nrec;
+    for (int64_t k = a->k0; k <= a->k1; k++) {
+        for (int j = 0; j < L.nb; j++) {  /* the output pass */
+            const Blk *b = &L.b[j];
+            if (b->ft) {
+                if (L.gs)
+                    wire(&L, b);
+                int s = push(&L, j);
+                if (s > 1)
+                    return fail(a, SET_OUTPUT, k, j, s, recorded);
+            }
+            if (b->n_out) {
+                int s = b->get(b->comp, b->vr_out, (size_t)b->n_out, b->out);
+                if (s > 1)
+                    return fail(a, GET, k, j, s, recorded);
+            }
+        }
+        if (a->check) {
+            for (int j = 0; j < L.nb; j++) {
+                const double *y = L.b[j].out;
+                for (int64_t i = 0; i < L.b[j].n_out; i++)
+                    if (!isfinite(y[i]))
+                        return fail(a, NOT_FINITE, k, j, 0, recorded);
+            }
+        }
+        if (every == 1 || k % every == 0 || k == n_steps) {
+            for (int64_t r = 0; r < nrec; r++) {
+                const int64_t *e = a->rec + 5 * r;
+                const double *src = L.b[e[2]].out + e[3];
+                int64_t w = e[1];
+                if (e[4]) {
+                    float *dst = (float *)(intptr_t)e[0] + row * w;
+                    for (int64_t i = 0; i < w; i++)
+                        dst[i] = (float)src[i];
+                } else if (w == 1) {
+                    ((double *)(intptr_t)e[0])[row] = src[0];
+                } else {
+                    double *dst = (double *)(intptr_t)e[0] + row * w;
+                    for (int64_t i = 0; i < w; i++)
+                        dst[i] = src[i];
+                }
+            }
+            row++;
+            recorded++;
+        }
+        if (k == a->k1)
+            break;
+        code = step_pass(&L, k, &block, &status);
+        if (code)
+            return fail(a, code, k, block, status, recorded);
+    }
+    a->info[4] = recorded;
+    return OK;
+}
