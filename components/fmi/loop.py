@@ -61,8 +61,8 @@ def _fmu_plan(block) -> dict | None:
     # the block module registers this loop when imported: it is loaded whenever an
     # FMUBlock exists (looked up, not imported: block.py imports this module)
     FMUBlock = getattr(sys.modules.get(f"{__package__}.block"), "FMUBlock", None)
-    if FMUBlock is None or not isinstance(block, FMUBlock) or block.fmi != 2 or block._fmu is None or \
-            block._text_in or block._text_out or block._in_slow or \
+    if FMUBlock is None or not isinstance(block, FMUBlock) or block.fmi != 2 or \
+            block._fmu is None or block._text_in or block._text_out or block._in_slow or \
             any(block._out_slow) or len(block._set_calls) > 1 or \
             any(len(c) > 1 for c in block._get_calls):
         return None
