@@ -356,7 +356,9 @@ class Master:
         """Make the current (or next) :meth:`run` end at the next step boundary.
 
         Only sets a flag, so it is safe in a signal handler; the run returns
-        the trace up to the last completed step with ``meta["stopped"] = True``.
+        the trace up to the last completed step with ``meta["stopped"] = True``. A run
+        whose steps a compiled loop makes (:func:`register_loop`) sees the flag when
+        its current call ends (calls last about 20 ms at most).
         """
         self._stop_requested = True
 
@@ -767,7 +769,10 @@ class _Run:
         h, t0 = master.step, master.t0
         self.passes = _Passes(master)
         self.blocks, self.plan = self.passes.blocks, self.passes.plan
-        self.times = t0 + h * np.arange(n_steps + 1)
+        # t0 + h * k, in place: one array, not three temporaries of the run's length
+        self.times = np.arange(n_steps + 1, dtype=float)
+        self.times *= h
+        self.times += t0
         # every record_every-th step and the last (every step: the times themselves, no copy)
         kept = master._recorded_steps(n_steps) if master.record_every > 1 else \
             slice(0, n_steps + 1)
@@ -953,13 +958,14 @@ class _Run:
         out.meta["stream"] = {"path": str(store.path), "chunk_samples": self.chunk}
         return out
 
-    @staticmethod
-    def _sealed(trace: Trace) -> Trace:
+    def _sealed(self, trace: Trace) -> Trace:
         """The streamed ``trace`` with its file made a complete ``.npz`` (its header and
-        directory written)."""
+        directory written; its times where they were streamed)."""
         from .trace_stream import save_stored_npz
 
-        save_stored_npz(trace, trace.meta["stream"]["path"])
+        assert self.store is not None
+        save_stored_npz(trace, trace.meta["stream"]["path"],
+                        t=self.store.stored("t", len(trace.t)))
         return trace
 
     def _meta(self, trace: Trace, t_stop: float, stopped: bool, end: dict) -> Trace:

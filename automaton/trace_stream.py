@@ -136,6 +136,10 @@ class NpzStore:
     def __init__(self, path: Path, members: dict[str, _Member], end: int, writable: bool):
         self.path = path
         self.members = members
+        #: the members laid out for a run (:meth:`create`), which :meth:`append` writes:
+        #: a member :meth:`finish` appends under the same name replaces one of them in
+        #: the directory only
+        self.layout = dict(members)
         self.end = end  # where the next member (or the directory) goes
         self.writable = writable
         self._fd: int | None = None
@@ -240,7 +244,7 @@ class NpzStore:
         if fd is None:
             raise ParameterError(f"`{self.path}` is not open for writing.")
         for name, buf in chunk.items():
-            m = self.members[name]
+            m = self.layout[name]
             if row + n > m.reserved:
                 raise ParameterError(f"`{self.path}`: member {name!r} has room for "
                                      f"{m.reserved} rows; got rows {row}..{row + n - 1}.")
@@ -611,13 +615,17 @@ def npz_entries(trace: Trace) -> dict[str, Any]:
     return entries
 
 
-def save_stored_npz(trace: Trace, path: str | Path) -> Path:
+def save_stored_npz(trace: Trace, path: str | Path, t: StoredArray | None = None) -> Path:
     """Save a trace some of whose arrays are stored: in place when ``path`` is the file
-    they stream into (amended), else piece by piece into a new file renamed to ``path``."""
+    they stream into (amended), else piece by piece into a new file renamed to ``path``.
+    ``t``: the stored times to write for ``trace.t`` (the master's, which keeps the
+    times it streams in place; a trace's own ``t`` is an array in memory)."""
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_name(path.name + ".npz")
     entries = npz_entries(trace)
+    if t is not None:
+        entries["t"] = t
     stores = {v.store for v in entries.values() if isinstance(v, StoredArray)}
     if len(stores) == 1:
         (store,) = stores

@@ -28,6 +28,7 @@ typedef int (*do_step_t)(void *, double, double, int);
 enum { OK = 0, SET_OUTPUT = 1, GET = 2, NOT_FINITE = 3, SET_STEP = 4, DO_STEP = 5 };
 enum { COMP, SET, GETF, STEP, VR_IN, BUF_IN, N_IN, VR_OUT, BUF_OUT, N_OUT, FT, WORDS };
 #define MAX_BLOCKS 64
+#define MAX_RECORDS 1024
 
 /* one block's words, unpacked once per call */
 typedef struct {
@@ -150,6 +151,17 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
             return fail(a, code, a->k0 - 1, block, status, 0);
     }
     const int64_t every = a->every, n_steps = a->n_steps, nrec = a->nrec;
+    /* the recorded signals unpacked: where each comes from, where it goes */
+    struct { const double *src; char *dst; int64_t w, f32; } rec[MAX_RECORDS];
+    if (nrec > MAX_RECORDS)
+        return -1;
+    for (int64_t r = 0; r < nrec; r++) {
+        const int64_t *e = a->rec + 5 * r;
+        rec[r].src = L.b[e[2]].out + e[3];
+        rec[r].dst = (char *)(intptr_t)e[0];
+        rec[r].w = e[1];
+        rec[r].f32 = e[4];
+    }
     for (int64_t k = a->k0; k <= a->k1; k++) {
         for (int j = 0; j < L.nb; j++) {  /* the output pass */
             const Blk *b = &L.b[j];
@@ -176,17 +188,16 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
         }
         if (every == 1 || k % every == 0 || k == n_steps) {
             for (int64_t r = 0; r < nrec; r++) {
-                const int64_t *e = a->rec + 5 * r;
-                const double *src = L.b[e[2]].out + e[3];
-                int64_t w = e[1];
-                if (e[4]) {
-                    float *dst = (float *)(intptr_t)e[0] + row * w;
+                const double *src = rec[r].src;
+                int64_t w = rec[r].w;
+                if (rec[r].f32) {
+                    float *dst = (float *)rec[r].dst + row * w;
                     for (int64_t i = 0; i < w; i++)
                         dst[i] = (float)src[i];
                 } else if (w == 1) {
-                    ((double *)(intptr_t)e[0])[row] = src[0];
+                    ((double *)rec[r].dst)[row] = src[0];
                 } else {
-                    double *dst = (double *)(intptr_t)e[0] + row * w;
+                    double *dst = (double *)rec[r].dst + row * w;
                     for (int64_t i = 0; i < w; i++)
                         dst[i] = src[i];
                 }

@@ -44,7 +44,7 @@ STEPS = Signature(
 LIBRARY = Library("fmu_loop", [HERE / "loop.c"], [STEPS])
 
 _CODES = {1: "fmi2SetReal", 2: "fmi2GetReal", 4: "fmi2SetReal"}
-_MAX_BLOCKS = 64  # loop.c's MAX_BLOCKS
+_MAX_BLOCKS, _MAX_RECORDS = 64, 1024  # loop.c's MAX_BLOCKS, MAX_RECORDS
 
 
 def _address(fn) -> int | None:
@@ -246,6 +246,8 @@ def fmu_loop(run) -> FMULoop | None:
         if int(np.prod(arr.shape[1:])) != width:
             return None
         rec.append((arr, b, off, width))
+    if len(rec) > _MAX_RECORDS:
+        return None
     lib = choose("auto", LIBRARY.load, "fmu_loop")
     if lib is None:
         return None

@@ -274,3 +274,38 @@ def test_the_formation_streams_its_fleet_signals(tmp_path):
     _same(ref, Trace.load_npz(tmp_path / "f.npz"))
     assert np.array_equal(Trace.load_npz(tmp_path / "f.npz")["agent4.state"],
                           ref["agent4.state"])
+
+
+def test_a_snapshot_mid_run_is_a_valid_file_and_the_run_still_ends_whole(tmp_path):
+    path = tmp_path / "snap.npz"
+    snaps: list[Trace] = []
+
+    class _Snap(_Ramp):
+        master: Master | None = None
+
+        def output(self, t):
+            super().output(t)
+            if abs(t - 0.85) < 1e-9 and self.master is not None:  # as the hang watcher does
+                snaps.append(self.master.snapshot())
+                _valid(path)
+                snaps.append(Trace.load_npz(path))
+
+    ref = Master(Diagram([_Ramp()]), 0.05).run(2.0)
+    blk = _Snap()
+    m = blk.master = Master(Diagram([blk]), 0.05, stream_to=path, stream_chunk=4)
+    tr = m.run(2.0)
+    snap, on_disk = snaps
+    assert snap.meta["end"]["reason"] == "no return" and len(snap) == len(on_disk) == 17
+    assert np.array_equal(snap["ramp.y"], ref["ramp.y"][:17])
+    assert np.array_equal(on_disk["ramp.y"], ref["ramp.y"][:17])
+    _same(ref, tr)
+    _valid(path)
+    _same(ref, Trace.load_npz(path))
+
+
+def test_an_uncompressed_npz_of_numpy_loads_lazily(tmp_path):
+    tr = Master(Diagram([_Ramp()]), 0.1).run(1.0)
+    tr.save_npz(tmp_path / "u.npz")  # written by numpy (an in-memory trace)
+    back = Trace.load_npz(tmp_path / "u.npz", lazy=True)
+    assert isinstance(back["ramp.y"], StoredArray)
+    _same(tr, back)
