@@ -28,7 +28,18 @@ typedef int (*do_step_t)(void *, double, double, int);
 enum { OK = 0, SET_OUTPUT = 1, GET = 2, NOT_FINITE = 3, SET_STEP = 4, DO_STEP = 5 };
 enum { COMP, SET, GETF, STEP, VR_IN, BUF_IN, N_IN, VR_OUT, BUF_OUT, N_OUT, FT, WORDS };
 #define MAX_BLOCKS 64
-#define MAX_RECORDS 1024
+#define MAX_RECORDS 512
+
+/* one input slot, unpacked once per call: its source (NULL: the value is held in
+ * uval), the linear transformation, where the FMU's value is kept */
+typedef struct {
+    const double *src;
+    double *slot, *held;
+    double a, b;
+    int lin;
+} Slot;
+
+#define MAX_SLOTS 1024
 
 /* one block's words, unpacked once per call */
 typedef struct {
@@ -43,39 +54,33 @@ typedef struct {
 } Blk;
 
 typedef struct {
-    const struct k_fmu_steps_args *a;
     Blk b[MAX_BLOCKS];
+    Slot s[MAX_SLOTS];
     int nb, gs;
-    const int64_t *restrict wsrc;
-    const double *restrict wlin;
-    double *restrict uval;
-    int64_t *restrict sent;
+    int64_t *sent;
 } Loop;
 
-static void wire(Loop *L, const Blk *b) {
-    for (int64_t i = b->lo; i < b->hi; i++) {
-        const int64_t *w = L->wsrc + 4 * i;
-        if (w[0] < 0)
-            continue;
-        double x = L->b[w[0]].out[w[1]];
-        if (w[2])
-            x = x * L->wlin[2 * i] + L->wlin[2 * i + 1];
-        L->uval[i] = x;
-    }
-}
-
-/* the inputs that changed since they were last sent (all of them after a new instance),
- * in one fmi2SetReal of the whole group, as the block's _push_inputs does */
-static int push(Loop *L, int j) {
+/* block j's inputs: wired from their sources (``wire``) or as held, and sent when one
+ * changed since they were last sent (all of them after a new instance), in one
+ * fmi2SetReal of the whole group, as the block's _push_inputs does */
+static int push(Loop *L, int j, int wire) {
     const Blk *b = &L->b[j];
     if (b->n_in == 0)
         return 0;
     int same = L->sent[j] != 0;
     for (int64_t i = b->lo; i < b->hi; i++) {
-        double x = L->uval[i];
-        double *slot = b->in + L->wsrc[4 * i + 3];
-        if (x != *slot) {
-            *slot = x;
+        Slot *s = &L->s[i];
+        double x;
+        if (wire && s->src) {
+            x = *s->src;
+            if (s->lin)
+                x = x * s->a + s->b;
+            *s->held = x;
+        } else {
+            x = *s->held;
+        }
+        if (x != *s->slot) {
+            *s->slot = x;
             same = 0;
         }
     }
@@ -97,20 +102,20 @@ static int fail(const struct k_fmu_steps_args *a, int code, int64_t k, int b, in
     return code;
 }
 
-/* the step pass of step k: each block's inputs wired (Gauss-Seidel wired a feedthrough
- * block's in the output pass), sent, and the step */
-static int step_pass(Loop *L, int64_t k, int *block, int *status) {
-    double t = L->a->t0 + (double)k * L->a->h, h = L->a->h;
+/* the step pass of step k: each block's inputs wired and sent, and the step. Under
+ * Gauss-Seidel a feedthrough block's were wired and sent in the output pass and have
+ * not changed since (the master's second push finds them sent). */
+static int step_pass(Loop *L, double t, double h, int *block, int *status) {
     for (int j = 0; j < L->nb; j++) {
         const Blk *b = &L->b[j];
-        if (!(L->gs && b->ft))
-            wire(L, b);
-        int s = push(L, j);
-        if (s > 1) {
-            *block = j, *status = s;
-            return SET_STEP;
+        if (!(L->gs && b->ft)) {
+            int s = push(L, j, 1);
+            if (s > 1) {
+                *block = j, *status = s;
+                return SET_STEP;
+            }
         }
-        s = b->step(b->comp, t, h, 1);
+        int s = b->step(b->comp, t, h, 1);
         if (s > 1) {
             *block = j, *status = s;
             return DO_STEP;
@@ -122,11 +127,11 @@ static int step_pass(Loop *L, int64_t k, int *block, int *status) {
 int k_fmu_steps(const struct k_fmu_steps_args *a) {
     int64_t row = a->row, recorded = 0;
     int block = 0, status = 0, code;
-    Loop L;  /* some 6 kB on the stack: each call (and thread) its own */
-    if (a->nb > MAX_BLOCKS || a->nb < 0)
+    Loop L;  /* on the stack: each call (and thread) its own */
+    int64_t nslots = a->nb > 0 ? a->in_at[a->nb] : 0;
+    if (a->nb > MAX_BLOCKS || a->nb < 0 || nslots > MAX_SLOTS || a->nrec > MAX_RECORDS)
         return -1;
-    L.a = a, L.nb = a->nb, L.gs = a->gs;
-    L.wsrc = a->wsrc, L.wlin = a->wlin, L.uval = a->uval, L.sent = a->sent;
+    L.nb = a->nb, L.gs = a->gs, L.sent = a->sent;
     for (int j = 0; j < a->nb; j++) {
         const int64_t *w = a->blk + j * WORDS;
         Blk *b = &L.b[j];
@@ -144,17 +149,21 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
         b->lo = a->in_at[j];
         b->hi = a->in_at[j + 1];
     }
-    a->info[0] = OK;
-    if (a->step_first) {
-        code = step_pass(&L, a->k0 - 1, &block, &status);
-        if (code)
-            return fail(a, code, a->k0 - 1, block, status, 0);
+    for (int j = 0; j < a->nb; j++) {
+        for (int64_t i = L.b[j].lo; i < L.b[j].hi; i++) {
+            const int64_t *w = a->wsrc + 4 * i;
+            Slot *s = &L.s[i];
+            s->src = w[0] < 0 ? NULL : L.b[w[0]].out + w[1];
+            s->lin = (int)w[2] > 0;
+            s->a = a->wlin[2 * i];
+            s->b = a->wlin[2 * i + 1];
+            s->slot = L.b[j].in + w[3];
+            s->held = a->uval + i;
+        }
     }
-    const int64_t every = a->every, n_steps = a->n_steps, nrec = a->nrec;
     /* the recorded signals unpacked: where each comes from, where it goes */
     struct { const double *src; char *dst; int64_t w, f32; } rec[MAX_RECORDS];
-    if (nrec > MAX_RECORDS)
-        return -1;
+    const int64_t every = a->every, n_steps = a->n_steps, nrec = a->nrec;
     for (int64_t r = 0; r < nrec; r++) {
         const int64_t *e = a->rec + 5 * r;
         rec[r].src = L.b[e[2]].out + e[3];
@@ -162,13 +171,20 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
         rec[r].w = e[1];
         rec[r].f32 = e[4];
     }
+    const double t0 = a->t0, h = a->h;
+    a->info[0] = OK;
+    if (a->step_first) {
+        code = step_pass(&L, t0 + (double)(a->k0 - 1) * h, h, &block, &status);
+        if (code)
+            return fail(a, code, a->k0 - 1, block, status, 0);
+    }
     for (int64_t k = a->k0; k <= a->k1; k++) {
         for (int j = 0; j < L.nb; j++) {  /* the output pass */
             const Blk *b = &L.b[j];
-            if (b->ft) {
-                if (L.gs)
-                    wire(&L, b);
-                int s = push(&L, j);
+            /* a feedthrough block's inputs: wired now (Gauss-Seidel) or as the step pass
+             * left them (Jacobi: already sent, but before the first step) */
+            if (b->ft && (L.gs || k == 0)) {
+                int s = push(&L, j, L.gs);
                 if (s > 1)
                     return fail(a, SET_OUTPUT, k, j, s, recorded);
             }
@@ -207,7 +223,7 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
         }
         if (k == a->k1)
             break;
-        code = step_pass(&L, k, &block, &status);
+        code = step_pass(&L, t0 + (double)k * h, h, &block, &status);
         if (code)
             return fail(a, code, k, block, status, recorded);
     }

@@ -44,7 +44,7 @@ STEPS = Signature(
 LIBRARY = Library("fmu_loop", [HERE / "loop.c"], [STEPS])
 
 _CODES = {1: "fmi2SetReal", 2: "fmi2GetReal", 4: "fmi2SetReal"}
-_MAX_BLOCKS, _MAX_RECORDS = 64, 1024  # loop.c's MAX_BLOCKS, MAX_RECORDS
+_MAX_BLOCKS, _MAX_RECORDS, _MAX_SLOTS = 64, 512, 1024  # loop.c limits
 
 
 def _address(fn) -> int | None:
@@ -246,7 +246,7 @@ def fmu_loop(run) -> FMULoop | None:
         if int(np.prod(arr.shape[1:])) != width:
             return None
         rec.append((arr, b, off, width))
-    if len(rec) > _MAX_RECORDS:
+    if len(rec) > _MAX_RECORDS or sum(len(p["inputs"]) for p in plans) > _MAX_SLOTS:
         return None
     lib = choose("auto", LIBRARY.load, "fmu_loop")
     if lib is None:
