@@ -32,7 +32,7 @@ The trace is written as ``trace.npz`` unless ``--format`` asks for more
 (``--format npz,csv`` adds ``trace.csv`` with its ``.jumps.csv`` and
 ``.signals.json``; ``mat`` and ``parquet`` are the others).
 
-A trace larger than :data:`STREAM_ABOVE_BYTES` (256 MiB: some 1000 agents over 15 s) is
+A trace larger than :data:`STREAM_ABOVE_BYTES` (64 MiB: some 1000 agents over 3 s) is
 streamed: written to ``trace.npz`` in chunks as the run goes, so the command's memory
 does not grow with the flight's duration, and read back from the file for the summary
 and the figures (``--stream always`` / ``never`` decide it instead); the summary's
@@ -65,7 +65,7 @@ from .simulation import StopOnSignals, simulate_interruptible, simulate_isolated
 __all__ = ["EXIT_CODES", "RUN_FILES", "STREAM_ABOVE_BYTES", "register"]
 
 #: ``hycosim run --stream auto`` streams a trace larger than this (bytes) to disk.
-STREAM_ABOVE_BYTES = 256 * 2**20
+STREAM_ABOVE_BYTES = 64 * 2**20
 
 #: What ``hycosim run`` writes at the top of ``--out`` (a rerun replaces all of them).
 RUN_FILES = ("summary.json", "scenario.toml", "trace.npz", "trace.csv", "trace.jumps.csv",
@@ -132,7 +132,7 @@ def register(sub) -> None:
     p.add_argument("--stream", choices=("auto", "always", "never"), default="auto",
                    help="write the trace to trace.npz in chunks as the run goes, so memory "
                         "does not grow with the duration: auto (default) when it exceeds "
-                        "256 MiB, always, or never (kept in memory)")
+                        "64 MiB, always, or never (kept in memory)")
     p.add_argument("--animate", action="store_true",
                    help="also write OUT/animation.gif (see hycosim animate)")
     from .isolate import add_isolate_options

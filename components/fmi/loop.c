@@ -68,8 +68,13 @@ static int push(Loop *L, int j, int wire) {
     if (b->n_in == 0)
         return 0;
     int same = L->sent[j] != 0;
+    /* the slots are in the block's order; once sent, a held value (an unconnected input)
+     * equals what the FMU has until the next new instance: only the wired ones are
+     * compared then */
     for (int64_t i = b->lo; i < b->hi; i++) {
         Slot *s = &L->s[i];
+        if (same && !s->src)
+            continue;
         double x;
         if (wire && s->src) {
             x = *s->src;

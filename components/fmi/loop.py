@@ -135,6 +135,15 @@ class FMULoop:
                     wlin[i] = lin
         self.slots = [(plans[b]["block"].u, port) for b, port, _, _ in slots]
         self.sent = np.array([int(p["block"]._sent) for p in plans], dtype=np.int64)
+        # the loop compares a held (unconnected) input only until the block's inputs are
+        # sent: one that differs from what the FMU has now makes them unsent, so the
+        # first step sends it, as the block's _push_inputs would
+        for b, (p, lo, hi) in enumerate(zip(plans, in_at[:-1], in_at[1:], strict=True)):
+            inbuf = (ctypes.c_double * max(1, p["in"][2])).from_address(p["in"][1]) \
+                if p["in"][2] else ()
+            for i in range(lo, hi):
+                if wsrc[i, 0] < 0 and inbuf[wsrc[i, 3]] != self.uval[i]:
+                    self.sent[b] = 0
         recs = np.zeros((max(1, len(rec)), 5), dtype=np.int64)
         for r, (arr, b, off, width) in enumerate(rec):
             recs[r] = (arr.ctypes.data, width, b, off, int(arr.dtype == np.float32))

@@ -8,7 +8,7 @@ Two parts, each alternating the two recordings round by round:
   (``ru_maxrss`` from ``wait4``, as ``/usr/bin/time -v`` reports it) and, from its
   summary, the stepping's own wall time (``wall_time_s``: ``Master.run``) and the
   command's ratio to it; ``--stream never`` (the trace in memory) against the default
-  (``auto``: streamed above 256 MiB);
+  (``auto``: streamed above 64 MiB);
 - **in one process** (``--in-process``): the run, its summary and the saved ``.npz``,
   in memory and streamed, back to back in this process; CPU seconds of each phase and the
   ratio streamed / in memory, and each variant's own peak memory (Linux: the peak is

@@ -23,7 +23,7 @@ def _run(tmp_path, name: str, *extra: str) -> tuple[dict, Trace | None]:
 def test_a_streamed_run_folder_equals_the_in_memory_one(tmp_path):
     s_mem, t_mem = _run(tmp_path, "mem", "--stream", "never")
     s_str, t_str = _run(tmp_path, "str", "--stream", "always")
-    s_auto, _ = _run(tmp_path, "auto")  # 4 agents x 0.5 s: far below 256 MiB
+    s_auto, _ = _run(tmp_path, "auto")  # 4 agents x 0.5 s: far below 64 MiB
     assert (s_mem["recording"]["streamed"], s_str["recording"]["streamed"],
             s_auto["recording"]["streamed"]) == (False, True, False)
     assert s_str["recording"]["chunk_samples"] == 51
