@@ -166,15 +166,25 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
             s->held = a->uval + i;
         }
     }
-    /* the recorded signals unpacked: where each comes from, where it goes */
+    /* the recorded signals unpacked: where each comes from, where it goes; the scalar
+     * float64 ones (most) apart, one load and one store each */
     struct { const double *src; char *dst; int64_t w, f32; } rec[MAX_RECORDS];
-    const int64_t every = a->every, n_steps = a->n_steps, nrec = a->nrec;
-    for (int64_t r = 0; r < nrec; r++) {
+    const double *one_src[MAX_RECORDS];
+    double *one_dst[MAX_RECORDS];
+    const int64_t every = a->every, n_steps = a->n_steps;
+    int64_t nrec = 0, none = 0;
+    for (int64_t r = 0; r < a->nrec; r++) {
         const int64_t *e = a->rec + 5 * r;
-        rec[r].src = L.b[e[2]].out + e[3];
-        rec[r].dst = (char *)(intptr_t)e[0];
-        rec[r].w = e[1];
-        rec[r].f32 = e[4];
+        const double *src = L.b[e[2]].out + e[3];
+        if (e[1] == 1 && !e[4]) {
+            one_src[none] = src;
+            one_dst[none++] = (double *)(intptr_t)e[0];
+            continue;
+        }
+        rec[nrec].src = src;
+        rec[nrec].dst = (char *)(intptr_t)e[0];
+        rec[nrec].w = e[1];
+        rec[nrec++].f32 = e[4];
     }
     const double t0 = a->t0, h = a->h;
     a->info[0] = OK;
@@ -199,15 +209,23 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
                     return fail(a, GET, k, j, s, recorded);
             }
         }
-        if (a->check) {
+        if (a->check) {  /* 0 * x is 0 for every finite x, NaN for inf and NaN */
+            double zero = 0.0;
             for (int j = 0; j < L.nb; j++) {
                 const double *y = L.b[j].out;
                 for (int64_t i = 0; i < L.b[j].n_out; i++)
-                    if (!isfinite(y[i]))
-                        return fail(a, NOT_FINITE, k, j, 0, recorded);
+                    zero += 0.0 * y[i];
+            }
+            if (zero != 0.0) {
+                for (int j = 0; j < L.nb; j++)
+                    for (int64_t i = 0; i < L.b[j].n_out; i++)
+                        if (!isfinite(L.b[j].out[i]))
+                            return fail(a, NOT_FINITE, k, j, 0, recorded);
             }
         }
         if (every == 1 || k % every == 0 || k == n_steps) {
+            for (int64_t r = 0; r < none; r++)
+                one_dst[r][row] = *one_src[r];
             for (int64_t r = 0; r < nrec; r++) {
                 const double *src = rec[r].src;
                 int64_t w = rec[r].w;
@@ -215,8 +233,6 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
                     float *dst = (float *)rec[r].dst + row * w;
                     for (int64_t i = 0; i < w; i++)
                         dst[i] = (float)src[i];
-                } else if (w == 1) {
-                    ((double *)rec[r].dst)[row] = src[0];
                 } else {
                     double *dst = (double *)rec[r].dst + row * w;
                     for (int64_t i = 0; i < w; i++)
