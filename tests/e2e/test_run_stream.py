@@ -45,3 +45,12 @@ def test_a_stream_read_back_for_csv_only_leaves_no_npz(tmp_path):
     assert s["recording"]["streamed"] and t is None
     back = Trace.load_csv(tmp_path / "csv" / "trace.csv")
     assert back["state"].shape == (51, 4, 12)
+
+
+def test_an_isolated_run_streams_in_its_child_and_the_parent_saves_the_file(tmp_path):
+    s_iso, t_iso = _run(tmp_path, "iso", "--stream", "always", "--isolate")
+    s_mem, t_mem = _run(tmp_path, "mem", "--stream", "never")
+    assert s_iso["recording"]["streamed"] and t_iso is not None and t_mem is not None
+    for n in t_mem.signals:  # the child's trace reached the parent as arrays in the file
+        assert np.array_equal(t_mem[n], t_iso[n]), n
+    assert t_mem.jumps == t_iso.jumps and t_mem.labels == t_iso.labels
