@@ -373,7 +373,7 @@ class Master:
         run = self._run
         if run is None:
             return None
-        n = run.n_rec  # set after a sample is whole, so these rows are complete
+        n = run.samples()  # counted after a sample is whole, so these rows are complete
         trace = run._stored(n, flush=False) if run.store is not None else \
             run.trace.truncated(n)
         for a, _, _ in run.autos:
@@ -818,11 +818,29 @@ class _Run:
         self.wall = time.perf_counter()
         self.closed = False
         self.loop: str | None = None  # the compiled loop that ran the steps, if one did
+        self._call: tuple | None = None  # a compiled loop's call in progress
 
     @property
     def current(self) -> Block | None:
-        """The block being called when the run stopped (None between calls)."""
+        """The block being called when the run stopped (None between calls); during a
+        compiled loop's call, the block it calls (for another thread)."""
+        call = self._call
+        if call is not None and self.passes.current is None:
+            live = getattr(call[0], "live", None)
+            if live is not None:
+                return live()[1]
         return self.passes.current
+
+    def samples(self) -> int:
+        """The samples recorded so far, each whole (for another thread: during a compiled
+        loop's call, those of the call so far too, their times in the buffer)."""
+        call = self._call
+        if call is None or getattr(call[0], "live", None) is None:
+            return self.n_rec
+        fast, k0, row, n0 = call
+        done = fast.live()[0]
+        self._stream_times(k0, row, done)
+        return n0 + done
 
     def initialize(self) -> None:
         self.passes.initialize(self.master.t0)
@@ -896,11 +914,14 @@ class _Run:
             room = self.chunk - (self.n_rec - self.base)
             k1 = _chunk_end(k, room, master.record_every, n_steps, most)
             began, n0, row = time.perf_counter(), self.n_rec, self.n_rec - self.base
+            self._call = (fast, k, row, n0)
             try:
                 recorded = fast.advance(self, k, k1, step_first, row)
             except BaseException:
+                self._call = None
                 self._stream_times(k, row, self.n_rec - n0)  # the loop set n_rec
                 raise
+            self._call = None
             self._stream_times(k, row, recorded)
             if time.perf_counter() - began < _FAST_CALL_S / 2 and most < 2**24:
                 most *= 2  # cheap steps: longer calls, each still within _FAST_CALL_S

@@ -14,8 +14,11 @@
  * rec, per recorded signal, 5 words: destination buffer, width, source block, offset
  * in its output buffer, 1 when the destination is float32.
  * info (out): what failed (the return code), step, block, FMI status, samples
- * recorded in this call. */
+ * recorded in this call; and, kept up to date while the call runs for another thread
+ * (the hang watcher's snapshot, components/fmi/loop.py): info[5] the samples recorded so
+ * far (each whole before it counts), info[6] the block being called (-1: none). */
 #include <math.h>
+#include <stdatomic.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -58,7 +61,15 @@ typedef struct {
     Slot s[MAX_SLOTS];
     int nb, gs;
     int64_t *sent;
+    volatile int64_t *live;  /* info + 5: samples so far, the block being called */
 } Loop;
+
+/* what another thread may read while the call runs: the block called next (release:
+ * every store before it, the sample's row, is visible first) */
+static inline void calling(Loop *L, int64_t j) {
+    atomic_thread_fence(memory_order_release);
+    L->live[1] = j;
+}
 
 /* block j's inputs: wired from their sources (``wire``) or as held, and sent when one
  * changed since they were last sent (all of them after a new instance), in one
@@ -91,6 +102,7 @@ static int push(Loop *L, int j, int wire) {
     }
     if (same)
         return 0;
+    calling(L, j);
     int status = b->set(b->comp, b->vr_in, (size_t)b->n_in, b->in);
     if (status <= 1)
         L->sent[j] = 1;
@@ -120,6 +132,7 @@ static int step_pass(Loop *L, double t, double h, int *block, int *status) {
                 return SET_STEP;
             }
         }
+        calling(L, j);
         int s = b->step(b->comp, t, h, 1);
         if (s > 1) {
             *block = j, *status = s;
@@ -137,6 +150,8 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
     if (a->nb > MAX_BLOCKS || a->nb < 0 || nslots > MAX_SLOTS || a->nrec > MAX_RECORDS)
         return -1;
     L.nb = a->nb, L.gs = a->gs, L.sent = a->sent;
+    L.live = (volatile int64_t *)(a->info + 5);
+    L.live[0] = 0, L.live[1] = -1;
     for (int j = 0; j < a->nb; j++) {
         const int64_t *w = a->blk + j * WORDS;
         Blk *b = &L.b[j];
@@ -204,6 +219,7 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
                     return fail(a, SET_OUTPUT, k, j, s, recorded);
             }
             if (b->n_out) {
+                calling(&L, j);
                 int s = b->get(b->comp, b->vr_out, (size_t)b->n_out, b->out);
                 if (s > 1)
                     return fail(a, GET, k, j, s, recorded);
@@ -241,6 +257,8 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
             }
             row++;
             recorded++;
+            atomic_thread_fence(memory_order_release);  /* the row first, then its count */
+            L.live[0] = recorded;
         }
         if (k == a->k1)
             break;
@@ -249,5 +267,6 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
             return fail(a, code, k, block, status, recorded);
     }
     a->info[4] = recorded;
+    L.live[1] = -1;
     return OK;
 }

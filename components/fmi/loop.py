@@ -147,7 +147,7 @@ class FMULoop:
         recs = np.zeros((max(1, len(rec)), 5), dtype=np.int64)
         for r, (arr, b, off, width) in enumerate(rec):
             recs[r] = (arr.ctypes.data, width, b, off, int(arr.dtype == np.float32))
-        self.info = np.zeros(5, dtype=np.int64)
+        self.info = np.zeros(7, dtype=np.int64)  # see loop.c (5, 6: live progress)
         self._arrays = [arr for arr, *_ in rec]  # kept alive: the loop writes them
         for p in plans:  # the ports show the buffers the loop fills
             blk_ = p["block"]
@@ -170,7 +170,7 @@ class FMULoop:
         recorded = int(self.info[4])
         if code == 0:
             return recorded
-        _, k, b, status, _ = (int(x) for x in self.info)
+        _, k, b, status = (int(x) for x in self.info[:4])
         m = run.master
         t = m.t0 + k * m.step
         run.k, run.t = k, t
@@ -194,6 +194,12 @@ class FMULoop:
                 passes.check.blame(t, k, block, exc)
             raise
         return recorded  # pragma: no cover - _bad_status raises
+
+    def live(self) -> tuple[int, object]:
+        """From another thread while a call runs (the hang watcher's snapshot): the
+        samples recorded in it so far (each whole) and the block being called (None)."""
+        n, b = int(self.info[5]), int(self.info[6])
+        return n, self.plans[b]["block"] if 0 <= b < len(self.plans) else None
 
     def _write_back(self) -> None:
         """The blocks as the master's loop would leave them: their inputs' values and
