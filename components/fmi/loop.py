@@ -117,7 +117,10 @@ class FMULoop:
         for b, p in enumerate(plans):
             blk[b] = [p["comp"], p["set"], p["get"], p["step"], *p["in"], *p["out"],
                       int(p["block"].feedthrough)]
-            for port, idx in p["inputs"].items():
+            # the unconnected inputs first: once the block's inputs are sent, the loop
+            # skips them until a wired one changes (see push in loop.c)
+            for port, idx in sorted(p["inputs"].items(),
+                                    key=lambda pi, b=b: (b, pi[0]) in wires):
                 src = wires.get((b, port))
                 slots.append((b, port, idx, src))
             in_at[b + 1] = len(slots)
