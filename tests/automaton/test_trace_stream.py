@@ -257,10 +257,14 @@ def test_a_compressed_npz_loads_whole_even_when_lazy(tmp_path):
 
 
 def test_the_formation_streams_its_fleet_signals(tmp_path):
-    from hycosim.studies.benchmarks.scaling import scenario
+    from hycosim.studies.scenario import load_scenario
     from hycosim.studies.simulation import simulate_scenario
 
-    sc = scenario(6, 0.3)
+    sc = load_scenario("paper-noise", {  # a ring of 6, noise and push from the start
+        "duration": 0.3, "formation.agents": 6, "formation.topology": "ring",
+        "formation.leaders": [0], "formation.offsets": [[-1.5 * (i // 3), 1.5 * (i % 3), 0.0]
+                                                       for i in range(6)],
+        "disturbance.noise_start": 0.0, "disturbance.constant_start": 0.0})
     ref, s_ref, _ = simulate_scenario(sc, progress=False)
     tr, s_tr, _ = simulate_scenario(sc, progress=False, stream_to=tmp_path / "f.npz")
     assert isinstance(tr["state"], StoredArray) and isinstance(tr["mode"], StoredArray)
