@@ -43,6 +43,13 @@ the step grid (a shorter last step would break every discrete block designed
 for ``h``), and a trace that would not fit in :data:`MAX_TRACE_BYTES` is
 refused before anything is allocated.
 
+Streaming: with ``stream_to`` a path, a run whose trace would exceed ``stream_above``
+bytes records into a buffer of ``stream_chunk`` samples and appends each full buffer to
+that ``.npz`` (:mod:`automaton.trace_stream`), so its memory does not grow with its
+duration; the trace it returns reads its signals from the file, and
+``trace.meta["stream"]`` says where and in which chunks. Such a trace is limited by the
+free disk space, not by :data:`MAX_TRACE_BYTES`.
+
 Stopping early: :meth:`Master.request_stop` (safe to call from a signal
 handler or another thread) makes the run end at the next step boundary; the
 trace then ends at the last completed step and ``trace.meta["stopped"]`` is
@@ -75,9 +82,10 @@ from .progress import Progress
 from .protocols import Eventful, Initializable, Located, Modal
 from .superdense import Superdense
 from .trace import Trace
+from .trace_stream import NpzStore
 from .validate import positive_float, positive_int
 
-__all__ = ["MAX_TRACE_BYTES", "Master", "simulate"]
+__all__ = ["MAX_TRACE_BYTES", "Master", "register_loop", "simulate"]
 
 _SCHEMES = ("gauss-seidel", "jacobi", "iterate")
 _INITIALIZATIONS = ("connected", "start")
@@ -85,6 +93,61 @@ _INITIALIZATIONS = ("connected", "start")
 #: The largest trace (recorded samples x 8 bytes) a run may allocate: 2 GiB, so a typo in
 #: ``t_stop`` or the step fails at once with the estimate instead of exhausting memory.
 MAX_TRACE_BYTES = 2 * 2**30
+#: A streamed run's buffer: about this many bytes of samples.
+_CHUNK_BYTES = 8 * 2**20
+#: The macro steps of a compiled loop's first call (:func:`register_loop`); a call that
+#: took less than half of :data:`_FAST_CALL_S` doubles the next, so a stop request or the
+#: progress bar waits about that long at most, and cheap steps pay for few calls.
+_FAST_STEPS = 1024
+_FAST_CALL_S = 0.02
+#: Factories of compiled whole-run loops, tried in turn by each run (:func:`register_loop`).
+_LOOPS: list[Any] = []
+
+
+def register_loop(factory) -> None:
+    """Let ``factory(run)`` take over the macro steps of runs it can serve.
+
+    ``factory`` is called with each run (a ``_Run``, after its initialisation) and
+    returns None to leave it to the master's own loop, or an object whose
+    ``advance(run, k0, k1, step_first, row)`` runs, in one native call, the step pass of
+    step ``k0 - 1`` when ``step_first``, then for ``k = k0 .. k1`` the output pass, the
+    output check and the record of step ``k`` (into ``run.rec``'s arrays from row
+    ``row`` on, every ``record_every``-th step and the last) and, but for ``k1``, its
+    step pass, exactly as the master's loop would (the same calls, the same trace); it
+    returns the samples it recorded. On a failure it sets ``run.k``, ``run.t``,
+    ``run.n_rec``, ``run.before`` and ``run.passes.current`` where the master's loop
+    would have them and raises what that loop would raise. The FMU blocks register
+    theirs (``components.fmi.loop``); ``run.loop`` names the loop that ran.
+    """
+    if factory not in _LOOPS:
+        _LOOPS.append(factory)
+
+
+def _chunk_end(k0: int, room: int, every: int, n_steps: int, most: int) -> int:
+    """The last step ``k1`` of a compiled call from ``k0``: at most ``most`` steps and
+    at most ``room`` recorded samples in ``k0 .. k1`` (every ``every``-th step and the
+    last are recorded), ``n_steps`` at the latest."""
+    k1 = min(n_steps, k0 + most - 1)
+    first = -(-k0 // every) * every  # the first recorded multiple of every >= k0
+    k1 = min(k1, first + room * every - 1)  # the (room + 1)-th multiple is not reached
+    if k1 == n_steps and n_steps % every:  # the last step is recorded too
+        multiples = (n_steps - first) // every + 1 if first <= n_steps else 0
+        if multiples + 1 > room:
+            k1 = n_steps - 1
+    return max(k0, k1)
+
+
+def _check_disk(path: Path, need: int) -> None:
+    """A streamed trace of ``need`` bytes must fit on the disk of ``path``."""
+    import shutil
+
+    folder = Path(path).resolve().parent
+    if not folder.is_dir():
+        raise ParameterError(f"`stream_to` {str(path)!r}: its folder does not exist.")
+    free = shutil.disk_usage(folder).free
+    if need > free:
+        raise ParameterError(f"`stream_to` {str(path)!r}: the trace needs {need / 2**30:.3g} "
+                             f"GiB and its disk has {free / 2**30:.3g} GiB free.")
 
 
 class Master:
@@ -148,6 +211,17 @@ class Master:
         Iterations of each method (fixed point, then Newton) per solve.
     loop_relax : float
         Relaxation of the fixed-point iteration, in (0, 1].
+    stream_to : str or Path, optional
+        Stream the trace to this ``.npz`` as the run goes (see the module docstring):
+        the file is written in chunks, complete when :meth:`run` returns, and the
+        returned trace's signals are read from it (:class:`~automaton.trace_stream.
+        StoredArray`). Numeric signals only.
+    stream_above : int
+        Stream only when the trace would exceed this many bytes (default 0: always,
+        when ``stream_to`` is given); below it the trace stays in memory and nothing
+        is written.
+    stream_chunk : int, optional
+        Samples per chunk; default about 8 MB of samples.
     """
 
     def __init__(self, diagram: Diagram, step: float, *, t0: float = 0.0,
@@ -156,7 +230,9 @@ class Master:
                  progress: bool | None = None, event_location: bool = False,
                  event_tol: float = 1e-12, check_outputs: bool = True, record_every: int = 1,
                  record_dtype: str = "float64", initialization: str = "connected",
-                 loop_tol: float = 1e-10, loop_max_iter: int = 50, loop_relax: float = 1.0):
+                 loop_tol: float = 1e-10, loop_max_iter: int = 50, loop_relax: float = 1.0,
+                 stream_to: str | Path | None = None, stream_above: int = 0,
+                 stream_chunk: int | None = None):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
         self.diagram = diagram
@@ -198,6 +274,18 @@ class Master:
             raise ParameterError(f"`record_dtype` must be 'float64' or 'float32'; got "
                                  f"{record_dtype!r}.")
         self.record_dtype = record_dtype
+        if stream_to is not None and not isinstance(stream_to, (str, Path)) or \
+                isinstance(stream_to, str) and not stream_to.strip():
+            raise ParameterError(f"`stream_to` must be a path (str or Path) or None; got "
+                                 f"{stream_to!r}.")
+        self.stream_to = None if stream_to is None else Path(stream_to)
+        if isinstance(stream_above, bool) or not isinstance(stream_above, (int, np.integer)) \
+                or stream_above < 0:
+            raise ParameterError(f"`stream_above` must be a non-negative int (bytes); got "
+                                 f"{stream_above!r}.")
+        self.stream_above = int(stream_above)
+        self.stream_chunk = None if stream_chunk is None else \
+            positive_int("stream_chunk", stream_chunk)
         self._stop_requested = False
         self._run: _Run | None = None  # the run in progress, for :meth:`snapshot`
         blocks = diagram.blocks
@@ -287,7 +375,9 @@ class Master:
         """Make the current (or next) :meth:`run` end at the next step boundary.
 
         Only sets a flag, so it is safe in a signal handler; the run returns
-        the trace up to the last completed step with ``meta["stopped"] = True``.
+        the trace up to the last completed step with ``meta["stopped"] = True``. A run
+        whose steps a compiled loop makes (:func:`register_loop`) sees the flag when
+        its current call ends (calls last about 20 ms at most).
         """
         self._stop_requested = True
 
@@ -302,8 +392,9 @@ class Master:
         run = self._run
         if run is None:
             return None
-        n = run.n_rec  # set after a sample is whole, so these rows are complete
-        trace = run.trace.truncated(n)
+        n = run.samples()  # counted after a sample is whole, so these rows are complete
+        trace = run._stored(n, flush=False) if run.store is not None else \
+            run.trace.truncated(n)
         for a, _, _ in run.autos:
             trace.jumps.extend(list(a.jumps))
         if self._hybrid is not None:
@@ -313,8 +404,9 @@ class Master:
                                         j.j))
         t = float(trace.t[-1]) if n else self.t0
         block = run.current or _calling()
-        return run._meta(trace, t, True, {"reason": "no return", "t": t,
-                                          "block": None if block is None else block.name})
+        trace = run._meta(trace, t, True, {"reason": "no return", "t": t,
+                                           "block": None if block is None else block.name})
+        return run._sealed(trace) if run.store is not None else trace
 
     def run(self, t_stop: float) -> Trace:
         """Simulate from ``t0`` to ``t_stop`` and return the trace.
@@ -381,7 +473,22 @@ class Master:
         return steps if steps[-1] == n_steps else np.append(steps, n_steps)
 
     def _steps_to(self, t_stop: float) -> int:
-        """The number of steps to ``t_stop``, which must be on the grid and fit in memory."""
+        """The number of steps to ``t_stop``, which must be on the grid and fit in memory
+        (or, streamed, on the disk)."""
+        n_steps = self._grid_steps(t_stop)
+        samples, width, need = self._trace_size(n_steps)
+        if self._streams(need):
+            _check_disk(self.stream_to, need)  # type: ignore[arg-type]
+        elif need > MAX_TRACE_BYTES:
+            raise ParameterError(f"`t_stop` = {float(t_stop):g} means {samples:.3g} samples "
+                                 f"of {width} recorded values, a trace of "
+                                 f"{need / 2**30:.3g} GiB; the limit is "
+                                 f"{MAX_TRACE_BYTES / 2**30:.3g} GiB (MAX_TRACE_BYTES; "
+                                 f"stream_to= streams it to disk instead).")
+        return n_steps
+
+    def _grid_steps(self, t_stop: float) -> int:
+        """The number of steps to ``t_stop``, which must be on the grid."""
         t_stop = float(t_stop)
         if not np.isfinite(t_stop) or t_stop <= self.t0:
             raise ParameterError(f"`t_stop` must be a finite time after t0 = {self.t0!r}; "
@@ -396,17 +503,23 @@ class Master:
             raise ParameterError(f"`t_stop` must be on the step grid t0 + k*{self.step!r}; got "
                                  f"{t_stop!r} (the nearest grid times are {lo:.12g} and "
                                  f"{hi:.12g}).")
+        return n_steps
+
+    def _trace_size(self, n_steps: int) -> tuple[int, int, int]:
+        """Samples, values per sample and bytes of the trace of ``n_steps`` steps."""
         width = sum(int(np.prod(shape)) for *_, shape in self._record) + \
             2 * sum(int(np.prod(np.shape(a.mode_index))) for a in self._automata)
         every = self.record_every  # the samples kept, counted without allocating them
         samples = n_steps // every + 1 + (1 if n_steps % every else 0)
-        need = np.dtype(self.record_dtype).itemsize * samples * width
-        if need > MAX_TRACE_BYTES:
-            raise ParameterError(f"`t_stop` = {t_stop:g} means {samples:.3g} samples of "
-                                 f"{width} recorded values, a trace of {need / 2**30:.3g} GiB; "
-                                 f"the limit is {MAX_TRACE_BYTES / 2**30:.3g} GiB "
-                                 f"(MAX_TRACE_BYTES).")
-        return n_steps
+        return samples, width, np.dtype(self.record_dtype).itemsize * samples * width
+
+    def _streams(self, nbytes: int) -> bool:
+        return self.stream_to is not None and nbytes > self.stream_above
+
+    def trace_nbytes(self, t_stop: float) -> int:
+        """The bytes of the trace a run to ``t_stop`` records (its signals at the
+        recording's float type, the automata's modes and jump counters at 8 bytes)."""
+        return self._trace_size(self._grid_steps(t_stop))[2]
 
     # -- event location across blocks -------------------------------------------------------
     def _advance(self, plan, k: int, t: float, dt: float, first: bool) -> None:
@@ -684,21 +797,45 @@ class _Run:
         h, t0 = master.step, master.t0
         self.passes = _Passes(master)
         self.blocks, self.plan = self.passes.blocks, self.passes.plan
-        self.times = t0 + h * np.arange(n_steps + 1)
-        kept = master._recorded_steps(n_steps)  # every record_every-th step and the last
+        # t0 + h * k, in place: one array, not three temporaries of the run's length
+        self.times = np.arange(n_steps + 1, dtype=float)
+        self.times *= h
+        self.times += t0
+        # every record_every-th step and the last (every step: the times themselves, no copy)
+        kept = master._recorded_steps(n_steps) if master.record_every > 1 else \
+            slice(0, n_steps + 1)
+        n_kept = len(self.times[kept])
+        # Streamed (master.stream_to, above its size): the arrays below are a buffer of
+        # `chunk` samples, appended to the store whenever it is full; `base` samples are
+        # in the store. In memory: they hold every sample and never fill.
+        samples, _, nbytes = master._trace_size(n_steps)
+        self.store: NpzStore | None = None
+        rows = n_kept
+        if master._streams(nbytes):
+            per = max(1, nbytes // max(1, samples))
+            rows = min(n_kept, master.stream_chunk or max(1, _CHUNK_BYTES // per))
+        self.chunk, self.base = rows if master._streams(nbytes) else n_kept + 1, 0
         # a port whose array holds objects (an FMU's String/Binary) records objects
-        self.trace = trace = Trace(self.times[kept], {
-            a: np.zeros((len(kept), *shape), dtype=master.record_dtype)
+        self.trace = trace = Trace(self.times[kept] if self.chunk > n_kept else
+                                   np.zeros(rows), {
+            a: np.zeros((rows, *shape), dtype=master.record_dtype)
             if isinstance(y, _Watch) or _numeric(y[p]) else
-            np.empty((len(kept), *shape), dtype=object) for a, y, p, shape in master._record})
+            np.empty((rows, *shape), dtype=object) for a, y, p, shape in master._record})
         self.rec = [(trace.signals[a], y, p) for a, y, p, _ in master._record]
         trace.labels.update(master._labels)
         for a in master._automata:
             # A family of N instances records (K, N) modes and jump counters.
-            shape = (len(kept), *np.shape(a.mode_index))
+            shape = (rows, *np.shape(a.mode_index))
             trace.modes[a.name] = np.zeros(shape, dtype=int)
             trace.jump_counts[a.name] = np.zeros(shape, dtype=int)
             trace.mode_names[a.name] = list(a.mode_names)
+        if self.chunk <= n_kept:
+            self.buffers = {"t": trace.t, **trace.signals,
+                            **{f"{n}.mode": v for n, v in trace.modes.items()},
+                            **{f"{n}.j": v for n, v in trace.jump_counts.items()}}
+            self.store = NpzStore.create(master.stream_to,  # type: ignore[arg-type]
+                                         {n: (v.shape[1:], v.dtype)
+                                          for n, v in self.buffers.items()}, n_kept)
         self.autos = [(a, trace.modes[a.name], trace.jump_counts[a.name])
                       for a in master._automata]
         self.bar = _bar(n_steps, master.progress)
@@ -708,18 +845,43 @@ class _Run:
         self.before = 0  # the samples kept before step k (a failed step's partial trace)
         self.wall = time.perf_counter()
         self.closed = False
+        self.loop: str | None = None  # the compiled loop that ran the steps, if one did
+        self._call: tuple | None = None  # a compiled loop's call in progress
 
     @property
     def current(self) -> Block | None:
-        """The block being called when the run stopped (None between calls)."""
+        """The block being called when the run stopped (None between calls); during a
+        compiled loop's call, the block it calls (for another thread)."""
+        call = self._call
+        if call is not None and self.passes.current is None:
+            live = getattr(call[0], "live", None)
+            if live is not None:
+                return live()[1]
         return self.passes.current
+
+    def samples(self) -> int:
+        """The samples recorded so far, each whole (for another thread: during a compiled
+        loop's call, those of the call so far too, their times in the buffer)."""
+        call = self._call
+        if call is None or getattr(call[0], "live", None) is None:
+            return self.n_rec
+        fast, k0, row, n0 = call
+        done = fast.live()[0]
+        self._stream_times(k0, row, done)
+        return n0 + done
 
     def initialize(self) -> None:
         self.passes.initialize(self.master.t0)
 
     def steps(self) -> None:
         """The macro steps: output pass, record, step pass. The loop keeps its state in
-        locals (the hot path) and leaves it on ``self`` only when it stops."""
+        locals (the hot path) and leaves it on ``self`` only when it stops. A compiled
+        loop that takes the whole diagram (:func:`register_loop`) runs them instead."""
+        for factory in _LOOPS:
+            fast = factory(self)
+            if fast is not None:
+                self.loop = getattr(fast, "name", type(fast).__name__)
+                return self._fast_steps(fast)
         master, passes, rec, autos, bar = self.master, self.passes, self.rec, self.autos, self.bar
         watches = list(master._watches.values())
         for w in watches:
@@ -731,6 +893,9 @@ class _Run:
         output, step = passes.output, passes.step
         t0, h, every = master.t0, master.step, master.record_every
         k, t, n_rec, before = 0, t0, 0, 0
+        # streamed: sample n_rec goes to row n_rec - base of the buffers (see __init__)
+        chunk, base = self.chunk, 0
+        tbuf = self.trace.t if self.store is not None else None
         try:
             for k in range(n_steps + 1):
                 t = t0 + k * h
@@ -739,12 +904,18 @@ class _Run:
                 if every == 1 or k % every == 0 or k == n_steps:
                     for w in watches:
                         w.refresh()
+                    row = n_rec - base
                     for arr, y, p in rec:
-                        arr[n_rec] = y[p]
+                        arr[row] = y[p]
                     for a, marr, jarr in autos:
-                        marr[n_rec] = a.mode_index
-                        jarr[n_rec] = a.jump_count
+                        marr[row] = a.mode_index
+                        jarr[row] = a.jump_count
+                    if tbuf is not None:
+                        tbuf[row] = t
                     n_rec += 1
+                    if row + 1 == chunk:
+                        self.store.append(self.buffers, chunk)  # type: ignore[union-attr]
+                        base = self.base = n_rec
                     self.n_rec = n_rec
                 if k == n_steps or master._stop_requested:
                     break
@@ -757,10 +928,97 @@ class _Run:
         finally:
             self.k, self.t, self.before = k, t, before
 
+    def recorded(self, k: int) -> bool:
+        """Whether step ``k``'s sample is recorded (every ``record_every``-th, the last)."""
+        every = self.master.record_every
+        return every == 1 or k % every == 0 or k == self.n_steps
+
+    def _fast_steps(self, fast) -> None:
+        """The macro steps through a compiled loop (:func:`register_loop`), in calls of
+        about :data:`_FAST_CALL_S` seconds at most that end where the stream's buffer fills, so
+        that the progress bar, a stop request and the stream see every call's end. The
+        loop keeps ``k``, ``t``, ``n_rec`` and ``before`` as :meth:`steps` does; when it
+        raises, it has set them (and ``passes.current``) where the failure was."""
+        master, n_steps, bar = self.master, self.n_steps, self.bar
+        k, step_first, most = 0, False, _FAST_STEPS
+        while True:
+            room = self.chunk - (self.n_rec - self.base)
+            k1 = _chunk_end(k, room, master.record_every, n_steps, most)
+            began, n0, row = time.perf_counter(), self.n_rec, self.n_rec - self.base
+            self._call = (fast, k, row, n0)
+            try:
+                recorded = fast.advance(self, k, k1, step_first, row)
+            except BaseException:
+                self._call = None
+                self._stream_times(k, row, self.n_rec - n0)  # the loop set n_rec
+                raise
+            self._call = None
+            self._stream_times(k, row, recorded)
+            if time.perf_counter() - began < _FAST_CALL_S / 2 and most < 2**24:
+                most *= 2  # cheap steps: longer calls, each still within _FAST_CALL_S
+            self.k, self.t = k1, master.t0 + k1 * master.step
+            self.before = self.n_rec + recorded - (1 if self.recorded(k1) else 0)
+            self.n_rec += recorded
+            if self.n_rec - self.base == self.chunk and self.store is not None:
+                self.store.append(self.buffers, self.chunk)
+                self.base = self.n_rec
+            if bar.enabled:
+                bar.update(k1 - k + (1 if step_first else 0))  # the step passes run
+            if k1 == n_steps or master._stop_requested:
+                return
+            k, step_first = k1 + 1, True
+
+    def _stream_times(self, k0: int, row: int, count: int) -> None:
+        """Streamed: the times of the ``count`` samples a compiled loop recorded from step
+        ``k0`` on, into the buffer from ``row`` (computed as the master's loop does)."""
+        if self.store is None or count <= 0:
+            return
+        m = self.master
+        every = m.record_every
+        first = -(-k0 // every) * every
+        ks = first + every * np.arange(count)
+        ks[-1] = min(ks[-1], self.n_steps)  # the last step is recorded too
+        self.trace.t[row:row + count] = m.t0 + ks * m.step
+
     def partial(self) -> Trace:
         """The trace of a failed run, up to the failing step."""
         self.close()
+        if self.store is not None:
+            return self._sealed(self._stored(self.before))
         return self.trace.truncated(self.before)
+
+    def _stored(self, rows: int, flush: bool = True) -> Trace:
+        """Streamed: the trace of the first ``rows`` samples, its arrays read from the
+        store (the buffer's samples written first, and, with ``flush`` False, without
+        moving the writer on: from another thread, :meth:`Master.snapshot`)."""
+        store, base = self.store, self.base
+        assert store is not None
+        if rows > base:
+            if flush:
+                store.append(self.buffers, rows - base)
+                self.base = rows
+            else:
+                store.write_rows(self.buffers, rows - base, base)
+        tr = self.trace
+        stored: Any = store.stored  # array-likes in the trace's dicts of arrays
+        out = Trace(np.asarray(stored("t", rows)),
+                    {n: stored(n, rows) for n in tr.signals},
+                    {n: stored(f"{n}.mode", rows) for n in tr.modes},
+                    {n: stored(f"{n}.j", rows) for n in tr.jump_counts},
+                    dict(tr.mode_names), list(tr.jumps), dict(tr.meta), dict(tr.labels),
+                    dict(tr.units), dict(tr.fleets))
+        out.meta["stream"] = {"path": str(store.path), "chunk_samples": self.chunk}
+        return out
+
+    def _sealed(self, trace: Trace) -> Trace:
+        """The streamed ``trace`` with its file made a complete ``.npz`` (its header and
+        directory written; its times where they were streamed)."""
+        from .trace_stream import save_stored_npz
+
+        assert self.store is not None
+        save_stored_npz(trace, trace.meta["stream"]["path"],
+                        t=self.store.stored("t", len(trace.t)))
+        return trace
 
     def _meta(self, trace: Trace, t_stop: float, stopped: bool, end: dict) -> Trace:
         m = self.master
@@ -772,6 +1030,8 @@ class _Run:
             trace.meta["initialization"] = self.passes.initialization
         if self.passes.loops:
             trace.meta["loops"] = [lp.stats.as_dict() for lp in self.passes.loops]
+        if self.loop is not None:
+            trace.meta["compiled_loop"] = self.loop
         return trace
 
     def completed(self) -> Trace:
@@ -779,10 +1039,14 @@ class _Run:
         self.close()
         k = self.k
         stopped = k < self.n_steps
-        trace = self.trace.truncated(self.n_rec) if stopped else self.trace
+        if self.store is not None:
+            trace = self._stored(self.n_rec)
+        else:
+            trace = self.trace.truncated(self.n_rec) if stopped else self.trace
         t = float(self.times[k])
-        return self._meta(trace, t, stopped,
-                          {"reason": "stop requested" if stopped else "completed", "t": t})
+        trace = self._meta(trace, t, stopped,
+                           {"reason": "stop requested" if stopped else "completed", "t": t})
+        return self._sealed(trace) if self.store is not None else trace
 
     def ended(self, stop: SimulationTerminated) -> Trace:
         """The trace of a run a block ended early, up to its last recorded sample and,
@@ -791,20 +1055,28 @@ class _Run:
         communication point (no other communication point lies between)."""
         # the stop came in the step from t (self.t): the sample goes in the next slot
         n, times, h = self.n_rec, self.trace.t, self.master.step
-        if self.current is not None and 0 < n < len(times) and \
+        if self.store is not None and n - self.base >= self.chunk:  # a full buffer: out
+            self.store.append(self.buffers, n - self.base)
+            self.base = n
+        row = n - self.base  # streamed: its row in the buffer
+        room = len(self.times) if self.store is None else \
+            self.store.members["t"].reserved
+        if self.current is not None and 0 < n < room and \
                 self.t < stop.t <= self.t + h * (1 + 1e-9):
-            times[n] = stop.t
+            times[row] = stop.t
             for arr, y, p in self.rec:
-                arr[n] = y[p]
+                arr[row] = y[p]
             for a, marr, jarr in self.autos:
-                marr[n] = a.mode_index
-                jarr[n] = a.jump_count
+                marr[row] = a.mode_index
+                jarr[row] = a.jump_count
             self.n_rec = n + 1
         self.close()
-        trace = self.trace.truncated(self.n_rec)
+        trace = self._stored(self.n_rec) if self.store is not None else \
+            self.trace.truncated(self.n_rec)
         t_stop = float(trace.t[-1]) if self.n_rec else self.master.t0
-        return self._meta(trace, t_stop, False, {"reason": stop.reason, "t": float(stop.t),
-                                                  "block": stop.block, "message": str(stop)})
+        trace = self._meta(trace, t_stop, False, {"reason": stop.reason, "t": float(stop.t),
+                                                   "block": stop.block, "message": str(stop)})
+        return self._sealed(trace) if self.store is not None else trace
 
     def close(self) -> None:
         """After any end (once): the bar closed, the jumps collected, the blocks released."""
