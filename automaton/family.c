@@ -4,9 +4,10 @@
  * Edges are visited in firing order ``order`` (priority, then declaration). For
  * instance i in mode mode[i], an edge e with src[e] == mode[i] and a guard
  * (gidx[e] >= 0: row gidx[e] of the guard values G, NG x N) has
- * phi = dir[e] * g - hyst[e]; phi <= 0 arms the edge again (armed, E x N, in
- * place); it fires when phi > 0, it is armed and, with dwell[e] > 0, the
- * instance has been dwell[e] in its mode. A timed edge (gidx[e] < 0) fires when
+ * phi = dir[e] * g - hyst[e, i]; phi <= 0 arms the edge again (armed, E x N, in
+ * place); it fires when phi > 0, it is armed and, with dwell[e, i] > 0, the
+ * instance has been dwell[e, i] in its mode (hyst and dwell E x N: one per edge and
+ * instance). A timed edge (gidx[e] < 0) fires when
  * armed (and the dwell holds). The first edge that fires is the instance's jump
  * this round: fired[i] = e, else -1; later edges are not visited for it.
  * When no guard is NaN the jumps are then taken (HybridFamily._jump's bookkeeping):
@@ -20,8 +21,9 @@
 #include "family_args.h"
 
 /* Guard rows the round computes itself (automaton.family.InfNormGuard): for r < NR,
- * G[row[r], i] = max over columns lo[r] <= j < hi[r] of |X_r[i, j]| - offset[r], with X_r
- * the (N x k[r]) array starting at entry off[r] of Xn. A NaN entry gives NaN. */
+ * G[row[r], i] = max over columns lo[r] <= j < hi[r] of |X_r[i, j]| - offset[r, i], with
+ * X_r the (N x k[r]) array starting at entry off[r] of Xn (offset NR x N: one per
+ * instance). A NaN entry gives NaN. */
 static void norm_rows(const struct k_family_round_args *arg) {
     for (int r = 0; r < arg->NR; r++) {
         const double *X = arg->Xn + arg->off[r];
@@ -33,7 +35,7 @@ static void norm_rows(const struct k_family_round_args *arg) {
                 const double v = fabs(x[j]);
                 m = (v != v || v > m) ? v : m;  /* numpy's max: NaN wins */
             }
-            g[i] = m - arg->offset[r];
+            g[i] = m - arg->offset[r * arg->N + i];
         }
     }
 }
@@ -54,14 +56,14 @@ int k_family_round(const struct k_family_round_args *arg) {
                 fire = *a;
             } else {
                 const double g = arg->G[arg->gidx[e] * arg->N + i];
-                const double phi = (arg->dir[e] == 1.0 && arg->hyst[e] == 0.0)
-                                       ? g : arg->dir[e] * g - arg->hyst[e];
+                const double h = arg->hyst[e * arg->N + i];
+                const double phi = (arg->dir[e] == 1.0 && h == 0.0) ? g : arg->dir[e] * g - h;
                 if (isnan(phi)) return -1;
                 if (!(phi > 0.0)) *a = 1;
                 fire = phi > 0.0 && *a;
             }
-            if (fire && arg->dwell[e] > 0.0)
-                fire = arg->t - arg->t_entry[i] >= arg->dwell[e] - 1e-12;
+            const double dw = arg->dwell[e * arg->N + i];
+            if (fire && dw > 0.0) fire = arg->t - arg->t_entry[i] >= dw - 1e-12;
             if (fire) {
                 arg->fired[i] = e;
                 count++;

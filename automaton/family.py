@@ -60,16 +60,21 @@ class InfNormGuard:
     """The guard ``g_i = max_{lo <= j < hi} |u[port][i, j]| - offset``: an infinity norm
     over columns ``lo..hi-1`` of an input, less a threshold (the form of the paper's
     S = ||e_Theta||_inf - eps). A family's compiled round evaluates it itself; called,
-    ``guard(t, x, u)`` is the numpy reference.
+    ``guard(t, x, u)`` is the numpy reference. ``offset`` is one number, or one per
+    instance (an array (N,): tuning groups of one switch in one fleet).
     """
 
-    def __init__(self, port: str, columns: tuple[int, int], offset: float):
+    def __init__(self, port: str, columns: tuple[int, int], offset):
         lo, hi = (int(c) for c in columns)
         if not 0 <= lo < hi:
             raise ParameterError(f"`columns` must be (lo, hi) with 0 <= lo < hi; got "
                                  f"{columns!r}.")
         self.port, self.lo, self.hi = str(port), lo, hi
-        self.offset = float(offset)
+        off = np.asarray(offset, dtype=float)
+        if off.ndim > 1 or not np.isfinite(off).all():
+            raise ParameterError(f"`offset` must be a finite number or one per instance "
+                                 f"(N,); got {offset!r}.")
+        self.offset: float | np.ndarray = float(off) if off.ndim == 0 else off.copy()
 
     def __call__(self, t: float, x: np.ndarray, u: Mapping[str, np.ndarray]) -> np.ndarray:
         return np.abs(u[self.port][:, self.lo:self.hi]).max(axis=1) - self.offset
@@ -120,7 +125,7 @@ class HybridFamily(Block):
             raise ParameterError(f"`modes` must be distinct; got {self.mode_names}.")
         self._mode_ix = {m: i for i, m in enumerate(self.mode_names)}
         self._edges = list(edges)
-        check_edges(self._edges, self.mode_names)
+        check_edges(self._edges, self.mode_names, N)
         names = [init_mode] * N if isinstance(init_mode, str) else list(init_mode)
         if len(names) != N:
             raise ShapeError(f"`init_mode` must be one mode or {N} modes; got {len(names)}.")
@@ -156,7 +161,8 @@ class HybridFamily(Block):
             # Rows of G the kernel computes itself from a copy of the input it reads.
             norms = [(r, g) for r, g in enumerate(guards) if isinstance(g, InfNormGuard)
                      and g.port in self.inputs
-                     and g.hi <= port_shape(self.inputs[g.port])[-1]]
+                     and g.hi <= port_shape(self.inputs[g.port])[-1]
+                     and np.size(g.offset) in (1, N)]
             self._norm_ids = {id(g) for _, g in norms}
             widths = {g.port: port_shape(self.inputs[g.port])[-1] for _, g in norms}
             starts = dict(zip(widths, np.cumsum([0, *[N * k for k in widths.values()]])[:-1],
@@ -172,13 +178,13 @@ class HybridFamily(Block):
                 self._lib, N=N, E=len(self._edges), order=np.array(self._order, dtype=np.int64),
                 src=self._src, dst=self._dst,
                 dir=np.array([float(e.direction) for e in self._edges]),
-                hyst=np.array([float(e.hysteresis) for e in self._edges]),
-                dwell=np.array([float(e.dwell) for e in self._edges]),
+                hyst=f.hysteresis, dwell=f.dwell,
                 gidx=np.array(gidx, dtype=np.int64), G=b.G, mode=self.mode_index,
                 armed=self._armed.view(np.uint8), t_entry=self.t_entry,
                 jump_count=self.jump_count, fired=b.fired, nfire=b.nfire, t=0.0, NR=len(norms),
                 row=i64[0], Xn=xn, off=i64[1], k=i64[2], lo=i64[3], hi=i64[4],
-                offset=np.array([g.offset for _, g in norms]))
+                offset=np.array([np.broadcast_to(g.offset, (N,)) for _, g in norms]
+                                ).reshape(len(norms), N))
         # The instant being settled and its round's guard values (for the jump records).
         self._t, self._cache = 0.0, cast(dict[int, tuple[np.ndarray, bool]], {})
         # whether a compiled round still needs guards evaluated in Python

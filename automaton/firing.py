@@ -107,15 +107,30 @@ class Firing:
         self.src = np.array([ix[e.source] for e in self.edges], dtype=np.int64)
         self.dst = np.array([ix[e.target] for e in self.edges], dtype=np.int64)
         self.direction = np.array([float(e.direction) for e in self.edges])
-        self.hysteresis = np.array([float(e.hysteresis) for e in self.edges])
-        self.dwell = np.array([float(e.dwell) for e in self.edges])
-        # Python scalars of the same, for the per-edge loop (numpy scalars are slower).
-        self._src, self._dst = self.src.tolist(), self.dst.tolist()
-        self._d, self._b = [e.direction for e in self.edges], [e.hysteresis for e in self.edges]
-        self._dw = [e.dwell for e in self.edges]
-        self._plain = [e.direction == 1 and e.hysteresis == 0.0 for e in self.edges]
         self.init = np.array(init, dtype=np.int64).reshape(-1)
         N = self.init.size
+        # hysteresis and dwell per edge and instance (E, N): an edge may give one per
+        # instance (tuning groups in one fleet), as the compiled round reads them
+        self.hysteresis = np.array([np.broadcast_to(np.asarray(e.hysteresis, dtype=float), (N,))
+                                    for e in self.edges]).reshape(E, N)
+        self.dwell = np.array([np.broadcast_to(np.asarray(e.dwell, dtype=float), (N,))
+                               for e in self.edges]).reshape(E, N)
+        # Python scalars of the same where an edge has one value (numpy scalars are slower
+        # in the per-edge loop), its (N,) array where it has one per instance.
+        self._src, self._dst = self.src.tolist(), self.dst.tolist()
+
+        def per_edge(v, row):
+            return float(v) if np.ndim(v) == 0 or N == 1 else row
+
+        self._d = [e.direction for e in self.edges]
+        self._b = [per_edge(e.hysteresis, self.hysteresis[i]) for i, e in enumerate(self.edges)]
+        self._dw = [per_edge(e.dwell, self.dwell[i]) for i, e in enumerate(self.edges)]
+        # whether an edge's dwell test can matter (a zero dwell passes it anyway)
+        self._dwells = [bool(np.any(np.asarray(d) > 0.0)) for d in self._dw]
+        # d g - b is g itself for d = +1 and b = 0, bit for bit: a band per instance with
+        # zeros gives the same phi as the plain edge
+        self._plain = [e.direction == 1 and isinstance(b, float) and b == 0.0
+                       for e, b in zip(self.edges, self._b, strict=True)]
         self.mode_index = self.init.copy()
         self.t_entry = np.full(N, -np.inf)
         self.jump_count = np.zeros(N, dtype=np.int64)
@@ -159,8 +174,9 @@ class Firing:
         """Edge ``i`` is armed and its dwell has passed (whatever the mode), for instance
         ``k`` (an int: a bool) or all (an (N,) bool array, not to be written to)."""
         r = self._rows[i][k]
-        if self._dw[i] > 0.0:
-            return r & (t - self.t_entry[k] >= self._dw[i] - 1e-12)
+        if self._dwells[i]:
+            dw = self._dw[i] if isinstance(self._dw[i], float) else self._dw[i][k]
+            return r & (t - self.t_entry[k] >= dw - 1e-12)
         return r
 
     def select(self, t: float, value: Values, nan: NanError) -> tuple[np.ndarray, int]:
@@ -202,7 +218,7 @@ class Firing:
                 armed = get(row) | (here > on)  # here and seen not enabled: armed again
                 row[k] = armed
                 fire = here & on & armed
-            if self._dw[i] > 0.0:
+            if self._dwells[i]:
                 fire = fire & (t - t_entry >= self._dw[i] - 1e-12)
             m = int(count(fire))
             if m:

@@ -133,10 +133,13 @@ class Edge:
         Reset map applied on the jump (default identity).
     priority : int
         Higher wins among edges that can fire at one instant.
-    hysteresis : float
-        Band ``b >= 0`` the guard must pass.
-    dwell : float
-        Minimum time in ``source`` before the edge may fire.
+    hysteresis : float or array (N,)
+        Band ``b >= 0`` the guard must pass; in a
+        :class:`~automaton.family.HybridFamily` of N instances one band per instance
+        may be given (tuning groups of one switch in one fleet).
+    dwell : float or array (N,)
+        Minimum time in ``source`` before the edge may fire (per instance as
+        ``hysteresis``).
     name : str, optional
         Default ``"source->target"``.
     """
@@ -172,10 +175,12 @@ class _ReadRecorder(dict):
         return super().get(port, default)
 
 
-def check_edges(edges: Sequence[Edge], names: Sequence[str]) -> None:
+def check_edges(edges: Sequence[Edge], names: Sequence[str], instances: int | None = None
+                ) -> None:
     """Raise a ParameterError for an edge with an unknown mode, a direction other than
     +1 or -1, a negative hysteresis or dwell, or a second unguarded edge out of a mode
-    (shared by :class:`HybridAutomaton` and :class:`~automaton.family.HybridFamily`)."""
+    (shared by :class:`HybridAutomaton` and :class:`~automaton.family.HybridFamily`); a
+    family's ``instances`` N allow a hysteresis or dwell per instance, (N,)."""
     unguarded: dict[str, str] = {}
     for e in edges:
         if not isinstance(e, Edge):
@@ -188,8 +193,19 @@ def check_edges(edges: Sequence[Edge], names: Sequence[str]) -> None:
         if e.direction not in (1, -1):
             raise ParameterError(f"edge {e.label!r}: `direction` must be +1 or -1; "
                                  f"got {e.direction!r}.")
-        nonnegative_float(f"edge {e.label!r}: hysteresis", e.hysteresis)
-        nonnegative_float(f"edge {e.label!r}: dwell", e.dwell)
+        for what in ("hysteresis", "dwell"):
+            v = getattr(e, what)
+            if np.ndim(v) == 0:
+                nonnegative_float(f"edge {e.label!r}: {what}", v)
+                continue
+            a = np.asarray(v, dtype=float)
+            if instances is None or a.shape != (instances,):
+                want = "a number" if instances is None else f"a number or shape ({instances},)"
+                raise ParameterError(f"edge {e.label!r}: `{what}` must be {want}; got shape "
+                                     f"{a.shape}.")
+            if not (np.isfinite(a) & (a >= 0)).all():
+                raise ParameterError(f"edge {e.label!r}: `{what}` must be finite and >= 0 "
+                                     f"per instance; got {a.tolist()}.")
         if e.guard is None:
             if e.source in unguarded:
                 raise ParameterError(f"mode {e.source!r} has two unguarded edges "

@@ -57,7 +57,8 @@ from .controllers.tube import tube_of
 if TYPE_CHECKING:
     from .scenario import Disturbance, Scenario
 
-__all__ = ["build", "controllers", "LAYOUTS", "matched_pid", "RunInfo", "solver_counts"]
+__all__ = ["build", "controllers", "LAYOUTS", "matched_pid", "RunInfo", "solver_counts",
+           "tuning_key"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,6 +91,10 @@ class RunInfo:
     slot_error_limit: float = 5.0
     #: The rows of one replica in a batch of seeds (all rows for a single run).
     rows: slice = field(default_factory=lambda: slice(None))
+    #: Tuning groups (``build(tunings=...)``): each group's scenario and the tube whose
+    #: set its runs report; the copies are group-major (group g's seeds, in order).
+    tunings: tuple = ()
+    tubes: tuple = ()
 
 LAYOUTS = ("fleet", "agents")
 
@@ -123,10 +128,55 @@ def vertex_frequencies(sc: Scenario, params: QuadrotorParams) -> np.ndarray:
 
 
 def _attitude_controller(name: str, sc: Scenario, params: QuadrotorParams,
-                         instances: int | None, seeds=()) -> Block:
-    """The attitude controller block of ``sc.controller.kind`` (its registered factory)."""
+                         instances: int | None, seeds=(), tunings=()) -> Block:
+    """The attitude controller block of ``sc.controller.kind`` (its registered factory);
+    ``tunings``: one scenario per tuning group, whose agents split ``seeds`` evenly."""
     arch = architecture(sc.controller.kind)
-    return arch.factory(Context(sc, params, tuple(seeds)), name, instances)
+    seeds = tuple(seeds)
+    groups: tuple = ()
+    if tunings:
+        k = len(seeds) // len(tunings)
+        groups = tuple(Context(t, params, seeds[g * k:(g + 1) * k])
+                       for g, t in enumerate(tunings))
+    return arch.factory(Context(sc, params, seeds, groups), name, instances)
+
+
+def tuning_key(sc: Scenario) -> str:
+    """What of ``sc`` a fleet of tuning groups must share (:func:`build`'s ``tunings``):
+    every key that changes a run but the controller's tables ``[controller.<kind>]``
+    (the name and the seed change none)."""
+    import json
+
+    from .scenario import run_identity
+
+    bare = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, tables={}))
+    return json.dumps(run_identity(bare), sort_keys=True, default=str)
+
+
+def _check_tunings(sc: Scenario, tunings, layout: str) -> tuple:
+    """The tuning groups' scenarios, checked: one architecture that serves groups, the fleet
+    layout, no sensing range, and nothing but the controller's tables apart."""
+    from hycosim.automaton.exceptions import ParameterError
+
+    tunings = tuple(tunings)
+    arch = architecture(sc.controller.kind)
+    if not tunings:
+        raise ParameterError("`tunings` must hold at least one scenario; got none.")
+    if not arch.groups:
+        raise ParameterError(f"`tunings`: architecture {arch.kind!r} does not serve tuning "
+                             f"groups (registered without groups=True); run its tunings one "
+                             f"by one.")
+    if layout != "fleet" or sc.formation.sensing_range:
+        raise ParameterError("`tunings` (tuning groups in one fleet) needs layout='fleet' and "
+                             f"no `formation.sensing_range`; got layout={layout!r}, "
+                             f"sensing_range={sc.formation.sensing_range!r}.")
+    key = tuning_key(sc)
+    for g, t in enumerate(tunings):
+        if t.controller.kind != sc.controller.kind or tuning_key(t) != key:
+            raise ParameterError(f"`tunings`: scenario {g} differs from the base in more than "
+                                 f"the controller's tables ([controller.<kind>]); tuning "
+                                 f"groups share everything else.")
+    return tunings
 
 
 class _BurstNoise(WhiteNoise):
@@ -152,7 +202,7 @@ def _noise(name: str, dist: Disturbance, **kw) -> WhiteNoise:
 
 
 def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
-          seeds=None) -> tuple[Diagram, RunInfo]:
+          seeds=None, tunings=None) -> tuple[Diagram, RunInfo]:
     """Assemble the formation diagram of scenario ``sc``; the attitude controller is
     ``sc.controller.kind``'s (:mod:`studies.controllers`: its factory, its outer loop and
     how it is wired), e.g. 'pid', the cascaded PID baseline with a position PID per slot.
@@ -171,6 +221,11 @@ def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
         formation (a block-diagonal graph, each copy's noise from its own seed,
         faults in every copy), for Monte Carlo in one run. Needs the fleet layout
         and no sensing range (copies would see each other).
+    tunings : sequence of Scenario, optional
+        Tuning groups: one scenario per group, each ``sc`` but for its controller's
+        tables (:func:`tuning_key`), of an architecture registered with ``groups=True``.
+        The fleet holds ``len(tunings) * len(seeds)`` copies, group-major: copy
+        ``g * R + r`` is tuning ``g`` with seed ``seeds[r]``, as its own run would be.
 
     Returns
     -------
@@ -193,13 +248,15 @@ def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
     offsets = np.array(f.offsets, dtype=float)
     base = (topo, offsets, n)
     seeds = [sc.seed] if seeds is None else [int(v) for v in seeds]
+    tunings = () if tunings is None else _check_tunings(sc, tunings, layout)
+    G = max(len(tunings), 1)
     if len(seeds) > 1 or seeds != [sc.seed]:
         from hycosim.automaton.exceptions import ParameterError
         if layout != "fleet" or f.sensing_range:
             raise ParameterError("`seeds` (replicas in one fleet) needs layout='fleet' and no "
                                  f"`formation.sensing_range`; got layout={layout!r}, "
                                  f"sensing_range={f.sensing_range!r}.")
-    R = len(seeds)
+    R = len(seeds) * G  # the copies: every tuning group's seeds
     if R > 1:  # R independent copies: block-diagonal graph, tiled slots
         from hycosim.components.formation.graph import Topology
         topo = Topology(np.kron(np.eye(R), topo.adjacency), np.tile(topo.pinning, R),
@@ -235,11 +292,12 @@ def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
             faults.setdefault(r * n0 + ft.agent, []).append(
                 RotorFault(ft.rotor, ft.eta, ft.t_start))
     sine = any(dist.sine_amplitude)
-    noise_seeds = [s * 1000 + i for s in seeds for i in range(n0)]
+    noise_seeds = [s * 1000 + i for _ in range(G) for s in seeds for i in range(n0)]
     d.add(ConstantDisturbance("push", dist.constant, t_start=dist.constant_start,
                               instances=n if fleet else None))
     if fleet:
-        ctrl_blocks = [_wire(d, sc, params, arch, "", n, offsets, faults, sine, noise_seeds)]
+        ctrl_blocks = [_wire(d, sc, params, arch, "", n, offsets, faults, sine, noise_seeds,
+                             tunings)]
         d.connect("push.out", "plant.disturbance")
         record = {"reference": "reference.out", "state": "plant.state", "f_t": "mixer.f_t",
                   "torque": "mixer.torque", "thrusts": "mixer.thrusts",
@@ -262,16 +320,18 @@ def build(sc: Scenario, *, plant_blocks=None, layout: str = "fleet",
                 record[f"agent{i}.eta_hat"] = f"feta{i}.eta"
     ctx = Context(sc, params, tuple(seeds))
     tau, du = ctx.model.bounds()
+    tubes = tuple(arch.tube(Context(t, params)) if arch.tube else None for t in tunings)
     info = RunInfo(topology=topo, params=params, law=d.blocks.get("law"), offsets=offsets,
                    controller=arch.kind, torque_bounds=tau, dtorque_bounds=du,
                    controllers=ctrl_blocks, reference=refblk, layout=layout,
                    record=record, tube=arch.tube(ctx) if arch.tube else None,
-                   seeds=seeds, base=base, slot_error_limit=f.slot_error_limit)
+                   seeds=seeds * G, base=base, slot_error_limit=f.slot_error_limit,
+                   tunings=tunings, tubes=tubes)
     return d, info
 
 
 def _wire(d: Diagram, sc, params, arch, ix: str, instances: int | None, offsets, faults,
-          sine, seeds) -> Block:
+          sine, seeds, tunings=()) -> Block:
     """Wire one group of agents and return its attitude controller: the whole fleet
     (``ix = ""``, ``instances = N``: blocks ``layer``, ``ctrl``... with (N, k) ports, the
     plant's and the law's ports ``state``, ``accel``...) or agent ``i`` (``ix = "i"``,
@@ -302,7 +362,7 @@ def _wire(d: Diagram, sc, params, arch, ix: str, instances: int | None, offsets,
     d.connect(accel, f"layer{ix}.accel")
     d.connect(state, f"layer{ix}.state")
     d.connect("psi_ref.out", f"layer{ix}.psi_ref")
-    ctrl = d.add(_attitude_controller(f"ctrl{ix}", sc, params, instances, seeds))
+    ctrl = d.add(_attitude_controller(f"ctrl{ix}", sc, params, instances, seeds, tunings))
     if arch.feedback == "attitude":
         d.connect(f"layer{ix}.attitude_ref", f"ctrl{ix}.attitude_ref")
         d.connect(state, f"ctrl{ix}.state")
@@ -325,9 +385,11 @@ def _wire(d: Diagram, sc, params, arch, ix: str, instances: int | None, offsets,
         vertex_seeds = {"seed": seeds[0] + 11} if instances is None else \
             {"seeds": [v + 11 for v in seeds]}
         shape = 3 if instances is None else (instances, 3)
-        d.add(VertexSquareWave(f"vertex{ix}", dist.tube_noise_bound,
-                               vertex_frequencies(sc, params), t_start=dist.vertex_start,
-                               instances=instances, **vertex_seeds))
+        freq = vertex_frequencies(sc, params) if not tunings else np.repeat(
+            [vertex_frequencies(t, params) for t in tunings], len(seeds) // len(tunings),
+            axis=0)  # each tuning group's loop: its own most sensitive frequency
+        d.add(VertexSquareWave(f"vertex{ix}", dist.tube_noise_bound, freq,
+                               t_start=dist.vertex_start, instances=instances, **vertex_seeds))
         d.add(Sum(f"vertex_dist{ix}", shape, "++"))
         d.connect(noise, f"vertex_dist{ix}.in0")
         d.connect(f"vertex{ix}.out", f"vertex_dist{ix}.in1")

@@ -19,8 +19,9 @@ if TYPE_CHECKING:
     from .scenario import Scenario
 
 __all__ = ["ATTITUDE_ERROR_LIMIT_RAD", "LOSS_KINDS", "POSITION_ERROR_LIMIT_M",
-           "control_report", "disturbance_onset", "formation_metrics", "json_floats",
-           "loss_summary", "run_status", "summarize", "yaw_rate_limit"]
+           "control_report", "disturbance_onset", "fleet_metrics", "formation_metrics",
+           "json_floats",
+           "loss_summary", "run_status", "summarize", "summarize_batch", "yaw_rate_limit"]
 
 #: Attitude error (any axis, wrapped to [-pi, pi)) beyond which an agent has lost control:
 #: 20 deg. Every controlled built-in run stays below 0.016 rad (~1 deg), so this is 20 times
@@ -70,22 +71,63 @@ def summarize(sc: Scenario, trace: Trace, info: RunInfo, wall: float) -> dict:
     (:func:`simulate_scenario` sets ``"failed"`` and ``"interrupted"``); ``metrics`` is
     None for a trace of fewer than two samples.
     """
-    n, dt = sc.formation.agents, sc.dt
     with np.errstate(all="ignore"):  # a diverged run has inf metrics: they become null
         control = control_report(trace, info)
-        loss = loss_summary(control)
         metrics = formation_metrics(sc, trace, info) if len(trace.t) >= 2 else None
-    switches = []
     names = {c.name: i for i, c in enumerate(info.controllers)}
+    switches = [{"agent": j.instance if info.layout == "fleet" else names[j.block],
+                 "t": round(j.t, 10), "from": j.source, "to": j.target}
+                for j in trace.jumps if j.block in names]
+    return _summary(sc, trace, info, control, metrics, switches,
+                    _tube_time(trace["mode"], trace, sc.dt), wall)
+
+
+def summarize_batch(scs: list, trace: Trace, infos: list, info: RunInfo, wall: float
+                    ) -> list[dict]:
+    """:func:`summarize` of every copy of a batch (seeds, tuning groups) from the batch's
+    fleet trace, without a trace per copy: the control report and the metrics computed
+    once over the whole fleet (:func:`fleet_metrics`), then split. ``scs`` and ``infos``
+    are each copy's scenario and :class:`~studies.builder.RunInfo` (its rows), ``info``
+    the batch's; each summary is the one :func:`summarize` gives the copy's own trace."""
+    C = len(scs)
+    N = trace.signals["state"].shape[1]
+    n = N // C
+    with np.errstate(all="ignore"):
+        control = control_report(trace, info)
+        metrics = fleet_metrics(scs[0], trace, info, C) if len(trace.t) >= 2 else [None] * C
+    names = {c.name for c in info.controllers}
+    jumps: list[list[dict]] = [[] for _ in range(C)]
     for j in trace.jumps:
-        if j.block in names:
-            agent = j.instance if info.layout == "fleet" else names[j.block]
-            switches.append({"agent": agent, "t": round(j.t, 10), "from": j.source,
-                             "to": j.target})
+        if j.block in names and j.instance is not None:
+            jumps[j.instance // n].append({"agent": j.instance % n, "t": round(j.t, 10),
+                                           "from": j.source, "to": j.target})
+    mode = trace.modes.get("ctrl")
+    K = len(trace.t)
+    mode = np.full((K, N), -1.0) if mode is None else mode
+    tube = _tube_time(mode, trace, scs[0].dt)
+    out = []
+    for k in range(C):
+        rows = slice(k * n, (k + 1) * n)
+        ctl = [{**c, "agent": c["agent"] - k * n} for c in control[rows]]
+        out.append(_summary(scs[k], trace, infos[k], ctl, metrics[k], jumps[k], tube[rows],
+                            wall))
+    return out
+
+
+def _tube_time(mode: np.ndarray, trace: Trace, dt: float) -> list:
+    """Seconds each agent spent in TUBE (mode 1), from the (K, n) modes."""
     every = int(trace.meta.get("record_every", 1))
     # each sample but the last stands for the `every` steps up to the next one
-    tube_time = json_floats(np.sum((trace["mode"][:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
-                        if every > 1 else np.count_nonzero(trace["mode"][:-1] == 1, axis=0) * dt)
+    return json_floats(np.sum((mode[:-1] == 1) * np.diff(trace.t)[:, None], axis=0)
+                       if every > 1 else np.count_nonzero(mode[:-1] == 1, axis=0) * dt)
+
+
+def _summary(sc: Scenario, trace: Trace, info: RunInfo, control: list, metrics, switches,
+             tube_time, wall: float) -> dict:
+    """The summary of one run from its parts (trace: its times and meta only)."""
+    n, dt = sc.formation.agents, sc.dt
+    loss = loss_summary(control)
+    every = int(trace.meta.get("record_every", 1))
     from .builder import solver_counts
     tb, db = info.torque_bounds, info.dtorque_bounds
     plant = sc.plant.kind if sc.plant.kind == "python" else \
@@ -149,10 +191,21 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     """The run's metrics, over the (K, N, k) fleet signals, a block of agents (and of
     agent pairs) at a time: vectorised, with temporaries of a block's size, not the
     trace's."""
+    return fleet_metrics(sc, trace, info, 1)[0]
+
+
+def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> list[dict]:
+    """:func:`formation_metrics` of each of ``copies`` independent copies of a formation
+    in one fleet trace (a batch of seeds or of tuning groups: copy ``c`` holds agents
+    ``c n .. (c + 1) n - 1``, ``info`` the batch's tiled offsets and block-diagonal
+    graph), computed over the whole fleet at once: each copy's metrics are those of its
+    own run (per agent the same arithmetic; a copy's sums over its agents and pairs in
+    another order, to rounding)."""
     off, topo = info.offsets, info.topology
     r = trace["reference"]
     X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
-    K, n = X.shape[:2]
+    K, N = X.shape[:2]
+    n = N // copies
     onset = disturbance_onset(sc)
     after = trace.t >= onset - 1e-9
     # None: the run ends before the disturbance, nothing after the onset
@@ -163,9 +216,10 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     rate_bound = architecture(info.controller).rate_bound
     # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
     rates = int(trace.meta.get("record_every", 1)) == 1
-    out = {k: np.empty(n) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
-    max_tau, max_dtau = np.empty((n, 3)), np.empty((n, 3))
-    viol = active = state_viol = 0
+    out = {k: np.empty(N) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
+    max_tau, max_dtau = np.empty((N, 3)), np.empty((N, 3))
+    # per agent: samples with a violated, an active bound, a left state bound
+    viol, active, state_viol = (np.zeros(N, dtype=np.int64) for _ in range(3))
     # the MPC family's state bounds (controller.angle_bound, rate_bound; 0 = none)
     c = sc.controller
     bounds = np.array(list(c.angle_bound) + list(c.rate_bound), dtype=float)
@@ -173,8 +227,8 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
     # agents per block: temporaries of ~2 MB, which malloc reuses; of 32 MB each is a fresh
     # mmap, and its first touch (page faults) cost more than the arithmetic
     step = max(1, 2 ** 18 // max(1, K * 3))
-    for a in range(0, n, step):
-        b = slice(a, min(n, a + step))
+    for a in range(0, N, step):
+        b = slice(a, min(N, a + step))
         e2 = _sumsq(X[:, b, :3] - r[:, None, :3] - off[b])  # (K, block)
         a2 = _sumsq(X[:, b, 6:9] - A[:, b])
         out["pos"][b], out["att"][b] = np.sqrt(e2.mean(axis=0)), np.sqrt(a2.mean(axis=0))
@@ -190,47 +244,56 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
         # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
         out["tau"][b] = np.sqrt(_sumsq(tau).mean(axis=0))
         out["dtau"][b] = np.sqrt(_sumsq(dtau / sc.dt).mean(axis=0))
-        viol += int(np.count_nonzero(_any_last(atau > tb + 1e-9)))
+        viol[b] += np.count_nonzero(_any_last(atau > tb + 1e-9), axis=0)
         # a bound is active where the command sits on it (to 1e-6 of the bound)
         on = _any_last(atau[1:] >= tb * (1 - 1e-6))
         if rate_bound and rates:
-            viol += int(np.count_nonzero(_any_last(adtau > db + 1e-9)))
+            viol[b] += np.count_nonzero(_any_last(adtau > db + 1e-9), axis=0)
             on |= _any_last(adtau >= db * (1 - 1e-6))
-        active += int(np.count_nonzero(on))
+        active[b] += np.count_nonzero(on, axis=0)
         if xb is not None and rates:  # xi as the controller saw it (AttitudeError's)
             e = X[:, b, 6:9] - A[:, b]
             e[..., 2] = (e[..., 2] + np.pi) % (2 * np.pi) - np.pi
             de = X[1:, b, 9:12] - np.diff(A[:, b], axis=0) / sc.dt
-            state_viol += int(np.count_nonzero(_any_last(np.abs(e[1:]) > xb[:3] + 1e-9) |
-                                               _any_last(np.abs(de) > xb[3:] + 1e-9)))
+            state_viol[b] += np.count_nonzero(_any_last(np.abs(e[1:]) > xb[:3] + 1e-9) |
+                                              _any_last(np.abs(de) > xb[3:] + 1e-9), axis=0)
     I, J = topo.edge_pairs()
-    ferr2 = 0.0
-    cv = -np.inf
+    # per pair: its slot error summed over the samples, its distance's coefficient of
+    # variation; a pair belongs to its agents' copy (the copies share no edge)
+    ferr2, cvs = np.zeros(len(I)), np.zeros(len(I))
     for a in range(0, max(len(I), 1), step):
         i, j = I[a:a + step], J[a:a + step]
         D = X[:, i, :3] - X[:, j, :3]
-        ferr2 += float(np.sum(_sumsq(D - (off[i] - off[j]))))  # the slots' errors
+        ferr2[a:a + len(i)] = np.sum(_sumsq(D - (off[i] - off[j])), axis=0)  # slot errors
         dist = np.sqrt(_sumsq(D))
-        cv = max(cv, float(np.max(np.std(dist, axis=0) / np.mean(dist, axis=0))))
-    return {"rms_position_error_m": json_floats(out["pos"]),
-            "rms_attitude_error_rad": json_floats(out["att"]),
-            "max_abs_torque_Nm": json_floats(max_tau),
-            "max_abs_dtorque_Nm": json_floats(max_dtau) if rates else None,
-            "constraint_violations": viol, "active_bound_steps": active,
+        cvs[a:a + len(i)] = np.std(dist, axis=0) / np.mean(dist, axis=0)
+    copy_of = np.asarray(I, dtype=np.int64) // n
+    res = []
+    for k in range(copies):
+        rows, pairs = slice(k * n, (k + 1) * n), copy_of == k
+        npairs = int(np.count_nonzero(pairs))
+        act = int(active[rows].sum())
+        res.append({
+            "rms_position_error_m": json_floats(out["pos"][rows]),
+            "rms_attitude_error_rad": json_floats(out["att"][rows]),
+            "max_abs_torque_Nm": json_floats(max_tau[rows]),
+            "max_abs_dtorque_Nm": json_floats(max_dtau[rows]) if rates else None,
+            "constraint_violations": int(viol[rows].sum()), "active_bound_steps": act,
             # agent-steps with a command on a bound, of all agent-steps after the first
-            "active_bound_share": active / max(1, (K - 1) * n),
+            "active_bound_share": act / max(1, (K - 1) * n),
             # agent-steps whose attitude error left the state bounds (0 without bounds;
             # null for a thinned trace, which has no rates)
-            "state_constraint_violations": state_viol if rates else None,
-            "rms_torque_Nm": json_floats(out["tau"]),
-            "rms_torque_rate_Nm_per_s": json_floats(out["dtau"]) if rates else None,
+            "state_constraint_violations": int(state_viol[rows].sum()) if rates else None,
+            "rms_torque_Nm": json_floats(out["tau"][rows]),
+            "rms_torque_rate_Nm_per_s": json_floats(out["dtau"][rows]) if rates else None,
             "disturbance_onset_s": onset,
             "rms_position_error_after_onset_m": None if late is None else
-            json_floats(out["pos_late"]),
+            json_floats(out["pos_late"][rows]),
             "rms_attitude_error_after_onset_rad": None if late is None else
-            json_floats(out["att_late"]),
-            "formation_rms_error_m": float(np.sqrt(ferr2 / (K * len(I)))),
-            "inter_agent_distance_cv": cv}
+            json_floats(out["att_late"][rows]),
+            "formation_rms_error_m": float(np.sqrt(float(np.sum(ferr2[pairs])) / (K * npairs))),
+            "inter_agent_distance_cv": float(np.max(cvs[pairs]))})
+    return res
 
 
 def disturbance_onset(sc: Scenario) -> float:

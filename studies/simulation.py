@@ -37,6 +37,7 @@ __all__ = ["AGENT_SIGNALS", "HANG_GRACE_S", "OPTIONAL_SIGNALS", "REFERENCE_SIGNA
            "StopOnSignals", "agent_trace", "exited_run", "hung_run", "isolated_child",
            "label_signals", "no_trace_summary",
            "simulate_interruptible", "simulate_isolated", "simulate_scenario",
+           "simulate_tunings",
            "simulate_seeds"]
 
 
@@ -394,7 +395,7 @@ def simulate_scenario(sc: Scenario, controller: str | None = None, progress: boo
 
 def simulate_seeds(sc: Scenario, seeds, controller: str | None = None,
                    progress: bool | None = None, *,
-                   on_master: Callable[[Master], None] | None = None):
+                   on_master: Callable[[Master], None] | None = None, traces: bool = True):
     """Run the formation of ``sc`` for every seed of ``seeds`` at once, as one fleet
     of independent copies (Monte Carlo in one run; see ``build(seeds=...)``).
 
@@ -403,13 +404,34 @@ def simulate_seeds(sc: Scenario, seeds, controller: str | None = None,
     1e-9), and the info of the batch. ``wall_time_s`` of each summary is the
     batch's wall time over the number of seeds. A failure anywhere fails the batch:
     every summary is ``failed`` with the error (its ``agent`` names the copy's agent).
+    ``traces=False`` gives ``(None, summary)`` pairs, the summaries computed over the
+    whole fleet at once (what a sweep's rows need, at a fraction of the cost).
     """
-    runs, info = _simulate(sc, controller, progress, "fleet", on_master, list(seeds))
+    runs, info = _simulate(sc, controller, progress, "fleet", on_master, list(seeds),
+                           traces=traces)
+    return runs, info
+
+
+def simulate_tunings(tunings, seeds, progress: bool | None = None, *,
+                     on_master: Callable[[Master], None] | None = None, traces: bool = True):
+    """Run many tunings of one architecture, each for every seed of ``seeds``, as one
+    fleet of tuning groups (``build(tunings=...)``: the scenarios differ in their
+    controller's tables only, :func:`studies.builder.tuning_key`).
+
+    Returns a list of ``(trace, summary)``, tuning-major (tuning ``g``, seed ``seeds[r]``
+    at ``g * len(seeds) + r``), each as :func:`simulate_scenario` would give for that
+    tuning and seed (a test checks 1e-9), and the info of the batch. ``wall_time_s`` of
+    each summary is the batch's wall time over its runs. A failure anywhere fails the
+    batch, as :func:`simulate_seeds`'s; ``traces`` as :func:`simulate_seeds`'s.
+    """
+    tunings = list(tunings)
+    runs, info = _simulate(tunings[0], None, progress, "fleet", on_master, list(seeds),
+                           tunings=tunings, traces=traces)
     return runs, info
 
 
 def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=None,
-              record_dtype=None, on_partial=None):
+              record_dtype=None, on_partial=None, tunings=None, traces=True):
     from .builder import build
 
     record_every = sc.output.record_every if record_every is None else record_every
@@ -419,7 +441,7 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
         from .controllers import architecture
 
         sc = replace(sc, controller=replace(sc.controller, kind=architecture(controller).kind))
-    diagram, info = build(sc, layout=layout, seeds=seeds,
+    diagram, info = build(sc, layout=layout, seeds=seeds, tunings=tunings,
                           plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
     master = Master(diagram, sc.dt, record=info.record, progress=progress,
                     record_every=record_every, record_dtype=record_dtype)
@@ -438,23 +460,43 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
     except SimulationError as exc:
         trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
-    return _results(sc, trace, info, layout, error, wall, seeds), info
+    return _results(sc, trace, info, layout, error, wall, seeds, traces), info
 
 
-def _results(sc, trace, info, layout, error, wall, seeds) -> list:
-    """The (trace, summary) of each copy of a run from the master's ``trace``."""
+def _results(sc, trace, info, layout, error, wall, seeds, traces: bool = True) -> list:
+    """The (trace, summary) of each copy of a run from the master's ``trace``; without
+    ``traces`` (a batch whose rows are all a sweep keeps) ``(None, summary)``, the
+    summaries computed over the whole fleet at once (:func:`studies.metrics.
+    summarize_batch`)."""
     topo, offsets, n = info.base
     seeds = info.seeds
-    out = []
+    per_group = len(seeds) // max(len(info.tunings), 1)
+    static = info.law and len(seeds) > 1 and _static_log(topo, trace)
+    copies = []
     for r, seed in enumerate(seeds):
         rows = slice(r * n, (r + 1) * n)
-        tr = agent_trace(trace, layout, n, rows, len(seeds) > 1)
-        label_signals(tr, n)
         sc_r = sc if len(seeds) == 1 else replace(sc, seed=seed)
         info_r = info if len(seeds) == 1 else replace(info, topology=topo, offsets=offsets,
-                                                      rows=rows,
-                                                      law=info.law and _static_log(topo, trace))
-        summary = summarize(sc_r, tr, info_r, wall / len(seeds))
+                                                      rows=rows, law=static)
+        if info.tunings:  # its tuning group's scenario and tube
+            g = r // per_group
+            sc_r = replace(info.tunings[g], seed=seed)
+            info_r = replace(info_r, tube=info.tubes[g])
+        copies.append((rows, sc_r, info_r))
+    if not traces and len(seeds) > 1 and layout == "fleet":
+        from .metrics import summarize_batch
+
+        summaries = summarize_batch([c[1] for c in copies], trace, [c[2] for c in copies],
+                                    info, wall / len(seeds))
+        pairs = [(None, s) for s in summaries]
+    else:
+        pairs = []
+        for rows, sc_r, info_r in copies:
+            tr = agent_trace(trace, layout, n, rows, len(seeds) > 1)
+            label_signals(tr, n)
+            pairs.append((tr, summarize(sc_r, tr, info_r, wall / len(seeds))))
+    out = []
+    for tr, summary in pairs:
         summary["end"] = trace.meta.get("end")
         if error is not None:
             summary["status"], summary["error"] = "failed", _error_report(error, layout, n)

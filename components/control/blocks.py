@@ -39,6 +39,7 @@ from hycosim.automaton.native import Frozen, accelerate, agree, choose, register
 from hycosim.automaton.validate import as_array, positive_int
 
 from .compiled import LIBRARY, QPTwin, fits
+from .groups import TuningGroups, designs_of
 from .kernels import ControlKernel, MPCKernel, MPCTwin, TubeKernel, TubeTwin
 from .mpc import LinearMPC
 from .tube import TubeMPC
@@ -47,6 +48,7 @@ __all__ = ["ControllerBlock", "MPCController", "TubeController", "SwitchingContr
            "DisturbanceEstimator"]
 
 Index = slice | np.ndarray
+_ALL = slice(None)
 
 
 class ControllerBlock(Block):
@@ -150,6 +152,20 @@ class ControllerBlock(Block):
         switch serves each mode this way."""
         return [self._k.server(modes, code, U) for U in outs]
 
+    #: the designs of the tuning groups (a subclass with designs sets them) and the groups
+    #: (:class:`~components.control.groups.TuningGroups`; None: one design for all)
+    designs: list = []
+    groups: TuningGroups | None = None
+
+    def parts(self, idx: Index) -> list[tuple]:
+        """``(design, positions, instances)`` of each tuning group that ``idx`` meets
+        (:meth:`TuningGroups.split <components.control.groups.TuningGroups.split>`): the
+        positions index ``idx``'s rows, the instances are the group's; one part, the
+        block's only design, without groups."""
+        if self.groups is None:
+            return [(self.designs[0] if self.designs else None, _ALL, idx)]
+        return [(self.designs[g], pos, inst) for g, pos, inst in self.groups.split(idx)]
+
     def rows(self, port: str) -> np.ndarray:
         """Input ``port`` as an (N, k) view, batched or not."""
         return self.u[port].reshape(self.N, -1)
@@ -219,37 +235,51 @@ class MPCController(ControllerBlock):
     Parameters
     ----------
     name : str
-    mpc : LinearMPC
-        The design (shared between instances and blocks). With
-        ``mpc.reference`` the block has an input ``r`` (n); with a disturbance
-        input ``mpc.E`` an input ``d`` (nd).
+    mpc : LinearMPC or sequence of LinearMPC
+        The design (shared between instances and blocks), or one design per tuning
+        group (with ``groups``). With ``mpc.reference`` the block has an input ``r``
+        (n); with a disturbance input ``mpc.E`` an input ``d`` (nd).
     instances, period, u0 :
         As :class:`ControllerBlock`; ``u0`` must lie inside the input bounds.
     kernel : {'auto', 'c', 'numpy'}
         The fast path: compiled (:mod:`components.control.compiled`) or numpy.
+    groups : sequence of int, optional
+        Tuning groups (:class:`~components.control.groups.TuningGroups`): the instances
+        of each design, in order; the designs must share their model's sizes, reference,
+        disturbance input and sample time. Each group's instances get exactly what a
+        block of its design alone would give them.
     """
 
     _kernel_name = "mpc"
     mpc = Frozen()  # its matrices are bound to the kernel's call
 
-    def __init__(self, name: str, mpc: LinearMPC, *, instances: int | None = None,
-                 period: float | None = None, u0=None, kernel: str = "auto"):
-        if not isinstance(mpc, LinearMPC):
-            raise ParameterError(f"`mpc` must be a LinearMPC; got {type(mpc).__name__}.")
+    def __init__(self, name: str, mpc: LinearMPC | Sequence[LinearMPC], *,
+                 instances: int | None = None, period: float | None = None, u0=None,
+                 kernel: str = "auto", groups: Sequence[int] | None = None):
+        designs, tg = designs_of(mpc, LinearMPC, "mpc", groups, instances)
+        mpc = designs[0]
+        _same_model(designs, "mpc")
         extra = {"r": mpc.n} if mpc.reference else {}
         if mpc.E is not None:
             extra["d"] = mpc.nd
         super().__init__(name, mpc.n, mpc.m, instances=instances, period=period, extra=extra,
                          u0=u0, kernel=kernel)
-        if np.any(self.u0 < mpc.u_min) or np.any(self.u0 > mpc.u_max):
-            raise ParameterError(f"`u0` must lie inside [u_min, u_max] = [{mpc.u_min.tolist()}, "
-                                 f"{mpc.u_max.tolist()}]; got {self.u0.tolist()}.")
+        for d in designs:
+            if np.any(self.u0 < d.u_min) or np.any(self.u0 > d.u_max):
+                raise ParameterError(f"`u0` must lie inside [u_min, u_max] = "
+                                     f"[{d.u_min.tolist()}, {d.u_max.tolist()}]; got "
+                                     f"{self.u0.tolist()}.")
         self.mpc = mpc
+        #: the designs, one per tuning group (one without groups)
+        self.designs = designs
+        #: the tuning groups (None: one design for every instance)
+        self.groups = tg
         self._check_period()
         self._extra = list(extra)
-        self.plans = np.zeros((self.N, mpc.Nc * mpc.m))
-        self.active = np.zeros((self.N, mpc.n_bounds), dtype=np.int8)  # QP warm starts
-        if not fits(mpc):
+        self.plans = np.zeros((self.N, max(d.Nc * d.m for d in designs)))
+        self.active = np.zeros((self.N, max(d.n_bounds for d in designs)),
+                               dtype=np.int8)  # QP warm starts
+        if not all(fits(d) for d in designs):
             self._lib = self._qp = None
         self._k = self._kernel("mpc", kernel, self._reference())
 
@@ -265,13 +295,26 @@ class MPCController(ControllerBlock):
         super().initialize(t0)
         self.plans[:] = 0.0
         self.active[:] = 0
-        self.mpc.backend.reset()
+        for d in self.designs:
+            d.backend.reset()
 
     def _solver_state(self):
         return self.plans.copy(), self.active.copy()
 
     def _set_solver_state(self, state) -> None:
         self.plans[:], self.active[:] = state
+
+
+def _same_model(designs: list, name: str) -> None:
+    """The designs of tuning groups must serve one plant model: the same state, input and
+    disturbance sizes, reference and sample time."""
+    first = designs[0]
+    key = (first.n, first.m, first.nd, first.reference, first.dt)
+    for g, d in enumerate(designs[1:], 1):
+        if (d.n, d.m, d.nd, d.reference, d.dt) != key:
+            raise ParameterError(f"`{name}`: every tuning group's design needs (n, m, nd, "
+                                 f"reference, dt) = {key}; group {g} has "
+                                 f"{(d.n, d.m, d.nd, d.reference, d.dt)}.")
 
 
 class TubeController(ControllerBlock):
@@ -283,32 +326,42 @@ class TubeController(ControllerBlock):
     projected onto the hard bounds (a disturbance outside W). With
     ``tube.reference`` the block has an input ``r`` (n), with ``tube.E`` an
     input ``d`` (nd); such a design acts around its steady-state target and
-    takes the numpy path (the compiled kernel has no target). ``kernel`` as
-    :class:`MPCController`.
+    takes the numpy path (the compiled kernel has no target). ``kernel`` and
+    ``groups`` (one tube per tuning group) as :class:`MPCController`.
     """
 
     _kernel_name = "tube"
     tube = Frozen()
 
-    def __init__(self, name: str, tube: TubeMPC, *, instances: int | None = None,
-                 period: float | None = None, u0=None, kernel: str = "auto"):
-        if not isinstance(tube, TubeMPC):
-            raise ParameterError(f"`tube` must be a TubeMPC; got {type(tube).__name__}.")
+    def __init__(self, name: str, tube: TubeMPC | Sequence[TubeMPC], *,
+                 instances: int | None = None, period: float | None = None, u0=None,
+                 kernel: str = "auto", groups: Sequence[int] | None = None):
+        designs, tg = designs_of(tube, TubeMPC, "tube", groups, instances)
+        tube = designs[0]
+        _same_model(designs, "tube")
+        if len({d.targets for d in designs}) > 1:
+            raise ParameterError("`tube`: the tuning groups' tubes must all act around a "
+                                 "target or none.")
         extra = {"r": tube.n} if tube.reference else {}
         if tube.E is not None:
             extra["d"] = tube.nd
         super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,
                          extra=extra, kernel=kernel)
         self.tube = tube
+        #: the tubes, one per tuning group (one without groups)
+        self.designs = designs
+        #: the tuning groups (None: one tube for every instance)
+        self.groups = tg
         self._check_period()
-        N, nom = self.N, tube.nominal
+        N = self.N
         self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
-        self.plans = np.zeros((N, nom.Nc * nom.m))
-        self.active = np.zeros((N, nom.n_bounds), dtype=np.int8)  # QP warm starts
+        self.plans = np.zeros((N, max(d.nominal.Nc * d.nominal.m for d in designs)))
+        self.active = np.zeros((N, max(d.nominal.n_bounds for d in designs)),
+                               dtype=np.int8)  # QP warm starts
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True
-        if not fits(nom, tube.n, tube.m):
+        if not all(fits(d.nominal, d.n, d.m) for d in designs):
             self._lib = self._qp = None
         if tube.targets:
             self._lib = None
@@ -329,17 +382,18 @@ class TubeController(ControllerBlock):
         self.started[:] = False
         self.projected[:] = 0
         self._first_call = True
-        self.tube.nominal.backend.reset()
+        for d in self.designs:
+            d.nominal.backend.reset()
 
     def enter(self, idx: Index, t: float) -> None:
-        tube = self.tube
-        if tube.targets:
-            self.z[idx], self.v[idx] = tube.start_rows(self.rows("x")[idx], self.u_prev[idx],
-                                                       *self._target_inputs(idx))
-        else:  # start_rows, without its copies (a switch enters often)
-            nom = tube.nominal
-            self.z[idx] = self.rows("x")[idx]
-            self.v[idx] = np.minimum(np.maximum(self.u_prev[idx], nom.u_min), nom.u_max)
+        for tube, _, inst in self.parts(idx):
+            if tube.targets:
+                self.z[inst], self.v[inst] = tube.start_rows(
+                    self.rows("x")[inst], self.u_prev[inst], *self._target_inputs(inst))
+            else:  # start_rows, without its copies (a switch enters often)
+                nom = tube.nominal
+                self.z[inst] = self.rows("x")[inst]
+                self.v[inst] = np.minimum(np.maximum(self.u_prev[inst], nom.u_min), nom.u_max)
         self.started[idx] = True
 
     def _target_inputs(self, idx: Index) -> tuple:
@@ -348,12 +402,13 @@ class TubeController(ControllerBlock):
         return (None if self.tube.E is None else self.rows("d")[idx],
                 self.rows("r")[idx] if self.tube.reference else None)
 
-    def _tightened_empty(self, X, U_prev, z, v) -> np.ndarray:
+    def _tightened_empty(self, X, U_prev, z, v, tube: TubeMPC | None = None) -> np.ndarray:
         """Rows whose tightened nominal problem has no solution: the first nominal move
         must put u = v + K (x - z) inside the hard bounds and v inside the tightened
         ones; later moves can always hold, so the problem is feasible iff that box is
-        not empty."""
-        tb, nom = self.tube, self.tube.nominal
+        not empty (``tube``: the rows' group's, default the block's)."""
+        tb = self.tube if tube is None else tube
+        nom = tb.nominal
         Ke = (X - z) @ tb.K.T
         lo = np.maximum.reduce([np.maximum(tb.u_min, U_prev + tb.du_min) - Ke - v,
                                 np.broadcast_to(nom.du_min, v.shape), nom.u_min - v])
@@ -398,9 +453,10 @@ class SwitchingController(HybridFamily):
         controllers' own choice decides their path.
     """
 
-    #: the guard's threshold (rad), set by the attitude factory
-    #: (:func:`~components.quadrotor.attitude.attitude_switch`); a type only here
-    eps: float
+    #: the guard's threshold (rad; one per instance with tuning groups), set by the
+    #: attitude factory (:func:`~components.quadrotor.attitude.attitude_switch`); a type
+    #: only here
+    eps: float | np.ndarray
 
     def __init__(self, name: str, controllers: Mapping[str, ControllerBlock],
                  edges: Sequence[Edge], init_mode: str | Sequence[str], *, max_jumps: int = 50,

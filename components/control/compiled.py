@@ -13,12 +13,15 @@ first.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
+import numpy as np
 from hycosim.automaton.native import Buffers, Call, Library, Signature, Twin
 
 from ..native import MATH_H
 
-__all__ = ["LIBRARY", "LIMITS", "QPTwin", "fits", "mpc_select", "tube_select"]
+__all__ = ["LIBRARY", "LIMITS", "QPTwin", "Stack", "fits", "mpc_select", "stack",
+           "tube_select"]
 
 #: The MPC box test, the batched dual active set and the tube step (``kernels.c``).
 LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
@@ -26,7 +29,8 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
         int N; const int64_t *mode?; int64_t code; int n; int m; int ne; int nd;
         const double *X; const double *Up; const double *Ex?; const double *WT;
         const double *centre; const double *half; double *plans; double *U; double *Zout;
-        int64_t *counts; int64_t *rej; int nv"""),
+        int64_t *counts; int64_t *rej; int nv; const int64_t *group?; const int64_t *woff?;
+        const int64_t *voff?; const int64_t *nvg?; const int64_t *ndg?; int ps"""),
     Signature("k_mpc_qp", """
         int k; const int64_t *rows; int nz; int nv; int nd; int m; const double *Z;
         const double *WT; const double *M; const double *lo; const double *hi;
@@ -38,7 +42,9 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
         double *plans; const double *KT; const double *AT; const double *BT;
         const double *ET?; const double *u_min; const double *u_max; const double *du_min;
         const double *du_max; const double *WT; const double *centre; const double *half;
-        double *U; int64_t *projected; int64_t *counts; int64_t *rej"""),
+        double *U; int64_t *projected; int64_t *counts; int64_t *rej; const int64_t *group?;
+        const int64_t *woff?; const int64_t *voff?; const int64_t *nvg?; const int64_t *ndg?;
+        int ps"""),
 ], [MATH_H])
 
 #: The MPC and tube kernels' stack buffers: nz = n + m + nd entries of z, 2 Nc m of v,
@@ -54,38 +60,105 @@ def fits(mpc, n: int = 0, m: int = 0) -> bool:
             2 * mpc.Nc * mpc.m <= LIMITS["nv"] and n <= LIMITS["n"] and m <= LIMITS["m"])
 
 
+class Stack(NamedTuple):
+    """The designs of a fleet's tuning groups as one kernel call reads them
+    (:func:`stack`): instance ``i`` uses design ``group[i]``, whose ``W'`` starts at entry
+    ``woff[g]`` of ``WT`` and its box at entry ``voff[g]`` of ``centre`` and ``half``,
+    with ``nvg[g]`` rows of v and a plan of ``ndg[g]`` entries; plans are ``ps`` apart.
+    ``tube`` holds the tubes' gains, models and bounds, one group after another."""
+
+    group: np.ndarray
+    WT: np.ndarray
+    centre: np.ndarray
+    half: np.ndarray
+    woff: np.ndarray
+    voff: np.ndarray
+    nvg: np.ndarray
+    ndg: np.ndarray
+    ps: int
+    tube: dict | None = None
+
+
+def stack(designs, group: np.ndarray, tubes=None) -> Stack:
+    """The :class:`Stack` of ``designs`` (:class:`~components.control.mpc.LinearMPC`,
+    one per group; the tubes' nominal MPCs with ``tubes``) for the instances' ``group``
+    (int64, one per instance)."""
+    ks = [d.kernel_arrays for d in designs]
+    nds = [d.Nc * d.m for d in designs]
+    sizes = [k.WT.size for k in ks]
+    widths = [k.WT.shape[1] for k in ks]
+    i64 = np.int64
+    tube = None
+    if tubes is not None:
+        arrays = [t.kernel_arrays for t in tubes]
+        tube = {name: np.ascontiguousarray(np.concatenate([np.ravel(v) for v in vals]))
+                for name, vals in (("KT", [a.KT for a in arrays]), ("AT", [a.AT for a in arrays]),
+                                   ("BT", [a.BT for a in arrays]),
+                                   ("u_min", [t.u_min for t in tubes]),
+                                   ("u_max", [t.u_max for t in tubes]),
+                                   ("du_min", [t.du_min for t in tubes]),
+                                   ("du_max", [t.du_max for t in tubes]))}
+    return Stack(np.ascontiguousarray(group, dtype=i64),
+                 np.concatenate([k.WT.ravel() for k in ks]),
+                 np.concatenate([k.centre for k in ks]), np.concatenate([k.half for k in ks]),
+                 np.array(np.cumsum([0, *sizes])[:-1], dtype=i64),
+                 np.array(np.cumsum([0, *widths])[:-1], dtype=i64),
+                 np.array(widths, dtype=i64), np.array(nds, dtype=i64), max(nds), tube)
+
+
+def _groups(st: Stack | None) -> dict:
+    """The tuning-group fields of a kernel call (all None for one design)."""
+    if st is None:
+        return dict(group=None, woff=None, voff=None, nvg=None, ndg=None)
+    return dict(group=st.group, woff=st.woff, voff=st.voff, nvg=st.nvg, ndg=st.ndg)
+
+
 def mpc_select(lib, b: Buffers, modes, code: int, U, *, n: int, m: int, WT, centre, half,
-               nd: int) -> Call:
+               nd: int, groups: Stack | None = None) -> Call:
     """The compiled box test of :meth:`LinearMPC.solve_rows
     <components.control.mpc.LinearMPC.solve_rows>` for the instances whose entry of
     ``modes`` is ``code`` (all for None), on the buffers ``b`` (``X``, ``U_prev``,
     ``extra`` or None, ``plans``, ``counts``, ``Z``, ``rej``), with the affine map ``WT``
     (nz, nv) of z = [x, u_prev, extra] onto v and its box ``centre`` +- ``half``; the
     first ``nd`` entries of v are the plan. The inputs go to their rows of ``U``, the
-    refused instances to ``b.rej`` (their z in ``b.Z``); the call returns how many."""
+    refused instances to ``b.rej`` (their z in ``b.Z``); the call returns how many.
+    With ``groups`` (a :class:`Stack`) each instance uses its group's design instead."""
     nz, nv = WT.shape
+    ps = nd
+    if groups is not None:
+        WT, centre, half, ps = groups.WT, groups.centre, groups.half, groups.ps
+        nv = int(groups.nvg.max())
     return LIBRARY["k_mpc_select"].bind(
         lib, N=len(U), mode=modes, code=code, n=n, m=m, ne=nz - n - m, nd=nd, X=b.X,
         Up=b.U_prev, Ex=b.extra, WT=WT, centre=centre, half=half, plans=b.plans, U=U,
-        Zout=b.Z, counts=b.counts, rej=b.rej, nv=nv)
+        Zout=b.Z, counts=b.counts, rej=b.rej, nv=nv, ps=ps, **_groups(groups))
 
 
-def tube_select(lib, tube, b: Buffers, modes, code: int, U) -> Call:
+def tube_select(lib, tube, b: Buffers, modes, code: int, U,
+                groups: Stack | None = None) -> Call:
     """The compiled :meth:`TubeMPC.solve_rows <components.control.tube.TubeMPC.solve_rows>`
     where the nominal MPC's unconstrained move holds, for the instances whose entry of
     ``modes`` is ``code`` (all for None), on the buffers ``b`` (``X``, ``U_prev``, the
     nominal ``Zs``, ``Vs``, ``plans``, ``counts``, ``projected``); the inputs go to their
     rows of ``U``. The instances whose nominal move needs the QP are left untouched and
     listed in ``b.rej`` (the call returns how many). Only for a design without a
-    target."""
+    target. With ``groups`` (a :class:`Stack` of the tubes) each instance uses its
+    group's tube; ``tube`` is then the first group's (for the sizes)."""
     nom, t = tube.nominal, tube.kernel_arrays
     k = nom.kernel_arrays
+    arrays = dict(KT=t.KT, AT=t.AT, BT=t.BT, u_min=tube.u_min, u_max=tube.u_max,
+                  du_min=tube.du_min, du_max=tube.du_max, WT=k.WT, centre=k.centre,
+                  half=k.half)
+    nd = ps = nom.Nc * nom.m
+    if groups is not None:
+        arrays.update(groups.tube or {}, WT=groups.WT, centre=groups.centre,
+                      half=groups.half)
+        nd, ps = int(groups.ndg.max()), groups.ps
     return LIBRARY["k_tube_select"].bind(
         lib, N=len(U), mode=modes, code=code, n=tube.n, m=tube.m, ndist=nom.nd,
-        nd=nom.Nc * nom.m, X=b.X, Up=b.U_prev, D=None, Zs=b.Zs, Vs=b.Vs, plans=b.plans,
-        KT=t.KT, AT=t.AT, BT=t.BT, ET=None, u_min=tube.u_min, u_max=tube.u_max,
-        du_min=tube.du_min, du_max=tube.du_max, WT=k.WT, centre=k.centre,
-        half=k.half, U=U, projected=b.projected, counts=b.counts, rej=b.rej)
+        nd=nd, X=b.X, Up=b.U_prev, D=None, Zs=b.Zs, Vs=b.Vs, plans=b.plans, ET=None,
+        U=U, projected=b.projected, counts=b.counts, rej=b.rej, ps=ps, **arrays,
+        **_groups(groups))
 
 
 class QPTwin(Twin):

@@ -10,11 +10,14 @@ margin: each clip is counted (``clipped``, per instance) and logged as an event
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 from hycosim.automaton.exceptions import ParameterError, ShapeError
 from hycosim.automaton.validate import as_array
 
 from .blocks import ControllerBlock, Index
+from .groups import TuningGroups
 
 __all__ = ["SaturatedFeedback"]
 
@@ -25,25 +28,42 @@ class SaturatedFeedback(ControllerBlock):
     Parameters
     ----------
     name : str
-    K : array (m, n)
-        The gain (``u = K x``; an LQR gain is negative definite on its loop).
+    K : array (m, n), or a sequence of them
+        The gain (``u = K x``; an LQR gain is negative definite on its loop), or one
+        gain per tuning group (with ``groups``).
     u_min, u_max : arrays (m,)
         Hard input bounds, ``u_min <= 0 <= u_max``.
     du_min, du_max : arrays (m,), optional
         Bounds on the change per sample; ``None`` leaves the rate free (a PD).
     instances, period :
         As :class:`ControllerBlock`.
+    groups : sequence of int, optional
+        Tuning groups: the instances of each gain of ``K``, in order
+        (:class:`~components.control.groups.TuningGroups`).
     """
 
     def __init__(self, name: str, K, u_min, u_max, du_min=None, du_max=None, *,
-                 instances: int | None = None, period: float | None = None):
-        K = as_array("K", K)
-        if K.ndim != 2:
-            raise ShapeError(f"`K` must be a matrix (m, n); got shape {K.shape}.")
-        m, n = K.shape
+                 instances: int | None = None, period: float | None = None,
+                 groups: Sequence[int] | None = None):
+        gains = [as_array("K", k) for k in K] if groups is not None else [as_array("K", K)]
+        if any(k.ndim != 2 or k.shape != gains[0].shape for k in gains):
+            raise ShapeError(f"`K` must be a matrix (m, n) (one per tuning group, all of one "
+                             f"shape); got shapes {[k.shape for k in gains]}.")
+        m, n = gains[0].shape
         super().__init__(name, n, m, instances=instances, period=period, kernel="numpy")
-        self.K = K
-        self._KT = K.T.copy()
+        if groups is not None:
+            if instances is None:
+                raise ParameterError("`groups` needs a fleet block (`instances`); got "
+                                     "instances=None.")
+            self.groups = TuningGroups(groups, self.N)
+            if len(self.groups) != len(gains):
+                raise ShapeError(f"`groups` must give the instances of each of the "
+                                 f"{len(gains)} gains; got {len(self.groups)} sizes.")
+        self.K = gains[0]
+        #: the gains, one per tuning group (one without groups)
+        self.designs = gains
+        self._KT = self.K.T.copy()
+        self._KTs = [k.T.copy() for k in gains]
         self.u_min, self.u_max = as_array("u_min", u_min, (m,)), as_array("u_max", u_max, (m,))
         if np.any(self.u_min > 0) or np.any(self.u_max < 0):
             raise ParameterError(f"`u_min` <= 0 <= `u_max` is needed; got {self.u_min.tolist()}"
@@ -65,7 +85,13 @@ class SaturatedFeedback(ControllerBlock):
         self.clipped[:] = 0
 
     def _control(self, t: float, idx: Index) -> np.ndarray:
-        U = self.rows("x")[idx] @ self._KT
+        if self.groups is None:
+            U = self.rows("x")[idx] @ self._KT
+        else:  # each tuning group's gain on its rows
+            X = self.rows("x")
+            U = np.empty((self.N if isinstance(idx, slice) else len(idx), self.m))
+            for g, pos, inst in self.groups.split(idx):
+                U[pos] = X[inst] @ self._KTs[g]
         lo, hi = self.u_min, self.u_max
         if self.du_min is not None:
             prev = self.u_prev[idx]

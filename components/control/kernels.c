@@ -35,7 +35,20 @@ static void affine(int nz, int nv, const double *z, const double *WT, double *v)
  * accepted instance gets plans[i] = v[:nd], U[i] = Up[i] + v[:m] and one more
  * unconstrained solve in counts[i, 0]; a refused one is left untouched, its z goes
  * to Zout[i] and its index to rej (the caller solves the QP). Returns how many
- * were refused (-1 if the sizes exceed the stack buffers). */
+ * were refused (-1 if the sizes exceed the stack buffers).
+ *
+ * Tuning groups (group not NULL): instance i uses design g = group[i], whose W' starts
+ * at entry woff[g] of WT, its centre and half at entry voff[g], with nvg[g] rows of v
+ * and a plan of ndg[g] entries; the plans' rows are ps apart (the widest plan). Without
+ * groups every instance uses WT, centre, half, nv and nd, and ps is nd. */
+#define DESIGN_OF(i, NV)                                                      \
+    const int64_t g_ = arg->group ? arg->group[i] : 0;                        \
+    const double *WT = arg->WT + (arg->group ? arg->woff[g_] : 0);            \
+    const double *centre = arg->centre + (arg->group ? arg->voff[g_] : 0);    \
+    const double *half = arg->half + (arg->group ? arg->voff[g_] : 0);        \
+    const int nv = arg->group ? (int)arg->nvg[g_] : (NV);                     \
+    const int nd = arg->group ? (int)arg->ndg[g_] : arg->nd
+
 int k_mpc_select(const struct k_mpc_select_args *arg) {
     const int nz = arg->n + arg->m + arg->ne;
     int refused = 0;
@@ -43,18 +56,19 @@ int k_mpc_select(const struct k_mpc_select_args *arg) {
     if (nz > 256 || arg->nv > 512) return -1;
     for (int i = 0; i < arg->N; i++) {
         if (!SERVES(i)) continue;
+        DESIGN_OF(i, arg->nv);
         memcpy(z, arg->X + i * arg->n, arg->n * sizeof(double));
         memcpy(z + arg->n, arg->Up + i * arg->m, arg->m * sizeof(double));
         if (arg->ne) memcpy(z + arg->n + arg->m, arg->Ex + i * arg->ne, arg->ne * sizeof(double));
-        affine(nz, arg->nv, z, arg->WT, v);
+        affine(nz, nv, z, WT, v);
         int ok = 1;
-        for (int j = 0; j < arg->nv && ok; j++) ok = fabs(v[j] - arg->centre[j]) <= arg->half[j];
+        for (int j = 0; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
         if (!ok) {
             memcpy(arg->Zout + i * nz, z, nz * sizeof(double));
             arg->rej[refused++] = i;
             continue;
         }
-        memcpy(arg->plans + i * arg->nd, v, arg->nd * sizeof(double));
+        memcpy(arg->plans + i * arg->ps, v, nd * sizeof(double));
         for (int j = 0; j < arg->m; j++) arg->U[i * arg->m + j] = z[arg->n + j] + v[j];
         arg->counts[3 * i]++;
     }
@@ -262,31 +276,41 @@ int k_mpc_qp(const struct k_mpc_qp_args *arg) {
  * test is left untouched and listed in rej (the caller redoes it with the QP).
  * Otherwise U[i] is written, its Zs, Vs, plans advanced, counts[i, 0] and, when u
  * had to be projected onto the hard bounds, projected[i] incremented. Returns how
- * many were refused (-1 if the sizes exceed the stack buffers). */
+ * many were refused (-1 if the sizes exceed the stack buffers). Tuning groups as
+ * k_mpc_select's (group, woff, voff, nvg, ndg, ps), each group with its own KT, AT, BT
+ * and bounds (group g's at entries g n m, g n n, g m n and g m). */
 int k_tube_select(const struct k_tube_select_args *arg) {
-    const int nz = arg->n + arg->m + arg->ndist, nv = 2 * arg->nd;
+    const int nz = arg->n + arg->m + arg->ndist, n = arg->n, m = arg->m;
     int refused = 0;
     double z[256], v[512], ke[64], ulo[64], uhi[64], zn[64];
-    if (nz > 256 || nv > 512 || arg->m > 64 || arg->n > 64) return -1;
+    if (nz > 256 || 2 * arg->nd > 512 || m > 64 || n > 64) return -1;
     for (int i = 0; i < arg->N; i++) {
         if (!SERVES(i)) continue;
-        const double *x = arg->X + i * arg->n, *up = arg->Up + i * arg->m;
-        double *zi = arg->Zs + i * arg->n, *vi = arg->Vs + i * arg->m;
-        for (int j = 0; j < arg->m; j++) ke[j] = 0.0;
-        for (int q = 0; q < arg->n; q++) {
+        DESIGN_OF(i, 2 * arg->nd);
+        (void)nv;  /* 2 nd: the tube's nominal MPC has no rows that test u_prev */
+        /* a group's own gain, model and bounds (entries n m, n n, m n and m apart) */
+        const int64_t gm = arg->group ? g_ : 0;
+        const double *KT = arg->KT + gm * n * m, *AT = arg->AT + gm * n * n;
+        const double *BT = arg->BT + gm * m * n;
+        const double *u_min = arg->u_min + gm * m, *u_max = arg->u_max + gm * m;
+        const double *du_min = arg->du_min + gm * m, *du_max = arg->du_max + gm * m;
+        const double *x = arg->X + i * n, *up = arg->Up + i * m;
+        double *zi = arg->Zs + i * n, *vi = arg->Vs + i * m;
+        for (int j = 0; j < m; j++) ke[j] = 0.0;
+        for (int q = 0; q < n; q++) {
             const double e = x[q] - zi[q];
-            for (int j = 0; j < arg->m; j++) ke[j] += e * arg->KT[q * arg->m + j];
+            for (int j = 0; j < m; j++) ke[j] += e * KT[q * m + j];
         }
-        memcpy(z, zi, arg->n * sizeof(double));
-        memcpy(z + arg->n, vi, arg->m * sizeof(double));
-        if (arg->ndist) memcpy(z + arg->n + arg->m, arg->D + i * arg->ndist, arg->ndist * sizeof(double));
-        affine(nz, nv, z, arg->WT, v);
+        memcpy(z, zi, n * sizeof(double));
+        memcpy(z + n, vi, m * sizeof(double));
+        if (arg->ndist) memcpy(z + n + m, arg->D + i * arg->ndist, arg->ndist * sizeof(double));
+        affine(nz, 2 * nd, z, WT, v);
         int ok = 1;
-        for (int j = arg->m; j < nv && ok; j++) ok = fabs(v[j] - arg->centre[j]) <= arg->half[j];
+        for (int j = m; j < 2 * nd && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
         /* the first increment against the exact bounds of u_k = v_k + K e_k */
-        for (int j = 0; j < arg->m; j++) {
-            ulo[j] = nmax(arg->u_min[j], up[j] + arg->du_min[j]);
-            uhi[j] = nmin(arg->u_max[j], up[j] + arg->du_max[j]);
+        for (int j = 0; j < m; j++) {
+            ulo[j] = nmax(u_min[j], up[j] + du_min[j]);
+            uhi[j] = nmin(u_max[j], up[j] + du_max[j]);
             const double hi = uhi[j] - ke[j] - vi[j];
             const double lo = nmin(ulo[j] - ke[j] - vi[j], hi);
             if (ok) ok = fabs(v[j] - 0.5 * (lo + hi)) <= 0.5 * (hi - lo) + 1e-9;
@@ -295,31 +319,30 @@ int k_tube_select(const struct k_tube_select_args *arg) {
             arg->rej[refused++] = i;
             continue;
         }
-        memcpy(arg->plans + i * arg->nd, v, arg->nd * sizeof(double));
+        memcpy(arg->plans + i * arg->ps, v, nd * sizeof(double));
         int o = 0;
-        for (int j = 0; j < arg->m; j++) {
-            vi[j] = z[arg->n + j] + v[j];  /* the nominal input V */
+        for (int j = 0; j < m; j++) {
+            vi[j] = z[n + j] + v[j];  /* the nominal input V */
             const double u = vi[j] + ke[j];
             o |= (u < ulo[j] - 1e-12) || (u > uhi[j] + 1e-12);
-            arg->U[i * arg->m + j] = u;
+            arg->U[i * m + j] = u;
         }
         if (o)
-            for (int j = 0; j < arg->m; j++) arg->U[i * arg->m + j] = nmin(nmax(arg->U[i * arg->m + j], ulo[j]), uhi[j]);
+            for (int j = 0; j < m; j++) arg->U[i * m + j] = nmin(nmax(arg->U[i * m + j], ulo[j]), uhi[j]);
         arg->projected[i] += o;
         arg->counts[3 * i]++;
         /* z+ = A z + B V (+ E d) */
-        for (int c = 0; c < arg->n; c++) zn[c] = 0.0;
-        for (int q = 0; q < arg->n; q++)
-            for (int c = 0; c < arg->n; c++) zn[c] += z[q] * arg->AT[q * arg->n + c];
-        for (int q = 0; q < arg->m; q++)
-            for (int c = 0; c < arg->n; c++) zn[c] += vi[q] * arg->BT[q * arg->n + c];
+        for (int c = 0; c < n; c++) zn[c] = 0.0;
+        for (int q = 0; q < n; q++)
+            for (int c = 0; c < n; c++) zn[c] += z[q] * AT[q * n + c];
+        for (int q = 0; q < m; q++)
+            for (int c = 0; c < n; c++) zn[c] += vi[q] * BT[q * n + c];
         for (int q = 0; q < arg->ndist; q++)
-            for (int c = 0; c < arg->n; c++) zn[c] += z[arg->n + arg->m + q] * arg->ET[q * arg->n + c];
+            for (int c = 0; c < n; c++) zn[c] += z[n + m + q] * arg->ET[q * n + c];
         /* flushed to 0 below TINY, as components.control.tube does (subnormals are slow) */
-        for (int c = 0; c < arg->n; c++) zi[c] = fabs(zn[c]) < TINY ? 0.0 : zn[c];
-        for (int j = 0; j < arg->m; j++)
+        for (int c = 0; c < n; c++) zi[c] = fabs(zn[c]) < TINY ? 0.0 : zn[c];
+        for (int j = 0; j < m; j++)
             if (fabs(vi[j]) < TINY) vi[j] = 0.0;
     }
     return refused;
 }
-

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 from hycosim.automaton.native import Buffers, Twin
 
-from .compiled import LIBRARY, mpc_select, tube_select
+from .compiled import LIBRARY, mpc_select, stack, tube_select
 from .mpc import FALLBACK
 
 if TYPE_CHECKING:
@@ -97,18 +97,29 @@ class MPCKernel(ControlKernel):
 
     def control(self, t: float, idx: Index) -> np.ndarray:
         b = self.block
+        if b.groups is None:
+            return self._solve(b.mpc, t, idx)
+        U = np.empty((b.N if isinstance(idx, slice) else len(idx), b.m))
+        for mpc, pos, inst in b.parts(idx):  # each tuning group's design on its rows
+            U[pos] = self._solve(mpc, t, inst)
+        return U
+
+    def _solve(self, mpc, t: float, idx: Index) -> np.ndarray:
+        """The step of instances ``idx``, all served by ``mpc``."""
+        b = self.block
         if b._extra:
             Z = np.hstack([b.rows("x")[idx], b.u_prev[idx]] + [b.rows(p)[idx] for p in b._extra])
         else:
             Z = np.concatenate((b.rows("x")[idx], b.u_prev[idx]), axis=1)
-        plans, active = b.plans[idx], b.active[idx]
-        U, status = b.mpc.solve_rows(Z, plans, active=active)
-        b.plans[idx], b.active[idx] = plans, active
+        nd, nb = mpc.Nc * mpc.m, mpc.n_bounds
+        plans, active = b.plans[idx, :nd], b.active[idx, :nb]
+        U, status = mpc.solve_rows(Z, plans, active=active)
+        b.plans[idx, :nd], b.active[idx, :nb] = plans, active
         b._count(idx, status)
         if status.any() and (status == FALLBACK).any():
             b._log(t, b._rows[idx][status == FALLBACK], "solver failure")
-        if b.mpc.soft and len(b.mpc.softened):  # the hard bounds could not all hold
-            b._log(t, b._rows[idx][b.mpc.softened], "softened")
+        if mpc.soft and len(mpc.softened):  # the hard bounds could not all hold
+            b._log(t, b._rows[idx][mpc.softened], "softened")
         return U
 
     def extra_into(self, out: np.ndarray) -> None:
@@ -119,8 +130,21 @@ class MPCKernel(ControlKernel):
     def qp_rows(self, Z: np.ndarray, plans: np.ndarray, idx: np.ndarray, active: np.ndarray,
                 qp) -> np.ndarray:
         """The QPs of rows ``idx`` of ``Z`` (the design's batched QP, through the kernel
-        object ``qp`` or numpy); their status codes."""
-        return self.block.mpc._qp_rows(Z, plans, None, idx, active, qp)
+        object ``qp`` or numpy); their status codes. With tuning groups each group's rows
+        go to its own design, gathered into arrays of that design's widths."""
+        b = self.block
+        if b.groups is None:
+            return b.mpc._qp_rows(Z, plans, None, idx, active, qp)
+        status = np.empty(len(idx), dtype=np.int8)
+        for g, pos, inst in b.groups.split(idx):
+            mpc = b.designs[g]
+            nd, nb = mpc.Nc * mpc.m, mpc.n_bounds
+            Zg = np.ascontiguousarray(Z[inst])
+            Pg = np.ascontiguousarray(plans[inst, :nd])
+            Ag = np.ascontiguousarray(active[inst, :nb])
+            status[pos] = mpc._qp_rows(Zg, Pg, None, np.arange(len(inst)), Ag, qp)
+            plans[inst, :nd], active[inst, :nb] = Pg, Ag
+        return status
 
 
 class TubeKernel(ControlKernel):
@@ -157,19 +181,32 @@ class TubeKernel(ControlKernel):
     def solve(self, idx: Index, t: float = 0.0, constrained: bool = False
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The numpy tube step of instances ``idx`` (its QP rows in one compiled call
-        when the block has the QP kernel); its fallbacks are logged with their cause."""
+        when the block has the QP kernel); its fallbacks are logged with their cause.
+        With tuning groups each group's tube steps its own rows."""
         b = self.block
-        z, v, plans, active = b.z[idx], b.v[idx], b.plans[idx], b.active[idx]
+        if b.groups is None:
+            return self._solve(b.tube, idx, t, constrained)
+        k = b.N if isinstance(idx, slice) else len(idx)
+        U, status, out = np.empty((k, b.m)), np.empty(k, dtype=np.int8), np.empty(k, bool)
+        for tube, pos, inst in b.parts(idx):
+            U[pos], status[pos], out[pos] = self._solve(tube, inst, t, constrained)
+        return U, status, out
+
+    def _solve(self, tube, idx: Index, t: float, constrained: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        b = self.block
+        nd, nb = tube.nominal.Nc * tube.m, tube.nominal.n_bounds
+        z, v, plans, active = b.z[idx], b.v[idx], b.plans[idx, :nd], b.active[idx, :nb]
         X, U_prev = b.rows("x")[idx], b.u_prev[idx]
         z0, v0 = z.copy(), v.copy()
-        U, status, out = b.tube.solve_rows(X, U_prev, z, v, plans, *b._target_inputs(idx),
-                                           active=active, qp=b._qp, constrained=constrained)
-        b.z[idx], b.v[idx], b.plans[idx], b.active[idx] = z, v, plans, active
+        U, status, out = tube.solve_rows(X, U_prev, z, v, plans, *b._target_inputs(idx),
+                                         active=active, qp=b._qp, constrained=constrained)
+        b.z[idx], b.v[idx], b.plans[idx, :nd], b.active[idx, :nb] = z, v, plans, active
         fb = status == FALLBACK
         if fb.any():
             # the cause, judged on the first move's box (exact without a target; with one,
             # the target's shift is left out of this check)
-            empty = b._tightened_empty(X[fb], U_prev[fb], z0[fb], v0[fb])
+            empty = b._tightened_empty(X[fb], U_prev[fb], z0[fb], v0[fb], tube)
             rows = b._rows[idx][fb]
             b._log(t, rows[empty], "infeasible tightened problem")
             b._log(t, rows[~empty], "solver failure")
@@ -217,12 +254,14 @@ class MPCTwin(_ControlTwin):
         N, ne = blk.N, mpc.nz - mpc.n - mpc.m
         self._b = self._buffers(X=(N, mpc.n), plans=blk.plans, Z=(N, mpc.nz),
                                 extra=(N, ne) if ne else None, act=blk.active)
+        # tuning groups: the designs stacked, one call for every group
+        self._stack = None if blk.groups is None else stack(blk.designs, blk.groups.index)
 
     def _select(self, modes, code, out):
         mpc = self.reference.block.mpc
         k = mpc.kernel_arrays
         return mpc_select(self._lib, self._b, modes, code, out, n=mpc.n, m=mpc.m, WT=k.WT,
-                          centre=k.centre, half=k.half, nd=mpc.Nc * mpc.m)
+                          centre=k.centre, half=k.half, nd=mpc.Nc * mpc.m, groups=self._stack)
 
     def _control_into(self, call, U, modes, code, t) -> None:
         b, ref = self._b, self.reference
@@ -255,9 +294,13 @@ class TubeTwin(_ControlTwin):
         blk = ref.block
         self._b = self._buffers(X=(blk.N, blk.tube.n), Zs=blk.z, Vs=blk.v, plans=blk.plans,
                                 projected=blk.projected)
+        # tuning groups: the tubes stacked, one call for every group
+        self._stack = None if blk.groups is None else stack(
+            [d.nominal for d in blk.designs], blk.groups.index, tubes=blk.designs)
 
     def _select(self, modes, code, out):
-        return tube_select(self._lib, self.reference.block.tube, self._b, modes, code, out)
+        return tube_select(self._lib, self.reference.block.tube, self._b, modes, code, out,
+                           groups=self._stack)
 
     def _control_into(self, call, U, modes, code, t) -> None:
         ref = self.reference

@@ -339,6 +339,7 @@ class LinearMPC:
             As = np.block([[self._Tc, np.zeros((nd, ny))], [self._Gy, -np.eye(ny)],
                            [self._Gy, np.eye(ny)]])
             self._soft_backend = QP_BACKENDS[solver](Hs, As)
+            self._soft_backend_A = As
             self._soft_lin = np.full(ny, self.penalty)
         #: rows (of the last :meth:`solve_rows` call's ``Z``) whose plan used a slack: the
         #: hard problem was infeasible there (or its multipliers exceeded the penalty)
@@ -358,6 +359,24 @@ class LinearMPC:
         self._nv = nv  # the bounded entries of v: 2 Nc m, plus Np p with output bounds
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
+
+    def copy(self) -> LinearMPC:
+        """This design with its own solver state (the QP backend and its warm start, the
+        plan, the statistics of :meth:`solve`); the condensed matrices are shared, read
+        only. For a second tuning group of the same settings in one fleet, whose QPs must
+        not warm-start from the first group's."""
+        import copy
+
+        new = copy.copy(self)
+        new.backend = QP_BACKENDS[self.backend.name](self.H, np.vstack([self._Tc, self._Gy]))
+        if self.soft:
+            new._soft_backend = QP_BACKENDS[self.backend.name](self._soft_backend.H,
+                                                               self._soft_backend_A)
+        new._plan, new._act = self._plan.copy(), self._act.copy()
+        new.stats, new.fallbacks = SolveStats(), 0
+        new.softened = np.zeros(0, dtype=np.int64)
+        new._one = None
+        return new
 
     @classmethod
     def from_lti(cls, sys, *, dt: float | None = None, **design) -> LinearMPC:

@@ -21,8 +21,21 @@ class PID:
 
     def __init__(self, kp, ki, kd, dt: float, *, u_min=None, u_max=None, n_axes: int = 3,
                  d_filter: float = 0.02, instances: int | None = None):
-        self.kp, self.ki, self.kd = (np.broadcast_to(as_array(n, v), (n_axes,)).copy()
-                                     for n, v in (("kp", kp), ("ki", ki), ("kd", kd)))
+        #: with N instances the signals are (N, n_axes) rows
+        self.instances = None if instances is None else positive_int("instances", instances)
+
+        def gain(name, v):
+            # one gain per axis, or (with instances) one row per instance (tuning groups)
+            a = as_array(name, v)
+            if self.instances is not None and a.ndim == 2:
+                if a.shape != (self.instances, n_axes):
+                    raise ParameterError(f"`{name}` must have shape ({n_axes},) or "
+                                         f"({self.instances}, {n_axes}); got {a.shape}.")
+                return a.copy()
+            return np.broadcast_to(a, (n_axes,)).copy()
+
+        self.kp, self.ki, self.kd = (gain(n, v) for n, v in (("kp", kp), ("ki", ki), ("kd", kd)))
+        self.n_axes = n_axes
         self.dt = positive_float("dt", dt)
         self.u_min = np.full(n_axes, -np.inf) if u_min is None else \
             np.broadcast_to(as_array("u_min", u_min), (n_axes,)).copy()
@@ -32,12 +45,10 @@ class PID:
             raise ParameterError(f"`u_min` must be below `u_max` on every axis; got "
                                  f"{self.u_min.tolist()} and {self.u_max.tolist()}.")
         self.alpha = math.exp(-dt / positive_float("d_filter", d_filter))
-        #: with N instances the signals are (N, n_axes) rows
-        self.instances = None if instances is None else positive_int("instances", instances)
         self.reset()
 
     def reset(self) -> None:
-        shape = (self.kp.size,) if self.instances is None else (self.instances, self.kp.size)
+        shape = (self.n_axes,) if self.instances is None else (self.instances, self.n_axes)
         self.integral, self.dy = np.zeros(shape), np.zeros(shape)
         self.y_prev: np.ndarray | None = None
 

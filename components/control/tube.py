@@ -262,6 +262,18 @@ class TubeMPC:
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
 
+    def copy(self) -> TubeMPC:
+        """This tube with its own solver state (its nominal MPC's :meth:`LinearMPC.copy
+        <components.control.mpc.LinearMPC.copy>`, its own single instance); the sets and
+        matrices are shared, read only."""
+        import copy
+
+        new = copy.copy(self)
+        new.nominal = self.nominal.copy()
+        new.z, new.v_prev, new.clipped = self.z.copy(), self.v_prev.copy(), 0
+        new._one = None
+        return new
+
     @classmethod
     def from_lti(cls, sys, *, dt: float | None = None, **design) -> TubeMPC:
         """The tube-MPC of the python-control system ``sys``, as

@@ -13,6 +13,7 @@ them serve one agent (vector ports) or N agents at once ((N, k) ports).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from hycosim.automaton.block import Block
@@ -118,9 +119,11 @@ class AttitudeError(Block):
         self._k.prev_ref[:] = prev
 
 
-def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps: float,
-                    hysteresis: float = 0.0, dwell: float = 0.0, dwell_edges: str = "both",
-                    instances: int | None = None, kernel: str = "auto") -> SwitchingController:
+def attitude_switch(name: str, mpc: LinearMPC | Sequence[LinearMPC],
+                    tube: TubeMPC | Sequence[TubeMPC], dt: float, *, eps,
+                    hysteresis=0.0, dwell=0.0, dwell_edges="both",
+                    instances: int | None = None, kernel: str = "auto",
+                    groups: Sequence[int] | None = None) -> SwitchingController:
     """The hybrid attitude controller H = (Q, X, U, Y, Init) of eqs. (46)-(47).
 
     Q = {MPC, TUBE}; the guard is S = ||e_Theta||_inf - eps on the input
@@ -133,26 +136,46 @@ def attitude_switch(name: str, mpc: LinearMPC, tube: TubeMPC, dt: float, *, eps:
     TUBE sets z := xi and the nominal input to the last applied one; the
     rate bound holds across switches (bumpless transfer). ``kernel`` chooses the
     compiled or numpy path of the switch and both controllers.
+
+    With ``groups`` (tuning groups in one fleet: the instances of each, in order) ``mpc``
+    and ``tube`` hold one design per group and ``eps``, ``hysteresis``, ``dwell`` and
+    ``dwell_edges`` one value per group (or one for all); each group's instances switch
+    exactly as a switch of that group's tuning alone would switch them.
     """
-    eps = positive_float("eps", eps)
-    hysteresis = nonnegative_float("hysteresis", hysteresis)
-    if dwell_edges not in ("both", "to-mpc"):
-        from hycosim.automaton.exceptions import ParameterError
-        raise ParameterError(f"`dwell_edges` must be 'both' or 'to-mpc'; got {dwell_edges!r}.")
+    G = 1 if groups is None else len(groups)
 
-    guard = InfNormGuard("x", (0, 3), eps)  # S = ||e_Theta||_inf - eps, per agent
+    def per_group(what: str, v, check) -> list:
+        vals = [v] * G if isinstance(v, str) or np.ndim(v) == 0 else list(v)
+        if len(vals) != G:
+            raise ParameterError(f"`{what}` must be one value or one per tuning group ({G}); "
+                                 f"got {len(vals)}.")
+        return [check(what, x) for x in vals]
 
+    def edges_value(what: str, x):
+        if x not in ("both", "to-mpc"):
+            raise ParameterError(f"`{what}` must be 'both' or 'to-mpc'; got {x!r}.")
+        return x
+
+    eps_g = per_group("eps", eps, positive_float)
+    hyst_g = per_group("hysteresis", hysteresis, nonnegative_float)
+    dwell_g = per_group("dwell", dwell, nonnegative_float)
+    edges_g = per_group("dwell_edges", dwell_edges, edges_value)
+    first = [d if e == "both" else 0.0 for d, e in zip(dwell_g, edges_g, strict=True)]
+
+    def per_instance(vals: list):  # one number for one group, else one per instance
+        return vals[0] if groups is None else np.repeat(np.array(vals, dtype=float), groups)
+
+    guard = InfNormGuard("x", (0, 3), per_instance(eps_g))  # S = ||e_Theta||_inf - eps
     ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt,
-                                  kernel=kernel),
+                                  kernel=kernel, groups=groups),
              "TUBE": TubeController(f"{name}_tube", tube, instances=instances, period=dt,
-                                    kernel=kernel)}
-    edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=hysteresis,
-                  dwell=dwell if dwell_edges == "both" else 0.0,
-                  name="mpc_to_tube"),
-             Edge("TUBE", "MPC", guard, -1, hysteresis=hysteresis, dwell=dwell,
-                  name="tube_to_mpc")]
+                                    kernel=kernel, groups=groups)}
+    edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=per_instance(hyst_g),
+                  dwell=per_instance(first), name="mpc_to_tube"),
+             Edge("TUBE", "MPC", guard, -1, hysteresis=per_instance(hyst_g),
+                  dwell=per_instance(dwell_g), name="tube_to_mpc")]
     sw = SwitchingController(name, ctrls, edges, "MPC", kernel=kernel)
-    sw.eps = eps
+    sw.eps = eps_g[0] if groups is None else guard.offset  # type: ignore[assignment]
     return sw
 
 

@@ -152,7 +152,8 @@ class Sinusoid(_Source):
 
 class VertexSquareWave(_Source):
     """W's worst case: per axis ``+-amplitude`` (a vertex of the box W), switching sign as a
-    square wave of ``frequency`` (Hz, per axis) from ``t_start``, with a seeded phase per
+    square wave of ``frequency`` (Hz, per axis; a batched source's may be (N, 3), per agent
+    and axis) from ``t_start``, with a seeded phase per
     agent and axis (uniform in [0, 2 pi), from ``default_rng(seed)``; ``seeds`` (N,) for a
     batched source, default ``seed + i``). On the attitude accelerations with
     ``amplitude`` = the tube's noise bound, every sample's w is a vertex of the tube's W,
@@ -165,7 +166,16 @@ class VertexSquareWave(_Source):
                  seed: int = 0, instances: int | None = None, seeds=None):
         super().__init__(name, t_start, instances)
         self.amplitude = np.broadcast_to(as_array("amplitude", amplitude), (3,)).copy()
-        self.frequency = np.broadcast_to(as_array("frequency", frequency), (3,)).copy()
+        f = as_array("frequency", frequency)
+        # per axis, or (a batched source) per agent and axis: tuning groups whose loops
+        # are most sensitive at other frequencies
+        per_agent = self.batched and f.ndim == 2
+        self.frequency = f.copy() if per_agent and f.shape == (self.N, 3) else \
+            np.broadcast_to(f, (3,)).copy() if not per_agent else None
+        if self.frequency is None:
+            from hycosim.automaton.exceptions import ShapeError
+            raise ShapeError(f"`frequency` must have shape (3,) or ({self.N}, 3); got "
+                             f"{f.shape}.")
         if np.any(self.amplitude < 0) or np.any(self.frequency <= 0):
             from hycosim.automaton.exceptions import ParameterError
             raise ParameterError(f"`amplitude` must be >= 0 and `frequency` > 0 per axis; got "

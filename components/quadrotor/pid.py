@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 from hycosim.automaton.block import Block
-from hycosim.automaton.validate import as_array
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.automaton.validate import as_array, positive_int
 
 from ..control.pid import PID
 
@@ -38,16 +39,36 @@ class AttitudePID(_PIDBlock):
     rates taken from the state. Default gains place the attitude poles of
     ``I e'' = tau`` at about 15 rad/s, damping 0.8 (``omega`` and ``zeta`` may
     also be given per axis, as 3 numbers). ``instances = N`` serves N agents
-    ((N, k) ports)."""
+    ((N, k) ports); with ``groups`` (tuning groups: the agents of each, in order)
+    ``omega`` and ``zeta`` may be lists of one value (or 3) per group."""
 
     def __init__(self, name: str, inertia, dt: float, *, omega: float | np.ndarray = 15.0,
                  zeta: float | np.ndarray = 0.8,
-                 ki_ratio: float = 0.5, torque_max=None, instances: int | None = None):
+                 ki_ratio: float = 0.5, torque_max=None, instances: int | None = None,
+                 groups=None):
         super().__init__(name, {"attitude_ref": 3, "state": 12}, {"torque": 3}, dt, instances)
         I = as_array("inertia", inertia, (3,))
-        kp, kd = I * omega ** 2, 2.0 * zeta * omega * I
+        if groups is None:
+            kp, kd = I * omega ** 2, 2.0 * zeta * omega * I
+            ki = kp * ki_ratio
+        else:  # each group's gains as a lone block computes them, one row per agent
+            from hycosim.components.control.groups import TuningGroups
+
+            tg = TuningGroups(groups, positive_int("instances", instances))
+            # a list or tuple holds one value per group; anything else is every group's
+            ws, zs = ([v] * len(tg) if not isinstance(v, (list, tuple)) else list(v)
+                      for v in (omega, zeta))
+            if not len(ws) == len(zs) == len(tg):
+                raise ParameterError(f"`omega` and `zeta` need one value per tuning group "
+                                     f"({len(tg)}); got {len(ws)} and {len(zs)}.")
+            pairs = list(zip(ws, zs, strict=True))
+            rows = [(I * w ** 2, 2.0 * z * w * I) for w, z in pairs]
+            kp = np.repeat(np.array([np.broadcast_to(r[0], (3,)) for r in rows]), groups, axis=0)
+            kd = np.repeat(np.array([np.broadcast_to(r[1], (3,)) for r in rows]), groups, axis=0)
+            ki = np.repeat(np.array([np.broadcast_to(r[0] * ki_ratio, (3,)) for r in rows]),
+                           groups, axis=0)
         tmax = None if torque_max is None else as_array("torque_max", torque_max, (3,))
-        self.pid = PID(kp, kp * ki_ratio, kd, dt, u_min=None if tmax is None else -tmax,
+        self.pid = PID(kp, ki, kd, dt, u_min=None if tmax is None else -tmax,
                        u_max=tmax, instances=instances)
 
     def output(self, t: float) -> None:

@@ -119,11 +119,28 @@ def design(fn: Callable[[Any, Model], Any], settings, model: Model):
 @dataclass(frozen=True, eq=False)
 class Context:
     """What a factory gets: the scenario, the plant's parameters and the noise seeds of
-    the agents it serves (the random switching law draws from them)."""
+    the agents it serves (the random switching law draws from them).
+
+    A fleet of tuning groups (many tunings of one architecture in one run) also has
+    ``tunings``: one context per group, in the order of the fleet's agents, each with
+    its own scenario (the same but for the controller's tables) and the seeds of its
+    agents. A factory of an architecture registered with ``groups=True`` then makes one
+    block whose group ``g`` serves ``len(tunings[g].seeds)`` agents as ``tunings[g]``'s
+    own block would (:attr:`group_sizes`)."""
 
     sc: Scenario
     params: QuadrotorParams
     seeds: tuple[int, ...] = ()
+    tunings: tuple[Context, ...] = ()
+
+    @property
+    def group_sizes(self) -> list[int] | None:
+        """The agents of each tuning group (None without groups)."""
+        return [len(c.seeds) for c in self.tunings] if self.tunings else None
+
+    def each(self) -> tuple[Context, ...]:
+        """The contexts of the tuning groups, or this one alone."""
+        return self.tunings or (self,)
 
     @property
     def model(self) -> Model:
@@ -185,6 +202,12 @@ class Architecture:
         hybrid with each.
     tube : callable, optional
         ``context -> TubeMPC`` of the tube whose set a run reports (hybrid, tube).
+    groups : bool
+        Its factory serves tuning groups (:attr:`Context.tunings`): a sweep may then run
+        many of its tunings as one fleet (:func:`studies.simulation.simulate_tunings`).
+    group_by : tuple of str
+        The fields of its settings that tuning groups of one fleet must share (they shape
+        its block, e.g. the hybrid's switching law).
     """
 
     kind: str
@@ -203,6 +226,8 @@ class Architecture:
     switched: bool = False
     classical: bool = False
     tube: Callable[[Context], Any] | None = None
+    groups: bool = False
+    group_by: tuple[str, ...] = ()
 
     def __post_init__(self):
         if not dataclasses.is_dataclass(self.settings):

@@ -43,17 +43,34 @@ class HybridSettings:
 def _block(ctx: Context, name: str, instances: int | None):
     from hycosim.components.quadrotor.attitude import attitude_switch
 
-    s: HybridSettings = ctx.settings("hybrid")
-    mpc, tube = ctx.design(mpc_design, "mpc"), tube_of(ctx)
-    if s.switching != "error":
-        return _switching_law(ctx, s, name, mpc, tube, instances)
-    return attitude_switch(name, mpc, tube, ctx.sc.dt, eps=s.eps, hysteresis=s.hysteresis,
-                           dwell=s.dwell, dwell_edges=s.dwell_edges, instances=instances)
+    each = ctx.each()
+    sets: list[HybridSettings] = [c.settings("hybrid") for c in each]
+    mpcs = [c.design(mpc_design, "mpc") for c in each]
+    tubes = [tube_of(c) for c in each]
+    laws = {s.switching for s in sets}
+    if len(laws) > 1:
+        raise ParameterError(f"tuning groups of one hybrid need one switching law; got "
+                             f"{sorted(laws)}.")
+    if sets[0].switching != "error":
+        return _switching_law(ctx, sets, name, mpcs, tubes, instances)
+    if not ctx.tunings:
+        s = sets[0]
+        return attitude_switch(name, mpcs[0], tubes[0], ctx.sc.dt, eps=s.eps,
+                               hysteresis=s.hysteresis, dwell=s.dwell,
+                               dwell_edges=s.dwell_edges, instances=instances)
+    return attitude_switch(name, mpcs, tubes, ctx.sc.dt, eps=[s.eps for s in sets],
+                           hysteresis=[s.hysteresis for s in sets],
+                           dwell=[s.dwell for s in sets],
+                           dwell_edges=[s.dwell_edges for s in sets], instances=instances,
+                           groups=ctx.group_sizes)
 
 
-def _switching_law(ctx: Context, s: HybridSettings, name: str, mpc, tube, instances):
+def _switching_law(ctx: Context, sets: list[HybridSettings], name: str, mpcs, tubes,
+                   instances):
     """The hybrid with one of the alternative laws of ``switching``
-    (:mod:`components.control.switching_laws`) in place of the paper's error guard."""
+    (:mod:`components.control.switching_laws`) in place of the paper's error guard (one
+    setting, design and tube per tuning group with :attr:`Context.tunings`)."""
+    import numpy as np
     from hycosim.automaton.hybrid import Edge
     from hycosim.components.control.blocks import (
         MPCController,
@@ -66,18 +83,33 @@ def _switching_law(ctx: Context, s: HybridSettings, name: str, mpc, tube, instan
         RandomShareGuard,
     )
 
-    dt = ctx.sc.dt
-    ctrls = {"MPC": MPCController(f"{name}_mpc", mpc, instances=instances, period=dt),
-             "TUBE": TubeController(f"{name}_tube", tube, instances=instances, period=dt)}
-    level, law = s.switch_level, s.switching
+    dt, groups = ctx.sc.dt, ctx.group_sizes
+    one = groups is None
+    ctrls = {"MPC": MPCController(f"{name}_mpc", mpcs[0] if one else mpcs,
+                                  instances=instances, period=dt, groups=groups),
+             "TUBE": TubeController(f"{name}_tube", tubes[0] if one else tubes,
+                                    instances=instances, period=dt, groups=groups)}
+    law = sets[0].switching
+    levels = [s.switch_level for s in sets]
+
+    def per_instance(vals: list):  # one number for one group, else one per agent
+        return vals[0] if one else np.repeat(np.array(vals, dtype=float), groups)
+
     if law == "random":  # each agent's schedule from its noise seed: paired across controllers
-        guard = RandomShareGuard(level, s.switch_period, [v + 7 for v in ctx.seeds],
-                                 ctx.sc.duration)
+        guard = RandomShareGuard(levels[0] if one else levels,
+                                 sets[0].switch_period if one else
+                                 [s.switch_period for s in sets],
+                                 [v + 7 for v in ctx.seeds], ctx.sc.duration, groups=groups)
         band, dwell = 0.0, 0.0
     else:
-        guard = ConstraintActivityGuard(mpc, ctrls["MPC"], level) if law == "constraint" else \
-            DisturbanceGuard(mpc.A, mpc.B, tube.w_bar, ctrls["MPC"], level, dt)
-        band, dwell = 0.1 * level, s.dwell
+        if law == "constraint":
+            guard = ConstraintActivityGuard(mpcs[0] if one else mpcs, ctrls["MPC"],
+                                            levels[0] if one else levels, groups=groups)
+        else:
+            guard = DisturbanceGuard(mpcs[0].A, mpcs[0].B, tubes[0].w_bar, ctrls["MPC"],
+                                     per_instance(levels), dt)
+        band = per_instance([0.1 * v for v in levels])
+        dwell = per_instance([s.dwell for s in sets])
     edges = [Edge("MPC", "TUBE", guard, +1, hysteresis=band, dwell=dwell, name="mpc_to_tube"),
              Edge("TUBE", "MPC", guard, -1, hysteresis=band, dwell=dwell, name="tube_to_mpc")]
     return SwitchingController(name, ctrls, edges, "MPC")
@@ -85,7 +117,8 @@ def _switching_law(ctx: Context, s: HybridSettings, name: str, mpc, tube, instan
 
 register(Architecture(
     "hybrid", HybridSettings, _block, label="hybrid (error guard)", style=("C1", "o"),
-    uses=("mpc", "tube"), tube=tube_of, switched=True, doc="the switch between MPC and tube MPC",
+    uses=("mpc", "tube"), tube=tube_of, switched=True, groups=True, group_by=("switching",),
+    doc="the switch between MPC and tube MPC",
     # The two modes' knobs come first (space() adds the used tables'); the guard's here.
     space=(Knob("controller.hybrid.eps", 1e-4, 1e-2, log=True),
            Knob("controller.hybrid.hysteresis", 0.0, 5e-4),

@@ -31,12 +31,13 @@ def lqr_design(s: LQRSettings, m: Model):
 
 
 def _block(ctx: Context, name: str, instances: int | None):
-    return saturated_feedback(ctx, name, ctx.design(lqr_design, "lqr"), instances)
+    gains = [c.design(lqr_design, "lqr") for c in ctx.each()]
+    return saturated_feedback(ctx, name, gains if ctx.tunings else gains[0], instances)
 
 
 register(Architecture(
     "lqr", LQRSettings, _block, label="LQR, clipped", style=("C7", "X"),
-    doc="the LQR gain clipped onto the bounds",
+    doc="the LQR gain clipped onto the bounds", groups=True,
     # r is left out: only the weights' ratios set the gain.
     space=(Knob("controller.lqr.q_angle", 50.0, 1e5, log=True),
            Knob("controller.lqr.q_rate", 0.1, 1e3, log=True)),

@@ -67,8 +67,9 @@ def mpc_design(s: MPCSettings, m: Model):
 def _block(ctx: Context, name: str, instances: int | None):
     from hycosim.components.control.blocks import MPCController
 
-    return MPCController(name, ctx.design(mpc_design, "mpc"), instances=instances,
-                         period=ctx.sc.dt)
+    designs = [c.design(mpc_design, "mpc") for c in ctx.each()]
+    return MPCController(name, designs if ctx.tunings else designs[0], instances=instances,
+                         period=ctx.sc.dt, groups=ctx.group_sizes)
 
 
 #: The nominal problem's knobs (the tube's and the hybrid's spaces reuse them with their
@@ -82,5 +83,5 @@ def mpc_space(table: str) -> tuple[Knob, ...]:
 
 register(Architecture(
     "mpc", MPCSettings, _block, label="MPC only", style=("C0", "s"), space=mpc_space("mpc"),
-    doc="the linear MPC",
+    doc="the linear MPC", groups=True,
     legacy={k: k for k in ("Np", "Nc", "q_angle", "q_rate", "r_rate", "solver")}))

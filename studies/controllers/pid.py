@@ -24,6 +24,6 @@ def _block(ctx: Context, name: str, instances: int | None):
 register(Architecture(
     "pid", CascadeSettings, _block, label="PID cascade", style=("C5", "P"), uses=("tube",),
     outer="position-pid", feedback="attitude", command="torque", rate_bound=False,
-    classical=True, doc="the cascaded PID (its own position PID per slot)",
+    classical=True, groups=True, doc="the cascaded PID (its own position PID per slot)",
     space=(Knob("controller.pid.omega", 5.0, 40.0, log=True),),
     legacy={"pid_tuning": "tuning", "pid_omega": "omega"}))

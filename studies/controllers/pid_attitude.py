@@ -47,10 +47,9 @@ def _tube_gain(s, m):
     return lqr_gain(A, B, *ancillary_weights(s.lqr_q_angle, s.lqr_q_rate, s.lqr_r))
 
 
-def attitude_pid(ctx: Context, name: str, instances: int | None, kind: str):
-    """The attitude PID of the table ``[controller.<kind>]``."""
-    from hycosim.components.quadrotor.pid import AttitudePID
-
+def _gains(ctx: Context, kind: str) -> dict:
+    """The attitude PID's ``omega`` and ``zeta`` of ``[controller.<kind>]`` (those it
+    leaves out: the block's defaults)."""
     s = ctx.settings(kind)
     gains: dict = {}
     if s.tuning == "tube":
@@ -58,9 +57,26 @@ def attitude_pid(ctx: Context, name: str, instances: int | None, kind: str):
         gains = dict(zip(("omega", "zeta"), matched_pid(K, ctx.params.inertia), strict=True))
     if s.omega:
         gains = {"omega": s.omega}
+    return gains
+
+
+def attitude_pid(ctx: Context, name: str, instances: int | None, kind: str):
+    """The attitude PID of the table ``[controller.<kind>]`` (one per tuning group with
+    :attr:`Context.tunings`)."""
+    from hycosim.components.quadrotor.pid import AttitudePID
+
     tau, _ = ctx.model.bounds()
+    if not ctx.tunings:
+        return AttitudePID(name, ctx.params.inertia, ctx.sc.dt, torque_max=tau,
+                           instances=instances, **_gains(ctx, kind))
+    import inspect
+
+    default = {k: v.default for k, v in inspect.signature(AttitudePID).parameters.items()
+               if k in ("omega", "zeta")}
+    each = [{**default, **_gains(c, kind)} for c in ctx.tunings]
     return AttitudePID(name, ctx.params.inertia, ctx.sc.dt, torque_max=tau,
-                       instances=instances, **gains)
+                       instances=instances, groups=ctx.group_sizes,
+                       omega=[g["omega"] for g in each], zeta=[g["zeta"] for g in each])
 
 
 def _block(ctx: Context, name: str, instances: int | None):
@@ -70,7 +86,7 @@ def _block(ctx: Context, name: str, instances: int | None):
 register(Architecture(
     "pid-attitude", AttitudePIDSettings, _block, label="attitude PID (rate D)",
     style=("C4", "v"), uses=("tube",), feedback="attitude", command="torque",
-    rate_bound=False, classical=True,
+    rate_bound=False, classical=True, groups=True,
     doc="the consensus law with an attitude PID",
     space=(Knob("controller.pid-attitude.omega", 5.0, 60.0, log=True),),
     legacy={"pid_tuning": "tuning", "pid_omega": "omega"}))

@@ -48,7 +48,9 @@ def tube_of(ctx: Context):
 def _block(ctx: Context, name: str, instances: int | None):
     from hycosim.components.control.blocks import TubeController
 
-    return TubeController(name, tube_of(ctx), instances=instances, period=ctx.sc.dt)
+    designs = [tube_of(c) for c in ctx.each()]
+    return TubeController(name, designs if ctx.tunings else designs[0], instances=instances,
+                          period=ctx.sc.dt, groups=ctx.group_sizes)
 
 
 #: The ancillary gain's knobs; ``lqr_r`` is left out (only the weights' ratios set K).
@@ -57,6 +59,6 @@ ANCILLARY = (Knob("controller.tube.lqr_q_angle", 50.0, 5e4, log=True),
 
 register(Architecture(
     "tube", TubeSettings, _block, label="tube-MPC only", style=("C3", "D"),
-    space=mpc_space("tube") + ANCILLARY, doc="the tube MPC", tube=tube_of,
+    space=mpc_space("tube") + ANCILLARY, doc="the tube MPC", tube=tube_of, groups=True,
     legacy={k: k for k in ("Np", "Nc", "q_angle", "q_rate", "r_rate", "solver", "lqr_q_angle",
                            "lqr_q_rate", "lqr_r")}))

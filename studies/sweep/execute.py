@@ -107,7 +107,10 @@ def run_task(task: dict) -> dict:
 
 
 def _finish_row(row: dict, task: dict, trace, summary: dict) -> dict:
-    row.update(status=summary.get("status", "ok"), error=summary.get("error", ""))
+    error = summary.get("error", "")
+    if isinstance(error, dict):  # a run that failed part-way: its error report's message
+        error = f"{error.get('type') or 'SimulationError'}: {error.get('message', '')}"
+    row.update(status=summary.get("status", "ok"), error=error)
     row.update(flatten_summary(summary))
     if task.get("keep_traces"):
         d = Path(task["keep_traces"]) / task["key"]
@@ -123,14 +126,27 @@ def run_batch(batch: list[dict]) -> list[dict]:
     a model only if it declares ``BATCH = True``, see :mod:`studies.model`); one row per
     task, ``wall_time_s`` and ``cpu_time_s`` the batch's shares. A batch of one, or one
     whose fleet run fails or cannot be built, runs its tasks one by one (so a failure is
-    the failing seed's alone)."""
+    the failing seed's alone).
+
+    A batch of several cases (:func:`batches` with ``fleet``: tunings of one architecture
+    that differ only in its controller's tables, each case with the same seeds) runs as
+    one fleet of tuning groups (:func:`studies.simulation.simulate_tunings`, each run equal
+    to its own); if that fleet fails or cannot be built, each case runs as its own batch.
+    """
     if len(batch) == 1:
         return [run_task(batch[0])]
+    cases: dict[int, list[dict]] = {}
+    for t in batch:
+        cases.setdefault(t["case"], []).append(t)
+    if len(cases) > 1:
+        rows = _run_tunings(list(cases.values()))
+        return rows if rows is not None else [r for c in cases.values() for r in run_batch(c)]
     from ..model import is_model, load_model, simulate_model
     from ..scenario import load_scenario
     from ..simulation import simulate_seeds
 
     wall, cpu = time.perf_counter(), time.process_time()
+    keep = any(t.get("keep_traces") for t in batch)
     try:
         seeds = [t["seed"] for t in batch]
         if is_model(batch[0]["base"]):
@@ -140,11 +156,16 @@ def run_batch(batch: list[dict]) -> list[dict]:
             runs = simulate_model(ms, seeds=seeds)
         else:
             sc = load_scenario(batch[0]["base"], batch[0]["overrides"])
-            runs, _ = simulate_seeds(sc, seeds)
+            runs, _ = simulate_seeds(sc, seeds, traces=keep)
     except Exception:  # noqa: BLE001 - e.g. a sensing range: the runs go one by one
         return [run_task(t) for t in batch]
     if any(s.get("status") == "failed" for _, s in runs):
         return [run_task(t) for t in batch]
+    return _batch_rows(batch, runs, wall, cpu)
+
+
+def _batch_rows(batch: list[dict], runs: list, wall: float, cpu: float) -> list[dict]:
+    """The rows of a batch's runs, each with its share of the batch's wall and CPU time."""
     share = {"wall_time_s": (time.perf_counter() - wall) / len(batch),
              "cpu_time_s": (time.process_time() - cpu) / len(batch)}
     rows = []
@@ -154,8 +175,83 @@ def run_batch(batch: list[dict]) -> list[dict]:
     return rows
 
 
-def batches(tasks: list[dict], size: int) -> list[list[dict]]:
-    """Tasks grouped by case into batches of up to ``size`` seeds (1: no batching)."""
+def _run_tunings(cases: list[list[dict]]) -> list[dict] | None:
+    """The rows of several cases (each its tasks, one per seed, every case the same seeds)
+    as one fleet of tuning groups, or None when that fleet cannot be built or fails."""
+    from ..scenario import load_scenario
+    from ..simulation import simulate_tunings
+
+    wall, cpu = time.perf_counter(), time.process_time()
+    keep = any(t.get("keep_traces") for c in cases for t in c)
+    try:
+        scs = [load_scenario(c[0]["base"], c[0]["overrides"]) for c in cases]
+        runs, _ = simulate_tunings(scs, [t["seed"] for t in cases[0]], traces=keep)
+    except Exception:  # noqa: BLE001 - the cases then go one by one (their own batches)
+        return None
+    if any(s.get("status") == "failed" for _, s in runs):
+        return None
+    return _batch_rows([t for c in cases for t in c], runs, wall, cpu)
+
+
+def stack_key(task: dict) -> str | None:
+    """What the runs of one fleet of tuning groups share (:func:`batches` with ``fleet``):
+    the scenario but for its controller's tables (:func:`studies.builder.tuning_key`),
+    its architecture's kind and the settings that shape its block
+    (``Architecture.group_by``); None for a run that joins no other case's (a model, an
+    architecture that serves no tuning groups, a sensing range)."""
+    from ..model import is_model
+
+    if is_model(task["base"]):
+        return None
+    from ..builder import tuning_key
+    from ..controllers import architecture
+    from ..scenario import load_scenario
+
+    try:
+        sc = load_scenario(task["base"], task["overrides"])
+    except Exception:  # noqa: BLE001 - it fails as its own run, and says why
+        return None
+    arch = architecture(sc.controller.kind)
+    if not arch.groups or sc.formation.sensing_range:
+        return None
+    shape = {f: getattr(sc.controller[arch.kind], f) for f in arch.group_by}
+    return json.dumps([arch.kind, shape, tuning_key(sc)], sort_keys=True, default=str)
+
+
+def batches(tasks: list[dict], size: int, fleet: int | None = None) -> list[list[dict]]:
+    """Tasks grouped by case into batches of up to ``size`` seeds (1: no batching).
+
+    With ``fleet`` (agents), the cases that :func:`stack_key` puts together and that run
+    the same seeds go into batches of whole cases, each of at most ``fleet`` agents (at
+    least one case): one fleet of tuning groups each (:func:`run_batch`); the others are
+    batched by seeds as without it."""
+    if fleet is None:
+        return _seed_batches(tasks, size)
+    by_case: dict[int, list[dict]] = {}
+    for t in tasks:
+        by_case.setdefault(t["case"], []).append(t)
+    pools: dict[tuple, list[list[dict]]] = {}
+    alone: list[dict] = []
+    for ts in by_case.values():
+        key = stack_key(ts[0]) if len(ts) > 1 or len(by_case) > 1 else None
+        if key is None:
+            alone += ts
+            continue
+        pools.setdefault((key, tuple(t["seed"] for t in ts)), []).append(ts)
+    from ..scenario import load_scenario
+
+    out = _seed_batches(alone, size)
+    for group in pools.values():
+        agents = load_scenario(group[0][0]["base"], group[0][0]["overrides"]).formation.agents
+        per = max(1, fleet // max(1, agents * len(group[0])))  # cases per fleet
+        k = math.ceil(len(group) / per)  # as few fleets as fit, of even size
+        per = math.ceil(len(group) / k)
+        for a in range(0, len(group), per):
+            out.append([t for ts in group[a:a + per] for t in ts])
+    return out
+
+
+def _seed_batches(tasks: list[dict], size: int) -> list[list[dict]]:
     out: list[list[dict]] = []
     for t in tasks:
         if out and len(out[-1]) < size and out[-1][0]["case"] == t["case"]:
@@ -402,8 +498,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
               figures: bool = True, progress: bool | None = None,
               executor: Callable | None = None, batch: int | str = 1,
               timeout: float | None = None, retry_failed: bool = False,
-              force: bool = False, on_row: Callable[[dict], None] | None = None
-              ) -> SweepResult:
+              force: bool = False, on_row: Callable[[dict], None] | None = None,
+              fleet: int | None = None) -> SweepResult:
     """Run a sweep; write the row store, the tables, ``sweep.json``, ``REPORT.md``, figures.
 
     Parameters
@@ -444,6 +540,11 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         Replace the results in ``out`` (see ``out``).
     on_row : callable, optional
         Called with each finished row as it is stored (a caller's own progress).
+    fleet : int, optional
+        Run the cases that differ only in their controller's tables (tunings of one
+        architecture, each with the same seeds) together, as fleets of tuning groups of
+        at most ``fleet`` agents (:func:`batches`, :func:`run_batch`): each run's row is
+        its own run's; None: each case's seeds as ``batch`` says.
 
     Returns
     -------
@@ -463,6 +564,10 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                              f"number > 0; got {timeout!r}.")
     if batch != "auto" and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
         raise ParameterError(f"`batch` must be an int >= 1 or 'auto'; got {batch!r}.")
+    if fleet is not None and (isinstance(fleet, bool) or not isinstance(fleet, int)
+                              or fleet < 1):
+        raise ParameterError(f"`fleet` (the most agents of one fleet of tuning groups) must "
+                             f"be an int >= 1 or None; got {fleet!r}.")
     spec = load_spec(spec)
     limit = timeout if timeout is not None else spec["timeout"]
     cases, tasks = expand(spec)
@@ -505,7 +610,7 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                        done=len(tasks) - len(todo))
         if todo:
             try:
-                with _sigterm_stops(), make(batches(todo, size)) as results:
+                with _sigterm_stops(), make(batches(todo, size, fleet)) as results:
                     for row in (r for rows in results for r in rows):
                         if row.get("status") == "interrupted":
                             raise KeyboardInterrupt
