@@ -121,6 +121,13 @@ class Block:
     def close(self) -> None:
         """Release resources (FMU instances, files)."""
 
+    def native_plan(self, h: float) -> Any:
+        """The block's part in a native macro step (:class:`automaton.chain.Plan`) for
+        steps of ``h``, built on its state now (after the run's first step), or None:
+        the block runs in Python (the default; a block with compiled kernels may give
+        one, see :mod:`automaton.chain`)."""
+        return None
+
     @property
     def supports_rollback(self) -> bool:
         """True when the block overrides ``get_state`` and ``set_state``."""

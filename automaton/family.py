@@ -293,6 +293,28 @@ class HybridFamily(Block):
             cache[id(e.guard)] = (b.G[r], False)
         return b.fired
 
+    def _settle_after(self, n: int, t: float) -> None:
+        """The rest of :meth:`settle` at ``t`` after a compiled round (its struct's time
+        ``t``) called outside it returned ``n`` (a native step, :mod:`automaton.chain`):
+        that round's jumps, then rounds until none fires, as :meth:`settle` takes them."""
+        if n == 0:
+            return
+        if n < 0:  # a NaN guard: numpy's round names it
+            fired = self._round_numpy(t)
+        else:
+            cache = self._cache = {}
+            for r, e in self._norm_rows:
+                cache[id(e.guard)] = (self._cb.G[r], False)
+            fired = self._cb.fired
+        f = self._fire
+        while fired is not None:
+            for i, idx in f.taken(fired):
+                self._taken_now(i, idx)
+            over = f.count(fired >= 0, t)
+            if over.size:
+                raise self._zeno(t, over)
+            fired = self._round_c(t)
+
     def _nan(self, i: int, t: float, bad: np.ndarray) -> None:
         raise SimulationError(f"family {self.name!r}: the guard of edge {self._edges[i].label!r} "
                               f"is NaN at t = {t:.9g} s for instance(s) {bad.tolist()}.", t=t,

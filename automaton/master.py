@@ -142,6 +142,13 @@ class Master:
         Iterations of each method (fixed point, then Newton) per solve.
     loop_relax : float
         Relaxation of the fixed-point iteration, in (0, 1].
+    native : bool
+        Run the macro steps after the first as native calls where blocks have compiled
+        kernels (:mod:`automaton.chain`, D31): their calls in evaluation order with the
+        wiring and the recording in one C call, Python only for blocks without kernels
+        and at events; the same trace as the Python steps (to 1e-9). Off, or where it
+        does not apply (no compiler, ``HYCOSIM_KERNEL=numpy``, another scheme, loops,
+        event location, a thinned or float32 trace), every step is Python's.
     """
 
     def __init__(self, diagram: Diagram, step: float, *, t0: float = 0.0,
@@ -150,7 +157,8 @@ class Master:
                  progress: bool | None = None, event_location: bool = False,
                  event_tol: float = 1e-12, check_outputs: bool = True, record_every: int = 1,
                  record_dtype: str = "float64", initialization: str = "connected",
-                 loop_tol: float = 1e-10, loop_max_iter: int = 50, loop_relax: float = 1.0):
+                 loop_tol: float = 1e-10, loop_max_iter: int = 50, loop_relax: float = 1.0,
+                 native: bool = True):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
         self.diagram = diagram
@@ -186,6 +194,7 @@ class Master:
                                              f"evaluated, but cannot roll back "
                                              f"(get_state/set_state).")
         self.progress = progress
+        self.native = bool(native)
         self.check_outputs = bool(check_outputs)
         self.record_every = positive_int("record_every", record_every)
         if record_dtype not in ("float64", "float32"):
@@ -680,6 +689,8 @@ class _Run:
         self.before = 0  # the samples kept before step k (a failed step's partial trace)
         self.wall = time.perf_counter()
         self.closed = False
+        #: the native steps of this run (None: Python's; see automaton.chain)
+        self.native = None
 
     @property
     def current(self) -> Block | None:
@@ -700,10 +711,21 @@ class _Run:
         output, step = passes.output, passes.step
         t0, h, every = master.t0, master.step, master.record_every
         k, t, n_rec, before = 0, t0, 0, 0
+        native, row, start = None, np.zeros(1, dtype=np.int64), 1
         try:
             for k in range(n_steps + 1):
                 t = t0 + k * h
                 before = n_rec
+                if native is not None:  # output and record natively (D31)
+                    row[0] = n_rec
+                    native.macro(k, t, t0 + (k - 1) * h, k == start)
+                    n_rec += 1
+                    self.n_rec = n_rec
+                    if k == n_steps or master._stop_requested:
+                        break
+                    if bar.enabled:
+                        bar.update(1)
+                    continue
                 output(k, t)
                 if every == 1 or k % every == 0 or k == n_steps:
                     for w in watches:
@@ -723,8 +745,15 @@ class _Run:
                     step(k, t, h)
                 if bar.enabled:
                     bar.update(1)
+                if k == 0 and master.native:  # from the second step on, natively
+                    from .chain import NativeStep
+
+                    native = NativeStep.build(master, passes, rec, autos, row)
+                    self.native = native
         finally:
             self.k, self.t, self.before = k, t, before
+            if native is not None:
+                native.finish()
 
     def partial(self) -> Trace:
         """The trace of a failed run, up to the failing step."""

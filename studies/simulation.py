@@ -443,7 +443,9 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
         sc = replace(sc, controller=replace(sc.controller, kind=architecture(controller).kind))
     diagram, info = build(sc, layout=layout, seeds=seeds, tunings=tunings,
                           plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
-    master = Master(diagram, sc.dt, record=info.record, progress=progress,
+    record = info.record if traces else {k: v for k, v in info.record.items()
+                                          if k in SUMMARY_SIGNALS}
+    master = Master(diagram, sc.dt, record=record, progress=progress,
                     record_every=record_every, record_dtype=record_dtype)
     if on_master is not None:
         on_master(master)
@@ -461,6 +463,10 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
         trace, error = exc.trace, exc
     wall = time.perf_counter() - wall
     return _results(sc, trace, info, layout, error, wall, seeds, traces), info
+
+
+#: The signals a summary reads (what a batch without traces records).
+SUMMARY_SIGNALS = ("reference", "state", "attitude_ref", "torque_cmd")
 
 
 def _results(sc, trace, info, layout, error, wall, seeds, traces: bool = True) -> list:
@@ -483,7 +489,7 @@ def _results(sc, trace, info, layout, error, wall, seeds, traces: bool = True) -
             sc_r = replace(info.tunings[g], seed=seed)
             info_r = replace(info_r, tube=info.tubes[g])
         copies.append((rows, sc_r, info_r))
-    if not traces and len(seeds) > 1 and layout == "fleet":
+    if not traces and layout == "fleet":
         from .metrics import summarize_batch
 
         summaries = summarize_batch([c[1] for c in copies], trace, [c[2] for c in copies],

@@ -99,8 +99,16 @@ def compile_timeout() -> float:
         return COMPILE_TIMEOUT_S
 
 
+_FOUND: dict[tuple[str | None, str | None], str] = {}
+
+
 def _cc_name() -> str:
-    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or ""
+    """``$CC``, else ``cc`` or ``gcc`` on the PATH; the PATH search once per ``CC`` and
+    ``PATH`` (it costs milliseconds, and every block's library load asks)."""
+    key = (os.environ.get("CC"), os.environ.get("PATH"))
+    if key not in _FOUND:
+        _FOUND[key] = key[0] or shutil.which("cc") or shutil.which("gcc") or ""
+    return _FOUND[key]
 
 
 def compiler(cc: str | None = None) -> tuple[list[str], str] | str:
@@ -429,7 +437,7 @@ class Signature:
         if not f.const and not value.flags.writeable:
             raise ParameterError(f"kernel {self.entry!r}: argument {name!r} ({f.ctype}) is "
                                  f"written by the kernel; got a read-only array.")
-        return value.ctypes.data
+        return value.__array_interface__["data"][0]  # (``.ctypes.data`` costs 20 times more)
 
 
 def header(signatures: Sequence[Signature], guard: str) -> str:
@@ -468,6 +476,25 @@ class Call:
                                      f"{did_you_mean(name, list(sig.names))}.")
             setattr(self.args, name, sig.check(name, v))
             self._keep[name] = v
+
+    @property
+    def entry_address(self) -> int:
+        """The address of the kernel's entry point (a native step calls it directly:
+        :mod:`automaton.chain`)."""
+        return int(ctypes.cast(self._fn, ctypes.c_void_p).value or 0)
+
+    @property
+    def args_address(self) -> int:
+        """The address of the call's argument struct (stable for the call's life)."""
+        return self._ref
+
+    def field_address(self, name: str) -> int:
+        """The address of the struct's scalar field ``name`` (a native step writes the
+        step's time there)."""
+        sig = self.signature
+        if name not in sig.names or sig.names[name].pointer:
+            raise ParameterError(f"kernel {sig.entry!r} has no scalar argument {name!r}.")
+        return self._ref + getattr(type(self.args), name).offset
 
     def __call__(self) -> int:
         # the one call point of every kernel: a code below the signature's lowest result

@@ -187,6 +187,31 @@ class ControllerBlock(Block):
         self.u_prev[:] = U
         self.y["u"] = U if self.batched else U[0]
 
+    def native_plan(self, h: float):
+        """The lone block's part in a native step (:mod:`automaton.chain`): its compiled
+        kernel object's ops (MPC, tube) into the output of each phase, then ``u_prev``;
+        None where the kernel object has none (numpy, extra inputs)."""
+        from hycosim.automaton.chain import Plan, copy_op, library
+
+        make = getattr(self._k, "native_ops", None)
+        if not self.batched or make is None or self._lone is None:
+            return None
+        f0 = self._flip
+        outs = [self._lone[f0 ^ 1 ^ p].out for p in (0, 1)]
+        ops = [make(None, 0, U) for U in outs]
+        if any(o is None for o in ops):
+            return None
+        lib = library()
+
+        def sync(phase: int) -> None:
+            self._flip = f0 ^ 1 ^ phase
+            self.y["u"] = outs[phase]
+
+        return Plan({"x": [self._k._b.X]}, tuple({"u": U} for U in outs),
+                    tuple(o + [copy_op(U, self.u_prev)] for o, U in zip(ops, outs,
+                                                                             strict=True)),
+                    sync=sync)
+
     def _control(self, t: float, idx: Index) -> np.ndarray:
         """The inputs (k, m) of instances ``idx`` (a slice or index array) at ``t``;
         advances their controller state (a subclass without a kernel object of its own
@@ -518,6 +543,50 @@ class SwitchingController(HybridFamily):
         for c in self._ctrl_list:
             c.track(U)
         self.y["u"] = U if self.batched else U[0]
+
+    def native_plan(self, h: float):
+        """The switch's part in a native step (:mod:`automaton.chain`): the family's
+        compiled round (a jump: its records, resets and the entered controller's start in
+        the round's handler), each controller's compiled ops for its mode's instances,
+        then the applied input back to every controller; None where a guard is Python's
+        or a controller has no compiled ops."""
+        from hycosim.automaton.chain import Op, Plan, copy_op, library
+
+        if not self.batched or self._lib is None or self._py_guards or \
+                set(self._norm_in) - {"x"}:
+            return None
+        makers = [getattr(c._k, "native_ops", None) for c in self._ctrl_list]
+        if any(m is None for m in makers):
+            return None
+        f0 = self._flip
+        outs = [self._outs[f0 ^ 1 ^ p] for p in (0, 1)]
+        lib = library()
+        ops: list[list] = []
+        for U in outs:
+            mine = [Op(self._round, t_field="t", handler=self._native_round)]
+            for code, make in enumerate(makers):
+                got = make(self.mode_index, code, U)
+                if got is None:
+                    return None
+                mine += got
+            mine += [copy_op(U, c.u_prev) for c in self._ctrl_list]
+            ops.append(mine)
+        xs = [*self._norm_in.values(), *(c._k._b.X for c in self._ctrl_list)]
+
+        def sync(phase: int) -> None:
+            self._flip = f0 ^ 1 ^ phase
+            self.y["u"] = outs[phase]
+            self._rows_view = self.u
+
+        return Plan({"x": xs}, tuple({"u": U} for U in outs), (ops[0], ops[1]), sync=sync)
+
+    def _native_round(self, n: int, t: float) -> None:
+        """A native step's round fired ``n`` instances (-1: a NaN guard): the rest of
+        :meth:`HybridFamily.settle` for this instant, in Python (jump records, resets,
+        entries, cascades)."""
+        self._rows_view = self.u
+        self._t = t
+        self._settle_after(n, t)
 
     def get_state(self):
         return super().get_state(), [c.get_state() for c in self._ctrl_list]

@@ -44,7 +44,7 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
         const double *du_max; const double *WT; const double *centre; const double *half;
         double *U; int64_t *projected; int64_t *counts; int64_t *rej; const int64_t *group?;
         const int64_t *woff?; const int64_t *voff?; const int64_t *nvg?; const int64_t *ndg?;
-        int ps"""),
+        int ps; int64_t *prj?; int64_t *nproj?"""),
 ], [MATH_H])
 
 #: The MPC and tube kernels' stack buffers: nz = n + m + nd entries of z, 2 Nc m of v,
@@ -135,7 +135,7 @@ def mpc_select(lib, b: Buffers, modes, code: int, U, *, n: int, m: int, WT, cent
 
 
 def tube_select(lib, tube, b: Buffers, modes, code: int, U,
-                groups: Stack | None = None) -> Call:
+                groups: Stack | None = None, prj=None, nproj=None) -> Call:
     """The compiled :meth:`TubeMPC.solve_rows <components.control.tube.TubeMPC.solve_rows>`
     where the nominal MPC's unconstrained move holds, for the instances whose entry of
     ``modes`` is ``code`` (all for None), on the buffers ``b`` (``X``, ``U_prev``, the
@@ -143,7 +143,8 @@ def tube_select(lib, tube, b: Buffers, modes, code: int, U,
     rows of ``U``. The instances whose nominal move needs the QP are left untouched and
     listed in ``b.rej`` (the call returns how many). Only for a design without a
     target. With ``groups`` (a :class:`Stack` of the tubes) each instance uses its
-    group's tube; ``tube`` is then the first group's (for the sizes)."""
+    group's tube; ``tube`` is then the first group's (for the sizes). With ``prj`` and
+    ``nproj`` (int64 (N,), (1,)) the call lists the instances it projected."""
     nom, t = tube.nominal, tube.kernel_arrays
     k = nom.kernel_arrays
     arrays = dict(KT=t.KT, AT=t.AT, BT=t.BT, u_min=tube.u_min, u_max=tube.u_max,
@@ -157,8 +158,8 @@ def tube_select(lib, tube, b: Buffers, modes, code: int, U,
     return LIBRARY["k_tube_select"].bind(
         lib, N=len(U), mode=modes, code=code, n=tube.n, m=tube.m, ndist=nom.nd,
         nd=nd, X=b.X, Up=b.U_prev, D=None, Zs=b.Zs, Vs=b.Vs, plans=b.plans, ET=None,
-        U=U, projected=b.projected, counts=b.counts, rej=b.rej, ps=ps, **arrays,
-        **_groups(groups))
+        U=U, projected=b.projected, counts=b.counts, rej=b.rej, ps=ps, prj=prj, nproj=nproj,
+        **arrays, **_groups(groups))
 
 
 class QPTwin(Twin):

@@ -278,7 +278,8 @@ int k_mpc_qp(const struct k_mpc_qp_args *arg) {
  * had to be projected onto the hard bounds, projected[i] incremented. Returns how
  * many were refused (-1 if the sizes exceed the stack buffers). Tuning groups as
  * k_mpc_select's (group, woff, voff, nvg, ndg, ps), each group with its own KT, AT, BT
- * and bounds (group g's at entries g n m, g n n, g m n and g m). */
+ * and bounds (group g's at entries g n m, g n n, g m n and g m). With prj (and nproj)
+ * the instances whose input was projected are appended to prj[nproj[0]++]. */
 int k_tube_select(const struct k_tube_select_args *arg) {
     const int nz = arg->n + arg->m + arg->ndist, n = arg->n, m = arg->m;
     int refused = 0;
@@ -330,6 +331,7 @@ int k_tube_select(const struct k_tube_select_args *arg) {
         if (o)
             for (int j = 0; j < m; j++) arg->U[i * m + j] = nmin(nmax(arg->U[i * m + j], ulo[j]), uhi[j]);
         arg->projected[i] += o;
+        if (o && arg->prj) arg->prj[arg->nproj[0]++] = i;  /* for a caller that logs them */
         arg->counts[3 * i]++;
         /* z+ = A z + B V (+ E d) */
         for (int c = 0; c < n; c++) zn[c] = 0.0;

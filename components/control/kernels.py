@@ -269,17 +269,39 @@ class MPCTwin(_ControlTwin):
         b.X[...] = blk.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if b.extra is not None:
             ref.extra_into(b.extra)
+        fb = b.counts[:, FALLBACK].copy()
+        self._refused(call(), U, fb, t)
+
+    def _refused(self, refused: int, U, fb: np.ndarray, t: float) -> None:
+        """The instances the box test refused: their QPs in one call, and the solver's
+        failures among them logged (``fb``: the fallback counts before the step)."""
+        b, ref = self._b, self.reference
         counts = b.counts
-        fb = counts[:, FALLBACK].copy()
-        refused = call()
         if refused:  # the instances that fail the box test: their QPs in one call
             idx = b.rej[:refused]
             status = ref.qp_rows(b.Z, b.plans, idx, b.act, ref.qp)
-            U[idx] = b.U_prev[idx] + b.plans[idx, :blk.m]
+            U[idx] = b.U_prev[idx] + b.plans[idx, :ref.block.m]
             counts[idx, status] += 1
         new = np.flatnonzero(counts[:, FALLBACK] != fb)
         if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
             ref.log(t, new, "solver failure")
+
+    def native_ops(self, modes, code: int, U) -> list | None:
+        """The ops of a native step (:mod:`automaton.chain`) that serve the instances whose
+        entry of ``modes`` is ``code`` into ``U``, the QPs of the refused ones in the
+        handler; None for a design with extra inputs (r, d)."""
+        from hycosim.automaton.chain import Op
+
+        if self._b.extra is not None:
+            return None
+        call = self._select(modes, code, U)
+
+        def refused(n: int, t: float) -> None:
+            if n < 0:
+                call()  # raises KernelError
+            self._refused(n, U, self._b.counts[:, FALLBACK].copy(), t)
+
+        return [Op(call, handler=refused)]
 
 
 class TubeTwin(_ControlTwin):
@@ -311,10 +333,45 @@ class TubeTwin(_ControlTwin):
         before = blk.projected.copy()
         refused = call()
         if refused:  # their nominal move needs the QP: straight to the batched QP
-            idx = b.rej[:refused].copy()
-            U[idx], status, out = ref.solve(idx, t, constrained=True)
-            b.counts[idx, status] += 1
-            blk.projected[idx[out]] += 1
+            self._solve_refused(refused, U, t)
         new = np.flatnonzero(blk.projected != before)
         if new.size:
             ref.log(t, new, "projection")
+
+    def _solve_refused(self, refused: int, U, t: float) -> np.ndarray:
+        """The refused instances' steps by the batched QP; those it projected."""
+        ref, b = self.reference, self._b
+        idx = b.rej[:refused].copy()
+        U[idx], status, out = ref.solve(idx, t, constrained=True)
+        b.counts[idx, status] += 1
+        ref.block.projected[idx[out]] += 1
+        return idx[out]
+
+    def native_ops(self, modes, code: int, U) -> list:
+        """The ops of a native step (:mod:`automaton.chain`) that serve the instances whose
+        entry of ``modes`` is ``code`` into ``U``: the compiled step (it lists the inputs it
+        projects), the refused instances' QPs in its handler, then the projections logged
+        (a watch on their count) as the Python step logs them, in one call per step."""
+        from hycosim.automaton.chain import Op, library, watch_op
+
+        N = self.reference.block.N
+        prj, nproj = np.zeros(N, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        call = tube_select(self._lib, self.reference.block.tube, self._b, modes, code, U,
+                           groups=self._stack, prj=prj, nproj=nproj)
+
+        def log(t: float, extra=()) -> None:
+            new = np.union1d(prj[:nproj[0]], np.asarray(extra, dtype=np.int64))
+            nproj[0] = 0
+            if new.size:
+                self.reference.log(t, new, "projection")
+
+        def refused(n: int, t: float) -> None:
+            if n < 0:
+                call()  # raises KernelError
+            log(t, self._solve_refused(n, U, t))
+
+        def projected(n: int, t: float) -> None:
+            log(t)
+
+        return [Op(call, handler=refused, keep=(prj, nproj)),
+                watch_op(library(), nproj, projected)]

@@ -224,6 +224,14 @@ class ConsensusLaw(Block):
     def set_state(self, state) -> None:
         self.a_hat = np.array(state, dtype=float)
 
+    def native_plan(self, h: float):
+        """The law's part in a native step (:mod:`automaton.chain`): its compiled output
+        and estimator (the fleet layout, a fixed graph, compiled kernel only)."""
+        if not self.array_ports or self.sensing_range is not None or \
+                not isinstance(self._k, ConsensusTwin):
+            return None
+        return self._k.plan(self, h)
+
 
 #: The compiled consensus law (``consensus.c``).
 LIBRARY = Library("consensus", [Path(__file__).resolve().parent / "consensus.c"], [
@@ -296,6 +304,35 @@ class ConsensusTwin(Twin):
         b.ref[...] = r
         self._calls[self._flip][self._slot(a_hat)]()
         return o.acc, o.Z, o.ff
+
+    def plan(self, blk: ConsensusLaw, h: float):
+        """The native step of ``blk`` (:class:`automaton.chain.Plan`): at phase p the
+        estimate is in slot s0 ^ p (s0 without an estimator) and the outputs in buffer
+        f0 ^ 1 ^ p, as the Python steps would use them."""
+        from hycosim.automaton.chain import Op, Plan
+
+        b = self._in
+        s0, f0 = self._slot(blk.a_hat), self._flip
+        moving = self._gamma != 0.0
+        b.gh[0] = self._gamma * h
+
+        def slot(p: int) -> int:
+            return s0 ^ p if moving else s0
+
+        def flip(p: int) -> int:
+            return f0 ^ 1 ^ p
+
+        def sync(phase: int) -> None:
+            self._flip = flip(phase)
+            o = self._out[flip(phase)]
+            blk.a_hat = self._ah[slot(phase)]
+            blk.y["accel"], blk.y["formation_error"], blk.y["accel_estimate"] = o.acc, o.Z, o.ff
+
+        outs = tuple({"accel": self._out[flip(p)].acc, "formation_error": self._out[flip(p)].Z,
+                      "accel_estimate": self._out[flip(p)].ff} for p in (0, 1))
+        ops = tuple([Op(self._calls[flip(p)][slot(p)])] for p in (0, 1))
+        steps = tuple([Op(self._estimate[slot(p)])] if moving else [] for p in (0, 1))
+        return Plan({"state": [b.state], "reference": [b.ref]}, outs, ops, steps, sync=sync)
 
     def estimate(self, a_hat, h):
         s = self._slot(a_hat)

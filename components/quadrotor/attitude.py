@@ -111,6 +111,13 @@ class AttitudeError(Block):
         xi = self._k.output(self.u["state"], self.u["attitude_ref"])
         self.y["xi"] = xi if self.batched else xi[0]
 
+    def native_plan(self, h: float):
+        """The error's part in a native step (:mod:`automaton.chain`): its compiled call
+        (a fleet block, compiled kernel only, from its second sample on)."""
+        if not self.batched or not isinstance(self._k, ErrorTwin) or not self._k.started:
+            return None
+        return self._k.plan(self)
+
     def get_state(self):
         return self._k.prev_ref.copy(), self._k.started
 
@@ -208,6 +215,21 @@ class ErrorTwin(Twin):
     @started.setter
     def started(self, value: bool) -> None:
         self.reference.started = value
+
+    def plan(self, blk: AttitudeError):
+        """The native step of ``blk`` (:class:`automaton.chain.Plan`): ``xi`` in buffer
+        f0 ^ 1 ^ p at phase p."""
+        from hycosim.automaton.chain import Op, Plan
+
+        b, f0 = self._in, self._flip
+
+        def sync(phase: int) -> None:
+            self._flip = f0 ^ 1 ^ phase
+            blk.y["xi"] = self._out[self._flip]
+
+        return Plan({"state": [b.state], "attitude_ref": [b.ref]},
+                    tuple({"xi": self._out[f0 ^ 1 ^ p]} for p in (0, 1)),
+                    tuple([Op(self._calls[f0 ^ 1 ^ p])] for p in (0, 1)), sync=sync)
 
     def output(self, state, ref):
         b, k = self._in, self.reference

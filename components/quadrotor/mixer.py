@@ -172,6 +172,14 @@ class Mixer(Block):
     def set_state(self, state) -> None:
         self.thrust = np.array(state, dtype=float).reshape(self.N, 4)
 
+    def native_plan(self, h: float):
+        """The mixer's part in a native step (:mod:`automaton.chain`): its compiled call,
+        the efficiency table rebound at the fault times (a fleet block without a motor
+        lag, compiled kernel only)."""
+        if not self.batched or self._tau is not None or not isinstance(self._k, MixerTwin):
+            return None
+        return self._k.plan(self)
+
 
 #: The compiled mixer (``mixer.c``).
 LIBRARY = Library("mixer", [Path(__file__).resolve().parent / "mixer.c"], [
@@ -196,6 +204,30 @@ class MixerTwin(Twin):
         self._views = [(o.T, o.w[:, :1], o.w[:, 1:], o.sat) for o in out]
         self._eta: object = None  # the efficiency table bound to the calls
         self._flip, self._N = 0, N
+
+    def plan(self, blk: Mixer):
+        """The native step of ``blk`` (:class:`automaton.chain.Plan`): outputs in buffer
+        f0 ^ 1 ^ p at phase p; before each step the efficiencies of its time bound."""
+        from hycosim.automaton.chain import Op, Plan
+
+        b, f0 = self._in, self._flip
+        names = ("thrusts", "f_t", "torque", "saturated")
+
+        def before(t: float) -> None:
+            eta = blk.efficiency(t) if blk._eta_at else None
+            if eta is not self._eta:  # the tables change at the fault start times only
+                for c in self._calls:
+                    c.set(eta=eta)
+                self._eta = eta
+
+        def sync(phase: int) -> None:
+            self._flip = f0 ^ 1 ^ phase
+            blk.y.update(zip(names, self._views[self._flip], strict=True))
+
+        return Plan({"f_t": [b.f_t], "torque": [b.tau]},
+                    tuple(dict(zip(names, self._views[f0 ^ 1 ^ p], strict=True)) for p in (0, 1)),
+                    tuple([Op(self._calls[f0 ^ 1 ^ p])] for p in (0, 1)), sync=sync,
+                    before=before if blk._eta_at else None)
 
     def output(self, f_t, tau, eta, lag):
         b = self._in

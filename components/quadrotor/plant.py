@@ -315,14 +315,25 @@ class QuadrotorFleet(Block):
             f_t, tau, noise, dist = self._f_t, self._tau, self._noise, self._dist
         x, bad = self._k.step(self.x, f_t, tau, noise, dist, t, h)
         if bad:
-            agents = np.flatnonzero(~np.isfinite(x).all(axis=1)).tolist()
-            raise SimulationError(f"fleet {self.name!r}: the state of agent(s) {agents} became "
-                                  f"non-finite in the step from t = {t:.6g} s.", t=t,
-                                  block=self.name,
-                                  port="state" if self.array_ports else f"state{agents[0]}",
-                                  index=tuple(int(i) for i in np.argwhere(~np.isfinite(x))[0])
-                                  if self.array_ports else None)
+            self._non_finite(x, t)
         self.x = x
+
+    def _non_finite(self, x: np.ndarray, t: float) -> None:
+        """Raise for a state ``x`` that became non-finite in the step from ``t``."""
+        agents = np.flatnonzero(~np.isfinite(x).all(axis=1)).tolist()
+        raise SimulationError(f"fleet {self.name!r}: the state of agent(s) {agents} became "
+                              f"non-finite in the step from t = {t:.6g} s.", t=t,
+                              block=self.name,
+                              port="state" if self.array_ports else f"state{agents[0]}",
+                              index=tuple(int(i) for i in np.argwhere(~np.isfinite(x))[0])
+                              if self.array_ports else None)
+
+    def native_plan(self, h: float):
+        """The fleet's part in a native step (:mod:`automaton.chain`): its compiled RK4
+        step (the fleet layout, compiled kernel only)."""
+        if not self.array_ports or not isinstance(self._k, FleetTwin):
+            return None
+        return self._k.plan(self, h)
 
     def get_state(self):
         return self.x.copy()
@@ -360,6 +371,31 @@ class FleetTwin(Twin):
                                  params=b.params, x_in=self._x[s], x_out=self._x[1 - s],
                                  f_t=b.f_t, tau=b.tau, noise=b.noise, dist=b.dist)
                        for s in (0, 1)]
+
+    def plan(self, blk: QuadrotorFleet, h: float):
+        """The native step of ``blk`` (:class:`automaton.chain.Plan`): at phase p its state
+        is in buffer s0 ^ p, the step writes the other."""
+        from hycosim.automaton.chain import Op, Plan
+
+        b, xs = self._in, self._x
+        s0 = 0 if blk.x is xs[0] else 1 if blk.x is xs[1] else None
+        if s0 is None:
+            xs[0][...] = blk.x
+            s0 = 0
+        for c in self._calls:
+            c.args.h = h
+
+        def bad(code: int, t: float, s: int) -> None:  # the state left the reals
+            blk._non_finite(xs[1 - s], t)
+
+        def sync(phase: int) -> None:
+            blk.x = blk.y["state"] = xs[s0 ^ phase]
+
+        steps = tuple([Op(self._calls[s0 ^ p], handler=lambda c, t, s=s0 ^ p: bad(c, t, s))]
+                      for p in (0, 1))
+        return Plan({"f_t": [b.f_t], "torque": [b.tau], "noise": [b.noise],
+                     "disturbance": [b.dist]},
+                    tuple({"state": xs[s0 ^ p]} for p in (0, 1)), ([], []), steps, sync=sync)
 
     def step(self, x, f_t, tau, noise, dist, t, h):
         b, xs = self._in, self._x

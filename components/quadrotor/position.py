@@ -222,6 +222,13 @@ class PositionLayer(Block):
             self.d_hat, self._prev = self._k.observe(self.u["state"], self._f_t, self._prev,
                                                      self.d_hat, h)
 
+    def native_plan(self, h: float):
+        """The layer's part in a native step (:mod:`automaton.chain`): its compiled output
+        and observer (a fleet block, compiled kernel only)."""
+        if not self.batched or not isinstance(self._k, PositionTwin):
+            return None
+        return self._k.plan(self, h)
+
 
 #: The compiled position layer (``position.c``): its two entry points.
 LIBRARY = Library("position", [Path(__file__).resolve().parent / "position.c"], [
@@ -268,6 +275,48 @@ class PositionTwin(Twin):
         b.par[5] = psi
         self._calls[self._flip]()
         return o.f_t, o.att, o.cmd
+
+    def plan(self, blk: PositionLayer, h: float):
+        """The native step of ``blk`` (:class:`automaton.chain.Plan`): outputs in buffer
+        f0 ^ 1 ^ p at phase p; the observer in place (its estimate copied out with the
+        outputs, as the block's own copy is)."""
+        from hycosim.automaton.chain import Op, Plan, copy_op, library
+
+        b = self._in
+        f0 = self._flip
+        if blk.d_hat is not b.d_hat:
+            b.d_hat[...] = blk.d_hat
+            blk.d_hat = b.d_hat
+        observer = blk.bandwidth is not None
+        if observer:
+            if blk._prev is None or blk._prev[0] is not b.v_prev:
+                return None  # (the observer runs from the first step on: never here)
+            p = self.reference.params
+            b.obs[:] = (p.m, p.g, 1.0 - math.exp(-self.reference.bandwidth * h), h)
+            self._observe.args.has_prev = 1
+        est = (np.zeros_like(b.d_hat), np.zeros_like(b.d_hat))  # disturbance_estimate
+        lib = library()
+
+        def flip(q: int) -> int:
+            return f0 ^ 1 ^ q
+
+        def sync(phase: int) -> None:
+            self._flip = flip(phase)
+            o = self._out[flip(phase)]
+            blk._f_t = o.f_t[:, 0]
+            blk.y["f_t"], blk.y["attitude_ref"], blk.y["accel_cmd"] = o.f_t, o.att, o.cmd
+            blk.y["disturbance_estimate"] = est[phase]
+            if observer:
+                blk._prev = (b.v_prev, b.a_pred)
+
+        outs = tuple({"f_t": self._out[flip(q)].f_t, "attitude_ref": self._out[flip(q)].att,
+                      "accel_cmd": self._out[flip(q)].cmd, "disturbance_estimate": est[q]}
+                     for q in (0, 1))
+        ops = tuple([Op(self._calls[flip(q)]), copy_op(b.d_hat, est[q])] for q in (0, 1))
+        steps = tuple([copy_op(self._out[flip(q)].f_t, b.f_t), Op(self._observe)]
+                      if observer else [] for q in (0, 1))
+        return Plan({"accel": [b.accel], "state": [b.state], "psi_ref": [b.par[5:6]]}, outs,
+                    ops, steps, sync=sync)
 
     def observe(self, state, f_t, prev, d_hat, h):
         b = self._in

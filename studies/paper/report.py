@@ -321,6 +321,12 @@ def provenance_rows(prov: dict, rows: list[dict], env: dict) -> tuple[list[str],
                     f"fault configurations set it themselves and keep their value"])
     if not prov.get("set"):
         out.append(["--set", "none"])
+    c = prov.get("compute")
+    if c:  # studies.paper.compute: the CPU of all the study's processes per agent-step
+        out.append(["compute", f"{c['cpu_us_per_agent_step']:.3g} us of CPU per agent-step "
+                    f"({c['cpu_s']:.0f} s of CPU, {c['what']}, over {c['agent_steps']:.4g} "
+                    f"agent-steps; {c['wall_s']:.0f} s of wall time on {c['cpus']} CPUs, "
+                    f"load average {c['load_average']})"])
     return ["", ""], out
 
 

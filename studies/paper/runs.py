@@ -210,11 +210,19 @@ def lost_of(summary: dict) -> dict:
     return {c["agent"]: c["lost_at_s"] for c in summary["control"] if not c["kept"]}
 
 
+#: The most agents of one fleet of a frontier sweep: its cases of one architecture run as
+#: fleets of tuning groups of up to this many agents (``run_sweep(fleet=...)``; each row is
+#: its own run's). The cost per agent-step is flat from a few hundred agents on; the
+#: summaries' trace of a fleet this size is about 0.2 GB for a 30 s flight.
+FLEET_AGENTS = 512
+
+
 def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, duration,
                   out: Path, workers, dask, sets: dict | None = None, on_row=None
                   ) -> list[dict]:
     """The frontier runs of one regime on the sweep machinery: one case per ``(arch,
-    overrides, role)``, its seeds as one fleet."""
+    overrides, role)``, the cases of one architecture with their seeds as fleets of tuning
+    groups (:data:`FLEET_AGENTS`)."""
     from hycosim.studies.scenario import load_scenario
     from hycosim.studies.sweep import run_sweep
 
@@ -224,7 +232,7 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, 
             "cases": [{"controller.kind": a.kind, **o} for a, o, _ in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
-                    progress=False, batch=len(seeds), on_row=on_row)
+                    progress=False, batch=len(seeds), on_row=on_row, fleet=FLEET_AGENTS)
     rows = []
     for r in res.rows:
         a, o, role = cases[r["case"]]

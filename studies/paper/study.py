@@ -220,6 +220,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
     from hycosim.studies.output import provenance, write_json
 
     from .claims import compute_table, convergence_table, failed_runs, judge
+    from .compute import study_record
     from .fault import BUDGETS, expected_cost, fault_experiment
     from .figures import _figures, convergence_figure
     from .report import write_reports
@@ -275,7 +276,8 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
         write_json(out / "search.json", _jsonable(search))
         write_json(out / "fault_envelope.json", envelope)
         prov = {**provenance(argv), "quick": quick, "duration": duration, "fault": fault,
-                "set": sets}
+                "set": sets, "compute": study_record(rows, envelope, fault, sets, duration,
+                                                     time.perf_counter() - t0)}
         write_json(out / "provenance.json", prov)
         write_reports(out, claims, tables, switching, events, envelope,
                       _fault_note(details, envelope), len(seeds), quick, prov, rows,
@@ -283,8 +285,13 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                        "with its attitude and coloured by its mode (MPC / TUBE), its trail, "
                        "its slot, the graph edges and the leader's reference."), search)
         bar.update(0, note="figures and report", cost=_REPORT_S)
+    # the whole study, its pools ended: provenance.json gets the total as well
+    total = study_record(rows, envelope, fault, sets, duration, time.perf_counter() - t0,
+                         "every process of the study, start to end")
+    write_json(out / "provenance.json", {**prov, "compute_total": total})
     sys.stderr.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s "
-                     f"({_cpu(cpu0)})\n")
+                     f"({_cpu(cpu0)}; {total['cpu_us_per_agent_step']:.3g} us of CPU per "
+                     f"agent-step over {total['agent_steps']:.4g})\n")
     return claims
 
 

@@ -1,0 +1,505 @@
+"""A diagram's macro step as one native call (design decision D31).
+
+Where blocks have compiled kernels, a :class:`~automaton.master.Master` runs its macro
+steps through one C call each: the kernels' calls of every such block, in the diagram's
+evaluation order, with the copies that wire them and the rows that record them
+(``chain.c``). Python runs only where a block has no kernel (a source such as a
+reference or a noise stream, evaluated first, or a block in the middle, which splits the
+chain), at recording of what Python blocks produce, and at events: a call whose result
+is not the expected one (a QP to solve, a jump to record, a non-finite value) stops the
+chain, its handler runs in Python, and the chain goes on with the next call. The numpy
+path stays the reference: a master without the chain gives the same trace to 1e-9.
+
+A block takes part through :meth:`Block.native_plan <automaton.block.Block.native_plan>`,
+asked once the first macro step has run (in Python, with every first-sample rule): a
+:class:`Plan` for the next two macro steps (phase 0, then 1, in turn from there on),
+built on the block's state at that moment. A plan names the buffers its kernels read
+each input port from, the arrays its outputs are in at each phase, its calls for the
+output pass and for the step pass at each phase, and ``sync(phase)``, which makes the
+block's Python attributes those after a native step of that phase (before a handler
+reads them and when the run ends). Blocks that double-buffer their outputs or states
+(so that what a block read before a step stays as it was) are two calls, one per phase.
+
+One macro call ``k`` (phase ``p``): the Python sources of step ``k`` (their outputs go
+into per-phase staging arrays), then in one native call the step pass of step ``k - 1``
+(phase ``1 - p``), the output pass of step ``k``, the output check and the recorded
+row ``k``; the run stops (asked to, or at its end) between two macro calls, so never
+between a sample and the step after it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Sequence
+
+import numpy as np
+
+from .native import Call, Library, Signature, choose
+
+if TYPE_CHECKING:
+    from .block import Block
+
+__all__ = ["CHAIN", "Copy", "NativeStep", "Op", "Plan", "copy_op", "finite_op", "watch_op"]
+
+HERE = Path(__file__).resolve().parent
+
+#: The runner and its two helpers (``chain.c``).
+CHAIN = Library("chain", [HERE / "chain.c"], [
+    Signature("k_chain", """int n; int start; const int64_t *fn; const int64_t *arg;
+                            const int64_t *ok; const int64_t *tptr; double t; int64_t *code"""),
+    Signature("k_copies", "int n; const int64_t *spec; const int64_t *row"),
+    Signature("k_finite", "int n; const int64_t *ptr; const int64_t *count", lowest=-1),
+    Signature("k_nonzero", "const int64_t *x"),
+])
+
+
+class Op:
+    """One compiled call of a native step: the bound :class:`~automaton.native.Call`, the
+    result that lets the step go on (``ok``), the name of the struct's ``double`` field
+    that gets the step's time (``t_field``), and ``handler(result, t)``, run in Python
+    for any other result before the step goes on (default: the call's own check, which
+    raises :class:`~automaton.exceptions.KernelError` for a refusal)."""
+
+    __slots__ = ("call", "ok", "t_field", "handler", "block", "keep")
+
+    def __init__(self, call: Call, ok: int = 0, *, t_field: str | None = None,
+                 handler: Callable[[int, float], None] | None = None, keep: Any = None):
+        self.call, self.ok, self.t_field, self.handler = call, int(ok), t_field, handler
+        self.block: Block | None = None  # set by the composer (it names a failing block)
+        self.keep = keep  # what the struct points to, kept alive with it
+
+
+class Plan:
+    """A block's part in a native step for phases 0 and 1 (see the module docstring).
+
+    Parameters
+    ----------
+    inputs : dict of str to list of arrays
+        Per input port, the C-contiguous buffers its kernels read it from (the value is
+        copied into each before the block's calls that read it).
+    outputs : (dict, dict)
+        Per phase, port -> the array the block's output is in after its output pass.
+    output_ops, step_ops : (list of Op, list of Op)
+        Per phase, the calls of its output pass and of its step pass.
+    sync : callable, optional
+        ``sync(phase)``: the block's Python state (its ``y``, its attributes) as after a
+        native step of that phase.
+    before : callable, optional
+        ``before(t)``: Python the block needs before every macro step (rebinding a table
+        that changes at given times); None for most blocks.
+    """
+
+    def __init__(self, inputs: dict[str, list[np.ndarray]], outputs: tuple[dict, dict],
+                 output_ops: tuple[list[Op], list[Op]],
+                 step_ops: tuple[list[Op], list[Op]] = ([], []), *,
+                 sync: Callable[[int], None] | None = None,
+                 before: Callable[[float], None] | None = None):
+        self.inputs, self.outputs = inputs, outputs
+        self.output_ops, self.step_ops = output_ops, step_ops
+        self.sync, self.before = sync, before
+
+
+_LIB: list = []
+
+
+def library():
+    """The chain runner's library, or None (no compiler, ``HYCOSIM_KERNEL=numpy``, or
+    ``HYCOSIM_KERNEL_OFF=chain``)."""
+    return choose("auto", CHAIN.load, "chain")
+
+
+def _rows(a: np.ndarray) -> tuple[int, int, int]:
+    """``(rows, bytes per row, row stride)`` of an array whose rows are contiguous (a
+    C-contiguous array is one row), or ValueError."""
+    if a.flags.c_contiguous:
+        return 1, a.nbytes, a.nbytes
+    if a.ndim == 2 and a.strides[1] == a.itemsize:
+        return a.shape[0], a.shape[1] * a.itemsize, a.strides[0]
+    raise ValueError(f"an array of shape {a.shape} and strides {a.strides} has no "
+                     f"contiguous rows")
+
+
+class Copy:
+    """A copy of a native step: ``src`` into ``dst`` (a wire between two blocks' buffers),
+    or, ``record``, into the recorded row of ``dst`` (a sample of the trace). Consecutive
+    copies become one op (``k_copies``)."""
+
+    __slots__ = ("spec", "keep")
+
+    def __init__(self, src: np.ndarray, dst: np.ndarray, record: bool = False):
+        rows, width, ss = _rows(src)
+        target = dst[0] if record else dst
+        if not target.flags.c_contiguous or target.nbytes != rows * width or \
+                target.dtype.itemsize != src.dtype.itemsize:
+            raise ValueError(f"cannot copy shape {src.shape} {src.dtype} into "
+                             f"{target.shape} {target.dtype}")
+        self.spec = (address(src), address(dst), rows, width, ss, width,
+                     target.nbytes if record else 0)
+        self.keep = (src, dst)
+
+
+def copy_op(src: np.ndarray, dst: np.ndarray) -> Copy:
+    """The copy of ``src`` into ``dst`` (C-contiguous, as many bytes; ``src``'s rows
+    contiguous) in a native step: a wire, or a block's own copy between its buffers."""
+    return Copy(src, dst)
+
+
+def _copies(lib, copies: list[Copy], row: np.ndarray) -> Op:
+    spec = np.array([c.spec for c in copies], dtype=np.int64).reshape(len(copies), 7)
+    call = CHAIN["k_copies"].bind(lib, n=len(copies), spec=spec, row=row)
+    return Op(call, keep=(spec, [c.keep for c in copies]))
+
+
+def finite_op(lib, arrays: Sequence[np.ndarray], handler) -> Op:
+    """The op that checks every double of ``arrays`` (each C-contiguous, or a view into
+    a C-contiguous buffer, which is checked whole) is finite; ``handler`` runs where one
+    is not."""
+    bufs, seen = [], set()
+    for a in arrays:
+        if a.dtype != np.float64:
+            continue
+        b = a if a.flags.c_contiguous else a.base
+        while b is not None and not b.flags.c_contiguous and b.base is not None:
+            b = b.base
+        if b is None or not b.flags.c_contiguous or b.dtype != np.float64:
+            raise ValueError("an output without a contiguous buffer")
+        if id(b) not in seen:
+            seen.add(id(b))
+            bufs.append(b)
+    ptr = np.array([address(b) for b in bufs], dtype=np.int64)
+    count = np.array([b.size for b in bufs], dtype=np.int64)
+    call = CHAIN["k_finite"].bind(lib, n=len(bufs), ptr=ptr, count=count)
+    return Op(call, ok=-1, handler=handler, keep=(bufs, ptr, count))
+
+
+def watch_op(lib, counter: np.ndarray, handler) -> Op:
+    """The op whose ``handler`` runs when ``counter[0]`` (int64) is not 0 (a kernel's count
+    of what Python must hear of); the handler sets it back to 0."""
+    call = CHAIN["k_nonzero"].bind(lib, x=counter)
+    return Op(call, ok=0, handler=handler, keep=counter)
+
+
+class _Segment:
+    """A run of ops called by one runner call: their tables, by address."""
+
+    def __init__(self, lib, ops: list[Op], step: set):
+        self.ops = ops
+        #: the ops of the step pass (their handlers get the step's start time)
+        self.step = {o for o in ops if id(o) in step}
+        self.fn = np.array([o.call.entry_address for o in ops], dtype=np.int64)
+        self.arg = np.array([o.call.args_address for o in ops], dtype=np.int64)
+        self.ok = np.array([o.ok for o in ops], dtype=np.int64)
+        self.tptr = np.array([o.call.field_address(o.t_field) if o.t_field else 0
+                              for o in ops], dtype=np.int64)
+        self.code = np.zeros(1, dtype=np.int64)
+        self.run = CHAIN["k_chain"].bind(lib, n=len(ops), start=0, fn=self.fn, arg=self.arg,
+                                         ok=self.ok, tptr=self.tptr, t=0.0, code=self.code)
+
+
+class NativeStep:
+    """The macro steps of a run as native calls (see the module docstring); built by
+    :meth:`build` once the first step has run, or not at all.
+
+    ``macro(k, t)`` runs macro call ``k`` (``first``: without a step pass before it);
+    ``finish()`` syncs every block's Python state with the last native step.
+    """
+
+    def __init__(self):
+        self.items: dict[tuple[int, bool], list] = {}
+        self.plans: dict[str, Plan] = {}
+        self.phase = 0
+        self.last: int | None = None  # the phase of the last native step (for finish)
+
+    # -- building ---------------------------------------------------------------------------
+    @classmethod
+    def build(cls, master, passes, rec, autos, row: np.ndarray) -> NativeStep | None:
+        """The native steps of ``master``'s run (``passes``: its resolved passes; ``rec``,
+        ``autos``: what it records; ``row``: the recorded row, int64 (1,)), or None where
+        they do not apply: no runner library, another scheme than Gauss-Seidel, loops,
+        event location, a thinned or float32 trace, watched variables, or no block with a
+        plan."""
+        lib = library()
+        if lib is None or master.scheme != "gauss-seidel" or passes.loops or \
+                master._located or master.record_every != 1 or \
+                master.record_dtype != "float64" or master._watches:
+            return None
+        plans: dict[str, Plan] = {}
+        for b, ratio, _, _ in passes.plan:
+            fn = getattr(b, "native_plan", None)
+            plan = fn(master.step) if fn is not None and ratio == 1 else None
+            if plan is not None:
+                plans[b.name] = plan
+        if not plans:
+            return None
+        self = cls()
+        self.lib, self.plans, self.master, self.passes = lib, plans, master, passes
+        self.row = row
+        try:
+            self._compose(rec, autos, row)
+        except ValueError:  # an array the runner cannot address: the Python steps
+            return None
+        return self
+
+    def _compose(self, rec, autos, row) -> None:
+        master, passes, plans, lib = self.master, self.passes, self.plans, self.lib
+        d = master.diagram
+        native = set(plans)
+        for name, plan in plans.items():
+            for ops in plan.step_ops:
+                if any(isinstance(o, Op) and o.t_field for o in ops):
+                    raise ValueError("a step op that reads the time")  # (it would get t_k)
+            for ops in (*plan.output_ops, *plan.step_ops):
+                for o in ops:
+                    if isinstance(o, Op):
+                        o.block = d.blocks[name]
+        ratio = master._ratio
+        inputs_of: dict[str, list] = {}
+        for c in d.connections:
+            if c.transform is not None and (c.dst in native or c.src in native):
+                raise ValueError("a transformed wire at a native block")
+            inputs_of.setdefault(c.dst, []).append(c)
+        for name, plan in plans.items():  # unconnected inputs: their fixed values, once
+            b = d.blocks[name]
+            wired = {c.dst_port for c in inputs_of.get(name, [])}
+            for port, bufs in plan.inputs.items():
+                if port not in wired and port in b.u:
+                    for buf in bufs:
+                        buf[...] = np.asarray(b.u[port], dtype=float).reshape(buf.shape)
+        # the Python blocks that go first: those whose outputs read only such blocks'
+        # (sources, blocks without feedthrough, and blocks fed by them alone); each of
+        # their outputs is staged: copied, right after it is computed, into a stable array
+        # per phase, so that the step pass of the step before (run after them) and the
+        # native blocks read the values of their own step
+        # Those without a step of their own go before the step pass of the step before
+        # (their outputs do not depend on it), the others right after it.
+        front: list[Block] = []
+        stepping = {b.name for b, *_ in passes.stepped}
+        for b, _, _, ft in passes.plan:
+            if b.name not in native and (not ft or all(
+                    c.src in {f.name for f in front} for c in inputs_of.get(b.name, []))):
+                front.append(b)
+        names_front = {b.name for b in front}
+        after = [b for b in front if b.name in stepping]
+        early = [b for b in front if b.name not in stepping]
+        if any(c.src in {a.name for a in after} for b in early
+               for c in inputs_of.get(b.name, [])):  # (an early block fed by a late one)
+            early, after = [], front
+        self.front = front
+        self.before = [p.before for p in plans.values() if p.before is not None]
+        stage: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
+
+        def staged(src: str, port: str) -> tuple[np.ndarray, np.ndarray]:
+            if (src, port) not in stage:
+                v = np.asarray(d.blocks[src].y[port], dtype=float)
+                stage[(src, port)] = (np.zeros(v.shape), np.zeros(v.shape))
+            return stage[(src, port)]
+
+        for b in front:
+            for port in b.outputs:
+                staged(b.name, port)
+        py_native = {(c.src, c.src_port) for c in d.connections
+                     if c.dst in native and c.src not in native}
+        recorded = []  # (trace array, source block, port) of every recorded signal
+        for arr, y, p in rec:
+            owner = next(b for b in passes.blocks if b.y is y)
+            recorded.append((arr, owner.name, p))
+            if owner.name not in native:
+                py_native.add((owner.name, p))
+        for key in py_native:
+            staged(*key)
+        self.stage = stage
+
+        def source(c, phase: int):
+            """Where connection ``c``'s value is at ``phase``: an array (a native block's
+            output, a staged one), or the source's output dict and port."""
+            if c.src in native:
+                return plans[c.src].outputs[phase][c.src_port]
+            if (c.src, c.src_port) in stage:
+                return stage[(c.src, c.src_port)][phase]
+            return d.blocks[c.src].y, c.src_port
+
+        self._source = source
+
+        def wires_into(name: str, phase: int) -> list[Op]:
+            out = []
+            for c in inputs_of.get(name, []):
+                for buf in plans[name].inputs.get(c.dst_port, []):
+                    src = source(c, phase)
+                    if not isinstance(src, np.ndarray):
+                        raise ValueError("a native block fed by an unstaged output")
+                    out.append(Copy(src, buf))
+            return out
+
+        def py_item(kind: str, b, phase: int, ws) -> tuple:
+            """A Python block's call at ``phase``: its wires (array or (dict, port)), and
+            for an output the staging of its ports."""
+            by_port = {c.dst_port: c for c in inputs_of.get(b.name, [])}
+            wires = [(u, ip, source(by_port[ip], phase) if ip in by_port else (y, op))
+                     for u, ip, y, op in ws]
+            out = [(b.y, port, stage[(b.name, port)][phase])
+                   for (src, port) in stage if src == b.name] if kind == "py" else []
+            return (kind, b, wires, out, ratio[b.name])
+
+        stepped = [(b, n, ws) for b, n, ws, _ in passes.stepped]
+        out_wires = {b.name: ws for b, n, ws in passes.outputs}
+        middle = [b for b, _, _, _ in passes.plan if b.name not in native
+                  and b.name not in names_front]
+        from .master import _OutputCheck
+
+        self._py_check = _OutputCheck(middle) if middle and master.check_outputs else None
+        self._full_check = passes.check
+        for phase in (0, 1):
+            heads = [py_item("py", b, phase, out_wires.get(b.name, ())) for b in early]
+            post = [py_item("py", b, phase, out_wires.get(b.name, ())) for b in after]
+            body: list = []  # the output pass after the Python sources
+            for b, _, _, ft in passes.plan:
+                if b.name in names_front:
+                    continue
+                if b.name in native:
+                    if ft:
+                        body += wires_into(b.name, phase)
+                    body += plans[b.name].output_ops[phase]
+                else:
+                    body.append(py_item("py", b, phase, out_wires.get(b.name, ())))
+            if self._py_check is not None:
+                body.append(("check", None, [], [], 1))
+            if master.check_outputs:
+                arrays = [a for name in native for a in plans[name].outputs[phase].values()
+                          if isinstance(a, np.ndarray)]
+                arrays += [v[phase] for (src, _), v in stage.items() if src in names_front]
+                body.append(finite_op(lib, arrays, self._check_failed))
+            for arr, name, port in recorded:
+                src = plans[name].outputs[phase][port] if name in native else \
+                    stage[(name, port)][phase]
+                body.append(Copy(src, arr, record=True))
+            for a, marr, jarr in autos:
+                body.append(Copy(a.mode_index, marr, record=True))
+                body.append(Copy(a.jump_count, jarr, record=True))
+            # the step pass of the step before (the other phase)
+            prev = 1 - phase
+            steps: list = []
+            for b, n, ws in stepped:
+                if b.name in native:
+                    if not b.feedthrough:
+                        steps += wires_into(b.name, prev)
+                    steps += plans[b.name].step_ops[prev]
+                else:
+                    steps.append(py_item("step", b, prev, ws))
+            self.items[(phase, True)] = self._segments(heads + post + body)
+            self.items[(phase, False)] = self._segments(heads + steps + post + body, steps)
+
+    def _segments(self, items: list, step: list | None = None) -> list:
+        """``items`` with each run of ops (consecutive copies merged into one) as one runner
+        segment (``step``: the ops of the step pass among them)."""
+        ids = {id(o) for o in step or () if isinstance(o, Op)}
+        out: list = []
+        run: list[Op] = []
+        copies: list[Copy] = []
+
+        def flush_copies() -> None:
+            if copies:
+                run.append(_copies(self.lib, list(copies), self.row))
+                copies.clear()
+
+        for it in items:
+            if isinstance(it, Copy):
+                copies.append(it)
+                continue
+            flush_copies()
+            if isinstance(it, Op):
+                run.append(it)
+                continue
+            if run:
+                out.append(_Segment(self.lib, run, ids))
+                run = []
+            out.append(it)
+        flush_copies()
+        if run:
+            out.append(_Segment(self.lib, run, ids))
+        return out
+
+    # -- running ----------------------------------------------------------------------------
+    def macro(self, k: int, t: float, t_prev: float, first: bool) -> None:
+        """Macro call ``k`` at ``t`` (``t_prev``: the step before's time, of its step
+        pass): phase ``k - k0`` mod 2 (``first``: the first one, which has no step pass
+        of a native step before it)."""
+        phase = self.phase
+        for fn in self.before:
+            fn(t)
+        passes = self.passes
+        for it in self.items[(phase, first)]:
+            if isinstance(it, _Segment):
+                run, n, i = it.run, len(it.ops), 0
+                run.args.t = t
+                while True:
+                    run.args.start = i
+                    i = run()
+                    if i >= n:
+                        break
+                    op = it.ops[i]
+                    passes.current = op.block
+                    self._handle(op, int(it.code[0]), t_prev if op in it.step else t, phase)
+                    passes.current = None
+                    i += 1
+                continue
+            kind, b, wires, out, n = it
+            if kind == "check":
+                self._py_check(t, k)
+                continue
+            # a sampled block between its samples: no call (its outputs hold; staged still)
+            due = n == 1 or not (k if kind == "py" else k - 1) % n
+            passes.current = b
+            if due:
+                for u, ip, src in wires:
+                    u[ip] = src if isinstance(src, np.ndarray) else src[0][src[1]]
+                if kind == "py":
+                    b.output(t)
+                else:
+                    b.do_step(t_prev, n * self.master.step)
+            for y, port, dst in out:
+                dst[...] = y[port]
+            passes.current = None
+        self.last = phase
+        self.phase = 1 - phase
+
+    def _handle(self, op: Op, code: int, t: float, phase: int) -> None:
+        """A call's unexpected result: its block's inputs wired for Python, its handler."""
+        if op.block is not None and op.block.name in self.plans:
+            self._wire_python(op.block, phase)
+        if op.handler is None:
+            op.call()  # raises KernelError for a refusal
+            return
+        op.handler(code, t)
+
+    def _wire_python(self, b: Block, phase: int) -> None:
+        """``b``'s input dict as the Python path would have it at ``phase``."""
+        for c in self.master.diagram.connections:
+            if c.dst == b.name:
+                src = self._source(c, phase)
+                b.u[c.dst_port] = src if isinstance(src, np.ndarray) else src[0][src[1]]
+
+    def _check_failed(self, code: int, t: float) -> None:
+        """A non-finite output somewhere: every block synced, the master's precise check
+        names it (and raises); a non-finite entry outside every port goes on."""
+        self.sync(self.phase)
+        k = round((t - self.master.t0) / self.master.step)
+        self._full_check.precise(t, k)
+
+    def sync(self, phase: int) -> None:
+        """Every block's Python state as after a native step of ``phase``."""
+        for name, plan in self.plans.items():
+            if plan.sync is not None:
+                plan.sync(phase)
+        for name in self.plans:
+            self._wire_python(self.master.diagram.blocks[name], phase)
+
+    def finish(self) -> None:
+        """After the last native step: every block's Python state as the Python path
+        leaves it."""
+        if self.last is not None:
+            self.sync(self.last)
+
+
+def address(a: np.ndarray) -> int:
+    """The address of an array's data (for a struct field declared as an address)."""
+    return int(a.__array_interface__["data"][0])
