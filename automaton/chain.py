@@ -378,7 +378,7 @@ class NativeStep:
             # the step pass of the step before (the other phase)
             prev = 1 - phase
             steps: list = []
-            for b, n, ws in stepped:
+            for b, _, ws in stepped:
                 if b.name in native:
                     if not b.feedthrough:
                         steps += wires_into(b.name, prev)
@@ -487,7 +487,7 @@ class NativeStep:
 
     def sync(self, phase: int) -> None:
         """Every block's Python state as after a native step of ``phase``."""
-        for name, plan in self.plans.items():
+        for plan in self.plans.values():
             if plan.sync is not None:
                 plan.sync(phase)
         for name in self.plans:

@@ -114,12 +114,23 @@ def vertex_frequencies(sc: Scenario, params: QuadrotorParams) -> np.ndarray:
     gain from an attitude acceleration w to that axis's angle error under the MPC's
     unconstrained first move (:func:`~components.quadrotor.disturbances.
     most_sensitive_frequency`)."""
-    mpc = controllers(sc, params)[0]
-    dt, m = sc.dt, mpc.m
+    from .controllers import design
+
+    ctx = Context(sc, params)
     out = np.array(sc.disturbance.vertex_frequency, dtype=float)
+    # the loop's own (a design of the MPC's table, cached: every copy of a batch, every
+    # run of a sweep worker asks for the same thousands of resolvents)
+    own = design(_sensitive_frequencies, ctx.settings("mpc"), ctx.model)
+    return np.where(out > 0, out, own)
+
+
+def _sensitive_frequencies(s, model) -> np.ndarray:
+    """Per axis, the frequency (Hz) at which the MPC of ``s`` amplifies an attitude
+    acceleration most (:func:`~components.quadrotor.disturbances.most_sensitive_frequency`)."""
+    mpc = mpc_design(s, model)
+    dt, m = model.dt, mpc.m
+    out = np.zeros(3)
     for j in range(3):
-        if out[j] > 0:
-            continue
         bw = np.zeros(6)
         bw[j], bw[3 + j] = 0.5 * dt ** 2, dt
         out[j] = most_sensitive_frequency(mpc.A, mpc.B, mpc.Kx[:m], mpc.Ku[:m], bw,

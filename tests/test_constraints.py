@@ -253,18 +253,20 @@ def test_a_fixed_mpc_on_the_bound_loses_it_under_a_vertex_w_the_tube_keeps():
     assert tube.nominal.fallbacks == 0 and tube.clipped == 0
 
 
-def test_kernels_refuse_designs_with_state_bounds():
+def test_the_tube_kernel_refuses_designs_with_state_bounds():
+    """The MPC's box test and batched QP take a design's state and output rows (issue 38);
+    the tube's compiled step holds input boxes only: its block steps in numpy (its QPs
+    compiled)."""
     mpc = _instance(0)[0]
-    assert not fits(mpc)
-    with pytest.raises(ParameterError, match="compiled MPC kernels serve input and rate"):
-        mpc.kernel_arrays  # noqa: B018
+    assert not fits(mpc) and fits(mpc, outputs=True)
+    assert mpc.kernel_arrays.nv == mpc.n_bounds > 2 * mpc.Nc * mpc.m
     block = MPCController("c", mpc, instances=3, period=None, kernel="auto")
-    assert block._lib is None and block._qp is None
+    assert block._lib is not None and block._qp is not None
     assert block.active.shape == (3, mpc.n_bounds)
     A, B, w_bar, kw = _double_integrator()
     tube = TubeMPC(A, B, **kw, w_bar=w_bar, x_min=[-0.5, -0.6], x_max=[0.5, 0.6])
     tb = TubeController("t", tube, instances=2)
-    assert tb._lib is None and tube._lone() is False
+    assert tb._lib is None and tb._qp is not None and tube._lone() is False
 
 
 def test_error_paths():

@@ -191,7 +191,7 @@ class ControllerBlock(Block):
         """The lone block's part in a native step (:mod:`automaton.chain`): its compiled
         kernel object's ops (MPC, tube) into the output of each phase, then ``u_prev``;
         None where the kernel object has none (numpy, extra inputs)."""
-        from hycosim.automaton.chain import Plan, copy_op, library
+        from hycosim.automaton.chain import Plan, copy_op
 
         make = getattr(self._k, "native_ops", None)
         if not self.batched or make is None or self._lone is None:
@@ -201,7 +201,6 @@ class ControllerBlock(Block):
         ops = [make(None, 0, U) for U in outs]
         if any(o is None for o in ops):
             return None
-        lib = library()
 
         def sync(phase: int) -> None:
             self._flip = f0 ^ 1 ^ phase
@@ -304,7 +303,8 @@ class MPCController(ControllerBlock):
         self.plans = np.zeros((self.N, max(d.Nc * d.m for d in designs)))
         self.active = np.zeros((self.N, max(d.n_bounds for d in designs)),
                                dtype=np.int8)  # QP warm starts
-        if not all(fits(d) for d in designs):
+        # (a design with state or output bounds: its rows in the box test and the QPs)
+        if not all(fits(d, outputs=True) for d in designs):
             self._lib = self._qp = None
         self._k = self._kernel("mpc", kernel, self._reference())
 
@@ -387,7 +387,9 @@ class TubeController(ControllerBlock):
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True
         if not all(fits(d.nominal, d.n, d.m) for d in designs):
-            self._lib = self._qp = None
+            self._lib = None  # the tube's step holds input boxes only: numpy's
+            if not all(fits(d.nominal, outputs=True) for d in designs):
+                self._qp = None  # (its QPs in one compiled call where they fit)
         if tube.targets:
             self._lib = None
         self._k = self._kernel("tube", kernel, self._reference())
@@ -550,7 +552,7 @@ class SwitchingController(HybridFamily):
         the round's handler), each controller's compiled ops for its mode's instances,
         then the applied input back to every controller; None where a guard is Python's
         or a controller has no compiled ops."""
-        from hycosim.automaton.chain import Op, Plan, copy_op, library
+        from hycosim.automaton.chain import Op, Plan, copy_op
 
         if not self.batched or self._lib is None or self._py_guards or \
                 set(self._norm_in) - {"x"}:
@@ -560,7 +562,6 @@ class SwitchingController(HybridFamily):
             return None
         f0 = self._flip
         outs = [self._outs[f0 ^ 1 ^ p] for p in (0, 1)]
-        lib = library()
         ops: list[list] = []
         for U in outs:
             mine = [Op(self._round, t_field="t", handler=self._native_round)]

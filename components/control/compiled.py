@@ -35,7 +35,7 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
         int k; const int64_t *rows; int nz; int nv; int nd; int m; const double *Z;
         const double *WT; const double *M; const double *lo; const double *hi;
         const double *lo0?; const double *hi0?; int8_t *act?; double *plans; int8_t *status;
-        int64_t *info; int maxit"""),
+        int64_t *info; int maxit; double *lamy?; int ny0"""),
     Signature("k_tube_select", """
         int N; const int64_t *mode?; int64_t code; int n; int m; int ndist; int nd;
         const double *X; const double *Up; const double *D?; double *Zs; double *Vs;
@@ -52,11 +52,15 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
 LIMITS = {"nz": 256, "nv": 512, "n": 64, "m": 64}
 
 
-def fits(mpc, n: int = 0, m: int = 0) -> bool:
+def fits(mpc, n: int = 0, m: int = 0, *, outputs: bool = False) -> bool:
     """Whether a :class:`~components.control.mpc.LinearMPC` design (with the tube's
-    ``n``, ``m``) fits the kernels' buffers; a design with state or output bounds never
-    does (the kernels hold input boxes only)."""
-    return (not getattr(mpc, "p", 0) and mpc.nz <= LIMITS["nz"] and
+    ``n``, ``m``) fits the kernels' buffers. A design with state or output bounds fits
+    only with ``outputs`` (the MPC's box test and the batched QP treat their rows as the
+    input's; the tube's step holds input boxes only)."""
+    p = getattr(mpc, "p", 0)
+    if p and not outputs:
+        return False
+    return (mpc.nz <= LIMITS["nz"] and mpc.n_bounds <= LIMITS["nv"] and
             2 * mpc.Nc * mpc.m <= LIMITS["nv"] and n <= LIMITS["n"] and m <= LIMITS["m"])
 
 
@@ -170,11 +174,14 @@ class QPTwin(Twin):
     def __init__(self, ref, lib) -> None:
         super().__init__(ref, lib, LIBRARY)
 
-    def solve(self, mpc, Z, rows, du0, active, plans, status, info) -> None:
+    def solve(self, mpc, Z, rows, du0, active, plans, status, info, lamy=None) -> None:
         """Rows ``rows`` of ``Z``: ``plans``, ``status`` (OPTIMAL, or left FALLBACK for
-        the caller), ``info`` and the warm starts ``active`` written in place."""
+        the caller), ``info`` and the warm starts ``active`` written in place; with
+        ``lamy`` (N,) each solved row's largest state/output-bound multiplier."""
         lo0, hi0 = (None, None) if du0 is None else du0
         k = mpc.kernel_arrays
-        self.bind("k_mpc_qp", k=len(rows), rows=rows, nz=mpc.nz, nv=k.nv, nd=k.nv // 2,
+        nd = mpc.Nc * mpc.m
+        self.bind("k_mpc_qp", k=len(rows), rows=rows, nz=mpc.nz, nv=k.nv, nd=nd,
                   m=mpc.m, Z=Z, WT=k.WT, M=k.M, lo=k.lo, hi=k.hi, lo0=lo0, hi0=hi0,
-                  act=active, plans=plans, status=status, info=info, maxit=k.maxit)()
+                  act=active, plans=plans, status=status, info=info, maxit=k.maxit,
+                  lamy=lamy, ny0=2 * nd)()

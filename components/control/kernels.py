@@ -128,14 +128,18 @@ class MPCKernel(ControlKernel):
         np.concatenate([b.rows(p) for p in b._extra], axis=1, out=out)
 
     def qp_rows(self, Z: np.ndarray, plans: np.ndarray, idx: np.ndarray, active: np.ndarray,
-                qp) -> np.ndarray:
+                qp, softened: bool = False):
         """The QPs of rows ``idx`` of ``Z`` (the design's batched QP, through the kernel
-        object ``qp`` or numpy); their status codes. With tuning groups each group's rows
-        go to its own design, gathered into arrays of that design's widths."""
+        object ``qp`` or numpy); their status codes (and with ``softened`` the instances
+        whose soft plan left a state or output bound). With tuning groups each group's
+        rows go to its own design, gathered into arrays of that design's widths."""
         b = self.block
         if b.groups is None:
-            return b.mpc._qp_rows(Z, plans, None, idx, active, qp)
+            status = b.mpc._qp_rows(Z, plans, None, idx, active, qp)
+            soft = np.array(b.mpc._soft_rows if b.mpc.soft else [], dtype=np.int64)
+            return (status, soft) if softened else status
         status = np.empty(len(idx), dtype=np.int8)
+        soft_all = []
         for g, pos, inst in b.groups.split(idx):
             mpc = b.designs[g]
             nd, nb = mpc.Nc * mpc.m, mpc.n_bounds
@@ -144,7 +148,10 @@ class MPCKernel(ControlKernel):
             Ag = np.ascontiguousarray(active[inst, :nb])
             status[pos] = mpc._qp_rows(Zg, Pg, None, np.arange(len(inst)), Ag, qp)
             plans[inst, :nd], active[inst, :nb] = Pg, Ag
-        return status
+            if mpc.soft and mpc._soft_rows:
+                soft_all.append(np.asarray(inst)[np.array(mpc._soft_rows, dtype=np.int64)])
+        soft = np.sort(np.concatenate(soft_all)) if soft_all else np.zeros(0, dtype=np.int64)
+        return (status, soft) if softened else status
 
 
 class TubeKernel(ControlKernel):
@@ -277,14 +284,17 @@ class MPCTwin(_ControlTwin):
         failures among them logged (``fb``: the fallback counts before the step)."""
         b, ref = self._b, self.reference
         counts = b.counts
+        softened = np.zeros(0, dtype=np.int64)
         if refused:  # the instances that fail the box test: their QPs in one call
             idx = b.rej[:refused]
-            status = ref.qp_rows(b.Z, b.plans, idx, b.act, ref.qp)
+            status, softened = ref.qp_rows(b.Z, b.plans, idx, b.act, ref.qp, softened=True)
             U[idx] = b.U_prev[idx] + b.plans[idx, :ref.block.m]
             counts[idx, status] += 1
         new = np.flatnonzero(counts[:, FALLBACK] != fb)
         if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
             ref.log(t, new, "solver failure")
+        if softened.size:  # the hard bounds could not all hold (a soft design's plan)
+            ref.log(t, softened, "softened")
 
     def native_ops(self, modes, code: int, U) -> list | None:
         """The ops of a native step (:mod:`automaton.chain`) that serve the instances whose

@@ -487,12 +487,9 @@ class LinearMPC:
     @property
     def kernel_arrays(self) -> KernelArrays:
         """The condensed problem as the compiled kernels read it (:class:`KernelArrays`);
-        a design with state or output bounds has none (the kernels hold input boxes only,
-        and would drop the other bounds)."""
-        if self.p:
-            raise ParameterError(f"the compiled MPC kernels serve input and rate bounds only; "
-                                 f"this design has {self.p} state/output bounds per step "
-                                 f"(its blocks take the numpy path).")
+        with state or output bounds their rows follow the input's in every array (the box
+        test and the batched QP treat them alike; the tube's compiled step, which holds
+        input boxes only, refuses such a design: :func:`~components.control.compiled.fits`)."""
         return KernelArrays(self._WT, self._centre, self._half, self._M, self._vlo, self._vhi,
                             self._nv, self._maxit)
 
@@ -775,7 +772,11 @@ class LinearMPC:
         st = np.full(len(Z), FALLBACK, dtype=np.int8)
         info = np.zeros((len(Z), 2), dtype=np.int64)
         if qp is not None:
-            qp.solve(self, Z, rows, du0, active, plans, st, info)
+            lamy = np.zeros(len(Z)) if self.p else None
+            qp.solve(self, Z, rows, du0, active, plans, st, info, lamy)
+            if self.p:  # what the exact penalty's test below reads (as the reference sets)
+                for i in rows[st[rows] == OPTIMAL].tolist():
+                    self._lam_y_of[i] = float(lamy[i])
         else:
             for i in rows.tolist():
                 b0 = None if du0 is None else (du0[0][i], du0[1][i])

@@ -214,7 +214,10 @@ def most_sensitive_frequency(A, B, Kx, Ku, Bw, Ce, dt: float, points: int = 4000
     ce = np.concatenate([np.asarray(Ce, dtype=float), np.zeros(m)])
     f = np.linspace(0.5 / (points * dt), 0.5 / dt, points, endpoint=False)
     eye = np.eye(n + m)
-    gain = np.array([abs(ce @ np.linalg.solve(np.exp(2j * np.pi * fk * dt) * eye - Acl, bw))
-                     for fk in f])
+    # every frequency's resolvent in one stacked solve (LAPACK's gesv per matrix, as one
+    # solve per frequency would call it)
+    M = np.exp(2j * np.pi * f * dt)[:, None, None] * eye - Acl
+    gain = np.abs(np.linalg.solve(M, np.broadcast_to(bw, (points, n + m))[..., None])[..., 0]
+                  @ ce)
     k = int(np.argmax(gain))
     return float(f[k]), float(gain[k])

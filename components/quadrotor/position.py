@@ -280,7 +280,7 @@ class PositionTwin(Twin):
         """The native step of ``blk`` (:class:`automaton.chain.Plan`): outputs in buffer
         f0 ^ 1 ^ p at phase p; the observer in place (its estimate copied out with the
         outputs, as the block's own copy is)."""
-        from hycosim.automaton.chain import Op, Plan, copy_op, library
+        from hycosim.automaton.chain import Op, Plan, copy_op
 
         b = self._in
         f0 = self._flip
@@ -295,7 +295,6 @@ class PositionTwin(Twin):
             b.obs[:] = (p.m, p.g, 1.0 - math.exp(-self.reference.bandwidth * h), h)
             self._observe.args.has_prev = 1
         est = (np.zeros_like(b.d_hat), np.zeros_like(b.d_hat))  # disturbance_estimate
-        lib = library()
 
         def flip(q: int) -> int:
             return f0 ^ 1 ^ q

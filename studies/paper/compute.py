@@ -62,8 +62,8 @@ def agent_steps(rows: list[dict], envelope: dict | None, fault_budget: str | Non
     total = 0
     for r in rows:
         scen = r.get("scenario", "")
-        if r.get("source") not in ("sweep", "detail") or not scen:
-            continue
+        if r.get("source") not in ("sweep", "detail") or r.get("arch") == "nmpc" or not scen:
+            continue  # (the NMPC's rows: single-agent iterations, not a formation)
         if scen not in memo:
             sc = load_scenario(scen, over)
             memo[scen] = _steps(sc.duration, sc.dt) * sc.formation.agents
