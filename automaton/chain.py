@@ -209,6 +209,9 @@ class NativeStep:
         self.plans: dict[str, Plan] = {}
         self.phase = 0
         self.last: int | None = None  # the phase of the last native step (for finish)
+        #: a handler of the step pass (of the step before) is running: if it raises, the
+        #: run failed in that step
+        self.failed_in_step = False
 
     # -- building ---------------------------------------------------------------------------
     @classmethod
@@ -438,7 +441,10 @@ class NativeStep:
                         break
                     op = it.ops[i]
                     passes.current = op.block
+                    # a handler that raises in the step pass fails the step before
+                    self.failed_in_step = op in it.step
                     self._handle(op, int(it.code[0]), t_prev if op in it.step else t, phase)
+                    self.failed_in_step = False
                     passes.current = None
                     i += 1
                 continue
@@ -455,7 +461,9 @@ class NativeStep:
                 if kind == "py":
                     b.output(t)
                 else:
+                    self.failed_in_step = True
                     b.do_step(t_prev, n * self.master.step)
+                    self.failed_in_step = False
             for y, port, dst in out:
                 dst[...] = y[port]
             passes.current = None

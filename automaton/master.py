@@ -203,6 +203,8 @@ class Master:
         self.record_dtype = record_dtype
         self._stop_requested = False
         self._run: _Run | None = None  # the run in progress, for :meth:`snapshot`
+        #: the macro steps the last run made natively (:mod:`automaton.chain`; 0: none)
+        self.native_steps = 0
         blocks = diagram.blocks
         self._ratio = {n: self._period_ratio(b) for n, b in blocks.items()}
         if record is None:
@@ -712,6 +714,7 @@ class _Run:
         t0, h, every = master.t0, master.step, master.record_every
         k, t, n_rec, before = 0, t0, 0, 0
         native, row, start = None, np.zeros(1, dtype=np.int64), 1
+        master.native_steps = 0
         try:
             for k in range(n_steps + 1):
                 t = t0 + k * h
@@ -751,9 +754,13 @@ class _Run:
                     native = NativeStep.build(master, passes, rec, autos, row)
                     self.native = native
         finally:
+            if native is not None and native.failed_in_step:
+                # it failed in the step pass of the step before, as Python would report it
+                k, t, before = k - 1, t0 + (k - 1) * h, before - 1
             self.k, self.t, self.before = k, t, before
             if native is not None:
                 native.finish()
+                master.native_steps = max(k - start + 1, 0)
 
     def partial(self) -> Trace:
         """The trace of a failed run, up to the failing step."""

@@ -26,12 +26,13 @@ SLOW = {"test_animate", "test_cli", "test_controller_fmu", "test_docs", "test_fm
         "test_scale", "test_fault", "test_fault_loss", "test_study_fault", "test_study_tune",
         "test_own_model", "test_study_figures_written", "test_fmu_systems",
         "test_fmu_loading", "test_regimes", "test_constraints", "test_namespace",
-        "test_fmu_cli", "test_readme", "test_ssp_figure", "test_batched_tunings"}
+        "test_fmu_cli", "test_readme", "test_ssp_figure", "test_batched_tunings",
+        "test_native_step"}
 NEEDS_CC = {"test_controller_fmu", "test_fmi_coverage", "test_fmu", "test_fmu_swap",
             "test_kernels", "test_ssp", "test_interop", "test_hostile_sweep", "test_hostile_run",
             "test_hostile_kernels", "test_fmi_names", "test_fmi1", "test_fmi_archive",
             "test_own_model", "test_fmu_systems", "test_fmu_loading", "test_fmu_cli",
-            "test_ssp_figure", "test_batched_tunings"}
+            "test_ssp_figure", "test_batched_tunings", "test_native_step"}
 #: Single tests in otherwise fast files that take seconds each.
 SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_multirate_times_are_exact_over_a_million_steps",

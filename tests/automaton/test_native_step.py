@@ -1,0 +1,198 @@
+"""The native macro step (D31, :mod:`automaton.chain`): a master that runs its steps
+after the first as native calls gives the trace of the Python steps (and of the numpy
+kernels, to 1e-9), its events, counts and errors; Python blocks run where they are."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hycosim.automaton import Block, Diagram, Master
+from hycosim.automaton.blocks import Constant
+from hycosim.automaton.exceptions import SimulationError
+from hycosim.components.quadrotor.plant import QuadrotorFleet
+from hycosim.studies.builder import build
+from hycosim.studies.scenario import load_scenario
+
+TOL = 1e-9
+
+
+def _run(sc, native: bool, seeds=(1, 2)):
+    d, info = build(sc, seeds=list(seeds))
+    m = Master(d, sc.dt, record=info.record, native=native)
+    return m.run(sc.duration), info, m
+
+
+def _controllers(info):
+    out = []
+    for b in info.controllers:
+        out += list(getattr(b, "controllers", {}).values()) or [b]
+    return out
+
+
+@pytest.mark.parametrize("scenario,kind", [
+    ("paper-noise", "hybrid"),        # the switch's jumps: the round's handler
+    ("regime-bounds", "tube"),        # refused instances' QPs, projections
+    ("regime-bounds", "mpc"),
+    ("paper-fault", "mpc"),           # the mixer's efficiency table rebound at the fault
+    ("regime-mismatch", "hybrid"),    # a delay and a lagged mixer: Python in the middle
+    ("paper-maneuver", "pd"),         # a sine and a sum; the numpy feedback in the middle
+    ("paper-bursts", "lqr"),          # a sampled Python source
+    ("regime-worst-case", "mpc"),     # state bounds, softened plans
+])
+def test_native_steps_give_the_python_trace(scenario, kind):
+    sc = load_scenario(scenario, {"duration": 2.0, "controller.kind": kind})
+    (py, info_p, m_p), (nat, info_n, m_n) = (_run(sc, False), _run(sc, True))
+    assert m_p.native_steps == 0 and m_n.native_steps == len(nat.t) - 1
+    assert py.signals.keys() == nat.signals.keys() and np.array_equal(py.t, nat.t)
+    for name, a in py.signals.items():
+        assert np.max(np.abs(a - nat.signals[name])) <= TOL, name
+    for name in py.modes:
+        assert np.array_equal(py.modes[name], nat.modes[name])
+        assert np.array_equal(py.jump_counts[name], nat.jump_counts[name])
+    assert [(j.t, j.instance, j.edge, j.guard) for j in py.jumps] == \
+        [(j.t, j.instance, j.edge, j.guard) for j in nat.jumps]
+    for a, b in zip(_controllers(info_p), _controllers(info_n), strict=True):
+        assert np.array_equal(a.counts, b.counts)
+        assert a.events == b.events
+        assert np.array_equal(getattr(a, "projected", 0), getattr(b, "projected", 0))
+
+
+def test_native_steps_equal_the_numpy_kernels(monkeypatch):
+    """The scaling benchmark's ring (16 agents, noise from t = 0): compiled native steps
+    against every block's numpy path, to 1e-9."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "scaling", Path(__file__).resolve().parents[2] / "studies" / "benchmarks" / "scaling.py")
+    scaling = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scaling)
+    sc = scaling.scenario(16, 1.0)
+    d, info = build(sc)
+    m = Master(d, sc.dt, record=info.record)
+    nat = m.run(sc.duration)
+    assert m.native_steps == len(nat.t) - 1
+    monkeypatch.setenv("HYCOSIM_KERNEL", "numpy")
+    d, info = build(sc)
+    m = Master(d, sc.dt, record=info.record)
+    ref = m.run(sc.duration)
+    assert m.native_steps == 0
+    for name, a in ref.signals.items():
+        assert np.max(np.abs(a - nat.signals[name])) <= TOL * max(1.0, np.max(np.abs(a))), name
+
+
+def test_the_state_sync_after_the_run_is_the_python_state():
+    """After a native run every block's Python state is the Python run's: a second run of
+    the same master (which re-initialises) and get_state agree."""
+    sc = load_scenario("paper-noise", {"duration": 1.0})
+    d1, i1 = build(sc, seeds=[3])
+    d2, i2 = build(sc, seeds=[3])
+    m1, m2 = Master(d1, sc.dt, record=i1.record, native=False), \
+        Master(d2, sc.dt, record=i2.record, native=True)
+    m1.run(sc.duration)
+    m2.run(sc.duration)
+    for name in ("plant", "law", "layer"):
+        s1, s2 = d1.blocks[name].get_state(), d2.blocks[name].get_state()
+        a, b = (np.concatenate([np.ravel(np.asarray(x, dtype=float)) for x in
+                                (s if isinstance(s, tuple) else (s,)) if x is not None])
+                for s in (s1, s2))
+        assert np.array_equal(a, b), name
+    for name in ("plant", "err", "ctrl", "mixer"):
+        for port, v in d1.blocks[name].y.items():
+            assert np.array_equal(v, d2.blocks[name].y[port]), (name, port)
+    assert np.array_equal(m1.run(0.5)["state"], m2.run(0.5)["state"])  # again, from t0
+
+
+class _Poison(Block):
+    """A source that gives ``value`` from ``t_bad`` on (1 before)."""
+
+    def __init__(self, name, shape, t_bad, value):
+        super().__init__(name, outputs={"out": shape})
+        self.t_bad, self.value, self.shape = t_bad, value, shape
+
+    def output(self, t):
+        self.y["out"] = np.full(self.shape, self.value if t >= self.t_bad - 1e-12 else 0.0)
+
+
+def _plant_loop(t_bad: float, value: float, native: bool):
+    n = 3
+    d = Diagram([QuadrotorFleet("plant", n, array_ports=True, x0=np.zeros((n, 12))),
+                 Constant("f_t", np.full(n, 19.62)), _Poison("tau", (n, 3), t_bad, value)])
+    d.connect("tau.out", "plant.torque")
+    for port in ("noise", "disturbance"):
+        d.add(_Poison(f"zero_{port}", (n, 3), 1e9, 0.0))
+        d.connect(f"zero_{port}.out", f"plant.{port}")
+    d.add(_Poison("ft", (n, 1), 1e9, 0.0))
+    d.connect("ft.out", "plant.f_t")
+    m = Master(d, 0.01, native=native)
+    with pytest.raises(SimulationError) as err:
+        m.run(0.2)
+    return err.value, m
+
+
+def test_a_non_finite_state_fails_as_the_python_step_does():
+    """The plant's step op returns 'bad': its handler raises the Python step's error
+    (the block, the port, the index, the time) and the partial trace is the same."""
+    got = [_plant_loop(0.05, 1e300, native) for native in (False, True)]  # finite: the state
+    (e_py, _), (e_nat, m_nat) = got
+    assert m_nat.native_steps > 0
+    assert str(e_nat) == str(e_py) and "became non-finite in the step from t = 0.05" in str(e_py)
+    assert (e_nat.t, e_nat.block, e_nat.port, e_nat.index) == \
+        (e_py.t, e_py.block, e_py.port, e_py.index)
+    assert np.array_equal(e_nat.trace["plant.state"], e_py.trace["plant.state"])
+
+
+def test_a_non_finite_output_is_named_by_the_precise_check():
+    """A NaN from a Python source reaching native blocks: the native finite check stops
+    and the master's precise check names the first bad output, as in Python."""
+    sc = load_scenario("paper-noise", {"duration": 0.3})
+    errors = []
+    for native in (False, True):
+        d, info = build(sc, seeds=[1])
+        bad = _Poison("push_bad", (4, 3), 0.1, np.nan)
+        d.blocks["push"].output = lambda t, b=d.blocks["push"], p=bad: (
+            p.output(t), b.y.__setitem__("out", p.y["out"]))
+        m = Master(d, sc.dt, record=info.record, native=native)
+        with pytest.raises(SimulationError) as err:
+            m.run(sc.duration)
+        errors.append(err.value)
+    assert str(errors[0]) == str(errors[1]) and errors[0].block == "push"
+
+
+def test_a_stop_request_ends_between_macro_steps():
+    """request_stop from a Python source: the run ends after that step's sample, as the
+    Python steps end it."""
+    sc = load_scenario("paper-noise", {"duration": 1.0})
+    traces = []
+    for native in (False, True):
+        d, info = build(sc, seeds=[1])
+        m = Master(d, sc.dt, record=info.record, native=native)
+        ref = d.blocks["reference"]
+        f = ref.output
+
+        def stop_at(t, f=f, m=m):
+            f(t)
+            if t >= 0.37 - 1e-12:
+                m.request_stop()
+
+        ref.output = stop_at
+        traces.append(m.run(sc.duration))
+    a, b = traces
+    assert a.meta["stopped"] and b.meta["stopped"] and np.array_equal(a.t, b.t)
+    assert np.array_equal(a["state"], b["state"])
+
+
+def test_native_steps_only_where_they_apply(monkeypatch):
+    """Off by choice, for the numpy kernels, for another scheme, a thinned trace, or with
+    the runner switched off alone (HYCOSIM_KERNEL_OFF=chain)."""
+    sc = load_scenario("paper-noise", {"duration": 0.2})
+    d, info = build(sc, seeds=[1])
+    for kw in ({"native": False}, {"scheme": "jacobi"}, {"record_every": 2},
+               {"record_dtype": "float32"}):
+        m = Master(d, sc.dt, record=info.record, **kw)
+        m.run(sc.duration)
+        assert m.native_steps == 0, kw
+    monkeypatch.setenv("HYCOSIM_KERNEL_OFF", "chain")
+    m = Master(d, sc.dt, record=info.record)
+    m.run(sc.duration)
+    assert m.native_steps == 0
