@@ -39,7 +39,8 @@ from .native import Call, Library, Signature, choose
 if TYPE_CHECKING:
     from .block import Block
 
-__all__ = ["CHAIN", "Copy", "NativeStep", "Op", "Plan", "copy_op", "finite_op", "watch_op"]
+__all__ = ["CHAIN", "Copy", "NativeStep", "Op", "Plan", "PyCall", "copy_op", "finite_op",
+           "watch_op"]
 
 HERE = Path(__file__).resolve().parent
 
@@ -136,6 +137,17 @@ class Copy:
         self.spec = (address(src), address(dst), rows, width, ss, width,
                      target.nbytes if record else 0)
         self.keep = (src, dst)
+
+
+class PyCall:
+    """A Python call among a block's ops (guards a block evaluates in Python before its
+    compiled round, say): ``fn(t)``, with the block's inputs wired for Python first. It
+    splits the native run it sits in."""
+
+    __slots__ = ("fn", "block")
+
+    def __init__(self, fn: Callable[[float], None]):
+        self.fn, self.block = fn, None
 
 
 def copy_op(src: np.ndarray, dst: np.ndarray) -> Copy:
@@ -253,8 +265,10 @@ class NativeStep:
                     raise ValueError("a step op that reads the time")  # (it would get t_k)
             for ops in (*plan.output_ops, *plan.step_ops):
                 for o in ops:
-                    if isinstance(o, Op):
+                    if isinstance(o, (Op, PyCall)):
                         o.block = d.blocks[name]
+                if any(isinstance(o, PyCall) for o in ops) and ops in plan.step_ops:
+                    raise ValueError("a Python call in the step pass")
         ratio = master._ratio
         inputs_of: dict[str, list] = {}
         for c in d.connections:
@@ -415,6 +429,8 @@ class NativeStep:
             if run:
                 out.append(_Segment(self.lib, run, ids))
                 run = []
+            if isinstance(it, PyCall):
+                it = ("call", it.block, [], it.fn, 1)
             out.append(it)
         flush_copies()
         if run:
@@ -451,6 +467,12 @@ class NativeStep:
             kind, b, wires, out, n = it
             if kind == "check":
                 self._py_check(t, k)
+                continue
+            if kind == "call":  # a block's Python among its ops: its inputs wired first
+                passes.current = b
+                self._wire_python(b, phase)
+                out(t)
+                passes.current = None
                 continue
             # a sampled block between its samples: no call (its outputs hold; staged still)
             due = n == 1 or not (k if kind == "py" else k - 1) % n

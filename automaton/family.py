@@ -268,6 +268,16 @@ class HybridFamily(Block):
         return self._fire.round(t, lambda i: self._guard_values(self._edges[i], t, cache),
                                 self._nan)
 
+    def _python_guards(self, t: float) -> None:
+        """The guards the compiled round does not compute, evaluated into its rows of G
+        (and the cache the jump records read), as :meth:`_round_c` evaluates them."""
+        b = self._cb
+        cache = self._cache = self._round_guards(t, nan=False, skip=self._norm_ids)
+        for r, e in enumerate(self._guard_edges):
+            hit = cache.get(id(e.guard))
+            if hit is not None:  # else no instance is in a mode this guard leaves
+                b.G[r] = hit[0]
+
     def _round_c(self, t: float) -> np.ndarray | None:
         """:meth:`Firing.round` in one compiled call (the guards evaluated here, once per
         round, the compiled ones by the kernel)."""
@@ -301,8 +311,9 @@ class HybridFamily(Block):
             return
         if n < 0:  # a NaN guard: numpy's round names it
             fired = self._round_numpy(t)
-        else:
-            cache = self._cache = {}
+        else:  # (the guards evaluated in Python before the round are in the cache)
+            cache = self._cache if self._py_guards else {}
+            self._cache = cache
             for r, e in self._norm_rows:
                 cache[id(e.guard)] = (self._cb.G[r], False)
             fired = self._cb.fired

@@ -547,15 +547,14 @@ class SwitchingController(HybridFamily):
         self.y["u"] = U if self.batched else U[0]
 
     def native_plan(self, h: float):
-        """The switch's part in a native step (:mod:`automaton.chain`): the family's
-        compiled round (a jump: its records, resets and the entered controller's start in
-        the round's handler), each controller's compiled ops for its mode's instances,
-        then the applied input back to every controller; None where a guard is Python's
-        or a controller has no compiled ops."""
-        from hycosim.automaton.chain import Op, Plan, copy_op
+        """The switch's part in a native step (:mod:`automaton.chain`): the guards a
+        switching law evaluates in Python, the family's compiled round (a jump: its
+        records, resets and the entered controller's start in the round's handler), each
+        controller's compiled ops for its mode's instances, then the applied input back to
+        every controller; None where a controller has no compiled ops."""
+        from hycosim.automaton.chain import Op, Plan, PyCall, copy_op
 
-        if not self.batched or self._lib is None or self._py_guards or \
-                set(self._norm_in) - {"x"}:
+        if not self.batched or self._lib is None or set(self._norm_in) - {"x"}:
             return None
         makers = [getattr(c._k, "native_ops", None) for c in self._ctrl_list]
         if any(m is None for m in makers):
@@ -563,8 +562,13 @@ class SwitchingController(HybridFamily):
         f0 = self._flip
         outs = [self._outs[f0 ^ 1 ^ p] for p in (0, 1)]
         ops: list[list] = []
+        def guards(t: float) -> None:  # a switching law's guards, Python's
+            self._rows_view = self.u
+            self._python_guards(t)
+
         for U in outs:
-            mine = [Op(self._round, t_field="t", handler=self._native_round)]
+            mine = [PyCall(guards)] if self._py_guards else []
+            mine += [Op(self._round, t_field="t", handler=self._native_round)]
             for code, make in enumerate(makers):
                 got = make(self.mode_index, code, U)
                 if got is None:

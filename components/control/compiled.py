@@ -173,15 +173,24 @@ class QPTwin(Twin):
 
     def __init__(self, ref, lib) -> None:
         super().__init__(ref, lib, LIBRARY)
+        # a bound call per design, its per-call arrays set anew (binding costs ten sets)
+        self._calls: dict[int, tuple] = {}
 
     def solve(self, mpc, Z, rows, du0, active, plans, status, info, lamy=None) -> None:
         """Rows ``rows`` of ``Z``: ``plans``, ``status`` (OPTIMAL, or left FALLBACK for
         the caller), ``info`` and the warm starts ``active`` written in place; with
         ``lamy`` (N,) each solved row's largest state/output-bound multiplier."""
         lo0, hi0 = (None, None) if du0 is None else du0
-        k = mpc.kernel_arrays
-        nd = mpc.Nc * mpc.m
-        self.bind("k_mpc_qp", k=len(rows), rows=rows, nz=mpc.nz, nv=k.nv, nd=nd,
-                  m=mpc.m, Z=Z, WT=k.WT, M=k.M, lo=k.lo, hi=k.hi, lo0=lo0, hi0=hi0,
-                  act=active, plans=plans, status=status, info=info, maxit=k.maxit,
-                  lamy=lamy, ny0=2 * nd)()
+        per = dict(k=len(rows), rows=rows, Z=Z, lo0=lo0, hi0=hi0, act=active, plans=plans,
+                   status=status, info=info, lamy=lamy)
+        hit = self._calls.get(id(mpc))
+        if hit is None or hit[0] is not mpc:
+            k = mpc.kernel_arrays
+            nd = mpc.Nc * mpc.m
+            call = self.bind("k_mpc_qp", nz=mpc.nz, nv=k.nv, nd=nd, m=mpc.m, WT=k.WT, M=k.M,
+                             lo=k.lo, hi=k.hi, maxit=k.maxit, ny0=2 * nd, **per)
+            self._calls[id(mpc)] = (mpc, call)
+        else:
+            call = hit[1]
+            call.set(**per)
+        call()

@@ -24,8 +24,13 @@ is the paper's 4-agent paper-noise run over 30 s (the real-time factor).
 ``hycosim run FILE --format npz --no-figures`` end to end in a child process,
 with its peak memory.
 
-Aims: 5 us per agent-step or less for every N >= 256, and the largest cost
-over N >= 64 at most 1.5 times the smallest (flat).
+Each N's first round also runs the fleet with every step in Python (compiled kernels,
+``Master(native=False)``: what the native macro steps of D31 buy, ``native_speedup``) and
+gives the largest difference of the compiled fleet's trace from the numpy one's
+(``trace_difference_vs_numpy``, relative to each signal's magnitude).
+
+Aims (issue 38): compiled, 0.6 us per agent-step or less for every N >= 256 and 8 us or
+less at N = 4, the traces equal to numpy's to 1e-9.
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -55,23 +62,36 @@ def scenario(n: int, duration: float) -> dict:
     return load_scenario("paper-noise", over)
 
 
-def measure(sc: dict, layout: str, kernel: str = "auto") -> dict:
+def measure(sc: dict, layout: str, kernel: str = "auto", native: bool = True,
+            keep: dict | None = None) -> dict:
     """Build and run ``sc`` in ``layout`` with the blocks' ``kernel`` ('auto': compiled;
-    'numpy'): build seconds, run seconds, us per agent-step."""
+    'numpy') and the master's native steps (``native``, D31): build seconds, run seconds,
+    us per agent-step and the steps made natively; ``keep`` gets the trace."""
     from hycosim.automaton import Master
     from hycosim.studies.builder import build
 
     os.environ["HYCOSIM_KERNEL"] = kernel  # read when the blocks are built
     t0 = time.perf_counter()
     d, info = build(sc, layout=layout)
-    del os.environ["HYCOSIM_KERNEL"]
-    master = Master(d, sc.dt, record=info.record, progress=False)
+    master = Master(d, sc.dt, record=info.record, progress=False, native=native)
     t1 = time.perf_counter()
-    master.run(sc.duration)
+    trace = master.run(sc.duration)
     t2 = time.perf_counter()
+    del os.environ["HYCOSIM_KERNEL"]
+    if keep is not None:
+        keep["trace"] = trace
     n, k = sc.formation.agents, int(round(sc.duration / sc.dt))
     return {"build_s": round(t1 - t0, 4), "run_s": round(t2 - t1, 4),
-            "us_per_agent_step": round(1e6 * (t2 - t1) / (n * k), 3)}
+            "us_per_agent_step": round(1e6 * (t2 - t1) / (n * k), 3),
+            "native_steps": master.native_steps}
+
+
+def trace_difference(a, b) -> float:
+    """The largest difference of two traces' signals, relative to each signal's largest
+    magnitude (1 near zero)."""
+    return max(float(np.max(np.abs(a.signals[s] - b.signals[s])) /
+                     max(1.0, float(np.max(np.abs(a.signals[s])))))
+               for s in a.signals if a.signals[s].size)
 
 
 def median_of(repeat: int, sc: dict, layout: str) -> dict:
@@ -87,8 +107,16 @@ def child(n: int, duration: float, agents_max: int, repeat: int) -> dict:
     row = {"agents": n, "fleet": median_of(repeat, sc, "fleet"),
            "peak_rss_MB": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
     if agents_max:  # the first round: the baselines, in this process
-        row["fleet_numpy"] = measure(sc, "fleet", "numpy")
+        compiled, numpy_ = {}, {}
+        measure(sc, "fleet", keep=compiled)
+        row["fleet_numpy"] = measure(sc, "fleet", "numpy", keep=numpy_)
         row["kernel_speedup"] = round(row["fleet_numpy"]["run_s"] / row["fleet"]["run_s"], 2)
+        # the compiled kernels with every step in Python: what the native steps buy
+        row["fleet_python_steps"] = measure(sc, "fleet", native=False)
+        row["native_speedup"] = round(row["fleet_python_steps"]["run_s"] /
+                                      row["fleet"]["run_s"], 2)
+        row["trace_difference_vs_numpy"] = trace_difference(numpy_["trace"],
+                                                            compiled["trace"])
     if n <= agents_max:
         row["agents_layout"] = measure(sc, "agents")
         row["fleet_speedup"] = round(row["agents_layout"]["run_s"] / row["fleet"]["run_s"], 2)
@@ -176,7 +204,8 @@ def main(argv: list[str] | None = None) -> dict:
                                   "us_per_agent_step_all": [x["fleet"]["us_per_agent_step"]
                                                             for x in runs[n]]},
                "peak_rss_MB": max(x["peak_rss_MB"] for x in runs[n])}
-        for key, base in (("fleet_speedup", "agents_layout"), ("kernel_speedup", "fleet_numpy")):
+        for key, base in (("fleet_speedup", "agents_layout"), ("kernel_speedup", "fleet_numpy"),
+                          ("native_speedup", "fleet_python_steps")):
             if key in row:  # against the median fleet run
                 row[key] = round(row[base]["run_s"] / row["fleet"]["run_s"], 2)
         rows.append(row)
@@ -186,6 +215,9 @@ def main(argv: list[str] | None = None) -> dict:
            "flatness_over_N_ge_64": round(max(big) / min(big), 3) if big else None,
            "max_us_per_agent_step_N_ge_256": max((c for n, c in costs.items() if n >= 256),
                                                  default=None),
+           "max_trace_difference_vs_numpy": max((r["trace_difference_vs_numpy"] for r in rows
+                                                 if "trace_difference_vs_numpy" in r),
+                                                default=None),
            "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
     print(json.dumps(res, indent=1))
     return res

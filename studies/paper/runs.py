@@ -233,10 +233,12 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, 
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
                     progress=False, batch=len(seeds), on_row=on_row, fleet=FLEET_AGENTS)
-    rows = []
+    rows, loaded = [], {}
     for r in res.rows:
         a, o, role = cases[r["case"]]
-        sc = load_scenario(scen, {**spec["set"], **o, "seed": r["seed"]})
+        if r["case"] not in loaded:  # once per case (a load costs a millisecond)
+            loaded[r["case"]] = load_scenario(scen, {**spec["set"], **o})
+        sc = replace(loaded[r["case"]], seed=r["seed"])
         rows.append(_row(f"{regime}:{a.key}:{r['case']}", regime, sc, a, o, r["seed"],
                          len(seeds), "sweep", r, role))
     return rows

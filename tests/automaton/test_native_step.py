@@ -14,6 +14,7 @@ from hycosim.studies.builder import build
 from hycosim.studies.scenario import load_scenario
 
 TOL = 1e-9
+LAWS = ("constraint", "disturbance", "random")
 
 
 def _run(sc, native: bool, seeds=(1, 2)):
@@ -38,9 +39,14 @@ def _controllers(info):
     ("paper-maneuver", "pd"),         # a sine and a sum; the numpy feedback in the middle
     ("paper-bursts", "lqr"),          # a sampled Python source
     ("regime-worst-case", "mpc"),     # state bounds, softened plans
+    ("regime-bounds", "constraint"),  # switching laws: their guards in Python, then the round
+    ("regime-mismatch", "disturbance"),
+    ("paper-noise", "random"),
 ])
 def test_native_steps_give_the_python_trace(scenario, kind):
-    sc = load_scenario(scenario, {"duration": 2.0, "controller.kind": kind})
+    law = {"controller.hybrid.switching": kind} if kind in LAWS else {}
+    sc = load_scenario(scenario, {"duration": 2.0, "controller.kind": "hybrid" if law else kind,
+                                  **law})
     (py, info_p, m_p), (nat, info_n, m_n) = (_run(sc, False), _run(sc, True))
     assert m_p.native_steps == 0 and m_n.native_steps == len(nat.t) - 1
     assert py.signals.keys() == nat.signals.keys() and np.array_equal(py.t, nat.t)
