@@ -100,9 +100,6 @@ class Plan:
         self.sync, self.before = sync, before
 
 
-_LIB: list = []
-
-
 def library():
     """The chain runner's library, or None (no compiler, ``HYCOSIM_KERNEL=numpy``, or
     ``HYCOSIM_KERNEL_OFF=chain``)."""
@@ -533,3 +530,27 @@ class NativeStep:
 def address(a: np.ndarray) -> int:
     """The address of an array's data (for a struct field declared as an address)."""
     return int(a.__array_interface__["data"][0])
+
+
+def _selftest() -> None:
+    """A fresh build of the runner: the copies (a strided column, a recorded row) and the
+    finite check say what numpy says, and the runner stops at an unexpected result."""
+    lib = CHAIN.load()  # (the build being tested)
+    if lib is None:
+        raise ValueError("no runner library to test")
+    a = np.arange(12.0).reshape(4, 3)
+    col, dst, trace = np.zeros(4), np.zeros((2, 2)), np.zeros((3, 4, 2))
+    row = np.array([2], dtype=np.int64)
+    op = _copies(lib, [Copy(a[:, :1], col), Copy(a[1:3, 1:], dst),
+                       Copy(a[:, 1:], trace, True)], row)
+    bad = np.array([1.0, np.inf])
+    fin = finite_op(lib, [a, bad], None)
+    seg = _Segment(lib, [op, fin], set())
+    if seg.run() != 1 or seg.code[0] != 1:
+        raise ValueError("the runner did not stop at the non-finite buffer")
+    if not (np.array_equal(col, a[:, 0]) and np.array_equal(dst, a[1:3, 1:])
+            and np.array_equal(trace[2], a[:, 1:]) and not trace[:2].any()):
+        raise ValueError("the runner's copies differ from numpy's")
+
+
+CHAIN.selftests.append(_selftest)
