@@ -30,7 +30,9 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
         const double *X; const double *Up; const double *Ex?; const double *WT;
         const double *centre; const double *half; double *plans; double *U; double *Zout;
         int64_t *counts; int64_t *rej; int nv; const int64_t *group?; const int64_t *woff?;
-        const int64_t *voff?; const int64_t *nvg?; const int64_t *ndg?; int ps"""),
+        const int64_t *voff?; const int64_t *nvg?; const int64_t *ndg?; int ps;
+        const double *M?; const double *qlo?; const double *qhi?; int maxit; int8_t *act?;
+        int as; int soft; double penalty; const int64_t *moff?; const int64_t *maxitg?"""),
     Signature("k_mpc_qp", """
         int k; const int64_t *rows; int nz; int nv; int nd; int m; const double *Z;
         const double *WT; const double *M; const double *lo; const double *hi;
@@ -44,7 +46,9 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
         const double *du_max; const double *WT; const double *centre; const double *half;
         double *U; int64_t *projected; int64_t *counts; int64_t *rej; const int64_t *group?;
         const int64_t *woff?; const int64_t *voff?; const int64_t *nvg?; const int64_t *ndg?;
-        int ps; int64_t *prj?; int64_t *nproj?"""),
+        int ps; int64_t *prj?; int64_t *nproj?; const double *M?; const double *qlo?;
+        const double *qhi?; int maxit; int8_t *act?; int as; const int64_t *moff?;
+        const int64_t *maxitg?"""),
 ], [MATH_H])
 
 #: The MPC and tube kernels' stack buffers: nz = n + m + nd entries of z, 2 Nc m of v,
@@ -81,6 +85,13 @@ class Stack(NamedTuple):
     ndg: np.ndarray
     ps: int
     tube: dict | None = None
+    #: the batched QP's data, stacked: M (group g's from entry moff[g]), the bounds of v
+    #: (from voff[g], as the box), each group's iteration limit
+    M: np.ndarray | None = None
+    lo: np.ndarray | None = None
+    hi: np.ndarray | None = None
+    moff: np.ndarray | None = None
+    maxitg: np.ndarray | None = None
 
 
 def stack(designs, group: np.ndarray, tubes=None) -> Stack:
@@ -107,7 +118,11 @@ def stack(designs, group: np.ndarray, tubes=None) -> Stack:
                  np.concatenate([k.centre for k in ks]), np.concatenate([k.half for k in ks]),
                  np.array(np.cumsum([0, *sizes])[:-1], dtype=i64),
                  np.array(np.cumsum([0, *widths])[:-1], dtype=i64),
-                 np.array(widths, dtype=i64), np.array(nds, dtype=i64), max(nds), tube)
+                 np.array(widths, dtype=i64), np.array(nds, dtype=i64), max(nds), tube,
+                 np.concatenate([k.M.ravel() for k in ks]), np.concatenate([k.lo for k in ks]),
+                 np.concatenate([k.hi for k in ks]),
+                 np.array(np.cumsum([0, *[k.M.size for k in ks]])[:-1], dtype=i64),
+                 np.array([k.maxit for k in ks], dtype=i64))
 
 
 def _groups(st: Stack | None) -> dict:
@@ -117,8 +132,22 @@ def _groups(st: Stack | None) -> dict:
     return dict(group=st.group, woff=st.woff, voff=st.voff, nvg=st.nvg, ndg=st.ndg)
 
 
+def _qp_fields(mpc, st: Stack | None, active) -> dict:
+    """The batched QP's fields of a select kernel (its QPs in the same call, ``active``
+    the warm starts), or the fields that leave them to the caller (``active`` None)."""
+    if active is None:
+        return dict(M=None, qlo=None, qhi=None, maxit=0, act=None, **{"as": 0}, moff=None,
+                    maxitg=None)
+    if st is not None:
+        return dict(M=st.M, qlo=st.lo, qhi=st.hi, maxit=0, act=active,
+                    **{"as": active.shape[1]}, moff=st.moff, maxitg=st.maxitg)
+    k = mpc.kernel_arrays
+    return dict(M=k.M, qlo=k.lo, qhi=k.hi, maxit=k.maxit, act=active,
+                **{"as": active.shape[1]}, moff=None, maxitg=None)
+
+
 def mpc_select(lib, b: Buffers, modes, code: int, U, *, n: int, m: int, WT, centre, half,
-               nd: int, groups: Stack | None = None) -> Call:
+               nd: int, groups: Stack | None = None, qp=None) -> Call:
     """The compiled box test of :meth:`LinearMPC.solve_rows
     <components.control.mpc.LinearMPC.solve_rows>` for the instances whose entry of
     ``modes`` is ``code`` (all for None), on the buffers ``b`` (``X``, ``U_prev``,
@@ -126,20 +155,26 @@ def mpc_select(lib, b: Buffers, modes, code: int, U, *, n: int, m: int, WT, cent
     (nz, nv) of z = [x, u_prev, extra] onto v and its box ``centre`` +- ``half``; the
     first ``nd`` entries of v are the plan. The inputs go to their rows of ``U``, the
     refused instances to ``b.rej`` (their z in ``b.Z``); the call returns how many.
-    With ``groups`` (a :class:`Stack`) each instance uses its group's design instead."""
+    With ``groups`` (a :class:`Stack`) each instance uses its group's design instead.
+    With ``qp`` (the design, a :class:`~components.control.mpc.LinearMPC`) the refused
+    instances' QPs are solved in the same call (warm starts ``b.act``) and only those it
+    cannot settle (or a soft design's multiplier test refuses) are left to the caller."""
     nz, nv = WT.shape
     ps = nd
     if groups is not None:
         WT, centre, half, ps = groups.WT, groups.centre, groups.half, groups.ps
         nv = int(groups.nvg.max())
+    soft = qp is not None and bool(qp.soft)
     return LIBRARY["k_mpc_select"].bind(
         lib, N=len(U), mode=modes, code=code, n=n, m=m, ne=nz - n - m, nd=nd, X=b.X,
         Up=b.U_prev, Ex=b.extra, WT=WT, centre=centre, half=half, plans=b.plans, U=U,
-        Zout=b.Z, counts=b.counts, rej=b.rej, nv=nv, ps=ps, **_groups(groups))
+        Zout=b.Z, counts=b.counts, rej=b.rej, nv=nv, ps=ps, soft=int(soft),
+        penalty=float(qp.penalty) if soft else 0.0, **_groups(groups),
+        **_qp_fields(qp, groups, None if qp is None else b.act))
 
 
 def tube_select(lib, tube, b: Buffers, modes, code: int, U,
-                groups: Stack | None = None, prj=None, nproj=None) -> Call:
+                groups: Stack | None = None, prj=None, nproj=None, qp: bool = False) -> Call:
     """The compiled :meth:`TubeMPC.solve_rows <components.control.tube.TubeMPC.solve_rows>`
     where the nominal MPC's unconstrained move holds, for the instances whose entry of
     ``modes`` is ``code`` (all for None), on the buffers ``b`` (``X``, ``U_prev``, the
@@ -148,7 +183,9 @@ def tube_select(lib, tube, b: Buffers, modes, code: int, U,
     listed in ``b.rej`` (the call returns how many). Only for a design without a
     target. With ``groups`` (a :class:`Stack` of the tubes) each instance uses its
     group's tube; ``tube`` is then the first group's (for the sizes). With ``prj`` and
-    ``nproj`` (int64 (N,), (1,)) the call lists the instances it projected."""
+    ``nproj`` (int64 (N,), (1,)) the call lists the instances it projected. With ``qp`` the
+    nominal QPs of the refused instances are solved in the same call (warm starts
+    ``b.act``); only those it cannot settle are left to the caller."""
     nom, t = tube.nominal, tube.kernel_arrays
     k = nom.kernel_arrays
     arrays = dict(KT=t.KT, AT=t.AT, BT=t.BT, u_min=tube.u_min, u_max=tube.u_max,
@@ -163,7 +200,7 @@ def tube_select(lib, tube, b: Buffers, modes, code: int, U,
         lib, N=len(U), mode=modes, code=code, n=tube.n, m=tube.m, ndist=nom.nd,
         nd=nd, X=b.X, Up=b.U_prev, D=None, Zs=b.Zs, Vs=b.Vs, plans=b.plans, ET=None,
         U=U, projected=b.projected, counts=b.counts, rej=b.rej, ps=ps, prj=prj, nproj=nproj,
-        **arrays, **_groups(groups))
+        **arrays, **_groups(groups), **_qp_fields(nom, groups, b.act if qp else None))
 
 
 class QPTwin(Twin):

@@ -14,6 +14,25 @@
 
 #define TINY 1e-150 /* components.control.tube.TINY */
 
+/* The QP data of one design as qp_row reads it (k_mpc_qp's fields, or a select kernel's
+ * group's). */
+struct qp_design {
+    int nz, nv, nd, m, maxit, ny0;
+    const double *WT, *M, *lo, *hi;
+};
+
+static int qp_row(const struct qp_design *q, const double *z, const double *lo0,
+                  const double *hi0, int8_t *act, double *plan, int64_t *info, double *lamy);
+
+/* A select kernel's QP for the rows its box test refuses (when arg->M is given): the
+ * design of instance i's group (offsets moff into M, voff into qlo and qhi). */
+#define QP_OF(i)                                                                       \
+    const struct qp_design qd_ = {nz, nv, nd, arg->m,                                 \
+        (int)(arg->group ? arg->maxitg[g_] : arg->maxit), 2 * nd, WT,                 \
+        arg->M + (arg->group ? arg->moff[g_] : 0),                                    \
+        arg->qlo + (arg->group ? arg->voff[g_] : 0),                                  \
+        arg->qhi + (arg->group ? arg->voff[g_] : 0)}
+
 /* The instances a controller serves this step: those with mode[i] == code, or all
  * when mode is NULL (a switching controller passes its modes, a lone block NULL). */
 #define SERVES(i) (!arg->mode || arg->mode[i] == arg->code)
@@ -63,14 +82,24 @@ int k_mpc_select(const struct k_mpc_select_args *arg) {
         affine(nz, nv, z, WT, v);
         int ok = 1;
         for (int j = 0; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
+        int solved = 0;  /* counted as a QP's */
         if (!ok) {
             memcpy(arg->Zout + i * nz, z, nz * sizeof(double));
-            arg->rej[refused++] = i;
-            continue;
+            int64_t info[2];
+            double ly = 0.0;
+            if (arg->M) {  /* its QP here; Python's only where it fails (or is softened) */
+                QP_OF(i);
+                solved = qp_row(&qd_, z, NULL, NULL, arg->act + i * arg->as, v, info,
+                                arg->soft ? &ly : NULL) && !(arg->soft && ly > arg->penalty);
+            }
+            if (!solved) {
+                arg->rej[refused++] = i;
+                continue;
+            }
         }
         memcpy(arg->plans + i * arg->ps, v, nd * sizeof(double));
         for (int j = 0; j < arg->m; j++) arg->U[i * arg->m + j] = z[arg->n + j] + v[j];
-        arg->counts[3 * i]++;
+        arg->counts[3 * i + solved]++;
     }
     return refused;
 }
@@ -139,135 +168,149 @@ static void multipliers(int a, const int *W, const int *sg, const double *L, con
  * lamy[i], the largest |multiplier| of its active bounds from row ny0 on (the state and
  * output bounds: a softened design's test of the exact penalty). Returns the number of
  * failures. */
-int k_mpc_qp(const struct k_mpc_qp_args *arg) {
+/* One row of k_mpc_qp: z (nz), the first increment's bounds lo0/hi0 (m each) or NULL,
+ * the warm start act (nv) or NULL. On success the plan (nd), info (iterations, active
+ * bounds), act and, with lamy, the largest state/output multiplier are written and 1 is
+ * returned; otherwise nothing is written and 0 is returned. */
+static int qp_row(const struct qp_design *q, const double *z, const double *lo0,
+                  const double *hi0, int8_t *act, double *plan, int64_t *info, double *lamy) {
     double v0[512], v[512], dv[512], bl[512], bh[512], lam[QP_MAXA], r[QP_MAXA];
     double y[QP_MAXA], l[QP_MAXA], L[QP_MAXA * QP_MAXA];
     int W[QP_MAXA], sg[QP_MAXA];
     int8_t in[512];
+    affine(q->nz, q->nv, z, q->WT, v0);
+    memcpy(bl, q->lo, q->nv * sizeof(double));
+    memcpy(bh, q->hi, q->nv * sizeof(double));
+    int ok = 1, done = 0, a = 0, it = 0;
+    if (lo0)
+        for (int c = 0; c < q->m; c++) {
+            bl[c] = lo0[c];
+            bh[c] = hi0[c];
+        }
+    for (int c = 0; c < q->m; c++) if (!(bl[c] <= bh[c])) ok = 0;  /* empty (or NaN) */
+    for (int j = 0; j < q->nv; j++) if (v0[j] != v0[j]) ok = 0;
+    if (ok && act) {  /* the warm start, if dual feasible */
+        for (int j = 0; j < q->nv && a < QP_MAXA; j++)
+            if (act[j]) { W[a] = j; sg[a++] = act[j]; }
+        if (a && chol_factor(a, W, q->nv, q->M, L)) {
+            multipliers(a, W, sg, L, v0, bl, bh, y, lam);
+            for (int p = 0; p < a; p++) if (sg[p] * lam[p] < 0.0) a = 0;
+        } else {
+            a = 0;
+        }
+    }
+    memset(in, 0, (size_t)q->nv);
+    for (int p = 0; p < a; p++) in[W[p]] = 1;
+    for (int j = 0; j < q->nv; j++) {
+        double s = v0[j];
+        for (int p = 0; p < a; p++) s -= q->M[j * q->nv + W[p]] * lam[p];
+        v[j] = s;
+    }
+    while (ok && it < q->maxit) {
+        int add = -1, asg = 0;
+        double worst = 1e-9;
+        for (int j = 0; j < q->nv; j++) {
+            if (in[j]) continue;
+            if (v[j] - bh[j] > worst) { worst = v[j] - bh[j]; add = j; asg = 1; }
+            if (bl[j] - v[j] > worst) { worst = bl[j] - v[j]; add = j; asg = -1; }
+        }
+        if (add < 0) { done = 1; break; }
+        double mu = 0.0;
+        for (;;) {  /* raise the new multiplier, dropping bounds whose multiplier hits 0 */
+            it++;
+            /* l = L^-1 M[W, add], r = -asg M[W, W]^-1 M[W, add], schur the pivot */
+            double schur = q->M[add * q->nv + add];
+            if (a) {
+                for (int p = 0; p < a; p++) y[p] = q->M[W[p] * q->nv + add];
+                chol_fwd(a, L, y, l);
+                chol_bwd(a, L, l, r);
+                for (int p = 0; p < a; p++) r[p] = -asg * r[p];
+                for (int p = 0; p < a; p++) schur -= l[p] * l[p];
+            }
+            const double viol = asg * (v[add] - (asg > 0 ? bh[add] : bl[add]));
+            const int full = schur > 1e-12 * q->M[add * q->nv + add];
+            const double t_full = full ? viol / schur : 0.0;
+            int drop = -1;
+            double t_part = 0.0;
+            for (int p = 0; p < a; p++) {
+                const double dmu = sg[p] * r[p];
+                if (dmu < 0.0) {
+                    const double tp = (sg[p] * lam[p]) / -dmu;
+                    if (drop < 0 || tp < t_part) { t_part = tp; drop = p; }
+                }
+            }
+            if (!full && drop < 0) { ok = 0; break; }  /* infeasible */
+            const int partial = drop >= 0 && (!full || t_part < t_full);
+            const double t = partial ? t_part : t_full;
+            for (int j = 0; j < q->nv; j++) {
+                double s = q->M[j * q->nv + add] * asg;
+                for (int p = 0; p < a; p++) s += q->M[j * q->nv + W[p]] * r[p];
+                dv[j] = s;
+            }
+            for (int j = 0; j < q->nv; j++) v[j] -= dv[j] * t;
+            for (int p = 0; p < a; p++) lam[p] += r[p] * t;
+            mu += t;
+            if (!partial) {  /* the bound joins: one more row of L */
+                if (a == QP_MAXA) { ok = 0; break; }
+                for (int p = 0; p < a; p++) QL(a, p) = l[p];
+                QL(a, a) = sqrt(schur);
+                W[a] = add;
+                sg[a] = asg;
+                in[add] = 1;
+                lam[a++] = asg * mu;
+                break;
+            }
+            in[W[drop]] = 0;
+            for (int p = drop; p < a - 1; p++) {
+                W[p] = W[p + 1];
+                sg[p] = sg[p + 1];
+                lam[p] = lam[p + 1];
+            }
+            a--;
+            if (a && !chol_factor(a, W, q->nv, q->M, L)) { ok = 0; break; }
+            if (it >= q->maxit) { ok = 0; break; }
+        }
+    }
+    if (ok && done) {  /* the multipliers and v afresh from the final active set */
+        if (a) {
+            if (chol_factor(a, W, q->nv, q->M, L)) multipliers(a, W, sg, L, v0, bl, bh, y, lam);
+            else ok = 0;
+        }
+        for (int j = 0; ok && j < q->nv; j++) {
+            double s = v0[j];
+            for (int p = 0; p < a; p++) s -= q->M[j * q->nv + W[p]] * lam[p];
+            v[j] = s;
+            if (v[j] - bh[j] > 1e-7 || bl[j] - v[j] > 1e-7) ok = 0;
+        }
+    }    if (!(ok && done)) return 0;
+    memcpy(plan, v, q->nd * sizeof(double));
+    info[0] = it;
+    info[1] = a;
+    if (lamy) {  /* the largest multiplier of a bound from row ny0 on */
+        double big = 0.0;
+        for (int p = 0; p < a; p++)
+            if (W[p] >= q->ny0 && fabs(lam[p]) > big) big = fabs(lam[p]);
+        *lamy = big;
+    }
+    if (act) {
+        memset(act, 0, q->nv);
+        for (int p = 0; p < a; p++) act[W[p]] = (int8_t)sg[p];
+    }
+    return 1;
+}
+
+int k_mpc_qp(const struct k_mpc_qp_args *arg) {
     int failed = 0;
     if (arg->nz > 256 || arg->nv > 512 || arg->nv < 0) return -1;
+    const struct qp_design q = {arg->nz, arg->nv, arg->nd, arg->m, arg->maxit, arg->ny0,
+                                arg->WT, arg->M, arg->lo, arg->hi};
     for (int row = 0; row < arg->k; row++) {
         const int64_t i = arg->rows[row];
-        affine(arg->nz, arg->nv, arg->Z + i * arg->nz, arg->WT, v0);
-        memcpy(bl, arg->lo, arg->nv * sizeof(double));
-        memcpy(bh, arg->hi, arg->nv * sizeof(double));
-        int ok = 1, done = 0, a = 0, it = 0;
-        if (arg->lo0)
-            for (int c = 0; c < arg->m; c++) {
-                bl[c] = arg->lo0[i * arg->m + c];
-                bh[c] = arg->hi0[i * arg->m + c];
-            }
-        for (int c = 0; c < arg->m; c++) if (!(bl[c] <= bh[c])) ok = 0;  /* empty (or NaN) */
-        for (int j = 0; j < arg->nv; j++) if (v0[j] != v0[j]) ok = 0;
-        if (ok && arg->act) {  /* the warm start, if dual feasible */
-            for (int j = 0; j < arg->nv && a < QP_MAXA; j++)
-                if (arg->act[i * arg->nv + j]) { W[a] = j; sg[a++] = arg->act[i * arg->nv + j]; }
-            if (a && chol_factor(a, W, arg->nv, arg->M, L)) {
-                multipliers(a, W, sg, L, v0, bl, bh, y, lam);
-                for (int p = 0; p < a; p++) if (sg[p] * lam[p] < 0.0) a = 0;
-            } else {
-                a = 0;
-            }
-        }
-        memset(in, 0, (size_t)arg->nv);
-        for (int p = 0; p < a; p++) in[W[p]] = 1;
-        for (int j = 0; j < arg->nv; j++) {
-            double s = v0[j];
-            for (int p = 0; p < a; p++) s -= arg->M[j * arg->nv + W[p]] * lam[p];
-            v[j] = s;
-        }
-        while (ok && it < arg->maxit) {
-            int add = -1, asg = 0;
-            double worst = 1e-9;
-            for (int j = 0; j < arg->nv; j++) {
-                if (in[j]) continue;
-                if (v[j] - bh[j] > worst) { worst = v[j] - bh[j]; add = j; asg = 1; }
-                if (bl[j] - v[j] > worst) { worst = bl[j] - v[j]; add = j; asg = -1; }
-            }
-            if (add < 0) { done = 1; break; }
-            double mu = 0.0;
-            for (;;) {  /* raise the new multiplier, dropping bounds whose multiplier hits 0 */
-                it++;
-                /* l = L^-1 M[W, add], r = -asg M[W, W]^-1 M[W, add], schur the pivot */
-                double schur = arg->M[add * arg->nv + add];
-                if (a) {
-                    for (int p = 0; p < a; p++) y[p] = arg->M[W[p] * arg->nv + add];
-                    chol_fwd(a, L, y, l);
-                    chol_bwd(a, L, l, r);
-                    for (int p = 0; p < a; p++) r[p] = -asg * r[p];
-                    for (int p = 0; p < a; p++) schur -= l[p] * l[p];
-                }
-                const double viol = asg * (v[add] - (asg > 0 ? bh[add] : bl[add]));
-                const int full = schur > 1e-12 * arg->M[add * arg->nv + add];
-                const double t_full = full ? viol / schur : 0.0;
-                int drop = -1;
-                double t_part = 0.0;
-                for (int p = 0; p < a; p++) {
-                    const double dmu = sg[p] * r[p];
-                    if (dmu < 0.0) {
-                        const double tp = (sg[p] * lam[p]) / -dmu;
-                        if (drop < 0 || tp < t_part) { t_part = tp; drop = p; }
-                    }
-                }
-                if (!full && drop < 0) { ok = 0; break; }  /* infeasible */
-                const int partial = drop >= 0 && (!full || t_part < t_full);
-                const double t = partial ? t_part : t_full;
-                for (int j = 0; j < arg->nv; j++) {
-                    double s = arg->M[j * arg->nv + add] * asg;
-                    for (int p = 0; p < a; p++) s += arg->M[j * arg->nv + W[p]] * r[p];
-                    dv[j] = s;
-                }
-                for (int j = 0; j < arg->nv; j++) v[j] -= dv[j] * t;
-                for (int p = 0; p < a; p++) lam[p] += r[p] * t;
-                mu += t;
-                if (!partial) {  /* the bound joins: one more row of L */
-                    if (a == QP_MAXA) { ok = 0; break; }
-                    for (int p = 0; p < a; p++) QL(a, p) = l[p];
-                    QL(a, a) = sqrt(schur);
-                    W[a] = add;
-                    sg[a] = asg;
-                    in[add] = 1;
-                    lam[a++] = asg * mu;
-                    break;
-                }
-                in[W[drop]] = 0;
-                for (int p = drop; p < a - 1; p++) {
-                    W[p] = W[p + 1];
-                    sg[p] = sg[p + 1];
-                    lam[p] = lam[p + 1];
-                }
-                a--;
-                if (a && !chol_factor(a, W, arg->nv, arg->M, L)) { ok = 0; break; }
-                if (it >= arg->maxit) { ok = 0; break; }
-            }
-        }
-        if (ok && done) {  /* the multipliers and v afresh from the final active set */
-            if (a) {
-                if (chol_factor(a, W, arg->nv, arg->M, L)) multipliers(a, W, sg, L, v0, bl, bh, y, lam);
-                else ok = 0;
-            }
-            for (int j = 0; ok && j < arg->nv; j++) {
-                double s = v0[j];
-                for (int p = 0; p < a; p++) s -= arg->M[j * arg->nv + W[p]] * lam[p];
-                v[j] = s;
-                if (v[j] - bh[j] > 1e-7 || bl[j] - v[j] > 1e-7) ok = 0;
-            }
-        }
-        if (ok && done) {
-            memcpy(arg->plans + i * arg->nd, v, arg->nd * sizeof(double));
+        if (qp_row(&q, arg->Z + i * arg->nz, arg->lo0 ? arg->lo0 + i * arg->m : NULL,
+                   arg->hi0 ? arg->hi0 + i * arg->m : NULL,
+                   arg->act ? arg->act + i * arg->nv : NULL, arg->plans + i * arg->nd,
+                   arg->info + 2 * i, arg->lamy ? arg->lamy + i : NULL)) {
             arg->status[i] = 1;
-            arg->info[2 * i] = it;
-            arg->info[2 * i + 1] = a;
-            if (arg->lamy) {  /* the largest multiplier of a bound from row ny0 on */
-                double big = 0.0;
-                for (int p = 0; p < a; p++)
-                    if (W[p] >= arg->ny0 && fabs(lam[p]) > big) big = fabs(lam[p]);
-                arg->lamy[i] = big;
-            }
-            if (arg->act) {
-                memset(arg->act + i * arg->nv, 0, arg->nv);
-                for (int p = 0; p < a; p++) arg->act[i * arg->nv + W[p]] = (int8_t)sg[p];
-            }
         } else {
             arg->status[i] = 2;
             failed++;
@@ -318,16 +361,25 @@ int k_tube_select(const struct k_tube_select_args *arg) {
         int ok = 1;
         for (int j = m; j < 2 * nd && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
         /* the first increment against the exact bounds of u_k = v_k + K e_k */
+        double lo0[64], hi0[64];
         for (int j = 0; j < m; j++) {
             ulo[j] = nmax(u_min[j], up[j] + du_min[j]);
             uhi[j] = nmin(u_max[j], up[j] + du_max[j]);
-            const double hi = uhi[j] - ke[j] - vi[j];
-            const double lo = nmin(ulo[j] - ke[j] - vi[j], hi);
-            if (ok) ok = fabs(v[j] - 0.5 * (lo + hi)) <= 0.5 * (hi - lo) + 1e-9;
+            hi0[j] = uhi[j] - ke[j] - vi[j];
+            lo0[j] = nmin(ulo[j] - ke[j] - vi[j], hi0[j]);
+            if (ok) ok = fabs(v[j] - 0.5 * (lo0[j] + hi0[j])) <= 0.5 * (hi0[j] - lo0[j]) + 1e-9;
         }
+        int solved = 0;  /* counted as a QP's */
         if (!ok) {
-            arg->rej[refused++] = i;
-            continue;
+            int64_t info[2];
+            if (arg->M) {  /* the nominal QP here; Python's only where it fails */
+                QP_OF(i);
+                solved = qp_row(&qd_, z, lo0, hi0, arg->act + i * arg->as, v, info, NULL);
+            }
+            if (!solved) {
+                arg->rej[refused++] = i;
+                continue;
+            }
         }
         memcpy(arg->plans + i * arg->ps, v, nd * sizeof(double));
         int o = 0;
@@ -341,7 +393,7 @@ int k_tube_select(const struct k_tube_select_args *arg) {
             for (int j = 0; j < m; j++) arg->U[i * m + j] = nmin(nmax(arg->U[i * m + j], ulo[j]), uhi[j]);
         arg->projected[i] += o;
         if (o && arg->prj) arg->prj[arg->nproj[0]++] = i;  /* for a caller that logs them */
-        arg->counts[3 * i]++;
+        arg->counts[3 * i + solved]++;
         /* z+ = A z + B V (+ E d) */
         for (int c = 0; c < n; c++) zn[c] = 0.0;
         for (int q = 0; q < n; q++)

@@ -267,8 +267,11 @@ class MPCTwin(_ControlTwin):
     def _select(self, modes, code, out):
         mpc = self.reference.block.mpc
         k = mpc.kernel_arrays
+        # the refused instances' QPs in the same call where the block has the QP kernel
+        qp = mpc if self.reference.qp is not None and self._b.act is not None else None
         return mpc_select(self._lib, self._b, modes, code, out, n=mpc.n, m=mpc.m, WT=k.WT,
-                          centre=k.centre, half=k.half, nd=mpc.Nc * mpc.m, groups=self._stack)
+                          centre=k.centre, half=k.half, nd=mpc.Nc * mpc.m, groups=self._stack,
+                          qp=qp)
 
     def _control_into(self, call, U, modes, code, t) -> None:
         b, ref = self._b, self.reference
@@ -325,14 +328,14 @@ class TubeTwin(_ControlTwin):
         super().__init__(ref, lib)
         blk = ref.block
         self._b = self._buffers(X=(blk.N, blk.tube.n), Zs=blk.z, Vs=blk.v, plans=blk.plans,
-                                projected=blk.projected)
+                                projected=blk.projected, act=blk.active)
         # tuning groups: the tubes stacked, one call for every group
         self._stack = None if blk.groups is None else stack(
             [d.nominal for d in blk.designs], blk.groups.index, tubes=blk.designs)
 
     def _select(self, modes, code, out):
         return tube_select(self._lib, self.reference.block.tube, self._b, modes, code, out,
-                           groups=self._stack)
+                           groups=self._stack, qp=self.reference.qp is not None)
 
     def _control_into(self, call, U, modes, code, t) -> None:
         ref = self.reference
@@ -367,7 +370,8 @@ class TubeTwin(_ControlTwin):
         N = self.reference.block.N
         prj, nproj = np.zeros(N, dtype=np.int64), np.zeros(1, dtype=np.int64)
         call = tube_select(self._lib, self.reference.block.tube, self._b, modes, code, U,
-                           groups=self._stack, prj=prj, nproj=nproj)
+                           groups=self._stack, prj=prj, nproj=nproj,
+                           qp=self.reference.qp is not None)
 
         def log(t: float, extra=()) -> None:
             new = np.union1d(prj[:nproj[0]], np.asarray(extra, dtype=np.int64))
