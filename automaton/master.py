@@ -222,6 +222,13 @@ class Master:
         is written.
     stream_chunk : int, optional
         Samples per chunk; default about 8 MB of samples.
+    native : bool
+        Run the macro steps after the first as native calls where blocks have compiled
+        kernels (:mod:`automaton.chain`, D33): their calls in evaluation order with the
+        wiring and the recording in one C call, Python only for blocks without kernels
+        and at events; the same trace as the Python steps (to 1e-9). Off, or where it
+        does not apply (no compiler, ``HYCOSIM_KERNEL=numpy``, another scheme, loops,
+        event location, a thinned, float32 or streamed trace), every step is Python's.
     """
 
     def __init__(self, diagram: Diagram, step: float, *, t0: float = 0.0,
@@ -232,7 +239,7 @@ class Master:
                  record_dtype: str = "float64", initialization: str = "connected",
                  loop_tol: float = 1e-10, loop_max_iter: int = 50, loop_relax: float = 1.0,
                  stream_to: str | Path | None = None, stream_above: int = 0,
-                 stream_chunk: int | None = None):
+                 stream_chunk: int | None = None, native: bool = True):
         if not isinstance(diagram, Diagram):
             raise ParameterError(f"`diagram` must be a Diagram; got {type(diagram).__name__}.")
         self.diagram = diagram
@@ -268,6 +275,7 @@ class Master:
                                              f"evaluated, but cannot roll back "
                                              f"(get_state/set_state).")
         self.progress = progress
+        self.native = bool(native)
         self.check_outputs = bool(check_outputs)
         self.record_every = positive_int("record_every", record_every)
         if record_dtype not in ("float64", "float32"):
@@ -288,6 +296,8 @@ class Master:
             positive_int("stream_chunk", stream_chunk)
         self._stop_requested = False
         self._run: _Run | None = None  # the run in progress, for :meth:`snapshot`
+        #: the macro steps the last run made natively (:mod:`automaton.chain`; 0: none)
+        self.native_steps = 0
         blocks = diagram.blocks
         self._ratio = {n: self._period_ratio(b) for n, b in blocks.items()}
         if record is None:
@@ -847,6 +857,8 @@ class _Run:
         self.closed = False
         self.loop: str | None = None  # the compiled loop that ran the steps, if one did
         self._call: tuple | None = None  # a compiled loop's call in progress
+        #: the native steps of this run (None: Python's; see automaton.chain)
+        self.native = None
 
     @property
     def current(self) -> Block | None:
@@ -896,10 +908,22 @@ class _Run:
         # streamed: sample n_rec goes to row n_rec - base of the buffers (see __init__)
         chunk, base = self.chunk, 0
         tbuf = self.trace.t if self.store is not None else None
+        native, nrow, start = None, np.zeros(1, dtype=np.int64), 1
+        master.native_steps = 0
         try:
             for k in range(n_steps + 1):
                 t = t0 + k * h
                 before = n_rec
+                if native is not None:  # output and record natively (D33)
+                    nrow[0] = n_rec
+                    native.macro(k, t, t0 + (k - 1) * h, k == start)
+                    n_rec += 1
+                    self.n_rec = n_rec
+                    if k == n_steps or master._stop_requested:
+                        break
+                    if bar.enabled:
+                        bar.update(1)
+                    continue
                 output(k, t)
                 if every == 1 or k % every == 0 or k == n_steps:
                     for w in watches:
@@ -925,8 +949,20 @@ class _Run:
                     step(k, t, h)
                 if bar.enabled:
                     bar.update(1)
+                if k == 0 and master.native and tbuf is None:
+                    # from the second step on, natively (a streamed trace stays Python's)
+                    from .chain import NativeStep
+
+                    native = NativeStep.build(master, passes, rec, autos, nrow)
+                    self.native = native
         finally:
+            if native is not None and native.failed_in_step:
+                # it failed in the step pass of the step before, as Python would report it
+                k, t, before = k - 1, t0 + (k - 1) * h, before - 1
             self.k, self.t, self.before = k, t, before
+            if native is not None:
+                native.finish()
+                master.native_steps = max(k - start + 1, 0)
 
     def recorded(self, k: int) -> bool:
         """Whether step ``k``'s sample is recorded (every ``record_every``-th, the last)."""

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 from hycosim.automaton.native import Buffers, Twin
 
-from .compiled import LIBRARY, mpc_select, tube_select
+from .compiled import LIBRARY, mpc_select, stack, tube_select
 from .mpc import FALLBACK
 
 if TYPE_CHECKING:
@@ -97,18 +97,29 @@ class MPCKernel(ControlKernel):
 
     def control(self, t: float, idx: Index) -> np.ndarray:
         b = self.block
+        if b.groups is None:
+            return self._solve(b.mpc, t, idx)
+        U = np.empty((b.N if isinstance(idx, slice) else len(idx), b.m))
+        for mpc, pos, inst in b.parts(idx):  # each tuning group's design on its rows
+            U[pos] = self._solve(mpc, t, inst)
+        return U
+
+    def _solve(self, mpc, t: float, idx: Index) -> np.ndarray:
+        """The step of instances ``idx``, all served by ``mpc``."""
+        b = self.block
         if b._extra:
             Z = np.hstack([b.rows("x")[idx], b.u_prev[idx]] + [b.rows(p)[idx] for p in b._extra])
         else:
             Z = np.concatenate((b.rows("x")[idx], b.u_prev[idx]), axis=1)
-        plans, active = b.plans[idx], b.active[idx]
-        U, status = b.mpc.solve_rows(Z, plans, active=active)
-        b.plans[idx], b.active[idx] = plans, active
+        nd, nb = mpc.Nc * mpc.m, mpc.n_bounds
+        plans, active = b.plans[idx, :nd], b.active[idx, :nb]
+        U, status = mpc.solve_rows(Z, plans, active=active)
+        b.plans[idx, :nd], b.active[idx, :nb] = plans, active
         b._count(idx, status)
         if status.any() and (status == FALLBACK).any():
             b._log(t, b._rows[idx][status == FALLBACK], "solver failure")
-        if b.mpc.soft and len(b.mpc.softened):  # the hard bounds could not all hold
-            b._log(t, b._rows[idx][b.mpc.softened], "softened")
+        if mpc.soft and len(mpc.softened):  # the hard bounds could not all hold
+            b._log(t, b._rows[idx][mpc.softened], "softened")
         return U
 
     def extra_into(self, out: np.ndarray) -> None:
@@ -117,10 +128,30 @@ class MPCKernel(ControlKernel):
         np.concatenate([b.rows(p) for p in b._extra], axis=1, out=out)
 
     def qp_rows(self, Z: np.ndarray, plans: np.ndarray, idx: np.ndarray, active: np.ndarray,
-                qp) -> np.ndarray:
+                qp, softened: bool = False):
         """The QPs of rows ``idx`` of ``Z`` (the design's batched QP, through the kernel
-        object ``qp`` or numpy); their status codes."""
-        return self.block.mpc._qp_rows(Z, plans, None, idx, active, qp)
+        object ``qp`` or numpy); their status codes (and with ``softened`` the instances
+        whose soft plan left a state or output bound). With tuning groups each group's
+        rows go to its own design, gathered into arrays of that design's widths."""
+        b = self.block
+        if b.groups is None:
+            status = b.mpc._qp_rows(Z, plans, None, idx, active, qp)
+            soft = np.array(b.mpc._soft_rows if b.mpc.soft else [], dtype=np.int64)
+            return (status, soft) if softened else status
+        status = np.empty(len(idx), dtype=np.int8)
+        soft_all = []
+        for g, pos, inst in b.groups.split(idx):
+            mpc = b.designs[g]
+            nd, nb = mpc.Nc * mpc.m, mpc.n_bounds
+            Zg = np.ascontiguousarray(Z[inst])
+            Pg = np.ascontiguousarray(plans[inst, :nd])
+            Ag = np.ascontiguousarray(active[inst, :nb])
+            status[pos] = mpc._qp_rows(Zg, Pg, None, np.arange(len(inst)), Ag, qp)
+            plans[inst, :nd], active[inst, :nb] = Pg, Ag
+            if mpc.soft and mpc._soft_rows:
+                soft_all.append(np.asarray(inst)[np.array(mpc._soft_rows, dtype=np.int64)])
+        soft = np.sort(np.concatenate(soft_all)) if soft_all else np.zeros(0, dtype=np.int64)
+        return (status, soft) if softened else status
 
 
 class TubeKernel(ControlKernel):
@@ -157,19 +188,32 @@ class TubeKernel(ControlKernel):
     def solve(self, idx: Index, t: float = 0.0, constrained: bool = False
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The numpy tube step of instances ``idx`` (its QP rows in one compiled call
-        when the block has the QP kernel); its fallbacks are logged with their cause."""
+        when the block has the QP kernel); its fallbacks are logged with their cause.
+        With tuning groups each group's tube steps its own rows."""
         b = self.block
-        z, v, plans, active = b.z[idx], b.v[idx], b.plans[idx], b.active[idx]
+        if b.groups is None:
+            return self._solve(b.tube, idx, t, constrained)
+        k = b.N if isinstance(idx, slice) else len(idx)
+        U, status, out = np.empty((k, b.m)), np.empty(k, dtype=np.int8), np.empty(k, bool)
+        for tube, pos, inst in b.parts(idx):
+            U[pos], status[pos], out[pos] = self._solve(tube, inst, t, constrained)
+        return U, status, out
+
+    def _solve(self, tube, idx: Index, t: float, constrained: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        b = self.block
+        nd, nb = tube.nominal.Nc * tube.m, tube.nominal.n_bounds
+        z, v, plans, active = b.z[idx], b.v[idx], b.plans[idx, :nd], b.active[idx, :nb]
         X, U_prev = b.rows("x")[idx], b.u_prev[idx]
         z0, v0 = z.copy(), v.copy()
-        U, status, out = b.tube.solve_rows(X, U_prev, z, v, plans, *b._target_inputs(idx),
-                                           active=active, qp=b._qp, constrained=constrained)
-        b.z[idx], b.v[idx], b.plans[idx], b.active[idx] = z, v, plans, active
+        U, status, out = tube.solve_rows(X, U_prev, z, v, plans, *b._target_inputs(idx),
+                                         active=active, qp=b._qp, constrained=constrained)
+        b.z[idx], b.v[idx], b.plans[idx, :nd], b.active[idx, :nb] = z, v, plans, active
         fb = status == FALLBACK
         if fb.any():
             # the cause, judged on the first move's box (exact without a target; with one,
             # the target's shift is left out of this check)
-            empty = b._tightened_empty(X[fb], U_prev[fb], z0[fb], v0[fb])
+            empty = b._tightened_empty(X[fb], U_prev[fb], z0[fb], v0[fb], tube)
             rows = b._rows[idx][fb]
             b._log(t, rows[empty], "infeasible tightened problem")
             b._log(t, rows[~empty], "solver failure")
@@ -217,12 +261,17 @@ class MPCTwin(_ControlTwin):
         N, ne = blk.N, mpc.nz - mpc.n - mpc.m
         self._b = self._buffers(X=(N, mpc.n), plans=blk.plans, Z=(N, mpc.nz),
                                 extra=(N, ne) if ne else None, act=blk.active)
+        # tuning groups: the designs stacked, one call for every group
+        self._stack = None if blk.groups is None else stack(blk.designs, blk.groups.index)
 
     def _select(self, modes, code, out):
         mpc = self.reference.block.mpc
         k = mpc.kernel_arrays
+        # the refused instances' QPs in the same call where the block has the QP kernel
+        qp = mpc if self.reference.qp is not None and self._b.act is not None else None
         return mpc_select(self._lib, self._b, modes, code, out, n=mpc.n, m=mpc.m, WT=k.WT,
-                          centre=k.centre, half=k.half, nd=mpc.Nc * mpc.m)
+                          centre=k.centre, half=k.half, nd=mpc.Nc * mpc.m, groups=self._stack,
+                          qp=qp)
 
     def _control_into(self, call, U, modes, code, t) -> None:
         b, ref = self._b, self.reference
@@ -230,17 +279,42 @@ class MPCTwin(_ControlTwin):
         b.X[...] = blk.u["x"]  # (N, n), or (n,) broadcast into N = 1
         if b.extra is not None:
             ref.extra_into(b.extra)
+        fb = b.counts[:, FALLBACK].copy()
+        self._refused(call(), U, fb, t)
+
+    def _refused(self, refused: int, U, fb: np.ndarray, t: float) -> None:
+        """The instances the box test refused: their QPs in one call, and the solver's
+        failures among them logged (``fb``: the fallback counts before the step)."""
+        b, ref = self._b, self.reference
         counts = b.counts
-        fb = counts[:, FALLBACK].copy()
-        refused = call()
+        softened = np.zeros(0, dtype=np.int64)
         if refused:  # the instances that fail the box test: their QPs in one call
             idx = b.rej[:refused]
-            status = ref.qp_rows(b.Z, b.plans, idx, b.act, ref.qp)
-            U[idx] = b.U_prev[idx] + b.plans[idx, :blk.m]
+            status, softened = ref.qp_rows(b.Z, b.plans, idx, b.act, ref.qp, softened=True)
+            U[idx] = b.U_prev[idx] + b.plans[idx, :ref.block.m]
             counts[idx, status] += 1
         new = np.flatnonzero(counts[:, FALLBACK] != fb)
         if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
             ref.log(t, new, "solver failure")
+        if softened.size:  # the hard bounds could not all hold (a soft design's plan)
+            ref.log(t, softened, "softened")
+
+    def native_ops(self, modes, code: int, U) -> list | None:
+        """The ops of a native step (:mod:`automaton.chain`) that serve the instances whose
+        entry of ``modes`` is ``code`` into ``U``, the QPs of the refused ones in the
+        handler; None for a design with extra inputs (r, d)."""
+        from hycosim.automaton.chain import Op
+
+        if self._b.extra is not None:
+            return None
+        call = self._select(modes, code, U)
+
+        def refused(n: int, t: float) -> None:
+            if n < 0:
+                call()  # raises KernelError
+            self._refused(n, U, self._b.counts[:, FALLBACK].copy(), t)
+
+        return [Op(call, handler=refused)]
 
 
 class TubeTwin(_ControlTwin):
@@ -254,10 +328,14 @@ class TubeTwin(_ControlTwin):
         super().__init__(ref, lib)
         blk = ref.block
         self._b = self._buffers(X=(blk.N, blk.tube.n), Zs=blk.z, Vs=blk.v, plans=blk.plans,
-                                projected=blk.projected)
+                                projected=blk.projected, act=blk.active)
+        # tuning groups: the tubes stacked, one call for every group
+        self._stack = None if blk.groups is None else stack(
+            [d.nominal for d in blk.designs], blk.groups.index, tubes=blk.designs)
 
     def _select(self, modes, code, out):
-        return tube_select(self._lib, self.reference.block.tube, self._b, modes, code, out)
+        return tube_select(self._lib, self.reference.block.tube, self._b, modes, code, out,
+                           groups=self._stack, qp=self.reference.qp is not None)
 
     def _control_into(self, call, U, modes, code, t) -> None:
         ref = self.reference
@@ -268,10 +346,46 @@ class TubeTwin(_ControlTwin):
         before = blk.projected.copy()
         refused = call()
         if refused:  # their nominal move needs the QP: straight to the batched QP
-            idx = b.rej[:refused].copy()
-            U[idx], status, out = ref.solve(idx, t, constrained=True)
-            b.counts[idx, status] += 1
-            blk.projected[idx[out]] += 1
+            self._solve_refused(refused, U, t)
         new = np.flatnonzero(blk.projected != before)
         if new.size:
             ref.log(t, new, "projection")
+
+    def _solve_refused(self, refused: int, U, t: float) -> np.ndarray:
+        """The refused instances' steps by the batched QP; those it projected."""
+        ref, b = self.reference, self._b
+        idx = b.rej[:refused].copy()
+        U[idx], status, out = ref.solve(idx, t, constrained=True)
+        b.counts[idx, status] += 1
+        ref.block.projected[idx[out]] += 1
+        return idx[out]
+
+    def native_ops(self, modes, code: int, U) -> list:
+        """The ops of a native step (:mod:`automaton.chain`) that serve the instances whose
+        entry of ``modes`` is ``code`` into ``U``: the compiled step (it lists the inputs it
+        projects), the refused instances' QPs in its handler, then the projections logged
+        (a watch on their count) as the Python step logs them, in one call per step."""
+        from hycosim.automaton.chain import Op, library, watch_op
+
+        N = self.reference.block.N
+        prj, nproj = np.zeros(N, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        call = tube_select(self._lib, self.reference.block.tube, self._b, modes, code, U,
+                           groups=self._stack, prj=prj, nproj=nproj,
+                           qp=self.reference.qp is not None)
+
+        def log(t: float, extra=()) -> None:
+            new = np.union1d(prj[:nproj[0]], np.asarray(extra, dtype=np.int64))
+            nproj[0] = 0
+            if new.size:
+                self.reference.log(t, new, "projection")
+
+        def refused(n: int, t: float) -> None:
+            if n < 0:
+                call()  # raises KernelError
+            log(t, self._solve_refused(n, U, t))
+
+        def projected(n: int, t: float) -> None:
+            log(t)
+
+        return [Op(call, handler=refused, keep=(prj, nproj)),
+                watch_op(library(), nproj, projected)]

@@ -339,6 +339,7 @@ class LinearMPC:
             As = np.block([[self._Tc, np.zeros((nd, ny))], [self._Gy, -np.eye(ny)],
                            [self._Gy, np.eye(ny)]])
             self._soft_backend = QP_BACKENDS[solver](Hs, As)
+            self._soft_backend_A = As
             self._soft_lin = np.full(ny, self.penalty)
         #: rows (of the last :meth:`solve_rows` call's ``Z``) whose plan used a slack: the
         #: hard problem was infeasible there (or its multipliers exceeded the penalty)
@@ -358,6 +359,24 @@ class LinearMPC:
         self._nv = nv  # the bounded entries of v: 2 Nc m, plus Np p with output bounds
         # solve's compiled fast path, made on first use (False: none)
         self._one: tuple | Literal[False] | None = None
+
+    def copy(self) -> LinearMPC:
+        """This design with its own solver state (the QP backend and its warm start, the
+        plan, the statistics of :meth:`solve`); the condensed matrices are shared, read
+        only. For a second tuning group of the same settings in one fleet, whose QPs must
+        not warm-start from the first group's."""
+        import copy
+
+        new = copy.copy(self)
+        new.backend = QP_BACKENDS[self.backend.name](self.H, np.vstack([self._Tc, self._Gy]))
+        if self.soft:
+            new._soft_backend = QP_BACKENDS[self.backend.name](self._soft_backend.H,
+                                                               self._soft_backend_A)
+        new._plan, new._act = self._plan.copy(), self._act.copy()
+        new.stats, new.fallbacks = SolveStats(), 0
+        new.softened = np.zeros(0, dtype=np.int64)
+        new._one = None
+        return new
 
     @classmethod
     def from_lti(cls, sys, *, dt: float | None = None, **design) -> LinearMPC:
@@ -468,12 +487,9 @@ class LinearMPC:
     @property
     def kernel_arrays(self) -> KernelArrays:
         """The condensed problem as the compiled kernels read it (:class:`KernelArrays`);
-        a design with state or output bounds has none (the kernels hold input boxes only,
-        and would drop the other bounds)."""
-        if self.p:
-            raise ParameterError(f"the compiled MPC kernels serve input and rate bounds only; "
-                                 f"this design has {self.p} state/output bounds per step "
-                                 f"(its blocks take the numpy path).")
+        with state or output bounds their rows follow the input's in every array (the box
+        test and the batched QP treat them alike; the tube's compiled step, which holds
+        input boxes only, refuses such a design: :func:`~components.control.compiled.fits`)."""
         return KernelArrays(self._WT, self._centre, self._half, self._M, self._vlo, self._vhi,
                             self._nv, self._maxit)
 
@@ -756,7 +772,11 @@ class LinearMPC:
         st = np.full(len(Z), FALLBACK, dtype=np.int8)
         info = np.zeros((len(Z), 2), dtype=np.int64)
         if qp is not None:
-            qp.solve(self, Z, rows, du0, active, plans, st, info)
+            lamy = np.zeros(len(Z)) if self.p else None
+            qp.solve(self, Z, rows, du0, active, plans, st, info, lamy)
+            if self.p:  # what the exact penalty's test below reads (as the reference sets)
+                for i in rows[st[rows] == OPTIMAL].tolist():
+                    self._lam_y_of[i] = float(lamy[i])
         else:
             for i in rows.tolist():
                 b0 = None if du0 is None else (du0[0][i], du0[1][i])

@@ -278,11 +278,19 @@ def lost_of(summary: dict) -> dict:
     return {c["agent"]: c["lost_at_s"] for c in summary["control"] if not c["kept"]}
 
 
+#: The most agents of one fleet of a frontier sweep: its cases of one architecture run as
+#: fleets of tuning groups of up to this many agents (``run_sweep(fleet=...)``; each row is
+#: its own run's). The cost per agent-step is flat from a few hundred agents on; the
+#: summaries' trace of a fleet this size is about 0.2 GB for a 30 s flight.
+FLEET_AGENTS = 512
+
+
 def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, duration,
                   out: Path, workers, dask, sets: dict | None = None, on_row=None,
                   stop=None) -> list[dict]:
     """The frontier runs of one regime on the sweep machinery: one case per ``(arch,
-    overrides, role)``, its seeds as one fleet. The sweep's folder is resumed: the runs an
+    overrides, role)``, the cases of one architecture with their seeds as fleets of tuning
+    groups (:data:`FLEET_AGENTS`). The sweep's folder is resumed: the runs an
     interrupted study stored there are kept, the others run. ``stop`` (a
     :class:`~studies.sweep.StopRequest`) stops it: ``KeyboardInterrupt``, its finished
     runs stored."""
@@ -295,13 +303,16 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, 
             "cases": [{"controller.kind": a.kind, **o} for a, o, _ in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
-                    progress=False, batch=len(seeds), on_row=on_row, resume=True, stop=stop)
+                    progress=False, batch=len(seeds), on_row=on_row, resume=True, stop=stop,
+                    fleet=FLEET_AGENTS)
     if res.interrupted:
         raise KeyboardInterrupt  # a signal (or a lost scheduler): the study stops here too
-    rows = []
+    rows, loaded = [], {}
     for r in res.rows:
         a, o, role = cases[r["case"]]
-        sc = load_scenario(scen, {**spec["set"], **o, "seed": r["seed"]})
+        if r["case"] not in loaded:  # once per case (a load costs a millisecond)
+            loaded[r["case"]] = load_scenario(scen, {**spec["set"], **o})
+        sc = replace(loaded[r["case"]], seed=r["seed"])
         rows.append(_row(f"{regime}:{a.key}:{r['case']}", regime, sc, a, o, r["seed"],
                          len(seeds), "sweep", r, role))
     return rows
