@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -110,8 +111,15 @@ def vertex_frequencies(sc: Scenario, params: QuadrotorParams) -> np.ndarray:
     unconstrained first move (:func:`~components.quadrotor.disturbances.
     most_sensitive_frequency`)."""
     mpc = controllers(sc, params)[0]
-    dt, m = sc.dt, mpc.m
-    out = np.array(sc.disturbance.vertex_frequency, dtype=float)
+    return _vertex_frequencies(mpc, sc.dt, tuple(sc.disturbance.vertex_frequency)).copy()
+
+
+@lru_cache(maxsize=64)
+def _vertex_frequencies(mpc, dt: float, given: tuple[float, ...]) -> np.ndarray:
+    """:func:`vertex_frequencies` of one (cached) MPC design: a run's build and its summary
+    ask for the same ones, once per seed."""
+    m = mpc.m
+    out = np.array(given, dtype=float)
     for j in range(3):
         if out[j] > 0:
             continue

@@ -31,7 +31,7 @@ NEEDS_CC = {"test_controller_fmu", "test_fmi_coverage", "test_fmu", "test_fmu_sw
             "test_kernels", "test_ssp", "test_interop", "test_hostile_sweep", "test_hostile_run",
             "test_hostile_kernels", "test_fmi_names", "test_fmi1", "test_fmi_archive",
             "test_own_model", "test_fmu_systems", "test_fmu_loading", "test_fmu_cli",
-            "test_ssp_figure"}
+            "test_ssp_figure", "test_compiled_bounds"}
 #: Single tests in otherwise fast files that take seconds each.
 SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_multirate_times_are_exact_over_a_million_steps",

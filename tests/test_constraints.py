@@ -253,13 +253,13 @@ def test_a_fixed_mpc_on_the_bound_loses_it_under_a_vertex_w_the_tube_keeps():
     assert tube.nominal.fallbacks == 0 and tube.clipped == 0
 
 
-def test_kernels_refuse_designs_with_state_bounds():
+def test_only_the_tube_kernel_refuses_designs_with_state_bounds():
+    # the MPC's box test and batched QP hold them (tests/components/control/
+    # test_compiled_bounds.py checks them against numpy and cvxpy); the tube's step not
     mpc = _instance(0)[0]
-    assert not fits(mpc)
-    with pytest.raises(ParameterError, match="compiled MPC kernels serve input and rate"):
-        mpc.kernel_arrays  # noqa: B018
+    assert fits(mpc) and not fits(mpc, tube=True)
+    assert mpc.kernel_arrays.nv == mpc.n_bounds and mpc.kernel_arrays.nd == NC * M_
     block = MPCController("c", mpc, instances=3, period=None, kernel="auto")
-    assert block._lib is None and block._qp is None
     assert block.active.shape == (3, mpc.n_bounds)
     A, B, w_bar, kw = _double_integrator()
     tube = TubeMPC(A, B, **kw, w_bar=w_bar, x_min=[-0.5, -0.6], x_max=[0.5, 0.6])

@@ -308,8 +308,10 @@ class TubeController(ControllerBlock):
         self.started = np.zeros(N, dtype=bool)
         self.projected = np.zeros(N, dtype=np.int64)
         self._first_call = True
-        if not fits(nom, tube.n, tube.m):
-            self._lib = self._qp = None
+        if not fits(nom, tube.n, tube.m, tube=True):
+            self._lib = None  # the tube's step holds input boxes only
+            if not fits(nom):  # the nominal QP's active set holds the state bounds too
+                self._qp = None
         if tube.targets:
             self._lib = None
         self._k = self._kernel("tube", kernel, self._reference())

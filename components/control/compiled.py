@@ -31,7 +31,7 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
         int k; const int64_t *rows; int nz; int nv; int nd; int m; const double *Z;
         const double *WT; const double *M; const double *lo; const double *hi;
         const double *lo0?; const double *hi0?; int8_t *act?; double *plans; int8_t *status;
-        int64_t *info; int maxit"""),
+        int64_t *info; int maxit; double *lamy?"""),
     Signature("k_tube_select", """
         int N; const int64_t *mode?; int64_t code; int n; int m; int ndist; int nd;
         const double *X; const double *Up; const double *D?; double *Zs; double *Vs;
@@ -46,12 +46,16 @@ LIBRARY = Library("control", [Path(__file__).resolve().parent / "kernels.c"], [
 LIMITS = {"nz": 256, "nv": 512, "n": 64, "m": 64}
 
 
-def fits(mpc, n: int = 0, m: int = 0) -> bool:
+def fits(mpc, n: int = 0, m: int = 0, *, tube: bool = False) -> bool:
     """Whether a :class:`~components.control.mpc.LinearMPC` design (with the tube's
-    ``n``, ``m``) fits the kernels' buffers; a design with state or output bounds never
-    does (the kernels hold input boxes only)."""
-    return (not getattr(mpc, "p", 0) and mpc.nz <= LIMITS["nz"] and
-            2 * mpc.Nc * mpc.m <= LIMITS["nv"] and n <= LIMITS["n"] and m <= LIMITS["m"])
+    ``n``, ``m``) fits the kernels' buffers. The MPC's box test and batched active set
+    hold state and output bounds as further entries of v (``n_bounds`` of them in all);
+    the tube's step (``tube``: a tube's nominal design) holds input boxes only, so a
+    nominal design with state or output bounds keeps the tube on numpy."""
+    if tube and getattr(mpc, "p", 0):
+        return False
+    return (mpc.nz <= LIMITS["nz"] and mpc.n_bounds <= LIMITS["nv"] and n <= LIMITS["n"]
+            and m <= LIMITS["m"])
 
 
 def mpc_select(lib, b: Buffers, modes, code: int, U, *, n: int, m: int, WT, centre, half,
@@ -96,11 +100,13 @@ class QPTwin(Twin):
     def __init__(self, ref, lib) -> None:
         super().__init__(ref, lib, LIBRARY)
 
-    def solve(self, mpc, Z, rows, du0, active, plans, status, info) -> None:
+    def solve(self, mpc, Z, rows, du0, active, plans, status, info, lamy=None) -> None:
         """Rows ``rows`` of ``Z``: ``plans``, ``status`` (OPTIMAL, or left FALLBACK for
-        the caller), ``info`` and the warm starts ``active`` written in place."""
+        the caller), ``info``, the warm starts ``active`` and, when given, ``lamy`` (per
+        row, the largest multiplier of a state or output bound) written in place."""
         lo0, hi0 = (None, None) if du0 is None else du0
         k = mpc.kernel_arrays
-        self.bind("k_mpc_qp", k=len(rows), rows=rows, nz=mpc.nz, nv=k.nv, nd=k.nv // 2,
+        self.bind("k_mpc_qp", k=len(rows), rows=rows, nz=mpc.nz, nv=k.nv, nd=k.nd,
                   m=mpc.m, Z=Z, WT=k.WT, M=k.M, lo=k.lo, hi=k.hi, lo0=lo0, hi0=hi0,
-                  act=active, plans=plans, status=status, info=info, maxit=k.maxit)()
+                  act=active, plans=plans, status=status, info=info, maxit=k.maxit,
+                  lamy=lamy)()

@@ -119,9 +119,11 @@ static void multipliers(int a, const int *W, const int *sg, const double *L, con
  * dropping an active bound whose multiplier reaches 0 on the way, until none is
  * violated. Row i: z = Z[i], bounds lo/hi with the first m replaced by lo0[i]/hi0[i]
  * when given; act[i] (+1 upper, -1 lower, 0 free) updated when given. On success
- * plans[i] = dU, status[i] = 1 and info[i] = (iterations, active bounds); otherwise
- * (an empty box, NaN, infeasible, too many steps) status[i] = 2 and nothing else is
- * written: the caller solves that row another way. Returns the number of failures. */
+ * plans[i] = dU, status[i] = 1 and info[i] = (iterations, active bounds), and when
+ * lamy is given lamy[i] = the largest |multiplier| of an active state or output bound
+ * (v[2 nd:], the exact penalty's test of a soft design); otherwise (an empty box, NaN,
+ * infeasible, too many steps) status[i] = 2 and nothing else is written: the caller
+ * solves that row another way. Returns the number of failures. */
 int k_mpc_qp(const struct k_mpc_qp_args *arg) {
     double v0[512], v[512], dv[512], bl[512], bh[512], lam[QP_MAXA], r[QP_MAXA];
     double y[QP_MAXA], l[QP_MAXA], L[QP_MAXA * QP_MAXA];
@@ -241,6 +243,12 @@ int k_mpc_qp(const struct k_mpc_qp_args *arg) {
             arg->status[i] = 1;
             arg->info[2 * i] = it;
             arg->info[2 * i + 1] = a;
+            if (arg->lamy) {
+                double big = 0.0;
+                for (int p = 0; p < a; p++)
+                    if (W[p] >= 2 * arg->nd) big = nmax(big, fabs(lam[p]));
+                arg->lamy[i] = big;
+            }
             if (arg->act) {
                 memset(arg->act + i * arg->nv, 0, arg->nv);
                 for (int p = 0; p < a; p++) arg->act[i * arg->nv + W[p]] = (int8_t)sg[p];

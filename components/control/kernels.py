@@ -238,6 +238,9 @@ class MPCTwin(_ControlTwin):
             status = ref.qp_rows(b.Z, b.plans, idx, b.act, ref.qp)
             U[idx] = b.U_prev[idx] + b.plans[idx, :blk.m]
             counts[idx, status] += 1
+            mpc = blk.mpc
+            if mpc.soft and mpc._soft_rows:  # the hard bounds could not all hold (as numpy)
+                ref.log(t, np.array(mpc._soft_rows, dtype=np.int64), "softened")
         new = np.flatnonzero(counts[:, FALLBACK] != fb)
         if new.size:  # the MPC's problem is always feasible (du = 0): the solver failed
             ref.log(t, new, "solver failure")

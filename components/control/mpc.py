@@ -139,8 +139,9 @@ class KernelArrays(NamedTuple):
     M: np.ndarray  #: (nv, nv) S H^-1 S', the batched active set's matrix
     lo: np.ndarray  #: (nv,) the lower bounds on v
     hi: np.ndarray  #: (nv,) the upper bounds on v
-    nv: int  #: 2 Nc m, the entries of v
+    nv: int  #: the entries of v: 2 Nc m, plus the state/output bounds over the horizon
     maxit: int  #: the active set's iteration limit
+    nd: int  #: Nc m, the plan's entries (the first of v)
 
 
 @dataclass
@@ -467,15 +468,12 @@ class LinearMPC:
     # -- public -------------------------------------------------------------------------------
     @property
     def kernel_arrays(self) -> KernelArrays:
-        """The condensed problem as the compiled kernels read it (:class:`KernelArrays`);
-        a design with state or output bounds has none (the kernels hold input boxes only,
-        and would drop the other bounds)."""
-        if self.p:
-            raise ParameterError(f"the compiled MPC kernels serve input and rate bounds only; "
-                                 f"this design has {self.p} state/output bounds per step "
-                                 f"(its blocks take the numpy path).")
+        """The condensed problem as the compiled kernels read it (:class:`KernelArrays`):
+        the state and output bounds are v's entries after the first ``2 Nc m`` (the box
+        test and the batched active set treat them as the others; the tube's kernel
+        holds input boxes only, see :func:`~components.control.compiled.fits`)."""
         return KernelArrays(self._WT, self._centre, self._half, self._M, self._vlo, self._vhi,
-                            self._nv, self._maxit)
+                            self._nv, self._maxit, self.Nc * self.m)
 
     @property
     def n_bounds(self) -> int:
@@ -553,12 +551,12 @@ class LinearMPC:
             return False
         n, m, ne = self.n, self.m, self.nz - self.n - self.m
         b = Buffers(X=(1, n), U_prev=(1, m), extra=(1, ne) if ne else None,
-                    plans=(1, self._nv // 2), U=(1, m), Z=(1, self.nz),
+                    plans=(1, self.Nc * m), U=(1, m), Z=(1, self.nz),
                     counts=np.zeros((1, 3), np.int64), rej=np.zeros(1, np.int64),
                     WT1=np.ascontiguousarray(self._W1.T), c1=self._c1, h1=self._h1)
         # the blocks' box test, with the rows that also test u_prev
         call = mpc_select(lib, b, None, 0, b.U, n=n, m=m, WT=b.WT1, centre=b.c1, half=b.h1,
-                          nd=self._nv // 2)
+                          nd=self.Nc * m)
         self._one = (b, call)
         return self._one
 
@@ -756,7 +754,10 @@ class LinearMPC:
         st = np.full(len(Z), FALLBACK, dtype=np.int8)
         info = np.zeros((len(Z), 2), dtype=np.int64)
         if qp is not None:
-            qp.solve(self, Z, rows, du0, active, plans, st, info)
+            lamy = np.zeros(len(Z)) if self.p else None
+            qp.solve(self, Z, rows, du0, active, plans, st, info, lamy)
+            if lamy is not None:
+                self._lam_y_of = {i: float(lamy[i]) for i in rows[st[rows] == OPTIMAL].tolist()}
         else:
             for i in rows.tolist():
                 b0 = None if du0 is None else (du0[0][i], du0[1][i])

@@ -203,8 +203,9 @@ def most_sensitive_frequency(A, B, Kx, Ku, Bw, Ce, dt: float, points: int = 4000
     bw = np.concatenate([np.asarray(Bw, dtype=float), np.zeros(m)])
     ce = np.concatenate([np.asarray(Ce, dtype=float), np.zeros(m)])
     f = np.linspace(0.5 / (points * dt), 0.5 / dt, points, endpoint=False)
-    eye = np.eye(n + m)
-    gain = np.array([abs(ce @ np.linalg.solve(np.exp(2j * np.pi * fk * dt) * eye - Acl, bw))
-                     for fk in f])
+    # every frequency's (z I - A_cl) x = bw in one batched solve (LAPACK's gesv on each)
+    Z = np.exp(2j * np.pi * f * dt)[:, None, None] * np.eye(n + m) - Acl
+    x = np.linalg.solve(Z, np.broadcast_to(bw.astype(complex), (len(f), n + m))[..., None])
+    gain = np.abs(x[..., 0] @ ce)
     k = int(np.argmax(gain))
     return float(f[k]), float(gain[k])
