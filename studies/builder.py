@@ -143,13 +143,13 @@ class _BurstNoise(WhiteNoise):
 
     def __init__(self, *args, period: float, on: float, **kw):
         super().__init__(*args, **kw)
-        self.period, self.on = period, on
+        # not `period`: that is Block's sample period, and the master sampled the block
+        # once per burst period (one noise sample held for 5 s)
+        self.burst_period, self.burst_on = float(period), float(on)
 
     def _on(self, t: float) -> bool:
-        # (self.period is also Block's sample period: the master samples this block every
-        # burst period, so a burst holds one noise sample; kept as it runs)
         return super()._on(t) \
-            and (t - self.t_start + 1e-12) % self.period < self.on  # type: ignore[operator]
+            and (t - self.t_start + 1e-12) % self.burst_period < self.burst_on
 
 
 def _noise(name: str, dist: Disturbance, **kw) -> WhiteNoise:
