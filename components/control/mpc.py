@@ -604,6 +604,34 @@ class LinearMPC:
             X = X - np.tile(np.asarray(r, dtype=float), self.Np)
         return float(X @ self._Qb @ X + dU @ np.kron(np.eye(self.Nc), self.R) @ dU)
 
+    def has_solution(self, z: np.ndarray, du0=None) -> bool:
+        """Whether the hard problem at the stacked ``z`` (:meth:`stack`; ``du0`` = (lo,
+        hi) bounds on the first increment, (m,) each) has a feasible plan, its state and
+        output bounds included: a linear program on the bounds alone (scipy's HiGHS).
+        For telling an infeasible problem from a solver that failed on a feasible one;
+        not on the hot path."""
+        from scipy.optimize import linprog
+
+        m, n, nd = self.m, self.n, self.Nc * self.m
+        z = np.asarray(z, dtype=float)
+        u_prev = z[n:n + m]
+        lo, hi = self._vlo.copy(), self._vhi.copy()
+        if du0 is not None:
+            lo[:m], hi[:m] = np.maximum(lo[:m], du0[0]), np.minimum(hi[:m], du0[1])
+        if (lo[:m] > hi[:m]).any():
+            return False
+        lo[nd:2 * nd] = self._u_lo - np.tile(u_prev, self.Nc)
+        hi[nd:2 * nd] = self._u_hi - np.tile(u_prev, self.Nc)
+        if self.p:
+            fy = self._Fy @ z
+            lo[2 * nd:], hi[2 * nd:] = self._ylo - fy, self._yhi - fy
+        keep_hi, keep_lo = np.isfinite(hi), np.isfinite(lo)
+        A = np.vstack([self._S[keep_hi], -self._S[keep_lo]])
+        b = np.concatenate([hi[keep_hi], -lo[keep_lo]])
+        res = linprog(np.zeros(nd), A_ub=A, b_ub=b, bounds=[(None, None)] * nd,
+                      method="highs")
+        return res.status == 0
+
     def _feasible(self, dU: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float = 1e-7
                   ) -> bool:
         v = self._S @ dU  # [dU; T_c dU; Gy dU], the constrained quantities
