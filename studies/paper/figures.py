@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -569,7 +570,8 @@ def convergence_figure(P, folder: Path, tunings: dict) -> Path:
         ax.set_ylim(0, 1.05), ax.grid(alpha=0.3)
         ax.set_xlabel("evaluations (each on every training seed)")
         ax.set_ylabel("hypervolume / final")
-        ax.set_title(plan.REGIMES[r][1], fontsize=8)
+        # wrapped to the panel's width: a long title ran into its neighbour's
+        ax.set_title(textwrap.fill(plan.REGIMES[r][1], 62), fontsize=8)
         ax.legend(fontsize=6, loc="lower right")
     for ax in list(axs.flat)[len(regimes):]:
         ax.set_visible(False)
