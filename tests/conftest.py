@@ -26,7 +26,7 @@ SLOW = {"test_animate", "test_cli", "test_controller_fmu", "test_docs", "test_fm
         "test_scale", "test_fault", "test_fault_loss", "test_study_fault", "test_study_tune",
         "test_own_model", "test_study_figures_written", "test_fmu_systems",
         "test_fmu_loading", "test_regimes", "test_constraints", "test_namespace",
-        "test_fmu_cli", "test_readme", "test_ssp_figure"}
+        "test_fmu_cli", "test_readme", "test_ssp_figure", "test_study_rerun", "test_tune"}
 NEEDS_CC = {"test_controller_fmu", "test_fmi_coverage", "test_fmu", "test_fmu_swap",
             "test_kernels", "test_ssp", "test_interop", "test_hostile_sweep", "test_hostile_run",
             "test_hostile_kernels", "test_fmi_names", "test_fmi1", "test_fmi_archive",
@@ -42,7 +42,7 @@ SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_draw_on_the_formation_diagram"}
 E2E = {"test_cli", "test_study", "test_report_html", "test_animate", "test_sweep", "test_docs",
        "test_study_claims", "test_portable", "test_runfolder", "test_fault_loss",
-       "test_own_model", "test_study_figures_written", "test_regimes"}
+       "test_own_model", "test_study_figures_written", "test_regimes", "test_study_rerun"}
 
 
 def pytest_configure(config):

@@ -18,6 +18,7 @@ from hycosim.studies.paper.search import (
     hypervolume,
     joint_moves,
     local_moves,
+    margin,
     pareto_front,
     search,
 )
@@ -26,7 +27,7 @@ from hycosim.studies.paper.stats import Family, holm, p_below_zero
 SEEDS = range(6)
 
 
-def _problem(noise: float = 0.0):
+def _problem(noise: float = 0.0, base: float = 0.0):
     """Two knobs a in [0, 1] (the trade-off) and b in [0.1, 10] (log; only b = 1 is on the
     front): effort a + (log b)^2, error (1 - a) + (log b)^2, plus a per-seed offset that
     is the same for every tuning (paired seeds) and, with ``noise``, a small per-run part.
@@ -41,8 +42,8 @@ def _problem(noise: float = 0.0):
         out = []
         for t in tunings:
             a, lb = t["a"], math.log(t["b"])
-            out.append({s: (a + lb * lb + offset[s] + noise * rng.standard_normal(),
-                            1 - a + lb * lb + offset[s] + noise * rng.standard_normal())
+            out.append({s: (base + a + lb * lb + offset[s] + noise * rng.standard_normal(),
+                            base + 1 - a + lb * lb + offset[s] + noise * rng.standard_normal())
                         for s in SEEDS})
         return out
 
@@ -67,9 +68,10 @@ def test_hypervolume_is_exact_against_a_brute_force_count():
 
 
 def test_the_search_finds_the_known_front_and_certifies_it():
-    knobs, evaluate, calls = _problem()
-    res = search(knobs, evaluate, budget=200, batch=10, seed=3, start=[{"a": 0.5, "b": 5.0}])
-    assert sum(calls) == 200 and max(calls) == 10
+    # (errors kept off 0 by `base`: a relative 2 % of an error near 0 is no test)
+    knobs, evaluate, calls = _problem(base=0.5)
+    res = search(knobs, evaluate, budget=400, batch=10, seed=3, start=[{"a": 0.5, "b": 5.0}])
+    assert sum(calls) == 400 and max(calls) == 10
     assert {t.origin for t in res.tried} == {"start", "search", "polish"}
     assert res.tried[0].origin == "start" and res.tried[0].overrides == {"a": 0.5, "b": 5.0}
     # the history is monotone and ends near the best the front allows in the box the
@@ -79,9 +81,16 @@ def test_the_search_finds_the_known_front_and_certifies_it():
     front = res.front
     off = np.mean([0.01 * s for s in SEEDS])
     for p in front[len(front) // 4: -len(front) // 4 or None]:
-        # interior front points lie on effort + error = 1 (+ the seeds' mean offset)
-        assert p.x + p.y == pytest.approx(1 + 2 * off, abs=0.03)
-    cert = certify(res, evaluate, proposals=6, tol=0.02)
+        # interior front points lie on effort + error = 2 (+ the seeds' mean offset)
+        assert p.x + p.y == pytest.approx(2 + 2 * off, abs=0.03)
+    # no tuning of the true front beats the found one by 2 % in both (search.margin)
+    true = [{"a": a, "b": 1.0} for a in np.linspace(0.0, 1.0, 51)]
+    assert max(margin(Tried(t, g), front) for t, g in zip(true, evaluate(true), strict=True)
+               ) < math.log(1.02)
+    # the certificate on the exact front finds nothing (tests/studies/paper/test_search.py
+    # has more)
+    exact = search(knobs, evaluate, budget=21, batch=21, seed=0, start=true[::5], explore=1.0)
+    cert = certify(exact, evaluate, proposals=6, tol=0.02)
     assert len(cert.challengers) >= 6
     assert cert.converged, [(c.overrides, f.overrides) for c, f in cert.beaten[:3]]
 
@@ -126,13 +135,13 @@ def test_beats_needs_a_paired_interval_below_zero():
     # cheaper and better than the cheapest point: it dominates it
     c = Tried({"k": 6}, {s: (0.5, 0.9 * (1.0 + 0.1 * s)) for s in SEEDS})
     assert beats(c, [f]) is f
-    # between two frontier points, against their interpolation: (1, 1) and (3, 0.5) give
-    # 0.75 at effort 2; 0.72 is 4 % below it
+    # between two frontier points, against the power law through them: (1, 1) and
+    # (3, 0.5) give 0.5 ** (log 2 / log 3) = 0.6458 at effort 2; 0.62 is 4 % below it
     g = Tried({"k": 7}, {s: (3.0, 0.5) for s in SEEDS})
     h = Tried({"k": 8}, {s: (1.0, 1.0) for s in SEEDS})
-    m = Tried({"k": 9}, {s: (2.0, 0.72 + 0.001 * s) for s in SEEDS})
+    m = Tried({"k": 9}, {s: (2.0, 0.62 + 0.001 * s) for s in SEEDS})
     assert beats(m, [h, g]) is not None
-    assert beats(Tried({"k": 10}, {s: (2.0, 0.74) for s in SEEDS}), [h, g]) is None
+    assert beats(Tried({"k": 10}, {s: (2.0, 0.64) for s in SEEDS}), [h, g]) is None
 
 
 def test_local_moves_move_one_knob_at_a_time_within_the_range():
@@ -190,8 +199,9 @@ def test_joint_moves_move_every_numeric_knob_within_one_step():
 
 def test_beats_both_needs_two_percent_in_effort_and_error():
     f = [Tried({"k": 1}, {0: (1.0, 1.0)}), Tried({"k": 2}, {0: (3.0, 0.5)})]
-    assert beats_both(Tried({}, {0: (1.9, 0.7)}), f)  # 2 % worse: (1.94, 0.714) < 0.765
-    assert not beats_both(Tried({}, {0: (2.0, 0.745)}), f)  # 0.760 > 0.745 * 1.02
+    # 2 % worse: (1.938, 0.632) < 0.5 ** (log 1.938 / log 3) = 0.659 (the power law)
+    assert beats_both(Tried({}, {0: (1.9, 0.62)}), f)
+    assert not beats_both(Tried({}, {0: (2.0, 0.635)}), f)  # 0.648 > 0.638 at 2.04
     assert beats_both(Tried({}, {0: (0.5, 0.5)}), f)  # cheaper and better than the cheapest
     assert not beats_both(Tried({}, {0: (4.0, 0.1)}), f)  # dearer than the whole frontier
     assert not beats_both(Tried({}, None), f)

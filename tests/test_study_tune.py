@@ -12,7 +12,7 @@ from hycosim.studies.paper import tune as T
 @pytest.fixture
 def small(monkeypatch):
     monkeypatch.setitem(T.BUDGETS, "test", {"base": 6, "per_knob": 0, "cap": 6, "law_cap": 6,
-                                        "batch": 3, "anchors": 2, "proposals": 2,
+                                        "batch": 3, "walkers": 2, "anchors": 2, "proposals": 2,
                                         "rounds": 2})
     monkeypatch.setattr(T, "TRAIN_SEEDS", (101, 102))
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Callable, Mapping
 from contextvars import ContextVar
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ from .search import Tried, beats, beats_both
 from .stats import Family, _ci
 
 __all__ = ["CLAIMS", "Claim", "compute_table", "convergence_table", "evaluate", "failed_runs",
-           "frontier_tables", "judge", "switching_table"]
+           "frontier_tables", "judge", "switching_table", "verdict_line"]
 
 
 def _sel(rows, **match) -> list[dict]:
@@ -331,11 +332,56 @@ def evaluate(rows: list[dict]) -> list[dict]:
                     "ci95": [_num(st["low"]), _num(st["high"])], "n_seeds": int(st["n"]),
                     "scope": c.scope, "threshold": {"value": c.threshold, "reason": c.reason},
                     "figures": [f"figures/{f}" for f in c.figures]})
+        out[-1]["verdict"] = verdict_line(out[-1])  # one line, cut from the measurements
     return out
 
 
 def _num(v) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
+
+
+#: the longest one-line verdict (characters) cut from a claim's measurements
+_LINE = 150
+
+
+def _unbracketed(text: str) -> str:
+    """``text`` without its parenthesised asides (`` (...)`` after a space, nested ones
+    too; ``abs(x)`` stays)."""
+    out: list[str] = []
+    depth = 0
+    for i, ch in enumerate(text):
+        if ch == "(" and (depth or i == 0 or text[i - 1] == " "):
+            depth += 1
+        elif ch == ")" and depth:
+            depth -= 1
+        elif not depth:
+            out.append(ch)
+    return " ".join("".join(out).split()).replace(" ,", ",").replace(" :", ":")
+
+
+#: words that carry a failing claim's reason
+_NEGATIVE = re.compile(r"\b(not|neither|fails?|lost|dominates)\b")
+
+
+def verdict_line(claim: dict) -> str:
+    """A claim's verdict in one line (its ``verdict`` field, which :func:`evaluate` sets):
+    the field where the claim has one, else cut from what was measured: the first clause
+    (of the ``; ``- and sentence-separated ones) that gives a failing claim's reason, or a
+    holding claim's first clause, without its asides, from its last heading on (``...:
+    x``) when long, and cut at a word near :data:`_LINE` characters (the full text stays
+    in the details)."""
+    if claim.get("verdict"):
+        return " ".join(str(claim["verdict"]).split())
+    clauses = [c.strip() for c in re.split(r"; |\. (?=[A-Z])", _unbracketed(claim["measured"]))
+               if c.strip()]
+    pick = clauses[0] if clauses else ""
+    if not claim["holds"]:
+        pick = next((c for c in clauses if _NEGATIVE.search(c)), pick)
+    if len(pick) > _LINE and ": " in pick:
+        pick = pick.split(": ", 1)[1]
+    if len(pick) <= _LINE:
+        return pick
+    return pick[:_LINE].rsplit(" ", 1)[0].rstrip(",:;") + " ..."
 
 
 # ------------------------------------------------------------------- the result tables
@@ -429,6 +475,7 @@ def convergence_table(rows: list[dict]) -> list[dict]:
                 "front_size": rec["front_size"] if rec else len(front),
                 "certified": rec["converged"] if rec else None,
                 "failed_in_search": rec["failed"] if rec else 0,
+                "validation_lost": (rec.get("validation") or {}).get("lost") if rec else None,
                 "points": len(front), "checks": len(checks), "checks_beating": len(beaten),
                 "hand": len(hand), "hand_beating": len(by_hand),
                 "hand_beating_tunings": [plan.tuning_label(h.overrides) for h in by_hand],

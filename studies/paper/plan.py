@@ -33,7 +33,8 @@ from hycosim.studies.controllers import Knob
 
 # (ARCHS, FIXED and SWITCHED are read from the registry when asked: see __getattr__.)
 __all__ = ["DETAIL", "GRIDS", "HAND", "LAWS", "LAW_LEVELS", "QUICK_SEEDS", "REGIMES", "SEEDS",
-           "STORED", "TRAIN_SEEDS", "Arch", "archs", "cases", "grid", "knobs", "load_tunings",
+           "STORED", "TRAIN_SEEDS", "VALIDATION_SEEDS", "Arch", "archs", "cases", "grid", "knobs",
+           "load_tunings",
            "regime_of", "searched", "stored", "stored_search"]
 
 #: Seeds of every noisy measurement (paired: seed s gives agent i the noise stream
@@ -201,6 +202,9 @@ def arch(key: str) -> Arch:
 
 #: Seeds the search runs on; the study reports on plan.SEEDS only (held out).
 TRAIN_SEEDS = tuple(range(101, 105))
+#: Seeds a search's frontier candidates are re-run on before they are stored (a tuning
+#: that loses control there is dropped), disjoint from both the training and the study's.
+VALIDATION_SEEDS = tuple(range(105, 113))
 #: The stored tunings the study evaluates.
 STORED = Path(__file__).with_name("tunings.toml")
 #: The switching laws searched beside the hybrid: its space with the law's level in place

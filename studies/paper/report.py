@@ -8,55 +8,12 @@ Rendering only: every number comes from the per-run table (through
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 
 from . import plan
+from .claims import _LINE, verdict_line  # noqa: F401 - re-exported (the opening's tests)
 
 __all__ = ["answer", "dominance_rows", "switching_rows", "verdict_line", "write_reports"]
-
-#: the longest one-line verdict (characters) cut from a claim's measurements
-_LINE = 150
-
-
-def _unbracketed(text: str) -> str:
-    """``text`` without its parenthesised asides (`` (...)`` after a space, nested ones
-    too; ``abs(x)`` stays)."""
-    out: list[str] = []
-    depth = 0
-    for i, ch in enumerate(text):
-        if ch == "(" and (depth or i == 0 or text[i - 1] == " "):
-            depth += 1
-        elif ch == ")" and depth:
-            depth -= 1
-        elif not depth:
-            out.append(ch)
-    return " ".join("".join(out).split()).replace(" ,", ",").replace(" :", ":")
-
-
-#: words that carry a failing claim's reason
-_NEGATIVE = re.compile(r"\b(not|neither|fails?|lost|dominates)\b")
-
-
-def verdict_line(claim: dict) -> str:
-    """A claim's verdict in one line: its ``verdict`` field where the claims give one, else
-    cut from what was measured: the first clause (of the ``; ``- and sentence-separated
-    ones) that gives a failing claim's reason, or a holding claim's first clause, without
-    its asides, from its last heading on (``...: x``) when long, and cut at a word near
-    :data:`_LINE` characters (the full text stays in the details)."""
-    if claim.get("verdict"):
-        return " ".join(str(claim["verdict"]).split())
-    clauses = [c.strip() for c in re.split(r"; |\. (?=[A-Z])", _unbracketed(claim["measured"]))
-               if c.strip()]
-    pick = clauses[0] if clauses else ""
-    if not claim["holds"]:
-        pick = next((c for c in clauses if _NEGATIVE.search(c)), pick)
-    if len(pick) > _LINE and ": " in pick:
-        pick = pick.split(": ", 1)[1]
-    if len(pick) <= _LINE:
-        return pick
-    return pick[:_LINE].rsplit(" ", 1)[0].rstrip(",:;") + " ..."
-
 
 def answer(claims: list[dict], seeds: int, quick: bool) -> str:
     """The report's opening paragraph: how many of the claims hold, which, and which do
@@ -336,22 +293,33 @@ def search_blocks(search: dict) -> list:
     conv = search["convergence"]
     fam = search["family"]
     searched = sum(c["searched"] for c in conv)
+    val = meta.get("validation_seeds")
     text = (f"Every frontier is found by search (hycosim study tune: optuna's multi-objective "
-            f"TPE, then a pattern-search polish, over every knob of the architecture), on the "
-            f"training seeds {list(meta.get('train_seeds', TRAIN_SEEDS))}, and reported here "
-            f"on the "
-            f"study's own seeds, which the search never ran: {searched} of {len(conv)} "
-            f"(regime, architecture) pairs have a stored search; the others run their hand "
-            f"grid and say so. A frontier counts as converged when its search's certificate "
-            f"held on the training seeds (nothing its sampler or a one-knob move proposed "
+            f"TPE, then a pattern search from the frontier's shape points along its tangent, "
+            f"over every knob of the architecture; the hybrid and the switching laws start "
+            f"from the frontiers of the controllers they switch between), on the training "
+            f"seeds {list(meta.get('train_seeds', TRAIN_SEEDS))}; a tuning that loses control "
+            f"on one of them is a failed evaluation"
+            + (f", and the frontier's candidates are run again on the validation seeds "
+               f"{val[0]}-{val[-1]} (one that loses control there is dropped)" if val else "")
+            + f". It is reported here on the study's own seeds, which the search never ran: "
+            f"{searched} of {len(conv)} (regime, architecture) pairs have a stored search; "
+            f"the others run their hand grid and say so. Between two stored points the "
+            f"frontier is the power law through them (error against effort falls about as "
+            f"1 / effort; the straight chord lies above such a curve and made tunings on it "
+            f"seem better), and the stored points are the fewest whose curve passes within "
+            f"{100 * meta.get('store_tol', 0.01):g} % of every frontier point of the search. "
+            f"A frontier counts as converged when its search's certificate held on the "
+            f"training seeds (nothing its sampler, a one-knob move or a joint move proposed "
             f"beat it by 2 % with a paired interval), no joint move around one of its points "
             f"beats it on the study's seeds, and no hand tuning beats it by more than 2 % in "
-            f"both error and effort. Every paired comparison of this report ({fam['comparisons']}"
-            f") is one family under {fam['method']}'s correction at "
+            f"both error and effort. Every paired comparison of this report "
+            f"({fam['comparisons']}) is one family under {fam['method']}'s correction at "
             f"{100 * fam['alpha']:.0f} % family-wise.")
     rows = [[c["regime"], c["label"], "search" if c["searched"] else "hand grid",
              c["evaluations"] or "-", c["front_size"],
              {None: "-", True: "held", False: "**failed**"}[c["certified"]],
+             "-" if c.get("validation_lost") is None else c["validation_lost"],
              f"{c['checks_beating']} of {c['checks']}" if c["checks"] else "-",
              f"{c['hand_beating']} of {c['hand']}" + (
                  f" ({'; '.join(c['hand_beating_tunings'][:2])})"
@@ -366,7 +334,8 @@ def search_blocks(search: dict) -> list:
            Figure("figures/search_convergence.png", "the searches' hypervolume against "
                   "evaluations (training seeds)"),
            Table(["regime", "architecture", "frontier", "evaluations", "frontier size",
-                  "certificate (training)", "checks beating (study seeds)",
+                  "certificate (training)", "candidates lost on validation",
+                  "checks beating (study seeds)",
                   "hand tunings beating by > 2 % in both", "converged"], rows),
            Heading("Compute: each controller's cost per agent-step"),
            Para("Measured in the frontier sweeps (seeds batched as one fleet, the batch's CPU "

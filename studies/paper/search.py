@@ -38,8 +38,8 @@ if TYPE_CHECKING:  # a knob is the registry's (studies.controllers.Knob); any al
     from hycosim.studies.controllers import Knob
 
 __all__ = ["Certificate", "SearchResult", "Tried", "beats", "beats_both", "certify",
-           "distribution", "hypervolume", "joint_moves", "local_moves", "moved",
-           "pareto_front", "search", "thin"]
+           "distribution", "hypervolume", "joint_moves", "local_moves", "margin", "midpoint",
+           "moved", "pareto_front", "search", "simplify", "thin"]
 
 #: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
 Evaluate = Callable[[list[dict]], list["dict[int, tuple[float, float]] | None"]]
@@ -124,9 +124,17 @@ def hypervolume(points: Sequence[tuple[float, float]], ref: tuple[float, float])
 
 def _attained(x: float, front: Sequence[Tried]) -> tuple[list[tuple[Tried, float]], str]:
     """The frontier's error at effort ``x`` as weights on its points: between two adjacent
-    points linearly (the curve through the points; a frontier of finitely many tunings
-    is a sample of a curve, and a new point in a gap between two of them on that curve is
-    no improvement), beyond its ends the end point."""
+    points along the power law through them (linear in log effort and log error, see
+    :func:`_level`), beyond its ends the end point.
+
+    A frontier of finitely many tunings is a sample of a curve, and a new point in a gap
+    between two of them on that curve is no improvement. Error against effort falls
+    roughly as a power of it (error times effort is nearly constant along the MPC's
+    frontiers), so the straight chord between two points lies above the curve: by 4 % in
+    the middle of a gap of a factor 1.5 in effort on ``y ~ 1/x``, enough for a tuning on
+    the curve to seem to beat the frontier by 2 % in both; the power law through the two
+    points is exact there.
+    """
     f = sorted(front, key=lambda p: p.x)
     if x <= f[0].x:
         return [(f[0], 1.0)], "cheaper"
@@ -134,8 +142,22 @@ def _attained(x: float, front: Sequence[Tried]) -> tuple[list[tuple[Tried, float
         return [(f[-1], 1.0)], "dearer"
     j = next(i for i in range(1, len(f)) if f[i].x >= x)
     a, b = f[j - 1], f[j]
-    w = (x - a.x) / (b.x - a.x) if b.x > a.x else 0.0
+    if not b.x > a.x:
+        w = 0.0
+    elif a.x > 0:
+        w = math.log(x / a.x) / math.log(b.x / a.x)
+    else:  # an effort of 0 has no logarithm: the chord
+        w = (x - a.x) / (b.x - a.x)
     return [(a, 1.0 - w), (b, w)], "inside"
+
+
+def _level(weights: Sequence[float], ys: Sequence[float]) -> float:
+    """The interpolated error of weights ``weights`` on errors ``ys``: their weighted
+    geometric mean (the power law of :func:`_attained`), or the arithmetic one where an
+    error is not positive (no logarithm)."""
+    if all(y > 0 for y in ys):
+        return math.exp(sum(w * math.log(y) for w, y in zip(weights, ys, strict=True)))
+    return sum(w * y for w, y in zip(weights, ys, strict=True))
 
 
 def beats(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> Tried | None:
@@ -144,8 +166,9 @@ def beats(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> Tried | None:
 
     q beats the frontier where it dominates it: its error is below the frontier's at q's
     effort by more than ``tol`` (relative; the frontier's error at an effort between two
-    of its points is their linear interpolation), with the paired 95 % interval of the
-    difference (per seed, on the seeds all of them ran) below 0. A q cheaper than every
+    of its points is the power law through them, :func:`_attained`), with the paired 95 %
+    interval of the difference (per seed, on the seeds all of them ran, the frontier's
+    error interpolated seed by seed) below 0. A q cheaper than every
     frontier point beats it when its error is lower than the cheapest point's by that
     margin; a q dearer than every frontier point dominates none of them (it extends the
     frontier, which the hypervolume history shows, but beats no point of it).
@@ -155,12 +178,13 @@ def beats(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> Tried | None:
     parts, where = _attained(q.x, front)
     if where == "dearer":
         return None  # dearer than the whole frontier: it dominates none of its points
-    level = sum(w * p.y for p, w in parts)
+    ws = [w for _, w in parts]
+    level = _level(ws, [p.y for p, _ in parts])
     if q.y >= level * (1 - tol):
         return None
-    mine, theirs = q.by_seed or {}, [(p.by_seed or {}, w) for p, w in parts]
-    seeds = sorted(set(mine).intersection(*(b for b, _ in theirs)))
-    d = [mine[s][1] - sum(w * b[s][1] for b, w in theirs) for s in seeds]
+    mine, theirs = q.by_seed or {}, [p.by_seed or {} for p, _ in parts]
+    seeds = sorted(set(mine).intersection(*theirs))
+    d = [mine[s][1] - _level(ws, [b[s][1] for b in theirs]) for s in seeds]
     nearest = max(parts, key=lambda pw: pw[1])[0]
     if len(d) > 1:
         return nearest if _ci(d)["high"] < 0 else None
@@ -218,17 +242,17 @@ def _ref_point(tried: Sequence[Tried]) -> tuple[float, float]:
 
 def search(knobs: Sequence[Knob], evaluate: Evaluate, *, budget: int, batch: int = 8,
            seed: int = 0, start: Sequence[dict] = (), fixed: dict | None = None,
-           explore: float = 0.6, factor: float = 1.5, anchors: int = 8,
+           explore: float = 0.5, factor: float = 1.5, anchors: int = 8,
            on_batch: Callable[[SearchResult], None] | None = None) -> SearchResult:
     """Search ``knobs`` for the frontier of (effort, error), minimising both.
 
     Two phases: optuna's multi-objective TPE sampler explores the whole space for a share
-    ``explore`` of the budget, then a polish refines the frontier it found: each round
-    evaluates every :func:`local_moves` (each knob moved alone, by ``factor``) of
-    ``anchors`` frontier points spread along it (:func:`thin`); a round that improves
-    nothing (no tuning of it :func:`beats` the frontier) shrinks the move to its square
-    root, as a pattern search does. Every evaluation is told to the sampler, so its later
-    proposals (the certificate's) know them all.
+    ``explore`` of the budget, then a polish refines the frontier it found
+    (:func:`_polish`): a pattern search from each of at most ``anchors`` of its shape
+    points on the frontier's tangent there, first moves by ``factor``, single knobs in a
+    small space and random joint moves in a large one, the step shrinking where nothing
+    improves. Every evaluation is told to the sampler, so its later proposals (the
+    certificate's) know them all.
 
     Parameters
     ----------
@@ -307,17 +331,101 @@ def search(knobs: Sequence[Knob], evaluate: Evaluate, *, budget: int, batch: int
     while len(result.tried) < n_explore:
         trials = [study.ask(dists) for _ in range(min(batch, n_explore - len(result.tried)))]
         run([{**fixed, **t.params} for t in trials], trials)
-    step = factor
-    while len(result.tried) < budget and step > 1 + 1e-3:
-        front = result.front
-        moves = [m for m in local_moves(thin(front, anchors), knobs, step)
-                 if _key(m) not in seen][: budget - len(result.tried)]
-        new = []
-        for i in range(0, len(moves), batch):
-            new += run(moves[i:i + batch], origin="polish")
-        if not any(beats(n, front) for n in new):
-            step = math.sqrt(step)  # nothing better at this step: a finer one
+    _polish(result, knobs, run, lambda: budget - len(result.tried), anchors, factor, batch,
+            seed, seen)
     return result
+
+
+#: The most knobs a polish still moves one at a time (beyond, random joint moves only:
+#: in 13 dimensions a round of single moves of 8 points is 208 evaluations).
+COORDINATE_KNOBS = 4
+#: A polish walker stops below this step (a knob moved by 1 %: far below what moves
+#: either objective by the 2 % that counts).
+MIN_STEP = 1.01
+#: Random joint moves per anchor and polish step (at least; a space of more knobs gets
+#: as many as half its knobs).
+JOINT_MOVES = 3
+
+
+def _slope(front: Sequence[Tried], p: Tried) -> float:
+    """The frontier's ``-d log(error) / d log(effort)`` at its point ``p``, from the
+    neighbours on either side (0 at a flat end; 1 where nothing can be read)."""
+    f = sorted(front, key=lambda q: q.x)
+    i = next((j for j, q in enumerate(f) if q is p), None)
+    if i is None or len(f) < 2:
+        return 1.0
+    a, b = f[max(i - 1, 0)], f[min(i + 1, len(f) - 1)]
+    if not (a.x > 0 and b.x > a.x and a.y > 0 and b.y > 0):
+        return 1.0
+    return max(-(math.log(b.y) - math.log(a.y)) / (math.log(b.x) - math.log(a.x)), 0.0)
+
+
+def _polish(result: SearchResult, knobs: Sequence[Knob], run, left: Callable[[], int],
+            anchors: int, factor: float, batch: int, seed: int, seen: set) -> None:
+    """The polish: from at most ``anchors`` shape points of the frontier
+    (:func:`simplify`), a pattern search each on the frontier's tangent there (minimise
+    ``log error + s log effort``, ``s`` its slope, :func:`_slope`: the direction in which
+    a move improves on the frontier rather than slides along it): every step tries the
+    walker's single moves (at most :data:`COORDINATE_KNOBS` knobs) or random joint moves
+    within its step, and the midpoints of neighbouring anchors (:func:`midpoint`, once per
+    pass); a walker moves to its best try when that lowers its objective and halves its
+    step in log (square root) when none does, and stops below :data:`MIN_STEP`. A pass
+    ends when every walker has stopped, and the next starts from the frontier as it is
+    then, until the budget is spent (or a pass tried nothing new)."""
+    rng = np.random.default_rng(seed)
+    while left() > 0:
+        front = result.front
+        base, _ = simplify(front, 0.002, anchors)
+        walkers = [[p, _slope(front, p), factor] for p in base]
+        first = [midpoint(a, b, knobs) for a, b in zip(base, base[1:], strict=False)]
+        tried_any = False
+        while walkers and left() > 0:
+            asks: list[tuple[int, dict]] = [(-1, m) for m in first]
+            first = []
+            per = max(JOINT_MOVES, (len(knobs) + 1) // 2)
+            for w, (p, _, step) in enumerate(walkers):
+                moves = local_moves([p], knobs, step) if len(knobs) <= COORDINATE_KNOBS \
+                    else joint_moves([p] * per, knobs, step, seed=int(rng.integers(2**31)))
+                asks += [(w, m) for m in moves]
+            fresh, keys = [], set()
+            for w, m in asks:
+                k = _key(m)
+                if k not in seen and k not in keys:
+                    keys.add(k)
+                    fresh.append((w, m))
+            fresh = fresh[:left()]
+            new: list[Tried] = []
+            for i in range(0, len(fresh), batch):
+                new += run([m for _, m in fresh[i:i + batch]], origin="polish")
+            tried_any = tried_any or bool(new)
+            for w, wk in enumerate(walkers):
+                p, slope, step = wk
+                mine = [t for (v, _), t in zip(fresh, new, strict=False) if v == w and t.ok]
+
+                def goal(q: Tried, s=slope) -> float:
+                    return math.log(max(q.y, 1e-300)) + s * math.log(max(q.x, 1e-300))
+
+                best = min(mine, key=goal, default=None)
+                if best is not None and goal(best) < goal(p) - 1e-9:
+                    wk[0] = best
+                else:
+                    wk[2] = math.sqrt(step)
+            walkers = [wk for wk in walkers if wk[2] > MIN_STEP]
+        if not tried_any:
+            return
+
+
+def midpoint(a: Tried, b: Tried, knobs: Sequence[Knob]) -> dict:
+    """The tuning halfway between ``a`` and ``b``: the geometric mean of a log knob, the
+    mean of a linear one (rounded for an integer knob), ``a``'s choice of a categorical."""
+    o = dict(a.overrides)
+    for k in knobs:
+        if k.key not in a.overrides or k.key not in b.overrides or k.choices:
+            continue
+        u, v = a.overrides[k.key], b.overrides[k.key]
+        mid = math.sqrt(u * v) if k.log and u > 0 and v > 0 else 0.5 * (u + v)
+        o[k.key] = int(round(mid)) if k.integer else float(mid)
+    return o
 
 
 def thin(front: Sequence[Tried], n: int) -> list[Tried]:
@@ -332,15 +440,65 @@ def thin(front: Sequence[Tried], n: int) -> list[Tried]:
 def beats_both(q: Tried, front: Sequence[Tried], tol: float = 0.02) -> bool:
     """Whether ``q`` beats the frontier by more than ``tol`` in both effort and error
     (means): ``q`` made ``tol`` worse in both, ``(1 + tol) x, (1 + tol) y``, still lies
-    below the frontier (its error at that effort, interpolated between its points;
-    cheaper than all of them, its cheapest point's error). A q dearer than the whole
-    frontier cannot beat it in effort."""
+    below the frontier (its error at that effort, interpolated between its points as
+    :func:`_attained` does; cheaper than all of them, its cheapest point's error). A q
+    dearer than the whole frontier cannot beat it in effort."""
     if not q.ok or not front:
         return False
     parts, where = _attained(q.x * (1 + tol), front)
     if where == "dearer":
         return False
-    return q.y * (1 + tol) < sum(w * p.y for p, w in parts)
+    return q.y * (1 + tol) < _level([w for _, w in parts], [p.y for p, _ in parts])
+
+
+def margin(p: Tried, front: Sequence[Tried]) -> float:
+    """How far ``p`` lies below the frontier ``front`` in both effort and error at once:
+    the ``t`` with ``(x e^t, y e^t)`` on the frontier's curve (:func:`_attained`; beyond
+    its ends, flat at the end point's error). Positive: ``p`` is better than the curve
+    (made ``e^t`` times worse in both it would lie on it; :func:`beats_both` with
+    ``tol`` is ``margin > log(1 + tol)`` within the curve's effort range); negative: the
+    curve passes below it by that much."""
+    if not p.ok or not front or not (p.x > 0 and p.y > 0):
+        return -math.inf
+
+    def gap(t: float) -> float:  # falls with t: the curve falls with effort
+        parts, _ = _attained(p.x * math.exp(t), front)
+        lv = _level([w for _, w in parts], [q.y for q, _ in parts])
+        return (math.log(lv) if lv > 0 else -math.inf) - math.log(p.y) - t
+
+    lo, hi = -1.0, 1.0
+    while gap(lo) < 0 and lo > -64:
+        lo *= 2
+    while gap(hi) > 0 and hi < 64:
+        hi *= 2
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if gap(mid) > 0 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def simplify(front: Sequence[Tried], tol: float = 0.01, most: int | None = None
+             ) -> tuple[list[Tried], float]:
+    """The fewest points of ``front`` (both ends kept) whose curve (:func:`_attained`)
+    passes within ``tol`` of every other (:func:`margin` within ``+-log(1 + tol)``), at
+    most ``most`` of them: ``(points by effort, the largest |margin| of a point left
+    out)``. Points are added greedily, the farthest from the curve first, as a polyline
+    is simplified; what is stored of a frontier of a hundred tunings, so that a tuning on
+    its curve does not seem to beat the stored points in a gap between them."""
+    f = sorted((p for p in front if p.ok), key=lambda p: (p.x, p.y))
+    if len(f) <= 2 or (most is not None and most <= 2):
+        keep = f if len(f) <= 2 else [f[0], f[-1]]
+        rest = [p for p in f if p not in keep]
+        return keep, max((abs(margin(p, keep)) for p in rest), default=0.0)
+    chosen = {0, len(f) - 1}
+    limit = math.log1p(tol)
+    while True:
+        kept = [f[i] for i in sorted(chosen)]
+        devs = [(abs(margin(p, kept)), i) for i, p in enumerate(f) if i not in chosen]
+        worst, i = max(devs, default=(0.0, -1))
+        if worst <= limit or (most is not None and len(chosen) >= most):
+            return kept, worst
+        chosen.add(i)
 
 
 def _key(tuning: dict) -> tuple:
@@ -400,18 +558,26 @@ def joint_moves(front: Sequence[Tried], knobs: Sequence[Knob], factor: float = 1
 
 
 def certify(result: SearchResult, evaluate: Evaluate, *, proposals: int = 8,
-            factor: float = 1.5, tol: float = 0.02, anchors: int = 8,
+            factor: float = 1.5, tol: float = 0.02, anchors: int = 8, joint: int = 0,
+            joint_factor: float = 1.3, seed: int = 0,
             front: Sequence[Tried] | None = None) -> Certificate:
     """Try to beat the frontier: ``proposals`` further tunings from the search's sampler
-    (when the result has one) plus :func:`local_moves` by ``factor`` of ``anchors``
-    frontier points spread along it (:func:`thin`); the frontier is converged when none
-    beats it (:func:`beats` with ``tol``).
+    (when the result has one), :func:`local_moves` by ``factor`` of ``anchors`` frontier
+    points spread along it (:func:`thin`), and ``joint`` random joint moves within
+    ``joint_factor`` (:func:`joint_moves`, seeded by ``seed``) of each of the frontier's
+    shape points (:func:`simplify`, at most 12): the study's own check around its stored
+    points, on the search's seeds. The frontier is converged when none beats it
+    (:func:`beats` with ``tol``).
 
     ``front`` (default: the result's) is the frontier to challenge, e.g. the frontier
     re-evaluated on other seeds; ``evaluate`` then runs on those seeds too.
     """
     front = list(result.front if front is None else front)
     tunings = local_moves(thin(front, anchors), result.knobs, factor)
+    if joint:
+        shape, _ = simplify(front, 0.002, 12)
+        tunings += joint_moves([p for p in shape for _ in range(joint)], result.knobs,
+                               joint_factor, seed=seed)
     if result.study is not None and proposals:
         dists = {k.key: distribution(k) for k in result.knobs}
         tunings += [{**result.fixed, **result.study.ask(dists).params}

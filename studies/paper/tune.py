@@ -3,10 +3,16 @@ training seeds, stored as data that ``hycosim study paper`` evaluates on held-ou
 
 Per regime and architecture the search (:func:`studies.paper.search.search`) runs on
 :data:`TRAIN_SEEDS` (disjoint from the study's :data:`studies.paper.plan.SEEDS`, which
-are held out for the report), starting from the scenario's own tuning; its frontier is
-then challenged (:func:`studies.paper.search.certify`) and stored, thinned to
-:data:`KEEP` points spread along it, with the search's hypervolume history, its
-evaluations and failures and the certificate's outcome, in ``tunings.toml``
+are held out for the report), starting from the scenario's own tuning (and, for the
+hybrid and the switching laws, from the frontiers of the controllers they switch
+between, :func:`anchors`); a tuning that loses control on a training seed is a failed
+evaluation. Its frontier is then challenged (:func:`studies.paper.search.certify`), its
+candidates re-run on :data:`VALIDATION_SEEDS` (a tuning that loses control there, or
+falls off the frontier of both seed sets' means, is dropped: four seeds let a fragile
+tuning through), and stored as the fewest points whose curve passes within
+:data:`STORE_TOL` of the rest (:func:`studies.paper.search.simplify`, at most
+:data:`KEEP`), with the search's hypervolume history, its evaluations and failures, the
+validation and the certificate's outcome, in ``tunings.toml``
 (:func:`write_tunings`; the shipped copy is ``studies/paper/tunings.toml``, read by
 :func:`load_tunings`). Evaluations run through the sweep's own batch runner
 (:func:`studies.sweep.execute.run_batch`: a tuning's seeds as one fleet), on a local pool
@@ -26,25 +32,30 @@ from typing import TYPE_CHECKING
 from hycosim.automaton.exceptions import ParameterError
 
 from . import plan
-from .plan import LAW_LEVELS, TRAIN_SEEDS, knobs, searched
+from .plan import LAW_LEVELS, TRAIN_SEEDS, VALIDATION_SEEDS, knobs, searched
 
 if TYPE_CHECKING:
     from hycosim.studies.controllers import Knob
-from .search import SearchResult, certify, search, thin
+from .search import SearchResult, Tried, certify, pareto_front, search, simplify, thin
 
-__all__ = ["BUDGETS", "KEEP", "Evaluator", "tune", "write_tunings"]
+__all__ = ["BUDGETS", "KEEP", "STORE_TOL", "Evaluator", "anchors", "tune", "write_tunings"]
 
-#: Frontier points stored per architecture and regime (spread along the frontier).
-KEEP = 8
+#: The most frontier points stored per architecture and regime, and how close their curve
+#: must pass to every frontier point left out (relative, in both effort and error:
+#: :func:`studies.paper.search.simplify`); the candidates validated are those of half
+#: that tolerance, at most three times as many.
+KEEP = 10
+STORE_TOL = 0.01
 #: Search budgets: evaluations per architecture and regime (``base`` plus ``per_knob``
 #: for each of its knobs, at most ``cap``; a switching law other than the paper's at most
-#: ``law_cap``), the batch, the certificate's anchors and sampler proposals, and how many
-#: certificate rounds a search may take (a beaten frontier absorbs its challengers and is
-#: challenged again; the last round's outcome is the one stored).
-BUDGETS = {"full": {"base": 60, "per_knob": 20, "cap": 240, "law_cap": 120, "batch": 12,
-                    "anchors": 3, "proposals": 8, "rounds": 3},
+#: ``law_cap``; the anchors of :func:`anchors` on top), the batch, the polish's walkers,
+#: the certificate's anchors (single moves), joint moves per shape point and sampler
+#: proposals, and how many certificate rounds a search may take (a beaten frontier absorbs
+#: its challengers and is challenged again; the last round's outcome is the one stored).
+BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
+                    "walkers": 6, "anchors": 3, "proposals": 8, "joint": 2, "rounds": 4},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
-                     "anchors": 2, "proposals": 0, "rounds": 1}}
+                     "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
 
 class Evaluator:
     """Runs tunings of one scenario on seeds through the sweep's batch runner: a local
@@ -85,10 +96,14 @@ class Evaluator:
         for tuning, got in zip(tunings, rows, strict=True):
             self.evaluations += 1
             self.cpu_s += sum(r.get("cpu_time_s", 0.0) for r in got)
-            bad = [r for r in got if r.get("status") == "failed"]
+            # a tuning that loses control on a seed is no frontier candidate
+            bad = [r for r in got if r.get("status") in ("failed", "lost-control")]
             if bad:
                 self.failures.append({"scenario": scenario, "kind": kind, "tuning": tuning,
-                                      "seed": bad[0]["seed"], "error": bad[0].get("error", "")})
+                                      "seed": bad[0]["seed"],
+                                      "error": bad[0].get("error") or
+                                      ("lost control" if bad[0]["status"] == "lost-control"
+                                       else "")})
                 out.append(None)
                 continue
             out.append({r["seed"]: (_agents_mean(r, "rms_torque_rate_Nm_per_s"),
@@ -112,6 +127,11 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
          progress: Callable[[str], None] | None = None) -> dict:
     """Search every (regime, architecture) and write ``out/tunings.toml``.
 
+    An ``out/tunings.toml`` already there with the same seeds, budget, sampler seed and
+    storage rule is updated in place: the (regime, architecture) pairs searched replace
+    their records, the others stay (so the regimes can be searched one at a time);
+    ``meta.time`` holds each regime's wall time here and its runs' CPU time.
+
     Returns the tunings as :func:`load_tunings` reads them back.
     """
     regimes = list(regimes or plan.REGIMES)
@@ -127,13 +147,22 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
     b = BUDGETS[budget]
     say = progress or (lambda text: None)
     ev = Evaluator(workers, dask)
-    result: dict = {"meta": {"train_seeds": list(TRAIN_SEEDS), "budget": budget,
-                             "sampler_seed": seed, "keep": KEEP}, "regimes": {}}
+    meta = {"train_seeds": list(TRAIN_SEEDS), "validation_seeds": list(VALIDATION_SEEDS),
+            "budget": budget, "sampler_seed": seed, "keep": KEEP, "store_tol": STORE_TOL}
+    result: dict = {"meta": dict(meta), "regimes": {}}
+    path = out / "tunings.toml"
+    if path.is_file():  # a search of some regimes or archs updates the file in place
+        old = plan.load_tunings(path)
+        if {k: old.get("meta", {}).get(k) for k in meta} == meta:
+            result = {"meta": {**old["meta"], **meta}, "regimes": old.get("regimes", {})}
+            say(f"updating {path}: the other records it holds are kept")
+    times = result["meta"].setdefault("time", {})
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     try:
         for r in regimes:
             scen = plan.REGIMES[r][0]
+            t_r, cpu_r = time.perf_counter(), ev.cpu_s
             for a in archs:
                 arch = plan.arch(a)
                 f0 = len(ev.failures)
@@ -149,31 +178,39 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                 # the scenario's own tuning (the paper's) first: the search can only improve
                 start = {**_scenario_tuning(scen, sets, space),
                          **{k: v for k, v in arch.default_point.items() if k not in fixed}}
+                starts = [start, *anchors(r, a, start, space, result["regimes"].get(r, {}))]
                 n = min(b["base"] + b["per_knob"] * len(space),
-                        b["law_cap"] if a in LAW_LEVELS else b["cap"])
+                        b["law_cap"] if a in LAW_LEVELS else b["cap"]) + len(starts) - 1
                 res = search(space, evaluate, budget=n, batch=b["batch"], seed=seed,
-                             start=[start], fixed=fixed)
+                             start=starts, fixed=fixed, anchors=b.get("walkers", 8))
                 searched_n, rounds = len(res.tried), 0
                 while True:  # certificate rounds: a beaten frontier absorbs its challengers
                     cert = certify(res, evaluate, proposals=b["proposals"],
-                                   anchors=b["anchors"])
+                                   anchors=b["anchors"], joint=b.get("joint", 0),
+                                   seed=seed + rounds)
                     rounds += 1
                     if cert.converged or rounds >= b["rounds"]:
                         break
                     res.absorb(cert.challengers)
+                val = validate(res.front, lambda ts, scen=scen, kind=arch.kind: ev(
+                    scen, dict(sets or {}), ts, VALIDATION_SEEDS, kind))
                 result["regimes"].setdefault(r, {})[a] = _record(res, cert, ev.failures[f0:],
-                                                                 searched_n, rounds)
+                                                                 searched_n, rounds, val)
                 # written as it goes: an interrupted search keeps what it finished
-                write_tunings(out / "tunings.toml", result)
+                write_tunings(path, result)
                 say(f"regime {r}, {a}: {len(res.tried)} evaluations, "
                     f"{len(res.front)} on the frontier, "
                     f"{'converged' if cert.converged else f'{len(cert.beaten)} beat it'} "
                     f"({time.perf_counter() - t0:.0f} s)")
+            # per regime: its searches' wall time here and the CPU of their runs
+            times[r] = {"archs": list(archs), "wall_s": round(time.perf_counter() - t_r, 1),
+                        "cpu_s": round(ev.cpu_s - cpu_r, 1)}
+            write_tunings(path, result)
     finally:
         ev.close()
     result["meta"]["cpu_s"] = round(ev.cpu_s, 1)
     result["meta"]["wall_s"] = round(time.perf_counter() - t0, 1)
-    write_tunings(out / "tunings.toml", result)
+    write_tunings(path, result)
     return result
 
 
@@ -191,10 +228,73 @@ def _scenario_tuning(scenario: str, sets: dict | None, space: Sequence[Knob]) ->
     return out
 
 
-def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds: int
-            ) -> dict:
+def anchors(regime: str, key: str, start: dict, space: Sequence[Knob], done: dict
+            ) -> list[dict]:
+    """Further first tunings of ``key``'s search in ``regime`` beside the scenario's own
+    (``start``): the hybrid from four points of the MPC's frontier, each under the
+    scenario's guard and under the widest guard (``eps`` at its top: the MPC nearly alone),
+    and from three of the tube's; a switching law from four of the hybrid's frontier. So
+    the hybrid's search starts where the controllers it switches between already are,
+    and can only improve on them. The frontiers are this tune's (``done``: the regime's
+    records so far) or else the stored ones."""
+    keys = {k.key for k in space}
+
+    def front_of(k: str) -> list[dict]:
+        rec = done.get(k) or plan.stored_search(regime, k)
+        pts = [Tried(p["tuning"], None) for p in (rec or {}).get("points", [])]
+        return [{q: v for q, v in p.overrides.items() if q in keys}
+                for p in thin(pts, 4 if k != "tube" else 3)]
+
+    out: list[dict] = []
+    if key == "hybrid":
+        eps = next((k for k in space if k.key == "controller.hybrid.eps"), None)
+        for t in front_of("mpc"):
+            out.append({**start, **t})
+            if eps is not None:
+                out.append({**start, **t, eps.key: eps.high})
+        out += [{**start, **t} for t in front_of("tube")]
+    elif key in LAW_LEVELS:
+        out += [{**start, **t} for t in front_of("hybrid")]
+    seen, unique = [start], []
+    for o in out:
+        if o not in seen:
+            seen.append(o)
+            unique.append(o)
+    return unique
+
+
+def validate(front: Sequence[Tried], evaluate, tol: float = STORE_TOL, keep: int = KEEP
+             ) -> dict:
+    """The stored frontier: the candidates of ``front`` (:func:`simplify` at ``tol / 2``,
+    at most ``3 keep``) re-run by ``evaluate`` on the validation seeds; a candidate that
+    fails or loses control there is dropped, the rest are judged on both seed sets' means
+    (:func:`pareto_front`) and the fewest points within ``tol`` of them are kept (at most
+    ``keep``). Returns ``points`` (Tried, their ``by_seed`` both sets'), ``candidates``,
+    ``lost`` (the dropped tunings) and ``deviation`` (the largest margin, in log units, of
+    a validated frontier point left out)."""
+    cands, _ = simplify(front, tol / 2, 3 * keep)
+    got = evaluate([c.overrides for c in cands]) if cands else []
+    both, lost = [], []
+    for c, g in zip(cands, got, strict=True):
+        v = Tried(c.overrides, g, "validation")
+        if v.ok:
+            both.append((Tried(c.overrides, {**(c.by_seed or {}), **(g or {})}, c.origin),
+                         c, v))
+        else:
+            lost.append(c.overrides)
+    front_both = pareto_front([t for t, _, _ in both])
+    pts, dev = simplify(front_both, tol, keep)
+    by = {id(t): (c, v) for t, c, v in both}
+    return {"points": [(t, *by[id(t)]) for t in pts], "candidates": len(cands), "lost": lost,
+            "deviation": dev}
+
+
+def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds: int,
+            val: dict) -> dict:
     """What is stored of one search (``searched``: its evaluations before the certificate
-    rounds; ``rounds``: how many certificates were tried, the last one's outcome stored)."""
+    rounds; ``rounds``: how many certificates were tried, the last one's outcome stored;
+    ``val``: :func:`validate`'s outcome). A point's ``x`` and ``y`` are its means on the
+    training seeds, ``x_val`` and ``y_val`` on the validation seeds."""
     return {"evaluations": len(res.tried) + len(cert.challengers),
             "search_evaluations": searched, "certificate_rounds": rounds,
             "failed": len(res.failed) + sum(not c.ok for c in cert.challengers),
@@ -205,8 +305,11 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
             "beaten": [{"tuning": c.overrides, "x": c.x, "y": c.y, "beat": f.overrides}
                        for c, f in cert.beaten],
             "front_size": len(res.front),
-            "points": [{"tuning": p.overrides, "x": p.x, "y": p.y}
-                       for p in thin(res.front, KEEP)]}
+            "validation": {"candidates": val["candidates"], "lost": len(val["lost"]),
+                           "lost_tunings": val["lost"][:10],
+                           "deviation": round(val["deviation"], 6)},
+            "points": [{"tuning": c.overrides, "x": c.x, "y": c.y, "x_val": v.x, "y_val": v.y}
+                       for _, c, v in val["points"]]}
 
 
 def write_tunings(path: Path, tunings: dict) -> None:

@@ -1,0 +1,65 @@
+"""The study's table joins with hycosim sweep: one stored frontier row of a (quick) study's
+runs.csv, rerun by ``hycosim sweep`` from a spec written from that row alone (its
+scenario, architecture, overrides and seed, the study's --duration), gives the row's
+numbers; and every claim in claims.json has its one-line verdict."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+from hycosim.studies.paper import plan
+from hycosim.studies.paper.claims import verdict_line
+from hycosim.studies.paper.runs import SUMMARY_NAMES, read_table
+
+DURATION = 6.0
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    from hycosim.studies.paper.study import run_study
+
+    out = tmp_path_factory.mktemp("rerun") / "quick-study"
+    return out, run_study(out, duration=DURATION, quick=True)
+
+
+def _agents_mean(row: dict, name: str) -> float:
+    vals = [float(v) for k, v in row.items() if k.startswith(f"{name}[")]
+    return sum(vals) / len(vals)
+
+
+@pytest.mark.parametrize("regime, arch", [("a", "mpc"), ("e", "hybrid")])
+def test_a_stored_frontier_row_reruns_through_hycosim_sweep(study, tmp_path, regime, arch):
+    import tomli_w
+    from hycosim.studies.cli import main
+
+    out, _ = study
+    rows = [r for r in read_table(out / "runs.csv") if r["regime"] == regime
+            and r["arch"] == arch and r["role"] == "frontier"]
+    assert rows, "the stored frontier ran in the study"
+    row = rows[len(rows) // 2]
+    assert row["heldout"] and row["seed"] in plan.QUICK_SEEDS
+    spec = {"base": row["scenario"], "seeds": [row["seed"]],
+            "metrics": [SUMMARY_NAMES["att"], SUMMARY_NAMES["dtau"]],
+            "set": {"duration": DURATION, "controller.kind": plan.arch(arch).kind,
+                    **json.loads(row["overrides"])}}
+    (tmp_path / "rerun.toml").write_text(tomli_w.dumps(spec))
+    assert main(["sweep", str(tmp_path / "rerun.toml"), "--out", str(tmp_path / "sw"),
+                 "--workers", "1", "--no-figures"]) == 0
+    with open(tmp_path / "sw" / "runs.csv", newline="") as f:
+        (got,) = list(csv.DictReader(f))
+    assert got["status"] == row["status"] == "ok"
+    # the study ran the row's seed inside a fleet of its seeds: each copy equals its own
+    # run to 1e-9 (the sweep's batch rule)
+    for short in ("att", "dtau"):
+        assert _agents_mean(got, SUMMARY_NAMES[short]) == pytest.approx(row[short], rel=1e-9)
+
+
+def test_every_claim_carries_its_one_line_verdict(study):
+    out, claims = study
+    on_disk = json.loads((out / "claims.json").read_text())
+    for c in on_disk:
+        v = c["verdict"]
+        assert v and "\n" not in v and len(v) <= 160
+        assert v == verdict_line({k: x for k, x in c.items() if k != "verdict"})
