@@ -354,22 +354,17 @@ class TubeController(ControllerBlock):
         """Rows whose tightened nominal problem has no solution: the first nominal move
         must put u = v + K (x - z) inside the hard bounds and v inside the tightened
         ones; with input bounds alone later moves can always hold, so the problem is
-        feasible iff that box is not empty. With state or output bounds a non-empty box
-        is not enough (the nominal state may already be where no plan keeps them):
-        those rows are judged on the whole problem (:meth:`LinearMPC.has_solution
-        <components.control.mpc.LinearMPC.has_solution>`)."""
+        feasible iff that box is not empty. (With state or output bounds a non-empty box
+        is not enough: :meth:`TubeKernel.solve
+        <components.control.kernels.TubeKernel.solve>` adds the rows whose QP solver
+        found the problem infeasible.)"""
         tb, nom = self.tube, self.tube.nominal
         Ke = (X - z) @ tb.K.T
         lo = np.maximum.reduce([np.maximum(tb.u_min, U_prev + tb.du_min) - Ke - v,
                                 np.broadcast_to(nom.du_min, v.shape), nom.u_min - v])
         hi = np.minimum.reduce([np.minimum(tb.u_max, U_prev + tb.du_max) - Ke - v,
                                 np.broadcast_to(nom.du_max, v.shape), nom.u_max - v])
-        empty = (lo > hi + 1e-12).any(axis=1)
-        if nom.p:
-            for i in np.flatnonzero(~empty):
-                empty[i] = not nom.has_solution(np.concatenate([z[i], v[i]]),
-                                                (lo[i], hi[i]))
-        return empty
+        return (lo > hi + 1e-12).any(axis=1)
 
     def _solver_state(self):
         return (self.z.copy(), self.v.copy(), self.plans.copy(), self.started.copy(),

@@ -168,8 +168,14 @@ class TubeKernel(ControlKernel):
         fb = status == FALLBACK
         if fb.any():
             # the cause, judged on the first move's box (exact without a target; with one,
-            # the target's shift is left out of this check)
+            # the target's shift is left out of this check) and, with state or output
+            # bounds, by the QP solver's own finding of infeasibility
             empty = b._tightened_empty(X[fb], U_prev[fb], z0[fb], v0[fb])
+            nom = b.tube.nominal
+            if nom.p and len(nom.infeasible):
+                found = np.zeros(len(status), dtype=bool)
+                found[nom.infeasible] = True
+                empty |= found[fb]
             rows = b._rows[idx][fb]
             b._log(t, rows[empty], "infeasible tightened problem")
             b._log(t, rows[~empty], "solver failure")

@@ -169,6 +169,10 @@ class _DAQP:
         """Forget the warm start (a run starts cold, so equal seeds give equal runs)."""
         self.ready = False
 
+    #: whether the last solve found the problem infeasible (DAQP's exit flag -1), as
+    #: against failing on a feasible one
+    infeasible = False
+
     def solve(self, f, lo, hi):
         if not self.ready:
             flag, _ = self.model.setup(self.H, f, self.A, hi, lo)
@@ -176,6 +180,7 @@ class _DAQP:
         else:
             self.model.update(f=f, bupper=hi, blower=lo)
         x, _, flag, info = self.model.solve()
+        self.infeasible = flag == -1
         return (x if flag > 0 else None), int(info["iterations"]), info["lam"]
 
 
@@ -198,12 +203,17 @@ class _QuadProg:
     def reset(self) -> None:
         """Nothing to forget: quadprog does not warm-start."""
 
+    #: whether the last solve found the constraints inconsistent (quadprog says so)
+    infeasible = False
+
     def solve(self, f, lo, hi):
         b = np.concatenate([lo, -hi])
         try:
             x, _, _, it, lam, _ = self._qp(self.H, -f, self.C, b, 0)
-        except ValueError:
+        except ValueError as exc:
+            self.infeasible = "inconsistent" in str(exc)
             return None, 0, None
+        self.infeasible = False
         return x, int(it[0]), lam
 
 
@@ -344,6 +354,9 @@ class LinearMPC:
         #: rows (of the last :meth:`solve_rows` call's ``Z``) whose plan used a slack: the
         #: hard problem was infeasible there (or its multipliers exceeded the penalty)
         self.softened = np.zeros(0, dtype=np.int64)
+        #: rows (of the last :meth:`solve_rows` call's ``Z``) that went to the fallback
+        #: because the QP solver found their hard problem infeasible (not a solver failure)
+        self.infeasible = np.zeros(0, dtype=np.int64)
         self.stats = SolveStats()
         self.fallbacks = 0
         self._plan = np.zeros(self.Nc * m)
@@ -736,6 +749,7 @@ class LinearMPC:
                                            np.ascontiguousarray(du0[1]))
             status = self._qp_rows(np.ascontiguousarray(Z), sol, b0, np.arange(len(Z)), act, qp)
             self.softened = np.array(self._soft_rows, dtype=np.int64)
+            self.infeasible = np.array(self._infeasible_rows, dtype=np.int64)
             plans[:] = sol
             if active is not None:
                 active[:] = act
@@ -752,6 +766,7 @@ class LinearMPC:
         dU = V[:, :nd]
         if self.soft:
             self.softened = np.zeros(0, dtype=np.int64)
+        self.infeasible = np.zeros(0, dtype=np.int64)
         if not ok.all():
             bad = np.flatnonzero(~ok)
             sub = np.ascontiguousarray(Z[bad])
@@ -762,6 +777,7 @@ class LinearMPC:
             status[bad] = self._qp_rows(sub, sol, b0, np.arange(len(bad)), act, qp)
             if self.soft:
                 self.softened = bad[np.array(self._soft_rows, dtype=np.int64)]
+            self.infeasible = bad[np.array(self._infeasible_rows, dtype=np.int64)]
             dU[bad] = sol
             if active is not None:
                 active[bad] = act
@@ -779,6 +795,7 @@ class LinearMPC:
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         self._lam_y_of: dict = {}
         self._soft_rows: list = []
+        self._infeasible_rows: list = []
         st = np.full(len(Z), FALLBACK, dtype=np.int8)
         info = np.zeros((len(Z), 2), dtype=np.int64)
         if qp is not None:
@@ -805,6 +822,8 @@ class LinearMPC:
             info[i] = self._last_qp
             if self.soft and self._soft_used:
                 self._soft_rows.append(i)
+            if st[i] == FALLBACK and self._qp_infeasible:
+                self._infeasible_rows.append(i)
         if k:
             self._last_qp = tuple(int(v) for v in info[rows[-1]])
         return st[rows]
@@ -951,12 +970,15 @@ class LinearMPC:
             np.subtract(self._ylo, fy, out=lo[2 * nd:])
             np.subtract(self._yhi, fy, out=hi[2 * nd:])
         self._soft_used = False
+        self._qp_infeasible = False
         if du0 is not None and (lo[:m] > hi[:m]).any():
             sol, it, lam = None, 0, None  # an empty box is infeasible, whatever a solver says
+            self._qp_infeasible = True
         elif self.soft:
             sol, it, lam = self._soft_qp(z, lo, hi)
         else:
             sol, it, lam = self.backend.solve(self._F @ z, lo, hi)
+            self._qp_infeasible = sol is None and self.backend.infeasible
             if sol is not None and not self._feasible(sol, lo, hi):
                 sol = None  # a solver answer is checked, never trusted blindly
         if sol is not None and np.isfinite(sol).all():

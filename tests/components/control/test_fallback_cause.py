@@ -1,7 +1,9 @@
 """A controller's fallback is logged by its cause: a tube whose tightened problem has no
 plan that keeps its state bounds is an "infeasible tightened problem", not a "solver
-failure" (the first move's box alone said nothing about the state bounds), and
-LinearMPC.has_solution, the test behind it, agrees with cvxpy on random instances."""
+failure" (the first move's box alone said nothing about the state bounds). The cause is
+the QP solver's own finding (DAQP's exit flag, quadprog's inconsistent constraints),
+checked here against a linear program on the bounds (LinearMPC.has_solution), which is
+checked against cvxpy."""
 
 from __future__ import annotations
 
@@ -56,6 +58,21 @@ def test_has_solution_agrees_with_cvxpy():
     assert not mpc.has_solution(z, (np.array([0.3]), np.array([0.2])))  # an empty box
 
 
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_the_qp_solvers_verdict_of_infeasibility_is_the_linear_programs(solver):
+    seen = set()
+    for seed in range(40):
+        mpc, A, B, xmax, x, u_prev = _random(seed)
+        mpc = LinearMPC(A, B, Np=5, Nc=3, Q=np.eye(3), R=np.eye(1), u_min=-1, u_max=1,
+                        du_min=-0.4, du_max=0.4, x_min=-xmax, x_max=xmax, solver=solver)
+        feasible = mpc.has_solution(mpc.stack(x, u_prev))
+        mpc.solve(x, u_prev)
+        assert (list(mpc.infeasible) == [0]) == (not feasible), seed
+        assert (mpc.stats.status == "fallback") == (not feasible), seed
+        seen.add(feasible)
+    assert seen == {True, False}
+
+
 def test_a_tube_that_cannot_keep_its_state_bounds_logs_an_infeasible_problem():
     dt = 0.1
     A = np.array([[1, dt], [0, 1]])
@@ -72,6 +89,7 @@ def test_a_tube_that_cannot_keep_its_state_bounds_logs_an_infeasible_problem():
     causes = {i: c for _, i, c in block.events if c != "projection"}
     assert 0 not in causes
     assert causes[1] == "infeasible tightened problem"
+    assert not tube.nominal.has_solution(np.concatenate([block.u["x"][1], [0.0]]))
     z = np.concatenate([block.u["x"][2], [0.0]])
     if 2 in causes:  # a fallback there is the problem's, never the solver's
         assert causes[2] == "infeasible tightened problem"
