@@ -32,10 +32,10 @@ from hycosim.automaton.exceptions import ParameterError
 from hycosim.studies.controllers import Knob
 
 # (ARCHS, FIXED and SWITCHED are read from the registry when asked: see __getattr__.)
-__all__ = ["DETAIL", "GRIDS", "HAND", "LAWS", "LAW_LEVELS", "QUICK_SEEDS", "REGIMES", "SEEDS",
-           "STORED", "TRAIN_SEEDS", "VALIDATION_SEEDS", "Arch", "archs", "cases", "grid", "knobs",
-           "load_tunings",
-           "regime_of", "searched", "stored", "stored_search"]
+__all__ = ["CHECKED", "DETAIL", "GRIDS", "HAND", "LAWS", "LAW_LEVELS", "QUICK_SEEDS",
+           "REGIMES", "SEEDS", "STORED", "TRAIN_SEEDS", "VALIDATION_SEEDS", "Arch", "archs",
+           "cases", "grid", "knobs", "load_tunings", "regime_of", "searched", "stored",
+           "stored_search"]
 
 #: Seeds of every noisy measurement (paired: seed s gives agent i the noise stream
 #: 1000 s + i whatever the controller); ``--quick`` uses the first three. Twelve keep the
@@ -265,6 +265,11 @@ HAND: dict[str, list[dict]] = {
 QUICK_POINTS = 3
 #: The cheap convergence check's move around each frontier point (one joint move each).
 CHECK_FACTOR = 1.3
+#: The architectures whose frontiers the study checks on its own seeds (one joint move
+#: around each point, and the :data:`HAND` tunings): the MPC's and the hybrid's, which
+#: the answer rests on. The others' convergence is their search's certificate (training
+#: seeds); their checks cost a third of the study's runs.
+CHECKED = ("mpc", "hybrid")
 
 
 def regime_of(scenario: str) -> str | None:
@@ -299,9 +304,10 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
     Roles: ``frontier`` - the stored search's frontier points (``--quick``:
     :data:`QUICK_POINTS` of them spread along it); ``check`` - one joint move of every
     knob around each frontier point (:func:`studies.paper.search.joint_moves`, full study
-    only), the cheap convergence check on the study's seeds; ``hand`` - :data:`HAND`'s
-    tunings (full study only); ``scenario`` - the scenario's own tuning. Without a stored
-    search the architecture's hand grid (``grid``) is its frontier, as the report says.
+    only, the architectures of :data:`CHECKED`), the cheap convergence check on the
+    study's seeds; ``hand`` - :data:`HAND`'s tunings (full study only); ``scenario`` -
+    the scenario's own tuning. Without a stored search the architecture's hand grid
+    (``grid``) is its frontier, as the report says.
     """
     from .search import Tried, joint_moves, thin
 
@@ -314,7 +320,7 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
     front = [Tried({**a.default_point, **p["tuning"]}, None) for p in rec["points"]]
     keep = thin(front, QUICK_POINTS) if quick else front
     out += [("frontier", p.overrides) for p in keep]
-    if not quick:
+    if not quick and key in CHECKED:
         out += [("check", o) for o in joint_moves(front, knobs(key), CHECK_FACTOR,
                                                     seed=len(regime))]
         out += [("hand", {**a.default_point, **o}) for o in HAND.get(key, [])]

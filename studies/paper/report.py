@@ -313,7 +313,10 @@ def search_blocks(search: dict) -> list:
             f"training seeds (nothing its sampler, a one-knob move or a joint move proposed "
             f"beat it by 2 % with a paired interval), no joint move around one of its points "
             f"beats it on the study's seeds, and no hand tuning beats it by more than 2 % in "
-            f"both error and effort. Every paired comparison of this report "
+            f"both error and effort (checked for {' and '.join(plan.CHECKED)}, the "
+            f"frontiers the answer rests on; 'best' is how far the best hand tuning lies "
+            f"below (+) or above (-) the frontier in both at once). Every paired comparison "
+            f"of this report "
             f"({fam['comparisons']}) is one family under {fam['method']}'s correction at "
             f"{100 * fam['alpha']:.0f} % family-wise.")
     rows = [[c["regime"], c["label"], "search" if c["searched"] else "hand grid",
@@ -323,7 +326,9 @@ def search_blocks(search: dict) -> list:
              f"{c['checks_beating']} of {c['checks']}" if c["checks"] else "-",
              f"{c['hand_beating']} of {c['hand']}" + (
                  f" ({'; '.join(c['hand_beating_tunings'][:2])})"
-                 if c["hand_beating"] else "") if c["hand"] else "-",
+                 if c["hand_beating"] else "")
+             + (f"; best {100 * c['hand_margin']:+.1f} %" if c.get("hand_margin") is not None
+                else "") if c["hand"] else "-",
              "yes" if c["converged"] else "**no**"] for c in conv]
     failed = search["failed"]
     compute = Table(["architecture", "runs", "median CPU per agent-step [us]",
