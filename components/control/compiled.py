@@ -52,7 +52,8 @@ def fits(mpc, n: int = 0, m: int = 0, *, tube: bool = False) -> bool:
     hold state and output bounds as further entries of v (``n_bounds`` of them in all);
     the tube's step (``tube``: a tube's nominal design) holds input boxes only, so a
     nominal design with state or output bounds keeps the tube on numpy."""
-    if tube and getattr(mpc, "p", 0):
+    bounded = int(getattr(mpc, "p", 0)) > 0  # state or output bounds
+    if tube and bounded:
         return False
     return (mpc.nz <= LIMITS["nz"] and mpc.n_bounds <= LIMITS["nv"] and n <= LIMITS["n"]
             and m <= LIMITS["m"])

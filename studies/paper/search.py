@@ -360,6 +360,20 @@ def _slope(front: Sequence[Tried], p: Tried) -> float:
     return max(-(math.log(b.y) - math.log(a.y)) / (math.log(b.x) - math.log(a.x)), 0.0)
 
 
+@dataclass
+class _Walker:
+    """One pattern search of the polish: where it is, the frontier's slope it keeps to
+    (its objective :meth:`goal`) and its step."""
+
+    point: Tried
+    slope: float
+    step: float
+
+    def goal(self, q: Tried) -> float:
+        """``log error + slope log effort``: lower is better across the frontier."""
+        return math.log(max(q.y, 1e-300)) + self.slope * math.log(max(q.x, 1e-300))
+
+
 def _polish(result: SearchResult, knobs: Sequence[Knob], run, left: Callable[[], int],
             anchors: int, factor: float, batch: int, seed: int, seen: set) -> None:
     """The polish: from at most ``anchors`` shape points of the frontier
@@ -376,16 +390,17 @@ def _polish(result: SearchResult, knobs: Sequence[Knob], run, left: Callable[[],
     while left() > 0:
         front = result.front
         base, _ = simplify(front, 0.002, anchors)
-        walkers = [[p, _slope(front, p), factor] for p in base]
+        walkers = [_Walker(p, _slope(front, p), factor) for p in base]
         first = [midpoint(a, b, knobs) for a, b in zip(base, base[1:], strict=False)]
         tried_any = False
         while walkers and left() > 0:
             asks: list[tuple[int, dict]] = [(-1, m) for m in first]
             first = []
             per = max(JOINT_MOVES, (len(knobs) + 1) // 2)
-            for w, (p, _, step) in enumerate(walkers):
-                moves = local_moves([p], knobs, step) if len(knobs) <= COORDINATE_KNOBS \
-                    else joint_moves([p] * per, knobs, step, seed=int(rng.integers(2**31)))
+            for w, wk in enumerate(walkers):
+                moves = local_moves([wk.point], knobs, wk.step) \
+                    if len(knobs) <= COORDINATE_KNOBS else \
+                    joint_moves([wk.point] * per, knobs, wk.step, seed=int(rng.integers(2**31)))
                 asks += [(w, m) for m in moves]
             fresh, keys = [], set()
             for w, m in asks:
@@ -399,18 +414,13 @@ def _polish(result: SearchResult, knobs: Sequence[Knob], run, left: Callable[[],
                 new += run([m for _, m in fresh[i:i + batch]], origin="polish")
             tried_any = tried_any or bool(new)
             for w, wk in enumerate(walkers):
-                p, slope, step = wk
                 mine = [t for (v, _), t in zip(fresh, new, strict=False) if v == w and t.ok]
-
-                def goal(q: Tried, s=slope) -> float:
-                    return math.log(max(q.y, 1e-300)) + s * math.log(max(q.x, 1e-300))
-
-                best = min(mine, key=goal, default=None)
-                if best is not None and goal(best) < goal(p) - 1e-9:
-                    wk[0] = best
+                best = min(mine, key=wk.goal, default=None)
+                if best is not None and wk.goal(best) < wk.goal(wk.point) - 1e-9:
+                    wk.point = best
                 else:
-                    wk[2] = math.sqrt(step)
-            walkers = [wk for wk in walkers if wk[2] > MIN_STEP]
+                    wk.step = math.sqrt(wk.step)
+            walkers = [wk for wk in walkers if wk.step > MIN_STEP]
         if not tried_any:
             return
 
