@@ -306,14 +306,18 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
     knob around each frontier point (:func:`studies.paper.search.joint_moves`, full study
     only, the architectures of :data:`CHECKED`), the cheap convergence check on the
     study's seeds; ``hand`` - :data:`HAND`'s tunings (full study only); ``scenario`` -
-    the scenario's own tuning. Without a stored search the architecture's hand grid
-    (``grid``) is its frontier, as the report says.
+    the scenario's own tuning (the hybrid's, and where nothing is stored). Without a
+    stored search the architecture's hand grid (``grid``) is its frontier, as the report
+    says.
     """
     from .search import Tried, joint_moves, thin
 
     a = arch(key)
     rec = stored_search(regime, key)
-    out: list[tuple[str, dict]] = [("scenario", a.default_point)]
+    # the scenario's own tuning: the hybrid's (the random null is matched to it) and an
+    # unsearched architecture's (part of its grid); a searched frontier needs none
+    own = rec is None or key == "hybrid"
+    out: list[tuple[str, dict]] = [("scenario", a.default_point)] if own else []
     if rec is None:
         pts = [p for i, p in enumerate(a.points) if not quick or i in a.quick]
         return _unique(out + [("grid", p) for p in pts])
