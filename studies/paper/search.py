@@ -39,7 +39,7 @@ if TYPE_CHECKING:  # a knob is the registry's (studies.controllers.Knob); any al
 
 __all__ = ["Certificate", "SearchResult", "Tried", "beats", "beats_both", "certify",
            "distribution", "hypervolume", "joint_moves", "local_moves", "margin", "midpoint",
-           "moved", "pareto_front", "search", "simplify", "thin"]
+           "moved", "pareto_front", "polish", "search", "simplify", "thin"]
 
 #: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
 Evaluate = Callable[[list[dict]], list["dict[int, tuple[float, float]] | None"]]
@@ -374,8 +374,33 @@ class _Walker:
         return math.log(max(q.y, 1e-300)) + self.slope * math.log(max(q.x, 1e-300))
 
 
+def polish(result: SearchResult, evaluate: Evaluate, *, budget: int,
+           starts: Sequence[Tried] = (), anchors: int = 6, factor: float = 1.3,
+           batch: int = 8, seed: int = 0) -> int:
+    """A further polish of a search's frontier (:func:`_polish`), ``budget`` evaluations
+    at most, its first walkers from ``starts`` (e.g. the challengers that beat a
+    certificate, once absorbed: where the frontier was weak) when given; the
+    evaluations join the result (:meth:`SearchResult.absorb`). Returns how many ran."""
+    if budget < 1:
+        return 0
+    seen = {_key(t.overrides) for t in result.tried}
+    n0 = len(result.tried)
+
+    def run(tunings, trials=None, origin="polish"):
+        new = [Tried(t, b, origin) for t, b in
+               zip(tunings, evaluate(tunings), strict=True)]
+        seen.update(_key(t) for t in tunings)
+        result.absorb(new)
+        return new
+
+    _polish(result, result.knobs, run, lambda: budget - (len(result.tried) - n0), anchors,
+            factor, batch, seed, seen, starts=starts)
+    return len(result.tried) - n0
+
+
 def _polish(result: SearchResult, knobs: Sequence[Knob], run, left: Callable[[], int],
-            anchors: int, factor: float, batch: int, seed: int, seen: set) -> None:
+            anchors: int, factor: float, batch: int, seed: int, seen: set,
+            starts: Sequence[Tried] = ()) -> None:
     """The polish: from at most ``anchors`` shape points of the frontier
     (:func:`simplify`), a pattern search each on the frontier's tangent there (minimise
     ``log error + s log effort``, ``s`` its slope, :func:`_slope`: the direction in which
@@ -385,11 +410,15 @@ def _polish(result: SearchResult, knobs: Sequence[Knob], run, left: Callable[[],
     pass); a walker moves to its best try when that lowers its objective and halves its
     step in log (square root) when none does, and stops below :data:`MIN_STEP`. A pass
     ends when every walker has stopped, and the next starts from the frontier as it is
-    then, until the budget is spent (or a pass tried nothing new)."""
+    then, until the budget is spent (or a pass tried nothing new). ``starts``: the first
+    pass's walkers instead (those of them on the frontier)."""
     rng = np.random.default_rng(seed)
+    first_starts = list(starts)
     while left() > 0:
         front = result.front
-        base, _ = simplify(front, 0.002, anchors)
+        on = [p for p in first_starts if any(p is q for q in front)][:anchors]
+        first_starts = []
+        base = sorted(on, key=lambda p: p.x) if on else simplify(front, 0.002, anchors)[0]
         walkers = [_Walker(p, _slope(front, p), factor) for p in base]
         first = [midpoint(a, b, knobs) for a, b in zip(base, base[1:], strict=False)]
         tried_any = False

@@ -36,7 +36,16 @@ from .plan import LAW_LEVELS, TRAIN_SEEDS, VALIDATION_SEEDS, knobs, searched
 
 if TYPE_CHECKING:
     from hycosim.studies.controllers import Knob
-from .search import SearchResult, Tried, certify, pareto_front, search, simplify, thin
+from .search import (
+    SearchResult,
+    Tried,
+    certify,
+    pareto_front,
+    polish,
+    search,
+    simplify,
+    thin,
+)
 
 __all__ = ["BUDGETS", "KEEP", "STORE_TOL", "Evaluator", "anchors", "tune", "write_tunings"]
 
@@ -51,9 +60,11 @@ STORE_TOL = 0.01
 #: ``law_cap``; the anchors of :func:`anchors` on top), the batch, the polish's walkers,
 #: the certificate's anchors (single moves), joint moves per shape point and sampler
 #: proposals, and how many certificate rounds a search may take (a beaten frontier absorbs
-#: its challengers and is challenged again; the last round's outcome is the one stored).
+#: its challengers, is polished from them for at most ``refine`` evaluations and is
+#: challenged again; the last round's outcome is the one stored).
 BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
-                    "walkers": 6, "anchors": 3, "proposals": 8, "joint": 2, "rounds": 4},
+                    "walkers": 6, "anchors": 3, "proposals": 8, "joint": 2, "rounds": 4,
+                    "refine": 48},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
 
@@ -183,7 +194,7 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                         b["law_cap"] if a in LAW_LEVELS else b["cap"]) + len(starts) - 1
                 res = search(space, evaluate, budget=n, batch=b["batch"], seed=seed,
                              start=starts, fixed=fixed, anchors=b.get("walkers", 8))
-                searched_n, rounds = len(res.tried), 0
+                searched_n, rounds, refined = len(res.tried), 0, 0
                 while True:  # certificate rounds: a beaten frontier absorbs its challengers
                     cert = certify(res, evaluate, proposals=b["proposals"],
                                    anchors=b["anchors"], joint=b.get("joint", 0),
@@ -192,10 +203,16 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                     if cert.converged or rounds >= b["rounds"]:
                         break
                     res.absorb(cert.challengers)
+                    # and is polished where it was beaten, from the challengers that beat it
+                    refined += polish(res, evaluate, budget=b.get("refine", 0),
+                                      starts=[c for c, _ in cert.beaten],
+                                      anchors=b.get("walkers", 6), batch=b["batch"],
+                                      seed=seed + 100 + rounds)
                 val = validate(res.front, lambda ts, scen=scen, kind=arch.kind: ev(
                     scen, dict(sets or {}), ts, VALIDATION_SEEDS, kind))
                 result["regimes"].setdefault(r, {})[a] = _record(res, cert, ev.failures[f0:],
-                                                                 searched_n, rounds, val)
+                                                                 searched_n, rounds, val,
+                                                                 refined)
                 # written as it goes: an interrupted search keeps what it finished
                 write_tunings(path, result)
                 say(f"regime {r}, {a}: {len(res.tried)} evaluations, "
@@ -290,13 +307,15 @@ def validate(front: Sequence[Tried], evaluate, tol: float = STORE_TOL, keep: int
 
 
 def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds: int,
-            val: dict) -> dict:
+            val: dict, refined: int = 0) -> dict:
     """What is stored of one search (``searched``: its evaluations before the certificate
     rounds; ``rounds``: how many certificates were tried, the last one's outcome stored;
-    ``val``: :func:`validate`'s outcome). A point's ``x`` and ``y`` are its means on the
+    ``val``: :func:`validate`'s outcome; ``refined``: the polish's evaluations between
+    certificate rounds). A point's ``x`` and ``y`` are its means on the
     training seeds, ``x_val`` and ``y_val`` on the validation seeds."""
     return {"evaluations": len(res.tried) + len(cert.challengers),
             "search_evaluations": searched, "certificate_rounds": rounds,
+            "refine_evaluations": refined,
             "failed": len(res.failed) + sum(not c.ok for c in cert.challengers),
             "failures": [{"tuning": f["tuning"], "seed": f["seed"], "error": f["error"]}
                          for f in failures][:20],

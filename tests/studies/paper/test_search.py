@@ -122,3 +122,24 @@ def test_validation_drops_a_candidate_that_loses_control_and_keeps_the_curve():
         assert (c.x, c.y) == pytest.approx((v.x, v.y))
     # every validated frontier point lies within the tolerance of the stored curve
     assert out["deviation"] <= math.log(1.01)
+
+
+def test_a_further_polish_improves_a_beaten_frontier_within_its_budget():
+    from hycosim.studies.paper.search import certify, polish, search
+
+    def evaluate(ts):
+        return [{s: (0.5 + t["a"] + math.log(t["b"]) ** 2 + 0.01 * s,
+                     1.5 - t["a"] + math.log(t["b"]) ** 2 + 0.01 * s) for s in SEEDS}
+                for t in ts]
+
+    knobs = (Knob("a", 0.0, 1.0), Knob("b", 0.1, 10.0, log=True))
+    res = search(knobs, evaluate, budget=40, batch=10, seed=2, start=[{"a": 0.5, "b": 3.0}])
+    cert = certify(res, evaluate, proposals=4, joint=2)
+    assert not cert.converged
+    res.absorb(cert.challengers)
+    n, hv = len(res.tried), res.history[-1][1]
+    got = polish(res, evaluate, budget=30, starts=[c for c, _ in cert.beaten], batch=10)
+    assert 0 < got <= 30 and len(res.tried) == n + got
+    assert {t.origin for t in res.tried[n:]} == {"polish"}
+    assert res.history[-1][1] > hv  # the frontier moved
+    assert polish(res, evaluate, budget=0) == 0
