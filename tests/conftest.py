@@ -37,22 +37,23 @@ SLOW = {"automaton/test_master_safety", "automaton/test_native_step", "automaton
         "components/formation/test_topology_sparse", "components/quadrotor/test_allocation",
         "components/test_kernels", "fmus/test_models", "project/test_docs",
         "project/test_namespace", "project/test_readme", "studies/paper/test_fault",
-        "studies/paper/test_tune", "studies/sweep/test_batched_tunings",
+        "studies/paper/test_study_rerun", "studies/paper/test_tune",
+        "studies/paper/test_tune_regimes", "studies/sweep/test_batched_tunings",
         "studies/test_controller_fmu", "studies/test_fmu_plant", "studies/test_safety",
         "studies/test_simulation_fleet", "studies/test_ssp_cli", "studies/test_stability_report"}
-NEEDS_CC = {"automaton/test_native_step", "components/fmi/test_block",
-            "components/fmi/test_clocks", "components/fmi/test_coverage",
-            "components/fmi/test_event_mode", "components/fmi/test_fmi1",
-            "components/fmi/test_fmu_fast_path", "components/fmi/test_instance",
-            "components/fmi/test_intermediate", "components/fmi/test_loading",
-            "components/fmi/test_ports", "components/fmi/test_scheduled",
-            "components/fmi/test_ssp", "components/fmi/test_systems", "components/test_kernels",
-            "e2e/test_own_model", "e2e/test_runfolder", "fmus/test_models",
-            "hostile/test_fmu_build", "hostile/test_isolate_tmp", "hostile/test_kernel_builds",
-            "hostile/test_kernel_cache", "hostile/test_model_descriptions", "hostile/test_run",
-            "hostile/test_run_ssp_exit", "hostile/test_sweep",
-            "studies/sweep/test_batched_tunings", "studies/test_controller_fmu",
-            "studies/test_fmu_plant", "studies/test_ssp_cli"}
+NEEDS_CC = {"automaton/test_native_step", "components/control/test_compiled_bounds",
+            "components/fmi/test_block", "components/fmi/test_clocks",
+            "components/fmi/test_coverage", "components/fmi/test_event_mode",
+            "components/fmi/test_fmi1", "components/fmi/test_fmu_fast_path",
+            "components/fmi/test_instance", "components/fmi/test_intermediate",
+            "components/fmi/test_loading", "components/fmi/test_ports",
+            "components/fmi/test_scheduled", "components/fmi/test_ssp",
+            "components/fmi/test_systems", "components/test_kernels", "e2e/test_own_model",
+            "e2e/test_runfolder", "fmus/test_models", "hostile/test_fmu_build",
+            "hostile/test_isolate_tmp", "hostile/test_kernel_builds", "hostile/test_kernel_cache",
+            "hostile/test_model_descriptions", "hostile/test_run", "hostile/test_run_ssp_exit",
+            "hostile/test_sweep", "studies/sweep/test_batched_tunings",
+            "studies/test_controller_fmu", "studies/test_fmu_plant", "studies/test_ssp_cli"}
 #: Single tests in otherwise fast files that take seconds each.
 SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_multirate_times_are_exact_over_a_million_steps",
@@ -63,7 +64,7 @@ SLOW_TESTS = {"test_mpc_matches_an_independent_qp_on_random_instances",
               "test_draw_on_the_formation_diagram"}
 E2E = {"project/test_docs", "hostile/test_study_signals", "hostile/test_model_hang",
        "hostile/test_run_ssp_exit", "hostile/test_work_limits", "hostile/test_stability_signals",
-       "hostile/test_isolate_tmp"}
+       "hostile/test_isolate_tmp", "studies/paper/test_study_rerun"}
 TESTS = Path(__file__).resolve().parent
 
 

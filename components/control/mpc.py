@@ -139,8 +139,9 @@ class KernelArrays(NamedTuple):
     M: np.ndarray  #: (nv, nv) S H^-1 S', the batched active set's matrix
     lo: np.ndarray  #: (nv,) the lower bounds on v
     hi: np.ndarray  #: (nv,) the upper bounds on v
-    nv: int  #: 2 Nc m, the entries of v
+    nv: int  #: the entries of v: 2 Nc m, plus the state/output bounds over the horizon
     maxit: int  #: the active set's iteration limit
+    nd: int  #: Nc m, the plan's entries (the first of v)
 
 
 @dataclass
@@ -168,6 +169,10 @@ class _DAQP:
         """Forget the warm start (a run starts cold, so equal seeds give equal runs)."""
         self.ready = False
 
+    #: whether the last solve found the problem infeasible (DAQP's exit flag -1), as
+    #: against failing on a feasible one
+    infeasible = False
+
     def solve(self, f, lo, hi):
         if not self.ready:
             flag, _ = self.model.setup(self.H, f, self.A, hi, lo)
@@ -175,6 +180,7 @@ class _DAQP:
         else:
             self.model.update(f=f, bupper=hi, blower=lo)
         x, _, flag, info = self.model.solve()
+        self.infeasible = flag == -1
         return (x if flag > 0 else None), int(info["iterations"]), info["lam"]
 
 
@@ -197,12 +203,17 @@ class _QuadProg:
     def reset(self) -> None:
         """Nothing to forget: quadprog does not warm-start."""
 
+    #: whether the last solve found the constraints inconsistent (quadprog says so)
+    infeasible = False
+
     def solve(self, f, lo, hi):
         b = np.concatenate([lo, -hi])
         try:
             x, _, _, it, lam, _ = self._qp(self.H, -f, self.C, b, 0)
-        except ValueError:
+        except ValueError as exc:
+            self.infeasible = "inconsistent" in str(exc)
             return None, 0, None
+        self.infeasible = False
         return x, int(it[0]), lam
 
 
@@ -344,6 +355,9 @@ class LinearMPC:
         #: rows (of the last :meth:`solve_rows` call's ``Z``) whose plan used a slack: the
         #: hard problem was infeasible there (or its multipliers exceeded the penalty)
         self.softened = np.zeros(0, dtype=np.int64)
+        #: rows (of the last :meth:`solve_rows` call's ``Z``) that went to the fallback
+        #: because the QP solver found their hard problem infeasible (not a solver failure)
+        self.infeasible = np.zeros(0, dtype=np.int64)
         self.stats = SolveStats()
         self.fallbacks = 0
         self._plan = np.zeros(self.Nc * m)
@@ -491,7 +505,7 @@ class LinearMPC:
         test and the batched QP treat them alike; the tube's compiled step, which holds
         input boxes only, refuses such a design: :func:`~components.control.compiled.fits`)."""
         return KernelArrays(self._WT, self._centre, self._half, self._M, self._vlo, self._vhi,
-                            self._nv, self._maxit)
+                            self._nv, self._maxit, self.Nc * self.m)
 
     @property
     def n_bounds(self) -> int:
@@ -569,12 +583,12 @@ class LinearMPC:
             return False
         n, m, ne = self.n, self.m, self.nz - self.n - self.m
         b = Buffers(X=(1, n), U_prev=(1, m), extra=(1, ne) if ne else None,
-                    plans=(1, self._nv // 2), U=(1, m), Z=(1, self.nz),
+                    plans=(1, self.Nc * m), U=(1, m), Z=(1, self.nz),
                     counts=np.zeros((1, 3), np.int64), rej=np.zeros(1, np.int64),
                     WT1=np.ascontiguousarray(self._W1.T), c1=self._c1, h1=self._h1)
         # the blocks' box test, with the rows that also test u_prev
         call = mpc_select(lib, b, None, 0, b.U, n=n, m=m, WT=b.WT1, centre=b.c1, half=b.h1,
-                          nd=self._nv // 2)
+                          nd=self.Nc * m)
         self._one = (b, call)
         return self._one
 
@@ -621,6 +635,34 @@ class LinearMPC:
         if self.reference:
             X = X - np.tile(np.asarray(r, dtype=float), self.Np)
         return float(X @ self._Qb @ X + dU @ np.kron(np.eye(self.Nc), self.R) @ dU)
+
+    def has_solution(self, z: np.ndarray, du0=None) -> bool:
+        """Whether the hard problem at the stacked ``z`` (:meth:`stack`; ``du0`` = (lo,
+        hi) bounds on the first increment, (m,) each) has a feasible plan, its state and
+        output bounds included: a linear program on the bounds alone (scipy's HiGHS).
+        For telling an infeasible problem from a solver that failed on a feasible one;
+        not on the hot path."""
+        from scipy.optimize import linprog
+
+        m, n, nd = self.m, self.n, self.Nc * self.m
+        z = np.asarray(z, dtype=float)
+        u_prev = z[n:n + m]
+        lo, hi = self._vlo.copy(), self._vhi.copy()
+        if du0 is not None:
+            lo[:m], hi[:m] = np.maximum(lo[:m], du0[0]), np.minimum(hi[:m], du0[1])
+        if (lo[:m] > hi[:m]).any():
+            return False
+        lo[nd:2 * nd] = self._u_lo - np.tile(u_prev, self.Nc)
+        hi[nd:2 * nd] = self._u_hi - np.tile(u_prev, self.Nc)
+        if self.p:
+            fy = self._Fy @ z
+            lo[2 * nd:], hi[2 * nd:] = self._ylo - fy, self._yhi - fy
+        keep_hi, keep_lo = np.isfinite(hi), np.isfinite(lo)
+        A = np.vstack([self._S[keep_hi], -self._S[keep_lo]])
+        b = np.concatenate([hi[keep_hi], -lo[keep_lo]])
+        res = linprog(np.zeros(nd), A_ub=A, b_ub=b, bounds=[(None, None)] * nd,
+                      method="highs")
+        return res.status == 0
 
     def _feasible(self, dU: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float = 1e-7
                   ) -> bool:
@@ -726,6 +768,7 @@ class LinearMPC:
                                            np.ascontiguousarray(du0[1]))
             status = self._qp_rows(np.ascontiguousarray(Z), sol, b0, np.arange(len(Z)), act, qp)
             self.softened = np.array(self._soft_rows, dtype=np.int64)
+            self.infeasible = np.array(self._infeasible_rows, dtype=np.int64)
             plans[:] = sol
             if active is not None:
                 active[:] = act
@@ -742,6 +785,7 @@ class LinearMPC:
         dU = V[:, :nd]
         if self.soft:
             self.softened = np.zeros(0, dtype=np.int64)
+        self.infeasible = np.zeros(0, dtype=np.int64)
         if not ok.all():
             bad = np.flatnonzero(~ok)
             sub = np.ascontiguousarray(Z[bad])
@@ -752,6 +796,7 @@ class LinearMPC:
             status[bad] = self._qp_rows(sub, sol, b0, np.arange(len(bad)), act, qp)
             if self.soft:
                 self.softened = bad[np.array(self._soft_rows, dtype=np.int64)]
+            self.infeasible = bad[np.array(self._infeasible_rows, dtype=np.int64)]
             dU[bad] = sol
             if active is not None:
                 active[bad] = act
@@ -769,6 +814,7 @@ class LinearMPC:
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         self._lam_y_of: dict = {}
         self._soft_rows: list = []
+        self._infeasible_rows: list = []
         st = np.full(len(Z), FALLBACK, dtype=np.int8)
         info = np.zeros((len(Z), 2), dtype=np.int64)
         if qp is not None:
@@ -796,6 +842,8 @@ class LinearMPC:
             info[i] = self._last_qp
             if self.soft and self._soft_used:
                 self._soft_rows.append(i)
+            if st[i] == FALLBACK and self._qp_infeasible:
+                self._infeasible_rows.append(i)
         if k:
             self._last_qp = tuple(int(v) for v in info[rows[-1]])
         return st[rows]
@@ -942,12 +990,15 @@ class LinearMPC:
             np.subtract(self._ylo, fy, out=lo[2 * nd:])
             np.subtract(self._yhi, fy, out=hi[2 * nd:])
         self._soft_used = False
+        self._qp_infeasible = False
         if du0 is not None and (lo[:m] > hi[:m]).any():
             sol, it, lam = None, 0, None  # an empty box is infeasible, whatever a solver says
+            self._qp_infeasible = True
         elif self.soft:
             sol, it, lam = self._soft_qp(z, lo, hi)
         else:
             sol, it, lam = self.backend.solve(self._F @ z, lo, hi)
+            self._qp_infeasible = sol is None and self.backend.infeasible
             if sol is not None and not self._feasible(sol, lo, hi):
                 sol = None  # a solver answer is checked, never trusted blindly
         if sol is not None and np.isfinite(sol).all():

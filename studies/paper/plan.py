@@ -32,9 +32,10 @@ from hycosim.automaton.exceptions import ParameterError
 from hycosim.studies.controllers import Knob
 
 # (ARCHS, FIXED and SWITCHED are read from the registry when asked: see __getattr__.)
-__all__ = ["DETAIL", "GRIDS", "HAND", "LAWS", "LAW_LEVELS", "QUICK_SEEDS", "REGIMES", "SEEDS",
-           "STORED", "TRAIN_SEEDS", "Arch", "archs", "cases", "grid", "knobs", "load_tunings",
-           "regime_of", "searched", "stored", "stored_search"]
+__all__ = ["CHECKED", "DETAIL", "GRIDS", "HAND", "LAWS", "LAW_LEVELS", "QUICK_SEEDS",
+           "REGIMES", "SEEDS", "STORED", "TRAIN_SEEDS", "VALIDATION_SEEDS", "Arch", "archs",
+           "cases", "grid", "knobs", "load_tunings", "regime_of", "searched", "stored",
+           "stored_search"]
 
 #: Seeds of every noisy measurement (paired: seed s gives agent i the noise stream
 #: 1000 s + i whatever the controller); ``--quick`` uses the first three. Twelve keep the
@@ -201,6 +202,9 @@ def arch(key: str) -> Arch:
 
 #: Seeds the search runs on; the study reports on plan.SEEDS only (held out).
 TRAIN_SEEDS = tuple(range(101, 105))
+#: Seeds a search's frontier candidates are re-run on before they are stored (a tuning
+#: that loses control there is dropped), disjoint from both the training and the study's.
+VALIDATION_SEEDS = tuple(range(105, 113))
 #: The stored tunings the study evaluates.
 STORED = Path(__file__).with_name("tunings.toml")
 #: The switching laws searched beside the hybrid: its space with the law's level in place
@@ -261,6 +265,11 @@ HAND: dict[str, list[dict]] = {
 QUICK_POINTS = 3
 #: The cheap convergence check's move around each frontier point (one joint move each).
 CHECK_FACTOR = 1.3
+#: The architectures whose frontiers the study checks on its own seeds (one joint move
+#: around each point, and the :data:`HAND` tunings): the MPC's and the hybrid's, which
+#: the answer rests on. The others' convergence is their search's certificate (training
+#: seeds); their checks cost a third of the study's runs.
+CHECKED = ("mpc", "hybrid")
 
 
 def regime_of(scenario: str) -> str | None:
@@ -295,22 +304,27 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
     Roles: ``frontier`` - the stored search's frontier points (``--quick``:
     :data:`QUICK_POINTS` of them spread along it); ``check`` - one joint move of every
     knob around each frontier point (:func:`studies.paper.search.joint_moves`, full study
-    only), the cheap convergence check on the study's seeds; ``hand`` - :data:`HAND`'s
-    tunings (full study only); ``scenario`` - the scenario's own tuning. Without a stored
-    search the architecture's hand grid (``grid``) is its frontier, as the report says.
+    only, the architectures of :data:`CHECKED`), the cheap convergence check on the
+    study's seeds; ``hand`` - :data:`HAND`'s tunings (full study only); ``scenario`` -
+    the scenario's own tuning (the hybrid's, and where nothing is stored). Without a
+    stored search the architecture's hand grid (``grid``) is its frontier, as the report
+    says.
     """
     from .search import Tried, joint_moves, thin
 
     a = arch(key)
     rec = stored_search(regime, key)
-    out: list[tuple[str, dict]] = [("scenario", a.default_point)]
+    # the scenario's own tuning: the hybrid's (the random null is matched to it) and an
+    # unsearched architecture's (part of its grid); a searched frontier needs none
+    own = rec is None or key == "hybrid"
+    out: list[tuple[str, dict]] = [("scenario", a.default_point)] if own else []
     if rec is None:
         pts = [p for i, p in enumerate(a.points) if not quick or i in a.quick]
         return _unique(out + [("grid", p) for p in pts])
     front = [Tried({**a.default_point, **p["tuning"]}, None) for p in rec["points"]]
     keep = thin(front, QUICK_POINTS) if quick else front
     out += [("frontier", p.overrides) for p in keep]
-    if not quick:
+    if not quick and key in CHECKED:
         out += [("check", o) for o in joint_moves(front, knobs(key), CHECK_FACTOR,
                                                     seed=len(regime))]
         out += [("hand", {**a.default_point, **o}) for o in HAND.get(key, [])]
