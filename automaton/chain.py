@@ -358,9 +358,9 @@ class NativeStep:
         out_wires = {b.name: ws for b, n, ws in passes.outputs}
         middle = [b for b, _, _, _ in passes.plan if b.name not in native
                   and b.name not in names_front]
-        from .master import _OutputCheck
-
-        self._py_check = _OutputCheck(middle) if middle and master.check_outputs else None
+        # the master's own output check (its class, not an import: the master imports us)
+        check = passes.check
+        self._py_check = type(check)(middle) if middle and check is not None else None
         self._full_check = passes.check
         for phase in (0, 1):
             heads = [py_item("py", b, phase, out_wires.get(b.name, ())) for b in early]

@@ -131,9 +131,10 @@ def _end_process(rc: int) -> None:
 
 def _where(exc: OSError, args) -> str:
     """Where a file operation that names no file failed (a full disk's ``write``): the
-    command's output folder, if it has one."""
+    command's output folder, if it has one and the message does not already name a file in
+    it (the sweep's row store says which file)."""
     out = getattr(args, "out", None)
-    if exc.filename is not None or not out:
+    if exc.filename is not None or not out or str(out) in str(exc):
         return ""
     from .output import shown
 

@@ -84,10 +84,10 @@ class Evaluator:
         self._dask, self._workers = dask, workers or os.cpu_count() or 1
         self._pool = None
         if not dask:
-            from hycosim.studies.sweep.execute import _worker_init
+            from hycosim.studies.sweep.pool import worker_init
 
             self._pool = ProcessPoolExecutor(max_workers=self._workers,
-                                             initializer=_worker_init)
+                                             initializer=worker_init)
 
     def __call__(self, scenario: str, sets: dict, tunings: list[dict], seeds: Sequence[int],
                  kind: str) -> list[dict[int, tuple[float, float]] | None]:

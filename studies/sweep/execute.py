@@ -18,7 +18,7 @@ from hycosim.automaton.atomic import write_text
 from hycosim.automaton.exceptions import HycosimError, ParameterError
 from hycosim.automaton.progress import Progress
 
-from .pool import StopRequest, failed_rows, local_pool
+from .pool import StopRequest, failed_rows, local_pool, single_threaded_blas
 from .report import aggregate, sweep_figures, write_report
 from .spec import _HINT, MAX_RUNS, STATUSES, expand, load_spec
 from .store import RowStore, write_tables
@@ -263,33 +263,6 @@ def _seed_batches(tasks: list[dict], size: int) -> list[list[dict]]:
 
 # ---------------------------------------------------------------------------- executors
 
-def _worker_init() -> None:
-    """Pool worker: ignore Ctrl-C (the parent stops the pool) and import once."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from .. import (
-        builder,  # noqa: F401 - the heavy imports, once per worker
-        simulation,  # noqa: F401
-    )
-
-
-@contextlib.contextmanager
-def _single_threaded_blas():
-    """Each worker is one process per core: keep BLAS from starting threads of its own."""
-    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-    old = {k: os.environ.get(k) for k in names}
-    os.environ.update({k: "1" for k in names})
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 #: Seconds to reach a Dask scheduler and hear its handshake before giving up.
 DASK_CONNECT_TIMEOUT_S = 10.0
 _DASK_ADDRESS = re.compile(r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?"
@@ -444,7 +417,7 @@ def dask_pool(tasks: list[list[dict]], address: str, workers: int,
         raise ParameterError(f"`--dask` needs dask.distributed: {_HINT}") from None
     cluster = client = None
     try:
-        with _single_threaded_blas():
+        with single_threaded_blas():
             if address == "local":
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                        processes=True, dashboard_address=None)
@@ -681,7 +654,8 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
         else:
             n = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
             label = f"local pool, {n} workers"
-            make = executor or (lambda ts: local_pool(ts, n, limit_s=limit, **stopping))
+            make = executor or (lambda ts: local_pool(ts, n, run=run_batch, limit_s=limit,
+                                                          **stopping))
         size = auto_batch(len(todo), n) if batch == "auto" else int(batch)
         write_text(out / "spec.json", json.dumps(spec, indent=2))
         bar = Progress(len(tasks), f"sweep {spec['name']}", "run", enabled=progress is not False,

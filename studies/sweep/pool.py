@@ -31,7 +31,7 @@ import select
 import signal
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from multiprocessing.connection import wait
 from typing import Any
 
@@ -94,17 +94,43 @@ def failed_rows(batch: list[dict], error: str) -> list[dict]:
              "status": "failed", "error": error} for t in batch]
 
 
+def worker_init() -> None:
+    """Pool worker: ignore Ctrl-C (the parent stops the pool) and import once."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from .. import (
+        builder,  # noqa: F401 - the heavy imports, once per worker
+        simulation,  # noqa: F401
+    )
+
+
+@contextlib.contextmanager
+def single_threaded_blas():
+    """Each worker is one process per core: keep BLAS from starting threads of its own."""
+    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    old = {k: os.environ.get(k) for k in names}
+    os.environ.update({k: "1" for k in names})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _files(batch: list[dict]) -> str:
     files = sorted({f for t in batch for f in t.get("files", {})})
     return f" (files read: {', '.join(files)})" if files else ""
 
 
-def _worker_main(conn, parent: int) -> None:
-    """A worker: run each batch received, send its rows back; end when the pipe closes."""
+def _worker_main(conn, parent: int, run: Callable[[list[dict]], list[dict]]) -> None:
+    """A worker: ``run`` each batch received, send its rows back; end when the pipe
+    closes."""
     watch_parent(parent)
-    from .execute import _worker_init, run_batch
-
-    _worker_init()
+    worker_init()
     try:
         conn.send(None)  # ready: the imports are done, the clock of a batch may start
     except (BrokenPipeError, OSError):
@@ -115,18 +141,18 @@ def _worker_main(conn, parent: int) -> None:
         except (EOFError, OSError):
             return
         try:
-            conn.send(run_batch(batch))
+            conn.send(run(batch))
         except (BrokenPipeError, OSError):
             return
 
 
 class _Worker:
-    def __init__(self, ctx):
-        from .execute import _single_threaded_blas
-
+    def __init__(self, ctx, run: Callable[[list[dict]], list[dict]]):
+        self.run = run
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True)
-        with _single_threaded_blas():
+        self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid(), run),
+                                daemon=True)
+        with single_threaded_blas():
             self.proc.start()
         child.close()
         self.ready = False
@@ -218,11 +244,12 @@ def _supervise(batches: list[list[dict]], limit_s: float | None,
 
 def _replace(w: _Worker, ctx) -> _Worker:
     w.stop()
-    return _Worker(ctx)
+    return _Worker(ctx, w.run)
 
 
 @contextlib.contextmanager
-def local_pool(tasks: list[list[dict]], workers: int, *, limit_s: float | None = None,
+def local_pool(tasks: list[list[dict]], workers: int, *,
+               run: Callable[[list[dict]], list[dict]], limit_s: float | None = None,
                stop: StopRequest | None = None) -> Iterator[Iterator[list[dict]]]:
     """Rows of each batch of ``tasks`` as it finishes, from ``workers`` supervised processes.
 
@@ -233,6 +260,9 @@ def local_pool(tasks: list[list[dict]], workers: int, *, limit_s: float | None =
         :func:`studies.sweep.execute.batches`).
     workers : int
         Worker processes.
+    run : callable
+        What a worker does with a batch: its rows (:func:`studies.sweep.execute.run_batch`;
+        a module-level function, since workers are spawned).
     limit_s : float, optional
         Wall-clock limit of one run, s; a batch of k runs gets k times as much.
     stop : StopRequest, optional
@@ -241,7 +271,7 @@ def local_pool(tasks: list[list[dict]], workers: int, *, limit_s: float | None =
     ctx = mp.get_context("spawn")
     pool: list[_Worker] = []
     try:
-        pool.extend(_Worker(ctx) for _ in range(max(1, min(workers, len(tasks) or 1))))
+        pool.extend(_Worker(ctx, run) for _ in range(max(1, min(workers, len(tasks) or 1))))
         yield _supervise(tasks, limit_s, pool, ctx, stop)
     finally:
         for w in pool:  # SIGTERM to all first, so their grace periods overlap

@@ -187,7 +187,7 @@ def test_a_short_write_is_completed_and_a_full_disk_stops_the_sweep(tmp_path, mo
         return real(fd, data)
 
     monkeypatch.setattr(store.os, "write", disk)
-    monkeypatch.setattr(execute, "local_pool", lambda tasks, n, limit_s=None: serial_pool(tasks))
+    monkeypatch.setattr(execute, "local_pool", lambda tasks, n, **kw: serial_pool(tasks))
     out = tmp_path / "o"
     assert main(["sweep", str(spec), "--out", str(out), "--batch", "1", "--no-figures"]) == 1
     err = capsys.readouterr().err.strip().splitlines()

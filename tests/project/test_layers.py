@@ -133,11 +133,6 @@ COMPONENT_ARROWS = {"control": {"native"}, "fmi": {"native"}, "formation": {"nat
                     "quadrotor": {"control", "fmi", "native"}, "native": set()}
 #: What the engine's native room may import from the engine: its utilities, no block.
 NATIVE_ENGINE = {"hycosim.automaton.atomic", "hycosim.automaton.exceptions"}
-#: Import cycles through lazy imports known and left to their room's owner; the test
-#: fails when one is gone too, so the list cannot outlive them.
-KNOWN_CYCLES: list[list[str]] = [
-    ["hycosim.studies.sweep.execute", "hycosim.studies.sweep.pool"],
-]
 
 
 def _component_room(module: str) -> str | None:
@@ -198,7 +193,7 @@ def test_the_native_rooms_import_no_block_module():
 
 
 def test_no_import_cycles_lazy_imports_included():
-    assert _cycles(RUNNING) == KNOWN_CYCLES
+    assert _cycles(RUNNING) == []
 
 
 def test_the_checker_sees_upward_and_relative_imports(tmp_path):
