@@ -411,7 +411,7 @@ class TubeMPC:
         from .compiled import fits, tube_select
 
         nom = self.nominal
-        lib = None if self.targets or not fits(nom, self.n, self.m, tube=True) else \
+        lib = None if self.targets or not fits(nom, self.n, self.m) else \
             library("tube")
         if lib is None:
             self._one = False
