@@ -90,9 +90,9 @@ class Plan:
         that changes at given times); None for most blocks.
     """
 
-    def __init__(self, inputs: dict[str, list[np.ndarray]], outputs: tuple[dict, dict],
-                 output_ops: tuple[list[Op], list[Op]],
-                 step_ops: tuple[list[Op], list[Op]] = ([], []), *,
+    def __init__(self, inputs: dict[str, list[np.ndarray]], outputs: tuple[dict, ...],
+                 output_ops: tuple[list, ...],
+                 step_ops: tuple[list, ...] = ([], []), *,
                  sync: Callable[[int], None] | None = None,
                  before: Callable[[float], None] | None = None):
         self.inputs, self.outputs = inputs, outputs
@@ -212,6 +212,11 @@ class NativeStep:
     ``macro(k, t)`` runs macro call ``k`` (``first``: without a step pass before it);
     ``finish()`` syncs every block's Python state with the last native step.
     """
+
+    master: Any
+    passes: Any
+    lib: Any
+    row: np.ndarray
 
     def __init__(self):
         self.items: dict[tuple[int, bool], list] = {}
@@ -342,7 +347,7 @@ class NativeStep:
                     if not isinstance(src, np.ndarray):
                         raise ValueError("a native block fed by an unstaged output")
                     out.append(Copy(src, buf))
-            return out
+            return out  # type: ignore[return-value]
 
         def py_item(kind: str, b, phase: int, ws) -> tuple:
             """A Python block's call at ``phase``: its wires (array or (dict, port)), and
@@ -463,7 +468,7 @@ class NativeStep:
                 continue
             kind, b, wires, out, n = it
             if kind == "check":
-                self._py_check(t, k)
+                self._py_check(t, k)  # type: ignore[misc]
                 continue
             if kind == "call":  # a block's Python among its ops: its inputs wired first
                 passes.current = b

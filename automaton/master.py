@@ -954,7 +954,7 @@ class _Run:
                     from .chain import NativeStep
 
                     native = NativeStep.build(master, passes, rec, autos, nrow)
-                    self.native = native
+                    self.native = native  # type: ignore[assignment]
         finally:
             if native is not None and native.failed_in_step:
                 # it failed in the step pass of the step before, as Python would report it

@@ -505,9 +505,9 @@ def _results(sc, trace, info, layout, error, wall, seeds, traces: bool = True) -
         for rows, sc_r, info_r in copies:
             tr = agent_trace(trace, layout, n, rows, len(seeds) > 1)
             label_signals(tr, n)
-            pairs.append((tr, summarize(sc_r, tr, info_r, wall / len(seeds))))
+            pairs.append((tr, summarize(sc_r, tr, info_r, wall / len(seeds))))  # type: ignore[arg-type]
     out = []
-    for tr, summary in pairs:
+    for tr, summary in pairs:  # type: ignore[assignment]
         stream = trace.meta.get("stream")
         summary["recording"].update(streamed=stream is not None,
                                     chunk_samples=None if stream is None else

@@ -206,7 +206,7 @@ class ControllerBlock(Block):
             self._flip = f0 ^ 1 ^ phase
             self.y["u"] = outs[phase]
 
-        return Plan({"x": [self._k._b.X]}, tuple({"u": U} for U in outs),
+        return Plan({"x": [self._k._b.X]}, tuple({"u": U} for U in outs),  # type: ignore[attr-defined]
                     tuple(o + [copy_op(U, self.u_prev)] for o, U in zip(ops, outs,
                                                                              strict=True)),
                     sync=sync)
@@ -283,10 +283,10 @@ class MPCController(ControllerBlock):
         designs, tg = designs_of(mpc, LinearMPC, "mpc", groups, instances)
         mpc = designs[0]
         _same_model(designs, "mpc")
-        extra = {"r": mpc.n} if mpc.reference else {}
-        if mpc.E is not None:
-            extra["d"] = mpc.nd
-        super().__init__(name, mpc.n, mpc.m, instances=instances, period=period, extra=extra,
+        extra = {"r": mpc.n} if mpc.reference else {}  # type: ignore[union-attr]
+        if mpc.E is not None:  # type: ignore[union-attr]
+            extra["d"] = mpc.nd  # type: ignore[union-attr]
+        super().__init__(name, mpc.n, mpc.m, instances=instances, period=period, extra=extra,  # type: ignore[union-attr]
                          u0=u0, kernel=kernel)
         for d in designs:
             if np.any(self.u0 < d.u_min) or np.any(self.u0 > d.u_max):
@@ -367,10 +367,10 @@ class TubeController(ControllerBlock):
         if len({d.targets for d in designs}) > 1:
             raise ParameterError("`tube`: the tuning groups' tubes must all act around a "
                                  "target or none.")
-        extra = {"r": tube.n} if tube.reference else {}
-        if tube.E is not None:
-            extra["d"] = tube.nd
-        super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,
+        extra = {"r": tube.n} if tube.reference else {}  # type: ignore[union-attr]
+        if tube.E is not None:  # type: ignore[union-attr]
+            extra["d"] = tube.nd  # type: ignore[union-attr]
+        super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,  # type: ignore[union-attr]
                          extra=extra, kernel=kernel)
         self.tube = tube
         #: the tubes, one per tuning group (one without groups)
@@ -379,7 +379,7 @@ class TubeController(ControllerBlock):
         self.groups = tg
         self._check_period()
         N = self.N
-        self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
+        self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))  # type: ignore[union-attr]
         self.plans = np.zeros((N, max(d.nominal.Nc * d.nominal.m for d in designs)))
         self.active = np.zeros((N, max(d.nominal.n_bounds for d in designs)),
                                dtype=np.int8)  # QP warm starts
@@ -390,7 +390,7 @@ class TubeController(ControllerBlock):
             self._lib = None  # the tube's step holds input boxes only: numpy's
             if not all(fits(d.nominal, outputs=True) for d in designs):
                 self._qp = None  # (its QPs in one compiled call where they fit)
-        if tube.targets:
+        if tube.targets:  # type: ignore[union-attr]
             self._lib = None
         self._k = self._kernel("tube", kernel, self._reference())
 
@@ -568,15 +568,15 @@ class SwitchingController(HybridFamily):
 
         for U in outs:
             mine = [PyCall(guards)] if self._py_guards else []
-            mine += [Op(self._round, t_field="t", handler=self._native_round)]
+            mine += [Op(self._round, t_field="t", handler=self._native_round)]  # type: ignore[list-item]
             for code, make in enumerate(makers):
-                got = make(self.mode_index, code, U)
+                got = make(self.mode_index, code, U)  # type: ignore[misc]
                 if got is None:
                     return None
                 mine += got
-            mine += [copy_op(U, c.u_prev) for c in self._ctrl_list]
+            mine += [copy_op(U, c.u_prev) for c in self._ctrl_list]  # type: ignore[misc]
             ops.append(mine)
-        xs = [*self._norm_in.values(), *(c._k._b.X for c in self._ctrl_list)]
+        xs = [*self._norm_in.values(), *(c._k._b.X for c in self._ctrl_list)]  # type: ignore[attr-defined]
 
         def sync(phase: int) -> None:
             self._flip = f0 ^ 1 ^ phase

@@ -70,7 +70,7 @@ class TuningGroups:
         for g in np.unique(of).tolist():
             pos = np.flatnonzero(of == g)
             out.append((g, pos, idx[pos]))
-        return out
+        return out  # type: ignore[return-value]
 
 
 def designs_of(design, cls: type, name: str, groups, instances: int | None

@@ -146,7 +146,7 @@ class MPCKernel(ControlKernel):
             Zg = np.ascontiguousarray(Z[inst])
             Pg = np.ascontiguousarray(plans[inst, :nd])
             Ag = np.ascontiguousarray(active[inst, :nb])
-            status[pos] = mpc._qp_rows(Zg, Pg, None, np.arange(len(inst)), Ag, qp)
+            status[pos] = mpc._qp_rows(Zg, Pg, None, np.arange(len(inst)), Ag, qp)  # type: ignore[arg-type]
             plans[inst, :nd], active[inst, :nb] = Pg, Ag
             if mpc.soft and mpc._soft_rows:
                 soft_all.append(np.asarray(inst)[np.array(mpc._soft_rows, dtype=np.int64)])

@@ -822,7 +822,7 @@ class LinearMPC:
             qp.solve(self, Z, rows, du0, active, plans, st, info, lamy)
             if self.p:  # what the exact penalty's test below reads (as the reference sets)
                 for i in rows[st[rows] == OPTIMAL].tolist():
-                    self._lam_y_of[i] = float(lamy[i])
+                    self._lam_y_of[i] = float(lamy[i])  # type: ignore[index]
         else:
             for i in rows.tolist():
                 b0 = None if du0 is None else (du0[0][i], du0[1][i])

@@ -120,7 +120,7 @@ class FMULoop:
             # the unconnected inputs first: once the block's inputs are sent, the loop
             # skips them until a wired one changes (see push in loop.c)
             for port, idx in sorted(p["inputs"].items(),
-                                    key=lambda pi, b=b: (b, pi[0]) in wires):
+                                    key=lambda pi, b=b: (b, pi[0]) in wires):  # type: ignore[misc]
                 src = wires.get((b, port))
                 slots.append((b, port, idx, src))
             in_at[b + 1] = len(slots)

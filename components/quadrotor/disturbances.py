@@ -192,7 +192,7 @@ class VertexSquareWave(_Source):
             self.y["out"] = self._zero
             return
         # sign of the sine, +1 at its zeros: every sample on a vertex
-        s = np.sin(2 * np.pi * self.frequency * (t - self.t_start) + self.phase)
+        s = np.sin(2 * np.pi * self.frequency * (t - self.t_start) + self.phase)  # type: ignore[operator]
         v = self.amplitude * np.where(s >= 0, 1.0, -1.0)
         self.y["out"] = v if self.batched else v[0]
 

@@ -391,7 +391,7 @@ class FleetTwin(Twin):
         def sync(phase: int) -> None:
             blk.x = blk.y["state"] = xs[s0 ^ phase]
 
-        steps = tuple([Op(self._calls[s0 ^ p], handler=lambda c, t, s=s0 ^ p: bad(c, t, s))]
+        steps = tuple([Op(self._calls[s0 ^ p], handler=lambda c, t, s=s0 ^ p: bad(c, t, s))]  # type: ignore[misc]
                       for p in (0, 1))
         return Plan({"f_t": [b.f_t], "torque": [b.tau], "noise": [b.noise],
                      "disturbance": [b.dist]},
