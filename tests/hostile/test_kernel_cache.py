@@ -28,7 +28,8 @@ def _rebuilt(cache, tmp_path, expected: list[str]) -> None:
 
 def test_another_library_in_a_librarys_place_is_rebuilt(built, tmp_path):  # noqa: F811
     cache = _copy(built, tmp_path)
-    a, b = _libs(cache)[:2]
+    # two libraries LOAD loads (the native step's runner is loaded by a run, not by LOAD)
+    a, b = [p for p in _libs(cache) if not p.name.startswith("chain-")][:2]
     b.write_bytes(a.read_bytes())  # a's library and stamp under b's name
     b.with_suffix(".sha256").write_bytes(a.with_suffix(".sha256").read_bytes())
     res = _python(LOAD, cache)
