@@ -228,7 +228,12 @@ def test_missing_c_compiler_is_one_error(monkeypatch, tmp_path):
     with pytest.raises(HycosimError, match=r"no C compiler: '/no/such/cc' \(from `cc`\) is not "
                                            r"on the PATH; install gcc or set CC"):
         build.build_fmu(2, tmp_path, cc="/no/such/cc")
+    from hycosim.automaton import native
+
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setattr(build.shutil, "which", lambda name: None)
+    # the finder searches the PATH once per CC and PATH, and finds each compiler once
+    monkeypatch.setattr(native, "_FOUND", {})
+    monkeypatch.setattr(native, "_COMPILERS", {})
     with pytest.raises(HycosimError, match=r"no C compiler: cc or gcc is not on the PATH"):
         build.build_fmu(3, tmp_path)
