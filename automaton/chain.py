@@ -399,7 +399,8 @@ class NativeStep:
                     steps += plans[b.name].step_ops[prev]
                 else:
                     steps.append(py_item("step", b, prev, ws))
-            self.items[(phase, True)] = self._segments(heads + post + body)
+            if phase == 0:  # (the first native call is phase 0's, without a step pass)
+                self.items[(phase, True)] = self._segments(heads + post + body)
             self.items[(phase, False)] = self._segments(heads + steps + post + body, steps)
 
     def _segments(self, items: list, step: list | None = None) -> list:

@@ -374,6 +374,7 @@ class Signature:
             self.fields.append(Field(name, f"{'const ' if const else ''}{base}"
                                      f"{' *' if pointer else ''}", pointer, const, optional))
         self.names = {f.name: f for f in self.fields}
+        self._fast: dict[int, tuple] = {}  # per library: (library, its untyped entry point)
         if len(self.names) != len(self.fields):
             raise ParameterError(f"kernel {entry!r}: a field name is declared twice.")
         self.struct = type(f"{entry}_args", (ctypes.Structure,), {
@@ -406,13 +407,17 @@ class Signature:
         if missing:
             raise ParameterError(f"kernel {self.entry!r}: argument {missing[0]!r} is not given "
                                  f"(every argument is named; None for an optional pointer).")
-        self.entry_point(lib)  # the typed entry point (a pointer to this struct only)
         # The call itself passes the address of the struct it made from this signature
         # (so of this type by construction) through an untyped alias of the same entry
-        # point: 0.13 us a call instead of 0.21 us through the typed pointer's check.
-        fast = lib[self.entry]
-        fast.restype, fast.argtypes = ctypes.c_int, [ctypes.c_void_p]
-        return Call(self, fast, values)
+        # point: 0.13 us a call instead of 0.21 us through the typed pointer's check. Both
+        # are made once per library (a native step binds dozens of calls per run).
+        fast = self._fast.get(id(lib))
+        if fast is None or fast[0] is not lib:
+            self.entry_point(lib)  # the typed entry point (a pointer to this struct only)
+            fn = lib[self.entry]
+            fn.restype, fn.argtypes = ctypes.c_int, [ctypes.c_void_p]
+            fast = self._fast[id(lib)] = (lib, fn)
+        return Call(self, fast[1], values)
 
     def check(self, name: str, value) -> int | float:
         """The struct word for ``value`` of field ``name`` (an array's address), checked:
@@ -481,7 +486,7 @@ class Call:
     def entry_address(self) -> int:
         """The address of the kernel's entry point (a native step calls it directly:
         :mod:`automaton.chain`)."""
-        return int(ctypes.cast(self._fn, ctypes.c_void_p).value or 0)
+        return int(ctypes.cast(self._fn, ctypes.c_void_p).value or 0)  # (cast: ~1 us)
 
     @property
     def args_address(self) -> int:
@@ -561,6 +566,9 @@ class Library:
     def load(self) -> ctypes.CDLL | None:
         """The library (built and self-tested on first use), or ``None``; see
         :func:`compile_library`."""
+        key = f"{self.stem}:{','.join(map(str, self.sources))}"
+        if key in _LOADED:  # (before the header is generated: every block's build asks)
+            return _LOADED[key]
         tests = list(self.selftests)
 
         def selftest() -> None:

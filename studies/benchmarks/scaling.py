@@ -12,7 +12,10 @@ the fleet it is compared with, and the peak memory of the process.
 The fleet runs ``--repeat`` times in each process and the median run is kept;
 ``--rounds`` processes per N, interleaved over the sizes so that a slow spell
 of this shared machine hits every N alike, give the reported median (each
-round's cost is listed beside it, and the load average at the start and end).
+round's cost is listed beside it, and the load average at the start and end). The
+costs are CPU time of the process (``cpu_us_per_agent_step``, the median's key and the
+aims') and wall time (``us_per_agent_step``), which on a shared machine also counts the
+time the process waits for a core.
 Each N runs in a fresh process so its peak memory is its own. The first line
 is the paper's 4-agent paper-noise run over 30 s (the real-time factor).
 
@@ -74,15 +77,18 @@ def measure(sc: dict, layout: str, kernel: str = "auto", native: bool = True,
     t0 = time.perf_counter()
     d, info = build(sc, layout=layout)
     master = Master(d, sc.dt, record=info.record, progress=False, native=native)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     trace = master.run(sc.duration)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     del os.environ["HYCOSIM_KERNEL"]
     if keep is not None:
         keep["trace"] = trace
     n, k = sc.formation.agents, int(round(sc.duration / sc.dt))
+    # CPU time beside wall time: on a shared machine the wall clock counts the time the
+    # process waits for a core
     return {"build_s": round(t1 - t0, 4), "run_s": round(t2 - t1, 4),
             "us_per_agent_step": round(1e6 * (t2 - t1) / (n * k), 3),
+            "cpu_us_per_agent_step": round(1e6 * (c2 - c1) / (n * k), 3),
             "native_steps": master.native_steps}
 
 
@@ -97,7 +103,8 @@ def trace_difference(a, b) -> float:
 def median_of(repeat: int, sc: dict, layout: str) -> dict:
     """:func:`measure` ``repeat`` times; the run with the median stepping time (this
     shared machine's speed varies from run to run), with every run's seconds."""
-    runs = sorted((measure(sc, layout) for _ in range(repeat)), key=lambda m: m["run_s"])
+    runs = sorted((measure(sc, layout) for _ in range(repeat)),
+                  key=lambda m: m["cpu_us_per_agent_step"])
     return {**runs[len(runs) // 2], "run_s_all": [m["run_s"] for m in runs]}
 
 
@@ -199,22 +206,26 @@ def main(argv: list[str] | None = None) -> dict:
             runs[n].append(json.loads(out.stdout.strip().splitlines()[-1]))
     rows = []
     for n in sizes:
-        first, by_cost = runs[n][0], sorted(runs[n], key=lambda x: x["fleet"]["run_s"])
+        first, by_cost = runs[n][0], sorted(runs[n],
+                                            key=lambda x: x["fleet"]["cpu_us_per_agent_step"])
         row = {**first, "fleet": {**by_cost[len(by_cost) // 2]["fleet"],
                                   "us_per_agent_step_all": [x["fleet"]["us_per_agent_step"]
-                                                            for x in runs[n]]},
+                                                            for x in runs[n]],
+                                  "cpu_us_per_agent_step_all": [
+                                      x["fleet"]["cpu_us_per_agent_step"] for x in runs[n]]},
                "peak_rss_MB": max(x["peak_rss_MB"] for x in runs[n])}
         for key, base in (("fleet_speedup", "agents_layout"), ("kernel_speedup", "fleet_numpy"),
                           ("native_speedup", "fleet_python_steps")):
             if key in row:  # against the median fleet run
                 row[key] = round(row[base]["run_s"] / row["fleet"]["run_s"], 2)
         rows.append(row)
-    costs = {r["agents"]: r["fleet"]["us_per_agent_step"] for r in rows}
+    costs = {r["agents"]: r["fleet"]["cpu_us_per_agent_step"] for r in rows}
     big = [c for n, c in costs.items() if n >= 64]
     res = {"paper_noise_4_agents_30_s": paper_noise(args.repeat), "sizes": rows,
            "flatness_over_N_ge_64": round(max(big) / min(big), 3) if big else None,
-           "max_us_per_agent_step_N_ge_256": max((c for n, c in costs.items() if n >= 256),
-                                                 default=None),
+           "max_cpu_us_per_agent_step_N_ge_256": max((c for n, c in costs.items()
+                                                      if n >= 256), default=None),
+           "cpu_us_per_agent_step_N_4": costs.get(4),
            "max_trace_difference_vs_numpy": max((r["trace_difference_vs_numpy"] for r in rows
                                                  if "trace_difference_vs_numpy" in r),
                                                 default=None),
