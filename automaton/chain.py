@@ -30,7 +30,7 @@ between a sample and the step after it.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -90,9 +90,9 @@ class Plan:
         that changes at given times); None for most blocks.
     """
 
-    def __init__(self, inputs: dict[str, list[np.ndarray]], outputs: tuple[dict, dict],
-                 output_ops: tuple[list[Op], list[Op]],
-                 step_ops: tuple[list[Op], list[Op]] = ([], []), *,
+    def __init__(self, inputs: Mapping[str, Sequence[np.ndarray]],
+                 outputs: Sequence[Mapping[str, np.ndarray]], output_ops: Sequence[list],
+                 step_ops: Sequence[list] = ([], []), *,
                  sync: Callable[[int], None] | None = None,
                  before: Callable[[float], None] | None = None):
         self.inputs, self.outputs = inputs, outputs
@@ -213,6 +213,15 @@ class NativeStep:
     ``finish()`` syncs every block's Python state with the last native step.
     """
 
+    lib: Any
+    master: Any
+    passes: Any
+    row: np.ndarray
+    _py_check: Any
+    _full_check: Any
+    _checker: Callable
+    _source: Callable
+
     def __init__(self):
         self.items: dict[tuple[int, bool], list] = {}
         self.plans: dict[str, Plan] = {}
@@ -224,9 +233,11 @@ class NativeStep:
 
     # -- building ---------------------------------------------------------------------------
     @classmethod
-    def build(cls, master, passes, rec, autos, row: np.ndarray) -> NativeStep | None:
+    def build(cls, master, passes, rec, autos, row: np.ndarray, checker: Callable
+              ) -> NativeStep | None:
         """The native steps of ``master``'s run (``passes``: its resolved passes; ``rec``,
-        ``autos``: what it records; ``row``: the recorded row, int64 (1,)), or None where
+        ``autos``: what it records; ``row``: the recorded row, int64 (1,); ``checker``:
+        the master's output check, built on the blocks it checks), or None where
         they do not apply: no runner library, another scheme than Gauss-Seidel, loops,
         event location, a thinned or float32 trace, watched variables, or no block with a
         plan."""
@@ -245,7 +256,7 @@ class NativeStep:
             return None
         self = cls()
         self.lib, self.plans, self.master, self.passes = lib, plans, master, passes
-        self.row = row
+        self.row, self._checker = row, checker
         try:
             self._compose(rec, autos, row)
         except ValueError:  # an array the runner cannot address: the Python steps
@@ -334,7 +345,7 @@ class NativeStep:
 
         self._source = source
 
-        def wires_into(name: str, phase: int) -> list[Op]:
+        def wires_into(name: str, phase: int) -> list[Copy]:
             out = []
             for c in inputs_of.get(name, []):
                 for buf in plans[name].inputs.get(c.dst_port, []):
@@ -358,9 +369,7 @@ class NativeStep:
         out_wires = {b.name: ws for b, n, ws in passes.outputs}
         middle = [b for b, _, _, _ in passes.plan if b.name not in native
                   and b.name not in names_front]
-        from .master import _OutputCheck
-
-        self._py_check = _OutputCheck(middle) if middle and master.check_outputs else None
+        self._py_check = self._checker(middle) if middle and master.check_outputs else None
         self._full_check = passes.check
         for phase in (0, 1):
             heads = [py_item("py", b, phase, out_wires.get(b.name, ())) for b in early]

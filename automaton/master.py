@@ -713,7 +713,8 @@ class _Run:
         output, step = passes.output, passes.step
         t0, h, every = master.t0, master.step, master.record_every
         k, t, n_rec, before = 0, t0, 0, 0
-        native, row, start = None, np.zeros(1, dtype=np.int64), 1
+        native: Any = None  # the NativeStep, from the second step on (automaton.chain)
+        row, start = np.zeros(1, dtype=np.int64), 1
         master.native_steps = 0
         try:
             for k in range(n_steps + 1):
@@ -751,7 +752,7 @@ class _Run:
                 if k == 0 and master.native:  # from the second step on, natively
                     from .chain import NativeStep
 
-                    native = NativeStep.build(master, passes, rec, autos, row)
+                    native = NativeStep.build(master, passes, rec, autos, row, _OutputCheck)
                     self.native = native
         finally:
             if native is not None and native.failed_in_step:

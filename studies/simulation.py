@@ -19,7 +19,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from hycosim.automaton import Master, Trace
@@ -494,7 +494,7 @@ def _results(sc, trace, info, layout, error, wall, seeds, traces: bool = True) -
 
         summaries = summarize_batch([c[1] for c in copies], trace, [c[2] for c in copies],
                                     info, wall / len(seeds))
-        pairs = [(None, s) for s in summaries]
+        pairs: list[tuple[Any, dict]] = [(None, s) for s in summaries]
     else:
         pairs = []
         for rows, sc_r, info_r in copies:

@@ -28,8 +28,9 @@ LOAD_FLEET = ("import json; from hycosim.automaton.native import status; "
 LOAD = ("import json; from hycosim.automaton.native import status; "
         "from hycosim.components import registered; "
         "[a.library.load() for a in registered().values()]; print(json.dumps(status()))")
-#: The kernel libraries of the project (one per block module that has kernels).
-LIBRARIES = 8
+#: The kernel libraries of the project (one per block module that has kernels, and the
+#: native step's runner, automaton/chain.c, which the blocks' self-tests run).
+LIBRARIES = 9
 
 
 def _python(code: str, cache: Path, **env) -> subprocess.CompletedProcess:

@@ -28,7 +28,7 @@ status (``counts[:, s]`` for :data:`~components.control.mpc.UNCONSTRAINED`,
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from hycosim.automaton.block import Block
@@ -206,7 +206,7 @@ class ControllerBlock(Block):
             self._flip = f0 ^ 1 ^ phase
             self.y["u"] = outs[phase]
 
-        return Plan({"x": [self._k._b.X]}, tuple({"u": U} for U in outs),
+        return Plan({"x": [self._k._b.X]}, [{"u": U} for U in outs],  # type: ignore[attr-defined]
                     tuple(o + [copy_op(U, self.u_prev)] for o, U in zip(ops, outs,
                                                                              strict=True)),
                     sync=sync)
@@ -281,19 +281,19 @@ class MPCController(ControllerBlock):
                  instances: int | None = None, period: float | None = None, u0=None,
                  kernel: str = "auto", groups: Sequence[int] | None = None):
         designs, tg = designs_of(mpc, LinearMPC, "mpc", groups, instances)
-        mpc = designs[0]
+        first: LinearMPC = designs[0]
         _same_model(designs, "mpc")
-        extra = {"r": mpc.n} if mpc.reference else {}
-        if mpc.E is not None:
-            extra["d"] = mpc.nd
-        super().__init__(name, mpc.n, mpc.m, instances=instances, period=period, extra=extra,
-                         u0=u0, kernel=kernel)
+        extra = {"r": first.n} if first.reference else {}
+        if first.E is not None:
+            extra["d"] = first.nd
+        super().__init__(name, first.n, first.m, instances=instances, period=period,
+                         extra=extra, u0=u0, kernel=kernel)
         for d in designs:
             if np.any(self.u0 < d.u_min) or np.any(self.u0 > d.u_max):
                 raise ParameterError(f"`u0` must lie inside [u_min, u_max] = "
                                      f"[{d.u_min.tolist()}, {d.u_max.tolist()}]; got "
                                      f"{self.u0.tolist()}.")
-        self.mpc = mpc
+        self.mpc = first
         #: the designs, one per tuning group (one without groups)
         self.designs = designs
         #: the tuning groups (None: one design for every instance)
@@ -362,24 +362,24 @@ class TubeController(ControllerBlock):
                  instances: int | None = None, period: float | None = None, u0=None,
                  kernel: str = "auto", groups: Sequence[int] | None = None):
         designs, tg = designs_of(tube, TubeMPC, "tube", groups, instances)
-        tube = designs[0]
+        first: TubeMPC = designs[0]
         _same_model(designs, "tube")
         if len({d.targets for d in designs}) > 1:
             raise ParameterError("`tube`: the tuning groups' tubes must all act around a "
                                  "target or none.")
-        extra = {"r": tube.n} if tube.reference else {}
-        if tube.E is not None:
-            extra["d"] = tube.nd
-        super().__init__(name, tube.n, tube.m, instances=instances, period=period, u0=u0,
+        extra = {"r": first.n} if first.reference else {}
+        if first.E is not None:
+            extra["d"] = first.nd
+        super().__init__(name, first.n, first.m, instances=instances, period=period, u0=u0,
                          extra=extra, kernel=kernel)
-        self.tube = tube
+        self.tube = first
         #: the tubes, one per tuning group (one without groups)
         self.designs = designs
         #: the tuning groups (None: one tube for every instance)
         self.groups = tg
         self._check_period()
         N = self.N
-        self.z, self.v = np.zeros((N, tube.n)), np.zeros((N, tube.m))
+        self.z, self.v = np.zeros((N, first.n)), np.zeros((N, first.m))
         self.plans = np.zeros((N, max(d.nominal.Nc * d.nominal.m for d in designs)))
         self.active = np.zeros((N, max(d.nominal.n_bounds for d in designs)),
                                dtype=np.int8)  # QP warm starts
@@ -390,7 +390,7 @@ class TubeController(ControllerBlock):
             self._lib = None  # the tube's step holds input boxes only: numpy's
             if not all(fits(d.nominal, outputs=True) for d in designs):
                 self._qp = None  # (its QPs in one compiled call where they fit)
-        if tube.targets:
+        if first.targets:
             self._lib = None
         self._k = self._kernel("tube", kernel, self._reference())
 
@@ -556,7 +556,7 @@ class SwitchingController(HybridFamily):
 
         if not self.batched or self._lib is None or set(self._norm_in) - {"x"}:
             return None
-        makers = [getattr(c._k, "native_ops", None) for c in self._ctrl_list]
+        makers: list[Any] = [getattr(c._k, "native_ops", None) for c in self._ctrl_list]
         if any(m is None for m in makers):
             return None
         f0 = self._flip
@@ -567,7 +567,7 @@ class SwitchingController(HybridFamily):
             self._python_guards(t)
 
         for U in outs:
-            mine = [PyCall(guards)] if self._py_guards else []
+            mine: list = [PyCall(guards)] if self._py_guards else []
             mine += [Op(self._round, t_field="t", handler=self._native_round)]
             for code, make in enumerate(makers):
                 got = make(self.mode_index, code, U)
@@ -576,7 +576,8 @@ class SwitchingController(HybridFamily):
                 mine += got
             mine += [copy_op(U, c.u_prev) for c in self._ctrl_list]
             ops.append(mine)
-        xs = [*self._norm_in.values(), *(c._k._b.X for c in self._ctrl_list)]
+        xs = [*self._norm_in.values(),
+              *(c._k._b.X for c in self._ctrl_list)]  # type: ignore[attr-defined]
 
         def sync(phase: int) -> None:
             self._flip = f0 ^ 1 ^ phase

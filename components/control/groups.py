@@ -11,7 +11,7 @@ one call.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from hycosim.automaton.exceptions import ParameterError, ShapeError
@@ -54,7 +54,7 @@ class TuningGroups:
     def __len__(self) -> int:
         return len(self.sizes)
 
-    def split(self, idx: Index) -> list[tuple[int, Index, Index]]:
+    def split(self, idx: Index) -> list[tuple[int, Any, Any]]:
         """``(group, positions, instances)`` of each group that ``idx`` (a slice of all
         instances, or an index array) meets: ``positions`` index ``idx``'s own order (the
         rows of a result for ``idx``), ``instances`` the group's instances among them, in
@@ -66,7 +66,7 @@ class TuningGroups:
                 return [(g, s, s) for g, s in enumerate(self.slices)]
         idx = np.asarray(idx)
         of = self.index[idx]
-        out = []
+        out: list[tuple[int, Any, Any]] = []
         for g in np.unique(of).tolist():
             pos = np.flatnonzero(of == g)
             out.append((g, pos, idx[pos]))

@@ -139,14 +139,14 @@ class MPCKernel(ControlKernel):
             soft = np.array(b.mpc._soft_rows if b.mpc.soft else [], dtype=np.int64)
             return (status, soft) if softened else status
         status = np.empty(len(idx), dtype=np.int8)
-        soft_all = []
+        soft_all: list = []
         for g, pos, inst in b.groups.split(idx):
             mpc = b.designs[g]
             nd, nb = mpc.Nc * mpc.m, mpc.n_bounds
             Zg = np.ascontiguousarray(Z[inst])
             Pg = np.ascontiguousarray(plans[inst, :nd])
             Ag = np.ascontiguousarray(active[inst, :nb])
-            status[pos] = mpc._qp_rows(Zg, Pg, None, np.arange(len(inst)), Ag, qp)
+            status[pos] = mpc._qp_rows(Zg, Pg, None, np.arange(len(Zg)), Ag, qp)
             plans[inst, :nd], active[inst, :nb] = Pg, Ag
             if mpc.soft and mpc._soft_rows:
                 soft_all.append(np.asarray(inst)[np.array(mpc._soft_rows, dtype=np.int64)])

@@ -774,8 +774,8 @@ class LinearMPC:
         if qp is not None:
             lamy = np.zeros(len(Z)) if self.p else None
             qp.solve(self, Z, rows, du0, active, plans, st, info, lamy)
-            if self.p:  # what the exact penalty's test below reads (as the reference sets)
-                for i in rows[st[rows] == OPTIMAL].tolist():
+            if lamy is not None:  # what the exact penalty's test below reads (as set by
+                for i in rows[st[rows] == OPTIMAL].tolist():  # the reference)
                     self._lam_y_of[i] = float(lamy[i])
         else:
             for i in rows.tolist():

@@ -170,12 +170,11 @@ class VertexSquareWave(_Source):
         # per axis, or (a batched source) per agent and axis: tuning groups whose loops
         # are most sensitive at other frequencies
         per_agent = self.batched and f.ndim == 2
-        self.frequency = f.copy() if per_agent and f.shape == (self.N, 3) else \
-            np.broadcast_to(f, (3,)).copy() if not per_agent else None
-        if self.frequency is None:
+        if per_agent and f.shape != (self.N, 3):
             from hycosim.automaton.exceptions import ShapeError
             raise ShapeError(f"`frequency` must have shape (3,) or ({self.N}, 3); got "
                              f"{f.shape}.")
+        self.frequency: np.ndarray = f.copy() if per_agent else np.broadcast_to(f, (3,)).copy()
         if np.any(self.amplitude < 0) or np.any(self.frequency <= 0):
             from hycosim.automaton.exceptions import ParameterError
             raise ParameterError(f"`amplitude` must be >= 0 and `frequency` > 0 per axis; got "

@@ -391,8 +391,10 @@ class FleetTwin(Twin):
         def sync(phase: int) -> None:
             blk.x = blk.y["state"] = xs[s0 ^ phase]
 
-        steps = tuple([Op(self._calls[s0 ^ p], handler=lambda c, t, s=s0 ^ p: bad(c, t, s))]
-                      for p in (0, 1))
+        def handler(s: int):
+            return lambda code, t: bad(code, t, s)
+
+        steps = [[Op(self._calls[s0 ^ p], handler=handler(s0 ^ p))] for p in (0, 1)]
         return Plan({"f_t": [b.f_t], "torque": [b.tau], "noise": [b.noise],
                      "disturbance": [b.dist]},
                     tuple({"state": xs[s0 ^ p]} for p in (0, 1)), ([], []), steps, sync=sync)
