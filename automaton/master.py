@@ -908,7 +908,8 @@ class _Run:
         # streamed: sample n_rec goes to row n_rec - base of the buffers (see __init__)
         chunk, base = self.chunk, 0
         tbuf = self.trace.t if self.store is not None else None
-        native, nrow, start = None, np.zeros(1, dtype=np.int64), 1
+        native: Any = None  # the NativeStep, from the second step on (automaton.chain)
+        nrow, start = np.zeros(1, dtype=np.int64), 1
         master.native_steps = 0
         try:
             for k in range(n_steps + 1):
@@ -953,8 +954,8 @@ class _Run:
                     # from the second step on, natively (a streamed trace stays Python's)
                     from .chain import NativeStep
 
-                    native = NativeStep.build(master, passes, rec, autos, nrow)
-                    self.native = native  # type: ignore[assignment]
+                    native = NativeStep.build(master, passes, rec, autos, nrow, _OutputCheck)
+                    self.native = native
         finally:
             if native is not None and native.failed_in_step:
                 # it failed in the step pass of the step before, as Python would report it

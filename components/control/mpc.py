@@ -820,9 +820,9 @@ class LinearMPC:
         if qp is not None:
             lamy = np.zeros(len(Z)) if self.p else None
             qp.solve(self, Z, rows, du0, active, plans, st, info, lamy)
-            if self.p:  # what the exact penalty's test below reads (as the reference sets)
-                for i in rows[st[rows] == OPTIMAL].tolist():
-                    self._lam_y_of[i] = float(lamy[i])  # type: ignore[index]
+            if lamy is not None:  # what the exact penalty's test below reads (as set by
+                for i in rows[st[rows] == OPTIMAL].tolist():  # the reference)
+                    self._lam_y_of[i] = float(lamy[i])
         else:
             for i in rows.tolist():
                 b0 = None if du0 is None else (du0[0][i], du0[1][i])

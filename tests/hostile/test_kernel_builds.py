@@ -30,7 +30,7 @@ LOAD = ("import json; from hycosim.automaton.native import status; "
         "from hycosim.components import registered; "
         "[a.library.load() for a in registered().values()]; print(json.dumps(status()))")
 #: The kernel libraries of the project (one per block module that has kernels, and the
-#: native step's runner).
+#: native step's runner, automaton/chain.c, which the blocks' self-tests run).
 LIBRARIES = 9
 
 
