@@ -32,7 +32,7 @@ import numpy as np
 from .exceptions import ParameterError
 from .validate import positive_float
 
-__all__ = ["Block", "port_shape"]
+__all__ = ["Block", "native_methods_intact", "port_shape"]
 
 PortSpec = int | tuple[int, ...]
 
@@ -73,6 +73,19 @@ class Block:
     #: that number changes (an FMU's Clocks, a hybrid automaton's ``ticks``).
     clock_inputs: frozenset[str] = frozenset()
     clock_outputs: frozenset[str] = frozenset()
+    #: The Python methods a :meth:`native_plan` stands for: a native step runs the plan's
+    #: kernels instead of them, so a subclass, a class patch or an instance attribute that
+    #: replaces one of them after the class that defines ``native_plan`` keeps the block
+    #: in Python (:func:`native_methods_intact`).
+    native_replaces: tuple[str, ...] = ("output", "do_step")
+    #: Per class that defines ``native_plan``: the methods of ``native_replaces`` as that
+    #: class was created with them (set by ``__init_subclass__``).
+    _native_methods: dict[str, Any] | None = None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "native_plan" in vars(cls):
+            cls._native_methods = {m: getattr(cls, m) for m in cls.native_replaces}
 
     def __init__(self, name: str, inputs: Mapping[str, PortSpec] | None = None,
                  outputs: Mapping[str, PortSpec] | None = None, *, feedthrough: bool = False,
@@ -142,3 +155,19 @@ class Block:
     def __repr__(self) -> str:
         return (f"{type(self).__name__}({self.name!r}, inputs={self.inputs}, "
                 f"outputs={self.outputs})")
+
+
+def native_methods_intact(block: Block) -> bool:
+    """Whether the Python methods ``block``'s :meth:`~Block.native_plan` stands for
+    (``native_replaces``) are those of the class that defines it: not replaced since by a
+    subclass, a patch of a class, or an attribute of the instance. Where one is, a native
+    step would bypass it, so the master steps the block in Python."""
+    cls = type(block)
+    owner = next((k for k in cls.__mro__ if "native_plan" in vars(k)), Block)
+    if owner is Block:
+        return True  # no plan of its own: Block.native_plan gives None
+    recorded = vars(owner).get("_native_methods")
+    if recorded is None:  # native_plan set on the class after it was made
+        return False
+    inst = vars(block) if hasattr(block, "__dict__") else {}
+    return all(m not in inst and getattr(cls, m, None) is f for m, f in recorded.items())

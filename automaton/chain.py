@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from .block import native_methods_intact
 from .native import Call, Library, Signature, choose
 
 if TYPE_CHECKING:
@@ -240,7 +241,8 @@ class NativeStep:
         the master's output check, built on the blocks it checks), or None where
         they do not apply: no runner library, another scheme than Gauss-Seidel, loops,
         event location, a thinned or float32 trace, watched variables, or no block with a
-        plan."""
+        plan (a block whose Python ``output`` or ``do_step`` was replaced after its class
+        wrote its plan has none: :func:`~automaton.block.native_methods_intact`)."""
         lib = library()
         if lib is None or master.scheme != "gauss-seidel" or passes.loops or \
                 master._located or master.record_every != 1 or \
@@ -248,7 +250,9 @@ class NativeStep:
             return None
         plans: dict[str, Plan] = {}
         for b, ratio, _, _ in passes.plan:
-            fn = getattr(b, "native_plan", None)
+            # a block whose output or do_step was replaced after its plan was written (a
+            # subclass, a patch) steps in Python: its plan would bypass the replacement
+            fn = getattr(b, "native_plan", None) if native_methods_intact(b) else None
             plan = fn(master.step) if fn is not None and ratio == 1 else None
             if plan is not None:
                 plans[b.name] = plan

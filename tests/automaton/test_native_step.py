@@ -202,3 +202,56 @@ def test_native_steps_only_where_they_apply(monkeypatch):
     m = Master(d, sc.dt, record=info.record)
     m.run(sc.duration)
     assert m.native_steps == 0
+
+
+
+def _plant(d) -> QuadrotorFleet:
+    return next(b for b in d.blocks.values() if isinstance(b, QuadrotorFleet))
+
+
+def test_a_replaced_python_step_keeps_its_block_in_python(monkeypatch):
+    """A plant whose do_step is patched (on its class or its instance) or replaced by a
+    subclass is stepped by that Python at every step, the other blocks natively, and the
+    trace is the Python steps' one; an unpatched plant, or a subclass that keeps the
+    methods, steps natively: its Python step (the twin's ``step``) runs only at the first
+    step."""
+    sc = load_scenario("paper-noise", {"duration": 0.3})
+    n = round(sc.duration / sc.dt)
+    ref, _, _ = _run(sc, False, seeds=[1])
+    step = QuadrotorFleet.do_step
+    seen: list[float] = []
+
+    def counted(self, t, h):
+        seen.append(t)
+        step(self, t, h)
+
+    class Traced(QuadrotorFleet):
+        do_step = counted
+
+    class Plain(QuadrotorFleet):
+        pass
+
+    def run(patch: str):
+        seen.clear()
+        d, info = build(sc, seeds=[1])
+        plant = _plant(d)
+        twin_steps: list[float] = []
+        twin = plant._k.step
+        plant._k.step = lambda *a: (twin_steps.append(a[-2]), twin(*a))[1]
+        if patch == "class":
+            monkeypatch.setattr(QuadrotorFleet, "do_step", counted)
+        elif patch == "instance":
+            plant.do_step = lambda t, h: counted(plant, t, h)  # type: ignore[method-assign]
+        elif patch in ("subclass", "plain"):
+            plant.__class__ = Traced if patch == "subclass" else Plain
+        m = Master(d, sc.dt, record=info.record)
+        tr = m.run(sc.duration)
+        monkeypatch.undo()
+        assert np.array_equal(tr["state"], ref["state"]), patch
+        assert m.native_steps == n, patch  # the other blocks natively
+        return len(twin_steps)
+
+    for patch in ("class", "instance", "subclass"):
+        assert run(patch) == n and len(seen) == n, patch
+    for patch in ("none", "plain"):
+        assert run(patch) == 1 and seen == [], patch

@@ -340,9 +340,7 @@ def test_a_block_that_asks_to_terminate_ends_the_run_with_status_and_exit_4(tmp_
                                        reason="fuel empty")
         step(self, t, h)
 
-    monkeypatch.setattr(QuadrotorFleet, "do_step", stopping)
-    # a patch of the Python do_step reaches only Python's steps, not the native macro step's
-    monkeypatch.setenv("HYCOSIM_KERNEL_OFF", "chain")
+    monkeypatch.setattr(QuadrotorFleet, "do_step", stopping)  # (keeps the plant in Python)
     out = tmp_path / "run"
     rc = main(["run", "paper-noise", "--duration", "1", "--out", str(out), "--no-figures"])
     err = capsys.readouterr().err.strip().splitlines()
