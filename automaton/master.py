@@ -228,7 +228,8 @@ class Master:
         wiring and the recording in one C call, Python only for blocks without kernels
         and at events; the same trace as the Python steps (to 1e-9). Off, or where it
         does not apply (no compiler, ``HYCOSIM_KERNEL=numpy``, another scheme, loops,
-        event location, a thinned, float32 or streamed trace), every step is Python's.
+        event location, a thinned or float32 trace), every step is Python's; a streamed
+        trace is recorded natively into its buffers, written out between two steps.
     """
 
     def __init__(self, diagram: Diagram, step: float, *, t0: float = 0.0,
@@ -916,9 +917,14 @@ class _Run:
                 t = t0 + k * h
                 before = n_rec
                 if native is not None:  # output and record natively (D33)
-                    nrow[0] = n_rec
+                    row = nrow[0] = n_rec - base
                     native.macro(k, t, t0 + (k - 1) * h, k == start)
                     n_rec += 1
+                    if tbuf is not None:  # streamed: into the buffer, out when it is full
+                        tbuf[row] = t
+                        if row + 1 == chunk:
+                            self.store.append(self.buffers, chunk)  # type: ignore[union-attr]
+                            base = self.base = n_rec
                     self.n_rec = n_rec
                     if k == n_steps or master._stop_requested:
                         break
@@ -950,8 +956,7 @@ class _Run:
                     step(k, t, h)
                 if bar.enabled:
                     bar.update(1)
-                if k == 0 and master.native and tbuf is None:
-                    # from the second step on, natively (a streamed trace stays Python's)
+                if k == 0 and master.native:  # from the second step on, natively
                     from .chain import NativeStep
 
                     native = NativeStep.build(master, passes, rec, autos, nrow, _OutputCheck)

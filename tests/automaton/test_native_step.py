@@ -255,3 +255,72 @@ def test_a_replaced_python_step_keeps_its_block_in_python(monkeypatch):
         assert run(patch) == n and len(seen) == n, patch
     for patch in ("none", "plain"):
         assert run(patch) == 1 and seen == [], patch
+
+
+def _same_trace(a, b) -> None:
+    assert np.array_equal(np.asarray(a.t), np.asarray(b.t))
+    assert list(a.signals) == list(b.signals)
+    for name in a.signals:
+        assert np.array_equal(np.asarray(a.signals[name]), np.asarray(b.signals[name])), name
+    for name in a.modes:
+        assert np.array_equal(np.asarray(a.modes[name]), np.asarray(b.modes[name]))
+        assert np.array_equal(np.asarray(a.jump_counts[name]),
+                              np.asarray(b.jump_counts[name]))
+    assert a.jumps == b.jumps
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 40, 64])
+def test_a_streamed_run_steps_natively_and_equals_the_in_memory_one(tmp_path, chunk):
+    """Streamed (chunks that split the run anywhere, the last one partial), the native
+    steps record into the stream's buffers: the trace and its file are the Python steps'
+    trace in memory, bit for bit."""
+    import zipfile
+
+    from hycosim.automaton.trace import Trace
+    from hycosim.automaton.trace_stream import StoredArray
+
+    sc = load_scenario("paper-noise", {"duration": 0.5})
+    ref, _, _ = _run(sc, False, seeds=[1])
+    d, info = build(sc, seeds=[1])
+    path = tmp_path / "s.npz"
+    m = Master(d, sc.dt, record=info.record, stream_to=path, stream_chunk=chunk)
+    tr = m.run(sc.duration)
+    assert m.native_steps == len(ref.t) - 1 and isinstance(tr["state"], StoredArray)
+    assert tr.meta["stream"]["chunk_samples"] == min(chunk, len(ref.t))
+    _same_trace(ref, tr)
+    with zipfile.ZipFile(path) as z:
+        assert z.testzip() is None
+    _same_trace(ref, Trace.load_npz(path))
+
+
+@pytest.mark.parametrize("kind", ["stopped", "failed"])
+def test_a_streamed_native_run_that_ends_early_keeps_the_python_trace(tmp_path, kind):
+    """A stop request, or a non-finite output caught by the native check, in a streamed
+    native run: the trace (or the error's partial trace) and its file are the in-memory
+    Python run's."""
+    sc = load_scenario("paper-noise", {"duration": 1.0})
+    out = []
+    for native, path in ((False, None), (True, tmp_path / f"{kind}.npz")):
+        d, info = build(sc, seeds=[1])
+        m = Master(d, sc.dt, record=info.record, native=native, stream_to=path,
+                   stream_chunk=5)
+        if kind == "stopped":
+            ref = d.blocks["reference"]
+
+            def stop_at(t, f=ref.output, m=m):
+                f(t)
+                if t >= 0.37 - 1e-12:
+                    m.request_stop()
+
+            ref.output = stop_at
+            out.append((m.run(sc.duration), m))
+        else:
+            bad = _Poison("push_bad", (4, 3), 0.41, np.nan)
+            d.blocks["push"].output = lambda t, b=d.blocks["push"], p=bad: (
+                p.output(t), b.y.__setitem__("out", p.y["out"]))
+            with pytest.raises(SimulationError) as err:
+                m.run(sc.duration)
+            out.append((err.value.trace, m))
+    (a, _), (b, m) = out
+    assert m.native_steps > 0 and 30 < len(a.t) < 50
+    _same_trace(a, b)
