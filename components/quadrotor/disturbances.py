@@ -74,6 +74,8 @@ class WhiteNoise(_Source):
             for g, st in zip(self._rngs, self._seeded, strict=True):
                 g.bit_generator.state = st
         self._buf = np.zeros((self.N, self.chunk, 3))
+        #: the chunk's outputs, step by step: (chunk, N, 3), sigma * the clipped draws
+        self._out = np.zeros((self.chunk, self.N, 3))
         self._k = self.chunk  # next unused row of the buffer
 
     def _generators(self) -> list:
@@ -90,10 +92,18 @@ class WhiteNoise(_Source):
             for g, row in zip(self._generators(), self._buf, strict=True):
                 g.standard_normal(out=row)
             np.clip(self._buf, -self.clip, self.clip, out=self._buf)
+            self._scale()
             self._k = 0
-        z = self.sigma * self._buf[:, self._k]
+        # a view of the chunk's row (it holds until the chunk is drawn anew, after the
+        # next output, as the block protocol asks of an output): no array per step
+        z = self._out[self._k]
         self._k += 1
         self.y["out"] = z if self.batched else z[0]
+
+    def _scale(self) -> None:
+        """The chunk's outputs: each step's row of sigma * draw, computed for the whole
+        chunk at once (the same products as one step at a time)."""
+        np.multiply(self.sigma, self._buf.transpose(1, 0, 2), out=self._out)
 
     def bound(self) -> np.ndarray:
         return self.clip * self.sigma
@@ -106,6 +116,7 @@ class WhiteNoise(_Source):
         for g, st in zip(self._generators(), rngs, strict=True):
             g.bit_generator.state = st
         self._buf[:] = buf
+        self._scale()
 
 
 class ConstantDisturbance(_Source):
