@@ -55,9 +55,15 @@ int k_finite(const struct k_finite_args *a) {
         const double *x = (const double *)(intptr_t)a->ptr[j];
         /* x * 0 is 0 for a finite x and NaN for NaN or inf: one sum, which vectorises
          * (no -ffast-math: the product is not folded away) */
-        double s = 0.0;
-        for (int64_t i = 0; i < a->count[j]; i++) s += x[i] * 0.0;
-        if (s != 0.0) return j;  /* NaN != 0 */
+        /* eight sums, so that the additions of one do not wait for those of another */
+        double s[8] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+        const int64_t m = a->count[j];
+        int64_t i = 0;
+        for (; i + 8 <= m; i += 8)
+            for (int l = 0; l < 8; l++) s[l] += x[i + l] * 0.0;
+        for (; i < m; i++) s[0] += x[i] * 0.0;
+        for (int l = 1; l < 8; l++) s[0] += s[l];
+        if (s[0] != 0.0) return j;  /* NaN != 0 */
     }
     return -1;
 }
