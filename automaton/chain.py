@@ -226,6 +226,8 @@ class NativeStep:
     def __init__(self):
         self.items: dict[tuple[int, bool], list] = {}
         self.plans: dict[str, Plan] = {}
+        #: the copy ops made, by their copies (kept alive by the ops' keep)
+        self._copy_ops: dict[tuple[int, ...], Op] = {}
         self.phase = 0
         self.last: int | None = None  # the phase of the last native step (for finish)
         #: a handler of the step pass (of the step before) is running: if it raises, the
@@ -348,6 +350,15 @@ class NativeStep:
             return d.blocks[c.src].y, c.src_port
 
         self._source = source
+        copies: dict[tuple[int, int, bool], Copy] = {}
+
+        def copy(src: np.ndarray, dst: np.ndarray, record: bool = False) -> Copy:
+            """The copy of ``src`` into ``dst``, one object per pair (phase 0's is in two
+            lists: made, and bound into an op, once)."""
+            key = (id(src), id(dst), record)
+            if key not in copies:
+                copies[key] = Copy(src, dst, record)
+            return copies[key]
 
         def wires_into(name: str, phase: int) -> list[Copy]:
             out = []
@@ -356,7 +367,7 @@ class NativeStep:
                     src = source(c, phase)
                     if not isinstance(src, np.ndarray):
                         raise ValueError("a native block fed by an unstaged output")
-                    out.append(Copy(src, buf))
+                    out.append(copy(src, buf))
             return out  # type: ignore[return-value]
 
         def py_item(kind: str, b, phase: int, ws) -> tuple:
@@ -398,10 +409,10 @@ class NativeStep:
             for arr, name, port in recorded:
                 src = plans[name].outputs[phase][port] if name in native else \
                     stage[(name, port)][phase]
-                body.append(Copy(src, arr, record=True))
+                body.append(copy(src, arr, record=True))
             for a, marr, jarr in autos:
-                body.append(Copy(a.mode_index, marr, record=True))
-                body.append(Copy(a.jump_count, jarr, record=True))
+                body.append(copy(a.mode_index, marr, record=True))
+                body.append(copy(a.jump_count, jarr, record=True))
             # the step pass of the step before (the other phase)
             prev = 1 - phase
             steps: list = []
@@ -426,7 +437,10 @@ class NativeStep:
 
         def flush_copies() -> None:
             if copies:
-                run.append(_copies(self.lib, list(copies), self.row))
+                key = tuple(id(c) for c in copies)
+                if key not in self._copy_ops:  # (the same run of copies in two lists)
+                    self._copy_ops[key] = _copies(self.lib, list(copies), self.row)
+                run.append(self._copy_ops[key])
                 copies.clear()
 
         for it in items:

@@ -58,6 +58,7 @@ True.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import types
@@ -518,8 +519,8 @@ class Master:
 
     def _trace_size(self, n_steps: int) -> tuple[int, int, int]:
         """Samples, values per sample and bytes of the trace of ``n_steps`` steps."""
-        width = sum(int(np.prod(shape)) for *_, shape in self._record) + \
-            2 * sum(int(np.prod(np.shape(a.mode_index))) for a in self._automata)
+        width = sum(math.prod(shape) for *_, shape in self._record) + \
+            2 * sum(math.prod(np.shape(a.mode_index)) for a in self._automata)
         every = self.record_every  # the samples kept, counted without allocating them
         samples = n_steps // every + 1 + (1 if n_steps % every else 0)
         return samples, width, np.dtype(self.record_dtype).itemsize * samples * width
@@ -695,7 +696,9 @@ class _Passes:
         """Initialise every block at ``t0``: the FMUs (two-phase blocks) together, with
         their connected inputs set from their sources at ``t0`` (see :class:`Master`)."""
         master, d = self.master, self.master.diagram
-        two = {b.name for b in self.blocks if isinstance(b, Initializable) and b.two_phase}
+        # (two_phase first: a protocol's isinstance costs tens of us a block, every run)
+        two = {b.name for b in self.blocks
+               if getattr(b, "two_phase", False) and isinstance(b, Initializable)}
         if master.initialization == "start" or not two:
             for b in self.blocks:
                 self.current = b
@@ -1219,11 +1222,11 @@ class _OutputCheck:
         self._call = None if lib is None else CHECK_OUTPUTS.bind(
             lib, ports=[(b.y, p) for b, p, _ in self.ports],
             dims=np.array([w for *_, s in self.ports for w in (len(s), *s)], dtype=np.int64))
-        small = [(b.y, p, s) for b, p, s in self.ports if int(np.prod(s)) <= self.SMALL]
+        small = [(b.y, p, s) for b, p, s in self.ports if math.prod(s) <= self.SMALL]
         self.small = [(y, p) for y, p, _ in small]
         self.shapes = [s for *_, s in small]
-        self.large = [(b.y, p) for b, p, s in self.ports if int(np.prod(s)) > self.SMALL]
-        self.zero = np.zeros(sum(int(np.prod(s)) for s in self.shapes))
+        self.large = [(b.y, p) for b, p, s in self.ports if math.prod(s) > self.SMALL]
+        self.zero = np.zeros(sum(math.prod(s) for s in self.shapes))
 
     def __call__(self, t: float, k: int) -> None:
         if self._call is not None:

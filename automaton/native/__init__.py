@@ -53,7 +53,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Mapping, NamedTuple, Sequence, TypeVar
+from typing import TYPE_CHECKING, Any, Callable, Mapping, NamedTuple, Sequence, TypeVar
 
 import numpy as np
 from hycosim.automaton.atomic import atomic_path, write_text
@@ -467,6 +467,11 @@ def header(signatures: Sequence[Signature], guard: str) -> str:
             f"{body}\n#endif\n")
 
 
+#: per untyped entry point (by id, with the object, so a reused id is not taken for it):
+#: its address
+_ENTRIES: dict[int, tuple[Any, int]] = {}
+
+
 class Call:
     """One kernel call with its arguments bound by name (:meth:`Signature.bind`).
 
@@ -500,7 +505,11 @@ class Call:
     def entry_address(self) -> int:
         """The address of the kernel's entry point (a native step calls it directly:
         :mod:`automaton.chain`)."""
-        return int(ctypes.cast(self._fn, ctypes.c_void_p).value or 0)  # (cast: ~1 us)
+        got = _ENTRIES.get(id(self._fn))  # (cast: ~1 us; one address per entry point)
+        if got is None or got[0] is not self._fn:
+            got = _ENTRIES[id(self._fn)] = (self._fn, int(ctypes.cast(
+                self._fn, ctypes.c_void_p).value or 0))
+        return got[1]
 
     @property
     def args_address(self) -> int:
