@@ -911,7 +911,8 @@ class _Run:
         k, t, n_rec, before = 0, t0, 0, 0
         # streamed: sample n_rec goes to row n_rec - base of the buffers (see __init__)
         chunk, base = self.chunk, 0
-        tbuf = self.trace.t if self.store is not None else None
+        store = self.store
+        tbuf = self.trace.t if store is not None else None
         native: Any = None  # the NativeStep, from the second step on (automaton.chain)
         nrow, start = np.zeros(1, dtype=np.int64), 1
         master.native_steps = 0
@@ -925,8 +926,8 @@ class _Run:
                     n_rec += 1
                     if tbuf is not None:  # streamed: into the buffer, out when it is full
                         tbuf[row] = t
-                        if row + 1 == chunk:
-                            self.store.append(self.buffers, chunk)  # type: ignore[union-attr]
+                        if row + 1 == chunk and store is not None:  # (written meanwhile)
+                            store.append(self.buffers, chunk, background=True)
                             base = self.base = n_rec
                     self.n_rec = n_rec
                     if k == n_steps or master._stop_requested:
@@ -947,8 +948,8 @@ class _Run:
                     if tbuf is not None:
                         tbuf[row] = t
                     n_rec += 1
-                    if row + 1 == chunk:
-                        self.store.append(self.buffers, chunk)  # type: ignore[union-attr]
+                    if row + 1 == chunk and store is not None:
+                        store.append(self.buffers, chunk, background=True)
                         base = self.base = n_rec
                     self.n_rec = n_rec
                 if k == n_steps or master._stop_requested:

@@ -147,6 +147,13 @@ class NpzStore:
         self._mapped = 0
         self._lock = threading.Lock()
         self.rows = 0  # rows appended so far (a store being written)
+        #: a write in the background (:meth:`append` with ``background``): its thread, the
+        #: copies it writes from, and what it raised
+        self._writer: threading.Thread | None = None
+        self._spare: dict[str, np.ndarray] = {}
+        self._failed: BaseException | None = None
+        self._writing = threading.Lock()  # (the writer thread's handle)
+        self._write_lock = threading.Lock()  # one write at a time: the CRC runs in order
 
     # -- making -------------------------------------------------------------------------------
     @classmethod
@@ -231,15 +238,57 @@ class NpzStore:
             return _STORES[key]
 
     # -- writing a run ------------------------------------------------------------------------
-    def append(self, chunk: dict[str, np.ndarray], n: int) -> None:
+    def append(self, chunk: dict[str, np.ndarray], n: int, background: bool = False) -> None:
         """Write the first ``n`` rows of each member's buffer (name -> array) after the
-        rows written so far."""
-        self.write_rows(chunk, n, self.rows)
+        rows written so far. ``background``: from a copy of them, in a thread, so that
+        the caller fills its buffers again while they are written and their CRC computed
+        (both release the GIL: on a second core, the run does not wait for its disk);
+        every other method waits for that write first."""
+        if not background:
+            self.write_rows(chunk, n, self.rows)
+            self.rows += n
+            return
+        self.wait()
+        spare = self._spare
+        for name, buf in chunk.items():
+            if name not in spare or spare[name].shape != buf.shape or \
+                    spare[name].dtype != buf.dtype:
+                spare[name] = np.empty_like(buf)
+            np.copyto(spare[name][:n], buf[:n])
+        copies = {name: spare[name] for name in chunk}
+        row = self.rows
         self.rows += n
+
+        def write() -> None:
+            try:
+                with self._write_lock:
+                    self._write(copies, n, row)
+            except BaseException as e:  # noqa: BLE001 - raised by the next wait()
+                self._failed = e
+
+        with self._writing:
+            self._writer = threading.Thread(target=write, daemon=True,
+                                            name=f"hycosim-stream-{self.path.name}")
+            self._writer.start()
+
+    def wait(self) -> None:
+        """Wait for a write in the background (:meth:`append`); raise what it raised."""
+        with self._writing:
+            writer, self._writer = self._writer, None
+            if writer is not None:
+                writer.join()
+            failed, self._failed = self._failed, None
+        if failed is not None:
+            raise failed
 
     def write_rows(self, chunk: dict[str, np.ndarray], n: int, row: int) -> None:
         """Write the first ``n`` rows of each buffer as rows ``row ..`` of its member (the
         running CRC follows where they continue it; :meth:`finish` reads the rest)."""
+        self.wait()
+        with self._write_lock:
+            self._write(chunk, n, row)
+
+    def _write(self, chunk: dict[str, np.ndarray], n: int, row: int) -> None:
         fd = self._fd
         if fd is None:
             raise ParameterError(f"`{self.path}` is not open for writing.")
@@ -265,6 +314,8 @@ class NpzStore:
         """Member ``name``'s data mapped (no copy: the caller copies and releases)."""
         m = self.members[name]
         need = m.data + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if self._writer is not None:
+            self.wait()
         with self._lock:
             if self._map is None or self._mapped < need:
                 self._remap()
@@ -297,6 +348,7 @@ class NpzStore:
 
     def close(self) -> None:
         """Close the file and the map (the arrays reopen them when read again)."""
+        self.wait()
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
@@ -320,6 +372,7 @@ class NpzStore:
         that order: a StoredArray of one of this store's members under the same name is
         kept where it is (shrunk in place when it holds fewer rows), anything else is
         appended; then the directory. Members not named are left out of it."""
+        self.wait()
         fd = self._fd if self._fd is not None else os.open(self.path, os.O_RDWR)
         try:
             keep: list[_Member] = []

@@ -313,3 +313,39 @@ def test_an_uncompressed_npz_of_numpy_loads_lazily(tmp_path):
     back = Trace.load_npz(tmp_path / "u.npz", lazy=True)
     assert isinstance(back["ramp.y"], StoredArray)
     _same(tr, back)
+
+
+def test_a_background_append_writes_in_order_and_its_failure_is_raised(tmp_path, monkeypatch):
+    """append(background=True) writes a copy of the rows (the caller refills its buffer at
+    once) in a thread, one write at a time so the CRC runs in order; the file equals the
+    one written synchronously, and a write that fails raises at the next call."""
+    rows = np.arange(40.0).reshape(20, 2)
+
+    def fill(path, background: bool):
+        store = NpzStore.create(path, {"x": ((2,), np.float64)}, 20)
+        buf = {"x": np.zeros((3, 2))}
+        for start in range(0, 20, 3):
+            n = min(3, 20 - start)
+            buf["x"][:n] = rows[start:start + n]
+            store.append(buf, n, background=background)
+            buf["x"][:] = -1.0  # refilled at once: the write in the thread is unaffected
+        store.finish({"x": store.stored("x")})
+        store.close()
+
+    fill(tmp_path / "a.npz", True)
+    fill(tmp_path / "b.npz", False)
+    _valid(tmp_path / "a.npz")
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+    assert np.array_equal(np.load(tmp_path / "a.npz")["x"], rows)
+    store = NpzStore.create(tmp_path / "c.npz", {"x": ((2,), np.float64)}, 20)
+
+    def full(*a):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(trace_stream.os, "pwrite", full)
+    store.append({"x": rows[:3]}, 3, background=True)
+    with pytest.raises(OSError, match="No space left"):
+        store.wait()
+    monkeypatch.undo()
+    store.wait()  # raised once
+    store.close()
