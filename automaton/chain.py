@@ -29,6 +29,7 @@ between a sample and the step after it.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
@@ -204,6 +205,13 @@ class _Segment:
         self.code = np.zeros(1, dtype=np.int64)
         self.run = CHAIN["k_chain"].bind(lib, n=len(ops), start=0, fn=self.fn, arg=self.arg,
                                          ok=self.ok, tptr=self.tptr, t=0.0, code=self.code)
+        self.start0 = 0  # the op a call of it begins at
+
+    def starting(self, i: int) -> _Segment:
+        """This segment entered at op ``i`` (the same tables and runner call)."""
+        other = copy.copy(self)
+        other.start0 = i
+        return other
 
 
 class NativeStep:
@@ -352,7 +360,7 @@ class NativeStep:
         self._source = source
         copies: dict[tuple[int, int, bool], Copy] = {}
 
-        def copy(src: np.ndarray, dst: np.ndarray, record: bool = False) -> Copy:
+        def copy_of(src: np.ndarray, dst: np.ndarray, record: bool = False) -> Copy:
             """The copy of ``src`` into ``dst``, one object per pair (phase 0's is in two
             lists: made, and bound into an op, once)."""
             key = (id(src), id(dst), record)
@@ -367,7 +375,7 @@ class NativeStep:
                     src = source(c, phase)
                     if not isinstance(src, np.ndarray):
                         raise ValueError("a native block fed by an unstaged output")
-                    out.append(copy(src, buf))
+                    out.append(copy_of(src, buf))
             return out  # type: ignore[return-value]
 
         def py_item(kind: str, b, phase: int, ws) -> tuple:
@@ -409,10 +417,10 @@ class NativeStep:
             for arr, name, port in recorded:
                 src = plans[name].outputs[phase][port] if name in native else \
                     stage[(name, port)][phase]
-                body.append(copy(src, arr, record=True))
+                body.append(copy_of(src, arr, record=True))
             for a, marr, jarr in autos:
-                body.append(copy(a.mode_index, marr, record=True))
-                body.append(copy(a.jump_count, jarr, record=True))
+                body.append(copy_of(a.mode_index, marr, record=True))
+                body.append(copy_of(a.jump_count, jarr, record=True))
             # the step pass of the step before (the other phase)
             prev = 1 - phase
             steps: list = []
@@ -423,17 +431,25 @@ class NativeStep:
                     steps += plans[b.name].step_ops[prev]
                 else:
                     steps.append(py_item("step", b, prev, ws))
+            full, first = self._segments(heads + steps + post + body, steps,
+                                         (len(heads), len(heads) + len(steps)))
+            self.items[(phase, False)] = full
             if phase == 0:  # (the first native call is phase 0's, without a step pass)
-                self.items[(phase, True)] = self._segments(heads + post + body)
-            self.items[(phase, False)] = self._segments(heads + steps + post + body, steps)
+                self.items[(phase, True)] = first
 
-    def _segments(self, items: list, step: list | None = None) -> list:
+    def _segments(self, items: list, step: list, cut: tuple[int, int]) -> tuple[list, list]:
         """``items`` with each run of ops (consecutive copies merged into one) as one runner
-        segment (``step``: the ops of the step pass among them)."""
-        ids = {id(o) for o in step or () if isinstance(o, Op)}
+        segment (``step``: the ops of the step pass among them, items ``cut[0]`` to
+        ``cut[1]``), and the same list without the step pass (the first native call's): its
+        segments shared, the one the step pass ends in entered after it."""
+        ids = {id(o) for o in step if isinstance(o, Op)}
+        s0, s1 = cut
         out: list = []
+        first: list = []
         run: list[Op] = []
         copies: list[Copy] = []
+        lo: int | None = None  # the item the run in progress began at
+        at_s1: int | None = None  # its ops before item s1, where s1 fell in it
 
         def flush_copies() -> None:
             if copies:
@@ -443,24 +459,41 @@ class NativeStep:
                 run.append(self._copy_ops[key])
                 copies.clear()
 
-        for it in items:
-            if isinstance(it, Copy):
-                copies.append(it)
-                continue
+        def close() -> None:
+            nonlocal run, lo, at_s1
             flush_copies()
-            if isinstance(it, Op):
-                run.append(it)
-                continue
             if run:
-                out.append(_Segment(self.lib, run, ids))
-                run = []
+                seg = _Segment(self.lib, run, ids)
+                out.append(seg)
+                if at_s1 is not None:  # the step pass ends in it: from there on
+                    if at_s1 < len(run):
+                        first.append(seg.starting(at_s1))
+                elif lo is None or not s0 <= lo < s1:
+                    first.append(seg)
+            run, lo, at_s1 = [], None, None
+
+        for j, it in enumerate(items):
+            if j == s0:
+                close()  # (a segment begins with the step pass)
+            if j == s1 and lo is not None:
+                flush_copies()  # (no copy op across its end)
+                at_s1 = len(run)
+            if isinstance(it, (Copy, Op)):
+                lo = j if lo is None else lo
+                if isinstance(it, Copy):
+                    copies.append(it)
+                else:
+                    flush_copies()
+                    run.append(it)
+                continue
+            close()
             if isinstance(it, PyCall):
                 it = ("call", it.block, [], it.fn, 1)
             out.append(it)
-        flush_copies()
-        if run:
-            out.append(_Segment(self.lib, run, ids))
-        return out
+            if not s0 <= j < s1:
+                first.append(it)
+        close()
+        return out, first
 
     # -- running ----------------------------------------------------------------------------
     def macro(self, k: int, t: float, t_prev: float, first: bool) -> None:
@@ -473,7 +506,7 @@ class NativeStep:
         passes = self.passes
         for it in self.items[(phase, first)]:
             if isinstance(it, _Segment):
-                run, n, i = it.run, len(it.ops), 0
+                run, n, i = it.run, len(it.ops), it.start0
                 run.args.t = t
                 while True:
                     run.args.start = i
