@@ -7,8 +7,12 @@ rate, with no hybrid automaton, no event location and no recorded variable other
 outputs, the master hands its macro steps to ``k_fmu_steps`` (``loop.c``): the wiring,
 the inputs sent when they changed (``fmi2SetReal``), ``fmi2GetReal``, ``fmi2DoStep``,
 the output check and the recording, in the master's own order, thousands of steps per
-call (:func:`hycosim.automaton.master.register_loop`). The FMUs are called through the
-same function pointers the blocks use, with the same values, so the trace is the same
+call (:func:`hycosim.automaton.master.register_loop`). The loop is written per diagram
+shape (:func:`shape_code`: the wiring, the calls and the recorded signals as
+straight-line C) and compiled once per shape (cached). Once a block's inputs are
+sent, only its wired ones are sent again (an unconnected input keeps its value). The
+FMUs are called through the same function pointers the blocks use, with the same
+values, so the trace is the same
 (``tests/components/fmi/test_fmu_fast_path.py`` compares them); a bad status, a
 non-finite output or a termination comes back to Python, which raises what the
 master's own loop raises. Any other diagram runs the master's loop.
@@ -21,15 +25,16 @@ The cost: ``studies/benchmarks/fmu_loop.py`` against a C loop of the same FMUs.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from hycosim.automaton.master import register_loop
-from hycosim.automaton.native import Library, Signature, choose
+from hycosim.automaton.native import Signature, choose, compile_library, header
 
-__all__ = ["LIBRARY", "STEPS", "FMULoop", "fmu_loop"]
+__all__ = ["STEPS", "FMULoop", "fmu_loop", "shape_code"]
 
 HERE = Path(__file__).resolve().parent
 
@@ -40,11 +45,130 @@ STEPS = Signature(
     "int64_t k1; int64_t n_steps; int64_t row; double t0; double h; const int64_t *blk; "
     "int64_t *sent; const int64_t *in_at; double *uval; const int64_t *wsrc; "
     "const double *wlin; const int64_t *rec; int64_t *info")
-#: The compiled FMU loop.
-LIBRARY = Library("fmu_loop", [HERE / "loop.c"], [STEPS])
+_WORDS = 14  # per block in ``blk`` (loop.c)
 
 _CODES = {1: "fmi2SetReal", 2: "fmi2GetReal", 4: "fmi2SetReal"}
-_MAX_BLOCKS, _MAX_RECORDS, _MAX_SLOTS = 64, 512, 1024  # loop.c limits
+# beyond these the generated code grows past what is worth compiling per diagram
+_MAX_BLOCKS, _MAX_RECORDS, _MAX_SLOTS = 64, 512, 1024
+
+
+def _macro(name: str, lines: list[str]) -> str:
+    body = "".join(f" \\\n    {line}" for line in lines)
+    return f"#define {name}{body}\n"
+
+
+def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.ndarray, *,
+               gs: bool, check: bool, every: int) -> str:
+    """The passes of ``loop.c`` for one diagram's shape (``fmu_loop_shape.h``): the
+    tables' structure (``blk``'s counts and feedthrough, the wiring ``wsrc``, the
+    recorded signals ``rec``; see ``loop.c``) written out as straight-line C, the values
+    behind the tables' addresses left to the call."""
+    unpack, out, step, record, test = [], [], [], [], []
+    held_of, wired_of = [], []
+    for j in range(len(blk)):
+        lo, hi = int(in_at[j]), int(in_at[j + 1])
+        held_of.append([i for i in range(lo, hi) if wsrc[i, 0] < 0])
+        wired_of.append([i for i in range(lo, hi) if wsrc[i, 0] >= 0])
+
+    def send(j: int, code: str, vr: str, n: int, buf: str) -> str:
+        return (f"CALLING({j}); st = s{j}(c{j}, {vr}, {n}, {buf}); "
+                f"if (st > 1) return fail(a, {code}, k, {j}, st, recorded);")
+
+    def push(j: int, code: str, wire: bool) -> list[str]:
+        # block j's inputs (wired from their sources, or as held when not ``wire``)
+        # sent when one changed or the block's inputs are not sent (see _push_inputs)
+        n_in, held, wired = int(blk[j, 6]), held_of[j], wired_of[j]
+        if not n_in:
+            return []
+        lines = ["ch = 0;"] if wired else []
+        for q, i in enumerate(wired):
+            sb, off, lin, idx = (int(v) for v in wsrc[i])
+            if wire:
+                src = f"o{sb}[{off}] * a{i} + b{i}" if lin else f"o{sb}[{off}]"
+                lines.append(f"x = {src}; uval[{i}] = x; ch |= x != i{j}[{idx}]; "
+                             f"i{j}[{idx}] = x;" + (f" w{j}[{q}] = x;" if held else ""))
+            else:
+                lines.append(f"x = uval[{i}]; ch |= x != i{j}[{idx}]; i{j}[{idx}] = x;")
+        first = " ".join(f"i{j}[{int(wsrc[i, 3])}] = uval[{i}];" for i in held)
+        lines.append(f"if (!sent[{j}]) {{ {first} {send(j, code, f'vi{j}', n_in, f'i{j}')} "
+                     f"sent[{j}] = 1; }}")
+        if wired:
+            if wire and held:  # the wired ones alone: the others keep their values
+                lines.append(f"else if (ch) {{ "
+                             f"{send(j, code, f'vw{j}', len(wired), f'w{j}')} }}")
+            else:
+                lines.append(f"else if (ch) {{ {send(j, code, f'vi{j}', n_in, f'i{j}')} }}")
+        return lines
+
+    for j in range(len(blk)):
+        n_in, n_out, ft = int(blk[j, 6]), int(blk[j, 9]), bool(blk[j, 10])
+        unpack += [f"void *c{j} = PTR(void *, {j}, COMP);",
+                   f"do_step_t d{j} = PTR(do_step_t, {j}, STEP);"]
+        if n_in:
+            unpack += [f"set_real_t s{j} = PTR(set_real_t, {j}, SET);",
+                       f"const unsigned int *vi{j} = PTR(const unsigned int *, {j}, VR_IN);",
+                       f"double *i{j} = PTR(double *, {j}, BUF_IN);"]
+            if wired_of[j] and held_of[j]:
+                unpack += [f"const unsigned int *vw{j} = PTR(const unsigned int *, {j}, VR_W);",
+                           f"double *w{j} = PTR(double *, {j}, BUF_W);"]
+            for i in wired_of[j]:
+                if wsrc[i, 2] > 0:
+                    unpack.append(f"const double a{i} = wlin[{2 * i}], b{i} = wlin[{2 * i + 1}];")
+        if n_out:
+            unpack += [f"get_real_t g{j} = PTR(get_real_t, {j}, GETF);",
+                       f"const unsigned int *vo{j} = PTR(const unsigned int *, {j}, VR_OUT);",
+                       f"double *o{j} = PTR(double *, {j}, BUF_OUT);"]
+        # the output pass: a feedthrough block's inputs wired now (Gauss-Seidel) or as
+        # the step pass left them (Jacobi: already sent, but before the first step)
+        if ft and gs:
+            out += push(j, "SET_OUTPUT", True)
+        elif ft:
+            held = push(j, "SET_OUTPUT", False)
+            if held:
+                out += ["if (k == 0) {", *held, "}"]
+        if n_out:
+            out.append(f"CALLING({j}); st = g{j}(c{j}, vo{j}, {n_out}, o{j}); "
+                       f"if (st > 1) return fail(a, GET, k, {j}, st, recorded);")
+        # the step pass: under Gauss-Seidel a feedthrough block's inputs were wired and
+        # sent in the output pass and have not changed since
+        if not (gs and ft):
+            step += push(j, "SET_STEP", True)
+        step.append(f"CALLING({j}); st = d{j}(c{j}, t, h, 1); "
+                    f"if (st > 1) return fail(a, DO_STEP, k, {j}, st, recorded);")
+    outputs = [(j, int(blk[j, 9])) for j in range(len(blk)) if blk[j, 9]]
+    if check and outputs:
+        # the outputs' sum less itself is 0 when they are finite (but for an overflow,
+        # which the test one by one then clears), NaN when one is inf or NaN
+        terms = [f"o{j}[{i}]" for j, n in outputs for i in range(n)]
+        test.append(f"x = {' + '.join(terms)};")
+        test.append("if (x - x != 0.0) {")
+        test += [f"for (int i = 0; i < {n}; i++) if (!isfinite(o{j}[i])) "
+                 f"return fail(a, NOT_FINITE, k, {j}, 0, recorded);" for j, n in outputs]
+        test.append("}")
+    for r, (_, width, b, off, f32) in enumerate(tuple(int(v) for v in e) for e in rec):
+        ctype = "float" if f32 else "double"
+        unpack.append(f"{ctype} *R{r} = ({ctype} *)(intptr_t)a->rec[{5 * r}];")
+        cast = "(float)" if f32 else ""
+        if width == 1:
+            record.append(f"R{r}[row] = {cast}o{b}[{off}];")
+        else:
+            record.append(f"for (int i = 0; i < {width}; i++) "
+                          f"R{r}[row * {width} + i] = {cast}o{b}[{off} + i];")
+    recorded = "1" if every == 1 else "(k % every == 0 || k == n_steps)"
+    return ("/* Generated by components/fmi/loop.py (shape_code) for one diagram's shape; "
+            "see loop.c. */\n" + _macro("UNPACK", unpack) + _macro("OUTPUT_PASS", out) +
+            _macro("CHECK", test) + f"#define RECORDED {recorded}\n" +
+            _macro("RECORD", record) + _macro("STEP_PASS", step))
+
+
+def _library(code: str):
+    """The loop compiled for the shape ``code`` (cached per shape), or None."""
+    digest = hashlib.sha256(code.encode()).hexdigest()[:16]
+    return compile_library(f"fmu_loop_{digest}", [HERE / "loop.c"],
+                           generated={"fmu_loop_args.h": header([STEPS],
+                                                                 "HYCOSIM_FMU_LOOP_ARGS_H"),
+                                      "fmu_loop_shape.h": code},
+                           entries=(STEPS.entry,))
 
 
 def _address(fn) -> int | None:
@@ -103,26 +227,27 @@ def _fmu_plan(block) -> dict | None:
 
 
 class FMULoop:
-    """The tables of one run for ``k_fmu_steps`` and the call (see the module)."""
+    """The tables of one run for ``k_fmu_steps``, its shape's code and the call (see
+    the module): built in two steps, the tables and the code (``code``), then
+    :meth:`bind` to the library compiled from them, which points the blocks' ports at
+    the buffers the loop fills."""
 
     name = "fmu_loop"
 
-    def __init__(self, run, lib, plans: list[dict], wires: dict, rec: list):
+    def __init__(self, run, plans: list[dict], wires: dict, rec: list):
         self.plans = plans
         m = run.master
         nb = len(plans)
-        blk = np.zeros((nb, 11), dtype=np.int64)
+        blk = np.zeros((nb, _WORDS), dtype=np.int64)
         in_at = np.zeros(nb + 1, dtype=np.int64)
-        slots: list[tuple] = []  # (block, port, source block, offset, linear, a, b, index)
+        slots: list[tuple] = []  # (block, port, index in its buffer, source)
         for b, p in enumerate(plans):
-            blk[b] = [p["comp"], p["set"], p["get"], p["step"], *p["in"], *p["out"],
-                      int(p["block"].feedthrough)]
-            # the unconnected inputs first: once the block's inputs are sent, the loop
-            # skips them until a wired one changes (see push in loop.c)
+            blk[b, :11] = [p["comp"], p["set"], p["get"], p["step"], *p["in"], *p["out"],
+                           int(p["block"].feedthrough)]
+            # the unconnected inputs first, then the wired ones (in the block's order)
             for port, idx in sorted(p["inputs"].items(),
                                     key=lambda pi, b=b: (b, pi[0]) in wires):  # type: ignore[misc]
-                src = wires.get((b, port))
-                slots.append((b, port, idx, src))
+                slots.append((b, port, idx, wires.get((b, port))))
             in_at[b + 1] = len(slots)
         n = max(1, len(slots))
         self.uval = np.zeros(n)
@@ -138,12 +263,22 @@ class FMULoop:
                     wlin[i] = lin
         self.slots = [(plans[b]["block"].u, port) for b, port, _, _ in slots]
         self.sent = np.array([int(p["block"]._sent) for p in plans], dtype=np.int64)
-        # the loop compares a held (unconnected) input only until the block's inputs are
-        # sent: one that differs from what the FMU has now makes them unsent, so the
-        # first step sends it, as the block's _push_inputs would
+        # the wired inputs' own value references and buffer, per block: sent alone once
+        # the block's inputs are (an unconnected input keeps what it was given)
+        self._wired: list[tuple[np.ndarray, np.ndarray]] = []
         for b, (p, lo, hi) in enumerate(zip(plans, in_at[:-1], in_at[1:], strict=True)):
-            inbuf = (ctypes.c_double * max(1, p["in"][2])).from_address(p["in"][1]) \
-                if p["in"][2] else ()
+            n_in = p["in"][2]
+            vr = np.ctypeslib.as_array((ctypes.c_uint32 * n_in).from_address(p["in"][0])) \
+                if n_in else np.zeros(0, dtype=np.uint32)
+            inbuf = (ctypes.c_double * n_in).from_address(p["in"][1]) if n_in else ()
+            wired = [int(wsrc[i, 3]) for i in range(lo, hi) if wsrc[i, 0] >= 0]
+            wvr = np.array(vr[wired], dtype=np.uint32) if wired else np.zeros(1, np.uint32)
+            wbuf = np.zeros(max(1, len(wired)))
+            self._wired.append((wvr, wbuf))
+            blk[b, 11:] = (wvr.ctypes.data, wbuf.ctypes.data, len(wired))
+            # the loop compares an unconnected input only until the block's inputs are
+            # sent: one that differs from what the FMU has now makes them unsent, so the
+            # first step sends it, as the block's _push_inputs would
             for i in range(lo, hi):
                 if wsrc[i, 0] < 0 and inbuf[wsrc[i, 3]] != self.uval[i]:
                     self.sent[b] = 0
@@ -152,17 +287,25 @@ class FMULoop:
             recs[r] = (arr.ctypes.data, width, b, off, int(arr.dtype == np.float32))
         self.info = np.zeros(7, dtype=np.int64)  # see loop.c (5, 6: live progress)
         self._arrays = [arr for arr, *_ in rec]  # kept alive: the loop writes them
-        for p in plans:  # the ports show the buffers the loop fills
+        gs = m.scheme == "gauss-seidel"
+        self.code = shape_code(blk, in_at, wsrc, recs[:len(rec)], gs=gs,
+                               check=bool(m.check_outputs), every=m.record_every)
+        self._values = dict(
+            nb=nb, gs=int(gs), check=int(m.check_outputs), every=m.record_every,
+            nrec=len(rec), step_first=0, k0=0, k1=0, n_steps=run.n_steps, row=0,
+            t0=float(m.t0), h=float(m.step), blk=blk, sent=self.sent, in_at=in_at,
+            uval=self.uval, wsrc=wsrc, wlin=wlin, rec=recs, info=self.info)
+
+    def bind(self, lib) -> FMULoop:
+        """The call of ``lib`` (compiled from :attr:`code`); the blocks' ports then show
+        the buffers the loop fills."""
+        for p in self.plans:
             blk_ = p["block"]
             blk_._flip = p["flip"]
             for port, view in blk_._out_views[p["flip"]]:
                 blk_.y[port] = view
-        self.call = STEPS.bind(
-            lib, nb=nb, gs=int(m.scheme == "gauss-seidel"), check=int(m.check_outputs),
-            every=m.record_every, nrec=len(rec), step_first=0, k0=0, k1=0,
-            n_steps=run.n_steps, row=0, t0=float(m.t0), h=float(m.step), blk=blk,
-            sent=self.sent, in_at=in_at, uval=self.uval, wsrc=wsrc, wlin=wlin, rec=recs,
-            info=self.info)
+        self.call = STEPS.bind(lib, **self._values)
+        return self
 
     def advance(self, run, k0: int, k1: int, step_first: bool, row: int) -> int:
         """Steps ``k0 .. k1`` in one call (see :func:`~automaton.master.register_loop`)."""
@@ -266,10 +409,11 @@ def fmu_loop(run) -> FMULoop | None:
         rec.append((arr, b, off, width))
     if len(rec) > _MAX_RECORDS or sum(len(p["inputs"]) for p in plans) > _MAX_SLOTS:
         return None
-    lib = choose("auto", LIBRARY.load, "fmu_loop")
+    loop = FMULoop(run, plans, wires, rec)
+    lib = choose("auto", lambda: _library(loop.code), "fmu_loop")
     if lib is None:
         return None
-    return FMULoop(run, lib, plans, wires, rec)
+    return loop.bind(lib)
 
 
 register_loop(fmu_loop)

@@ -171,3 +171,43 @@ def test_a_stop_request_is_seen_between_calls(fmus):
     tr = m.run(100.0)
     assert tr.meta["stopped"] and tr.meta["compiled_loop"] == "fmu_loop"
     assert 1 < len(tr) <= 1025 and tr.t[-1] == pytest.approx((len(tr) - 1) * H)
+
+
+def test_finite_outputs_whose_sum_overflows_pass_the_check(fmus, monkeypatch):
+    # the loop's output check sums the outputs: two finite outputs of 1.5e308 sum to inf,
+    # which the check one by one then clears, as the master's check passes them
+    def make():
+        blocks = [FMUBlock(n, fmus["ctrl"], parameters={"'ref.value'": 1.5e308,
+                                                         "gain.k[1]": 1.0})
+                  for n in ("a", "b")]
+        return Master(Diagram(blocks), H, progress=False)
+
+    fast, slow = _both(make, 0.05, monkeypatch)
+    assert fast.meta["compiled_loop"] == "fmu_loop"
+    assert np.all(np.asarray(fast["a.act.f"]) == 1.5e308)
+    _same(fast, slow)
+
+
+def test_diagrams_of_one_shape_share_their_code(fmus, monkeypatch):
+    # the generated passes depend on the wiring, not on the values behind it (the
+    # transformation's factors, the FMUs' parameters): one build serves both
+    from hycosim.components.fmi import loop
+
+    codes = []
+    real = loop.FMULoop.bind
+
+    def bind(self, lib):
+        codes.append(self.code)
+        return real(self, lib)
+
+    monkeypatch.setattr(loop.FMULoop, "bind", bind)
+    for factor in (0.5, 2.0):
+        d = Diagram([FMUBlock("crane", fmus["crane"], parameters={"spring.k": factor}),
+                     FMUBlock("ctrl", fmus["ctrl"])])
+        d.connect("crane.sensor.y[1]", "ctrl.meas.y[1]")
+        d.connect("crane.sensor.y[2]", "ctrl.meas.y[2]")
+        d.connect("ctrl.act.f", "crane.f.u[1]", transform=LinearTransform(factor, 0.1))
+        tr = Master(d, H, scheme="jacobi", progress=False).run(0.01)
+        assert tr.meta["compiled_loop"] == "fmu_loop"
+    assert len(codes) == 2 and codes[0] == codes[1]
+    assert "o1[0] * a1 + b1" in codes[0]  # the wire with its transformation, written out
