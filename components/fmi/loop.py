@@ -71,7 +71,7 @@ def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.nda
         wired_of.append([i for i in range(lo, hi) if wsrc[i, 0] >= 0])
 
     def send(j: int, code: str, vr: str, n: int, buf: str) -> str:
-        return (f"CALLING({j}); st = s{j}(c{j}, {vr}, {n}, {buf}); "
+        return (f"st = s{j}(c{j}, {vr}, {n}, {buf}); "
                 f"if (st > 1) return fail(a, {code}, k, {j}, st, recorded);")
 
     def push(j: int, code: str, wire: bool) -> list[str]:
@@ -120,6 +120,8 @@ def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.nda
                        f"double *o{j} = PTR(double *, {j}, BUF_OUT);"]
         # the output pass: a feedthrough block's inputs wired now (Gauss-Seidel) or as
         # the step pass left them (Jacobi: already sent, but before the first step)
+        # (each block's part of a pass says first that it is the one being called)
+        first = len(out)
         if ft and gs:
             out += push(j, "SET_OUTPUT", True)
         elif ft:
@@ -127,13 +129,16 @@ def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.nda
             if held:
                 out += ["if (k == 0) {", *held, "}"]
         if n_out:
-            out.append(f"CALLING({j}); st = g{j}(c{j}, vo{j}, {n_out}, o{j}); "
+            out.append(f"st = g{j}(c{j}, vo{j}, {n_out}, o{j}); "
                        f"if (st > 1) return fail(a, GET, k, {j}, st, recorded);")
+        if len(out) > first:
+            out.insert(first, f"CALLING({j});")
+        step.append(f"CALLING({j});")
         # the step pass: under Gauss-Seidel a feedthrough block's inputs were wired and
         # sent in the output pass and have not changed since
         if not (gs and ft):
             step += push(j, "SET_STEP", True)
-        step.append(f"CALLING({j}); st = d{j}(c{j}, t, h, 1); "
+        step.append(f"st = d{j}(c{j}, t, h, 1); "
                     f"if (st > 1) return fail(a, DO_STEP, k, {j}, st, recorded);")
     outputs = [(j, int(blk[j, 9])) for j in range(len(blk)) if blk[j, 9]]
     if check and outputs:

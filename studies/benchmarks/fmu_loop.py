@@ -62,8 +62,9 @@ NAMES = {"crane-jacobi": ["crane.body.x", "crane.body.v", "crane.sensor.y[1]",
          "dmo-connected": ["mass.x", "mass.v", "coupling.F"]}
 
 
-def hycosim_loop(system: str, paths: dict, steps: int):
-    """The system as a hycosim diagram; returns (trace as an array, seconds)."""
+def hycosim_loop(system: str, paths: dict, steps: int, stack: bool = True):
+    """The system as a hycosim diagram; returns (trace as an array, or None without
+    ``stack``, and seconds; the array is made after the clock stops)."""
     t0 = time.process_time()
     if system == "dmo-connected":
         d = Diagram([FMUBlock("mass", paths["mass"], outputs={"x": "x", "v": "v"}),
@@ -83,7 +84,7 @@ def hycosim_loop(system: str, paths: dict, steps: int):
                    initialization="start" if jacobi else "connected")
     tr = m.run(steps * H)
     wall = time.process_time() - t0
-    return np.column_stack([tr[n][:, 0] for n in NAMES[system]]), wall
+    return (np.column_stack([tr[n][:, 0] for n in NAMES[system]]) if stack else None), wall
 
 
 def _open(paths: dict, names) -> tuple[dict, dict]:
@@ -317,6 +318,65 @@ def _which_loop(paths: dict):
     return tr.meta.get("compiled_loop")
 
 
+#: valgrind's callgrind runs this loop about this many times slower than the machine.
+VALGRIND_SLOWDOWN = 50
+
+
+def _one(side: str, steps: int) -> None:
+    """One run of one side (``--one``), for a child under valgrind: the master's calls
+    of its compiled loop grow while each takes less than a wall-clock time
+    (``_FAST_CALL_S``), which is scaled by valgrind's slowdown, so that they grow as
+    they do without it (else its Python between calls would count some 100 times)."""
+    from hycosim.automaton import master
+
+    master._FAST_CALL_S *= VALGRIND_SLOWDOWN
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = {n: str(build_model(n, 2, tmp)) for n in ("crane", "ctrl")}
+        if side == "c":
+            c_loop(paths, steps)
+        else:
+            hycosim_loop("crane-jacobi", paths, steps, stack=False)
+
+
+def _instructions(side: str, steps: int, inside: bool) -> int:
+    """Instructions of a child running ``side`` for ``steps`` (valgrind's callgrind;
+    ``inside``: only those in native calls made through ctypes, ``ffi_call``)."""
+    import os
+    import re
+    import subprocess
+    import sys
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out",
+               *(["--toggle-collect=ffi_call"] if inside else []),
+               sys.executable, __file__, "--one", side, "--steps", str(steps)]
+        # the same dicts in every child; no BLAS threads, whose spinning would count
+        env = dict(os.environ, PYTHONHASHSEED="0", OPENBLAS_NUM_THREADS="1",
+                   OMP_NUM_THREADS="1")
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
+    found = re.search(r"Collected : (\d+)", res.stderr)
+    if found is None:
+        raise RuntimeError(f"callgrind printed no count: {res.stderr[-500:]}")
+    return int(found.group(1))
+
+
+def callgrind_report(steps: int) -> dict:
+    """Instructions per macro step of crane-jacobi, hycosim against the C loop: the
+    difference of a child of ``steps`` and one of ``steps // 5``, over the steps between;
+    inside native calls (the loops and the FMUs) and in the whole process (Python's
+    part of the calls included)."""
+    short = max(1, steps // 5)
+    out: dict = {"steps": steps, "short_steps": short}
+    for where, inside in (("native_calls", True), ("whole_process", False)):
+        per = {side: (_instructions(side, steps, inside) -
+                      _instructions(side, short, inside)) / (steps - short)
+               for side in ("hycosim", "c")}
+        out[where] = {"hycosim_per_step": round(per["hycosim"], 1),
+                      "c_per_step": round(per["c"], 1),
+                      "ratio": round(per["hycosim"] / per["c"], 3)}
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
@@ -325,7 +385,17 @@ def main(argv=None) -> dict:
                     help="one of the systems (repeatable; default all)")
     ap.add_argument("--c-loop", action="store_true",
                     help="crane-jacobi against a C loop of the same FMUs (see above)")
+    ap.add_argument("--callgrind", action="store_true",
+                    help="with --c-loop: instructions per macro step (valgrind), not CPU")
+    ap.add_argument("--one", choices=("hycosim", "c"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.one:
+        _one(args.one, args.steps)
+        return {}
+    if args.callgrind:
+        rep = callgrind_report(args.steps)
+        print(json.dumps(rep, indent=2))
+        return rep
     report = {"steps": args.steps, "rounds": args.rounds, "systems": {}}
     with tempfile.TemporaryDirectory() as tmp:
         paths = {n: str(build_model(n, 2, tmp)) for n in ("crane", "ctrl", "mass", "coupling")}
