@@ -59,7 +59,9 @@ static int fail(const struct k_fmu_steps_args *a, int code, int64_t k, int b, in
 /* The generated passes, macros of the locals below:
  * UNPACK: the blocks' words into locals (c<j> component, s<j>/g<j>/d<j> its functions,
  *   vi<j>/vo<j>/vw<j> value references, i<j>/o<j>/w<j> buffers, R<r> the trace arrays);
- * OUTPUT_PASS, CHECK, RECORDED (whether step k is recorded), RECORD, STEP_PASS. */
+ * OUTPUT_PASS, CHECK, RECORDED (whether step k is recorded), RECORD, STEP_PASS;
+ * ALL_SENT (every block's inputs are sent) and STEADY_OUTPUT_PASS, STEADY_STEP_PASS:
+ * the passes once they are and k > 0 (no test of either). */
 #include "fmu_loop_shape.h"
 
 int k_fmu_steps(const struct k_fmu_steps_args *a) {
@@ -82,7 +84,12 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
         const double t = t0 + (double)k * h;
         STEP_PASS
     }
-    for (int64_t k = a->k0;; k++) {
+    int64_t k = a->k0;
+    /* until every block's inputs are sent and the first step is made: the passes as
+     * the master makes them; then without the tests that can no longer pass */
+    for (;; k++) {
+        if (k > 0 && ALL_SENT)
+            break;
         OUTPUT_PASS
         CHECK
         if (RECORDED) {
@@ -93,10 +100,26 @@ int k_fmu_steps(const struct k_fmu_steps_args *a) {
             live[0] = recorded;
         }
         if (k == k1)
-            break;
+            goto done;
         const double t = t0 + (double)k * h;
         STEP_PASS
     }
+    for (;; k++) {
+        STEADY_OUTPUT_PASS
+        CHECK
+        if (RECORDED) {
+            RECORD
+            row++;
+            recorded++;
+            atomic_thread_fence(memory_order_release);
+            live[0] = recorded;
+        }
+        if (k == k1)
+            break;
+        const double t = t0 + (double)k * h;
+        STEADY_STEP_PASS
+    }
+done:
     a->info[4] = recorded;
     live[1] = -1;
     return OK;

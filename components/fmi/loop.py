@@ -63,7 +63,9 @@ def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.nda
     tables' structure (``blk``'s counts and feedthrough, the wiring ``wsrc``, the
     recorded signals ``rec``; see ``loop.c``) written out as straight-line C, the values
     behind the tables' addresses left to the call."""
-    unpack, out, step, record, test = [], [], [], [], []
+    unpack: list[str] = []
+    record: list[str] = []
+    test: list[str] = []
     held_of, wired_of = [], []
     for j in range(len(blk)):
         lo, hi = int(in_at[j]), int(in_at[j + 1])
@@ -74,11 +76,12 @@ def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.nda
         return (f"st = s{j}(c{j}, {vr}, {n}, {buf}); "
                 f"if (st > 1) return fail(a, {code}, k, {j}, st, recorded);")
 
-    def push(j: int, code: str, wire: bool) -> list[str]:
+    def push(j: int, code: str, wire: bool, steady: bool) -> list[str]:
         # block j's inputs (wired from their sources, or as held when not ``wire``)
-        # sent when one changed or the block's inputs are not sent (see _push_inputs)
+        # sent when one changed or the block's inputs are not sent (see _push_inputs;
+        # ``steady``: they are)
         n_in, held, wired = int(blk[j, 6]), held_of[j], wired_of[j]
-        if not n_in:
+        if not n_in or (steady and not wired):
             return []
         lines = ["ch = 0;"] if wired else []
         for q, i in enumerate(wired):
@@ -89,19 +92,52 @@ def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.nda
                              f"i{j}[{idx}] = x;" + (f" w{j}[{q}] = x;" if held else ""))
             else:
                 lines.append(f"x = uval[{i}]; ch |= x != i{j}[{idx}]; i{j}[{idx}] = x;")
-        first = " ".join(f"i{j}[{int(wsrc[i, 3])}] = uval[{i}];" for i in held)
-        lines.append(f"if (!sent[{j}]) {{ {first} {send(j, code, f'vi{j}', n_in, f'i{j}')} "
-                     f"sent[{j}] = 1; }}")
+        if not steady:
+            first = " ".join(f"i{j}[{int(wsrc[i, 3])}] = uval[{i}];" for i in held)
+            lines.append(f"if (!sent[{j}]) {{ {first} "
+                         f"{send(j, code, f'vi{j}', n_in, f'i{j}')} sent[{j}] = 1; }}")
         if wired:
+            also = "" if steady else "else "
             if wire and held:  # the wired ones alone: the others keep their values
-                lines.append(f"else if (ch) {{ "
+                lines.append(f"{also}if (ch) {{ "
                              f"{send(j, code, f'vw{j}', len(wired), f'w{j}')} }}")
             else:
-                lines.append(f"else if (ch) {{ {send(j, code, f'vi{j}', n_in, f'i{j}')} }}")
+                lines.append(f"{also}if (ch) {{ {send(j, code, f'vi{j}', n_in, f'i{j}')} }}")
         return lines
 
+    def passes(steady: bool) -> tuple[list[str], list[str]]:
+        # the output and step passes; ``steady``: from step 1 on, every block's inputs
+        # sent (they stay sent)
+        out: list[str] = []
+        step: list[str] = []
+        for j in range(len(blk)):
+            n_out, ft = int(blk[j, 9]), bool(blk[j, 10])
+            # the output pass: a feedthrough block's inputs wired now (Gauss-Seidel) or
+            # as the step pass left them (Jacobi: already sent, but before the first
+            # step); each block's part of a pass says first that it is being called
+            first = len(out)
+            if ft and gs:
+                out += push(j, "SET_OUTPUT", True, steady)
+            elif ft and not steady:
+                held = push(j, "SET_OUTPUT", False, steady)
+                if held:
+                    out += ["if (k == 0) {", *held, "}"]
+            if n_out:
+                out.append(f"st = g{j}(c{j}, vo{j}, {n_out}, o{j}); "
+                           f"if (st > 1) return fail(a, GET, k, {j}, st, recorded);")
+            if len(out) > first:
+                out.insert(first, f"CALLING({j});")
+            step.append(f"CALLING({j});")
+            # the step pass: under Gauss-Seidel a feedthrough block's inputs were wired
+            # and sent in the output pass and have not changed since
+            if not (gs and ft):
+                step += push(j, "SET_STEP", True, steady)
+            step.append(f"st = d{j}(c{j}, t, h, 1); "
+                        f"if (st > 1) return fail(a, DO_STEP, k, {j}, st, recorded);")
+        return out, step
+
     for j in range(len(blk)):
-        n_in, n_out, ft = int(blk[j, 6]), int(blk[j, 9]), bool(blk[j, 10])
+        n_in, n_out = int(blk[j, 6]), int(blk[j, 9])
         unpack += [f"void *c{j} = PTR(void *, {j}, COMP);",
                    f"do_step_t d{j} = PTR(do_step_t, {j}, STEP);"]
         if n_in:
@@ -118,28 +154,9 @@ def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.nda
             unpack += [f"get_real_t g{j} = PTR(get_real_t, {j}, GETF);",
                        f"const unsigned int *vo{j} = PTR(const unsigned int *, {j}, VR_OUT);",
                        f"double *o{j} = PTR(double *, {j}, BUF_OUT);"]
-        # the output pass: a feedthrough block's inputs wired now (Gauss-Seidel) or as
-        # the step pass left them (Jacobi: already sent, but before the first step)
-        # (each block's part of a pass says first that it is the one being called)
-        first = len(out)
-        if ft and gs:
-            out += push(j, "SET_OUTPUT", True)
-        elif ft:
-            held = push(j, "SET_OUTPUT", False)
-            if held:
-                out += ["if (k == 0) {", *held, "}"]
-        if n_out:
-            out.append(f"st = g{j}(c{j}, vo{j}, {n_out}, o{j}); "
-                       f"if (st > 1) return fail(a, GET, k, {j}, st, recorded);")
-        if len(out) > first:
-            out.insert(first, f"CALLING({j});")
-        step.append(f"CALLING({j});")
-        # the step pass: under Gauss-Seidel a feedthrough block's inputs were wired and
-        # sent in the output pass and have not changed since
-        if not (gs and ft):
-            step += push(j, "SET_STEP", True)
-        step.append(f"st = d{j}(c{j}, t, h, 1); "
-                    f"if (st > 1) return fail(a, DO_STEP, k, {j}, st, recorded);")
+    out, step = passes(False)
+    steady_out, steady_step = passes(True)
+    all_sent = " && ".join(f"sent[{j}]" for j in range(len(blk)) if blk[j, 6]) or "1"
     outputs = [(j, int(blk[j, 9])) for j in range(len(blk)) if blk[j, 9]]
     if check and outputs:
         # the outputs' sum less itself is 0 when they are finite (but for an overflow,
@@ -163,7 +180,9 @@ def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.nda
     return ("/* Generated by components/fmi/loop.py (shape_code) for one diagram's shape; "
             "see loop.c. */\n" + _macro("UNPACK", unpack) + _macro("OUTPUT_PASS", out) +
             _macro("CHECK", test) + f"#define RECORDED {recorded}\n" +
-            _macro("RECORD", record) + _macro("STEP_PASS", step))
+            _macro("RECORD", record) + _macro("STEP_PASS", step) +
+            f"#define ALL_SENT ({all_sent})\n" + _macro("STEADY_OUTPUT_PASS", steady_out) +
+            _macro("STEADY_STEP_PASS", steady_step))
 
 
 def _library(code: str):
