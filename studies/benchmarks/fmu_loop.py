@@ -31,11 +31,23 @@ is the master with its compiled FMU loop (``components/fmi/loop.py``;
 loop instead. Rounds alternate between the two; the report is the
 median per macro step of each and the median of the per-round ratios, in CPU time of
 this process (``time.process_time``: a shared machine's other processes then inflate
-both sides alike). Absolute microseconds depend on the machine; the ratio, measured
-back to back in one process, is what to compare.
+both sides alike), with the quartiles of the ratios. Absolute microseconds depend on
+the machine; the ratio, measured back to back in one process, is what to compare.
+Both sides record the same five signals of every step (hycosim into the trace's arrays,
+the C loop into one array of rows).
+
+``--c-loop --callgrind``: the same comparison in instructions (valgrind's callgrind,
+which a loaded machine does not change): each side runs in a child of ``--steps`` and
+one of a fifth of them, and the difference over the steps between is reported, counted
+inside the native calls made through ctypes (``ffi_call``: the loops and the FMUs; the
+C loop's whole run is one such call) and in the whole process (Python's part of the
+run, the trace's allocation and its times included). The master's calls of its loop
+grow while each takes less than a wall-clock time, which the children scale by
+valgrind's slowdown (:data:`VALGRIND_SLOWDOWN`) so that they grow as without it.
 
     python studies/benchmarks/fmu_loop.py [--steps 20000] [--rounds 7] [--system NAME]
-    python studies/benchmarks/fmu_loop.py --c-loop [--steps 200000] [--rounds 7]
+    python studies/benchmarks/fmu_loop.py --c-loop [--steps 1000000] [--rounds 21]
+    python studies/benchmarks/fmu_loop.py --c-loop --callgrind [--steps 30000]
 """
 
 from __future__ import annotations
@@ -304,6 +316,8 @@ def c_loop_report(paths: dict, steps: int, rounds: int) -> dict:
             "hycosim_us_per_step": round(float(np.median(per["hycosim"])), 4),
             "c_us_per_step": round(float(np.median(per["c"])), 4),
             "ratio_per_step_median": round(float(np.median(ratios)), 3),
+            "ratio_per_step_quartiles": [round(float(q), 3)
+                                         for q in np.percentile(ratios, [25, 75])],
             "ratios_per_step": [round(x, 3) for x in ratios],
             "whole_run_s": {k: round(float(np.median(v)), 4) for k, v in whole.items()},
             "ratio_whole_run_median": round(float(np.median(whole_ratios)), 3)}
@@ -379,8 +393,9 @@ def callgrind_report(steps: int) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=20000)
-    ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--steps", type=int, default=None,
+                    help="macro steps (default 20000; --c-loop 1000000, with --callgrind 30000)")
+    ap.add_argument("--rounds", type=int, default=None, help="default 7; --c-loop 21")
     ap.add_argument("--system", action="append", choices=SYSTEMS, default=None,
                     help="one of the systems (repeatable; default all)")
     ap.add_argument("--c-loop", action="store_true",
@@ -389,6 +404,10 @@ def main(argv=None) -> dict:
                     help="with --c-loop: instructions per macro step (valgrind), not CPU")
     ap.add_argument("--one", choices=("hycosim", "c"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.steps is None:
+        args.steps = 30000 if args.callgrind else 1000000 if args.c_loop else 20000
+    if args.rounds is None:
+        args.rounds = 21 if args.c_loop else 7
     if args.one:
         _one(args.one, args.steps)
         return {}
