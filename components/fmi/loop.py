@@ -59,10 +59,28 @@ def _macro(name: str, lines: list[str]) -> str:
 
 def shape_code(blk: np.ndarray, in_at: np.ndarray, wsrc: np.ndarray, rec: np.ndarray, *,
                gs: bool, check: bool, every: int) -> str:
-    """The passes of ``loop.c`` for one diagram's shape (``fmu_loop_shape.h``): the
-    tables' structure (``blk``'s counts and feedthrough, the wiring ``wsrc``, the
-    recorded signals ``rec``; see ``loop.c``) written out as straight-line C, the values
-    behind the tables' addresses left to the call."""
+    """The passes of ``loop.c`` for one diagram's shape (``fmu_loop_shape.h``).
+
+    Parameters
+    ----------
+    blk, in_at, wsrc, rec : numpy.ndarray
+        The tables of ``k_fmu_steps`` (see ``loop.c``): only their structure is used
+        (``blk``'s counts and feedthrough, the wiring, the recorded signals' sources
+        and widths), not the addresses and factors in them, which each call reads.
+    gs : bool
+        Gauss-Seidel (else Jacobi).
+    check : bool
+        Whether the outputs are checked for non-finite values.
+    every : int
+        The master's ``record_every`` (1: every step recorded, no test).
+
+    Returns
+    -------
+    str
+        C macros (``UNPACK``, ``OUTPUT_PASS``, ``CHECK``, ``RECORDED``, ``RECORD``,
+        ``STEP_PASS``, ``ALL_SENT``, ``STEADY_OUTPUT_PASS``, ``STEADY_STEP_PASS``): the
+        same text for diagrams of the same shape, so they share one build.
+    """
     unpack: list[str] = []
     record: list[str] = []
     test: list[str] = []
