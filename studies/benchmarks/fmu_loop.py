@@ -68,6 +68,8 @@ H = 1e-3
 
 
 SYSTEMS = ("crane-jacobi", "dmo-connected", "crane-iterate")
+#: the systems against a C loop (--c-loop)
+C_SYSTEMS = ("crane-jacobi", "ssp-ring")
 NAMES = {"crane-jacobi": ["crane.body.x", "crane.body.v", "crane.sensor.y[1]",
                           "crane.sensor.y[2]", "ctrl.act.f"],
          "crane-iterate": ["crane.body.x", "crane.sensor.y[1]", "ctrl.act.f"],
@@ -245,12 +247,15 @@ def _baseline_library():
         sig = Signature("k_crane_jacobi", "int nc; int nk; int ik; int iy1; int iy2; "
                         "int64_t steps; double t0; double h; double factor; double offset; "
                         "const int64_t *fns; const int64_t *vrs; double *out", lowest=0)
+        ring = Signature("k_ring", "int n; int64_t steps; double t0; double h; "
+                         "double factor; double offset; const int64_t *fns; "
+                         "const int64_t *vrs; double *out", lowest=0)
         lib = Library("fmu_baseline", [Path(__file__).resolve().parent /
-                                       "fmu_loop_baseline.c"], [sig])
+                                       "fmu_loop_baseline.c"], [sig, ring])
         loaded = lib.load()
         if loaded is None:
             raise SystemExit("no C compiler: the C loop cannot be built")
-        _BASELINE = (sig, loaded)
+        _BASELINE = (sig, loaded, ring)
     return _BASELINE
 
 
@@ -262,7 +267,7 @@ def c_loop(paths: dict, steps: int):
     from hycosim.components.fmi.ports import _unchecked
 
     t0 = time.process_time()
-    sig, lib = _baseline_library()
+    sig, lib, _ = _baseline_library()
     fmus, vrs = _open(paths, ("crane", "ctrl"))
     fc, fk, vc, vk = fmus["crane"], fmus["ctrl"], vrs["crane"], vrs["ctrl"]
     for f in fmus.values():
@@ -287,11 +292,100 @@ def c_loop(paths: dict, steps: int):
     return out, time.process_time() - t0
 
 
-def c_loop_report(paths: dict, steps: int, rounds: int) -> dict:
-    """hycosim against the C loop on crane-jacobi, alternating: CPU per macro step (the
+RING = 4  # the FMUs of ssp-ring
+
+
+def ring_ssp(folder: str, vdp: str, n: int = RING) -> str:
+    """An SSP archive of ``n`` vdp FMUs ``V0`` .. in a ring: ``V<i>.f`` from
+    ``V<i-1>.x0`` through a linear transformation (FACTOR, OFFSET); its path."""
+    import zipfile
+    from pathlib import Path
+
+    ssd_ns = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+    ssc_ns = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+    connectors = ('<ssd:Connector name="x0" kind="output"/><ssd:Connector name="x1" '
+                  'kind="output"/><ssd:Connector name="f" kind="input"/>')
+    elements = "".join(
+        f'<ssd:Component name="V{i}" type="application/x-fmu-sharedlibrary" '
+        f'source="resources/vdp.fmu"><ssd:Connectors>{connectors}</ssd:Connectors>'
+        f'</ssd:Component>' for i in range(n))
+    connections = "".join(
+        f'<ssd:Connection startElement="V{(i - 1) % n}" startConnector="x0" '
+        f'endElement="V{i}" endConnector="f"><ssc:LinearTransformation factor="{FACTOR}" '
+        f'offset="{OFFSET}"/></ssd:Connection>' for i in range(n))
+    ssd = (f'<?xml version="1.0" encoding="UTF-8"?>\n<ssd:SystemStructureDescription '
+           f'xmlns:ssd="{ssd_ns}" xmlns:ssc="{ssc_ns}" version="1.0" name="ring">'
+           f'<ssd:System name="ring"><ssd:Elements>{elements}</ssd:Elements>'
+           f'<ssd:Connections>{connections}</ssd:Connections></ssd:System>'
+           f'</ssd:SystemStructureDescription>')
+    path = Path(folder) / "ring.ssp"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        z.write(vdp, "resources/vdp.fmu")
+    return str(path)
+
+
+def _ring_names(n: int = RING) -> list[str]:
+    return [f"V{i}.{o}" for i in range(n) for o in ("x0", "x1")]
+
+
+def hycosim_ring(ssp: str, steps: int, stack: bool = True):
+    """ssp-ring through ``read_ssp`` and the master (Jacobi, the FMUs leaving
+    initialisation at their start values); returns (array or None, seconds)."""
+    from hycosim.components.fmi.ssp import read_ssp
+
+    t0 = time.process_time()
+    m = Master(read_ssp(ssp), H, scheme="jacobi", initialization="start", progress=False)
+    tr = m.run(steps * H)
+    wall = time.process_time() - t0
+    return (np.column_stack([tr[n][:, 0] for n in _ring_names()]) if stack else None), wall
+
+
+def c_ring(vdp: str, steps: int, n: int = RING):
+    """ssp-ring through the C loop (``k_ring`` of fmu_loop_baseline.c); returns (array
+    of every FMU's x0, x1, seconds from loading)."""
+    import ctypes
+
+    from hycosim.components.fmi.ports import _unchecked
+
+    t0 = time.process_time()
+    _, lib, sig = _baseline_library()
+    names = [f"V{i}" for i in range(n)]
+    fmus, vrs = _open({name: vdp for name in names}, names)
+    for f in fmus.values():
+        f.exitInitializationMode()
+    v = vrs[names[0]]
+    arrays = [(ctypes.c_uint32 * 2)(v["x0"], v["x1"]), (ctypes.c_uint32 * 1)(v["f"])]
+    fns = np.array([x for f in fmus.values() for x in (
+        ctypes.c_void_p(f.component).value,
+        *(ctypes.cast(_unchecked(f, fn), ctypes.c_void_p).value
+          for fn in ("fmi2SetReal", "fmi2GetReal")),
+        ctypes.cast(f._functions["fmi2DoStep"], ctypes.c_void_p).value)], dtype=np.int64)
+    out = np.empty((steps + 1, 2 * n))
+    call = sig.bind(lib, n=n, steps=steps, t0=0.0, h=H, factor=FACTOR, offset=OFFSET,
+                    fns=fns, vrs=np.array([ctypes.addressof(a) for a in arrays],
+                                          dtype=np.int64), out=out)
+    if call() != 0:
+        raise RuntimeError("an FMI call of the C ring loop failed")
+    _close(fmus)
+    return out, time.process_time() - t0
+
+
+def _sides(system: str, paths: dict):
+    """The two runs of ``system`` (crane-jacobi or ssp-ring): name -> run(steps, stack)."""
+    if system == "ssp-ring":
+        return {"hycosim": lambda n, stack=True: hycosim_ring(paths["ring"], n, stack),
+                "c": lambda n, stack=True: c_ring(paths["vdp"], n)}
+    return {"hycosim": lambda n, stack=True: hycosim_loop("crane-jacobi", paths, n, stack),
+            "c": lambda n, stack=True: c_loop(paths, n)}
+
+
+def c_loop_report(paths: dict, steps: int, rounds: int, system: str = "crane-jacobi") -> dict:
+    """hycosim against the C loop on ``system``, alternating: CPU per macro step (the
     difference of a run of ``steps`` and one of ``steps // 5``) and whole runs."""
-    a, _ = hycosim_loop("crane-jacobi", paths, 2000)
-    b, _ = c_loop(paths, 2000)
+    sides = _sides(system, paths)
+    a, _ = sides["hycosim"](2000)
+    b, _ = sides["c"](2000)
     short = max(1, steps // 5)
     per: dict[str, list[float]] = {"hycosim": [], "c": []}
     whole: dict[str, list[float]] = {"hycosim": [], "c": []}
@@ -300,19 +394,17 @@ def c_loop_report(paths: dict, steps: int, rounds: int) -> dict:
         got: dict[str, tuple[float, float]] = {}
         order = ("hycosim", "c") if r % 2 == 0 else ("c", "hycosim")
         for side in order:
-            run = (lambda n: hycosim_loop("crane-jacobi", paths, n)[1]) if side == "hycosim" \
-                else (lambda n: c_loop(paths, n)[1])
-            t_short, t_long = run(short), run(steps)
+            run = sides[side]
+            t_short, t_long = run(short, False)[1], run(steps, False)[1]
             got[side] = ((t_long - t_short) / (steps - short), t_long)
         for side in per:
             per[side].append(got[side][0] * 1e6)
             whole[side].append(got[side][1])
         ratios.append(got["hycosim"][0] / got["c"][0])
         whole_ratios.append(got["hycosim"][1] / got["c"][1])
-    from hycosim.automaton import Diagram, Master  # noqa: F401 - the loop that ran
-    return {"system": "crane-jacobi", "steps": steps, "short_steps": short, "rounds": rounds,
+    return {"system": system, "steps": steps, "short_steps": short, "rounds": rounds,
             "max_abs_difference": float(np.max(np.abs(a - b))),
-            "compiled_loop": _which_loop(paths),
+            "compiled_loop": _which_loop(paths, system),
             "hycosim_us_per_step": round(float(np.median(per["hycosim"])), 4),
             "c_us_per_step": round(float(np.median(per["c"])), 4),
             "ratio_per_step_median": round(float(np.median(ratios)), 3),
@@ -323,7 +415,13 @@ def c_loop_report(paths: dict, steps: int, rounds: int) -> dict:
             "ratio_whole_run_median": round(float(np.median(whole_ratios)), 3)}
 
 
-def _which_loop(paths: dict):
+def _which_loop(paths: dict, system: str = "crane-jacobi"):
+    if system == "ssp-ring":
+        from hycosim.components.fmi.ssp import read_ssp
+
+        m = Master(read_ssp(paths["ring"]), H, scheme="jacobi", initialization="start",
+                   progress=False)
+        return m.run(10 * H).meta.get("compiled_loop")
     d = Diagram([FMUBlock("crane", paths["crane"]), FMUBlock("ctrl", paths["ctrl"])])
     d.connect("crane.sensor.y[1]", "ctrl.meas.y[1]")
     d.connect("crane.sensor.y[2]", "ctrl.meas.y[2]")
@@ -336,7 +434,7 @@ def _which_loop(paths: dict):
 VALGRIND_SLOWDOWN = 50
 
 
-def _one(side: str, steps: int) -> None:
+def _one(side: str, steps: int, system: str = "crane-jacobi") -> None:
     """One run of one side (``--one``), for a child under valgrind: the master's calls
     of its compiled loop grow while each takes less than a wall-clock time
     (``_FAST_CALL_S``), which is scaled by valgrind's slowdown, so that they grow as
@@ -345,14 +443,19 @@ def _one(side: str, steps: int) -> None:
 
     master._FAST_CALL_S *= VALGRIND_SLOWDOWN
     with tempfile.TemporaryDirectory() as tmp:
-        paths = {n: str(build_model(n, 2, tmp)) for n in ("crane", "ctrl")}
-        if side == "c":
-            c_loop(paths, steps)
-        else:
-            hycosim_loop("crane-jacobi", paths, steps, stack=False)
+        paths = _models(tmp)
+        _sides(system, paths)[side](steps, False)
 
 
-def _instructions(side: str, steps: int, inside: bool) -> int:
+def _models(tmp: str) -> dict:
+    """The FMUs of every system, and the ring's SSP, built into ``tmp``."""
+    paths = {n: str(build_model(n, 2, tmp)) for n in ("crane", "ctrl", "mass", "coupling",
+                                                       "vdp")}
+    paths["ring"] = ring_ssp(tmp, paths["vdp"])
+    return paths
+
+
+def _instructions(side: str, steps: int, inside: bool, system: str) -> int:
     """Instructions of a child running ``side`` for ``steps`` (valgrind's callgrind;
     ``inside``: only those in native calls made through ctypes, ``ffi_call``)."""
     import os
@@ -363,7 +466,8 @@ def _instructions(side: str, steps: int, inside: bool) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg.out",
                *(["--toggle-collect=ffi_call"] if inside else []),
-               sys.executable, __file__, "--one", side, "--steps", str(steps)]
+               sys.executable, __file__, "--one", side, "--steps", str(steps),
+               "--system", system]
         # the same dicts in every child; no BLAS threads, whose spinning would count
         env = dict(os.environ, PYTHONHASHSEED="0", OPENBLAS_NUM_THREADS="1",
                    OMP_NUM_THREADS="1")
@@ -374,16 +478,16 @@ def _instructions(side: str, steps: int, inside: bool) -> int:
     return int(found.group(1))
 
 
-def callgrind_report(steps: int) -> dict:
-    """Instructions per macro step of crane-jacobi, hycosim against the C loop: the
+def callgrind_report(steps: int, system: str = "crane-jacobi") -> dict:
+    """Instructions per macro step of ``system``, hycosim against the C loop: the
     difference of a child of ``steps`` and one of ``steps // 5``, over the steps between;
     inside native calls (the loops and the FMUs) and in the whole process (Python's
     part of the calls included)."""
     short = max(1, steps // 5)
-    out: dict = {"steps": steps, "short_steps": short}
+    out: dict = {"system": system, "steps": steps, "short_steps": short}
     for where, inside in (("native_calls", True), ("whole_process", False)):
-        per = {side: (_instructions(side, steps, inside) -
-                      _instructions(side, short, inside)) / (steps - short)
+        per = {side: (_instructions(side, steps, inside, system) -
+                      _instructions(side, short, inside, system)) / (steps - short)
                for side in ("hycosim", "c")}
         out[where] = {"hycosim_per_step": round(per["hycosim"], 1),
                       "c_per_step": round(per["c"], 1),
@@ -396,8 +500,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps", type=int, default=None,
                     help="macro steps (default 20000; --c-loop 1000000, with --callgrind 30000)")
     ap.add_argument("--rounds", type=int, default=None, help="default 7; --c-loop 21")
-    ap.add_argument("--system", action="append", choices=SYSTEMS, default=None,
-                    help="one of the systems (repeatable; default all)")
+    ap.add_argument("--system", action="append", choices=sorted({*SYSTEMS, *C_SYSTEMS}),
+                    default=None, help="one of the systems (repeatable; default all of "
+                    f"{SYSTEMS}, with --c-loop of {C_SYSTEMS})")
     ap.add_argument("--c-loop", action="store_true",
                     help="crane-jacobi against a C loop of the same FMUs (see above)")
     ap.add_argument("--callgrind", action="store_true",
@@ -408,21 +513,26 @@ def main(argv=None) -> dict:
         args.steps = 30000 if args.callgrind else 1000000 if args.c_loop else 20000
     if args.rounds is None:
         args.rounds = 21 if args.c_loop else 7
+    allowed = C_SYSTEMS if args.c_loop or args.callgrind or args.one else SYSTEMS
+    bad = [x for x in args.system or () if x not in allowed]
+    if bad:
+        ap.error(f"--system {bad[0]} is not one of {allowed} here")
     if args.one:
-        _one(args.one, args.steps)
+        _one(args.one, args.steps, (args.system or ["crane-jacobi"])[0])
         return {}
     if args.callgrind:
-        rep = callgrind_report(args.steps)
+        rep = {"systems": [callgrind_report(args.steps, x) for x in args.system or C_SYSTEMS]}
         print(json.dumps(rep, indent=2))
         return rep
     report = {"steps": args.steps, "rounds": args.rounds, "systems": {}}
     with tempfile.TemporaryDirectory() as tmp:
-        paths = {n: str(build_model(n, 2, tmp)) for n in ("crane", "ctrl", "mass", "coupling")}
+        paths = _models(tmp)
         if args.c_loop:
             import os
 
-            rep = c_loop_report(paths, args.steps, args.rounds)
-            rep["load_average"] = round(os.getloadavg()[0], 2)
+            rep = {"systems": [c_loop_report(paths, args.steps, args.rounds, x)
+                               for x in args.system or C_SYSTEMS],
+                   "load_average": round(os.getloadavg()[0], 2)}
             print(json.dumps(rep, indent=2))
             return rep
         for system in args.system or SYSTEMS:

@@ -45,3 +45,46 @@ int k_crane_jacobi(const struct k_crane_jacobi_args *a) {
     }
     return 0;
 }
+
+/* ssp-ring: n vdp FMUs, FMU i's input f from FMU i - 1's output x0 (mod n) through
+ * factor * v + offset, Jacobi; per step one fmi2GetReal of both outputs of each FMU into
+ * the row, one fmi2SetReal of each input, one fmi2DoStep each.
+ * fns: per FMU its component, fmi2SetReal, fmi2GetReal, fmi2DoStep. vrs: addresses of
+ * the outputs' value references (x0, x1), then of the input's (f). out: (steps + 1) x 2n. */
+#define RING_MAX 64
+
+int k_ring(const struct k_ring_args *a) {
+    int n = a->n;
+    if (n < 1 || n > RING_MAX)
+        return -2;
+    void *comp[RING_MAX];
+    set_real_t set[RING_MAX];
+    get_real_t get[RING_MAX];
+    do_step_t step[RING_MAX];
+    for (int i = 0; i < n; i++) {
+        comp[i] = (void *)(intptr_t)a->fns[4 * i];
+        set[i] = (set_real_t)(intptr_t)a->fns[4 * i + 1];
+        get[i] = (get_real_t)(intptr_t)a->fns[4 * i + 2];
+        step[i] = (do_step_t)(intptr_t)a->fns[4 * i + 3];
+    }
+    const unsigned int *vo = (const unsigned int *)(intptr_t)a->vrs[0];
+    const unsigned int *vi = (const unsigned int *)(intptr_t)a->vrs[1];
+    for (int64_t k = 0; k <= a->steps; k++) {
+        double t = a->t0 + (double)k * a->h;
+        double *row = a->out + k * 2 * n;
+        for (int i = 0; i < n; i++)
+            if (get[i](comp[i], vo, 2, row + 2 * i) > 1)
+                return -1;
+        if (k == a->steps)
+            break;
+        for (int i = 0; i < n; i++) {
+            double u = row[2 * (i == 0 ? n - 1 : i - 1)] * a->factor + a->offset;
+            if (set[i](comp[i], vi, 1, &u) > 1)
+                return -1;
+        }
+        for (int i = 0; i < n; i++)
+            if (step[i](comp[i], t, a->h, 1) > 1)
+                return -1;
+    }
+    return 0;
+}
