@@ -211,3 +211,38 @@ def test_diagrams_of_one_shape_share_their_code(fmus, monkeypatch):
         assert tr.meta["compiled_loop"] == "fmu_loop"
     assert len(codes) == 2 and codes[0] == codes[1]
     assert "o1[0] * a1 + b1" in codes[0]  # the wire with its transformation, written out
+
+
+def test_an_ssp_ring_of_several_fmus_gives_the_masters_trace(fmus, tmp_path, monkeypatch):
+    # three vdp FMUs of one SSP archive, each forced by the one before through a linear
+    # transformation, under Jacobi and under Gauss-Seidel
+    import zipfile
+
+    from hycosim.components.fmi.ssp import read_ssp
+    from hycosim.fmus.build import build_model
+
+    from .ssp_files import SSC, make_ssd
+
+    vdp = build_model("vdp", 2, tmp_path)
+    connectors = ('<ssd:Connector name="x0" kind="output"/><ssd:Connector name="x1" '
+                  'kind="output"/><ssd:Connector name="f" kind="input"/>')
+    elements = "".join(f'<ssd:Component name="V{i}" type="application/x-fmu-sharedlibrary" '
+                       f'source="resources/vdp.fmu"><ssd:Connectors>{connectors}'
+                       f'</ssd:Connectors></ssd:Component>' for i in range(3))
+    wires = "".join(f'<ssd:Connection startElement="V{(i - 1) % 3}" startConnector="x0" '
+                    f'endElement="V{i}" endConnector="f"><ssc:LinearTransformation '
+                    f'factor="{0.5 + i}" offset="-0.25"/></ssd:Connection>' for i in range(3))
+    ssd = make_ssd(f'<ssd:System name="ring"><ssd:Elements>{elements}</ssd:Elements>'
+                   f'<ssd:Connections>{wires}</ssd:Connections></ssd:System>')
+    assert f'xmlns:ssc="{SSC}"' in ssd
+    path = tmp_path / "ring.ssp"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        z.write(vdp, "resources/vdp.fmu")
+    for scheme in ("jacobi", "gauss-seidel"):
+        fast, slow = _both(lambda scheme=scheme: Master(read_ssp(path), H, scheme=scheme,
+                                                         progress=False), 2.0, monkeypatch)
+        assert fast.meta["compiled_loop"] == "fmu_loop" and len(fast.signals) == 6
+        _same(fast, slow)
+        # the wires are live: each FMU's trace differs from its neighbours'
+        assert not np.array_equal(np.asarray(fast["V0.x0"]), np.asarray(fast["V1.x0"]))
