@@ -18,7 +18,11 @@ Three systems of our FMUs (FMI 2.0 co-simulation, fmus/models.py):
 Each pair gives the same trace (the difference is reported: 0.0 for the first two, the
 loops' tolerance for the third).
 
-``--c-loop``: ``crane-jacobi`` against a C loop calling the same FMUs
+``--c-loop``: ``crane-jacobi``, and ``ssp-ring`` (an SSP archive of four vdp FMUs in a
+ring, ``V<i>.f`` from ``V<i-1>.x0`` through the same linear transformation, read by
+``read_ssp``, Jacobi, the FMUs leaving initialisation at their start values; its C loop
+is ``k_ring``, one ``fmi2GetReal`` of both outputs, one ``fmi2SetReal`` and one
+``fmi2DoStep`` per FMU per step), each against a C loop calling the same FMUs
 (``fmu_loop_baseline.c``, built with the project's compiler finder,
 :func:`hycosim.automaton.native.compile_library`: per step one ``fmi2GetReal`` of every
 output of each FMU, the sample recorded, one ``fmi2SetReal`` of each FMU's connected
@@ -33,8 +37,9 @@ median per macro step of each and the median of the per-round ratios, in CPU tim
 this process (``time.process_time``: a shared machine's other processes then inflate
 both sides alike), with the quartiles of the ratios. Absolute microseconds depend on
 the machine; the ratio, measured back to back in one process, is what to compare.
-Both sides record the same five signals of every step (hycosim into the trace's arrays,
-the C loop into one array of rows).
+Both sides record the same signals of every step (crane-jacobi five, ssp-ring eight:
+hycosim into the trace's arrays, the C loop into one array of rows). ``--system``
+picks one system.
 
 ``--c-loop --callgrind``: the same comparison in instructions (valgrind's callgrind,
 which a loaded machine does not change): each side runs in a child of ``--steps`` and
