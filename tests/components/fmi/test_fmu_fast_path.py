@@ -246,3 +246,21 @@ def test_an_ssp_ring_of_several_fmus_gives_the_masters_trace(fmus, tmp_path, mon
         _same(fast, slow)
         # the wires are live: each FMU's trace differs from its neighbours'
         assert not np.array_equal(np.asarray(fast["V0.x0"]), np.asarray(fast["V1.x0"]))
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_a_recorded_vector_port_gives_the_masters_trace(fmus, monkeypatch, dtype):
+    # an output port of two variables: the loop records its two columns per sample
+    def make():
+        d = Diagram([FMUBlock("crane", fmus["crane"], outputs={
+            "x": "body.x", "y": ["sensor.y[1]", "sensor.y[2]"]}),
+            FMUBlock("ctrl", fmus["ctrl"], parameters={"meas.y[1]": 0.25})])
+        d.connect("ctrl.act.f", "crane.f.u[1]")
+        return Master(d, H, progress=False, record_every=3, record_dtype=dtype)
+
+    fast, slow = _both(make, 1.0, monkeypatch)
+    assert fast.meta["compiled_loop"] == "fmu_loop"
+    assert np.asarray(fast["crane.y"]).shape == (1000 // 3 + 2, 2)
+    _same(fast, slow)
+    y = np.asarray(fast["crane.y"])
+    assert not np.array_equal(y[:, 0], y[:, 1]) and np.ptp(y[:, 1]) > 0
