@@ -171,3 +171,96 @@ def test_a_stop_request_is_seen_between_calls(fmus):
     tr = m.run(100.0)
     assert tr.meta["stopped"] and tr.meta["compiled_loop"] == "fmu_loop"
     assert 1 < len(tr) <= 1025 and tr.t[-1] == pytest.approx((len(tr) - 1) * H)
+
+
+def test_finite_outputs_whose_sum_overflows_pass_the_check(fmus, monkeypatch):
+    # the loop's output check sums the outputs: two finite outputs of 1.5e308 sum to inf,
+    # which the check one by one then clears, as the master's check passes them
+    def make():
+        blocks = [FMUBlock(n, fmus["ctrl"], parameters={"'ref.value'": 1.5e308,
+                                                         "gain.k[1]": 1.0})
+                  for n in ("a", "b")]
+        return Master(Diagram(blocks), H, progress=False)
+
+    fast, slow = _both(make, 0.05, monkeypatch)
+    assert fast.meta["compiled_loop"] == "fmu_loop"
+    assert np.all(np.asarray(fast["a.act.f"]) == 1.5e308)
+    _same(fast, slow)
+
+
+def test_diagrams_of_one_shape_share_their_code(fmus, monkeypatch):
+    # the generated passes depend on the wiring, not on the values behind it (the
+    # transformation's factors, the FMUs' parameters): one build serves both
+    from hycosim.components.fmi import loop
+
+    codes = []
+    real = loop.FMULoop.bind
+
+    def bind(self, lib):
+        codes.append(self.code)
+        return real(self, lib)
+
+    monkeypatch.setattr(loop.FMULoop, "bind", bind)
+    for factor in (0.5, 2.0):
+        d = Diagram([FMUBlock("crane", fmus["crane"], parameters={"spring.k": factor}),
+                     FMUBlock("ctrl", fmus["ctrl"])])
+        d.connect("crane.sensor.y[1]", "ctrl.meas.y[1]")
+        d.connect("crane.sensor.y[2]", "ctrl.meas.y[2]")
+        d.connect("ctrl.act.f", "crane.f.u[1]", transform=LinearTransform(factor, 0.1))
+        tr = Master(d, H, scheme="jacobi", progress=False).run(0.01)
+        assert tr.meta["compiled_loop"] == "fmu_loop"
+    assert len(codes) == 2 and codes[0] == codes[1]
+    assert "o1[0] * a1 + b1" in codes[0]  # the wire with its transformation, written out
+
+
+def test_an_ssp_ring_of_several_fmus_gives_the_masters_trace(fmus, tmp_path, monkeypatch):
+    # three vdp FMUs of one SSP archive, each forced by the one before through a linear
+    # transformation, under Jacobi and under Gauss-Seidel
+    import zipfile
+
+    from hycosim.components.fmi.ssp import read_ssp
+    from hycosim.fmus.build import build_model
+
+    from .ssp_files import SSC, make_ssd
+
+    vdp = build_model("vdp", 2, tmp_path)
+    connectors = ('<ssd:Connector name="x0" kind="output"/><ssd:Connector name="x1" '
+                  'kind="output"/><ssd:Connector name="f" kind="input"/>')
+    elements = "".join(f'<ssd:Component name="V{i}" type="application/x-fmu-sharedlibrary" '
+                       f'source="resources/vdp.fmu"><ssd:Connectors>{connectors}'
+                       f'</ssd:Connectors></ssd:Component>' for i in range(3))
+    wires = "".join(f'<ssd:Connection startElement="V{(i - 1) % 3}" startConnector="x0" '
+                    f'endElement="V{i}" endConnector="f"><ssc:LinearTransformation '
+                    f'factor="{0.5 + i}" offset="-0.25"/></ssd:Connection>' for i in range(3))
+    ssd = make_ssd(f'<ssd:System name="ring"><ssd:Elements>{elements}</ssd:Elements>'
+                   f'<ssd:Connections>{wires}</ssd:Connections></ssd:System>')
+    assert f'xmlns:ssc="{SSC}"' in ssd
+    path = tmp_path / "ring.ssp"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        z.write(vdp, "resources/vdp.fmu")
+    for scheme in ("jacobi", "gauss-seidel"):
+        fast, slow = _both(lambda scheme=scheme: Master(read_ssp(path), H, scheme=scheme,
+                                                         progress=False), 2.0, monkeypatch)
+        assert fast.meta["compiled_loop"] == "fmu_loop" and len(fast.signals) == 6
+        _same(fast, slow)
+        # the wires are live: each FMU's trace differs from its neighbours'
+        assert not np.array_equal(np.asarray(fast["V0.x0"]), np.asarray(fast["V1.x0"]))
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_a_recorded_vector_port_gives_the_masters_trace(fmus, monkeypatch, dtype):
+    # an output port of two variables: the loop records its two columns per sample
+    def make():
+        d = Diagram([FMUBlock("crane", fmus["crane"], outputs={
+            "x": "body.x", "y": ["sensor.y[1]", "sensor.y[2]"]}),
+            FMUBlock("ctrl", fmus["ctrl"], parameters={"meas.y[1]": 0.25})])
+        d.connect("ctrl.act.f", "crane.f.u[1]")
+        return Master(d, H, progress=False, record_every=3, record_dtype=dtype)
+
+    fast, slow = _both(make, 1.0, monkeypatch)
+    assert fast.meta["compiled_loop"] == "fmu_loop"
+    assert np.asarray(fast["crane.y"]).shape == (1000 // 3 + 2, 2)
+    _same(fast, slow)
+    y = np.asarray(fast["crane.y"])
+    assert not np.array_equal(y[:, 0], y[:, 1]) and np.ptp(y[:, 1]) > 0
