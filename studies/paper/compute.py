@@ -16,7 +16,7 @@ import resource
 import time
 from pathlib import Path
 
-__all__ = ["agent_steps", "cpu_seconds", "record", "study_record"]
+__all__ = ["Phases", "agent_steps", "cpu_seconds", "pids_cpu_s", "record", "study_record"]
 
 
 def _live_children_s() -> float:
@@ -24,16 +24,62 @@ def _live_children_s() -> float:
     they have waited for (Linux: ``/proc/<pid>/stat``; elsewhere 0)."""
     import multiprocessing
 
+    return pids_cpu_s(p.pid for p in multiprocessing.active_children())
+
+
+def pids_cpu_s(pids) -> float:
+    """CPU seconds (user and system, with their waited-for children) of the running
+    processes ``pids`` (Linux: ``/proc/<pid>/stat``; elsewhere, or for one gone, 0)."""
     tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     total = 0.0
-    for p in multiprocessing.active_children():
+    for pid in pids:
         try:
-            stat = Path(f"/proc/{p.pid}/stat").read_text()
+            stat = Path(f"/proc/{pid}/stat").read_text()
         except OSError:
             continue
         fields = stat[stat.rindex(")") + 2:].split()
-        total += sum(int(v) for v in fields[11:15]) / tick  # utime stime cutime cstime
+        total += sum(int(v) for v in fields[11:15]) / tick
     return total
+
+
+def pool_pids(pool) -> list[int]:
+    """The worker processes of a ``ProcessPoolExecutor`` (its private table; none when it
+    has none)."""
+    return [p.pid for p in (getattr(pool, "_processes", None) or {}).values()
+            if p.pid is not None]
+
+
+class Phases:
+    """The study's CPU seconds by phase, for its compute record: each main-thread phase
+    measured with :func:`time.thread_time` (``with phases("name"): ...``), each pool's
+    worker processes read from ``/proc`` before the pool ends (:meth:`add`). Thread-safe."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self._lock = threading.Lock()
+        self.cpu_s: dict[str, float] = {}
+
+    def add(self, name: str, cpu_s: float) -> None:
+        with self._lock:
+            self.cpu_s[name] = self.cpu_s.get(name, 0.0) + cpu_s
+
+    def __call__(self, name: str):
+        import contextlib
+
+        @contextlib.contextmanager
+        def timed():
+            t = time.thread_time()
+            try:
+                yield
+            finally:
+                self.add(name, time.thread_time() - t)
+
+        return timed()
+
+    def record(self) -> dict[str, float]:
+        with self._lock:
+            return {k: round(v, 1) for k, v in self.cpu_s.items()}
 
 
 def cpu_seconds() -> float:
@@ -79,19 +125,23 @@ def agent_steps(rows: list[dict], envelope: dict | None, fault_budget: str | Non
     return total
 
 
-def record(cpu_s: float, steps: int, wall_s: float, what: str) -> dict:
-    """The compute entry of a study's provenance."""
+def record(cpu_s: float, steps: int, wall_s: float, what: str,
+           phases: dict | None = None) -> dict:
+    """The compute entry of a study's provenance (``phases``: CPU seconds by phase,
+    :class:`Phases`)."""
+    extra = {} if phases is None else {"phases_cpu_s": phases}
     return {"cpu_s": round(cpu_s, 1), "wall_s": round(wall_s, 1), "agent_steps": int(steps),
             "cpu_us_per_agent_step": round(1e6 * cpu_s / steps, 3) if steps else math.nan,
             "cpus": os.cpu_count(), "load_average": [round(v, 2) for v in os.getloadavg()]
             if hasattr(os, "getloadavg") else None, "what": what,
-            "measured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+            "measured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **extra}
 
 
 def study_record(rows: list[dict], envelope: dict | None, fault: str | None,
                  sets: dict | None, duration: float | None, wall_s: float,
-                 what: str = "every process of the study up to its report") -> dict:
+                 what: str = "every process of the study up to its report",
+                 phases: dict | None = None) -> dict:
     """The study's compute entry: the CPU of :func:`cpu_seconds` now over the agent-steps
-    of :func:`agent_steps`."""
+    of :func:`agent_steps` (``phases``: its CPU by phase, :class:`Phases`)."""
     return record(cpu_seconds(), agent_steps(rows, envelope, fault, sets, duration), wall_s,
-                  what)
+                  what, phases)

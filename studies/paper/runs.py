@@ -285,12 +285,74 @@ def lost_of(summary: dict) -> dict:
 FLEET_AGENTS = 512
 
 
+#: Expected CPU cost of a frontier sweep's agent-step by (scenario, controller kind), in
+#: microseconds of one core, where it is far from :data:`SWEEP_US_DEFAULT` (measured from
+#: the study's rows, ``cpu_time_s``, on 2 cores): the shared pool gives out the costliest
+#: batches first (:func:`_shared_sweeps`). It orders the work only; no result depends on it.
+SWEEP_US = {("regime-mismatch", "tube"): 48.0, ("regime-mismatch", "hybrid"): 12.0,
+            ("regime-worst-case", "hybrid"): 9.0, ("regime-bounds", "hybrid"): 4.2,
+            ("regime-bounds", "pd"): 2.9}
+SWEEP_US_DEFAULT = 1.5
+
+
+def _batch_cost(batch: list[dict], memo: dict) -> float:
+    """A sweep batch's expected CPU seconds (:data:`SWEEP_US`; its runs' agent-steps)."""
+    from hycosim.studies.scenario import load_scenario
+
+    t = batch[0]
+    kind = t["overrides"].get("controller.kind", "")
+    if t["base"] not in memo:
+        sc = load_scenario(t["base"], {k: v for k, v in t["overrides"].items()
+                                       if k == "duration"})
+        memo[t["base"]] = max(round(sc.duration / sc.dt), 1) * sc.formation.agents
+    us = SWEEP_US.get((t["base"], kind), SWEEP_US_DEFAULT)
+    return us * 1e-6 * memo[t["base"]] * len(batch)
+
+
+def _shared_sweeps(cases: dict, sweep, workers: int | None, duration, sets, stop,
+                   phases=None) -> list[dict]:
+    """Every regime's frontier sweep at once, each in a thread of its own, on one pool of
+    worker processes (:class:`~studies.sweep.SharedPool`) that gives out the costliest
+    batch of any regime first: the workers start once, and no regime waits at its end on
+    its own longest batch. The rows come back in regime order, as one regime after the
+    other gives them."""
+    import os
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from hycosim.studies.sweep import SharedPool, run_batch
+
+    memo: dict = {}
+    lock = threading.Lock()
+
+    def cost(batch):
+        with lock:
+            return _batch_cost(batch, memo)
+
+    n = max(1, workers or os.cpu_count() or 1)
+    with SharedPool(n, run=run_batch, cost=cost, stop=stop) as pool, \
+            ThreadPoolExecutor(max(1, len(cases))) as threads:
+        jobs = [threads.submit(sweep, regime, cs, pool.rows) for regime, cs in cases.items()]
+        try:
+            rows = [r for job in jobs for r in job.result()]
+        except BaseException:
+            pool.halt()  # the other regimes stop at once too
+            raise
+        if phases is not None:  # (read before the workers end)
+            from .compute import pids_cpu_s
+
+            phases.add("sweep workers (start-up, the runs, their metrics)",
+                       pids_cpu_s(pool.pids()))
+        return rows
+
+
 def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, duration,
                   out: Path, workers, dask, sets: dict | None = None, on_row=None,
-                  stop=None) -> list[dict]:
+                  stop=None, executor=None, phases=None) -> list[dict]:
     """The frontier runs of one regime on the sweep machinery: one case per ``(arch,
     overrides, role)``, the cases of one architecture with their seeds as fleets of tuning
-    groups (:data:`FLEET_AGENTS`). The sweep's folder is resumed: the runs an
+    groups (:data:`FLEET_AGENTS`), on ``executor`` where given (a shared pool's ``rows``:
+    :func:`_shared_sweeps`). The sweep's folder is resumed: the runs an
     interrupted study stored there are kept, the others run. ``stop`` (a
     :class:`~studies.sweep.StopRequest`) stops it: ``KeyboardInterrupt``, its finished
     runs stored."""
@@ -304,9 +366,11 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, 
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
                     progress=False, batch=len(seeds), on_row=on_row, resume=True, stop=stop,
-                    fleet=FLEET_AGENTS)
+                    fleet=FLEET_AGENTS, executor=executor)
     if res.interrupted:
         raise KeyboardInterrupt  # a signal (or a lost scheduler): the study stops here too
+    if phases is not None:
+        phases.add("sweep runs (their own CPU, in the workers)", res.cpu_time_s)
     rows, loaded = [], {}
     for r in res.rows:
         a, o, role = cases[r["case"]]
@@ -400,50 +464,60 @@ def planned_work(quick: bool, duration: float | None = None, sets: dict | None =
 
 def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | None,
             dask: str | None, bar, sets: dict | None = None, stop=None, on_master=None,
-            book: Path | None = None) -> tuple[list[dict], list[dict], dict]:
+            book: Path | None = None, phases=None, on_detail=None
+            ) -> tuple[list[dict], list[dict], dict]:
     """Every run of the study: (table rows, event rows, detail runs by key).
 
-    The frontier sweeps run on the sweep machinery's pool while this process runs the
-    detail runs (a thread waits on the pool), so both cores stay busy. ``bar.update(runs,
-    note, cost=...)`` hears of every finished run with its expected CPU seconds
-    (:func:`run_cost`); a sweep's rows as they come.
+    The frontier sweeps of every regime run at once on one pool of the sweep machinery's
+    workers (:func:`_shared_sweeps`; with Dask, one regime after the other) while this
+    process runs the detail runs (threads wait on the pool), so both cores stay busy.
+    ``bar.update(runs, note, cost=...)`` hears of every finished run with its expected CPU
+    seconds (:func:`run_cost`); a sweep's rows as they come.
 
     Resumable: each finished run stays in ``out`` (a sweep's rows in its row store, a
     detail run's record in ``book``, see :func:`_detail`), and a run found there is not
     run again. ``stop`` (a :class:`~studies.sweep.StopRequest`, set by a signal) ends
     the sweeps at their next run and the detail runs at a step boundary
     (``on_master``: see :func:`_detail`): ``KeyboardInterrupt``, every finished run kept.
+    ``phases`` (:class:`~studies.paper.compute.Phases`) gets the CPU of the detail runs
+    and of the sweeps; ``on_detail(key, detail)`` hears of each detail run as it is done.
     """
     from concurrent.futures import ThreadPoolExecutor
 
     seeds = plan.QUICK_SEEDS if quick else plan.SEEDS
     cases = _sweep_cases(quick)
 
+    def sweep(regime, cs, executor=None):
+        from hycosim.studies.scenario import load_scenario
+
+        if stop is not None and stop.is_set():
+            raise KeyboardInterrupt
+        one = run_cost(load_scenario(plan.REGIMES[regime][0],
+                                     base_overrides(duration, sets)), "sweep")
+        heard = [0]
+
+        def row_done(row, reg=regime, c=one, n=heard):
+            n[0] += 1
+            bar.update(1, note=f"frontiers of regime {reg}", cost=c)
+
+        mine = _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets,
+                             on_row=row_done, stop=stop, executor=executor, phases=phases)
+        if len(mine) > heard[0]:  # runs an interrupted study had finished
+            bar.update(len(mine) - heard[0], note=f"frontiers of regime {regime} (kept)",
+                       cost=one * (len(mine) - heard[0]))
+        return mine
+
     def sweeps():
-        got = []
-        for regime, cs in cases.items():
-            from hycosim.studies.scenario import load_scenario
-
-            if stop is not None and stop.is_set():
-                raise KeyboardInterrupt
-            one = run_cost(load_scenario(plan.REGIMES[regime][0],
-                                         base_overrides(duration, sets)), "sweep")
-            heard = [0]
-
-            def row_done(row, reg=regime, c=one, n=heard):
-                n[0] += 1
-                bar.update(1, note=f"frontiers of regime {reg}", cost=c)
-
-            mine = _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets,
-                                 on_row=row_done, stop=stop)
-            if len(mine) > heard[0]:  # runs an interrupted study had finished
-                bar.update(len(mine) - heard[0], note=f"frontiers of regime {regime} (kept)",
-                           cost=one * (len(mine) - heard[0]))
-            got += mine
-        return got
+        if dask is not None:  # the cluster's own queue: one regime after the other
+            return [r for regime, cs in cases.items() for r in sweep(regime, cs)]
+        return _shared_sweeps(cases, sweep, workers, duration, sets, stop, phases)
 
     def detail(*args, **kw):
-        return _detail(*args, **kw, book=book, on_master=on_master, stop=stop)
+        import contextlib
+
+        with contextlib.nullcontext() if phases is None else phases(
+                "detail runs (this process's main thread)"):
+            return _detail(*args, **kw, book=book, on_master=on_master, stop=stop)
 
     rows, events, details = [], [], {}
     with ThreadPoolExecutor(1) as pool:
@@ -454,6 +528,8 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
                 rows += r
                 events += ev
                 details[key] = d
+                if on_detail is not None:
+                    on_detail(key, d)
                 bar.update(len(r), note=key, cost=run_cost(d["sc"], "detail", len(r)))
             rows += swept.result()
         except BaseException:

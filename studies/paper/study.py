@@ -496,7 +496,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
     from hycosim.studies.output import provenance, write_json
 
     from .claims import compute_table, convergence_table, failed_runs, judge
-    from .compute import study_record
+    from .compute import Phases, pids_cpu_s, pool_pids, study_record
     from .fault import BUDGETS, expected_cost, fault_experiment
     from .figures import _figures, convergence_figure
     from .report import write_reports
@@ -504,6 +504,10 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
 
     seeds = plan.QUICK_SEEDS if quick else plan.SEEDS
     t0, cpu0 = time.perf_counter(), time.process_time()
+    phases = Phases()
+    # this process up to here: the interpreter, the imports, the options
+    phases.add("start-up: imports, options (this process)", cpu0)
+    main0 = time.thread_time()
     runs, cost = planned_work(quick, duration, sets)
     fault_cost = expected_cost(fault)
     book = out / BOOK
@@ -534,46 +538,69 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                                      on_envelope=bar.fault_done)
         nmpc = side.submit(_nmpc_run, _nominal(duration, sets))
         bar.update(0, note="started", cost=_START_S)
+        phases.add("start: the plan, the pools (this process's main thread)",
+                   time.thread_time() - main0)
+        anim: list[Future] = []
+
+        def on_detail(key, d):  # the animation as soon as its run is saved, not at the end
+            if key == "noise":
+                anim.append(side.submit(_animation, out, d["sc"]))
+
         rows, events, details = run_all(out, quick=quick, duration=duration, workers=workers,
                                         dask=dask, bar=bar, sets=sets, stop=stop,
                                         on_master=None if guard is None else guard.attach,
-                                        book=book)
-        anim = side.submit(_animation, out, details["noise"]["sc"])
+                                        book=book, phases=phases, on_detail=on_detail)
         details["nmpc"] = nmpc.result()
         bar.update(0, note="NMPC (Fig. 4)", cost=_NMPC_S)
         envelope = envelope_job.result()
-        rows += _nmpc_rows(details["nmpc"])
-        write_table(out, rows)
-        write_table(out, events, "events")
-        claims, tables, switching, family = judge(rows)
-        search = {"meta": plan.stored().get("meta", {}), "family": family,
-                  "convergence": convergence_table(rows), "failed": failed_runs(rows),
-                  "compute": compute_table(rows)}
+        # the fault envelope's workers are free now: they draw the frontier figures
+        phases.add("fault envelope workers (start-up, the runs)",
+                   pids_cpu_s(pool_pids(fault_pool)))
+        fault_cpu = phases.cpu_s["fault envelope workers (start-up, the runs)"]
+        with phases("tables and verdicts (this process's main thread)"):
+            rows += _nmpc_rows(details["nmpc"])
+            write_table(out, rows)
+            write_table(out, events, "events")
+            claims, tables, switching, family = judge(rows)
+            search = {"meta": plan.stored().get("meta", {}), "family": family,
+                      "convergence": convergence_table(rows), "failed": failed_runs(rows),
+                      "compute": compute_table(rows)}
         (out / "figures").mkdir(exist_ok=True)
-        fronts = [side.submit(_frontier_figure, out / "figures", rows, r) for r in plan.REGIMES]
-        _figures(out / "figures", details, envelope)
-        convergence_figure(plt(), out / "figures", plan.stored())
-        for f in fronts:
-            f.result()
+        with phases("figures (this process's main thread)"):
+            fronts = [fault_pool.submit(_frontier_figure, out / "figures", rows, r)
+                      for r in plan.REGIMES]
+            _figures(out / "figures", details, envelope)
+            convergence_figure(plt(), out / "figures", plan.stored())
+            for f in fronts:
+                f.result()
+        phases.add("frontier figures (the fault envelope's workers)",
+                   pids_cpu_s(pool_pids(fault_pool)) - fault_cpu)
         write_json(out / "claims.json", claims)
         write_json(out / "frontiers.json", _jsonable(tables))
         write_json(out / "switching.json", _jsonable(switching))
         write_json(out / "search.json", _jsonable(search))
         write_json(out / "fault_envelope.json", envelope)
+        animation = anim[0].result()
+        phases.add("NMPC, animation (their worker)", pids_cpu_s(pool_pids(side)))
         prov = {**provenance(argv), "quick": quick, "duration": duration, "fault": fault,
                 "set": sets, "resumed": resume,
                 "compute": study_record(rows, envelope, fault, sets, duration,
-                                        time.perf_counter() - t0)}
+                                        time.perf_counter() - t0, phases=phases.record())}
         write_json(out / "provenance.json", prov)
-        write_reports(out, claims, tables, switching, events, envelope,
-                      _fault_note(details, envelope), len(seeds), quick, prov, rows,
-                      (anim.result(), "paper-noise, hybrid controller: each quadrotor drawn "
-                       "with its attitude and coloured by its mode (MPC / TUBE), its trail, "
-                       "its slot, the graph edges and the leader's reference."), search)
+        with phases("report (this process's main thread)"):
+            write_reports(out, claims, tables, switching, events, envelope,
+                          _fault_note(details, envelope), len(seeds), quick, prov, rows,
+                          (animation, "paper-noise, hybrid controller: each quadrotor "
+                           "drawn with its attitude and coloured by its mode (MPC / TUBE), "
+                           "its trail, its slot, the graph edges and the leader's "
+                           "reference."), search)
         bar.update(0, note="figures and report", cost=_REPORT_S)
     # the whole study, its pools ended: provenance.json gets the total as well
+    phases.add("other threads of this process (the sweeps' and the fault envelope's "
+               "drivers, the row stores, progress)",
+               time.process_time() - time.thread_time())
     total = study_record(rows, envelope, fault, sets, duration, time.perf_counter() - t0,
-                         "every process of the study, start to end")
+                         "every process of the study, start to end", phases=phases.record())
     write_json(out / "provenance.json", {**prov, "compute_total": total})
     sys.stderr.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s "
                      f"({_cpu(cpu0)}; {total['cpu_us_per_agent_step']:.3g} us of CPU per "
@@ -650,8 +677,14 @@ def _side_process(workers: int | None = 1):
 
     from hycosim.studies.isolate import watch_parent
 
-    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
                                initializer=watch_parent, initargs=(os.getpid(),))
+    # Started here, by this thread: a worker started on demand by a thread that ends
+    # before the pool does (the fault envelope's bisection drivers) is killed with that
+    # thread (watch_parent's PR_SET_PDEATHSIG), which broke the pool for later jobs.
+    with contextlib.suppress(AttributeError, AssertionError):  # (CPython's own method)
+        pool._launch_processes()  # type: ignore[attr-defined]
+    return pool
 
 
 def _halt(pool) -> None:

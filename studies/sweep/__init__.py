@@ -63,12 +63,13 @@ from .execute import (  # noqa: F401
     run_sweep,
     run_task,
 )
-from .pool import StopRequest  # noqa: F401
+from .pool import SharedPool, StopRequest  # noqa: F401
 from .report import aggregate, metric_columns, sweep_figures, write_report  # noqa: F401
 from .spec import DEFAULT_METRICS, STATUSES, SWEEP_DIR, builtin_sweeps, expand, load_spec  # noqa: F401
 from .store import RowStore, write_tables  # noqa: F401
 
 __all__ = [
+    "SharedPool",
     "StopRequest",
     "SweepResult",
     "aggregate",

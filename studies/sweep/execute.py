@@ -665,19 +665,22 @@ def run_sweep(spec: str | Path | dict, out: str | Path, *, workers: int | None =
                 if stop is not None and stop.is_set():
                     raise KeyboardInterrupt
                 with _sigterm_stops(), make(batches(todo, size, fleet)) as results:
-                    for row in (r for rows in results for r in rows):
-                        if row.get("status") == "interrupted":
-                            raise KeyboardInterrupt
-                        store.append(row)
-                        if on_row is not None:
-                            on_row(row)
-                        if stop is not None and stop.is_set():  # (an executor of a caller's)
-                            raise KeyboardInterrupt
-                        bar.update(1, note=f"case {row['case']} seed {row['seed']}: "
-                                           f"{row['status']}")
-                        if row["status"] == "failed":
-                            bar.write(f"case {row['case']} seed {row['seed']} failed: "
-                                      f"{row.get('error') or '?'}")
+                    for got in results:
+                        # a batch's finished rows stored together (one fsync), up to an
+                        # interrupted run's
+                        cut = next((i for i, r in enumerate(got)
+                                    if r.get("status") == "interrupted"), len(got))
+                        store.extend(got[:cut])
+                        for row in got[:cut]:
+                            if on_row is not None:
+                                on_row(row)
+                            bar.update(1, note=f"case {row['case']} seed {row['seed']}: "
+                                               f"{row['status']}")
+                            if row["status"] == "failed":
+                                bar.write(f"case {row['case']} seed {row['seed']} failed: "
+                                          f"{row.get('error') or '?'}")
+                        if cut < len(got) or stop is not None and stop.is_set():
+                            raise KeyboardInterrupt  # (a stop: an executor of a caller's)
             except (KeyboardInterrupt, SchedulerLost) as exc:  # Ctrl-C, SIGTERM, Dask lost
                 ended = exc
             finally:

@@ -30,6 +30,7 @@ import os
 import select
 import signal
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 from multiprocessing.connection import wait
@@ -37,7 +38,7 @@ from typing import Any
 
 from ..isolate import describe_exit, watch_parent
 
-__all__ = ["StopRequest", "failed_rows", "local_pool"]
+__all__ = ["SharedPool", "StopRequest", "failed_rows", "local_pool"]
 
 #: Seconds a worker has to go after SIGTERM before it is killed.
 _GRACE_S = 1.0
@@ -174,32 +175,71 @@ class _Worker:
             self.proc.join(_GRACE_S)
 
 
+class _Batches:
+    """The batches a pool has still to give out: a fixed list, in its order (a sweep's)."""
+
+    #: More batches may come later (:class:`SharedPool`'s queue), and a readable file
+    #: descriptor that says so (None: none ever comes).
+    open = False
+    wake: Any = None
+
+    def __init__(self, batches: list[list[dict]]):
+        self._pending = list(reversed(batches))
+
+    def __bool__(self) -> bool:
+        return bool(self._pending)
+
+    def take(self) -> list[dict]:
+        return self._pending[-1]
+
+    def taken(self) -> None:
+        self._pending.pop()
+
+    def drain(self) -> None:
+        """Nothing to drain: a fixed list has no wake-up."""
+
+
 def _supervise(batches: list[list[dict]], limit_s: float | None,
                pool: list[_Worker], ctx, stop: StopRequest | None = None
                ) -> Iterator[list[dict]]:
+    for _, rows in _serve(_Batches(batches), limit_s, pool, ctx, stop):
+        yield rows
+
+
+def _serve(pending, limit_s: float | None, pool: list[_Worker], ctx,
+           stop: StopRequest | None = None, halt: StopRequest | None = None
+           ) -> Iterator[tuple[list[dict], list[dict]]]:
+    """``(batch, rows)`` of each batch of ``pending`` (:class:`_Batches` or a
+    :class:`SharedPool`'s queue) as a worker of ``pool`` finishes it; a worker that dies
+    or outlives its batch's limit fails that batch's runs and is replaced. Ends when
+    ``pending`` is empty and closed and no batch is under way. ``halt`` stops it as
+    ``stop`` does (the pool's own request, beside a caller's)."""
     from hycosim.automaton.exceptions import HycosimError
 
-    pending = list(reversed(batches))
     dead_at_start = 0
-    while pending or any(w.batch is not None for w in pool):
-        if stop is not None and stop.is_set():
+    while pending or pending.open or any(w.batch is not None for w in pool):
+        if any(x is not None and x.is_set() for x in (stop, halt)):
             # as Ctrl-C (after the rows already in: they are finished runs); the pool stops
             raise KeyboardInterrupt
         for w in pool:
             if w.ready and w.batch is None and pending:
                 try:
-                    w.give(pending[-1], limit_s)
+                    w.give(pending.take(), limit_s)
                 except OSError:  # the worker died idle: the batch goes to its successor
                     w.batch = None
                     pool[pool.index(w)] = _replace(w, ctx)
                     continue
-                pending.pop()
-        # the busy workers, and those still starting while batches wait
-        watched = [w for w in pool if w.batch is not None or (pending and not w.ready)]
+                pending.taken()
+        # the busy workers, and those still starting while batches wait (or may come)
+        waiting = bool(pending) or pending.open
+        watched = [w for w in pool if w.batch is not None or (waiting and not w.ready)]
         soonest = min((w.deadline for w in watched if w.batch is not None), default=math.inf)
         timeout = None if soonest == math.inf else max(0.0, soonest - time.monotonic())
-        ready = set(wait([x for w in watched for x in (w.conn, w.proc.sentinel)]
-                         + ([] if stop is None else [stop]), timeout))
+        extra = [x for x in (stop, halt, pending.wake) if x is not None]
+        ready = set(wait([x for w in watched for x in (w.conn, w.proc.sentinel)] + extra,
+                         timeout))
+        if pending.wake is not None and pending.wake in ready:
+            pending.drain()
         for w in watched:
             rows: Any = None  # (the worker's message: its rows)
             error: str | None = None
@@ -239,7 +279,7 @@ def _supervise(batches: list[list[dict]], limit_s: float | None,
                 if not error.startswith("TimeoutError"):
                     error = f"WorkerDied: {error} while running it{_files(batch)}"
                 rows = failed_rows(batch, error)
-            yield rows
+            yield batch, rows
 
 
 def _replace(w: _Worker, ctx) -> _Worker:
@@ -281,3 +321,189 @@ def local_pool(tasks: list[list[dict]], workers: int, *,
                 w.proc.terminate()
         for w in pool:
             w.stop()
+
+
+class _Queue:
+    """:class:`SharedPool`'s batches still to give out, costliest first, fed by several
+    sweeps from their own threads; ``wake`` (a socket) is readable when batches came."""
+
+    def __init__(self) -> None:
+        import heapq
+        import itertools
+
+        self._heapq, self._seq = heapq, itertools.count()
+        self._lock = threading.Lock()
+        self._heap: list[tuple[float, int, list[dict]]] = []
+        self._held: list[dict] | None = None  # taken, not yet given (see take)
+        self.open = True
+        self.wake, self._w = socket.socketpair()
+        for x in (self.wake, self._w):
+            x.setblocking(False)
+
+    def __bool__(self) -> bool:
+        with self._lock:
+            return self._held is not None or bool(self._heap)
+
+    def take(self) -> list[dict]:
+        """The costliest batch; it stays this one until :meth:`taken` (a worker that died
+        idle did not get it: its successor does)."""
+        with self._lock:
+            if self._held is None:
+                self._held = self._heapq.heappop(self._heap)[2]
+            return self._held
+
+    def taken(self) -> None:
+        with self._lock:
+            self._held = None
+
+    def push(self, batches: list[list[dict]], cost: Callable[[list[dict]], float]) -> None:
+        with self._lock:
+            for b in batches:
+                self._heapq.heappush(self._heap, (-float(cost(b)), next(self._seq), b))
+        self._poke()
+
+    def drop(self, ids: set[int]) -> None:
+        """Drop the batches of ``ids`` (``id(batch)``) not given out yet."""
+        with self._lock:
+            self._heap = [e for e in self._heap if id(e[2]) not in ids]
+            self._heapq.heapify(self._heap)
+            if self._held is not None and id(self._held) in ids:
+                self._held = None
+
+    def close(self) -> None:
+        self.open = False
+        self._poke()
+
+    def _poke(self) -> None:
+        with contextlib.suppress(OSError):  # full: a wake-up is pending already
+            self._w.send(b"\0")
+
+    def drain(self) -> None:
+        with contextlib.suppress(OSError):
+            while self.wake.recv(4096):
+                pass
+
+    def release(self) -> None:
+        self.wake.close()
+        self._w.close()
+
+
+class SharedPool:
+    """One set of supervised worker processes (as :func:`local_pool`'s) serving several
+    sweeps at once: each sweep, from its own thread, hands its batches to :meth:`rows`
+    (``run_sweep(executor=pool.rows)``) and gets its own batches' rows as they finish.
+
+    The workers are started once for all the sweeps, and every sweep's batches wait in
+    one queue, the costliest first (``cost(batch)``, any unit; default: its runs), so that
+    the pool does not wait at the end of each sweep on that sweep's longest batch, and the
+    long batches do not come last. A worker that dies or outlives its limit fails its
+    batch's runs only, as in :func:`local_pool`; ``stop`` (a :class:`StopRequest`) ends
+    every sweep's rows with ``KeyboardInterrupt``, and so does :meth:`halt`. Used as a
+    context manager: on leaving it the pool waits for the batches under way (halted on
+    an exception) and ends its workers.
+    """
+
+    def __init__(self, workers: int, *, run: Callable[[list[dict]], list[dict]],
+                 cost: Callable[[list[dict]], float] | None = None,
+                 limit_s: float | None = None, stop: StopRequest | None = None):
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"`workers` must be an int >= 1; got {workers!r}.")
+        self._ctx = mp.get_context("spawn")
+        self._cost = cost if cost is not None else len
+        self._queue = _Queue()
+        self._halt = StopRequest()
+        self._lock = threading.Lock()
+        self._sinks: dict[int, Any] = {}
+        self._error: BaseException | None = None
+        self._workers: list[_Worker] = []
+        try:
+            self._workers.extend(_Worker(self._ctx, run) for _ in range(workers))
+        except BaseException:
+            self._end_workers()
+            raise
+        self._thread = threading.Thread(target=self._drive, args=(limit_s, stop),
+                                        name="hycosim-shared-pool", daemon=True)
+        self._thread.start()
+
+    def _drive(self, limit_s: float | None, stop: StopRequest | None) -> None:
+        try:
+            for batch, rows in _serve(self._queue, limit_s, self._workers, self._ctx, stop,
+                                      self._halt):
+                with self._lock:
+                    sink = self._sinks.pop(id(batch), None)
+                if sink is not None:  # (None: its sweep stopped before it finished)
+                    sink.put(rows)
+        except BaseException as exc:  # noqa: BLE001 - every sweep hears of it
+            with self._lock:
+                self._error = exc
+                sinks = list(self._sinks.values())
+            for sink in sinks:
+                sink.put(exc)
+
+    @contextlib.contextmanager
+    def rows(self, batches: list[list[dict]]) -> Iterator[Iterator[list[dict]]]:
+        """The rows of each of ``batches`` as it finishes (``run_sweep``'s ``executor``);
+        on leaving, the batches not yet given to a worker are dropped."""
+        import queue
+
+        sink: queue.SimpleQueue = queue.SimpleQueue()
+        with self._lock:
+            if self._error is not None:
+                raise KeyboardInterrupt if isinstance(self._error, KeyboardInterrupt) \
+                    else self._error
+            for b in batches:
+                self._sinks[id(b)] = sink
+        self._queue.push(batches, self._cost)
+
+        def results() -> Iterator[list[dict]]:
+            for _ in batches:
+                got = sink.get()
+                if isinstance(got, KeyboardInterrupt):
+                    raise KeyboardInterrupt
+                if isinstance(got, BaseException):
+                    raise got
+                yield got
+
+        try:
+            yield results()
+        finally:
+            ids = {id(b) for b in batches}
+            self._queue.drop(ids)
+            with self._lock:
+                for i in ids:
+                    self._sinks.pop(i, None)
+
+    def pids(self) -> list[int]:
+        """The worker processes' ids (those alive now: a worker that died was replaced)."""
+        return [w.proc.pid for w in self._workers if w.proc.pid is not None]
+
+    def halt(self) -> None:
+        """Stop now: every sweep's rows end with ``KeyboardInterrupt`` (the batches under
+        way are dropped when the pool is left)."""
+        self._halt.set()
+
+    def close(self, halt: bool = False) -> None:
+        """No more batches: wait for those under way (``halt``: stop at once) and end the
+        workers."""
+        if halt:
+            self.halt()
+        self._queue.close()
+        self._thread.join()
+        self._end_workers()
+        self._queue.release()
+        self._halt.close()
+
+    def _end_workers(self) -> None:
+        for w in self._workers:  # SIGTERM to all first, so their grace periods overlap
+            with contextlib.suppress(OSError):
+                w.conn.close()
+            if w.proc.is_alive():
+                w.proc.terminate()
+        for w in self._workers:
+            w.stop()
+
+    def __enter__(self) -> SharedPool:
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        self.close(halt=kind is not None)

@@ -32,7 +32,8 @@ def _signals_held():
 
 
 class RowStore:
-    """``runs.jsonl``: one JSON line appended (and fsynced) per finished run.
+    """``runs.jsonl``: one JSON line per finished run, appended and fsynced as its batch
+    finishes (:meth:`extend`; one fsync a batch, not one a run).
 
     A torn last line (a writer killed mid-write) is dropped when the store is
     opened, so every row read back is whole. A damaged line before the last (not
@@ -97,7 +98,15 @@ class RowStore:
 
     def append(self, row: dict) -> None:
         """Append ``row`` as one line and fsync it; see the class docstring for failures."""
-        data = (json.dumps(row) + "\n").encode()
+        self.extend([row])
+
+    def extend(self, rows: list[dict]) -> None:
+        """Append ``rows`` (a batch's), one line each, with one write and one fsync: all
+        of them are stored or, on a failure, none (the file is cut back to its last whole
+        row, as for :meth:`append`)."""
+        if not rows:
+            return
+        data = "".join(json.dumps(row) + "\n" for row in rows).encode()
         with _signals_held():
             done = stalls = 0
             try:
@@ -116,7 +125,7 @@ class RowStore:
                               f"{len(self.rows)} rows stored, each whole: free space and run it "
                               f"again with --resume.") from None
         self._size += len(data)
-        self.rows.append(row)
+        self.rows.extend(rows)
 
     def close(self) -> None:
         os.close(self._fd)
