@@ -284,6 +284,9 @@ def provenance_rows(prov: dict, rows: list[dict], env: dict) -> tuple[list[str],
                     f"({c['cpu_s']:.0f} s of CPU, {c['what']}, over {c['agent_steps']:.4g} "
                     f"agent-steps; {c['wall_s']:.0f} s of wall time on {c['cpus']} CPUs, "
                     f"load average {c['load_average']})"])
+        if c.get("phases_cpu_s"):  # where that CPU went (studies.paper.compute.Phases)
+            out.append(["compute by phase", "; ".join(
+                f"{k}: {v:.1f} s" for k, v in c["phases_cpu_s"].items())])
     return ["", ""], out
 
 

@@ -63,3 +63,23 @@ def test_every_claim_carries_its_one_line_verdict(study):
         v = c["verdict"]
         assert v and "\n" not in v and len(v) <= 160
         assert v == verdict_line({k: x for k, x in c.items() if k != "verdict"})
+
+
+def test_the_provenance_gives_the_studys_cpu_per_agent_step_and_by_phase(study):
+    out, _ = study
+    prov = json.loads((out / "provenance.json").read_text())
+    for rec in (prov["compute"], prov["compute_total"]):
+        assert rec["agent_steps"] > 0 and rec["cpu_s"] > 0
+        assert rec["cpu_us_per_agent_step"] == pytest.approx(
+            1e6 * rec["cpu_s"] / rec["agent_steps"], rel=1e-2)
+    phases = prov["compute_total"]["phases_cpu_s"]
+    assert {"detail runs (this process's main thread)",
+            "sweep workers (start-up, the runs, their metrics)",
+            "sweep runs (their own CPU, in the workers)",
+            "fault envelope workers (start-up, the runs)"} <= set(phases)
+    # the sweep runs are a part of their workers' CPU; the phases but that part are the
+    # study's CPU (the rest: the moments between them, within a second or two)
+    runs = phases["sweep runs (their own CPU, in the workers)"]
+    assert runs <= phases["sweep workers (start-up, the runs, their metrics)"] + 0.1
+    parts = sum(phases.values()) - runs
+    assert 0.8 * prov["compute_total"]["cpu_s"] <= parts <= prov["compute_total"]["cpu_s"] + 1
