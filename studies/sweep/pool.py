@@ -279,7 +279,8 @@ def _serve(pending, limit_s: float | None, pool: list[_Worker], ctx,
                 if not error.startswith("TimeoutError"):
                     error = f"WorkerDied: {error} while running it{_files(batch)}"
                 rows = failed_rows(batch, error)
-            yield batch, rows
+            if batch is not None:  # (always: a worker still starting sent no rows)
+                yield batch, rows
 
 
 def _replace(w: _Worker, ctx) -> _Worker:
