@@ -280,11 +280,11 @@ def lost_of(summary: dict) -> dict:
 
 #: The most agents of one fleet of a frontier sweep: its cases of one architecture run as
 #: fleets of tuning groups of up to this many agents (``run_sweep(fleet=...)``; each row is
-#: its own run's, to the bit). Measured (callgrind, regime a's 42 MPC tunings x 12 seeds,
-#: 3 s flights): one fleet of 2016 agents costs half the instructions of five of at most
-#: 512 (a fleet's build and each macro step's fixed cost); a 30 s flight of 2016 agents
-#: peaks at about 1 GB in its worker.
-FLEET_AGENTS = 2048
+#: its own run's). The cost per agent-step is flat from a few hundred agents on (the
+#: study with fleets of up to 2048 agents: the same 234 s of CPU in its sweeps' runs, the
+#: same rows, twice the peak memory); the summaries' trace of a fleet this size is about
+#: 0.2 GB for a 30 s flight.
+FLEET_AGENTS = 512
 
 
 #: Expected CPU cost of a frontier sweep's agent-step by (scenario, controller kind), in
