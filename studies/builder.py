@@ -489,10 +489,9 @@ def solver_counts(blocks, rows=slice(None)) -> dict:
             out["tube_inputs_projected"] += int(getattr(c, "projected",
                                                         np.zeros(len(c.counts)))[rows].sum())
             # plans of the soft MPC that left a state bound (its hard problem infeasible)
-            mine = np.zeros(len(c.counts), dtype=bool)
-            mine[rows] = True
-            out["softened"] += sum(1 for _, i, cause in getattr(c, "events", ())
-                                   if cause == "softened" and mine[i])
+            softened = getattr(c, "softened", None)
+            if softened is not None:
+                out["softened"] += int(softened[rows].sum())
     out["solves"] = out["unconstrained"] + out["qp"]
     return out
 

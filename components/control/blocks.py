@@ -103,11 +103,17 @@ class ControllerBlock(Block):
         #: order (causes: "solver failure", "infeasible tightened problem", "projection",
         #: "clip", "softened": a soft MPC's plan that leaves a state or output bound).
         self.events: list[tuple[float, int, str]] = []
+        #: per instance, how many of its ``events`` are "softened" (what a run's summary
+        #: counts per copy of a fleet, without a pass over every event per copy)
+        self.softened = np.zeros(self.N, dtype=np.int64)
         #: the kernel object :meth:`serve` calls (a subclass with its own sets it)
         self._k: ControlKernel = ControlKernel(self)
 
     def _log(self, t: float, rows, cause: str) -> None:
-        self.events.extend((float(t), int(i), cause) for i in np.atleast_1d(rows))
+        rows = np.atleast_1d(rows)
+        self.events.extend((float(t), int(i), cause) for i in rows)
+        if cause == "softened":
+            np.add.at(self.softened, rows, 1)
 
     def _port(self, k: int):
         return (self.N, k) if self.batched else k
@@ -175,6 +181,7 @@ class ControllerBlock(Block):
         self._counts[:] = 0
         self._n_fast[:] = 0
         self.events.clear()
+        self.softened[:] = 0
 
     def output(self, t: float) -> None:
         if self._lone is None:  # made here: a subclass builds its buffers after __init__
