@@ -47,6 +47,92 @@ static void affine(int nz, int nv, const double *z, const double *WT, double *v)
     }
 }
 
+/* Two doubles as one operand (GCC's and Clang's vector extension: SSE2 on x86-64, NEON on
+ * arm64, pairs of scalars elsewhere); each lane rounds as the scalar operation does. */
+typedef double v2d __attribute__((vector_size(16)));
+typedef long long v2i __attribute__((vector_size(16)));
+static inline v2d ld2(const double *p) { v2d r; memcpy(&r, p, sizeof r); return r; }
+static inline void st2(double *p, v2d x) { memcpy(p, &x, sizeof x); }
+
+/* Rows r0..r1 of z @ WT, each summed in the order of q as affine's: eight rows at a time
+ * in registers (the plain loop reads and writes all of v once per entry of z). */
+static inline void affine_rows(int nz, int nv, int r0, int r1, const double *z,
+                               const double *WT, double *v) {
+    int j = r0;
+    for (; j + 8 <= r1; j += 8) {
+        v2d a0 = {0.0, 0.0}, a1 = a0, a2 = a0, a3 = a0;
+        const double *w = WT + j;
+        for (int q = 0; q < nz; q++, w += nv) {
+            const v2d zq = {z[q], z[q]};
+            a0 += zq * ld2(w);
+            a1 += zq * ld2(w + 2);
+            a2 += zq * ld2(w + 4);
+            a3 += zq * ld2(w + 6);
+        }
+        st2(v + j, a0);
+        st2(v + j + 2, a1);
+        st2(v + j + 4, a2);
+        st2(v + j + 6, a3);
+    }
+    if (j + 4 <= r1) {
+        v2d a0 = {0.0, 0.0}, a1 = a0;
+        const double *w = WT + j;
+        for (int q = 0; q < nz; q++, w += nv) {
+            const v2d zq = {z[q], z[q]};
+            a0 += zq * ld2(w);
+            a1 += zq * ld2(w + 2);
+        }
+        st2(v + j, a0);
+        st2(v + j + 2, a1);
+        j += 4;
+    }
+    if (j + 2 <= r1) {
+        v2d a0 = {0.0, 0.0};
+        for (int q = 0; q < nz; q++) a0 += (v2d){z[q], z[q]} * ld2(WT + q * nv + j);
+        st2(v + j, a0);
+        j += 2;
+    }
+    for (; j < r1; j++) {
+        double s = 0.0;
+        for (int q = 0; q < nz; q++) s += z[q] * WT[q * nv + j];
+        v[j] = s;
+    }
+}
+
+/* The unconstrained plan's v = W z of a condensed design (components.control.mpc):
+ * W = [K; Tc K + 1 (u_prev); rest], with Tc the increments' running sums (u_{k+i} =
+ * u_prev + sum_{j <= i} du_j), so rows nd..2 nd are computed as those sums (up: u_prev,
+ * m entries) instead of nz products each; they equal the product to rounding, and only
+ * the box test reads them. Rows 0..nd and 2 nd..nv are z @ WT. */
+static inline void plan_rows(int nz, int nv, int nd, int m, const double *z, const double *up,
+                             const double *WT, double *v) {
+    affine_rows(nz, nv, 0, nd, z, WT, v);
+    for (int c = 0; c < m; c++) {  /* input c's running sum, held in a register */
+        double s = up[c];
+        for (int k = c; k < nd; k += m) {
+            s += v[k];
+            v[nd + k] = s;
+        }
+    }
+    affine_rows(nz, nv, 2 * nd, nv, z, WT, v);
+}
+
+/* Whether |v_j - centre_j| <= half_j for j in r0..r1 (NaN fails), two rows at a time and
+ * without an early exit (a branch per row costs more than the rows it saves). */
+static inline int in_box(int r0, int r1, const double *v, const double *centre,
+                         const double *half) {
+    const v2i mag = {0x7fffffffffffffffLL, 0x7fffffffffffffffLL};  /* all but the sign */
+    v2i ok = {-1, -1};
+    int j = r0;
+    for (; j + 2 <= r1; j += 2) {
+        const v2d d = (v2d)((v2i)(ld2(v + j) - ld2(centre + j)) & mag);
+        ok &= (v2i)(d <= ld2(half + j));
+    }
+    int good = ok[0] && ok[1];
+    for (; j < r1; j++) good &= fabs(v[j] - centre[j]) <= half[j];
+    return good;
+}
+
 /* components.control.mpc.LinearMPC.solve_rows, the unconstrained path, for the
  * instances served (SERVES). For instance i: z = [X[i] (n), Up[i] (m), Ex[i] (ne)],
  * v = W z (nv rows: 2 nd, and more for LinearMPC.solve, whose extra rows test u_prev),
@@ -79,9 +165,8 @@ int k_mpc_select(const struct k_mpc_select_args *arg) {
         memcpy(z, arg->X + i * arg->n, arg->n * sizeof(double));
         memcpy(z + arg->n, arg->Up + i * arg->m, arg->m * sizeof(double));
         if (arg->ne) memcpy(z + arg->n + arg->m, arg->Ex + i * arg->ne, arg->ne * sizeof(double));
-        affine(nz, nv, z, WT, v);
-        int ok = 1;
-        for (int j = 0; j < nv && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
+        plan_rows(nz, nv, nd, arg->m, z, z + arg->n, WT, v);
+        int ok = in_box(0, nv, v, centre, half);
         int solved = 0;  /* counted as a QP's */
         if (!ok) {
             memcpy(arg->Zout + i * nz, z, nz * sizeof(double));
@@ -357,9 +442,8 @@ int k_tube_select(const struct k_tube_select_args *arg) {
         memcpy(z, zi, n * sizeof(double));
         memcpy(z + n, vi, m * sizeof(double));
         if (arg->ndist) memcpy(z + n + m, arg->D + i * arg->ndist, arg->ndist * sizeof(double));
-        affine(nz, 2 * nd, z, WT, v);
-        int ok = 1;
-        for (int j = m; j < 2 * nd && ok; j++) ok = fabs(v[j] - centre[j]) <= half[j];
+        plan_rows(nz, 2 * nd, nd, m, z, z + n, WT, v);
+        int ok = in_box(m, 2 * nd, v, centre, half);
         /* the first increment against the exact bounds of u_k = v_k + K e_k */
         double lo0[64], hi0[64];
         for (int j = 0; j < m; j++) {
