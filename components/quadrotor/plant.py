@@ -266,7 +266,7 @@ class QuadrotorFleet(Block):
     round-off.
 
     ``kernel='auto'`` steps the fleet with the compiled C model (:class:`FleetTwin`,
-    the quadrotor FMU's ``model.c``) when a C compiler is there, else with
+    the quadrotor FMU's ``model.c``, blocked over agents) when a C compiler is there, else with
     numpy (:class:`FleetRK4`; ``'numpy'`` forces that; ``'c'`` requires the compiled
     one). ``params`` and ``substeps`` are fixed once built.
     """
@@ -343,12 +343,13 @@ class QuadrotorFleet(Block):
 
 
 #: The fleet plant's compiled step: the quadrotor's C model, which the quadrotor FMU is
-#: built from too (``native/model.c``, eqs. (12)-(17) and the RK4 sub-steps), with its
-#: entry point ``plant.c``. At a few agents numpy's per-call cost dominates the plant's
-#: step (about 30 array operations per right-hand side, four per RK4 step); one C call
-#: does the whole step.
-LIBRARY = Library("quadfleet", [SOURCE_DIR / "model.c", Path(__file__).resolve().parent /
-                                "plant.c"], [
+#: built from too (``native/model.c``, eqs. (12)-(17) and the RK4 sub-steps), written in
+#: ``plant.c`` operation for operation alike over eight agents at a time (one vectorised
+#: loop per line; the attitude's sines and cosines by their series where |angle| <= 1,
+#: within an ulp or two of libm's). At a few agents numpy's per-call cost dominates the
+#: plant's step (about 30 array operations per right-hand side, four per RK4 step); one C
+#: call does the whole step.
+LIBRARY = Library("quadfleet", [Path(__file__).resolve().parent / "plant.c"], [
     Signature("k_fleet_step", """
         int n; int substeps; double h; const double *params; const double *x_in;
         double *x_out; const double *f_t; const double *tau; const double *noise;
