@@ -47,50 +47,46 @@ static void affine(int nz, int nv, const double *z, const double *WT, double *v)
     }
 }
 
-/* Two doubles as one operand (GCC's and Clang's vector extension: SSE2 on x86-64, NEON on
- * arm64, pairs of scalars elsewhere); each lane rounds as the scalar operation does. */
-typedef double v2d __attribute__((vector_size(16)));
-typedef long long v2i __attribute__((vector_size(16)));
-static inline v2d ld2(const double *p) { v2d r; memcpy(&r, p, sizeof r); return r; }
-static inline void st2(double *p, v2d x) { memcpy(p, &x, sizeof x); }
+/* Four doubles as one operand (GCC's and Clang's vector extension: two SSE2 operations on
+ * x86-64, one AVX2 operation in the AVX2 clones below, NEON pairs on arm64, scalars
+ * elsewhere); each lane rounds as the scalar operation does, so every clone gives the
+ * same numbers. */
+typedef double v4d __attribute__((vector_size(32)));
+typedef long long v4i __attribute__((vector_size(32)));
+#define LD4(p) ({ v4d r_; memcpy(&r_, (p), sizeof r_); r_; })
+#define ST4(p, x) do { v4d x_ = (x); memcpy((p), &x_, sizeof x_); } while (0)
+
+/* The entry points that run the products: also built for AVX2, chosen when the library
+ * loads (GCC's function clones, on x86-64 Linux; the generic build elsewhere). No
+ * -march: the build cache is shared by machines. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define CLONES
+#endif
 
 /* Rows r0..r1 of z @ WT, each summed in the order of q as affine's: eight rows at a time
  * in registers (the plain loop reads and writes all of v once per entry of z). */
-static inline void affine_rows(int nz, int nv, int r0, int r1, const double *z,
-                               const double *WT, double *v) {
+static inline __attribute__((always_inline)) void affine_rows(
+    int nz, int nv, int r0, int r1, const double *z, const double *WT, double *v) {
     int j = r0;
     for (; j + 8 <= r1; j += 8) {
-        v2d a0 = {0.0, 0.0}, a1 = a0, a2 = a0, a3 = a0;
+        v4d a0 = {0.0, 0.0, 0.0, 0.0}, a1 = a0;
         const double *w = WT + j;
         for (int q = 0; q < nz; q++, w += nv) {
-            const v2d zq = {z[q], z[q]};
-            a0 += zq * ld2(w);
-            a1 += zq * ld2(w + 2);
-            a2 += zq * ld2(w + 4);
-            a3 += zq * ld2(w + 6);
+            const v4d zq = {z[q], z[q], z[q], z[q]};
+            a0 += zq * LD4(w);
+            a1 += zq * LD4(w + 4);
         }
-        st2(v + j, a0);
-        st2(v + j + 2, a1);
-        st2(v + j + 4, a2);
-        st2(v + j + 6, a3);
+        ST4(v + j, a0);
+        ST4(v + j + 4, a1);
     }
     if (j + 4 <= r1) {
-        v2d a0 = {0.0, 0.0}, a1 = a0;
+        v4d a0 = {0.0, 0.0, 0.0, 0.0};
         const double *w = WT + j;
-        for (int q = 0; q < nz; q++, w += nv) {
-            const v2d zq = {z[q], z[q]};
-            a0 += zq * ld2(w);
-            a1 += zq * ld2(w + 2);
-        }
-        st2(v + j, a0);
-        st2(v + j + 2, a1);
+        for (int q = 0; q < nz; q++, w += nv) a0 += (v4d){z[q], z[q], z[q], z[q]} * LD4(w);
+        ST4(v + j, a0);
         j += 4;
-    }
-    if (j + 2 <= r1) {
-        v2d a0 = {0.0, 0.0};
-        for (int q = 0; q < nz; q++) a0 += (v2d){z[q], z[q]} * ld2(WT + q * nv + j);
-        st2(v + j, a0);
-        j += 2;
     }
     for (; j < r1; j++) {
         double s = 0.0;
@@ -104,8 +100,9 @@ static inline void affine_rows(int nz, int nv, int r0, int r1, const double *z,
  * u_prev + sum_{j <= i} du_j), so rows nd..2 nd are computed as those sums (up: u_prev,
  * m entries) instead of nz products each; they equal the product to rounding, and only
  * the box test reads them. Rows 0..nd and 2 nd..nv are z @ WT. */
-static inline void plan_rows(int nz, int nv, int nd, int m, const double *z, const double *up,
-                             const double *WT, double *v) {
+static inline __attribute__((always_inline)) void plan_rows(
+    int nz, int nv, int nd, int m, const double *z, const double *up, const double *WT,
+    double *v) {
     affine_rows(nz, nv, 0, nd, z, WT, v);
     for (int c = 0; c < m; c++) {  /* input c's running sum, held in a register */
         double s = up[c];
@@ -117,18 +114,19 @@ static inline void plan_rows(int nz, int nv, int nd, int m, const double *z, con
     affine_rows(nz, nv, 2 * nd, nv, z, WT, v);
 }
 
-/* Whether |v_j - centre_j| <= half_j for j in r0..r1 (NaN fails), two rows at a time and
- * without an early exit (a branch per row costs more than the rows it saves). */
-static inline int in_box(int r0, int r1, const double *v, const double *centre,
-                         const double *half) {
-    const v2i mag = {0x7fffffffffffffffLL, 0x7fffffffffffffffLL};  /* all but the sign */
-    v2i ok = {-1, -1};
+/* Whether |v_j - centre_j| <= half_j for j in r0..r1 (NaN fails), four rows at a time
+ * and without an early exit (a branch per row costs more than the rows it saves). */
+static inline __attribute__((always_inline)) int in_box(
+    int r0, int r1, const double *v, const double *centre, const double *half) {
+    const long long mg = 0x7fffffffffffffffLL;  /* all but the sign */
+    const v4i mag = {mg, mg, mg, mg};
+    v4i ok = {-1, -1, -1, -1};
     int j = r0;
-    for (; j + 2 <= r1; j += 2) {
-        const v2d d = (v2d)((v2i)(ld2(v + j) - ld2(centre + j)) & mag);
-        ok &= (v2i)(d <= ld2(half + j));
+    for (; j + 4 <= r1; j += 4) {
+        const v4d d = (v4d)((v4i)(LD4(v + j) - LD4(centre + j)) & mag);
+        ok &= (v4i)(d <= LD4(half + j));
     }
-    int good = ok[0] && ok[1];
+    int good = ok[0] && ok[1] && ok[2] && ok[3];
     for (; j < r1; j++) good &= fabs(v[j] - centre[j]) <= half[j];
     return good;
 }
@@ -154,7 +152,7 @@ static inline int in_box(int r0, int r1, const double *v, const double *centre,
     const int nv = arg->group ? (int)arg->nvg[g_] : (NV);                     \
     const int nd = arg->group ? (int)arg->ndg[g_] : arg->nd
 
-int k_mpc_select(const struct k_mpc_select_args *arg) {
+CLONES int k_mpc_select(const struct k_mpc_select_args *arg) {
     const int nz = arg->n + arg->m + arg->ne;
     int refused = 0;
     double z[256], v[512];
@@ -417,7 +415,7 @@ int k_mpc_qp(const struct k_mpc_qp_args *arg) {
  * k_mpc_select's (group, woff, voff, nvg, ndg, ps), each group with its own KT, AT, BT
  * and bounds (group g's at entries g n m, g n n, g m n and g m). With prj (and nproj)
  * the instances whose input was projected are appended to prj[nproj[0]++]. */
-int k_tube_select(const struct k_tube_select_args *arg) {
+CLONES int k_tube_select(const struct k_tube_select_args *arg) {
     const int nz = arg->n + arg->m + arg->ndist, n = arg->n, m = arg->m;
     int refused = 0;
     double z[256], v[512], ke[64], ulo[64], uhi[64], zn[64];

@@ -15,6 +15,15 @@
 
 #define LANES 8
 
+/* The entry point also built for AVX2, chosen when the library loads (GCC's function
+ * clones, on x86-64 Linux; the generic build elsewhere). No -march: the build cache is
+ * shared by machines. Without fused multiply-adds every clone rounds alike. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define CLONES
+#endif
+
 /* sin and cos of the lanes' x (|x| <= 1 in every lane, the attitude angles' usual
  * range): their Taylor series to the x^19 and x^18 terms (the next ones are below
  * 1e-19 there), in Horner's form. Within an ulp or two of libm's. */
@@ -46,10 +55,10 @@ static inline void sincos_small(const double *x, double *s, double *c) {
 /* sin and cos of the angles x[6..8] of every lane (x[i][l]): the series where all of
  * them lie within [-1, 1] (NaN fails the test), else libm's, lane by lane. */
 static inline void attitude_trig(double (*x)[LANES], double (*s)[LANES], double (*c)[LANES]) {
-    int big = 0;
+    double in = 0.0;  /* counts the lanes' angles within [-1, 1] (NaN: outside) */
     for (int i = 6; i < 9; i++)
-        for (int l = 0; l < LANES; l++) big |= !(fabs(x[i][l]) <= 1.0);
-    if (!big) {
+        for (int l = 0; l < LANES; l++) in += fabs(x[i][l]) <= 1.0 ? 1.0 : 0.0;
+    if (in == 3 * LANES) {
         for (int i = 0; i < 3; i++) sincos_small(x[6 + i], s[i], c[i]);
         return;
     }
@@ -87,7 +96,7 @@ static inline void deriv_lanes(const double *p, const struct lane_in *in,
     }
 }
 
-int k_fleet_step(const struct k_fleet_step_args *arg) {
+CLONES int k_fleet_step(const struct k_fleet_step_args *arg) {
     const double *p = arg->params;  /* m Ixx Iyy Izz l C t_max g, model.h's order */
     const double hs = arg->h / arg->substeps;
     int bad = 0;
@@ -124,13 +133,16 @@ int k_fleet_step(const struct k_fleet_step_args *arg) {
                     x[i][l] = x[i][l] + (hs / 6.0) *
                               (k1[i][l] + 2.0 * (k2[i][l] + k3[i][l]) + k4[i][l]);
         }
+        double nan = 0.0;  /* NaN when an entry is not finite (x * 0), as chain.c checks */
+        for (int i = 0; i < NX; i++)
+            for (int l = 0; l < LANES; l++) nan += x[i][l] * 0.0;
         for (int l = 0; l < nl; l++) {
             double *out = arg->x_out + NX * (a0 + l);
-            for (int i = 0; i < NX; i++) {
-                out[i] = x[i][l];
-                bad += !isfinite(x[i][l]);
-            }
+            for (int i = 0; i < NX; i++) out[i] = x[i][l];
         }
+        if (nan != 0.0)
+            for (int l = 0; l < nl; l++)
+                for (int i = 0; i < NX; i++) bad += !isfinite(x[i][l]);
     }
     return bad;
 }
