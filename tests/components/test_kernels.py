@@ -473,6 +473,28 @@ def test_position_layer_with_limits_and_observer():
     assert np.abs(n.d_hat).max() > 0.1  # the observer did move
 
 
+def test_fleet_plant_series_and_libm_paths_equal_numpy():
+    # The kernel steps eight agents at a time; a block whose angles all lie in [-1, 1]
+    # takes the sine and cosine series, one with a larger angle libm's. 19 agents: two
+    # full blocks (the first small angles, the second with yaws and rolls beyond 1 rad)
+    # and a partial one (its lanes past the fleet's end never written).
+    rng = np.random.default_rng(5)
+    N = 19
+    x0 = rng.normal(0, 0.3, (N, 12))
+    x0[:8, 6:9] = rng.uniform(-0.9, 0.9, (8, 3))
+    x0[8:16, 8] = rng.uniform(-7.0, 7.0, 8)
+    x0[9, 6] = 1.3
+    c, n = _twins(lambda k: QuadrotorFleet("p", N, x0=x0, substeps=2, array_ports=True,
+                                           kernel=k))
+
+    def inputs(k):
+        return {"f_t": rng.uniform(10, 30, (N, 1)), "torque": rng.normal(0, 0.2, (N, 3)),
+                "noise": rng.normal(0, 0.5, (N, 3)), "disturbance": rng.normal(0, 0.5, (N, 3))}
+
+    _drive((c, n), inputs, 20, after=lambda b: b.x)
+    assert np.abs(n.x[:8, 6:9]).max() < 1.0 and np.abs(n.x[8:16, 8]).max() > 1.0
+
+
 def test_attitude_error_wraps_yaw_and_differences_the_reference():
     rng = np.random.default_rng(2)
     c, n = _twins(lambda k: AttitudeError("e", 0.01, instances=5, kernel=k))
