@@ -12,62 +12,7 @@
 
 #include "model.h"
 #include "quadfleet_args.h"
-
-#define LANES 8
-
-/* The entry point also built for AVX2, chosen when the library loads (GCC's function
- * clones, on x86-64 Linux; the generic build elsewhere). No -march: the build cache is
- * shared by machines. Without fused multiply-adds every clone rounds alike. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
-#define CLONES __attribute__((target_clones("avx2", "default")))
-#else
-#define CLONES
-#endif
-
-/* sin and cos of the lanes' x (|x| <= 1 in every lane, the attitude angles' usual
- * range): their Taylor series to the x^19 and x^18 terms (the next ones are below
- * 1e-19 there), in Horner's form. Within an ulp or two of libm's. */
-static inline void sincos_small(const double *x, double *s, double *c) {
-    for (int l = 0; l < LANES; l++) {
-        const double x2 = x[l] * x[l];
-        double p = -8.22063524662433e-18;
-        p = p * x2 + 2.8114572543455206e-15;
-        p = p * x2 - 7.647163731819816e-13;
-        p = p * x2 + 1.6059043836821613e-10;
-        p = p * x2 - 2.505210838544172e-08;
-        p = p * x2 + 2.7557319223985893e-06;
-        p = p * x2 - 0.0001984126984126984;
-        p = p * x2 + 0.008333333333333333;
-        p = p * x2 - 0.16666666666666666;
-        s[l] = x[l] + x[l] * (x2 * p);
-        double q = -1.5619206968586225e-16;
-        q = q * x2 + 4.779477332387385e-14;
-        q = q * x2 - 1.1470745597729725e-11;
-        q = q * x2 + 2.08767569878681e-09;
-        q = q * x2 - 2.755731922398589e-07;
-        q = q * x2 + 2.48015873015873e-05;
-        q = q * x2 - 0.001388888888888889;
-        q = q * x2 + 0.041666666666666664;
-        c[l] = (1.0 - 0.5 * x2) + (x2 * x2) * q;
-    }
-}
-
-/* sin and cos of the angles x[6..8] of every lane (x[i][l]): the series where all of
- * them lie within [-1, 1] (NaN fails the test), else libm's, lane by lane. */
-static inline void attitude_trig(double (*x)[LANES], double (*s)[LANES], double (*c)[LANES]) {
-    double in = 0.0;  /* counts the lanes' angles within [-1, 1] (NaN: outside) */
-    for (int i = 6; i < 9; i++)
-        for (int l = 0; l < LANES; l++) in += fabs(x[i][l]) <= 1.0 ? 1.0 : 0.0;
-    if (in == 3 * LANES) {
-        for (int i = 0; i < 3; i++) sincos_small(x[6 + i], s[i], c[i]);
-        return;
-    }
-    for (int i = 0; i < 3; i++)
-        for (int l = 0; l < LANES; l++) {
-            s[i][l] = sin(x[6 + i][l]);
-            c[i][l] = cos(x[6 + i][l]);
-        }
-}
+#include "trig_lanes.h"
 
 /* The lanes' inputs held over the step: f_t / m, tau, noise, dist. */
 struct lane_in {
@@ -78,7 +23,7 @@ struct lane_in {
 static inline void deriv_lanes(const double *p, const struct lane_in *in,
                                double (*x)[LANES], double (*dx)[LANES]) {
     double s[3][LANES], c[3][LANES];
-    attitude_trig(x, s, c);
+    sincos_lanes(3, (const double (*)[LANES])(x + 6), s, c);
     const double Ix = p[P_IXX], Iy = p[P_IYY], Iz = p[P_IZZ], g = p[P_G];
     for (int l = 0; l < LANES; l++) {
         const double cph = c[0][l], cth = c[1][l], cps = c[2][l];

@@ -354,7 +354,7 @@ LIBRARY = Library("quadfleet", [Path(__file__).resolve().parent / "plant.c"], [
         int n; int substeps; double h; const double *params; const double *x_in;
         double *x_out; const double *f_t; const double *tau; const double *noise;
         const double *dist"""),
-], [SOURCE_DIR / "model.h"])
+], [SOURCE_DIR / "model.h", SOURCE_DIR / "trig_lanes.h"])
 
 
 class FleetTwin(Twin):

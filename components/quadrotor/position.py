@@ -26,6 +26,7 @@ from hycosim.automaton.native import (
 from hycosim.automaton.validate import in_range, positive_float, positive_int
 
 from ..native import MATH_H
+from .native import SOURCE_DIR
 from .plant import QuadrotorParams, hover_thrust
 
 __all__ = ["attitude_from_acceleration", "limit_acceleration", "PositionKernel", "PositionLayer",
@@ -239,7 +240,7 @@ LIBRARY = Library("position", [Path(__file__).resolve().parent / "position.c"], 
         int N; int has_prev; const double *state; const double *f_t; const double *v_prev;
         const double *a_pred; const double *d_hat; const double *p; double *v_out;
         double *a_out; double *d_out"""),
-], [MATH_H])
+], [MATH_H, SOURCE_DIR / "trig_lanes.h"])
 
 
 class PositionTwin(Twin):
