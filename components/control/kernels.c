@@ -65,12 +65,27 @@ typedef long long v4i __attribute__((vector_size(32)));
 #define CLONES
 #endif
 
-/* Rows r0..r1 of z @ WT, each summed in the order of q as affine's: eight rows at a time
- * in registers (the plain loop reads and writes all of v once per entry of z). */
+/* Rows r0..r1 of z @ WT, each summed in the order of q as affine's: sixteen rows at a
+ * time in registers (the plain loop reads and writes all of v once per entry of z). */
 static inline __attribute__((always_inline)) void affine_rows(
     int nz, int nv, int r0, int r1, const double *z, const double *WT, double *v) {
     int j = r0;
-    for (; j + 8 <= r1; j += 8) {
+    for (; j + 16 <= r1; j += 16) {  /* (the loop's own cost spread over more rows) */
+        v4d a0 = {0.0, 0.0, 0.0, 0.0}, a1 = a0, a2 = a0, a3 = a0;
+        const double *w = WT + j;
+        for (int q = 0; q < nz; q++, w += nv) {
+            const v4d zq = {z[q], z[q], z[q], z[q]};
+            a0 += zq * LD4(w);
+            a1 += zq * LD4(w + 4);
+            a2 += zq * LD4(w + 8);
+            a3 += zq * LD4(w + 12);
+        }
+        ST4(v + j, a0);
+        ST4(v + j + 4, a1);
+        ST4(v + j + 8, a2);
+        ST4(v + j + 12, a3);
+    }
+    if (j + 8 <= r1) {
         v4d a0 = {0.0, 0.0, 0.0, 0.0}, a1 = a0;
         const double *w = WT + j;
         for (int q = 0; q < nz; q++, w += nv) {
@@ -80,6 +95,7 @@ static inline __attribute__((always_inline)) void affine_rows(
         }
         ST4(v + j, a0);
         ST4(v + j + 4, a1);
+        j += 8;
     }
     if (j + 4 <= r1) {
         v4d a0 = {0.0, 0.0, 0.0, 0.0};
