@@ -345,8 +345,8 @@ class QuadrotorFleet(Block):
 #: The fleet plant's compiled step: the quadrotor's C model, which the quadrotor FMU is
 #: built from too (``native/model.c``, eqs. (12)-(17) and the RK4 sub-steps), written in
 #: ``plant.c`` operation for operation alike over eight agents at a time (one vectorised
-#: loop per line; the attitude's sines and cosines by their series where |angle| <= 1,
-#: within an ulp or two of libm's). At a few agents numpy's per-call cost dominates the
+#: loop per line; the attitude's sines and cosines by their series where ``|angle| <= 1``,
+#: within an ulp of libm's). At a few agents numpy's per-call cost dominates the
 #: plant's step (about 30 array operations per right-hand side, four per RK4 step); one C
 #: call does the whole step.
 LIBRARY = Library("quadfleet", [Path(__file__).resolve().parent / "plant.c"], [
