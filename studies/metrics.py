@@ -188,10 +188,45 @@ def _any_last(mask: np.ndarray) -> np.ndarray:
 
 
 def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
-    """The run's metrics, over the (K, N, k) fleet signals, a block of agents (and of
-    agent pairs) at a time: vectorised, with temporaries of a block's size, not the
-    trace's."""
+    """The run's metrics, over the (K, N, k) fleet signals, a chunk of samples at a time
+    (every agent and pair at once): vectorised, with temporaries of a chunk's size, not
+    the trace's, and each signal read once (see :func:`fleet_metrics`)."""
     return fleet_metrics(sc, trace, info, 1)[0]
+
+
+#: Numbers in a pass's temporaries: (rows, width, 3) of about 2 MB, which malloc reuses;
+#: of 32 MB each would be a fresh mmap, whose first touch (page faults) costs more than the
+#: arithmetic.
+CHUNK_NUMBERS = 2 ** 18
+
+
+def _row_step(width: int) -> int:
+    """Samples per chunk of a pass over the trace, ``width`` agents (or pairs) wide."""
+    return max(1, CHUNK_NUMBERS // max(1, width * 3))
+
+
+def _add_rows(acc: np.ndarray | None, v: np.ndarray) -> np.ndarray:
+    """``acc`` plus the sum of ``v``'s rows (``acc`` added to the first row, then numpy's
+    reduction over the rows; ``v`` is changed). numpy adds a C-ordered array's rows one
+    after the other, so a sum carried over its chunks is its sum over the whole axis."""
+    if len(v) == 0:
+        return acc if acc is not None else np.zeros(v.shape[1:])
+    if acc is not None:
+        v[0] += acc
+    return np.add.reduce(v, axis=0)
+
+
+class _Sums:
+    """Sums over the samples, per agent (or pair), carried from chunk to chunk."""
+
+    def __init__(self):
+        self.s: dict[str, np.ndarray | None] = {}
+
+    def add(self, key: str, v: np.ndarray) -> None:
+        self.s[key] = _add_rows(self.s.get(key), v)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.s[key]
 
 
 def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> list[dict]:
@@ -200,14 +235,24 @@ def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> lis
     ``c n .. (c + 1) n - 1``, ``info`` the batch's tiled offsets and block-diagonal
     graph), computed over the whole fleet at once: each copy's metrics are those of its
     own run (per agent the same arithmetic; a copy's sums over its agents and pairs in
-    another order, to rounding)."""
-    off, topo = info.offsets, info.topology
-    r = trace["reference"]
-    X, A, tau_all = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
+    another order, to rounding).
+
+    One pass over the samples in chunks (each signal read once, every metric carried
+    over the chunks; a second pass over the positions for the spread of the pair
+    distances, whose mean the first gives): a trace streamed to a file
+    (:class:`~automaton.trace_stream.StoredArray`) is read chunk by chunk, each piece
+    once, and gives the metrics of the same trace in memory exactly (the same chunks and
+    arithmetic). A sum over the samples is carried from chunk to chunk: bit for bit
+    numpy's sum over the whole axis where numpy adds row after row (the per-agent sums),
+    to rounding where it sums pairwise (the pairs' sums; their arrays are laid out pairs
+    outermost); a trace of one chunk gets numpy's sums of the whole axis."""
+    off, topo = np.asarray(info.offsets, dtype=float), info.topology
+    r = np.asarray(trace["reference"])[:, :3]
+    X, A, T = trace["state"], trace["attitude_ref"], trace["torque_cmd"]
     K, N = X.shape[:2]
     n = N // copies
     onset = disturbance_onset(sc)
-    after = trace.t >= onset - 1e-9
+    after = np.asarray(trace.t) >= onset - 1e-9
     # None: the run ends before the disturbance, nothing after the onset
     late = after if after.any() else None
     tb, db = info.torque_bounds, info.dtorque_bounds
@@ -216,81 +261,117 @@ def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> lis
     rate_bound = architecture(info.controller).rate_bound
     # a thinned trace (record_every > 1) has no step-to-step differences: no rate metrics
     rates = int(trace.meta.get("record_every", 1)) == 1
-    out = {k: np.empty(N) for k in ("pos", "att", "tau", "dtau", "pos_late", "att_late")}
-    max_tau, max_dtau = np.empty((N, 3)), np.empty((N, 3))
-    # per agent: samples with a violated, an active bound, a left state bound
-    viol, active, state_viol = (np.zeros(N, dtype=np.int64) for _ in range(3))
     # the MPC family's state bounds (controller.angle_bound, rate_bound; 0 = none)
     c = sc.controller
     bounds = np.array(list(c.angle_bound) + list(c.rate_bound), dtype=float)
     xb = np.where(bounds > 0, bounds, np.inf) if bounds.any() else None
-    # agents per block: temporaries of ~2 MB, which malloc reuses; of 32 MB each is a fresh
-    # mmap, and its first touch (page faults) cost more than the arithmetic
-    step = max(1, 2 ** 18 // max(1, K * 3))
-    for a in range(0, N, step):
-        b = slice(a, min(N, a + step))
-        e2 = _sumsq(X[:, b, :3] - r[:, None, :3] - off[b])  # (K, block)
-        a2 = _sumsq(X[:, b, 6:9] - A[:, b])
-        out["pos"][b], out["att"][b] = np.sqrt(e2.mean(axis=0)), np.sqrt(a2.mean(axis=0))
+    I, J = topo.edge_pairs()
+    I, J = np.asarray(I, dtype=np.int64), np.asarray(J, dtype=np.int64)
+    d_off = off[I] - off[J]
+    P = len(I)
+    S = _Sums()
+    max_tau: np.ndarray | None = None
+    max_dtau: np.ndarray | None = None
+    # per agent: samples with a violated, an active bound, a left state bound
+    viol, active, state_viol = (np.zeros(N, dtype=np.int64) for _ in range(3))
+    rows = _row_step(N)
+    pstep = _row_step(1) // rows or 1  # pairs per block of a chunk: the same temporaries
+    one = K <= rows  # one chunk: the pass for the spread needs no second read
+    dists: dict[int, np.ndarray] = {}
+    for a in range(0, K, rows):
+        z = min(K, a + rows)
+        lo = max(0, a - 1)  # the sample before the chunk too: its differences
+        p = a - lo
+        Xc, Ac, Tc = X[lo:z], A[lo:z], T[lo:z]
+        x, ac, tau = Xc[p:], Ac[p:], Tc[p:]
+        e2 = _sumsq(x[:, :, :3] - r[a:z, None] - off)  # (rows, N)
+        a2 = _sumsq(x[:, :, 6:9] - ac)
         if late is not None:
-            out["pos_late"][b] = np.sqrt(e2[late].mean(axis=0))
-            out["att_late"][b] = np.sqrt(a2[late].mean(axis=0))
+            lt = late[a:z]
+            S.add("pos_late", e2[lt])
+            S.add("att_late", a2[lt])
+        S.add("pos", e2)
+        S.add("att", a2)
         # The hard bounds constrain the controller's input (the commanded torque); with a
         # rotor fault the applied torque (torque) differs from it on purpose.
-        tau = tau_all[:, b]
-        dtau = np.diff(tau, axis=0)
+        dtau = np.diff(Tc, axis=0)  # the differences ending in this chunk's samples
         atau, adtau = np.abs(tau), np.abs(dtau)
-        max_tau[b], max_dtau[b] = atau.max(axis=0), adtau.max(axis=0)
+        m = atau.max(axis=0)
+        max_tau = m if max_tau is None else np.maximum(max_tau, m)
+        if len(dtau):
+            m = adtau.max(axis=0)
+            max_dtau = m if max_dtau is None else np.maximum(max_dtau, m)
         # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
-        out["tau"][b] = np.sqrt(_sumsq(tau).mean(axis=0))
-        out["dtau"][b] = np.sqrt(_sumsq(dtau / sc.dt).mean(axis=0))
-        viol[b] += np.count_nonzero(_any_last(atau > tb + 1e-9), axis=0)
-        # a bound is active where the command sits on it (to 1e-6 of the bound)
-        on = _any_last(atau[1:] >= tb * (1 - 1e-6))
+        S.add("tau", _sumsq(tau))
+        S.add("dtau", _sumsq(dtau / sc.dt))
+        viol += np.count_nonzero(_any_last(atau > tb + 1e-9), axis=0)
+        # a bound is active where the command sits on it (to 1e-6 of the bound); from the
+        # second sample on
+        on = _any_last(atau[1 - p:] >= tb * (1 - 1e-6))
         if rate_bound and rates:
-            viol[b] += np.count_nonzero(_any_last(adtau > db + 1e-9), axis=0)
+            viol += np.count_nonzero(_any_last(adtau > db + 1e-9), axis=0)
             on |= _any_last(adtau >= db * (1 - 1e-6))
-        active[b] += np.count_nonzero(on, axis=0)
+        active += np.count_nonzero(on, axis=0)
         if xb is not None and rates:  # xi as the controller saw it (AttitudeError's)
-            e = X[:, b, 6:9] - A[:, b]
+            e = x[:, :, 6:9] - ac
             e[..., 2] = (e[..., 2] + np.pi) % (2 * np.pi) - np.pi
-            de = X[1:, b, 9:12] - np.diff(A[:, b], axis=0) / sc.dt
-            state_viol[b] += np.count_nonzero(_any_last(np.abs(e[1:]) > xb[:3] + 1e-9) |
-                                              _any_last(np.abs(de) > xb[3:] + 1e-9), axis=0)
-    I, J = topo.edge_pairs()
-    # per pair: its slot error summed over the samples, its distance's coefficient of
-    # variation; a pair belongs to its agents' copy (the copies share no edge)
-    ferr2, cvs = np.zeros(len(I)), np.zeros(len(I))
-    for a in range(0, max(len(I), 1), step):
-        i, j = I[a:a + step], J[a:a + step]
-        D = X[:, i, :3] - X[:, j, :3]
-        ferr2[a:a + len(i)] = np.sum(_sumsq(D - (off[i] - off[j])), axis=0)  # slot errors
-        dist = np.sqrt(_sumsq(D))
-        cvs[a:a + len(i)] = np.std(dist, axis=0) / np.mean(dist, axis=0)
-    copy_of = np.asarray(I, dtype=np.int64) // n
+            de = Xc[1:, :, 9:12] - np.diff(Ac, axis=0) / sc.dt
+            state_viol += np.count_nonzero(_any_last(np.abs(e[1 - p:]) > xb[:3] + 1e-9) |
+                                           _any_last(np.abs(de) > xb[3:] + 1e-9), axis=0)
+        # per pair: its slot error and its distance summed over the samples
+        pos = x[:, :, :3]
+        for q in range(0, P, pstep):
+            D = pos[:, I[q:q + pstep]] - pos[:, J[q:q + pstep]]
+            S.add(f"ferr{q}", _sumsq(D - d_off[q:q + pstep]))  # slot errors
+            dist = np.sqrt(_sumsq(D))
+            if one:  # the only chunk: its distances kept for the spread (not changed here)
+                dists[q] = dist
+            S.add(f"dist{q}", dist)
+        del Xc, Ac, Tc, x, ac, tau, pos
+    # the pair distances' spread about their mean (np.std's arithmetic), a second pass
+    for a in range(0, K, rows):
+        pos = X[a:min(K, a + rows)][:, :, :3] if not one else None
+        for q in range(0, P, pstep):
+            dist = dists[q] if one else \
+                np.sqrt(_sumsq(pos[:, I[q:q + pstep]] - pos[:, J[q:q + pstep]]))
+            dev = dist - S[f"dist{q}"] / K
+            S.add(f"var{q}", np.multiply(dev, dev, out=dev))
+        del pos
+    blocks = range(0, P, pstep)
+    ferr2 = np.concatenate([S[f"ferr{q}"] for q in blocks]) if P else np.zeros(0)
+    mean_d = np.concatenate([S[f"dist{q}"] / K for q in blocks]) if P else np.zeros(0)
+    std_d = np.concatenate([np.sqrt(S[f"var{q}"] / K) for q in blocks]) if P else np.zeros(0)
+    cvs = std_d / mean_d
+    out = {"pos": np.sqrt(S["pos"] / K), "att": np.sqrt(S["att"] / K),
+           "tau": np.sqrt(S["tau"] / K), "dtau": np.sqrt(S["dtau"] / (K - 1))}
+    if late is not None:
+        nl = int(np.count_nonzero(late))
+        out["pos_late"] = np.sqrt(S["pos_late"] / nl)
+        out["att_late"] = np.sqrt(S["att_late"] / nl)
+    copy_of = I // n
     res = []
     for k in range(copies):
-        rows, pairs = slice(k * n, (k + 1) * n), copy_of == k
+        rows_k, pairs = slice(k * n, (k + 1) * n), copy_of == k
         npairs = int(np.count_nonzero(pairs))
-        act = int(active[rows].sum())
+        act = int(active[rows_k].sum())
         res.append({
-            "rms_position_error_m": json_floats(out["pos"][rows]),
-            "rms_attitude_error_rad": json_floats(out["att"][rows]),
-            "max_abs_torque_Nm": json_floats(max_tau[rows]),
-            "max_abs_dtorque_Nm": json_floats(max_dtau[rows]) if rates else None,
-            "constraint_violations": int(viol[rows].sum()), "active_bound_steps": act,
+            "rms_position_error_m": json_floats(out["pos"][rows_k]),
+            "rms_attitude_error_rad": json_floats(out["att"][rows_k]),
+            "max_abs_torque_Nm": json_floats(max_tau[rows_k]),
+            "max_abs_dtorque_Nm": json_floats(max_dtau[rows_k]) if rates else None,
+            "constraint_violations": int(viol[rows_k].sum()), "active_bound_steps": act,
             # agent-steps with a command on a bound, of all agent-steps after the first
             "active_bound_share": act / max(1, (K - 1) * n),
             # agent-steps whose attitude error left the state bounds (0 without bounds;
             # null for a thinned trace, which has no rates)
-            "state_constraint_violations": int(state_viol[rows].sum()) if rates else None,
-            "rms_torque_Nm": json_floats(out["tau"][rows]),
-            "rms_torque_rate_Nm_per_s": json_floats(out["dtau"][rows]) if rates else None,
+            "state_constraint_violations": int(state_viol[rows_k].sum()) if rates else None,
+            "rms_torque_Nm": json_floats(out["tau"][rows_k]),
+            "rms_torque_rate_Nm_per_s": json_floats(out["dtau"][rows_k]) if rates else None,
             "disturbance_onset_s": onset,
             "rms_position_error_after_onset_m": None if late is None else
-            json_floats(out["pos_late"][rows]),
+            json_floats(out["pos_late"][rows_k]),
             "rms_attitude_error_after_onset_rad": None if late is None else
-            json_floats(out["att_late"][rows]),
+            json_floats(out["att_late"][rows_k]),
             "formation_rms_error_m": float(np.sqrt(float(np.sum(ferr2[pairs])) / (K * npairs))),
             "inter_agent_distance_cv": float(np.max(cvs[pairs]))})
     return res
@@ -324,8 +405,9 @@ def control_report(trace: Trace, info: RunInfo) -> list[dict]:
     the slot exceeds ``info.slot_error_limit`` (the scenario key
     ``formation.slot_error_limit``, default :data:`POSITION_ERROR_LIMIT_M`).
 
-    The criteria are evaluated over the (K, N, k) fleet signals a block of agents at a
-    time (vectorised); only the agents that lost control get a Python step.
+    The criteria are evaluated over the (K, N, k) fleet signals a chunk of samples at a
+    time, every agent at once (vectorised; a streamed trace is read once, chunk by
+    chunk); only the agents that lost control get a Python step.
 
     Returns
     -------
@@ -337,7 +419,7 @@ def control_report(trace: Trace, info: RunInfo) -> list[dict]:
     off = np.asarray(info.offsets, dtype=float)
     n = len(off)
     X, A = _fleet_signal(trace, "state", n), _fleet_signal(trace, "attitude_ref", n)
-    r = trace["reference"][:, :3]
+    r = np.asarray(trace["reference"])[:, :3]
     yaw_max = yaw_rate_limit(info)
     slot_max = float(info.slot_error_limit)
     # (kind, criterion, bound, unit); the attitude error per axis, so the reason names the
@@ -351,25 +433,28 @@ def control_report(trace: Trace, info: RunInfo) -> list[dict]:
     K = X.shape[0]
     first = np.full((n, len(tests)), -1, dtype=np.int64)  # first sample past the bound
     value = np.zeros((n, len(tests)))  # the value there
-    step = max(1, 2 ** 18 // max(1, K * 3))  # agents per block: temporaries of ~2 MB
-    for a in range(0, n, step):
-        b = slice(a, min(n, a + step))
-        x = X[:, b]
-        d = x[..., 6:9] - A[:, b]
-        e = np.abs(d)  # (K, block, 3), wrapped to [0, pi] where it is larger (rare)
+    cols = np.arange(n)
+    # in chunks of samples (each read once), every agent at a time
+    rows = _row_step(n)
+    for a in range(0, K, rows):
+        z = min(K, a + rows)
+        x = X[a:z]
+        d = x[..., 6:9] - A[a:z]
+        e = np.abs(d)  # (rows, n, 3), wrapped to [0, pi] where it is larger (rare)
         wrap = e > np.pi
         if wrap.any():
             e[wrap] = np.abs((d[wrap] + np.pi) % (2 * np.pi) - np.pi)
         vals = (None, e[..., 0], e[..., 1], e[..., 2], np.abs(x[..., 11]),
-                np.sqrt(_sumsq(x[..., :3] - r[:, None] - off[b])))
+                np.sqrt(_sumsq(x[..., :3] - r[a:z, None] - off)))
         for c, ((_, _, bound, _), val) in enumerate(zip(tests, vals, strict=True)):
             bad = ~_all_last(np.isfinite(x)) if val is None else val > bound
-            hit = bad.any(axis=0)
+            hit = bad.any(axis=0) & (first[:, c] < 0)  # a first hit in this chunk
             if hit.any():
-                k = np.argmax(bad, axis=0)
-                first[b, c] = np.where(hit, k, -1)
+                k = np.argmax(bad, axis=0)[hit]
+                first[hit, c] = a + k
                 if val is not None:
-                    value[b, c] = val[k, np.arange(val.shape[1])]
+                    value[hit, c] = val[k, cols[hit]]
+        del x
     t = trace.t
     out: list[dict[str, Any]] = [{"agent": i, "kept": True, "lost_at_s": None, "reason": None,
                                   "vehicle": None, "formation": None} for i in range(n)]
