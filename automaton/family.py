@@ -319,9 +319,16 @@ class HybridFamily(Block):
             fired = self._cb.fired
         f = self._fire
         while fired is not None:
-            for i, idx in f.taken(fired):
-                self._taken_now(i, idx)
-            over = f.count(fired >= 0, t)
+            # by the instances that jumped (a few of the family's), not by masks of all:
+            # the edges in firing order, each with its instances in ascending order, as
+            # Firing.taken gives them
+            k = np.flatnonzero(fired >= 0)
+            edge = fired[k]
+            for i in (f.order if len(k) > 1 else edge.tolist()):
+                idx = k[edge == i] if len(k) > 1 else k
+                if idx.size:
+                    self._taken_now(i, idx)
+            over = f.count_at(k, t)
             if over.size:
                 raise self._zeno(t, over)
             fired = self._round_c(t)
@@ -349,10 +356,12 @@ class HybridFamily(Block):
             rows = e.reset(t, self.x, self.u, idx)
             if rows is not None:
                 self.x[idx] = np.asarray(rows, dtype=float)
-        for k in idx.tolist():
-            self.jumps.append(Jump(self.name, float(t), int(self.jump_count[k]), e.label,
-                                   e.source, e.target, 0.0 if past is None else float(past[k]),
-                                   instance=k))
+        # the records as lists (one conversion per array, not per instance)
+        ks, tf = idx.tolist(), float(t)
+        phis = [0.0] * len(ks) if past is None else np.asarray(past, dtype=float)[idx].tolist()
+        self.jumps.extend([Jump(self.name, tf, j, e.label, e.source, e.target, phi, instance=k)
+                           for k, j, phi in zip(ks, self.jump_count[idx].tolist(), phis,
+                                                strict=True)])
         self._entered(idx, e.target, t)
 
     def _entered(self, idx: np.ndarray, mode: str, t: float) -> None:

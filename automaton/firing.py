@@ -266,6 +266,16 @@ class Firing:
         self._cluster_n[jumped] += 1
         return np.flatnonzero(jumped & (self._cluster_n > self.max_jumps))
 
+    def count_at(self, k: np.ndarray, t: float) -> np.ndarray:
+        """:meth:`count` for the instances ``k`` (distinct indices, ascending), by their
+        indices: the same counts and result, at a cost in the instances that jumped, not
+        in the family's size."""
+        fresh = k[t - self._cluster_t[k] > self.zeno_window]
+        self._cluster_t[fresh] = t
+        self._cluster_n[fresh] = 0
+        self._cluster_n[k] += 1
+        return k[self._cluster_n[k] > self.max_jumps]
+
     def cluster_size(self, k: int) -> int:
         """The jumps in instance ``k``'s present cluster."""
         return int(self._cluster_n[k])

@@ -236,6 +236,25 @@ def test_zeno_counts_each_instance_in_its_window():
     assert f.cluster_size(1) == 1
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sets(st.integers(0, 5), min_size=1),
+                          st.floats(0.0, 2e-3)), min_size=1, max_size=12))
+def test_count_at_the_instances_equals_count_by_mask(rounds):
+    # the family's native rounds count by the instances that jumped: the same clusters and
+    # the same instances past max_jumps as count's mask over all of them
+    a, b = (engine([Edge("A", "A", None)], [0] * 6, max_jumps=2, zeno_window=1e-3)
+            for _ in range(2))
+    t = 0.0
+    for idx, dt in rounds:
+        t += dt
+        k = np.array(sorted(idx), dtype=np.int64)
+        mask = np.zeros(6, dtype=bool)
+        mask[k] = True
+        assert b.count_at(k, t).tolist() == a.count(mask, t).tolist()
+        assert [b.cluster_size(i) for i in range(6)] == [a.cluster_size(i) for i in range(6)]
+    assert np.array_equal(b.get_state()[4], a.get_state()[4])
+
+
 def test_bad_engine_parameters_are_refused():
     with pytest.raises(ParameterError, match=r"`max_jumps` must be a positive int; got 0"):
         engine([Edge("A", "B")], [0], max_jumps=0)
