@@ -154,6 +154,10 @@ class NpzStore:
         self._failed: BaseException | None = None
         self._writing = threading.Lock()  # (the writer thread's handle)
         self._write_lock = threading.Lock()  # one write at a time: the CRC runs in order
+        #: the jumps of the header last written and their JSON (:func:`_header_text`)
+        self._jumps_json: tuple[list, str] | None = None
+        #: where the last :meth:`finish` began to append, and the members it appended there
+        self._tail: tuple[int, set[str]] | None = None
 
     # -- making -------------------------------------------------------------------------------
     @classmethod
@@ -389,6 +393,16 @@ class NpzStore:
                 else:
                     new.append((name, value))
             at = max([self.end, *(m.end for m in self.members.values())])
+            tail = self._tail
+            if tail is not None and tail[1] == {"__trace__"} and \
+                    "__trace__" in dict(new) and \
+                    all(m.at < tail[0] for m in self.members.values()
+                        if m.name != "__trace__"):
+                # the header the last finish appended, last in the file, is replaced: its
+                # room is reused (a header is read whole, never kept as a stored array)
+                del self.members["__trace__"]
+                at = tail[0]
+            self._tail = (at, {name for name, _ in new})
             for name, value in new:
                 m = self._write_member(fd, name, value, at)
                 self.members[name] = m
@@ -647,13 +661,40 @@ def release(trace: Trace) -> None:
                 v.store.close()
 
 
-def npz_entries(trace: Trace) -> dict[str, Any]:
-    """The members of ``trace``'s ``.npz``, as :func:`automaton.trace_formats.save_npz`
-    names them (the header last)."""
+#: Stands for the jumps in a header encoded without them (:func:`_header_text`).
+_JUMPS_MARK = "\x00hycosim: the jumps\x00"
+
+
+def _header_text(trace: Trace, store: NpzStore | None = None) -> str:
+    """``json.dumps(trace._header())`` (what :func:`automaton.trace_formats.save_npz`
+    writes), its jumps' part encoded once per ``store``: a run's trace is finished when it
+    ends and again when it is saved (with its labels, say), the same jumps both times
+    (frozen :class:`~automaton.jump.Jump` objects, so an equal list encodes alike), and
+    they are most of the header (30 641 at 1024 agents x 30 s: 4.5 MB of JSON)."""
     import json
 
     from .jsonsafe import json_default
 
+    head = trace._header()
+    mark = json.dumps(_JUMPS_MARK)
+    jumps, head["jumps"] = head["jumps"], _JUMPS_MARK
+    rest = json.dumps(head, default=json_default)
+    if rest.count(mark) != 1:  # (the mark in a label, say): the plain way
+        head["jumps"] = jumps
+        return json.dumps(head, default=json_default)
+    memo = store._jumps_json if store is not None else None
+    if memo is not None and memo[0] == trace.jumps:
+        text = memo[1]
+    else:
+        text = json.dumps(jumps, default=json_default)
+        if store is not None:
+            store._jumps_json = (list(trace.jumps), text)
+    return rest.replace(mark, text, 1)
+
+
+def npz_entries(trace: Trace, store: NpzStore | None = None) -> dict[str, Any]:
+    """The members of ``trace``'s ``.npz``, as :func:`automaton.trace_formats.save_npz`
+    names them (the header last; its jumps encoded once per ``store``)."""
     entries: dict[str, Any] = {"t": trace.t}
     for n, v in trace.signals.items():
         if getattr(getattr(v, "dtype", None), "hasobject", False):
@@ -664,7 +705,7 @@ def npz_entries(trace: Trace) -> dict[str, Any]:
         entries[f"{n}.mode"] = v
     for n, v in trace.jump_counts.items():
         entries[f"{n}.j"] = v
-    entries["__trace__"] = np.array(json.dumps(trace._header(), default=json_default))
+    entries["__trace__"] = np.array(_header_text(trace, store))
     return entries
 
 
@@ -676,14 +717,15 @@ def save_stored_npz(trace: Trace, path: str | Path, t: StoredArray | None = None
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_name(path.name + ".npz")
-    entries = npz_entries(trace)
+    arrays = [v for d in (trace.signals, trace.modes, trace.jump_counts) for v in d.values()]
+    stores = {v.store for v in [*arrays, trace.t if t is None else t]
+              if isinstance(v, StoredArray)}
+    own = next(iter(stores)) if len(stores) == 1 else None
+    entries = npz_entries(trace, own)
     if t is not None:
         entries["t"] = t
-    stores = {v.store for v in entries.values() if isinstance(v, StoredArray)}
-    if len(stores) == 1:
-        (store,) = stores
-        if path.exists() and os.path.samefile(store.path, path):
-            return store.finish(entries)
+    if own is not None and path.exists() and os.path.samefile(own.path, path):
+        return own.finish(entries)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     scratch = NpzStore(tmp, {}, 0, True)
     scratch._fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)

@@ -4,6 +4,7 @@ terminated runs; stored arrays index as numpy does; saving amends or copies; bad
 
 from __future__ import annotations
 
+import json
 import pickle
 import zipfile
 
@@ -19,6 +20,7 @@ from hycosim.automaton import (
     trace_stream,
 )
 from hycosim.automaton.exceptions import SimulationTerminated
+from hycosim.automaton.jsonsafe import json_default as _jsonable
 from hycosim.automaton.trace_stream import NpzStore, StoredArray
 from hycosim.studies.examples import bouncing_ball
 
@@ -195,6 +197,45 @@ def test_saving_a_streamed_trace_amends_its_file_or_copies_it(tmp_path):
     _same(tr, Trace.load_npz(other.with_suffix(".npz")))
     trace_stream.release(lazy)  # closed: a read opens it again
     assert np.array_equal(lazy["ramp.y"], tr["ramp.y"])
+
+
+def test_saving_after_the_run_reuses_its_header_room_and_its_jumps_text(tmp_path, monkeypatch):
+    # the run's end writes the header; a save after it (new labels: the CLI's) writes it
+    # again over the first one's room, its jumps encoded once
+    path = tmp_path / "ball.npz"
+    d = Diagram([bouncing_ball.build("sampled")])
+    tr = Master(d, 1e-3, stream_to=path, stream_chunk=50).run(2.0)
+    assert len(tr.jumps) >= 3
+    with zipfile.ZipFile(path) as z:
+        first = z.getinfo("__trace__.npy").header_offset
+    encoded = []
+    real = json.dumps
+
+    def counting(obj, *a, **kw):
+        if isinstance(obj, list) and obj and isinstance(obj[0], dict) and "edge" in obj[0]:
+            encoded.append(len(obj))
+        return real(obj, *a, **kw)
+
+    monkeypatch.setattr(json, "dumps", counting)  # the jumps' lists it is given
+    tr.set_labels("ball.x", ["height", "speed"], "m")
+    tr.meta["note"] = "saved"
+    tr.save_npz(path)
+    assert encoded == []  # the jumps' text of the run's end, reused
+    with zipfile.ZipFile(path) as z:
+        assert z.getinfo("t.npy").header_offset == first  # the old header's room
+    _valid(path)
+    back = Trace.load_npz(path)
+    _same(tr, back)
+    assert back.labels["ball.x"] == ["height", "speed"]
+    with np.load(path) as z:  # the header numpy's save writes for this trace
+        assert str(z["__trace__"]) == real(tr._header(), default=_jsonable)
+    tr.jumps.append(tr.jumps[0])  # other jumps: encoded anew
+    tr.save_npz(path)
+    assert encoded == [len(tr.jumps)]
+    _same(tr, Trace.load_npz(path))
+    tr.meta["odd"] = trace_stream._JUMPS_MARK  # the mark itself in the header: the plain way
+    tr.save_npz(path)
+    _same(tr, Trace.load_npz(path))
 
 
 def test_a_rerun_into_the_same_file_leaves_the_first_trace_readable(tmp_path):
