@@ -671,22 +671,25 @@ def _header_text(trace: Trace, store: NpzStore | None = None) -> str:
     ends and again when it is saved (with its labels, say), the same jumps both times
     (frozen :class:`~automaton.jump.Jump` objects, so an equal list encodes alike), and
     they are most of the header (30 641 at 1024 agents x 30 s: 4.5 MB of JSON)."""
+    import copy
     import json
 
     from .jsonsafe import json_default
+    from .jump import jump_dict
 
-    head = trace._header()
+    bare = copy.copy(trace)  # the header of a shallow copy without jumps: none made
+    bare.jumps = []
+    head = bare._header()
     mark = json.dumps(_JUMPS_MARK)
-    jumps, head["jumps"] = head["jumps"], _JUMPS_MARK
+    head["jumps"] = _JUMPS_MARK
     rest = json.dumps(head, default=json_default)
     if rest.count(mark) != 1:  # (the mark in a label, say): the plain way
-        head["jumps"] = jumps
-        return json.dumps(head, default=json_default)
+        return json.dumps(trace._header(), default=json_default)
     memo = store._jumps_json if store is not None else None
     if memo is not None and memo[0] == trace.jumps:
         text = memo[1]
     else:
-        text = json.dumps(jumps, default=json_default)
+        text = json.dumps([jump_dict(j) for j in trace.jumps], default=json_default)
         if store is not None:
             store._jumps_json = (list(trace.jumps), text)
     return rest.replace(mark, text, 1)
