@@ -14,7 +14,12 @@ Two parts, each alternating the two recordings round by round:
   ratio streamed / in memory, and each variant's own peak memory (Linux: the peak is
   reset before each variant through ``/proc/self/clear_refs``).
 
+With ``--baseline DIR`` (another checkout with its own ``.venv``, say the commit before a
+change) the streamed command is run a third time each round with that checkout's
+interpreter, in its folder (``auto (baseline)``), alternating with this one's.
+
     python studies/benchmarks/trace_stream.py [--case 1024:30 --case 4096:2] [--rounds 3]
+        [--baseline DIR]
     python studies/benchmarks/trace_stream.py --in-process [--case 1024:30] [--rounds 3]
 """
 
@@ -45,29 +50,39 @@ def _toml(n: int, duration: float) -> str:
             f'[disturbance]\nnoise_sigma = {plain(sc.disturbance.noise_sigma)}\n')
 
 
-def cases_report(cases: list[tuple[int, float]], rounds: int) -> dict:
+BASELINE = "auto (baseline)"
+
+
+def cases_report(cases: list[tuple[int, float]], rounds: int,
+                 baseline: Path | None = None) -> dict:
     out: dict = {}
+    variants = ["never", "auto"] + ([BASELINE] if baseline is not None else [])
     with tempfile.TemporaryDirectory() as tmp:
         for n, dur in cases:
             toml = Path(tmp) / f"ring{n}.toml"
             toml.write_text(_toml(n, dur))
-            rows: dict[str, list[dict]] = {"never": [], "auto": []}
+            rows: dict[str, list[dict]] = {v: [] for v in variants}
             for r in range(rounds):
-                for mode in (("never", "auto") if r % 2 == 0 else ("auto", "never")):
-                    rows[mode].append(_measure(toml, Path(tmp) / f"out-{mode}", mode))
+                for v in (variants if r % 2 == 0 else variants[::-1]):
+                    rows[v].append(_measure(toml, Path(tmp) / f"out-{variants.index(v)}",
+                                            "auto" if v == BASELINE else v,
+                                            baseline if v == BASELINE else None))
             out[f"{n}x{dur:g}s"] = {m: _median(v) for m, v in rows.items()}
     return out
 
 
-def _measure(toml: Path, out: Path, mode: str) -> dict:
-    """One command with its own CPU and peak memory (``wait4`` of that child alone)."""
+def _measure(toml: Path, out: Path, mode: str, root: Path | None = None) -> dict:
+    """One command with its own CPU and peak memory (``wait4`` of that child alone);
+    ``root``: with that checkout's ``.venv`` interpreter, in its folder."""
     code = ("import sys, time; from hycosim.studies.cli import main; "
             "t = time.perf_counter(); rc = main(sys.argv[1:]); "
             "print('WALL', time.perf_counter() - t, rc)")
-    args = [sys.executable, "-c", code, "run", str(toml), "--format", "npz", "--no-figures",
+    python = sys.executable if root is None else str(root / ".venv" / "bin" / "python")
+    args = [python, "-c", code, "run", str(toml), "--format", "npz", "--no-figures",
             "--out", str(out), "--force", "--stream", mode]
     t0 = time.perf_counter()
-    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         cwd=ROOT if root is None else root)
     out_b, err_b = b"", b""
     while True:  # read the pipes, then reap the child with its own usage
         o, e = p.stdout.read(), p.stderr.read()  # type: ignore[union-attr]
@@ -161,7 +176,11 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--case", action="append", default=None, metavar="N:SECONDS")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--in-process", action="store_true")
+    ap.add_argument("--baseline", type=Path, default=None, metavar="DIR",
+                    help="a checkout with its .venv: its streamed command alternates too")
     args = ap.parse_args(argv)
+    if args.baseline is not None and not (args.baseline / ".venv" / "bin" / "python").exists():
+        ap.error(f"`--baseline` must be a checkout with a .venv; got {str(args.baseline)!r}.")
     cases = [(int(c.split(":")[0]), float(c.split(":")[1]))
              for c in (args.case or (["1024:30"] if args.in_process else
                                      ["1024:30", "4096:2"]))]
@@ -169,7 +188,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.in_process:
         report: dict = {"in_process": [in_process(n, d, args.rounds) for n, d in cases]}
     else:
-        report = {"commands": cases_report(cases, args.rounds)}
+        report = {"commands": cases_report(cases, args.rounds, args.baseline)}
     report["load_average"] = [round(load, 2), round(os.getloadavg()[0], 2)]
     report["cores"] = os.cpu_count()
     print(json.dumps(report, indent=1))
