@@ -198,6 +198,8 @@ def formation_metrics(sc: Scenario, trace: Trace, info: RunInfo) -> dict:
 #: of 32 MB each would be a fresh mmap, whose first touch (page faults) costs more than the
 #: arithmetic.
 CHUNK_NUMBERS = 2 ** 18
+#: The most pair distances (samples x pairs) a summary keeps between its two passes.
+KEEP_NUMBERS = 2 ** 22
 
 
 def _row_step(width: int) -> int:
@@ -214,6 +216,19 @@ def _add_rows(acc: np.ndarray | None, v: np.ndarray) -> np.ndarray:
     if acc is not None:
         v[0] += acc
     return np.add.reduce(v, axis=0)
+
+
+def _by_agent(x: np.ndarray) -> np.ndarray:
+    """The positions of a chunk of samples ``x`` (rows, N, k) as a C-ordered (N, rows, 3):
+    each agent's samples in one block, which an index of agents copies whole."""
+    return np.ascontiguousarray(x[:, :, :3].transpose(1, 0, 2))
+
+
+def _pair_diff(pos: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``x[:, i, :3] - x[:, j, :3]`` as (rows, pairs, 3) from :func:`_by_agent`'s ``pos``,
+    laid out in memory as numpy lays out that index's result (pairs outermost), so that
+    the sums over it are the same; gathered by whole blocks (a third faster)."""
+    return (pos[i] - pos[j]).transpose(1, 0, 2)
 
 
 class _Sums:
@@ -276,8 +291,10 @@ def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> lis
     viol, active, state_viol = (np.zeros(N, dtype=np.int64) for _ in range(3))
     rows = _row_step(N)
     pstep = _row_step(1) // rows or 1  # pairs per block of a chunk: the same temporaries
-    one = K <= rows  # one chunk: the pass for the spread needs no second read
-    dists: dict[int, np.ndarray] = {}
+    # the pair distances kept for their spread's pass where they are few (else computed
+    # again there): 24 MB at 1024 agents x 30 s
+    keep = K * P <= KEEP_NUMBERS
+    dists: dict[tuple[int, int], np.ndarray] = {}
     for a in range(0, K, rows):
         z = min(K, a + rows)
         lo = max(0, a - 1)  # the sample before the chunk too: its differences
@@ -319,21 +336,21 @@ def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> lis
             state_viol += np.count_nonzero(_any_last(np.abs(e[1 - p:]) > xb[:3] + 1e-9) |
                                            _any_last(np.abs(de) > xb[3:] + 1e-9), axis=0)
         # per pair: its slot error and its distance summed over the samples
-        pos = x[:, :, :3]
+        pos = _by_agent(x)
         for q in range(0, P, pstep):
-            D = pos[:, I[q:q + pstep]] - pos[:, J[q:q + pstep]]
+            D = _pair_diff(pos, I[q:q + pstep], J[q:q + pstep])
             S.add(f"ferr{q}", _sumsq(D - d_off[q:q + pstep]))  # slot errors
             dist = np.sqrt(_sumsq(D))
-            if one:  # the only chunk: its distances kept for the spread (not changed here)
-                dists[q] = dist
+            if keep:  # (the sum below changes its first row)
+                dists[a, q] = dist.copy(order="K")  # (its layout: the same sums)
             S.add(f"dist{q}", dist)
         del Xc, Ac, Tc, x, ac, tau, pos
     # the pair distances' spread about their mean (np.std's arithmetic), a second pass
     for a in range(0, K, rows):
-        pos = X[a:min(K, a + rows)][:, :, :3] if not one else None
+        pos = None if keep else _by_agent(X[a:min(K, a + rows)])
         for q in range(0, P, pstep):
-            dist = dists[q] if one else \
-                np.sqrt(_sumsq(pos[:, I[q:q + pstep]] - pos[:, J[q:q + pstep]]))
+            dist = dists.pop((a, q)) if keep else \
+                np.sqrt(_sumsq(_pair_diff(pos, I[q:q + pstep], J[q:q + pstep])))
             dev = dist - S[f"dist{q}"] / K
             S.add(f"var{q}", np.multiply(dev, dev, out=dev))
         del pos

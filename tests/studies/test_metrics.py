@@ -44,21 +44,26 @@ def _floats(d: dict) -> dict:
             if v is not None and not isinstance(v, (str, bool))}
 
 
+@pytest.mark.parametrize("keep", [True, False])
 @pytest.mark.parametrize("numbers", [metrics.CHUNK_NUMBERS, 3 * 8 * 7, 1])
-def test_streamed_trace_gives_the_in_memory_numbers_exactly(ring, monkeypatch, numbers):
-    # chunks of all 151 samples, of 7 samples (21 pieces, the last of 4), of one sample
+def test_streamed_trace_gives_the_in_memory_numbers_exactly(ring, monkeypatch, numbers, keep):
+    # chunks of all 151 samples, of 7 samples (21 pieces, the last of 4), of one sample;
+    # the pair distances kept between the two passes or computed again
     sc, info, tr, ts = ring
     monkeypatch.setattr(metrics, "CHUNK_NUMBERS", numbers)
+    monkeypatch.setattr(metrics, "KEEP_NUMBERS", metrics.KEEP_NUMBERS if keep else 0)
     with np.errstate(all="ignore"):
         assert metrics.formation_metrics(sc, ts, info) == metrics.formation_metrics(sc, tr,
                                                                                     info)
         assert metrics.control_report(ts, info) == metrics.control_report(tr, info)
 
 
-def test_chunked_metrics_equal_the_sums_over_the_whole_run(ring, monkeypatch):
+@pytest.mark.parametrize("keep", [True, False])
+def test_chunked_metrics_equal_the_sums_over_the_whole_run(ring, monkeypatch, keep):
     # an independent computation: numpy over the whole (K, N, k) arrays, to 1e-12
     sc, info, tr, _ = ring
     monkeypatch.setattr(metrics, "CHUNK_NUMBERS", 3 * 8 * 7)
+    monkeypatch.setattr(metrics, "KEEP_NUMBERS", metrics.KEEP_NUMBERS if keep else 0)
     with np.errstate(all="ignore"):
         got = _floats(metrics.formation_metrics(sc, tr, info))
     X, A = tr["state"], tr["attitude_ref"]
