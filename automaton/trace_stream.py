@@ -393,15 +393,15 @@ class NpzStore:
                 else:
                     new.append((name, value))
             at = max([self.end, *(m.end for m in self.members.values())])
-            tail = self._tail
-            if tail is not None and tail[1] == {"__trace__"} and \
+            last = self._tail
+            if last is not None and last[1] == {"__trace__"} and \
                     "__trace__" in dict(new) and \
-                    all(m.at < tail[0] for m in self.members.values()
+                    all(m.at < last[0] for m in self.members.values()
                         if m.name != "__trace__"):
                 # the header the last finish appended, last in the file, is replaced: its
                 # room is reused (a header is read whole, never kept as a stored array)
                 del self.members["__trace__"]
-                at = tail[0]
+                at = last[0]
             self._tail = (at, {name for name, _ in new})
             for name, value in new:
                 m = self._write_member(fd, name, value, at)

@@ -235,7 +235,7 @@ class _Sums:
     """Sums over the samples, per agent (or pair), carried from chunk to chunk."""
 
     def __init__(self):
-        self.s: dict[str, np.ndarray | None] = {}
+        self.s: dict[str, np.ndarray] = {}
 
     def add(self, key: str, v: np.ndarray) -> None:
         self.s[key] = _add_rows(self.s.get(key), v)
@@ -285,8 +285,7 @@ def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> lis
     d_off = off[I] - off[J]
     P = len(I)
     S = _Sums()
-    max_tau: np.ndarray | None = None
-    max_dtau: np.ndarray | None = None
+    max_tau, max_dtau = np.full((N, 3), -np.inf), np.full((N, 3), -np.inf)
     # per agent: samples with a violated, an active bound, a left state bound
     viol, active, state_viol = (np.zeros(N, dtype=np.int64) for _ in range(3))
     rows = _row_step(N)
@@ -313,11 +312,9 @@ def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> lis
         # rotor fault the applied torque (torque) differs from it on purpose.
         dtau = np.diff(Tc, axis=0)  # the differences ending in this chunk's samples
         atau, adtau = np.abs(tau), np.abs(dtau)
-        m = atau.max(axis=0)
-        max_tau = m if max_tau is None else np.maximum(max_tau, m)
+        np.maximum(max_tau, atau.max(axis=0), out=max_tau)  # (NaN stays)
         if len(dtau):
-            m = adtau.max(axis=0)
-            max_dtau = m if max_dtau is None else np.maximum(max_dtau, m)
+            np.maximum(max_dtau, adtau.max(axis=0), out=max_dtau)
         # control effort: RMS of the commanded torque and of its rate (N m/s), all axes
         S.add("tau", _sumsq(tau))
         S.add("dtau", _sumsq(dtau / sc.dt))
@@ -347,13 +344,13 @@ def fleet_metrics(sc: Scenario, trace: Trace, info: RunInfo, copies: int) -> lis
         del Xc, Ac, Tc, x, ac, tau, pos
     # the pair distances' spread about their mean (np.std's arithmetic), a second pass
     for a in range(0, K, rows):
-        pos = None if keep else _by_agent(X[a:min(K, a + rows)])
+        again = None if keep else _by_agent(X[a:min(K, a + rows)])
         for q in range(0, P, pstep):
-            dist = dists.pop((a, q)) if keep else \
-                np.sqrt(_sumsq(_pair_diff(pos, I[q:q + pstep], J[q:q + pstep])))
+            dist = dists.pop((a, q)) if again is None else \
+                np.sqrt(_sumsq(_pair_diff(again, I[q:q + pstep], J[q:q + pstep])))
             dev = dist - S[f"dist{q}"] / K
             S.add(f"var{q}", np.multiply(dev, dev, out=dev))
-        del pos
+        del again
     blocks = range(0, P, pstep)
     ferr2 = np.concatenate([S[f"ferr{q}"] for q in blocks]) if P else np.zeros(0)
     mean_d = np.concatenate([S[f"dist{q}"] / K for q in blocks]) if P else np.zeros(0)
