@@ -14,9 +14,11 @@ import math
 import os
 import resource
 import time
-from pathlib import Path
 
-__all__ = ["Phases", "agent_steps", "cpu_seconds", "pids_cpu_s", "record", "study_record"]
+from hycosim.studies.sweep.pool import pids_cpu_s, pool_pids
+
+__all__ = ["Phases", "agent_steps", "cpu_seconds", "pids_cpu_s", "pool_pids", "record",
+           "study_record"]
 
 
 def _live_children_s() -> float:
@@ -25,28 +27,6 @@ def _live_children_s() -> float:
     import multiprocessing
 
     return pids_cpu_s(p.pid for p in multiprocessing.active_children())
-
-
-def pids_cpu_s(pids) -> float:
-    """CPU seconds (user and system, with their waited-for children) of the running
-    processes ``pids`` (Linux: ``/proc/<pid>/stat``; elsewhere, or for one gone, 0)."""
-    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-    total = 0.0
-    for pid in pids:
-        try:
-            stat = Path(f"/proc/{pid}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        total += sum(int(v) for v in fields[11:15]) / tick
-    return total
-
-
-def pool_pids(pool) -> list[int]:
-    """The worker processes of a ``ProcessPoolExecutor`` (its private table; none when it
-    has none)."""
-    return [p.pid for p in (getattr(pool, "_processes", None) or {}).values()
-            if p.pid is not None]
 
 
 class Phases:
@@ -138,10 +118,11 @@ def record(cpu_s: float, steps: int, wall_s: float, what: str,
 
 
 def study_record(rows: list[dict], envelope: dict | None, fault: str | None,
-                 sets: dict | None, duration: float | None, wall_s: float,
+                 sets: dict | None, duration: float | None, wall_s: float, base: float = 0.0,
                  what: str = "every process of the study up to its report",
                  phases: dict | None = None) -> dict:
-    """The study's compute entry: the CPU of :func:`cpu_seconds` now over the agent-steps
-    of :func:`agent_steps` (``phases``: its CPU by phase, :class:`Phases`)."""
-    return record(cpu_seconds(), agent_steps(rows, envelope, fault, sets, duration), wall_s,
-                  what, phases)
+    """The study's compute entry: the CPU of :func:`cpu_seconds` now, less ``base`` (its
+    value where the study began), over the agent-steps of :func:`agent_steps`
+    (``phases``: its CPU by phase, :class:`Phases`)."""
+    return record(cpu_seconds() - base, agent_steps(rows, envelope, fault, sets, duration),
+                  wall_s, what, phases)

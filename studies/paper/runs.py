@@ -341,7 +341,7 @@ def _shared_sweeps(cases: dict, sweep, workers: int | None, duration, sets, stop
             pool.halt()  # the other regimes stop at once too
             raise
         if phases is not None:  # (read before the workers end)
-            from .compute import pids_cpu_s
+            from hycosim.studies.sweep.pool import pids_cpu_s
 
             phases.add("sweep workers (start-up, the runs, their metrics)",
                        pids_cpu_s(pool.pids()))

@@ -496,7 +496,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
     from hycosim.studies.output import provenance, write_json
 
     from .claims import compute_table, convergence_table, failed_runs, judge
-    from .compute import Phases, pids_cpu_s, pool_pids, study_record
+    from .compute import Phases, cpu_seconds, pids_cpu_s, pool_pids, study_record
     from .fault import BUDGETS, expected_cost, fault_experiment
     from .figures import _figures, convergence_figure
     from .report import write_reports
@@ -505,8 +505,13 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
     seeds = plan.QUICK_SEEDS if quick else plan.SEEDS
     t0, cpu0 = time.perf_counter(), time.process_time()
     phases = Phases()
-    # this process up to here: the interpreter, the imports, the options
-    phases.add("start-up: imports, options (this process)", cpu0)
+    # the CPU counted from here on; from the command line (argv), the process's own start
+    # too (the interpreter, the imports, the options): it exists for the study. Called from
+    # a longer-lived process, what it did before is not the study's.
+    base = cpu_seconds()
+    if argv is not None:
+        base -= cpu0
+        phases.add("start-up: imports, options (this process)", cpu0)
     main0 = time.thread_time()
     runs, cost = planned_work(quick, duration, sets)
     fault_cost = expected_cost(fault)
@@ -585,7 +590,8 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
         prov = {**provenance(argv), "quick": quick, "duration": duration, "fault": fault,
                 "set": sets, "resumed": resume,
                 "compute": study_record(rows, envelope, fault, sets, duration,
-                                        time.perf_counter() - t0, phases=phases.record())}
+                                        time.perf_counter() - t0, base,
+                                        phases=phases.record())}
         write_json(out / "provenance.json", prov)
         with phases("report (this process's main thread)"):
             write_reports(out, claims, tables, switching, events, envelope,
@@ -600,7 +606,8 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                "drivers, the row stores, progress)",
                time.process_time() - time.thread_time())
     total = study_record(rows, envelope, fault, sets, duration, time.perf_counter() - t0,
-                         "every process of the study, start to end", phases=phases.record())
+                         base, "every process of the study, start to end",
+                         phases=phases.record())
     write_json(out / "provenance.json", {**prov, "compute_total": total})
     sys.stderr.write(f"study paper: {len(rows)} runs in {time.perf_counter() - t0:.0f} s "
                      f"({_cpu(cpu0)}; {total['cpu_us_per_agent_step']:.3g} us of CPU per "

@@ -34,11 +34,12 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from multiprocessing.connection import wait
+from pathlib import Path
 from typing import Any
 
 from ..isolate import describe_exit, watch_parent
 
-__all__ = ["SharedPool", "StopRequest", "failed_rows", "local_pool"]
+__all__ = ["SharedPool", "StopRequest", "failed_rows", "local_pool", "pids_cpu_s", "pool_pids"]
 
 #: Seconds a worker has to go after SIGTERM before it is killed.
 _GRACE_S = 1.0
@@ -508,3 +509,25 @@ class SharedPool:
 
     def __exit__(self, kind, exc, tb) -> None:
         self.close(halt=kind is not None)
+
+
+def pids_cpu_s(pids) -> float:
+    """CPU seconds (user and system, with their waited-for children) of the running
+    processes ``pids`` (Linux: ``/proc/<pid>/stat``; elsewhere, or for one gone, 0)."""
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    total = 0.0
+    for pid in pids:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        total += sum(int(v) for v in fields[11:15]) / tick
+    return total
+
+
+def pool_pids(pool) -> list[int]:
+    """The worker processes of a ``ProcessPoolExecutor`` (its private table; none when it
+    has none)."""
+    return [p.pid for p in (getattr(pool, "_processes", None) or {}).values()
+            if p.pid is not None]
