@@ -15,8 +15,9 @@ tuning through), and stored as the fewest points whose curve passes within
 validation and the certificate's outcome, in ``tunings.toml``
 (:func:`write_tunings`; the shipped copy is ``studies/paper/tunings.toml``, read by
 :func:`load_tunings`). Evaluations run through the sweep's own batch runner
-(:func:`studies.sweep.execute.run_batch`: a tuning's seeds as one fleet), on a local pool
-of worker processes kept for the whole search, or on Dask.
+(:func:`studies.sweep.execute.run_batch`: each call's tunings as a few fleets of tuning
+groups, one per worker, :class:`Evaluator`), on a local pool of worker processes kept for
+the whole search, or on Dask.
 """
 
 from __future__ import annotations
@@ -68,6 +69,23 @@ BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "bat
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
 
+#: The most agents in one fleet of tuning groups (the study's own
+#: :data:`studies.paper.runs.FLEET_AGENTS`): per agent-step a fleet of a few hundred agents
+#: costs a fraction of one tuning's 16.
+FLEET_AGENTS = 512
+
+
+def fleet_size(tunings: int, agents: int, seeds: int, workers: int,
+               most: int = FLEET_AGENTS) -> int:
+    """The agents per fleet that split ``tunings`` (each ``seeds`` copies of ``agents``
+    agents) into as few fleets of tuning groups as keep every one of ``workers`` busy: a
+    worker's share of the tunings in one fleet, at most ``most`` agents (at least one
+    tuning's)."""
+    per = max(1, math.ceil(tunings / max(1, workers)))  # tunings per fleet
+    one = max(1, agents * seeds)
+    return max(one, min(per * one, most))
+
+
 class Evaluator:
     """Runs tunings of one scenario on seeds through the sweep's batch runner: a local
     pool of ``workers`` processes (kept until :meth:`close`) or a Dask client.
@@ -75,13 +93,21 @@ class Evaluator:
     Calling it with a list of tunings (scenario overrides) returns, per tuning, ``{seed:
     (RMS torque rate, RMS attitude error after the onset)}`` averaged over the agents, or
     None where a run failed; :attr:`failures` keeps every failed tuning with its cause.
+
+    A call's tunings run as fleets of tuning groups (:func:`studies.sweep.execute.batches`
+    with ``fleet``, :func:`studies.sweep.execute.run_batch`: each run equal to its own), as
+    few as keep every worker busy (:func:`fleet_size`, at most ``fleet`` agents each); a
+    fleet that fails runs its tunings one by one, so a failure stays its tuning's.
+    ``fleet=None``: each tuning's seeds as one fleet of its own.
     """
 
-    def __init__(self, workers: int | None = None, dask: str | None = None):
+    def __init__(self, workers: int | None = None, dask: str | None = None,
+                 fleet: int | None = FLEET_AGENTS):
         self.failures: list[dict] = []
         self.evaluations = 0
         self.cpu_s = 0.0
         self._dask, self._workers = dask, workers or os.cpu_count() or 1
+        self._fleet = fleet
         self._pool = None
         if not dask:
             from hycosim.studies.sweep.pool import worker_init
@@ -89,20 +115,41 @@ class Evaluator:
             self._pool = ProcessPoolExecutor(max_workers=self._workers,
                                              initializer=worker_init)
 
+    def _batches(self, tasks: list[dict], tunings: int, seeds: int) -> list[list[dict]]:
+        """The call's tasks as the batches the pool runs."""
+        from hycosim.studies.scenario import load_scenario
+        from hycosim.studies.sweep.execute import batches
+
+        if self._fleet is None or tunings < 2:
+            return batches(tasks, seeds)
+        try:
+            agents = load_scenario(tasks[0]["base"], tasks[0]["overrides"]).formation.agents
+        except Exception:  # noqa: BLE001 - it fails as its own run, and says why
+            return batches(tasks, seeds)
+        return batches(tasks, seeds, fleet=fleet_size(tunings, agents, seeds, self._workers,
+                                                      self._fleet))
+
     def __call__(self, scenario: str, sets: dict, tunings: list[dict], seeds: Sequence[int],
                  kind: str) -> list[dict[int, tuple[float, float]] | None]:
         from hycosim.studies.sweep.execute import dask_pool, run_batch
 
-        batches = [[{"key": f"{i}:{s}", "case": i, "seed": s, "base": scenario,
-                     "overrides": {**sets, "controller.kind": kind, **t, "seed": s},
-                     "values": {}} for s in seeds] for i, t in enumerate(tunings)]
+        tasks = [{"key": f"{i}:{s}", "case": i, "seed": s, "base": scenario,
+                  "overrides": {**sets, "controller.kind": kind, **t, "seed": s},
+                  "values": {}} for i, t in enumerate(tunings) for s in seeds]
+        if not tasks:
+            return []
+        groups = self._batches(tasks, len(tunings), len(seeds))
         if self._pool is None:  # Dask: the sweep's own connection, checks and failure rows
             assert self._dask is not None
-            with dask_pool(batches, self._dask, self._workers) as done:
-                by_case = {got[0]["case"]: got for got in done}
-            rows = [by_case[i] for i in range(len(batches))]
+            with dask_pool(groups, self._dask, self._workers) as done:
+                got_rows = [r for got in done for r in got]
         else:
-            rows = list(self._pool.map(run_batch, batches))
+            got_rows = [r for got in self._pool.map(run_batch, groups) for r in got]
+        by_case: dict[int, list[dict]] = {}
+        for r in got_rows:
+            by_case.setdefault(r["case"], []).append(r)
+        rows = [sorted(by_case[i], key=lambda r: list(seeds).index(r["seed"]))
+                for i in range(len(tunings))]
         out: list[dict[int, tuple[float, float]] | None] = []
         for tuning, got in zip(tunings, rows, strict=True):
             self.evaluations += 1
