@@ -255,6 +255,8 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                                       starts=[c for c, _ in cert.beaten],
                                       anchors=b.get("walkers", 6), batch=b["batch"],
                                       seed=seed + 100 + rounds)
+                if not cert.converged:  # the last round's challengers are evaluations too:
+                    res.absorb(cert.challengers)  # what beat the frontier joins it
                 val = validate(res.front, lambda ts, scen=scen, kind=arch.kind: ev(
                     scen, dict(sets or {}), ts, VALIDATION_SEEDS, kind))
                 result["regimes"].setdefault(r, {})[a] = _record(res, cert, ev.failures[f0:],
@@ -359,11 +361,14 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
     rounds; ``rounds``: how many certificates were tried, the last one's outcome stored;
     ``val``: :func:`validate`'s outcome; ``refined``: the polish's evaluations between
     certificate rounds). A point's ``x`` and ``y`` are its means on the
-    training seeds, ``x_val`` and ``y_val`` on the validation seeds."""
-    return {"evaluations": len(res.tried) + len(cert.challengers),
+    training seeds, ``x_val`` and ``y_val`` on the validation seeds. A certificate that
+    failed its last round had its challengers absorbed (``beaten``: those that beat the
+    frontier before, now on it); a converged one's are not part of the result."""
+    extra = [] if not cert.converged else cert.challengers
+    return {"evaluations": len(res.tried) + len(extra),
             "search_evaluations": searched, "certificate_rounds": rounds,
             "refine_evaluations": refined,
-            "failed": len(res.failed) + sum(not c.ok for c in cert.challengers),
+            "failed": len(res.failed) + sum(not c.ok for c in extra),
             "failures": [{"tuning": f["tuning"], "seed": f["seed"], "error": f["error"]}
                          for f in failures][:20],
             "ref": list(res.ref), "hypervolume": [list(h) for h in res.history],

@@ -76,3 +76,41 @@ def test_a_run_that_loses_control_fails_its_evaluation():
         ev.close()
     assert got == [None]
     assert [f["error"] for f in ev.failures] == ["lost control"]
+
+
+class _Curve:
+    """A stand-in evaluator (the same interface): PD tunings on a known curve, effort
+    omega and error (1 + (zeta - 0.7)^2) / omega per seed, so a short search leaves
+    room for its certificate to beat it."""
+
+    def __init__(self, workers=None, dask=None):
+        self.failures, self.evaluations, self.cpu_s = [], 0, 0.0
+
+    def __call__(self, scenario, sets, tunings, seeds, kind):
+        self.evaluations += len(tunings)
+        out = []
+        for t in tunings:
+            w, z = t["controller.pd.omega"], t["controller.pd.zeta"]
+            out.append({s: (w * (1 + 1e-3 * (s % 3)), (1 + (z - 0.7) ** 2) / w)
+                        for s in seeds})
+        return out
+
+    def close(self):
+        pass
+
+
+def test_a_last_round_that_is_beaten_leaves_its_challengers_on_the_stored_frontier(
+        small, tmp_path, monkeypatch):
+    from hycosim.studies.paper.search import Tried, beats
+
+    monkeypatch.setattr(T, "Evaluator", _Curve)
+    monkeypatch.setitem(T.BUDGETS, "test", {**T.BUDGETS["test"], "anchors": 2, "rounds": 1})
+    res = T.tune(tmp_path, regimes=["a"], archs=["pd"], budget="test", workers=1)
+    rec = res["regimes"]["a"]["pd"]
+    assert not rec["converged"] and rec["beaten"]  # the curve leaves room: it is beaten
+    stored = [Tried(p["tuning"], {101: (p["x"], p["y"])}) for p in rec["points"]]
+    # what beat the frontier joined it before it was stored: none beats the stored points
+    for b in rec["beaten"]:
+        assert beats(Tried(b["tuning"], {101: (b["x"], b["y"])}), stored) is None
+    # and is counted once among the evaluations
+    assert rec["evaluations"] == rec["search_evaluations"] + rec["challengers"]
