@@ -62,9 +62,10 @@ STORE_TOL = 0.01
 #: the certificate's anchors (single moves), joint moves per shape point and sampler
 #: proposals, and how many certificate rounds a search may take (a beaten frontier absorbs
 #: its challengers, is polished from them for at most ``refine`` evaluations and is
-#: challenged again; the last round's outcome is the one stored).
+#: challenged again; the last round's outcome is the one stored, its challengers absorbed
+#: too). Six rounds: (b)'s MPC, beaten after four, is certified in its fifth.
 BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
-                    "walkers": 6, "anchors": 3, "proposals": 8, "joint": 2, "rounds": 4,
+                    "walkers": 6, "anchors": 3, "proposals": 8, "joint": 2, "rounds": 6,
                     "refine": 48},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
