@@ -15,8 +15,9 @@ tuning through), and stored as the fewest points whose curve passes within
 validation and the certificate's outcome, in ``tunings.toml``
 (:func:`write_tunings`; the shipped copy is ``studies/paper/tunings.toml``, read by
 :func:`load_tunings`). Evaluations run through the sweep's own batch runner
-(:func:`studies.sweep.execute.run_batch`: a tuning's seeds as one fleet), on a local pool
-of worker processes kept for the whole search, or on Dask.
+(:func:`studies.sweep.execute.run_batch`: each call's tunings as a few fleets of tuning
+groups, one per worker, :class:`Evaluator`), on a local pool of worker processes kept for
+the whole search, or on Dask.
 """
 
 from __future__ import annotations
@@ -61,12 +62,30 @@ STORE_TOL = 0.01
 #: the certificate's anchors (single moves), joint moves per shape point and sampler
 #: proposals, and how many certificate rounds a search may take (a beaten frontier absorbs
 #: its challengers, is polished from them for at most ``refine`` evaluations and is
-#: challenged again; the last round's outcome is the one stored).
+#: challenged again; the last round's outcome is the one stored, its challengers absorbed
+#: too). Six rounds: (b)'s MPC, beaten after four, is certified in its fifth.
 BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
-                    "walkers": 6, "anchors": 3, "proposals": 8, "joint": 2, "rounds": 4,
+                    "walkers": 6, "anchors": 3, "proposals": 8, "joint": 2, "rounds": 6,
                     "refine": 48},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
+
+#: The most agents in one fleet of tuning groups (the study's own
+#: :data:`studies.paper.runs.FLEET_AGENTS`): per agent-step a fleet of a few hundred agents
+#: costs a fraction of one tuning's 16.
+FLEET_AGENTS = 512
+
+
+def fleet_size(tunings: int, agents: int, seeds: int, workers: int,
+               most: int = FLEET_AGENTS) -> int:
+    """The agents per fleet that split ``tunings`` (each ``seeds`` copies of ``agents``
+    agents) into as few fleets of tuning groups as keep every one of ``workers`` busy: a
+    worker's share of the tunings in one fleet, at most ``most`` agents (at least one
+    tuning's)."""
+    per = max(1, math.ceil(tunings / max(1, workers)))  # tunings per fleet
+    one = max(1, agents * seeds)
+    return max(one, min(per * one, most))
+
 
 class Evaluator:
     """Runs tunings of one scenario on seeds through the sweep's batch runner: a local
@@ -75,13 +94,21 @@ class Evaluator:
     Calling it with a list of tunings (scenario overrides) returns, per tuning, ``{seed:
     (RMS torque rate, RMS attitude error after the onset)}`` averaged over the agents, or
     None where a run failed; :attr:`failures` keeps every failed tuning with its cause.
+
+    A call's tunings run as fleets of tuning groups (:func:`studies.sweep.execute.batches`
+    with ``fleet``, :func:`studies.sweep.execute.run_batch`: each run equal to its own), as
+    few as keep every worker busy (:func:`fleet_size`, at most ``fleet`` agents each); a
+    fleet that fails runs its tunings one by one, so a failure stays its tuning's.
+    ``fleet=None``: each tuning's seeds as one fleet of its own.
     """
 
-    def __init__(self, workers: int | None = None, dask: str | None = None):
+    def __init__(self, workers: int | None = None, dask: str | None = None,
+                 fleet: int | None = FLEET_AGENTS):
         self.failures: list[dict] = []
         self.evaluations = 0
         self.cpu_s = 0.0
         self._dask, self._workers = dask, workers or os.cpu_count() or 1
+        self._fleet = fleet
         self._pool = None
         if not dask:
             from hycosim.studies.sweep.pool import worker_init
@@ -89,20 +116,41 @@ class Evaluator:
             self._pool = ProcessPoolExecutor(max_workers=self._workers,
                                              initializer=worker_init)
 
+    def _batches(self, tasks: list[dict], tunings: int, seeds: int) -> list[list[dict]]:
+        """The call's tasks as the batches the pool runs."""
+        from hycosim.studies.scenario import load_scenario
+        from hycosim.studies.sweep.execute import batches
+
+        if self._fleet is None or tunings < 2:
+            return batches(tasks, seeds)
+        try:
+            agents = load_scenario(tasks[0]["base"], tasks[0]["overrides"]).formation.agents
+        except Exception:  # noqa: BLE001 - it fails as its own run, and says why
+            return batches(tasks, seeds)
+        return batches(tasks, seeds, fleet=fleet_size(tunings, agents, seeds, self._workers,
+                                                      self._fleet))
+
     def __call__(self, scenario: str, sets: dict, tunings: list[dict], seeds: Sequence[int],
                  kind: str) -> list[dict[int, tuple[float, float]] | None]:
         from hycosim.studies.sweep.execute import dask_pool, run_batch
 
-        batches = [[{"key": f"{i}:{s}", "case": i, "seed": s, "base": scenario,
-                     "overrides": {**sets, "controller.kind": kind, **t, "seed": s},
-                     "values": {}} for s in seeds] for i, t in enumerate(tunings)]
+        tasks = [{"key": f"{i}:{s}", "case": i, "seed": s, "base": scenario,
+                  "overrides": {**sets, "controller.kind": kind, **t, "seed": s},
+                  "values": {}} for i, t in enumerate(tunings) for s in seeds]
+        if not tasks:
+            return []
+        groups = self._batches(tasks, len(tunings), len(seeds))
         if self._pool is None:  # Dask: the sweep's own connection, checks and failure rows
             assert self._dask is not None
-            with dask_pool(batches, self._dask, self._workers) as done:
-                by_case = {got[0]["case"]: got for got in done}
-            rows = [by_case[i] for i in range(len(batches))]
+            with dask_pool(groups, self._dask, self._workers) as done:
+                got_rows = [r for got in done for r in got]
         else:
-            rows = list(self._pool.map(run_batch, batches))
+            got_rows = [r for got in self._pool.map(run_batch, groups) for r in got]
+        by_case: dict[int, list[dict]] = {}
+        for r in got_rows:
+            by_case.setdefault(r["case"], []).append(r)
+        rows = [sorted(by_case[i], key=lambda r: list(seeds).index(r["seed"]))
+                for i in range(len(tunings))]
         out: list[dict[int, tuple[float, float]] | None] = []
         for tuning, got in zip(tunings, rows, strict=True):
             self.evaluations += 1
@@ -208,6 +256,8 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                                       starts=[c for c, _ in cert.beaten],
                                       anchors=b.get("walkers", 6), batch=b["batch"],
                                       seed=seed + 100 + rounds)
+                if not cert.converged:  # the last round's challengers are evaluations too:
+                    res.absorb(cert.challengers)  # what beat the frontier joins it
                 val = validate(res.front, lambda ts, scen=scen, kind=arch.kind: ev(
                     scen, dict(sets or {}), ts, VALIDATION_SEEDS, kind))
                 result["regimes"].setdefault(r, {})[a] = _record(res, cert, ev.failures[f0:],
@@ -312,11 +362,14 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
     rounds; ``rounds``: how many certificates were tried, the last one's outcome stored;
     ``val``: :func:`validate`'s outcome; ``refined``: the polish's evaluations between
     certificate rounds). A point's ``x`` and ``y`` are its means on the
-    training seeds, ``x_val`` and ``y_val`` on the validation seeds."""
-    return {"evaluations": len(res.tried) + len(cert.challengers),
+    training seeds, ``x_val`` and ``y_val`` on the validation seeds. A certificate that
+    failed its last round had its challengers absorbed (``beaten``: those that beat the
+    frontier before, now on it); a converged one's are not part of the result."""
+    extra = [] if not cert.converged else cert.challengers
+    return {"evaluations": len(res.tried) + len(extra),
             "search_evaluations": searched, "certificate_rounds": rounds,
             "refine_evaluations": refined,
-            "failed": len(res.failed) + sum(not c.ok for c in cert.challengers),
+            "failed": len(res.failed) + sum(not c.ok for c in extra),
             "failures": [{"tuning": f["tuning"], "seed": f["seed"], "error": f["error"]}
                          for f in failures][:20],
             "ref": list(res.ref), "hypervolume": [list(h) for h in res.history],
