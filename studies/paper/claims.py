@@ -22,7 +22,7 @@ from hycosim.studies.controllers import architecture, registered
 from . import plan
 from .frontier import beats_envelope, dominance, paired, pareto, points, verdict
 from .runs import NMPC_ARMIJO, NMPC_FIXED_STEP
-from .search import Tried, beats, beats_both, margin
+from .search import Tried, beats, beats_both, both_margin
 from .stats import Family, _ci
 
 __all__ = ["CLAIMS", "Claim", "compute_table", "convergence_table", "evaluate", "failed_runs",
@@ -480,8 +480,8 @@ def convergence_table(rows: list[dict]) -> list[dict]:
                 "hand": len(hand), "hand_beating": len(by_hand),
                 "hand_beating_tunings": [plan.tuning_label(h.overrides) for h in by_hand],
                 # how close the best hand tuning comes: the factor it could be made worse
-                # in both error and effort and still lie on the frontier (search.margin)
-                "hand_margin": max((math.expm1(margin(h, front)) for h in hand),
+                # in both error and effort and still beat the frontier (search.both_margin)
+                "hand_margin": max((math.expm1(both_margin(h, front)) for h in hand),
                                    default=None) if front else None,
                 "converged": rec is not None and bool(rec["converged"]) and not beaten
                 and not by_hand,

@@ -251,11 +251,17 @@ HAND: dict[str, list[dict]] = {
     "mpc": [{"controller.mpc.q_angle": q, "controller.mpc.q_rate": r}
             for q in (250.0, 1000.0, 4000.0, 16000.0, 64000.0)
             for r in (1.0, 10.0, 100.0, 1000.0)]
+    # light weights, where hand tunings beat stored frontiers by 2-2.5 % (regimes b, g)
+    + [{"controller.mpc.q_angle": q, "controller.mpc.q_rate": r}
+       for q in (30.0, 100.0) for r in (0.03, 0.1, 0.3)]
     + [{"controller.mpc.q_angle": 4000.0, "controller.mpc.q_rate": 100.0,
         "controller.mpc.Np": n, "controller.mpc.Nc": c} for n, c in ((40, 10), (12, 4))],
     "hybrid": [{"controller.mpc.q_angle": q, "controller.mpc.q_rate": r,
                 "controller.hybrid.eps": e}
-               for q, r in ((4000.0, 100.0), (16000.0, 100.0)) for e in (3e-4, 1e-3, 3e-3)]
+               for q, r in ((4000.0, 100.0), (16000.0, 100.0), (100.0, 0.1))
+               for e in (3e-4, 1e-3, 3e-3)]
+    + [{"controller.mpc.q_angle": 100.0, "controller.mpc.q_rate": 0.1,
+        "controller.hybrid.eps": 1e-2}]
     + [{"controller.mpc.q_angle": 4000.0, "controller.mpc.q_rate": 100.0,
         "controller.hybrid.eps": 1e-3, "controller.hybrid.hysteresis": 0.0,
         "controller.hybrid.dwell": 0.0},

@@ -37,8 +37,9 @@ from .stats import _ci
 if TYPE_CHECKING:  # a knob is the registry's (studies.controllers.Knob); any alike will do
     from hycosim.studies.controllers import Knob
 
-__all__ = ["Certificate", "SearchResult", "Tried", "beats", "beats_both", "certify",
-           "distribution", "hypervolume", "joint_moves", "local_moves", "margin", "midpoint",
+__all__ = ["Certificate", "SearchResult", "Tried", "beats", "beats_both", "both_margin",
+           "certify", "distribution", "hypervolume", "joint_moves", "local_moves", "margin",
+           "midpoint",
            "moved", "pareto_front", "polish", "search", "simplify", "thin"]
 
 #: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
@@ -514,6 +515,16 @@ def margin(p: Tried, front: Sequence[Tried]) -> float:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if gap(mid) > 0 else (lo, mid)
     return 0.5 * (lo + hi)
+
+
+def both_margin(p: Tried, front: Sequence[Tried]) -> float:
+    """:func:`margin` as :func:`beats_both` counts it: no further than the frontier's
+    dearest effort, beyond which the curve's flat extension is no frontier to beat in
+    effort (a tuning dearer than all of it is better at most in error). ``beats_both(p,
+    front, tol)`` holds where ``both_margin(p, front) > log(1 + tol)``."""
+    if not p.ok or not front or not p.x > 0:
+        return -math.inf
+    return min(margin(p, front), math.log(max(q.x for q in front) / p.x))
 
 
 def simplify(front: Sequence[Tried], tol: float = 0.01, most: int | None = None

@@ -14,6 +14,7 @@ from hycosim.studies.paper.search import (
     Tried,
     beats,
     beats_both,
+    both_margin,
     margin,
     midpoint,
     simplify,
@@ -61,6 +62,26 @@ def test_margin_is_the_common_factor_onto_the_curve():
     q = _pt(0.5, 0.77 * math.exp(-0.1))
     assert margin(q, front) == pytest.approx(0.1, abs=1e-9)
     assert margin(Tried({}, None), front) == -math.inf
+
+
+def test_the_both_margin_stops_at_the_frontiers_dearest_effort():
+    # what the study reports as the best hand tuning's margin: as beats_both counts it
+    front = _hyperbola([1.0, 2.0, 4.0])
+    # dearer than the whole frontier with half its error: margin() says +69 % (the flat
+    # extension), yet it beats no point in effort: at best it is the dearest point's match
+    q = _pt(5.0, 0.5 * 0.77 / 4.0)
+    assert margin(q, front) == pytest.approx(math.log(2.0), abs=1e-9)
+    assert both_margin(q, front) == pytest.approx(math.log(4.0 / 5.0), abs=1e-12)
+    assert not beats_both(q, front, tol=0.0)
+    # inside the curve's range both agree, and beats_both(tol) is both_margin > log(1 + tol)
+    for t in (-0.1, 0.01, 0.03, 0.15):
+        q = _pt(1.7, 0.77 * math.exp(-2 * t) / 1.7)
+        assert both_margin(q, front) == pytest.approx(t, abs=1e-9)
+        assert beats_both(q, front) == (both_margin(q, front) > math.log(1.02))
+    # a point near the dearest end: its margin is cut where its effort reaches the end
+    q = _pt(3.9, 0.5 * 0.77 / 3.9)
+    assert both_margin(q, front) == pytest.approx(math.log(4.0 / 3.9), abs=1e-12)
+    assert both_margin(Tried({}, None), front) == -math.inf
 
 
 def test_simplify_keeps_the_fewest_points_within_its_tolerance():
