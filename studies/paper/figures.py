@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import textwrap
 from pathlib import Path
 
@@ -373,6 +374,24 @@ def _scaled(ax, pts, bars: str = "y") -> None:
                    y=_extent(pts, "y") if "y" in bars else [p["y"] for p in pts])
 
 
+def _zoom(ax, xs: list[float], ys: list[float], pad: float = 0.08) -> None:
+    """Limit ``ax`` to the values ``xs``, ``ys`` with a margin of ``pad`` of their span
+    (of its logarithm on a log axis, which a linear margin would push below zero)."""
+    for vals, scale, setlim in ((xs, ax.get_xscale(), ax.set_xlim),
+                                (ys, ax.get_yscale(), ax.set_ylim)):
+        v = np.asarray(vals, dtype=float)
+        v = v[np.isfinite(v) & ((v > 0) if scale == "log" else True)]
+        if not len(v):
+            continue
+        lo, hi = float(v.min()), float(v.max())
+        if scale == "log":
+            f = (hi / lo) ** pad if hi > lo else 1.2
+            setlim(lo / f, hi * f)
+        else:
+            d = pad * (hi - lo or abs(hi) or 1.0)
+            setlim(lo - d, hi + d)
+
+
 def _short(tuning: str) -> str:
     """A tuning's first setting, short enough to label a point."""
     return tuning.split(",")[0].replace("q_angle=", "q ").replace("lqr_q_angle=", "lqr q ")
@@ -433,7 +452,7 @@ def _switching_panel(ax, rows: list[dict], scen: str, regime: str) -> None:
     for k in ("hybrid", "sw_constraint", "sw_disturbance", "sw_random"):
         pts = points(rows, scen, k)
         _draw_front(ax, pts, k, plan.arch(k).label, k == "hybrid")
-        sw += pts
+        sw += pareto(pts)  # the zoom: onto the laws' frontiers
     ends = [[p for p in points(rows, scen, k) if p["tuning"] == t]
             for k, t in (("mpc", "q_angle=1000, q_rate=10"), ("tube", "lqr_q_angle=2000"))]
     extra_x, extra_y = [], []
@@ -454,7 +473,6 @@ def _switching_panel(ax, rows: list[dict], scen: str, regime: str) -> None:
     xv = [p["x"] for p in sw] + extra_x
     if xv:
         x0, x1 = min(xv), max(xv)
-        pad = 0.06 * (x1 - x0 or abs(x1) or 1.0)
         fx = np.array([p["x"] for p in fixed])
         fy = np.array([p["y"] for p in fixed])
         inside = list(fy[(fx >= x0) & (fx <= x1)])
@@ -462,10 +480,7 @@ def _switching_panel(ax, rows: list[dict], scen: str, regime: str) -> None:
             inside += list(np.interp([x0, x1], fx, fy))
         yv = _extent(sw, "y") + extra_y + inside
         set_scales(ax, x=xv, y=yv)
-        ax.set_xlim(x0 - pad, x1 + pad)
-        y0, y1 = min(yv), max(yv)
-        ypad = 0.08 * (y1 - y0 or abs(y1) or 1.0)
-        ax.set_ylim(y0 - ypad, y1 + ypad)
+        _zoom(ax, [x0, x1], yv, pad=0.06)
     ax.grid(alpha=0.3, which="both")
     ax.set_xlabel("RMS torque rate [N m/s]")
     ax.set_ylabel("RMS attitude error after onset [rad]")
@@ -482,7 +497,9 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
     time-sharing curve of MPC and tube. Every axis is linear unless its range spans
     :data:`~studies.figures.LOG_RATIO`; legends sit in a column of their own."""
     from . import plan
-    from .frontier import points
+    from .claims import _tried
+    from .frontier import pareto, points
+    from .search import both_margin
 
     scen, title = plan.REGIMES[regime]
     fig = P.figure(figsize=(21, 10.5))
@@ -497,32 +514,41 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
     used: set[int] = set()
     ns: list[int] = []
     for ax, x, y, xl, yl in panels:
-        drawn = []
+        drawn, fronts = [], []
         for k in [*plan.FIXED, "hybrid"]:
             pts = points(rows, scen, k, x, y)
             _draw_front(ax, pts, k, plan.arch(k).label, k == "hybrid")
             drawn += pts
+            fronts += pareto(pts)
         for p in drawn:
             used |= set(p["by_seed"])
             ns.append(p["n"])
-        _scaled(ax, drawn)
+        # onto the frontiers: a tuning far off them (one that barely controls) would
+        # squash them into a corner
+        _scaled(ax, fronts)
+        _zoom(ax, [p["x"] for p in fronts], _extent(fronts, "y"))
         ax.set_xlabel(xl), ax.set_ylabel(yl), ax.grid(alpha=0.3, which="both")
     axs[0][0].set_title("every fixed architecture and the hybrid", fontsize=9)
     seeds = seeds_label(used)
-    ax = axs[0][1]  # the zoom: the paper's three controllers
+    ax = axs[0][1]  # the zoom: the paper's three controllers' frontiers
     near = []
     for k in ("mpc", "tube", "hybrid"):
         pts = points(rows, scen, k)
         _draw_front(ax, pts, k, plan.arch(k).label, k == "hybrid", bars="xy")
-        near += pts
-    named: dict[tuple[float, float], list[str]] = {}  # the retuned MPCs; one label a place
-    for p in points(rows, scen, "mpc"):
-        named.setdefault((round(p["x"], 9), round(p["y"], 12)), []).append(_short(p["tuning"]))
+        near += pareto(pts)
+    # the hand-tuned MPCs that come within 5 % of its frontier in both error and effort
+    # (what the study's hand check judges), labelled; one label a place
+    front = [_tried(p) for p in pareto(points(rows, scen, "mpc"))]
+    named: dict[tuple[float, float], list[str]] = {}
+    for p in points(rows, scen, "mpc", roles=("hand",)):
+        if front and both_margin(_tried(p), front) > math.log(0.95):
+            named.setdefault((round(p["x"], 9), round(p["y"], 12)),
+                             []).append(_short(p["tuning"]))
     for (px, py), names in named.items():
         ax.annotate(" = ".join(names), (px, py), fontsize=6.5, xytext=(-5, -10),
                     textcoords="offset points", color=plan.arch("mpc").style[0], ha="right")
-    ax.margins(x=0.08)  # room for the tuning labels left of the points
     _scaled(ax, near, bars="xy")
+    _zoom(ax, _extent(near, "x"), _extent(near, "y"))
     ax.set_xlabel("RMS torque rate [N m/s]"), ax.set_ylabel("RMS attitude error after onset [rad]")
     ax.grid(alpha=0.3, which="both")
     ax.set_title("zoom: MPC, tube-MPC and hybrid (bars: 95 % CI in both coordinates)",
