@@ -202,6 +202,11 @@ def check_size(n: int, directed: bool, allow: bool = False) -> None:
                          f"(--allow-large lifts it).")
 
 
+#: Threads of :func:`answering` left running in native code when a signal interrupted the
+#: wait (``hycosim`` ends its process without finalising the interpreter while one lives).
+ABANDONED: list = []
+
+
 def answering(fn, *args):
     """``fn(*args)`` in a thread of its own while this one waits: a long LAPACK call
     (the dense spectrum of a large graph) holds the thread that makes it for minutes, and
@@ -219,8 +224,14 @@ def answering(fn, *args):
 
     t = threading.Thread(target=work, name="hycosim-stability", daemon=True)
     t.start()
-    while t.is_alive():
-        t.join(0.1)
+    try:
+        while t.is_alive():
+            t.join(0.1)
+    except BaseException:
+        # still inside LAPACK: the interpreter's finalisation must not run beside it (its
+        # arrays freed under it: a segfault at exit); the command line ends the process
+        ABANDONED.append(t)
+        raise
     if "error" in got:
         raise got["error"]
     return got["value"]

@@ -247,11 +247,12 @@ def _wait_for_progress(p: subprocess.Popen, percent: float) -> None:
 
 def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trace(tmp_path):
     # 1200 s of flight (seconds of stepping even at 300x real time), signalled at 10 %
-    # (SIGINT) and 3 % (SIGTERM) of its steps.
-    runs = {signal.SIGINT: _start(tmp_path / "int", 1200), signal.SIGTERM:
-            _start(tmp_path / "term", 1200)}
-    for sig, p in runs.items():
-        _wait_for_progress(p, 10.0 if sig == signal.SIGINT else 3.0)
+    # (SIGINT) and 3 % (SIGTERM) of its steps; one after the other, so neither runs on
+    # unwatched while the other is waited for (it could finish first: a race).
+    runs = {}
+    for sig, name, percent in ((signal.SIGINT, "int", 10.0), (signal.SIGTERM, "term", 3.0)):
+        p = runs[sig] = _start(tmp_path / name, 1200)
+        _wait_for_progress(p, percent)
         p.send_signal(sig)
     for sig, p in runs.items():
         rest = p.communicate(timeout=60)[1].decode().split("\r")[-1].splitlines()

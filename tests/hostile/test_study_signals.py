@@ -51,13 +51,19 @@ def _table(path: Path) -> list[dict]:
     return rows
 
 
+def _stores(work: Path) -> dict[str, list[bytes]]:
+    """The rows of each frontier sweep's row store (the regimes' sweeps run at once, so
+    each store grows on its own)."""
+    return {s.parent.name: s.read_bytes().splitlines()
+            for s in sorted(work.glob("sweeps/*/runs.jsonl"))}
+
+
 def _kept(work: Path) -> tuple[dict[str, int], list[bytes]]:
     """What an interrupted study kept: each recorded detail run's trace (its mtime) and
     the rows of every frontier sweep's row store."""
     details = {p.stem: (work / "runs" / p.stem / "trace.npz").stat().st_mtime_ns
                for p in (work / ".book" / "details").glob("[!.]*.json")}  # (not a write)
-    stores = sorted(work.glob("sweeps/*/runs.jsonl"))
-    return details, [line for s in stores for line in s.read_bytes().splitlines()]
+    return details, [line for rows in _stores(work).values() for line in rows]
 
 
 def _under_way(work: Path) -> bool:
@@ -114,6 +120,7 @@ def test_a_signal_stops_the_study_within_5_s_and_resume_gives_the_uninterrupted_
     assert _files(out) == before  # the earlier study, untouched
     first, rows = _kept(work)
     assert first and rows
+    stores = _stores(work)
 
     p = _study("--out", str(out), "--resume", "--workers", "2")
     wait_until(lambda: p.poll() is not None or len(_kept(work)[1]) > len(rows) + 10, 600,
@@ -125,7 +132,9 @@ def test_a_signal_stops_the_study_within_5_s_and_resume_gives_the_uninterrupted_
     assert _files(out) == before
     details, more = _kept(work)
     assert {k: details[k] for k in first} == first  # the kept detail runs were not rerun
-    assert more[:len(rows)] == rows  # nor the kept frontier runs
+    # nor the kept frontier runs: each store's rows are where they were, the new after them
+    grown = _stores(work)
+    assert all(grown[k][:len(v)] == v for k, v in stores.items()) and len(more) > len(rows)
 
     p = _study("--out", str(out), "--resume", "--workers", "2")
     _, err = p.communicate(timeout=900)

@@ -7,11 +7,16 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 from hycosim.studies.paper import plan
 from hycosim.studies.paper.claims import verdict_line
 from hycosim.studies.paper.runs import SUMMARY_NAMES, read_table
+
+from tests.helpers import ROOT
 
 DURATION = 6.0
 
@@ -65,9 +70,16 @@ def test_every_claim_carries_its_one_line_verdict(study):
         assert v == verdict_line({k: x for k, x in c.items() if k != "verdict"})
 
 
-def test_the_provenance_gives_the_studys_cpu_per_agent_step_and_by_phase(study):
-    out, _ = study
+def test_the_provenance_gives_the_studys_cpu_per_agent_step_and_by_phase(tmp_path):
+    # from the command line, as the study is run: in a longer-lived process (this one) the
+    # children of earlier work reaped during the study land in its CPU (getrusage cannot
+    # tell them apart), and the phases could not add up to it
+    out = tmp_path / "study"
+    subprocess.run([sys.executable, "-m", "hycosim.studies.cli", "study", "paper", "--quick",
+                    "--duration", "3", "--out", str(out)], cwd=ROOT, check=True,
+                   env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True)
     prov = json.loads((out / "provenance.json").read_text())
+    assert prov["compute_total"]["phases_cpu_s"]["start-up: imports, options (this process)"] > 0
     for rec in (prov["compute"], prov["compute_total"]):
         assert rec["agent_steps"] > 0 and rec["cpu_s"] > 0
         assert rec["cpu_us_per_agent_step"] == pytest.approx(
