@@ -65,9 +65,12 @@ class Phases:
 def cpu_seconds() -> float:
     """CPU seconds (user and system) of this process since it started, of its children
     that have ended, and of those still running (Linux)."""
+    # the running children first: multiprocessing.active_children() joins the ended ones,
+    # whose CPU then lands in RUSAGE_CHILDREN (read the other way round, it was in neither)
+    live = _live_children_s()
     own = resource.getrusage(resource.RUSAGE_SELF)
     done = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + done.ru_utime + done.ru_stime + _live_children_s()
+    return own.ru_utime + own.ru_stime + done.ru_utime + done.ru_stime + live
 
 
 def _steps(duration: float, dt: float) -> int:

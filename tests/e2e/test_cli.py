@@ -245,13 +245,16 @@ def _wait_for_progress(p: subprocess.Popen, percent: float) -> None:
             return
 
 
+DURATION = 18000.0
+
+
 def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trace(tmp_path):
-    # 1200 s of flight (seconds of stepping even at 300x real time), signalled at 10 %
-    # (SIGINT) and 3 % (SIGTERM) of its steps; one after the other, so neither runs on
-    # unwatched while the other is waited for (it could finish first: a race).
+    # 18000 s of flight (seconds of stepping at 1000x real time; 1200 s stepped in 1.2 s,
+    # before its first progress line), signalled at 10 % (SIGINT) and 3 % (SIGTERM) of its
+    # steps; one after the other, so neither runs on unwatched while the other is waited for
     runs = {}
     for sig, name, percent in ((signal.SIGINT, "int", 10.0), (signal.SIGTERM, "term", 3.0)):
-        p = runs[sig] = _start(tmp_path / name, 1200)
+        p = runs[sig] = _start(tmp_path / name, DURATION)
         _wait_for_progress(p, percent)
         p.send_signal(sig)
     for sig, p in runs.items():
@@ -260,7 +263,7 @@ def test_sigint_and_sigterm_stop_at_a_step_boundary_with_a_loadable_partial_trac
         assert p.returncode == 128 + sig
         s = _strict(out / "summary.json")
         assert s["status"] == "interrupted" and s["signal"] == sig.name
-        assert 0 < s["t_reached"] < 1200
+        assert 0 < s["t_reached"] < DURATION
         first = next(line for line in rest if line.startswith("hycosim"))
         assert first == (f"hycosim run: interrupted by {sig.name} at t = {s['t_reached']:.6g} s "
                          f"(partial trace in {out})")
