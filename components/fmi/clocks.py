@@ -53,17 +53,23 @@ class ClockInfo:
         return self.variability in PERIODIC
 
 
-def read_clocks(path: str | Path) -> dict[str, ClockInfo]:
-    """The Clock variables of the FMI 3.0 FMU ``path`` by name (none for FMI 1.0/2.0)."""
+def description_root(path: str | Path):
+    """The root element of the FMU ``path``'s modelDescription.xml, for the FMI 3.0
+    attributes fmpy does not read (no entities, no network); FMUError if it cannot be read."""
     from lxml import etree
 
     try:
         with zipfile.ZipFile(path) as z:
             text = z.read("modelDescription.xml")
-        root = etree.fromstring(text, etree.XMLParser(resolve_entities=False,
-                                                       no_network=True))
+        return etree.fromstring(text, etree.XMLParser(resolve_entities=False,
+                                                      no_network=True))
     except Exception as exc:  # noqa: BLE001 - read_description read it already
         raise FMUError(f"{str(path)!r}: the modelDescription cannot be read: {exc}") from None
+
+
+def read_clocks(path: str | Path) -> dict[str, ClockInfo]:
+    """The Clock variables of the FMI 3.0 FMU ``path`` by name (none for FMI 1.0/2.0)."""
+    root = description_root(path)
     variables = root.find("ModelVariables")
     out: dict[str, ClockInfo] = {}
     if root.get("fmiVersion", "").split(".")[0] != "3" or variables is None:

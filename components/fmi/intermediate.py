@@ -32,13 +32,14 @@ the FMU's C frames: it is kept and raised when ``fmi3DoStep`` has returned.
 from __future__ import annotations
 
 import math
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from hycosim.automaton.exceptions import FMUError, ParameterError
+
+from .clocks import description_root
 
 if TYPE_CHECKING:
     from .ports import _FMUHost
@@ -51,15 +52,7 @@ __all__ = ["FMUIntermediate", "read_intermediate"]
 def read_intermediate(path: str | Path) -> frozenset[str]:
     """The names of the variables an FMI 3.0 modelDescription declares
     ``intermediateUpdate="true"`` (fmpy does not read the attribute)."""
-    from lxml import etree
-
-    try:
-        with zipfile.ZipFile(path) as z:
-            text = z.read("modelDescription.xml")
-        root = etree.fromstring(text, etree.XMLParser(resolve_entities=False,
-                                                       no_network=True))
-    except Exception as exc:  # noqa: BLE001 - read_description read it already
-        raise FMUError(f"{str(path)!r}: the modelDescription cannot be read: {exc}") from None
+    root = description_root(path)
     variables = root.find("ModelVariables")
     if variables is None:
         return frozenset()
