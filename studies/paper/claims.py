@@ -474,6 +474,8 @@ def convergence_table(rows: list[dict]) -> list[dict]:
                 "evaluations": rec["evaluations"] if rec else 0,
                 "front_size": rec["front_size"] if rec else len(front),
                 "certified": rec["converged"] if rec else None,
+                # 0 for a search stored before its certificate moved every knob far
+                "far_moves": rec.get("certificate_reach", 0) if rec else 0,
                 "failed_in_search": rec["failed"] if rec else 0,
                 "validation_lost": (rec.get("validation") or {}).get("lost") if rec else None,
                 "points": len(front), "checks": len(checks), "checks_beating": len(beaten),

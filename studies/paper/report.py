@@ -319,8 +319,9 @@ def search_blocks(search: dict) -> list:
             f"seem better), and the stored points are the fewest whose curve passes within "
             f"{100 * meta.get('store_tol', 0.01):g} % of every frontier point of the search. "
             f"A frontier counts as converged when its search's certificate held on the "
-            f"training seeds (nothing its sampler, a one-knob move or a joint move proposed "
-            f"beat it by 2 % with a paired interval), no joint move around one of its points "
+            f"training seeds (nothing its sampler, a one-knob move by 1.5 or a joint move "
+            f"proposed beat it by 2 % with a paired interval; in the searches marked 'far', "
+            f"nor a move of one knob to either end of its range or a decade away), no joint move around one of its points "
             f"beats it on the study's seeds, and no hand tuning beats it by more than 2 % in "
             f"both error and effort (checked for {' and '.join(plan.CHECKED)}, the "
             f"frontiers the answer rests on; 'best' is how far the best hand tuning lies "
@@ -330,7 +331,8 @@ def search_blocks(search: dict) -> list:
             f"{100 * fam['alpha']:.0f} % family-wise.")
     rows = [[c["regime"], c["label"], "search" if c["searched"] else "hand grid",
              c["evaluations"] or "-", c["front_size"],
-             {None: "-", True: "held", False: "**failed**"}[c["certified"]],
+             {None: "-", True: "held", False: "**failed**"}[c["certified"]]
+             + (" (far)" if c.get("far_moves") else ""),
              "-" if c.get("validation_lost") is None else c["validation_lost"],
              f"{c['checks_beating']} of {c['checks']}" if c["checks"] else "-",
              f"{c['hand_beating']} of {c['hand']}" + (

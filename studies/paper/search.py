@@ -39,7 +39,7 @@ if TYPE_CHECKING:  # a knob is the registry's (studies.controllers.Knob); any al
 
 __all__ = ["Certificate", "SearchResult", "Tried", "beats", "beats_both", "both_margin",
            "certify", "distribution", "hypervolume", "joint_moves", "local_moves", "margin",
-           "midpoint",
+           "midpoint", "reach_moves",
            "moved", "pareto_front", "polish", "search", "simplify", "thin"]
 
 #: An evaluation: tunings -> per tuning {seed: (effort, error)}, or None where it failed.
@@ -580,8 +580,35 @@ def local_moves(front: Sequence[Tried], knobs: Sequence[Knob], factor: float = 1
                 continue
             for up in (True, False):
                 o = {**p.overrides, k.key: moved(k, p.overrides[k.key], factor, up)}
-                key = tuple(sorted((a, repr(b)) for a, b in o.items()))
+                key = _key(o)
                 if o != p.overrides and key not in seen:
+                    seen.add(key)
+                    out.append(o)
+    return out
+
+
+def reach_moves(front: Sequence[Tried], knobs: Sequence[Knob], decade: float = 10.0
+                ) -> list[dict]:
+    """Every frontier point with each knob moved far, alone: to either end of its range
+    and, on a log knob, a ``decade`` up and down (a categorical knob to its first and
+    last choice). The moves a hand tuner makes before the fine ones, and the ones a
+    search polished around its own points never tries: regime g's hybrid gained 9.7 %
+    in both error and effort from its guard's ``eps`` at the range's end."""
+    out, seen = [], set()
+    for p in front:
+        for k in knobs:
+            if k.key not in p.overrides:
+                continue
+            v = p.overrides[k.key]
+            far = [k.choices[0], k.choices[-1]] if k.choices else [k.low, k.high]
+            if k.log and not k.choices:
+                far += [moved(k, v, decade, True), moved(k, v, decade, False)]
+            for w in far:
+                if not k.choices:
+                    w = int(round(w)) if k.integer else float(w)
+                o = {**p.overrides, k.key: w}
+                key = _key(o)
+                if w != v and key not in seen:
                     seen.add(key)
                     out.append(o)
     return out
@@ -609,21 +636,27 @@ def joint_moves(front: Sequence[Tried], knobs: Sequence[Knob], factor: float = 1
 
 def certify(result: SearchResult, evaluate: Evaluate, *, proposals: int = 8,
             factor: float = 1.5, tol: float = 0.02, anchors: int = 8, joint: int = 0,
-            joint_factor: float = 1.3, seed: int = 0,
+            joint_factor: float = 1.3, seed: int = 0, reach: int = 0,
             front: Sequence[Tried] | None = None) -> Certificate:
     """Try to beat the frontier: ``proposals`` further tunings from the search's sampler
     (when the result has one), :func:`local_moves` by ``factor`` of ``anchors`` frontier
-    points spread along it (:func:`thin`), and ``joint`` random joint moves within
+    points spread along it (:func:`thin`), :func:`reach_moves` (every knob to its range's
+    ends and a decade away) of ``reach`` of them, and ``joint`` random joint moves within
     ``joint_factor`` (:func:`joint_moves`, seeded by ``seed``) of each of the frontier's
     shape points (:func:`simplify`, at most 12): the study's own check around its stored
     points, on the search's seeds. The frontier is converged when none beats it
     (:func:`beats` with ``tol``).
 
     ``front`` (default: the result's) is the frontier to challenge, e.g. the frontier
-    re-evaluated on other seeds; ``evaluate`` then runs on those seeds too.
+    re-evaluated on other seeds; ``evaluate`` then runs on those seeds too. Against the
+    result's own frontier a move the search already evaluated is not run again (its runs
+    are the same, and it is not on the frontier: it cannot beat it).
     """
+    own = front is None
     front = list(result.front if front is None else front)
     tunings = local_moves(thin(front, anchors), result.knobs, factor)
+    if reach:
+        tunings += reach_moves(thin(front, reach), result.knobs)
     if joint:
         shape, _ = simplify(front, 0.002, 12)
         tunings += joint_moves([p for p in shape for _ in range(joint)], result.knobs,
@@ -632,6 +665,9 @@ def certify(result: SearchResult, evaluate: Evaluate, *, proposals: int = 8,
         dists = {k.key: distribution(k) for k in result.knobs}
         tunings += [{**result.fixed, **result.study.ask(dists).params}
                     for _ in range(proposals)]
+    if own:
+        done = {_key(t.overrides) for t in result.tried}
+        tunings = [t for t in tunings if _key(t) not in done]
     got = evaluate(tunings) if tunings else []
     challengers = [Tried(o, b, "challenge") for o, b in zip(tunings, got, strict=True)]
     beaten = [(c, f) for c in challengers if (f := beats(c, front, tol)) is not None]

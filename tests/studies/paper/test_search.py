@@ -20,6 +20,7 @@ from hycosim.studies.paper.search import (
     local_moves,
     margin,
     pareto_front,
+    reach_moves,
     search,
 )
 from hycosim.studies.paper.stats import Family, holm, p_below_zero
@@ -235,3 +236,41 @@ def test_p_below_zero_is_scipys_one_sided_paired_test():
                                                 rel=1e-12)
     assert p_below_zero([-0.5] * 4) == 0.0 and p_below_zero([0.5] * 4) == 1.0
     assert math.isnan(p_below_zero([-1.0]))
+
+
+def test_reach_moves_take_each_knob_to_its_ends_and_a_decade_away():
+    knobs = (Knob("a", 0.0, 1.0), Knob("b", 0.01, 100.0, log=True),
+             Knob("n", 2, 40, integer=True), Knob("c", choices=(1, 2, 3)))
+    p = Tried({"a": 0.5, "b": 1.0, "n": 10, "c": 2, "fixed": "x"}, {0: (1.0, 1.0)})
+    moves = reach_moves([p], knobs)
+    changed = [{k: m[k] for k in "abnc" if m[k] != p.overrides[k]} for m in moves]
+    assert all(len(c) == 1 and m["fixed"] == "x" for c, m in zip(changed, moves, strict=True))
+    assert sorted(c["a"] for c in changed if "a" in c) == [0.0, 1.0]
+    assert sorted(c["b"] for c in changed if "b" in c) == pytest.approx([0.01, 0.1, 10.0, 100.0])
+    assert sorted(c["n"] for c in changed if "n" in c) == [2, 40]
+    assert sorted(c["c"] for c in changed if "c" in c) == [1, 3]
+    # at a range's end, the move to that end is no move, and a decade clipped to it no other
+    q = Tried({**p.overrides, "b": 100.0}, {0: (1.0, 1.0)})
+    assert sorted(m["b"] for m in reach_moves([q], knobs) if m["b"] != 100.0
+                  ) == pytest.approx([0.01, 10.0])
+
+
+def test_the_certificate_reaches_a_gain_far_from_the_frontier_that_small_moves_miss():
+    # error falls only where b is near its range's top (a cliff at b = 5): moves by 1.5
+    # from b = 1 never see it, the far moves do; evaluations the search made are not rerun
+    knobs = (Knob("a", 0.0, 1.0), Knob("b", 0.1, 10.0, log=True))
+
+    def evaluate(tunings):
+        return [{s: (t["a"] + 0.01 * s, (1 - t["a"]) * (0.5 if t["b"] > 5 else 1.0) + 1.0
+                     + 0.01 * s) for s in SEEDS} for t in tunings]
+
+    # the last start is a far move of the second (b to its range's bottom), of equal runs
+    start = [{"a": a, "b": 1.0} for a in (0.2, 0.5, 0.8)] + [{"a": 0.5, "b": 0.1}]
+    res = search(knobs, evaluate, budget=4, batch=4, seed=0, start=start, explore=1.0)
+    assert start[3] in reach_moves(res.front, knobs)
+    near = certify(res, evaluate, proposals=0, anchors=3)
+    assert near.converged
+    far = certify(res, evaluate, proposals=0, anchors=3, reach=3)
+    assert not far.converged and all(c.overrides["b"] > 5 for c, _ in far.beaten)
+    # a move the search already evaluated is not run again
+    assert not any(c.overrides in start for c in far.challengers)
