@@ -61,13 +61,14 @@ STORE_TOL = 0.01
 #: ``law_cap``; the anchors of :func:`anchors` on top), the batch, the polish's walkers,
 #: the certificate's anchors (single moves by 1.5), its far anchors (every knob to its
 #: range's ends and a decade away: :func:`studies.paper.search.reach_moves`), joint moves
-#: per shape point and sampler proposals, and how many certificate rounds a search may take (a beaten frontier absorbs
-#: its challengers, is polished from them for at most ``refine`` evaluations and is
-#: challenged again; the last round's outcome is the one stored, its challengers absorbed
-#: too). Six rounds: (b)'s MPC, beaten after four, is certified in its fifth.
+#: per shape point and sampler proposals, and how many certificate rounds a search may
+#: take (a beaten frontier absorbs its challengers, is polished from them for at most
+#: ``refine`` evaluations and is challenged again; the last round's outcome is the one
+#: stored, its challengers absorbed too). Six rounds: (b)'s MPC, beaten after four, is
+#: certified in its fifth.
 BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
-                    "walkers": 6, "anchors": 3, "reach": 3, "proposals": 8, "joint": 2, "rounds": 6,
-                    "refine": 48},
+                    "walkers": 6, "anchors": 3, "reach": 3, "proposals": 8, "joint": 2,
+                    "rounds": 6, "refine": 48},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
 
@@ -364,10 +365,11 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
     rounds; ``rounds``: how many certificates were tried, the last one's outcome stored;
     ``val``: :func:`validate`'s outcome; ``refined``: the polish's evaluations between
     certificate rounds; ``reach``: the frontier points each round moved far,
-    ``certificate_reach``, 0 in records stored before the far moves). A point's ``x`` and ``y`` are its means on the
-    training seeds, ``x_val`` and ``y_val`` on the validation seeds. A certificate that
-    failed its last round had its challengers absorbed (``beaten``: those that beat the
-    frontier before, now on it); a converged one's are not part of the result."""
+    ``certificate_reach``, 0 in records stored before the far moves). A point's ``x`` and
+    ``y`` are its means on the training seeds, ``x_val`` and ``y_val`` on the validation
+    seeds. A certificate that failed its last round had its challengers absorbed
+    (``beaten``: those that beat the frontier before, now on it); a converged one's are
+    not part of the result."""
     extra = [] if not cert.converged else cert.challengers
     return {"evaluations": len(res.tried) + len(extra),
             "search_evaluations": searched, "certificate_rounds": rounds,
