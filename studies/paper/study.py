@@ -51,11 +51,13 @@ def register(sub) -> None:
 
     p = sub.add_parser("study", help="reproduce a study (paper)",
                        description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("name", choices=("paper", "fault", "tune"),
+    p.add_argument("name", choices=("paper", "fault", "tune", "challenge"),
                    help="the study to run: paper (the whole study), fault (the fault envelope "
                         "alone, in its full form: 20 seeds, 60 s after the fault, eta to 1e-3), "
                         "tune (every frontier by search on training seeds, into "
-                        "OUT/tunings.toml)")
+                        "OUT/tunings.toml), challenge (a hand tuner's attack on one stored "
+                        "frontier on the study's seeds: --regime R --arch A, into "
+                        "OUT/challenge_R_A.json)")
     p.add_argument("--out", default=None,
                    help="output folder (default runs/paper-study, runs/fault-envelope)")
     p.add_argument("--force", action="store_true",
@@ -83,9 +85,14 @@ def register(sub) -> None:
                    help="tune only: the search budget (studies/paper/tune.py BUDGETS; default "
                         "full, quick with --quick)")
     p.add_argument("--regime", action="append", default=None,
-                   help="tune only: a regime to search (repeatable; default all)")
+                   help="tune: a regime to search (repeatable; default all); challenge: the "
+                        "regime")
     p.add_argument("--arch", action="append", default=None,
-                   help="tune only: an architecture to search (repeatable; default all)")
+                   help="tune: an architecture to search (repeatable; default all); "
+                        "challenge: the architecture")
+    p.add_argument("--tunings", default=None,
+                   help="challenge only: the tunings file whose frontier to attack (default "
+                        "the study's, studies/paper/tunings.toml)")
     p.set_defaults(func=_cli)
 
 
@@ -104,6 +111,32 @@ def _tune_cli(args, sets: dict) -> int:
     return 0
 
 
+def _challenge_cli(args) -> int:
+    from hycosim.automaton.exceptions import ParameterError
+
+    from .challenge import challenge
+
+    for opt in ("regime", "arch"):
+        if len(getattr(args, opt) or ()) != 1:
+            raise ParameterError(f"`study challenge` needs exactly one `--{opt}`; got "
+                                 f"{getattr(args, opt)!r}")
+    out = Path(args.out or "runs/challenge")
+    res = challenge(out, args.regime[0], args.arch[0],
+                    tunings=Path(args.tunings) if args.tunings else None,
+                    workers=args.workers,
+                    progress=lambda line: print(line, file=sys.stderr, flush=True))
+    b = res["best"]
+    print(f"regime {res['regime']}, {res['arch']}: {res['evaluated']} tunings on seeds "
+          f"{res['seeds'][0]}-{res['seeds'][-1]} ({res['wall_s']:.0f} s, {res['cpu_s']:.0f} s "
+          f"CPU in worker processes); {res['beating']} beat the frontier by more than 2 % in "
+          f"both error and effort; best margin "
+          + ("-" if b is None else f"{100 * res['best_margin']:+.2f} % "
+             f"(effort {b['x']:.4g}, error {b['y']:.4g}: "
+             f"{plan.tuning_label(b['tuning'])})"))
+    print(f"report: {out / ('challenge_%s_%s.json' % (res['regime'], res['arch']))}")
+    return 0
+
+
 def _cli(args) -> int:
     from hycosim.studies.scenario import parse_set
 
@@ -111,6 +144,14 @@ def _cli(args) -> int:
     _refuse_foreign(args)
     if args.name == "tune":
         return _tune_cli(args, sets)
+    if args.name == "challenge":
+        if sets or args.dask or args.quick or args.force:
+            from hycosim.automaton.exceptions import ParameterError
+
+            raise ParameterError("`study challenge` takes only --regime, --arch, --tunings, "
+                                 "--out and --workers (it runs the stored frontier's own "
+                                 "scenario on the study's seeds)")
+        return _challenge_cli(args)
     if args.name == "fault":
         _refuse_for_fault(args)
         res = run_fault(Path(args.out or "runs/fault-envelope"), force=args.force,
@@ -138,24 +179,26 @@ def _cli(args) -> int:
     return 0
 
 
-#: Options that only one study takes.
-_ONLY = {"budget": "tune", "regime": "tune", "arch": "tune", "fault": "paper"}
+#: Options that only some studies take.
+_ONLY = {"budget": ("tune",), "regime": ("tune", "challenge"), "arch": ("tune", "challenge"),
+         "fault": ("paper",), "tunings": ("challenge",)}
 
 
 def _refuse_foreign(args) -> None:
     """An option of another study is refused, not ignored (``--fault`` is also fault's)."""
     from hycosim.automaton.exceptions import ParameterError
 
-    for opt, owner in _ONLY.items():
-        if getattr(args, opt) is not None and args.name != owner and not (
+    for opt, owners in _ONLY.items():
+        if getattr(args, opt) is not None and args.name not in owners and not (
                 opt == "fault" and args.name == "fault"):
+            whose = " and ".join(f"`study {o}`" for o in owners)
             raise ParameterError(f"`--{opt}` is not supported by `study {args.name}` (it is "
-                                 f"`study {owner}`'s); drop it; got {getattr(args, opt)!r}.")
+                                 f"{whose}'s); drop it; got {getattr(args, opt)!r}.")
     if args.resume and args.name != "paper":
         raise ParameterError(f"`--resume` is not supported by `study {args.name}` (it finishes "
                              f"an interrupted `study paper`); drop it.")
-    if args.name == "tune" and args.duration is not None:
-        raise ParameterError(f"`--duration` is not supported by `study tune` (the search runs "
+    if args.name in ("tune", "challenge") and args.duration is not None:
+        raise ParameterError(f"`--duration` is not supported by `study {args.name}` (it runs "
                              f"the regimes' own flights, which the study reports on); got "
                              f"{args.duration:g}.")
 

@@ -1,0 +1,84 @@
+"""studies.paper.challenge: the hand tuner's attack on a frontier, on a problem whose Pareto
+front is known in closed form, and its refusals (module and CLI)."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+from hycosim.automaton.exceptions import ParameterError
+from hycosim.studies.cli import main
+from hycosim.studies.controllers import Knob
+from hycosim.studies.paper.challenge import challenge, challenge_front
+
+SEEDS = range(5)
+KNOBS = (Knob("a", 0.0, 1.0), Knob("b", 0.01, 100.0, log=True))
+
+
+def evaluate(tunings):
+    """Effort a + (log b)^2, error 1 - a + (log b)^2 (+ a seed's offset, paired): the front
+    is effort + error = 1 at b = 1; a failure where a > 0.97."""
+    out = []
+    for t in tunings:
+        a, lb = t["a"], math.log(t["b"])
+        out.append(None if a > 0.97 else
+                   {s: (0.1 + a + lb * lb + 0.01 * s, 1.1 - a + lb * lb + 0.01 * s)
+                    for s in SEEDS})
+    return out
+
+
+def test_a_frontier_far_off_the_true_one_is_beaten_and_the_true_one_is_not():
+    # a frontier at b = 100, two decades off the front, on its range's end: moves by 1.5
+    # beat it by 20 % in both, the far ones (a decade down) by more than 100 %
+    off = [{"a": a, "b": 100.0} for a in (0.2, 0.5, 0.8)]
+    res = challenge_front(off, KNOBS, evaluate, rounds=1)
+    assert res["beating"] > 0 and res["best_margin"] > 1.0
+    assert res["best"]["tuning"]["b"] <= 10.0
+    # on the true front (b = 1, a spread finely) nothing beats it by 2 % in both: the
+    # best a tuner finds is a point of the same line, within the power law's bend
+    true = [{"a": a, "b": 1.0} for a in np.linspace(0.0, 0.95, 20)]
+    res = challenge_front(true, KNOBS, evaluate, hand=[{"a": 0.5, "b": 2.0}], rounds=2)
+    assert res["beating"] == 0 and res["best_margin"] < 0.02
+    assert [s["stage"] for s in res["stages"]] == [
+        "hand", "far, local, joint and grid moves", "climb 1 (step 1.5)", "climb 2 (step 1.25)"]
+    # a = 1 (a's range end, reached by the far moves) failed, and counts as failed
+    assert res["failed"] >= 1
+
+
+def test_challenge_refuses_what_it_cannot_attack(tmp_path):
+    with pytest.raises(ParameterError, match=r"`rounds` must be an int in \[0, 4\]; got 5"):
+        challenge_front([{"a": 0.5, "b": 1.0}], KNOBS, evaluate, rounds=5)
+    with pytest.raises(ParameterError, match="a frontier point fails on the challenge's seeds"):
+        challenge_front([{"a": 0.99, "b": 1.0}], KNOBS, evaluate)
+    with pytest.raises(ParameterError, match="`regime` must be one of .*; got 'z'"):
+        challenge(tmp_path, "z", "mpc")
+    with pytest.raises(ParameterError, match="`arch` must be one of .*; got 'nope'"):
+        challenge(tmp_path, "a", "nope")
+    empty = tmp_path / "tunings.toml"
+    empty.write_text('[meta]\nbudget = "full"\n', encoding="utf-8")
+    with pytest.raises(ParameterError, match=r"stores no search of 'mpc' in regime 'a'; got "
+                                             r"the architectures \[\]"):
+        challenge(tmp_path, "a", "mpc", tunings=empty)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["study", "challenge", "--arch", "mpc"],
+     r"`study challenge` needs exactly one `--regime`; got None"),
+    (["study", "challenge", "--regime", "a", "--regime", "b", "--arch", "mpc"],
+     r"`study challenge` needs exactly one `--regime`; got \['a', 'b'\]"),
+    (["study", "challenge", "--regime", "a", "--arch", "mpc", "--duration", "3"],
+     r"`--duration` is not supported by `study challenge`"),
+    (["study", "challenge", "--regime", "a", "--arch", "mpc", "--quick"],
+     r"`study challenge` takes only --regime, --arch, --tunings, --out and --workers"),
+    (["study", "paper", "--tunings", "x.toml"],
+     r"`--tunings` is not supported by `study paper` \(it is `study challenge`'s\)"),
+    (["study", "paper", "--regime", "a"],
+     r"`--regime` is not supported by `study paper` \(it is `study tune` and "
+     r"`study challenge`'s\)"),
+])
+def test_the_challenge_cli_refuses_options_it_cannot_honour(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hycosim study: error: ") and re.search(message, err)
