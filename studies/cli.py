@@ -114,11 +114,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _native_work_abandoned() -> bool:
-    """Whether a thread interrupted in native code still runs (a stability report's LAPACK
+    """Whether work interrupted in native code still runs (a stability report's LAPACK
     call, :data:`studies.stability_report.ABANDONED`): finalising the interpreter beside it
     can crash the process, so it ends with :func:`_end_process`."""
     mod = sys.modules.get("hycosim.studies.stability_report")
-    return bool(mod is not None and any(t.is_alive() for t in mod.ABANDONED))
+    return bool(mod is not None and any(not done.is_set() for done in mod.ABANDONED))
 
 
 def _end_process(rc: int) -> None:

@@ -202,8 +202,9 @@ def check_size(n: int, directed: bool, allow: bool = False) -> None:
                          f"(--allow-large lifts it).")
 
 
-#: Threads of :func:`answering` left running in native code when a signal interrupted the
-#: wait (``hycosim`` ends its process without finalising the interpreter while one lives).
+#: The work of :func:`answering` left running in native code when a signal interrupted the
+#: wait, as its ``finished`` events (``hycosim`` ends its process without finalising the
+#: interpreter while one is unset).
 ABANDONED: list = []
 
 
@@ -211,27 +212,37 @@ def answering(fn, *args):
     """``fn(*args)`` in a thread of its own while this one waits: a long LAPACK call
     (the dense spectrum of a large graph) holds the thread that makes it for minutes, and
     a signal must still reach the main thread within a fraction of a second (SIGINT,
-    SIGTERM: ``KeyboardInterrupt`` here; the daemon thread dies with the process)."""
+    SIGTERM: ``KeyboardInterrupt`` here; the daemon thread dies with the process).
+
+    The wait is on an event the work sets when it ends, not on ``Thread.join``: a join
+    interrupted by the signal's exception marks the thread as stopped while it still runs
+    (CPython 3.11's ``_wait_for_tstate_lock`` releases the running thread's lock when the
+    acquire is interrupted), so ``is_alive()`` said False beside a live LAPACK call and the
+    interpreter was finalised under it: a segfault at exit, one run in three."""
     import threading
 
     got: dict = {}
+    finished = threading.Event()
 
     def work() -> None:
         try:
             got["value"] = fn(*args)
         except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
             got["error"] = exc
+        finally:
+            finished.set()
 
     t = threading.Thread(target=work, name="hycosim-stability", daemon=True)
-    t.start()
     try:
-        while t.is_alive():
-            t.join(0.1)
+        t.start()
+        while not finished.wait(0.1):
+            pass
     except BaseException:
         # still inside LAPACK: the interpreter's finalisation must not run beside it (its
         # arrays freed under it: a segfault at exit); the command line ends the process
-        ABANDONED.append(t)
+        ABANDONED.append(finished)
         raise
+    t.join()
     if "error" in got:
         raise got["error"]
     return got["value"]

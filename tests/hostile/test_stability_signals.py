@@ -29,11 +29,9 @@ def _rss_mib(pid: int) -> float:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads Linux /proc")
-# An open defect, quarantined (not hidden: it runs, and XPASS says when it holds): in the
-# whole suite (3 of 3 runs on 2026-12-25, and once beside the CLI's signal tests) the process
-# ends in SIGSEGV (-11) just after its "interrupted by SIGTERM" line instead of exiting 143;
-# alone and beside a CPU hog it exited 143 (one run each). The cause is not found yet.
-@pytest.mark.xfail(strict=False, reason="SIGSEGV after SIGTERM in the whole suite (open)")
+# It ended in SIGSEGV one run in three (a join interrupted by the signal marked the LAPACK
+# thread as stopped, so the interpreter was finalised beside it): studies.stability_report
+# waits on an event of its own now.
 def test_sigterm_ends_stability_within_5_s_in_a_long_lapack_call(tmp_path):
     out = tmp_path / "o"
     # 7000 agents: the dense G is 374 MiB; with its copies (1.1 GiB, inside the limit) in

@@ -4,6 +4,8 @@ attitude certificate and malformed files."""
 from __future__ import annotations
 
 import json
+import signal
+import threading
 
 import networkx as nx
 import numpy as np
@@ -284,3 +286,36 @@ def test_the_report_of_the_chain_shows_what_was_analysed_and_how_to_redo_it(tmp_
     assert f"Reproduce with `{prov['command']}`." in md and prov["date"] in md
     rates = [m["decay_rate"] for m in data["modes"]]
     assert rates == sorted(rates)
+
+
+@pytest.mark.skipif(not hasattr(signal, "pthread_kill"), reason="needs pthread_kill")
+def test_an_interrupted_wait_leaves_its_running_work_marked_abandoned():
+    # the signal's exception lands in the wait: the work still runs, and the command line
+    # must know (a Thread.join interrupted there marked the thread as stopped: the
+    # interpreter was then finalised beside a live LAPACK call, a segfault at exit)
+    from hycosim.studies import cli as cli_mod
+    from hycosim.studies import stability_report as sr
+
+    release, started = threading.Event(), threading.Event()
+
+    def work():
+        started.set()
+        release.wait(30)
+        return 1
+
+    def interrupt():
+        started.wait(30)  # the main thread starting the work or waiting on it: both count
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    before = len(sr.ABANDONED)
+    threading.Thread(target=interrupt, daemon=True).start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            sr.answering(work)
+        assert len(sr.ABANDONED) == before + 1
+        assert cli_mod._native_work_abandoned()
+    finally:
+        release.set()
+    sr.ABANDONED[-1].wait(30)
+    assert not cli_mod._native_work_abandoned()
+    del sr.ABANDONED[before:]
