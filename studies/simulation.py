@@ -34,8 +34,8 @@ if TYPE_CHECKING:
     from .scenario import Scenario
 
 __all__ = ["AGENT_SIGNALS", "HANG_GRACE_S", "OPTIONAL_SIGNALS", "REFERENCE_SIGNAL",
-           "StopOnSignals", "agent_trace", "exited_run", "hung_run", "isolated_child",
-           "label_signals", "no_trace_summary",
+           "SignalWatch", "StopOnSignals", "agent_trace", "exited_run", "hung_run",
+           "isolated_child", "label_signals", "no_trace_summary",
            "simulate_interruptible", "simulate_isolated", "simulate_scenario",
            "simulate_tunings",
            "simulate_seeds"]
@@ -45,6 +45,64 @@ __all__ = ["AGENT_SIGNALS", "HANG_GRACE_S", "OPTIONAL_SIGNALS", "REFERENCE_SIGNA
 #: signal is taken as a hung call (an FMU's ``doStep`` that never returns) and the run is
 #: ended from the watching thread (:class:`StopOnSignals`).
 HANG_GRACE_S = 1.5
+
+
+class SignalWatch:
+    """SIGINT and SIGTERM to ``handle(signum, frame)`` in the main thread (a Python handler)
+    and, outside the interpreter's loop, each signal's number to ``watch(signum)`` in a
+    thread of its own: the C handler writes it to a pipe (:func:`signal.set_wakeup_fd`) that
+    the thread reads, so a main thread stuck in a native call that never returns is still
+    heard. Outside the main thread (where handlers cannot be set) it does nothing. The
+    watching thread blocks the signals itself, so they still reach the main thread at once.
+    """
+
+    def __init__(self, handle: Callable, watch: Callable[[int], None], name: str):
+        self._handle, self._watch_one, self._name = handle, watch, name
+        self._old: dict = {}
+        self._pipe: tuple[int, int] | None = None
+        self._old_fd = -1
+
+    @property
+    def armed(self) -> bool:
+        return self._pipe is not None
+
+    def __enter__(self) -> SignalWatch:  # noqa: PYI034
+        try:
+            self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT,
+                                                                     signal.SIGTERM)}
+        except ValueError:  # not the main thread: signals stay as they are
+            self._old = {}
+            return self
+        r, w = os.pipe()
+        os.set_blocking(w, False)  # the C handler must never block on it
+        self._pipe = (r, w)
+        self._old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        threading.Thread(target=self._watch, args=(r,), name=self._name, daemon=True).start()
+        return self
+
+    def _watch(self, r: int) -> None:
+        """The watching thread: each signal byte on ``r`` (EOF when the block ends)."""
+        with contextlib.suppress(AttributeError, ValueError, OSError):  # not for signals
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        while True:
+            try:
+                data = os.read(r, 64)
+            except OSError:
+                return
+            if not data:
+                os.close(r)
+                return
+            for signum in data:
+                if signum in (signal.SIGINT, signal.SIGTERM):
+                    self._watch_one(signum)
+
+    def __exit__(self, *exc) -> None:
+        if self._pipe is not None:
+            signal.set_wakeup_fd(self._old_fd)
+            os.close(self._pipe[1])  # the thread reads EOF and closes the read end
+            self._pipe = None
+        for s, h in self._old.items():
+            signal.signal(s, h)
 
 
 class StopOnSignals:
@@ -79,27 +137,14 @@ class StopOnSignals:
         self.exit_status: int | None = None  # the code native code passed to exit()
         #: Set by the simulation: the (trace, summary) of the run so far, or None.
         self.partial: Callable[[], tuple | None] | None = None
-        self._old: dict = {}
-        self._pipe: tuple[int, int] | None = None
-        self._old_fd = -1
+        self._signals = SignalWatch(self._handle, self._on_signal, "hycosim-signals")
         self._settled = threading.Event()
         self._lock = threading.Lock()
         self._taken = False  # the watching thread ends the run
 
     def __enter__(self) -> StopOnSignals:  # noqa: PYI034
         StopOnSignals.active.append(self)
-        try:
-            self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT,
-                                                                     signal.SIGTERM)}
-        except ValueError:  # not the main thread: signals stay as they are
-            self._old = {}
-            return self
-        r, w = os.pipe()
-        os.set_blocking(w, False)  # the C handler must never block on it
-        self._pipe = (r, w)
-        self._old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
-        threading.Thread(target=self._watch, args=(r,), name="hycosim-signals",
-                         daemon=True).start()
+        self._signals.__enter__()
         return self
 
     def _handle(self, signum, frame) -> None:
@@ -109,34 +154,23 @@ class StopOnSignals:
         elif first:
             raise KeyboardInterrupt
 
-    def _watch(self, r: int) -> None:
-        """The watching thread: each signal byte on ``r`` (EOF when the block ends)."""
-        # the signals themselves go to the main thread, at once, as without this thread
-        with contextlib.suppress(AttributeError, ValueError, OSError):
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        while True:
-            try:
-                data = os.read(r, 64)
-            except OSError:
+    def _on_signal(self, signum: int) -> None:
+        """The watching thread's part: stop the master, and end a run that has not returned
+        within the grace."""
+        if self._settled.is_set():
+            return
+        if self.signum is None:
+            self.signum = signum
+        master = self.master
+        if master is not None:
+            master.request_stop()
+        if self._settled.wait(self.grace):
+            return
+        with self._lock:
+            if self._settled.is_set():
                 return
-            if not data:
-                os.close(r)
-                return
-            for signum in data:
-                if signum not in (signal.SIGINT, signal.SIGTERM) or self._settled.is_set():
-                    continue
-                if self.signum is None:
-                    self.signum = signum
-                master = self.master
-                if master is not None:
-                    master.request_stop()
-                if self._settled.wait(self.grace):
-                    continue
-                with self._lock:
-                    if self._settled.is_set():
-                        continue
-                    self._taken = True
-                self._end(signum)
+            self._taken = True
+        self._end(signum)
 
     def _end(self, signum: int) -> None:
         """End a run that does not return: ``on_hang``, then the process."""
@@ -174,13 +208,9 @@ class StopOnSignals:
     def __exit__(self, *exc) -> None:
         with contextlib.suppress(ValueError):
             StopOnSignals.active.remove(self)
-        if self._pipe is not None:
+        if self._signals.armed:
             self.settle()
-            signal.set_wakeup_fd(self._old_fd)
-            os.close(self._pipe[1])  # the thread reads EOF and closes the read end
-            self._pipe = None
-        for s, h in self._old.items():
-            signal.signal(s, h)
+        self._signals.__exit__(*exc)
 
 
 _C_EXIT_HOOK: list = []  # the ctypes callback registered with the C library's atexit

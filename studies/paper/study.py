@@ -409,7 +409,7 @@ class _Signals:
     ``KeyboardInterrupt``, once, so that every ``with`` unwinds.
 
     The signal is also taken outside the interpreter's main loop (a wakeup file
-    descriptor watched by a thread, as :class:`studies.simulation.StopOnSignals` does):
+    descriptor watched by a thread, :class:`studies.simulation.SignalWatch`):
     when the study has not ended :attr:`GRACE_S` after it (the main thread stuck in a
     native call that never returns, an FMU plant's doStep), the thread calls
     ``on_hang(signum)``, which ends the process; the finished runs are on disk already.
@@ -423,23 +423,12 @@ class _Signals:
         self.master: Any = None
         self._settled = False  # the study is complete: a signal waits for its commit
         self._ended = threading.Event()
-        self._old: dict = {}
-        self._pipe: tuple[int, int] | None = None
-        self._old_fd = -1
+        from hycosim.studies.simulation import SignalWatch
+
+        self._signals = SignalWatch(self._handle, self._on_signal, "hycosim-study-signals")
 
     def __enter__(self) -> _Signals:
-        try:
-            self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT,
-                                                                     signal.SIGTERM)}
-        except ValueError:  # not the main thread: the caller's signals stay as they are
-            self._old = {}
-            return self
-        r, w = os.pipe()
-        os.set_blocking(w, False)  # the C handler must never block on it
-        self._pipe = (r, w)
-        self._old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
-        threading.Thread(target=self._watch, args=(r,), name="hycosim-study-signals",
-                         daemon=True).start()
+        self._signals.__enter__()
         return self
 
     def attach(self, master) -> None:
@@ -462,35 +451,19 @@ class _Signals:
         elif first and not self._settled:
             raise KeyboardInterrupt
 
-    def _watch(self, r: int) -> None:
-        with contextlib.suppress(AttributeError, ValueError, OSError):  # not for signals
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        while True:
-            try:
-                data = os.read(r, 64)
-            except OSError:
-                return
-            if not data:
-                os.close(r)
-                return
-            for signum in data:
-                if signum not in (signal.SIGINT, signal.SIGTERM):
-                    continue
-                self.stop.set(signum)
-                master = self.master
-                if master is not None:
-                    master.request_stop()
-                if not self._ended.wait(self.GRACE_S) and not self._settled:
-                    self.on_hang(signum)
+    def _on_signal(self, signum: int) -> None:
+        """The watching thread's part: stop everything, and end a study that has not ended
+        within the grace."""
+        self.stop.set(signum)
+        master = self.master
+        if master is not None:
+            master.request_stop()
+        if not self._ended.wait(self.GRACE_S) and not self._settled:
+            self.on_hang(signum)
 
     def __exit__(self, *exc) -> None:
         self._ended.set()
-        if self._pipe is not None:
-            signal.set_wakeup_fd(self._old_fd)
-            os.close(self._pipe[1])  # the thread reads EOF and closes the read end
-            self._pipe = None
-        for s, h in self._old.items():
-            signal.signal(s, h)
+        self._signals.__exit__(*exc)
 
 
 def _check_sets(sets: dict) -> None:
