@@ -19,6 +19,11 @@ Each tuning is judged as the study judges a hand tuning: how far it lies below t
 frontier in both error and effort at once (:func:`studies.paper.search.both_margin`;
 ``beats_both`` with 2 % is a margin over 2 %). The answer is the best margin and its
 tuning, with every evaluation, written as JSON.
+
+A climb on the study's seeds selects on those seeds: part of what it gains is their
+noise (the frontier was chosen on others). So the best tunings found, and the frontier,
+are run again on :data:`CONFIRM_SEEDS`, which neither the search nor the climb saw; their
+margin there (``confirmed``) is what a tuning really gains.
 """
 
 from __future__ import annotations
@@ -42,8 +47,13 @@ from .search import (
     reach_moves,
 )
 
-__all__ = ["CLIMB", "challenge", "challenge_front", "grid"]
+__all__ = ["CLIMB", "CONFIRM", "CONFIRM_SEEDS", "challenge", "challenge_front", "grid"]
 
+#: Seeds that neither the search (training and validation seeds), the study nor the
+#: climb ran: the best tunings found are confirmed on them.
+CONFIRM_SEEDS = tuple(range(301, 313))
+#: How many of the best tunings are confirmed.
+CONFIRM = 4
 #: The hill climb's step per round (a knob moved by this factor, or the share of a linear
 #: knob's range :func:`studies.paper.search.moved` takes for it).
 CLIMB = (1.5, 1.25, 1.1, 1.05)
@@ -77,7 +87,8 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
                     hand: Sequence[dict] = (), extra: Callable[[list[Tried]], list[dict]]
                     = lambda front: [], rounds: int = len(CLIMB), tol: float = 0.02,
                     default: dict | None = None, seed: int = 0,
-                    progress: Callable[[str], None] | None = None) -> dict:
+                    confirm: Callable | None = None, progress: Callable[[str], None] | None
+                    = None) -> dict:
     """Attack the frontier of ``front_tunings`` (see the module's text for the moves).
 
     ``evaluate(tunings)`` returns per tuning ``{seed: (effort, error)}`` or None (failed),
@@ -86,7 +97,10 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
     (:func:`grid`). Each tuning is evaluated once. Returns ``best_margin`` (relative:
     ``e^m - 1`` of :func:`studies.paper.search.both_margin`), ``best`` (its tuning, effort
     and error), ``beating`` (how many beat the frontier by more than ``tol`` in both),
-    ``evaluated``, ``failed`` and per stage its best margin (``stages``).
+    ``evaluated``, ``failed`` and per stage its best margin (``stages``). With
+    ``confirm`` (an ``evaluate`` on other seeds), the :data:`CONFIRM` best tunings and the
+    frontier are run again by it: ``confirmed`` holds each one's margin on both seed sets,
+    ``confirmed_margin`` the best on the other seeds.
     """
     if rounds < 0 or rounds > len(CLIMB):
         raise ParameterError(f"`rounds` must be an int in [0, {len(CLIMB)}]; got {rounds!r}")
@@ -138,7 +152,26 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
         tried += got
     mine = [h for h in seen.values() if h.ok and _key(h.overrides) not in in_front]
     best = max(mine, key=score, default=None)
+    confirmed: list[dict] = []
+    if confirm is not None and mine:
+        tops = sorted(mine, key=score, reverse=True)[:CONFIRM]
+        got = confirm([f.overrides for f in front] + [t.overrides for t in tops])
+        again = [Tried(t.overrides, g, "confirm") for t, g in
+                 zip([*front, *tops], got, strict=True)]
+        front2, tops2 = again[:len(front)], again[len(front):]
+        if all(f.ok for f in front2):
+            confirmed = [{"tuning": t.overrides, "margin": score(t),
+                          "confirmed_margin": math.expm1(both_margin(t2, front2))
+                          if t2.ok else None}
+                         for t, t2 in zip(tops, tops2, strict=True)]
+            say("confirmed on other seeds: "
+                + ", ".join("-" if c["confirmed_margin"] is None else
+                            f"{100 * c['margin']:+.2f} % -> {100 * c['confirmed_margin']:+.2f} %"
+                            for c in confirmed))
     return {"front": [{"tuning": f.overrides, "x": f.x, "y": f.y} for f in front],
+            "confirmed": confirmed,
+            "confirmed_margin": max((c["confirmed_margin"] for c in confirmed
+                                     if c["confirmed_margin"] is not None), default=None),
             "best_margin": None if best is None else score(best),
             "best": None if best is None else {"tuning": best.overrides, "x": best.x,
                                                "y": best.y},
@@ -173,12 +206,13 @@ def challenge(out: Path, regime: str, key: str, *, tunings: Path | None = None,
         res = challenge_front(
             others[key], plan.knobs(key), lambda ts: ev(scen, {}, ts, plan.SEEDS, a.kind),
             hand=plan.HAND.get(key, []), extra=lambda front: grid(key, front, others),
-            rounds=rounds, default=a.default_point, progress=progress)
+            rounds=rounds, default=a.default_point, progress=progress,
+            confirm=lambda ts: ev(scen, {}, ts, CONFIRM_SEEDS, a.kind))
     finally:
         ev.close()
     res.update({"regime": regime, "scenario": scen, "arch": key, "tunings": str(path),
-                "seeds": list(plan.SEEDS), "wall_s": round(time.perf_counter() - t0, 1),
-                "cpu_s": round(ev.cpu_s, 1)})
+                "seeds": list(plan.SEEDS), "confirm_seeds": list(CONFIRM_SEEDS),
+                "wall_s": round(time.perf_counter() - t0, 1), "cpu_s": round(ev.cpu_s, 1)})
     out.mkdir(parents=True, exist_ok=True)
     (out / f"challenge_{regime}_{key}.json").write_text(json.dumps(res, indent=1),
                                                         encoding="utf-8")

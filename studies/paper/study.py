@@ -133,6 +133,10 @@ def _challenge_cli(args) -> int:
           + ("-" if b is None else f"{100 * res['best_margin']:+.2f} % "
              f"(effort {b['x']:.4g}, error {b['y']:.4g}: "
              f"{plan.tuning_label(b['tuning'])})"))
+    if res["confirmed_margin"] is not None:
+        print(f"the {len(res['confirmed'])} best run again on seeds {res['confirm_seeds'][0]}-"
+              f"{res['confirm_seeds'][-1]}, which nothing was chosen on: best margin there "
+              f"{100 * res['confirmed_margin']:+.2f} %")
     print(f"report: {out / ('challenge_%s_%s.json' % (res['regime'], res['arch']))}")
     return 0
 

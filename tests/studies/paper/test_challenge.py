@@ -82,3 +82,22 @@ def test_the_challenge_cli_refuses_options_it_cannot_honour(argv, message, capsy
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("hycosim study: error: ") and re.search(message, err)
+
+
+def test_a_tuning_lucky_on_the_challenge_seeds_is_not_confirmed_on_others():
+    # one tuning is 30 % better on the challenge's seeds only (their noise): the climb's
+    # best there, it gains nothing on the confirmation seeds
+    lucky = {"a": 0.5, "b": 1.1}
+
+    def on_study(tunings):
+        got = evaluate(tunings)
+        return [None if g is None else {s: (x, y * (0.7 if t == lucky else 1.0))
+                                        for s, (x, y) in g.items()}
+                for t, g in zip(tunings, got, strict=True)]
+
+    true = [{"a": a, "b": 1.0} for a in np.linspace(0.0, 0.95, 20)]
+    res = challenge_front(true, KNOBS, on_study, hand=[lucky], rounds=0, confirm=evaluate)
+    assert res["best"]["tuning"] == lucky and res["best_margin"] > 0.1
+    first = res["confirmed"][0]
+    assert first["tuning"] == lucky and first["margin"] == res["best_margin"]
+    assert first["confirmed_margin"] < 0.0 and res["confirmed_margin"] < 0.02
