@@ -301,30 +301,30 @@ def _scenario_tuning(scenario: str, sets: dict | None, space: Sequence[Knob]) ->
 def anchors(regime: str, key: str, start: dict, space: Sequence[Knob], done: dict
             ) -> list[dict]:
     """Further first tunings of ``key``'s search in ``regime`` beside the scenario's own
-    (``start``): the hybrid from four points of the MPC's frontier, each under the
-    scenario's guard and under the widest guard (``eps`` at its top: the MPC nearly alone),
-    and from three of the tube's; a switching law from four of the hybrid's frontier. So
-    the hybrid's search starts where the controllers it switches between already are,
-    and can only improve on them. The frontiers are this tune's (``done``: the regime's
-    records so far) or else the stored ones."""
+    (``start``): the hybrid from every stored point of the MPC's frontier, each under the
+    scenario's guard and under the widest guard (``eps`` at its top: the MPC nearly alone;
+    from four of them, regime g's hybrid frontier lay 2.3 % above a hand tuning of that kind
+    between them), and from three of the tube's; a switching law from four of the hybrid's
+    frontier. So the hybrid's search starts where the controllers it switches between
+    already are, and can only improve on them. The frontiers are this tune's (``done``: the
+    regime's records so far) or else the stored ones."""
     keys = {k.key for k in space}
 
-    def front_of(k: str) -> list[dict]:
+    def front_of(k: str, most: int) -> list[dict]:
         rec = done.get(k) or plan.stored_search(regime, k)
         pts = [Tried(p["tuning"], None) for p in (rec or {}).get("points", [])]
-        return [{q: v for q, v in p.overrides.items() if q in keys}
-                for p in thin(pts, 4 if k != "tube" else 3)]
+        return [{q: v for q, v in p.overrides.items() if q in keys} for p in thin(pts, most)]
 
     out: list[dict] = []
     if key == "hybrid":
         eps = next((k for k in space if k.key == "controller.hybrid.eps"), None)
-        for t in front_of("mpc"):
+        for t in front_of("mpc", KEEP):
             out.append({**start, **t})
             if eps is not None:
                 out.append({**start, **t, eps.key: eps.high})
-        out += [{**start, **t} for t in front_of("tube")]
+        out += [{**start, **t} for t in front_of("tube", 3)]
     elif key in LAW_LEVELS:
-        out += [{**start, **t} for t in front_of("hybrid")]
+        out += [{**start, **t} for t in front_of("hybrid", 4)]
     seen, unique = [start], []
     for o in out:
         if o not in seen:

@@ -48,13 +48,13 @@ def test_the_hybrid_starts_from_the_mpc_and_tube_frontiers():
     done = {"mpc": {"points": [{"tuning": t} for t in mpc]},
             "tube": {"points": [{"tuning": t} for t in tube]}}
     got = T.anchors("a", "hybrid", start, space, done)
-    # four MPC points (ends kept), each under the scenario's guard and the widest one;
-    # three tube points
-    assert len(got) == 4 * 2 + 3
+    # every MPC point, each under the scenario's guard and the widest one; three tube
+    # points
+    assert len(got) == 5 * 2 + 3
     top = next(k for k in space if k.key == "controller.hybrid.eps").high
     qs = sorted({g["controller.mpc.q_angle"] for g in got})
     assert qs[0] == 10.0 and qs[-1] == 1e5
-    assert sum(g["controller.hybrid.eps"] == top for g in got) == 4
+    assert sum(g["controller.hybrid.eps"] == top for g in got) == 5
     assert all(set(g) == set(start) for g in got)
     # a law starts from the hybrid's frontier, without the error guard's eps
     law = plan.knobs("sw_constraint")
