@@ -28,6 +28,7 @@ margin there (``confirmed``) is what a tuning really gains.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -47,16 +48,44 @@ from .search import (
     reach_moves,
 )
 
-__all__ = ["CLIMB", "CONFIRM", "CONFIRM_SEEDS", "challenge", "challenge_front", "grid"]
+__all__ = ["CLIMB", "CONFIRM", "CONFIRM_SEEDS", "STORED", "challenge", "challenge_front",
+           "frontier_key", "grid", "stored_challenges"]
 
 #: Seeds that neither the search (training and validation seeds), the study nor the
 #: climb ran: the best tunings found are confirmed on them.
 CONFIRM_SEEDS = tuple(range(301, 313))
 #: How many of the best tunings are confirmed.
 CONFIRM = 4
+#: The challenges the study reports (``challenge_<regime>_<arch>.json``, as
+#: :func:`challenge` writes them), each shown only while the frontier it attacked is the
+#: stored one (:func:`frontier_key`).
+STORED = Path(__file__).with_name("challenges")
 #: The hill climb's step per round (a knob moved by this factor, or the share of a linear
 #: knob's range :func:`studies.paper.search.moved` takes for it).
 CLIMB = (1.5, 1.25, 1.1, 1.05)
+
+
+def frontier_key(tunings: Sequence[dict]) -> str:
+    """A short digest of a frontier's tunings (in any order): a stored challenge holds the
+    key of the frontier it attacked, so a frontier searched anew shows none."""
+    text = json.dumps(sorted(json.dumps(t, sort_keys=True) for t in tunings))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def stored_challenges(folder: Path = STORED) -> list[dict]:
+    """The challenges in ``folder`` (regime, arch, the margins, how many tunings), each
+    with ``current``: whether it attacked the frontier stored now."""
+    out = []
+    for f in sorted(folder.glob("challenge_*.json")) if folder.is_dir() else []:
+        c = json.loads(f.read_text(encoding="utf-8"))
+        rec = plan.stored_search(c["regime"], c["arch"])
+        now = frontier_key([p["tuning"] for p in rec["points"]]) if rec else None
+        out.append({k: c.get(k) for k in (
+            "regime", "arch", "evaluated", "beating", "best_margin", "confirmed_margin",
+            "wall_s", "cpu_s")} | {"best": plan.tuning_label(c["best"]["tuning"])
+                                   if c.get("best") else None,
+                                   "current": now == c.get("frontier_key")})
+    return out
 
 
 def grid(key: str, front: Sequence[Tried], others: dict[str, list[dict]]) -> list[dict]:
@@ -210,7 +239,8 @@ def challenge(out: Path, regime: str, key: str, *, tunings: Path | None = None,
             confirm=lambda ts: ev(scen, {}, ts, CONFIRM_SEEDS, a.kind))
     finally:
         ev.close()
-    res.update({"regime": regime, "scenario": scen, "arch": key, "tunings": str(path),
+    res.update({"regime": regime, "scenario": scen, "arch": key, "tunings": path.name,
+                "frontier_key": frontier_key(others[key]),
                 "seeds": list(plan.SEEDS), "confirm_seeds": list(CONFIRM_SEEDS),
                 "wall_s": round(time.perf_counter() - t0, 1), "cpu_s": round(ev.cpu_s, 1)})
     out.mkdir(parents=True, exist_ok=True)

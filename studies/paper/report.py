@@ -290,6 +290,39 @@ def provenance_rows(prov: dict, rows: list[dict], env: dict) -> tuple[list[str],
     return ["", ""], out
 
 
+def challenge_blocks(challenges: list[dict]) -> list:
+    """The stored hand tuners' attacks (``hycosim study challenge``) on the frontiers
+    stored now; one on a frontier searched since is left out, and said."""
+    from hycosim.studies.report_render import Para, Table
+
+    from .challenge import CONFIRM_SEEDS
+
+    now = [c for c in challenges if c["current"]]
+    if not challenges:
+        return []
+    stale = len(challenges) - len(now)
+    text = ("A hand tuner with more freedom than the table's hand tunings (hycosim study "
+            "challenge: the hand tunings, every knob of every frontier point moved far and "
+            "near, joint moves, the MPC's weights apart by decades, the hybrid's guard over "
+            "its range, then a hill climb), on the study's seeds; its four best tunings and "
+            f"the frontier are run again on seeds {CONFIRM_SEEDS[0]}-{CONFIRM_SEEDS[-1]}, "
+            "which neither the search nor the climb chose on: the climb also fits the study "
+            "seeds' noise, the confirmed margin is what it really gains. A frontier holds "
+            "when the confirmed margin is at most 2 %."
+            + (f" {stale} stored challenge(s) attacked a frontier searched since and are not "
+               "shown." if stale else ""))
+    rows = [[c["regime"], plan.arch(c["arch"]).label, c["evaluated"], c["beating"],
+             "-" if c["best_margin"] is None else f"{100 * c['best_margin']:+.2f} %",
+             "-" if c["confirmed_margin"] is None else f"{100 * c['confirmed_margin']:+.2f} %",
+             "-" if c["confirmed_margin"] is None else
+             "yes" if c["confirmed_margin"] <= 0.02 else "**no**", c["best"] or "-"]
+            for c in now]
+    return [Para(text), Table(["regime", "architecture", "tunings tried",
+                               "beating by > 2 % in both (study seeds)",
+                               "best margin (study seeds)", "confirmed margin",
+                               "frontier holds", "best tuning"], rows)]
+
+
 def search_blocks(search: dict) -> list:
     """How the frontiers were found: the searches (stored), their convergence figure, the
     check on the study's seeds and the hand tunings, per regime and architecture; every
@@ -354,6 +387,7 @@ def search_blocks(search: dict) -> list:
                   "certificate (training)", "candidates lost on validation",
                   "checks beating (study seeds)",
                   "hand tunings beating by > 2 % in both", "converged"], rows),
+           *challenge_blocks(search.get("challenges") or []),
            Heading("Compute: each controller's cost per agent-step"),
            Para("Measured in the frontier sweeps (seeds batched as one fleet, the batch's CPU "
                 "time shared among its runs), beside the frontiers: what a point of a frontier "

@@ -515,6 +515,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
     from hycosim.studies.figures import plt
     from hycosim.studies.output import provenance, write_json
 
+    from .challenge import stored_challenges
     from .claims import compute_table, convergence_table, failed_runs, judge
     from .compute import Phases, cpu_seconds, pids_cpu_s, pool_pids, study_record
     from .fault import BUDGETS, expected_cost, fault_experiment
@@ -589,7 +590,7 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
             claims, tables, switching, family = judge(rows)
             search = {"meta": plan.stored().get("meta", {}), "family": family,
                       "convergence": convergence_table(rows), "failed": failed_runs(rows),
-                      "compute": compute_table(rows)}
+                      "compute": compute_table(rows), "challenges": stored_challenges()}
         (out / "figures").mkdir(exist_ok=True)
         with phases("figures (this process's main thread)"):
             fronts = [fault_pool.submit(_frontier_figure, out / "figures", rows, r)

@@ -38,6 +38,8 @@ def test_the_wheel_installs_hycosim_alone_with_py_typed(wheel):
     assert "hycosim/py.typed" in names
     for room in ("automaton", "components", "fmus", "studies"):
         assert f"hycosim/{room}/__init__.py" in names, room
+    # the study's data: the stored searches (without them it would run its hand grids)
+    assert "hycosim/studies/paper/tunings.toml" in names
 
 
 @pytest.fixture(scope="module")

@@ -101,3 +101,28 @@ def test_a_tuning_lucky_on_the_challenge_seeds_is_not_confirmed_on_others():
     first = res["confirmed"][0]
     assert first["tuning"] == lucky and first["margin"] == res["best_margin"]
     assert first["confirmed_margin"] < 0.0 and res["confirmed_margin"] < 0.02
+
+
+def test_the_report_shows_stored_challenges_of_the_frontiers_stored_now(tmp_path):
+    import json
+
+    from hycosim.studies.paper import plan
+    from hycosim.studies.paper.challenge import frontier_key, stored_challenges
+    from hycosim.studies.paper.report import challenge_blocks
+
+    pts = [p["tuning"] for p in plan.stored_search("a", "mpc")["points"]]
+    assert frontier_key(pts) == frontier_key(pts[::-1])  # the points' order does not count
+    common = {"regime": "a", "arch": "mpc", "evaluated": 300, "beating": 2,
+              "best_margin": 0.031, "confirmed_margin": 0.012,
+              "best": {"tuning": {"controller.mpc.q_angle": 30.0}}, "wall_s": 1, "cpu_s": 1}
+    (tmp_path / "challenge_a_mpc.json").write_text(
+        json.dumps({**common, "frontier_key": frontier_key(pts)}), encoding="utf-8")
+    (tmp_path / "challenge_b_mpc.json").write_text(
+        json.dumps({**common, "regime": "b", "frontier_key": "0" * 16}), encoding="utf-8")
+    got = stored_challenges(tmp_path)
+    assert [(c["regime"], c["current"]) for c in got] == [("a", True), ("b", False)]
+    para, table = challenge_blocks(got)
+    assert "1 stored challenge(s) attacked a frontier searched since" in para.text
+    assert table.rows == [["a", plan.arch("mpc").label, 300, 2, "+3.10 %", "+1.20 %", "yes",
+                           "q_angle=30"]]
+    assert stored_challenges(tmp_path / "none") == [] and challenge_blocks([]) == []
