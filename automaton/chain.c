@@ -42,6 +42,15 @@ int k_copies(const struct k_copies_args *a) {
             memcpy(dst, src, (size_t)(rows * width));
             continue;
         }
+        if (width <= 64 && width % 8 == 0 && ss % 8 == 0 && ds % 8 == 0) {
+            /* narrow rows (a column or three of an (N, k) array): word by word, inline;
+             * a call of memcpy per 8 or 24 bytes cost more than the bytes themselves */
+            const int64_t w = width / 8;
+            for (int64_t r = 0; r < rows; r++)
+                for (int64_t l = 0; l < w; l++)
+                    memcpy(dst + r * ds + 8 * l, src + r * ss + 8 * l, 8);
+            continue;
+        }
         for (int64_t r = 0; r < rows; r++) memcpy(dst + r * ds, src + r * ss, (size_t)width);
     }
     return 0;

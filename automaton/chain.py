@@ -594,23 +594,26 @@ def address(a: np.ndarray) -> int:
 
 
 def _selftest() -> None:
-    """A fresh build of the runner: the copies (a strided column, a recorded row) and the
-    finite check say what numpy says, and the runner stops at an unexpected result."""
+    """A fresh build of the runner: the copies (a strided column, strided rows narrow and
+    wide, a recorded row) and the finite check say what numpy says, and the runner stops
+    at an unexpected result."""
     lib = CHAIN.load()  # (the build being tested)
     if lib is None:
         raise ValueError("no runner library to test")
     a = np.arange(12.0).reshape(4, 3)
     col, dst, trace = np.zeros(4), np.zeros((2, 2)), np.zeros((3, 4, 2))
+    wide, wide_dst = np.arange(60.0).reshape(5, 12), np.zeros((5, 10))
     row = np.array([2], dtype=np.int64)
     op = _copies(lib, [Copy(a[:, :1], col), Copy(a[1:3, 1:], dst),
-                       Copy(a[:, 1:], trace, True)], row)
+                       Copy(a[:, 1:], trace, True), Copy(wide[:, 1:11], wide_dst)], row)
     bad = np.array([1.0, np.inf])
     fin = finite_op(lib, [a, bad], None)
     seg = _Segment(lib, [op, fin], set())
     if seg.run() != 1 or seg.code[0] != 1:
         raise ValueError("the runner did not stop at the non-finite buffer")
     if not (np.array_equal(col, a[:, 0]) and np.array_equal(dst, a[1:3, 1:])
-            and np.array_equal(trace[2], a[:, 1:]) and not trace[:2].any()):
+            and np.array_equal(trace[2], a[:, 1:]) and not trace[:2].any()
+            and np.array_equal(wide_dst, wide[:, 1:11])):
         raise ValueError("the runner's copies differ from numpy's")
 
 
