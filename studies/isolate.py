@@ -29,7 +29,6 @@ process with SIGBUS when it is mapped).
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import os
 import signal
 import struct
@@ -37,7 +36,6 @@ import sys
 import time
 import zipfile
 from collections.abc import Callable
-from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
@@ -196,8 +194,10 @@ def run_isolated(fn: Callable, *args: Any, timeout: float | None = None,
         A signal here, and the child did not answer within :data:`GRACE_S` (killed) or
         ended without answering.
     """
+    import multiprocessing as mp  # (here: a run that is not isolated does not load it)
     import shutil
     import tempfile
+    from multiprocessing.connection import wait
 
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
@@ -254,6 +254,8 @@ def run_isolated(fn: Callable, *args: Any, timeout: float | None = None,
 def _after_signal(proc, conn) -> list:
     """Pass SIGINT on to the child (a SIGTERM to us alone, or a Ctrl-C to the group, alike),
     then give it :data:`GRACE_S` to answer; the ready list, empty if it did not."""
+    from multiprocessing.connection import wait
+
     with contextlib.suppress(OSError):
         if proc.pid is not None:
             os.kill(proc.pid, signal.SIGINT)

@@ -418,5 +418,8 @@ def _per_agent_text(values: list, unit: str) -> str:
     if len(v) <= REPORT_AGENTS:
         return f"{np.round(v, 3)} {unit}"
     worst = int(np.argmax(v))
-    return f"median {np.median(v):.3g} {unit}, worst {v[worst]:.3g} {unit} (agent {worst} of " \
+    # np.median's value, sorted by hand: np.median imports numpy.ma (9 ms of the command)
+    s, m = np.sort(v), len(v) // 2
+    median = s[m] if len(v) % 2 else (s[m - 1] + s[m]) / 2
+    return f"median {median:.3g} {unit}, worst {v[worst]:.3g} {unit} (agent {worst} of " \
            f"{len(v)})"

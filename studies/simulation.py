@@ -26,7 +26,6 @@ from hycosim.automaton import Master, Trace
 from hycosim.automaton.exceptions import ShapeError, SimulationError
 from hycosim.components.quadrotor.plant import STATE_NAMES
 
-from .fmu_plant import fmu_plant
 from .metrics import summarize
 
 if TYPE_CHECKING:
@@ -445,8 +444,11 @@ def _simulate(sc, controller, progress, layout, on_master, seeds, record_every=N
         from .controllers import architecture
 
         sc = replace(sc, controller=replace(sc.controller, kind=architecture(controller).kind))
+    plant_blocks = None
+    if sc.plant.kind == "fmu":  # (imported here: a run of the Python plant needs none of it)
+        from .fmu_plant import fmu_plant as plant_blocks
     diagram, info = build(sc, layout=layout, seeds=seeds, tunings=tunings,
-                          plant_blocks=fmu_plant if sc.plant.kind == "fmu" else None)
+                          plant_blocks=plant_blocks)
     record = info.record if traces else {k: v for k, v in info.record.items()
                                           if k in SUMMARY_SIGNALS}
     master = Master(diagram, sc.dt, record=record, progress=progress,

@@ -25,6 +25,13 @@ if TYPE_CHECKING:  # networkx is imported where a function needs it (start-up ti
 
 __all__ = ["MAX_WEIGHT", "Topology", "natural_key"]
 
+
+def _unique(a: np.ndarray) -> np.ndarray:
+    """The sorted distinct entries of the integer array ``a`` (``np.unique(a)``, which
+    imports ``numpy.ma`` on its first call: 9 ms of every run's start)."""
+    a = np.sort(a)
+    return a[np.concatenate(([True], a[1:] != a[:-1]))] if a.size else a
+
 #: Largest accepted edge weight or pinning gain: above it the row sums of G lose every
 #: digit of the smaller weights in double precision (and 1e308 overflows to inf).
 MAX_WEIGHT = 1e12
@@ -268,7 +275,7 @@ class Topology:
         """The agent pairs ``i < j`` joined by an edge in either direction, sorted, as
         two index arrays."""
         lo, hi = np.minimum(self._rows, self._cols), np.maximum(self._rows, self._cols)
-        key = np.unique(lo * self.n + hi)
+        key = _unique(lo * self.n + hi)
         return key // self.n, key % self.n
 
     def n_edges(self) -> int:
@@ -303,7 +310,7 @@ class Topology:
                     break
                 at = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt) + np.arange(total)
                 nxt = tc[at]
-                nxt = np.unique(nxt[~reached[nxt]])
+                nxt = _unique(nxt[~reached[nxt]])
                 reached[nxt] = True
                 frontier = nxt
             self._cache["unreached"] = np.flatnonzero(~reached).tolist()
