@@ -17,9 +17,13 @@ Two parts, each alternating the two recordings round by round:
 With ``--baseline DIR`` (another checkout with its own ``.venv``, say the commit before a
 change) the streamed command is run a third time each round with that checkout's
 interpreter, in its folder (``auto (baseline)``), alternating with this one's.
+With ``--bytecode-cache`` the commands run as on a machine that keeps Python's bytecode
+cache: ``PYTHONDONTWRITEBYTECODE`` (which some machines set, so that every command
+compiles hycosim's modules anew, about 0.2 s) is removed from the children's environment,
+and one command per checkout runs first to write the cache.
 
     python studies/benchmarks/trace_stream.py [--case 1024:30 --case 4096:2] [--rounds 3]
-        [--baseline DIR]
+        [--baseline DIR] [--bytecode-cache]
     python studies/benchmarks/trace_stream.py --in-process [--case 1024:30] [--rounds 3]
 """
 
@@ -54,26 +58,34 @@ BASELINE = "auto (baseline)"
 
 
 def cases_report(cases: list[tuple[int, float]], rounds: int,
-                 baseline: Path | None = None) -> dict:
+                 baseline: Path | None = None, bytecode_cache: bool = False) -> dict:
     out: dict = {}
     variants = ["never", "auto"] + ([BASELINE] if baseline is not None else [])
+    env = None
+    if bytecode_cache:
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     with tempfile.TemporaryDirectory() as tmp:
         for n, dur in cases:
             toml = Path(tmp) / f"ring{n}.toml"
             toml.write_text(_toml(n, dur))
+            if env is not None and not out:  # each checkout's cache written once
+                for root in [None] + ([baseline] if baseline is not None else []):
+                    _measure(toml, Path(tmp) / "warm-up", "auto", root, env)
             rows: dict[str, list[dict]] = {v: [] for v in variants}
             for r in range(rounds):
                 for v in (variants if r % 2 == 0 else variants[::-1]):
                     rows[v].append(_measure(toml, Path(tmp) / f"out-{variants.index(v)}",
                                             "auto" if v == BASELINE else v,
-                                            baseline if v == BASELINE else None))
+                                            baseline if v == BASELINE else None, env))
             out[f"{n}x{dur:g}s"] = {m: _median(v) for m, v in rows.items()}
     return out
 
 
-def _measure(toml: Path, out: Path, mode: str, root: Path | None = None) -> dict:
+def _measure(toml: Path, out: Path, mode: str, root: Path | None = None,
+             env: dict | None = None) -> dict:
     """One command with its own CPU and peak memory (``wait4`` of that child alone);
-    ``root``: with that checkout's ``.venv`` interpreter, in its folder."""
+    ``root``: with that checkout's ``.venv`` interpreter, in its folder; ``env``: the
+    child's environment (None: this process's)."""
     code = ("import sys, time; from hycosim.studies.cli import main; "
             "t = time.perf_counter(); rc = main(sys.argv[1:]); "
             "print('WALL', time.perf_counter() - t, rc)")
@@ -82,7 +94,7 @@ def _measure(toml: Path, out: Path, mode: str, root: Path | None = None) -> dict
             "--out", str(out), "--force", "--stream", mode]
     t0 = time.perf_counter()
     p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         cwd=ROOT if root is None else root)
+                         cwd=ROOT if root is None else root, env=env)
     out_b, err_b = b"", b""
     while True:  # read the pipes, then reap the child with its own usage
         o, e = p.stdout.read(), p.stderr.read()  # type: ignore[union-attr]
@@ -178,6 +190,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--in-process", action="store_true")
     ap.add_argument("--baseline", type=Path, default=None, metavar="DIR",
                     help="a checkout with its .venv: its streamed command alternates too")
+    ap.add_argument("--bytecode-cache", action="store_true",
+                    help="the commands with Python's bytecode cache (without "
+                         "PYTHONDONTWRITEBYTECODE), written by a first command")
     args = ap.parse_args(argv)
     if args.baseline is not None and not (args.baseline / ".venv" / "bin" / "python").exists():
         ap.error(f"`--baseline` must be a checkout with a .venv; got {str(args.baseline)!r}.")
@@ -188,7 +203,10 @@ def main(argv: list[str] | None = None) -> dict:
     if args.in_process:
         report: dict = {"in_process": [in_process(n, d, args.rounds) for n, d in cases]}
     else:
-        report = {"commands": cases_report(cases, args.rounds, args.baseline)}
+        report = {"commands": cases_report(cases, args.rounds, args.baseline,
+                                           args.bytecode_cache)}
+        report["bytecode_cache"] = args.bytecode_cache or \
+            not os.environ.get("PYTHONDONTWRITEBYTECODE")
     report["load_average"] = [round(load, 2), round(os.getloadavg()[0], 2)]
     report["cores"] = os.cpu_count()
     print(json.dumps(report, indent=1))
