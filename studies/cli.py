@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import os
 import re
 import signal
 import sys
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     process then ends here, after Python's ``atexit`` functions, with ``os._exit``, since
     the hook cannot be called once the interpreter is finalised.
     """
+    _quiet_blas_threads()
     from . import simulation
 
     own = argv is None
@@ -113,6 +115,23 @@ def main(argv: list[str] | None = None) -> int:
     return rc
 
 
+#: OpenBLAS's idle worker threads wait for work this long (2**20 cycles, some 0.4 ms)
+#: before they sleep, instead of its default 2**28 (some 0.1 s), unless the environment
+#: says otherwise.
+BLAS_THREAD_TIMEOUT = "20"
+
+
+def _quiet_blas_threads() -> None:
+    """Shorten OpenBLAS's busy wait after a threaded call, for this process and its
+    children (it reads the variable when numpy loads it, so only if numpy is not loaded
+    yet). An MPC design's products run on two threads here, after which the idle thread
+    spun about 0.09 s of CPU at each command's start (a core the run could use); the
+    threads and their results are the same (the numbers are those of before, bit for
+    bit); a later threaded call wakes them."""
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", BLAS_THREAD_TIMEOUT)
+
+
 def _native_work_abandoned() -> bool:
     """Whether a thread interrupted in native code still runs (a stability report's LAPACK
     call, :data:`studies.stability_report.ABANDONED`): finalising the interpreter beside it
@@ -125,7 +144,6 @@ def _end_process(rc: int) -> None:
     """End the process with ``rc`` after Python's ``atexit`` functions, without the C
     library's exit handlers."""
     import atexit
-    import os
 
     with contextlib.suppress(Exception):
         sys.stdout.flush()

@@ -16,7 +16,10 @@ round's cost is listed beside it, and the load average at the start and end). Th
 costs are CPU time of the process (``cpu_us_per_agent_step``, the median's key and the
 aims') and wall time (``us_per_agent_step``), which on a shared machine also counts the
 time the process waits for a core.
-Each N runs in a fresh process so its peak memory is its own. The first line
+Each N runs in a fresh process so its peak memory is its own, with OpenBLAS's idle
+threads waiting as ``hycosim`` has them wait (``OPENBLAS_THREAD_TIMEOUT``, unless set:
+after the MPC design's threaded products the idle thread would otherwise spin for some
+0.1 s of CPU into the first runs measured). The first line
 is the paper's 4-agent paper-noise run over 30 s (the real-time factor).
 
     python studies/benchmarks/scaling.py [--sizes 4,16,64,256,1024,4096]
@@ -194,13 +197,17 @@ def main(argv: list[str] | None = None) -> dict:
         print(json.dumps(child(args.child, args.duration, args.agents_max, args.repeat)))
         return {}
     load, sizes = os.getloadavg()[0], [int(v) for v in args.sizes.split(",")]
+    from hycosim.studies.cli import BLAS_THREAD_TIMEOUT
+
+    env = dict(os.environ)
+    env.setdefault("OPENBLAS_THREAD_TIMEOUT", BLAS_THREAD_TIMEOUT)  # (as the command's)
     runs: dict[int, list[dict]] = {n: [] for n in sizes}
     for r in range(args.rounds):  # rounds interleave the sizes: a slow spell hits them all
         for n in sizes:
             out = subprocess.run([sys.executable, __file__, "--child", str(n), "--duration",
                                   str(args.duration), "--repeat", str(args.repeat),
                                   "--agents-max", str(args.agents_max if r == 0 else 0)],
-                                 capture_output=True, text=True, cwd=ROOT)
+                                 capture_output=True, text=True, cwd=ROOT, env=env)
             if out.returncode:
                 sys.exit(f"N = {n} failed:\n{out.stderr}")
             runs[n].append(json.loads(out.stdout.strip().splitlines()[-1]))
@@ -229,7 +236,8 @@ def main(argv: list[str] | None = None) -> dict:
            "max_trace_difference_vs_numpy": max((r["trace_difference_vs_numpy"] for r in rows
                                                  if "trace_difference_vs_numpy" in r),
                                                 default=None),
-           "load_average": [round(load, 2), round(os.getloadavg()[0], 2)]}
+           "load_average": [round(load, 2), round(os.getloadavg()[0], 2)],
+           "openblas_thread_timeout": env["OPENBLAS_THREAD_TIMEOUT"]}
     print(json.dumps(res, indent=1))
     return res
 
