@@ -20,7 +20,8 @@ interpreter, in its folder (``auto (baseline)``), alternating with this one's.
 With ``--bytecode-cache`` the commands run as on a machine that keeps Python's bytecode
 cache: ``PYTHONDONTWRITEBYTECODE`` (which some machines set, so that every command
 compiles hycosim's modules anew, about 0.2 s) is removed from the children's environment,
-and one command per checkout runs first to write the cache.
+and one command per checkout runs first to write the cache (into a temporary folder,
+``PYTHONPYCACHEPREFIX``, removed at the end: the checkouts are left as they were).
 
     python studies/benchmarks/trace_stream.py [--case 1024:30 --case 4096:2] [--rounds 3]
         [--baseline DIR] [--bytecode-cache]
@@ -62,9 +63,10 @@ def cases_report(cases: list[tuple[int, float]], rounds: int,
     out: dict = {}
     variants = ["never", "auto"] + ([BASELINE] if baseline is not None else [])
     env = None
-    if bytecode_cache:
-        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     with tempfile.TemporaryDirectory() as tmp:
+        if bytecode_cache:  # (in this folder, not the checkouts': later runs stay as they were)
+            env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+            env["PYTHONPYCACHEPREFIX"] = str(Path(tmp) / "pycache")
         for n, dur in cases:
             toml = Path(tmp) / f"ring{n}.toml"
             toml.write_text(_toml(n, dur))
