@@ -32,6 +32,7 @@ def _unique(a: np.ndarray) -> np.ndarray:
     a = np.sort(a)
     return a[np.concatenate(([True], a[1:] != a[:-1]))] if a.size else a
 
+
 #: Largest accepted edge weight or pinning gain: above it the row sums of G lose every
 #: digit of the smaller weights in double precision (and 1e308 overflows to inf).
 MAX_WEIGHT = 1e12
