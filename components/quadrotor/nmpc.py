@@ -12,17 +12,37 @@ on u and du, then moves ``dU + alpha p`` with ``alpha`` from an Armijo
 backtracking line search (eq. 40; ``c1`` in (0, 1)) or a fixed step (the
 paper's alpha = 0.2). When the gyroscopic terms vanish the model is the
 linear one and the first full step lands on the QP solution.
+
+:meth:`GaussNewtonMPC.solve_rows` is the same iteration for k agents at once (numpy,
+vectorised over the agents): one RK4 pass over the horizon for all of them, the
+Jacobian from the exact forward sensitivities of that RK4 pass (the one-step Jacobians
+of every step and agent in one vectorised pass, chained by batched products), the QP
+step as the batched unconstrained Gauss-Newton step wherever it keeps the plan inside
+both boxes (then it is the QP's solution) and DAQP, as :meth:`~GaussNewtonMPC.solve`
+calls it, on the rows where it does not; each row stops by the same rules as
+:meth:`~GaussNewtonMPC.solve`. :class:`NMPCController` is the fleet block that calls it.
 """
 
 from __future__ import annotations
 
+import copy
 import time
+from typing import Sequence
 
 import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.automaton.validate import as_array, in_range, positive_float, positive_int
+from hycosim.components.control.blocks import ControllerBlock
+from hycosim.components.control.groups import designs_of
+from hycosim.components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
 
-__all__ = ["GaussNewtonMPC", "attitude_flow"]
+__all__ = ["GaussNewtonMPC", "NMPCController", "RICCATI_NC", "attitude_flow"]
+
+#: :meth:`GaussNewtonMPC.solve_rows` takes the unconstrained step from the normal equations
+#: of the condensed Jacobian up to this control horizon and from the Riccati recursion
+#: above it (the first costs O(Np Nc^2) per row, the second O(Np); measured equal at
+#: Nc = 9, Np = 37 in studies/benchmarks/nmpc_cost.py's rows; they agree to 1e-12).
+RICCATI_NC = 9
 
 
 def attitude_flow(xi: np.ndarray, tau: np.ndarray, inertia: np.ndarray) -> np.ndarray:
@@ -48,7 +68,9 @@ class GaussNewtonMPC:
         Armijo constant in (0, 1).
     max_iter : int
     tol : float
-        Stop when the relative cost decrease is below ``tol``.
+        Stop when the relative cost decrease is below ``tol``, or when the step's
+        directional derivative ``-g'p`` (the first-order decrease it offers) is: below
+        it the Armijo test compares rounding noise and would backtrack for nothing.
     """
 
     def __init__(self, inertia, Ts, Np, Nc, Q, R, u_min, u_max, du_min, du_max, *,
@@ -70,6 +92,9 @@ class GaussNewtonMPC:
         self.tol = positive_float("tol", tol)
         m, Nc = 3, self.Nc
         self._Tc = np.kron(np.tril(np.ones((Nc, Nc))), np.eye(m))  # u_i = u_prev + Tc dU
+        Ix, Iy, Iz = self.I
+        self._gyro = np.array([Iy - Iz, Iz - Ix, Ix - Iy])  # the flow's gyroscopic factors
+        self._Rblk = np.kron(np.eye(Nc), self.Rh)  # the residuals' rows of dU
         self.history: list[float] = []      # cost after each iteration (entry 0: start)
         self.armijo_ok: list[bool] = []
         self.iterations = 0
@@ -156,8 +181,8 @@ class GaussNewtonMPC:
             if flag <= 0:
                 break
             slope = float(g @ p)
-            if slope >= 0:
-                break  # no descent left: converged
+            if slope >= 0 or -slope <= self.tol * max(1.0, f):
+                break  # no descent left beyond tol (a line search would chase rounding)
             a = 1.0 if self.alpha is None else self.alpha
             while True:
                 trial = dU + a * p
@@ -178,3 +203,363 @@ class GaussNewtonMPC:
         self._plan = dU
         self.time_us = 1e6 * (time.perf_counter() - t0)
         return u_prev + dU[:m]
+
+    # -- the batched form ---------------------------------------------------------------------
+    def copy(self) -> GaussNewtonMPC:
+        """A design of the same problem with its own last-solve record (tuning groups)."""
+        out = copy.copy(self)
+        out.history, out.armijo_ok, out._plan = [], [], np.zeros(self.Nc * 3)
+        return out
+
+    def _plan_inputs(self, U_prev: np.ndarray, dU: np.ndarray) -> np.ndarray:
+        """The inputs (k, Np, 3) of plans ``dU`` (k, Nc*3): held after Nc."""
+        Uc = U_prev[:, None, :] + np.cumsum(dU.reshape(len(dU), self.Nc, 3), axis=1)
+        return Uc[:, np.minimum(np.arange(self.Np), self.Nc - 1)]
+
+    def _rollout(self, X0: np.ndarray, U_prev: np.ndarray, dU: np.ndarray):
+        """The residuals (k, nr) of plans ``dU`` (k, Nc*3) from ``X0`` (k, 6), their costs
+        (k,) and the rates of the RK4 stages of every step, (4, k, Np, 3): what the
+        Jacobian linearises about (the flow's derivative depends on the rates alone).
+
+        The RK4 step of :meth:`step`, written on the rates: a stage's angle slope is its
+        rate, so the angles follow from the stage rates."""
+        h, Np = self.Ts, self.Np
+        Ua = self._plan_inputs(U_prev, dU) / self.I     # the torques' accelerations
+        cI = self._gyro / self.I
+        k = len(X0)
+        V = np.empty((4, k, Np, 3))
+        xs = np.empty((k, Np, 6))
+        e, v = X0[:, :3], X0[:, 3:]
+        for i in range(Np):
+            u = Ua[:, i]
+            V[0, :, i] = v
+            a1 = u + cI * v[:, [1, 2, 0]] * v[:, [2, 0, 1]]
+            V[1, :, i] = v2 = v + 0.5 * h * a1
+            a2 = u + cI * v2[:, [1, 2, 0]] * v2[:, [2, 0, 1]]
+            V[2, :, i] = v3 = v + 0.5 * h * a2
+            a3 = u + cI * v3[:, [1, 2, 0]] * v3[:, [2, 0, 1]]
+            V[3, :, i] = v4 = v + h * a3
+            a4 = u + cI * v4[:, [1, 2, 0]] * v4[:, [2, 0, 1]]
+            e = e + (h / 6.0) * (v + 2 * (v2 + v3) + v4)
+            v = v + (h / 6.0) * (a1 + 2 * (a2 + a3) + a4)
+            xs[:, i, :3], xs[:, i, 3:] = e, v
+        r = np.concatenate([(xs @ self.Qh.T).reshape(k, -1),
+                            (dU.reshape(k, self.Nc, 3) @ self.Rh.T).reshape(k, -1)], axis=1)
+        return r, np.einsum("ij,ij->i", r, r), V
+
+    def _gyro_jacobians(self, R: np.ndarray) -> np.ndarray:
+        """d(rate flow)/d(rates) at the rates ``R`` (..., 3): (..., 3, 3); the flow's
+        Jacobian in x is ``[[0, I], [0, this]]`` and in u ``[[0], [diag(1 / I)]]``."""
+        I, c = self.I, self._gyro
+        p, q, r = R[..., 0], R[..., 1], R[..., 2]
+        G = np.zeros(R.shape[:-1] + (3, 3))
+        G[..., 0, 1], G[..., 0, 2] = c[0] * r / I[0], c[0] * q / I[0]
+        G[..., 1, 0], G[..., 1, 2] = c[1] * r / I[1], c[1] * p / I[1]
+        G[..., 2, 0], G[..., 2, 1] = c[2] * q / I[2], c[2] * p / I[2]
+        return G
+
+    def _step_jacobians(self, stages: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The exact derivatives ``A_i = dx_{i+1}/dx_i`` (k, Np, 6, 6) and ``B_i =
+        dx_{i+1}/du_i`` (k, Np, 6, 3) of every RK4 step of the rollout whose stages are
+        ``stages``, all at once: ``k1 = f(x)``, ``k2 = f(x + h/2 k1)``, ... differentiated
+        through. Every stage's derivative in x has the flow's form ``[[0, X], [0, Y]]``
+        and in u ``[[a], [b]]`` (3 x 3 blocks), so only those blocks are multiplied."""
+        h = self.Ts
+        G = self._gyro_jacobians(stages)       # (4, k, Np, 3, 3) at the stages' rates
+        eye = np.eye(3)
+        Iinv = np.diag(1.0 / self.I)
+        X1, Y1 = eye, G[0]
+        a2 = 0.5 * h * Iinv
+        X2 = eye + 0.5 * h * Y1
+        Y2 = G[1] @ X2
+        b2 = G[1] * np.diag(a2) + Iinv      # (a2 is diagonal)
+        X3, a3 = eye + 0.5 * h * Y2, 0.5 * h * b2
+        Y3b3 = G[2] @ np.concatenate([X3, a3], axis=-1)  # one product for both blocks
+        Y3, b3 = Y3b3[..., :3], Y3b3[..., 3:] + Iinv
+        X4, a4 = eye + h * Y3, h * b3
+        Y4b4 = G[3] @ np.concatenate([X4, a4], axis=-1)
+        Y4, b4 = Y4b4[..., :3], Y4b4[..., 3:] + Iinv
+        shape = stages.shape[1:3]
+        A = np.zeros(shape + (6, 6))
+        A[..., :3, :3] = eye
+        A[..., :3, 3:] = (h / 6.0) * (X1 + 2 * (X2 + X3) + X4)
+        A[..., 3:, 3:] = eye + (h / 6.0) * (Y1 + 2 * (Y2 + Y3) + Y4)
+        B = np.empty(shape + (6, 3))
+        B[..., :3, :] = (h / 6.0) * (2 * (a2 + a3) + a4)
+        B[..., 3:, :] = (h / 6.0) * (Iinv + 2 * (b2 + b3) + b4)
+        return A, B
+
+    def _jacobians(self, stages: np.ndarray) -> np.ndarray:
+        """dr/d(dU) (k, nr, Nc*3) of the rollout whose RK4 stages are ``stages``: the
+        one-step derivatives (:meth:`_step_jacobians`) chained as forward sensitivities
+        ``S_{i+1} = A_i S_i + B_i T_i``."""
+        Np, Nc, m = self.Np, self.Nc, 3
+        A, B = self._step_jacobians(stages)
+        k = stages.shape[1]
+        J = np.zeros((k, Np * 6 + Nc * m, Nc * m))
+        S = np.zeros((k, 6, Nc * m))
+        for i in range(Np):
+            j = min(i, Nc - 1)
+            S = A[:, i] @ S
+            # u_i = u_prev + dU_0 + .. + dU_j: the first j + 1 blocks of columns
+            S[:, :, :(j + 1) * m] += np.tile(B[:, i], (1, 1, j + 1))
+            J[:, 6 * i:6 * (i + 1)] = self.Qh @ S
+        J[:, Np * 6:] = self._Rblk
+        return J
+
+    def _normal_equations(self, stages: np.ndarray, r: np.ndarray, reg: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """The gradients ``g = 2 J'r`` (k, Nc*3) and Gauss-Newton Hessians ``2 J'J +
+        reg`` (k, Nc*3, Nc*3) of :meth:`solve`'s QP, from :meth:`_jacobians`."""
+        J = self._jacobians(stages)
+        Jt = J.transpose(0, 2, 1)
+        return 2.0 * (Jt @ r[..., None])[..., 0], 2.0 * (Jt @ J) + reg
+
+    def _gn_steps(self, stages: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The unconstrained Gauss-Newton steps ``p = argmin ||r + J p||^2`` (k, Nc*3) of
+        the rollouts whose stages and residuals are ``stages``, ``r``, and their slopes
+        ``g'p = -2 ||J p||^2`` (k,) (``g = 2 J'r``; at the minimiser ``J'J p = -J'r``).
+
+        By the Riccati recursion of the linearised problem (the time-varying ``A_i``,
+        ``B_i`` of :meth:`_step_jacobians`; the state augmented by the previous input,
+        the decision the increment, none after Nc), which is the normal equations'
+        solution without forming ``J'J``: O(Np) small products per row instead of
+        O(Np Nc^2)."""
+        Np, Nc, m = self.Np, self.Nc, 3
+        A, B = self._step_jacobians(stages)
+        k = len(r)
+        rx = r[:, :Np * 6].reshape(k, Np, 6)
+        ru = r[:, Np * 6:].reshape(k, Nc, m)
+        Qh, Rh = self.Qh, self.Rh
+        Q, R = Qh.T @ Qh, Rh.T @ Rh
+        # the augmented model z = [dx, du_prev]: z+ = Ab z + Bb p
+        Ab = np.zeros((k, Np, 9, 9))
+        Ab[:, :, :6, :6], Ab[:, :, :6, 6:] = A, B
+        Ab[:, :, 6:, 6:] = np.eye(3)
+        Bb = np.zeros((k, Np, 9, m))
+        Bb[:, :, :6], Bb[:, :, 6:] = B, np.eye(3)
+        AbT, BbT = Ab.transpose(0, 1, 3, 2), Bb.transpose(0, 1, 3, 2)
+        P = np.zeros((k, 9, 9))
+        q = np.zeros((k, 9))
+        P[:, :6, :6] = Q
+        q[:, :6] = rx[:, Np - 1] @ Qh
+        Ks = np.empty((k, Nc, m, 9))
+        ks = np.empty((k, Nc, m))
+        for i in range(Np - 1, -1, -1):
+            PA = P @ Ab[:, i]
+            if i >= Nc:  # the input held: nothing to decide
+                P = AbT[:, i] @ PA
+                q = (AbT[:, i] @ q[..., None])[..., 0]
+            else:
+                PB = P @ Bb[:, i]
+                M = R + BbT[:, i] @ PB
+                G = PB.transpose(0, 2, 1) @ Ab[:, i]             # Bb'P Ab
+                hv = (BbT[:, i] @ q[..., None])[..., 0] + ru[:, i] @ Rh
+                sol = -np.linalg.solve(M, np.concatenate([G, hv[..., None]], axis=2))
+                Ks[:, i], ks[:, i] = sol[..., :9], sol[..., 9]
+                Gt = G.transpose(0, 2, 1)
+                P = AbT[:, i] @ PA + Gt @ Ks[:, i]
+                q = (AbT[:, i] @ q[..., None])[..., 0] + (Gt @ ks[:, i, :, None])[..., 0]
+            if i >= 1:  # the cost of x_i (the residuals start at x_1)
+                P[:, :6, :6] += Q
+                q[:, :6] += rx[:, i - 1] @ Qh
+        p = np.empty((k, Nc, m))
+        z = np.zeros((k, 9))
+        jp2 = np.zeros(k)
+        for i in range(Np):
+            if i < Nc:
+                p[:, i] = (Ks[:, i] @ z[..., None])[..., 0] + ks[:, i]
+                z = (Ab[:, i] @ z[..., None])[..., 0] + (Bb[:, i] @ p[:, i, :, None])[..., 0]
+            else:
+                z = (Ab[:, i] @ z[..., None])[..., 0]
+            e = z[:, :6] @ Qh.T
+            jp2 += np.einsum("ij,ij->i", e, e)
+        e = p @ Rh.T
+        jp2 += np.einsum("ijk,ijk->i", e, e)
+        return p.reshape(k, Nc * m), -2.0 * jp2
+
+    def solve_rows(self, X0: np.ndarray, U_prev: np.ndarray, plans: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`solve` for k agents at once: no validation (a block's hot path).
+
+        Parameters
+        ----------
+        X0 : array (k, 6)
+            The attitude errors.
+        U_prev : array (k, 3)
+            The inputs applied before.
+        plans : array (k, Nc*3)
+            Each row's previous plan (its warm start, shifted); overwritten with the new.
+
+        Returns
+        -------
+        U : array (k, 3)
+            The inputs u_k.
+        status : array (k,) of int8
+            :data:`~components.control.mpc.UNCONSTRAINED` where every step was the
+            unconstrained Gauss-Newton step, :data:`~components.control.mpc.OPTIMAL` where
+            a QP with an active bound was solved, :data:`~components.control.mpc.FALLBACK`
+            where the QP solver failed (the row keeps the plan it had reached).
+        iterations : array (k,) of int
+            Accepted Gauss-Newton steps per row (:attr:`iterations` of :meth:`solve`).
+        """
+        import daqp
+
+        k, m, Nc = len(X0), 3, self.Nc
+        nd = Nc * m
+        du_lo, du_hi = np.tile(self.du_min, Nc), np.tile(self.du_max, Nc)
+        u_lo = np.tile(self.u_min, Nc) - np.tile(U_prev, (1, Nc))
+        u_hi = np.tile(self.u_max, Nc) - np.tile(U_prev, (1, Nc))
+        dU = np.concatenate([plans[:, m:], np.zeros((k, m))], axis=1)
+        dU = np.clip(dU, du_lo, du_hi)
+        cum = dU @ self._Tc.T
+        out = ((cum < u_lo - 1e-12) | (cum > u_hi + 1e-12)).any(axis=1)
+        dU[out] = 0.0
+        r, f, stages = self._rollout(X0, U_prev, dU)
+        status = np.full(k, UNCONSTRAINED, dtype=np.int8)
+        iters = np.zeros(k, dtype=np.int64)
+        live = np.ones(k, dtype=bool)
+        reg = 1e-10 * np.eye(nd)
+        for _ in range(self.max_iter):
+            rows = np.flatnonzero(live)
+            if not len(rows):
+                break
+            if self.Nc <= RICCATI_NC:  # the normal equations of the condensed J
+                g, H = self._normal_equations(stages[:, rows], r[rows], reg)
+                p = -np.linalg.solve(H, g[..., None])[..., 0]
+                slope = np.einsum("ij,ij->i", g, p)
+            else:  # long control horizons: the Riccati recursion, no J'J
+                p, slope = self._gn_steps(stages[:, rows], r[rows])
+            d, c = dU[rows], cum[rows]
+            step = d + p
+            cs = c + p @ self._Tc.T
+            inside = ((step >= du_lo) & (step <= du_hi)).all(axis=1) \
+                & ((cs >= u_lo[rows]) & (cs <= u_hi[rows])).all(axis=1)
+            stop = np.zeros(len(rows), dtype=bool)
+            out = np.flatnonzero(~inside)
+            if len(out) and self.Nc <= RICCATI_NC:
+                g, H = g[out], H[out]
+            elif len(out):  # the QP, as solve() calls it, on the condensed J of these rows
+                g, H = self._normal_equations(stages[:, rows[out]], r[rows[out]], reg)
+            for n, j in enumerate(out.tolist()):
+                i = rows[j]
+                lo = np.concatenate([du_lo - d[j], u_lo[i] - c[j]])
+                hi = np.concatenate([du_hi - d[j], u_hi[i] - c[j]])
+                pj, _, flag, _ = daqp.solve(H[n], g[n], self._Tc, hi, lo)
+                if flag <= 0:
+                    stop[j] = True
+                    status[i] = FALLBACK
+                    continue
+                p[j], slope[j] = pj, float(g[n] @ pj)
+                status[i] = max(status[i], OPTIMAL)
+            stop |= (slope >= 0) | (-slope <= self.tol * np.maximum(1.0, f[rows]))
+            go = np.flatnonzero(~stop)
+            live[rows[stop]] = False
+            if not len(go):
+                break
+            rows, p, slope = rows[go], p[go], slope[go]
+            a = np.full(len(rows), 1.0 if self.alpha is None else self.alpha)
+            trial = np.empty((len(rows), nd))
+            rt = np.empty((len(rows), r.shape[1]))
+            ft = np.empty(len(rows))
+            st = np.empty((4, len(rows)) + stages.shape[2:])  # (the stages' rates)
+            todo = np.arange(len(rows))
+            while len(todo):  # backtracking, each row from its own step length
+                rr = rows[todo]
+                trial[todo] = dU[rr] + a[todo, None] * p[todo]
+                rt[todo], ft[todo], st[:, todo] = self._rollout(X0[rr], U_prev[rr],
+                                                                 trial[todo])
+                ok = ft[todo] <= f[rr] + self.c1 * a[todo] * slope[todo]
+                done = ok | (self.alpha is not None) | (a[todo] < 1e-8)
+                todo = todo[~done]
+                a[todo] *= 0.5
+            worse = ft > f[rows]  # a fixed step that does not descend: stop here
+            live[rows[worse]] = False
+            acc = np.flatnonzero(~worse)
+            ra = rows[acc]
+            f_old = f[ra]
+            dU[ra], r[ra], f[ra], stages[:, ra] = trial[acc], rt[acc], ft[acc], st[:, acc]
+            cum[ra] = dU[ra] @ self._Tc.T
+            iters[ra] += 1
+            live[ra[f_old - f[ra] <= self.tol * np.maximum(1.0, f_old)]] = False
+        plans[:] = dU
+        return U_prev + dU[:, :m], status, iters
+
+
+class NMPCController(ControllerBlock):
+    """The Gauss-Newton NMPC as a block, one agent or a fleet: ``u = NMPC(x, u_prev)``.
+
+    Every call solves the problems of all the instances it serves at once
+    (:meth:`GaussNewtonMPC.solve_rows`), each warm-started from its own shifted plan.
+
+    Parameters
+    ----------
+    name : str
+    nmpc : GaussNewtonMPC or sequence of GaussNewtonMPC
+        The design, or one per tuning group (with ``groups``; the designs must share the
+        inertia and the sample time).
+    instances, period, u0 :
+        As :class:`~components.control.blocks.ControllerBlock`; ``u0`` must lie inside the
+        torque bounds.
+    groups : sequence of int, optional
+        The instances of each design, in order
+        (:class:`~components.control.groups.TuningGroups`).
+
+    Attributes
+    ----------
+    iterations : array (N,) of int
+        Accepted Gauss-Newton steps per instance, summed over its solves since
+        :meth:`initialize` (the solves are ``counts.sum(axis=1)``).
+    """
+
+    def __init__(self, name: str, nmpc: GaussNewtonMPC | Sequence[GaussNewtonMPC], *,
+                 instances: int | None = None, period: float | None = None, u0=None,
+                 groups: Sequence[int] | None = None):
+        designs, tg = designs_of(nmpc, GaussNewtonMPC, "nmpc", groups, instances)
+        first: GaussNewtonMPC = designs[0]
+        for d in designs[1:]:
+            if not (np.array_equal(d.I, first.I) and d.Ts == first.Ts):
+                raise ParameterError(f"`nmpc`: the tuning groups' designs must share the "
+                                     f"inertia {first.I.tolist()} and Ts = {first.Ts!r}; got "
+                                     f"{d.I.tolist()} and Ts = {d.Ts!r}.")
+        super().__init__(name, 6, 3, instances=instances, period=period, u0=u0)
+        for d in designs:
+            if np.any(self.u0 < d.u_min) or np.any(self.u0 > d.u_max):
+                raise ParameterError(f"`u0` must lie inside [u_min, u_max] = "
+                                     f"[{d.u_min.tolist()}, {d.u_max.tolist()}]; got "
+                                     f"{self.u0.tolist()}.")
+        self.nmpc = first
+        self.designs, self.groups = designs, tg
+        self._check_period()
+        self.plans = np.zeros((self.N, max(d.Nc * 3 for d in designs)))
+        self.iterations = np.zeros(self.N, dtype=np.int64)
+
+    @property
+    def design_period(self) -> float | None:
+        return self.nmpc.Ts
+
+    def initialize(self, t0: float) -> None:
+        super().initialize(t0)
+        self.plans[:] = 0.0
+        self.iterations[:] = 0
+
+    def _control(self, t: float, idx) -> np.ndarray:
+        X, Up = self.rows("x")[idx], self.u_prev[idx]
+        U = np.empty((len(X), 3))
+        for gn, pos, inst in self.parts(idx):
+            nd = gn.Nc * 3
+            plans = self.plans[inst, :nd]
+            U[pos], status, it = gn.solve_rows(X[pos], Up[pos], plans)
+            self.plans[inst, :nd] = plans
+            self.iterations[self._rows[inst]] += it
+            self._count(inst, status)
+            if (status == FALLBACK).any():
+                self._log(t, self._rows[inst][status == FALLBACK], "solver failure")
+        return U
+
+    def _solver_state(self):
+        return self.plans.copy(), self.iterations.copy()
+
+    def _set_solver_state(self, state) -> None:
+        self.plans[:], self.iterations[:] = state
+
