@@ -28,7 +28,7 @@ from ._registry import (
 
 #: The built-in architectures' modules, in the order the study lists them (each registers
 #: on import; a table another uses comes first). Adding an architecture: its module here.
-BUILTIN = ("mpc", "tube", "hybrid", "pd", "pid_attitude", "pid", "lqr")
+BUILTIN = ("mpc", "tube", "hybrid", "pd", "pid_attitude", "pid", "lqr", "nmpc")
 
 for _name in BUILTIN:
     importlib.import_module(f".{_name}", __name__)
