@@ -53,7 +53,7 @@ def plant_fmu(quadrotor_fmus):
 def test_every_attitude_loop_kind_is_exported():
     """The kinds this file exports: every registered one that reads the error under the
     consensus law (not the PIDs, which read the attitude or run their own outer loop)."""
-    assert modes() == ("mpc", "tube", "hybrid", "pd", "lqr")
+    assert modes() == ("mpc", "tube", "hybrid", "pd", "lqr", "nmpc")
 
 
 @pytest.fixture(scope="module", params=modes())

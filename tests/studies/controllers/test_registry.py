@@ -67,7 +67,7 @@ def test_a_registered_architecture_is_in_the_scenario_check(scratch):
 def test_an_unregistered_kind_is_refused_with_the_registered_ones():
     with pytest.raises(ParameterError, match=r"`controller.kind` must be one of \('mpc', "
                                              r"'tube', 'hybrid', 'pd', 'pid-attitude', 'pid', "
-                                             r"'lqr'\); got 'scratch'"):
+                                             r"'lqr', 'nmpc'\); got 'scratch'"):
         load_scenario("paper-noise", {"controller.kind": "scratch"})
     with pytest.raises(ParameterError, match=r"unknown scenario key `controller.scratch`"):
         load_scenario("paper-noise", {"controller.scratch.omega": 1.0})
@@ -129,7 +129,8 @@ def test_a_registered_architecture_exports_as_the_controller_fmu(scratch, tmp_pa
         set_loop_inputs,
     )
 
-    assert modes() == C.attitude_kinds() == ("mpc", "tube", "hybrid", "pd", "lqr", "scratch")
+    assert modes() == C.attitude_kinds() == ("mpc", "tube", "hybrid", "pd", "lqr", "nmpc",
+                                             "scratch")
     with pytest.raises(SystemExit):
         main(["fmu", "export-controller", "--help"])
     assert "scratch" in capsys.readouterr().out
@@ -206,7 +207,7 @@ def test_a_switched_architecture_reports_its_active_controllers_code(scratch):
 def test_mode_codes_are_unique_and_kept_for_the_attitude_loop():
     codes = {a.kind: a.mode_code for a in C.registered()}
     assert codes == {"mpc": 0, "tube": 1, "hybrid": None, "pd": 2, "pid-attitude": None,
-                     "pid": None, "lqr": 3}
+                     "pid": None, "lqr": 3, "nmpc": 5}
     assert C.attitude_kinds() == tuple(a.kind for a in C.registered()
                                        if a.feedback == "error" and a.outer == "consensus")
 
@@ -253,7 +254,8 @@ def test_the_lqr_and_the_matched_pid_use_the_tubes_gain_without_the_tube():
     assert np.array_equal(K, tube.K)
 
 
-@pytest.mark.parametrize("kind", ["mpc", "tube", "hybrid", "pd", "pid-attitude", "pid", "lqr"])
+@pytest.mark.parametrize("kind", ["mpc", "tube", "hybrid", "pd", "pid-attitude", "pid", "lqr",
+                                  "nmpc"])
 def test_every_search_space_lies_inside_the_schema(kind):
     space = C.space(kind)
     assert space and len({k.key for k in space}) == len(space)
@@ -332,8 +334,8 @@ def test_registration_errors(scratch):
                                              r"the consensus law, so it exports as the "
                                              r"attitude controller FMU: it needs a `mode_code` "
                                              r"\(the FMU's `mode` output; taken: \{'mpc': 0, "
-                                             r"'tube': 1, 'pd': 2, 'lqr': 3, 'scratch': 9\}\); "
-                                             r"got None"):
+                                             r"'tube': 1, 'pd': 2, 'lqr': 3, 'nmpc': 5, "
+                                             r"'scratch': 9\}\); got None"):
         C.register(Architecture("x", ScratchSettings, _scratch, "x", "x", ("k", "o")))
     with pytest.raises(ParameterError, match=r"architecture 'x': `mode_code` 2 is 'pd''s"):
         C.register(Architecture("x", ScratchSettings, _scratch, "x", "x", ("k", "o"),
