@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import time
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -36,7 +37,7 @@ from hycosim.components.control.blocks import ControllerBlock
 from hycosim.components.control.groups import designs_of
 from hycosim.components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
 
-__all__ = ["GaussNewtonMPC", "NMPCController", "RICCATI_NC", "attitude_flow"]
+__all__ = ["GaussNewtonMPC", "NMPCController", "RICCATI_NC", "Rows", "attitude_flow"]
 
 #: :meth:`GaussNewtonMPC.solve_rows` takes the unconstrained step from the normal equations
 #: of the condensed Jacobian up to this control horizon and from the Riccati recursion
@@ -51,6 +52,42 @@ def attitude_flow(xi: np.ndarray, tau: np.ndarray, inertia: np.ndarray) -> np.nd
     p, q, r = xi[3], xi[4], xi[5]
     return np.array([p, q, r, (tau[0] + (Iy - Iz) * q * r) / Ix,
                      (tau[1] + (Iz - Ix) * p * r) / Iy, (tau[2] + (Ix - Iy) * q * p) / Iz])
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Per-row problem data of :meth:`GaussNewtonMPC.solve_rows`: every row's weights and
+    horizons, so that one call serves the agents of several designs (tuning groups,
+    :meth:`GaussNewtonMPC.stacked`) on the longest horizons among them. A row of a shorter
+    prediction horizon weighs the steps beyond it by 0 (``w``), one of a shorter control
+    horizon keeps its increments beyond it at 0 (``nc``): its problem is its own.
+
+    Attributes
+    ----------
+    Qh, Rh : arrays (k, 6, 6), (k, 3, 3)
+        The residuals' weights (Cholesky factors of Q and R).
+    w : array (k, Np)
+        1 on the steps of each row's prediction horizon, 0 beyond.
+    nc : array (k,) of int
+        Each row's control horizon.
+    max_iter : array (k,) of int
+        Each row's iteration cap.
+    """
+
+    Qh: np.ndarray
+    Rh: np.ndarray
+    w: np.ndarray
+    nc: np.ndarray
+    max_iter: np.ndarray
+
+    def take(self, idx) -> Rows:
+        """The rows ``idx`` (a slice or an index array)."""
+        return Rows(self.Qh[idx], self.Rh[idx], self.w[idx], self.nc[idx], self.max_iter[idx])
+
+    @property
+    def uniform(self) -> bool:
+        """Whether every row has the full control horizon (nothing to pin)."""
+        return bool((self.nc == self.nc.max()).all()) if len(self.nc) else True
 
 
 class GaussNewtonMPC:
@@ -211,15 +248,57 @@ class GaussNewtonMPC:
         out.history, out.armijo_ok, out._plan = [], [], np.zeros(self.Nc * 3)
         return out
 
+    def rows(self, k: int) -> Rows:
+        """This design's problem for ``k`` rows (:class:`Rows`)."""
+        return Rows(np.broadcast_to(self.Qh, (k, 6, 6)), np.broadcast_to(self.Rh, (k, 3, 3)),
+                    np.ones((k, self.Np)), np.full(k, self.Nc), np.full(k, self.max_iter))
+
+    def same_iteration(self, other: GaussNewtonMPC) -> bool:
+        """Whether ``other`` has this model, bounds and iteration (step rule, ``c1``,
+        ``tol``): then one :meth:`stacked` call can serve both (weights, horizons and
+        iteration caps may differ)."""
+        same = [np.array_equal(getattr(self, a), getattr(other, a))
+                for a in ("I", "u_min", "u_max", "du_min", "du_max")]
+        return all(same) and (self.Ts, self.alpha, self.c1, self.tol) == \
+            (other.Ts, other.alpha, other.c1, other.tol)
+
+    @classmethod
+    def stacked(cls, designs: Sequence[GaussNewtonMPC], sizes: Sequence[int]
+                ) -> tuple[GaussNewtonMPC, Rows]:
+        """One design on the longest horizons of ``designs`` (which must share their
+        iteration, :meth:`same_iteration`) and the :class:`Rows` of ``sizes[g]`` rows of
+        each ``designs[g]`` in turn: its :meth:`solve_rows` gives each row what its own
+        design's would (to rounding)."""
+        first = designs[0]
+        if not all(first.same_iteration(d) for d in designs[1:]):
+            raise ParameterError("`designs` must share their inertia, Ts, bounds, alpha, c1 "
+                                 "and tol to be stacked; they differ.")
+        Np, Nc = max(d.Np for d in designs), max(d.Nc for d in designs)
+        pad = GaussNewtonMPC(first.I, first.Ts, Np, Nc, first.Qh.T @ first.Qh,
+                             first.Rh.T @ first.Rh, first.u_min, first.u_max, first.du_min,
+                             first.du_max, alpha=first.alpha, c1=first.c1,
+                             max_iter=max(d.max_iter for d in designs), tol=first.tol)
+        parts = [d.rows(n) for d, n in zip(designs, sizes, strict=True)]
+        w = np.zeros((sum(sizes), Np))
+        at = 0
+        for d, n in zip(designs, sizes, strict=True):
+            w[at:at + n, :d.Np] = 1.0
+            at += n
+        return pad, Rows(np.concatenate([p.Qh for p in parts]),
+                         np.concatenate([p.Rh for p in parts]), w,
+                         np.concatenate([p.nc for p in parts]),
+                         np.concatenate([p.max_iter for p in parts]))
+
     def _plan_inputs(self, U_prev: np.ndarray, dU: np.ndarray) -> np.ndarray:
         """The inputs (k, Np, 3) of plans ``dU`` (k, Nc*3): held after Nc."""
         Uc = U_prev[:, None, :] + np.cumsum(dU.reshape(len(dU), self.Nc, 3), axis=1)
         return Uc[:, np.minimum(np.arange(self.Np), self.Nc - 1)]
 
-    def _rollout(self, X0: np.ndarray, U_prev: np.ndarray, dU: np.ndarray):
-        """The residuals (k, nr) of plans ``dU`` (k, Nc*3) from ``X0`` (k, 6), their costs
-        (k,) and the rates of the RK4 stages of every step, (4, k, Np, 3): what the
-        Jacobian linearises about (the flow's derivative depends on the rates alone).
+    def _rollout(self, X0: np.ndarray, U_prev: np.ndarray, dU: np.ndarray, W: Rows):
+        """The residuals (k, nr) of plans ``dU`` (k, Nc*3) from ``X0`` (k, 6) under the
+        rows' weights ``W``, their costs (k,) and the rates of the RK4 stages of every
+        step, (4, k, Np, 3): what the Jacobian linearises about (the flow's derivative
+        depends on the rates alone).
 
         The RK4 step of :meth:`step`, written on the rates: a stage's angle slope is its
         rate, so the angles follow from the stage rates."""
@@ -243,8 +322,9 @@ class GaussNewtonMPC:
             e = e + (h / 6.0) * (v + 2 * (v2 + v3) + v4)
             v = v + (h / 6.0) * (a1 + 2 * (a2 + a3) + a4)
             xs[:, i, :3], xs[:, i, 3:] = e, v
-        r = np.concatenate([(xs @ self.Qh.T).reshape(k, -1),
-                            (dU.reshape(k, self.Nc, 3) @ self.Rh.T).reshape(k, -1)], axis=1)
+        rx = np.einsum("kij,ktj->kti", W.Qh, xs) * W.w[:, :, None]
+        ru = np.einsum("kij,ktj->kti", W.Rh, dU.reshape(k, self.Nc, 3))
+        r = np.concatenate([rx.reshape(k, -1), ru.reshape(k, -1)], axis=1)
         return r, np.einsum("ij,ij->i", r, r), V
 
     def _gyro_jacobians(self, R: np.ndarray) -> np.ndarray:
@@ -289,33 +369,49 @@ class GaussNewtonMPC:
         B[..., 3:, :] = (h / 6.0) * (Iinv + 2 * (b2 + b3) + b4)
         return A, B
 
-    def _jacobians(self, stages: np.ndarray) -> np.ndarray:
-        """dr/d(dU) (k, nr, Nc*3) of the rollout whose RK4 stages are ``stages``: the
-        one-step derivatives (:meth:`_step_jacobians`) chained as forward sensitivities
-        ``S_{i+1} = A_i S_i + B_i T_i``."""
+    def _jacobians(self, stages: np.ndarray, W: Rows) -> np.ndarray:
+        """dr/d(dU) (k, nr, Nc*3) of the rollout whose RK4 stages are ``stages`` (rows
+        ``W``): the one-step derivatives (:meth:`_step_jacobians`) chained as forward
+        sensitivities ``S_{i+1} = A_i S_i + B_i T_i``."""
         Np, Nc, m = self.Np, self.Nc, 3
         A, B = self._step_jacobians(stages)
         k = stages.shape[1]
         J = np.zeros((k, Np * 6 + Nc * m, Nc * m))
         S = np.zeros((k, 6, Nc * m))
+        S4 = S.reshape(k, 6, Nc, m)
+        Qh = W.Qh
+        diag = not np.any(Qh - np.einsum("kii->ki", Qh)[:, :, None] * np.eye(6))
+        scale = np.einsum("kii->ki", Qh)[:, None, :] * W.w[:, :, None] if diag else None
         for i in range(Np):
             j = min(i, Nc - 1)
-            S = A[:, i] @ S
+            np.matmul(A[:, i], S, out=S)  # (in place is safe: S's rows are read first)
             # u_i = u_prev + dU_0 + .. + dU_j: the first j + 1 blocks of columns
-            S[:, :, :(j + 1) * m] += np.tile(B[:, i], (1, 1, j + 1))
-            J[:, 6 * i:6 * (i + 1)] = self.Qh @ S
-        J[:, Np * 6:] = self._Rblk
+            S4[:, :, :j + 1] += B[:, i][:, :, None, :]
+            if scale is not None:  # a diagonal Q (the study's): a scaling
+                J[:, 6 * i:6 * (i + 1)] = S * scale[:, i, :, None]
+            else:
+                J[:, 6 * i:6 * (i + 1)] = (Qh @ S) * W.w[:, i, None, None]
+        for j in range(Nc):
+            J[:, Np * 6 + m * j:Np * 6 + m * (j + 1), m * j:m * (j + 1)] = W.Rh
         return J
 
-    def _normal_equations(self, stages: np.ndarray, r: np.ndarray, reg: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray]:
+    def _normal_equations(self, stages: np.ndarray, r: np.ndarray, reg: np.ndarray,
+                          W: Rows) -> tuple[np.ndarray, np.ndarray]:
         """The gradients ``g = 2 J'r`` (k, Nc*3) and Gauss-Newton Hessians ``2 J'J +
-        reg`` (k, Nc*3, Nc*3) of :meth:`solve`'s QP, from :meth:`_jacobians`."""
-        J = self._jacobians(stages)
+        reg`` (k, Nc*3, Nc*3) of :meth:`solve`'s QP, from :meth:`_jacobians`; a row's
+        increments beyond its control horizon pinned at 0 (unit rows of H, g = 0)."""
+        J = self._jacobians(stages, W)
         Jt = J.transpose(0, 2, 1)
-        return 2.0 * (Jt @ r[..., None])[..., 0], 2.0 * (Jt @ J) + reg
+        g, H = 2.0 * (Jt @ r[..., None])[..., 0], 2.0 * (Jt @ J) + reg
+        if not W.uniform:
+            free = np.arange(self.Nc * 3)[None, :] < 3 * W.nc[:, None]
+            H = np.where(free[:, :, None] & free[:, None, :], H, 0.0)
+            H[~free] += np.eye(self.Nc * 3)[np.nonzero(~free)[1]]
+            g = np.where(free, g, 0.0)
+        return g, H
 
-    def _gn_steps(self, stages: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _gn_steps(self, stages: np.ndarray, r: np.ndarray, W: Rows
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """The unconstrained Gauss-Newton steps ``p = argmin ||r + J p||^2`` (k, Nc*3) of
         the rollouts whose stages and residuals are ``stages``, ``r``, and their slopes
         ``g'p = -2 ||J p||^2`` (k,) (``g = 2 J'r``; at the minimiser ``J'J p = -J'r``).
@@ -330,8 +426,10 @@ class GaussNewtonMPC:
         k = len(r)
         rx = r[:, :Np * 6].reshape(k, Np, 6)
         ru = r[:, Np * 6:].reshape(k, Nc, m)
-        Qh, Rh = self.Qh, self.Rh
-        Q, R = Qh.T @ Qh, Rh.T @ Rh
+        Qh, Rh = W.Qh, W.Rh
+        QhT = Qh.transpose(0, 2, 1)
+        Q, R = QhT @ Qh, Rh.transpose(0, 2, 1) @ Rh
+        Rhr = np.einsum("kij,kti->ktj", Rh, ru)           # Rh' r_u per step: R dU_i
         # the augmented model z = [dx, du_prev]: z+ = Ab z + Bb p
         Ab = np.zeros((k, Np, 9, 9))
         Ab[:, :, :6, :6], Ab[:, :, :6, 6:] = A, B
@@ -341,28 +439,33 @@ class GaussNewtonMPC:
         AbT, BbT = Ab.transpose(0, 1, 3, 2), Bb.transpose(0, 1, 3, 2)
         P = np.zeros((k, 9, 9))
         q = np.zeros((k, 9))
-        P[:, :6, :6] = Q
-        q[:, :6] = rx[:, Np - 1] @ Qh
-        Ks = np.empty((k, Nc, m, 9))
-        ks = np.empty((k, Nc, m))
+        wq = W.w[:, :, None, None] * Q[:, None]          # each step's state weight
+        qx = np.einsum("kij,kti->ktj", Qh, rx)             # Qh' r_x per step
+        P[:, :6, :6] = wq[:, Np - 1]
+        q[:, :6] = qx[:, Np - 1]
+        Ks = np.zeros((k, Nc, m, 9))
+        ks = np.zeros((k, Nc, m))
         for i in range(Np - 1, -1, -1):
             PA = P @ Ab[:, i]
-            if i >= Nc:  # the input held: nothing to decide
-                P = AbT[:, i] @ PA
-                q = (AbT[:, i] @ q[..., None])[..., 0]
+            held_P = AbT[:, i] @ PA
+            held_q = (AbT[:, i] @ q[..., None])[..., 0]
+            decide = i < W.nc
+            if not decide.any():  # the input held: nothing to decide
+                P, q = held_P, held_q
             else:
                 PB = P @ Bb[:, i]
                 M = R + BbT[:, i] @ PB
                 G = PB.transpose(0, 2, 1) @ Ab[:, i]             # Bb'P Ab
-                hv = (BbT[:, i] @ q[..., None])[..., 0] + ru[:, i] @ Rh
+                hv = (BbT[:, i] @ q[..., None])[..., 0] + Rhr[:, i]
                 sol = -np.linalg.solve(M, np.concatenate([G, hv[..., None]], axis=2))
+                sol[~decide] = 0.0  # (rows past their control horizon: held)
                 Ks[:, i], ks[:, i] = sol[..., :9], sol[..., 9]
                 Gt = G.transpose(0, 2, 1)
-                P = AbT[:, i] @ PA + Gt @ Ks[:, i]
-                q = (AbT[:, i] @ q[..., None])[..., 0] + (Gt @ ks[:, i, :, None])[..., 0]
+                P = held_P + Gt @ Ks[:, i]
+                q = held_q + (Gt @ ks[:, i, :, None])[..., 0]
             if i >= 1:  # the cost of x_i (the residuals start at x_1)
-                P[:, :6, :6] += Q
-                q[:, :6] += rx[:, i - 1] @ Qh
+                P[:, :6, :6] += wq[:, i - 1]
+                q[:, :6] += qx[:, i - 1]
         p = np.empty((k, Nc, m))
         z = np.zeros((k, 9))
         jp2 = np.zeros(k)
@@ -372,14 +475,14 @@ class GaussNewtonMPC:
                 z = (Ab[:, i] @ z[..., None])[..., 0] + (Bb[:, i] @ p[:, i, :, None])[..., 0]
             else:
                 z = (Ab[:, i] @ z[..., None])[..., 0]
-            e = z[:, :6] @ Qh.T
-            jp2 += np.einsum("ij,ij->i", e, e)
-        e = p @ Rh.T
+            e = np.einsum("kij,kj->ki", Qh, z[:, :6])
+            jp2 += W.w[:, i] * np.einsum("ij,ij->i", e, e)
+        e = np.einsum("kij,ktj->kti", Rh, p)
         jp2 += np.einsum("ijk,ijk->i", e, e)
         return p.reshape(k, Nc * m), -2.0 * jp2
 
-    def solve_rows(self, X0: np.ndarray, U_prev: np.ndarray, plans: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve_rows(self, X0: np.ndarray, U_prev: np.ndarray, plans: np.ndarray,
+                   W: Rows | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`solve` for k agents at once: no validation (a block's hot path).
 
         Parameters
@@ -390,6 +493,8 @@ class GaussNewtonMPC:
             The inputs applied before.
         plans : array (k, Nc*3)
             Each row's previous plan (its warm start, shifted); overwritten with the new.
+        W : Rows, optional
+            Each row's weights and horizons (:meth:`stacked`); default this design's.
 
         Returns
         -------
@@ -415,21 +520,25 @@ class GaussNewtonMPC:
         cum = dU @ self._Tc.T
         out = ((cum < u_lo - 1e-12) | (cum > u_hi + 1e-12)).any(axis=1)
         dU[out] = 0.0
-        r, f, stages = self._rollout(X0, U_prev, dU)
+        W = self.rows(k) if W is None else W
+        r, f, stages = self._rollout(X0, U_prev, dU, W)
         status = np.full(k, UNCONSTRAINED, dtype=np.int8)
         iters = np.zeros(k, dtype=np.int64)
         live = np.ones(k, dtype=bool)
         reg = 1e-10 * np.eye(nd)
-        for _ in range(self.max_iter):
+        for n_pass in range(self.max_iter):
+            live &= W.max_iter > n_pass  # (each row's own cap)
             rows = np.flatnonzero(live)
             if not len(rows):
                 break
             if self.Nc <= RICCATI_NC:  # the normal equations of the condensed J
-                g, H = self._normal_equations(stages[:, rows], r[rows], reg)
+                Wr = W.take(rows)
+                g, H = self._normal_equations(stages[:, rows], r[rows], reg, Wr)
                 p = -np.linalg.solve(H, g[..., None])[..., 0]
                 slope = np.einsum("ij,ij->i", g, p)
             else:  # long control horizons: the Riccati recursion, no J'J
-                p, slope = self._gn_steps(stages[:, rows], r[rows])
+                Wr = W.take(rows)
+                p, slope = self._gn_steps(stages[:, rows], r[rows], Wr)
             d, c = dU[rows], cum[rows]
             step = d + p
             cs = c + p @ self._Tc.T
@@ -440,17 +549,23 @@ class GaussNewtonMPC:
             if len(out) and self.Nc <= RICCATI_NC:
                 g, H = g[out], H[out]
             elif len(out):  # the QP, as solve() calls it, on the condensed J of these rows
-                g, H = self._normal_equations(stages[:, rows[out]], r[rows[out]], reg)
+                g, H = self._normal_equations(stages[:, rows[out]], r[rows[out]], reg,
+                                              Wr.take(out))
             for n, j in enumerate(out.tolist()):
                 i = rows[j]
-                lo = np.concatenate([du_lo - d[j], u_lo[i] - c[j]])
-                hi = np.concatenate([du_hi - d[j], u_hi[i] - c[j]])
-                pj, _, flag, _ = daqp.solve(H[n], g[n], self._Tc, hi, lo)
+                q = 3 * int(W.nc[i])  # the row's own problem: its control horizon's
+                lo = np.concatenate([du_lo[:q] - d[j, :q], u_lo[i, :q] - c[j, :q]])
+                hi = np.concatenate([du_hi[:q] - d[j, :q], u_hi[i, :q] - c[j, :q]])
+                pq, _, flag, _ = daqp.solve(np.ascontiguousarray(H[n, :q, :q]),
+                                            np.ascontiguousarray(g[n, :q]),
+                                            np.ascontiguousarray(self._Tc[:q, :q]), hi, lo)
                 if flag <= 0:
                     stop[j] = True
                     status[i] = FALLBACK
                     continue
-                p[j], slope[j] = pj, float(g[n] @ pj)
+                p[j] = 0.0
+                p[j, :q] = pq
+                slope[j] = float(g[n, :q] @ pq)
                 status[i] = max(status[i], OPTIMAL)
             stop |= (slope >= 0) | (-slope <= self.tol * np.maximum(1.0, f[rows]))
             go = np.flatnonzero(~stop)
@@ -468,7 +583,7 @@ class GaussNewtonMPC:
                 rr = rows[todo]
                 trial[todo] = dU[rr] + a[todo, None] * p[todo]
                 rt[todo], ft[todo], st[:, todo] = self._rollout(X0[rr], U_prev[rr],
-                                                                 trial[todo])
+                                                                 trial[todo], W.take(rr))
                 ok = ft[todo] <= f[rr] + self.c1 * a[todo] * slope[todo]
                 done = ok | (self.alpha is not None) | (a[todo] < 1e-8)
                 todo = todo[~done]
@@ -533,6 +648,11 @@ class NMPCController(ControllerBlock):
         self._check_period()
         self.plans = np.zeros((self.N, max(d.Nc * 3 for d in designs)))
         self.iterations = np.zeros(self.N, dtype=np.int64)
+        # tuning groups that share the iteration: one call for all of them (its cost is
+        # mostly per call), on the longest horizons, each row its own problem
+        self._stack = None
+        if tg is not None and all(first.same_iteration(d) for d in designs[1:]):
+            self._stack = GaussNewtonMPC.stacked(designs, tg.sizes)
 
     @property
     def design_period(self) -> float | None:
@@ -545,17 +665,28 @@ class NMPCController(ControllerBlock):
 
     def _control(self, t: float, idx) -> np.ndarray:
         X, Up = self.rows("x")[idx], self.u_prev[idx]
+        if self._stack is not None:
+            gn, W = self._stack
+            plans = self.plans[idx]
+            U, status, it = gn.solve_rows(X, Up, plans, W.take(idx))
+            self.plans[idx] = plans
+            self._note(t, idx, status, it)
+            return U
         U = np.empty((len(X), 3))
         for gn, pos, inst in self.parts(idx):
             nd = gn.Nc * 3
             plans = self.plans[inst, :nd]
             U[pos], status, it = gn.solve_rows(X[pos], Up[pos], plans)
             self.plans[inst, :nd] = plans
-            self.iterations[self._rows[inst]] += it
-            self._count(inst, status)
-            if (status == FALLBACK).any():
-                self._log(t, self._rows[inst][status == FALLBACK], "solver failure")
+            self._note(t, inst, status, it)
         return U
+
+    def _note(self, t: float, idx, status: np.ndarray, it: np.ndarray) -> None:
+        """Count the solves of instances ``idx`` and log their fallbacks."""
+        self.iterations[self._rows[idx]] += it
+        self._count(idx, status)
+        if (status == FALLBACK).any():
+            self._log(t, self._rows[idx][status == FALLBACK], "solver failure")
 
     def _solver_state(self):
         return self.plans.copy(), self.iterations.copy()

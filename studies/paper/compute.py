@@ -81,7 +81,8 @@ def agent_steps(rows: list[dict], envelope: dict | None, fault_budget: str | Non
                 sets: dict | None = None, duration: float | None = None) -> int:
     """The agent-steps the study simulated: each formation run of the table (its
     scenario's agents and steps) and each run of the fault envelope (its points, seeds
-    and flight). The NMPC's single-agent iterations are left out."""
+    and flight). The single-agent iterations of Fig. 4's NMPC are left out (the NMPC's
+    formation runs are counted)."""
     from hycosim.studies.scenario import load_scenario
 
     from .runs import base_overrides
@@ -91,8 +92,8 @@ def agent_steps(rows: list[dict], envelope: dict | None, fault_budget: str | Non
     total = 0
     for r in rows:
         scen = r.get("scenario", "")
-        if r.get("source") not in ("sweep", "detail") or r.get("arch") == "nmpc" or not scen:
-            continue  # (the NMPC's rows: single-agent iterations, not a formation)
+        if r.get("source") not in ("sweep", "detail") or r.get("run") == "nmpc" or not scen:
+            continue  # (Fig. 4's NMPC rows: single-agent iterations, not a formation)
         if scen not in memo:
             sc = load_scenario(scen, over)
             memo[scen] = _steps(sc.duration, sc.dt) * sc.formation.agents

@@ -32,10 +32,10 @@ from hycosim.automaton.exceptions import ParameterError
 from hycosim.studies.controllers import Knob
 
 # (ARCHS, FIXED and SWITCHED are read from the registry when asked: see __getattr__.)
-__all__ = ["CHECKED", "DETAIL", "GRIDS", "HAND", "LAWS", "LAW_LEVELS", "QUICK_SEEDS",
+__all__ = ["CHECKED", "DETAIL", "GRIDS", "HAND", "LAWS", "LAW_LEVELS", "NMPC", "QUICK_SEEDS",
            "REGIMES", "SEEDS", "STORED", "TRAIN_SEEDS", "VALIDATION_SEEDS", "Arch", "archs",
-           "cases", "grid", "knobs", "load_tunings", "regime_of", "searched", "stored",
-           "stored_search"]
+           "cases", "grid", "knobs", "load_tunings", "nmpc_points", "nmpc_seeds", "nmpc_tuning",
+           "regime_of", "searched", "stored", "stored_search"]
 
 #: Seeds of every noisy measurement (paired: seed s gives agent i the noise stream
 #: 1000 s + i whatever the controller); ``--quick`` uses the first three. Twelve keep the
@@ -124,20 +124,31 @@ LAWS = [
 
 def archs() -> list[Arch]:
     """Every registered architecture (:mod:`studies.controllers`, in its order) with its
-    grid, then the switching laws."""
+    grid, then the switching laws. The NMPC's label says where it runs (:data:`NMPC`)."""
     from hycosim.studies.controllers import registered
 
-    return [Arch(a.kind, a.label, a.kind, *GRIDS.get(a.kind, ([{}], [0], 0)),
+    def label(a) -> str:
+        if a.kind != "nmpc":
+            return a.label
+        regs = ", ".join(f"({r})" for r in NMPC["regimes"])
+        s = NMPC["seeds"]
+        return (f"{a.label} at the MPC's frontier tunings, {regs}, "
+                + (f"seed {s[0]}" if len(s) == 1 else f"seeds {s[0]}-{s[-1]}"))
+
+    return [Arch(a.kind, label(a), a.kind, *GRIDS.get(a.kind, ([{}], [0], 0)),
                  switched=a.switched, style=a.style) for a in registered()] + LAWS
 
 
 def __getattr__(name: str):
-    """``ARCHS``, ``FIXED`` (the architectures that do not switch) and ``SWITCHED``, read
-    from the registry when asked (so a registered architecture is in the plan)."""
+    """``ARCHS``, ``FIXED`` (the architectures that do not switch, which the verdicts
+    judge) and ``SWITCHED``, read from the registry when asked (so a registered
+    architecture is in the plan). The NMPC is in ``ARCHS`` alone: it runs at the MPC's
+    tunings on fewer seeds (:data:`NMPC`), drawn beside the MPC and costed, not judged."""
     if name == "ARCHS":
         return archs()
-    if name in ("FIXED", "SWITCHED"):
-        return [a.key for a in archs() if a.switched == (name == "SWITCHED")]
+    if name in ("FIXED", "SWITCHED"):  # (the NMPC is neither: it is not judged, NMPC)
+        return [a.key for a in archs() if a.switched == (name == "SWITCHED")
+                and a.key != "nmpc"]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -226,10 +237,58 @@ def knobs(arch: str) -> tuple[Knob, ...]:
 
 
 def searched() -> list[str]:
-    """The architectures the study searches: every registered one, and the laws."""
+    """The architectures the study searches: every registered one but the NMPC (run at
+    the MPC's frontier tunings, :data:`NMPC`), and the laws."""
     from hycosim.studies.controllers import kinds
 
-    return [*kinds(), *LAW_LEVELS]
+    return [*(k for k in kinds() if k != "nmpc"), *LAW_LEVELS]
+
+
+#: Where the study runs the Gauss-Newton NMPC (``controller.kind = "nmpc"``): at the MPC's
+#: stored frontier tunings (its table takes the MPC's horizons and weights, its iteration
+#: cap its own default), in the regimes and on the held-out seeds that its cost allows
+#: (``studies/benchmarks/nmpc_cost.py --frontier`` measures what a regime's NMPC frontier
+#: costs per seed; the study must stay within 5 minutes on 2 cores). Not searched: the
+#: question is what the nonlinear model buys at the MPC's own tunings. ``points``: how many
+#: of the frontier's points, spread along it (:func:`studies.paper.search.thin`);
+#: ``max_iter``: its iteration cap (``controller.nmpc.max_iter``; in regime (a) the
+#: Gauss-Newton iteration converges in one step, 0.99 accepted steps per solve at the cap
+#: of 20, so a cap of 1 skips only the second step's convergence test: the benchmark
+#: compares both caps' metrics). ``--quick`` runs its first seed at no more than
+#: :data:`QUICK_POINTS` of the points.
+NMPC: dict = {"regimes": ("a",), "seeds": SEEDS[:1], "points": 5, "max_iter": 1}
+
+
+def nmpc_tuning(mpc_overrides: dict) -> dict:
+    """An MPC tuning's overrides as the NMPC's (``controller.mpc.X`` ->
+    ``controller.nmpc.X``; the NMPC's table has the MPC's horizons and weights)."""
+    from hycosim.studies.controllers.nmpc import NMPCSettings
+
+    fields = {f for f in NMPCSettings.__dataclass_fields__}
+    out = {}
+    for k, v in mpc_overrides.items():
+        name = k.removeprefix("controller.mpc.")
+        if name == k or name not in fields:
+            raise ParameterError(f"`mpc_overrides` must hold `controller.mpc.<key>` keys of "
+                                 f"the NMPC's table {sorted(fields)}; got {k!r}.")
+        out[f"controller.nmpc.{name}"] = v
+    return out
+
+
+def nmpc_points(regime: str, max_iter: int | None = None) -> list[dict]:
+    """The NMPC's overrides at each of ``regime``'s stored MPC frontier points (as the
+    MPC's frontier cases load them: its scenario tuning beneath) with the iteration cap
+    ``max_iter`` (default :data:`NMPC`'s), none without a store."""
+    mpc = stored_search(regime, "mpc")
+    base = arch("mpc").default_point
+    cap = NMPC["max_iter"] if max_iter is None else max_iter
+    return [{**nmpc_tuning({**base, **p["tuning"]}), "controller.nmpc.max_iter": cap}
+            for p in (mpc or {}).get("points", ())]
+
+
+def nmpc_seeds(quick: bool) -> tuple[int, ...]:
+    """The held-out seeds the NMPC's frontier runs on (:data:`NMPC`)."""
+    return NMPC["seeds"][:1] if quick else NMPC["seeds"]
 
 
 def load_tunings(path: Path = STORED) -> dict:
@@ -307,18 +366,25 @@ def stored_search(regime: str, key: str) -> dict | None:
 def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
     """``(role, overrides)`` of every frontier run of architecture ``key`` in ``regime``.
 
-    Roles: ``frontier`` - the stored search's frontier points (``--quick``:
-    :data:`QUICK_POINTS` of them spread along it); ``check`` - one joint move of every
-    knob around each frontier point (:func:`studies.paper.search.joint_moves`, full study
-    only, the architectures of :data:`CHECKED`), the cheap convergence check on the
-    study's seeds; ``hand`` - :data:`HAND`'s tunings (full study only); ``scenario`` -
-    the scenario's own tuning (the hybrid's, and where nothing is stored). Without a
-    stored search the architecture's hand grid (``grid``) is its frontier, as the report
-    says.
+    Roles: ``mpc-frontier`` - the NMPC at the MPC's stored frontier points (where
+    :data:`NMPC` runs it; none elsewhere); ``frontier`` - the stored search's frontier
+    points (``--quick``: :data:`QUICK_POINTS` of them spread along it); ``check`` - one
+    joint move of every knob around each frontier point
+    (:func:`studies.paper.search.joint_moves`, full study only, the architectures of
+    :data:`CHECKED`), the cheap convergence check on the study's seeds; ``hand`` -
+    :data:`HAND`'s tunings (full study only); ``scenario`` - the scenario's own tuning (the
+    hybrid's, and where nothing is stored). Without a stored search the architecture's
+    hand grid (``grid``) is its frontier, as the report says.
     """
     from .search import Tried, joint_moves, thin
 
     a = arch(key)
+    if key == "nmpc":  # at the MPC's frontier tunings, where affordable (NMPC)
+        if regime not in NMPC["regimes"]:
+            return []
+        front = [Tried(o, None) for o in nmpc_points(regime)]
+        keep = thin(front, min(NMPC["points"], QUICK_POINTS) if quick else NMPC["points"])
+        return _unique([("mpc-frontier", p.overrides) for p in keep])
     rec = stored_search(regime, key)
     # the scenario's own tuning: the hybrid's (the random null is matched to it) and an
     # unsearched architecture's (part of its grid); a searched frontier needs none

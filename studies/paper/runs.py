@@ -295,6 +295,10 @@ SWEEP_US = {("regime-mismatch", "tube"): 48.0, ("regime-mismatch", "hybrid"): 12
             ("regime-worst-case", "hybrid"): 9.0, ("regime-bounds", "hybrid"): 4.2,
             ("regime-bounds", "pd"): 2.9}
 SWEEP_US_DEFAULT = 1.5
+#: ... and by controller kind where it is far from it in every scenario: the Gauss-Newton
+#: NMPC (``studies/benchmarks/nmpc_cost.py --frontier``: 2e2-5e2 us at the MPC's frontier
+#: tunings), whose batch must start first or it is the study's tail.
+KIND_US = {"nmpc": 350.0}
 
 
 def _batch_cost(batch: list[dict], memo: dict) -> float:
@@ -307,7 +311,7 @@ def _batch_cost(batch: list[dict], memo: dict) -> float:
         sc = load_scenario(t["base"], {k: v for k, v in t["overrides"].items()
                                        if k == "duration"})
         memo[t["base"]] = max(round(sc.duration / sc.dt), 1) * sc.formation.agents
-    us = SWEEP_US.get((t["base"], kind), SWEEP_US_DEFAULT)
+    us = SWEEP_US.get((t["base"], kind), KIND_US.get(kind, SWEEP_US_DEFAULT))
     return us * 1e-6 * memo[t["base"]] * len(batch)
 
 
@@ -361,12 +365,13 @@ def _sweep_regime(regime: str, cases: list[tuple[plan.Arch, dict, str]], seeds, 
     from hycosim.studies.scenario import load_scenario
     from hycosim.studies.sweep import run_sweep
 
+    key, regime = regime, _base(regime)  # (a regime's NMPC sweep: its own seeds, folder)
     scen = plan.REGIMES[regime][0]
-    spec: dict[str, Any] = {"name": f"frontier-{regime}", "base": scen, "seeds": list(seeds),
+    spec: dict[str, Any] = {"name": f"frontier-{key}", "base": scen, "seeds": list(seeds),
             "set": base_overrides(duration, sets),
             "cases": [{"controller.kind": a.kind, **o} for a, o, _ in cases],
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
-    res = run_sweep(spec, out / "sweeps" / regime, workers=workers, dask=dask, figures=False,
+    res = run_sweep(spec, out / "sweeps" / key, workers=workers, dask=dask, figures=False,
                     progress=False, batch=len(seeds), on_row=on_row, resume=True, stop=stop,
                     fleet=FLEET_AGENTS, executor=executor)
     if res.interrupted:
@@ -422,12 +427,33 @@ def convergence_factor(history) -> float:
 def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict, str]]]:
     """Per regime, the runs the sweeps make (:func:`plan.cases`: the stored frontiers,
     their checks, the hand tunings, the scenario's own tunings) less the scenario tunings
-    a detail run already measures."""
+    a detail run already measures; a regime's NMPC runs (on their own seeds,
+    :func:`plan.nmpc_seeds`) under the key ``<regime>-nmpc``."""
     done = {(scen, a, json.dumps(o, sort_keys=True)) for _, scen, a, o in plan.DETAIL}
-    return {reg: [(a, o, role) for a in plan.archs() for role, o in plan.cases(reg, a.key, quick)
-                  if not (role == "scenario"
-                          and (scen, a.key, json.dumps(o, sort_keys=True)) in done)]
-            for reg, (scen, _) in plan.REGIMES.items()}
+    out: dict[str, list[tuple[plan.Arch, dict, str]]] = {}
+    for reg, (scen, _) in plan.REGIMES.items():
+        cs = [(a, o, role) for a in plan.archs() for role, o in plan.cases(reg, a.key, quick)
+              if not (role == "scenario"
+                      and (scen, a.key, json.dumps(o, sort_keys=True)) in done)]
+        out[reg] = [c for c in cs if c[0].key != "nmpc"]
+        if len(out[reg]) < len(cs):
+            out[f"{reg}{_NMPC}"] = [c for c in cs if c[0].key == "nmpc"]
+    return out
+
+
+_NMPC = "-nmpc"
+
+
+def _base(key: str) -> str:
+    """The regime of a sweep key (``a`` or ``a-nmpc``)."""
+    return key.removesuffix(_NMPC)
+
+
+def _seeds(key: str, quick: bool) -> tuple[int, ...]:
+    """The seeds of a sweep key: the study's, or the NMPC's (:data:`plan.NMPC`)."""
+    if key.endswith(_NMPC):
+        return plan.nmpc_seeds(quick)
+    return plan.QUICK_SEEDS if quick else plan.SEEDS
 
 
 #: Expected CPU cost of one agent-step by kind of run, in microseconds of one core (their
@@ -435,7 +461,7 @@ def _sweep_cases(quick: bool) -> dict[str, list[tuple[plan.Arch, dict, str]]]:
 #: expected cost done). Measured on the study on 2 cores: a frontier sweep's batched
 #: fleet records nothing but its metrics; a detail run keeps its trace and event log and
 #: measures every metric.
-COST_US = {"sweep": 1.8, "detail": 4.5}
+COST_US = {"sweep": 1.8, "detail": 4.5, "nmpc": KIND_US["nmpc"]}
 
 
 def run_cost(sc: Scenario, kind: str, seeds: int = 1) -> float:
@@ -457,8 +483,12 @@ def planned_work(quick: bool, duration: float | None = None, sets: dict | None =
         sc = load_scenario(scen, over)
         k = 1 if _deterministic(sc) else n
         runs, cost = runs + k, cost + run_cost(sc, "detail", k)
-    for reg, cs in _sweep_cases(quick).items():
-        sc = load_scenario(plan.REGIMES[reg][0], over)
+    for key, cs in _sweep_cases(quick).items():
+        sc = load_scenario(plan.REGIMES[_base(key)][0], over)
+        if key.endswith(_NMPC):
+            k = len(_seeds(key, quick))
+            runs, cost = runs + k * len(cs), cost + run_cost(sc, "nmpc", k * len(cs))
+            continue
         runs, cost = runs + n * (len(cs) + 1), \
             cost + run_cost(sc, "sweep", n * len(cs)) + run_cost(sc, "detail", n)
     return runs, cost
@@ -494,16 +524,18 @@ def run_all(out: Path, *, quick: bool, duration: float | None, workers: int | No
 
         if stop is not None and stop.is_set():
             raise KeyboardInterrupt
-        one = run_cost(load_scenario(plan.REGIMES[regime][0],
-                                     base_overrides(duration, sets)), "sweep")
+        one = run_cost(load_scenario(plan.REGIMES[_base(regime)][0],
+                                     base_overrides(duration, sets)),
+                       "nmpc" if regime.endswith(_NMPC) else "sweep")
         heard = [0]
 
         def row_done(row, reg=regime, c=one, n=heard):
             n[0] += 1
             bar.update(1, note=f"frontiers of regime {reg}", cost=c)
 
-        mine = _sweep_regime(regime, cs, seeds, duration, out, workers, dask, sets,
-                             on_row=row_done, stop=stop, executor=executor, phases=phases)
+        mine = _sweep_regime(regime, cs, _seeds(regime, quick), duration, out, workers, dask,
+                             sets, on_row=row_done, stop=stop, executor=executor,
+                             phases=phases)
         if len(mine) > heard[0]:  # runs an interrupted study had finished
             bar.update(len(mine) - heard[0], note=f"frontiers of regime {regime} (kept)",
                        cost=one * (len(mine) - heard[0]))

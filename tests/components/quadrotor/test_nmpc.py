@@ -96,13 +96,14 @@ def test_the_jacobian_is_the_exact_derivative_of_the_rk4_rollout():
     rng = np.random.default_rng(7)
     X, U0 = _starts(rng, 3, True), np.zeros((3, 3))
     dU = rng.normal(0.0, 0.05, (3, 15))
-    r, f, V = gn._rollout(X, U0, dU)
-    J = gn._jacobians(V)
+    r, f, V = gn._rollout(X, U0, dU, gn.rows(3))
+    J = gn._jacobians(V, gn.rows(3))
+    one = gn.rows(1)
     for i in range(3):
         assert np.allclose(r[i], gn.residuals(X[i], U0[i], dU[i]), atol=1e-13, rtol=0)
         e = 1e-6
-        fd = np.stack([(gn._rollout(X[i:i + 1], U0[i:i + 1], dU[i:i + 1] + e * d)[0][0]
-                        - gn._rollout(X[i:i + 1], U0[i:i + 1], dU[i:i + 1] - e * d)[0][0])
+        fd = np.stack([(gn._rollout(X[i:i + 1], U0[i:i + 1], dU[i:i + 1] + e * d, one)[0][0]
+                        - gn._rollout(X[i:i + 1], U0[i:i + 1], dU[i:i + 1] - e * d, one)[0][0])
                        / (2 * e) for d in np.eye(15)], axis=1)
         assert np.allclose(J[i], fd, atol=1e-7 * np.abs(fd).max(), rtol=0)
 
@@ -114,9 +115,10 @@ def test_the_riccati_step_solves_the_normal_equations():
         gn = GaussNewtonMPC(P.inertia, 0.01, 25, Nc, Q, R, -TAU, TAU, -DU, DU)
         rng = np.random.default_rng(Nc)
         X, U0 = _starts(rng, 6, True), rng.uniform(-0.3, 0.3, (6, 3)) * TAU
-        r, _, V = gn._rollout(X, U0, rng.normal(0.0, 0.01, (6, Nc * 3)))
-        p, slope = gn._gn_steps(V, r)
-        g, H = gn._normal_equations(V, r, np.zeros((Nc * 3, Nc * 3)))
+        W = gn.rows(6)
+        r, _, V = gn._rollout(X, U0, rng.normal(0.0, 0.01, (6, Nc * 3)), W)
+        p, slope = gn._gn_steps(V, r, W)
+        g, H = gn._normal_equations(V, r, np.zeros((Nc * 3, Nc * 3)), W)
         ref = -np.linalg.solve(H, g[..., None])[..., 0]
         # H is J'J (its condition squared): the steps agree to what it leaves, 1e-6
         assert np.allclose(p, ref, atol=1e-6 * np.abs(ref).max(), rtol=0)
@@ -153,12 +155,16 @@ def test_the_fleet_block_is_the_reference_in_closed_loop():
     assert blk.iterations.sum() >= 40 * N * 0.5
 
 
-def test_tuning_groups_get_what_their_own_block_gives_and_state_round_trips():
+@pytest.mark.parametrize("Nc", [15, 6])  # stacked on the Riccati step, on the condensed one
+def test_tuning_groups_get_what_their_own_block_gives_and_state_round_trips(Nc):
+    """Groups of other horizons, weights and caps in one stacked call: each gets what
+    its own block gives, to 1e-9 N m (rounding; the bounds bind)."""
     from hycosim.components.quadrotor.nmpc import GaussNewtonMPC, NMPCController
 
-    a = GaussNewtonMPC(P.inertia, 0.01, 20, 15, Q, R, -TAU, TAU, -DU, DU)
+    a = GaussNewtonMPC(P.inertia, 0.01, 20, Nc, Q, R, -TAU, TAU, -DU, DU)
     b = GaussNewtonMPC(P.inertia, 0.01, 12, 3, 4 * Q, R, -TAU, TAU, -DU, DU, max_iter=2)
     both = NMPCController("both", [a, b], instances=5, period=0.01, groups=[2, 3])
+    assert both._stack is not None
     alone = [NMPCController("a", a, instances=2, period=0.01),
              NMPCController("b", b, instances=3, period=0.01)]
     X = _starts(np.random.default_rng(9), 5, True)
@@ -174,7 +180,7 @@ def test_tuning_groups_get_what_their_own_block_gives_and_state_round_trips():
         for blk, rows in zip(alone, (slice(0, 2), slice(2, 5)), strict=True):
             blk.u["x"] = X[rows]
             blk.output(0.01 * step)
-            assert np.array_equal(both.y["u"][rows], blk.y["u"])
+            assert np.allclose(both.y["u"][rows], blk.y["u"], atol=1e-9, rtol=0)
         X = X * 0.9
     last = both.y["u"].copy()
     both.set_state(saved)
@@ -200,3 +206,23 @@ def test_the_block_refuses_what_it_cannot_serve():
         NMPCController("n", gn, instances=2, period=0.02)
     with pytest.raises(ParameterError, match="`Nc` must be <= `Np` = 5; got 6"):
         GaussNewtonMPC(P.inertia, 0.01, 5, 6, Q, R, -TAU, TAU, -DU, DU)
+
+
+def test_groups_of_another_iteration_are_solved_apart():
+    """A fixed step beside Armijo cannot share one call: the block solves each group by
+    its own design (and stacking them is refused by name)."""
+    from hycosim.automaton.exceptions import ParameterError
+    from hycosim.components.quadrotor.nmpc import GaussNewtonMPC, NMPCController
+
+    a = GaussNewtonMPC(P.inertia, 0.01, 20, 15, Q, R, -TAU, TAU, -DU, DU)
+    b = GaussNewtonMPC(P.inertia, 0.01, 20, 15, Q, R, -TAU, TAU, -DU, DU, alpha=0.2)
+    with pytest.raises(ParameterError, match="must share their inertia, Ts, bounds, alpha"):
+        GaussNewtonMPC.stacked([a, b], [1, 1])
+    both = NMPCController("both", [a, b], instances=2, period=0.01, groups=[1, 1])
+    assert both._stack is None
+    both.initialize(0.0)
+    X = _starts(np.random.default_rng(2), 2, True)
+    both.u["x"] = X
+    both.output(0.0)
+    for i, gn in enumerate((a, b)):
+        assert np.allclose(both.y["u"][i], gn.copy().solve(X[i], np.zeros(3)), atol=1e-6)

@@ -217,7 +217,7 @@ def test_the_plan_holds_every_registered_kind_and_no_other_name():
 
     assert [a.key for a in plan.ARCHS if a.key in C.kinds()] == list(C.kinds())
     assert set(plan.GRIDS) <= set(C.kinds())
-    assert set(plan.FIXED) | set(plan.SWITCHED) == {a.key for a in plan.ARCHS}
+    assert set(plan.FIXED) | set(plan.SWITCHED) | {"nmpc"} == {a.key for a in plan.ARCHS}
     for a in plan.ARCHS:  # every grid point is a valid scenario
         for p in a.points:
             load_scenario("paper-noise", {"controller.kind": a.kind, **p})
