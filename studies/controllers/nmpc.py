@@ -67,6 +67,6 @@ def _block(ctx: Context, name: str, instances: int | None):
 
 
 register(Architecture(
-    "nmpc", NMPCSettings, _block, label="NMPC (Gauss-Newton)", style=("C5", "P"),
+    "nmpc", NMPCSettings, _block, label="NMPC (Gauss-Newton)", style=("m", "D"),
     doc="the Gauss-Newton NMPC with the gyroscopic terms", mode_code=5, groups=True,
     space=mpc_space("nmpc") + (Knob("controller.nmpc.max_iter", 1, 20, integer=True),)))

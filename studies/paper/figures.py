@@ -488,6 +488,48 @@ def _switching_panel(ax, rows: list[dict], scen: str, regime: str) -> None:
                  "switching laws' effort range)", fontsize=9)
 
 
+def _nmpc_beside_mpc(ax, rows: list[dict], scen: str) -> list[dict]:
+    """The Gauss-Newton NMPC where the study runs it (at the MPC's frontier tunings, on
+    its own seeds: :data:`plan.NMPC`), each point joined to the MPC's run of the same
+    tuning on the same seeds (hollow): the pair the nonlinear model is judged by, as the
+    MPC's line is a mean over more seeds. Returns the points drawn."""
+    import json
+
+    from . import plan
+    from .frontier import points
+
+    nm = points(rows, scen, "nmpc")
+    if not nm:
+        return []
+    col, mk = plan.arch("nmpc").style
+    mcol, mmk = plan.arch("mpc").style
+    pairs = []
+    for p in nm:
+        o = json.loads(next(iter(p["by_seed"].values()))["overrides"])
+        mo = json.dumps({k.replace("controller.nmpc.", "controller.mpc."): v
+                         for k, v in o.items() if k != "controller.nmpc.max_iter"},
+                        sort_keys=True)
+        mine = [r for r in rows if r["scenario"] == scen and r["arch"] == "mpc"
+                and r["overrides"] == mo and r["seed"] in p["by_seed"]
+                and r["status"] != "failed"]
+        if len(mine) == len(p["by_seed"]):
+            q = {"x": float(np.mean([r["dtau"] for r in mine])),
+                 "y": float(np.mean([r["att"] for r in mine]))}
+            ax.plot([p["x"], q["x"]], [p["y"], q["y"]], "-", color=col, lw=0.8)
+            pairs.append(q)
+    if pairs:
+        seeds = sorted({s for p in nm for s in p["by_seed"]})
+        ax.plot([q["x"] for q in pairs], [q["y"] for q in pairs], mmk, color=mcol, mfc="none",
+                ms=10, ls="none", label=f"MPC at the same tunings on the NMPC's "
+                                        f"seed{'s' if len(seeds) > 1 else ''} "
+                                        f"{', '.join(map(str, seeds))}")
+    # (on top, smaller: where the two coincide the NMPC sits inside the MPC's marker)
+    ax.plot([p["x"] for p in nm], [p["y"] for p in nm], mk, color=col, ms=4.5, ls="none",
+            label=plan.arch("nmpc").label)
+    return nm + [{"x": q["x"], "y": q["y"], "x_ci": (q["x"], q["x"]),
+                  "y_ci": (q["y"], q["y"])} for q in pairs]
+
+
 def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
     """One regime's frontiers: attitude error against RMS torque rate and against RMS
     torque, position error against torque rate, every fixed architecture and the hybrid
@@ -536,6 +578,7 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
         pts = points(rows, scen, k)
         _draw_front(ax, pts, k, plan.arch(k).label, k == "hybrid", bars="xy")
         near += pareto(pts)
+    near += _nmpc_beside_mpc(ax, rows, scen)
     # the hand-tuned MPCs that come within 5 % of its frontier in both error and effort
     # (what the study's hand check judges), labelled; one label a place
     front = [_tried(p) for p in pareto(points(rows, scen, "mpc"))]
@@ -551,8 +594,8 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
     _zoom(ax, _extent(near, "x"), _extent(near, "y"))
     ax.set_xlabel("RMS torque rate [N m/s]"), ax.set_ylabel("RMS attitude error after onset [rad]")
     ax.grid(alpha=0.3, which="both")
-    ax.set_title("zoom: MPC, tube-MPC and hybrid (bars: 95 % CI in both coordinates)",
-                 fontsize=9)
+    ax.set_title("zoom: MPC, tube-MPC and hybrid (bars: 95 % CI in both coordinates)"
+                 + ("; the NMPC" if points(rows, scen, "nmpc") else ""), fontsize=9)
     _paired_panel(axs[0][2], rows, scen, seeds)
     _switching_panel(axs[1][2], rows, scen, regime)
     for r, (src, extra) in enumerate(((axs[0][0], axs[0][2]), (axs[1][2], None))):
@@ -560,8 +603,10 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
         lax.axis("off")
         h, lab = src.get_legend_handles_labels()
         if extra is not None:
-            h2, l2 = extra.get_legend_handles_labels()
-            h, lab = [*h, *h2], [*lab, *l2]
+            for more in (axs[0][1], extra):  # (the zoom's own: the NMPC and its pair)
+                h2, l2 = more.get_legend_handles_labels()
+                keep = [i for i, t in enumerate(l2) if t not in lab]
+                h, lab = [*h, *(h2[i] for i in keep)], [*lab, *(l2[i] for i in keep)]
         if h:
             lax.legend(h, lab, loc="center left", bbox_to_anchor=(-0.12, 0.5), fontsize=7.5,
                        frameon=False,

@@ -254,8 +254,8 @@ def searched() -> list[str]:
 #: ``max_iter``: its iteration cap (``controller.nmpc.max_iter``; in regime (a) the
 #: Gauss-Newton iteration converges in one step, 0.99 accepted steps per solve at the cap
 #: of 20, so a cap of 1 skips only the second step's convergence test: the benchmark
-#: compares both caps' metrics). ``--quick`` runs its first seed at no more than
-#: :data:`QUICK_POINTS` of the points.
+#: compares both caps' metrics). ``--quick`` runs its first seed at one point (its 8 s of
+#: CPU are a seventh of the quick study's).
 NMPC: dict = {"regimes": ("a",), "seeds": SEEDS[:1], "points": 5, "max_iter": 1}
 
 
@@ -383,7 +383,7 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
         if regime not in NMPC["regimes"]:
             return []
         front = [Tried(o, None) for o in nmpc_points(regime)]
-        keep = thin(front, min(NMPC["points"], QUICK_POINTS) if quick else NMPC["points"])
+        keep = thin(front, 1 if quick else NMPC["points"])
         return _unique([("mpc-frontier", p.overrides) for p in keep])
     rec = stored_search(regime, key)
     # the scenario's own tuning: the hybrid's (the random null is matched to it) and an

@@ -173,7 +173,9 @@ def test_table_holds_one_row_per_run_with_paired_seeds_and_retuned_mpcs(study):
             assert want <= ran, (reg, a.key)
         assert (out / "figures" / f"frontier_{reg}.png").is_file()
         archs = {r["arch"] for r in rows if r["scenario"] == scen}
-        assert {a.key for a in plan.ARCHS} <= archs, reg
+        # (the NMPC runs only where plan.NMPC says)
+        assert {a.key for a in plan.ARCHS if a.key != "nmpc"
+                or reg in plan.NMPC["regimes"]} <= archs, reg
         seeds = {r["seed"] for r in rows if r["scenario"] == scen}
         assert seeds == set(plan.QUICK_SEEDS)
 
