@@ -37,13 +37,21 @@ from hycosim.components.control.blocks import ControllerBlock
 from hycosim.components.control.groups import designs_of
 from hycosim.components.control.mpc import FALLBACK, OPTIMAL, UNCONSTRAINED
 
-__all__ = ["GaussNewtonMPC", "NMPCController", "RICCATI_NC", "Rows", "attitude_flow"]
+__all__ = ["GaussNewtonMPC", "NMPCController", "RICCATI_NC", "Rows", "STACK_ROWS",
+           "attitude_flow"]
 
 #: :meth:`GaussNewtonMPC.solve_rows` takes the unconstrained step from the normal equations
 #: of the condensed Jacobian up to this control horizon and from the Riccati recursion
 #: above it (the first costs O(Np Nc^2) per row, the second O(Np); measured equal at
 #: Nc = 9, Np = 37 in studies/benchmarks/nmpc_cost.py's rows; they agree to 1e-12).
 RICCATI_NC = 9
+#: :class:`NMPCController` solves its tuning groups in one call (:meth:`GaussNewtonMPC.
+#: stacked`) while they hold fewer than this many rows each on average, else group by
+#: group. Measured on regime (a)'s ten MPC frontier points (Np 18-60, Nc 1-9, cap 1, 1 s
+#: of flight, one process, load average 3.4): groups of 4 rows (one seed) cost 1174 us of
+#: CPU per agent-step apart and 523 stacked; groups of 48 (twelve seeds), 179 apart and
+#: 304 stacked.
+STACK_ROWS = 16
 
 
 def attitude_flow(xi: np.ndarray, tau: np.ndarray, inertia: np.ndarray) -> np.ndarray:
@@ -648,10 +656,12 @@ class NMPCController(ControllerBlock):
         self._check_period()
         self.plans = np.zeros((self.N, max(d.Nc * 3 for d in designs)))
         self.iterations = np.zeros(self.N, dtype=np.int64)
-        # tuning groups that share the iteration: one call for all of them (its cost is
-        # mostly per call), on the longest horizons, each row its own problem
+        # small tuning groups that share the iteration: one call for all of them (a
+        # call's cost is then mostly per call), on the longest horizons, each row its
+        # own problem; large groups pay more for the padding than for their own calls
         self._stack = None
-        if tg is not None and all(first.same_iteration(d) for d in designs[1:]):
+        if tg is not None and self.N < STACK_ROWS * len(tg) \
+                and all(first.same_iteration(d) for d in designs[1:]):
             self._stack = GaussNewtonMPC.stacked(designs, tg.sizes)
 
     @property

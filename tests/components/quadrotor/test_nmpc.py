@@ -165,6 +165,9 @@ def test_tuning_groups_get_what_their_own_block_gives_and_state_round_trips(Nc):
     b = GaussNewtonMPC(P.inertia, 0.01, 12, 3, 4 * Q, R, -TAU, TAU, -DU, DU, max_iter=2)
     both = NMPCController("both", [a, b], instances=5, period=0.01, groups=[2, 3])
     assert both._stack is not None
+    # groups of STACK_ROWS rows or more are solved group by group (the padding costs more)
+    big = NMPCController("big", [a, b], instances=32, period=0.01, groups=[16, 16])
+    assert big._stack is None
     alone = [NMPCController("a", a, instances=2, period=0.01),
              NMPCController("b", b, instances=3, period=0.01)]
     X = _starts(np.random.default_rng(9), 5, True)
