@@ -254,8 +254,8 @@ def searched() -> list[str]:
 #: ``max_iter``: its iteration cap (``controller.nmpc.max_iter``; in regime (a) the
 #: Gauss-Newton iteration converges in one step, 0.99 accepted steps per solve at the cap
 #: of 20, so a cap of 1 skips only the second step's convergence test: the benchmark
-#: compares both caps' metrics). ``--quick`` runs its first seed at one point (its 8 s of
-#: CPU are a seventh of the quick study's).
+#: compares both caps' metrics). ``--quick`` runs its first seed at the point of the
+#: shortest horizon (the frontier's end of 60 steps alone took 21 s of CPU there).
 NMPC: dict = {"regimes": ("a",), "seeds": SEEDS[:1], "points": 5, "max_iter": 1}
 
 
@@ -382,8 +382,11 @@ def cases(regime: str, key: str, quick: bool) -> list[tuple[str, dict]]:
     if key == "nmpc":  # at the MPC's frontier tunings, where affordable (NMPC)
         if regime not in NMPC["regimes"]:
             return []
-        front = [Tried(o, None) for o in nmpc_points(regime)]
-        keep = thin(front, 1 if quick else NMPC["points"])
+        pts = nmpc_points(regime)
+        if quick:  # its cheapest point (the shortest horizon: a cost per agent-step
+            # about in proportion to it)
+            pts = sorted(pts, key=lambda o: o["controller.nmpc.Np"])[:1]
+        keep = thin([Tried(o, None) for o in pts], NMPC["points"])
         return _unique([("mpc-frontier", p.overrides) for p in keep])
     rec = stored_search(regime, key)
     # the scenario's own tuning: the hybrid's (the random null is matched to it) and an
