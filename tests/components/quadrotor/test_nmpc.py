@@ -65,8 +65,8 @@ def _starts(rng, k, big: bool):
 @pytest.mark.parametrize("big", [False, True])
 @pytest.mark.parametrize("alpha", [None, 0.2])
 def test_solve_rows_is_solve_agent_by_agent(Np, Nc, big, alpha):
-    """Equal to the reference to 1e-6 N m (measured: 3e-8; its Jacobian is central
-    differences, ours the exact RK4 derivative, so they agree to about 1e-9)."""
+    """Equal to the reference to 1e-6 N m: its Jacobian is central differences, ours
+    the exact RK4 derivative (the next test holds them to 1e-7 of the largest entry)."""
     from hycosim.components.quadrotor.nmpc import RICCATI_NC, GaussNewtonMPC
 
     assert (Nc > RICCATI_NC) == (Nc == 15)
