@@ -462,6 +462,8 @@ def convergence_table(rows: list[dict]) -> list[dict]:
     out = []
     for reg, (scen, _) in plan.REGIMES.items():
         for a in plan.archs():
+            if a.key not in plan.searched():  # the NMPC: run at the MPC's tunings, not found
+                continue
             rec = plan.stored_search(reg, a.key)
             front = [_tried(p) for p in _front(rows, scen, a.key)]
             checks = [_tried(p) for p in points(rows, scen, a.key, roles=("check",))]

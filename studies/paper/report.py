@@ -251,9 +251,12 @@ _METHOD = [
     "metric); claims.json recomputes from them alone (tests/e2e/test_study_claims.py checks it). "
     "events.csv lists every fallback, projection and clip of the detail runs with time, "
     "agent, block and cause.",
-    "The Gauss-Newton NMPC is measured on the single-agent attitude error model only (Fig. 4,"
-    " n = 1, deterministic): its Python solve costs milliseconds per agent-step, so it is "
-    "not on the formation frontiers (0 seeds there).",
+    "The Gauss-Newton NMPC (gyroscopic terms) runs batched over the fleet at the MPC's "
+    "stored frontier tunings, on the seeds and in the regimes studies/paper/plan.py NMPC "
+    "names (its label in the frontier figure says them), its iterations capped there: it "
+    "costs some hundred times the MPC per agent-step (compute table), so it is drawn beside "
+    "the MPC and costed, not judged and not searched. Fig. 4 shows it on the single-agent "
+    "attitude error model.",
     "Regime (b): inside W a disturbance needs at most the tube's input margin, and the "
     "margin is below the bound, so the hard bounds themselves bind only in transients; "
     "what binds is the tube's tightened set. W covers the exogenous noise and gust, not the "

@@ -548,10 +548,14 @@ def _run_study(out: Path, duration, quick: bool, workers, dask, fault: str, sets
                     + _REPORT_S)
         bar.expect_fault(fault_cost)
         bar.last_rotor = max(BUDGETS[fault]["rotors"])
-        n_cases = sum(len(plan.cases(r, a.key, quick)) for r in plan.REGIMES
-                      for a in plan.archs())
-        bar.write(f"study paper: {n_cases} tunings over {len(plan.REGIMES)} regimes x "
-                  f"{len(seeds)} seeds on the sweep machinery, {len(plan.DETAIL)} detail runs")
+        per = {a.key: sum(len(plan.cases(r, a.key, quick)) for r in plan.REGIMES)
+               for a in plan.archs()}
+        n_nmpc = per.pop("nmpc", 0)  # on its own seeds (plan.NMPC)
+        bar.write(f"study paper: {sum(per.values())} tunings over {len(plan.REGIMES)} regimes "
+                  f"x {len(seeds)} seeds on the sweep machinery"
+                  + (f" and the NMPC's {n_nmpc} on {len(plan.nmpc_seeds(quick))}"
+                     if n_nmpc else "")
+                  + f", {len(plan.DETAIL)} detail runs")
         if resume:
             bar.write(f"study paper: resuming, {_finished(out)} are kept")
         # independent of every other run: the fault envelope (its configurations side by

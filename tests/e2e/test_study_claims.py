@@ -205,7 +205,8 @@ def test_the_verdicts_say_what_the_frontiers_show(study):
     search = json.loads((out / "search.json").read_text())
     assert search["family"]["method"] == "Holm" and search["family"]["comparisons"] > 0
     conv = {(c["regime"], c["arch"]) for c in search["convergence"]}
-    assert conv == {(r, a.key) for r in plan.REGIMES for a in plan.ARCHS}
+    assert conv == {(r, a.key) for r in plan.REGIMES for a in plan.ARCHS
+                    if a.key in plan.searched()}
     failed = [r for r in rows if r["status"] == "failed"]
     assert len(search["failed"]) == len(failed)
     for f in failed:  # each failed run is listed with its cause
