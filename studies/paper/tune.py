@@ -191,7 +191,8 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
     An ``out/tunings.toml`` already there with the same seeds, budget, sampler seed and
     storage rule is updated in place: the (regime, architecture) pairs searched replace
     their records, the others stay (so the regimes can be searched one at a time);
-    ``meta.time`` holds each regime's wall time here and its runs' CPU time.
+    ``meta.time`` holds per regime its searches (the architectures, the wall time here
+    and the CPU time of the runs), a search of some architectures beside the others'.
 
     Returns the tunings as :func:`load_tunings` reads them back.
     """
@@ -272,9 +273,13 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                     f"{len(res.front)} on the frontier, "
                     f"{'converged' if cert.converged else f'{len(cert.beaten)} beat it'} "
                     f"({time.perf_counter() - t0:.0f} s)")
-            # per regime: its searches' wall time here and the CPU of their runs
-            times[r] = {"archs": list(archs), "wall_s": round(time.perf_counter() - t_r, 1),
-                        "cpu_s": round(ev.cpu_s - cpu_r, 1)}
+            # per regime: its searches' wall time here and the CPU of their runs, one entry
+            # per search (a later one of the same or more architectures replaces it)
+            was = times.get(r) or []
+            times[r] = [e for e in (was if isinstance(was, list) else [was])
+                        if not set(e["archs"]) <= set(archs)] + [
+                {"archs": list(archs), "wall_s": round(time.perf_counter() - t_r, 1),
+                 "cpu_s": round(ev.cpu_s - cpu_r, 1)}]
             write_tunings(path, result)
     finally:
         ev.close()

@@ -32,11 +32,18 @@ def test_a_second_regime_updates_the_file_and_keeps_the_first(small, tmp_path):
     assert both["regimes"]["a"] == first["regimes"]["a"]
     assert set(both["regimes"]) == {"a", "b"}
     assert set(both["meta"]["time"]) == {"a", "b"}
-    assert both["meta"]["time"]["b"]["archs"] == ["pd"]
-    assert both["meta"]["time"]["b"]["wall_s"] > 0 and both["meta"]["validation_seeds"] == [105]
+    (b_pd,) = both["meta"]["time"]["b"]
+    assert b_pd["archs"] == ["pd"]
+    assert b_pd["wall_s"] > 0 and both["meta"]["validation_seeds"] == [105]
     rec = both["regimes"]["b"]["pd"]
     assert 1 <= len(rec["points"]) <= 3 and rec["validation"]["candidates"] >= 1
     assert {"x_val", "y_val"} <= set(rec["points"][0])
+    # another architecture searched in (b) later: its time beside pd's, pd's record kept
+    T.tune(tmp_path, regimes=["b"], archs=["lqr"], budget="test", workers=1,
+           sets={"duration": 6.0})
+    three = plan.load_tunings(tmp_path / "tunings.toml")
+    assert [e["archs"] for e in three["meta"]["time"]["b"]] == [["pd"], ["lqr"]]
+    assert three["regimes"]["b"]["pd"] == rec
 
 
 def test_the_hybrid_starts_from_the_mpc_and_tube_frontiers():
