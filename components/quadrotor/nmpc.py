@@ -92,10 +92,12 @@ class Rows:
         """The rows ``idx`` (a slice or an index array)."""
         return Rows(self.Qh[idx], self.Rh[idx], self.w[idx], self.nc[idx], self.max_iter[idx])
 
-    @property
-    def uniform(self) -> bool:
-        """Whether every row has the full control horizon (nothing to pin)."""
-        return bool((self.nc == self.nc.max()).all()) if len(self.nc) else True
+    def pinned(self, Nc: int) -> bool:
+        """Whether some row's control horizon is shorter than the design's ``Nc`` (its
+        later increments are pinned at 0). Against the design's, not the rows' longest:
+        rows of one short horizon alone (a subset call, or the long rows stopped) still
+        have increments to pin."""
+        return bool((self.nc < Nc).any())
 
 
 class GaussNewtonMPC:
@@ -392,7 +394,7 @@ class GaussNewtonMPC:
         scale = np.einsum("kii->ki", Qh)[:, None, :] * W.w[:, :, None] if diag else None
         for i in range(Np):
             j = min(i, Nc - 1)
-            np.matmul(A[:, i], S, out=S)  # (in place is safe: S's rows are read first)
+            np.matmul(A[:, i], S, out=S)  # (in place: numpy buffers an overlapping output)
             # u_i = u_prev + dU_0 + .. + dU_j: the first j + 1 blocks of columns
             S4[:, :, :j + 1] += B[:, i][:, :, None, :]
             if scale is not None:  # a diagonal Q (the study's): a scaling
@@ -411,7 +413,7 @@ class GaussNewtonMPC:
         J = self._jacobians(stages, W)
         Jt = J.transpose(0, 2, 1)
         g, H = 2.0 * (Jt @ r[..., None])[..., 0], 2.0 * (Jt @ J) + reg
-        if not W.uniform:
+        if W.pinned(self.Nc):
             free = np.arange(self.Nc * 3)[None, :] < 3 * W.nc[:, None]
             H = np.where(free[:, :, None] & free[:, None, :], H, 0.0)
             H[~free] += np.eye(self.Nc * 3)[np.nonzero(~free)[1]]

@@ -193,6 +193,28 @@ def test_tuning_groups_get_what_their_own_block_gives_and_state_round_trips(Nc):
     assert np.array_equal(both.y["u"], last)
 
 
+def test_a_short_horizon_group_stays_pinned_when_the_long_one_has_stopped():
+    """The longer group capped at one iteration, the shorter one iterating on alone in the
+    stacked call (small starts: unconstrained steps, the condensed path): its increments
+    beyond its own horizon stay pinned, as its own block has them (they were left free
+    once only rows of the short horizon were live)."""
+    from hycosim.components.quadrotor.nmpc import GaussNewtonMPC, NMPCController
+
+    a = GaussNewtonMPC(P.inertia, 0.01, 20, 6, Q, R, -TAU, TAU, -DU, DU, max_iter=1)
+    b = GaussNewtonMPC(P.inertia, 0.01, 12, 3, Q, R, -TAU, TAU, -DU, DU)
+    both = NMPCController("both", [a, b], instances=5, period=0.01, groups=[2, 3])
+    assert both._stack is not None
+    alone = [NMPCController("a", a, instances=2, period=0.01),
+             NMPCController("b", b, instances=3, period=0.01)]
+    X = _starts(np.random.default_rng(3), 5, False)
+    for blk in (both, *alone):
+        blk.initialize(0.0)
+        blk.u["x"] = X if blk is both else X[:2] if blk is alone[0] else X[2:]
+        blk.output(0.0)
+    assert np.allclose(both.y["u"][:2], alone[0].y["u"], atol=1e-9, rtol=0)
+    assert np.allclose(both.y["u"][2:], alone[1].y["u"], atol=1e-9, rtol=0)
+
+
 def test_the_block_refuses_what_it_cannot_serve():
     from hycosim.automaton.exceptions import ParameterError
     from hycosim.components.quadrotor.nmpc import GaussNewtonMPC, NMPCController
