@@ -240,7 +240,8 @@ def answering(fn, *args):
     except BaseException:
         # still inside LAPACK: the interpreter's finalisation must not run beside it (its
         # arrays freed under it: a segfault at exit); the command line ends the process
-        ABANDONED.append(finished)
+        if t.ident is not None:  # (a thread that never started has nothing running)
+            ABANDONED.append(finished)
         raise
     t.join()
     if "error" in got:

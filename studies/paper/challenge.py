@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 
 from . import plan
@@ -104,11 +105,14 @@ def grid(key: str, front: Sequence[Tried], others: dict[str, list[dict]]) -> lis
                 for n in (10, 20, 40, 60) for c in (1, 3, 5, 10)]
     elif key == "hybrid":
         h = "controller.hybrid."
+        eps = next(k for k in plan.knobs(key) if k.key == h + "eps")
+        levels = np.geomspace(eps.low, eps.high, 5).tolist()  # half-decades over its range
         for p in front:
-            out += [{**p.overrides, h + "eps": e} for e in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)]
+            out += [{**p.overrides, h + "eps": e} for e in levels]
             out.append({**p.overrides, h + "hysteresis": 0.0, h + "dwell": 0.0})
         if front:
-            out += [{**front[0].overrides, **t, h + "eps": 1e-2} for t in others.get("mpc", [])]
+            out += [{**front[0].overrides, **t, h + "eps": eps.high}
+                    for t in others.get("mpc", [])]
     return out
 
 
@@ -131,8 +135,8 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
     frontier are run again by it: ``confirmed`` holds each one's margin on both seed sets,
     ``confirmed_margin`` the best on the other seeds.
     """
-    if rounds < 0 or rounds > len(CLIMB):
-        raise ParameterError(f"`rounds` must be an int in [0, {len(CLIMB)}]; got {rounds!r}")
+    if not isinstance(rounds, int) or isinstance(rounds, bool) or not 0 <= rounds <= len(CLIMB):
+        raise ParameterError(f"`rounds` must be an int in [0, {len(CLIMB)}]; got {rounds!r}.")
     say = progress or (lambda text: None)
     base = dict(default or {})
     seen: dict[tuple, Tried] = {}
@@ -149,8 +153,12 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
     lost = [f.overrides for f in front if not f.ok]
     if lost:
         raise ParameterError(f"a frontier point fails on the challenge's seeds, so there is no "
-                             f"frontier to attack; got {lost[0]}")
+                             f"frontier to attack; got {lost[0]}.")
     in_front = {_key(f.overrides) for f in front}
+
+    def candidates() -> list[Tried]:
+        """The evaluated tunings that run without failing and are no frontier point."""
+        return [h for h in seen.values() if h.ok and _key(h.overrides) not in in_front]
 
     def score(h: Tried) -> float:
         return math.expm1(both_margin(h, front)) if h.ok else -math.inf
@@ -158,8 +166,8 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
     stages: list[dict] = []
 
     def stage(name: str, got: list[Tried]) -> None:
-        mine = [h for h in got if h.ok and _key(h.overrides) not in in_front]
-        best = max(mine, key=score, default=None)
+        ok = [h for h in got if h.ok and _key(h.overrides) not in in_front]
+        best = max(ok, key=score, default=None)
         stages.append({"stage": name, "tunings": len(got),
                        "best_margin": None if best is None else score(best)})
         say(f"{name}: {len(got)} tunings, best margin "
@@ -173,17 +181,17 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
     stage("far, local, joint and grid moves", got)
     tried += got
     for i, f in enumerate(CLIMB[:rounds]):
-        ok = [h for h in seen.values() if h.ok and _key(h.overrides) not in in_front]
+        ok = candidates()
         tops = sorted(ok, key=score, reverse=True)[:4]
         got = run(local_moves(tops[:2], knobs, f)
                   + joint_moves([t for t in tops for _ in range(2)], knobs, f, seed=seed + i))
         stage(f"climb {i + 1} (step {f})", got)
         tried += got
-    mine = [h for h in seen.values() if h.ok and _key(h.overrides) not in in_front]
-    best = max(mine, key=score, default=None)
+    found = candidates()
+    best = max(found, key=score, default=None)
     confirmed: list[dict] = []
-    if confirm is not None and mine:
-        tops = sorted(mine, key=score, reverse=True)[:CONFIRM]
+    if confirm is not None and found:
+        tops = sorted(found, key=score, reverse=True)[:CONFIRM]
         got = confirm([f.overrides for f in front] + [t.overrides for t in tops])
         again = [Tried(t.overrides, g, "confirm") for t, g in
                  zip([*front, *tops], got, strict=True)]
@@ -204,7 +212,7 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
             "best_margin": None if best is None else score(best),
             "best": None if best is None else {"tuning": best.overrides, "x": best.x,
                                                "y": best.y},
-            "beating": sum(beats_both(h, front, tol) for h in mine),
+            "beating": sum(beats_both(h, front, tol) for h in found),
             "evaluated": len(seen), "failed": sum(not h.ok for h in seen.values()),
             "stages": stages}
 
@@ -219,14 +227,14 @@ def challenge(out: Path, regime: str, key: str, *, tunings: Path | None = None,
     from .tune import Evaluator
 
     if regime not in plan.REGIMES:
-        raise ParameterError(f"`regime` must be one of {sorted(plan.REGIMES)}; got {regime!r}")
+        raise ParameterError(f"`regime` must be one of {sorted(plan.REGIMES)}; got {regime!r}.")
     if key not in plan.searched():
-        raise ParameterError(f"`arch` must be one of {plan.searched()}; got {key!r}")
+        raise ParameterError(f"`arch` must be one of {plan.searched()}; got {key!r}.")
     path = tunings or plan.STORED
     recs = plan.load_tunings(path).get("regimes", {}).get(regime, {})
     if key not in recs:
         raise ParameterError(f"{path} stores no search of {key!r} in regime {regime!r}; got "
-                             f"the architectures {sorted(recs)}")
+                             f"the architectures {sorted(recs)}.")
     a, scen = plan.arch(key), plan.REGIMES[regime][0]
     others = {k: [p["tuning"] for p in r.get("points", [])] for k, r in recs.items()}
     ev = Evaluator(workers)

@@ -298,7 +298,7 @@ def challenge_blocks(challenges: list[dict]) -> list:
     stored now; one on a frontier searched since is left out, and said."""
     from hycosim.studies.report_render import Para, Table
 
-    from .challenge import CONFIRM_SEEDS
+    from .challenge import CONFIRM, CONFIRM_SEEDS
 
     now = [c for c in challenges if c["current"]]
     if not challenges:
@@ -307,8 +307,8 @@ def challenge_blocks(challenges: list[dict]) -> list:
     text = ("A hand tuner with more freedom than the table's hand tunings (hycosim study "
             "challenge: the hand tunings, every knob of every frontier point moved far and "
             "near, joint moves, the MPC's weights apart by decades, the hybrid's guard over "
-            "its range, then a hill climb), on the study's seeds; its four best tunings and "
-            f"the frontier are run again on seeds {CONFIRM_SEEDS[0]}-{CONFIRM_SEEDS[-1]}, "
+            f"its range, then a hill climb), on the study's seeds; its {CONFIRM} best tunings "
+            f"and the frontier are run again on seeds {CONFIRM_SEEDS[0]}-{CONFIRM_SEEDS[-1]}, "
             "which neither the search nor the climb chose on: the climb also fits the study "
             "seeds' noise, the confirmed margin is what it really gains. A frontier holds "
             "when the confirmed margin is at most 2 %."
@@ -320,6 +320,8 @@ def challenge_blocks(challenges: list[dict]) -> list:
              "-" if c["confirmed_margin"] is None else
              "yes" if c["confirmed_margin"] <= 0.02 else "**no**", c["best"] or "-"]
             for c in now]
+    if not now:
+        return [Para(text)]
     return [Para(text), Table(["regime", "architecture", "tunings tried",
                                "beating by > 2 % in both (study seeds)",
                                "best margin (study seeds)", "confirmed margin",

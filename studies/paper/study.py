@@ -119,7 +119,7 @@ def _challenge_cli(args) -> int:
     for opt in ("regime", "arch"):
         if len(getattr(args, opt) or ()) != 1:
             raise ParameterError(f"`study challenge` needs exactly one `--{opt}`; got "
-                                 f"{getattr(args, opt)!r}")
+                                 f"{getattr(args, opt)!r}.")
     out = Path(args.out or "runs/challenge")
     res = challenge(out, args.regime[0], args.arch[0],
                     tunings=Path(args.tunings) if args.tunings else None,
@@ -149,12 +149,14 @@ def _cli(args) -> int:
     if args.name == "tune":
         return _tune_cli(args, sets)
     if args.name == "challenge":
-        if sets or args.dask or args.quick or args.force:
+        given = [o for o, v in (("--set", sets), ("--dask", args.dask),
+                                ("--quick", args.quick), ("--force", args.force)) if v]
+        if given:
             from hycosim.automaton.exceptions import ParameterError
 
-            raise ParameterError("`study challenge` takes only --regime, --arch, --tunings, "
-                                 "--out and --workers (it runs the stored frontier's own "
-                                 "scenario on the study's seeds)")
+            raise ParameterError(f"`study challenge` takes only --regime, --arch, --tunings, "
+                                 f"--out and --workers (it runs the stored frontier's own "
+                                 f"scenario on the study's seeds); got {', '.join(given)}.")
         return _challenge_cli(args)
     if args.name == "fault":
         _refuse_for_fault(args)
