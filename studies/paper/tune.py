@@ -38,6 +38,7 @@ from .plan import LAW_LEVELS, TRAIN_SEEDS, VALIDATION_SEEDS, knobs, searched
 if TYPE_CHECKING:
     from hycosim.studies.controllers import Knob
 from .search import (
+    COORDINATE_KNOBS,
     SearchResult,
     Tried,
     certify,
@@ -60,15 +61,16 @@ STORE_TOL = 0.01
 #: for each of its knobs, at most ``cap``; a switching law other than the paper's at most
 #: ``law_cap``; the anchors of :func:`anchors` on top), the batch, the polish's walkers,
 #: the certificate's anchors (single moves by 1.5), its far anchors (every knob to its
-#: range's ends and a decade away: :func:`studies.paper.search.reach_moves`), joint moves
+#: range's ends and a decade away: :func:`studies.paper.search.reach_moves`; ``reach`` of
+#: them, ``reach_small`` in a space of at most four knobs, where each costs few), joint moves
 #: per shape point and sampler proposals, and how many certificate rounds a search may
 #: take (a beaten frontier absorbs its challengers, is polished from them for at most
 #: ``refine`` evaluations and is challenged again; the last round's outcome is the one
 #: stored, its challengers absorbed too). Six rounds: (b)'s MPC, beaten after four, is
 #: certified in its fifth.
 BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
-                    "walkers": 6, "anchors": 3, "reach": 3, "proposals": 8, "joint": 2,
-                    "rounds": 6, "refine": 48},
+                    "walkers": 6, "anchors": 3, "reach": 3, "reach_small": KEEP,
+                    "proposals": 8, "joint": 2, "rounds": 6, "refine": 48},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
 
@@ -246,10 +248,15 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                 res = search(space, evaluate, budget=n, batch=b["batch"], seed=seed,
                              start=starts, fixed=fixed, anchors=b.get("walkers", 8))
                 searched_n, rounds, refined = len(res.tried), 0, 0
+                # far moves from ten points where a point's cost little: far moves of regime
+                # d's ten stored MPC points beat its frontier by 26 % (training seeds), where
+                # six certificate rounds from three had not closed the gap
+                reach = b.get("reach_small", b.get("reach", 0)) if len(
+                    space) <= COORDINATE_KNOBS else b.get("reach", 0)
                 while True:  # certificate rounds: a beaten frontier absorbs its challengers
                     cert = certify(res, evaluate, proposals=b["proposals"],
                                    anchors=b["anchors"], joint=b.get("joint", 0),
-                                   reach=b.get("reach", 0),
+                                   reach=reach,
                                    seed=seed + rounds)
                     rounds += 1
                     if cert.converged or rounds >= b["rounds"]:
@@ -266,7 +273,7 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                     scen, dict(sets or {}), ts, VALIDATION_SEEDS, kind))
                 result["regimes"].setdefault(r, {})[a] = _record(res, cert, ev.failures[f0:],
                                                                  searched_n, rounds, val,
-                                                                 refined, b.get("reach", 0))
+                                                                 refined, reach)
                 # written as it goes: an interrupted search keeps what it finished
                 write_tunings(path, result)
                 say(f"regime {r}, {a}: {len(res.tried)} evaluations, "
