@@ -235,7 +235,8 @@ def test_export_controller_errors(tmp_path, capsys):
         "hycosim fmu: error: `scenario` 'no-such-scenario' is neither")
     for kind in ("pid", "pid-attitude"):  # they read the attitude, not the error
         with pytest.raises(ParameterError, match=r"`mode` must be one of \('mpc', 'tube', "
-                                                 rf"'hybrid', 'pd', 'lqr'\); got '{kind}'"):
+                                                 rf"'hybrid', 'pd', 'lqr', 'nmpc'\); got "
+                                                 rf"'{kind}'"):
             controller_config(load_scenario("paper-nominal"), kind)
 
 
