@@ -156,9 +156,9 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
                              f"frontier to attack; got {lost[0]}.")
     in_front = {_key(f.overrides) for f in front}
 
-    def candidates() -> list[Tried]:
-        """The evaluated tunings that run without failing and are no frontier point."""
-        return [h for h in seen.values() if h.ok and _key(h.overrides) not in in_front]
+    def candidates(among) -> list[Tried]:
+        """The tunings of ``among`` that ran without failing and are no frontier point."""
+        return [h for h in among if h.ok and _key(h.overrides) not in in_front]
 
     def score(h: Tried) -> float:
         return math.expm1(both_margin(h, front)) if h.ok else -math.inf
@@ -166,28 +166,22 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
     stages: list[dict] = []
 
     def stage(name: str, got: list[Tried]) -> None:
-        ok = [h for h in got if h.ok and _key(h.overrides) not in in_front]
-        best = max(ok, key=score, default=None)
+        best = max(candidates(got), key=score, default=None)
         stages.append({"stage": name, "tunings": len(got),
                        "best_margin": None if best is None else score(best)})
         say(f"{name}: {len(got)} tunings, best margin "
             + ("-" if best is None else f"{100 * score(best):+.2f} %"))
 
-    tried = run(list(hand))
-    stage("hand", tried)
+    stage("hand", run(list(hand)))
     moves = (reach_moves(front, knobs) + local_moves(front, knobs, CLIMB[0])
              + joint_moves(front, knobs, 1.3, seed=seed) + extra(front))
-    got = run(moves)
-    stage("far, local, joint and grid moves", got)
-    tried += got
+    stage("far, local, joint and grid moves", run(moves))
     for i, f in enumerate(CLIMB[:rounds]):
-        ok = candidates()
-        tops = sorted(ok, key=score, reverse=True)[:4]
+        tops = sorted(candidates(seen.values()), key=score, reverse=True)[:4]
         got = run(local_moves(tops[:2], knobs, f)
                   + joint_moves([t for t in tops for _ in range(2)], knobs, f, seed=seed + i))
         stage(f"climb {i + 1} (step {f})", got)
-        tried += got
-    found = candidates()
+    found = candidates(seen.values())
     best = max(found, key=score, default=None)
     confirmed: list[dict] = []
     if confirm is not None and found:

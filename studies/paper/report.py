@@ -300,9 +300,9 @@ def challenge_blocks(challenges: list[dict]) -> list:
 
     from .challenge import CONFIRM, CONFIRM_SEEDS
 
-    now = [c for c in challenges if c["current"]]
     if not challenges:
         return []
+    now = [c for c in challenges if c["current"]]
     stale = len(challenges) - len(now)
     text = ("A hand tuner with more freedom than the table's hand tunings (hycosim study "
             "challenge: the hand tunings, every knob of every frontier point moved far and "

@@ -149,14 +149,6 @@ def _cli(args) -> int:
     if args.name == "tune":
         return _tune_cli(args, sets)
     if args.name == "challenge":
-        given = [o for o, v in (("--set", sets), ("--dask", args.dask),
-                                ("--quick", args.quick), ("--force", args.force)) if v]
-        if given:
-            from hycosim.automaton.exceptions import ParameterError
-
-            raise ParameterError(f"`study challenge` takes only --regime, --arch, --tunings, "
-                                 f"--out and --workers (it runs the stored frontier's own "
-                                 f"scenario on the study's seeds); got {', '.join(given)}.")
         return _challenge_cli(args)
     if args.name == "fault":
         _refuse_for_fault(args)
@@ -203,6 +195,12 @@ def _refuse_foreign(args) -> None:
     if args.resume and args.name != "paper":
         raise ParameterError(f"`--resume` is not supported by `study {args.name}` (it finishes "
                              f"an interrupted `study paper`); drop it.")
+    given = [o for o, v in (("--set", args.set), ("--dask", args.dask),
+                            ("--quick", args.quick), ("--force", args.force)) if v]
+    if args.name == "challenge" and given:
+        raise ParameterError(f"`study challenge` takes only --regime, --arch, --tunings, "
+                             f"--out and --workers (it runs the stored frontier's own "
+                             f"scenario on the study's seeds); got {', '.join(given)}.")
     if args.name in ("tune", "challenge") and args.duration is not None:
         raise ParameterError(f"`--duration` is not supported by `study {args.name}` (it runs "
                              f"the regimes' own flights, which the study reports on); got "
