@@ -940,12 +940,18 @@ def _check_sizes(sc: Scenario) -> None:
         raise ParameterError(f"scenario key `duration` must be a whole number of steps "
                              f"`dt` = {sc.dt!r} s; got {sc.duration!r} ({span:.6g} steps).")
     n = sc.formation.agents
-    need = 8.0 * (steps + 1) * (_RECORDED_SHARED + _RECORDED_PER_AGENT * n)
+    # the samples the master records: every record_every-th step and the last
+    samples = -(-steps // sc.output.record_every) + 1
+    width = 4.0 if sc.output.dtype == "float32" else 8.0
+    need = width * samples * (_RECORDED_SHARED + _RECORDED_PER_AGENT * n)
     if need > MAX_TRACE_BYTES:
+        every = f" (recorded every {sc.output.record_every})" \
+            if sc.output.record_every > 1 else ""
         raise ParameterError(f"scenario keys `duration` / `dt` = {sc.duration:g} / "
-                             f"{sc.dt:g} s mean {steps:.3g} steps: a trace of about "
+                             f"{sc.dt:g} s mean {steps:.3g} steps{every}: a trace of about "
                              f"{need / 2**30:.3g} GiB for {n} agents; the limit is "
-                             f"{MAX_TRACE_BYTES / 2**30:.3g} GiB.")
+                             f"{MAX_TRACE_BYTES / 2**30:.3g} GiB (`output.record_every` "
+                             f"records fewer samples).")
     work = steps * sc.plant.substeps
     if work > MAX_RK4_STEPS:
         raise ParameterError(f"scenario key `plant.substeps` = {sc.plant.substeps} means "

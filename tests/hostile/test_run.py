@@ -208,7 +208,10 @@ def test_an_interrupted_force_keeps_the_earlier_result(crasher, tmp_path, hang):
         p = _hanging_run(tmp_path, crasher, "--out", str(out), "--force")
     else:
         slow = tmp_path / "slow.toml"
-        slow.write_text("duration = 600.0\n")
+        # long enough that the signal, sent once the run is staged, always finds it under way
+        # on a loaded machine (600 s of flight took 0.7 s and once ended first in CI);
+        # recorded sparsely so the trace stays small if it ever ran to the end
+        slow.write_text("duration = 36000.0\n[output]\nrecord_every = 1000\n")
         p = subprocess.Popen([sys.executable, "-m", "hycosim.studies.cli", "run", str(slow),
                               "--no-figures", "--force", "--out", str(out)], cwd=ROOT,
                              env={**os.environ, "PYTHONPATH": str(ROOT)},

@@ -47,6 +47,8 @@ BAD_SCENARIOS = [
     ("duration = 0.555", r"`duration` must be a whole number of steps `dt` = 0.01 s; got 0.555"),
     ("duration = 1e12", (r"`duration` / `dt` = 1e\+12 / 0.01 s mean 1e\+14 steps: a trace of "
                         r"about .* GiB for 4 agents; the limit is 2 GiB")),
+    ("duration = 1e12\n[output]\nrecord_every = 1000\ndtype = \"float32\"",
+     r"mean 1e\+14 steps \(recorded every 1000\): a trace of about 4.66e\+04 GiB for 4 agents"),
     ("[controller.tube]\nNp = 100000", (r"`controller.tube.Np` = 100000 means condensed MPC "
                                         r"matrices of "
                                   r"about .* MiB; the limit is 256 MiB")),
