@@ -121,7 +121,7 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
                     = lambda front: [], rounds: int = len(CLIMB), tol: float = 0.02,
                     default: dict | None = None, seed: int = 0,
                     confirm: Callable | None = None, progress: Callable[[str], None] | None
-                    = None) -> dict:
+                    = None, tried: list[Tried] | None = None) -> dict:
     """Attack the frontier of ``front_tunings`` (see the module's text for the moves).
 
     ``evaluate(tunings)`` returns per tuning ``{seed: (effort, error)}`` or None (failed),
@@ -133,7 +133,9 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
     ``evaluated``, ``failed`` and per stage its best margin (``stages``). With
     ``confirm`` (an ``evaluate`` on other seeds), the :data:`CONFIRM` best tunings and the
     frontier are run again by it: ``confirmed`` holds each one's margin on both seed sets,
-    ``confirmed_margin`` the best on the other seeds.
+    ``confirmed_margin`` the best on the other seeds. ``tried``, when given, is extended
+    with every tuning the attack evaluated (a search absorbs them: ``study tune``'s last
+    certificate is this attack).
     """
     if not isinstance(rounds, int) or isinstance(rounds, bool) or not 0 <= rounds <= len(CLIMB):
         raise ParameterError(f"`rounds` must be an int in [0, {len(CLIMB)}]; got {rounds!r}.")
@@ -182,6 +184,8 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
                   + joint_moves([t for t in tops for _ in range(2)], knobs, f, seed=seed + i))
         stage(f"climb {i + 1} (step {f})", got)
     found = candidates(seen.values())
+    if tried is not None:
+        tried.extend(seen.values())
     best = max(found, key=score, default=None)
     confirmed: list[dict] = []
     if confirm is not None and found:

@@ -359,7 +359,11 @@ def search_blocks(search: dict) -> list:
             f"A frontier counts as converged when its search's certificate held on the "
             f"training seeds (nothing its sampler, a one-knob move by 1.5 or a joint move "
             f"proposed beat it by 2 % with a paired interval; in the searches marked 'far', "
-            f"nor a move of one knob to either end of its range or a decade away), no joint "
+            f"nor a move of one knob to either end of its range or a decade away; in those "
+            f"marked 'attacked', the search ended with rounds of the hand tuner's attack of "
+            f"the challenges below, on the training seeds, its tunings joining the search, "
+            f"until one beat it by no more than 2 %: the last round's best margin is shown), "
+            f"no joint "
             f"move around one of its points beats it on the study's seeds, and no hand tuning "
             f"beats it by more than 2 % in "
             f"both error and effort (checked for {' and '.join(plan.CHECKED)}, the "
@@ -371,7 +375,9 @@ def search_blocks(search: dict) -> list:
     rows = [[c["regime"], c["label"], "search" if c["searched"] else "hand grid",
              c["evaluations"] or "-", c["front_size"],
              {None: "-", True: "held", False: "**failed**"}[c["certified"]]
-             + (" (far)" if c.get("far_moves") else ""),
+             + (" (far)" if c.get("far_moves") else "")
+             + (f"; attacked {len(c['attacks'])}x, last {100 * c['attacks'][-1]:+.1f} %"
+                if c.get("attacks") else ""),
              "-" if c.get("validation_lost") is None else c["validation_lost"],
              f"{c['checks_beating']} of {c['checks']}" if c["checks"] else "-",
              f"{c['hand_beating']} of {c['hand']}" + (

@@ -222,11 +222,15 @@ class SearchResult:
         for c in challengers:
             self.tried.append(c)
             if self.study is not None:
-                self.study.add_trial(optuna.trial.create_trial(
-                    params={k: c.overrides[k] for k in dists}, distributions=dists,
-                    values=[c.x, c.y] if c.ok else None,
-                    state=optuna.trial.TrialState.COMPLETE if c.ok
-                    else optuna.trial.TrialState.FAIL))
+                try:
+                    trial = optuna.trial.create_trial(
+                        params={k: c.overrides[k] for k in dists}, distributions=dists,
+                        values=[c.x, c.y] if c.ok else None,
+                        state=optuna.trial.TrialState.COMPLETE if c.ok
+                        else optuna.trial.TrialState.FAIL)
+                except (KeyError, ValueError):  # a hand tuning outside the knobs' ranges
+                    continue  # is an evaluation, but not one the sampler can hold
+                self.study.add_trial(trial)
         self.history.append((len(self.tried), hypervolume([(p.x, p.y) for p in self.front],
                                                           self.ref)))
 

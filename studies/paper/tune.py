@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 from hycosim.automaton.exceptions import ParameterError
 
 from . import plan
+from .challenge import challenge_front, grid
 from .plan import LAW_LEVELS, TRAIN_SEEDS, VALIDATION_SEEDS, knobs, searched
 
 if TYPE_CHECKING:
@@ -41,6 +42,8 @@ from .search import (
     COORDINATE_KNOBS,
     SearchResult,
     Tried,
+    _key,
+    both_margin,
     certify,
     pareto_front,
     polish,
@@ -67,12 +70,21 @@ STORE_TOL = 0.01
 #: take (a beaten frontier absorbs its challengers, is polished from them for at most
 #: ``refine`` evaluations and is challenged again; the last round's outcome is the one
 #: stored, its challengers absorbed too). Six rounds: (b)'s MPC, beaten after four, is
-#: certified in its fifth.
+#: certified in its fifth. Then, for the architectures of :data:`ATTACKED`, at most
+#: ``attack`` rounds of the hand tuner's attack (:func:`studies.paper.challenge
+#: .challenge_front` on the training seeds) on the frontier as it would be stored: its
+#: evaluations join the search, which is polished from the tunings that beat it, until
+#: an attack no longer beats it by more than 2 % in both error and effort.
 BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
                     "walkers": 6, "anchors": 3, "reach": 3, "reach_small": KEEP,
-                    "proposals": 8, "joint": 2, "rounds": 6, "refine": 48},
+                    "proposals": 8, "joint": 2, "rounds": 6, "refine": 48, "attack": 3},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
+
+#: The architectures whose search ends with the hand tuner's attack (the two the study's
+#: verdicts compare): on regime d's and e's MPC the study's attack beat a frontier the
+#: certificate had passed by 17-19 % at its cheap end, on b's, d's and e's hybrid by 4-6 %.
+ATTACKED = ("mpc", "hybrid")
 
 #: The most agents in one fleet of tuning groups (the study's own
 #: :data:`studies.paper.runs.FLEET_AGENTS`): per agent-step a fleet of a few hundred agents
@@ -269,16 +281,33 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                                       seed=seed + 100 + rounds)
                 if not cert.converged:  # the last round's challengers are evaluations too:
                     res.absorb(cert.challengers)  # what beat the frontier joins it
+                attacks: list[float] = []
+                done = result["regimes"].get(r, {})
+                others = {k: [p["tuning"] for p in (done.get(k) or plan.stored_search(r, k)
+                                                    or {}).get("points", [])]
+                          for k in ATTACKED if k != a}
+                for i in range(b.get("attack", 0) if a in ATTACKED else 0):
+                    margin, refined_i = _attack(
+                        res, evaluate, refine=b.get("refine", 0), walkers=b.get("walkers", 6),
+                        batch=b["batch"], seed=seed + 200 + i, hand=plan.HAND.get(a, []),
+                        extra=lambda front, a=a, others=others: grid(a, front, others),
+                        default=arch.default_point)
+                    attacks.append(margin)
+                    refined += refined_i
+                    say(f"regime {r}, {a}: attack {i + 1} beats the frontier by "
+                        f"{100 * margin:+.2f} %")
+                    if not margin > ATTACK_TOL:
+                        break
                 val = validate(res.front, lambda ts, scen=scen, kind=arch.kind: ev(
                     scen, dict(sets or {}), ts, VALIDATION_SEEDS, kind))
-                result["regimes"].setdefault(r, {})[a] = _record(res, cert, ev.failures[f0:],
-                                                                 searched_n, rounds, val,
-                                                                 refined, reach)
+                rec = _record(res, cert, ev.failures[f0:], searched_n, rounds, val, refined,
+                              reach, attacks)
+                result["regimes"].setdefault(r, {})[a] = rec
                 # written as it goes: an interrupted search keeps what it finished
                 write_tunings(path, result)
                 say(f"regime {r}, {a}: {len(res.tried)} evaluations, "
                     f"{len(res.front)} on the frontier, "
-                    f"{'converged' if cert.converged else f'{len(cert.beaten)} beat it'} "
+                    f"{'converged' if rec['converged'] else 'not converged'} "
                     f"({time.perf_counter() - t0:.0f} s)")
             # per regime: its searches' wall time here and the CPU of their runs, one entry
             # per search (a later one of the same or more architectures replaces it)
@@ -294,6 +323,37 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
     result["meta"]["wall_s"] = round(time.perf_counter() - t0, 1)
     write_tunings(path, result)
     return result
+
+
+#: The margin (relative, in both error and effort) an attack must beat the frontier by to
+#: count: the study's own 2 %.
+ATTACK_TOL = 0.02
+
+
+def _attack(res: SearchResult, evaluate, *, refine: int, walkers: int, batch: int,
+            seed: int, **attack) -> tuple[float, int]:
+    """One round of the hand tuner's attack (:func:`studies.paper.challenge.challenge_front`
+    with ``attack``'s hand tunings, grid and default) on the frontier ``res`` would store
+    (its :func:`studies.paper.search.simplify` at :data:`STORE_TOL`, at most :data:`KEEP`
+    points): every tuning it evaluated joins the search; when its best beats that frontier
+    by more than :data:`ATTACK_TOL`, the search is polished from its four best (``refine``
+    evaluations at most). Returns the best margin and the polish's evaluations."""
+    stored, _ = simplify(res.front, STORE_TOL, KEEP)
+    found: list[Tried] = []
+    got = challenge_front([p.overrides for p in stored], res.knobs, evaluate, seed=seed,
+                          tried=found, **attack)
+    had = {_key(t.overrides) for t in res.tried}
+    for t in found:
+        t.origin = "attack"
+    res.absorb([t for t in found if _key(t.overrides) not in had])
+    margin = got["best_margin"] if got["best_margin"] is not None else -math.inf
+    if not margin > ATTACK_TOL:
+        return margin, 0
+    tops = {_key(t.overrides) for t in sorted(
+        (t for t in found if t.ok), key=lambda t: both_margin(t, stored), reverse=True)[:4]}
+    starts = [p for p in res.front if _key(p.overrides) in tops]
+    return margin, polish(res, evaluate, budget=refine, starts=starts, anchors=walkers,
+                          batch=batch, seed=seed)
 
 
 def _scenario_tuning(scenario: str, sets: dict | None, space: Sequence[Knob]) -> dict:
@@ -372,7 +432,8 @@ def validate(front: Sequence[Tried], evaluate, tol: float = STORE_TOL, keep: int
 
 
 def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds: int,
-            val: dict, refined: int = 0, reach: int = 0) -> dict:
+            val: dict, refined: int = 0, reach: int = 0, attacks: Sequence[float] = ()
+            ) -> dict:
     """What is stored of one search (``searched``: its evaluations before the certificate
     rounds; ``rounds``: how many certificates were tried, the last one's outcome stored;
     ``val``: :func:`validate`'s outcome; ``refined``: the polish's evaluations between
@@ -381,8 +442,11 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
     ``y`` are its means on the training seeds, ``x_val`` and ``y_val`` on the validation
     seeds. A certificate that failed its last round had its challengers absorbed
     (``beaten``: those that beat the frontier before, now on it); a converged one's are
-    not part of the result."""
+    not part of the result. ``attacks``: the best margin of each attack round (none for an
+    architecture not attacked); where there were any, the search counts as converged when
+    the last did not beat the frontier by more than :data:`ATTACK_TOL`."""
     extra = [] if not cert.converged else cert.challengers
+    converged = cert.converged if not attacks else not attacks[-1] > ATTACK_TOL
     return {"evaluations": len(res.tried) + len(extra),
             "search_evaluations": searched, "certificate_rounds": rounds,
             "certificate_reach": reach,
@@ -391,7 +455,8 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
             "failures": [{"tuning": f["tuning"], "seed": f["seed"], "error": f["error"]}
                          for f in failures][:20],
             "ref": list(res.ref), "hypervolume": [list(h) for h in res.history],
-            "converged": cert.converged, "challengers": len(cert.challengers),
+            "converged": converged, "challengers": len(cert.challengers),
+            "attack_margins": [round(m, 6) for m in attacks],
             "beaten": [{"tuning": c.overrides, "x": c.x, "y": c.y, "beat": f.overrides}
                        for c, f in cert.beaten],
             "front_size": len(res.front),

@@ -126,3 +126,27 @@ def test_the_report_shows_stored_challenges_of_the_frontiers_stored_now(tmp_path
     assert table.rows == [["a", plan.arch("mpc").label, 300, 2, "+3.10 %", "+1.20 %", "yes",
                            "q_angle=30"]]
     assert stored_challenges(tmp_path / "none") == [] and challenge_blocks([]) == []
+
+
+def test_a_search_absorbs_the_attack_and_is_polished_where_it_was_beaten():
+    # `study tune`'s last certificate: a search whose frontier lies two decades off the
+    # front (b = 100) is attacked; the attack's tunings join it and its frontier moves
+    # toward the front
+    from hycosim.studies.paper.search import search
+    from hycosim.studies.paper.tune import _attack
+
+    res = search(KNOBS, evaluate, budget=3, batch=3, explore=1.0,
+                 start=[{"a": a, "b": 100.0} for a in (0.2, 0.5, 0.8)])
+    n0 = len(res.tried)
+    first, polished = _attack(res, evaluate, refine=12, walkers=2, batch=4, seed=0, rounds=1)
+    assert first > 1.0 and 0 < polished <= 12
+    assert len(res.tried) > n0 + polished  # the attack's own evaluations joined too
+    assert {t.origin for t in res.tried} >= {"attack", "polish"}
+    assert min(abs(math.log(p.overrides["b"])) for p in res.front) < math.log(10.0)
+    # further rounds converge: within eight, an attack beats it by no more than 2 %
+    # (a round climbs once here, so each gains little)
+    margins = [first]
+    while margins[-1] > 0.02 and len(margins) < 8:
+        margins.append(_attack(res, evaluate, refine=12, walkers=2, batch=4,
+                               seed=len(margins), rounds=1)[0])
+    assert margins[-1] <= 0.02, margins
