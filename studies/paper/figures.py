@@ -587,9 +587,17 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
         if front and both_margin(_tried(p), front) > math.log(0.95):
             named.setdefault((round(p["x"], 9), round(p["y"], 12)),
                              []).append(_short(p["tuning"]))
-    for (px, py), names in named.items():
-        ax.annotate(" = ".join(names), (px, py), fontsize=6.5, xytext=(-5, -10),
-                    textcoords="offset points", color=plan.arch("mpc").style[0], ha="right")
+    placed: list[tuple[float, float]] = []
+    for (px, py), names in sorted(named.items()):
+        # one label per place on the log-log panel: a label within about a tenth of a
+        # decade of one drawn already would print over it (its point is still drawn)
+        at = (math.log10(px), math.log10(py))
+        if any(abs(at[0] - u) < 0.12 and abs(at[1] - v) < 0.08 for u, v in placed):
+            continue
+        placed.append(at)
+        ax.annotate(" = ".join(dict.fromkeys(names)), (px, py), fontsize=6.5,
+                    xytext=(-5, -10), textcoords="offset points",
+                    color=plan.arch("mpc").style[0], ha="right")
     _scaled(ax, near, bars="xy")
     _zoom(ax, _extent(near, "x"), _extent(near, "y"))
     ax.set_xlabel("RMS torque rate [N m/s]"), ax.set_ylabel("RMS attitude error after onset [rad]")

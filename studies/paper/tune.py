@@ -77,7 +77,7 @@ STORE_TOL = 0.01
 #: an attack no longer beats it by more than 2 % in both error and effort.
 BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
                     "walkers": 6, "anchors": 3, "reach": 3, "reach_small": KEEP,
-                    "proposals": 8, "joint": 2, "rounds": 6, "refine": 48, "attack": 3},
+                    "proposals": 8, "joint": 2, "rounds": 6, "refine": 48, "attack": 6},
            "quick": {"base": 24, "per_knob": 0, "cap": 24, "law_cap": 24, "batch": 12,
                      "walkers": 2, "anchors": 2, "proposals": 0, "joint": 0, "rounds": 1}}
 
