@@ -38,7 +38,7 @@ SLOW = {"automaton/test_master_safety", "automaton/test_native_step", "automaton
         "components/test_kernels", "fmus/test_models", "project/test_docs",
         "project/test_namespace", "project/test_readme", "studies/paper/test_fault",
         "studies/paper/test_study_rerun", "studies/paper/test_tune",
-        "studies/paper/test_tune_fleets",
+        "studies/paper/test_evaluator",
         "studies/paper/test_tune_regimes", "studies/sweep/test_batched_tunings",
         "studies/test_controller_fmu", "studies/test_fmu_plant", "studies/test_safety",
         "studies/test_simulation_fleet", "studies/test_ssp_cli", "studies/test_stability_report"}

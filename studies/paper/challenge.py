@@ -222,7 +222,7 @@ def challenge(out: Path, regime: str, key: str, *, tunings: Path | None = None,
     study's own file) on the study's seeds; write ``out/challenge_<regime>_<key>.json``
     and return what :func:`challenge_front` found, with the seeds, the time and the CPU
     of the runs."""
-    from .tune import Evaluator
+    from .evaluator import Evaluator
 
     if regime not in plan.REGIMES:
         raise ParameterError(f"`regime` must be one of {sorted(plan.REGIMES)}; got {regime!r}.")

@@ -7,6 +7,7 @@ import pytest
 from hycosim.automaton.exceptions import ParameterError
 from hycosim.studies.paper import plan
 from hycosim.studies.paper import tune as T
+from hycosim.studies.paper.evaluator import _agents_mean
 
 
 @pytest.fixture
@@ -45,8 +46,8 @@ def test_a_stored_point_reruns_to_the_same_numbers_through_hycosim_sweep(small, 
             "metrics": ["rms_attitude_error_after_onset_rad", "rms_torque_rate_Nm_per_s"]}
     rows = run_sweep(spec, tmp_path / "s", workers=1, figures=False, progress=False,
                      batch=2).rows
-    x = sum(T._agents_mean(r, "rms_torque_rate_Nm_per_s") for r in rows) / 2
-    y = sum(T._agents_mean(r, "rms_attitude_error_after_onset_rad") for r in rows) / 2
+    x = sum(_agents_mean(r, "rms_torque_rate_Nm_per_s") for r in rows) / 2
+    y = sum(_agents_mean(r, "rms_attitude_error_after_onset_rad") for r in rows) / 2
     assert x == pytest.approx(p["x"], rel=1e-12) and y == pytest.approx(p["y"], rel=1e-12)
 
 

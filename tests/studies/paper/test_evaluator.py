@@ -6,7 +6,7 @@ every worker has a fleet."""
 from __future__ import annotations
 
 import pytest
-from hycosim.studies.paper import tune as T
+from hycosim.studies.paper import evaluator as T
 
 
 def _both(scenario, sets, tunings, seeds, kind):
