@@ -232,7 +232,7 @@ class NativeStep:
     _source: Callable
 
     def __init__(self):
-        self.items: dict[tuple[int, bool], list] = {}
+        self.items: dict[tuple[int, bool, bool], list] = {}
         self.plans: dict[str, Plan] = {}
         #: the copy ops made, by their copies (kept alive by the ops' keep)
         self._copy_ops: dict[tuple[int, ...], Op] = {}
@@ -250,13 +250,12 @@ class NativeStep:
         ``autos``: what it records; ``row``: the recorded row, int64 (1,); ``checker``:
         the master's output check, built on the blocks it checks), or None where
         they do not apply: no runner library, another scheme than Gauss-Seidel, loops,
-        event location, a thinned or float32 trace, watched variables, or no block with a
+        event location, a float32 trace, watched variables, or no block with a
         plan (a block whose Python ``output`` or ``do_step`` was replaced after its class
         wrote its plan has none: :func:`~automaton.block.native_methods_intact`)."""
         lib = library()
         if lib is None or master.scheme != "gauss-seidel" or passes.loops or \
-                master._located or master.record_every != 1 or \
-                master.record_dtype != "float64" or master._watches:
+                master._located or master.record_dtype != "float64" or master._watches:
             return None
         plans: dict[str, Plan] = {}
         for b, ratio, _, _ in passes.plan:
@@ -414,13 +413,14 @@ class NativeStep:
                           if isinstance(a, np.ndarray)]
                 arrays += [v[phase] for (src, _), v in stage.items() if src in names_front]
                 body.append(finite_op(lib, arrays, self._check_failed))
+            rows: list = []  # the recorded row's copies (left out at a step not recorded)
             for arr, name, port in recorded:
                 src = plans[name].outputs[phase][port] if name in native else \
                     stage[(name, port)][phase]
-                body.append(copy_of(src, arr, record=True))
+                rows.append(copy_of(src, arr, record=True))
             for a, marr, jarr in autos:
-                body.append(copy_of(a.mode_index, marr, record=True))
-                body.append(copy_of(a.jump_count, jarr, record=True))
+                rows.append(copy_of(a.mode_index, marr, record=True))
+                rows.append(copy_of(a.jump_count, jarr, record=True))
             # the step pass of the step before (the other phase)
             prev = 1 - phase
             steps: list = []
@@ -431,11 +431,15 @@ class NativeStep:
                     steps += plans[b.name].step_ops[prev]
                 else:
                     steps.append(py_item("step", b, prev, ws))
-            full, first = self._segments(heads + steps + post + body, steps,
-                                         (len(heads), len(heads) + len(steps)))
-            self.items[(phase, False)] = full
-            if phase == 0:  # (the first native call is phase 0's, without a step pass)
-                self.items[(phase, True)] = first
+            cut = (len(heads), len(heads) + len(steps))
+            # a thinned trace (record_every > 1) also has each list without the row's
+            # copies, for the steps it does not record (the rest of the call is the same)
+            for record in (True, False) if master.record_every > 1 else (True,):
+                full, first = self._segments(heads + steps + post + body +
+                                             (rows if record else []), steps, cut)
+                self.items[(phase, False, record)] = full
+                if phase == 0:  # (the first native call is phase 0's, without a step pass)
+                    self.items[(phase, True, record)] = first
 
     def _segments(self, items: list, step: list, cut: tuple[int, int]) -> tuple[list, list]:
         """``items`` with each run of ops (consecutive copies merged into one) as one runner
@@ -496,15 +500,17 @@ class NativeStep:
         return out, first
 
     # -- running ----------------------------------------------------------------------------
-    def macro(self, k: int, t: float, t_prev: float, first: bool) -> None:
+    def macro(self, k: int, t: float, t_prev: float, first: bool, record: bool = True
+              ) -> None:
         """Macro call ``k`` at ``t`` (``t_prev``: the step before's time, of its step
         pass): phase ``k - k0`` mod 2 (``first``: the first one, which has no step pass
-        of a native step before it)."""
+        of a native step before it; ``record``: step ``k``'s sample is recorded, into
+        row ``self.row[0]``, which a thinned trace leaves out at the other steps)."""
         phase = self.phase
         for fn in self.before:
             fn(t)
         passes = self.passes
-        for it in self.items[(phase, first)]:
+        for it in self.items[(phase, first, record)]:
             if isinstance(it, _Segment):
                 run, n, i = it.run, len(it.ops), it.start0
                 run.args.t = t

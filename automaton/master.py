@@ -921,15 +921,17 @@ class _Run:
                 t = t0 + k * h
                 before = n_rec
                 if native is not None:  # output and record natively (D33)
+                    keep = every == 1 or k % every == 0 or k == n_steps
                     row = nrow[0] = n_rec - base
-                    native.macro(k, t, t0 + (k - 1) * h, k == start)
-                    n_rec += 1
-                    if tbuf is not None:  # streamed: into the buffer, out when it is full
-                        tbuf[row] = t
-                        if row + 1 == chunk and store is not None:  # (written meanwhile)
-                            store.append(self.buffers, chunk, background=True)
-                            base = self.base = n_rec
-                    self.n_rec = n_rec
+                    native.macro(k, t, t0 + (k - 1) * h, k == start, keep)
+                    if keep:
+                        n_rec += 1
+                        if tbuf is not None:  # streamed: into the buffer, out when full
+                            tbuf[row] = t
+                            if row + 1 == chunk and store is not None:  # (written meanwhile)
+                                store.append(self.buffers, chunk, background=True)
+                                base = self.base = n_rec
+                        self.n_rec = n_rec
                     if k == n_steps or master._stop_requested:
                         break
                     if bar.enabled:
@@ -968,7 +970,9 @@ class _Run:
         finally:
             if native is not None and native.failed_in_step:
                 # it failed in the step pass of the step before, as Python would report it
-                k, t, before = k - 1, t0 + (k - 1) * h, before - 1
+                # (whose sample, if it was recorded, is not among those before it)
+                k, t = k - 1, t0 + (k - 1) * h
+                before -= 1 if self.recorded(k) else 0
             self.k, self.t, self.before = k, t, before
             if native is not None:
                 native.finish()

@@ -120,7 +120,7 @@ class _Poison(Block):
         self.y["out"] = np.full(self.shape, self.value if t >= self.t_bad - 1e-12 else 0.0)
 
 
-def _plant_loop(t_bad: float, value: float, native: bool):
+def _plant_loop(t_bad: float, value: float, native: bool, every: int = 1):
     n = 3
     d = Diagram([QuadrotorFleet("plant", n, array_ports=True, x0=np.zeros((n, 12))),
                  Constant("f_t", np.full(n, 19.62)), _Poison("tau", (n, 3), t_bad, value)])
@@ -130,7 +130,7 @@ def _plant_loop(t_bad: float, value: float, native: bool):
         d.connect(f"zero_{port}.out", f"plant.{port}")
     d.add(_Poison("ft", (n, 1), 1e9, 0.0))
     d.connect("ft.out", "plant.f_t")
-    m = Master(d, 0.01, native=native)
+    m = Master(d, 0.01, native=native, record_every=every)
     with pytest.raises(SimulationError) as err:
         m.run(0.2)
     return err.value, m
@@ -189,12 +189,11 @@ def test_a_stop_request_ends_between_macro_steps():
 
 
 def test_native_steps_only_where_they_apply(monkeypatch):
-    """Off by choice, for the numpy kernels, for another scheme, a thinned trace, or with
+    """Off by choice, for the numpy kernels, for another scheme, a float32 trace, or with
     the runner switched off alone (HYCOSIM_KERNEL_OFF=chain)."""
     sc = load_scenario("paper-noise", {"duration": 0.2})
     d, info = build(sc, seeds=[1])
-    for kw in ({"native": False}, {"scheme": "jacobi"}, {"record_every": 2},
-               {"record_dtype": "float32"}):
+    for kw in ({"native": False}, {"scheme": "jacobi"}, {"record_dtype": "float32"}):
         m = Master(d, sc.dt, record=info.record, **kw)
         m.run(sc.duration)
         assert m.native_steps == 0, kw
@@ -203,6 +202,65 @@ def test_native_steps_only_where_they_apply(monkeypatch):
     m.run(sc.duration)
     assert m.native_steps == 0
 
+
+
+def _thinned(sc, every: int, **kw):
+    d, info = build(sc, seeds=[1, 2])
+    m = Master(d, sc.dt, record=info.record, record_every=every, **kw)
+    return m.run(sc.duration), m
+
+
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
+@pytest.mark.parametrize("every", [2, 7, 100, 1000])
+def test_a_thinned_trace_is_the_full_traces_samples(monkeypatch, kernels, every):
+    """record_every = K keeps the native steps (compiled kernels) and records exactly the
+    full recording's samples at steps 0, K, 2K ... and the last (200 steps: 7 and 1000
+    leave a last step off the multiples), signals, modes and jump counters, bit for bit,
+    with the same jumps; on the numpy kernels (Python steps) the same."""
+    if kernels == "numpy":
+        monkeypatch.setenv("HYCOSIM_KERNEL", "numpy")
+    sc = load_scenario("paper-noise", {"duration": 2.0,  # the switch jumps (23 times)
+                                       "controller.hybrid.switching": "random"})
+    n = round(sc.duration / sc.dt)
+    full, m_full = _thinned(sc, 1)
+    thin, m_thin = _thinned(sc, every)
+    assert m_thin.native_steps == m_full.native_steps == (n if kernels == "compiled" else 0)
+    steps = sorted({*range(0, n + 1, every), n})
+    assert thin.meta["record_every"] == every and len(thin.t) == len(steps)
+    assert np.array_equal(thin.t, full.t[steps])
+    assert thin.signals.keys() == full.signals.keys()
+    for name, a in full.signals.items():
+        assert np.array_equal(thin.signals[name], a[steps]), name
+    assert full.jumps and thin.jumps == full.jumps
+    for name in full.modes:
+        assert np.array_equal(thin.modes[name], full.modes[name][steps])
+        assert np.array_equal(thin.jump_counts[name], full.jump_counts[name][steps])
+
+
+def test_a_thinned_streamed_native_run_equals_the_python_one(tmp_path):
+    """Thinned and streamed in chunks of 3 samples: the native steps' trace and file are
+    the Python steps' thinned trace in memory."""
+    from hycosim.automaton.trace import Trace
+
+    sc = load_scenario("paper-noise", {"duration": 0.5})
+    ref, _ = _thinned(sc, 4, native=False)
+    tr, m = _thinned(sc, 4, stream_to=tmp_path / "s.npz", stream_chunk=3)
+    assert m.native_steps == round(sc.duration / sc.dt) and len(tr.t) == 14
+    _same_trace(ref, tr)
+    _same_trace(ref, Trace.load_npz(tmp_path / "s.npz"))
+
+
+@pytest.mark.parametrize("every", [3, 5])
+def test_a_thinned_native_run_fails_as_the_python_steps_do(every):
+    """A non-finite state in a thinned run, in the step from step 5 (whose sample is
+    recorded or not): the native steps' error and partial trace are the Python steps',
+    the samples of the steps before it."""
+    (e_py, _), (e_nat, m_nat) = (_plant_loop(0.05, 1e300, native, every)
+                                 for native in (False, True))
+    assert m_nat.native_steps > 0 and str(e_nat) == str(e_py)
+    assert np.allclose(e_py.trace.t, 0.01 * np.arange(0, 5, every), rtol=0, atol=1e-12)
+    assert np.array_equal(e_nat.trace.t, e_py.trace.t)
+    assert np.array_equal(e_nat.trace["plant.state"], e_py.trace["plant.state"])
 
 
 def _plant(d) -> QuadrotorFleet:
