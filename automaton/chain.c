@@ -56,6 +56,23 @@ int k_copies(const struct k_copies_args *a) {
     return 0;
 }
 
+/* The recorded samples of a float32 trace: n copies as k_copies's (the same spec; width
+ * the bytes of a source row of doubles, the target contiguous), each double rounded to
+ * the nearest float as numpy's float64 -> float32 assignment rounds it. */
+int k_narrow(const struct k_narrow_args *a) {
+    for (int j = 0; j < a->n; j++) {
+        const int64_t *c = a->spec + 7 * j;
+        const char *src = (const char *)(intptr_t)c[0];
+        float *dst = (float *)((char *)(intptr_t)c[1] + a->row[0] * c[6]);
+        const int64_t rows = c[2], w = c[3] / 8, ss = c[4];
+        for (int64_t r = 0; r < rows; r++) {
+            const double *x = (const double *)(src + r * ss);
+            for (int64_t l = 0; l < w; l++) dst[r * w + l] = (float)x[l];
+        }
+    }
+    return 0;
+}
+
 /* Whether every double of the n buffers (buffer j: count[j] doubles at ptr[j]) is
  * finite: -1 if so, else the index of the first buffer holding a NaN or an inf (the
  * caller's precise check names the block, port and index). */

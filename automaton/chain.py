@@ -51,6 +51,7 @@ CHAIN = Library("chain", [HERE / "chain.c"], [
     Signature("k_chain", """int n; int start; const int64_t *fn; const int64_t *arg;
                             const int64_t *ok; const int64_t *tptr; double t; int64_t *code"""),
     Signature("k_copies", "int n; const int64_t *spec; const int64_t *row"),
+    Signature("k_narrow", "int n; const int64_t *spec; const int64_t *row"),
     Signature("k_finite", "int n; const int64_t *ptr; const int64_t *count", lowest=-1),
     Signature("k_nonzero", "const int64_t *x"),
 ])
@@ -121,20 +122,23 @@ def _rows(a: np.ndarray) -> tuple[int, int, int]:
 
 class Copy:
     """A copy of a native step: ``src`` into ``dst`` (a wire between two blocks' buffers),
-    or, ``record``, into the recorded row of ``dst`` (a sample of the trace). Consecutive
-    copies become one op (``k_copies``)."""
+    or, ``record``, into the recorded row of ``dst`` (a sample of the trace; a float32
+    trace's from float64: ``narrow``, each value rounded as numpy's assignment rounds
+    it). Consecutive copies of a kind become one op (``k_copies``, ``k_narrow``)."""
 
-    __slots__ = ("spec", "keep")
+    __slots__ = ("spec", "keep", "narrow")
 
     def __init__(self, src: np.ndarray, dst: np.ndarray, record: bool = False):
         rows, width, ss = _rows(src)
         target = dst[0] if record else dst
-        if not target.flags.c_contiguous or target.nbytes != rows * width or \
-                target.dtype.itemsize != src.dtype.itemsize:
+        self.narrow = record and src.dtype == np.float64 and target.dtype == np.float32
+        if not target.flags.c_contiguous or \
+                target.nbytes != rows * width // (2 if self.narrow else 1) or \
+                target.dtype.itemsize != src.dtype.itemsize and not self.narrow:
             raise ValueError(f"cannot copy shape {src.shape} {src.dtype} into "
                              f"{target.shape} {target.dtype}")
-        self.spec = (address(src), address(dst), rows, width, ss, width,
-                     target.nbytes if record else 0)
+        self.spec = (address(src), address(dst), rows, width, ss,
+                     width // 2 if self.narrow else width, target.nbytes if record else 0)
         self.keep = (src, dst)
 
 
@@ -156,8 +160,10 @@ def copy_op(src: np.ndarray, dst: np.ndarray) -> Copy:
 
 
 def _copies(lib, copies: list[Copy], row: np.ndarray) -> Op:
+    """The op of ``copies`` (all of one kind: narrowing or not)."""
     spec = np.array([c.spec for c in copies], dtype=np.int64).reshape(len(copies), 7)
-    call = CHAIN["k_copies"].bind(lib, n=len(copies), spec=spec, row=row)
+    entry = "k_narrow" if copies[0].narrow else "k_copies"
+    call = CHAIN[entry].bind(lib, n=len(copies), spec=spec, row=row)
     return Op(call, keep=(spec, [c.keep for c in copies]))
 
 
@@ -250,12 +256,12 @@ class NativeStep:
         ``autos``: what it records; ``row``: the recorded row, int64 (1,); ``checker``:
         the master's output check, built on the blocks it checks), or None where
         they do not apply: no runner library, another scheme than Gauss-Seidel, loops,
-        event location, a float32 trace, watched variables, or no block with a
+        event location, watched variables, or no block with a
         plan (a block whose Python ``output`` or ``do_step`` was replaced after its class
         wrote its plan has none: :func:`~automaton.block.native_methods_intact`)."""
         lib = library()
         if lib is None or master.scheme != "gauss-seidel" or passes.loops or \
-                master._located or master.record_dtype != "float64" or master._watches:
+                master._located or master._watches:
             return None
         plans: dict[str, Plan] = {}
         for b, ratio, _, _ in passes.plan:
@@ -456,12 +462,14 @@ class NativeStep:
         at_s1: int | None = None  # its ops before item s1, where s1 fell in it
 
         def flush_copies() -> None:
-            if copies:
-                key = tuple(id(c) for c in copies)
+            while copies:  # an op per run of copies of one kind (narrowing or not)
+                n = next((i for i, c in enumerate(copies) if c.narrow != copies[0].narrow),
+                         len(copies))
+                key = tuple(id(c) for c in copies[:n])
                 if key not in self._copy_ops:  # (the same run of copies in two lists)
-                    self._copy_ops[key] = _copies(self.lib, list(copies), self.row)
+                    self._copy_ops[key] = _copies(self.lib, copies[:n], self.row)
                 run.append(self._copy_ops[key])
-                copies.clear()
+                del copies[:n]
 
         def close() -> None:
             nonlocal run, lo, at_s1
@@ -601,8 +609,8 @@ def address(a: np.ndarray) -> int:
 
 def _selftest() -> None:
     """A fresh build of the runner: the copies (a strided column, strided rows narrow and
-    wide, a recorded row) and the finite check say what numpy says, and the runner stops
-    at an unexpected result."""
+    wide, a recorded row, one into float32) and the finite check say what numpy says, and
+    the runner stops at an unexpected result."""
     lib = CHAIN.load()  # (the build being tested)
     if lib is None:
         raise ValueError("no runner library to test")
@@ -621,6 +629,16 @@ def _selftest() -> None:
             and np.array_equal(trace[2], a[:, 1:]) and not trace[:2].any()
             and np.array_equal(wide_dst, wide[:, 1:11])):
         raise ValueError("the runner's copies differ from numpy's")
+    # rounding to the nearest float (ties to even), overflow to inf, as numpy's cast
+    x = np.array([[1 / 3, -2.0 ** -149 * 0.75, 1 + 2.0 ** -24, 1e39], [np.pi, -1e-50, 7.0,
+                                                                      -3.4028235e38]])
+    x32 = np.zeros((3, 2, 3), dtype=np.float32)
+    narrow = Copy(x[:, 1:], x32, True)
+    _copies(lib, [narrow], row).call()
+    with np.errstate(over="ignore"):
+        want = x[:, 1:].astype(np.float32)
+    if not narrow.narrow or not np.array_equal(x32[2], want) or x32[:2].any():
+        raise ValueError("the runner's float32 copies differ from numpy's")
 
 
 CHAIN.selftests.append(_selftest)

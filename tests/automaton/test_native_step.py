@@ -189,11 +189,11 @@ def test_a_stop_request_ends_between_macro_steps():
 
 
 def test_native_steps_only_where_they_apply(monkeypatch):
-    """Off by choice, for the numpy kernels, for another scheme, a float32 trace, or with
+    """Off by choice, for the numpy kernels, for another scheme, or with
     the runner switched off alone (HYCOSIM_KERNEL_OFF=chain)."""
     sc = load_scenario("paper-noise", {"duration": 0.2})
     d, info = build(sc, seeds=[1])
-    for kw in ({"native": False}, {"scheme": "jacobi"}, {"record_dtype": "float32"}):
+    for kw in ({"native": False}, {"scheme": "jacobi"}):
         m = Master(d, sc.dt, record=info.record, **kw)
         m.run(sc.duration)
         assert m.native_steps == 0, kw
@@ -211,40 +211,45 @@ def _thinned(sc, every: int, **kw):
 
 
 @pytest.mark.parametrize("kernels", ["compiled", "numpy"])
-@pytest.mark.parametrize("every", [2, 7, 100, 1000])
-def test_a_thinned_trace_is_the_full_traces_samples(monkeypatch, kernels, every):
-    """record_every = K keeps the native steps (compiled kernels) and records exactly the
-    full recording's samples at steps 0, K, 2K ... and the last (200 steps: 7 and 1000
-    leave a last step off the multiples), signals, modes and jump counters, bit for bit,
-    with the same jumps; on the numpy kernels (Python steps) the same."""
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("every", [1, 2, 7, 100, 1000])
+def test_a_thinned_trace_is_the_full_traces_samples(monkeypatch, kernels, dtype, every):
+    """record_every = K and float32 keep the native steps (compiled kernels) and record
+    exactly the full float64 recording's samples at steps 0, K, 2K ... and the last (200
+    steps: 7 and 1000 leave the last step off the multiples), each rounded to float32 as
+    numpy rounds it: signals, modes and jump counters, with the same jumps; on the numpy
+    kernels (Python steps) the same."""
     if kernels == "numpy":
         monkeypatch.setenv("HYCOSIM_KERNEL", "numpy")
     sc = load_scenario("paper-noise", {"duration": 2.0,  # the switch jumps (23 times)
                                        "controller.hybrid.switching": "random"})
     n = round(sc.duration / sc.dt)
     full, m_full = _thinned(sc, 1)
-    thin, m_thin = _thinned(sc, every)
+    thin, m_thin = _thinned(sc, every, record_dtype=dtype)
     assert m_thin.native_steps == m_full.native_steps == (n if kernels == "compiled" else 0)
     steps = sorted({*range(0, n + 1, every), n})
-    assert thin.meta["record_every"] == every and len(thin.t) == len(steps)
+    assert thin.meta.get("record_every", 1) == every and len(thin.t) == len(steps)
     assert np.array_equal(thin.t, full.t[steps])
     assert thin.signals.keys() == full.signals.keys()
     for name, a in full.signals.items():
-        assert np.array_equal(thin.signals[name], a[steps]), name
+        assert thin.signals[name].dtype == dtype, name
+        assert np.array_equal(thin.signals[name], a[steps].astype(dtype)), name
     assert full.jumps and thin.jumps == full.jumps
     for name in full.modes:
         assert np.array_equal(thin.modes[name], full.modes[name][steps])
         assert np.array_equal(thin.jump_counts[name], full.jump_counts[name][steps])
 
 
-def test_a_thinned_streamed_native_run_equals_the_python_one(tmp_path):
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_a_thinned_streamed_native_run_equals_the_python_one(tmp_path, dtype):
     """Thinned and streamed in chunks of 3 samples: the native steps' trace and file are
     the Python steps' thinned trace in memory."""
     from hycosim.automaton.trace import Trace
 
     sc = load_scenario("paper-noise", {"duration": 0.5})
-    ref, _ = _thinned(sc, 4, native=False)
-    tr, m = _thinned(sc, 4, stream_to=tmp_path / "s.npz", stream_chunk=3)
+    ref, _ = _thinned(sc, 4, native=False, record_dtype=dtype)
+    tr, m = _thinned(sc, 4, stream_to=tmp_path / "s.npz", stream_chunk=3,
+                     record_dtype=dtype)
     assert m.native_steps == round(sc.duration / sc.dt) and len(tr.t) == 14
     _same_trace(ref, tr)
     _same_trace(ref, Trace.load_npz(tmp_path / "s.npz"))
