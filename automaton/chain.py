@@ -23,7 +23,8 @@ reads them and when the run ends). Blocks that double-buffer their outputs or st
 One macro call ``k`` (phase ``p``): the Python sources of step ``k`` (their outputs go
 into per-phase staging arrays), then in one native call the step pass of step ``k - 1``
 (phase ``1 - p``), the output pass of step ``k``, the output check and the recorded
-row ``k``; the run stops (asked to, or at its end) between two macro calls, so never
+row ``k`` (at the steps a thinned trace records; into a float32 trace, each value cast);
+the run stops (asked to, or at its end) between two macro calls, so never
 between a sample and the step after it.
 """
 
