@@ -133,9 +133,12 @@ class Copy:
         rows, width, ss = _rows(src)
         target = dst[0] if record else dst
         self.narrow = record and src.dtype == np.float64 and target.dtype == np.float32
+        # (a sample is the value, not its bytes: an int output into a float trace, say,
+        # is not copied here, and the run steps in Python, which converts it)
         if not target.flags.c_contiguous or \
                 target.nbytes != rows * width // (2 if self.narrow else 1) or \
-                target.dtype.itemsize != src.dtype.itemsize and not self.narrow:
+                target.dtype.itemsize != src.dtype.itemsize and not self.narrow or \
+                record and not self.narrow and target.dtype != src.dtype:
             raise ValueError(f"cannot copy shape {src.shape} {src.dtype} into "
                              f"{target.shape} {target.dtype}")
         self.spec = (address(src), address(dst), rows, width, ss,

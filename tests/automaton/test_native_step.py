@@ -387,3 +387,17 @@ def test_a_streamed_native_run_that_ends_early_keeps_the_python_trace(tmp_path, 
     (a, _), (b, m) = out
     assert m.native_steps > 0 and 30 < len(a.t) < 50
     _same_trace(a, b)
+
+
+def test_a_recorded_copy_copies_values_not_bytes():
+    """A recorded row is copied natively from float64 into float64 or (narrowed) float32;
+    any other pair of types is refused (the run steps in Python, which converts)."""
+    from hycosim.automaton.chain import Copy
+
+    assert not Copy(np.zeros(3), np.zeros((2, 3)), True).narrow
+    assert Copy(np.zeros(3), np.zeros((2, 3), dtype=np.float32), True).narrow
+    for src, dst in ((np.zeros(3, dtype=np.int64), np.zeros((2, 3))),
+                     (np.zeros(3, dtype=np.int32), np.zeros((2, 3), dtype=np.float32)),
+                     (np.zeros(3, dtype=np.float32), np.zeros((2, 3)))):
+        with pytest.raises(ValueError, match=f"cannot copy shape \\(3,\\) {src.dtype}"):
+            Copy(src, dst, True)
