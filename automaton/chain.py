@@ -23,7 +23,8 @@ reads them and when the run ends). Blocks that double-buffer their outputs or st
 One macro call ``k`` (phase ``p``): the Python sources of step ``k`` (their outputs go
 into per-phase staging arrays), then in one native call the step pass of step ``k - 1``
 (phase ``1 - p``), the output pass of step ``k``, the output check and the recorded
-row ``k``; the run stops (asked to, or at its end) between two macro calls, so never
+row ``k`` (at the steps a thinned trace records; into a float32 trace, each value cast);
+the run stops (asked to, or at its end) between two macro calls, so never
 between a sample and the step after it.
 """
 
@@ -51,6 +52,7 @@ CHAIN = Library("chain", [HERE / "chain.c"], [
     Signature("k_chain", """int n; int start; const int64_t *fn; const int64_t *arg;
                             const int64_t *ok; const int64_t *tptr; double t; int64_t *code"""),
     Signature("k_copies", "int n; const int64_t *spec; const int64_t *row"),
+    Signature("k_narrow", "int n; const int64_t *spec; const int64_t *row"),
     Signature("k_finite", "int n; const int64_t *ptr; const int64_t *count", lowest=-1),
     Signature("k_nonzero", "const int64_t *x"),
 ])
@@ -121,20 +123,26 @@ def _rows(a: np.ndarray) -> tuple[int, int, int]:
 
 class Copy:
     """A copy of a native step: ``src`` into ``dst`` (a wire between two blocks' buffers),
-    or, ``record``, into the recorded row of ``dst`` (a sample of the trace). Consecutive
-    copies become one op (``k_copies``)."""
+    or, ``record``, into the recorded row of ``dst`` (a sample of the trace; a float32
+    trace's from float64: ``narrow``, each value rounded as numpy's assignment rounds
+    it). Consecutive copies of a kind become one op (``k_copies``, ``k_narrow``)."""
 
-    __slots__ = ("spec", "keep")
+    __slots__ = ("spec", "keep", "narrow")
 
     def __init__(self, src: np.ndarray, dst: np.ndarray, record: bool = False):
         rows, width, ss = _rows(src)
         target = dst[0] if record else dst
-        if not target.flags.c_contiguous or target.nbytes != rows * width or \
-                target.dtype.itemsize != src.dtype.itemsize:
+        self.narrow = record and src.dtype == np.float64 and target.dtype == np.float32
+        # (a sample is the value, not its bytes: an int output into a float trace, say,
+        # is not copied here, and the run steps in Python, which converts it)
+        if not target.flags.c_contiguous or \
+                target.nbytes != rows * width // (2 if self.narrow else 1) or \
+                target.dtype.itemsize != src.dtype.itemsize and not self.narrow or \
+                record and not self.narrow and target.dtype != src.dtype:
             raise ValueError(f"cannot copy shape {src.shape} {src.dtype} into "
                              f"{target.shape} {target.dtype}")
-        self.spec = (address(src), address(dst), rows, width, ss, width,
-                     target.nbytes if record else 0)
+        self.spec = (address(src), address(dst), rows, width, ss,
+                     width // 2 if self.narrow else width, target.nbytes if record else 0)
         self.keep = (src, dst)
 
 
@@ -156,8 +164,10 @@ def copy_op(src: np.ndarray, dst: np.ndarray) -> Copy:
 
 
 def _copies(lib, copies: list[Copy], row: np.ndarray) -> Op:
+    """The op of ``copies`` (all of one kind: narrowing or not)."""
     spec = np.array([c.spec for c in copies], dtype=np.int64).reshape(len(copies), 7)
-    call = CHAIN["k_copies"].bind(lib, n=len(copies), spec=spec, row=row)
+    entry = "k_narrow" if copies[0].narrow else "k_copies"
+    call = CHAIN[entry].bind(lib, n=len(copies), spec=spec, row=row)
     return Op(call, keep=(spec, [c.keep for c in copies]))
 
 
@@ -232,7 +242,7 @@ class NativeStep:
     _source: Callable
 
     def __init__(self):
-        self.items: dict[tuple[int, bool], list] = {}
+        self.items: dict[tuple[int, bool, bool], list] = {}
         self.plans: dict[str, Plan] = {}
         #: the copy ops made, by their copies (kept alive by the ops' keep)
         self._copy_ops: dict[tuple[int, ...], Op] = {}
@@ -250,13 +260,12 @@ class NativeStep:
         ``autos``: what it records; ``row``: the recorded row, int64 (1,); ``checker``:
         the master's output check, built on the blocks it checks), or None where
         they do not apply: no runner library, another scheme than Gauss-Seidel, loops,
-        event location, a thinned or float32 trace, watched variables, or no block with a
+        event location, watched variables, or no block with a
         plan (a block whose Python ``output`` or ``do_step`` was replaced after its class
         wrote its plan has none: :func:`~automaton.block.native_methods_intact`)."""
         lib = library()
         if lib is None or master.scheme != "gauss-seidel" or passes.loops or \
-                master._located or master.record_every != 1 or \
-                master.record_dtype != "float64" or master._watches:
+                master._located or master._watches:
             return None
         plans: dict[str, Plan] = {}
         for b, ratio, _, _ in passes.plan:
@@ -414,13 +423,14 @@ class NativeStep:
                           if isinstance(a, np.ndarray)]
                 arrays += [v[phase] for (src, _), v in stage.items() if src in names_front]
                 body.append(finite_op(lib, arrays, self._check_failed))
+            rows: list = []  # the recorded row's copies (left out at a step not recorded)
             for arr, name, port in recorded:
                 src = plans[name].outputs[phase][port] if name in native else \
                     stage[(name, port)][phase]
-                body.append(copy_of(src, arr, record=True))
+                rows.append(copy_of(src, arr, record=True))
             for a, marr, jarr in autos:
-                body.append(copy_of(a.mode_index, marr, record=True))
-                body.append(copy_of(a.jump_count, jarr, record=True))
+                rows.append(copy_of(a.mode_index, marr, record=True))
+                rows.append(copy_of(a.jump_count, jarr, record=True))
             # the step pass of the step before (the other phase)
             prev = 1 - phase
             steps: list = []
@@ -431,11 +441,15 @@ class NativeStep:
                     steps += plans[b.name].step_ops[prev]
                 else:
                     steps.append(py_item("step", b, prev, ws))
-            full, first = self._segments(heads + steps + post + body, steps,
-                                         (len(heads), len(heads) + len(steps)))
-            self.items[(phase, False)] = full
-            if phase == 0:  # (the first native call is phase 0's, without a step pass)
-                self.items[(phase, True)] = first
+            cut = (len(heads), len(heads) + len(steps))
+            # a thinned trace (record_every > 1) also has each list without the row's
+            # copies, for the steps it does not record (the rest of the call is the same)
+            for record in (True, False) if master.record_every > 1 else (True,):
+                full, first = self._segments(heads + steps + post + body +
+                                             (rows if record else []), steps, cut)
+                self.items[(phase, False, record)] = full
+                if phase == 0:  # (the first native call is phase 0's, without a step pass)
+                    self.items[(phase, True, record)] = first
 
     def _segments(self, items: list, step: list, cut: tuple[int, int]) -> tuple[list, list]:
         """``items`` with each run of ops (consecutive copies merged into one) as one runner
@@ -452,12 +466,14 @@ class NativeStep:
         at_s1: int | None = None  # its ops before item s1, where s1 fell in it
 
         def flush_copies() -> None:
-            if copies:
-                key = tuple(id(c) for c in copies)
+            while copies:  # an op per run of copies of one kind (narrowing or not)
+                n = next((i for i, c in enumerate(copies) if c.narrow != copies[0].narrow),
+                         len(copies))
+                key = tuple(id(c) for c in copies[:n])
                 if key not in self._copy_ops:  # (the same run of copies in two lists)
-                    self._copy_ops[key] = _copies(self.lib, list(copies), self.row)
+                    self._copy_ops[key] = _copies(self.lib, copies[:n], self.row)
                 run.append(self._copy_ops[key])
-                copies.clear()
+                del copies[:n]
 
         def close() -> None:
             nonlocal run, lo, at_s1
@@ -496,15 +512,17 @@ class NativeStep:
         return out, first
 
     # -- running ----------------------------------------------------------------------------
-    def macro(self, k: int, t: float, t_prev: float, first: bool) -> None:
+    def macro(self, k: int, t: float, t_prev: float, first: bool, record: bool = True
+              ) -> None:
         """Macro call ``k`` at ``t`` (``t_prev``: the step before's time, of its step
         pass): phase ``k - k0`` mod 2 (``first``: the first one, which has no step pass
-        of a native step before it)."""
+        of a native step before it; ``record``: step ``k``'s sample is recorded, into
+        row ``self.row[0]``, which a thinned trace leaves out at the other steps)."""
         phase = self.phase
         for fn in self.before:
             fn(t)
         passes = self.passes
-        for it in self.items[(phase, first)]:
+        for it in self.items[(phase, first, record)]:
             if isinstance(it, _Segment):
                 run, n, i = it.run, len(it.ops), it.start0
                 run.args.t = t
@@ -595,8 +613,8 @@ def address(a: np.ndarray) -> int:
 
 def _selftest() -> None:
     """A fresh build of the runner: the copies (a strided column, strided rows narrow and
-    wide, a recorded row) and the finite check say what numpy says, and the runner stops
-    at an unexpected result."""
+    wide, a recorded row, one into float32) and the finite check say what numpy says, and
+    the runner stops at an unexpected result."""
     lib = CHAIN.load()  # (the build being tested)
     if lib is None:
         raise ValueError("no runner library to test")
@@ -615,6 +633,16 @@ def _selftest() -> None:
             and np.array_equal(trace[2], a[:, 1:]) and not trace[:2].any()
             and np.array_equal(wide_dst, wide[:, 1:11])):
         raise ValueError("the runner's copies differ from numpy's")
+    # rounding to the nearest float (ties to even), overflow to inf, as numpy's cast
+    x = np.array([[1 / 3, -2.0 ** -149 * 0.75, 1 + 2.0 ** -24, 1e39], [np.pi, -1e-50, 7.0,
+                                                                      -3.4028235e38]])
+    x32 = np.zeros((3, 2, 3), dtype=np.float32)
+    narrow = Copy(x[:, 1:], x32, True)
+    _copies(lib, [narrow], row).call()
+    with np.errstate(over="ignore"):
+        want = x[:, 1:].astype(np.float32)
+    if not narrow.narrow or not np.array_equal(x32[2], want) or x32[:2].any():
+        raise ValueError("the runner's float32 copies differ from numpy's")
 
 
 CHAIN.selftests.append(_selftest)
