@@ -479,7 +479,8 @@ def convergence_table(rows: list[dict]) -> list[dict]:
                 # 0 for a search stored before its certificate moved every knob far
                 "far_moves": rec.get("certificate_reach", 0) if rec else 0,
                 # the hand tuner's attack rounds' best margins (none in older records)
-                "attacks": rec.get("attack_margins", []) if rec else [],
+                "attacks": [*rec.get("attack_margins", []),
+                            *rec.get("stored_attack_margins", [])] if rec else [],
                 "failed_in_search": rec["failed"] if rec else 0,
                 "validation_lost": (rec.get("validation") or {}).get("lost") if rec else None,
                 "points": len(front), "checks": len(checks), "checks_beating": len(beaten),

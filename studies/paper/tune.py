@@ -22,6 +22,7 @@ the whole search, or on Dask.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -190,8 +191,18 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                         break
                 val = validate(res.front, lambda ts, scen=scen, kind=arch.kind: ev(
                     scen, dict(sets or {}), ts, VALIDATION_SEEDS, kind))
+                held: list[float] = []
+                if attacks:  # and on the seeds the stored points are chosen on, both sets
+                    val, held = attack_stored(
+                        val, res.knobs, lambda ts, scen=scen, kind=arch.kind: ev(
+                            scen, dict(sets or {}), ts, TRAIN_SEEDS + VALIDATION_SEEDS, kind),
+                        rounds=b["attack"], seed=seed + 300, hand=plan.HAND.get(a, []),
+                        extra=lambda front, a=a, others=others: grid(a, front, others),
+                        default=arch.default_point,
+                        progress=functools.partial(_say_as, say,
+                                                   f"regime {r}, {a}: stored points' attack"))
                 rec = _record(res, cert, ev.failures[f0:], searched_n, rounds, val, refined,
-                              reach, attacks)
+                              reach, attacks, held)
                 result["regimes"].setdefault(r, {})[a] = rec
                 # written as it goes: an interrupted search keeps what it finished
                 write_tunings(path, result)
@@ -244,6 +255,50 @@ def _attack(res: SearchResult, evaluate, *, refine: int, walkers: int, batch: in
     starts = [p for p in res.front if _key(p.overrides) in tops]
     return margin, polish(res, evaluate, budget=refine, starts=starts, anchors=walkers,
                           batch=batch, seed=seed)
+
+
+def attack_stored(val: dict, knobs_: Sequence[Knob], evaluate, *, rounds: int, seed: int = 0,
+                  progress: Callable[[str], None] | None = None, **attack
+                  ) -> tuple[dict, list[float]]:
+    """The stored frontier (:func:`validate`'s ``val``) attacked on the seeds its points
+    are chosen on, training and validation (``evaluate`` runs both; a tuning that loses
+    control on one fails): at most ``rounds`` rounds of the hand tuner's attack
+    (:func:`studies.paper.challenge.challenge_front` with ``attack``'s hand tunings, grid
+    and default); after a round that beats it by more than :data:`ATTACK_TOL`, the stored
+    points are chosen again (:func:`studies.paper.search.simplify` at :data:`STORE_TOL`, at
+    most :data:`KEEP`) from the Pareto front of the points and the attack's tunings, and
+    the next round attacks them. Why: the search's frontier is chosen on four training
+    seeds and its attack there (:func:`_attack`) fits their noise; the study's attack on
+    twelve seeds beat a hybrid frontier its training attack passed by 3.7 %. Returns
+    ``val`` with the new points (and ``deviation``) and each round's best margin."""
+    say = progress or (lambda text: None)
+    margins: list[float] = []
+    train, val_seeds = set(TRAIN_SEEDS), set(VALIDATION_SEEDS)
+    for i in range(rounds):
+        pts = [t for t, _, _ in val["points"]]
+        found: list[Tried] = []
+        got = challenge_front([p.overrides for p in pts], knobs_, evaluate, seed=seed + i,
+                              tried=found, **attack)
+        margin = got["best_margin"] if got["best_margin"] is not None else -math.inf
+        margins.append(margin)
+        say(f"{i + 1}: best margin {100 * margin:+.2f} %")
+        if not margin > ATTACK_TOL:
+            break
+        pool = {_key(t.overrides): t for t in [*pts, *(f for f in found if f.ok)]}
+        kept, dev = simplify(pareto_front(list(pool.values())), STORE_TOL, KEEP)
+        val = {**val, "points": [(t, _seeds(t, train), _seeds(t, val_seeds)) for t in kept],
+               "deviation": dev}
+    return val, margins
+
+
+def _say_as(say: Callable[[str], None], prefix: str, text: str) -> None:
+    say(f"{prefix} {text}")
+
+
+def _seeds(t: Tried, seeds: set[int]) -> Tried:
+    """``t`` on ``seeds`` only."""
+    return Tried(t.overrides, {s: v for s, v in (t.by_seed or {}).items() if s in seeds},
+                 t.origin)
 
 
 def _scenario_tuning(scenario: str, sets: dict | None, space: Sequence[Knob]) -> dict:
@@ -322,8 +377,8 @@ def validate(front: Sequence[Tried], evaluate, tol: float = STORE_TOL, keep: int
 
 
 def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds: int,
-            val: dict, refined: int = 0, reach: int = 0, attacks: Sequence[float] = ()
-            ) -> dict:
+            val: dict, refined: int = 0, reach: int = 0, attacks: Sequence[float] = (),
+            held: Sequence[float] = ()) -> dict:
     """What is stored of one search (``searched``: its evaluations before the certificate
     rounds; ``rounds``: how many certificates were tried, the last one's outcome stored;
     ``val``: :func:`validate`'s outcome; ``refined``: the polish's evaluations between
@@ -332,11 +387,14 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
     ``y`` are its means on the training seeds, ``x_val`` and ``y_val`` on the validation
     seeds. A certificate that failed its last round had its challengers absorbed
     (``beaten``: those that beat the frontier before, now on it); a converged one's are
-    not part of the result. ``attacks``: the best margin of each attack round (none for an
-    architecture not attacked); where there were any, the search counts as converged when
-    the last did not beat the frontier by more than :data:`ATTACK_TOL`."""
+    not part of the result. ``attacks``: the best margin of each attack round on the
+    training seeds (none for an architecture not attacked), ``held``: of each round on
+    the stored points (:func:`attack_stored`); where there were any, the search counts as
+    converged when the last round did not beat the frontier by more than
+    :data:`ATTACK_TOL`."""
     extra = [] if not cert.converged else cert.challengers
-    converged = cert.converged if not attacks else not attacks[-1] > ATTACK_TOL
+    last = [*attacks, *held]
+    converged = cert.converged if not last else not last[-1] > ATTACK_TOL
     return {"evaluations": len(res.tried) + len(extra),
             "search_evaluations": searched, "certificate_rounds": rounds,
             "certificate_reach": reach,
@@ -347,6 +405,7 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
             "ref": list(res.ref), "hypervolume": [list(h) for h in res.history],
             "converged": converged, "challengers": len(cert.challengers),
             "attack_margins": [round(m, 6) for m in attacks],
+            "stored_attack_margins": [round(m, 6) for m in held],
             "beaten": [{"tuning": c.overrides, "x": c.x, "y": c.y, "beat": f.overrides}
                        for c, f in cert.beaten],
             "front_size": len(res.front),

@@ -150,3 +150,32 @@ def test_a_search_absorbs_the_attack_and_is_polished_where_it_was_beaten():
         margins.append(_attack(res, evaluate, refine=12, walkers=2, batch=4,
                                seed=len(margins), rounds=1)[0])
     assert margins[-1] <= 0.02, margins
+
+
+def test_the_stored_points_attacked_on_both_seed_sets_take_the_attacks_winners():
+    # the stored frontier (training and validation seeds) two decades off the front: a
+    # round's winners replace its points, split again into the two sets' parts
+    from hycosim.studies.paper.plan import TRAIN_SEEDS, VALIDATION_SEEDS
+    from hycosim.studies.paper.search import Tried
+    from hycosim.studies.paper.tune import attack_stored
+
+    seeds = (*TRAIN_SEEDS, *VALIDATION_SEEDS)
+
+    def both(tunings):
+        return [None if g is None else {s: g[i % 5] for i, s in enumerate(seeds)}
+                for g in evaluate(tunings)]
+
+    off = [{"a": a, "b": 100.0} for a in (0.2, 0.5, 0.8)]
+    pts = [Tried(t, g) for t, g in zip(off, both(off), strict=True)]
+    val = {"points": [(t, None, None) for t in pts], "candidates": 3, "lost": [],
+           "deviation": 0.0}
+    got, margins = attack_stored(val, KNOBS, both, rounds=4)
+    # (here 6.4, 3.8, then about 3 %: the power law through points of the straight front
+    # x + y = 1 bends below it)
+    assert margins[0] > 1.0 and all(m > 0.02 for m in margins[:-1])
+    assert margins[-1] < 0.05 and len(margins) == 4
+    assert max(abs(math.log(t.overrides["b"])) for t, _, _ in got["points"]) < math.log(10.0)
+    for t, train, held in got["points"]:
+        assert set(train.by_seed) == set(TRAIN_SEEDS) and set(held.by_seed) == set(
+            VALIDATION_SEEDS)
+        assert train.by_seed.items() <= t.by_seed.items()
