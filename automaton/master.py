@@ -1109,8 +1109,8 @@ class _Run:
             self.store.append(self.buffers, n - self.base)
             self.base = n
         row = n - self.base  # streamed: its row in the buffer
-        room = len(self.times) if self.store is None else \
-            self.store.members["t"].reserved
+        # the recorded samples' slots (a thinned trace has fewer than the steps' grid)
+        room = len(times) if self.store is None else self.store.members["t"].reserved
         if self.current is not None and 0 < n < room and \
                 self.t < stop.t <= self.t + h * (1 + 1e-9):
             times[row] = stop.t
