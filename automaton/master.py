@@ -521,8 +521,7 @@ class Master:
         """Samples, values per sample and bytes of the trace of ``n_steps`` steps."""
         width = sum(math.prod(shape) for *_, shape in self._record) + \
             2 * sum(math.prod(np.shape(a.mode_index)) for a in self._automata)
-        every = self.record_every  # the samples kept, counted without allocating them
-        samples = n_steps // every + 1 + (1 if n_steps % every else 0)
+        samples = recorded_samples(n_steps, self.record_every)
         return samples, width, np.dtype(self.record_dtype).itemsize * samples * width
 
     def _streams(self, nbytes: int) -> bool:
@@ -799,6 +798,12 @@ class _Passes:
         except BaseException:
             self.current = current
             raise
+
+
+def recorded_samples(n_steps: int, every: int) -> int:
+    """The samples a run of ``n_steps`` steps records, every ``every``-th step and the
+    last (counted without allocating them)."""
+    return n_steps // every + 1 + (1 if n_steps % every else 0)
 
 
 class _Run:

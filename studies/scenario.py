@@ -932,7 +932,7 @@ def _check(sc: Scenario) -> None:
 
 def _check_sizes(sc: Scenario) -> None:
     """Refuse, before anything is allocated, a run whose estimated cost is unreasonable."""
-    from hycosim.automaton.master import MAX_TRACE_BYTES
+    from hycosim.automaton.master import MAX_TRACE_BYTES, recorded_samples
 
     span = sc.duration / sc.dt
     steps = round(span)
@@ -940,8 +940,7 @@ def _check_sizes(sc: Scenario) -> None:
         raise ParameterError(f"scenario key `duration` must be a whole number of steps "
                              f"`dt` = {sc.dt!r} s; got {sc.duration!r} ({span:.6g} steps).")
     n = sc.formation.agents
-    # the samples the master records: every record_every-th step and the last
-    samples = -(-steps // sc.output.record_every) + 1
+    samples = recorded_samples(steps, sc.output.record_every)
     width = 4.0 if sc.output.dtype == "float32" else 8.0
     need = width * samples * (_RECORDED_SHARED + _RECORDED_PER_AGENT * n)
     if need > MAX_TRACE_BYTES:

@@ -39,6 +39,7 @@ import numpy as np
 from hycosim.automaton.exceptions import ParameterError
 
 from . import plan
+from .evaluator import Evaluator
 from .search import (
     Tried,
     _key,
@@ -121,7 +122,8 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
                     = lambda front: [], rounds: int = len(CLIMB), tol: float = 0.02,
                     default: dict | None = None, seed: int = 0,
                     confirm: Callable | None = None, progress: Callable[[str], None] | None
-                    = None, tried: list[Tried] | None = None) -> dict:
+                    = None, tried: list[Tried] | None = None,
+                    known: dict[tuple, Tried] | None = None) -> dict:
     """Attack the frontier of ``front_tunings`` (see the module's text for the moves).
 
     ``evaluate(tunings)`` returns per tuning ``{seed: (effort, error)}`` or None (failed),
@@ -135,20 +137,28 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
     frontier are run again by it: ``confirmed`` holds each one's margin on both seed sets,
     ``confirmed_margin`` the best on the other seeds. ``tried``, when given, is extended
     with every tuning the attack evaluated (a search absorbs them: ``study tune``'s last
-    certificate is this attack).
+    certificate is this attack); ``known`` maps tunings (:func:`studies.paper.search._key`
+    of the tuning with ``default`` under it) already evaluated on the same seeds to their
+    :class:`~studies.paper.search.Tried`, which are not run again.
     """
     if not isinstance(rounds, int) or isinstance(rounds, bool) or not 0 <= rounds <= len(CLIMB):
         raise ParameterError(f"`rounds` must be an int in [0, {len(CLIMB)}]; got {rounds!r}.")
     say = progress or (lambda text: None)
     base = dict(default or {})
     seen: dict[tuple, Tried] = {}
+    ran: list[Tried] = []  # what this attack evaluated (not ``known``)
+    known = known or {}
 
     def run(tunings: Sequence[dict]) -> list[Tried]:
         full = [{**base, **t} for t in tunings]
+        for t in full:
+            if _key(t) in known:
+                seen.setdefault(_key(t), known[_key(t)])
         new = list({_key(t): t for t in full if _key(t) not in seen}.values())
         if new:
             for t, got in zip(new, evaluate(new), strict=True):
                 seen[_key(t)] = Tried(t, got, "hand")
+                ran.append(seen[_key(t)])
         return [seen[_key(t)] for t in full]
 
     front = run(list(front_tunings))
@@ -185,7 +195,7 @@ def challenge_front(front_tunings: Sequence[dict], knobs, evaluate: Callable, *,
         stage(f"climb {i + 1} (step {f})", got)
     found = candidates(seen.values())
     if tried is not None:
-        tried.extend(seen.values())
+        tried.extend(ran)
     best = max(found, key=score, default=None)
     confirmed: list[dict] = []
     if confirm is not None and found:
@@ -222,8 +232,6 @@ def challenge(out: Path, regime: str, key: str, *, tunings: Path | None = None,
     study's own file) on the study's seeds; write ``out/challenge_<regime>_<key>.json``
     and return what :func:`challenge_front` found, with the seeds, the time and the CPU
     of the runs."""
-    from .evaluator import Evaluator
-
     if regime not in plan.REGIMES:
         raise ParameterError(f"`regime` must be one of {sorted(plan.REGIMES)}; got {regime!r}.")
     if key not in plan.searched():

@@ -475,7 +475,8 @@ def convergence_table(rows: list[dict]) -> list[dict]:
                 "searched": rec is not None,
                 "evaluations": rec["evaluations"] if rec else 0,
                 "front_size": rec["front_size"] if rec else len(front),
-                "certified": rec["converged"] if rec else None,
+                # the certificate's own outcome (older records: their `converged`)
+                "certified": rec.get("certified", rec["converged"]) if rec else None,
                 # 0 for a search stored before its certificate moved every knob far
                 "far_moves": rec.get("certificate_reach", 0) if rec else 0,
                 # the hand tuner's attack rounds' best margins (none in older records)

@@ -75,7 +75,9 @@ STORE_TOL = 0.01
 #: ``attack`` rounds of the hand tuner's attack (:func:`studies.paper.challenge
 #: .challenge_front` on the training seeds) on the frontier as it would be stored: its
 #: evaluations join the search, which is polished from the tunings that beat it, until
-#: an attack no longer beats it by more than 2 % in both error and effort.
+#: an attack no longer beats it by more than 2 % in both error and effort; the certificate
+#: once more on the frontier the attacks left; and up to ``attack`` rounds of the attack
+#: on the stored points on the training and validation seeds (:func:`attack_stored`).
 BUDGETS = {"full": {"base": 80, "per_knob": 30, "cap": 320, "law_cap": 160, "batch": 12,
                     "walkers": 6, "anchors": 3, "reach": 3, "reach_small": KEEP,
                     "proposals": 8, "joint": 2, "rounds": 6, "refine": 48, "attack": 6},
@@ -189,11 +191,19 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                         f"{100 * margin:+.2f} %")
                     if not margin > ATTACK_TOL:
                         break
+                if attacks:  # the certificate again, on the frontier the attacks left
+                    cert = certify(res, evaluate, proposals=b["proposals"],
+                                   anchors=b["anchors"], joint=b.get("joint", 0),
+                                   reach=reach, seed=seed + rounds)
+                    rounds += 1
+                    if not cert.converged:
+                        res.absorb(cert.challengers)
                 val = validate(res.front, lambda ts, scen=scen, kind=arch.kind: ev(
                     scen, dict(sets or {}), ts, VALIDATION_SEEDS, kind))
                 held: list[float] = []
+                held_n = 0
                 if attacks:  # and on the seeds the stored points are chosen on, both sets
-                    val, held = attack_stored(
+                    val, held, held_n = attack_stored(
                         val, res.knobs, lambda ts, scen=scen, kind=arch.kind: ev(
                             scen, dict(sets or {}), ts, TRAIN_SEEDS + VALIDATION_SEEDS, kind),
                         rounds=b["attack"], seed=seed + 300, hand=plan.HAND.get(a, []),
@@ -202,7 +212,7 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                         progress=functools.partial(_say_as, say,
                                                    f"regime {r}, {a}: stored points' attack"))
                 rec = _record(res, cert, ev.failures[f0:], searched_n, rounds, val, refined,
-                              reach, attacks, held)
+                              reach, attacks, held, held_n)
                 result["regimes"].setdefault(r, {})[a] = rec
                 # written as it goes: an interrupted search keeps what it finished
                 write_tunings(path, result)
@@ -236,30 +246,31 @@ def _attack(res: SearchResult, evaluate, *, refine: int, walkers: int, batch: in
     """One round of the hand tuner's attack (:func:`studies.paper.challenge.challenge_front`
     with ``attack``'s hand tunings, grid and default) on the frontier ``res`` would store
     (its :func:`studies.paper.search.simplify` at :data:`STORE_TOL`, at most :data:`KEEP`
-    points): every tuning it evaluated joins the search; when its best beats that frontier
-    by more than :data:`ATTACK_TOL`, the search is polished from its four best (``refine``
-    evaluations at most). Returns the best margin and the polish's evaluations."""
+    points): every tuning it evaluated joins the search (what the search evaluated is not
+    run again); when its best beats that frontier by more than :data:`ATTACK_TOL`, the
+    search is polished from its (at most four) best of those that beat it by that much
+    (``refine`` evaluations at most). Returns the best margin and the polish's
+    evaluations."""
     stored, _ = simplify(res.front, STORE_TOL, KEEP)
     found: list[Tried] = []
     got = challenge_front([p.overrides for p in stored], res.knobs, evaluate, seed=seed,
-                          tried=found, **attack)
-    had = {_key(t.overrides) for t in res.tried}
+                          tried=found, known={_key(t.overrides): t for t in res.tried},
+                          **attack)
     for t in found:
         t.origin = "attack"
-    res.absorb([t for t in found if _key(t.overrides) not in had])
+    res.absorb(found)
     margin = got["best_margin"] if got["best_margin"] is not None else -math.inf
     if not margin > ATTACK_TOL:
         return margin, 0
-    tops = {_key(t.overrides) for t in sorted(
-        (t for t in found if t.ok), key=lambda t: both_margin(t, stored), reverse=True)[:4]}
-    starts = [p for p in res.front if _key(p.overrides) in tops]
-    return margin, polish(res, evaluate, budget=refine, starts=starts, anchors=walkers,
+    scored = [(both_margin(t, stored), i) for i, t in enumerate(found)]
+    tops = [found[i] for m, i in sorted(scored, reverse=True)[:4] if m > math.log1p(ATTACK_TOL)]
+    return margin, polish(res, evaluate, budget=refine, starts=tops, anchors=walkers,
                           batch=batch, seed=seed)
 
 
 def attack_stored(val: dict, knobs_: Sequence[Knob], evaluate, *, rounds: int, seed: int = 0,
                   progress: Callable[[str], None] | None = None, **attack
-                  ) -> tuple[dict, list[float]]:
+                  ) -> tuple[dict, list[float], int]:
     """The stored frontier (:func:`validate`'s ``val``) attacked on the seeds its points
     are chosen on, training and validation (``evaluate`` runs both; a tuning that loses
     control on one fails): at most ``rounds`` rounds of the hand tuner's attack
@@ -270,15 +281,22 @@ def attack_stored(val: dict, knobs_: Sequence[Knob], evaluate, *, rounds: int, s
     the next round attacks them. Why: the search's frontier is chosen on four training
     seeds and its attack there (:func:`_attack`) fits their noise; the study's attack on
     twelve seeds beat a hybrid frontier its training attack passed by 3.7 %. Returns
-    ``val`` with the new points (and ``deviation``) and each round's best margin."""
+    ``val`` with the new points (and ``deviation``; its ``candidates`` and ``lost`` are
+    still those of the validation), each round's best margin and the evaluations run (a
+    tuning an earlier round ran is not run again)."""
     say = progress or (lambda text: None)
     margins: list[float] = []
     train, val_seeds = set(TRAIN_SEEDS), set(VALIDATION_SEEDS)
+    pts0 = val["points"]
+    known = {_key(t.overrides): t for t, _, _ in pts0}
     for i in range(rounds):
         pts = [t for t, _, _ in val["points"]]
         found: list[Tried] = []
         got = challenge_front([p.overrides for p in pts], knobs_, evaluate, seed=seed + i,
-                              tried=found, **attack)
+                              tried=found, known=known, **attack)
+        for t in found:
+            t.origin = "attack"
+            known[_key(t.overrides)] = t
         margin = got["best_margin"] if got["best_margin"] is not None else -math.inf
         margins.append(margin)
         say(f"{i + 1}: best margin {100 * margin:+.2f} %")
@@ -288,7 +306,7 @@ def attack_stored(val: dict, knobs_: Sequence[Knob], evaluate, *, rounds: int, s
         kept, dev = simplify(pareto_front(list(pool.values())), STORE_TOL, KEEP)
         val = {**val, "points": [(t, _seeds(t, train), _seeds(t, val_seeds)) for t in kept],
                "deviation": dev}
-    return val, margins
+    return val, margins, len(known) - len(pts0)
 
 
 def _say_as(say: Callable[[str], None], prefix: str, text: str) -> None:
@@ -378,23 +396,23 @@ def validate(front: Sequence[Tried], evaluate, tol: float = STORE_TOL, keep: int
 
 def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds: int,
             val: dict, refined: int = 0, reach: int = 0, attacks: Sequence[float] = (),
-            held: Sequence[float] = ()) -> dict:
+            held: Sequence[float] = (), held_n: int = 0) -> dict:
     """What is stored of one search (``searched``: its evaluations before the certificate
     rounds; ``rounds``: how many certificates were tried, the last one's outcome stored;
     ``val``: :func:`validate`'s outcome; ``refined``: the polish's evaluations between
-    certificate rounds; ``reach``: the frontier points each round moved far,
+    certificate rounds and attack rounds; ``reach``: the frontier points each round moved far,
     ``certificate_reach``, 0 in records stored before the far moves). A point's ``x`` and
     ``y`` are its means on the training seeds, ``x_val`` and ``y_val`` on the validation
     seeds. A certificate that failed its last round had its challengers absorbed
     (``beaten``: those that beat the frontier before, now on it); a converged one's are
     not part of the result. ``attacks``: the best margin of each attack round on the
     training seeds (none for an architecture not attacked), ``held``: of each round on
-    the stored points (:func:`attack_stored`); where there were any, the search counts as
-    converged when the last round did not beat the frontier by more than
-    :data:`ATTACK_TOL`."""
+    the stored points (:func:`attack_stored`, ``held_n`` evaluations on both seed sets);
+    the search counts as converged when its certificate held (``certified``) and the last
+    attack round did not beat the frontier by more than :data:`ATTACK_TOL`."""
     extra = [] if not cert.converged else cert.challengers
     last = [*attacks, *held]
-    converged = cert.converged if not last else not last[-1] > ATTACK_TOL
+    converged = cert.converged and not (last and last[-1] > ATTACK_TOL)
     return {"evaluations": len(res.tried) + len(extra),
             "search_evaluations": searched, "certificate_rounds": rounds,
             "certificate_reach": reach,
@@ -403,9 +421,11 @@ def _record(res: SearchResult, cert, failures: list[dict], searched: int, rounds
             "failures": [{"tuning": f["tuning"], "seed": f["seed"], "error": f["error"]}
                          for f in failures][:20],
             "ref": list(res.ref), "hypervolume": [list(h) for h in res.history],
-            "converged": converged, "challengers": len(cert.challengers),
+            "converged": converged, "certified": cert.converged,
+            "challengers": len(cert.challengers),
             "attack_margins": [round(m, 6) for m in attacks],
             "stored_attack_margins": [round(m, 6) for m in held],
+            "stored_attack_evaluations": held_n,
             "beaten": [{"tuning": c.overrides, "x": c.x, "y": c.y, "beat": f.overrides}
                        for c, f in cert.beaten],
             "front_size": len(res.front),
