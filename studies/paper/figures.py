@@ -587,15 +587,19 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
         if front and both_margin(_tried(p), front) > math.log(0.95):
             named.setdefault((round(p["x"], 9), round(p["y"], 12)),
                              []).append(_short(p["tuning"]))
-    placed: list[tuple[float, float]] = []
+    # one label per place on the log-log panel: the names of a point within about a
+    # tenth of a decade of a labelled one join its label (they printed over each other)
+    labels: list[tuple[float, float, list[str]]] = []
     for (px, py), names in sorted(named.items()):
-        # one label per place on the log-log panel: a label within about a tenth of a
-        # decade of one drawn already would print over it (its point is still drawn)
-        at = (math.log10(px), math.log10(py))
-        if any(abs(at[0] - u) < 0.12 and abs(at[1] - v) < 0.08 for u, v in placed):
-            continue
-        placed.append(at)
-        ax.annotate(" = ".join(dict.fromkeys(names)), (px, py), fontsize=6.5,
+        lx, ly = math.log10(px), math.log10(py)
+        near_one = next((lab for lab in labels if abs(lx - math.log10(lab[0])) < 0.12
+                         and abs(ly - math.log10(lab[1])) < 0.08), None)
+        if near_one is None:
+            labels.append((px, py, list(names)))
+        else:
+            near_one[2].extend(names)
+    for px, py, names in labels:
+        ax.annotate(", ".join(dict.fromkeys(names)), (px, py), fontsize=6.5,
                     xytext=(-5, -10), textcoords="offset points",
                     color=plan.arch("mpc").style[0], ha="right")
     _scaled(ax, near, bars="xy")
@@ -630,7 +634,8 @@ def frontier_figure(P, folder: Path, rows: list[dict], regime: str) -> Path:
 def convergence_figure(P, folder: Path, tunings: dict) -> Path:
     """Each search's convergence, one panel per regime: the training frontier's
     hypervolume (as a share of its last value) against evaluations, per architecture,
-    and whether its certificate held (solid: converged; dashed: a challenger beat it)."""
+    and whether it converged (solid; dashed: its certificate or its last attack round beat
+    it)."""
     from . import plan
 
     regimes = [r for r in plan.REGIMES if r in tunings.get("regimes", {})]

@@ -228,8 +228,8 @@ class SearchResult:
                         values=[c.x, c.y] if c.ok else None,
                         state=optuna.trial.TrialState.COMPLETE if c.ok
                         else optuna.trial.TrialState.FAIL)
-                except (KeyError, ValueError):  # a hand tuning outside the knobs' ranges
-                    continue  # is an evaluation, but not one the sampler can hold
+                except (KeyError, ValueError):  # a hand tuning outside the knobs' ranges,
+                    continue  # or without one of them: an evaluation the sampler cannot hold
                 self.study.add_trial(trial)
         self.history.append((len(self.tried), hypervolume([(p.x, p.y) for p in self.front],
                                                           self.ref)))

@@ -128,28 +128,36 @@ def test_the_report_shows_stored_challenges_of_the_frontiers_stored_now(tmp_path
     assert stored_challenges(tmp_path / "none") == [] and challenge_blocks([]) == []
 
 
-def test_a_search_absorbs_the_attack_and_is_polished_where_it_was_beaten():
+def test_a_search_absorbs_the_attack_and_is_polished_where_it_was_beaten(monkeypatch):
     # `study tune`'s last certificate: a search whose frontier lies two decades off the
     # front (b = 100) is attacked; the attack's tunings join it and its frontier moves
     # toward the front
-    from hycosim.studies.paper.search import search
+    from hycosim.studies.paper import search as S
     from hycosim.studies.paper.tune import _attack
 
-    res = search(KNOBS, evaluate, budget=3, batch=3, explore=1.0,
-                 start=[{"a": a, "b": 100.0} for a in (0.2, 0.5, 0.8)])
+    res = S.search(KNOBS, evaluate, budget=3, batch=3, explore=1.0,
+                   start=[{"a": a, "b": 100.0} for a in (0.2, 0.5, 0.8)])
     n0 = len(res.tried)
+    starts = []
+    real = S._polish
+    monkeypatch.setattr(S, "_polish", lambda *a, **k: (starts.extend(k["starts"]),
+                                                       real(*a, **k))[1])
     first, polished = _attack(res, evaluate, refine=12, walkers=2, batch=4, seed=0, rounds=1)
     assert first > 1.0 and 0 < polished <= 12
+    # the polish started from the attack's winners: tunings it evaluated, each beating
+    # the frontier it attacked (b = 100) by more than 2 % in both
+    assert starts and all(s.origin == "attack" and s.overrides["b"] < 100.0 for s in starts)
     assert len(res.tried) > n0 + polished  # the attack's own evaluations joined too
     assert {t.origin for t in res.tried} >= {"attack", "polish"}
     assert min(abs(math.log(p.overrides["b"])) for p in res.front) < math.log(10.0)
-    # further rounds converge: within eight, an attack beats it by no more than 2 %
-    # (a round climbs once here, so each gains little)
+    # further rounds converge: within eight, an attack beats it by no more than 3 % (a
+    # round climbs once here; about 2 % is the power law's bend through points of this
+    # straight front, x + y = 1)
     margins = [first]
-    while margins[-1] > 0.02 and len(margins) < 8:
+    while margins[-1] > 0.03 and len(margins) < 8:
         margins.append(_attack(res, evaluate, refine=12, walkers=2, batch=4,
                                seed=len(margins), rounds=1)[0])
-    assert margins[-1] <= 0.02, margins
+    assert margins[-1] <= 0.03 and margins[-1] < 0.01 * first, margins
 
 
 def test_the_stored_points_attacked_on_both_seed_sets_take_the_attacks_winners():
@@ -169,7 +177,7 @@ def test_the_stored_points_attacked_on_both_seed_sets_take_the_attacks_winners()
     pts = [Tried(t, g) for t, g in zip(off, both(off), strict=True)]
     val = {"points": [(t, None, None) for t in pts], "candidates": 3, "lost": [],
            "deviation": 0.0}
-    got, margins = attack_stored(val, KNOBS, both, rounds=4)
+    got, margins, _ = attack_stored(val, KNOBS, both, rounds=4)
     # (here 6.4, 3.8, then about 3 %: the power law through points of the straight front
     # x + y = 1 bends below it)
     assert margins[0] > 1.0 and all(m > 0.02 for m in margins[:-1])
@@ -179,3 +187,24 @@ def test_the_stored_points_attacked_on_both_seed_sets_take_the_attacks_winners()
         assert set(train.by_seed) == set(TRAIN_SEEDS) and set(held.by_seed) == set(
             VALIDATION_SEEDS)
         assert train.by_seed.items() <= t.by_seed.items()
+    # on the true front one round gains at most the power law's bend, and the rounds end
+    # there, with the points as they were and nothing run twice
+    true = [{"a": a, "b": 1.0} for a in np.linspace(0.0, 0.95, 20)]
+    pts = [Tried(t, g) for t, g in zip(true, both(true), strict=True)]
+    val = {"points": [(t, None, None) for t in pts], "candidates": 20, "lost": [],
+           "deviation": 0.0}
+    got, margins, ran = attack_stored(val, KNOBS, both, rounds=4)
+    assert len(margins) == 1 and margins[0] <= 0.02 and got is val and ran > 0
+
+
+def test_a_tuning_the_sampler_cannot_hold_is_absorbed_as_an_evaluation_only():
+    from hycosim.studies.paper.search import Tried, search
+
+    res = search(KNOBS, evaluate, budget=3, batch=3, explore=1.0,
+                 start=[{"a": a, "b": 1.0} for a in (0.2, 0.5, 0.8)])
+    trials = len(res.study.trials)
+    outside = {"a": 0.5, "b": 1000.0}  # b's range ends at 100
+    missing = {"a": 0.4}  # no b: the scenario's own
+    res.absorb([Tried(outside, evaluate([outside])[0], "hand"),
+                Tried(missing, {0: (0.5, 0.6)}, "hand")])
+    assert len(res.tried) == 5 and len(res.study.trials) == trials
