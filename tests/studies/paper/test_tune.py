@@ -60,3 +60,28 @@ def test_unknown_regimes_archs_and_budgets_are_refused(tmp_path):
         T.tune(tmp_path, budget="huge")
     with pytest.raises(ParameterError, match="no stored tunings at .*run `hycosim study tune`"):
         plan.load_tunings(tmp_path / "missing.toml")
+
+
+def test_an_attacked_search_records_its_attacks_on_both_seed_sets(small, monkeypatch, tmp_path):
+    # the MPC's search ends with the attack (here a stand-in that beats nothing and reports
+    # the seeds it was given): once on the training seeds, once on the stored points on
+    # the training and validation seeds; the record says so, and converged is the
+    # certificate's outcome when no attack round beat the frontier
+    monkeypatch.setitem(T.BUDGETS["test"], "attack", 1)
+    seen = []
+
+    def attack(front, knobs, evaluate, **kw):
+        got = evaluate(front[:1])
+        seen.append((sorted(got[0]), kw["default"] == plan.arch("mpc").default_point,
+                     [t["controller.mpc.q_angle"] for t in kw["extra"](())[:1]]))
+        return {"best_margin": 0.0}
+
+    monkeypatch.setattr(T, "challenge_front", attack)
+    res = T.tune(tmp_path, regimes=["a"], archs=["mpc"], budget="test", workers=1,
+                 sets={"duration": 6.0})
+    rec = res["regimes"]["a"]["mpc"]
+    assert rec["attack_margins"] == [0.0] and rec["stored_attack_margins"] == [0.0]
+    assert rec["converged"] == rec["certified"] and isinstance(rec["certified"], bool)
+    assert [s for s, _, _ in seen] == [[101, 102], [101, 102, *plan.VALIDATION_SEEDS]]
+    # with the MPC's default under every tuning and its own hand grid (q_angle 30 first)
+    assert all(d and g == [30.0] for _, d, g in seen)
