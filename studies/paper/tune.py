@@ -278,7 +278,9 @@ def attack_stored(val: dict, knobs_: Sequence[Knob], evaluate, *, rounds: int, s
     and default); after a round that beats it by more than :data:`ATTACK_TOL`, the stored
     points are chosen again (:func:`studies.paper.search.simplify` at :data:`STORE_TOL`, at
     most :data:`KEEP`) from the Pareto front of the points and the attack's tunings, and
-    the next round attacks them. Why: the search's frontier is chosen on four training
+    the next round attacks them; where :data:`KEEP` points no longer pass within
+    :data:`STORE_TOL` (or the validation's deviation) of that front, the points stay and
+    the rounds end. Why: the search's frontier is chosen on four training
     seeds and its attack there (:func:`_attack`) fits their noise; the study's attack on
     twelve seeds beat a hybrid frontier its training attack passed by 3.7 %. Returns
     ``val`` with the new points (and ``deviation``; its ``candidates`` and ``lost`` are
@@ -304,6 +306,13 @@ def attack_stored(val: dict, knobs_: Sequence[Knob], evaluate, *, rounds: int, s
             break
         pool = {_key(t.overrides): t for t in [*pts, *(f for f in found if f.ok)]}
         kept, dev = simplify(pareto_front(list(pool.values())), STORE_TOL, KEEP)
+        if dev > max(STORE_TOL, val["deviation"]):
+            # KEEP points no longer pass within STORE_TOL of the front they are chosen
+            # from: the curve would have gaps for the next round to beat (b's hybrid's
+            # margins grew from 2 % to 14 % over six rounds). The points stay; the round's
+            # margin stands.
+            say(f"{i + 1}: its front needs more than {KEEP} points; the points stay")
+            break
         val = {**val, "points": [(t, _seeds(t, train), _seeds(t, val_seeds)) for t in kept],
                "deviation": dev}
     return val, margins, len(known) - len(pts0)

@@ -208,3 +208,27 @@ def test_a_tuning_the_sampler_cannot_hold_is_absorbed_as_an_evaluation_only():
     res.absorb([Tried(outside, evaluate([outside])[0], "hand"),
                 Tried(missing, {0: (0.5, 0.6)}, "hand")])
     assert len(res.tried) == 5 and len(res.study.trials) == trials
+
+
+def test_the_stored_points_stay_where_too_few_would_pass_near_the_front(monkeypatch):
+    # two stored points cannot pass within 1 % of the curved front the attack finds
+    # (the power law through two points of it): the points stay and the rounds end
+    from hycosim.studies.paper import tune as T
+    from hycosim.studies.paper.plan import TRAIN_SEEDS, VALIDATION_SEEDS
+    from hycosim.studies.paper.search import Tried
+
+    monkeypatch.setattr(T, "KEEP", 2)
+    seeds = (*TRAIN_SEEDS, *VALIDATION_SEEDS)
+
+    def both(tunings):
+        return [None if g is None else {s: g[i % 5] for i, s in enumerate(seeds)}
+                for g in evaluate(tunings)]
+
+    off = [{"a": a, "b": 100.0} for a in (0.2, 0.8)]
+    pts = [Tried(t, g) for t, g in zip(off, both(off), strict=True)]
+    val = {"points": [(t, None, None) for t in pts], "candidates": 2, "lost": [],
+           "deviation": 0.0}
+    got, margins, _ = T.attack_stored(val, KNOBS, both, rounds=4)
+    # (the only other early end is a round that beats by no more than 2 %)
+    assert len(margins) < 4 and margins[-1] > 0.02
+    assert len(got["points"]) == 2 and got["deviation"] <= 0.01
