@@ -19,6 +19,7 @@ skips reading the slow files, which was a third of its time).
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -70,6 +71,11 @@ TESTS = Path(__file__).resolve().parent
 
 
 def pytest_configure(config):
+    # A suite started in the background by a shell without job control (`cmd &`, `nohup`)
+    # inherits SIGINT ignored, and so would every process it starts: the tests of Ctrl-C
+    # would fail. Python's own handler back, as an interactive start has it.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     for name, text in (("slow", "takes seconds per test (deselect with -m 'not slow')"),
                        ("needs_cc", "builds C: our FMUs or the compiled kernels"),
                        ("e2e", "runs the hycosim command line or the study end to end")):
