@@ -158,11 +158,13 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                 # six certificate rounds from three had not closed the gap
                 reach = b.get("reach_small", b.get("reach", 0)) if len(
                     space) <= COORDINATE_KNOBS else b.get("reach", 0)
-                while True:  # certificate rounds: a beaten frontier absorbs its challengers
-                    cert = certify(res, evaluate, proposals=b["proposals"],
+                def certificate(round_: int, res=res, evaluate=evaluate, reach=reach):
+                    return certify(res, evaluate, proposals=b["proposals"],
                                    anchors=b["anchors"], joint=b.get("joint", 0),
-                                   reach=reach,
-                                   seed=seed + rounds)
+                                   reach=reach, seed=seed + round_)
+
+                while True:  # certificate rounds: a beaten frontier absorbs its challengers
+                    cert = certificate(rounds)
                     rounds += 1
                     if cert.converged or rounds >= b["rounds"]:
                         break
@@ -179,12 +181,13 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                 others = {k: [p["tuning"] for p in (done.get(k) or plan.stored_search(r, k)
                                                     or {}).get("points", [])]
                           for k in ATTACKED if k != a}
+                # the hand tuner's moves, as `study challenge` makes them
+                moves = {"hand": plan.HAND.get(a, []), "default": arch.default_point,
+                         "extra": lambda front, a=a, others=others: grid(a, front, others)}
                 for i in range(b.get("attack", 0) if a in ATTACKED else 0):
                     margin, refined_i = _attack(
                         res, evaluate, refine=b.get("refine", 0), walkers=b.get("walkers", 6),
-                        batch=b["batch"], seed=seed + 200 + i, hand=plan.HAND.get(a, []),
-                        extra=lambda front, a=a, others=others: grid(a, front, others),
-                        default=arch.default_point)
+                        batch=b["batch"], seed=seed + 200 + i, **moves)
                     attacks.append(margin)
                     refined += refined_i
                     say(f"regime {r}, {a}: attack {i + 1} beats the frontier by "
@@ -192,9 +195,7 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                     if not margin > ATTACK_TOL:
                         break
                 if attacks:  # the certificate again, on the frontier the attacks left
-                    cert = certify(res, evaluate, proposals=b["proposals"],
-                                   anchors=b["anchors"], joint=b.get("joint", 0),
-                                   reach=reach, seed=seed + rounds)
+                    cert = certificate(rounds)
                     rounds += 1
                     if not cert.converged:
                         res.absorb(cert.challengers)
@@ -206,9 +207,7 @@ def tune(out: Path, *, regimes: Sequence[str] | None = None, archs: Sequence[str
                     val, held, held_n = attack_stored(
                         val, res.knobs, lambda ts, scen=scen, kind=arch.kind: ev(
                             scen, dict(sets or {}), ts, TRAIN_SEEDS + VALIDATION_SEEDS, kind),
-                        rounds=b["attack"], seed=seed + 300, hand=plan.HAND.get(a, []),
-                        extra=lambda front, a=a, others=others: grid(a, front, others),
-                        default=arch.default_point,
+                        rounds=b["attack"], seed=seed + 300, **moves,
                         progress=functools.partial(_say_as, say,
                                                    f"regime {r}, {a}: stored points' attack"))
                 rec = _record(res, cert, ev.failures[f0:], searched_n, rounds, val, refined,
@@ -259,7 +258,7 @@ def _attack(res: SearchResult, evaluate, *, refine: int, walkers: int, batch: in
     for t in found:
         t.origin = "attack"
     res.absorb(found)
-    margin = got["best_margin"] if got["best_margin"] is not None else -math.inf
+    margin = _best(got)
     if not margin > ATTACK_TOL:
         return margin, 0
     scored = [(both_margin(t, stored), i) for i, t in enumerate(found)]
@@ -299,7 +298,7 @@ def attack_stored(val: dict, knobs_: Sequence[Knob], evaluate, *, rounds: int, s
         for t in found:
             t.origin = "attack"
             known[_key(t.overrides)] = t
-        margin = got["best_margin"] if got["best_margin"] is not None else -math.inf
+        margin = _best(got)
         margins.append(margin)
         say(f"{i + 1}: best margin {100 * margin:+.2f} %")
         if not margin > ATTACK_TOL:
@@ -316,6 +315,11 @@ def attack_stored(val: dict, knobs_: Sequence[Knob], evaluate, *, rounds: int, s
         val = {**val, "points": [(t, _seeds(t, train), _seeds(t, val_seeds)) for t in kept],
                "deviation": dev}
     return val, margins, len(known) - len(pts0)
+
+
+def _best(got: dict) -> float:
+    """A challenge's best margin (-inf where nothing ran without failing)."""
+    return got["best_margin"] if got["best_margin"] is not None else -math.inf
 
 
 def _say_as(say: Callable[[str], None], prefix: str, text: str) -> None:
